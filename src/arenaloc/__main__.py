@@ -1,0 +1,5 @@
+"""``python -m arenaloc`` runs the command line."""
+
+from .cli import main
+
+main()

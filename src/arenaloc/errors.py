@@ -1,0 +1,21 @@
+"""Exceptions that the command line turns into one clear line on stderr."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class ArenalocError(Exception):
+    """An error a user can act on: bad input, bad config. Never shown with a traceback."""
+
+
+class InputError(ArenalocError):
+    """A file that cannot be read as what it should be.
+
+    The message always names the file: ``"<path>: <problem>"``.
+    """
+
+    def __init__(self, path: str | Path, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{path}: {problem}")

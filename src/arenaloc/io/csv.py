@@ -1,0 +1,142 @@
+"""CSV logs: one file per log, one column per channel.
+
+Format
+------
+Lines starting with ``#`` are comments. The first other line is the header; columns are:
+
+* ``time_s`` (required): row time in seconds, strictly increasing;
+* ``<stream>.<column>`` for each sensor channel, with the stream and column names of
+  :data:`arenaloc.log.STREAM_COLUMNS`, e.g. ``gyro.x_radps``, ``tof1.range_m``. A stream must
+  have all its columns;
+* optionally ground truth: ``gt.x_m, gt.y_m, gt.z_m, gt.qw, gt.qx, gt.qy, gt.qz``.
+
+A stream's cells may be empty in rows where it has no reading (native-rate data), or repeat
+the last reading (zero-order-hold data): in both cases a row counts as a reading only where its
+cells are present and differ from the previous reading.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream, change_mask
+
+GT_COLUMNS: tuple[str, ...] = ("gt.x_m", "gt.y_m", "gt.z_m", "gt.qw", "gt.qx", "gt.qy", "gt.qz")
+
+
+def _parse(path: Path) -> tuple[list[str], np.ndarray]:
+    try:
+        with path.open(newline="") as fh:
+            rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    except IsADirectoryError:
+        raise InputError(path, "is a directory, not a CSV file") from None
+    except UnicodeDecodeError:
+        raise InputError(path, "not a text CSV file") from None
+    if not rows:
+        raise InputError(path, "file is empty (no header line)")
+    header = [h.strip() for h in rows[0]]
+    if "time_s" not in header:
+        raise InputError(path, f"header has no 'time_s' column (header: {','.join(header)[:120]})")
+    data = np.full((len(rows) - 1, len(header)), np.nan)
+    for i, row in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise InputError(path, f"line {i + 2}: {len(row)} cells, header has {len(header)}")
+        for j, cell in enumerate(row):
+            cell = cell.strip()
+            if cell:
+                try:
+                    data[i, j] = float(cell)
+                except ValueError:
+                    raise InputError(path, f"line {i + 2}, column {header[j]}: {cell!r} is not a number") from None
+    if data.shape[0] == 0:
+        raise InputError(path, "header only, no data rows")
+    return header, data
+
+
+def _hold_forward(values: np.ndarray, present: np.ndarray) -> np.ndarray:
+    idx = np.where(present, np.arange(present.size), -1)
+    idx = np.maximum.accumulate(idx)
+    out = np.where((idx >= 0)[:, None], values[np.clip(idx, 0, None)], np.nan)
+    return out
+
+
+def read_csv_log(path: str | Path) -> SensorLog:
+    """Read a CSV log (format in this module's docstring) into a :class:`SensorLog`."""
+    path = Path(path)
+    header, data = _parse(path)
+    col = {h: j for j, h in enumerate(header)}
+    unknown = [h for h in header if h != "time_s" and h not in GT_COLUMNS
+               and not (h.split(".")[0] in STREAM_COLUMNS and h.split(".", 1)[-1] in STREAM_COLUMNS[h.split(".")[0]])]
+    if unknown:
+        raise InputError(path, f"unknown column(s): {', '.join(unknown[:5])}")
+    t = data[:, col["time_s"]]
+    if not np.all(np.isfinite(t)):
+        raise InputError(path, "time_s has empty or non-finite cells")
+    if np.any(np.diff(t) <= 0):
+        bad = int(np.argmax(np.diff(t) <= 0)) + 3
+        raise InputError(path, f"time_s is not strictly increasing (line {bad})")
+
+    streams: dict[str, Stream] = {}
+    for name, columns in STREAM_COLUMNS.items():
+        names = [f"{name}.{c}" for c in columns]
+        have = [n in col for n in names]
+        if not any(have):
+            continue
+        if not all(have):
+            missing = [n for n, h in zip(names, have) if not h]
+            raise InputError(path, f"stream {name} lacks column(s) {', '.join(missing)}")
+        v = data[:, [col[n] for n in names]]
+        present = np.all(np.isfinite(v), axis=1)
+        held = _hold_forward(v, present)
+        mask = np.zeros(t.size, dtype=bool)
+        idx = np.flatnonzero(present)
+        mask[idx] = change_mask(v[idx])
+        streams[name] = Stream(name, t, held, mask)
+    if "gyro" not in streams:
+        raise InputError(path, "no gyro columns (gyro.x_radps, gyro.y_radps, gyro.z_radps)")
+
+    ground_truth = None
+    if any(c in col for c in GT_COLUMNS):
+        missing = [c for c in GT_COLUMNS if c not in col]
+        if missing:
+            raise InputError(path, f"ground truth lacks column(s) {', '.join(missing)}")
+        g = data[:, [col[c] for c in GT_COLUMNS]]
+        ground_truth = GroundTruth(t, g[:, :3], g[:, 3:])
+    return SensorLog(name=path.stem, t_s=t, streams=streams, ground_truth=ground_truth, source=path,
+                     meta={"format": "csv"})
+
+
+def write_csv_log(log: SensorLog, path: str | Path) -> Path:
+    """Write ``log`` as CSV on its timebase; rows without a new reading are left empty.
+
+    Streams whose times differ from the log's timebase are placed on the nearest row at or
+    after each reading.
+    """
+    path = Path(path)
+    t = log.t_s
+    header = ["time_s"]
+    blocks = []
+    for name, stream in log.streams.items():
+        header += [f"{name}.{c}" for c in STREAM_COLUMNS.get(name, stream.columns)]
+        block = np.full((t.size, stream.values.shape[1]), np.nan)
+        ts, vs = stream.readings()
+        rows = np.clip(np.searchsorted(t, ts - 1e-9), 0, t.size - 1)
+        block[rows] = vs
+        blocks.append(block)
+    if log.ground_truth is not None:
+        header += list(GT_COLUMNS)
+        gt = log.ground_truth
+        blocks.append(np.hstack([gt.position_m, gt.quaternion_wxyz]))
+    table = np.hstack([t[:, None]] + blocks)
+    with path.open("w", newline="") as fh:
+        fh.write(f"# arenaloc log {log.name}\n")
+        fh.write(",".join(header) + "\n")
+        for row in table:
+            fh.write(",".join("" if not np.isfinite(x) else repr(float(x)) for x in row) + "\n")
+    return path

@@ -1,0 +1,229 @@
+"""Reader for MATLAB/Simulink logs.
+
+Two layouts are accepted, both holding a variable ``out``:
+
+* a ``Simulink.SimulationOutput`` object (what ``sim`` returns and the real logs hold), whose
+  ``Data`` has one "structure with time" per signal; ``scipy.io.loadmat`` cannot decode it, the
+  ``mat-io`` package can;
+* a plain struct with the same field names (what ``save`` of extracted signals gives), each field
+  either a structure with time (``time`` and ``signals.values``) or a bare matrix, in which case
+  the struct's ``tout`` (or ``time``) field gives the row times.
+
+Signals resampled to a common timebase with zero-order hold are turned back into reading events
+by change detection (:func:`arenaloc.log.change_mask`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream
+
+#: Simulink signal name -> canonical stream name.
+SIMULINK_SIGNALS: dict[str, str] = {
+    "Sensor_ACCEL": "accel",
+    "Sensor_GYRO": "gyro",
+    "Sensor_MAG": "mag",
+    "Sensor_LP_ACCEL": "lp_accel",
+    "Sensor_Temp": "temp",
+    "Sensor_ToF1": "tof1",
+    "Sensor_ToF2": "tof2",
+    "Sensor_ToF3": "tof3",
+}
+
+#: Streams a log must have for the estimator to run.
+REQUIRED_STREAMS: tuple[str, ...] = ("gyro",)
+
+
+def _load_mat(path: Path) -> dict[str, Any]:
+    import matio  # heavy (pandas, h5py): imported only when a MAT file is read
+
+    try:
+        return matio.load_from_mat(str(path))
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    except IsADirectoryError:
+        raise InputError(path, "is a directory, not a MAT file") from None
+    except Exception as exc:  # mat-io raises many types for damaged files
+        size = path.stat().st_size if path.exists() else 0
+        if size == 0:
+            raise InputError(path, "file is empty") from None
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(path, f"not a readable MAT file (truncated or damaged?): {detail}") from None
+
+
+def _out_struct(path: Path, content: dict[str, Any]) -> np.ndarray:
+    if "out" not in content:
+        names = ", ".join(sorted(k for k in content if not k.startswith("__"))) or "none"
+        raise InputError(path, f"no variable 'out' in the MAT file (variables: {names})")
+    out = content["out"]
+    if type(out).__name__ == "MatlabOpaque":
+        classname = getattr(out, "classname", "?")
+        props = getattr(out, "properties", None) or {}
+        if "Data" not in props:
+            raise InputError(path, f"'out' is a {classname} object without signal data")
+        out = props["Data"]
+    if not isinstance(out, np.ndarray) or out.dtype.names is None:
+        raise InputError(path, f"'out' is not a struct of signals (got {type(out).__name__})")
+    return out
+
+
+def _field(struct: np.ndarray, name: str) -> Any:
+    value = struct[name]
+    while isinstance(value, np.ndarray) and value.dtype == object and value.size == 1:
+        value = value.reshape(-1)[0]
+    if isinstance(value, np.ndarray) and value.dtype.names is not None and value.size == 1:
+        value = value.reshape(-1)[0:1].reshape(1, 1)
+    return value
+
+
+def _as_rows(path: Path, signal: str, values: np.ndarray, n: int) -> np.ndarray:
+    """Signal values as (n, k), whatever layout Simulink chose (1xkxN, Nxk, kxN, N)."""
+    v = np.asarray(values)
+    if v.dtype.kind not in "fiub":
+        raise InputError(path, f"signal {signal} holds {v.dtype} values, expected numbers")
+    v = v.astype(float)
+    if v.ndim == 3 and v.shape[-1] == n:
+        v = v.reshape(-1, n).T
+    elif v.ndim == 1 and v.shape[0] == n:
+        v = v[:, None]
+    elif v.ndim == 2 and v.shape[0] == n:
+        pass
+    elif v.ndim == 2 and v.shape[1] == n:
+        v = v.T
+    else:
+        raise InputError(path, f"signal {signal} has shape {v.shape}, which does not match its {n} time rows")
+    return v
+
+
+def _signal(path: Path, out: np.ndarray, name: str, tout: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Times and (N, k) values of one signal."""
+    s = _field(out, name)
+    if isinstance(s, np.ndarray) and s.dtype.names is not None:
+        if "time" not in s.dtype.names or "signals" not in s.dtype.names:
+            raise InputError(path, f"signal {name} is a struct without 'time' and 'signals' fields")
+        t = np.asarray(_field(s, "time"), dtype=float).reshape(-1)
+        sig = _field(s, "signals")
+        if not (isinstance(sig, np.ndarray) and sig.dtype.names and "values" in sig.dtype.names):
+            raise InputError(path, f"signal {name} has no signals.values")
+        values = _field(sig, "values")
+    else:
+        if tout is None:
+            raise InputError(path, f"signal {name} is a bare matrix but 'out' has no 'tout' or 'time' field")
+        t = tout
+        values = s
+    if t.size == 0:
+        raise InputError(path, f"signal {name} is empty")
+    return t, _as_rows(path, name, np.asarray(values), t.shape[0])
+
+
+def read_simulink_mat(path: str | Path) -> SensorLog:
+    """Read a Simulink log (SimulationOutput object or plain struct) into a :class:`SensorLog`.
+
+    Parameters
+    ----------
+    path : str or Path
+        A MAT file (version 5/7, or 7.3) holding a variable ``out``.
+
+    Raises
+    ------
+    InputError
+        When the file is missing, not a MAT file, damaged, or lacks the required signals. The
+        message names the file and the problem.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(path, "is a directory, not a MAT file")
+    if not path.exists():
+        raise InputError(path, "no such file")
+    out = _out_struct(path, _load_mat(path))
+    names = set(out.dtype.names)
+    tout = None
+    for tname in ("tout", "time"):
+        if tname in names and name_is_plain(_field(out, tname)):
+            tout = np.asarray(_field(out, tname), dtype=float).reshape(-1)
+            break
+
+    streams: dict[str, Stream] = {}
+    timebases: list[np.ndarray] = []
+    for sim_name, stream_name in SIMULINK_SIGNALS.items():
+        if sim_name not in names:
+            continue
+        t, values = _signal(path, out, sim_name, tout)
+        expected = len(STREAM_COLUMNS[stream_name])
+        if values.shape[1] != expected:
+            raise InputError(
+                path, f"signal {sim_name} has {values.shape[1]} columns, expected {expected}"
+            )
+        streams[stream_name] = _stream_from_hold(stream_name, t, values)
+        timebases.append(t)
+
+    missing = [s for s in REQUIRED_STREAMS if s not in streams]
+    if missing:
+        present = ", ".join(sorted(names)) or "none"
+        raise InputError(
+            path,
+            "missing signal " + ", ".join(k for k, v in SIMULINK_SIGNALS.items() if v in missing)
+            + f" (fields present: {present})",
+        )
+
+    ground_truth = None
+    if "GT_position" in names and "GT_rotation" in names:
+        tp, pos = _signal(path, out, "GT_position", tout)
+        tq, quat = _signal(path, out, "GT_rotation", tout)
+        if pos.shape[1] != 3 or quat.shape[1] != 4:
+            raise InputError(path, f"ground truth has {pos.shape[1]} position and {quat.shape[1]} rotation columns, expected 3 and 4")
+        if tp.shape != tq.shape or not np.array_equal(tp, tq):
+            raise InputError(path, "GT_position and GT_rotation have different time vectors")
+        ground_truth = GroundTruth(tp, pos, quat)
+        timebases.append(tp)
+
+    base = _common_timebase(timebases)
+    if ground_truth is not None and not np.array_equal(ground_truth.t_s, base):
+        ground_truth = _resample_truth(ground_truth, base)
+    return SensorLog(name=path.stem, t_s=base, streams=streams, ground_truth=ground_truth, source=path,
+                     meta={"format": "simulink-mat"})
+
+
+def _stream_from_hold(name: str, t: np.ndarray, values: np.ndarray) -> Stream:
+    """Reading events of a zero-order-hold signal.
+
+    Simulink outputs zeros until a block receives its first message, so leading all-zero rows
+    are not readings.
+    """
+    stream = Stream.from_hold(name, t, values)
+    nonzero = np.any(values != 0.0, axis=1)
+    first = int(np.argmax(nonzero)) if nonzero.any() else values.shape[0]
+    if first == 0:
+        return stream
+    mask = stream.is_reading.copy()
+    mask[:first] = False
+    if first < mask.size:
+        mask[first] = True
+    return Stream(name, t, values, mask)
+
+
+def name_is_plain(value: Any) -> bool:
+    """True for a plain numeric array (not a struct)."""
+    return isinstance(value, np.ndarray) and value.dtype.names is None and value.dtype.kind in "fiu"
+
+
+def _common_timebase(timebases: list[np.ndarray]) -> np.ndarray:
+    first = timebases[0]
+    if all(t.shape == first.shape and np.array_equal(t, first) for t in timebases):
+        return first
+    return np.unique(np.concatenate(timebases))
+
+
+def _resample_truth(gt: GroundTruth, base: np.ndarray) -> GroundTruth:
+    """Zero-order hold of ground truth onto another timebase (NaN before its first sample)."""
+    idx = np.searchsorted(gt.t_s, base, side="right") - 1
+    ok = idx >= 0
+    idx = np.clip(idx, 0, None)
+    pos = np.where(ok[:, None], gt.position_m[idx], np.nan)
+    quat = np.where(ok[:, None], gt.quaternion_wxyz[idx], np.nan)
+    return GroundTruth(base, pos, quat)

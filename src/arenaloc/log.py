@@ -1,0 +1,221 @@
+"""The log model: named sensor streams on a common timebase, plus optional ground truth.
+
+A :class:`SensorLog` is what every reader produces and what the estimator, calibration and
+evaluation consume. It is immutable: arrays are made read-only when the log is built.
+
+Logs recorded by Simulink are resampled to one 200 Hz timebase with zero-order hold, so most
+rows of a stream repeat the previous reading. Each :class:`Stream` therefore carries a boolean
+``is_reading`` mask that marks the rows holding a *new* reading; the estimator applies only
+those rows, each exactly once, at its own time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+
+#: Canonical stream names and their column labels.
+STREAM_COLUMNS: Mapping[str, tuple[str, ...]] = MappingProxyType(
+    {
+        "accel": ("x_mps2", "y_mps2", "z_mps2"),
+        "gyro": ("x_radps", "y_radps", "z_radps"),
+        "mag": ("x_T", "y_T", "z_T"),
+        "lp_accel": ("x_mps2", "y_mps2", "z_mps2"),
+        "temp": ("temp_degC",),
+        "tof1": ("range_m", "ambient_kcps", "signal_kcps", "status"),
+        "tof2": ("range_m", "ambient_kcps", "signal_kcps", "status"),
+        "tof3": ("range_m", "ambient_kcps", "signal_kcps", "status"),
+    }
+)
+
+#: Names of the Time-of-Flight streams, in sensor order.
+TOF_STREAMS: tuple[str, ...] = ("tof1", "tof2", "tof3")
+
+#: A ground-truth quaternion whose norm is further than this from 1 is treated as invalid.
+QUATERNION_NORM_TOLERANCE = 0.05
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.flags.writeable = False
+    return a
+
+
+def change_mask(values: np.ndarray) -> np.ndarray:
+    """Rows that differ from the previous row in any column (the first row always counts).
+
+    This turns a zero-order-hold resampled stream back into reading events. A reading that
+    repeats the previous one exactly is indistinguishable from a hold and is dropped, which is
+    harmless for a filter (it carries no new information beyond its count).
+
+    NaN rows compare unequal to everything, so a run of NaN rows counts as readings; the
+    estimator rejects non-finite values itself.
+    """
+    values = np.asarray(values)
+    if values.ndim == 1:
+        values = values[:, None]
+    mask = np.ones(values.shape[0], dtype=bool)
+    if values.shape[0] > 1:
+        same = values[1:] == values[:-1]
+        mask[1:] = ~np.all(same, axis=1)
+    return mask
+
+
+@dataclass(frozen=True)
+class Stream:
+    """One sensor stream on the log's timebase.
+
+    Attributes
+    ----------
+    name : str
+        Canonical name (``accel``, ``gyro``, ``mag``, ``tof1`` ...).
+    t_s : ndarray, shape (N,)
+        Row times in seconds.
+    values : ndarray, shape (N, k)
+        One row per time; columns as in :data:`STREAM_COLUMNS`.
+    is_reading : ndarray of bool, shape (N,)
+        True where the row is a new reading, False where it repeats the previous one
+        (zero-order hold). For streams that were never resampled every row is a reading.
+    """
+
+    name: str
+    t_s: np.ndarray
+    values: np.ndarray
+    is_reading: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t_s, dtype=float).reshape(-1)
+        v = np.asarray(self.values, dtype=float)
+        if v.ndim == 1:
+            v = v[:, None]
+        m = np.asarray(self.is_reading, dtype=bool).reshape(-1)
+        if not (t.shape[0] == v.shape[0] == m.shape[0]):
+            raise ValueError(
+                f"stream {self.name!r}: {t.shape[0]} times, {v.shape[0]} value rows and "
+                f"{m.shape[0]} reading flags differ in length"
+            )
+        object.__setattr__(self, "t_s", _frozen(t))
+        object.__setattr__(self, "values", _frozen(v))
+        object.__setattr__(self, "is_reading", _frozen(m))
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """Column labels (generic ``c0, c1, ...`` for unknown streams)."""
+        known = STREAM_COLUMNS.get(self.name)
+        if known is not None and len(known) == self.values.shape[1]:
+            return known
+        return tuple(f"c{i}" for i in range(self.values.shape[1]))
+
+    @property
+    def n_readings(self) -> int:
+        """Number of true readings (rows flagged in ``is_reading``)."""
+        return int(self.is_reading.sum())
+
+    def readings(self) -> tuple[np.ndarray, np.ndarray]:
+        """Times and values of the true readings only."""
+        return self.t_s[self.is_reading], self.values[self.is_reading]
+
+    @classmethod
+    def from_hold(cls, name: str, t_s: np.ndarray, values: np.ndarray) -> Stream:
+        """Build a stream from zero-order-hold rows, finding readings by change detection."""
+        return cls(name, t_s, values, change_mask(values))
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Motion-capture ground truth.
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (N,)
+        Times in seconds.
+    position_m : ndarray, shape (N, 3)
+        World position X, Y, Z in metres (NaN where unknown).
+    quaternion_wxyz : ndarray, shape (N, 4)
+        Orientation as a W, X, Y, Z quaternion (rows may be invalid: all zeros or far from
+        unit norm; see :meth:`valid_quaternion`).
+    """
+
+    t_s: np.ndarray
+    position_m: np.ndarray
+    quaternion_wxyz: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t_s, dtype=float).reshape(-1)
+        p = np.asarray(self.position_m, dtype=float)
+        q = np.asarray(self.quaternion_wxyz, dtype=float)
+        if p.shape != (t.shape[0], 3) or q.shape != (t.shape[0], 4):
+            raise ValueError(
+                f"ground truth: expected position (N, 3) and quaternion (N, 4) for N={t.shape[0]},"
+                f" got {p.shape} and {q.shape}"
+            )
+        object.__setattr__(self, "t_s", _frozen(t))
+        object.__setattr__(self, "position_m", _frozen(p))
+        object.__setattr__(self, "quaternion_wxyz", _frozen(q))
+
+    def valid_quaternion(self) -> np.ndarray:
+        """Rows whose quaternion is finite and within tolerance of unit norm."""
+        norm = np.linalg.norm(self.quaternion_wxyz, axis=1)
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(norm) & (np.abs(norm - 1.0) < QUATERNION_NORM_TOLERANCE)
+
+    def valid_position(self) -> np.ndarray:
+        """Rows whose x and y position is finite."""
+        return np.all(np.isfinite(self.position_m[:, :2]), axis=1)
+
+    def yaw_rad(self) -> np.ndarray:
+        """Yaw (rotation about world Z) from the quaternion; NaN where the quaternion is invalid."""
+        q = self.quaternion_wxyz
+        w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+        yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        return np.where(self.valid_quaternion(), yaw, np.nan)
+
+
+@dataclass(frozen=True)
+class SensorLog:
+    """A recorded (or simulated) run: sensor streams plus optional ground truth.
+
+    Attributes
+    ----------
+    name : str
+        Short name, usually the file stem (``task2_1``).
+    t_s : ndarray, shape (N,)
+        The output timebase (for Simulink logs the common 200 Hz grid). Estimates are
+        reported on it.
+    streams : Mapping[str, Stream]
+        Sensor streams by canonical name.
+    ground_truth : GroundTruth or None
+        Motion-capture truth on the same timebase, when the log has it.
+    source : Path or None
+        File the log was read from.
+    """
+
+    name: str
+    t_s: np.ndarray
+    streams: Mapping[str, Stream]
+    ground_truth: GroundTruth | None = None
+    source: Path | None = None
+    meta: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t_s", _frozen(np.asarray(self.t_s, dtype=float).reshape(-1)))
+        object.__setattr__(self, "streams", MappingProxyType(dict(self.streams)))
+        object.__setattr__(self, "meta", MappingProxyType(dict(self.meta)))
+
+    @property
+    def n_samples(self) -> int:
+        """Rows of the output timebase."""
+        return int(self.t_s.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        """Time from first to last row, seconds."""
+        return float(self.t_s[-1] - self.t_s[0]) if self.t_s.size > 1 else 0.0
+
+    def stream(self, name: str) -> Stream | None:
+        """The stream called ``name``, or None if the log lacks it."""
+        return self.streams.get(name)

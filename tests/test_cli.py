@@ -1,0 +1,61 @@
+"""The command line: outputs, JSON, and one-line errors without tracebacks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from .conftest import ALL_LOGS, DATA_DIR, log_path, needs_data
+
+
+def arenaloc(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    """Run the command line in a subprocess, as a user would."""
+    proc = subprocess.run([sys.executable, "-m", "arenaloc", *args], capture_output=True, text=True, timeout=600)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"arenaloc {' '.join(args)} failed ({proc.returncode}): {proc.stderr}")
+    return proc
+
+
+@needs_data
+def test_inspect_all_logs_json_agrees_with_data_readme():
+    proc = arenaloc("inspect", "--json", *[str(log_path(n)) for n in ALL_LOGS])
+    summaries = {s["log"]: s for s in json.loads(proc.stdout)}
+    assert set(summaries) == set(ALL_LOGS)
+    for name, s in summaries.items():
+        streams = {x["name"]: x for x in s["streams"]}
+        for tof in ("tof1", "tof2", "tof3"):
+            assert 12.5 < streams[tof]["rate_hz"] < 14.5  # ~13.5 Hz, not the nominal 10 Hz
+            assert streams[tof]["status_histogram"] == {"0": streams[tof]["readings"]}  # status 0 everywhere
+        assert 48 < streams["mag"]["rate_hz"] < 56
+    assert summaries["task1_1"]["ground_truth"]["invalid_quaternion_rows"][:2] == [0, 1]
+    assert len(summaries["task2_1"]["ground_truth"]["invalid_quaternion_rows"]) == 2
+    assert len(summaries["task2_2"]["ground_truth"]["invalid_quaternion_rows"]) == 1
+    # Standstill-then-jump glitches of 2-4 cm (data README) are flagged in task1_1.
+    assert summaries["task1_1"]["ground_truth"]["position_jump_rows"]
+    assert 0.02 < summaries["task1_1"]["ground_truth"]["max_step_m"] < 0.045
+
+
+@needs_data
+def test_inspect_text():
+    proc = arenaloc("inspect", str(log_path("task1_1")))
+    assert "tof1" in proc.stdout and "invalid quaternion rows: 2" in proc.stdout
+
+
+@pytest.mark.parametrize("content", [None, b"", b"\x00garbage" * 100])
+def test_inspect_bad_file_one_line(tmp_path, content):
+    path = tmp_path / "bad.mat"
+    if content is not None:
+        path.write_bytes(content)
+    proc = arenaloc("inspect", str(path), check=False)
+    assert proc.returncode != 0
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_help_lists_commands():
+    proc = arenaloc("--help")
+    assert "inspect" in proc.stdout

@@ -1,0 +1,200 @@
+"""Readers: the real Simulink logs, plain-struct MAT files, CSV, and their error messages."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.io
+
+from arenaloc.errors import InputError
+from arenaloc.io import load_log
+from arenaloc.io.csv import write_csv_log
+from arenaloc.log import TOF_STREAMS, change_mask
+
+from .conftest import ALL_LOGS, DATA_DIR, log_path, needs_data
+
+# Sample counts and lengths from ../shared/data/README.md.
+EXPECTED_ROWS = {"calib1_rotate": 13489, "calib2_straight": 14583}
+
+
+@needs_data
+@pytest.mark.parametrize("name", ALL_LOGS)
+def test_real_log_shapes_and_timebase(real_logs, name):
+    log = real_logs[name]
+    if name in EXPECTED_ROWS:
+        assert log.n_samples == EXPECTED_ROWS[name]
+    dt = np.diff(log.t_s)
+    assert np.allclose(dt, 0.005, atol=1e-9), "200 Hz timebase"
+    for stream in ("accel", "gyro", "mag", "lp_accel", "temp", *TOF_STREAMS):
+        s = log.streams[stream]
+        assert s.values.shape[0] == log.n_samples
+        assert s.values.shape[1] == (4 if stream.startswith("tof") else 1 if stream == "temp" else 3)
+        assert not s.values.flags.writeable
+    gt = log.ground_truth
+    assert gt is not None and gt.position_m.shape == (log.n_samples, 3)
+    assert gt.quaternion_wxyz.shape == (log.n_samples, 4)
+
+
+@needs_data
+@pytest.mark.parametrize("name", ALL_LOGS)
+def test_event_extraction_rates(real_logs, name):
+    """ToF readings come at ~13.5 Hz, accelerometer ~100 Hz, magnetometer ~50 Hz (data README)."""
+    log = real_logs[name]
+    for tof in TOF_STREAMS:
+        t, _ = log.streams[tof].readings()
+        rate = (t.size - 1) / (t[-1] - t[0])
+        assert 12.5 < rate < 14.5, (tof, rate)
+        # Readings are held for many 200 Hz rows, so hardly any arrive in consecutive rows.
+        assert np.mean(np.diff(t) <= 0.005) < 0.05
+    t, _ = log.streams["accel"].readings()
+    assert 90 < (t.size - 1) / (t[-1] - t[0]) < 106
+    t, _ = log.streams["mag"].readings()
+    assert 48 < (t.size - 1) / (t[-1] - t[0]) < 56
+
+
+@needs_data
+def test_board_on_its_side(real_logs):
+    """Accelerometer column 1 reads gravity (data README)."""
+    _, acc = real_logs["calib2_straight"].streams["accel"].readings()
+    assert 9.5 < np.median(acc[:, 0]) < 10.5
+
+
+@needs_data
+def test_ground_truth_glitches_found(real_logs):
+    """Invalid quaternion rows listed in the data README are flagged."""
+    gt = real_logs["task1_1"].ground_truth
+    assert list(np.flatnonzero(~gt.valid_quaternion())[:2]) == [0, 1]
+    assert np.sum(~real_logs["task2_1"].ground_truth.valid_quaternion()) == 2
+    assert np.sum(~real_logs["task2_2"].ground_truth.valid_quaternion()) == 1
+    assert np.isnan(gt.yaw_rad()[0])
+
+
+def test_change_mask_marks_new_rows_only():
+    v = np.array([[1, 2], [1, 2], [1, 3], [1, 3], [0, 3]], dtype=float)
+    assert change_mask(v).tolist() == [True, False, True, False, True]
+
+
+def _plain_struct(path, n=50, with_gt=True):
+    t = np.arange(n) * 0.005
+    hold = np.repeat(np.arange(n // 2), 2)[:n].astype(float)
+    fields = {
+        "Sensor_GYRO": {"time": t, "signals": {"values": np.stack([hold * 0.01, hold, hold]).reshape(1, 3, n)}},
+        "Sensor_ToF1": {"time": t, "signals": {"values": np.column_stack([1 + hold * 0.001, hold, hold, 0 * hold])}},
+    }
+    if with_gt:
+        fields["GT_position"] = {"time": t, "signals": {"values": np.column_stack([t, t, t])}}
+        fields["GT_rotation"] = {"time": t, "signals": {"values": np.tile([1.0, 0, 0, 0], (n, 1))}}
+    scipy.io.savemat(path, {"out": fields})
+    return t
+
+
+def test_plain_struct_mat(tmp_path):
+    path = tmp_path / "plain.mat"
+    t = _plain_struct(path)
+    log = load_log(path)
+    assert log.name == "plain"
+    assert np.allclose(log.t_s, t)
+    gyro = log.streams["gyro"]
+    assert gyro.values.shape == (50, 3)
+    # values 0,0,1,1,2,2...: the leading zero rows are Simulink's "no message yet".
+    assert gyro.n_readings == 24
+    assert log.ground_truth is not None
+
+
+def test_plain_struct_bare_matrices_with_tout(tmp_path):
+    n = 20
+    t = np.arange(n) * 0.01
+    scipy.io.savemat(tmp_path / "bare.mat", {"out": {"tout": t, "Sensor_GYRO": np.ones((n, 3)) * np.arange(n)[:, None]}})
+    log = load_log(tmp_path / "bare.mat")
+    assert log.streams["gyro"].values.shape == (n, 3)
+    assert np.allclose(log.t_s, t)
+
+
+def test_csv_round_trip(tmp_path):
+    _plain_struct(tmp_path / "p.mat")
+    log = load_log(tmp_path / "p.mat")
+    path = write_csv_log(log, tmp_path / "p.csv")
+    back = load_log(path)
+    assert set(back.streams) == set(log.streams)
+    for name, s in log.streams.items():
+        t1, v1 = s.readings()
+        t2, v2 = back.streams[name].readings()
+        assert np.allclose(t1, t2) and np.allclose(v1, v2)
+    assert np.allclose(back.ground_truth.position_m, log.ground_truth.position_m)
+
+
+@needs_data
+def test_real_log_csv_round_trip(real_logs, tmp_path):
+    log = real_logs["task1_1"]
+    back = load_log(write_csv_log(log, tmp_path / "task1_1.csv"))
+    for name, s in log.streams.items():
+        assert np.array_equal(s.readings()[0], back.streams[name].readings()[0])
+        assert np.allclose(s.readings()[1], back.streams[name].readings()[1], rtol=0, atol=0)
+
+
+ERROR_CASES = {
+    "missing": (None, "no such file"),
+    "empty": (b"", "empty"),
+    "random": (bytes(range(256)) * 8, "not a readable MAT file"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(ERROR_CASES))
+def test_bad_files_give_one_line_naming_the_file(tmp_path, case):
+    content, expected = ERROR_CASES[case]
+    path = tmp_path / f"{case}.mat"
+    if content is not None:
+        path.write_bytes(content)
+    with pytest.raises(InputError) as err:
+        load_log(path)
+    msg = str(err.value)
+    assert str(path) in msg and expected in msg and "\n" not in msg
+
+
+@needs_data
+def test_truncated_mat(tmp_path):
+    data = log_path("task1_1").read_bytes()
+    path = tmp_path / "trunc.mat"
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match="truncated or damaged"):
+        load_log(path)
+
+
+def test_mat_without_out_or_signals(tmp_path):
+    scipy.io.savemat(tmp_path / "other.mat", {"data": np.ones(3)})
+    with pytest.raises(InputError, match="no variable 'out'.*data"):
+        load_log(tmp_path / "other.mat")
+    scipy.io.savemat(tmp_path / "nosig.mat", {"out": {"Foo": {"time": np.arange(3.0), "signals": {"values": np.ones(3)}}}})
+    with pytest.raises(InputError, match="missing signal Sensor_GYRO"):
+        load_log(tmp_path / "nosig.mat")
+
+
+def test_directory_and_unknown_suffix(tmp_path):
+    with pytest.raises(InputError, match="is a directory"):
+        load_log(tmp_path)
+    (tmp_path / "x.txt").write_text("hi")
+    with pytest.raises(InputError, match="unknown log format"):
+        load_log(tmp_path / "x.txt")
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("", "empty"),
+        ("a,b\n1,2\n", "no 'time_s' column"),
+        ("time_s,gyro.x_radps,gyro.y_radps,gyro.z_radps\n0,1,2,x\n", "line 2, column gyro.z_radps: 'x' is not a number"),
+        ("time_s,gyro.x_radps\n0,1\n", "lacks column"),
+        ("time_s,gyro.x_radps,gyro.y_radps,gyro.z_radps\n0.1,1,2,3\n0.0,1,2,3\n", "not strictly increasing"),
+        ("time_s,bogus\n0,1\n", "unknown column"),
+    ],
+)
+def test_csv_errors(tmp_path, text, expected):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(InputError, match=expected) as err:
+        load_log(path)
+    assert str(path) in str(err.value)
+
+
+
+
