@@ -192,6 +192,13 @@ class SensorLog:
         Motion-capture truth on the same timebase, when the log has it.
     source : Path or None
         File the log was read from.
+    clock_s : ndarray (N,) or None
+        Physical time of each row, from the sensor board's sample counter, when the log has one
+        (``Sensor_Time``). The logger's row clock ``t_s`` advances by one sample period per
+        packet *received*, so it falls behind when packets are lost (2-4 % in the real logs);
+        integrating the gyro over ``t_s`` then loses rotation. Starts at ``t_s[0]``.
+    meta : Mapping[str, str]
+        Free-form facts about the log (format, ...).
     """
 
     name: str
@@ -200,9 +207,17 @@ class SensorLog:
     ground_truth: GroundTruth | None = None
     source: Path | None = None
     meta: Mapping[str, str] = field(default_factory=dict)
+    clock_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "t_s", _frozen(np.asarray(self.t_s, dtype=float).reshape(-1)))
+        if self.clock_s is not None:
+            clock = np.asarray(self.clock_s, dtype=float).reshape(-1)
+            if clock.shape != self.t_s.shape:
+                raise ValueError(f"clock_s has {clock.size} rows, the timebase {self.t_s.size}")
+            if np.any(np.diff(clock) < 0) or not np.all(np.isfinite(clock)):
+                raise ValueError("clock_s must be finite and non-decreasing")
+            object.__setattr__(self, "clock_s", _frozen(clock))
         object.__setattr__(self, "streams", MappingProxyType(dict(self.streams)))
         object.__setattr__(self, "meta", MappingProxyType(dict(self.meta)))
 
@@ -215,6 +230,12 @@ class SensorLog:
     def duration_s(self) -> float:
         """Time from first to last row, seconds."""
         return float(self.t_s[-1] - self.t_s[0]) if self.t_s.size > 1 else 0.0
+
+    def physical_time(self, t_s: np.ndarray) -> np.ndarray:
+        """Map row times to physical time (identity when the log has no sample counter)."""
+        if self.clock_s is None:
+            return np.asarray(t_s, dtype=float)
+        return np.interp(t_s, self.t_s, self.clock_s)
 
     def stream(self, name: str) -> Stream | None:
         """The stream called ``name``, or None if the log lacks it."""

@@ -162,6 +162,19 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
         streams[stream_name] = _stream_from_hold(stream_name, t, values)
         timebases.append(t)
 
+    clock = None
+    if "Sensor_Time" in names:
+        t_clock, counter = _signal(path, out, "Sensor_Time", tout)
+        if counter.shape[1] == 1 and t_clock.shape == streams_time(streams, t_clock).shape:
+            packets, clock = sample_clock(t_clock, counter[:, 0])
+            if clock is not None:
+                # A new IMU packet is a row where the board's counter moves: this also catches
+                # readings that repeat the previous values, which change detection would drop.
+                for name in ("accel", "gyro"):
+                    if name in streams and np.array_equal(streams[name].t_s, t_clock):
+                        s = streams[name]
+                        streams[name] = Stream(name, s.t_s, s.values, packets & np.all(np.isfinite(s.values), axis=1))
+
     missing = [s for s in REQUIRED_STREAMS if s not in streams]
     if missing:
         present = ", ".join(sorted(names)) or "none"
@@ -185,8 +198,55 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
     base = _common_timebase(timebases)
     if ground_truth is not None and not np.array_equal(ground_truth.t_s, base):
         ground_truth = _resample_truth(ground_truth, base)
+    if clock is not None and clock.shape != base.shape:
+        clock = None
     return SensorLog(name=path.stem, t_s=base, streams=streams, ground_truth=ground_truth, source=path,
-                     meta={"format": "simulink-mat"})
+                     meta={"format": "simulink-mat"}, clock_s=clock)
+
+
+def streams_time(streams: dict[str, Stream], default: np.ndarray) -> np.ndarray:
+    """The time vector the streams share (``default`` when there are none)."""
+    return next(iter(streams.values())).t_s if streams else default
+
+
+def sample_clock(t_s: np.ndarray, counter_s: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Packet rows and the physical time of every row, from a zero-order-held sample counter.
+
+    ``counter_s`` is the board's sample time (``Sensor_Time``: a float32 copy of ``k / rate``).
+    A row where it changes brings a new packet. Steps are rounded to whole sample periods, since
+    float32 cannot hold ``k / rate`` exactly; the period is the mean one-sample step, refined as
+    the counter's whole span over its whole number of samples.
+    Rows between packets get the last packet's time plus the row time elapsed since it, never
+    reaching the next packet's time. Returns ``(packet_rows, clock_s)``; the clock is None when
+    the counter is unusable (fewer than 10 packets, or running backwards).
+    """
+    counter = np.asarray(counter_s, dtype=float)
+    finite = np.isfinite(counter)
+    packets = np.zeros(counter.size, dtype=bool)
+    idx = np.flatnonzero(finite)
+    if idx.size < 10:
+        return packets, None
+    change = np.ones(idx.size, dtype=bool)
+    change[1:] = counter[idx[1:]] != counter[idx[:-1]]
+    rows = idx[change]
+    steps = np.diff(counter[rows])
+    if rows.size < 10 or np.any(steps <= 0):
+        return packets, None
+    packets[rows] = True
+    # One-sample steps alternate between the float32 neighbours of the period: average them.
+    single = steps[steps < 1.5 * np.median(steps)]
+    period = float(np.mean(single))
+    ticks = np.concatenate([[0], np.cumsum(np.maximum(np.round(steps / period), 1))])
+    period = float((counter[rows[-1]] - counter[rows[0]]) / ticks[-1])
+    packet_clock = t_s[rows[0]] + ticks * period
+    k = np.clip(np.searchsorted(rows, np.arange(counter.size), side="right") - 1, 0, None)
+    clock = packet_clock[k] + (t_s - t_s[rows[k]])
+    nxt = np.append(packet_clock[1:], np.inf)[k]
+    clock = np.minimum(clock, nxt - 1e-6)
+    before = np.arange(counter.size) < rows[0]
+    clock[before] = t_s[before]
+    clock = np.maximum.accumulate(clock)
+    return packets, clock + (t_s[0] - clock[0])
 
 
 def _stream_from_hold(name: str, t: np.ndarray, values: np.ndarray) -> Stream:

@@ -1,0 +1,109 @@
+"""The arena map: wall segments, and ray casting against them with analytic derivatives.
+
+A ray from point ``p`` in direction ``u = (cos theta, sin theta)`` meets the line of a wall
+segment from ``A`` to ``B`` (normal ``n = (-(By - Ay), Bx - Ax)``) at range
+
+    s = n . (A - p) / (n . u)
+
+which is differentiable in ``p`` and ``theta``:
+
+    ds/dp     = -n / (n . u)
+    ds/dtheta = -s (n . u') / (n . u),    u' = (-sin theta, cos theta).
+
+The measured range is the smallest positive ``s`` whose hit point lies on a segment. Holes in a
+wall are gaps between segments: a beam through a hole sees the next wall behind it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import ArenaConfig
+
+
+@dataclass(frozen=True)
+class Arena:
+    """Wall segments, shape (W, 4): ``x0, y0, x1, y1`` in metres."""
+
+    walls: np.ndarray
+
+    def __post_init__(self) -> None:
+        w = np.ascontiguousarray(self.walls, dtype=float).reshape(-1, 4)
+        w.flags.writeable = False
+        object.__setattr__(self, "walls", w)
+
+    @classmethod
+    def rectangle(cls, x_min: float, x_max: float, y_min: float, y_max: float) -> Arena:
+        """Four walls of an axis-aligned rectangle."""
+        return cls(np.array([
+            [x_min, y_min, x_max, y_min],
+            [x_max, y_min, x_max, y_max],
+            [x_max, y_max, x_min, y_max],
+            [x_min, y_max, x_min, y_min],
+        ]))
+
+    @classmethod
+    def from_config(cls, cfg: ArenaConfig) -> Arena:
+        """The arena a config describes (explicit segments, or the rectangle of its bounds)."""
+        if cfg.walls:
+            return cls(np.array(cfg.walls, dtype=float))
+        return cls.rectangle(cfg.x_min_m, cfg.x_max_m, cfg.y_min_m, cfg.y_max_m)
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """Bounding box ``x_min, x_max, y_min, y_max`` of all walls."""
+        xs = self.walls[:, [0, 2]]
+        ys = self.walls[:, [1, 3]]
+        return float(xs.min()), float(xs.max()), float(ys.min()), float(ys.max())
+
+
+@dataclass(frozen=True)
+class RayHit:
+    """Result of a ray cast.
+
+    Attributes
+    ----------
+    range_m : float
+        Distance along the ray to the nearest wall (inf if none is hit).
+    wall : int
+        Index of the wall hit (-1 if none).
+    d_range_d_xy : ndarray, shape (2,)
+        Derivative of the range with respect to the ray origin.
+    d_range_d_theta : float
+        Derivative of the range with respect to the ray direction angle.
+    cos_incidence : float
+        Cosine of the angle between the ray and the wall normal (1 = head on).
+    """
+
+    range_m: float
+    wall: int
+    d_range_d_xy: np.ndarray
+    d_range_d_theta: float
+    cos_incidence: float
+
+
+def ray_cast(walls: np.ndarray, px: float, py: float, theta: float) -> RayHit:
+    """Cast a ray from ``(px, py)`` at angle ``theta`` (rad) against ``walls`` (W, 4)."""
+    u = np.array([np.cos(theta), np.sin(theta)])
+    a = walls[:, 0:2]
+    e = walls[:, 2:4] - a
+    n = np.column_stack([-e[:, 1], e[:, 0]])
+    nu = n @ u
+    rel = a - np.array([px, py])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.einsum("ij,ij->i", n, rel) / nu
+        # Position of the hit along the segment, 0..1: cross(rel, u) / cross(u, e).
+        along = (rel[:, 0] * u[1] - rel[:, 1] * u[0]) / (u[0] * e[:, 1] - u[1] * e[:, 0])
+    ok = (np.abs(nu) > 1e-12) & (s > 0) & (along >= 0) & (along <= 1)
+    if not ok.any():
+        return RayHit(np.inf, -1, np.zeros(2), 0.0, 0.0)
+    s_ok = np.where(ok, s, np.inf)
+    k = int(np.argmin(s_ok))
+    r = float(s_ok[k])
+    dp = -n[k] / nu[k]
+    du = np.array([-np.sin(theta), np.cos(theta)])
+    dtheta = -r * float(n[k] @ du) / float(nu[k])
+    cos_inc = abs(float(nu[k])) / float(np.hypot(*n[k]))
+    return RayHit(r, k, dp, dtheta, cos_inc)

@@ -1,0 +1,263 @@
+"""Estimator configuration: every number a user may want to change, typed, validated, with units.
+
+A configuration is a tree of frozen pydantic models. The robot profile that ships with the
+package (``profiles/default.toml``) is a complete configuration; a user's TOML file needs only the
+keys it changes, and is merged over the profile (:func:`load_config`). Unknown keys, wrong types
+and impossible values (negative noise, an arena without walls) are rejected with a message that
+names the file and the key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import InputError
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+Axis = Annotated[int, Field(ge=0, le=2)]
+Sign = Literal[-1, 1]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class ProcessNoise(_Model):
+    """Process model: constant acceleration per world axis with velocity damping; constant yaw rate.
+
+    Between readings the state moves as ``x += vx dt + ax dt^2/2``, ``vx = vx exp(-dt/tau) + ax dt``,
+    ``ax = ax exp(-dt/tau_a)``; ``yaw += yaw_rate dt``. Process noise is white jerk (per axis)
+    and white angular acceleration, integrated exactly over each step.
+    """
+
+    jerk_psd_m2ps5: Positive = Field(9.0, description="white jerk power spectral density per axis [m^2/s^5]")
+    yaw_accel_psd_rad2ps3: Positive = Field(4.0, description="white angular acceleration PSD [rad^2/s^3]")
+    velocity_damping_tau_s: Positive = Field(2.0, description="time constant of velocity decay [s]")
+    accel_damping_tau_s: Positive = Field(0.5, description="time constant of acceleration decay [s]")
+    position_psd_m2ps: NonNegative = Field(1e-5, description="extra white position noise [m^2/s] (unmodelled slip)")
+
+
+class GyroConfig(_Model):
+    """Gyroscope: yaw rate = sign * column[axis] * scale - bias."""
+
+    axis: Axis = 0
+    sign: Sign = 1
+    scale: Positive = Field(1.0, description="multiplies the reading (scale-factor correction)")
+    bias_radps: float = Field(0.0, description="static bias removed after scaling [rad/s]")
+    noise_radps: Positive = Field(0.005, description="white noise of one reading [rad/s]")
+
+
+class AccelConfig(_Model):
+    """Accelerometer: body forward and left specific force from two columns of the board."""
+
+    enabled: bool = True
+    forward_axis: Axis = 2
+    forward_sign: Sign = 1
+    left_axis: Axis = 1
+    left_sign: Sign = 1
+    bias_forward_mps2: float = 0.0
+    bias_left_mps2: float = 0.0
+    noise_mps2: Positive = Field(0.5, description="effective noise of one reading incl. vibration [m/s^2]")
+
+
+class MagConfig(_Model):
+    """Magnetometer heading after hard/soft-iron correction; off unless calibration shows it helps."""
+
+    enabled: bool = False
+    x_axis: Axis = 1
+    y_axis: Axis = 2
+    hard_iron_T: tuple[float, float] = (0.0, 0.0)
+    soft_iron: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 1.0)
+    heading_offset_rad: float = 0.0
+    noise_rad: Positive = 0.5
+
+
+class TofSensor(_Model):
+    """One single-beam Time-of-Flight rangefinder mounted on the robot.
+
+    The beam starts at ``(lever_x_m, lever_y_m)`` in the body frame (x forward, y left) and points
+    at ``angle_deg`` from body forward, counter-clockwise. A reading is the range from that point
+    along the beam to the nearest wall, ``latency_s`` before the time it appears in the log.
+    """
+
+    stream: str
+    angle_deg: float
+    lever_x_m: float = 0.0
+    lever_y_m: float = 0.0
+    range_bias_m: float = Field(0.0, description="subtracted from each reading [m]")
+    noise_m: Positive = 0.02
+    latency_s: NonNegative = 0.0
+
+    @field_validator("stream")
+    @classmethod
+    def _known_stream(cls, v: str) -> str:
+        if v not in ("tof1", "tof2", "tof3"):
+            raise ValueError("must be tof1, tof2 or tof3")
+        return v
+
+
+class TofConfig(_Model):
+    """Time-of-Flight rangefinders and the checks each reading must pass."""
+
+    enabled: bool = True
+    sensors: tuple[TofSensor, ...] = (
+        TofSensor(stream="tof1", angle_deg=90.0),
+        TofSensor(stream="tof2", angle_deg=180.0),
+        TofSensor(stream="tof3", angle_deg=-90.0),
+    )
+    min_range_m: NonNegative = 0.04
+    max_range_m: Positive = 3.5
+    min_signal_kcps: NonNegative = 0.0
+    valid_status: tuple[int, ...] = (0,)
+    max_yaw_rate_radps: Positive = Field(0.3, description="no ToF update while turning faster (wall holes)")
+    max_incidence_deg: Annotated[float, Field(gt=0, le=90)] = Field(
+        60.0, description="no ToF update when the predicted beam meets the wall more obliquely")
+
+
+class GatingConfig(_Model):
+    """Innovation gating: reject a reading whose normalised innovation squared exceeds the gate."""
+
+    chi2_gate: Positive = Field(9.0, description="gate on innovation^2 / S (9 = 3 sigma)")
+    tof_abs_cap_m: Positive = Field(0.3, description="reject a ToF innovation larger than this [m]")
+    reject_reset_count: int = Field(8, ge=1, description="consecutive rejections of one ToF sensor after which its gate is widened")
+
+
+class StillnessConfig(_Model):
+    """Stillness detector and the zero-velocity updates it triggers."""
+
+    enabled: bool = True
+    window_s: Positive = 0.3
+    max_gyro_radps: Positive = 0.03
+    max_accel_std_mps2: Positive = 0.15
+    zupt_velocity_noise_mps: Positive = 0.005
+    zupt_accel_noise_mps2: Positive = 0.05
+    zupt_yaw_rate_noise_radps: Positive = 0.002
+    bias_adapt_tau_s: Positive = Field(5.0, description="time constant of the gyro-bias re-estimate while still [s]")
+
+
+class ArenaConfig(_Model):
+    """The arena: wall segments ``[x0, y0, x1, y1]`` in metres (holes are gaps between segments).
+
+    When ``walls`` is empty, a rectangle with the given bounds is used.
+    """
+
+    x_min_m: float = -1.22
+    x_max_m: float = 1.22
+    y_min_m: float = -1.22
+    y_max_m: float = 1.22
+    walls: tuple[tuple[float, float, float, float], ...] = ()
+
+    @model_validator(mode="after")
+    def _non_degenerate(self) -> ArenaConfig:
+        if not self.walls and (self.x_max_m <= self.x_min_m or self.y_max_m <= self.y_min_m):
+            raise ValueError("arena bounds must satisfy x_min_m < x_max_m and y_min_m < y_max_m")
+        for w in self.walls:
+            if abs(w[2] - w[0]) + abs(w[3] - w[1]) <= 0:
+                raise ValueError(f"wall {list(w)} has zero length")
+        return self
+
+
+class InitConfig(_Model):
+    """Initial uncertainty, and the blind-start search."""
+
+    position_std_m: Positive = 0.02
+    velocity_std_mps: Positive = 0.02
+    accel_std_mps2: Positive = 0.2
+    yaw_std_deg: Positive = 2.0
+    yaw_rate_std_radps: Positive = 0.02
+    blind_position_std_m: Positive = 0.1
+    blind_yaw_std_deg: Positive = 5.0
+    blind_region_m: tuple[float, float, float, float] = Field(
+        (-0.4, 0.4, -1.15, -0.6), description="x_min, x_max, y_min, y_max of the known start region [m]")
+    offset_window_s: Positive = Field(
+        1.0, description="ToF readings this long after the start give the sensor frame's yaw offset")
+    max_frame_offset_deg: Positive = Field(
+        15.0, description="largest yaw offset searched between the given start frame and the sensors")
+
+
+class TimingConfig(_Model):
+    """Which clock the filter runs on."""
+
+    use_sample_clock: bool = Field(
+        True, description="run on the sensor board's sample counter (Sensor_Time) when the log has one")
+
+
+class EstimatorConfig(_Model):
+    """Everything the estimator needs. Defaults are the shipped robot profile's structure."""
+
+    process: ProcessNoise = ProcessNoise()
+    gyro: GyroConfig = GyroConfig()
+    accel: AccelConfig = AccelConfig()
+    mag: MagConfig = MagConfig()
+    tof: TofConfig = TofConfig()
+    gating: GatingConfig = GatingConfig()
+    stillness: StillnessConfig = StillnessConfig()
+    arena: ArenaConfig = ArenaConfig()
+    init: InitConfig = InitConfig()
+    timing: TimingConfig = TimingConfig()
+    notes: str = ""
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    except IsADirectoryError:
+        raise InputError(path, "is a directory, not a TOML file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"not valid TOML: {exc}") from None
+
+
+def _validate(data: dict[str, Any], source: str | Path) -> EstimatorConfig:
+    try:
+        return EstimatorConfig.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "(top level)"
+        more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+        raise InputError(source, f"{where}: {first['msg']}{more}") from None
+
+
+def default_profile_dict() -> dict[str, Any]:
+    """The shipped robot profile as a plain dict."""
+    text = resources.files("arenaloc").joinpath("profiles/default.toml").read_text()
+    return tomllib.loads(text)
+
+
+def default_config() -> EstimatorConfig:
+    """The shipped robot profile (``profiles/default.toml``)."""
+    return _validate(default_profile_dict(), "arenaloc/profiles/default.toml")
+
+
+def load_config(path: str | Path | None = None) -> EstimatorConfig:
+    """The shipped profile, with the keys of the TOML file at ``path`` (if given) merged over it."""
+    base = default_profile_dict()
+    if path is None:
+        return _validate(base, "arenaloc/profiles/default.toml")
+    path = Path(path)
+    return _validate(_merge(base, _read_toml(path)), path)
+
+
+def config_to_toml(config: EstimatorConfig) -> str:
+    """TOML text of a complete configuration (what ``load_config`` reads back unchanged)."""
+    import tomli_w
+
+    return tomli_w.dumps(config.model_dump(mode="json"))

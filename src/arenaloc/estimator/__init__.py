@@ -1,0 +1,1 @@
+"""The estimator: state layout, models, the streaming Estimator and the batch runner."""

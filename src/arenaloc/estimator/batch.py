@@ -1,0 +1,147 @@
+"""The batch runner: a whole log through the streaming Estimator, estimates on the log's timebase."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import EstimatorConfig
+from ..log import SensorLog
+from .filter import Estimator, initial_covariance
+from .state import ACCEL, GYRO, MAG, N_STATES, TOF
+
+#: Order of kinds at equal timestamps (the coursework's: gyro, magnetometer, accelerometer, ToF).
+KIND_ORDER = {GYRO: 0, MAG: 1, ACCEL: 2, TOF: 3}
+
+
+@dataclass(frozen=True)
+class Events:
+    """All readings of a log as one time-ordered event list.
+
+    Attributes
+    ----------
+    t_s : ndarray (M,)
+        Reading times.
+    kind : ndarray of int (M,)
+        ``GYRO``, ``ACCEL``, ``MAG`` or ``TOF``.
+    sensor : ndarray of int (M,)
+        Index of the ToF sensor in ``config.tof.sensors`` (0 for other kinds).
+    values : ndarray (M, 4)
+        The reading's columns (3 for IMU streams; range, ambient, signal, status for ToF).
+    """
+
+    t_s: np.ndarray
+    kind: np.ndarray
+    sensor: np.ndarray
+    values: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+
+def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
+    """Collect the reading events of every stream the estimator uses, in time order."""
+    parts: list[tuple[np.ndarray, int, int, np.ndarray]] = []
+    for name, kind in (("gyro", GYRO), ("accel", ACCEL), ("mag", MAG)):
+        stream = log.stream(name)
+        if stream is not None:
+            t, v = stream.readings()
+            parts.append((t, kind, 0, v))
+    for index, spec in enumerate(config.tof.sensors):
+        stream = log.stream(spec.stream)
+        if stream is not None:
+            t, v = stream.readings()
+            parts.append((t, TOF, index, v))
+    t = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0)
+    kind = np.concatenate([np.full(p[0].size, p[1]) for p in parts]) if parts else np.zeros(0, int)
+    sensor = np.concatenate([np.full(p[0].size, p[2]) for p in parts]) if parts else np.zeros(0, int)
+    values = np.full((t.size, 4), np.nan)
+    row = 0
+    for p in parts:
+        values[row:row + p[0].size, : p[3].shape[1]] = p[3]
+        row += p[0].size
+    if config.timing.use_sample_clock:
+        t = log.physical_time(t)
+    order_key = np.array([KIND_ORDER[k] for k in range(4)])[kind] * 8 + sensor
+    order = np.lexsort((order_key, t))
+    return Events(t[order], kind[order].astype(np.int64), sensor[order].astype(np.int64), values[order])
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Result of a batch run.
+
+    Attributes
+    ----------
+    log : str
+        Name of the log.
+    t_s : ndarray (N,)
+        The log's timebase.
+    X : ndarray (N, 8)
+        State estimate at each row time (after every reading up to that time).
+    P : ndarray (N, 8, 8)
+        Its covariance.
+    diagnostics : dict of ndarray
+        One entry per reading: ``t_s``, ``kind``, ``sensor``, ``z``, ``h``, ``S``, ``reason``.
+    runtime_s : float
+        Wall time of the filter loop.
+    x0 : ndarray (8,)
+        Initial state.
+    """
+
+    log: str
+    t_s: np.ndarray
+    X: np.ndarray
+    P: np.ndarray
+    diagnostics: dict[str, np.ndarray]
+    runtime_s: float
+    x0: np.ndarray
+
+
+def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
+                  frame_yaw_offset_rad: float = 0.0) -> Estimate:
+    """Run the filter over every reading of ``log`` starting from state ``x0`` at the first row.
+
+    Readings are applied in time order, each once; the estimate at each row of the log's
+    timebase is the state predicted to that row's time after all readings up to it. Times are
+    the board's sample clock when the log has one and ``config.timing`` asks for it.
+    """
+    events = events_from_log(log, config)
+    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    start = time.perf_counter()
+    est = Estimator(config, float(rows_t[0]), x0, initial_covariance(config, blind=blind),
+                    frame_yaw_offset_rad=frame_yaw_offset_rad)
+    est.diagnostics = []
+    n = log.n_samples
+    X = np.empty((n, N_STATES))
+    P = np.empty((n, N_STATES, N_STATES))
+    ev_t, ev_kind, ev_sensor, ev_v = events.t_s, events.kind, events.sensor, events.values
+    j = 0
+    m = len(events)
+    for i, t_row in enumerate(rows_t):
+        while j < m and ev_t[j] <= t_row:
+            k, v = ev_kind[j], ev_v[j]
+            if k == GYRO:
+                est.update_gyro(ev_t[j], v)
+            elif k == ACCEL:
+                est.update_accel(ev_t[j], v)
+            elif k == MAG:
+                est.update_mag(ev_t[j], v)
+            else:
+                est.update_tof(ev_t[j], int(ev_sensor[j]), v[0], v[2], v[3])
+            j += 1
+        X[i], P[i] = est.state_at(float(t_row))
+    runtime = time.perf_counter() - start
+    d = est.diagnostics
+    diagnostics = {
+        "t_s": np.array([r.t_s for r in d]),
+        "kind": np.array([r.kind for r in d], dtype=np.int64),
+        "sensor": np.array([r.sensor for r in d], dtype=np.int64),
+        "z": np.array([r.z for r in d]),
+        "h": np.array([r.h for r in d]),
+        "S": np.array([r.S for r in d]),
+        "reason": np.array([r.reason for r in d], dtype=np.int64),
+    }
+    return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float))
