@@ -53,6 +53,23 @@ def test_event_extraction_rates(real_logs, name):
 
 
 @needs_data
+@pytest.mark.parametrize("name", ALL_LOGS)
+def test_sample_clock(real_logs, name):
+    """Sensor_Time counts board samples at 104 Hz; the row clock loses the dropped packets."""
+    log = real_logs[name]
+    gyro = log.streams["gyro"]
+    clock = log.clock_s[gyro.is_reading]
+    period = np.diff(clock)
+    ticks = period * 104.0
+    assert np.allclose(ticks, np.round(ticks), atol=1e-3), "packet times are whole board samples"
+    assert np.mean(np.round(ticks) == 1) > 0.95
+    # Physical duration exceeds the row clock's by the lost packets (0.9-3.7 % per the data analysis).
+    ratio = (log.clock_s[-1] - log.clock_s[0]) / log.duration_s
+    assert 1.005 < ratio < 1.045
+    assert np.all(np.diff(log.clock_s) >= 0)
+
+
+@needs_data
 def test_board_on_its_side(real_logs):
     """Accelerometer column 1 reads gravity (data README)."""
     _, acc = real_logs["calib2_straight"].streams["accel"].readings()
@@ -127,6 +144,7 @@ def test_csv_round_trip(tmp_path):
 def test_real_log_csv_round_trip(real_logs, tmp_path):
     log = real_logs["task1_1"]
     back = load_log(write_csv_log(log, tmp_path / "task1_1.csv"))
+    assert np.array_equal(back.clock_s, log.clock_s)
     for name, s in log.streams.items():
         assert np.array_equal(s.readings()[0], back.streams[name].readings()[0])
         assert np.allclose(s.readings()[1], back.streams[name].readings()[1], rtol=0, atol=0)

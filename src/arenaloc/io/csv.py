@@ -5,14 +5,17 @@ Format
 Lines starting with ``#`` are comments. The first other line is the header; columns are:
 
 * ``time_s`` (required): row time in seconds, strictly increasing;
+* ``clock_s`` (optional): physical time of each row from the sensor board's sample counter
+  (see :attr:`arenaloc.log.SensorLog.clock_s`), non-decreasing;
 * ``<stream>.<column>`` for each sensor channel, with the stream and column names of
   :data:`arenaloc.log.STREAM_COLUMNS`, e.g. ``gyro.x_radps``, ``tof1.range_m``. A stream must
   have all its columns;
 * optionally ground truth: ``gt.x_m, gt.y_m, gt.z_m, gt.qw, gt.qx, gt.qy, gt.qz``.
 
-A stream's cells may be empty in rows where it has no reading (native-rate data), or repeat
-the last reading (zero-order-hold data): in both cases a row counts as a reading only where its
-cells are present and differ from the previous reading.
+A stream's cells may be empty in rows where it has no reading (native-rate data): then every
+row with cells present is a reading. If instead a stream has no empty row after its first
+reading, it is taken as zero-order-hold data and a row counts as a reading only where it differs
+from the previous one.
 """
 
 from __future__ import annotations
@@ -71,7 +74,7 @@ def read_csv_log(path: str | Path) -> SensorLog:
     path = Path(path)
     header, data = _parse(path)
     col = {h: j for j, h in enumerate(header)}
-    unknown = [h for h in header if h != "time_s" and h not in GT_COLUMNS
+    unknown = [h for h in header if h not in ("time_s", "clock_s") and h not in GT_COLUMNS
                and not (h.split(".")[0] in STREAM_COLUMNS and h.split(".", 1)[-1] in STREAM_COLUMNS[h.split(".")[0]])]
     if unknown:
         raise InputError(path, f"unknown column(s): {', '.join(unknown[:5])}")
@@ -94,9 +97,12 @@ def read_csv_log(path: str | Path) -> SensorLog:
         v = data[:, [col[n] for n in names]]
         present = np.all(np.isfinite(v), axis=1)
         held = _hold_forward(v, present)
-        mask = np.zeros(t.size, dtype=bool)
         idx = np.flatnonzero(present)
-        mask[idx] = change_mask(v[idx])
+        if idx.size and present[idx[0]:].all():
+            mask = np.zeros(t.size, dtype=bool)
+            mask[idx] = change_mask(v[idx])
+        else:
+            mask = present
         streams[name] = Stream(name, t, held, mask)
     if "gyro" not in streams:
         raise InputError(path, "no gyro columns (gyro.x_radps, gyro.y_radps, gyro.z_radps)")
@@ -108,8 +114,13 @@ def read_csv_log(path: str | Path) -> SensorLog:
             raise InputError(path, f"ground truth lacks column(s) {', '.join(missing)}")
         g = data[:, [col[c] for c in GT_COLUMNS]]
         ground_truth = GroundTruth(t, g[:, :3], g[:, 3:])
+    clock = None
+    if "clock_s" in col:
+        clock = data[:, col["clock_s"]]
+        if not np.all(np.isfinite(clock)) or np.any(np.diff(clock) < 0):
+            raise InputError(path, "clock_s must be present in every row and non-decreasing")
     return SensorLog(name=path.stem, t_s=t, streams=streams, ground_truth=ground_truth, source=path,
-                     meta={"format": "csv"})
+                     meta={"format": "csv"}, clock_s=clock)
 
 
 def write_csv_log(log: SensorLog, path: str | Path) -> Path:
@@ -122,6 +133,9 @@ def write_csv_log(log: SensorLog, path: str | Path) -> Path:
     t = log.t_s
     header = ["time_s"]
     blocks = []
+    if log.clock_s is not None:
+        header.append("clock_s")
+        blocks.append(log.clock_s[:, None])
     for name, stream in log.streams.items():
         header += [f"{name}.{c}" for c in STREAM_COLUMNS.get(name, stream.columns)]
         block = np.full((t.size, stream.values.shape[1]), np.nan)
