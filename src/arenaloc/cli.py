@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import click
+import numpy as np
 
 from .errors import ArenalocError
 
@@ -68,6 +69,76 @@ def inspect(logs: tuple[Path, ...], as_json: bool) -> None:
     else:
         for s in summaries:
             _print_summary(s, sys.stdout)
+
+
+def _metrics_row(result: dict) -> str:
+    if "position_rmse_m" not in result:
+        return f"{result['log']:<16} {result['samples']:>7} {result['duration_s']:>8.2f} {result['runtime_s']:>8.3f}   (no ground truth)"
+    return (f"{result['log']:<16} {result['samples']:>7} {result['duration_s']:>8.2f} {result['runtime_s']:>8.3f}"
+            f" {result['position_rmse_m']:>9.4f} {result['yaw_rmse_deg']:>8.2f} {result['max_position_error_m']:>8.3f}"
+            f" {result['final_position_error_m']:>9.3f}")
+
+
+METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_rmse':>9} {'yaw_deg':>8}"
+                  f" {'max_m':>8} {'final_m':>9}")
+
+
+@cli.command()
+@click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path), default=Path("."), show_default=True,
+              help="Folder for <log>_estimated.mat / .csv / .tum.")
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="TOML file merged over the shipped robot profile.")
+@click.option("--init", "init", default="gt", show_default=True,
+              help="Start pose: gt (first valid ground truth), blind (search from ToF readings) or X,Y,YAW (m, m, deg).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON array of per-log metrics to stdout.")
+@click.option("--no-write", is_flag=True, help="Do not write estimate files (metrics only).")
+def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: str, as_json: bool,
+        no_write: bool) -> None:
+    """Estimate the trajectory of each LOG; write estimates, print accuracy where there is ground truth.
+
+    Writes <log>_estimated.mat (X_Est N x 8, P_Est 8 x 8 x N, t), <log>_estimated.csv (states and
+    their standard deviations) and <log>_estimated.tum (TUM trajectory) on the log's 200 Hz timebase.
+    """
+    import time
+
+    from .config import load_config
+    from .estimator.batch import localize
+    from .evaluation.metrics import accuracy
+    from .io import load_log
+    from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
+    from .jsonutil import dumps
+
+    config = load_config(config_path)
+    if init not in ("gt", "blind"):
+        from .estimator.init import parse_pose
+
+        parse_pose(init)  # fail before reading any log
+    if not no_write:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    human = sys.stderr if as_json else sys.stdout
+    human.write(METRICS_HEADER + "\n")
+    results = []
+    for path in logs:
+        start = time.perf_counter()
+        log = load_log(path)
+        est = localize(log, config, init)
+        if not no_write:
+            stem = out_dir / f"{log.name}_estimated"
+            write_estimate_mat(est, stem.with_suffix(".mat"))
+            write_estimate_csv(est, stem.with_suffix(".csv"))
+            write_tum(est, stem.with_suffix(".tum"))
+        result = {"log": log.name, "samples": log.n_samples, "duration_s": log.duration_s,
+                  "runtime_s": est.runtime_s, "init": est.init,
+                  "frame_yaw_offset_deg": float(np.degrees(est.frame_yaw_offset_rad))}
+        if log.ground_truth is not None:
+            result.update(accuracy(est.X, log.ground_truth).to_dict())
+        result["wall_time_s"] = time.perf_counter() - start
+        results.append(result)
+        human.write(_metrics_row(result) + "\n")
+        human.flush()
+    if as_json:
+        click.echo(dumps(results))
 
 
 def main() -> None:

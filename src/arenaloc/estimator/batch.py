@@ -9,8 +9,8 @@ import numpy as np
 
 from ..config import EstimatorConfig
 from ..log import SensorLog
-from .filter import Estimator, initial_covariance
-from .state import ACCEL, GYRO, MAG, N_STATES, TOF
+from .filter import Estimator, initial_covariance, wrap_angle
+from .state import ACCEL, GYRO, MAG, N_STATES, TOF, YAW
 
 #: Order of kinds at equal timestamps (the coursework's: gyro, magnetometer, accelerometer, ToF).
 KIND_ORDER = {GYRO: 0, MAG: 1, ACCEL: 2, TOF: 3}
@@ -89,6 +89,10 @@ class Estimate:
         Wall time of the filter loop.
     x0 : ndarray (8,)
         Initial state.
+    frame_yaw_offset_rad : float
+        Yaw of the ToF sensors' frame relative to the state's frame (see :func:`localize`).
+    init : str
+        How the start pose was found (``gt``, ``blind`` or ``pose``).
     """
 
     log: str
@@ -98,6 +102,8 @@ class Estimate:
     diagnostics: dict[str, np.ndarray]
     runtime_s: float
     x0: np.ndarray
+    frame_yaw_offset_rad: float = 0.0
+    init: str = "pose"
 
 
 def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
@@ -144,4 +150,35 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
         "S": np.array([r.S for r in d]),
         "reason": np.array([r.reason for r in d], dtype=np.int64),
     }
-    return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float))
+    X[:, YAW] = np.vectorize(wrap_angle, otypes=[float])(X[:, YAW])
+    return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
+                    frame_yaw_offset_rad)
+
+
+def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt") -> Estimate:
+    """Estimate the trajectory of ``log``: choose the start, then :func:`run_estimator`.
+
+    Parameters
+    ----------
+    init : str
+        ``"gt"``: start at the first valid ground-truth pose; ``"blind"``: find the start pose from
+        the first ToF readings within ``config.init.blind_region_m``; ``"X,Y,YAW"``: an explicit
+        pose in metres and degrees.
+
+    With a given start pose (``gt`` or explicit), the yaw offset between that pose's frame and
+    the ToF sensors' frame is estimated from the first ToF readings
+    (:func:`arenaloc.estimator.init.frame_yaw_offset`); estimates are reported in the given frame.
+    With ``blind`` the sensors' frame is the frame.
+    """
+    from dataclasses import replace
+
+    from .init import blind_pose, frame_yaw_offset, parse_pose, pose_from_truth
+
+    if init == "blind":
+        pose = blind_pose(log, config)
+        est = run_estimator(log, config, np.array(pose), blind=True)
+        return replace(est, init="blind")
+    pose = pose_from_truth(log) if init == "gt" else parse_pose(init)
+    offset = frame_yaw_offset(log, config, pose)
+    est = run_estimator(log, config, np.array(pose), frame_yaw_offset_rad=offset)
+    return replace(est, init="gt" if init == "gt" else "pose")
