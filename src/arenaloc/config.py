@@ -41,6 +41,7 @@ class ProcessNoise(_Model):
     velocity_damping_tau_s: Positive = Field(2.0, description="time constant of velocity decay [s]")
     accel_damping_tau_s: Positive = Field(0.5, description="time constant of acceleration decay [s]")
     position_psd_m2ps: NonNegative = Field(1e-5, description="extra white position noise [m^2/s] (unmodelled slip)")
+    frame_yaw_psd_rad2ps: NonNegative = Field(1e-7, description="random walk of the sensor frame's yaw offset [rad^2/s]")
 
 
 class GyroConfig(_Model):
@@ -64,6 +65,8 @@ class AccelConfig(_Model):
     bias_forward_mps2: float = 0.0
     bias_left_mps2: float = 0.0
     noise_mps2: Positive = Field(0.5, description="effective noise of one reading incl. vibration [m/s^2]")
+    lever_x_m: float = Field(0.0, description="accelerometer position ahead of the robot centre [m] (centripetal term)")
+    lever_y_m: float = Field(0.0, description="accelerometer position left of the robot centre [m]")
 
 
 class MagConfig(_Model):
@@ -138,7 +141,12 @@ class StillnessConfig(_Model):
     zupt_velocity_noise_mps: Positive = 0.005
     zupt_accel_noise_mps2: Positive = 0.05
     zupt_yaw_rate_noise_radps: Positive = 0.002
+    adapt_gyro_bias: bool = Field(
+        False, description="re-estimate the gyro bias while still (off: on the real logs the calibrated "
+                           "bias gives 0.2-0.4 deg better yaw RMSE than the re-estimate)")
     bias_adapt_tau_s: Positive = Field(5.0, description="time constant of the gyro-bias re-estimate while still [s]")
+    accel_bias_adapt_tau_s: Positive = Field(
+        2.0, description="time constant of the accelerometer-bias re-estimate while still [s]")
 
 
 class ArenaConfig(_Model):
@@ -175,6 +183,8 @@ class InitConfig(_Model):
     blind_yaw_std_deg: Positive = 5.0
     blind_region_m: tuple[float, float, float, float] = Field(
         (-0.4, 0.4, -1.15, -0.6), description="x_min, x_max, y_min, y_max of the known start region [m]")
+    frame_yaw_std_deg: Positive = Field(
+        3.0, description="uncertainty of the start estimate of the sensor frame's yaw offset [deg]")
     offset_window_s: Positive = Field(
         1.0, description="ToF readings this long after the start give the sensor frame's yaw offset")
     max_frame_offset_deg: Positive = Field(

@@ -19,3 +19,6 @@ class InputError(ArenalocError):
         self.path = Path(path)
         self.problem = problem
         super().__init__(f"{path}: {problem}")
+
+    def __reduce__(self):  # picklable, so errors cross process boundaries (parallel runs)
+        return (type(self), (self.path, self.problem))

@@ -10,7 +10,7 @@ import numpy as np
 from ..config import EstimatorConfig
 from ..log import SensorLog
 from .filter import Estimator, initial_covariance, wrap_angle
-from .state import ACCEL, GYRO, MAG, N_STATES, TOF, YAW
+from .state import ACCEL, FRAME_YAW, GYRO, MAG, N_STATES, TOF, YAW
 
 #: Order of kinds at equal timestamps (the coursework's: gyro, magnetometer, accelerometer, ToF).
 KIND_ORDER = {GYRO: 0, MAG: 1, ACCEL: 2, TOF: 3}
@@ -90,7 +90,10 @@ class Estimate:
     x0 : ndarray (8,)
         Initial state.
     frame_yaw_offset_rad : float
-        Yaw of the ToF sensors' frame relative to the state's frame (see :func:`localize`).
+        Final estimate of the yaw of the sensors' frame relative to the estimate's frame (see
+        :func:`localize`).
+    frame_yaw_rad : ndarray (N,)
+        That offset's estimate at each row.
     init : str
         How the start pose was found (``gt``, ``blind`` or ``pose``).
     """
@@ -103,6 +106,7 @@ class Estimate:
     runtime_s: float
     x0: np.ndarray
     frame_yaw_offset_rad: float = 0.0
+    frame_yaw_rad: np.ndarray | None = None
     init: str = "pose"
 
 
@@ -123,6 +127,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     n = log.n_samples
     X = np.empty((n, N_STATES))
     P = np.empty((n, N_STATES, N_STATES))
+    frame = np.empty(n)
     ev_t, ev_kind, ev_sensor, ev_v = events.t_s, events.kind, events.sensor, events.values
     j = 0
     m = len(events)
@@ -138,7 +143,8 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
             else:
                 est.update_tof(ev_t[j], int(ev_sensor[j]), v[0], v[2], v[3])
             j += 1
-        X[i], P[i] = est.state_at(float(t_row))
+        x, cov = est.state_at(float(t_row))
+        X[i], P[i], frame[i] = x[:N_STATES], cov[:N_STATES, :N_STATES], x[FRAME_YAW]
     runtime = time.perf_counter() - start
     d = est.diagnostics
     diagnostics = {
@@ -152,7 +158,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     }
     X[:, YAW] = np.vectorize(wrap_angle, otypes=[float])(X[:, YAW])
     return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
-                    frame_yaw_offset_rad)
+                    float(est.x[FRAME_YAW]), frame)
 
 
 def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt") -> Estimate:
@@ -166,9 +172,9 @@ def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt") -> Estim
         pose in metres and degrees.
 
     With a given start pose (``gt`` or explicit), the yaw offset between that pose's frame and
-    the ToF sensors' frame is estimated from the first ToF readings
-    (:func:`arenaloc.estimator.init.frame_yaw_offset`); estimates are reported in the given frame.
-    With ``blind`` the sensors' frame is the frame.
+    the sensors' frame starts from a search over the first ToF readings
+    (:func:`arenaloc.estimator.init.frame_yaw_offset`) and is refined online; estimates are
+    reported in the given frame. With ``blind`` the sensors' frame is the frame.
     """
     from dataclasses import replace
 

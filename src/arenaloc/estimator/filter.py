@@ -32,6 +32,8 @@ from .state import (
     AY,
     GYRO,
     MAG,
+    FRAME_YAW,
+    N_FILTER,
     N_STATES,
     REJECT_CAP,
     REJECT_DISABLED,
@@ -91,13 +93,17 @@ class Diagnostic:
 
 
 def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:
-    """Diagonal initial covariance from the config's initial standard deviations."""
+    """Diagonal initial covariance (9x9) from the config's initial standard deviations.
+
+    A blind start defines the frame by the sensors themselves, so its frame offset is exactly 0.
+    """
     init = cfg.init
     pos = init.blind_position_std_m if blind else init.position_std_m
     yaw = math.radians(init.blind_yaw_std_deg if blind else init.yaw_std_deg)
+    frame = 0.0 if blind else math.radians(init.frame_yaw_std_deg)
     std = np.array([pos, init.velocity_std_mps, init.accel_std_mps2,
                     pos, init.velocity_std_mps, init.accel_std_mps2,
-                    yaw, init.yaw_rate_std_radps])
+                    yaw, init.yaw_rate_std_radps, frame])
     return np.diag(std**2)
 
 
@@ -112,7 +118,7 @@ class Estimator:
         Time of the initial state.
     x0 : sequence of 3 or 8 floats
         Initial pose ``(x_m, y_m, yaw_rad)`` (velocities and accelerations zero) or a full state.
-    P0 : ndarray (8, 8), optional
+    P0 : ndarray (9, 9), optional
         Initial covariance; default from ``config.init``.
     frame_yaw_offset_rad : float
         Yaw of the ToF sensors' frame relative to the frame the state is expressed in. Zero when
@@ -122,12 +128,16 @@ class Estimator:
 
     Attributes
     ----------
-    x : ndarray (8,)
-        State at time ``t_s`` (``[x, vx, ax, y, vy, ay, yaw, yaw_rate]``).
-    P : ndarray (8, 8)
+    x : ndarray (9,)
+        State at time ``t_s``: ``[x, vx, ax, y, vy, ay, yaw, yaw_rate, frame_yaw]``
+        (see :mod:`arenaloc.estimator.state`).
+    P : ndarray (9, 9)
         Its covariance.
     gyro_bias_radps : float
         Current gyro bias estimate (starts at the config value, re-estimated while still).
+    accel_bias_mps2 : ndarray (2,)
+        Current forward and left accelerometer bias (likewise re-estimated while still: it
+        changes with the board's tilt from run to run).
     last : Diagnostic or None
         What the last reading did.
     """
@@ -135,23 +145,24 @@ class Estimator:
     def __init__(self, config: EstimatorConfig, t0_s: float, x0: Sequence[float],
                  P0: np.ndarray | None = None, frame_yaw_offset_rad: float = 0.0) -> None:
         self.config = config
-        self.frame_yaw_offset_rad = float(frame_yaw_offset_rad)
         self.walls = Arena.from_config(config.arena).walls
         self._bounds = Arena(self.walls).bounds
-        x = np.zeros(N_STATES)
+        x = np.zeros(N_FILTER)
         x0 = np.asarray(x0, dtype=float)
         if x0.shape == (3,):
             x[X], x[Y], x[YAW] = x0
-        elif x0.shape == (N_STATES,):
-            x[:] = x0
+        elif x0.shape in ((N_STATES,), (N_FILTER,)):
+            x[: x0.size] = x0
         else:
-            raise ValueError(f"x0 must have 3 (x, y, yaw) or 8 values, got {x0.shape}")
+            raise ValueError(f"x0 must have 3 (x, y, yaw), 8 or 9 values, got {x0.shape}")
+        x[FRAME_YAW] = float(frame_yaw_offset_rad)
         if not np.all(np.isfinite(x)):
             raise ValueError("initial state is not finite")
         self.x = x
         self.P = initial_covariance(config) if P0 is None else np.array(P0, dtype=float)
         self.t_s = float(t0_s)
         self.gyro_bias_radps = config.gyro.bias_radps
+        self.accel_bias_mps2 = np.array([config.accel.bias_forward_mps2, config.accel.bias_left_mps2])
         self.last: Diagnostic | None = None
         self.diagnostics: list[Diagnostic] | None = None
         # Stillness detector: exponential moving statistics over ~window_s.
@@ -167,7 +178,8 @@ class Estimator:
     def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         p = self.config.process
         F, Q = models.process_model(dt, p.velocity_damping_tau_s, p.accel_damping_tau_s,
-                                    p.jerk_psd_m2ps5, p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps)
+                                    p.jerk_psd_m2ps5, p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps,
+                                    p.frame_yaw_psd_rad2ps if P[FRAME_YAW, FRAME_YAW] > 0 else 0.0)
         P = F @ P @ F.T + Q
         return F @ x, 0.5 * (P + P.T)
 
@@ -196,7 +208,7 @@ class Estimator:
         S = float(H @ PHt) + R
         K = PHt / S
         self.x = self.x + K * innovation
-        IKH = np.eye(N_STATES) - np.outer(K, H)
+        IKH = np.eye(N_FILTER) - np.outer(K, H)
         P = IKH @ self.P @ IKH.T + R * np.outer(K, K)
         self.P = 0.5 * (P + P.T)
 
@@ -222,28 +234,34 @@ class Estimator:
         self._record(t_s, GYRO, 0, z, h, S, ACCEPTED)
         if self.is_still(t_s):
             st = self.config.stillness
-            alpha = min(1.0, dt / st.bias_adapt_tau_s)
-            self.gyro_bias_radps += alpha * (raw - self.gyro_bias_radps)
+            if st.adapt_gyro_bias:
+                alpha = min(1.0, dt / st.bias_adapt_tau_s)
+                self.gyro_bias_radps += alpha * (raw - self.gyro_bias_radps)
             self._apply_zupt(t_s)
 
     def update_accel(self, t_s: float, accel_mps2: Sequence[float]) -> None:
         """Apply one accelerometer reading (raw board axes, m/s^2)."""
         self.predict(t_s)
         a = self.config.accel
-        z = np.array([a.forward_sign * float(accel_mps2[a.forward_axis]) - a.bias_forward_mps2,
-                      a.left_sign * float(accel_mps2[a.left_axis]) - a.bias_left_mps2])
-        if not np.all(np.isfinite(z)):
+        raw = np.array([a.forward_sign * float(accel_mps2[a.forward_axis]),
+                        a.left_sign * float(accel_mps2[a.left_axis])])
+        if not np.all(np.isfinite(raw)):
             self._record(t_s, ACCEL, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
             return
         dt = t_s - self._t_acc if math.isfinite(self._t_acc) else 0.0
         self._t_acc = t_s
+        z = raw - self.accel_bias_mps2
         self._update_stillness_accel(z, dt)
+        if self.is_still(t_s):
+            alpha = min(1.0, dt / self.config.stillness.accel_bias_adapt_tau_s)
+            self.accel_bias_mps2 = self.accel_bias_mps2 + alpha * (raw - self.accel_bias_mps2)
+            z = raw - self.accel_bias_mps2
         if not a.enabled:
             self._record(t_s, ACCEL, 0, float(z[0]), math.nan, math.nan, REJECT_DISABLED)
             return
         R = a.noise_mps2**2
         for i in range(2):
-            h, H = models.accel_model(self.x)
+            h, H = models.accel_model(self.x, a.lever_x_m, a.lever_y_m)
             S = self._innovation_variance(H[i], R)
             self._scalar_update(z[i] - h[i], H[i], R)
             self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, ACCEPTED)
@@ -294,8 +312,7 @@ class Estimator:
         if reason != ACCEPTED:
             self._record(t_s, TOF, sensor, z, math.nan, math.nan, reason)
             return
-        h, H, cos_inc = models.tof_model(self.x, self.walls,
-                                         math.radians(spec.angle_deg) + self.frame_yaw_offset_rad,
+        h, H, cos_inc = models.tof_model(self.x, self.walls, math.radians(spec.angle_deg),
                                          spec.lever_x_m, spec.lever_y_m, spec.latency_s)
         if not math.isfinite(h):
             self._record(t_s, TOF, sensor, z, h, math.nan, REJECT_NO_WALL)
@@ -341,7 +358,7 @@ class Estimator:
         for index, std in ((VX, st.zupt_velocity_noise_mps), (VY, st.zupt_velocity_noise_mps),
                            (AX, st.zupt_accel_noise_mps2), (AY, st.zupt_accel_noise_mps2),
                            (YAW_RATE, st.zupt_yaw_rate_noise_radps)):
-            H = np.zeros(N_STATES)
+            H = np.zeros(N_FILTER)
             H[index] = 1.0
             self._scalar_update(-float(self.x[index]), H, std * std)
         self._record(t_s, STILL, 0, 0.0, math.nan, math.nan, ACCEPTED)

@@ -19,6 +19,7 @@ from ..config import EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from .models import tof_model
+from .state import N_FILTER
 
 
 def pose_from_truth(log: SensorLog) -> tuple[float, float, float]:
@@ -64,7 +65,7 @@ def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
 def _range_residuals(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
                      x: float, y: float, yaw: float) -> np.ndarray:
     out = np.empty(len(sensors))
-    state = np.zeros(8)
+    state = np.zeros(N_FILTER)
     state[0], state[3], state[6] = x, y, yaw
     for k, i in enumerate(sensors):
         spec = config.tof.sensors[i]

@@ -1,11 +1,19 @@
-"""State layout of the 8-state filter, world frame.
+"""State layout of the filter, world frame.
 
-``[x, vx, ax, y, vy, ay, yaw, yaw_rate]``: position [m], velocity [m/s], acceleration [m/s^2] per
-world axis, heading [rad] (counter-clockwise from world +x) and its rate [rad/s].
+The estimate is the 8-state vector ``[x, vx, ax, y, vy, ay, yaw, yaw_rate]``: position [m],
+velocity [m/s], acceleration [m/s^2] per world axis, heading [rad] (counter-clockwise from world
++x) and its rate [rad/s].
+
+The filter carries one more, constant, state: ``frame_yaw``, the yaw of the sensors' frame
+relative to the frame the estimate is expressed in. It is zero and fixed when the filter finds its
+own start heading; when the start pose comes from outside (motion capture), it is the unknown
+offset between that rigid body's heading and the robot's sensors, estimated online (it is only
+observable when the ToF beams meet walls obliquely, i.e. in turns).
 """
 
-X, VX, AX, Y, VY, AY, YAW, YAW_RATE = range(8)
+X, VX, AX, Y, VY, AY, YAW, YAW_RATE, FRAME_YAW = range(9)
 N_STATES = 8
+N_FILTER = 9
 STATE_NAMES = ("x_m", "vx_mps", "ax_mps2", "y_m", "vy_mps", "ay_mps2", "yaw_rad", "yaw_rate_radps")
 
 #: Reading kinds as they appear in the event stream and the diagnostics.
