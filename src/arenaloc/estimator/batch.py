@@ -161,6 +161,20 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
                     float(est.x[FRAME_YAW]), frame)
 
 
+def tof_consistency(est: Estimate) -> float:
+    """Mean normalised ToF innovation squared (each clipped at 25): low when the run fits its readings.
+
+    Chooses between start poses that fit the first readings equally well: a wrong start shows
+    once the robot moves, as innovations far outside their variance.
+    """
+    d = est.diagnostics
+    m = (d["kind"] == TOF) & np.isfinite(d["S"]) & (d["S"] > 0)
+    if not m.any():
+        return float("inf")
+    nis = (d["z"][m] - d["h"][m]) ** 2 / d["S"][m]
+    return float(np.mean(np.minimum(nis, 25.0)))
+
+
 def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt") -> Estimate:
     """Estimate the trajectory of ``log``: choose the start, then :func:`run_estimator`.
 
@@ -168,8 +182,9 @@ def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt") -> Estim
     ----------
     init : str
         ``"gt"``: start at the first valid ground-truth pose; ``"blind"``: find the start pose from
-        the first ToF readings within ``config.init.blind_region_m``; ``"X,Y,YAW"``: an explicit
-        pose in metres and degrees.
+        the first ToF readings within ``config.init.blind_region_m`` (when several poses fit them,
+        the whole log is run from each and the one whose ToF innovations fit best is kept);
+        ``"X,Y,YAW"``: an explicit pose in metres and degrees.
 
     With a given start pose (``gt`` or explicit), the yaw offset between that pose's frame and
     the sensors' frame starts from a search over the first ToF readings
@@ -178,12 +193,11 @@ def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt") -> Estim
     """
     from dataclasses import replace
 
-    from .init import blind_pose, frame_yaw_offset, parse_pose, pose_from_truth
+    from .init import blind_candidates, frame_yaw_offset, parse_pose, pose_from_truth
 
     if init == "blind":
-        pose = blind_pose(log, config)
-        est = run_estimator(log, config, np.array(pose), blind=True)
-        return replace(est, init="blind")
+        runs = [run_estimator(log, config, np.array(pose), blind=True) for pose in blind_candidates(log, config)]
+        return replace(min(runs, key=tof_consistency), init="blind")
     pose = pose_from_truth(log) if init == "gt" else parse_pose(init)
     offset = frame_yaw_offset(log, config, pose)
     est = run_estimator(log, config, np.array(pose), frame_yaw_offset_rad=offset)

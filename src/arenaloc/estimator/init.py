@@ -109,12 +109,14 @@ def frame_yaw_offset(log: SensorLog, config: EstimatorConfig, pose: tuple[float,
     return float(res.x)
 
 
-def blind_pose(log: SensorLog, config: EstimatorConfig) -> tuple[float, float, float]:
-    """Start pose from the first ToF readings alone, within ``config.init.blind_region_m``.
+def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4) -> list[tuple[float, float, float]]:
+    """Start poses that explain the first ToF readings, best first, within ``blind_region_m``.
 
-    Coarse-to-fine: every heading in 1 degree steps and every position on a 2 cm grid of the
-    start region is scored by a robust range residual; the best is refined by least squares in
-    (x, y, yaw). The arena's symmetry makes the heading ambiguous without the region.
+    Three ranges and three unknowns: in a square arena more than one pose can fit the readings
+    to a millimetre (the real task1_1 start has a second exact solution 17 degrees off). A
+    multi-start least-squares fit (headings every 10 degrees, 3 x 3 positions over the region)
+    collects the distinct solutions whose robust cost is close to the best; the caller decides
+    between them once the robot moves (:func:`arenaloc.estimator.batch.localize`).
     """
     from scipy.optimize import least_squares
 
@@ -124,24 +126,30 @@ def blind_pose(log: SensorLog, config: EstimatorConfig) -> tuple[float, float, f
         raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
                             f"in the first {config.init.offset_window_s:g} s")
     x0, x1, y0, y1 = config.init.blind_region_m
-    xs = np.arange(x0, x1 + 1e-9, 0.02)
-    ys = np.arange(y0, y1 + 1e-9, 0.02)
-    best = (math.inf, 0.0, 0.0, 0.0)
-    for yaw in np.radians(np.arange(-180.0, 180.0, 1.0)):
-        for x in xs[::5]:
-            for y in ys[::5]:
-                c = _robust_cost(_range_residuals(config, walls, sensors, ranges, x, y, yaw))
-                if c < best[0]:
-                    best = (c, x, y, yaw)
-    _, bx, by, byaw = best
-    for x in xs[np.abs(xs - bx) <= 0.1]:
-        for y in ys[np.abs(ys - by) <= 0.1]:
-            c = _robust_cost(_range_residuals(config, walls, sensors, ranges, x, y, byaw))
-            if c < best[0]:
-                best = (c, x, y, byaw)
-    _, bx, by, byaw = best
-    fit = least_squares(lambda p: _range_residuals(config, walls, sensors, ranges, *p), [bx, by, byaw],
-                        loss="soft_l1", f_scale=0.03,
-                        bounds=([x0, y0, byaw - 0.2], [x1, y1, byaw + 0.2]))
-    x, y, yaw = fit.x
-    return float(x), float(y), float(math.atan2(math.sin(yaw), math.cos(yaw)))
+    found: list[tuple[float, float, float, float]] = []
+    for yaw in np.radians(np.arange(-180.0, 180.0, 10.0)):
+        for x in np.linspace(x0, x1, 3):
+            for y in np.linspace(y0, y1, 3):
+                fit = least_squares(lambda p: _range_residuals(config, walls, sensors, ranges, *p), [x, y, yaw],
+                                    loss="soft_l1", f_scale=0.03,
+                                    bounds=([x0, y0, yaw - 0.35], [x1, y1, yaw + 0.35]))
+                c = _robust_cost(_range_residuals(config, walls, sensors, ranges, *fit.x))
+                px, py, pyaw = fit.x
+                found.append((c, float(px), float(py), math.atan2(math.sin(pyaw), math.cos(pyaw))))
+    found.sort()
+    best = found[0][0]
+    distinct: list[tuple[float, float, float]] = []
+    for c, px, py, pyaw in found:
+        if c > best + 1.0:  # soft-L1 units: about one extra 3 cm residual
+            break
+        if all(math.hypot(px - q[0], py - q[1]) > 0.03 or abs(math.remainder(pyaw - q[2], 2 * math.pi)) > math.radians(2)
+               for q in distinct):
+            distinct.append((px, py, pyaw))
+        if len(distinct) == max_candidates:
+            break
+    return distinct
+
+
+def blind_pose(log: SensorLog, config: EstimatorConfig) -> tuple[float, float, float]:
+    """The best-fitting start pose from the first ToF readings alone (see :func:`blind_candidates`)."""
+    return blind_candidates(log, config)[0]

@@ -1,0 +1,112 @@
+"""The estimator on the real logs: accuracy bars, streaming == batch, covariance health."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import scipy.io
+
+from arenaloc.config import default_config
+from arenaloc.estimator.batch import events_from_log, localize
+from arenaloc.estimator.filter import Estimator, initial_covariance
+from arenaloc.estimator.init import frame_yaw_offset, pose_from_truth
+from arenaloc.estimator.state import ACCEL, GYRO, MAG, N_STATES
+
+from .conftest import DATA_DIR, TASK_LOGS, needs_data
+from .test_cli import arenaloc
+
+# The estimator issue's bars, per log: position RMSE [m], yaw RMSE [deg].
+BARS = {"task1": (0.020, 2.0), "task2": (0.035, 3.0)}
+
+
+@pytest.fixture(scope="module")
+def run_json(tmp_path_factory):
+    if not DATA_DIR.is_dir():
+        pytest.skip(f"real logs not found at {DATA_DIR}")
+    out = tmp_path_factory.mktemp("run")
+    proc = arenaloc("run", *[str(DATA_DIR / f"{n}.mat") for n in TASK_LOGS], "-o", str(out), "--json")
+    return {r["log"]: r for r in json.loads(proc.stdout)}, out, proc
+
+
+@needs_data
+@pytest.mark.parametrize("name", TASK_LOGS)
+def test_accuracy_bars_default_settings(run_json, name):
+    results, _, _ = run_json
+    r = results[name]
+    pos_bar, yaw_bar = BARS[name[:5]]
+    assert r["position_rmse_m"] <= pos_bar, r
+    assert r["yaw_rmse_deg"] <= yaw_bar, r
+    for key in ("log", "samples", "duration_s", "runtime_s", "max_position_error_m", "final_position_error_m"):
+        assert key in r
+
+
+@needs_data
+def test_run_writes_mat_csv_tum(run_json):
+    results, out, proc = run_json
+    mat = scipy.io.loadmat(out / "task1_1_estimated.mat")
+    n = results["task1_1"]["samples"]
+    assert mat["X_Est"].shape == (n, 8)
+    assert mat["P_Est"].shape == (8, 8, n)
+    assert np.all(np.isfinite(mat["X_Est"]))
+    assert (out / "task1_1_estimated.csv").stat().st_size > 0
+    tum = np.loadtxt(out / "task1_1_estimated.tum")
+    assert tum.shape == (n, 8)
+    np.testing.assert_allclose(np.hypot(tum[:, 6], tum[:, 7]), 1.0, atol=1e-6)
+    assert "pos_rmse" in proc.stderr  # human table on stderr with --json
+
+
+@needs_data
+@pytest.mark.parametrize("name", TASK_LOGS)
+def test_covariance_symmetric_positive_definite(real_logs, name):
+    est = localize(real_logs[name], default_config(), "gt")
+    assert np.all(np.isfinite(est.X)) and np.all(np.isfinite(est.P))
+    np.testing.assert_array_equal(est.P, np.transpose(est.P, (0, 2, 1)))
+    assert np.linalg.eigvalsh(est.P).min() > 0
+
+
+@needs_data
+def test_streaming_api_gives_the_batch_numbers(real_logs):
+    """Feeding readings one at a time to the Estimator reproduces the batch run exactly."""
+    log = real_logs["task2_3"]
+    config = default_config()
+    batch = localize(log, config, "gt")
+    pose = pose_from_truth(log)
+    est = Estimator(config, float(log.physical_time(log.t_s[:1])[0]), pose, initial_covariance(config),
+                    frame_yaw_offset_rad=frame_yaw_offset(log, config, pose))
+    events = events_from_log(log, config)
+    rows_t = log.physical_time(log.t_s)
+    j = 0
+    X = np.empty((log.n_samples, N_STATES))
+    for i, t_row in enumerate(rows_t):
+        while j < len(events) and events.t_s[j] <= t_row:
+            t, kind, v = events.t_s[j], events.kind[j], events.values[j]
+            if kind == GYRO:
+                est.update_gyro(t, v[:3])
+            elif kind == ACCEL:
+                est.update_accel(t, v[:3])
+            elif kind == MAG:
+                est.update_mag(t, v[:3])
+            else:
+                est.update_tof(t, int(events.sensor[j]), v[0], v[2], v[3])
+            j += 1
+        X[i] = est.state_at(t_row)[0][:N_STATES]
+    X[:, 6] = np.angle(np.exp(1j * X[:, 6]))
+    np.testing.assert_allclose(X, batch.X, rtol=0, atol=1e-12)
+
+
+@needs_data
+def test_each_reading_used_once(real_logs):
+    log = real_logs["task2_1"]
+    est = localize(log, default_config(), "gt")
+    kinds = est.diagnostics["kind"]
+    n_tof = sum(log.streams[s].n_readings for s in ("tof1", "tof2", "tof3"))
+    assert np.sum(kinds == 3) == n_tof
+    assert np.sum(kinds == GYRO) == log.streams["gyro"].n_readings
+    assert np.sum(kinds == ACCEL) == 2 * log.streams["accel"].n_readings  # forward and left
+
+
+def test_bad_init_is_one_line(tmp_path):
+    proc = arenaloc("run", str(tmp_path / "x.mat"), "--init", "nonsense", check=False)
+    assert proc.returncode != 0 and "X,Y,YAW" in proc.stderr and "Traceback" not in proc.stderr

@@ -1,0 +1,103 @@
+"""Models: ray casting against hand-computed geometry, Jacobians against finite differences."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from arenaloc.arena import Arena, ray_cast
+from arenaloc.estimator import models
+from arenaloc.estimator.state import FRAME_YAW, N_FILTER, YAW
+
+SQUARE = Arena.rectangle(-1.2, 1.2, -1.2, 1.2).walls
+
+
+def test_ray_cast_hand_computed():
+    hit = ray_cast(SQUARE, 0.2, -0.5, 0.0)  # east: wall x = 1.2
+    assert hit.range_m == pytest.approx(1.0)
+    assert hit.cos_incidence == pytest.approx(1.0)
+    hit = ray_cast(SQUARE, 0.0, 0.0, math.radians(45))  # into the corner
+    assert hit.range_m == pytest.approx(1.2 * math.sqrt(2))
+    hit = ray_cast(SQUARE, 0.0, 0.0, math.radians(30))  # x wall at 30 degrees
+    assert hit.range_m == pytest.approx(1.2 / math.cos(math.radians(30)))
+    assert hit.cos_incidence == pytest.approx(math.cos(math.radians(30)))
+
+
+def test_ray_cast_through_a_hole_sees_the_wall_behind():
+    # East wall with a hole between y = -0.1 and 0.1, and a far wall at x = 3.
+    walls = np.array([[1.2, -1.2, 1.2, -0.1], [1.2, 0.1, 1.2, 1.2], [3.0, -2.0, 3.0, 2.0]])
+    assert ray_cast(walls, 0.0, 0.0, 0.0).range_m == pytest.approx(3.0)
+    assert ray_cast(walls, 0.0, 0.5, 0.0).range_m == pytest.approx(1.2)
+    assert ray_cast(walls, 0.0, 0.0, math.pi).wall == -1
+
+
+def _numeric_jacobian(f, x, eps=1e-6):
+    cols = []
+    for i in range(x.size):
+        dx = np.zeros_like(x)
+        dx[i] = eps
+        cols.append((np.asarray(f(x + dx)) - np.asarray(f(x - dx))) / (2 * eps))
+    return np.stack(cols, axis=-1)
+
+
+states = st.tuples(
+    st.floats(-0.9, 0.9), st.floats(-0.8, 0.8), st.floats(-2, 2),
+    st.floats(-0.9, 0.9), st.floats(-0.8, 0.8), st.floats(-2, 2),
+    st.floats(-math.pi, math.pi), st.floats(-2, 2), st.floats(-0.2, 0.2),
+).map(lambda v: np.array(v))
+
+
+@settings(max_examples=200, deadline=None)
+@given(x=states, angle=st.sampled_from([math.pi / 2, math.pi, -math.pi / 2, 0.3]),
+       lever=st.tuples(st.floats(-0.1, 0.1), st.floats(-0.1, 0.1)), latency=st.floats(0, 0.05))
+def test_tof_jacobian_matches_finite_differences(x, angle, lever, latency):
+    h, H, cos_inc = models.tof_model(x, SQUARE, angle, lever[0], lever[1], latency)
+    assert math.isfinite(h) and h > 0
+
+    def f(s):
+        return models.tof_model(s, SQUARE, angle, lever[0], lever[1], latency)[0]
+
+    num = _numeric_jacobian(f, x)
+    if cos_inc > 0.05 and np.all(np.isfinite(num)) and np.abs(num).max() < 1e3:
+        # Skip rays that graze a corner, where the range jumps from one wall to the next.
+        corner = abs(f(x + 1e-4 * np.sign(H + 1e-12)) - h) > 0.1
+        if not corner:
+            np.testing.assert_allclose(H, num, rtol=1e-4, atol=1e-6)
+
+
+@settings(max_examples=100, deadline=None)
+@given(x=states, lever=st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2)))
+def test_accel_jacobian_matches_finite_differences(x, lever):
+    _, H = models.accel_model(x, *lever)
+    num = _numeric_jacobian(lambda s: models.accel_model(s, *lever)[0], x)
+    np.testing.assert_allclose(H, num, rtol=1e-5, atol=1e-7)
+
+
+def test_accel_model_rotates_world_into_sensor_frame():
+    x = np.zeros(N_FILTER)
+    x[2], x[5] = 1.0, 0.0  # world acceleration along +x
+    x[YAW] = math.pi / 2  # facing +y: the acceleration is to the robot's right
+    h, _ = models.accel_model(x)
+    np.testing.assert_allclose(h, [0.0, -1.0], atol=1e-12)
+    x[FRAME_YAW] = -math.pi / 2  # sensors' frame turned back to face +x
+    h, _ = models.accel_model(x)
+    np.testing.assert_allclose(h, [1.0, 0.0], atol=1e-12)
+
+
+def test_process_model_constant_acceleration_and_noise_psd():
+    F, Q = models.process_model(0.1, 1e9, 1e9, 2.0, 0.5, 0.0)
+    x = np.zeros(N_FILTER)
+    x[0], x[1], x[2] = 1.0, 0.5, 2.0
+    x[6], x[7] = 0.1, 1.0
+    y = F @ x
+    assert y[0] == pytest.approx(1.0 + 0.05 + 0.5 * 2.0 * 0.01)
+    assert y[1] == pytest.approx(0.5 + 0.2, rel=1e-6)
+    assert y[6] == pytest.approx(0.2)
+    # White-jerk noise: the acceleration's variance grows by q dt, the position's by q dt^5 / 20.
+    assert Q[2, 2] == pytest.approx(0.2)
+    assert Q[0, 0] == pytest.approx(2.0 * 1e-5 / 20)
+    assert np.all(np.linalg.eigvalsh(Q) >= -1e-15)
