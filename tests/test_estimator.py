@@ -9,7 +9,7 @@ import pytest
 import scipy.io
 
 from arenaloc.config import default_config
-from arenaloc.estimator.batch import events_from_log, localize
+from arenaloc.estimator.batch import events_from_log, localize, run_estimator
 from arenaloc.estimator.filter import Estimator, initial_covariance
 from arenaloc.estimator.init import frame_yaw_offset, pose_from_truth
 from arenaloc.estimator.state import ACCEL, GYRO, MAG, N_STATES
@@ -110,3 +110,33 @@ def test_each_reading_used_once(real_logs):
 def test_bad_init_is_one_line(tmp_path):
     proc = arenaloc("run", str(tmp_path / "x.mat"), "--init", "nonsense", check=False)
     assert proc.returncode != 0 and "X,Y,YAW" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@needs_data
+@pytest.mark.parametrize("name", [*TASK_LOGS, "calib1_rotate", "calib2_straight"])
+def test_compiled_filter_matches_reference(real_logs, name):
+    """The compiled kernels and the dense textbook filter agree to 1e-9 on every real log."""
+    log = real_logs[name]
+    config = default_config()
+    pose = pose_from_truth(log)
+    offset = frame_yaw_offset(log, config, pose)
+    fast = run_estimator(log, config, np.array(pose), frame_yaw_offset_rad=offset)
+    slow = run_estimator(log, config, np.array(pose), frame_yaw_offset_rad=offset, reference=True)
+    np.testing.assert_allclose(fast.X, slow.X, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.P, slow.P, rtol=1e-9, atol=1e-12)
+    for key in ("kind", "sensor", "reason"):
+        np.testing.assert_array_equal(fast.diagnostics[key], slow.diagnostics[key])
+    np.testing.assert_allclose(fast.diagnostics["S"], slow.diagnostics["S"], rtol=1e-9, equal_nan=True)
+
+
+@needs_data
+def test_covariance_storage_modes(real_logs):
+    log = real_logs["task1_2"]
+    config = default_config()
+    pose = np.array(pose_from_truth(log))
+    full = run_estimator(log, config, pose)
+    diag = run_estimator(log, config, pose, covariance="diag")
+    none = run_estimator(log, config, pose, covariance="none")
+    np.testing.assert_array_equal(diag.P, np.einsum("nii->ni", full.P))
+    assert none.P is None
+    np.testing.assert_array_equal(none.X, full.X)

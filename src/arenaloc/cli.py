@@ -92,9 +92,11 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
 @click.option("--init", "init", default="gt", show_default=True,
               help="Start pose: gt (first valid ground truth), blind (search from ToF readings) or X,Y,YAW (m, m, deg).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON array of per-log metrics to stdout.")
+@click.option("--covariance", type=click.Choice(["full", "diag", "none"]), default="full", show_default=True,
+              help="Covariance kept per row: 8x8, its diagonal, or none (memory for long logs).")
 @click.option("--no-write", is_flag=True, help="Do not write estimate files (metrics only).")
 def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: str, as_json: bool,
-        no_write: bool) -> None:
+        covariance: str, no_write: bool) -> None:
     """Estimate the trajectory of each LOG; write estimates, print accuracy where there is ground truth.
 
     Writes <log>_estimated.mat (X_Est N x 8, P_Est 8 x 8 x N, t), <log>_estimated.csv (states and
@@ -122,7 +124,7 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     for path in logs:
         start = time.perf_counter()
         log = load_log(path)
-        est = localize(log, config, init)
+        est = localize(log, config, init, covariance=covariance)
         if not no_write:
             stem = out_dir / f"{log.name}_estimated"
             write_estimate_mat(est, stem.with_suffix(".mat"))

@@ -9,7 +9,10 @@ import numpy as np
 
 from ..config import EstimatorConfig
 from ..log import SensorLog
-from .filter import Estimator, initial_covariance, wrap_angle
+from . import kernels
+from .common import initial_covariance
+from .filter import Estimator
+from .reference import ReferenceEstimator
 from .state import ACCEL, FRAME_YAW, GYRO, MAG, N_STATES, TOF, YAW
 
 #: Order of kinds at equal timestamps (the coursework's: gyro, magnetometer, accelerometer, ToF).
@@ -81,8 +84,9 @@ class Estimate:
         The log's timebase.
     X : ndarray (N, 8)
         State estimate at each row time (after every reading up to that time).
-    P : ndarray (N, 8, 8)
-        Its covariance.
+    P : ndarray (N, 8, 8), (N, 8) or None
+        Its covariance: full, the diagonal only, or none (see ``covariance`` of
+        :func:`run_estimator`).
     diagnostics : dict of ndarray
         One entry per reading: ``t_s``, ``kind``, ``sensor``, ``z``, ``h``, ``S``, ``reason``.
     runtime_s : float
@@ -101,7 +105,7 @@ class Estimate:
     log: str
     t_s: np.ndarray
     X: np.ndarray
-    P: np.ndarray
+    P: np.ndarray | None
     diagnostics: dict[str, np.ndarray]
     runtime_s: float
     x0: np.ndarray
@@ -111,26 +115,78 @@ class Estimate:
 
 
 def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
-                  frame_yaw_offset_rad: float = 0.0) -> Estimate:
+                  frame_yaw_offset_rad: float = 0.0, covariance: str = "full",
+                  reference: bool = False) -> Estimate:
     """Run the filter over every reading of ``log`` starting from state ``x0`` at the first row.
 
     Readings are applied in time order, each once; the estimate at each row of the log's
     timebase is the state predicted to that row's time after all readings up to it. Times are
     the board's sample clock when the log has one and ``config.timing`` asks for it.
+
+    Parameters
+    ----------
+    covariance : {"full", "diag", "none"}
+        What to keep of the 8x8 covariance per row: all of it (``P`` is N x 8 x 8), its diagonal
+        (N x 8) or nothing (``P`` is None). A 1-hour log at 200 Hz needs 0.37 GB for ``full``.
+    reference : bool
+        Run the readable dense reference filter instead of the compiled one (slow; for tests).
     """
+    if covariance not in ("full", "diag", "none"):
+        raise ValueError(f"covariance must be full, diag or none, got {covariance!r}")
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    P0 = initial_covariance(config, blind=blind)
     start = time.perf_counter()
-    est = Estimator(config, float(rows_t[0]), x0, initial_covariance(config, blind=blind),
-                    frame_yaw_offset_rad=frame_yaw_offset_rad)
+    if reference:
+        X, P, frame, diag = _run_reference(events, rows_t, config, x0, P0, frame_yaw_offset_rad)
+        if covariance == "diag":
+            P = np.einsum("nii->ni", P).copy()
+        elif covariance == "none":
+            P = None
+    else:
+        X, P, frame, diag = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad, covariance)
+    runtime = time.perf_counter() - start
+    diagnostics = {
+        "t_s": diag[:, 0].copy(),
+        "kind": diag[:, 1].astype(np.int64),
+        "sensor": diag[:, 2].astype(np.int64),
+        "z": diag[:, 3].copy(),
+        "h": diag[:, 4].copy(),
+        "S": diag[:, 5].copy(),
+        "reason": diag[:, 6].astype(np.int64),
+    }
+    X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
+    return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
+                    float(frame[-1]) if frame.size else float(frame_yaw_offset_rad), frame)
+
+
+def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x0: np.ndarray, P0: np.ndarray,
+                  frame_yaw_offset_rad: float, covariance: str):
+    est = Estimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
+    n = rows_t.size
+    X = np.empty((n, N_STATES))
+    mode = {"full": 2, "diag": 1, "none": 0}[covariance]
+    P = {2: lambda: np.empty((n, N_STATES, N_STATES)), 1: lambda: np.empty((n, 1, N_STATES)),
+         0: lambda: np.empty((1, 1, 1))}[mode]()
+    frame = np.empty(n)
+    # Upper bound on diagnostic rows: two per accelerometer reading, two per still gyro reading.
+    diag = np.empty((2 * len(events) + 1, 7))
+    count = kernels.run(events.t_s, events.kind, events.sensor, events.values, rows_t, est.x, est.P,
+                        est._aux, est._params, est._tofs, est._walls, est._status_ok, X, P, frame, diag, mode)
+    P_out = P if mode == 2 else (P[:, 0, :] if mode == 1 else None)
+    return X, P_out, frame, diag[:count]
+
+
+def _run_reference(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x0: np.ndarray, P0: np.ndarray,
+                   frame_yaw_offset_rad: float):
+    est = ReferenceEstimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
     est.diagnostics = []
-    n = log.n_samples
+    n = rows_t.size
     X = np.empty((n, N_STATES))
     P = np.empty((n, N_STATES, N_STATES))
     frame = np.empty(n)
     ev_t, ev_kind, ev_sensor, ev_v = events.t_s, events.kind, events.sensor, events.values
-    j = 0
-    m = len(events)
+    j, m = 0, len(events)
     for i, t_row in enumerate(rows_t):
         while j < m and ev_t[j] <= t_row:
             k, v = ev_kind[j], ev_v[j]
@@ -145,20 +201,9 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
             j += 1
         x, cov = est.state_at(float(t_row))
         X[i], P[i], frame[i] = x[:N_STATES], cov[:N_STATES, :N_STATES], x[FRAME_YAW]
-    runtime = time.perf_counter() - start
-    d = est.diagnostics
-    diagnostics = {
-        "t_s": np.array([r.t_s for r in d]),
-        "kind": np.array([r.kind for r in d], dtype=np.int64),
-        "sensor": np.array([r.sensor for r in d], dtype=np.int64),
-        "z": np.array([r.z for r in d]),
-        "h": np.array([r.h for r in d]),
-        "S": np.array([r.S for r in d]),
-        "reason": np.array([r.reason for r in d], dtype=np.int64),
-    }
-    X[:, YAW] = np.vectorize(wrap_angle, otypes=[float])(X[:, YAW])
-    return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
-                    float(est.x[FRAME_YAW]), frame)
+    diag = np.array([(r.t_s, r.kind, r.sensor, r.z, r.h, r.S, r.reason) for r in est.diagnostics],
+                    dtype=float).reshape(-1, 7)
+    return X, P, frame, diag
 
 
 def tof_consistency(est: Estimate) -> float:
@@ -175,7 +220,7 @@ def tof_consistency(est: Estimate) -> float:
     return float(np.mean(np.minimum(nis, 25.0)))
 
 
-def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt") -> Estimate:
+def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt", covariance: str = "full") -> Estimate:
     """Estimate the trajectory of ``log``: choose the start, then :func:`run_estimator`.
 
     Parameters
@@ -185,6 +230,8 @@ def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt") -> Estim
         the first ToF readings within ``config.init.blind_region_m`` (when several poses fit them,
         the whole log is run from each and the one whose ToF innovations fit best is kept);
         ``"X,Y,YAW"``: an explicit pose in metres and degrees.
+    covariance : {"full", "diag", "none"}
+        What to keep of the covariance per row (see :func:`run_estimator`).
 
     With a given start pose (``gt`` or explicit), the yaw offset between that pose's frame and
     the sensors' frame starts from a search over the first ToF readings
@@ -196,9 +243,10 @@ def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt") -> Estim
     from .init import blind_candidates, frame_yaw_offset, parse_pose, pose_from_truth
 
     if init == "blind":
-        runs = [run_estimator(log, config, np.array(pose), blind=True) for pose in blind_candidates(log, config)]
+        runs = [run_estimator(log, config, np.array(pose), blind=True, covariance=covariance)
+                for pose in blind_candidates(log, config)]
         return replace(min(runs, key=tof_consistency), init="blind")
     pose = pose_from_truth(log) if init == "gt" else parse_pose(init)
     offset = frame_yaw_offset(log, config, pose)
-    est = run_estimator(log, config, np.array(pose), frame_yaw_offset_rad=offset)
+    est = run_estimator(log, config, np.array(pose), frame_yaw_offset_rad=offset, covariance=covariance)
     return replace(est, init="gt" if init == "gt" else "pose")

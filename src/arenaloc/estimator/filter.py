@@ -1,9 +1,16 @@
 """The streaming Estimator: one reading at a time, as a robot runs it live.
 
 Every reading is an event at its own time: the filter predicts its state to that time, then
-applies the reading as one or more scalar Kalman updates. The covariance update uses the Joseph
-form, ``P = (I - K H) P (I - K H)^T + K R K^T``, and is re-symmetrised after every step, so P
-stays symmetric positive-definite.
+applies the reading as one or more scalar Kalman updates (gyro, accelerometer forward and left,
+magnetometer heading, ToF range), each after validity checks and a chi-square innovation gate.
+The covariance update uses the Joseph form and is re-symmetrised after every step, so ``P``
+stays symmetric positive-definite. A stillness detector adds zero-velocity, zero-acceleration and
+zero-yaw-rate pseudo-measurements while the robot stands still.
+
+The maths runs in compiled kernels (:mod:`arenaloc.estimator.kernels`), the very functions the
+batch runner loops over, so a robot running this class live and a batch run over the same log
+give the same numbers. :class:`arenaloc.estimator.reference.ReferenceEstimator` is the same
+filter written with dense matrices, for reading.
 
 Example
 -------
@@ -12,99 +19,21 @@ Example
 >>> est = Estimator(default_config(), t0_s=0.0, x0=(0.0, -0.9, -1.57))
 >>> est.update_gyro(0.01, (0.0, 0.0, 0.0))
 >>> x, P = est.state_at(0.02)
+>>> est.last.kind_name, est.last.reason_name
+('gyro', 'accepted')
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
 from ..arena import Arena
 from ..config import EstimatorConfig
-from . import models
-from .state import (
-    ACCEL,
-    ACCEPTED,
-    AX,
-    AY,
-    GYRO,
-    MAG,
-    FRAME_YAW,
-    N_FILTER,
-    N_STATES,
-    REJECT_CAP,
-    REJECT_DISABLED,
-    REJECT_GATE,
-    REJECT_INCIDENCE,
-    REJECT_NO_WALL,
-    REJECT_NONFINITE,
-    REJECT_RANGE,
-    REJECT_SIGNAL,
-    REJECT_STATUS,
-    REJECT_TURNING,
-    STILL,
-    TOF,
-    VX,
-    VY,
-    X,
-    Y,
-    YAW,
-    YAW_RATE,
-)
-
-
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    return math.pi - ((math.pi - a) % (2.0 * math.pi))
-
-
-@dataclass(frozen=True)
-class Diagnostic:
-    """What the filter did with one reading.
-
-    Attributes
-    ----------
-    t_s : float
-        Time of the reading.
-    kind : int
-        Reading kind (:data:`arenaloc.estimator.state.KIND_NAMES`).
-    sensor : int
-        Sensor index within its kind (ToF 0..2; 0 otherwise; accelerometer axis 0/1).
-    z : float
-        The measurement after corrections (bias, scale, axis mapping).
-    h : float
-        Its prediction from the state before the update (NaN if not computed).
-    S : float
-        Innovation variance ``H P H^T + R`` (NaN if not computed).
-    reason : int
-        0 if applied, otherwise why not (:data:`arenaloc.estimator.state.REASON_NAMES`).
-    """
-
-    t_s: float
-    kind: int
-    sensor: int
-    z: float
-    h: float
-    S: float
-    reason: int
-
-
-def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:
-    """Diagonal initial covariance (9x9) from the config's initial standard deviations.
-
-    A blind start defines the frame by the sensors themselves, so its frame offset is exactly 0.
-    """
-    init = cfg.init
-    pos = init.blind_position_std_m if blind else init.position_std_m
-    yaw = math.radians(init.blind_yaw_std_deg if blind else init.yaw_std_deg)
-    frame = 0.0 if blind else math.radians(init.frame_yaw_std_deg)
-    std = np.array([pos, init.velocity_std_mps, init.accel_std_mps2,
-                    pos, init.velocity_std_mps, init.accel_std_mps2,
-                    yaw, init.yaw_rate_std_radps, frame])
-    return np.diag(std**2)
+from . import kernels
+from .common import Diagnostic, initial_covariance
+from .state import ACCEL, FRAME_YAW, GYRO, MAG, N_FILTER, N_STATES, TOF, X, Y, YAW
 
 
 class Estimator:
@@ -115,38 +44,31 @@ class Estimator:
     config : EstimatorConfig
         Noise, geometry, gates (see :mod:`arenaloc.config`).
     t0_s : float
-        Time of the initial state.
-    x0 : sequence of 3 or 8 floats
-        Initial pose ``(x_m, y_m, yaw_rad)`` (velocities and accelerations zero) or a full state.
+        Time of the initial state [s].
+    x0 : sequence of 3, 8 or 9 floats
+        Initial pose ``(x_m, y_m, yaw_rad)`` (velocities and accelerations zero), or a full state.
     P0 : ndarray (9, 9), optional
         Initial covariance; default from ``config.init``.
     frame_yaw_offset_rad : float
-        Yaw of the ToF sensors' frame relative to the frame the state is expressed in. Zero when
-        the filter starts from its own heading search; when it starts from an external pose
-        (motion capture), the two frames differ by however the rigid body was defined
-        (see :func:`arenaloc.estimator.init.frame_yaw_offset`).
+        Initial yaw of the sensors' frame relative to the frame the state is expressed in (see
+        :mod:`arenaloc.estimator.state`); its variance in ``P0`` decides whether it is estimated.
 
     Attributes
     ----------
     x : ndarray (9,)
-        State at time ``t_s``: ``[x, vx, ax, y, vy, ay, yaw, yaw_rate, frame_yaw]``
-        (see :mod:`arenaloc.estimator.state`).
+        State at time :attr:`t_s`: ``[x, vx, ax, y, vy, ay, yaw, yaw_rate, frame_yaw]``.
     P : ndarray (9, 9)
         Its covariance.
-    gyro_bias_radps : float
-        Current gyro bias estimate (starts at the config value, re-estimated while still).
-    accel_bias_mps2 : ndarray (2,)
-        Current forward and left accelerometer bias (likewise re-estimated while still: it
-        changes with the board's tilt from run to run).
     last : Diagnostic or None
-        What the last reading did.
+        What the last call did (the last of its updates when it made several).
     """
 
     def __init__(self, config: EstimatorConfig, t0_s: float, x0: Sequence[float],
                  P0: np.ndarray | None = None, frame_yaw_offset_rad: float = 0.0) -> None:
         self.config = config
-        self.walls = Arena.from_config(config.arena).walls
-        self._bounds = Arena(self.walls).bounds
+        walls = Arena.from_config(config.arena).walls
+        self._walls = np.ascontiguousarray(walls)
+        self._params, self._tofs, self._status_ok = kernels.pack_config(config, walls)
         x = np.zeros(N_FILTER)
         x0 = np.asarray(x0, dtype=float)
         if x0.shape == (3,):
@@ -160,210 +82,68 @@ class Estimator:
             raise ValueError("initial state is not finite")
         self.x = x
         self.P = initial_covariance(config) if P0 is None else np.array(P0, dtype=float)
-        self.t_s = float(t0_s)
-        self.gyro_bias_radps = config.gyro.bias_radps
-        self.accel_bias_mps2 = np.array([config.accel.bias_forward_mps2, config.accel.bias_left_mps2])
+        if self.P.shape != (N_FILTER, N_FILTER):
+            raise ValueError(f"P0 must be {N_FILTER}x{N_FILTER}, got {self.P.shape}")
+        self._aux = kernels.initial_aux(config, float(t0_s))
+        self._work = np.zeros((kernels.WORK_SIZE, N_FILTER))
+        self._diag = np.zeros((8, 7))
+        self._v = np.zeros(4)
         self.last: Diagnostic | None = None
-        self.diagnostics: list[Diagnostic] | None = None
-        # Stillness detector: exponential moving statistics over ~window_s.
-        self._gyro_ms = 1.0
-        self._acc_mean = np.zeros(2)
-        self._acc_var = np.full(2, 1.0)
-        self._still_since_s = math.inf
-        self._t_gyro = math.nan
-        self._t_acc = math.nan
-        self._sensors = config.tof.sensors
 
-    # ------------------------------------------------------------------ prediction
-    def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        p = self.config.process
-        F, Q = models.process_model(dt, p.velocity_damping_tau_s, p.accel_damping_tau_s,
-                                    p.jerk_psd_m2ps5, p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps,
-                                    p.frame_yaw_psd_rad2ps if P[FRAME_YAW, FRAME_YAW] > 0 else 0.0)
-        P = F @ P @ F.T + Q
-        return F @ x, 0.5 * (P + P.T)
+    @property
+    def t_s(self) -> float:
+        """Time of the current state [s]."""
+        return float(self._aux[kernels.A_T])
+
+    @property
+    def gyro_bias_radps(self) -> float:
+        """Current gyro bias [rad/s] (the config's, or re-estimated while still if enabled)."""
+        return float(self._aux[kernels.A_GYRO_BIAS])
+
+    @property
+    def accel_bias_mps2(self) -> np.ndarray:
+        """Current forward and left accelerometer bias [m/s^2] (re-estimated while still)."""
+        return self._aux[[kernels.A_ACC_BIAS_F, kernels.A_ACC_BIAS_L]].copy()
+
+    def _apply(self, kind: int, sensor: int, t_s: float, values: Sequence[float]) -> None:
+        v = self._v
+        v[:] = np.nan
+        vals = np.asarray(values, dtype=float).reshape(-1)[:4]
+        v[: vals.size] = vals
+        n = kernels.step(kind, sensor, float(t_s), v, self.x, self.P, self._aux, self._work, self._params,
+                         self._tofs, self._walls, self._status_ok, self._diag, 0)
+        row = self._diag[n - 1]
+        self.last = Diagnostic(float(row[0]), int(row[1]), int(row[2]), float(row[3]), float(row[4]),
+                               float(row[5]), int(row[6]))
 
     def predict(self, t_s: float) -> None:
         """Move the state forward to ``t_s`` (no-op if ``t_s`` is not after the current time)."""
-        dt = t_s - self.t_s
+        dt = float(t_s) - self.t_s
         if dt > 0:
-            self.x, self.P = self._propagate(self.x, self.P, dt)
-            self.t_s = t_s
+            kernels.predict(self.x, self.P, self._work, dt, self._params)
+            self._aux[kernels.A_T] = float(t_s)
 
     def state_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """State and covariance predicted to ``t_s`` without changing the filter."""
-        dt = t_s - self.t_s
-        if dt > 0:
-            return self._propagate(self.x, self.P, dt)
-        return self.x.copy(), self.P.copy()
-
-    # ------------------------------------------------------------------ updates
-    def _record(self, t_s: float, kind: int, sensor: int, z: float, h: float, S: float, reason: int) -> None:
-        self.last = Diagnostic(t_s, kind, sensor, z, h, S, reason)
-        if self.diagnostics is not None:
-            self.diagnostics.append(self.last)
-
-    def _scalar_update(self, innovation: float, H: np.ndarray, R: float) -> None:
-        PHt = self.P @ H
-        S = float(H @ PHt) + R
-        K = PHt / S
-        self.x = self.x + K * innovation
-        IKH = np.eye(N_FILTER) - np.outer(K, H)
-        P = IKH @ self.P @ IKH.T + R * np.outer(K, K)
-        self.P = 0.5 * (P + P.T)
-
-    def _innovation_variance(self, H: np.ndarray, R: float) -> float:
-        return float(H @ self.P @ H) + R
+        """State (9,) and covariance (9, 9) predicted to ``t_s`` without changing the filter."""
+        x, P = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
+        kernels.state_at(self.x, self.P, self._aux, self._work, float(t_s), self._params, x, P)
+        return x, P
 
     def update_gyro(self, t_s: float, rate_radps: Sequence[float]) -> None:
-        """Apply one gyroscope reading (raw board axes, rad/s)."""
-        self.predict(t_s)
-        g = self.config.gyro
-        raw = g.sign * g.scale * float(rate_radps[g.axis])
-        if not math.isfinite(raw):
-            self._record(t_s, GYRO, 0, raw, math.nan, math.nan, REJECT_NONFINITE)
-            return
-        dt = t_s - self._t_gyro if math.isfinite(self._t_gyro) else 0.0
-        self._t_gyro = t_s
-        z = raw - self.gyro_bias_radps
-        self._update_stillness_gyro(z, dt)
-        h, H = models.gyro_model(self.x)
-        R = g.noise_radps**2
-        S = self._innovation_variance(H, R)
-        self._scalar_update(z - h, H, R)
-        self._record(t_s, GYRO, 0, z, h, S, ACCEPTED)
-        if self.is_still(t_s):
-            st = self.config.stillness
-            if st.adapt_gyro_bias:
-                alpha = min(1.0, dt / st.bias_adapt_tau_s)
-                self.gyro_bias_radps += alpha * (raw - self.gyro_bias_radps)
-            self._apply_zupt(t_s)
+        """Apply one gyroscope reading (raw board axes x, y, z [rad/s])."""
+        self._apply(GYRO, 0, t_s, rate_radps)
 
     def update_accel(self, t_s: float, accel_mps2: Sequence[float]) -> None:
-        """Apply one accelerometer reading (raw board axes, m/s^2)."""
-        self.predict(t_s)
-        a = self.config.accel
-        raw = np.array([a.forward_sign * float(accel_mps2[a.forward_axis]),
-                        a.left_sign * float(accel_mps2[a.left_axis])])
-        if not np.all(np.isfinite(raw)):
-            self._record(t_s, ACCEL, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
-            return
-        dt = t_s - self._t_acc if math.isfinite(self._t_acc) else 0.0
-        self._t_acc = t_s
-        z = raw - self.accel_bias_mps2
-        self._update_stillness_accel(z, dt)
-        if self.is_still(t_s):
-            alpha = min(1.0, dt / self.config.stillness.accel_bias_adapt_tau_s)
-            self.accel_bias_mps2 = self.accel_bias_mps2 + alpha * (raw - self.accel_bias_mps2)
-            z = raw - self.accel_bias_mps2
-        if not a.enabled:
-            self._record(t_s, ACCEL, 0, float(z[0]), math.nan, math.nan, REJECT_DISABLED)
-            return
-        R = a.noise_mps2**2
-        for i in range(2):
-            h, H = models.accel_model(self.x, a.lever_x_m, a.lever_y_m)
-            S = self._innovation_variance(H[i], R)
-            self._scalar_update(z[i] - h[i], H[i], R)
-            self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, ACCEPTED)
+        """Apply one accelerometer reading (raw board axes x, y, z [m/s^2])."""
+        self._apply(ACCEL, 0, t_s, accel_mps2)
 
     def update_mag(self, t_s: float, field_T: Sequence[float]) -> None:
-        """Apply one magnetometer reading (raw board axes, tesla) as a heading, if enabled."""
-        self.predict(t_s)
-        m = self.config.mag
-        if not m.enabled:
-            self._record(t_s, MAG, 0, math.nan, math.nan, math.nan, REJECT_DISABLED)
-            return
-        v = np.array([float(field_T[m.x_axis]), float(field_T[m.y_axis])]) - np.array(m.hard_iron_T)
-        v = np.array(m.soft_iron).reshape(2, 2) @ v
-        if not np.all(np.isfinite(v)) or not np.any(v):
-            self._record(t_s, MAG, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
-            return
-        z = math.atan2(v[1], v[0])
-        h, H = models.mag_model(self.x, m.heading_offset_rad)
-        innovation = wrap_angle(z - h)
-        R = m.noise_rad**2
-        S = self._innovation_variance(H, R)
-        if innovation**2 / S > self.config.gating.chi2_gate:
-            self._record(t_s, MAG, 0, z, h, S, REJECT_GATE)
-            return
-        self._scalar_update(innovation, H, R)
-        self._record(t_s, MAG, 0, z, h, S, ACCEPTED)
+        """Apply one magnetometer reading (raw board axes [T]) as a heading, if enabled."""
+        self._apply(MAG, 0, t_s, field_T)
 
-    def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = math.inf,
+    def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = np.inf,
                    status: float = 0.0) -> None:
         """Apply one reading of ToF sensor ``sensor`` (index into ``config.tof.sensors``)."""
-        self.predict(t_s)
-        tof = self.config.tof
-        spec = self._sensors[sensor]
-        z = float(range_m) - spec.range_bias_m
-        reason = ACCEPTED
-        if not tof.enabled:
-            reason = REJECT_DISABLED
-        elif not (math.isfinite(z) and math.isfinite(status)):
-            reason = REJECT_NONFINITE
-        elif int(status) not in tof.valid_status:
-            reason = REJECT_STATUS
-        elif not (tof.min_range_m <= range_m <= tof.max_range_m):
-            reason = REJECT_RANGE
-        elif signal_kcps < tof.min_signal_kcps:
-            reason = REJECT_SIGNAL
-        elif abs(self.x[YAW_RATE]) > tof.max_yaw_rate_radps:
-            reason = REJECT_TURNING
-        if reason != ACCEPTED:
-            self._record(t_s, TOF, sensor, z, math.nan, math.nan, reason)
-            return
-        h, H, cos_inc = models.tof_model(self.x, self.walls, math.radians(spec.angle_deg),
-                                         spec.lever_x_m, spec.lever_y_m, spec.latency_s)
-        if not math.isfinite(h):
-            self._record(t_s, TOF, sensor, z, h, math.nan, REJECT_NO_WALL)
-            return
-        R = spec.noise_m**2
-        S = self._innovation_variance(H, R)
-        innovation = z - h
-        if cos_inc < math.cos(math.radians(tof.max_incidence_deg)):
-            reason = REJECT_INCIDENCE
-        elif innovation**2 / S > self.config.gating.chi2_gate:
-            reason = REJECT_GATE
-        elif abs(innovation) > self.config.gating.tof_abs_cap_m:
-            reason = REJECT_CAP
-        if reason == ACCEPTED:
-            self._scalar_update(innovation, H, R)
-            self._keep_inside_arena()
-        self._record(t_s, TOF, sensor, z, h, S, reason)
-
-    # ------------------------------------------------------------------ stillness
-    def _update_stillness_gyro(self, rate: float, dt: float) -> None:
-        alpha = 1.0 - math.exp(-dt / self.config.stillness.window_s) if dt > 0 else 1.0
-        self._gyro_ms += alpha * (rate * rate - self._gyro_ms)
-
-    def _update_stillness_accel(self, z: np.ndarray, dt: float) -> None:
-        alpha = 1.0 - math.exp(-dt / self.config.stillness.window_s) if dt > 0 else 1.0
-        d = z - self._acc_mean
-        self._acc_mean = self._acc_mean + alpha * d
-        self._acc_var = (1.0 - alpha) * (self._acc_var + alpha * d * d)
-
-    def is_still(self, t_s: float) -> bool:
-        """Whether the stillness detector currently says the robot stands still."""
-        st = self.config.stillness
-        quiet = (st.enabled and self._gyro_ms < st.max_gyro_radps**2
-                 and float(np.sum(self._acc_var)) < st.max_accel_std_mps2**2)
-        if not quiet:
-            self._still_since_s = math.inf
-            return False
-        self._still_since_s = min(self._still_since_s, t_s)
-        return t_s - self._still_since_s >= st.window_s
-
-    def _apply_zupt(self, t_s: float) -> None:
-        st = self.config.stillness
-        for index, std in ((VX, st.zupt_velocity_noise_mps), (VY, st.zupt_velocity_noise_mps),
-                           (AX, st.zupt_accel_noise_mps2), (AY, st.zupt_accel_noise_mps2),
-                           (YAW_RATE, st.zupt_yaw_rate_noise_radps)):
-            H = np.zeros(N_FILTER)
-            H[index] = 1.0
-            self._scalar_update(-float(self.x[index]), H, std * std)
-        self._record(t_s, STILL, 0, 0.0, math.nan, math.nan, ACCEPTED)
-
-    def _keep_inside_arena(self) -> None:
-        x_min, x_max, y_min, y_max = self._bounds
-        self.x[X] = min(max(self.x[X], x_min), x_max)
-        self.x[Y] = min(max(self.x[Y], y_min), y_max)
+        if not 0 <= sensor < self._tofs.shape[0]:
+            raise IndexError(f"ToF sensor {sensor} not in the config (it has {self._tofs.shape[0]})")
+        self._apply(TOF, int(sensor), t_s, (range_m, np.nan, signal_kcps, status))

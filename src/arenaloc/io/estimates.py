@@ -11,13 +11,19 @@ from ..estimator.state import STATE_NAMES, X, Y, YAW
 
 
 def write_estimate_mat(est: Estimate, path: str | Path) -> Path:
-    """``X_Est`` (N x 8), ``P_Est`` (8 x 8 x N, as MATLAB users index it) and ``t`` (N x 1)."""
+    """``X_Est`` (N x 8), ``P_Est`` (8 x 8 x N, as MATLAB users index it) and ``t`` (N x 1).
+
+    With a diagonal-only covariance the file has ``P_diag`` (N x 8) instead of ``P_Est``.
+    """
     import scipy.io
 
     path = Path(path)
-    data = {"X_Est": est.X, "t": est.t_s[:, None], "state_names": np.array(STATE_NAMES, dtype=object)}
-    if est.P is not None:
+    data = {"X_Est": est.X, "t": est.t_s[:, None], "state_names": np.array(STATE_NAMES, dtype=object),
+            "frame_yaw_offset_rad": est.frame_yaw_offset_rad}
+    if est.P is not None and est.P.ndim == 3:
         data["P_Est"] = np.transpose(est.P, (1, 2, 0))
+    elif est.P is not None:
+        data["P_diag"] = est.P
     scipy.io.savemat(path, data, do_compression=True)
     return path
 
@@ -28,7 +34,8 @@ def write_estimate_csv(est: Estimate, path: str | Path) -> Path:
     cols = [est.t_s[:, None], est.X]
     header = ["time_s", *STATE_NAMES]
     if est.P is not None:
-        cols.append(np.sqrt(np.maximum(np.einsum("nii->ni", est.P), 0.0)))
+        var = np.einsum("nii->ni", est.P) if est.P.ndim == 3 else est.P
+        cols.append(np.sqrt(np.maximum(var, 0.0)))
         header += [f"std_{n}" for n in STATE_NAMES]
     np.savetxt(path, np.hstack(cols), delimiter=",", header=",".join(header), comments="", fmt="%.9g")
     return path

@@ -1,0 +1,77 @@
+"""Pieces shared by the compiled filter and the reference filter."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import EstimatorConfig
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    return math.pi - ((math.pi - a) % (2.0 * math.pi))
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    """What the filter did with one reading.
+
+    Attributes
+    ----------
+    t_s : float
+        Time of the reading.
+    kind : int
+        Reading kind (:data:`arenaloc.estimator.state.KIND_NAMES`).
+    sensor : int
+        Sensor index within its kind (ToF 0..2; 0 otherwise; accelerometer axis 0/1).
+    z : float
+        The measurement after corrections (bias, scale, axis mapping).
+    h : float
+        Its prediction from the state before the update (NaN if not computed).
+    S : float
+        Innovation variance ``H P H^T + R`` (NaN if not computed).
+    reason : int
+        0 if applied, otherwise why not (:data:`arenaloc.estimator.state.REASON_NAMES`).
+    """
+
+    t_s: float
+    kind: int
+    sensor: int
+    z: float
+    h: float
+    S: float
+    reason: int
+
+    @property
+    def kind_name(self) -> str:
+        """Name of the reading kind."""
+        from .state import KIND_NAMES
+
+        return KIND_NAMES[self.kind]
+
+    @property
+    def reason_name(self) -> str:
+        """``accepted`` or why the reading was not applied."""
+        from .state import REASON_NAMES
+
+        return REASON_NAMES[self.reason]
+
+
+def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:
+    """Diagonal initial covariance (9x9) from the config's initial standard deviations.
+
+    A blind start defines the frame by the sensors themselves, so its frame offset is exactly 0.
+    """
+    init = cfg.init
+    pos = init.blind_position_std_m if blind else init.position_std_m
+    yaw = math.radians(init.blind_yaw_std_deg if blind else init.yaw_std_deg)
+    frame = 0.0 if blind else math.radians(init.frame_yaw_std_deg)
+    std = np.array([pos, init.velocity_std_mps, init.accel_std_mps2,
+                    pos, init.velocity_std_mps, init.accel_std_mps2,
+                    yaw, init.yaw_rate_std_radps, frame])
+    return np.diag(std**2)
+
+

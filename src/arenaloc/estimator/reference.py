@@ -1,0 +1,312 @@
+"""The reference filter: the EKF written as the textbook writes it, for reading and for testing.
+
+Dense matrices, ``F P F^T + Q``, ``K = P H^T / S``, the Joseph form
+``(I - K H) P (I - K H)^T + K R K^T``. It is slow (tens of microseconds per reading) and exists so
+that the compiled filter (:mod:`arenaloc.estimator.kernels`, used by
+:class:`arenaloc.estimator.filter.Estimator` and the batch runner) can be checked against
+something obviously right: tests hold the two to 1e-9 on every real log. Same API as
+:class:`~arenaloc.estimator.filter.Estimator`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..arena import Arena
+from ..config import EstimatorConfig
+from . import models
+from .common import Diagnostic, initial_covariance, wrap_angle
+from .state import (
+    ACCEL,
+    ACCEPTED,
+    AX,
+    AY,
+    GYRO,
+    MAG,
+    FRAME_YAW,
+    N_FILTER,
+    N_STATES,
+    REJECT_CAP,
+    REJECT_DISABLED,
+    REJECT_GATE,
+    REJECT_INCIDENCE,
+    REJECT_NO_WALL,
+    REJECT_NONFINITE,
+    REJECT_RANGE,
+    REJECT_SIGNAL,
+    REJECT_STATUS,
+    REJECT_TURNING,
+    STILL,
+    TOF,
+    VX,
+    VY,
+    X,
+    Y,
+    YAW,
+    YAW_RATE,
+)
+
+
+class ReferenceEstimator:
+    """Reference (dense, uncompiled) 8-state EKF over gyro, accelerometer, magnetometer and ToF readings.
+
+    Parameters
+    ----------
+    config : EstimatorConfig
+        Noise, geometry, gates (see :mod:`arenaloc.config`).
+    t0_s : float
+        Time of the initial state.
+    x0 : sequence of 3 or 8 floats
+        Initial pose ``(x_m, y_m, yaw_rad)`` (velocities and accelerations zero) or a full state.
+    P0 : ndarray (9, 9), optional
+        Initial covariance; default from ``config.init``.
+    frame_yaw_offset_rad : float
+        Yaw of the ToF sensors' frame relative to the frame the state is expressed in. Zero when
+        the filter starts from its own heading search; when it starts from an external pose
+        (motion capture), the two frames differ by however the rigid body was defined
+        (see :func:`arenaloc.estimator.init.frame_yaw_offset`).
+
+    Attributes
+    ----------
+    x : ndarray (9,)
+        State at time ``t_s``: ``[x, vx, ax, y, vy, ay, yaw, yaw_rate, frame_yaw]``
+        (see :mod:`arenaloc.estimator.state`).
+    P : ndarray (9, 9)
+        Its covariance.
+    gyro_bias_radps : float
+        Current gyro bias estimate (starts at the config value, re-estimated while still).
+    accel_bias_mps2 : ndarray (2,)
+        Current forward and left accelerometer bias (likewise re-estimated while still: it
+        changes with the board's tilt from run to run).
+    last : Diagnostic or None
+        What the last reading did.
+    """
+
+    def __init__(self, config: EstimatorConfig, t0_s: float, x0: Sequence[float],
+                 P0: np.ndarray | None = None, frame_yaw_offset_rad: float = 0.0) -> None:
+        self.config = config
+        self.walls = Arena.from_config(config.arena).walls
+        self._bounds = Arena(self.walls).bounds
+        x = np.zeros(N_FILTER)
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape == (3,):
+            x[X], x[Y], x[YAW] = x0
+        elif x0.shape in ((N_STATES,), (N_FILTER,)):
+            x[: x0.size] = x0
+        else:
+            raise ValueError(f"x0 must have 3 (x, y, yaw), 8 or 9 values, got {x0.shape}")
+        x[FRAME_YAW] = float(frame_yaw_offset_rad)
+        if not np.all(np.isfinite(x)):
+            raise ValueError("initial state is not finite")
+        self.x = x
+        self.P = initial_covariance(config) if P0 is None else np.array(P0, dtype=float)
+        self.t_s = float(t0_s)
+        self.gyro_bias_radps = config.gyro.bias_radps
+        self.accel_bias_mps2 = np.array([config.accel.bias_forward_mps2, config.accel.bias_left_mps2])
+        self.last: Diagnostic | None = None
+        self.diagnostics: list[Diagnostic] | None = None
+        # Stillness detector: exponential moving statistics over ~window_s.
+        self._gyro_ms = 1.0
+        self._acc_mean = np.zeros(2)
+        self._acc_var = np.full(2, 1.0)
+        self._still_since_s = math.inf
+        self._t_gyro = math.nan
+        self._t_acc = math.nan
+        self._sensors = config.tof.sensors
+
+    # ------------------------------------------------------------------ prediction
+    def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        p = self.config.process
+        F, Q = models.process_model(dt, p.velocity_damping_tau_s, p.accel_damping_tau_s,
+                                    p.jerk_psd_m2ps5, p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps,
+                                    p.frame_yaw_psd_rad2ps if P[FRAME_YAW, FRAME_YAW] > 0 else 0.0)
+        P = F @ P @ F.T + Q
+        return F @ x, 0.5 * (P + P.T)
+
+    def predict(self, t_s: float) -> None:
+        """Move the state forward to ``t_s`` (no-op if ``t_s`` is not after the current time)."""
+        dt = t_s - self.t_s
+        if dt > 0:
+            self.x, self.P = self._propagate(self.x, self.P, dt)
+            self.t_s = t_s
+
+    def state_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """State and covariance predicted to ``t_s`` without changing the filter."""
+        dt = t_s - self.t_s
+        if dt > 0:
+            return self._propagate(self.x, self.P, dt)
+        return self.x.copy(), self.P.copy()
+
+    # ------------------------------------------------------------------ updates
+    def _record(self, t_s: float, kind: int, sensor: int, z: float, h: float, S: float, reason: int) -> None:
+        self.last = Diagnostic(t_s, kind, sensor, z, h, S, reason)
+        if self.diagnostics is not None:
+            self.diagnostics.append(self.last)
+
+    def _scalar_update(self, innovation: float, H: np.ndarray, R: float) -> None:
+        PHt = self.P @ H
+        S = float(H @ PHt) + R
+        K = PHt / S
+        self.x = self.x + K * innovation
+        IKH = np.eye(N_FILTER) - np.outer(K, H)
+        P = IKH @ self.P @ IKH.T + R * np.outer(K, K)
+        self.P = 0.5 * (P + P.T)
+
+    def _innovation_variance(self, H: np.ndarray, R: float) -> float:
+        return float(H @ self.P @ H) + R
+
+    def update_gyro(self, t_s: float, rate_radps: Sequence[float]) -> None:
+        """Apply one gyroscope reading (raw board axes, rad/s)."""
+        self.predict(t_s)
+        g = self.config.gyro
+        raw = g.sign * g.scale * float(rate_radps[g.axis])
+        if not math.isfinite(raw):
+            self._record(t_s, GYRO, 0, raw, math.nan, math.nan, REJECT_NONFINITE)
+            return
+        dt = t_s - self._t_gyro if math.isfinite(self._t_gyro) else 0.0
+        self._t_gyro = t_s
+        z = raw - self.gyro_bias_radps
+        self._update_stillness_gyro(z, dt)
+        h, H = models.gyro_model(self.x)
+        R = g.noise_radps**2
+        S = self._innovation_variance(H, R)
+        self._scalar_update(z - h, H, R)
+        self._record(t_s, GYRO, 0, z, h, S, ACCEPTED)
+        if self.is_still(t_s):
+            st = self.config.stillness
+            if st.adapt_gyro_bias:
+                alpha = min(1.0, dt / st.bias_adapt_tau_s)
+                self.gyro_bias_radps += alpha * (raw - self.gyro_bias_radps)
+            self._apply_zupt(t_s)
+
+    def update_accel(self, t_s: float, accel_mps2: Sequence[float]) -> None:
+        """Apply one accelerometer reading (raw board axes, m/s^2)."""
+        self.predict(t_s)
+        a = self.config.accel
+        raw = np.array([a.forward_sign * float(accel_mps2[a.forward_axis]),
+                        a.left_sign * float(accel_mps2[a.left_axis])])
+        if not np.all(np.isfinite(raw)):
+            self._record(t_s, ACCEL, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
+            return
+        dt = t_s - self._t_acc if math.isfinite(self._t_acc) else 0.0
+        self._t_acc = t_s
+        z = raw - self.accel_bias_mps2
+        self._update_stillness_accel(z, dt)
+        if self.is_still(t_s):
+            alpha = min(1.0, dt / self.config.stillness.accel_bias_adapt_tau_s)
+            self.accel_bias_mps2 = self.accel_bias_mps2 + alpha * (raw - self.accel_bias_mps2)
+            z = raw - self.accel_bias_mps2
+        if not a.enabled:
+            self._record(t_s, ACCEL, 0, float(z[0]), math.nan, math.nan, REJECT_DISABLED)
+            return
+        R = a.noise_mps2**2
+        for i in range(2):
+            h, H = models.accel_model(self.x, a.lever_x_m, a.lever_y_m)
+            S = self._innovation_variance(H[i], R)
+            self._scalar_update(z[i] - h[i], H[i], R)
+            self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, ACCEPTED)
+
+    def update_mag(self, t_s: float, field_T: Sequence[float]) -> None:
+        """Apply one magnetometer reading (raw board axes, tesla) as a heading, if enabled."""
+        self.predict(t_s)
+        m = self.config.mag
+        if not m.enabled:
+            self._record(t_s, MAG, 0, math.nan, math.nan, math.nan, REJECT_DISABLED)
+            return
+        v = np.array([float(field_T[m.x_axis]), float(field_T[m.y_axis])]) - np.array(m.hard_iron_T)
+        v = np.array(m.soft_iron).reshape(2, 2) @ v
+        if not np.all(np.isfinite(v)) or not np.any(v):
+            self._record(t_s, MAG, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
+            return
+        z = math.atan2(v[1], v[0])
+        h, H = models.mag_model(self.x, m.heading_offset_rad)
+        innovation = wrap_angle(z - h)
+        R = m.noise_rad**2
+        S = self._innovation_variance(H, R)
+        if innovation**2 / S > self.config.gating.chi2_gate:
+            self._record(t_s, MAG, 0, z, h, S, REJECT_GATE)
+            return
+        self._scalar_update(innovation, H, R)
+        self._record(t_s, MAG, 0, z, h, S, ACCEPTED)
+
+    def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = math.inf,
+                   status: float = 0.0) -> None:
+        """Apply one reading of ToF sensor ``sensor`` (index into ``config.tof.sensors``)."""
+        self.predict(t_s)
+        tof = self.config.tof
+        spec = self._sensors[sensor]
+        z = float(range_m) - spec.range_bias_m
+        reason = ACCEPTED
+        if not tof.enabled:
+            reason = REJECT_DISABLED
+        elif not (math.isfinite(z) and math.isfinite(status)):
+            reason = REJECT_NONFINITE
+        elif int(status) not in tof.valid_status:
+            reason = REJECT_STATUS
+        elif not (tof.min_range_m <= range_m <= tof.max_range_m):
+            reason = REJECT_RANGE
+        elif signal_kcps < tof.min_signal_kcps:
+            reason = REJECT_SIGNAL
+        elif abs(self.x[YAW_RATE]) > tof.max_yaw_rate_radps:
+            reason = REJECT_TURNING
+        if reason != ACCEPTED:
+            self._record(t_s, TOF, sensor, z, math.nan, math.nan, reason)
+            return
+        h, H, cos_inc = models.tof_model(self.x, self.walls, math.radians(spec.angle_deg),
+                                         spec.lever_x_m, spec.lever_y_m, spec.latency_s)
+        if not math.isfinite(h):
+            self._record(t_s, TOF, sensor, z, h, math.nan, REJECT_NO_WALL)
+            return
+        R = spec.noise_m**2
+        S = self._innovation_variance(H, R)
+        innovation = z - h
+        if cos_inc < math.cos(math.radians(tof.max_incidence_deg)):
+            reason = REJECT_INCIDENCE
+        elif innovation**2 / S > self.config.gating.chi2_gate:
+            reason = REJECT_GATE
+        elif abs(innovation) > self.config.gating.tof_abs_cap_m:
+            reason = REJECT_CAP
+        if reason == ACCEPTED:
+            self._scalar_update(innovation, H, R)
+            self._keep_inside_arena()
+        self._record(t_s, TOF, sensor, z, h, S, reason)
+
+    # ------------------------------------------------------------------ stillness
+    def _update_stillness_gyro(self, rate: float, dt: float) -> None:
+        alpha = 1.0 - math.exp(-dt / self.config.stillness.window_s) if dt > 0 else 1.0
+        self._gyro_ms += alpha * (rate * rate - self._gyro_ms)
+
+    def _update_stillness_accel(self, z: np.ndarray, dt: float) -> None:
+        alpha = 1.0 - math.exp(-dt / self.config.stillness.window_s) if dt > 0 else 1.0
+        d = z - self._acc_mean
+        self._acc_mean = self._acc_mean + alpha * d
+        self._acc_var = (1.0 - alpha) * (self._acc_var + alpha * d * d)
+
+    def is_still(self, t_s: float) -> bool:
+        """Whether the stillness detector currently says the robot stands still."""
+        st = self.config.stillness
+        quiet = (st.enabled and self._gyro_ms < st.max_gyro_radps**2
+                 and float(np.sum(self._acc_var)) < st.max_accel_std_mps2**2)
+        if not quiet:
+            self._still_since_s = math.inf
+            return False
+        self._still_since_s = min(self._still_since_s, t_s)
+        return t_s - self._still_since_s >= st.window_s
+
+    def _apply_zupt(self, t_s: float) -> None:
+        st = self.config.stillness
+        for index, std in ((VX, st.zupt_velocity_noise_mps), (VY, st.zupt_velocity_noise_mps),
+                           (AX, st.zupt_accel_noise_mps2), (AY, st.zupt_accel_noise_mps2),
+                           (YAW_RATE, st.zupt_yaw_rate_noise_radps)):
+            H = np.zeros(N_FILTER)
+            H[index] = 1.0
+            self._scalar_update(-float(self.x[index]), H, std * std)
+        self._record(t_s, STILL, 0, 0.0, math.nan, math.nan, ACCEPTED)
+
+    def _keep_inside_arena(self) -> None:
+        x_min, x_max, y_min, y_max = self._bounds
+        self.x[X] = min(max(self.x[X], x_min), x_max)
+        self.x[Y] = min(max(self.x[Y], y_min), y_max)
