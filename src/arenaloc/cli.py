@@ -143,6 +143,89 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         click.echo(dumps(results))
 
 
+def _default_data_dir() -> Path:
+    return Path(os.environ.get("ARENALOC_DATA", "../shared/data"))
+
+
+@cli.command()
+@click.option("--data", "data_dir", type=click.Path(path_type=Path), default=None,
+              help="Folder of real logs (*.mat) to time as well [default: $ARENALOC_DATA or ../shared/data].")
+@click.option("--repeats", default=5, show_default=True, help="Timed repeats of the compiled runner per log (median).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object to stdout (text goes to stderr).")
+def bench(data_dir: Path | None, repeats: int, as_json: bool) -> None:
+    """Throughput and latency of the compiled filter vs the reference and a FilterPy baseline.
+
+    Times, in this one process: the compiled batch runner (median of --repeats), the streaming
+    API called per reading from Python (median and 99th percentile latency), the dense reference
+    filter, and the same filter written with FilterPy (needs `pip install arenaloc[bench]`).
+    """
+    from dataclasses import asdict
+
+    from . import bench as b
+    from .config import default_config
+    from .io import load_log
+    from .jsonutil import dumps
+
+    config = default_config()
+    data_dir = data_dir if data_dir is not None else _default_data_dir()
+    logs = []
+    notes = []
+    if data_dir.is_dir():
+        logs += [load_log(p) for p in sorted(data_dir.glob("task*.mat"))]
+    else:
+        notes.append(f"no real logs at {data_dir}: timing simulated data only")
+    logs += _bench_simulated_logs()
+    if not logs:
+        raise ArenalocError("nothing to benchmark: no real logs and no simulator")
+    filterpy = b.has_filterpy()
+    if not filterpy:
+        notes.append("FilterPy not installed (pip install 'arenaloc[bench]'): no baseline")
+    human = sys.stderr if as_json else sys.stdout
+    human.write(f"{'log':<16} {'rows':>7} {'compiled/s':>11} {'x_realtime':>10} {'stream/s':>9} {'lat_med_us':>10}"
+                f" {'lat_p99_us':>10} {'reference/s':>11} {'filterpy/s':>10} {'vs_fpy':>7}\n")
+    results = []
+    for log in logs:
+        r = b.bench_log(log, config, repeats=repeats, filterpy=filterpy)
+        results.append(r)
+        fp = f"{r.filterpy_samples_per_s:>10.0f} {r.compiled_samples_per_s / r.filterpy_samples_per_s:>6.0f}x" \
+            if r.filterpy_samples_per_s else f"{'-':>10} {'-':>7}"
+        human.write(f"{r.log:<16} {r.samples:>7} {r.compiled_samples_per_s:>11.0f} {r.compiled_samples_per_s / 200:>10.0f}"
+                    f" {r.streaming_samples_per_s:>9.0f} {r.streaming_latency_median_us:>10.1f}"
+                    f" {r.streaming_latency_p99_us:>10.1f} {r.reference_samples_per_s:>11.0f} {fp}\n")
+        human.flush()
+    total = sum(r.samples for r in results)
+
+    def overall(attr: str) -> float | None:
+        if any(getattr(r, attr) is None for r in results):
+            return None
+        return total / sum(r.samples / getattr(r, attr) for r in results)
+
+    compiled, reference, fpy = overall("compiled_samples_per_s"), overall("reference_samples_per_s"), \
+        overall("filterpy_samples_per_s")
+    peak_mb, _ = b.peak_memory_of_run(max(logs, key=lambda lg: lg.n_samples), config)
+    result = b.BenchResult(
+        logs=results, compiled_samples_per_s=compiled, reference_samples_per_s=reference,
+        filterpy_samples_per_s=fpy, speedup_vs_filterpy=compiled / fpy if fpy else None,
+        speedup_vs_reference=compiled / reference if reference else None, realtime_factor=compiled / 200.0,
+        streaming_latency_median_us=float(np.median([r.streaming_latency_median_us for r in results])),
+        streaming_latency_p99_us=float(np.median([r.streaming_latency_p99_us for r in results])),
+        peak_memory_mb=peak_mb, notes=notes)
+    human.write(f"overall: compiled {compiled:,.0f} rows/s ({compiled / 200:,.0f}x real time)"
+                + (f", {result.speedup_vs_filterpy:.0f}x FilterPy" if fpy else "")
+                + (f", {result.speedup_vs_reference:.0f}x reference" if reference else "")
+                + f"; streaming latency median {result.streaming_latency_median_us:.1f} us,"
+                  f" p99 {result.streaming_latency_p99_us:.1f} us; peak memory {peak_mb:.1f} MB\n")
+    for note in notes:
+        human.write(f"note: {note}\n")
+    if as_json:
+        click.echo(dumps(asdict(result)))
+
+
+def _bench_simulated_logs() -> list:
+    """Simulated logs for the benchmark (none until the simulator exists)."""
+    return []
+
+
 def main() -> None:
     """Entry point: run the CLI, turning known errors into one line on stderr."""
     try:

@@ -1,0 +1,193 @@
+"""`arenaloc bench`: speed of the compiled filter against the reference and a FilterPy baseline.
+
+Every figure comes from this process, on this machine, in one run, so ratios compare like with
+like. Throughput is input rows (200 Hz log samples) per second of wall time; the real-time factor
+is that divided by 200. Timings are medians over repeats (the machine may be shared and noisy).
+
+The FilterPy baseline is the same filter as arenaloc's (same models, gates, stillness logic) with
+the Kalman algebra done the way FilterPy users write it: an
+``filterpy.kalman.ExtendedKalmanFilter`` whose ``F`` and ``Q`` are set before each ``predict()``
+and whose ``update()`` gets a Jacobian and a measurement function per reading. FilterPy is a
+benchmark-only dependency (``pip install arenaloc[bench]``).
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+import tracemalloc
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import EstimatorConfig
+from .estimator.batch import events_from_log, run_estimator
+from .estimator.common import initial_covariance
+from .estimator.filter import Estimator
+from .estimator.reference import ReferenceEstimator
+from .estimator.state import ACCEL, GYRO, MAG, N_FILTER
+from .log import SensorLog
+
+
+def _filterpy_estimator_class() -> type:
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    class FilterPyEstimator(ReferenceEstimator):
+        """The reference filter with FilterPy doing the predict and update algebra."""
+
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            self.kf = ExtendedKalmanFilter(dim_x=N_FILTER, dim_z=1)
+
+        def predict(self, t_s: float) -> None:
+            dt = t_s - self.t_s
+            if dt > 0:
+                p = self.config.process
+                from .estimator import models
+
+                F, Q = models.process_model(dt, p.velocity_damping_tau_s, p.accel_damping_tau_s,
+                                            p.jerk_psd_m2ps5, p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps,
+                                            p.frame_yaw_psd_rad2ps if self.P[8, 8] > 0 else 0.0)
+                kf = self.kf
+                kf.x, kf.P, kf.F, kf.Q = self.x[:, None], self.P, F, Q
+                kf.predict()
+                self.x, self.P, self.t_s = kf.x[:, 0], 0.5 * (kf.P + kf.P.T), t_s
+
+        def _scalar_update(self, innovation: float, H: np.ndarray, R: float) -> None:
+            kf = self.kf
+            kf.x, kf.P = self.x[:, None], self.P
+            # FilterPy keeps x as a column: z and h(x) must be (1, 1), not (1,), or x broadcasts.
+            kf.update(np.array([[innovation]]), HJacobian=lambda _x: H[None, :], Hx=lambda _x: np.zeros((1, 1)),
+                      R=np.array([[R]]))
+            self.x, self.P = kf.x[:, 0], 0.5 * (kf.P + kf.P.T)
+
+    return FilterPyEstimator
+
+
+def _run_python_estimator(cls: type, log: SensorLog, config: EstimatorConfig, x0: np.ndarray) -> tuple[np.ndarray, float]:
+    """Batch loop over a Python-level estimator class; returns (X rows, seconds)."""
+    events = events_from_log(log, config)
+    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    start = time.perf_counter()
+    est = cls(config, float(rows_t[0]), x0, initial_covariance(config))
+    X = np.empty((rows_t.size, 8))
+    j, m = 0, len(events)
+    for i, t_row in enumerate(rows_t):
+        while j < m and events.t_s[j] <= t_row:
+            _apply(est, events, j)
+            j += 1
+        X[i] = est.state_at(float(t_row))[0][:8]
+    return X, time.perf_counter() - start
+
+
+def _apply(est, events, j: int) -> None:  # noqa: ANN001 - any estimator with the common API
+    k, t, v = events.kind[j], events.t_s[j], events.values[j]
+    if k == GYRO:
+        est.update_gyro(t, v)
+    elif k == ACCEL:
+        est.update_accel(t, v)
+    elif k == MAG:
+        est.update_mag(t, v)
+    else:
+        est.update_tof(t, int(events.sensor[j]), v[0], v[2], v[3])
+
+
+@dataclass(frozen=True)
+class LogBench:
+    """Figures for one log."""
+
+    log: str
+    samples: int
+    duration_s: float
+    compiled_samples_per_s: float
+    compiled_runs: int
+    streaming_latency_median_us: float
+    streaming_latency_p99_us: float
+    streaming_samples_per_s: float
+    reference_samples_per_s: float | None = None
+    filterpy_samples_per_s: float | None = None
+    filterpy_max_diff_m: float | None = None
+
+
+@dataclass(frozen=True)
+class BenchResult:
+    """Everything `arenaloc bench` reports."""
+
+    logs: list[LogBench]
+    compiled_samples_per_s: float
+    reference_samples_per_s: float | None
+    filterpy_samples_per_s: float | None
+    speedup_vs_filterpy: float | None
+    speedup_vs_reference: float | None
+    realtime_factor: float
+    streaming_latency_median_us: float
+    streaming_latency_p99_us: float
+    peak_memory_mb: float
+    long_log_hours: float | None = None
+    long_log_peak_memory_mb: float | None = None
+    long_log_samples_per_s: float | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def bench_log(log: SensorLog, config: EstimatorConfig, repeats: int = 5, baselines: bool = True,
+              filterpy: bool = True) -> LogBench:
+    """Time the compiled batch runner, the streaming API, and (optionally) the slow paths on one log."""
+    from .estimator.init import pose_from_truth
+
+    x0 = np.array(pose_from_truth(log)) if log.ground_truth is not None else np.zeros(3)
+    run_estimator(log, config, x0)  # warm up (compilation or cache load)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run_estimator(log, config, x0)
+        times.append(time.perf_counter() - start)
+    compiled = log.n_samples / statistics.median(times)
+
+    events = events_from_log(log, config)
+    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    est = Estimator(config, float(rows_t[0]), x0)
+    lat = np.empty(len(events))
+    perf = time.perf_counter
+    start_all = perf()
+    for j in range(len(events)):
+        t0 = perf()
+        _apply(est, events, j)
+        lat[j] = perf() - t0
+    stream_total = perf() - start_all
+    result = dict(log=log.name, samples=log.n_samples, duration_s=log.duration_s,
+                  compiled_samples_per_s=compiled, compiled_runs=repeats,
+                  streaming_latency_median_us=float(np.median(lat) * 1e6),
+                  streaming_latency_p99_us=float(np.percentile(lat, 99) * 1e6),
+                  streaming_samples_per_s=log.n_samples / stream_total)
+    if baselines:
+        X_ref, t_ref = _run_python_estimator(ReferenceEstimator, log, config, x0)
+        result["reference_samples_per_s"] = log.n_samples / t_ref
+        if filterpy:
+            X_fp, t_fp = _run_python_estimator(_filterpy_estimator_class(), log, config, x0)
+            result["filterpy_samples_per_s"] = log.n_samples / t_fp
+            result["filterpy_max_diff_m"] = float(np.max(np.abs(X_fp[:, [0, 3]] - X_ref[:, [0, 3]])))
+    return LogBench(**result)
+
+
+def peak_memory_of_run(log: SensorLog, config: EstimatorConfig, covariance: str = "full") -> tuple[float, float]:
+    """Peak traced memory [MB] and throughput [rows/s] of one batch run (estimate included)."""
+    from .estimator.init import pose_from_truth
+
+    x0 = np.array(pose_from_truth(log))
+    run_estimator(log, config, x0, covariance=covariance)
+    tracemalloc.start()
+    start = time.perf_counter()
+    run_estimator(log, config, x0, covariance=covariance)
+    elapsed = time.perf_counter() - start
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return peak / 1e6, log.n_samples / elapsed
+
+
+def has_filterpy() -> bool:
+    """Whether the FilterPy baseline can run."""
+    try:
+        import filterpy.kalman  # noqa: F401
+    except ImportError:
+        return False
+    return True
