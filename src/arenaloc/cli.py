@@ -95,8 +95,10 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
 @click.option("--covariance", type=click.Choice(["full", "diag", "none"]), default="full", show_default=True,
               help="Covariance kept per row: 8x8, its diagonal, or none (memory for long logs).")
 @click.option("--no-write", is_flag=True, help="Do not write estimate files (metrics only).")
+@click.option("--report", "report_dir", type=click.Path(path_type=Path), default=None,
+              help="Write an HTML report (one page per log and index.html) into this folder.")
 def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: str, as_json: bool,
-        covariance: str, no_write: bool) -> None:
+        covariance: str, no_write: bool, report_dir: Path | None) -> None:
     """Estimate the trajectory of each LOG; write estimates, print accuracy where there is ground truth.
 
     Writes <log>_estimated.mat (X_Est N x 8, P_Est 8 x 8 x N, t), <log>_estimated.csv (states and
@@ -121,6 +123,7 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     human = sys.stderr if as_json else sys.stdout
     human.write(METRICS_HEADER + "\n")
     results = []
+    report_items = []
     for path in logs:
         start = time.perf_counter()
         log = load_log(path)
@@ -139,8 +142,53 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         results.append(result)
         human.write(_metrics_row(result) + "\n")
         human.flush()
+        if report_dir is not None:
+            report_items.append((log, est))
+    if report_dir is not None:
+        index = _write_report(report_items, report_dir, config)
+        human.write(f"report: {index}\n")
     if as_json:
         click.echo(dumps(results))
+
+
+def _write_report(items: list, report_dir: Path, config) -> Path:  # noqa: ANN001 - EstimatorConfig
+    from .arena import Arena
+    from .evaluation.metrics import evaluate
+    from .evaluation.report import write_report
+
+    full = []
+    for log, est in items:
+        ev = None
+        if log.ground_truth is not None:
+            ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
+        full.append((log, est, ev))
+    return write_report(full, report_dir, Arena.from_config(config.arena).walls, len(config.tof.sensors))
+
+
+@cli.command()
+@click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--estimates", "est_dir", type=click.Path(path_type=Path), default=Path("."), show_default=True,
+              help="Folder holding <log>_estimated.mat from `arenaloc run`.")
+@click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path), default=Path("report"), show_default=True,
+              help="Folder for the HTML report.")
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="The config the estimates were made with (arena walls, ToF sensors).")
+def report(logs: tuple[Path, ...], est_dir: Path, out_dir: Path, config_path: Path | None) -> None:
+    """Rebuild the HTML report of `arenaloc run --report` from saved estimates of each LOG."""
+    from .config import load_config
+    from .io import load_log
+    from .io.estimates import read_estimate_mat
+
+    config = load_config(config_path)
+    items = []
+    for path in logs:
+        log = load_log(path)
+        est = read_estimate_mat(est_dir / f"{log.name}_estimated.mat")
+        if est.X.shape[0] != log.n_samples:
+            raise ArenalocError(f"{est_dir / (log.name + '_estimated.mat')}: {est.X.shape[0]} rows, "
+                                f"but {path} has {log.n_samples}")
+        items.append((log, est))
+    click.echo(f"report: {_write_report(items, out_dir, config)}")
 
 
 def _default_data_dir() -> Path:

@@ -98,6 +98,9 @@ class Estimate:
         :func:`localize`).
     frame_yaw_rad : ndarray (N,)
         That offset's estimate at each row.
+    clock_s : ndarray (N,)
+        The filter time of each row (physical time when the log has a sample clock); the
+        diagnostics' ``t_s`` are on this clock.
     init : str
         How the start pose was found (``gt``, ``blind`` or ``pose``).
     """
@@ -112,6 +115,13 @@ class Estimate:
     frame_yaw_offset_rad: float = 0.0
     frame_yaw_rad: np.ndarray | None = None
     init: str = "pose"
+    clock_s: np.ndarray | None = None
+
+    def row_time(self, t_filter_s: np.ndarray) -> np.ndarray:
+        """Map filter-clock times (e.g. diagnostics' ``t_s``) to the log's row time."""
+        if self.clock_s is None:
+            return np.asarray(t_filter_s, dtype=float)
+        return np.interp(t_filter_s, self.clock_s, self.t_s)
 
 
 def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
@@ -157,7 +167,8 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     }
     X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
     return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
-                    float(frame[-1]) if frame.size else float(frame_yaw_offset_rad), frame)
+                    float(frame[-1]) if frame.size else float(frame_yaw_offset_rad), frame,
+                    clock_s=np.array(rows_t, dtype=float))
 
 
 def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x0: np.ndarray, P0: np.ndarray,

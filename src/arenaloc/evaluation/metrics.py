@@ -1,22 +1,42 @@
-"""Accuracy of an estimate against ground truth. No plotting imports here.
+"""Accuracy and consistency of an estimate against ground truth. No plotting imports here.
 
 Position RMSE is over every row with finite ground-truth position (as the course graded it);
 yaw RMSE over rows whose ground-truth quaternion is valid, errors wrapped to (-180, 180] degrees.
+Every figure says how many rows it used and how many it excluded, and why.
+
+Consistency: NEES of the (x, y, yaw) estimate against ground truth, ``e^T P^-1 e`` with the
+filter's own 3x3 covariance, whose mean is 3 and which stays below the chi-square 95% bound
+(7.81) 95% of the time for a consistent filter; and NIS of each sensor's accepted updates,
+``innovation^2 / S``, mean 1, 95% bound 3.84.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..estimator.state import X, Y, YAW
+from ..estimator.state import KIND_NAMES, REASON_NAMES, TOF, X, Y, YAW
+from ..inspection import position_jumps
 from ..log import GroundTruth
+
+#: Chi-square 95% bounds for 1 and 3 degrees of freedom.
+CHI2_95_1DOF = 3.841458820694124
+CHI2_95_3DOF = 7.814727903251178
+#: Ground-truth yaw rate above which a row belongs to a turn [rad/s].
+TURN_RATE_RADPS = 0.2
+#: Ground-truth speed below which a row (not in a turn) counts as standing still [m/s].
+STILL_SPEED_MPS = 0.02
 
 
 def wrap_deg(a: np.ndarray) -> np.ndarray:
     """Angles in degrees wrapped to (-180, 180]."""
     return 180.0 - np.mod(180.0 - np.asarray(a, dtype=float), 360.0)
+
+
+def wrap_rad(a: np.ndarray) -> np.ndarray:
+    """Angles in radians wrapped to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
 
 
 @dataclass(frozen=True)
@@ -48,6 +68,11 @@ def yaw_error_deg(X_est: np.ndarray, truth: GroundTruth) -> np.ndarray:
     return wrap_deg(np.degrees(X_est[:, YAW] - truth.yaw_rad()))
 
 
+def _rms(a: np.ndarray) -> float:
+    a = a[np.isfinite(a)]
+    return float(np.sqrt(np.mean(a**2))) if a.size else float("nan")
+
+
 def accuracy(X_est: np.ndarray, truth: GroundTruth) -> Accuracy:
     """Position and yaw RMSE, max and final position error."""
     pe = position_error_m(X_est, truth)
@@ -56,12 +81,190 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth) -> Accuracy:
     yok = np.isfinite(ye)
     pe_ok = pe[pok]
     return Accuracy(
-        position_rmse_m=float(np.sqrt(np.mean(pe_ok**2))) if pe_ok.size else float("nan"),
-        yaw_rmse_deg=float(np.sqrt(np.mean(ye[yok] ** 2))) if yok.any() else float("nan"),
+        position_rmse_m=_rms(pe),
+        yaw_rmse_deg=_rms(ye),
         max_position_error_m=float(pe_ok.max()) if pe_ok.size else float("nan"),
         final_position_error_m=float(pe_ok[-1]) if pe_ok.size else float("nan"),
         position_samples=int(pok.sum()),
         yaw_samples=int(yok.sum()),
         excluded_position_rows=int((~pok).sum()),
         excluded_yaw_rows=int((~yok).sum()),
+    )
+
+
+def glitch_rows(truth: GroundTruth, settle_rows: int = 10) -> np.ndarray:
+    """Rows around ground-truth position glitches (a jump of several cm in one sample).
+
+    The motion-capture position sometimes lags, then jumps; the rows from ``settle_rows`` before
+    each jump up to it are flagged, since the truth is wrong there, not the estimate.
+    """
+    mask = np.zeros(truth.t_s.size, dtype=bool)
+    for j in position_jumps(truth.position_m):
+        mask[max(0, j - settle_rows): j] = True
+    return mask
+
+
+def segment_labels(truth: GroundTruth, t_s: np.ndarray, smooth_rows: int = 21) -> np.ndarray:
+    """Per row: 0 still, 1 straight, 2 turn (from ground-truth speed and yaw rate); -1 unknown."""
+    from scipy.ndimage import uniform_filter1d
+
+    ok = truth.valid_position() & truth.valid_quaternion()
+    labels = np.full(t_s.size, -1)
+    if ok.sum() < smooth_rows:
+        return labels
+    idx = np.flatnonzero(ok)
+    tt = t_s[idx]
+    pos = uniform_filter1d(truth.position_m[idx, :2], smooth_rows, axis=0)
+    yaw = uniform_filter1d(np.unwrap(truth.yaw_rad()[idx]), smooth_rows)
+    speed = np.hypot(*np.gradient(pos, tt, axis=0).T)
+    rate = np.abs(np.gradient(yaw, tt))
+    lab = np.where(rate > TURN_RATE_RADPS, 2, np.where(speed < STILL_SPEED_MPS, 0, 1))
+    labels[idx] = lab
+    return labels
+
+
+def nees(X_est: np.ndarray, P_est: np.ndarray, truth: GroundTruth) -> np.ndarray:
+    """NEES of (x, y, yaw) per row (NaN where ground truth is invalid or P is not full)."""
+    out = np.full(X_est.shape[0], np.nan)
+    if P_est is None or P_est.ndim != 3:
+        return out
+    e = np.column_stack([X_est[:, X] - truth.position_m[:, 0], X_est[:, Y] - truth.position_m[:, 1],
+                         wrap_rad(X_est[:, YAW] - truth.yaw_rad())])
+    ok = np.all(np.isfinite(e), axis=1)
+    idx = np.ix_([X, Y, YAW], [X, Y, YAW])
+    P3 = P_est[:, idx[0], idx[1]][ok]
+    out[ok] = np.einsum("ni,ni->n", e[ok], np.linalg.solve(P3, e[ok][:, :, None])[:, :, 0])
+    return out
+
+
+def rpe_se2(X_est: np.ndarray, truth: GroundTruth, t_s: np.ndarray, delta_s: float = 1.0) -> tuple[float, float, int]:
+    """Relative pose error over ``delta_s`` in SE(2): translation RMSE [m], rotation RMSE [deg], pairs.
+
+    For each pair of rows (i, j) ``delta_s`` apart, the estimated and true relative motions
+    ``T_i^-1 T_j`` are compared: ``E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j)`` (evo's definition, in 2D).
+    """
+    yaw_t = truth.yaw_rad()
+    ok = truth.valid_position() & np.isfinite(yaw_t)
+    j = np.searchsorted(t_s, t_s + delta_s)
+    valid = (j < t_s.size)
+    i = np.flatnonzero(valid)
+    j = j[valid]
+    keep = ok[i] & ok[j]
+    i, j = i[keep], j[keep]
+    if i.size == 0:
+        return float("nan"), float("nan"), 0
+
+    def rel(x, y, yaw):
+        dx, dy = x[j] - x[i], y[j] - y[i]
+        c, s = np.cos(yaw[i]), np.sin(yaw[i])
+        return c * dx + s * dy, -s * dx + c * dy, yaw[j] - yaw[i]
+
+    ex, ey, eyaw = rel(X_est[:, X], X_est[:, Y], X_est[:, YAW])
+    gx, gy, gyaw = rel(truth.position_m[:, 0], truth.position_m[:, 1], yaw_t)
+    # E = G^-1 P for the relative motions G (truth) and P (estimate).
+    c, s = np.cos(gyaw), np.sin(gyaw)
+    tx = c * (ex - gx) + s * (ey - gy)
+    ty = -s * (ex - gx) + c * (ey - gy)
+    rot = np.degrees(wrap_rad(eyaw - gyaw))
+    return float(np.sqrt(np.mean(tx**2 + ty**2))), float(np.sqrt(np.mean(rot**2))), int(i.size)
+
+
+@dataclass(frozen=True)
+class SensorStats:
+    """Acceptance of one sensor's readings and consistency of its accepted innovations."""
+
+    sensor: str
+    readings: int
+    accepted: int
+    rejected: dict[str, int]
+    nis_mean: float
+    nis_within_95: float
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Everything the report shows about one run."""
+
+    accuracy: Accuracy
+    position_error_mean_m: list[float]
+    position_error_std_m: list[float]
+    yaw_error_mean_deg: float
+    yaw_error_std_deg: float
+    glitch_rows: int
+    position_rmse_without_glitches_m: float
+    ape_translation_rmse_m: float
+    ape_rotation_rmse_deg: float
+    rpe_translation_rmse_m: float
+    rpe_rotation_rmse_deg: float
+    rpe_delta_s: float
+    rpe_pairs: int
+    segment_rmse_m: dict[str, float]
+    segment_rows: dict[str, int]
+    nees_mean: float
+    nees_within_95: float
+    nees_rows: int
+    sensors: list[SensorStats] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready dict."""
+        return asdict(self)
+
+
+def sensor_name(kind: int, sensor: int) -> str:
+    """``tof1``.. for ToF sensors, the kind name otherwise (``accel`` for both axes)."""
+    return f"tof{sensor + 1}" if kind == TOF else KIND_NAMES[kind]
+
+
+def sensor_stats(diagnostics: dict[str, np.ndarray]) -> list[SensorStats]:
+    """Per-sensor counts by reason and NIS of the accepted updates."""
+    kind, sensor, reason = diagnostics["kind"], diagnostics["sensor"], diagnostics["reason"]
+    names = np.array([sensor_name(k, s) for k, s in zip(kind, sensor)]) if kind.size else np.array([], dtype=str)
+    out = []
+    for name in dict.fromkeys(names.tolist()):
+        m = names == name
+        acc = m & (reason == 0)
+        z, h, S = diagnostics["z"][acc], diagnostics["h"][acc], diagnostics["S"][acc]
+        ok = np.isfinite(S) & (S > 0) & np.isfinite(h)
+        nis = (z[ok] - h[ok]) ** 2 / S[ok]
+        rejected = {REASON_NAMES[r]: int(np.sum(m & (reason == r))) for r in np.unique(reason[m]) if r != 0}
+        out.append(SensorStats(name, int(m.sum()), int(acc.sum()), rejected,
+                               float(nis.mean()) if nis.size else float("nan"),
+                               float(np.mean(nis <= CHI2_95_1DOF)) if nis.size else float("nan")))
+    return out
+
+
+def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_s: np.ndarray,
+             diagnostics: dict[str, np.ndarray] | None = None, rpe_delta_s: float = 1.0) -> Evaluation:
+    """All metrics of one run against ground truth."""
+    acc = accuracy(X_est, truth)
+    d = X_est[:, [X, Y]] - truth.position_m[:, :2]
+    ye = yaw_error_deg(X_est, truth)
+    pe = position_error_m(X_est, truth)
+    glitch = glitch_rows(truth)
+    labels = segment_labels(truth, t_s)
+    names = {0: "still", 1: "straight", 2: "turn"}
+    n = nees(X_est, P_est, truth)
+    nok = np.isfinite(n)
+    rpe_t, rpe_r, pairs = rpe_se2(X_est, truth, t_s, rpe_delta_s)
+    finite = np.all(np.isfinite(d), axis=1)
+    return Evaluation(
+        accuracy=acc,
+        position_error_mean_m=[float(v) for v in d[finite].mean(axis=0)] if finite.any() else [np.nan, np.nan],
+        position_error_std_m=[float(v) for v in d[finite].std(axis=0)] if finite.any() else [np.nan, np.nan],
+        yaw_error_mean_deg=float(np.nanmean(ye)) if np.isfinite(ye).any() else float("nan"),
+        yaw_error_std_deg=float(np.nanstd(ye)) if np.isfinite(ye).any() else float("nan"),
+        glitch_rows=int(glitch.sum()),
+        position_rmse_without_glitches_m=_rms(np.where(glitch, np.nan, pe)),
+        ape_translation_rmse_m=acc.position_rmse_m,
+        ape_rotation_rmse_deg=acc.yaw_rmse_deg,
+        rpe_translation_rmse_m=rpe_t,
+        rpe_rotation_rmse_deg=rpe_r,
+        rpe_delta_s=rpe_delta_s,
+        rpe_pairs=pairs,
+        segment_rmse_m={names[k]: _rms(pe[labels == k]) for k in names},
+        segment_rows={names[k]: int(np.sum(labels == k)) for k in names},
+        nees_mean=float(n[nok].mean()) if nok.any() else float("nan"),
+        nees_within_95=float(np.mean(n[nok] <= CHI2_95_3DOF)) if nok.any() else float("nan"),
+        nees_rows=int(nok.sum()),
+        sensors=sensor_stats(diagnostics) if diagnostics is not None else [],
     )

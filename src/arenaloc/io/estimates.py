@@ -19,13 +19,61 @@ def write_estimate_mat(est: Estimate, path: str | Path) -> Path:
 
     path = Path(path)
     data = {"X_Est": est.X, "t": est.t_s[:, None], "state_names": np.array(STATE_NAMES, dtype=object),
-            "frame_yaw_offset_rad": est.frame_yaw_offset_rad}
+            "frame_yaw_offset_rad": est.frame_yaw_offset_rad, "runtime_s": est.runtime_s, "init": est.init,
+            "x0": est.x0, "log": est.log}
+    if est.clock_s is not None:
+        data["clock_s"] = est.clock_s[:, None]
+    if est.frame_yaw_rad is not None:
+        data["frame_yaw_rad"] = est.frame_yaw_rad[:, None]
+    # Per-reading diagnostics, so that `arenaloc report` can rebuild every figure from the file.
+    data["diagnostics"] = {k: np.asarray(v, dtype=float)[:, None] for k, v in est.diagnostics.items()}
     if est.P is not None and est.P.ndim == 3:
         data["P_Est"] = np.transpose(est.P, (1, 2, 0))
     elif est.P is not None:
         data["P_diag"] = est.P
     scipy.io.savemat(path, data, do_compression=True)
     return path
+
+
+def read_estimate_mat(path: str | Path) -> Estimate:
+    """Read back a ``<log>_estimated.mat`` written by :func:`write_estimate_mat`."""
+    import scipy.io
+
+    from ..errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "no such file")
+    try:
+        m = scipy.io.loadmat(path, squeeze_me=False)
+    except Exception as exc:  # noqa: BLE001 - scipy raises many types for damaged files
+        raise InputError(path, f"not a readable MAT file: {exc}") from None
+    if "X_Est" not in m or "t" not in m:
+        raise InputError(path, "not an arenaloc estimate file (no X_Est / t)")
+    X = np.asarray(m["X_Est"], dtype=float)
+    P = np.transpose(m["P_Est"], (2, 0, 1)) if "P_Est" in m else (np.asarray(m["P_diag"]) if "P_diag" in m else None)
+    diag = {}
+    if "diagnostics" in m:
+        d = m["diagnostics"][0, 0]
+        for k in d.dtype.names:
+            v = np.asarray(d[k], dtype=float).reshape(-1)
+            diag[k] = v.astype(np.int64) if k in ("kind", "sensor", "reason") else v
+
+    def scalar(key: str, default: float) -> float:
+        return float(np.asarray(m[key]).reshape(-1)[0]) if key in m else default
+
+    def text(key: str, default: str) -> str:
+        return str(np.asarray(m[key]).reshape(-1)[0]) if key in m and np.asarray(m[key]).size else default
+
+    return Estimate(
+        log=text("log", path.stem.removesuffix("_estimated")), t_s=np.asarray(m["t"], dtype=float).reshape(-1),
+        X=X, P=P, diagnostics=diag, runtime_s=scalar("runtime_s", float("nan")),
+        x0=np.asarray(m.get("x0", np.zeros(3)), dtype=float).reshape(-1),
+        frame_yaw_offset_rad=scalar("frame_yaw_offset_rad", 0.0),
+        frame_yaw_rad=np.asarray(m["frame_yaw_rad"], dtype=float).reshape(-1) if "frame_yaw_rad" in m else None,
+        init=text("init", "pose"),
+        clock_s=np.asarray(m["clock_s"], dtype=float).reshape(-1) if "clock_s" in m else None,
+    )
 
 
 def write_estimate_csv(est: Estimate, path: str | Path) -> Path:

@@ -1,0 +1,140 @@
+"""Self-contained HTML reports: one page per log (figures embedded as PNG) and an index page."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..estimator.batch import Estimate
+from ..log import SensorLog
+from .metrics import CHI2_95_1DOF, CHI2_95_3DOF, Evaluation
+
+STYLE = """
+body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1100px; color: #222; }
+table { border-collapse: collapse; margin: 0.5em 0 1.2em; }
+th, td { border: 1px solid #ccc; padding: 3px 9px; text-align: right; font-size: 0.9em; }
+th { background: #f2f2f2; } td.l, th.l { text-align: left; }
+img { max-width: 100%; border: 1px solid #eee; margin: 0.4em 0; }
+.note { color: #555; font-size: 0.9em; } h1 { font-size: 1.5em; } h2 { font-size: 1.15em; margin-top: 1.4em; }
+"""
+
+
+@dataclass(frozen=True)
+class ReportEntry:
+    """One log's result as the index lists it."""
+
+    log: str
+    page: str
+    evaluation: Evaluation | None
+    samples: int
+    duration_s: float
+    runtime_s: float
+
+
+def _png(fig) -> str:  # noqa: ANN001 - matplotlib Figure
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _f(v: float, digits: int = 4) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _pct(v: float) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{100 * v:.1f}%"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th class='l'>{html.escape(header[0])}</th>" + "".join(f"<th>{html.escape(h)}</th>" for h in header[1:]))
+    body = "".join("<tr>" + f"<td class='l'>{html.escape(r[0])}</td>" + "".join(f"<td>{html.escape(c)}</td>" for c in r[1:])
+                   + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls: np.ndarray, n_tof: int) -> str:
+    """HTML of one log's report."""
+    from . import plots
+
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>arenaloc: {html.escape(log.name)}</title>"
+             f"<style>{STYLE}</style></head><body>",
+             f"<p><a href='index.html'>all logs</a></p><h1>{html.escape(log.name)}</h1>",
+             f"<p class='note'>{log.n_samples} rows, {log.duration_s:.2f} s; start: {html.escape(est.init)}; "
+             f"filter time {est.runtime_s * 1e3:.1f} ms; sensor frame yaw offset "
+             f"{np.degrees(est.frame_yaw_offset_rad):+.2f} deg.</p>"]
+    if evaluation is not None:
+        a = evaluation.accuracy
+        parts.append("<h2>Accuracy</h2>")
+        parts.append(_table(["figure", "value"], [
+            ["position RMSE [m] (all rows with ground truth)", _f(a.position_rmse_m)],
+            ["position RMSE without ground-truth glitch rows [m]", _f(evaluation.position_rmse_without_glitches_m)],
+            ["yaw RMSE [deg]", _f(a.yaw_rmse_deg, 2)],
+            ["max / final position error [m]", f"{_f(a.max_position_error_m)} / {_f(a.final_position_error_m)}"],
+            ["mean error x, y [m]", ", ".join(_f(v) for v in evaluation.position_error_mean_m)],
+            ["error std x, y [m]", ", ".join(_f(v) for v in evaluation.position_error_std_m)],
+            ["yaw error mean / std [deg]", f"{_f(evaluation.yaw_error_mean_deg, 2)} / {_f(evaluation.yaw_error_std_deg, 2)}"],
+            [f"RPE over {evaluation.rpe_delta_s:g} s, SE(2): translation [m] / rotation [deg]",
+             f"{_f(evaluation.rpe_translation_rmse_m)} / {_f(evaluation.rpe_rotation_rmse_deg, 2)}"],
+            ["rows used: position / yaw", f"{a.position_samples} / {a.yaw_samples}"],
+            ["rows excluded: position (no truth) / yaw (invalid quaternion)",
+             f"{a.excluded_position_rows} / {a.excluded_yaw_rows}"],
+            ["ground-truth glitch rows (lag before a jump)", str(evaluation.glitch_rows)],
+        ]))
+        parts.append(_table(["segment", "rows", "position RMSE [m]"],
+                            [[k, str(evaluation.segment_rows[k]), _f(v)] for k, v in evaluation.segment_rmse_m.items()]))
+        parts.append("<h2>Consistency</h2>")
+        parts.append(f"<p class='note'>NEES of (x, y, yaw): mean {_f(evaluation.nees_mean, 2)} (3 for a consistent "
+                     f"filter), {_pct(evaluation.nees_within_95)} of {evaluation.nees_rows} rows inside the 95% "
+                     f"bound {CHI2_95_3DOF:.2f}. NIS of accepted updates: mean 1 and 95% inside {CHI2_95_1DOF:.2f} for a "
+                     "consistent sensor model.</p>")
+        parts.append(_table(["sensor", "readings", "accepted", "rejected (by reason)", "NIS mean", "NIS in 95%"],
+                            [[s.sensor, str(s.readings), str(s.accepted),
+                              ", ".join(f"{k}: {v}" for k, v in s.rejected.items()) or "-",
+                              _f(s.nis_mean, 2), _pct(s.nis_within_95)] for s in evaluation.sensors]))
+        parts.append(f"<img alt='errors' src='{_png(plots.errors(log, est))}'>")
+    parts.append(f"<h2>Trajectory</h2><img alt='trajectory' src='{_png(plots.trajectory(log, est, walls))}'>")
+    parts.append(f"<h2>ToF readings</h2><img alt='tof' src='{_png(plots.tof_ranges(log, est, n_tof))}'>")
+    parts.append(f"<h2>Innovations</h2><img alt='nis' src='{_png(plots.innovations(log, est, n_tof))}'>")
+    parts.append(f"<h2>Sensor use</h2><img alt='usage' src='{_png(plots.sensor_usage(log, est, n_tof))}'>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def index_page(entries: list[ReportEntry]) -> str:
+    """HTML of the multi-log summary (the table the coursework write-up gives)."""
+    rows = []
+    for e in entries:
+        ev = e.evaluation
+        a = ev.accuracy if ev is not None else None
+        rows.append(f"<tr><td class='l'><a href='{html.escape(e.page)}'>{html.escape(e.log)}</a></td>"
+                    f"<td>{e.samples}</td><td>{e.duration_s:.2f}</td><td>{e.runtime_s * 1e3:.1f}</td>"
+                    f"<td>{_f(a.position_rmse_m) if a else '-'}</td><td>{_f(a.yaw_rmse_deg, 2) if a else '-'}</td>"
+                    f"<td>{_f(a.max_position_error_m) if a else '-'}</td><td>{_f(a.final_position_error_m) if a else '-'}</td>"
+                    f"<td>{_f(ev.nees_mean, 2) if ev else '-'}</td></tr>")
+    head = ("<tr><th class='l'>log</th><th>rows</th><th>duration [s]</th><th>filter [ms]</th><th>position RMSE [m]</th>"
+            "<th>yaw RMSE [deg]</th><th>max error [m]</th><th>final error [m]</th><th>NEES mean</th></tr>")
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>arenaloc report</title><style>{STYLE}</style>"
+            f"</head><body><h1>arenaloc report</h1><table>{head}{''.join(rows)}</table></body></html>")
+
+
+def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out_dir: str | Path,
+                 walls: np.ndarray, n_tof: int) -> Path:
+    """Write one page per log and ``index.html`` into ``out_dir``; returns the index path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    entries = []
+    for log, est, ev in items:
+        page = f"{log.name}.html"
+        (out / page).write_text(log_page(log, est, ev, walls, n_tof), encoding="utf-8")
+        entries.append(ReportEntry(log.name, page, ev, log.n_samples, log.duration_s, est.runtime_s))
+    index = out / "index.html"
+    index.write_text(index_page(entries), encoding="utf-8")
+    return index

@@ -1,0 +1,190 @@
+"""Metrics against hand-computed values, exports read back independently, the HTML report."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from arenaloc.estimator.batch import Estimate
+from arenaloc.evaluation.metrics import (
+    CHI2_95_3DOF,
+    accuracy,
+    evaluate,
+    nees,
+    rpe_se2,
+    sensor_stats,
+    wrap_deg,
+)
+from arenaloc.io.estimates import read_estimate_mat, write_estimate_mat, write_tum
+from arenaloc.log import GroundTruth
+
+from .conftest import needs_data
+
+
+def _truth(xy, yaw_deg):
+    n = len(yaw_deg)
+    half = np.radians(np.asarray(yaw_deg, dtype=float)) / 2
+    quat = np.column_stack([np.cos(half), np.zeros(n), np.zeros(n), np.sin(half)])
+    return GroundTruth(np.arange(n) * 0.005, np.column_stack([np.asarray(xy, float), np.zeros(n)]), quat)
+
+
+def _state(xy, yaw_deg):
+    X = np.zeros((len(yaw_deg), 8))
+    X[:, 0], X[:, 3] = np.asarray(xy, float).T
+    X[:, 6] = np.radians(yaw_deg)
+    return X
+
+
+def test_wrap_deg():
+    np.testing.assert_allclose(wrap_deg([179.0, 181.0, -181.0, 540.0, -180.0]), [179.0, -179.0, 179.0, 180.0, 180.0])
+
+
+def test_accuracy_hand_computed_with_wrapping_and_excluded_rows():
+    truth = _truth([[0, 0], [1, 1], [2, 2], [3, 3]], [179.0, -179.0, 0.0, 90.0])
+    q = truth.quaternion_wxyz.copy()
+    q[3] = 0.0  # an all-zero quaternion row, as in the real logs
+    pos = truth.position_m.copy()
+    pos[2] = np.nan  # no position in row 2
+    truth = GroundTruth(truth.t_s, pos, q)
+    X = _state([[0.03, 0.04], [1, 1], [2, 2], [3, 3.1]], [-179.0, 179.0, 3.0, 0.0])
+    a = accuracy(X, truth)
+    # Position errors 0.05, 0, (excluded), 0.1 -> RMSE sqrt((0.0025 + 0 + 0.01) / 3).
+    assert a.position_rmse_m == pytest.approx(math.sqrt(0.0125 / 3))
+    assert a.position_samples == 3 and a.excluded_position_rows == 1
+    # Yaw errors +2 (wrapped, not 358), -2, 3, (row 3 excluded) -> sqrt((4 + 4 + 9) / 3).
+    assert a.yaw_rmse_deg == pytest.approx(math.sqrt(17 / 3))
+    assert a.yaw_samples == 3 and a.excluded_yaw_rows == 1
+    assert a.max_position_error_m == pytest.approx(0.1)
+    assert a.final_position_error_m == pytest.approx(0.1)
+
+
+def test_nees_of_a_known_gaussian():
+    rng = np.random.default_rng(1)
+    n = 20000
+    cov = np.array([[4e-4, 1e-4, 0.0], [1e-4, 2e-4, 0.0], [0.0, 0.0, 1e-4]])
+    e = rng.multivariate_normal(np.zeros(3), cov, size=n)
+    truth = _truth(np.zeros((n, 2)), np.zeros(n))
+    X = np.zeros((n, 8))
+    X[:, 0], X[:, 3], X[:, 6] = e[:, 0], e[:, 1], e[:, 2]
+    P = np.zeros((n, 8, 8))
+    P[:, np.ix_([0, 3, 6], [0, 3, 6])[0], np.ix_([0, 3, 6], [0, 3, 6])[1]] = cov
+    for k in (1, 2, 4, 5, 7):
+        P[:, k, k] = 1.0
+    v = nees(X, P, truth)
+    assert v.mean() == pytest.approx(3.0, rel=0.05)
+    assert np.mean(v <= CHI2_95_3DOF) == pytest.approx(0.95, abs=0.01)
+    # A covariance half as large doubles the NEES.
+    assert nees(X, P / 2, truth).mean() == pytest.approx(2 * v.mean())
+
+
+def test_rpe_se2_hand_computed():
+    # Truth moves 1 m along x per row; the estimate moves 1.1 m along its own heading of 90 deg.
+    truth = _truth([[0, 0], [1, 0]], [0.0, 0.0])
+    X = _state([[0, 0], [0, 1.1]], [90.0, 90.0])
+    t, r, pairs = rpe_se2(X, truth, truth.t_s, delta_s=0.005)
+    # Both relative motions are "1.x m straight ahead, no turn": they differ by 0.1 m.
+    assert pairs == 1 and t == pytest.approx(0.1) and r == pytest.approx(0.0)
+
+
+def test_sensor_stats_counts_and_nis():
+    d = {"kind": np.array([3, 3, 3, 0]), "sensor": np.array([0, 0, 1, 0]), "reason": np.array([0, 8, 0, 0]),
+         "z": np.array([1.0, 2.0, 1.0, 0.1]), "h": np.array([0.9, 1.0, 1.0, 0.0]), "S": np.array([0.01, 0.01, 1.0, 0.01]),
+         "t_s": np.zeros(4)}
+    stats = {s.sensor: s for s in sensor_stats(d)}
+    assert stats["tof1"].readings == 2 and stats["tof1"].accepted == 1
+    assert stats["tof1"].rejected == {"chi2 gate": 1}
+    assert stats["tof1"].nis_mean == pytest.approx(1.0)
+    assert stats["tof2"].nis_mean == pytest.approx(0.0)
+    assert stats["gyro"].nis_mean == pytest.approx(1.0)
+
+
+def _estimate(n=50):
+    t = np.arange(n) * 0.005
+    X = np.zeros((n, 8))
+    X[:, 0], X[:, 3], X[:, 6] = np.linspace(0, 1, n), np.linspace(0, -0.5, n), np.linspace(-3.0, 3.0, n)
+    P = np.tile(np.eye(8) * 1e-4, (n, 1, 1))
+    diag = {k: np.zeros(3) for k in ("t_s", "z", "h", "S")} | {k: np.zeros(3, dtype=np.int64) for k in ("kind", "sensor", "reason")}
+    return Estimate("demo", t, X, P, diag, 0.01, np.zeros(3), 0.02, np.zeros(n), "gt", t + 0.001)
+
+
+def test_tum_read_back_by_an_independent_parser(tmp_path):
+    est = _estimate()
+    path = write_tum(est, tmp_path / "demo.tum")
+    rows = []
+    for line in path.read_text().splitlines():  # TUM: timestamp tx ty tz qx qy qz qw
+        if line.strip() and not line.startswith("#"):
+            rows.append([float(v) for v in line.split()])
+    rows = np.array(rows)
+    assert rows.shape == (50, 8)
+    np.testing.assert_allclose(rows[:, 0], est.t_s, atol=1e-9)
+    np.testing.assert_allclose(rows[:, 1:3], est.X[:, [0, 3]], atol=1e-9)
+    yaw = 2 * np.arctan2(rows[:, 6], rows[:, 7])
+    np.testing.assert_allclose(np.angle(np.exp(1j * (yaw - est.X[:, 6]))), 0, atol=1e-8)
+
+
+def test_estimate_mat_round_trip(tmp_path):
+    est = _estimate()
+    back = read_estimate_mat(write_estimate_mat(est, tmp_path / "demo_estimated.mat"))
+    np.testing.assert_array_equal(back.X, est.X)
+    np.testing.assert_array_equal(back.P, est.P)
+    np.testing.assert_array_equal(back.clock_s, est.clock_s)
+    assert back.init == "gt" and back.frame_yaw_offset_rad == pytest.approx(0.02)
+    for k, v in est.diagnostics.items():
+        np.testing.assert_array_equal(back.diagnostics[k], v)
+
+
+@needs_data
+def test_evaluation_of_a_real_run(real_logs):
+    from arenaloc.config import default_config
+    from arenaloc.estimator.batch import localize
+
+    log = real_logs["task2_1"]
+    est = localize(log, default_config())
+    ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
+    assert ev.accuracy.position_rmse_m < 0.035
+    assert set(ev.segment_rmse_m) == {"still", "straight", "turn"}
+    assert ev.segment_rows["turn"] > 0 and ev.segment_rows["straight"] > 0
+    assert 1.0 < ev.nees_mean < 10.0
+    tof = [s for s in ev.sensors if s.sensor.startswith("tof")]
+    assert len(tof) == 3 and all(0.5 < s.nis_mean < 2.0 for s in tof)
+    assert ev.glitch_rows > 0  # task2_1 has position jumps (data README)
+
+
+@needs_data
+def test_html_report_renders_in_headless_chromium(real_logs, tmp_path):
+    """Every real task log's report page is written; one renders in Chromium to a non-blank PNG."""
+    import shutil
+    import subprocess
+
+    from arenaloc.arena import Arena
+    from arenaloc.config import default_config
+    from arenaloc.estimator.batch import localize
+    from arenaloc.evaluation.report import write_report
+
+    config = default_config()
+    items = []
+    for name in ("task1_1", "task1_2", "task2_1", "task2_2", "task2_3"):
+        log = real_logs[name]
+        est = localize(log, config)
+        items.append((log, est, evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)))
+    index = write_report(items, tmp_path, Arena.from_config(config.arena).walls, 3)
+    text = index.read_text()
+    for name in ("task1_1", "task2_3"):
+        assert f"{name}.html" in text
+        page = (tmp_path / f"{name}.html").read_text()
+        assert page.count("data:image/png;base64,") == 5 and "position RMSE" in page
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("chromium not installed (.ci/run installs Debian's chromium)")
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                    f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1100,1400", f"--screenshot={shot}",
+                    (tmp_path / "task2_1.html").as_uri()], capture_output=True, timeout=120, check=False)
+    assert shot.is_file()
+    import matplotlib.image
+
+    img = matplotlib.image.imread(shot)
+    assert img.shape[0] == 1400 and img.std() > 0.05  # a page with content, not a blank screen
