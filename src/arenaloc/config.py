@@ -52,6 +52,7 @@ class GyroConfig(_Model):
     scale: Positive = Field(1.0, description="multiplies the reading (scale-factor correction)")
     bias_radps: float = Field(0.0, description="static bias removed after scaling [rad/s]")
     noise_radps: Positive = Field(0.005, description="white noise of one reading [rad/s]")
+    max_rate_radps: Positive = Field(10.0, description="readings beyond this are rejected as faults [rad/s]")
 
 
 class AccelConfig(_Model):
@@ -126,9 +127,16 @@ class TofConfig(_Model):
 class GatingConfig(_Model):
     """Innovation gating: reject a reading whose normalised innovation squared exceeds the gate."""
 
-    chi2_gate: Positive = Field(9.0, description="gate on innovation^2 / S (9 = 3 sigma)")
-    tof_abs_cap_m: Positive = Field(0.3, description="reject a ToF innovation larger than this [m]")
-    reject_reset_count: int = Field(8, ge=1, description="consecutive rejections of one ToF sensor after which its gate is widened")
+    chi2_gate: Positive = Field(9.0, description="gate on innovation^2 / S of ToF and magnetometer (9 = 3 sigma)")
+    accel_chi2_gate: Positive = Field(
+        1e6, description="gate on innovation^2 / S of each accelerometer axis; effectively off by default: "
+                         "real bumps in task2_2 reach 20 m/s^2 and must be applied")
+    tof_abs_cap_m: Positive = Field(1.0, description="reject a ToF innovation larger than this [m] (a tight cap keeps a lost filter lost)")
+    reacquire_after: int = Field(
+        9, ge=1, description="consecutive gated-out ToF readings (all sensors, none accepted in between) after which "
+                             "the filter assumes it is lost and inflates its position uncertainty")
+    reacquire_position_std_m: Positive = Field(0.15, description="position std added when re-acquiring [m]")
+    reacquire_velocity_std_mps: Positive = Field(0.2, description="velocity std added when re-acquiring [m/s]")
 
 
 class StillnessConfig(_Model):

@@ -60,15 +60,15 @@ from .state import (
  C_A_ENABLED, C_A_FAXIS, C_A_FSIGN, C_A_LAXIS, C_A_LSIGN, C_A_NOISE, C_A_LEVX, C_A_LEVY,
  C_M_ENABLED, C_M_XAXIS, C_M_YAXIS, C_M_HX, C_M_HY, C_M_S00, C_M_S01, C_M_S10, C_M_S11, C_M_OFFSET, C_M_NOISE,
  C_T_ENABLED, C_T_MIN, C_T_MAX, C_T_SIGNAL, C_T_MAXRATE, C_T_COSINC,
- C_CHI2, C_CAP,
+ C_CHI2, C_CAP, C_A_CHI2, C_G_MAX, C_REACQ_N, C_REACQ_P, C_REACQ_V,
  C_S_ENABLED, C_S_WINDOW, C_S_GYRO, C_S_ACC, C_S_ZV, C_S_ZA, C_S_ZR, C_S_ADAPT_G, C_S_TAU_G, C_S_TAU_A,
- C_X_MIN, C_X_MAX, C_Y_MIN, C_Y_MAX) = range(51)
-PARAM_SIZE = 51
+ C_X_MIN, C_X_MAX, C_Y_MIN, C_Y_MAX) = range(56)
+PARAM_SIZE = 56
 
 # Filter memory besides x and P.
 (A_T, A_GYRO_BIAS, A_ACC_BIAS_F, A_ACC_BIAS_L, A_GYRO_MS, A_ACC_MEAN_F, A_ACC_MEAN_L,
- A_ACC_VAR_F, A_ACC_VAR_L, A_STILL_SINCE, A_T_GYRO, A_T_ACC) = range(12)
-AUX_SIZE = 12
+ A_ACC_VAR_F, A_ACC_VAR_L, A_STILL_SINCE, A_T_GYRO, A_T_ACC, A_TOF_REJECTS) = range(13)
+AUX_SIZE = 13
 
 # Scratch rows in ``work``.
 W_H, W_PH, W_K, W_X, W_FP = 0, 1, 2, 3, 4
@@ -91,7 +91,9 @@ def pack_config(cfg: EstimatorConfig, walls: np.ndarray) -> tuple[np.ndarray, np
     p[C_M_OFFSET], p[C_M_NOISE] = m.heading_offset_rad, m.noise_rad
     p[C_T_ENABLED], p[C_T_MIN], p[C_T_MAX], p[C_T_SIGNAL] = t.enabled, t.min_range_m, t.max_range_m, t.min_signal_kcps
     p[C_T_MAXRATE], p[C_T_COSINC] = t.max_yaw_rate_radps, math.cos(math.radians(t.max_incidence_deg))
-    p[C_CHI2], p[C_CAP] = gt.chi2_gate, gt.tof_abs_cap_m
+    p[C_CHI2], p[C_CAP], p[C_A_CHI2] = gt.chi2_gate, gt.tof_abs_cap_m, gt.accel_chi2_gate
+    p[C_G_MAX] = g.max_rate_radps
+    p[C_REACQ_N], p[C_REACQ_P], p[C_REACQ_V] = gt.reacquire_after, gt.reacquire_position_std_m, gt.reacquire_velocity_std_mps
     p[C_S_ENABLED], p[C_S_WINDOW], p[C_S_GYRO], p[C_S_ACC] = st.enabled, st.window_s, st.max_gyro_radps, st.max_accel_std_mps2
     p[C_S_ZV], p[C_S_ZA], p[C_S_ZR] = st.zupt_velocity_noise_mps, st.zupt_accel_noise_mps2, st.zupt_yaw_rate_noise_radps
     p[C_S_ADAPT_G], p[C_S_TAU_G], p[C_S_TAU_A] = st.adapt_gyro_bias, st.bias_adapt_tau_s, st.accel_bias_adapt_tau_s
@@ -313,6 +315,8 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
         raw = params[C_G_SIGN] * params[C_G_SCALE] * v[int(params[C_G_AXIS])]
         if not math.isfinite(raw):
             return _record(diag, n, t, GYRO, 0, raw, nan, nan, REJECT_NONFINITE)
+        if abs(raw) > params[C_G_MAX]:
+            return _record(diag, n, t, GYRO, 0, raw, nan, nan, REJECT_RANGE)
         dtg = t - aux[A_T_GYRO] if math.isfinite(aux[A_T_GYRO]) else 0.0
         aux[A_T_GYRO] = t
         z = raw - aux[A_GYRO_BIAS]
@@ -377,6 +381,9 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
                 H[YAW] = H[FRAME_YAW] = -c * ax - s * ay
                 z = zl
             S = innovation_variance(P, H, work, R)
+            if (z - h) * (z - h) / S > params[C_A_CHI2]:
+                n = _record(diag, n, t, ACCEL, axis, z, h, S, REJECT_GATE)
+                continue
             scalar_update(x, P, H, work, z - h, R)
             n = _record(diag, n, t, ACCEL, axis, z, h, S, ACCEPTED)
         return n
@@ -441,6 +448,16 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
         scalar_update(x, P, H, work, innovation, R)
         x[X] = min(max(x[X], params[C_X_MIN]), params[C_X_MAX])
         x[Y] = min(max(x[Y], params[C_Y_MIN]), params[C_Y_MAX])
+        aux[A_TOF_REJECTS] = 0.0
+    elif reason == REJECT_GATE or reason == REJECT_CAP:
+        aux[A_TOF_REJECTS] += 1.0
+        if aux[A_TOF_REJECTS] >= params[C_REACQ_N]:
+            # Lost: every ToF reading for a while disagreed. Widen position and velocity uncertainty.
+            P[X, X] += params[C_REACQ_P] ** 2
+            P[Y, Y] += params[C_REACQ_P] ** 2
+            P[VX, VX] += params[C_REACQ_V] ** 2
+            P[VY, VY] += params[C_REACQ_V] ** 2
+            aux[A_TOF_REJECTS] = 0.0
     return _record(diag, n, t, TOF, sensor, z, h, S, reason)
 
 

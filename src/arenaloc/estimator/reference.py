@@ -116,6 +116,7 @@ class ReferenceEstimator:
         self._t_gyro = math.nan
         self._t_acc = math.nan
         self._sensors = config.tof.sensors
+        self._tof_rejects = 0
 
     # ------------------------------------------------------------------ prediction
     def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -166,6 +167,9 @@ class ReferenceEstimator:
         if not math.isfinite(raw):
             self._record(t_s, GYRO, 0, raw, math.nan, math.nan, REJECT_NONFINITE)
             return
+        if abs(raw) > g.max_rate_radps:
+            self._record(t_s, GYRO, 0, raw, math.nan, math.nan, REJECT_RANGE)
+            return
         dt = t_s - self._t_gyro if math.isfinite(self._t_gyro) else 0.0
         self._t_gyro = t_s
         z = raw - self.gyro_bias_radps
@@ -206,6 +210,9 @@ class ReferenceEstimator:
         for i in range(2):
             h, H = models.accel_model(self.x, a.lever_x_m, a.lever_y_m)
             S = self._innovation_variance(H[i], R)
+            if (z[i] - h[i]) ** 2 / S > self.config.gating.accel_chi2_gate:
+                self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, REJECT_GATE)
+                continue
             self._scalar_update(z[i] - h[i], H[i], R)
             self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, ACCEPTED)
 
@@ -272,7 +279,21 @@ class ReferenceEstimator:
         if reason == ACCEPTED:
             self._scalar_update(innovation, H, R)
             self._keep_inside_arena()
+            self._tof_rejects = 0
+        elif reason in (REJECT_GATE, REJECT_CAP):
+            self._tof_rejects += 1
+            if self._tof_rejects >= self.config.gating.reacquire_after:
+                self._reacquire()
         self._record(t_s, TOF, sensor, z, h, S, reason)
+
+    def _reacquire(self) -> None:
+        """Lost: every ToF reading for a while disagreed. Widen position and velocity uncertainty."""
+        g = self.config.gating
+        for index in (X, Y):
+            self.P[index, index] += g.reacquire_position_std_m**2
+        for index in (VX, VY):
+            self.P[index, index] += g.reacquire_velocity_std_mps**2
+        self._tof_rejects = 0
 
     # ------------------------------------------------------------------ stillness
     def _update_stillness_gyro(self, rate: float, dt: float) -> None:
