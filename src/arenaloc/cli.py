@@ -20,6 +20,17 @@ def _echo_err(msg: str) -> None:
     click.echo(msg, err=True)
 
 
+def _load_checked(path: Path, valid_status: tuple[int, ...] = (0,)):  # noqa: ANN202 - SensorLog
+    """Read a log, print its warnings (one line each, naming the file) and return it."""
+    from .io import load_log
+    from .validation import check_log
+
+    log = load_log(path)
+    for warning in check_log(log, valid_status):
+        _echo_err(f"arenaloc: warning: {path}: {warning}")
+    return log
+
+
 def _fmt_list(values: list[float]) -> str:
     return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
@@ -60,10 +71,9 @@ def cli() -> None:
 def inspect(logs: tuple[Path, ...], as_json: bool) -> None:
     """Show the streams of each LOG: readings, true rates, gaps, ranges, ground-truth quality."""
     from .inspection import summarize_log
-    from .io import load_log
     from .jsonutil import dumps
 
-    summaries = [summarize_log(load_log(p)) for p in logs]
+    summaries = [summarize_log(_load_checked(p)) for p in logs]
     if as_json:
         click.echo(dumps([s.to_dict() for s in summaries]))
     else:
@@ -109,7 +119,6 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     from .config import load_config
     from .estimator.batch import localize
     from .evaluation.metrics import accuracy
-    from .io import load_log
     from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
     from .jsonutil import dumps
 
@@ -126,7 +135,7 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     report_items = []
     for path in logs:
         start = time.perf_counter()
-        log = load_log(path)
+        log = _load_checked(path, config.tof.valid_status)
         est = localize(log, config, init, covariance=covariance)
         if not no_write:
             stem = out_dir / f"{log.name}_estimated"
@@ -176,13 +185,12 @@ def _write_report(items: list, report_dir: Path, config) -> Path:  # noqa: ANN00
 def report(logs: tuple[Path, ...], est_dir: Path, out_dir: Path, config_path: Path | None) -> None:
     """Rebuild the HTML report of `arenaloc run --report` from saved estimates of each LOG."""
     from .config import load_config
-    from .io import load_log
     from .io.estimates import read_estimate_mat
 
     config = load_config(config_path)
     items = []
     for path in logs:
-        log = load_log(path)
+        log = _load_checked(path, config.tof.valid_status)
         est = read_estimate_mat(est_dir / f"{log.name}_estimated.mat")
         if est.X.shape[0] != log.n_samples:
             raise ArenalocError(f"{est_dir / (log.name + '_estimated.mat')}: {est.X.shape[0]} rows, "

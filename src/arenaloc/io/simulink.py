@@ -287,3 +287,33 @@ def _resample_truth(gt: GroundTruth, base: np.ndarray) -> GroundTruth:
     pos = np.where(ok[:, None], gt.position_m[idx], np.nan)
     quat = np.where(ok[:, None], gt.quaternion_wxyz[idx], np.nan)
     return GroundTruth(base, pos, quat)
+
+
+def write_plain_mat(log: SensorLog, path: str | Path) -> Path:
+    """Write ``log`` as a MAT file whose ``out`` is a plain struct of Simulink signals.
+
+    Each signal is a structure with time (``time`` N x 1, ``signals.values`` N x k) on the log's
+    timebase, zero-order held between readings, as a MATLAB user gets from ``save`` of extracted
+    signals; :func:`read_simulink_mat` reads it back. The physical clock, when the log has one,
+    is written as ``Sensor_Time``.
+    """
+    import scipy.io
+
+    path = Path(path)
+    t = log.t_s[:, None]
+    out: dict[str, dict] = {}
+    inverse = {v: k for k, v in SIMULINK_SIGNALS.items()}
+    for name, stream in log.streams.items():
+        if name in inverse:
+            out[inverse[name]] = {"time": stream.t_s[:, None], "signals": {"values": stream.values}}
+    if log.clock_s is not None:
+        gyro = log.stream("gyro")
+        packets = gyro.is_reading if gyro is not None else np.ones(log.n_samples, dtype=bool)
+        idx = np.maximum.accumulate(np.where(packets, np.arange(log.n_samples), 0))
+        out["Sensor_Time"] = {"time": t, "signals": {"values": log.clock_s[idx][:, None]}}
+    if log.ground_truth is not None:
+        gt = log.ground_truth
+        out["GT_position"] = {"time": gt.t_s[:, None], "signals": {"values": gt.position_m}}
+        out["GT_rotation"] = {"time": gt.t_s[:, None], "signals": {"values": gt.quaternion_wxyz}}
+    scipy.io.savemat(path, {"out": out}, do_compression=True)
+    return path
