@@ -191,3 +191,52 @@ def has_filterpy() -> bool:
     except ImportError:
         return False
     return True
+
+
+@dataclass(frozen=True)
+class FaultResult:
+    """One log under one injected fault."""
+
+    log: str
+    fault: str
+    clean_position_rmse_m: float
+    position_rmse_m: float
+    ratio: float
+    finite: bool
+    max_error_during_blackout_m: float | None = None
+    recovery_s: float | None = None
+
+
+def recovery_time_s(t_s: np.ndarray, error_m: np.ndarray, end_s: float, within_m: float = 0.05) -> float:
+    """Seconds after ``end_s`` until the error is back within ``within_m`` for good (0 if it never left)."""
+    after = t_s >= end_s
+    bad = np.flatnonzero(after & ~(error_m <= within_m))
+    if bad.size == 0:
+        return 0.0
+    if bad[-1] == t_s.size - 1:
+        return float("inf")
+    return float(t_s[bad[-1] + 1] - end_s)
+
+
+def fault_bench(log: SensorLog, config: EstimatorConfig) -> list[FaultResult]:
+    """Position RMSE of ``log`` clean and with each fault of :data:`arenaloc.faults.FAULTS` injected."""
+    from .estimator.batch import localize
+    from .evaluation.metrics import accuracy, position_error_m
+    from .faults import FAULTS, blackout_window
+
+    clean = accuracy(localize(log, config).X, log.ground_truth).position_rmse_m
+    out = []
+    for name, inject in FAULTS.items():
+        est = localize(inject(log), config)
+        rmse = accuracy(est.X, log.ground_truth).position_rmse_m
+        extra = {}
+        if name == "tof_blackout_3s":
+            start, end = blackout_window(log)
+            err = position_error_m(est.X, log.ground_truth)
+            during = (log.t_s >= start) & (log.t_s < end)
+            extra = {"max_error_during_blackout_m": float(np.nanmax(err[during])),
+                     "recovery_s": recovery_time_s(log.t_s, err, end)}
+        out.append(FaultResult(log.name, name, clean, rmse, rmse / clean,
+                               bool(np.all(np.isfinite(est.X)) and (est.P is None or np.all(np.isfinite(est.P)))),
+                               **extra))
+    return out

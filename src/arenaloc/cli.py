@@ -208,12 +208,18 @@ def _default_data_dir() -> Path:
               help="Folder of real logs (*.mat) to time as well [default: $ARENALOC_DATA or ../shared/data].")
 @click.option("--repeats", default=5, show_default=True, help="Timed repeats of the compiled runner per log (median).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object to stdout (text goes to stderr).")
-def bench(data_dir: Path | None, repeats: int, as_json: bool) -> None:
+@click.option("--faults", is_flag=True, help="Instead: position RMSE of each real task log clean and with faults injected.")
+def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool) -> None:
     """Throughput and latency of the compiled filter vs the reference and a FilterPy baseline.
 
     Times, in this one process: the compiled batch runner (median of --repeats), the streaming
     API called per reading from Python (median and 99th percentile latency), the dense reference
     filter, and the same filter written with FilterPy (needs `pip install arenaloc[bench]`).
+
+    With --faults: each real task log is run clean and with each fault injected (50% of ToF
+    readings dropped; all ToF silent for 3 s mid-run; 5% of ToF readings replaced by uniform
+    0.05-4 m; gyro bias step +0.02 rad/s halfway; accelerometer spikes; timestamp jitter +-2 ms),
+    reporting RMSE clean vs faulted and the time to get back within 5 cm after the blackout.
     """
     from dataclasses import asdict
 
@@ -224,6 +230,11 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool) -> None:
 
     config = default_config()
     data_dir = data_dir if data_dir is not None else _default_data_dir()
+    if faults:
+        if not data_dir.is_dir():
+            raise ArenalocError(f"{data_dir}: no such folder of real task logs (--faults needs them)")
+        _bench_faults([load_log(p) for p in sorted(data_dir.glob("task*.mat"))], config, as_json)
+        return
     logs = []
     notes = []
     if data_dir.is_dir():
@@ -275,6 +286,28 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool) -> None:
         human.write(f"note: {note}\n")
     if as_json:
         click.echo(dumps(asdict(result)))
+
+
+def _bench_faults(logs: list, config, as_json: bool) -> None:  # noqa: ANN001 - SensorLog, EstimatorConfig
+    from dataclasses import asdict
+
+    from . import bench as b
+    from .jsonutil import dumps
+
+    human = sys.stderr if as_json else sys.stdout
+    human.write(f"{'log':<10} {'fault':<22} {'clean_m':>8} {'faulted_m':>9} {'ratio':>6} {'finite':>6}"
+                f" {'blackout_max_m':>14} {'back_in_5cm_s':>13}\n")
+    rows = []
+    for log in logs:
+        for r in b.fault_bench(log, config):
+            rows.append(r)
+            extra = (f" {r.max_error_during_blackout_m:>14.3f} {r.recovery_s:>13.2f}"
+                     if r.recovery_s is not None else "")
+            human.write(f"{r.log:<10} {r.fault:<22} {r.clean_position_rmse_m:>8.4f} {r.position_rmse_m:>9.4f}"
+                        f" {r.ratio:>6.2f} {str(r.finite):>6}{extra}\n")
+        human.flush()
+    if as_json:
+        click.echo(dumps([asdict(r) for r in rows]))
 
 
 def _bench_simulated_logs() -> list:

@@ -128,6 +128,9 @@ class GatingConfig(_Model):
     """Innovation gating: reject a reading whose normalised innovation squared exceeds the gate."""
 
     chi2_gate: Positive = Field(9.0, description="gate on innovation^2 / S of ToF and magnetometer (9 = 3 sigma)")
+    accel_huber_k: Positive = Field(
+        8.0, description="accelerometer updates whose normalised innovation exceeds k are down-weighted (Huber): "
+                         "R is scaled by NIS / k^2, so a spike moves the state no more than a k-sigma reading")
     accel_chi2_gate: Positive = Field(
         1e6, description="gate on innovation^2 / S of each accelerometer axis; effectively off by default: "
                          "real bumps in task2_2 reach 20 m/s^2 and must be applied")
@@ -135,8 +138,8 @@ class GatingConfig(_Model):
     reacquire_after: int = Field(
         9, ge=1, description="consecutive gated-out ToF readings (all sensors, none accepted in between) after which "
                              "the filter assumes it is lost and inflates its position uncertainty")
-    reacquire_position_std_m: Positive = Field(0.15, description="position std added when re-acquiring [m]")
-    reacquire_velocity_std_mps: Positive = Field(0.2, description="velocity std added when re-acquiring [m/s]")
+    reacquire_position_std_m: Positive = Field(0.5, description="position std added when re-acquiring [m]")
+    reacquire_velocity_std_mps: Positive = Field(0.5, description="velocity std added when re-acquiring [m/s]")
 
 
 class StillnessConfig(_Model):
@@ -168,6 +171,7 @@ class ArenaConfig(_Model):
     y_min_m: float = -1.22
     y_max_m: float = 1.22
     walls: tuple[tuple[float, float, float, float], ...] = ()
+    margin_m: NonNegative = Field(0.05, description="the robot centre is kept this far inside the walls' bounding box [m]")
 
     @model_validator(mode="after")
     def _non_degenerate(self) -> ArenaConfig:

@@ -60,10 +60,10 @@ from .state import (
  C_A_ENABLED, C_A_FAXIS, C_A_FSIGN, C_A_LAXIS, C_A_LSIGN, C_A_NOISE, C_A_LEVX, C_A_LEVY,
  C_M_ENABLED, C_M_XAXIS, C_M_YAXIS, C_M_HX, C_M_HY, C_M_S00, C_M_S01, C_M_S10, C_M_S11, C_M_OFFSET, C_M_NOISE,
  C_T_ENABLED, C_T_MIN, C_T_MAX, C_T_SIGNAL, C_T_MAXRATE, C_T_COSINC,
- C_CHI2, C_CAP, C_A_CHI2, C_G_MAX, C_REACQ_N, C_REACQ_P, C_REACQ_V,
+ C_CHI2, C_CAP, C_A_CHI2, C_A_HUBER, C_G_MAX, C_REACQ_N, C_REACQ_P, C_REACQ_V,
  C_S_ENABLED, C_S_WINDOW, C_S_GYRO, C_S_ACC, C_S_ZV, C_S_ZA, C_S_ZR, C_S_ADAPT_G, C_S_TAU_G, C_S_TAU_A,
- C_X_MIN, C_X_MAX, C_Y_MIN, C_Y_MAX) = range(56)
-PARAM_SIZE = 56
+ C_X_MIN, C_X_MAX, C_Y_MIN, C_Y_MAX) = range(57)
+PARAM_SIZE = 57
 
 # Filter memory besides x and P.
 (A_T, A_GYRO_BIAS, A_ACC_BIAS_F, A_ACC_BIAS_L, A_GYRO_MS, A_ACC_MEAN_F, A_ACC_MEAN_L,
@@ -91,14 +91,14 @@ def pack_config(cfg: EstimatorConfig, walls: np.ndarray) -> tuple[np.ndarray, np
     p[C_M_OFFSET], p[C_M_NOISE] = m.heading_offset_rad, m.noise_rad
     p[C_T_ENABLED], p[C_T_MIN], p[C_T_MAX], p[C_T_SIGNAL] = t.enabled, t.min_range_m, t.max_range_m, t.min_signal_kcps
     p[C_T_MAXRATE], p[C_T_COSINC] = t.max_yaw_rate_radps, math.cos(math.radians(t.max_incidence_deg))
-    p[C_CHI2], p[C_CAP], p[C_A_CHI2] = gt.chi2_gate, gt.tof_abs_cap_m, gt.accel_chi2_gate
+    p[C_CHI2], p[C_CAP], p[C_A_CHI2], p[C_A_HUBER] = gt.chi2_gate, gt.tof_abs_cap_m, gt.accel_chi2_gate, gt.accel_huber_k
     p[C_G_MAX] = g.max_rate_radps
     p[C_REACQ_N], p[C_REACQ_P], p[C_REACQ_V] = gt.reacquire_after, gt.reacquire_position_std_m, gt.reacquire_velocity_std_mps
     p[C_S_ENABLED], p[C_S_WINDOW], p[C_S_GYRO], p[C_S_ACC] = st.enabled, st.window_s, st.max_gyro_radps, st.max_accel_std_mps2
     p[C_S_ZV], p[C_S_ZA], p[C_S_ZR] = st.zupt_velocity_noise_mps, st.zupt_accel_noise_mps2, st.zupt_yaw_rate_noise_radps
     p[C_S_ADAPT_G], p[C_S_TAU_G], p[C_S_TAU_A] = st.adapt_gyro_bias, st.bias_adapt_tau_s, st.accel_bias_adapt_tau_s
-    xs, ys = walls[:, [0, 2]], walls[:, [1, 3]]
-    p[C_X_MIN], p[C_X_MAX], p[C_Y_MIN], p[C_Y_MAX] = xs.min(), xs.max(), ys.min(), ys.max()
+    xs, ys, m = walls[:, [0, 2]], walls[:, [1, 3]], cfg.arena.margin_m
+    p[C_X_MIN], p[C_X_MAX], p[C_Y_MIN], p[C_Y_MAX] = xs.min() + m, xs.max() - m, ys.min() + m, ys.max() - m
     tofs = np.array([[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m, s.latency_s]
                      for s in t.sensors]).reshape(-1, 6)
     status_ok = np.array(t.valid_status, dtype=np.float64)
@@ -145,6 +145,7 @@ def predict(x, P, work, dt, params):
         x[b + 1] = ev * v + dt * a
         x[b + 2] = ea * a
     x[YAW] = x[YAW] + dt * x[YAW_RATE]
+    keep_inside_arena(x, params)
     FP = work[W_FP:W_FP + N_FILTER]
     _transition_rows(P, FP, dt, ev, ea)
     # (F P) F^T = F (F P)^T transposed: apply the same row operation to the columns.
@@ -177,6 +178,18 @@ def predict(x, P, work, dt, params):
     if P[FRAME_YAW, FRAME_YAW] > 0:
         P[FRAME_YAW, FRAME_YAW] += params[C_FRAME_PSD] * dt
     _symmetrize(P)
+
+
+@njit(cache=True)
+def keep_inside_arena(x, params):
+    """Clamp the position inside the arena (margin included); stop outward velocity and acceleration."""
+    for p, lo, hi in ((X, params[C_X_MIN], params[C_X_MAX]), (Y, params[C_Y_MIN], params[C_Y_MAX])):
+        if x[p] < lo or x[p] > hi:
+            outward = 1.0 if x[p] > hi else -1.0
+            x[p] = min(max(x[p], lo), hi)
+            for d in (p + 1, p + 2):
+                if x[d] * outward > 0:
+                    x[d] = 0.0
 
 
 @njit(cache=True)
@@ -381,10 +394,14 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
                 H[YAW] = H[FRAME_YAW] = -c * ax - s * ay
                 z = zl
             S = innovation_variance(P, H, work, R)
-            if (z - h) * (z - h) / S > params[C_A_CHI2]:
+            nis = (z - h) * (z - h) / S
+            if nis > params[C_A_CHI2]:
                 n = _record(diag, n, t, ACCEL, axis, z, h, S, REJECT_GATE)
                 continue
-            scalar_update(x, P, H, work, z - h, R)
+            k2 = params[C_A_HUBER] ** 2
+            # Huber weighting: inflate R so the effective innovation is capped at k sigma.
+            R_eff = R if nis <= k2 else R + (nis / k2 - 1.0) * S
+            scalar_update(x, P, H, work, z - h, R_eff)
             n = _record(diag, n, t, ACCEL, axis, z, h, S, ACCEPTED)
         return n
     if kind == MAG:
@@ -433,12 +450,17 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
     if reason != ACCEPTED:
         return _record(diag, n, t, TOF, sensor, z, nan, nan, reason)
     h, cos_inc = tof_model(x, H, walls, tofs[sensor, 0], tofs[sensor, 1], tofs[sensor, 2], tofs[sensor, 5])
-    if not math.isfinite(h):
-        return _record(diag, n, t, TOF, sensor, z, h, nan, REJECT_NO_WALL)
     R = tofs[sensor, 4] ** 2
-    S = innovation_variance(P, H, work, R)
-    innovation = z - h
-    if cos_inc < params[C_T_COSINC]:
+    S = nan
+    innovation = nan
+    if not math.isfinite(h):
+        reason = REJECT_NO_WALL
+    else:
+        S = innovation_variance(P, H, work, R)
+        innovation = z - h
+    if reason != ACCEPTED:
+        pass
+    elif cos_inc < params[C_T_COSINC]:
         reason = REJECT_INCIDENCE
     elif innovation * innovation / S > params[C_CHI2]:
         reason = REJECT_GATE
@@ -446,10 +468,9 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
         reason = REJECT_CAP
     if reason == ACCEPTED:
         scalar_update(x, P, H, work, innovation, R)
-        x[X] = min(max(x[X], params[C_X_MIN]), params[C_X_MAX])
-        x[Y] = min(max(x[Y], params[C_Y_MIN]), params[C_Y_MAX])
+        keep_inside_arena(x, params)
         aux[A_TOF_REJECTS] = 0.0
-    elif reason == REJECT_GATE or reason == REJECT_CAP:
+    elif reason == REJECT_GATE or reason == REJECT_CAP or reason == REJECT_NO_WALL:
         aux[A_TOF_REJECTS] += 1.0
         if aux[A_TOF_REJECTS] >= params[C_REACQ_N]:
             # Lost: every ToF reading for a while disagreed. Widen position and velocity uncertainty.

@@ -125,7 +125,7 @@ class ReferenceEstimator:
                                     p.jerk_psd_m2ps5, p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps,
                                     p.frame_yaw_psd_rad2ps if P[FRAME_YAW, FRAME_YAW] > 0 else 0.0)
         P = F @ P @ F.T + Q
-        return F @ x, 0.5 * (P + P.T)
+        return self._inside_arena(F @ x), 0.5 * (P + P.T)
 
     def predict(self, t_s: float) -> None:
         """Move the state forward to ``t_s`` (no-op if ``t_s`` is not after the current time)."""
@@ -210,10 +210,14 @@ class ReferenceEstimator:
         for i in range(2):
             h, H = models.accel_model(self.x, a.lever_x_m, a.lever_y_m)
             S = self._innovation_variance(H[i], R)
-            if (z[i] - h[i]) ** 2 / S > self.config.gating.accel_chi2_gate:
+            nis = (z[i] - h[i]) ** 2 / S
+            if nis > self.config.gating.accel_chi2_gate:
                 self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, REJECT_GATE)
                 continue
-            self._scalar_update(z[i] - h[i], H[i], R)
+            k2 = self.config.gating.accel_huber_k ** 2
+            # Huber weighting: inflate R so the effective innovation is capped at k sigma.
+            R_eff = R if nis <= k2 else R + (nis / k2 - 1.0) * S
+            self._scalar_update(z[i] - h[i], H[i], R_eff)
             self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, ACCEPTED)
 
     def update_mag(self, t_s: float, field_T: Sequence[float]) -> None:
@@ -265,12 +269,15 @@ class ReferenceEstimator:
         h, H, cos_inc = models.tof_model(self.x, self.walls, math.radians(spec.angle_deg),
                                          spec.lever_x_m, spec.lever_y_m, spec.latency_s)
         if not math.isfinite(h):
-            self._record(t_s, TOF, sensor, z, h, math.nan, REJECT_NO_WALL)
-            return
-        R = spec.noise_m**2
-        S = self._innovation_variance(H, R)
-        innovation = z - h
-        if cos_inc < math.cos(math.radians(tof.max_incidence_deg)):
+            reason = REJECT_NO_WALL
+            S = innovation = math.nan
+        else:
+            R = spec.noise_m**2
+            S = self._innovation_variance(H, R)
+            innovation = z - h
+        if reason != ACCEPTED:
+            pass
+        elif cos_inc < math.cos(math.radians(tof.max_incidence_deg)):
             reason = REJECT_INCIDENCE
         elif innovation**2 / S > self.config.gating.chi2_gate:
             reason = REJECT_GATE
@@ -278,9 +285,9 @@ class ReferenceEstimator:
             reason = REJECT_CAP
         if reason == ACCEPTED:
             self._scalar_update(innovation, H, R)
-            self._keep_inside_arena()
+            self.x = self._inside_arena(self.x)
             self._tof_rejects = 0
-        elif reason in (REJECT_GATE, REJECT_CAP):
+        if reason in (REJECT_GATE, REJECT_CAP, REJECT_NO_WALL):
             self._tof_rejects += 1
             if self._tof_rejects >= self.config.gating.reacquire_after:
                 self._reacquire()
@@ -327,7 +334,16 @@ class ReferenceEstimator:
             self._scalar_update(-float(self.x[index]), H, std * std)
         self._record(t_s, STILL, 0, 0.0, math.nan, math.nan, ACCEPTED)
 
-    def _keep_inside_arena(self) -> None:
+    def _inside_arena(self, x: np.ndarray) -> np.ndarray:
+        """The state with its position kept inside the arena (outward velocity and acceleration stopped)."""
         x_min, x_max, y_min, y_max = self._bounds
-        self.x[X] = min(max(self.x[X], x_min), x_max)
-        self.x[Y] = min(max(self.x[Y], y_min), y_max)
+        m = self.config.arena.margin_m
+        for p, lo, hi in ((X, x_min + m, x_max - m), (Y, y_min + m, y_max - m)):
+            if x[p] < lo or x[p] > hi:
+                x = x.copy()
+                outward = 1.0 if x[p] > hi else -1.0
+                x[p] = min(max(x[p], lo), hi)
+                for d in (p + 1, p + 2):
+                    if x[d] * outward > 0:
+                        x[d] = 0.0
+        return x

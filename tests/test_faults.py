@@ -1,0 +1,52 @@
+"""Fault injection: the faults do what they say, and the filter survives them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from arenaloc.bench import fault_bench, recovery_time_s
+from arenaloc.config import default_config
+from arenaloc.faults import BLACKOUT_S, FAULTS, blackout_window, drop_tof, spurious_tof, tof_blackout
+
+from .conftest import TASK_LOGS, needs_data
+
+
+@needs_data
+def test_faults_do_what_they_say(real_logs):
+    log = real_logs["task2_1"]
+    n = log.streams["tof1"].n_readings
+    assert abs(drop_tof(log).streams["tof1"].n_readings - n / 2) < 0.1 * n
+    out = tof_blackout(log)
+    start, end = blackout_window(log)
+    assert end - start == BLACKOUT_S
+    t, _ = out.streams["tof2"].readings()
+    assert not np.any((t >= start) & (t < end)) and t.size > 0.8 * n
+    sp = spurious_tof(log)
+    changed = sp.streams["tof3"].readings()[1][:, 0] != log.streams["tof3"].readings()[1][:, 0]
+    assert 0.02 < changed.mean() < 0.08
+    for name, fault in FAULTS.items():  # deterministic, and the input is untouched
+        a, b = fault(log), fault(log)
+        for s in a.streams:
+            np.testing.assert_array_equal(a.streams[s].values, b.streams[s].values)
+    assert np.array_equal(log.streams["tof3"].values, real_logs["task2_1"].streams["tof3"].values)
+
+
+def test_recovery_time():
+    t = np.arange(0, 10, 0.5)
+    err = np.where((t >= 4) & (t < 6), 0.2, 0.01)
+    assert recovery_time_s(t, err, 5.0) == pytest.approx(1.0)
+    assert recovery_time_s(t, np.full(t.size, 0.01), 5.0) == 0.0
+    assert recovery_time_s(t, np.full(t.size, 0.2), 5.0) == float("inf")
+
+
+@needs_data
+@pytest.mark.parametrize("name", TASK_LOGS)
+def test_filter_survives_every_fault(real_logs, name):
+    results = {r.fault: r for r in fault_bench(real_logs[name], default_config())}
+    assert all(r.finite for r in results.values())
+    # Bars of the reliability issue that the filter meets on every task log:
+    assert results["tof_spurious_5pct"].ratio <= 1.5
+    assert results["tof_blackout_3s"].recovery_s <= 2.0
+    assert results["accel_spikes"].ratio <= 1.5
+    assert results["timestamp_jitter_2ms"].ratio <= 1.5
