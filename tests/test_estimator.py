@@ -9,10 +9,11 @@ import pytest
 import scipy.io
 
 from arenaloc.config import default_config
-from arenaloc.estimator.batch import events_from_log, localize, run_estimator
-from arenaloc.estimator.filter import Estimator, initial_covariance
+from arenaloc.estimator.batch import apply_event, events_from_log, localize, run_estimator
+from arenaloc.estimator.common import initial_covariance
+from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.init import frame_yaw_offset, pose_from_truth
-from arenaloc.estimator.state import ACCEL, GYRO, MAG, N_STATES
+from arenaloc.estimator.state import ACCEL, GYRO, N_STATES
 
 from .conftest import DATA_DIR, TASK_LOGS, needs_data
 from .test_cli import arenaloc
@@ -81,15 +82,7 @@ def test_streaming_api_gives_the_batch_numbers(real_logs):
     X = np.empty((log.n_samples, N_STATES))
     for i, t_row in enumerate(rows_t):
         while j < len(events) and events.t_s[j] <= t_row:
-            t, kind, v = events.t_s[j], events.kind[j], events.values[j]
-            if kind == GYRO:
-                est.update_gyro(t, v[:3])
-            elif kind == ACCEL:
-                est.update_accel(t, v[:3])
-            elif kind == MAG:
-                est.update_mag(t, v[:3])
-            else:
-                est.update_tof(t, int(events.sensor[j]), v[0], v[2], v[3])
+            apply_event(est, events, j)
             j += 1
         X[i] = est.state_at(t_row)[0][:N_STATES]
     X[:, 6] = np.angle(np.exp(1j * X[:, 6]))

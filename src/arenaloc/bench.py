@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import EstimatorConfig
-from .estimator.batch import events_from_log, run_estimator
+from .estimator.batch import apply_event, events_from_log, run_estimator
 from .estimator.common import initial_covariance
 from .estimator.filter import Estimator
 from .estimator.reference import ReferenceEstimator
-from .estimator.state import ACCEL, GYRO, MAG, N_FILTER
+from .estimator.state import N_FILTER
 from .log import SensorLog
 
 
@@ -74,22 +74,10 @@ def _run_python_estimator(cls: type, log: SensorLog, config: EstimatorConfig, x0
     j, m = 0, len(events)
     for i, t_row in enumerate(rows_t):
         while j < m and events.t_s[j] <= t_row:
-            _apply(est, events, j)
+            apply_event(est, events, j)
             j += 1
         X[i] = est.state_at(float(t_row))[0][:8]
     return X, time.perf_counter() - start
-
-
-def _apply(est, events, j: int) -> None:  # noqa: ANN001 - any estimator with the common API
-    k, t, v = events.kind[j], events.t_s[j], events.values[j]
-    if k == GYRO:
-        est.update_gyro(t, v)
-    elif k == ACCEL:
-        est.update_accel(t, v)
-    elif k == MAG:
-        est.update_mag(t, v)
-    else:
-        est.update_tof(t, int(events.sensor[j]), v[0], v[2], v[3])
 
 
 @dataclass(frozen=True)
@@ -151,7 +139,7 @@ def bench_log(log: SensorLog, config: EstimatorConfig, repeats: int = 5, baselin
     start_all = perf()
     for j in range(len(events)):
         t0 = perf()
-        _apply(est, events, j)
+        apply_event(est, events, j)
         lat[j] = perf() - t0
     stream_total = perf() - start_all
     result = dict(log=log.name, samples=log.n_samples, duration_s=log.duration_s,

@@ -72,6 +72,19 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
     return Events(t[order], kind[order].astype(np.int64), sensor[order].astype(np.int64), values[order])
 
 
+def apply_event(est: Estimator | ReferenceEstimator, events: Events, j: int) -> None:
+    """Hand event ``j`` to a streaming estimator through its public ``update_*`` methods."""
+    k, t, v = events.kind[j], float(events.t_s[j]), events.values[j]
+    if k == GYRO:
+        est.update_gyro(t, v[:3])
+    elif k == ACCEL:
+        est.update_accel(t, v[:3])
+    elif k == MAG:
+        est.update_mag(t, v[:3])
+    else:
+        est.update_tof(t, int(events.sensor[j]), v[0], v[2], v[3])
+
+
 @dataclass(frozen=True)
 class Estimate:
     """Result of a batch run.
@@ -196,19 +209,10 @@ def _run_reference(events: Events, rows_t: np.ndarray, config: EstimatorConfig, 
     X = np.empty((n, N_STATES))
     P = np.empty((n, N_STATES, N_STATES))
     frame = np.empty(n)
-    ev_t, ev_kind, ev_sensor, ev_v = events.t_s, events.kind, events.sensor, events.values
     j, m = 0, len(events)
     for i, t_row in enumerate(rows_t):
-        while j < m and ev_t[j] <= t_row:
-            k, v = ev_kind[j], ev_v[j]
-            if k == GYRO:
-                est.update_gyro(ev_t[j], v)
-            elif k == ACCEL:
-                est.update_accel(ev_t[j], v)
-            elif k == MAG:
-                est.update_mag(ev_t[j], v)
-            else:
-                est.update_tof(ev_t[j], int(ev_sensor[j]), v[0], v[2], v[3])
+        while j < m and events.t_s[j] <= t_row:
+            apply_event(est, events, j)
             j += 1
         x, cov = est.state_at(float(t_row))
         X[i], P[i], frame[i] = x[:N_STATES], cov[:N_STATES, :N_STATES], x[FRAME_YAW]

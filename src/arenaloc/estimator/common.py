@@ -75,3 +75,24 @@ def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:
     return np.diag(std**2)
 
 
+
+
+def initial_state(cfg: EstimatorConfig, x0, P0: np.ndarray | None, frame_yaw_offset_rad: float):  # noqa: ANN001
+    """Filter state (9,) and covariance (9, 9) from a pose ``(x, y, yaw)`` or a full 8- or 9-state."""
+    from .state import FRAME_YAW, N_FILTER, N_STATES, X, Y, YAW
+
+    x = np.zeros(N_FILTER)
+    x0 = np.asarray(x0, dtype=float)
+    if x0.shape == (3,):
+        x[X], x[Y], x[YAW] = x0
+    elif x0.shape in ((N_STATES,), (N_FILTER,)):
+        x[: x0.size] = x0
+    else:
+        raise ValueError(f"x0 must have 3 (x, y, yaw), 8 or 9 values, got {x0.shape}")
+    x[FRAME_YAW] = float(frame_yaw_offset_rad)
+    if not np.all(np.isfinite(x)):
+        raise ValueError("initial state is not finite")
+    P = initial_covariance(cfg) if P0 is None else np.array(P0, dtype=float)
+    if P.shape != (N_FILTER, N_FILTER):
+        raise ValueError(f"P0 must be {N_FILTER}x{N_FILTER}, got {P.shape}")
+    return x, P

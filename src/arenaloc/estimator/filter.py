@@ -32,7 +32,7 @@ import numpy as np
 from ..arena import Arena
 from ..config import EstimatorConfig
 from . import kernels
-from .common import Diagnostic, initial_covariance
+from .common import Diagnostic, initial_state
 from .state import ACCEL, FRAME_YAW, GYRO, MAG, N_FILTER, N_STATES, TOF, X, Y, YAW
 
 
@@ -69,21 +69,7 @@ class Estimator:
         walls = Arena.from_config(config.arena).walls
         self._walls = np.ascontiguousarray(walls)
         self._params, self._tofs, self._status_ok = kernels.pack_config(config, walls)
-        x = np.zeros(N_FILTER)
-        x0 = np.asarray(x0, dtype=float)
-        if x0.shape == (3,):
-            x[X], x[Y], x[YAW] = x0
-        elif x0.shape in ((N_STATES,), (N_FILTER,)):
-            x[: x0.size] = x0
-        else:
-            raise ValueError(f"x0 must have 3 (x, y, yaw), 8 or 9 values, got {x0.shape}")
-        x[FRAME_YAW] = float(frame_yaw_offset_rad)
-        if not np.all(np.isfinite(x)):
-            raise ValueError("initial state is not finite")
-        self.x = x
-        self.P = initial_covariance(config) if P0 is None else np.array(P0, dtype=float)
-        if self.P.shape != (N_FILTER, N_FILTER):
-            raise ValueError(f"P0 must be {N_FILTER}x{N_FILTER}, got {self.P.shape}")
+        self.x, self.P = initial_state(config, x0, P0, frame_yaw_offset_rad)
         self._aux = kernels.initial_aux(config, float(t0_s))
         self._work = np.zeros((kernels.WORK_SIZE, N_FILTER))
         self._diag = np.zeros((8, 7))

@@ -18,7 +18,7 @@ import numpy as np
 from ..arena import Arena
 from ..config import EstimatorConfig
 from . import models
-from .common import Diagnostic, initial_covariance, wrap_angle
+from .common import Diagnostic, initial_state, wrap_angle
 from .state import (
     ACCEL,
     ACCEPTED,
@@ -90,19 +90,7 @@ class ReferenceEstimator:
         self.config = config
         self.walls = Arena.from_config(config.arena).walls
         self._bounds = Arena(self.walls).bounds
-        x = np.zeros(N_FILTER)
-        x0 = np.asarray(x0, dtype=float)
-        if x0.shape == (3,):
-            x[X], x[Y], x[YAW] = x0
-        elif x0.shape in ((N_STATES,), (N_FILTER,)):
-            x[: x0.size] = x0
-        else:
-            raise ValueError(f"x0 must have 3 (x, y, yaw), 8 or 9 values, got {x0.shape}")
-        x[FRAME_YAW] = float(frame_yaw_offset_rad)
-        if not np.all(np.isfinite(x)):
-            raise ValueError("initial state is not finite")
-        self.x = x
-        self.P = initial_covariance(config) if P0 is None else np.array(P0, dtype=float)
+        self.x, self.P = initial_state(config, x0, P0, frame_yaw_offset_rad)
         self.t_s = float(t0_s)
         self.gyro_bias_radps = config.gyro.bias_radps
         self.accel_bias_mps2 = np.array([config.accel.bias_forward_mps2, config.accel.bias_left_mps2])
