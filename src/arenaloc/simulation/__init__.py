@@ -1,0 +1,11 @@
+"""The simulator: smooth robot trajectories, the real robot's sensor flaws, named scenarios.
+
+Pure: numpy and scipy only, no files, no plots. :func:`simulate` is the one call most users
+need; :mod:`.trajectories` and :mod:`.sensors` hold the pieces.
+"""
+
+from .scenarios import SCENARIOS, Scenario, simulate, trajectory
+from .sensors import EXAMPLE_HOLES, SensorModel, sense
+from .trajectories import Limits, Trajectory
+
+__all__ = ["EXAMPLE_HOLES", "SCENARIOS", "Limits", "Scenario", "SensorModel", "Trajectory", "sense", "simulate", "trajectory"]
