@@ -250,18 +250,19 @@ def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt", covarian
 
     With a given start pose (``gt`` or explicit), the yaw offset between that pose's frame and
     the sensors' frame starts from a search over the first ToF readings
-    (:func:`arenaloc.estimator.init.frame_yaw_offset`) and is refined online; estimates are
-    reported in the given frame. With ``blind`` the sensors' frame is the frame.
+    (:func:`arenaloc.estimator.init.frame_yaw_offset_candidates`; when its mirror image fits as
+    well, both are run and the one whose ToF innovations fit best is kept) and is refined online;
+    estimates are reported in the given frame. With ``blind`` the sensors' frame is the frame.
     """
     from dataclasses import replace
 
-    from .init import blind_candidates, frame_yaw_offset, parse_pose, pose_from_truth
+    from .init import blind_candidates, frame_yaw_offset_candidates, parse_pose, pose_from_truth
 
     if init == "blind":
         runs = [run_estimator(log, config, np.array(pose), blind=True, covariance=covariance)
                 for pose in blind_candidates(log, config)]
         return replace(min(runs, key=tof_consistency), init="blind")
     pose = pose_from_truth(log) if init == "gt" else parse_pose(init)
-    offset = frame_yaw_offset(log, config, pose)
-    est = run_estimator(log, config, np.array(pose), frame_yaw_offset_rad=offset, covariance=covariance)
-    return replace(est, init="gt" if init == "gt" else "pose")
+    runs = [run_estimator(log, config, np.array(pose), frame_yaw_offset_rad=offset, covariance=covariance)
+            for offset in frame_yaw_offset_candidates(log, config, pose)]
+    return replace(min(runs, key=tof_consistency), init="gt" if init == "gt" else "pose")

@@ -79,34 +79,60 @@ def _robust_cost(r: np.ndarray, scale_m: float = 0.03) -> float:
     return float(np.sum(2.0 * (np.sqrt(1.0 + (r / scale_m) ** 2) - 1.0)))
 
 
-def frame_yaw_offset(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float]) -> float:
-    """Yaw of the ToF sensors' frame relative to a given start pose's frame [rad].
+def frame_yaw_offset_candidates(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float],
+                                max_candidates: int = 3) -> list[float]:
+    """Yaw offsets of the ToF sensors' frame relative to a given start pose's frame [rad], best first.
 
     A motion-capture rigid body is defined by whoever set it up, so its heading differs from the
     robot's sensor frame by a constant that changes between sessions (several degrees in the
     real logs). With the start position taken as given, the ranges the ToF sensors read while
-    the robot stands at its start fix that constant: a grid search over
-    ``+-config.init.max_frame_offset_deg`` in 0.1 degree steps, refined by a bounded scalar
-    minimisation. Returns 0 when fewer than two sensors have readings in the window.
+    the robot stands at its start constrain that constant: a grid search over
+    ``+-config.init.max_frame_offset_deg`` in 0.1 degree steps, each local minimum refined by a
+    bounded scalar minimisation.
+
+    Beams 90 degrees apart meet a square arena's walls at one angle, and a range depends on that
+    angle through ``1 / cos``: an offset ``d`` fits exactly as well as its mirror image about the
+    square heading. Both are returned (when distinct, and within ``init.max_frame_offset_deg``);
+    the caller decides between them once the robot turns. Returns ``[0.0]`` when fewer than two
+    sensors have readings in the window.
     """
     from scipy.optimize import minimize_scalar
 
     walls = Arena.from_config(config.arena).walls
     sensors, ranges = _start_ranges(log, config)
     if len(sensors) < 2:
-        return 0.0
+        return [0.0]
     x, y, yaw = pose
     limit = math.radians(config.init.max_frame_offset_deg)
-    grid = np.arange(-limit, limit + 1e-12, math.radians(0.1))
+    step = math.radians(0.1)
+    grid = np.arange(-limit, limit + 1e-12, step)
 
     def cost(d: float) -> float:
         return _robust_cost(_range_residuals(config, walls, sensors, ranges, x, y, yaw + d))
 
-    best = grid[int(np.argmin([cost(d) for d in grid]))]
-    step = math.radians(0.1)
-    res = minimize_scalar(cost, bounds=(max(-limit, best - step), min(limit, best + step)), method="bounded",
-                          options={"xatol": 1e-6})
-    return float(res.x)
+    costs = np.array([cost(d) for d in grid])
+    minima = [i for i in range(grid.size)
+              if costs[i] <= costs[max(i - 1, 0)] and costs[i] <= costs[min(i + 1, grid.size - 1)]]
+    refined = []
+    for i in minima:
+        res = minimize_scalar(cost, bounds=(max(-limit, grid[i] - step), min(limit, grid[i] + step)),
+                              method="bounded", options={"xatol": 1e-6})
+        refined.append((float(res.fun), float(res.x)))
+    refined.sort()
+    best = refined[0][0]
+    out: list[float] = []
+    for c, d in refined:
+        # Soft-L1 units: about one extra 3 cm residual; mirror images fit equally well.
+        if c <= best + 1.0 and all(abs(d - e) > math.radians(0.5) for e in out):
+            out.append(d)
+        if len(out) == max_candidates:
+            break
+    return out
+
+
+def frame_yaw_offset(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float]) -> float:
+    """The best-fitting start estimate of the sensor frame's yaw offset (see :func:`frame_yaw_offset_candidates`)."""
+    return frame_yaw_offset_candidates(log, config, pose)[0]
 
 
 def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4) -> list[tuple[float, float, float]]:
