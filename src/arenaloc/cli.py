@@ -311,8 +311,70 @@ def _bench_faults(logs: list, config, as_json: bool) -> None:  # noqa: ANN001 - 
 
 
 def _bench_simulated_logs() -> list:
-    """Simulated logs for the benchmark (none until the simulator exists)."""
-    return []
+    """The simulated circuit (seed 0): always there, whatever data the machine has."""
+    from .simulation import simulate
+
+    return [simulate("circuit", seed=0)]
+
+
+@cli.command()
+@click.argument("scenario")
+@click.option("-o", "--out", "out_path", type=click.Path(path_type=Path), default=None,
+              help="Output file, .csv or .mat (plain struct of Simulink signals) [default: sim_<scenario>_s<seed>.csv].")
+@click.option("--seed", default=0, show_default=True, help="Random seed (the same seed gives the same log).")
+@click.option("--duration", "duration_s", type=float, default=None, help="Length in seconds (default: the scenario's own).")
+@click.option("--holes", is_flag=True, help="Put holes in the walls, through which a beam sees an outer wall.")
+def simulate(scenario: str, out_path: Path | None, seed: int, duration_s: float | None, holes: bool) -> None:
+    """Simulate a run of SCENARIO (circuit, straight, spin, random, still) and write it as a log."""
+    from .io.csv import write_csv_log
+    from .io.simulink import write_plain_mat
+    from .simulation import simulate as run_simulation
+
+    options = {"wall_holes": True} if holes else {}
+    log = run_simulation(scenario, seed=seed, duration_s=duration_s, **options)
+    path = out_path if out_path is not None else Path(f"{log.name}.csv")
+    if path.suffix.lower() == ".mat":
+        write_plain_mat(log, path)
+    elif path.suffix.lower() == ".csv":
+        write_csv_log(log, path)
+    else:
+        raise ArenalocError(f"{path}: unknown output format {path.suffix or '(no suffix)'}; use .csv or .mat")
+    click.echo(f"{path}: {log.n_samples} rows, {log.duration_s:.1f} s of {scenario} (seed {seed})")
+
+
+@cli.command()
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("demo_out"), show_default=True,
+              help="Folder for the simulated log, the estimates and the report.")
+@click.option("--seed", default=0, show_default=True, help="Seed of the simulated circuit.")
+def demo(out_dir: Path, seed: int) -> None:
+    """Simulate a circuit, estimate it, evaluate against the exact truth, write the report."""
+    from .config import default_config
+    from .estimator.batch import localize
+    from .evaluation.metrics import evaluate
+    from .io.csv import write_csv_log
+    from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
+    from .simulation import simulate as run_simulation
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    config = default_config()
+    click.echo("simulating a task2-like circuit (IMU 104 Hz with dropped packets, 3 ToF at 10 Hz, mocap truth) ...")
+    log = run_simulation("circuit", seed=seed)
+    log_path = write_csv_log(log, out_dir / f"{log.name}.csv")
+    click.echo("estimating (the first run compiles the filter; later runs load it from the cache) ...")
+    est = localize(log, config, "gt")
+    stem = out_dir / f"{log.name}_estimated"
+    write_estimate_mat(est, stem.with_suffix(".mat"))
+    write_estimate_csv(est, stem.with_suffix(".csv"))
+    write_tum(est, stem.with_suffix(".tum"))
+    ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
+    index = _write_report([(log, est)], out_dir / "report", config)
+    a = ev.accuracy
+    click.echo(f"\n{log.name}: {log.n_samples} rows, {log.duration_s:.1f} s; filter time {est.runtime_s * 1e3:.1f} ms")
+    click.echo(f"  position RMSE {a.position_rmse_m:.4f} m, yaw RMSE {a.yaw_rmse_deg:.2f} deg, "
+               f"max error {a.max_position_error_m:.3f} m, final error {a.final_position_error_m:.3f} m")
+    click.echo(f"  NEES mean {ev.nees_mean:.2f} (3 if consistent); RPE over 1 s {ev.rpe_translation_rmse_m:.4f} m")
+    click.echo(f"\nlog:       {log_path}\nestimates: {stem}.mat / .csv / .tum\nreport:    {index}")
+    click.echo(f"next: arenaloc run {log_path} --report {out_dir / 'report_again'}")
 
 
 def main() -> None:
