@@ -59,3 +59,28 @@ def test_inspect_bad_file_one_line(tmp_path, content):
 def test_help_lists_commands():
     proc = arenaloc("--help")
     assert "inspect" in proc.stdout
+
+
+def test_simulate_then_run_round_trip(tmp_path):
+    path = tmp_path / "straight.csv"
+    proc = arenaloc("simulate", "straight", "--seed", "3", "-o", str(path))
+    assert path.is_file() and "rows" in proc.stdout
+    mat = tmp_path / "straight.mat"
+    arenaloc("simulate", "straight", "--seed", "3", "-o", str(mat))
+    a = json.loads(arenaloc("run", str(path), "--json", "--no-write").stdout)[0]
+    b = json.loads(arenaloc("run", str(mat), "--json", "--no-write").stdout)[0]
+    assert a["position_rmse_m"] < 0.02 and a["yaw_rmse_deg"] < 1.0
+    assert a["position_rmse_m"] == pytest.approx(b["position_rmse_m"], abs=1e-9)
+
+
+def test_simulate_unknown_scenario_one_line():
+    proc = arenaloc("simulate", "bogus", check=False)
+    assert proc.returncode != 0 and "valid scenarios: circuit" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_demo_writes_report_and_prints_metrics(tmp_path):
+    proc = arenaloc("demo", "--out", str(tmp_path / "demo"))
+    assert "position RMSE" in proc.stdout
+    index = tmp_path / "demo" / "report" / "index.html"
+    assert index.is_file() and "sim_circuit_s0" in index.read_text()
+    assert (tmp_path / "demo" / "sim_circuit_s0_estimated.mat").is_file()
