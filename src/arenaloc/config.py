@@ -143,12 +143,19 @@ class GatingConfig(_Model):
 
 
 class StillnessConfig(_Model):
-    """Stillness detector and the zero-velocity updates it triggers."""
+    """Stillness detector and the zero-velocity updates it triggers.
+
+    The robot is still when, for ``window_s``, no gyro reading exceeded ``max_gyro_radps`` and no
+    bias-corrected accelerometer reading (forward or left) exceeded ``max_accel_mps2``: one
+    reading above either marks motion at once. At rest the gyro reads within 0.005 rad/s and the
+    accelerometer within 0.05 m/s^2; driving, the mecanum wheels' vibration exceeds both within
+    a few readings.
+    """
 
     enabled: bool = True
     window_s: Positive = 0.3
     max_gyro_radps: Positive = 0.03
-    max_accel_std_mps2: Positive = 0.15
+    max_accel_mps2: Positive = 0.3
     zupt_velocity_noise_mps: Positive = 0.005
     zupt_accel_noise_mps2: Positive = 0.05
     zupt_yaw_rate_noise_radps: Positive = 0.002

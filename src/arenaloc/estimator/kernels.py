@@ -66,9 +66,8 @@ from .state import (
 PARAM_SIZE = 57
 
 # Filter memory besides x and P.
-(A_T, A_GYRO_BIAS, A_ACC_BIAS_F, A_ACC_BIAS_L, A_GYRO_MS, A_ACC_MEAN_F, A_ACC_MEAN_L,
- A_ACC_VAR_F, A_ACC_VAR_L, A_STILL_SINCE, A_T_GYRO, A_T_ACC, A_TOF_REJECTS) = range(13)
-AUX_SIZE = 13
+(A_T, A_GYRO_BIAS, A_ACC_BIAS_F, A_ACC_BIAS_L, A_T_MOTION, A_T_GYRO, A_T_ACC, A_TOF_REJECTS) = range(8)
+AUX_SIZE = 8
 
 # Scratch rows in ``work``.
 W_H, W_PH, W_K, W_X, W_FP = 0, 1, 2, 3, 4
@@ -94,7 +93,7 @@ def pack_config(cfg: EstimatorConfig, walls: np.ndarray) -> tuple[np.ndarray, np
     p[C_CHI2], p[C_CAP], p[C_A_CHI2], p[C_A_HUBER] = gt.chi2_gate, gt.tof_abs_cap_m, gt.accel_chi2_gate, gt.accel_huber_k
     p[C_G_MAX] = g.max_rate_radps
     p[C_REACQ_N], p[C_REACQ_P], p[C_REACQ_V] = gt.reacquire_after, gt.reacquire_position_std_m, gt.reacquire_velocity_std_mps
-    p[C_S_ENABLED], p[C_S_WINDOW], p[C_S_GYRO], p[C_S_ACC] = st.enabled, st.window_s, st.max_gyro_radps, st.max_accel_std_mps2
+    p[C_S_ENABLED], p[C_S_WINDOW], p[C_S_GYRO], p[C_S_ACC] = st.enabled, st.window_s, st.max_gyro_radps, st.max_accel_mps2
     p[C_S_ZV], p[C_S_ZA], p[C_S_ZR] = st.zupt_velocity_noise_mps, st.zupt_accel_noise_mps2, st.zupt_yaw_rate_noise_radps
     p[C_S_ADAPT_G], p[C_S_TAU_G], p[C_S_TAU_A] = st.adapt_gyro_bias, st.bias_adapt_tau_s, st.accel_bias_adapt_tau_s
     xs, ys, m = walls[:, [0, 2]], walls[:, [1, 3]], cfg.arena.margin_m
@@ -111,9 +110,7 @@ def initial_aux(cfg: EstimatorConfig, t0_s: float) -> np.ndarray:
     aux[A_T] = t0_s
     aux[A_GYRO_BIAS] = cfg.gyro.bias_radps
     aux[A_ACC_BIAS_F], aux[A_ACC_BIAS_L] = cfg.accel.bias_forward_mps2, cfg.accel.bias_left_mps2
-    aux[A_GYRO_MS] = 1.0
-    aux[A_ACC_VAR_F] = aux[A_ACC_VAR_L] = 1.0
-    aux[A_STILL_SINCE] = math.inf
+    aux[A_T_MOTION] = t0_s
     aux[A_T_GYRO] = aux[A_T_ACC] = math.nan
     return aux
 
@@ -294,13 +291,7 @@ def _unit_update(x, P, work, index, value, std):
 
 @njit(cache=True)
 def _is_still(aux, t, params):
-    quiet = (params[C_S_ENABLED] > 0 and aux[A_GYRO_MS] < params[C_S_GYRO] ** 2
-             and aux[A_ACC_VAR_F] + aux[A_ACC_VAR_L] < params[C_S_ACC] ** 2)
-    if not quiet:
-        aux[A_STILL_SINCE] = math.inf
-        return False
-    aux[A_STILL_SINCE] = min(aux[A_STILL_SINCE], t)
-    return t - aux[A_STILL_SINCE] >= params[C_S_WINDOW]
+    return params[C_S_ENABLED] > 0 and t - aux[A_T_MOTION] >= params[C_S_WINDOW]
 
 
 @njit("int64(float64[:, :], int64, float64, int64, int64, float64, float64, float64, int64)", cache=True)
@@ -333,8 +324,8 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
         dtg = t - aux[A_T_GYRO] if math.isfinite(aux[A_T_GYRO]) else 0.0
         aux[A_T_GYRO] = t
         z = raw - aux[A_GYRO_BIAS]
-        alpha = 1.0 - math.exp(-dtg / params[C_S_WINDOW]) if dtg > 0 else 1.0
-        aux[A_GYRO_MS] += alpha * (z * z - aux[A_GYRO_MS])
+        if abs(z) > params[C_S_GYRO]:
+            aux[A_T_MOTION] = t
         h = x[YAW_RATE]
         R = params[C_G_NOISE] ** 2
         for i in range(N_FILTER):
@@ -362,12 +353,8 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
         dta = t - aux[A_T_ACC] if math.isfinite(aux[A_T_ACC]) else 0.0
         aux[A_T_ACC] = t
         zf, zl = raw_f - aux[A_ACC_BIAS_F], raw_l - aux[A_ACC_BIAS_L]
-        alpha = 1.0 - math.exp(-dta / params[C_S_WINDOW]) if dta > 0 else 1.0
-        df, dl = zf - aux[A_ACC_MEAN_F], zl - aux[A_ACC_MEAN_L]
-        aux[A_ACC_MEAN_F] += alpha * df
-        aux[A_ACC_MEAN_L] += alpha * dl
-        aux[A_ACC_VAR_F] = (1.0 - alpha) * (aux[A_ACC_VAR_F] + alpha * df * df)
-        aux[A_ACC_VAR_L] = (1.0 - alpha) * (aux[A_ACC_VAR_L] + alpha * dl * dl)
+        if max(abs(zf), abs(zl)) > params[C_S_ACC]:
+            aux[A_T_MOTION] = t
         if _is_still(aux, t, params):
             a = min(1.0, dta / params[C_S_TAU_A])
             aux[A_ACC_BIAS_F] += a * (raw_f - aux[A_ACC_BIAS_F])

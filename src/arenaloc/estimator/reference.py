@@ -97,10 +97,7 @@ class ReferenceEstimator:
         self.last: Diagnostic | None = None
         self.diagnostics: list[Diagnostic] | None = None
         # Stillness detector: exponential moving statistics over ~window_s.
-        self._gyro_ms = 1.0
-        self._acc_mean = np.zeros(2)
-        self._acc_var = np.full(2, 1.0)
-        self._still_since_s = math.inf
+        self._t_motion = float(t0_s)
         self._t_gyro = math.nan
         self._t_acc = math.nan
         self._sensors = config.tof.sensors
@@ -161,7 +158,8 @@ class ReferenceEstimator:
         dt = t_s - self._t_gyro if math.isfinite(self._t_gyro) else 0.0
         self._t_gyro = t_s
         z = raw - self.gyro_bias_radps
-        self._update_stillness_gyro(z, dt)
+        if abs(z) > self.config.stillness.max_gyro_radps:
+            self._t_motion = t_s
         h, H = models.gyro_model(self.x)
         R = g.noise_radps**2
         S = self._innovation_variance(H, R)
@@ -186,7 +184,8 @@ class ReferenceEstimator:
         dt = t_s - self._t_acc if math.isfinite(self._t_acc) else 0.0
         self._t_acc = t_s
         z = raw - self.accel_bias_mps2
-        self._update_stillness_accel(z, dt)
+        if float(np.max(np.abs(z))) > self.config.stillness.max_accel_mps2:
+            self._t_motion = t_s
         if self.is_still(t_s):
             alpha = min(1.0, dt / self.config.stillness.accel_bias_adapt_tau_s)
             self.accel_bias_mps2 = self.accel_bias_mps2 + alpha * (raw - self.accel_bias_mps2)
@@ -291,26 +290,10 @@ class ReferenceEstimator:
         self._tof_rejects = 0
 
     # ------------------------------------------------------------------ stillness
-    def _update_stillness_gyro(self, rate: float, dt: float) -> None:
-        alpha = 1.0 - math.exp(-dt / self.config.stillness.window_s) if dt > 0 else 1.0
-        self._gyro_ms += alpha * (rate * rate - self._gyro_ms)
-
-    def _update_stillness_accel(self, z: np.ndarray, dt: float) -> None:
-        alpha = 1.0 - math.exp(-dt / self.config.stillness.window_s) if dt > 0 else 1.0
-        d = z - self._acc_mean
-        self._acc_mean = self._acc_mean + alpha * d
-        self._acc_var = (1.0 - alpha) * (self._acc_var + alpha * d * d)
-
     def is_still(self, t_s: float) -> bool:
-        """Whether the stillness detector currently says the robot stands still."""
+        """Whether no gyro or accelerometer reading showed motion for ``stillness.window_s``."""
         st = self.config.stillness
-        quiet = (st.enabled and self._gyro_ms < st.max_gyro_radps**2
-                 and float(np.sum(self._acc_var)) < st.max_accel_std_mps2**2)
-        if not quiet:
-            self._still_since_s = math.inf
-            return False
-        self._still_since_s = min(self._still_since_s, t_s)
-        return t_s - self._still_since_s >= st.window_s
+        return st.enabled and t_s - self._t_motion >= st.window_s
 
     def _apply_zupt(self, t_s: float) -> None:
         st = self.config.stillness
