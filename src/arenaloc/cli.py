@@ -209,7 +209,9 @@ def _default_data_dir() -> Path:
 @click.option("--repeats", default=5, show_default=True, help="Timed repeats of the compiled runner per log (median).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object to stdout (text goes to stderr).")
 @click.option("--faults", is_flag=True, help="Instead: position RMSE of each real task log clean and with faults injected.")
-def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool) -> None:
+@click.option("--long-hours", default=1.0, show_default=True,
+              help="Also simulate a log this long and measure the peak memory of a full-covariance run (0: skip).")
+def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long_hours: float) -> None:
     """Throughput and latency of the compiled filter vs the reference and a FilterPy baseline.
 
     Times, in this one process: the compiled batch runner (median of --repeats), the streaming
@@ -277,6 +279,20 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool) -> N
         streaming_latency_median_us=float(np.median([r.streaming_latency_median_us for r in results])),
         streaming_latency_p99_us=float(np.median([r.streaming_latency_p99_us for r in results])),
         peak_memory_mb=peak_mb, notes=notes)
+    if long_hours > 0:
+        from dataclasses import replace as dc_replace
+
+        from .simulation import simulate as run_simulation
+
+        human.write(f"simulating a {long_hours:g} h log for the memory test ...\n")
+        human.flush()
+        long_log = run_simulation("random", seed=0, duration_s=3600.0 * long_hours)
+        long_peak, long_rate = b.peak_memory_of_run(long_log, config, covariance="full")
+        result = dc_replace(result, long_log_hours=long_hours, long_log_peak_memory_mb=long_peak,
+                            long_log_samples_per_s=long_rate)
+        human.write(f"{long_hours:g} h log: {long_log.n_samples:,} rows, full covariance: peak memory of the run"
+                    f" {long_peak:,.0f} MB (estimate {long_log.n_samples * 72 * 8 / 1e6:,.0f} MB of it),"
+                    f" {long_rate:,.0f} rows/s\n")
     human.write(f"overall: compiled {compiled:,.0f} rows/s ({compiled / 200:,.0f}x real time)"
                 + (f", {result.speedup_vs_filterpy:.0f}x FilterPy" if fpy else "")
                 + (f", {result.speedup_vs_reference:.0f}x reference" if reference else "")
