@@ -133,3 +133,18 @@ def test_covariance_storage_modes(real_logs):
     np.testing.assert_array_equal(diag.P, np.einsum("nii->ni", full.P))
     assert none.P is None
     np.testing.assert_array_equal(none.X, full.X)
+
+
+@needs_data
+def test_streamed_chunks_equal_the_batch_run(real_logs):
+    from arenaloc.estimator.batch import best_start, stream_estimates
+
+    log = real_logs["task2_2"]
+    config = default_config()
+    batch = localize(log, config, "gt", covariance="diag")
+    pose, blind, offset = best_start(log, config, "gt")
+    chunks = list(stream_estimates(log, config, np.array(pose), blind, offset, "diag", chunk_rows=777))
+    assert len(chunks) == -(-log.n_samples // 777)
+    np.testing.assert_array_equal(np.concatenate([c[1] for c in chunks]), batch.X)
+    np.testing.assert_array_equal(np.concatenate([c[2] for c in chunks]), batch.P)
+    np.testing.assert_array_equal(np.concatenate([c[0] for c in chunks]), log.t_s)

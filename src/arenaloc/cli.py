@@ -107,8 +107,10 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
 @click.option("--no-write", is_flag=True, help="Do not write estimate files (metrics only).")
 @click.option("--report", "report_dir", type=click.Path(path_type=Path), default=None,
               help="Write an HTML report (one page per log and index.html) into this folder.")
+@click.option("--stream", is_flag=True,
+              help="Bounded memory for long logs: write the CSV and TUM files chunk by chunk (no .mat, no report).")
 def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: str, as_json: bool,
-        covariance: str, no_write: bool, report_dir: Path | None) -> None:
+        covariance: str, no_write: bool, report_dir: Path | None, stream: bool) -> None:
     """Estimate the trajectory of each LOG; write estimates, print accuracy where there is ground truth.
 
     Writes <log>_estimated.mat (X_Est N x 8, P_Est 8 x 8 x N, t), <log>_estimated.csv (states and
@@ -136,6 +138,10 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     for path in logs:
         start = time.perf_counter()
         log = _load_checked(path, config.tof.valid_status)
+        if stream:
+            results.append(_run_streaming(log, config, init, covariance, out_dir, no_write, start))
+            human.write(_metrics_row(results[-1]) + "\n")
+            continue
         est = localize(log, config, init, covariance=covariance)
         if not no_write:
             stem = out_dir / f"{log.name}_estimated"
@@ -158,6 +164,48 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         human.write(f"report: {index}\n")
     if as_json:
         click.echo(dumps(results))
+
+
+def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_write: bool,  # noqa: ANN001
+                   start: float) -> dict:
+    """`run --stream`: estimates written chunk by chunk; only x, y, yaw kept for the metrics."""
+    import time
+
+    from .estimator.batch import best_start, stream_estimates
+    from .estimator.state import X as IX, Y as IY, YAW as IYAW
+    from .evaluation.metrics import accuracy
+    from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows
+
+    pose, blind, offset = best_start(log, config, init)
+    pose_rows = np.empty((log.n_samples, 8))
+    csv_fh = tum_fh = None
+    if not no_write:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        stem = out_dir / f"{log.name}_estimated"
+        csv_fh = stem.with_suffix(".csv").open("w")
+        tum_fh = stem.with_suffix(".tum").open("w")
+        csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
+    t0 = time.perf_counter()
+    row = 0
+    try:
+        for t, X, P in stream_estimates(log, config, np.array(pose), blind, offset, covariance):
+            pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
+            row += t.size
+            if csv_fh is not None:
+                np.savetxt(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), delimiter=",",
+                           fmt="%.9g")
+                np.savetxt(tum_fh, tum_rows(t, X), fmt="%.9f", delimiter=" ")
+    finally:
+        for fh in (csv_fh, tum_fh):
+            if fh is not None:
+                fh.close()
+    result = {"log": log.name, "samples": log.n_samples, "duration_s": log.duration_s,
+              "runtime_s": time.perf_counter() - t0, "init": init if init in ("gt", "blind") else "pose",
+              "frame_yaw_offset_deg": float(np.degrees(offset))}
+    if log.ground_truth is not None:
+        result.update(accuracy(pose_rows, log.ground_truth).to_dict())
+    result["wall_time_s"] = time.perf_counter() - start
+    return result
 
 
 def _write_report(items: list, report_dir: Path, config) -> Path:  # noqa: ANN001 - EstimatorConfig

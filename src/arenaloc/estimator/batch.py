@@ -201,6 +201,35 @@ def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x
     return X, P_out, frame, diag[:count]
 
 
+def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
+                     frame_yaw_offset_rad: float = 0.0, covariance: str = "diag", chunk_rows: int = 50_000):
+    """Run the compiled filter over ``log`` in chunks of rows, yielding ``(t_s, X, P)`` per chunk.
+
+    The same numbers as :func:`run_estimator` with the same start, in bounded memory: for a long
+    log, write each chunk out and drop it. ``P`` is (n, 8, 8), (n, 8) or None per ``covariance``.
+    """
+    events = events_from_log(log, config)
+    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    est = Estimator(config, float(rows_t[0]), x0, initial_covariance(config, blind=blind),
+                    frame_yaw_offset_rad=frame_yaw_offset_rad)
+    mode = {"full": 2, "diag": 1, "none": 0}[covariance]
+    j = 0
+    for i0 in range(0, rows_t.size, chunk_rows):
+        i1 = min(i0 + chunk_rows, rows_t.size)
+        j1 = int(np.searchsorted(events.t_s, rows_t[i1 - 1], side="right"))
+        n = i1 - i0
+        X = np.empty((n, N_STATES))
+        P = np.empty((n, N_STATES, N_STATES)) if mode == 2 else (np.empty((n, 1, N_STATES)) if mode == 1
+                                                                 else np.empty((1, 1, 1)))
+        frame = np.empty(n)
+        diag = np.empty((2 * (j1 - j) + 1, 7))
+        kernels.run(events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1], rows_t[i0:i1],
+                    est.x, est.P, est._aux, est._params, est._tofs, est._walls, est._status_ok, X, P, frame, diag, mode)
+        j = j1
+        X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
+        yield log.t_s[i0:i1], X, (P if mode == 2 else (P[:, 0, :] if mode == 1 else None))
+
+
 def _run_reference(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x0: np.ndarray, P0: np.ndarray,
                    frame_yaw_offset_rad: float):
     est = ReferenceEstimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
@@ -256,13 +285,27 @@ def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt", covarian
     """
     from dataclasses import replace
 
+    starts = start_candidates(log, config, init)
+    runs = [run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
+                          covariance=covariance) for pose, blind, offset in starts]
+    return replace(min(runs, key=tof_consistency), init=init if init in ("gt", "blind") else "pose")
+
+
+def start_candidates(log: SensorLog, config: EstimatorConfig, init: str) -> list[tuple[tuple[float, float, float], bool, float]]:
+    """``(pose, blind, frame_yaw_offset_rad)`` of every start that fits the first readings (see :func:`localize`)."""
     from .init import blind_candidates, frame_yaw_offset_candidates, parse_pose, pose_from_truth
 
     if init == "blind":
-        runs = [run_estimator(log, config, np.array(pose), blind=True, covariance=covariance)
-                for pose in blind_candidates(log, config)]
-        return replace(min(runs, key=tof_consistency), init="blind")
+        return [(pose, True, 0.0) for pose in blind_candidates(log, config)]
     pose = pose_from_truth(log) if init == "gt" else parse_pose(init)
-    runs = [run_estimator(log, config, np.array(pose), frame_yaw_offset_rad=offset, covariance=covariance)
-            for offset in frame_yaw_offset_candidates(log, config, pose)]
-    return replace(min(runs, key=tof_consistency), init="gt" if init == "gt" else "pose")
+    return [(pose, False, offset) for offset in frame_yaw_offset_candidates(log, config, pose)]
+
+
+def best_start(log: SensorLog, config: EstimatorConfig, init: str) -> tuple[tuple[float, float, float], bool, float]:
+    """The start :func:`localize` would choose, without keeping any estimate (for streaming runs)."""
+    starts = start_candidates(log, config, init)
+    if len(starts) == 1:
+        return starts[0]
+    scores = [tof_consistency(run_estimator(log, config, np.array(p), blind=b, frame_yaw_offset_rad=o,
+                                            covariance="none")) for p, b, o in starts]
+    return starts[int(np.argmin(scores))]

@@ -79,22 +79,35 @@ def read_estimate_mat(path: str | Path) -> Estimate:
 def write_estimate_csv(est: Estimate, path: str | Path) -> Path:
     """One row per timebase row: time, the 8 states, and the standard deviation of each."""
     path = Path(path)
-    cols = [est.t_s[:, None], est.X]
-    header = ["time_s", *STATE_NAMES]
-    if est.P is not None:
-        var = np.einsum("nii->ni", est.P) if est.P.ndim == 3 else est.P
-        cols.append(np.sqrt(np.maximum(var, 0.0)))
-        header += [f"std_{n}" for n in STATE_NAMES]
-    np.savetxt(path, np.hstack(cols), delimiter=",", header=",".join(header), comments="", fmt="%.9g")
+    np.savetxt(path, estimate_csv_rows(est.t_s, est.X, est.P), delimiter=",",
+               header=estimate_csv_header(est.P is not None), comments="", fmt="%.9g")
     return path
+
+
+def tum_rows(t_s: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """TUM trajectory rows ``timestamp tx ty tz qx qy qz qw`` (z = 0, rotation about z)."""
+    half = 0.5 * states[:, YAW]
+    n = t_s.size
+    zero = np.zeros(n)
+    return np.column_stack([t_s, states[:, X], states[:, Y], zero, zero, zero, np.sin(half), np.cos(half)])
+
+
+def estimate_csv_header(with_std: bool) -> str:
+    """Header line of the estimate CSV."""
+    return ",".join(["time_s", *STATE_NAMES] + ([f"std_{n}" for n in STATE_NAMES] if with_std else []))
+
+
+def estimate_csv_rows(t_s: np.ndarray, states: np.ndarray, P: np.ndarray | None) -> np.ndarray:
+    """Estimate CSV rows: time, the 8 states, and (with ``P``) the standard deviation of each."""
+    cols = [t_s[:, None], states]
+    if P is not None:
+        var = np.einsum("nii->ni", P) if P.ndim == 3 else P
+        cols.append(np.sqrt(np.maximum(var, 0.0)))
+    return np.hstack(cols)
 
 
 def write_tum(est: Estimate, path: str | Path) -> Path:
     """TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` per row (z = 0, rotation about z)."""
     path = Path(path)
-    half = 0.5 * est.X[:, YAW]
-    n = est.t_s.size
-    table = np.column_stack([est.t_s, est.X[:, X], est.X[:, Y], np.zeros(n), np.zeros(n), np.zeros(n),
-                             np.sin(half), np.cos(half)])
-    np.savetxt(path, table, fmt="%.9f", delimiter=" ")
+    np.savetxt(path, tum_rows(est.t_s, est.X), fmt="%.9f", delimiter=" ")
     return path
