@@ -1,0 +1,211 @@
+"""Accelerometer: gravity axis, body forward and left axes and signs, rest biases and noise.
+
+The board reads specific force: standing still, the axis pointing up reads +g. Forward and left
+come from driving, by correlating the two horizontal columns with the ground-truth acceleration
+rotated into the body frame (both low-passed at 2 Hz, on physical time). The sign of the left
+axis is also implied by a right-handed board frame (left = up x forward); when the driving has
+too little sideways acceleration to tell, that rule decides.
+
+Biases are in the config's convention: ``bias_forward = mean(forward_sign * column[forward_axis])``
+over a stationary segment (it holds the tilt's share of gravity as well as the sensor offset).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..log import SensorLog
+from .common import (AxisEstimate, Estimate, GRID_DT_S, block_standard_error, in_segment, join_sources,
+                     lowpass, motion, truth)
+
+#: Below this correlation the driving data does not tell the left axis's sign.
+MIN_LEFT_CORRELATION = 0.5
+#: Logs whose ground-truth body acceleration varies less than this [m/s^2] are not driving.
+MIN_ACCEL_STD_MPS2 = 0.05
+
+
+@dataclass(frozen=True, eq=False)
+class AccelCalibration:
+    """Everything calibrated about the accelerometer."""
+
+    gravity_axis: AxisEstimate
+    gravity: Estimate
+    forward: AxisEstimate
+    left: AxisEstimate
+    bias_forward: Estimate
+    bias_left: Estimate
+    noise_forward: Estimate
+    noise_left: Estimate
+    handedness_consistent: bool
+    bias_repeatability: tuple[Estimate, ...] = ()
+
+    def config_values(self) -> dict:
+        """The ``[accel]`` keys calibration sets (noise_mps2 is a filter setting and left alone)."""
+        out: dict = {}
+        if self.forward.n > 0:
+            out.update(forward_axis=int(self.forward.axis), forward_sign=int(self.forward.sign),
+                       left_axis=int(self.left.axis), left_sign=int(self.left.sign))
+        out.update(bias_forward_mps2=float(self.bias_forward.value), bias_left_mps2=float(self.bias_left.value))
+        return out
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict."""
+        return {"gravity_axis": self.gravity_axis.to_dict(), "gravity_mps2": self.gravity.to_dict(),
+                "forward": self.forward.to_dict(), "left": self.left.to_dict(),
+                "bias_forward_mps2": self.bias_forward.to_dict(), "bias_left_mps2": self.bias_left.to_dict(),
+                "noise_forward_mps2": self.noise_forward.to_dict(), "noise_left_mps2": self.noise_left.to_dict(),
+                "handedness_consistent": self.handedness_consistent,
+                "bias_repeatability": [e.to_dict() for e in self.bias_repeatability]}
+
+
+def _readings(log: SensorLog) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    a = log.stream("accel")
+    t, v = a.readings()
+    return t, log.physical_time(t), v
+
+
+def gravity_axis(log: SensorLog, segment: tuple[float, float]) -> tuple[AxisEstimate, Estimate]:
+    """The column with the largest mean magnitude while still, its sign, and |g| as read."""
+    t, tp, v = _readings(log)
+    m = in_segment(t, segment) & np.all(np.isfinite(v), axis=1)
+    mean = v[m].mean(axis=0)
+    k = int(np.argmax(np.abs(mean)))
+    sign = 1 if mean[k] > 0 else -1
+    g = np.linalg.norm(v[m], axis=1)
+    ax = AxisEstimate(k, sign, float(abs(mean[k])), tuple(float(x) for x in mean), int(m.sum()), log.name,
+                      "largest mean magnitude while still (reads +g on the up axis)")
+    return ax, Estimate(float(np.mean(g)), block_standard_error(g, tp[m]), int(m.sum()), log.name, segment, "m/s^2",
+                        "mean norm of the specific force while still")
+
+
+def body_correlations(log: SensorLog, columns: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """Mean-removed, low-passed accelerometer columns and ground-truth body acceleration on a grid.
+
+    Returns ``(columns stacked (M, k), [a_fwd, a_left] (M, 2), n readings)`` trimmed by 1 s at
+    each end, or None without ground truth or driving.
+    """
+    tr = truth(log)
+    if tr is None or log.stream("accel") is None:
+        return None
+    mo = motion(tr)
+    _, tp, v = _readings(log)
+    ok = tr.valid_at(tp) & np.all(np.isfinite(v), axis=1)
+    if ok.sum() < 100:
+        return None
+    edge = int(1.0 / GRID_DT_S)
+    if mo.t.size <= 2 * edge + 10:
+        return None
+    cols = np.column_stack([np.interp(mo.t, tp[ok], v[ok, k]) for k in columns])
+    cols = lowpass(cols, GRID_DT_S, 2.0)[edge:-edge]
+    ref = np.column_stack([mo.a_fwd, mo.a_left])[edge:-edge]
+    if np.std(np.hypot(ref[:, 0], ref[:, 1])) < MIN_ACCEL_STD_MPS2:
+        return None
+    return cols - cols.mean(axis=0), ref - ref.mean(axis=0), int(ok.sum())
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sum(a * b) / math.sqrt(np.sum(a * a) * np.sum(b * b)))
+
+
+def horizontal_axes(logs: list[SensorLog], up: AxisEstimate,
+                    fallback: tuple[int, int, int, int] | None = None) -> tuple[AxisEstimate, AxisEstimate, bool]:
+    """Forward and left axes and signs from driving against ground truth.
+
+    Pooled over every driving log with ground truth. ``fallback`` = ``(forward_axis,
+    forward_sign, left_axis, left_sign)`` is returned (marked as such) when no log qualifies.
+    """
+    horiz = tuple(k for k in range(3) if k != up.axis)
+    cols, refs, names, n = [], [], [], 0
+    for log in logs:
+        r = body_correlations(log, horiz)
+        if r is None:
+            continue
+        cols.append(r[0])
+        refs.append(r[1])
+        names.append(log.name)
+        n += r[2]
+    if not cols:
+        if fallback is None:
+            raise ValueError("no driving log with ground truth to find the forward axis from")
+        fa, fs, la, ls = fallback
+        return (AxisEstimate(fa, fs, math.nan, (), 0, "", "not calibrated (no driving log with ground truth)"),
+                AxisEstimate(la, ls, math.nan, (), 0, "", "not calibrated (no driving log with ground truth)"), True)
+    C, R = np.vstack(cols), np.vstack(refs)
+    cf = [_corr(C[:, i], R[:, 0]) for i in range(2)]
+    cl = [_corr(C[:, i], R[:, 1]) for i in range(2)]
+    i = 0 if abs(cf[0]) >= abs(cf[1]) else 1
+    j = 1 - i
+    f_axis, l_axis = horiz[i], horiz[j]
+    f_sign = 1 if cf[i] > 0 else -1
+    # Right-handed board: left = up x forward.
+    e = np.eye(3)
+    left_vec = np.cross(up.sign * e[up.axis], f_sign * e[f_axis])
+    rh_sign = int(np.sign(left_vec[l_axis]))
+    corr_sign = 1 if cl[j] > 0 else -1
+    if abs(cl[j]) >= MIN_LEFT_CORRELATION:
+        l_sign, l_method = corr_sign, "correlation with ground-truth left acceleration"
+    else:
+        l_sign, l_method = rh_sign, "right-handed frame (left = up x forward); correlation too weak"
+    src = join_sources(names)
+    full = lambda c: tuple(float(c[horiz.index(k)]) if k in horiz else math.nan for k in range(3))  # noqa: E731
+    fwd = AxisEstimate(f_axis, f_sign, float(abs(cf[i])), full(cf), n, src,
+                       "correlation with ground-truth forward acceleration")
+    left = AxisEstimate(l_axis, l_sign, float(abs(cl[j])), full(cl), n, src, l_method)
+    return fwd, left, rh_sign == l_sign
+
+
+def rest_bias_noise(log: SensorLog, segment: tuple[float, float], axis: int, sign: int) -> tuple[Estimate, Estimate]:
+    """Mean and std of ``sign * column[axis]`` over a stationary segment."""
+    t, tp, v = _readings(log)
+    m = in_segment(t, segment) & np.isfinite(v[:, axis])
+    x = sign * v[m, axis]
+    n = int(x.size)
+    sd = float(np.std(x, ddof=1))
+    return (Estimate(float(np.mean(x)), block_standard_error(x, tp[m]), n, log.name, segment, "m/s^2",
+                     "mean over stationary segment (1 s block standard error)"),
+            Estimate(sd, sd / math.sqrt(2.0 * (n - 1)), n, log.name, segment, "m/s^2",
+                     "std of readings over stationary segment"))
+
+
+def repeatability(records: list[tuple[SensorLog, tuple[float, float]]], axis: int, sign: int,
+                  name: str) -> Estimate | None:
+    """Scatter of the rest bias of ``sign * column[axis]`` over many stationary segments.
+
+    Each segment's mean is one sample; the spread (std, weighted by duration) is how far the
+    bias moves between rest positions (floor tilt) and power-ups.
+    """
+    means, w, names = [], [], []
+    for log, seg in records:
+        t, _, v = _readings(log)
+        m = in_segment(t, seg) & np.isfinite(v[:, axis])
+        if m.sum() < 20:
+            continue
+        means.append(float(np.mean(sign * v[m, axis])))
+        w.append(seg[1] - seg[0])
+        names.append(log.name)
+    if len(means) < 2:
+        return None
+    means, w = np.array(means), np.array(w)
+    mu = float(np.average(means, weights=w))
+    sd = float(math.sqrt(np.average((means - mu) ** 2, weights=w) * len(means) / (len(means) - 1)))
+    return Estimate(mu, sd, len(means), join_sources(names), None, "m/s^2",
+                    f"{name}: duration-weighted mean and std over {len(means)} stationary segments")
+
+
+def calibrate_accel(still_log: SensorLog, still_segment: tuple[float, float], driving_logs: list[SensorLog],
+                    fallback: tuple[int, int, int, int] | None = None,
+                    all_still: list[tuple[SensorLog, tuple[float, float]]] = ()) -> AccelCalibration:
+    """Run every accelerometer step.
+
+    ``all_still`` (every stationary segment of every log) gives the bias repeatability.
+    """
+    up, g = gravity_axis(still_log, still_segment)
+    fwd, left, consistent = horizontal_axes(driving_logs, up, fallback)
+    bf, nf = rest_bias_noise(still_log, still_segment, fwd.axis, fwd.sign)
+    bl, nl = rest_bias_noise(still_log, still_segment, left.axis, left.sign)
+    rep = tuple(r for r in (repeatability(list(all_still), fwd.axis, fwd.sign, "forward"),
+                            repeatability(list(all_still), left.axis, left.sign, "left")) if r is not None)
+    return AccelCalibration(up, g, fwd, left, bf, bl, nf, nl, consistent, rep)

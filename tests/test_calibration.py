@@ -1,0 +1,514 @@
+"""Calibration: every reported figure against an independent computation in the test, a
+synthetic robot with known parameters recovered, and the calibrated profile run through the
+estimator on the real task logs."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from arenaloc.arena import Arena, ray_cast
+from arenaloc.calibration import calibrate, detect_stationary, stationary_segments
+from arenaloc.config import config_to_toml, default_config, load_config
+from arenaloc.log import GroundTruth, SensorLog, Stream
+
+from .conftest import TASK_LOGS, needs_data
+
+BARS = {"task1": (0.020, 2.0), "task2": (0.035, 3.0)}
+
+
+# ------------------------------------------------------------------------------ helpers
+def gt_yaw(log: SensorLog) -> tuple[np.ndarray, np.ndarray]:
+    """Physical time of valid rows and the unwrapped ground-truth yaw there (plain numpy)."""
+    q = log.ground_truth.quaternion_wxyz
+    ok = np.abs(np.linalg.norm(q, axis=1) - 1.0) < 0.05
+    w, x, y, z = q[ok].T
+    yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return log.clock_s[ok], yaw
+
+
+def gt_still_interval(log: SensorLog, margin_s: float = 0.5) -> tuple[float, float]:
+    """Row-time interval from the start until the ground truth first moves 3 mm or 0.3 deg."""
+    p = log.ground_truth.position_m[:, :2]
+    ok = log.ground_truth.valid_position() & log.ground_truth.valid_quaternion()
+    i0 = int(np.argmax(ok))
+    tp, yaw = gt_yaw(log)
+    yaw_rows = np.interp(log.clock_s, tp, yaw)
+    moved = (np.linalg.norm(p - p[i0], axis=1) > 0.003) | (np.abs(yaw_rows - yaw_rows[i0]) > math.radians(0.3))
+    moved[:i0] = False
+    i1 = int(np.argmax(moved))
+    return float(log.t_s[i0] + margin_s), float(log.t_s[i1] - margin_s)
+
+
+def readings_in(log: SensorLog, stream: str, interval: tuple[float, float]):
+    t, v = log.stream(stream).readings()
+    m = (t >= interval[0]) & (t <= interval[1])
+    return t[m], log.physical_time(t[m]), v[m]
+
+
+@pytest.fixture(scope="module")
+def calib_logs(real_logs):
+    return [real_logs["calib1_rotate"], real_logs["calib2_straight"]]
+
+
+@pytest.fixture(scope="module")
+def cal_calib(calib_logs):
+    """Calibration from the two calibration logs only."""
+    return calibrate(calib_logs)
+
+
+@pytest.fixture(scope="module")
+def cal_all(real_logs):
+    """Calibration from all seven real logs."""
+    return calibrate(list(real_logs.values()))
+
+
+# ------------------------------------------------------------------------------ stillness
+def test_stillness_detector_on_synthetic_edges():
+    rng = np.random.default_rng(3)
+    t = np.arange(0, 40, 1 / 104)
+    still = ((t >= 0) & (t < 10)) | ((t >= 20) & (t < 25)) | ((t >= 33) & (t < 40))
+    gyro = rng.normal(0, 0.001, (t.size, 3)) + np.array([0.002, -0.01, 0.0])
+    gyro[~still, 0] += 0.5 * np.sin(t[~still]) + 0.3
+    accel = rng.normal(0, 0.01, (t.size, 3)) + np.array([9.81, 0.0, 0.3])
+    accel[~still] += rng.normal(0, 0.4, ((~still).sum(), 3))
+    # A steady spin with no vibration is not stillness either.
+    gyro[(t >= 26) & (t < 32), 0] = 0.6
+    accel[(t >= 26) & (t < 32)] = np.array([9.81, 0.0, 0.3]) + rng.normal(0, 0.01, (((t >= 26) & (t < 32)).sum(), 3))
+    segs = stationary_segments(t, gyro, t, accel)
+    assert len(segs) == 3
+    for (lo, hi), (a, b) in zip(segs, [(0, 10), (20, 25), (33, 40)]):
+        assert a <= lo <= a + 0.3 and b - 0.3 <= hi <= b, (lo, hi)
+
+
+@needs_data
+def test_stationary_segments_are_still_in_ground_truth(real_logs):
+    for log in real_logs.values():
+        segs = detect_stationary(log)
+        assert segs, log.name
+        p = log.ground_truth.position_m[:, :2]
+        tp, yaw = gt_yaw(log)
+        for lo, hi in segs:
+            m = (log.t_s >= lo) & (log.t_s <= hi) & log.ground_truth.valid_position()
+            # Ground truth has one-sample glitches of 2-4 cm: use the 99th percentile.
+            move = np.percentile(np.linalg.norm(p[m] - np.median(p[m], axis=0), axis=1), 99)
+            assert move < 0.005, (log.name, lo, hi, move)
+            y = np.interp(log.physical_time(log.t_s[m]), tp, yaw)
+            assert np.ptp(y) < math.radians(1.0), (log.name, lo, hi)
+    # The minute calib2_straight stands still is found, nearly whole.
+    lo, hi = gt_still_interval(real_logs["calib2_straight"])
+    best = max(detect_stationary(real_logs["calib2_straight"]), key=lambda s: s[1] - s[0])
+    assert best[0] <= lo and best[1] >= hi - 1.0, (best, (lo, hi))
+
+
+# ------------------------------------------------------------------------------ gyroscope
+@needs_data
+def test_gyro_axis_sign_bias_noise_against_plain_numpy(cal_calib, calib_logs):
+    rot, still = calib_logs
+    g = cal_calib.gyro
+    # Axis: the column best correlated with the finite-difference ground-truth yaw rate.
+    tp, yaw = gt_yaw(rot)
+    rate = np.gradient(yaw, tp)
+    t, v = rot.stream("gyro").readings()
+    r = np.interp(rot.physical_time(t), tp, rate)
+    kernel = np.ones(21) / 21
+    corr = [np.corrcoef(np.convolve(v[:, k], kernel, "same"), np.convolve(r, kernel, "same"))[0, 1] for k in range(3)]
+    k = int(np.argmax(np.abs(corr)))
+    assert (g.axis.axis, g.axis.sign) == (k, int(np.sign(corr[k]))) == (0, 1)
+    # Bias and noise: plain mean and std over the interval the ground truth shows as still.
+    interval = gt_still_interval(still)
+    _, _, gv = readings_in(still, "gyro", interval)
+    assert g.bias.value == pytest.approx(gv[:, 0].mean(), abs=max(4 * g.bias.std, 3e-5))
+    assert g.bias.value == pytest.approx(0.001858, abs=3e-5)
+    assert g.bias.std < 5e-5 and g.bias.source == "calib2_straight"
+    assert g.noise.value == pytest.approx(gv[:, 0].std(), rel=0.05)
+    assert g.noise.value == pytest.approx(0.00108, rel=0.05)
+
+
+@needs_data
+def test_gyro_scale_is_total_yaw_over_integrated_gyro_on_physical_time(cal_calib, calib_logs):
+    rot, still = calib_logs
+    bias = readings_in(still, "gyro", gt_still_interval(still))[2][:, 0].mean()
+    t, v = rot.stream("gyro").readings()
+    tp = rot.physical_time(t)
+    tgt, yaw = gt_yaw(rot)
+    dyaw = np.interp(tp[-1], tgt, yaw) - np.interp(tp[0], tgt, yaw)
+    integral_phys = np.sum((v[:-1, 0] - bias) * np.diff(tp))
+    integral_rows = np.sum((v[:-1, 0] - bias) * np.diff(t))
+    s = cal_calib.gyro.scale
+    assert s.value == pytest.approx(dyaw / integral_phys, abs=1e-3)
+    assert s.value == pytest.approx(1.0121, abs=2e-3)
+    assert 0 < s.std < 0.005 and s.source == "calib1_rotate"
+    # Row time would have given a visibly different (wrong) scale.
+    assert abs(dyaw / integral_rows - s.value) > 0.005
+    # The profile's convention: rate = scale * column - bias_radps.
+    cfg = cal_calib.gyro.config_values()
+    assert cfg["bias_radps"] == pytest.approx(s.value * cal_calib.gyro.bias.value)
+
+
+@needs_data
+def test_allan_deviation_against_non_overlapping_cluster_means(cal_calib, calib_logs):
+    still = calib_logs[1]
+    _, tp, v = readings_in(still, "gyro", cal_calib.still_record[1])
+    x = v[:, 0]
+
+    def adev_nonoverlap(tau):
+        k = np.floor((tp - tp[0]) / tau).astype(int)
+        full = np.bincount(k) > 0.9 * tau / np.median(np.diff(tp))
+        means = (np.bincount(k, weights=x) / np.maximum(np.bincount(k), 1))[full]
+        return math.sqrt(0.5 * np.mean(np.diff(means) ** 2))
+
+    a = cal_calib.gyro.allan
+    assert a.at(1.0) == pytest.approx(adev_nonoverlap(1.0), rel=0.2)
+    # White noise: sigma(tau) = N / sqrt(tau), and N = std / sqrt(rate) for white readings.
+    assert a.arw.value == pytest.approx(adev_nonoverlap(1.0), rel=0.2)
+    assert a.arw.value == pytest.approx(x.std() * math.sqrt(np.median(np.diff(tp))), rel=0.25)
+    floor = min(adev_nonoverlap(tau) for tau in (4.0, 8.0, 16.0))
+    assert a.bias_instability.value == pytest.approx(floor / 0.664, rel=0.6)
+    assert a.bias_instability.value < a.at(1.0)
+
+
+# ------------------------------------------------------------------------------ accelerometer
+@needs_data
+def test_accel_axes_biases_noise_against_plain_numpy(cal_calib, calib_logs):
+    still = calib_logs[1]
+    a = cal_calib.accel
+    interval = gt_still_interval(still)
+    _, _, av = readings_in(still, "accel", interval)
+    mean = av.mean(axis=0)
+    k = int(np.argmax(np.abs(mean)))
+    assert (a.gravity_axis.axis, a.gravity_axis.sign) == (k, 1) == (0, 1)
+    assert a.gravity_axis.score == pytest.approx(abs(mean[k]), abs=0.01)
+    assert a.gravity.value == pytest.approx(10.0, abs=0.05)
+    # Forward: correlation with the ground-truth forward acceleration while driving (moving average).
+    gt = still.ground_truth
+    tp = still.clock_s
+    c, s = np.cos(gt.yaw_rad()), np.sin(gt.yaw_rad())
+    kernel = np.ones(41) / 41
+    vx = np.gradient(np.convolve(gt.position_m[:, 0], kernel, "same"), tp)
+    vy = np.gradient(np.convolve(gt.position_m[:, 1], kernel, "same"), tp)
+    af = np.convolve(np.gradient(vx, tp) * c + np.gradient(vy, tp) * s, kernel, "same")
+    t, v = still.stream("accel").readings()
+    drive = (t > interval[1] + 1.0) & (t < still.t_s[-1] - 1.0)
+    afr = np.interp(still.physical_time(t[drive]), tp, af)
+    corr = [np.corrcoef(np.convolve(v[drive, j], np.ones(21) / 21, "same"), afr)[0, 1] for j in (1, 2)]
+    j = (1, 2)[int(np.argmax(np.abs(corr)))]
+    assert (a.forward.axis, a.forward.sign) == (j, int(np.sign(corr[j - 1]))) == (2, -1)
+    # Left completes a right-handed frame with up and forward.
+    e = np.eye(3)
+    left = np.cross(e[0], -e[2])
+    assert (a.left.axis, a.left.sign) == (int(np.argmax(np.abs(left))), int(np.sign(left.max() + left.min()))) == (1, 1)
+    # Rest biases and noise: plain means and stds over the ground-truth still interval.
+    assert a.bias_forward.value == pytest.approx(-mean[2], abs=2e-3)
+    assert a.bias_left.value == pytest.approx(mean[1], abs=2e-3)
+    assert a.bias_forward.value == pytest.approx(0.3925, abs=0.006)
+    assert a.bias_left.value == pytest.approx(0.0273, abs=0.002)
+    assert a.noise_forward.value == pytest.approx(av[:, 2].std(), rel=0.05)
+    assert a.noise_left.value == pytest.approx(av[:, 1].std(), rel=0.05)
+    assert all(e.std > 0 for e in (a.bias_forward, a.bias_left, a.noise_forward, a.noise_left))
+
+
+# ------------------------------------------------------------------------------ magnetometer
+@needs_data
+def test_magnetometer_fit_and_verdict_against_plain_numpy(cal_calib, calib_logs):
+    rot = calib_logs[0]
+    m = cal_calib.mag
+    assert (m.x_axis, m.y_axis) == (1, 2)
+    t, v = rot.stream("mag").readings()
+    v = v[np.any(v != 0, axis=1)]
+    tt = t[np.any(rot.stream("mag").readings()[1] != 0, axis=1)]
+    x, y = v[:, 1] * 1e6, v[:, 2] * 1e6
+    # Independent conic fit (a x^2 + b xy + c y^2 + d x + e y = 1, plain lstsq): same centre.
+    A = np.column_stack([x * x, x * y, y * y, x, y])
+    a_, b_, c_, d_, e_ = np.linalg.lstsq(A, np.ones_like(x), rcond=None)[0]
+    centre = np.linalg.solve([[2 * a_, b_], [b_, 2 * c_]], [-d_, -e_])
+    assert m.hard_iron_T[0].value * 1e6 == pytest.approx(centre[0], abs=0.5)
+    assert m.hard_iron_T[1].value * 1e6 == pytest.approx(centre[1], abs=0.5)
+    # The correction makes a circle, and the heading error is what the test computes from it.
+    W = np.array(m.soft_iron).reshape(2, 2)
+    q = (v[:, 1:3] - [m.hard_iron_T[0].value, m.hard_iron_T[1].value]) @ W.T
+    assert np.std(np.linalg.norm(q, axis=1)) / m.radius_T < 0.05
+    h = np.arctan2(q[:, 1], q[:, 0])
+    tp, yaw = gt_yaw(rot)
+    err = np.angle(np.exp(1j * (h - np.interp(rot.physical_time(tt), tp, yaw))))
+    err = np.angle(np.exp(1j * (err - np.angle(np.mean(np.exp(1j * err))))))
+    assert m.heading_std.value == pytest.approx(np.degrees(err.std()), abs=0.5)
+    assert 10.0 < m.heading_std.value < 30.0
+    assert not m.usable and "not usable" in m.verdict
+    assert cal_calib.to_config().mag.enabled is False
+
+
+# ------------------------------------------------------------------------------ ToF geometry
+def _residuals_with_arena_ray_cast(cal, log, n=300):
+    """Residuals of ``n`` readings per sensor with the fitted geometry, via arenaloc.arena.ray_cast."""
+    t = cal.tof
+    x0, x1, y0, y1 = (w.value for w in t.walls_m)
+    walls = Arena.rectangle(x0, x1, y0, y1).walls
+    off = t.offset_rad(log.name)
+    gt = log.ground_truth
+    ok_gt = gt.valid_position() & gt.valid_quaternion()
+    yaw = gt.yaw_rad()
+    out = []
+    for i, name in enumerate(t.streams):
+        s = log.stream(name)
+        rows = np.flatnonzero(s.is_reading & ok_gt)
+        rows = rows[np.linspace(0, rows.size - 1, min(n, rows.size)).astype(int)]
+        for r in rows:
+            psi = yaw[r] + off
+            lx, ly = t.lever_x_m[i].value, t.lever_y_m[i].value
+            px = gt.position_m[r, 0] + math.cos(psi) * lx - math.sin(psi) * ly
+            py = gt.position_m[r, 1] + math.sin(psi) * lx + math.cos(psi) * ly
+            hit = ray_cast(walls, px, py, psi + math.radians(t.angles_deg[i].value))
+            out.append(s.values[r, 0] - hit.range_m)
+    return np.array(out)
+
+
+@needs_data
+def test_tof_fit_on_calibration_logs(cal_calib, calib_logs):
+    t = cal_calib.tof
+    assert t.angles_deg[0].value == 90.0 and t.angles_deg[0].std == 0.0
+    for e, nominal in zip(t.angles_deg, (90.0, 180.0, -90.0)):
+        assert abs(e.value - nominal) <= 10.0
+    for e in t.lever_x_m + t.lever_y_m:
+        assert abs(e.value) <= 0.15
+    for e in t.walls_m:
+        assert abs(abs(e.value) - 1.2) <= 0.1
+    after = {s.log: s for s in t.after}
+    for log in calib_logs:
+        r = _residuals_with_arena_ray_cast(cal_calib, log)
+        assert np.median(np.abs(r)) == pytest.approx(after[log.name].median_abs_m, abs=0.0015)
+        assert after[log.name].median_abs_m <= 0.010
+    for e in t.noise_m:
+        assert 0.005 < e.value < 0.015 and e.std > 0
+    assert t.outlier_rate_all < 0.02
+
+
+@needs_data
+def test_tof_residuals_fall_on_every_task_log(cal_all):
+    t = cal_all.tof
+    before = {s.log: s.median_abs_m for s in t.before}
+    after = {s.log: s.median_abs_m for s in t.after}
+    for name in TASK_LOGS:
+        assert 0.015 <= before[name] <= 0.035, (name, before[name])
+        assert after[name] <= 0.010, (name, after[name])
+    # Geometry close to nominal once the per-log offsets are fitted: levers of millimetres.
+    assert all(abs(e.value) < 0.01 for e in t.lever_x_m + t.lever_y_m)
+    assert all(abs(abs(e.value) - 1.2) < 0.005 for e in t.walls_m)
+    offsets = {e.source: e.value for e in t.offsets_deg}
+    for name in ("task2_1", "task2_2", "task2_3"):
+        assert -4.0 < offsets[name] < 8.0 and offsets[name] != 0.0
+    loo = t.loo
+    assert loo["n_fits"] == 7
+    assert max(h["median_abs_m"] for h in loo["held_out"]) <= 0.010
+    assert max(v for k, v in loo["spread_max_minus_min"].items() if k.startswith("lever")) < 0.02
+
+
+@needs_data
+def test_rates_and_tof_lag(cal_calib, calib_logs):
+    rates = {(r.log, r.stream): r for r in cal_calib.rates}
+    for log in calib_logs:
+        t, _ = log.stream("gyro").readings()
+        tp = log.physical_time(t)
+        r = rates[(log.name, "gyro")]
+        assert r.rate_hz_physical == pytest.approx((t.size - 1) / (tp[-1] - tp[0]), rel=1e-9)
+        assert r.rate_hz_row_clock == pytest.approx((t.size - 1) / (t[-1] - t[0]), rel=1e-9)
+        assert 100 < r.rate_hz_physical < 104 < r.rate_hz_row_clock + 0.5
+        assert 12.5 < rates[(log.name, "tof1")].rate_hz_physical < 14.5
+    lag = cal_calib.lag.best
+    assert abs(lag.value) < 0.010 and math.isfinite(lag.std)
+
+
+# ------------------------------------------------------------------------------ synthetic robot
+TRUE = dict(gyro_axis=2, gyro_sign=-1, gyro_scale=1.02, gyro_bias=0.003, gyro_noise=0.0015,
+            up_axis=1, up_sign=-1, fwd_axis=0, fwd_sign=1, left_axis=2, left_sign=1,
+            bias_f=0.25, bias_l=-0.12, accel_noise=0.01,
+            angles=(90.0, 178.5, -91.2), levers=((0.03, 0.02), (-0.04, 0.0), (0.01, -0.03)),
+            walls=(-1.21, 1.19, -1.195, 1.205), offsets=(3.0, -2.0), tof_noise=0.01,
+            hard=(20e-6, -35e-6), soft=((1.2, 0.1), (0.1, 0.85)))
+
+
+def _synthetic_log(name: str, kind: str, offset_deg: float, seed: int) -> SensorLog:
+    """A 200 Hz Simulink-like log whose row clock runs 2 % slow against physical time."""
+    rng = np.random.default_rng(seed)
+    T = TRUE
+    t_s = np.arange(0.0, 50.0, 0.005)
+    clock = t_s * 1.02
+    still_until = 15.0
+
+    def pose(tp):
+        u = np.clip(tp - still_until, 0.0, None)
+        ramp = np.minimum(u / 2.0, 1.0)
+        if kind == "rotate":
+            x = 0.35 * np.sin(0.25 * u) * ramp
+            y = 0.3 * np.sin(0.17 * u) * ramp
+            yaw = 0.3 + 0.9 * (u - 2.0 * (1 - np.exp(-u / 2.0))) * 1.0
+        else:
+            x = 0.7 * np.sin(0.6 * u) * ramp
+            y = -0.4 + 0.3 * np.sin(0.35 * u) * ramp
+            yaw = 1.2 + 0.6 * np.sin(0.3 * u) * ramp
+        return x, y, yaw
+
+    x, y, psi = pose(clock)  # psi: the sensors' heading in the arena frame
+    dt = np.gradient(clock)
+    rate = np.gradient(psi) / dt
+    vx, vy = np.gradient(x) / dt, np.gradient(y) / dt
+    ax, ay = np.gradient(vx) / dt, np.gradient(vy) / dt
+    af = np.cos(psi) * ax + np.sin(psi) * ay
+    al = -np.sin(psi) * ax + np.cos(psi) * ay
+    n = t_s.size
+    imu_rows = np.r_[True, np.diff(np.floor(clock * 104.0)) > 0]
+    gyro = rng.normal(0, T["gyro_noise"], (n, 3))
+    gyro[:, T["gyro_axis"]] += T["gyro_sign"] * (rate / T["gyro_scale"] + T["gyro_bias"])
+    accel = rng.normal(0, T["accel_noise"], (n, 3))
+    accel[:, T["up_axis"]] += T["up_sign"] * 9.81
+    accel[:, T["fwd_axis"]] += T["fwd_sign"] * (af + T["bias_f"])
+    accel[:, T["left_axis"]] += T["left_sign"] * (al + T["bias_l"])
+    mag = np.zeros((n, 3))
+    field = 20e-6 * np.column_stack([np.cos(-psi + 0.7), np.sin(-psi + 0.7)])
+    mag[:, 1:3] = field @ np.array(T["soft"]).T + np.array(T["hard"]) + rng.normal(0, 0.2e-6, (n, 2))
+    mag[:, 0] = 40e-6
+    mag_rows = np.r_[True, np.diff(np.floor(clock * 50.0)) > 0]
+
+    def hold(values, rows):
+        idx = np.maximum.accumulate(np.where(rows, np.arange(n), 0))
+        return values[idx]
+
+    walls = Arena.rectangle(*T["walls"]).walls
+    streams = {"gyro": Stream("gyro", t_s, hold(gyro, imu_rows), imu_rows),
+               "accel": Stream("accel", t_s, hold(accel, imu_rows), imu_rows),
+               "mag": Stream("mag", t_s, hold(mag, mag_rows), mag_rows)}
+    for i, sname in enumerate(("tof1", "tof2", "tof3")):
+        rows = np.r_[True, np.diff(np.floor(clock * 13.5 + i / 3.0)) > 0]
+        vals = np.zeros((n, 4))
+        lx, ly = T["levers"][i]
+        for r in np.flatnonzero(rows):
+            c, s = math.cos(psi[r]), math.sin(psi[r])
+            hit = ray_cast(walls, x[r] + c * lx - s * ly, y[r] + s * lx + c * ly,
+                           psi[r] + math.radians(T["angles"][i]))
+            vals[r] = (hit.range_m + rng.normal(0, T["tof_noise"]), 60.0, 1200.0, 0.0)
+        outliers = np.flatnonzero(rows)[rng.random(rows.sum()) < 0.01]
+        vals[outliers, 0] += rng.uniform(0.2, 1.0, outliers.size)  # beams through wall holes
+        streams[sname] = Stream(sname, t_s, hold(vals, rows), rows)
+    yaw_gt = psi - math.radians(offset_deg)  # the motion-capture frame is rotated against the sensors
+    q = np.column_stack([np.cos(yaw_gt / 2), np.zeros(n), np.zeros(n), np.sin(yaw_gt / 2)])
+    gt = GroundTruth(t_s, np.column_stack([x, y, np.zeros(n)]), q)
+    return SensorLog(name, t_s, streams, gt, clock_s=clock)
+
+
+def test_synthetic_robot_is_recovered():
+    T = TRUE
+    logs = [_synthetic_log("syn_rotate", "rotate", T["offsets"][0], 1),
+            _synthetic_log("syn_drive", "drive", T["offsets"][1], 2)]
+    cal = calibrate(logs)
+    g, a, t, m = cal.gyro, cal.accel, cal.tof, cal.mag
+    assert cal.roles["rotation"] == ["syn_rotate"]
+    assert (g.axis.axis, g.axis.sign) == (T["gyro_axis"], T["gyro_sign"])
+    assert g.bias.value == pytest.approx(T["gyro_bias"], abs=max(4 * g.bias.std, 5e-5))
+    assert g.noise.value == pytest.approx(T["gyro_noise"], rel=0.05)
+    assert g.scale.value == pytest.approx(T["gyro_scale"], abs=2e-3)  # row time would give 1.04
+    assert (a.gravity_axis.axis, a.gravity_axis.sign) == (T["up_axis"], T["up_sign"])
+    assert (a.forward.axis, a.forward.sign) == (T["fwd_axis"], T["fwd_sign"])
+    assert (a.left.axis, a.left.sign) == (T["left_axis"], T["left_sign"])
+    assert a.bias_forward.value == pytest.approx(T["bias_f"], abs=2e-3)
+    assert a.bias_left.value == pytest.approx(T["bias_l"], abs=2e-3)
+    assert a.noise_forward.value == pytest.approx(T["accel_noise"], rel=0.1)
+    for i in range(3):
+        assert t.angles_deg[i].value == pytest.approx(T["angles"][i], abs=0.2)
+        assert t.lever_x_m[i].value == pytest.approx(T["levers"][i][0], abs=0.005)
+        assert t.lever_y_m[i].value == pytest.approx(T["levers"][i][1], abs=0.005)
+        assert t.noise_m[i].value == pytest.approx(T["tof_noise"], rel=0.15)
+    for e, w in zip(t.walls_m, T["walls"]):
+        assert e.value == pytest.approx(w, abs=0.003)
+    for e, o in zip(t.offsets_deg, T["offsets"]):
+        assert e.value == pytest.approx(o, abs=0.3)
+    assert 0.005 < t.outlier_rate_all < 0.02
+    assert t.signal_threshold_kcps is None
+    assert all(s.median_abs_m < 0.009 for s in t.after)
+    assert abs(cal.lag.best.value) < 0.005
+    # A clean magnetometer passes the verdict, and the profile turns it on.
+    assert m.usable and m.heading_std.value < 3.0
+    cfg = cal.to_config()
+    assert cfg.mag.enabled and cfg.gyro.axis == T["gyro_axis"] and cfg.accel.forward_axis == T["fwd_axis"]
+    assert cfg.arena.x_min_m == pytest.approx(T["walls"][0], abs=0.003)
+
+
+@needs_data
+def test_what_the_logs_cannot_tell_is_left_to_the_base_profile(calib_logs, real_logs):
+    import dataclasses
+
+    base = default_config()
+    # Without ground truth: the yaw axis is the column that turns most; no scale, no ToF, no mag.
+    blind = [dataclasses.replace(log, ground_truth=None) for log in calib_logs]
+    cal = calibrate(blind)
+    assert cal.gyro.axis.axis == 0 and "no ground truth" in cal.gyro.axis.method
+    assert cal.tof is None and cal.mag is None
+    cfg = cal.to_config(base)
+    assert cfg.gyro.scale == base.gyro.scale and cfg.tof == base.tof and cfg.arena == base.arena
+    assert cfg.gyro.bias_radps == pytest.approx(base.gyro.scale * cal.gyro.bias.value)
+    # One straight drive cannot fix the lever arms: the fit says so and the profile keeps the base's.
+    cal = calibrate([real_logs["task1_1"]])
+    assert not cal.tof.well_conditioned and "ill-conditioned" in cal.tof.conditioning
+    assert cal.gyro.scale.n == 0
+    cfg = cal.to_config(base)
+    assert [(s.angle_deg, s.lever_x_m, s.lever_y_m, s.latency_s) for s in cfg.tof.sensors] == \
+        [(s.angle_deg, s.lever_x_m, s.lever_y_m, s.latency_s) for s in base.tof.sensors]
+    assert cfg.arena == base.arena and cfg.gyro.axis == base.gyro.axis and cfg.gyro.scale == base.gyro.scale
+
+
+# ------------------------------------------------------------------------------ profile
+@needs_data
+def test_profile_round_trips_keeps_filter_settings_and_meets_the_bars(cal_all, real_logs, tmp_path):
+    from arenaloc.estimator.batch import localize
+    from arenaloc.evaluation.metrics import accuracy
+
+    base = default_config()
+    cfg = cal_all.to_config(base)
+    path = tmp_path / "calibrated.toml"
+    path.write_text(config_to_toml(cfg))
+    loaded = load_config(path)
+    assert loaded == cfg
+    for key in ("process", "gating", "stillness", "init", "timing"):
+        assert getattr(loaded, key) == getattr(base, key), key
+    assert loaded.accel.noise_mps2 == base.accel.noise_mps2
+    assert loaded.tof.max_yaw_rate_radps == base.tof.max_yaw_rate_radps
+    assert loaded.gyro.scale == pytest.approx(cal_all.gyro.scale.value)
+    assert loaded.tof.sensors[1].angle_deg == pytest.approx(cal_all.tof.angles_deg[1].value)
+    assert loaded.mag.enabled is False
+    for name in TASK_LOGS:
+        log = real_logs[name]
+        acc = accuracy(localize(log, loaded, "gt").X, log.ground_truth)
+        pos_bar, yaw_bar = BARS[name[:5]]
+        assert acc.position_rmse_m <= pos_bar, (name, acc)
+        assert acc.yaw_rmse_deg <= yaw_bar, (name, acc)
+
+
+@needs_data
+def test_summary_is_json_with_uncertainty_and_source(cal_calib):
+    import json
+
+    s = json.loads(json.dumps(cal_calib.summary(), allow_nan=False))
+    for figure in (s["gyro"]["bias_radps"], s["gyro"]["scale"], s["accel"]["bias_forward_mps2"],
+                   s["mag"]["heading_std_deg"], s["tof"]["walls_m"]["x_max"], s["timing"]["tof_lag"]["best_s"]):
+        assert {"value", "std", "n", "source"} <= figure.keys() and figure["source"]
+    assert s["still_record"]["log"] == "calib2_straight"
+    assert s["tof"]["signal_threshold_verdict"] == "none needed"
+
+
+@needs_data
+def test_report_writes_plots_and_self_contained_html(cal_calib, calib_logs, tmp_path):
+    from arenaloc.calibration.report import write_report
+
+    index = write_report(cal_calib, calib_logs, tmp_path)
+    for name in ("allan", "stillness", "mag", "tof", "lag"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 1000
+    text = index.read_text()
+    assert text.count("data:image/png;base64,") == 5 and "Leave one log out" in text
+
+
+def test_calibration_core_does_not_import_matplotlib():
+    code = "import sys, arenaloc.calibration; assert 'matplotlib' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)
