@@ -21,6 +21,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# Regenerate the shipped robot profile from the real logs (filter settings are kept).
+profile: $(STAMP)
+	$(BIN)/arenaloc calibrate ../shared/data/*.mat -o src/arenaloc/profiles/default.toml --report calibration_report
+
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
 	$(BIN)/arenaloc bench

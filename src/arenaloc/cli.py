@@ -247,6 +247,98 @@ def report(logs: tuple[Path, ...], est_dir: Path, out_dir: Path, config_path: Pa
     click.echo(f"report: {_write_report(items, out_dir, config)}")
 
 
+@cli.command()
+@click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("-o", "--out", "out_path", type=click.Path(path_type=Path), default=Path("profile.toml"), show_default=True,
+              help="Profile to write (TOML; load it with `run --config`).")
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="Base config whose filter settings the profile keeps [default: the shipped profile].")
+@click.option("--report", "report_dir", type=click.Path(path_type=Path), default=None,
+              help="Write plots (Allan deviation, magnetometer ellipse, ToF residuals, stationary segments) and a summary page.")
+@click.option("--json", "as_json", is_flag=True, help="Print every calibrated figure with its uncertainty as JSON to stdout.")
+def calibrate(logs: tuple[Path, ...], out_path: Path, config_path: Path | None, report_dir: Path | None,
+              as_json: bool) -> None:
+    """Calibrate the sensors from LOGs (spin, stand still, drive; ground truth where there is some).
+
+    Gyro axis, sign, bias, noise, scale and Allan deviation; accelerometer axes, biases and noise;
+    magnetometer iron fit and whether it is usable; ToF mounting angles and lever arms, arena
+    walls and per-log heading offsets; stream rates and ToF lag. Writes a profile that keeps the
+    base config's filter settings and replaces only sensor and geometry values.
+    """
+    import datetime
+
+    from .calibration import calibrate as run_calibration
+    from .config import load_config
+    from .jsonutil import dumps
+
+    base = load_config(config_path)
+    loaded = [_load_checked(p) for p in logs]
+    cal = run_calibration(loaded, base=base)
+    names = " ".join(str(p) for p in logs)
+    header = (f"# arenaloc robot profile, written by `arenaloc calibrate` on {datetime.date.today().isoformat()}\n"
+              f"# from: {names}\n"
+              "# Sensor and geometry values are calibrated; filter settings (process, gating, stillness, init,\n"
+              "# timing, accel.noise_mps2, ToF gates) are the base config's. See README, 'The robot profile'.\n")
+    out_path.write_text(header + cal.to_toml(base), encoding="utf-8")
+    human = sys.stderr if as_json else sys.stdout
+    human.write(f"profile: {out_path}\n")
+    if report_dir is not None:
+        from .calibration.report import write_report
+
+        human.write(f"report: {write_report(cal, loaded, report_dir)}\n")
+    if as_json:
+        click.echo(dumps(cal.summary()))
+    else:
+        _print_calibration(cal.summary(), human)
+
+
+def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text stream
+    """The headline calibrated figures, each with its uncertainty and source (all of them: --json)."""
+    def fig(e: dict | None, fmt: str = ".6g", source: bool = True) -> str:
+        if not e:
+            return "-"
+        std = e.get("std")
+        text = format(e["value"], fmt) + (f" +- {std:.2g}" if isinstance(std, (int, float)) and std else "")
+        return f"{text} {e.get('unit') or ''}" + (f"  [{e.get('source', '')}]" if source else "")
+
+    g, a, m, t = (summary.get(k) or {} for k in ("gyro", "accel", "mag", "tof"))
+    w = out.write
+    if g:
+        ax = g["axis"]
+        w(f"gyro:  yaw = {'+' if ax['sign'] > 0 else '-'}column {ax['axis'] + 1} (corr {ax['score']:.2f})\n")
+        w(f"       bias {fig(g.get('bias_radps'))}\n       noise {fig(g.get('noise_radps'))}\n"
+          f"       scale {fig(g.get('scale'))}\n")
+        allan = g.get("allan") or {}
+        if allan:
+            w(f"       angle random walk {fig(allan.get('arw'))}\n"
+              f"       bias instability {fig(allan.get('bias_instability'))}"
+              + ("" if allan.get("bias_instability_reached") else " (upper bound: curve still falling)") + "\n")
+    if a:
+        for key in ("gravity_axis", "forward", "left"):
+            e = a.get(key)
+            if e:
+                w(f"accel: {key.replace('_axis', '')} = {'+' if e['sign'] > 0 else '-'}column {e['axis'] + 1}\n")
+        w(f"       rest bias forward {fig(a.get('bias_forward_mps2'))}\n"
+          f"       rest bias left {fig(a.get('bias_left_mps2'))}\n")
+    if m:
+        w(f"mag:   {m.get('verdict', '-')}\n")
+    if t:
+        for name, e in (t.get("angles_deg") or {}).items():
+            lx, ly = (t.get("lever_x_m") or {}).get(name), (t.get("lever_y_m") or {}).get(name)
+            w(f"ToF:   {name} angle {fig(e, '.2f', False)}; lever x {fig(lx, '.4f', False)};"
+              f" lever y {fig(ly, '.4f', False)}\n")
+        walls = t.get("walls_m") or {}
+        if walls:
+            w("       walls " + ", ".join(f"{k} {v['value']:+.4f}" for k, v in walls.items()) + " m"
+              f"  [{next(iter(walls.values())).get('source', '')}]\n")
+        before = {r["log"]: r["median_abs_m"] for r in t.get("residuals_before") or []}
+        for r in t.get("residuals_after") or []:
+            w(f"       {r['log']:<16} median |residual| {before.get(r['log'], float('nan')) * 100:5.2f} cm nominal"
+              f" -> {r['median_abs_m'] * 100:5.2f} cm fitted\n")
+        if t.get("signal_threshold_verdict"):
+            w(f"       signal threshold: {t['signal_threshold_verdict']}\n")
+
+
 def _default_data_dir() -> Path:
     return Path(os.environ.get("ARENALOC_DATA", "../shared/data"))
 
