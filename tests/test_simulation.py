@@ -307,3 +307,30 @@ def test_filter_on_a_stationary_robot_stays_within_a_centimetre():
     assert np.max(err[settled]) <= 0.01, np.max(err[settled])
     yaw_err = np.degrees(np.angle(np.exp(1j * (est.X[:, 6] - gt.yaw_rad()))))
     assert np.max(np.abs(yaw_err)) <= 0.2
+
+
+def test_monte_carlo_circuits_accuracy_and_consistency():
+    """50 seeds of the simulated circuit: position RMSE bound, and the filter is never overconfident.
+
+    The shipped profile is tuned on the real logs; on the simulator it is conservative: its
+    (x, y, yaw) NEES averages about 1.5 where a perfectly matched filter would give 3. The test
+    asserts the upper side of the 95% band for 50 runs (the filter does not claim more than it
+    knows) and the accuracy; the lower side is not met (see README, "The simulator").
+    """
+    from scipy.stats import chi2
+
+    from arenaloc.config import default_config
+    from arenaloc.estimator.batch import localize
+    from arenaloc.evaluation.metrics import accuracy, nees
+
+    config = default_config()
+    runs = 50
+    nees_means, rmse = [], []
+    for seed in range(runs):
+        log = simulate("circuit", seed=seed)
+        est = localize(log, config, "gt")
+        nees_means.append(np.nanmean(nees(est.X, est.P, log.ground_truth)))
+        rmse.append(accuracy(est.X, log.ground_truth).position_rmse_m)
+    upper = chi2.ppf(0.975, 3 * runs) / runs
+    assert np.mean(nees_means) < upper, np.mean(nees_means)
+    assert np.mean(rmse) < 0.012 and np.max(rmse) < 0.02, (np.mean(rmse), np.max(rmse))

@@ -38,9 +38,10 @@ def _fmt_list(values: list[float]) -> str:
 def _print_summary(summary, out) -> None:  # noqa: ANN001 - LogSummary, text stream
     w = out.write
     w(f"{summary.log}: {summary.samples} rows, {summary.duration_s:.2f} s, timebase dt {summary.timebase_dt_s * 1e3:.2f} ms\n")
-    w(f"  {'stream':<9} {'readings':>8} {'rate_hz':>8} {'max_gap_s':>9} {'gaps':>5} {'nan':>5}  range\n")
+    w(f"  {'stream':<9} {'readings':>8} {'rate_hz':>8} {'phys_hz':>8} {'max_gap_s':>9} {'gaps':>5} {'nan':>5}  range\n")
     for s in summary.streams:
-        w(f"  {s.name:<9} {s.readings:>8} {s.rate_hz:>8.2f} {s.max_interval_s:>9.3f} {s.gaps:>5} {s.nan_count:>5}"
+        phys = f"{s.physical_rate_hz:>8.2f}" if s.physical_rate_hz is not None else f"{'-':>8}"
+        w(f"  {s.name:<9} {s.readings:>8} {s.rate_hz:>8.2f} {phys} {s.max_interval_s:>9.3f} {s.gaps:>5} {s.nan_count:>5}"
           f"  min {_fmt_list(s.minimum)} max {_fmt_list(s.maximum)}\n")
         if s.status_histogram is not None:
             hist = ", ".join(f"{k}: {v}" for k, v in s.status_histogram.items())

@@ -207,7 +207,7 @@ class InitConfig(_Model):
     offset_window_s: Positive = Field(
         1.0, description="ToF readings this long after the start give the sensor frame's yaw offset")
     max_frame_offset_deg: Positive = Field(
-        15.0, description="largest yaw offset searched between the given start frame and the sensors")
+        180.0, description="largest yaw offset searched between the given start frame and the sensors [deg]")
 
 
 class TimingConfig(_Model):

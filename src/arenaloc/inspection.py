@@ -25,6 +25,7 @@ class StreamSummary:
     rows: int
     readings: int
     rate_hz: float
+    physical_rate_hz: float | None
     median_interval_s: float
     max_interval_s: float
     gaps: int
@@ -62,9 +63,17 @@ class LogSummary:
         return asdict(self)
 
 
-def summarize_stream(stream: Stream) -> StreamSummary:
-    """Rates and ranges of one stream, measured from its reading events."""
+def summarize_stream(stream: Stream, clock: SensorLog | None = None) -> StreamSummary:
+    """Rates and ranges of one stream, measured from its reading events.
+
+    ``rate_hz`` is on the logger's row clock; with ``clock`` (the log, when it has a sample
+    clock) ``physical_rate_hz`` is on the sensor board's, which counts the dropped packets.
+    """
     t, v = stream.readings()
+    physical = None
+    if clock is not None and clock.clock_s is not None and t.size > 1:
+        tp = clock.physical_time(t)
+        physical = (t.size - 1) / float(tp[-1] - tp[0]) if tp[-1] > tp[0] else 0.0
     intervals = np.diff(t)
     if intervals.size:
         median = float(np.median(intervals))
@@ -89,6 +98,7 @@ def summarize_stream(stream: Stream) -> StreamSummary:
         rows=int(stream.values.shape[0]),
         readings=int(t.size),
         rate_hz=rate,
+        physical_rate_hz=physical,
         median_interval_s=median,
         max_interval_s=max_int,
         gaps=gaps,
@@ -127,6 +137,6 @@ def summarize_log(log: SensorLog) -> LogSummary:
         samples=log.n_samples,
         duration_s=log.duration_s,
         timebase_dt_s=dt,
-        streams=[summarize_stream(s) for s in log.streams.values()],
+        streams=[summarize_stream(s, log) for s in log.streams.values()],
         ground_truth=truth,
     )

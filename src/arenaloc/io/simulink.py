@@ -173,7 +173,8 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
                 for name in ("accel", "gyro"):
                     if name in streams and np.array_equal(streams[name].t_s, t_clock):
                         s = streams[name]
-                        streams[name] = Stream(name, s.t_s, s.values, packets & np.all(np.isfinite(s.values), axis=1))
+                        mask = packets & np.all(np.isfinite(s.values), axis=1) & ~_leading_zero_rows(s.values)
+                        streams[name] = Stream(name, s.t_s, s.values, mask)
 
     missing = [s for s in REQUIRED_STREAMS if s not in streams]
     if missing:
@@ -256,15 +257,23 @@ def _stream_from_hold(name: str, t: np.ndarray, values: np.ndarray) -> Stream:
     are not readings.
     """
     stream = Stream.from_hold(name, t, values)
-    nonzero = np.any(values != 0.0, axis=1)
-    first = int(np.argmax(nonzero)) if nonzero.any() else values.shape[0]
-    if first == 0:
+    leading = _leading_zero_rows(values)
+    if not leading.any():
         return stream
-    mask = stream.is_reading.copy()
-    mask[:first] = False
+    mask = stream.is_reading & ~leading
+    first = int(leading.sum())
     if first < mask.size:
         mask[first] = True
     return Stream(name, t, values, mask)
+
+
+def _leading_zero_rows(values: np.ndarray) -> np.ndarray:
+    """Rows before the first one with a non-zero value (Simulink's output before a first message)."""
+    nonzero = np.any(values != 0.0, axis=1)
+    first = int(np.argmax(nonzero)) if nonzero.any() else values.shape[0]
+    out = np.zeros(values.shape[0], dtype=bool)
+    out[:first] = True
+    return out
 
 
 def name_is_plain(value: Any) -> bool:
