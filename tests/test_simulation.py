@@ -334,3 +334,33 @@ def test_monte_carlo_circuits_accuracy_and_consistency():
     upper = chi2.ppf(0.975, 3 * runs) / runs
     assert np.mean(nees_means) < upper, np.mean(nees_means)
     assert np.mean(rmse) < 0.012 and np.max(rmse) < 0.02, (np.mean(rmse), np.max(rmse))
+
+
+def test_filter_recovers_a_different_accelerometer_tilt():
+    """Rest biases unlike the profile's (the board tilted otherwise): re-estimated while still."""
+    log = simulate("circuit", seed=4, accel_bias_forward_mps2=0.55, accel_bias_left_mps2=-0.12)
+    from arenaloc.estimator.batch import best_start, events_from_log
+    from arenaloc.estimator.batch import apply_event
+    from arenaloc.estimator.common import initial_covariance
+    from arenaloc.estimator.filter import Estimator
+
+    config = default_config()
+    a = accuracy(localize(log, config, "gt").X, log.ground_truth)
+    assert a.position_rmse_m <= 0.02 and a.yaw_rmse_deg <= 1.0
+    pose, _, offset = best_start(log, config, "gt")
+    est = Estimator(config, float(log.physical_time(log.t_s[:1])[0]), pose, initial_covariance(config), offset)
+    events = events_from_log(log, config)
+    for j in range(len(events)):
+        apply_event(est, events, j)
+    np.testing.assert_allclose(est.accel_bias_mps2, [0.55, -0.12], atol=0.03)
+
+
+@pytest.mark.parametrize("offset_deg", [-7.0, 12.0, 95.0])
+def test_filter_recovers_a_motion_capture_frame_offset(offset_deg):
+    """Ground truth whose heading differs from the sensors' by a constant (as in every real log)."""
+    log = simulate("circuit", seed=5, gt_yaw_offset_deg=offset_deg)
+    est = localize(log, default_config(), "gt")
+    a = accuracy(est.X, log.ground_truth)
+    assert a.position_rmse_m <= 0.02 and a.yaw_rmse_deg <= 1.0
+    # The estimate's frame is the truth's; the sensors' frame is offset by minus the truth's offset.
+    assert abs(math.remainder(math.degrees(est.frame_yaw_offset_rad) + offset_deg, 360.0)) < 1.0
