@@ -70,3 +70,39 @@ def test_state_at_does_not_change_the_filter(seq, t):
     np.testing.assert_array_equal(est.x, x)
     np.testing.assert_array_equal(est.P, P)
     assert np.all(np.isfinite(xq)) and np.all(np.isfinite(Pq))
+
+
+def test_late_reading_does_not_make_a_turning_robot_still():
+    est = Estimator(CONFIG, 0.0, (0.0, 0.0, 0.0))
+    for k in range(1, 101):  # turning at 1 rad/s for a second
+        est.update_gyro(k * 0.01, (1.0, 0.0, 0.0))
+    est.update_gyro(0.5, (0.0, 0.0, 0.0))  # a late, quiet reading
+    est.update_gyro(1.05, (1.0, 0.0, 0.0))
+    assert est.last.kind_name == "gyro"  # no zero-velocity update followed
+    est.update_tof(float("nan"), 0, 1.0)
+    assert est.last.reason_name == "non-finite"
+
+
+@settings(max_examples=300, deadline=None)
+@given(scale=st.floats(-6, 20), r_exp=st.floats(-12, 2), h=st.lists(st.floats(-1e3, 1e3), min_size=9, max_size=9))
+def test_joseph_update_keeps_covariance_psd_at_extreme_conditioning(scale, r_exp, h):
+    """A huge P against a tiny R is where P - u u^T / S cancels; the Joseph form must stay PSD."""
+    from arenaloc.estimator import kernels
+
+    rng = np.random.default_rng(abs(hash((scale, r_exp))) % 2**32)
+    A = rng.normal(size=(9, 9))
+    P = A @ A.T * 10.0**scale + np.eye(9) * 10.0 ** (scale - 3)
+    H = np.array(h)
+    if not np.any(H):
+        return
+    x = np.zeros(9)
+    work = np.zeros((kernels.WORK_SIZE, 9))
+    R = 10.0**r_exp
+    P0 = P.copy()
+    kernels.scalar_update(x, P, H, work, 0.1, R)
+    assert np.all(np.isfinite(P))
+    S = H @ P0 @ H + R
+    # The updated variance of the measured quantity is R S0 / (S0 + ...) >= 0, and P stays PSD
+    # up to rounding relative to its size.
+    assert np.linalg.eigvalsh(P).min() >= -1e-9 * np.abs(P0).max()
+    assert H @ P @ H >= -1e-9 * S

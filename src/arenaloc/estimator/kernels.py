@@ -216,19 +216,34 @@ def innovation_variance(P, H, work, R):
 def scalar_update(x, P, H, work, innovation, R):
     """Kalman update with one scalar measurement, Joseph form (in place).
 
-    With ``u = P H^T``, ``S = H u + R`` and ``K = u / S``, the Joseph form
-    ``(I - K H) P (I - K H)^T + K R K^T`` expands to ``P - K u^T - u K^T + S K K^T``.
+    With ``u = P H^T``, ``S = H u + R`` and ``K = u / S``: ``B = (I - K H) P = P - K u^T``, then
+    ``P = B (I - K H)^T + R K K^T = B - (B H^T) K^T + R K K^T``, with ``B H^T`` formed from ``B``
+    so that the result stays positive semi-definite even where ``P - u u^T / S`` cancels badly.
+    Returns False (and changes nothing) when ``S`` is not finite and positive.
     """
     S = innovation_variance(P, H, work, R)
+    if not (math.isfinite(S) and S > 0.0):
+        return False
     PH = work[W_PH]
     K = work[W_K]
     for i in range(N_FILTER):
         K[i] = PH[i] / S
         x[i] += K[i] * innovation
+    # B = P - K u^T, in place (u = P H^T is already in PH).
     for i in range(N_FILTER):
         for j in range(N_FILTER):
-            P[i, j] += -K[i] * PH[j] - PH[i] * K[j] + S * K[i] * K[j]
+            P[i, j] -= K[i] * PH[j]
+    BH = work[W_X]
+    for i in range(N_FILTER):
+        acc = 0.0
+        for j in range(N_FILTER):
+            acc += P[i, j] * H[j]
+        BH[i] = acc
+    for i in range(N_FILTER):
+        for j in range(N_FILTER):
+            P[i, j] += -BH[i] * K[j] + R * K[i] * K[j]
     _symmetrize(P)
+    return True
 
 
 @njit(cache=True)
@@ -310,6 +325,8 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
     status for ToF). Each diagnostic row is ``t, kind, sensor, z, h, S, reason``.
     """
     nan = math.nan
+    if not math.isfinite(t):
+        return _record(diag, n, t, kind, sensor, nan, nan, nan, REJECT_NONFINITE)
     dt = t - aux[A_T]
     if dt > 0:
         predict(x, P, work, dt, params)
@@ -321,17 +338,20 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
             return _record(diag, n, t, GYRO, 0, raw, nan, nan, REJECT_NONFINITE)
         if abs(raw) > params[C_G_MAX]:
             return _record(diag, n, t, GYRO, 0, raw, nan, nan, REJECT_RANGE)
-        dtg = t - aux[A_T_GYRO] if math.isfinite(aux[A_T_GYRO]) else 0.0
-        aux[A_T_GYRO] = t
+        # A late reading (older than the last) neither moves the clocks back nor adapts biases.
+        dtg = max(t - aux[A_T_GYRO], 0.0) if math.isfinite(aux[A_T_GYRO]) else 0.0
+        aux[A_T_GYRO] = max(aux[A_T_GYRO], t) if math.isfinite(aux[A_T_GYRO]) else t
         z = raw - aux[A_GYRO_BIAS]
         if abs(z) > params[C_S_GYRO]:
-            aux[A_T_MOTION] = t
+            aux[A_T_MOTION] = max(aux[A_T_MOTION], t)
         h = x[YAW_RATE]
         R = params[C_G_NOISE] ** 2
         for i in range(N_FILTER):
             H[i] = 0.0
         H[YAW_RATE] = 1.0
         S = innovation_variance(P, H, work, R)
+        if not (math.isfinite(S) and S > 0.0):
+            return _record(diag, n, t, GYRO, 0, z, h, S, REJECT_NONFINITE)
         scalar_update(x, P, H, work, z - h, R)
         n = _record(diag, n, t, GYRO, 0, z, h, S, ACCEPTED)
         if _is_still(aux, t, params):
@@ -350,11 +370,11 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
         raw_l = params[C_A_LSIGN] * v[int(params[C_A_LAXIS])]
         if not (math.isfinite(raw_f) and math.isfinite(raw_l)):
             return _record(diag, n, t, ACCEL, 0, nan, nan, nan, REJECT_NONFINITE)
-        dta = t - aux[A_T_ACC] if math.isfinite(aux[A_T_ACC]) else 0.0
-        aux[A_T_ACC] = t
+        dta = max(t - aux[A_T_ACC], 0.0) if math.isfinite(aux[A_T_ACC]) else 0.0
+        aux[A_T_ACC] = max(aux[A_T_ACC], t) if math.isfinite(aux[A_T_ACC]) else t
         zf, zl = raw_f - aux[A_ACC_BIAS_F], raw_l - aux[A_ACC_BIAS_L]
         if max(abs(zf), abs(zl)) > params[C_S_ACC]:
-            aux[A_T_MOTION] = t
+            aux[A_T_MOTION] = max(aux[A_T_MOTION], t)
         if _is_still(aux, t, params):
             a = min(1.0, dta / params[C_S_TAU_A])
             aux[A_ACC_BIAS_F] += a * (raw_f - aux[A_ACC_BIAS_F])
@@ -381,6 +401,9 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
                 H[YAW] = H[FRAME_YAW] = -c * ax - s * ay
                 z = zl
             S = innovation_variance(P, H, work, R)
+            if not (math.isfinite(S) and S > 0.0):
+                n = _record(diag, n, t, ACCEL, axis, z, h, S, REJECT_NONFINITE)
+                continue
             nis = (z - h) * (z - h) / S
             if nis > params[C_A_CHI2]:
                 n = _record(diag, n, t, ACCEL, axis, z, h, S, REJECT_GATE)
@@ -409,6 +432,8 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
         H[YAW] = H[FRAME_YAW] = 1.0
         R = params[C_M_NOISE] ** 2
         S = innovation_variance(P, H, work, R)
+        if not (math.isfinite(S) and S > 0.0):
+            return _record(diag, n, t, MAG, 0, z, h, S, REJECT_NONFINITE)
         if innovation * innovation / S > params[C_CHI2]:
             return _record(diag, n, t, MAG, 0, z, h, S, REJECT_GATE)
         scalar_update(x, P, H, work, innovation, R)
@@ -424,13 +449,13 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
     else:
         ok = False
         for c in status_ok:
-            if int(status) == int(c):
+            if status == c:
                 ok = True
         if not ok:
             reason = REJECT_STATUS
         elif not (params[C_T_MIN] <= rng <= params[C_T_MAX]):
             reason = REJECT_RANGE
-        elif signal < params[C_T_SIGNAL]:
+        elif not (signal >= params[C_T_SIGNAL]):
             reason = REJECT_SIGNAL
         elif abs(x[YAW_RATE]) > params[C_T_MAXRATE]:
             reason = REJECT_TURNING
@@ -445,6 +470,8 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
     else:
         S = innovation_variance(P, H, work, R)
         innovation = z - h
+        if not (math.isfinite(S) and S > 0.0):
+            reason = REJECT_NONFINITE
     if reason != ACCEPTED:
         pass
     elif cos_inc < params[C_T_COSINC]:

@@ -135,6 +135,8 @@ class ReferenceEstimator:
     def _scalar_update(self, innovation: float, H: np.ndarray, R: float) -> None:
         PHt = self.P @ H
         S = float(H @ PHt) + R
+        if not (math.isfinite(S) and S > 0.0):
+            return
         K = PHt / S
         self.x = self.x + K * innovation
         IKH = np.eye(N_FILTER) - np.outer(K, H)
@@ -146,6 +148,9 @@ class ReferenceEstimator:
 
     def update_gyro(self, t_s: float, rate_radps: Sequence[float]) -> None:
         """Apply one gyroscope reading (raw board axes, rad/s)."""
+        if not math.isfinite(t_s):
+            self._record(t_s, GYRO, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
+            return
         self.predict(t_s)
         g = self.config.gyro
         raw = g.sign * g.scale * float(rate_radps[g.axis])
@@ -155,14 +160,18 @@ class ReferenceEstimator:
         if abs(raw) > g.max_rate_radps:
             self._record(t_s, GYRO, 0, raw, math.nan, math.nan, REJECT_RANGE)
             return
-        dt = t_s - self._t_gyro if math.isfinite(self._t_gyro) else 0.0
-        self._t_gyro = t_s
+        # A late reading (older than the last) neither moves the clocks back nor adapts biases.
+        dt = max(t_s - self._t_gyro, 0.0) if math.isfinite(self._t_gyro) else 0.0
+        self._t_gyro = max(self._t_gyro, t_s) if math.isfinite(self._t_gyro) else t_s
         z = raw - self.gyro_bias_radps
         if abs(z) > self.config.stillness.max_gyro_radps:
-            self._t_motion = t_s
+            self._t_motion = max(self._t_motion, t_s)
         h, H = models.gyro_model(self.x)
         R = g.noise_radps**2
         S = self._innovation_variance(H, R)
+        if not (math.isfinite(S) and S > 0.0):
+            self._record(t_s, GYRO, 0, z, h, S, REJECT_NONFINITE)
+            return
         self._scalar_update(z - h, H, R)
         self._record(t_s, GYRO, 0, z, h, S, ACCEPTED)
         if self.is_still(t_s):
@@ -174,6 +183,9 @@ class ReferenceEstimator:
 
     def update_accel(self, t_s: float, accel_mps2: Sequence[float]) -> None:
         """Apply one accelerometer reading (raw board axes, m/s^2)."""
+        if not math.isfinite(t_s):
+            self._record(t_s, ACCEL, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
+            return
         self.predict(t_s)
         a = self.config.accel
         raw = np.array([a.forward_sign * float(accel_mps2[a.forward_axis]),
@@ -181,11 +193,11 @@ class ReferenceEstimator:
         if not np.all(np.isfinite(raw)):
             self._record(t_s, ACCEL, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
             return
-        dt = t_s - self._t_acc if math.isfinite(self._t_acc) else 0.0
-        self._t_acc = t_s
+        dt = max(t_s - self._t_acc, 0.0) if math.isfinite(self._t_acc) else 0.0
+        self._t_acc = max(self._t_acc, t_s) if math.isfinite(self._t_acc) else t_s
         z = raw - self.accel_bias_mps2
         if float(np.max(np.abs(z))) > self.config.stillness.max_accel_mps2:
-            self._t_motion = t_s
+            self._t_motion = max(self._t_motion, t_s)
         if self.is_still(t_s):
             alpha = min(1.0, dt / self.config.stillness.accel_bias_adapt_tau_s)
             self.accel_bias_mps2 = self.accel_bias_mps2 + alpha * (raw - self.accel_bias_mps2)
@@ -197,6 +209,9 @@ class ReferenceEstimator:
         for i in range(2):
             h, H = models.accel_model(self.x, a.lever_x_m, a.lever_y_m)
             S = self._innovation_variance(H[i], R)
+            if not (math.isfinite(S) and S > 0.0):
+                self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, REJECT_NONFINITE)
+                continue
             nis = (z[i] - h[i]) ** 2 / S
             if nis > self.config.gating.accel_chi2_gate:
                 self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, REJECT_GATE)
@@ -209,6 +224,9 @@ class ReferenceEstimator:
 
     def update_mag(self, t_s: float, field_T: Sequence[float]) -> None:
         """Apply one magnetometer reading (raw board axes, tesla) as a heading, if enabled."""
+        if not math.isfinite(t_s):
+            self._record(t_s, MAG, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
+            return
         self.predict(t_s)
         m = self.config.mag
         if not m.enabled:
@@ -224,6 +242,9 @@ class ReferenceEstimator:
         innovation = wrap_angle(z - h)
         R = m.noise_rad**2
         S = self._innovation_variance(H, R)
+        if not (math.isfinite(S) and S > 0.0):
+            self._record(t_s, MAG, 0, z, h, S, REJECT_NONFINITE)
+            return
         if innovation**2 / S > self.config.gating.chi2_gate:
             self._record(t_s, MAG, 0, z, h, S, REJECT_GATE)
             return
@@ -233,6 +254,9 @@ class ReferenceEstimator:
     def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = math.inf,
                    status: float = 0.0) -> None:
         """Apply one reading of ToF sensor ``sensor`` (index into ``config.tof.sensors``)."""
+        if not math.isfinite(t_s):
+            self._record(t_s, TOF, sensor, math.nan, math.nan, math.nan, REJECT_NONFINITE)
+            return
         self.predict(t_s)
         tof = self.config.tof
         spec = self._sensors[sensor]
@@ -242,11 +266,11 @@ class ReferenceEstimator:
             reason = REJECT_DISABLED
         elif not (math.isfinite(z) and math.isfinite(status)):
             reason = REJECT_NONFINITE
-        elif int(status) not in tof.valid_status:
+        elif float(status) not in tof.valid_status:
             reason = REJECT_STATUS
         elif not (tof.min_range_m <= range_m <= tof.max_range_m):
             reason = REJECT_RANGE
-        elif signal_kcps < tof.min_signal_kcps:
+        elif not (signal_kcps >= tof.min_signal_kcps):
             reason = REJECT_SIGNAL
         elif abs(self.x[YAW_RATE]) > tof.max_yaw_rate_radps:
             reason = REJECT_TURNING
@@ -262,6 +286,8 @@ class ReferenceEstimator:
             R = spec.noise_m**2
             S = self._innovation_variance(H, R)
             innovation = z - h
+            if not (math.isfinite(S) and S > 0.0):
+                reason = REJECT_NONFINITE
         if reason != ACCEPTED:
             pass
         elif cos_inc < math.cos(math.radians(tof.max_incidence_deg)):
