@@ -216,3 +216,38 @@ def test_csv_errors(tmp_path, text, expected):
 
 
 
+
+
+@needs_data
+def test_csv_stray_empty_cell_keeps_zero_order_hold_detection(real_logs, tmp_path):
+    """One blank cell in a held stream must not turn every held row into a reading."""
+    log = real_logs["task1_1"]
+    path = tmp_path / "held.csv"
+    # A zero-order-hold export: every row of every stream filled.
+    t = log.t_s
+    cols = ["time_s"] + [f"tof1.{c}" for c in ("range_m", "ambient_kcps", "signal_kcps", "status")] + \
+        [f"gyro.{c}" for c in ("x_radps", "y_radps", "z_radps")]
+    table = np.column_stack([t, log.streams["tof1"].values, log.streams["gyro"].values])
+    lines = [",".join(cols)] + [",".join(repr(float(v)) for v in row) for row in table]
+    lines[500] = lines[500].split(",", 1)[0] + ",," + ",".join(lines[500].split(",")[2:])
+    path.write_text("\n".join(lines) + "\n")
+    back = load_log(path)
+    assert abs(back.streams["tof1"].n_readings - log.streams["tof1"].n_readings) <= 2
+
+
+def test_mat_signal_time_backwards_and_different_timebases(tmp_path):
+    n = 40
+    t = np.arange(n) * 0.005
+    vals = {"signals": {"values": np.cumsum(np.ones((n, 3)), axis=0)}}
+    bad = t.copy()
+    bad[20] = 0.0
+    scipy.io.savemat(tmp_path / "back.mat", {"out": {"Sensor_GYRO": {"time": bad, **vals}}})
+    with pytest.raises(InputError, match="Sensor_GYRO: time runs backwards at row 20"):
+        load_log(tmp_path / "back.mat")
+    scipy.io.savemat(tmp_path / "two.mat", {"out": {
+        "Sensor_GYRO": {"time": t, **vals},
+        "Sensor_ToF1": {"time": t + 0.001, "signals": {"values": np.ones((n, 4))}}}})
+    from arenaloc.validation import check_log
+
+    log = load_log(tmp_path / "two.mat")
+    assert any("different time vectors" in w for w in check_log(log))

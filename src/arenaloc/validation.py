@@ -46,6 +46,9 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,)) -> list[str]
             k = int(np.argmax(dt))
             warnings.append(f"{int(big.sum())} time gap(s), the longest {dt[k]:.3g} s at {t[k]:.6g} s; "
                             "the covariance grows across them")
+    for key in ("timebase", "clock"):
+        if key in log.meta:
+            warnings.append(log.meta[key])
     gyro = log.stream("gyro")
     if gyro is None or gyro.n_readings == 0:
         raise InputError(where, "no gyroscope readings: the filter cannot run")

@@ -13,9 +13,9 @@ Lines starting with ``#`` are comments. The first other line is the header; colu
 * optionally ground truth: ``gt.x_m, gt.y_m, gt.z_m, gt.qw, gt.qx, gt.qy, gt.qz``.
 
 A stream's cells may be empty in rows where it has no reading (native-rate data): then every
-row with cells present is a reading. If instead a stream has no empty row after its first
-reading, it is taken as zero-order-hold data and a row counts as a reading only where it differs
-from the previous one.
+row with cells present is a reading. If instead a stream has cells in at least 90% of the rows
+after its first reading, it is taken as zero-order-hold data and a row counts as a reading only
+where it differs from the previous one.
 """
 
 from __future__ import annotations
@@ -29,12 +29,15 @@ from ..errors import InputError
 from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream, change_mask
 
 GT_COLUMNS: tuple[str, ...] = ("gt.x_m", "gt.y_m", "gt.z_m", "gt.qw", "gt.qx", "gt.qy", "gt.qz")
+#: A stream with cells in at least this fraction of rows (after its first) is zero-order-hold data.
+ZOH_FILL = 0.9
 
 
-def _parse(path: Path) -> tuple[list[str], np.ndarray]:
+def _parse(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
     try:
-        with path.open(newline="") as fh:
-            rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            rows = [(n, r) for n, r in enumerate(csv.reader(fh), start=1)
+                    if r and not r[0].lstrip().startswith("#")]
     except FileNotFoundError:
         raise InputError(path, "no such file") from None
     except IsADirectoryError:
@@ -43,23 +46,24 @@ def _parse(path: Path) -> tuple[list[str], np.ndarray]:
         raise InputError(path, "not a text CSV file") from None
     if not rows:
         raise InputError(path, "file is empty (no header line)")
-    header = [h.strip() for h in rows[0]]
+    header = [h.strip() for h in rows[0][1]]
     if "time_s" not in header:
         raise InputError(path, f"header has no 'time_s' column (header: {','.join(header)[:120]})")
     data = np.full((len(rows) - 1, len(header)), np.nan)
-    for i, row in enumerate(rows[1:]):
+    lines = [n for n, _ in rows[1:]]
+    for i, (line, row) in enumerate(rows[1:]):
         if len(row) != len(header):
-            raise InputError(path, f"line {i + 2}: {len(row)} cells, header has {len(header)}")
+            raise InputError(path, f"line {line}: {len(row)} cells, header has {len(header)}")
         for j, cell in enumerate(row):
             cell = cell.strip()
             if cell:
                 try:
                     data[i, j] = float(cell)
                 except ValueError:
-                    raise InputError(path, f"line {i + 2}, column {header[j]}: {cell!r} is not a number") from None
+                    raise InputError(path, f"line {line}, column {header[j]}: {cell!r} is not a number") from None
     if data.shape[0] == 0:
         raise InputError(path, "header only, no data rows")
-    return header, data
+    return header, data, lines
 
 
 def _hold_forward(values: np.ndarray, present: np.ndarray) -> np.ndarray:
@@ -72,7 +76,7 @@ def _hold_forward(values: np.ndarray, present: np.ndarray) -> np.ndarray:
 def read_csv_log(path: str | Path) -> SensorLog:
     """Read a CSV log (format in this module's docstring) into a :class:`SensorLog`."""
     path = Path(path)
-    header, data = _parse(path)
+    header, data, lines = _parse(path)
     col = {h: j for j, h in enumerate(header)}
     unknown = [h for h in header if h not in ("time_s", "clock_s") and h not in GT_COLUMNS
                and not (h.split(".")[0] in STREAM_COLUMNS and h.split(".", 1)[-1] in STREAM_COLUMNS[h.split(".")[0]])]
@@ -82,7 +86,7 @@ def read_csv_log(path: str | Path) -> SensorLog:
     if not np.all(np.isfinite(t)):
         raise InputError(path, "time_s has empty or non-finite cells")
     if np.any(np.diff(t) <= 0):
-        bad = int(np.argmax(np.diff(t) <= 0)) + 3
+        bad = lines[int(np.argmax(np.diff(t) <= 0)) + 1]
         raise InputError(path, f"time_s is not strictly increasing (line {bad})")
 
     streams: dict[str, Stream] = {}
@@ -98,8 +102,9 @@ def read_csv_log(path: str | Path) -> SensorLog:
         present = np.all(np.isfinite(v), axis=1)
         held = _hold_forward(v, present)
         idx = np.flatnonzero(present)
-        if idx.size and present[idx[0]:].all():
-            mask = np.zeros(t.size, dtype=bool)
+        mask = np.zeros(t.size, dtype=bool)
+        if idx.size and present[idx[0]:].mean() >= ZOH_FILL:
+            # Zero-order-hold data (a stray empty cell does not change that): change detection.
             mask[idx] = change_mask(v[idx])
         else:
             mask = present

@@ -118,6 +118,12 @@ def _signal(path: Path, out: np.ndarray, name: str, tout: np.ndarray | None) -> 
         values = s
     if t.size == 0:
         raise InputError(path, f"signal {name} is empty")
+    if not np.all(np.isfinite(t)):
+        raise InputError(path, f"signal {name}: {int(np.sum(~np.isfinite(t)))} non-finite times")
+    back = np.flatnonzero(np.diff(t) < 0)
+    if back.size:
+        k = int(back[0]) + 1
+        raise InputError(path, f"signal {name}: time runs backwards at row {k} ({t[k - 1]:.6g} s -> {t[k]:.6g} s)")
     return t, _as_rows(path, name, np.asarray(values), t.shape[0])
 
 
@@ -197,12 +203,16 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
         timebases.append(tp)
 
     base = _common_timebase(timebases)
+    meta = {"format": "simulink-mat"}
+    if not all(t.shape == base.shape and np.array_equal(t, base) for t in timebases):
+        meta["timebase"] = "signals have different time vectors; the log's timebase is their union"
     if ground_truth is not None and not np.array_equal(ground_truth.t_s, base):
         ground_truth = _resample_truth(ground_truth, base)
     if clock is not None and clock.shape != base.shape:
+        meta["clock"] = "Sensor_Time is not on the log's timebase: running on the logger's row clock"
         clock = None
     return SensorLog(name=path.stem, t_s=base, streams=streams, ground_truth=ground_truth, source=path,
-                     meta={"format": "simulink-mat"}, clock_s=clock)
+                     meta=meta, clock_s=clock)
 
 
 def streams_time(streams: dict[str, Stream], default: np.ndarray) -> np.ndarray:
@@ -289,9 +299,10 @@ def _common_timebase(timebases: list[np.ndarray]) -> np.ndarray:
 
 
 def _resample_truth(gt: GroundTruth, base: np.ndarray) -> GroundTruth:
-    """Zero-order hold of ground truth onto another timebase (NaN before its first sample)."""
+    """Zero-order hold of ground truth onto another timebase (NaN before its first and after its last sample)."""
     idx = np.searchsorted(gt.t_s, base, side="right") - 1
-    ok = idx >= 0
+    step = float(np.median(np.diff(gt.t_s))) if gt.t_s.size > 1 else 0.0
+    ok = (idx >= 0) & (base <= gt.t_s[-1] + step)
     idx = np.clip(idx, 0, None)
     pos = np.where(ok[:, None], gt.position_m[idx], np.nan)
     quat = np.where(ok[:, None], gt.quaternion_wxyz[idx], np.nan)
