@@ -123,6 +123,16 @@ class TofConfig(_Model):
     max_incidence_deg: Annotated[float, Field(gt=0, le=90)] = Field(
         60.0, description="no ToF update when the predicted beam meets the wall more obliquely")
 
+    @model_validator(mode="after")
+    def _consistent(self) -> TofConfig:
+        if self.min_range_m >= self.max_range_m:
+            raise ValueError("min_range_m must be below max_range_m")
+        if not self.valid_status:
+            raise ValueError("valid_status must list at least one range status code")
+        if len({s.stream for s in self.sensors}) != len(self.sensors):
+            raise ValueError("each ToF stream may appear only once in sensors")
+        return self
+
 
 class GatingConfig(_Model):
     """Innovation gating: reject a reading whose normalised innovation squared exceeds the gate."""
@@ -184,6 +194,14 @@ class ArenaConfig(_Model):
     def _non_degenerate(self) -> ArenaConfig:
         if not self.walls and (self.x_max_m <= self.x_min_m or self.y_max_m <= self.y_min_m):
             raise ValueError("arena bounds must satisfy x_min_m < x_max_m and y_min_m < y_max_m")
+        if self.walls:
+            xs = [v for w in self.walls for v in (w[0], w[2])]
+            ys = [v for w in self.walls for v in (w[1], w[3])]
+            half = min(max(xs) - min(xs), max(ys) - min(ys)) / 2
+        else:
+            half = min(self.x_max_m - self.x_min_m, self.y_max_m - self.y_min_m) / 2
+        if self.margin_m >= half:
+            raise ValueError(f"margin_m ({self.margin_m:g} m) leaves no room inside the arena")
         for w in self.walls:
             if abs(w[2] - w[0]) + abs(w[3] - w[1]) <= 0:
                 raise ValueError(f"wall {list(w)} has zero length")
@@ -208,6 +226,13 @@ class InitConfig(_Model):
         1.0, description="ToF readings this long after the start give the sensor frame's yaw offset")
     max_frame_offset_deg: Positive = Field(
         180.0, description="largest yaw offset searched between the given start frame and the sensors [deg]")
+
+    @model_validator(mode="after")
+    def _region(self) -> InitConfig:
+        x0, x1, y0, y1 = self.blind_region_m
+        if not (x0 < x1 and y0 < y1):
+            raise ValueError("blind_region_m must be x_min < x_max, y_min < y_max")
+        return self
 
 
 class TimingConfig(_Model):

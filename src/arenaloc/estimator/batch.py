@@ -104,8 +104,8 @@ class Estimate:
         One entry per reading: ``t_s``, ``kind``, ``sensor``, ``z``, ``h``, ``S``, ``reason``.
     runtime_s : float
         Wall time of the filter loop.
-    x0 : ndarray (8,)
-        Initial state.
+    x0 : ndarray (3,) or (8,)
+        Initial pose ``(x, y, yaw)`` or state.
     frame_yaw_offset_rad : float
         Final estimate of the yaw of the sensors' frame relative to the estimate's frame (see
         :func:`localize`).
@@ -154,8 +154,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     reference : bool
         Run the readable dense reference filter instead of the compiled one (slow; for tests).
     """
-    if covariance not in ("full", "diag", "none"):
-        raise ValueError(f"covariance must be full, diag or none, got {covariance!r}")
+    _check_covariance(covariance)
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     P0 = initial_covariance(config, blind=blind)
@@ -184,6 +183,11 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
                     clock_s=np.array(rows_t, dtype=float))
 
 
+def _check_covariance(covariance: str) -> None:
+    if covariance not in ("full", "diag", "none"):
+        raise ValueError(f"covariance must be full, diag or none, got {covariance!r}")
+
+
 def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x0: np.ndarray, P0: np.ndarray,
                   frame_yaw_offset_rad: float, covariance: str):
     est = Estimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
@@ -208,6 +212,7 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
     The same numbers as :func:`run_estimator` with the same start, in bounded memory: for a long
     log, write each chunk out and drop it. ``P`` is (n, 8, 8), (n, 8) or None per ``covariance``.
     """
+    _check_covariance(covariance)
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     est = Estimator(config, float(rows_t[0]), x0, initial_covariance(config, blind=blind),
@@ -285,10 +290,9 @@ def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt", covarian
     """
     from dataclasses import replace
 
-    starts = start_candidates(log, config, init)
-    runs = [run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
-                          covariance=covariance) for pose, blind, offset in starts]
-    return replace(min(runs, key=tof_consistency), init=init if init in ("gt", "blind") else "pose")
+    pose, blind, offset = best_start(log, config, init)
+    est = run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
+    return replace(est, init=init if init in ("gt", "blind") else "pose")
 
 
 def start_candidates(log: SensorLog, config: EstimatorConfig, init: str) -> list[tuple[tuple[float, float, float], bool, float]]:

@@ -54,8 +54,11 @@ def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
         if stream is None:
             continue
         t, v = stream.readings()
-        m = (t <= t0 + config.init.offset_window_s) & np.isfinite(v[:, 0])
-        m &= (v[:, 0] >= config.tof.min_range_m) & (v[:, 0] <= config.tof.max_range_m)
+        # The checks the filter applies to every ToF reading (range, status, signal strength).
+        with np.errstate(invalid="ignore"):
+            m = (t <= t0 + config.init.offset_window_s) & np.all(np.isfinite(v[:, [0, 3]]), axis=1)
+            m &= (v[:, 0] >= config.tof.min_range_m) & (v[:, 0] <= config.tof.max_range_m)
+            m &= np.isin(v[:, 3], config.tof.valid_status) & ~(v[:, 2] < config.tof.min_signal_kcps)
         if m.sum() >= 2:
             sensors.append(i)
             ranges.append(float(np.median(v[m, 0])) - spec.range_bias_m)
