@@ -110,20 +110,22 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
               help="Write an HTML report (one page per log and index.html) into this folder.")
 @click.option("--stream", is_flag=True,
               help="Bounded memory for long logs: write the CSV and TUM files chunk by chunk (no .mat, no report).")
+@click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Run the logs in this many local worker processes (1: in this process). Output order is kept.")
+@click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
+              help="Run each log as a task on the dask.distributed scheduler at ADDRESS (e.g. tcp://127.0.0.1:8786); "
+                   "workers must see the logs and the output folder at the same paths.")
 def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: str, as_json: bool,
-        covariance: str, no_write: bool, report_dir: Path | None, stream: bool) -> None:
+        covariance: str, no_write: bool, report_dir: Path | None, stream: bool, jobs: int,
+        dask_address: str | None) -> None:
     """Estimate the trajectory of each LOG; write estimates, print accuracy where there is ground truth.
 
     Writes <log>_estimated.mat (X_Est N x 8, P_Est 8 x 8 x N, t), <log>_estimated.csv (states and
     their standard deviations) and <log>_estimated.tum (TUM trajectory) on the log's 200 Hz timebase.
     """
-    import time
-
     from .config import load_config
-    from .estimator.batch import localize
-    from .evaluation.metrics import accuracy
-    from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
     from .jsonutil import dumps
+    from .tuning.executor import make_executor
 
     config = load_config(config_path)
     if init not in ("gt", "blind"):
@@ -132,17 +134,58 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         parse_pose(init)  # fail before reading any log
     if not no_write:
         out_dir.mkdir(parents=True, exist_ok=True)
-    human = sys.stderr if as_json else sys.stdout
-    human.write(METRICS_HEADER + "\n")
-    results = []
-    report_items = []
-    for path in logs:
-        start = time.perf_counter()
-        log = _load_checked(path, config.tof.valid_status)
-        if stream:
-            results.append(_run_streaming(log, config, init, covariance, out_dir, no_write, start))
-            human.write(_metrics_row(results[-1]) + "\n")
-            continue
+    remote = bool(dask_address)
+    with make_executor(jobs, dask_address) as executor:
+        human = sys.stderr if as_json else sys.stdout
+        human.write(METRICS_HEADER + "\n")
+        results = []
+        report_items = []
+        jobs_list = [{"path": Path(os.path.abspath(p)) if remote else p, "config": config, "init": init,
+                      "covariance": covariance, "out_dir": Path(os.path.abspath(out_dir)) if remote else out_dir,
+                      "no_write": no_write, "stream": stream, "keep": report_dir is not None}
+                     for p in logs]
+        for done in executor.map(_run_log_job, jobs_list):
+            for warning in done["warnings"]:
+                _echo_err(f"arenaloc: warning: {done['path']}: {warning}")
+            if done["error"] is not None:
+                raise done["error"]
+            results.append(done["result"])
+            human.write(_metrics_row(done["result"]) + "\n")
+            human.flush()
+            if done["item"] is not None:
+                report_items.append(done["item"])
+    if report_dir is not None:
+        index = _write_report(report_items, report_dir, config)
+        human.write(f"report: {index}\n")
+    if as_json:
+        click.echo(dumps(results))
+
+
+def _run_log_job(job: dict) -> dict:
+    """One log of `arenaloc run`: read, estimate, write, measure (in this process or on a worker).
+
+    Returns the log's warnings (the caller prints them, in log order), its metrics row, the
+    ``(log, estimate)`` pair when a report needs it, and an error raised after the log was read
+    (so that its warnings still come first).
+    """
+    import time
+
+    from .estimator.batch import localize
+    from .evaluation.metrics import accuracy
+    from .io import load_log
+    from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
+    from .validation import check_log
+
+    start = time.perf_counter()
+    path, config, init, covariance = job["path"], job["config"], job["init"], job["covariance"]
+    out_dir, no_write = job["out_dir"], job["no_write"]
+    log = load_log(path)
+    done = {"path": str(path), "warnings": check_log(log, config.tof.valid_status), "result": None, "item": None,
+            "error": None}
+    try:
+        if job["stream"]:
+            done["result"] = _run_streaming(log, config, init, covariance, out_dir, no_write, start)
+            return done
         est = localize(log, config, init, covariance=covariance)
         if not no_write:
             stem = out_dir / f"{log.name}_estimated"
@@ -155,16 +198,12 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         if log.ground_truth is not None:
             result.update(accuracy(est.X, log.ground_truth).to_dict())
         result["wall_time_s"] = time.perf_counter() - start
-        results.append(result)
-        human.write(_metrics_row(result) + "\n")
-        human.flush()
-        if report_dir is not None:
-            report_items.append((log, est))
-    if report_dir is not None:
-        index = _write_report(report_items, report_dir, config)
-        human.write(f"report: {index}\n")
-    if as_json:
-        click.echo(dumps(results))
+        done["result"] = result
+        if job["keep"]:
+            done["item"] = (log, est)
+    except ArenalocError as exc:
+        done["error"] = exc
+    return done
 
 
 def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_write: bool,  # noqa: ANN001
@@ -338,6 +377,143 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
               f" -> {r['median_abs_m'] * 100:5.2f} cm fitted\n")
         if t.get("signal_threshold_verdict"):
             w(f"       signal threshold: {t['signal_threshold_verdict']}\n")
+
+
+@cli.command()
+@click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--trials", default=80, show_default=True, type=click.IntRange(min=1),
+              help="Finished trials (complete or pruned) the study should have; per fold with --cv.")
+@click.option("--storage", default=None, metavar="URL",
+              help="Optuna storage URL (sqlite:///file.db, postgresql://..., or 'memory' for none) "
+                   "[default: sqlite:///arenaloc_tune.db next to -o].")
+@click.option("--study", "study_name", default="arenaloc", show_default=True,
+              help="Study name in the storage (folds: NAME.loo.<log>).")
+@click.option("--resume", is_flag=True,
+              help="Continue the study: run only the trials missing to reach --trials; finished ones are kept.")
+@click.option("--params", "params_path", type=click.Path(path_type=Path), default=None,
+              help="TOML search space replacing the default one (see README, 'Tuning').")
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="Base config (TOML merged over the shipped profile) whose values the search changes.")
+@click.option("-o", "--out", "out_path", type=click.Path(path_type=Path), default=Path("tuned.toml"), show_default=True,
+              help="Tuned configuration (TOML; load it with `run --config`), the best one on all LOGs.")
+@click.option("--report", "report_dir", type=click.Path(path_type=Path), default=None,
+              help="Write plots (history, importances, best vs default per log) and index.html into this folder.")
+@click.option("--cv", type=click.Choice(["none", "leave-one-out"]), default="none", show_default=True,
+              help="Also, for each log, tune on the others (same --trials) and score the held-out log.")
+@click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Score each trial's logs in this many local worker processes (same results as 1).")
+@click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
+              help="Score each trial's logs as tasks on the dask.distributed scheduler at ADDRESS (same results).")
+@click.option("--seed", default=0, show_default=True, help="Seed of the TPE sampler (same seed, same trials).")
+@click.option("--tolerance", default=0.0, show_default=True, type=click.FloatRange(0.0, 1.0, max_open=True),
+              help="Write the trial closest to the base config among those within this fraction of the lowest "
+                   "objective (0: the lowest).")
+@click.option("--robust", "robust_weight", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
+              help="Add this weight times the mean position RMSE of each log run with half its ToF readings dropped "
+                   "(twice the work per trial; see README).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object to stdout (text goes to stderr, no progress bar).")
+def tune(logs: tuple[Path, ...], trials: int, storage: str | None, study_name: str, resume: bool,
+         params_path: Path | None, config_path: Path | None, out_path: Path, report_dir: Path | None, cv: str,
+         jobs: int, dask_address: str | None, seed: int, tolerance: float, robust_weight: float,
+         as_json: bool) -> None:
+    """Tune the filter settings on LOGs with ground truth (Optuna TPE), write the best config.
+
+    The objective (all LOGs at once, lower is better): mean position RMSE + 0.5 * worst position
+    RMSE + 0.005 m/deg * mean yaw RMSE; a trial with a non-finite result or a log over 1 m
+    fails, and hopeless trials are pruned after each log. Trial 0 is the base config; the
+    config written is the lowest trial's (with --tolerance: the one closest to the base among
+    those within that fraction of the lowest). The study is kept in --storage as it goes: after a crash, the same command with
+    --resume loses no finished trial.
+    """
+    import datetime
+
+    try:
+        import optuna  # noqa: F401
+    except ImportError:
+        raise ArenalocError("tune needs Optuna, Dask and tqdm: pip install 'arenaloc[tune]'") from None
+    from .config import load_config
+    from .jsonutil import dumps
+    from .tuning.executor import make_executor
+    from .tuning.space import DEFAULT_SEARCH_SPACE, load_search_space
+    from .tuning.study import default_storage, leave_one_out, redact, tune as run_tune, tuned_toml
+
+    base = load_config(config_path)
+    space = load_search_space(params_path, base) if params_path is not None else DEFAULT_SEARCH_SPACE
+    loaded = [_load_checked(p, base.tof.valid_status) for p in logs]
+    names = [log.name for log in loaded]
+    for p, log in zip(logs, loaded):
+        if log.ground_truth is None:
+            raise ArenalocError(f"{p}: no ground truth: tune scores configurations against it")
+    if len(set(names)) != len(names):
+        raise ArenalocError(f"two logs have the same name: {sorted({n for n in names if names.count(n) > 1})}")
+    if cv == "leave-one-out" and len(logs) < 2:
+        raise ArenalocError("--cv leave-one-out needs at least two logs")
+    del loaded
+    paths = [os.path.abspath(p) for p in logs]
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    storage = storage or default_storage(out_path)
+    human = sys.stderr if as_json else sys.stdout
+    with make_executor(jobs, dask_address) as executor:
+        human.write(f"tuning {len(space)} settings on {', '.join(names)}: {trials} trials, study {study_name!r} in "
+                    f"{redact(storage)}, {executor.description}\n")
+        human.flush()
+        result = run_tune(paths, base, trials=trials, storage=storage, study_name=study_name, space=space,
+                          resume=resume, seed=seed, executor=executor, progress=not as_json, names=names,
+                          tolerance=tolerance, robust_weight=robust_weight)
+        _print_tune(result, human)
+        folds = None
+        if cv == "leave-one-out":
+            folds = leave_one_out(paths, base, trials=trials, storage=storage, study_name=study_name, space=space,
+                                  resume=resume, seed=seed, executor=executor, progress=not as_json, names=names,
+                                  tolerance=tolerance, robust_weight=robust_weight)
+            _print_folds(folds, human)
+    out_path.write_text(tuned_toml(result, datetime.date.today().isoformat()), encoding="utf-8")
+    human.write(f"tuned config: {out_path}\n")
+    doc = result.to_dict()
+    doc["output"] = str(out_path)
+    doc["cv"] = None if folds is None else {"method": "leave-one-out", "trials_per_fold": trials,
+                                            "folds": [f.to_dict() for f in folds]}
+    if report_dir is not None:
+        from .tuning.report import write_report
+
+        index = write_report(result, report_dir, folds)
+        human.write(f"report: {index}\n")
+        doc["report"] = str(index)
+    if as_json:
+        click.echo(dumps(doc))
+
+
+def _print_tune(result, out) -> None:  # noqa: ANN001 - TuneResult, text stream
+    c = result.counts
+    w = out.write
+    rate = f", {result.trials_per_s:.2f} trials/s" if result.new_trials else ""
+    w(f"study {result.study_name}: {c['finished']} trials finished ({c['complete']} complete, {c['pruned']} pruned"
+      + (f", {c['failed']} failed" if c["failed"] else "") + f"), {result.new_trials} new{rate}\n")
+    w(f"best trial #{result.best_number}: objective {result.best_value:.6f} m (base config {result.base_value:.6f} m"
+      + (f"; lowest #{result.lowest_number} {result.lowest_value:.6f} m, chosen as the closest to the base within"
+         f" {result.tolerance:.1%} of it" if result.tolerance else "") + ")\n")
+    for p in result.space:
+        w(f"  {p.key:<34} {result.base_params.get(p.key, float('nan')):>11.5g} -> "
+          f"{result.best_params.get(p.key, float('nan')):.5g}\n")
+    w(f"  {'log':<16} {'base_rmse_m':>11} {'tuned_rmse_m':>12} {'base_yaw':>9} {'tuned_yaw':>9}"
+      + (f" {'base_drop50':>11} {'tuned_drop50':>12}" if result.robust_weight else "") + "\n")
+    for i, (b, t) in enumerate(zip(result.base_scores, result.best_scores)):
+        extra = ""
+        if result.robust_weight and i < len(result.base_faulted) and i < len(result.best_faulted):
+            extra = f" {result.base_faulted[i].position_rmse_m:>11.5f} {result.best_faulted[i].position_rmse_m:>12.5f}"
+        w(f"  {b.log:<16} {b.position_rmse_m:>11.5f} {t.position_rmse_m:>12.5f} {b.yaw_rmse_deg:>9.3f}"
+          f" {t.yaw_rmse_deg:>9.3f}{extra}\n")
+    out.flush()
+
+
+def _print_folds(folds: list, out) -> None:  # noqa: ANN001 - text stream
+    w = out.write
+    w("leave-one-out: tuned on the other logs, scored on the held-out one (position RMSE, m)\n")
+    w(f"  {'held_out':<16} {'train_tuned':>11} {'train_base':>10} {'test_tuned':>10} {'test_base':>9} {'ratio':>6}\n")
+    for f in folds:
+        w(f"  {f.held_out:<16} {f.train_position_rmse_m:>11.5f} {f.default_train_position_rmse_m:>10.5f}"
+          f" {f.test.position_rmse_m:>10.5f} {f.default_test.position_rmse_m:>9.5f} {f.test_ratio:>6.3f}\n")
+    out.flush()
 
 
 def _default_data_dir() -> Path:

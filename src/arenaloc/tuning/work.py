@@ -1,0 +1,144 @@
+"""What a worker does for a tune: run one log under one configuration and score it.
+
+Workers get a path, not the log: each reads the file itself and keeps the last few logs it read
+(keyed by path, size and modification time), so a worker that scores many trials reads each log
+once. It also keeps the start candidates of each log (the start pose and the sensor frame's yaw
+offset, found by a grid search over the first ToF readings that costs ten times the filter run):
+they depend on the log, the arena, the ToF geometry and the ``init`` settings, none of which the
+default search space changes, so the key leaves out only the sections the search does not read.
+:func:`evaluate_log` then runs the filter from each candidate and keeps the best fit, as
+:func:`arenaloc.estimator.batch.localize` does (tests hold the two to the same numbers).
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+from dataclasses import dataclass
+
+from ..config import EstimatorConfig
+from .objective import LogScore
+
+#: How many logs a worker keeps in memory.
+CACHE_SIZE = 16
+_CACHE: OrderedDict[tuple[str, int, int], object] = OrderedDict()
+_STARTS: OrderedDict[tuple, list] = OrderedDict()
+#: Config sections the start search does not read (ToF noise neither): left out of its cache key.
+_NOT_IN_START_SEARCH = ("process", "gyro", "accel", "mag", "gating", "stillness", "notes")
+
+
+def _log_key(path: str) -> tuple[str, int, int]:
+    st = os.stat(path)
+    return (os.path.abspath(path), st.st_size, st.st_mtime_ns)
+
+
+def cached_log(path: str):  # noqa: ANN201 - SensorLog
+    """The log at ``path``, read once per worker process (a changed file is read again)."""
+    from ..io import load_log
+
+    key = _log_key(path)
+    log = _CACHE.get(key)
+    if log is None:
+        log = load_log(path)
+        _CACHE[key] = log
+        while len(_CACHE) > CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    else:
+        _CACHE.move_to_end(key)
+    return log
+
+
+def start_candidates(path: str, log, config: EstimatorConfig, init: str,  # noqa: ANN001 - SensorLog
+                     fault: str | None = None) -> list:
+    """``batch.start_candidates`` of the log (read from ``path``, with ``fault`` applied), cached per
+    worker for ``gt`` and explicit starts."""
+    import json
+
+    from ..estimator.batch import start_candidates as search
+
+    if init == "blind":
+        return search(log, config, init)
+    data = config.model_dump(mode="json")
+    for section in _NOT_IN_START_SEARCH:
+        data.pop(section, None)
+    for sensor in data["tof"]["sensors"]:
+        sensor.pop("noise_m", None)
+    key = (_log_key(path), fault, init, json.dumps(data, sort_keys=True))
+    starts = _STARTS.get(key)
+    if starts is None:
+        starts = search(log, config, init)
+        _STARTS[key] = starts
+        while len(_STARTS) > 4 * CACHE_SIZE:
+            _STARTS.popitem(last=False)
+    else:
+        _STARTS.move_to_end(key)
+    return starts
+
+
+#: Faults a job may apply to its log before running it (name -> SensorLog -> SensorLog).
+FAULTS = ("drop_tof",)
+
+
+def faulted_log(path: str, fault: str | None):  # noqa: ANN201 - SensorLog
+    """The log at ``path`` with ``fault`` applied (deterministic), cached like :func:`cached_log`."""
+    log = cached_log(path)
+    if fault is None:
+        return log
+    if fault not in FAULTS:
+        raise ValueError(f"unknown fault {fault!r}")
+    key = (*_log_key(path), fault)
+    out = _CACHE.get(key)
+    if out is None:
+        from ..faults import drop_tof
+
+        out = drop_tof(log, 0.5, seed=0)
+        _CACHE[key] = out
+        while len(_CACHE) > CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return out
+
+
+@dataclass(frozen=True)
+class LogJob:
+    """Score the log at ``path`` under ``config``, starting as ``init`` says (see ``localize``).
+
+    ``fault``: ``"drop_tof"`` runs the log with half of every ToF sensor's readings dropped
+    (:func:`arenaloc.faults.drop_tof`, seed 0), for the objective's robustness term.
+    """
+
+    path: str
+    config: EstimatorConfig
+    init: str = "gt"
+    fault: str | None = None
+
+
+def evaluate_log(job: LogJob) -> LogScore:
+    """Position and yaw RMSE of one log under one configuration (deterministic).
+
+    A log that cannot be read raises (the whole tune stops); a filter that fails on this
+    configuration (any exception while estimating) gives a score with ``error`` set, which fails
+    the trial.
+    """
+    import time
+
+    import numpy as np
+
+    from ..estimator.batch import run_estimator, tof_consistency
+    from ..evaluation.metrics import accuracy
+
+    log = faulted_log(job.path, job.fault)
+    if log.ground_truth is None:
+        return LogScore(log.name, float("nan"), float("nan"), error="no ground truth")
+    start = time.perf_counter()
+    try:
+        with np.errstate(all="ignore"):
+            starts = start_candidates(job.path, log, job.config, job.init, job.fault)
+            runs = [run_estimator(log, job.config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
+                                  covariance="none") for pose, blind, offset in starts]
+            est = min(runs, key=tof_consistency)
+            acc = accuracy(est.X, log.ground_truth)
+    except Exception as exc:  # noqa: BLE001 - a setting that breaks the filter fails its trial
+        return LogScore(log.name, float("nan"), float("nan"), runtime_s=time.perf_counter() - start,
+                        error=f"{type(exc).__name__}: {exc}")
+    return LogScore(log.name, float(acc.position_rmse_m), float(acc.yaw_rmse_deg), float(acc.max_position_error_m),
+                    time.perf_counter() - start)
