@@ -317,7 +317,7 @@ def test_rates_and_tof_lag(cal_calib, calib_logs):
         assert r.rate_hz_physical == pytest.approx((t.size - 1) / (tp[-1] - tp[0]), rel=1e-9)
         assert r.rate_hz_row_clock == pytest.approx((t.size - 1) / (t[-1] - t[0]), rel=1e-9)
         assert 100 < r.rate_hz_physical < 104 < r.rate_hz_row_clock + 0.5
-        assert 12.5 < rates[(log.name, "tof1")].rate_hz_physical < 14.5
+        assert 9.5 < rates[(log.name, "tof1")].rate_hz_physical < 10.05  # distances: 10 Hz on the row clock
     lag = cal_calib.lag.best
     assert abs(lag.value) < 0.010 and math.isfinite(lag.std)
 

@@ -27,7 +27,10 @@ def test_inspect_all_logs_json_agrees_with_data_readme():
     for name, s in summaries.items():
         streams = {x["name"]: x for x in s["streams"]}
         for tof in ("tof1", "tof2", "tof3"):
-            assert 12.5 < streams[tof]["rate_hz"] < 14.5  # ~13.5 Hz, not the nominal 10 Hz
+            # The data README's ~13.5 Hz counts rows where any column changes; new distances
+            # come at exactly 10 Hz (ambient and signal update on their own in between).
+            assert 12.5 < streams[tof]["any_change_rate_hz"] < 14.5
+            assert 9.9 < streams[tof]["rate_hz"] < 10.1
             assert streams[tof]["status_histogram"] == {"0": streams[tof]["readings"]}  # status 0 everywhere
         assert 48 < streams["mag"]["rate_hz"] < 56
     assert summaries["task1_1"]["ground_truth"]["invalid_quaternion_rows"][:2] == [0, 1]

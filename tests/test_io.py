@@ -38,12 +38,19 @@ def test_real_log_shapes_and_timebase(real_logs, name):
 @needs_data
 @pytest.mark.parametrize("name", ALL_LOGS)
 def test_event_extraction_rates(real_logs, name):
-    """ToF readings come at ~13.5 Hz, accelerometer ~100 Hz, magnetometer ~50 Hz (data README)."""
+    """ToF distances at 10 Hz (rows changing in any column: ~13.5 Hz, the data README's figure),
+    accelerometer ~100 Hz, magnetometer ~50 Hz."""
     log = real_logs[name]
     for tof in TOF_STREAMS:
         t, _ = log.streams[tof].readings()
         rate = (t.size - 1) / (t[-1] - t[0])
-        assert 12.5 < rate < 14.5, (tof, rate)
+        assert 9.9 < rate < 10.1, (tof, rate)
+        s = log.streams[tof]
+        any_change = s.t_s[change_mask(s.values)]
+        assert 12.5 < (any_change.size - 1) / (any_change[-1] - any_change[0]) < 14.5
+        # Every distance reading sits on the 20-row (0.1 s) grid.
+        rows = np.flatnonzero(s.is_reading)
+        assert np.all(np.diff(rows) % 20 == 0)
         # Readings are held for many 200 Hz rows, so hardly any arrive in consecutive rows.
         assert np.mean(np.diff(t) <= 0.005) < 0.05
     t, _ = log.streams["accel"].readings()

@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .log import SensorLog, Stream
+from .log import SensorLog, Stream, change_mask
 
 #: A ground-truth step longer than this in one 200 Hz sample (i.e. faster than 3 m/s) is a glitch.
 GT_JUMP_M = 0.015
@@ -34,6 +34,7 @@ class StreamSummary:
     maximum: list[float]
     columns: list[str]
     status_histogram: dict[str, int] | None = None
+    any_change_rate_hz: float | None = None
 
 
 @dataclass(frozen=True)
@@ -90,9 +91,14 @@ def summarize_stream(stream: Stream, clock: SensorLog | None = None) -> StreamSu
         lo.append(float(ok.min()) if ok.size else float("nan"))
         hi.append(float(ok.max()) if ok.size else float("nan"))
     status = None
+    any_rate = None
     if stream.name.startswith("tof") and stream.values.shape[1] >= 4:
         codes, counts = np.unique(v[:, 3][np.isfinite(v[:, 3])], return_counts=True)
         status = {str(int(c)): int(n) for c, n in zip(codes, counts)}
+        # Rows where any column changed (ambient and signal update between distance readings).
+        changed = stream.t_s[change_mask(stream.values) & np.any(stream.values != 0, axis=1)]
+        span = float(changed[-1] - changed[0]) if changed.size > 1 else 0.0
+        any_rate = (changed.size - 1) / span if span > 0 else None
     return StreamSummary(
         name=stream.name,
         rows=int(stream.values.shape[0]),
@@ -107,6 +113,7 @@ def summarize_stream(stream: Stream, clock: SensorLog | None = None) -> StreamSu
         maximum=hi,
         columns=list(stream.columns),
         status_histogram=status,
+        any_change_rate_hz=any_rate,
     )
 
 

@@ -35,6 +35,11 @@ STREAM_COLUMNS: Mapping[str, tuple[str, ...]] = MappingProxyType(
 #: Names of the Time-of-Flight streams, in sensor order.
 TOF_STREAMS: tuple[str, ...] = ("tof1", "tof2", "tof3")
 
+#: Columns whose change marks a new reading, where not all of them do. The VL53L1X logs update
+#: ambient and signal strength on their own (every ~0.25 s) between distance readings (10 Hz,
+#: every 20th row): counting those rows as readings applied the same stale range again.
+READING_COLUMNS: Mapping[str, tuple[int, ...]] = MappingProxyType({name: (0,) for name in TOF_STREAMS})
+
 #: A ground-truth quaternion whose norm is further than this from 1 is treated as invalid.
 QUATERNION_NORM_TOLERANCE = 0.05
 
@@ -63,6 +68,15 @@ def change_mask(values: np.ndarray) -> np.ndarray:
         same = values[1:] == values[:-1]
         mask[1:] = ~np.all(same, axis=1)
     return mask
+
+
+def reading_mask(name: str, values: np.ndarray) -> np.ndarray:
+    """New readings of stream ``name`` in zero-order-hold rows (see :data:`READING_COLUMNS`)."""
+    values = np.asarray(values)
+    cols = READING_COLUMNS.get(name)
+    if cols is not None and values.ndim == 2 and values.shape[1] > max(cols):
+        values = values[:, list(cols)]
+    return change_mask(values)
 
 
 @dataclass(frozen=True)
@@ -122,7 +136,7 @@ class Stream:
     @classmethod
     def from_hold(cls, name: str, t_s: np.ndarray, values: np.ndarray) -> Stream:
         """Build a stream from zero-order-hold rows, finding readings by change detection."""
-        return cls(name, t_s, values, change_mask(values))
+        return cls(name, t_s, values, reading_mask(name, values))
 
 
 @dataclass(frozen=True)

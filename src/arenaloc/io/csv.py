@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream, change_mask
+from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream, reading_mask
 
 GT_COLUMNS: tuple[str, ...] = ("gt.x_m", "gt.y_m", "gt.z_m", "gt.qw", "gt.qx", "gt.qy", "gt.qz")
 #: A stream with cells in at least this fraction of rows (after its first) is zero-order-hold data.
@@ -105,7 +105,7 @@ def read_csv_log(path: str | Path) -> SensorLog:
         mask = np.zeros(t.size, dtype=bool)
         if idx.size and present[idx[0]:].mean() >= ZOH_FILL:
             # Zero-order-hold data (a stray empty cell does not change that): change detection.
-            mask[idx] = change_mask(v[idx])
+            mask[idx] = reading_mask(name, v[idx])
         else:
             mask = present
         streams[name] = Stream(name, t, held, mask)

@@ -10,7 +10,7 @@ Two layouts are accepted, both holding a variable ``out``:
   the struct's ``tout`` (or ``time``) field gives the row times.
 
 Signals resampled to a common timebase with zero-order hold are turned back into reading events
-by change detection (:func:`arenaloc.log.change_mask`).
+by change detection (:func:`arenaloc.log.reading_mask`; ToF: a change of the distance).
 """
 
 from __future__ import annotations
