@@ -238,6 +238,9 @@ def test_bad_csv(tmp_path, text, message):
     ("[arena]\nx_min_m = 1.0\nx_max_m = 1.0\n", "arena bounds"),
     ("[[tof.sensors]]\nstream = 'tof9'\nangle_deg = 0\n", "tof1, tof2 or tof3"),
     ("this is not toml", "not valid TOML"),
+    ("[init]\nblind_region_m = [0.4, -0.4, -1.1, -0.6]\n", "blind_region_m must be"),
+    ("[arena]\nmargin_m = 2.0\n", "leaves no room"),
+    ("[tof]\nmin_range_m = 4.0\n", "min_range_m must be below max_range_m"),
 ])
 def test_bad_config(tmp_path, toml, message):
     cfg = tmp_path / "bad.toml"

@@ -87,3 +87,10 @@ def test_demo_writes_report_and_prints_metrics(tmp_path):
     index = tmp_path / "demo" / "report" / "index.html"
     assert index.is_file() and "sim_circuit_s0" in index.read_text()
     assert (tmp_path / "demo" / "sim_circuit_s0_estimated.mat").is_file()
+
+
+def test_usage_errors_are_one_line(tmp_path):
+    proc = arenaloc("run", "x.mat", "--covariance", "bogus", check=False)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "bogus" in proc.stderr
+    proc = arenaloc("run", "x.mat", "--stream", "--report", str(tmp_path), check=False)
+    assert proc.returncode == 2 and "--stream" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

@@ -148,3 +148,4 @@ def test_streamed_chunks_equal_the_batch_run(real_logs):
     np.testing.assert_array_equal(np.concatenate([c[1] for c in chunks]), batch.X)
     np.testing.assert_array_equal(np.concatenate([c[2] for c in chunks]), batch.P)
     np.testing.assert_array_equal(np.concatenate([c[0] for c in chunks]), log.t_s)
+    np.testing.assert_array_equal(np.concatenate([c[3] for c in chunks]), batch.frame_yaw_rad)

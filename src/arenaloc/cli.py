@@ -128,6 +128,8 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     from .jsonutil import dumps
     from .tuning.executor import make_executor
 
+    if stream and report_dir is not None:
+        raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
     config = load_config(config_path)
     if init not in ("gt", "blind"):
         from .estimator.init import parse_pose
@@ -228,8 +230,10 @@ def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_wr
         csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
     t0 = time.perf_counter()
     row = 0
+    final_offset = offset
     try:
-        for t, X, P in stream_estimates(log, config, np.array(pose), blind, offset, covariance):
+        for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance):
+            final_offset = float(frame[-1])
             pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
             row += t.size
             if csv_fh is not None:
@@ -242,7 +246,7 @@ def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_wr
                 fh.close()
     result = {"log": log.name, "samples": log.n_samples, "duration_s": log.duration_s,
               "runtime_s": time.perf_counter() - t0, "init": init if init in ("gt", "blind") else "pose",
-              "frame_yaw_offset_deg": float(np.degrees(offset))}
+              "frame_yaw_offset_deg": float(np.degrees(final_offset))}
     if log.ground_truth is not None:
         result.update(accuracy(pose_rows, log.ground_truth).to_dict())
     result["wall_time_s"] = time.perf_counter() - start
@@ -719,7 +723,8 @@ def main() -> None:
         _echo_err("arenaloc: aborted")
         sys.exit(130)
     except click.ClickException as exc:
-        exc.show()
+        # One line, as every other error: the usage text is one `--help` away.
+        _echo_err(f"arenaloc: error: {exc.format_message()}")
         sys.exit(exc.exit_code)
     except ArenalocError as exc:
         _echo_err(f"arenaloc: error: {exc}")

@@ -207,7 +207,7 @@ def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x
 
 def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
                      frame_yaw_offset_rad: float = 0.0, covariance: str = "diag", chunk_rows: int = 50_000):
-    """Run the compiled filter over ``log`` in chunks of rows, yielding ``(t_s, X, P)`` per chunk.
+    """Run the compiled filter over ``log`` in chunks of rows, yielding ``(t_s, X, P, frame_yaw_rad)`` per chunk.
 
     The same numbers as :func:`run_estimator` with the same start, in bounded memory: for a long
     log, write each chunk out and drop it. ``P`` is (n, 8, 8), (n, 8) or None per ``covariance``.
@@ -232,7 +232,7 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
                     est.x, est.P, est._aux, est._params, est._tofs, est._walls, est._status_ok, X, P, frame, diag, mode)
         j = j1
         X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
-        yield log.t_s[i0:i1], X, (P if mode == 2 else (P[:, 0, :] if mode == 1 else None))
+        yield log.t_s[i0:i1], X, (P if mode == 2 else (P[:, 0, :] if mode == 1 else None)), frame
 
 
 def _run_reference(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x0: np.ndarray, P0: np.ndarray,
