@@ -268,7 +268,8 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file as a dict; one-line :class:`InputError` naming the file if it cannot be read."""
     try:
         with path.open("rb") as fh:
             return tomllib.load(fh)
@@ -307,7 +308,7 @@ def load_config(path: str | Path | None = None) -> EstimatorConfig:
     if path is None:
         return _validate(base, "arenaloc/profiles/default.toml")
     path = Path(path)
-    return _validate(_merge(base, _read_toml(path)), path)
+    return _validate(_merge(base, read_toml(path)), path)
 
 
 def config_to_toml(config: EstimatorConfig) -> str:

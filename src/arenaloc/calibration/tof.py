@@ -155,8 +155,8 @@ class Geometry:
     offsets_rad: np.ndarray
 
 
-def predict(g: Geometry, d: TofData) -> np.ndarray:
-    """Predicted range of every reading (inf when the beam origin is outside the arena)."""
+def _beams(g: Geometry, d: TofData):  # noqa: ANN202 - a tuple of arrays, named where used
+    """Beam origins and directions of every reading, and the range to each wall family."""
     s = d.sensor
     psi = d.yaw + g.offsets_rad[d.log]
     c, sn = np.cos(psi), np.sin(psi)
@@ -169,24 +169,20 @@ def predict(g: Geometry, d: TofData) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         tx = np.where(ux > 1e-12, (x1 - ox) / ux, np.where(ux < -1e-12, (x0 - ox) / ux, np.inf))
         ty = np.where(uy > 1e-12, (y1 - oy) / uy, np.where(uy < -1e-12, (y0 - oy) / uy, np.inf))
+    return s, c, sn, lx, ly, ux, uy, tx, ty
+
+
+def predict(g: Geometry, d: TofData) -> np.ndarray:
+    """Predicted range of every reading (inf when the beam origin is outside the arena)."""
+    *_, tx, ty = _beams(g, d)
     r = np.minimum(tx, ty)
     return np.where(r > 0, r, np.inf)
 
 
 def predict_with_jacobian(g: Geometry, d: TofData, lay: _Layout) -> tuple[np.ndarray, np.ndarray]:
     """Predicted ranges and their derivatives with respect to the packed fit parameters."""
-    s = d.sensor
-    psi = d.yaw + g.offsets_rad[d.log]
-    c, sn = np.cos(psi), np.sin(psi)
-    lx, ly = g.lever_x_m[s], g.lever_y_m[s]
-    ox = d.x + c * lx - sn * ly
-    oy = d.y + sn * lx + c * ly
-    a = psi + g.angles_rad[s]
-    ux, uy = np.cos(a), np.sin(a)
-    x0, x1, y0, y1 = g.walls
+    s, c, sn, lx, ly, ux, uy, tx, ty = _beams(g, d)
     with np.errstate(divide="ignore", invalid="ignore"):
-        tx = np.where(ux > 1e-12, (x1 - ox) / ux, np.where(ux < -1e-12, (x0 - ox) / ux, np.inf))
-        ty = np.where(uy > 1e-12, (y1 - oy) / uy, np.where(uy < -1e-12, (y0 - oy) / uy, np.inf))
         on_x = tx <= ty
         r = np.where(on_x, tx, ty)
         # Hit on a wall x = X: r = (X - ox) / ux; on a wall y = Y: r = (Y - oy) / uy.

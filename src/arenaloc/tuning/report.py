@@ -17,17 +17,11 @@ from pathlib import Path
 from . import objective as obj
 from .study import Fold, TuneResult, redact
 
+from ..evaluation.report import STYLE
+
 #: Fewer complete trials than this: no importances.
 MIN_TRIALS_FOR_IMPORTANCE = 5
 
-STYLE = """
-body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1100px; color: #222; }
-table { border-collapse: collapse; margin: 0.5em 0 1.2em; }
-th, td { border: 1px solid #ccc; padding: 3px 9px; text-align: right; font-size: 0.9em; }
-th { background: #f2f2f2; } td.l, th.l { text-align: left; }
-img { max-width: 100%; border: 1px solid #eee; margin: 0.4em 0; }
-.note { color: #555; font-size: 0.9em; } h1 { font-size: 1.5em; } h2 { font-size: 1.15em; margin-top: 1.4em; }
-"""
 
 
 def param_importances(result: TuneResult) -> tuple[dict[str, float] | None, str]:

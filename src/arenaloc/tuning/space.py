@@ -23,7 +23,6 @@ default space (and ``key = false`` drops one).
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -288,14 +287,7 @@ def parse_search_space(data: dict[str, Any], base: EstimatorConfig, source: str 
 
 def load_search_space(path: str | Path, base: EstimatorConfig) -> SearchSpace:
     """Read a ``--params`` TOML file (one-line :class:`InputError` naming the file on any problem)."""
+    from ..config import read_toml
+
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except IsADirectoryError:
-        raise InputError(path, "is a directory, not a TOML file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"not valid TOML: {exc}") from None
-    return parse_search_space(data, base, path)
+    return parse_search_space(read_toml(path), base, path)
