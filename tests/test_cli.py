@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from .conftest import ALL_LOGS, DATA_DIR, log_path, needs_data
+from .conftest import ALL_LOGS, log_path, needs_data
 
 
 def arenaloc(*args: str, check: bool = True) -> subprocess.CompletedProcess:

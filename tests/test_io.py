@@ -11,7 +11,7 @@ from arenaloc.io import load_log
 from arenaloc.io.csv import write_csv_log
 from arenaloc.log import TOF_STREAMS, change_mask
 
-from .conftest import ALL_LOGS, DATA_DIR, log_path, needs_data
+from .conftest import ALL_LOGS, log_path, needs_data
 
 # Sample counts and lengths from ../shared/data/README.md.
 EXPECTED_ROWS = {"calib1_rotate": 13489, "calib2_straight": 14583}

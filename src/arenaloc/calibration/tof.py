@@ -515,7 +515,6 @@ def calibrate_tof(logs: list[SensorLog], settings: TofFitSettings = TofFitSettin
     g, cov, res, lay = fit_geometry(d, settings)
     sd = np.sqrt(np.diag(cov))
     src = join_sources(d.log_names)
-    nom = np.radians(np.array(settings.nominal_angles_deg[:ns], float))
     r_after = d.range_m - predict(g, d)
     r_before = d.range_m - predict(nominal_geometry(len(d.log_names), settings, settings.before_half_size_m), d)
 

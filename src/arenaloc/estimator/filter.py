@@ -33,7 +33,7 @@ from ..arena import Arena
 from ..config import EstimatorConfig
 from . import kernels
 from .common import Diagnostic, initial_state
-from .state import ACCEL, FRAME_YAW, GYRO, MAG, N_FILTER, N_STATES, TOF, X, Y, YAW
+from .state import ACCEL, GYRO, MAG, N_FILTER, TOF
 
 
 class Estimator:

@@ -28,7 +28,6 @@ from .state import (
     MAG,
     FRAME_YAW,
     N_FILTER,
-    N_STATES,
     REJECT_CAP,
     REJECT_DISABLED,
     REJECT_GATE,
@@ -45,7 +44,6 @@ from .state import (
     VY,
     X,
     Y,
-    YAW,
     YAW_RATE,
 )
 
