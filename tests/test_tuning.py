@@ -81,7 +81,7 @@ def test_apply_params_sets_every_sensor_or_one_and_validates():
     base = load_config()
     cfg = apply_params(base, {"tof.sensors.noise_m": 0.03, "gating.chi2_gate": 20.0})
     assert [s.noise_m for s in cfg.tof.sensors] == [0.03, 0.03, 0.03]
-    assert cfg.gating.chi2_gate == 20.0 and base.gating.chi2_gate == 12.0
+    assert cfg.gating.chi2_gate == 20.0 and base.gating.chi2_gate == 16.0
     one = apply_params(base, {"tof.sensors.1.noise_m": 0.05})
     assert [s.noise_m for s in one.tof.sensors][1] == 0.05
     assert one.tof.sensors[0].noise_m == base.tof.sensors[0].noise_m

@@ -114,7 +114,7 @@ DEFAULT_SEARCH_SPACE = SearchSpace((
     Param("process.velocity_damping_tau_s", 25.0, 400.0),       # shipped 100
     Param("accel.noise_mps2", 0.15, 2.4),                       # shipped 0.6
     Param("tof.sensors.noise_m", 0.0026, 0.042),                # shipped 0.0103-0.0106, all three sensors
-    Param("gating.chi2_gate", 4.0, 48.0),                       # shipped 12
+    Param("gating.chi2_gate", 4.0, 48.0),                       # shipped 16
     Param("stillness.max_gyro_radps", 0.0075, 0.12),            # shipped 0.03
     Param("stillness.max_accel_mps2", 0.075, 1.2),              # shipped 0.3
 ))
