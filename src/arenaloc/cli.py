@@ -172,8 +172,10 @@ def _run_log_job(job: dict) -> dict:
     (so that its warnings still come first).
     """
     import time
+    from dataclasses import asdict
 
     from .estimator.batch import localize
+    from .estimator.health import divergence_episodes
     from .evaluation.metrics import accuracy
     from .io import load_log
     from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
@@ -198,6 +200,10 @@ def _run_log_job(job: dict) -> dict:
         result = {"log": log.name, "samples": log.n_samples, "duration_s": log.duration_s,
                   "runtime_s": est.runtime_s, "init": est.init,
                   "frame_yaw_offset_deg": float(np.degrees(est.frame_yaw_offset_rad))}
+        episodes = divergence_episodes(est.diagnostics, est.row_time(est.diagnostics["t_s"]), float(log.t_s[-1]))
+        result["divergence"] = [asdict(e) for e in episodes]
+        done["warnings"] += [f"filter diverging from {e.start_s:.1f} s to {e.end_s:.1f} s (moving mean ToF NIS up "
+                             f"to {e.peak_mean_nis:.0f}; {e.ended_by})" for e in episodes]
         if log.ground_truth is not None:
             result.update(accuracy(est.X, log.ground_truth).to_dict())
         result["wall_time_s"] = time.perf_counter() - start
@@ -533,7 +539,9 @@ def _default_data_dir() -> Path:
 @click.option("--faults", is_flag=True, help="Instead: position RMSE of each real task log clean and with faults injected.")
 @click.option("--long-hours", default=1.0, show_default=True,
               help="Also simulate a log this long and measure the peak memory of a full-covariance run (0: skip).")
-def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long_hours: float) -> None:
+@click.option("--draws", default=5, show_default=True, type=click.IntRange(min=1),
+              help="With --faults: random draws of each random fault (figures are medians over them).")
+def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long_hours: float, draws: int) -> None:
     """Throughput and latency of the compiled filter vs the reference and a FilterPy baseline.
 
     Times, in this one process: the compiled batch runner (median of --repeats), the streaming
@@ -544,6 +552,7 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
     readings dropped; all ToF silent for 3 s mid-run; 5% of ToF readings replaced by uniform
     0.05-4 m; gyro bias step +0.02 rad/s halfway; accelerometer spikes; timestamp jitter +-2 ms),
     reporting RMSE clean vs faulted and the time to get back within 5 cm after the blackout.
+    Random faults are drawn --draws times: median ratio, and the worst draw.
     """
     from dataclasses import asdict
 
@@ -557,7 +566,7 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
     if faults:
         if not data_dir.is_dir():
             raise ArenalocError(f"{data_dir}: no such folder of real task logs (--faults needs them)")
-        _bench_faults([load_log(p) for p in sorted(data_dir.glob("task*.mat"))], config, as_json)
+        _bench_faults([load_log(p) for p in sorted(data_dir.glob("task*.mat"))], config, as_json, draws)
         return
     logs = []
     notes = []
@@ -626,21 +635,22 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
         click.echo(dumps(asdict(result)))
 
 
-def _bench_faults(logs: list, config, as_json: bool) -> None:  # noqa: ANN001 - SensorLog, EstimatorConfig
+def _bench_faults(logs: list, config, as_json: bool, draws: int) -> None:  # noqa: ANN001 - SensorLog, EstimatorConfig
     from dataclasses import asdict
 
     from . import bench as b
     from .jsonutil import dumps
 
     human = sys.stderr if as_json else sys.stdout
+    human.write(f"random faults: median over {draws} draws (worst draw in brackets)\n")
     human.write(f"{'log':<10} {'fault':<22} {'clean_m':>8} {'faulted_m':>9} {'ratio':>6} {'finite':>6}"
                 f" {'blackout_max_m':>14} {'back_in_5cm_s':>13}\n")
     rows = []
     for log in logs:
-        for r in b.fault_bench(log, config):
+        for r in b.fault_bench(log, config, draws=draws):
             rows.append(r)
             extra = (f" {r.max_error_during_blackout_m:>14.3f} {r.recovery_s:>13.2f}"
-                     if r.recovery_s is not None else "")
+                     if r.recovery_s is not None else (f"  (worst {max(r.draw_ratios):.2f})" if r.draw_ratios else ""))
             human.write(f"{r.log:<10} {r.fault:<22} {r.clean_position_rmse_m:>8.4f} {r.position_rmse_m:>9.4f}"
                         f" {r.ratio:>6.2f} {str(r.finite):>6}{extra}\n")
         human.flush()

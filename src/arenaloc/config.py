@@ -177,6 +177,34 @@ class StillnessConfig(_Model):
         2.0, description="time constant of the accelerometer-bias re-estimate while still [s]")
 
 
+class HealthConfig(_Model):
+    """Divergence detector and the recovery it may trigger.
+
+    Every ToF reading with a predicted range (accepted, gated out, or rejected as meeting its wall
+    too obliquely: a lost heading shows first as beams predicted at grazing angles) adds its
+    normalised innovation squared ``NIS = (z - h)^2 / S``, clipped at ``gating.chi2_gate`` so that
+    a lone outlier counts as one gate's worth, to a moving mean over about ``nis_window`` readings. A consistent filter
+    keeps that mean near 1 (0.9-1.1 on every real log); the filter is *diverging* once it has
+    stayed above ``diverging_mean_nis`` for ``sustain_s`` seconds, and has *converged* again when
+    it falls below half of that. Each change is a diagnostic row of kind ``health``.
+
+    With ``reinit_when_still``, a diverging filter whose robot stands still re-initialises its
+    position and heading from the latest reading of every ToF sensor (the best-fitting pose within
+    ``reinit_max_yaw_deg`` of its current heading: a square arena looks the same every 90
+    degrees) and restarts velocity, acceleration and their uncertainty as at a blind start.
+    """
+
+    nis_window: int = Field(20, ge=2, description="ToF readings in the moving mean of NIS")
+    diverging_mean_nis: Positive = Field(
+        6.0, description="moving mean NIS above which the filter is suspect (mean of 20 chi2(1) values exceeds 6 "
+                         "with probability ~1e-15 when the filter is consistent)")
+    sustain_s: Positive = Field(1.0, description="how long the mean must stay above the threshold [s]")
+    reinit_when_still: bool = Field(False, description="re-initialise the pose from the ToF readings when "
+                                                        "diverging while still")
+    reinit_max_yaw_deg: float = Field(45.0, gt=0, le=180, description="heading search half-width around the "
+                                                                      "current heading [deg]")
+
+
 class ArenaConfig(_Model):
     """The arena: wall segments ``[x0, y0, x1, y1]`` in metres (holes are gaps between segments).
 
@@ -252,6 +280,7 @@ class EstimatorConfig(_Model):
     tof: TofConfig = TofConfig()
     gating: GatingConfig = GatingConfig()
     stillness: StillnessConfig = StillnessConfig()
+    health: HealthConfig = HealthConfig()
     arena: ArenaConfig = ArenaConfig()
     init: InitConfig = InitConfig()
     timing: TimingConfig = TimingConfig()

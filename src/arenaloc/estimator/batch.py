@@ -197,12 +197,28 @@ def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x
     P = {2: lambda: np.empty((n, N_STATES, N_STATES)), 1: lambda: np.empty((n, 1, N_STATES)),
          0: lambda: np.empty((1, 1, 1))}[mode]()
     frame = np.empty(n)
-    # Upper bound on diagnostic rows: two per accelerometer reading, two per still gyro reading.
-    diag = np.empty((2 * len(events) + 1, 7))
-    count = kernels.run(events.t_s, events.kind, events.sensor, events.values, rows_t, est.x, est.P,
-                        est._aux, est._params, est._tofs, est._walls, est._status_ok, X, P, frame, diag, mode)
+    diag = np.empty((_max_diagnostics(events.kind), 7))
+    count = _drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame, diag, mode)
     P_out = P if mode == 2 else (P[:, 0, :] if mode == 1 else None)
     return X, P_out, frame, diag[:count]
+
+
+def _max_diagnostics(kind: np.ndarray) -> int:
+    """Upper bound on diagnostic rows: two per accelerometer or still gyro reading, three per ToF
+    reading (its own, a health event, a re-initialisation)."""
+    return int(2 * kind.size + np.count_nonzero(kind == TOF) + 1)
+
+
+def _drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, values: np.ndarray,
+           rows_t: np.ndarray, X: np.ndarray, P: np.ndarray, frame: np.ndarray, diag: np.ndarray, mode: int) -> int:
+    """The compiled batch loop, stepping out to Python whenever the filter asks to re-initialise."""
+    i = j = n = 0
+    while True:
+        n, i, j = kernels.run(t, kind, sensor, values, rows_t, est.x, est.P, est._aux, est._params, est._tofs,
+                              est._walls, est._status_ok, X, P, frame, diag, mode, i, j, n)
+        if i >= rows_t.size:
+            return n
+        n = est.reinitialise_now(diag, n)
 
 
 def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
@@ -227,9 +243,9 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
         P = np.empty((n, N_STATES, N_STATES)) if mode == 2 else (np.empty((n, 1, N_STATES)) if mode == 1
                                                                  else np.empty((1, 1, 1)))
         frame = np.empty(n)
-        diag = np.empty((2 * (j1 - j) + 1, 7))
-        kernels.run(events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1], rows_t[i0:i1],
-                    est.x, est.P, est._aux, est._params, est._tofs, est._walls, est._status_ok, X, P, frame, diag, mode)
+        diag = np.empty((_max_diagnostics(events.kind[j:j1]), 7))
+        _drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1], rows_t[i0:i1],
+               X, P, frame, diag, mode)
         j = j1
         X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
         yield log.t_s[i0:i1], X, (P if mode == 2 else (P[:, 0, :] if mode == 1 else None)), frame

@@ -31,9 +31,9 @@ import numpy as np
 
 from ..arena import Arena
 from ..config import EstimatorConfig
-from . import kernels
+from . import health, kernels
 from .common import Diagnostic, initial_state
-from .state import ACCEL, GYRO, MAG, N_FILTER, TOF
+from .state import ACCEL, GYRO, HEALTH, MAG, N_FILTER, REINITIALISED, TOF
 
 
 class Estimator:
@@ -61,6 +61,9 @@ class Estimator:
         Its covariance.
     last : Diagnostic or None
         What the last call did (the last of its updates when it made several).
+    last_health : Diagnostic or None
+        The health event (``diverging``, ``converged``, ``re-initialised``) the last call caused,
+        if any; see also :attr:`diverging` and :attr:`mean_nis`.
     """
 
     def __init__(self, config: EstimatorConfig, t0_s: float, x0: Sequence[float],
@@ -73,6 +76,7 @@ class Estimator:
         self._aux = kernels.initial_aux(config, float(t0_s))
         self._work = np.zeros((kernels.WORK_SIZE, N_FILTER))
         self._diag = np.zeros((8, 7))
+        self.last_health: Diagnostic | None = None
         self._v = np.zeros(4)
         self.last: Diagnostic | None = None
 
@@ -98,9 +102,42 @@ class Estimator:
         v[: vals.size] = vals
         n = kernels.step(kind, sensor, float(t_s), v, self.x, self.P, self._aux, self._work, self._params,
                          self._tofs, self._walls, self._status_ok, self._diag, 0)
-        row = self._diag[n - 1]
+        if self._aux[kernels.A_REINIT] > 0:
+            n = self.reinitialise_now(self._diag, n)
+        # The reading's own row: health events (if any) come after it.
+        k = next(i for i in range(n - 1, -1, -1) if self._diag[i, 1] != HEALTH) if n else 0
+        row = self._diag[k]
         self.last = Diagnostic(float(row[0]), int(row[1]), int(row[2]), float(row[3]), float(row[4]),
                                float(row[5]), int(row[6]))
+        self.last_health = (Diagnostic(float(self._diag[n - 1, 0]), HEALTH, 0, float(self._diag[n - 1, 3]),
+                                       np.nan, np.nan, int(self._diag[n - 1, 6]))
+                            if n and self._diag[n - 1, 1] == HEALTH else None)
+
+    def reinitialise_now(self, diag: np.ndarray, n: int) -> int:
+        """Serve the filter's request to re-initialise from the ToF readings (see :mod:`.health`).
+
+        Writes a ``re-initialised`` health row into ``diag`` at ``n`` when the pose was reset;
+        returns the new row count.
+        """
+        aux = self._aux
+        aux[kernels.A_REINIT] = 0.0
+        last = aux[kernels.A_LAST_TOF:].reshape(-1, 2)
+        if not health.reinitialise(self.config, self._walls, self.x, self.P, last, self.t_s):
+            return n
+        diag[n] = (self.t_s, HEALTH, 0, aux[kernels.A_NIS_MEAN], np.nan, np.nan, REINITIALISED)
+        aux[kernels.A_NIS_MEAN], aux[kernels.A_T_NIS_HIGH], aux[kernels.A_DIVERGING] = 1.0, np.nan, 0.0
+        aux[kernels.A_TOF_REJECTS] = 0.0
+        return n + 1
+
+    @property
+    def diverging(self) -> bool:
+        """Whether the divergence detector currently flags the filter (see :class:`~arenaloc.config.HealthConfig`)."""
+        return bool(self._aux[kernels.A_DIVERGING] > 0)
+
+    @property
+    def mean_nis(self) -> float:
+        """The divergence detector's moving mean of ToF NIS (about 1 for a consistent filter)."""
+        return float(self._aux[kernels.A_NIS_MEAN])
 
     def predict(self, t_s: float) -> None:
         """Move the state forward to ``t_s`` (no-op if ``t_s`` is not after the current time)."""

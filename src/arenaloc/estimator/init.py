@@ -138,25 +138,22 @@ def frame_yaw_offset(log: SensorLog, config: EstimatorConfig, pose: tuple[float,
     return frame_yaw_offset_candidates(log, config, pose)[0]
 
 
-def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4) -> list[tuple[float, float, float]]:
-    """Start poses that explain the first ToF readings, best first, within ``blind_region_m``.
+def fit_poses(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
+              region_m: tuple[float, float, float, float], yaw_starts_rad: np.ndarray,
+              max_candidates: int = 4) -> list[tuple[float, float, float, float]]:
+    """Poses ``(cost, x_m, y_m, yaw_rad)`` that explain one range per ToF sensor, best first.
 
-    Three ranges and three unknowns: in a square arena more than one pose can fit the readings
-    to a millimetre (the real task1_1 start has a second exact solution 17 degrees off). A
-    multi-start least-squares fit (headings every 10 degrees, 3 x 3 positions over the region)
-    collects the distinct solutions whose robust cost is close to the best; the caller decides
-    between them once the robot moves (:func:`arenaloc.estimator.batch.localize`).
+    A multi-start least-squares fit (each start heading in ``yaw_starts_rad`` free within +-20
+    degrees, 3 x 3 start positions over ``region_m = (x_min, x_max, y_min, y_max)``) with a
+    soft-L1 loss, so that a beam through a wall hole does not dominate; the distinct solutions
+    whose robust cost is within about one extra 3 cm residual of the best are kept. ``yaw`` is
+    the sensors' heading (``x[YAW] + x[FRAME_YAW]`` of the filter).
     """
     from scipy.optimize import least_squares
 
-    walls = Arena.from_config(config.arena).walls
-    sensors, ranges = _start_ranges(log, config)
-    if len(sensors) < 2:
-        raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
-                            f"in the first {config.init.offset_window_s:g} s")
-    x0, x1, y0, y1 = config.init.blind_region_m
+    x0, x1, y0, y1 = region_m
     found: list[tuple[float, float, float, float]] = []
-    for yaw in np.radians(np.arange(-180.0, 180.0, 10.0)):
+    for yaw in yaw_starts_rad:
         for x in np.linspace(x0, x1, 3):
             for y in np.linspace(y0, y1, 3):
                 fit = least_squares(lambda p: _range_residuals(config, walls, sensors, ranges, *p), [x, y, yaw],
@@ -167,16 +164,41 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
                 found.append((c, float(px), float(py), math.atan2(math.sin(pyaw), math.cos(pyaw))))
     found.sort()
     best = found[0][0]
-    distinct: list[tuple[float, float, float]] = []
+    distinct: list[tuple[float, float, float, float]] = []
     for c, px, py, pyaw in found:
         if c > best + 1.0:  # soft-L1 units: about one extra 3 cm residual
             break
-        if all(math.hypot(px - q[0], py - q[1]) > 0.03 or abs(math.remainder(pyaw - q[2], 2 * math.pi)) > math.radians(2)
+        if all(math.hypot(px - q[1], py - q[2]) > 0.03 or abs(math.remainder(pyaw - q[3], 2 * math.pi)) > math.radians(2)
                for q in distinct):
-            distinct.append((px, py, pyaw))
+            distinct.append((c, px, py, pyaw))
         if len(distinct) == max_candidates:
             break
     return distinct
+
+
+def pose_cost(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
+              x_m: float, y_m: float, yaw_rad: float) -> float:
+    """Robust (soft-L1) cost of a pose against one range per ToF sensor, as :func:`fit_poses` scores it."""
+    return _robust_cost(_range_residuals(config, walls, sensors, ranges, x_m, y_m, yaw_rad))
+
+
+def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4) -> list[tuple[float, float, float]]:
+    """Start poses that explain the first ToF readings, best first, within ``blind_region_m``.
+
+    Three ranges and three unknowns: in a square arena more than one pose can fit the readings
+    to a millimetre (the real task1_1 start has a second exact solution 17 degrees off).
+    :func:`fit_poses` from headings every 10 degrees collects the distinct solutions whose robust
+    cost is close to the best; the caller decides between them once the robot moves
+    (:func:`arenaloc.estimator.batch.localize`).
+    """
+    walls = Arena.from_config(config.arena).walls
+    sensors, ranges = _start_ranges(log, config)
+    if len(sensors) < 2:
+        raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
+                            f"in the first {config.init.offset_window_s:g} s")
+    fits = fit_poses(config, walls, sensors, ranges, tuple(config.init.blind_region_m),
+                     np.radians(np.arange(-180.0, 180.0, 10.0)), max_candidates)
+    return [(px, py, pyaw) for _, px, py, pyaw in fits]
 
 
 def blind_pose(log: SensorLog, config: EstimatorConfig) -> tuple[float, float, float]:

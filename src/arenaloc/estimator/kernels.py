@@ -3,8 +3,9 @@
 Everything a step needs lives in preallocated float arrays, so the loop allocates nothing:
 
 * ``x`` (9,) and ``P`` (9, 9): state and covariance, updated in place;
-* ``aux`` (:data:`AUX_SIZE`,): the filter's other memory (current time, biases, the stillness
-  detector's moving statistics), indexed by the ``A_*`` constants;
+* ``aux`` (:data:`AUX_SIZE` + 2 S,): the filter's other memory (current time, biases, the
+  stillness detector's clocks, the divergence detector, the latest range of each ToF sensor),
+  indexed by the ``A_*`` constants;
 * ``params`` (:data:`PARAM_SIZE`,): the configuration packed by :func:`pack_config`, indexed by
   the ``C_*`` constants; ``tofs`` (S, 6) the ToF sensors (angle, lever x, lever y, range bias,
   noise, latency); ``walls`` (W, 4) the arena; ``status_ok`` the accepted range-status codes;
@@ -28,9 +29,12 @@ from .state import (
     ACCEL,
     ACCEPTED,
     AX,
+    CONVERGED,
+    DIVERGING,
     AY,
     FRAME_YAW,
     GYRO,
+    HEALTH,
     MAG,
     N_FILTER,
     N_STATES,
@@ -62,12 +66,15 @@ from .state import (
  C_T_ENABLED, C_T_MIN, C_T_MAX, C_T_SIGNAL, C_T_MAXRATE, C_T_COSINC,
  C_CHI2, C_CAP, C_A_CHI2, C_A_HUBER, C_G_MAX, C_REACQ_N, C_REACQ_P, C_REACQ_V,
  C_S_ENABLED, C_S_WINDOW, C_S_GYRO, C_S_ACC, C_S_ZV, C_S_ZA, C_S_ZR, C_S_ADAPT_G, C_S_TAU_G, C_S_TAU_A,
- C_X_MIN, C_X_MAX, C_Y_MIN, C_Y_MAX) = range(57)
-PARAM_SIZE = 57
+ C_X_MIN, C_X_MAX, C_Y_MIN, C_Y_MAX,
+ C_H_WINDOW, C_H_THRESH, C_H_SUSTAIN, C_H_REINIT) = range(61)
+PARAM_SIZE = 61
 
-# Filter memory besides x and P.
-(A_T, A_GYRO_BIAS, A_ACC_BIAS_F, A_ACC_BIAS_L, A_T_MOTION, A_T_GYRO, A_T_ACC, A_TOF_REJECTS) = range(8)
-AUX_SIZE = 8
+# Filter memory besides x and P; from A_LAST_TOF on, the latest valid range of each ToF sensor and
+# its time (two entries per sensor), which a re-initialisation fits a pose to.
+(A_T, A_GYRO_BIAS, A_ACC_BIAS_F, A_ACC_BIAS_L, A_T_MOTION, A_T_GYRO, A_T_ACC, A_TOF_REJECTS,
+ A_NIS_MEAN, A_T_NIS_HIGH, A_DIVERGING, A_REINIT, A_REINIT_NEXT, A_LAST_TOF) = range(14)
+AUX_SIZE = 13
 
 # Scratch rows in ``work``.
 W_H, W_PH, W_K, W_X, W_FP = 0, 1, 2, 3, 4
@@ -96,6 +103,9 @@ def pack_config(cfg: EstimatorConfig, walls: np.ndarray) -> tuple[np.ndarray, np
     p[C_S_ENABLED], p[C_S_WINDOW], p[C_S_GYRO], p[C_S_ACC] = st.enabled, st.window_s, st.max_gyro_radps, st.max_accel_mps2
     p[C_S_ZV], p[C_S_ZA], p[C_S_ZR] = st.zupt_velocity_noise_mps, st.zupt_accel_noise_mps2, st.zupt_yaw_rate_noise_radps
     p[C_S_ADAPT_G], p[C_S_TAU_G], p[C_S_TAU_A] = st.adapt_gyro_bias, st.bias_adapt_tau_s, st.accel_bias_adapt_tau_s
+    h = cfg.health
+    p[C_H_WINDOW], p[C_H_THRESH], p[C_H_SUSTAIN], p[C_H_REINIT] = (h.nis_window, h.diverging_mean_nis, h.sustain_s,
+                                                                    h.reinit_when_still)
     xs, ys, m = walls[:, [0, 2]], walls[:, [1, 3]], cfg.arena.margin_m
     p[C_X_MIN], p[C_X_MAX], p[C_Y_MIN], p[C_Y_MAX] = xs.min() + m, xs.max() - m, ys.min() + m, ys.max() - m
     tofs = np.array([[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m, s.latency_s]
@@ -106,8 +116,12 @@ def pack_config(cfg: EstimatorConfig, walls: np.ndarray) -> tuple[np.ndarray, np
 
 def initial_aux(cfg: EstimatorConfig, t0_s: float) -> np.ndarray:
     """Filter memory at the start (matches the reference Estimator's initial attributes)."""
-    aux = np.zeros(AUX_SIZE)
+    aux = np.zeros(AUX_SIZE + 2 * len(cfg.tof.sensors))
     aux[A_T] = t0_s
+    aux[A_NIS_MEAN] = 1.0
+    aux[A_T_NIS_HIGH] = math.nan
+    aux[A_REINIT_NEXT] = -math.inf
+    aux[A_LAST_TOF:] = math.nan
     aux[A_GYRO_BIAS] = cfg.gyro.bias_radps
     aux[A_ACC_BIAS_F], aux[A_ACC_BIAS_L] = cfg.accel.bias_forward_mps2, cfg.accel.bias_left_mps2
     aux[A_T_MOTION] = t0_s
@@ -318,6 +332,34 @@ def _record(diag, n, t, kind, sensor, z, h, S, reason):
 
 
 @njit(cache=True)
+def watch_health(aux, t, nis, still, params, diag, n):
+    """Feed one ToF NIS to the divergence detector; returns the new diagnostics count.
+
+    Keeps the moving mean (about ``nis_window`` readings) of NIS, clipped at the gate; flags
+    divergence once the mean has stayed above ``diverging_mean_nis`` for ``sustain_s``, and
+    convergence once it is below half of that. Asks for a re-initialisation (``aux[A_REINIT]``)
+    when diverging while still, if enabled, at most once per ``sustain_s``.
+    """
+    aux[A_NIS_MEAN] += (min(nis, params[C_CHI2]) - aux[A_NIS_MEAN]) / params[C_H_WINDOW]
+    mean = aux[A_NIS_MEAN]
+    if mean > params[C_H_THRESH]:
+        if not math.isfinite(aux[A_T_NIS_HIGH]):
+            aux[A_T_NIS_HIGH] = t
+        if aux[A_DIVERGING] <= 0 and t - aux[A_T_NIS_HIGH] >= params[C_H_SUSTAIN]:
+            aux[A_DIVERGING] = 1.0
+            n = _record(diag, n, t, HEALTH, 0, mean, math.nan, math.nan, DIVERGING)
+    else:
+        aux[A_T_NIS_HIGH] = math.nan
+        if aux[A_DIVERGING] > 0 and mean < 0.5 * params[C_H_THRESH]:
+            aux[A_DIVERGING] = 0.0
+            n = _record(diag, n, t, HEALTH, 0, mean, math.nan, math.nan, CONVERGED)
+    if aux[A_DIVERGING] > 0 and params[C_H_REINIT] > 0 and still and t >= aux[A_REINIT_NEXT]:
+        aux[A_REINIT] = 1.0
+        aux[A_REINIT_NEXT] = t + params[C_H_SUSTAIN]
+    return n
+
+
+@njit(cache=True)
 def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, diag, n):
     """Apply one reading: predict to ``t``, then update. Returns the new diagnostics count.
 
@@ -461,6 +503,8 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
             reason = REJECT_TURNING
     if reason != ACCEPTED:
         return _record(diag, n, t, TOF, sensor, z, nan, nan, reason)
+    aux[A_LAST_TOF + 2 * sensor] = z
+    aux[A_LAST_TOF + 2 * sensor + 1] = t
     h, cos_inc = tof_model(x, H, walls, tofs[sensor, 0], tofs[sensor, 1], tofs[sensor, 2], tofs[sensor, 5])
     R = tofs[sensor, 4] ** 2
     S = nan
@@ -493,7 +537,10 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
             P[VX, VX] += params[C_REACQ_V] ** 2
             P[VY, VY] += params[C_REACQ_V] ** 2
             aux[A_TOF_REJECTS] = 0.0
-    return _record(diag, n, t, TOF, sensor, z, h, S, reason)
+    n = _record(diag, n, t, TOF, sensor, z, h, S, reason)
+    if reason == ACCEPTED or reason == REJECT_GATE or reason == REJECT_CAP or reason == REJECT_INCIDENCE:
+        n = watch_health(aux, t, innovation * innovation / S, _is_still(aux, t, params), params, diag, n)
+    return n
 
 
 @njit(cache=True)
@@ -508,24 +555,28 @@ def state_at(x, P, aux, work, t, params, x_out, P_out):
 
 @njit(cache=True)
 def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, x, P, aux, params, tofs, walls, status_ok,
-        X_out, P_out, frame_out, diag, covariance_mode):
+        X_out, P_out, frame_out, diag, covariance_mode, i0, j0, n0):
     """The batch loop: every event in order; the estimate at every row time.
 
-    ``covariance_mode``: 2 stores full 8x8 covariances, 1 only their diagonal (in ``P_out[:, 0]``),
-    0 none. Returns the number of diagnostic rows written.
+    Starts at row ``i0`` and event ``j0`` with ``n0`` diagnostic rows written. ``covariance_mode``:
+    2 stores full 8x8 covariances, 1 only their diagonal (in ``P_out[:, 0]``), 0 none. Returns
+    ``(n, i, j)``: diagnostic rows written, and the row and event to resume from when the loop
+    stopped early because the filter asked for a re-initialisation (``i == len(rows_t)`` when done).
     """
     work = np.zeros((WORK_SIZE, N_FILTER))
     xr = np.zeros(N_FILTER)
     Pr = np.zeros((N_FILTER, N_FILTER))
-    n = 0
-    j = 0
+    n = n0
+    j = j0
     m = ev_t.shape[0]
-    for i in range(rows_t.shape[0]):
+    for i in range(i0, rows_t.shape[0]):
         t_row = rows_t[i]
         while j < m and ev_t[j] <= t_row:
             n = step(ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j], x, P, aux, work, params, tofs, walls,
                      status_ok, diag, n)
             j += 1
+            if aux[A_REINIT] > 0:
+                return n, i, j
         state_at(x, P, aux, work, t_row, params, xr, Pr)
         for k in range(N_STATES):
             X_out[i, k] = xr[k]
@@ -537,4 +588,4 @@ def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, x, P, aux, params, tofs, walls, 
         elif covariance_mode == 1:
             for a in range(N_STATES):
                 P_out[i, 0, a] = Pr[a, a]
-    return n
+    return n, rows_t.shape[0], j

@@ -17,15 +17,19 @@ import numpy as np
 
 from ..arena import Arena
 from ..config import EstimatorConfig
-from . import models
+from . import health, models
 from .common import Diagnostic, initial_state, wrap_angle
 from .state import (
     ACCEL,
     ACCEPTED,
     AX,
     AY,
+    CONVERGED,
+    DIVERGING,
     GYRO,
+    HEALTH,
     MAG,
+    REINITIALISED,
     FRAME_YAW,
     N_FILTER,
     REJECT_CAP,
@@ -100,6 +104,12 @@ class ReferenceEstimator:
         self._t_acc = math.nan
         self._sensors = config.tof.sensors
         self._tof_rejects = 0
+        # Divergence detector (see HealthConfig) and the latest valid range of each ToF sensor.
+        self.mean_nis = 1.0
+        self.diverging = False
+        self._t_nis_high = math.nan
+        self._reinit_next = -math.inf
+        self._last_ranges = np.full((len(self._sensors), 2), math.nan)
 
     # ------------------------------------------------------------------ prediction
     def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -275,6 +285,7 @@ class ReferenceEstimator:
         if reason != ACCEPTED:
             self._record(t_s, TOF, sensor, z, math.nan, math.nan, reason)
             return
+        self._last_ranges[sensor] = z, t_s
         h, H, cos_inc = models.tof_model(self.x, self.walls, math.radians(spec.angle_deg),
                                          spec.lever_x_m, spec.lever_y_m, spec.latency_s)
         if not math.isfinite(h):
@@ -303,6 +314,29 @@ class ReferenceEstimator:
             if self._tof_rejects >= self.config.gating.reacquire_after:
                 self._reacquire()
         self._record(t_s, TOF, sensor, z, h, S, reason)
+        if reason in (ACCEPTED, REJECT_GATE, REJECT_CAP, REJECT_INCIDENCE):
+            self._watch_health(t_s, innovation**2 / S)
+
+    def _watch_health(self, t_s: float, nis: float) -> None:
+        """The divergence detector (see :class:`arenaloc.config.HealthConfig`), and the re-initialisation."""
+        hc = self.config.health
+        self.mean_nis += (min(nis, self.config.gating.chi2_gate) - self.mean_nis) / hc.nis_window
+        if self.mean_nis > hc.diverging_mean_nis:
+            if not math.isfinite(self._t_nis_high):
+                self._t_nis_high = t_s
+            if not self.diverging and t_s - self._t_nis_high >= hc.sustain_s:
+                self.diverging = True
+                self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, DIVERGING)
+        else:
+            self._t_nis_high = math.nan
+            if self.diverging and self.mean_nis < 0.5 * hc.diverging_mean_nis:
+                self.diverging = False
+                self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, CONVERGED)
+        if self.diverging and hc.reinit_when_still and self.is_still(t_s) and t_s >= self._reinit_next:
+            self._reinit_next = t_s + hc.sustain_s
+            if health.reinitialise(self.config, self.walls, self.x, self.P, self._last_ranges, t_s):
+                self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, REINITIALISED)
+                self.mean_nis, self._t_nis_high, self.diverging, self._tof_rejects = 1.0, math.nan, False, 0
 
     def _reacquire(self) -> None:
         """Lost: every ToF reading for a while disagreed. Widen position and velocity uncertainty."""

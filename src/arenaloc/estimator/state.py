@@ -17,8 +17,8 @@ N_FILTER = 9
 STATE_NAMES = ("x_m", "vx_mps", "ax_mps2", "y_m", "vy_mps", "ay_mps2", "yaw_rad", "yaw_rate_radps")
 
 #: Reading kinds as they appear in the event stream and the diagnostics.
-GYRO, ACCEL, MAG, TOF, STILL = range(5)
-KIND_NAMES = ("gyro", "accel", "mag", "tof", "still")
+GYRO, ACCEL, MAG, TOF, STILL, HEALTH = range(6)
+KIND_NAMES = ("gyro", "accel", "mag", "tof", "still", "health")
 
 #: Why a reading was not applied (diagnostic codes); ACCEPTED means it was.
 ACCEPTED = 0
@@ -32,7 +32,12 @@ REJECT_NO_WALL = 7
 REJECT_GATE = 8
 REJECT_CAP = 9
 REJECT_DISABLED = 10
+#: Filter-health events (diagnostic rows of kind ``HEALTH``; ``z`` holds the moving mean ToF NIS).
+DIVERGING = 11
+CONVERGED = 12
+REINITIALISED = 13
 REASON_NAMES = (
     "accepted", "non-finite", "status", "range limits", "low signal", "turning",
     "oblique wall", "no wall hit", "chi2 gate", "innovation cap", "disabled",
+    "diverging", "converged", "re-initialised",
 )

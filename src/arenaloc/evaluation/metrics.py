@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..estimator.state import KIND_NAMES, REASON_NAMES, TOF, X, Y, YAW
+from ..estimator.state import HEALTH, KIND_NAMES, REASON_NAMES, TOF, X, Y, YAW
 from ..inspection import position_jumps
 from ..log import GroundTruth
 
@@ -217,6 +217,8 @@ def sensor_name(kind: int, sensor: int) -> str:
 
 def sensor_stats(diagnostics: dict[str, np.ndarray]) -> list[SensorStats]:
     """Per-sensor counts by reason and NIS of the accepted updates."""
+    keep = diagnostics["kind"] != HEALTH  # health events are not readings (see divergence_episodes)
+    diagnostics = {k: v[keep] for k, v in diagnostics.items()}
     kind, sensor, reason = diagnostics["kind"], diagnostics["sensor"], diagnostics["reason"]
     names = np.array([sensor_name(k, s) for k, s in zip(kind, sensor)]) if kind.size else np.array([], dtype=str)
     out = []
