@@ -50,3 +50,15 @@ def test_filter_survives_every_fault(real_logs, name):
     assert results["tof_blackout_3s"].recovery_s <= 2.0
     assert results["accel_spikes"].ratio <= 1.5
     assert results["timestamp_jitter_2ms"].ratio <= 1.5
+
+
+def test_random_faults_are_drawn_several_times():
+    """`bench --faults --draws N`: a random fault's figure is the median of N different draws."""
+    from arenaloc.simulation import simulate
+
+    log = simulate("circuit", seed=0)
+    results = {r.fault: r for r in fault_bench(log, default_config(), draws=3)}
+    drop = results["tof_drop_50pct"]
+    assert len(drop.draw_ratios) == 3 and len(set(drop.draw_ratios)) == 3  # three different draws
+    assert drop.ratio == pytest.approx(float(np.median(drop.draw_ratios)))
+    assert results["tof_blackout_3s"].draw_ratios == ()  # deterministic: run once

@@ -183,7 +183,12 @@ def has_filterpy() -> bool:
 
 @dataclass(frozen=True)
 class FaultResult:
-    """One log under one injected fault."""
+    """One log under one injected fault.
+
+    A random fault (one with a seed) is drawn ``draws`` times: ``position_rmse_m`` and ``ratio``
+    are then the medians over the draws, ``draw_ratios`` each draw's ratio (a single draw of 50%
+    dropout can drop the one along-track sensor for 0.6 s at the worst moment, or not).
+    """
 
     log: str
     fault: str
@@ -193,6 +198,7 @@ class FaultResult:
     finite: bool
     max_error_during_blackout_m: float | None = None
     recovery_s: float | None = None
+    draw_ratios: tuple[float, ...] = ()
 
 
 def recovery_time_s(t_s: np.ndarray, error_m: np.ndarray, end_s: float, within_m: float = 0.05) -> float:
@@ -206,8 +212,14 @@ def recovery_time_s(t_s: np.ndarray, error_m: np.ndarray, end_s: float, within_m
     return float(t_s[bad[-1] + 1] - end_s)
 
 
-def fault_bench(log: SensorLog, config: EstimatorConfig) -> list[FaultResult]:
-    """Position RMSE of ``log`` clean and with each fault of :data:`arenaloc.faults.FAULTS` injected."""
+def fault_bench(log: SensorLog, config: EstimatorConfig, draws: int = 1) -> list[FaultResult]:
+    """Position RMSE of ``log`` clean and with each fault of :data:`arenaloc.faults.FAULTS` injected.
+
+    Each random fault is drawn ``draws`` times (seeds counted up from the fault's default one);
+    its figures are the medians over the draws.
+    """
+    import inspect
+
     from .estimator.batch import localize
     from .evaluation.metrics import accuracy, position_error_m
     from .faults import FAULTS, blackout_window
@@ -215,6 +227,15 @@ def fault_bench(log: SensorLog, config: EstimatorConfig) -> list[FaultResult]:
     clean = accuracy(localize(log, config).X, log.ground_truth).position_rmse_m
     out = []
     for name, inject in FAULTS.items():
+        seed = inspect.signature(inject).parameters.get("seed")
+        if seed is not None and draws > 1:
+            runs = [localize(inject(log, seed=seed.default + k), config) for k in range(draws)]
+            rmses = [accuracy(e.X, log.ground_truth).position_rmse_m for e in runs]
+            rmse = float(np.median(rmses))
+            finite = all(bool(np.all(np.isfinite(e.X)) and (e.P is None or np.all(np.isfinite(e.P)))) for e in runs)
+            out.append(FaultResult(log.name, name, clean, rmse, rmse / clean, finite,
+                                   draw_ratios=tuple(r / clean for r in rmses)))
+            continue
         est = localize(inject(log), config)
         rmse = accuracy(est.X, log.ground_truth).position_rmse_m
         extra = {}
