@@ -149,3 +149,25 @@ def test_streamed_chunks_equal_the_batch_run(real_logs):
     np.testing.assert_array_equal(np.concatenate([c[2] for c in chunks]), batch.P)
     np.testing.assert_array_equal(np.concatenate([c[0] for c in chunks]), log.t_s)
     np.testing.assert_array_equal(np.concatenate([c[3] for c in chunks]), batch.frame_yaw_rad)
+
+
+@needs_data
+@pytest.mark.parametrize("name", TASK_LOGS)
+def test_gyro_bias_state_tracks_a_bias_step(real_logs, name):
+    """The fault bench's +0.02 rad/s gyro step halfway: the bias state follows it by the end of the log."""
+    from arenaloc.estimator.batch import best_start
+    from arenaloc.faults import gyro_bias_step
+
+    config = default_config()
+    log = gyro_bias_step(real_logs[name])
+    pose, _, offset = best_start(log, config, "gt")
+    events = events_from_log(log, config)
+    est = Estimator(config, float(log.physical_time(log.t_s[:1])[0]), pose, frame_yaw_offset_rad=offset)
+    half = float(log.physical_time(np.array([log.t_s[0] + 0.5 * log.duration_s]))[0])
+    before = None
+    for j in range(len(events)):
+        if before is None and events.t_s[j] >= half:
+            before = est.gyro_bias_radps
+        apply_event(est, events, j)
+    assert abs(before - config.gyro.bias_radps) < 0.002  # the calibrated bias, give or take its drift
+    assert est.gyro_bias_radps - before == pytest.approx(0.02, abs=0.001)

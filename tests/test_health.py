@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from arenaloc.config import EstimatorConfig, default_config
-from arenaloc.estimator.batch import apply_event, events_from_log, localize, run_estimator
+from arenaloc.estimator.batch import apply_event, events_from_log, localize
 from arenaloc.estimator.common import initial_covariance
 from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.health import DivergenceEpisode, divergence_episodes
 from arenaloc.estimator.init import pose_from_truth
+from arenaloc.estimator.reference import ReferenceEstimator
 from arenaloc.estimator.state import CONVERGED, DIVERGING, HEALTH, REINITIALISED, TOF
 from arenaloc.faults import gyro_bias_step, spurious_tof
 from arenaloc.simulation import simulate
@@ -22,16 +23,19 @@ def _with_reinit(config: EstimatorConfig, on: bool = True) -> EstimatorConfig:
     return config.model_copy(update={"health": config.health.model_copy(update={"reinit_when_still": on})})
 
 
-def _kidnapped_run(config: EstimatorConfig, kick_yaw_deg: float, kick_m: float = 0.0, kick_at_s: float = 5.0):
+def _kidnapped_run(config: EstimatorConfig, kick_yaw_deg: float, kick_m: float = 0.0, kick_at_s: float = 5.0,
+                   estimator: type = Estimator):
     """A simulated robot standing still; at ``kick_at_s`` the filter's heading (and position) is knocked off.
 
-    Returns the health events ``(t_s, reason)`` and the final position and heading errors.
+    Returns the health events ``(t_s, reason)``, the final position and heading errors, and the
+    final state.
     """
     log = simulate("still", seed=0, duration_s=20.0)
     events = events_from_log(log, config)
     clock = log.physical_time(log.t_s)
     # A blind start: the sensors' frame is the frame, so the heading has no second state to hide in.
-    est = Estimator(config, float(clock[0]), pose_from_truth(log), initial_covariance(config, blind=True))
+    est = estimator(config, float(clock[0]), pose_from_truth(log), initial_covariance(config, blind=True))
+    est.diagnostics = []  # the reference filter keeps its diagnostics only when given a list
     health, kicked = [], False
     for j in range(len(events)):
         apply_event(est, events, j)
@@ -39,25 +43,30 @@ def _kidnapped_run(config: EstimatorConfig, kick_yaw_deg: float, kick_m: float =
             est.x[6] += np.radians(kick_yaw_deg)
             est.x[0] += kick_m
             kicked = True
-        if est.last_health is not None:
-            health.append((float(events.t_s[j]), est.last_health.reason))
+        last_health = getattr(est, "last_health", None)
+        if last_health is not None:
+            health.append((float(events.t_s[j]), last_health.reason))
+    if isinstance(est, ReferenceEstimator):
+        health = [(d.t_s, d.reason) for d in est.diagnostics if d.kind == HEALTH]
     x, _ = est.state_at(float(clock[-1]))
     gt = log.ground_truth
     pos_err = float(np.hypot(x[0] - gt.position_m[-1, 0], x[3] - gt.position_m[-1, 1]))
     yaw_err = float(np.degrees(abs(np.angle(np.exp(1j * (x[6] - gt.yaw_rad()[-1]))))))
-    return health, pos_err, yaw_err
+    return health, pos_err, yaw_err, x
 
 
 def test_a_knocked_off_heading_is_reported_and_stays_lost_without_recovery():
-    health, pos_err, yaw_err = _kidnapped_run(_with_reinit(default_config(), False), 30.0)
+    health, pos_err, yaw_err, _ = _kidnapped_run(_with_reinit(default_config(), False), 30.0)
     assert [r for _, r in health] == [DIVERGING]
     assert 5.0 < health[0][0] < 5.0 + 3.0  # within sustain_s (1 s) and the mean's rise
     assert pos_err > 0.1 or yaw_err > 10.0, (pos_err, yaw_err)  # what recovery is for
 
 
 def test_recovery_reinitialises_from_the_tof_readings_while_still():
-    health, pos_err, yaw_err = _kidnapped_run(_with_reinit(default_config()), 30.0, kick_m=0.25)
+    health, pos_err, yaw_err, _ = _kidnapped_run(_with_reinit(default_config()), 30.0, kick_m=0.25)
     assert REINITIALISED in [r for _, r in health], health
+    # Heading back within the blind-start uncertainty (5 deg): beams meeting the walls square fix it
+    # only to second order while the robot stands still.
     assert pos_err <= 0.02 and yaw_err <= 5.0, (pos_err, yaw_err)
 
 
@@ -89,23 +98,21 @@ def test_no_false_alarm_on_real_logs_clean_or_with_spurious_ranges(real_logs, na
 
 
 @needs_data
-def test_gyro_bias_step_is_reported(real_logs):
-    """The +0.02 rad/s gyro step of the fault bench loses task2_1 (heading drift, then wrong pose): flagged."""
+def test_a_gyro_step_too_big_to_track_is_reported(real_logs):
+    """+0.1 rad/s halfway through task2_1 (5.7 deg/s: far beyond the bias random walk) loses the filter: flagged."""
     log = real_logs["task2_1"]
-    est = localize(gyro_bias_step(log), default_config())
+    est = localize(gyro_bias_step(log, step_radps=0.1), default_config())
     episodes = divergence_episodes(est.diagnostics, est.row_time(est.diagnostics["t_s"]), float(log.t_s[-1]))
     step_s = float(log.t_s[0] + 0.5 * log.duration_s)
     assert episodes and all(e.start_s > step_s for e in episodes), (episodes, step_s)
 
 
-@needs_data
-def test_compiled_and_reference_agree_through_a_reinitialisation(real_logs):
-    log = gyro_bias_step(real_logs["task2_2"])
+def test_compiled_and_reference_agree_through_a_reinitialisation():
     config = _with_reinit(default_config())
-    pose = np.array(pose_from_truth(log))
-    fast = run_estimator(log, config, pose, covariance="none")
-    slow = run_estimator(log, config, pose, covariance="none", reference=True)
-    assert np.any(fast.diagnostics["reason"][fast.diagnostics["kind"] == HEALTH] == REINITIALISED)
-    for key in ("kind", "reason"):
-        np.testing.assert_array_equal(fast.diagnostics[key], slow.diagnostics[key])
-    np.testing.assert_allclose(fast.X, slow.X, rtol=0, atol=1e-6)
+    fast = _kidnapped_run(config, 30.0, kick_m=0.25)
+    slow = _kidnapped_run(config, 30.0, kick_m=0.25, estimator=ReferenceEstimator)
+    # The streaming filter shows the last health event of each reading (diverging and
+    # re-initialised can come with the same one); the reference lists them all.
+    assert [r for _, r in fast[0]] == [REINITIALISED] and [r for _, r in slow[0]] == [DIVERGING, REINITIALISED]
+    assert fast[0][0][0] == pytest.approx(slow[0][1][0])
+    np.testing.assert_allclose(fast[3], slow[3], rtol=0, atol=1e-7)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from arenaloc.arena import Arena, ray_cast
 from arenaloc.estimator import models
-from arenaloc.estimator.state import FRAME_YAW, N_FILTER, YAW
+from arenaloc.estimator.state import FRAME_YAW, GYRO_BIAS, N_FILTER, YAW, YAW_RATE
 
 SQUARE = Arena.rectangle(-1.2, 1.2, -1.2, 1.2).walls
 
@@ -47,7 +47,7 @@ def _numeric_jacobian(f, x, eps=1e-6):
 states = st.tuples(
     st.floats(-0.9, 0.9), st.floats(-0.8, 0.8), st.floats(-2, 2),
     st.floats(-0.9, 0.9), st.floats(-0.8, 0.8), st.floats(-2, 2),
-    st.floats(-math.pi, math.pi), st.floats(-2, 2), st.floats(-0.2, 0.2),
+    st.floats(-math.pi, math.pi), st.floats(-2, 2), st.floats(-0.2, 0.2), st.floats(-0.05, 0.05),
 ).map(lambda v: np.array(v))
 
 
@@ -101,3 +101,14 @@ def test_process_model_constant_acceleration_and_noise_psd():
     assert Q[2, 2] == pytest.approx(0.2)
     assert Q[0, 0] == pytest.approx(2.0 * 1e-5 / 20)
     assert np.all(np.linalg.eigvalsh(Q) >= -1e-15)
+
+
+def test_gyro_measures_rate_plus_bias_and_the_bias_is_a_random_walk():
+    x = np.zeros(N_FILTER)
+    x[YAW_RATE], x[GYRO_BIAS] = 0.3, 0.002
+    h, H = models.gyro_model(x)
+    assert h == pytest.approx(0.302)
+    np.testing.assert_allclose(H, _numeric_jacobian(lambda s: models.gyro_model(s)[0], x), atol=1e-9)
+    F, Q = models.process_model(0.5, 1e9, 1e9, 2.0, 0.5, 0.0, gyro_bias_psd=1e-6)
+    assert F[GYRO_BIAS, GYRO_BIAS] == 1.0 and np.count_nonzero(F[GYRO_BIAS]) == 1  # constant between readings
+    assert Q[GYRO_BIAS, GYRO_BIAS] == pytest.approx(0.5e-6)

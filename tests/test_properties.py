@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from arenaloc.config import default_config
 from arenaloc.estimator.filter import Estimator
-from arenaloc.estimator.state import ACCEL, GYRO, MAG, TOF
+from arenaloc.estimator.state import ACCEL, GYRO, MAG, N_FILTER, TOF
 
 CONFIG = default_config()
 wild = st.one_of(st.floats(-1e3, 1e3), st.just(math.nan), st.just(math.inf), st.just(-math.inf), st.floats(-1, 1))
@@ -84,19 +84,19 @@ def test_late_reading_does_not_make_a_turning_robot_still():
 
 
 @settings(max_examples=300, deadline=None)
-@given(scale=st.floats(-6, 20), r_exp=st.floats(-12, 2), h=st.lists(st.floats(-1e3, 1e3), min_size=9, max_size=9))
+@given(scale=st.floats(-6, 20), r_exp=st.floats(-12, 2), h=st.lists(st.floats(-1e3, 1e3), min_size=N_FILTER, max_size=N_FILTER))
 def test_joseph_update_keeps_covariance_psd_at_extreme_conditioning(scale, r_exp, h):
     """A huge P against a tiny R is where P - u u^T / S cancels; the Joseph form must stay PSD."""
     from arenaloc.estimator import kernels
 
     rng = np.random.default_rng(abs(hash((scale, r_exp))) % 2**32)
-    A = rng.normal(size=(9, 9))
-    P = A @ A.T * 10.0**scale + np.eye(9) * 10.0 ** (scale - 3)
+    A = rng.normal(size=(N_FILTER, N_FILTER))
+    P = A @ A.T * 10.0**scale + np.eye(N_FILTER) * 10.0 ** (scale - 3)
     H = np.array(h)
     if not np.any(H):
         return
-    x = np.zeros(9)
-    work = np.zeros((kernels.WORK_SIZE, 9))
+    x = np.zeros(N_FILTER)
+    work = np.zeros((kernels.WORK_SIZE, N_FILTER))
     R = 10.0**r_exp
     P0 = P.copy()
     kernels.scalar_update(x, P, H, work, 0.1, R)

@@ -42,12 +42,7 @@ def _filterpy_estimator_class() -> type:
         def predict(self, t_s: float) -> None:
             dt = t_s - self.t_s
             if dt > 0:
-                p = self.config.process
-                from .estimator import models
-
-                F, Q = models.process_model(dt, p.velocity_damping_tau_s, p.accel_damping_tau_s,
-                                            p.jerk_psd_m2ps5, p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps,
-                                            p.frame_yaw_psd_rad2ps if self.P[8, 8] > 0 else 0.0)
+                F, Q = self.transition(dt, self.P)
                 kf = self.kf
                 kf.x, kf.P, kf.F, kf.Q = self.x[:, None], self.P, F, Q
                 kf.predict()

@@ -42,6 +42,8 @@ class ProcessNoise(_Model):
     accel_damping_tau_s: Positive = Field(0.5, description="time constant of acceleration decay [s]")
     position_psd_m2ps: NonNegative = Field(1e-5, description="extra white position noise [m^2/s] (unmodelled slip)")
     frame_yaw_psd_rad2ps: NonNegative = Field(1e-7, description="random walk of the sensor frame's yaw offset [rad^2/s]")
+    gyro_bias_psd_rad2ps3: NonNegative = Field(
+        1e-7, description="random walk of the gyro bias [rad^2/s^3] (the bias is a filter state)")
 
 
 class GyroConfig(_Model):
@@ -169,10 +171,6 @@ class StillnessConfig(_Model):
     zupt_velocity_noise_mps: Positive = 0.005
     zupt_accel_noise_mps2: Positive = 0.05
     zupt_yaw_rate_noise_radps: Positive = 0.002
-    adapt_gyro_bias: bool = Field(
-        False, description="re-estimate the gyro bias while still (off: on the real logs the calibrated "
-                           "bias gives 0.2-0.4 deg better yaw RMSE than the re-estimate)")
-    bias_adapt_tau_s: Positive = Field(5.0, description="time constant of the gyro-bias re-estimate while still [s]")
     accel_bias_adapt_tau_s: Positive = Field(
         2.0, description="time constant of the accelerometer-bias re-estimate while still [s]")
 
@@ -244,6 +242,8 @@ class InitConfig(_Model):
     accel_std_mps2: Positive = 0.2
     yaw_std_deg: Positive = 2.0
     yaw_rate_std_radps: Positive = 0.02
+    gyro_bias_std_radps: Positive = Field(
+        0.0005, description="uncertainty of the gyro bias at the start, around gyro.bias_radps [rad/s]")
     blind_position_std_m: Positive = 0.1
     blind_yaw_std_deg: Positive = 5.0
     blind_region_m: tuple[float, float, float, float] = Field(

@@ -61,7 +61,7 @@ class Diagnostic:
 
 
 def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:
-    """Diagonal initial covariance (9x9) from the config's initial standard deviations.
+    """Diagonal initial covariance (10x10) from the config's initial standard deviations.
 
     A blind start defines the frame by the sensors themselves, so its frame offset is exactly 0.
     """
@@ -71,24 +71,29 @@ def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:
     frame = 0.0 if blind else math.radians(init.frame_yaw_std_deg)
     std = np.array([pos, init.velocity_std_mps, init.accel_std_mps2,
                     pos, init.velocity_std_mps, init.accel_std_mps2,
-                    yaw, init.yaw_rate_std_radps, frame])
+                    yaw, init.yaw_rate_std_radps, frame, init.gyro_bias_std_radps])
     return np.diag(std**2)
 
 
 
 
 def initial_state(cfg: EstimatorConfig, x0, P0: np.ndarray | None, frame_yaw_offset_rad: float):  # noqa: ANN001
-    """Filter state (9,) and covariance (9, 9) from a pose ``(x, y, yaw)`` or a full 8- or 9-state."""
-    from .state import FRAME_YAW, N_FILTER, N_STATES, X, Y, YAW
+    """Filter state (10,) and covariance (10, 10) from a pose ``(x, y, yaw)``, an 8-state or a full state.
+
+    The frame offset comes from ``frame_yaw_offset_rad``; the gyro bias from ``cfg.gyro`` unless
+    ``x0`` is a full state.
+    """
+    from .state import FRAME_YAW, GYRO_BIAS, N_FILTER, N_STATES, X, Y, YAW
 
     x = np.zeros(N_FILTER)
+    x[GYRO_BIAS] = cfg.gyro.bias_radps
     x0 = np.asarray(x0, dtype=float)
     if x0.shape == (3,):
         x[X], x[Y], x[YAW] = x0
     elif x0.shape in ((N_STATES,), (N_FILTER,)):
         x[: x0.size] = x0
     else:
-        raise ValueError(f"x0 must have 3 (x, y, yaw), 8 or 9 values, got {x0.shape}")
+        raise ValueError(f"x0 must have 3 (x, y, yaw), {N_STATES} or {N_FILTER} values, got {x0.shape}")
     x[FRAME_YAW] = float(frame_yaw_offset_rad)
     if not np.all(np.isfinite(x)):
         raise ValueError("initial state is not finite")

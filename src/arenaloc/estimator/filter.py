@@ -33,7 +33,7 @@ from ..arena import Arena
 from ..config import EstimatorConfig
 from . import health, kernels
 from .common import Diagnostic, initial_state
-from .state import ACCEL, GYRO, HEALTH, MAG, N_FILTER, REINITIALISED, TOF
+from .state import ACCEL, GYRO, GYRO_BIAS, HEALTH, MAG, N_FILTER, REINITIALISED, TOF
 
 
 class Estimator:
@@ -47,7 +47,7 @@ class Estimator:
         Time of the initial state [s].
     x0 : sequence of 3, 8 or 9 floats
         Initial pose ``(x_m, y_m, yaw_rad)`` (velocities and accelerations zero), or a full state.
-    P0 : ndarray (9, 9), optional
+    P0 : ndarray (10, 10), optional
         Initial covariance; default from ``config.init``.
     frame_yaw_offset_rad : float
         Initial yaw of the sensors' frame relative to the frame the state is expressed in (see
@@ -55,9 +55,9 @@ class Estimator:
 
     Attributes
     ----------
-    x : ndarray (9,)
-        State at time :attr:`t_s`: ``[x, vx, ax, y, vy, ay, yaw, yaw_rate, frame_yaw]``.
-    P : ndarray (9, 9)
+    x : ndarray (10,)
+        State at time :attr:`t_s`: ``[x, vx, ax, y, vy, ay, yaw, yaw_rate, frame_yaw, gyro_bias]``.
+    P : ndarray (10, 10)
         Its covariance.
     last : Diagnostic or None
         What the last call did (the last of its updates when it made several).
@@ -87,8 +87,8 @@ class Estimator:
 
     @property
     def gyro_bias_radps(self) -> float:
-        """Current gyro bias [rad/s] (the config's, or re-estimated while still if enabled)."""
-        return float(self._aux[kernels.A_GYRO_BIAS])
+        """Current estimate of the gyro bias [rad/s] (the ``gyro_bias`` state)."""
+        return float(self.x[GYRO_BIAS])
 
     @property
     def accel_bias_mps2(self) -> np.ndarray:
@@ -147,7 +147,7 @@ class Estimator:
             self._aux[kernels.A_T] = float(t_s)
 
     def state_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """State (9,) and covariance (9, 9) predicted to ``t_s`` without changing the filter."""
+        """State (10,) and covariance (10, 10) predicted to ``t_s`` without changing the filter."""
         x, P = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
         kernels.state_at(self.x, self.P, self._aux, self._work, float(t_s), self._params, x, P)
         return x, P

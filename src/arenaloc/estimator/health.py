@@ -20,8 +20,8 @@ import numpy as np
 
 from ..config import EstimatorConfig
 from .init import fit_poses, pose_cost
-from .state import (AX, AY, CONVERGED, DIVERGING, FRAME_YAW, HEALTH, N_STATES, REINITIALISED, VX, VY, X, Y, YAW,
-                    YAW_RATE)
+from .state import (AX, AY, CONVERGED, DIVERGING, FRAME_YAW, GYRO_BIAS, HEALTH, N_STATES, REINITIALISED, VX, VY, X,
+                    Y, YAW, YAW_RATE)
 
 #: A re-initialisation must fit the latest ranges this much better (soft-L1 units, about three
 #: extra 3 cm residuals) than the current pose, or the filter keeps its pose.
@@ -42,8 +42,8 @@ def reinitialise(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: n
     better than the current pose (:data:`MIN_COST_GAIN`): then position and heading take it,
     velocity, acceleration and yaw rate restart at zero (the robot is still), and their
     covariance restarts as at a blind start (``init.blind_*`` and the other ``init`` standard
-    deviations), uncorrelated with the frame offset, whose estimate is kept. Returns whether the
-    state was reset.
+    deviations), uncorrelated with the frame offset, whose estimate is kept; the gyro bias keeps
+    its value and gets back its start uncertainty. Returns whether the state was reset.
     """
     fresh = np.isfinite(last_ranges[:, 0]) & (t_s - last_ranges[:, 1] <= MAX_RANGE_AGE_S)
     sensors = [int(i) for i in np.flatnonzero(fresh)]
@@ -73,6 +73,11 @@ def reinitialise(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: n
     P[:N_STATES, :] = 0.0
     P[:, :N_STATES] = 0.0
     P[np.arange(N_STATES), np.arange(N_STATES)] = std**2
+    # A lost heading may have been blamed on the gyro: reopen the bias, which the robot standing
+    # still re-learns within a second from the gyro against the zero-yaw-rate update.
+    P[GYRO_BIAS, :] = 0.0
+    P[:, GYRO_BIAS] = 0.0
+    P[GYRO_BIAS, GYRO_BIAS] = init.gyro_bias_std_radps**2
     return True
 
 

@@ -2,14 +2,14 @@
 
 Everything a step needs lives in preallocated float arrays, so the loop allocates nothing:
 
-* ``x`` (9,) and ``P`` (9, 9): state and covariance, updated in place;
+* ``x`` (10,) and ``P`` (10, 10): state and covariance, updated in place;
 * ``aux`` (:data:`AUX_SIZE` + 2 S,): the filter's other memory (current time, biases, the
   stillness detector's clocks, the divergence detector, the latest range of each ToF sensor),
   indexed by the ``A_*`` constants;
 * ``params`` (:data:`PARAM_SIZE`,): the configuration packed by :func:`pack_config`, indexed by
   the ``C_*`` constants; ``tofs`` (S, 6) the ToF sensors (angle, lever x, lever y, range bias,
   noise, latency); ``walls`` (W, 4) the arena; ``status_ok`` the accepted range-status codes;
-* ``work`` (:data:`WORK_SIZE`, 9): scratch rows.
+* ``work`` (:data:`WORK_SIZE`, 10): scratch rows.
 
 The structure is exploited: the transition is block-diagonal with at most three non-zeros per
 row, so ``F P F^T`` is formed row by row instead of by two dense 9x9 products, and every update is
@@ -34,6 +34,7 @@ from .state import (
     AY,
     FRAME_YAW,
     GYRO,
+    GYRO_BIAS,
     HEALTH,
     MAG,
     N_FILTER,
@@ -65,16 +66,25 @@ from .state import (
  C_M_ENABLED, C_M_XAXIS, C_M_YAXIS, C_M_HX, C_M_HY, C_M_S00, C_M_S01, C_M_S10, C_M_S11, C_M_OFFSET, C_M_NOISE,
  C_T_ENABLED, C_T_MIN, C_T_MAX, C_T_SIGNAL, C_T_MAXRATE, C_T_COSINC,
  C_CHI2, C_CAP, C_A_CHI2, C_A_HUBER, C_G_MAX, C_REACQ_N, C_REACQ_P, C_REACQ_V,
- C_S_ENABLED, C_S_WINDOW, C_S_GYRO, C_S_ACC, C_S_ZV, C_S_ZA, C_S_ZR, C_S_ADAPT_G, C_S_TAU_G, C_S_TAU_A,
+ C_S_ENABLED, C_S_WINDOW, C_S_GYRO, C_S_ACC, C_S_ZV, C_S_ZA, C_S_ZR, C_G_BIAS_PSD, C_S_TAU_A,
  C_X_MIN, C_X_MAX, C_Y_MIN, C_Y_MAX,
- C_H_WINDOW, C_H_THRESH, C_H_SUSTAIN, C_H_REINIT) = range(61)
-PARAM_SIZE = 61
+ C_H_WINDOW, C_H_THRESH, C_H_SUSTAIN, C_H_REINIT) = range(60)
+PARAM_SIZE = 60
 
 # Filter memory besides x and P; from A_LAST_TOF on, the latest valid range of each ToF sensor and
 # its time (two entries per sensor), which a re-initialisation fits a pose to.
-(A_T, A_GYRO_BIAS, A_ACC_BIAS_F, A_ACC_BIAS_L, A_T_MOTION, A_T_GYRO, A_T_ACC, A_TOF_REJECTS,
- A_NIS_MEAN, A_T_NIS_HIGH, A_DIVERGING, A_REINIT, A_REINIT_NEXT, A_LAST_TOF) = range(14)
-AUX_SIZE = 13
+(A_T, A_ACC_BIAS_F, A_ACC_BIAS_L, A_T_MOTION, A_T_ACC, A_GYRO_MEAN, A_TOF_REJECTS,
+ A_NIS_MEAN, A_T_NIS_HIGH, A_DIVERGING, A_REINIT, A_REINIT_NEXT, A_LAST_TOF) = range(13)
+AUX_SIZE = 12
+
+#: While still, the zero-yaw-rate update is made only with a *steady* gyro reading: within this
+#: many gyro sigmas of the moving mean of the last readings (weight :data:`GYRO_MEAN_WEIGHT`, about
+#: 0.1 s). The stillness detector needs one reading above its threshold to notice a turn starting;
+#: zeroing the rate against the readings of the ramp before that would teach the bias state the
+#: turn (+0.0036 rad/s at every turn's start on the simulated circuit). A changed bias reads
+#: steady, so it is still learnt while standing.
+ZUPT_RATE_SIGMAS = 3.5
+GYRO_MEAN_WEIGHT = 0.1
 
 # Scratch rows in ``work``.
 W_H, W_PH, W_K, W_X, W_FP = 0, 1, 2, 3, 4
@@ -102,7 +112,7 @@ def pack_config(cfg: EstimatorConfig, walls: np.ndarray) -> tuple[np.ndarray, np
     p[C_REACQ_N], p[C_REACQ_P], p[C_REACQ_V] = gt.reacquire_after, gt.reacquire_position_std_m, gt.reacquire_velocity_std_mps
     p[C_S_ENABLED], p[C_S_WINDOW], p[C_S_GYRO], p[C_S_ACC] = st.enabled, st.window_s, st.max_gyro_radps, st.max_accel_mps2
     p[C_S_ZV], p[C_S_ZA], p[C_S_ZR] = st.zupt_velocity_noise_mps, st.zupt_accel_noise_mps2, st.zupt_yaw_rate_noise_radps
-    p[C_S_ADAPT_G], p[C_S_TAU_G], p[C_S_TAU_A] = st.adapt_gyro_bias, st.bias_adapt_tau_s, st.accel_bias_adapt_tau_s
+    p[C_G_BIAS_PSD], p[C_S_TAU_A] = pr.gyro_bias_psd_rad2ps3, st.accel_bias_adapt_tau_s
     h = cfg.health
     p[C_H_WINDOW], p[C_H_THRESH], p[C_H_SUSTAIN], p[C_H_REINIT] = (h.nis_window, h.diverging_mean_nis, h.sustain_s,
                                                                     h.reinit_when_still)
@@ -122,10 +132,9 @@ def initial_aux(cfg: EstimatorConfig, t0_s: float) -> np.ndarray:
     aux[A_T_NIS_HIGH] = math.nan
     aux[A_REINIT_NEXT] = -math.inf
     aux[A_LAST_TOF:] = math.nan
-    aux[A_GYRO_BIAS] = cfg.gyro.bias_radps
     aux[A_ACC_BIAS_F], aux[A_ACC_BIAS_L] = cfg.accel.bias_forward_mps2, cfg.accel.bias_left_mps2
     aux[A_T_MOTION] = t0_s
-    aux[A_T_GYRO] = aux[A_T_ACC] = math.nan
+    aux[A_T_ACC] = aux[A_GYRO_MEAN] = math.nan
     return aux
 
 
@@ -142,6 +151,7 @@ def _transition_rows(P, out, dt, ev, ea):
         out[YAW, j] = P[YAW, j] + dt * P[YAW_RATE, j]
         out[YAW_RATE, j] = P[YAW_RATE, j]
         out[FRAME_YAW, j] = P[FRAME_YAW, j]
+        out[GYRO_BIAS, j] = P[GYRO_BIAS, j]
 
 
 @njit(cache=True)
@@ -169,6 +179,7 @@ def predict(x, P, work, dt, params):
         P[i, YAW] = FP[i, YAW] + dt * FP[i, YAW_RATE]
         P[i, YAW_RATE] = FP[i, YAW_RATE]
         P[i, FRAME_YAW] = FP[i, FRAME_YAW]
+        P[i, GYRO_BIAS] = FP[i, GYRO_BIAS]
     q = params[C_JERK]
     d2, d3, d4, d5 = dt * dt, dt ** 3, dt ** 4, dt ** 5
     for b in (X, Y):
@@ -188,6 +199,7 @@ def predict(x, P, work, dt, params):
     P[YAW_RATE, YAW_RATE] += r * dt
     if P[FRAME_YAW, FRAME_YAW] > 0:
         P[FRAME_YAW, FRAME_YAW] += params[C_FRAME_PSD] * dt
+    P[GYRO_BIAS, GYRO_BIAS] += params[C_G_BIAS_PSD] * dt
     _symmetrize(P)
 
 
@@ -380,10 +392,8 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
             return _record(diag, n, t, GYRO, 0, raw, nan, nan, REJECT_NONFINITE)
         if abs(raw) > params[C_G_MAX]:
             return _record(diag, n, t, GYRO, 0, raw, nan, nan, REJECT_RANGE)
-        # A late reading (older than the last) neither moves the clocks back nor adapts biases.
-        dtg = max(t - aux[A_T_GYRO], 0.0) if math.isfinite(aux[A_T_GYRO]) else 0.0
-        aux[A_T_GYRO] = max(aux[A_T_GYRO], t) if math.isfinite(aux[A_T_GYRO]) else t
-        z = raw - aux[A_GYRO_BIAS]
+        # Recorded bias-corrected (z = raw - bias, h = yaw rate); the update is raw vs rate + bias.
+        z = raw - x[GYRO_BIAS]
         if abs(z) > params[C_S_GYRO]:
             aux[A_T_MOTION] = max(aux[A_T_MOTION], t)
         h = x[YAW_RATE]
@@ -391,20 +401,22 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
         for i in range(N_FILTER):
             H[i] = 0.0
         H[YAW_RATE] = 1.0
+        H[GYRO_BIAS] = 1.0
         S = innovation_variance(P, H, work, R)
         if not (math.isfinite(S) and S > 0.0):
             return _record(diag, n, t, GYRO, 0, z, h, S, REJECT_NONFINITE)
+        mean = aux[A_GYRO_MEAN] if math.isfinite(aux[A_GYRO_MEAN]) else raw
+        at_rest = abs(raw - mean) <= ZUPT_RATE_SIGMAS * params[C_G_NOISE]
+        aux[A_GYRO_MEAN] = mean + GYRO_MEAN_WEIGHT * (raw - mean)
         scalar_update(x, P, H, work, z - h, R)
         n = _record(diag, n, t, GYRO, 0, z, h, S, ACCEPTED)
         if _is_still(aux, t, params):
-            if params[C_S_ADAPT_G] > 0:
-                a = min(1.0, dtg / params[C_S_TAU_G])
-                aux[A_GYRO_BIAS] += a * (raw - aux[A_GYRO_BIAS])
             _unit_update(x, P, work, VX, 0.0, params[C_S_ZV])
             _unit_update(x, P, work, VY, 0.0, params[C_S_ZV])
             _unit_update(x, P, work, AX, 0.0, params[C_S_ZA])
             _unit_update(x, P, work, AY, 0.0, params[C_S_ZA])
-            _unit_update(x, P, work, YAW_RATE, 0.0, params[C_S_ZR])
+            if at_rest:
+                _unit_update(x, P, work, YAW_RATE, 0.0, params[C_S_ZR])
             n = _record(diag, n, t, STILL, 0, 0.0, nan, nan, ACCEPTED)
         return n
     if kind == ACCEL:

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from ..arena import ray_cast
-from .state import AX, AY, FRAME_YAW, N_FILTER, VX, VY, X, Y, YAW, YAW_RATE
+from .state import AX, AY, FRAME_YAW, GYRO_BIAS, N_FILTER, VX, VY, X, Y, YAW, YAW_RATE
 
 
 def axis_transition(dt_s: float, tau_v_s: float, tau_a_s: float) -> np.ndarray:
@@ -42,12 +42,13 @@ def axis_noise(dt_s: float, jerk_psd: float, position_psd: float) -> np.ndarray:
 
 def process_model(dt_s: float, tau_v_s: float, tau_a_s: float, jerk_psd: float,
                   yaw_accel_psd: float, position_psd: float,
-                  frame_yaw_psd: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Transition ``F`` and process noise ``Q`` (9x9) over a step of ``dt_s`` seconds.
+                  frame_yaw_psd: float = 0.0, gyro_bias_psd: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Transition ``F`` and process noise ``Q`` (10x10) over a step of ``dt_s`` seconds.
 
     The two world axes follow :func:`axis_transition`; yaw integrates a constant yaw rate driven
     by white angular acceleration of PSD ``yaw_accel_psd`` [rad^2/s^3]; the frame yaw offset is a
-    random walk of PSD ``frame_yaw_psd`` [rad^2/s].
+    random walk of PSD ``frame_yaw_psd`` [rad^2/s], the gyro bias one of PSD ``gyro_bias_psd``
+    [rad^2/s^3].
     """
     F = np.zeros((N_FILTER, N_FILTER))
     Q = np.zeros((N_FILTER, N_FILTER))
@@ -64,14 +65,16 @@ def process_model(dt_s: float, tau_v_s: float, tau_a_s: float, jerk_psd: float,
     Q[YAW_RATE, YAW_RATE] = yaw_accel_psd * dt_s
     F[FRAME_YAW, FRAME_YAW] = 1.0
     Q[FRAME_YAW, FRAME_YAW] = frame_yaw_psd * dt_s
+    F[GYRO_BIAS, GYRO_BIAS] = 1.0
+    Q[GYRO_BIAS, GYRO_BIAS] = gyro_bias_psd * dt_s
     return F, Q
 
 
 def gyro_model(x: np.ndarray) -> tuple[float, np.ndarray]:
-    """Gyro (bias and scale already removed) measures the yaw rate."""
+    """Gyro (scale and axis already applied) measures the yaw rate plus its bias."""
     H = np.zeros(N_FILTER)
-    H[YAW_RATE] = 1.0
-    return float(x[YAW_RATE]), H
+    H[YAW_RATE] = H[GYRO_BIAS] = 1.0
+    return float(x[YAW_RATE] + x[GYRO_BIAS]), H
 
 
 def accel_model(x: np.ndarray, lever_x_m: float = 0.0, lever_y_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

@@ -18,6 +18,7 @@ import numpy as np
 from ..arena import Arena
 from ..config import EstimatorConfig
 from . import health, models
+from .kernels import GYRO_MEAN_WEIGHT, ZUPT_RATE_SIGMAS
 from .common import Diagnostic, initial_state, wrap_angle
 from .state import (
     ACCEL,
@@ -31,6 +32,7 @@ from .state import (
     MAG,
     REINITIALISED,
     FRAME_YAW,
+    GYRO_BIAS,
     N_FILTER,
     REJECT_CAP,
     REJECT_DISABLED,
@@ -61,9 +63,9 @@ class ReferenceEstimator:
         Noise, geometry, gates (see :mod:`arenaloc.config`).
     t0_s : float
         Time of the initial state.
-    x0 : sequence of 3 or 8 floats
+    x0 : sequence of 3, 8 or 10 floats
         Initial pose ``(x_m, y_m, yaw_rad)`` (velocities and accelerations zero) or a full state.
-    P0 : ndarray (9, 9), optional
+    P0 : ndarray (10, 10), optional
         Initial covariance; default from ``config.init``.
     frame_yaw_offset_rad : float
         Yaw of the ToF sensors' frame relative to the frame the state is expressed in. Zero when
@@ -73,13 +75,11 @@ class ReferenceEstimator:
 
     Attributes
     ----------
-    x : ndarray (9,)
-        State at time ``t_s``: ``[x, vx, ax, y, vy, ay, yaw, yaw_rate, frame_yaw]``
+    x : ndarray (10,)
+        State at time ``t_s``: ``[x, vx, ax, y, vy, ay, yaw, yaw_rate, frame_yaw, gyro_bias]``
         (see :mod:`arenaloc.estimator.state`).
-    P : ndarray (9, 9)
+    P : ndarray (10, 10)
         Its covariance.
-    gyro_bias_radps : float
-        Current gyro bias estimate (starts at the config value, re-estimated while still).
     accel_bias_mps2 : ndarray (2,)
         Current forward and left accelerometer bias (likewise re-estimated while still: it
         changes with the board's tilt from run to run).
@@ -94,14 +94,13 @@ class ReferenceEstimator:
         self._bounds = Arena(self.walls).bounds
         self.x, self.P = initial_state(config, x0, P0, frame_yaw_offset_rad)
         self.t_s = float(t0_s)
-        self.gyro_bias_radps = config.gyro.bias_radps
         self.accel_bias_mps2 = np.array([config.accel.bias_forward_mps2, config.accel.bias_left_mps2])
         self.last: Diagnostic | None = None
         self.diagnostics: list[Diagnostic] | None = None
         # Stillness detector: exponential moving statistics over ~window_s.
         self._t_motion = float(t0_s)
-        self._t_gyro = math.nan
         self._t_acc = math.nan
+        self._gyro_mean = math.nan  # moving mean of gyro readings: is the rate steady?
         self._sensors = config.tof.sensors
         self._tof_rejects = 0
         # Divergence detector (see HealthConfig) and the latest valid range of each ToF sensor.
@@ -112,11 +111,16 @@ class ReferenceEstimator:
         self._last_ranges = np.full((len(self._sensors), 2), math.nan)
 
     # ------------------------------------------------------------------ prediction
-    def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    def transition(self, dt: float, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``F`` and ``Q`` over ``dt`` seconds (a frame offset held fixed, ``P[FRAME_YAW, FRAME_YAW] == 0``, stays fixed)."""
         p = self.config.process
-        F, Q = models.process_model(dt, p.velocity_damping_tau_s, p.accel_damping_tau_s,
+        return models.process_model(dt, p.velocity_damping_tau_s, p.accel_damping_tau_s,
                                     p.jerk_psd_m2ps5, p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps,
-                                    p.frame_yaw_psd_rad2ps if P[FRAME_YAW, FRAME_YAW] > 0 else 0.0)
+                                    p.frame_yaw_psd_rad2ps if P[FRAME_YAW, FRAME_YAW] > 0 else 0.0,
+                                    p.gyro_bias_psd_rad2ps3)
+
+    def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        F, Q = self.transition(dt, P)
         P = F @ P @ F.T + Q
         return self._inside_arena(F @ x), 0.5 * (P + P.T)
 
@@ -168,26 +172,23 @@ class ReferenceEstimator:
         if abs(raw) > g.max_rate_radps:
             self._record(t_s, GYRO, 0, raw, math.nan, math.nan, REJECT_RANGE)
             return
-        # A late reading (older than the last) neither moves the clocks back nor adapts biases.
-        dt = max(t_s - self._t_gyro, 0.0) if math.isfinite(self._t_gyro) else 0.0
-        self._t_gyro = max(self._t_gyro, t_s) if math.isfinite(self._t_gyro) else t_s
-        z = raw - self.gyro_bias_radps
-        if abs(z) > self.config.stillness.max_gyro_radps:
+        # Recorded bias-corrected (z = raw - bias, h = yaw rate); the update is raw vs rate + bias.
+        bias = float(self.x[GYRO_BIAS])
+        if abs(raw - bias) > self.config.stillness.max_gyro_radps:
             self._t_motion = max(self._t_motion, t_s)
         h, H = models.gyro_model(self.x)
         R = g.noise_radps**2
         S = self._innovation_variance(H, R)
         if not (math.isfinite(S) and S > 0.0):
-            self._record(t_s, GYRO, 0, z, h, S, REJECT_NONFINITE)
+            self._record(t_s, GYRO, 0, raw - bias, h - bias, S, REJECT_NONFINITE)
             return
-        self._scalar_update(z - h, H, R)
-        self._record(t_s, GYRO, 0, z, h, S, ACCEPTED)
+        mean = self._gyro_mean if math.isfinite(self._gyro_mean) else raw
+        at_rest = abs(raw - mean) <= ZUPT_RATE_SIGMAS * g.noise_radps
+        self._gyro_mean = mean + GYRO_MEAN_WEIGHT * (raw - mean)
+        self._scalar_update(raw - h, H, R)
+        self._record(t_s, GYRO, 0, raw - bias, h - bias, S, ACCEPTED)
         if self.is_still(t_s):
-            st = self.config.stillness
-            if st.adapt_gyro_bias:
-                alpha = min(1.0, dt / st.bias_adapt_tau_s)
-                self.gyro_bias_radps += alpha * (raw - self.gyro_bias_radps)
-            self._apply_zupt(t_s)
+            self._apply_zupt(t_s, at_rest)
 
     def update_accel(self, t_s: float, accel_mps2: Sequence[float]) -> None:
         """Apply one accelerometer reading (raw board axes, m/s^2)."""
@@ -353,11 +354,15 @@ class ReferenceEstimator:
         st = self.config.stillness
         return st.enabled and t_s - self._t_motion >= st.window_s
 
-    def _apply_zupt(self, t_s: float) -> None:
+    def _apply_zupt(self, t_s: float, at_rest: bool) -> None:
+        """Zero velocity and acceleration; zero yaw rate too if the gyro reading is ``at_rest``
+        (see :data:`arenaloc.estimator.kernels.ZUPT_RATE_SIGMAS`)."""
         st = self.config.stillness
-        for index, std in ((VX, st.zupt_velocity_noise_mps), (VY, st.zupt_velocity_noise_mps),
-                           (AX, st.zupt_accel_noise_mps2), (AY, st.zupt_accel_noise_mps2),
-                           (YAW_RATE, st.zupt_yaw_rate_noise_radps)):
+        updates = [(VX, st.zupt_velocity_noise_mps), (VY, st.zupt_velocity_noise_mps),
+                   (AX, st.zupt_accel_noise_mps2), (AY, st.zupt_accel_noise_mps2)]
+        if at_rest:
+            updates.append((YAW_RATE, st.zupt_yaw_rate_noise_radps))
+        for index, std in updates:
             H = np.zeros(N_FILTER)
             H[index] = 1.0
             self._scalar_update(-float(self.x[index]), H, std * std)

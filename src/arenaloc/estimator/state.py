@@ -9,11 +9,16 @@ relative to the frame the estimate is expressed in. It is zero and fixed when th
 own start heading; when the start pose comes from outside (motion capture), it is the unknown
 offset between that rigid body's heading and the robot's sensors, estimated online (it is only
 observable when the ToF beams meet walls obliquely, i.e. in turns).
+
+And one more, a random walk: ``gyro_bias``, the gyro's reading at zero yaw rate [rad/s], starting
+at the calibrated ``gyro.bias_radps``. The gyro measures ``yaw_rate + gyro_bias``; the bias is
+learnt whenever the yaw rate is known otherwise: standing still (the zero-yaw-rate update) and
+from heading corrections by the ToF beams.
 """
 
-X, VX, AX, Y, VY, AY, YAW, YAW_RATE, FRAME_YAW = range(9)
+X, VX, AX, Y, VY, AY, YAW, YAW_RATE, FRAME_YAW, GYRO_BIAS = range(10)
 N_STATES = 8
-N_FILTER = 9
+N_FILTER = 10
 STATE_NAMES = ("x_m", "vx_mps", "ax_mps2", "y_m", "vy_mps", "ay_mps2", "yaw_rad", "yaw_rate_radps")
 
 #: Reading kinds as they appear in the event stream and the diagnostics.
