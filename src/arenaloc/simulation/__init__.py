@@ -1,11 +1,13 @@
 """The simulator: smooth robot trajectories, the real robot's sensor flaws, named scenarios.
 
 Pure: numpy and scipy only, no files, no plots. :func:`simulate` is the one call most users
-need; :mod:`.trajectories` and :mod:`.sensors` hold the pieces.
+need; :mod:`.trajectories` and :mod:`.sensors` hold the pieces; :func:`matched_config` is the
+filter configuration that matches a sensor model (for Monte Carlo consistency checks).
 """
 
+from .matched import matched_config
 from .scenarios import SCENARIOS, Scenario, simulate, trajectory
 from .sensors import EXAMPLE_HOLES, SensorModel, sense
 from .trajectories import Limits, Trajectory
 
-__all__ = ["EXAMPLE_HOLES", "SCENARIOS", "Limits", "Scenario", "SensorModel", "Trajectory", "sense", "simulate", "trajectory"]
+__all__ = ["EXAMPLE_HOLES", "SCENARIOS", "Limits", "Scenario", "SensorModel", "Trajectory", "matched_config", "sense", "simulate", "trajectory"]
