@@ -309,31 +309,96 @@ def test_filter_on_a_stationary_robot_stays_within_a_centimetre():
     assert np.max(np.abs(yaw_err)) <= 0.2
 
 
-def test_monte_carlo_circuits_accuracy_and_consistency():
-    """50 seeds of the simulated circuit: position RMSE bound, and the filter is never overconfident.
+#: Monte Carlo runs of the circuit in CI (``benchmarks/monte_carlo.py`` runs more).
+MC_RUNS = 50
 
-    The shipped profile is tuned on the real logs; on the simulator it is conservative: its
-    (x, y, yaw) NEES averages about 1.5 where a perfectly matched filter would give 3. The test
-    asserts the upper side of the 95% band for 50 runs (the filter does not claim more than it
-    knows) and the accuracy; the lower side is not met (see README, "The simulator").
-    """
-    from scipy.stats import chi2
 
-    from arenaloc.config import default_config
-    from arenaloc.estimator.batch import localize
-    from arenaloc.evaluation.metrics import accuracy, nees
+def _monte_carlo(config, runs: int = MC_RUNS) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (x, y, yaw) NEES and position RMSE of each of ``runs`` seeds of the circuit."""
+    from arenaloc.evaluation.metrics import nees
 
-    config = default_config()
-    runs = 50
     nees_means, rmse = [], []
     for seed in range(runs):
         log = simulate("circuit", seed=seed)
         est = localize(log, config, "gt")
         nees_means.append(np.nanmean(nees(est.X, est.P, log.ground_truth)))
         rmse.append(accuracy(est.X, log.ground_truth).position_rmse_m)
-    upper = chi2.ppf(0.975, 3 * runs) / runs
+    return np.array(nees_means), np.array(rmse)
+
+
+def test_monte_carlo_matched_filter_is_consistent_and_accurate():
+    """50 seeds of the circuit, filter matched to the simulator: NEES inside the two-sided 95% band.
+
+    The mean of 50 runs' mean NEES of 3 states lies in ``chi2(150)`` quantiles / 50 = [2.41, 3.67]
+    for a consistent filter (treating each run's mean as one 3-dof draw). Measured: 2.65
+    (position 1.77 of 2, yaw 0.88 of 1), position RMSE 8.1 mm mean, 11.6 mm worst.
+    """
+    from scipy.stats import chi2
+
+    from arenaloc.simulation import matched_config
+
+    nees_means, rmse = _monte_carlo(matched_config())
+    lower, upper = chi2.ppf([0.025, 0.975], 3 * MC_RUNS) / MC_RUNS
+    assert lower < np.mean(nees_means) < upper, (lower, np.mean(nees_means), upper)
+    assert np.mean(rmse) < 0.010 and np.max(rmse) < 0.015, (np.mean(rmse), np.max(rmse))
+
+
+def test_monte_carlo_real_profile_is_accurate_and_never_overconfident():
+    """The same 50 circuits with the shipped profile: accuracy, and NEES below the band's top.
+
+    The profile is tuned on the real logs and is conservative on the simulator (NEES about 1.6,
+    mostly because it claims 0.23 deg of yaw uncertainty where the simulated yaw error is
+    0.05 deg): only the upper side of the band is asserted (see README, "The simulator").
+    """
+    from scipy.stats import chi2
+
+    nees_means, rmse = _monte_carlo(default_config())
+    upper = chi2.ppf(0.975, 3 * MC_RUNS) / MC_RUNS
     assert np.mean(nees_means) < upper, np.mean(nees_means)
     assert np.mean(rmse) < 0.012 and np.max(rmse) < 0.02, (np.mean(rmse), np.max(rmse))
+
+
+def _final_gyro_bias(log, config) -> float:
+    """The streaming Estimator's gyro bias after every reading of ``log``."""
+    from arenaloc.estimator.batch import apply_event, best_start, events_from_log
+    from arenaloc.estimator.common import initial_covariance
+    from arenaloc.estimator.filter import Estimator
+
+    pose, _, offset = best_start(log, config, "gt")
+    est = Estimator(config, float(log.physical_time(log.t_s[:1])[0]), pose, initial_covariance(config), offset)
+    events = events_from_log(log, config)
+    for j in range(len(events)):
+        apply_event(est, events, j)
+    return est.gyro_bias_radps
+
+
+def test_filter_recovers_a_different_gyro_bias():
+    """A gyro bias 0.01 rad/s off the config's: re-estimated while still, the run stays accurate.
+
+    With ``stillness.adapt_gyro_bias`` the bias is re-estimated during the circuit's first 2 s
+    at rest; ``bias_adapt_tau_s`` must be well under the 1.7 s left after the detector's window
+    (the profile's 5 s leaves 70 % of the error for the first moves). Compared with the same
+    filter on the unbiased log, position RMSE is no worse and yaw RMSE at most 1.5 deg worse
+    (yaw lost before the re-estimate converges goes into the frame-offset state, not back into
+    the start frame's yaw); without the re-estimate position RMSE is several centimetres.
+    """
+    from arenaloc.simulation import matched_config
+
+    model = SensorModel()
+    true_bias = model.gyro_bias_radps[0] + 0.01
+    biased = simulate("circuit", seed=0, gyro_bias_radps=(true_bias, *model.gyro_bias_radps[1:]))
+    unbiased = simulate("circuit", seed=0)
+    nominal = matched_config(model)  # says the model's bias, not the log's
+    adapting = nominal.model_copy(update={"stillness": nominal.stillness.model_copy(
+        update={"adapt_gyro_bias": True, "bias_adapt_tau_s": 2.0})})
+
+    reference = accuracy(localize(unbiased, adapting, "gt").X, unbiased.ground_truth)
+    recovered = accuracy(localize(biased, adapting, "gt").X, biased.ground_truth)
+    ignored = accuracy(localize(biased, nominal, "gt").X, biased.ground_truth)
+    assert recovered.position_rmse_m <= reference.position_rmse_m + 0.002 and recovered.position_rmse_m <= 0.015
+    assert recovered.yaw_rmse_deg <= reference.yaw_rmse_deg + 1.5, (recovered, reference)
+    assert ignored.position_rmse_m > 0.05, ignored
+    assert abs(_final_gyro_bias(biased, adapting) - true_bias) < 1e-3
 
 
 def test_filter_recovers_a_different_accelerometer_tilt():
