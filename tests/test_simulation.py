@@ -329,9 +329,9 @@ def _monte_carlo(config, runs: int = MC_RUNS) -> tuple[np.ndarray, np.ndarray]:
 def test_monte_carlo_matched_filter_is_consistent_and_accurate():
     """50 seeds of the circuit, filter matched to the simulator: NEES inside the two-sided 95% band.
 
-    The mean of 50 runs' mean NEES of 3 states lies in ``chi2(150)`` quantiles / 50 = [2.41, 3.67]
-    for a consistent filter (treating each run's mean as one 3-dof draw). Measured: 2.65
-    (position 1.77 of 2, yaw 0.88 of 1), position RMSE 8.1 mm mean, 11.6 mm worst.
+    The mean of 50 runs' mean NEES of 3 states lies in ``chi2(150)`` quantiles / 50 = [2.36, 3.72]
+    for a consistent filter (treating each run's mean as one 3-dof draw). Measured: 2.86
+    (position 1.99 of 2, yaw 0.88 of 1), position RMSE 7.95 mm mean, 11.2 mm worst.
     """
     from scipy.stats import chi2
 
@@ -346,7 +346,7 @@ def test_monte_carlo_matched_filter_is_consistent_and_accurate():
 def test_monte_carlo_real_profile_is_accurate_and_never_overconfident():
     """The same 50 circuits with the shipped profile: accuracy, and NEES below the band's top.
 
-    The profile is tuned on the real logs and is conservative on the simulator (NEES about 1.6,
+    The profile is tuned on the real logs and is conservative on the simulator (NEES 1.69,
     mostly because it claims 0.23 deg of yaw uncertainty where the simulated yaw error is
     0.05 deg): only the upper side of the band is asserted (see README, "The simulator").
     """

@@ -28,13 +28,13 @@ from .sensors import SensorModel
 MOTION_SEEDS: tuple[int, ...] = tuple(range(1000, 1008))
 
 #: Effective accelerometer noise for the filter's white-noise model [m/s^2], chosen empirically:
-#: the smallest mean position RMSE over circuit seeds 100-119 on the grid 0.15, 0.25, 0.3, 0.4,
-#: 0.7, 1.0 (0.3 and 0.4 tie at 8.1 mm; 0.25 gives 8.3, 0.7 8.7, 1.0 9.4, 0.15 9.9), the larger
-#: of the tie taken. It cannot be derived from the model: the simulated vibration (1.0 m/s^2 at
-#: speed) is band-passed to 5-30 Hz, so it disturbs the integrated velocity far less than white
-#: noise of that size would, and the accelerometer also reads the tangential term
-#: ``alpha x lever`` (up to 0.16 m/s^2 in the circuit's turns) that the filter does not model.
-ACCEL_NOISE_MPS2 = 0.4
+#: the smallest mean position RMSE over circuit seeds 100-119 on the grid 0.15, 0.25, 0.3, 0.35,
+#: 0.4, 0.5, 0.7, 1.0 (8.06 mm at 0.3; 0.35 8.06, 0.4 8.10, 0.5 8.28, 0.25 8.3, 0.7 8.7, 1.0 9.4,
+#: 0.15 9.9). It cannot be derived from the model: the simulated vibration (1.0 m/s^2 at speed)
+#: is band-passed to 5-30 Hz, so it disturbs the integrated velocity far less than white noise
+#: of that size would, and the accelerometer also reads the tangential term ``alpha x lever``
+#: (up to 0.16 m/s^2 in the circuit's turns) that the filter does not model.
+ACCEL_NOISE_MPS2 = 0.3
 
 
 def quantised_noise(noise: float, lsb: float) -> float:
@@ -134,7 +134,10 @@ def matched_config(model: SensorModel | None = None, base: EstimatorConfig | Non
         0.1 mm for 2-20 m^2/s^5), ``process.accel_damping_tau_s`` (flat for 0.3-1 s; the
         circuit's accelerations decorrelate over about 0.56 s) and
         ``process.velocity_damping_tau_s`` (the simulator has no damping; 100 s is none
-        over a run).
+        over a run). ``stillness.adapt_gyro_bias`` stays off: the model's bias is constant and
+        the config has it exactly, and the re-estimate also averages the first readings of
+        each move (before the detector notices it), which costs 0.8-2 deg of yaw RMSE on an
+        unbiased circuit (see ``test_filter_recovers_a_different_gyro_bias`` for when to use it).
     """
     model = SensorModel() if model is None else model
     base = default_config() if base is None else base
