@@ -373,14 +373,14 @@ def _final_gyro_bias(log, config) -> float:
 
 
 def test_filter_recovers_a_different_gyro_bias():
-    """A gyro bias 0.01 rad/s off the config's: re-estimated while still, the run stays accurate.
+    """A gyro bias 0.01 rad/s off the config's: the bias state learns it, the run stays accurate.
 
-    With ``stillness.adapt_gyro_bias`` the bias is re-estimated during the circuit's first 2 s
-    at rest; ``bias_adapt_tau_s`` must be well under the 1.7 s left after the detector's window
-    (the profile's 5 s leaves 70 % of the error for the first moves). Compared with the same
-    filter on the unbiased log, position RMSE is no worse and yaw RMSE at most 1.5 deg worse
-    (yaw lost before the re-estimate converges goes into the frame-offset state, not back into
-    the start frame's yaw); without the re-estimate position RMSE is several centimetres.
+    The matched config says the model's bias; told it is uncertain by 0.01 rad/s
+    (``init.gyro_bias_std_radps``), the filter learns the log's bias during the circuit's first
+    2 s at rest. Compared with the same filter on the unbiased log, position RMSE is no worse and
+    yaw RMSE at most 1.5 deg worse (yaw lost before the bias converges goes into the frame-offset
+    state, not back into the start frame's yaw); told the bias is exact, position RMSE is several
+    centimetres.
     """
     from arenaloc.simulation import matched_config
 
@@ -388,17 +388,16 @@ def test_filter_recovers_a_different_gyro_bias():
     true_bias = model.gyro_bias_radps[0] + 0.01
     biased = simulate("circuit", seed=0, gyro_bias_radps=(true_bias, *model.gyro_bias_radps[1:]))
     unbiased = simulate("circuit", seed=0)
-    nominal = matched_config(model)  # says the model's bias, not the log's
-    adapting = nominal.model_copy(update={"stillness": nominal.stillness.model_copy(
-        update={"adapt_gyro_bias": True, "bias_adapt_tau_s": 2.0})})
+    nominal = matched_config(model)  # says the model's bias, not the log's, and that it is exact
+    unsure = nominal.model_copy(update={"init": nominal.init.model_copy(update={"gyro_bias_std_radps": 0.01})})
 
-    reference = accuracy(localize(unbiased, adapting, "gt").X, unbiased.ground_truth)
-    recovered = accuracy(localize(biased, adapting, "gt").X, biased.ground_truth)
+    reference = accuracy(localize(unbiased, unsure, "gt").X, unbiased.ground_truth)
+    recovered = accuracy(localize(biased, unsure, "gt").X, biased.ground_truth)
     ignored = accuracy(localize(biased, nominal, "gt").X, biased.ground_truth)
     assert recovered.position_rmse_m <= reference.position_rmse_m + 0.002 and recovered.position_rmse_m <= 0.015
     assert recovered.yaw_rmse_deg <= reference.yaw_rmse_deg + 1.5, (recovered, reference)
     assert ignored.position_rmse_m > 0.05, ignored
-    assert abs(_final_gyro_bias(biased, adapting) - true_bias) < 1e-3
+    assert abs(_final_gyro_bias(biased, unsure) - true_bias) < 1e-3
 
 
 def test_filter_recovers_a_different_accelerometer_tilt():

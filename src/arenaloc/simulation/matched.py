@@ -36,6 +36,9 @@ MOTION_SEEDS: tuple[int, ...] = tuple(range(1000, 1008))
 #: (up to 0.16 m/s^2 in the circuit's turns) that the filter does not model.
 ACCEL_NOISE_MPS2 = 0.3
 
+#: The config's gyro bias is the model's exactly; the start uncertainty must still be positive.
+GYRO_BIAS_STD_FLOOR_RADPS = 1e-6
+
 
 def quantised_noise(noise: float, lsb: float) -> float:
     """Standard deviation of white noise ``noise`` after rounding to steps of ``lsb`` (uniform, lsb^2/12)."""
@@ -115,6 +118,9 @@ def matched_config(model: SensorModel | None = None, base: EstimatorConfig | Non
         * ``arena``: the square of ``arena_half_m`` (the holes are flaws, not map: the filter
           must reject readings through them);
         * ``process.position_psd_m2ps = 0``: the simulated robot does not slip;
+        * ``process.gyro_bias_psd_rad2ps3``: ``gyro_bias_walk_radps_per_sqrt_s`` squared, and
+          ``init.gyro_bias_std_radps`` :data:`GYRO_BIAS_STD_FLOOR_RADPS` (the bias is the
+          model's: 0 walk by default);
         * ``init.position_std_m``, ``init.yaw_std_deg``: the start is the simulated ground truth,
           which is exact; the floors 1 mm and 0.001 deg (the config needs positive values) are
           negligible next to what a run accumulates (0.04 deg of yaw, 8 mm of position);
@@ -134,10 +140,7 @@ def matched_config(model: SensorModel | None = None, base: EstimatorConfig | Non
         0.1 mm for 2-20 m^2/s^5), ``process.accel_damping_tau_s`` (flat for 0.3-1 s; the
         circuit's accelerations decorrelate over about 0.56 s) and
         ``process.velocity_damping_tau_s`` (the simulator has no damping; 100 s is none
-        over a run). ``stillness.adapt_gyro_bias`` stays off: the model's bias is constant and
-        the config has it exactly, and the re-estimate also averages the first readings of
-        each move (before the detector notices it), which costs 0.8-2 deg of yaw RMSE on an
-        unbiased circuit (see ``test_filter_recovers_a_different_gyro_bias`` for when to use it).
+        over a run).
     """
     model = SensorModel() if model is None else model
     base = default_config() if base is None else base
@@ -146,7 +149,8 @@ def matched_config(model: SensorModel | None = None, base: EstimatorConfig | Non
     rx, ry = model.imu_lever_m
     matched = base.model_copy(update={
         "process": base.process.model_copy(update={
-            "yaw_accel_psd_rad2ps3": yaw_accel_psd(model, scenario), "position_psd_m2ps": 0.0}),
+            "yaw_accel_psd_rad2ps3": yaw_accel_psd(model, scenario), "position_psd_m2ps": 0.0,
+            "gyro_bias_psd_rad2ps3": model.gyro_bias_walk_radps_per_sqrt_s**2}),
         "gyro": base.gyro.model_copy(update={
             "scale": model.gyro_scale, "bias_radps": model.gyro_bias_radps[0], "noise_radps": gyro_noise}),
         "accel": base.accel.model_copy(update={
@@ -156,7 +160,8 @@ def matched_config(model: SensorModel | None = None, base: EstimatorConfig | Non
         "tof": base.tof.model_copy(update={"sensors": _tof_sensors(model, base)}),
         "arena": base.arena.model_copy(update={"x_min_m": -h, "x_max_m": h, "y_min_m": -h, "y_max_m": h,
                                                "walls": ()}),
-        "init": base.init.model_copy(update={"position_std_m": 0.001, "yaw_std_deg": 0.001}),
+        "init": base.init.model_copy(update={"position_std_m": 0.001, "yaw_std_deg": 0.001,
+                                             "gyro_bias_std_radps": GYRO_BIAS_STD_FLOOR_RADPS}),
         "stillness": base.stillness.model_copy(update={
             "zupt_yaw_rate_noise_radps": base.stillness.max_gyro_radps / math.sqrt(3.0)}),
         "notes": f"matched to the simulator's sensor model and the {scenario} scenario (arenaloc.simulation.matched)",
