@@ -18,7 +18,7 @@ from ..arena import Arena
 from ..config import EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
-from .models import tof_model
+from . import kernels
 from .state import N_FILTER
 
 
@@ -67,12 +67,15 @@ def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
 
 def _range_residuals(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
                      x: float, y: float, yaw: float) -> np.ndarray:
+    # The compiled ray cast: the start searches evaluate thousands of poses.
     out = np.empty(len(sensors))
     state = np.zeros(N_FILTER)
     state[0], state[3], state[6] = x, y, yaw
+    H = np.empty(N_FILTER)
+    walls = np.ascontiguousarray(walls, dtype=float)
     for k, i in enumerate(sensors):
         spec = config.tof.sensors[i]
-        h, _, _ = tof_model(state, walls, math.radians(spec.angle_deg), spec.lever_x_m, spec.lever_y_m, 0.0)
+        h, _ = kernels.tof_model(state, H, walls, math.radians(spec.angle_deg), spec.lever_x_m, spec.lever_y_m, 0.0)
         out[k] = ranges[k] - h if math.isfinite(h) else 10.0
     return out
 
