@@ -104,14 +104,16 @@ class Estimator:
                          self._tofs, self._walls, self._status_ok, self._diag, 0)
         if self._aux[kernels.A_REINIT] > 0:
             n = self.reinitialise_now(self._diag, n)
-        # The reading's own row: health events (if any) come after it.
-        k = next(i for i in range(n - 1, -1, -1) if self._diag[i, 1] != HEALTH) if n else 0
-        row = self._diag[k]
+        d = self._diag
+        k = n - 1
+        self.last_health = None
+        if d[k, 1] == HEALTH:
+            self.last_health = Diagnostic(float(d[k, 0]), HEALTH, 0, float(d[k, 3]), np.nan, np.nan, int(d[k, 6]))
+            while k > 0 and d[k, 1] == HEALTH:  # the reading's own row comes before its health events
+                k -= 1
+        row = d[k]
         self.last = Diagnostic(float(row[0]), int(row[1]), int(row[2]), float(row[3]), float(row[4]),
                                float(row[5]), int(row[6]))
-        self.last_health = (Diagnostic(float(self._diag[n - 1, 0]), HEALTH, 0, float(self._diag[n - 1, 3]),
-                                       np.nan, np.nan, int(self._diag[n - 1, 6]))
-                            if n and self._diag[n - 1, 1] == HEALTH else None)
 
     def reinitialise_now(self, diag: np.ndarray, n: int) -> int:
         """Serve the filter's request to re-initialise from the ToF readings (see :mod:`.health`).
