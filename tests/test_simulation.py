@@ -315,23 +315,18 @@ MC_RUNS = 50
 
 def _monte_carlo(config, runs: int = MC_RUNS) -> tuple[np.ndarray, np.ndarray]:
     """Mean (x, y, yaw) NEES and position RMSE of each of ``runs`` seeds of the circuit."""
-    from arenaloc.evaluation.metrics import nees
+    from arenaloc.evaluation.montecarlo import monte_carlo
 
-    nees_means, rmse = [], []
-    for seed in range(runs):
-        log = simulate("circuit", seed=seed)
-        est = localize(log, config, "gt")
-        nees_means.append(np.nanmean(nees(est.X, est.P, log.ground_truth)))
-        rmse.append(accuracy(est.X, log.ground_truth).position_rmse_m)
-    return np.array(nees_means), np.array(rmse)
+    mc = monte_carlo(config, range(runs))
+    return mc.nees, mc.position_rmse_m
 
 
 def test_monte_carlo_matched_filter_is_consistent_and_accurate():
     """50 seeds of the circuit, filter matched to the simulator: NEES inside the two-sided 95% band.
 
     The mean of 50 runs' mean NEES of 3 states lies in ``chi2(150)`` quantiles / 50 = [2.36, 3.72]
-    for a consistent filter (treating each run's mean as one 3-dof draw). Measured: 2.86
-    (position 1.99 of 2, yaw 0.88 of 1), position RMSE 7.95 mm mean, 11.2 mm worst.
+    for a consistent filter (treating each run's mean as one 3-dof draw). Measured: 2.87
+    (position 1.97 of 2, yaw 0.89 of 1), position RMSE 7.91 mm mean, 10.8 mm worst.
     """
     from scipy.stats import chi2
 
@@ -346,7 +341,7 @@ def test_monte_carlo_matched_filter_is_consistent_and_accurate():
 def test_monte_carlo_real_profile_is_accurate_and_never_overconfident():
     """The same 50 circuits with the shipped profile: accuracy, and NEES below the band's top.
 
-    The profile is tuned on the real logs and is conservative on the simulator (NEES 1.69,
+    The profile is tuned on the real logs and is conservative on the simulator (NEES 1.83,
     mostly because it claims 0.23 deg of yaw uncertainty where the simulated yaw error is
     0.05 deg): only the upper side of the band is asserted (see README, "The simulator").
     """
