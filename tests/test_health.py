@@ -43,9 +43,7 @@ def _kidnapped_run(config: EstimatorConfig, kick_yaw_deg: float, kick_m: float =
             est.x[6] += np.radians(kick_yaw_deg)
             est.x[0] += kick_m
             kicked = True
-        last_health = getattr(est, "last_health", None)
-        if last_health is not None:
-            health.append((float(events.t_s[j]), last_health.reason))
+        health += [(float(events.t_s[j]), e.reason) for e in getattr(est, "health_events", ())]
     if isinstance(est, ReferenceEstimator):
         health = [(d.t_s, d.reason) for d in est.diagnostics if d.kind == HEALTH]
     x, _ = est.state_at(float(clock[-1]))
@@ -77,15 +75,19 @@ def test_no_alarm_and_no_reinitialisation_on_a_healthy_run():
 
 
 def test_divergence_episodes_pair_events():
-    d = {"t_s": np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0]), "kind": np.array([TOF, HEALTH, HEALTH, HEALTH, HEALTH, TOF]),
-         "reason": np.array([0, DIVERGING, CONVERGED, DIVERGING, REINITIALISED, 0]),
-         "z": np.array([0.1, 7.0, 2.0, 9.0, 8.0, 0.3])}
-    assert divergence_episodes(d) == [DivergenceEpisode(2.0, 3.0, 7.0, "converged"),
+    # ToF rows with innovations 1, 3 and 2 sigma at 2.5, 4.5 and 6 s; health events in between.
+    nan = np.nan
+    d = {"t_s": np.array([1.0, 2.0, 2.5, 3.0, 4.0, 4.5, 5.0, 6.0]),
+         "kind": np.array([TOF, HEALTH, TOF, HEALTH, HEALTH, TOF, HEALTH, TOF]),
+         "reason": np.array([0, DIVERGING, 8, CONVERGED, DIVERGING, 0, REINITIALISED, 0]),
+         "z": np.array([1.0, 7.0, 2.0, 2.0, 9.0, 4.0, 8.0, 3.0]),
+         "h": np.array([1.0, nan, 1.0, nan, nan, 1.0, nan, 1.0]),
+         "S": np.array([1.0, nan, 1.0, nan, nan, 1.0, nan, 1.0])}
+    assert divergence_episodes(d) == [DivergenceEpisode(2.0, 3.0, 1.0, "converged"),
                                       DivergenceEpisode(4.0, 5.0, 9.0, "re-initialised")]
-    d["reason"][4] = 0
-    d["kind"][4] = TOF
-    assert divergence_episodes(d, end_s=6.5) == [DivergenceEpisode(2.0, 3.0, 7.0, "converged"),
-                                                 DivergenceEpisode(4.0, 6.5, 9.0, "end of run")]
+    d["reason"][6], d["kind"][6] = 0, TOF  # no re-initialisation: open until the end
+    assert divergence_episodes(d, end_s=6.5) == [DivergenceEpisode(2.0, 3.0, 1.0, "converged"),
+                                                 DivergenceEpisode(4.0, 6.5, 6.5, "end of run")]  # median of 9 and 4
 
 
 @needs_data
@@ -94,7 +96,7 @@ def test_no_false_alarm_on_real_logs_clean_or_with_spurious_ranges(real_logs, na
     config = default_config()
     for log in (real_logs[name], spurious_tof(real_logs[name])):
         est = localize(log, config)
-        assert divergence_episodes(est.diagnostics) == [], log.name
+        assert est.divergence_episodes() == [], log.name
 
 
 @needs_data
@@ -102,7 +104,7 @@ def test_a_gyro_step_too_big_to_track_is_reported(real_logs):
     """+0.1 rad/s halfway through task2_1 (5.7 deg/s: far beyond the bias random walk) loses the filter: flagged."""
     log = real_logs["task2_1"]
     est = localize(gyro_bias_step(log, step_radps=0.1), default_config())
-    episodes = divergence_episodes(est.diagnostics, est.row_time(est.diagnostics["t_s"]), float(log.t_s[-1]))
+    episodes = est.divergence_episodes()
     step_s = float(log.t_s[0] + 0.5 * log.duration_s)
     assert episodes and all(e.start_s > step_s for e in episodes), (episodes, step_s)
 
@@ -111,8 +113,24 @@ def test_compiled_and_reference_agree_through_a_reinitialisation():
     config = _with_reinit(default_config())
     fast = _kidnapped_run(config, 30.0, kick_m=0.25)
     slow = _kidnapped_run(config, 30.0, kick_m=0.25, estimator=ReferenceEstimator)
-    # The streaming filter shows the last health event of each reading (diverging and
-    # re-initialised can come with the same one); the reference lists them all.
-    assert [r for _, r in fast[0]] == [REINITIALISED] and [r for _, r in slow[0]] == [DIVERGING, REINITIALISED]
-    assert fast[0][0][0] == pytest.approx(slow[0][1][0])
+    assert [r for _, r in fast[0]] == [DIVERGING, REINITIALISED], fast[0]
+    np.testing.assert_allclose([t for t, _ in fast[0]], [t for t, _ in slow[0]], rtol=0, atol=1e-12)
+    assert [r for _, r in slow[0]] == [DIVERGING, REINITIALISED]
     np.testing.assert_allclose(fast[3], slow[3], rtol=0, atol=1e-7)
+
+
+@needs_data
+@pytest.mark.parametrize("stream", [False, True])
+def test_run_reports_divergence_in_json_and_as_a_warning(real_logs, tmp_path, stream):
+    """`run` (batch and --stream) lists the episodes in its JSON and warns once per episode."""
+    import json
+
+    from arenaloc.io.simulink import write_plain_mat
+
+    from .test_cli import arenaloc
+
+    path = write_plain_mat(gyro_bias_step(real_logs["task2_1"], step_radps=0.1), tmp_path / "stepped.mat")
+    proc = arenaloc("run", str(path), "--no-write", "--json", *(["--stream"] if stream else []))
+    episodes = json.loads(proc.stdout)[0]["divergence"]
+    assert episodes and all(e["median_tof_nis"] > 2.0 for e in episodes), episodes  # chi2(1) median: 0.45
+    assert proc.stderr.count("filter diverging from") == len(episodes), proc.stderr

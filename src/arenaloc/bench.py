@@ -207,6 +207,10 @@ def recovery_time_s(t_s: np.ndarray, error_m: np.ndarray, end_s: float, within_m
     return float(t_s[bad[-1] + 1] - end_s)
 
 
+def _finite(est) -> bool:  # noqa: ANN001 - Estimate
+    return bool(np.all(np.isfinite(est.X)) and (est.P is None or np.all(np.isfinite(est.P))))
+
+
 def fault_bench(log: SensorLog, config: EstimatorConfig, draws: int = 1) -> list[FaultResult]:
     """Position RMSE of ``log`` clean and with each fault of :data:`arenaloc.faults.FAULTS` injected.
 
@@ -227,8 +231,7 @@ def fault_bench(log: SensorLog, config: EstimatorConfig, draws: int = 1) -> list
             runs = [localize(inject(log, seed=seed.default + k), config) for k in range(draws)]
             rmses = [accuracy(e.X, log.ground_truth).position_rmse_m for e in runs]
             rmse = float(np.median(rmses))
-            finite = all(bool(np.all(np.isfinite(e.X)) and (e.P is None or np.all(np.isfinite(e.P)))) for e in runs)
-            out.append(FaultResult(log.name, name, clean, rmse, rmse / clean, finite,
+            out.append(FaultResult(log.name, name, clean, rmse, rmse / clean, all(_finite(e) for e in runs),
                                    draw_ratios=tuple(r / clean for r in rmses)))
             continue
         est = localize(inject(log), config)
@@ -241,6 +244,6 @@ def fault_bench(log: SensorLog, config: EstimatorConfig, draws: int = 1) -> list
             extra = {"max_error_during_blackout_m": float(np.nanmax(err[during])),
                      "recovery_s": recovery_time_s(log.t_s, err, end)}
         out.append(FaultResult(log.name, name, clean, rmse, rmse / clean,
-                               bool(np.all(np.isfinite(est.X)) and (est.P is None or np.all(np.isfinite(est.P)))),
+                               _finite(est),
                                **extra))
     return out

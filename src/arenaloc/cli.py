@@ -175,7 +175,6 @@ def _run_log_job(job: dict) -> dict:
     from dataclasses import asdict
 
     from .estimator.batch import localize
-    from .estimator.health import divergence_episodes
     from .evaluation.metrics import accuracy
     from .io import load_log
     from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
@@ -190,6 +189,7 @@ def _run_log_job(job: dict) -> dict:
     try:
         if job["stream"]:
             done["result"] = _run_streaming(log, config, init, covariance, out_dir, no_write, start)
+            done["warnings"] += _divergence_warnings(done["result"])
             return done
         est = localize(log, config, init, covariance=covariance)
         if not no_write:
@@ -200,10 +200,8 @@ def _run_log_job(job: dict) -> dict:
         result = {"log": log.name, "samples": log.n_samples, "duration_s": log.duration_s,
                   "runtime_s": est.runtime_s, "init": est.init,
                   "frame_yaw_offset_deg": float(np.degrees(est.frame_yaw_offset_rad))}
-        episodes = divergence_episodes(est.diagnostics, est.row_time(est.diagnostics["t_s"]), float(log.t_s[-1]))
-        result["divergence"] = [asdict(e) for e in episodes]
-        done["warnings"] += [f"filter diverging from {e.start_s:.1f} s to {e.end_s:.1f} s (moving mean ToF NIS up "
-                             f"to {e.peak_mean_nis:.0f}; {e.ended_by})" for e in episodes]
+        result["divergence"] = [asdict(e) for e in est.divergence_episodes()]
+        done["warnings"] += _divergence_warnings(result)
         if log.ground_truth is not None:
             result.update(accuracy(est.X, log.ground_truth).to_dict())
         result["wall_time_s"] = time.perf_counter() - start
@@ -215,12 +213,21 @@ def _run_log_job(job: dict) -> dict:
     return done
 
 
+def _divergence_warnings(result: dict) -> list[str]:
+    """One warning line per divergence episode of a `run` result."""
+    return [f"filter diverging from {e['start_s']:.1f} s to {e['end_s']:.1f} s (median ToF NIS "
+            f"{e['median_tof_nis']:.1f}; {e['ended_by']})" for e in result["divergence"]]
+
+
 def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_write: bool,  # noqa: ANN001
                    start: float) -> dict:
     """`run --stream`: estimates written chunk by chunk; only x, y, yaw kept for the metrics."""
     import time
 
-    from .estimator.batch import best_start, stream_estimates
+    from dataclasses import asdict
+
+    from .estimator.batch import best_start, diagnostics_dict, stream_estimates
+    from .estimator.health import divergence_episodes
     from .estimator.state import X as IX, Y as IY, YAW as IYAW
     from .evaluation.metrics import accuracy
     from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows
@@ -238,7 +245,9 @@ def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_wr
     row = 0
     final_offset = offset
     try:
-        for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance):
+        kept: list = []
+        for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
+                                               keep_diagnostics=kept):
             final_offset = float(frame[-1])
             pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
             row += t.size
@@ -253,6 +262,10 @@ def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_wr
     result = {"log": log.name, "samples": log.n_samples, "duration_s": log.duration_s,
               "runtime_s": time.perf_counter() - t0, "init": init if init in ("gt", "blind") else "pose",
               "frame_yaw_offset_deg": float(np.degrees(final_offset))}
+    diag = diagnostics_dict(np.concatenate(kept) if kept else np.zeros((0, 7)))
+    clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    result["divergence"] = [asdict(e) for e in divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s),
+                                                                    float(log.t_s[-1]))]
     if log.ground_truth is not None:
         result.update(accuracy(pose_rows, log.ground_truth).to_dict())
     result["wall_time_s"] = time.perf_counter() - start

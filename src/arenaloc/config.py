@@ -47,12 +47,14 @@ class ProcessNoise(_Model):
 
 
 class GyroConfig(_Model):
-    """Gyroscope: yaw rate = sign * column[axis] * scale - bias."""
+    """Gyroscope: sign * column[axis] * scale = yaw rate + bias, the bias being a filter state."""
 
     axis: Axis = 0
     sign: Sign = 1
     scale: Positive = Field(1.0, description="multiplies the reading (scale-factor correction)")
-    bias_radps: float = Field(0.0, description="static bias removed after scaling [rad/s]")
+    bias_radps: float = Field(0.0, description="bias after scaling at the start [rad/s] (the gyro_bias state's "
+                                                 "start value; see init.gyro_bias_std_radps, "
+                                                 "process.gyro_bias_psd_rad2ps3)")
     noise_radps: Positive = Field(0.005, description="white noise of one reading [rad/s]")
     max_rate_radps: Positive = Field(10.0, description="readings beyond this are rejected as faults [rad/s]")
 
@@ -161,7 +163,10 @@ class StillnessConfig(_Model):
     bias-corrected accelerometer reading (forward or left) exceeded ``max_accel_mps2``: one
     reading above either marks motion at once. At rest the gyro reads within 0.005 rad/s and the
     accelerometer within 0.05 m/s^2; driving, the mecanum wheels' vibration exceeds both within
-    a few readings.
+    a few readings. While still, every gyro reading brings zero-velocity and zero-acceleration
+    updates, and a zero-yaw-rate update if the reading is steady (within 3.5 gyro sigmas of the
+    mean of the last ~10: the first readings of a turn, before one crosses the threshold, would
+    otherwise teach the gyro-bias state the turn).
     """
 
     enabled: bool = True
@@ -187,15 +192,16 @@ class HealthConfig(_Model):
     it falls below half of that. Each change is a diagnostic row of kind ``health``.
 
     With ``reinit_when_still``, a diverging filter whose robot stands still re-initialises its
-    position and heading from the latest reading of every ToF sensor (the best-fitting pose within
-    ``reinit_max_yaw_deg`` of its current heading: a square arena looks the same every 90
-    degrees) and restarts velocity, acceleration and their uncertainty as at a blind start.
+    position and heading from the latest reading of every ToF sensor taken since it stopped (the
+    best-fitting pose within ``reinit_max_yaw_deg`` of its current heading: a square arena looks
+    the same every 90 degrees); velocity, acceleration and yaw rate restart at zero, and the
+    covariance as at a blind start (see :func:`arenaloc.estimator.health.reinitialise`).
     """
 
     nis_window: int = Field(20, ge=2, description="ToF readings in the moving mean of NIS")
     diverging_mean_nis: Positive = Field(
-        6.0, description="moving mean NIS above which the filter is suspect (mean of 20 chi2(1) values exceeds 6 "
-                         "with probability ~1e-15 when the filter is consistent)")
+        6.0, description="moving mean NIS above which the filter is suspect (a consistent filter keeps the "
+                         "moving mean of chi2(1) values near 1; 0.9-2.1 on every real log)")
     sustain_s: Positive = Field(1.0, description="how long the mean must stay above the threshold [s]")
     reinit_when_still: bool = Field(False, description="re-initialise the pose from the ToF readings when "
                                                         "diverging while still")

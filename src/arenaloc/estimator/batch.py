@@ -13,7 +13,7 @@ from . import kernels
 from .common import initial_covariance
 from .filter import Estimator
 from .reference import ReferenceEstimator
-from .state import ACCEL, FRAME_YAW, GYRO, MAG, N_STATES, TOF, YAW
+from .state import ACCEL, FRAME_YAW, GYRO, HEALTH, MAG, N_STATES, TOF, YAW
 
 #: Order of kinds at equal timestamps (the coursework's: gyro, magnetometer, accelerometer, ToF).
 KIND_ORDER = {GYRO: 0, MAG: 1, ACCEL: 2, TOF: 3}
@@ -130,6 +130,12 @@ class Estimate:
     init: str = "pose"
     clock_s: np.ndarray | None = None
 
+    def divergence_episodes(self) -> list:
+        """The run's divergence episodes on the log's row time (see :mod:`arenaloc.estimator.health`)."""
+        from .health import divergence_episodes
+
+        return divergence_episodes(self.diagnostics, self.row_time(self.diagnostics["t_s"]), float(self.t_s[-1]))
+
     def row_time(self, t_filter_s: np.ndarray) -> np.ndarray:
         """Map filter-clock times (e.g. diagnostics' ``t_s``) to the log's row time."""
         if self.clock_s is None:
@@ -168,19 +174,18 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     else:
         X, P, frame, diag = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad, covariance)
     runtime = time.perf_counter() - start
-    diagnostics = {
-        "t_s": diag[:, 0].copy(),
-        "kind": diag[:, 1].astype(np.int64),
-        "sensor": diag[:, 2].astype(np.int64),
-        "z": diag[:, 3].copy(),
-        "h": diag[:, 4].copy(),
-        "S": diag[:, 5].copy(),
-        "reason": diag[:, 6].astype(np.int64),
-    }
+    diagnostics = diagnostics_dict(diag)
     X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
     return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
                     float(frame[-1]) if frame.size else float(frame_yaw_offset_rad), frame,
                     clock_s=np.array(rows_t, dtype=float))
+
+
+def diagnostics_dict(diag: np.ndarray) -> dict[str, np.ndarray]:
+    """Diagnostic rows ``(t, kind, sensor, z, h, S, reason)`` (M, 7) as the named arrays of :attr:`Estimate.diagnostics`."""
+    return {"t_s": diag[:, 0].copy(), "kind": diag[:, 1].astype(np.int64), "sensor": diag[:, 2].astype(np.int64),
+            "z": diag[:, 3].copy(), "h": diag[:, 4].copy(), "S": diag[:, 5].copy(),
+            "reason": diag[:, 6].astype(np.int64)}
 
 
 def _check_covariance(covariance: str) -> None:
@@ -218,15 +223,18 @@ def _drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, 
                               est._walls, est._status_ok, X, P, frame, diag, mode, i, j, n)
         if i >= rows_t.size:
             return n
-        n = est.reinitialise_now(diag, n)
+        n = est.reinitialise_now(diag, n, float(t[j - 1]))
 
 
 def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
-                     frame_yaw_offset_rad: float = 0.0, covariance: str = "diag", chunk_rows: int = 50_000):
+                     frame_yaw_offset_rad: float = 0.0, covariance: str = "diag", chunk_rows: int = 50_000,
+                     keep_diagnostics: list | None = None):
     """Run the compiled filter over ``log`` in chunks of rows, yielding ``(t_s, X, P, frame_yaw_rad)`` per chunk.
 
     The same numbers as :func:`run_estimator` with the same start, in bounded memory: for a long
     log, write each chunk out and drop it. ``P`` is (n, 8, 8), (n, 8) or None per ``covariance``.
+    With ``keep_diagnostics`` (a list), each chunk's ToF and health diagnostic rows (M, 7) are
+    appended to it (what :func:`arenaloc.estimator.health.divergence_episodes` needs; 30 rows/s).
     """
     _check_covariance(covariance)
     events = events_from_log(log, config)
@@ -244,8 +252,11 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
                                                                  else np.empty((1, 1, 1)))
         frame = np.empty(n)
         diag = np.empty((_max_diagnostics(events.kind[j:j1]), 7))
-        _drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1], rows_t[i0:i1],
-               X, P, frame, diag, mode)
+        count = _drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1],
+                       rows_t[i0:i1], X, P, frame, diag, mode)
+        if keep_diagnostics is not None:
+            rows = diag[:count]
+            keep_diagnostics.append(rows[np.isin(rows[:, 1], (TOF, HEALTH))].copy())
         j = j1
         X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
         yield log.t_s[i0:i1], X, (P if mode == 2 else (P[:, 0, :] if mode == 1 else None)), frame

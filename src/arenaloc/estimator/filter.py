@@ -37,7 +37,7 @@ from .state import ACCEL, GYRO, GYRO_BIAS, HEALTH, MAG, N_FILTER, REINITIALISED,
 
 
 class Estimator:
-    """Streaming 8-state EKF over gyro, accelerometer, magnetometer and ToF readings.
+    """Streaming EKF (8-state estimate, 10 filter states) over gyro, accelerometer, magnetometer and ToF readings.
 
     Parameters
     ----------
@@ -45,7 +45,7 @@ class Estimator:
         Noise, geometry, gates (see :mod:`arenaloc.config`).
     t0_s : float
         Time of the initial state [s].
-    x0 : sequence of 3, 8 or 9 floats
+    x0 : sequence of 3, 8 or 10 floats
         Initial pose ``(x_m, y_m, yaw_rad)`` (velocities and accelerations zero), or a full state.
     P0 : ndarray (10, 10), optional
         Initial covariance; default from ``config.init``.
@@ -61,9 +61,9 @@ class Estimator:
         Its covariance.
     last : Diagnostic or None
         What the last call did (the last of its updates when it made several).
-    last_health : Diagnostic or None
-        The health event (``diverging``, ``converged``, ``re-initialised``) the last call caused,
-        if any; see also :attr:`diverging` and :attr:`mean_nis`.
+    health_events : tuple of Diagnostic
+        The health events (``diverging``, ``converged``, ``re-initialised``) the last call
+        caused, usually none; see also :attr:`diverging` and :attr:`mean_nis`.
     """
 
     def __init__(self, config: EstimatorConfig, t0_s: float, x0: Sequence[float],
@@ -76,7 +76,7 @@ class Estimator:
         self._aux = kernels.initial_aux(config, float(t0_s))
         self._work = np.zeros((kernels.WORK_SIZE, N_FILTER))
         self._diag = np.zeros((8, 7))
-        self.last_health: Diagnostic | None = None
+        self.health_events: tuple[Diagnostic, ...] = ()
         self._v = np.zeros(4)
         self.last: Diagnostic | None = None
 
@@ -103,30 +103,29 @@ class Estimator:
         n = kernels.step(kind, sensor, float(t_s), v, self.x, self.P, self._aux, self._work, self._params,
                          self._tofs, self._walls, self._status_ok, self._diag, 0)
         if self._aux[kernels.A_REINIT] > 0:
-            n = self.reinitialise_now(self._diag, n)
+            n = self.reinitialise_now(self._diag, n, float(t_s))
         d = self._diag
         k = n - 1
-        self.last_health = None
-        if d[k, 1] == HEALTH:
-            self.last_health = Diagnostic(float(d[k, 0]), HEALTH, 0, float(d[k, 3]), np.nan, np.nan, int(d[k, 6]))
-            while k > 0 and d[k, 1] == HEALTH:  # the reading's own row comes before its health events
-                k -= 1
+        while k > 0 and d[k, 1] == HEALTH:  # the reading's own row comes before its health events
+            k -= 1
+        self.health_events = () if k == n - 1 else tuple(
+            Diagnostic(float(d[i, 0]), HEALTH, 0, float(d[i, 3]), np.nan, np.nan, int(d[i, 6])) for i in range(k + 1, n))
         row = d[k]
         self.last = Diagnostic(float(row[0]), int(row[1]), int(row[2]), float(row[3]), float(row[4]),
                                float(row[5]), int(row[6]))
 
-    def reinitialise_now(self, diag: np.ndarray, n: int) -> int:
-        """Serve the filter's request to re-initialise from the ToF readings (see :mod:`.health`).
+    def reinitialise_now(self, diag: np.ndarray, n: int, t_s: float) -> int:
+        """Serve the filter's request, made by the reading at ``t_s``, to re-initialise from the ToF readings.
 
-        Writes a ``re-initialised`` health row into ``diag`` at ``n`` when the pose was reset;
-        returns the new row count.
+        See :func:`arenaloc.estimator.health.reinitialise`. Writes a ``re-initialised`` health row
+        into ``diag`` at ``n`` when the pose was reset; returns the new row count.
         """
         aux = self._aux
         aux[kernels.A_REINIT] = 0.0
         last = aux[kernels.A_LAST_TOF:].reshape(-1, 2)
-        if not health.reinitialise(self.config, self._walls, self.x, self.P, last, self.t_s):
+        if not health.reinitialise(self.config, self._walls, self.x, self.P, last, t_s, aux[kernels.A_T_MOTION]):
             return n
-        diag[n] = (self.t_s, HEALTH, 0, aux[kernels.A_NIS_MEAN], np.nan, np.nan, REINITIALISED)
+        diag[n] = (t_s, HEALTH, 0, aux[kernels.A_NIS_MEAN], np.nan, np.nan, REINITIALISED)
         aux[kernels.A_NIS_MEAN], aux[kernels.A_T_NIS_HIGH], aux[kernels.A_DIVERGING] = 1.0, np.nan, 0.0
         aux[kernels.A_TOF_REJECTS] = 0.0
         return n + 1

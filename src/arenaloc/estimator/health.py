@@ -18,10 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..arena import Arena
 from ..config import EstimatorConfig
+from .common import initial_covariance
 from .init import fit_poses, pose_cost
-from .state import (AX, AY, CONVERGED, DIVERGING, FRAME_YAW, GYRO_BIAS, HEALTH, N_STATES, REINITIALISED, VX, VY, X,
-                    Y, YAW, YAW_RATE)
+from .state import (AX, AY, CONVERGED, DIVERGING, FRAME_YAW, HEALTH, REINITIALISED, TOF, VX, VY, X, Y, YAW,
+                    YAW_RATE)
 
 #: A re-initialisation must fit the latest ranges this much better (soft-L1 units, about three
 #: extra 3 cm residuals) than the current pose, or the filter keeps its pose.
@@ -31,11 +33,13 @@ MAX_RANGE_AGE_S = 1.0
 
 
 def reinitialise(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: np.ndarray,
-                 last_ranges: np.ndarray, t_s: float) -> bool:
+                 last_ranges: np.ndarray, t_s: float, still_since_s: float) -> bool:
     """Reset position and heading of a filter standing still from its latest ToF ranges (in place).
 
     ``last_ranges`` is (S, 2): the latest valid range [m, bias-corrected] of each ToF sensor and its
-    time (NaN when none). With at least two sensors read within :data:`MAX_RANGE_AGE_S`, the pose
+    time (NaN when none); ``t_s`` the time of the reading that asked, ``still_since_s`` when the
+    robot last moved (ranges from before that are not of this pose). With at least two sensors
+    read since then and within :data:`MAX_RANGE_AGE_S`, the pose
     is searched (:func:`arenaloc.estimator.init.fit_poses`) over the arena with headings within
     ``health.reinit_max_yaw_deg`` of the current one; among the poses that fit about equally well,
     the nearest to the current position wins. It is applied only when it fits the ranges clearly
@@ -44,40 +48,39 @@ def reinitialise(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: n
     covariance restarts as at a blind start (``init.blind_*`` and the other ``init`` standard
     deviations), uncorrelated with the frame offset, whose estimate is kept; the gyro bias keeps
     its value and gets back its start uncertainty. Returns whether the state was reset.
+
+    The search (about 90 least-squares fits) takes 0.3-0.5 s in Python: the reading that triggers
+    it is that much late, once per divergence episode at most every ``health.sustain_s``.
     """
-    fresh = np.isfinite(last_ranges[:, 0]) & (t_s - last_ranges[:, 1] <= MAX_RANGE_AGE_S)
+    t_read = last_ranges[:, 1]
+    fresh = np.isfinite(last_ranges[:, 0]) & (t_read >= still_since_s) & (t_s - t_read <= MAX_RANGE_AGE_S)
     sensors = [int(i) for i in np.flatnonzero(fresh)]
     if len(sensors) < 2:
         return False
     ranges = last_ranges[sensors, 0]
     heading = float(x[YAW] + x[FRAME_YAW])
     m = config.arena.margin_m
-    xs, ys = walls[:, [0, 2]], walls[:, [1, 3]]
-    region = (float(xs.min()) + m, float(xs.max()) - m, float(ys.min()) + m, float(ys.max()) - m)
+    x0, x1, y0, y1 = Arena(walls).bounds
     half = math.radians(config.health.reinit_max_yaw_deg)
     starts = heading + np.arange(-half, half + 1e-9, math.radians(10.0))
-    fits = [f for f in fit_poses(config, walls, sensors, ranges, region, starts, max_candidates=8)
-            if abs(math.remainder(f[3] - heading, 2 * math.pi)) <= half]
+    fits = fit_poses(config, walls, sensors, ranges, (x0 + m, x1 - m, y0 + m, y1 - m), starts, max_candidates=8,
+                     yaw_window_rad=(heading - half, heading + half))
     if not fits:
         return False
     current = pose_cost(config, walls, sensors, ranges, float(x[X]), float(x[Y]), heading)
-    _, px, py, pyaw = min(fits, key=lambda f: math.hypot(f[1] - x[X], f[2] - x[Y]))
-    if current - fits[0][0] < MIN_COST_GAIN:
+    cost, px, py, pyaw = min(fits, key=lambda f: math.hypot(f[1] - x[X], f[2] - x[Y]))
+    if current - cost < MIN_COST_GAIN:
         return False
     x[X], x[Y], x[YAW] = px, py, heading + math.remainder(pyaw - heading, 2 * math.pi) - x[FRAME_YAW]
     x[[VX, AX, VY, AY, YAW_RATE]] = 0.0
-    init = config.init
-    std = np.array([init.blind_position_std_m, init.velocity_std_mps, init.accel_std_mps2,
-                    init.blind_position_std_m, init.velocity_std_mps, init.accel_std_mps2,
-                    math.radians(init.blind_yaw_std_deg), init.yaw_rate_std_radps])
-    P[:N_STATES, :] = 0.0
-    P[:, :N_STATES] = 0.0
-    P[np.arange(N_STATES), np.arange(N_STATES)] = std**2
-    # A lost heading may have been blamed on the gyro: reopen the bias, which the robot standing
-    # still re-learns within a second from the gyro against the zero-yaw-rate update.
-    P[GYRO_BIAS, :] = 0.0
-    P[:, GYRO_BIAS] = 0.0
-    P[GYRO_BIAS, GYRO_BIAS] = init.gyro_bias_std_radps**2
+    # Restart as at a blind start, except the frame offset (kept, decorrelated). The gyro bias
+    # keeps its value but its start uncertainty: a lost heading may have been blamed on the gyro,
+    # and the robot standing still re-learns the bias within a second.
+    blind = initial_covariance(config, blind=True)
+    keep = FRAME_YAW
+    frame_var = P[keep, keep]
+    P[:, :] = np.diag(np.diag(blind))
+    P[keep, keep] = frame_var
     return True
 
 
@@ -88,17 +91,18 @@ class DivergenceEpisode:
     Attributes
     ----------
     start_s, end_s : float
-        Row times of the ``diverging`` event and of what ended it (``converged``,
+        Times of the ``diverging`` event and of what ended it (``converged``,
         ``re-initialised`` or the end of the run).
-    peak_mean_nis : float
-        The largest moving mean ToF NIS recorded in the episode's health events.
+    median_tof_nis : float
+        Median NIS of the ToF readings in the episode that had a prediction (accepted, gated
+        out or too oblique; unclipped): about 0.5 for a consistent filter.
     ended_by : str
         ``converged``, ``re-initialised`` or ``end of run``.
     """
 
     start_s: float
     end_s: float
-    peak_mean_nis: float
+    median_tof_nis: float
     ended_by: str
 
 
@@ -109,17 +113,24 @@ def divergence_episodes(diagnostics: dict[str, np.ndarray], row_time_s: np.ndarr
     ``row_time_s``: the diagnostics' times mapped to the log's row time (default: as they are);
     ``end_s``: the end of the run, for an episode still open at the end.
     """
-    m = diagnostics["kind"] == HEALTH
-    t = diagnostics["t_s"][m] if row_time_s is None else np.asarray(row_time_s)[m]
-    reason, mean = diagnostics["reason"][m], diagnostics["z"][m]
-    out, start, peak = [], None, 0.0
-    for ti, r, v in zip(t, reason, mean):
-        if r == DIVERGING:
-            start, peak = float(ti), float(v)
-        elif start is not None and r in (CONVERGED, REINITIALISED):
-            out.append(DivergenceEpisode(start, float(ti), max(peak, float(v)),
-                                         "converged" if r == CONVERGED else "re-initialised"))
+    t = diagnostics["t_s"] if row_time_s is None else np.asarray(row_time_s)
+    kind, reason = diagnostics["kind"], diagnostics["reason"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nis = (diagnostics["z"] - diagnostics["h"]) ** 2 / diagnostics["S"]
+    tof = (kind == TOF) & np.isfinite(nis)
+
+    def median_nis(a: float, b: float) -> float:
+        m = tof & (t >= a) & (t <= b)
+        return float(np.median(nis[m])) if m.any() else math.nan
+
+    out, start = [], None
+    for i in np.flatnonzero(kind == HEALTH):
+        if reason[i] == DIVERGING:
+            start = float(t[i])
+        elif start is not None and reason[i] in (CONVERGED, REINITIALISED):
+            out.append(DivergenceEpisode(start, float(t[i]), median_nis(start, float(t[i])),
+                                         "converged" if reason[i] == CONVERGED else "re-initialised"))
             start = None
     if start is not None:
-        out.append(DivergenceEpisode(start, float(end_s), peak, "end of run"))
+        out.append(DivergenceEpisode(start, float(end_s), median_nis(start, float(end_s)), "end of run"))
     return out

@@ -143,14 +143,16 @@ def frame_yaw_offset(log: SensorLog, config: EstimatorConfig, pose: tuple[float,
 
 def fit_poses(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
               region_m: tuple[float, float, float, float], yaw_starts_rad: np.ndarray,
-              max_candidates: int = 4) -> list[tuple[float, float, float, float]]:
+              max_candidates: int = 4,
+              yaw_window_rad: tuple[float, float] | None = None) -> list[tuple[float, float, float, float]]:
     """Poses ``(cost, x_m, y_m, yaw_rad)`` that explain one range per ToF sensor, best first.
 
     A multi-start least-squares fit (each start heading in ``yaw_starts_rad`` free within +-20
     degrees, 3 x 3 start positions over ``region_m = (x_min, x_max, y_min, y_max)``) with a
     soft-L1 loss, so that a beam through a wall hole does not dominate; the distinct solutions
     whose robust cost is within about one extra 3 cm residual of the best are kept. ``yaw`` is
-    the sensors' heading (``x[YAW] + x[FRAME_YAW]`` of the filter).
+    the sensors' heading (``x[YAW] + x[FRAME_YAW]`` of the filter); ``yaw_window_rad = (lo, hi)``
+    keeps every fit's heading inside that window.
     """
     from scipy.optimize import least_squares
 
@@ -159,9 +161,12 @@ def fit_poses(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ra
     for yaw in yaw_starts_rad:
         for x in np.linspace(x0, x1, 3):
             for y in np.linspace(y0, y1, 3):
+                lo, hi = yaw - 0.35, yaw + 0.35
+                if yaw_window_rad is not None:
+                    lo, hi = max(lo, yaw_window_rad[0]), min(hi, yaw_window_rad[1])
+                    yaw = min(max(yaw, lo + 1e-9), hi - 1e-9)
                 fit = least_squares(lambda p: _range_residuals(config, walls, sensors, ranges, *p), [x, y, yaw],
-                                    loss="soft_l1", f_scale=0.03,
-                                    bounds=([x0, y0, yaw - 0.35], [x1, y1, yaw + 0.35]))
+                                    loss="soft_l1", f_scale=0.03, bounds=([x0, y0, lo], [x1, y1, hi]))
                 c = _robust_cost(_range_residuals(config, walls, sensors, ranges, *fit.x))
                 px, py, pyaw = fit.x
                 found.append((c, float(px), float(py), math.atan2(math.sin(pyaw), math.cos(pyaw))))

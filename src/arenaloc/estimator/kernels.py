@@ -12,7 +12,7 @@ Everything a step needs lives in preallocated float arrays, so the loop allocate
 * ``work`` (:data:`WORK_SIZE`, 10): scratch rows.
 
 The structure is exploited: the transition is block-diagonal with at most three non-zeros per
-row, so ``F P F^T`` is formed row by row instead of by two dense 9x9 products, and every update is
+row, so ``F P F^T`` is formed row by row instead of by two dense 10x10 products, and every update is
 scalar, so the Joseph form reduces to rank-one corrections. Tests hold this path to the reference
 to 1e-9 on every real log.
 """

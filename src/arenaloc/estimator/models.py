@@ -117,7 +117,7 @@ def tof_model(x: np.ndarray, walls: np.ndarray, angle_rad: float, lever_x_m: flo
     -------
     range_m : float
         Predicted range (inf if the beam meets no wall).
-    H : ndarray, shape (9,)
+    H : ndarray, shape (10,)
         Derivative of the range with respect to the state.
     cos_incidence : float
         Cosine of the angle between the beam and the wall normal.

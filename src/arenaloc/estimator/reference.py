@@ -55,7 +55,7 @@ from .state import (
 
 
 class ReferenceEstimator:
-    """Reference (dense, uncompiled) 8-state EKF over gyro, accelerometer, magnetometer and ToF readings.
+    """Reference (dense, uncompiled) EKF over gyro, accelerometer, magnetometer and ToF readings.
 
     Parameters
     ----------
@@ -140,9 +140,16 @@ class ReferenceEstimator:
 
     # ------------------------------------------------------------------ updates
     def _record(self, t_s: float, kind: int, sensor: int, z: float, h: float, S: float, reason: int) -> None:
-        self.last = Diagnostic(t_s, kind, sensor, z, h, S, reason)
+        row = Diagnostic(t_s, kind, sensor, z, h, S, reason)
+        if kind != HEALTH:  # as Estimator.last: what the reading did; health events go to diagnostics only
+            self.last = row
         if self.diagnostics is not None:
-            self.diagnostics.append(self.last)
+            self.diagnostics.append(row)
+
+    @property
+    def gyro_bias_radps(self) -> float:
+        """Current estimate of the gyro bias [rad/s] (the ``gyro_bias`` state)."""
+        return float(self.x[GYRO_BIAS])
 
     def _scalar_update(self, innovation: float, H: np.ndarray, R: float) -> None:
         PHt = self.P @ H
@@ -335,7 +342,7 @@ class ReferenceEstimator:
                 self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, CONVERGED)
         if self.diverging and hc.reinit_when_still and self.is_still(t_s) and t_s >= self._reinit_next:
             self._reinit_next = t_s + hc.sustain_s
-            if health.reinitialise(self.config, self.walls, self.x, self.P, self._last_ranges, t_s):
+            if health.reinitialise(self.config, self.walls, self.x, self.P, self._last_ranges, t_s, self._t_motion):
                 self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, REINITIALISED)
                 self.mean_nis, self._t_nis_high, self.diverging, self._tof_rejects = 1.0, math.nan, False, 0
 

@@ -100,14 +100,12 @@ def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls
                               ", ".join(f"{k}: {v}" for k, v in s.rejected.items()) or "-",
                               _f(s.nis_mean, 2), _pct(s.nis_within_95)] for s in evaluation.sensors]))
         parts.append(f"<img alt='errors' src='{_png(plots.errors(log, est))}'>")
-    from ..estimator.health import divergence_episodes
-
-    episodes = divergence_episodes(est.diagnostics, est.row_time(est.diagnostics["t_s"]), float(log.t_s[-1]))
+    episodes = est.divergence_episodes()
     parts.append("<h2>Filter health</h2>")
     parts.append("<p class='note'>Divergence detector: moving mean of ToF NIS (about 1 when consistent) above its "
                  "threshold for a sustained time (see <code>[health]</code> in the config).</p>")
-    parts.append(_table(["diverging from [s]", "to [s]", "peak mean NIS", "ended by"],
-                        [[f"{e.start_s - log.t_s[0]:.2f}", f"{e.end_s - log.t_s[0]:.2f}", f"{e.peak_mean_nis:.1f}",
+    parts.append(_table(["diverging from [s]", "to [s]", "median ToF NIS", "ended by"],
+                        [[f"{e.start_s - log.t_s[0]:.2f}", f"{e.end_s - log.t_s[0]:.2f}", f"{e.median_tof_nis:.1f}",
                           e.ended_by] for e in episodes]) if episodes else "<p>No divergence detected.</p>")
     parts.append(f"<h2>Trajectory</h2><img alt='trajectory' src='{_png(plots.trajectory(log, est, walls))}'>")
     parts.append(f"<h2>ToF readings</h2><img alt='tof' src='{_png(plots.tof_ranges(log, est, n_tof))}'>")
