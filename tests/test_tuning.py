@@ -358,7 +358,7 @@ def test_report_without_enough_trials_says_why(tmp_path):
     assert (tmp_path / "rep" / "history.png").exists()
 
 
-#: Trials per leave-one-out fold: TPE needs about this many on 8 settings before its best is more
+#: Trials per leave-one-out fold: TPE needs about this many on 8-9 settings before its best is more
 #: than luck (at 30-40 trials 10-20% of the folds were >10% worse on their held-out log, all of
 #: them task2_2; at 80, six seeds of seven passed: see README, 'Tuning').
 LOO_TRIALS = 80

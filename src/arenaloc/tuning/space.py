@@ -112,6 +112,7 @@ DEFAULT_SEARCH_SPACE = SearchSpace((
     Param("process.jerk_psd_m2ps5", 5.0, 80.0),                 # shipped 20
     Param("process.yaw_accel_psd_rad2ps3", 0.005, 0.08),        # shipped 0.02
     Param("process.velocity_damping_tau_s", 25.0, 400.0),       # shipped 100
+    Param("process.gyro_bias_psd_rad2ps3", 2.5e-8, 4e-7),       # shipped 1e-7
     Param("accel.noise_mps2", 0.15, 2.4),                       # shipped 0.6
     Param("tof.sensors.noise_m", 0.0026, 0.042),                # shipped 0.0103-0.0106, all three sensors
     Param("gating.chi2_gate", 4.0, 48.0),                       # shipped 16
