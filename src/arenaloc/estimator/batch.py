@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -13,6 +14,9 @@ from . import kernels
 from .common import initial_covariance
 from .filter import Estimator
 from .reference import ReferenceEstimator
+
+if TYPE_CHECKING:
+    from .health import DivergenceEpisode
 from .state import ACCEL, FRAME_YAW, GYRO, HEALTH, MAG, N_STATES, TOF, YAW
 
 #: Order of kinds at equal timestamps (the coursework's: gyro, magnetometer, accelerometer, ToF).
@@ -130,7 +134,7 @@ class Estimate:
     init: str = "pose"
     clock_s: np.ndarray | None = None
 
-    def divergence_episodes(self) -> list:
+    def divergence_episodes(self) -> list[DivergenceEpisode]:
         """The run's divergence episodes on the log's row time (see :mod:`arenaloc.estimator.health`)."""
         from .health import divergence_episodes
 

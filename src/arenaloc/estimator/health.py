@@ -76,11 +76,9 @@ def reinitialise(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: n
     # Restart as at a blind start, except the frame offset (kept, decorrelated). The gyro bias
     # keeps its value but its start uncertainty: a lost heading may have been blamed on the gyro,
     # and the robot standing still re-learns the bias within a second.
-    blind = initial_covariance(config, blind=True)
-    keep = FRAME_YAW
-    frame_var = P[keep, keep]
-    P[:, :] = np.diag(np.diag(blind))
-    P[keep, keep] = frame_var
+    frame_var = P[FRAME_YAW, FRAME_YAW]
+    P[:, :] = initial_covariance(config, blind=True)  # diagonal
+    P[FRAME_YAW, FRAME_YAW] = frame_var
     return True
 
 
