@@ -12,7 +12,9 @@ accelerometer. This runs each real task log clean and with ``faults.drop_tof`` (
 * ``none``: the accelerometer disabled (``accel.enabled = false``).
 
 It prints the clean RMSE and the median (worst) dropout/clean ratio of each. The ``ideal`` row
-bounds what better accelerometer modelling could reach with these ToF sensors.
+bounds what better accelerometer modelling could reach with these ToF sensors. Then, per log, how
+far the real accelerometer's integrated velocity change over 0.3 s windows is from the motion
+capture's (windows near a motion-capture glitch left out), against the true change.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from arenaloc.calibration.common import motion, truth
+from arenaloc.calibration.common import GRID_DT_S, lowpass, motion, truth
 from arenaloc.config import EstimatorConfig, default_config
 from arenaloc.estimator.batch import localize
 from arenaloc.evaluation.metrics import accuracy
@@ -50,6 +52,36 @@ def ideal_accelerometer(log: SensorLog, config: EstimatorConfig, cutoff_hz: floa
     streams = dict(log.streams)
     streams["accel"] = Stream("accel", s.t_s, values, s.is_reading)
     return replace(log, name=f"{log.name}+ideal-accel", streams=streams)
+
+
+def velocity_change_error_mps(log: SensorLog, config: EstimatorConfig, window_s: float = 0.3,
+                              jump_m: float = 0.01) -> tuple[float, float]:
+    """RMS error of the accelerometer's integrated velocity change over ``window_s``, and RMS true change.
+
+    The accelerometer (calibrated axes and biases) is rotated to the world by the ground-truth
+    heading and integrated; the true change is that of the 5 Hz low-passed motion-capture
+    velocity. Windows within 0.4 s of a motion-capture glitch (a row over ``jump_m`` off the 2 Hz
+low-passed track: the recorded position sometimes stalls and then jumps) are left out.
+    """
+    tr = truth(log)
+    t = np.arange(tr.t_phys[tr.valid][0], tr.t_phys[tr.valid][-1], GRID_DT_S)
+    x, y, yaw = tr.at(t)
+    jump = np.hypot(x - lowpass(x, GRID_DT_S, 2.0), y - lowpass(y, GRID_DT_S, 2.0)) > jump_m
+    near_jump = np.convolve(jump, np.ones(int(0.8 / GRID_DT_S)), "same") > 0
+    v = np.c_[np.gradient(lowpass(x, GRID_DT_S, 5.0), GRID_DT_S), np.gradient(lowpass(y, GRID_DT_S, 5.0), GRID_DT_S)]
+    s = log.streams["accel"]
+    a = config.accel
+    ts = log.physical_time(s.t_s)
+    fwd = np.interp(t, ts, a.forward_sign * s.values[:, a.forward_axis]) - a.bias_forward_mps2
+    left = np.interp(t, ts, a.left_sign * s.values[:, a.left_axis]) - a.bias_left_mps2
+    c, sn = np.cos(yaw), np.sin(yaw)
+    dv_acc = np.cumsum(np.c_[c * fwd - sn * left, sn * fwd + c * left], axis=0) * GRID_DT_S
+    k = int(window_s / GRID_DT_S)
+    start = np.arange(0, t.size - k, k // 3)
+    start = start[~near_jump[start] & ~near_jump[start + k]]
+    true_dv = v[start + k] - v[start]
+    err = true_dv - (dv_acc[start + k] - dv_acc[start])
+    return float(np.sqrt(np.mean(err ** 2))), float(np.sqrt(np.mean(true_dv ** 2)))
 
 
 def rmse_m(log: SensorLog, config: EstimatorConfig) -> float:
@@ -84,6 +116,10 @@ def main() -> None:
             ratios = [rmse_m(drop_tof(log, seed=k), config) / clean for k in range(args.draws)]
             cells.append(f"{clean * 1000:5.1f} mm {np.median(ratios):4.2f} ({max(ratios):4.2f})")
         print(f"{label:6s} " + " ".join(f"{c:>22s}" for c in cells), flush=True)
+    print("accelerometer velocity change over 0.3 s, error rms / true rms [cm/s]:")
+    for log in logs:
+        err, true = velocity_change_error_mps(log, profile)
+        print(f"  {log.name:8s} {err * 100:4.2f} / {true * 100:4.2f}")
 
 
 if __name__ == "__main__":
