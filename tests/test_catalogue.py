@@ -241,6 +241,12 @@ def test_bad_csv(tmp_path, text, message):
     ("[init]\nblind_region_m = [0.4, -0.4, -1.1, -0.6]\n", "blind_region_m must be"),
     ("[arena]\nmargin_m = 2.0\n", "leaves no room"),
     ("[tof]\nmin_range_m = 4.0\n", "min_range_m must be below max_range_m"),
+    # Non-finite settings: a heading offset of inf made every estimate NaN, an inf jerk PSD an inf P.
+    ("[mag]\nenabled = true\nheading_offset_rad = inf\n", "mag.heading_offset_rad: Input should be a finite number"),
+    ("[process]\njerk_psd_m2ps5 = inf\n", "process.jerk_psd_m2ps5: Input should be a finite number"),
+    ("[gyro]\nbias_radps = nan\n", "gyro.bias_radps: Input should be a finite number"),
+    ("[mag]\nhard_iron_T = [nan, 0.0]\n", "mag.hard_iron_T.0: Input should be a finite number"),
+    ("[[tof.sensors]]\nstream = 'tof1'\nangle_deg = nan\n", "tof.sensors.0.angle_deg: Input should be a finite number"),
 ])
 def test_bad_config(tmp_path, toml, message):
     cfg = tmp_path / "bad.toml"

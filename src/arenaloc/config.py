@@ -25,7 +25,8 @@ Sign = Literal[-1, 1]
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    # NaN or inf in a setting would reach the filter and come out as NaN estimates.
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class ProcessNoise(_Model):
