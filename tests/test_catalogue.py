@@ -17,18 +17,15 @@ from .conftest import log_path, needs_data
 from .test_cli import arenaloc
 
 
-def _signals(name: str = "task1_1") -> dict:
-    """The real log as a plain struct of Simulink signals (what `save` of extracted signals gives)."""
+def _signals(name: str = "task1_1", clock: bool = True) -> dict:
+    """The real log as a plain struct of Simulink signals (what `save` of extracted signals gives),
+    with the board's ``Sensor_Time`` counter as real logs have it, or without."""
     from arenaloc.io import load_log
-    from arenaloc.io.simulink import SIMULINK_SIGNALS
+    from arenaloc.io.simulink import plain_signals
 
-    log = load_log(log_path(name))
-    inverse = {v: k for k, v in SIMULINK_SIGNALS.items()}
-    out = {inverse[n]: {"time": s.t_s[:, None].copy(), "signals": {"values": s.values.copy()}}
-           for n, s in log.streams.items()}
-    gt = log.ground_truth
-    out["GT_position"] = {"time": gt.t_s[:, None].copy(), "signals": {"values": gt.position_m.copy()}}
-    out["GT_rotation"] = {"time": gt.t_s[:, None].copy(), "signals": {"values": gt.quaternion_wxyz.copy()}}
+    out = plain_signals(load_log(log_path(name)))
+    if not clock:
+        del out["Sensor_Time"]
     return out
 
 
@@ -126,6 +123,15 @@ def test_missing_tof_sensor_degrades(tmp_path):
 
 
 @needs_data
+def test_empty_tof_signal_degrades_like_a_missing_one(tmp_path):
+    out = _signals()
+    out["Sensor_ToF1"] = {"time": np.zeros((0, 1)), "signals": {"values": np.zeros((0, 4))}}
+    path = _save(tmp_path, out)
+    r = _degrades(_run(path), path, "no tof1 readings")
+    assert r["position_rmse_m"] < 0.05
+
+
+@needs_data
 def test_wrong_shape(tmp_path):
     out = _signals()
     out["Sensor_ToF1"]["signals"]["values"] = _values(out, "Sensor_ToF1")[:, :3]
@@ -136,13 +142,24 @@ def test_wrong_shape(tmp_path):
 @needs_data
 @pytest.mark.parametrize("signal", ["Sensor_GYRO", "Sensor_ACCEL", "Sensor_ToF3", "Sensor_MAG"])
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
-def test_non_finite_values_are_rejected(tmp_path, signal, bad):
-    out = _signals()
+@pytest.mark.parametrize("clock", [True, False], ids=["with-Sensor_Time", "without"])
+def test_non_finite_values_are_rejected(tmp_path, signal, bad, clock):
+    out = _signals(clock=clock)
     v = _values(out, signal)
     v[1000:1040, 0] = bad
     path = _save(tmp_path, out)
     r = _degrades(_run(path), path, "non-finite")
     assert r["position_rmse_m"] is not None and r["position_rmse_m"] < 0.05
+
+
+@needs_data
+def test_sample_clock_running_backwards_warns(tmp_path):
+    out = _signals()
+    counter = _values(out, "Sensor_Time")
+    counter[1500:] -= 5.0  # the board's counter jumps back 5 s
+    path = _save(tmp_path, out)
+    r = _degrades(_run(path), path, "Sensor_Time is unusable")
+    assert r["position_rmse_m"] < 0.05
 
 
 @needs_data

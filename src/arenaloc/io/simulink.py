@@ -100,8 +100,9 @@ def _as_rows(path: Path, signal: str, values: np.ndarray, n: int) -> np.ndarray:
     return v
 
 
-def _signal(path: Path, out: np.ndarray, name: str, tout: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """Times and (N, k) values of one signal."""
+def _signal(path: Path, out: np.ndarray, name: str, tout: np.ndarray | None,
+            allow_empty: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Times and (N, k) values of one signal (an error if it has no rows, unless ``allow_empty``)."""
     s = _field(out, name)
     if isinstance(s, np.ndarray) and s.dtype.names is not None:
         if "time" not in s.dtype.names or "signals" not in s.dtype.names:
@@ -117,6 +118,8 @@ def _signal(path: Path, out: np.ndarray, name: str, tout: np.ndarray | None) -> 
         t = tout
         values = s
     if t.size == 0:
+        if allow_empty:
+            return t, np.zeros((0, 0))
         raise InputError(path, f"signal {name} is empty")
     if not np.all(np.isfinite(t)):
         raise InputError(path, f"signal {name}: {int(np.sum(~np.isfinite(t)))} non-finite times")
@@ -159,7 +162,9 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
     for sim_name, stream_name in SIMULINK_SIGNALS.items():
         if sim_name not in names:
             continue
-        t, values = _signal(path, out, sim_name, tout)
+        t, values = _signal(path, out, sim_name, tout, allow_empty=stream_name not in REQUIRED_STREAMS)
+        if t.size == 0:
+            continue  # an optional sensor that recorded nothing is as if absent (check_log warns)
         expected = len(STREAM_COLUMNS[stream_name])
         if values.shape[1] != expected:
             raise InputError(
@@ -169,18 +174,27 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
         timebases.append(t)
 
     clock = None
+    meta_clock = None
     if "Sensor_Time" in names:
         t_clock, counter = _signal(path, out, "Sensor_Time", tout)
         if counter.shape[1] == 1 and t_clock.shape == streams_time(streams, t_clock).shape:
             packets, clock = sample_clock(t_clock, counter[:, 0])
-            if clock is not None:
+            if clock is None:
+                meta_clock = ("Sensor_Time is unusable (fewer than 10 packets, or it runs backwards): "
+                              "running on the logger's row clock, which falls behind physical time")
+            else:
                 # A new IMU packet is a row where the board's counter moves: this also catches
                 # readings that repeat the previous values, which change detection would drop.
+                # Non-finite packets stay readings, as without the counter: the filter rejects
+                # them and check_log counts them.
                 for name in ("accel", "gyro"):
                     if name in streams and np.array_equal(streams[name].t_s, t_clock):
                         s = streams[name]
-                        mask = packets & np.all(np.isfinite(s.values), axis=1) & ~_leading_zero_rows(s.values)
+                        mask = packets & ~_leading_zero_rows(s.values)
                         streams[name] = Stream(name, s.t_s, s.values, mask)
+        else:
+            meta_clock = (f"Sensor_Time has {counter.shape[1]} column(s) and {t_clock.size} rows, not one column "
+                          "on the IMU's timebase: running on the logger's row clock")
 
     missing = [s for s in REQUIRED_STREAMS if s not in streams]
     if missing:
@@ -204,6 +218,8 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
 
     base = _common_timebase(timebases)
     meta = {"format": "simulink-mat"}
+    if meta_clock is not None:
+        meta["clock"] = meta_clock
     if not all(t.shape == base.shape and np.array_equal(t, base) for t in timebases):
         meta["timebase"] = "signals have different time vectors; the log's timebase is their union"
     if ground_truth is not None and not np.array_equal(ground_truth.t_s, base):
@@ -309,31 +325,39 @@ def _resample_truth(gt: GroundTruth, base: np.ndarray) -> GroundTruth:
     return GroundTruth(base, pos, quat)
 
 
-def write_plain_mat(log: SensorLog, path: str | Path) -> Path:
-    """Write ``log`` as a MAT file whose ``out`` is a plain struct of Simulink signals.
+def plain_signals(log: SensorLog) -> dict[str, dict]:
+    """``log`` as a plain struct of Simulink signals: what :func:`write_plain_mat` saves as ``out``.
 
     Each signal is a structure with time (``time`` N x 1, ``signals.values`` N x k) on the log's
     timebase, zero-order held between readings, as a MATLAB user gets from ``save`` of extracted
-    signals; :func:`read_simulink_mat` reads it back. The physical clock, when the log has one,
-    is written as ``Sensor_Time``.
+    signals. The physical clock, when the log has one, is ``Sensor_Time``. The arrays are copies,
+    free to modify.
     """
-    import scipy.io
-
-    path = Path(path)
-    t = log.t_s[:, None]
+    t = log.t_s[:, None].copy()
     out: dict[str, dict] = {}
     inverse = {v: k for k, v in SIMULINK_SIGNALS.items()}
     for name, stream in log.streams.items():
         if name in inverse:
-            out[inverse[name]] = {"time": stream.t_s[:, None], "signals": {"values": stream.values}}
+            out[inverse[name]] = {"time": stream.t_s[:, None].copy(), "signals": {"values": stream.values.copy()}}
     if log.clock_s is not None:
         gyro = log.stream("gyro")
         packets = gyro.is_reading if gyro is not None else np.ones(log.n_samples, dtype=bool)
         idx = np.maximum.accumulate(np.where(packets, np.arange(log.n_samples), 0))
-        out["Sensor_Time"] = {"time": t, "signals": {"values": log.clock_s[idx][:, None]}}
+        out["Sensor_Time"] = {"time": t, "signals": {"values": log.clock_s[idx][:, None].copy()}}
     if log.ground_truth is not None:
         gt = log.ground_truth
-        out["GT_position"] = {"time": gt.t_s[:, None], "signals": {"values": gt.position_m}}
-        out["GT_rotation"] = {"time": gt.t_s[:, None], "signals": {"values": gt.quaternion_wxyz}}
-    scipy.io.savemat(path, {"out": out}, do_compression=True)
+        out["GT_position"] = {"time": gt.t_s[:, None].copy(), "signals": {"values": gt.position_m.copy()}}
+        out["GT_rotation"] = {"time": gt.t_s[:, None].copy(), "signals": {"values": gt.quaternion_wxyz.copy()}}
+    return out
+
+
+def write_plain_mat(log: SensorLog, path: str | Path) -> Path:
+    """Write ``log`` as a MAT file whose ``out`` is :func:`plain_signals` of it.
+
+    :func:`read_simulink_mat` reads it back.
+    """
+    import scipy.io
+
+    path = Path(path)
+    scipy.io.savemat(path, {"out": plain_signals(log)}, do_compression=True)
     return path
