@@ -246,6 +246,21 @@ def test_bad_csv(tmp_path, text, message):
     _fails(_run(path), path, message)
 
 
+@needs_data
+def test_csv_with_repeated_times_warns(tmp_path):
+    from arenaloc.io import load_log
+    from arenaloc.io.csv import write_csv_log
+
+    path = write_csv_log(load_log(log_path("task1_1")), tmp_path / "repeated.csv")
+    lines = path.read_text().splitlines()
+    first = next(i for i, ln in enumerate(lines) if ln and not ln.startswith("#")) + 1  # after the header
+    for k in range(first + 500, first + 510, 2):  # five rows take their predecessor's time
+        lines[k + 1] = lines[k].split(",", 1)[0] + "," + lines[k + 1].split(",", 1)[1]
+    path.write_text("\n".join(lines) + "\n")
+    r = _degrades(_run(path), path, "5 repeated timestamps")
+    assert r["position_rmse_m"] < 0.05
+
+
 # --- configs -----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("toml, message", [

@@ -209,7 +209,7 @@ def test_directory_and_unknown_suffix(tmp_path):
         ("a,b\n1,2\n", "no 'time_s' column"),
         ("time_s,gyro.x_radps,gyro.y_radps,gyro.z_radps\n0,1,2,x\n", "line 2, column gyro.z_radps: 'x' is not a number"),
         ("time_s,gyro.x_radps\n0,1\n", "lacks column"),
-        ("time_s,gyro.x_radps,gyro.y_radps,gyro.z_radps\n0.1,1,2,3\n0.0,1,2,3\n", "not strictly increasing"),
+        ("time_s,gyro.x_radps,gyro.y_radps,gyro.z_radps\n0.1,1,2,3\n0.0,1,2,3\n", "time_s runs backwards at line 3"),
         ("time_s,bogus\n0,1\n", "unknown column"),
     ],
 )

@@ -4,7 +4,9 @@ Format
 ------
 Lines starting with ``#`` are comments. The first other line is the header; columns are:
 
-* ``time_s`` (required): row time in seconds, strictly increasing;
+* ``time_s`` (required): row time in seconds, non-decreasing (rows with a repeated time are
+  applied at the same time, with a warning from :func:`arenaloc.validation.check_log`, as in a
+  MAT log);
 * ``clock_s`` (optional): physical time of each row from the sensor board's sample counter
   (see :attr:`arenaloc.log.SensorLog.clock_s`), non-decreasing;
 * ``<stream>.<column>`` for each sensor channel, with the stream and column names of
@@ -85,9 +87,9 @@ def read_csv_log(path: str | Path) -> SensorLog:
     t = data[:, col["time_s"]]
     if not np.all(np.isfinite(t)):
         raise InputError(path, "time_s has empty or non-finite cells")
-    if np.any(np.diff(t) <= 0):
-        bad = lines[int(np.argmax(np.diff(t) <= 0)) + 1]
-        raise InputError(path, f"time_s is not strictly increasing (line {bad})")
+    if np.any(np.diff(t) < 0):
+        k = int(np.argmax(np.diff(t) < 0)) + 1
+        raise InputError(path, f"time_s runs backwards at line {lines[k]} ({t[k - 1]:.6g} s -> {t[k]:.6g} s)")
 
     streams: dict[str, Stream] = {}
     for name, columns in STREAM_COLUMNS.items():
