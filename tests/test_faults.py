@@ -62,3 +62,11 @@ def test_random_faults_are_drawn_several_times():
     assert len(drop.draw_ratios) == 3 and len(set(drop.draw_ratios)) == 3  # three different draws
     assert drop.ratio == pytest.approx(float(np.median(drop.draw_ratios)))
     assert results["tof_blackout_3s"].draw_ratios == ()  # deterministic: run once
+
+
+def test_bench_faults_on_a_folder_without_task_logs_is_an_error(tmp_path):
+    from .test_cli import arenaloc
+
+    proc = arenaloc("bench", "--faults", "--data", str(tmp_path), check=False)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert f"{tmp_path}: no task*.mat logs" in proc.stderr

@@ -581,7 +581,10 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
     if faults:
         if not data_dir.is_dir():
             raise ArenalocError(f"{data_dir}: no such folder of real task logs (--faults needs them)")
-        _bench_faults([load_log(p) for p in sorted(data_dir.glob("task*.mat"))], config, as_json, draws)
+        paths = sorted(data_dir.glob("task*.mat"))
+        if not paths:
+            raise ArenalocError(f"{data_dir}: no task*.mat logs in this folder (--faults needs them)")
+        _bench_faults([load_log(p) for p in paths], config, as_json, draws)
         return
     logs = []
     notes = []
