@@ -12,7 +12,8 @@ from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.health import DivergenceEpisode, divergence_episodes
 from arenaloc.estimator.init import pose_from_truth
 from arenaloc.estimator.reference import ReferenceEstimator
-from arenaloc.estimator.state import CONVERGED, DIVERGING, HEALTH, REINITIALISED, TOF
+from arenaloc.estimator.state import (COVARIANCE_REPAIRED, CONVERGED, DIVERGING, FRAME_YAW, HEALTH, REINITIALISED,
+                                      TOF, VX, X)
 from arenaloc.faults import gyro_bias_step, spurious_tof
 from arenaloc.simulation import simulate
 
@@ -97,6 +98,7 @@ def test_no_false_alarm_on_real_logs_clean_or_with_spurious_ranges(real_logs, na
     for log in (real_logs[name], spurious_tof(real_logs[name])):
         est = localize(log, config)
         assert est.divergence_episodes() == [], log.name
+        assert est.covariance_repairs == 0, log.name
 
 
 @needs_data
@@ -134,3 +136,34 @@ def test_run_reports_divergence_in_json_and_as_a_warning(real_logs, tmp_path, st
     episodes = json.loads(proc.stdout)[0]["divergence"]
     assert episodes and all(e["median_tof_nis"] > 2.0 for e in episodes), episodes  # chi2(1) median: 0.45
     assert proc.stderr.count("filter diverging from") == len(episodes), proc.stderr
+
+
+@pytest.mark.parametrize("estimator", [Estimator, ReferenceEstimator])
+def test_a_broken_covariance_is_repaired_and_reported(estimator):
+    """P with a correlation above 1 (x, vx) and a held-fixed frame offset: repaired, reported, the fixed row kept."""
+    config = default_config()
+    est = estimator(config, 0.0, (0.0, -0.9, -1.5), initial_covariance(config, blind=True))
+    est.diagnostics = []
+    P = np.array(est.P)
+    assert P[FRAME_YAW, FRAME_YAW] == 0.0  # a blind start holds the frame offset fixed
+    P[X, VX] = P[VX, X] = 10.0 * np.sqrt(P[X, X] * P[VX, VX])
+    est.P = P
+    est.update_gyro(0.01, (0.0, 0.0, 0.0))
+    events = est.health_events if estimator is Estimator else [d for d in est.diagnostics if d.kind == HEALTH]
+    assert [e.reason for e in events] == [COVARIANCE_REPAIRED]
+    assert events[0].z < 0  # the smallest eigenvalue it had
+    assert np.linalg.eigvalsh(est.P).min() > -1e-12 * np.abs(est.P).max()
+    assert np.all(est.P[FRAME_YAW] == 0.0) and np.all(est.P[:, FRAME_YAW] == 0.0)
+    est.update_gyro(0.02, (0.0, 0.0, 0.0))  # sound now: no second repair
+    events = est.health_events if estimator is Estimator else [d for d in est.diagnostics if d.kind == HEALTH]
+    assert len(events) == (0 if estimator is Estimator else 1)
+
+
+def test_a_non_finite_covariance_is_repaired():
+    est = Estimator(default_config(), 0.0, (0.0, -0.9, -1.5))
+    est.P[X, X] = np.inf
+    est.P[X, VX] = est.P[VX, X] = np.nan
+    est.update_gyro(0.01, (0.0, 0.0, 0.0))
+    assert [e.reason for e in est.health_events] == [COVARIANCE_REPAIRED]
+    assert np.isnan(est.health_events[0].z)
+    assert np.all(np.isfinite(est.P)) and np.all(np.isfinite(est.x))

@@ -9,18 +9,29 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from arenaloc.config import default_config
+from arenaloc.estimator.batch import Events, _run_compiled
+from arenaloc.estimator.common import initial_covariance
 from arenaloc.estimator.filter import Estimator
-from arenaloc.estimator.state import ACCEL, GYRO, MAG, N_FILTER, TOF
+from arenaloc.estimator.state import ACCEL, GYRO, MAG, N_FILTER, N_STATES, TOF
 
 CONFIG = default_config()
+# The paths the default leaves off: magnetometer updates and re-initialisation while diverging.
+ALL_ON = CONFIG.model_copy(update={
+    "mag": CONFIG.mag.model_copy(update={"enabled": True}),
+    "health": CONFIG.health.model_copy(update={"reinit_when_still": True, "sustain_s": 0.05}),
+})
+configs = st.sampled_from([CONFIG, ALL_ON])
 wild = st.one_of(st.floats(-1e3, 1e3), st.just(math.nan), st.just(math.inf), st.just(-math.inf), st.floats(-1, 1))
+steps = st.one_of(st.floats(0.0, 0.2), st.floats(-0.05, 0.0), st.floats(1.0, 120.0),  # time step, late, gaps
+                  st.floats(1e3, 1e300), st.just(1e62))  # and gaps that would overflow a dt^5 covariance term
 events = st.lists(
-    st.tuples(
-        st.sampled_from([GYRO, ACCEL, MAG, TOF]),
-        st.integers(0, 2),
-        st.one_of(st.floats(0.0, 0.2), st.floats(-0.05, 0.0), st.floats(1.0, 120.0)),  # time step, late, gaps
-        st.tuples(wild, wild, wild, wild),
-    ),
+    st.tuples(st.sampled_from([GYRO, ACCEL, MAG, TOF]), st.integers(0, 2), steps, st.tuples(wild, wild, wild, wild)),
+    min_size=1, max_size=120,
+)
+# Batch runs take their readings from a log, so in time order and on a realistic clock.
+ordered_events = st.lists(
+    st.tuples(st.sampled_from([GYRO, ACCEL, MAG, TOF]), st.integers(0, 2),
+              st.one_of(st.floats(0.0, 0.2), st.floats(1.0, 120.0)), st.tuples(wild, wild, wild, wild)),
     min_size=1, max_size=120,
 )
 
@@ -44,13 +55,33 @@ def _feed(est: Estimator, seq) -> None:
         assert est.last is not None and math.isfinite(est.last.t_s)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seq=events)
-def test_arbitrary_readings_never_produce_nan_or_a_broken_covariance(seq):
-    _feed(Estimator(CONFIG, 0.0, (0.0, -0.9, -1.5)), seq)
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seq=events, config=configs)
+def test_arbitrary_readings_never_produce_nan_or_a_broken_covariance(seq, config):
+    _feed(Estimator(config, 0.0, (0.0, -0.9, -1.5)), seq)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seq=ordered_events, config=configs)
+def test_streaming_and_batch_agree(seq, config):
+    """The same readings through the streaming Estimator and the compiled batch loop: same estimate."""
+    x0 = np.array([0.0, -0.9, -1.5])
+    stream = Estimator(config, 0.0, x0, initial_covariance(config))
+    _feed(stream, seq)
+    t = np.cumsum([dt for _, _, dt, _ in seq])
+    kind = np.array([k for k, *_ in seq])
+    sensor = np.where(kind == TOF, [s for _, s, _, _ in seq], 0)
+    values = np.array([v for *_, v in seq], dtype=float)
+    values[kind != TOF, 3] = np.nan  # IMU readings have three columns
+    events = Events(t, kind, sensor, values)
+    rows_t = np.array([0.0, t[-1]])  # the batch filter starts at its first row time
+    X, P, _, _ = _run_compiled(events, rows_t, config, x0, initial_covariance(config), 0.0, "full")
+    x_s, P_s = stream.state_at(t[-1])
+    np.testing.assert_allclose(X[-1], x_s[:N_STATES], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(P[-1], P_s[:N_STATES, :N_STATES], rtol=1e-12, atol=1e-15)
+
+
+@settings(max_examples=40, deadline=None)
 @given(seq=events)
 def test_two_estimators_fed_the_same_readings_agree_exactly(seq):
     a, b = Estimator(CONFIG, 0.0, (0.1, 0.2, 0.3)), Estimator(CONFIG, 0.0, (0.1, 0.2, 0.3))

@@ -191,7 +191,7 @@ def _run_log_job(job: dict) -> dict:
     try:
         if job["stream"]:
             done["result"] = _run_streaming(log, config, init, covariance, out_dir, no_write, start)
-            done["warnings"] += _divergence_warnings(done["result"])
+            done["warnings"] += _health_warnings(done["result"])
             return done
         est = localize(log, config, init, covariance=covariance)
         if not no_write:
@@ -203,7 +203,8 @@ def _run_log_job(job: dict) -> dict:
                   "runtime_s": est.runtime_s, "init": est.init,
                   "frame_yaw_offset_deg": float(np.degrees(est.frame_yaw_offset_rad))}
         result["divergence"] = [asdict(e) for e in est.divergence_episodes()]
-        done["warnings"] += _divergence_warnings(result)
+        result["covariance_repairs"] = est.covariance_repairs
+        done["warnings"] += _health_warnings(result)
         if log.ground_truth is not None:
             result.update(accuracy(est.X, log.ground_truth).to_dict())
         result["wall_time_s"] = time.perf_counter() - start
@@ -215,10 +216,14 @@ def _run_log_job(job: dict) -> dict:
     return done
 
 
-def _divergence_warnings(result: dict) -> list[str]:
-    """One warning line per divergence episode of a `run` result."""
-    return [f"filter diverging from {e['start_s']:.1f} s to {e['end_s']:.1f} s (median ToF NIS "
-            f"{e['median_tof_nis']:.1f}; {e['ended_by']})" for e in result["divergence"]]
+def _health_warnings(result: dict) -> list[str]:
+    """One warning line per divergence episode of a `run` result, and one for covariance repairs."""
+    out = [f"filter diverging from {e['start_s']:.1f} s to {e['end_s']:.1f} s (median ToF NIS "
+           f"{e['median_tof_nis']:.1f}; {e['ended_by']})" for e in result["divergence"]]
+    if result["covariance_repairs"]:
+        out.append(f"covariance repaired {result['covariance_repairs']} times (numerical trouble: the "
+                   "reported uncertainty is not to be trusted there)")
+    return out
 
 
 def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_write: bool,  # noqa: ANN001
@@ -229,7 +234,7 @@ def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_wr
     from dataclasses import asdict
 
     from .estimator.batch import best_start, diagnostics_dict, stream_estimates
-    from .estimator.health import divergence_episodes
+    from .estimator.health import covariance_repairs, divergence_episodes
     from .estimator.state import X as IX, Y as IY, YAW as IYAW
     from .evaluation.metrics import accuracy
     from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows
@@ -268,6 +273,7 @@ def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_wr
     clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     result["divergence"] = [asdict(e) for e in divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s),
                                                                     float(log.t_s[-1]))]
+    result["covariance_repairs"] = covariance_repairs(diag)
     if log.ground_truth is not None:
         result.update(accuracy(pose_rows, log.ground_truth).to_dict())
     result["wall_time_s"] = time.perf_counter() - start

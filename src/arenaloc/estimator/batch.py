@@ -140,6 +140,13 @@ class Estimate:
 
         return divergence_episodes(self.diagnostics, self.row_time(self.diagnostics["t_s"]), float(self.t_s[-1]))
 
+    @property
+    def covariance_repairs(self) -> int:
+        """How many times the filter repaired its covariance (see :func:`arenaloc.estimator.health.covariance_repairs`)."""
+        from .health import covariance_repairs
+
+        return covariance_repairs(self.diagnostics)
+
     def row_time(self, t_filter_s: np.ndarray) -> np.ndarray:
         """Map filter-clock times (e.g. diagnostics' ``t_s``) to the log's row time."""
         if self.clock_s is None:
@@ -213,9 +220,10 @@ def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x
 
 
 def _max_diagnostics(kind: np.ndarray) -> int:
-    """Upper bound on diagnostic rows: two per accelerometer or still gyro reading, three per ToF
-    reading (its own, a health event, a re-initialisation)."""
-    return int(2 * kind.size + np.count_nonzero(kind == TOF) + 1)
+    """Upper bound on diagnostic rows: three per accelerometer or still gyro reading (two, and a
+    covariance repair), four per ToF reading (its own, a health event, a re-initialisation, a
+    covariance repair)."""
+    return int(3 * kind.size + np.count_nonzero(kind == TOF) + 1)
 
 
 def _drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, values: np.ndarray,

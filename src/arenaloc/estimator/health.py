@@ -22,7 +22,7 @@ from ..arena import Arena
 from ..config import EstimatorConfig
 from .common import initial_covariance
 from .init import fit_poses, pose_cost
-from .state import (AX, AY, CONVERGED, DIVERGING, FRAME_YAW, HEALTH, REINITIALISED, TOF, VX, VY, X, Y, YAW,
+from .state import (AX, AY, CONVERGED, COVARIANCE_REPAIRED, DIVERGING, FRAME_YAW, HEALTH, REINITIALISED, TOF, VX, VY, X, Y, YAW,
                     YAW_RATE)
 
 #: A re-initialisation must fit the latest ranges this much better (soft-L1 units, about three
@@ -132,3 +132,13 @@ def divergence_episodes(diagnostics: dict[str, np.ndarray], row_time_s: np.ndarr
     if start is not None:
         out.append(DivergenceEpisode(start, float(end_s), median_nis(start, float(end_s)), "end of run"))
     return out
+
+
+def covariance_repairs(diagnostics: dict[str, np.ndarray]) -> int:
+    """How many times a run had to repair its covariance (``covariance repaired`` health rows).
+
+    The filter checks its covariance after every reading (see
+    :func:`arenaloc.estimator.kernels.covariance_is_sound`); a repair means numerical trouble,
+    and the reported uncertainty around it should not be trusted. None happens on the real logs.
+    """
+    return int(np.count_nonzero((diagnostics["kind"] == HEALTH) & (diagnostics["reason"] == COVARIANCE_REPAIRED)))

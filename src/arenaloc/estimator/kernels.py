@@ -30,6 +30,7 @@ from .state import (
     ACCEPTED,
     AX,
     CONVERGED,
+    COVARIANCE_REPAIRED,
     DIVERGING,
     AY,
     FRAME_YAW,
@@ -85,6 +86,11 @@ AUX_SIZE = 12
 #: steady, so it is still learnt while standing.
 ZUPT_RATE_SIGMAS = 3.5
 GYRO_MEAN_WEIGHT = 0.1
+
+#: Longest step one prediction makes [s]. A longer gap between readings is predicted as this
+#: long: after a minute without readings the filter knows nothing of the motion anyway, and a
+#: gap of 1e62 s would otherwise overflow the covariance (``dt^5``) to inf.
+MAX_PREDICT_S = 60.0
 
 # Scratch rows in ``work``.
 W_H, W_PH, W_K, W_X, W_FP = 0, 1, 2, 3, 4
@@ -156,7 +162,8 @@ def _transition_rows(P, out, dt, ev, ea):
 
 @njit(cache=True)
 def predict(x, P, work, dt, params):
-    """Propagate state and covariance over ``dt`` seconds (in place)."""
+    """Propagate state and covariance over ``dt`` seconds, at most :data:`MAX_PREDICT_S` (in place)."""
+    dt = min(dt, MAX_PREDICT_S)
     ev = math.exp(-dt / params[C_TAU_V])
     ea = math.exp(-dt / params[C_TAU_A])
     h = 0.5 * dt * dt
@@ -245,10 +252,11 @@ def scalar_update(x, P, H, work, innovation, R):
     With ``u = P H^T``, ``S = H u + R`` and ``K = u / S``: ``B = (I - K H) P = P - K u^T``, then
     ``P = B (I - K H)^T + R K K^T = B - (B H^T) K^T + R K K^T``, with ``B H^T`` formed from ``B``
     so that the result stays positive semi-definite even where ``P - u u^T / S`` cancels badly.
-    Returns False (and changes nothing) when ``S`` is not finite and positive.
+    Returns False (and changes nothing) when ``S`` is not finite and positive, or the innovation
+    is not finite (a NaN innovation would pass any gate, since ``nan > gate`` is False).
     """
     S = innovation_variance(P, H, work, R)
-    if not (math.isfinite(S) and S > 0.0):
+    if not (math.isfinite(S) and S > 0.0 and math.isfinite(innovation)):
         return False
     PH = work[W_PH]
     K = work[W_K]
@@ -344,6 +352,65 @@ def _record(diag, n, t, kind, sensor, z, h, S, reason):
 
 
 @njit(cache=True)
+def covariance_is_sound(P):
+    """Cheap necessary conditions for a covariance: finite, symmetric, non-negative diagonal and
+    every 2x2 principal minor non-negative (``P_ij^2 <= P_ii P_jj``, with rounding slack)."""
+    for i in range(N_FILTER):
+        if not (math.isfinite(P[i, i]) and P[i, i] >= 0.0):
+            return False
+        for j in range(i + 1, N_FILTER):
+            if not math.isfinite(P[i, j]) or P[i, j] != P[j, i]:
+                return False
+            if P[i, j] * P[i, j] > P[i, i] * P[j, j] * (1.0 + 1e-9) + 1e-300:
+                return False
+    return True
+
+
+#: Variance given to a diagonal entry that was not finite when the covariance is repaired.
+REPAIR_VARIANCE = 1e6
+
+
+@njit(cache=True)
+def repair_covariance(P):
+    """Make ``P`` a covariance again (in place); returns its smallest eigenvalue before (NaN if
+    some entry was not finite).
+
+    Non-finite entries are replaced (off-diagonal by 0, diagonal by :data:`REPAIR_VARIANCE`), the
+    matrix symmetrised and its negative eigenvalues set to zero. Rows that were exactly zero (a
+    state held fixed, such as a known frame offset) are kept exactly zero.
+    """
+    smallest = math.nan
+    finite = True
+    fixed = np.zeros(N_FILTER, dtype=np.bool_)
+    for i in range(N_FILTER):
+        for j in range(N_FILTER):
+            if not math.isfinite(P[i, j]):
+                finite = False
+                P[i, j] = REPAIR_VARIANCE if i == j else 0.0
+    for i in range(N_FILTER):
+        zero = True
+        for j in range(N_FILTER):
+            if P[i, j] != 0.0 or P[j, i] != 0.0:
+                zero = False
+        fixed[i] = zero
+    _symmetrize(P)
+    w, V = np.linalg.eigh(P)
+    if finite:
+        smallest = w[0]
+    for k in range(N_FILTER):
+        w[k] = max(w[k], 0.0)
+    for i in range(N_FILTER):
+        for j in range(N_FILTER):
+            acc = 0.0
+            if not (fixed[i] or fixed[j]):
+                for k in range(N_FILTER):
+                    acc += V[i, k] * w[k] * V[j, k]
+            P[i, j] = acc
+    _symmetrize(P)
+    return smallest
+
+
+@njit(cache=True)
 def watch_health(aux, t, nis, still, params, diag, n):
     """Feed one ToF NIS to the divergence detector; returns the new diagnostics count.
 
@@ -376,8 +443,19 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
     """Apply one reading: predict to ``t``, then update. Returns the new diagnostics count.
 
     ``v`` holds the reading's columns (raw board axes for IMU streams; range, ambient, signal,
-    status for ToF). Each diagnostic row is ``t, kind, sensor, z, h, S, reason``.
+    status for ToF). Each diagnostic row is ``t, kind, sensor, z, h, S, reason``. The covariance
+    is checked after every reading (:func:`covariance_is_sound`) and, should it ever fail,
+    repaired and a ``COVARIANCE_REPAIRED`` health row recorded.
     """
+    n = _apply(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, diag, n)
+    if not covariance_is_sound(P):
+        smallest = repair_covariance(P)
+        n = _record(diag, n, aux[A_T], HEALTH, 0, smallest, math.nan, math.nan, COVARIANCE_REPAIRED)
+    return n
+
+
+@njit(cache=True)
+def _apply(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, diag, n):
     nan = math.nan
     if not math.isfinite(t):
         return _record(diag, n, t, kind, sensor, nan, nan, nan, REJECT_NONFINITE)

@@ -10,15 +10,16 @@ something obviously right: tests hold the two to 1e-9 on every real log. Same AP
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from ..arena import Arena
 from ..config import EstimatorConfig
 from . import health, models
-from .kernels import GYRO_MEAN_WEIGHT, ZUPT_RATE_SIGMAS
+from .kernels import GYRO_MEAN_WEIGHT, MAX_PREDICT_S, ZUPT_RATE_SIGMAS, covariance_is_sound, repair_covariance
 from .common import Diagnostic, initial_state, wrap_angle
 from .state import (
     ACCEL,
@@ -26,6 +27,7 @@ from .state import (
     AX,
     AY,
     CONVERGED,
+    COVARIANCE_REPAIRED,
     DIVERGING,
     GYRO,
     HEALTH,
@@ -52,6 +54,17 @@ from .state import (
     Y,
     YAW_RATE,
 )
+
+
+def _checks_covariance(update: Callable) -> Callable:
+    """Decorate an ``update_*`` method: after it, check the covariance as the compiled ``step`` does."""
+
+    @functools.wraps(update)
+    def checked(self: ReferenceEstimator, t_s: float, *args: object, **kwargs: object) -> None:
+        update(self, t_s, *args, **kwargs)
+        self._check_covariance()
+
+    return checked
 
 
 class ReferenceEstimator:
@@ -120,7 +133,7 @@ class ReferenceEstimator:
                                     p.gyro_bias_psd_rad2ps3)
 
     def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        F, Q = self.transition(dt, P)
+        F, Q = self.transition(min(dt, MAX_PREDICT_S), P)
         P = F @ P @ F.T + Q
         return self._inside_arena(F @ x), 0.5 * (P + P.T)
 
@@ -154,7 +167,7 @@ class ReferenceEstimator:
     def _scalar_update(self, innovation: float, H: np.ndarray, R: float) -> None:
         PHt = self.P @ H
         S = float(H @ PHt) + R
-        if not (math.isfinite(S) and S > 0.0):
+        if not (math.isfinite(S) and S > 0.0 and math.isfinite(innovation)):
             return
         K = PHt / S
         self.x = self.x + K * innovation
@@ -162,9 +175,19 @@ class ReferenceEstimator:
         P = IKH @ self.P @ IKH.T + R * np.outer(K, K)
         self.P = 0.5 * (P + P.T)
 
+    def _check_covariance(self) -> None:
+        """Repair the covariance if it fails :func:`~arenaloc.estimator.kernels.covariance_is_sound`, with a health row."""
+        if covariance_is_sound(self.P):
+            return
+        P = np.array(self.P, dtype=float)
+        smallest = repair_covariance(P)
+        self.P = P
+        self._record(self.t_s, HEALTH, 0, smallest, math.nan, math.nan, COVARIANCE_REPAIRED)
+
     def _innovation_variance(self, H: np.ndarray, R: float) -> float:
         return float(H @ self.P @ H) + R
 
+    @_checks_covariance
     def update_gyro(self, t_s: float, rate_radps: Sequence[float]) -> None:
         """Apply one gyroscope reading (raw board axes, rad/s)."""
         if not math.isfinite(t_s):
@@ -197,6 +220,7 @@ class ReferenceEstimator:
         if self.is_still(t_s):
             self._apply_zupt(t_s, at_rest)
 
+    @_checks_covariance
     def update_accel(self, t_s: float, accel_mps2: Sequence[float]) -> None:
         """Apply one accelerometer reading (raw board axes, m/s^2)."""
         if not math.isfinite(t_s):
@@ -238,6 +262,7 @@ class ReferenceEstimator:
             self._scalar_update(z[i] - h[i], H[i], R_eff)
             self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, ACCEPTED)
 
+    @_checks_covariance
     def update_mag(self, t_s: float, field_T: Sequence[float]) -> None:
         """Apply one magnetometer reading (raw board axes, tesla) as a heading, if enabled."""
         if not math.isfinite(t_s):
@@ -267,6 +292,7 @@ class ReferenceEstimator:
         self._scalar_update(innovation, H, R)
         self._record(t_s, MAG, 0, z, h, S, ACCEPTED)
 
+    @_checks_covariance
     def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = math.inf,
                    status: float = 0.0) -> None:
         """Apply one reading of ToF sensor ``sensor`` (index into ``config.tof.sensors``)."""

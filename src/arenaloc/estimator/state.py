@@ -41,8 +41,11 @@ REJECT_DISABLED = 10
 DIVERGING = 11
 CONVERGED = 12
 REINITIALISED = 13
+#: The covariance failed its check after a step and was repaired (``z`` holds the smallest
+#: eigenvalue found, NaN if some entry was not finite). Never seen on the real logs.
+COVARIANCE_REPAIRED = 14
 REASON_NAMES = (
     "accepted", "non-finite", "status", "range limits", "low signal", "turning",
     "oblique wall", "no wall hit", "chi2 gate", "innovation cap", "disabled",
-    "diverging", "converged", "re-initialised",
+    "diverging", "converged", "re-initialised", "covariance repaired",
 )

@@ -107,6 +107,9 @@ def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls
     parts.append(_table(["diverging from [s]", "to [s]", "median ToF NIS", "ended by"],
                         [[f"{e.start_s - log.t_s[0]:.2f}", f"{e.end_s - log.t_s[0]:.2f}", f"{e.median_tof_nis:.1f}",
                           e.ended_by] for e in episodes]) if episodes else "<p>No divergence detected.</p>")
+    repairs = est.covariance_repairs
+    parts.append(f"<p>Covariance repaired {repairs} times: the uncertainty reported around them is not to be "
+                 "trusted.</p>" if repairs else "<p>Covariance sound after every reading (no repair).</p>")
     parts.append(f"<h2>Trajectory</h2><img alt='trajectory' src='{_png(plots.trajectory(log, est, walls))}'>")
     parts.append(f"<h2>ToF readings</h2><img alt='tof' src='{_png(plots.tof_ranges(log, est, n_tof))}'>")
     parts.append(f"<h2>Innovations</h2><img alt='nis' src='{_png(plots.innovations(log, est, n_tof))}'>")
