@@ -353,17 +353,21 @@ def _record(diag, n, t, kind, sensor, z, h, S, reason):
 
 @njit(cache=True)
 def covariance_is_sound(P):
-    """Cheap necessary conditions for a covariance: finite, symmetric, non-negative diagonal and
-    every 2x2 principal minor non-negative (``P_ij^2 <= P_ii P_jj``, with rounding slack)."""
+    """Cheap necessary conditions for a covariance: finite non-negative diagonal and every 2x2
+    principal minor non-negative (``P_ij^2 <= P_ii P_jj``, with rounding slack). ``P`` is
+    symmetric by construction (every predict and update ends by symmetrising it).
+
+    Branch-free, so that it costs a few per cent of a step: NaN fails every comparison, and an
+    infinite entry fails the diagonal test (``inf - inf`` is NaN) or its minor.
+    """
+    ok = True
     for i in range(N_FILTER):
-        if not (math.isfinite(P[i, i]) and P[i, i] >= 0.0):
-            return False
+        d = P[i, i]
+        ok = ok & (d >= 0.0) & (d - d == 0.0)
+    for i in range(N_FILTER):
         for j in range(i + 1, N_FILTER):
-            if not math.isfinite(P[i, j]) or P[i, j] != P[j, i]:
-                return False
-            if P[i, j] * P[i, j] > P[i, i] * P[j, j] * (1.0 + 1e-9) + 1e-300:
-                return False
-    return True
+            ok = ok & (P[i, j] * P[i, j] <= P[i, i] * P[j, j] * (1.0 + 1e-9) + 1e-300)
+    return ok
 
 
 #: Variance given to a diagonal entry that was not finite when the covariance is repaired.
@@ -454,7 +458,7 @@ def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, di
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _apply(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, diag, n):
     nan = math.nan
     if not math.isfinite(t):
