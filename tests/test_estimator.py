@@ -171,3 +171,27 @@ def test_gyro_bias_state_tracks_a_bias_step(real_logs, name):
         apply_event(est, events, j)
     assert abs(before - config.gyro.bias_radps) < 0.002  # the calibrated bias, give or take its drift
     assert est.gyro_bias_radps - before == pytest.approx(0.02, abs=0.001)
+
+
+def test_diagnostics_buffer_grows_without_changing_the_run():
+    """The batch loop stops for a bigger diagnostics buffer when it runs low: same rows, same estimate."""
+    from arenaloc.estimator import batch
+    from arenaloc.simulation import simulate
+
+    log = simulate("circuit", seed=0)
+    config = default_config()
+    events = events_from_log(log, config)
+    rows_t = log.physical_time(log.t_s)
+    x0 = np.array(pose_from_truth(log))
+    runs = []
+    for rows in (40, batch._diagnostics_buffer(events.kind).shape[0]):
+        est = Estimator(config, float(rows_t[0]), x0, initial_covariance(config))
+        X = np.empty((rows_t.size, N_STATES))
+        P, frame = np.empty((1, 1, 1)), np.empty(rows_t.size)
+        n, diag = batch._drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
+                               np.empty((rows, 7)), 0)
+        runs.append((n, diag[:n], X))
+    (n_small, d_small, X_small), (n_big, d_big, X_big) = runs
+    assert n_small == n_big > 40 * 1.5 ** 10  # the small buffer grew many times
+    np.testing.assert_array_equal(d_small, d_big)
+    np.testing.assert_array_equal(X_small, X_big)

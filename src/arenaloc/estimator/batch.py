@@ -213,29 +213,37 @@ def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x
     P = {2: lambda: np.empty((n, N_STATES, N_STATES)), 1: lambda: np.empty((n, 1, N_STATES)),
          0: lambda: np.empty((1, 1, 1))}[mode]()
     frame = np.empty(n)
-    diag = np.empty((_max_diagnostics(events.kind), 7))
-    count = _drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame, diag, mode)
+    count, diag = _drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
+                         _diagnostics_buffer(events.kind), mode)
     P_out = P if mode == 2 else (P[:, 0, :] if mode == 1 else None)
     return X, P_out, frame, diag[:count]
 
 
-def _max_diagnostics(kind: np.ndarray) -> int:
-    """Upper bound on diagnostic rows: three per accelerometer or still gyro reading (two, and a
-    covariance repair), four per ToF reading (its own, a health event, a re-initialisation, a
-    covariance repair)."""
-    return int(3 * kind.size + np.count_nonzero(kind == TOF) + 1)
+def _diagnostics_buffer(kind: np.ndarray) -> np.ndarray:
+    """Room for the diagnostic rows a run of these readings usually writes: one per reading and one
+    more per accelerometer reading (two axes); :func:`_drive` grows it when still rows, health
+    events or repairs need more."""
+    return np.empty((int(kind.size + np.count_nonzero(kind == ACCEL)) + 4 * kernels.DIAG_HEADROOM, 7))
 
 
 def _drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, values: np.ndarray,
-           rows_t: np.ndarray, X: np.ndarray, P: np.ndarray, frame: np.ndarray, diag: np.ndarray, mode: int) -> int:
-    """The compiled batch loop, stepping out to Python whenever the filter asks to re-initialise."""
+           rows_t: np.ndarray, X: np.ndarray, P: np.ndarray, frame: np.ndarray,
+           diag: np.ndarray, mode: int) -> tuple[int, np.ndarray]:
+    """The compiled batch loop, stepping out to Python whenever the filter asks to re-initialise
+    or its diagnostics buffer runs low (grown by half then). Returns the rows written and the
+    buffer holding them."""
     i = j = n = 0
     while True:
         n, i, j = kernels.run(t, kind, sensor, values, rows_t, est.x, est.P, est._aux, est._params, est._tofs,
                               est._walls, est._status_ok, X, P, frame, diag, mode, i, j, n)
+        if est._aux[kernels.A_REINIT] > 0:
+            n = est.reinitialise_now(diag, n, float(t[j - 1]))
+        if n > diag.shape[0] - kernels.DIAG_HEADROOM:
+            grown = np.empty((diag.shape[0] + diag.shape[0] // 2 + kernels.DIAG_HEADROOM, 7))
+            grown[:n] = diag[:n]
+            diag = grown
         if i >= rows_t.size:
-            return n
-        n = est.reinitialise_now(diag, n, float(t[j - 1]))
+            return n, diag
 
 
 def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
@@ -263,9 +271,8 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
         P = np.empty((n, N_STATES, N_STATES)) if mode == 2 else (np.empty((n, 1, N_STATES)) if mode == 1
                                                                  else np.empty((1, 1, 1)))
         frame = np.empty(n)
-        diag = np.empty((_max_diagnostics(events.kind[j:j1]), 7))
-        count = _drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1],
-                       rows_t[i0:i1], X, P, frame, diag, mode)
+        count, diag = _drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1],
+                             rows_t[i0:i1], X, P, frame, _diagnostics_buffer(events.kind[j:j1]), mode)
         if keep_diagnostics is not None:
             rows = diag[:count]
             keep_diagnostics.append(rows[np.isin(rows[:, 1], (TOF, HEALTH))].copy())

@@ -370,6 +370,11 @@ def covariance_is_sound(P):
     return ok
 
 
+#: Diagnostic rows one reading can write at most (its own, a still or health row, a covariance
+#: repair, and a re-initialisation written by the caller), with a margin: ``run`` stops for a
+#: bigger ``diag`` when fewer rows than this are left.
+DIAG_HEADROOM = 8
+
 #: Variance given to a diagonal entry that was not finite when the covariance is repaired.
 REPAIR_VARIANCE = 1e6
 
@@ -655,7 +660,8 @@ def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, x, P, aux, params, tofs, walls, 
     Starts at row ``i0`` and event ``j0`` with ``n0`` diagnostic rows written. ``covariance_mode``:
     2 stores full 8x8 covariances, 1 only their diagonal (in ``P_out[:, 0]``), 0 none. Returns
     ``(n, i, j)``: diagnostic rows written, and the row and event to resume from when the loop
-    stopped early because the filter asked for a re-initialisation (``i == len(rows_t)`` when done).
+    stopped early, because the filter asked for a re-initialisation or ``diag`` has fewer than
+    :data:`DIAG_HEADROOM` free rows left (``i == len(rows_t)`` when done).
     """
     work = np.zeros((WORK_SIZE, N_FILTER))
     xr = np.zeros(N_FILTER)
@@ -669,7 +675,7 @@ def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, x, P, aux, params, tofs, walls, 
             n = step(ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j], x, P, aux, work, params, tofs, walls,
                      status_ok, diag, n)
             j += 1
-            if aux[A_REINIT] > 0:
+            if aux[A_REINIT] > 0 or n > diag.shape[0] - DIAG_HEADROOM:
                 return n, i, j
         state_at(x, P, aux, work, t_row, params, xr, Pr)
         for k in range(N_STATES):
