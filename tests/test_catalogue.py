@@ -279,6 +279,10 @@ def test_csv_with_repeated_times_warns(tmp_path):
     ("[gyro]\nbias_radps = nan\n", "gyro.bias_radps: Input should be a finite number"),
     ("[mag]\nhard_iron_T = [nan, 0.0]\n", "mag.hard_iron_T.0: Input should be a finite number"),
     ("[[tof.sensors]]\nstream = 'tof1'\nangle_deg = nan\n", "tof.sensors.0.angle_deg: Input should be a finite number"),
+    # No coercion of quoted values: a typo'd quote is an error, not a silent conversion.
+    ("[gyro]\nnoise_radps = '0.001'\n", "gyro.noise_radps: Input should be a valid number"),
+    ("[health]\nreinit_when_still = 'yes'\n", "health.reinit_when_still: Input should be a valid boolean"),
+    ("[gyro]\naxis = 1.0\n", "gyro.axis: Input should be a valid integer"),
 ])
 def test_bad_config(tmp_path, toml, message):
     cfg = tmp_path / "bad.toml"

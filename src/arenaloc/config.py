@@ -9,6 +9,8 @@ names the file and the key.
 
 from __future__ import annotations
 
+import json
+
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -318,8 +320,12 @@ def read_toml(path: Path) -> dict[str, Any]:
 
 
 def _validate(data: dict[str, Any], source: str | Path) -> EstimatorConfig:
+    # Strict validation of the data as JSON: TOML arrays are accepted for tuples, and an int for a
+    # float, but no quoted number ("0.001") or word ("yes") is coerced into a setting. A TOML
+    # date or time becomes a string, which no setting accepts.
+    text = json.dumps(data, default=str)
     try:
-        return EstimatorConfig.model_validate(data)
+        return EstimatorConfig.model_validate_json(text, strict=True)
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "(top level)"
