@@ -94,3 +94,26 @@ def test_usage_errors_are_one_line(tmp_path):
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "bogus" in proc.stderr
     proc = arenaloc("run", "x.mat", "--stream", "--report", str(tmp_path), check=False)
     assert proc.returncode == 2 and "--stream" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_one_bad_log_does_not_lose_the_others(tmp_path):
+    """`run good bad good --json`: the two results, one error line for the bad one, exit code 2."""
+    good = tmp_path / "straight.csv"
+    arenaloc("simulate", "straight", "--seed", "1", "-o", str(good))
+    bad = tmp_path / "empty.mat"
+    bad.write_bytes(b"")
+    proc = arenaloc("run", str(good), str(bad), str(good), "--json", "--no-write", check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert [r["log"] for r in json.loads(proc.stdout)] == ["straight", "straight"]
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("arenaloc: error")]
+    assert errors == [f"arenaloc: error: {bad}: file is empty"]
+    # Only a bad log: no table header on stdout, only the error.
+    proc = arenaloc("run", str(bad), "--no-write", check=False)
+    assert proc.returncode == 2 and proc.stdout == ""
+
+
+def test_start_pose_outside_the_arena_is_an_error():
+    proc = arenaloc("run", "whatever.mat", "--init", "5,5,0", check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == ("arenaloc: error: --init '5,5,0': position outside the arena "
+                                   "(x -1.2 to 1.2 m, y -1.2 to 1.2 m)")

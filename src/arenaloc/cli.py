@@ -124,7 +124,8 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     Writes <log>_estimated.mat (X_Est N x 8, P_Est 8 x 8 x N, t), <log>_estimated.csv (states and
     their standard deviations) and <log>_estimated.tum (TUM trajectory) on the log's 200 Hz timebase.
     Warns once per stretch where the filter was diverging (its ToF innovations far above their
-    variance for over a second; see the [health] config section).
+    variance for over a second; see the [health] config section). A LOG that cannot be read or
+    run gets one error line and the others still run; the exit code is then 2.
     """
     from .config import load_config
     from .jsonutil import dumps
@@ -134,15 +135,16 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
     config = load_config(config_path)
     if init not in ("gt", "blind"):
+        from .arena import Arena
         from .estimator.init import parse_pose
 
-        parse_pose(init)  # fail before reading any log
+        parse_pose(init, Arena.from_config(config.arena))  # fail before reading any log
     if not no_write:
         out_dir.mkdir(parents=True, exist_ok=True)
     remote = bool(dask_address)
+    failed = 0
     with make_executor(jobs, dask_address) as executor:
         human = sys.stderr if as_json else sys.stdout
-        human.write(METRICS_HEADER + "\n")
         results = []
         report_items = []
         jobs_list = [{"path": Path(os.path.abspath(p)) if remote else p, "config": config, "init": init,
@@ -153,7 +155,12 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
             for warning in done["warnings"]:
                 _echo_err(f"arenaloc: warning: {done['path']}: {warning}")
             if done["error"] is not None:
-                raise done["error"]
+                # One bad log does not lose the others' results: report it, go on, fail at the end.
+                _echo_err(f"arenaloc: error: {done['error']}")
+                failed += 1
+                continue
+            if not results:
+                human.write(METRICS_HEADER + "\n")
             results.append(done["result"])
             human.write(_metrics_row(done["result"]) + "\n")
             human.flush()
@@ -164,6 +171,8 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         human.write(f"report: {index}\n")
     if as_json:
         click.echo(dumps(results))
+    if failed:
+        sys.exit(2)
 
 
 def _run_log_job(job: dict) -> dict:
@@ -185,9 +194,13 @@ def _run_log_job(job: dict) -> dict:
     start = time.perf_counter()
     path, config, init, covariance = job["path"], job["config"], job["init"], job["covariance"]
     out_dir, no_write = job["out_dir"], job["no_write"]
-    log = load_log(path)
-    done = {"path": str(path), "warnings": check_log(log, config.tof.valid_status), "result": None, "item": None,
-            "error": None}
+    done = {"path": str(path), "warnings": [], "result": None, "item": None, "error": None}
+    try:
+        log = load_log(path)
+        done["warnings"] = check_log(log, config.tof.valid_status)
+    except ArenalocError as exc:
+        done["error"] = exc
+        return done
     try:
         if job["stream"]:
             done["result"] = _run_streaming(log, config, init, covariance, out_dir, no_write, start)

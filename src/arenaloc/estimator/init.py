@@ -34,14 +34,20 @@ def pose_from_truth(log: SensorLog) -> tuple[float, float, float]:
     return float(gt.position_m[i, 0]), float(gt.position_m[i, 1]), float(gt.yaw_rad()[i])
 
 
-def parse_pose(text: str) -> tuple[float, float, float]:
-    """``"X,Y,YAW"`` (metres, metres, degrees) as ``(x_m, y_m, yaw_rad)``."""
+def parse_pose(text: str, arena: Arena | None = None) -> tuple[float, float, float]:
+    """``"X,Y,YAW"`` (metres, metres, degrees) as ``(x_m, y_m, yaw_rad)``; with ``arena``, the
+    position must lie inside its bounds (a start outside the walls would be clamped silently)."""
     try:
         x, y, yaw = (float(v) for v in text.split(","))
     except ValueError:
         raise ArenalocError(f"--init {text!r}: expected gt, blind or X,Y,YAW (metres, metres, degrees)") from None
     if not all(math.isfinite(v) for v in (x, y, yaw)):
         raise ArenalocError(f"--init {text!r}: values must be finite")
+    if arena is not None:
+        x0, x1, y0, y1 = arena.bounds
+        if not (x0 <= x <= x1 and y0 <= y <= y1):
+            raise ArenalocError(f"--init {text!r}: position outside the arena (x {x0:.3g} to {x1:.3g} m, "
+                                f"y {y0:.3g} to {y1:.3g} m)")
     return x, y, math.radians(yaw)
 
 
