@@ -246,6 +246,34 @@ def test_bad_csv(tmp_path, text, message):
     _fails(_run(path), path, message)
 
 
+def test_csv_with_a_column_twice(tmp_path):
+    path = tmp_path / "twice.csv"
+    path.write_text("time_s,gyro.x_radps,gyro.y_radps,gyro.z_radps,gyro.x_radps\n0,1,2,3,4\n")
+    _fails(_run(path), path, "column(s) gyro.x_radps appear more than once")
+
+
+@needs_data
+@pytest.mark.parametrize("bad", ["nan", "inf"])
+def test_csv_with_non_finite_cells_warns(tmp_path, bad):
+    from arenaloc.io import load_log
+    from arenaloc.io.csv import write_csv_log
+
+    path = write_csv_log(load_log(log_path("task1_1")), tmp_path / "nan.csv")
+    lines = path.read_text().splitlines()
+    header = next(i for i, ln in enumerate(lines) if ln and not ln.startswith("#"))
+    col = lines[header].split(",").index("gyro.x_radps")
+    changed = 0
+    for k in range(header + 1000, len(lines)):
+        cells = lines[k].split(",")
+        if cells[col] and changed < 7:
+            cells[col] = bad
+            lines[k] = ",".join(cells)
+            changed += 1
+    path.write_text("\n".join(lines) + "\n")
+    r = _degrades(_run(path), path, "7 non-finite gyro reading(s) (rejected)")
+    assert r["position_rmse_m"] < 0.05
+
+
 @needs_data
 def test_csv_with_repeated_times_warns(tmp_path):
     from arenaloc.io import load_log
@@ -290,3 +318,13 @@ def test_bad_config(tmp_path, toml, message):
     proc = arenaloc("run", str(tmp_path / "whatever.mat"), "--config", str(cfg), check=False)
     assert "Traceback" not in proc.stderr
     _fails(proc, cfg, message)
+
+
+@pytest.mark.parametrize("command", ["calibrate", "tune"])
+def test_bad_base_profile_for_calibrate_and_tune(tmp_path, command):
+    """The base config of `calibrate --config` / `tune --config` is validated like run's."""
+    cfg = tmp_path / "profile.toml"
+    cfg.write_text("[gyro]\nbias_radps = nan\n")
+    proc = arenaloc(command, str(tmp_path / "whatever.mat"), "--config", str(cfg), check=False)
+    assert "Traceback" not in proc.stderr
+    _fails(proc, cfg, "gyro.bias_radps: Input should be a finite number")

@@ -17,7 +17,9 @@ Lines starting with ``#`` are comments. The first other line is the header; colu
 A stream's cells may be empty in rows where it has no reading (native-rate data): then every
 row with cells present is a reading. If instead a stream has cells in at least 90% of the rows
 after its first reading, it is taken as zero-order-hold data and a row counts as a reading only
-where it differs from the previous one.
+where it differs from the previous one. A cell ``nan`` or ``inf`` is given, not empty: its row
+is a non-finite reading, which the filter rejects and :func:`arenaloc.validation.check_log`
+counts in a warning. A column named twice is an error.
 """
 
 from __future__ import annotations
@@ -35,7 +37,8 @@ GT_COLUMNS: tuple[str, ...] = ("gt.x_m", "gt.y_m", "gt.z_m", "gt.qw", "gt.qx", "
 ZOH_FILL = 0.9
 
 
-def _parse(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
+def _parse(path: Path) -> tuple[list[str], np.ndarray, np.ndarray, list[int]]:
+    """Header, values (NaN where a cell is empty), which cells were given, and each row's line."""
     try:
         with path.open(newline="", encoding="utf-8-sig") as fh:
             rows = [(n, r) for n, r in enumerate(csv.reader(fh), start=1)
@@ -51,7 +54,11 @@ def _parse(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
     header = [h.strip() for h in rows[0][1]]
     if "time_s" not in header:
         raise InputError(path, f"header has no 'time_s' column (header: {','.join(header)[:120]})")
+    twice = sorted({h for h in header if header.count(h) > 1})
+    if twice:
+        raise InputError(path, f"column(s) {', '.join(twice[:5])} appear more than once in the header")
     data = np.full((len(rows) - 1, len(header)), np.nan)
+    given = np.zeros(data.shape, dtype=bool)
     lines = [n for n, _ in rows[1:]]
     for i, (line, row) in enumerate(rows[1:]):
         if len(row) != len(header):
@@ -59,13 +66,14 @@ def _parse(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
         for j, cell in enumerate(row):
             cell = cell.strip()
             if cell:
+                given[i, j] = True
                 try:
                     data[i, j] = float(cell)
                 except ValueError:
                     raise InputError(path, f"line {line}, column {header[j]}: {cell!r} is not a number") from None
     if data.shape[0] == 0:
         raise InputError(path, "header only, no data rows")
-    return header, data, lines
+    return header, data, given, lines
 
 
 def _hold_forward(values: np.ndarray, present: np.ndarray) -> np.ndarray:
@@ -78,7 +86,7 @@ def _hold_forward(values: np.ndarray, present: np.ndarray) -> np.ndarray:
 def read_csv_log(path: str | Path) -> SensorLog:
     """Read a CSV log (format in this module's docstring) into a :class:`SensorLog`."""
     path = Path(path)
-    header, data, lines = _parse(path)
+    header, data, given, lines = _parse(path)
     col = {h: j for j, h in enumerate(header)}
     unknown = [h for h in header if h not in ("time_s", "clock_s") and h not in GT_COLUMNS
                and not (h.split(".")[0] in STREAM_COLUMNS and h.split(".", 1)[-1] in STREAM_COLUMNS[h.split(".")[0]])]
@@ -101,7 +109,9 @@ def read_csv_log(path: str | Path) -> SensorLog:
             missing = [n for n, h in zip(names, have) if not h]
             raise InputError(path, f"stream {name} lacks column(s) {', '.join(missing)}")
         v = data[:, [col[n] for n in names]]
-        present = np.all(np.isfinite(v), axis=1)
+        # A reading is a row with all the stream's cells given; a 'nan' or 'inf' cell is a
+        # non-finite reading (rejected by the filter, counted by check_log), not a missing one.
+        present = np.all(given[:, [col[n] for n in names]], axis=1)
         held = _hold_forward(v, present)
         idx = np.flatnonzero(present)
         mask = np.zeros(t.size, dtype=bool)
