@@ -7,7 +7,8 @@ import pytest
 
 from arenaloc.bench import fault_bench, recovery_time_s
 from arenaloc.config import default_config
-from arenaloc.faults import BLACKOUT_S, FAULTS, blackout_window, drop_tof, spurious_tof, tof_blackout
+from arenaloc.faults import (BLACKOUT_S, FAULTS, accel_spikes, blackout_window, drop_tof, gyro_bias_step,
+                             spurious_tof, timestamp_jitter, tof_blackout)
 
 from .conftest import TASK_LOGS, needs_data
 
@@ -25,6 +26,15 @@ def test_faults_do_what_they_say(real_logs):
     sp = spurious_tof(log)
     changed = sp.streams["tof3"].readings()[1][:, 0] != log.streams["tof3"].readings()[1][:, 0]
     assert 0.02 < changed.mean() < 0.08
+    g0, g1 = log.streams["gyro"].values, gyro_bias_step(log).streams["gyro"].values
+    half = log.t_s >= log.t_s[0] + 0.5 * log.duration_s
+    np.testing.assert_allclose((g1 - g0)[half, 0], 0.02)
+    assert np.all(g1[~half] == g0[~half]) and np.all(g1[:, 1:] == g0[:, 1:])
+    a0, a1 = log.streams["accel"].readings()[1], accel_spikes(log).streams["accel"].readings()[1]
+    spiked = np.any(a1 != a0, axis=1)
+    assert 0.005 < spiked.mean() < 0.02 and np.allclose(np.abs(a1 - a0)[spiked], 30.0)
+    shift = timestamp_jitter(log).streams["gyro"].t_s - log.streams["gyro"].t_s
+    assert np.abs(shift).max() <= 0.002 + 1e-12 and np.abs(shift).max() > 0.0015
     for name, fault in FAULTS.items():  # deterministic, and the input is untouched
         a, b = fault(log), fault(log)
         for s in a.streams:
