@@ -132,6 +132,23 @@ def test_empty_tof_signal_degrades_like_a_missing_one(tmp_path):
 
 
 @needs_data
+def test_empty_accelerometer_signal_is_an_error(tmp_path):
+    out = _signals()
+    out["Sensor_ACCEL"] = {"time": np.zeros((0, 1)), "signals": {"values": np.zeros((0, 3))}}
+    path = _save(tmp_path, out)
+    _fails(_run(path), path, "signal Sensor_ACCEL is empty")
+
+
+@needs_data
+def test_empty_sample_counter_warns(tmp_path):
+    out = _signals()
+    out["Sensor_Time"] = {"time": np.zeros((0, 1)), "signals": {"values": np.zeros((0, 1))}}
+    path = _save(tmp_path, out)
+    r = _degrades(_run(path), path, "Sensor_Time is empty")
+    assert r["position_rmse_m"] < 0.05
+
+
+@needs_data
 def test_wrong_shape(tmp_path):
     out = _signals()
     out["Sensor_ToF1"]["signals"]["values"] = _values(out, "Sensor_ToF1")[:, :3]

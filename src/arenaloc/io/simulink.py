@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream
+from ..log import STREAM_COLUMNS, TOF_STREAMS, GroundTruth, SensorLog, Stream
 
 #: Simulink signal name -> canonical stream name.
 SIMULINK_SIGNALS: dict[str, str] = {
@@ -162,9 +162,9 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
     for sim_name, stream_name in SIMULINK_SIGNALS.items():
         if sim_name not in names:
             continue
-        t, values = _signal(path, out, sim_name, tout, allow_empty=stream_name not in REQUIRED_STREAMS)
+        t, values = _signal(path, out, sim_name, tout, allow_empty=stream_name in TOF_STREAMS)
         if t.size == 0:
-            continue  # an optional sensor that recorded nothing is as if absent (check_log warns)
+            continue  # a ToF sensor that recorded nothing is as if absent (check_log warns)
         expected = len(STREAM_COLUMNS[stream_name])
         if values.shape[1] != expected:
             raise InputError(
@@ -176,8 +176,10 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
     clock = None
     meta_clock = None
     if "Sensor_Time" in names:
-        t_clock, counter = _signal(path, out, "Sensor_Time", tout)
-        if counter.shape[1] == 1 and t_clock.shape == streams_time(streams, t_clock).shape:
+        t_clock, counter = _signal(path, out, "Sensor_Time", tout, allow_empty=True)
+        if t_clock.size == 0:
+            meta_clock = "Sensor_Time is empty: running on the logger's row clock, which falls behind physical time"
+        elif counter.shape[1] == 1 and t_clock.shape == streams_time(streams, t_clock).shape:
             packets, clock = sample_clock(t_clock, counter[:, 0])
             if clock is None:
                 meta_clock = ("Sensor_Time is unusable (fewer than 10 packets, or it runs backwards): "
