@@ -115,5 +115,7 @@ def test_one_bad_log_does_not_lose_the_others(tmp_path):
 def test_start_pose_outside_the_arena_is_an_error():
     proc = arenaloc("run", "whatever.mat", "--init", "5,5,0", check=False)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert proc.stderr.strip() == ("arenaloc: error: --init '5,5,0': position outside the arena "
-                                   "(x -1.2 to 1.2 m, y -1.2 to 1.2 m)")
+    assert proc.stderr.strip() == ("arenaloc: error: --init '5,5,0': position outside the arena less its 0.05 m "
+                                   "margin (x -1.150 to 1.150 m, y -1.150 to 1.150 m)")
+    proc = arenaloc("run", "whatever.mat", "--init", "1.16,0,0", check=False)  # inside the walls, not the margin
+    assert proc.returncode == 2 and "position outside the arena" in proc.stderr

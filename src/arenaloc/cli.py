@@ -135,10 +135,9 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
     config = load_config(config_path)
     if init not in ("gt", "blind"):
-        from .arena import Arena
         from .estimator.init import parse_pose
 
-        parse_pose(init, Arena.from_config(config.arena))  # fail before reading any log
+        parse_pose(init, config.arena)  # fail before reading any log
     if not no_write:
         out_dir.mkdir(parents=True, exist_ok=True)
     remote = bool(dask_address)

@@ -8,7 +8,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..arena import Arena
 from ..config import EstimatorConfig
 from ..log import SensorLog
 from . import kernels
@@ -348,7 +347,7 @@ def start_candidates(log: SensorLog, config: EstimatorConfig, init: str) -> list
 
     if init == "blind":
         return [(pose, True, 0.0) for pose in blind_candidates(log, config)]
-    pose = pose_from_truth(log) if init == "gt" else parse_pose(init, Arena.from_config(config.arena))
+    pose = pose_from_truth(log) if init == "gt" else parse_pose(init, config.arena)
     return [(pose, False, offset) for offset in frame_yaw_offset_candidates(log, config, pose)]
 
 

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from ..arena import Arena
-from ..config import EstimatorConfig
+from ..config import ArenaConfig, EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from . import kernels
@@ -34,9 +34,10 @@ def pose_from_truth(log: SensorLog) -> tuple[float, float, float]:
     return float(gt.position_m[i, 0]), float(gt.position_m[i, 1]), float(gt.yaw_rad()[i])
 
 
-def parse_pose(text: str, arena: Arena | None = None) -> tuple[float, float, float]:
+def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, float, float]:
     """``"X,Y,YAW"`` (metres, metres, degrees) as ``(x_m, y_m, yaw_rad)``; with ``arena``, the
-    position must lie inside its bounds (a start outside the walls would be clamped silently)."""
+    position must lie where the filter keeps the robot centre, ``margin_m`` inside the walls'
+    bounding box (a start outside it would be clamped silently)."""
     try:
         x, y, yaw = (float(v) for v in text.split(","))
     except ValueError:
@@ -44,10 +45,12 @@ def parse_pose(text: str, arena: Arena | None = None) -> tuple[float, float, flo
     if not all(math.isfinite(v) for v in (x, y, yaw)):
         raise ArenalocError(f"--init {text!r}: values must be finite")
     if arena is not None:
-        x0, x1, y0, y1 = arena.bounds
+        x0, x1, y0, y1 = Arena.from_config(arena).bounds
+        m = arena.margin_m
+        x0, x1, y0, y1 = x0 + m, x1 - m, y0 + m, y1 - m
         if not (x0 <= x <= x1 and y0 <= y <= y1):
-            raise ArenalocError(f"--init {text!r}: position outside the arena (x {x0:.3g} to {x1:.3g} m, "
-                                f"y {y0:.3g} to {y1:.3g} m)")
+            raise ArenalocError(f"--init {text!r}: position outside the arena less its {m:g} m margin "
+                                f"(x {x0:.3f} to {x1:.3f} m, y {y0:.3f} to {y1:.3f} m)")
     return x, y, math.radians(yaw)
 
 
