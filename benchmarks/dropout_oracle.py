@@ -7,12 +7,18 @@ accelerometer. This runs each real task log clean and with ``faults.drop_tof`` (
 0..N-1, as ``bench --faults``) three ways, with the shipped profile unchanged:
 
 * ``real``: the robot's accelerometer, as ``bench --faults`` does;
+* ``half``: each reading moved half-way to the motion-capture acceleration (the real
+  accelerometer's error halved);
 * ``ideal``: its readings replaced by the motion-capture acceleration in the body frame
-  (low-passed at ``--cutoff-hz``, plus the calibrated biases), on the same reading times;
+  (low-passed at ``--cutoff-hz``, plus the calibrated biases), on the same reading times, with
+  the profile's accelerometer noise (0.6 m/s^2, set for the real one);
+* ``ideal-0.1``: the same, the filter told the readings are good to 0.1 m/s^2;
 * ``none``: the accelerometer disabled (``accel.enabled = false``).
 
-It prints the clean RMSE and the median (worst) dropout/clean ratio of each. The ``ideal`` row
-bounds what better accelerometer modelling could reach with these ToF sensors. Then, per log, how
+It prints the clean RMSE and the median (worst) dropout/clean ratio of each: how far the ratio
+moves with the accelerometer's quality, the one sensor that carries the position between ToF
+readings. The motion-capture acceleration is not perfect either (twice-differentiated, with the
+recording's glitches), so ``ideal`` is an idealised accelerometer, not a strict bound. Then, per log, how
 far the real accelerometer's integrated velocity change over 0.3 s windows is from the motion
 capture's (windows near a motion-capture glitch left out), against the true change.
 """
@@ -36,19 +42,24 @@ from arenaloc.log import SensorLog, Stream
 TASK_LOGS = ("task1_1", "task1_2", "task2_1", "task2_2", "task2_3")
 
 
-def ideal_accelerometer(log: SensorLog, config: EstimatorConfig, cutoff_hz: float) -> SensorLog:
-    """``log`` with its accelerometer readings replaced by motion-capture body-frame acceleration.
+def ideal_accelerometer(log: SensorLog, config: EstimatorConfig, cutoff_hz: float, weight: float = 1.0) -> SensorLog:
+    """``log`` with its accelerometer readings moved ``weight`` of the way to motion-capture
+    body-frame acceleration (1: replaced by it).
 
-    The forward and left columns get ``sign * (a_gt + bias)`` so that the filter's axis mapping
-    and bias correction return the ground-truth acceleration; the other columns are kept.
+    The forward and left columns get ``sign * (a + bias)``, where ``a`` is the weighted mix of the
+    ground-truth acceleration and the reading's own (axis-mapped, bias-corrected) one, so that the
+    filter's axis mapping and bias correction return ``a``; the other columns are kept.
     """
     m = motion(truth(log), cutoff_hz=cutoff_hz, rate_cutoff_hz=cutoff_hz)
     s = log.streams["accel"]
     t = log.physical_time(s.t_s)
     a = config.accel
     values = s.values.copy()
-    values[:, a.forward_axis] = a.forward_sign * (np.interp(t, m.t, m.a_fwd) + a.bias_forward_mps2)
-    values[:, a.left_axis] = a.left_sign * (np.interp(t, m.t, m.a_left) + a.bias_left_mps2)
+    for axis, sign, bias, truth_mps2 in ((a.forward_axis, a.forward_sign, a.bias_forward_mps2, m.a_fwd),
+                                         (a.left_axis, a.left_sign, a.bias_left_mps2, m.a_left)):
+        own = sign * values[:, axis] - bias
+        mixed = weight * np.interp(t, m.t, truth_mps2) + (1.0 - weight) * own
+        values[:, axis] = sign * (mixed + bias)
     streams = dict(log.streams)
     streams["accel"] = Stream("accel", s.t_s, values, s.is_reading)
     return replace(log, name=f"{log.name}+ideal-accel", streams=streams)
@@ -100,14 +111,17 @@ def main() -> None:
     args = ap.parse_args()
     profile = default_config()
     no_accel = profile.model_copy(update={"accel": profile.accel.model_copy(update={"enabled": False})})
+    trusted = profile.model_copy(update={"accel": profile.accel.model_copy(update={"noise_mps2": 0.1})})
     variants = {
         "real": (lambda log: log, profile),
+        "half": (lambda log: ideal_accelerometer(log, profile, args.cutoff_hz, weight=0.5), profile),
         "ideal": (lambda log: ideal_accelerometer(log, profile, args.cutoff_hz), profile),
+        "ideal-0.1": (lambda log: ideal_accelerometer(log, profile, args.cutoff_hz), trusted),
         "none": (lambda log: log, no_accel),
     }
     logs = [load_log(args.data / f"{name}.mat") for name in TASK_LOGS]
     print(f"50% ToF dropout / clean position RMSE, median (worst) of {args.draws} draws, shipped profile")
-    print(f"{'accel':6s} " + " ".join(f"{n:>22s}" for n in TASK_LOGS))
+    print(f"{'accel':9s} " + " ".join(f"{n:>22s}" for n in TASK_LOGS))
     for label, (transform, config) in variants.items():
         cells = []
         for log in logs:
@@ -115,7 +129,7 @@ def main() -> None:
             clean = rmse_m(log, config)
             ratios = [rmse_m(drop_tof(log, seed=k), config) / clean for k in range(args.draws)]
             cells.append(f"{clean * 1000:5.1f} mm {np.median(ratios):4.2f} ({max(ratios):4.2f})")
-        print(f"{label:6s} " + " ".join(f"{c:>22s}" for c in cells), flush=True)
+        print(f"{label:9s} " + " ".join(f"{c:>22s}" for c in cells), flush=True)
     print("accelerometer velocity change over 0.3 s, error rms / true rms [cm/s]:")
     for log in logs:
         err, true = velocity_change_error_mps(log, profile)
