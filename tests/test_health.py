@@ -138,6 +138,14 @@ def test_run_reports_divergence_in_json_and_as_a_warning(real_logs, tmp_path, st
     assert proc.stderr.count("filter diverging from") == len(episodes), proc.stderr
 
 
+@pytest.mark.parametrize("scenario", ["circuit", "spin", "random"])
+def test_no_covariance_repair_on_simulated_runs(scenario):
+    for seed in range(3):
+        sim = simulate(scenario, seed=seed)
+        for init in ("gt", "blind"):
+            assert localize(sim, default_config(), init).covariance_repairs == 0, (scenario, seed, init)
+
+
 @pytest.mark.parametrize("estimator", [Estimator, ReferenceEstimator])
 def test_a_broken_covariance_is_repaired_and_reported(estimator):
     """P with a correlation above 1 (x, vx) and a held-fixed frame offset: repaired, reported, the fixed row kept."""
@@ -167,3 +175,26 @@ def test_a_non_finite_covariance_is_repaired():
     assert [e.reason for e in est.health_events] == [COVARIANCE_REPAIRED]
     assert np.isnan(est.health_events[0].z)
     assert np.all(np.isfinite(est.P)) and np.all(np.isfinite(est.x))
+
+
+def test_compiled_and_reference_repairs_agree():
+    """The compiled repair and the reference's dense restatement give the same matrix."""
+    from arenaloc.estimator import kernels, reference
+
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        A = rng.normal(size=(10, 10))
+        P = A @ A.T
+        P[3, 5] = P[5, 3] = 3 * np.sqrt(P[3, 3] * P[5, 5])  # a correlation of 3
+        P[FRAME_YAW, :] = P[:, FRAME_YAW] = 0.0
+        if rng.random() < 0.3:
+            P[1, 1] = np.inf
+        fast = P.copy()
+        smallest = kernels.repair_covariance(fast)
+        slow, smallest_ref = reference.repair_covariance(P.copy())
+        np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=1e-9 * np.abs(slow).max())
+        assert (np.isnan(smallest) and np.isnan(smallest_ref)) or smallest == pytest.approx(smallest_ref, rel=1e-9)
+        assert kernels.covariance_is_sound(fast) and reference.covariance_is_sound(slow)
+        assert np.all(fast[FRAME_YAW] == 0) and np.all(fast[:, FRAME_YAW] == 0)  # the fixed state stays fixed
+        keep = np.arange(10) != FRAME_YAW
+        assert np.linalg.eigvalsh(fast[np.ix_(keep, keep)]).min() > 0  # not left singular

@@ -12,7 +12,7 @@ from arenaloc.config import default_config
 from arenaloc.estimator.batch import Events, _run_compiled
 from arenaloc.estimator.common import initial_covariance
 from arenaloc.estimator.filter import Estimator
-from arenaloc.estimator.state import ACCEL, GYRO, MAG, N_FILTER, N_STATES, TOF
+from arenaloc.estimator.state import ACCEL, COVARIANCE_REPAIRED, GYRO, MAG, N_FILTER, N_STATES, TOF
 
 CONFIG = default_config()
 # The paths the default leaves off: magnetometer updates and re-initialisation while diverging.
@@ -53,6 +53,8 @@ def _feed(est: Estimator, seq) -> None:
         np.testing.assert_array_equal(est.P, est.P.T)
         assert np.linalg.eigvalsh(est.P).min() > -1e-12 * max(1.0, np.abs(est.P).max())
         assert est.last is not None and math.isfinite(est.last.t_s)
+        # Sound without help: a repair would hide a broken covariance from the checks above.
+        assert COVARIANCE_REPAIRED not in [e.reason for e in est.health_events], (kind, v)
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -137,3 +139,34 @@ def test_joseph_update_keeps_covariance_psd_at_extreme_conditioning(scale, r_exp
     # up to rounding relative to its size.
     assert np.linalg.eigvalsh(P).min() >= -1e-9 * np.abs(P0).max()
     assert H @ P @ H >= -1e-9 * S
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), rho=st.floats(0.0, 1.0 - 1e-6), scale=st.floats(-8, 6))
+def test_covariance_check_accepts_any_covariance_and_flags_a_broken_one(seed, rho, scale):
+    """Any PSD matrix, however correlated (down to 1 - rho^2 = 2e-6) or scaled, passes; a correlation
+    above 1, a negative variance or a NaN fails."""
+    from arenaloc.estimator import kernels
+
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(N_FILTER, N_FILTER))
+    P = A @ A.T * 10.0**scale
+    i, j = 6, 8  # yaw and frame_yaw: the pair the sum-only observation correlates most
+    sd = np.sqrt(np.diag(P))
+    C = P / np.outer(sd, sd)
+    C[i, :] = C[:, i] = 0.0
+    C[j, :] = C[:, j] = 0.0
+    C[i, i] = C[j, j] = 1.0
+    C[i, j] = C[j, i] = -rho
+    P = C * np.outer(sd, sd)
+    kernels._symmetrize(P)
+    assert kernels.covariance_is_sound(P)
+    bad = P.copy()
+    bad[i, j] = bad[j, i] = -1.001 * sd[i] * sd[j]
+    assert not kernels.covariance_is_sound(bad)
+    bad = P.copy()
+    bad[3, 3] = -1e-9
+    assert not kernels.covariance_is_sound(bad)
+    bad = P.copy()
+    bad[2, 5] = bad[5, 2] = np.nan
+    assert not kernels.covariance_is_sound(bad)

@@ -377,6 +377,9 @@ DIAG_HEADROOM = 8
 
 #: Variance given to a diagonal entry that was not finite when the covariance is repaired.
 REPAIR_VARIANCE = 1e6
+#: A repaired covariance's eigenvalues are at least this fraction of its largest one (not zero,
+#: so that it is not left singular).
+REPAIR_EIGEN_FLOOR = 1e-12
 
 
 @njit(cache=True)
@@ -385,8 +388,9 @@ def repair_covariance(P):
     some entry was not finite).
 
     Non-finite entries are replaced (off-diagonal by 0, diagonal by :data:`REPAIR_VARIANCE`), the
-    matrix symmetrised and its negative eigenvalues set to zero. Rows that were exactly zero (a
-    state held fixed, such as a known frame offset) are kept exactly zero.
+    matrix symmetrised and its eigenvalues raised to at least :data:`REPAIR_EIGEN_FLOOR` of the
+    largest. Rows that were exactly zero (a state held fixed, such as a known frame offset) are
+    kept exactly zero.
     """
     smallest = math.nan
     finite = True
@@ -406,8 +410,9 @@ def repair_covariance(P):
     w, V = np.linalg.eigh(P)
     if finite:
         smallest = w[0]
+    floor = REPAIR_EIGEN_FLOOR * max(w[N_FILTER - 1], 0.0)
     for k in range(N_FILTER):
-        w[k] = max(w[k], 0.0)
+        w[k] = max(w[k], floor)
     for i in range(N_FILTER):
         for j in range(N_FILTER):
             acc = 0.0
@@ -428,6 +433,8 @@ def watch_health(aux, t, nis, still, params, diag, n):
     convergence once it is below half of that. Asks for a re-initialisation (``aux[A_REINIT]``)
     when diverging while still, if enabled, at most once per ``sustain_s``.
     """
+    if not math.isfinite(nis):  # one NaN would stick in the moving mean for good
+        return n
     aux[A_NIS_MEAN] += (min(nis, params[C_CHI2]) - aux[A_NIS_MEAN]) / params[C_H_WINDOW]
     mean = aux[A_NIS_MEAN]
     if mean > params[C_H_THRESH]:

@@ -19,7 +19,7 @@ import numpy as np
 from ..arena import Arena
 from ..config import EstimatorConfig
 from . import health, models
-from .kernels import GYRO_MEAN_WEIGHT, MAX_PREDICT_S, ZUPT_RATE_SIGMAS, covariance_is_sound, repair_covariance
+from .kernels import GYRO_MEAN_WEIGHT, MAX_PREDICT_S, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE, ZUPT_RATE_SIGMAS
 from .common import Diagnostic, initial_state, wrap_angle
 from .state import (
     ACCEL,
@@ -54,6 +54,30 @@ from .state import (
     Y,
     YAW_RATE,
 )
+
+
+def covariance_is_sound(P: np.ndarray) -> bool:
+    """Finite, non-negative diagonal, every 2x2 principal minor non-negative (with the slack of
+    :func:`arenaloc.estimator.kernels.covariance_is_sound`, which this restates densely)."""
+    d = np.diag(P)
+    if not (np.all(np.isfinite(P)) and np.all(d >= 0.0)):
+        return False
+    return bool(np.all(P * P <= np.outer(d, d) * (1.0 + 1e-9) + 1e-300))
+
+
+def repair_covariance(P: np.ndarray) -> tuple[np.ndarray, float]:
+    """A covariance near ``P``, and ``P``'s smallest eigenvalue (NaN if some entry was not finite);
+    restates :func:`arenaloc.estimator.kernels.repair_covariance` with dense NumPy algebra."""
+    bad = ~np.isfinite(P)
+    finite = not bad.any()
+    P = np.where(bad, 0.0, P)
+    P[np.diag_indices_from(P)] = np.where(np.diag(bad), REPAIR_VARIANCE, np.diag(P))
+    fixed = np.all(P == 0.0, axis=0) & np.all(P == 0.0, axis=1)
+    w, V = np.linalg.eigh(0.5 * (P + P.T))
+    out = (V * np.maximum(w, REPAIR_EIGEN_FLOOR * max(w[-1], 0.0))) @ V.T
+    out[fixed, :] = 0.0
+    out[:, fixed] = 0.0
+    return 0.5 * (out + out.T), (float(w[0]) if finite else math.nan)
 
 
 def _checks_covariance(update: Callable) -> Callable:
@@ -179,9 +203,7 @@ class ReferenceEstimator:
         """Repair the covariance if it fails :func:`~arenaloc.estimator.kernels.covariance_is_sound`, with a health row."""
         if covariance_is_sound(self.P):
             return
-        P = np.array(self.P, dtype=float)
-        smallest = repair_covariance(P)
-        self.P = P
+        self.P, smallest = repair_covariance(np.asarray(self.P, dtype=float))
         self._record(self.t_s, HEALTH, 0, smallest, math.nan, math.nan, COVARIANCE_REPAIRED)
 
     def _innovation_variance(self, H: np.ndarray, R: float) -> float:
@@ -354,6 +376,8 @@ class ReferenceEstimator:
     def _watch_health(self, t_s: float, nis: float) -> None:
         """The divergence detector (see :class:`arenaloc.config.HealthConfig`), and the re-initialisation."""
         hc = self.config.health
+        if not math.isfinite(nis):  # one NaN would stick in the moving mean for good
+            return
         self.mean_nis += (min(nis, self.config.gating.chi2_gate) - self.mean_nis) / hc.nis_window
         if self.mean_nis > hc.diverging_mean_nis:
             if not math.isfinite(self._t_nis_high):
@@ -368,6 +392,7 @@ class ReferenceEstimator:
                 self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, CONVERGED)
         if self.diverging and hc.reinit_when_still and self.is_still(t_s) and t_s >= self._reinit_next:
             self._reinit_next = t_s + hc.sustain_s
+            self._check_covariance()  # as the compiled filter: its step checks before the re-initialisation
             if health.reinitialise(self.config, self.walls, self.x, self.P, self._last_ranges, t_s, self._t_motion):
                 self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, REINITIALISED)
                 self.mean_nis, self._t_nis_high, self.diverging, self._tof_rejects = 1.0, math.nan, False, 0
