@@ -321,8 +321,8 @@ def read_toml(path: Path) -> dict[str, Any]:
 
 def _validate(data: dict[str, Any], source: str | Path) -> EstimatorConfig:
     # Strict validation of the data as JSON: TOML arrays are accepted for tuples, and an int for a
-    # float, but no quoted number ("0.001") or word ("yes") is coerced into a setting. A TOML
-    # date or time becomes a string, which no setting accepts.
+    # float, but no quoted number ("0.001"), word ("yes") or float for an integer setting (9.0)
+    # is coerced. A TOML date or time becomes a string (only `notes` takes one).
     text = json.dumps(data, default=str)
     try:
         return EstimatorConfig.model_validate_json(text, strict=True)
@@ -330,7 +330,12 @@ def _validate(data: dict[str, Any], source: str | Path) -> EstimatorConfig:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "(top level)"
         more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
-        raise InputError(source, f"{where}: {first['msg']}{more}") from None
+        # pydantic words things in JSON terms; a config is TOML, where an object is a table.
+        message = first["msg"].replace("an object", "a table")
+        got = first.get("input")
+        if first["type"] in ("int_type", "float_type", "bool_type", "string_type") and not isinstance(got, (dict, list)):
+            message += f", got {got!r}"
+        raise InputError(source, f"{where}: {message}{more}") from None
 
 
 def default_profile_dict() -> dict[str, Any]:
