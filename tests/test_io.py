@@ -157,6 +157,25 @@ def test_real_log_csv_round_trip(real_logs, tmp_path):
         assert np.allclose(s.readings()[1], back.streams[name].readings()[1], rtol=0, atol=0)
 
 
+@needs_data
+def test_csv_round_trip_keeps_non_finite_readings(real_logs, tmp_path):
+    from dataclasses import replace
+
+    from arenaloc.log import Stream
+
+    log = real_logs["task1_1"]
+    g = log.streams["gyro"]
+    rows = np.flatnonzero(g.is_reading)[[100, 200, 300]]
+    values = g.values.copy()
+    values[rows, 0] = [np.nan, np.inf, -np.inf]
+    bad = replace(log, streams={**log.streams, "gyro": Stream("gyro", g.t_s, values, g.is_reading)})
+    back = load_log(write_csv_log(bad, tmp_path / "nan.csv"))
+    t1, v1 = bad.streams["gyro"].readings()
+    t2, v2 = back.streams["gyro"].readings()
+    np.testing.assert_array_equal(t1, t2)
+    np.testing.assert_array_equal(v1, v2)  # NaN and inf included: they stay (rejected) readings
+
+
 ERROR_CASES = {
     "missing": (None, "no such file"),
     "empty": (b"", "empty"),

@@ -143,31 +143,39 @@ def read_csv_log(path: str | Path) -> SensorLog:
 def write_csv_log(log: SensorLog, path: str | Path) -> Path:
     """Write ``log`` as CSV on its timebase; rows without a new reading are left empty.
 
-    Streams whose times differ from the log's timebase are placed on the nearest row at or
-    after each reading.
+    A non-finite reading is written as ``nan`` or ``inf``, so that it reads back as a (rejected)
+    reading; non-finite ground truth is left empty. Streams whose times differ from the log's
+    timebase are placed on the nearest row at or after each reading.
     """
     path = Path(path)
     t = log.t_s
     header = ["time_s"]
-    blocks = []
+    blocks, given = [], []
     if log.clock_s is not None:
         header.append("clock_s")
         blocks.append(log.clock_s[:, None])
+        given.append(np.ones((t.size, 1), dtype=bool))
     for name, stream in log.streams.items():
         header += [f"{name}.{c}" for c in STREAM_COLUMNS.get(name, stream.columns)]
         block = np.full((t.size, stream.values.shape[1]), np.nan)
         ts, vs = stream.readings()
         rows = np.clip(np.searchsorted(t, ts - 1e-9), 0, t.size - 1)
         block[rows] = vs
+        mask = np.zeros(block.shape, dtype=bool)
+        mask[rows] = True
         blocks.append(block)
+        given.append(mask)
     if log.ground_truth is not None:
         header += list(GT_COLUMNS)
         gt = log.ground_truth
-        blocks.append(np.hstack([gt.position_m, gt.quaternion_wxyz]))
+        block = np.hstack([gt.position_m, gt.quaternion_wxyz])
+        blocks.append(block)
+        given.append(np.isfinite(block))
     table = np.hstack([t[:, None]] + blocks)
+    present = np.hstack([np.ones((t.size, 1), dtype=bool)] + given)
     with path.open("w", newline="") as fh:
         fh.write(f"# arenaloc log {log.name}\n")
         fh.write(",".join(header) + "\n")
-        for row in table:
-            fh.write(",".join("" if not np.isfinite(x) else repr(float(x)) for x in row) + "\n")
+        for row, have in zip(table, present):
+            fh.write(",".join(repr(float(x)) if h else "" for x, h in zip(row, have)) + "\n")
     return path
