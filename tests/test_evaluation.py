@@ -188,3 +188,21 @@ def test_html_report_renders_in_headless_chromium(real_logs, tmp_path):
 
     img = matplotlib.image.imread(shot)
     assert img.shape[0] == 1400 and img.std() > 0.05  # a page with content, not a blank screen
+
+
+def test_segment_labels_with_repeated_times():
+    """A repeated timestamp (CSV or MAT logs may have them) leaves its row unlabelled, no division by zero."""
+    import warnings
+
+    from arenaloc.evaluation.metrics import segment_labels
+    from arenaloc.simulation import simulate
+
+    sim = simulate("circuit", seed=0)
+    gt = sim.ground_truth
+    t = sim.t_s.copy()
+    t[1001] = t[1000]  # row 1001 repeats row 1000's time
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a RuntimeWarning from np.gradient fails the test
+        labels = segment_labels(gt, t)
+    assert labels[1001] == -1
+    assert np.array_equal(labels[:1000] >= 0, np.ones(1000, bool)) and (labels >= 0).mean() > 0.99

@@ -112,7 +112,12 @@ def segment_labels(truth: GroundTruth, t_s: np.ndarray, smooth_rows: int = 21) -
     labels = np.full(t_s.size, -1)
     if ok.sum() < smooth_rows:
         return labels
+    # Rows at a time already seen (a log with repeated timestamps) add nothing to a derivative
+    # but a division by zero: leave them unlabelled.
+    ok[1:] &= np.diff(t_s) > 0
     idx = np.flatnonzero(ok)
+    if idx.size < smooth_rows:
+        return labels
     tt = t_s[idx]
     pos = uniform_filter1d(truth.position_m[idx, :2], smooth_rows, axis=0)
     yaw = uniform_filter1d(np.unwrap(truth.yaw_rad()[idx]), smooth_rows)
