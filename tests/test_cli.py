@@ -119,3 +119,29 @@ def test_start_pose_outside_the_arena_is_an_error():
                                    "margin (x -1.150 to 1.150 m, y -1.150 to 1.150 m)")
     proc = arenaloc("run", "whatever.mat", "--init", "1.16,0,0", check=False)  # inside the walls, not the margin
     assert proc.returncode == 2 and "position outside the arena" in proc.stderr
+
+
+def test_a_bug_on_one_log_does_not_lose_the_others(tmp_path, monkeypatch):
+    """An unexpected exception while running one log: an internal-error line for it, the others'
+    results, exit code 70 (run in-process, with the filter made to fail on one log)."""
+    from click.testing import CliRunner
+
+    from arenaloc.cli import cli
+    from arenaloc.estimator import batch
+    from arenaloc.io.csv import write_csv_log
+    from arenaloc.simulation import simulate
+
+    paths = [write_csv_log(simulate("straight", seed=s), tmp_path / f"{name}.csv") for s, name in ((1, "good"), (2, "bad"))]
+    real_localize = batch.localize
+
+    def flaky(log, *args, **kwargs):
+        if log.name == "bad":
+            raise RuntimeError("boom")
+        return real_localize(log, *args, **kwargs)
+
+    monkeypatch.setattr(batch, "localize", flaky)
+    monkeypatch.delenv("ARENALOC_DEBUG", raising=False)
+    result = CliRunner().invoke(cli, ["run", str(paths[1]), str(paths[0]), "--json", "--no-write"])
+    assert result.exit_code == 70
+    assert [r["log"] for r in json.loads(result.stdout)] == ["good"]
+    assert f"arenaloc: internal error: {paths[1]}: RuntimeError: boom" in result.stderr

@@ -156,7 +156,12 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
             if done["error"] is not None:
                 # One bad log does not lose the others' results: report it, go on, fail at the end.
                 _echo_err(f"arenaloc: error: {done['error']}")
-                failed += 1
+                failed = max(failed, 2)
+                continue
+            if done["internal"] is not None:
+                _echo_err(f"arenaloc: internal error: {done['path']}: {done['internal']} "
+                          "(set ARENALOC_DEBUG=1 for a traceback)")
+                failed = 70
                 continue
             if not results:
                 human.write(METRICS_HEADER + "\n")
@@ -171,7 +176,7 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     if as_json:
         click.echo(dumps(results))
     if failed:
-        sys.exit(2)
+        sys.exit(failed)
 
 
 def _run_log_job(job: dict) -> dict:
@@ -193,12 +198,17 @@ def _run_log_job(job: dict) -> dict:
     start = time.perf_counter()
     path, config, init, covariance = job["path"], job["config"], job["init"], job["covariance"]
     out_dir, no_write = job["out_dir"], job["no_write"]
-    done = {"path": str(path), "warnings": [], "result": None, "item": None, "error": None}
+    done = {"path": str(path), "warnings": [], "result": None, "item": None, "error": None, "internal": None}
     try:
         log = load_log(path)
         done["warnings"] = check_log(log, config.tof.valid_status)
     except ArenalocError as exc:
         done["error"] = exc
+        return done
+    except Exception as exc:  # noqa: BLE001 - a bug on one log must not lose the others' results
+        if os.environ.get("ARENALOC_DEBUG"):
+            raise
+        done["internal"] = f"{type(exc).__name__}: {exc}"
         return done
     try:
         if job["stream"]:
@@ -225,6 +235,10 @@ def _run_log_job(job: dict) -> dict:
             done["item"] = (log, est)
     except ArenalocError as exc:
         done["error"] = exc
+    except Exception as exc:  # noqa: BLE001 - as above
+        if os.environ.get("ARENALOC_DEBUG"):
+            raise
+        done["internal"] = f"{type(exc).__name__}: {exc}"
     return done
 
 
