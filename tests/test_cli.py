@@ -145,3 +145,13 @@ def test_a_bug_on_one_log_does_not_lose_the_others(tmp_path, monkeypatch):
     assert result.exit_code == 70
     assert [r["log"] for r in json.loads(result.stdout)] == ["good"]
     assert f"arenaloc: internal error: {paths[1]}: RuntimeError: boom" in result.stderr
+
+
+def test_calibrate_a_log_without_turns_prints_what_it_cannot_tell(tmp_path):
+    """No turns: the gyro axis score and scale are unknown (NaN in the summary); the text says so."""
+    log = tmp_path / "straight.csv"
+    arenaloc("simulate", "straight", "--seed", "3", "-o", str(log))
+    proc = arenaloc("calibrate", str(log), "-o", str(tmp_path / "p.toml"))
+    assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr
+    assert "(corr n/a)" in proc.stdout and "scale - (not calibrated" in proc.stdout
+    assert (tmp_path / "p.toml").is_file()

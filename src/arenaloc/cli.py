@@ -395,6 +395,8 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
     def fig(e: dict | None, fmt: str = ".6g", source: bool = True) -> str:
         if not e:
             return "-"
+        if not isinstance(e.get("value"), (int, float)):  # NaN in the summary: the data cannot tell
+            return f"- ({e.get('method') or 'not estimated'})"
         std = e.get("std")
         text = format(e["value"], fmt) + (f" +- {std:.2g}" if isinstance(std, (int, float)) and std else "")
         return f"{text} {e.get('unit') or ''}" + (f"  [{e.get('source', '')}]" if source else "")
@@ -403,7 +405,9 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
     w = out.write
     if g:
         ax = g["axis"]
-        w(f"gyro:  yaw = {'+' if ax['sign'] > 0 else '-'}column {ax['axis'] + 1} (corr {ax['score']:.2f})\n")
+        # The score is None (NaN in the summary) when the data cannot tell, e.g. a log without turns.
+        corr = f"{ax['score']:.2f}" if isinstance(ax.get("score"), (int, float)) else "n/a"
+        w(f"gyro:  yaw = {'+' if ax['sign'] > 0 else '-'}column {ax['axis'] + 1} (corr {corr})\n")
         w(f"       bias {fig(g.get('bias_radps'))}\n       noise {fig(g.get('noise_radps'))}\n"
           f"       scale {fig(g.get('scale'))}\n")
         allan = g.get("allan") or {}
