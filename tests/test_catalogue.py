@@ -223,8 +223,9 @@ def test_out_of_range_values_warn(tmp_path):
 def test_invalid_status_codes_warn(tmp_path):
     out = _signals()
     _values(out, "Sensor_ToF2")[500:700, 3] = 4.0
+    _values(out, "Sensor_ToF2")[900:950, 3] = 2.5  # not a status at all: named as it is
     path = _save(tmp_path, out)
-    r = _degrades(_run(path), path, "range status 4")
+    r = _degrades(_run(path), path, "range status 2.5, 4 (rejected)")
     assert r["position_rmse_m"] < 0.05
 
 

@@ -71,7 +71,7 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,)) -> list[str]
             status = finite[:, 3]
             odd = ~np.isin(status, valid_status)
             if odd.any():
-                codes = ", ".join(str(int(c)) for c in np.unique(status[odd])[:5])
+                codes = ", ".join(f"{c:g}" for c in np.unique(status[odd])[:5])  # 2.5 is not status 2
                 warnings.append(f"{int(odd.sum())} {name} reading(s) with range status {codes} (rejected)")
     gt = log.ground_truth
     if gt is not None and not np.any(gt.valid_position() & gt.valid_quaternion()):
