@@ -131,7 +131,9 @@ def main() -> None:
             cells.append(f"{clean * 1000:5.1f} mm {np.median(ratios):4.2f} ({max(ratios):4.2f})")
         print(f"{label:9s} " + " ".join(f"{c:>22s}" for c in cells), flush=True)
     print("accelerometer velocity change over 0.3 s, error rms / true rms [cm/s]:")
-    for log in logs:
+    # calib2_straight, a minute standing still and a short drive: how much is the reference's own.
+    still = args.data / "calib2_straight.mat"
+    for log in logs + ([load_log(still)] if still.is_file() else []):
         err, true = velocity_change_error_mps(log, profile)
         print(f"  {log.name:8s} {err * 100:4.2f} / {true * 100:4.2f}")
 
