@@ -124,8 +124,10 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     Writes <log>_estimated.mat (X_Est N x 8, P_Est 8 x 8 x N, t), <log>_estimated.csv (states and
     their standard deviations) and <log>_estimated.tum (TUM trajectory) on the log's 200 Hz timebase.
     Warns once per stretch where the filter was diverging (its ToF innovations far above their
-    variance for over a second; see the [health] config section). A LOG that cannot be read or
-    run gets one error line and the others still run; the exit code is then 2.
+    variance for over a second; see the [health] config section), and if its covariance ever
+    needed repair (numerical trouble; never on the real logs). A LOG that cannot be read or
+    run gets one error line and the others still run; the exit code is then 2
+    (70 for an internal error).
     """
     from .config import load_config
     from .jsonutil import dumps
