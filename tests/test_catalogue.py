@@ -123,29 +123,19 @@ def test_missing_tof_sensor_degrades(tmp_path):
 
 
 @needs_data
-def test_empty_tof_signal_degrades_like_a_missing_one(tmp_path):
+@pytest.mark.parametrize("signal, columns, fatal, message", [
+    ("Sensor_ToF1", 4, False, "no tof1 readings"),  # as if the sensor were absent
+    ("Sensor_Time", 1, False, "Sensor_Time is empty"),  # the logger's row clock instead
+    ("Sensor_ACCEL", 3, True, "signal Sensor_ACCEL is empty"),  # not silently run without it
+])
+def test_empty_signal(tmp_path, signal, columns, fatal, message):
     out = _signals()
-    out["Sensor_ToF1"] = {"time": np.zeros((0, 1)), "signals": {"values": np.zeros((0, 4))}}
+    out[signal] = {"time": np.zeros((0, 1)), "signals": {"values": np.zeros((0, columns))}}
     path = _save(tmp_path, out)
-    r = _degrades(_run(path), path, "no tof1 readings")
-    assert r["position_rmse_m"] < 0.05
-
-
-@needs_data
-def test_empty_accelerometer_signal_is_an_error(tmp_path):
-    out = _signals()
-    out["Sensor_ACCEL"] = {"time": np.zeros((0, 1)), "signals": {"values": np.zeros((0, 3))}}
-    path = _save(tmp_path, out)
-    _fails(_run(path), path, "signal Sensor_ACCEL is empty")
-
-
-@needs_data
-def test_empty_sample_counter_warns(tmp_path):
-    out = _signals()
-    out["Sensor_Time"] = {"time": np.zeros((0, 1)), "signals": {"values": np.zeros((0, 1))}}
-    path = _save(tmp_path, out)
-    r = _degrades(_run(path), path, "Sensor_Time is empty")
-    assert r["position_rmse_m"] < 0.05
+    if fatal:
+        _fails(_run(path), path, message)
+    else:
+        assert _degrades(_run(path), path, message)["position_rmse_m"] < 0.05
 
 
 @needs_data
