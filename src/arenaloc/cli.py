@@ -185,8 +185,9 @@ def _run_log_job(job: dict) -> dict:
     """One log of `arenaloc run`: read, estimate, write, measure (in this process or on a worker).
 
     Returns the log's warnings (the caller prints them, in log order), its metrics row, the
-    ``(log, estimate)`` pair when a report needs it, and an error raised after the log was read
-    (so that its warnings still come first).
+    ``(log, estimate)`` pair when a report needs it, and the error that stopped it, if any (an
+    ``ArenalocError``, or an unexpected exception's text: a bug on one log must not lose the
+    others' results).
     """
     import time
     from dataclasses import asdict
@@ -204,15 +205,6 @@ def _run_log_job(job: dict) -> dict:
     try:
         log = load_log(path)
         done["warnings"] = check_log(log, config.tof.valid_status)
-    except ArenalocError as exc:
-        done["error"] = exc
-        return done
-    except Exception as exc:  # noqa: BLE001 - a bug on one log must not lose the others' results
-        if os.environ.get("ARENALOC_DEBUG"):
-            raise
-        done["internal"] = f"{type(exc).__name__}: {exc}"
-        return done
-    try:
         if job["stream"]:
             done["result"] = _run_streaming(log, config, init, covariance, out_dir, no_write, start)
             done["warnings"] += _health_warnings(done["result"])
@@ -237,7 +229,7 @@ def _run_log_job(job: dict) -> dict:
             done["item"] = (log, est)
     except ArenalocError as exc:
         done["error"] = exc
-    except Exception as exc:  # noqa: BLE001 - as above
+    except Exception as exc:  # noqa: BLE001 - see the docstring
         if os.environ.get("ARENALOC_DEBUG"):
             raise
         done["internal"] = f"{type(exc).__name__}: {exc}"
