@@ -200,7 +200,7 @@ class ReferenceEstimator:
         self.P = 0.5 * (P + P.T)
 
     def _check_covariance(self) -> None:
-        """Repair the covariance if it fails :func:`~arenaloc.estimator.kernels.covariance_is_sound`, with a health row."""
+        """Repair the covariance if it fails :func:`covariance_is_sound`, with a health row."""
         if covariance_is_sound(self.P):
             return
         self.P, smallest = repair_covariance(np.asarray(self.P, dtype=float))
