@@ -207,16 +207,19 @@ def _check_covariance(covariance: str) -> None:
 def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x0: np.ndarray, P0: np.ndarray,
                   frame_yaw_offset_rad: float, covariance: str):
     est = Estimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
-    n = rows_t.size
-    X = np.empty((n, N_STATES))
-    mode = {"full": 2, "diag": 1, "none": 0}[covariance]
-    P = {2: lambda: np.empty((n, N_STATES, N_STATES)), 1: lambda: np.empty((n, 1, N_STATES)),
-         0: lambda: np.empty((1, 1, 1))}[mode]()
-    frame = np.empty(n)
+    mode = kernels.COVARIANCE_MODES[covariance]
+    X, P, frame = _output_buffers(rows_t.size, mode)
     count, diag = _drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
                          _diagnostics_buffer(events.kind), mode)
     P_out = P if mode == 2 else (P[:, 0, :] if mode == 1 else None)
     return X, P_out, frame, diag[:count]
+
+
+def _output_buffers(n: int, mode: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``X`` (n, 8), ``P`` for the covariance mode (n x 8 x 8, n x 1 x 8, or a dummy) and the frame offset (n,)."""
+    P = np.empty((n, N_STATES, N_STATES)) if mode == 2 else (np.empty((n, 1, N_STATES)) if mode == 1
+                                                             else np.empty((1, 1, 1)))
+    return np.empty((n, N_STATES)), P, np.empty(n)
 
 
 def _diagnostics_buffer(kind: np.ndarray) -> np.ndarray:
@@ -234,9 +237,8 @@ def _drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, 
     buffer holding them."""
     i = j = n = 0
     while True:
-        n, i, j = kernels.run(t, kind, sensor, values, rows_t, est.x, est.P, est._aux, est._params, est._tofs,
-                              est._walls, est._status_ok, X, P, frame, diag, mode, i, j, n)
-        if est._aux[kernels.A_REINIT] > 0:
+        n, i, j = est.run_batch(t, kind, sensor, values, rows_t, X, P, frame, diag, mode, i, j, n)
+        if est.reinitialise_requested:
             n = est.reinitialise_now(diag, n, float(t[j - 1]))
         if n > diag.shape[0] - kernels.DIAG_HEADROOM:
             grown = np.empty((diag.shape[0] + diag.shape[0] // 2 + kernels.DIAG_HEADROOM, 7))
@@ -261,16 +263,12 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     est = Estimator(config, float(rows_t[0]), x0, initial_covariance(config, blind=blind),
                     frame_yaw_offset_rad=frame_yaw_offset_rad)
-    mode = {"full": 2, "diag": 1, "none": 0}[covariance]
+    mode = kernels.COVARIANCE_MODES[covariance]
     j = 0
     for i0 in range(0, rows_t.size, chunk_rows):
         i1 = min(i0 + chunk_rows, rows_t.size)
         j1 = int(np.searchsorted(events.t_s, rows_t[i1 - 1], side="right"))
-        n = i1 - i0
-        X = np.empty((n, N_STATES))
-        P = np.empty((n, N_STATES, N_STATES)) if mode == 2 else (np.empty((n, 1, N_STATES)) if mode == 1
-                                                                 else np.empty((1, 1, 1)))
-        frame = np.empty(n)
+        X, P, frame = _output_buffers(i1 - i0, mode)
         count, diag = _drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1],
                              rows_t[i0:i1], X, P, frame, _diagnostics_buffer(events.kind[j:j1]), mode)
         if keep_diagnostics is not None:

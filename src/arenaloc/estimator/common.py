@@ -10,11 +10,6 @@ import numpy as np
 from ..config import EstimatorConfig
 
 
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    return math.pi - ((math.pi - a) % (2.0 * math.pi))
-
-
 @dataclass(frozen=True)
 class Diagnostic:
     """What the filter did with one reading.
@@ -73,8 +68,6 @@ def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:
                     pos, init.velocity_std_mps, init.accel_std_mps2,
                     yaw, init.yaw_rate_std_radps, frame, init.gyro_bias_std_radps])
     return np.diag(std**2)
-
-
 
 
 def initial_state(cfg: EstimatorConfig, x0, P0: np.ndarray | None, frame_yaw_offset_rad: float):  # noqa: ANN001

@@ -9,7 +9,9 @@ zero-yaw-rate pseudo-measurements while the robot stands still.
 
 The maths runs in compiled kernels (:mod:`arenaloc.estimator.kernels`), the very functions the
 batch runner loops over, so a robot running this class live and a batch run over the same log
-give the same numbers. :class:`arenaloc.estimator.reference.ReferenceEstimator` is the same
+give the same numbers. :meth:`Estimator.snapshot` and :meth:`Estimator.restore` copy the whole
+filter memory out and back, so that a reading that arrives late can be applied by rewinding and
+re-applying the readings after it. :class:`arenaloc.estimator.reference.ReferenceEstimator` is the same
 filter written with dense matrices, for reading.
 
 Example
@@ -25,7 +27,9 @@ Example
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,7 +37,56 @@ from ..arena import Arena
 from ..config import EstimatorConfig
 from . import health, kernels
 from .common import Diagnostic, initial_state
-from .state import ACCEL, GYRO, GYRO_BIAS, HEALTH, MAG, N_FILTER, REINITIALISED, TOF
+from .state import ACCEL, GYRO, HEALTH, MAG, REINITIALISED, TOF, X, Y
+
+
+@dataclass(frozen=True)
+class EstimatorSnapshot:
+    """A frozen copy of an :class:`Estimator`'s whole memory (see :meth:`Estimator.snapshot`).
+
+    Attributes
+    ----------
+    memory : ndarray
+        The kernels' filter-memory record (:func:`arenaloc.estimator.kernels.memory_dtype`), read-only.
+    diagnostics : ndarray (k, 7)
+        The diagnostic rows of the last call, read-only (what :attr:`Estimator.last` and
+        :attr:`Estimator.health_events` report).
+    """
+
+    memory: np.ndarray
+    diagnostics: np.ndarray
+
+    @property
+    def t_s(self) -> float:
+        """Time of the snapshot's state [s]."""
+        return float(self.memory["t_s"][0])
+
+    @property
+    def x(self) -> np.ndarray:
+        """The state (10,) at :attr:`t_s` (read-only)."""
+        return self.memory["x"][0]
+
+    @property
+    def P(self) -> np.ndarray:
+        """Its covariance (10, 10) (read-only)."""
+        return self.memory["P"][0]
+
+
+def _floats(values: Sequence[float], what: str) -> tuple[float, float, float]:
+    """A three-axis reading as three floats, or a clear error."""
+    try:
+        a, b, c = values
+        return float(a), float(b), float(c)
+    except (TypeError, ValueError):
+        raise (TypeError if not hasattr(values, "__len__") else ValueError)(
+            f"{what} must be 3 numbers (board axes x, y, z), got {values!r}") from None
+
+
+def _time(t_s: float) -> float:
+    try:
+        return float(t_s)
+    except (TypeError, ValueError):
+        raise TypeError(f"t_s must be a number [s], got {t_s!r}") from None
 
 
 class Estimator:
@@ -46,12 +99,18 @@ class Estimator:
     t0_s : float
         Time of the initial state [s].
     x0 : sequence of 3, 8 or 10 floats
-        Initial pose ``(x_m, y_m, yaw_rad)`` (velocities and accelerations zero), or a full state.
+        Initial pose ``(x_m, y_m, yaw_rad)`` (velocities and accelerations zero), or a full state;
+        its position must be inside the arena.
     P0 : ndarray (10, 10), optional
         Initial covariance; default from ``config.init``.
     frame_yaw_offset_rad : float
         Initial yaw of the sensors' frame relative to the frame the state is expressed in (see
         :mod:`arenaloc.estimator.state`); its variance in ``P0`` decides whether it is estimated.
+
+    Raises
+    ------
+    ValueError
+        A non-finite ``t0_s``, ``x0`` or ``P0``, one of the wrong size, or a start outside the arena.
 
     Attributes
     ----------
@@ -64,55 +123,129 @@ class Estimator:
     health_events : tuple of Diagnostic
         The health events (``diverging``, ``converged``, ``re-initialised``) the last call
         caused, usually none; see also :attr:`diverging` and :attr:`mean_nis`.
+
+    Readings are applied in the order given; one whose time is before :attr:`t_s` is not applied
+    and its diagnostic says ``out of order`` (apply it by :meth:`restore`-ing a snapshot taken
+    before its time, then re-applying the readings after it).
     """
 
     def __init__(self, config: EstimatorConfig, t0_s: float, x0: Sequence[float],
                  P0: np.ndarray | None = None, frame_yaw_offset_rad: float = 0.0) -> None:
+        t0_s = _time(t0_s)
+        if not math.isfinite(t0_s):
+            raise ValueError(f"t0_s must be finite, got {t0_s}")
         self.config = config
-        walls = Arena.from_config(config.arena).walls
-        self._walls = np.ascontiguousarray(walls)
-        self._params, self._tofs, self._status_ok = kernels.pack_config(config, walls)
-        self.x, self.P = initial_state(config, x0, P0, frame_yaw_offset_rad)
-        self._aux = kernels.initial_aux(config, float(t0_s))
-        self._work = np.zeros((kernels.WORK_SIZE, N_FILTER))
+        arena = Arena.from_config(config.arena)
+        walls = np.ascontiguousarray(arena.walls, dtype=float)
+        self._walls = walls
+        self._model = kernels.model_record(config, walls)
+        x, P = initial_state(config, x0, P0, frame_yaw_offset_rad)
+        if not np.all(np.isfinite(P)):
+            raise ValueError("P0 is not finite")
+        x_min, x_max, y_min, y_max = arena.bounds
+        if not (x_min <= x[X] <= x_max and y_min <= x[Y] <= y_max):
+            raise ValueError(f"x0 position ({x[X]:g}, {x[Y]:g}) m is outside the arena "
+                             f"[{x_min:g}, {x_max:g}] x [{y_min:g}, {y_max:g}] m")
+        self._state = kernels.initial_memory(config, t0_s, x, P)
         self._diag = np.zeros((8, 7))
-        self.health_events: tuple[Diagnostic, ...] = ()
-        self._v = np.zeros(4)
-        self.last: Diagnostic | None = None
+        self._n = 0
+        self._n_tof = len(config.tof.sensors)
+
+    @property
+    def x(self) -> np.ndarray:
+        """State (10,) at :attr:`t_s` (a view of the filter memory: writes go to the filter)."""
+        return self._state["x"][0]
+
+    @x.setter
+    def x(self, value: np.ndarray) -> None:
+        self._state["x"][0] = value
+
+    @property
+    def P(self) -> np.ndarray:
+        """Covariance (10, 10) of :attr:`x` (a view of the filter memory)."""
+        return self._state["P"][0]
+
+    @P.setter
+    def P(self, value: np.ndarray) -> None:
+        self._state["P"][0] = value
 
     @property
     def t_s(self) -> float:
         """Time of the current state [s]."""
-        return float(self._aux[kernels.A_T])
+        return float(self._state["t_s"][0])
 
     @property
     def gyro_bias_radps(self) -> float:
         """Current estimate of the gyro bias [rad/s] (the ``gyro_bias`` state)."""
-        return float(self.x[GYRO_BIAS])
+        return float(self._state["x"][0, kernels.GYRO_BIAS])
 
     @property
     def accel_bias_mps2(self) -> np.ndarray:
         """Current forward and left accelerometer bias [m/s^2] (re-estimated while still)."""
-        return self._aux[[kernels.A_ACC_BIAS_F, kernels.A_ACC_BIAS_L]].copy()
+        m = self._state[0]
+        return np.array([m["accel_bias_forward_mps2"], m["accel_bias_left_mps2"]])
 
-    def _apply(self, kind: int, sensor: int, t_s: float, values: Sequence[float]) -> None:
-        v = self._v
-        v[:] = np.nan
-        vals = np.asarray(values, dtype=float).reshape(-1)[:4]
-        v[: vals.size] = vals
-        n = kernels.step(kind, sensor, float(t_s), v, self.x, self.P, self._aux, self._work, self._params,
-                         self._tofs, self._walls, self._status_ok, self._diag, 0)
-        if self._aux[kernels.A_REINIT] > 0:
-            n = self.reinitialise_now(self._diag, n, float(t_s))
-        d = self._diag
-        k = n - 1
-        while k > 0 and d[k, 1] == HEALTH:  # the reading's own row comes before its health events
+    @property
+    def diverging(self) -> bool:
+        """Whether the divergence detector currently flags the filter (see :class:`~arenaloc.config.HealthConfig`)."""
+        return bool(self._state["diverging"][0] > 0)
+
+    @property
+    def mean_nis(self) -> float:
+        """The divergence detector's moving mean of ToF NIS (about 1 for a consistent filter)."""
+        return float(self._state["mean_nis"][0])
+
+    def _own_row(self) -> int:
+        """Index of the last call's own diagnostic row (its health events come after it)."""
+        d, k = self._diag, self._n - 1
+        while k > 0 and d[k, 1] == HEALTH:
             k -= 1
-        self.health_events = () if k == n - 1 else tuple(
-            Diagnostic(float(d[i, 0]), HEALTH, 0, float(d[i, 3]), np.nan, np.nan, int(d[i, 6])) for i in range(k + 1, n))
-        row = d[k]
-        self.last = Diagnostic(float(row[0]), int(row[1]), int(row[2]), float(row[3]), float(row[4]),
-                               float(row[5]), int(row[6]))
+        return k
+
+    @property
+    def last(self) -> Diagnostic | None:
+        """What the last call did (the last of its updates when it made several); None before any."""
+        if self._n == 0:
+            return None
+        row = self._diag[self._own_row()]
+        return Diagnostic(float(row[0]), int(row[1]), int(row[2]), float(row[3]), float(row[4]), float(row[5]),
+                          int(row[6]))
+
+    @property
+    def health_events(self) -> tuple[Diagnostic, ...]:
+        """The health events (``diverging``, ``converged``, ``re-initialised``, ``covariance
+        repaired``) the last call caused, usually none."""
+        d = self._diag
+        return tuple(Diagnostic(float(d[i, 0]), HEALTH, 0, float(d[i, 3]), np.nan, np.nan, int(d[i, 6]))
+                     for i in range(self._own_row() + 1, self._n))
+
+    def snapshot(self) -> EstimatorSnapshot:
+        """A frozen copy of the whole filter memory: state, covariance, clocks, biases, the
+        stillness and divergence detectors, the latest ToF ranges, and the last call's diagnostics.
+
+        :meth:`restore` puts it back; re-applying the same readings then reproduces the same
+        numbers exactly.
+        """
+        memory = self._state.copy()
+        diagnostics = self._diag[: self._n].copy()
+        memory.flags.writeable = False
+        diagnostics.flags.writeable = False
+        return EstimatorSnapshot(memory, diagnostics)
+
+    def restore(self, snapshot: EstimatorSnapshot) -> None:
+        """Return the filter to a :meth:`snapshot` (of this estimator or one with the same config)."""
+        if snapshot.memory.dtype != self._state.dtype:
+            raise ValueError("snapshot is of an estimator with another number of ToF sensors")
+        self._state[...] = snapshot.memory
+        n = snapshot.diagnostics.shape[0]
+        self._diag[:n] = snapshot.diagnostics
+        self._n = n
+
+    def _apply(self, kind: int, sensor: int, t_s: float, a: float, b: float, c: float, d: float) -> None:
+        n = kernels.step(self._state, self._model, kind, sensor, t_s, a, b, c, d, self._diag, 0)
+        if self._state["reinit_requested"][0] > 0:
+            n = self.reinitialise_now(self._diag, n, t_s)
+        self._n = n
 
     def reinitialise_now(self, diag: np.ndarray, n: int, t_s: float) -> int:
         """Serve the filter's request, made by the reading at ``t_s``, to re-initialise from the ToF readings.
@@ -120,54 +253,68 @@ class Estimator:
         See :func:`arenaloc.estimator.health.reinitialise`. Writes a ``re-initialised`` health row
         into ``diag`` at ``n`` when the pose was reset; returns the new row count.
         """
-        aux = self._aux
-        aux[kernels.A_REINIT] = 0.0
-        last = aux[kernels.A_LAST_TOF:].reshape(-1, 2)
-        if not health.reinitialise(self.config, self._walls, self.x, self.P, last, t_s, aux[kernels.A_T_MOTION]):
+        m = self._state[0]
+        m["reinit_requested"] = 0.0
+        if not health.reinitialise(self.config, self._walls, self.x, self.P, m["last_tof"], t_s, m["t_motion_s"]):
             return n
-        diag[n] = (t_s, HEALTH, 0, aux[kernels.A_NIS_MEAN], np.nan, np.nan, REINITIALISED)
-        aux[kernels.A_NIS_MEAN], aux[kernels.A_T_NIS_HIGH], aux[kernels.A_DIVERGING] = 1.0, np.nan, 0.0
-        aux[kernels.A_TOF_REJECTS] = 0.0
+        diag[n] = (t_s, HEALTH, 0, m["mean_nis"], np.nan, np.nan, REINITIALISED)
+        m["mean_nis"], m["t_nis_high_s"], m["diverging"] = 1.0, np.nan, 0.0
+        m["tof_rejects"] = 0.0
         return n + 1
-
-    @property
-    def diverging(self) -> bool:
-        """Whether the divergence detector currently flags the filter (see :class:`~arenaloc.config.HealthConfig`)."""
-        return bool(self._aux[kernels.A_DIVERGING] > 0)
-
-    @property
-    def mean_nis(self) -> float:
-        """The divergence detector's moving mean of ToF NIS (about 1 for a consistent filter)."""
-        return float(self._aux[kernels.A_NIS_MEAN])
 
     def predict(self, t_s: float) -> None:
         """Move the state forward to ``t_s`` (no-op if ``t_s`` is not after the current time)."""
-        dt = float(t_s) - self.t_s
-        if dt > 0:
-            kernels.predict(self.x, self.P, self._work, dt, self._params)
-            self._aux[kernels.A_T] = float(t_s)
+        kernels.advance(self._state, self._model, _time(t_s))
 
     def state_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """State (10,) and covariance (10, 10) predicted to ``t_s`` without changing the filter."""
-        x, P = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
-        kernels.state_at(self.x, self.P, self._aux, self._work, float(t_s), self._params, x, P)
+        x, P = np.empty(kernels.N_FILTER), np.empty((kernels.N_FILTER, kernels.N_FILTER))
+        kernels.state_at(self._state, self._model, _time(t_s), x, P)
         return x, P
 
     def update_gyro(self, t_s: float, rate_radps: Sequence[float]) -> None:
         """Apply one gyroscope reading (raw board axes x, y, z [rad/s])."""
-        self._apply(GYRO, 0, t_s, rate_radps)
+        a, b, c = _floats(rate_radps, "rate_radps")
+        self._apply(GYRO, 0, _time(t_s), a, b, c, math.nan)
 
     def update_accel(self, t_s: float, accel_mps2: Sequence[float]) -> None:
         """Apply one accelerometer reading (raw board axes x, y, z [m/s^2])."""
-        self._apply(ACCEL, 0, t_s, accel_mps2)
+        a, b, c = _floats(accel_mps2, "accel_mps2")
+        self._apply(ACCEL, 0, _time(t_s), a, b, c, math.nan)
 
     def update_mag(self, t_s: float, field_T: Sequence[float]) -> None:
         """Apply one magnetometer reading (raw board axes [T]) as a heading, if enabled."""
-        self._apply(MAG, 0, t_s, field_T)
+        a, b, c = _floats(field_T, "field_T")
+        self._apply(MAG, 0, _time(t_s), a, b, c, math.nan)
 
     def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = np.inf,
                    status: float = 0.0) -> None:
         """Apply one reading of ToF sensor ``sensor`` (index into ``config.tof.sensors``)."""
-        if not 0 <= sensor < self._tofs.shape[0]:
-            raise IndexError(f"ToF sensor {sensor} not in the config (it has {self._tofs.shape[0]})")
-        self._apply(TOF, int(sensor), t_s, (range_m, np.nan, signal_kcps, status))
+        if isinstance(sensor, bool) or not isinstance(sensor, (int, np.integer)):
+            raise TypeError(f"ToF sensor must be an integer index, got {sensor!r}")
+        if not 0 <= sensor < self._n_tof:
+            raise ValueError(f"ToF sensor {sensor} not in the config (it has {self._n_tof})")
+        try:
+            r, s, st = float(range_m), float(signal_kcps), float(status)
+        except (TypeError, ValueError):
+            raise TypeError(f"ToF range, signal and status must be numbers, got {range_m!r}, {signal_kcps!r}, "
+                            f"{status!r}") from None
+        self._apply(TOF, int(sensor), _time(t_s), r, math.nan, s, st)
+
+    @property
+    def reinitialise_requested(self) -> bool:
+        """Whether the filter asked to be re-initialised (served by :meth:`reinitialise_now`)."""
+        return bool(self._state["reinit_requested"][0] > 0)
+
+    def run_batch(self, t_s: np.ndarray, kind: np.ndarray, sensor: np.ndarray, values: np.ndarray,
+                  rows_t: np.ndarray, X: np.ndarray, P: np.ndarray, frame: np.ndarray, diag: np.ndarray,
+                  mode: int, i: int, j: int, n: int) -> tuple[int, int, int]:
+        """Apply events (``t_s``, ``kind``, ``sensor``, ``values`` (M, 4)) and write the estimate at
+        every row time of ``rows_t`` into ``X``, ``P``, ``frame``: :func:`arenaloc.estimator.kernels.run`
+        on this filter, resuming at row ``i``, event ``j`` with ``n`` diagnostic rows in ``diag``.
+
+        Returns ``(n, i, j)`` where it stopped (see ``run``): the caller serves a re-initialisation
+        request (:attr:`reinitialise_requested`) or grows ``diag``, and calls again.
+        """
+        return kernels.run(t_s, kind, sensor, values, rows_t, self._state, self._model, X, P, frame, diag, mode,
+                           i, j, n)

@@ -1,38 +1,65 @@
-"""The compiled filter: the same maths as :mod:`arenaloc.estimator.reference`, for speed.
+"""The compiled filter: the maths of :mod:`arenaloc.estimator.reference`, structured for speed.
 
-Everything a step needs lives in preallocated float arrays, so the loop allocates nothing:
+Typed interface
+---------------
+* The configuration is :class:`Params`, a named tuple generated from one declarative table,
+  :data:`PARAMETERS` (field, config path); :func:`model_record` packs it with the geometry (ToF
+  sensors, walls, accepted range-status codes) into one NumPy record, whose fields carry the same
+  names, for the kernels (``p.chi2_gate``). A record is one pointer to unbox per call, where a
+  named tuple of 60 floats costs microseconds.
+* The filter memory is one record of :func:`memory_dtype`: the state ``x`` (10,) and covariance
+  ``P`` (10, 10), the current time, the accelerometer bias, the stillness detector's clocks, the
+  divergence detector, the latest range of each ToF sensor, and the scratch vectors an update
+  needs (so that the loop allocates nothing).
+* Reading kinds and rejection reasons are :class:`~arenaloc.estimator.state.Kind` and
+  :class:`~arenaloc.estimator.state.Reason`.
+* One kernel per sensor update (:func:`update_gyro`, :func:`update_accel`, :func:`update_mag`,
+  :func:`update_tof`, the stillness pseudo-updates :func:`zero_motion_update`), each mirroring
+  the reference's method of the same name; the scalar rules (:mod:`arenaloc.estimator.rules`) and
+  the measurement functions (:mod:`arenaloc.estimator.models`) are shared with the reference.
 
-* ``x`` (10,) and ``P`` (10, 10): state and covariance, updated in place;
-* ``aux`` (:data:`AUX_SIZE` + 2 S,): the filter's other memory (current time, biases, the
-  stillness detector's clocks, the divergence detector, the latest range of each ToF sensor),
-  indexed by the ``A_*`` constants;
-* ``params`` (:data:`PARAM_SIZE`,): the configuration packed by :func:`pack_config`, indexed by
-  the ``C_*`` constants; ``tofs`` (S, 6) the ToF sensors (angle, lever x, lever y, range bias,
-  noise, latency); ``walls`` (W, 4) the arena; ``status_ok`` the accepted range-status codes;
-* ``work`` (:data:`WORK_SIZE`, 10): scratch rows.
-
-The structure is exploited: the transition is block-diagonal with at most three non-zeros per
-row, so ``F P F^T`` is formed row by row instead of by two dense 10x10 products, and every update is
-scalar, so the Joseph form reduces to rank-one corrections. Tests hold this path to the reference
-to 1e-9 on every real log.
+Lean algebra
+------------
+The transition is block-diagonal with at most three non-zeros per row, so ``F P F^T`` is two
+passes of row operations on the motion states, in place, the second on the upper triangle only,
+then mirrored. Every update is scalar with a sparse ``H`` (index lists of 1-7 states), so
+``P H^T`` costs 10 k multiplies, the innovation variance is formed once, and the Joseph form is
+a rank-one correction of the upper triangle. A row of the batch output predicts only what it
+writes: the state, and the 8x8 block or its diagonal of the covariance (nothing with ``none``).
+Tests hold this path to the reference to 1e-9 on every real log.
 """
 
 from __future__ import annotations
 
 import math
+import operator
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from ..config import EstimatorConfig
+from .models import ACCEL_H_INDEX, GYRO_H_INDEX, MAG_H_INDEX, TOF_H_INDEX, accel_axis, tof_range
+from .rules import (
+    counts_as_lost,
+    feeds_health,
+    huber_variance,
+    is_still,
+    keep_inside_arena,
+    tof_fit_reason,
+    tof_reading_reason,
+    variance_ok,
+    wrap_angle,
+)
 from .state import (
     ACCEL,
     ACCEPTED,
     AX,
+    AY,
     CONVERGED,
     COVARIANCE_REPAIRED,
     DIVERGING,
-    AY,
     FRAME_YAW,
     GYRO,
     GYRO_BIAS,
@@ -40,16 +67,11 @@ from .state import (
     MAG,
     N_FILTER,
     N_STATES,
-    REJECT_CAP,
     REJECT_DISABLED,
     REJECT_GATE,
-    REJECT_INCIDENCE,
-    REJECT_NO_WALL,
+    REJECT_LATE,
     REJECT_NONFINITE,
     REJECT_RANGE,
-    REJECT_SIGNAL,
-    REJECT_STATUS,
-    REJECT_TURNING,
     STILL,
     TOF,
     VX,
@@ -60,23 +82,159 @@ from .state import (
     YAW_RATE,
 )
 
-# Packed configuration.
-(C_TAU_V, C_TAU_A, C_JERK, C_YAW_ACC, C_POS_PSD, C_FRAME_PSD,
- C_G_AXIS, C_G_SIGN, C_G_SCALE, C_G_NOISE,
- C_A_ENABLED, C_A_FAXIS, C_A_FSIGN, C_A_LAXIS, C_A_LSIGN, C_A_NOISE, C_A_LEVX, C_A_LEVY,
- C_M_ENABLED, C_M_XAXIS, C_M_YAXIS, C_M_HX, C_M_HY, C_M_S00, C_M_S01, C_M_S10, C_M_S11, C_M_OFFSET, C_M_NOISE,
- C_T_ENABLED, C_T_MIN, C_T_MAX, C_T_SIGNAL, C_T_MAXRATE, C_T_COSINC,
- C_CHI2, C_CAP, C_A_CHI2, C_A_HUBER, C_G_MAX, C_REACQ_N, C_REACQ_P, C_REACQ_V,
- C_S_ENABLED, C_S_WINDOW, C_S_GYRO, C_S_ACC, C_S_ZV, C_S_ZA, C_S_ZR, C_G_BIAS_PSD, C_S_TAU_A,
- C_X_MIN, C_X_MAX, C_Y_MIN, C_Y_MAX,
- C_H_WINDOW, C_H_THRESH, C_H_SUSTAIN, C_H_REINIT) = range(60)
-PARAM_SIZE = 60
 
-# Filter memory besides x and P; from A_LAST_TOF on, the latest valid range of each ToF sensor and
-# its time (two entries per sensor), which a re-initialisation fits a pose to.
-(A_T, A_ACC_BIAS_F, A_ACC_BIAS_L, A_T_MOTION, A_T_ACC, A_GYRO_MEAN, A_TOF_REJECTS,
- A_NIS_MEAN, A_T_NIS_HIGH, A_DIVERGING, A_REINIT, A_REINIT_NEXT, A_LAST_TOF) = range(13)
-AUX_SIZE = 12
+def _at(path: str) -> Callable[[EstimatorConfig], float]:
+    """The config value at a dotted path (``"mag.hard_iron_T.0"`` indexes a tuple)."""
+    getters = [operator.itemgetter(int(part)) if part.isdigit() else operator.attrgetter(part)
+               for part in path.split(".")]
+
+    def get(cfg: EstimatorConfig) -> float:
+        value = cfg
+        for g in getters:
+            value = g(value)
+        return float(value)
+
+    return get
+
+
+def _cos_deg(path: str) -> Callable[[EstimatorConfig], float]:
+    get = _at(path)
+    return lambda cfg: math.cos(math.radians(get(cfg)))
+
+
+#: Every setting the kernels read: (field of :class:`Params`, where it comes from in the config:
+#: a dotted path, or a function of the config). A new setting is one line here plus its use.
+PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
+    ("velocity_tau_s", "process.velocity_damping_tau_s"),
+    ("accel_tau_s", "process.accel_damping_tau_s"),
+    ("jerk_psd", "process.jerk_psd_m2ps5"),
+    ("yaw_accel_psd", "process.yaw_accel_psd_rad2ps3"),
+    ("position_psd", "process.position_psd_m2ps"),
+    ("frame_yaw_psd", "process.frame_yaw_psd_rad2ps"),
+    ("gyro_bias_psd", "process.gyro_bias_psd_rad2ps3"),
+    ("gyro_axis", "gyro.axis"),
+    ("gyro_sign", "gyro.sign"),
+    ("gyro_scale", "gyro.scale"),
+    ("gyro_noise_radps", "gyro.noise_radps"),
+    ("gyro_max_radps", "gyro.max_rate_radps"),
+    ("accel_enabled", "accel.enabled"),
+    ("accel_forward_axis", "accel.forward_axis"),
+    ("accel_forward_sign", "accel.forward_sign"),
+    ("accel_left_axis", "accel.left_axis"),
+    ("accel_left_sign", "accel.left_sign"),
+    ("accel_noise_mps2", "accel.noise_mps2"),
+    ("accel_lever_x_m", "accel.lever_x_m"),
+    ("accel_lever_y_m", "accel.lever_y_m"),
+    ("accel_chi2_gate", "gating.accel_chi2_gate"),
+    ("accel_huber_k", "gating.accel_huber_k"),
+    ("mag_enabled", "mag.enabled"),
+    ("mag_x_axis", "mag.x_axis"),
+    ("mag_y_axis", "mag.y_axis"),
+    ("mag_hard_iron_x_T", "mag.hard_iron_T.0"),
+    ("mag_hard_iron_y_T", "mag.hard_iron_T.1"),
+    ("mag_soft_iron_00", "mag.soft_iron.0"),
+    ("mag_soft_iron_01", "mag.soft_iron.1"),
+    ("mag_soft_iron_10", "mag.soft_iron.2"),
+    ("mag_soft_iron_11", "mag.soft_iron.3"),
+    ("mag_heading_offset_rad", "mag.heading_offset_rad"),
+    ("mag_noise_rad", "mag.noise_rad"),
+    ("tof_enabled", "tof.enabled"),
+    ("tof_min_range_m", "tof.min_range_m"),
+    ("tof_max_range_m", "tof.max_range_m"),
+    ("tof_min_signal_kcps", "tof.min_signal_kcps"),
+    ("tof_max_yaw_rate_radps", "tof.max_yaw_rate_radps"),
+    ("tof_cos_max_incidence", _cos_deg("tof.max_incidence_deg")),
+    ("chi2_gate", "gating.chi2_gate"),
+    ("tof_cap_m", "gating.tof_abs_cap_m"),
+    ("reacquire_after", "gating.reacquire_after"),
+    ("reacquire_position_std_m", "gating.reacquire_position_std_m"),
+    ("reacquire_velocity_std_mps", "gating.reacquire_velocity_std_mps"),
+    ("still_enabled", "stillness.enabled"),
+    ("still_window_s", "stillness.window_s"),
+    ("still_max_gyro_radps", "stillness.max_gyro_radps"),
+    ("still_max_accel_mps2", "stillness.max_accel_mps2"),
+    ("zupt_velocity_noise_mps", "stillness.zupt_velocity_noise_mps"),
+    ("zupt_accel_noise_mps2", "stillness.zupt_accel_noise_mps2"),
+    ("zupt_yaw_rate_noise_radps", "stillness.zupt_yaw_rate_noise_radps"),
+    ("accel_bias_tau_s", "stillness.accel_bias_adapt_tau_s"),
+    ("health_nis_window", "health.nis_window"),
+    ("health_diverging_nis", "health.diverging_mean_nis"),
+    ("health_sustain_s", "health.sustain_s"),
+    ("health_reinit_when_still", "health.reinit_when_still"),
+)
+
+#: The kernels' configuration: one float per line of :data:`PARAMETERS`, plus the arena's bounds
+#: (margin included) that the position is kept within.
+Params = NamedTuple("Params", [(name, float) for name, _ in PARAMETERS]
+                    + [(name, float) for name in ("x_min_m", "x_max_m", "y_min_m", "y_max_m")])
+Params.__module__ = __name__
+Params.__doc__ = "The kernels' configuration, generated from :data:`PARAMETERS` (plus the arena bounds)."
+
+
+def params_from_config(cfg: EstimatorConfig, walls: np.ndarray) -> Params:
+    """The :class:`Params` of a config, with the bounds of the arena ``walls`` (W, 4)."""
+    values = [(_at(src) if isinstance(src, str) else src)(cfg) for _, src in PARAMETERS]
+    xs, ys, m = walls[:, [0, 2]], walls[:, [1, 3]], cfg.arena.margin_m
+    return Params(*values, xs.min() + m, xs.max() - m, ys.min() + m, ys.max() - m)
+
+
+#: Columns of the ``tofs`` field of the model record, one row per ToF sensor.
+TOF_ANGLE, TOF_LEVER_X, TOF_LEVER_Y, TOF_BIAS, TOF_NOISE, TOF_LATENCY = range(6)
+
+
+def model_record(cfg: EstimatorConfig, walls: np.ndarray) -> np.ndarray:
+    """The kernels' model, a record array of one element: the :class:`Params` fields, ``tofs``
+    (S, 6: angle [rad], lever x, lever y, range bias, noise [m], latency [s]), ``walls`` (W, 4)
+    and ``status_ok`` (the accepted range-status codes)."""
+    params = params_from_config(cfg, walls)
+    sensors = cfg.tof.sensors
+    dtype = np.dtype([(name, np.float64) for name in Params._fields]
+                     + [("tofs", np.float64, (len(sensors), 6)), ("walls", np.float64, walls.shape),
+                        ("status_ok", np.float64, (len(cfg.tof.valid_status),))])
+    rec = np.zeros(1, dtype)
+    for name, value in zip(Params._fields, params):
+        rec[name] = value
+    rec["tofs"][0] = [[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m, s.latency_s]
+                      for s in sensors]
+    rec["walls"][0] = walls
+    rec["status_ok"][0] = cfg.tof.valid_status
+    return rec
+
+
+def memory_dtype(n_tof: int) -> np.dtype:
+    """The filter memory record: state, covariance, clocks and detectors, scratch."""
+    return np.dtype([
+        ("x", np.float64, (N_FILTER,)), ("P", np.float64, (N_FILTER, N_FILTER)),
+        ("t_s", np.float64),  # time of x and P
+        ("accel_bias_forward_mps2", np.float64), ("accel_bias_left_mps2", np.float64),
+        ("t_motion_s", np.float64),  # the last reading that showed motion (stillness detector)
+        ("t_accel_s", np.float64),  # the last accelerometer reading (bias adaptation step)
+        ("gyro_mean_radps", np.float64),  # moving mean of gyro readings: is the rate steady?
+        ("tof_rejects", np.float64),  # ToF readings in a row that disagreed (re-acquisition)
+        ("mean_nis", np.float64), ("t_nis_high_s", np.float64), ("diverging", np.float64),
+        ("reinit_requested", np.float64), ("reinit_next_s", np.float64),
+        ("last_tof", np.float64, (n_tof, 2)),  # latest valid range of each ToF sensor and its time
+        # Scratch: P H^T, the gain, B H^T; a predicted state and covariance block for outputs.
+        ("u", np.float64, (N_FILTER,)), ("k", np.float64, (N_FILTER,)), ("bh", np.float64, (N_FILTER,)),
+        ("xw", np.float64, (N_FILTER,)), ("Pw", np.float64, (N_FILTER, N_FILTER)),
+    ])
+
+
+def initial_memory(cfg: EstimatorConfig, t0_s: float, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Filter memory at the start, a record array of one element (matches the reference
+    Estimator's initial attributes)."""
+    mem = np.zeros(1, memory_dtype(len(cfg.tof.sensors)))
+    m = mem[0]
+    m["x"], m["P"], m["t_s"] = x, P, t0_s
+    m["accel_bias_forward_mps2"], m["accel_bias_left_mps2"] = cfg.accel.bias_forward_mps2, cfg.accel.bias_left_mps2
+    m["t_motion_s"] = t0_s
+    m["t_accel_s"] = m["gyro_mean_radps"] = math.nan
+    m["mean_nis"] = 1.0
+    m["t_nis_high_s"] = math.nan
+    m["reinit_next_s"] = -math.inf
+    m["last_tof"] = math.nan
+    return mem
+
 
 #: While still, the zero-yaw-rate update is made only with a *steady* gyro reading: within this
 #: many gyro sigmas of the moving mean of the last readings (weight :data:`GYRO_MEAN_WEIGHT`, about
@@ -92,255 +250,259 @@ GYRO_MEAN_WEIGHT = 0.1
 #: gap of 1e62 s would otherwise overflow the covariance (``dt^5``) to inf.
 MAX_PREDICT_S = 60.0
 
-# Scratch rows in ``work``.
-W_H, W_PH, W_K, W_X, W_FP = 0, 1, 2, 3, 4
-WORK_SIZE = 4 + N_FILTER
+#: Diagnostic rows one reading can write at most (its own, a still or health row, a covariance
+#: repair, and a re-initialisation written by the caller), with a margin: ``run`` stops for a
+#: bigger ``diag`` when fewer rows than this are left.
+DIAG_HEADROOM = 8
+
+#: Variance given to a diagonal entry that was not finite when the covariance is repaired.
+REPAIR_VARIANCE = 1e6
+#: A repaired covariance's eigenvalues are at least this fraction of its largest one (not zero,
+#: so that it is not left singular).
+REPAIR_EIGEN_FLOOR = 1e-12
+
+#: ``covariance`` of a batch run: what each output row keeps of the 8x8 covariance.
+COVARIANCE_MODES = {"none": 0, "diag": 1, "full": 2}
 
 
-def pack_config(cfg: EstimatorConfig, walls: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``params``, ``tofs`` and ``status_ok`` arrays for the kernels, from a config."""
-    p = np.zeros(PARAM_SIZE)
-    pr, g, a, m, t, gt, st = cfg.process, cfg.gyro, cfg.accel, cfg.mag, cfg.tof, cfg.gating, cfg.stillness
-    p[C_TAU_V], p[C_TAU_A], p[C_JERK] = pr.velocity_damping_tau_s, pr.accel_damping_tau_s, pr.jerk_psd_m2ps5
-    p[C_YAW_ACC], p[C_POS_PSD], p[C_FRAME_PSD] = pr.yaw_accel_psd_rad2ps3, pr.position_psd_m2ps, pr.frame_yaw_psd_rad2ps
-    p[C_G_AXIS], p[C_G_SIGN], p[C_G_SCALE], p[C_G_NOISE] = g.axis, g.sign, g.scale, g.noise_radps
-    p[C_A_ENABLED], p[C_A_FAXIS], p[C_A_FSIGN] = a.enabled, a.forward_axis, a.forward_sign
-    p[C_A_LAXIS], p[C_A_LSIGN], p[C_A_NOISE] = a.left_axis, a.left_sign, a.noise_mps2
-    p[C_A_LEVX], p[C_A_LEVY] = a.lever_x_m, a.lever_y_m
-    p[C_M_ENABLED], p[C_M_XAXIS], p[C_M_YAXIS] = m.enabled, m.x_axis, m.y_axis
-    p[C_M_HX], p[C_M_HY] = m.hard_iron_T
-    p[C_M_S00], p[C_M_S01], p[C_M_S10], p[C_M_S11] = m.soft_iron
-    p[C_M_OFFSET], p[C_M_NOISE] = m.heading_offset_rad, m.noise_rad
-    p[C_T_ENABLED], p[C_T_MIN], p[C_T_MAX], p[C_T_SIGNAL] = t.enabled, t.min_range_m, t.max_range_m, t.min_signal_kcps
-    p[C_T_MAXRATE], p[C_T_COSINC] = t.max_yaw_rate_radps, math.cos(math.radians(t.max_incidence_deg))
-    p[C_CHI2], p[C_CAP], p[C_A_CHI2], p[C_A_HUBER] = gt.chi2_gate, gt.tof_abs_cap_m, gt.accel_chi2_gate, gt.accel_huber_k
-    p[C_G_MAX] = g.max_rate_radps
-    p[C_REACQ_N], p[C_REACQ_P], p[C_REACQ_V] = gt.reacquire_after, gt.reacquire_position_std_m, gt.reacquire_velocity_std_mps
-    p[C_S_ENABLED], p[C_S_WINDOW], p[C_S_GYRO], p[C_S_ACC] = st.enabled, st.window_s, st.max_gyro_radps, st.max_accel_mps2
-    p[C_S_ZV], p[C_S_ZA], p[C_S_ZR] = st.zupt_velocity_noise_mps, st.zupt_accel_noise_mps2, st.zupt_yaw_rate_noise_radps
-    p[C_G_BIAS_PSD], p[C_S_TAU_A] = pr.gyro_bias_psd_rad2ps3, st.accel_bias_adapt_tau_s
-    h = cfg.health
-    p[C_H_WINDOW], p[C_H_THRESH], p[C_H_SUSTAIN], p[C_H_REINIT] = (h.nis_window, h.diverging_mean_nis, h.sustain_s,
-                                                                    h.reinit_when_still)
-    xs, ys, m = walls[:, [0, 2]], walls[:, [1, 3]], cfg.arena.margin_m
-    p[C_X_MIN], p[C_X_MAX], p[C_Y_MIN], p[C_Y_MAX] = xs.min() + m, xs.max() - m, ys.min() + m, ys.max() - m
-    tofs = np.array([[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m, s.latency_s]
-                     for s in t.sensors]).reshape(-1, 6)
-    status_ok = np.array(t.valid_status, dtype=np.float64)
-    return p, tofs, status_ok
-
-
-def initial_aux(cfg: EstimatorConfig, t0_s: float) -> np.ndarray:
-    """Filter memory at the start (matches the reference Estimator's initial attributes)."""
-    aux = np.zeros(AUX_SIZE + 2 * len(cfg.tof.sensors))
-    aux[A_T] = t0_s
-    aux[A_NIS_MEAN] = 1.0
-    aux[A_T_NIS_HIGH] = math.nan
-    aux[A_REINIT_NEXT] = -math.inf
-    aux[A_LAST_TOF:] = math.nan
-    aux[A_ACC_BIAS_F], aux[A_ACC_BIAS_L] = cfg.accel.bias_forward_mps2, cfg.accel.bias_left_mps2
-    aux[A_T_MOTION] = t0_s
-    aux[A_T_ACC] = aux[A_GYRO_MEAN] = math.nan
-    return aux
+# ---------------------------------------------------------------------------------- prediction
+@njit(cache=True)
+def _decay(dt, p):
+    """The velocity and acceleration decay factors over ``dt``."""
+    return math.exp(-dt / p.velocity_tau_s), math.exp(-dt / p.accel_tau_s)
 
 
 @njit(cache=True)
-def _transition_rows(P, out, dt, ev, ea):
-    """out = F P, with F's non-zeros written out per row (block-diagonal, <= 3 per row)."""
-    h = 0.5 * dt * dt
-    for j in range(N_FILTER):
-        for b in (X, Y):
-            p0, p1, p2 = P[b, j], P[b + 1, j], P[b + 2, j]
-            out[b, j] = p0 + dt * p1 + h * p2
-            out[b + 1, j] = ev * p1 + dt * p2
-            out[b + 2, j] = ea * p2
-        out[YAW, j] = P[YAW, j] + dt * P[YAW_RATE, j]
-        out[YAW_RATE, j] = P[YAW_RATE, j]
-        out[FRAME_YAW, j] = P[FRAME_YAW, j]
-        out[GYRO_BIAS, j] = P[GYRO_BIAS, j]
-
-
-@njit(cache=True)
-def predict(x, P, work, dt, params):
-    """Propagate state and covariance over ``dt`` seconds, at most :data:`MAX_PREDICT_S` (in place)."""
-    dt = min(dt, MAX_PREDICT_S)
-    ev = math.exp(-dt / params[C_TAU_V])
-    ea = math.exp(-dt / params[C_TAU_A])
+def _predict_state(x, dt, ev, ea, p):
+    """``x = F x`` over ``dt``, kept inside the arena."""
     h = 0.5 * dt * dt
     for b in (X, Y):
-        p, v, a = x[b], x[b + 1], x[b + 2]
-        x[b] = p + dt * v + h * a
+        pos, v, a = x[b], x[b + 1], x[b + 2]
+        x[b] = pos + dt * v + h * a
         x[b + 1] = ev * v + dt * a
         x[b + 2] = ea * a
     x[YAW] = x[YAW] + dt * x[YAW_RATE]
-    keep_inside_arena(x, params)
-    FP = work[W_FP:W_FP + N_FILTER]
-    _transition_rows(P, FP, dt, ev, ea)
-    # (F P) F^T = F (F P)^T transposed: apply the same row operation to the columns.
-    for i in range(N_FILTER):
+    keep_inside_arena(x, p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m)
+
+
+@njit(cache=True)
+def _transform(P, n, dt, ev, ea):
+    """``P = F P F^T`` on the leading ``n x n`` block (``n`` 8 or 10), in place.
+
+    ``F`` maps the motion states among themselves and is the identity on the rest, so the block
+    transforms on its own. ``F P`` changes the motion rows; ``(F P) F^T`` applies the same
+    operation to the columns of each row, on and above the diagonal only; the lower triangle is
+    then mirrored, so ``P`` is exactly symmetric.
+    """
+    h = 0.5 * dt * dt
+    for j in range(n):
         for b in (X, Y):
-            p0, p1, p2 = FP[i, b], FP[i, b + 1], FP[i, b + 2]
-            P[i, b] = p0 + dt * p1 + h * p2
-            P[i, b + 1] = ev * p1 + dt * p2
-            P[i, b + 2] = ea * p2
-        P[i, YAW] = FP[i, YAW] + dt * FP[i, YAW_RATE]
-        P[i, YAW_RATE] = FP[i, YAW_RATE]
-        P[i, FRAME_YAW] = FP[i, FRAME_YAW]
-        P[i, GYRO_BIAS] = FP[i, GYRO_BIAS]
-    q = params[C_JERK]
+            p0, p1, p2 = P[b, j], P[b + 1, j], P[b + 2, j]
+            P[b, j] = p0 + dt * p1 + h * p2
+            P[b + 1, j] = ev * p1 + dt * p2
+            P[b + 2, j] = ea * p2
+        P[YAW, j] = P[YAW, j] + dt * P[YAW_RATE, j]
+    for i in range(n):
+        for b in (X, Y):
+            if b + 2 >= i:
+                p0, p1, p2 = P[i, b], P[i, b + 1], P[i, b + 2]
+                P[i, b] = p0 + dt * p1 + h * p2
+                P[i, b + 1] = ev * p1 + dt * p2
+                P[i, b + 2] = ea * p2
+        if i <= YAW:
+            P[i, YAW] = P[i, YAW] + dt * P[i, YAW_RATE]
+    for i in range(n):
+        for j in range(i + 1, n):
+            P[j, i] = P[i, j]
+
+
+@njit(cache=True)
+def _motion_noise(dt, p):
+    """Entries of ``Q`` of one world axis (white jerk: ``q00 q01 q02 q11 q12 q22``) and of the heading
+    (white angular acceleration: ``y00 y01 y11``) over ``dt``; see :func:`arenaloc.estimator.models.process_model`."""
+    q, r = p.jerk_psd, p.yaw_accel_psd
     d2, d3, d4, d5 = dt * dt, dt ** 3, dt ** 4, dt ** 5
+    return (q * d5 / 20.0 + p.position_psd * dt, q * d4 / 8.0, q * d3 / 6.0, q * d3 / 3.0, q * d2 / 2.0, q * dt,
+            r * d3 / 3.0, r * d2 / 2.0, r * dt)
+
+
+@njit(cache=True)
+def _add_motion_noise(P, dt, p):
+    """``P += Q`` on the motion states (both triangles)."""
+    q00, q01, q02, q11, q12, q22, y00, y01, y11 = _motion_noise(dt, p)
     for b in (X, Y):
-        P[b, b] += q * d5 / 20.0 + params[C_POS_PSD] * dt
-        P[b, b + 1] += q * d4 / 8.0
-        P[b + 1, b] += q * d4 / 8.0
-        P[b, b + 2] += q * d3 / 6.0
-        P[b + 2, b] += q * d3 / 6.0
-        P[b + 1, b + 1] += q * d3 / 3.0
-        P[b + 1, b + 2] += q * d2 / 2.0
-        P[b + 2, b + 1] += q * d2 / 2.0
-        P[b + 2, b + 2] += q * dt
-    r = params[C_YAW_ACC]
-    P[YAW, YAW] += r * d3 / 3.0
-    P[YAW, YAW_RATE] += r * d2 / 2.0
-    P[YAW_RATE, YAW] += r * d2 / 2.0
-    P[YAW_RATE, YAW_RATE] += r * dt
+        P[b, b] += q00
+        P[b, b + 1] += q01
+        P[b + 1, b] += q01
+        P[b, b + 2] += q02
+        P[b + 2, b] += q02
+        P[b + 1, b + 1] += q11
+        P[b + 1, b + 2] += q12
+        P[b + 2, b + 1] += q12
+        P[b + 2, b + 2] += q22
+    P[YAW, YAW] += y00
+    P[YAW, YAW_RATE] += y01
+    P[YAW_RATE, YAW] += y01
+    P[YAW_RATE, YAW_RATE] += y11
+
+
+@njit(cache=True)
+def predict(x, P, p, dt):
+    """Propagate state and covariance over ``dt`` seconds, at most :data:`MAX_PREDICT_S` (in place).
+
+    ``x = F x``, ``P = F P F^T + Q`` (see :func:`arenaloc.estimator.models.process_model`); a frame
+    offset held fixed (zero variance) stays fixed.
+    """
+    dt = min(dt, MAX_PREDICT_S)
+    ev, ea = _decay(dt, p)
+    _predict_state(x, dt, ev, ea, p)
+    _transform(P, N_FILTER, dt, ev, ea)
+    _add_motion_noise(P, dt, p)
     if P[FRAME_YAW, FRAME_YAW] > 0:
-        P[FRAME_YAW, FRAME_YAW] += params[C_FRAME_PSD] * dt
-    P[GYRO_BIAS, GYRO_BIAS] += params[C_G_BIAS_PSD] * dt
-    _symmetrize(P)
+        P[FRAME_YAW, FRAME_YAW] += p.frame_yaw_psd * dt
+    P[GYRO_BIAS, GYRO_BIAS] += p.gyro_bias_psd * dt
 
 
 @njit(cache=True)
-def keep_inside_arena(x, params):
-    """Clamp the position inside the arena (margin included); stop outward velocity and acceleration."""
-    for p, lo, hi in ((X, params[C_X_MIN], params[C_X_MAX]), (Y, params[C_Y_MIN], params[C_Y_MAX])):
-        if x[p] < lo or x[p] > hi:
-            outward = 1.0 if x[p] > hi else -1.0
-            x[p] = min(max(x[p], lo), hi)
-            for d in (p + 1, p + 2):
-                if x[d] * outward > 0:
-                    x[d] = 0.0
+def state_at(state, model, t, x_out, P_out):
+    """State and covariance predicted to ``t`` into ``x_out``/``P_out``, leaving the filter as is."""
+    f = state[0]
+    x_out[:] = f.x
+    P_out[:, :] = f.P
+    dt = t - f.t_s
+    if dt > 0:
+        predict(x_out, P_out, model[0], dt)
 
 
 @njit(cache=True)
-def _symmetrize(P):
-    for i in range(N_FILTER):
-        for j in range(i + 1, N_FILTER):
-            m = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = m
-            P[j, i] = m
+def advance(state, model, t):
+    """Move the filter forward to ``t`` (no-op unless ``t`` is after its current time)."""
+    f = state[0]
+    dt = t - f.t_s
+    if dt > 0:
+        predict(f.x, f.P, model[0], dt)
+        f.t_s = t
 
 
 @njit(cache=True)
-def innovation_variance(P, H, work, R):
-    """``H P H^T + R``; leaves ``P H^T`` in ``work[W_PH]``."""
-    PH = work[W_PH]
-    s = R
+def write_row(f, p, t, X_out, P_out, frame_out, i, mode):
+    """Row ``i`` of a batch output: the estimate predicted to ``t``, only what is kept.
+
+    The state always; with ``mode`` 2 the 8x8 covariance block, with 1 its diagonal (into
+    ``P_out[i, 0]``), with 0 nothing of it.
+    """
+    x, P, xw = f.x, f.P, f.xw
+    dt = min(t - f.t_s, MAX_PREDICT_S)
+    for k in range(N_FILTER):
+        xw[k] = x[k]
+    ev = ea = 1.0
+    if dt > 0:
+        ev, ea = _decay(dt, p)
+        _predict_state(xw, dt, ev, ea, p)
+    for k in range(N_STATES):
+        X_out[i, k] = xw[k]
+    frame_out[i] = xw[FRAME_YAW]
+    if mode == 2:
+        Pw = f.Pw
+        for a in range(N_STATES):
+            for b in range(N_STATES):
+                Pw[a, b] = P[a, b]
+        if dt > 0:
+            _transform(Pw, N_STATES, dt, ev, ea)
+            _add_motion_noise(Pw, dt, p)
+        for a in range(N_STATES):
+            for b in range(N_STATES):
+                P_out[i, a, b] = Pw[a, b]
+    elif mode == 1:
+        if dt > 0:
+            _predicted_variances(P, P_out, i, dt, ev, ea, p)
+        else:
+            for a in range(N_STATES):
+                P_out[i, 0, a] = P[a, a]
+
+
+@njit(cache=True)
+def _predicted_variances(P, P_out, i, dt, ev, ea, p):
+    """The diagonal of ``F P F^T + Q`` into ``P_out[i, 0]``, by the very operations (in the same
+    order) of :func:`_transform` and :func:`_add_motion_noise`, so that it equals the full block's."""
+    h = 0.5 * dt * dt
+    q00, _, _, q11, _, q22, y00, _, y11 = _motion_noise(dt, p)
+    for b in (X, Y):
+        # Rows b, b+1, b+2 of F P, at the block's three columns.
+        a00 = P[b, b] + dt * P[b + 1, b] + h * P[b + 2, b]
+        a01 = P[b, b + 1] + dt * P[b + 1, b + 1] + h * P[b + 2, b + 1]
+        a02 = P[b, b + 2] + dt * P[b + 1, b + 2] + h * P[b + 2, b + 2]
+        a11 = ev * P[b + 1, b + 1] + dt * P[b + 2, b + 1]
+        a12 = ev * P[b + 1, b + 2] + dt * P[b + 2, b + 2]
+        a22 = ea * P[b + 2, b + 2]
+        P_out[i, 0, b] = (a00 + dt * a01 + h * a02) + q00
+        P_out[i, 0, b + 1] = (ev * a11 + dt * a12) + q11
+        P_out[i, 0, b + 2] = ea * a22 + q22
+    a_yy = P[YAW, YAW] + dt * P[YAW_RATE, YAW]
+    a_yr = P[YAW, YAW_RATE] + dt * P[YAW_RATE, YAW_RATE]
+    P_out[i, 0, YAW] = (a_yy + dt * a_yr) + y00
+    P_out[i, 0, YAW_RATE] = P[YAW_RATE, YAW_RATE] + y11
+
+
+# ---------------------------------------------------------------------------------- updates
+@njit(cache=True)
+def innovation_variance(P, index, h, u):
+    """``H P H^T`` for ``H`` with entries ``h`` at states ``index``; leaves ``u = P H^T``."""
     for i in range(N_FILTER):
         acc = 0.0
-        for j in range(N_FILTER):
-            acc += P[i, j] * H[j]
-        PH[i] = acc
-        s += H[i] * acc
-    return s
+        for k in range(len(index)):
+            acc += P[i, index[k]] * h[k]
+        u[i] = acc
+    hu = 0.0
+    for k in range(len(index)):
+        hu += h[k] * u[index[k]]
+    return hu
 
 
 @njit(cache=True)
-def scalar_update(x, P, H, work, innovation, R):
+def joseph_update(x, P, u, kg, bh, index, h, hu, innovation, R):
     """Kalman update with one scalar measurement, Joseph form (in place).
 
-    With ``u = P H^T``, ``S = H u + R`` and ``K = u / S``: ``B = (I - K H) P = P - K u^T``, then
-    ``P = B (I - K H)^T + R K K^T = B - (B H^T) K^T + R K K^T``, with ``B H^T`` formed from ``B``
-    so that the result stays positive semi-definite even where ``P - u u^T / S`` cancels badly.
+    With ``u = P H^T`` and ``hu = H u`` (from :func:`innovation_variance`), ``S = hu + R`` and
+    ``K = u / S``: ``B = (I - K H) P = P - K u^T``, then ``P = B (I - K H)^T + R K K^T =
+    B - (B H^T) K^T + R K K^T``, with ``B H^T`` formed from the columns of ``B`` that ``H``
+    touches, so that the result stays positive semi-definite even where ``P - u u^T / S``
+    cancels badly. Only the upper triangle of the symmetrised result is formed, then mirrored.
     Returns False (and changes nothing) when ``S`` is not finite and positive, or the innovation
     is not finite (a NaN innovation would pass any gate, since ``nan > gate`` is False).
     """
-    S = innovation_variance(P, H, work, R)
-    if not (math.isfinite(S) and S > 0.0 and math.isfinite(innovation)):
+    S = hu + R
+    if not (variance_ok(S) and math.isfinite(innovation)):
         return False
-    PH = work[W_PH]
-    K = work[W_K]
     for i in range(N_FILTER):
-        K[i] = PH[i] / S
-        x[i] += K[i] * innovation
-    # B = P - K u^T, in place (u = P H^T is already in PH).
-    for i in range(N_FILTER):
-        for j in range(N_FILTER):
-            P[i, j] -= K[i] * PH[j]
-    BH = work[W_X]
+        kg[i] = u[i] / S
+        x[i] += kg[i] * innovation
     for i in range(N_FILTER):
         acc = 0.0
-        for j in range(N_FILTER):
-            acc += P[i, j] * H[j]
-        BH[i] = acc
+        for k in range(len(index)):
+            acc += (P[i, index[k]] - kg[i] * u[index[k]]) * h[k]
+        bh[i] = acc
     for i in range(N_FILTER):
-        for j in range(N_FILTER):
-            P[i, j] += -BH[i] * K[j] + R * K[i] * K[j]
-    _symmetrize(P)
+        ki, ui, bi = kg[i], u[i], bh[i]
+        for j in range(i, N_FILTER):
+            P[i, j] += (-0.5 * (ki * u[j] + kg[j] * ui) - 0.5 * (bi * kg[j] + bh[j] * ki) + R * ki * kg[j])
+    for i in range(N_FILTER):
+        for j in range(i + 1, N_FILTER):
+            P[j, i] = P[i, j]
     return True
 
 
 @njit(cache=True)
-def ray_cast(walls, px, py, theta):
-    """Range to the nearest wall along a ray; ``(range, dr/dx, dr/dy, dr/dtheta, cos_incidence)``.
-
-    Returns ``range = inf`` when no wall is hit. Same geometry as :func:`arenaloc.arena.ray_cast`.
-    """
-    ux, uy = math.cos(theta), math.sin(theta)
-    best = math.inf
-    k = -1
-    for w in range(walls.shape[0]):
-        ax, ay = walls[w, 0], walls[w, 1]
-        ex, ey = walls[w, 2] - ax, walls[w, 3] - ay
-        nx, ny = -ey, ex
-        nu = nx * ux + ny * uy
-        if abs(nu) <= 1e-12:
-            continue
-        rx, ry = ax - px, ay - py
-        s = (nx * rx + ny * ry) / nu
-        along = (rx * uy - ry * ux) / (ux * ey - uy * ex)
-        if s > 0 and 0.0 <= along <= 1.0 and s < best:
-            best = s
-            k = w
-    if k < 0:
-        return math.inf, 0.0, 0.0, 0.0, 0.0
-    ex, ey = walls[k, 2] - walls[k, 0], walls[k, 3] - walls[k, 1]
-    nx, ny = -ey, ex
-    nu = nx * ux + ny * uy
-    dtheta = -best * (nx * -uy + ny * ux) / nu
-    return best, -nx / nu, -ny / nu, dtheta, abs(nu) / math.hypot(nx, ny)
+def scalar_update(f, index, h, innovation, R):
+    """One scalar update of filter ``f`` with ``H`` given by ``index``/``h``; returns whether applied."""
+    hu = innovation_variance(f.P, index, h, f.u)
+    return joseph_update(f.x, f.P, f.u, f.k, f.bh, index, h, hu, innovation, R)
 
 
 @njit(cache=True)
-def tof_model(x, H, walls, angle, lever_x, lever_y, latency):
-    """Predicted range of a ToF sensor and its Jacobian (into ``H``); returns ``(range, cos_inc)``."""
-    yaw = x[YAW] + x[FRAME_YAW] - latency * x[YAW_RATE]
-    c, s = math.cos(yaw), math.sin(yaw)
-    px = x[X] - latency * x[VX] + c * lever_x - s * lever_y
-    py = x[Y] - latency * x[VY] + s * lever_x + c * lever_y
-    r, dx, dy, dth, cos_inc = ray_cast(walls, px, py, yaw + angle)
-    for i in range(N_FILTER):
-        H[i] = 0.0
-    if not math.isfinite(r):
-        return r, 0.0
-    dyaw = dx * (-s * lever_x - c * lever_y) + dy * (c * lever_x - s * lever_y) + dth
-    H[X], H[Y], H[YAW], H[FRAME_YAW] = dx, dy, dyaw, dyaw
-    H[VX], H[VY], H[YAW_RATE] = -latency * dx, -latency * dy, -latency * dyaw
-    return r, cos_inc
-
-
-@njit(cache=True)
-def _unit_update(x, P, work, index, value, std):
-    H = work[W_H]
-    for i in range(N_FILTER):
-        H[i] = 0.0
-    H[index] = 1.0
-    scalar_update(x, P, H, work, value - x[index], std * std)
-
-
-@njit(cache=True)
-def _is_still(aux, t, params):
-    return params[C_S_ENABLED] > 0 and t - aux[A_T_MOTION] >= params[C_S_WINDOW]
+def _unit_update(f, index, value, std):
+    """Pseudo-measurement of one state: ``H`` is the unit vector at ``index``."""
+    scalar_update(f, (index,), (1.0,), value - f.x[index], std * std)
 
 
 @njit("int64(float64[:, :], int64, float64, int64, int64, float64, float64, float64, int64)", cache=True)
@@ -352,10 +514,212 @@ def _record(diag, n, t, kind, sensor, z, h, S, reason):
 
 
 @njit(cache=True)
+def _pick(a, b, c, axis):
+    """Board axis ``axis`` (0, 1, 2) of a three-axis reading."""
+    return a if axis == 0 else (b if axis == 1 else c)
+
+
+@njit(cache=True)
+def zero_motion_update(f, p, at_rest, t, diag, n):
+    """Standing still: zero velocity and acceleration, zero yaw rate too if the gyro is ``at_rest``
+    (see :data:`ZUPT_RATE_SIGMAS`); one ``still`` row."""
+    _unit_update(f, VX, 0.0, p.zupt_velocity_noise_mps)
+    _unit_update(f, VY, 0.0, p.zupt_velocity_noise_mps)
+    _unit_update(f, AX, 0.0, p.zupt_accel_noise_mps2)
+    _unit_update(f, AY, 0.0, p.zupt_accel_noise_mps2)
+    if at_rest:
+        _unit_update(f, YAW_RATE, 0.0, p.zupt_yaw_rate_noise_radps)
+    return _record(diag, n, t, STILL, 0, 0.0, math.nan, math.nan, ACCEPTED)
+
+
+@njit(cache=True)
+def update_gyro(f, p, t, a, b, c, diag, n):
+    """One gyro reading (raw board axes ``a, b, c``), the filter already predicted to ``t``."""
+    nan = math.nan
+    raw = p.gyro_sign * p.gyro_scale * _pick(a, b, c, int(p.gyro_axis))
+    if not math.isfinite(raw):
+        return _record(diag, n, t, GYRO, 0, raw, nan, nan, REJECT_NONFINITE)
+    if abs(raw) > p.gyro_max_radps:
+        return _record(diag, n, t, GYRO, 0, raw, nan, nan, REJECT_RANGE)
+    x = f.x
+    # Recorded bias-corrected (z = raw - bias, h = yaw rate); the update is raw vs rate + bias.
+    z = raw - x[GYRO_BIAS]
+    if abs(z) > p.still_max_gyro_radps:
+        f.t_motion_s = max(f.t_motion_s, t)
+    h = x[YAW_RATE]
+    R = p.gyro_noise_radps ** 2
+    hu = innovation_variance(f.P, GYRO_H_INDEX, (1.0, 1.0), f.u)
+    S = hu + R
+    if not variance_ok(S):
+        return _record(diag, n, t, GYRO, 0, z, h, S, REJECT_NONFINITE)
+    mean = f.gyro_mean_radps if math.isfinite(f.gyro_mean_radps) else raw
+    at_rest = abs(raw - mean) <= ZUPT_RATE_SIGMAS * p.gyro_noise_radps
+    f.gyro_mean_radps = mean + GYRO_MEAN_WEIGHT * (raw - mean)
+    joseph_update(x, f.P, f.u, f.k, f.bh, GYRO_H_INDEX, (1.0, 1.0), hu, z - h, R)
+    n = _record(diag, n, t, GYRO, 0, z, h, S, ACCEPTED)
+    if is_still(p.still_enabled, p.still_window_s, t, f.t_motion_s):
+        n = zero_motion_update(f, p, at_rest, t, diag, n)
+    return n
+
+
+@njit(cache=True)
+def update_accel(f, p, t, a, b, c, diag, n):
+    """One accelerometer reading (raw board axes), the filter already predicted to ``t``: the
+    stillness detector and bias adaptation, then a Huber-weighted update per axis."""
+    nan = math.nan
+    raw_f = p.accel_forward_sign * _pick(a, b, c, int(p.accel_forward_axis))
+    raw_l = p.accel_left_sign * _pick(a, b, c, int(p.accel_left_axis))
+    if not (math.isfinite(raw_f) and math.isfinite(raw_l)):
+        return _record(diag, n, t, ACCEL, 0, nan, nan, nan, REJECT_NONFINITE)
+    dta = max(t - f.t_accel_s, 0.0) if math.isfinite(f.t_accel_s) else 0.0
+    f.t_accel_s = max(f.t_accel_s, t) if math.isfinite(f.t_accel_s) else t
+    zf, zl = raw_f - f.accel_bias_forward_mps2, raw_l - f.accel_bias_left_mps2
+    if max(abs(zf), abs(zl)) > p.still_max_accel_mps2:
+        f.t_motion_s = max(f.t_motion_s, t)
+    if is_still(p.still_enabled, p.still_window_s, t, f.t_motion_s):
+        alpha = min(1.0, dta / p.accel_bias_tau_s)
+        f.accel_bias_forward_mps2 += alpha * (raw_f - f.accel_bias_forward_mps2)
+        f.accel_bias_left_mps2 += alpha * (raw_l - f.accel_bias_left_mps2)
+        zf, zl = raw_f - f.accel_bias_forward_mps2, raw_l - f.accel_bias_left_mps2
+    if p.accel_enabled <= 0:
+        return _record(diag, n, t, ACCEL, 0, zf, nan, nan, REJECT_DISABLED)
+    R = p.accel_noise_mps2 ** 2
+    for axis in range(2):
+        z = zf if axis == 0 else zl
+        h, H = accel_axis(f.x, axis, p.accel_lever_x_m if axis == 0 else p.accel_lever_y_m)
+        hu = innovation_variance(f.P, ACCEL_H_INDEX, H, f.u)
+        S = hu + R
+        if not variance_ok(S):
+            n = _record(diag, n, t, ACCEL, axis, z, h, S, REJECT_NONFINITE)
+            continue
+        nis = (z - h) * (z - h) / S
+        if nis > p.accel_chi2_gate:
+            n = _record(diag, n, t, ACCEL, axis, z, h, S, REJECT_GATE)
+            continue
+        joseph_update(f.x, f.P, f.u, f.k, f.bh, ACCEL_H_INDEX, H, hu, z - h, huber_variance(R, S, nis, p.accel_huber_k))
+        n = _record(diag, n, t, ACCEL, axis, z, h, S, ACCEPTED)
+    return n
+
+
+@njit(cache=True)
+def update_mag(f, p, t, a, b, c, diag, n):
+    """One magnetometer reading (raw board axes [T]) as a heading, the filter already predicted to ``t``."""
+    nan = math.nan
+    if p.mag_enabled <= 0:
+        return _record(diag, n, t, MAG, 0, nan, nan, nan, REJECT_DISABLED)
+    mx = _pick(a, b, c, int(p.mag_x_axis)) - p.mag_hard_iron_x_T
+    my = _pick(a, b, c, int(p.mag_y_axis)) - p.mag_hard_iron_y_T
+    cx = p.mag_soft_iron_00 * mx + p.mag_soft_iron_01 * my
+    cy = p.mag_soft_iron_10 * mx + p.mag_soft_iron_11 * my
+    if not (math.isfinite(cx) and math.isfinite(cy)) or (cx == 0.0 and cy == 0.0):
+        return _record(diag, n, t, MAG, 0, nan, nan, nan, REJECT_NONFINITE)
+    z = math.atan2(cy, cx)
+    x = f.x
+    h = x[YAW] + x[FRAME_YAW] + p.mag_heading_offset_rad
+    innovation = wrap_angle(z - h)
+    R = p.mag_noise_rad ** 2
+    hu = innovation_variance(f.P, MAG_H_INDEX, (1.0, 1.0), f.u)
+    S = hu + R
+    if not variance_ok(S):
+        return _record(diag, n, t, MAG, 0, z, h, S, REJECT_NONFINITE)
+    if innovation * innovation / S > p.chi2_gate:
+        return _record(diag, n, t, MAG, 0, z, h, S, REJECT_GATE)
+    joseph_update(x, f.P, f.u, f.k, f.bh, MAG_H_INDEX, (1.0, 1.0), hu, innovation, R)
+    return _record(diag, n, t, MAG, 0, z, h, S, ACCEPTED)
+
+
+@njit(cache=True)
+def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
+    """One reading of ToF sensor ``sensor``, the filter already predicted to ``t``: validity,
+    the ray-cast model, incidence, gate and cap, re-acquisition, and the divergence detector."""
+    nan = math.nan
+    tofs = p.tofs
+    z = range_m - tofs[sensor, TOF_BIAS]
+    if p.tof_enabled <= 0:
+        reason = REJECT_DISABLED
+    else:
+        reason = tof_reading_reason(range_m, z, signal_kcps, status, p.status_ok, p.tof_min_range_m,
+                                    p.tof_max_range_m, p.tof_min_signal_kcps, f.x[YAW_RATE], p.tof_max_yaw_rate_radps)
+    if reason != ACCEPTED:
+        return _record(diag, n, t, TOF, sensor, z, nan, nan, reason)
+    f.last_tof[sensor, 0] = z
+    f.last_tof[sensor, 1] = t
+    h, cos_inc, H = tof_range(f.x, p.walls, tofs[sensor, TOF_ANGLE], tofs[sensor, TOF_LEVER_X],
+                              tofs[sensor, TOF_LEVER_Y], tofs[sensor, TOF_LATENCY])
+    R = tofs[sensor, TOF_NOISE] ** 2
+    hu = S = innovation = nan
+    if math.isfinite(h):
+        hu = innovation_variance(f.P, TOF_H_INDEX, H, f.u)
+        S = hu + R
+        innovation = z - h
+    reason = tof_fit_reason(h, S, cos_inc, innovation, p.tof_cos_max_incidence, p.chi2_gate, p.tof_cap_m)
+    if reason == ACCEPTED:
+        joseph_update(f.x, f.P, f.u, f.k, f.bh, TOF_H_INDEX, H, hu, innovation, R)
+        keep_inside_arena(f.x, p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m)
+        f.tof_rejects = 0.0
+    elif counts_as_lost(reason):
+        f.tof_rejects += 1.0
+        if f.tof_rejects >= p.reacquire_after:
+            # Lost: every ToF reading for a while disagreed. Widen position and velocity uncertainty.
+            P = f.P
+            P[X, X] += p.reacquire_position_std_m ** 2
+            P[Y, Y] += p.reacquire_position_std_m ** 2
+            P[VX, VX] += p.reacquire_velocity_std_mps ** 2
+            P[VY, VY] += p.reacquire_velocity_std_mps ** 2
+            f.tof_rejects = 0.0
+    n = _record(diag, n, t, TOF, sensor, z, h, S, reason)
+    if feeds_health(reason):
+        still = is_still(p.still_enabled, p.still_window_s, t, f.t_motion_s)
+        n = watch_health(f, p, t, innovation * innovation / S, still, diag, n)
+    return n
+
+
+@njit(cache=True)
+def watch_health(f, p, t, nis, still, diag, n):
+    """Feed one ToF NIS to the divergence detector; returns the new diagnostics count.
+
+    Keeps the moving mean (about ``nis_window`` readings) of NIS, clipped at the gate; flags
+    divergence once the mean has stayed above ``diverging_mean_nis`` for ``sustain_s``, and
+    convergence once it is below half of that. Asks for a re-initialisation
+    (``reinit_requested``) when diverging while still, if enabled, at most once per ``sustain_s``.
+    """
+    if not math.isfinite(nis):  # one NaN would stick in the moving mean for good
+        return n
+    f.mean_nis += (min(nis, p.chi2_gate) - f.mean_nis) / p.health_nis_window
+    mean = f.mean_nis
+    if mean > p.health_diverging_nis:
+        if not math.isfinite(f.t_nis_high_s):
+            f.t_nis_high_s = t
+        if f.diverging <= 0 and t - f.t_nis_high_s >= p.health_sustain_s:
+            f.diverging = 1.0
+            n = _record(diag, n, t, HEALTH, 0, mean, math.nan, math.nan, DIVERGING)
+    else:
+        f.t_nis_high_s = math.nan
+        if f.diverging > 0 and mean < 0.5 * p.health_diverging_nis:
+            f.diverging = 0.0
+            n = _record(diag, n, t, HEALTH, 0, mean, math.nan, math.nan, CONVERGED)
+    if f.diverging > 0 and p.health_reinit_when_still > 0 and still and t >= f.reinit_next_s:
+        f.reinit_requested = 1.0
+        f.reinit_next_s = t + p.health_sustain_s
+    return n
+
+
+# ---------------------------------------------------------------------------------- covariance health
+@njit(cache=True)
+def symmetrize(P):
+    """``P = (P + P^T) / 2`` in place."""
+    for i in range(N_FILTER):
+        for j in range(i + 1, N_FILTER):
+            m = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = m
+            P[j, i] = m
+
+
+@njit(cache=True)
 def covariance_is_sound(P):
     """Cheap necessary conditions for a covariance: finite non-negative diagonal and every 2x2
     principal minor non-negative (``P_ij^2 <= P_ii P_jj``, with rounding slack). ``P`` is
-    symmetric by construction (every predict and update ends by symmetrising it).
+    symmetric by construction (every predict and update ends by mirroring its upper triangle).
 
     Branch-free, so that it costs a few per cent of a step: NaN fails every comparison, and an
     infinite entry fails the diagonal test (``inf - inf`` is NaN) or its minor.
@@ -368,18 +732,6 @@ def covariance_is_sound(P):
         for j in range(i + 1, N_FILTER):
             ok = ok & (P[i, j] * P[i, j] <= P[i, i] * P[j, j] * (1.0 + 1e-9) + 1e-300)
     return ok
-
-
-#: Diagnostic rows one reading can write at most (its own, a still or health row, a covariance
-#: repair, and a re-initialisation written by the caller), with a margin: ``run`` stops for a
-#: bigger ``diag`` when fewer rows than this are left.
-DIAG_HEADROOM = 8
-
-#: Variance given to a diagonal entry that was not finite when the covariance is repaired.
-REPAIR_VARIANCE = 1e6
-#: A repaired covariance's eigenvalues are at least this fraction of its largest one (not zero,
-#: so that it is not left singular).
-REPAIR_EIGEN_FLOOR = 1e-12
 
 
 @njit(cache=True)
@@ -406,7 +758,7 @@ def repair_covariance(P):
             if P[i, j] != 0.0 or P[j, i] != 0.0:
                 zero = False
         fixed[i] = zero
-    _symmetrize(P)
+    symmetrize(P)
     w, V = np.linalg.eigh(P)
     if finite:
         smallest = w[0]
@@ -420,248 +772,54 @@ def repair_covariance(P):
                 for k in range(N_FILTER):
                     acc += V[i, k] * w[k] * V[j, k]
             P[i, j] = acc
-    _symmetrize(P)
+    symmetrize(P)
     return smallest
 
 
+# ---------------------------------------------------------------------------------- one reading, a whole log
 @njit(cache=True)
-def watch_health(aux, t, nis, still, params, diag, n):
-    """Feed one ToF NIS to the divergence detector; returns the new diagnostics count.
-
-    Keeps the moving mean (about ``nis_window`` readings) of NIS, clipped at the gate; flags
-    divergence once the mean has stayed above ``diverging_mean_nis`` for ``sustain_s``, and
-    convergence once it is below half of that. Asks for a re-initialisation (``aux[A_REINIT]``)
-    when diverging while still, if enabled, at most once per ``sustain_s``.
-    """
-    if not math.isfinite(nis):  # one NaN would stick in the moving mean for good
-        return n
-    aux[A_NIS_MEAN] += (min(nis, params[C_CHI2]) - aux[A_NIS_MEAN]) / params[C_H_WINDOW]
-    mean = aux[A_NIS_MEAN]
-    if mean > params[C_H_THRESH]:
-        if not math.isfinite(aux[A_T_NIS_HIGH]):
-            aux[A_T_NIS_HIGH] = t
-        if aux[A_DIVERGING] <= 0 and t - aux[A_T_NIS_HIGH] >= params[C_H_SUSTAIN]:
-            aux[A_DIVERGING] = 1.0
-            n = _record(diag, n, t, HEALTH, 0, mean, math.nan, math.nan, DIVERGING)
-    else:
-        aux[A_T_NIS_HIGH] = math.nan
-        if aux[A_DIVERGING] > 0 and mean < 0.5 * params[C_H_THRESH]:
-            aux[A_DIVERGING] = 0.0
-            n = _record(diag, n, t, HEALTH, 0, mean, math.nan, math.nan, CONVERGED)
-    if aux[A_DIVERGING] > 0 and params[C_H_REINIT] > 0 and still and t >= aux[A_REINIT_NEXT]:
-        aux[A_REINIT] = 1.0
-        aux[A_REINIT_NEXT] = t + params[C_H_SUSTAIN]
-    return n
-
-
-@njit(cache=True)
-def step(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, diag, n):
-    """Apply one reading: predict to ``t``, then update. Returns the new diagnostics count.
-
-    ``v`` holds the reading's columns (raw board axes for IMU streams; range, ambient, signal,
-    status for ToF). Each diagnostic row is ``t, kind, sensor, z, h, S, reason``. The covariance
-    is checked after every reading (:func:`covariance_is_sound`) and, should it ever fail,
-    repaired and a ``COVARIANCE_REPAIRED`` health row recorded.
-    """
-    n = _apply(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, diag, n)
-    if not covariance_is_sound(P):
-        smallest = repair_covariance(P)
-        n = _record(diag, n, aux[A_T], HEALTH, 0, smallest, math.nan, math.nan, COVARIANCE_REPAIRED)
-    return n
-
-
-@njit(cache=True, inline='always')
-def _apply(kind, sensor, t, v, x, P, aux, work, params, tofs, walls, status_ok, diag, n):
+def _step(f, p, kind, sensor, t, a, b, c, d, diag, n):
     nan = math.nan
     if not math.isfinite(t):
-        return _record(diag, n, t, kind, sensor, nan, nan, nan, REJECT_NONFINITE)
-    dt = t - aux[A_T]
-    if dt > 0:
-        predict(x, P, work, dt, params)
-        aux[A_T] = t
-    H = work[W_H]
-    if kind == GYRO:
-        raw = params[C_G_SIGN] * params[C_G_SCALE] * v[int(params[C_G_AXIS])]
-        if not math.isfinite(raw):
-            return _record(diag, n, t, GYRO, 0, raw, nan, nan, REJECT_NONFINITE)
-        if abs(raw) > params[C_G_MAX]:
-            return _record(diag, n, t, GYRO, 0, raw, nan, nan, REJECT_RANGE)
-        # Recorded bias-corrected (z = raw - bias, h = yaw rate); the update is raw vs rate + bias.
-        z = raw - x[GYRO_BIAS]
-        if abs(z) > params[C_S_GYRO]:
-            aux[A_T_MOTION] = max(aux[A_T_MOTION], t)
-        h = x[YAW_RATE]
-        R = params[C_G_NOISE] ** 2
-        for i in range(N_FILTER):
-            H[i] = 0.0
-        H[YAW_RATE] = 1.0
-        H[GYRO_BIAS] = 1.0
-        S = innovation_variance(P, H, work, R)
-        if not (math.isfinite(S) and S > 0.0):
-            return _record(diag, n, t, GYRO, 0, z, h, S, REJECT_NONFINITE)
-        mean = aux[A_GYRO_MEAN] if math.isfinite(aux[A_GYRO_MEAN]) else raw
-        at_rest = abs(raw - mean) <= ZUPT_RATE_SIGMAS * params[C_G_NOISE]
-        aux[A_GYRO_MEAN] = mean + GYRO_MEAN_WEIGHT * (raw - mean)
-        scalar_update(x, P, H, work, z - h, R)
-        n = _record(diag, n, t, GYRO, 0, z, h, S, ACCEPTED)
-        if _is_still(aux, t, params):
-            _unit_update(x, P, work, VX, 0.0, params[C_S_ZV])
-            _unit_update(x, P, work, VY, 0.0, params[C_S_ZV])
-            _unit_update(x, P, work, AX, 0.0, params[C_S_ZA])
-            _unit_update(x, P, work, AY, 0.0, params[C_S_ZA])
-            if at_rest:
-                _unit_update(x, P, work, YAW_RATE, 0.0, params[C_S_ZR])
-            n = _record(diag, n, t, STILL, 0, 0.0, nan, nan, ACCEPTED)
-        return n
-    if kind == ACCEL:
-        raw_f = params[C_A_FSIGN] * v[int(params[C_A_FAXIS])]
-        raw_l = params[C_A_LSIGN] * v[int(params[C_A_LAXIS])]
-        if not (math.isfinite(raw_f) and math.isfinite(raw_l)):
-            return _record(diag, n, t, ACCEL, 0, nan, nan, nan, REJECT_NONFINITE)
-        dta = max(t - aux[A_T_ACC], 0.0) if math.isfinite(aux[A_T_ACC]) else 0.0
-        aux[A_T_ACC] = max(aux[A_T_ACC], t) if math.isfinite(aux[A_T_ACC]) else t
-        zf, zl = raw_f - aux[A_ACC_BIAS_F], raw_l - aux[A_ACC_BIAS_L]
-        if max(abs(zf), abs(zl)) > params[C_S_ACC]:
-            aux[A_T_MOTION] = max(aux[A_T_MOTION], t)
-        if _is_still(aux, t, params):
-            a = min(1.0, dta / params[C_S_TAU_A])
-            aux[A_ACC_BIAS_F] += a * (raw_f - aux[A_ACC_BIAS_F])
-            aux[A_ACC_BIAS_L] += a * (raw_l - aux[A_ACC_BIAS_L])
-            zf, zl = raw_f - aux[A_ACC_BIAS_F], raw_l - aux[A_ACC_BIAS_L]
-        if params[C_A_ENABLED] <= 0:
-            return _record(diag, n, t, ACCEL, 0, zf, nan, nan, REJECT_DISABLED)
-        R = params[C_A_NOISE] ** 2
-        lx, ly = params[C_A_LEVX], params[C_A_LEVY]
-        for axis in range(2):
-            psi = x[YAW] + x[FRAME_YAW]
-            c, s = math.cos(psi), math.sin(psi)
-            ax, ay, w = x[AX], x[AY], x[YAW_RATE]
-            for i in range(N_FILTER):
-                H[i] = 0.0
-            if axis == 0:
-                h = c * ax + s * ay - w * w * lx
-                H[AX], H[AY], H[YAW_RATE] = c, s, -2.0 * w * lx
-                H[YAW] = H[FRAME_YAW] = -s * ax + c * ay
-                z = zf
-            else:
-                h = -s * ax + c * ay - w * w * ly
-                H[AX], H[AY], H[YAW_RATE] = -s, c, -2.0 * w * ly
-                H[YAW] = H[FRAME_YAW] = -c * ax - s * ay
-                z = zl
-            S = innovation_variance(P, H, work, R)
-            if not (math.isfinite(S) and S > 0.0):
-                n = _record(diag, n, t, ACCEL, axis, z, h, S, REJECT_NONFINITE)
-                continue
-            nis = (z - h) * (z - h) / S
-            if nis > params[C_A_CHI2]:
-                n = _record(diag, n, t, ACCEL, axis, z, h, S, REJECT_GATE)
-                continue
-            k2 = params[C_A_HUBER] ** 2
-            # Huber weighting: inflate R so the effective innovation is capped at k sigma.
-            R_eff = R if nis <= k2 else R + (nis / k2 - 1.0) * S
-            scalar_update(x, P, H, work, z - h, R_eff)
-            n = _record(diag, n, t, ACCEL, axis, z, h, S, ACCEPTED)
-        return n
-    if kind == MAG:
-        if params[C_M_ENABLED] <= 0:
-            return _record(diag, n, t, MAG, 0, nan, nan, nan, REJECT_DISABLED)
-        mx = v[int(params[C_M_XAXIS])] - params[C_M_HX]
-        my = v[int(params[C_M_YAXIS])] - params[C_M_HY]
-        cx = params[C_M_S00] * mx + params[C_M_S01] * my
-        cy = params[C_M_S10] * mx + params[C_M_S11] * my
-        if not (math.isfinite(cx) and math.isfinite(cy)) or (cx == 0.0 and cy == 0.0):
-            return _record(diag, n, t, MAG, 0, nan, nan, nan, REJECT_NONFINITE)
-        z = math.atan2(cy, cx)
-        h = x[YAW] + x[FRAME_YAW] + params[C_M_OFFSET]
-        d = z - h
-        innovation = math.pi - ((math.pi - d) % (2.0 * math.pi))
-        for i in range(N_FILTER):
-            H[i] = 0.0
-        H[YAW] = H[FRAME_YAW] = 1.0
-        R = params[C_M_NOISE] ** 2
-        S = innovation_variance(P, H, work, R)
-        if not (math.isfinite(S) and S > 0.0):
-            return _record(diag, n, t, MAG, 0, z, h, S, REJECT_NONFINITE)
-        if innovation * innovation / S > params[C_CHI2]:
-            return _record(diag, n, t, MAG, 0, z, h, S, REJECT_GATE)
-        scalar_update(x, P, H, work, innovation, R)
-        return _record(diag, n, t, MAG, 0, z, h, S, ACCEPTED)
-    # ToF
-    rng, signal, status = v[0], v[2], v[3]
-    z = rng - tofs[sensor, 3]
-    reason = ACCEPTED
-    if params[C_T_ENABLED] <= 0:
-        reason = REJECT_DISABLED
-    elif not (math.isfinite(z) and math.isfinite(status)):
-        reason = REJECT_NONFINITE
+        n = _record(diag, n, t, kind, sensor, nan, nan, nan, REJECT_NONFINITE)
+    elif t < f.t_s:
+        n = _record(diag, n, t, kind, sensor, nan, nan, nan, REJECT_LATE)
     else:
-        ok = False
-        for c in status_ok:
-            if status == c:
-                ok = True
-        if not ok:
-            reason = REJECT_STATUS
-        elif not (params[C_T_MIN] <= rng <= params[C_T_MAX]):
-            reason = REJECT_RANGE
-        elif not (signal >= params[C_T_SIGNAL]):
-            reason = REJECT_SIGNAL
-        elif abs(x[YAW_RATE]) > params[C_T_MAXRATE]:
-            reason = REJECT_TURNING
-    if reason != ACCEPTED:
-        return _record(diag, n, t, TOF, sensor, z, nan, nan, reason)
-    aux[A_LAST_TOF + 2 * sensor] = z
-    aux[A_LAST_TOF + 2 * sensor + 1] = t
-    h, cos_inc = tof_model(x, H, walls, tofs[sensor, 0], tofs[sensor, 1], tofs[sensor, 2], tofs[sensor, 5])
-    R = tofs[sensor, 4] ** 2
-    S = nan
-    innovation = nan
-    if not math.isfinite(h):
-        reason = REJECT_NO_WALL
-    else:
-        S = innovation_variance(P, H, work, R)
-        innovation = z - h
-        if not (math.isfinite(S) and S > 0.0):
-            reason = REJECT_NONFINITE
-    if reason != ACCEPTED:
-        pass
-    elif cos_inc < params[C_T_COSINC]:
-        reason = REJECT_INCIDENCE
-    elif innovation * innovation / S > params[C_CHI2]:
-        reason = REJECT_GATE
-    elif abs(innovation) > params[C_CAP]:
-        reason = REJECT_CAP
-    if reason == ACCEPTED:
-        scalar_update(x, P, H, work, innovation, R)
-        keep_inside_arena(x, params)
-        aux[A_TOF_REJECTS] = 0.0
-    elif reason == REJECT_GATE or reason == REJECT_CAP or reason == REJECT_NO_WALL:
-        aux[A_TOF_REJECTS] += 1.0
-        if aux[A_TOF_REJECTS] >= params[C_REACQ_N]:
-            # Lost: every ToF reading for a while disagreed. Widen position and velocity uncertainty.
-            P[X, X] += params[C_REACQ_P] ** 2
-            P[Y, Y] += params[C_REACQ_P] ** 2
-            P[VX, VX] += params[C_REACQ_V] ** 2
-            P[VY, VY] += params[C_REACQ_V] ** 2
-            aux[A_TOF_REJECTS] = 0.0
-    n = _record(diag, n, t, TOF, sensor, z, h, S, reason)
-    if reason == ACCEPTED or reason == REJECT_GATE or reason == REJECT_CAP or reason == REJECT_INCIDENCE:
-        n = watch_health(aux, t, innovation * innovation / S, _is_still(aux, t, params), params, diag, n)
+        dt = t - f.t_s
+        if dt > 0:
+            predict(f.x, f.P, p, dt)
+            f.t_s = t
+        if kind == GYRO:
+            n = update_gyro(f, p, t, a, b, c, diag, n)
+        elif kind == ACCEL:
+            n = update_accel(f, p, t, a, b, c, diag, n)
+        elif kind == MAG:
+            n = update_mag(f, p, t, a, b, c, diag, n)
+        else:
+            n = update_tof(f, p, t, sensor, a, c, d, diag, n)
+    if not covariance_is_sound(f.P):
+        smallest = repair_covariance(f.P)
+        n = _record(diag, n, f.t_s, HEALTH, 0, smallest, nan, nan, COVARIANCE_REPAIRED)
     return n
 
 
 @njit(cache=True)
-def state_at(x, P, aux, work, t, params, x_out, P_out):
-    """State and covariance predicted to ``t`` into ``x_out``/``P_out``, leaving the filter as is."""
-    x_out[:] = x
-    P_out[:, :] = P
-    dt = t - aux[A_T]
-    if dt > 0:
-        predict(x_out, P_out, work, dt, params)
+def step(state, model, kind, sensor, t, a, b, c, d, diag, n):
+    """Apply one reading: predict to ``t``, then update. Returns the new diagnostics count.
+
+    ``state`` is the filter memory (:func:`initial_memory`), ``model`` the :func:`model_record`;
+    ``a, b, c`` are a three-axis reading's board axes, or for ToF ``a`` the range, ``c`` the
+    signal and ``d`` the status. A reading before the filter's time is not applied
+    (``REJECT_LATE``). Each diagnostic row is ``t, kind, sensor, z, h, S, reason``. The
+    covariance is checked after every reading (:func:`covariance_is_sound`) and, should it ever
+    fail, repaired and a ``COVARIANCE_REPAIRED`` health row recorded.
+    """
+    return _step(state[0], model[0], kind, sensor, t, a, b, c, d, diag, n)
 
 
 @njit(cache=True)
-def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, x, P, aux, params, tofs, walls, status_ok,
-        X_out, P_out, frame_out, diag, covariance_mode, i0, j0, n0):
+def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, state, model, X_out, P_out, frame_out, diag, covariance_mode,
+        i0, j0, n0):
     """The batch loop: every event in order; the estimate at every row time.
 
     Starts at row ``i0`` and event ``j0`` with ``n0`` diagnostic rows written. ``covariance_mode``:
@@ -670,29 +828,31 @@ def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, x, P, aux, params, tofs, walls, 
     stopped early, because the filter asked for a re-initialisation or ``diag`` has fewer than
     :data:`DIAG_HEADROOM` free rows left (``i == len(rows_t)`` when done).
     """
-    work = np.zeros((WORK_SIZE, N_FILTER))
-    xr = np.zeros(N_FILTER)
-    Pr = np.zeros((N_FILTER, N_FILTER))
+    f = state[0]
+    p = model[0]
     n = n0
     j = j0
     m = ev_t.shape[0]
     for i in range(i0, rows_t.shape[0]):
         t_row = rows_t[i]
         while j < m and ev_t[j] <= t_row:
-            n = step(ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j], x, P, aux, work, params, tofs, walls,
-                     status_ok, diag, n)
+            n = _step(f, p, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2], ev_v[j, 3], diag, n)
             j += 1
-            if aux[A_REINIT] > 0 or n > diag.shape[0] - DIAG_HEADROOM:
+            if f.reinit_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM:
                 return n, i, j
-        state_at(x, P, aux, work, t_row, params, xr, Pr)
-        for k in range(N_STATES):
-            X_out[i, k] = xr[k]
-        frame_out[i] = xr[FRAME_YAW]
-        if covariance_mode == 2:
-            for a in range(N_STATES):
-                for b in range(N_STATES):
-                    P_out[i, a, b] = Pr[a, b]
-        elif covariance_mode == 1:
-            for a in range(N_STATES):
-                P_out[i, 0, a] = Pr[a, a]
+        write_row(f, p, t_row, X_out, P_out, frame_out, i, covariance_mode)
     return n, rows_t.shape[0], j
+
+
+@njit(cache=True)
+def tof_model(x, H, walls, angle, lever_x, lever_y, latency):
+    """Predicted range of a ToF sensor and its dense Jacobian (into ``H``); returns ``(range, cos_inc)``.
+
+    For callers outside the filter loop (the start search); see :func:`arenaloc.estimator.models.tof_range`.
+    """
+    r, cos_inc, values = tof_range(x, walls, angle, lever_x, lever_y, latency)
+    for i in range(N_FILTER):
+        H[i] = 0.0
+    for k in range(len(TOF_H_INDEX)):
+        H[TOF_H_INDEX[k]] = values[k]
+    return r, cos_inc

@@ -3,6 +3,11 @@
 Every measurement function returns the predicted measurement ``h(x)`` and its Jacobian
 ``H = dh/dx`` (one row per measured quantity); the filter forms the innovation ``z - h(x)``.
 The functions are pure: they read the state and the geometry they are given, nothing else.
+
+The non-linear ones are written once, as compiled scalar functions returning ``h`` and the
+non-zero entries of ``H`` (:func:`ray_cast_walls`, :func:`tof_range`, :func:`accel_axis`): the
+compiled filter calls them with its sparse index lists (:data:`TOF_H_INDEX`,
+:data:`ACCEL_H_INDEX`), the reference filter through the dense wrappers below.
 """
 
 from __future__ import annotations
@@ -11,7 +16,8 @@ import math
 
 import numpy as np
 
-from ..arena import ray_cast
+from numba import njit
+
 from .state import AX, AY, FRAME_YAW, GYRO_BIAS, N_FILTER, VX, VY, X, Y, YAW, YAW_RATE
 
 
@@ -70,11 +76,96 @@ def process_model(dt_s: float, tau_v_s: float, tau_a_s: float, jerk_psd: float,
     return F, Q
 
 
+#: The states a ToF range depends on, in the order :func:`tof_range` returns their derivatives.
+TOF_H_INDEX = (X, Y, YAW, FRAME_YAW, VX, VY, YAW_RATE)
+#: The states an accelerometer axis depends on, in the order :func:`accel_axis` returns them.
+ACCEL_H_INDEX = (AX, AY, YAW, FRAME_YAW, YAW_RATE)
+#: The gyro measures ``yaw_rate + gyro_bias``; the magnetometer ``yaw + frame_yaw`` (unit weights).
+GYRO_H_INDEX = (YAW_RATE, GYRO_BIAS)
+MAG_H_INDEX = (YAW, FRAME_YAW)
+
+
+@njit(cache=True)
+def ray_cast_walls(walls, px, py, theta):  # noqa: ANN001, ANN201 - compiled
+    """Range to the nearest wall along a ray; ``(range, dr/dx, dr/dy, dr/dtheta, cos_incidence)``.
+
+    ``walls`` is (W, 4) of segments ``x0, y0, x1, y1``. With the ray ``p + s u``,
+    ``u = (cos theta, sin theta)``, and a wall through ``a`` with direction ``e`` and normal
+    ``n = (-e_y, e_x)``: ``s = n.(a - p) / n.u``, so ``ds/dp = -n / n.u`` and
+    ``ds/dtheta = -s n.u' / n.u``. Returns ``range = inf`` when no wall is hit. Same geometry as
+    :func:`arenaloc.arena.ray_cast`.
+    """
+    ux, uy = math.cos(theta), math.sin(theta)
+    best = math.inf
+    k = -1
+    for w in range(walls.shape[0]):
+        ax, ay = walls[w, 0], walls[w, 1]
+        ex, ey = walls[w, 2] - ax, walls[w, 3] - ay
+        nx, ny = -ey, ex
+        nu = nx * ux + ny * uy
+        if abs(nu) <= 1e-12:
+            continue
+        rx, ry = ax - px, ay - py
+        s = (nx * rx + ny * ry) / nu
+        along = (rx * uy - ry * ux) / (ux * ey - uy * ex)
+        if s > 0 and 0.0 <= along <= 1.0 and s < best:
+            best = s
+            k = w
+    if k < 0:
+        return math.inf, 0.0, 0.0, 0.0, 0.0
+    ex, ey = walls[k, 2] - walls[k, 0], walls[k, 3] - walls[k, 1]
+    nx, ny = -ey, ex
+    nu = nx * ux + ny * uy
+    dtheta = -best * (nx * -uy + ny * ux) / nu
+    return best, -nx / nu, -ny / nu, dtheta, abs(nu) / math.hypot(nx, ny)
+
+
+@njit(cache=True)
+def tof_range(x, walls, angle_rad, lever_x_m, lever_y_m, latency_s):  # noqa: ANN001, ANN201 - compiled
+    """Range seen by a ToF sensor and the non-zero entries of its Jacobian (see :func:`tof_model`).
+
+    Returns ``(range, cos_incidence, H)`` with ``H`` the derivatives with respect to the states of
+    :data:`TOF_H_INDEX` (a tuple); ``range = inf`` (and ``H`` zero) when the beam meets no wall.
+    """
+    yaw = x[YAW] + x[FRAME_YAW] - latency_s * x[YAW_RATE]
+    c, s = math.cos(yaw), math.sin(yaw)
+    px = x[X] - latency_s * x[VX] + c * lever_x_m - s * lever_y_m
+    py = x[Y] - latency_s * x[VY] + s * lever_x_m + c * lever_y_m
+    r, dx, dy, dth, cos_inc = ray_cast_walls(walls, px, py, yaw + angle_rad)
+    if not math.isfinite(r):
+        return r, 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # The mounting point moves on a circle as the robot turns: d(p)/d(yaw) = R'(yaw) lever.
+    dyaw = dx * (-s * lever_x_m - c * lever_y_m) + dy * (c * lever_x_m - s * lever_y_m) + dth
+    return r, cos_inc, (dx, dy, dyaw, dyaw, -latency_s * dx, -latency_s * dy, -latency_s * dyaw)
+
+
+@njit(cache=True)
+def accel_axis(x, axis, lever_m):  # noqa: ANN001, ANN201 - compiled
+    """One sensor-frame acceleration (``axis`` 0 forward, 1 left; see :func:`accel_model`).
+
+    Returns ``(h, H)`` with ``H`` the derivatives with respect to the states of
+    :data:`ACCEL_H_INDEX` (a tuple); ``lever_m`` is the lever arm along that axis.
+    """
+    psi = x[YAW] + x[FRAME_YAW]
+    c, s = math.cos(psi), math.sin(psi)
+    ax, ay, w = x[AX], x[AY], x[YAW_RATE]
+    if axis == 0:
+        d_psi = -s * ax + c * ay
+        return c * ax + s * ay - w * w * lever_m, (c, s, d_psi, d_psi, -2.0 * w * lever_m)
+    d_psi = -c * ax - s * ay
+    return -s * ax + c * ay - w * w * lever_m, (-s, c, d_psi, d_psi, -2.0 * w * lever_m)
+
+
+def dense_row(index: tuple[int, ...], values: tuple[float, ...]) -> np.ndarray:
+    """A Jacobian row (10,) from its non-zero entries."""
+    H = np.zeros(N_FILTER)
+    H[list(index)] = values
+    return H
+
+
 def gyro_model(x: np.ndarray) -> tuple[float, np.ndarray]:
     """Gyro (scale and axis already applied) measures the yaw rate plus its bias."""
-    H = np.zeros(N_FILTER)
-    H[YAW_RATE] = H[GYRO_BIAS] = 1.0
-    return float(x[YAW_RATE] + x[GYRO_BIAS]), H
+    return float(x[YAW_RATE] + x[GYRO_BIAS]), dense_row(GYRO_H_INDEX, (1.0, 1.0))
 
 
 def accel_model(x: np.ndarray, lever_x_m: float = 0.0, lever_y_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -85,23 +176,15 @@ def accel_model(x: np.ndarray, lever_x_m: float = 0.0, lever_y_m: float = 0.0) -
     mounted at ``lever`` from the centre also feels the centripetal ``-yaw_rate^2 lever``
     (the tangential term needs the angular acceleration, which is not a state).
     """
-    psi = x[YAW] + x[FRAME_YAW]
-    c, s = math.cos(psi), math.sin(psi)
-    ax, ay, w = x[AX], x[AY], x[YAW_RATE]
-    h = np.array([c * ax + s * ay - w * w * lever_x_m, -s * ax + c * ay - w * w * lever_y_m])
-    H = np.zeros((2, N_FILTER))
-    H[0, AX], H[0, AY], H[0, YAW_RATE] = c, s, -2.0 * w * lever_x_m
-    H[0, YAW] = H[0, FRAME_YAW] = -s * ax + c * ay
-    H[1, AX], H[1, AY], H[1, YAW_RATE] = -s, c, -2.0 * w * lever_y_m
-    H[1, YAW] = H[1, FRAME_YAW] = -c * ax - s * ay
-    return h, H
+    x = np.asarray(x, dtype=float)
+    forward, H_forward = accel_axis(x, 0, lever_x_m)
+    left, H_left = accel_axis(x, 1, lever_y_m)
+    return np.array([forward, left]), np.vstack([dense_row(ACCEL_H_INDEX, H_forward), dense_row(ACCEL_H_INDEX, H_left)])
 
 
 def mag_model(x: np.ndarray, heading_offset_rad: float) -> tuple[float, np.ndarray]:
     """Magnetometer heading (after iron correction) = sensors' heading + a fixed offset."""
-    H = np.zeros(N_FILTER)
-    H[YAW] = H[FRAME_YAW] = 1.0
-    return float(x[YAW] + x[FRAME_YAW] + heading_offset_rad), H
+    return float(x[YAW] + x[FRAME_YAW] + heading_offset_rad), dense_row(MAG_H_INDEX, (1.0, 1.0))
 
 
 def tof_model(x: np.ndarray, walls: np.ndarray, angle_rad: float, lever_x_m: float,
@@ -122,19 +205,6 @@ def tof_model(x: np.ndarray, walls: np.ndarray, angle_rad: float, lever_x_m: flo
     cos_incidence : float
         Cosine of the angle between the beam and the wall normal.
     """
-    yaw = x[YAW] + x[FRAME_YAW] - latency_s * x[YAW_RATE]
-    c, s = math.cos(yaw), math.sin(yaw)
-    px = x[X] - latency_s * x[VX] + c * lever_x_m - s * lever_y_m
-    py = x[Y] - latency_s * x[VY] + s * lever_x_m + c * lever_y_m
-    hit = ray_cast(walls, px, py, yaw + angle_rad)
-    H = np.zeros(N_FILTER)
-    if hit.wall < 0:
-        return math.inf, H, 0.0
-    dx, dy = hit.d_range_d_xy
-    # The mounting point moves on a circle as the robot turns: d(p)/d(yaw) = R'(yaw) lever.
-    dpx_dyaw = -s * lever_x_m - c * lever_y_m
-    dpy_dyaw = c * lever_x_m - s * lever_y_m
-    dyaw = dx * dpx_dyaw + dy * dpy_dyaw + hit.d_range_d_theta
-    H[X], H[Y], H[YAW], H[FRAME_YAW] = dx, dy, dyaw, dyaw
-    H[VX], H[VY], H[YAW_RATE] = -latency_s * dx, -latency_s * dy, -latency_s * dyaw
-    return hit.range_m, H, hit.cos_incidence
+    r, cos_inc, H = tof_range(np.asarray(x, dtype=float), np.ascontiguousarray(walls, dtype=float), angle_rad,
+                              lever_x_m, lever_y_m, latency_s)
+    return r, dense_row(TOF_H_INDEX, H), cos_inc

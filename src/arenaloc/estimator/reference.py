@@ -18,9 +18,9 @@ import numpy as np
 
 from ..arena import Arena
 from ..config import EstimatorConfig
-from . import health, models
+from . import health, models, rules
 from .kernels import GYRO_MEAN_WEIGHT, MAX_PREDICT_S, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE, ZUPT_RATE_SIGMAS
-from .common import Diagnostic, initial_state, wrap_angle
+from .common import Diagnostic, initial_state
 from .state import (
     ACCEL,
     ACCEPTED,
@@ -36,16 +36,11 @@ from .state import (
     FRAME_YAW,
     GYRO_BIAS,
     N_FILTER,
-    REJECT_CAP,
     REJECT_DISABLED,
     REJECT_GATE,
-    REJECT_INCIDENCE,
-    REJECT_NO_WALL,
+    REJECT_LATE,
     REJECT_NONFINITE,
     REJECT_RANGE,
-    REJECT_SIGNAL,
-    REJECT_STATUS,
-    REJECT_TURNING,
     STILL,
     TOF,
     VX,
@@ -81,11 +76,22 @@ def repair_covariance(P: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def _checks_covariance(update: Callable) -> Callable:
-    """Decorate an ``update_*`` method: after it, check the covariance as the compiled ``step`` does."""
+    """Decorate an ``update_*`` method as the compiled ``step`` frames each update: a non-finite or
+    late time is recorded and not applied, otherwise the filter is predicted to the reading's time
+    first; after it, the covariance is checked."""
+    kind = {"update_gyro": GYRO, "update_accel": ACCEL, "update_mag": MAG, "update_tof": TOF}[update.__name__]
 
     @functools.wraps(update)
     def checked(self: ReferenceEstimator, t_s: float, *args: object, **kwargs: object) -> None:
-        update(self, t_s, *args, **kwargs)
+        t_s = float(t_s)
+        sensor = int(args[0]) if kind == TOF else 0
+        if not math.isfinite(t_s):
+            self._record(t_s, kind, sensor, math.nan, math.nan, math.nan, REJECT_NONFINITE)
+        elif t_s < self.t_s:
+            self._record(t_s, kind, sensor, math.nan, math.nan, math.nan, REJECT_LATE)
+        else:
+            self.predict(t_s)
+            update(self, t_s, *args, **kwargs)
         self._check_covariance()
 
     return checked
@@ -139,6 +145,7 @@ class ReferenceEstimator:
         self._t_acc = math.nan
         self._gyro_mean = math.nan  # moving mean of gyro readings: is the rate steady?
         self._sensors = config.tof.sensors
+        self._status_ok = np.array(config.tof.valid_status, dtype=float)
         self._tof_rejects = 0
         # Divergence detector (see HealthConfig) and the latest valid range of each ToF sensor.
         self.mean_nis = 1.0
@@ -212,10 +219,6 @@ class ReferenceEstimator:
     @_checks_covariance
     def update_gyro(self, t_s: float, rate_radps: Sequence[float]) -> None:
         """Apply one gyroscope reading (raw board axes, rad/s)."""
-        if not math.isfinite(t_s):
-            self._record(t_s, GYRO, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
-            return
-        self.predict(t_s)
         g = self.config.gyro
         raw = g.sign * g.scale * float(rate_radps[g.axis])
         if not math.isfinite(raw):
@@ -245,10 +248,6 @@ class ReferenceEstimator:
     @_checks_covariance
     def update_accel(self, t_s: float, accel_mps2: Sequence[float]) -> None:
         """Apply one accelerometer reading (raw board axes, m/s^2)."""
-        if not math.isfinite(t_s):
-            self._record(t_s, ACCEL, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
-            return
-        self.predict(t_s)
         a = self.config.accel
         raw = np.array([a.forward_sign * float(accel_mps2[a.forward_axis]),
                         a.left_sign * float(accel_mps2[a.left_axis])])
@@ -278,19 +277,13 @@ class ReferenceEstimator:
             if nis > self.config.gating.accel_chi2_gate:
                 self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, REJECT_GATE)
                 continue
-            k2 = self.config.gating.accel_huber_k ** 2
-            # Huber weighting: inflate R so the effective innovation is capped at k sigma.
-            R_eff = R if nis <= k2 else R + (nis / k2 - 1.0) * S
+            R_eff = rules.huber_variance(R, S, nis, self.config.gating.accel_huber_k)
             self._scalar_update(z[i] - h[i], H[i], R_eff)
             self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, ACCEPTED)
 
     @_checks_covariance
     def update_mag(self, t_s: float, field_T: Sequence[float]) -> None:
         """Apply one magnetometer reading (raw board axes, tesla) as a heading, if enabled."""
-        if not math.isfinite(t_s):
-            self._record(t_s, MAG, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
-            return
-        self.predict(t_s)
         m = self.config.mag
         if not m.enabled:
             self._record(t_s, MAG, 0, math.nan, math.nan, math.nan, REJECT_DISABLED)
@@ -302,7 +295,7 @@ class ReferenceEstimator:
             return
         z = math.atan2(v[1], v[0])
         h, H = models.mag_model(self.x, m.heading_offset_rad)
-        innovation = wrap_angle(z - h)
+        innovation = rules.wrap_angle(z - h)
         R = m.noise_rad**2
         S = self._innovation_variance(H, R)
         if not (math.isfinite(S) and S > 0.0):
@@ -318,59 +311,38 @@ class ReferenceEstimator:
     def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = math.inf,
                    status: float = 0.0) -> None:
         """Apply one reading of ToF sensor ``sensor`` (index into ``config.tof.sensors``)."""
-        if not math.isfinite(t_s):
-            self._record(t_s, TOF, sensor, math.nan, math.nan, math.nan, REJECT_NONFINITE)
-            return
-        self.predict(t_s)
         tof = self.config.tof
         spec = self._sensors[sensor]
         z = float(range_m) - spec.range_bias_m
-        reason = ACCEPTED
         if not tof.enabled:
             reason = REJECT_DISABLED
-        elif not (math.isfinite(z) and math.isfinite(status)):
-            reason = REJECT_NONFINITE
-        elif float(status) not in tof.valid_status:
-            reason = REJECT_STATUS
-        elif not (tof.min_range_m <= range_m <= tof.max_range_m):
-            reason = REJECT_RANGE
-        elif not (signal_kcps >= tof.min_signal_kcps):
-            reason = REJECT_SIGNAL
-        elif abs(self.x[YAW_RATE]) > tof.max_yaw_rate_radps:
-            reason = REJECT_TURNING
+        else:
+            reason = rules.tof_reading_reason(float(range_m), z, float(signal_kcps), float(status), self._status_ok,
+                                              tof.min_range_m, tof.max_range_m, tof.min_signal_kcps,
+                                              float(self.x[YAW_RATE]), tof.max_yaw_rate_radps)
         if reason != ACCEPTED:
             self._record(t_s, TOF, sensor, z, math.nan, math.nan, reason)
             return
         self._last_ranges[sensor] = z, t_s
         h, H, cos_inc = models.tof_model(self.x, self.walls, math.radians(spec.angle_deg),
                                          spec.lever_x_m, spec.lever_y_m, spec.latency_s)
-        if not math.isfinite(h):
-            reason = REJECT_NO_WALL
-            S = innovation = math.nan
-        else:
-            R = spec.noise_m**2
+        R = spec.noise_m**2
+        S = innovation = math.nan
+        if math.isfinite(h):
             S = self._innovation_variance(H, R)
             innovation = z - h
-            if not (math.isfinite(S) and S > 0.0):
-                reason = REJECT_NONFINITE
-        if reason != ACCEPTED:
-            pass
-        elif cos_inc < math.cos(math.radians(tof.max_incidence_deg)):
-            reason = REJECT_INCIDENCE
-        elif innovation**2 / S > self.config.gating.chi2_gate:
-            reason = REJECT_GATE
-        elif abs(innovation) > self.config.gating.tof_abs_cap_m:
-            reason = REJECT_CAP
+        reason = rules.tof_fit_reason(h, S, cos_inc, innovation, math.cos(math.radians(tof.max_incidence_deg)),
+                                      self.config.gating.chi2_gate, self.config.gating.tof_abs_cap_m)
         if reason == ACCEPTED:
             self._scalar_update(innovation, H, R)
             self.x = self._inside_arena(self.x)
             self._tof_rejects = 0
-        if reason in (REJECT_GATE, REJECT_CAP, REJECT_NO_WALL):
+        elif rules.counts_as_lost(reason):
             self._tof_rejects += 1
             if self._tof_rejects >= self.config.gating.reacquire_after:
                 self._reacquire()
         self._record(t_s, TOF, sensor, z, h, S, reason)
-        if reason in (ACCEPTED, REJECT_GATE, REJECT_CAP, REJECT_INCIDENCE):
+        if rules.feeds_health(reason):
             self._watch_health(t_s, innovation**2 / S)
 
     def _watch_health(self, t_s: float, nis: float) -> None:
@@ -410,7 +382,7 @@ class ReferenceEstimator:
     def is_still(self, t_s: float) -> bool:
         """Whether no gyro or accelerometer reading showed motion for ``stillness.window_s``."""
         st = self.config.stillness
-        return st.enabled and t_s - self._t_motion >= st.window_s
+        return bool(rules.is_still(float(st.enabled), st.window_s, t_s, self._t_motion))
 
     def _apply_zupt(self, t_s: float, at_rest: bool) -> None:
         """Zero velocity and acceleration; zero yaw rate too if the gyro reading is ``at_rest``
@@ -430,12 +402,6 @@ class ReferenceEstimator:
         """The state with its position kept inside the arena (outward velocity and acceleration stopped)."""
         x_min, x_max, y_min, y_max = self._bounds
         m = self.config.arena.margin_m
-        for p, lo, hi in ((X, x_min + m, x_max - m), (Y, y_min + m, y_max - m)):
-            if x[p] < lo or x[p] > hi:
-                x = x.copy()
-                outward = 1.0 if x[p] > hi else -1.0
-                x[p] = min(max(x[p], lo), hi)
-                for d in (p + 1, p + 2):
-                    if x[d] * outward > 0:
-                        x[d] = 0.0
+        x = np.array(x, dtype=float)
+        rules.keep_inside_arena(x, x_min + m, x_max - m, y_min + m, y_max - m)
         return x

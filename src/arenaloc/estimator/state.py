@@ -1,4 +1,4 @@
-"""State layout of the filter, world frame.
+"""State layout of the filter, world frame, and the codes of its diagnostics.
 
 The estimate is the 8-state vector ``[x, vx, ax, y, vy, ay, yaw, yaw_rate]``: position [m],
 velocity [m/s], acceleration [m/s^2] per world axis, heading [rad] (counter-clockwise from world
@@ -16,36 +16,77 @@ learnt whenever the yaw rate is known otherwise: standing still (the zero-yaw-ra
 from heading corrections by the ToF beams.
 """
 
+from enum import IntEnum
+
 X, VX, AX, Y, VY, AY, YAW, YAW_RATE, FRAME_YAW, GYRO_BIAS = range(10)
 N_STATES = 8
 N_FILTER = 10
 STATE_NAMES = ("x_m", "vx_mps", "ax_mps2", "y_m", "vy_mps", "ay_mps2", "yaw_rad", "yaw_rate_radps")
 
-#: Reading kinds as they appear in the event stream and the diagnostics.
-GYRO, ACCEL, MAG, TOF, STILL, HEALTH = range(6)
+
+class Kind(IntEnum):
+    """Reading kinds as they appear in the event stream and the diagnostics (``kind`` column)."""
+
+    GYRO = 0
+    ACCEL = 1
+    MAG = 2
+    TOF = 3
+    #: The stillness pseudo-updates (zero velocity, acceleration and yaw rate) a gyro reading made.
+    STILL = 4
+    #: A filter-health event (``z`` holds the moving mean ToF NIS, or the smallest eigenvalue of a
+    #: repaired covariance).
+    HEALTH = 5
+
+
+class Reason(IntEnum):
+    """Why a reading was not applied (``reason`` column); ``ACCEPTED`` means it was.
+
+    Codes from ``DIVERGING`` on are filter-health events, rows of kind ``HEALTH``.
+    """
+
+    ACCEPTED = 0
+    NONFINITE = 1
+    STATUS = 2
+    RANGE = 3
+    SIGNAL = 4
+    TURNING = 5
+    INCIDENCE = 6
+    NO_WALL = 7
+    GATE = 8
+    CAP = 9
+    DISABLED = 10
+    DIVERGING = 11
+    CONVERGED = 12
+    REINITIALISED = 13
+    #: The covariance failed its check after a step and was repaired (``z`` holds the smallest
+    #: eigenvalue found, NaN if some entry was not finite). Never seen on the real logs.
+    COVARIANCE_REPAIRED = 14
+    #: The reading's time is before the filter's current time (out of order): not applied.
+    LATE = 15
+
+
+# The members under their historical module-level names (what callers and the kernels import).
+GYRO, ACCEL, MAG, TOF, STILL, HEALTH = Kind
 KIND_NAMES = ("gyro", "accel", "mag", "tof", "still", "health")
 
-#: Why a reading was not applied (diagnostic codes); ACCEPTED means it was.
-ACCEPTED = 0
-REJECT_NONFINITE = 1
-REJECT_STATUS = 2
-REJECT_RANGE = 3
-REJECT_SIGNAL = 4
-REJECT_TURNING = 5
-REJECT_INCIDENCE = 6
-REJECT_NO_WALL = 7
-REJECT_GATE = 8
-REJECT_CAP = 9
-REJECT_DISABLED = 10
-#: Filter-health events (diagnostic rows of kind ``HEALTH``; ``z`` holds the moving mean ToF NIS).
-DIVERGING = 11
-CONVERGED = 12
-REINITIALISED = 13
-#: The covariance failed its check after a step and was repaired (``z`` holds the smallest
-#: eigenvalue found, NaN if some entry was not finite). Never seen on the real logs.
-COVARIANCE_REPAIRED = 14
+ACCEPTED = Reason.ACCEPTED
+REJECT_NONFINITE = Reason.NONFINITE
+REJECT_STATUS = Reason.STATUS
+REJECT_RANGE = Reason.RANGE
+REJECT_SIGNAL = Reason.SIGNAL
+REJECT_TURNING = Reason.TURNING
+REJECT_INCIDENCE = Reason.INCIDENCE
+REJECT_NO_WALL = Reason.NO_WALL
+REJECT_GATE = Reason.GATE
+REJECT_CAP = Reason.CAP
+REJECT_DISABLED = Reason.DISABLED
+REJECT_LATE = Reason.LATE
+DIVERGING = Reason.DIVERGING
+CONVERGED = Reason.CONVERGED
+REINITIALISED = Reason.REINITIALISED
+COVARIANCE_REPAIRED = Reason.COVARIANCE_REPAIRED
 REASON_NAMES = (
     "accepted", "non-finite", "status", "range limits", "low signal", "turning",
     "oblique wall", "no wall hit", "chi2 gate", "innovation cap", "disabled",
-    "diverging", "converged", "re-initialised", "covariance repaired",
+    "diverging", "converged", "re-initialised", "covariance repaired", "out of order",
 )
