@@ -129,10 +129,12 @@ def test_joseph_update_keeps_covariance_psd_at_extreme_conditioning(scale, r_exp
     if not np.any(H):
         return
     x = np.zeros(N_FILTER)
-    work = np.zeros((kernels.WORK_SIZE, N_FILTER))
+    u, gain, bh = np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER)
     R = 10.0**r_exp
     P0 = P.copy()
-    kernels.scalar_update(x, P, H, work, 0.1, R)
+    index = tuple(range(N_FILTER))  # a dense H through the sparse kernels
+    hu = kernels.innovation_variance(P, index, tuple(H), u)
+    kernels.joseph_update(x, P, u, gain, bh, index, tuple(H), hu, 0.1, R)
     assert np.all(np.isfinite(P))
     S = H @ P0 @ H + R
     # The updated variance of the measured quantity is R S0 / (S0 + ...) >= 0, and P stays PSD
@@ -159,7 +161,7 @@ def test_covariance_check_accepts_any_covariance_and_flags_a_broken_one(seed, rh
     C[i, i] = C[j, j] = 1.0
     C[i, j] = C[j, i] = -rho
     P = C * np.outer(sd, sd)
-    kernels._symmetrize(P)
+    kernels.symmetrize(P)
     assert kernels.covariance_is_sound(P)
     bad = P.copy()
     bad[i, j] = bad[j, i] = -1.001 * sd[i] * sd[j]
