@@ -39,6 +39,10 @@ from . import health, kernels
 from .common import Diagnostic, initial_state
 from .state import ACCEL, GYRO, HEALTH, MAG, REINITIALISED, TOF, X, Y
 
+# The kinds as plain ints for the kernel call: numba types an IntEnum member by a slow path
+# (tens of microseconds per call) and would compile a second specialisation for it.
+_GYRO, _ACCEL, _MAG, _TOF = int(GYRO), int(ACCEL), int(MAG), int(TOF)
+
 
 @dataclass(frozen=True)
 class EstimatorSnapshot:
@@ -80,6 +84,17 @@ def _floats(values: Sequence[float], what: str) -> tuple[float, float, float]:
     except (TypeError, ValueError):
         raise (TypeError if not hasattr(values, "__len__") else ValueError)(
             f"{what} must be 3 numbers (board axes x, y, z), got {values!r}") from None
+
+
+def _compiled_step(state: np.ndarray, model: np.ndarray, diag: np.ndarray):  # noqa: ANN202 - a compiled function
+    """:func:`arenaloc.estimator.kernels.step` compiled for these record types, called without the
+    dispatcher: typing two record arrays on every call costs about 1 us, a third of a reading."""
+    args = (state, model, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, diag, 0)
+    step = kernels.step
+    signature = tuple(step.typeof_pyval(a) for a in args)
+    if signature not in step.overloads:
+        step.compile(signature)
+    return step.overloads[signature].entry_point
 
 
 def _time(t_s: float) -> float:
@@ -147,9 +162,11 @@ class Estimator:
             raise ValueError(f"x0 position ({x[X]:g}, {x[Y]:g}) m is outside the arena "
                              f"[{x_min:g}, {x_max:g}] x [{y_min:g}, {y_max:g}] m")
         self._state = kernels.initial_memory(config, t0_s, x, P)
+        self._reinit_flag = self._state["reinit_requested"]  # a view, read after every reading
         self._diag = np.zeros((8, 7))
         self._n = 0
         self._n_tof = len(config.tof.sensors)
+        self._step = None  # the compiled step, looked up at the first reading (batch runs never need it)
 
     @property
     def x(self) -> np.ndarray:
@@ -242,8 +259,10 @@ class Estimator:
         self._n = n
 
     def _apply(self, kind: int, sensor: int, t_s: float, a: float, b: float, c: float, d: float) -> None:
-        n = kernels.step(self._state, self._model, kind, sensor, t_s, a, b, c, d, self._diag, 0)
-        if self._state["reinit_requested"][0] > 0:
+        if self._step is None:
+            self._step = _compiled_step(self._state, self._model, self._diag)
+        n = self._step(self._state, self._model, kind, sensor, t_s, a, b, c, d, self._diag, 0)
+        if self._reinit_flag[0] > 0:
             n = self.reinitialise_now(self._diag, n, t_s)
         self._n = n
 
@@ -275,17 +294,17 @@ class Estimator:
     def update_gyro(self, t_s: float, rate_radps: Sequence[float]) -> None:
         """Apply one gyroscope reading (raw board axes x, y, z [rad/s])."""
         a, b, c = _floats(rate_radps, "rate_radps")
-        self._apply(GYRO, 0, _time(t_s), a, b, c, math.nan)
+        self._apply(_GYRO, 0, _time(t_s), a, b, c, math.nan)
 
     def update_accel(self, t_s: float, accel_mps2: Sequence[float]) -> None:
         """Apply one accelerometer reading (raw board axes x, y, z [m/s^2])."""
         a, b, c = _floats(accel_mps2, "accel_mps2")
-        self._apply(ACCEL, 0, _time(t_s), a, b, c, math.nan)
+        self._apply(_ACCEL, 0, _time(t_s), a, b, c, math.nan)
 
     def update_mag(self, t_s: float, field_T: Sequence[float]) -> None:
         """Apply one magnetometer reading (raw board axes [T]) as a heading, if enabled."""
         a, b, c = _floats(field_T, "field_T")
-        self._apply(MAG, 0, _time(t_s), a, b, c, math.nan)
+        self._apply(_MAG, 0, _time(t_s), a, b, c, math.nan)
 
     def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = np.inf,
                    status: float = 0.0) -> None:
@@ -299,7 +318,7 @@ class Estimator:
         except (TypeError, ValueError):
             raise TypeError(f"ToF range, signal and status must be numbers, got {range_m!r}, {signal_kcps!r}, "
                             f"{status!r}") from None
-        self._apply(TOF, int(sensor), _time(t_s), r, math.nan, s, st)
+        self._apply(_TOF, int(sensor), _time(t_s), r, math.nan, s, st)
 
     @property
     def reinitialise_requested(self) -> bool:

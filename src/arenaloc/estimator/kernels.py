@@ -171,9 +171,12 @@ Params.__module__ = __name__
 Params.__doc__ = "The kernels' configuration, generated from :data:`PARAMETERS` (plus the arena bounds)."
 
 
+_GETTERS = tuple(_at(src) if isinstance(src, str) else src for _, src in PARAMETERS)
+
+
 def params_from_config(cfg: EstimatorConfig, walls: np.ndarray) -> Params:
     """The :class:`Params` of a config, with the bounds of the arena ``walls`` (W, 4)."""
-    values = [(_at(src) if isinstance(src, str) else src)(cfg) for _, src in PARAMETERS]
+    values = [get(cfg) for get in _GETTERS]
     xs, ys, m = walls[:, [0, 2]], walls[:, [1, 3]], cfg.arena.margin_m
     return Params(*values, xs.min() + m, xs.max() - m, ys.min() + m, ys.max() - m)
 
@@ -266,13 +269,13 @@ COVARIANCE_MODES = {"none": 0, "diag": 1, "full": 2}
 
 
 # ---------------------------------------------------------------------------------- prediction
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _decay(dt, p):
     """The velocity and acceleration decay factors over ``dt``."""
     return math.exp(-dt / p.velocity_tau_s), math.exp(-dt / p.accel_tau_s)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _predict_state(x, dt, ev, ea, p):
     """``x = F x`` over ``dt``, kept inside the arena."""
     h = 0.5 * dt * dt
@@ -285,7 +288,7 @@ def _predict_state(x, dt, ev, ea, p):
     keep_inside_arena(x, p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _transform(P, n, dt, ev, ea):
     """``P = F P F^T`` on the leading ``n x n`` block (``n`` 8 or 10), in place.
 
@@ -316,7 +319,7 @@ def _transform(P, n, dt, ev, ea):
             P[j, i] = P[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _motion_noise(dt, p):
     """Entries of ``Q`` of one world axis (white jerk: ``q00 q01 q02 q11 q12 q22``) and of the heading
     (white angular acceleration: ``y00 y01 y11``) over ``dt``; see :func:`arenaloc.estimator.models.process_model`."""
@@ -326,7 +329,7 @@ def _motion_noise(dt, p):
             r * d3 / 3.0, r * d2 / 2.0, r * dt)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _add_motion_noise(P, dt, p):
     """``P += Q`` on the motion states (both triangles)."""
     q00, q01, q02, q11, q12, q22, y00, y01, y11 = _motion_noise(dt, p)
@@ -421,7 +424,7 @@ def write_row(f, p, t, X_out, P_out, frame_out, i, mode):
                 P_out[i, 0, a] = P[a, a]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _predicted_variances(P, P_out, i, dt, ev, ea, p):
     """The diagonal of ``F P F^T + Q`` into ``P_out[i, 0]``, by the very operations (in the same
     order) of :func:`_transform` and :func:`_add_motion_noise`, so that it equals the full block's."""
@@ -445,7 +448,7 @@ def _predicted_variances(P, P_out, i, dt, ev, ea, p):
 
 
 # ---------------------------------------------------------------------------------- updates
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def innovation_variance(P, index, h, u):
     """``H P H^T`` for ``H`` with entries ``h`` at states ``index``; leaves ``u = P H^T``."""
     for i in range(N_FILTER):
@@ -459,7 +462,7 @@ def innovation_variance(P, index, h, u):
     return hu
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def joseph_update(x, P, u, kg, bh, index, h, hu, innovation, R):
     """Kalman update with one scalar measurement, Joseph form (in place).
 
@@ -481,14 +484,15 @@ def joseph_update(x, P, u, kg, bh, index, h, hu, innovation, R):
         acc = 0.0
         for k in range(len(index)):
             acc += (P[i, index[k]] - kg[i] * u[index[k]]) * h[k]
-        bh[i] = acc
+        # From here on bh holds u + B H^T: the symmetrised correction is
+        # -(K (u + BH)^T + (u + BH) K^T) / 2 + R K K^T.
+        bh[i] = u[i] + acc
     for i in range(N_FILTER):
-        ki, ui, bi = kg[i], u[i], bh[i]
+        ki, wi, rki = kg[i], bh[i], R * kg[i]
         for j in range(i, N_FILTER):
-            P[i, j] += (-0.5 * (ki * u[j] + kg[j] * ui) - 0.5 * (bi * kg[j] + bh[j] * ki) + R * ki * kg[j])
-    for i in range(N_FILTER):
-        for j in range(i + 1, N_FILTER):
-            P[j, i] = P[i, j]
+            v = P[i, j] + (rki * kg[j] - 0.5 * (ki * bh[j] + kg[j] * wi))
+            P[i, j] = v
+            P[j, i] = v
     return True
 
 
@@ -499,7 +503,7 @@ def scalar_update(f, index, h, innovation, R):
     return joseph_update(f.x, f.P, f.u, f.k, f.bh, index, h, hu, innovation, R)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _unit_update(f, index, value, std):
     """Pseudo-measurement of one state: ``H`` is the unit vector at ``index``."""
     scalar_update(f, (index,), (1.0,), value - f.x[index], std * std)
@@ -513,7 +517,7 @@ def _record(diag, n, t, kind, sensor, z, h, S, reason):
     return n + 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _pick(a, b, c, axis):
     """Board axis ``axis`` (0, 1, 2) of a three-axis reading."""
     return a if axis == 0 else (b if axis == 1 else c)
@@ -715,7 +719,7 @@ def symmetrize(P):
             P[j, i] = m
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def covariance_is_sound(P):
     """Cheap necessary conditions for a covariance: finite non-negative diagonal and every 2x2
     principal minor non-negative (``P_ij^2 <= P_ii P_jj``, with rounding slack). ``P`` is
