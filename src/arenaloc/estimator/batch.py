@@ -49,14 +49,20 @@ class Events:
 
 
 def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
-    """Collect the reading events of every stream the estimator uses, in time order."""
+    """Collect the reading events of every stream the estimator uses, in time order.
+
+    A disabled magnetometer or ToF contributes no events: the filter would only record each of
+    its readings as ``disabled`` (the accelerometer's always count: they drive the stillness
+    detector even when its updates are off).
+    """
     parts: list[tuple[np.ndarray, int, int, np.ndarray]] = []
-    for name, kind in (("gyro", GYRO), ("accel", ACCEL), ("mag", MAG)):
+    imu = (("gyro", GYRO), ("accel", ACCEL)) + ((("mag", MAG),) if config.mag.enabled else ())
+    for name, kind in imu:
         stream = log.stream(name)
         if stream is not None:
             t, v = stream.readings()
             parts.append((t, kind, 0, v))
-    for index, spec in enumerate(config.tof.sensors):
+    for index, spec in enumerate(config.tof.sensors if config.tof.enabled else ()):
         stream = log.stream(spec.stream)
         if stream is not None:
             t, v = stream.readings()
