@@ -107,6 +107,8 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
 @click.option("--covariance", type=click.Choice(["full", "diag", "none"]), default="full", show_default=True,
               help="Covariance kept per row: 8x8, its diagonal, or none (memory for long logs).")
 @click.option("--no-write", is_flag=True, help="Do not write estimate files (metrics only).")
+@click.option("--compress", is_flag=True,
+              help="zlib-compress the .mat file (task2_1: 4.4 MB instead of 7.3 MB, but about ten times slower to write).")
 @click.option("--report", "report_dir", type=click.Path(path_type=Path), default=None,
               help="Write an HTML report (one page per log and index.html) into this folder.")
 @click.option("--stream", is_flag=True,
@@ -117,7 +119,7 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
               help="Run each log as a task on the dask.distributed scheduler at ADDRESS (e.g. tcp://127.0.0.1:8786); "
                    "workers must see the logs and the output folder at the same paths.")
 def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: str, as_json: bool,
-        covariance: str, no_write: bool, report_dir: Path | None, stream: bool, jobs: int,
+        covariance: str, no_write: bool, compress: bool, report_dir: Path | None, stream: bool, jobs: int,
         dask_address: str | None) -> None:
     """Estimate the trajectory of each LOG; write estimates, print accuracy where there is ground truth.
 
@@ -150,7 +152,7 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         report_items = []
         jobs_list = [{"path": Path(os.path.abspath(p)) if remote else p, "config": config, "init": init,
                       "covariance": covariance, "out_dir": Path(os.path.abspath(out_dir)) if remote else out_dir,
-                      "no_write": no_write, "stream": stream, "keep": report_dir is not None}
+                      "no_write": no_write, "stream": stream, "keep": report_dir is not None, "compress": compress}
                      for p in logs]
         for done in executor.map(_run_log_job, jobs_list):
             for warning in done["warnings"]:
@@ -212,7 +214,7 @@ def _run_log_job(job: dict) -> dict:
         est = localize(log, config, init, covariance=covariance)
         if not no_write:
             stem = out_dir / f"{log.name}_estimated"
-            write_estimate_mat(est, stem.with_suffix(".mat"))
+            write_estimate_mat(est, stem.with_suffix(".mat"), compress=job.get("compress", False))
             write_estimate_csv(est, stem.with_suffix(".csv"))
             write_tum(est, stem.with_suffix(".tum"))
         result = {"log": log.name, "samples": log.n_samples, "duration_s": log.duration_s,

@@ -509,8 +509,10 @@ def _unit_update(f, index, value, std):
     scalar_update(f, (index,), (1.0,), value - f.x[index], std * std)
 
 
-@njit("int64(float64[:, :], int64, float64, int64, int64, float64, float64, float64, int64)", cache=True)
+# The explicit signature converts the Kind and Reason members to plain integers on the way in.
+@njit("int64(float64[:, ::1], int64, float64, int64, int64, float64, float64, float64, int64)", cache=True)
 def _record(diag, n, t, kind, sensor, z, h, S, reason):
+    """Diagnostic row ``n`` (``t, kind, sensor, z, h, S, reason``) if ``diag`` has room; returns ``n + 1``."""
     if n < diag.shape[0]:
         diag[n, 0], diag[n, 1], diag[n, 2] = t, kind, sensor
         diag[n, 3], diag[n, 4], diag[n, 5], diag[n, 6] = z, h, S, reason
@@ -739,6 +741,54 @@ def covariance_is_sound(P):
 
 
 @njit(cache=True)
+def symmetric_eigen(A, V):
+    """Eigen-decomposition of a symmetric matrix by cyclic Jacobi rotations (in place).
+
+    ``A`` becomes diagonal (its eigenvalues, unsorted), ``V`` the eigenvectors (columns), so that
+    the original ``A = V diag V^T``. Each rotation ``J`` (``c`` on the diagonal at ``p, q``,
+    ``s`` at ``(p, q)``, ``-s`` at ``(q, p)``) zeroes ``A[p, q]`` by ``A = J^T A J`` with
+    ``tan`` of its angle the smaller root of ``t^2 + 2 theta t - 1 = 0``,
+    ``theta = (A_qq - A_pp) / (2 A_pq)`` (Numerical Recipes, 3rd ed., section 11.1). Written out
+    rather than ``np.linalg.eigh`` so that the compiled filter needs no LAPACK: loading it would
+    import SciPy's BLAS at every start-up (0.3 s), for a repair never seen on the real logs.
+    """
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            V[i, j] = 1.0 if i == j else 0.0
+    for _ in range(100):
+        off = 0.0
+        scale = 0.0
+        for i in range(n):
+            scale += A[i, i] * A[i, i]
+            for j in range(i + 1, n):
+                off += A[i, j] * A[i, j]
+        if off <= 1e-34 * scale or off == 0.0:
+            return
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = A[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                sn = t * c
+                for k in range(n):
+                    akp, akq = A[k, p], A[k, q]
+                    A[k, p] = c * akp - sn * akq
+                    A[k, q] = sn * akp + c * akq
+                for k in range(n):
+                    apk, aqk = A[p, k], A[q, k]
+                    A[p, k] = c * apk - sn * aqk
+                    A[q, k] = sn * apk + c * aqk
+                for k in range(n):
+                    vkp, vkq = V[k, p], V[k, q]
+                    V[k, p] = c * vkp - sn * vkq
+                    V[k, q] = sn * vkp + c * vkq
+
+
+@njit(cache=True)
 def repair_covariance(P):
     """Make ``P`` a covariance again (in place); returns its smallest eigenvalue before (NaN if
     some entry was not finite).
@@ -763,10 +813,15 @@ def repair_covariance(P):
                 zero = False
         fixed[i] = zero
     symmetrize(P)
-    w, V = np.linalg.eigh(P)
+    A = P.copy()
+    V = np.empty((N_FILTER, N_FILTER))
+    symmetric_eigen(A, V)
+    w = np.empty(N_FILTER)
+    for k in range(N_FILTER):
+        w[k] = A[k, k]
     if finite:
-        smallest = w[0]
-    floor = REPAIR_EIGEN_FLOOR * max(w[N_FILTER - 1], 0.0)
+        smallest = w.min()
+    floor = REPAIR_EIGEN_FLOOR * max(w.max(), 0.0)
     for k in range(N_FILTER):
         w[k] = max(w[k], floor)
     for i in range(N_FILTER):

@@ -10,10 +10,12 @@ from ..estimator.batch import Estimate
 from ..estimator.state import STATE_NAMES, X, Y, YAW
 
 
-def write_estimate_mat(est: Estimate, path: str | Path) -> Path:
+def write_estimate_mat(est: Estimate, path: str | Path, compress: bool = False) -> Path:
     """``X_Est`` (N x 8), ``P_Est`` (8 x 8 x N, as MATLAB users index it) and ``t`` (N x 1).
 
     With a diagonal-only covariance the file has ``P_diag`` (N x 8) instead of ``P_Est``.
+    ``compress`` zlib-compresses the variables (MATLAB and ``scipy.io.loadmat`` read either):
+    smaller, but on a 1 h log it is most of the time the whole run takes, so it is off by default.
     """
     import scipy.io
 
@@ -31,7 +33,7 @@ def write_estimate_mat(est: Estimate, path: str | Path) -> Path:
         data["P_Est"] = np.transpose(est.P, (1, 2, 0))
     elif est.P is not None:
         data["P_diag"] = est.P
-    scipy.io.savemat(path, data, do_compression=True)
+    scipy.io.savemat(path, data, do_compression=compress)
     return path
 
 
