@@ -311,7 +311,11 @@ def tof_consistency(est: Estimate) -> float:
     Chooses between start poses that fit the first readings equally well: a wrong start shows
     once the robot moves, as innovations far outside their variance.
     """
-    d = est.diagnostics
+    return tof_consistency_of(est.diagnostics)
+
+
+def tof_consistency_of(d: dict[str, np.ndarray]) -> float:
+    """:func:`tof_consistency` of a run's diagnostics (:attr:`Estimate.diagnostics`)."""
     m = (d["kind"] == TOF) & np.isfinite(d["S"]) & (d["S"] > 0)
     if not m.any():
         return float("inf")
@@ -327,7 +331,8 @@ def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt", covarian
     init : str
         ``"gt"``: start at the first valid ground-truth pose; ``"blind"``: find the start pose from
         the first ToF readings within ``config.init.blind_region_m`` (when several poses fit them,
-        the whole log is run from each and the one whose ToF innovations fit best is kept);
+        the first :data:`START_SCORE_S` seconds are run from each and the one whose ToF innovations
+        fit best is kept);
         ``"X,Y,YAW"``: an explicit pose in metres and degrees.
     covariance : {"full", "diag", "none"}
         What to keep of the covariance per row (see :func:`run_estimator`).
@@ -355,11 +360,35 @@ def start_candidates(log: SensorLog, config: EstimatorConfig, init: str) -> list
     return [(pose, False, offset) for offset in frame_yaw_offset_candidates(log, config, pose)]
 
 
-def best_start(log: SensorLog, config: EstimatorConfig, init: str) -> tuple[tuple[float, float, float], bool, float]:
-    """The start :func:`localize` would choose, without keeping any estimate (for streaming runs)."""
+#: Start candidates are scored on this much of the log [s] (see :func:`best_start`).
+START_SCORE_S = 30.0
+
+
+def best_start(log: SensorLog, config: EstimatorConfig, init: str,
+               score_s: float = START_SCORE_S) -> tuple[tuple[float, float, float], bool, float]:
+    """The start :func:`localize` would choose, without keeping any estimate (for streaming runs).
+
+    When several starts fit the first readings, each is run over the first ``score_s`` seconds
+    of the log (all of it if shorter) and the one whose ToF innovations fit best
+    (:func:`tof_consistency`) wins: a wrong start shows within the first turns, and a 1 h log
+    is not run once per candidate.
+    """
     starts = start_candidates(log, config, init)
     if len(starts) == 1:
         return starts[0]
-    scores = [tof_consistency(run_estimator(log, config, np.array(p), blind=b, frame_yaw_offset_rad=o,
-                                            covariance="none")) for p, b, o in starts]
+    events = events_from_log(log, config)
+    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    rows_t = rows_t[rows_t <= rows_t[0] + score_s]
+    events = _events_until(events, float(rows_t[-1]))
+    scores = []
+    for pose, blind, offset in starts:
+        _, _, _, diag = _run_compiled(events, rows_t, config, np.array(pose), initial_covariance(config, blind=blind),
+                                      offset, "none")
+        scores.append(tof_consistency_of(diagnostics_dict(diag)))
     return starts[int(np.argmin(scores))]
+
+
+def _events_until(events: Events, t_s: float) -> Events:
+    """The events up to and including time ``t_s``."""
+    j = int(np.searchsorted(events.t_s, t_s, side="right"))
+    return Events(events.t_s[:j], events.kind[:j], events.sensor[:j], events.values[:j])
