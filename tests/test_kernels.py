@@ -1,0 +1,240 @@
+"""The compiled filter core against the reference, its measurement functions against finite
+differences, and the streaming API's snapshot, rewind and input checks (no real data needed,
+except for the start-scoring test)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from arenaloc.arena import Arena
+from arenaloc.config import default_config
+from arenaloc.estimator import kernels, models
+from arenaloc.estimator.filter import Estimator
+from arenaloc.estimator.reference import ReferenceEstimator
+from arenaloc.estimator.state import ACCEL, GYRO, MAG, N_FILTER, REJECT_LATE, TOF, Reason
+
+from .conftest import DATA_DIR, needs_data
+
+CONFIG = default_config()
+MAG_ON = CONFIG.model_copy(update={"mag": CONFIG.mag.model_copy(update={"enabled": True})})
+SQUARE = Arena.rectangle(-1.2, 1.2, -1.2, 1.2).walls
+
+reading = st.one_of(st.floats(-3.0, 3.0), st.floats(-12.0, 12.0), st.just(math.nan), st.just(math.inf))
+tof_range = st.one_of(st.floats(0.0, 3.0), st.just(math.nan))
+# Mostly forward in time (IMU-like steps, a ToF-like gap, long gaps), sometimes equal or late.
+steps = st.one_of(st.floats(0.0, 0.02), st.floats(0.02, 0.5), st.floats(1.0, 90.0), st.floats(-0.05, 0.0),
+                  st.just(math.nan))
+event_lists = st.lists(
+    st.tuples(st.sampled_from([GYRO, ACCEL, MAG, TOF]), st.integers(0, 2), steps,
+              st.tuples(reading, reading, reading), tof_range, st.sampled_from([0.0, 0.0, 2.0]),
+              st.one_of(st.floats(0.0, 20.0), st.just(math.inf))),
+    min_size=1, max_size=80,
+)
+
+
+def _apply(est, kind, sensor, t, v, rng, status, signal):  # noqa: ANN001 - either estimator
+    if kind == GYRO:
+        est.update_gyro(t, v)
+    elif kind == ACCEL:
+        est.update_accel(t, v)
+    elif kind == MAG:
+        est.update_mag(t, v)
+    else:
+        est.update_tof(t, sensor, rng, signal, status)
+
+
+def _assert_close(fast: np.ndarray, slow: np.ndarray, scale: float = 1.0) -> None:
+    """Equal to 1e-9 of the larger of the values' and ``scale``'s magnitude."""
+    np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=1e-9 * max(1.0, scale, float(np.abs(slow).max())))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seq=event_lists, config=st.sampled_from([CONFIG, MAG_ON]), start=st.sampled_from([(0.0, -0.9, -1.57),
+                                                                                          (0.3, 0.2, 0.4)]))
+def test_streaming_estimator_matches_the_reference_on_any_readings(seq, config, start):
+    """Reading by reading, the compiled streaming filter and the dense reference agree to 1e-9:
+    state, covariance and what each reading did (including late and non-finite ones)."""
+    fast = Estimator(config, 0.0, start)
+    slow = ReferenceEstimator(config, 0.0, start)
+    t = 0.0
+    for kind, sensor, dt, v, rng, status, signal in seq:
+        t_read = t + dt if math.isfinite(dt) else math.nan
+        if math.isfinite(dt) and dt > 0:
+            t = t_read
+        _apply(fast, kind, sensor, t_read, v, rng, status, signal)
+        _apply(slow, kind, sensor, t_read, v, rng, status, signal)
+        assert (fast.last.kind, fast.last.sensor, fast.last.reason) == (slow.last.kind, slow.last.sensor,
+                                                                       slow.last.reason), (kind, v, rng)
+        # A state is compared on the scale of its uncertainty: after a long gap the covariance
+        # reaches 1e7 and rounding in the gain moves the state by 1e-16 of that.
+        _assert_close(fast.x, slow.x, math.sqrt(np.abs(np.diag(slow.P)).max()))
+        _assert_close(fast.P, slow.P)
+        assert fast.t_s == slow.t_s
+        assert fast.diverging == slow.diverging
+    x_fast, P_fast = fast.state_at(t + 0.013)
+    x_slow, P_slow = slow.state_at(t + 0.013)
+    _assert_close(x_fast, x_slow, math.sqrt(np.abs(np.diag(P_slow)).max()))
+    _assert_close(P_fast, P_slow)
+
+
+def _numeric_gradient(h, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    grad = np.empty(N_FILTER)
+    for i in range(N_FILTER):
+        dx = np.zeros(N_FILTER)
+        dx[i] = eps
+        grad[i] = (h(x + dx) - h(x - dx)) / (2 * eps)
+    return grad
+
+
+states = st.tuples(
+    st.floats(-0.9, 0.9), st.floats(-0.8, 0.8), st.floats(-2, 2),
+    st.floats(-0.9, 0.9), st.floats(-0.8, 0.8), st.floats(-2, 2),
+    st.floats(-math.pi, math.pi), st.floats(-2, 2), st.floats(-0.2, 0.2), st.floats(-0.05, 0.05),
+).map(np.array)
+
+
+@settings(max_examples=200, deadline=None)
+@given(x=states, angle=st.sampled_from([math.pi / 2, math.pi, -math.pi / 2, 0.3]),
+       lever=st.tuples(st.floats(-0.1, 0.1), st.floats(-0.1, 0.1)), latency=st.floats(0, 0.05))
+def test_compiled_tof_range_sparse_jacobian_matches_finite_differences(x, angle, lever, latency):
+    """The compiled ray-cast model's non-zero Jacobian entries, at the states of its index list,
+    are the derivatives; every other state has none."""
+    r, _, values = models.tof_range(x, SQUARE, angle, lever[0], lever[1], latency)
+    assert math.isfinite(r)
+    numeric = _numeric_gradient(lambda s: models.tof_range(s, SQUARE, angle, lever[0], lever[1], latency)[0], x)
+    if np.abs(numeric).max() > 1e3:  # the beam ends at a corner: the range is not differentiable there
+        return
+    analytic = np.zeros(N_FILTER)
+    analytic[list(models.TOF_H_INDEX)] = values
+    np.testing.assert_allclose(analytic, numeric, atol=2e-5 * max(1.0, np.abs(numeric).max()))
+
+
+@settings(max_examples=200, deadline=None)
+@given(x=states, axis=st.sampled_from([0, 1]), lever=st.floats(-0.1, 0.1))
+def test_compiled_accel_axis_sparse_jacobian_matches_finite_differences(x, axis, lever):
+    h, values = models.accel_axis(x, axis, lever)
+    numeric = _numeric_gradient(lambda s: models.accel_axis(s, axis, lever)[0], x)
+    analytic = np.zeros(N_FILTER)
+    for index, value in zip(models.ACCEL_H_INDEX, values):
+        analytic[index] += value
+    np.testing.assert_allclose(analytic, numeric, atol=1e-6)
+    assert h == pytest.approx(models.accel_model(x, lever, lever)[0][axis])
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), k=st.integers(1, N_FILTER), r_exp=st.floats(-8, 1))
+def test_sparse_joseph_update_is_the_dense_joseph_form(seed, k, r_exp):
+    """The structured update (index list, B H^T from B's touched columns, upper triangle) equals
+    ``(I - K H) P (I - K H)^T + K R K^T`` written densely, and is exactly symmetric."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(N_FILTER, N_FILTER))
+    P = A @ A.T + 0.1 * np.eye(N_FILTER)
+    index = tuple(int(i) for i in rng.choice(N_FILTER, size=k, replace=False))
+    h = tuple(float(v) for v in rng.normal(size=k))
+    H = np.zeros(N_FILTER)
+    H[list(index)] = h
+    R, innovation = 10.0**r_exp, float(rng.normal())
+    x = rng.normal(size=N_FILTER)
+    u, gain, bh = np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER)
+    P_fast, x_fast = P.copy(), x.copy()
+    hu = kernels.innovation_variance(P_fast, index, h, u)
+    assert kernels.joseph_update(x_fast, P_fast, u, gain, bh, index, h, hu, innovation, R)
+    S = H @ P @ H + R
+    K = P @ H / S
+    IKH = np.eye(N_FILTER) - np.outer(K, H)
+    P_slow = IKH @ P @ IKH.T + R * np.outer(K, K)
+    np.testing.assert_allclose(x_fast, x + K * innovation, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(P_fast, 0.5 * (P_slow + P_slow.T), rtol=1e-8, atol=1e-10 * np.abs(P).max())
+    np.testing.assert_array_equal(P_fast, P_fast.T)
+
+
+def _drive(est: Estimator, t0: float, n: int, rng: np.random.Generator) -> None:
+    for i in range(n):
+        t = t0 + 0.01 * i
+        est.update_gyro(t, (0.0, 0.0, rng.normal(0.3, 0.05)))
+        est.update_accel(t, (rng.normal(0.2, 0.1), rng.normal(0, 0.1), 9.8))
+        if i % 3 == 0:
+            est.update_tof(t, i % 2, rng.uniform(0.2, 1.5), 10.0, 0.0)
+
+
+def test_snapshot_and_restore_replay_exactly():
+    """Restoring a snapshot and re-applying the same readings gives the very same numbers."""
+    est = Estimator(CONFIG, 0.0, (0.0, -0.9, -1.57))
+    _drive(est, 0.0, 50, np.random.default_rng(1))
+    snap = est.snapshot()
+    _drive(est, 0.5, 80, np.random.default_rng(2))
+    x1, P1, t1, last1, nis1 = est.x.copy(), est.P.copy(), est.t_s, est.last, est.mean_nis
+    est.restore(snap)
+    assert est.t_s == snap.t_s and np.array_equal(est.x, snap.x)
+    _drive(est, 0.5, 80, np.random.default_rng(2))
+    assert np.array_equal(est.x, x1) and np.array_equal(est.P, P1)
+    assert (est.t_s, est.last, est.mean_nis) == (t1, last1, nis1)
+    with pytest.raises(ValueError):  # frozen: the snapshot cannot be changed behind the filter's back
+        snap.x[0] = 1.0
+
+
+def test_a_late_reading_is_recorded_and_not_applied():
+    est = Estimator(CONFIG, 0.0, (0.0, -0.9, -1.57))
+    est.update_gyro(0.10, (0.0, 0.0, 0.1))
+    x, P = est.x.copy(), est.P.copy()
+    est.update_accel(0.05, (0.5, 0.0, 9.8))
+    assert est.last.reason == REJECT_LATE and est.last.reason_name == "out of order"
+    assert Reason(est.last.reason) is Reason.LATE
+    assert np.array_equal(est.x, x) and np.array_equal(est.P, P) and est.t_s == 0.10
+
+
+@pytest.mark.parametrize("call, error", [
+    (lambda e: e.update_gyro(0.1, (0.0, 0.0)), ValueError),
+    (lambda e: e.update_gyro(0.1, 0.5), TypeError),
+    (lambda e: e.update_accel(0.1, (1.0, 2.0, 3.0, 4.0)), ValueError),
+    (lambda e: e.update_mag(0.1, ("a", 0.0, 0.0)), ValueError),
+    (lambda e: e.update_tof(0.1, 3, 0.5), ValueError),
+    (lambda e: e.update_tof(0.1, 1.0, 0.5), TypeError),
+    (lambda e: e.update_tof(0.1, -1, 0.5), ValueError),
+    (lambda e: e.update_tof(0.1, 0, "far"), TypeError),
+    (lambda e: e.update_gyro("now", (0.0, 0.0, 0.0)), TypeError),
+])
+def test_malformed_readings_raise_a_clear_error(call, error):
+    est = Estimator(CONFIG, 0.0, (0.0, -0.9, -1.57))
+    with pytest.raises(error):
+        call(est)
+    assert est.last is None  # nothing was applied
+
+
+@pytest.mark.parametrize("t0, x0, match", [
+    (math.nan, (0.0, 0.0, 0.0), "t0_s"),
+    (0.0, (0.0, math.inf, 0.0), "not finite"),
+    (0.0, (0.0, 0.0), "x0"),
+    (0.0, (5.0, 0.0, 0.0), "outside the arena"),
+])
+def test_malformed_starts_raise_a_clear_error(t0, x0, match):
+    with pytest.raises(ValueError, match=match):
+        Estimator(CONFIG, t0, x0)
+
+
+def test_params_come_from_one_table():
+    """Every line of the table is a field of Params, read from the config it names."""
+    walls = Arena.from_config(CONFIG.arena).walls
+    p = kernels.params_from_config(CONFIG, walls)
+    assert p.accel_huber_k == CONFIG.gating.accel_huber_k
+    assert p.mag_hard_iron_y_T == CONFIG.mag.hard_iron_T[1]
+    assert p.tof_cos_max_incidence == pytest.approx(math.cos(math.radians(CONFIG.tof.max_incidence_deg)))
+    assert [name for name, _ in kernels.PARAMETERS] == list(p._fields[: len(kernels.PARAMETERS)])
+    rec = kernels.model_record(CONFIG, walls)
+    assert all(rec[name][0] == value for name, value in zip(p._fields, p))
+
+
+@needs_data
+@pytest.mark.parametrize("name", ["task2_1", "task2_2", "task2_3", "calib1_rotate"])
+@pytest.mark.parametrize("init", ["gt", "blind"])
+def test_start_scored_on_a_prefix_picks_what_the_whole_log_picks(name, init):
+    from arenaloc.estimator.batch import best_start
+    from arenaloc.io import load_log
+
+    log = load_log(DATA_DIR / f"{name}.mat")
+    assert best_start(log, CONFIG, init) == best_start(log, CONFIG, init, score_s=math.inf)
