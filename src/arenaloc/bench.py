@@ -87,6 +87,7 @@ class LogBench:
     streaming_latency_median_us: float
     streaming_latency_p99_us: float
     streaming_samples_per_s: float
+    compiled_none_samples_per_s: float | None = None
     reference_samples_per_s: float | None = None
     filterpy_samples_per_s: float | None = None
     filterpy_max_diff_m: float | None = None
@@ -106,6 +107,8 @@ class BenchResult:
     streaming_latency_median_us: float
     streaming_latency_p99_us: float
     peak_memory_mb: float
+    compiled_none_samples_per_s: float | None = None
+    none_vs_full: float | None = None
     long_log_hours: float | None = None
     long_log_peak_memory_mb: float | None = None
     long_log_samples_per_s: float | None = None
@@ -114,17 +117,21 @@ class BenchResult:
 
 def bench_log(log: SensorLog, config: EstimatorConfig, repeats: int = 5, baselines: bool = True,
               filterpy: bool = True) -> LogBench:
-    """Time the compiled batch runner, the streaming API, and (optionally) the slow paths on one log."""
+    """Time the compiled batch runner (full covariance and none), the streaming API, and (optionally) the
+    slow paths on one log."""
     from .estimator.init import pose_from_truth
 
     x0 = np.array(pose_from_truth(log)) if log.ground_truth is not None else np.zeros(3)
-    run_estimator(log, config, x0)  # warm up (compilation or cache load)
-    times = []
+    for covariance in ("full", "none"):  # interleaved repeats: both see the same machine load
+        run_estimator(log, config, x0, covariance=covariance)  # warm up (compilation or cache load)
+    times: dict[str, list[float]] = {"full": [], "none": []}
     for _ in range(repeats):
-        start = time.perf_counter()
-        run_estimator(log, config, x0)
-        times.append(time.perf_counter() - start)
-    compiled = log.n_samples / statistics.median(times)
+        for covariance in ("full", "none"):
+            start = time.perf_counter()
+            run_estimator(log, config, x0, covariance=covariance)
+            times[covariance].append(time.perf_counter() - start)
+    rates = {c: log.n_samples / statistics.median(t) for c, t in times.items()}
+    compiled = rates["full"]
 
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
@@ -138,7 +145,7 @@ def bench_log(log: SensorLog, config: EstimatorConfig, repeats: int = 5, baselin
         lat[j] = perf() - t0
     stream_total = perf() - start_all
     result = dict(log=log.name, samples=log.n_samples, duration_s=log.duration_s,
-                  compiled_samples_per_s=compiled, compiled_runs=repeats,
+                  compiled_samples_per_s=compiled, compiled_runs=repeats, compiled_none_samples_per_s=rates["none"],
                   streaming_latency_median_us=float(np.median(lat) * 1e6),
                   streaming_latency_p99_us=float(np.percentile(lat, 99) * 1e6),
                   streaming_samples_per_s=log.n_samples / stream_total)

@@ -652,6 +652,7 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
 
     compiled, reference, fpy = overall("compiled_samples_per_s"), overall("reference_samples_per_s"), \
         overall("filterpy_samples_per_s")
+    compiled_none = overall("compiled_none_samples_per_s")
     peak_mb, _ = b.peak_memory_of_run(max(logs, key=lambda lg: lg.n_samples), config)
     result = b.BenchResult(
         logs=results, compiled_samples_per_s=compiled, reference_samples_per_s=reference,
@@ -659,7 +660,8 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
         speedup_vs_reference=compiled / reference if reference else None, realtime_factor=compiled / 200.0,
         streaming_latency_median_us=float(np.median([r.streaming_latency_median_us for r in results])),
         streaming_latency_p99_us=float(np.median([r.streaming_latency_p99_us for r in results])),
-        peak_memory_mb=peak_mb, notes=notes)
+        peak_memory_mb=peak_mb, notes=notes, compiled_none_samples_per_s=compiled_none,
+        none_vs_full=compiled_none / compiled if compiled_none else None)
     if long_hours > 0:
         from dataclasses import replace as dc_replace
 
@@ -677,6 +679,8 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
     human.write(f"overall: compiled {compiled:,.0f} rows/s ({compiled / 200:,.0f}x real time)"
                 + (f", {result.speedup_vs_filterpy:.0f}x FilterPy" if fpy else "")
                 + (f", {result.speedup_vs_reference:.0f}x reference" if reference else "")
+                + (f"; covariance none {compiled_none:,.0f} rows/s ({result.none_vs_full:.2f}x full)"
+                   if compiled_none else "")
                 + f"; streaming latency median {result.streaming_latency_median_us:.1f} us,"
                   f" p99 {result.streaming_latency_p99_us:.1f} us; peak memory {peak_mb:.1f} MB\n")
     for note in notes:

@@ -84,7 +84,7 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
 
 def apply_event(est: Estimator | ReferenceEstimator, events: Events, j: int) -> None:
     """Hand event ``j`` to a streaming estimator through its public ``update_*`` methods."""
-    k, t, v = events.kind[j], float(events.t_s[j]), events.values[j]
+    k, t, v = events.kind[j], float(events.t_s[j]), events.values[j].tolist()  # Python floats: cheap to unpack
     if k == GYRO:
         est.update_gyro(t, v[:3])
     elif k == ACCEL:

@@ -661,7 +661,6 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     reason = tof_fit_reason(h, S, cos_inc, innovation, p.tof_cos_max_incidence, p.chi2_gate, p.tof_cap_m)
     if reason == ACCEPTED:
         joseph_update(f.x, f.P, f.u, f.k, f.bh, TOF_H_INDEX, H, hu, innovation, R)
-        keep_inside_arena(f.x, p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m)
         f.tof_rejects = 0.0
     elif counts_as_lost(reason):
         f.tof_rejects += 1.0
@@ -856,6 +855,8 @@ def _step(f, p, kind, sensor, t, a, b, c, d, diag, n):
             n = update_mag(f, p, t, a, b, c, diag, n)
         else:
             n = update_tof(f, p, t, sensor, a, c, d, diag, n)
+        # Every update can move the position (through its correlations); the robot stays inside.
+        keep_inside_arena(f.x, p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m)
     if not covariance_is_sound(f.P):
         smallest = repair_covariance(f.P)
         n = _record(diag, n, f.t_s, HEALTH, 0, smallest, nan, nan, COVARIANCE_REPAIRED)
@@ -869,7 +870,7 @@ def step(state, model, kind, sensor, t, a, b, c, d, diag, n):
     ``state`` is the filter memory (:func:`initial_memory`), ``model`` the :func:`model_record`;
     ``a, b, c`` are a three-axis reading's board axes, or for ToF ``a`` the range, ``c`` the
     signal and ``d`` the status. A reading before the filter's time is not applied
-    (``REJECT_LATE``). Each diagnostic row is ``t, kind, sensor, z, h, S, reason``. The
+    (``REJECT_LATE``). After the update the position is kept inside the arena. Each diagnostic row is ``t, kind, sensor, z, h, S, reason``. The
     covariance is checked after every reading (:func:`covariance_is_sound`) and, should it ever
     fail, repaired and a ``COVARIANCE_REPAIRED`` health row recorded.
     """

@@ -78,7 +78,7 @@ def repair_covariance(P: np.ndarray) -> tuple[np.ndarray, float]:
 def _checks_covariance(update: Callable) -> Callable:
     """Decorate an ``update_*`` method as the compiled ``step`` frames each update: a non-finite or
     late time is recorded and not applied, otherwise the filter is predicted to the reading's time
-    first; after it, the covariance is checked."""
+    first and its position kept inside the arena after it; then the covariance is checked."""
     kind = {"update_gyro": GYRO, "update_accel": ACCEL, "update_mag": MAG, "update_tof": TOF}[update.__name__]
 
     @functools.wraps(update)
@@ -92,6 +92,7 @@ def _checks_covariance(update: Callable) -> Callable:
         else:
             self.predict(t_s)
             update(self, t_s, *args, **kwargs)
+            self.x = self._inside_arena(self.x)  # every update can move the position
         self._check_covariance()
 
     return checked
@@ -335,7 +336,6 @@ class ReferenceEstimator:
                                       self.config.gating.chi2_gate, self.config.gating.tof_abs_cap_m)
         if reason == ACCEPTED:
             self._scalar_update(innovation, H, R)
-            self.x = self._inside_arena(self.x)
             self._tof_rejects = 0
         elif rules.counts_as_lost(reason):
             self._tof_rejects += 1
