@@ -84,7 +84,8 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
 
 def apply_event(est: Estimator | ReferenceEstimator, events: Events, j: int) -> None:
     """Hand event ``j`` to a streaming estimator through its public ``update_*`` methods."""
-    k, t, v = events.kind[j], float(events.t_s[j]), events.values[j].tolist()  # Python floats: cheap to unpack
+    # Python scalars: a NumPy integer compared with an IntEnum member costs microseconds.
+    k, t, v = int(events.kind[j]), float(events.t_s[j]), events.values[j].tolist()
     if k == GYRO:
         est.update_gyro(t, v[:3])
     elif k == ACCEL:
