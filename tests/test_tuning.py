@@ -16,7 +16,7 @@ import pytest
 from arenaloc.config import load_config
 from arenaloc.errors import InputError
 from arenaloc.tuning import objective as obj
-from arenaloc.tuning.executor import LocalExecutor, ProcessExecutor, make_executor
+from arenaloc.executor import LocalExecutor, ProcessExecutor, make_executor
 from arenaloc.tuning.space import (
     DEFAULT_SEARCH_SPACE,
     Param,
@@ -204,7 +204,7 @@ def test_dask_cluster_gives_the_same_tune_and_run_as_local(tmp_path):
     from click.testing import CliRunner
 
     from arenaloc.cli import cli
-    from arenaloc.tuning.executor import DaskExecutor
+    from arenaloc.executor import DaskExecutor
     from arenaloc.tuning.study import tune
 
     paths = [str(log_path(n)) for n in SHORT]

@@ -32,7 +32,7 @@ from typing import Any
 from ..config import EstimatorConfig, config_to_toml
 from ..errors import ArenalocError
 from . import objective as obj
-from .executor import Executor, LocalExecutor
+from ..executor import Executor, LocalExecutor
 from .objective import LogScore
 from .space import DEFAULT_SEARCH_SPACE, SearchSpace, apply_params
 from .work import LogJob, evaluate_log

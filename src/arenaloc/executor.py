@@ -1,0 +1,128 @@
+"""Where per-log work runs: in this process, in local worker processes, or on a Dask cluster.
+
+One interface for every batch job of the package (``arenaloc run --jobs/--dask`` and the trials
+of ``arenaloc tune``): :func:`make_executor` returns an :class:`Executor` whose ``map(fn, items)``
+yields ``fn(item)`` for each item, in the items' order, whatever order the workers finish in.
+``fn`` must be a module-level function (workers import it by name) and items small (paths and
+configs, not arrays): workers read the logs themselves. An exception raised by ``fn`` on a worker
+is raised again in the caller, at its item's place in the order.
+
+Dask workers must see the same files at the same paths (a shared filesystem), and have arenaloc
+installed in the same version.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
+
+from .errors import ArenalocError
+
+
+class Executor:
+    """Runs ``fn`` over items; subclasses decide where. Use as a context manager or call close()."""
+
+    #: How many items run at once.
+    workers: int = 1
+    #: One line saying where work runs (``local``, ``2 processes``, ``dask tcp://...``).
+    description: str = "local"
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        """``fn(item)`` for each item, in order (lazily: a local executor stops where the caller stops)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the workers (a Dask cluster is left running; only the connection closes)."""
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class LocalExecutor(Executor):
+    """In this process, one item after the other (the default, and the reference for the others)."""
+
+    workers = 1
+    description = "local"
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        for item in items:
+            yield fn(item)
+
+
+class ProcessExecutor(Executor):
+    """``jobs`` local worker processes (started with ``spawn`` on first use and kept)."""
+
+    def __init__(self, jobs: int) -> None:
+        if jobs < 1:
+            raise ArenalocError(f"--jobs must be at least 1, got {jobs}")
+        self.workers = jobs
+        self.description = f"{jobs} local processes"
+        self._pool = None
+
+    def _get_pool(self):  # noqa: ANN202 - ProcessPoolExecutor
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+        return self._pool
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        pool = self._get_pool()
+        futures = [pool.submit(fn, item) for item in items]
+        try:
+            for f in futures:
+                yield f.result()
+        finally:
+            for f in futures:
+                f.cancel()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class DaskExecutor(Executor):
+    """Tasks submitted to a running ``dask.distributed`` scheduler at ``address``."""
+
+    def __init__(self, address: str, timeout_s: float = 10.0) -> None:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ArenalocError("--dask needs dask.distributed: pip install 'arenaloc[tune]'") from None
+        try:
+            self._client = Client(address, timeout=f"{timeout_s}s", set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise ArenalocError(f"cannot reach the dask scheduler at {address}: {exc}") from None
+        self.address = address
+        self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
+        self.description = f"dask {address} ({self.workers} workers)"
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        items = list(items)
+        futures = self._client.map(fn, items, pure=False)
+        try:
+            for f in futures:
+                yield f.result()
+        finally:
+            self._client.cancel([f for f in futures if not f.done()])
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+
+def make_executor(jobs: int = 1, dask_address: str | None = None) -> Executor:
+    """An executor for ``--jobs N`` (1: this process) or ``--dask ADDRESS`` (not both)."""
+    if dask_address:
+        if jobs != 1:
+            raise ArenalocError("--jobs and --dask are alternatives: give one of them")
+        return DaskExecutor(dask_address)
+    if jobs < 1:
+        raise ArenalocError(f"--jobs must be at least 1, got {jobs}")
+    return LocalExecutor() if jobs == 1 else ProcessExecutor(jobs)
