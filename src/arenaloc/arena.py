@@ -58,6 +58,39 @@ class Arena:
         ys = self.walls[:, [1, 3]]
         return float(xs.min()), float(xs.max()), float(ys.min()), float(ys.max())
 
+    def contains(self, x_m: float, y_m: float, margin_m: float = 0.0) -> bool:
+        """Whether ``(x_m, y_m)`` is inside the walls (not inside an obstacle), ``margin_m`` from every wall.
+
+        Even-odd rule: a ray from the point crosses the wall segments an odd number of times when
+        the point is inside (the outer polygon once, each obstacle around it twice, so a point
+        inside an obstacle counts even). Holes are gaps between segments, so one ray could slip
+        out through a hole: the vote of eight rays at unrelated angles decides.
+        """
+        w = self.walls
+        a, b = w[:, 0:2], w[:, 2:4]
+        p = np.array([x_m, y_m], dtype=float)
+        if margin_m > 0 and _distance_to_segments(p, a, b).min() < margin_m:
+            return False
+        inside = 0
+        for theta in 0.3 + np.arange(8) * (2 * np.pi / 8 + 0.0137):
+            u = np.array([np.cos(theta), np.sin(theta)])
+            e = b - a
+            rel = a - p
+            den = u[0] * e[:, 1] - u[1] * e[:, 0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = (rel[:, 0] * e[:, 1] - rel[:, 1] * e[:, 0]) / den  # distance along the ray
+                along = (rel[:, 0] * u[1] - rel[:, 1] * u[0]) / den  # position on the segment, 0..1
+            hits = (np.abs(den) > 1e-12) & (s > 0) & (along >= 0) & (along < 1)
+            inside += int(np.count_nonzero(hits)) % 2
+        return inside > 4
+
+
+def _distance_to_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from point ``p`` to each segment ``a[i]``-``b[i]``."""
+    e = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-300), 0.0, 1.0)
+    return np.hypot(*(a + t[:, None] * e - p).T)
+
 
 @dataclass(frozen=True)
 class RayHit:

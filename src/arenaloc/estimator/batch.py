@@ -14,6 +14,7 @@ from . import kernels
 from .common import initial_covariance
 from .filter import Estimator
 from .reference import ReferenceEstimator
+from .start import Start, StartKind, as_start
 
 if TYPE_CHECKING:
     from .health import DivergenceEpisode
@@ -315,43 +316,49 @@ def tof_consistency(est: Estimate) -> float:
     return float(np.mean(np.minimum(nis, 25.0)))
 
 
-def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt", covariance: str = "full") -> Estimate:
+def localize(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", covariance: str = "full") -> Estimate:
     """Estimate the trajectory of ``log``: choose the start, then :func:`run_estimator`.
 
     Parameters
     ----------
-    init : str
-        ``"gt"``: start at the first valid ground-truth pose; ``"blind"``: find the start pose from
-        the first ToF readings within ``config.init.blind_region_m`` (when several poses fit them,
-        the whole log is run from each and the one whose ToF innovations fit best is kept);
-        ``"X,Y,YAW"``: an explicit pose in metres and degrees.
+    init : Start or str
+        Where to start (:class:`arenaloc.estimator.start.Start`): ``Start.from_truth()`` at the
+        first valid ground-truth pose; ``Start.blind(region)`` finds the start pose from the first
+        ToF readings within the region (default ``config.init.blind_region_m``; when several
+        poses fit them, the whole log is run from each and the one whose ToF innovations fit best
+        is kept); ``Start.pose(x, y, yaw)`` an explicit pose (m, m, rad). The strings ``"gt"``,
+        ``"blind"`` and ``"X,Y,YAW"`` (degrees) are still accepted.
     covariance : {"full", "diag", "none"}
         What to keep of the covariance per row (see :func:`run_estimator`).
 
-    With a given start pose (``gt`` or explicit), the yaw offset between that pose's frame and
+    With a given start pose (ground truth or explicit), the yaw offset between that pose's frame and
     the sensors' frame starts from a search over the first ToF readings
     (:func:`arenaloc.estimator.init.frame_yaw_offset_candidates`; when its mirror image fits as
     well, both are run and the one whose ToF innovations fit best is kept) and is refined online;
-    estimates are reported in the given frame. With ``blind`` the sensors' frame is the frame.
+    estimates are reported in the given frame. With a blind start the sensors' frame is the frame.
     """
     from dataclasses import replace
 
-    pose, blind, offset = best_start(log, config, init)
+    start = as_start(init, config)
+    pose, blind, offset = best_start(log, config, start)
     est = run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
-    return replace(est, init=init if init in ("gt", "blind") else "pose")
+    return replace(est, init=start.label)
 
 
-def start_candidates(log: SensorLog, config: EstimatorConfig, init: str) -> list[tuple[tuple[float, float, float], bool, float]]:
+def start_candidates(log: SensorLog, config: EstimatorConfig,
+                     init: Start | str) -> list[tuple[tuple[float, float, float], bool, float]]:
     """``(pose, blind, frame_yaw_offset_rad)`` of every start that fits the first readings (see :func:`localize`)."""
-    from .init import blind_candidates, frame_yaw_offset_candidates, parse_pose, pose_from_truth
+    from .init import blind_candidates, frame_yaw_offset_candidates, pose_from_truth
 
-    if init == "blind":
-        return [(pose, True, 0.0) for pose in blind_candidates(log, config)]
-    pose = pose_from_truth(log) if init == "gt" else parse_pose(init, config.arena)
+    start = as_start(init, config)
+    if start.kind is StartKind.BLIND:
+        return [(pose, True, 0.0) for pose in blind_candidates(log, start.config_for_search(config))]
+    pose = pose_from_truth(log) if start.kind is StartKind.TRUTH else start.pose_m_rad
     return [(pose, False, offset) for offset in frame_yaw_offset_candidates(log, config, pose)]
 
 
-def best_start(log: SensorLog, config: EstimatorConfig, init: str) -> tuple[tuple[float, float, float], bool, float]:
+def best_start(log: SensorLog, config: EstimatorConfig,
+               init: Start | str) -> tuple[tuple[float, float, float], bool, float]:
     """The start :func:`localize` would choose, without keeping any estimate (for streaming runs)."""
     starts = start_candidates(log, config, init)
     if len(starts) == 1:

@@ -1,0 +1,135 @@
+"""Where a run starts, as a typed value: from ground truth, at a given pose, or blind in a region.
+
+The core takes a :class:`Start` instead of a string parsed inside it; the command line's
+``--init gt|blind|X,Y,YAW`` becomes one with :meth:`Start.parse`. A start is checked against the
+arena before any log is read (:meth:`Start.check`): a pose must lie inside the walls, outside
+every obstacle and ``arena.margin_m`` from every wall (a point-in-polygon test on the wall
+segments, :meth:`arenaloc.arena.Arena.contains`, not the walls' bounding box, which would pass a
+pose in the missing corner of an L-shaped arena); a blind start's region must lie inside the
+walls.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from ..config import EstimatorConfig
+from ..errors import ArenalocError
+
+
+class StartKind(str, enum.Enum):
+    """How the start pose is found; the value is the label results carry (``init`` in ``run --json``)."""
+
+    TRUTH = "gt"
+    POSE = "pose"
+    BLIND = "blind"
+
+
+@dataclass(frozen=True)
+class Start:
+    """A run's start. Build one with :meth:`from_truth`, :meth:`pose`, :meth:`blind` or :meth:`parse`.
+
+    Attributes
+    ----------
+    kind : StartKind
+        Ground truth's first valid pose, an explicit pose, or a blind search.
+    pose_m_rad : tuple (x_m, y_m, yaw_rad) or None
+        The explicit pose (``POSE`` only).
+    region_m : tuple (x_min, x_max, y_min, y_max) or None
+        The blind search's region; None: ``config.init.blind_region_m`` (``BLIND`` only).
+    text : str
+        How the user wrote it (``--init`` value), for error messages.
+    """
+
+    kind: StartKind
+    pose_m_rad: tuple[float, float, float] | None = None
+    region_m: tuple[float, float, float, float] | None = None
+    text: str = ""
+
+    @classmethod
+    def from_truth(cls) -> Start:
+        """Start at the first ground-truth row with a valid position and quaternion."""
+        return cls(StartKind.TRUTH, text="gt")
+
+    @classmethod
+    def pose(cls, x_m: float, y_m: float, yaw_rad: float) -> Start:
+        """Start at ``(x_m, y_m)`` with heading ``yaw_rad`` (radians; ``--init`` takes degrees)."""
+        values = (float(x_m), float(y_m), float(yaw_rad))
+        if not all(math.isfinite(v) for v in values):
+            raise ArenalocError(f"start pose {values}: values must be finite")
+        return cls(StartKind.POSE, pose_m_rad=values,
+                   text=f"{values[0]:g},{values[1]:g},{math.degrees(values[2]):g}")
+
+    @classmethod
+    def blind(cls, region_m: tuple[float, float, float, float] | None = None) -> Start:
+        """Search the start from the first ToF readings within ``region_m`` (default: the config's)."""
+        if region_m is not None:
+            x0, x1, y0, y1 = (float(v) for v in region_m)
+            if not (x0 < x1 and y0 < y1):
+                raise ArenalocError(f"blind start region {tuple(region_m)}: needs x_min < x_max and y_min < y_max")
+            region_m = (x0, x1, y0, y1)
+        return cls(StartKind.BLIND, region_m=region_m, text="blind")
+
+    @classmethod
+    def parse(cls, text: str, config: EstimatorConfig | None = None) -> Start:
+        """``gt``, ``blind`` or ``X,Y,YAW`` (metres, metres, degrees) as a Start; checked when ``config`` is given."""
+        if text == "gt":
+            start = cls.from_truth()
+        elif text == "blind":
+            start = cls.blind()
+        else:
+            from .init import parse_pose
+
+            x, y, yaw = parse_pose(text, config.arena if config is not None else None)
+            start = cls(StartKind.POSE, pose_m_rad=(x, y, yaw), text=text)
+        if config is not None:
+            start.check(config)
+        return start
+
+    @property
+    def label(self) -> str:
+        """``gt``, ``pose`` or ``blind``: what a result says about how it started."""
+        return self.kind.value
+
+    def check(self, config: EstimatorConfig) -> None:
+        """Raise :class:`ArenalocError` if this start contradicts ``config.arena`` (see the module docstring)."""
+        from ..arena import Arena
+
+        arena = Arena.from_config(config.arena)
+        if self.kind is StartKind.POSE:
+            x, y, _ = self.pose_m_rad
+            m = config.arena.margin_m
+            if not arena.contains(x, y, m):
+                raise ArenalocError(f"--init {self.text!r}: position ({x:g}, {y:g}) m is not inside the arena walls "
+                                    f"less their {m:g} m margin (outside the walls, inside an obstacle or too near a wall)")
+        elif self.kind is StartKind.BLIND:
+            x0, x1, y0, y1 = self.region(config)
+            outside = [(x, y) for x in (x0, x1) for y in (y0, y1) if not arena.contains(x, y)]
+            if outside:
+                where = "the blind start region" if self.region_m is not None else "[init] blind_region_m"
+                raise ArenalocError(f"{where} ({x0:g}, {x1:g}, {y0:g}, {y1:g}) m reaches outside the arena walls "
+                                    f"(corner {outside[0][0]:g}, {outside[0][1]:g})")
+
+    def region(self, config: EstimatorConfig) -> tuple[float, float, float, float]:
+        """The blind search's region: this start's own, or ``config.init.blind_region_m``."""
+        return self.region_m if self.region_m is not None else tuple(config.init.blind_region_m)
+
+    def config_for_search(self, config: EstimatorConfig) -> EstimatorConfig:
+        """``config`` with this start's blind region in ``init.blind_region_m`` (the search reads it there)."""
+        if self.kind is not StartKind.BLIND or self.region_m is None:
+            return config
+        return config.model_copy(update={"init": config.init.model_copy(update={"blind_region_m": self.region_m})})
+
+
+def as_start(init: Start | str, config: EstimatorConfig | None = None) -> Start:
+    """A :class:`Start` from a Start or the old string form (``gt``, ``blind``, ``X,Y,YAW``),
+    checked against ``config`` when given."""
+    if isinstance(init, Start):
+        if config is not None:
+            init.check(config)
+        return init
+    if isinstance(init, str):
+        return Start.parse(init, config)
+    raise TypeError(f"start must be a Start or a string, got {type(init).__name__}")
