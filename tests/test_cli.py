@@ -97,14 +97,19 @@ def test_usage_errors_are_one_line(tmp_path):
 
 
 def test_one_bad_log_does_not_lose_the_others(tmp_path):
-    """`run good bad good --json`: the two results, one error line for the bad one, exit code 2."""
+    """`run good bad good --json`: the two results and an entry with `error` for the bad one (in
+    order, so a script can tell which log failed and why), one error line, exit code 2."""
     good = tmp_path / "straight.csv"
     arenaloc("simulate", "straight", "--seed", "1", "-o", str(good))
     bad = tmp_path / "empty.mat"
     bad.write_bytes(b"")
     proc = arenaloc("run", str(good), str(bad), str(good), "--json", "--no-write", check=False)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert [r["log"] for r in json.loads(proc.stdout)] == ["straight", "straight"]
+    entries = json.loads(proc.stdout)
+    assert [r["log"] for r in entries] == ["straight", "empty", "straight"]
+    assert entries[1] == {"log": "empty", "path": str(bad), "error": f"{bad}: file is empty", "internal": False}
+    assert "error" not in entries[0] and entries[0] == entries[2] | {"runtime_s": entries[0]["runtime_s"],
+                                                                    "wall_time_s": entries[0]["wall_time_s"]}
     errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("arenaloc: error")]
     assert errors == [f"arenaloc: error: {bad}: file is empty"]
     # Only a bad log: no table header on stdout, only the error.
@@ -143,7 +148,9 @@ def test_a_bug_on_one_log_does_not_lose_the_others(tmp_path, monkeypatch):
     monkeypatch.delenv("ARENALOC_DEBUG", raising=False)
     result = CliRunner().invoke(cli, ["run", str(paths[1]), str(paths[0]), "--json", "--no-write"])
     assert result.exit_code == 70
-    assert [r["log"] for r in json.loads(result.stdout)] == ["good"]
+    entries = json.loads(result.stdout)
+    assert [r["log"] for r in entries] == ["bad", "good"]
+    assert entries[0]["internal"] is True and entries[0]["error"] == "RuntimeError: boom"
     assert f"arenaloc: internal error: {paths[1]}: RuntimeError: boom" in result.stderr
 
 

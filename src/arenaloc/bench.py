@@ -110,6 +110,13 @@ class BenchResult:
     long_log_peak_memory_mb: float | None = None
     long_log_samples_per_s: float | None = None
     notes: list[str] = field(default_factory=list)
+    long_log_samples: int | None = None
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready dict (``bench --json``)."""
+        from dataclasses import asdict
+
+        return asdict(self)
 
 
 def bench_log(log: SensorLog, config: EstimatorConfig, repeats: int = 5, baselines: bool = True,

@@ -10,8 +10,9 @@ import os
 import sys
 from pathlib import Path
 
+import re
+
 import click
-import numpy as np
 
 from .errors import ArenalocError
 
@@ -20,15 +21,14 @@ def _echo_err(msg: str) -> None:
     click.echo(msg, err=True)
 
 
-def _load_checked(path: Path, valid_status: tuple[int, ...] = (0,)):  # noqa: ANN202 - SensorLog
-    """Read a log, print its warnings (one line each, naming the file) and return it."""
-    from .io import load_log
-    from .validation import check_log
+def _warn(line: str) -> None:
+    """The pipeline's ``notify`` for warnings: one line on stderr."""
+    _echo_err(f"arenaloc: warning: {line}")
 
-    log = load_log(path)
-    for warning in check_log(log, valid_status):
-        _echo_err(f"arenaloc: warning: {path}: {warning}")
-    return log
+
+def _notice(line: str) -> None:
+    """The pipeline's ``notify`` for progress of slow steps: one line on stderr."""
+    _echo_err(f"arenaloc: {line}")
 
 
 def _fmt_list(values: list[float]) -> str:
@@ -72,10 +72,10 @@ def cli() -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON array (one object per log) to stdout.")
 def inspect(logs: tuple[Path, ...], as_json: bool) -> None:
     """Show the streams of each LOG: readings, true rates, gaps, ranges, ground-truth quality."""
-    from .inspection import summarize_log
     from .jsonutil import dumps
+    from .pipeline import inspect_logs
 
-    summaries = [summarize_log(_load_checked(p)) for p in logs]
+    summaries = inspect_logs(logs, notify=_warn)
     if as_json:
         click.echo(dumps([s.to_dict() for s in summaries]))
     else:
@@ -84,6 +84,7 @@ def inspect(logs: tuple[Path, ...], as_json: bool) -> None:
 
 
 def _metrics_row(result: dict) -> str:
+    """One line of the `run` table from a result's ``to_dict()``."""
     if "position_rmse_m" not in result:
         return f"{result['log']:<16} {result['samples']:>7} {result['duration_s']:>8.2f} {result['runtime_s']:>8.3f}   (no ground truth)"
     return (f"{result['log']:<16} {result['samples']:>7} {result['duration_s']:>8.2f} {result['runtime_s']:>8.3f}"
@@ -130,188 +131,55 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     (70 for an internal error).
     """
     from .config import load_config
+    from .estimator.start import Start
+    from .executor import make_executor
     from .jsonutil import dumps
-    from .tuning.executor import make_executor
+    from .pipeline import RunOptions, exit_code, run_logs, write_run_report
 
     if stream and report_dir is not None:
         raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
     config = load_config(config_path)
-    if init not in ("gt", "blind"):
-        from .estimator.init import parse_pose
-
-        parse_pose(init, config.arena)  # fail before reading any log
-    if not no_write:
-        out_dir.mkdir(parents=True, exist_ok=True)
+    start = Start.parse(init, config)  # fail before reading any log
     remote = bool(dask_address)
-    failed = 0
+    options = RunOptions(config=config, start=start, covariance=covariance,
+                         out_dir=None if no_write else (Path(os.path.abspath(out_dir)) if remote else out_dir),
+                         stream=stream, keep=report_dir is not None)
+    if options.out_dir is not None:
+        options.out_dir.mkdir(parents=True, exist_ok=True)
+    human = sys.stderr if as_json else sys.stdout
+    results = []
     with make_executor(jobs, dask_address) as executor:
-        human = sys.stderr if as_json else sys.stdout
-        results = []
-        report_items = []
-        jobs_list = [{"path": Path(os.path.abspath(p)) if remote else p, "config": config, "init": init,
-                      "covariance": covariance, "out_dir": Path(os.path.abspath(out_dir)) if remote else out_dir,
-                      "no_write": no_write, "stream": stream, "keep": report_dir is not None}
-                     for p in logs]
-        for done in executor.map(_run_log_job, jobs_list):
-            for warning in done["warnings"]:
-                _echo_err(f"arenaloc: warning: {done['path']}: {warning}")
-            if done["error"] is not None:
-                # One bad log does not lose the others' results: report it, go on, fail at the end.
-                _echo_err(f"arenaloc: error: {done['error']}")
-                failed = max(failed, 2)
-                continue
-            if done["internal"] is not None:
-                _echo_err(f"arenaloc: internal error: {done['path']}: {done['internal']} "
-                          "(set ARENALOC_DEBUG=1 for a traceback)")
-                failed = 70
-                continue
-            if not results:
-                human.write(METRICS_HEADER + "\n")
-            results.append(done["result"])
-            human.write(_metrics_row(done["result"]) + "\n")
-            human.flush()
-            if done["item"] is not None:
-                report_items.append(done["item"])
+        paths = [Path(os.path.abspath(p)) if remote else p for p in logs]
+        for result in run_logs(paths, options, executor, notify=_notice):
+            results.append(result)
+            _print_run_result(result, human, first=sum(r.ok for r in results) == 1)
     if report_dir is not None:
-        index = _write_report(report_items, report_dir, config)
+        index = write_run_report(results, report_dir, config, notify=_notice)
         human.write(f"report: {index}\n")
     if as_json:
-        click.echo(dumps(results))
-    if failed:
-        sys.exit(failed)
+        click.echo(dumps([r.to_dict() for r in results]))
+    code = exit_code(results)
+    if code:
+        sys.exit(code)
 
 
-def _run_log_job(job: dict) -> dict:
-    """One log of `arenaloc run`: read, estimate, write, measure (in this process or on a worker).
-
-    Returns the log's warnings (the caller prints them, in log order), its metrics row, the
-    ``(log, estimate)`` pair when a report needs it, and the error that stopped it, if any (an
-    ``ArenalocError``, or an unexpected exception's text: a bug on one log must not lose the
-    others' results).
-    """
-    import time
-    from dataclasses import asdict
-
-    from .estimator.batch import localize
-    from .evaluation.metrics import accuracy
-    from .io import load_log
-    from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
-    from .validation import check_log
-
-    start = time.perf_counter()
-    path, config, init, covariance = job["path"], job["config"], job["init"], job["covariance"]
-    out_dir, no_write = job["out_dir"], job["no_write"]
-    done = {"path": str(path), "warnings": [], "result": None, "item": None, "error": None, "internal": None}
-    try:
-        log = load_log(path)
-        done["warnings"] = check_log(log, config.tof.valid_status)
-        if job["stream"]:
-            done["result"] = _run_streaming(log, config, init, covariance, out_dir, no_write, start)
-            done["warnings"] += _health_warnings(done["result"])
-            return done
-        est = localize(log, config, init, covariance=covariance)
-        if not no_write:
-            stem = out_dir / f"{log.name}_estimated"
-            write_estimate_mat(est, stem.with_suffix(".mat"))
-            write_estimate_csv(est, stem.with_suffix(".csv"))
-            write_tum(est, stem.with_suffix(".tum"))
-        result = {"log": log.name, "samples": log.n_samples, "duration_s": log.duration_s,
-                  "runtime_s": est.runtime_s, "init": est.init,
-                  "frame_yaw_offset_deg": float(np.degrees(est.frame_yaw_offset_rad))}
-        result["divergence"] = [asdict(e) for e in est.divergence_episodes()]
-        result["covariance_repairs"] = est.covariance_repairs
-        done["warnings"] += _health_warnings(result)
-        if log.ground_truth is not None:
-            result.update(accuracy(est.X, log.ground_truth).to_dict())
-        result["wall_time_s"] = time.perf_counter() - start
-        done["result"] = result
-        if job["keep"]:
-            done["item"] = (log, est)
-    except ArenalocError as exc:
-        done["error"] = exc
-    except Exception as exc:  # noqa: BLE001 - see the docstring
-        if os.environ.get("ARENALOC_DEBUG"):
-            raise
-        done["internal"] = f"{type(exc).__name__}: {exc}"
-    return done
-
-
-def _health_warnings(result: dict) -> list[str]:
-    """One warning line per divergence episode of a `run` result, and one for covariance repairs."""
-    out = [f"filter diverging from {e['start_s']:.1f} s to {e['end_s']:.1f} s (median ToF NIS "
-           f"{e['median_tof_nis']:.1f}; {e['ended_by']})" for e in result["divergence"]]
-    if result["covariance_repairs"]:
-        out.append(f"covariance repaired {result['covariance_repairs']} times (numerical trouble: the "
-                   "reported uncertainty is not to be trusted there)")
-    return out
-
-
-def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_write: bool,  # noqa: ANN001
-                   start: float) -> dict:
-    """`run --stream`: estimates written chunk by chunk; only x, y, yaw kept for the metrics."""
-    import time
-
-    from dataclasses import asdict
-
-    from .estimator.batch import best_start, diagnostics_dict, stream_estimates
-    from .estimator.health import covariance_repairs, divergence_episodes
-    from .estimator.state import X as IX, Y as IY, YAW as IYAW
-    from .evaluation.metrics import accuracy
-    from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows
-
-    pose, blind, offset = best_start(log, config, init)
-    pose_rows = np.empty((log.n_samples, 8))
-    csv_fh = tum_fh = None
-    if not no_write:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        stem = out_dir / f"{log.name}_estimated"
-        csv_fh = stem.with_suffix(".csv").open("w")
-        tum_fh = stem.with_suffix(".tum").open("w")
-        csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
-    t0 = time.perf_counter()
-    row = 0
-    final_offset = offset
-    try:
-        kept: list = []
-        for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
-                                               keep_diagnostics=kept):
-            final_offset = float(frame[-1])
-            pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
-            row += t.size
-            if csv_fh is not None:
-                np.savetxt(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), delimiter=",",
-                           fmt="%.9g")
-                np.savetxt(tum_fh, tum_rows(t, X), fmt="%.9f", delimiter=" ")
-    finally:
-        for fh in (csv_fh, tum_fh):
-            if fh is not None:
-                fh.close()
-    result = {"log": log.name, "samples": log.n_samples, "duration_s": log.duration_s,
-              "runtime_s": time.perf_counter() - t0, "init": init if init in ("gt", "blind") else "pose",
-              "frame_yaw_offset_deg": float(np.degrees(final_offset))}
-    diag = diagnostics_dict(np.concatenate(kept) if kept else np.zeros((0, 7)))
-    clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
-    result["divergence"] = [asdict(e) for e in divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s),
-                                                                    float(log.t_s[-1]))]
-    result["covariance_repairs"] = covariance_repairs(diag)
-    if log.ground_truth is not None:
-        result.update(accuracy(pose_rows, log.ground_truth).to_dict())
-    result["wall_time_s"] = time.perf_counter() - start
-    return result
-
-
-def _write_report(items: list, report_dir: Path, config) -> Path:  # noqa: ANN001 - EstimatorConfig
-    from .arena import Arena
-    from .evaluation.metrics import evaluate
-    from .evaluation.report import write_report
-
-    full = []
-    for log, est in items:
-        ev = None
-        if log.ground_truth is not None:
-            ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
-        full.append((log, est, ev))
-    return write_report(full, report_dir, Arena.from_config(config.arena).walls, len(config.tof.sensors))
+def _print_run_result(result, human, first: bool) -> None:  # noqa: ANN001 - RunResult, text stream
+    """A run's warnings and error on stderr, its table row (after the header, for the first good one) on ``human``."""
+    for warning in result.warnings:
+        _warn(f"{result.path}: {warning}")
+    if result.error is not None:
+        # One bad log does not lose the others' results: report it, go on, fail at the end.
+        if result.internal:
+            _echo_err(f"arenaloc: internal error: {result.path}: {result.error} (set ARENALOC_DEBUG=1 for a traceback)")
+        else:
+            _echo_err(f"arenaloc: error: {result.error}")
+        return
+    if first:
+        human.write(METRICS_HEADER + "\n")
+    human.write(_metrics_row(result.to_dict()) + "\n")
+    for flag in result.flags:
+        human.write(f"  inconsistent: {flag.line()}\n")
+    human.flush()
 
 
 @cli.command()
@@ -325,18 +193,10 @@ def _write_report(items: list, report_dir: Path, config) -> Path:  # noqa: ANN00
 def report(logs: tuple[Path, ...], est_dir: Path, out_dir: Path, config_path: Path | None) -> None:
     """Rebuild the HTML report of `arenaloc run --report` from saved estimates of each LOG."""
     from .config import load_config
-    from .io.estimates import read_estimate_mat
+    from .pipeline import report_from_estimates
 
     config = load_config(config_path)
-    items = []
-    for path in logs:
-        log = _load_checked(path, config.tof.valid_status)
-        est = read_estimate_mat(est_dir / f"{log.name}_estimated.mat")
-        if est.X.shape[0] != log.n_samples:
-            raise ArenalocError(f"{est_dir / (log.name + '_estimated.mat')}: {est.X.shape[0]} rows, "
-                                f"but {path} has {log.n_samples}")
-        items.append((log, est))
-    click.echo(f"report: {_write_report(items, out_dir, config)}")
+    click.echo(f"report: {report_from_estimates(logs, est_dir, out_dir, config, notify=_notice)}")
 
 
 @cli.command()
@@ -357,31 +217,19 @@ def calibrate(logs: tuple[Path, ...], out_path: Path, config_path: Path | None, 
     walls and per-log heading offsets; stream rates and ToF lag. Writes a profile that keeps the
     base config's filter settings and replaces only sensor and geometry values.
     """
-    import datetime
-
-    from .calibration import calibrate as run_calibration
     from .config import load_config
     from .jsonutil import dumps
+    from .pipeline import calibrate_logs
 
-    base = load_config(config_path)
-    loaded = [_load_checked(p) for p in logs]
-    cal = run_calibration(loaded, base=base)
-    names = " ".join(str(p) for p in logs)
-    header = (f"# arenaloc robot profile, written by `arenaloc calibrate` on {datetime.date.today().isoformat()}\n"
-              f"# from: {names}\n"
-              "# Sensor and geometry values are calibrated; filter settings (process, gating, stillness, init,\n"
-              "# timing, accel.noise_mps2, ToF gates) are the base config's. See README, 'The robot profile'.\n")
-    out_path.write_text(header + cal.to_toml(base), encoding="utf-8")
+    result = calibrate_logs(logs, out_path, load_config(config_path), report_dir, notify=_warn)
     human = sys.stderr if as_json else sys.stdout
-    human.write(f"profile: {out_path}\n")
-    if report_dir is not None:
-        from .calibration.report import write_report
-
-        human.write(f"report: {write_report(cal, loaded, report_dir)}\n")
+    human.write(f"profile: {result.profile}\n")
+    if result.report is not None:
+        human.write(f"report: {result.report}\n")
     if as_json:
-        click.echo(dumps(cal.summary()))
+        click.echo(dumps(result.to_dict()))
     else:
-        _print_calibration(cal.summary(), human)
+        _print_calibration(result.to_dict(), human)
 
 
 def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text stream
@@ -481,62 +329,28 @@ def tune(logs: tuple[Path, ...], trials: int, storage: str | None, study_name: s
     those within that fraction of the lowest). The study is kept in --storage as it goes: after a crash, the same command with
     --resume loses no finished trial.
     """
-    import datetime
-
-    try:
-        import optuna  # noqa: F401
-    except ImportError:
-        raise ArenalocError("tune needs Optuna, Dask and tqdm: pip install 'arenaloc[tune]'") from None
     from .config import load_config
+    from .executor import make_executor
     from .jsonutil import dumps
-    from .tuning.executor import make_executor
-    from .tuning.space import DEFAULT_SEARCH_SPACE, load_search_space
-    from .tuning.study import default_storage, leave_one_out, redact, tune as run_tune, tuned_toml
+    from .pipeline import tune_logs
 
-    base = load_config(config_path)
-    space = load_search_space(params_path, base) if params_path is not None else DEFAULT_SEARCH_SPACE
-    loaded = [_load_checked(p, base.tof.valid_status) for p in logs]
-    names = [log.name for log in loaded]
-    for p, log in zip(logs, loaded):
-        if log.ground_truth is None:
-            raise ArenalocError(f"{p}: no ground truth: tune scores configurations against it")
-    if len(set(names)) != len(names):
-        raise ArenalocError(f"two logs have the same name: {sorted({n for n in names if names.count(n) > 1})}")
-    if cv == "leave-one-out" and len(logs) < 2:
-        raise ArenalocError("--cv leave-one-out needs at least two logs")
-    del loaded
-    paths = [os.path.abspath(p) for p in logs]
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    storage = storage or default_storage(out_path)
     human = sys.stderr if as_json else sys.stdout
-    with make_executor(jobs, dask_address) as executor:
-        human.write(f"tuning {len(space)} settings on {', '.join(names)}: {trials} trials, study {study_name!r} in "
-                    f"{redact(storage)}, {executor.description}\n")
-        human.flush()
-        result = run_tune(paths, base, trials=trials, storage=storage, study_name=study_name, space=space,
-                          resume=resume, seed=seed, executor=executor, progress=not as_json, names=names,
-                          tolerance=tolerance, robust_weight=robust_weight)
-        _print_tune(result, human)
-        folds = None
-        if cv == "leave-one-out":
-            folds = leave_one_out(paths, base, trials=trials, storage=storage, study_name=study_name, space=space,
-                                  resume=resume, seed=seed, executor=executor, progress=not as_json, names=names,
-                                  tolerance=tolerance, robust_weight=robust_weight)
-            _print_folds(folds, human)
-    out_path.write_text(tuned_toml(result, datetime.date.today().isoformat()), encoding="utf-8")
-    human.write(f"tuned config: {out_path}\n")
-    doc = result.to_dict()
-    doc["output"] = str(out_path)
-    doc["cv"] = None if folds is None else {"method": "leave-one-out", "trials_per_fold": trials,
-                                            "folds": [f.to_dict() for f in folds]}
-    if report_dir is not None:
-        from .tuning.report import write_report
 
-        index = write_report(result, report_dir, folds)
-        human.write(f"report: {index}\n")
-        doc["report"] = str(index)
+    def say(line: str) -> None:
+        human.write(line + "\n")
+        human.flush()
+
+    with make_executor(jobs, dask_address) as executor:
+        run = tune_logs(logs, load_config(config_path), out_path, trials=trials, storage=storage,
+                        study_name=study_name, params_path=params_path, resume=resume, report_dir=report_dir,
+                        leave_one_out=cv == "leave-one-out", executor=executor, seed=seed, tolerance=tolerance,
+                        robust_weight=robust_weight, progress=not as_json, notify=say,
+                        on_result=lambda r: _print_tune(r, human), on_folds=lambda f: _print_folds(f, human))
+    human.write(f"tuned config: {run.output}\n")
+    if run.report is not None:
+        human.write(f"report: {run.report}\n")
     if as_json:
-        click.echo(dumps(doc))
+        click.echo(dumps(run.to_dict()))
 
 
 def _print_tune(result, out) -> None:  # noqa: ANN001 - TuneResult, text stream
@@ -572,10 +386,6 @@ def _print_folds(folds: list, out) -> None:  # noqa: ANN001 - text stream
     out.flush()
 
 
-def _default_data_dir() -> Path:
-    return Path(os.environ.get("ARENALOC_DATA", "../shared/data"))
-
-
 @cli.command()
 @click.option("--data", "data_dir", type=click.Path(path_type=Path), default=None,
               help="Folder of real logs (*.mat) to time as well [default: $ARENALOC_DATA or ../shared/data].")
@@ -599,118 +409,59 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
     reporting RMSE clean vs faulted and the time to get back within 5 cm after the blackout.
     Random faults are drawn --draws times: median ratio, and the worst draw.
     """
-    from dataclasses import asdict
-
-    from . import bench as b
-    from .config import default_config
-    from .io import load_log
     from .jsonutil import dumps
+    from .pipeline import bench_faults, bench_throughput
 
-    config = default_config()
-    data_dir = data_dir if data_dir is not None else _default_data_dir()
-    if faults:
-        if not data_dir.is_dir():
-            raise ArenalocError(f"{data_dir}: no such folder of real task logs (--faults needs them)")
-        paths = sorted(data_dir.glob("task*.mat"))
-        if not paths:
-            raise ArenalocError(f"{data_dir}: no task*.mat logs in this folder (--faults needs them)")
-        _bench_faults([load_log(p) for p in paths], config, as_json, draws)
-        return
-    logs = []
-    notes = []
-    if data_dir.is_dir():
-        logs += [load_log(p) for p in sorted(data_dir.glob("task*.mat"))]
-    else:
-        notes.append(f"no real logs at {data_dir}: timing simulated data only")
-    logs += _bench_simulated_logs()
-    if not logs:
-        raise ArenalocError("nothing to benchmark: no real logs and no simulator")
-    filterpy = b.has_filterpy()
-    if not filterpy:
-        notes.append("FilterPy not installed (pip install 'arenaloc[bench]'): no baseline")
     human = sys.stderr if as_json else sys.stdout
+    if faults:
+        human.write(f"random faults: median over {draws} draws (worst draw in brackets)\n")
+        human.write(f"{'log':<10} {'fault':<22} {'clean_m':>8} {'faulted_m':>9} {'ratio':>6} {'finite':>6}"
+                    f" {'blackout_max_m':>14} {'back_in_5cm_s':>13}\n")
+        rows = bench_faults(data_dir, draws, on_row=lambda r: _print_fault_row(r, human))
+        if as_json:
+            from dataclasses import asdict
+
+            click.echo(dumps([asdict(r) for r in rows]))
+        return
     human.write(f"{'log':<16} {'rows':>7} {'compiled/s':>11} {'x_realtime':>10} {'stream/s':>9} {'lat_med_us':>10}"
                 f" {'lat_p99_us':>10} {'reference/s':>11} {'filterpy/s':>10} {'vs_fpy':>7}\n")
-    results = []
-    for log in logs:
-        r = b.bench_log(log, config, repeats=repeats, filterpy=filterpy)
-        results.append(r)
-        fp = f"{r.filterpy_samples_per_s:>10.0f} {r.compiled_samples_per_s / r.filterpy_samples_per_s:>6.0f}x" \
-            if r.filterpy_samples_per_s else f"{'-':>10} {'-':>7}"
-        human.write(f"{r.log:<16} {r.samples:>7} {r.compiled_samples_per_s:>11.0f} {r.compiled_samples_per_s / 200:>10.0f}"
-                    f" {r.streaming_samples_per_s:>9.0f} {r.streaming_latency_median_us:>10.1f}"
-                    f" {r.streaming_latency_p99_us:>10.1f} {r.reference_samples_per_s:>11.0f} {fp}\n")
+
+    def say(line: str) -> None:
+        human.write(line + "\n")
         human.flush()
-    total = sum(r.samples for r in results)
 
-    def overall(attr: str) -> float | None:
-        if any(getattr(r, attr) is None for r in results):
-            return None
-        return total / sum(r.samples / getattr(r, attr) for r in results)
-
-    compiled, reference, fpy = overall("compiled_samples_per_s"), overall("reference_samples_per_s"), \
-        overall("filterpy_samples_per_s")
-    peak_mb, _ = b.peak_memory_of_run(max(logs, key=lambda lg: lg.n_samples), config)
-    result = b.BenchResult(
-        logs=results, compiled_samples_per_s=compiled, reference_samples_per_s=reference,
-        filterpy_samples_per_s=fpy, speedup_vs_filterpy=compiled / fpy if fpy else None,
-        speedup_vs_reference=compiled / reference if reference else None, realtime_factor=compiled / 200.0,
-        streaming_latency_median_us=float(np.median([r.streaming_latency_median_us for r in results])),
-        streaming_latency_p99_us=float(np.median([r.streaming_latency_p99_us for r in results])),
-        peak_memory_mb=peak_mb, notes=notes)
-    if long_hours > 0:
-        from dataclasses import replace as dc_replace
-
-        from .simulation import simulate as run_simulation
-
-        human.write(f"simulating a {long_hours:g} h log for the memory test ...\n")
-        human.flush()
-        long_log = run_simulation("random", seed=0, duration_s=3600.0 * long_hours)
-        long_peak, long_rate = b.peak_memory_of_run(long_log, config, covariance="full")
-        result = dc_replace(result, long_log_hours=long_hours, long_log_peak_memory_mb=long_peak,
-                            long_log_samples_per_s=long_rate)
-        human.write(f"{long_hours:g} h log: {long_log.n_samples:,} rows, full covariance: peak memory of the run"
-                    f" {long_peak:,.0f} MB (estimate {long_log.n_samples * 72 * 8 / 1e6:,.0f} MB of it),"
-                    f" {long_rate:,.0f} rows/s\n")
+    result = bench_throughput(data_dir, repeats, long_hours, on_log=lambda r: _print_bench_row(r, human), notify=say)
+    if result.long_log_hours:
+        human.write(f"{result.long_log_hours:g} h log: {result.long_log_samples:,} rows, full covariance: peak memory "
+                    f"of the run {result.long_log_peak_memory_mb:,.0f} MB (estimate "
+                    f"{result.long_log_samples * 72 * 8 / 1e6:,.0f} MB of it), {result.long_log_samples_per_s:,.0f} rows/s\n")
+    compiled = result.compiled_samples_per_s
     human.write(f"overall: compiled {compiled:,.0f} rows/s ({compiled / 200:,.0f}x real time)"
-                + (f", {result.speedup_vs_filterpy:.0f}x FilterPy" if fpy else "")
-                + (f", {result.speedup_vs_reference:.0f}x reference" if reference else "")
+                + (f", {result.speedup_vs_filterpy:.0f}x FilterPy" if result.filterpy_samples_per_s else "")
+                + (f", {result.speedup_vs_reference:.0f}x reference" if result.reference_samples_per_s else "")
                 + f"; streaming latency median {result.streaming_latency_median_us:.1f} us,"
-                  f" p99 {result.streaming_latency_p99_us:.1f} us; peak memory {peak_mb:.1f} MB\n")
-    for note in notes:
+                  f" p99 {result.streaming_latency_p99_us:.1f} us; peak memory {result.peak_memory_mb:.1f} MB\n")
+    for note in result.notes:
         human.write(f"note: {note}\n")
     if as_json:
-        click.echo(dumps(asdict(result)))
+        click.echo(dumps(result.to_dict()))
 
 
-def _bench_faults(logs: list, config, as_json: bool, draws: int) -> None:  # noqa: ANN001 - SensorLog, EstimatorConfig
-    from dataclasses import asdict
-
-    from . import bench as b
-    from .jsonutil import dumps
-
-    human = sys.stderr if as_json else sys.stdout
-    human.write(f"random faults: median over {draws} draws (worst draw in brackets)\n")
-    human.write(f"{'log':<10} {'fault':<22} {'clean_m':>8} {'faulted_m':>9} {'ratio':>6} {'finite':>6}"
-                f" {'blackout_max_m':>14} {'back_in_5cm_s':>13}\n")
-    rows = []
-    for log in logs:
-        for r in b.fault_bench(log, config, draws=draws):
-            rows.append(r)
-            extra = (f" {r.max_error_during_blackout_m:>14.3f} {r.recovery_s:>13.2f}"
-                     if r.recovery_s is not None else (f"  (worst {max(r.draw_ratios):.2f})" if r.draw_ratios else ""))
-            human.write(f"{r.log:<10} {r.fault:<22} {r.clean_position_rmse_m:>8.4f} {r.position_rmse_m:>9.4f}"
-                        f" {r.ratio:>6.2f} {str(r.finite):>6}{extra}\n")
-        human.flush()
-    if as_json:
-        click.echo(dumps([asdict(r) for r in rows]))
+def _print_bench_row(r, human) -> None:  # noqa: ANN001 - LogBench, text stream
+    fp = f"{r.filterpy_samples_per_s:>10.0f} {r.compiled_samples_per_s / r.filterpy_samples_per_s:>6.0f}x" \
+        if r.filterpy_samples_per_s else f"{'-':>10} {'-':>7}"
+    human.write(f"{r.log:<16} {r.samples:>7} {r.compiled_samples_per_s:>11.0f} {r.compiled_samples_per_s / 200:>10.0f}"
+                f" {r.streaming_samples_per_s:>9.0f} {r.streaming_latency_median_us:>10.1f}"
+                f" {r.streaming_latency_p99_us:>10.1f} {r.reference_samples_per_s:>11.0f} {fp}\n")
+    human.flush()
 
 
-def _bench_simulated_logs() -> list:
-    """The simulated circuit (seed 0): always there, whatever data the machine has."""
-    from .simulation import simulate
-
-    return [simulate("circuit", seed=0)]
+def _print_fault_row(r, human) -> None:  # noqa: ANN001 - FaultResult, text stream
+    extra = (f" {r.max_error_during_blackout_m:>14.3f} {r.recovery_s:>13.2f}"
+             if r.recovery_s is not None else (f"  (worst {max(r.draw_ratios):.2f})" if r.draw_ratios else ""))
+    human.write(f"{r.log:<10} {r.fault:<22} {r.clean_position_rmse_m:>8.4f} {r.position_rmse_m:>9.4f}"
+                f" {r.ratio:>6.2f} {str(r.finite):>6}{extra}\n")
+    human.flush()
 
 
 @cli.command()
@@ -722,20 +473,10 @@ def _bench_simulated_logs() -> list:
 @click.option("--holes", is_flag=True, help="Put holes in the walls, through which a beam sees an outer wall.")
 def simulate(scenario: str, out_path: Path | None, seed: int, duration_s: float | None, holes: bool) -> None:
     """Simulate a run of SCENARIO (circuit, straight, spin, random, still) and write it as a log."""
-    from .io.csv import write_csv_log
-    from .io.simulink import write_plain_mat
-    from .simulation import simulate as run_simulation
+    from .pipeline import simulate_log
 
-    options = {"wall_holes": True} if holes else {}
-    log = run_simulation(scenario, seed=seed, duration_s=duration_s, **options)
-    path = out_path if out_path is not None else Path(f"{log.name}.csv")
-    if path.suffix.lower() == ".mat":
-        write_plain_mat(log, path)
-    elif path.suffix.lower() == ".csv":
-        write_csv_log(log, path)
-    else:
-        raise ArenalocError(f"{path}: unknown output format {path.suffix or '(no suffix)'}; use .csv or .mat")
-    click.echo(f"{path}: {log.n_samples} rows, {log.duration_s:.1f} s of {scenario} (seed {seed})")
+    r = simulate_log(scenario, out_path, seed=seed, duration_s=duration_s, holes=holes)
+    click.echo(f"{r.path}: {r.samples} rows, {r.duration_s:.1f} s of {scenario} (seed {seed})")
 
 
 @cli.command()
@@ -744,33 +485,44 @@ def simulate(scenario: str, out_path: Path | None, seed: int, duration_s: float 
 @click.option("--seed", default=0, show_default=True, help="Seed of the simulated circuit.")
 def demo(out_dir: Path, seed: int) -> None:
     """Simulate a circuit, estimate it, evaluate against the exact truth, write the report."""
-    from .config import default_config
-    from .estimator.batch import localize
-    from .evaluation.metrics import evaluate
-    from .io.csv import write_csv_log
-    from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
-    from .simulation import simulate as run_simulation
+    from .pipeline import demo as run_demo
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    config = default_config()
-    click.echo("simulating a task2-like circuit (IMU 104 Hz with dropped packets, 3 ToF at 10 Hz, mocap truth) ...")
-    log = run_simulation("circuit", seed=seed)
-    log_path = write_csv_log(log, out_dir / f"{log.name}.csv")
-    click.echo("estimating (the first run compiles the filter; later runs load it from the cache) ...")
-    est = localize(log, config, "gt")
-    stem = out_dir / f"{log.name}_estimated"
-    write_estimate_mat(est, stem.with_suffix(".mat"))
-    write_estimate_csv(est, stem.with_suffix(".csv"))
-    write_tum(est, stem.with_suffix(".tum"))
-    ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
-    index = _write_report([(log, est)], out_dir / "report", config)
-    a = ev.accuracy
-    click.echo(f"\n{log.name}: {log.n_samples} rows, {log.duration_s:.1f} s; filter time {est.runtime_s * 1e3:.1f} ms")
+    r = run_demo(out_dir, seed, notify=click.echo)
+    a = r.accuracy
+    click.echo(f"\n{r.log}: {r.samples} rows, {r.duration_s:.1f} s; filter time {r.runtime_s * 1e3:.1f} ms")
     click.echo(f"  position RMSE {a.position_rmse_m:.4f} m, yaw RMSE {a.yaw_rmse_deg:.2f} deg, "
                f"max error {a.max_position_error_m:.3f} m, final error {a.final_position_error_m:.3f} m")
-    click.echo(f"  NEES mean {ev.nees_mean:.2f} (3 if consistent); RPE over 1 s {ev.rpe_translation_rmse_m:.4f} m")
-    click.echo(f"\nlog:       {log_path}\nestimates: {stem}.mat / .csv / .tum\nreport:    {index}")
-    click.echo(f"next: arenaloc run {log_path} --report {out_dir / 'report_again'}")
+    click.echo(f"  NEES mean {r.nees_mean:.2f} (3 if consistent); RPE over 1 s {r.rpe_translation_rmse_m:.4f} m")
+    stem = r.estimates[0].rsplit(".", 1)[0] if r.estimates else ""
+    click.echo(f"\nlog:       {r.log_path}\nestimates: {stem}.mat / .csv / .tum\nreport:    {r.report}")
+    click.echo(f"next: arenaloc run {r.log_path} --report {out_dir / 'report_again'}")
+
+
+#: What an option's value looks like when it is really the next option (``-o``, ``--json``), not a
+#: negative number (``--init -0.5,0,90``).
+_LOOKS_LIKE_OPTION = re.compile(r"^--?[A-Za-z]")
+
+
+def _refuse_option_like(ctx: click.Context, param: click.Parameter, value):  # noqa: ANN001, ANN202
+    """Refuse ``--report -o``: click would take ``-o`` as the folder and the real folder as a LOG."""
+    if isinstance(value, str) or isinstance(value, os.PathLike):
+        text = os.fspath(value)
+        if _LOOKS_LIKE_OPTION.match(text):
+            raise click.UsageError(f"option {param.opts[-1]} needs a value, got the option {text!r} "
+                                   f"(a file or folder whose name starts with '-': write ./{text})", ctx)
+    return value
+
+
+def _guard_option_values(group: click.Group) -> None:
+    """Give every option that takes a value (of every command) the check :func:`_refuse_option_like`."""
+    for command in group.commands.values():
+        for param in command.params:
+            if isinstance(param, click.Option) and not param.is_flag and param.callback is None \
+                    and not param.hidden and param.name not in ("help", "version"):
+                param.callback = _refuse_option_like
+
+
+_guard_option_values(cli)
 
 
 def main() -> None:

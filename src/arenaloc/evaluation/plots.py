@@ -26,35 +26,108 @@ REASON_COLOURS = {
 }
 
 
-def trajectory(log: SensorLog, est: Estimate, walls: np.ndarray, ellipse_every_s: float = 2.0) -> plt.Figure:
-    """Estimated and true trajectory over the arena walls, with 2-sigma position ellipses."""
-    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+def _time_marks(ax, t: np.ndarray, x: np.ndarray, y: np.ndarray, every_s: float, label_every: int = 1) -> None:  # noqa: ANN001
+    """A dot every ``every_s`` seconds along the path, every ``label_every``-th one labelled with its time."""
+    marks = np.arange(0.0, t[-1] + 1e-9, every_s)
+    idx = np.searchsorted(t, marks)
+    idx = idx[idx < t.size]
+    ax.plot(x[idx], y[idx], "o", ms=3, color="k", zorder=4)
+    for k, i in enumerate(idx):
+        if k % label_every == 0 and np.isfinite(x[i]) and np.isfinite(y[i]):
+            ax.annotate(f"{t[i]:.0f} s", (x[i], y[i]), xytext=(3, 3), textcoords="offset points", fontsize=7,
+                        color="0.15", zorder=5)
+
+
+def _coloured_path(ax, x: np.ndarray, y: np.ndarray, c: np.ndarray, norm, cmap: str = "viridis"):  # noqa: ANN001, ANN202
+    """The path ``(x, y)`` as segments coloured by ``c`` (evo's APE map plot); returns the collection."""
+    from matplotlib.collections import LineCollection
+
+    pts = np.column_stack([x, y])
+    seg = np.stack([pts[:-1], pts[1:]], axis=1)
+    ok = np.all(np.isfinite(seg), axis=(1, 2)) & np.isfinite(c[:-1])
+    lc = LineCollection(seg[ok], cmap=cmap, norm=norm, lw=1.8, zorder=3)
+    lc.set_array(c[:-1][ok])
+    ax.add_collection(lc)
+    return lc
+
+
+def worst_window(t: np.ndarray, err: np.ndarray, half_width_s: float = 3.0) -> np.ndarray:
+    """Rows within ``half_width_s`` of the row with the largest finite ``err`` (all rows if none is finite)."""
+    if not np.isfinite(err).any():
+        return np.ones(t.size, bool)
+    k = int(np.nanargmax(err))
+    return np.abs(t - t[k]) <= half_width_s
+
+
+def trajectory(log: SensorLog, est: Estimate, walls: np.ndarray, mark_every_s: float = 10.0) -> plt.Figure:
+    """Left: the estimate over the arena, coloured by its position error against ground truth (as
+    evo's APE map plot), with time marks. Right: zoomed on the worst few seconds, at true scale,
+    with ground truth, time marks each second and the filter's 2-sigma position ellipses.
+
+    Without ground truth the colour is the filter's own 2-sigma position uncertainty (and the zoom
+    is on its largest), or time when no covariance was kept.
+    """
+    from matplotlib.colors import Normalize
+
+    t = est.t_s - est.t_s[0]
+    x, y = est.X[:, X], est.X[:, Y]
+    gt = log.ground_truth
+    cov = est.P is not None and est.P.ndim == 3
+    if gt is not None:
+        c, what = position_error_m(est.X, gt), "position error [m]"
+    elif est.P is not None:
+        var = np.einsum("nii->ni", est.P) if est.P.ndim == 3 else est.P
+        c, what = 2 * np.sqrt(var[:, X] + var[:, Y]), "2-sigma position uncertainty [m] (no ground truth)"
+    else:
+        c, what = t, "time [s] (no ground truth)"
+    finite = c[np.isfinite(c)]
+    norm = Normalize(0.0, float(np.percentile(finite, 99.5)) if finite.size else 1.0)
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12.5, 6.2), gridspec_kw={"width_ratios": [1.0, 1.0]})
     for w in walls:
         ax.plot([w[0], w[2]], [w[1], w[3]], color="0.2", lw=3, solid_capstyle="butt")
-    gt = log.ground_truth
     if gt is not None:
         ok = gt.valid_position()
-        ax.plot(gt.position_m[ok, 0], gt.position_m[ok, 1], color="tab:green", lw=1.5, label="ground truth")
-    ax.plot(est.X[:, X], est.X[:, Y], color="tab:blue", lw=1.0, label="estimate")
-    if est.P is not None and est.P.ndim == 3:
-        step = max(1, int(round(ellipse_every_s / max(np.median(np.diff(est.t_s)), 1e-6))))
-        for i in range(0, est.t_s.size, step):
-            cov = est.P[i][np.ix_([X, Y], [X, Y])]
-            vals, vecs = np.linalg.eigh(cov)
+        for a in (ax, zoom):
+            a.plot(gt.position_m[ok, 0], gt.position_m[ok, 1], color="0.55", lw=0.9, ls="--", label="ground truth",
+                   zorder=2)
+    lc = _coloured_path(ax, x, y, c, norm)
+    _time_marks(ax, t, x, y, mark_every_s)
+    ax.plot(x[0], y[0], "s", color="k", ms=6, label="start", zorder=5)
+    win = worst_window(t, c if gt is not None or est.P is not None else np.zeros_like(t))
+    xs, ys = x[win], y[win]
+    if gt is not None:
+        xs = np.concatenate([xs, gt.position_m[win, 0]])
+        ys = np.concatenate([ys, gt.position_m[win, 1]])
+    ok = np.isfinite(xs) & np.isfinite(ys)
+    cx, cy = (0.5 * (xs[ok].min() + xs[ok].max()), 0.5 * (ys[ok].min() + ys[ok].max())) if ok.any() else (0.0, 0.0)
+    half = 0.6 * max(np.ptp(xs[ok]) if ok.any() else 0.1, np.ptp(ys[ok]) if ok.any() else 0.1, 0.05)
+    ax.add_patch(plt.Rectangle((cx - half, cy - half), 2 * half, 2 * half, fill=False, ls=":", color="tab:red",
+                               lw=1.2, zorder=6, label="zoomed region (right)"))
+    for w in walls:
+        zoom.plot([w[0], w[2]], [w[1], w[3]], color="0.2", lw=3, solid_capstyle="butt")
+    _coloured_path(zoom, x, y, c, norm)
+    if cov:
+        step = max(1, int(round(0.5 / max(np.median(np.diff(est.t_s)), 1e-6))))
+        for i in np.flatnonzero(win)[::step]:
+            vals, vecs = np.linalg.eigh(est.P[i][np.ix_([X, Y], [X, Y])])
             angle = np.degrees(np.arctan2(vecs[1, 1], vecs[0, 1]))
-            # Drawn 10x larger: a 1 cm ellipse would be invisible at arena scale.
-            e = Ellipse((est.X[i, X], est.X[i, Y]), 2 * 2 * 10 * np.sqrt(vals[1]), 2 * 2 * 10 * np.sqrt(vals[0]),
-                        angle=angle, fill=False, color="tab:blue", alpha=0.6, lw=0.8)
-            ax.add_patch(e)
-        ax.plot([], [], color="tab:blue", alpha=0.6, lw=0.8, label="2-sigma ellipse (x10)")
-    ax.plot(est.X[0, X], est.X[0, Y], "o", color="tab:blue", ms=5)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
+            zoom.add_patch(Ellipse((x[i], y[i]), 2 * 2 * np.sqrt(max(vals[1], 0.0)), 2 * 2 * np.sqrt(max(vals[0], 0.0)),
+                                   angle=angle, fill=False, color="tab:blue", alpha=0.7, lw=0.8, zorder=4))
+        zoom.plot([], [], color="tab:blue", alpha=0.7, lw=0.8, label="2-sigma ellipse (true scale)")
+    sel = np.flatnonzero(win)
+    _time_marks(zoom, t[sel], x[sel], y[sel], 1.0)
+    zoom.set_xlim(cx - half, cx + half)
+    zoom.set_ylim(cy - half, cy + half)
+    zoom.set_title(f"worst {t[sel[0]]:.0f}-{t[sel[-1]]:.0f} s, zoomed ({2 * half * 100:.0f} cm across)", fontsize=10)
+    for a in (ax, zoom):
+        a.set_aspect("equal")
+        a.set_xlabel("x [m]")
+        a.grid(alpha=0.3)
+        a.legend(loc="upper right", fontsize=7)
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{log.name}: trajectory")
-    ax.legend(loc="upper right", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
+    ax.set_title(f"{log.name}: trajectory coloured by {what.split(' [')[0]}", fontsize=10)
+    ax.autoscale_view()
+    fig.colorbar(lc, ax=[ax, zoom], shrink=0.85, label=what, pad=0.02)
     return fig
 
 
@@ -114,21 +187,46 @@ def tof_ranges(log: SensorLog, est: Estimate, n_sensors: int) -> plt.Figure:
     return fig
 
 
+def _moving_mean(t: np.ndarray, v: np.ndarray, window_s: float) -> np.ndarray:
+    """Mean of ``v`` over the trailing ``window_s`` seconds at each sample (``t`` sorted)."""
+    c = np.concatenate([[0.0], np.cumsum(v)])
+    lo = np.searchsorted(t, t - window_s, side="left")
+    hi = np.arange(1, t.size + 1)
+    return (c[hi] - c[lo]) / np.maximum(hi - lo, 1)
+
+
 def innovations(log: SensorLog, est: Estimate, n_sensors: int) -> plt.Figure:
-    """NIS of the accepted ToF and accelerometer updates over time, with the 95% bound."""
+    """NIS of the accepted ToF and accelerometer updates over time, with the 95% bound.
+
+    Each NIS is drawn as it is (no floor: an innovation of exactly zero has no place on a log
+    axis and is left out, rather than piled on a clipping line); the y axis starts at the
+    1st percentile. The accelerometer's dense cloud also gets its 2-second moving mean, which is
+    1 for a consistent model.
+    """
     from .metrics import CHI2_95_1DOF
 
     d = est.diagnostics
     t0 = est.t_s[0]
     fig, axes = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
     ok = d["reason"] == 0
-    for s in range(n_sensors):
-        m = ok & (d["kind"] == TOF) & (d["sensor"] == s) & np.isfinite(d["S"])
-        nis = (d["z"][m] - d["h"][m]) ** 2 / d["S"][m]
-        axes[0].semilogy(est.row_time(d["t_s"][m]) - t0, np.maximum(nis, 1e-4), ".", ms=2.5, label=f"tof{s + 1}")
-    m = ok & (d["kind"] == ACCEL) & np.isfinite(d["S"])
-    nis = (d["z"][m] - d["h"][m]) ** 2 / d["S"][m]
-    axes[1].semilogy(est.row_time(d["t_s"][m]) - t0, np.maximum(nis, 1e-4), ".", ms=1, color="tab:gray", label="accelerometer")
+    for ax, series in ((axes[0], [(f"tof{s + 1}", ok & (d["kind"] == TOF) & (d["sensor"] == s), 2.5, None)
+                                  for s in range(n_sensors)]),
+                       (axes[1], [("accelerometer", ok & (d["kind"] == ACCEL), 1, "tab:gray")])):
+        low = []
+        for name, m, ms, colour in series:
+            m = m & np.isfinite(d["S"]) & (d["S"] > 0)
+            nis = (d["z"][m] - d["h"][m]) ** 2 / d["S"][m]
+            tt = est.row_time(d["t_s"][m]) - t0
+            pos = nis > 0
+            ax.semilogy(tt[pos], nis[pos], ".", ms=ms, color=colour, label=name)
+            if pos.any():
+                low.append(np.percentile(nis[pos], 1))
+            if colour is not None and nis.size:
+                order = np.argsort(tt, kind="stable")
+                ax.semilogy(tt[order], _moving_mean(tt[order], nis[order], 2.0), "-", color="k", lw=1.0,
+                            label="2 s moving mean")
+        if low:
+            ax.set_ylim(bottom=min(low))
     for ax in axes:
         ax.axhline(CHI2_95_1DOF, color="tab:red", lw=0.8, label="95% bound")
         ax.set_ylabel("NIS")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,7 +13,8 @@ import numpy as np
 
 from ..estimator.batch import Estimate
 from ..log import SensorLog
-from .metrics import CHI2_95_1DOF, CHI2_95_3DOF, Evaluation
+from .consistency import CHI2_999_1DOF, CHI2_999_3DOF, ConsistencyFlag, consistency_flags
+from .metrics import CHI2_95_1DOF, CHI2_95_3DOF, Evaluation, sensor_stats
 
 STYLE = """
 body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1100px; color: #222; }
@@ -21,6 +23,11 @@ th, td { border: 1px solid #ccc; padding: 3px 9px; text-align: right; font-size:
 th { background: #f2f2f2; } td.l, th.l { text-align: left; }
 img { max-width: 100%; border: 1px solid #eee; margin: 0.4em 0; }
 .note { color: #555; font-size: 0.9em; } h1 { font-size: 1.5em; } h2 { font-size: 1.15em; margin-top: 1.4em; }
+.flag { color: #8a1c00; background: #fff0e8; border: 1px solid #e0a080; padding: 1px 6px; border-radius: 3px;
+        font-size: 0.85em; white-space: nowrap; }
+tr.flagged td { background: #fff6f0; }
+div.flags { border: 2px solid #d0502a; background: #fff4ee; padding: 0.4em 1em; margin: 0.8em 0; }
+div.flags h2 { margin-top: 0.3em; color: #8a1c00; }
 """
 
 
@@ -34,6 +41,30 @@ class ReportEntry:
     samples: int
     duration_s: float
     runtime_s: float
+    flags: tuple[ConsistencyFlag, ...] = ()
+
+
+def run_flags(est: Estimate, evaluation: Evaluation | None) -> list[ConsistencyFlag]:
+    """The consistency flags of a run (see :mod:`arenaloc.evaluation.consistency`)."""
+    return consistency_flags(evaluation.sensors if evaluation is not None else sensor_stats(est.diagnostics),
+                             evaluation)
+
+
+def _flag_badge(flag: ConsistencyFlag) -> str:
+    return (f"<span class='flag' title='{html.escape(flag.line())}'>inconsistent {html.escape(flag.subject)}: "
+            f"{html.escape(flag.cause.value)}</span>")
+
+
+def _flags_box(flags: list[ConsistencyFlag]) -> str:
+    """The page's warning box: each figure far outside its bound and what it points at."""
+    if not flags:
+        return ""
+    items = "".join(f"<li><b>{html.escape(f.subject)}</b>: {html.escape(f.figure)} {f.value:.3g}, bound "
+                    f"{f.bound:.2f}: points at <b>{html.escape(f.cause.value)}</b>: {html.escape(f.evidence)}.</li>"
+                    for f in flags)
+    return (f"<div class='flags' id='consistency-flags'><h2>Inconsistent run</h2><ul>{items}</ul>"
+            f"<p class='note'>Flagged when the NEES mean of (x, y, yaw) exceeds {CHI2_999_3DOF:.2f} or a sensor's NIS "
+            f"mean exceeds {CHI2_999_1DOF:.2f}, the 99.9% points of chi-square with 3 and 1 degrees of freedom.</p></div>")
 
 
 def _png(fig) -> str:  # noqa: ANN001 - matplotlib Figure
@@ -60,16 +91,19 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls: np.ndarray, n_tof: int) -> str:
-    """HTML of one log's report."""
+def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls: np.ndarray, n_tof: int,
+             flags: list[ConsistencyFlag] | None = None) -> str:
+    """HTML of one log's report (``flags``: its consistency flags, computed when not given)."""
     from . import plots
+
+    flags = run_flags(est, evaluation) if flags is None else flags
 
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>arenaloc: {html.escape(log.name)}</title>"
              f"<style>{STYLE}</style></head><body>",
              f"<p><a href='index.html'>all logs</a></p><h1>{html.escape(log.name)}</h1>",
              f"<p class='note'>{log.n_samples} rows, {log.duration_s:.2f} s; start: {html.escape(est.init)}; "
              f"filter time {est.runtime_s * 1e3:.1f} ms; sensor frame yaw offset "
-             f"{np.degrees(est.frame_yaw_offset_rad):+.2f} deg.</p>"]
+             f"{np.degrees(est.frame_yaw_offset_rad):+.2f} deg.</p>", _flags_box(flags)]
     if evaluation is not None:
         a = evaluation.accuracy
         parts.append("<h2>Accuracy</h2>")
@@ -119,32 +153,45 @@ def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls
 
 
 def index_page(entries: list[ReportEntry]) -> str:
-    """HTML of the multi-log summary (the table the coursework write-up gives)."""
+    """HTML of the multi-log summary (the table the coursework write-up gives), inconsistent runs flagged."""
     rows = []
     for e in entries:
         ev = e.evaluation
         a = ev.accuracy if ev is not None else None
-        rows.append(f"<tr><td class='l'><a href='{html.escape(e.page)}'>{html.escape(e.log)}</a></td>"
+        badges = " ".join(_flag_badge(f) for f in e.flags) or "-"
+        row_class = " class='flagged'" if e.flags else ""
+        rows.append(f"<tr{row_class}>"
+                    f"<td class='l'><a href='{html.escape(e.page)}'>{html.escape(e.log)}</a></td>"
                     f"<td>{e.samples}</td><td>{e.duration_s:.2f}</td><td>{e.runtime_s * 1e3:.1f}</td>"
                     f"<td>{_f(a.position_rmse_m) if a else '-'}</td><td>{_f(a.yaw_rmse_deg, 2) if a else '-'}</td>"
                     f"<td>{_f(a.max_position_error_m) if a else '-'}</td><td>{_f(a.final_position_error_m) if a else '-'}</td>"
-                    f"<td>{_f(ev.nees_mean, 2) if ev else '-'}</td></tr>")
+                    f"<td>{_f(ev.nees_mean, 2) if ev else '-'}</td><td class='l'>{badges}</td></tr>")
     head = ("<tr><th class='l'>log</th><th>rows</th><th>duration [s]</th><th>filter [ms]</th><th>position RMSE [m]</th>"
-            "<th>yaw RMSE [deg]</th><th>max error [m]</th><th>final error [m]</th><th>NEES mean</th></tr>")
+            "<th>yaw RMSE [deg]</th><th>max error [m]</th><th>final error [m]</th><th>NEES mean</th>"
+            "<th class='l'>consistency</th></tr>")
+    note = (f"<p class='note'>consistency: runs whose NEES mean exceeds {CHI2_999_3DOF:.2f} or a sensor whose NIS mean "
+            f"exceeds {CHI2_999_1DOF:.2f} (99.9% chi-square points), with what the evidence points at; "
+            "details on each log's page.</p>")
     return (f"<!doctype html><html><head><meta charset='utf-8'><title>arenaloc report</title><style>{STYLE}</style>"
-            f"</head><body><h1>arenaloc report</h1><table>{head}{''.join(rows)}</table></body></html>")
+            f"</head><body><h1>arenaloc report</h1><table>{head}{''.join(rows)}</table>{note}</body></html>")
 
 
 def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out_dir: str | Path,
-                 walls: np.ndarray, n_tof: int) -> Path:
-    """Write one page per log and ``index.html`` into ``out_dir``; returns the index path."""
+                 walls: np.ndarray, n_tof: int, progress: Callable[[str], None] | None = None) -> Path:
+    """Write one page per log and ``index.html`` into ``out_dir``; returns the index path.
+
+    ``progress`` gets one line per page as it starts (a page takes a second or two: its plots).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     entries = []
-    for log, est, ev in items:
+    for k, (log, est, ev) in enumerate(items):
+        if progress is not None:
+            progress(f"writing report page {k + 1}/{len(items)}: {log.name} ...")
         page = f"{log.name}.html"
-        (out / page).write_text(log_page(log, est, ev, walls, n_tof), encoding="utf-8")
-        entries.append(ReportEntry(log.name, page, ev, log.n_samples, log.duration_s, est.runtime_s))
+        flags = run_flags(est, ev)
+        (out / page).write_text(log_page(log, est, ev, walls, n_tof, flags), encoding="utf-8")
+        entries.append(ReportEntry(log.name, page, ev, log.n_samples, log.duration_s, est.runtime_s, tuple(flags)))
     index = out / "index.html"
     index.write_text(index_page(entries), encoding="utf-8")
     return index

@@ -1,0 +1,697 @@
+"""One library function per job of the command line, each returning a typed, frozen result.
+
+``cli`` parses options, calls one of these and prints what it returns; scripts call them the
+same way (evo's split: core maths, a library function per job, a thin CLI). Each result's
+``to_dict()`` is what ``--json`` prints for it.
+
+============================  ==============================================================
+:func:`run_log`               one log: read, estimate, write estimates, measure (``run``)
+:func:`run_logs`              many logs through an executor, in order, a bad log never lost
+:func:`write_run_report`      the HTML report of kept runs (``run --report``, ``report``)
+:func:`report_from_estimates` the report again from saved ``<log>_estimated.mat`` (``report``)
+:func:`demo`                  simulate a circuit, estimate, evaluate, report (``demo``)
+:func:`simulate_log`          write a simulated log (``simulate``)
+:func:`inspect_logs`          stream summaries (``inspect``)
+:func:`bench_throughput`      compiled vs reference vs FilterPy timings (``bench``)
+:func:`bench_faults`          RMSE clean vs with faults injected (``bench --faults``)
+:func:`calibrate_logs`        a calibrated profile (``calibrate``)
+:func:`tune_logs`             an Optuna study and the tuned config (``tune``)
+============================  ==============================================================
+
+Human-facing messages (warnings, one-line notices of slow steps) go through a ``notify``
+callback, one line per call: the CLI passes one that writes to stderr; the default drops them.
+Estimate files are written in one place, :func:`write_estimates` (and its streaming twin in
+:func:`run_log`).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import AbstractContextManager, contextmanager, nullcontext
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .config import EstimatorConfig
+from .errors import ArenalocError
+from .estimator.start import Start, as_start
+
+if TYPE_CHECKING:
+    from .bench import BenchResult, FaultResult, LogBench
+    from .calibration.core import Calibration
+    from .estimator.batch import Estimate
+    from .evaluation.consistency import ConsistencyFlag
+    from .evaluation.metrics import Accuracy, Evaluation
+    from .executor import Executor
+    from .inspection import LogSummary
+    from .log import SensorLog
+    from .tuning.study import Fold, TuneResult
+
+#: A callback taking one human-readable line (a warning or a progress notice).
+Notify = Callable[[str], None]
+
+
+def _silent(_line: str) -> None:
+    """The default ``notify``: library callers get results, not chatter."""
+
+
+@contextmanager
+def notice_after(delay_s: float, line: str, notify: Notify) -> Iterator[None]:
+    """Send ``line`` to ``notify`` if the block is still running after ``delay_s`` (one line, once).
+
+    Slow steps that are usually quick (the first run's compile of the filter, which later runs
+    load from numba's cache) say what they are doing only when they are actually slow.
+    """
+    timer = threading.Timer(delay_s, notify, (line,))
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+
+
+def load_checked(path: Path, valid_status: tuple[int, ...] = (0,), notify: Notify = _silent) -> SensorLog:
+    """Read a log and pass each of its warnings to ``notify`` as ``"<path>: <warning>"``."""
+    from .io import load_log
+    from .validation import check_log
+
+    log = load_log(path)
+    for warning in check_log(log, valid_status):
+        notify(f"{path}: {warning}")
+    return log
+
+
+def estimate_stem(out_dir: Path, log_name: str) -> Path:
+    """``<out_dir>/<log>_estimated``: the stem of a log's estimate files."""
+    return Path(out_dir) / f"{log_name}_estimated"
+
+
+def write_estimates(est: Estimate, out_dir: Path) -> tuple[Path, ...]:
+    """Write ``<log>_estimated.mat`` / ``.csv`` / ``.tum`` into ``out_dir``; the one place a whole estimate is written."""
+    from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
+
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    stem = estimate_stem(out_dir, est.log)
+    return (write_estimate_mat(est, stem.with_suffix(".mat")), write_estimate_csv(est, stem.with_suffix(".csv")),
+            write_tum(est, stem.with_suffix(".tum")))
+
+
+# ---------------------------------------------------------------------------------------- run
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How :func:`run_log` runs a log.
+
+    Attributes
+    ----------
+    config : EstimatorConfig
+    start : Start
+        Where the filter starts (``Start.from_truth()`` by default).
+    covariance : {"full", "diag", "none"}
+        Covariance kept per row (see :func:`arenaloc.estimator.batch.run_estimator`).
+    out_dir : Path or None
+        Folder for the estimate files; None writes none.
+    stream : bool
+        Bounded memory: run in chunks, write CSV and TUM chunk by chunk (no .mat, no estimate kept).
+    keep : bool
+        Keep the log, estimate and evaluation in the result (for a report).
+    """
+
+    config: EstimatorConfig
+    start: Start = field(default_factory=Start.from_truth)
+    covariance: str = "full"
+    out_dir: Path | None = None
+    stream: bool = False
+    keep: bool = False
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """One log's run. :meth:`to_dict` is its object in ``run --json``.
+
+    A log that could not be read or run has ``error`` set (``internal`` when it was a bug, not
+    the input) and only ``log``, ``path`` and ``error`` mean anything.
+    """
+
+    path: str
+    log: str
+    samples: int = 0
+    duration_s: float = float("nan")
+    runtime_s: float = float("nan")
+    init: str = ""
+    frame_yaw_offset_deg: float = float("nan")
+    divergence: tuple[dict, ...] = ()
+    covariance_repairs: int = 0
+    accuracy: Accuracy | None = None
+    wall_time_s: float = float("nan")
+    flags: tuple[ConsistencyFlag, ...] = ()
+    warnings: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+    error: str | None = None
+    internal: bool = False
+    sensor_log: SensorLog | None = field(default=None, repr=False, compare=False)
+    estimate: Estimate | None = field(default=None, repr=False, compare=False)
+    evaluation: Evaluation | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def ok(self) -> bool:
+        """Whether the log ran."""
+        return self.error is None
+
+    def to_dict(self) -> dict:
+        """The JSON contract of ``run --json``: the keys ``run`` has always printed, in that order, then
+        ``consistency_flags``; a failed log is ``{"log", "path", "error", "internal"}``."""
+        if self.error is not None:
+            return {"log": self.log, "path": self.path, "error": self.error, "internal": self.internal}
+        out: dict[str, Any] = {"log": self.log, "samples": self.samples, "duration_s": self.duration_s,
+                               "runtime_s": self.runtime_s, "init": self.init,
+                               "frame_yaw_offset_deg": self.frame_yaw_offset_deg,
+                               "divergence": [dict(e) for e in self.divergence],
+                               "covariance_repairs": self.covariance_repairs}
+        if self.accuracy is not None:
+            out.update(self.accuracy.to_dict())
+        out["wall_time_s"] = self.wall_time_s
+        out["consistency_flags"] = [f.to_dict() for f in self.flags]
+        return out
+
+    def health_warnings(self) -> list[str]:
+        """One line per divergence episode, and one for covariance repairs."""
+        out = [f"filter diverging from {e['start_s']:.1f} s to {e['end_s']:.1f} s (median ToF NIS "
+               f"{e['median_tof_nis']:.1f}; {e['ended_by']})" for e in self.divergence]
+        if self.covariance_repairs:
+            out.append(f"covariance repaired {self.covariance_repairs} times (numerical trouble: the "
+                       "reported uncertainty is not to be trusted there)")
+        return out
+
+
+def _compile_notice(notify: Notify) -> AbstractContextManager[None]:
+    """A one-line notice if the filter is not compiled in this process yet and that takes long."""
+    from .estimator import kernels
+
+    if getattr(kernels.run, "signatures", None):
+        return nullcontext()
+    return notice_after(2.0, "compiling the filter (first run on this machine; later runs load it from the "
+                             "cache) ...", notify)
+
+
+def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> RunResult:
+    """Read the log at ``path``, estimate it, write its estimates, measure it against ground truth.
+
+    Raises :class:`ArenalocError` for a log that cannot be read or run (see :func:`run_log_job`
+    for the form that never raises). Warnings (log checks, divergence, covariance repairs) are in
+    the result's ``warnings``; ``notify`` gets only the slow-step notice.
+    """
+    from .estimator import batch
+    from .evaluation.consistency import consistency_flags
+    from .evaluation.metrics import accuracy, evaluate, sensor_stats
+    from .io import load_log
+    from .validation import check_log
+
+    start = time.perf_counter()
+    config = options.config
+    init = as_start(options.start, config)
+    log = load_log(path)
+    warnings = list(check_log(log, config.tof.valid_status))
+    if options.stream:
+        return _run_streaming(path, log, options, init, warnings, start, notify)
+    with _compile_notice(notify):
+        est = batch.localize(log, config, init, covariance=options.covariance)
+    outputs = write_estimates(est, options.out_dir) if options.out_dir is not None else ()
+    ev = None
+    if log.ground_truth is not None and est.P is not None and est.P.ndim == 3:
+        ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
+    flags = consistency_flags(ev.sensors if ev is not None else sensor_stats(est.diagnostics), ev)
+    result = RunResult(
+        path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s, runtime_s=est.runtime_s,
+        init=est.init, frame_yaw_offset_deg=float(np.degrees(est.frame_yaw_offset_rad)),
+        divergence=tuple(asdict(e) for e in est.divergence_episodes()), covariance_repairs=est.covariance_repairs,
+        accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth)
+                                                     if log.ground_truth is not None else None),
+        flags=tuple(flags), outputs=tuple(str(p) for p in outputs),
+        sensor_log=log if options.keep else None, estimate=est if options.keep else None,
+        evaluation=ev if options.keep else None)
+    return _finish(result, warnings, start)
+
+
+def _finish(result: RunResult, warnings: list[str], start: float) -> RunResult:
+    from dataclasses import replace
+
+    return replace(result, warnings=tuple(warnings + result.health_warnings()),
+                   wall_time_s=time.perf_counter() - start)
+
+
+def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: Start, warnings: list[str],
+                   start: float, notify: Notify) -> RunResult:
+    """``run --stream``: estimates written chunk by chunk; only x, y, yaw kept for the metrics."""
+    from .estimator.batch import best_start, diagnostics_dict, stream_estimates
+    from .estimator.health import covariance_repairs, divergence_episodes
+    from .estimator.state import X as IX, Y as IY, YAW as IYAW
+    from .evaluation.consistency import consistency_flags
+    from .evaluation.metrics import accuracy, sensor_stats
+    from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows
+
+    config, covariance = options.config, options.covariance
+    with _compile_notice(notify):
+        pose, blind, offset = best_start(log, config, init)
+    pose_rows = np.empty((log.n_samples, 8))
+    csv_fh = tum_fh = None
+    outputs: tuple[str, ...] = ()
+    if options.out_dir is not None:
+        Path(options.out_dir).mkdir(parents=True, exist_ok=True)
+        stem = estimate_stem(options.out_dir, log.name)
+        csv_fh = stem.with_suffix(".csv").open("w")
+        tum_fh = stem.with_suffix(".tum").open("w")
+        outputs = (str(stem.with_suffix(".csv")), str(stem.with_suffix(".tum")))
+        csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
+    t0 = time.perf_counter()
+    row = 0
+    final_offset = offset
+    kept: list = []
+    try:
+        with _compile_notice(notify):
+            for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
+                                                   keep_diagnostics=kept):
+                final_offset = float(frame[-1])
+                pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
+                row += t.size
+                if csv_fh is not None:
+                    np.savetxt(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), delimiter=",",
+                               fmt="%.9g")
+                    np.savetxt(tum_fh, tum_rows(t, X), fmt="%.9f", delimiter=" ")
+    finally:
+        for fh in (csv_fh, tum_fh):
+            if fh is not None:
+                fh.close()
+    diag = diagnostics_dict(np.concatenate(kept) if kept else np.zeros((0, 7)))
+    clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    episodes = divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s), float(log.t_s[-1]))
+    result = RunResult(
+        path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s,
+        runtime_s=time.perf_counter() - t0, init=init.label, frame_yaw_offset_deg=float(np.degrees(final_offset)),
+        divergence=tuple(asdict(e) for e in episodes), covariance_repairs=covariance_repairs(diag),
+        accuracy=accuracy(pose_rows, log.ground_truth) if log.ground_truth is not None else None,
+        # Only ToF and health rows are kept in a stream: the ToF sensors' NIS flags, no NEES.
+        flags=tuple(consistency_flags(sensor_stats(diag))), outputs=outputs)
+    return _finish(result, warnings, start)
+
+
+@dataclass(frozen=True)
+class RunJob:
+    """One log for :func:`run_log_job` (small and picklable: workers read the log themselves)."""
+
+    path: str
+    options: RunOptions
+
+
+def run_log_job(job: RunJob, notify: Notify = _silent) -> RunResult:
+    """:func:`run_log` that never raises: a log that fails gives a result with ``error`` set.
+
+    An :class:`ArenalocError` is the input's fault; any other exception is a bug on that log
+    (``internal``), which must not lose the other logs' results (with ``ARENALOC_DEBUG`` set it
+    is raised, for its traceback).
+    """
+    try:
+        return run_log(job.path, job.options, notify)
+    except ArenalocError as exc:
+        return RunResult(path=job.path, log=Path(job.path).stem, error=str(exc))
+    except Exception as exc:  # noqa: BLE001 - see the docstring
+        if os.environ.get("ARENALOC_DEBUG"):
+            raise
+        return RunResult(path=job.path, log=Path(job.path).stem, error=f"{type(exc).__name__}: {exc}", internal=True)
+
+
+def run_logs(paths: Sequence[str | Path], options: RunOptions, executor: Executor | None = None,
+             notify: Notify = _silent) -> Iterator[RunResult]:
+    """:func:`run_log_job` of each path, in the paths' order, on ``executor`` (default: this process).
+
+    With a remote executor, give absolute paths (workers must see the same files). ``notify``
+    gets slow-step notices of runs in this process (workers' own are not forwarded).
+    """
+    from .executor import LocalExecutor
+
+    jobs = [RunJob(str(p), options) for p in paths]
+    if executor is None or isinstance(executor, LocalExecutor):
+        for job in jobs:
+            yield run_log_job(job, notify)
+        return
+    yield from executor.map(run_log_job, jobs)
+
+
+def exit_code(results: Iterable[RunResult]) -> int:
+    """0 when every log ran, 2 when one could not be read or run, 70 when one hit a bug."""
+    code = 0
+    for r in results:
+        if r.error is not None:
+            code = 70 if r.internal else max(code, 2)
+    return code
+
+
+def write_run_report(results: Sequence[RunResult], report_dir: Path, config: EstimatorConfig,
+                     notify: Notify = _silent) -> Path:
+    """The HTML report (one page per run, ``index.html``) of runs kept with ``RunOptions(keep=True)``."""
+    from .arena import Arena
+    from .evaluation.metrics import evaluate
+    from .evaluation.report import write_report
+
+    items = []
+    for r in results:
+        if r.estimate is None or r.sensor_log is None:
+            continue
+        ev = r.evaluation
+        if ev is None and r.sensor_log.ground_truth is not None:
+            ev = evaluate(r.estimate.X, r.estimate.P, r.sensor_log.ground_truth, r.sensor_log.t_s,
+                          r.estimate.diagnostics)
+        items.append((r.sensor_log, r.estimate, ev))
+    return write_report(items, report_dir, Arena.from_config(config.arena).walls, len(config.tof.sensors),
+                        progress=notify)
+
+
+def report_from_estimates(paths: Sequence[Path], est_dir: Path, out_dir: Path, config: EstimatorConfig,
+                          notify: Notify = _silent) -> Path:
+    """The report of ``run --report`` again, from each log and its saved ``<log>_estimated.mat``."""
+    from .io.estimates import read_estimate_mat
+
+    results = []
+    for path in paths:
+        log = load_checked(path, config.tof.valid_status, notify)
+        mat = estimate_stem(est_dir, log.name).with_suffix(".mat")
+        est = read_estimate_mat(mat)
+        if est.X.shape[0] != log.n_samples:
+            raise ArenalocError(f"{mat}: {est.X.shape[0]} rows, but {path} has {log.n_samples}")
+        results.append(RunResult(path=str(path), log=log.name, sensor_log=log, estimate=est))
+    return write_run_report(results, out_dir, config, notify)
+
+
+# --------------------------------------------------------------------------------- demo, simulate
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """What ``arenaloc demo`` made. :meth:`to_dict` gives its figures and files."""
+
+    log: str
+    samples: int
+    duration_s: float
+    runtime_s: float
+    accuracy: Accuracy
+    nees_mean: float
+    rpe_translation_rmse_m: float
+    log_path: str
+    estimates: tuple[str, ...]
+    report: str
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready dict."""
+        return {"log": self.log, "samples": self.samples, "duration_s": self.duration_s,
+                "runtime_s": self.runtime_s, **self.accuracy.to_dict(), "nees_mean": self.nees_mean,
+                "rpe_translation_rmse_m": self.rpe_translation_rmse_m, "log_path": self.log_path,
+                "estimates": list(self.estimates), "report": self.report}
+
+
+def demo(out_dir: Path, seed: int = 0, notify: Notify = _silent) -> DemoResult:
+    """Simulate a task2-like circuit, estimate it from ground truth's start, evaluate, write the report."""
+    from .config import default_config
+    from .io.csv import write_csv_log
+    from .simulation import simulate as run_simulation
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    config = default_config()
+    notify("simulating a task2-like circuit (IMU 104 Hz with dropped packets, 3 ToF at 10 Hz, mocap truth) ...")
+    log = run_simulation("circuit", seed=seed)
+    log_path = write_csv_log(log, out_dir / f"{log.name}.csv")
+    notify("estimating (the first run compiles the filter; later runs load it from the cache) ...")
+    result = run_log(log_path, RunOptions(config, out_dir=out_dir, keep=True))
+    index = write_run_report([result], out_dir / "report", config, notify)
+    ev = result.evaluation
+    return DemoResult(log.name, result.samples, result.duration_s, result.runtime_s, ev.accuracy, ev.nees_mean,
+                      ev.rpe_translation_rmse_m, str(log_path), result.outputs, str(index))
+
+
+@dataclass(frozen=True)
+class SimulateResult:
+    """A simulated log and where it was written."""
+
+    path: str
+    scenario: str
+    seed: int
+    samples: int
+    duration_s: float
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready dict."""
+        return asdict(self)
+
+
+def simulate_log(scenario: str, out_path: Path | None = None, seed: int = 0, duration_s: float | None = None,
+                 holes: bool = False) -> SimulateResult:
+    """Simulate ``scenario`` and write it as ``.csv`` or ``.mat`` (default ``<log name>.csv``).
+
+    ``holes`` puts the example holes in the walls (:data:`arenaloc.simulation.sensors.EXAMPLE_HOLES`),
+    through which a beam sees an outer wall.
+    """
+    from .io.csv import write_csv_log
+    from .io.simulink import write_plain_mat
+    from .simulation import simulate as run_simulation
+    from .simulation.sensors import EXAMPLE_HOLES
+
+    if out_path is not None and Path(out_path).suffix.lower() not in (".csv", ".mat"):
+        raise ArenalocError(f"{out_path}: unknown output format {Path(out_path).suffix or '(no suffix)'}; "
+                            "use .csv or .mat")
+    options = {"wall_holes": EXAMPLE_HOLES} if holes else {}
+    log = run_simulation(scenario, seed=seed, duration_s=duration_s, **options)
+    path = Path(out_path) if out_path is not None else Path(f"{log.name}.csv")
+    if path.suffix.lower() == ".mat":
+        write_plain_mat(log, path)
+    else:
+        write_csv_log(log, path)
+    return SimulateResult(str(path), scenario, seed, log.n_samples, log.duration_s)
+
+
+def inspect_logs(paths: Sequence[Path], notify: Notify = _silent) -> list[LogSummary]:
+    """The stream summary of each log (``inspect``); ``to_dict()`` of each is its ``--json`` object."""
+    from .inspection import summarize_log
+
+    return [summarize_log(load_checked(p, notify=notify)) for p in paths]
+
+
+# ------------------------------------------------------------------------------------------ bench
+
+
+def default_data_dir() -> Path:
+    """``$ARENALOC_DATA``, or ``../shared/data``: where ``bench`` looks for real logs."""
+    return Path(os.environ.get("ARENALOC_DATA", "../shared/data"))
+
+
+def _task_logs(data_dir: Path, needed_by: str | None) -> list[SensorLog]:
+    from .io import load_log
+
+    if not data_dir.is_dir():
+        if needed_by:
+            raise ArenalocError(f"{data_dir}: no such folder of real task logs ({needed_by} needs them)")
+        return []
+    paths = sorted(data_dir.glob("task*.mat"))
+    if not paths and needed_by:
+        raise ArenalocError(f"{data_dir}: no task*.mat logs in this folder ({needed_by} needs them)")
+    return [load_log(p) for p in paths]
+
+
+def bench_throughput(data_dir: Path | None = None, repeats: int = 5, long_hours: float = 1.0,
+                     on_log: Callable[[LogBench], None] | None = None, notify: Notify = _silent) -> BenchResult:
+    """Time the compiled runner, the streaming API, the reference and FilterPy on the real task logs
+    (if ``data_dir`` has them) and the simulated circuit; ``on_log`` gets each log's figures as
+    they come. With ``long_hours`` > 0, also the peak memory of a full-covariance run of a
+    simulated log that long."""
+    from dataclasses import replace
+
+    from . import bench as b
+    from .config import default_config
+    from .simulation import simulate as run_simulation
+
+    config = default_config()
+    data_dir = data_dir if data_dir is not None else default_data_dir()
+    notes = [] if data_dir.is_dir() else [f"no real logs at {data_dir}: timing simulated data only"]
+    logs = _task_logs(data_dir, None) + [run_simulation("circuit", seed=0)]
+    filterpy = b.has_filterpy()
+    if not filterpy:
+        notes.append("FilterPy not installed (pip install 'arenaloc[bench]'): no baseline")
+    rows = []
+    for log in logs:
+        with _compile_notice(notify):
+            r = b.bench_log(log, config, repeats=repeats, filterpy=filterpy)
+        rows.append(r)
+        if on_log is not None:
+            on_log(r)
+    total = sum(r.samples for r in rows)
+
+    def overall(attr: str) -> float | None:
+        if any(getattr(r, attr) is None for r in rows):
+            return None
+        return total / sum(r.samples / getattr(r, attr) for r in rows)
+
+    compiled, reference, fpy = (overall(a) for a in ("compiled_samples_per_s", "reference_samples_per_s",
+                                                     "filterpy_samples_per_s"))
+    peak_mb, _ = b.peak_memory_of_run(max(logs, key=lambda lg: lg.n_samples), config)
+    result = b.BenchResult(
+        logs=rows, compiled_samples_per_s=compiled, reference_samples_per_s=reference,
+        filterpy_samples_per_s=fpy, speedup_vs_filterpy=compiled / fpy if fpy else None,
+        speedup_vs_reference=compiled / reference if reference else None, realtime_factor=compiled / 200.0,
+        streaming_latency_median_us=float(np.median([r.streaming_latency_median_us for r in rows])),
+        streaming_latency_p99_us=float(np.median([r.streaming_latency_p99_us for r in rows])),
+        peak_memory_mb=peak_mb, notes=notes)
+    if long_hours > 0:
+        notify(f"simulating a {long_hours:g} h log for the memory test ...")
+        long_log = run_simulation("random", seed=0, duration_s=3600.0 * long_hours)
+        long_peak, long_rate = b.peak_memory_of_run(long_log, config, covariance="full")
+        result = replace(result, long_log_hours=long_hours, long_log_peak_memory_mb=long_peak,
+                         long_log_samples_per_s=long_rate, long_log_samples=long_log.n_samples)
+    return result
+
+
+def bench_faults(data_dir: Path | None = None, draws: int = 5,
+                 on_row: Callable[[FaultResult], None] | None = None) -> list[FaultResult]:
+    """Each real task log clean and with each fault injected (``bench --faults``); needs the real logs."""
+    from . import bench as b
+    from .config import default_config
+
+    config = default_config()
+    rows = []
+    for log in _task_logs(data_dir if data_dir is not None else default_data_dir(), "--faults"):
+        for r in b.fault_bench(log, config, draws=draws):
+            rows.append(r)
+            if on_row is not None:
+                on_row(r)
+    return rows
+
+
+# -------------------------------------------------------------------------------------- calibrate
+
+
+@dataclass(frozen=True)
+class CalibrateResult:
+    """A calibration, the profile written from it and its report. :meth:`to_dict` is ``calibrate --json``."""
+
+    calibration: Calibration = field(repr=False)
+    profile: str
+    report: str | None = None
+
+    def to_dict(self) -> dict:
+        """Every calibrated figure with its uncertainty and source (``Calibration.summary``)."""
+        return self.calibration.summary()
+
+
+def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig, report_dir: Path | None = None,
+                   notify: Notify = _silent) -> CalibrateResult:
+    """Calibrate the sensors from the logs, write the profile (TOML) and, with ``report_dir``, its report."""
+    import datetime
+
+    from .calibration import calibrate as run_calibration
+
+    loaded = [load_checked(p, notify=notify) for p in paths]
+    cal = run_calibration(loaded, base=base)
+    names = " ".join(str(p) for p in paths)
+    header = (f"# arenaloc robot profile, written by `arenaloc calibrate` on {datetime.date.today().isoformat()}\n"
+              f"# from: {names}\n"
+              "# Sensor and geometry values are calibrated; filter settings (process, gating, stillness, init,\n"
+              "# timing, accel.noise_mps2, ToF gates) are the base config's. See README, 'The robot profile'.\n")
+    Path(out_path).write_text(header + cal.to_toml(base), encoding="utf-8")
+    index = None
+    if report_dir is not None:
+        from .calibration.report import write_report
+
+        with notice_after(1.5, f"writing the calibration report into {report_dir} ...", notify):
+            index = str(write_report(cal, loaded, report_dir))
+    return CalibrateResult(cal, str(out_path), index)
+
+
+# ------------------------------------------------------------------------------------------- tune
+
+
+@dataclass(frozen=True)
+class TuneRun:
+    """A tune: the study's result, the leave-one-out folds, the config and report written.
+
+    :meth:`to_dict` is ``tune --json``.
+    """
+
+    result: TuneResult
+    output: str
+    folds: tuple[Fold, ...] | None = None
+    trials_per_fold: int = 0
+    report: str | None = None
+
+    def to_dict(self) -> dict:
+        """The study's figures, the output path, the folds (``cv``) and the report path."""
+        doc = self.result.to_dict()
+        doc["output"] = self.output
+        doc["cv"] = None if self.folds is None else {"method": "leave-one-out", "trials_per_fold": self.trials_per_fold,
+                                                     "folds": [f.to_dict() for f in self.folds]}
+        if self.report is not None:
+            doc["report"] = self.report
+        return doc
+
+
+def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, trials: int, storage: str | None,
+              study_name: str, params_path: Path | None = None, resume: bool = False, report_dir: Path | None = None,
+              leave_one_out: bool = False, executor: Executor | None = None, seed: int = 0, tolerance: float = 0.0,
+              robust_weight: float = 0.0, progress: bool = False, notify: Notify = _silent,
+              on_result: Callable[[TuneResult], None] | None = None,
+              on_folds: Callable[[list[Fold]], None] | None = None) -> TuneRun:
+    """Tune the filter settings on logs with ground truth (Optuna TPE) and write the best config.
+
+    ``on_result`` / ``on_folds`` get the study's result and the folds as soon as each is known
+    (the CLI prints them while the rest runs).
+    """
+    import datetime
+
+    try:
+        import optuna  # noqa: F401
+    except ImportError:
+        raise ArenalocError("tune needs Optuna, Dask and tqdm: pip install 'arenaloc[tune]'") from None
+    from .executor import LocalExecutor
+    from .tuning.space import DEFAULT_SEARCH_SPACE, load_search_space
+    from .tuning.study import default_storage, leave_one_out as run_loo, redact, tune as run_tune, tuned_toml
+
+    space = load_search_space(params_path, base) if params_path is not None else DEFAULT_SEARCH_SPACE
+    loaded = [load_checked(p, base.tof.valid_status, notify) for p in paths]
+    names = [log.name for log in loaded]
+    for p, log in zip(paths, loaded):
+        if log.ground_truth is None:
+            raise ArenalocError(f"{p}: no ground truth: tune scores configurations against it")
+    if len(set(names)) != len(names):
+        raise ArenalocError(f"two logs have the same name: {sorted({n for n in names if names.count(n) > 1})}")
+    if leave_one_out and len(paths) < 2:
+        raise ArenalocError("--cv leave-one-out needs at least two logs")
+    del loaded
+    abs_paths = [os.path.abspath(p) for p in paths]
+    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    storage = storage or default_storage(out_path)
+    executor = executor if executor is not None else LocalExecutor()
+    notify(f"tuning {len(space)} settings on {', '.join(names)}: {trials} trials, study {study_name!r} in "
+           f"{redact(storage)}, {executor.description}")
+    common = {"trials": trials, "storage": storage, "study_name": study_name, "space": space, "resume": resume,
+              "seed": seed, "executor": executor, "progress": progress, "names": names, "tolerance": tolerance,
+              "robust_weight": robust_weight}
+    result = run_tune(abs_paths, base, **common)
+    if on_result is not None:
+        on_result(result)
+    folds = None
+    if leave_one_out:
+        folds = run_loo(abs_paths, base, **common)
+        if on_folds is not None:
+            on_folds(folds)
+    Path(out_path).write_text(tuned_toml(result, datetime.date.today().isoformat()), encoding="utf-8")
+    index = None
+    if report_dir is not None:
+        from .tuning.report import write_report
+
+        with notice_after(1.5, f"writing the tune report into {report_dir} ...", notify):
+            index = str(write_report(result, report_dir, folds))
+    return TuneRun(result, str(out_path), tuple(folds) if folds is not None else None, trials, index)
