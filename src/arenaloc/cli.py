@@ -232,6 +232,17 @@ def calibrate(logs: tuple[Path, ...], out_path: Path, config_path: Path | None, 
         _print_calibration(result.to_dict(), human)
 
 
+def _axis_evidence(axis: dict) -> str:
+    """What chose the gyro's yaw column: a correlation with ground truth, the turning seen without it, or nothing."""
+    score, method = axis.get("score"), axis.get("method") or ""
+    if not isinstance(score, (int, float)):  # None (NaN in the summary): the data cannot tell
+        return "corr n/a"
+    if method.startswith("correlation"):
+        return f"corr {score:.2f}"
+    # Without ground truth the score is the column's turning, in radians, not a correlation.
+    return f"turned {score:.1f} rad, {score / (2 * 3.141592653589793):.1f} turns; no ground truth, sign from the base profile"
+
+
 def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text stream
     """The headline calibrated figures, each with its uncertainty and source (all of them: --json)."""
     def fig(e: dict | None, fmt: str = ".6g", source: bool = True) -> str:
@@ -245,11 +256,16 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
 
     g, a, m, t = (summary.get(k) or {} for k in ("gyro", "accel", "mag", "tof"))
     w = out.write
+    for key, label, needs in (("gyro", "gyro: ", "a still stretch or a log that turns"),
+                              ("accel", "accel:", "a still stretch"),
+                              ("mag", "mag:  ", "a log with ground truth turning two full turns, with magnetometer readings"),
+                              ("tof", "ToF:  ", "a log with ground truth and ToF readings")):
+        if not summary.get(key):
+            w(f"{label} not calibrated (needs {needs}): kept from the base profile\n")
     if g:
-        ax = g["axis"]
-        # The score is None (NaN in the summary) when the data cannot tell, e.g. a log without turns.
-        corr = f"{ax['score']:.2f}" if isinstance(ax.get("score"), (int, float)) else "n/a"
-        w(f"gyro:  yaw = {'+' if ax['sign'] > 0 else '-'}column {ax['axis'] + 1} (corr {corr})\n")
+        w(f"gyro:  yaw = {'+' if g['axis']['sign'] > 0 else '-'}column {g['axis']['axis'] + 1} ({_axis_evidence(g['axis'])})\n")
+        if (g["axis"].get("method") or "").startswith("not calibrated"):
+            w(f"       axis {g['axis']['method']}\n")
         w(f"       bias {fig(g.get('bias_radps'))}\n       noise {fig(g.get('noise_radps'))}\n"
           f"       scale {fig(g.get('scale'))}\n")
         allan = g.get("allan") or {}

@@ -82,7 +82,7 @@ def trajectory(log: SensorLog, est: Estimate, walls: np.ndarray, mark_every_s: f
         c, what = t, "time [s] (no ground truth)"
     finite = c[np.isfinite(c)]
     norm = Normalize(0.0, float(np.percentile(finite, 99.5)) if finite.size else 1.0)
-    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12.5, 6.2), gridspec_kw={"width_ratios": [1.0, 1.0]})
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12.5, 5.6), layout="constrained")
     for w in walls:
         ax.plot([w[0], w[2]], [w[1], w[3]], color="0.2", lw=3, solid_capstyle="butt")
     if gt is not None:
@@ -127,7 +127,7 @@ def trajectory(log: SensorLog, est: Estimate, walls: np.ndarray, mark_every_s: f
     ax.set_ylabel("y [m]")
     ax.set_title(f"{log.name}: trajectory coloured by {what.split(' [')[0]}", fontsize=10)
     ax.autoscale_view()
-    fig.colorbar(lc, ax=[ax, zoom], shrink=0.85, label=what, pad=0.02)
+    fig.colorbar(lc, ax=[ax, zoom], shrink=0.9, label=what)
     return fig
 
 
