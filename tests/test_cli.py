@@ -162,3 +162,40 @@ def test_calibrate_a_log_without_turns_prints_what_it_cannot_tell(tmp_path):
     assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr
     assert "(corr n/a)" in proc.stdout and "scale - (not calibrated" in proc.stdout
     assert (tmp_path / "p.toml").is_file()
+
+
+def test_option_values_that_look_like_options_are_refused(tmp_path):
+    """`run LOG --report -o DIR` must not take `-o` as the report folder and DIR as a second log."""
+    log = tmp_path / "straight.csv"
+    arenaloc("simulate", "straight", "--seed", "1", "-o", str(log))
+    proc = arenaloc("run", str(log), "--report", "-o", str(tmp_path / "out"), check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"arenaloc: error: option --report needs a value, got the option '-o' (a file or folder whose name "
+        f"starts with '-': write ./-o)"]
+    assert not (tmp_path / "-o").exists()
+    # A negative number is a value, not an option.
+    proc = arenaloc("run", str(log), "--init", "-0.5,-0.9,0", "--no-write", "--json")
+    assert json.loads(proc.stdout)[0]["init"] == "pose"
+
+
+def test_simulate_with_holes(tmp_path):
+    proc = arenaloc("simulate", "circuit", "--holes", "-o", str(tmp_path / "h.csv"))
+    assert (tmp_path / "h.csv").is_file() and "rows" in proc.stdout
+
+
+def test_calibrate_without_ground_truth_says_what_it_did_not_calibrate(tmp_path):
+    """No ground truth: the gyro axis comes from the turning seen (radians, not a correlation), and the
+    sections that need ground truth say "not calibrated" instead of vanishing."""
+    import dataclasses
+
+    from arenaloc.io.csv import write_csv_log
+    from arenaloc.simulation import simulate
+
+    paths = [write_csv_log(dataclasses.replace(simulate(s, seed=1), ground_truth=None), tmp_path / f"{s}.csv")
+             for s in ("spin", "still")]
+    proc = arenaloc("calibrate", *map(str, paths), "-o", str(tmp_path / "p.toml"))
+    assert "corr" not in proc.stdout.splitlines()[1] + "".join(ln for ln in proc.stdout.splitlines() if "gyro:" in ln)
+    gyro = next(ln for ln in proc.stdout.splitlines() if ln.startswith("gyro:  yaw"))
+    assert "turned" in gyro and "rad" in gyro and "no ground truth" in gyro
+    assert "mag:   not calibrated" in proc.stdout and "ToF:   not calibrated" in proc.stdout

@@ -190,6 +190,93 @@ def test_html_report_renders_in_headless_chromium(real_logs, tmp_path):
     assert img.shape[0] == 1400 and img.std() > 0.05  # a page with content, not a blank screen
 
 
+def _screenshot(browser: str, page, shot, profile, height: int = 900) -> np.ndarray:
+    import subprocess
+
+    import matplotlib.image
+
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                    f"--user-data-dir={profile}", f"--window-size=1100,{height}", f"--screenshot={shot}",
+                    page.as_uri()], capture_output=True, timeout=120, check=False)
+    assert shot.is_file()
+    return np.round(matplotlib.image.imread(shot)[..., :3] * 255).astype(int)
+
+
+def _pixels_of(img: np.ndarray, hex_colour: str) -> int:
+    rgb = [int(hex_colour[i:i + 2], 16) for i in (1, 3, 5)]
+    return int(np.all(np.abs(img - rgb) <= 1, axis=-1).sum())
+
+
+@needs_data
+def test_inconsistent_run_is_flagged_visibly_in_chromium(real_logs, tmp_path):
+    """calib1_rotate from ground truth's start (0.109 m, NEES 337) is flagged on the index and its
+    page, which a headless browser shows (the flag's colours are on screen); task1_1's row and page
+    are not flagged."""
+    import re
+    import shutil
+
+    from arenaloc.arena import Arena
+    from arenaloc.config import default_config
+    from arenaloc.estimator.batch import localize
+    from arenaloc.evaluation.report import write_report
+
+    config = default_config()
+    items = []
+    for name in ("calib1_rotate", "task1_1"):
+        log = real_logs[name]
+        est = localize(log, config)
+        items.append((log, est, evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)))
+    index = write_report(items, tmp_path, Arena.from_config(config.arena).walls, 3)
+    rows = dict(re.findall(r"<a href='(\w+)\.html'>.*?</td>(.*?)</tr>", index.read_text()))
+    assert "inconsistent position: frame offset" in rows["calib1_rotate"]
+    assert "inconsistent position" not in rows["task1_1"]
+    page = (tmp_path / "calib1_rotate.html").read_text()
+    assert "id='consistency-flags'" in page and "points at <b>frame offset</b>" in page
+    assert "consistency-flags" not in (tmp_path / "task1_1.html").read_text()
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("chromium not installed (.ci/run installs Debian's chromium)")
+    shot = _screenshot(browser, index, tmp_path / "index.png", tmp_path / "profile", 400)
+    assert _pixels_of(shot, "#fff0e8") > 200  # the flag badge's background
+    assert _pixels_of(shot, "#fff6f0") > 500  # the flagged row's background
+    shot = _screenshot(browser, tmp_path / "calib1_rotate.html", tmp_path / "page.png", tmp_path / "profile")
+    assert _pixels_of(shot, "#fff4ee") > 5000  # the "Inconsistent run" box, in the first screen
+    clean = _screenshot(browser, tmp_path / "task1_1.html", tmp_path / "clean.png", tmp_path / "profile")
+    assert _pixels_of(clean, "#fff4ee") == 0
+
+
+def test_trajectory_plot_colours_the_error_and_zooms_on_the_worst():
+    """The path is coloured by position error (one value per segment), the right panel is zoomed
+    on the stretch around the largest error, and the NIS plot draws no clipping floor."""
+    from matplotlib.collections import LineCollection
+
+    from arenaloc.arena import Arena
+    from arenaloc.config import default_config
+    from arenaloc.estimator.batch import localize
+    from arenaloc.evaluation import plots
+    from arenaloc.evaluation.metrics import position_error_m
+    from arenaloc.simulation import simulate
+
+    config = default_config()
+    log = simulate("circuit", seed=0)
+    est = localize(log, config)
+    fig = plots.trajectory(log, est, Arena.from_config(config.arena).walls)
+    ax, zoom = fig.axes[:2]
+    (lc,) = [c for c in ax.collections if isinstance(c, LineCollection)]
+    err = position_error_m(est.X, log.ground_truth)
+    assert np.allclose(np.sort(lc.get_array()), np.sort(err[:-1][np.isfinite(err[:-1])]))
+    k = int(np.nanargmax(err))
+    x0, x1 = zoom.get_xlim()
+    y0, y1 = zoom.get_ylim()
+    assert x0 < est.X[k, 0] < x1 and y0 < est.X[k, 3] < y1 and (x1 - x0) < 0.5 * 2.44
+    assert len(fig.axes) == 3  # and the colour bar
+    fig = plots.innovations(log, est, 3)
+    ys = np.concatenate([ln.get_ydata() for ln in fig.axes[1].lines if ln.get_marker() == "."])
+    assert ys.size > 1000 and ys.min() > 0
+    assert np.mean(ys == ys.min()) < 0.01  # no pile of points on a floor value
+
+
 def test_segment_labels_with_repeated_times():
     """A repeated timestamp (CSV or MAT logs may have them) leaves its row unlabelled, no division by zero."""
     import warnings

@@ -3,9 +3,10 @@
 Workers get a path, not the log: each reads the file itself and keeps the last few logs it read
 (keyed by path, size and modification time), so a worker that scores many trials reads each log
 once. It also keeps the start candidates of each log (the start pose and the sensor frame's yaw
-offset, found by a grid search over the first ToF readings that costs ten times the filter run):
-they depend on the log, the arena, the ToF geometry and the ``init`` settings, none of which the
-default search space changes, so the key leaves out only the sections the search does not read.
+offset, found by a grid search over the first ToF readings that costs ten times the filter run),
+keyed on what the search read: the first search runs on a config that records every value the
+search reads (:class:`ReadRecorder`), and a later config reuses the candidates when it has the
+same values there (a search that reads nothing the trials change is run once per log).
 :func:`evaluate_log` then runs the filter from each candidate and keeps the best fit, as
 :func:`arenaloc.estimator.batch.localize` does (tests hold the two to the same numbers).
 """
@@ -22,9 +23,47 @@ from .objective import LogScore
 #: How many logs a worker keeps in memory.
 CACHE_SIZE = 16
 _CACHE: OrderedDict[tuple[str, int, int], object] = OrderedDict()
+#: (log key, fault, start) -> list of (values the search read, its candidates).
 _STARTS: OrderedDict[tuple, list] = OrderedDict()
-#: Config sections the start search does not read (ToF noise neither): left out of its cache key.
-_NOT_IN_START_SEARCH = ("process", "gyro", "accel", "mag", "gating", "stillness", "notes")
+
+
+class ReadRecorder:
+    """A read-only view of a config (pydantic model) that records the dotted path and value of
+    every leaf read through it (sub-models and tuples of sub-models are wrapped in turn)."""
+
+    def __init__(self, model: object, reads: dict[str, object], prefix: str = "") -> None:
+        object.__setattr__(self, "_model", model)
+        object.__setattr__(self, "_reads", reads)
+        object.__setattr__(self, "_prefix", prefix)
+
+    def __getattr__(self, name: str) -> object:
+        from pydantic import BaseModel
+
+        value = getattr(self._model, name)
+        path = f"{self._prefix}{name}"
+        if isinstance(value, BaseModel):
+            return ReadRecorder(value, self._reads, path + ".")
+        if isinstance(value, tuple) and value and all(isinstance(v, BaseModel) for v in value):
+            self._reads[path + ".__len__"] = len(value)
+            return tuple(ReadRecorder(v, self._reads, f"{path}[{i}].") for i, v in enumerate(value))
+        self._reads[path] = value
+        return value
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError("a recorded config is read-only")
+
+
+def read_path(config: object, path: str) -> object:
+    """The value at a path :class:`ReadRecorder` recorded (``tof.sensors[0].angle_deg``, ``tof.sensors.__len__``)."""
+    import re
+
+    value = config
+    for part in path.split("."):
+        if part == "__len__":
+            return len(value)
+        m = re.fullmatch(r"(\w+)\[(\d+)\]", part)
+        value = getattr(value, m.group(1))[int(m.group(2))] if m else getattr(value, part)
+    return value
 
 
 def _log_key(path: str) -> tuple[str, int, int]:
@@ -51,28 +90,35 @@ def cached_log(path: str):  # noqa: ANN201 - SensorLog
 def start_candidates(path: str, log, config: EstimatorConfig, init: str,  # noqa: ANN001 - SensorLog
                      fault: str | None = None) -> list:
     """``batch.start_candidates`` of the log (read from ``path``, with ``fault`` applied), cached per
-    worker for ``gt`` and explicit starts."""
-    import json
-
+    worker and keyed on the config values the search read (see the module docstring)."""
     from ..estimator.batch import start_candidates as search
+    from ..estimator.start import StartKind, as_start
 
-    if init == "blind":
-        return search(log, config, init)
-    data = config.model_dump(mode="json")
-    for section in _NOT_IN_START_SEARCH:
-        data.pop(section, None)
-    for sensor in data["tof"]["sensors"]:
-        sensor.pop("noise_m", None)
-    key = (_log_key(path), fault, init, json.dumps(data, sort_keys=True))
-    starts = _STARTS.get(key)
-    if starts is None:
-        starts = search(log, config, init)
-        _STARTS[key] = starts
-        while len(_STARTS) > 4 * CACHE_SIZE:
-            _STARTS.popitem(last=False)
-    else:
-        _STARTS.move_to_end(key)
+    start = as_start(init, config)
+    if start.kind is StartKind.BLIND:
+        return search(log, config, start)  # a blind search per trial, as before: its config is rebuilt inside
+    key = (_log_key(path), fault, start)
+    entries = _STARTS.setdefault(key, [])
+    _STARTS.move_to_end(key)
+    for reads, starts in entries:
+        if all(_same(read_path(config, p), v) for p, v in reads.items()):
+            return starts
+    reads: dict[str, object] = {}
+    starts = search(log, ReadRecorder(config, reads), start)
+    entries.append((reads, starts))
+    del entries[:-4]
+    while len(_STARTS) > 4 * CACHE_SIZE:
+        _STARTS.popitem(last=False)
     return starts
+
+
+def _same(a: object, b: object) -> bool:
+    try:
+        return bool(a == b)
+    except ValueError:  # arrays
+        import numpy as np
+
+        return bool(np.array_equal(a, b))
 
 
 #: Faults a job may apply to its log before running it (name -> SensorLog -> SensorLog).

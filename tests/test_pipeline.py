@@ -1,0 +1,183 @@
+"""The library functions behind each command (arenaloc.pipeline), tested without the CLI."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from arenaloc.arena import Arena
+from arenaloc.config import EstimatorConfig, default_config
+from arenaloc.errors import ArenalocError
+from arenaloc.estimator.start import Start, StartKind
+from arenaloc.io.csv import write_csv_log
+from arenaloc.pipeline import (RunJob, RunOptions, RunResult, exit_code, inspect_logs, notice_after, run_log,
+                               run_log_job, run_logs, simulate_log, write_run_report)
+from arenaloc.simulation import simulate
+
+from .conftest import TASK_LOGS, log_path, needs_data
+
+#: The keys `run --json` has always printed for a log with ground truth, in order (README contract).
+RUN_KEYS_BEFORE = ["log", "samples", "duration_s", "runtime_s", "init", "frame_yaw_offset_deg", "divergence",
+                   "covariance_repairs", "position_rmse_m", "yaw_rmse_deg", "max_position_error_m",
+                   "final_position_error_m"]
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    path = tmp_path_factory.mktemp("logs") / "straight.csv"
+    return write_csv_log(simulate("straight", seed=1), path)
+
+
+def test_run_log_result_keeps_the_json_contract(straight, tmp_path):
+    result = run_log(straight, RunOptions(default_config(), out_dir=tmp_path))
+    assert isinstance(result, RunResult) and result.ok and result.init == "gt"
+    d = result.to_dict()
+    keys = list(d)
+    assert keys[:len(RUN_KEYS_BEFORE)] == RUN_KEYS_BEFORE
+    assert keys[-2:] == ["wall_time_s", "consistency_flags"]  # the addition comes last
+    assert d["samples"] == result.samples > 0 and 0 < d["position_rmse_m"] < 0.05
+    assert sorted(p.rsplit(".", 1)[1] for p in result.outputs) == ["csv", "mat", "tum"]
+    assert all((tmp_path / f"straight_estimated.{ext}").is_file() for ext in ("mat", "csv", "tum"))
+    # The streaming form gives the same accuracy keys.
+    streamed = run_log(straight, RunOptions(default_config(), stream=True)).to_dict()
+    assert list(streamed)[:len(RUN_KEYS_BEFORE)] == RUN_KEYS_BEFORE
+    assert streamed["position_rmse_m"] == pytest.approx(d["position_rmse_m"], abs=1e-9)
+
+
+def test_a_bad_log_gives_an_error_entry_and_an_exit_code(straight, tmp_path):
+    bad = tmp_path / "empty.mat"
+    bad.write_bytes(b"")
+    results = list(run_logs([straight, bad], RunOptions(default_config())))
+    assert [r.log for r in results] == ["straight", "empty"]
+    assert results[1].to_dict() == {"log": "empty", "path": str(bad), "error": f"{bad}: file is empty",
+                                    "internal": False}
+    assert exit_code(results) == 2 and exit_code(results[:1]) == 0
+    assert run_log_job(RunJob(str(bad), RunOptions(default_config()))).error == f"{bad}: file is empty"
+    with pytest.raises(ArenalocError, match="file is empty"):
+        run_log(bad, RunOptions(default_config()))
+
+
+def test_start_types_and_labels(straight):
+    config = default_config()
+    assert Start.from_truth().label == "gt" and Start.parse("gt") == Start.from_truth()
+    assert Start.blind().label == "blind" and Start.blind((-0.3, 0.3, -1.1, -0.7)).region_m == (-0.3, 0.3, -1.1, -0.7)
+    pose = Start.pose(0.1, -0.5, math.pi / 2)
+    assert pose.kind is StartKind.POSE and Start.parse("0.1,-0.5,90", config).pose_m_rad == pytest.approx(pose.pose_m_rad)
+    # A typed start and its old string give the same run.
+    log = simulate("straight", seed=1)
+    gt = log.ground_truth
+    x0, y0, yaw0 = float(gt.position_m[0, 0]), float(gt.position_m[0, 1]), float(gt.yaw_rad()[0])
+    a = run_log(straight, RunOptions(config, start=Start.pose(x0, y0, yaw0)))
+    b = run_log(straight, RunOptions(config, start=Start.parse(f"{x0!r},{y0!r},{math.degrees(yaw0)!r}", config)))
+    assert a.init == b.init == "pose" and a.to_dict()["position_rmse_m"] == pytest.approx(b.to_dict()["position_rmse_m"])
+
+
+def _l_shaped() -> EstimatorConfig:
+    """A square arena, 2.44 m, without its top-right quadrant."""
+    walls = ((-1.22, -1.22, 1.22, -1.22), (1.22, -1.22, 1.22, 0.0), (1.22, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.22),
+             (0.0, 1.22, -1.22, 1.22), (-1.22, 1.22, -1.22, -1.22))
+    return default_config().model_copy(update={"arena": default_config().arena.model_copy(update={"walls": walls})})
+
+
+def _with_obstacle() -> EstimatorConfig:
+    square = Arena.rectangle(-1.22, 1.22, -1.22, 1.22).walls
+    box = Arena.rectangle(0.2, 0.6, 0.2, 0.6).walls
+    walls = tuple(tuple(float(v) for v in w) for w in np.vstack([square, box]))
+    return default_config().model_copy(update={"arena": default_config().arena.model_copy(update={"walls": walls})})
+
+
+def test_arena_contains_polygon_obstacle_and_margin():
+    l_arena = Arena.from_config(_l_shaped().arena)
+    assert l_arena.contains(-0.5, 0.5) and l_arena.contains(0.5, -0.5)
+    assert not l_arena.contains(0.6, 0.6)  # the missing quadrant, inside the bounding box
+    assert not l_arena.contains(2.0, 0.0)
+    ob = Arena.from_config(_with_obstacle().arena)
+    assert not ob.contains(0.4, 0.4) and ob.contains(0.0, 0.0)
+    assert ob.contains(0.15, 0.4) and not ob.contains(0.15, 0.4, margin_m=0.1)  # 5 cm from the box
+
+
+def test_start_pose_contradicting_the_arena_is_refused():
+    """The old check used the walls' bounding box: these all passed it."""
+    with pytest.raises(ArenalocError, match="not inside the arena walls"):
+        Start.parse("0.6,0.6,0", _l_shaped())
+    with pytest.raises(ArenalocError, match="not inside the arena walls"):
+        Start.pose(0.4, 0.4, 0.0).check(_with_obstacle())
+    Start.parse("-0.6,0.6,0", _l_shaped())  # the L's own corner is fine
+    config = default_config()
+    outside = config.model_copy(update={"init": config.init.model_copy(update={"blind_region_m": (1.0, 1.5, 0.0, 0.5)})})
+    with pytest.raises(ArenalocError, match=r"\[init\] blind_region_m .* reaches outside the arena walls"):
+        Start.blind().check(outside)
+    with pytest.raises(ArenalocError, match="blind start region .* reaches outside"):
+        Start.blind((0.5, 0.7, 0.5, 0.7)).check(_l_shaped())
+
+
+def test_notice_after_only_when_slow():
+    lines: list[str] = []
+    with notice_after(0.05, "slow step ...", lines.append):
+        time.sleep(0.3)
+    with notice_after(5.0, "quick step ...", lines.append):
+        pass
+    assert lines == ["slow step ..."]
+
+
+def test_simulate_with_holes_writes_a_log(tmp_path):
+    r = simulate_log("circuit", tmp_path / "h.csv", seed=0, holes=True)
+    plain = simulate_log("circuit", tmp_path / "p.csv", seed=0)
+    assert (tmp_path / "h.csv").is_file() and r.samples == plain.samples > 0
+    # The holes change what the beams see.
+    assert (tmp_path / "h.csv").read_bytes() != (tmp_path / "p.csv").read_bytes()
+    with pytest.raises(ArenalocError, match="unknown output format"):
+        simulate_log("circuit", tmp_path / "h.txt")
+
+
+def test_inspect_and_report_from_results(straight, tmp_path):
+    warnings: list[str] = []
+    (summary,) = inspect_logs([straight], notify=warnings.append)
+    assert summary.to_dict()["log"] == "straight"
+    results = [run_log(straight, RunOptions(default_config(), keep=True))]
+    progress: list[str] = []
+    index = write_run_report(results, tmp_path / "report", default_config(), notify=progress.append)
+    assert index.is_file() and (tmp_path / "report" / "straight.html").is_file()
+    assert progress == ["writing report page 1/1: straight ..."]
+
+
+@needs_data
+def test_consistency_flags_on_the_real_logs():
+    """calib1_rotate from ground truth's start is flagged (position, frame offset); task2_1's gyro is
+    flagged (NIS mean about 12); no clean task log is flagged for position."""
+    options = RunOptions(default_config())
+    calib = run_log(log_path("calib1_rotate"), options)
+    (flag,) = [f for f in calib.flags if f.subject == "position"]
+    assert flag.value > 300 and flag.cause.value == "frame offset"
+    task = run_log(log_path("task2_1"), options)
+    gyro = [f for f in task.flags if f.subject == "gyro"]
+    assert len(gyro) == 1 and 11 < gyro[0].value < 14 and gyro[0].cause.value == "model mismatch"
+    assert task.to_dict()["consistency_flags"][0]["subject"] == "gyro"
+    for name in TASK_LOGS:
+        flags = run_log(log_path(name), options).flags
+        assert not [f for f in flags if f.subject == "position" or f.subject.startswith("tof")], name
+
+
+def test_start_cache_keys_on_what_the_search_reads(tmp_path):
+    from arenaloc.estimator.batch import start_candidates as search
+    from arenaloc.tuning import work
+
+    path = write_csv_log(simulate("circuit", seed=2), tmp_path / "c.csv")
+    log = work.cached_log(str(path))
+    config = default_config()
+    first = work.start_candidates(str(path), log, config, "gt")
+    (entry,) = [e for k, v in work._STARTS.items() if k[0][0] == str(path.resolve()) for e in v]
+    reads = entry[0]
+    assert "tof.sensors[0].angle_deg" in reads and not any(k.startswith("process") for k in reads)
+    # A setting the search does not read: the cached candidates.
+    other = config.model_copy(update={"gating": config.gating.model_copy()})
+    assert work.start_candidates(str(path), log, other, "gt") is first
+    # A setting it reads: searched again, and the same as an uncached search.
+    sensors = list(config.tof.sensors)
+    sensors[0] = sensors[0].model_copy(update={"angle_deg": sensors[0].angle_deg + 3.0})
+    moved = config.model_copy(update={"tof": config.tof.model_copy(update={"sensors": tuple(sensors)})})
+    again = work.start_candidates(str(path), log, moved, "gt")
+    assert again is not first and again == search(log, moved, "gt")
