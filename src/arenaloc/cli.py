@@ -126,9 +126,12 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     their standard deviations) and <log>_estimated.tum (TUM trajectory) on the log's 200 Hz timebase.
     Warns once per stretch where the filter was diverging (its ToF innovations far above their
     variance for over a second; see the [health] config section), and if its covariance ever
-    needed repair (numerical trouble; never on the real logs). A LOG that cannot be read or
-    run gets one error line and the others still run; the exit code is then 2
-    (70 for an internal error).
+    needed repair (numerical trouble; never on the real logs). Flags a run whose consistency
+    figures are far outside their chi-square bounds (NEES mean of x, y, yaw above 16.27, or a
+    sensor's NIS mean above 10.83) with what the evidence points at (frame offset, model
+    mismatch, ground truth); --json lists them in `consistency_flags`. A LOG that cannot be
+    read or run gets one error line and the others still run (with --json it gets an entry
+    with `error`); the exit code is then 2 (70 for an internal error).
     """
     from .config import load_config
     from .estimator.start import Start
