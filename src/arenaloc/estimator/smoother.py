@@ -1,0 +1,448 @@
+"""Rauch-Tung-Striebel smoothing of the event-based filter: the best estimate given the whole log.
+
+The filter's estimate at time ``t`` uses the readings up to ``t``; offline, the readings after
+``t`` say as much again. The RTS smoother (Rauch, Tung and Striebel, AIAA J. 3(8), 1965; the
+form of Sarkka, *Bayesian Filtering and Smoothing*, 2013, theorem 8.2, and of FilterPy's
+``rts_smoother``) runs the filter forward once, keeping at every step ``k``
+
+* the filtered moments ``x_k|k, P_k|k`` (after every reading at ``t_k``),
+* the predicted moments ``x_k+1|k, P_k+1|k`` (the filter's state predicted to ``t_k+1``,
+  before that time's readings),
+* the transition ``F_k`` of that prediction over ``dt_k = t_k+1 - t_k``,
+
+then walks back from the last step, where the smoothed and filtered estimates agree:
+
+    C_k     = P_k|k F_k^T P_k+1|k^-1
+    x_k|N   = x_k|k + C_k (x_k+1|N - x_k+1|k)
+    P_k|N   = P_k|k + C_k (P_k+1|N - P_k+1|k) C_k^T
+
+Why this is exact for this filter (for its linearisation, as the EKF's RTS smoother is):
+
+* Steps are the filter's own. A *step* (node) is a distinct reading time; readings at the same
+  time are one node (between them ``dt = 0``, ``F = I``, the gain is ``I``, so splitting them
+  changes nothing). ``F_k`` is :func:`arenaloc.estimator.models.process_model` at the
+  filter's own (capped) ``dt_k``, so variable steps are exact.
+* Pseudo-updates are updates: zero-velocity / zero-rate updates while still, Huber-weighted
+  accelerometer updates and the reacquire widening of ``P`` happen inside a reading's update,
+  so they are in ``x_k|k, P_k|k`` already; the keep-inside-the-arena clamp acts on the
+  prediction, so it is in ``x_k+1|k`` as recorded (the smoother uses the recorded prediction,
+  never ``F x_k|k``).
+* A re-initialisation (or a covariance repair) replaces the state by something that is not a
+  Bayesian update of it: the chain breaks there. The backward recursion restarts at the last
+  node before the break (smoothed = filtered there) and the node of the break starts a new
+  chain.
+* Yaw is an angle: ``x_k+1|N - x_k+1|k`` is wrapped to (-pi, pi] in yaw and in the frame yaw
+  offset before the gain multiplies it.
+* States with zero predicted variance (the frame yaw offset of a blind start) are
+  deterministic: they carry no information back, and the gain is taken over the other states.
+
+Rows of the log's timebase that fall between two nodes are smoothed as an intermediate time
+with no reading: from the filter's prediction to the row, ``x_r|k, P_r|k``, with the gain
+``P_r|k F(t_k+1 - t_r)^T P_k+1|k^-1``. That is exact when ``F(a) F(b) = F(a + b)``; the
+damping terms make it hold to ``O(dt^2 / tau)`` (a 5 ms step against 0.5 s taus: 1e-4 of the
+correction).
+
+Memory stays bounded on long logs by checkpoints: a first forward pass keeps only a copy of
+the filter every ``chunk_nodes`` nodes; then, from the last chunk back, each chunk's forward
+moments are recomputed from its checkpoint and smoothed, the first node of the chunk after it
+carrying the smoothed estimate across. A log that fits in one chunk is recorded once.
+
+The backward pass (:func:`rts_backward`, :func:`rts_rows`) is compiled and works on plain
+arrays; the forward recording (:func:`record_chunk`) drives the public streaming API
+(:class:`~arenaloc.estimator.filter.Estimator` or the reference filter), slow but exactly the
+filter's numbers.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numba import njit
+
+from ..config import EstimatorConfig
+from ..log import SensorLog
+from . import models
+from .batch import Estimate, Events, apply_event, best_start, diagnostics_dict, events_from_log, _check_covariance
+from .common import initial_covariance
+from .filter import Estimator
+from .kernels import MAX_PREDICT_S
+from .reference import ReferenceEstimator
+from .state import COVARIANCE_REPAIRED, FRAME_YAW, HEALTH, N_FILTER, N_STATES, REINITIALISED, YAW
+
+#: Nodes per checkpointed chunk: about 3.4 kB each while a chunk is smoothed (70 MB at the
+#: default); a log with fewer nodes is recorded in one pass (at 200 readings' times per second,
+#: 100 s).
+DEFAULT_CHUNK_NODES = 20_000
+
+#: Health events after which the filter's state is no Bayesian update of the one before.
+CHAIN_BREAKS = (REINITIALISED, COVARIANCE_REPAIRED)
+
+
+# ---------------------------------------------------------------------------- backward pass
+@njit(cache=True)
+def _wrap(a):
+    return math.pi - ((math.pi - a) % (2.0 * math.pi))
+
+
+@njit(cache=True)
+def smoother_gain(P_from, F, P_pred, C):
+    """``C = P_from F^T P_pred^-1`` into ``C``, over the states whose predicted variance is positive.
+
+    A state with ``P_pred[j, j] == 0`` is known exactly (the fixed frame yaw of a blind start):
+    its column of ``C`` is zero, and the solve runs on the rest.
+    """
+    n = P_from.shape[0]
+    M = P_pred.copy()
+    B = F @ P_from  # = (P_from F^T)^T, P_from being symmetric
+    for j in range(n):
+        if not P_pred[j, j] > 0.0:
+            M[j, :] = 0.0
+            M[:, j] = 0.0
+            M[j, j] = 1.0
+            B[j, :] = 0.0
+    C[:, :] = np.linalg.solve(M, B).T
+
+
+@njit(cache=True)
+def smoothing_step(x_from, P_from, C, xs_next, Ps_next, xp_next, Pp_next, x_out, P_out):
+    """One RTS step back: ``x_from + C (xs_next - xp_next)`` (angles wrapped), ``P_from + C (Ps_next - Pp_next) C^T``."""
+    d = xs_next - xp_next
+    d[YAW] = _wrap(d[YAW])
+    d[FRAME_YAW] = _wrap(d[FRAME_YAW])
+    x_out[:] = x_from + C @ d
+    P = P_from + C @ (Ps_next - Pp_next) @ C.T
+    P_out[:, :] = 0.5 * (P + P.T)
+
+
+@njit(cache=True)
+def rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps):
+    """The RTS backward recursion over one chunk of ``n`` nodes, in place into ``xs``, ``Ps``.
+
+    Node ``i`` has filtered moments ``xf[i], Pf[i]``; ``xp[i], Pp[i]`` are the prediction to
+    node ``i`` from node ``i - 1`` by ``F[i]``, and ``linked[i]`` says whether node ``i``
+    continues node ``i - 1``'s chain (False after a re-initialisation). ``xs[n-1], Ps[n-1]``
+    must hold the smoothed moments of the last node (its filtered ones at the end of the log,
+    or the carried node of the next chunk).
+    """
+    n = xf.shape[0]
+    C = np.empty((N_FILTER, N_FILTER))
+    for i in range(n - 2, -1, -1):
+        if linked[i + 1]:
+            smoother_gain(Pf[i], F[i + 1], Pp[i + 1], C)
+            smoothing_step(xf[i], Pf[i], C, xs[i + 1], Ps[i + 1], xp[i + 1], Pp[i + 1], xs[i], Ps[i])
+        else:
+            xs[i, :] = xf[i]
+            Ps[i, :, :] = Pf[i]
+
+
+@njit(cache=True)
+def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
+    """Smooth rows that fall between nodes: row ``r`` lies after node ``node[r]`` (a chunk index)
+    with the filter's prediction ``x_row[r], P_row[r]``, ``F_row[r]`` taking it on to the next
+    node; results into ``x_out[r], P_out[r]``. A row after a chain's last node keeps the
+    filter's prediction (the smoothed and filtered estimates agree at that node)."""
+    n = xs.shape[0]
+    C = np.empty((N_FILTER, N_FILTER))
+    for r in range(node.shape[0]):
+        k = node[r]
+        if k + 1 < n and linked[k + 1]:
+            smoother_gain(P_row[r], F_row[r], Pp[k + 1], C)
+            smoothing_step(x_row[r], P_row[r], C, xs[k + 1], Ps[k + 1], xp[k + 1], Pp[k + 1], x_out[r], P_out[r])
+        else:
+            x_out[r, :] = x_row[r]
+            P_out[r, :, :] = P_row[r]
+
+
+# ---------------------------------------------------------------------------- forward recording
+@dataclass(frozen=True)
+class Nodes:
+    """The filter's steps: one node per distinct reading time (node 0 is the initial state).
+
+    Attributes
+    ----------
+    t_s : ndarray (n,)
+        Node times (non-decreasing; a reading before the filter's time is applied at it).
+    first_event : ndarray of int (n + 1,)
+        Events ``first_event[i]:first_event[i + 1]`` are applied at node ``i`` (none at node 0);
+        non-finite times go to the last node (the filter rejects them).
+    row_node : ndarray of int (N,)
+        Node after which each row of the log's timebase lies (its last node at or before it).
+    """
+
+    t_s: np.ndarray
+    first_event: np.ndarray
+    row_node: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+
+def nodes_of(events: Events, rows_t: np.ndarray) -> Nodes:
+    """Group the (time-ordered) events into nodes and place the rows between them."""
+    t0 = float(rows_t[0])
+    finite = np.isfinite(events.t_s)
+    t = np.maximum.accumulate(np.maximum(events.t_s[finite], t0)) if finite.any() else np.zeros(0)
+    new = np.ones(t.size, dtype=bool)
+    new[1:] = t[1:] != t[:-1]
+    starts = np.flatnonzero(new)
+    node_t = np.concatenate([[t0], t[starts]])
+    first = np.concatenate([[0], starts, [len(events)]]).astype(np.int64)
+    row_node = np.searchsorted(node_t, rows_t, side="right") - 1
+    return Nodes(node_t, first, np.maximum(row_node, 0).astype(np.int64))
+
+
+@dataclass(frozen=True)
+class ChunkRecord:
+    """Forward moments of nodes ``start .. start + n - 1`` and of the rows after them (see :func:`record_chunk`).
+
+    ``xf, Pf, xp, Pp, F, linked`` as :func:`rts_backward` takes them; ``rows`` are the log's
+    rows after these nodes, ``row_node`` each one's node (chunk index); ``on_node`` marks rows at
+    their node's time (their estimate is the node's), the others are ``off_rows`` with the
+    filter's prediction ``x_row, P_row`` and ``F_row`` on to the next node.
+    """
+
+    start: int
+    xf: np.ndarray
+    Pf: np.ndarray
+    xp: np.ndarray
+    Pp: np.ndarray
+    F: np.ndarray
+    linked: np.ndarray
+    rows: np.ndarray
+    row_node: np.ndarray
+    on_node: np.ndarray
+    x_row: np.ndarray
+    P_row: np.ndarray
+    F_row: np.ndarray
+
+
+class _Transitions:
+    """``F`` over ``dt`` from :func:`models.process_model`, remembered per ``dt`` (a log's steps repeat a few values)."""
+
+    def __init__(self, config: EstimatorConfig) -> None:
+        self._p = config.process
+        self._cache: dict[float, np.ndarray] = {}
+
+    def __call__(self, dt_s: float) -> np.ndarray:
+        dt_s = min(max(dt_s, 0.0), MAX_PREDICT_S)  # as the filter's predict caps it
+        F = self._cache.get(dt_s)
+        if F is None:
+            p = self._p
+            F = models.process_model(dt_s, p.velocity_damping_tau_s, p.accel_damping_tau_s, p.jerk_psd_m2ps5,
+                                     p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps)[0]
+            if len(self._cache) < 4096:
+                self._cache[dt_s] = F
+        return F
+
+
+def _health_reasons(est: Estimator | ReferenceEstimator, seen: int) -> tuple[list[int], int]:
+    """Health reasons the last reading caused, and the count of diagnostics now seen."""
+    if isinstance(est, Estimator):
+        return [d.reason for d in est.health_events], seen
+    rows = est.diagnostics or []
+    return [d.reason for d in rows[seen:] if d.kind == HEALTH], len(rows)
+
+
+def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, rows_t: np.ndarray,
+                 start: int, stop: int, transition: _Transitions, diag_out: list | None = None) -> ChunkRecord:
+    """Run ``est`` (standing after node ``start - 1``) over nodes ``start .. stop - 1``, recording their moments.
+
+    For each node: ``state_at(t)`` before its readings is the prediction, the state after them
+    the filtered estimate. ``est`` is left after node ``stop - 1``. With ``diag_out`` (a list),
+    the diagnostic rows ``(t, kind, sensor, z, h, S, reason)`` the estimator reports are
+    appended to it (every row from the reference filter; from :class:`Estimator` its
+    :attr:`~Estimator.last` row and health events per reading).
+    """
+    n = stop - start
+    xf, Pf = np.empty((n, N_FILTER)), np.empty((n, N_FILTER, N_FILTER))
+    xp, Pp = np.empty((n, N_FILTER)), np.empty((n, N_FILTER, N_FILTER))
+    F, linked = np.empty((n, N_FILTER, N_FILTER)), np.zeros(n, dtype=bool)
+    r0, r1 = np.searchsorted(nodes.row_node, [start, stop])
+    rows = np.arange(r0, r1)
+    on_node = rows_t[rows] == nodes.t_s[nodes.row_node[rows]]
+    off, x_row, P_row, F_row = [], [], [], []
+    seen = len(est.diagnostics or []) if isinstance(est, ReferenceEstimator) else 0
+    r = r0
+    for i in range(start, stop):
+        c = i - start
+        t = float(nodes.t_s[i])
+        if i == 0:
+            xp[c], Pp[c], F[c] = est.x, est.P, np.eye(N_FILTER)
+        else:
+            xp[c], Pp[c] = est.state_at(t)
+            F[c] = transition(t - float(nodes.t_s[i - 1]))
+            linked[c] = True
+        for j in range(nodes.first_event[i], nodes.first_event[i + 1]):
+            apply_event(est, events, j)
+            reasons, seen = _health_reasons(est, seen)
+            if any(reason in CHAIN_BREAKS for reason in reasons):
+                linked[c] = False
+            if diag_out is not None and isinstance(est, Estimator):
+                diag_out.append(tuple(est.last.__dict__.values()))
+                diag_out.extend(tuple(d.__dict__.values()) for d in est.health_events)
+        xf[c], Pf[c] = est.x, est.P
+        while r < r1 and nodes.row_node[r] == i:
+            if not on_node[r - r0]:
+                x, P = est.state_at(float(rows_t[r]))
+                x_row.append(x)
+                P_row.append(P)
+                F_row.append(transition(float(nodes.t_s[i + 1]) - float(rows_t[r])) if i + 1 < len(nodes)
+                             else np.eye(N_FILTER))
+            r += 1
+    if diag_out is not None and isinstance(est, ReferenceEstimator):
+        diag_out.extend(tuple(d.__dict__.values()) for d in est.diagnostics)
+        est.diagnostics.clear()
+    off_rows = len(x_row)
+    return ChunkRecord(start, xf, Pf, xp, Pp, F, linked, rows, nodes.row_node[rows] - start, on_node,
+                       np.array(x_row).reshape(off_rows, N_FILTER),
+                       np.array(P_row).reshape(off_rows, N_FILTER, N_FILTER),
+                       np.array(F_row).reshape(off_rows, N_FILTER, N_FILTER))
+
+
+def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, start: int, stop: int,
+                diag_out: list) -> None:
+    """Advance ``est`` over nodes ``start .. stop - 1`` without recording (the first pass of a checkpointed run)."""
+    seen = len(est.diagnostics or []) if isinstance(est, ReferenceEstimator) else 0
+    for j in range(nodes.first_event[start], nodes.first_event[stop]):
+        apply_event(est, events, j)
+        if isinstance(est, Estimator):
+            diag_out.append(tuple(est.last.__dict__.values()))
+            diag_out.extend(tuple(d.__dict__.values()) for d in est.health_events)
+    if isinstance(est, ReferenceEstimator):
+        diag_out.extend(tuple(d.__dict__.values()) for d in est.diagnostics[seen:])
+        est.diagnostics.clear()
+
+
+# ---------------------------------------------------------------------------- the smoother
+@dataclass(frozen=True)
+class SmootherTiming:
+    """Where a smoothing run spent its time [s]: forward recording (both passes), backward pass (compiled), total."""
+
+    forward_s: float
+    backward_s: float
+    total_s: float
+    chunks: int
+
+
+def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
+           frame_yaw_offset_rad: float = 0.0, covariance: str = "full", reference: bool = False,
+           chunk_nodes: int = DEFAULT_CHUNK_NODES) -> tuple[Estimate, SmootherTiming]:
+    """The RTS-smoothed trajectory of ``log`` from the same start as :func:`~arenaloc.estimator.batch.run_estimator`.
+
+    Parameters
+    ----------
+    x0, blind, frame_yaw_offset_rad
+        The start, as :func:`~arenaloc.estimator.batch.run_estimator` takes it.
+    covariance : {"full", "diag", "none"}
+        What to keep of the smoothed 8x8 covariance per row (as ``run_estimator``).
+    reference : bool
+        Record the forward pass with the dense reference filter instead of the compiled one.
+    chunk_nodes : int
+        Nodes per checkpointed chunk (see the module docstring): memory is about
+        ``3.4 kB x chunk_nodes`` plus the output; a log with more nodes runs the filter twice.
+
+    Returns
+    -------
+    Estimate
+        ``X`` (N x 8) and ``P`` smoothed on the log's timebase, ``frame_yaw_rad`` the smoothed
+        frame yaw offset; ``diagnostics`` are the forward filter's (see :func:`record_chunk`),
+        ``runtime_s`` the whole smoothing time.
+    SmootherTiming
+        Its split into forward recording and the compiled backward pass.
+    """
+    _check_covariance(covariance)
+    if chunk_nodes < 2:
+        raise ValueError(f"chunk_nodes must be at least 2, got {chunk_nodes}")
+    started = time.perf_counter()
+    events = events_from_log(log, config)
+    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    P0 = initial_covariance(config, blind=blind)
+    cls = ReferenceEstimator if reference else Estimator
+    est = cls(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
+    if reference:
+        est.diagnostics = []
+    nodes = nodes_of(events, rows_t)
+    transition = _Transitions(config)
+    bounds = list(range(0, len(nodes), chunk_nodes)) + [len(nodes)]
+    diag_rows: list = []
+    forward = backward = 0.0
+
+    t_fwd = time.perf_counter()
+    checkpoints = []
+    records: dict[int, ChunkRecord] = {}
+    for c in range(len(bounds) - 1):
+        if len(bounds) == 2:  # one chunk: record it now, no second pass
+            records[0] = record_chunk(est, events, nodes, rows_t, 0, bounds[1], transition, diag_rows)
+        else:
+            checkpoints.append(copy.deepcopy(est))
+            _skip_chunk(est, events, nodes, bounds[c], bounds[c + 1], diag_rows)
+    forward += time.perf_counter() - t_fwd
+
+    n_rows = rows_t.size
+    X = np.empty((n_rows, N_FILTER))
+    mode = {"full": 2, "diag": 1, "none": 0}[covariance]
+    P_out = np.empty((n_rows, N_STATES, N_STATES)) if mode == 2 else (np.empty((n_rows, N_STATES)) if mode == 1 else None)
+    carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, F, linked)
+    for c in range(len(bounds) - 2, -1, -1):
+        t_fwd = time.perf_counter()
+        rec = records.pop(c) if c in records else record_chunk(checkpoints[c], events, nodes, rows_t, bounds[c],
+                                                               bounds[c + 1], transition)
+        forward += time.perf_counter() - t_fwd
+        t_bwd = time.perf_counter()
+        carry = _smooth_chunk(rec, carry, X, P_out, mode)
+        backward += time.perf_counter() - t_bwd
+        if c < len(checkpoints):
+            checkpoints[c] = None  # free it
+
+    frame = X[:, FRAME_YAW].copy()
+    X8 = X[:, :N_STATES].copy()
+    X8[:, YAW] = np.mod(X8[:, YAW] + np.pi, 2 * np.pi) - np.pi
+    diag = np.array(diag_rows, dtype=float).reshape(-1, 7)
+    total = time.perf_counter() - started
+    result = Estimate(log.name, log.t_s.copy(), X8, P_out, diagnostics_dict(diag), total, np.asarray(x0, dtype=float),
+                      float(frame[-1]), frame, clock_s=np.array(rows_t, dtype=float))
+    return result, SmootherTiming(forward, backward, total, len(bounds) - 1)
+
+
+def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, P_out: np.ndarray | None,
+                  mode: int) -> tuple:
+    """Smooth one recorded chunk (with the next chunk's first node ``carry``), write its rows; return its own first node."""
+    if carry is None:
+        xf, Pf, xp, Pp, F, linked = rec.xf, rec.Pf, rec.xp, rec.Pp, rec.F, rec.linked
+        xs, Ps = np.empty_like(xf), np.empty_like(Pf)
+        xs[-1], Ps[-1] = xf[-1], Pf[-1]
+    else:
+        cxs, cPs, cxp, cPp, cF, clinked = carry
+        # The carried node's filtered moments are not used: its smoothed ones are known.
+        xf, Pf = np.concatenate([rec.xf, np.zeros((1, N_FILTER))]), np.concatenate([rec.Pf, np.zeros((1, N_FILTER, N_FILTER))])
+        xp, Pp = np.concatenate([rec.xp, cxp[None]]), np.concatenate([rec.Pp, cPp[None]])
+        F, linked = np.concatenate([rec.F, cF[None]]), np.concatenate([rec.linked, [clinked]])
+        xs, Ps = np.empty_like(xf), np.empty_like(Pf)
+        xs[-1], Ps[-1] = cxs, cPs
+    rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps)
+    rows, on = rec.rows, rec.on_node
+    local = rec.row_node
+    X[rows[on]] = xs[local[on]]
+    off_local = local[~on]
+    xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
+    rts_rows(off_local, rec.x_row, rec.P_row, rec.F_row, xs, Ps, xp, Pp, linked, xo, Po)
+    X[rows[~on]] = xo
+    if mode:
+        P_rows = np.empty((rows.size, N_STATES, N_STATES))
+        P_rows[on] = Ps[local[on], :N_STATES, :N_STATES]
+        P_rows[~on] = Po[:, :N_STATES, :N_STATES]
+        P_out[rows] = P_rows if mode == 2 else np.einsum("nii->ni", P_rows)
+    return xs[0], Ps[0], rec.xp[0], rec.Pp[0], rec.F[0], bool(rec.linked[0])
+
+
+def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: str = "gt", covariance: str = "full",
+                      reference: bool = False) -> tuple[Estimate, SmootherTiming]:
+    """:func:`smooth` from the start :func:`~arenaloc.estimator.batch.localize` chooses (``init``: gt, blind, X,Y,YAW)."""
+    pose, blind, offset = best_start(log, config, init)
+    est, timing = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
+                         reference=reference)
+    return replace(est, init=init if init in ("gt", "blind") else "pose"), timing
