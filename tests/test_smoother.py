@@ -1,0 +1,206 @@
+"""The RTS smoother: exact on a linear-Gaussian chain, no less certain than the filter, better on real logs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from arenaloc.config import default_config
+from arenaloc.estimator.batch import best_start, events_from_log, run_estimator
+from arenaloc.estimator.filter import Estimator
+from arenaloc.estimator.smoother import _Transitions, nodes_of, record_chunk, rts_backward, rts_rows, smooth
+from arenaloc.estimator.state import N_FILTER
+from arenaloc.evaluation.metrics import accuracy
+
+from .conftest import needs_data
+
+N = N_FILTER
+
+
+def _random_model(rng: np.random.Generator, steps: int):
+    """Transitions, process noises and one scalar measurement per step of a random stable linear system."""
+    F = [0.9 * np.eye(N) + 0.05 * rng.standard_normal((N, N)) for _ in range(steps)]
+    Q = []
+    for _ in range(steps):
+        A = 0.1 * rng.standard_normal((N, N))
+        Q.append(A @ A.T + 1e-3 * np.eye(N))
+    H = [rng.standard_normal((2, N)) for _ in range(steps + 1)]
+    R = [np.diag(rng.uniform(0.05, 0.5, 2)) for _ in range(steps + 1)]
+    return F, Q, H, R
+
+
+def _kalman(m0, P0, F, Q, H, R, z):
+    """Forward pass as the recorder keeps it: node 0 is the prior updated by z[0]."""
+    T = len(z)
+    xf, Pf, xp, Pp, Fs = (np.zeros((T, N)), np.zeros((T, N, N)), np.zeros((T, N)), np.zeros((T, N, N)),
+                          np.zeros((T, N, N)))
+    x, P = m0.copy(), P0.copy()
+    for k in range(T):
+        if k:
+            x, P = F[k - 1] @ x, F[k - 1] @ P @ F[k - 1].T + Q[k - 1]
+            Fs[k] = F[k - 1]
+        xp[k], Pp[k] = x, P
+        S = H[k] @ P @ H[k].T + R[k]
+        K = P @ H[k].T @ np.linalg.inv(S)
+        x = x + K @ (z[k] - H[k] @ x)
+        P = (np.eye(N) - K @ H[k]) @ P
+        P = 0.5 * (P + P.T)
+        xf[k], Pf[k] = x, P
+    return xf, Pf, xp, Pp, Fs
+
+
+def _dense_posterior(m0, P0, F, Q, H, R, z):
+    """The exact posterior of all states at once: the information form of the whole chain, one dense solve."""
+    T = len(z)
+    L = np.zeros((T * N, T * N))
+    eta = np.zeros(T * N)
+
+    def block(i):
+        return slice(i * N, (i + 1) * N)
+
+    P0i = np.linalg.inv(P0)
+    L[block(0), block(0)] += P0i
+    eta[block(0)] += P0i @ m0
+    for k in range(T):
+        Ri = np.linalg.inv(R[k])
+        L[block(k), block(k)] += H[k].T @ Ri @ H[k]
+        eta[block(k)] += H[k].T @ Ri @ z[k]
+    for k in range(T - 1):
+        Qi = np.linalg.inv(Q[k])
+        # x_k+1 - F x_k ~ N(0, Q): J = [-F, I]
+        J = np.hstack([-F[k], np.eye(N)])
+        idx = np.r_[block(k), block(k + 1)]
+        L[np.ix_(idx, idx)] += J.T @ Qi @ J
+    cov = np.linalg.inv(L)
+    mean = cov @ eta
+    return mean.reshape(T, N), np.array([cov[block(k), block(k)] for k in range(T)])
+
+
+def _toy(seed: int, steps: int = 30):
+    rng = np.random.default_rng(seed)
+    F, Q, H, R = _random_model(rng, steps)
+    m0, P0 = 0.1 * rng.standard_normal(N), np.eye(N) * 0.1
+    x = m0 + rng.multivariate_normal(np.zeros(N), P0)
+    z = []
+    for k in range(steps + 1):
+        if k:
+            x = F[k - 1] @ x + rng.multivariate_normal(np.zeros(N), Q[k - 1])
+        z.append(H[k] @ x + rng.multivariate_normal(np.zeros(2), R[k]))
+    return m0, P0, F, Q, H, R, z
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rts_equals_dense_batch_posterior(seed):
+    m0, P0, F, Q, H, R, z = _toy(seed)
+    xf, Pf, xp, Pp, Fs = _kalman(m0, P0, F, Q, H, R, z)
+    linked = np.ones(len(z), dtype=bool)
+    linked[0] = False
+    xs, Ps = np.empty_like(xf), np.empty_like(Pf)
+    xs[-1], Ps[-1] = xf[-1], Pf[-1]
+    rts_backward(xf, Pf, xp, Pp, Fs, linked, xs, Ps)
+    mean, cov = _dense_posterior(m0, P0, F, Q, H, R, z)
+    # Corrections well inside (-pi, pi]: the yaw wrap in the gain step changes nothing here.
+    assert np.max(np.abs(xs - xp)) < np.pi
+    assert np.max(np.abs(xs - mean)) < 1e-9
+    assert np.max(np.abs(Ps - cov)) < 1e-9
+
+
+def test_chain_break_smooths_each_segment_on_its_own():
+    m0, P0, F, Q, H, R, z = _toy(3, steps=20)
+    cut = 12
+    xa = _kalman(m0, P0, F[:cut - 1], Q[:cut - 1], H[:cut], R[:cut], z[:cut])
+    xb = _kalman(m0, P0, F[cut:], Q[cut:], H[cut:], R[cut:], z[cut:])  # re-initialised at node `cut`
+    xf, Pf, xp, Pp, Fs = (np.concatenate([a, b]) for a, b in zip(xa, xb))
+    linked = np.ones(len(z), dtype=bool)
+    linked[[0, cut]] = False
+    xs, Ps = np.empty_like(xf), np.empty_like(Pf)
+    xs[-1], Ps[-1] = xf[-1], Pf[-1]
+    rts_backward(xf, Pf, xp, Pp, Fs, linked, xs, Ps)
+    mean_a, _ = _dense_posterior(m0, P0, F[:cut - 1], Q[:cut - 1], H[:cut], R[:cut], z[:cut])
+    mean_b, _ = _dense_posterior(m0, P0, F[cut:], Q[cut:], H[cut:], R[cut:], z[cut:])
+    assert np.max(np.abs(xs - np.concatenate([mean_a, mean_b]))) < 1e-9
+
+
+def test_row_between_nodes_equals_dense_posterior_of_the_intermediate_state():
+    """A row between nodes k and k+1 with F_k = F2 F1, Q_k = F2 Q1 F2^T + Q2 is an extra state with no reading."""
+    rng = np.random.default_rng(4)
+    m0, P0, F, Q, H, R, z = _toy(4, steps=10)
+    k = 5
+    F1, F2 = np.eye(N) + 0.05 * rng.standard_normal((N, N)), np.eye(N) + 0.05 * rng.standard_normal((N, N))
+    Q1, Q2 = 0.5 * Q[k], 0.5 * Q[k]
+    F[k], Q[k] = F2 @ F1, F2 @ Q1 @ F2.T + Q2
+    xf, Pf, xp, Pp, Fs = _kalman(m0, P0, F, Q, H, R, z)
+    linked = np.ones(len(z), dtype=bool)
+    linked[0] = False
+    xs, Ps = np.empty_like(xf), np.empty_like(Pf)
+    xs[-1], Ps[-1] = xf[-1], Pf[-1]
+    rts_backward(xf, Pf, xp, Pp, Fs, linked, xs, Ps)
+    x_row, P_row = F1 @ xf[k], F1 @ Pf[k] @ F1.T + Q1
+    xo, Po = np.empty((1, N)), np.empty((1, N, N))
+    rts_rows(np.array([k]), x_row[None], P_row[None], F2[None], xs, Ps, xp, Pp, linked, xo, Po)
+    # The dense chain with the row as its own state (no reading there).
+    Fd = F[:k] + [F1, F2] + F[k + 1:]
+    Qd = Q[:k] + [Q1, Q2] + Q[k + 1:]
+    Hd = H[:k + 1] + [np.zeros((2, N))] + H[k + 1:]
+    Rd = R[:k + 1] + [np.eye(2)] + R[k + 1:]
+    zd = z[:k + 1] + [np.zeros(2)] + z[k + 1:]
+    mean, cov = _dense_posterior(m0, P0, Fd, Qd, Hd, Rd, zd)
+    assert np.max(np.abs(xo[0] - mean[k + 1])) < 1e-9
+    assert np.max(np.abs(Po[0] - cov[k + 1])) < 1e-9
+    assert np.max(np.abs(xs[k + 1] - mean[k + 2])) < 1e-9
+
+
+@pytest.fixture(scope="module")
+def task2_1(real_logs):
+    log = real_logs["task2_1"]
+    cfg = default_config()
+    pose, blind, offset = best_start(log, cfg, "gt")
+    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    return log, cfg, start, run_estimator(log, cfg, **start), smooth(log, cfg, **start)[0]
+
+
+@needs_data
+def test_forward_recording_is_the_filter(task2_1):
+    """The recorder's filtered rows are the batch filter's, to 1e-9."""
+    log, cfg, start, filtered, _ = task2_1
+    events = events_from_log(log, cfg)
+    rows_t = filtered.clock_s
+    est = Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
+    nodes = nodes_of(events, rows_t)
+    rec = record_chunk(est, events, nodes, rows_t, 0, len(nodes), _Transitions(cfg))
+    X = np.empty((rows_t.size, N))
+    X[rec.rows[rec.on_node]] = rec.xf[rec.row_node[rec.on_node]]
+    X[rec.rows[~rec.on_node]] = rec.x_row
+    assert rec.on_node.any() and (~rec.on_node).any()
+    not_yaw = [0, 1, 2, 3, 4, 5, 7]
+    assert np.max(np.abs(X[:, not_yaw] - filtered.X[:, not_yaw])) < 1e-9
+    assert np.max(np.abs(np.angle(np.exp(1j * (X[:, 6] - filtered.X[:, 6]))))) < 1e-9
+
+
+@needs_data
+def test_smoothed_covariance_is_no_larger_than_filtered(task2_1):
+    _, _, _, filtered, smoothed = task2_1
+    smallest = np.linalg.eigvalsh(filtered.P - smoothed.P)[:, 0]
+    assert np.min(smallest) > -1e-12
+    # And strictly smaller somewhere: the future readings do inform the past.
+    assert np.median(np.trace(filtered.P - smoothed.P, axis1=1, axis2=2)) > 0
+
+
+@needs_data
+def test_smoothing_beats_filtering_on_a_real_log(task2_1):
+    log, _, _, filtered, smoothed = task2_1
+    rmse_f = accuracy(filtered.X, log.ground_truth).position_rmse_m
+    rmse_s = accuracy(smoothed.X, log.ground_truth).position_rmse_m
+    assert rmse_s <= 0.8 * rmse_f
+    true_path = np.nansum(np.hypot(*np.diff(log.ground_truth.position_m[:, :2], axis=0).T))
+    path = np.sum(np.hypot(np.diff(smoothed.X[:, 0]), np.diff(smoothed.X[:, 3])))
+    assert abs(path / true_path - 1.0) < 0.1
+
+
+@needs_data
+def test_checkpointed_chunks_give_the_one_pass_result(task2_1):
+    log, cfg, start, _, smoothed = task2_1
+    chunked, timing = smooth(log, cfg, **start, chunk_nodes=1500)
+    assert timing.chunks > 3
+    assert np.max(np.abs(chunked.X - smoothed.X)) < 1e-12
+    assert np.max(np.abs(chunked.P - smoothed.P)) < 1e-12
