@@ -89,33 +89,84 @@ def _wrap(a):
 
 
 @njit(cache=True)
-def smoother_gain(P_from, F, P_pred, C):
-    """``C = P_from F^T P_pred^-1`` into ``C``, over the states whose predicted variance is positive.
+def smoother_gain(P_from, F, P_pred, C, M):
+    """``C = P_from F^T P_pred^-1`` into ``C`` (``M``: 10x10 work), over the states whose predicted variance is positive.
 
-    A state with ``P_pred[j, j] == 0`` is known exactly (the fixed frame yaw of a blind start):
-    its column of ``C`` is zero, and the solve runs on the rest.
+    ``C^T`` solves ``P_pred C^T = F P_from`` by Cholesky (``P_pred`` is symmetric
+    positive-definite on those states). A state with ``P_pred[j, j] == 0`` is known exactly
+    (the fixed frame yaw of a blind start): its column of ``C`` is zero.
     """
     n = P_from.shape[0]
-    M = P_pred.copy()
-    B = F @ P_from  # = (P_from F^T)^T, P_from being symmetric
-    for j in range(n):
-        if not P_pred[j, j] > 0.0:
-            M[j, :] = 0.0
-            M[:, j] = 0.0
-            M[j, j] = 1.0
-            B[j, :] = 0.0
-    C[:, :] = np.linalg.solve(M, B).T
+    # B = F P_from (= (P_from F^T)^T, P_from being symmetric) into C's transpose; F is sparse.
+    for i in range(n):
+        for j in range(n):
+            C[j, i] = 0.0
+        for k in range(n):
+            f = F[i, k]
+            if f != 0.0:
+                for j in range(n):
+                    C[j, i] += f * P_from[k, j]
+    # Cholesky factor L of P_pred (lower triangle of M), deterministic states as unit rows.
+    for i in range(n):
+        active_i = P_pred[i, i] > 0.0
+        for j in range(i + 1):
+            if not (active_i and P_pred[j, j] > 0.0):
+                M[i, j] = 1.0 if i == j else 0.0
+                continue
+            acc = P_pred[i, j]
+            for k in range(j):
+                acc -= M[i, k] * M[j, k]
+            if i == j:
+                M[i, i] = math.sqrt(acc) if acc > 0.0 else 1e-300
+            else:
+                M[i, j] = acc / M[j, j]
+        if not active_i:
+            for j in range(n):
+                C[j, i] = 0.0
+    # Solve L L^T Y = B column by column of B (= row by row of C).
+    for r in range(n):
+        for i in range(n):  # forward: L w = b
+            acc = C[r, i]
+            for k in range(i):
+                acc -= M[i, k] * C[r, k]
+            C[r, i] = acc / M[i, i]
+        for i in range(n - 1, -1, -1):  # back: L^T y = w
+            acc = C[r, i]
+            for k in range(i + 1, n):
+                acc -= M[k, i] * C[r, k]
+            C[r, i] = acc / M[i, i]
+    for i in range(n):
+        if not P_pred[i, i] > 0.0:
+            for r in range(n):
+                C[r, i] = 0.0
 
 
 @njit(cache=True)
-def smoothing_step(x_from, P_from, C, xs_next, Ps_next, xp_next, Pp_next, x_out, P_out):
-    """One RTS step back: ``x_from + C (xs_next - xp_next)`` (angles wrapped), ``P_from + C (Ps_next - Pp_next) C^T``."""
-    d = xs_next - xp_next
-    d[YAW] = _wrap(d[YAW])
-    d[FRAME_YAW] = _wrap(d[FRAME_YAW])
-    x_out[:] = x_from + C @ d
-    P = P_from + C @ (Ps_next - Pp_next) @ C.T
-    P_out[:, :] = 0.5 * (P + P.T)
+def smoothing_step(x_from, P_from, C, xs_next, Ps_next, xp_next, Pp_next, x_out, P_out, W):
+    """One RTS step back: ``x_from + C (xs_next - xp_next)`` (angles wrapped), ``P_from + C (Ps_next - Pp_next) C^T`` (``W``: 10x10 work)."""
+    n = x_from.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for k in range(n):
+            d = xs_next[k] - xp_next[k]
+            if k == YAW or k == FRAME_YAW:
+                d = _wrap(d)
+            acc += C[i, k] * d
+        x_out[i] = x_from[i] + acc
+    for i in range(n):  # W = C (Ps_next - Pp_next)
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += C[i, k] * (Ps_next[k, j] - Pp_next[k, j])
+            W[i, j] = acc
+    for i in range(n):  # P_out = P_from + W C^T, symmetric: the lower triangle mirrored
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(n):
+                acc += W[i, k] * C[j, k]
+            v = 0.5 * (P_from[i, j] + P_from[j, i]) + acc
+            P_out[i, j] = v
+            P_out[j, i] = v
 
 
 @njit(cache=True)
@@ -130,10 +181,12 @@ def rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps):
     """
     n = xf.shape[0]
     C = np.empty((N_FILTER, N_FILTER))
+    M = np.empty((N_FILTER, N_FILTER))
+    W = np.empty((N_FILTER, N_FILTER))
     for i in range(n - 2, -1, -1):
         if linked[i + 1]:
-            smoother_gain(Pf[i], F[i + 1], Pp[i + 1], C)
-            smoothing_step(xf[i], Pf[i], C, xs[i + 1], Ps[i + 1], xp[i + 1], Pp[i + 1], xs[i], Ps[i])
+            smoother_gain(Pf[i], F[i + 1], Pp[i + 1], C, M)
+            smoothing_step(xf[i], Pf[i], C, xs[i + 1], Ps[i + 1], xp[i + 1], Pp[i + 1], xs[i], Ps[i], W)
         else:
             xs[i, :] = xf[i]
             Ps[i, :, :] = Pf[i]
@@ -147,11 +200,13 @@ def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
     filter's prediction (the smoothed and filtered estimates agree at that node)."""
     n = xs.shape[0]
     C = np.empty((N_FILTER, N_FILTER))
+    M = np.empty((N_FILTER, N_FILTER))
+    W = np.empty((N_FILTER, N_FILTER))
     for r in range(node.shape[0]):
         k = node[r]
         if k + 1 < n and linked[k + 1]:
-            smoother_gain(P_row[r], F_row[r], Pp[k + 1], C)
-            smoothing_step(x_row[r], P_row[r], C, xs[k + 1], Ps[k + 1], xp[k + 1], Pp[k + 1], x_out[r], P_out[r])
+            smoother_gain(P_row[r], F_row[r], Pp[k + 1], C, M)
+            smoothing_step(x_row[r], P_row[r], C, xs[k + 1], Ps[k + 1], xp[k + 1], Pp[k + 1], x_out[r], P_out[r], W)
         else:
             x_out[r, :] = x_row[r]
             P_out[r, :, :] = P_row[r]

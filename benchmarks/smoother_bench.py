@@ -1,0 +1,141 @@
+"""The RTS smoother against the filter: accuracy, path length, consistency, time and memory.
+
+    PYTHONPATH=src python benchmarks/smoother_bench.py [--logs] [--monte-carlo N] [--long S]
+
+``--logs`` (default when nothing is asked): every task log from its ``--init gt`` start, the
+filter (``run_estimator``) and the smoother (``smooth``) from the same start: position RMSE of
+both and their ratio, path length of both and of the ground truth, and times (median of
+``--repeat`` runs in this process): the filter, the smoother's forward recording and its
+compiled backward pass, and the smoother / filter ratio.
+
+``--monte-carlo N``: seeds 0..N-1 of ``simulate("circuit")`` with ``matched_config()``:
+mean (x, y, yaw) NEES of the filter and of the smoother against the 95% band for N runs.
+
+``--long S``: a simulated ``random`` run of S seconds smoothed in checkpointed chunks; prints
+its nodes, chunks, times and the process's peak resident memory before and after smoothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from arenaloc.config import default_config
+from arenaloc.estimator.batch import best_start, run_estimator
+from arenaloc.estimator.smoother import smooth
+from arenaloc.evaluation.metrics import accuracy, nees
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+TASK_LOGS = ("task1_1", "task1_2", "task2_1", "task2_2", "task2_3")
+
+
+def path_length_m(x_m: np.ndarray, y_m: np.ndarray) -> float:
+    """Length of the polyline through the positions (rows with NaN skipped)."""
+    ok = np.isfinite(x_m) & np.isfinite(y_m)
+    return float(np.sum(np.hypot(np.diff(x_m[ok]), np.diff(y_m[ok]))))
+
+
+def _median_time(fn, repeat: int):  # noqa: ANN001, ANN202
+    times, out = [], None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), out
+
+
+def bench_logs(repeat: int) -> None:
+    """Per task log: RMSE, path length and time of filter and smoother."""
+    from arenaloc.io import load_log
+
+    cfg = default_config()
+    print(f"{'log':9s} {'rmse f mm':>9s} {'rmse s mm':>9s} {'s/f':>5s} {'path f':>7s} {'path s':>7s} {'path gt':>7s}"
+          f" {'filter s':>8s} {'fwd s':>6s} {'bwd s':>6s} {'smooth/filter':>13s} {'bwd/filter':>10s}")
+    for name in TASK_LOGS:
+        log = load_log(DATA / f"{name}.mat")
+        pose, blind, offset = best_start(log, cfg, "gt")
+        start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+        smooth(log, cfg, **start)  # compile
+        t_f, filtered = _median_time(lambda: run_estimator(log, cfg, **start), repeat)
+        runs = [smooth(log, cfg, **start) for _ in range(repeat)]
+        smoothed = runs[0][0]
+        fwd = statistics.median(r[1].forward_s for r in runs)
+        bwd = statistics.median(r[1].backward_s for r in runs)
+        tot = statistics.median(r[1].total_s for r in runs)
+        gt = log.ground_truth
+        rf, rs = accuracy(filtered.X, gt).position_rmse_m, accuracy(smoothed.X, gt).position_rmse_m
+        pf = path_length_m(filtered.X[:, 0], filtered.X[:, 3])
+        ps = path_length_m(smoothed.X[:, 0], smoothed.X[:, 3])
+        pg = path_length_m(gt.position_m[:, 0], gt.position_m[:, 1])
+        print(f"{name:9s} {rf * 1e3:9.2f} {rs * 1e3:9.2f} {rs / rf:5.2f} {pf:7.2f} {ps:7.2f} {pg:7.2f}"
+              f" {t_f:8.3f} {fwd:6.3f} {bwd:6.3f} {tot / t_f:13.1f} {bwd / t_f:10.1f}")
+
+
+def bench_monte_carlo(n: int) -> None:
+    """Mean (x, y, yaw) NEES of filter and smoother over ``n`` simulated circuits."""
+    from scipy.stats import chi2
+
+    from arenaloc.simulation import matched_config, simulate
+
+    cfg = matched_config()
+    rows = []
+    for seed in range(n):
+        log = simulate("circuit", seed=seed)
+        pose, blind, offset = best_start(log, cfg, "gt")
+        start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+        f = run_estimator(log, cfg, **start)
+        s = smooth(log, cfg, **start)[0]
+        gt = log.ground_truth
+        rows.append((np.nanmean(nees(f.X, f.P, gt)), np.nanmean(nees(s.X, s.P, gt)),
+                     accuracy(f.X, gt).position_rmse_m, accuracy(s.X, gt).position_rmse_m))
+    a = np.array(rows)
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * n) / n
+    for label, col in (("filter", 0), ("smoother", 1)):
+        m = float(np.mean(a[:, col]))
+        verdict = "inside" if lo < m < hi else ("below" if m <= lo else "above")
+        print(f"{label:8s} NEES (x, y, yaw) mean {m:.3f}  95% band [{lo:.3f}, {hi:.3f}] -> {verdict};"
+              f" position RMSE mean {np.mean(a[:, col + 2]) * 1e3:.2f} mm")
+
+
+def bench_long(duration_s: float) -> None:
+    """Smooth a long simulated run; print its peak memory."""
+    from arenaloc.simulation import matched_config, simulate
+
+    cfg = matched_config()
+    t = time.perf_counter()
+    log = simulate("random", seed=0, duration_s=duration_s)
+    print(f"simulated {duration_s:.0f} s ({log.t_s.size} rows) in {time.perf_counter() - t:.1f} s")
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    pose, blind, offset = best_start(log, cfg, "gt")
+    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    t_f, _ = _median_time(lambda: run_estimator(log, cfg, **start, covariance="none"), 1)
+    est, timing = smooth(log, cfg, **start)
+    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"filter {t_f:.1f} s; smoother {timing.total_s:.1f} s (forward {timing.forward_s:.1f} s, backward"
+          f" {timing.backward_s:.1f} s, {timing.chunks} chunks); P out {est.P.nbytes / 2**20:.0f} MiB")
+    print(f"peak RSS {before:.0f} MiB before smoothing (log, simulator), {after:.0f} MiB after")
+
+
+def main() -> None:
+    """Parse the options and run the asked benchmarks."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--logs", action="store_true", help="the task logs (default if nothing else is asked)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per timing (median; default 3)")
+    ap.add_argument("--monte-carlo", type=int, default=0, metavar="N", help="N simulated circuits' NEES")
+    ap.add_argument("--long", type=float, default=0.0, metavar="S", help="smooth a simulated run of S seconds")
+    args = ap.parse_args()
+    if args.logs or not (args.monte_carlo or args.long):
+        bench_logs(args.repeat)
+    if args.monte_carlo:
+        bench_monte_carlo(args.monte_carlo)
+    if args.long:
+        bench_long(args.long)
+
+
+if __name__ == "__main__":
+    main()
