@@ -204,3 +204,39 @@ def test_checkpointed_chunks_give_the_one_pass_result(task2_1):
     assert timing.chunks > 3
     assert np.max(np.abs(chunked.X - smoothed.X)) < 1e-12
     assert np.max(np.abs(chunked.P - smoothed.P)) < 1e-12
+
+
+@pytest.fixture(scope="module")
+def short_sim():
+    from arenaloc.simulation import matched_config, simulate
+
+    return simulate("random", seed=0, duration_s=8.0), matched_config()
+
+
+def test_reference_recorder_gives_the_compiled_recorders_smoothing(short_sim):
+    log, cfg = short_sim
+    pose, blind, offset = best_start(log, cfg, "gt")
+    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    compiled, _ = smooth(log, cfg, **start)
+    reference, _ = smooth(log, cfg, **start, reference=True)
+    assert np.max(np.abs(compiled.X - reference.X)) < 1e-9
+    assert np.max(np.abs(compiled.P - reference.P)) < 1e-9
+
+
+def test_blind_start_keeps_its_fixed_frame_and_smooths(short_sim):
+    """A blind start fixes the frame yaw (zero variance): the gain skips that state, the rest is smoothed."""
+    log, cfg = short_sim
+    pose, _, _ = best_start(log, cfg, "gt")
+    filtered = run_estimator(log, cfg, np.array(pose), blind=True)
+    smoothed, _ = smooth(log, cfg, np.array(pose), blind=True)
+    assert np.all(np.isfinite(smoothed.X)) and np.all(np.isfinite(smoothed.P))
+    assert np.all(smoothed.frame_yaw_rad == 0.0)
+    assert np.min(np.linalg.eigvalsh(filtered.P - smoothed.P)[:, 0]) > -1e-12
+    rmse_f = accuracy(filtered.X, log.ground_truth).position_rmse_m
+    assert accuracy(smoothed.X, log.ground_truth).position_rmse_m < rmse_f
+
+
+def test_rejects_a_chunk_too_small(short_sim):
+    log, cfg = short_sim
+    with pytest.raises(ValueError, match="chunk_nodes"):
+        smooth(log, cfg, np.zeros(3), chunk_nodes=1)

@@ -67,7 +67,7 @@ from ..config import EstimatorConfig
 from ..log import SensorLog
 from . import models
 from .batch import Estimate, Events, apply_event, best_start, diagnostics_dict, events_from_log, _check_covariance
-from .common import initial_covariance
+from .common import Diagnostic, initial_covariance
 from .filter import Estimator
 from .kernels import MAX_PREDICT_S
 from .reference import ReferenceEstimator
@@ -294,22 +294,47 @@ class _Transitions:
         return F
 
 
-def _health_reasons(est: Estimator | ReferenceEstimator, seen: int) -> tuple[list[int], int]:
-    """Health reasons the last reading caused, and the count of diagnostics now seen."""
+class _DiagnosticRows:
+    """The forward pass's diagnostic rows ``(t, kind, sensor, z, h, S, reason)`` as float blocks
+    (56 bytes a row, where a Python object per reading would take 200 on an hour's log)."""
+
+    def __init__(self) -> None:
+        self._blocks: list[np.ndarray] = []
+        self._block = np.empty((8192, 7))
+        self._n = 0
+
+    def extend(self, rows: list[Diagnostic]) -> None:
+        for d in rows:
+            if self._n == self._block.shape[0]:
+                self._blocks.append(self._block)
+                self._block, self._n = np.empty_like(self._block), 0
+            self._block[self._n] = (d.t_s, d.kind, d.sensor, d.z, d.h, d.S, d.reason)
+            self._n += 1
+
+    def array(self) -> np.ndarray:
+        return np.concatenate(self._blocks + [self._block[:self._n]])
+
+
+def _after_reading(est: Estimator | ReferenceEstimator, rows: _DiagnosticRows | None) -> bool:
+    """Collect what the last reading reported; whether it broke the chain (see :data:`CHAIN_BREAKS`)."""
     if isinstance(est, Estimator):
-        return [d.reason for d in est.health_events], seen
-    rows = est.diagnostics or []
-    return [d.reason for d in rows[seen:] if d.kind == HEALTH], len(rows)
+        new = [est.last, *est.health_events]
+    else:
+        new = list(est.diagnostics)
+        est.diagnostics.clear()
+    if rows is not None:
+        rows.extend(new)
+    return any(d.kind == HEALTH and d.reason in CHAIN_BREAKS for d in new)
 
 
 def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, rows_t: np.ndarray,
-                 start: int, stop: int, transition: _Transitions, diag_out: list | None = None) -> ChunkRecord:
+                 start: int, stop: int, transition: _Transitions,
+                 diag_out: _DiagnosticRows | None = None) -> ChunkRecord:
     """Run ``est`` (standing after node ``start - 1``) over nodes ``start .. stop - 1``, recording their moments.
 
     For each node: ``state_at(t)`` before its readings is the prediction, the state after them
-    the filtered estimate. ``est`` is left after node ``stop - 1``. With ``diag_out`` (a list),
-    the diagnostic rows ``(t, kind, sensor, z, h, S, reason)`` the estimator reports are
-    appended to it (every row from the reference filter; from :class:`Estimator` its
+    the filtered estimate. ``est`` is left after node ``stop - 1``. With ``diag_out``, the
+    diagnostic rows ``(t, kind, sensor, z, h, S, reason)`` the estimator reports are added to it (every row from the reference filter; from :class:`Estimator` its
     :attr:`~Estimator.last` row and health events per reading).
     """
     n = stop - start
@@ -320,7 +345,8 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
     rows = np.arange(r0, r1)
     on_node = rows_t[rows] == nodes.t_s[nodes.row_node[rows]]
     off, x_row, P_row, F_row = [], [], [], []
-    seen = len(est.diagnostics or []) if isinstance(est, ReferenceEstimator) else 0
+    if isinstance(est, ReferenceEstimator) and est.diagnostics is None:
+        est.diagnostics = []
     r = r0
     for i in range(start, stop):
         c = i - start
@@ -333,12 +359,8 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
             linked[c] = True
         for j in range(nodes.first_event[i], nodes.first_event[i + 1]):
             apply_event(est, events, j)
-            reasons, seen = _health_reasons(est, seen)
-            if any(reason in CHAIN_BREAKS for reason in reasons):
+            if _after_reading(est, diag_out):
                 linked[c] = False
-            if diag_out is not None and isinstance(est, Estimator):
-                diag_out.append(tuple(est.last.__dict__.values()))
-                diag_out.extend(tuple(d.__dict__.values()) for d in est.health_events)
         xf[c], Pf[c] = est.x, est.P
         while r < r1 and nodes.row_node[r] == i:
             if not on_node[r - r0]:
@@ -348,9 +370,6 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
                 F_row.append(transition(float(nodes.t_s[i + 1]) - float(rows_t[r])) if i + 1 < len(nodes)
                              else np.eye(N_FILTER))
             r += 1
-    if diag_out is not None and isinstance(est, ReferenceEstimator):
-        diag_out.extend(tuple(d.__dict__.values()) for d in est.diagnostics)
-        est.diagnostics.clear()
     off_rows = len(x_row)
     return ChunkRecord(start, xf, Pf, xp, Pp, F, linked, rows, nodes.row_node[rows] - start, on_node,
                        np.array(x_row).reshape(off_rows, N_FILTER),
@@ -359,17 +378,11 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
 
 
 def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, start: int, stop: int,
-                diag_out: list) -> None:
+                diag_out: _DiagnosticRows) -> None:
     """Advance ``est`` over nodes ``start .. stop - 1`` without recording (the first pass of a checkpointed run)."""
-    seen = len(est.diagnostics or []) if isinstance(est, ReferenceEstimator) else 0
     for j in range(nodes.first_event[start], nodes.first_event[stop]):
         apply_event(est, events, j)
-        if isinstance(est, Estimator):
-            diag_out.append(tuple(est.last.__dict__.values()))
-            diag_out.extend(tuple(d.__dict__.values()) for d in est.health_events)
-    if isinstance(est, ReferenceEstimator):
-        diag_out.extend(tuple(d.__dict__.values()) for d in est.diagnostics[seen:])
-        est.diagnostics.clear()
+        _after_reading(est, diag_out)
 
 
 # ---------------------------------------------------------------------------- the smoother
@@ -423,7 +436,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     nodes = nodes_of(events, rows_t)
     transition = _Transitions(config)
     bounds = list(range(0, len(nodes), chunk_nodes)) + [len(nodes)]
-    diag_rows: list = []
+    diag_rows = _DiagnosticRows()
     forward = backward = 0.0
 
     t_fwd = time.perf_counter()
@@ -456,7 +469,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     frame = X[:, FRAME_YAW].copy()
     X8 = X[:, :N_STATES].copy()
     X8[:, YAW] = np.mod(X8[:, YAW] + np.pi, 2 * np.pi) - np.pi
-    diag = np.array(diag_rows, dtype=float).reshape(-1, 7)
+    diag = diag_rows.array()
     total = time.perf_counter() - started
     result = Estimate(log.name, log.t_s.copy(), X8, P_out, diagnostics_dict(diag), total, np.asarray(x0, dtype=float),
                       float(frame[-1]), frame, clock_s=np.array(rows_t, dtype=float))
