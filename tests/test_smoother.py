@@ -89,15 +89,21 @@ def _toy(seed: int, steps: int = 30):
     return m0, P0, F, Q, H, R, z
 
 
+def _backward(xf, Pf, xp, Pp, Fs, breaks=()):
+    """:func:`rts_backward` over a whole chain (node 0 and ``breaks`` start chains); returns ``xs, Ps, linked``."""
+    linked = np.ones(len(xf), dtype=bool)
+    linked[[0, *breaks]] = False
+    xs, Ps = np.empty_like(xf), np.empty_like(Pf)
+    xs[-1], Ps[-1] = xf[-1], Pf[-1]
+    rts_backward(xf, Pf, xp, Pp, Fs, linked, xs, Ps)
+    return xs, Ps, linked
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_rts_equals_dense_batch_posterior(seed):
     m0, P0, F, Q, H, R, z = _toy(seed)
     xf, Pf, xp, Pp, Fs = _kalman(m0, P0, F, Q, H, R, z)
-    linked = np.ones(len(z), dtype=bool)
-    linked[0] = False
-    xs, Ps = np.empty_like(xf), np.empty_like(Pf)
-    xs[-1], Ps[-1] = xf[-1], Pf[-1]
-    rts_backward(xf, Pf, xp, Pp, Fs, linked, xs, Ps)
+    xs, Ps, _ = _backward(xf, Pf, xp, Pp, Fs)
     mean, cov = _dense_posterior(m0, P0, F, Q, H, R, z)
     # Corrections well inside (-pi, pi]: the yaw wrap in the gain step changes nothing here.
     assert np.max(np.abs(xs - xp)) < np.pi
@@ -111,11 +117,7 @@ def test_chain_break_smooths_each_segment_on_its_own():
     xa = _kalman(m0, P0, F[:cut - 1], Q[:cut - 1], H[:cut], R[:cut], z[:cut])
     xb = _kalman(m0, P0, F[cut:], Q[cut:], H[cut:], R[cut:], z[cut:])  # re-initialised at node `cut`
     xf, Pf, xp, Pp, Fs = (np.concatenate([a, b]) for a, b in zip(xa, xb))
-    linked = np.ones(len(z), dtype=bool)
-    linked[[0, cut]] = False
-    xs, Ps = np.empty_like(xf), np.empty_like(Pf)
-    xs[-1], Ps[-1] = xf[-1], Pf[-1]
-    rts_backward(xf, Pf, xp, Pp, Fs, linked, xs, Ps)
+    xs, _, _ = _backward(xf, Pf, xp, Pp, Fs, breaks=[cut])
     mean_a, _ = _dense_posterior(m0, P0, F[:cut - 1], Q[:cut - 1], H[:cut], R[:cut], z[:cut])
     mean_b, _ = _dense_posterior(m0, P0, F[cut:], Q[cut:], H[cut:], R[cut:], z[cut:])
     assert np.max(np.abs(xs - np.concatenate([mean_a, mean_b]))) < 1e-9
@@ -130,11 +132,7 @@ def test_row_between_nodes_equals_dense_posterior_of_the_intermediate_state():
     Q1, Q2 = 0.5 * Q[k], 0.5 * Q[k]
     F[k], Q[k] = F2 @ F1, F2 @ Q1 @ F2.T + Q2
     xf, Pf, xp, Pp, Fs = _kalman(m0, P0, F, Q, H, R, z)
-    linked = np.ones(len(z), dtype=bool)
-    linked[0] = False
-    xs, Ps = np.empty_like(xf), np.empty_like(Pf)
-    xs[-1], Ps[-1] = xf[-1], Pf[-1]
-    rts_backward(xf, Pf, xp, Pp, Fs, linked, xs, Ps)
+    xs, Ps, linked = _backward(xf, Pf, xp, Pp, Fs)
     x_row, P_row = F1 @ xf[k], F1 @ Pf[k] @ F1.T + Q1
     xo, Po = np.empty((1, N)), np.empty((1, N, N))
     rts_rows(np.array([k]), x_row[None], P_row[None], F2[None], xs, Ps, xp, Pp, linked, xo, Po)
