@@ -103,22 +103,39 @@ def bench_monte_carlo(n: int) -> None:
 
 
 def bench_long(duration_s: float) -> None:
-    """Smooth a long simulated run; print its peak memory."""
-    from arenaloc.simulation import matched_config, simulate
+    """Simulate a long run, then smooth it in a fresh process (so its peak memory is the log's and the smoother's)."""
+    import subprocess
+    import sys
+    import tempfile
 
-    cfg = matched_config()
+    from arenaloc.io.simulink import write_plain_mat
+    from arenaloc.simulation import simulate
+
     t = time.perf_counter()
     log = simulate("random", seed=0, duration_s=duration_s)
     print(f"simulated {duration_s:.0f} s ({log.t_s.size} rows) in {time.perf_counter() - t:.1f} s")
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    with tempfile.TemporaryDirectory() as tmp:
+        path = write_plain_mat(log, Path(tmp) / "long.mat")
+        del log
+        subprocess.run([sys.executable, __file__, "--smooth-file", str(path)], check=True)
+
+
+def smooth_file(path: str) -> None:
+    """Smooth a log file; print times and peak resident memory after loading and after smoothing."""
+    from arenaloc.io import load_log
+    from arenaloc.simulation import matched_config
+
+    log = load_log(path)
+    cfg = matched_config()
+    loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     pose, blind, offset = best_start(log, cfg, "gt")
     start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
     t_f, _ = _median_time(lambda: run_estimator(log, cfg, **start, covariance="none"), 1)
     est, timing = smooth(log, cfg, **start)
     after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"filter {t_f:.1f} s; smoother {timing.total_s:.1f} s (forward {timing.forward_s:.1f} s, backward"
-          f" {timing.backward_s:.1f} s, {timing.chunks} chunks); P out {est.P.nbytes / 2**20:.0f} MiB")
-    print(f"peak RSS {before:.0f} MiB before smoothing (log, simulator), {after:.0f} MiB after")
+          f" {timing.backward_s:.1f} s, {timing.chunks} chunks); X and P out {(est.X.nbytes + est.P.nbytes) / 2**20:.0f} MiB")
+    print(f"peak RSS {loaded:.0f} MiB with the log loaded, {after:.0f} MiB after smoothing")
 
 
 def main() -> None:
@@ -128,7 +145,11 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="runs per timing (median; default 3)")
     ap.add_argument("--monte-carlo", type=int, default=0, metavar="N", help="N simulated circuits' NEES")
     ap.add_argument("--long", type=float, default=0.0, metavar="S", help="smooth a simulated run of S seconds")
+    ap.add_argument("--smooth-file", metavar="FILE", help=argparse.SUPPRESS)  # --long's second process
     args = ap.parse_args()
+    if args.smooth_file:
+        smooth_file(args.smooth_file)
+        return
     if args.logs or not (args.monte_carlo or args.long):
         bench_logs(args.repeat)
     if args.monte_carlo:

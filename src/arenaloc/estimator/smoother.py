@@ -117,7 +117,8 @@ def smoother_gain(P_from, F, P_pred, C, M):
             for k in range(j):
                 acc -= M[i, k] * M[j, k]
             if i == j:
-                M[i, i] = math.sqrt(acc) if acc > 0.0 else 1e-300
+                # A pivot lost to rounding: an infinite one decouples that state (its column of C is 0).
+                M[i, i] = math.sqrt(acc) if acc > 0.0 else math.inf
             else:
                 M[i, j] = acc / M[j, j]
         if not active_i:
@@ -254,7 +255,8 @@ def nodes_of(events: Events, rows_t: np.ndarray) -> Nodes:
 class ChunkRecord:
     """Forward moments of nodes ``start .. start + n - 1`` and of the rows after them (see :func:`record_chunk`).
 
-    ``xf, Pf, xp, Pp, F, linked`` as :func:`rts_backward` takes them; ``rows`` are the log's
+    ``xf, Pf, xp, Pp, F, linked`` as :func:`rts_backward` takes them, with one more slot at the
+    end for the next chunk's first node (filled by :func:`smooth`); ``rows`` are the log's
     rows after these nodes, ``row_node`` each one's node (chunk index); ``on_node`` marks rows at
     their node's time (their estimate is the node's), the others are ``off_rows`` with the
     filter's prediction ``x_row, P_row`` and ``F_row`` on to the next node.
@@ -311,8 +313,13 @@ class _DiagnosticRows:
             self._block[self._n] = (d.t_s, d.kind, d.sensor, d.z, d.h, d.S, d.reason)
             self._n += 1
 
-    def array(self) -> np.ndarray:
-        return np.concatenate(self._blocks + [self._block[:self._n]])
+    def as_dict(self) -> dict[str, np.ndarray]:
+        """The rows as :attr:`Estimate.diagnostics` names them (the blocks are let go first)."""
+        blocks = self._blocks + [self._block[:self._n]]
+        self._blocks, self._block, self._n = [], self._block[:0], 0
+        rows = np.concatenate(blocks)
+        del blocks
+        return diagnostics_dict(rows)
 
 
 def _after_reading(est: Estimator | ReferenceEstimator, rows: _DiagnosticRows | None) -> bool:
@@ -337,14 +344,17 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
     diagnostic rows ``(t, kind, sensor, z, h, S, reason)`` the estimator reports are added to it (every row from the reference filter; from :class:`Estimator` its
     :attr:`~Estimator.last` row and health events per reading).
     """
-    n = stop - start
-    xf, Pf = np.empty((n, N_FILTER)), np.empty((n, N_FILTER, N_FILTER))
-    xp, Pp = np.empty((n, N_FILTER)), np.empty((n, N_FILTER, N_FILTER))
-    F, linked = np.empty((n, N_FILTER, N_FILTER)), np.zeros(n, dtype=bool)
+    n = stop - start + 1  # and the slot for the next chunk's first node
+    xf, Pf = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
+    xp, Pp = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
+    F, linked = np.zeros((n, N_FILTER, N_FILTER)), np.zeros(n, dtype=bool)
     r0, r1 = np.searchsorted(nodes.row_node, [start, stop])
     rows = np.arange(r0, r1)
     on_node = rows_t[rows] == nodes.t_s[nodes.row_node[rows]]
-    off, x_row, P_row, F_row = [], [], [], []
+    n_off = int(np.count_nonzero(~on_node))
+    x_row, P_row = np.empty((n_off, N_FILTER)), np.empty((n_off, N_FILTER, N_FILTER))
+    F_row = np.empty((n_off, N_FILTER, N_FILTER))
+    off = 0
     if isinstance(est, ReferenceEstimator) and est.diagnostics is None:
         est.diagnostics = []
     r = r0
@@ -364,17 +374,13 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
         xf[c], Pf[c] = est.x, est.P
         while r < r1 and nodes.row_node[r] == i:
             if not on_node[r - r0]:
-                x, P = est.state_at(float(rows_t[r]))
-                x_row.append(x)
-                P_row.append(P)
-                F_row.append(transition(float(nodes.t_s[i + 1]) - float(rows_t[r])) if i + 1 < len(nodes)
-                             else np.eye(N_FILTER))
+                x_row[off], P_row[off] = est.state_at(float(rows_t[r]))
+                F_row[off] = (transition(float(nodes.t_s[i + 1]) - float(rows_t[r])) if i + 1 < len(nodes)
+                              else np.eye(N_FILTER))
+                off += 1
             r += 1
-    off_rows = len(x_row)
     return ChunkRecord(start, xf, Pf, xp, Pp, F, linked, rows, nodes.row_node[rows] - start, on_node,
-                       np.array(x_row).reshape(off_rows, N_FILTER),
-                       np.array(P_row).reshape(off_rows, N_FILTER, N_FILTER),
-                       np.array(F_row).reshape(off_rows, N_FILTER, N_FILTER))
+                       x_row, P_row, F_row)
 
 
 def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, start: int, stop: int,
@@ -451,7 +457,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     forward += time.perf_counter() - t_fwd
 
     n_rows = rows_t.size
-    X = np.empty((n_rows, N_FILTER))
+    X = np.empty((n_rows, N_STATES))
+    frame = np.empty(n_rows)
     mode = {"full": 2, "diag": 1, "none": 0}[covariance]
     P_out = np.empty((n_rows, N_STATES, N_STATES)) if mode == 2 else (np.empty((n_rows, N_STATES)) if mode == 1 else None)
     carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, F, linked)
@@ -461,50 +468,45 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
                                                                bounds[c + 1], transition)
         forward += time.perf_counter() - t_fwd
         t_bwd = time.perf_counter()
-        carry = _smooth_chunk(rec, carry, X, P_out, mode)
+        carry = _smooth_chunk(rec, carry, X, frame, P_out, mode)
         backward += time.perf_counter() - t_bwd
         if c < len(checkpoints):
             checkpoints[c] = None  # free it
 
-    frame = X[:, FRAME_YAW].copy()
-    X8 = X[:, :N_STATES].copy()
-    X8[:, YAW] = np.mod(X8[:, YAW] + np.pi, 2 * np.pi) - np.pi
-    diag = diag_rows.array()
+    X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
+    diagnostics = diag_rows.as_dict()
     total = time.perf_counter() - started
-    result = Estimate(log.name, log.t_s.copy(), X8, P_out, diagnostics_dict(diag), total, np.asarray(x0, dtype=float),
+    result = Estimate(log.name, log.t_s.copy(), X, P_out, diagnostics, total, np.asarray(x0, dtype=float),
                       float(frame[-1]), frame, clock_s=np.array(rows_t, dtype=float))
     return result, SmootherTiming(forward, backward, total, len(bounds) - 1)
 
 
-def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, P_out: np.ndarray | None,
+def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: np.ndarray, P_out: np.ndarray | None,
                   mode: int) -> tuple:
     """Smooth one recorded chunk (with the next chunk's first node ``carry``), write its rows; return its own first node."""
-    if carry is None:
-        xf, Pf, xp, Pp, F, linked = rec.xf, rec.Pf, rec.xp, rec.Pp, rec.F, rec.linked
-        xs, Ps = np.empty_like(xf), np.empty_like(Pf)
-        xs[-1], Ps[-1] = xf[-1], Pf[-1]
+    xf, Pf, xp, Pp, F, linked = rec.xf, rec.Pf, rec.xp, rec.Pp, rec.F, rec.linked
+    xs, Ps = np.empty_like(xf), np.empty_like(Pf)
+    if carry is None:  # the log's last node: smoothed = filtered; the spare slot stays unlinked
+        last = xf.shape[0] - 1
+        xs[last - 1], Ps[last - 1] = xf[last - 1], Pf[last - 1]
+        xs[last], Ps[last] = xs[last - 1], Ps[last - 1]
     else:
-        cxs, cPs, cxp, cPp, cF, clinked = carry
-        # The carried node's filtered moments are not used: its smoothed ones are known.
-        xf, Pf = np.concatenate([rec.xf, np.zeros((1, N_FILTER))]), np.concatenate([rec.Pf, np.zeros((1, N_FILTER, N_FILTER))])
-        xp, Pp = np.concatenate([rec.xp, cxp[None]]), np.concatenate([rec.Pp, cPp[None]])
-        F, linked = np.concatenate([rec.F, cF[None]]), np.concatenate([rec.linked, [clinked]])
-        xs, Ps = np.empty_like(xf), np.empty_like(Pf)
-        xs[-1], Ps[-1] = cxs, cPs
+        xs[-1], Ps[-1], xp[-1], Pp[-1], F[-1], linked[-1] = carry
     rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps)
-    rows, on = rec.rows, rec.on_node
-    local = rec.row_node
-    X[rows[on]] = xs[local[on]]
-    off_local = local[~on]
+    rows, on, local = rec.rows, rec.on_node, rec.row_node
+    X[rows[on]] = xs[local[on], :N_STATES]
+    frame[rows[on]] = xs[local[on], FRAME_YAW]
     xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
-    rts_rows(off_local, rec.x_row, rec.P_row, rec.F_row, xs, Ps, xp, Pp, linked, xo, Po)
-    X[rows[~on]] = xo
-    if mode:
-        P_rows = np.empty((rows.size, N_STATES, N_STATES))
-        P_rows[on] = Ps[local[on], :N_STATES, :N_STATES]
-        P_rows[~on] = Po[:, :N_STATES, :N_STATES]
-        P_out[rows] = P_rows if mode == 2 else np.einsum("nii->ni", P_rows)
-    return xs[0], Ps[0], rec.xp[0], rec.Pp[0], rec.F[0], bool(rec.linked[0])
+    rts_rows(local[~on], rec.x_row, rec.P_row, rec.F_row, xs, Ps, xp, Pp, linked, xo, Po)
+    X[rows[~on]] = xo[:, :N_STATES]
+    frame[rows[~on]] = xo[:, FRAME_YAW]
+    if mode == 2:
+        P_out[rows[on]] = Ps[local[on], :N_STATES, :N_STATES]
+        P_out[rows[~on]] = Po[:, :N_STATES, :N_STATES]
+    elif mode == 1:
+        P_out[rows[on]] = np.einsum("nii->ni", Ps[local[on], :N_STATES, :N_STATES])
+        P_out[rows[~on]] = np.einsum("nii->ni", Po[:, :N_STATES, :N_STATES])
+    return xs[0].copy(), Ps[0].copy(), xp[0].copy(), Pp[0].copy(), F[0].copy(), bool(linked[0])
 
 
 def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: str = "gt", covariance: str = "full",
