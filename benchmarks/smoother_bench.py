@@ -18,7 +18,6 @@ its nodes, chunks, times and the process's peak resident memory before and after
 from __future__ import annotations
 
 import argparse
-import resource
 import statistics
 import time
 from pathlib import Path
@@ -120,22 +119,43 @@ def bench_long(duration_s: float) -> None:
         subprocess.run([sys.executable, __file__, "--smooth-file", str(path)], check=True)
 
 
+def _rss_mib(field: str) -> float:
+    """``VmRSS`` (now) or ``VmHWM`` (peak since the last reset) of this process [MiB] (Linux)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return float(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _reset_peak_rss() -> None:
+    """Start a new peak-RSS window (Linux: writing 5 to ``/proc/self/clear_refs`` resets ``VmHWM``)."""
+    import gc
+
+    gc.collect()
+    Path("/proc/self/clear_refs").write_text("5")
+
+
 def smooth_file(path: str) -> None:
-    """Smooth a log file; print times and peak resident memory after loading and after smoothing."""
+    """Smooth a log file; print times, and peak resident memory of the filter's and the smoother's run (Linux)."""
     from arenaloc.io import load_log
     from arenaloc.simulation import matched_config
 
     log = load_log(path)
     cfg = matched_config()
-    loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     pose, blind, offset = best_start(log, cfg, "gt")
     start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
-    t_f, _ = _median_time(lambda: run_estimator(log, cfg, **start, covariance="none"), 1)
+    _reset_peak_rss()
+    loaded = _rss_mib("VmRSS")
+    t_f, filtered = _median_time(lambda: run_estimator(log, cfg, **start, covariance="full"), 1)
+    peak_f = _rss_mib("VmHWM")
+    del filtered
+    _reset_peak_rss()
     est, timing = smooth(log, cfg, **start)
-    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    peak_s = _rss_mib("VmHWM")
     print(f"filter {t_f:.1f} s; smoother {timing.total_s:.1f} s (forward {timing.forward_s:.1f} s, backward"
           f" {timing.backward_s:.1f} s, {timing.chunks} chunks); X and P out {(est.X.nbytes + est.P.nbytes) / 2**20:.0f} MiB")
-    print(f"peak RSS {loaded:.0f} MiB with the log loaded, {after:.0f} MiB after smoothing")
+    print(f"RSS {loaded:.0f} MiB with the log loaded; peak {peak_f:.0f} MiB filtering (full P), {peak_s:.0f} MiB smoothing:"
+          f" +{peak_f - loaded:.0f} and +{peak_s - loaded:.0f} MiB")
 
 
 def main() -> None:
