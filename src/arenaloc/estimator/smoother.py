@@ -50,7 +50,19 @@ carrying the smoothed estimate across. A log that fits in one chunk is recorded 
 The backward pass (:func:`rts_backward`, :func:`rts_rows`) is compiled and works on plain
 arrays; the forward recording (:func:`record_chunk`) drives the public streaming API
 (:class:`~arenaloc.estimator.filter.Estimator` or the reference filter), slow but exactly the
-filter's numbers.
+filter's numbers. A compiled batch loop can fill the same :class:`ChunkRecord` arrays in one
+go (per node: the prediction before its first reading, the state after its last, whether a
+health event broke the chain; per row between nodes: the prediction to it), which is all the
+backward pass needs.
+
+Example
+-------
+>>> from arenaloc.config import default_config
+>>> from arenaloc.simulation import simulate
+>>> from arenaloc.estimator.smoother import localize_smoothed
+>>> est, timing = localize_smoothed(simulate("random", seed=0, duration_s=8.0), default_config())
+>>> est.X.shape[1], timing.chunks
+(8, 1)
 """
 
 from __future__ import annotations
