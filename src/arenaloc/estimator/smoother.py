@@ -166,17 +166,20 @@ def smoothing_step(x_from, P_from, C, xs_next, Ps_next, xp_next, Pp_next, x_out,
                 d = _wrap(d)
             acc += C[i, k] * d
         x_out[i] = x_from[i] + acc
-    for i in range(n):  # W = C (Ps_next - Pp_next)
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += C[i, k] * (Ps_next[k, j] - Pp_next[k, j])
-            W[i, j] = acc
-    for i in range(n):  # P_out = P_from + W C^T, symmetric: the lower triangle mirrored
+    # W = (Ps_next - Pp_next) C^T, column j of it row j of W (so the loops run along rows).
+    for j in range(n):
+        for k in range(n):
+            W[j, k] = 0.0
+        for m in range(n):
+            c = C[j, m]
+            if c != 0.0:
+                for k in range(n):
+                    W[j, k] += (Ps_next[m, k] - Pp_next[m, k]) * c
+    for i in range(n):  # P_out = P_from + C W^T, symmetric: the lower triangle mirrored
         for j in range(i + 1):
             acc = 0.0
             for k in range(n):
-                acc += W[i, k] * C[j, k]
+                acc += C[i, k] * W[j, k]
             v = 0.5 * (P_from[i, j] + P_from[j, i]) + acc
             P_out[i, j] = v
             P_out[j, i] = v
