@@ -97,14 +97,19 @@ def test_usage_errors_are_one_line(tmp_path):
 
 
 def test_one_bad_log_does_not_lose_the_others(tmp_path):
-    """`run good bad good --json`: the two results, one error line for the bad one, exit code 2."""
+    """`run good bad good --json`: the two results and an entry with `error` for the bad one (in
+    order, so a script can tell which log failed and why), one error line, exit code 2."""
     good = tmp_path / "straight.csv"
     arenaloc("simulate", "straight", "--seed", "1", "-o", str(good))
     bad = tmp_path / "empty.mat"
     bad.write_bytes(b"")
     proc = arenaloc("run", str(good), str(bad), str(good), "--json", "--no-write", check=False)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert [r["log"] for r in json.loads(proc.stdout)] == ["straight", "straight"]
+    entries = json.loads(proc.stdout)
+    assert [r["log"] for r in entries] == ["straight", "empty", "straight"]
+    assert entries[1] == {"log": "empty", "path": str(bad), "error": f"{bad}: file is empty", "internal": False}
+    assert "error" not in entries[0] and entries[0] == entries[2] | {"runtime_s": entries[0]["runtime_s"],
+                                                                    "wall_time_s": entries[0]["wall_time_s"]}
     errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("arenaloc: error")]
     assert errors == [f"arenaloc: error: {bad}: file is empty"]
     # Only a bad log: no table header on stdout, only the error.
@@ -143,7 +148,9 @@ def test_a_bug_on_one_log_does_not_lose_the_others(tmp_path, monkeypatch):
     monkeypatch.delenv("ARENALOC_DEBUG", raising=False)
     result = CliRunner().invoke(cli, ["run", str(paths[1]), str(paths[0]), "--json", "--no-write"])
     assert result.exit_code == 70
-    assert [r["log"] for r in json.loads(result.stdout)] == ["good"]
+    entries = json.loads(result.stdout)
+    assert [r["log"] for r in entries] == ["bad", "good"]
+    assert entries[0]["internal"] is True and entries[0]["error"] == "RuntimeError: boom"
     assert f"arenaloc: internal error: {paths[1]}: RuntimeError: boom" in result.stderr
 
 
@@ -155,3 +162,40 @@ def test_calibrate_a_log_without_turns_prints_what_it_cannot_tell(tmp_path):
     assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr
     assert "(corr n/a)" in proc.stdout and "scale - (not calibrated" in proc.stdout
     assert (tmp_path / "p.toml").is_file()
+
+
+def test_option_values_that_look_like_options_are_refused(tmp_path):
+    """`run LOG --report -o DIR` must not take `-o` as the report folder and DIR as a second log."""
+    log = tmp_path / "straight.csv"
+    arenaloc("simulate", "straight", "--seed", "1", "-o", str(log))
+    proc = arenaloc("run", str(log), "--report", "-o", str(tmp_path / "out"), check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"arenaloc: error: option --report needs a value, got the option '-o' (a file or folder whose name "
+        f"starts with '-': write ./-o)"]
+    assert not (tmp_path / "-o").exists()
+    # A negative number is a value, not an option.
+    proc = arenaloc("run", str(log), "--init", "-0.5,-0.9,0", "--no-write", "--json")
+    assert json.loads(proc.stdout)[0]["init"] == "pose"
+
+
+def test_simulate_with_holes(tmp_path):
+    proc = arenaloc("simulate", "circuit", "--holes", "-o", str(tmp_path / "h.csv"))
+    assert (tmp_path / "h.csv").is_file() and "rows" in proc.stdout
+
+
+def test_calibrate_without_ground_truth_says_what_it_did_not_calibrate(tmp_path):
+    """No ground truth: the gyro axis comes from the turning seen (radians, not a correlation), and the
+    sections that need ground truth say "not calibrated" instead of vanishing."""
+    import dataclasses
+
+    from arenaloc.io.csv import write_csv_log
+    from arenaloc.simulation import simulate
+
+    paths = [write_csv_log(dataclasses.replace(simulate(s, seed=1), ground_truth=None), tmp_path / f"{s}.csv")
+             for s in ("spin", "still")]
+    proc = arenaloc("calibrate", *map(str, paths), "-o", str(tmp_path / "p.toml"))
+    assert "corr" not in proc.stdout.splitlines()[1] + "".join(ln for ln in proc.stdout.splitlines() if "gyro:" in ln)
+    gyro = next(ln for ln in proc.stdout.splitlines() if ln.startswith("gyro:  yaw"))
+    assert "turned" in gyro and "rad" in gyro and "no ground truth" in gyro
+    assert "mag:   not calibrated" in proc.stdout and "ToF:   not calibrated" in proc.stdout

@@ -238,3 +238,16 @@ def test_start_scored_on_a_prefix_picks_what_the_whole_log_picks(name, init):
 
     log = load_log(DATA_DIR / f"{name}.mat")
     assert best_start(log, CONFIG, init) == best_start(log, CONFIG, init, score_s=math.inf)
+
+
+def test_a_deep_copy_is_an_independent_filter():
+    """The smoother checkpoints the filter by deepcopy: the copy must run on its own memory."""
+    import copy
+
+    est = Estimator(CONFIG, 0.0, (0.0, -0.9, -1.57))
+    _drive(est, 0.0, 30, np.random.default_rng(3))
+    twin = copy.deepcopy(est)
+    _drive(est, 0.3, 30, np.random.default_rng(4))
+    assert twin.t_s < est.t_s and not np.array_equal(twin.x, est.x)
+    _drive(twin, 0.3, 30, np.random.default_rng(4))
+    assert np.array_equal(twin.x, est.x) and np.array_equal(twin.P, est.P)

@@ -27,6 +27,7 @@ Example
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -235,6 +236,15 @@ class Estimator:
         d = self._diag
         return tuple(Diagnostic(float(d[i, 0]), HEALTH, 0, float(d[i, 3]), np.nan, np.nan, int(d[i, 6]))
                      for i in range(self._own_row() + 1, self._n))
+
+    def __deepcopy__(self, memo: dict) -> Estimator:
+        """An independent filter in the same state (the config and the model record are shared:
+        neither changes)."""
+        new = copy.copy(self)
+        new._state = self._state.copy()
+        new._reinit_flag = new._state["reinit_requested"]
+        new._diag = self._diag.copy()
+        return new
 
     def snapshot(self) -> EstimatorSnapshot:
         """A frozen copy of the whole filter memory: state, covariance, clocks, biases, the
