@@ -78,15 +78,25 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
 
 def apply_event(est: Estimator | ReferenceEstimator, events: Events, j: int) -> None:
     """Hand event ``j`` to a streaming estimator through its public ``update_*`` methods."""
-    k, t, v = events.kind[j], float(events.t_s[j]), events.values[j]
-    if k == GYRO:
-        est.update_gyro(t, v[:3])
-    elif k == ACCEL:
-        est.update_accel(t, v[:3])
-    elif k == MAG:
-        est.update_mag(t, v[:3])
+    apply_reading(est, int(events.kind[j]), int(events.sensor[j]), float(events.t_s[j]), events.values[j])
+
+
+def apply_reading(est: Estimator | ReferenceEstimator, kind: int, sensor: int, t_s: float, values) -> None:  # noqa: ANN001
+    """Hand one reading (an :class:`Events` row: ``values`` has 4 columns) to ``est``'s ``update_*`` method."""
+    v = values
+    if kind == GYRO:
+        est.update_gyro(t_s, v[:3])
+    elif kind == ACCEL:
+        est.update_accel(t_s, v[:3])
+    elif kind == MAG:
+        est.update_mag(t_s, v[:3])
     else:
-        est.update_tof(t, int(events.sensor[j]), v[0], v[2], v[3])
+        est.update_tof(t_s, sensor, v[0], v[2], v[3])
+
+
+def order_key(kind: int, sensor: int) -> int:
+    """Rank of a reading among readings at the same time (see :data:`KIND_ORDER`), as :func:`events_from_log` sorts."""
+    return KIND_ORDER[kind] * 8 + sensor
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ Example
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,6 +35,40 @@ from ..config import EstimatorConfig
 from . import health, kernels
 from .common import Diagnostic, initial_state
 from .state import ACCEL, GYRO, GYRO_BIAS, HEALTH, MAG, N_FILTER, REINITIALISED, TOF
+
+
+@dataclass(frozen=True)
+class EstimatorSnapshot:
+    """A frozen copy of everything an :class:`Estimator` remembers between readings.
+
+    Restoring it (:meth:`Estimator.restore`) puts the filter back exactly where it was, so that
+    readings applied after a restore give bit-for-bit the numbers they gave the first time; this
+    is what rewinding for a late reading (:mod:`arenaloc.estimator.history`) rests on.
+
+    Attributes
+    ----------
+    x : ndarray (10,)
+        State.
+    P : ndarray (10, 10)
+        Covariance.
+    aux : ndarray
+        The filter's other memory (time, biases, detectors' state; see :mod:`~arenaloc.estimator.kernels`).
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    aux: np.ndarray
+
+    @property
+    def t_s(self) -> float:
+        """Time of the snapshot's state [s]."""
+        return float(self.aux[kernels.A_T])
+
+
+def _frozen_copy(a: np.ndarray) -> np.ndarray:
+    out = a.copy()
+    out.flags.writeable = False
+    return out
 
 
 class Estimator:
@@ -129,6 +164,20 @@ class Estimator:
         aux[kernels.A_NIS_MEAN], aux[kernels.A_T_NIS_HIGH], aux[kernels.A_DIVERGING] = 1.0, np.nan, 0.0
         aux[kernels.A_TOF_REJECTS] = 0.0
         return n + 1
+
+    def snapshot(self) -> EstimatorSnapshot:
+        """A frozen copy of the state, covariance and all filter memory (see :meth:`restore`)."""
+        return EstimatorSnapshot(_frozen_copy(self.x), _frozen_copy(self.P), _frozen_copy(self._aux))
+
+    def restore(self, snapshot: EstimatorSnapshot) -> None:
+        """Put the filter back to ``snapshot`` (taken from an Estimator with the same config).
+
+        Copies into the existing arrays, so views of :attr:`x` and :attr:`P` held elsewhere
+        stay valid.
+        """
+        self.x[:] = snapshot.x
+        self.P[:] = snapshot.P
+        self._aux[:] = snapshot.aux
 
     @property
     def diverging(self) -> bool:

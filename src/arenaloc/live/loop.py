@@ -1,0 +1,466 @@
+"""The live loop: lines in, filter updates, poses out, everything recorded.
+
+One thread does everything, in arrival order: parse the line (:mod:`~arenaloc.live.protocol`),
+record it, turn a reading into the filter's event and add it to a
+:class:`~arenaloc.estimator.history.LateTolerantEstimator` (late readings rewind the filter),
+then emit the pose. Between batches of lines it checks for silent sensors, emits poses at the
+fixed rate when one was asked for, and prints a status line to stderr every few seconds.
+
+:attr:`LiveLocalizer.latest` is the pose query that never blocks the filter: it is one frozen
+:class:`Pose` replaced (one reference assignment) after every update, safe to read from any thread.
+
+A live run applies the events of :func:`arenaloc.estimator.batch.events_from_log` in the same
+order when fed a log's readings in time order (see :mod:`~arenaloc.live.rehearsal`), so its
+poses equal ``arenaloc run``'s estimates at the readings' times.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import IO, Protocol
+
+import numpy as np
+
+from ..config import EstimatorConfig
+from ..estimator.common import initial_covariance
+from ..estimator.filter import Estimator
+from ..estimator.history import Arrival, LateTolerantEstimator, Reading
+from ..estimator.state import ACCEL, GYRO, MAG, N_FILTER, N_STATES, REASON_NAMES, TOF, YAW
+from ..jsonutil import json_ready
+from .protocol import POSE, Invalid, Message, parse_line
+from .recording import Recorder, RecordingFiles
+from .sources import Source
+
+_IMU_KINDS = {"gyro": GYRO, "accel": ACCEL, "mag": MAG}
+#: Flat indices of the (x, y, yaw) block in the filter's covariance, row-major.
+_POSE_COV = np.array([i * N_FILTER + j for i in (0, 3, YAW) for j in (0, 3, YAW)])
+#: Reason a valid message was not applied (besides the filter's own verdicts).
+NOT_STARTED = "before start pose"
+
+
+@dataclass(frozen=True)
+class LiveOptions:
+    """How the live loop runs.
+
+    Attributes
+    ----------
+    history_s : float
+        How late a reading may arrive and still be applied at its own time [s].
+    rate_hz : float or None
+        Emit the pose at this fixed rate (predicted to the current time) instead of after
+        every reading.
+    silent_after_s : float
+        A sensor that sent before and has been quiet this long is reported silent [s].
+    status_every_s : float
+        Seconds between status lines on stderr (0: none).
+    poll_s : float
+        Longest wait for a line before the loop does its periodic checks [s].
+    start : tuple of 4 floats or None
+        Start pose ``(x_m, y_m, yaw_rad, frame_yaw_offset_rad)``; None waits for the stream's
+        ``pose`` message.
+    """
+
+    history_s: float = 0.5
+    rate_hz: float | None = None
+    silent_after_s: float = 0.5
+    status_every_s: float = 5.0
+    poll_s: float = 0.05
+    start: tuple[float, float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Pose:
+    """One emitted estimate.
+
+    Attributes
+    ----------
+    t_s : float
+        Filter time of the estimate [s] (the reading's time, or the prediction time at a fixed rate).
+    state : tuple of 8 floats
+        ``[x, vx, ax, y, vy, ay, yaw, yaw_rate]`` (yaw wrapped to (-pi, pi]).
+    covariance : ndarray (8, 8)
+        Its covariance.
+    diverging : bool
+        The divergence detector's flag.
+    reading : str
+        What was just applied (``gyro``, ``tof2`` ...; ``rate`` for a fixed-rate pose).
+    verdict : str
+        The filter's verdict on it (``accepted`` or the reason it was not applied).
+    arrival : str
+        ``in order`` or ``rewound`` (:class:`arenaloc.estimator.history.Arrival`).
+    """
+
+    t_s: float
+    state: tuple[float, ...]
+    covariance: np.ndarray
+    diverging: bool
+    reading: str
+    verdict: str
+    arrival: str
+
+    def to_dict(self) -> dict:
+        """The JSON line: flat pose fields, the full state, the pose covariance (x, y, yaw; 3x3 row-major)."""
+        s, P = self.state, self.covariance
+        pose_cov = [float(P[i, j]) for i in (0, 3, YAW) for j in (0, 3, YAW)]  # as LiveLocalizer emits
+        return {"type": "pose", "t_s": self.t_s, "x_m": s[0], "y_m": s[3], "yaw_rad": s[YAW],
+                "state": list(s), "pose_cov": pose_cov, "diverging": self.diverging,
+                "reading": self.reading, "verdict": self.verdict, "arrival": self.arrival}
+
+
+class Sink(Protocol):
+    """Where emitted records (pose and health dicts) go."""
+
+    def write(self, record: dict) -> None:
+        """Send one record."""
+
+
+class JsonLinesSink:
+    """One JSON object per line on a text stream (standard output by default)."""
+
+    def __init__(self, stream: IO[str] | None = None) -> None:
+        self._stream = stream if stream is not None else sys.stdout
+
+    def write(self, record: dict) -> None:
+        """Write and flush one line."""
+        self._stream.write(_json_line(record))
+        self._stream.flush()
+
+
+class UdpSink:
+    """One JSON object per datagram to ``udp://HOST:PORT``."""
+
+    def __init__(self, host: str, port: int) -> None:
+        import socket
+
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._addr = (host, port)
+
+    def write(self, record: dict) -> None:
+        """Send one datagram (a full receive buffer drops it, as UDP does)."""
+        try:
+            self._sock.sendto(_json_line(record).encode(), self._addr)
+        except OSError:
+            pass
+
+
+class ListSink:
+    """Keeps the records in a list (for tests and embedding)."""
+
+    def __init__(self) -> None:
+        self.records: list[dict] = []
+
+    def write(self, record: dict) -> None:
+        """Append one record."""
+        self.records.append(record)
+
+
+def _json_line(record: dict) -> str:
+    try:
+        return json.dumps(record, allow_nan=False) + "\n"
+    except ValueError:  # a non-finite number: null, never an invalid JSON token
+        return json.dumps(json_ready(record)) + "\n"
+
+
+@dataclass(frozen=True)
+class LiveSummary:
+    """What a live run did.
+
+    Attributes
+    ----------
+    source : str
+        The source's name.
+    ended : str
+        ``end of source`` or ``stopped`` (signal, or the caller's stop event).
+    lines : int
+        Lines received (including invalid ones; not blank or comment lines).
+    messages : dict
+        Valid messages by kind.
+    invalid : dict
+        Invalid lines by reason (:class:`arenaloc.live.protocol.Invalid` values).
+    not_applied : dict
+        Valid readings not applied, by reason (``too late``, ``before start pose``).
+    verdicts : dict
+        The filter's verdict on applied readings: ``{reading: {verdict: count}}``.
+    rewinds : int
+        Late readings applied after a rewind; ``replayed`` readings re-applied for them.
+    poses : int
+        Poses emitted.
+    latency_ms : dict
+        Arrival-to-pose-emitted latency: ``median``, ``p99``, ``max`` [ms] (per-reading mode).
+    wall_s : float
+        Wall time of the run.
+    recording : RecordingFiles or None
+        The recording's files, when one was kept.
+    """
+
+    source: str
+    ended: str
+    lines: int
+    messages: dict[str, int]
+    invalid: dict[str, int]
+    not_applied: dict[str, int]
+    verdicts: dict[str, dict[str, int]]
+    rewinds: int
+    replayed: int
+    poses: int
+    latency_ms: dict[str, float]
+    wall_s: float
+    recording: RecordingFiles | None = None
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (the ``summary`` record)."""
+        rec = self.recording
+        return {"type": "summary", "source": self.source, "ended": self.ended, "lines": self.lines,
+                "messages": self.messages, "invalid": self.invalid, "not_applied": self.not_applied,
+                "verdicts": self.verdicts, "rewinds": self.rewinds, "replayed": self.replayed, "poses": self.poses,
+                "latency_ms": self.latency_ms, "wall_s": self.wall_s,
+                "recording": None if rec is None else {"log": str(rec.log_path) if rec.log_path else None,
+                                                       "estimates": str(rec.estimates_path) if rec.estimates_path else None,
+                                                       "messages": rec.messages}}
+
+
+@dataclass
+class _Counts:
+    lines: int = 0
+    messages: Counter = field(default_factory=Counter)
+    invalid: Counter = field(default_factory=Counter)
+    not_applied: Counter = field(default_factory=Counter)
+    verdicts: dict = field(default_factory=dict)
+    rewinds: int = 0
+    replayed: int = 0
+    poses: int = 0
+
+
+class LiveLocalizer:
+    """The filter fed line by line (see the module docstring); :func:`run_live` drives it from a source.
+
+    Parameters
+    ----------
+    config : EstimatorConfig
+        The filter's config (ToF stream names map ``tofN`` messages to sensors).
+    options : LiveOptions
+        History, output rate, health thresholds, start pose.
+    sinks : sequence of Sink
+        Where pose and health records go.
+    recorder : Recorder or None
+        Records every valid message and emitted estimate.
+    """
+
+    def __init__(self, config: EstimatorConfig, options: LiveOptions = LiveOptions(),
+                 sinks: Sequence[Sink] = (), recorder: Recorder | None = None) -> None:
+        self.config, self.options, self.sinks, self.recorder = config, options, list(sinks), recorder
+        self._tof_index = {s.stream: i for i, s in enumerate(config.tof.sensors)}
+        self.filter: LateTolerantEstimator | None = None
+        self._latest: tuple | None = None
+        self._counts = _Counts()
+        self._latency_s: list[float] = []
+        self._last_arrival: dict[str, float] = {}
+        self._silent: set[str] = set()
+        self._newest_wall: float | None = None
+        self._next_rate_s: float | None = None
+        self._pending_pose: tuple[float, ...] | None = None
+        if options.start is not None:
+            self._start(None, options.start)
+
+    def _start(self, t0_s: float | None, pose: Sequence[float]) -> None:
+        """Start the filter at ``pose`` (x, y, yaw[, frame yaw]) at ``t0_s`` (None: the first reading's time)."""
+        self._pending_pose = tuple(float(v) for v in pose) + (0.0,) * (4 - len(pose))
+        if t0_s is not None:
+            x, y, yaw, frame = self._pending_pose
+            est = Estimator(self.config, t0_s, (x, y, yaw), initial_covariance(self.config, blind=False),
+                            frame_yaw_offset_rad=frame)
+            self.filter = LateTolerantEstimator(est, self.options.history_s)
+
+    def handle(self, arrival_s: float, raw: bytes) -> None:
+        """Take one received line (``arrival_s`` on ``time.perf_counter``)."""
+        parsed = parse_line(raw)
+        if parsed is None:
+            return
+        c = self._counts
+        c.lines += 1
+        if isinstance(parsed, Invalid):
+            c.invalid[parsed.value] += 1
+            return
+        c.messages[parsed.kind] += 1
+        if self.recorder is not None:
+            self.recorder.add(parsed)
+        self._last_arrival[parsed.kind] = arrival_s
+        if parsed.kind == POSE:
+            if self.filter is None:  # an explicit start pose wins; the message still gives the start time
+                self._start(parsed.t_s, self._pending_pose or parsed.values)
+            return
+        reading = self._reading(parsed)
+        if reading is None:
+            return
+        if self.filter is None:
+            if self._pending_pose is None:
+                c.not_applied[NOT_STARTED] += 1
+                return
+            self._start(reading.t_s, self._pending_pose)
+        outcome = self.filter.add(reading)
+        if outcome.arrival is Arrival.TOO_LATE:
+            c.not_applied[outcome.arrival.value] += 1
+            return
+        if outcome.arrival is Arrival.REWOUND:
+            c.rewinds += 1
+            c.replayed += outcome.replayed
+        verdict = REASON_NAMES[outcome.diagnostic.reason] if outcome.diagnostic is not None else "accepted"
+        per = c.verdicts.setdefault(parsed.kind, Counter())
+        per[verdict] += 1
+        est = self.filter.estimator
+        for event in est.health_events:
+            self._emit({"type": "health", "event": event.reason_name, "t_s": event.t_s, "mean_nis": event.z})
+        self._newest_wall = arrival_s
+        if self.options.rate_hz is None:
+            t = self.filter.newest_s
+            self._publish(t, parsed.kind, verdict, outcome.arrival.value)
+            self._latency_s.append(time.perf_counter() - arrival_s)
+
+    def _reading(self, m: Message) -> Reading | None:
+        """The filter's event for a message; None for kinds the filter does not use."""
+        kind = _IMU_KINDS.get(m.kind)
+        if kind is not None:
+            return Reading(m.t_s, kind, 0, (m.values[0], m.values[1], m.values[2], np.nan))
+        sensor = self._tof_index.get(m.kind)
+        if sensor is not None:
+            return Reading(m.t_s, TOF, sensor, tuple(m.values))  # type: ignore[arg-type]
+        return None
+
+    def _publish(self, t_s: float, reading: str, verdict: str, arrival: str) -> None:
+        est = self.filter.estimator
+        x, P = est.state_at(t_s)
+        state = x[:N_STATES].tolist()
+        state[YAW] = (state[YAW] + math.pi) % (2 * math.pi) - math.pi
+        diverging = est.diverging
+        # One reference assignment: a reader of `latest` on another thread sees this pose or the last.
+        self._latest = (t_s, state, P, diverging, reading, verdict, arrival)
+        self._counts.poses += 1
+        if self.recorder is not None:
+            self.recorder.add_estimate(t_s, state, P.diagonal()[:N_STATES])
+        if self.sinks:
+            self._emit({"type": "pose", "t_s": t_s, "x_m": state[0], "y_m": state[3], "yaw_rad": state[YAW],
+                        "state": state, "pose_cov": P.ravel()[_POSE_COV].tolist(), "diverging": diverging,
+                        "reading": reading, "verdict": verdict, "arrival": arrival})
+
+    @property
+    def latest(self) -> Pose | None:
+        """The newest pose (None before the first): the query that never blocks the filter."""
+        last = self._latest
+        if last is None:
+            return None
+        t_s, state, P, diverging, reading, verdict, arrival = last
+        return Pose(t_s, tuple(state), P[:N_STATES, :N_STATES], diverging, reading, verdict, arrival)
+
+    def _emit(self, record: dict) -> None:
+        for sink in self.sinks:
+            sink.write(record)
+
+    def tick(self, now_s: float) -> None:
+        """Periodic work between batches of lines: silent sensors, fixed-rate poses."""
+        quiet = self.options.silent_after_s
+        for kind, t in self._last_arrival.items():
+            if kind == POSE:
+                continue
+            silent = now_s - t > quiet
+            if silent and kind not in self._silent:
+                self._silent.add(kind)
+                self._emit({"type": "health", "event": "silent", "sensor": kind, "silent_s": now_s - t})
+            elif not silent and kind in self._silent:
+                self._silent.discard(kind)
+                self._emit({"type": "health", "event": "resumed", "sensor": kind})
+        rate = self.options.rate_hz
+        if rate and self.filter is not None and self._newest_wall is not None:
+            if self._next_rate_s is None or now_s >= self._next_rate_s:
+                self._next_rate_s = now_s + 1.0 / rate
+                # The robot's clock now: the newest reading's time plus the wall time since it came.
+                t = self.filter.newest_s + (now_s - self._newest_wall)
+                self._publish(t, "rate", "predicted", Arrival.IN_ORDER.value)
+
+    @property
+    def silent(self) -> frozenset[str]:
+        """Sensors currently reported silent."""
+        return frozenset(self._silent)
+
+    def status_line(self) -> str:
+        """One line for a person watching: counts, rewinds, invalid lines, silent sensors."""
+        c = self._counts
+        pose = self.latest
+        where = (f"x {pose.state[0]:+.3f} m y {pose.state[3]:+.3f} m yaw {np.degrees(pose.state[YAW]):+.1f} deg"
+                 if pose else "no pose yet")
+        bad = sum(c.invalid.values())
+        late = sum(c.not_applied.values())
+        silent = ",".join(sorted(self._silent)) or "none"
+        state = "diverging" if pose and pose.diverging else "ok"
+        return (f"live: {c.lines} lines, {bad} invalid, {late} not applied, {c.rewinds} rewinds; "
+                f"{where}; {state}; silent: {silent}")
+
+    def summary(self, source: str, ended: str, wall_s: float, recording: RecordingFiles | None) -> LiveSummary:
+        """The run's :class:`LiveSummary`."""
+        c = self._counts
+        lat = np.array(self._latency_s) * 1e3
+        latency = ({"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
+                   if lat.size else {})
+        return LiveSummary(source, ended, c.lines, dict(c.messages), dict(c.invalid), dict(c.not_applied),
+                           {k: dict(v) for k, v in c.verdicts.items()}, c.rewinds, c.replayed, c.poses, latency,
+                           wall_s, recording)
+
+
+def run_live(source: Source, config: EstimatorConfig, options: LiveOptions = LiveOptions(),
+             sinks: Sequence[Sink] = (), recorder: Recorder | None = None, stop: threading.Event | None = None,
+             status: IO[str] | None = None, localizer: LiveLocalizer | None = None) -> LiveSummary:
+    """Run the live loop on ``source`` until it ends or ``stop`` is set; close the recording.
+
+    Never raises for what arrives: invalid lines are counted by reason, late readings applied or
+    counted, a silent source reported as such. The recording is finished (atomically) however
+    the loop ends. ``localizer`` lets a caller keep a handle for :attr:`LiveLocalizer.latest`.
+    """
+    loc = localizer if localizer is not None else LiveLocalizer(config, options, sinks, recorder)
+    stop = stop if stop is not None else threading.Event()
+    started = time.perf_counter()
+    next_status = started + options.status_every_s
+    ended = "stopped"
+    files = None
+    try:
+        while not stop.is_set():
+            batch = source.read(options.poll_s)
+            if batch is None:
+                ended = "end of source"
+                break
+            for arrival_s, raw in batch:
+                loc.handle(arrival_s, raw)
+            if loc.recorder is not None and batch:
+                loc.recorder.flush()
+            now = time.perf_counter()
+            loc.tick(now)
+            if status is not None and options.status_every_s > 0 and now >= next_status:
+                next_status = now + options.status_every_s
+                status.write(loc.status_line() + "\n")
+                status.flush()
+    finally:
+        source.close()
+        if loc.recorder is not None:
+            files = loc.recorder.close()
+    return loc.summary(source.name, ended, time.perf_counter() - started, files)
+
+
+@contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
+    """Within the block, SIGINT (Ctrl-C) and SIGTERM set ``stop`` instead of killing the process,
+    so the live loop finishes its recording; the previous handlers come back afterwards."""
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -1,0 +1,151 @@
+"""The recording of a live run: what arrived, as a CSV log ``arenaloc run`` reads, and the estimates.
+
+While the run goes, two journals in the folder grow and are flushed after every batch of lines:
+``recording.partial.csv`` (one row per message in arrival order, in the CSV log format of
+:mod:`arenaloc.io.csv`) and ``estimates.partial.csv`` (the estimate CSV columns of
+:mod:`arenaloc.io.estimates`, one row per emitted pose). At the end (also on Ctrl-C or SIGTERM)
+the final files are written to a temporary file in the same folder and moved into place with
+``os.replace``, so they are either whole or absent, and the journals are removed:
+
+* ``recording.csv``: every reading and ground-truth row that arrived, sorted by time, on a
+  timebase of the distinct message times (a reading arriving twice for the same stream and
+  time is kept once). Time is the robot's clock, the clock the filter ran on.
+* ``estimates.csv``: the emitted estimates in the order they were emitted.
+
+If the process dies without a chance to finish (SIGKILL, power loss), the journals hold
+everything up to the last flush; ``recording.partial.csv`` reads as a log once sorted by time.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..io.csv import GT_COLUMNS, write_csv_log
+from ..io.estimates import estimate_csv_header
+from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream
+from .protocol import POSE, TRUTH, Message, format_message
+
+#: Columns of the journal and of the final recording, in the CSV log's naming.
+_KINDS = tuple(STREAM_COLUMNS) + (TRUTH,)
+
+
+@dataclass(frozen=True)
+class RecordingFiles:
+    """Where a finished recording is.
+
+    Attributes
+    ----------
+    log_path : Path
+        The CSV log of what arrived (None if nothing did).
+    estimates_path : Path
+        The estimate CSV (None if no estimate was emitted).
+    messages : int
+        Readings and ground-truth rows recorded.
+    """
+
+    log_path: Path | None
+    estimates_path: Path | None
+    messages: int
+
+
+class Recorder:
+    """Records messages and estimates into ``folder`` (see the module docstring)."""
+
+    def __init__(self, folder: str | Path, name: str = "recording") -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.name = name
+        self._messages: list[Message] = []
+        self._estimates: list[np.ndarray] = []
+        header = ["time_s"]
+        self._offset: dict[str, int] = {}
+        for kind in _KINDS:
+            cols = [c for c in GT_COLUMNS] if kind == TRUTH else [f"{kind}.{c}" for c in STREAM_COLUMNS[kind]]
+            self._offset[kind] = len(header)
+            header += cols
+        self._width = len(header)
+        self._journal = (self.folder / f"{name}.partial.csv").open("w", newline="")
+        self._journal.write(f"# arenaloc live recording {name} (arrival order; see arenaloc.live.recording)\n")
+        self._journal.write(",".join(header) + "\n")
+        self._est_journal = (self.folder / "estimates.partial.csv").open("w", newline="")
+        self._est_journal.write(estimate_csv_header(True) + "\n")
+        self._closed = False
+
+    def add(self, message: Message) -> None:
+        """Record one received message (the start pose as a comment line)."""
+        if message.kind == POSE:
+            self._journal.write("# " + format_message(message))
+            return
+        self._messages.append(message)
+        cells = [""] * self._width
+        cells[0] = repr(message.t_s)
+        o = self._offset[message.kind]
+        cells[o:o + len(message.values)] = [repr(v) for v in message.values]
+        self._journal.write(",".join(cells) + "\n")
+
+    def add_estimate(self, t_s: float, state: Sequence[float], variance: np.ndarray) -> None:
+        """Record one emitted estimate: the 8 states and their variances."""
+        row = [t_s, *state, *np.sqrt(np.maximum(variance, 0.0)).tolist()]
+        self._estimates.append(row)
+        self._est_journal.write(",".join(map(repr, row)) + "\n")
+
+    def flush(self) -> None:
+        """Push the journals to the operating system (called after every batch of lines)."""
+        self._journal.flush()
+        self._est_journal.flush()
+
+    def close(self) -> RecordingFiles:
+        """Write the final files atomically and remove the journals."""
+        if self._closed:
+            raise RuntimeError("recording already closed")
+        self._closed = True
+        self._journal.close()
+        self._est_journal.close()
+        log_path = est_path = None
+        if self._messages:
+            log_path = _atomic(self.folder / f"{self.name}.csv", lambda p: write_csv_log(self.as_log(), p))
+        if self._estimates:
+            rows = np.array(self._estimates, dtype=float)
+            est_path = _atomic(self.folder / "estimates.csv", lambda p: np.savetxt(
+                p, rows, delimiter=",", header=estimate_csv_header(True), comments="", fmt="%.9g"))
+        for journal in (self.folder / f"{self.name}.partial.csv", self.folder / "estimates.partial.csv"):
+            journal.unlink(missing_ok=True)
+        return RecordingFiles(log_path, est_path, len(self._messages))
+
+    def as_log(self) -> SensorLog:
+        """What arrived so far as a :class:`SensorLog` (see ``recording.csv`` in the module docstring)."""
+        t_all = np.array([m.t_s for m in self._messages], dtype=float)
+        timebase = np.unique(t_all)
+        streams: dict[str, Stream] = {}
+        truth = None
+        for kind in _KINDS:
+            picked = [m for m in self._messages if m.kind == kind]
+            if not picked:
+                continue
+            rows = np.searchsorted(timebase, [m.t_s for m in picked])
+            width = 7 if kind == TRUTH else len(STREAM_COLUMNS[kind])
+            block = np.full((timebase.size, width), np.nan)
+            block[rows] = np.array([m.values for m in picked], dtype=float)
+            if kind == TRUTH:
+                truth = GroundTruth(timebase, block[:, :3], block[:, 3:])
+            else:
+                mask = np.zeros(timebase.size, dtype=bool)
+                mask[rows] = True
+                streams[kind] = Stream(kind, timebase, block, mask)
+        return SensorLog(self.name, timebase, streams, ground_truth=truth, meta={"format": "arenaloc live recording"})
+
+
+def _atomic(path: Path, write) -> Path:  # noqa: ANN001 - callable writing to a path
+    """Write through ``write(tmp)`` to a temporary file beside ``path``, then move it into place."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path

@@ -1,0 +1,303 @@
+"""Where live readings come from: standard input, UDP, TCP, a serial port, or a replayed log.
+
+Every source hands the live loop raw lines with their arrival time (``time.perf_counter()``,
+taken as the bytes leave the operating system), through one method: :meth:`Source.read`
+waits at most ``timeout_s`` and returns the lines that arrived, an empty list when none did (a
+silent source is not an error), or None once the source has ended (end of file, end of a
+replay). Framing is the same everywhere (:class:`LineFramer`); a UDP datagram also ends a line,
+so a truncated datagram is one malformed line, not a corruption of the next.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+from urllib.parse import parse_qs, urlsplit
+
+from ..errors import ArenalocError
+from .protocol import MAX_LINE_BYTES, format_message
+
+#: What a source returns: (arrival time [s, perf_counter], raw line without the newline).
+Arrival = tuple[float, bytes]
+#: Bytes read from a socket, pipe or port at once.
+CHUNK_BYTES = 65536
+
+
+class Source(Protocol):
+    """A stream of raw protocol lines."""
+
+    name: str
+
+    def read(self, timeout_s: float) -> list[Arrival] | None:
+        """Lines that arrived within ``timeout_s``; [] if none; None once the source has ended."""
+
+    def close(self) -> None:
+        """Release the socket, port or file."""
+
+
+class LineFramer:
+    """Splits a byte stream into lines; a run of more than :data:`MAX_LINE_BYTES` without a newline
+    is passed on as one over-long line (the parser rejects it) and dropped up to the next newline."""
+
+    def __init__(self) -> None:
+        self._buf = b""
+        self._skipping = False
+
+    def feed(self, data: bytes, t_s: float) -> list[Arrival]:
+        """Lines completed by ``data``."""
+        parts = (self._buf + data).split(b"\n")
+        self._buf = parts.pop()
+        out: list[Arrival] = []
+        for p in parts:
+            if self._skipping:
+                self._skipping = False
+                continue
+            out.append((t_s, p))
+        if len(self._buf) > MAX_LINE_BYTES:
+            if not self._skipping:
+                out.append((t_s, self._buf[: MAX_LINE_BYTES + 1]))
+            self._buf, self._skipping = b"", True
+        return out
+
+
+class FdSource:
+    """Lines from a readable file descriptor: standard input, a pipe, a pseudo-terminal."""
+
+    def __init__(self, fd: int, name: str) -> None:
+        self.name, self._fd, self._framer = name, fd, LineFramer()
+
+    def read(self, timeout_s: float) -> list[Arrival] | None:
+        """See :meth:`Source.read`."""
+        ready, _, _ = select.select([self._fd], [], [], timeout_s)
+        if not ready:
+            return []
+        data = os.read(self._fd, CHUNK_BYTES)
+        t = time.perf_counter()
+        if not data:
+            tail = self._framer.feed(b"\n", t) if self._framer._buf else []
+            return tail or None
+        return self._framer.feed(data, t)
+
+    def close(self) -> None:
+        """Nothing to release: the descriptor belongs to whoever opened it."""
+
+
+class UdpSource:
+    """Datagrams received on a bound UDP socket; each holds one or more lines."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.name = f"udp://{host}:{port}"
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        try:
+            self._sock.bind((host, port))
+        except OSError as exc:
+            self._sock.close()
+            raise ArenalocError(f"{self.name}: cannot bind ({exc.strerror})") from None
+        self.port = self._sock.getsockname()[1]
+        self._sock.setblocking(False)
+
+    def read(self, timeout_s: float) -> list[Arrival] | None:
+        """See :meth:`Source.read`; drains every datagram already queued."""
+        ready, _, _ = select.select([self._sock], [], [], timeout_s)
+        out: list[Arrival] = []
+        while ready:
+            try:
+                data = self._sock.recv(CHUNK_BYTES)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. an ICMP error queued on the socket: not fatal, read on next time
+                break
+            t = time.perf_counter()
+            out.extend((t, line) for line in data.split(b"\n") if line)
+        return out
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._sock.close()
+
+
+class TcpSource:
+    """A listening TCP socket: the robot connects and streams lines; after it disconnects, the
+    next connection is accepted (one at a time)."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.name = f"tcp://{host}:{port}"
+        self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self._server.bind((host, port))
+        except OSError as exc:
+            self._server.close()
+            raise ArenalocError(f"{self.name}: cannot bind ({exc.strerror})") from None
+        self._server.listen(1)
+        self.port = self._server.getsockname()[1]
+        self._conn: socket.socket | None = None
+        self._framer = LineFramer()
+
+    def read(self, timeout_s: float) -> list[Arrival] | None:
+        """See :meth:`Source.read`."""
+        if self._conn is None:
+            ready, _, _ = select.select([self._server], [], [], timeout_s)
+            if not ready:
+                return []
+            self._conn, _ = self._server.accept()
+            self._conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._framer = LineFramer()
+            timeout_s = 0.0
+        ready, _, _ = select.select([self._conn], [], [], timeout_s)
+        if not ready:
+            return []
+        try:
+            data = self._conn.recv(CHUNK_BYTES)
+        except OSError:
+            data = b""
+        t = time.perf_counter()
+        if not data:
+            self._conn.close()
+            self._conn = None
+            return []
+        return self._framer.feed(data, t)
+
+    def close(self) -> None:
+        """Close the connection and the listening socket."""
+        if self._conn is not None:
+            self._conn.close()
+        self._server.close()
+
+
+class SerialSource:
+    """A serial port through pyserial (``pip install arenaloc[live]``)."""
+
+    def __init__(self, device: str, baud: int) -> None:
+        try:
+            import serial
+        except ImportError:
+            raise ArenalocError("serial sources need pyserial: pip install 'arenaloc[live]'") from None
+        self.name = f"serial://{device}?baud={baud}"
+        try:
+            self._port = serial.Serial(device, baudrate=baud, timeout=0)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise ArenalocError(f"{self.name}: cannot open ({exc})") from None
+        self._framer = LineFramer()
+
+    def read(self, timeout_s: float) -> list[Arrival] | None:
+        """See :meth:`Source.read`; None when the port goes away (unplugged)."""
+        import serial
+
+        try:
+            ready, _, _ = select.select([self._port.fileno()], [], [], timeout_s)
+            if not ready:
+                return []
+            data = self._port.read(max(1, self._port.in_waiting))
+        except (serial.SerialException, OSError):
+            return None
+        return self._framer.feed(data, time.perf_counter())
+
+    def close(self) -> None:
+        """Close the port."""
+        self._port.close()
+
+
+class ReplaySource:
+    """A recorded log played through the same path as a robot's lines, at ``speed`` times real
+    time (``inf``: as fast as the loop takes them), paced on the messages' own times."""
+
+    def __init__(self, path: Path, speed: float, config, init: str = "gt") -> None:  # noqa: ANN001 - EstimatorConfig
+        from ..io import load_log
+        from .rehearsal import rehearsal_from_log
+
+        if not speed > 0:
+            raise ArenalocError(f"replay:{path}: speed must be > 0, got {speed}")
+        self.name = f"replay:{path}?speed={speed:g}"
+        log = load_log(path)
+        self._lines = [format_message(m).rstrip("\n").encode("ascii") for m in rehearsal_from_log(log, config, init).messages]
+        self._times = [float(m.split(b",")[2]) for m in self._lines]
+        self._speed = speed
+        self._next = 0
+        self._t0_wall: float | None = None
+
+    def read(self, timeout_s: float) -> list[Arrival] | None:
+        """See :meth:`Source.read`: the lines whose time has come."""
+        if self._next >= len(self._lines):
+            return None
+        now = time.perf_counter()
+        if self._t0_wall is None:
+            self._t0_wall = now
+        if self._speed == float("inf"):
+            batch = self._lines[self._next:self._next + 256]
+            self._next += len(batch)
+            t = time.perf_counter()
+            return [(t, line) for line in batch]
+        due_s = self._times[self._next] - self._times[0]
+        wait = self._t0_wall + due_s / self._speed - now
+        if wait > 0:
+            time.sleep(min(wait, timeout_s))
+            if wait > timeout_s:
+                return []
+        t = time.perf_counter()
+        limit = self._times[0] + (t - self._t0_wall) * self._speed
+        out: list[Arrival] = []
+        while self._next < len(self._lines) and self._times[self._next] <= limit:
+            out.append((t, self._lines[self._next]))
+            self._next += 1
+        return out
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+@dataclass(frozen=True)
+class Address:
+    """A parsed ``udp://`` or ``tcp://`` address."""
+
+    scheme: str
+    host: str
+    port: int
+
+
+def parse_address(url: str, schemes: tuple[str, ...] = ("udp", "tcp")) -> Address:
+    """``udp://HOST:PORT`` (or another of ``schemes``) as an :class:`Address`; one clear error otherwise."""
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme not in schemes or not parts.hostname or port is None:
+        raise ArenalocError(f"{url!r}: expected {' or '.join(s + '://HOST:PORT' for s in schemes)}")
+    return Address(parts.scheme, parts.hostname, port)
+
+
+def open_source(spec: str, config, init: str = "gt") -> Source:  # noqa: ANN001 - EstimatorConfig
+    """The source named by ``spec``: ``-``, ``udp://H:P``, ``tcp://H:P``, ``serial:///dev/X?baud=B``
+    or ``replay:LOG?speed=F`` (``init`` chooses a replay's start pose, as for ``arenaloc run``)."""
+    import sys
+
+    if spec == "-":
+        return FdSource(sys.stdin.fileno(), "stdin")
+    if spec.startswith(("udp://", "tcp://")):
+        a = parse_address(spec)
+        return UdpSource(a.host, a.port) if a.scheme == "udp" else TcpSource(a.host, a.port)
+    if spec.startswith("serial://"):
+        parts = urlsplit(spec)
+        query = parse_qs(parts.query)
+        try:
+            baud = int(query.get("baud", ["115200"])[0])
+        except ValueError:
+            raise ArenalocError(f"{spec!r}: baud must be an integer") from None
+        if not parts.path:
+            raise ArenalocError(f"{spec!r}: expected serial:///dev/PORT?baud=B")
+        return SerialSource(parts.path, baud)
+    if spec.startswith("replay:"):
+        path, _, query = spec[len("replay:"):].partition("?")
+        try:
+            speed = float(parse_qs(query).get("speed", ["1"])[0])
+        except ValueError:
+            raise ArenalocError(f"{spec!r}: speed must be a number or inf") from None
+        return ReplaySource(Path(path), speed, config, init)
+    raise ArenalocError(f"--source {spec!r}: expected -, udp://H:P, tcp://H:P, serial:///dev/X?baud=B or replay:LOG?speed=F")
