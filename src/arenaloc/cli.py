@@ -799,3 +799,79 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+# --- live localization (`arenaloc live`, `arenaloc send`): thin wrappers over arenaloc.live ---
+
+@cli.command()
+@click.option("--source", "source", required=True, metavar="SPEC",
+              help="Where readings come from: - (stdin), udp://HOST:PORT (bind), tcp://HOST:PORT (listen), "
+                   "serial:///dev/PORT?baud=B, or replay:LOG?speed=F (F times real time; inf: as fast as possible).")
+@click.option("--record", "record_dir", type=click.Path(path_type=Path), default=None,
+              help="Folder for the recording: recording.csv (a log `arenaloc run` reads) and estimates.csv, "
+                   "flushed as they grow, written atomically at the end (also on Ctrl-C / SIGTERM).")
+@click.option("--history", "history_s", default=0.5, show_default=True, type=click.FloatRange(min=0.0),
+              help="Seconds a reading may arrive late and still be applied at its own time (the filter "
+                   "rewinds); older ones are counted as 'too late'.")
+@click.option("--rate", "rate_hz", default=None, type=click.FloatRange(min=0.0, min_open=True),
+              help="Emit the pose at this rate [Hz], predicted to now, instead of after every reading.")
+@click.option("--out", "out", default="-", show_default=True, metavar="-|udp://H:P",
+              help="Where pose, health and summary records go, one JSON object per line (or datagram).")
+@click.option("--init", "init", default="wire", show_default=True,
+              help="Start pose: wire (the stream's pose message; a replay sends the one `arenaloc run` "
+                   "would choose) or X,Y,YAW (metres, metres, degrees).")
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="TOML config merged over the shipped profile.")
+@click.option("--silent-after", "silent_after_s", default=0.5, show_default=True, type=click.FloatRange(min=0.0),
+              help="Report a sensor silent after this many seconds without a reading.")
+@click.option("--status", "status_s", default=5.0, show_default=True, type=click.FloatRange(min=0.0),
+              help="Seconds between status lines on stderr (0: none).")
+def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float | None, out: str, init: str,
+         config_path: Path | None, silent_after_s: float, status_s: float) -> None:
+    """Localize live from a robot's stream of readings (protocol: docs/live_protocol.md).
+
+    Invalid lines are counted by reason, never fatal; the run ends at the end of the source or on
+    Ctrl-C / SIGTERM, and the last output record is the summary.
+    """
+    from .config import load_config
+    from .estimator.init import parse_pose
+    from .live.loop import LiveOptions
+    from .live.session import live_session
+
+    config = load_config(config_path)
+    start = None if init == "wire" else (*parse_pose(init, config.arena), 0.0)
+    options = LiveOptions(history_s=history_s, rate_hz=rate_hz, silent_after_s=silent_after_s,
+                          status_every_s=status_s, start=start)
+    s = live_session(source, config, options, out, record_dir, status=sys.stderr)
+    bad = ", ".join(f"{n} {r}" for r, n in s.invalid.items()) or "none"
+    lat = f"; latency median {s.latency_ms['median']:.3f} ms, p99 {s.latency_ms['p99']:.3f} ms" if s.latency_ms else ""
+    _echo_err(f"live: {s.ended} after {s.wall_s:.1f} s: {s.lines} lines, {s.poses} poses, {s.rewinds} rewinds, "
+              f"invalid: {bad}, not applied: {dict(s.not_applied) or 'none'}{lat}")
+    if s.recording is not None and s.recording.log_path is not None:
+        _echo_err(f"live: recording {s.recording.log_path} ({s.recording.messages} messages), "
+                  f"estimates {s.recording.estimates_path}")
+
+
+@cli.command()
+@click.argument("log", type=click.Path(path_type=Path))
+@click.option("--to", "to", required=True, metavar="udp://H:P|tcp://H:P|-", help="Where to send the lines.")
+@click.option("--speed", default=1.0, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
+              help="Times real time (inf: as fast as possible).")
+@click.option("--delay-tof", "delay_tof_ms", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
+              help="Hold each ToF reading back by a uniform random 0..MS milliseconds (timestamps unchanged).")
+@click.option("--drop", default=0.0, show_default=True, type=click.FloatRange(0.0, 1.0, max_open=True),
+              help="Probability of losing each reading or ground-truth row (never the start pose).")
+@click.option("--seed", default=0, show_default=True, help="Seed of the delays and losses.")
+@click.option("--no-truth", is_flag=True, help="Do not send the log's ground truth (gt messages).")
+@click.option("--init", "init", default="gt", show_default=True,
+              help="Start pose sent first, chosen as `arenaloc run --init` chooses it (gt, blind or X,Y,YAW).")
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="TOML config merged over the shipped profile (the ToF stream names, the start search).")
+def send(log: Path, to: str, speed: float, delay_tof_ms: float, drop: float, seed: int, no_truth: bool,
+         init: str, config_path: Path | None) -> None:
+    """Play LOG as a robot would, in the live protocol (for `arenaloc live`, tests and rehearsal)."""
+    from .config import load_config
+    from .live.send import send_log
+
+    s = send_log(log, to, load_config(config_path), speed, delay_tof_ms, drop, seed, init, truth=not no_truth)
+    _echo_err(f"send: {s.sent} lines to {s.to} in {s.wall_s:.1f} s ({s.dropped} dropped, {s.delayed} ToF delayed)")

@@ -94,7 +94,10 @@ def send_log(path: str | Path, to: str, config: EstimatorConfig, speed: float = 
                 wait = start + (due - t0) / speed - time.perf_counter()
                 if wait > 0:
                     time.sleep(wait)
-            write(line.encode("ascii"))
+            try:
+                write(line.encode("ascii"))
+            except BrokenPipeError:  # the reader went away (e.g. `| head`): stop sending
+                break
     finally:
         close()
     return SendSummary(to, len(plan), dropped, delayed, time.perf_counter() - start)
