@@ -414,6 +414,18 @@ class LiveLocalizer:
                            wall_s, recording)
 
 
+def warm_up(config: EstimatorConfig) -> None:
+    """Compile the filter's kernels now, on a throwaway filter: compiled on the first reading
+    instead, they would hold the loop for seconds while a UDP source's buffer overflows."""
+    est = LateTolerantEstimator(Estimator(config, 0.0, (0.0, 0.0, 0.0)), history_s=1.0)
+    est.update_gyro(0.02, (0.0, 0.0, 0.0))
+    est.update_accel(0.02, (0.0, 0.0, 9.8))
+    est.update_mag(0.02, (0.0, 0.0, 0.0))
+    for sensor in range(len(config.tof.sensors)):
+        est.update_tof(0.01, sensor, 0.5, 5.0, 0.0)
+    est.estimator.state_at(0.03)
+
+
 def run_live(source: Source, config: EstimatorConfig, options: LiveOptions = LiveOptions(),
              sinks: Sequence[Sink] = (), recorder: Recorder | None = None, stop: threading.Event | None = None,
              status: IO[str] | None = None, localizer: LiveLocalizer | None = None) -> LiveSummary:

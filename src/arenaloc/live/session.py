@@ -9,7 +9,7 @@ from typing import IO
 
 from ..config import EstimatorConfig
 from ..errors import ArenalocError
-from .loop import JsonLinesSink, LiveOptions, LiveSummary, Sink, UdpSink, run_live, stop_on_signals
+from .loop import JsonLinesSink, LiveOptions, LiveSummary, Sink, UdpSink, run_live, stop_on_signals, warm_up
 from .recording import Recorder
 from .sources import open_source, parse_address
 
@@ -34,6 +34,7 @@ def live_session(source: str, config: EstimatorConfig, options: LiveOptions, out
     if record_dir is not None and record_dir.exists() and not record_dir.is_dir():
         raise ArenalocError(f"{record_dir}: --record must be a folder")
     sink = open_sink(out)
+    warm_up(config)
     src = open_source(source, config, init)
     recorder = Recorder(record_dir) if record_dir is not None else None
     if status is not None:  # tells a person, or a test, that the source is open

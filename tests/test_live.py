@@ -1,0 +1,441 @@
+"""Live localization: protocol, late readings, every source, recording, bad input (network on 127.0.0.1 only)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from arenaloc.config import default_config
+from arenaloc.estimator.batch import apply_event, events_from_log, localize
+from arenaloc.estimator.filter import Estimator
+from arenaloc.estimator.history import Arrival, LateTolerantEstimator, Reading
+from arenaloc.estimator.state import GYRO, TOF
+from arenaloc.evaluation.metrics import accuracy
+from arenaloc.live.loop import ListSink, LiveLocalizer, LiveOptions, run_live
+from arenaloc.live.protocol import Invalid, Message, format_message, parse_line
+from arenaloc.live.recording import Recorder
+from arenaloc.live.rehearsal import rehearsal_from_log
+from arenaloc.live.send import schedule, send_log
+from arenaloc.live.sources import FdSource, LineFramer, ReplaySource, SerialSource, TcpSource, UdpSource
+
+from .conftest import TASK_LOGS, log_path, needs_data
+
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+ENV = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", "")}
+QUIET = LiveOptions(status_every_s=0)
+
+
+@pytest.fixture(scope="module")
+def config():
+    return default_config()
+
+
+@pytest.fixture(scope="module")
+def task1(config):
+    """task1_1, its `arenaloc run` estimate, filter-clock row times and rehearsal lines."""
+    from arenaloc.io import load_log
+
+    log = load_log(log_path("task1_1"))
+    est = localize(log, config, "gt")
+    rows_t = log.physical_time(log.t_s)
+    lines = [format_message(m).encode("ascii") for m in rehearsal_from_log(log, config).messages]
+    return log, est, rows_t, lines
+
+
+def max_pose_difference(records: list[dict], est, rows_t: np.ndarray, n_times: int) -> float:
+    """Largest difference between the last pose emitted at each reading time and `arenaloc run`'s
+    estimate at the row with that time; every reading time must have a pose."""
+    last = {r["t_s"]: r["state"] for r in records if r["type"] == "pose"}
+    t = np.array(sorted(last))
+    assert t.size == n_times
+    rows = np.searchsorted(rows_t, t)
+    assert np.array_equal(rows_t[rows], t), "a pose at a time that is no row of the log"
+    d = np.array([last[x] for x in t]) - est.X[rows]
+    d[:, 6] = np.mod(d[:, 6] + np.pi, 2 * np.pi) - np.pi
+    return float(np.abs(d).max())
+
+
+class UntilIdle:
+    """A live source that ends once ``feeder`` (a thread) has finished and reads come back empty."""
+
+    def __init__(self, source, feeder: threading.Thread) -> None:
+        self.source, self.feeder, self.name, self._idle = source, feeder, source.name, 0
+
+    def read(self, timeout_s: float):
+        out = self.source.read(timeout_s)
+        self._idle = self._idle + 1 if out == [] and not self.feeder.is_alive() else 0
+        return None if self._idle >= 3 else out
+
+    def close(self) -> None:
+        self.source.close()
+
+
+# --- protocol -----------------------------------------------------------------------------------
+
+def test_protocol_round_trip_is_bit_exact():
+    m = Message("tof2", 12.345678901234567, (0.1 + 0.2, float("nan"), 1e-300, 0.0))
+    for checksum in (False, True):
+        back = parse_line(format_message(m, with_checksum=checksum).rstrip("\n").encode())
+        assert back.kind == m.kind and back.t_s == m.t_s
+        assert back.values[0] == m.values[0] and np.isnan(back.values[1]) and back.values[2:] == m.values[2:]
+
+
+@pytest.mark.parametrize("line, reason", [
+    (b"\xff\xfe\x00garbage", Invalid.NOT_TEXT),
+    (b"AL2,gyro,1.0,0,0,0", Invalid.BAD_VERSION),
+    (b"gyro,1.0,0,0,0", Invalid.BAD_VERSION),
+    (b"AL1,lidar,1.0,0", Invalid.UNKNOWN_KIND),
+    (b"AL1,gyro,1.0,0,0", Invalid.FIELD_COUNT),
+    (b"AL1,tof1,1.0,0.5,1", Invalid.FIELD_COUNT),
+    (b"AL1", Invalid.FIELD_COUNT),
+    (b"AL1,gyro,1.0,0,x,0", Invalid.NOT_A_NUMBER),
+    (b"AL1,gyro,nan,0,0,0", Invalid.BAD_TIME),
+    (b"AL1,gyro,1.0,0,0,0*00", Invalid.BAD_CHECKSUM),
+    (b"A" * 600, Invalid.TOO_LONG),
+])
+def test_protocol_names_why_a_line_is_invalid(line, reason):
+    assert parse_line(line) is reason
+
+
+def test_protocol_ignores_blank_and_comment_lines():
+    assert parse_line(b"") is None and parse_line(b"  \r") is None and parse_line(b"# hello") is None
+
+
+def test_framer_passes_a_garbage_burst_on_as_one_long_line_and_recovers():
+    f = LineFramer()
+    out = f.feed(b"AL1,gyro,1.0,0,0,0\n" + b"z" * 3000, 0.0)
+    out += f.feed(b"z" * 3000 + b"\nAL1,gyro,2.0,0,0,0\n", 1.0)
+    assert [parse_line(line) for _, line in out][1] is Invalid.TOO_LONG
+    assert [parse_line(line).t_s for _, line in out if isinstance(parse_line(line), Message)] == [1.0, 2.0]
+    assert len(out) == 3
+
+
+# --- late readings --------------------------------------------------------------------------------
+
+def test_snapshot_restore_gives_bit_identical_replay(config):
+    est = Estimator(config, 0.0, (0.0, -0.9, -1.57))
+    for k in range(5):
+        est.update_gyro(0.01 * (k + 1), (0.1, 0.0, 0.0))
+    snap = est.snapshot()
+    est.update_tof(0.06, 0, 0.3, 5.0, 0.0)
+    est.update_gyro(0.07, (0.2, 0.0, 0.0))
+    first = (est.x.copy(), est.P.copy(), est.t_s)
+    est.restore(snap)
+    assert est.t_s == snap.t_s == 0.05
+    with pytest.raises(ValueError):
+        snap.x[0] = 1.0  # frozen
+    est.update_tof(0.06, 0, 0.3, 5.0, 0.0)
+    est.update_gyro(0.07, (0.2, 0.0, 0.0))
+    assert np.array_equal(est.x, first[0]) and np.array_equal(est.P, first[1]) and est.t_s == first[2]
+
+
+@pytest.fixture(scope="module")
+def task2_events(config):
+    from arenaloc.io import load_log
+
+    log = load_log(log_path("task2_1"))
+    return events_from_log(log, config)
+
+
+def _reading(events, j: int) -> Reading:
+    return Reading(float(events.t_s[j]), int(events.kind[j]), int(events.sensor[j]),
+                   tuple(float(v) for v in events.values[j]))
+
+
+@needs_data
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(start=st.integers(0, 14000), seed=st.integers(0, 2**32 - 1), max_delay_s=st.floats(0.0, 0.3),
+       shuffle_tof_only=st.booleans())
+def test_any_arrival_order_within_history_gives_the_batch_estimate(config, task2_events, start, seed,
+                                                                 max_delay_s, shuffle_tof_only):
+    ev = task2_events
+    j0, j1 = start, min(start + 400, len(ev))
+    rng = np.random.default_rng(seed)
+    x0 = (0.1, -0.5, 1.0)
+    batch = Estimator(config, float(ev.t_s[j0]), x0)
+    for j in range(j0, j1):
+        apply_event(batch, ev, j)
+    delay = rng.uniform(0.0, max_delay_s, j1 - j0)
+    if shuffle_tof_only:
+        delay[ev.kind[j0:j1] != TOF] = 0.0
+    arrival = np.argsort(ev.t_s[j0:j1] + delay, kind="stable") + j0
+    live = LateTolerantEstimator(Estimator(config, float(ev.t_s[j0]), x0), history_s=0.3)
+    outcomes = [live.add(_reading(ev, int(j))) for j in arrival]
+    assert not any(o.arrival is Arrival.TOO_LATE for o in outcomes)
+    np.testing.assert_allclose(live.estimator.x, batch.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(live.estimator.P, batch.P, rtol=0, atol=1e-9)
+    assert live.estimator.t_s == batch.t_s
+
+
+def test_a_reading_older_than_history_is_rejected_as_too_late_and_changes_nothing(config):
+    live = LateTolerantEstimator(Estimator(config, 0.0, (0.0, -0.9, -1.57)), history_s=0.1)
+    for k in range(1, 30):
+        assert live.add(Reading(0.01 * k, GYRO, 0, (0.1, 0.0, 0.0, np.nan))).arrival is Arrival.IN_ORDER
+    before = live.estimator.snapshot()
+    out = live.add(Reading(0.15, TOF, 0, (0.3, np.nan, 5.0, 0.0)))
+    assert out.arrival is Arrival.TOO_LATE and out.arrival.value == "too late" and out.diagnostic is None
+    assert np.array_equal(live.estimator.x, before.x) and np.array_equal(live.estimator.P, before.P)
+    late = live.add(Reading(0.2, TOF, 0, (0.3, np.nan, 5.0, 0.0)))
+    assert late.arrival is Arrival.REWOUND and late.replayed == 9 and abs(late.lateness_s - 0.09) < 1e-12
+
+
+# --- every source gives `arenaloc run`'s estimates ----------------------------------------------
+
+def _distinct_reading_times(config, log) -> int:
+    return np.unique(events_from_log(log, config).t_s).size
+
+
+@needs_data
+@pytest.mark.parametrize("kind", ["pipe", "udp", "tcp", "serial", "replay"])
+def test_every_source_gives_the_estimates_of_arenaloc_run(config, task1, kind):
+    log, est, rows_t, lines = task1
+    data = b"".join(line + b"\n" for line in lines)
+    if kind == "pipe":
+        r, w = os.pipe()
+        feeder = threading.Thread(target=lambda: (_write_all(w, data), os.close(w)))
+        source = FdSource(r, "pipe")
+    elif kind == "serial":
+        master, slave = os.openpty()
+        source = SerialSource(os.ttyname(slave), 115200)
+        feeder = threading.Thread(target=_write_all, args=(master, data))
+    elif kind in ("udp", "tcp"):
+        source = (UdpSource if kind == "udp" else TcpSource)("127.0.0.1", 0)
+        speed = 10.0 if kind == "udp" else float("inf")  # UDP drops what the receive buffer cannot hold
+        to = f"{kind}://127.0.0.1:{source.port}"
+        feeder = threading.Thread(target=send_log, args=(log_path("task1_1"), to, config, speed))
+    else:
+        source, feeder = ReplaySource(log_path("task1_1"), float("inf"), config), None
+    sink = ListSink()
+    if feeder is not None:
+        feeder.start()
+        source = UntilIdle(source, feeder)
+    summary = run_live(source, config, QUIET, [sink])
+    if feeder is not None:
+        feeder.join(10)
+    if kind == "pipe":
+        os.close(r)
+    if kind == "serial":
+        os.close(master), os.close(slave)
+    assert summary.lines == len(lines) and not summary.invalid and not summary.not_applied
+    assert max_pose_difference(sink.records, est, rows_t, _distinct_reading_times(config, log)) <= 1e-9
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        n = os.write(fd, view[:4096])
+        view = view[n:]
+
+
+@needs_data
+def test_cli_send_piped_into_live_on_stdin_gives_the_estimates_of_arenaloc_run(config, task1, tmp_path):
+    log, est, rows_t, _ = task1
+    cmd = (f"{sys.executable} -m arenaloc send {log_path('task1_1')} --to - --speed inf | "
+           f"{sys.executable} -m arenaloc live --source - --status 0 > {tmp_path / 'out.jsonl'}")
+    subprocess.run(cmd, shell=True, check=True, env=ENV, timeout=120, capture_output=True)
+    records = [json.loads(line) for line in (tmp_path / "out.jsonl").read_text().splitlines()]
+    assert records[-1]["type"] == "summary" and records[-1]["ended"] == "end of source"
+    assert max_pose_difference(records, est, rows_t, _distinct_reading_times(config, log)) <= 1e-9
+
+
+# --- bad input never stops it ---------------------------------------------------------------------
+
+@needs_data
+def test_malformed_truncated_and_garbage_lines_are_counted_and_the_estimates_unchanged(config, task1):
+    log, est, rows_t, lines = task1
+    rng = np.random.default_rng(3)
+    stream = []
+    for k, line in enumerate(lines):
+        stream.append(line + b"\n")
+        if k % 50 == 7:
+            stream.append(b",".join(line.split(b",")[:4]) + b"\n")  # truncated: whole fields lost
+        if k % 97 == 11:
+            stream.append(bytes(rng.integers(0, 256, 40, dtype=np.uint8)).replace(b"\n", b"") + b"\n")
+    stream.insert(100, b"\x00" * 5000)  # a burst without newlines, glued to the next line
+    stream.insert(101, b"\n")
+    framer = LineFramer()
+    sink = ListSink()
+    loc = LiveLocalizer(config, QUIET, [sink])
+    for _, raw in framer.feed(b"".join(stream), 0.0):
+        loc.handle(time.perf_counter(), raw)
+    s = loc.summary("test", "end of source", 0.0, None)
+    n_truncated = sum(1 for k in range(len(lines)) if k % 50 == 7)
+    assert s.invalid[Invalid.FIELD_COUNT.value] == n_truncated
+    assert s.invalid[Invalid.TOO_LONG.value] == 1
+    assert sum(s.invalid.values()) == n_truncated + 1 + sum(1 for k in range(len(lines)) if k % 97 == 11)
+    assert max_pose_difference(sink.records, est, rows_t, _distinct_reading_times(config, log)) <= 1e-9
+
+
+def test_udp_truncated_datagrams_and_garbage_are_counted(config):
+    source = UdpSource("127.0.0.1", 0)
+    import socket
+
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    good = [format_message(Message("gyro", 0.01 * k, (0.0, 0.0, 0.0))).encode() for k in range(1, 21)]
+    datagrams = [format_message(Message("pose", 0.0, (0.0, -0.9, 0.0))).encode()] + good
+    datagrams += [good[0][:9], b"\xff" * 300, b"AL1,gyro,1e400,0,0,0\n"]
+    for d in datagrams:
+        tx.sendto(d, ("127.0.0.1", source.port))
+    tx.close()
+    feeder = threading.Thread(target=lambda: None)
+    feeder.start(), feeder.join()
+    s = run_live(UntilIdle(source, feeder), config, QUIET, [ListSink()])
+    assert s.messages == {"pose": 1, "gyro": 20}
+    assert s.invalid == {Invalid.FIELD_COUNT.value: 1, Invalid.NOT_TEXT.value: 1, Invalid.BAD_TIME.value: 1}
+    assert s.poses == 20
+
+
+class _Scripted:
+    """A source that sends a few lines, goes silent for ``gap_s``, sends again, then ends."""
+
+    name = "scripted"
+
+    def __init__(self, gap_s: float) -> None:
+        lines = [format_message(Message("pose", 0.0, (0.0, -0.9, 0.0))).encode()]
+        lines += [format_message(Message("gyro", 0.01 * k, (0.0, 0.0, 0.0))).encode() for k in range(1, 6)]
+        self._parts = [lines, "gap", [format_message(Message("gyro", 0.1, (0.0, 0.0, 0.0))).encode()]]
+        self._gap_s, self._until = gap_s, None
+
+    def read(self, timeout_s: float):
+        if not self._parts:
+            return None
+        part = self._parts[0]
+        if part == "gap":
+            self._until = self._until or time.perf_counter() + self._gap_s
+            time.sleep(min(timeout_s, 0.01))
+            if time.perf_counter() < self._until:
+                return []
+        self._parts.pop(0)
+        return [] if part == "gap" else [(time.perf_counter(), line) for line in part]
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_silent_source_is_reported_and_the_loop_carries_on(config):
+    sink = ListSink()
+    s = run_live(_Scripted(0.3), config, LiveOptions(status_every_s=0, silent_after_s=0.1), [sink])
+    health = [r for r in sink.records if r["type"] == "health"]
+    assert {"event": "silent", "sensor": "gyro"}.items() <= health[0].items()
+    assert any(r["event"] == "resumed" and r["sensor"] == "gyro" for r in health)
+    assert s.ended == "end of source" and s.poses == 6
+
+
+# --- recording ------------------------------------------------------------------------------------
+
+@needs_data
+@pytest.mark.parametrize("name", TASK_LOGS)
+def test_run_on_the_recording_of_a_rehearsal_gives_the_original_accuracy(config, name, tmp_path):
+    from arenaloc.io import load_log
+
+    summary = run_live(ReplaySource(log_path(name), float("inf"), config), config, QUIET, [], Recorder(tmp_path))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["estimates.csv", "recording.csv"]
+    original = load_log(log_path(name))
+    recorded = load_log(summary.recording.log_path)
+    assert recorded.n_samples == original.n_samples  # ground truth on every row: the same timebase
+    a = accuracy(localize(original, config).X, original.ground_truth)
+    b = accuracy(localize(recorded, config).X, recorded.ground_truth)
+    # Not bit-equal: `run`'s start search reads its window on the row clock, which in the
+    # recording is the board's clock (see the live docs); measured within 1.1% and 2.1%.
+    assert abs(b.position_rmse_m / a.position_rmse_m - 1) < 0.015
+    assert abs(b.yaw_rmse_deg / a.yaw_rmse_deg - 1) < 0.03
+
+
+@needs_data
+def test_sigterm_mid_run_leaves_a_recording_with_every_reading_that_arrived(config, task1, tmp_path):
+    import socket
+
+    from arenaloc.io.csv import read_csv_log
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    rec = tmp_path / "rec"
+    out_file = (tmp_path / "out.jsonl").open("wb")  # a file, not a pipe nobody drains while it runs
+    proc = subprocess.Popen([sys.executable, "-m", "arenaloc", "live", "--source", f"udp://127.0.0.1:{port}",
+                             "--record", str(rec), "--status", "0"], env=ENV, stdout=out_file,
+                            stderr=subprocess.PIPE)
+    try:
+        assert proc.stderr.readline().startswith(b"live: reading udp://127.0.0.1:")
+        feeder = threading.Thread(target=send_log, args=(log_path("task1_1"), f"udp://127.0.0.1:{port}", config, 2.0))
+        feeder.start()
+        journal = rec / "recording.partial.csv"
+        deadline = time.monotonic() + 60
+        while journal.read_bytes().count(b"\n") < 1500 and time.monotonic() < deadline:
+            time.sleep(0.1)  # flushed as it grows: the journal shows the run is under way
+        assert sorted(p.name for p in rec.iterdir()) == ["estimates.partial.csv", "recording.partial.csv"]
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+        feeder.join(10)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    out_file.close()
+    summary = json.loads((tmp_path / "out.jsonl").read_text().splitlines()[-1])
+    assert summary["ended"] == "stopped" and summary["lines"] < len(task1[3])  # stopped mid-run
+    assert sorted(p.name for p in rec.iterdir()) == ["estimates.csv", "recording.csv"]
+    log = read_csv_log(rec / "recording.csv")
+    got = {name: s.n_readings for name, s in log.streams.items()}
+    sent = {k: v for k, v in summary["messages"].items() if k not in ("pose", "gt")}
+    assert got == sent and sum(sent.values()) > 800
+    assert int(log.ground_truth.valid_position().sum()) == summary["messages"]["gt"]
+    run = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(rec / "recording.csv"), "--no-write", "--json"],
+                         env=ENV, capture_output=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout)[0]["position_rmse_m"] < 0.05
+
+
+# --- ToF late by 0-200 ms -------------------------------------------------------------------------
+
+def _first_pose_rmse_m(records: list[dict], log, rows_t: np.ndarray) -> float:
+    """Position RMSE of the first pose emitted at each time (what a consumer saw first)."""
+    seen: dict[float, float] = {}
+    gt = log.ground_truth.position_m
+    for r in records:
+        if r["type"] == "pose" and r["t_s"] not in seen:
+            row = int(np.searchsorted(rows_t, r["t_s"]))
+            seen[r["t_s"]] = float(np.hypot(r["x_m"] - gt[row, 0], r["y_m"] - gt[row, 1]))
+    e = np.array([v for v in seen.values() if np.isfinite(v)])
+    return float(np.sqrt(np.mean(e ** 2)))
+
+
+@needs_data
+@pytest.mark.parametrize("name", TASK_LOGS)
+def test_tof_late_by_up_to_200_ms_gives_the_in_order_run_accuracy(config, name, tmp_path):
+    """With every ToF reading 0-200 ms late, no reading is lost and the run's trajectory (`run`
+    on the recording) has exactly the in-order accuracy; poses as first emitted are worse (they
+    cannot know a range that has not arrived) but far better than without a history."""
+    from arenaloc.io import load_log
+
+    log = load_log(log_path(name))
+    rows_t = log.physical_time(log.t_s)
+    tof = {s.stream for s in config.tof.sensors}
+    msgs = rehearsal_from_log(log, config).messages
+    lines = [(m.t_s, m.kind in tof, format_message(m).rstrip("\n").encode()) for m in msgs]
+    rmse, first = {}, {}
+    for delay_ms, history_s in ((0.0, 0.5), (200.0, 0.5), (200.0, 0.0)):
+        plan, _, delayed = schedule(lines, delay_ms, 0.0, np.random.default_rng(7))
+        sink = ListSink()
+        folder = tmp_path / f"d{delay_ms:g}h{history_s:g}"
+        loc = LiveLocalizer(config, LiveOptions(status_every_s=0, history_s=history_s), [sink], Recorder(folder))
+        for _, line in plan:
+            loc.handle(time.perf_counter(), line)
+        s = loc.summary(name, "end", 0.0, loc.recorder.close())
+        if history_s > 0:
+            assert not s.not_applied and (delay_ms == 0 or s.rewinds > 0.9 * delayed)
+        recorded = load_log(s.recording.log_path)
+        rmse[delay_ms, history_s] = accuracy(localize(recorded, config).X, recorded.ground_truth).position_rmse_m
+        first[delay_ms, history_s] = _first_pose_rmse_m(sink.records, log, rows_t)
+    assert rmse[200.0, 0.5] == rmse[0.0, 0.5]  # within 5%: in fact the same readings, the same run
+    assert first[200.0, 0.5] < 0.5 * first[200.0, 0.0]  # without a history the late ranges are lost
