@@ -1,0 +1,48 @@
+// arenaloc live protocol v1 over serial: a minimal Arduino-style sketch (see live_protocol.md).
+// Prints one line per reading: AL1,<kind>,<t_s>,<values...>*HH
+// Replace read_gyro / read_accel / read_tof with your board's drivers (e.g. ISM330DHCX, VL53L1X).
+// On the computer:  arenaloc live --source "serial:///dev/ttyACM0?baud=115200" --record rec/
+
+#include <Arduino.h>
+
+static void send_line(const char *kind, double t_s, const float *v, int n) {
+  char line[160];
+  int len = snprintf(line, sizeof line, "AL1,%s,%.6f", kind, t_s);
+  for (int i = 0; i < n && len < (int)sizeof line - 16; i++)
+    len += snprintf(line + len, sizeof line - len, ",%.7g", (double)v[i]);
+  unsigned char sum = 0;                       // NMEA-style XOR of everything before '*'
+  for (int i = 0; i < len; i++) sum ^= (unsigned char)line[i];
+  Serial.print(line);
+  Serial.print('*');
+  if (sum < 16) Serial.print('0');
+  Serial.println(sum, HEX);                    // println ends the line with \r\n: accepted
+}
+
+// Stand-ins for the real drivers: raw board axes, SI units.
+static bool read_gyro(float v[3]) { v[0] = v[1] = v[2] = 0.0f; return true; }     // rad/s
+static bool read_accel(float v[3]) { v[0] = 9.81f; v[1] = v[2] = 0.0f; return true; } // m/s^2
+static bool read_tof(int k, float v[4]) { v[0] = 0.5f; v[1] = 0.1f; v[2] = 5.0f; v[3] = 0.0f; return true; }
+
+void setup() {
+  Serial.begin(115200);
+  // Optional start pose (x m, y m, yaw rad) if the robot always starts at a known spot:
+  // float pose[3] = {0.0f, -0.9f, -1.5708f}; send_line("pose", micros() * 1e-6, pose, 3);
+}
+
+void loop() {
+  static uint32_t next_imu_us = 0, next_tof_us = 0;
+  uint32_t now = micros();
+  double t_s = now * 1e-6;                    // the board's clock: time of the sample, not of sending
+  float v[4];
+  if ((int32_t)(now - next_imu_us) >= 0) {    // ~104 Hz IMU
+    next_imu_us = now + 9615;
+    if (read_gyro(v)) send_line("gyro", t_s, v, 3);
+    if (read_accel(v)) send_line("accel", t_s, v, 3);
+  }
+  if ((int32_t)(now - next_tof_us) >= 0) {    // ~13 Hz per ToF sensor
+    next_tof_us = now + 74000;
+    static const char *names[3] = {"tof1", "tof2", "tof3"};
+    for (int k = 0; k < 3; k++)
+      if (read_tof(k, v)) send_line(names[k], t_s, v, 4);
+  }
+}
