@@ -31,8 +31,12 @@ void setup() {
 
 void loop() {
   static uint32_t next_imu_us = 0, next_tof_us = 0;
+  static uint64_t clock_us = 0;               // micros() wraps after 71 min: keep a 64-bit count
+  static uint32_t last_us = micros();
   uint32_t now = micros();
-  double t_s = now * 1e-6;                    // the board's clock: time of the sample, not of sending
+  clock_us += (uint32_t)(now - last_us);
+  last_us = now;
+  double t_s = clock_us * 1e-6;               // the board's clock: time of the sample, not of sending
   float v[4];
   if ((int32_t)(now - next_imu_us) >= 0) {    // ~104 Hz IMU
     next_imu_us = now + 9615;
