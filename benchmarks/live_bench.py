@@ -64,6 +64,9 @@ class _Timing:
         if record.get("type") == "pose":
             self.rows.append((time.perf_counter(), record["t_s"]))
 
+    def flush(self) -> None:
+        self._null.flush()
+
 
 def udp_run(log: Path, speed: float, config):  # noqa: ANN001, ANN201
     source = UdpSource("127.0.0.1", 0)
@@ -133,15 +136,18 @@ def main() -> None:
           f"median {lat['median']:.3f} ms, p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms")
 
     duration = load_log(args.fast_log).duration_s
-    walls = []
+    walls, cpus = [], []
     for _ in range(3):
-        t0 = time.perf_counter()
-        s = run_live(ReplaySource(args.fast_log, float("inf"), config), config, LiveOptions(status_every_s=0),
-                     [JsonLinesSink(open(os.devnull, "w"))])  # noqa: SIM115
+        source = ReplaySource(args.fast_log, float("inf"), config)  # reads the log: not timed
+        t0, c0 = time.perf_counter(), time.process_time()
+        s = run_live(source, config, LiveOptions(status_every_s=0), [JsonLinesSink(open(os.devnull, "w"))])  # noqa: SIM115
         walls.append(time.perf_counter() - t0)
-    w = float(np.median(walls))
-    print(f"in-process replay of {args.fast_log.name} at speed=inf: {s.lines} lines in {w:.3f} s (median of 3): "
-          f"{s.lines / w:.0f} lines/s, {duration / w:.1f}x real time")
+        cpus.append(time.process_time() - c0)
+    w, c = float(np.median(walls)), float(np.median(cpus))
+    # CPU time as well as wall time: on a shared machine the wall time includes waiting for a core.
+    print(f"in-process replay of {args.fast_log.name} at speed=inf: {s.lines} lines in {w:.3f} s wall, {c:.3f} s CPU "
+          f"(medians of 3): {duration / w:.1f}x real time by wall clock, {duration / c:.1f}x per CPU-second "
+          f"({s.lines / c:.0f} lines per CPU-second)")
     for speed in (50.0, 100.0):
         s, sent, lag0, lag1, lagmax = udp_run(args.fast_log, speed, config)
         print(f"UDP at {speed:g}x ({args.fast_log.name}): {s.lines}/{sent} lines received; lag behind the send "

@@ -117,10 +117,13 @@ class Pose:
 
 
 class Sink(Protocol):
-    """Where emitted records (pose and health dicts) go."""
+    """Where emitted records (pose and health dicts) go; :meth:`flush` ends each batch of lines."""
 
     def write(self, record: dict) -> None:
-        """Send one record."""
+        """Send (or buffer) one record."""
+
+    def flush(self) -> None:
+        """Push buffered records out."""
 
 
 class JsonLinesSink:
@@ -130,8 +133,11 @@ class JsonLinesSink:
         self._stream = stream if stream is not None else sys.stdout
 
     def write(self, record: dict) -> None:
-        """Write and flush one line."""
+        """Write one line (buffered until :meth:`flush`, called after every batch of lines)."""
         self._stream.write(_json_line(record))
+
+    def flush(self) -> None:
+        """Flush the stream."""
         self._stream.flush()
 
 
@@ -151,6 +157,9 @@ class UdpSink:
         except OSError:
             pass
 
+    def flush(self) -> None:
+        """Nothing buffered: every record is its own datagram."""
+
 
 class ListSink:
     """Keeps the records in a list (for tests and embedding)."""
@@ -161,6 +170,9 @@ class ListSink:
     def write(self, record: dict) -> None:
         """Append one record."""
         self.records.append(record)
+
+    def flush(self) -> None:
+        """Nothing to flush."""
 
 
 def _json_line(record: dict) -> str:
@@ -263,6 +275,7 @@ class LiveLocalizer:
         self._latest: tuple | None = None
         self._counts = _Counts()
         self._latency_s: list[float] = []
+        self._unflushed: list[float] = []  # arrival times of poses written but not yet flushed
         self._last_arrival: dict[str, float] = {}
         self._silent: set[str] = set()
         self._newest_wall: float | None = None
@@ -323,7 +336,7 @@ class LiveLocalizer:
         if self.options.rate_hz is None:
             t = self.filter.newest_s
             self._publish(t, parsed.kind, verdict, outcome.arrival.value)
-            self._latency_s.append(time.perf_counter() - arrival_s)
+            self._unflushed.append(arrival_s)
 
     def _reading(self, m: Message) -> Reading | None:
         """The filter's event for a message; None for kinds the filter does not use."""
@@ -363,6 +376,18 @@ class LiveLocalizer:
     def _emit(self, record: dict) -> None:
         for sink in self.sinks:
             sink.write(record)
+
+    def flush(self) -> None:
+        """End of a batch of lines: flush the sinks and the recording; the poses have now left,
+        which is where their arrival-to-pose latency is measured."""
+        for sink in self.sinks:
+            sink.flush()
+        if self._unflushed:
+            now = time.perf_counter()
+            self._latency_s.extend(now - a for a in self._unflushed)
+            self._unflushed.clear()
+        if self.recorder is not None:
+            self.recorder.flush()
 
     def tick(self, now_s: float) -> None:
         """Periodic work between batches of lines: silent sensors, fixed-rate poses."""
@@ -449,10 +474,9 @@ def run_live(source: Source, config: EstimatorConfig, options: LiveOptions = Liv
                 break
             for arrival_s, raw in batch:
                 loc.handle(arrival_s, raw)
-            if loc.recorder is not None and batch:
-                loc.recorder.flush()
             now = time.perf_counter()
             loc.tick(now)
+            loc.flush()
             if status is not None and options.status_every_s > 0 and now >= next_status:
                 next_status = now + options.status_every_s
                 status.write(loc.status_line() + "\n")

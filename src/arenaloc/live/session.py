@@ -43,4 +43,5 @@ def live_session(source: str, config: EstimatorConfig, options: LiveOptions, out
     with stop_on_signals(stop if stop is not None else threading.Event()) as event:
         summary = run_live(src, config, options, [sink], recorder, event, status)
     sink.write(summary.to_dict())
+    sink.flush()
     return summary
