@@ -264,6 +264,7 @@ def test_malformed_truncated_and_garbage_lines_are_counted_and_the_estimates_unc
             stream.append(bytes(rng.integers(0, 256, 40, dtype=np.uint8)).replace(b"\n", b"") + b"\n")
     stream.insert(100, b"\x00" * 5000)  # a burst without newlines, glued to the next line
     stream.insert(101, b"\n")
+    stream.insert(300, b"AL1,gyro,1000000000.0,0.1,0.0,0.0\n")  # a valid line with a corrupted time
     framer = LineFramer()
     sink = ListSink()
     loc = LiveLocalizer(config, QUIET, [sink])
@@ -273,6 +274,7 @@ def test_malformed_truncated_and_garbage_lines_are_counted_and_the_estimates_unc
     n_truncated = sum(1 for k in range(len(lines)) if k % 50 == 7)
     assert s.invalid[Invalid.FIELD_COUNT.value] == n_truncated
     assert s.invalid[Invalid.TOO_LONG.value] == 1
+    assert s.not_applied == {"time jump": 1}
     assert sum(s.invalid.values()) == n_truncated + 1 + sum(1 for k in range(len(lines)) if k % 97 == 11)
     assert max_pose_difference(sink.records, est, rows_t, _distinct_reading_times(config, log)) <= 1e-9
 
@@ -325,7 +327,11 @@ class _Scripted:
 
 def test_a_silent_source_is_reported_and_the_loop_carries_on(config):
     sink = ListSink()
-    s = run_live(_Scripted(0.3), config, LiveOptions(status_every_s=0, silent_after_s=0.1), [sink])
+    options = LiveOptions(status_every_s=0, silent_after_s=0.1)
+    loc = LiveLocalizer(config, options, [sink])
+    s = run_live(_Scripted(0.3), config, options, localizer=loc)
+    last = [r for r in sink.records if r["type"] == "pose"][-1]
+    assert loc.latest.t_s == 0.1 and list(loc.latest.state) == last["state"]
     health = [r for r in sink.records if r["type"] == "health"]
     assert {"event": "silent", "sensor": "gyro"}.items() <= health[0].items()
     assert any(r["event"] == "resumed" and r["sensor"] == "gyro" for r in health)

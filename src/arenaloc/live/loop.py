@@ -45,6 +45,7 @@ _IMU_KINDS = {"gyro": GYRO, "accel": ACCEL, "mag": MAG}
 _POSE_COV = np.array([i * N_FILTER + j for i in (0, 3, YAW) for j in (0, 3, YAW)])
 #: Reason a valid message was not applied (besides the filter's own verdicts).
 NOT_STARTED = "before start pose"
+TIME_JUMP = "time jump"
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,10 @@ class LiveOptions:
     start : tuple of 4 floats or None
         Start pose ``(x_m, y_m, yaw_rad, frame_yaw_offset_rad)``; None waits for the stream's
         ``pose`` message.
+    max_jump_s : float
+        A reading further than this ahead of the newest one is not applied (``time jump``): one
+        corrupted timestamp would otherwise move the filter's clock so far that every later
+        reading is too late [s].
     """
 
     history_s: float = 0.5
@@ -75,6 +80,7 @@ class LiveOptions:
     status_every_s: float = 5.0
     poll_s: float = 0.05
     start: tuple[float, float, float, float] | None = None
+    max_jump_s: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -199,7 +205,7 @@ class LiveSummary:
     invalid : dict
         Invalid lines by reason (:class:`arenaloc.live.protocol.Invalid` values).
     not_applied : dict
-        Valid readings not applied, by reason (``too late``, ``before start pose``).
+        Valid readings not applied, by reason (``too late``, ``before start pose``, ``time jump``).
     verdicts : dict
         The filter's verdict on applied readings: ``{reading: {verdict: count}}``.
     rewinds : int
@@ -319,6 +325,9 @@ class LiveLocalizer:
                 c.not_applied[NOT_STARTED] += 1
                 return
             self._start(reading.t_s, self._pending_pose)
+        if reading.t_s > max(self.filter.newest_s, self.filter.estimator.t_s) + self.options.max_jump_s:
+            c.not_applied[TIME_JUMP] += 1
+            return
         outcome = self.filter.add(reading)
         if outcome.arrival is Arrival.TOO_LATE:
             c.not_applied[outcome.arrival.value] += 1
