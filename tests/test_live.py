@@ -445,3 +445,16 @@ def test_tof_late_by_up_to_200_ms_gives_the_in_order_run_accuracy(config, name, 
         first[delay_ms, history_s] = _first_pose_rmse_m(sink.records, log, rows_t)
     assert rmse[200.0, 0.5] == rmse[0.0, 0.5]  # within 5%: in fact the same readings, the same run
     assert first[200.0, 0.5] < 0.5 * first[200.0, 0.0]  # without a history the late ranges are lost
+
+
+def test_send_schedule_delays_only_tof_drops_never_the_start_pose_and_sends_in_due_order():
+    lines = [(0.0, False, "pose")] + [(0.01 * k, k % 4 == 0, f"r{k}") for k in range(1, 2001)]
+    plan, dropped, delayed = schedule(lines, 200.0, 0.1, np.random.default_rng(1))
+    assert plan[0] == (0.0, "pose")
+    assert [d for d, _ in plan] == sorted(d for d, _ in plan)
+    assert 150 < dropped < 250 and len(plan) == len(lines) - dropped
+    due = dict((line, d) for d, line in plan)
+    late = [due[f"r{k}"] - 0.01 * k for k in range(1, 2001) if f"r{k}" in due]
+    tof_late = [due[f"r{k}"] - 0.01 * k for k in range(4, 2001, 4) if f"r{k}" in due]
+    assert delayed == len(tof_late) and 0 <= min(tof_late) and max(tof_late) <= 0.2 and np.mean(tof_late) > 0.08
+    assert sum(1 for x in late if x > 1e-12) == len(tof_late) - sum(1 for x in tof_late if x <= 1e-12)
