@@ -107,14 +107,21 @@ class TofSensor(_Model):
 
     @field_validator("stream")
     @classmethod
-    def _known_stream(cls, v: str) -> str:
-        if v not in ("tof1", "tof2", "tof3"):
-            raise ValueError("must be tof1, tof2 or tof3")
+    def _stream_name(cls, v: str) -> str:
+        # Any name: it labels the stream in logs (CSV columns ``<stream>.range_m``, bag topics).
+        if not v or not all(c.isalnum() or c in "_-" for c in v):
+            raise ValueError("must be a non-empty name of letters, digits, '_' or '-'")
+        if v in ("gyro", "accel", "mag", "lp_accel", "temp", "gt", "time_s", "clock_s"):
+            raise ValueError(f"{v!r} names another stream")
         return v
 
 
 class TofConfig(_Model):
-    """Time-of-Flight rangefinders and the checks each reading must pass."""
+    """Time-of-Flight rangefinders and the checks each reading must pass.
+
+    ``sensors`` lists any number of single-beam rangefinders, each with its own name, pose, noise,
+    bias and latency; the range limits, signal threshold and status codes apply to all of them.
+    """
 
     enabled: bool = True
     sensors: tuple[TofSensor, ...] = (
@@ -215,7 +222,10 @@ class HealthConfig(_Model):
 class ArenaConfig(_Model):
     """The arena: wall segments ``[x0, y0, x1, y1]`` in metres (holes are gaps between segments).
 
-    When ``walls`` is empty, a rectangle with the given bounds is used.
+    The walls are the sides of ``outline`` (a polygon) and of each of ``obstacles``, plus any
+    explicit ``walls``. When there is neither an outline nor walls, the rectangle of the bounds is
+    used. Where the robot may be (start checks) is inside the outline and outside every obstacle
+    (:meth:`arenaloc.arena.Arena.contains`); without an outline, inside the walls' bounding box.
     """
 
     x_min_m: float = -1.22
@@ -223,15 +233,25 @@ class ArenaConfig(_Model):
     y_min_m: float = -1.22
     y_max_m: float = 1.22
     walls: tuple[tuple[float, float, float, float], ...] = ()
+    outline: tuple[tuple[float, float], ...] = Field(
+        (), description="vertices [x, y] of the arena's outer wall as a closed polygon, in order [m] "
+                        "(any simple polygon, e.g. an L); replaces the rectangle of the bounds")
+    obstacles: tuple[tuple[tuple[float, float], ...], ...] = Field(
+        (), description="each a closed polygon of vertices [x, y] inside the arena [m]; its sides are walls")
     margin_m: NonNegative = Field(0.05, description="the robot centre is kept this far inside the walls' bounding box [m]")
 
     @model_validator(mode="after")
     def _non_degenerate(self) -> ArenaConfig:
-        if not self.walls and (self.x_max_m <= self.x_min_m or self.y_max_m <= self.y_min_m):
+        for name, poly in [("outline", self.outline)] + [(f"obstacles[{i}]", o) for i, o in enumerate(self.obstacles)]:
+            if poly and len(poly) < 3:
+                raise ValueError(f"{name} needs at least 3 vertices, got {len(poly)}")
+        if self.obstacles and not self.outline:
+            raise ValueError("obstacles need an outline (the arena polygon they stand in)")
+        if not self.walls and not self.outline and (self.x_max_m <= self.x_min_m or self.y_max_m <= self.y_min_m):
             raise ValueError("arena bounds must satisfy x_min_m < x_max_m and y_min_m < y_max_m")
-        if self.walls:
-            xs = [v for w in self.walls for v in (w[0], w[2])]
-            ys = [v for w in self.walls for v in (w[1], w[3])]
+        if self.walls or self.outline:
+            xs = [v for w in self.walls for v in (w[0], w[2])] + [p[0] for p in self.outline]
+            ys = [v for w in self.walls for v in (w[1], w[3])] + [p[1] for p in self.outline]
             half = min(max(xs) - min(xs), max(ys) - min(ys)) / 2
         else:
             half = min(self.x_max_m - self.x_min_m, self.y_max_m - self.y_min_m) / 2
@@ -279,6 +299,68 @@ class TimingConfig(_Model):
         True, description="run on the sensor board's sample counter (Sensor_Time) when the log has one")
 
 
+#: Units a mapped column may be in, and the factor that takes each to the log's unit (s, m,
+#: rad/s, m/s^2, T). ``g`` is standard gravity (9.80665 m/s^2, ISO 80000-3).
+UNIT_SCALE: dict[str, float] = {
+    "s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9,
+    "m": 1.0, "cm": 1e-2, "mm": 1e-3,
+    "rad/s": 1.0, "deg/s": 3.141592653589793 / 180.0,
+    "m/s^2": 1.0, "g": 9.80665,
+    "T": 1.0, "uT": 1e-6, "G": 1e-4,
+}
+TimeUnit = Literal["s", "ms", "us", "ns"]
+ColumnUnit = Literal["m", "cm", "mm", "rad/s", "deg/s", "m/s^2", "g", "T", "uT", "G"]
+
+
+class StreamMapping(_Model):
+    """Where one sensor stream is in a CSV file, and in which unit.
+
+    ``columns`` names the file's column for each of the stream's columns in the log's order
+    (:data:`arenaloc.log.STREAM_COLUMNS`: x, y, z for IMU streams; range, ambient, signal, status
+    for a rangefinder). An empty name marks a column the file lacks: allowed for a rangefinder's
+    ambient, signal and status (then ambient is unknown, every signal passes
+    ``tof.min_signal_kcps`` and every status counts as the first of ``tof.valid_status``).
+    ``unit`` is that of the range (rangefinders) or of all three axes (IMU streams); empty means
+    the log's own (m, rad/s, m/s^2, T).
+    """
+
+    columns: tuple[str, ...]
+    unit: ColumnUnit | Literal[""] = ""
+
+
+class InputConfig(_Model):
+    """How a recorded file maps onto the log's streams: CSV columns and units, bag topics.
+
+    Defaults are arenaloc's own CSV format (``time_s``, ``gyro.x_radps``, ``tof1.range_m`` ...,
+    see :mod:`arenaloc.io.csv`) and the topics that :mod:`arenaloc.io.rosbag` writes.
+    """
+
+    time_column: str = "time_s"
+    time_unit: TimeUnit = Field("s", description="unit of the time and clock columns; a time column whose "
+                                                  "steps do not fit it is an error that names the unit that fits")
+    clock_column: str = "clock_s"
+    ground_truth_columns: tuple[str, ...] = Field(
+        ("gt.x_m", "gt.y_m", "gt.z_m", "gt.qw", "gt.qx", "gt.qy", "gt.qz"),
+        description="x, y, z [m], then the quaternion w, x, y, z")
+    ground_truth_unit: Literal["m", "cm", "mm"] = "m"
+    streams: dict[str, StreamMapping] = Field(
+        default_factory=dict, description="per stream (gyro, accel, mag, or a tof.sensors name): its columns "
+                                          "and unit, where they differ from the default names")
+    topics: dict[str, str] = Field(
+        default_factory=dict,
+        description="bags: stream name -> topic. 'imu' (sensor_msgs/Imu: gyro and accel), 'mag' "
+                    "(MagneticField), each tof.sensors name (Range, or 'TOPIC[k]' for beam k of a LaserScan), "
+                    "'ground_truth' (PoseStamped or Odometry, or 'tf:PARENT->CHILD'). Unset: /imu, /mag, "
+                    "/<sensor>, /ground_truth")
+
+    @field_validator("ground_truth_columns")
+    @classmethod
+    def _seven(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        if len(v) != 7:
+            raise ValueError("needs 7 names: x, y, z, qw, qx, qy, qz")
+        return v
+
+
 class EstimatorConfig(_Model):
     """Everything the estimator needs. Defaults are the shipped robot profile's structure."""
 
@@ -293,6 +375,7 @@ class EstimatorConfig(_Model):
     arena: ArenaConfig = ArenaConfig()
     init: InitConfig = InitConfig()
     timing: TimingConfig = TimingConfig()
+    input: InputConfig = InputConfig()
     notes: str = ""
 
 

@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .log import TOF_STREAMS, SensorLog, Stream
+from .log import SensorLog, Stream
 
 #: Length of the ToF blackout [s] and where it starts (fraction of the log).
 BLACKOUT_S = 3.0
@@ -28,7 +28,7 @@ def drop_tof(log: SensorLog, fraction: float = 0.5, seed: int = 0) -> SensorLog:
     """Drop ``fraction`` of every ToF sensor's readings at random."""
     rng = np.random.default_rng(seed)
     out = {}
-    for name in TOF_STREAMS:
+    for name in log.rangefinders:
         s = log.stream(name)
         if s is not None:
             mask = s.is_reading & (rng.random(s.is_reading.size) >= fraction)
@@ -46,7 +46,7 @@ def tof_blackout(log: SensorLog) -> SensorLog:
     """Every ToF sensor silent for :data:`BLACKOUT_S` seconds from the middle of the log."""
     start, end = blackout_window(log)
     out = {}
-    for name in TOF_STREAMS:
+    for name in log.rangefinders:
         s = log.stream(name)
         if s is not None:
             out[name] = Stream(name, s.t_s, s.values, s.is_reading & ~((s.t_s >= start) & (s.t_s < end)))
@@ -58,7 +58,7 @@ def spurious_tof(log: SensorLog, fraction: float = 0.05, low_m: float = 0.05, hi
     """Replace ``fraction`` of ToF readings by ranges drawn uniformly in ``[low_m, high_m]``."""
     rng = np.random.default_rng(seed)
     out = {}
-    for name in TOF_STREAMS:
+    for name in log.rangefinders:
         s = log.stream(name)
         if s is not None:
             v = s.values.copy()

@@ -18,7 +18,11 @@ from types import MappingProxyType
 
 import numpy as np
 
-#: Canonical stream names and their column labels.
+#: Columns of a rangefinder stream, whatever its name (``tof1``, ``front_left`` ...).
+TOF_COLUMNS: tuple[str, ...] = ("range_m", "ambient_kcps", "signal_kcps", "status")
+
+#: Canonical stream names and their column labels. Any other stream with the four
+#: :data:`TOF_COLUMNS` is a rangefinder (see :func:`is_rangefinder`).
 STREAM_COLUMNS: Mapping[str, tuple[str, ...]] = MappingProxyType(
     {
         "accel": ("x_mps2", "y_mps2", "z_mps2"),
@@ -26,14 +30,21 @@ STREAM_COLUMNS: Mapping[str, tuple[str, ...]] = MappingProxyType(
         "mag": ("x_T", "y_T", "z_T"),
         "lp_accel": ("x_mps2", "y_mps2", "z_mps2"),
         "temp": ("temp_degC",),
-        "tof1": ("range_m", "ambient_kcps", "signal_kcps", "status"),
-        "tof2": ("range_m", "ambient_kcps", "signal_kcps", "status"),
-        "tof3": ("range_m", "ambient_kcps", "signal_kcps", "status"),
+        "tof1": TOF_COLUMNS,
+        "tof2": TOF_COLUMNS,
+        "tof3": TOF_COLUMNS,
     }
 )
 
-#: Names of the Time-of-Flight streams, in sensor order.
+#: Names of the shipped robot's three Time-of-Flight streams, in sensor order (other robots name
+#: theirs in ``config.tof.sensors``).
 TOF_STREAMS: tuple[str, ...] = ("tof1", "tof2", "tof3")
+
+
+def is_rangefinder(name: str, n_columns: int) -> bool:
+    """Whether a stream called ``name`` with ``n_columns`` columns holds rangefinder readings."""
+    known = STREAM_COLUMNS.get(name)
+    return known == TOF_COLUMNS or (known is None and n_columns == len(TOF_COLUMNS))
 
 #: Columns whose change marks a new reading, where not all of them do. The VL53L1X logs update
 #: ambient and signal strength on their own (every ~0.25 s) between distance readings (10 Hz,
@@ -74,6 +85,8 @@ def reading_mask(name: str, values: np.ndarray) -> np.ndarray:
     """New readings of stream ``name`` in zero-order-hold rows (see :data:`READING_COLUMNS`)."""
     values = np.asarray(values)
     cols = READING_COLUMNS.get(name)
+    if cols is None and values.ndim == 2 and is_rangefinder(name, values.shape[1]):
+        cols = (0,)
     if cols is not None and values.ndim == 2 and values.shape[1] > max(cols):
         values = values[:, list(cols)]
     return change_mask(values)
@@ -122,6 +135,8 @@ class Stream:
         known = STREAM_COLUMNS.get(self.name)
         if known is not None and len(known) == self.values.shape[1]:
             return known
+        if is_rangefinder(self.name, self.values.shape[1]):
+            return TOF_COLUMNS
         return tuple(f"c{i}" for i in range(self.values.shape[1]))
 
     @property
@@ -250,6 +265,11 @@ class SensorLog:
         if self.clock_s is None:
             return np.asarray(t_s, dtype=float)
         return np.interp(t_s, self.t_s, self.clock_s)
+
+    @property
+    def rangefinders(self) -> tuple[str, ...]:
+        """Names of the rangefinder streams (:func:`is_rangefinder`), in the log's order."""
+        return tuple(n for n, s in self.streams.items() if is_rangefinder(n, s.values.shape[1]))
 
     def stream(self, name: str) -> Stream | None:
         """The stream called ``name``, or None if the log lacks it."""

@@ -52,19 +52,26 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,)) -> list[str]
     gyro = log.stream("gyro")
     if gyro is None or gyro.n_readings == 0:
         raise InputError(where, "no gyroscope readings: the filter cannot run")
-    for name in TOF_STREAMS:
+    # The shipped robot's three, unless the log names its own rangefinders.
+    expected = TOF_STREAMS if set(log.rangefinders) <= set(TOF_STREAMS) else log.rangefinders
+    for name in expected:
         if log.stream(name) is None or log.streams[name].n_readings == 0:
             warnings.append(f"no {name} readings: the filter runs without that sensor")
     for name, stream in log.streams.items():
         _, v = stream.readings()
-        bad = ~np.all(np.isfinite(v), axis=1)
+        if name in log.rangefinders:
+            # What the filter needs finite: range and status; ambient is unused and an absent
+            # signal column reads as inf (passes every threshold).
+            bad = ~np.all(np.isfinite(v[:, [0, 3]]), axis=1) | np.isnan(v[:, 2])
+        else:
+            bad = ~np.all(np.isfinite(v), axis=1)
         if bad.any():
             warnings.append(f"{int(bad.sum())} non-finite {name} reading(s) (rejected)")
         finite = v[~bad]
         if name in MAX_ABS and finite.size and np.any(np.abs(finite) > MAX_ABS[name]):
             warnings.append(f"{int(np.sum(np.any(np.abs(finite) > MAX_ABS[name], axis=1)))} {name} reading(s) "
                             f"beyond +-{MAX_ABS[name]:g} (physically impossible; rejected or outliers)")
-        if name in TOF_STREAMS and finite.size:
+        if name in log.rangefinders and finite.size:
             out = (finite[:, 0] < 0) | (finite[:, 0] > MAX_TOF_RANGE_M)
             if out.any():
                 warnings.append(f"{int(out.sum())} {name} range(s) outside 0-{MAX_TOF_RANGE_M:g} m (rejected)")

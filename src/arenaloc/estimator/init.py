@@ -36,8 +36,9 @@ def pose_from_truth(log: SensorLog) -> tuple[float, float, float]:
 
 def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, float, float]:
     """``"X,Y,YAW"`` (metres, metres, degrees) as ``(x_m, y_m, yaw_rad)``; with ``arena``, the
-    position must lie where the filter keeps the robot centre, ``margin_m`` inside the walls'
-    bounding box (a start outside it would be clamped silently)."""
+    position must be free space ``margin_m`` from every wall (:meth:`arenaloc.arena.Arena.contains`:
+    inside the outline and outside every obstacle, or inside the walls' bounding box without an
+    outline; a start outside it would be clamped silently)."""
     try:
         x, y, yaw = (float(v) for v in text.split(","))
     except ValueError:
@@ -45,12 +46,13 @@ def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, floa
     if not all(math.isfinite(v) for v in (x, y, yaw)):
         raise ArenalocError(f"--init {text!r}: values must be finite")
     if arena is not None:
-        x0, x1, y0, y1 = Arena.from_config(arena).bounds
+        region = Arena.from_config(arena)
         m = arena.margin_m
-        x0, x1, y0, y1 = x0 + m, x1 - m, y0 + m, y1 - m
-        if not (x0 <= x <= x1 and y0 <= y <= y1):
+        if not region.contains(x, y, m):
+            x0, x1, y0, y1 = region.bounds
+            shape = "inside the outline and outside every obstacle, " if region.outline is not None else ""
             raise ArenalocError(f"--init {text!r}: position outside the arena less its {m:g} m margin "
-                                f"(x {x0:.3f} to {x1:.3f} m, y {y0:.3f} to {y1:.3f} m)")
+                                f"({shape}x {x0 + m:.3f} to {x1 - m:.3f} m, y {y0 + m:.3f} to {y1 - m:.3f} m)")
     return x, y, math.radians(yaw)
 
 

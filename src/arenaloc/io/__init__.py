@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import InputError
 from ..log import SensorLog
 
+if TYPE_CHECKING:
+    from ..config import EstimatorConfig
 
-def load_log(path: str | Path) -> SensorLog:
-    """Read a log, choosing the reader from the file's suffix (``.mat`` or ``.csv``).
+
+def load_log(path: str | Path, config: EstimatorConfig | None = None) -> SensorLog:
+    """Read a log, choosing the reader from the file's suffix (``.mat``, ``.csv``, ``.mcap``, ``.bag``)
+    or, for a directory, its content (a ROS 2 bag: ``metadata.yaml`` and ``.db3``/``.mcap`` files).
+
+    ``config`` gives the input mapping (``config.input``: CSV columns and units, bag topics) and
+    the rangefinders' names (``config.tof.sensors``); default: the shipped profile's.
 
     Raises
     ------
@@ -18,7 +26,11 @@ def load_log(path: str | Path) -> SensorLog:
     """
     path = Path(path)
     if path.is_dir():
-        raise InputError(path, "is a directory, not a log file")
+        if (path / "metadata.yaml").exists():
+            from .rosbag import read_bag
+
+            return read_bag(path, config)
+        raise InputError(path, "is a directory, not a log file (nor a ROS 2 bag: no metadata.yaml)")
     if not path.exists():
         raise InputError(path, "no such file")
     suffix = path.suffix.lower()
@@ -29,8 +41,13 @@ def load_log(path: str | Path) -> SensorLog:
     if suffix == ".csv":
         from .csv import read_csv_log
 
-        return read_csv_log(path)
-    raise InputError(path, f"unknown log format {suffix or '(no suffix)'}; expected .mat or .csv")
+        return read_csv_log(path, config)
+    if suffix in (".mcap", ".bag"):
+        from .rosbag import read_bag
+
+        return read_bag(path, config)
+    raise InputError(path, f"unknown log format {suffix or '(no suffix)'}; expected .mat, .csv, .mcap, .bag "
+                           "or a ROS 2 bag directory")
 
 
 __all__ = ["load_log"]

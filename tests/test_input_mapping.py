@@ -1,0 +1,153 @@
+"""Input mapping: a CSV with its own column names and units reads as the original log."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from arenaloc.config import load_config
+from arenaloc.errors import InputError
+from arenaloc.estimator.batch import localize
+from arenaloc.io import load_log
+from arenaloc.io.csv import write_csv_log
+from arenaloc.simulation import simulate
+
+from .conftest import log_path, needs_data
+
+MAPPED_TOML = """
+[input]
+time_column = "t_ns"
+time_unit = "ns"
+clock_column = "board_ns"
+ground_truth_columns = ["px", "py", "pz", "qw", "qx", "qy", "qz"]
+
+[input.streams.gyro]
+columns = ["wx", "wy", "wz"]
+unit = "deg/s"
+
+[input.streams.accel]
+columns = ["ax_g", "ay_g", "az_g"]
+unit = "g"
+
+[input.streams.tof1]
+columns = ["left_mm", "", "left_signal", "left_status"]
+unit = "mm"
+
+[input.streams.tof2]
+columns = ["back_mm", "back_ambient", "back_signal", "back_status"]
+unit = "mm"
+
+[input.streams.tof3]
+columns = ["right_mm", "right_ambient", "right_signal", "right_status"]
+unit = "mm"
+"""
+
+RENAME = {"gyro.x_radps": "wx", "gyro.y_radps": "wy", "gyro.z_radps": "wz",
+          "accel.x_mps2": "ax_g", "accel.y_mps2": "ay_g", "accel.z_mps2": "az_g",
+          "gt.x_m": "px", "gt.y_m": "py", "gt.z_m": "pz", "gt.qw": "qw", "gt.qx": "qx", "gt.qy": "qy", "gt.qz": "qz"}
+for _tof, _side in (("tof1", "left"), ("tof2", "back"), ("tof3", "right")):
+    RENAME.update({f"{_tof}.range_m": f"{_side}_mm", f"{_tof}.ambient_kcps": f"{_side}_ambient",
+                   f"{_tof}.signal_kcps": f"{_side}_signal", f"{_tof}.status": f"{_side}_status"})
+
+
+def _robot_csv(original, out):
+    """The original CSV as another robot's logger writes it: own names, ns, deg/s, g, mm; no tof1 ambient."""
+    df = pd.read_csv(original, comment="#")
+    df["time_s"] = np.round(df["time_s"].to_numpy() * 1e9).astype(np.int64)
+    df["clock_s"] = df["clock_s"] * 1e9
+    for c in ("gyro.x_radps", "gyro.y_radps", "gyro.z_radps"):
+        df[c] = np.degrees(df[c])
+    for c in ("accel.x_mps2", "accel.y_mps2", "accel.z_mps2"):
+        df[c] = df[c] / 9.80665
+    for t in ("tof1", "tof2", "tof3"):
+        df[f"{t}.range_m"] = df[f"{t}.range_m"] * 1000.0
+    df = df.drop(columns=["tof1.ambient_kcps"] + [c for c in df.columns if c.startswith(("mag.", "lp_accel.", "temp."))])
+    df = df.rename(columns={"time_s": "t_ns", "clock_s": "board_ns", **RENAME})
+    df.to_csv(out, index=False, na_rep="")
+    return out
+
+
+def _same_estimates(original, mapped, config_path, original_config):
+    a = localize(original, original_config, "gt", covariance="diag")
+    b = localize(mapped, load_config(config_path), "gt", covariance="diag")
+    assert a.X.shape == b.X.shape
+    assert np.max(np.abs(a.X - b.X)) <= 1e-9
+    assert np.max(np.abs(a.P - b.P)) <= 1e-9
+    return float(np.max(np.abs(a.X - b.X)))
+
+
+def _drop_unmapped(log):
+    from dataclasses import replace
+
+    return replace(log, streams={k: v for k, v in log.streams.items() if k not in ("mag", "lp_accel", "temp")})
+
+
+@pytest.mark.parametrize("source", ["sim", pytest.param("task2_1", marks=needs_data)])
+def test_mapped_csv_gives_the_same_estimates(tmp_path, source):
+    log = simulate("circuit", seed=3) if source == "sim" else load_log(log_path(source))
+    original = write_csv_log(log, tmp_path / "original.csv")
+    mapped = _robot_csv(original, tmp_path / "robot.csv")
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(MAPPED_TOML)
+    back = load_log(mapped, load_config(cfg))
+    assert back.streams["tof1"].n_readings == log.streams["tof1"].n_readings
+    # The filter does not use mag (off in the profile), lp_accel or temp: the mapped file lacks them.
+    _same_estimates(_drop_unmapped(load_log(original)), back, cfg, load_config())
+
+
+def test_unmapped_nanosecond_time_is_an_error_naming_the_unit(tmp_path):
+    log = simulate("still", seed=0, duration_s=5.0)
+    path = write_csv_log(log, tmp_path / "ns.csv")
+    df = pd.read_csv(path, comment="#")
+    df["time_s"] = np.round(df["time_s"] * 1e9).astype(np.int64)
+    df["clock_s"] = df["clock_s"] * 1e9
+    df.to_csv(path, index=False, na_rep="")
+    with pytest.raises(InputError) as err:
+        load_log(path)
+    msg = str(err.value)
+    assert str(path) in msg and "\n" not in msg
+    assert "time_s steps by 5e+06 s" in msg and "time unit 'ns'" in msg and 'input.time_unit = "ns"' in msg
+
+
+def test_unmapped_renamed_columns_are_an_error(tmp_path):
+    path = tmp_path / "renamed.csv"
+    path.write_text("time_s,wx,wy,wz\n0,1,2,3\n0.01,1,2,3\n")
+    with pytest.raises(InputError, match=r"unknown column\(s\): wx, wy, wz \(map them in the config's \[input\]"):
+        load_log(path)
+
+
+def test_unterminated_quote_and_huge_field_are_one_line(tmp_path):
+    quote = tmp_path / "quote.csv"
+    quote.write_text('time_s,gyro.x_radps,gyro.y_radps,gyro.z_radps\n0,1,2,3\n0.01,"1,2,3\n0.02,1,2,3\n')
+    huge = tmp_path / "huge.csv"
+    huge.write_text("time_s,gyro.x_radps,gyro.y_radps,gyro.z_radps\n0,1,2,3\n0.01,1,2," + "9" * 10 + "x" * 131072 + "\n")
+    for path in (quote, huge):
+        with pytest.raises(InputError) as err:
+            load_log(path)
+        msg = str(err.value)
+        assert msg.startswith(str(path)) and "\n" not in msg and len(msg) < 300
+    with pytest.raises(InputError, match="line 3, column gyro.z_radps: '9999999999xxx.*' is not a number"):
+        load_log(huge)
+
+
+def test_short_row_is_an_error(tmp_path):
+    path = tmp_path / "short.csv"
+    path.write_text("time_s,gyro.x_radps,gyro.y_radps,gyro.z_radps\n0,1,2,3\n# note\n0.01,1,2\n")
+    with pytest.raises(InputError, match="line 4: 3 cells, header has 4"):
+        load_log(path)
+
+
+def test_absent_status_and_signal_columns_pass_the_checks(tmp_path):
+    log = simulate("still", seed=1, duration_s=5.0)
+    path = write_csv_log(log, tmp_path / "full.csv")
+    df = pd.read_csv(path, comment="#")
+    df = df.drop(columns=[c for c in df.columns if c.startswith("tof") and not c.endswith("range_m")])
+    df.to_csv(tmp_path / "ranges.csv", index=False, na_rep="")
+    back = load_log(tmp_path / "ranges.csv")
+    ts, v = back.streams["tof2"].readings()
+    assert ts.size == log.streams["tof2"].n_readings
+    assert np.all(v[:, 3] == 0) and np.all(np.isinf(v[:, 2])) and np.all(np.isnan(v[:, 1]))
+    from arenaloc.validation import check_log
+
+    assert not [w for w in check_log(back) if "non-finite" in w]
