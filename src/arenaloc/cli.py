@@ -720,14 +720,26 @@ def _bench_simulated_logs() -> list:
 @click.option("--seed", default=0, show_default=True, help="Random seed (the same seed gives the same log).")
 @click.option("--duration", "duration_s", type=float, default=None, help="Length in seconds (default: the scenario's own).")
 @click.option("--holes", is_flag=True, help="Put holes in the walls, through which a beam sees an outer wall.")
-def simulate(scenario: str, out_path: Path | None, seed: int, duration_s: float | None, holes: bool) -> None:
-    """Simulate a run of SCENARIO (circuit, straight, spin, random, still) and write it as a log."""
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="Rehearse this robot: its rangefinders (names, poses, noise) and arena (outline, obstacles) "
+                   "from the config; scenario 'tour' drives anywhere in a polygon arena.")
+def simulate(scenario: str, out_path: Path | None, seed: int, duration_s: float | None, holes: bool,
+             config_path: Path | None) -> None:
+    """Simulate a run of SCENARIO (circuit, straight, spin, random, still, tour) and write it as a log."""
     from .io.csv import write_csv_log
     from .io.simulink import write_plain_mat
     from .simulation import simulate as run_simulation
+    from .simulation import simulate_config
 
     options = {"wall_holes": True} if holes else {}
-    log = run_simulation(scenario, seed=seed, duration_s=duration_s, **options)
+    if config_path is not None:
+        from .config import load_config
+
+        if holes:
+            raise ArenalocError("--holes and --config: give the config's arena its holes as gaps between walls")
+        log = simulate_config(load_config(config_path), scenario, seed=seed, duration_s=duration_s)
+    else:
+        log = run_simulation(scenario, seed=seed, duration_s=duration_s, **options)
     path = out_path if out_path is not None else Path(f"{log.name}.csv")
     if path.suffix.lower() == ".mat":
         write_plain_mat(log, path)

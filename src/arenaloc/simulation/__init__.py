@@ -6,8 +6,9 @@ filter configuration that matches a sensor model (for Monte Carlo consistency ch
 """
 
 from .matched import matched_config
-from .scenarios import SCENARIOS, Scenario, simulate, trajectory
+from .scenarios import SCENARIOS, Scenario, sensor_model_from_config, simulate, simulate_config, trajectory
 from .sensors import EXAMPLE_HOLES, SensorModel, sense
 from .trajectories import Limits, Trajectory
 
-__all__ = ["EXAMPLE_HOLES", "SCENARIOS", "Limits", "Scenario", "SensorModel", "Trajectory", "matched_config", "sense", "simulate", "trajectory"]
+__all__ = ["EXAMPLE_HOLES", "SCENARIOS", "Limits", "Scenario", "SensorModel", "Trajectory", "matched_config", "sense", "sensor_model_from_config", "simulate",
+           "simulate_config", "trajectory"]

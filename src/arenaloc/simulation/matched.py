@@ -19,7 +19,6 @@ from collections.abc import Iterable
 import numpy as np
 
 from ..config import EstimatorConfig, TofSensor, default_config
-from ..log import TOF_STREAMS
 from .scenarios import trajectory
 from .sensors import SensorModel
 
@@ -60,11 +59,12 @@ def yaw_accel_psd(model: SensorModel, scenario: str = "circuit", seeds: Iterable
 def _tof_sensors(model: SensorModel, base: EstimatorConfig) -> tuple[TofSensor, ...]:
     out = []
     for spec in base.tof.sensors:
-        j = TOF_STREAMS.index(spec.stream)
+        j = model.rangefinder_names.index(spec.stream)
         angle, (lx, ly) = model.tof_angles_deg[j], model.tof_levers_m[j]
+        noise = model.tof_noises_m[j] if model.tof_noises_m else model.tof_noise_m
         out.append(spec.model_copy(update={
             "angle_deg": float(angle), "lever_x_m": float(lx), "lever_y_m": float(ly), "range_bias_m": 0.0,
-            "noise_m": model.tof_noise_m, "latency_s": model.tof_latency_s}))
+            "noise_m": noise, "latency_s": model.tof_latency_s}))
     return tuple(out)
 
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from . import trajectories
@@ -58,6 +59,8 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
         Scenario("random", "a random smooth drive without stops, turning as it goes (30 s)",
                  trajectories.random_smooth),
         Scenario("still", "standing still at the start pose (20 s)", trajectories.stationary),
+        Scenario("tour", "stop-and-go moves between random free points of any arena, turning on the way (60 s)",
+                 trajectories.tour),
     )
 })
 
@@ -114,7 +117,7 @@ def simulate(scenario: str, seed: int = 0, duration_s: float | None = None, **op
     Parameters
     ----------
     scenario : str
-        One of :data:`SCENARIOS` (``circuit``, ``straight``, ``spin``, ``random``, ``still``).
+        One of :data:`SCENARIOS` (``circuit``, ``straight``, ``spin``, ``random``, ``still``, ``tour``).
     seed : int
         Seed of everything random (trajectory details, packet losses, noise); the same seed and
         options give an identical log.
@@ -157,3 +160,45 @@ def simulate(scenario: str, seed: int = 0, duration_s: float | None = None, **op
     traj = spec.trajectory(traj_rng, duration_s, **{k: v for k, v in options.items() if k in trajectory_keys})
     return sense(traj, model, sensor_rng, name=f"sim_{scenario}_s{int(seed)}",
                  meta={"scenario": scenario, "seed": str(int(seed))})
+
+
+def sensor_model_from_config(config: EstimatorConfig, base: SensorModel | None = None) -> SensorModel:
+    """The real robot's sensor model with a config's rangefinders and arena.
+
+    Each of ``config.tof.sensors`` becomes a simulated rangefinder with its name, angle, lever
+    arm, noise and latency (the largest latency, as the sensors update together); the beams see
+    the walls of ``config.arena`` (:meth:`arenaloc.arena.Arena.from_config`). The IMU and the
+    ground truth keep ``base``'s figures (default: the real robot's).
+    """
+    from ..arena import Arena
+
+    base = base if base is not None else SensorModel()
+    sensors = config.tof.sensors
+    if not sensors:
+        raise ArenalocError("config has no tof.sensors to simulate")
+    walls = Arena.from_config(config.arena).walls
+    try:
+        return replace(base, tof_angles_deg=tuple(s.angle_deg for s in sensors),
+                       tof_levers_m=tuple((s.lever_x_m, s.lever_y_m) for s in sensors),
+                       tof_names=tuple(s.stream for s in sensors), tof_noises_m=tuple(s.noise_m for s in sensors),
+                       tof_latency_s=max(s.latency_s for s in sensors),
+                       walls=tuple(tuple(float(v) for v in w) for w in walls), wall_holes=())
+    except TypeError as exc:  # pragma: no cover - the config is validated
+        raise ArenalocError(f"sensor model: {exc}") from None
+
+
+def simulate_config(config: EstimatorConfig, scenario: str = "tour", seed: int = 0, duration_s: float | None = None,
+                    **options: Any) -> SensorLog:
+    """Rehearse a user's robot: :func:`simulate` with the config's rangefinders and arena.
+
+    ``tour`` drives anywhere in the config's arena (polygon and obstacles included); the other
+    scenarios are laid out for the shipped square and are refused for an arena with an outline.
+    """
+    from ..arena import Arena
+
+    if scenario != "tour" and config.arena.outline:
+        raise ArenalocError(f"scenario {scenario!r} is laid out for the shipped square arena; use 'tour' for "
+                            "an arena with an outline")
+    if scenario == "tour":
+        options.setdefault("arena", Arena.from_config(config.arena))
+    return simulate(scenario, seed=seed, duration_s=duration_s, model=sensor_model_from_config(config), **options)

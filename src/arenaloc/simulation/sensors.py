@@ -15,7 +15,7 @@ the physical time of the last packet plus the row time elapsed since it, never r
 packet's time -- what :func:`arenaloc.io.simulink.sample_clock` reconstructs from a real log's
 counter. IMU readings are the truth at their packet's physical time; the magnetometer (50 Hz on
 the board) rides on the first packet after each of its samples; ground truth (every row) and the
-three ToF sensors (together every 20 rows of row time) are the truth at the row's ``clock_s``.
+ToF sensors (together every 20 rows of row time) are the truth at the row's ``clock_s``.
 
 Board axes (the IKS02A1 board lies on its side)
 -----------------------------------------------
@@ -39,7 +39,7 @@ import numpy as np
 
 from ..arena import ray_cast
 from ..errors import ArenalocError
-from ..log import TOF_STREAMS, GroundTruth, SensorLog, Stream
+from ..log import GroundTruth, SensorLog, Stream
 from .trajectories import Trajectory
 
 #: Sides of the square arena, for :attr:`SensorModel.wall_holes`.
@@ -128,13 +128,18 @@ class SensorModel:
         White noise and quantisation step [T].
 
     tof_period_rows : int
-        All three sensors update together every this many rows.
-    tof_angles_deg : (float, float, float)
-        Beam directions of tof1..tof3 from body forward, counter-clockwise [deg].
+        All sensors update together every this many rows.
+    tof_angles_deg : tuple of float
+        Beam direction of each rangefinder from body forward, counter-clockwise [deg] (any number
+        of sensors; three by default, as the real robot).
     tof_levers_m : ((float, float), ...)
-        Mounting point of each sensor, forward and left of the centre [m].
+        Mounting point of each sensor, forward and left of the centre [m] (one per angle).
+    tof_names : tuple of str
+        Stream name of each sensor; empty: ``tof1``, ``tof2`` ...
     tof_noise_m : float
         White range noise [m].
+    tof_noises_m : tuple of float
+        Per-sensor white range noise [m], overriding ``tof_noise_m`` (empty: all ``tof_noise_m``).
     tof_latency_s : float
         Age of a reading when it is logged [s].
     tof_min_range_m, tof_max_range_m : float
@@ -156,6 +161,9 @@ class SensorModel:
         south/north, y for east/west). A beam through a gap sees the outer wall.
     outer_wall_half_m : float
         The outer wall behind the holes, at ``+-outer_wall_half_m`` [m].
+    walls : tuple of (x0, y0, x1, y1)
+        When given, the beams see these wall segments [m] instead of the square (any arena, e.g.
+        :meth:`arenaloc.arena.Arena.from_config`'s); ``arena_half_m`` and the holes are then unused.
 
     gt_height_m : float
         Z of the rigid body [m].
@@ -204,10 +212,11 @@ class SensorModel:
     mag_lsb_T: float = 1e-7
 
     tof_period_rows: int = 20
-    tof_angles_deg: tuple[float, float, float] = (90.0, 180.0, -90.0)
-    tof_levers_m: tuple[tuple[float, float], tuple[float, float], tuple[float, float]] = (
-        (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+    tof_angles_deg: tuple[float, ...] = (90.0, 180.0, -90.0)
+    tof_levers_m: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+    tof_names: tuple[str, ...] = ()
     tof_noise_m: float = 0.010
+    tof_noises_m: tuple[float, ...] = ()
     tof_latency_s: float = 0.0
     tof_min_range_m: float = 0.0
     tof_max_range_m: float = 4.0
@@ -219,6 +228,7 @@ class SensorModel:
     arena_half_m: float = 1.2
     wall_holes: tuple[tuple[str, float, float], ...] = ()
     outer_wall_half_m: float = 2.2
+    walls: tuple[tuple[float, float, float, float], ...] = ()
 
     gt_height_m: float = 0.24
     gt_yaw_offset_deg: float = 0.0
@@ -255,8 +265,13 @@ class SensorModel:
             raise bad("tof_max_range_m", "must exceed tof_min_range_m")
         if not (isinstance(self.tof_period_rows, int) and self.tof_period_rows >= 1):
             raise bad("tof_period_rows", "must be a positive whole number of rows")
-        if len(self.tof_angles_deg) != len(TOF_STREAMS) or len(self.tof_levers_m) != len(TOF_STREAMS):
-            raise bad("tof_angles_deg", f"and tof_levers_m need {len(TOF_STREAMS)} entries")
+        n_tof = len(self.tof_angles_deg)
+        if n_tof < 1 or len(self.tof_levers_m) != n_tof:
+            raise bad("tof_angles_deg", f"and tof_levers_m need one entry per sensor ({len(self.tof_levers_m)} levers)")
+        if self.tof_names and (len(self.tof_names) != n_tof or len(set(self.tof_names)) != n_tof):
+            raise bad("tof_names", f"must be {n_tof} different names, one per sensor")
+        if self.tof_noises_m and (len(self.tof_noises_m) != n_tof or min(self.tof_noises_m) < 0):
+            raise bad("tof_noises_m", f"must be {n_tof} non-negative noises, one per sensor")
         if self.wall_holes and not self.outer_wall_half_m > self.arena_half_m:
             raise bad("outer_wall_half_m", "must be beyond the arena walls")
         for hole in self.wall_holes:
@@ -266,6 +281,13 @@ class SensorModel:
         for name in ("gt_invalid_quaternions", "gt_position_freezes"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 0):
                 raise bad(name, "must be a whole number >= 0")
+
+    @property
+    def rangefinder_names(self) -> tuple[str, ...]:
+        """Stream name of each rangefinder (``tof_names``, or ``tof1``, ``tof2`` ...)."""
+        if self.tof_names:
+            return tuple(self.tof_names)
+        return tuple(f"tof{i + 1}" for i in range(len(self.tof_angles_deg)))
 
     @classmethod
     def option_names(cls) -> tuple[str, ...]:
@@ -288,8 +310,11 @@ def arena_walls(model: SensorModel) -> np.ndarray:
     Returns
     -------
     ndarray, shape (W, 4)
-        Segments ``x0, y0, x1, y1`` [m], as :func:`arenaloc.arena.ray_cast` takes them.
+        Segments ``x0, y0, x1, y1`` [m], as :func:`arenaloc.arena.ray_cast` takes them
+        (``model.walls`` when given).
     """
+    if model.walls:
+        return np.array(model.walls, dtype=float).reshape(-1, 4)
     h = model.arena_half_m
     holes: dict[str, list[tuple[float, float]]] = {side: [] for side in WALL_SIDES}
     for side, centre, width in model.wall_holes:
@@ -554,7 +579,7 @@ def mag_readings(truth: Trajectory, model: SensorModel, rng: np.random.Generator
 
 
 def tof_ranges(truth: Trajectory, model: SensorModel, walls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Noise-free ranges and incidence cosines of the three beams at the samples of ``truth``.
+    """Noise-free ranges and incidence cosines of every beam at the samples of ``truth``.
 
     Parameters
     ----------
@@ -567,12 +592,12 @@ def tof_ranges(truth: Trajectory, model: SensorModel, walls: np.ndarray) -> tupl
 
     Returns
     -------
-    range_m, cos_incidence : ndarray, shape (M, 3)
+    range_m, cos_incidence : ndarray, shape (M, S)
         Per sensor; a beam that meets no wall gets an infinite range and incidence 0.
     """
     n = truth.t_s.size
-    rng_m = np.full((n, len(TOF_STREAMS)), np.inf)
-    cos_inc = np.zeros((n, len(TOF_STREAMS)))
+    rng_m = np.full((n, len(model.tof_angles_deg)), np.inf)
+    cos_inc = np.zeros((n, len(model.tof_angles_deg)))
     c, s = np.cos(truth.yaw), np.sin(truth.yaw)
     for j, (angle, (lx, ly)) in enumerate(zip(model.tof_angles_deg, model.tof_levers_m)):
         px = truth.x + c * lx - s * ly
@@ -602,14 +627,15 @@ def tof_readings(truth: Trajectory, model: SensorModel, walls: np.ndarray,
     Returns
     -------
     list of ndarray, shape (M, 4)
-        One per sensor (tof1..tof3): range [m], ambient [kcps], signal [kcps], status.
+        One per sensor (in ``model.tof_angles_deg`` order): range [m], ambient [kcps], signal [kcps], status.
     """
     true_range, cos_inc = tof_ranges(truth, model, walls)
     n = truth.t_s.size
     lo, hi = model.tof_min_range_m, model.tof_max_range_m
     out = []
-    for j in range(len(TOF_STREAMS)):
-        r = true_range[:, j] + rng.normal(0.0, model.tof_noise_m, n)
+    noises = model.tof_noises_m or (model.tof_noise_m,) * len(model.tof_angles_deg)
+    for j in range(len(model.tof_angles_deg)):
+        r = true_range[:, j] + rng.normal(0.0, noises[j], n)
         status = np.zeros(n)
         outside = ~np.isfinite(r) | (r < lo) | (r > hi)
         status[outside] = 2.0
@@ -687,7 +713,8 @@ def sense(trajectory: Trajectory, model: SensorModel, rng: np.random.Generator, 
     Returns
     -------
     SensorLog
-        Streams ``accel``, ``gyro``, ``mag``, ``tof1..3``, ground truth, ``clock_s``.
+        Streams ``accel``, ``gyro``, ``mag``, one per rangefinder (``tof1..3`` by default),
+        ground truth, ``clock_s``.
     """
     seeds = rng.spawn(6)
     timing = imu_timing(trajectory.duration_s, model, seeds[0])
@@ -708,7 +735,7 @@ def sense(trajectory: Trajectory, model: SensorModel, rng: np.random.Generator, 
 
     tof_rows = np.arange(0, n, model.tof_period_rows)
     at_tof = trajectory.at(timing.clock_s[tof_rows] - model.tof_latency_s)
-    for stream_name, values in zip(TOF_STREAMS, tof_readings(at_tof, model, arena_walls(model), seeds[4])):
+    for stream_name, values in zip(model.rangefinder_names, tof_readings(at_tof, model, arena_walls(model), seeds[4])):
         held, mask = _hold(n, tof_rows, values)
         streams[stream_name] = Stream(stream_name, timing.t_s, held, mask)
 

@@ -23,6 +23,7 @@ from functools import cached_property
 import numpy as np
 from scipy.interpolate import BPoly
 
+from ..arena import Arena
 from ..errors import ArenalocError
 
 #: Rate of the sampled trajectory [Hz] (the logs' row rate).
@@ -570,3 +571,66 @@ def random_smooth(rng: np.random.Generator, duration_s: float | None = None, mea
         if not traj.violations(limits):
             return traj
     raise AssertionError("random: no draw within the limits")  # pragma: no cover - 40 ever smaller draws
+
+
+def tour(rng: np.random.Generator, duration_s: float | None = None, arena: Arena | None = None,
+         margin_m: float = 0.25, limits: Limits | None = None) -> Trajectory:
+    """A stop-and-go tour of any arena: straight moves between random free-space waypoints, turning as it goes.
+
+    It starts at the other scenarios' start pose where that is free space (else at a random free
+    point). Each waypoint lies at least ``margin_m`` from every wall and so does every point of the
+    straight move to it (checked every 2 cm with :meth:`arenaloc.arena.Arena.contains`), so the
+    tour never leaves a polygon arena or touches an obstacle. Moves are minimum-jerk, rest to
+    rest (the robot drives straight, possibly sideways, and turns by up to 120 degrees on the way).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of the waypoints, turns and pauses.
+    duration_s : float, optional
+        Total length [s] (moves and pauses are time-scaled to fill it); default: 60 s worth of
+        moves at their own speeds (the plan's own length, 55-90 s).
+    arena : Arena, optional
+        Where the robot may go; default the shipped square.
+    margin_m : float
+        Smallest distance of the robot centre from a wall [m].
+    limits : Limits, optional
+        Motion limits; default :class:`Limits` with the arena's bounding box.
+    """
+    arena = arena if arena is not None else Arena.rectangle(-1.2, 1.2, -1.2, 1.2)
+    x0, x1, y0, y1 = arena.bounds
+    half = max(abs(x0), abs(x1), abs(y0), abs(y1))
+    limits = limits if limits is not None else Limits(arena_half_m=half + margin_m, wall_margin_m=margin_m / 2)
+    duration = 60.0 if duration_s is None else float(duration_s)
+
+    def free_point() -> tuple[float, float]:
+        for _ in range(10_000):
+            x, y = rng.uniform(x0, x1), rng.uniform(y0, y1)
+            if arena.contains(x, y, margin_m):
+                return x, y
+        raise ArenalocError(f"tour: no free space {margin_m:g} m from the walls in this arena")
+
+    def clear(a: tuple[float, float], b: tuple[float, float]) -> bool:
+        n = max(2, int(math.hypot(b[0] - a[0], b[1] - a[1]) / 0.02) + 1)
+        return all(arena.contains(a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), margin_m)
+                   for f in np.linspace(0.0, 1.0, n))
+
+    # The other scenarios' start pose where it is free space, else a random free point.
+    x_s, y_s, yaw_s = _start_pose(rng, jitter=True)
+    if not arena.contains(x_s, y_s, margin_m):
+        (x_s, y_s), yaw_s = free_point(), rng.uniform(-math.pi, math.pi)
+    plan = _Plan((x_s, y_s, yaw_s), limits).then_hold(2.0, scalable=False)
+    # Moves that take about two thirds of the duration at their own speeds: stretched to fill it.
+    for _ in range(max(2, int(duration / 4.5))):
+        here = plan.pose[:2]
+        for _ in range(200):
+            nxt = free_point()
+            if 0.2 < math.hypot(nxt[0] - here[0], nxt[1] - here[1]) < 1.2 and clear(here, nxt):
+                break
+        else:
+            continue
+        yaw = plan.pose[2] + rng.uniform(-2.0, 2.0)
+        plan = plan.then_move(x=nxt[0], y=nxt[1], yaw=yaw, speed_mps=rng.uniform(0.3, 0.5),
+                              yaw_rate_radps=rng.uniform(0.5, 1.0)).then_hold(rng.uniform(0.3, 0.8))
+    plan = plan.then_hold(2.0, scalable=False)
+    return _checked(plan.knots(duration_s, "tour"), limits, "tour")
