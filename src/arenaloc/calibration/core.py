@@ -171,7 +171,9 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
     cfg = base or default_config()
     if tof_settings is None:
         tof_settings = TofFitSettings(
-            nominal_angles_deg=tuple(round(s.angle_deg / 90.0) * 90.0 for s in cfg.tof.sensors),
+            # A few degrees off a right angle is a mounting error to fit; further off, the layout's own angle.
+            nominal_angles_deg=tuple(round(s.angle_deg / 90.0) * 90.0 if abs(s.angle_deg - round(s.angle_deg / 90.0) * 90.0)
+                                     <= TofFitSettings.angle_tolerance_deg else s.angle_deg for s in cfg.tof.sensors),
             streams=tuple(s.stream for s in cfg.tof.sensors),
             min_range_m=cfg.tof.min_range_m, max_range_m=cfg.tof.max_range_m,
             valid_status=tuple(cfg.tof.valid_status))
