@@ -46,7 +46,7 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,)) -> list[str]
             k = int(np.argmax(dt))
             warnings.append(f"{int(big.sum())} time gap(s), the longest {dt[k]:.3g} s at {t[k]:.6g} s; "
                             "the covariance grows across them")
-    for key in ("timebase", "clock"):
+    for key in ("timebase", "clock", "bag"):
         if key in log.meta:
             warnings.append(log.meta[key])
     gyro = log.stream("gyro")

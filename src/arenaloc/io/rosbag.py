@@ -1,0 +1,405 @@
+"""ROS 1 and ROS 2 bags and MCAP files in (and out, for logs), through the ``rosbags`` library (no ROS needed).
+
+Reading
+-------
+Which topic is which sensor is ``config.input.topics`` (stream name -> topic); unset, the
+topics :func:`write_bag` writes: ``/imu``, ``/mag``, ``/<sensor>`` for each of
+``config.tof.sensors`` and ``/ground_truth``. Messages used:
+
+* ``sensor_msgs/Imu`` -> ``gyro`` (``angular_velocity``, rad/s) and ``accel``
+  (``linear_acceleration``, m/s^2), columns x, y, z as the board's axes (``config.gyro.axis``
+  says which is yaw: 2 for a REP-103 body frame). A first covariance element of -1 marks the
+  vector as absent in that message (REP-145), so a bag can carry gyro and accelerometer readings
+  taken at different times;
+* ``sensor_msgs/MagneticField`` -> ``mag`` (T);
+* ``sensor_msgs/Range`` -> a rangefinder (``range``, m), or ``sensor_msgs/LaserScan`` with the
+  topic written ``TOPIC[k]`` -> beam ``k`` of the scan. These messages carry no signal strength
+  or status: signal reads as inf (passes ``tof.min_signal_kcps``), status as
+  ``tof.valid_status[0]``; a NaN or infinite range (REP-117) is a rejected reading;
+* ground truth from ``geometry_msgs/PoseStamped``, ``nav_msgs/Odometry`` or, with the topic
+  written ``tf:PARENT->CHILD``, the transforms on ``/tf`` from PARENT to CHILD.
+
+Every reading is timed by its header stamp (the bag's receive time where a stamp is zero). The
+log's rows are the distinct stamps of all messages used; each stream is a reading on its own rows.
+Messages out of stamp order are sorted, topics the mapping does not use, missing optional topics
+and topics of a type the mapping cannot use are listed in warnings (``SensorLog.meta["bag"]``,
+printed by ``check_log``); a bag that cannot be read is a one-line :class:`InputError`.
+
+Writing
+-------
+:func:`write_bag` writes a log as a ROS 2 bag (SQLite 3 or MCAP storage) or a single MCAP file,
+in those messages: what other tools (and the tests) replay. ``sensor_msgs/Range`` holds a
+float32 range and no signal or status: :func:`ros_representable` is the log as it survives that.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..log import GroundTruth, SensorLog, Stream
+
+if TYPE_CHECKING:
+    from ..config import EstimatorConfig
+
+IMU, MAG, RANGE, SCAN = "sensor_msgs/msg/Imu", "sensor_msgs/msg/MagneticField", "sensor_msgs/msg/Range", \
+    "sensor_msgs/msg/LaserScan"
+POSE, ODOM, TF = "geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage"
+GROUND_TRUTH_TYPES = (POSE, ODOM)
+#: Frame ids :func:`write_bag` uses.
+WORLD_FRAME, BODY_FRAME = "world", "base_link"
+
+
+def _require_rosbags(what: str) -> None:
+    try:
+        import rosbags  # noqa: F401
+    except ImportError:  # pragma: no cover - the [ros] extra is in dev
+        from ..errors import ArenalocError
+
+        raise ArenalocError(f"{what} needs the 'rosbags' package: pip install 'arenaloc[ros]'") from None
+
+
+def typestore():  # noqa: ANN201 - rosbags.typesys.store.Typestore
+    """The ROS 2 (Humble) message definitions: every message here is a standard ROS 2 message."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def default_topics(config: EstimatorConfig) -> dict[str, str]:
+    """Stream name -> topic: ``config.input.topics`` over the defaults (``/imu``, ``/mag``, ``/<sensor>``, ``/ground_truth``)."""
+    topics = {"imu": "/imu", "mag": "/mag", "ground_truth": "/ground_truth"}
+    topics.update({s.stream: f"/{s.stream}" for s in config.tof.sensors})
+    topics.update(config.input.topics)
+    return topics
+
+
+# ------------------------------------------------------------------------------------------ reading
+
+
+@dataclass
+class _Series:
+    """Readings of one stream as they come off the bag: stamps [ns] and value rows."""
+
+    stamps: list[int] = field(default_factory=list)
+    values: list[tuple[float, ...]] = field(default_factory=list)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.asarray(self.stamps, dtype=np.int64), np.asarray(self.values, dtype=float)
+
+
+def _stamp_ns(msg: Any, receive_ns: int) -> int:
+    stamp = msg.header.stamp
+    ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    return ns if ns != 0 else int(receive_ns)
+
+
+def _quat_wxyz(q: Any) -> tuple[float, float, float, float]:
+    return float(q.w), float(q.x), float(q.y), float(q.z)
+
+
+def _beam(topic: str) -> tuple[str, int | None]:
+    """``/scan[2]`` -> (``/scan``, 2); a plain topic -> (topic, None)."""
+    if topic.endswith("]") and "[" in topic:
+        base, index = topic[:-1].rsplit("[", 1)
+        if index.isdigit():
+            return base, int(index)
+    return topic, None
+
+
+def read_bag(path: str | Path, config: EstimatorConfig | None = None) -> SensorLog:
+    """Read a ROS 1 bag, a ROS 2 bag (directory) or an MCAP file into a :class:`SensorLog`.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.bag`` file, ROS 2 bag directory (``metadata.yaml``), or ``.mcap`` file.
+    config : EstimatorConfig, optional
+        ``config.input.topics`` maps topics to streams; ``config.tof`` names the rangefinders and
+        the status a Range reading counts as. Default: the shipped profile's.
+
+    Raises
+    ------
+    InputError
+        The bag cannot be read (one line naming it), or it has no IMU readings.
+    """
+    from ..config import default_config
+
+    _require_rosbags("reading a bag")
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "no such file")
+    config = config if config is not None else default_config()
+    topics = default_topics(config)
+    status_ok = float(config.tof.valid_status[0])
+    warnings: list[str] = []
+    try:
+        series, seen = _collect(path, topics, status_ok, warnings)
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds; the contract is one line
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(path, f"not a readable bag or MCAP file: {text[:160]}") from None
+    used = {t for t in (_beam(v)[0] for v in topics.values())} | {"/tf", "/tf_static"}
+    extra = sorted(f"{t} ({m})" for t, m in seen.items() if t not in used)
+    if extra:
+        warnings.append(f"{len(extra)} topic(s) not used: {', '.join(extra[:6])}" + (" ..." if len(extra) > 6 else ""))
+    if "gyro" not in series or not series["gyro"].stamps:
+        raise InputError(path, f"no sensor_msgs/Imu readings on {topics['imu']} (set input.topics.imu; topics: "
+                               f"{', '.join(sorted(seen))[:160] or 'none'})")
+    return _assemble(path, series, warnings)
+
+
+def _collect(path: Path, topics: dict[str, str], status_ok: float,
+             warnings: list[str]) -> tuple[dict[str, _Series], dict[str, str]]:
+    """Every usable reading by stream, and each topic's type, off the bag."""
+    from rosbags.highlevel import AnyReader
+
+    tf_pair = None
+    gt_topic = topics.get("ground_truth", "")
+    if gt_topic.startswith("tf:"):
+        parent, _, child = gt_topic[3:].partition("->")
+        tf_pair = (parent.strip().lstrip("/"), child.strip().lstrip("/"))
+    by_topic: dict[str, list[tuple[str, int | None]]] = {}
+    for stream, topic in topics.items():
+        if stream == "ground_truth" and tf_pair is not None:
+            continue
+        base, beam = _beam(topic)
+        by_topic.setdefault(base, []).append((stream, beam))
+    expected = {
+        "imu": (IMU,), "mag": (MAG,), "ground_truth": GROUND_TRUTH_TYPES,
+    }
+    series: dict[str, _Series] = {}
+    with AnyReader([path], default_typestore=typestore()) as reader:
+        seen = {c.topic: c.msgtype for c in reader.connections}
+        wanted = []
+        for topic, users in by_topic.items():
+            if topic not in seen:
+                for stream, _ in users:
+                    what = "the IMU" if stream == "imu" else ("ground truth" if stream == "ground_truth" else stream)
+                    if stream != "imu":
+                        warnings.append(f"no topic {topic}: {what} absent")
+                continue
+            msgtype = seen[topic]
+            usable = []
+            for stream, beam in users:
+                allowed = expected.get(stream, (SCAN,) if beam is not None else (RANGE, SCAN))
+                if msgtype in allowed:
+                    usable.append((stream, beam))
+                else:
+                    warnings.append(f"topic {topic} is {msgtype}, not {' or '.join(allowed)}: {stream} not read")
+            by_topic[topic] = usable
+            if usable:
+                wanted += [c for c in reader.connections if c.topic == topic]
+        if tf_pair is not None:
+            wanted += [c for c in reader.connections if c.topic in ("/tf", "/tf_static") and c.msgtype == TF]
+            if not any(c.topic in ("/tf", "/tf_static") for c in reader.connections):
+                warnings.append("no /tf topic: ground truth absent")
+        for con, receive_ns, raw in reader.messages(connections=wanted):
+            msg = reader.deserialize(raw, con.msgtype)
+            if con.msgtype == TF:
+                for tr in msg.transforms:
+                    if (tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")) == tf_pair:
+                        p, q = tr.transform.translation, tr.transform.rotation
+                        s = series.setdefault("ground_truth", _Series())
+                        s.stamps.append(_stamp_ns(tr, receive_ns))
+                        s.values.append((float(p.x), float(p.y), float(p.z)) + _quat_wxyz(q))
+                continue
+            stamp = _stamp_ns(msg, receive_ns)
+            for stream, beam in by_topic.get(con.topic, ()):
+                row = _reading(stream, beam, con.msgtype, msg, status_ok)
+                for name, values in row:
+                    s = series.setdefault(name, _Series())
+                    s.stamps.append(stamp)
+                    s.values.append(values)
+    return series, seen
+
+
+def _reading(stream: str, beam: int | None, msgtype: str, msg: Any,
+             status_ok: float) -> Iterator[tuple[str, tuple[float, ...]]]:
+    """The (stream, values) readings one message gives the stream it is mapped to."""
+    if stream == "imu" and msgtype == IMU:
+        if msg.angular_velocity_covariance[0] != -1:
+            w = msg.angular_velocity
+            yield "gyro", (float(w.x), float(w.y), float(w.z))
+        if msg.linear_acceleration_covariance[0] != -1:
+            a = msg.linear_acceleration
+            yield "accel", (float(a.x), float(a.y), float(a.z))
+    elif stream == "mag" and msgtype == MAG:
+        m = msg.magnetic_field
+        yield "mag", (float(m.x), float(m.y), float(m.z))
+    elif stream == "ground_truth" and msgtype in GROUND_TRUTH_TYPES:
+        pose = msg.pose if msgtype == POSE else msg.pose.pose
+        p = pose.position
+        yield "ground_truth", (float(p.x), float(p.y), float(p.z)) + _quat_wxyz(pose.orientation)
+    elif msgtype == RANGE and beam is None:
+        yield stream, (float(msg.range), np.nan, np.inf, status_ok)
+    elif msgtype == SCAN:
+        k = 0 if beam is None else beam
+        r = float(msg.ranges[k]) if k < len(msg.ranges) else np.nan
+        yield stream, (r, np.nan, np.inf, status_ok)
+
+
+def _assemble(path: Path, series: dict[str, _Series], warnings: list[str]) -> SensorLog:
+    """Streams on the distinct stamps of all readings, each sorted by stamp."""
+    arrays = {}
+    for name, s in series.items():
+        stamps, values = s.arrays()
+        if stamps.size > 1 and np.any(np.diff(stamps) < 0):
+            warnings.append(f"{int(np.sum(np.diff(stamps) < 0))} {name} message(s) out of stamp order (sorted)")
+        order = np.argsort(stamps, kind="stable")
+        arrays[name] = (stamps[order], values[order])
+    rows_ns = np.unique(np.concatenate([a[0] for a in arrays.values()]))
+    t = rows_ns * 1e-9
+    streams: dict[str, Stream] = {}
+    ground_truth = None
+    for name, (stamps, values) in arrays.items():
+        rows = np.searchsorted(rows_ns, stamps)
+        if name == "ground_truth":
+            table = np.full((t.size, 7), np.nan)
+            table[rows] = values
+            ground_truth = GroundTruth(t, table[:, :3], table[:, 3:])
+            continue
+        # Two readings with one stamp: the later one stands (a reading per row).
+        held = np.full((t.size, values.shape[1]), np.nan)
+        mask = np.zeros(t.size, dtype=bool)
+        held[rows], mask[rows] = values, True
+        k = np.maximum.accumulate(np.where(mask, np.arange(t.size), -1))
+        held = np.where((k >= 0)[:, None], held[np.clip(k, 0, None)], np.nan)
+        streams[name] = Stream(name, t, held, mask)
+    meta = {"format": "bag"}
+    if warnings:
+        meta["bag"] = "; ".join(warnings)
+    return SensorLog(name=path.stem if path.is_file() else path.name, t_s=t, streams=streams,
+                     ground_truth=ground_truth, source=path, meta=meta)
+
+
+# ------------------------------------------------------------------------------------------ writing
+
+
+def ros_representable(log: SensorLog, config: EstimatorConfig) -> SensorLog:
+    """``log`` as it survives ``sensor_msgs/Range``: float32 ranges, no ambient, signal or status.
+
+    A reading whose status is not valid becomes a NaN range (rejected either way); signal reads as
+    inf and status as ``tof.valid_status[0]`` (:func:`read_bag`). Times are whole nanoseconds, as
+    header stamps are. Other streams are unchanged.
+    """
+    streams = dict(log.streams)
+    ok = float(config.tof.valid_status[0])
+    for name in log.rangefinders:
+        s = log.streams[name]
+        v = s.values.copy()
+        valid = np.isin(v[:, 3], config.tof.valid_status)
+        v[:, 0] = np.where(valid, v[:, 0].astype(np.float32).astype(float), np.nan)
+        v[:, 1], v[:, 2], v[:, 3] = np.nan, np.inf, ok
+        streams[name] = Stream(name, s.t_s, v, s.is_reading)
+    if log.clock_s is not None and config.timing.use_sample_clock:
+        # Header stamps are whole nanoseconds.
+        return replace(log, streams=streams, clock_s=np.round(log.clock_s * 1e9).astype(np.int64) * 1e-9)
+    return replace(log, streams=streams)
+
+
+def _messages(log: SensorLog, config: EstimatorConfig, ts: Any) -> Iterator[tuple[str, str, int, Any]]:
+    """``(topic, msgtype, stamp_ns, message)`` for every reading of ``log``, on the stamps of its physical time."""
+    T = ts.types["builtin_interfaces/msg/Time"]
+    H = ts.types["std_msgs/msg/Header"]
+    V3 = ts.types["geometry_msgs/msg/Vector3"]
+    Q = ts.types["geometry_msgs/msg/Quaternion"]
+    topics = default_topics(config)
+    clock = log.clock_s if (log.clock_s is not None and config.timing.use_sample_clock) else log.t_s
+
+    def header(ns: int, frame: str) -> Any:
+        return H(stamp=T(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000)), frame_id=frame)
+
+    def stamps(mask: np.ndarray) -> np.ndarray:
+        return np.round(clock[mask] * 1e9).astype(np.int64)
+
+    # One Imu message per row with a gyro or accelerometer reading; the absent one flagged (REP-145).
+    gyro, accel = log.stream("gyro"), log.stream("accel")
+    any_imu = gyro.is_reading | (accel.is_reading if accel is not None else False)
+    cov_absent = np.array([-1.0] + [0.0] * 8)
+    zero9 = np.zeros(9)
+    Imu = ts.types[IMU]
+    for i, ns in zip(np.flatnonzero(any_imu), stamps(any_imu)):
+        has_g = bool(gyro.is_reading[i])
+        has_a = accel is not None and bool(accel.is_reading[i])
+        g = gyro.values[i] if has_g else np.zeros(3)
+        a = accel.values[i] if has_a else np.zeros(3)
+        yield topics["imu"], IMU, int(ns), Imu(
+            header=header(ns, BODY_FRAME), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=cov_absent.copy(),
+            angular_velocity=V3(x=float(g[0]), y=float(g[1]), z=float(g[2])),
+            angular_velocity_covariance=zero9.copy() if has_g else cov_absent.copy(),
+            linear_acceleration=V3(x=float(a[0]), y=float(a[1]), z=float(a[2])),
+            linear_acceleration_covariance=zero9.copy() if has_a else cov_absent.copy())
+    mag = log.stream("mag")
+    if mag is not None:
+        Mag = ts.types[MAG]
+        for v, ns in zip(mag.values[mag.is_reading], stamps(mag.is_reading)):
+            yield topics["mag"], MAG, int(ns), Mag(header=header(ns, BODY_FRAME),
+                                                   magnetic_field=V3(x=float(v[0]), y=float(v[1]), z=float(v[2])),
+                                                   magnetic_field_covariance=np.zeros(9))
+    Range = ts.types[RANGE]
+    for spec in config.tof.sensors:
+        s = log.stream(spec.stream)
+        if s is None:
+            continue
+        valid = np.isin(s.values[:, 3], config.tof.valid_status)
+        for v, ok, ns in zip(s.values[s.is_reading], valid[s.is_reading], stamps(s.is_reading)):
+            yield topics[spec.stream], RANGE, int(ns), Range(
+                header=header(ns, spec.stream), radiation_type=Range.INFRARED, field_of_view=0.47,
+                min_range=float(config.tof.min_range_m), max_range=float(config.tof.max_range_m),
+                range=float(v[0]) if ok else float("nan"))
+    gt = log.ground_truth
+    if gt is not None:
+        Pose = ts.types[POSE]
+        P = ts.types["geometry_msgs/msg/Pose"]
+        Pt = ts.types["geometry_msgs/msg/Point"]
+        every = np.ones(gt.t_s.size, dtype=bool)
+        for p, q, ns in zip(gt.position_m, gt.quaternion_wxyz, stamps(every)):
+            yield topics["ground_truth"], POSE, int(ns), Pose(
+                header=header(ns, WORLD_FRAME),
+                pose=P(position=Pt(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                       orientation=Q(w=float(q[0]), x=float(q[1]), y=float(q[2]), z=float(q[3]))))
+
+
+def write_bag(log: SensorLog, path: str | Path, config: EstimatorConfig | None = None,
+              storage: str = "sqlite3") -> Path:
+    """Write ``log`` as ROS 2 messages (see the module docstring) into a bag or an MCAP file.
+
+    Parameters
+    ----------
+    storage : {"sqlite3", "mcap", "mcap-file"}
+        A ROS 2 bag directory with SQLite 3 or MCAP storage, or one ``.mcap`` file at ``path``.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from ..config import default_config
+
+    _require_rosbags("writing a bag")
+    config = config if config is not None else default_config()
+    path = Path(path)
+    ts = typestore()
+    messages = sorted(_messages(log, config, ts), key=lambda m: m[2])
+    target = path if storage != "mcap-file" else Path(tempfile.mkdtemp(prefix="arenaloc_bag_")) / "bag"
+    plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
+    if storage not in ("sqlite3", "mcap", "mcap-file"):
+        raise ValueError(f"storage must be sqlite3, mcap or mcap-file, got {storage!r}")
+    with Writer(target, version=9, storage_plugin=plugin) as writer:
+        connections = {}
+        for topic, msgtype, ns, msg in messages:
+            if topic not in connections:
+                connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+            writer.write(connections[topic], ns, ts.serialize_cdr(msg, msgtype))
+    if storage == "mcap-file":
+        produced = next(target.glob("*.mcap"))
+        shutil.move(str(produced), path)
+        shutil.rmtree(target.parent, ignore_errors=True)
+    return path
