@@ -20,12 +20,12 @@ def _echo_err(msg: str) -> None:
     click.echo(msg, err=True)
 
 
-def _load_checked(path: Path, valid_status: tuple[int, ...] = (0,)):  # noqa: ANN202 - SensorLog
-    """Read a log, print its warnings (one line each, naming the file) and return it."""
+def _load_checked(path: Path, valid_status: tuple[int, ...] = (0,), config=None):  # noqa: ANN202, ANN001 - SensorLog
+    """Read a log (mapped by ``config.input``), print its warnings (one line each, naming the file) and return it."""
     from .io import load_log
     from .validation import check_log
 
-    log = load_log(path)
+    log = load_log(path, config)
     for warning in check_log(log, valid_status):
         _echo_err(f"arenaloc: warning: {path}: {warning}")
     return log
@@ -70,16 +70,36 @@ def cli() -> None:
 @cli.command()
 @click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON array (one object per log) to stdout.")
-def inspect(logs: tuple[Path, ...], as_json: bool) -> None:
-    """Show the streams of each LOG: readings, true rates, gaps, ranges, ground-truth quality."""
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="TOML file whose [input] section maps CSV columns and bag topics (default: arenaloc's names).")
+def inspect(logs: tuple[Path, ...], as_json: bool, config_path: Path | None) -> None:
+    """Show the streams of each LOG: readings, true rates, gaps, ranges, ground-truth quality.
+
+    For a bag or MCAP file, first its topics: type, messages, rate, and what arenaloc reads from each.
+    """
+    from .config import load_config
     from .inspection import summarize_log
+    from .io.rosbag import bag_topics, is_bag
     from .jsonutil import dumps
 
-    summaries = [summarize_log(_load_checked(p)) for p in logs]
+    config = load_config(config_path)
+    summaries, topics = [], []
+    for p in logs:
+        topics.append(bag_topics(p, config) if is_bag(p) else None)
+        summaries.append(summarize_log(_load_checked(p, config.tof.valid_status, config)))
     if as_json:
-        click.echo(dumps([s.to_dict() for s in summaries]))
+        out = [s.to_dict() for s in summaries]
+        for d, t in zip(out, topics):
+            if t is not None:
+                d["topics"] = [row.to_dict() for row in t]
+        click.echo(dumps(out))
     else:
-        for s in summaries:
+        for s, t in zip(summaries, topics):
+            if t is not None:
+                sys.stdout.write(f"{s.log}: bag topics\n")
+                for row in t:
+                    sys.stdout.write(f"  {row.topic:<32} {row.msgtype:<40} {row.messages:>7} msgs {row.rate_hz:>8.2f} Hz"
+                                     f"  -> {row.use}\n")
             _print_summary(s, sys.stdout)
 
 
@@ -116,13 +136,22 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
               help="Run each log as a task on the dask.distributed scheduler at ADDRESS (e.g. tcp://127.0.0.1:8786); "
                    "workers must see the logs and the output folder at the same paths.")
+@click.option("--mcap", "mcap_path", type=click.Path(path_type=Path), default=None,
+              help="Also write the estimate, ToF readings (accepted/rejected), walls and ground truth as ROS 2 "
+                   "messages in this MCAP file (Foxglove layout: arenaloc/foxglove_layout.json in the package); "
+                   "with several logs, FILE_<log>.mcap. Needs arenaloc[ros].")
+@click.option("--rosbag", "rosbag_dir", type=click.Path(path_type=Path), default=None,
+              help="The same as a ROS 2 bag directory (ros2 bag play DIR); with several logs, DIR_<log>.")
 def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: str, as_json: bool,
         covariance: str, no_write: bool, report_dir: Path | None, stream: bool, jobs: int,
-        dask_address: str | None) -> None:
+        dask_address: str | None, mcap_path: Path | None, rosbag_dir: Path | None) -> None:
     """Estimate the trajectory of each LOG; write estimates, print accuracy where there is ground truth.
 
     Writes <log>_estimated.mat (X_Est N x 8, P_Est 8 x 8 x N, t), <log>_estimated.csv (states and
-    their standard deviations) and <log>_estimated.tum (TUM trajectory) on the log's 200 Hz timebase.
+    their standard deviations) and <log>_estimated.tum (TUM trajectory) on the log's 200 Hz timebase,
+    and <log>_groundtruth.tum beside it where the log has ground truth (evo_ape tum
+    <log>_groundtruth.tum <log>_estimated.tum). LOG may be .mat, .csv, a ROS 1 .bag, an .mcap file
+    or a ROS 2 bag directory (topics and CSV columns mapped in the config's [input] section).
     Warns once per stretch where the filter was diverging (its ToF innovations far above their
     variance for over a second; see the [health] config section), and if its covariance ever
     needed repair (numerical trouble; never on the real logs). A LOG that cannot be read or
@@ -135,6 +164,8 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
 
     if stream and report_dir is not None:
         raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
+    if stream and (mcap_path or rosbag_dir):
+        raise click.UsageError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
     config = load_config(config_path)
     if init not in ("gt", "blind"):
         from .estimator.init import parse_pose
@@ -150,7 +181,9 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         report_items = []
         jobs_list = [{"path": Path(os.path.abspath(p)) if remote else p, "config": config, "init": init,
                       "covariance": covariance, "out_dir": Path(os.path.abspath(out_dir)) if remote else out_dir,
-                      "no_write": no_write, "stream": stream, "keep": report_dir is not None}
+                      "no_write": no_write, "stream": stream, "keep": report_dir is not None,
+                      "mcap": _per_log_path(mcap_path, p, len(logs), ".mcap"),
+                      "rosbag": _per_log_path(rosbag_dir, p, len(logs), "")}
                      for p in logs]
         for done in executor.map(_run_log_job, jobs_list):
             for warning in done["warnings"]:
@@ -181,6 +214,14 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         sys.exit(failed)
 
 
+def _per_log_path(path: Path | None, log: Path, n_logs: int, suffix: str) -> Path | None:
+    """``path`` for a single log; ``<path stem>_<log stem><suffix>`` beside it for several."""
+    if path is None or n_logs == 1:
+        return path
+    stem = path.name[: -len(suffix)] if suffix and path.name.endswith(suffix) else path.name
+    return path.with_name(f"{stem}_{Path(log).stem}{suffix}")
+
+
 def _run_log_job(job: dict) -> dict:
     """One log of `arenaloc run`: read, estimate, write, measure (in this process or on a worker).
 
@@ -195,7 +236,7 @@ def _run_log_job(job: dict) -> dict:
     from .estimator.batch import localize
     from .evaluation.metrics import accuracy
     from .io import load_log
-    from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
+    from .io.estimates import write_estimate_csv, write_estimate_mat, write_groundtruth_tum, write_tum
     from .validation import check_log
 
     start = time.perf_counter()
@@ -203,7 +244,7 @@ def _run_log_job(job: dict) -> dict:
     out_dir, no_write = job["out_dir"], job["no_write"]
     done = {"path": str(path), "warnings": [], "result": None, "item": None, "error": None, "internal": None}
     try:
-        log = load_log(path)
+        log = load_log(path, config)
         done["warnings"] = check_log(log, config.tof.valid_status)
         if job["stream"]:
             done["result"] = _run_streaming(log, config, init, covariance, out_dir, no_write, start)
@@ -215,6 +256,12 @@ def _run_log_job(job: dict) -> dict:
             write_estimate_mat(est, stem.with_suffix(".mat"))
             write_estimate_csv(est, stem.with_suffix(".csv"))
             write_tum(est, stem.with_suffix(".tum"))
+            write_groundtruth_tum(log, out_dir / f"{log.name}_groundtruth.tum")
+        for key, storage in (("mcap", "mcap-file"), ("rosbag", "sqlite3")):
+            if job.get(key) is not None:
+                from .io.mcap_out import write_estimate_bag
+
+                write_estimate_bag(log, est, config, job[key], storage=storage)
         result = {"log": log.name, "samples": log.n_samples, "duration_s": log.duration_s,
                   "runtime_s": est.runtime_s, "init": est.init,
                   "frame_yaw_offset_deg": float(np.degrees(est.frame_yaw_offset_rad))}
@@ -257,9 +304,12 @@ def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_wr
     from .estimator.health import covariance_repairs, divergence_episodes
     from .estimator.state import X as IX, Y as IY, YAW as IYAW
     from .evaluation.metrics import accuracy
-    from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows
+    from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows, write_groundtruth_tum
 
     pose, blind, offset = best_start(log, config, init)
+    if not no_write:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_groundtruth_tum(log, out_dir / f"{log.name}_groundtruth.tum")
     pose_rows = np.empty((log.n_samples, 8))
     csv_fh = tum_fh = None
     if not no_write:
@@ -330,7 +380,7 @@ def report(logs: tuple[Path, ...], est_dir: Path, out_dir: Path, config_path: Pa
     config = load_config(config_path)
     items = []
     for path in logs:
-        log = _load_checked(path, config.tof.valid_status)
+        log = _load_checked(path, config.tof.valid_status, config)
         est = read_estimate_mat(est_dir / f"{log.name}_estimated.mat")
         if est.X.shape[0] != log.n_samples:
             raise ArenalocError(f"{est_dir / (log.name + '_estimated.mat')}: {est.X.shape[0]} rows, "
@@ -364,7 +414,7 @@ def calibrate(logs: tuple[Path, ...], out_path: Path, config_path: Path | None, 
     from .jsonutil import dumps
 
     base = load_config(config_path)
-    loaded = [_load_checked(p) for p in logs]
+    loaded = [_load_checked(p, base.tof.valid_status, base) for p in logs]
     cal = run_calibration(loaded, base=base)
     names = " ".join(str(p) for p in logs)
     header = (f"# arenaloc robot profile, written by `arenaloc calibrate` on {datetime.date.today().isoformat()}\n"
@@ -495,7 +545,7 @@ def tune(logs: tuple[Path, ...], trials: int, storage: str | None, study_name: s
 
     base = load_config(config_path)
     space = load_search_space(params_path, base) if params_path is not None else DEFAULT_SEARCH_SPACE
-    loaded = [_load_checked(p, base.tof.valid_status) for p in logs]
+    loaded = [_load_checked(p, base.tof.valid_status, base) for p in logs]
     names = [log.name for log in loaded]
     for p, log in zip(logs, loaded):
         if log.ground_truth is None:
@@ -760,7 +810,7 @@ def demo(out_dir: Path, seed: int) -> None:
     from .estimator.batch import localize
     from .evaluation.metrics import evaluate
     from .io.csv import write_csv_log
-    from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
+    from .io.estimates import write_estimate_csv, write_estimate_mat, write_groundtruth_tum, write_tum
     from .simulation import simulate as run_simulation
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -774,6 +824,7 @@ def demo(out_dir: Path, seed: int) -> None:
     write_estimate_mat(est, stem.with_suffix(".mat"))
     write_estimate_csv(est, stem.with_suffix(".csv"))
     write_tum(est, stem.with_suffix(".tum"))
+    write_groundtruth_tum(log, out_dir / f"{log.name}_groundtruth.tum")
     ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
     index = _write_report([(log, est)], out_dir / "report", config)
     a = ev.accuracy

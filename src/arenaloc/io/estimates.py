@@ -8,6 +8,7 @@ import numpy as np
 
 from ..estimator.batch import Estimate
 from ..estimator.state import STATE_NAMES, X, Y, YAW
+from ..log import SensorLog
 
 
 def write_estimate_mat(est: Estimate, path: str | Path) -> Path:
@@ -90,6 +91,30 @@ def tum_rows(t_s: np.ndarray, states: np.ndarray) -> np.ndarray:
     n = t_s.size
     zero = np.zeros(n)
     return np.column_stack([t_s, states[:, X], states[:, Y], zero, zero, zero, np.sin(half), np.cos(half)])
+
+
+def groundtruth_tum_rows(log: SensorLog) -> np.ndarray:
+    """TUM rows of a log's ground truth where position and quaternion are valid, in the estimate's plane.
+
+    Projected as the estimate is (z = 0, rotation about z by the ground-truth yaw), on the log's
+    row time, so ``evo_ape tum <log>_groundtruth.tum <log>_estimated.tum`` compares like with like.
+    """
+    gt = log.ground_truth
+    if gt is None:
+        return np.zeros((0, 8))
+    ok = gt.valid_position() & gt.valid_quaternion()
+    states = np.zeros((int(ok.sum()), YAW + 1))
+    states[:, X], states[:, Y], states[:, YAW] = gt.position_m[ok, 0], gt.position_m[ok, 1], gt.yaw_rad()[ok]
+    return tum_rows(log.t_s[ok], states)
+
+
+def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
+    """Write :func:`groundtruth_tum_rows` as a TUM file (``<log>_groundtruth.tum``); None when the log has no ground truth."""
+    if log.ground_truth is None:
+        return None
+    path = Path(path)
+    np.savetxt(path, groundtruth_tum_rows(log), fmt="%.9f", delimiter=" ")
+    return path
 
 
 def estimate_csv_header(with_std: bool) -> str:

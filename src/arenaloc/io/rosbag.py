@@ -281,6 +281,55 @@ def _assemble(path: Path, series: dict[str, _Series], warnings: list[str]) -> Se
                      ground_truth=ground_truth, source=path, meta=meta)
 
 
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a bag, as ``arenaloc inspect`` lists it."""
+
+    topic: str
+    msgtype: str
+    messages: int
+    rate_hz: float
+    use: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values for JSON."""
+        return {"topic": self.topic, "msgtype": self.msgtype, "messages": self.messages, "rate_hz": self.rate_hz,
+                "use": self.use}
+
+
+def is_bag(path: str | Path) -> bool:
+    """Whether ``path`` is read by :func:`read_bag` (a ``.bag`` or ``.mcap`` file, or a ROS 2 bag directory)."""
+    path = Path(path)
+    return path.suffix.lower() in (".bag", ".mcap") or (path.is_dir() and (path / "metadata.yaml").exists())
+
+
+def bag_topics(path: str | Path, config: EstimatorConfig) -> list[TopicInfo]:
+    """Every topic of a bag: type, message count, mean rate over the bag, and what arenaloc reads from it."""
+    from rosbags.highlevel import AnyReader
+
+    _require_rosbags("inspecting a bag")
+    path = Path(path)
+    topics = default_topics(config)
+    uses: dict[str, list[str]] = {}
+    for stream, topic in topics.items():
+        base, beam = _beam(topic)
+        if stream == "ground_truth" and topic.startswith("tf:"):
+            base = "/tf"
+        label = {"imu": "gyro + accel", "ground_truth": "ground truth"}.get(stream, stream)
+        uses.setdefault(base, []).append(label if beam is None else f"{label} (beam {beam})")
+    try:
+        with AnyReader([path], default_typestore=typestore()) as reader:
+            duration = max((reader.end_time - reader.start_time) * 1e-9, 1e-9)
+            rows = []
+            for c in sorted(reader.connections, key=lambda c: c.topic):
+                rows.append(TopicInfo(c.topic, c.msgtype, int(c.msgcount), c.msgcount / duration,
+                                      ", ".join(uses.get(c.topic, [])) or "not used"))
+    except Exception as exc:  # noqa: BLE001 - one line, as read_bag
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(path, f"not a readable bag or MCAP file: {text[:160]}") from None
+    return rows
+
+
 # ------------------------------------------------------------------------------------------ writing
 
 
