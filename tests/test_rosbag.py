@@ -135,3 +135,20 @@ def test_corrupt_bag_is_one_line(tmp_path, damage):
         load_log(path, config)
     msg = str(err.value)
     assert msg.startswith(str(path)) and "\n" not in msg and "not a readable bag" in msg
+
+
+def test_ros1_bag_gives_the_same_estimates(tmp_path):
+    """A ROS 1 bag (the ROS 2 bag converted by rosbags, types mapped to ROS 1 Noetic's)."""
+    from rosbags.convert import convert
+    from rosbags.typesys import Stores, get_typestore
+
+    config = default_config()
+    log = simulate("circuit", seed=5)
+    ros2 = write_bag(log, tmp_path / "ros2", config)
+    ros1 = tmp_path / "run.bag"
+    convert([ros2], ros1, dst_storage="", dst_version=2, compress=None, compress_mode="file",
+            default_typestore=typestore(), typestore=get_typestore(Stores.ROS1_NOETIC), exclude_topics=[],
+            include_topics=[], exclude_msgtypes=[], include_msgtypes=[])
+    back = load_log(ros1, config)
+    assert "bag" not in back.meta, back.meta.get("bag")
+    _same_estimates(log, back, config)
