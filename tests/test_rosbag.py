@@ -152,3 +152,28 @@ def test_ros1_bag_gives_the_same_estimates(tmp_path):
     back = load_log(ros1, config)
     assert "bag" not in back.meta, back.meta.get("bag")
     _same_estimates(log, back, config)
+
+
+def test_ground_truth_from_tf(tmp_path):
+    config = default_config()
+    ts = typestore()
+    log = simulate("still", seed=2, duration_s=5.0)
+    TF, TfS, Tr = (ts.types[n] for n in ("tf2_msgs/msg/TFMessage", "geometry_msgs/msg/TransformStamped",
+                                         "geometry_msgs/msg/Transform"))
+    V3 = ts.types["geometry_msgs/msg/Vector3"]
+    out = []
+    for topic, msgtype, ns, msg in _messages(log, config, ts):
+        if topic != "/ground_truth":
+            out.append((topic, msgtype, ns, msg))
+            continue
+        p = msg.pose.position
+        other = TfS(header=msg.header, child_frame_id="camera", transform=Tr(translation=V3(x=9.0, y=9.0, z=9.0),
+                                                                             rotation=msg.pose.orientation))
+        mocap = TfS(header=msg.header, child_frame_id="base_link",
+                    transform=Tr(translation=V3(x=p.x, y=p.y, z=p.z), rotation=msg.pose.orientation))
+        out.append(("/tf", "tf2_msgs/msg/TFMessage", ns, TF(transforms=[other, mocap])))
+    cfg_path = tmp_path / "tf.toml"
+    cfg_path.write_text('[input.topics]\nground_truth = "tf:world->base_link"\n')
+    back = load_log(_write(tmp_path / "tf", out, ts), load_config(cfg_path))
+    np.testing.assert_array_equal(back.ground_truth.position_m, log.ground_truth.position_m)
+    np.testing.assert_array_equal(back.ground_truth.quaternion_wxyz, log.ground_truth.quaternion_wxyz)
