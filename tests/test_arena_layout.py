@@ -102,3 +102,17 @@ def test_simulate_config_cli_writes_the_rehearsal(l_robot, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "arenaloc", "simulate", "circuit", "--config", str(l_robot),
                            "-o", str(tmp_path / "never.csv")], capture_output=True, text=True)
     assert proc.returncode == 2 and "use 'tour'" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_blind_start_in_the_l_arena(l_robot, tmp_path):
+    """A blind start in the L arena: the pose found from the first ranges is free space, within 5 cm of the truth."""
+    base = load_config(l_robot)
+    log = simulate_config(base, "tour", seed=1)
+    x, y = log.ground_truth.position_m[0, :2]
+    cfg_path = tmp_path / "blind.toml"
+    cfg_path.write_text(L_ROBOT_TOML + f"\n[init]\nblind_region_m = [{x - 0.3}, {x + 0.3}, {y - 0.3}, {y + 0.3}]\n")
+    config = load_config(cfg_path)
+    est = localize(log, config, "blind", covariance="none")
+    arena = Arena.from_config(config.arena)
+    assert arena.contains(est.x0[0], est.x0[1], config.arena.margin_m)
+    assert np.hypot(est.x0[0] - x, est.x0[1] - y) < 0.05

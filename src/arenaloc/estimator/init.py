@@ -202,7 +202,8 @@ def pose_cost(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ra
 
 
 def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4) -> list[tuple[float, float, float]]:
-    """Start poses that explain the first ToF readings, best first, within ``blind_region_m``.
+    """Start poses that explain the first ToF readings, best first, within ``blind_region_m`` and the
+    arena's free space (:meth:`arenaloc.arena.Arena.contains`, margin included).
 
     Three ranges and three unknowns: in a square arena more than one pose can fit the readings
     to a millimetre (the real task1_1 start has a second exact solution 17 degrees off).
@@ -217,7 +218,13 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
                             f"in the first {config.init.offset_window_s:g} s")
     fits = fit_poses(config, walls, sensors, ranges, tuple(config.init.blind_region_m),
                      np.radians(np.arange(-180.0, 180.0, 10.0)), max_candidates)
-    return [(px, py, pyaw) for _, px, py, pyaw in fits]
+    # The search region is a box: in a polygon arena part of it may be wall, obstacle or outside.
+    arena = Arena.from_config(config.arena)
+    free = [(px, py, pyaw) for _, px, py, pyaw in fits if arena.contains(px, py, config.arena.margin_m)]
+    if not free:
+        raise ArenalocError(f"{log.source or log.name}: --init blind: every pose that fits the first ToF readings "
+                            "lies outside the arena's free space (check init.blind_region_m)")
+    return free
 
 
 def blind_pose(log: SensorLog, config: EstimatorConfig) -> tuple[float, float, float]:
