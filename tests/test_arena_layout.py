@@ -116,3 +116,10 @@ def test_blind_start_in_the_l_arena(l_robot, tmp_path):
     arena = Arena.from_config(config.arena)
     assert arena.contains(est.x0[0], est.x0[1], config.arena.margin_m)
     assert np.hypot(est.x0[0] - x, est.x0[1] - y) < 0.05
+
+
+def test_mat_output_refuses_rangefinders_it_cannot_hold(l_robot, tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "arenaloc", "simulate", "tour", "--config", str(l_robot),
+                           "--duration", "40", "-o", str(tmp_path / "x.mat")], capture_output=True, text=True)
+    assert proc.returncode == 2 and "Sensor_ToF1..3" in proc.stderr and "write .csv" in proc.stderr
+    assert not (tmp_path / "x.mat").exists()

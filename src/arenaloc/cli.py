@@ -792,6 +792,10 @@ def simulate(scenario: str, out_path: Path | None, seed: int, duration_s: float 
         log = run_simulation(scenario, seed=seed, duration_s=duration_s, **options)
     path = out_path if out_path is not None else Path(f"{log.name}.csv")
     if path.suffix.lower() == ".mat":
+        others = [n for n in log.rangefinders if n not in ("tof1", "tof2", "tof3")]
+        if others:
+            raise ArenalocError(f"{path}: a MAT log holds only the Simulink signals Sensor_ToF1..3, not rangefinder(s) "
+                                f"{', '.join(others)}; write .csv")
         write_plain_mat(log, path)
     elif path.suffix.lower() == ".csv":
         write_csv_log(log, path)
