@@ -151,3 +151,31 @@ def test_absent_status_and_signal_columns_pass_the_checks(tmp_path):
     from arenaloc.validation import check_log
 
     assert not [w for w in check_log(back) if "non-finite" in w]
+
+
+def test_unit_that_does_not_fit_the_stream_is_a_config_error(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[input.streams.gyro]\ncolumns = ["a", "b", "c"]\nunit = "mm"\n')
+    with pytest.raises(InputError, match=r"input: .*streams.gyro.unit 'mm' is not a unit of gyro \(rad/s, deg/s\)"):
+        load_config(cfg)
+
+
+def test_mat_signals_mapped_by_config(tmp_path):
+    """A MAT log whose rangefinder is another signal, in millimetres, reads as the original."""
+    import scipy.io
+
+    from arenaloc.io.simulink import plain_signals
+
+    log = simulate("still", seed=3, duration_s=5.0)
+    out = plain_signals(log)
+    tof = out.pop("Sensor_ToF2")
+    tof["signals"]["values"][:, 0] *= 1000.0
+    out["Sensor_Left_mm"] = tof
+    scipy.io.savemat(tmp_path / "robot.mat", {"out": out})
+    cfg = tmp_path / "mat.toml"
+    cfg.write_text('[input.mat_signals]\nSensor_Left_mm = "tof2"\n\n[input.streams.tof2]\n'
+                   'columns = ["range", "ambient", "signal", "status"]\nunit = "mm"\n')
+    back = load_log(tmp_path / "robot.mat", load_config(cfg))
+    a, b = log.streams["tof2"].readings(), back.streams["tof2"].readings()
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_allclose(b[1], a[1], rtol=1e-15, atol=0)

@@ -308,6 +308,12 @@ UNIT_SCALE: dict[str, float] = {
     "m/s^2": 1.0, "g": 9.80665,
     "T": 1.0, "uT": 1e-6, "G": 1e-4,
 }
+#: The units a mapping may give each stream (any other stream name is a rangefinder: its range).
+STREAM_UNITS: dict[str, tuple[str, ...]] = {
+    "accel": ("m/s^2", "g"), "lp_accel": ("m/s^2", "g"), "gyro": ("rad/s", "deg/s"), "mag": ("T", "uT", "G"),
+    "temp": (),
+}
+RANGE_UNITS: tuple[str, ...] = ("m", "cm", "mm")
 TimeUnit = Literal["s", "ms", "us", "ns"]
 ColumnUnit = Literal["m", "cm", "mm", "rad/s", "deg/s", "m/s^2", "g", "T", "uT", "G"]
 
@@ -346,6 +352,11 @@ class InputConfig(_Model):
     streams: dict[str, StreamMapping] = Field(
         default_factory=dict, description="per stream (gyro, accel, mag, or a tof.sensors name): its columns "
                                           "and unit, where they differ from the default names")
+    mat_signals: dict[str, str] = Field(
+        default_factory=dict,
+        description="MAT logs: Simulink signal name -> stream name, over the defaults (Sensor_GYRO -> gyro, "
+                    "Sensor_ToF1 -> tof1 ...); a signal's unit is input.streams.<stream>.unit (its columns "
+                    "are the stream's, in order)")
     topics: dict[str, str] = Field(
         default_factory=dict,
         description="bags: stream name -> topic. 'imu' (sensor_msgs/Imu: gyro and accel), 'mag' "
@@ -359,6 +370,15 @@ class InputConfig(_Model):
         if len(v) != 7:
             raise ValueError("needs 7 names: x, y, z, qw, qx, qy, qz")
         return v
+
+    @model_validator(mode="after")
+    def _units_fit_streams(self) -> InputConfig:
+        for name, mapping in self.streams.items():
+            allowed = STREAM_UNITS.get(name, RANGE_UNITS)
+            if mapping.unit and mapping.unit not in allowed:
+                raise ValueError(f"streams.{name}.unit {mapping.unit!r} is not a unit of {name} "
+                                 f"({', '.join(allowed) or 'none'})")
+        return self
 
 
 class EstimatorConfig(_Model):

@@ -37,7 +37,7 @@ def load_log(path: str | Path, config: EstimatorConfig | None = None) -> SensorL
     if suffix == ".mat":
         from .simulink import read_simulink_mat
 
-        return read_simulink_mat(path)
+        return read_simulink_mat(path, config)
     if suffix == ".csv":
         from .csv import read_csv_log
 

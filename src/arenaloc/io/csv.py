@@ -50,12 +50,6 @@ GT_COLUMNS: tuple[str, ...] = InputConfig().ground_truth_columns
 ZOH_FILL = 0.9
 #: Plausible median step of a log's time column [s]: a 100 kHz to a 1 Hz logger.
 PLAUSIBLE_STEP_S = (1e-5, 1.0)
-#: Streams other than rangefinders, and the unit kinds a mapping may give each.
-IMU_UNITS: dict[str, tuple[str, ...]] = {
-    "accel": ("m/s^2", "g"), "lp_accel": ("m/s^2", "g"), "gyro": ("rad/s", "deg/s"), "mag": ("T", "uT", "G"),
-    "temp": (),
-}
-RANGE_UNITS = ("m", "cm", "mm")
 
 
 def _short(text: str, n: int = 40) -> str:
@@ -242,10 +236,6 @@ def _stream_mappings(path: Path, header: list[str], config: EstimatorConfig) -> 
             if len(columns) != len(canonical):
                 raise InputError(path, f"config input.streams.{name}.columns needs {len(canonical)} names "
                                        f"({', '.join(canonical)}; '' for an absent optional column), got {len(columns)}")
-        allowed = IMU_UNITS.get(name, RANGE_UNITS)
-        if unit and unit not in allowed:
-            raise InputError(path, f"config input.streams.{name}.unit {unit!r} is not a unit of {name} "
-                                   f"({', '.join(allowed) or 'none'})")
         out.append(_StreamColumns(name, columns, UNIT_SCALE[unit] if unit else 1.0))
     return out
 

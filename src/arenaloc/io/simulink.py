@@ -20,8 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from ..config import UNIT_SCALE, EstimatorConfig
 from ..errors import InputError
-from ..log import STREAM_COLUMNS, TOF_STREAMS, GroundTruth, SensorLog, Stream
+from ..log import STREAM_COLUMNS, TOF_COLUMNS, GroundTruth, SensorLog, Stream, is_rangefinder
 
 #: Simulink signal name -> canonical stream name.
 SIMULINK_SIGNALS: dict[str, str] = {
@@ -130,13 +131,17 @@ def _signal(path: Path, out: np.ndarray, name: str, tout: np.ndarray | None,
     return t, _as_rows(path, name, np.asarray(values), t.shape[0])
 
 
-def read_simulink_mat(path: str | Path) -> SensorLog:
+def read_simulink_mat(path: str | Path, config: EstimatorConfig | None = None) -> SensorLog:
     """Read a Simulink log (SimulationOutput object or plain struct) into a :class:`SensorLog`.
 
     Parameters
     ----------
     path : str or Path
         A MAT file (version 5/7, or 7.3) holding a variable ``out``.
+    config : EstimatorConfig, optional
+        ``config.input.mat_signals`` maps further signal names to streams (any rangefinder name
+        included) and ``config.input.streams.<stream>.unit`` gives a signal's unit; default: the
+        names of :data:`SIMULINK_SIGNALS`, in the log's units.
 
     Raises
     ------
@@ -159,17 +164,25 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
 
     streams: dict[str, Stream] = {}
     timebases: list[np.ndarray] = []
-    for sim_name, stream_name in SIMULINK_SIGNALS.items():
+    signals = dict(SIMULINK_SIGNALS)
+    signals.update(config.input.mat_signals if config is not None else {})
+    for sim_name, stream_name in signals.items():
         if sim_name not in names:
             continue
-        t, values = _signal(path, out, sim_name, tout, allow_empty=stream_name in TOF_STREAMS)
+        canonical = STREAM_COLUMNS.get(stream_name, TOF_COLUMNS)
+        rangefinder = is_rangefinder(stream_name, len(canonical))
+        t, values = _signal(path, out, sim_name, tout, allow_empty=rangefinder)
         if t.size == 0:
             continue  # a ToF sensor that recorded nothing is as if absent (check_log warns)
-        expected = len(STREAM_COLUMNS[stream_name])
+        expected = len(canonical)
         if values.shape[1] != expected:
             raise InputError(
                 path, f"signal {sim_name} has {values.shape[1]} columns, expected {expected}"
             )
+        mapping = config.input.streams.get(stream_name) if config is not None else None
+        if mapping is not None and mapping.unit:
+            values = np.array(values, dtype=float)
+            values[:, :1 if rangefinder else None] *= UNIT_SCALE[mapping.unit]
         streams[stream_name] = _stream_from_hold(stream_name, t, values)
         timebases.append(t)
 
