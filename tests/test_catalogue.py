@@ -304,7 +304,8 @@ def test_csv_with_repeated_times_warns(tmp_path):
     ("[gyro]\nnoise_radps = 'loud'\n", "gyro.noise_radps"),
     ("[gyro]\nnoise_radps = -0.1\n", "greater than 0"),
     ("[arena]\nx_min_m = 1.0\nx_max_m = 1.0\n", "arena bounds"),
-    ("[[tof.sensors]]\nstream = 'tof9'\nangle_deg = 0\n", "tof1, tof2 or tof3"),
+    # Any rangefinder name is allowed (issue 15), but not one that names another stream.
+    ("[[tof.sensors]]\nstream = 'gyro'\nangle_deg = 0\n", "'gyro' names another stream"),
     ("this is not toml", "not valid TOML"),
     ("[init]\nblind_region_m = [0.4, -0.4, -1.1, -0.6]\n", "blind_region_m must be"),
     ("[arena]\nmargin_m = 2.0\n", "leaves no room"),
