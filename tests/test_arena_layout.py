@@ -12,7 +12,6 @@ from arenaloc.arena import Arena
 from arenaloc.config import load_config
 from arenaloc.errors import ArenalocError, InputError
 from arenaloc.estimator.batch import localize
-from arenaloc.estimator.init import parse_pose
 from arenaloc.evaluation.metrics import accuracy
 from arenaloc.io import load_log
 from arenaloc.simulation import simulate_config
@@ -53,11 +52,13 @@ def test_contains_is_the_polygon_not_its_bounding_box(l_robot):
 
 
 def test_start_checks_use_the_polygon(l_robot):
-    arena = load_config(l_robot).arena
-    assert parse_pose("-0.6,0.6,0", arena)[:2] == (-0.6, 0.6)
-    for pose in ("0.6,0.6,0", "-0.6,-0.3,0"):
-        with pytest.raises(ArenalocError, match="inside the outline and outside every obstacle"):
-            parse_pose(pose, arena)
+    from arenaloc.estimator.start import Start
+
+    config = load_config(l_robot)
+    assert Start.parse("-0.6,0.6,0", config).pose_m_rad[:2] == (-0.6, 0.6)
+    for pose in ("0.6,0.6,0", "-0.6,-0.3,0"):  # the missing quadrant; inside the obstacle
+        with pytest.raises(ArenalocError, match="not inside the arena walls"):
+            Start.parse(pose, config)
 
 
 def test_config_polygon_errors(tmp_path):

@@ -225,7 +225,7 @@ class ArenaConfig(_Model):
     The walls are the sides of ``outline`` (a polygon) and of each of ``obstacles``, plus any
     explicit ``walls``. When there is neither an outline nor walls, the rectangle of the bounds is
     used. Where the robot may be (start checks) is inside the outline and outside every obstacle
-    (:meth:`arenaloc.arena.Arena.contains`); without an outline, inside the walls' bounding box.
+    (:meth:`arenaloc.arena.Arena.contains`).
     """
 
     x_min_m: float = -1.22

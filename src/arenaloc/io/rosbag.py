@@ -309,6 +309,8 @@ def bag_topics(path: str | Path, config: EstimatorConfig) -> list[TopicInfo]:
 
     _require_rosbags("inspecting a bag")
     path = Path(path)
+    if not path.exists():
+        raise InputError(path, "no such file")
     topics = default_topics(config)
     uses: dict[str, list[str]] = {}
     for stream, topic in topics.items():
