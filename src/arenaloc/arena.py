@@ -23,6 +23,12 @@ import numpy as np
 from .config import ArenaConfig
 
 
+def _polygon_sides(vertices: np.ndarray) -> np.ndarray:
+    """The sides ``x0, y0, x1, y1`` of a closed polygon, (V, 4)."""
+    v = np.asarray(vertices, dtype=float).reshape(-1, 2)
+    return np.hstack([v, np.roll(v, -1, axis=0)])
+
+
 @dataclass(frozen=True)
 class Arena:
     """Wall segments, shape (W, 4): ``x0, y0, x1, y1`` in metres."""
@@ -33,6 +39,16 @@ class Arena:
         w = np.ascontiguousarray(self.walls, dtype=float).reshape(-1, 4)
         w.flags.writeable = False
         object.__setattr__(self, "walls", w)
+
+    @classmethod
+    def polygon(cls, outline: np.ndarray, obstacles: tuple[np.ndarray, ...] = (),
+                extra_walls: np.ndarray | None = None) -> Arena:
+        """An arena whose walls are the sides of the closed polygon ``outline`` and of each obstacle
+        polygon inside it (plus ``extra_walls``)."""
+        parts = [_polygon_sides(outline)] + [_polygon_sides(o) for o in obstacles]
+        if extra_walls is not None and len(extra_walls):
+            parts.append(np.asarray(extra_walls, dtype=float).reshape(-1, 4))
+        return cls(np.vstack(parts))
 
     @classmethod
     def rectangle(cls, x_min: float, x_max: float, y_min: float, y_max: float) -> Arena:
@@ -46,7 +62,10 @@ class Arena:
 
     @classmethod
     def from_config(cls, cfg: ArenaConfig) -> Arena:
-        """The arena a config describes (explicit segments, or the rectangle of its bounds)."""
+        """The arena a config describes (outline and obstacles, explicit segments, or the rectangle of its bounds)."""
+        if cfg.outline:
+            return cls.polygon(np.array(cfg.outline, dtype=float), tuple(np.array(o, dtype=float) for o in cfg.obstacles),
+                               np.array(cfg.walls, dtype=float).reshape(-1, 4))
         if cfg.walls:
             return cls(np.array(cfg.walls, dtype=float))
         return cls.rectangle(cfg.x_min_m, cfg.x_max_m, cfg.y_min_m, cfg.y_max_m)
