@@ -174,7 +174,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     _check_covariance(covariance)
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
-    P0 = initial_covariance(config, blind=blind)
+    P0 = start_covariance(log, config, x0, blind)
     start = time.perf_counter()
     if reference:
         X, P, frame, diag = _run_reference(events, rows_t, config, x0, P0, frame_yaw_offset_rad)
@@ -190,6 +190,19 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
                     float(frame[-1]) if frame.size else float(frame_yaw_offset_rad), frame,
                     clock_s=np.array(rows_t, dtype=float))
+
+
+def start_covariance(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool) -> np.ndarray:
+    """The filter's start covariance: :func:`arenaloc.estimator.init.blind_start_covariance` with the
+    heading uncertainty of the log's start window at ``x0`` for a blind start, the config's
+    :func:`~arenaloc.estimator.common.initial_covariance` otherwise."""
+    if not blind:
+        return initial_covariance(config)
+    from .init import blind_start_covariance, start_heading
+
+    x0 = np.asarray(x0, dtype=float)
+    pose = (float(x0[0]), float(x0[1]), float(x0[2])) if x0.size == 3 else (float(x0[0]), float(x0[3]), float(x0[YAW]))
+    return blind_start_covariance(config, start_heading(log, config, pose))
 
 
 def diagnostics_dict(diag: np.ndarray) -> dict[str, np.ndarray]:
@@ -259,7 +272,7 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
     _check_covariance(covariance)
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
-    est = Estimator(config, float(rows_t[0]), x0, initial_covariance(config, blind=blind),
+    est = Estimator(config, float(rows_t[0]), x0, start_covariance(log, config, x0, blind),
                     frame_yaw_offset_rad=frame_yaw_offset_rad)
     mode = {"full": 2, "diag": 1, "none": 0}[covariance]
     j = 0

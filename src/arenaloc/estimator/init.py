@@ -11,6 +11,7 @@ Three ways, as ``arenaloc run --init`` names them:
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,7 +20,8 @@ from ..config import ArenaConfig, EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from . import kernels
-from .state import N_FILTER
+from .common import initial_covariance, wrap_angle
+from .state import FRAME_YAW, N_FILTER, YAW
 
 
 def pose_from_truth(log: SensorLog) -> tuple[float, float, float]:
@@ -54,9 +56,10 @@ def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, floa
     return x, y, math.radians(yaw)
 
 
-def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray]:
-    """Median corrected range of each ToF sensor over the first ``offset_window_s`` seconds."""
-    sensors, ranges = [], []
+def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """Sensors with readings in the first ``offset_window_s`` seconds, the median corrected range
+    of each, and how many readings each median is of."""
+    sensors, ranges, counts = [], [], []
     t0 = float(log.t_s[0])
     for i, spec in enumerate(config.tof.sensors):
         stream = log.stream(spec.stream)
@@ -71,7 +74,14 @@ def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
         if m.sum() >= 2:
             sensors.append(i)
             ranges.append(float(np.median(v[m, 0])) - spec.range_bias_m)
-    return sensors, np.array(ranges)
+            counts.append(int(m.sum()))
+    return sensors, np.array(ranges), np.array(counts)
+
+
+def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray]:
+    """Median corrected range of each ToF sensor over the first ``offset_window_s`` seconds."""
+    sensors, ranges, _ = _start_window(log, config)
+    return sensors, ranges
 
 
 def _range_residuals(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
@@ -199,6 +209,114 @@ def pose_cost(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ra
     return _robust_cost(_range_residuals(config, walls, sensors, ranges, x_m, y_m, yaw_rad))
 
 
+@dataclass(frozen=True)
+class HeadingPosterior:
+    """What a set of ranges taken at one pose says about the heading, position profiled out.
+
+    Attributes
+    ----------
+    yaw_rad : float
+        Posterior mean of the sensors' heading.
+    std_rad : float
+        Its posterior standard deviation.
+    x_m, y_m : float
+        The position that best fits the ranges at that heading.
+    """
+
+    yaw_rad: float
+    std_rad: float
+    x_m: float
+    y_m: float
+
+
+#: Step of the heading grid of :func:`heading_posterior` [rad] (the coursework's fine scan).
+HEADING_STEP_RAD = math.radians(0.05)
+#: Standard deviation of a median of ``n`` Gaussian readings is ``MEDIAN_EFFICIENCY sigma / sqrt(n)``.
+MEDIAN_EFFICIENCY = math.sqrt(math.pi / 2.0)
+
+
+def heading_posterior(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
+                      range_std_m: np.ndarray, pose: tuple[float, float, float],
+                      half_width_rad: float) -> HeadingPosterior:
+    """Posterior of the heading given one range per ToF sensor, on a grid around ``pose``.
+
+    For each heading ``psi`` on a :data:`HEADING_STEP_RAD` grid within ``half_width_rad`` of
+    ``pose``'s, the position is fitted by least squares, and the profile cost
+    ``c(psi) = sum_i ((z_i - h_i(x, y, psi)) / sigma_i)^2`` gives the likelihood
+    ``exp(-c / 2)``; with a flat prior on the window its mean and standard deviation are the
+    heading estimate and its uncertainty.
+
+    This is the Fisher information of the fit made honest where the Jacobian is not: with beams
+    square to the walls a range depends on the heading through ``1 / cos`` only, so its first
+    derivative vanishes and the linearised (Cramer-Rao) standard deviation would be infinite,
+    while the ranges do bound the heading, to about ``sqrt(2 sigma / width)`` (about 2 degrees for
+    1 cm readings in a 2.4 m arena). An oblique start, where the derivative is large, gets the
+    Cramer-Rao value (a few tenths of a degree). Two headings mirrored about the square one
+    (which fit equally well) fall in one window; the mean lies between them and the standard
+    deviation covers both.
+    """
+    from scipy.optimize import least_squares
+
+    x, y, yaw = pose
+    offsets = np.arange(-half_width_rad, half_width_rad + 1e-12, HEADING_STEP_RAD)
+    costs = np.empty(offsets.size)
+    positions = np.empty((offsets.size, 2))
+    centre = int(np.argmin(np.abs(offsets)))
+    # Warm starts outward from the centre: the position moves little with the heading.
+    for order in (range(centre, offsets.size), range(centre, -1, -1)):
+        p = np.array([x, y])
+        for k in order:
+            fit = least_squares(lambda q: _range_residuals(config, walls, sensors, ranges, q[0], q[1],
+                                                           yaw + offsets[k]) / range_std_m, p, method="lm")
+            p = fit.x
+            costs[k], positions[k] = float(np.sum(fit.fun**2)), p
+    w = np.exp(-0.5 * (costs - costs.min()))
+    w /= w.sum()
+    mean = float(np.sum(w * offsets))
+    std = math.sqrt(float(np.sum(w * (offsets - mean) ** 2)))
+    k = int(np.argmin(np.abs(offsets - mean)))
+    return HeadingPosterior(wrap_angle(yaw + mean), std, float(positions[k, 0]), float(positions[k, 1]))
+
+
+def start_heading(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float]) -> HeadingPosterior:
+    """:func:`heading_posterior` of the start window's median ranges around a blind start pose.
+
+    Every reading of the window counts: the robot is still, so each sensor's median range has the
+    standard deviation of a median of ``n`` readings of its ``noise_m``. The window is
+    ``+-init.blind_yaw_std_deg`` around ``pose``'s heading.
+    """
+    walls = Arena.from_config(config.arena).walls
+    sensors, ranges, counts = _start_window(log, config)
+    if len(sensors) < 2:
+        raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
+                            f"in the first {config.init.offset_window_s:g} s")
+    noise = np.array([config.tof.sensors[i].noise_m for i in sensors])
+    return heading_posterior(config, walls, sensors, ranges, MEDIAN_EFFICIENCY * noise / np.sqrt(counts), pose,
+                             math.radians(config.init.blind_yaw_std_deg))
+
+
+#: Standard deviation of the blind start's heading in its own frame [rad]: that frame is defined
+#: by the start heading, so this is zero but for keeping the covariance positive definite.
+START_FRAME_YAW_STD_RAD = math.radians(0.01)
+
+
+def blind_start_covariance(config: EstimatorConfig, heading: HeadingPosterior) -> np.ndarray:
+    """Start covariance (10x10) of a blind start whose heading is ``heading``.
+
+    A blind start defines the estimate's frame by its start heading, as a motion-capture start
+    defines it by the rigid body's: the heading then has (almost) no uncertainty in its own frame,
+    and how well the start window knew it, ``heading.std_rad``, is the uncertainty of the
+    sensors' frame relative to it (``FRAME_YAW``). The filter then carries the heading by the
+    gyro, and evidence from the ToF beams and the accelerometer about the sensors' heading moves
+    the frame offset, not the heading, until the robot has turned enough for them to tell, just
+    as with a known start. The other states start as :func:`initial_covariance` has them blind.
+    """
+    P = initial_covariance(config, blind=True)
+    P[YAW, YAW] = START_FRAME_YAW_STD_RAD**2
+    P[FRAME_YAW, FRAME_YAW] = heading.std_rad**2
+    return P
+
+
 def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4) -> list[tuple[float, float, float]]:
     """Start poses that explain the first ToF readings, best first, within ``blind_region_m``.
 
@@ -206,7 +324,8 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
     to a millimetre (the real task1_1 start has a second exact solution 17 degrees off).
     :func:`fit_poses` from headings every 10 degrees collects the distinct solutions whose robust
     cost is close to the best; the caller decides between them once the robot moves
-    (:func:`arenaloc.estimator.batch.localize`).
+    (:func:`arenaloc.estimator.batch.localize`). Each is then moved to the mean of its
+    :func:`start_heading` posterior (fits mirrored about a square heading become one start).
     """
     walls = Arena.from_config(config.arena).walls
     sensors, ranges = _start_ranges(log, config)
@@ -215,7 +334,13 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
                             f"in the first {config.init.offset_window_s:g} s")
     fits = fit_poses(config, walls, sensors, ranges, tuple(config.init.blind_region_m),
                      np.radians(np.arange(-180.0, 180.0, 10.0)), max_candidates)
-    return [(px, py, pyaw) for _, px, py, pyaw in fits]
+    out: list[tuple[float, float, float]] = []
+    for _, px, py, pyaw in fits:
+        h = start_heading(log, config, (px, py, pyaw))
+        if all(math.hypot(h.x_m - q[0], h.y_m - q[1]) > 0.03 or abs(math.remainder(h.yaw_rad - q[2], 2 * math.pi))
+               > math.radians(2) for q in out):
+            out.append((h.x_m, h.y_m, h.yaw_rad))
+    return out
 
 
 def blind_pose(log: SensorLog, config: EstimatorConfig) -> tuple[float, float, float]:
