@@ -56,10 +56,18 @@ def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, floa
     return x, y, math.radians(yaw)
 
 
-def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray, np.ndarray]:
-    """Sensors with readings in the first ``offset_window_s`` seconds, the median corrected range
-    of each, and how many readings each median is of."""
-    sensors, ranges, counts = [], [], []
+#: Readings of the start window farther than this many ``noise_m`` from their sensor's median
+#: are not of the start pose (a reflection, a person walking by) and are left out of its mean.
+INLIER_SIGMAS = 3.0
+
+
+def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray]:
+    """ToF readings of the first ``offset_window_s`` seconds, per sensor with at least two.
+
+    Returns the sensors, the median corrected range of each, the mean of its readings within
+    :data:`INLIER_SIGMAS` ``noise_m`` of that median, and how many readings that mean is of.
+    """
+    sensors, medians, means, counts = [], [], [], []
     t0 = float(log.t_s[0])
     for i, spec in enumerate(config.tof.sensors):
         stream = log.stream(spec.stream)
@@ -72,15 +80,19 @@ def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
             m &= (v[:, 0] >= config.tof.min_range_m) & (v[:, 0] <= config.tof.max_range_m)
             m &= np.isin(v[:, 3], config.tof.valid_status) & ~(v[:, 2] < config.tof.min_signal_kcps)
         if m.sum() >= 2:
+            z = v[m, 0] - spec.range_bias_m
+            median = float(np.median(z))
+            inliers = z[np.abs(z - median) <= INLIER_SIGMAS * spec.noise_m]
             sensors.append(i)
-            ranges.append(float(np.median(v[m, 0])) - spec.range_bias_m)
-            counts.append(int(m.sum()))
-    return sensors, np.array(ranges), np.array(counts)
+            medians.append(median)
+            means.append(float(np.mean(inliers)))
+            counts.append(int(inliers.size))
+    return sensors, np.array(medians), np.array(means), np.array(counts)
 
 
 def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray]:
     """Median corrected range of each ToF sensor over the first ``offset_window_s`` seconds."""
-    sensors, ranges, _ = _start_window(log, config)
+    sensors, ranges, _, _ = _start_window(log, config)
     return sensors, ranges
 
 
@@ -231,8 +243,6 @@ class HeadingPosterior:
 
 #: Step of the heading grid of :func:`heading_posterior` [rad] (the coursework's fine scan).
 HEADING_STEP_RAD = math.radians(0.05)
-#: Standard deviation of a median of ``n`` Gaussian readings is ``MEDIAN_EFFICIENCY sigma / sqrt(n)``.
-MEDIAN_EFFICIENCY = math.sqrt(math.pi / 2.0)
 
 
 def heading_posterior(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
@@ -281,17 +291,18 @@ def heading_posterior(config: EstimatorConfig, walls: np.ndarray, sensors: list[
 def start_heading(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float]) -> HeadingPosterior:
     """:func:`heading_posterior` of the start window's median ranges around a blind start pose.
 
-    Every reading of the window counts: the robot is still, so each sensor's median range has the
-    standard deviation of a median of ``n`` readings of its ``noise_m``. The window is
+    Every reading of the window counts: the robot is still, so the likelihood of a sensor's ``n``
+    readings is that of their mean with standard deviation ``noise_m / sqrt(n)`` (readings far
+    from the median left out, see :data:`INLIER_SIGMAS`). The window is
     ``+-init.blind_yaw_std_deg`` around ``pose``'s heading.
     """
     walls = Arena.from_config(config.arena).walls
-    sensors, ranges, counts = _start_window(log, config)
+    sensors, _, ranges, counts = _start_window(log, config)
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
                             f"in the first {config.init.offset_window_s:g} s")
     noise = np.array([config.tof.sensors[i].noise_m for i in sensors])
-    return heading_posterior(config, walls, sensors, ranges, MEDIAN_EFFICIENCY * noise / np.sqrt(counts), pose,
+    return heading_posterior(config, walls, sensors, ranges, noise / np.sqrt(counts), pose,
                              math.radians(config.init.blind_yaw_std_deg))
 
 

@@ -51,10 +51,20 @@ class Accuracy:
     yaw_samples: int
     excluded_position_rows: int
     excluded_yaw_rows: int
+    yaw_frame_offset_deg: float = float("nan")
+    yaw_aligned_rmse_deg: float = float("nan")
+    yaw_aligned_max_deviation_deg: float = float("nan")
+    rpe_yaw_rmse_deg: float = float("nan")
+    yaw_std_after_start_deg: float = float("nan")
+    yaw_nees_mean: float = float("nan")
 
     def to_dict(self) -> dict:
         """Plain dict."""
         return asdict(self)
+
+
+#: Rows this long after the first valid ground-truth row are "after the start" [s].
+AFTER_START_S = 1.0
 
 
 def position_error_m(X_est: np.ndarray, truth: GroundTruth) -> np.ndarray:
@@ -68,18 +78,88 @@ def yaw_error_deg(X_est: np.ndarray, truth: GroundTruth) -> np.ndarray:
     return wrap_deg(np.degrees(X_est[:, YAW] - truth.yaw_rad()))
 
 
+def frame_offset_rad(yaw_error_rad: np.ndarray) -> float:
+    """The best constant offset between an estimate's and the truth's heading frames [rad].
+
+    The circular mean ``atan2(mean sin e, mean cos e)`` of the yaw errors ``e`` (non-finite ones
+    skipped): the rotation evo's SE(2)/SO(2) alignment finds for the heading alone. NaN when no
+    error is finite.
+    """
+    e = np.asarray(yaw_error_rad, dtype=float)
+    e = e[np.isfinite(e)]
+    if e.size == 0:
+        return float("nan")
+    return float(np.arctan2(np.mean(np.sin(e)), np.mean(np.cos(e))))
+
+
+def aligned_yaw_error_deg(X_est: np.ndarray, truth: GroundTruth) -> tuple[np.ndarray, float]:
+    """Yaw error per row after removing the best constant frame offset, and that offset [deg].
+
+    A motion-capture rigid body's heading differs from the robot's sensor frame by a constant
+    that changes between sessions and that no sensor sees; a blind start's frame differs from
+    the arena's by its start heading's error. The fair measure of how well the filter tracks the
+    heading is the error about that constant (:func:`frame_offset_rad`), wrapped to (-180, 180].
+    """
+    e = wrap_rad(X_est[:, YAW] - truth.yaw_rad())
+    offset = frame_offset_rad(e)
+    return np.degrees(wrap_rad(e - offset)), float(np.degrees(offset))
+
+
+def yaw_nees_in_start_frame(X_est: np.ndarray, P_est: np.ndarray, truth: GroundTruth,
+                            start_s: float = AFTER_START_S) -> np.ndarray:
+    """Yaw NEES per row in the start's frame: ``(e - e_0)^2 / P_yaw`` (NaN where truth is invalid).
+
+    ``e`` is the wrapped yaw error and ``e_0`` its circular mean over the first ``start_s``
+    seconds of valid ground truth: the offset between the estimate's frame and the truth's,
+    which no sensor sees (about zero for a start from ground truth; the start heading's error for
+    a blind start, whose frame its start heading defines); a mean, not the first row alone, so
+    that one noisy motion-capture row does not set it. ``P_est`` is (N, 8, 8) or its diagonal
+    (N, 8). Mean 1 for a consistent filter.
+    """
+    e = wrap_rad(X_est[:, YAW] - truth.yaw_rad())
+    out = np.full(e.shape, np.nan)
+    ok = np.isfinite(e)
+    if not ok.any():
+        return out
+    t = np.asarray(truth.t_s, dtype=float)
+    var = P_est[:, YAW, YAW] if P_est.ndim == 3 else P_est[:, YAW]
+    d = wrap_rad(e - frame_offset_rad(np.where(t <= t[np.argmax(ok)] + start_s, e, np.nan)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out[ok] = d[ok] ** 2 / var[ok]
+    return out
+
+
 def _rms(a: np.ndarray) -> float:
     a = a[np.isfinite(a)]
     return float(np.sqrt(np.mean(a**2))) if a.size else float("nan")
 
 
-def accuracy(X_est: np.ndarray, truth: GroundTruth) -> Accuracy:
-    """Position and yaw RMSE, max and final position error."""
+def accuracy(X_est: np.ndarray, truth: GroundTruth, P_est: np.ndarray | None = None) -> Accuracy:
+    """Position and yaw RMSE, max and final position error; the frame-aligned yaw figures.
+
+    ``yaw_aligned_rmse_deg`` is the RMSE of :func:`aligned_yaw_error_deg` (offset
+    ``yaw_frame_offset_deg``), ``yaw_aligned_max_deviation_deg`` its largest magnitude from
+    :data:`AFTER_START_S` after the first valid truth row on, ``rpe_yaw_rmse_deg`` the 1-s
+    relative pose error's rotation part (:func:`rpe_se2`). With the estimate's covariance
+    ``P_est`` ((N, 8, 8) or its diagonal (N, 8)): ``yaw_std_after_start_deg``, the yaw standard
+    deviation at the first row :data:`AFTER_START_S` after the start, and ``yaw_nees_mean``, the
+    mean of :func:`yaw_nees_in_start_frame`; NaN without it.
+    """
     pe = position_error_m(X_est, truth)
     ye = yaw_error_deg(X_est, truth)
     pok = np.isfinite(pe)
     yok = np.isfinite(ye)
     pe_ok = pe[pok]
+    aligned, offset = aligned_yaw_error_deg(X_est, truth)
+    t = np.asarray(truth.t_s, dtype=float)
+    after = yok & (t >= t[np.argmax(yok)] + AFTER_START_S) if yok.any() else yok
+    _, rpe_yaw, _ = rpe_se2(X_est, truth, t)
+    yaw_std = nees_yaw = float("nan")
+    if P_est is not None and after.any():
+        var = P_est[:, YAW, YAW] if P_est.ndim == 3 else P_est[:, YAW]
+        yaw_std = float(np.degrees(np.sqrt(var[np.argmax(after)])))
+        n = yaw_nees_in_start_frame(X_est, P_est, truth)
+        nees_yaw = float(np.mean(n[np.isfinite(n)])) if np.isfinite(n).any() else float("nan")
     return Accuracy(
         position_rmse_m=_rms(pe),
         yaw_rmse_deg=_rms(ye),
@@ -89,6 +169,12 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth) -> Accuracy:
         yaw_samples=int(yok.sum()),
         excluded_position_rows=int((~pok).sum()),
         excluded_yaw_rows=int((~yok).sum()),
+        yaw_frame_offset_deg=offset,
+        yaw_aligned_rmse_deg=_rms(aligned),
+        yaw_aligned_max_deviation_deg=float(np.max(np.abs(aligned[after]))) if after.any() else float("nan"),
+        rpe_yaw_rmse_deg=rpe_yaw,
+        yaw_std_after_start_deg=yaw_std,
+        yaw_nees_mean=nees_yaw,
     )
 
 
@@ -243,7 +329,7 @@ def sensor_stats(diagnostics: dict[str, np.ndarray]) -> list[SensorStats]:
 def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_s: np.ndarray,
              diagnostics: dict[str, np.ndarray] | None = None, rpe_delta_s: float = 1.0) -> Evaluation:
     """All metrics of one run against ground truth."""
-    acc = accuracy(X_est, truth)
+    acc = accuracy(X_est, truth, P_est)
     d = X_est[:, [X, Y]] - truth.position_m[:, :2]
     ye = yaw_error_deg(X_est, truth)
     pe = position_error_m(X_est, truth)

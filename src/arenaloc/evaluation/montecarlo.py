@@ -79,3 +79,70 @@ def monte_carlo(config: EstimatorConfig, seeds: Iterable[int] = range(50), scena
                      accuracy(est.X, log.ground_truth).position_rmse_m, elapsed))
     cols = np.array(rows, dtype=float).reshape(-1, 5).T
     return MonteCarlo(seeds, *cols)
+
+
+@dataclass(frozen=True)
+class BlindHeading:
+    """How well blind starts know their heading, per simulated run (one entry per seed).
+
+    Attributes
+    ----------
+    seeds : tuple of int
+    start_error_deg : ndarray
+        The blind start's heading less the true heading at the first row (the simulator's truth
+        is the sensors' own heading, so this is the error no later reading can remove from the
+        estimate's frame).
+    start_std_deg : ndarray
+        The heading standard deviation the start reported
+        (:func:`arenaloc.estimator.init.start_heading`).
+    yaw_nees : ndarray
+        Mean yaw NEES of the run in the start's frame
+        (:func:`arenaloc.evaluation.metrics.yaw_nees_in_start_frame`).
+    aligned_yaw_rmse_deg, position_rmse_m : ndarray
+        Frame-aligned yaw RMSE and position RMSE of the run.
+    """
+
+    seeds: tuple[int, ...]
+    start_error_deg: np.ndarray
+    start_std_deg: np.ndarray
+    yaw_nees: np.ndarray
+    aligned_yaw_rmse_deg: np.ndarray
+    position_rmse_m: np.ndarray
+
+    @property
+    def start_nees(self) -> float:
+        """Mean of ``(start error / start std)^2`` over the runs: 1 for an honest start std."""
+        return float(np.mean((self.start_error_deg / self.start_std_deg) ** 2))
+
+    @property
+    def start_nees_band(self) -> tuple[float, float]:
+        """Two-sided 95% band of :attr:`start_nees` for this many runs (chi-square, N dof, over N)."""
+        from scipy.stats import chi2
+
+        n = len(self.seeds)
+        lower, upper = chi2.ppf([0.025, 0.975], n) / n
+        return float(lower), float(upper)
+
+
+def blind_heading(config: EstimatorConfig, seeds: Iterable[int] = range(50), scenario: str = "circuit") -> BlindHeading:
+    """Simulate ``scenario`` for each seed, run ``localize(log, config, "blind")``, collect the
+    start heading's error and reported standard deviation and the run's yaw figures."""
+    from ..estimator.batch import localize
+    from ..estimator.init import start_heading
+
+    from ..simulation import simulate
+
+    seeds = tuple(seeds)
+    rows = []
+    for seed in seeds:
+        log = simulate(scenario, seed=seed)
+        est = localize(log, config, "blind")
+        truth = log.ground_truth
+        x, y, yaw = (float(v) for v in est.x0[:3])
+        first = int(np.argmax(np.isfinite(truth.yaw_rad())))
+        acc = accuracy(est.X, truth, est.P)
+        rows.append((np.degrees(wrap_rad(yaw - truth.yaw_rad()[first])),
+                     np.degrees(start_heading(log, config, (x, y, yaw)).std_rad),
+                     acc.yaw_nees_mean, acc.yaw_aligned_rmse_deg, acc.position_rmse_m))
+    cols = np.array(rows, dtype=float).reshape(-1, 5).T
+    return BlindHeading(seeds, *cols)
