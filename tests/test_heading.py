@@ -1,0 +1,174 @@
+"""Heading without ground truth: the blind start's heading posterior, the frame-aligned yaw figures.
+
+The start search's heading uncertainty is checked against the Cramer-Rao bound where the ranges
+see the heading to first order, against the 1/cos geometry where they do not, and against its
+own errors on simulated runs; the real logs' blind runs against the issue's bars (frame-aligned
+yaw RMSE, deviation from the run's own offset, position RMSE no worse than before).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from arenaloc.arena import Arena
+from arenaloc.config import default_config
+from arenaloc.estimator import init
+from arenaloc.estimator.batch import localize, start_covariance
+from arenaloc.estimator.state import FRAME_YAW, YAW
+from arenaloc.evaluation.metrics import (
+    accuracy,
+    aligned_yaw_error_deg,
+    frame_offset_rad,
+    yaw_nees_in_start_frame,
+)
+from arenaloc.log import GroundTruth
+
+from .conftest import TASK_LOGS, needs_data
+
+SENSORS = [0, 1, 2]
+
+
+def _exact_ranges(config, walls, x, y, yaw):
+    """The three ToF ranges the model predicts at a pose (residuals against zero ranges, negated)."""
+    return -init._range_residuals(config, walls, SENSORS, np.zeros(3), x, y, yaw)
+
+
+def _cramer_rao_yaw_std(config, walls, pose, std_m):
+    """Linearised heading standard deviation of a 3-range, 3-unknown fit (numerical Jacobian)."""
+    J = np.empty((3, 3))
+    for k in range(3):
+        step = np.zeros(3)
+        step[k] = 1e-6
+        J[:, k] = (_exact_ranges(config, walls, *(np.array(pose) + step))
+                   - _exact_ranges(config, walls, *(np.array(pose) - step))) / 2e-6
+    W = np.diag(1.0 / std_m**2)
+    return math.sqrt(np.linalg.inv(J.T @ W @ J)[2, 2])
+
+
+def test_an_oblique_start_gets_the_cramer_rao_heading_std():
+    """Beams meeting the walls at 20 degrees see the heading to first order: where the posterior is
+    narrow enough for the ranges to be linear in the heading over it (a few mm), its std is the
+    linearised (Fisher) one, and its mean the true heading. (Over a degree the profile is skewed:
+    with 3 mm per range it is 27% wider than the linearised std.)"""
+    config = default_config()
+    walls = Arena.from_config(config.arena).walls
+    pose = (0.05, -0.85, math.radians(-70.0))
+    std_m = np.full(3, 0.001)
+    post = init.heading_posterior(config, walls, SENSORS, _exact_ranges(config, walls, *pose), std_m,
+                                  (pose[0] + 0.01, pose[1] - 0.01, pose[2] + math.radians(1.0)), math.radians(5.0))
+    bound = _cramer_rao_yaw_std(config, walls, pose, std_m)
+    assert 0.1 < math.degrees(bound) < 0.5  # the case is oblique, not degenerate
+    assert post.std_rad == pytest.approx(bound, rel=0.1)
+    assert abs(post.yaw_rad - pose[2]) < 0.1 * bound
+    assert math.hypot(post.x_m - pose[0], post.y_m - pose[1]) < 1e-3
+
+
+def test_a_square_start_is_bounded_by_the_one_over_cos_geometry():
+    """Beams square to the walls: the first derivative vanishes (Cramer-Rao says nothing), yet the
+    ranges bound the heading to about sqrt(2 sigma / width); the posterior says so, centred on the
+    square heading, and a heading mirrored about it fits equally and is covered."""
+    config = default_config()
+    walls = Arena.from_config(config.arena).walls
+    pose = (0.02, -0.9, -math.pi / 2)
+    sigma = 0.01 / math.sqrt(10)
+    post = init.heading_posterior(config, walls, SENSORS, _exact_ranges(config, walls, *pose), np.full(3, sigma),
+                                  pose, math.radians(5.0))
+    width_m = config.arena.x_max_m - config.arena.x_min_m
+    scale = math.sqrt(2 * sigma / width_m)
+    assert 0.5 * scale < post.std_rad < 2.0 * scale, (math.degrees(post.std_rad), math.degrees(scale))
+    assert abs(post.yaw_rad - pose[2]) < math.radians(0.1)
+    # A true heading 1.5 deg off square, searched from the square one: the mean stays between the
+    # mirror images and the std covers the true one.
+    tilted = (pose[0], pose[1], pose[2] + math.radians(1.5))
+    post = init.heading_posterior(config, walls, SENSORS, _exact_ranges(config, walls, *tilted), np.full(3, sigma),
+                                  pose, math.radians(5.0))
+    assert abs(post.yaw_rad - tilted[2]) < 1.5 * post.std_rad
+
+
+def test_a_blind_start_defines_its_frame_and_moves_its_uncertainty_to_the_frame_offset():
+    config = default_config()
+    heading = init.HeadingPosterior(-1.5, math.radians(2.0), 0.0, -0.9)
+    P = init.blind_start_covariance(config, heading)
+    assert P[FRAME_YAW, FRAME_YAW] == pytest.approx(math.radians(2.0) ** 2)
+    assert P[YAW, YAW] == pytest.approx(init.START_FRAME_YAW_STD_RAD**2)
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+
+
+def _truth(yaw_deg, dt_s=0.005):
+    n = len(yaw_deg)
+    half = np.radians(np.asarray(yaw_deg, dtype=float)) / 2
+    quat = np.column_stack([np.cos(half), np.zeros(n), np.zeros(n), np.sin(half)])
+    return GroundTruth(np.arange(n) * dt_s, np.zeros((n, 3)), quat)
+
+
+def test_frame_offset_is_the_circular_mean():
+    e = np.radians([179.0, -179.0, 178.0, -178.0, np.nan])
+    assert abs(math.remainder(frame_offset_rad(e) - math.pi, 2 * math.pi)) < 1e-12
+    assert math.isnan(frame_offset_rad(np.array([np.nan])))
+
+
+def test_aligned_yaw_figures_remove_a_constant_offset_only():
+    """An estimate 7 deg off the truth's frame, plus a 1-deg bump 3 s in: the aligned error is the
+    bump about its mean, the offset 7 deg; the max deviation counts from 1 s after the start."""
+    t = np.arange(2000) * 0.005
+    true_yaw = 170.0 + 20.0 * np.sin(t)  # crosses +-180
+    bump = np.where((t > 3.0) & (t < 3.5), 1.0, 0.0)
+    truth = _truth(true_yaw)
+    X = np.zeros((t.size, 8))
+    X[:, YAW] = np.radians(true_yaw + 7.0 + bump)
+    aligned, offset = aligned_yaw_error_deg(X, truth)
+    assert offset == pytest.approx(7.0 + bump.mean(), abs=1e-3)
+    np.testing.assert_allclose(aligned, bump - bump.mean(), atol=1e-3)
+    P = np.zeros((t.size, 8))
+    P[:, YAW] = np.radians(0.5) ** 2
+    a = accuracy(X, truth, P)
+    assert a.yaw_aligned_rmse_deg == pytest.approx(np.sqrt(np.mean((bump - bump.mean()) ** 2)), abs=1e-3)
+    assert a.yaw_aligned_max_deviation_deg == pytest.approx(1.0 - bump.mean(), abs=1e-3)
+    assert a.yaw_std_after_start_deg == pytest.approx(0.5)
+    # In the start's frame the offset is the first second's, 7 deg: the NEES is the bump's alone.
+    n = yaw_nees_in_start_frame(X, P, truth)
+    np.testing.assert_allclose(n, (bump / 0.5) ** 2, atol=1e-6)
+    assert a.yaw_nees_mean == pytest.approx(np.mean((bump / 0.5) ** 2), abs=1e-6)
+    assert math.isnan(accuracy(X, truth).yaw_nees_mean)  # without P, no NEES
+
+
+def test_blind_start_heading_std_is_consistent_on_the_simulator():
+    """Blind starts on simulated circuits (the truth is the sensors' heading): the start heading's
+    errors against the std it reports are chi-square, and the run's yaw in the start frame is
+    consistent. Six seeds here; benchmarks/blind_heading.py runs 50."""
+    from arenaloc.evaluation.montecarlo import blind_heading
+    from arenaloc.simulation import matched_config
+
+    b = blind_heading(matched_config(), range(6))
+    lower, upper = b.start_nees_band
+    assert lower < b.start_nees < upper, (b.start_error_deg, b.start_std_deg)
+    assert np.all(np.abs(b.start_error_deg) < 3 * b.start_std_deg)
+    assert 0.3 < float(np.mean(b.yaw_nees)) < 3.0, b.yaw_nees
+    assert np.all(b.aligned_yaw_rmse_deg < 0.3), b.aligned_yaw_rmse_deg
+
+
+#: Position RMSE of ``--init blind`` before this start search (main at dde9a49), the bar's reference [m].
+BLIND_POSITION_RMSE_BEFORE_M = {"task1_1": 0.008157, "task1_2": 0.007585, "task2_1": 0.008952,
+                                "task2_2": 0.008762, "task2_3": 0.009856}
+
+
+@needs_data
+@pytest.mark.parametrize("name", TASK_LOGS)
+def test_blind_heading_on_the_real_logs(real_logs, name):
+    """The issue's bars: frame-aligned yaw RMSE <= 0.3 deg on straight-line logs and <= 0.6 deg on
+    circuits, within 1 deg of the run's own offset after the first second on the straight-line
+    logs, and position RMSE no worse than before by more than 0.2 mm."""
+    log = real_logs[name]
+    est = localize(log, default_config(), "blind")
+    a = accuracy(est.X, log.ground_truth, est.P)
+    straight = name.startswith("task1")
+    assert a.yaw_aligned_rmse_deg <= (0.3 if straight else 0.6), a
+    if straight:
+        assert a.yaw_aligned_max_deviation_deg <= 1.0, a
+    assert a.position_rmse_m <= BLIND_POSITION_RMSE_BEFORE_M[name] + 0.0002, a
+    # The start covariance run_estimator used is the start window's heading posterior.
+    P0 = start_covariance(log, default_config(), est.x0, blind=True)
+    assert 0.1 < math.degrees(math.sqrt(P0[FRAME_YAW, FRAME_YAW])) < 5.0
