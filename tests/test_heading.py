@@ -172,3 +172,14 @@ def test_blind_heading_on_the_real_logs(real_logs, name):
     # The start covariance run_estimator used is the start window's heading posterior.
     P0 = start_covariance(log, default_config(), est.x0, blind=True)
     assert 0.1 < math.degrees(math.sqrt(P0[FRAME_YAW, FRAME_YAW])) < 5.0
+
+
+def test_the_report_shows_the_heading_figures():
+    from arenaloc.evaluation.report import heading_table
+
+    t = np.arange(400) * 0.005
+    truth = _truth(10.0 * t)
+    X = np.zeros((t.size, 8))
+    X[:, YAW] = np.radians(10.0 * t + 3.0)
+    html = heading_table(accuracy(X, truth))
+    assert "3.00" in html and "RPE yaw" in html and html.count("<tr>") == 7

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..estimator.batch import Estimate
 from ..log import SensorLog
-from .metrics import CHI2_95_1DOF, CHI2_95_3DOF, Evaluation
+from .metrics import CHI2_95_1DOF, CHI2_95_3DOF, Accuracy, Evaluation
 
 STYLE = """
 body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1100px; color: #222; }
@@ -60,6 +60,23 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+def heading_table(a: Accuracy) -> str:
+    """HTML table of what the run knows of its heading (see :func:`arenaloc.evaluation.metrics.accuracy`).
+
+    The frame-aligned figures are the fair ones for a blind start, whose frame its start heading
+    defines, and for a start from motion capture, whose rigid body's heading differs from the
+    sensors' by a constant no sensor sees.
+    """
+    return _table(["heading", "value"], [
+        ["best constant frame offset, estimate less truth [deg]", _f(a.yaw_frame_offset_deg, 2)],
+        ["yaw RMSE after removing that offset [deg]", _f(a.yaw_aligned_rmse_deg, 2)],
+        ["largest deviation from that offset after the first second [deg]", _f(a.yaw_aligned_max_deviation_deg, 2)],
+        ["RPE yaw over 1 s [deg]", _f(a.rpe_yaw_rmse_deg, 3)],
+        ["yaw std 1 s after the start [deg]", _f(a.yaw_std_after_start_deg, 2)],
+        ["yaw NEES in the start's frame, mean (1 if consistent)", _f(a.yaw_nees_mean, 2)],
+    ])
+
+
 def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls: np.ndarray, n_tof: int) -> str:
     """HTML of one log's report."""
     from . import plots
@@ -88,6 +105,7 @@ def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls
              f"{a.excluded_position_rows} / {a.excluded_yaw_rows}"],
             ["ground-truth glitch rows (lag before a jump)", str(evaluation.glitch_rows)],
         ]))
+        parts.append(heading_table(a))
         parts.append(_table(["segment", "rows", "position RMSE [m]"],
                             [[k, str(evaluation.segment_rows[k]), _f(v)] for k, v in evaluation.segment_rmse_m.items()]))
         parts.append("<h2>Consistency</h2>")
