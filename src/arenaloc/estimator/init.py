@@ -245,6 +245,32 @@ class HeadingPosterior:
 HEADING_STEP_RAD = math.radians(0.05)
 
 
+def _fit_position(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
+                  range_std_m: np.ndarray, p0: np.ndarray, yaw: float, max_steps: int = 8) -> tuple[np.ndarray, float]:
+    """Weighted least-squares position at a fixed heading by Gauss-Newton, and its cost
+    ``sum(((z - h) / sigma)^2)``. A range is linear in the position while its beam stays on one
+    wall, so one or two steps converge."""
+    walls = np.ascontiguousarray(walls, dtype=float)
+    state = np.zeros(N_FILTER)
+    H = np.empty(N_FILTER)
+    p = np.array(p0, dtype=float)
+    r = np.empty(len(sensors))
+    J = np.empty((len(sensors), 2))
+    for _ in range(max_steps):
+        state[0], state[3], state[6] = p[0], p[1], yaw
+        for k, i in enumerate(sensors):
+            spec = config.tof.sensors[i]
+            h, _ = kernels.tof_model(state, H, walls, math.radians(spec.angle_deg), spec.lever_x_m, spec.lever_y_m, 0.0)
+            # No wall hit: a residual as _range_residuals scores it, and no pull on the position.
+            r[k], J[k] = ((ranges[k] - h, (H[0], H[3])) if math.isfinite(h) else (10.0, (0.0, 0.0)))
+        rw, Jw = r / range_std_m, J / range_std_m[:, None]
+        step, *_ = np.linalg.lstsq(Jw, rw, rcond=None)  # h = H p: the residual falls by H step
+        if np.hypot(*step) < 1e-7:
+            break
+        p = p + step
+    return p, float(np.sum(rw**2))
+
+
 def heading_posterior(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
                       range_std_m: np.ndarray, pose: tuple[float, float, float],
                       half_width_rad: float) -> HeadingPosterior:
@@ -265,8 +291,6 @@ def heading_posterior(config: EstimatorConfig, walls: np.ndarray, sensors: list[
     (which fit equally well) fall in one window; the mean lies between them and the standard
     deviation covers both.
     """
-    from scipy.optimize import least_squares
-
     x, y, yaw = pose
     offsets = np.arange(-half_width_rad, half_width_rad + 1e-12, HEADING_STEP_RAD)
     costs = np.empty(offsets.size)
@@ -276,10 +300,8 @@ def heading_posterior(config: EstimatorConfig, walls: np.ndarray, sensors: list[
     for order in (range(centre, offsets.size), range(centre, -1, -1)):
         p = np.array([x, y])
         for k in order:
-            fit = least_squares(lambda q: _range_residuals(config, walls, sensors, ranges, q[0], q[1],
-                                                           yaw + offsets[k]) / range_std_m, p, method="lm")
-            p = fit.x
-            costs[k], positions[k] = float(np.sum(fit.fun**2)), p
+            p, costs[k] = _fit_position(config, walls, sensors, ranges, range_std_m, p, yaw + offsets[k])
+            positions[k] = p
     w = np.exp(-0.5 * (costs - costs.min()))
     w /= w.sum()
     mean = float(np.sum(w * offsets))
