@@ -98,8 +98,17 @@ def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
 
 def _range_residuals(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
                      x: float, y: float, yaw: float) -> np.ndarray:
+    return _residuals_and_position_jacobian(config, walls, sensors, ranges, x, y, yaw)[0]
+
+
+def _residuals_and_position_jacobian(config: EstimatorConfig, walls: np.ndarray, sensors: list[int],
+                                     ranges: np.ndarray, x: float, y: float,
+                                     yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """Range residuals ``z - h`` at a pose and ``dh/d(x, y)`` (S, 2); a beam that hits no wall
+    scores a 10 m residual and does not pull on the position."""
     # The compiled ray cast: the start searches evaluate thousands of poses.
-    out = np.empty(len(sensors))
+    r = np.empty(len(sensors))
+    J = np.zeros((len(sensors), 2))
     state = np.zeros(N_FILTER)
     state[0], state[3], state[6] = x, y, yaw
     H = np.empty(N_FILTER)
@@ -107,8 +116,11 @@ def _range_residuals(config: EstimatorConfig, walls: np.ndarray, sensors: list[i
     for k, i in enumerate(sensors):
         spec = config.tof.sensors[i]
         h, _ = kernels.tof_model(state, H, walls, math.radians(spec.angle_deg), spec.lever_x_m, spec.lever_y_m, 0.0)
-        out[k] = ranges[k] - h if math.isfinite(h) else 10.0
-    return out
+        if math.isfinite(h):
+            r[k], J[k] = ranges[k] - h, (H[0], H[3])
+        else:
+            r[k] = 10.0
+    return r, J
 
 
 def _robust_cost(r: np.ndarray, scale_m: float = 0.03) -> float:
@@ -250,25 +262,16 @@ def _fit_position(config: EstimatorConfig, walls: np.ndarray, sensors: list[int]
     """Weighted least-squares position at a fixed heading by Gauss-Newton, and its cost
     ``sum(((z - h) / sigma)^2)``. A range is linear in the position while its beam stays on one
     wall, so one or two steps converge."""
-    walls = np.ascontiguousarray(walls, dtype=float)
-    state = np.zeros(N_FILTER)
-    H = np.empty(N_FILTER)
     p = np.array(p0, dtype=float)
-    r = np.empty(len(sensors))
-    J = np.empty((len(sensors), 2))
     for _ in range(max_steps):
-        state[0], state[3], state[6] = p[0], p[1], yaw
-        for k, i in enumerate(sensors):
-            spec = config.tof.sensors[i]
-            h, _ = kernels.tof_model(state, H, walls, math.radians(spec.angle_deg), spec.lever_x_m, spec.lever_y_m, 0.0)
-            # No wall hit: a residual as _range_residuals scores it, and no pull on the position.
-            r[k], J[k] = ((ranges[k] - h, (H[0], H[3])) if math.isfinite(h) else (10.0, (0.0, 0.0)))
+        r, J = _residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
         rw, Jw = r / range_std_m, J / range_std_m[:, None]
         step, *_ = np.linalg.lstsq(Jw, rw, rcond=None)  # h = H p: the residual falls by H step
         if np.hypot(*step) < 1e-7:
-            break
+            return p, float(np.sum(rw**2))
         p = p + step
-    return p, float(np.sum(rw**2))
+    r, _ = _residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
+    return p, float(np.sum((r / range_std_m) ** 2))
 
 
 def heading_posterior(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
