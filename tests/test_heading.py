@@ -183,3 +183,18 @@ def test_the_report_shows_the_heading_figures():
     X[:, YAW] = np.radians(10.0 * t + 3.0)
     html = heading_table(accuracy(X, truth))
     assert "3.00" in html and "RPE yaw" in html and html.count("<tr>") == 7
+
+
+def test_a_streamed_blind_run_starts_as_the_batch_one():
+    """``stream_estimates`` (``run --stream``) takes the same blind start covariance as ``run_estimator``."""
+    from arenaloc.estimator.batch import best_start, run_estimator, stream_estimates
+    from arenaloc.simulation import simulate
+
+    log = simulate("circuit", seed=1)
+    config = default_config()
+    pose, blind, offset = best_start(log, config, "blind")
+    assert blind
+    whole = run_estimator(log, config, np.array(pose), blind=True, frame_yaw_offset_rad=offset, covariance="diag")
+    chunks = list(stream_estimates(log, config, np.array(pose), True, offset, "diag", chunk_rows=3000))
+    np.testing.assert_allclose(np.concatenate([c[1] for c in chunks]), whole.X, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.concatenate([c[2] for c in chunks]), whole.P, rtol=0, atol=1e-15)

@@ -345,7 +345,11 @@ def localize(log: SensorLog, config: EstimatorConfig, init: str = "gt", covarian
     the sensors' frame starts from a search over the first ToF readings
     (:func:`arenaloc.estimator.init.frame_yaw_offset_candidates`; when its mirror image fits as
     well, both are run and the one whose ToF innovations fit best is kept) and is refined online;
-    estimates are reported in the given frame. With ``blind`` the sensors' frame is the frame.
+    estimates are reported in the given frame. With ``blind`` the start heading found from the
+    first ToF readings defines the frame, as a motion-capture start does: the sensors' yaw
+    relative to it starts at 0 with the start window's heading uncertainty and is refined online
+    (:func:`arenaloc.estimator.init.blind_start_covariance`), so the reported heading is carried
+    by the gyro and differs from the arena's by a constant, the start heading's error.
     """
     from dataclasses import replace
 
