@@ -354,7 +354,8 @@ def blind_start_covariance(config: EstimatorConfig, heading: HeadingPosterior) -
 
 
 def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4) -> list[tuple[float, float, float]]:
-    """Start poses that explain the first ToF readings, best first, within ``blind_region_m``.
+    """Start poses that explain the first ToF readings, best first, within ``blind_region_m`` and the
+    arena's free space (:meth:`arenaloc.arena.Arena.contains`, margin included).
 
     Three ranges and three unknowns: in a square arena more than one pose can fit the readings
     to a millimetre (the real task1_1 start has a second exact solution 17 degrees off).
@@ -370,8 +371,14 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
                             f"in the first {config.init.offset_window_s:g} s")
     fits = fit_poses(config, walls, sensors, ranges, tuple(config.init.blind_region_m),
                      np.radians(np.arange(-180.0, 180.0, 10.0)), max_candidates)
+    # The search region is a box: in a polygon arena part of it may be wall, obstacle or outside.
+    arena = Arena.from_config(config.arena)
+    free = [(px, py, pyaw) for _, px, py, pyaw in fits if arena.contains(px, py, config.arena.margin_m)]
+    if not free:
+        raise ArenalocError(f"{log.source or log.name}: --init blind: every pose that fits the first ToF readings "
+                            "lies outside the arena's free space (check init.blind_region_m)")
     out: list[tuple[float, float, float]] = []
-    for _, px, py, pyaw in fits:
+    for px, py, pyaw in free:
         h = start_heading(log, config, (px, py, pyaw))
         if all(math.hypot(h.x_m - q[0], h.y_m - q[1]) > 0.03 or abs(math.remainder(h.yaw_rad - q[2], 2 * math.pi))
                > math.radians(2) for q in out):
