@@ -396,8 +396,10 @@ def start_candidates(log: SensorLog, config: EstimatorConfig,
     return [(pose, False, offset) for offset in frame_yaw_offset_candidates(log, config, pose)]
 
 
-#: Start candidates are scored on this much of the log [s] (see :func:`best_start`).
-START_SCORE_S = 30.0
+#: Start candidates are scored on this much of the log [s] (see :func:`best_start`). Every real
+#: log is shorter (at most 73 s), so their picks are the whole log's; 30 s already changed the
+#: blind pick of both calibration logs, 20 s would change task2_1's too.
+START_SCORE_S = 120.0
 
 
 def best_start(log: SensorLog, config: EstimatorConfig, init: Start | str,
@@ -418,8 +420,8 @@ def best_start(log: SensorLog, config: EstimatorConfig, init: Start | str,
     events = _events_until(events, float(rows_t[-1]))
     scores = []
     for pose, blind, offset in starts:
-        _, _, _, diag = _run_compiled(events, rows_t, config, np.array(pose), initial_covariance(config, blind=blind),
-                                      offset, "none")
+        _, _, _, diag = _run_compiled(events, rows_t, config, np.array(pose),
+                                      start_covariance(log, config, np.array(pose), blind), offset, "none")
         scores.append(tof_consistency_of(diagnostics_dict(diag)))
     return starts[int(np.argmin(scores))]
 

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import EstimatorConfig
+from .rules import wrap_angle  # noqa: F401 - here for the callers that import it from this module
 
 
 @dataclass(frozen=True)
