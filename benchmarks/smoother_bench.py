@@ -27,16 +27,10 @@ import numpy as np
 from arenaloc.config import default_config
 from arenaloc.estimator.batch import best_start, run_estimator
 from arenaloc.estimator.smoother import smooth
-from arenaloc.evaluation.metrics import accuracy, nees
+from arenaloc.evaluation.metrics import accuracy, nees, path_length_m
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 TASK_LOGS = ("task1_1", "task1_2", "task2_1", "task2_2", "task2_3")
-
-
-def path_length_m(x_m: np.ndarray, y_m: np.ndarray) -> float:
-    """Length of the polyline through the positions (rows with NaN skipped)."""
-    ok = np.isfinite(x_m) & np.isfinite(y_m)
-    return float(np.sum(np.hypot(np.diff(x_m[ok]), np.diff(y_m[ok]))))
 
 
 def _median_time(fn, repeat: int):  # noqa: ANN001, ANN202
@@ -68,9 +62,8 @@ def bench_logs(repeat: int) -> None:
         tot = statistics.median(r[1].total_s for r in runs)
         gt = log.ground_truth
         rf, rs = accuracy(filtered.X, gt).position_rmse_m, accuracy(smoothed.X, gt).position_rmse_m
-        pf = path_length_m(filtered.X[:, 0], filtered.X[:, 3])
-        ps = path_length_m(smoothed.X[:, 0], smoothed.X[:, 3])
-        pg = path_length_m(gt.position_m[:, 0], gt.position_m[:, 1])
+        pf, ps = path_length_m(filtered.X), path_length_m(smoothed.X)
+        pg = path_length_m(gt.position_m)  # x, y are its first two columns, as an estimate's
         print(f"{name:9s} {rf * 1e3:9.2f} {rs * 1e3:9.2f} {rs / rf:5.2f} {pf:7.2f} {ps:7.2f} {pg:7.2f}"
               f" {t_f:8.3f} {fwd:6.3f} {bwd:6.3f} {tot / t_f:13.1f} {bwd / t_f:10.1f}")
 

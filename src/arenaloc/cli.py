@@ -129,6 +129,10 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
               help="Write an HTML report (one page per log and index.html) into this folder.")
 @click.option("--stream", is_flag=True,
               help="Bounded memory for long logs: write the CSV and TUM files chunk by chunk (no .mat, no report).")
+@click.option("--smooth", is_flag=True,
+              help="Also RTS-smooth each log from the filter's start (uses the readings after each time too: "
+                   "offline only, not with --stream); writes <log>_smoothed.mat / .csv / .tum, adds a "
+                   "`smoothed` object to --json and the smoothed trajectory to --report.")
 @click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1),
               help="Run the logs in this many local worker processes (1: in this process). Output order is kept.")
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
@@ -141,14 +145,17 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
 @click.option("--rosbag", "rosbag_dir", type=click.Path(path_type=Path), default=None,
               help="The same as a ROS 2 bag directory (ros2 bag play DIR); with several logs, DIR_<log>.")
 def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: str, as_json: bool,
-        covariance: str, no_write: bool, report_dir: Path | None, stream: bool, jobs: int,
+        covariance: str, no_write: bool, report_dir: Path | None, stream: bool, smooth: bool, jobs: int,
         dask_address: str | None, mcap_path: Path | None, rosbag_dir: Path | None) -> None:
     """Estimate the trajectory of each LOG; write estimates, print accuracy where there is ground truth.
 
     Writes <log>_estimated.mat (X_Est N x 8, P_Est 8 x 8 x N, t), <log>_estimated.csv (states and
     their standard deviations) and <log>_estimated.tum (TUM trajectory) on the log's 200 Hz timebase,
     and <log>_groundtruth.tum beside it where the log has ground truth (evo_ape tum
-    <log>_groundtruth.tum <log>_estimated.tum). LOG may be .mat, .csv, a ROS 1 .bag, an .mcap file
+    <log>_groundtruth.tum <log>_estimated.tum). With --smooth, also <log>_smoothed.mat / .csv / .tum:
+    the Rauch-Tung-Striebel smoothed trajectory from the same start (each row's estimate given the
+    whole log; its table row follows the filter's, and --json gets a `smoothed` object with its
+    accuracy, path_length_m and runtime_s). LOG may be .mat, .csv, a ROS 1 .bag, an .mcap file
     or a ROS 2 bag directory (CSV columns, MAT signals and bag topics mapped in the config's [input]).
     Warns once per stretch where the filter was diverging (its ToF innovations far above their
     variance for over a second; see the [health] config section), and if its covariance ever
@@ -163,8 +170,10 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     from .estimator.start import Start
     from .executor import make_executor
     from .jsonutil import dumps
-    from .pipeline import RunOptions, exit_code, run_logs, write_run_report
+    from .pipeline import STREAM_SMOOTH_ERROR, RunOptions, exit_code, run_logs, write_run_report
 
+    if stream and smooth:
+        raise click.UsageError(STREAM_SMOOTH_ERROR)
     if stream and report_dir is not None:
         raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
     if stream and (mcap_path is not None or rosbag_dir is not None):
@@ -175,7 +184,7 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     options = RunOptions(config=config, start=start, covariance=covariance,
                          out_dir=None if no_write else (Path(os.path.abspath(out_dir)) if remote else out_dir),
                          stream=stream, keep=report_dir is not None, mcap=mcap_path, rosbag=rosbag_dir,
-                         per_log_outputs=len(logs) > 1)
+                         per_log_outputs=len(logs) > 1, smooth=smooth)
     if options.out_dir is not None:
         options.out_dir.mkdir(parents=True, exist_ok=True)
     human = sys.stderr if as_json else sys.stdout
@@ -208,7 +217,10 @@ def _print_run_result(result, human, first: bool) -> None:  # noqa: ANN001 - Run
         return
     if first:
         human.write(METRICS_HEADER + "\n")
-    human.write(_metrics_row(result.to_dict()) + "\n")
+    d = result.to_dict()
+    human.write(_metrics_row(d) + "\n")
+    if result.smoothed is not None:
+        human.write(_metrics_row({**d, **d["smoothed"], "log": "  smoothed"}) + "\n")
     for flag in result.flags:
         human.write(f"  inconsistent: {flag.line()}\n")
     human.flush()

@@ -31,7 +31,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager, nullcontext
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -88,18 +88,23 @@ def load_checked(path: Path, valid_status: tuple[int, ...] = (0,), notify: Notif
     return log
 
 
-def estimate_stem(out_dir: Path, log_name: str) -> Path:
-    """``<out_dir>/<log>_estimated``: the stem of a log's estimate files."""
-    return Path(out_dir) / f"{log_name}_estimated"
+#: The name part of the filter's estimate files (``<log>_estimated.*``) and of the smoother's.
+FILTERED, SMOOTHED = "estimated", "smoothed"
 
 
-def write_estimates(est: Estimate, out_dir: Path, log: SensorLog | None = None) -> tuple[Path, ...]:
-    """Write ``<log>_estimated.mat`` / ``.csv`` / ``.tum`` into ``out_dir``, and ``<log>_groundtruth.tum``
-    where ``log`` has ground truth (:func:`write_groundtruth_tum`); the one place a whole estimate is written."""
+def estimate_stem(out_dir: Path, log_name: str, kind: str = FILTERED) -> Path:
+    """``<out_dir>/<log>_estimated`` (or ``<log>_smoothed`` with ``kind=SMOOTHED``): the stem of a log's estimate files."""
+    return Path(out_dir) / f"{log_name}_{kind}"
+
+
+def write_estimates(est: Estimate, out_dir: Path, log: SensorLog | None = None, kind: str = FILTERED) -> tuple[Path, ...]:
+    """Write ``<log>_estimated.mat`` / ``.csv`` / ``.tum`` (``<log>_smoothed.*`` with ``kind=SMOOTHED``) into
+    ``out_dir``, and ``<log>_groundtruth.tum`` where ``log`` has ground truth (:func:`write_groundtruth_tum`);
+    the one place a whole estimate is written."""
     from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
 
     Path(out_dir).mkdir(parents=True, exist_ok=True)
-    stem = estimate_stem(out_dir, est.log)
+    stem = estimate_stem(out_dir, est.log, kind)
     written = (write_estimate_mat(est, stem.with_suffix(".mat")), write_estimate_csv(est, stem.with_suffix(".csv")),
                write_tum(est, stem.with_suffix(".tum")))
     gt = write_groundtruth_tum(log, out_dir) if log is not None else None
@@ -139,6 +144,9 @@ class RunOptions:
         ROS 2 bag directory; with ``per_log_outputs``, ``<stem>_<log>.mcap`` / ``<dir>_<log>`` beside it.
     per_log_outputs : bool
         Several logs share these options: name the MCAP file and bag after each log.
+    smooth : bool
+        Also RTS-smooth the log from the filter's start (:func:`arenaloc.estimator.smoother.smooth`),
+        write ``<log>_smoothed.*`` and measure it (:class:`SmoothedResult`); not with ``stream``.
     """
 
     config: EstimatorConfig
@@ -150,6 +158,7 @@ class RunOptions:
     mcap: Path | None = None
     rosbag: Path | None = None
     per_log_outputs: bool = False
+    smooth: bool = False
 
     def ros_outputs(self, log_name: str) -> list[tuple[Path, str]]:
         """``(path, storage)`` of each ROS output asked for, named for ``log_name`` when several logs run."""
@@ -162,6 +171,37 @@ class RunOptions:
                 stem = path.name[: -len(suffix)] if suffix and path.name.endswith(suffix) else path.name
                 path = path.with_name(f"{stem}_{log_name}{suffix}")
             out.append((path, storage))
+        return out
+
+
+@dataclass(frozen=True)
+class SmoothedResult:
+    """The smoothed estimate of a run (``run --smooth``). :meth:`to_dict` is ``"smoothed"`` in ``run --json``.
+
+    Attributes
+    ----------
+    runtime_s : float
+        Wall time of the smoother (its forward recording and backward pass), beside the filter's
+        ``runtime_s``.
+    path_length_m : float
+        Length of the smoothed path (:func:`arenaloc.evaluation.metrics.path_length_m`).
+    accuracy : Accuracy or None
+        Against ground truth, as the filter's; None without ground truth.
+    """
+
+    runtime_s: float
+    path_length_m: float
+    accuracy: Accuracy | None = None
+
+    def to_dict(self) -> dict:
+        """``position_rmse_m``, ``yaw_rmse_deg``, ``max_position_error_m``, ``final_position_error_m`` (with
+        ground truth), ``path_length_m``, ``runtime_s``."""
+        out: dict[str, Any] = {}
+        if self.accuracy is not None:
+            a = self.accuracy
+            out.update(position_rmse_m=a.position_rmse_m, yaw_rmse_deg=a.yaw_rmse_deg,
+                       max_position_error_m=a.max_position_error_m, final_position_error_m=a.final_position_error_m)
+        out.update(path_length_m=self.path_length_m, runtime_s=self.runtime_s)
         return out
 
 
@@ -189,9 +229,11 @@ class RunResult:
     outputs: tuple[str, ...] = ()
     error: str | None = None
     internal: bool = False
+    smoothed: SmoothedResult | None = None
     sensor_log: SensorLog | None = field(default=None, repr=False, compare=False)
     estimate: Estimate | None = field(default=None, repr=False, compare=False)
     evaluation: Evaluation | None = field(default=None, repr=False, compare=False)
+    smoothed_estimate: Estimate | None = field(default=None, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -200,7 +242,8 @@ class RunResult:
 
     def to_dict(self) -> dict:
         """The JSON contract of ``run --json``: the keys ``run`` has always printed, in that order, then
-        ``consistency_flags``; a failed log is ``{"log", "path", "error", "internal"}``."""
+        ``consistency_flags``, then ``smoothed`` (``run --smooth`` only, :meth:`SmoothedResult.to_dict`);
+        a failed log is ``{"log", "path", "error", "internal"}``."""
         if self.error is not None:
             return {"log": self.log, "path": self.path, "error": self.error, "internal": self.internal}
         out: dict[str, Any] = {"log": self.log, "samples": self.samples, "duration_s": self.duration_s,
@@ -212,6 +255,8 @@ class RunResult:
             out.update(self.accuracy.to_dict())
         out["wall_time_s"] = self.wall_time_s
         out["consistency_flags"] = [f.to_dict() for f in self.flags]
+        if self.smoothed is not None:
+            out["smoothed"] = self.smoothed.to_dict()
         return out
 
     def health_warnings(self) -> list[str]:
@@ -255,10 +300,20 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
     if options.stream:
         if options.mcap is not None or options.rosbag is not None:
             raise ArenalocError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
+        if options.smooth:
+            raise ArenalocError(STREAM_SMOOTH_ERROR)
         return _run_streaming(path, log, options, init, warnings, start, notify)
     with _compile_notice(notify):
-        est = batch.localize(log, config, init, covariance=options.covariance)
+        # localize's two steps, so that the smoother starts where the filter did without a second search.
+        pose, blind, offset = first = batch.best_start(log, config, init)
+        est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
+                                          covariance=options.covariance), init=init.label)
     outputs = write_estimates(est, options.out_dir, log) if options.out_dir is not None else ()
+    smoothed = smoothed_est = None
+    if options.smooth:
+        smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify)
+        if options.out_dir is not None:
+            outputs += write_estimates(smoothed_est, options.out_dir, kind=SMOOTHED)
     for ros_path, storage in options.ros_outputs(log.name):
         from .io.mcap_out import write_estimate_bag
 
@@ -273,15 +328,32 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         divergence=tuple(asdict(e) for e in est.divergence_episodes()), covariance_repairs=est.covariance_repairs,
         accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth)
                                                      if log.ground_truth is not None else None),
-        flags=tuple(flags), outputs=tuple(str(p) for p in outputs),
+        flags=tuple(flags), outputs=tuple(str(p) for p in outputs), smoothed=smoothed,
         sensor_log=log if options.keep else None, estimate=est if options.keep else None,
-        evaluation=ev if options.keep else None)
+        evaluation=ev if options.keep else None, smoothed_estimate=smoothed_est if options.keep else None)
     return _finish(result, warnings, start)
 
 
-def _finish(result: RunResult, warnings: list[str], start: float) -> RunResult:
-    from dataclasses import replace
+#: Why ``run --smooth --stream`` is refused.
+STREAM_SMOOTH_ERROR = ("--smooth needs the whole log (its backward pass starts from the last reading), so it "
+                       "cannot run with --stream")
 
+
+def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covariance: str, label: str,
+                notify: Notify) -> tuple[SmoothedResult, Estimate]:
+    """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset)."""
+    from .estimator.smoother import smooth
+    from .evaluation.metrics import accuracy, path_length_m
+
+    pose, blind, offset = first
+    with notice_after(2.0, f"{log.name}: smoothing (forward recording, then the backward pass) ...", notify):
+        est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
+    est = replace(est, init=label)
+    acc = accuracy(est.X, log.ground_truth) if log.ground_truth is not None else None
+    return SmoothedResult(est.runtime_s, path_length_m(est.X), acc), est
+
+
+def _finish(result: RunResult, warnings: list[str], start: float) -> RunResult:
     return replace(result, warnings=tuple(warnings + result.health_warnings()),
                    wall_time_s=time.perf_counter() - start)
 
@@ -396,12 +468,13 @@ def exit_code(results: Iterable[RunResult]) -> int:
 
 def write_run_report(results: Sequence[RunResult], report_dir: Path, config: EstimatorConfig,
                      notify: Notify = _silent) -> Path:
-    """The HTML report (one page per run, ``index.html``) of runs kept with ``RunOptions(keep=True)``."""
+    """The HTML report (one page per run, ``index.html``) of runs kept with ``RunOptions(keep=True)``;
+    a run's smoothed estimate (``RunOptions(smooth=True)``) is drawn and measured beside the filter's."""
     from .arena import Arena
     from .evaluation.metrics import evaluate
     from .evaluation.report import write_report
 
-    items = []
+    items, smoothed = [], []
     for r in results:
         if r.estimate is None or r.sensor_log is None:
             continue
@@ -410,23 +483,31 @@ def write_run_report(results: Sequence[RunResult], report_dir: Path, config: Est
             ev = evaluate(r.estimate.X, r.estimate.P, r.sensor_log.ground_truth, r.sensor_log.t_s,
                           r.estimate.diagnostics)
         items.append((r.sensor_log, r.estimate, ev))
+        smoothed.append(r.smoothed_estimate)
     return write_report(items, report_dir, Arena.from_config(config.arena).walls, len(config.tof.sensors),
-                        progress=notify)
+                        progress=notify, smoothed=smoothed)
 
 
 def report_from_estimates(paths: Sequence[Path], est_dir: Path, out_dir: Path, config: EstimatorConfig,
                           notify: Notify = _silent) -> Path:
-    """The report of ``run --report`` again, from each log and its saved ``<log>_estimated.mat``."""
+    """The report of ``run --report`` again, from each log and its saved ``<log>_estimated.mat`` (and
+    ``<log>_smoothed.mat`` beside it, where ``run --smooth`` wrote one)."""
     from .io.estimates import read_estimate_mat
+
+    def read(path: Path, log: SensorLog, kind: str) -> Estimate:
+        mat = estimate_stem(est_dir, log.name, kind).with_suffix(".mat")
+        est = read_estimate_mat(mat)
+        if est.X.shape[0] != log.n_samples:
+            raise ArenalocError(f"{mat}: {est.X.shape[0]} rows, but {path} has {log.n_samples}")
+        return est
 
     results = []
     for path in paths:
         log = load_checked(path, config.tof.valid_status, notify, config)
-        mat = estimate_stem(est_dir, log.name).with_suffix(".mat")
-        est = read_estimate_mat(mat)
-        if est.X.shape[0] != log.n_samples:
-            raise ArenalocError(f"{mat}: {est.X.shape[0]} rows, but {path} has {log.n_samples}")
-        results.append(RunResult(path=str(path), log=log.name, sensor_log=log, estimate=est))
+        smoothed = (read(path, log, SMOOTHED) if estimate_stem(est_dir, log.name, SMOOTHED).with_suffix(".mat").is_file()
+                    else None)
+        results.append(RunResult(path=str(path), log=log.name, sensor_log=log, estimate=read(path, log, FILTERED),
+                                 smoothed_estimate=smoothed))
     return write_run_report(results, out_dir, config, notify)
 
 

@@ -83,6 +83,7 @@ from .common import Diagnostic, initial_covariance
 from .filter import Estimator
 from .kernels import MAX_PREDICT_S
 from .reference import ReferenceEstimator
+from .start import Start, as_start
 from .state import COVARIANCE_REPAIRED, FRAME_YAW, HEALTH, N_FILTER, N_STATES, REINITIALISED, YAW
 
 #: Nodes per checkpointed chunk: about 3.4 kB each while a chunk is smoothed (70 MB at the
@@ -524,10 +525,17 @@ def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: n
     return xs[0].copy(), Ps[0].copy(), xp[0].copy(), Pp[0].copy(), F[0].copy(), bool(linked[0])
 
 
-def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: str = "gt", covariance: str = "full",
+def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", covariance: str = "full",
                       reference: bool = False) -> tuple[Estimate, SmootherTiming]:
-    """:func:`smooth` from the start :func:`~arenaloc.estimator.batch.localize` chooses (``init``: gt, blind, X,Y,YAW)."""
-    pose, blind, offset = best_start(log, config, init)
+    """:func:`smooth` from the start :func:`~arenaloc.estimator.batch.localize` chooses.
+
+    ``init`` is a :class:`~arenaloc.estimator.start.Start` (or its string form ``gt``, ``blind``,
+    ``X,Y,YAW`` in degrees), checked against ``config.arena`` as ``localize`` checks it. To smooth
+    beside a filter run without searching the start again, give its ``best_start`` to :func:`smooth`
+    (as ``arenaloc run --smooth`` does).
+    """
+    start = as_start(init, config)
+    pose, blind, offset = best_start(log, config, start)
     est, timing = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
                          reference=reference)
-    return replace(est, init=init if init in ("gt", "blind") else "pose"), timing
+    return replace(est, init=start.label), timing

@@ -92,6 +92,21 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth) -> Accuracy:
     )
 
 
+def path_length_m(X_est: np.ndarray) -> float:
+    """Length [m] of the polyline through an estimate's positions (``X_est`` N x 8, states as
+    :mod:`arenaloc.estimator.state` orders them) or through positions N x 2 / N x 3 (x, y first,
+    as ground truth's ``position_m``). Rows with a non-finite position are skipped, the path joined
+    across them.
+
+    The filter's path steps at every ToF update, so its length overstates the distance driven; the
+    smoothed path's comes close to the truth's (see :mod:`arenaloc.estimator.smoother`).
+    """
+    a = np.asarray(X_est, dtype=float)
+    xy = a[:, [X, Y]] if a.shape[1] > 3 else a[:, :2]
+    xy = xy[np.all(np.isfinite(xy), axis=1)]
+    return float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) if xy.shape[0] > 1 else 0.0
+
+
 def glitch_rows(truth: GroundTruth, settle_rows: int = 10) -> np.ndarray:
     """Rows around ground-truth position glitches (a jump of several cm in one sample).
 

@@ -59,13 +59,15 @@ def worst_window(t: np.ndarray, err: np.ndarray, half_width_s: float = 3.0) -> n
     return np.abs(t - t[k]) <= half_width_s
 
 
-def trajectory(log: SensorLog, est: Estimate, walls: np.ndarray, mark_every_s: float = 10.0) -> plt.Figure:
+def trajectory(log: SensorLog, est: Estimate, walls: np.ndarray, mark_every_s: float = 10.0,
+               smoothed: Estimate | None = None) -> plt.Figure:
     """Left: the estimate over the arena, coloured by its position error against ground truth (as
     evo's APE map plot), with time marks. Right: zoomed on the worst few seconds, at true scale,
     with ground truth, time marks each second and the filter's 2-sigma position ellipses.
 
     Without ground truth the colour is the filter's own 2-sigma position uncertainty (and the zoom
-    is on its largest), or time when no covariance was kept.
+    is on its largest), or time when no covariance was kept. A ``smoothed`` estimate (``run
+    --smooth``) is drawn over both as a plain line.
     """
     from matplotlib.colors import Normalize
 
@@ -114,6 +116,9 @@ def trajectory(log: SensorLog, est: Estimate, walls: np.ndarray, mark_every_s: f
             zoom.add_patch(Ellipse((x[i], y[i]), 2 * 2 * np.sqrt(max(vals[1], 0.0)), 2 * 2 * np.sqrt(max(vals[0], 0.0)),
                                    angle=angle, fill=False, color="tab:blue", alpha=0.7, lw=0.8, zorder=4))
         zoom.plot([], [], color="tab:blue", alpha=0.7, lw=0.8, label="2-sigma ellipse (true scale)")
+    if smoothed is not None:
+        for a in (ax, zoom):
+            a.plot(smoothed.X[:, X], smoothed.X[:, Y], color="tab:orange", lw=0.9, label="smoothed (RTS)", zorder=3.5)
     sel = np.flatnonzero(win)
     _time_marks(zoom, t[sel], x[sel], y[sel], 1.0)
     zoom.set_xlim(cx - half, cx + half)

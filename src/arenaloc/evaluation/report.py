@@ -5,7 +5,7 @@ from __future__ import annotations
 import base64
 import html
 import io
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,7 +14,7 @@ import numpy as np
 from ..estimator.batch import Estimate
 from ..log import SensorLog
 from .consistency import CHI2_999_1DOF, CHI2_999_3DOF, ConsistencyFlag, consistency_flags
-from .metrics import CHI2_95_1DOF, CHI2_95_3DOF, Evaluation, sensor_stats
+from .metrics import CHI2_95_1DOF, CHI2_95_3DOF, Accuracy, Evaluation, accuracy, nees, path_length_m, sensor_stats
 
 STYLE = """
 body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1100px; color: #222; }
@@ -32,6 +32,26 @@ div.flags h2 { margin-top: 0.3em; color: #8a1c00; }
 
 
 @dataclass(frozen=True)
+class SmoothedFigures:
+    """What the report shows of a smoothed estimate beside the filter's (``run --smooth``)."""
+
+    runtime_s: float
+    path_length_m: float
+    accuracy: Accuracy | None = None
+    nees_mean: float = float("nan")
+
+    @classmethod
+    def of(cls, log: SensorLog, est: Estimate) -> SmoothedFigures:
+        """Its figures against ``log``'s ground truth (accuracy and NEES only where there is some)."""
+        gt = log.ground_truth
+        if gt is None:
+            return cls(est.runtime_s, path_length_m(est.X))
+        n = nees(est.X, est.P, gt)
+        return cls(est.runtime_s, path_length_m(est.X), accuracy(est.X, gt),
+                   float(np.nanmean(n)) if np.isfinite(n).any() else float("nan"))
+
+
+@dataclass(frozen=True)
 class ReportEntry:
     """One log's result as the index lists it."""
 
@@ -42,6 +62,7 @@ class ReportEntry:
     duration_s: float
     runtime_s: float
     flags: tuple[ConsistencyFlag, ...] = ()
+    smoothed: SmoothedFigures | None = None
 
 
 def run_flags(est: Estimate, evaluation: Evaluation | None) -> list[ConsistencyFlag]:
@@ -91,9 +112,32 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+def _smoothing_table(log: SensorLog, est: Estimate, evaluation: Evaluation | None, smoothed: Estimate) -> str:
+    """The filter's and the smoother's headline figures side by side (and ground truth's path length)."""
+    s = SmoothedFigures.of(log, smoothed)
+    a = evaluation.accuracy if evaluation is not None else None
+    sa = s.accuracy
+
+    def figures(acc: Accuracy | None, nees_mean: float) -> list[str]:
+        if acc is None:
+            return ["-"] * 5
+        return [_f(acc.position_rmse_m), _f(acc.yaw_rmse_deg, 2), _f(acc.max_position_error_m),
+                _f(acc.final_position_error_m), _f(nees_mean, 2)]
+
+    gt = log.ground_truth
+    rows = [["filter", *figures(a, evaluation.nees_mean if evaluation is not None else float("nan")),
+             _f(path_length_m(est.X), 3), f"{est.runtime_s:.3f}"],
+            ["smoothed", *figures(sa, s.nees_mean), _f(s.path_length_m, 3), f"{s.runtime_s:.3f}"]]
+    if gt is not None:
+        rows.append(["ground truth", *["-"] * 5, _f(path_length_m(gt.position_m), 3), "-"])
+    return _table(["estimate", "position RMSE [m]", "yaw RMSE [deg]", "max error [m]", "final error [m]",
+                   "NEES mean", "path length [m]", "time [s]"], rows)
+
+
 def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls: np.ndarray, n_tof: int,
-             flags: list[ConsistencyFlag] | None = None) -> str:
-    """HTML of one log's report (``flags``: its consistency flags, computed when not given)."""
+             flags: list[ConsistencyFlag] | None = None, smoothed: Estimate | None = None) -> str:
+    """HTML of one log's report (``flags``: its consistency flags, computed when not given; ``smoothed``:
+    the RTS-smoothed estimate, measured beside the filter's and drawn on the trajectory plot)."""
     from . import plots
 
     flags = run_flags(est, evaluation) if flags is None else flags
@@ -122,6 +166,8 @@ def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls
              f"{a.excluded_position_rows} / {a.excluded_yaw_rows}"],
             ["ground-truth glitch rows (lag before a jump)", str(evaluation.glitch_rows)],
         ]))
+        if smoothed is not None:
+            parts.append(_smoothing_table(log, est, evaluation, smoothed))
         parts.append(_table(["segment", "rows", "position RMSE [m]"],
                             [[k, str(evaluation.segment_rows[k]), _f(v)] for k, v in evaluation.segment_rmse_m.items()]))
         parts.append("<h2>Consistency</h2>")
@@ -134,6 +180,8 @@ def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls
                               ", ".join(f"{k}: {v}" for k, v in s.rejected.items()) or "-",
                               _f(s.nis_mean, 2), _pct(s.nis_within_95)] for s in evaluation.sensors]))
         parts.append(f"<img alt='errors' src='{_png(plots.errors(log, est))}'>")
+    elif smoothed is not None:
+        parts.append("<h2>Smoothing</h2>" + _smoothing_table(log, est, evaluation, smoothed))
     episodes = est.divergence_episodes()
     parts.append("<h2>Filter health</h2>")
     parts.append("<p class='note'>Divergence detector: moving mean of ToF NIS (about 1 when consistent) above its "
@@ -144,7 +192,7 @@ def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls
     repairs = est.covariance_repairs
     parts.append(f"<p>Covariance repaired {repairs} times: the uncertainty reported around them is not to be "
                  "trusted.</p>" if repairs else "<p>Covariance sound after every reading (no repair).</p>")
-    parts.append(f"<h2>Trajectory</h2><img alt='trajectory' src='{_png(plots.trajectory(log, est, walls))}'>")
+    parts.append(f"<h2>Trajectory</h2><img alt='trajectory' src='{_png(plots.trajectory(log, est, walls, smoothed=smoothed))}'>")
     parts.append(f"<h2>ToF readings</h2><img alt='tof' src='{_png(plots.tof_ranges(log, est, n_tof))}'>")
     parts.append(f"<h2>Innovations</h2><img alt='nis' src='{_png(plots.innovations(log, est, n_tof))}'>")
     parts.append(f"<h2>Sensor use</h2><img alt='usage' src='{_png(plots.sensor_usage(log, est, n_tof))}'>")
@@ -166,21 +214,33 @@ def index_page(entries: list[ReportEntry]) -> str:
                     f"<td>{_f(a.position_rmse_m) if a else '-'}</td><td>{_f(a.yaw_rmse_deg, 2) if a else '-'}</td>"
                     f"<td>{_f(a.max_position_error_m) if a else '-'}</td><td>{_f(a.final_position_error_m) if a else '-'}</td>"
                     f"<td>{_f(ev.nees_mean, 2) if ev else '-'}</td><td class='l'>{badges}</td></tr>")
+        if e.smoothed is not None:
+            s, sa = e.smoothed, e.smoothed.accuracy
+            rows.append(f"<tr class='smoothed'><td class='l'>{html.escape(e.log)} (smoothed)</td><td>-</td><td>-</td>"
+                        f"<td>{s.runtime_s * 1e3:.1f}</td>"
+                        f"<td>{_f(sa.position_rmse_m) if sa else '-'}</td><td>{_f(sa.yaw_rmse_deg, 2) if sa else '-'}</td>"
+                        f"<td>{_f(sa.max_position_error_m) if sa else '-'}</td>"
+                        f"<td>{_f(sa.final_position_error_m) if sa else '-'}</td>"
+                        f"<td>{_f(s.nees_mean, 2) if sa else '-'}</td><td class='l'>-</td></tr>")
     head = ("<tr><th class='l'>log</th><th>rows</th><th>duration [s]</th><th>filter [ms]</th><th>position RMSE [m]</th>"
             "<th>yaw RMSE [deg]</th><th>max error [m]</th><th>final error [m]</th><th>NEES mean</th>"
             "<th class='l'>consistency</th></tr>")
     note = (f"<p class='note'>consistency: runs whose NEES mean exceeds {CHI2_999_3DOF:.2f} or a sensor whose NIS mean "
             f"exceeds {CHI2_999_1DOF:.2f} (99.9% chi-square points), with what the evidence points at; "
-            "details on each log's page.</p>")
+            "details on each log's page. A <i>(smoothed)</i> row is the RTS smoother's estimate of that log "
+            "(<code>run --smooth</code>; its time in the filter column).</p>")
     return (f"<!doctype html><html><head><meta charset='utf-8'><title>arenaloc report</title><style>{STYLE}</style>"
             f"</head><body><h1>arenaloc report</h1><table>{head}{''.join(rows)}</table>{note}</body></html>")
 
 
 def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out_dir: str | Path,
-                 walls: np.ndarray, n_tof: int, progress: Callable[[str], None] | None = None) -> Path:
+                 walls: np.ndarray, n_tof: int, progress: Callable[[str], None] | None = None,
+                 smoothed: Sequence[Estimate | None] = ()) -> Path:
     """Write one page per log and ``index.html`` into ``out_dir``; returns the index path.
 
     ``progress`` gets one line per page as it starts (a page takes a second or two: its plots).
+    ``smoothed``, in the order of ``items`` (None or missing: that log was not smoothed), the
+    smoothed estimates shown beside the filter's.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -190,8 +250,10 @@ def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out
             progress(f"writing report page {k + 1}/{len(items)}: {log.name} ...")
         page = f"{log.name}.html"
         flags = run_flags(est, ev)
-        (out / page).write_text(log_page(log, est, ev, walls, n_tof, flags), encoding="utf-8")
-        entries.append(ReportEntry(log.name, page, ev, log.n_samples, log.duration_s, est.runtime_s, tuple(flags)))
+        sm = smoothed[k] if k < len(smoothed) else None
+        (out / page).write_text(log_page(log, est, ev, walls, n_tof, flags, sm), encoding="utf-8")
+        entries.append(ReportEntry(log.name, page, ev, log.n_samples, log.duration_s, est.runtime_s, tuple(flags),
+                                   SmoothedFigures.of(log, sm) if sm is not None else None))
     index = out / "index.html"
     index.write_text(index_page(entries), encoding="utf-8")
     return index
