@@ -94,6 +94,10 @@ def test_usage_errors_are_one_line(tmp_path):
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "bogus" in proc.stderr
     proc = arenaloc("run", "x.mat", "--stream", "--report", str(tmp_path), check=False)
     assert proc.returncode == 2 and "--stream" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    proc = arenaloc("run", "x.mat", "--stream", "--smooth", check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == ["arenaloc: error: --smooth needs the whole log (its backward pass "
+                                                "starts from the last reading), so it cannot run with --stream"]
 
 
 def test_one_bad_log_does_not_lose_the_others(tmp_path):
@@ -137,14 +141,14 @@ def test_a_bug_on_one_log_does_not_lose_the_others(tmp_path, monkeypatch):
     from arenaloc.simulation import simulate
 
     paths = [write_csv_log(simulate("straight", seed=s), tmp_path / f"{name}.csv") for s, name in ((1, "good"), (2, "bad"))]
-    real_localize = batch.localize
+    real_run = batch.run_estimator
 
     def flaky(log, *args, **kwargs):
         if log.name == "bad":
             raise RuntimeError("boom")
-        return real_localize(log, *args, **kwargs)
+        return real_run(log, *args, **kwargs)
 
-    monkeypatch.setattr(batch, "localize", flaky)
+    monkeypatch.setattr(batch, "run_estimator", flaky)
     monkeypatch.delenv("ARENALOC_DEBUG", raising=False)
     result = CliRunner().invoke(cli, ["run", str(paths[1]), str(paths[0]), "--json", "--no-write"])
     assert result.exit_code == 70
@@ -199,3 +203,36 @@ def test_calibrate_without_ground_truth_says_what_it_did_not_calibrate(tmp_path)
     gyro = next(ln for ln in proc.stdout.splitlines() if ln.startswith("gyro:  yaw"))
     assert "turned" in gyro and "rad" in gyro and "no ground truth" in gyro
     assert "mag:   not calibrated" in proc.stdout and "ToF:   not calibrated" in proc.stdout
+
+
+def test_run_help_documents_smooth():
+    out = " ".join(arenaloc("run", "--help").stdout.split())
+    assert "--smooth" in out and "<log>_smoothed.mat" in out and "not with --stream" in out
+
+
+@needs_data
+def test_run_smooth_on_a_real_log_writes_reads_back_and_reports(tmp_path):
+    """`run task1_1 --smooth --json`: the three smoothed files, a `smoothed` object whose RMSE is below the
+    filter's, the filter's keys as without --smooth; `arenaloc report` reads the smoothed .mat back."""
+    from arenaloc.io.estimates import read_estimate_mat
+
+    out = tmp_path / "out"
+    plain = json.loads(arenaloc("run", str(log_path("task1_1")), "--json", "--no-write").stdout)[0]
+    proc = arenaloc("run", str(log_path("task1_1")), "--smooth", "--json", "-o", str(out))
+    (d,) = json.loads(proc.stdout)
+    assert list(d) == list(plain) + ["smoothed"]
+    assert d["position_rmse_m"] == pytest.approx(plain["position_rmse_m"], abs=1e-12)
+    s = d["smoothed"]
+    assert list(s) == ["position_rmse_m", "yaw_rmse_deg", "max_position_error_m", "final_position_error_m",
+                       "path_length_m", "runtime_s"]
+    assert s["position_rmse_m"] < 0.8 * d["position_rmse_m"]
+    assert s["runtime_s"] > 0 and 2.5 < s["path_length_m"] < 3.5  # task1_1 drives about 3 m
+    assert all((out / f"task1_1_smoothed.{ext}").is_file() for ext in ("mat", "csv", "tum"))
+    assert "  smoothed" in proc.stderr  # its row in the table, under the filter's
+    est = read_estimate_mat(out / "task1_1_smoothed.mat")
+    assert est.X.shape == (d["samples"], 8) and est.P is not None and est.P.shape == (d["samples"], 8, 8)
+    rep = tmp_path / "rep"
+    arenaloc("report", str(log_path("task1_1")), "--estimates", str(out), "-o", str(rep))
+    index = (rep / "index.html").read_text()
+    assert "task1_1 (smoothed)" in index and f"{s['position_rmse_m']:.4f}" in index
+    assert "<td class='l'>smoothed</td>" in (rep / "task1_1.html").read_text()

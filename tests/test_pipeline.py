@@ -13,9 +13,10 @@ from arenaloc.arena import Arena
 from arenaloc.config import EstimatorConfig, default_config
 from arenaloc.errors import ArenalocError
 from arenaloc.estimator.start import Start, StartKind
+from arenaloc.evaluation import metrics
 from arenaloc.io.csv import write_csv_log
-from arenaloc.pipeline import (RunJob, RunOptions, RunResult, exit_code, inspect_logs, notice_after, run_log,
-                               run_log_job, run_logs, simulate_log, write_run_report)
+from arenaloc.pipeline import (RunJob, RunOptions, RunResult, exit_code, inspect_logs, notice_after,
+                               report_from_estimates, run_log, run_log_job, run_logs, simulate_log, write_run_report)
 from arenaloc.simulation import simulate
 
 from .conftest import TASK_LOGS, log_path, needs_data
@@ -184,3 +185,76 @@ def test_start_cache_keys_on_what_the_search_reads(tmp_path):
     moved = config.model_copy(update={"tof": config.tof.model_copy(update={"sensors": tuple(sensors)})})
     again = work.start_candidates(str(path), log, moved, "gt")
     assert again is not first and again == search(log, moved, "gt")
+
+
+@needs_data
+def test_run_smooth_from_the_filters_start(tmp_path, monkeypatch):
+    """`run --smooth` through the library: one start search for both, the smoothed files beside the filter's,
+    a smoothed RMSE below the filtered, the `smoothed` object last in the JSON and the .mat read back."""
+    from arenaloc.estimator import batch, smoother
+    from arenaloc.io.estimates import read_estimate_mat
+
+    searches = []
+    real_best = batch.best_start
+    monkeypatch.setattr(batch, "best_start", lambda *a, **k: searches.append("run") or real_best(*a, **k))
+    monkeypatch.setattr(smoother, "best_start", lambda *a, **k: searches.append("smoother") or real_best(*a, **k))
+    plain = run_log(log_path("task1_1"), RunOptions(default_config()))
+    result = run_log(log_path("task1_1"), RunOptions(default_config(), out_dir=tmp_path, smooth=True, keep=True))
+    assert searches == ["run", "run"]  # the smoother took the filter's start, no search of its own
+    d = result.to_dict()
+    assert list(d) == list(plain.to_dict()) + ["smoothed"]
+    assert d["position_rmse_m"] == plain.to_dict()["position_rmse_m"]  # the filter's figures unchanged
+    s = d["smoothed"]
+    assert s["position_rmse_m"] < 0.8 * d["position_rmse_m"]
+    est = result.smoothed_estimate
+    assert np.array_equal(est.x0, result.estimate.x0) and est.init == result.estimate.init == "gt"
+    names = sorted(Path(p).name for p in result.outputs)
+    assert names == sorted([f"task1_1_{k}.{e}" for k in ("estimated", "smoothed") for e in ("mat", "csv", "tum")]
+                           + ["task1_1_groundtruth.tum"])
+    back = read_estimate_mat(tmp_path / "task1_1_smoothed.mat")
+    assert np.allclose(back.X, est.X, rtol=0, atol=1e-12) and back.P.shape == est.P.shape
+    index = report_from_estimates([log_path("task1_1")], tmp_path, tmp_path / "rep", default_config())
+    assert "task1_1 (smoothed)" in index.read_text()
+    with pytest.raises(ArenalocError, match="--smooth needs the whole log"):
+        run_log(log_path("task1_1"), RunOptions(default_config(), stream=True, smooth=True))
+
+
+def test_run_smooth_without_ground_truth(tmp_path):
+    """No ground truth: the `smoothed` object has only its path length and time; the report still draws it."""
+    import dataclasses
+
+    log = dataclasses.replace(simulate("straight", seed=1), ground_truth=None)
+    path = write_csv_log(log, tmp_path / "blindfold.csv")
+    x = simulate("straight", seed=1).ground_truth
+    start = Start.pose(float(x.position_m[0, 0]), float(x.position_m[0, 1]), float(x.yaw_rad()[0]))
+    result = run_log(path, RunOptions(default_config(), start=start, smooth=True, keep=True))
+    s = result.to_dict()["smoothed"]
+    assert list(s) == ["path_length_m", "runtime_s"]
+    assert s["path_length_m"] == pytest.approx(metrics.path_length_m(result.smoothed_estimate.X))
+    index = write_run_report([result], tmp_path / "rep", default_config())
+    page = (tmp_path / "rep" / "blindfold.html").read_text()
+    assert "<h2>Smoothing</h2>" in page and "blindfold (smoothed)" in index.read_text()
+
+
+def test_path_length_of_estimates_and_positions():
+    X = np.zeros((4, 8))
+    X[:, 0] = [0.0, 3.0, 3.0, np.nan]
+    X[:, 3] = [0.0, 4.0, 5.0, 9.0]
+    assert metrics.path_length_m(X) == pytest.approx(6.0)  # the NaN row skipped
+    assert metrics.path_length_m(np.array([[0.0, 0.0, 1.0], [0.0, 2.0, 5.0]])) == pytest.approx(2.0)  # x, y, z
+    assert metrics.path_length_m(X[:1]) == 0.0
+
+
+def test_localize_smoothed_takes_a_typed_start():
+    from arenaloc.estimator.smoother import localize_smoothed
+
+    log = simulate("random", seed=0, duration_s=6.0)
+    gt = log.ground_truth
+    pose = (float(gt.position_m[0, 0]), float(gt.position_m[0, 1]), float(gt.yaw_rad()[0]))
+    typed, _ = localize_smoothed(log, default_config(), Start.pose(*pose), covariance="none")
+    text, _ = localize_smoothed(log, default_config(), ",".join(repr(v) for v in (pose[0], pose[1], math.degrees(pose[2]))),
+                                covariance="none")
+    assert typed.init == text.init == "pose" and np.allclose(typed.X, text.X, atol=1e-9)
+    assert localize_smoothed(log, default_config(), Start.from_truth(), covariance="none")[0].init == "gt"
+    with pytest.raises(ArenalocError, match="not inside the arena walls"):
+        localize_smoothed(log, _l_shaped(), Start.pose(0.6, 0.6, 0.0))
