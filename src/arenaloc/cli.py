@@ -219,10 +219,10 @@ def _print_run_result(result, human, first: bool) -> None:  # noqa: ANN001 - Run
         human.write(METRICS_HEADER + "\n")
     d = result.to_dict()
     human.write(_metrics_row(d) + "\n")
-    if result.smoothed is not None:
-        human.write(_metrics_row({**d, **d["smoothed"], "log": "  smoothed"}) + "\n")
     for flag in result.flags:
         human.write(f"  inconsistent: {flag.line()}\n")
+    if result.smoothed is not None:  # the smoother's figures under the filter's, its time in run_s
+        human.write(_metrics_row({**d, **d["smoothed"], "log": "  smoothed"}) + "\n")
     human.flush()
 
 
