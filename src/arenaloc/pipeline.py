@@ -46,7 +46,7 @@ if TYPE_CHECKING:
     from .calibration.core import Calibration
     from .estimator.batch import Estimate
     from .evaluation.consistency import ConsistencyFlag
-    from .evaluation.metrics import Accuracy, Evaluation
+    from .evaluation.metrics import Accuracy, Evaluation, SmoothedFigures
     from .executor import Executor
     from .inspection import LogSummary
     from .log import SensorLog
@@ -146,7 +146,8 @@ class RunOptions:
         Several logs share these options: name the MCAP file and bag after each log.
     smooth : bool
         Also RTS-smooth the log from the filter's start (:func:`arenaloc.estimator.smoother.smooth`),
-        write ``<log>_smoothed.*`` and measure it (:class:`SmoothedResult`); not with ``stream``.
+        write ``<log>_smoothed.*`` and measure it (:class:`~arenaloc.evaluation.metrics.SmoothedFigures`);
+        not with ``stream``.
     """
 
     config: EstimatorConfig
@@ -175,37 +176,6 @@ class RunOptions:
 
 
 @dataclass(frozen=True)
-class SmoothedResult:
-    """The smoothed estimate of a run (``run --smooth``). :meth:`to_dict` is ``"smoothed"`` in ``run --json``.
-
-    Attributes
-    ----------
-    runtime_s : float
-        Wall time of the smoother (its forward recording and backward pass), beside the filter's
-        ``runtime_s``.
-    path_length_m : float
-        Length of the smoothed path (:func:`arenaloc.evaluation.metrics.path_length_m`).
-    accuracy : Accuracy or None
-        Against ground truth, as the filter's; None without ground truth.
-    """
-
-    runtime_s: float
-    path_length_m: float
-    accuracy: Accuracy | None = None
-
-    def to_dict(self) -> dict:
-        """``position_rmse_m``, ``yaw_rmse_deg``, ``max_position_error_m``, ``final_position_error_m`` (with
-        ground truth), ``path_length_m``, ``runtime_s``."""
-        out: dict[str, Any] = {}
-        if self.accuracy is not None:
-            a = self.accuracy
-            out.update(position_rmse_m=a.position_rmse_m, yaw_rmse_deg=a.yaw_rmse_deg,
-                       max_position_error_m=a.max_position_error_m, final_position_error_m=a.final_position_error_m)
-        out.update(path_length_m=self.path_length_m, runtime_s=self.runtime_s)
-        return out
-
-
-@dataclass(frozen=True)
 class RunResult:
     """One log's run. :meth:`to_dict` is its object in ``run --json``.
 
@@ -229,7 +199,7 @@ class RunResult:
     outputs: tuple[str, ...] = ()
     error: str | None = None
     internal: bool = False
-    smoothed: SmoothedResult | None = None
+    smoothed: SmoothedFigures | None = None
     sensor_log: SensorLog | None = field(default=None, repr=False, compare=False)
     estimate: Estimate | None = field(default=None, repr=False, compare=False)
     evaluation: Evaluation | None = field(default=None, repr=False, compare=False)
@@ -242,7 +212,7 @@ class RunResult:
 
     def to_dict(self) -> dict:
         """The JSON contract of ``run --json``: the keys ``run`` has always printed, in that order, then
-        ``consistency_flags``, then ``smoothed`` (``run --smooth`` only, :meth:`SmoothedResult.to_dict`);
+        ``consistency_flags``, then ``smoothed`` (``run --smooth`` only, :meth:`SmoothedFigures.to_dict`);
         a failed log is ``{"log", "path", "error", "internal"}``."""
         if self.error is not None:
             return {"log": self.log, "path": self.path, "error": self.error, "internal": self.internal}
@@ -340,17 +310,16 @@ STREAM_SMOOTH_ERROR = ("--smooth needs the whole log (its backward pass starts f
 
 
 def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covariance: str, label: str,
-                notify: Notify) -> tuple[SmoothedResult, Estimate]:
+                notify: Notify) -> tuple[SmoothedFigures, Estimate]:
     """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset)."""
     from .estimator.smoother import smooth
-    from .evaluation.metrics import accuracy, path_length_m
+    from .evaluation.metrics import SmoothedFigures
 
     pose, blind, offset = first
     with notice_after(2.0, f"{log.name}: smoothing (forward recording, then the backward pass) ...", notify):
         est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
     est = replace(est, init=label)
-    acc = accuracy(est.X, log.ground_truth) if log.ground_truth is not None else None
-    return SmoothedResult(est.runtime_s, path_length_m(est.X), acc), est
+    return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
 
 
 def _finish(result: RunResult, warnings: list[str], start: float) -> RunResult:

@@ -107,6 +107,50 @@ def path_length_m(X_est: np.ndarray) -> float:
     return float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) if xy.shape[0] > 1 else 0.0
 
 
+@dataclass(frozen=True)
+class SmoothedFigures:
+    """A smoothed estimate's figures beside the filter's (``run --smooth``); :meth:`to_dict` is
+    ``"smoothed"`` in ``run --json``.
+
+    Attributes
+    ----------
+    runtime_s : float
+        Wall time of the smoother (forward recording and backward pass).
+    path_length_m : float
+        Length of the smoothed path (:func:`path_length_m`).
+    accuracy : Accuracy or None
+        Against ground truth, as the filter's; None without ground truth.
+    nees_mean : float
+        Mean NEES of (x, y, yaw) with the smoothed covariance (NaN without ground truth or full P).
+    """
+
+    runtime_s: float
+    path_length_m: float
+    accuracy: Accuracy | None = None
+    nees_mean: float = float("nan")
+
+    @classmethod
+    def of(cls, X_est: np.ndarray, P_est: np.ndarray | None, runtime_s: float,
+           truth: GroundTruth | None) -> SmoothedFigures:
+        """The figures of a smoothed estimate (accuracy and NEES only where there is ground truth)."""
+        if truth is None:
+            return cls(runtime_s, path_length_m(X_est))
+        n = nees(X_est, P_est, truth)
+        return cls(runtime_s, path_length_m(X_est), accuracy(X_est, truth),
+                   float(np.mean(n[np.isfinite(n)])) if np.isfinite(n).any() else float("nan"))
+
+    def to_dict(self) -> dict:
+        """``position_rmse_m``, ``yaw_rmse_deg``, ``max_position_error_m``, ``final_position_error_m`` (with
+        ground truth), ``path_length_m``, ``runtime_s``."""
+        out: dict = {}
+        if self.accuracy is not None:
+            a = self.accuracy
+            out.update(position_rmse_m=a.position_rmse_m, yaw_rmse_deg=a.yaw_rmse_deg,
+                       max_position_error_m=a.max_position_error_m, final_position_error_m=a.final_position_error_m)
+        out.update(path_length_m=self.path_length_m, runtime_s=self.runtime_s)
+        return out
+
+
 def glitch_rows(truth: GroundTruth, settle_rows: int = 10) -> np.ndarray:
     """Rows around ground-truth position glitches (a jump of several cm in one sample).
 

@@ -14,7 +14,8 @@ import numpy as np
 from ..estimator.batch import Estimate
 from ..log import SensorLog
 from .consistency import CHI2_999_1DOF, CHI2_999_3DOF, ConsistencyFlag, consistency_flags
-from .metrics import CHI2_95_1DOF, CHI2_95_3DOF, Accuracy, Evaluation, accuracy, nees, path_length_m, sensor_stats
+from .metrics import (CHI2_95_1DOF, CHI2_95_3DOF, Accuracy, Evaluation, SmoothedFigures, path_length_m,
+                      sensor_stats)
 
 STYLE = """
 body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1100px; color: #222; }
@@ -29,26 +30,6 @@ tr.flagged td { background: #fff6f0; }
 div.flags { border: 2px solid #d0502a; background: #fff4ee; padding: 0.4em 1em; margin: 0.8em 0; }
 div.flags h2 { margin-top: 0.3em; color: #8a1c00; }
 """
-
-
-@dataclass(frozen=True)
-class SmoothedFigures:
-    """What the report shows of a smoothed estimate beside the filter's (``run --smooth``)."""
-
-    runtime_s: float
-    path_length_m: float
-    accuracy: Accuracy | None = None
-    nees_mean: float = float("nan")
-
-    @classmethod
-    def of(cls, log: SensorLog, est: Estimate) -> SmoothedFigures:
-        """Its figures against ``log``'s ground truth (accuracy and NEES only where there is some)."""
-        gt = log.ground_truth
-        if gt is None:
-            return cls(est.runtime_s, path_length_m(est.X))
-        n = nees(est.X, est.P, gt)
-        return cls(est.runtime_s, path_length_m(est.X), accuracy(est.X, gt),
-                   float(np.nanmean(n)) if np.isfinite(n).any() else float("nan"))
 
 
 @dataclass(frozen=True)
@@ -114,7 +95,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 def _smoothing_table(log: SensorLog, est: Estimate, evaluation: Evaluation | None, smoothed: Estimate) -> str:
     """The filter's and the smoother's headline figures side by side (and ground truth's path length)."""
-    s = SmoothedFigures.of(log, smoothed)
+    s = SmoothedFigures.of(smoothed.X, smoothed.P, smoothed.runtime_s, log.ground_truth)
     a = evaluation.accuracy if evaluation is not None else None
     sa = s.accuracy
 
@@ -253,7 +234,7 @@ def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out
         sm = smoothed[k] if k < len(smoothed) else None
         (out / page).write_text(log_page(log, est, ev, walls, n_tof, flags, sm), encoding="utf-8")
         entries.append(ReportEntry(log.name, page, ev, log.n_samples, log.duration_s, est.runtime_s, tuple(flags),
-                                   SmoothedFigures.of(log, sm) if sm is not None else None))
+                                   SmoothedFigures.of(sm.X, sm.P, sm.runtime_s, log.ground_truth) if sm is not None else None))
     index = out / "index.html"
     index.write_text(index_page(entries), encoding="utf-8")
     return index
