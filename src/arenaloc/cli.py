@@ -229,13 +229,17 @@ def _print_run_result(result, human, first: bool) -> None:  # noqa: ANN001 - Run
 @cli.command()
 @click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--estimates", "est_dir", type=click.Path(path_type=Path), default=Path("."), show_default=True,
-              help="Folder holding <log>_estimated.mat from `arenaloc run`.")
+              help="Folder holding <log>_estimated.mat from `arenaloc run` (and <log>_smoothed.mat from --smooth).")
 @click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path), default=Path("report"), show_default=True,
               help="Folder for the HTML report.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
               help="The config the estimates were made with (arena walls, ToF sensors).")
 def report(logs: tuple[Path, ...], est_dir: Path, out_dir: Path, config_path: Path | None) -> None:
-    """Rebuild the HTML report of `arenaloc run --report` from saved estimates of each LOG."""
+    """Rebuild the HTML report of `arenaloc run --report` from saved estimates of each LOG.
+
+    Where <log>_smoothed.mat lies beside <log>_estimated.mat (`run --smooth`), the smoothed
+    trajectory and its figures are shown beside the filter's.
+    """
     from .config import load_config
     from .pipeline import report_from_estimates
 
