@@ -296,7 +296,7 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s, runtime_s=est.runtime_s,
         init=est.init, frame_yaw_offset_deg=float(np.degrees(est.frame_yaw_offset_rad)),
         divergence=tuple(asdict(e) for e in est.divergence_episodes()), covariance_repairs=est.covariance_repairs,
-        accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth)
+        accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth, est.P)
                                                      if log.ground_truth is not None else None),
         flags=tuple(flags), outputs=tuple(str(p) for p in outputs), smoothed=smoothed,
         sensor_log=log if options.keep else None, estimate=est if options.keep else None,
