@@ -130,6 +130,8 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     (70 for an internal error).
     """
     from .config import load_config
+    from .io.atomic import output_folder
+    from .io.estimates import check_distinct_outputs
     from .jsonutil import dumps
     from .tuning.executor import make_executor
 
@@ -141,7 +143,8 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
 
         parse_pose(init, config.arena)  # fail before reading any log
     if not no_write:
-        out_dir.mkdir(parents=True, exist_ok=True)
+        output_folder(out_dir)
+    check_distinct_outputs(logs, write_estimates=not no_write, write_report=report_dir is not None)
     remote = bool(dask_address)
     failed = 0
     with make_executor(jobs, dask_address) as executor:
@@ -173,8 +176,12 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
             if done["item"] is not None:
                 report_items.append(done["item"])
     if report_dir is not None:
-        index = _write_report(report_items, report_dir, config)
-        human.write(f"report: {index}\n")
+        try:
+            index = _write_report(report_items, report_dir, config)
+            human.write(f"report: {index}\n")
+        except ArenalocError as exc:  # the results are not lost with the report
+            _echo_err(f"arenaloc: error: {exc}")
+            failed = max(failed, 2)
     if as_json:
         click.echo(dumps(results))
     if failed:
@@ -249,6 +256,7 @@ def _health_warnings(result: dict) -> list[str]:
 def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_write: bool,  # noqa: ANN001
                    start: float) -> dict:
     """`run --stream`: estimates written chunk by chunk; only x, y, yaw kept for the metrics."""
+    import contextlib
     import time
 
     from dataclasses import asdict
@@ -257,21 +265,22 @@ def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_wr
     from .estimator.health import covariance_repairs, divergence_episodes
     from .estimator.state import X as IX, Y as IY, YAW as IYAW
     from .evaluation.metrics import accuracy
+    from .io.atomic import atomic_output, output_folder
     from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows
 
     pose, blind, offset = best_start(log, config, init)
     pose_rows = np.empty((log.n_samples, 8))
     csv_fh = tum_fh = None
-    if not no_write:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        stem = out_dir / f"{log.name}_estimated"
-        csv_fh = stem.with_suffix(".csv").open("w")
-        tum_fh = stem.with_suffix(".tum").open("w")
-        csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
-    t0 = time.perf_counter()
-    row = 0
-    final_offset = offset
-    try:
+    with contextlib.ExitStack() as files:
+        if not no_write:
+            # Each file is complete or absent: renamed into place only after its last chunk.
+            stem = output_folder(out_dir) / f"{log.name}_estimated"
+            csv_fh = files.enter_context(files.enter_context(atomic_output(stem.with_suffix(".csv"))).open("w"))
+            tum_fh = files.enter_context(files.enter_context(atomic_output(stem.with_suffix(".tum"))).open("w"))
+            csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
+        t0 = time.perf_counter()
+        row = 0
+        final_offset = offset
         kept: list = []
         for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
                                                keep_diagnostics=kept):
@@ -282,10 +291,6 @@ def _run_streaming(log, config, init: str, covariance: str, out_dir: Path, no_wr
                 np.savetxt(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), delimiter=",",
                            fmt="%.9g")
                 np.savetxt(tum_fh, tum_rows(t, X), fmt="%.9f", delimiter=" ")
-    finally:
-        for fh in (csv_fh, tum_fh):
-            if fh is not None:
-                fh.close()
     result = {"log": log.name, "samples": log.n_samples, "duration_s": log.duration_s,
               "runtime_s": time.perf_counter() - t0, "init": init if init in ("gt", "blind") else "pose",
               "frame_yaw_offset_deg": float(np.degrees(final_offset))}
@@ -361,9 +366,11 @@ def calibrate(logs: tuple[Path, ...], out_path: Path, config_path: Path | None, 
 
     from .calibration import calibrate as run_calibration
     from .config import load_config
+    from .io.atomic import output_file, write_text_atomic
     from .jsonutil import dumps
 
     base = load_config(config_path)
+    output_file(out_path)
     loaded = [_load_checked(p) for p in logs]
     cal = run_calibration(loaded, base=base)
     names = " ".join(str(p) for p in logs)
@@ -371,17 +378,24 @@ def calibrate(logs: tuple[Path, ...], out_path: Path, config_path: Path | None, 
               f"# from: {names}\n"
               "# Sensor and geometry values are calibrated; filter settings (process, gating, stillness, init,\n"
               "# timing, accel.noise_mps2, ToF gates) are the base config's. See README, 'The robot profile'.\n")
-    out_path.write_text(header + cal.to_toml(base), encoding="utf-8")
+    write_text_atomic(out_path, header + cal.to_toml(base))
     human = sys.stderr if as_json else sys.stdout
     human.write(f"profile: {out_path}\n")
+    failed = False
     if report_dir is not None:
         from .calibration.report import write_report
 
-        human.write(f"report: {write_report(cal, loaded, report_dir)}\n")
+        try:
+            human.write(f"report: {write_report(cal, loaded, report_dir)}\n")
+        except ArenalocError as exc:  # the figures are still printed
+            _echo_err(f"arenaloc: error: {exc}")
+            failed = True
     if as_json:
         click.echo(dumps(cal.summary()))
     else:
         _print_calibration(cal.summary(), human)
+    if failed:
+        sys.exit(2)
 
 
 def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text stream
@@ -488,6 +502,7 @@ def tune(logs: tuple[Path, ...], trials: int, storage: str | None, study_name: s
     except ImportError:
         raise ArenalocError("tune needs Optuna, Dask and tqdm: pip install 'arenaloc[tune]'") from None
     from .config import load_config
+    from .io.atomic import output_file, write_text_atomic
     from .jsonutil import dumps
     from .tuning.executor import make_executor
     from .tuning.space import DEFAULT_SEARCH_SPACE, load_search_space
@@ -506,7 +521,7 @@ def tune(logs: tuple[Path, ...], trials: int, storage: str | None, study_name: s
         raise ArenalocError("--cv leave-one-out needs at least two logs")
     del loaded
     paths = [os.path.abspath(p) for p in logs]
-    out_path.parent.mkdir(parents=True, exist_ok=True)
+    output_file(out_path)  # before hours of trials, not after
     storage = storage or default_storage(out_path)
     human = sys.stderr if as_json else sys.stdout
     with make_executor(jobs, dask_address) as executor:
@@ -523,20 +538,31 @@ def tune(logs: tuple[Path, ...], trials: int, storage: str | None, study_name: s
                                   resume=resume, seed=seed, executor=executor, progress=not as_json, names=names,
                                   tolerance=tolerance, robust_weight=robust_weight)
             _print_folds(folds, human)
-    out_path.write_text(tuned_toml(result, datetime.date.today().isoformat()), encoding="utf-8")
-    human.write(f"tuned config: {out_path}\n")
+    failed = False
     doc = result.to_dict()
-    doc["output"] = str(out_path)
+    try:
+        write_text_atomic(out_path, tuned_toml(result, datetime.date.today().isoformat()))
+        human.write(f"tuned config: {out_path}\n")
+        doc["output"] = str(out_path)
+    except ArenalocError as exc:  # the trials are in the storage; the result is still printed
+        _echo_err(f"arenaloc: error: {exc}")
+        doc["output"], failed = None, True
     doc["cv"] = None if folds is None else {"method": "leave-one-out", "trials_per_fold": trials,
                                             "folds": [f.to_dict() for f in folds]}
     if report_dir is not None:
         from .tuning.report import write_report
 
-        index = write_report(result, report_dir, folds)
-        human.write(f"report: {index}\n")
-        doc["report"] = str(index)
+        try:
+            index = write_report(result, report_dir, folds)
+            human.write(f"report: {index}\n")
+            doc["report"] = str(index)
+        except ArenalocError as exc:
+            _echo_err(f"arenaloc: error: {exc}")
+            doc["report"], failed = None, True
     if as_json:
         click.echo(dumps(doc))
+    if failed:
+        sys.exit(2)
 
 
 def _print_tune(result, out) -> None:  # noqa: ANN001 - TuneResult, text stream
@@ -722,6 +748,7 @@ def _bench_simulated_logs() -> list:
 @click.option("--holes", is_flag=True, help="Put holes in the walls, through which a beam sees an outer wall.")
 def simulate(scenario: str, out_path: Path | None, seed: int, duration_s: float | None, holes: bool) -> None:
     """Simulate a run of SCENARIO (circuit, straight, spin, random, still) and write it as a log."""
+    from .io.atomic import write_atomic
     from .io.csv import write_csv_log
     from .io.simulink import write_plain_mat
     from .simulation import simulate as run_simulation
@@ -732,7 +759,7 @@ def simulate(scenario: str, out_path: Path | None, seed: int, duration_s: float 
     if path.suffix.lower() == ".mat":
         write_plain_mat(log, path)
     elif path.suffix.lower() == ".csv":
-        write_csv_log(log, path)
+        write_atomic(path, lambda tmp: write_csv_log(log, tmp))
     else:
         raise ArenalocError(f"{path}: unknown output format {path.suffix or '(no suffix)'}; use .csv or .mat")
     click.echo(f"{path}: {log.n_samples} rows, {log.duration_s:.1f} s of {scenario} (seed {seed})")
@@ -747,15 +774,16 @@ def demo(out_dir: Path, seed: int) -> None:
     from .config import default_config
     from .estimator.batch import localize
     from .evaluation.metrics import evaluate
+    from .io.atomic import output_folder, write_atomic
     from .io.csv import write_csv_log
     from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
     from .simulation import simulate as run_simulation
 
-    out_dir.mkdir(parents=True, exist_ok=True)
+    output_folder(out_dir)
     config = default_config()
     click.echo("simulating a task2-like circuit (IMU 104 Hz with dropped packets, 3 ToF at 10 Hz, mocap truth) ...")
     log = run_simulation("circuit", seed=seed)
-    log_path = write_csv_log(log, out_dir / f"{log.name}.csv")
+    log_path = write_atomic(out_dir / f"{log.name}.csv", lambda tmp: write_csv_log(log, tmp))
     click.echo("estimating (the first run compiles the filter; later runs load it from the cache) ...")
     est = localize(log, config, "gt")
     stem = out_dir / f"{log.name}_estimated"
@@ -773,8 +801,20 @@ def demo(out_dir: Path, seed: int) -> None:
     click.echo(f"next: arenaloc run {log_path} --report {out_dir / 'report_again'}")
 
 
+def _terminated(signum: int, frame: object) -> None:
+    raise Terminated(signum)
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised where the program was, so that outputs being written are abandoned cleanly
+    (temporary files removed, previous files kept) and worker processes stopped."""
+
+
 def main() -> None:
     """Entry point: run the CLI, turning known errors into one line on stderr."""
+    import signal
+
+    signal.signal(signal.SIGTERM, _terminated)
     try:
         cli.main(standalone_mode=False)
     except click.exceptions.Abort:
@@ -790,6 +830,9 @@ def main() -> None:
     except KeyboardInterrupt:
         _echo_err("arenaloc: interrupted")
         sys.exit(130)
+    except Terminated:
+        _echo_err("arenaloc: terminated")
+        sys.exit(143)
     except Exception as exc:  # noqa: BLE001 - the contract is: no traceback for users
         if os.environ.get("ARENALOC_DEBUG"):
             raise

@@ -30,8 +30,9 @@ def _figure(w: float = 8.0, h: float = 4.5) -> Figure:
 
 
 def _save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path)
-    return path
+    from ..io.atomic import write_atomic
+
+    return write_atomic(path, fig.savefig)
 
 
 def plot_allan(cal: Calibration, path: Path) -> Path | None:
@@ -279,8 +280,9 @@ def _img(path: Path) -> str:
 
 def write_report(cal: Calibration, logs: list[SensorLog], out_dir: str | Path) -> Path:
     """Write the plots and ``index.html`` into ``out_dir``; returns the HTML file's path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from ..io.atomic import output_folder, write_text_atomic
+
+    out = output_folder(out_dir, "report folder")
     images: dict[str, Path] = {}
     for key, fn in (("allan", lambda p: plot_allan(cal, p)), ("stillness", lambda p: plot_stillness(cal, logs, p)),
                     ("mag", lambda p: plot_mag(cal, logs, p)), ("tof", lambda p: plot_tof(cal, p)),
@@ -288,6 +290,4 @@ def write_report(cal: Calibration, logs: list[SensorLog], out_dir: str | Path) -
         p = fn(out / f"{key}.png")
         if p is not None:
             images[key] = p
-    index = out / "index.html"
-    index.write_text(_html(cal, images), encoding="utf-8")
-    return index
+    return write_text_atomic(out / "index.html", _html(cal, images))

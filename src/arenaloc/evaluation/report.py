@@ -138,13 +138,12 @@ def index_page(entries: list[ReportEntry]) -> str:
 def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out_dir: str | Path,
                  walls: np.ndarray, n_tof: int) -> Path:
     """Write one page per log and ``index.html`` into ``out_dir``; returns the index path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from ..io.atomic import output_folder, write_text_atomic
+
+    out = output_folder(out_dir, "report folder")
     entries = []
     for log, est, ev in items:
         page = f"{log.name}.html"
-        (out / page).write_text(log_page(log, est, ev, walls, n_tof), encoding="utf-8")
+        write_text_atomic(out / page, log_page(log, est, ev, walls, n_tof))
         entries.append(ReportEntry(log.name, page, ev, log.n_samples, log.duration_s, est.runtime_s))
-    index = out / "index.html"
-    index.write_text(index_page(entries), encoding="utf-8")
-    return index
+    return write_text_atomic(out / "index.html", index_page(entries))

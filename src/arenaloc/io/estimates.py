@@ -2,12 +2,39 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..estimator.batch import Estimate
 from ..estimator.state import STATE_NAMES, X, Y, YAW
+from .atomic import write_atomic
+
+
+def check_distinct_outputs(logs: Sequence[str | Path], write_estimates: bool = True,
+                           write_report: bool = False) -> None:
+    """Refuse logs whose outputs would overwrite each other, before any of them runs.
+
+    A log's outputs are named by its file stem (``<stem>_estimated.mat/.csv/.tum``, the report's
+    ``<stem>.html``), so ``a/task.mat`` and ``b/task.mat``, or ``x.csv`` and ``x.mat``, would
+    write the same files, the second silently replacing the first. That is an error naming both
+    logs (rename one, or run them into different ``-o`` folders); the same file given twice is
+    one log given twice and is an error too.
+    """
+    from ..errors import ArenalocError
+
+    if not (write_estimates or write_report):
+        return
+    by_stem: dict[str, list[str]] = {}
+    for p in logs:
+        by_stem.setdefault(Path(p).stem, []).append(str(p))
+    clashes = {stem: ps for stem, ps in by_stem.items() if len(ps) > 1}
+    if clashes:
+        stem, ps = next(iter(clashes.items()))
+        what = f"{stem}_estimated.mat/.csv/.tum" if write_estimates else f"{stem}.html"
+        raise ArenalocError(f"{' and '.join(ps)}: these logs would all write {what}; give them distinct file names"
+                            " (outputs are named by the log's file name) or run them into different -o folders")
 
 
 def write_estimate_mat(est: Estimate, path: str | Path) -> Path:
@@ -17,7 +44,6 @@ def write_estimate_mat(est: Estimate, path: str | Path) -> Path:
     """
     import scipy.io
 
-    path = Path(path)
     data = {"X_Est": est.X, "t": est.t_s[:, None], "state_names": np.array(STATE_NAMES, dtype=object),
             "frame_yaw_offset_rad": est.frame_yaw_offset_rad, "runtime_s": est.runtime_s, "init": est.init,
             "x0": est.x0, "log": est.log}
@@ -31,8 +57,7 @@ def write_estimate_mat(est: Estimate, path: str | Path) -> Path:
         data["P_Est"] = np.transpose(est.P, (1, 2, 0))
     elif est.P is not None:
         data["P_diag"] = est.P
-    scipy.io.savemat(path, data, do_compression=True)
-    return path
+    return write_atomic(path, lambda tmp: scipy.io.savemat(tmp, data, do_compression=True))
 
 
 def read_estimate_mat(path: str | Path) -> Estimate:
@@ -78,10 +103,9 @@ def read_estimate_mat(path: str | Path) -> Estimate:
 
 def write_estimate_csv(est: Estimate, path: str | Path) -> Path:
     """One row per timebase row: time, the 8 states, and the standard deviation of each."""
-    path = Path(path)
-    np.savetxt(path, estimate_csv_rows(est.t_s, est.X, est.P), delimiter=",",
-               header=estimate_csv_header(est.P is not None), comments="", fmt="%.9g")
-    return path
+    return write_atomic(path, lambda tmp: np.savetxt(
+        tmp, estimate_csv_rows(est.t_s, est.X, est.P), delimiter=",", header=estimate_csv_header(est.P is not None),
+        comments="", fmt="%.9g"))
 
 
 def tum_rows(t_s: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -108,6 +132,4 @@ def estimate_csv_rows(t_s: np.ndarray, states: np.ndarray, P: np.ndarray | None)
 
 def write_tum(est: Estimate, path: str | Path) -> Path:
     """TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` per row (z = 0, rotation about z)."""
-    path = Path(path)
-    np.savetxt(path, tum_rows(est.t_s, est.X), fmt="%.9f", delimiter=" ")
-    return path
+    return write_atomic(path, lambda tmp: np.savetxt(tmp, tum_rows(est.t_s, est.X), fmt="%.9f", delimiter=" "))

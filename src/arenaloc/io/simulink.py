@@ -360,6 +360,6 @@ def write_plain_mat(log: SensorLog, path: str | Path) -> Path:
     """
     import scipy.io
 
-    path = Path(path)
-    scipy.io.savemat(path, {"out": plain_signals(log)}, do_compression=True)
-    return path
+    from .atomic import write_atomic
+
+    return write_atomic(path, lambda tmp: scipy.io.savemat(tmp, {"out": plain_signals(log)}, do_compression=True))

@@ -52,8 +52,44 @@ class LocalExecutor(Executor):
             yield fn(item)
 
 
+def _die_with_parent(parent_pid: int) -> None:
+    """Worker initializer: end this worker when the process that started it ends.
+
+    A worker left running after its parent was killed would go on writing outputs nobody asked
+    for any more. On Linux the kernel sends SIGTERM at the parent's death (``PR_SET_PDEATHSIG``,
+    which also covers ``kill -9``); elsewhere a daemon thread polls the parent's pid.
+    """
+    import os
+    import signal
+    import sys
+    import threading
+    import time
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before the line above took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="arenaloc-parent-watch").start()
+
+
 class ProcessExecutor(Executor):
-    """``jobs`` local worker processes (started with ``spawn`` on first use and kept)."""
+    """``jobs`` local worker processes (started with ``spawn`` on first use and kept).
+
+    Workers end with their parent (see :func:`_die_with_parent`), and are terminated, not
+    waited for, when the parent stops early (an error, Ctrl-C, SIGTERM).
+    """
 
     def __init__(self, jobs: int) -> None:
         if jobs < 1:
@@ -65,9 +101,11 @@ class ProcessExecutor(Executor):
     def _get_pool(self):  # noqa: ANN202 - ProcessPoolExecutor
         if self._pool is None:
             import multiprocessing
+            import os
             from concurrent.futures import ProcessPoolExecutor
 
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_die_with_parent, initargs=(os.getpid(),))
         return self._pool
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
@@ -84,6 +122,20 @@ class ProcessExecutor(Executor):
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+
+    def terminate(self) -> None:
+        """Stop the workers now, mid-task (the caller is giving up: their results would be lost)."""
+        if self._pool is not None:
+            for process in list(getattr(self._pool, "_processes", {}).values()):
+                process.terminate()
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.terminate()
 
 
 class DaskExecutor(Executor):

@@ -18,6 +18,7 @@ from . import objective as obj
 from .study import Fold, TuneResult, redact
 
 from ..evaluation.report import STYLE
+from ..io.atomic import output_folder, write_atomic, write_text_atomic
 
 #: Fewer complete trials than this: no importances.
 MIN_TRIALS_FOR_IMPORTANCE = 5
@@ -81,7 +82,7 @@ def _history_png(result: TuneResult, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
 
 
@@ -95,7 +96,7 @@ def _importance_png(importances: dict[str, float], path: Path) -> None:
     ax.set_title("parameter importances")
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
 
 
@@ -117,7 +118,7 @@ def _per_log_png(result: TuneResult, path: Path) -> None:
     a1.legend(fontsize=8, loc="lower left")
     fig.suptitle("best trial vs base config, per log")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
 
 
@@ -139,7 +140,7 @@ def _cv_png(folds: Sequence[Fold], path: Path) -> None:
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
 
 
@@ -156,8 +157,7 @@ def write_report(result: TuneResult, out_dir: str | Path, folds: Sequence[Fold] 
     import matplotlib
 
     matplotlib.use("Agg")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(out_dir, "report folder")
     _history_png(result, out / "history.png")
     _per_log_png(result, out / "per_log.png")
     importances, how = param_importances(result)
@@ -203,6 +203,4 @@ def write_report(result: TuneResult, out_dir: str | Path, folds: Sequence[Fold] 
                               f"{f.test.position_rmse_m:.5f}", f"{f.default_test.position_rmse_m:.5f}",
                               f"{f.test_ratio:.3f}"] for f in folds]))
     parts.append("</body></html>\n")
-    index = out / "index.html"
-    index.write_text("\n".join(parts), encoding="utf-8")
-    return index
+    return write_text_atomic(out / "index.html", "\n".join(parts))

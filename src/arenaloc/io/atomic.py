@@ -1,0 +1,110 @@
+"""The one way arenaloc writes a file: into a temporary file beside it, then renamed into place.
+
+A reader of an output (an estimate, a report page, a profile, a tuned config) sees the complete
+old file or the complete new one, never a torn one: the new content goes to a hidden temporary
+file in the same folder (same filesystem, so the rename is atomic), is flushed and fsync'ed,
+and only then replaces the target with :func:`os.replace`. On any failure (full disk, a folder
+where the file should be, no permission, Ctrl-C, SIGTERM) the temporary file is removed, the
+previous file is untouched, and the error is an :class:`OutputError` naming the output. Two
+processes writing one path each rename a complete file: the last rename wins, the content never
+interleaves. After ``kill -9`` mid-write a hidden ``.<name>.*.tmp<suffix>`` file may remain;
+the target itself is never torn.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from ..errors import ArenalocError
+
+
+class OutputError(ArenalocError):
+    """An output that cannot be written; the message names the output: ``"<path>: <problem>"``."""
+
+    def __init__(self, path: str | Path, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{path}: {problem}")
+
+    def __reduce__(self):  # picklable, so errors cross process boundaries (parallel runs)
+        return (type(self), (self.path, self.problem))
+
+
+def _problem(exc: OSError) -> str:
+    return f"cannot write it: {exc.strerror or type(exc).__name__}" + (f" (errno {exc.errno})" if exc.errno else "")
+
+
+def output_folder(path: str | Path, what: str = "output folder") -> Path:
+    """``path`` as an existing folder (created with its parents), or an :class:`OutputError` naming it."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(path, f"is a file, not a folder (the {what})")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(path, f"cannot create the {what}: {exc.strerror or exc}") from None
+    return path
+
+
+def output_file(path: str | Path) -> Path:
+    """``path`` checked as a file arenaloc may write (its folder created): fail before the work, not after."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(path, "is a folder, not a file")
+    output_folder(path.parent if str(path.parent) else Path("."), f"folder of {path.name}")
+    return path
+
+
+@contextmanager
+def atomic_output(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; when the block ends without error, it becomes ``path``.
+
+    Write to the yielded path with any writer that takes a path (``savemat``, ``savefig``,
+    ``open``); it keeps ``path``'s suffix, so writers that choose the format by suffix still do.
+    An ``OSError`` from the block, the fsync or the rename is an :class:`OutputError` naming
+    ``path``; any exception removes the temporary file and leaves ``path`` as it was.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(path, "is a folder, not a file")
+    folder = path.parent if str(path.parent) else Path(".")
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(path, f"its folder {folder} is a file")
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=folder)
+    except OSError as exc:
+        raise OutputError(path, _problem(exc)) from None
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        try:
+            yield tmp
+            with tmp.open("rb+") as fh:
+                os.fsync(fh.fileno())
+            # mkstemp makes the file 0600; an output gets the usual permissions (umask applied).
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise OutputError(path, _problem(exc)) from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_atomic(path: str | Path, write: Callable[[Path], object]) -> Path:
+    """Call ``write(temp_path)`` and rename the result into ``path`` (see :func:`atomic_output`)."""
+    path = Path(path)
+    with atomic_output(path) as tmp:
+        write(tmp)
+    return path
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    return write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
