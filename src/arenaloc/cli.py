@@ -31,6 +31,16 @@ def _load_checked(path: Path, valid_status: tuple[int, ...] = (0,)):  # noqa: AN
     return log
 
 
+def _load_config_checked(path: Path | None):  # noqa: ANN202 - EstimatorConfig
+    """The config (shipped profile, ``path`` merged over it); a warning line per implausible setting."""
+    from .config import implausible_settings, load_config
+
+    config = load_config(path)
+    for warning in implausible_settings(config):
+        _echo_err(f"arenaloc: warning: {path if path is not None else 'the shipped profile'}: {warning}")
+    return config
+
+
 def _fmt_list(values: list[float]) -> str:
     return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
@@ -129,7 +139,6 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     run gets one error line and the others still run; the exit code is then 2
     (70 for an internal error).
     """
-    from .config import load_config
     from .io.atomic import output_folder
     from .io.estimates import check_distinct_outputs
     from .jsonutil import dumps
@@ -137,7 +146,7 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
 
     if stream and report_dir is not None:
         raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
-    config = load_config(config_path)
+    config = _load_config_checked(config_path)
     if init not in ("gt", "blind"):
         from .estimator.init import parse_pose
 
@@ -329,10 +338,9 @@ def _write_report(items: list, report_dir: Path, config) -> Path:  # noqa: ANN00
               help="The config the estimates were made with (arena walls, ToF sensors).")
 def report(logs: tuple[Path, ...], est_dir: Path, out_dir: Path, config_path: Path | None) -> None:
     """Rebuild the HTML report of `arenaloc run --report` from saved estimates of each LOG."""
-    from .config import load_config
     from .io.estimates import read_estimate_mat
 
-    config = load_config(config_path)
+    config = _load_config_checked(config_path)
     items = []
     for path in logs:
         log = _load_checked(path, config.tof.valid_status)
@@ -365,11 +373,10 @@ def calibrate(logs: tuple[Path, ...], out_path: Path, config_path: Path | None, 
     import datetime
 
     from .calibration import calibrate as run_calibration
-    from .config import load_config
     from .io.atomic import output_file, write_text_atomic
     from .jsonutil import dumps
 
-    base = load_config(config_path)
+    base = _load_config_checked(config_path)
     output_file(out_path)
     loaded = [_load_checked(p) for p in logs]
     cal = run_calibration(loaded, base=base)
@@ -501,14 +508,13 @@ def tune(logs: tuple[Path, ...], trials: int, storage: str | None, study_name: s
         import optuna  # noqa: F401
     except ImportError:
         raise ArenalocError("tune needs Optuna, Dask and tqdm: pip install 'arenaloc[tune]'") from None
-    from .config import load_config
     from .io.atomic import output_file, write_text_atomic
     from .jsonutil import dumps
     from .tuning.executor import make_executor
     from .tuning.space import DEFAULT_SEARCH_SPACE, load_search_space
     from .tuning.study import default_storage, leave_one_out, redact, tune as run_tune, tuned_toml
 
-    base = load_config(config_path)
+    base = _load_config_checked(config_path)
     space = load_search_space(params_path, base) if params_path is not None else DEFAULT_SEARCH_SPACE
     loaded = [_load_checked(p, base.tof.valid_status) for p in logs]
     names = [log.name for log in loaded]

@@ -22,6 +22,17 @@ from .errors import InputError
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
+# Physical bounds: beyond them a value is not a robot's, it is an overflow waiting to happen
+# (1e307 rad/s of gyro bias made every output NaN; 1e308 m^2/s of position noise, 1e279 m).
+#: A length on or around a robot in a room [m].
+Length = Annotated[float, Field(ge=-100.0, le=100.0)]
+#: A power spectral density or random-walk strength (default 1e-7 .. 9) [SI units].
+Psd = Annotated[float, Field(gt=0, le=1e6)]
+NonNegativePsd = Annotated[float, Field(ge=0, le=1e6)]
+#: A time constant of the robot's motion or its sensors [s].
+Duration = Annotated[float, Field(gt=0, le=3600.0)]
+#: A standard deviation of a reading or a state, in its SI unit.
+Std = Annotated[float, Field(gt=0, le=1e3)]
 Axis = Annotated[int, Field(ge=0, le=2)]
 Sign = Literal[-1, 1]
 
@@ -39,13 +50,13 @@ class ProcessNoise(_Model):
     and white angular acceleration, integrated exactly over each step.
     """
 
-    jerk_psd_m2ps5: Positive = Field(9.0, description="white jerk power spectral density per axis [m^2/s^5]")
-    yaw_accel_psd_rad2ps3: Positive = Field(4.0, description="white angular acceleration PSD [rad^2/s^3]")
-    velocity_damping_tau_s: Positive = Field(2.0, description="time constant of velocity decay [s]")
-    accel_damping_tau_s: Positive = Field(0.5, description="time constant of acceleration decay [s]")
-    position_psd_m2ps: NonNegative = Field(1e-5, description="extra white position noise [m^2/s] (unmodelled slip)")
-    frame_yaw_psd_rad2ps: NonNegative = Field(1e-7, description="random walk of the sensor frame's yaw offset [rad^2/s]")
-    gyro_bias_psd_rad2ps3: NonNegative = Field(
+    jerk_psd_m2ps5: Psd = Field(9.0, description="white jerk power spectral density per axis [m^2/s^5]")
+    yaw_accel_psd_rad2ps3: Psd = Field(4.0, description="white angular acceleration PSD [rad^2/s^3]")
+    velocity_damping_tau_s: Duration = Field(2.0, description="time constant of velocity decay [s]")
+    accel_damping_tau_s: Duration = Field(0.5, description="time constant of acceleration decay [s]")
+    position_psd_m2ps: Annotated[float, Field(ge=0, le=1.0)] = Field(1e-5, description="extra white position noise [m^2/s] (unmodelled slip)")
+    frame_yaw_psd_rad2ps: Annotated[float, Field(ge=0, le=1.0)] = Field(1e-7, description="random walk of the sensor frame's yaw offset [rad^2/s]")
+    gyro_bias_psd_rad2ps3: Annotated[float, Field(ge=0, le=1.0)] = Field(
         1e-7, description="random walk of the gyro bias [rad^2/s^3] (the bias is a filter state)")
 
 
@@ -54,12 +65,13 @@ class GyroConfig(_Model):
 
     axis: Axis = 0
     sign: Sign = 1
-    scale: Positive = Field(1.0, description="multiplies the reading (scale-factor correction)")
-    bias_radps: float = Field(0.0, description="bias after scaling at the start [rad/s] (the gyro_bias state's "
+    scale: Annotated[float, Field(gt=0, le=100.0)] = Field(
+        1.0, description="multiplies the reading (scale-factor correction)")
+    bias_radps: Annotated[float, Field(ge=-40.0, le=40.0)] = Field(0.0, description="bias after scaling at the start [rad/s] (the gyro_bias state's "
                                                  "start value; see init.gyro_bias_std_radps, "
                                                  "process.gyro_bias_psd_rad2ps3)")
-    noise_radps: Positive = Field(0.005, description="white noise of one reading [rad/s]")
-    max_rate_radps: Positive = Field(10.0, description="readings beyond this are rejected as faults [rad/s]")
+    noise_radps: Std = Field(0.005, description="white noise of one reading [rad/s]")
+    max_rate_radps: Annotated[float, Field(gt=0, le=100.0)] = Field(10.0, description="readings beyond this are rejected as faults [rad/s]")
 
 
 class AccelConfig(_Model):
@@ -70,11 +82,11 @@ class AccelConfig(_Model):
     forward_sign: Sign = 1
     left_axis: Axis = 1
     left_sign: Sign = 1
-    bias_forward_mps2: float = 0.0
-    bias_left_mps2: float = 0.0
-    noise_mps2: Positive = Field(0.5, description="effective noise of one reading incl. vibration [m/s^2]")
-    lever_x_m: float = Field(0.0, description="accelerometer position ahead of the robot centre [m] (centripetal term)")
-    lever_y_m: float = Field(0.0, description="accelerometer position left of the robot centre [m]")
+    bias_forward_mps2: Annotated[float, Field(ge=-160.0, le=160.0)] = 0.0
+    bias_left_mps2: Annotated[float, Field(ge=-160.0, le=160.0)] = 0.0
+    noise_mps2: Std = Field(0.5, description="effective noise of one reading incl. vibration [m/s^2]")
+    lever_x_m: Length = Field(0.0, description="accelerometer position ahead of the robot centre [m] (centripetal term)")
+    lever_y_m: Length = Field(0.0, description="accelerometer position left of the robot centre [m]")
 
 
 class MagConfig(_Model):
@@ -86,7 +98,7 @@ class MagConfig(_Model):
     hard_iron_T: tuple[float, float] = (0.0, 0.0)
     soft_iron: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 1.0)
     heading_offset_rad: float = 0.0
-    noise_rad: Positive = 0.5
+    noise_rad: Std = 0.5
 
 
 class TofSensor(_Model):
@@ -99,11 +111,11 @@ class TofSensor(_Model):
 
     stream: str
     angle_deg: float
-    lever_x_m: float = 0.0
-    lever_y_m: float = 0.0
-    range_bias_m: float = Field(0.0, description="subtracted from each reading [m]")
-    noise_m: Positive = 0.02
-    latency_s: NonNegative = 0.0
+    lever_x_m: Length = 0.0
+    lever_y_m: Length = 0.0
+    range_bias_m: Length = Field(0.0, description="subtracted from each reading [m]")
+    noise_m: Annotated[float, Field(gt=0, le=100.0)] = 0.02
+    latency_s: Annotated[float, Field(ge=0, le=60.0)] = 0.0
 
     @field_validator("stream")
     @classmethod
@@ -122,8 +134,8 @@ class TofConfig(_Model):
         TofSensor(stream="tof2", angle_deg=180.0),
         TofSensor(stream="tof3", angle_deg=-90.0),
     )
-    min_range_m: NonNegative = 0.04
-    max_range_m: Positive = 3.5
+    min_range_m: Annotated[float, Field(ge=0, le=100.0)] = 0.04
+    max_range_m: Annotated[float, Field(gt=0, le=100.0)] = 3.5
     min_signal_kcps: NonNegative = 0.0
     valid_status: tuple[int, ...] = (0,)
     max_yaw_rate_radps: Positive = Field(0.3, description="no ToF update while turning faster (wall holes)")
@@ -144,19 +156,20 @@ class TofConfig(_Model):
 class GatingConfig(_Model):
     """Innovation gating: reject a reading whose normalised innovation squared exceeds the gate."""
 
-    chi2_gate: Positive = Field(9.0, description="gate on innovation^2 / S of ToF and magnetometer (9 = 3 sigma)")
-    accel_huber_k: Positive = Field(
+    chi2_gate: Psd = Field(9.0, description="gate on innovation^2 / S of ToF and magnetometer (9 = 3 sigma)")
+    # k^2 divides: a k of 1e-320 squares to 0 (a ZeroDivisionError), anything below 0.01 is no robot's.
+    accel_huber_k: Annotated[float, Field(ge=0.01, le=1e6)] = Field(
         8.0, description="accelerometer updates whose normalised innovation exceeds k are down-weighted (Huber): "
                          "R is scaled by NIS / k^2, so a spike moves the state no more than a k-sigma reading")
-    accel_chi2_gate: Positive = Field(
+    accel_chi2_gate: Annotated[float, Field(gt=0, le=1e12)] = Field(
         1e6, description="gate on innovation^2 / S of each accelerometer axis; effectively off by default: "
                          "real bumps in task2_2 reach 20 m/s^2 and must be applied")
-    tof_abs_cap_m: Positive = Field(1.0, description="reject a ToF innovation larger than this [m] (a tight cap keeps a lost filter lost)")
+    tof_abs_cap_m: Annotated[float, Field(gt=0, le=100.0)] = Field(1.0, description="reject a ToF innovation larger than this [m] (a tight cap keeps a lost filter lost)")
     reacquire_after: int = Field(
         9, ge=1, description="consecutive gated-out ToF readings (all sensors, none accepted in between) after which "
                              "the filter assumes it is lost and inflates its position uncertainty")
-    reacquire_position_std_m: Positive = Field(0.5, description="position std added when re-acquiring [m]")
-    reacquire_velocity_std_mps: Positive = Field(0.5, description="velocity std added when re-acquiring [m/s]")
+    reacquire_position_std_m: Std = Field(0.5, description="position std added when re-acquiring [m]")
+    reacquire_velocity_std_mps: Std = Field(0.5, description="velocity std added when re-acquiring [m/s]")
 
 
 class StillnessConfig(_Model):
@@ -173,13 +186,13 @@ class StillnessConfig(_Model):
     """
 
     enabled: bool = True
-    window_s: Positive = 0.3
+    window_s: Duration = 0.3
     max_gyro_radps: Positive = 0.03
     max_accel_mps2: Positive = 0.3
     zupt_velocity_noise_mps: Positive = 0.005
     zupt_accel_noise_mps2: Positive = 0.05
     zupt_yaw_rate_noise_radps: Positive = 0.002
-    accel_bias_adapt_tau_s: Positive = Field(
+    accel_bias_adapt_tau_s: Duration = Field(
         2.0, description="time constant of the accelerometer-bias re-estimate while still [s]")
 
 
@@ -205,7 +218,10 @@ class HealthConfig(_Model):
     diverging_mean_nis: Positive = Field(
         6.0, description="moving mean NIS above which the filter is suspect (a consistent filter keeps the "
                          "moving mean of chi2(1) values near 1; 0.9-2.1 on every real log)")
-    sustain_s: Positive = Field(1.0, description="how long the mean must stay above the threshold [s]")
+    # 1e-300 s took 296 s to run: a re-check every sustain_s. One ToF period (0.1 s) is the
+    # shortest that means anything; 0.01 s leaves room below it.
+    sustain_s: Annotated[float, Field(ge=0.01, le=3600.0)] = Field(
+        1.0, description="how long the mean must stay above the threshold [s]")
     reinit_when_still: bool = Field(False, description="re-initialise the pose from the ToF readings when "
                                                         "diverging while still")
     reinit_max_yaw_deg: float = Field(45.0, gt=0, le=180, description="heading search half-width around the "
@@ -218,10 +234,10 @@ class ArenaConfig(_Model):
     When ``walls`` is empty, a rectangle with the given bounds is used.
     """
 
-    x_min_m: float = -1.22
-    x_max_m: float = 1.22
-    y_min_m: float = -1.22
-    y_max_m: float = 1.22
+    x_min_m: Length = -1.22
+    x_max_m: Length = 1.22
+    y_min_m: Length = -1.22
+    y_max_m: Length = 1.22
     walls: tuple[tuple[float, float, float, float], ...] = ()
     margin_m: NonNegative = Field(0.05, description="the robot centre is kept this far inside the walls' bounding box [m]")
 
@@ -246,22 +262,22 @@ class ArenaConfig(_Model):
 class InitConfig(_Model):
     """Initial uncertainty, and the blind-start search."""
 
-    position_std_m: Positive = 0.02
-    velocity_std_mps: Positive = 0.02
-    accel_std_mps2: Positive = 0.2
-    yaw_std_deg: Positive = 2.0
-    yaw_rate_std_radps: Positive = 0.02
-    gyro_bias_std_radps: Positive = Field(
+    position_std_m: Std = 0.02
+    velocity_std_mps: Std = 0.02
+    accel_std_mps2: Std = 0.2
+    yaw_std_deg: Std = 2.0
+    yaw_rate_std_radps: Std = 0.02
+    gyro_bias_std_radps: Std = Field(
         0.0005, description="uncertainty of the gyro bias at the start, around gyro.bias_radps [rad/s]")
-    blind_position_std_m: Positive = 0.1
-    blind_yaw_std_deg: Positive = 5.0
+    blind_position_std_m: Std = 0.1
+    blind_yaw_std_deg: Std = 5.0
     blind_region_m: tuple[float, float, float, float] = Field(
         (-0.4, 0.4, -1.15, -0.6), description="x_min, x_max, y_min, y_max of the known start region [m]")
-    frame_yaw_std_deg: Positive = Field(
+    frame_yaw_std_deg: Std = Field(
         3.0, description="uncertainty of the start estimate of the sensor frame's yaw offset [deg]")
-    offset_window_s: Positive = Field(
+    offset_window_s: Duration = Field(
         1.0, description="ToF readings this long after the start give the sensor frame's yaw offset")
-    max_frame_offset_deg: Positive = Field(
+    max_frame_offset_deg: Annotated[float, Field(gt=0, le=180.0)] = Field(
         180.0, description="largest yaw offset searched between the given start frame and the sensors [deg]")
 
     @model_validator(mode="after")
@@ -307,25 +323,35 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def read_toml(path: Path) -> dict[str, Any]:
-    """A TOML file as a dict; one-line :class:`InputError` naming the file if it cannot be read."""
+    """A TOML file as a dict; one-line :class:`InputError` naming the file if it cannot be read.
+
+    A UTF-8 byte-order mark (what Windows editors put first) is skipped; TOML nested too deep
+    for the parser (hundreds of levels, never a config) is an error, not a RecursionError.
+    """
+    if path.exists() and not path.is_dir() and not path.is_file():
+        raise InputError(path, "is not a regular file (a pipe or a device?)")  # reading a FIFO blocks forever
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
+        text = path.read_bytes().removeprefix(b"\xef\xbb\xbf").decode("utf-8")
+        return tomllib.loads(text)
     except FileNotFoundError:
         raise InputError(path, "no such file") from None
     except IsADirectoryError:
         raise InputError(path, "is a directory, not a TOML file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(path, f"not valid TOML: {exc}") from None
+    except RecursionError:
+        raise InputError(path, "not valid TOML: nested too deep") from None
 
 
 def _validate(data: dict[str, Any], source: str | Path) -> EstimatorConfig:
     # Strict validation of the data as JSON: TOML arrays are accepted for tuples, and an int for a
     # float, but no quoted number ("0.001"), word ("yes") or float for an integer setting (9.0)
     # is coerced. A TOML date or time becomes a string (only `notes` takes one).
-    text = json.dumps(data, default=str)
     try:
+        text = json.dumps(data, default=str)
         return EstimatorConfig.model_validate_json(text, strict=True)
+    except RecursionError:
+        raise InputError(source, "values nested too deep to be settings") from None
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "(top level)"
@@ -336,6 +362,61 @@ def _validate(data: dict[str, Any], source: str | Path) -> EstimatorConfig:
         if first["type"] in ("int_type", "float_type", "bool_type", "string_type") and not isinstance(got, (dict, list)):
             message += f", got {got!r}"
         raise InputError(source, f"{where}: {message}{more}") from None
+
+
+def implausible_settings(config: EstimatorConfig) -> list[str]:
+    """Settings within their physical bounds that no real robot of this kind would use.
+
+    One line per setting, ``"<key> = <value>: <why>; <the likely slip>?"``. The thresholds are
+    an order of magnitude beyond the shipped profile's values and the sensors' data sheets
+    (VL53L1X: ~1 cm noise, 33 ms timing budget; MEMS gyro bias at rest below 0.05 rad/s), so a
+    setting that trips one is almost surely a unit slip, not a choice. They warn, not fail: the
+    run goes on with the value as given.
+    """
+    out: list[str] = []
+
+    def warn(key: str, value: object, why: str) -> None:
+        out.append(f"{key} = {value:g}: {why}" if isinstance(value, float) else f"{key} = {value}: {why}")
+
+    g, p, t, gate, h, a = config.gyro, config.process, config.tof, config.gating, config.health, config.arena
+    if abs(g.bias_radps) > 0.2:
+        warn("gyro.bias_radps", g.bias_radps, "above 0.2 rad/s, more than any MEMS gyro's bias at rest; deg/s given as rad/s?")
+    if g.noise_radps > 0.2:
+        warn("gyro.noise_radps", g.noise_radps, "above 0.2 rad/s per reading; deg/s given as rad/s?")
+    if p.position_psd_m2ps > 0.01:
+        warn("process.position_psd_m2ps", p.position_psd_m2ps,
+             "above 0.01 m^2/s (10 cm of unmodelled slip every second); a standard deviation given as a PSD?")
+    for i, sensor in enumerate(t.sensors):
+        if sensor.noise_m > 0.2:
+            warn(f"tof.sensors.{i}.noise_m", sensor.noise_m,
+                 "above 0.2 m, more than any ToF rangefinder's noise; centimetres given as metres?")
+        if sensor.latency_s > 1.0:
+            warn(f"tof.sensors.{i}.latency_s", sensor.latency_s,
+                 "above 1 s, more than any rangefinder's latency; milliseconds given as seconds?")
+    if t.enabled and not t.sensors:
+        out.append("tof.sensors = []: no ToF sensor, so the filter runs on the IMU alone and its position drifts "
+                   "without bound; [tof] enabled = false says so, or list the sensors")
+    if t.max_range_m > 10.0:
+        warn("tof.max_range_m", t.max_range_m, "above 10 m, beyond any ToF rangefinder's reach; millimetres given as metres?")
+    if t.max_incidence_deg < 5.0:
+        warn("tof.max_incidence_deg", t.max_incidence_deg,
+             "below 5 deg, which rejects almost every reading; radians given as degrees?")
+    if gate.chi2_gate < 1.0:
+        warn("gating.chi2_gate", gate.chi2_gate,
+             "below 1, which rejects most good readings: the gate is a chi-square value (9 = 3 sigma); "
+             "a significance level given for it?")
+    if gate.accel_huber_k < 1.0:
+        warn("gating.accel_huber_k", gate.accel_huber_k,
+             "below 1 sigma, which down-weights every accelerometer reading; a probability given for k?")
+    if h.sustain_s < 0.1:
+        warn("health.sustain_s", h.sustain_s, "shorter than one ToF period (0.1 s), so one high reading flags "
+             "divergence; milliseconds meant?")
+    if h.sustain_s > 60.0:
+        warn("health.sustain_s", h.sustain_s, "above 60 s; milliseconds given as seconds?")
+    if min(a.x_max_m - a.x_min_m, a.y_max_m - a.y_min_m) > 40.0:
+        out.append(f"arena bounds: {a.x_max_m - a.x_min_m:g} m x {a.y_max_m - a.y_min_m:g} m, larger than any "
+                   "room for this robot; centimetres or millimetres given as metres?")
+    return out
 
 
 def default_profile_dict() -> dict[str, Any]:
