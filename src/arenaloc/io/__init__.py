@@ -21,6 +21,8 @@ def load_log(path: str | Path) -> SensorLog:
         raise InputError(path, "is a directory, not a log file")
     if not path.exists():
         raise InputError(path, "no such file")
+    if not path.is_file():  # a FIFO named x.csv would block the reader forever
+        raise InputError(path, "is not a regular file (a pipe or a device?), not a log file")
     suffix = path.suffix.lower()
     if suffix == ".mat":
         from .simulink import read_simulink_mat

@@ -81,12 +81,33 @@ def _field(struct: np.ndarray, name: str) -> Any:
     return value
 
 
+def _kind(value: Any) -> str:
+    """What a MAT field holds, in MATLAB's words, for an error message."""
+    if hasattr(value, "tocsr") or type(value).__module__.startswith("scipy.sparse"):
+        return "a sparse matrix"
+    if isinstance(value, str) or (isinstance(value, np.ndarray) and value.dtype.kind in "US"):
+        return "text"
+    if isinstance(value, np.ndarray) and value.dtype.names is not None:
+        return "a struct"
+    if isinstance(value, np.ndarray) and value.dtype == object:
+        return "a cell array"
+    if isinstance(value, np.ndarray) and value.dtype.kind == "c":
+        return "complex numbers"
+    if isinstance(value, np.ndarray):
+        return f"{value.dtype} values"
+    return f"a {type(value).__name__}"
+
+
+def _numbers(path: Path, signal: str, what: str, value: Any) -> np.ndarray:
+    """``value`` as a float array, or an :class:`InputError` saying what the field holds instead."""
+    if isinstance(value, np.ndarray) and value.dtype.kind in "fiub":
+        return value.astype(float)
+    raise InputError(path, f"signal {signal}: {what} holds {_kind(value)}, expected real numbers")
+
+
 def _as_rows(path: Path, signal: str, values: np.ndarray, n: int) -> np.ndarray:
     """Signal values as (n, k), whatever layout Simulink chose (1xkxN, Nxk, kxN, N)."""
-    v = np.asarray(values)
-    if v.dtype.kind not in "fiub":
-        raise InputError(path, f"signal {signal} holds {v.dtype} values, expected numbers")
-    v = v.astype(float)
+    v = _numbers(path, signal, "signals.values", values)
     if v.ndim == 3 and v.shape[-1] == n:
         v = v.reshape(-1, n).T
     elif v.ndim == 1 and v.shape[0] == n:
@@ -107,7 +128,7 @@ def _signal(path: Path, out: np.ndarray, name: str, tout: np.ndarray | None,
     if isinstance(s, np.ndarray) and s.dtype.names is not None:
         if "time" not in s.dtype.names or "signals" not in s.dtype.names:
             raise InputError(path, f"signal {name} is a struct without 'time' and 'signals' fields")
-        t = np.asarray(_field(s, "time"), dtype=float).reshape(-1)
+        t = _numbers(path, name, "time", _field(s, "time")).reshape(-1)
         sig = _field(s, "signals")
         if not (isinstance(sig, np.ndarray) and sig.dtype.names and "values" in sig.dtype.names):
             raise InputError(path, f"signal {name} has no signals.values")
@@ -127,7 +148,7 @@ def _signal(path: Path, out: np.ndarray, name: str, tout: np.ndarray | None,
     if back.size:
         k = int(back[0]) + 1
         raise InputError(path, f"signal {name}: time runs backwards at row {k} ({t[k - 1]:.6g} s -> {t[k]:.6g} s)")
-    return t, _as_rows(path, name, np.asarray(values), t.shape[0])
+    return t, _as_rows(path, name, values, t.shape[0])
 
 
 def read_simulink_mat(path: str | Path) -> SensorLog:
