@@ -201,11 +201,13 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
         if t_clock.size == 0:
             meta_clock = "Sensor_Time is empty: running on the logger's row clock, which falls behind physical time"
         elif counter.shape[1] == 1 and t_clock.shape == streams_time(streams, t_clock).shape:
-            packets, clock = sample_clock(t_clock, counter[:, 0])
-            if clock is None:
+            counter_s, meta_clock = _counter_in_seconds(t_clock, counter[:, 0])
+            if counter_s is not None:  # None: refused, meta_clock says why
+                packets, clock = sample_clock(t_clock, counter_s)
+            if counter_s is not None and clock is None:
                 meta_clock = ("Sensor_Time is unusable (fewer than 10 packets, or it runs backwards): "
                               "running on the logger's row clock, which falls behind physical time")
-            else:
+            elif clock is not None:
                 # A new IMU packet is a row where the board's counter moves: this also catches
                 # readings that repeat the previous values, which change detection would drop.
                 # Non-finite packets stay readings, as without the counter: the filter rejects
@@ -252,6 +254,28 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
         clock = None
     return SensorLog(name=path.stem, t_s=base, streams=streams, ground_truth=ground_truth, source=path,
                      meta=meta, clock_s=clock)
+
+
+def _counter_in_seconds(t_s: np.ndarray, counter: np.ndarray) -> tuple[np.ndarray | None, str | None]:
+    """The board's ``Sensor_Time`` counter in seconds, checked against the IMU's 104 Hz and the rows.
+
+    A counter in ms or raw ticks is rescaled with a warning naming the fitted unit (it gave 78 m
+    and 1.4 m RMSE silently); one that jumps ahead of the logger's rows (a +1e6 s step gave
+    2,147 m), or whose rate no unit explains, is refused: ``(None, warning)``, and the filter
+    runs on the row clock. Returns ``(counter_s, warning or None)``.
+    """
+    from ..validation import IMU_RATE_HZ, check_clock
+
+    finite = np.flatnonzero(np.isfinite(counter))
+    if finite.size < 2:
+        return counter, None
+    moves = finite[np.concatenate([[True], counter[finite[1:]] != counter[finite[:-1]]])]
+    check = check_clock(counter[moves], IMU_RATE_HZ, "Sensor_Time", reference_s=t_s[moves])
+    if check.message is None:
+        return counter, None
+    if not check.usable:
+        return None, f"{check.message}: unusable, running on the logger's row clock, which falls behind physical time"
+    return counter * check.scale_to_s, f"{check.message}: scaled to seconds"
 
 
 def streams_time(streams: dict[str, Stream], default: np.ndarray) -> np.ndarray:
