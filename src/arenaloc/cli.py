@@ -71,6 +71,10 @@ def _print_summary(summary, out) -> None:  # noqa: ANN001 - LogSummary, text str
           + f"; largest step {gt.max_step_m * 100:.1f} cm; non-finite rows {gt.nonfinite_position_rows}\n")
 
 
+#: More worker processes than this is a typo, not a machine (each one is a Python process).
+MAX_JOBS = 1024
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="arenaloc")
 def cli() -> None:
@@ -121,7 +125,7 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
               help="Write an HTML report (one page per log and index.html) into this folder.")
 @click.option("--stream", is_flag=True,
               help="Bounded memory for long logs: write the CSV and TUM files chunk by chunk (no .mat, no report).")
-@click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1),
+@click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1, max=MAX_JOBS),
               help="Run the logs in this many local worker processes (1: in this process). Output order is kept.")
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
               help="Run each log as a task on the dask.distributed scheduler at ADDRESS (e.g. tcp://127.0.0.1:8786); "
@@ -477,7 +481,7 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
               help="Write plots (history, importances, best vs default per log) and index.html into this folder.")
 @click.option("--cv", type=click.Choice(["none", "leave-one-out"]), default="none", show_default=True,
               help="Also, for each log, tune on the others (same --trials) and score the held-out log.")
-@click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1),
+@click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1, max=MAX_JOBS),
               help="Score each trial's logs in this many local worker processes (same results as 1).")
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
               help="Score each trial's logs as tasks on the dask.distributed scheduler at ADDRESS (same results).")
@@ -611,7 +615,7 @@ def _default_data_dir() -> Path:
 @cli.command()
 @click.option("--data", "data_dir", type=click.Path(path_type=Path), default=None,
               help="Folder of real logs (*.mat) to time as well [default: $ARENALOC_DATA or ../shared/data].")
-@click.option("--repeats", default=5, show_default=True, help="Timed repeats of the compiled runner per log (median).")
+@click.option("--repeats", default=5, show_default=True, type=click.IntRange(min=1), help="Timed repeats of the compiled runner per log (median).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object to stdout (text goes to stderr).")
 @click.option("--faults", is_flag=True, help="Instead: position RMSE of each real task log clean and with faults injected.")
 @click.option("--long-hours", default=1.0, show_default=True,

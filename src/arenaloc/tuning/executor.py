@@ -138,10 +138,39 @@ class ProcessExecutor(Executor):
             self.terminate()
 
 
+#: Protocols of a dask.distributed scheduler address that arenaloc accepts.
+DASK_PROTOCOLS = ("tcp", "tls", "ucx", "ws", "wss")
+
+
+def check_dask_address(address: str) -> str:
+    """``address`` as ``protocol://host:port``, or an :class:`ArenalocError` saying what is wrong.
+
+    Checked before connecting: a malformed address (``127.0.0.1`` without its port,
+    ``foo://...``) made the dask client retry for 20 s and print a traceback on exit.
+    """
+    from urllib.parse import urlsplit
+
+    text = address if "://" in address else f"tcp://{address}"
+    parts = urlsplit(text)
+    example = "e.g. tcp://127.0.0.1:8786"
+    if parts.scheme not in DASK_PROTOCOLS:
+        raise ArenalocError(f"--dask {address}: unknown protocol {parts.scheme!r} (one of {', '.join(DASK_PROTOCOLS)}; "
+                            f"{example})")
+    try:
+        port = parts.port
+    except ValueError:
+        port = -1
+    if not parts.hostname or port is None or not 0 < port < 65536 or parts.path not in ("", "/"):
+        raise ArenalocError(f"--dask {address}: not a scheduler address protocol://host:port ({example})")
+    return text
+
+
 class DaskExecutor(Executor):
     """Tasks submitted to a running ``dask.distributed`` scheduler at ``address``."""
 
     def __init__(self, address: str, timeout_s: float = 10.0) -> None:
+        address = check_dask_address(address)
+        self._client = None
         try:
             from distributed import Client
         except ImportError:
