@@ -18,13 +18,15 @@ of the complete trials at that step, after 10 complete trials). Logs run on an
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
+import os
 import re
 import sys
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -151,16 +153,79 @@ def _quiet_optuna():  # noqa: ANN202 - module
     return optuna
 
 
+def _sqlite_path(url: str) -> Path | None:
+    """The file of an ``sqlite:///`` storage URL (None for other storages)."""
+    return Path(url[len("sqlite:///"):]) if url.startswith("sqlite:///") and len(url) > len("sqlite:///") else None
+
+
+@contextlib.contextmanager
+def _file_lock(path: Path, blocking: bool) -> Iterator[bool]:
+    """An exclusive ``flock`` on ``path`` while the block runs; yields False if ``blocking`` is off and it is held.
+
+    Where ``fcntl`` is missing (Windows) no lock is taken and it yields True.
+    """
+    try:
+        import fcntl
+    except ImportError:
+        yield True
+        return
+    with open(path, "a+") as fh:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            fh.seek(0)
+            fh.truncate()
+            fh.write(f"{os.getpid()}\n")
+            fh.flush()
+            yield True
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def study_lock(storage: str, study_name: str) -> Iterator[None]:
+    """Hold the study for this process: a second ``tune`` of the same study in an SQLite storage is refused.
+
+    A resume marks the trials it finds running as failed (a killed process left them), so two
+    processes on one study would kill each other's live trials (``UpdateFinishedTrialError``).
+    The lock is a file beside the database (``<db>.<study>.lock``), released when the process
+    ends however it ends. Other storages (PostgreSQL, memory) are not locked.
+    """
+    path = _sqlite_path(storage)
+    if path is None or not path.parent.is_dir():
+        yield
+        return
+    lock = path.with_name(f"{path.name}.{re.sub(r'[^A-Za-z0-9_.-]', '_', study_name)}.lock")
+    with _file_lock(lock, blocking=False) as held:
+        if not held:
+            raise ArenalocError(f"study {study_name!r} in {redact(storage)} is being tuned by another process "
+                                f"(lock {lock}): wait for it, or use another --study")
+        yield
+
+
 def _storage(url: str):  # noqa: ANN202 - an optuna storage
     optuna = _quiet_optuna()
     if url in ("memory", ":memory:"):
         return optuna.storages.InMemoryStorage()
     if url.startswith("sqlite:///"):
-        path = Path(url[len("sqlite:///"):])
+        path = _sqlite_path(url) or Path("")
         if str(path) and not path.parent.is_dir():
             raise ArenalocError(f"{url}: folder {path.parent} does not exist")
-        # Wait for a lock instead of failing at once (a reader such as a second tune or a test).
-        store = optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": {"timeout": 60}})
+        if path.is_dir():
+            raise ArenalocError(f"{path}: is a folder, not an SQLite database (--storage)")
+        # Two processes creating the tables of a new database at once race (IntegrityError on
+        # alembic_version): one at a time, the second then finds them made.
+        with _file_lock(path.with_name(path.name + ".lock"), blocking=True):
+            try:
+                # Wait for a lock instead of failing at once (a reader such as a second tune or a test).
+                store = optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": {"timeout": 60}})
+            except Exception as exc:  # noqa: BLE001 - sqlalchemy/alembic raise many types for a bad file
+                detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                raise ArenalocError(f"{path}: not an Optuna storage (damaged, or another program's SQLite "
+                                    f"database?): {detail}") from None
         _sqlite_wal(store.engine)
         return store
     try:
@@ -336,6 +401,15 @@ def tune(paths: Sequence[str | Path], base: EstimatorConfig, *, trials: int, sto
     names = list(names) if names is not None else [Path(p).stem for p in paths]
     if robust_weight < 0 or not math.isfinite(robust_weight):
         raise ArenalocError(f"--robust must be a finite weight >= 0, got {robust_weight}")
+    with study_lock(storage, study_name):
+        return _tune_locked(paths, base, trials, storage, study_name, space, resume, seed, executor, init, progress,
+                            names, tolerance, robust_weight)
+
+
+def _tune_locked(paths: list[str], base: EstimatorConfig, trials: int, storage: str, study_name: str,  # noqa: PLR0913
+                 space: SearchSpace, resume: bool, seed: int | None, executor: Executor, init: str, progress: bool,
+                 names: list[str], tolerance: float, robust_weight: float) -> TuneResult:
+    """:func:`tune` once its study is held by this process."""
     study = open_study(study_name, storage, names, space, base, seed, resume, robust_weight)
     done = _finished(study)
     todo = max(0, trials - done)
