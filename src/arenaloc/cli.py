@@ -349,6 +349,9 @@ def report(logs: tuple[Path, ...], est_dir: Path, out_dir: Path, config_path: Pa
     for path in logs:
         log = _load_checked(path, config.tof.valid_status)
         est = read_estimate_mat(est_dir / f"{log.name}_estimated.mat")
+        if not est.diagnostics:
+            raise ArenalocError(f"{est_dir / (log.name + '_estimated.mat')}: no diagnostics (the per-reading record "
+                                "the report's figures come from): run `arenaloc run` on the log again")
         if est.X.shape[0] != log.n_samples:
             raise ArenalocError(f"{est_dir / (log.name + '_estimated.mat')}: {est.X.shape[0]} rows, "
                                 f"but {path} has {log.n_samples}")

@@ -75,14 +75,40 @@ def read_estimate_mat(path: str | Path) -> Estimate:
         raise InputError(path, f"not a readable MAT file: {exc}") from None
     if "X_Est" not in m or "t" not in m:
         raise InputError(path, "not an arenaloc estimate file (no X_Est / t)")
-    X = np.asarray(m["X_Est"], dtype=float)
-    P = np.transpose(m["P_Est"], (2, 0, 1)) if "P_Est" in m else (np.asarray(m["P_diag"]) if "P_diag" in m else None)
+    X = _real(path, m, "X_Est")
+    t_s = _real(path, m, "t").reshape(-1)
+    n = t_s.size
+    if X.shape != (n, len(STATE_NAMES)):
+        raise InputError(path, f"X_Est is {' x '.join(map(str, X.shape))}, expected {n} x {len(STATE_NAMES)} (one row per t)")
+    P = None
+    if "P_Est" in m:
+        P_Est = _real(path, m, "P_Est")
+        if P_Est.shape != (len(STATE_NAMES), len(STATE_NAMES), n):
+            raise InputError(path, f"P_Est is {' x '.join(map(str, P_Est.shape))}, expected 8 x 8 x {n}")
+        P = np.transpose(P_Est, (2, 0, 1))
+    elif "P_diag" in m:
+        P = _real(path, m, "P_diag")
+        if P.shape != (n, len(STATE_NAMES)):
+            raise InputError(path, f"P_diag is {' x '.join(map(str, P.shape))}, expected {n} x 8")
     diag = {}
     if "diagnostics" in m:
-        d = m["diagnostics"][0, 0]
-        for k in d.dtype.names:
-            v = np.asarray(d[k], dtype=float).reshape(-1)
+        d = m["diagnostics"]
+        names = d.dtype.names if isinstance(d, np.ndarray) else None
+        missing = sorted(set(DIAGNOSTIC_FIELDS) - set(names or ()))
+        if d.size != 1 or missing:
+            raise InputError(path, "diagnostics is not the struct arenaloc writes"
+                                   + (f" (no {', '.join(missing)})" if names else ""))
+        d = d.reshape(-1)[0]
+        sizes = set()
+        for k in DIAGNOSTIC_FIELDS:
+            v = np.asarray(d[k]).reshape(-1)
+            if v.dtype.kind not in "fiub":
+                raise InputError(path, f"diagnostics.{k} holds {v.dtype} values, expected numbers")
+            v = v.astype(float)
+            sizes.add(v.size)
             diag[k] = v.astype(np.int64) if k in ("kind", "sensor", "reason") else v
+        if len(sizes) > 1:
+            raise InputError(path, "diagnostics fields have different lengths")
 
     def scalar(key: str, default: float) -> float:
         return float(np.asarray(m[key]).reshape(-1)[0]) if key in m else default
@@ -91,7 +117,7 @@ def read_estimate_mat(path: str | Path) -> Estimate:
         return str(np.asarray(m[key]).reshape(-1)[0]) if key in m and np.asarray(m[key]).size else default
 
     return Estimate(
-        log=text("log", path.stem.removesuffix("_estimated")), t_s=np.asarray(m["t"], dtype=float).reshape(-1),
+        log=text("log", path.stem.removesuffix("_estimated")), t_s=t_s,
         X=X, P=P, diagnostics=diag, runtime_s=scalar("runtime_s", float("nan")),
         x0=np.asarray(m.get("x0", np.zeros(3)), dtype=float).reshape(-1),
         frame_yaw_offset_rad=scalar("frame_yaw_offset_rad", 0.0),
@@ -99,6 +125,20 @@ def read_estimate_mat(path: str | Path) -> Estimate:
         init=text("init", "pose"),
         clock_s=np.asarray(m["clock_s"], dtype=float).reshape(-1) if "clock_s" in m else None,
     )
+
+
+#: The per-reading diagnostic fields an estimate file keeps (see ``diagnostics_dict``).
+DIAGNOSTIC_FIELDS = ("t_s", "kind", "sensor", "z", "h", "S", "reason")
+
+
+def _real(path: Path, m: dict, key: str) -> np.ndarray:
+    """Variable ``key`` of a loaded MAT file as a float array, or an error naming the file."""
+    from ..errors import InputError
+
+    v = m[key]
+    if not isinstance(v, np.ndarray) or v.dtype.kind not in "fiub":
+        raise InputError(path, f"{key} holds {getattr(v, 'dtype', type(v).__name__)} values, expected real numbers")
+    return v.astype(float)
 
 
 def write_estimate_csv(est: Estimate, path: str | Path) -> Path:
