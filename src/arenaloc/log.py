@@ -40,6 +40,9 @@ TOF_STREAMS: tuple[str, ...] = ("tof1", "tof2", "tof3")
 #: every 20th row): counting those rows as readings applied the same stale range again.
 READING_COLUMNS: Mapping[str, tuple[int, ...]] = MappingProxyType({name: (0,) for name in TOF_STREAMS})
 
+#: A ground-truth start row further than this from the rows after it is a glitch, not the start [m].
+START_AGREEMENT_M = 0.1
+
 #: A ground-truth quaternion whose norm is further than this from 1 is treated as invalid.
 QUATERNION_NORM_TOLERANCE = 0.05
 
@@ -180,6 +183,25 @@ class GroundTruth:
     def valid_position(self) -> np.ndarray:
         """Rows whose x and y position is finite."""
         return np.all(np.isfinite(self.position_m[:, :2]), axis=1)
+
+    def start_row(self, window: int = 5, max_distance_m: float = START_AGREEMENT_M) -> int | None:
+        """The first valid row (position and quaternion) that agrees with the valid rows after it.
+
+        A row agrees when its x, y position is within ``max_distance_m`` of the median of the
+        next ``window`` valid rows: a motion-capture glitch on the first row (a marker seen
+        metres away, outside the arena) is not a start pose. The robot cannot move 10 cm in the
+        few mocap samples that spans. None when no row is valid; the last valid rows, with
+        nothing after them to disagree, count as agreeing.
+        """
+        rows = np.flatnonzero(self.valid_position() & self.valid_quaternion())
+        if rows.size == 0:
+            return None
+        xy = self.position_m[rows, :2]
+        for k in range(rows.size):
+            after = xy[k + 1:k + 1 + window]
+            if after.shape[0] == 0 or np.hypot(*(xy[k] - np.median(after, axis=0))) <= max_distance_m:
+                return int(rows[k])
+        return int(rows[-1])
 
     def yaw_rad(self) -> np.ndarray:
         """Yaw (rotation about world Z) from the quaternion; NaN where the quaternion is invalid."""

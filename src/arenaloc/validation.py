@@ -148,7 +148,7 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,)) -> list[str]
             k = int(np.argmax(dt))
             warnings.append(f"{int(big.sum())} time gap(s), the longest {dt[k]:.3g} s at {t[k]:.6g} s; "
                             "the covariance grows across them")
-    for key in ("timebase", "clock"):
+    for key in ("timebase", "clock", "ground_truth"):
         if key in log.meta:
             warnings.append(log.meta[key])
     gyro = log.stream("gyro")
@@ -178,4 +178,10 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,)) -> list[str]
     gt = log.ground_truth
     if gt is not None and not np.any(gt.valid_position() & gt.valid_quaternion()):
         warnings.append("ground truth has no valid row: no accuracy figures")
+    elif gt is not None:
+        first = int(np.argmax(gt.valid_position() & gt.valid_quaternion()))
+        start = gt.start_row()
+        if start != first:
+            warnings.append(f"ground-truth row {first} ({gt.position_m[first, 0]:.3g}, {gt.position_m[first, 1]:.3g}) m "
+                            f"disagrees with the rows after it (a motion-capture glitch?): --init gt starts at row {start}")
     return warnings

@@ -2,7 +2,8 @@
 
 Three ways, as ``arenaloc run --init`` names them:
 
-* ``gt``: the pose of the first ground-truth sample whose position and quaternion are valid;
+* ``gt``: the pose of the first ground-truth sample whose position and quaternion are valid
+  (and agree with the samples after it: a glitch is skipped, with a warning from ``check_log``);
 * ``X,Y,YAW``: an explicit pose (metres, metres, degrees);
 * ``blind``: a known start region (``config.init.blind_region_m``) and nothing else; the pose is
   found from the first ToF readings by a coarse-to-fine search over heading and position.
@@ -23,14 +24,14 @@ from .state import N_FILTER
 
 
 def pose_from_truth(log: SensorLog) -> tuple[float, float, float]:
-    """``(x_m, y_m, yaw_rad)`` of the first ground-truth row with valid position and quaternion."""
+    """``(x_m, y_m, yaw_rad)`` of the first ground-truth row with valid position and quaternion that
+    agrees with the rows after it (:meth:`~arenaloc.log.GroundTruth.start_row`)."""
     gt = log.ground_truth
     if gt is None:
         raise ArenalocError(f"{log.source or log.name}: --init gt needs ground truth, and the log has none")
-    ok = gt.valid_position() & gt.valid_quaternion()
-    if not ok.any():
+    i = gt.start_row()
+    if i is None:
         raise ArenalocError(f"{log.source or log.name}: ground truth has no valid row to start from")
-    i = int(np.argmax(ok))
     return float(gt.position_m[i, 0]), float(gt.position_m[i, 1]), float(gt.yaw_rad()[i])
 
 

@@ -231,9 +231,15 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
         )
 
     ground_truth = None
+    meta_truth = None
     if "GT_position" in names and "GT_rotation" in names:
-        tp, pos = _signal(path, out, "GT_position", tout)
-        tq, quat = _signal(path, out, "GT_rotation", tout)
+        tp, pos = _signal(path, out, "GT_position", tout, allow_empty=True)
+        tq, quat = _signal(path, out, "GT_rotation", tout, allow_empty=True)
+    if "GT_position" in names and "GT_rotation" in names and (tp.size == 0 or tq.size == 0):
+        # As if the log had none: fatal for --init gt only, which says so.
+        meta_truth = ("ground truth is empty (" + " and ".join(n for n, t in (("GT_position", tp), ("GT_rotation", tq))
+                                                               if t.size == 0) + "): no accuracy figures")
+    elif "GT_position" in names and "GT_rotation" in names:
         if pos.shape[1] != 3 or quat.shape[1] != 4:
             raise InputError(path, f"ground truth has {pos.shape[1]} position and {quat.shape[1]} rotation columns, expected 3 and 4")
         if tp.shape != tq.shape or not np.array_equal(tp, tq):
@@ -245,6 +251,8 @@ def read_simulink_mat(path: str | Path) -> SensorLog:
     meta = {"format": "simulink-mat"}
     if meta_clock is not None:
         meta["clock"] = meta_clock
+    if meta_truth is not None:
+        meta["ground_truth"] = meta_truth
     if not all(t.shape == base.shape and np.array_equal(t, base) for t in timebases):
         meta["timebase"] = "signals have different time vectors; the log's timebase is their union"
     if ground_truth is not None and not np.array_equal(ground_truth.t_s, base):
