@@ -85,16 +85,32 @@ def cli() -> None:
 @click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON array (one object per log) to stdout.")
 def inspect(logs: tuple[Path, ...], as_json: bool) -> None:
-    """Show the streams of each LOG: readings, true rates, gaps, ranges, ground-truth quality."""
+    """Show the streams of each LOG: readings, true rates, gaps, ranges, ground-truth quality.
+
+    A LOG that cannot be read gets one error line and the others are still shown; the exit code
+    is then 2.
+    """
     from .inspection import summarize_log
     from .jsonutil import dumps
 
-    summaries = [summarize_log(_load_checked(p)) for p in logs]
+    summaries = []
+    failed = False
+    for p in logs:
+        # One unreadable log does not hide the others: its error line, then the next log.
+        try:
+            summary = summarize_log(_load_checked(p))
+        except ArenalocError as exc:
+            _echo_err(f"arenaloc: error: {exc}")
+            failed = True
+            continue
+        summaries.append(summary)
+        if not as_json:
+            _print_summary(summary, sys.stdout)
+            sys.stdout.flush()
     if as_json:
         click.echo(dumps([s.to_dict() for s in summaries]))
-    else:
-        for s in summaries:
-            _print_summary(s, sys.stdout)
+    if failed:
+        sys.exit(2)
 
 
 def _metrics_row(result: dict) -> str:
@@ -826,8 +842,13 @@ class Terminated(BaseException):
 def main() -> None:
     """Entry point: run the CLI, turning known errors into one line on stderr."""
     import signal
+    import warnings
 
     signal.signal(signal.SIGTERM, _terminated)
+    if not os.environ.get("ARENALOC_DEBUG"):
+        # numpy's "invalid value encountered in ..." lines say nothing a user can act on: every
+        # degradation of the input is one "arenaloc: warning" line from check_log.
+        warnings.simplefilter("ignore", RuntimeWarning)
     try:
         cli.main(standalone_mode=False)
     except click.exceptions.Abort:

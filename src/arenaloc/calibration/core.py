@@ -21,8 +21,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 
 from ..config import EstimatorConfig, TofSensor, config_to_toml, default_config
+from ..errors import ArenalocError, InputError
 from ..jsonutil import json_ready
 from ..log import SensorLog
 from .accel import AccelCalibration, calibrate_accel
@@ -155,6 +157,10 @@ def _segments(logs: list[SensorLog], settings: StillnessSettings) -> dict[str, l
     return {log.name: detect_stationary(log, settings) for log in logs}
 
 
+#: A log with fewer finite gyro readings than this (1 s at 104 Hz) cannot be calibrated from.
+MIN_GYRO_READINGS = 104
+
+
 def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
               stillness: StillnessSettings = StillnessSettings(), tof_settings: TofFitSettings | None = None,
               leave_one_out: bool = True) -> Calibration:
@@ -167,7 +173,14 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
         raise ValueError("calibrate needs at least one log")
     names = [log.name for log in logs]
     if len(set(names)) != len(names):
-        raise ValueError(f"log names must be distinct, got {names}")
+        raise ArenalocError(f"two logs have the same name: {sorted({n for n in names if names.count(n) > 1})}; "
+                            "calibration tells logs apart by name (rename one)")
+    for log in logs:
+        gyro = log.stream("gyro")
+        readings = gyro.readings()[1] if gyro is not None else np.zeros((0, 3))
+        if int(np.all(np.isfinite(readings), axis=1).sum()) < MIN_GYRO_READINGS:
+            raise InputError(log.source or log.name, f"fewer than {MIN_GYRO_READINGS} finite gyro readings: "
+                                                     "nothing to calibrate the gyro, axis or stillness from")
     cfg = base or default_config()
     if tof_settings is None:
         tof_settings = TofFitSettings(
