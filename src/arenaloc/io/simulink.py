@@ -39,8 +39,55 @@ SIMULINK_SIGNALS: dict[str, str] = {
 REQUIRED_STREAMS: tuple[str, ...] = ("gyro",)
 
 
+#: A MAT file may decompress to this many times its size, beyond MAX_DECOMPRESSED_FLOOR_BYTES (logs: ~7x).
+MAX_DECOMPRESSION_RATIO = 100.0
+MAX_DECOMPRESSED_FLOOR_BYTES = 256 * 2**20
+
+
+def declared_mat_bytes(path: Path) -> int | None:
+    """Bytes the variables of a MAT v5/v7 file decompress to, as their headers declare (None: not v5).
+
+    Each compressed variable starts with its own (type, size) header: inflating those first 8
+    bytes tells its size without inflating the rest. A 1.7 MB file holding a compressed 1.6 GB
+    field took 3.4 GB of RAM to load; this reads a few KB.
+    """
+    import struct
+    import zlib
+
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(128)
+            if len(head) < 128 or head[126:128] not in (b"IM", b"MI"):
+                return None
+            endian = "<" if head[126:128] == b"IM" else ">"
+            total = 0
+            while len(tag := fh.read(8)) == 8:
+                kind, size = struct.unpack(endian + "II", tag)
+                if kind & 0xFFFF0000:  # a small element packs its data into the tag
+                    continue
+                if kind == 15:  # miCOMPRESSED
+                    data = fh.read(min(size, 4096))
+                    fh.seek(size - len(data), 1)
+                    inner = zlib.decompressobj().decompress(data, 8)
+                    if len(inner) == 8:
+                        total += struct.unpack(endian + "II", inner)[1] + 8
+                else:
+                    fh.seek(size + (-size) % 8, 1)
+                    total += size
+            return total
+    except (OSError, struct.error, zlib.error):
+        return None  # damaged: the reader says so
+
+
 def _load_mat(path: Path) -> dict[str, Any]:
     import matio  # heavy (pandas, h5py): imported only when a MAT file is read
+
+    declared = declared_mat_bytes(path)
+    size = path.stat().st_size
+    if declared is not None and declared > max(MAX_DECOMPRESSED_FLOOR_BYTES, MAX_DECOMPRESSION_RATIO * size):
+        raise InputError(path, f"would decompress to {declared / 1e9:.3g} GB from {size / 1e6:.3g} MB "
+                               f"({declared / max(size, 1):.0f}x; logs compress about 7x): refused as damaged or "
+                               "a compression bomb")
 
     try:
         return matio.load_from_mat(str(path))
