@@ -336,3 +336,289 @@ def test_bad_base_profile_for_calibrate_and_tune(tmp_path, command):
     proc = arenaloc(command, str(tmp_path / "whatever.mat"), "--config", str(cfg), check=False)
     assert "Traceback" not in proc.stderr
     _fails(proc, cfg, "gyro.bias_radps: Input should be a finite number")
+
+
+# --- values of the wrong kind in a MAT file (issue 19: these were internal errors, exit 70) ------
+
+def _kinds():
+    import scipy.sparse
+
+    cell = np.empty((2, 1), dtype=object)
+    cell[0, 0], cell[1, 0] = 1.0, "x"
+    return {"text": ("abc", "text"), "cell": (cell, "a cell array"), "struct": ({"a": 1.0}, "a struct"),
+            "sparse": (None, "a sparse matrix"), "complex": (None, "complex numbers")}
+
+
+@needs_data
+@pytest.mark.parametrize("field", ["time", "values"])
+@pytest.mark.parametrize("kind", ["text", "cell", "struct", "sparse", "complex"])
+def test_mat_field_of_the_wrong_kind(tmp_path, field, kind):
+    import scipy.sparse
+
+    out = _signals()
+    gyro = out["Sensor_GYRO"]
+    current = gyro["time"] if field == "time" else gyro["signals"]["values"]
+    value, words = _kinds()[kind]
+    if kind == "sparse":
+        value = scipy.sparse.csc_matrix(current)
+    elif kind == "complex":
+        value = current + 1j
+    if field == "time":
+        gyro["time"] = value
+    else:
+        gyro["signals"]["values"] = value
+    path = _save(tmp_path, out)
+    what = "time" if field == "time" else "signals.values"
+    _fails(_run(path), path, f"signal Sensor_GYRO: {what} holds {words}, expected real numbers")
+
+
+def test_fifo_is_refused_not_read(tmp_path):
+    """A named pipe called x.csv blocked the reader forever."""
+    import os
+
+    path = tmp_path / "x.csv"
+    os.mkfifo(path)
+    _fails(_run(path), path, "is not a regular file")
+
+
+@needs_data
+def test_compression_bomb_is_refused_before_loading(tmp_path):
+    """A small MAT with a huge compressed field took GBs of RAM; its declared size is checked first."""
+    out = _signals()
+    out["junk"] = np.zeros(300_000_000, dtype=np.uint8)  # 300 MB of zeros, ~0.3 MB compressed
+    path = tmp_path / "bomb.mat"
+    scipy.io.savemat(path, {"out": out}, do_compression=True)
+    del out
+    assert path.stat().st_size < 2_000_000
+    _fails(_run(path), path, "refused as damaged or a compression bomb")
+
+
+# --- clocks that contradict the sensors' own rates (issue 19: 78 m, 1.4 m, 2,147 m silently) ------
+
+@needs_data
+@pytest.mark.parametrize("unit, scale", [("ms", 1000.0), ("ticks of 1/104 s", 104.0)])
+def test_sample_counter_in_another_unit_is_rescaled(tmp_path, unit, scale):
+    out = _signals()
+    counter = _values(out, "Sensor_Time")
+    counter *= scale
+    if unit.startswith("ticks"):
+        counter[:] = np.round(counter)
+    path = _save(tmp_path, out)
+    r = _degrades(_run(path), path, f"Sensor_Time is in {unit}, not seconds")
+    assert r["position_rmse_m"] < 0.05  # rescaled: as good as the clean log (0.008 m)
+
+
+@needs_data
+def test_sample_counter_jumping_ahead_is_refused(tmp_path):
+    out = _signals()
+    _values(out, "Sensor_Time")[1500:] += 1e6
+    path = _save(tmp_path, out)
+    r = _degrades(_run(path), path, "Sensor_Time jumps ahead 1 time(s), the first by 1e+06 s")
+    assert r["position_rmse_m"] < 0.05  # on the row clock instead
+
+
+def test_check_clock_fits_units():
+    from arenaloc.validation import check_clock
+
+    t = np.arange(500) / 104.0
+    assert check_clock(t, 104.0, "x").message is None
+    for factor, unit in ((1e3, "ms"), (1e6, "us"), (104.0, "ticks of 1/104 s")):
+        c = check_clock(t * factor, 104.0, "time_s")
+        assert c.unit == unit and c.scale_to_s == pytest.approx(1 / factor) and c.usable
+        assert unit in c.message and "time_s" in c.message
+    c = check_clock(t * 7.3, 104.0, "time_s")  # no unit is 7.3x a second
+    assert c.unit is None and not c.usable
+    jumped = t.copy()
+    jumped[200:] += 5.0
+    c = check_clock(jumped, 104.0, "time_s", reference_s=t)
+    assert c.jump_rows == (200,) and not c.usable
+    assert check_clock(jumped, 104.0, "time_s").jump_rows == (200,)  # without a reference: 5 s > 1 s
+
+
+@needs_data
+def test_pause_of_all_streams_warns(tmp_path):
+    """Every stream and the counter shifted 30 s: a real logging pause, warned as a time gap.
+
+    The estimate across the pause is dead reckoning; keeping it inside the arena is the filter's
+    job (issue 17's keep_inside_arena after every update), so only finiteness is asserted here.
+    """
+    out = _signals()
+    for sig in out.values():
+        sig["time"][1500:] += 30.0
+    _values(out, "Sensor_Time")[1500:] += 30.0
+    path = _save(tmp_path, out)
+    r = _degrades(_run(path), path, "the longest 30 s")
+    assert r["position_rmse_m"] is not None and np.isfinite(r["position_rmse_m"])
+
+
+# --- ground truth ------------------------------------------------------------------------------
+
+@needs_data
+def test_ground_truth_glitch_on_first_row_is_not_the_start(tmp_path):
+    out = _signals()
+    pos, quat = _values(out, "GT_position"), _values(out, "GT_rotation")
+    ok = np.all(np.isfinite(pos), axis=1) & (np.abs(np.linalg.norm(quat, axis=1) - 1) < 0.05)
+    first = int(np.argmax(ok))
+    pos[first, :2] = [5.0, 5.0]  # outside the arena
+    path = _save(tmp_path, out)
+    r = _degrades(_run(path), path, f"ground-truth row {first} (5, 5) m disagrees with the rows after it")
+    assert r["final_position_error_m"] < 0.05  # was 1.24 m, started at (5, 5)
+
+
+@needs_data
+def test_empty_ground_truth_signal_is_no_ground_truth(tmp_path):
+    out = _signals()
+    out["GT_position"] = {"time": np.zeros((0, 1)), "signals": {"values": np.zeros((0, 3))}}
+    out["GT_rotation"] = {"time": np.zeros((0, 1)), "signals": {"values": np.zeros((0, 4))}}
+    path = _save(tmp_path, out)
+    _fails(_run(path), path, "--init gt needs ground truth")
+    r = _degrades(_run(path, "--init", "blind"), path, "ground truth is empty")
+    assert "position_rmse_m" not in r and r["samples"] > 0
+
+
+# --- configs: physical bounds (error) and unit slips (warning) ----------------------------------
+
+@pytest.mark.parametrize("toml, message", [
+    ("[gyro]\nbias_radps = 1e307\n", "gyro.bias_radps: Input should be less than or equal to 40"),
+    ("[gyro]\nbias_radps = 1e50\n", "gyro.bias_radps: Input should be less than or equal to 40"),
+    ("[process]\nposition_psd_m2ps = 1e308\n", "process.position_psd_m2ps: Input should be less than or equal to 1"),
+    ("[gating]\naccel_huber_k = 1e-320\n", "gating.accel_huber_k: Input should be greater than or equal to 0.01"),
+    ("[init]\nmax_frame_offset_deg = 1e308\n", "init.max_frame_offset_deg: Input should be less than or equal to 180"),
+    ("[health]\nsustain_s = 1e-300\n", "health.sustain_s: Input should be greater than or equal to 0.01"),
+    ("[arena]\nx_max_m = 1e300\n", "arena.x_max_m: Input should be less than or equal to 100"),
+    ("a = " + "[" * 400 + "]" * 400 + "\n", "recursion limit"),
+    ("notes = " + "{a=" * 400 + "1" + "}" * 400 + "\n", "nested too deep"),
+])
+def test_config_outside_physical_bounds(tmp_path, toml, message):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(toml)
+    proc = arenaloc("run", str(tmp_path / "whatever.mat"), "--config", str(cfg), check=False)
+    assert "Traceback" not in proc.stderr
+    _fails(proc, cfg, message)
+
+
+def _sensors(field: str, value: float) -> str:
+    return "".join(f"[[tof.sensors]]\nstream = '{s}'\nangle_deg = {a}\n{field} = {value}\n"
+                   for s, a in (("tof1", 90), ("tof2", 180), ("tof3", -90)))
+
+
+@needs_data
+@pytest.mark.parametrize("toml, warning", [
+    (_sensors("latency_s", 30), "tof.sensors.0.latency_s = 30: above 1 s, more than any rangefinder's latency; "
+                                "milliseconds given as seconds?"),
+    (_sensors("noise_m", 10), "tof.sensors.0.noise_m = 10: above 0.2 m, more than any ToF rangefinder's noise; "
+                              "centimetres given as metres?"),
+    ("[gating]\nchi2_gate = 0.01\n", "gating.chi2_gate = 0.01: below 1"),
+    ("[tof]\nmax_incidence_deg = 1\n", "tof.max_incidence_deg = 1: below 5 deg"),
+    ("[tof]\nsensors = []\n", "tof.sensors = []: no ToF sensor"),
+    ("[gating]\naccel_huber_k = 0.5\n", "gating.accel_huber_k = 0.5: below 1 sigma"),
+    ("[gyro]\nbias_radps = 2.0\n", "gyro.bias_radps = 2: above 0.2 rad/s"),
+    ("[health]\nsustain_s = 0.02\n", "health.sustain_s = 0.02: shorter than one ToF period"),
+])
+def test_config_unit_slip_warns(tmp_path, toml, warning):
+    cfg = tmp_path / "slip.toml"
+    cfg.write_text(toml)
+    proc = _run(log_path("task1_1"), "--config", str(cfg))
+    _degrades(proc, cfg, warning)
+
+
+def test_config_with_a_byte_order_mark(tmp_path):
+    from arenaloc.config import load_config
+
+    cfg = tmp_path / "bom.toml"
+    cfg.write_bytes(b"\xef\xbb\xbf[gyro]\nnoise_radps = 0.01\n")
+    assert load_config(cfg).gyro.noise_radps == 0.01
+
+
+# --- other commands: clean errors, not exit 70 ------------------------------------------------
+
+def test_absurd_jobs_and_repeats(tmp_path):
+    proc = arenaloc("run", str(tmp_path / "x.mat"), "--jobs", "99999999999999999999", check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "'--jobs'" in proc.stderr
+    proc = arenaloc("bench", "--repeats", "0", check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "'--repeats'" in proc.stderr
+
+
+@pytest.mark.parametrize("address, message", [
+    ("127.0.0.1", "not a scheduler address protocol://host:port"),
+    ("foo://127.0.0.1:1", "unknown protocol 'foo'"),
+    ("tcp://127.0.0.1:99999", "not a scheduler address"),
+])
+def test_bad_dask_address_fails_at_once(tmp_path, address, message):
+    import time
+
+    start = time.monotonic()
+    proc = arenaloc("run", str(tmp_path / "x.mat"), "--dask", address, check=False)
+    assert time.monotonic() - start < 15  # no 20 s of retries
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr
+    assert message in proc.stderr and address in proc.stderr
+
+
+def _estimate_file(tmp_path, mutate) -> tuple:
+    proc = arenaloc("run", str(log_path("task1_1")), "-o", str(tmp_path / "est"), check=False)
+    assert proc.returncode == 0, proc.stderr
+    path = tmp_path / "est" / "task1_1_estimated.mat"
+    m = {k: v for k, v in scipy.io.loadmat(path).items() if not k.startswith("__")}
+    mutate(m)
+    scipy.io.savemat(path, m)
+    return path
+
+
+@needs_data
+@pytest.mark.parametrize("case, mutate, message", [
+    ("no_diagnostics", lambda m: m.pop("diagnostics"), "no diagnostics"),
+    ("short_P", lambda m: m.update(P_Est=m["P_Est"][:, :, :100]), "P_Est is 8 x 8 x 100, expected 8 x 8 x 2854"),
+    ("P_vector", lambda m: m.update(P_Est=np.ones(3)), "P_Est is 1 x 3, expected 8 x 8 x 2854"),
+    ("X_text", lambda m: m.update(X_Est="abc"), "X_Est holds <U3 values"),
+])
+def test_report_on_damaged_estimates(tmp_path, case, mutate, message):
+    path = _estimate_file(tmp_path, mutate)
+    proc = arenaloc("report", str(log_path("task1_1")), "--estimates", str(path.parent), "-o",
+                    str(tmp_path / "rep"), check=False)
+    assert "Traceback" not in proc.stderr
+    _fails(proc, path, message)
+
+
+@needs_data
+def test_calibrate_with_all_gyro_nan(tmp_path):
+    from arenaloc.io import load_log
+    from arenaloc.io.simulink import plain_signals
+
+    out = plain_signals(load_log(log_path("calib1_rotate")))
+    _values(out, "Sensor_GYRO")[:] = np.nan
+    path = _save(tmp_path, out)
+    proc = arenaloc("calibrate", str(path), "-o", str(tmp_path / "p.toml"), check=False)
+    assert "Traceback" not in proc.stderr
+    _fails(proc, path, "fewer than 104 finite gyro readings")
+    assert not (tmp_path / "p.toml").exists()
+
+
+@needs_data
+def test_inspect_shows_the_good_log_beside_a_missing_one(tmp_path):
+    missing = tmp_path / "missing.mat"
+    proc = arenaloc("inspect", str(log_path("task1_1")), str(missing), check=False)
+    _fails(proc, missing, "no such file")
+    assert proc.returncode == 2 and proc.stdout.startswith("task1_1: 2854 rows")
+    proc = arenaloc("inspect", "--json", str(log_path("task1_1")), str(missing), check=False)
+    assert [s["log"] for s in json.loads(proc.stdout)] == ["task1_1"]
+
+
+@pytest.mark.parametrize("content", [b"\x00garbage" * 512, b"foreign"])
+def test_tune_storage_not_optuna(tmp_path, content):
+    import sqlite3
+
+    pytest.importorskip("optuna")
+    db = tmp_path / "store.db"
+    if content == b"foreign":  # another program's SQLite database, with an alembic_version of its own
+        con = sqlite3.connect(db)
+        con.execute("create table alembic_version (version_num varchar(32))")
+        con.execute("insert into alembic_version values ('abc123')")
+        con.commit()
+        con.close()
+    else:
+        db.write_bytes(content)
+    from arenaloc.errors import ArenalocError
+    from arenaloc.tuning.study import _storage
+
+    with pytest.raises(ArenalocError, match="not an Optuna storage"):
+        _storage(f"sqlite:///{db}")
