@@ -75,6 +75,9 @@ def _die_with_parent(parent_pid: int) -> None:
             pass
     if os.getppid() != parent_pid:  # the parent died before the line above took effect
         os._exit(1)
+    # SIGTERM (the parent's death, or the parent stopping its workers) ends the task as an
+    # exception, so that a file being written is abandoned cleanly (its temporary file removed).
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
 
     def watch() -> None:
         while os.getppid() == parent_pid:

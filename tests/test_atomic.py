@@ -1,0 +1,247 @@
+"""Nothing lost: outputs are renamed into place whole, failures name the output, workers die with their parent.
+
+Issue 19 found a CSV of 49,522 of 233,963 rows after a kill, a valid .mat replaced by an
+unreadable one on a full disk (the error naming the input), interleaved CSVs from two runs into
+one folder, and ``--jobs`` workers writing files after their parent was killed.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from arenaloc.io.atomic import OutputError, atomic_output, output_file, output_folder, write_text_atomic
+
+from .conftest import log_path, needs_data
+from .test_cli import arenaloc
+
+linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc for child processes")
+
+
+def _leftovers(folder: Path) -> list[Path]:
+    return [p for p in folder.iterdir() if ".tmp" in p.name]
+
+
+def test_write_replaces_whole_and_keeps_permissions(tmp_path):
+    target = tmp_path / "out.txt"
+    target.write_text("old")
+    write_text_atomic(target, "new")
+    assert target.read_text() == "new"
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~umask
+    assert not _leftovers(tmp_path)
+
+
+@pytest.mark.parametrize("error", [OSError(errno.ENOSPC, "No space left on device"), KeyboardInterrupt()])
+def test_failed_write_keeps_the_previous_file(tmp_path, error):
+    target = tmp_path / "est.csv"
+    target.write_text("previous, complete")
+
+    def torn_writer(tmp: Path) -> None:
+        tmp.write_text("half of the new")
+        raise error
+
+    expected = OutputError if isinstance(error, OSError) else KeyboardInterrupt
+    with pytest.raises(expected) as info:
+        with atomic_output(target) as tmp:
+            torn_writer(tmp)
+    if expected is OutputError:
+        assert str(target) in str(info.value) and "No space left on device" in str(info.value)
+    assert target.read_text() == "previous, complete"
+    assert not _leftovers(tmp_path)
+
+
+def test_unwritable_targets_name_the_output(tmp_path):
+    (tmp_path / "a_file").write_text("x")
+    with pytest.raises(OutputError, match="is a file, not a folder"):
+        output_folder(tmp_path / "a_file")
+    with pytest.raises(OutputError, match="is a folder, not a file"):
+        output_file(tmp_path)
+    with pytest.raises(OutputError, match=f"{tmp_path / 'a_file' / 'x.toml'}"):
+        write_text_atomic(tmp_path / "a_file" / "x.toml", "x")
+    if os.geteuid() != 0:  # root writes anywhere
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        with pytest.raises(OutputError, match="Permission denied"):
+            write_text_atomic(ro / "x.txt", "x")
+
+
+@needs_data
+def test_file_size_limit_keeps_the_previous_estimate_and_names_it(tmp_path):
+    """A full disk, as the kernel's file-size limit gives it (EFBIG; Python ignores SIGXFSZ)."""
+    import resource
+
+    out = tmp_path / "o"
+    out.mkdir()
+    mat = out / "task1_1_estimated.mat"
+    mat.write_bytes(b"previous complete file")
+    limit = 200_000  # the .mat needs 1.2 MB
+
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    proc = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(log_path("task1_1")), "-o", str(out), "--json"],
+                          capture_output=True, text=True, timeout=600, preexec_fn=small_files)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("arenaloc: error")]
+    assert len(errors) == 1 and str(mat) in errors[0] and "File too large" in errors[0], proc.stderr
+    assert mat.read_bytes() == b"previous complete file"
+    assert not _leftovers(out)
+
+
+@needs_data
+def test_report_failure_still_prints_the_json(tmp_path):
+    (tmp_path / "report_is_a_file").write_text("x")
+    proc = arenaloc("run", str(log_path("task1_1")), "--no-write", "--json", "--report",
+                    str(tmp_path / "report_is_a_file"), check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert f"arenaloc: error: {tmp_path / 'report_is_a_file'}: is a file, not a folder" in proc.stderr
+    import json
+
+    assert json.loads(proc.stdout)[0]["log"] == "task1_1"
+
+
+@needs_data
+@pytest.mark.parametrize("command", [("run", "-o"), ("calibrate", "-o")])
+def test_file_valued_output_is_an_error_naming_it(tmp_path, command):
+    name, flag = command
+    target = tmp_path / "plain_file"
+    target.write_text("x")
+    if name == "calibrate":
+        target = tmp_path  # a folder where the profile file should go
+    proc = arenaloc(name, str(log_path("task1_1")), flag, str(target), check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert f"arenaloc: error: {target}: is a " in proc.stderr
+
+
+def _mk(tmp_path: Path, name: str) -> Path:
+    import scipy.io
+
+    from arenaloc.io import load_log
+    from arenaloc.io.simulink import plain_signals
+
+    folder = tmp_path / name
+    folder.mkdir()
+    path = folder / "task.mat"
+    scipy.io.savemat(path, {"out": plain_signals(load_log(log_path("task1_1")))})
+    return path
+
+
+@needs_data
+def test_same_stem_logs_are_refused(tmp_path):
+    a, b = _mk(tmp_path, "a"), _mk(tmp_path, "b")
+    proc = arenaloc("run", str(a), str(b), "-o", str(tmp_path / "o"), check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert f"{a} and {b}: these logs would all write task_estimated.mat/.csv/.tum" in proc.stderr
+    assert not (tmp_path / "o" / "task_estimated.mat").exists()  # refused before any ran
+    csv = tmp_path / "a" / "task.csv"
+    csv.write_text("time_s\n0\n")
+    proc = arenaloc("run", str(a), str(csv), "--no-write", "--report", str(tmp_path / "r"), check=False)
+    assert proc.returncode == 2 and "would all write task.html" in proc.stderr
+    proc = arenaloc("run", str(a), str(b), "--no-write", "--json", check=False)  # nothing written: fine
+    assert proc.returncode == 0, proc.stderr
+
+
+def _wait_for(predicate, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@needs_data
+def test_kill_9_mid_write_leaves_the_previous_files(tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    old = {ext: out / f"task2_1_estimated.{ext}" for ext in ("mat", "csv", "tum")}
+    for p in old.values():
+        p.write_text("previous run")
+    proc = subprocess.Popen([sys.executable, "-m", "arenaloc", "run", str(log_path("task2_1")), "-o", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert _wait_for(lambda: _leftovers(out), 300), "no temporary file appeared"
+        proc.kill()
+    finally:
+        proc.wait(timeout=60)
+    # The target is whole: the old content (or, had the rename been reached, the complete new file).
+    for p in old.values():
+        assert p.read_text() == "previous run" or p.stat().st_size > 100_000
+
+
+@needs_data
+def test_concurrent_runs_into_one_folder_never_interleave(tmp_path):
+    """Two runs with different starts write one CSV: it is one run's file or the other's, whole."""
+    log = str(log_path("task2_1"))
+    inits = ("gt", "0.0,-0.9,-90")
+    refs = []
+    for i, init in enumerate(inits):
+        arenaloc("run", log, "--init", init, "-o", str(tmp_path / f"ref{i}"))
+        refs.append((tmp_path / f"ref{i}" / "task2_1_estimated.csv").read_bytes())
+    assert refs[0] != refs[1]
+    shared = tmp_path / "shared"
+    procs = [subprocess.Popen([sys.executable, "-m", "arenaloc", "run", log, "--init", init, "-o", str(shared)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for init in inits]
+    for p in procs:
+        assert p.wait(timeout=600) == 0, p.stderr.read()
+    assert (shared / "task2_1_estimated.csv").read_bytes() in refs
+    assert not _leftovers(shared)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@linux_only
+@needs_data
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_jobs_workers_die_with_their_parent(tmp_path, sig):
+    out = tmp_path / "o"
+    logs = [str(log_path(n)) for n in ("task2_1", "task2_2", "task2_3", "task1_1", "task1_2")]
+    parent = subprocess.Popen([sys.executable, "-m", "arenaloc", "run", *logs, "--jobs", "2", "-o", str(out)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        # The workers: spawned children that run Python (not the resource tracker, which exits by itself).
+        assert _wait_for(lambda: len(_children(parent.pid)) >= 2, 120), "no workers started"
+        time.sleep(1.0)
+        workers = _children(parent.pid)
+        parent.send_signal(sig)
+        parent.wait(timeout=60)
+        assert _wait_for(lambda: not any(_alive(w) for w in workers), 20), \
+            f"workers still running after the parent's {sig.name}"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+    if sig == signal.SIGTERM:
+        assert parent.returncode == 143 and "Traceback" not in parent.stderr.read().decode()
+    written = sorted(p.name for p in out.iterdir()) if out.exists() else []
+    time.sleep(1.0)
+    assert (sorted(p.name for p in out.iterdir()) if out.exists() else []) == written  # nothing after death
+    assert not [p for p in written if ".tmp" in p]  # the workers removed their temporary files
