@@ -111,14 +111,13 @@ def test_report_failure_still_prints_the_json(tmp_path):
 
 
 @needs_data
-@pytest.mark.parametrize("command", [("run", "-o"), ("calibrate", "-o")])
+@pytest.mark.parametrize("command", ["run", "calibrate", "tune"])
 def test_file_valued_output_is_an_error_naming_it(tmp_path, command):
-    name, flag = command
     target = tmp_path / "plain_file"
     target.write_text("x")
-    if name == "calibrate":
-        target = tmp_path  # a folder where the profile file should go
-    proc = arenaloc(name, str(log_path("task1_1")), flag, str(target), check=False)
+    if command != "run":
+        target = tmp_path  # a folder where the profile or tuned config file should go
+    proc = arenaloc(command, str(log_path("task1_1")), "-o", str(target), check=False)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert f"arenaloc: error: {target}: is a " in proc.stderr
 
@@ -245,3 +244,35 @@ def test_jobs_workers_die_with_their_parent(tmp_path, sig):
     time.sleep(1.0)
     assert (sorted(p.name for p in out.iterdir()) if out.exists() else []) == written  # nothing after death
     assert not [p for p in written if ".tmp" in p]  # the workers removed their temporary files
+
+
+def test_second_tune_of_a_study_is_refused(tmp_path):
+    """Two tune processes on one study killed each other's live trials (UpdateFinishedTrialError)."""
+    pytest.importorskip("optuna")
+    from arenaloc.errors import ArenalocError
+    from arenaloc.tuning.study import study_lock
+
+    storage = f"sqlite:///{tmp_path / 'tune.db'}"
+    with study_lock(storage, "s"):
+        with pytest.raises(ArenalocError, match="is being tuned by another process"):
+            # The lock is per open file description: a second holder in this process is refused as
+            # a second process would be.
+            with study_lock(storage, "s"):
+                pass
+        with study_lock(storage, "other"):  # another study of the same storage is free
+            pass
+    with study_lock(storage, "s"):  # released with its holder
+        pass
+
+
+@needs_data
+def test_two_tune_processes_on_one_new_storage(tmp_path):
+    """Two new studies created at once in one new SQLite file raced (IntegrityError on alembic_version)."""
+    pytest.importorskip("optuna")
+    storage = f"sqlite:///{tmp_path / 'tune.db'}"
+    procs = [subprocess.Popen([sys.executable, "-m", "arenaloc", "tune", str(log_path("task1_1")), "--trials", "1",
+                               "--storage", storage, "--study", name, "-o", str(tmp_path / f"{name}.toml")],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for name in ("a", "b")]
+    for p in procs:
+        assert p.wait(timeout=900) == 0, p.stderr.read()
+    assert (tmp_path / "a.toml").exists() and (tmp_path / "b.toml").exists()

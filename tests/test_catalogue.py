@@ -319,6 +319,17 @@ def test_csv_with_repeated_times_warns(tmp_path):
     ("[gyro]\nnoise_radps = '0.001'\n", "gyro.noise_radps: Input should be a valid number"),
     ("[health]\nreinit_when_still = 'yes'\n", "health.reinit_when_still: Input should be a valid boolean"),
     ("[gyro]\naxis = 1.0\n", "gyro.axis: Input should be a valid integer"),
+    # Physical bounds (issue 19): 1e307 rad/s of bias gave NaN everywhere, 1e-320 a ZeroDivisionError,
+    # 1e-300 s a 296 s hang; TOML nested 400 deep a RecursionError naming no file.
+    ("[gyro]\nbias_radps = 1e307\n", "gyro.bias_radps: Input should be less than or equal to 40"),
+    ("[gyro]\nbias_radps = 1e50\n", "gyro.bias_radps: Input should be less than or equal to 40"),
+    ("[process]\nposition_psd_m2ps = 1e308\n", "process.position_psd_m2ps: Input should be less than or equal to 1"),
+    ("[gating]\naccel_huber_k = 1e-320\n", "gating.accel_huber_k: Input should be greater than or equal to 0.01"),
+    ("[init]\nmax_frame_offset_deg = 1e308\n", "init.max_frame_offset_deg: Input should be less than or equal to 180"),
+    ("[health]\nsustain_s = 1e-300\n", "health.sustain_s: Input should be greater than or equal to 0.01"),
+    ("[arena]\nx_max_m = 1e300\n", "arena.x_max_m: Input should be less than or equal to 100"),
+    ("a = " + "[" * 400 + "]" * 400 + "\n", "recursion limit"),
+    ("notes = " + "{a=" * 400 + "1" + "}" * 400 + "\n", "nested too deep"),
 ])
 def test_bad_config(tmp_path, toml, message):
     cfg = tmp_path / "bad.toml"
@@ -477,25 +488,6 @@ def test_empty_ground_truth_signal_is_no_ground_truth(tmp_path):
 
 
 # --- configs: physical bounds (error) and unit slips (warning) ----------------------------------
-
-@pytest.mark.parametrize("toml, message", [
-    ("[gyro]\nbias_radps = 1e307\n", "gyro.bias_radps: Input should be less than or equal to 40"),
-    ("[gyro]\nbias_radps = 1e50\n", "gyro.bias_radps: Input should be less than or equal to 40"),
-    ("[process]\nposition_psd_m2ps = 1e308\n", "process.position_psd_m2ps: Input should be less than or equal to 1"),
-    ("[gating]\naccel_huber_k = 1e-320\n", "gating.accel_huber_k: Input should be greater than or equal to 0.01"),
-    ("[init]\nmax_frame_offset_deg = 1e308\n", "init.max_frame_offset_deg: Input should be less than or equal to 180"),
-    ("[health]\nsustain_s = 1e-300\n", "health.sustain_s: Input should be greater than or equal to 0.01"),
-    ("[arena]\nx_max_m = 1e300\n", "arena.x_max_m: Input should be less than or equal to 100"),
-    ("a = " + "[" * 400 + "]" * 400 + "\n", "recursion limit"),
-    ("notes = " + "{a=" * 400 + "1" + "}" * 400 + "\n", "nested too deep"),
-])
-def test_config_outside_physical_bounds(tmp_path, toml, message):
-    cfg = tmp_path / "bad.toml"
-    cfg.write_text(toml)
-    proc = arenaloc("run", str(tmp_path / "whatever.mat"), "--config", str(cfg), check=False)
-    assert "Traceback" not in proc.stderr
-    _fails(proc, cfg, message)
-
 
 def _sensors(field: str, value: float) -> str:
     return "".join(f"[[tof.sensors]]\nstream = '{s}'\nangle_deg = {a}\n{field} = {value}\n"

@@ -88,20 +88,26 @@ def inspect(logs: tuple[Path, ...], as_json: bool) -> None:
     """Show the streams of each LOG: readings, true rates, gaps, ranges, ground-truth quality.
 
     A LOG that cannot be read gets one error line and the others are still shown; the exit code
-    is then 2.
+    is then 2 (70 for an internal error).
     """
     from .inspection import summarize_log
     from .jsonutil import dumps
 
     summaries = []
-    failed = False
+    failed = 0
     for p in logs:
         # One unreadable log does not hide the others: its error line, then the next log.
         try:
             summary = summarize_log(_load_checked(p))
         except ArenalocError as exc:
             _echo_err(f"arenaloc: error: {exc}")
-            failed = True
+            failed = max(failed, 2)
+            continue
+        except Exception as exc:  # noqa: BLE001 - as run: a bug on one log names it and loses no other
+            if os.environ.get("ARENALOC_DEBUG"):
+                raise
+            _echo_err(f"arenaloc: internal error: {p}: {type(exc).__name__}: {exc} (set ARENALOC_DEBUG=1 for a traceback)")
+            failed = 70
             continue
         summaries.append(summary)
         if not as_json:
@@ -110,7 +116,7 @@ def inspect(logs: tuple[Path, ...], as_json: bool) -> None:
     if as_json:
         click.echo(dumps([s.to_dict() for s in summaries]))
     if failed:
-        sys.exit(2)
+        sys.exit(failed)
 
 
 def _metrics_row(result: dict) -> str:
@@ -870,7 +876,10 @@ def main() -> None:
     except Exception as exc:  # noqa: BLE001 - the contract is: no traceback for users
         if os.environ.get("ARENALOC_DEBUG"):
             raise
-        _echo_err(f"arenaloc: internal error: {type(exc).__name__}: {exc} (set ARENALOC_DEBUG=1 for a traceback)")
+        # Name what the command was given: a bug met on one of its files is found again with it.
+        given = " ".join(sys.argv[1:])
+        _echo_err(f"arenaloc: internal error: in `arenaloc {given}`: {type(exc).__name__}: {exc} "
+                  "(set ARENALOC_DEBUG=1 for a traceback)")
         sys.exit(70)
 
 

@@ -9,11 +9,8 @@ class ArenalocError(Exception):
     """An error a user can act on: bad input, bad config. Never shown with a traceback."""
 
 
-class InputError(ArenalocError):
-    """A file that cannot be read as what it should be.
-
-    The message always names the file: ``"<path>: <problem>"``.
-    """
+class FileError(ArenalocError):
+    """A problem with one file; the message always names it: ``"<path>: <problem>"``."""
 
     def __init__(self, path: str | Path, problem: str) -> None:
         self.path = Path(path)
@@ -22,3 +19,11 @@ class InputError(ArenalocError):
 
     def __reduce__(self):  # picklable, so errors cross process boundaries (parallel runs)
         return (type(self), (self.path, self.problem))
+
+
+class InputError(FileError):
+    """A file that cannot be read as what it should be."""
+
+
+class OutputError(FileError):
+    """An output that cannot be written (full disk, no permission, a folder where the file goes)."""

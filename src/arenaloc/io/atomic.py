@@ -19,19 +19,9 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..errors import ArenalocError
+from ..errors import OutputError
 
-
-class OutputError(ArenalocError):
-    """An output that cannot be written; the message names the output: ``"<path>: <problem>"``."""
-
-    def __init__(self, path: str | Path, problem: str) -> None:
-        self.path = Path(path)
-        self.problem = problem
-        super().__init__(f"{path}: {problem}")
-
-    def __reduce__(self):  # picklable, so errors cross process boundaries (parallel runs)
-        return (type(self), (self.path, self.problem))
+__all__ = ["OutputError", "atomic_output", "output_file", "output_folder", "write_atomic", "write_text_atomic"]
 
 
 def _problem(exc: OSError) -> str:
