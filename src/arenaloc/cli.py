@@ -164,6 +164,11 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     needed repair (numerical trouble; never on the real logs). A LOG that cannot be read or
     run gets one error line and the others still run; the exit code is then 2
     (70 for an internal error).
+
+    Every file is written to a temporary file beside it and renamed into place: an interrupted
+    or failed run leaves the previous file whole. Outputs are named by the LOG's file name, so
+    two LOGs with the same name (a/task.mat, b/task.mat; x.csv, x.mat) are refused before
+    either runs. With --report, the metrics (and --json) are printed even if the report fails.
     """
     from .io.atomic import output_folder
     from .io.estimates import check_distinct_outputs
