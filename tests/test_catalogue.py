@@ -2,7 +2,8 @@
 
 Each case builds a file, runs `arenaloc run --json` on it as a user would, and checks the exit
 code, that stderr names the file, and the documented message; where the documented outcome is a
-degradation, that the estimate is still finite.
+degradation, that the estimate is still finite. Outputs (atomic writes under kill -9, a full
+disk, concurrent runs, same-name logs, workers dying with their parent) are in test_atomic.py.
 """
 
 from __future__ import annotations
@@ -614,3 +615,19 @@ def test_tune_storage_not_optuna(tmp_path, content):
 
     with pytest.raises(ArenalocError, match="not an Optuna storage"):
         _storage(f"sqlite:///{db}")
+
+
+@needs_data
+def test_csv_time_in_ms_is_an_error(tmp_path):
+    """A CSV whose time_s column is in ms gave 45 m RMSE with no warning."""
+    from arenaloc.io import load_log
+    from arenaloc.io.csv import write_csv_log
+
+    path = write_csv_log(load_log(log_path("task1_1")), tmp_path / "ms.csv")
+    lines = path.read_text().splitlines()
+    header = next(i for i, ln in enumerate(lines) if ln and not ln.startswith("#"))
+    for k in range(header + 1, len(lines)):
+        t, rest = lines[k].split(",", 1)
+        lines[k] = f"{float(t) * 1000!r},{rest}"
+    path.write_text("\n".join(lines) + "\n")
+    _fails(_run(path), path, "the log's time is in ms, not seconds")

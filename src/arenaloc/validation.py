@@ -1,7 +1,8 @@
 """Checks of a log's contents, after a reader built it: what is fatal and what only warns.
 
 Fatal (``InputError``, one line naming the file): a timebase that runs backwards, no gyroscope
-readings at all. Everything else degrades with a warning that says what the estimator will do:
+readings at all, times in another unit than seconds (ms, ticks: :func:`check_clock` against the
+IMU's 104 Hz). Everything else degrades with a warning that says what the estimator will do:
 
 * non-finite or out-of-range readings, ToF status codes the config does not accept: those
   readings are rejected by the filter, each recorded with its reason;
@@ -154,6 +155,11 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,)) -> list[str]
     gyro = log.stream("gyro")
     if gyro is None or gyro.n_readings == 0:
         raise InputError(where, "no gyroscope readings: the filter cannot run")
+    # A time column in ms gave 45 m RMSE silently. Only a unit that fits is fatal: an IMU at
+    # another rate (50 Hz, 400 Hz) fits none and is left alone.
+    clock = check_clock(gyro.readings()[0], IMU_RATE_HZ, "the log's time")
+    if clock.unit not in ("s", None):
+        raise InputError(where, f"{clock.message}: give times in seconds")
     for name in TOF_STREAMS:
         if log.stream(name) is None or log.streams[name].n_readings == 0:
             warnings.append(f"no {name} readings: the filter runs without that sensor")
