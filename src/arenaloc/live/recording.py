@@ -5,7 +5,7 @@ While the run goes, two journals in the folder grow and are flushed after every 
 :mod:`arenaloc.io.csv`) and ``estimates.partial.csv`` (the estimate CSV columns of
 :mod:`arenaloc.io.estimates`, one row per emitted pose). At the end (also on Ctrl-C or SIGTERM)
 the final files are written to a temporary file in the same folder and moved into place with
-``os.replace``, so they are either whole or absent, and the journals are removed:
+``os.replace`` (:func:`arenaloc.io.atomic.write_atomic`), so they are either whole or absent, and the journals are removed:
 
 * ``recording.csv``: every reading and ground-truth row that arrived, sorted by time, on a
   timebase of the distinct message times (a reading arriving twice for the same stream and
@@ -18,13 +18,13 @@ everything up to the last flush; ``recording.partial.csv`` reads as a log once s
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..io.atomic import write_atomic
 from ..io.csv import GT_COLUMNS, write_csv_log
 from ..io.estimates import estimate_csv_header
 from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream
@@ -108,10 +108,10 @@ class Recorder:
         self._est_journal.close()
         log_path = est_path = None
         if self._messages:
-            log_path = _atomic(self.folder / f"{self.name}.csv", lambda p: write_csv_log(self.as_log(), p))
+            log_path = write_atomic(self.folder / f"{self.name}.csv", lambda p: write_csv_log(self.as_log(), p))
         if self._estimates:
             rows = np.array(self._estimates, dtype=float)
-            est_path = _atomic(self.folder / "estimates.csv", lambda p: np.savetxt(
+            est_path = write_atomic(self.folder / "estimates.csv", lambda p: np.savetxt(
                 p, rows, delimiter=",", header=estimate_csv_header(True), comments="", fmt="%.9g"))
         for journal in (self.folder / f"{self.name}.partial.csv", self.folder / "estimates.partial.csv"):
             journal.unlink(missing_ok=True)
@@ -138,14 +138,3 @@ class Recorder:
                 mask[rows] = True
                 streams[kind] = Stream(kind, timebase, block, mask)
         return SensorLog(self.name, timebase, streams, ground_truth=truth, meta={"format": "arenaloc live recording"})
-
-
-def _atomic(path: Path, write) -> Path:  # noqa: ANN001 - callable writing to a path
-    """Write through ``write(tmp)`` to a temporary file beside ``path``, then move it into place."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
