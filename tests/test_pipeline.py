@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,7 +40,9 @@ def test_run_log_result_keeps_the_json_contract(straight, tmp_path):
     assert keys[:len(RUN_KEYS_BEFORE)] == RUN_KEYS_BEFORE
     assert keys[-2:] == ["wall_time_s", "consistency_flags"]  # the addition comes last
     assert d["samples"] == result.samples > 0 and 0 < d["position_rmse_m"] < 0.05
-    assert sorted(p.rsplit(".", 1)[1] for p in result.outputs) == ["csv", "mat", "tum"]
+    # The estimate's three files, and the ground truth as TUM beside it (issue 15).
+    assert sorted(Path(p).name for p in result.outputs) == ["straight_estimated.csv", "straight_estimated.mat",
+                                                            "straight_estimated.tum", "straight_groundtruth.tum"]
     assert all((tmp_path / f"straight_estimated.{ext}").is_file() for ext in ("mat", "csv", "tum"))
     # The streaming form gives the same accuracy keys.
     streamed = run_log(straight, RunOptions(default_config(), stream=True)).to_dict()

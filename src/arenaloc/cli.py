@@ -84,21 +84,26 @@ def cli() -> None:
 @cli.command()
 @click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON array (one object per log) to stdout.")
-def inspect(logs: tuple[Path, ...], as_json: bool) -> None:
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="TOML file whose [input] section maps CSV columns, MAT signals and bag topics.")
+def inspect(logs: tuple[Path, ...], as_json: bool, config_path: Path | None) -> None:
     """Show the streams of each LOG: readings, true rates, gaps, ranges, ground-truth quality.
 
+    For a bag or MCAP file, first its topics: type, messages, rate, and what arenaloc reads from each.
     A LOG that cannot be read gets one error line and the others are still shown; the exit code
     is then 2 (70 for an internal error).
     """
     from .jsonutil import dumps
-    from .pipeline import inspect_logs
+    from .pipeline import bag_topics, inspect_logs
 
-    summaries = []
+    config = _load_config_checked(config_path)
+    out = []
     failed = 0
     for p in logs:
         # One unreadable log does not hide the others: its error line, then the next log.
         try:
-            summary = inspect_logs([p], notify=_warn)[0]
+            topics = bag_topics(p, config)
+            summary = inspect_logs([p], notify=_warn, config=config)[0]
         except ArenalocError as exc:
             _echo_err(f"arenaloc: error: {exc}")
             failed = max(failed, 2)
@@ -109,12 +114,21 @@ def inspect(logs: tuple[Path, ...], as_json: bool) -> None:
             _echo_err(f"arenaloc: internal error: {p}: {type(exc).__name__}: {exc} (set ARENALOC_DEBUG=1 for a traceback)")
             failed = 70
             continue
-        summaries.append(summary)
-        if not as_json:
-            _print_summary(summary, sys.stdout)
-            sys.stdout.flush()
+        if as_json:
+            d = summary.to_dict()
+            if topics is not None:
+                d["topics"] = [row.to_dict() for row in topics]
+            out.append(d)
+            continue
+        if topics is not None:
+            sys.stdout.write(f"{summary.log}: bag topics\n")
+            for row in topics:
+                sys.stdout.write(f"  {row.topic:<32} {row.msgtype:<40} {row.messages:>7} msgs {row.rate_hz:>8.2f} Hz"
+                                 f"  -> {row.use}\n")
+        _print_summary(summary, sys.stdout)
+        sys.stdout.flush()
     if as_json:
-        click.echo(dumps([s.to_dict() for s in summaries]))
+        click.echo(dumps(out))
     if failed:
         sys.exit(failed)
 
@@ -153,13 +167,22 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
               help="Run each log as a task on the dask.distributed scheduler at ADDRESS (e.g. tcp://127.0.0.1:8786); "
                    "workers must see the logs and the output folder at the same paths.")
+@click.option("--mcap", "mcap_path", type=click.Path(path_type=Path), default=None,
+              help="Also write the estimate, ToF readings (accepted/rejected), walls and ground truth as ROS 2 "
+                   "messages in this MCAP file (Foxglove layout: arenaloc/foxglove_layout.json in the package); "
+                   "with several logs, FILE_<log>.mcap. Needs arenaloc[ros].")
+@click.option("--rosbag", "rosbag_dir", type=click.Path(path_type=Path), default=None,
+              help="The same as a ROS 2 bag directory (ros2 bag play DIR); with several logs, DIR_<log>.")
 def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: str, as_json: bool,
         covariance: str, no_write: bool, report_dir: Path | None, stream: bool, jobs: int,
-        dask_address: str | None) -> None:
+        dask_address: str | None, mcap_path: Path | None, rosbag_dir: Path | None) -> None:
     """Estimate the trajectory of each LOG; write estimates, print accuracy where there is ground truth.
 
     Writes <log>_estimated.mat (X_Est N x 8, P_Est 8 x 8 x N, t), <log>_estimated.csv (states and
-    their standard deviations) and <log>_estimated.tum (TUM trajectory) on the log's 200 Hz timebase.
+    their standard deviations) and <log>_estimated.tum (TUM trajectory) on the log's 200 Hz timebase,
+    and <log>_groundtruth.tum beside it where the log has ground truth (evo_ape tum
+    <log>_groundtruth.tum <log>_estimated.tum). LOG may be .mat, .csv, a ROS 1 .bag, an .mcap file
+    or a ROS 2 bag directory (CSV columns, MAT signals and bag topics mapped in the config's [input]).
     Warns once per stretch where the filter was diverging (its ToF innovations far above their
     variance for over a second; see the [health] config section), and if its covariance ever
     needed repair (numerical trouble; never on the real logs). Flags a run whose consistency
@@ -183,12 +206,15 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
 
     if stream and report_dir is not None:
         raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
+    if stream and (mcap_path is not None or rosbag_dir is not None):
+        raise click.UsageError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
     config = _load_config_checked(config_path)
     start = Start.parse(init, config)  # fail before reading any log
     remote = bool(dask_address)
     options = RunOptions(config=config, start=start, covariance=covariance,
                          out_dir=None if no_write else (Path(os.path.abspath(out_dir)) if remote else out_dir),
-                         stream=stream, keep=report_dir is not None)
+                         stream=stream, keep=report_dir is not None, mcap=mcap_path, rosbag=rosbag_dir,
+                         per_log_outputs=len(logs) > 1)
     if options.out_dir is not None:
         output_folder(options.out_dir)
     check_distinct_outputs(logs, write_estimates=options.out_dir is not None, write_report=report_dir is not None)
@@ -544,11 +570,17 @@ def _print_fault_row(r, human) -> None:  # noqa: ANN001 - FaultResult, text stre
 @click.option("--seed", default=0, show_default=True, help="Random seed (the same seed gives the same log).")
 @click.option("--duration", "duration_s", type=float, default=None, help="Length in seconds (default: the scenario's own).")
 @click.option("--holes", is_flag=True, help="Put holes in the walls, through which a beam sees an outer wall.")
-def simulate(scenario: str, out_path: Path | None, seed: int, duration_s: float | None, holes: bool) -> None:
-    """Simulate a run of SCENARIO (circuit, straight, spin, random, still) and write it as a log."""
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="Rehearse this robot: its rangefinders (names, poses, noise) and arena (outline, obstacles) "
+                   "from the config; scenario 'tour' drives anywhere in a polygon arena.")
+def simulate(scenario: str, out_path: Path | None, seed: int, duration_s: float | None, holes: bool,
+             config_path: Path | None) -> None:
+    """Simulate a run of SCENARIO (circuit, straight, spin, random, still, tour) and write it as a log."""
+    from .config import load_config
     from .pipeline import simulate_log
 
-    r = simulate_log(scenario, out_path, seed=seed, duration_s=duration_s, holes=holes)
+    config = load_config(config_path) if config_path is not None else None
+    r = simulate_log(scenario, out_path, seed=seed, duration_s=duration_s, holes=holes, config=config)
     click.echo(f"{r.path}: {r.samples} rows, {r.duration_s:.1f} s of {scenario} (seed {seed})")
 
 

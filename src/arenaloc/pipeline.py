@@ -77,12 +77,13 @@ def notice_after(delay_s: float, line: str, notify: Notify) -> Iterator[None]:
         timer.cancel()
 
 
-def load_checked(path: Path, valid_status: tuple[int, ...] = (0,), notify: Notify = _silent) -> SensorLog:
-    """Read a log and pass each of its warnings to ``notify`` as ``"<path>: <warning>"``."""
+def load_checked(path: Path, valid_status: tuple[int, ...] = (0,), notify: Notify = _silent,
+                 config: EstimatorConfig | None = None) -> SensorLog:
+    """Read a log (mapped by ``config.input``) and pass each of its warnings to ``notify`` as ``"<path>: <warning>"``."""
     from .io import load_log
     from .validation import check_log
 
-    log = load_log(path)
+    log = load_log(path, config)
     for warning in check_log(log, valid_status):
         notify(f"{path}: {warning}")
     return log
@@ -93,15 +94,26 @@ def estimate_stem(out_dir: Path, log_name: str) -> Path:
     return Path(out_dir) / f"{log_name}_estimated"
 
 
-def write_estimates(est: Estimate, out_dir: Path) -> tuple[Path, ...]:
-    """Write ``<log>_estimated.mat`` / ``.csv`` / ``.tum`` into ``out_dir``; the one place a whole estimate is written."""
+def write_estimates(est: Estimate, out_dir: Path, log: SensorLog | None = None) -> tuple[Path, ...]:
+    """Write ``<log>_estimated.mat`` / ``.csv`` / ``.tum`` into ``out_dir``, and ``<log>_groundtruth.tum``
+    where ``log`` has ground truth (:func:`write_groundtruth_tum`); the one place a whole estimate is written."""
     from .io.atomic import output_folder
     from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
 
     output_folder(out_dir)
     stem = estimate_stem(out_dir, est.log)
-    return (write_estimate_mat(est, stem.with_suffix(".mat")), write_estimate_csv(est, stem.with_suffix(".csv")),
-            write_tum(est, stem.with_suffix(".tum")))
+    written = (write_estimate_mat(est, stem.with_suffix(".mat")), write_estimate_csv(est, stem.with_suffix(".csv")),
+               write_tum(est, stem.with_suffix(".tum")))
+    gt = write_groundtruth_tum(log, out_dir) if log is not None else None
+    return written + ((gt,) if gt is not None else ())
+
+
+def write_groundtruth_tum(log: SensorLog, out_dir: Path) -> Path | None:
+    """``<log>_groundtruth.tum`` beside the estimate, for ``evo_ape tum <log>_groundtruth.tum <log>_estimated.tum``
+    (None when the log has no ground truth; see :func:`arenaloc.io.estimates.write_groundtruth_tum`)."""
+    from .io.estimates import write_groundtruth_tum as write
+
+    return write(log, Path(out_dir) / f"{log.name}_groundtruth.tum")
 
 
 # ---------------------------------------------------------------------------------------- run
@@ -124,6 +136,11 @@ class RunOptions:
         Bounded memory: run in chunks, write CSV and TUM chunk by chunk (no .mat, no estimate kept).
     keep : bool
         Keep the log, estimate and evaluation in the result (for a report).
+    mcap, rosbag : Path or None
+        Also write the estimate as ROS 2 messages (:mod:`arenaloc.io.mcap_out`) into this MCAP file /
+        ROS 2 bag directory; with ``per_log_outputs``, ``<stem>_<log>.mcap`` / ``<dir>_<log>`` beside it.
+    per_log_outputs : bool
+        Several logs share these options: name the MCAP file and bag after each log.
     """
 
     config: EstimatorConfig
@@ -132,6 +149,22 @@ class RunOptions:
     out_dir: Path | None = None
     stream: bool = False
     keep: bool = False
+    mcap: Path | None = None
+    rosbag: Path | None = None
+    per_log_outputs: bool = False
+
+    def ros_outputs(self, log_name: str) -> list[tuple[Path, str]]:
+        """``(path, storage)`` of each ROS output asked for, named for ``log_name`` when several logs run."""
+        out = []
+        for path, suffix, storage in ((self.mcap, ".mcap", "mcap-file"), (self.rosbag, "", "sqlite3")):
+            if path is None:
+                continue
+            path = Path(path)
+            if self.per_log_outputs:
+                stem = path.name[: -len(suffix)] if suffix and path.name.endswith(suffix) else path.name
+                path = path.with_name(f"{stem}_{log_name}{suffix}")
+            out.append((path, storage))
+        return out
 
 
 @dataclass(frozen=True)
@@ -219,13 +252,19 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
     start = time.perf_counter()
     config = options.config
     init = as_start(options.start, config)
-    log = load_log(path)
+    log = load_log(path, config)
     warnings = list(check_log(log, config.tof.valid_status))
     if options.stream:
+        if options.mcap is not None or options.rosbag is not None:
+            raise ArenalocError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
         return _run_streaming(path, log, options, init, warnings, start, notify)
     with _compile_notice(notify):
         est = batch.localize(log, config, init, covariance=options.covariance)
-    outputs = write_estimates(est, options.out_dir) if options.out_dir is not None else ()
+    outputs = write_estimates(est, options.out_dir, log) if options.out_dir is not None else ()
+    for ros_path, storage in options.ros_outputs(log.name):
+        from .io.mcap_out import write_estimate_bag
+
+        outputs += (write_estimate_bag(log, est, config, ros_path, storage=storage),)
     ev = None
     if log.ground_truth is not None and est.P is not None and est.P.ndim == 3:
         ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
@@ -274,6 +313,8 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
             tum_fh = files.enter_context(files.enter_context(atomic_output(stem.with_suffix(".tum"))).open("w"))
             outputs = (str(stem.with_suffix(".csv")), str(stem.with_suffix(".tum")))
             csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
+            gt = write_groundtruth_tum(log, options.out_dir)
+            outputs += (str(gt),) if gt is not None else ()
         t0 = time.perf_counter()
         row = 0
         final_offset = offset
@@ -379,7 +420,7 @@ def report_from_estimates(paths: Sequence[Path], est_dir: Path, out_dir: Path, c
 
     results = []
     for path in paths:
-        log = load_checked(path, config.tof.valid_status, notify)
+        log = load_checked(path, config.tof.valid_status, notify, config)
         mat = estimate_stem(est_dir, log.name).with_suffix(".mat")
         est = read_estimate_mat(mat)
         if not est.diagnostics:
@@ -453,36 +494,58 @@ class SimulateResult:
 
 
 def simulate_log(scenario: str, out_path: Path | None = None, seed: int = 0, duration_s: float | None = None,
-                 holes: bool = False) -> SimulateResult:
+                 holes: bool = False, config: EstimatorConfig | None = None) -> SimulateResult:
     """Simulate ``scenario`` and write it as ``.csv`` or ``.mat`` (default ``<log name>.csv``).
 
     ``holes`` puts the example holes in the walls (:data:`arenaloc.simulation.sensors.EXAMPLE_HOLES`),
-    through which a beam sees an outer wall.
+    through which a beam sees an outer wall. With ``config``, the robot rehearsed is that config's:
+    its rangefinders and arena (:func:`arenaloc.simulation.simulate_config`; scenario ``tour`` drives
+    anywhere in a polygon arena).
     """
     from .io.atomic import write_atomic
     from .io.csv import write_csv_log
     from .io.simulink import write_plain_mat
     from .simulation import simulate as run_simulation
+    from .simulation import simulate_config
     from .simulation.sensors import EXAMPLE_HOLES
 
     if out_path is not None and Path(out_path).suffix.lower() not in (".csv", ".mat"):
         raise ArenalocError(f"{out_path}: unknown output format {Path(out_path).suffix or '(no suffix)'}; "
                             "use .csv or .mat")
-    options = {"wall_holes": EXAMPLE_HOLES} if holes else {}
-    log = run_simulation(scenario, seed=seed, duration_s=duration_s, **options)
+    if config is not None:
+        if holes:
+            raise ArenalocError("--holes and --config: give the config's arena its holes as gaps between walls")
+        log = simulate_config(config, scenario, seed=seed, duration_s=duration_s)
+    else:
+        options = {"wall_holes": EXAMPLE_HOLES} if holes else {}
+        log = run_simulation(scenario, seed=seed, duration_s=duration_s, **options)
     path = Path(out_path) if out_path is not None else Path(f"{log.name}.csv")
     if path.suffix.lower() == ".mat":
+        others = [n for n in log.rangefinders if n not in ("tof1", "tof2", "tof3")]
+        if others:
+            raise ArenalocError(f"{path}: a MAT log holds only the Simulink signals Sensor_ToF1..3, not rangefinder(s) "
+                                f"{', '.join(others)}; write .csv")
         write_plain_mat(log, path)
     else:
         write_atomic(path, lambda tmp: write_csv_log(log, tmp))
     return SimulateResult(str(path), scenario, seed, log.n_samples, log.duration_s)
 
 
-def inspect_logs(paths: Sequence[Path], notify: Notify = _silent) -> list[LogSummary]:
-    """The stream summary of each log (``inspect``); ``to_dict()`` of each is its ``--json`` object."""
+def inspect_logs(paths: Sequence[Path], notify: Notify = _silent,
+                 config: EstimatorConfig | None = None) -> list[LogSummary]:
+    """The stream summary of each log (``inspect``), read through ``config.input``; ``to_dict()`` of
+    each is its ``--json`` object."""
     from .inspection import summarize_log
 
-    return [summarize_log(load_checked(p, notify=notify)) for p in paths]
+    return [summarize_log(load_checked(p, config.tof.valid_status if config is not None else (0,), notify, config))
+            for p in paths]
+
+
+def bag_topics(path: Path, config: EstimatorConfig) -> list | None:
+    """A bag's topics (type, messages, rate, what arenaloc reads from each), or None when ``path`` is no bag."""
+    from .io.rosbag import bag_topics as topics, is_bag
+
+    return topics(path, config) if is_bag(path) else None
 
 
 # ------------------------------------------------------------------------------------------ bench
@@ -601,7 +664,7 @@ def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig,
     from .io.atomic import output_file, write_text_atomic
 
     output_file(out_path)  # before the work, not after
-    loaded = [load_checked(p, notify=notify) for p in paths]
+    loaded = [load_checked(p, base.tof.valid_status, notify, base) for p in paths]
     cal = run_calibration(loaded, base=base)
     names = " ".join(str(p) for p in paths)
     header = (f"# arenaloc robot profile, written by `arenaloc calibrate` on {datetime.date.today().isoformat()}\n"
@@ -674,7 +737,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
     from .tuning.study import default_storage, leave_one_out as run_loo, redact, tune as run_tune, tuned_toml
 
     space = load_search_space(params_path, base) if params_path is not None else DEFAULT_SEARCH_SPACE
-    loaded = [load_checked(p, base.tof.valid_status, notify) for p in paths]
+    loaded = [load_checked(p, base.tof.valid_status, notify, base) for p in paths]
     names = [log.name for log in loaded]
     for p, log in zip(paths, loaded):
         if log.ground_truth is None:
