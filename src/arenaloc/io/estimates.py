@@ -176,9 +176,8 @@ def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
     """Write :func:`groundtruth_tum_rows` as a TUM file (``<log>_groundtruth.tum``); None when the log has no ground truth."""
     if log.ground_truth is None:
         return None
-    path = Path(path)
-    np.savetxt(path, groundtruth_tum_rows(log), fmt="%.9f", delimiter=" ")
-    return path
+    rows = groundtruth_tum_rows(log)
+    return write_atomic(path, lambda tmp: np.savetxt(tmp, rows, fmt="%.9f", delimiter=" "))
 
 
 def estimate_csv_header(with_std: bool) -> str:
