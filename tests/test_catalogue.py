@@ -631,4 +631,5 @@ def test_csv_time_in_ms_is_an_error(tmp_path):
         t, rest = lines[k].split(",", 1)
         lines[k] = f"{float(t) * 1000!r},{rest}"
     path.write_text("\n".join(lines) + "\n")
-    _fails(_run(path), path, "the log's time is in ms, not seconds")
+    # The CSV reader names the unit itself (issue 15); check_log's check_clock catches other readers' logs.
+    _fails(_run(path), path, "fit time unit 'ms'")
