@@ -26,6 +26,7 @@ Estimate files are written in one place, :func:`write_estimates` (and its stream
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -101,9 +102,10 @@ def write_estimates(est: Estimate, out_dir: Path, log: SensorLog | None = None, 
     """Write ``<log>_estimated.mat`` / ``.csv`` / ``.tum`` (``<log>_smoothed.*`` with ``kind=SMOOTHED``) into
     ``out_dir``, and ``<log>_groundtruth.tum`` where ``log`` has ground truth (:func:`write_groundtruth_tum`);
     the one place a whole estimate is written."""
+    from .io.atomic import output_folder
     from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
 
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    output_folder(out_dir)
     stem = estimate_stem(out_dir, est.log, kind)
     written = (write_estimate_mat(est, stem.with_suffix(".mat")), write_estimate_csv(est, stem.with_suffix(".csv")),
                write_tum(est, stem.with_suffix(".tum")))
@@ -335,6 +337,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     from .estimator.state import X as IX, Y as IY, YAW as IYAW
     from .evaluation.consistency import consistency_flags
     from .evaluation.metrics import accuracy, sensor_stats
+    from .io.atomic import atomic_output, output_folder
     from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows
 
     config, covariance = options.config, options.covariance
@@ -343,20 +346,20 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     pose_rows = np.empty((log.n_samples, 8))
     csv_fh = tum_fh = None
     outputs: tuple[str, ...] = ()
-    if options.out_dir is not None:
-        Path(options.out_dir).mkdir(parents=True, exist_ok=True)
-        stem = estimate_stem(options.out_dir, log.name)
-        csv_fh = stem.with_suffix(".csv").open("w")
-        tum_fh = stem.with_suffix(".tum").open("w")
-        outputs = (str(stem.with_suffix(".csv")), str(stem.with_suffix(".tum")))
-        csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
-        gt = write_groundtruth_tum(log, options.out_dir)
-        outputs += (str(gt),) if gt is not None else ()
-    t0 = time.perf_counter()
-    row = 0
-    final_offset = offset
-    kept: list = []
-    try:
+    with contextlib.ExitStack() as files:
+        if options.out_dir is not None:
+            # Each file is complete or absent: renamed into place only after its last chunk.
+            stem = estimate_stem(output_folder(options.out_dir), log.name)
+            csv_fh = files.enter_context(files.enter_context(atomic_output(stem.with_suffix(".csv"))).open("w"))
+            tum_fh = files.enter_context(files.enter_context(atomic_output(stem.with_suffix(".tum"))).open("w"))
+            outputs = (str(stem.with_suffix(".csv")), str(stem.with_suffix(".tum")))
+            csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
+            gt = write_groundtruth_tum(log, options.out_dir)
+            outputs += (str(gt),) if gt is not None else ()
+        t0 = time.perf_counter()
+        row = 0
+        final_offset = offset
+        kept: list = []
         with _compile_notice(notify):
             for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
                                                    keep_diagnostics=kept):
@@ -367,10 +370,6 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
                     np.savetxt(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), delimiter=",",
                                fmt="%.9g")
                     np.savetxt(tum_fh, tum_rows(t, X), fmt="%.9f", delimiter=" ")
-    finally:
-        for fh in (csv_fh, tum_fh):
-            if fh is not None:
-                fh.close()
     diag = diagnostics_dict(np.concatenate(kept) if kept else np.zeros((0, 7)))
     clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     episodes = divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s), float(log.t_s[-1]))
@@ -466,6 +465,9 @@ def report_from_estimates(paths: Sequence[Path], est_dir: Path, out_dir: Path, c
     def read(path: Path, log: SensorLog, kind: str) -> Estimate:
         mat = estimate_stem(est_dir, log.name, kind).with_suffix(".mat")
         est = read_estimate_mat(mat)
+        if kind == FILTERED and not est.diagnostics:
+            raise ArenalocError(f"{mat}: no diagnostics (the per-reading record the report's figures come from): "
+                                "run `arenaloc run` on the log again")
         if est.X.shape[0] != log.n_samples:
             raise ArenalocError(f"{mat}: {est.X.shape[0]} rows, but {path} has {log.n_samples}")
         return est
@@ -509,15 +511,15 @@ class DemoResult:
 def demo(out_dir: Path, seed: int = 0, notify: Notify = _silent) -> DemoResult:
     """Simulate a task2-like circuit, estimate it from ground truth's start, evaluate, write the report."""
     from .config import default_config
+    from .io.atomic import output_folder, write_atomic
     from .io.csv import write_csv_log
     from .simulation import simulate as run_simulation
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_folder(out_dir)
     config = default_config()
     notify("simulating a task2-like circuit (IMU 104 Hz with dropped packets, 3 ToF at 10 Hz, mocap truth) ...")
     log = run_simulation("circuit", seed=seed)
-    log_path = write_csv_log(log, out_dir / f"{log.name}.csv")
+    log_path = write_atomic(out_dir / f"{log.name}.csv", lambda tmp: write_csv_log(log, tmp))
     notify("estimating (the first run compiles the filter; later runs load it from the cache) ...")
     result = run_log(log_path, RunOptions(config, out_dir=out_dir, keep=True))
     index = write_run_report([result], out_dir / "report", config, notify)
@@ -550,6 +552,7 @@ def simulate_log(scenario: str, out_path: Path | None = None, seed: int = 0, dur
     its rangefinders and arena (:func:`arenaloc.simulation.simulate_config`; scenario ``tour`` drives
     anywhere in a polygon arena).
     """
+    from .io.atomic import write_atomic
     from .io.csv import write_csv_log
     from .io.simulink import write_plain_mat
     from .simulation import simulate as run_simulation
@@ -574,7 +577,7 @@ def simulate_log(scenario: str, out_path: Path | None = None, seed: int = 0, dur
                                 f"{', '.join(others)}; write .csv")
         write_plain_mat(log, path)
     else:
-        write_csv_log(log, path)
+        write_atomic(path, lambda tmp: write_csv_log(log, tmp))
     return SimulateResult(str(path), scenario, seed, log.n_samples, log.duration_s)
 
 
@@ -694,6 +697,8 @@ class CalibrateResult:
     calibration: Calibration = field(repr=False)
     profile: str
     report: str | None = None
+    #: Why the report could not be written (the profile was), or None.
+    report_error: str | None = None
 
     def to_dict(self) -> dict:
         """Every calibrated figure with its uncertainty and source (``Calibration.summary``)."""
@@ -706,7 +711,9 @@ def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig,
     import datetime
 
     from .calibration import calibrate as run_calibration
+    from .io.atomic import output_file, write_text_atomic
 
+    output_file(out_path)  # before the work, not after
     loaded = [load_checked(p, base.tof.valid_status, notify, base) for p in paths]
     cal = run_calibration(loaded, base=base)
     names = " ".join(str(p) for p in paths)
@@ -714,14 +721,17 @@ def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig,
               f"# from: {names}\n"
               "# Sensor and geometry values are calibrated; filter settings (process, gating, stillness, init,\n"
               "# timing, accel.noise_mps2, ToF gates) are the base config's. See README, 'The robot profile'.\n")
-    Path(out_path).write_text(header + cal.to_toml(base), encoding="utf-8")
-    index = None
+    write_text_atomic(out_path, header + cal.to_toml(base))
+    index = report_error = None
     if report_dir is not None:
         from .calibration.report import write_report
 
-        with notice_after(1.5, f"writing the calibration report into {report_dir} ...", notify):
-            index = str(write_report(cal, loaded, report_dir))
-    return CalibrateResult(cal, str(out_path), index)
+        try:
+            with notice_after(1.5, f"writing the calibration report into {report_dir} ...", notify):
+                index = str(write_report(cal, loaded, report_dir))
+        except ArenalocError as exc:  # the calibrated figures are not lost with the report
+            report_error = str(exc)
+    return CalibrateResult(cal, str(out_path), index, report_error)
 
 
 # ------------------------------------------------------------------------------------------- tune
@@ -735,10 +745,13 @@ class TuneRun:
     """
 
     result: TuneResult
-    output: str
+    #: The tuned config written, or None when it could not be (see ``error``).
+    output: str | None
     folds: tuple[Fold, ...] | None = None
     trials_per_fold: int = 0
     report: str | None = None
+    #: Why the tuned config or the report could not be written, or None.
+    error: str | None = None
 
     def to_dict(self) -> dict:
         """The study's figures, the output path, the folds (``cv``) and the report path."""
@@ -769,6 +782,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
     except ImportError:
         raise ArenalocError("tune needs Optuna, Dask and tqdm: pip install 'arenaloc[tune]'") from None
     from .executor import LocalExecutor
+    from .io.atomic import output_file, write_text_atomic
     from .tuning.space import DEFAULT_SEARCH_SPACE, load_search_space
     from .tuning.study import default_storage, leave_one_out as run_loo, redact, tune as run_tune, tuned_toml
 
@@ -784,7 +798,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
         raise ArenalocError("--cv leave-one-out needs at least two logs")
     del loaded
     abs_paths = [os.path.abspath(p) for p in paths]
-    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    output_file(out_path)  # before hours of trials, not after
     storage = storage or default_storage(out_path)
     executor = executor if executor is not None else LocalExecutor()
     notify(f"tuning {len(space)} settings on {', '.join(names)}: {trials} trials, study {study_name!r} in "
@@ -800,11 +814,17 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
         folds = run_loo(abs_paths, base, **common)
         if on_folds is not None:
             on_folds(folds)
-    Path(out_path).write_text(tuned_toml(result, datetime.date.today().isoformat()), encoding="utf-8")
-    index = None
+    output, index, error = str(out_path), None, None
+    try:
+        write_text_atomic(out_path, tuned_toml(result, datetime.date.today().isoformat()))
+    except ArenalocError as exc:  # the trials are in the storage; the result is still returned
+        output, error = None, str(exc)
     if report_dir is not None:
         from .tuning.report import write_report
 
-        with notice_after(1.5, f"writing the tune report into {report_dir} ...", notify):
-            index = str(write_report(result, report_dir, folds))
-    return TuneRun(result, str(out_path), tuple(folds) if folds is not None else None, trials, index)
+        try:
+            with notice_after(1.5, f"writing the tune report into {report_dir} ...", notify):
+                index = str(write_report(result, report_dir, folds))
+        except ArenalocError as exc:
+            error = "; ".join(e for e in (error, str(exc)) if e)
+    return TuneRun(result, output, tuple(folds) if folds is not None else None, trials, index, error)

@@ -240,9 +240,11 @@ def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out
     ``progress`` gets one line per page as it starts (a page takes a second or two: its plots).
     ``smoothed``, in the order of ``items`` (None or missing: that log was not smoothed), the
     smoothed estimates shown beside the filter's.
+    Each page is written atomically (:mod:`arenaloc.io.atomic`).
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from ..io.atomic import output_folder, write_text_atomic
+
+    out = output_folder(out_dir, "report folder")
     entries = []
     for k, (log, est, ev) in enumerate(items):
         if progress is not None:
@@ -250,9 +252,7 @@ def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out
         page = f"{log.name}.html"
         flags = run_flags(est, ev)
         sm = smoothed[k] if k < len(smoothed) else None
-        (out / page).write_text(log_page(log, est, ev, walls, n_tof, flags, sm), encoding="utf-8")
+        write_text_atomic(out / page, log_page(log, est, ev, walls, n_tof, flags, sm))
         entries.append(ReportEntry(log.name, page, ev, log.n_samples, log.duration_s, est.runtime_s, tuple(flags),
                                    SmoothedFigures.of(sm.X, sm.P, sm.runtime_s, log.ground_truth) if sm is not None else None))
-    index = out / "index.html"
-    index.write_text(index_page(entries), encoding="utf-8")
-    return index
+    return write_text_atomic(out / "index.html", index_page(entries))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,32 @@ import numpy as np
 from ..estimator.batch import Estimate
 from ..estimator.state import STATE_NAMES, X, Y, YAW
 from ..log import SensorLog
+from .atomic import write_atomic
+
+
+def check_distinct_outputs(logs: Sequence[str | Path], write_estimates: bool = True,
+                           write_report: bool = False) -> None:
+    """Refuse logs whose outputs would overwrite each other, before any of them runs.
+
+    A log's outputs are named by its file stem (``<stem>_estimated.mat/.csv/.tum``, the report's
+    ``<stem>.html``), so ``a/task.mat`` and ``b/task.mat``, or ``x.csv`` and ``x.mat``, would
+    write the same files, the second silently replacing the first. That is an error naming both
+    logs (rename one, or run them into different ``-o`` folders); the same file given twice is
+    one log given twice and is an error too.
+    """
+    from ..errors import ArenalocError
+
+    if not (write_estimates or write_report):
+        return
+    by_stem: dict[str, list[str]] = {}
+    for p in logs:
+        by_stem.setdefault(Path(p).stem, []).append(str(p))
+    clashes = {stem: ps for stem, ps in by_stem.items() if len(ps) > 1}
+    if clashes:
+        stem, ps = next(iter(clashes.items()))
+        what = f"{stem}_estimated.mat/.csv/.tum" if write_estimates else f"{stem}.html"
+        raise ArenalocError(f"{' and '.join(ps)}: these logs would all write {what}; give them distinct file names"
+                            " (outputs are named by the log's file name) or run them into different -o folders")
 
 
 def write_estimate_mat(est: Estimate, path: str | Path) -> Path:
@@ -18,7 +45,6 @@ def write_estimate_mat(est: Estimate, path: str | Path) -> Path:
     """
     import scipy.io
 
-    path = Path(path)
     data = {"X_Est": est.X, "t": est.t_s[:, None], "state_names": np.array(STATE_NAMES, dtype=object),
             "frame_yaw_offset_rad": est.frame_yaw_offset_rad, "runtime_s": est.runtime_s, "init": est.init,
             "x0": est.x0, "log": est.log}
@@ -32,8 +58,7 @@ def write_estimate_mat(est: Estimate, path: str | Path) -> Path:
         data["P_Est"] = np.transpose(est.P, (1, 2, 0))
     elif est.P is not None:
         data["P_diag"] = est.P
-    scipy.io.savemat(path, data, do_compression=True)
-    return path
+    return write_atomic(path, lambda tmp: scipy.io.savemat(tmp, data, do_compression=True))
 
 
 def read_estimate_mat(path: str | Path) -> Estimate:
@@ -51,14 +76,40 @@ def read_estimate_mat(path: str | Path) -> Estimate:
         raise InputError(path, f"not a readable MAT file: {exc}") from None
     if "X_Est" not in m or "t" not in m:
         raise InputError(path, "not an arenaloc estimate file (no X_Est / t)")
-    X = np.asarray(m["X_Est"], dtype=float)
-    P = np.transpose(m["P_Est"], (2, 0, 1)) if "P_Est" in m else (np.asarray(m["P_diag"]) if "P_diag" in m else None)
+    X = _real(path, m, "X_Est")
+    t_s = _real(path, m, "t").reshape(-1)
+    n = t_s.size
+    if X.shape != (n, len(STATE_NAMES)):
+        raise InputError(path, f"X_Est is {' x '.join(map(str, X.shape))}, expected {n} x {len(STATE_NAMES)} (one row per t)")
+    P = None
+    if "P_Est" in m:
+        P_Est = _real(path, m, "P_Est")
+        if P_Est.shape != (len(STATE_NAMES), len(STATE_NAMES), n):
+            raise InputError(path, f"P_Est is {' x '.join(map(str, P_Est.shape))}, expected 8 x 8 x {n}")
+        P = np.transpose(P_Est, (2, 0, 1))
+    elif "P_diag" in m:
+        P = _real(path, m, "P_diag")
+        if P.shape != (n, len(STATE_NAMES)):
+            raise InputError(path, f"P_diag is {' x '.join(map(str, P.shape))}, expected {n} x 8")
     diag = {}
     if "diagnostics" in m:
-        d = m["diagnostics"][0, 0]
-        for k in d.dtype.names:
-            v = np.asarray(d[k], dtype=float).reshape(-1)
+        d = m["diagnostics"]
+        names = d.dtype.names if isinstance(d, np.ndarray) else None
+        missing = sorted(set(DIAGNOSTIC_FIELDS) - set(names or ()))
+        if d.size != 1 or missing:
+            raise InputError(path, "diagnostics is not the struct arenaloc writes"
+                                   + (f" (no {', '.join(missing)})" if names else ""))
+        d = d.reshape(-1)[0]
+        sizes = set()
+        for k in DIAGNOSTIC_FIELDS:
+            v = np.asarray(d[k]).reshape(-1)
+            if v.dtype.kind not in "fiub":
+                raise InputError(path, f"diagnostics.{k} holds {v.dtype} values, expected numbers")
+            v = v.astype(float)
+            sizes.add(v.size)
             diag[k] = v.astype(np.int64) if k in ("kind", "sensor", "reason") else v
+        if len(sizes) > 1:
+            raise InputError(path, "diagnostics fields have different lengths")
 
     def scalar(key: str, default: float) -> float:
         return float(np.asarray(m[key]).reshape(-1)[0]) if key in m else default
@@ -67,7 +118,7 @@ def read_estimate_mat(path: str | Path) -> Estimate:
         return str(np.asarray(m[key]).reshape(-1)[0]) if key in m and np.asarray(m[key]).size else default
 
     return Estimate(
-        log=text("log", path.stem.removesuffix("_estimated")), t_s=np.asarray(m["t"], dtype=float).reshape(-1),
+        log=text("log", path.stem.removesuffix("_estimated")), t_s=t_s,
         X=X, P=P, diagnostics=diag, runtime_s=scalar("runtime_s", float("nan")),
         x0=np.asarray(m.get("x0", np.zeros(3)), dtype=float).reshape(-1),
         frame_yaw_offset_rad=scalar("frame_yaw_offset_rad", 0.0),
@@ -77,12 +128,25 @@ def read_estimate_mat(path: str | Path) -> Estimate:
     )
 
 
+#: The per-reading diagnostic fields an estimate file keeps (see ``diagnostics_dict``).
+DIAGNOSTIC_FIELDS = ("t_s", "kind", "sensor", "z", "h", "S", "reason")
+
+
+def _real(path: Path, m: dict, key: str) -> np.ndarray:
+    """Variable ``key`` of a loaded MAT file as a float array, or an error naming the file."""
+    from ..errors import InputError
+
+    v = m[key]
+    if not isinstance(v, np.ndarray) or v.dtype.kind not in "fiub":
+        raise InputError(path, f"{key} holds {getattr(v, 'dtype', type(v).__name__)} values, expected real numbers")
+    return v.astype(float)
+
+
 def write_estimate_csv(est: Estimate, path: str | Path) -> Path:
     """One row per timebase row: time, the 8 states, and the standard deviation of each."""
-    path = Path(path)
-    np.savetxt(path, estimate_csv_rows(est.t_s, est.X, est.P), delimiter=",",
-               header=estimate_csv_header(est.P is not None), comments="", fmt="%.9g")
-    return path
+    return write_atomic(path, lambda tmp: np.savetxt(
+        tmp, estimate_csv_rows(est.t_s, est.X, est.P), delimiter=",", header=estimate_csv_header(est.P is not None),
+        comments="", fmt="%.9g"))
 
 
 def tum_rows(t_s: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -112,9 +176,8 @@ def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
     """Write :func:`groundtruth_tum_rows` as a TUM file (``<log>_groundtruth.tum``); None when the log has no ground truth."""
     if log.ground_truth is None:
         return None
-    path = Path(path)
-    np.savetxt(path, groundtruth_tum_rows(log), fmt="%.9f", delimiter=" ")
-    return path
+    rows = groundtruth_tum_rows(log)
+    return write_atomic(path, lambda tmp: np.savetxt(tmp, rows, fmt="%.9f", delimiter=" "))
 
 
 def estimate_csv_header(with_std: bool) -> str:
@@ -133,6 +196,4 @@ def estimate_csv_rows(t_s: np.ndarray, states: np.ndarray, P: np.ndarray | None)
 
 def write_tum(est: Estimate, path: str | Path) -> Path:
     """TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` per row (z = 0, rotation about z)."""
-    path = Path(path)
-    np.savetxt(path, tum_rows(est.t_s, est.X), fmt="%.9f", delimiter=" ")
-    return path
+    return write_atomic(path, lambda tmp: np.savetxt(tmp, tum_rows(est.t_s, est.X), fmt="%.9f", delimiter=" "))

@@ -40,8 +40,55 @@ SIMULINK_SIGNALS: dict[str, str] = {
 REQUIRED_STREAMS: tuple[str, ...] = ("gyro",)
 
 
+#: A MAT file may decompress to this many times its size, beyond MAX_DECOMPRESSED_FLOOR_BYTES (logs: ~7x).
+MAX_DECOMPRESSION_RATIO = 100.0
+MAX_DECOMPRESSED_FLOOR_BYTES = 256 * 2**20
+
+
+def declared_mat_bytes(path: Path) -> int | None:
+    """Bytes the variables of a MAT v5/v7 file decompress to, as their headers declare (None: not v5).
+
+    Each compressed variable starts with its own (type, size) header: inflating those first 8
+    bytes tells its size without inflating the rest. A 1.7 MB file holding a compressed 1.6 GB
+    field took 3.4 GB of RAM to load; this reads a few KB.
+    """
+    import struct
+    import zlib
+
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(128)
+            if len(head) < 128 or head[126:128] not in (b"IM", b"MI"):
+                return None
+            endian = "<" if head[126:128] == b"IM" else ">"
+            total = 0
+            while len(tag := fh.read(8)) == 8:
+                kind, size = struct.unpack(endian + "II", tag)
+                if kind & 0xFFFF0000:  # a small element packs its data into the tag
+                    continue
+                if kind == 15:  # miCOMPRESSED
+                    data = fh.read(min(size, 4096))
+                    fh.seek(size - len(data), 1)
+                    inner = zlib.decompressobj().decompress(data, 8)
+                    if len(inner) == 8:
+                        total += struct.unpack(endian + "II", inner)[1] + 8
+                else:
+                    fh.seek(size + (-size) % 8, 1)
+                    total += size
+            return total
+    except (OSError, struct.error, zlib.error):
+        return None  # damaged: the reader says so
+
+
 def _load_mat(path: Path) -> dict[str, Any]:
     import matio  # heavy (pandas, h5py): imported only when a MAT file is read
+
+    declared = declared_mat_bytes(path)
+    size = path.stat().st_size
+    if declared is not None and declared > max(MAX_DECOMPRESSED_FLOOR_BYTES, MAX_DECOMPRESSION_RATIO * size):
+        raise InputError(path, f"would decompress to {declared / 1e9:.3g} GB from {size / 1e6:.3g} MB "
+                               f"({declared / max(size, 1):.0f}x; logs compress about 7x): refused as damaged or "
+                               "a compression bomb")
 
     try:
         return matio.load_from_mat(str(path))
@@ -82,12 +129,33 @@ def _field(struct: np.ndarray, name: str) -> Any:
     return value
 
 
+def _kind(value: Any) -> str:
+    """What a MAT field holds, in MATLAB's words, for an error message."""
+    if hasattr(value, "tocsr") or type(value).__module__.startswith("scipy.sparse"):
+        return "a sparse matrix"
+    if isinstance(value, str) or (isinstance(value, np.ndarray) and value.dtype.kind in "US"):
+        return "text"
+    if isinstance(value, np.ndarray) and value.dtype.names is not None:
+        return "a struct"
+    if isinstance(value, np.ndarray) and value.dtype == object:
+        return "a cell array"
+    if isinstance(value, np.ndarray) and value.dtype.kind == "c":
+        return "complex numbers"
+    if isinstance(value, np.ndarray):
+        return f"{value.dtype} values"
+    return f"a {type(value).__name__}"
+
+
+def _numbers(path: Path, signal: str, what: str, value: Any) -> np.ndarray:
+    """``value`` as a float array, or an :class:`InputError` saying what the field holds instead."""
+    if isinstance(value, np.ndarray) and value.dtype.kind in "fiub":
+        return value.astype(float)
+    raise InputError(path, f"signal {signal}: {what} holds {_kind(value)}, expected real numbers")
+
+
 def _as_rows(path: Path, signal: str, values: np.ndarray, n: int) -> np.ndarray:
     """Signal values as (n, k), whatever layout Simulink chose (1xkxN, Nxk, kxN, N)."""
-    v = np.asarray(values)
-    if v.dtype.kind not in "fiub":
-        raise InputError(path, f"signal {signal} holds {v.dtype} values, expected numbers")
-    v = v.astype(float)
+    v = _numbers(path, signal, "signals.values", values)
     if v.ndim == 3 and v.shape[-1] == n:
         v = v.reshape(-1, n).T
     elif v.ndim == 1 and v.shape[0] == n:
@@ -108,7 +176,7 @@ def _signal(path: Path, out: np.ndarray, name: str, tout: np.ndarray | None,
     if isinstance(s, np.ndarray) and s.dtype.names is not None:
         if "time" not in s.dtype.names or "signals" not in s.dtype.names:
             raise InputError(path, f"signal {name} is a struct without 'time' and 'signals' fields")
-        t = np.asarray(_field(s, "time"), dtype=float).reshape(-1)
+        t = _numbers(path, name, "time", _field(s, "time")).reshape(-1)
         sig = _field(s, "signals")
         if not (isinstance(sig, np.ndarray) and sig.dtype.names and "values" in sig.dtype.names):
             raise InputError(path, f"signal {name} has no signals.values")
@@ -128,7 +196,7 @@ def _signal(path: Path, out: np.ndarray, name: str, tout: np.ndarray | None,
     if back.size:
         k = int(back[0]) + 1
         raise InputError(path, f"signal {name}: time runs backwards at row {k} ({t[k - 1]:.6g} s -> {t[k]:.6g} s)")
-    return t, _as_rows(path, name, np.asarray(values), t.shape[0])
+    return t, _as_rows(path, name, values, t.shape[0])
 
 
 def read_simulink_mat(path: str | Path, config: EstimatorConfig | None = None) -> SensorLog:
@@ -193,11 +261,13 @@ def read_simulink_mat(path: str | Path, config: EstimatorConfig | None = None) -
         if t_clock.size == 0:
             meta_clock = "Sensor_Time is empty: running on the logger's row clock, which falls behind physical time"
         elif counter.shape[1] == 1 and t_clock.shape == streams_time(streams, t_clock).shape:
-            packets, clock = sample_clock(t_clock, counter[:, 0])
-            if clock is None:
+            counter_s, meta_clock = _counter_in_seconds(t_clock, counter[:, 0])
+            if counter_s is not None:  # None: refused, meta_clock says why
+                packets, clock = sample_clock(t_clock, counter_s)
+            if counter_s is not None and clock is None:
                 meta_clock = ("Sensor_Time is unusable (fewer than 10 packets, or it runs backwards): "
                               "running on the logger's row clock, which falls behind physical time")
-            else:
+            elif clock is not None:
                 # A new IMU packet is a row where the board's counter moves: this also catches
                 # readings that repeat the previous values, which change detection would drop.
                 # Non-finite packets stay readings, as without the counter: the filter rejects
@@ -221,9 +291,15 @@ def read_simulink_mat(path: str | Path, config: EstimatorConfig | None = None) -
         )
 
     ground_truth = None
+    meta_truth = None
     if "GT_position" in names and "GT_rotation" in names:
-        tp, pos = _signal(path, out, "GT_position", tout)
-        tq, quat = _signal(path, out, "GT_rotation", tout)
+        tp, pos = _signal(path, out, "GT_position", tout, allow_empty=True)
+        tq, quat = _signal(path, out, "GT_rotation", tout, allow_empty=True)
+    if "GT_position" in names and "GT_rotation" in names and (tp.size == 0 or tq.size == 0):
+        # As if the log had none: fatal for --init gt only, which says so.
+        meta_truth = ("ground truth is empty (" + " and ".join(n for n, t in (("GT_position", tp), ("GT_rotation", tq))
+                                                               if t.size == 0) + "): no accuracy figures")
+    elif "GT_position" in names and "GT_rotation" in names:
         if pos.shape[1] != 3 or quat.shape[1] != 4:
             raise InputError(path, f"ground truth has {pos.shape[1]} position and {quat.shape[1]} rotation columns, expected 3 and 4")
         if tp.shape != tq.shape or not np.array_equal(tp, tq):
@@ -235,6 +311,8 @@ def read_simulink_mat(path: str | Path, config: EstimatorConfig | None = None) -
     meta = {"format": "simulink-mat"}
     if meta_clock is not None:
         meta["clock"] = meta_clock
+    if meta_truth is not None:
+        meta["ground_truth"] = meta_truth
     if not all(t.shape == base.shape and np.array_equal(t, base) for t in timebases):
         meta["timebase"] = "signals have different time vectors; the log's timebase is their union"
     if ground_truth is not None and not np.array_equal(ground_truth.t_s, base):
@@ -244,6 +322,28 @@ def read_simulink_mat(path: str | Path, config: EstimatorConfig | None = None) -
         clock = None
     return SensorLog(name=path.stem, t_s=base, streams=streams, ground_truth=ground_truth, source=path,
                      meta=meta, clock_s=clock)
+
+
+def _counter_in_seconds(t_s: np.ndarray, counter: np.ndarray) -> tuple[np.ndarray | None, str | None]:
+    """The board's ``Sensor_Time`` counter in seconds, checked against the IMU's 104 Hz and the rows.
+
+    A counter in ms or raw ticks is rescaled with a warning naming the fitted unit (it gave 78 m
+    and 1.4 m RMSE silently); one that jumps ahead of the logger's rows (a +1e6 s step gave
+    2,147 m), or whose rate no unit explains, is refused: ``(None, warning)``, and the filter
+    runs on the row clock. Returns ``(counter_s, warning or None)``.
+    """
+    from ..validation import IMU_RATE_HZ, check_clock
+
+    finite = np.flatnonzero(np.isfinite(counter))
+    if finite.size < 2:
+        return counter, None
+    moves = finite[np.concatenate([[True], counter[finite[1:]] != counter[finite[:-1]]])]
+    check = check_clock(counter[moves], IMU_RATE_HZ, "Sensor_Time", reference_s=t_s[moves])
+    if check.message is None:
+        return counter, None
+    if not check.usable:
+        return None, f"{check.message}: unusable, running on the logger's row clock, which falls behind physical time"
+    return counter * check.scale_to_s, f"{check.message}: scaled to seconds"
 
 
 def streams_time(streams: dict[str, Stream], default: np.ndarray) -> np.ndarray:
@@ -373,6 +473,6 @@ def write_plain_mat(log: SensorLog, path: str | Path) -> Path:
     """
     import scipy.io
 
-    path = Path(path)
-    scipy.io.savemat(path, {"out": plain_signals(log)}, do_compression=True)
-    return path
+    from .atomic import write_atomic
+
+    return write_atomic(path, lambda tmp: scipy.io.savemat(tmp, {"out": plain_signals(log)}, do_compression=True))
