@@ -26,12 +26,13 @@ Estimate files are written in one place, :func:`write_estimates` (and its stream
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager, nullcontext
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -46,7 +47,7 @@ if TYPE_CHECKING:
     from .calibration.core import Calibration
     from .estimator.batch import Estimate
     from .evaluation.consistency import ConsistencyFlag
-    from .evaluation.metrics import Accuracy, Evaluation
+    from .evaluation.metrics import Accuracy, Evaluation, SmoothedFigures
     from .executor import Executor
     from .inspection import LogSummary
     from .log import SensorLog
@@ -88,21 +89,26 @@ def load_checked(path: Path, valid_status: tuple[int, ...] = (0,), notify: Notif
     return log
 
 
-def estimate_stem(out_dir: Path, log_name: str) -> Path:
-    """``<out_dir>/<log>_estimated``: the stem of a log's estimate files."""
-    return Path(out_dir) / f"{log_name}_estimated"
+#: The name part of the filter's estimate files (``<log>_estimated.*``) and of the smoother's.
+FILTERED, SMOOTHED = "estimated", "smoothed"
 
 
-def write_estimates(est: Estimate, out_dir: Path, log: SensorLog | None = None,
+def estimate_stem(out_dir: Path, log_name: str, kind: str = FILTERED) -> Path:
+    """``<out_dir>/<log>_estimated`` (or ``<log>_smoothed`` with ``kind=SMOOTHED``): the stem of a log's estimate files."""
+    return Path(out_dir) / f"{log_name}_{kind}"
+
+
+def write_estimates(est: Estimate, out_dir: Path, log: SensorLog | None = None, kind: str = FILTERED,
                     compress: bool = False) -> tuple[Path, ...]:
-    """Write ``<log>_estimated.mat`` / ``.csv`` / ``.tum`` into ``out_dir``, and ``<log>_groundtruth.tum``
-    where ``log`` has ground truth (:func:`write_groundtruth_tum`); the one place a whole estimate is written.
-
-    ``compress`` zlib-compresses the ``.mat`` file (see :func:`arenaloc.io.estimates.write_estimate_mat`)."""
+    """Write ``<log>_estimated.mat`` / ``.csv`` / ``.tum`` (``<log>_smoothed.*`` with ``kind=SMOOTHED``) into
+    ``out_dir``, and ``<log>_groundtruth.tum`` where ``log`` has ground truth (:func:`write_groundtruth_tum`);
+    the one place a whole estimate is written. ``compress`` zlib-compresses the ``.mat`` file (see
+    :func:`arenaloc.io.estimates.write_estimate_mat`)."""
+    from .io.atomic import output_folder
     from .io.estimates import write_estimate_csv, write_estimate_mat, write_tum
 
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
-    stem = estimate_stem(out_dir, est.log)
+    output_folder(out_dir)
+    stem = estimate_stem(out_dir, est.log, kind)
     written = (write_estimate_mat(est, stem.with_suffix(".mat"), compress=compress),
                write_estimate_csv(est, stem.with_suffix(".csv")), write_tum(est, stem.with_suffix(".tum")))
     gt = write_groundtruth_tum(log, out_dir) if log is not None else None
@@ -144,6 +150,10 @@ class RunOptions:
         Several logs share these options: name the MCAP file and bag after each log.
     compress : bool
         zlib-compress the ``.mat`` file (smaller, ten times slower to write).
+    smooth : bool
+        Also RTS-smooth the log from the filter's start (:func:`arenaloc.estimator.smoother.smooth`),
+        write ``<log>_smoothed.*`` and measure it (:class:`~arenaloc.evaluation.metrics.SmoothedFigures`);
+        not with ``stream``.
     """
 
     config: EstimatorConfig
@@ -156,6 +166,7 @@ class RunOptions:
     mcap: Path | None = None
     rosbag: Path | None = None
     per_log_outputs: bool = False
+    smooth: bool = False
 
     def ros_outputs(self, log_name: str) -> list[tuple[Path, str]]:
         """``(path, storage)`` of each ROS output asked for, named for ``log_name`` when several logs run."""
@@ -195,9 +206,11 @@ class RunResult:
     outputs: tuple[str, ...] = ()
     error: str | None = None
     internal: bool = False
+    smoothed: SmoothedFigures | None = None
     sensor_log: SensorLog | None = field(default=None, repr=False, compare=False)
     estimate: Estimate | None = field(default=None, repr=False, compare=False)
     evaluation: Evaluation | None = field(default=None, repr=False, compare=False)
+    smoothed_estimate: Estimate | None = field(default=None, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -206,7 +219,8 @@ class RunResult:
 
     def to_dict(self) -> dict:
         """The JSON contract of ``run --json``: the keys ``run`` has always printed, in that order, then
-        ``consistency_flags``; a failed log is ``{"log", "path", "error", "internal"}``."""
+        ``consistency_flags``, then ``smoothed`` (``run --smooth`` only, :meth:`SmoothedFigures.to_dict`);
+        a failed log is ``{"log", "path", "error", "internal"}``."""
         if self.error is not None:
             return {"log": self.log, "path": self.path, "error": self.error, "internal": self.internal}
         out: dict[str, Any] = {"log": self.log, "samples": self.samples, "duration_s": self.duration_s,
@@ -218,6 +232,8 @@ class RunResult:
             out.update(self.accuracy.to_dict())
         out["wall_time_s"] = self.wall_time_s
         out["consistency_flags"] = [f.to_dict() for f in self.flags]
+        if self.smoothed is not None:
+            out["smoothed"] = self.smoothed.to_dict()
         return out
 
     def health_warnings(self) -> list[str]:
@@ -261,10 +277,21 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
     if options.stream:
         if options.mcap is not None or options.rosbag is not None:
             raise ArenalocError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
+        if options.smooth:
+            raise ArenalocError(STREAM_SMOOTH_ERROR)
         return _run_streaming(path, log, options, init, warnings, start, notify)
     with _compile_notice(notify):
-        est = batch.localize(log, config, init, covariance=options.covariance)
-    outputs = write_estimates(est, options.out_dir, log, options.compress) if options.out_dir is not None else ()
+        # localize's two steps, so that the smoother starts where the filter did without a second search.
+        pose, blind, offset = first = batch.best_start(log, config, init)
+        est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
+                                          covariance=options.covariance), init=init.label)
+    outputs = (write_estimates(est, options.out_dir, log, compress=options.compress)
+               if options.out_dir is not None else ())
+    smoothed = smoothed_est = None
+    if options.smooth:
+        smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify)
+        if options.out_dir is not None:
+            outputs += write_estimates(smoothed_est, options.out_dir, kind=SMOOTHED, compress=options.compress)
     for ros_path, storage in options.ros_outputs(log.name):
         from .io.mcap_out import write_estimate_bag
 
@@ -279,15 +306,31 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         divergence=tuple(asdict(e) for e in est.divergence_episodes()), covariance_repairs=est.covariance_repairs,
         accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth, est.P)
                                                      if log.ground_truth is not None else None),
-        flags=tuple(flags), outputs=tuple(str(p) for p in outputs),
+        flags=tuple(flags), outputs=tuple(str(p) for p in outputs), smoothed=smoothed,
         sensor_log=log if options.keep else None, estimate=est if options.keep else None,
-        evaluation=ev if options.keep else None)
+        evaluation=ev if options.keep else None, smoothed_estimate=smoothed_est if options.keep else None)
     return _finish(result, warnings, start)
 
 
-def _finish(result: RunResult, warnings: list[str], start: float) -> RunResult:
-    from dataclasses import replace
+#: Why ``run --smooth --stream`` is refused.
+STREAM_SMOOTH_ERROR = ("--smooth needs the whole log (its backward pass starts from the last reading), so it "
+                       "cannot run with --stream")
 
+
+def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covariance: str, label: str,
+                notify: Notify) -> tuple[SmoothedFigures, Estimate]:
+    """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset)."""
+    from .estimator.smoother import smooth
+    from .evaluation.metrics import SmoothedFigures
+
+    pose, blind, offset = first
+    with notice_after(2.0, f"{log.name}: smoothing (forward recording, then the backward pass) ...", notify):
+        est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
+    est = replace(est, init=label)
+    return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
+
+
+def _finish(result: RunResult, warnings: list[str], start: float) -> RunResult:
     return replace(result, warnings=tuple(warnings + result.health_warnings()),
                    wall_time_s=time.perf_counter() - start)
 
@@ -300,6 +343,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     from .estimator.state import X as IX, Y as IY, YAW as IYAW
     from .evaluation.consistency import consistency_flags
     from .evaluation.metrics import accuracy, sensor_stats
+    from .io.atomic import atomic_output, output_folder
     from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows
 
     config, covariance = options.config, options.covariance
@@ -308,20 +352,20 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     pose_rows = np.empty((log.n_samples, 8))
     csv_fh = tum_fh = None
     outputs: tuple[str, ...] = ()
-    if options.out_dir is not None:
-        Path(options.out_dir).mkdir(parents=True, exist_ok=True)
-        stem = estimate_stem(options.out_dir, log.name)
-        csv_fh = stem.with_suffix(".csv").open("w")
-        tum_fh = stem.with_suffix(".tum").open("w")
-        outputs = (str(stem.with_suffix(".csv")), str(stem.with_suffix(".tum")))
-        csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
-        gt = write_groundtruth_tum(log, options.out_dir)
-        outputs += (str(gt),) if gt is not None else ()
-    t0 = time.perf_counter()
-    row = 0
-    final_offset = offset
-    kept: list = []
-    try:
+    with contextlib.ExitStack() as files:
+        if options.out_dir is not None:
+            # Each file is complete or absent: renamed into place only after its last chunk.
+            stem = estimate_stem(output_folder(options.out_dir), log.name)
+            csv_fh = files.enter_context(files.enter_context(atomic_output(stem.with_suffix(".csv"))).open("w"))
+            tum_fh = files.enter_context(files.enter_context(atomic_output(stem.with_suffix(".tum"))).open("w"))
+            outputs = (str(stem.with_suffix(".csv")), str(stem.with_suffix(".tum")))
+            csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
+            gt = write_groundtruth_tum(log, options.out_dir)
+            outputs += (str(gt),) if gt is not None else ()
+        t0 = time.perf_counter()
+        row = 0
+        final_offset = offset
+        kept: list = []
         with _compile_notice(notify):
             for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
                                                    keep_diagnostics=kept):
@@ -332,10 +376,6 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
                     np.savetxt(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), delimiter=",",
                                fmt="%.9g")
                     np.savetxt(tum_fh, tum_rows(t, X), fmt="%.9f", delimiter=" ")
-    finally:
-        for fh in (csv_fh, tum_fh):
-            if fh is not None:
-                fh.close()
     diag = diagnostics_dict(np.concatenate(kept) if kept else np.zeros((0, 7)))
     clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     episodes = divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s), float(log.t_s[-1]))
@@ -402,12 +442,13 @@ def exit_code(results: Iterable[RunResult]) -> int:
 
 def write_run_report(results: Sequence[RunResult], report_dir: Path, config: EstimatorConfig,
                      notify: Notify = _silent) -> Path:
-    """The HTML report (one page per run, ``index.html``) of runs kept with ``RunOptions(keep=True)``."""
+    """The HTML report (one page per run, ``index.html``) of runs kept with ``RunOptions(keep=True)``;
+    a run's smoothed estimate (``RunOptions(smooth=True)``) is drawn and measured beside the filter's."""
     from .arena import Arena
     from .evaluation.metrics import evaluate
     from .evaluation.report import write_report
 
-    items = []
+    items, smoothed = [], []
     for r in results:
         if r.estimate is None or r.sensor_log is None:
             continue
@@ -416,23 +457,34 @@ def write_run_report(results: Sequence[RunResult], report_dir: Path, config: Est
             ev = evaluate(r.estimate.X, r.estimate.P, r.sensor_log.ground_truth, r.sensor_log.t_s,
                           r.estimate.diagnostics)
         items.append((r.sensor_log, r.estimate, ev))
+        smoothed.append(r.smoothed_estimate)
     return write_report(items, report_dir, Arena.from_config(config.arena).walls, len(config.tof.sensors),
-                        progress=notify)
+                        progress=notify, smoothed=smoothed)
 
 
 def report_from_estimates(paths: Sequence[Path], est_dir: Path, out_dir: Path, config: EstimatorConfig,
                           notify: Notify = _silent) -> Path:
-    """The report of ``run --report`` again, from each log and its saved ``<log>_estimated.mat``."""
+    """The report of ``run --report`` again, from each log and its saved ``<log>_estimated.mat`` (and
+    ``<log>_smoothed.mat`` beside it, where ``run --smooth`` wrote one)."""
     from .io.estimates import read_estimate_mat
+
+    def read(path: Path, log: SensorLog, kind: str) -> Estimate:
+        mat = estimate_stem(est_dir, log.name, kind).with_suffix(".mat")
+        est = read_estimate_mat(mat)
+        if kind == FILTERED and not est.diagnostics:
+            raise ArenalocError(f"{mat}: no diagnostics (the per-reading record the report's figures come from): "
+                                "run `arenaloc run` on the log again")
+        if est.X.shape[0] != log.n_samples:
+            raise ArenalocError(f"{mat}: {est.X.shape[0]} rows, but {path} has {log.n_samples}")
+        return est
 
     results = []
     for path in paths:
         log = load_checked(path, config.tof.valid_status, notify, config)
-        mat = estimate_stem(est_dir, log.name).with_suffix(".mat")
-        est = read_estimate_mat(mat)
-        if est.X.shape[0] != log.n_samples:
-            raise ArenalocError(f"{mat}: {est.X.shape[0]} rows, but {path} has {log.n_samples}")
-        results.append(RunResult(path=str(path), log=log.name, sensor_log=log, estimate=est))
+        smoothed = (read(path, log, SMOOTHED) if estimate_stem(est_dir, log.name, SMOOTHED).with_suffix(".mat").is_file()
+                    else None)
+        results.append(RunResult(path=str(path), log=log.name, sensor_log=log, estimate=read(path, log, FILTERED),
+                                 smoothed_estimate=smoothed))
     return write_run_report(results, out_dir, config, notify)
 
 
@@ -465,15 +517,15 @@ class DemoResult:
 def demo(out_dir: Path, seed: int = 0, notify: Notify = _silent) -> DemoResult:
     """Simulate a task2-like circuit, estimate it from ground truth's start, evaluate, write the report."""
     from .config import default_config
+    from .io.atomic import output_folder, write_atomic
     from .io.csv import write_csv_log
     from .simulation import simulate as run_simulation
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_folder(out_dir)
     config = default_config()
     notify("simulating a task2-like circuit (IMU 104 Hz with dropped packets, 3 ToF at 10 Hz, mocap truth) ...")
     log = run_simulation("circuit", seed=seed)
-    log_path = write_csv_log(log, out_dir / f"{log.name}.csv")
+    log_path = write_atomic(out_dir / f"{log.name}.csv", lambda tmp: write_csv_log(log, tmp))
     notify("estimating (the first run compiles the filter; later runs load it from the cache) ...")
     result = run_log(log_path, RunOptions(config, out_dir=out_dir, keep=True))
     index = write_run_report([result], out_dir / "report", config, notify)
@@ -506,6 +558,7 @@ def simulate_log(scenario: str, out_path: Path | None = None, seed: int = 0, dur
     its rangefinders and arena (:func:`arenaloc.simulation.simulate_config`; scenario ``tour`` drives
     anywhere in a polygon arena).
     """
+    from .io.atomic import write_atomic
     from .io.csv import write_csv_log
     from .io.simulink import write_plain_mat
     from .simulation import simulate as run_simulation
@@ -530,7 +583,7 @@ def simulate_log(scenario: str, out_path: Path | None = None, seed: int = 0, dur
                                 f"{', '.join(others)}; write .csv")
         write_plain_mat(log, path)
     else:
-        write_csv_log(log, path)
+        write_atomic(path, lambda tmp: write_csv_log(log, tmp))
     return SimulateResult(str(path), scenario, seed, log.n_samples, log.duration_s)
 
 
@@ -651,6 +704,8 @@ class CalibrateResult:
     calibration: Calibration = field(repr=False)
     profile: str
     report: str | None = None
+    #: Why the report could not be written (the profile was), or None.
+    report_error: str | None = None
 
     def to_dict(self) -> dict:
         """Every calibrated figure with its uncertainty and source (``Calibration.summary``)."""
@@ -663,7 +718,9 @@ def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig,
     import datetime
 
     from .calibration import calibrate as run_calibration
+    from .io.atomic import output_file, write_text_atomic
 
+    output_file(out_path)  # before the work, not after
     loaded = [load_checked(p, base.tof.valid_status, notify, base) for p in paths]
     cal = run_calibration(loaded, base=base)
     names = " ".join(str(p) for p in paths)
@@ -671,14 +728,17 @@ def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig,
               f"# from: {names}\n"
               "# Sensor and geometry values are calibrated; filter settings (process, gating, stillness, init,\n"
               "# timing, accel.noise_mps2, ToF gates) are the base config's. See README, 'The robot profile'.\n")
-    Path(out_path).write_text(header + cal.to_toml(base), encoding="utf-8")
-    index = None
+    write_text_atomic(out_path, header + cal.to_toml(base))
+    index = report_error = None
     if report_dir is not None:
         from .calibration.report import write_report
 
-        with notice_after(1.5, f"writing the calibration report into {report_dir} ...", notify):
-            index = str(write_report(cal, loaded, report_dir))
-    return CalibrateResult(cal, str(out_path), index)
+        try:
+            with notice_after(1.5, f"writing the calibration report into {report_dir} ...", notify):
+                index = str(write_report(cal, loaded, report_dir))
+        except ArenalocError as exc:  # the calibrated figures are not lost with the report
+            report_error = str(exc)
+    return CalibrateResult(cal, str(out_path), index, report_error)
 
 
 # ------------------------------------------------------------------------------------------- tune
@@ -692,10 +752,13 @@ class TuneRun:
     """
 
     result: TuneResult
-    output: str
+    #: The tuned config written, or None when it could not be (see ``error``).
+    output: str | None
     folds: tuple[Fold, ...] | None = None
     trials_per_fold: int = 0
     report: str | None = None
+    #: Why the tuned config or the report could not be written, or None.
+    error: str | None = None
 
     def to_dict(self) -> dict:
         """The study's figures, the output path, the folds (``cv``) and the report path."""
@@ -726,6 +789,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
     except ImportError:
         raise ArenalocError("tune needs Optuna, Dask and tqdm: pip install 'arenaloc[tune]'") from None
     from .executor import LocalExecutor
+    from .io.atomic import output_file, write_text_atomic
     from .tuning.space import DEFAULT_SEARCH_SPACE, load_search_space
     from .tuning.study import default_storage, leave_one_out as run_loo, redact, tune as run_tune, tuned_toml
 
@@ -741,7 +805,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
         raise ArenalocError("--cv leave-one-out needs at least two logs")
     del loaded
     abs_paths = [os.path.abspath(p) for p in paths]
-    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    output_file(out_path)  # before hours of trials, not after
     storage = storage or default_storage(out_path)
     executor = executor if executor is not None else LocalExecutor()
     notify(f"tuning {len(space)} settings on {', '.join(names)}: {trials} trials, study {study_name!r} in "
@@ -757,11 +821,17 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
         folds = run_loo(abs_paths, base, **common)
         if on_folds is not None:
             on_folds(folds)
-    Path(out_path).write_text(tuned_toml(result, datetime.date.today().isoformat()), encoding="utf-8")
-    index = None
+    output, index, error = str(out_path), None, None
+    try:
+        write_text_atomic(out_path, tuned_toml(result, datetime.date.today().isoformat()))
+    except ArenalocError as exc:  # the trials are in the storage; the result is still returned
+        output, error = None, str(exc)
     if report_dir is not None:
         from .tuning.report import write_report
 
-        with notice_after(1.5, f"writing the tune report into {report_dir} ...", notify):
-            index = str(write_report(result, report_dir, folds))
-    return TuneRun(result, str(out_path), tuple(folds) if folds is not None else None, trials, index)
+        try:
+            with notice_after(1.5, f"writing the tune report into {report_dir} ...", notify):
+                index = str(write_report(result, report_dir, folds))
+        except ArenalocError as exc:
+            error = "; ".join(e for e in (error, str(exc)) if e)
+    return TuneRun(result, output, tuple(folds) if folds is not None else None, trials, index, error)
