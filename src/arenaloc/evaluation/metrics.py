@@ -370,15 +370,23 @@ def sensor_stats(diagnostics: dict[str, np.ndarray]) -> list[SensorStats]:
     keep = diagnostics["kind"] != HEALTH  # health events are not readings (see divergence_episodes)
     diagnostics = {k: v[keep] for k, v in diagnostics.items()}
     kind, sensor, reason = diagnostics["kind"], diagnostics["sensor"], diagnostics["reason"]
-    names = np.array([sensor_name(k, s) for k, s in zip(kind, sensor)]) if kind.size else np.array([], dtype=str)
+    # Name each distinct (kind, sensor) once, not each of a 1 h log's million readings.
+    sensor_of_kind = np.where(kind == TOF, sensor, 0).astype(np.int64)
+    _, first, which = np.unique(kind.astype(np.int64) * (int(sensor_of_kind.max(initial=0)) + 1) + sensor_of_kind,
+                                    return_index=True, return_inverse=True)
+    pair_names = [sensor_name(int(kind[i]), int(sensor[i])) for i in first]
+    by_name: dict[str, list[int]] = {}
+    for j in np.argsort(first, kind="stable"):  # in order of each name's first reading
+        by_name.setdefault(pair_names[j], []).append(int(j))
     out = []
-    for name in dict.fromkeys(names.tolist()):
-        m = names == name
+    for name, group in by_name.items():
+        m = np.isin(which.reshape(-1), group)
         acc = m & (reason == 0)
         z, h, S = diagnostics["z"][acc], diagnostics["h"][acc], diagnostics["S"][acc]
         ok = np.isfinite(S) & (S > 0) & np.isfinite(h)
         nis = (z[ok] - h[ok]) ** 2 / S[ok]
-        rejected = {REASON_NAMES[r]: int(np.sum(m & (reason == r))) for r in np.unique(reason[m]) if r != 0}
+        counts = np.bincount(reason[m], minlength=len(REASON_NAMES))
+        rejected = {REASON_NAMES[r]: int(counts[r]) for r in np.flatnonzero(counts) if r != 0}
         out.append(SensorStats(name, int(m.sum()), int(acc.sum()), rejected,
                                float(nis.mean()) if nis.size else float("nan"),
                                float(np.mean(nis <= CHI2_95_1DOF)) if nis.size else float("nan")))
