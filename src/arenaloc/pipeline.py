@@ -344,7 +344,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     from .evaluation.consistency import consistency_flags
     from .evaluation.metrics import accuracy, sensor_stats
     from .io.atomic import atomic_output, output_folder
-    from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows
+    from .io.estimates import estimate_csv_header, estimate_csv_rows, save_rows, tum_rows
 
     config, covariance = options.config, options.covariance
     with _compile_notice(notify):
@@ -373,9 +373,8 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
                 pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
                 row += t.size
                 if csv_fh is not None:
-                    np.savetxt(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), delimiter=",",
-                               fmt="%.9g")
-                    np.savetxt(tum_fh, tum_rows(t, X), fmt="%.9f", delimiter=" ")
+                    save_rows(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), "%.9g", ",")
+                    save_rows(tum_fh, tum_rows(t, X), "%.9f", " ")
     diag = diagnostics_dict(np.concatenate(kept) if kept else np.zeros((0, 7)))
     clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     episodes = divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s), float(log.t_s[-1]))

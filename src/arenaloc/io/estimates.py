@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -144,11 +145,41 @@ def _real(path: Path, m: dict, key: str) -> np.ndarray:
     return v.astype(float)
 
 
+#: Rows formatted per block: one ``%`` over a block of rows instead of one per row as ``np.savetxt``
+#: does, in blocks so that a 1 h log's text is never in memory at once.
+_ROWS_PER_BLOCK = 32768
+
+
+def save_rows(fh: TextIO, rows: np.ndarray, fmt: str, delimiter: str, header: str | None = None) -> None:
+    """Write ``rows`` as text to ``fh`` exactly as ``np.savetxt(fh, rows, fmt, delimiter, header=header,
+    comments="")`` would, a few times faster.
+
+    A column that is all ``+0.0`` (TUM's z, qx, qy) is formatted once, not once per row.
+    """
+    if header is not None:
+        fh.write(header + "\n")
+    rows = np.atleast_2d(np.asarray(rows, dtype=float))
+    constant = np.all(rows == 0.0, axis=0) & ~np.any(np.signbit(rows), axis=0)
+    line = delimiter.join((fmt % 0.0).replace("%", "%%") if c else fmt for c in constant) + "\n"
+    varying = rows[:, ~constant]
+    for i in range(0, len(rows), _ROWS_PER_BLOCK):
+        block = varying[i:i + _ROWS_PER_BLOCK]
+        fh.write((line * len(block)) % tuple(block.ravel().tolist()))
+
+
+def _write_rows_atomic(path: str | Path, rows: np.ndarray, fmt: str, delimiter: str,
+                       header: str | None = None) -> Path:
+    def write(tmp: Path) -> None:
+        with open(tmp, "w") as fh:
+            save_rows(fh, rows, fmt, delimiter, header)
+
+    return write_atomic(path, write)
+
+
 def write_estimate_csv(est: Estimate, path: str | Path) -> Path:
     """One row per timebase row: time, the 8 states, and the standard deviation of each."""
-    return write_atomic(path, lambda tmp: np.savetxt(
-        tmp, estimate_csv_rows(est.t_s, est.X, est.P), delimiter=",", header=estimate_csv_header(est.P is not None),
-        comments="", fmt="%.9g"))
+    return _write_rows_atomic(path, estimate_csv_rows(est.t_s, est.X, est.P), "%.9g", ",",
+                              header=estimate_csv_header(est.P is not None))
 
 
 def tum_rows(t_s: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -178,8 +209,7 @@ def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
     """Write :func:`groundtruth_tum_rows` as a TUM file (``<log>_groundtruth.tum``); None when the log has no ground truth."""
     if log.ground_truth is None:
         return None
-    rows = groundtruth_tum_rows(log)
-    return write_atomic(path, lambda tmp: np.savetxt(tmp, rows, fmt="%.9f", delimiter=" "))
+    return _write_rows_atomic(path, groundtruth_tum_rows(log), "%.9f", " ")
 
 
 def estimate_csv_header(with_std: bool) -> str:
@@ -198,4 +228,4 @@ def estimate_csv_rows(t_s: np.ndarray, states: np.ndarray, P: np.ndarray | None)
 
 def write_tum(est: Estimate, path: str | Path) -> Path:
     """TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` per row (z = 0, rotation about z)."""
-    return write_atomic(path, lambda tmp: np.savetxt(tmp, tum_rows(est.t_s, est.X), fmt="%.9f", delimiter=" "))
+    return _write_rows_atomic(path, tum_rows(est.t_s, est.X), "%.9f", " ")
