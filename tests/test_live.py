@@ -187,7 +187,9 @@ def test_a_reading_older_than_history_is_rejected_as_too_late_and_changes_nothin
     assert out.arrival is Arrival.TOO_LATE and out.arrival.value == "too late" and out.diagnostic is None
     assert np.array_equal(live.estimator.x, before.x) and np.array_equal(live.estimator.P, before.P)
     late = live.add(Reading(0.2, TOF, 0, (0.3, np.nan, 5.0, 0.0)))
-    assert late.arrival is Arrival.REWOUND and late.replayed == 9 and abs(late.lateness_s - 0.09) < 1e-12
+    # Re-applied: the 9 gyro readings after it and the one at its own time (0.01 * 20), which
+    # sorts before a range but is replayed too, so every reading at 0.2 s is applied again.
+    assert late.arrival is Arrival.REWOUND and late.replayed == 10 and abs(late.lateness_s - 0.09) < 1e-12
 
 
 # --- every source gives `arenaloc run`'s estimates ----------------------------------------------
@@ -416,12 +418,28 @@ def _first_pose_rmse_m(records: list[dict], log, rows_t: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e ** 2)))
 
 
+def _estimates_csv_rmse_m(path: Path, log, rows_t: np.ndarray) -> float:
+    """Position RMSE of a recording's estimates.csv: the last row at each time against the truth there."""
+    rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    last = {t: (x, y) for t, x, y in rows[:, [0, 1, 4]]}
+    t = np.array(sorted(last))
+    at = np.clip(np.searchsorted(rows_t, t), 1, rows_t.size - 1)
+    at -= (t - rows_t[at - 1]) < (rows_t[at] - t)  # the nearest row: the file has 9 digits
+    assert np.abs(rows_t[at] - t).max() < 1e-6, "an estimate at a time that is no row of the log"
+    gt = log.ground_truth.position_m[at]
+    e = np.hypot(*(np.array([last[x] for x in t]) - gt[:, :2]).T)
+    e = e[np.isfinite(e)]
+    return float(np.sqrt(np.mean(e ** 2)))
+
+
 @needs_data
 @pytest.mark.parametrize("name", TASK_LOGS)
 def test_tof_late_by_up_to_200_ms_gives_the_in_order_run_accuracy(config, name, tmp_path):
-    """With every ToF reading 0-200 ms late, no reading is lost and the run's trajectory (`run`
-    on the recording) has exactly the in-order accuracy; poses as first emitted are worse (they
-    cannot know a range that has not arrived) but far better than without a history."""
+    """With every ToF reading 0-200 ms late, no reading is lost; the run's trajectory (`run`
+    on the recording) has exactly the in-order accuracy, and so has the live estimate the user
+    keeps, the recording's estimates.csv (rewritten by every rewind: in fact the in-order rows);
+    poses as first emitted are worse (they cannot know a range that has not arrived) but far
+    better than without a history."""
     from arenaloc.io import load_log
 
     log = load_log(log_path(name))
@@ -429,7 +447,7 @@ def test_tof_late_by_up_to_200_ms_gives_the_in_order_run_accuracy(config, name, 
     tof = {s.stream for s in config.tof.sensors}
     msgs = rehearsal_from_log(log, config).messages
     lines = [(m.t_s, m.kind in tof, format_message(m).rstrip("\n").encode()) for m in msgs]
-    rmse, first = {}, {}
+    rmse, first, kept, rows = {}, {}, {}, {}
     for delay_ms, history_s in ((0.0, 0.5), (200.0, 0.5), (200.0, 0.0)):
         plan, _, delayed = schedule(lines, delay_ms, 0.0, np.random.default_rng(7))
         sink = ListSink()
@@ -443,7 +461,13 @@ def test_tof_late_by_up_to_200_ms_gives_the_in_order_run_accuracy(config, name, 
         recorded = load_log(s.recording.log_path)
         rmse[delay_ms, history_s] = accuracy(localize(recorded, config).X, recorded.ground_truth).position_rmse_m
         first[delay_ms, history_s] = _first_pose_rmse_m(sink.records, log, rows_t)
+        kept[delay_ms, history_s] = _estimates_csv_rmse_m(s.recording.estimates_path, log, rows_t)
+        rows[delay_ms, history_s] = np.loadtxt(s.recording.estimates_path, delimiter=",", skiprows=1)
     assert rmse[200.0, 0.5] == rmse[0.0, 0.5]  # within 5%: in fact the same readings, the same run
+    assert abs(kept[200.0, 0.5] / kept[0.0, 0.5] - 1) <= 0.05
+    assert rows[200.0, 0.5].shape == rows[0.0, 0.5].shape
+    assert np.allclose(rows[200.0, 0.5], rows[0.0, 0.5], rtol=0, atol=1e-9, equal_nan=True)
+    assert kept[200.0, 0.0] > 1.05 * kept[0.0, 0.5]  # without a history the recording cannot be corrected
     assert first[200.0, 0.5] < 0.5 * first[200.0, 0.0]  # without a history the late ranges are lost
 
 

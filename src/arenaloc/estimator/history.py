@@ -22,7 +22,8 @@ every reading after the late one: about ``rate_hz * lateness_s`` updates.
 
 from __future__ import annotations
 
-from bisect import bisect_right
+from bisect import bisect_left, bisect_right
+from collections.abc import Callable
 from enum import Enum
 from typing import NamedTuple
 
@@ -80,7 +81,7 @@ class Outcome(NamedTuple):
     lateness_s : float
         How far the reading's time is behind the newest reading applied before it (0 when in order).
     replayed : int
-        Readings re-applied after it (0 unless rewound).
+        Readings re-applied with it (0 unless rewound): those after it, and those before it at its time.
     diagnostic : Diagnostic or None
         The filter's verdict on the reading itself (None when too late).
     """
@@ -133,8 +134,15 @@ class LateTolerantEstimator:
         """Readings held in the history."""
         return len(self._readings)
 
-    def add(self, reading: Reading) -> Outcome:
-        """Apply ``reading`` at its own time, rewinding if it is older than readings already applied."""
+    def add(self, reading: Reading, replaying: Callable[[Reading], None] | None = None) -> Outcome:
+        """Apply ``reading`` at its own time, rewinding if it is older than readings already applied.
+
+        On a rewind the filter goes back to before the first kept reading at or after the late
+        reading's time (not just before the late one: so that every reading at those times is
+        applied again) and re-applies them in filter order; ``replaying(r)``, when given, is
+        called after each of them, the filter then holding the state just after ``r``. That is
+        how a caller rewrites the trajectory it recorded from ``reading.t_s`` on.
+        """
         lateness = max(0.0, self._newest_s - reading.t_s)
         if reading.t_s < self._newest_s - self.history_s:
             return Outcome(Arrival.TOO_LATE, lateness, 0, None)
@@ -147,14 +155,18 @@ class LateTolerantEstimator:
                 self._forget_old()
             return Outcome(Arrival.IN_ORDER, 0.0, 0, self.estimator.last)
         est = self.estimator
-        est.restore(self._before[pos])
-        later = self._readings[pos:]
-        del self._keys[pos:], self._readings[pos:], self._before[pos:]
-        self._append(reading, key)
-        own = est.last
-        for r in later:
+        first = bisect_left(self._keys, (reading.t_s, -1))  # every kind's order key is >= 0
+        est.restore(self._before[first])
+        redo = self._readings[first:pos] + [reading] + self._readings[pos:]
+        del self._keys[first:], self._readings[first:], self._before[first:]
+        own = None
+        for r in redo:
             self._append(r, r.key)
-        return Outcome(Arrival.REWOUND, lateness, len(later), own)
+            if r is reading:
+                own = est.last
+            if replaying is not None:
+                replaying(r)
+        return Outcome(Arrival.REWOUND, lateness, len(redo) - 1, own)
 
     def update_gyro(self, t_s: float, rate_radps) -> Outcome:  # noqa: ANN001 - sequence of 3
         """:meth:`Estimator.update_gyro`, tolerating lateness."""

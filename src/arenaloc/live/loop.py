@@ -181,6 +181,13 @@ class ListSink:
         """Nothing to flush."""
 
 
+def _wrapped_state(x: np.ndarray) -> list[float]:
+    """The 8 reported states as floats, yaw wrapped to (-pi, pi]."""
+    state = x[:N_STATES].tolist()
+    state[YAW] = (state[YAW] + math.pi) % (2 * math.pi) - math.pi
+    return state
+
+
 def _json_line(record: dict) -> str:
     try:
         return json.dumps(record, allow_nan=False) + "\n"
@@ -270,7 +277,8 @@ class LiveLocalizer:
     sinks : sequence of Sink
         Where pose and health records go.
     recorder : Recorder or None
-        Records every valid message and emitted estimate.
+        Records every valid message, and the estimate after every applied reading (rewritten
+        from a late reading's time on when it rewinds the filter).
     """
 
     def __init__(self, config: EstimatorConfig, options: LiveOptions = LiveOptions(),
@@ -287,6 +295,7 @@ class LiveLocalizer:
         self._newest_wall: float | None = None
         self._next_rate_s: float | None = None
         self._pending_pose: tuple[float, ...] | None = None
+        self._rewinding_from: float | None = None  # set while a rewind's first row is not recorded yet
         if options.start is not None:
             self._start(None, options.start)
 
@@ -328,7 +337,14 @@ class LiveLocalizer:
         if reading.t_s > max(self.filter.newest_s, self.filter.estimator.t_s) + self.options.max_jump_s:
             c.not_applied[TIME_JUMP] += 1
             return
-        outcome = self.filter.add(reading)
+        rec = self.recorder
+        if rec is None:
+            outcome = self.filter.add(reading)
+        else:
+            self._rewinding_from = reading.t_s
+            outcome = self.filter.add(reading, self._record_replayed)
+            if outcome.arrival is Arrival.IN_ORDER and self.options.rate_hz is not None:
+                self._record(reading.t_s)
         if outcome.arrival is Arrival.TOO_LATE:
             c.not_applied[outcome.arrival.value] += 1
             return
@@ -344,8 +360,23 @@ class LiveLocalizer:
         self._newest_wall = arrival_s
         if self.options.rate_hz is None:
             t = self.filter.newest_s
-            self._publish(t, parsed.kind, verdict, outcome.arrival.value)
+            # A rewind recorded its rows while replaying; an in-order reading's row is this pose.
+            record = rec is not None and outcome.arrival is Arrival.IN_ORDER
+            self._publish(t, parsed.kind, verdict, outcome.arrival.value, record)
             self._unflushed.append(arrival_s)
+
+    def _record_replayed(self, r: Reading) -> None:
+        """During a rewind, after each re-applied reading: replace the recorded trajectory from
+        the late reading's time on (first call) and record the state after ``r``."""
+        if self._rewinding_from is not None:
+            self.recorder.drop_estimates_from(self._rewinding_from)
+            self._rewinding_from = None
+        self._record(r.t_s)
+
+    def _record(self, t_s: float) -> None:
+        """Record the filter's estimate at ``t_s`` (the time of the reading just applied)."""
+        x, P = self.filter.estimator.state_at(t_s)
+        self.recorder.add_estimate(t_s, _wrapped_state(x), P.diagonal()[:N_STATES])
 
     def _reading(self, m: Message) -> Reading | None:
         """The filter's event for a message; None for kinds the filter does not use."""
@@ -357,16 +388,16 @@ class LiveLocalizer:
             return Reading(m.t_s, TOF, sensor, tuple(m.values))  # type: ignore[arg-type]
         return None
 
-    def _publish(self, t_s: float, reading: str, verdict: str, arrival: str) -> None:
+    def _publish(self, t_s: float, reading: str, verdict: str, arrival: str, record: bool = False) -> None:
+        """Emit the pose at ``t_s`` to the sinks and :attr:`latest` (and the recording, if ``record``)."""
         est = self.filter.estimator
         x, P = est.state_at(t_s)
-        state = x[:N_STATES].tolist()
-        state[YAW] = (state[YAW] + math.pi) % (2 * math.pi) - math.pi
+        state = _wrapped_state(x)
         diverging = est.diverging
         # One reference assignment: a reader of `latest` on another thread sees this pose or the last.
         self._latest = (t_s, state, P, diverging, reading, verdict, arrival)
         self._counts.poses += 1
-        if self.recorder is not None:
+        if record:
             self.recorder.add_estimate(t_s, state, P.diagonal()[:N_STATES])
         if self.sinks:
             self._emit({"type": "pose", "t_s": t_s, "x_m": state[0], "y_m": state[3], "yaw_rad": state[YAW],

@@ -3,14 +3,20 @@
 While the run goes, two journals in the folder grow and are flushed after every batch of lines:
 ``recording.partial.csv`` (one row per message in arrival order, in the CSV log format of
 :mod:`arenaloc.io.csv`) and ``estimates.partial.csv`` (the estimate CSV columns of
-:mod:`arenaloc.io.estimates`, one row per emitted pose). At the end (also on Ctrl-C or SIGTERM)
+:mod:`arenaloc.io.estimates`, one row per applied reading: the filter's state just after it, at
+its time). When a late reading rewinds the filter, the rows from its time on are replaced by the
+states re-computed with it (:meth:`Recorder.drop_estimates_from`, then new rows), so the file
+always holds the trajectory as the filter now knows it, not the poses as first emitted. At the end (also on Ctrl-C or SIGTERM)
 the final files are written to a temporary file in the same folder and moved into place with
 ``os.replace``, so they are either whole or absent, and the journals are removed:
 
 * ``recording.csv``: every reading and ground-truth row that arrived, sorted by time, on a
   timebase of the distinct message times (a reading arriving twice for the same stream and
   time is kept once). Time is the robot's clock, the clock the filter ran on.
-* ``estimates.csv``: the emitted estimates in the order they were emitted.
+* ``estimates.csv``: the trajectory corrected by every rewind: one row per applied reading, in
+  filter order (rows at one time: the last is the state after every reading at that time, the
+  row ``arenaloc run`` gives). With every reading within the history it equals the in-order
+  run's rows.
 
 If the process dies without a chance to finish (SIGKILL, power loss), the journals hold
 everything up to the last flush; ``recording.partial.csv`` reads as a log once sorted by time.
@@ -19,6 +25,7 @@ everything up to the last flush; ``recording.partial.csv`` reads as a log once s
 from __future__ import annotations
 
 import os
+from bisect import bisect_left
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,7 +68,9 @@ class Recorder:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.name = name
         self._messages: list[Message] = []
-        self._estimates: list[np.ndarray] = []
+        self._estimates: list[list[float]] = []
+        self._estimate_t: list[float] = []  # row times, non-decreasing: where a rewind cuts
+        self._estimate_at: list[int] = []  # byte offset of each row in the journal
         header = ["time_s"]
         self._offset: dict[str, int] = {}
         for kind in _KINDS:
@@ -72,8 +81,10 @@ class Recorder:
         self._journal = (self.folder / f"{name}.partial.csv").open("w", newline="")
         self._journal.write(f"# arenaloc live recording {name} (arrival order; see arenaloc.live.recording)\n")
         self._journal.write(",".join(header) + "\n")
-        self._est_journal = (self.folder / "estimates.partial.csv").open("w", newline="")
-        self._est_journal.write(estimate_csv_header(True) + "\n")
+        # Binary, so that a rewind can truncate it at a row's byte offset.
+        self._est_journal = (self.folder / "estimates.partial.csv").open("wb")
+        self._est_journal.write((estimate_csv_header(True) + "\n").encode())
+        self._est_end = self._est_journal.tell()
         self._closed = False
 
     def add(self, message: Message) -> None:
@@ -89,10 +100,25 @@ class Recorder:
         self._journal.write(",".join(cells) + "\n")
 
     def add_estimate(self, t_s: float, state: Sequence[float], variance: np.ndarray) -> None:
-        """Record one emitted estimate: the 8 states and their variances."""
+        """Record the filter's estimate at ``t_s`` (not before the last row's time): the 8 states and their variances."""
         row = [t_s, *state, *np.sqrt(np.maximum(variance, 0.0)).tolist()]
         self._estimates.append(row)
-        self._est_journal.write(",".join(map(repr, row)) + "\n")
+        self._estimate_t.append(t_s)
+        self._estimate_at.append(self._est_end)
+        line = (",".join(map(repr, row)) + "\n").encode()
+        self._est_journal.write(line)
+        self._est_end += len(line)
+
+    def drop_estimates_from(self, t_s: float) -> None:
+        """Forget the estimate rows at ``t_s`` and later (a late reading at ``t_s`` changed them);
+        the journal is cut there too."""
+        k = bisect_left(self._estimate_t, t_s)
+        if k == len(self._estimates):
+            return
+        self._est_end = self._estimate_at[k]
+        del self._estimates[k:], self._estimate_t[k:], self._estimate_at[k:]
+        self._est_journal.seek(self._est_end)
+        self._est_journal.truncate()
 
     def flush(self) -> None:
         """Push the journals to the operating system (called after every batch of lines)."""
