@@ -632,8 +632,11 @@ if __name__ == "__main__":
               help="Report a sensor silent after this many seconds without a reading.")
 @click.option("--status", "status_s", default=5.0, show_default=True, type=click.FloatRange(min=0.0),
               help="Seconds between status lines on stderr (0: none).")
+@click.option("--foxglove", "foxglove", is_flag=False, flag_value="127.0.0.1:8765", default=None, metavar="[HOST:PORT]",
+              help="Also serve the poses to Foxglove over WebSocket (channel /arenaloc/pose) on HOST:PORT "
+                   "[127.0.0.1:8765 when given alone]; needs arenaloc[ros].")
 def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float | None, out: str, init: str,
-         config_path: Path | None, silent_after_s: float, status_s: float) -> None:
+         config_path: Path | None, silent_after_s: float, status_s: float, foxglove: str | None) -> None:
     """Localize live from a robot's stream of readings (protocol: docs/live_protocol.md).
 
     Invalid lines are counted by reason, never fatal; the run ends at the end of the source or on
@@ -641,6 +644,7 @@ def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float 
     """
     from .config import load_config
     from .estimator.init import parse_pose
+    from .io.foxglove_live import parse_host_port
     from .live.loop import LiveOptions
     from .live.session import live_session
 
@@ -648,7 +652,8 @@ def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float 
     start = None if init == "wire" else (*parse_pose(init, config.arena), 0.0)
     options = LiveOptions(history_s=history_s, rate_hz=rate_hz, silent_after_s=silent_after_s,
                           status_every_s=status_s, start=start)
-    s = live_session(source, config, options, out, record_dir, status=sys.stderr)
+    fox = parse_host_port(foxglove) if foxglove is not None else None
+    s = live_session(source, config, options, out, record_dir, status=sys.stderr, foxglove=fox)
     bad = ", ".join(f"{n} {r}" for r, n in s.invalid.items()) or "none"
     lat = f"; latency median {s.latency_ms['median']:.3f} ms, p99 {s.latency_ms['p99']:.3f} ms" if s.latency_ms else ""
     _echo_err(f"live: {s.ended} after {s.wall_s:.1f} s: {s.lines} lines, {s.poses} poses, {s.rewinds} rewinds, "

@@ -167,6 +167,28 @@ class UdpSink:
         """Nothing buffered: every record is its own datagram."""
 
 
+class FoxgloveSink:
+    """Poses to a Foxglove WebSocket server on ``ws://HOST:PORT`` (channel ``/arenaloc/pose``;
+    see :mod:`arenaloc.io.foxglove_live`); other records are not sent. :meth:`close` stops it."""
+
+    def __init__(self, host: str, port: int) -> None:
+        from ..io.foxglove_live import FoxgloveServer
+
+        self.server = FoxgloveServer(host, port)
+
+    def write(self, record: dict) -> None:
+        """Publish a pose record to the subscribed clients."""
+        if record.get("type") == "pose":
+            self.server.publish_pose(record["t_s"], record["x_m"], record["y_m"], record["yaw_rad"])
+
+    def flush(self) -> None:
+        """Nothing buffered: the server sends each pose as it is published."""
+
+    def close(self) -> None:
+        """Stop the server."""
+        self.server.close()
+
+
 class ListSink:
     """Keeps the records in a list (for tests and embedding)."""
 
