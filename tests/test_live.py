@@ -482,3 +482,23 @@ def test_send_schedule_delays_only_tof_drops_never_the_start_pose_and_sends_in_d
     tof_late = [due[f"r{k}"] - 0.01 * k for k in range(4, 2001, 4) if f"r{k}" in due]
     assert delayed == len(tof_late) and 0 <= min(tof_late) and max(tof_late) <= 0.2 and np.mean(tof_late) > 0.08
     assert sum(1 for x in late if x > 1e-12) == len(tof_late) - sum(1 for x in tof_late if x <= 1e-12)
+
+
+def test_pose_line_is_the_json_of_the_pose_record_and_non_finite_numbers_become_null():
+    import io
+
+    from arenaloc.live.loop import JsonLinesSink
+
+    config = default_config()
+    text, listed = io.StringIO(), ListSink()
+    loc = LiveLocalizer(config, LiveOptions(status_every_s=0, start=(0.5, -0.9, -1.57, 0.0)),
+                        [JsonLinesSink(text), listed])
+    for k in range(1, 40):
+        loc.handle(0.0, format_message(Message("gyro", 0.01 * k, (0.1, -0.02, 0.3))).encode())
+    poses = [r for r in listed.records if r["type"] == "pose"]
+    assert len(poses) == 39
+    assert text.getvalue().splitlines() == [json.dumps(r) for r in poses]  # the same bytes as json.dumps
+    loc.filter.estimator.x[0] = np.nan  # a non-finite state is written as null, never as NaN
+    loc.handle(0.0, format_message(Message("gyro", 0.5, (0.1, 0.0, 0.0))).encode())
+    last = json.loads(text.getvalue().splitlines()[-1])
+    assert last["x_m"] is None and last["state"][0] is None

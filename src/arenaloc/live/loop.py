@@ -26,7 +26,8 @@ from collections import Counter
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import IO, Protocol
+from json.encoder import encode_basestring_ascii as _quote
+from typing import IO, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -132,6 +133,14 @@ class Sink(Protocol):
         """Push buffered records out."""
 
 
+@runtime_checkable
+class LineSink(Sink, Protocol):
+    """A sink of JSON text: also takes a record already serialized, one line with its newline."""
+
+    def write_line(self, line: str) -> None:
+        """Send (or buffer) one serialized record."""
+
+
 class JsonLinesSink:
     """One JSON object per line on a text stream (standard output by default)."""
 
@@ -141,6 +150,10 @@ class JsonLinesSink:
     def write(self, record: dict) -> None:
         """Write one line (buffered until :meth:`flush`, called after every batch of lines)."""
         self._stream.write(_json_line(record))
+
+    def write_line(self, line: str) -> None:
+        """Write one serialized record (a line)."""
+        self._stream.write(line)
 
     def flush(self) -> None:
         """Flush the stream."""
@@ -158,8 +171,12 @@ class UdpSink:
 
     def write(self, record: dict) -> None:
         """Send one datagram (a full receive buffer drops it, as UDP does)."""
+        self.write_line(_json_line(record))
+
+    def write_line(self, line: str) -> None:
+        """Send one serialized record as a datagram (dropped if the receive buffer is full)."""
         try:
-            self._sock.sendto(_json_line(record).encode(), self._addr)
+            self._sock.sendto(line.encode(), self._addr)
         except OSError:
             pass
 
@@ -208,6 +225,26 @@ def _wrapped_state(x: np.ndarray) -> list[float]:
     state = x[:N_STATES].tolist()
     state[YAW] = (state[YAW] + math.pi) % (2 * math.pi) - math.pi
     return state
+
+
+def _pose_line(t_s: float, state: list[float], pose_cov: list[float], diverging: bool, reading: str,
+               verdict: str, arrival: str) -> str | None:
+    """The pose record's JSON line, exactly as ``json.dumps`` writes the record's dict, built by
+    formatting (the dict and ``json.dumps`` were a third of the live loop's time per line); None
+    when a number is not finite (then the dict goes through :func:`_json_line`, giving null).
+
+    ``repr`` of a finite float is a valid JSON number and what ``json.dumps`` writes; of a
+    non-finite one it is ``nan``/``inf``, hence the check for the letter n.
+    """
+    numbers = list(map(repr, state))
+    nums = ", ".join(numbers)
+    cov = ", ".join(map(repr, pose_cov))
+    t = repr(t_s)
+    if "n" in nums or "n" in cov or "n" in t:
+        return None
+    return (f'{{"type": "pose", "t_s": {t}, "x_m": {numbers[0]}, "y_m": {numbers[3]}, "yaw_rad": {numbers[YAW]}, '
+            f'"state": [{nums}], "pose_cov": [{cov}], "diverging": {"true" if diverging else "false"}, '
+            f'"reading": {_quote(reading)}, "verdict": {_quote(verdict)}, "arrival": {_quote(arrival)}}}\n')
 
 
 def _json_line(record: dict) -> str:
@@ -306,6 +343,9 @@ class LiveLocalizer:
     def __init__(self, config: EstimatorConfig, options: LiveOptions = LiveOptions(),
                  sinks: Sequence[Sink] = (), recorder: Recorder | None = None) -> None:
         self.config, self.options, self.sinks, self.recorder = config, options, list(sinks), recorder
+        # Sinks that send JSON text take the pose line built without a dict (see _pose_line).
+        self._line_sinks = [s for s in self.sinks if isinstance(s, LineSink)]
+        self._record_sinks = [s for s in self.sinks if not isinstance(s, LineSink)]
         self._tof_index = {s.stream: i for i, s in enumerate(config.tof.sensors)}
         self.filter: LateTolerantEstimator | None = None
         self._latest: tuple | None = None
@@ -374,7 +414,9 @@ class LiveLocalizer:
             c.rewinds += 1
             c.replayed += outcome.replayed
         verdict = REASON_NAMES[outcome.diagnostic.reason] if outcome.diagnostic is not None else "accepted"
-        per = c.verdicts.setdefault(parsed.kind, Counter())
+        per = c.verdicts.get(parsed.kind)
+        if per is None:
+            per = c.verdicts[parsed.kind] = Counter()
         per[verdict] += 1
         est = self.filter.estimator
         for event in est.health_events:
@@ -421,10 +463,22 @@ class LiveLocalizer:
         self._counts.poses += 1
         if record:
             self.recorder.add_estimate(t_s, state, P.diagonal()[:N_STATES])
-        if self.sinks:
-            self._emit({"type": "pose", "t_s": t_s, "x_m": state[0], "y_m": state[3], "yaw_rad": state[YAW],
-                        "state": state, "pose_cov": P.ravel()[_POSE_COV].tolist(), "diverging": diverging,
-                        "reading": reading, "verdict": verdict, "arrival": arrival})
+        if not self.sinks:
+            return
+        pose_cov = P.ravel()[_POSE_COV].tolist()
+        line = _pose_line(t_s, state, pose_cov, diverging, reading, verdict, arrival) if self._line_sinks else None
+        record = None
+        if line is None or self._record_sinks:
+            record = {"type": "pose", "t_s": t_s, "x_m": state[0], "y_m": state[3], "yaw_rad": state[YAW],
+                      "state": state, "pose_cov": pose_cov, "diverging": diverging,
+                      "reading": reading, "verdict": verdict, "arrival": arrival}
+        for sink in self._line_sinks:
+            if line is not None:
+                sink.write_line(line)
+            else:
+                sink.write(record)
+        for sink in self._record_sinks:
+            sink.write(record)
 
     @property
     def latest(self) -> Pose | None:

@@ -111,7 +111,7 @@ def parse_line(raw: bytes) -> Message | Invalid | None:
     if len(fields) - 3 not in counts:
         return Invalid.FIELD_COUNT
     try:
-        numbers = [float(f) for f in fields[2:]]
+        numbers = list(map(float, fields[2:]))
     except ValueError:
         return Invalid.NOT_A_NUMBER
     if not math.isfinite(numbers[0]):
