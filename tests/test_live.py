@@ -448,16 +448,22 @@ def test_tof_late_by_up_to_200_ms_gives_the_in_order_run_accuracy(config, name, 
     msgs = rehearsal_from_log(log, config).messages
     lines = [(m.t_s, m.kind in tof, format_message(m).rstrip("\n").encode()) for m in msgs]
     rmse, first, kept, rows = {}, {}, {}, {}
-    for delay_ms, history_s in ((0.0, 0.5), (200.0, 0.5), (200.0, 0.0)):
+    lagged = {}
+    for delay_ms, history_s, lag_s in ((0.0, 0.5, 0.0), (200.0, 0.5, 0.0), (200.0, 0.0, 0.0), (0.0, 0.5, 0.2),
+                                       (200.0, 0.5, 0.2)):
         plan, _, delayed = schedule(lines, delay_ms, 0.0, np.random.default_rng(7))
         sink = ListSink()
-        folder = tmp_path / f"d{delay_ms:g}h{history_s:g}"
-        loc = LiveLocalizer(config, LiveOptions(status_every_s=0, history_s=history_s), [sink], Recorder(folder))
+        folder = tmp_path / f"d{delay_ms:g}h{history_s:g}l{lag_s:g}"
+        loc = LiveLocalizer(config, LiveOptions(status_every_s=0, history_s=history_s, lag_s=lag_s), [sink],
+                            Recorder(folder))
         for _, line in plan:
             loc.handle(time.perf_counter(), line)
         s = loc.summary(name, "end", 0.0, loc.recorder.close())
         if history_s > 0:
             assert not s.not_applied and (delay_ms == 0 or s.rewinds > 0.9 * delayed)
+        if lag_s > 0:  # --lag: every emitted pose already holds the readings up to lag_s late
+            lagged[delay_ms] = _first_pose_rmse_m(sink.records, log, rows_t)
+            continue
         recorded = load_log(s.recording.log_path)
         rmse[delay_ms, history_s] = accuracy(localize(recorded, config).X, recorded.ground_truth).position_rmse_m
         first[delay_ms, history_s] = _first_pose_rmse_m(sink.records, log, rows_t)
@@ -468,6 +474,7 @@ def test_tof_late_by_up_to_200_ms_gives_the_in_order_run_accuracy(config, name, 
     assert rows[200.0, 0.5].shape == rows[0.0, 0.5].shape
     assert np.allclose(rows[200.0, 0.5], rows[0.0, 0.5], rtol=0, atol=1e-9, equal_nan=True)
     assert kept[200.0, 0.0] > 1.05 * kept[0.0, 0.5]  # without a history the recording cannot be corrected
+    assert abs(lagged[200.0] / lagged[0.0] - 1) <= 0.05
     assert first[200.0, 0.5] < 0.5 * first[200.0, 0.0]  # without a history the late ranges are lost
 
 

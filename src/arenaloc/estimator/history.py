@@ -35,6 +35,9 @@ from .filter import Estimator, EstimatorSnapshot
 from .state import ACCEL, GYRO, MAG, TOF
 
 
+_AFTER_EVERY_KIND = 1 << 30  # an order key above every kind's (order_key is < 100)
+
+
 class Arrival(Enum):
     """What :meth:`LateTolerantEstimator.add` did with a reading."""
 
@@ -167,6 +170,20 @@ class LateTolerantEstimator:
             if replaying is not None:
                 replaying(r)
         return Outcome(Arrival.REWOUND, lateness, len(redo) - 1, own)
+
+    def state_after(self, t_s: float) -> tuple[float, EstimatorSnapshot] | None:
+        """The time of the last kept reading at or before ``t_s``, and the filter's state just
+        after it (after every reading at that time); None if no kept reading is that old.
+
+        With ``t_s = newest_s - lag_s`` this is the pose that readings up to ``lag_s`` late have
+        already corrected: robot_localization's smoothing of lagged data, at the price of ``lag_s``
+        of delay. Kept readings reach back ``history_s`` (at least), so ``lag_s <= history_s``.
+        """
+        i = bisect_right(self._keys, (t_s, _AFTER_EVERY_KIND))
+        if i == 0:
+            return None
+        snap = self._before[i] if i < len(self._before) else self.estimator.snapshot()
+        return self._keys[i - 1][0], snap
 
     def update_gyro(self, t_s: float, rate_radps) -> Outcome:  # noqa: ANN001 - sequence of 3
         """:meth:`Estimator.update_gyro`, tolerating lateness."""

@@ -32,6 +32,7 @@ from typing import IO, Protocol, runtime_checkable
 import numpy as np
 
 from ..config import EstimatorConfig
+from ..errors import ArenalocError
 from ..estimator.common import initial_covariance
 from ..estimator.filter import Estimator
 from ..estimator.history import Arrival, LateTolerantEstimator, Reading
@@ -69,6 +70,11 @@ class LiveOptions:
     start : tuple of 4 floats or None
         Start pose ``(x_m, y_m, yaw_rad, frame_yaw_offset_rad)``; None waits for the stream's
         ``pose`` message.
+    lag_s : float
+        Emit, after each reading, the pose this many seconds behind the newest reading (the state
+        after the last reading at or before that time) instead of the newest pose: late readings
+        up to ``lag_s`` are then already in every emitted pose; 0 emits the newest. At most
+        ``history_s``; not with ``rate_hz``.
     max_jump_s : float
         A reading further than this ahead of the newest one is not applied (``time jump``): one
         corrupted timestamp would otherwise move the filter's clock so far that every later
@@ -82,6 +88,13 @@ class LiveOptions:
     poll_s: float = 0.05
     start: tuple[float, float, float, float] | None = None
     max_jump_s: float = 10.0
+    lag_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.lag_s <= self.history_s:
+            raise ArenalocError(f"--lag {self.lag_s:g}: must be between 0 and --history ({self.history_s:g} s)")
+        if self.lag_s > 0 and self.rate_hz is not None:
+            raise ArenalocError("--lag and --rate cannot be combined: a lagged pose is emitted per reading")
 
 
 @dataclass(frozen=True)
@@ -357,6 +370,7 @@ class LiveLocalizer:
         self._newest_wall: float | None = None
         self._next_rate_s: float | None = None
         self._pending_pose: tuple[float, ...] | None = None
+        self._lagged_t = -math.inf  # time of the last pose emitted with --lag
         self._rewinding_from: float | None = None  # set while a rewind's first row is not recorded yet
         if options.start is not None:
             self._start(None, options.start)
@@ -422,12 +436,25 @@ class LiveLocalizer:
         for event in est.health_events:
             self._emit({"type": "health", "event": event.reason_name, "t_s": event.t_s, "mean_nis": event.z})
         self._newest_wall = arrival_s
-        if self.options.rate_hz is None:
+        if self.options.lag_s > 0:
+            self._publish_lagged(parsed.kind, verdict, outcome.arrival.value, rec is not None and outcome.arrival is Arrival.IN_ORDER)
+            self._unflushed.append(arrival_s)
+        elif self.options.rate_hz is None:
             t = self.filter.newest_s
             # A rewind recorded its rows while replaying; an in-order reading's row is this pose.
             record = rec is not None and outcome.arrival is Arrival.IN_ORDER
             self._publish(t, parsed.kind, verdict, outcome.arrival.value, record)
             self._unflushed.append(arrival_s)
+
+    def _publish_lagged(self, reading: str, verdict: str, arrival: str, record: bool) -> None:
+        """Emit the pose ``lag_s`` behind the newest reading, once per new time (``--lag``)."""
+        if record:
+            self._record(self.filter.newest_s)
+        found = self.filter.state_after(self.filter.newest_s - self.options.lag_s)
+        if found is None or found[0] <= self._lagged_t:
+            return
+        self._lagged_t, snap = found
+        self._publish(self._lagged_t, reading, verdict, arrival, at=(snap.x, snap.P))
 
     def _record_replayed(self, r: Reading) -> None:
         """During a rewind, after each re-applied reading: replace the recorded trajectory from
@@ -452,10 +479,12 @@ class LiveLocalizer:
             return Reading(m.t_s, TOF, sensor, tuple(m.values))  # type: ignore[arg-type]
         return None
 
-    def _publish(self, t_s: float, reading: str, verdict: str, arrival: str, record: bool = False) -> None:
-        """Emit the pose at ``t_s`` to the sinks and :attr:`latest` (and the recording, if ``record``)."""
+    def _publish(self, t_s: float, reading: str, verdict: str, arrival: str, record: bool = False,
+                 at: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Emit the pose at ``t_s`` (the filter's, or the state ``at``) to the sinks and
+        :attr:`latest` (and the recording, if ``record``)."""
         est = self.filter.estimator
-        x, P = est.state_at(t_s)
+        x, P = est.state_at(t_s) if at is None else at
         state = _wrapped_state(x)
         diverging = est.diverging
         # One reference assignment: a reader of `latest` on another thread sees this pose or the last.
