@@ -444,7 +444,11 @@ def _print_folds(folds: list, out) -> None:  # noqa: ANN001 - text stream
               help="Also simulate a log this long and measure the peak memory of a full-covariance run (0: skip).")
 @click.option("--draws", default=5, show_default=True, type=click.IntRange(min=1),
               help="With --faults: random draws of each random fault (figures are medians over them).")
-def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long_hours: float, draws: int) -> None:
+@click.option("--live", "live_loop", is_flag=True,
+              help="Instead: `arenaloc live` on loopback UDP (task1_1 at 1x, task2_1 as fast as possible): "
+                   "arrival-to-pose latency, real-time factor, readings/s without backlog, cost of a rewind.")
+def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long_hours: float, draws: int,
+          live_loop: bool) -> None:
     """Throughput and latency of the compiled filter vs the reference and a FilterPy baseline.
 
     Times, in this one process: the compiled batch runner (median of --repeats), the streaming
@@ -461,6 +465,14 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
     from .pipeline import bench_faults, bench_throughput
 
     human = sys.stderr if as_json else sys.stdout
+    if live_loop:
+        from .pipeline import bench_live
+
+        r = bench_live(data_dir, notify=lambda line: (human.write(line + "\n"), human.flush()))
+        _print_live_bench(r, human)
+        if as_json:
+            click.echo(dumps(r.to_dict()))
+        return
     if faults:
         human.write(f"random faults: median over {draws} draws (worst draw in brackets)\n")
         human.write(f"{'log':<10} {'fault':<22} {'clean_m':>8} {'faulted_m':>9} {'ratio':>6} {'finite':>6}"
@@ -493,6 +505,27 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
         human.write(f"note: {note}\n")
     if as_json:
         click.echo(dumps(result.to_dict()))
+
+
+def _print_live_bench(r, out) -> None:  # noqa: ANN001 - LiveBenchResult, text stream
+    rt = r.realtime
+    out.write(f"1x UDP replay of {r.realtime_log}: {rt.received}/{rt.sent} lines, arrival-to-pose latency "
+              f"median {rt.latency_median_ms:.3f} ms, p99 {rt.latency_p99_ms:.3f} ms, max {rt.latency_max_ms:.3f} ms\n")
+    out.write(f"in-process replay of {r.fast_log} at speed=inf: {r.inprocess_lines} lines in {r.inprocess_wall_s:.3f} s "
+              f"wall, {r.inprocess_cpu_s:.3f} s CPU (medians of 3): {r.realtime_factor_wall:.1f}x real time by wall "
+              f"clock, {r.realtime_factor_cpu:.1f}x per CPU-second\n")
+    for u in r.fast:
+        out.write(f"UDP at {u.speed:g}x ({r.fast_log}): {u.sent_per_s:,.0f} readings/s sent ({u.offered_per_s:,.0f} asked), "
+                  f"{u.received}/{u.sent} lines received, last pose {u.drain_ms:.1f} ms after the last line; "
+                  f"lag behind the send schedule: first tenth {u.lag_first_ms:.1f} ms, last tenth {u.lag_last_ms:.1f} ms; "
+                  f"{'BACKLOG' if u.backlog else 'no backlog'}\n")
+    out.write(f"sustained without backlog: {r.sustained_readings_per_s:,.0f} readings/s\n")
+    c = r.rewind_us
+    out.write(f"add a reading ({r.fast_log}, 0.5 s history): in order {c['in order']:.1f} us; 50 ms late "
+              f"{c['50 ms late']:.0f} us ({c['50 ms late replayed']:.0f} re-applied); 200 ms late "
+              f"{c['200 ms late']:.0f} us ({c['200 ms late replayed']:.0f} re-applied); "
+              f"plain Estimator update {c['plain update']:.1f} us\n")
+    out.flush()
 
 
 def _print_bench_row(r, human) -> None:  # noqa: ANN001 - LogBench, text stream
@@ -621,6 +654,9 @@ if __name__ == "__main__":
                    "rewinds); older ones are counted as 'too late'.")
 @click.option("--rate", "rate_hz", default=None, type=click.FloatRange(min=0.0, min_open=True),
               help="Emit the pose at this rate [Hz], predicted to now, instead of after every reading.")
+@click.option("--lag", "lag_s", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
+              help="Emit the pose this many seconds behind the newest reading, so that readings up to that "
+                   "late are already in it (at most --history; not with --rate).")
 @click.option("--out", "out", default="-", show_default=True, metavar="-|udp://H:P",
               help="Where pose, health and summary records go, one JSON object per line (or datagram).")
 @click.option("--init", "init", default="wire", show_default=True,
@@ -635,7 +671,7 @@ if __name__ == "__main__":
 @click.option("--foxglove", "foxglove", is_flag=False, flag_value="127.0.0.1:8765", default=None, metavar="[HOST:PORT]",
               help="Also serve the poses to Foxglove over WebSocket (channel /arenaloc/pose) on HOST:PORT "
                    "[127.0.0.1:8765 when given alone]; needs arenaloc[ros].")
-def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float | None, out: str, init: str,
+def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float | None, lag_s: float, out: str, init: str,
          config_path: Path | None, silent_after_s: float, status_s: float, foxglove: str | None) -> None:
     """Localize live from a robot's stream of readings (protocol: docs/live_protocol.md).
 
@@ -650,7 +686,7 @@ def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float 
 
     config = load_config(config_path)
     start = None if init == "wire" else (*parse_pose(init, config.arena), 0.0)
-    options = LiveOptions(history_s=history_s, rate_hz=rate_hz, silent_after_s=silent_after_s,
+    options = LiveOptions(history_s=history_s, rate_hz=rate_hz, lag_s=lag_s, silent_after_s=silent_after_s,
                           status_every_s=status_s, start=start)
     fox = parse_host_port(foxglove) if foxglove is not None else None
     s = live_session(source, config, options, out, record_dir, status=sys.stderr, foxglove=fox)
@@ -685,4 +721,4 @@ def send(log: Path, to: str, speed: float, delay_tof_ms: float, drop: float, see
     from .live.send import send_log
 
     s = send_log(log, to, load_config(config_path), speed, delay_tof_ms, drop, seed, init, truth=not no_truth)
-    _echo_err(f"send: {s.sent} lines to {s.to} in {s.wall_s:.1f} s ({s.dropped} dropped, {s.delayed} ToF delayed)")
+    _echo_err(f"send: {s.sent} lines to {s.to} in {s.wall_s:.3f} s ({s.dropped} dropped, {s.delayed} ToF delayed)")

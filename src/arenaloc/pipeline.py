@@ -49,6 +49,7 @@ if TYPE_CHECKING:
     from .evaluation.metrics import Accuracy, Evaluation
     from .executor import Executor
     from .inspection import LogSummary
+    from .live.bench import LiveBenchResult
     from .log import SensorLog
     from .tuning.study import Fold, TuneResult
 
@@ -632,6 +633,25 @@ def bench_faults(data_dir: Path | None = None, draws: int = 5,
             if on_row is not None:
                 on_row(r)
     return rows
+
+
+def bench_live(data_dir: Path | None = None, realtime_log: str = "task1_1", fast_log: str = "task2_1",
+               notify: Notify = _silent) -> LiveBenchResult:
+    """``bench --live``: the live loop on loopback UDP at 1x and as fast as possible, and the cost
+    of a rewind (:mod:`arenaloc.live.bench`), on two real logs of ``data_dir``."""
+    from .config import default_config
+    from .live.bench import live_bench
+    from .live.loop import warm_up
+
+    data_dir = data_dir if data_dir is not None else default_data_dir()
+    paths = [data_dir / f"{name}.mat" for name in (realtime_log, fast_log)]
+    for p in paths:
+        if not p.is_file():
+            raise ArenalocError(f"{p}: no such real log (bench --live replays it)")
+    config = default_config()
+    with _compile_notice(notify):
+        warm_up(config)
+    return live_bench(paths[0], paths[1], config, notify=notify)
 
 
 # -------------------------------------------------------------------------------------- calibrate
