@@ -509,3 +509,28 @@ def test_pose_line_is_the_json_of_the_pose_record_and_non_finite_numbers_become_
     loc.handle(0.0, format_message(Message("gyro", 0.5, (0.1, 0.0, 0.0))).encode())
     last = json.loads(text.getvalue().splitlines()[-1])
     assert last["x_m"] is None and last["state"][0] is None
+
+
+def test_lag_beyond_the_history_or_with_a_rate_is_a_clear_error():
+    from arenaloc.errors import ArenalocError
+
+    with pytest.raises(ArenalocError, match="--lag 0.8: must be between 0 and --history"):
+        LiveOptions(history_s=0.5, lag_s=0.8)
+    with pytest.raises(ArenalocError, match="--lag and --rate"):
+        LiveOptions(lag_s=0.1, rate_hz=10.0)
+    run = subprocess.run([sys.executable, "-m", "arenaloc", "live", "--source", "-", "--lag", "2"], env=ENV,
+                         capture_output=True, text=True, input="", timeout=60)
+    assert run.returncode != 0 and "Traceback" not in run.stderr and "--lag 2: must be between" in run.stderr
+
+
+@needs_data
+def test_bench_live_udp_replay_receives_every_line_and_times_each_pose(config):
+    """The `bench --live` machinery (not its figures): a loopback UDP replay through `arenaloc send`."""
+    from arenaloc.io import load_log
+    from arenaloc.live.bench import udp_replay
+
+    path = log_path("task1_1")
+    r = udp_replay(path, 20.0, config, load_log(path).duration_s)
+    assert r.sent == 7007 and r.received <= r.sent and r.received > 0.9 * r.sent
+    assert 0 < r.latency_median_ms <= r.latency_p99_ms <= r.latency_max_ms and r.drain_ms >= 0
+    assert r.sent_per_s > 0 and abs(r.offered_per_s - 7007 / (load_log(path).duration_s / 20.0)) < 1e-6
