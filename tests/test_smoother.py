@@ -221,14 +221,16 @@ def test_reference_recorder_gives_the_compiled_recorders_smoothing(short_sim):
     assert np.max(np.abs(compiled.P - reference.P)) < 1e-9
 
 
-def test_blind_start_keeps_its_fixed_frame_and_smooths(short_sim):
-    """A blind start fixes the frame yaw (zero variance): the gain skips that state, the rest is smoothed."""
+def test_blind_start_smooths_from_the_filters_start(short_sim):
+    """A blind start: its start heading defines the frame and the sensors' frame yaw starts
+    uncertain by the start window's heading posterior (as in ``run_estimator``); smoothed with
+    the rest, never more uncertain than filtered."""
     log, cfg = short_sim
     pose, _, _ = best_start(log, cfg, "gt")
     filtered = run_estimator(log, cfg, np.array(pose), blind=True)
     smoothed, _ = smooth(log, cfg, np.array(pose), blind=True)
     assert np.all(np.isfinite(smoothed.X)) and np.all(np.isfinite(smoothed.P))
-    assert np.all(smoothed.frame_yaw_rad == 0.0)
+    assert np.all(np.isfinite(smoothed.frame_yaw_rad))
     assert np.min(np.linalg.eigvalsh(filtered.P - smoothed.P)[:, 0]) > -1e-12
     rmse_f = accuracy(filtered.X, log.ground_truth).position_rmse_m
     assert accuracy(smoothed.X, log.ground_truth).position_rmse_m < rmse_f

@@ -11,6 +11,7 @@ Three ways, as ``arenaloc run --init`` names them:
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,7 +20,8 @@ from ..config import ArenaConfig, EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from . import kernels
-from .state import N_FILTER
+from .common import initial_covariance, wrap_angle
+from .state import FRAME_YAW, N_FILTER, YAW
 
 
 def pose_from_truth(log: SensorLog) -> tuple[float, float, float]:
@@ -54,9 +56,18 @@ def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, floa
     return x, y, math.radians(yaw)
 
 
-def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray]:
-    """Median corrected range of each ToF sensor over the first ``offset_window_s`` seconds."""
-    sensors, ranges = [], []
+#: Readings of the start window farther than this many ``noise_m`` from their sensor's median
+#: are not of the start pose (a reflection, a person walking by) and are left out of its mean.
+INLIER_SIGMAS = 3.0
+
+
+def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray]:
+    """ToF readings of the first ``offset_window_s`` seconds, per sensor with at least two.
+
+    Returns the sensors, the median corrected range of each, the mean of its readings within
+    :data:`INLIER_SIGMAS` ``noise_m`` of that median, and how many readings that mean is of.
+    """
+    sensors, medians, means, counts = [], [], [], []
     t0 = float(log.t_s[0])
     for i, spec in enumerate(config.tof.sensors):
         stream = log.stream(spec.stream)
@@ -69,15 +80,35 @@ def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
             m &= (v[:, 0] >= config.tof.min_range_m) & (v[:, 0] <= config.tof.max_range_m)
             m &= np.isin(v[:, 3], config.tof.valid_status) & ~(v[:, 2] < config.tof.min_signal_kcps)
         if m.sum() >= 2:
+            z = v[m, 0] - spec.range_bias_m
+            median = float(np.median(z))
+            inliers = z[np.abs(z - median) <= INLIER_SIGMAS * spec.noise_m]
             sensors.append(i)
-            ranges.append(float(np.median(v[m, 0])) - spec.range_bias_m)
-    return sensors, np.array(ranges)
+            medians.append(median)
+            means.append(float(np.mean(inliers)))
+            counts.append(int(inliers.size))
+    return sensors, np.array(medians), np.array(means), np.array(counts)
+
+
+def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray]:
+    """Median corrected range of each ToF sensor over the first ``offset_window_s`` seconds."""
+    sensors, ranges, _, _ = _start_window(log, config)
+    return sensors, ranges
 
 
 def _range_residuals(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
                      x: float, y: float, yaw: float) -> np.ndarray:
+    return _residuals_and_position_jacobian(config, walls, sensors, ranges, x, y, yaw)[0]
+
+
+def _residuals_and_position_jacobian(config: EstimatorConfig, walls: np.ndarray, sensors: list[int],
+                                     ranges: np.ndarray, x: float, y: float,
+                                     yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """Range residuals ``z - h`` at a pose and ``dh/d(x, y)`` (S, 2); a beam that hits no wall
+    scores a 10 m residual and does not pull on the position."""
     # The compiled ray cast: the start searches evaluate thousands of poses.
-    out = np.empty(len(sensors))
+    r = np.empty(len(sensors))
+    J = np.zeros((len(sensors), 2))
     state = np.zeros(N_FILTER)
     state[0], state[3], state[6] = x, y, yaw
     H = np.empty(N_FILTER)
@@ -85,8 +116,11 @@ def _range_residuals(config: EstimatorConfig, walls: np.ndarray, sensors: list[i
     for k, i in enumerate(sensors):
         spec = config.tof.sensors[i]
         h, _ = kernels.tof_model(state, H, walls, math.radians(spec.angle_deg), spec.lever_x_m, spec.lever_y_m, 0.0)
-        out[k] = ranges[k] - h if math.isfinite(h) else 10.0
-    return out
+        if math.isfinite(h):
+            r[k], J[k] = ranges[k] - h, (H[0], H[3])
+        else:
+            r[k] = 10.0
+    return r, J
 
 
 def _robust_cost(r: np.ndarray, scale_m: float = 0.03) -> float:
@@ -199,6 +233,126 @@ def pose_cost(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ra
     return _robust_cost(_range_residuals(config, walls, sensors, ranges, x_m, y_m, yaw_rad))
 
 
+@dataclass(frozen=True)
+class HeadingPosterior:
+    """What a set of ranges taken at one pose says about the heading, position profiled out.
+
+    Attributes
+    ----------
+    yaw_rad : float
+        Posterior mean of the sensors' heading.
+    std_rad : float
+        Its posterior standard deviation.
+    x_m, y_m : float
+        The position that best fits the ranges at that heading.
+    """
+
+    yaw_rad: float
+    std_rad: float
+    x_m: float
+    y_m: float
+
+
+#: Step of the heading grid of :func:`heading_posterior` [rad] (the coursework's fine scan).
+HEADING_STEP_RAD = math.radians(0.05)
+
+
+def _fit_position(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
+                  range_std_m: np.ndarray, p0: np.ndarray, yaw: float, max_steps: int = 8) -> tuple[np.ndarray, float]:
+    """Weighted least-squares position at a fixed heading by Gauss-Newton, and its cost
+    ``sum(((z - h) / sigma)^2)``. A range is linear in the position while its beam stays on one
+    wall, so one or two steps converge."""
+    p = np.array(p0, dtype=float)
+    for _ in range(max_steps):
+        r, J = _residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
+        rw, Jw = r / range_std_m, J / range_std_m[:, None]
+        step, *_ = np.linalg.lstsq(Jw, rw, rcond=None)  # h = H p: the residual falls by H step
+        if np.hypot(*step) < 1e-7:
+            return p, float(np.sum(rw**2))
+        p = p + step
+    r, _ = _residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
+    return p, float(np.sum((r / range_std_m) ** 2))
+
+
+def heading_posterior(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
+                      range_std_m: np.ndarray, pose: tuple[float, float, float],
+                      half_width_rad: float) -> HeadingPosterior:
+    """Posterior of the heading given one range per ToF sensor, on a grid around ``pose``.
+
+    For each heading ``psi`` on a :data:`HEADING_STEP_RAD` grid within ``half_width_rad`` of
+    ``pose``'s, the position is fitted by least squares, and the profile cost
+    ``c(psi) = sum_i ((z_i - h_i(x, y, psi)) / sigma_i)^2`` gives the likelihood
+    ``exp(-c / 2)``; with a flat prior on the window its mean and standard deviation are the
+    heading estimate and its uncertainty.
+
+    This is the Fisher information of the fit made honest where the Jacobian is not: with beams
+    square to the walls a range depends on the heading through ``1 / cos`` only, so its first
+    derivative vanishes and the linearised (Cramer-Rao) standard deviation would be infinite,
+    while the ranges do bound the heading, to about ``sqrt(2 sigma / width)`` (about 2 degrees for
+    1 cm readings in a 2.4 m arena). An oblique start, where the derivative is large, gets the
+    Cramer-Rao value (a few tenths of a degree). Two headings mirrored about the square one
+    (which fit equally well) fall in one window; the mean lies between them and the standard
+    deviation covers both.
+    """
+    x, y, yaw = pose
+    offsets = np.arange(-half_width_rad, half_width_rad + 1e-12, HEADING_STEP_RAD)
+    costs = np.empty(offsets.size)
+    positions = np.empty((offsets.size, 2))
+    centre = int(np.argmin(np.abs(offsets)))
+    # Warm starts outward from the centre: the position moves little with the heading.
+    for order in (range(centre, offsets.size), range(centre, -1, -1)):
+        p = np.array([x, y])
+        for k in order:
+            p, costs[k] = _fit_position(config, walls, sensors, ranges, range_std_m, p, yaw + offsets[k])
+            positions[k] = p
+    w = np.exp(-0.5 * (costs - costs.min()))
+    w /= w.sum()
+    mean = float(np.sum(w * offsets))
+    std = math.sqrt(float(np.sum(w * (offsets - mean) ** 2)))
+    k = int(np.argmin(np.abs(offsets - mean)))
+    return HeadingPosterior(wrap_angle(yaw + mean), std, float(positions[k, 0]), float(positions[k, 1]))
+
+
+def start_heading(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float]) -> HeadingPosterior:
+    """:func:`heading_posterior` of the start window's median ranges around a blind start pose.
+
+    Every reading of the window counts: the robot is still, so the likelihood of a sensor's ``n``
+    readings is that of their mean with standard deviation ``noise_m / sqrt(n)`` (readings far
+    from the median left out, see :data:`INLIER_SIGMAS`). The window is
+    ``+-init.blind_yaw_std_deg`` around ``pose``'s heading.
+    """
+    walls = Arena.from_config(config.arena).walls
+    sensors, _, ranges, counts = _start_window(log, config)
+    if len(sensors) < 2:
+        raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
+                            f"in the first {config.init.offset_window_s:g} s")
+    noise = np.array([config.tof.sensors[i].noise_m for i in sensors])
+    return heading_posterior(config, walls, sensors, ranges, noise / np.sqrt(counts), pose,
+                             math.radians(config.init.blind_yaw_std_deg))
+
+
+#: Standard deviation of the blind start's heading in its own frame [rad]: that frame is defined
+#: by the start heading, so this is zero but for keeping the covariance positive definite.
+START_FRAME_YAW_STD_RAD = math.radians(0.01)
+
+
+def blind_start_covariance(config: EstimatorConfig, heading: HeadingPosterior) -> np.ndarray:
+    """Start covariance (10x10) of a blind start whose heading is ``heading``.
+
+    A blind start defines the estimate's frame by its start heading, as a motion-capture start
+    defines it by the rigid body's: the heading then has (almost) no uncertainty in its own frame,
+    and how well the start window knew it, ``heading.std_rad``, is the uncertainty of the
+    sensors' frame relative to it (``FRAME_YAW``). The filter then carries the heading by the
+    gyro, and evidence from the ToF beams and the accelerometer about the sensors' heading moves
+    the frame offset, not the heading, until the robot has turned enough for them to tell, just
+    as with a known start. The other states start as :func:`initial_covariance` has them blind.
+    """
+    P = initial_covariance(config, blind=True)
+    P[YAW, YAW] = START_FRAME_YAW_STD_RAD**2
+    P[FRAME_YAW, FRAME_YAW] = heading.std_rad**2
+    return P
+
+
 def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4) -> list[tuple[float, float, float]]:
     """Start poses that explain the first ToF readings, best first, within ``blind_region_m`` and the
     arena's free space (:meth:`arenaloc.arena.Arena.contains`, margin included).
@@ -207,7 +361,8 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
     to a millimetre (the real task1_1 start has a second exact solution 17 degrees off).
     :func:`fit_poses` from headings every 10 degrees collects the distinct solutions whose robust
     cost is close to the best; the caller decides between them once the robot moves
-    (:func:`arenaloc.estimator.batch.localize`).
+    (:func:`arenaloc.estimator.batch.localize`). Each is then moved to the mean of its
+    :func:`start_heading` posterior (fits mirrored about a square heading become one start).
     """
     walls = Arena.from_config(config.arena).walls
     sensors, ranges = _start_ranges(log, config)
@@ -222,7 +377,13 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
     if not free:
         raise ArenalocError(f"{log.source or log.name}: --init blind: every pose that fits the first ToF readings "
                             "lies outside the arena's free space (check init.blind_region_m)")
-    return free
+    out: list[tuple[float, float, float]] = []
+    for px, py, pyaw in free:
+        h = start_heading(log, config, (px, py, pyaw))
+        if all(math.hypot(h.x_m - q[0], h.y_m - q[1]) > 0.03 or abs(math.remainder(h.yaw_rad - q[2], 2 * math.pi))
+               > math.radians(2) for q in out):
+            out.append((h.x_m, h.y_m, h.yaw_rad))
+    return out
 
 
 def blind_pose(log: SensorLog, config: EstimatorConfig) -> tuple[float, float, float]:

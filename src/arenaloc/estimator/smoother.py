@@ -33,8 +33,9 @@ Why this is exact for this filter (for its linearisation, as the EKF's RTS smoot
   chain.
 * Yaw is an angle: ``x_k+1|N - x_k+1|k`` is wrapped to (-pi, pi] in yaw and in the frame yaw
   offset before the gain multiplies it.
-* States with zero predicted variance (the frame yaw offset of a blind start) are
-  deterministic: they carry no information back, and the gain is taken over the other states.
+* States with zero predicted variance (a frame yaw offset started exactly known, as
+  ``initial_covariance(blind=True)`` has it) are deterministic: they carry no information
+  back, and the gain is taken over the other states.
 
 Rows of the log's timebase that fall between two nodes are smoothed as an intermediate time
 with no reading: from the filter's prediction to the row, ``x_r|k, P_r|k``, with the gain
@@ -78,8 +79,9 @@ from numba import njit
 from ..config import EstimatorConfig
 from ..log import SensorLog
 from . import models
-from .batch import Estimate, Events, apply_event, best_start, diagnostics_dict, events_from_log, _check_covariance
-from .common import Diagnostic, initial_covariance
+from .batch import (Estimate, Events, _check_covariance, apply_event, best_start, diagnostics_dict, events_from_log,
+                    start_covariance)
+from .common import Diagnostic
 from .filter import Estimator
 from .kernels import MAX_PREDICT_S
 from .reference import ReferenceEstimator
@@ -106,7 +108,7 @@ def smoother_gain(P_from, F, P_pred, C, M):
 
     ``C^T`` solves ``P_pred C^T = F P_from`` by Cholesky (``P_pred`` is symmetric
     positive-definite on those states). A state with ``P_pred[j, j] == 0`` is known exactly
-    (the fixed frame yaw of a blind start): its column of ``C`` is zero.
+    (a frame yaw started exactly known): its column of ``C`` is zero.
     """
     n = P_from.shape[0]
     # B = F P_from (= (P_from F^T)^T, P_from being symmetric) into C's transpose; F is sparse.
@@ -449,7 +451,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     started = time.perf_counter()
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
-    P0 = initial_covariance(config, blind=blind)
+    P0 = start_covariance(log, config, x0, blind)
     cls = ReferenceEstimator if reference else Estimator
     est = cls(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
     if reference:
