@@ -19,15 +19,21 @@ from .conftest import log_path, needs_data  # noqa: E402
 MESSAGE_DATA = 0x01  # binary opcode of a message on a subscribed channel (Foxglove WebSocket protocol)
 
 
+async def _subscribe_to_pose(ws, subscription_id: int) -> dict:  # noqa: ANN001 - websocket
+    """Wait for the server's advertisement of the pose channel and subscribe to it; the channel."""
+    channel = None
+    while channel is None:
+        msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+        if msg.get("op") == "advertise":
+            channel = next(c for c in msg["channels"] if c["topic"] == POSE_CHANNEL)
+    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": subscription_id, "channelId": channel["id"]}]}))
+    return channel
+
+
 async def _receive_pose(server: FoxgloveServer, pose: tuple[float, float, float, float]) -> tuple[dict, bytes]:
     uri = f"ws://127.0.0.1:{server.port}"
     async with websockets.connect(uri, subprotocols=["foxglove.sdk.v1"]) as ws:
-        channel = None
-        while channel is None:
-            msg = json.loads(await asyncio.wait_for(ws.recv(), 5))
-            if msg.get("op") == "advertise":
-                channel = next(c for c in msg["channels"] if c["topic"] == POSE_CHANNEL)
-        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channel["id"]}]}))
+        channel = await _subscribe_to_pose(ws, 7)
         for _ in range(100):  # publish until the subscription has reached the server
             server.publish_pose(*pose)
             try:
@@ -72,12 +78,7 @@ async def _first_live_pose(port: int, deadline_s: float = 60.0) -> bytes:
                 raise
             await asyncio.sleep(0.2)
     async with ws:
-        channel = None
-        while channel is None:
-            msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
-            if msg.get("op") == "advertise":
-                channel = next(c for c in msg["channels"] if c["topic"] == POSE_CHANNEL)
-        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": channel["id"]}]}))
+        await _subscribe_to_pose(ws, 3)
         while True:
             frame = await asyncio.wait_for(ws.recv(), 10)
             if isinstance(frame, bytes) and frame[0] == MESSAGE_DATA:
