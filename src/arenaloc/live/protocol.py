@@ -20,8 +20,8 @@ Blank lines and lines starting with ``#`` are ignored. Anything else that does n
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from enum import Enum
+from typing import NamedTuple
 
 from ..log import STREAM_COLUMNS
 
@@ -50,9 +50,9 @@ class Invalid(Enum):
     BAD_CHECKSUM = "checksum mismatch"
 
 
-@dataclass(frozen=True)
-class Message:
-    """One parsed line: a reading, ground truth or the start pose.
+class Message(NamedTuple):
+    """One parsed line: a reading, ground truth or the start pose (immutable; a named tuple,
+    since one is built for every line received).
 
     Attributes
     ----------
