@@ -31,6 +31,16 @@ def _notice(line: str) -> None:
     _echo_err(f"arenaloc: {line}")
 
 
+def _load_config_checked(path: Path | None):  # noqa: ANN202 - EstimatorConfig
+    """The config (shipped profile, ``path`` merged over it); a warning line per implausible setting."""
+    from .config import implausible_settings, load_config
+
+    config = load_config(path)
+    for warning in implausible_settings(config):
+        _warn(f"{path if path is not None else 'the shipped profile'}: {warning}")
+    return config
+
+
 def _fmt_list(values: list[float]) -> str:
     return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
@@ -61,6 +71,10 @@ def _print_summary(summary, out) -> None:  # noqa: ANN001 - LogSummary, text str
           + f"; largest step {gt.max_step_m * 100:.1f} cm; non-finite rows {gt.nonfinite_position_rows}\n")
 
 
+#: More worker processes than this is a typo, not a machine (each one is a Python process).
+MAX_JOBS = 1024
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="arenaloc")
 def cli() -> None:
@@ -76,28 +90,47 @@ def inspect(logs: tuple[Path, ...], as_json: bool, config_path: Path | None) -> 
     """Show the streams of each LOG: readings, true rates, gaps, ranges, ground-truth quality.
 
     For a bag or MCAP file, first its topics: type, messages, rate, and what arenaloc reads from each.
+    A LOG that cannot be read gets one error line and the others are still shown; the exit code
+    is then 2 (70 for an internal error).
     """
-    from .config import load_config
     from .jsonutil import dumps
     from .pipeline import bag_topics, inspect_logs
 
-    config = load_config(config_path)
-    topics = [bag_topics(p, config) for p in logs]
-    summaries = inspect_logs(logs, notify=_warn, config=config)
+    config = _load_config_checked(config_path)
+    out = []
+    failed = 0
+    for p in logs:
+        # One unreadable log does not hide the others: its error line, then the next log.
+        try:
+            topics = bag_topics(p, config)
+            summary = inspect_logs([p], notify=_warn, config=config)[0]
+        except ArenalocError as exc:
+            _echo_err(f"arenaloc: error: {exc}")
+            failed = max(failed, 2)
+            continue
+        except Exception as exc:  # noqa: BLE001 - as run: a bug on one log names it and loses no other
+            if os.environ.get("ARENALOC_DEBUG"):
+                raise
+            _echo_err(f"arenaloc: internal error: {p}: {type(exc).__name__}: {exc} (set ARENALOC_DEBUG=1 for a traceback)")
+            failed = 70
+            continue
+        if as_json:
+            d = summary.to_dict()
+            if topics is not None:
+                d["topics"] = [row.to_dict() for row in topics]
+            out.append(d)
+            continue
+        if topics is not None:
+            sys.stdout.write(f"{summary.log}: bag topics\n")
+            for row in topics:
+                sys.stdout.write(f"  {row.topic:<32} {row.msgtype:<40} {row.messages:>7} msgs {row.rate_hz:>8.2f} Hz"
+                                 f"  -> {row.use}\n")
+        _print_summary(summary, sys.stdout)
+        sys.stdout.flush()
     if as_json:
-        out = [s.to_dict() for s in summaries]
-        for d, t in zip(out, topics):
-            if t is not None:
-                d["topics"] = [row.to_dict() for row in t]
         click.echo(dumps(out))
-    else:
-        for s, t in zip(summaries, topics):
-            if t is not None:
-                sys.stdout.write(f"{s.log}: bag topics\n")
-                for row in t:
-                    sys.stdout.write(f"  {row.topic:<32} {row.msgtype:<40} {row.messages:>7} msgs {row.rate_hz:>8.2f} Hz"
-                                     f"  -> {row.use}\n")
-            _print_summary(s, sys.stdout)
+    if failed:
+        sys.exit(failed)
 
 
 def _metrics_row(result: dict) -> str:
@@ -129,7 +162,11 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
               help="Write an HTML report (one page per log and index.html) into this folder.")
 @click.option("--stream", is_flag=True,
               help="Bounded memory for long logs: write the CSV and TUM files chunk by chunk (no .mat, no report).")
-@click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1),
+@click.option("--smooth", is_flag=True,
+              help="Also RTS-smooth each log from the filter's start (uses the readings after each time too: "
+                   "offline only, not with --stream); writes <log>_smoothed.mat / .csv / .tum, adds a "
+                   "`smoothed` object to --json and the smoothed trajectory to --report.")
+@click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1, max=MAX_JOBS),
               help="Run the logs in this many local worker processes (1: in this process). Output order is kept.")
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
               help="Run each log as a task on the dask.distributed scheduler at ADDRESS (e.g. tcp://127.0.0.1:8786); "
@@ -141,14 +178,17 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
 @click.option("--rosbag", "rosbag_dir", type=click.Path(path_type=Path), default=None,
               help="The same as a ROS 2 bag directory (ros2 bag play DIR); with several logs, DIR_<log>.")
 def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: str, as_json: bool,
-        covariance: str, no_write: bool, report_dir: Path | None, stream: bool, jobs: int,
+        covariance: str, no_write: bool, report_dir: Path | None, stream: bool, smooth: bool, jobs: int,
         dask_address: str | None, mcap_path: Path | None, rosbag_dir: Path | None) -> None:
     """Estimate the trajectory of each LOG; write estimates, print accuracy where there is ground truth.
 
     Writes <log>_estimated.mat (X_Est N x 8, P_Est 8 x 8 x N, t), <log>_estimated.csv (states and
     their standard deviations) and <log>_estimated.tum (TUM trajectory) on the log's 200 Hz timebase,
     and <log>_groundtruth.tum beside it where the log has ground truth (evo_ape tum
-    <log>_groundtruth.tum <log>_estimated.tum). LOG may be .mat, .csv, a ROS 1 .bag, an .mcap file
+    <log>_groundtruth.tum <log>_estimated.tum). With --smooth, also <log>_smoothed.mat / .csv / .tum:
+    the Rauch-Tung-Striebel smoothed trajectory from the same start (each row's estimate given the
+    whole log; its table row follows the filter's, and --json gets a `smoothed` object with its
+    accuracy, path_length_m and runtime_s). LOG may be .mat, .csv, a ROS 1 .bag, an .mcap file
     or a ROS 2 bag directory (CSV columns, MAT signals and bag topics mapped in the config's [input]).
     Warns once per stretch where the filter was diverging (its ToF innovations far above their
     variance for over a second; see the [health] config section), and if its covariance ever
@@ -158,26 +198,35 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     mismatch, ground truth); --json lists them in `consistency_flags`. A LOG that cannot be
     read or run gets one error line and the others still run (with --json it gets an entry
     with `error`); the exit code is then 2 (70 for an internal error).
+
+    Every file is written to a temporary file beside it and renamed into place: an interrupted
+    or failed run leaves the previous file whole. Outputs are named by the LOG's file name, so
+    two LOGs with the same name (a/task.mat, b/task.mat; x.csv, x.mat) are refused before
+    either runs. With --report, the metrics (and --json) are printed even if the report fails.
     """
-    from .config import load_config
     from .estimator.start import Start
     from .executor import make_executor
     from .jsonutil import dumps
-    from .pipeline import RunOptions, exit_code, run_logs, write_run_report
+    from .io.atomic import output_folder
+    from .io.estimates import check_distinct_outputs
+    from .pipeline import STREAM_SMOOTH_ERROR, RunOptions, exit_code, run_logs, write_run_report
 
+    if stream and smooth:
+        raise click.UsageError(STREAM_SMOOTH_ERROR)
     if stream and report_dir is not None:
         raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
     if stream and (mcap_path is not None or rosbag_dir is not None):
         raise click.UsageError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
-    config = load_config(config_path)
+    config = _load_config_checked(config_path)
     start = Start.parse(init, config)  # fail before reading any log
     remote = bool(dask_address)
     options = RunOptions(config=config, start=start, covariance=covariance,
                          out_dir=None if no_write else (Path(os.path.abspath(out_dir)) if remote else out_dir),
                          stream=stream, keep=report_dir is not None, mcap=mcap_path, rosbag=rosbag_dir,
-                         per_log_outputs=len(logs) > 1)
+                         per_log_outputs=len(logs) > 1, smooth=smooth)
     if options.out_dir is not None:
-        options.out_dir.mkdir(parents=True, exist_ok=True)
+        output_folder(options.out_dir)
+    check_distinct_outputs(logs, write_estimates=options.out_dir is not None, write_report=report_dir is not None)
     human = sys.stderr if as_json else sys.stdout
     results = []
     with make_executor(jobs, dask_address) as executor:
@@ -185,12 +234,17 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         for result in run_logs(paths, options, executor, notify=_notice):
             results.append(result)
             _print_run_result(result, human, first=sum(r.ok for r in results) == 1)
+    report_failed = False
     if report_dir is not None:
-        index = write_run_report(results, report_dir, config, notify=_notice)
-        human.write(f"report: {index}\n")
+        try:
+            index = write_run_report(results, report_dir, config, notify=_notice)
+            human.write(f"report: {index}\n")
+        except ArenalocError as exc:  # the results are not lost with the report
+            _echo_err(f"arenaloc: error: {exc}")
+            report_failed = True
     if as_json:
         click.echo(dumps([r.to_dict() for r in results]))
-    code = exit_code(results)
+    code = max(exit_code(results), 2 if report_failed else 0)
     if code:
         sys.exit(code)
 
@@ -208,26 +262,32 @@ def _print_run_result(result, human, first: bool) -> None:  # noqa: ANN001 - Run
         return
     if first:
         human.write(METRICS_HEADER + "\n")
-    human.write(_metrics_row(result.to_dict()) + "\n")
+    d = result.to_dict()
+    human.write(_metrics_row(d) + "\n")
     for flag in result.flags:
         human.write(f"  inconsistent: {flag.line()}\n")
+    if result.smoothed is not None:  # the smoother's figures under the filter's, its time in run_s
+        human.write(_metrics_row({**d, **d["smoothed"], "log": "  smoothed"}) + "\n")
     human.flush()
 
 
 @cli.command()
 @click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--estimates", "est_dir", type=click.Path(path_type=Path), default=Path("."), show_default=True,
-              help="Folder holding <log>_estimated.mat from `arenaloc run`.")
+              help="Folder holding <log>_estimated.mat from `arenaloc run` (and <log>_smoothed.mat from --smooth).")
 @click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path), default=Path("report"), show_default=True,
               help="Folder for the HTML report.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
               help="The config the estimates were made with (arena walls, ToF sensors).")
 def report(logs: tuple[Path, ...], est_dir: Path, out_dir: Path, config_path: Path | None) -> None:
-    """Rebuild the HTML report of `arenaloc run --report` from saved estimates of each LOG."""
-    from .config import load_config
+    """Rebuild the HTML report of `arenaloc run --report` from saved estimates of each LOG.
+
+    Where <log>_smoothed.mat lies beside <log>_estimated.mat (`run --smooth`), the smoothed
+    trajectory and its figures are shown beside the filter's.
+    """
     from .pipeline import report_from_estimates
 
-    config = load_config(config_path)
+    config = _load_config_checked(config_path)
     click.echo(f"report: {report_from_estimates(logs, est_dir, out_dir, config, notify=_notice)}")
 
 
@@ -249,19 +309,22 @@ def calibrate(logs: tuple[Path, ...], out_path: Path, config_path: Path | None, 
     walls and per-log heading offsets; stream rates and ToF lag. Writes a profile that keeps the
     base config's filter settings and replaces only sensor and geometry values.
     """
-    from .config import load_config
     from .jsonutil import dumps
     from .pipeline import calibrate_logs
 
-    result = calibrate_logs(logs, out_path, load_config(config_path), report_dir, notify=_warn)
+    result = calibrate_logs(logs, out_path, _load_config_checked(config_path), report_dir, notify=_warn)
     human = sys.stderr if as_json else sys.stdout
     human.write(f"profile: {result.profile}\n")
     if result.report is not None:
         human.write(f"report: {result.report}\n")
+    if result.report_error is not None:
+        _echo_err(f"arenaloc: error: {result.report_error}")
     if as_json:
         click.echo(dumps(result.to_dict()))
     else:
         _print_calibration(result.to_dict(), human)
+    if result.report_error is not None:
+        sys.exit(2)  # the figures are printed, the report is not written
 
 
 def _axis_evidence(axis: dict) -> str:
@@ -352,7 +415,7 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
               help="Write plots (history, importances, best vs default per log) and index.html into this folder.")
 @click.option("--cv", type=click.Choice(["none", "leave-one-out"]), default="none", show_default=True,
               help="Also, for each log, tune on the others (same --trials) and score the held-out log.")
-@click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1),
+@click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1, max=MAX_JOBS),
               help="Score each trial's logs in this many local worker processes (same results as 1).")
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
               help="Score each trial's logs as tasks on the dask.distributed scheduler at ADDRESS (same results).")
@@ -377,7 +440,6 @@ def tune(logs: tuple[Path, ...], trials: int, storage: str | None, study_name: s
     those within that fraction of the lowest). The study is kept in --storage as it goes: after a crash, the same command with
     --resume loses no finished trial.
     """
-    from .config import load_config
     from .executor import make_executor
     from .jsonutil import dumps
     from .pipeline import tune_logs
@@ -389,16 +451,21 @@ def tune(logs: tuple[Path, ...], trials: int, storage: str | None, study_name: s
         human.flush()
 
     with make_executor(jobs, dask_address) as executor:
-        run = tune_logs(logs, load_config(config_path), out_path, trials=trials, storage=storage,
+        run = tune_logs(logs, _load_config_checked(config_path), out_path, trials=trials, storage=storage,
                         study_name=study_name, params_path=params_path, resume=resume, report_dir=report_dir,
                         leave_one_out=cv == "leave-one-out", executor=executor, seed=seed, tolerance=tolerance,
                         robust_weight=robust_weight, progress=not as_json, notify=say,
                         on_result=lambda r: _print_tune(r, human), on_folds=lambda f: _print_folds(f, human))
-    human.write(f"tuned config: {run.output}\n")
+    if run.output is not None:
+        human.write(f"tuned config: {run.output}\n")
     if run.report is not None:
         human.write(f"report: {run.report}\n")
+    if run.error is not None:
+        _echo_err(f"arenaloc: error: {run.error}")
     if as_json:
         click.echo(dumps(run.to_dict()))
+    if run.error is not None:
+        sys.exit(2)  # the study is in the storage and the result printed; an output is missing
 
 
 def _print_tune(result, out) -> None:  # noqa: ANN001 - TuneResult, text stream
@@ -437,7 +504,7 @@ def _print_folds(folds: list, out) -> None:  # noqa: ANN001 - text stream
 @cli.command()
 @click.option("--data", "data_dir", type=click.Path(path_type=Path), default=None,
               help="Folder of real logs (*.mat) to time as well [default: $ARENALOC_DATA or ../shared/data].")
-@click.option("--repeats", default=5, show_default=True, help="Timed repeats of the compiled runner per log (median).")
+@click.option("--repeats", default=5, show_default=True, type=click.IntRange(min=1), help="Timed repeats of the compiled runner per log (median).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object to stdout (text goes to stderr).")
 @click.option("--faults", is_flag=True, help="Instead: position RMSE of each real task log clean and with faults injected.")
 @click.option("--long-hours", default=1.0, show_default=True,
@@ -612,8 +679,25 @@ def _guard_option_values(group: click.Group) -> None:
 _guard_option_values(cli)
 
 
+def _terminated(signum: int, frame: object) -> None:
+    raise Terminated(signum)
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised where the program was, so that outputs being written are abandoned cleanly
+    (temporary files removed, previous files kept) and worker processes stopped."""
+
+
 def main() -> None:
     """Entry point: run the CLI, turning known errors into one line on stderr."""
+    import signal
+    import warnings
+
+    signal.signal(signal.SIGTERM, _terminated)
+    if not os.environ.get("ARENALOC_DEBUG"):
+        # numpy's "invalid value encountered in ..." lines say nothing a user can act on: every
+        # degradation of the input is one "arenaloc: warning" line from check_log.
+        warnings.simplefilter("ignore", RuntimeWarning)
     try:
         cli.main(standalone_mode=False)
     except click.exceptions.Abort:
@@ -629,10 +713,16 @@ def main() -> None:
     except KeyboardInterrupt:
         _echo_err("arenaloc: interrupted")
         sys.exit(130)
+    except Terminated:
+        _echo_err("arenaloc: terminated")
+        sys.exit(143)
     except Exception as exc:  # noqa: BLE001 - the contract is: no traceback for users
         if os.environ.get("ARENALOC_DEBUG"):
             raise
-        _echo_err(f"arenaloc: internal error: {type(exc).__name__}: {exc} (set ARENALOC_DEBUG=1 for a traceback)")
+        # Name what the command was given: a bug met on one of its files is found again with it.
+        given = " ".join(sys.argv[1:])
+        _echo_err(f"arenaloc: internal error: in `arenaloc {given}`: {type(exc).__name__}: {exc} "
+                  "(set ARENALOC_DEBUG=1 for a traceback)")
         sys.exit(70)
 
 
