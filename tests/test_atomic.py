@@ -89,6 +89,11 @@ def test_file_size_limit_keeps_the_previous_estimate_and_names_it(tmp_path):
     def small_files() -> None:
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
+    # Compile (and cache) the filter first: numba's cache files are outputs too, and on a fresh
+    # clone their first write would meet the limit before the estimate's does.
+    warm = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(log_path("task1_1")), "--no-write", "--json"],
+                          capture_output=True, text=True, timeout=600)
+    assert warm.returncode == 0, warm.stderr
     proc = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(log_path("task1_1")), "-o", str(out), "--json"],
                           capture_output=True, text=True, timeout=600, preexec_fn=small_files)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
