@@ -26,11 +26,13 @@ from collections import Counter
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import IO, Protocol
+from json.encoder import encode_basestring_ascii as _quote
+from typing import IO, Protocol, runtime_checkable
 
 import numpy as np
 
 from ..config import EstimatorConfig
+from ..errors import ArenalocError
 from ..estimator.common import initial_covariance
 from ..estimator.filter import Estimator
 from ..estimator.history import Arrival, LateTolerantEstimator, Reading
@@ -68,6 +70,11 @@ class LiveOptions:
     start : tuple of 4 floats or None
         Start pose ``(x_m, y_m, yaw_rad, frame_yaw_offset_rad)``; None waits for the stream's
         ``pose`` message.
+    lag_s : float
+        Emit, after each reading, the pose this many seconds behind the newest reading (the state
+        after the last reading at or before that time) instead of the newest pose: late readings
+        up to ``lag_s`` are then already in every emitted pose; 0 emits the newest. At most
+        ``history_s``; not with ``rate_hz``.
     max_jump_s : float
         A reading further than this ahead of the newest one is not applied (``time jump``): one
         corrupted timestamp would otherwise move the filter's clock so far that every later
@@ -81,6 +88,13 @@ class LiveOptions:
     poll_s: float = 0.05
     start: tuple[float, float, float, float] | None = None
     max_jump_s: float = 10.0
+    lag_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.lag_s <= self.history_s:
+            raise ArenalocError(f"--lag {self.lag_s:g}: must be between 0 and --history ({self.history_s:g} s)")
+        if self.lag_s > 0 and self.rate_hz is not None:
+            raise ArenalocError("--lag and --rate cannot be combined: a lagged pose is emitted per reading")
 
 
 @dataclass(frozen=True)
@@ -132,6 +146,14 @@ class Sink(Protocol):
         """Push buffered records out."""
 
 
+@runtime_checkable
+class LineSink(Sink, Protocol):
+    """A sink of JSON text: also takes a record already serialized, one line with its newline."""
+
+    def write_line(self, line: str) -> None:
+        """Send (or buffer) one serialized record."""
+
+
 class JsonLinesSink:
     """One JSON object per line on a text stream (standard output by default)."""
 
@@ -141,6 +163,10 @@ class JsonLinesSink:
     def write(self, record: dict) -> None:
         """Write one line (buffered until :meth:`flush`, called after every batch of lines)."""
         self._stream.write(_json_line(record))
+
+    def write_line(self, line: str) -> None:
+        """Write one serialized record (a line)."""
+        self._stream.write(line)
 
     def flush(self) -> None:
         """Flush the stream."""
@@ -158,13 +184,39 @@ class UdpSink:
 
     def write(self, record: dict) -> None:
         """Send one datagram (a full receive buffer drops it, as UDP does)."""
+        self.write_line(_json_line(record))
+
+    def write_line(self, line: str) -> None:
+        """Send one serialized record as a datagram (dropped if the receive buffer is full)."""
         try:
-            self._sock.sendto(_json_line(record).encode(), self._addr)
+            self._sock.sendto(line.encode(), self._addr)
         except OSError:
             pass
 
     def flush(self) -> None:
         """Nothing buffered: every record is its own datagram."""
+
+
+class FoxgloveSink:
+    """Poses to a Foxglove WebSocket server on ``ws://HOST:PORT`` (channel ``/arenaloc/pose``;
+    see :mod:`arenaloc.io.foxglove_live`); other records are not sent. :meth:`close` stops it."""
+
+    def __init__(self, host: str, port: int) -> None:
+        from ..io.foxglove_live import FoxgloveServer
+
+        self.server = FoxgloveServer(host, port)
+
+    def write(self, record: dict) -> None:
+        """Publish a pose record to the subscribed clients."""
+        if record.get("type") == "pose":
+            self.server.publish_pose(record["t_s"], record["x_m"], record["y_m"], record["yaw_rad"])
+
+    def flush(self) -> None:
+        """Nothing buffered: the server sends each pose as it is published."""
+
+    def close(self) -> None:
+        """Stop the server."""
+        self.server.close()
 
 
 class ListSink:
@@ -179,6 +231,33 @@ class ListSink:
 
     def flush(self) -> None:
         """Nothing to flush."""
+
+
+def _wrapped_state(x: np.ndarray) -> list[float]:
+    """The 8 reported states as floats, yaw wrapped to (-pi, pi]."""
+    state = x[:N_STATES].tolist()
+    state[YAW] = (state[YAW] + math.pi) % (2 * math.pi) - math.pi
+    return state
+
+
+def _pose_line(t_s: float, state: list[float], pose_cov: list[float], diverging: bool, reading: str,
+               verdict: str, arrival: str) -> str | None:
+    """The pose record's JSON line, exactly as ``json.dumps`` writes the record's dict, built by
+    formatting (the dict and ``json.dumps`` were a third of the live loop's time per line); None
+    when a number is not finite (then the dict goes through :func:`_json_line`, giving null).
+
+    ``repr`` of a finite float is a valid JSON number and what ``json.dumps`` writes; of a
+    non-finite one it is ``nan``/``inf``, hence the check for the letter n.
+    """
+    numbers = list(map(repr, state))
+    nums = ", ".join(numbers)
+    cov = ", ".join(map(repr, pose_cov))
+    t = repr(t_s)
+    if "n" in nums or "n" in cov or "n" in t:
+        return None
+    return (f'{{"type": "pose", "t_s": {t}, "x_m": {numbers[0]}, "y_m": {numbers[3]}, "yaw_rad": {numbers[YAW]}, '
+            f'"state": [{nums}], "pose_cov": [{cov}], "diverging": {"true" if diverging else "false"}, '
+            f'"reading": {_quote(reading)}, "verdict": {_quote(verdict)}, "arrival": {_quote(arrival)}}}\n')
 
 
 def _json_line(record: dict) -> str:
@@ -270,12 +349,16 @@ class LiveLocalizer:
     sinks : sequence of Sink
         Where pose and health records go.
     recorder : Recorder or None
-        Records every valid message and emitted estimate.
+        Records every valid message, and the estimate after every applied reading (rewritten
+        from a late reading's time on when it rewinds the filter).
     """
 
     def __init__(self, config: EstimatorConfig, options: LiveOptions = LiveOptions(),
                  sinks: Sequence[Sink] = (), recorder: Recorder | None = None) -> None:
         self.config, self.options, self.sinks, self.recorder = config, options, list(sinks), recorder
+        # Sinks that send JSON text take the pose line built without a dict (see _pose_line).
+        self._line_sinks = [s for s in self.sinks if isinstance(s, LineSink)]
+        self._record_sinks = [s for s in self.sinks if not isinstance(s, LineSink)]
         self._tof_index = {s.stream: i for i, s in enumerate(config.tof.sensors)}
         self.filter: LateTolerantEstimator | None = None
         self._latest: tuple | None = None
@@ -287,6 +370,8 @@ class LiveLocalizer:
         self._newest_wall: float | None = None
         self._next_rate_s: float | None = None
         self._pending_pose: tuple[float, ...] | None = None
+        self._lagged_t = -math.inf  # time of the last pose emitted with --lag
+        self._rewinding_from: float | None = None  # set while a rewind's first row is not recorded yet
         if options.start is not None:
             self._start(None, options.start)
 
@@ -328,7 +413,14 @@ class LiveLocalizer:
         if reading.t_s > max(self.filter.newest_s, self.filter.estimator.t_s) + self.options.max_jump_s:
             c.not_applied[TIME_JUMP] += 1
             return
-        outcome = self.filter.add(reading)
+        rec = self.recorder
+        if rec is None:
+            outcome = self.filter.add(reading)
+        else:
+            self._rewinding_from = reading.t_s
+            outcome = self.filter.add(reading, self._record_replayed)
+            if outcome.arrival is Arrival.IN_ORDER and self.options.rate_hz is not None:
+                self._record(reading.t_s)
         if outcome.arrival is Arrival.TOO_LATE:
             c.not_applied[outcome.arrival.value] += 1
             return
@@ -336,16 +428,46 @@ class LiveLocalizer:
             c.rewinds += 1
             c.replayed += outcome.replayed
         verdict = REASON_NAMES[outcome.diagnostic.reason] if outcome.diagnostic is not None else "accepted"
-        per = c.verdicts.setdefault(parsed.kind, Counter())
+        per = c.verdicts.get(parsed.kind)
+        if per is None:
+            per = c.verdicts[parsed.kind] = Counter()
         per[verdict] += 1
         est = self.filter.estimator
         for event in est.health_events:
             self._emit({"type": "health", "event": event.reason_name, "t_s": event.t_s, "mean_nis": event.z})
         self._newest_wall = arrival_s
-        if self.options.rate_hz is None:
-            t = self.filter.newest_s
-            self._publish(t, parsed.kind, verdict, outcome.arrival.value)
+        if self.options.lag_s > 0:
+            self._publish_lagged(parsed.kind, verdict, outcome.arrival.value, rec is not None and outcome.arrival is Arrival.IN_ORDER)
             self._unflushed.append(arrival_s)
+        elif self.options.rate_hz is None:
+            t = self.filter.newest_s
+            # A rewind recorded its rows while replaying; an in-order reading's row is this pose.
+            record = rec is not None and outcome.arrival is Arrival.IN_ORDER
+            self._publish(t, parsed.kind, verdict, outcome.arrival.value, record)
+            self._unflushed.append(arrival_s)
+
+    def _publish_lagged(self, reading: str, verdict: str, arrival: str, record: bool) -> None:
+        """Emit the pose ``lag_s`` behind the newest reading, once per new time (``--lag``)."""
+        if record:
+            self._record(self.filter.newest_s)
+        found = self.filter.state_after(self.filter.newest_s - self.options.lag_s)
+        if found is None or found[0] <= self._lagged_t:
+            return
+        self._lagged_t, snap = found
+        self._publish(self._lagged_t, reading, verdict, arrival, at=(snap.x, snap.P))
+
+    def _record_replayed(self, r: Reading) -> None:
+        """During a rewind, after each re-applied reading: replace the recorded trajectory from
+        the late reading's time on (first call) and record the state after ``r``."""
+        if self._rewinding_from is not None:
+            self.recorder.drop_estimates_from(self._rewinding_from)
+            self._rewinding_from = None
+        self._record(r.t_s)
+
+    def _record(self, t_s: float) -> None:
+        """Record the filter's estimate at ``t_s`` (the time of the reading just applied)."""
+        x, P = self.filter.estimator.state_at(t_s)
+        self.recorder.add_estimate(t_s, _wrapped_state(x), P.diagonal()[:N_STATES])
 
     def _reading(self, m: Message) -> Reading | None:
         """The filter's event for a message; None for kinds the filter does not use."""
@@ -357,21 +479,35 @@ class LiveLocalizer:
             return Reading(m.t_s, TOF, sensor, tuple(m.values))  # type: ignore[arg-type]
         return None
 
-    def _publish(self, t_s: float, reading: str, verdict: str, arrival: str) -> None:
+    def _publish(self, t_s: float, reading: str, verdict: str, arrival: str, record: bool = False,
+                 at: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Emit the pose at ``t_s`` (the filter's, or the state ``at``) to the sinks and
+        :attr:`latest` (and the recording, if ``record``)."""
         est = self.filter.estimator
-        x, P = est.state_at(t_s)
-        state = x[:N_STATES].tolist()
-        state[YAW] = (state[YAW] + math.pi) % (2 * math.pi) - math.pi
+        x, P = est.state_at(t_s) if at is None else at
+        state = _wrapped_state(x)
         diverging = est.diverging
         # One reference assignment: a reader of `latest` on another thread sees this pose or the last.
         self._latest = (t_s, state, P, diverging, reading, verdict, arrival)
         self._counts.poses += 1
-        if self.recorder is not None:
+        if record:
             self.recorder.add_estimate(t_s, state, P.diagonal()[:N_STATES])
-        if self.sinks:
-            self._emit({"type": "pose", "t_s": t_s, "x_m": state[0], "y_m": state[3], "yaw_rad": state[YAW],
-                        "state": state, "pose_cov": P.ravel()[_POSE_COV].tolist(), "diverging": diverging,
-                        "reading": reading, "verdict": verdict, "arrival": arrival})
+        if not self.sinks:
+            return
+        pose_cov = P.ravel()[_POSE_COV].tolist()
+        line = _pose_line(t_s, state, pose_cov, diverging, reading, verdict, arrival) if self._line_sinks else None
+        record = None
+        if line is None or self._record_sinks:
+            record = {"type": "pose", "t_s": t_s, "x_m": state[0], "y_m": state[3], "yaw_rad": state[YAW],
+                      "state": state, "pose_cov": pose_cov, "diverging": diverging,
+                      "reading": reading, "verdict": verdict, "arrival": arrival}
+        for sink in self._line_sinks:
+            if line is not None:
+                sink.write_line(line)
+            else:
+                sink.write(record)
+        for sink in self._record_sinks:
+            sink.write(record)
 
     @property
     def latest(self) -> Pose | None:
