@@ -277,3 +277,24 @@ def test_mat_signal_time_backwards_and_different_timebases(tmp_path):
 
     log = load_log(tmp_path / "two.mat")
     assert any("different time vectors" in w for w in check_log(log))
+
+
+def test_save_rows_writes_what_savetxt_writes():
+    """The block writer behind the estimate CSV/TUM files is byte for byte np.savetxt (nan, inf,
+    -0.0, constant zero columns, more rows than one block, no rows)."""
+    import io as _io
+
+    from arenaloc.io.estimates import _ROWS_PER_BLOCK, save_rows
+
+    rng = np.random.default_rng(3)
+    big = rng.normal(size=(_ROWS_PER_BLOCK + 7, 9)) * 10.0 ** rng.integers(-12, 12, size=(_ROWS_PER_BLOCK + 7, 9))
+    big[:, 4] = 0.0
+    big[5, 2] = -0.0
+    odd = np.array([[np.nan, -0.0, 0.0, np.inf, -np.inf, 1e300, 5e-324, 1.0]])
+    for rows in (big, odd, np.zeros((3, 8)), np.zeros((0, 8))):
+        for fmt, delimiter, header in (("%.9g", ",", "a,b"), ("%.9f", " ", None)):
+            want = _io.StringIO()
+            np.savetxt(want, rows, fmt=fmt, delimiter=delimiter, **({"header": header, "comments": ""} if header else {}))
+            got = _io.StringIO()
+            save_rows(got, rows, fmt, delimiter, header)
+            assert got.getvalue() == want.getvalue()
