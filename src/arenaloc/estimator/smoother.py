@@ -79,14 +79,15 @@ from numba import njit
 from ..config import EstimatorConfig
 from ..log import SensorLog
 from . import models
-from .batch import (Estimate, Events, _check_covariance, apply_event, best_start, diagnostics_dict, events_from_log,
-                    start_covariance)
+from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, apply_event, best_start,
+                    diagnostics_dict, events_from_log, start_covariance)
 from .common import Diagnostic
 from .filter import Estimator
-from .kernels import MAX_PREDICT_S
+from .kernels import DIAG_HEADROOM, MAX_PREDICT_S, _decay, state_at, step
 from .reference import ReferenceEstimator
 from .start import Start, as_start
-from .state import COVARIANCE_REPAIRED, FRAME_YAW, HEALTH, N_FILTER, N_STATES, REINITIALISED, YAW
+from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
+                    YAW_RATE)
 
 #: Nodes per checkpointed chunk: about 3.4 kB each while a chunk is smoothed (70 MB at the
 #: default); a log with fewer nodes is recorded in one pass (at 200 readings' times per second,
@@ -331,6 +332,13 @@ class _DiagnosticRows:
             self._block[self._n] = (d.t_s, d.kind, d.sensor, d.z, d.h, d.S, d.reason)
             self._n += 1
 
+    def add_block(self, rows: np.ndarray) -> None:
+        """Append rows (M, 7) already in that form (a compiled pass's diagnostics buffer)."""
+        if self._n:
+            self._blocks.append(self._block[:self._n])
+            self._block, self._n = np.empty_like(self._block), 0
+        self._blocks.append(rows)
+
     def as_dict(self) -> dict[str, np.ndarray]:
         """The rows as :attr:`Estimate.diagnostics` names them (the blocks are let go first)."""
         blocks = self._blocks + [self._block[:self._n]]
@@ -409,6 +417,145 @@ def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Node
         _after_reading(est, diag_out)
 
 
+# ---------------------------------------------------------------------------- compiled forward recording
+#: A covariance repair's diagnostic row (kind, reason) as the float buffer holds it.
+_HEALTH_ROW, _REPAIRED_ROW = float(HEALTH), float(COVARIANCE_REPAIRED)
+
+@njit(cache=True)
+def transition_into(F, dt, p):
+    """``F`` of :func:`models.process_model` over ``dt`` (capped as the filter's predict caps it) into ``F``.
+
+    ``p`` is the filter's parameter record (:func:`arenaloc.estimator.kernels.model_record`): the
+    same decay factors as the prediction, so the smoother's ``F`` is the filter's.
+    """
+    dt = min(max(dt, 0.0), MAX_PREDICT_S)
+    ev, ea = _decay(dt, p)
+    F[:, :] = 0.0
+    for b in (X, Y):
+        F[b, b] = 1.0
+        F[b, b + 1] = dt
+        F[b, b + 2] = 0.5 * dt * dt
+        F[b + 1, b + 1] = ev
+        F[b + 1, b + 2] = dt
+        F[b + 2, b + 2] = ea
+    F[YAW, YAW] = 1.0
+    F[YAW, YAW_RATE] = dt
+    F[YAW_RATE, YAW_RATE] = 1.0
+    F[FRAME_YAW, FRAME_YAW] = 1.0
+    F[GYRO_BIAS, GYRO_BIAS] = 1.0
+
+
+@njit(cache=True)
+def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, row_node, on_node, r0, r1,
+                 state, model, start, stop, record, xf, Pf, xp, Pp, F, linked, x_row, P_row, F_row, diag,
+                 i, j, r, off, n, started):
+    """:func:`record_chunk` as one compiled loop: the filter memory ``state`` over nodes ``i .. stop - 1``.
+
+    Per node ``i`` (chunk slot ``i - start``): the prediction to its time before its readings
+    (:func:`~arenaloc.estimator.kernels.state_at`), each reading by
+    :func:`~arenaloc.estimator.kernels.step`, the filtered moments after them, ``F`` from the
+    previous node, the chain broken by a ``COVARIANCE_REPAIRED`` row; per row of ``r0 .. r1 - 1``
+    after the node and off its time, the prediction to the row and ``F`` on to the next node.
+    With ``record`` False only the readings are applied (a checkpointed run's first pass).
+
+    Resumable: returns ``(i, j, r, off, n, started)``, stopping early after a reading when the
+    filter asks for a re-initialisation or ``diag`` has fewer than ``DIAG_HEADROOM`` rows left
+    (``started``: node ``i``'s prediction is recorded, event ``j`` is the next to apply);
+    ``i == stop`` when done.
+    """
+    f = state[0]
+    p = model[0]
+    n_nodes = node_t.shape[0]
+    while i < stop:
+        c = i - start
+        if not started:
+            if record:
+                if i == 0:
+                    xp[c, :] = f.x
+                    Pp[c, :, :] = f.P
+                    transition_into(F[c], 0.0, p)
+                    linked[c] = False
+                else:
+                    state_at(state, model, node_t[i], xp[c], Pp[c])
+                    transition_into(F[c], node_t[i] - node_t[i - 1], p)
+                    linked[c] = True
+            j = first_event[i]
+            started = True
+        while j < first_event[i + 1]:
+            n0 = n
+            n = step(state, model, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2],
+                     ev_v[j, 3], diag, n)
+            j += 1
+            if record:
+                for k in range(n0, n):
+                    if diag[k, 1] == _HEALTH_ROW and diag[k, 6] == _REPAIRED_ROW:
+                        linked[c] = False
+            if f.reinit_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM:
+                return i, j, r, off, n, started
+        if record:
+            xf[c, :] = f.x
+            Pf[c, :, :] = f.P
+            while r < r1 and row_node[r] == i:
+                if not on_node[r - r0]:
+                    state_at(state, model, rows_t[r], x_row[off], P_row[off])
+                    transition_into(F_row[off], node_t[i + 1] - rows_t[r] if i + 1 < n_nodes else 0.0, p)
+                    off += 1
+                r += 1
+        i += 1
+        started = False
+    return i, j, r, off, n, started
+
+
+def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.ndarray, start: int, stop: int,
+                     diag_out: _DiagnosticRows | None, record: bool = True) -> ChunkRecord | None:
+    """:func:`record_chunk` for the compiled :class:`Estimator` by :func:`record_nodes`, returning to
+    Python only to serve a re-initialisation (which breaks the chain) or to make room for diagnostics.
+
+    With ``diag_out`` every diagnostic row the readings write is added to it (as
+    :func:`~arenaloc.estimator.batch.run_estimator` keeps them); without, they are written to a
+    scratch buffer only to spot covariance repairs. ``record`` False: advance only (returns None).
+    """
+    n = stop - start + 1  # and the slot for the next chunk's first node
+    r0, r1 = (int(v) for v in np.searchsorted(nodes.row_node, [start, stop]))
+    on_node = rows_t[r0:r1] == nodes.t_s[nodes.row_node[r0:r1]]
+    if record:
+        xf, Pf = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
+        xp, Pp = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
+        F, linked = np.zeros((n, N_FILTER, N_FILTER)), np.zeros(n, dtype=bool)
+        n_off = int(np.count_nonzero(~on_node))
+        x_row, P_row = np.empty((n_off, N_FILTER)), np.empty((n_off, N_FILTER, N_FILTER))
+        F_row = np.empty((n_off, N_FILTER, N_FILTER))
+    else:
+        xf, Pf, xp, Pp, F = (np.empty((1,) + (N_FILTER,) * d) for d in (1, 2, 1, 2, 2))
+        linked = np.zeros(1, dtype=bool)
+        x_row, P_row, F_row = np.empty((0, N_FILTER)), np.empty((0, N_FILTER, N_FILTER)), np.empty((0, N_FILTER, N_FILTER))
+    j0, j1 = int(nodes.first_event[start]), int(nodes.first_event[stop])
+    diag = (_diagnostics_buffer(events.kind[j0:j1]) if diag_out is not None
+            else np.empty((4096 + DIAG_HEADROOM, 7)))
+    i, j, r, off, k, started = start, j0, r0, 0, 0, False
+    while True:
+        i, j, r, off, k, started = record_nodes(
+            events.t_s, events.kind, events.sensor, events.values, nodes.t_s, nodes.first_event, rows_t,
+            nodes.row_node, on_node, r0, r1, est._state, est._model, start, stop, record, xf, Pf, xp, Pp, F,
+            linked, x_row, P_row, F_row, diag, i, j, r, off, k, started)
+        if est.reinitialise_requested:
+            k_before = k
+            k = est.reinitialise_now(diag, k, float(events.t_s[j - 1]))
+            if record and k > k_before:
+                linked[i - start] = False
+        if k > diag.shape[0] - DIAG_HEADROOM or i >= stop:
+            if diag_out is not None:
+                diag_out.add_block(diag[:k].copy())
+            k = 0
+        if i >= stop:
+            break
+    if not record:
+        return None
+    rows = np.arange(r0, r1)
+    return ChunkRecord(start, xf, Pf, xp, Pp, F, linked, rows, nodes.row_node[rows] - start, on_node,
+                       x_row, P_row, F_row)
+
+
 # ---------------------------------------------------------------------------- the smoother
 @dataclass(frozen=True)
 class SmootherTiming:
@@ -468,10 +615,14 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     records: dict[int, ChunkRecord] = {}
     for c in range(len(bounds) - 1):
         if len(bounds) == 2:  # one chunk: record it now, no second pass
-            records[0] = record_chunk(est, events, nodes, rows_t, 0, bounds[1], transition, diag_rows)
+            records[0] = (record_chunk(est, events, nodes, rows_t, 0, bounds[1], transition, diag_rows) if reference
+                          else _record_compiled(est, events, nodes, rows_t, 0, bounds[1], diag_rows))
         else:
             checkpoints.append(copy.deepcopy(est))
-            _skip_chunk(est, events, nodes, bounds[c], bounds[c + 1], diag_rows)
+            if reference:
+                _skip_chunk(est, events, nodes, bounds[c], bounds[c + 1], diag_rows)
+            else:
+                _record_compiled(est, events, nodes, rows_t, bounds[c], bounds[c + 1], diag_rows, record=False)
     forward += time.perf_counter() - t_fwd
 
     n_rows = rows_t.size
@@ -482,8 +633,12 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, F, linked)
     for c in range(len(bounds) - 2, -1, -1):
         t_fwd = time.perf_counter()
-        rec = records.pop(c) if c in records else record_chunk(checkpoints[c], events, nodes, rows_t, bounds[c],
-                                                               bounds[c + 1], transition)
+        if c in records:
+            rec = records.pop(c)
+        elif reference:
+            rec = record_chunk(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1], transition)
+        else:
+            rec = _record_compiled(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1], None)
         forward += time.perf_counter() - t_fwd
         t_bwd = time.perf_counter()
         carry = _smooth_chunk(rec, carry, X, frame, P_out, mode)
