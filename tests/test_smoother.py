@@ -8,7 +8,9 @@ import pytest
 from arenaloc.config import default_config
 from arenaloc.estimator.batch import best_start, events_from_log, run_estimator
 from arenaloc.estimator.filter import Estimator
-from arenaloc.estimator.smoother import _Transitions, nodes_of, record_chunk, rts_backward, rts_rows, smooth
+from arenaloc.estimator.models import process_model
+from arenaloc.estimator.smoother import (_record_compiled, _Transitions, nodes_of, record_chunk, rts_backward, rts_chunk,
+                                        rts_rows, smooth, transition_into)
 from arenaloc.estimator.state import N_FILTER
 from arenaloc.evaluation.metrics import accuracy
 
@@ -173,6 +175,71 @@ def test_forward_recording_is_the_filter(task2_1):
     not_yaw = [0, 1, 2, 3, 4, 5, 7]
     assert np.max(np.abs(X[:, not_yaw] - filtered.X[:, not_yaw])) < 1e-9
     assert np.max(np.abs(np.angle(np.exp(1j * (X[:, 6] - filtered.X[:, 6]))))) < 1e-9
+
+
+@needs_data
+def test_compiled_recorder_is_the_python_recorder(task2_1):
+    """The compiled forward loop records what the Python recorder (the reference path) does."""
+    log, cfg, start, filtered, _ = task2_1
+    events = events_from_log(log, cfg)
+    rows_t = filtered.clock_s
+    nodes = nodes_of(events, rows_t)
+
+    def fresh():
+        return Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
+
+    python = record_chunk(fresh(), events, nodes, rows_t, 0, len(nodes), _Transitions(cfg))
+    compiled = _record_compiled(fresh(), events, nodes, rows_t, 0, len(nodes), None)
+    for name in ("xf", "Pf", "xp", "Pp", "F", "x_row", "P_row", "F_row"):
+        a, b = getattr(python, name), getattr(compiled, name)
+        assert a.shape == b.shape and a.size > 0
+        assert np.max(np.abs(a - b)) < 1e-9, name
+    for name in ("linked", "rows", "row_node", "on_node"):
+        assert np.array_equal(getattr(python, name), getattr(compiled, name)), name
+
+
+@pytest.mark.parametrize("mode", [0, 1, 2])
+@needs_data
+def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
+    """:func:`rts_chunk` (per-node factor, information-vector means) equals the two-step backward pass."""
+    log, cfg, start, filtered, _ = task2_1
+    events = events_from_log(log, cfg)
+    rows_t = filtered.clock_s
+    nodes = nodes_of(events, rows_t)
+    est = Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
+    rec = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
+    node = rec.row_node[~rec.on_node]
+
+    def ends():
+        xs, Ps = np.empty_like(rec.xf), np.empty_like(rec.Pf)
+        xs[-2:], Ps[-2:] = rec.xf[-2], rec.Pf[-2]
+        return xs, Ps
+
+    xs, Ps = ends()
+    rts_backward(rec.xf, rec.Pf, rec.xp, rec.Pp, rec.F, rec.linked, xs, Ps)
+    xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
+    rts_rows(node, rec.x_row, rec.P_row, rec.F_row, xs, Ps, rec.xp, rec.Pp, rec.linked, xo, Po)
+    xs2, Ps2 = ends()
+    xo2, Po2 = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
+    rts_chunk(rec.xf, rec.Pf, rec.xp, rec.Pp, rec.F, rec.linked, xs2, Ps2, node, rec.x_row, rec.P_row, rec.F_row,
+              xo2, Po2, mode)
+    assert np.max(np.abs(xs2 - xs)) < 1e-9 and np.max(np.abs(xo2 - xo)) < 1e-9
+    if mode:
+        assert np.max(np.abs(Ps2 - Ps)) < 1e-9
+        assert np.max(np.abs(Po2[:, :8, :8] - Po[:, :8, :8])) < 1e-9
+
+
+def test_compiled_transition_is_the_process_model():
+    cfg = default_config()
+    est = Estimator(cfg, 0.0, [0.5, 0.5, 0.0])
+    p = cfg.process
+    F = np.empty((N, N))
+    for dt in (0.0, 0.005, 0.1, 3.0, 1e9):
+        transition_into(F, dt, est._model[0])
+        capped = min(dt, 60.0)
+        expected = process_model(capped, p.velocity_damping_tau_s, p.accel_damping_tau_s, p.jerk_psd_m2ps5,
+                                 p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps)[0]
+        assert np.max(np.abs(F - expected)) < 1e-15
 
 
 @needs_data

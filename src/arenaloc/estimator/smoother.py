@@ -83,7 +83,7 @@ from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, ap
                     diagnostics_dict, events_from_log, start_covariance)
 from .common import Diagnostic
 from .filter import Estimator
-from .kernels import DIAG_HEADROOM, MAX_PREDICT_S, _decay, state_at, step
+from .kernels import DIAG_HEADROOM, MAX_PREDICT_S, _decay, advance, state_at, step
 from .reference import ReferenceEstimator
 from .start import Start, as_start
 from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
@@ -112,50 +112,8 @@ def smoother_gain(P_from, F, P_pred, C, M):
     positive-definite on those states). A state with ``P_pred[j, j] == 0`` is known exactly
     (a frame yaw started exactly known): its column of ``C`` is zero.
     """
-    n = P_from.shape[0]
-    # B = F P_from (= (P_from F^T)^T, P_from being symmetric) into C's transpose; F is sparse.
-    for i in range(n):
-        for j in range(n):
-            C[j, i] = 0.0
-        for k in range(n):
-            f = F[i, k]
-            if f != 0.0:
-                for j in range(n):
-                    C[j, i] += f * P_from[k, j]
-    # Cholesky factor L of P_pred (lower triangle of M), deterministic states as unit rows.
-    for i in range(n):
-        active_i = P_pred[i, i] > 0.0
-        for j in range(i + 1):
-            if not (active_i and P_pred[j, j] > 0.0):
-                M[i, j] = 1.0 if i == j else 0.0
-                continue
-            acc = P_pred[i, j]
-            for k in range(j):
-                acc -= M[i, k] * M[j, k]
-            if i == j:
-                # A pivot lost to rounding: an infinite one decouples that state (its column of C is 0).
-                M[i, i] = math.sqrt(acc) if acc > 0.0 else math.inf
-            else:
-                M[i, j] = acc / M[j, j]
-        if not active_i:
-            for j in range(n):
-                C[j, i] = 0.0
-    # Solve L L^T Y = B column by column of B (= row by row of C).
-    for r in range(n):
-        for i in range(n):  # forward: L w = b
-            acc = C[r, i]
-            for k in range(i):
-                acc -= M[i, k] * C[r, k]
-            C[r, i] = acc / M[i, i]
-        for i in range(n - 1, -1, -1):  # back: L^T y = w
-            acc = C[r, i]
-            for k in range(i + 1, n):
-                acc -= M[k, i] * C[r, k]
-            C[r, i] = acc / M[i, i]
-    for i in range(n):
-        if not P_pred[i, i] > 0.0:
-            for r in range(n):
-                C[r, i] = 0.0
+    masked_cholesky(P_pred, M)
+    _gain_from_factor(P_from, F, P_pred, M, C)
 
 
 @njit(cache=True)
@@ -170,23 +128,7 @@ def smoothing_step(x_from, P_from, C, xs_next, Ps_next, xp_next, Pp_next, x_out,
                 d = _wrap(d)
             acc += C[i, k] * d
         x_out[i] = x_from[i] + acc
-    # W = (Ps_next - Pp_next) C^T, column j of it row j of W (so the loops run along rows).
-    for j in range(n):
-        for k in range(n):
-            W[j, k] = 0.0
-        for m in range(n):
-            c = C[j, m]
-            if c != 0.0:
-                for k in range(n):
-                    W[j, k] += (Ps_next[m, k] - Pp_next[m, k]) * c
-    for i in range(n):  # P_out = P_from + C W^T, symmetric: the lower triangle mirrored
-        for j in range(i + 1):
-            acc = 0.0
-            for k in range(n):
-                acc += C[i, k] * W[j, k]
-            v = 0.5 * (P_from[i, j] + P_from[j, i]) + acc
-            P_out[i, j] = v
-            P_out[j, i] = v
+    _covariance_step(P_from, C, Ps_next, Pp_next, P_out, W, n)
 
 
 @njit(cache=True)
@@ -230,6 +172,164 @@ def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
         else:
             x_out[r, :] = x_row[r]
             P_out[r, :, :] = P_row[r]
+
+
+@njit(cache=True)
+def masked_cholesky(P_pred, M):
+    """Cholesky factor of ``P_pred`` into the lower triangle of ``M``, as :func:`smoother_gain` forms it:
+    a state with ``P_pred[j, j]`` not positive gets a unit row (it is known exactly), a pivot lost
+    to rounding an infinite one (that state decouples)."""
+    n = P_pred.shape[0]
+    for i in range(n):
+        active_i = P_pred[i, i] > 0.0
+        for j in range(i + 1):
+            if not (active_i and P_pred[j, j] > 0.0):
+                M[i, j] = 1.0 if i == j else 0.0
+                continue
+            acc = P_pred[i, j]
+            for k in range(j):
+                acc -= M[i, k] * M[j, k]
+            if i == j:
+                M[i, i] = math.sqrt(acc) if acc > 0.0 else math.inf
+            else:
+                M[i, j] = acc / M[j, j]
+
+
+@njit(cache=True)
+def _information_vector(M, P_pred, xs_next, xp_next, lam):
+    """``lam = P_pred^-1 (xs_next - xp_next)`` (angles wrapped) by the factor ``M``, zero at exactly known states.
+
+    The RTS mean step is then ``x_from + P_from F^T lam``: ``C d`` without forming the gain.
+    """
+    n = lam.shape[0]
+    for i in range(n):
+        d = xs_next[i] - xp_next[i]
+        if i == YAW or i == FRAME_YAW:
+            d = _wrap(d)
+        lam[i] = d
+    for i in range(n):
+        acc = lam[i]
+        for k in range(i):
+            acc -= M[i, k] * lam[k]
+        lam[i] = acc / M[i, i]
+    for i in range(n - 1, -1, -1):
+        acc = lam[i]
+        for k in range(i + 1, n):
+            acc -= M[k, i] * lam[k]
+        lam[i] = acc / M[i, i]
+    for i in range(n):
+        if not P_pred[i, i] > 0.0:
+            lam[i] = 0.0
+
+
+@njit(cache=True)
+def _mean_step(x_from, P_from, F, lam, x_out, v):
+    """``x_out = x_from + P_from F^T lam`` (``v``: work vector)."""
+    n = x_from.shape[0]
+    for k in range(n):
+        acc = 0.0
+        for i in range(n):
+            f = F[i, k]
+            if f != 0.0:
+                acc += f * lam[i]
+        v[k] = acc
+    for i in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += P_from[i, k] * v[k]
+        x_out[i] = x_from[i] + acc
+
+
+@njit(cache=True)
+def _gain_from_factor(P_from, F, P_pred, M, C):
+    """``C = P_from F^T P_pred^-1`` with ``M`` the :func:`masked_cholesky` factor of ``P_pred``."""
+    n = P_from.shape[0]
+    for i in range(n):
+        for j in range(n):
+            C[j, i] = 0.0
+        for k in range(n):
+            f = F[i, k]
+            if f != 0.0:
+                for j in range(n):
+                    C[j, i] += f * P_from[k, j]
+    for r in range(n):
+        for i in range(n):
+            acc = C[r, i]
+            for k in range(i):
+                acc -= M[i, k] * C[r, k]
+            C[r, i] = acc / M[i, i]
+        for i in range(n - 1, -1, -1):
+            acc = C[r, i]
+            for k in range(i + 1, n):
+                acc -= M[k, i] * C[r, k]
+            C[r, i] = acc / M[i, i]
+    for i in range(n):
+        if not P_pred[i, i] > 0.0:
+            for r in range(n):
+                C[r, i] = 0.0
+
+
+@njit(cache=True)
+def _covariance_step(P_from, C, Ps_next, Pp_next, P_out, W, m):
+    """The leading ``m x m`` block of ``P_from + C (Ps_next - Pp_next) C^T`` into ``P_out`` (``W``: work)."""
+    n = P_from.shape[0]
+    for j in range(m):
+        for k in range(n):
+            W[j, k] = 0.0
+        for q in range(n):
+            c = C[j, q]
+            if c != 0.0:
+                for k in range(n):
+                    W[j, k] += (Ps_next[q, k] - Pp_next[q, k]) * c
+    for i in range(m):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(n):
+                acc += C[i, k] * W[j, k]
+            v = 0.5 * (P_from[i, j] + P_from[j, i]) + acc
+            P_out[i, j] = v
+            P_out[j, i] = v
+
+
+@njit(cache=True)
+def rts_chunk(xf, Pf, xp, Pp, F, linked, xs, Ps, node, x_row, P_row, F_row, x_out, P_out, mode):
+    """:func:`rts_backward` then :func:`rts_rows` in one pass, doing only what ``mode`` keeps.
+
+    Each node's prediction is factored once (:func:`masked_cholesky`) and serves the node and
+    every row before it; means go through the information vector ``P_pred^-1 (x_s - x_p)``
+    (:func:`_information_vector`), so with ``mode`` 0 (no covariance kept) no gain is formed; with
+    1 or 2 the nodes' covariances are smoothed in full (the recursion needs them) and the rows'
+    only in their leading 8x8 block.
+    """
+    n = xf.shape[0]
+    Ms = np.empty((n, N_FILTER, N_FILTER))
+    lam = np.zeros((n, N_FILTER))
+    C = np.empty((N_FILTER, N_FILTER))
+    W = np.empty((N_FILTER, N_FILTER))
+    v = np.empty(N_FILTER)
+    for i in range(n - 2, -1, -1):
+        if linked[i + 1]:
+            masked_cholesky(Pp[i + 1], Ms[i + 1])
+            _information_vector(Ms[i + 1], Pp[i + 1], xs[i + 1], xp[i + 1], lam[i + 1])
+            _mean_step(xf[i], Pf[i], F[i + 1], lam[i + 1], xs[i], v)
+            if mode > 0:
+                _gain_from_factor(Pf[i], F[i + 1], Pp[i + 1], Ms[i + 1], C)
+                _covariance_step(Pf[i], C, Ps[i + 1], Pp[i + 1], Ps[i], W, N_FILTER)
+        else:
+            xs[i, :] = xf[i]
+            if mode > 0:
+                Ps[i, :, :] = Pf[i]
+    for r in range(node.shape[0]):
+        k = node[r]
+        if k + 1 < n and linked[k + 1]:
+            _mean_step(x_row[r], P_row[r], F_row[r], lam[k + 1], x_out[r], v)
+            if mode > 0:
+                _gain_from_factor(P_row[r], F_row[r], Pp[k + 1], Ms[k + 1], C)
+                _covariance_step(P_row[r], C, Ps[k + 1], Pp[k + 1], P_out[r], W, N_STATES)
+        else:
+            x_out[r, :] = x_row[r]
+            if mode > 0:
+                P_out[r, :, :] = P_row[r]
 
 
 # ---------------------------------------------------------------------------- forward recording
@@ -452,7 +552,7 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
     """:func:`record_chunk` as one compiled loop: the filter memory ``state`` over nodes ``i .. stop - 1``.
 
     Per node ``i`` (chunk slot ``i - start``): the prediction to its time before its readings
-    (:func:`~arenaloc.estimator.kernels.state_at`), each reading by
+    (:func:`~arenaloc.estimator.kernels.advance`, the very prediction the first reading makes), each reading by
     :func:`~arenaloc.estimator.kernels.step`, the filtered moments after them, ``F`` from the
     previous node, the chain broken by a ``COVARIANCE_REPAIRED`` row; per row of ``r0 .. r1 - 1``
     after the node and off its time, the prediction to the row and ``F`` on to the next node.
@@ -476,7 +576,11 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
                     transition_into(F[c], 0.0, p)
                     linked[c] = False
                 else:
-                    state_at(state, model, node_t[i], xp[c], Pp[c])
+                    # The filter moved to the node's time is the prediction the first reading
+                    # would make (it then predicts over dt = 0, that is not at all).
+                    advance(state, model, node_t[i])
+                    xp[c, :] = f.x
+                    Pp[c, :, :] = f.P
                     transition_into(F[c], node_t[i] - node_t[i - 1], p)
                     linked[c] = True
             j = first_event[i]
@@ -665,12 +769,11 @@ def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: n
         xs[last], Ps[last] = xs[last - 1], Ps[last - 1]
     else:
         xs[-1], Ps[-1], xp[-1], Pp[-1], F[-1], linked[-1] = carry
-    rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps)
     rows, on, local = rec.rows, rec.on_node, rec.row_node
+    xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
+    rts_chunk(xf, Pf, xp, Pp, F, linked, xs, Ps, local[~on], rec.x_row, rec.P_row, rec.F_row, xo, Po, mode)
     X[rows[on]] = xs[local[on], :N_STATES]
     frame[rows[on]] = xs[local[on], FRAME_YAW]
-    xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
-    rts_rows(local[~on], rec.x_row, rec.P_row, rec.F_row, xs, Ps, xp, Pp, linked, xo, Po)
     X[rows[~on]] = xo[:, :N_STATES]
     frame[rows[~on]] = xo[:, FRAME_YAW]
     if mode == 2:
