@@ -99,88 +99,23 @@ CHAIN_BREAKS = (REINITIALISED, COVARIANCE_REPAIRED)
 
 
 # ---------------------------------------------------------------------------- backward pass
+# The loops run along rows of fixed length N_FILTER (a compile-time constant), so that LLVM unrolls
+# and vectorises them: the gain is formed as its transpose ``C^T = P_pred^-1 F P_from``, solved for
+# all ten right-hand sides at once.
 @njit(cache=True)
 def _wrap(a):
     return math.pi - ((math.pi - a) % (2.0 * math.pi))
 
 
 @njit(cache=True)
-def smoother_gain(P_from, F, P_pred, C, M):
-    """``C = P_from F^T P_pred^-1`` into ``C`` (``M``: 10x10 work), over the states whose predicted variance is positive.
-
-    ``C^T`` solves ``P_pred C^T = F P_from`` by Cholesky (``P_pred`` is symmetric
-    positive-definite on those states). A state with ``P_pred[j, j] == 0`` is known exactly
-    (a frame yaw started exactly known): its column of ``C`` is zero.
-    """
-    masked_cholesky(P_pred, M)
-    _gain_from_factor(P_from, F, P_pred, M, C)
-
-
-@njit(cache=True)
-def smoothing_step(x_from, P_from, C, xs_next, Ps_next, xp_next, Pp_next, x_out, P_out, W):
-    """One RTS step back: ``x_from + C (xs_next - xp_next)`` (angles wrapped), ``P_from + C (Ps_next - Pp_next) C^T`` (``W``: 10x10 work)."""
-    n = x_from.shape[0]
-    for i in range(n):
-        acc = 0.0
-        for k in range(n):
-            d = xs_next[k] - xp_next[k]
-            if k == YAW or k == FRAME_YAW:
-                d = _wrap(d)
-            acc += C[i, k] * d
-        x_out[i] = x_from[i] + acc
-    _covariance_step(P_from, C, Ps_next, Pp_next, P_out, W, n)
-
-
-@njit(cache=True)
-def rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps):
-    """The RTS backward recursion over one chunk of ``n`` nodes, in place into ``xs``, ``Ps``.
-
-    Node ``i`` has filtered moments ``xf[i], Pf[i]``; ``xp[i], Pp[i]`` are the prediction to
-    node ``i`` from node ``i - 1`` by ``F[i]``, and ``linked[i]`` says whether node ``i``
-    continues node ``i - 1``'s chain (False after a re-initialisation). ``xs[n-1], Ps[n-1]``
-    must hold the smoothed moments of the last node (its filtered ones at the end of the log,
-    or the carried node of the next chunk).
-    """
-    n = xf.shape[0]
-    C = np.empty((N_FILTER, N_FILTER))
-    M = np.empty((N_FILTER, N_FILTER))
-    W = np.empty((N_FILTER, N_FILTER))
-    for i in range(n - 2, -1, -1):
-        if linked[i + 1]:
-            smoother_gain(Pf[i], F[i + 1], Pp[i + 1], C, M)
-            smoothing_step(xf[i], Pf[i], C, xs[i + 1], Ps[i + 1], xp[i + 1], Pp[i + 1], xs[i], Ps[i], W)
-        else:
-            xs[i, :] = xf[i]
-            Ps[i, :, :] = Pf[i]
-
-
-@njit(cache=True)
-def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
-    """Smooth rows that fall between nodes: row ``r`` lies after node ``node[r]`` (a chunk index)
-    with the filter's prediction ``x_row[r], P_row[r]``, ``F_row[r]`` taking it on to the next
-    node; results into ``x_out[r], P_out[r]``. A row after a chain's last node keeps the
-    filter's prediction (the smoothed and filtered estimates agree at that node)."""
-    n = xs.shape[0]
-    C = np.empty((N_FILTER, N_FILTER))
-    M = np.empty((N_FILTER, N_FILTER))
-    W = np.empty((N_FILTER, N_FILTER))
-    for r in range(node.shape[0]):
-        k = node[r]
-        if k + 1 < n and linked[k + 1]:
-            smoother_gain(P_row[r], F_row[r], Pp[k + 1], C, M)
-            smoothing_step(x_row[r], P_row[r], C, xs[k + 1], Ps[k + 1], xp[k + 1], Pp[k + 1], x_out[r], P_out[r], W)
-        else:
-            x_out[r, :] = x_row[r]
-            P_out[r, :, :] = P_row[r]
-
-
-@njit(cache=True)
 def masked_cholesky(P_pred, M):
-    """Cholesky factor of ``P_pred`` into the lower triangle of ``M``, as :func:`smoother_gain` forms it:
-    a state with ``P_pred[j, j]`` not positive gets a unit row (it is known exactly), a pivot lost
-    to rounding an infinite one (that state decouples)."""
-    n = P_pred.shape[0]
-    for i in range(n):
+    """Cholesky factor of ``P_pred`` into the lower triangle of ``M``, over the states whose predicted variance is positive.
+
+    A state with ``P_pred[j, j] == 0`` is known exactly (a frame yaw started exactly known): it
+    gets a unit row, and carries no information back (its column of the gain is zero). A pivot
+    lost to rounding becomes infinite, which decouples that state the same way.
+    """
+    for i in range(N_FILTER):
         active_i = P_pred[i, i] > 0.0
         for j in range(i + 1):
             if not (active_i and P_pred[j, j] > 0.0):
@@ -199,25 +134,25 @@ def masked_cholesky(P_pred, M):
 def _information_vector(M, P_pred, xs_next, xp_next, lam):
     """``lam = P_pred^-1 (xs_next - xp_next)`` (angles wrapped) by the factor ``M``, zero at exactly known states.
 
-    The RTS mean step is then ``x_from + P_from F^T lam``: ``C d`` without forming the gain.
+    The RTS mean step is then ``x_from + P_from F^T lam`` (= ``x_from + C (xs_next - xp_next)``),
+    without forming the gain.
     """
-    n = lam.shape[0]
-    for i in range(n):
+    for i in range(N_FILTER):
         d = xs_next[i] - xp_next[i]
         if i == YAW or i == FRAME_YAW:
             d = _wrap(d)
         lam[i] = d
-    for i in range(n):
+    for i in range(N_FILTER):
         acc = lam[i]
         for k in range(i):
             acc -= M[i, k] * lam[k]
         lam[i] = acc / M[i, i]
-    for i in range(n - 1, -1, -1):
+    for i in range(N_FILTER - 1, -1, -1):
         acc = lam[i]
-        for k in range(i + 1, n):
+        for k in range(i + 1, N_FILTER):
             acc -= M[k, i] * lam[k]
         lam[i] = acc / M[i, i]
-    for i in range(n):
+    for i in range(N_FILTER):
         if not P_pred[i, i] > 0.0:
             lam[i] = 0.0
 
@@ -225,70 +160,155 @@ def _information_vector(M, P_pred, xs_next, xp_next, lam):
 @njit(cache=True)
 def _mean_step(x_from, P_from, F, lam, x_out, v):
     """``x_out = x_from + P_from F^T lam`` (``v``: work vector)."""
-    n = x_from.shape[0]
-    for k in range(n):
+    v[:] = 0.0
+    for i in range(N_FILTER):
+        li = lam[i]
+        for k in range(N_FILTER):
+            v[k] += F[i, k] * li
+    for i in range(N_FILTER):
         acc = 0.0
-        for i in range(n):
-            f = F[i, k]
-            if f != 0.0:
-                acc += f * lam[i]
-        v[k] = acc
-    for i in range(n):
-        acc = 0.0
-        for k in range(n):
+        for k in range(N_FILTER):
             acc += P_from[i, k] * v[k]
         x_out[i] = x_from[i] + acc
 
 
 @njit(cache=True)
-def _gain_from_factor(P_from, F, P_pred, M, C):
-    """``C = P_from F^T P_pred^-1`` with ``M`` the :func:`masked_cholesky` factor of ``P_pred``."""
-    n = P_from.shape[0]
-    for i in range(n):
-        for j in range(n):
-            C[j, i] = 0.0
-        for k in range(n):
+def gain_transposed(P_from, F, P_pred, M, CT):
+    """``C^T = P_pred^-1 F P_from`` into ``CT``, with ``M`` the :func:`masked_cholesky` factor of ``P_pred``.
+
+    ``C = P_from F^T P_pred^-1`` is the RTS gain; rows of ``C^T`` (columns of ``C``) of exactly
+    known states are zero.
+    """
+    for i in range(N_FILTER):  # F P_from, a row at a time (F is sparse)
+        for j in range(N_FILTER):
+            CT[i, j] = 0.0
+        for k in range(N_FILTER):
             f = F[i, k]
             if f != 0.0:
-                for j in range(n):
-                    C[j, i] += f * P_from[k, j]
-    for r in range(n):
-        for i in range(n):
-            acc = C[r, i]
-            for k in range(i):
-                acc -= M[i, k] * C[r, k]
-            C[r, i] = acc / M[i, i]
-        for i in range(n - 1, -1, -1):
-            acc = C[r, i]
-            for k in range(i + 1, n):
-                acc -= M[k, i] * C[r, k]
-            C[r, i] = acc / M[i, i]
-    for i in range(n):
+                for j in range(N_FILTER):
+                    CT[i, j] += f * P_from[k, j]
+    for i in range(N_FILTER):  # L W = B, all columns at once
+        for k in range(i):
+            m = M[i, k]
+            for j in range(N_FILTER):
+                CT[i, j] -= m * CT[k, j]
+        d = M[i, i]
+        for j in range(N_FILTER):
+            CT[i, j] /= d
+    for i in range(N_FILTER - 1, -1, -1):  # L^T Y = W
+        for k in range(i + 1, N_FILTER):
+            m = M[k, i]
+            for j in range(N_FILTER):
+                CT[i, j] -= m * CT[k, j]
+        d = M[i, i]
+        for j in range(N_FILTER):
+            CT[i, j] /= d
+    for i in range(N_FILTER):
         if not P_pred[i, i] > 0.0:
-            for r in range(n):
-                C[r, i] = 0.0
+            for j in range(N_FILTER):
+                CT[i, j] = 0.0
 
 
 @njit(cache=True)
-def _covariance_step(P_from, C, Ps_next, Pp_next, P_out, W, m):
-    """The leading ``m x m`` block of ``P_from + C (Ps_next - Pp_next) C^T`` into ``P_out`` (``W``: work)."""
-    n = P_from.shape[0]
-    for j in range(m):
-        for k in range(n):
-            W[j, k] = 0.0
-        for q in range(n):
-            c = C[j, q]
+def covariance_step(P_from, CT, Ps_next, Pp_next, P_out, W, m):
+    """The leading ``m x m`` block of ``P_from + C (Ps_next - Pp_next) C^T`` into ``P_out`` (``W``: work), symmetric."""
+    for q in range(N_FILTER):  # W = (Ps_next - Pp_next) C^T, rows of D times rows of C^T
+        for j in range(N_FILTER):
+            W[q, j] = 0.0
+        for k in range(N_FILTER):
+            dq = Ps_next[q, k] - Pp_next[q, k]
+            for j in range(N_FILTER):
+                W[q, j] += dq * CT[k, j]
+    for i in range(m):
+        for j in range(m):
+            P_out[i, j] = 0.0
+    for q in range(N_FILTER):  # C W = sum over q of column q of C (row q of C^T) times row q of W
+        for i in range(m):
+            c = CT[q, i]
             if c != 0.0:
-                for k in range(n):
-                    W[j, k] += (Ps_next[q, k] - Pp_next[q, k]) * c
+                for j in range(m):
+                    P_out[i, j] += c * W[q, j]
     for i in range(m):
         for j in range(i + 1):
-            acc = 0.0
-            for k in range(n):
-                acc += C[i, k] * W[j, k]
-            v = 0.5 * (P_from[i, j] + P_from[j, i]) + acc
+            v = 0.5 * (P_from[i, j] + P_from[j, i]) + 0.5 * (P_out[i, j] + P_out[j, i])
             P_out[i, j] = v
             P_out[j, i] = v
+
+
+@njit(cache=True)
+def _smooth_nodes(xf, Pf, xp, Pp, F, linked, xs, Ps, Ms, lam, mode):
+    """Backward over the nodes; keeps each linked node's factor ``Ms`` and information vector ``lam`` for the rows."""
+    CT = np.empty((N_FILTER, N_FILTER))
+    W = np.empty((N_FILTER, N_FILTER))
+    v = np.empty(N_FILTER)
+    for i in range(xf.shape[0] - 2, -1, -1):
+        if linked[i + 1]:
+            masked_cholesky(Pp[i + 1], Ms[i + 1])
+            _information_vector(Ms[i + 1], Pp[i + 1], xs[i + 1], xp[i + 1], lam[i + 1])
+            _mean_step(xf[i], Pf[i], F[i + 1], lam[i + 1], xs[i], v)
+            if mode > 0:
+                gain_transposed(Pf[i], F[i + 1], Pp[i + 1], Ms[i + 1], CT)
+                covariance_step(Pf[i], CT, Ps[i + 1], Pp[i + 1], Ps[i], W, N_FILTER)
+        else:
+            xs[i, :] = xf[i]
+            if mode > 0:
+                Ps[i, :, :] = Pf[i]
+
+
+@njit(cache=True)
+def _smooth_rows(node, x_row, P_row, F_row, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, m):
+    CT = np.empty((N_FILTER, N_FILTER))
+    W = np.empty((N_FILTER, N_FILTER))
+    v = np.empty(N_FILTER)
+    n = linked.shape[0]
+    for r in range(node.shape[0]):
+        k = node[r]
+        if k + 1 < n and linked[k + 1]:
+            _mean_step(x_row[r], P_row[r], F_row[r], lam[k + 1], x_out[r], v)
+            if mode > 0:
+                gain_transposed(P_row[r], F_row[r], Pp[k + 1], Ms[k + 1], CT)
+                covariance_step(P_row[r], CT, Ps[k + 1], Pp[k + 1], P_out[r], W, m)
+        else:
+            x_out[r, :] = x_row[r]
+            if mode > 0:
+                P_out[r, :, :] = P_row[r]
+
+
+@njit(cache=True)
+def rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps):
+    """The RTS backward recursion over one chunk of ``n`` nodes, in place into ``xs``, ``Ps``.
+
+    Node ``i`` has filtered moments ``xf[i], Pf[i]``; ``xp[i], Pp[i]`` are the prediction to
+    node ``i`` from node ``i - 1`` by ``F[i]``, and ``linked[i]`` says whether node ``i``
+    continues node ``i - 1``'s chain (False after a re-initialisation). ``xs[n-1], Ps[n-1]``
+    must hold the smoothed moments of the last node (its filtered ones at the end of the log,
+    or the carried node of the next chunk).
+    """
+    n = xf.shape[0]
+    _smooth_nodes(xf, Pf, xp, Pp, F, linked, xs, Ps, np.empty((n, N_FILTER, N_FILTER)), np.zeros((n, N_FILTER)), 2)
+
+
+@njit(cache=True)
+def _node_factors(xs, xp, Pp, linked):
+    """Each linked node's :func:`masked_cholesky` factor and information vector (for :func:`rts_rows` on its own)."""
+    n = xs.shape[0]
+    Ms = np.empty((n, N_FILTER, N_FILTER))
+    lam = np.zeros((n, N_FILTER))
+    for i in range(1, n):
+        if linked[i]:
+            masked_cholesky(Pp[i], Ms[i])
+            _information_vector(Ms[i], Pp[i], xs[i], xp[i], lam[i])
+    return Ms, lam
+
+
+@njit(cache=True)
+def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
+    """Smooth rows that fall between nodes: row ``r`` lies after node ``node[r]`` (a chunk index)
+    with the filter's prediction ``x_row[r], P_row[r]``, ``F_row[r]`` taking it on to the next
+    node; results into ``x_out[r], P_out[r]``. A row after a chain's last node keeps the
+    filter's prediction (the smoothed and filtered estimates agree at that node)."""
+    Ms, lam = _node_factors(xs, xp, Pp, linked)
+    _smooth_rows(node, x_row, P_row, F_row, Ps, Pp, linked, Ms, lam, x_out, P_out, 2, N_FILTER)
 
 
 @njit(cache=True)
@@ -304,32 +324,8 @@ def rts_chunk(xf, Pf, xp, Pp, F, linked, xs, Ps, node, x_row, P_row, F_row, x_ou
     n = xf.shape[0]
     Ms = np.empty((n, N_FILTER, N_FILTER))
     lam = np.zeros((n, N_FILTER))
-    C = np.empty((N_FILTER, N_FILTER))
-    W = np.empty((N_FILTER, N_FILTER))
-    v = np.empty(N_FILTER)
-    for i in range(n - 2, -1, -1):
-        if linked[i + 1]:
-            masked_cholesky(Pp[i + 1], Ms[i + 1])
-            _information_vector(Ms[i + 1], Pp[i + 1], xs[i + 1], xp[i + 1], lam[i + 1])
-            _mean_step(xf[i], Pf[i], F[i + 1], lam[i + 1], xs[i], v)
-            if mode > 0:
-                _gain_from_factor(Pf[i], F[i + 1], Pp[i + 1], Ms[i + 1], C)
-                _covariance_step(Pf[i], C, Ps[i + 1], Pp[i + 1], Ps[i], W, N_FILTER)
-        else:
-            xs[i, :] = xf[i]
-            if mode > 0:
-                Ps[i, :, :] = Pf[i]
-    for r in range(node.shape[0]):
-        k = node[r]
-        if k + 1 < n and linked[k + 1]:
-            _mean_step(x_row[r], P_row[r], F_row[r], lam[k + 1], x_out[r], v)
-            if mode > 0:
-                _gain_from_factor(P_row[r], F_row[r], Pp[k + 1], Ms[k + 1], C)
-                _covariance_step(P_row[r], C, Ps[k + 1], Pp[k + 1], P_out[r], W, N_STATES)
-        else:
-            x_out[r, :] = x_row[r]
-            if mode > 0:
-                P_out[r, :, :] = P_row[r]
+    _smooth_nodes(xf, Pf, xp, Pp, F, linked, xs, Ps, Ms, lam, mode)
+    _smooth_rows(node, x_row, P_row, F_row, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, N_STATES)
 
 
 # ---------------------------------------------------------------------------- forward recording
