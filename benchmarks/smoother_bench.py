@@ -3,10 +3,11 @@
     PYTHONPATH=src python benchmarks/smoother_bench.py [--logs] [--monte-carlo N] [--long S]
 
 ``--logs`` (default when nothing is asked): every task log from its ``--init gt`` start, the
-filter (``run_estimator``) and the smoother (``smooth``) from the same start: position RMSE of
-both and their ratio, path length of both and of the ground truth, and times (median of
-``--repeat`` runs in this process): the filter, the smoother's forward recording and its
-compiled backward pass, and the smoother / filter ratio.
+filter (``run_estimator``) and the smoother (``smooth``) from the same start and with the same
+``--covariance``: position RMSE of both and their ratio, path length of both and of the ground
+truth, and times (median of ``--repeat`` runs each, alternating in this process): the whole
+filter call, the whole smoother call, its forward recording and backward pass, and the
+smoother / filter ratio (the issue's bar: at most 2).
 
 ``--monte-carlo N``: seeds 0..N-1 of ``simulate("circuit")`` with ``matched_config()``:
 mean (x, y, yaw) NEES of the filter and of the smoother against the 95% band for N runs.
@@ -42,30 +43,40 @@ def _median_time(fn, repeat: int):  # noqa: ANN001, ANN202
     return statistics.median(times), out
 
 
-def bench_logs(repeat: int) -> None:
-    """Per task log: RMSE, path length and time of filter and smoother."""
+def bench_logs(repeat: int, covariance: str) -> None:
+    """Per task log: RMSE, path length, and the filter's and the smoother's whole run times (medians, interleaved)."""
     from arenaloc.io import load_log
 
     cfg = default_config()
+    print(f"covariance {covariance}; times: median of {repeat} runs each, filter and smoother alternating")
     print(f"{'log':9s} {'rmse f mm':>9s} {'rmse s mm':>9s} {'s/f':>5s} {'path f':>7s} {'path s':>7s} {'path gt':>7s}"
-          f" {'filter s':>8s} {'fwd s':>6s} {'bwd s':>6s} {'smooth/filter':>13s} {'bwd/filter':>10s}")
+          f" {'filter ms':>9s} {'smooth ms':>9s} {'fwd ms':>7s} {'bwd ms':>7s} {'smooth/filter':>13s}")
+    ratios = []
     for name in TASK_LOGS:
         log = load_log(DATA / f"{name}.mat")
         pose, blind, offset = best_start(log, cfg, "gt")
-        start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
-        smooth(log, cfg, **start)  # compile
-        t_f, filtered = _median_time(lambda: run_estimator(log, cfg, **start), repeat)
-        runs = [smooth(log, cfg, **start) for _ in range(repeat)]
-        smoothed = runs[0][0]
-        fwd = statistics.median(r[1].forward_s for r in runs)
-        bwd = statistics.median(r[1].backward_s for r in runs)
-        tot = statistics.median(r[1].total_s for r in runs)
+        start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
+        filtered, (smoothed, _) = run_estimator(log, cfg, **start), smooth(log, cfg, **start)  # compile, warm
+        t_f, t_s, fwd, bwd = [], [], [], []
+        for _ in range(repeat):  # alternating, so that both see the same machine load
+            t = time.perf_counter()
+            run_estimator(log, cfg, **start)
+            t_f.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            _, timing = smooth(log, cfg, **start)
+            t_s.append(time.perf_counter() - t)
+            fwd.append(timing.forward_s)
+            bwd.append(timing.backward_s)
+        tf, ts = statistics.median(t_f), statistics.median(t_s)
+        ratios.append(ts / tf)
         gt = log.ground_truth
         rf, rs = accuracy(filtered.X, gt).position_rmse_m, accuracy(smoothed.X, gt).position_rmse_m
         pf, ps = path_length_m(filtered.X), path_length_m(smoothed.X)
         pg = path_length_m(gt.position_m)  # x, y are its first two columns, as an estimate's
         print(f"{name:9s} {rf * 1e3:9.2f} {rs * 1e3:9.2f} {rs / rf:5.2f} {pf:7.2f} {ps:7.2f} {pg:7.2f}"
-              f" {t_f:8.3f} {fwd:6.3f} {bwd:6.3f} {tot / t_f:13.1f} {bwd / t_f:10.1f}")
+              f" {tf * 1e3:9.1f} {ts * 1e3:9.1f} {statistics.median(fwd) * 1e3:7.1f} {statistics.median(bwd) * 1e3:7.1f}"
+              f" {ts / tf:13.2f}")
+    print(f"smooth/filter: median {statistics.median(ratios):.2f}, worst {max(ratios):.2f} (bar: <= 2)")
 
 
 def bench_monte_carlo(n: int) -> None:
@@ -155,7 +166,9 @@ def main() -> None:
     """Parse the options and run the asked benchmarks."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--logs", action="store_true", help="the task logs (default if nothing else is asked)")
-    ap.add_argument("--repeat", type=int, default=3, help="runs per timing (median; default 3)")
+    ap.add_argument("--repeat", type=int, default=7, help="runs per timing (median; default 7)")
+    ap.add_argument("--covariance", choices=("full", "diag", "none"), default="full",
+                    help="what both keep of the covariance per row (default full)")
     ap.add_argument("--monte-carlo", type=int, default=0, metavar="N", help="N simulated circuits' NEES")
     ap.add_argument("--long", type=float, default=0.0, metavar="S", help="smooth a simulated run of S seconds")
     ap.add_argument("--smooth-file", metavar="FILE", help=argparse.SUPPRESS)  # --long's second process
@@ -164,7 +177,7 @@ def main() -> None:
         smooth_file(args.smooth_file)
         return
     if args.logs or not (args.monte_carlo or args.long):
-        bench_logs(args.repeat)
+        bench_logs(args.repeat, args.covariance)
     if args.monte_carlo:
         bench_monte_carlo(args.monte_carlo)
     if args.long:
