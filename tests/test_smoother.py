@@ -9,7 +9,7 @@ from arenaloc.config import default_config
 from arenaloc.estimator.batch import best_start, events_from_log, run_estimator
 from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.models import process_model
-from arenaloc.estimator.smoother import (_record_compiled, _Transitions, nodes_of, record_chunk, rts_backward, rts_chunk,
+from arenaloc.estimator.smoother import (_record_compiled, nodes_of, record_chunk, rts_backward, rts_chunk,
                                         rts_rows, smooth, transition_into)
 from arenaloc.estimator.state import N_FILTER
 from arenaloc.evaluation.metrics import accuracy
@@ -167,7 +167,7 @@ def test_forward_recording_is_the_filter(task2_1):
     rows_t = filtered.clock_s
     est = Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
     nodes = nodes_of(events, rows_t)
-    rec = record_chunk(est, events, nodes, rows_t, 0, len(nodes), _Transitions(cfg))
+    rec = record_chunk(est, events, nodes, rows_t, 0, len(nodes))
     X = np.empty((rows_t.size, N))
     X[rec.rows[rec.on_node]] = rec.xf[rec.row_node[rec.on_node]]
     X[rec.rows[~rec.on_node]] = rec.x_row
@@ -188,10 +188,12 @@ def test_compiled_recorder_is_the_python_recorder(task2_1):
     def fresh():
         return Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
 
-    python = record_chunk(fresh(), events, nodes, rows_t, 0, len(nodes), _Transitions(cfg))
+    python = record_chunk(fresh(), events, nodes, rows_t, 0, len(nodes))
     compiled = _record_compiled(fresh(), events, nodes, rows_t, 0, len(nodes), None)
-    for name in ("xf", "Pf", "xp", "Pp", "F", "x_row", "P_row", "F_row"):
+    for name in ("xf", "Pf", "xp", "Pp", "dt", "x_row", "P_row", "dt_row"):
         a, b = getattr(python, name), getattr(compiled, name)
+        if name in ("xf", "Pf", "xp", "Pp", "dt"):  # the spare slot for the next chunk's node is smooth's
+            a, b = a[:-1], b[:-1]
         assert a.shape == b.shape and a.size > 0
         assert np.max(np.abs(a - b)) < 1e-9, name
     for name in ("linked", "rows", "row_node", "on_node"):
@@ -201,7 +203,9 @@ def test_compiled_recorder_is_the_python_recorder(task2_1):
 @pytest.mark.parametrize("mode", [0, 1, 2])
 @needs_data
 def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
-    """:func:`rts_chunk` (per-node factor, information-vector means) equals the two-step backward pass."""
+    """:func:`rts_chunk` (transitions formed from the steps, means through the information vector,
+    nothing of the covariance with mode 0, the rows' 8x8 block only) equals the two-step backward pass
+    over stored ``F`` matrices."""
     log, cfg, start, filtered, _ = task2_1
     events = events_from_log(log, cfg)
     rows_t = filtered.clock_s
@@ -216,13 +220,22 @@ def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
         return xs, Ps
 
     xs, Ps = ends()
-    rts_backward(rec.xf, rec.Pf, rec.xp, rec.Pp, rec.F, rec.linked, xs, Ps)
+    p = cfg.process
+    taus = (p.velocity_damping_tau_s, p.accel_damping_tau_s)
+
+    def transitions(dt):
+        F = np.empty((dt.size, N, N))
+        for i, d in enumerate(dt):
+            transition_into(F[i], d, *taus)
+        return F
+
+    rts_backward(rec.xf, rec.Pf, rec.xp, rec.Pp, transitions(rec.dt), rec.linked, xs, Ps)
     xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
-    rts_rows(node, rec.x_row, rec.P_row, rec.F_row, xs, Ps, rec.xp, rec.Pp, rec.linked, xo, Po)
+    rts_rows(node, rec.x_row, rec.P_row, transitions(rec.dt_row), xs, Ps, rec.xp, rec.Pp, rec.linked, xo, Po)
     xs2, Ps2 = ends()
     xo2, Po2 = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
-    rts_chunk(rec.xf, rec.Pf, rec.xp, rec.Pp, rec.F, rec.linked, xs2, Ps2, node, rec.x_row, rec.P_row, rec.F_row,
-              xo2, Po2, mode)
+    rts_chunk(rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked, xs2, Ps2, node, rec.x_row, rec.P_row, rec.dt_row,
+              xo2, Po2, mode, *taus)
     assert np.max(np.abs(xs2 - xs)) < 1e-9 and np.max(np.abs(xo2 - xo)) < 1e-9
     if mode:
         assert np.max(np.abs(Ps2 - Ps)) < 1e-9
@@ -230,12 +243,10 @@ def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
 
 
 def test_compiled_transition_is_the_process_model():
-    cfg = default_config()
-    est = Estimator(cfg, 0.0, [0.5, 0.5, 0.0])
-    p = cfg.process
+    p = default_config().process
     F = np.empty((N, N))
     for dt in (0.0, 0.005, 0.1, 3.0, 1e9):
-        transition_into(F, dt, est._model[0])
+        transition_into(F, dt, p.velocity_damping_tau_s, p.accel_damping_tau_s)
         capped = min(dt, 60.0)
         expected = process_model(capped, p.velocity_damping_tau_s, p.accel_damping_tau_s, p.jerk_psd_m2ps5,
                                  p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps)[0]

@@ -78,12 +78,11 @@ from numba import njit
 
 from ..config import EstimatorConfig
 from ..log import SensorLog
-from . import models
 from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, apply_event, best_start,
                     diagnostics_dict, events_from_log, start_covariance)
 from .common import Diagnostic
 from .filter import Estimator
-from .kernels import DIAG_HEADROOM, MAX_PREDICT_S, _decay, advance, state_at, step
+from .kernels import DIAG_HEADROOM, MAX_PREDICT_S, advance, state_at, step
 from .reference import ReferenceEstimator
 from .start import Start, as_start
 from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
@@ -236,18 +235,28 @@ def covariance_step(P_from, CT, Ps_next, Pp_next, P_out, W, m):
 
 
 @njit(cache=True)
-def _smooth_nodes(xf, Pf, xp, Pp, F, linked, xs, Ps, Ms, lam, mode):
-    """Backward over the nodes; keeps each linked node's factor ``Ms`` and information vector ``lam`` for the rows."""
+def _smooth_nodes(xf, Pf, xp, Pp, F, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, mode):
+    """Backward over the nodes; keeps each linked node's factor ``Ms`` and information vector ``lam`` for the rows.
+
+    The transitions are ``F`` or, when ``F`` is empty, :func:`transition_into` over ``dt`` (decay
+    times ``tau_v``, ``tau_a``), formed in a small work matrix rather than stored per node.
+    """
+    Fw = np.empty((N_FILTER, N_FILTER))
     CT = np.empty((N_FILTER, N_FILTER))
     W = np.empty((N_FILTER, N_FILTER))
     v = np.empty(N_FILTER)
     for i in range(xf.shape[0] - 2, -1, -1):
         if linked[i + 1]:
+            if F.shape[0] > 0:
+                Fi = F[i + 1]
+            else:
+                transition_into(Fw, dt[i + 1], tau_v, tau_a)
+                Fi = Fw
             masked_cholesky(Pp[i + 1], Ms[i + 1])
             _information_vector(Ms[i + 1], Pp[i + 1], xs[i + 1], xp[i + 1], lam[i + 1])
-            _mean_step(xf[i], Pf[i], F[i + 1], lam[i + 1], xs[i], v)
+            _mean_step(xf[i], Pf[i], Fi, lam[i + 1], xs[i], v)
             if mode > 0:
-                gain_transposed(Pf[i], F[i + 1], Pp[i + 1], Ms[i + 1], CT)
+                gain_transposed(Pf[i], Fi, Pp[i + 1], Ms[i + 1], CT)
                 covariance_step(Pf[i], CT, Ps[i + 1], Pp[i + 1], Ps[i], W, N_FILTER)
         else:
             xs[i, :] = xf[i]
@@ -256,7 +265,9 @@ def _smooth_nodes(xf, Pf, xp, Pp, F, linked, xs, Ps, Ms, lam, mode):
 
 
 @njit(cache=True)
-def _smooth_rows(node, x_row, P_row, F_row, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, m):
+def _smooth_rows(node, x_row, P_row, F_row, dt_row, tau_v, tau_a, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, m):
+    """Rows between nodes, from the factors :func:`_smooth_nodes` kept (transitions as it takes them)."""
+    Fw = np.empty((N_FILTER, N_FILTER))
     CT = np.empty((N_FILTER, N_FILTER))
     W = np.empty((N_FILTER, N_FILTER))
     v = np.empty(N_FILTER)
@@ -264,9 +275,14 @@ def _smooth_rows(node, x_row, P_row, F_row, Ps, Pp, linked, Ms, lam, x_out, P_ou
     for r in range(node.shape[0]):
         k = node[r]
         if k + 1 < n and linked[k + 1]:
-            _mean_step(x_row[r], P_row[r], F_row[r], lam[k + 1], x_out[r], v)
+            if F_row.shape[0] > 0:
+                Fr = F_row[r]
+            else:
+                transition_into(Fw, dt_row[r], tau_v, tau_a)
+                Fr = Fw
+            _mean_step(x_row[r], P_row[r], Fr, lam[k + 1], x_out[r], v)
             if mode > 0:
-                gain_transposed(P_row[r], F_row[r], Pp[k + 1], Ms[k + 1], CT)
+                gain_transposed(P_row[r], Fr, Pp[k + 1], Ms[k + 1], CT)
                 covariance_step(P_row[r], CT, Ps[k + 1], Pp[k + 1], P_out[r], W, m)
         else:
             x_out[r, :] = x_row[r]
@@ -285,7 +301,8 @@ def rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps):
     or the carried node of the next chunk).
     """
     n = xf.shape[0]
-    _smooth_nodes(xf, Pf, xp, Pp, F, linked, xs, Ps, np.empty((n, N_FILTER, N_FILTER)), np.zeros((n, N_FILTER)), 2)
+    _smooth_nodes(xf, Pf, xp, Pp, F, np.empty(0), 1.0, 1.0, linked, xs, Ps, np.empty((n, N_FILTER, N_FILTER)),
+                  np.zeros((n, N_FILTER)), 2)
 
 
 @njit(cache=True)
@@ -308,12 +325,16 @@ def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
     node; results into ``x_out[r], P_out[r]``. A row after a chain's last node keeps the
     filter's prediction (the smoothed and filtered estimates agree at that node)."""
     Ms, lam = _node_factors(xs, xp, Pp, linked)
-    _smooth_rows(node, x_row, P_row, F_row, Ps, Pp, linked, Ms, lam, x_out, P_out, 2, N_FILTER)
+    _smooth_rows(node, x_row, P_row, F_row, np.empty(0), 1.0, 1.0, Ps, Pp, linked, Ms, lam, x_out, P_out, 2, N_FILTER)
 
 
 @njit(cache=True)
-def rts_chunk(xf, Pf, xp, Pp, F, linked, xs, Ps, node, x_row, P_row, F_row, x_out, P_out, mode):
+def rts_chunk(xf, Pf, xp, Pp, dt, linked, xs, Ps, node, x_row, P_row, dt_row, x_out, P_out, mode, tau_v, tau_a):
     """:func:`rts_backward` then :func:`rts_rows` in one pass, doing only what ``mode`` keeps.
+
+    The transitions are given by their steps (``dt``: from the node before; ``dt_row``: from
+    the row to the next node) and formed by :func:`transition_into` with the velocity and
+    acceleration decay times ``tau_v``, ``tau_a`` [s] as they are needed.
 
     Each node's prediction is factored once (:func:`masked_cholesky`) and serves the node and
     every row before it; means go through the information vector ``P_pred^-1 (x_s - x_p)``
@@ -324,8 +345,9 @@ def rts_chunk(xf, Pf, xp, Pp, F, linked, xs, Ps, node, x_row, P_row, F_row, x_ou
     n = xf.shape[0]
     Ms = np.empty((n, N_FILTER, N_FILTER))
     lam = np.zeros((n, N_FILTER))
-    _smooth_nodes(xf, Pf, xp, Pp, F, linked, xs, Ps, Ms, lam, mode)
-    _smooth_rows(node, x_row, P_row, F_row, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, N_STATES)
+    none = np.empty((0, N_FILTER, N_FILTER))
+    _smooth_nodes(xf, Pf, xp, Pp, none, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, mode)
+    _smooth_rows(node, x_row, P_row, none, dt_row, tau_v, tau_a, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, N_STATES)
 
 
 # ---------------------------------------------------------------------------- forward recording
@@ -370,11 +392,13 @@ def nodes_of(events: Events, rows_t: np.ndarray) -> Nodes:
 class ChunkRecord:
     """Forward moments of nodes ``start .. start + n - 1`` and of the rows after them (see :func:`record_chunk`).
 
-    ``xf, Pf, xp, Pp, F, linked`` as :func:`rts_backward` takes them, with one more slot at the
-    end for the next chunk's first node (filled by :func:`smooth`); ``rows`` are the log's
-    rows after these nodes, ``row_node`` each one's node (chunk index); ``on_node`` marks rows at
-    their node's time (their estimate is the node's), the others are ``off_rows`` with the
-    filter's prediction ``x_row, P_row`` and ``F_row`` on to the next node.
+    ``xf, Pf, xp, Pp, linked`` as :func:`rts_backward` takes them, and ``dt`` the steps whose
+    transitions it takes as ``F`` (from the node before; 0 at the log's first node), with one more
+    slot at the end for the next chunk's first node (filled by :func:`smooth`); ``rows`` are the
+    log's rows after these nodes, ``row_node`` each one's node (chunk index); ``on_node`` marks
+    rows at their node's time (their estimate is the node's), the others are ``off_rows`` with the
+    filter's prediction ``x_row, P_row`` and the step ``dt_row`` on to the next node (0 after
+    the log's last node). Steps, not ``F`` matrices: 8 bytes a node where ``F`` takes 800.
     """
 
     start: int
@@ -382,33 +406,14 @@ class ChunkRecord:
     Pf: np.ndarray
     xp: np.ndarray
     Pp: np.ndarray
-    F: np.ndarray
+    dt: np.ndarray
     linked: np.ndarray
     rows: np.ndarray
     row_node: np.ndarray
     on_node: np.ndarray
     x_row: np.ndarray
     P_row: np.ndarray
-    F_row: np.ndarray
-
-
-class _Transitions:
-    """``F`` over ``dt`` from :func:`models.process_model`, remembered per ``dt`` (a log's steps repeat a few values)."""
-
-    def __init__(self, config: EstimatorConfig) -> None:
-        self._p = config.process
-        self._cache: dict[float, np.ndarray] = {}
-
-    def __call__(self, dt_s: float) -> np.ndarray:
-        dt_s = min(max(dt_s, 0.0), MAX_PREDICT_S)  # as the filter's predict caps it
-        F = self._cache.get(dt_s)
-        if F is None:
-            p = self._p
-            F = models.process_model(dt_s, p.velocity_damping_tau_s, p.accel_damping_tau_s, p.jerk_psd_m2ps5,
-                                     p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps)[0]
-            if len(self._cache) < 4096:
-                self._cache[dt_s] = F
-        return F
+    dt_row: np.ndarray
 
 
 class _DiagnosticRows:
@@ -457,7 +462,7 @@ def _after_reading(est: Estimator | ReferenceEstimator, rows: _DiagnosticRows | 
 
 
 def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, rows_t: np.ndarray,
-                 start: int, stop: int, transition: _Transitions,
+                 start: int, stop: int,
                  diag_out: _DiagnosticRows | None = None) -> ChunkRecord:
     """Run ``est`` (standing after node ``start - 1``) over nodes ``start .. stop - 1``, recording their moments.
 
@@ -469,13 +474,13 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
     n = stop - start + 1  # and the slot for the next chunk's first node
     xf, Pf = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
     xp, Pp = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
-    F, linked = np.zeros((n, N_FILTER, N_FILTER)), np.zeros(n, dtype=bool)
+    dt, linked = np.zeros(n), np.zeros(n, dtype=bool)
     r0, r1 = np.searchsorted(nodes.row_node, [start, stop])
     rows = np.arange(r0, r1)
     on_node = rows_t[rows] == nodes.t_s[nodes.row_node[rows]]
     n_off = int(np.count_nonzero(~on_node))
     x_row, P_row = np.empty((n_off, N_FILTER)), np.empty((n_off, N_FILTER, N_FILTER))
-    F_row = np.empty((n_off, N_FILTER, N_FILTER))
+    dt_row = np.empty(n_off)
     off = 0
     if isinstance(est, ReferenceEstimator) and est.diagnostics is None:
         est.diagnostics = []
@@ -484,10 +489,10 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
         c = i - start
         t = float(nodes.t_s[i])
         if i == 0:
-            xp[c], Pp[c], F[c] = est.x, est.P, np.eye(N_FILTER)
+            xp[c], Pp[c] = est.x, est.P
         else:
             xp[c], Pp[c] = est.state_at(t)
-            F[c] = transition(t - float(nodes.t_s[i - 1]))
+            dt[c] = t - float(nodes.t_s[i - 1])
             linked[c] = True
         for j in range(nodes.first_event[i], nodes.first_event[i + 1]):
             apply_event(est, events, j)
@@ -497,12 +502,11 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
         while r < r1 and nodes.row_node[r] == i:
             if not on_node[r - r0]:
                 x_row[off], P_row[off] = est.state_at(float(rows_t[r]))
-                F_row[off] = (transition(float(nodes.t_s[i + 1]) - float(rows_t[r])) if i + 1 < len(nodes)
-                              else np.eye(N_FILTER))
+                dt_row[off] = float(nodes.t_s[i + 1]) - float(rows_t[r]) if i + 1 < len(nodes) else 0.0
                 off += 1
             r += 1
-    return ChunkRecord(start, xf, Pf, xp, Pp, F, linked, rows, nodes.row_node[rows] - start, on_node,
-                       x_row, P_row, F_row)
+    return ChunkRecord(start, xf, Pf, xp, Pp, dt, linked, rows, nodes.row_node[rows] - start, on_node,
+                       x_row, P_row, dt_row)
 
 
 def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, start: int, stop: int,
@@ -518,14 +522,11 @@ def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Node
 _HEALTH_ROW, _REPAIRED_ROW = float(HEALTH), float(COVARIANCE_REPAIRED)
 
 @njit(cache=True)
-def transition_into(F, dt, p):
-    """``F`` of :func:`models.process_model` over ``dt`` (capped as the filter's predict caps it) into ``F``.
-
-    ``p`` is the filter's parameter record (:func:`arenaloc.estimator.kernels.model_record`): the
-    same decay factors as the prediction, so the smoother's ``F`` is the filter's.
-    """
+def transition_into(F, dt, tau_v, tau_a):
+    """``F`` of :func:`models.process_model` over ``dt`` into ``F``, ``dt`` capped to ``[0, MAX_PREDICT_S]``
+    as the filter's predict caps it; ``tau_v``, ``tau_a`` are the velocity and acceleration decay times [s]."""
     dt = min(max(dt, 0.0), MAX_PREDICT_S)
-    ev, ea = _decay(dt, p)
+    ev, ea = math.exp(-dt / tau_v), math.exp(-dt / tau_a)
     F[:, :] = 0.0
     for b in (X, Y):
         F[b, b] = 1.0
@@ -543,15 +544,15 @@ def transition_into(F, dt, p):
 
 @njit(cache=True)
 def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, row_node, on_node, r0, r1,
-                 state, model, start, stop, record, xf, Pf, xp, Pp, F, linked, x_row, P_row, F_row, diag,
+                 state, model, start, stop, record, xf, Pf, xp, Pp, dt, linked, x_row, P_row, dt_row, diag,
                  i, j, r, off, n, started):
     """:func:`record_chunk` as one compiled loop: the filter memory ``state`` over nodes ``i .. stop - 1``.
 
     Per node ``i`` (chunk slot ``i - start``): the prediction to its time before its readings
     (:func:`~arenaloc.estimator.kernels.advance`, the very prediction the first reading makes), each reading by
-    :func:`~arenaloc.estimator.kernels.step`, the filtered moments after them, ``F`` from the
+    :func:`~arenaloc.estimator.kernels.step`, the filtered moments after them, the step from the
     previous node, the chain broken by a ``COVARIANCE_REPAIRED`` row; per row of ``r0 .. r1 - 1``
-    after the node and off its time, the prediction to the row and ``F`` on to the next node.
+    after the node and off its time, the prediction to the row and the step on to the next node.
     With ``record`` False only the readings are applied (a checkpointed run's first pass).
 
     Resumable: returns ``(i, j, r, off, n, started)``, stopping early after a reading when the
@@ -569,7 +570,7 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
                 if i == 0:
                     xp[c, :] = f.x
                     Pp[c, :, :] = f.P
-                    transition_into(F[c], 0.0, p)
+                    dt[c] = 0.0
                     linked[c] = False
                 else:
                     # The filter moved to the node's time is the prediction the first reading
@@ -577,7 +578,7 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
                     advance(state, model, node_t[i])
                     xp[c, :] = f.x
                     Pp[c, :, :] = f.P
-                    transition_into(F[c], node_t[i] - node_t[i - 1], p)
+                    dt[c] = node_t[i] - node_t[i - 1]
                     linked[c] = True
             j = first_event[i]
             started = True
@@ -598,7 +599,7 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
             while r < r1 and row_node[r] == i:
                 if not on_node[r - r0]:
                     state_at(state, model, rows_t[r], x_row[off], P_row[off])
-                    transition_into(F_row[off], node_t[i + 1] - rows_t[r] if i + 1 < n_nodes else 0.0, p)
+                    dt_row[off] = node_t[i + 1] - rows_t[r] if i + 1 < n_nodes else 0.0
                     off += 1
                 r += 1
         i += 1
@@ -619,16 +620,17 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
     r0, r1 = (int(v) for v in np.searchsorted(nodes.row_node, [start, stop]))
     on_node = rows_t[r0:r1] == nodes.t_s[nodes.row_node[r0:r1]]
     if record:
-        xf, Pf = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
-        xp, Pp = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
-        F, linked = np.zeros((n, N_FILTER, N_FILTER)), np.zeros(n, dtype=bool)
+        # Every slot but the spare last one is written; smooth fills or ignores that one.
+        xf, Pf = np.empty((n, N_FILTER)), np.empty((n, N_FILTER, N_FILTER))
+        xp, Pp = np.empty((n, N_FILTER)), np.empty((n, N_FILTER, N_FILTER))
+        dt, linked = np.zeros(n), np.zeros(n, dtype=bool)
         n_off = int(np.count_nonzero(~on_node))
         x_row, P_row = np.empty((n_off, N_FILTER)), np.empty((n_off, N_FILTER, N_FILTER))
-        F_row = np.empty((n_off, N_FILTER, N_FILTER))
+        dt_row = np.empty(n_off)
     else:
-        xf, Pf, xp, Pp, F = (np.empty((1,) + (N_FILTER,) * d) for d in (1, 2, 1, 2, 2))
-        linked = np.zeros(1, dtype=bool)
-        x_row, P_row, F_row = np.empty((0, N_FILTER)), np.empty((0, N_FILTER, N_FILTER)), np.empty((0, N_FILTER, N_FILTER))
+        xf, Pf, xp, Pp = (np.empty((1,) + (N_FILTER,) * d) for d in (1, 2, 1, 2))
+        dt, linked = np.zeros(1), np.zeros(1, dtype=bool)
+        x_row, P_row, dt_row = np.empty((0, N_FILTER)), np.empty((0, N_FILTER, N_FILTER)), np.empty(0)
     j0, j1 = int(nodes.first_event[start]), int(nodes.first_event[stop])
     diag = (_diagnostics_buffer(events.kind[j0:j1]) if diag_out is not None
             else np.empty((4096 + DIAG_HEADROOM, 7)))
@@ -636,8 +638,8 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
     while True:
         i, j, r, off, k, started = record_nodes(
             events.t_s, events.kind, events.sensor, events.values, nodes.t_s, nodes.first_event, rows_t,
-            nodes.row_node, on_node, r0, r1, est._state, est._model, start, stop, record, xf, Pf, xp, Pp, F,
-            linked, x_row, P_row, F_row, diag, i, j, r, off, k, started)
+            nodes.row_node, on_node, r0, r1, est._state, est._model, start, stop, record, xf, Pf, xp, Pp, dt,
+            linked, x_row, P_row, dt_row, diag, i, j, r, off, k, started)
         if est.reinitialise_requested:
             k_before = k
             k = est.reinitialise_now(diag, k, float(events.t_s[j - 1]))
@@ -652,8 +654,8 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
     if not record:
         return None
     rows = np.arange(r0, r1)
-    return ChunkRecord(start, xf, Pf, xp, Pp, F, linked, rows, nodes.row_node[rows] - start, on_node,
-                       x_row, P_row, F_row)
+    return ChunkRecord(start, xf, Pf, xp, Pp, dt, linked, rows, nodes.row_node[rows] - start, on_node,
+                       x_row, P_row, dt_row)
 
 
 # ---------------------------------------------------------------------------- the smoother
@@ -705,7 +707,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     if reference:
         est.diagnostics = []
     nodes = nodes_of(events, rows_t)
-    transition = _Transitions(config)
+    taus = (config.process.velocity_damping_tau_s, config.process.accel_damping_tau_s)
     bounds = list(range(0, len(nodes), chunk_nodes)) + [len(nodes)]
     diag_rows = _DiagnosticRows()
     forward = backward = 0.0
@@ -715,7 +717,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     records: dict[int, ChunkRecord] = {}
     for c in range(len(bounds) - 1):
         if len(bounds) == 2:  # one chunk: record it now, no second pass
-            records[0] = (record_chunk(est, events, nodes, rows_t, 0, bounds[1], transition, diag_rows) if reference
+            records[0] = (record_chunk(est, events, nodes, rows_t, 0, bounds[1], diag_rows) if reference
                           else _record_compiled(est, events, nodes, rows_t, 0, bounds[1], diag_rows))
         else:
             checkpoints.append(copy.deepcopy(est))
@@ -730,18 +732,18 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     frame = np.empty(n_rows)
     mode = {"full": 2, "diag": 1, "none": 0}[covariance]
     P_out = np.empty((n_rows, N_STATES, N_STATES)) if mode == 2 else (np.empty((n_rows, N_STATES)) if mode == 1 else None)
-    carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, F, linked)
+    carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, dt, linked)
     for c in range(len(bounds) - 2, -1, -1):
         t_fwd = time.perf_counter()
         if c in records:
             rec = records.pop(c)
         elif reference:
-            rec = record_chunk(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1], transition)
+            rec = record_chunk(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1])
         else:
             rec = _record_compiled(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1], None)
         forward += time.perf_counter() - t_fwd
         t_bwd = time.perf_counter()
-        carry = _smooth_chunk(rec, carry, X, frame, P_out, mode)
+        carry = _smooth_chunk(rec, carry, X, frame, P_out, mode, taus)
         backward += time.perf_counter() - t_bwd
         if c < len(checkpoints):
             checkpoints[c] = None  # free it
@@ -755,19 +757,19 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
 
 
 def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: np.ndarray, P_out: np.ndarray | None,
-                  mode: int) -> tuple:
+                  mode: int, taus: tuple[float, float]) -> tuple:
     """Smooth one recorded chunk (with the next chunk's first node ``carry``), write its rows; return its own first node."""
-    xf, Pf, xp, Pp, F, linked = rec.xf, rec.Pf, rec.xp, rec.Pp, rec.F, rec.linked
+    xf, Pf, xp, Pp, dt, linked = rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked
     xs, Ps = np.empty_like(xf), np.empty_like(Pf)
     if carry is None:  # the log's last node: smoothed = filtered; the spare slot stays unlinked
         last = xf.shape[0] - 1
         xs[last - 1], Ps[last - 1] = xf[last - 1], Pf[last - 1]
         xs[last], Ps[last] = xs[last - 1], Ps[last - 1]
     else:
-        xs[-1], Ps[-1], xp[-1], Pp[-1], F[-1], linked[-1] = carry
+        xs[-1], Ps[-1], xp[-1], Pp[-1], dt[-1], linked[-1] = carry
     rows, on, local = rec.rows, rec.on_node, rec.row_node
     xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
-    rts_chunk(xf, Pf, xp, Pp, F, linked, xs, Ps, local[~on], rec.x_row, rec.P_row, rec.F_row, xo, Po, mode)
+    rts_chunk(xf, Pf, xp, Pp, dt, linked, xs, Ps, local[~on], rec.x_row, rec.P_row, rec.dt_row, xo, Po, mode, *taus)
     X[rows[on]] = xs[local[on], :N_STATES]
     frame[rows[on]] = xs[local[on], FRAME_YAW]
     X[rows[~on]] = xo[:, :N_STATES]
@@ -778,7 +780,7 @@ def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: n
     elif mode == 1:
         P_out[rows[on]] = np.einsum("nii->ni", Ps[local[on], :N_STATES, :N_STATES])
         P_out[rows[~on]] = np.einsum("nii->ni", Po[:, :N_STATES, :N_STATES])
-    return xs[0].copy(), Ps[0].copy(), xp[0].copy(), Pp[0].copy(), F[0].copy(), bool(linked[0])
+    return xs[0].copy(), Ps[0].copy(), xp[0].copy(), Pp[0].copy(), float(dt[0]), bool(linked[0])
 
 
 def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", covariance: str = "full",
