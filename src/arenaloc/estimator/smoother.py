@@ -172,51 +172,53 @@ def _mean_step(x_from, P_from, F, lam, x_out, v):
 
 
 @njit(cache=True)
-def gain_transposed(P_from, F, P_pred, M, CT):
-    """``C^T = P_pred^-1 F P_from`` into ``CT``, with ``M`` the :func:`masked_cholesky` factor of ``P_pred``.
+def gain_transposed(P_from, F, P_pred, M, CT, m):
+    """The first ``m`` columns of ``C^T = P_pred^-1 F P_from`` into ``CT``, with ``M`` the
+    :func:`masked_cholesky` factor of ``P_pred``.
 
     ``C = P_from F^T P_pred^-1`` is the RTS gain; rows of ``C^T`` (columns of ``C``) of exactly
-    known states are zero.
+    known states are zero. Its first ``m`` rows are all a leading ``m x m`` block of the smoothed
+    covariance needs (:func:`covariance_step`).
     """
     for i in range(N_FILTER):  # F P_from, a row at a time (F is sparse)
-        for j in range(N_FILTER):
+        for j in range(m):
             CT[i, j] = 0.0
         for k in range(N_FILTER):
             f = F[i, k]
             if f != 0.0:
-                for j in range(N_FILTER):
+                for j in range(m):
                     CT[i, j] += f * P_from[k, j]
     for i in range(N_FILTER):  # L W = B, all columns at once
         for k in range(i):
-            m = M[i, k]
-            for j in range(N_FILTER):
-                CT[i, j] -= m * CT[k, j]
+            a = M[i, k]
+            for j in range(m):
+                CT[i, j] -= a * CT[k, j]
         d = M[i, i]
-        for j in range(N_FILTER):
+        for j in range(m):
             CT[i, j] /= d
     for i in range(N_FILTER - 1, -1, -1):  # L^T Y = W
         for k in range(i + 1, N_FILTER):
-            m = M[k, i]
-            for j in range(N_FILTER):
-                CT[i, j] -= m * CT[k, j]
+            a = M[k, i]
+            for j in range(m):
+                CT[i, j] -= a * CT[k, j]
         d = M[i, i]
-        for j in range(N_FILTER):
+        for j in range(m):
             CT[i, j] /= d
     for i in range(N_FILTER):
         if not P_pred[i, i] > 0.0:
-            for j in range(N_FILTER):
+            for j in range(m):
                 CT[i, j] = 0.0
 
 
 @njit(cache=True)
 def covariance_step(P_from, CT, Ps_next, Pp_next, P_out, W, m):
     """The leading ``m x m`` block of ``P_from + C (Ps_next - Pp_next) C^T`` into ``P_out`` (``W``: work), symmetric."""
-    for q in range(N_FILTER):  # W = (Ps_next - Pp_next) C^T, rows of D times rows of C^T
-        for j in range(N_FILTER):
+    for q in range(N_FILTER):  # W = (Ps_next - Pp_next) C^T (its first m columns), rows of D times rows of C^T
+        for j in range(m):
             W[q, j] = 0.0
         for k in range(N_FILTER):
             dq = Ps_next[q, k] - Pp_next[q, k]
-            for j in range(N_FILTER):
+            for j in range(m):
                 W[q, j] += dq * CT[k, j]
     for i in range(m):
         for j in range(m):
@@ -256,7 +258,7 @@ def _smooth_nodes(xf, Pf, xp, Pp, F, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, 
             _information_vector(Ms[i + 1], Pp[i + 1], xs[i + 1], xp[i + 1], lam[i + 1])
             _mean_step(xf[i], Pf[i], Fi, lam[i + 1], xs[i], v)
             if mode > 0:
-                gain_transposed(Pf[i], Fi, Pp[i + 1], Ms[i + 1], CT)
+                gain_transposed(Pf[i], Fi, Pp[i + 1], Ms[i + 1], CT, N_FILTER)
                 covariance_step(Pf[i], CT, Ps[i + 1], Pp[i + 1], Ps[i], W, N_FILTER)
         else:
             xs[i, :] = xf[i]
@@ -282,7 +284,7 @@ def _smooth_rows(node, x_row, P_row, F_row, dt_row, tau_v, tau_a, Ps, Pp, linked
                 Fr = Fw
             _mean_step(x_row[r], P_row[r], Fr, lam[k + 1], x_out[r], v)
             if mode > 0:
-                gain_transposed(P_row[r], Fr, Pp[k + 1], Ms[k + 1], CT)
+                gain_transposed(P_row[r], Fr, Pp[k + 1], Ms[k + 1], CT, m)
                 covariance_step(P_row[r], CT, Ps[k + 1], Pp[k + 1], P_out[r], W, m)
         else:
             x_out[r, :] = x_row[r]
