@@ -48,13 +48,18 @@ the filter every ``chunk_nodes`` nodes; then, from the last chunk back, each chu
 moments are recomputed from its checkpoint and smoothed, the first node of the chunk after it
 carrying the smoothed estimate across. A log that fits in one chunk is recorded once.
 
-The backward pass (:func:`rts_backward`, :func:`rts_rows`) is compiled and works on plain
-arrays; the forward recording (:func:`record_chunk`) drives the public streaming API
-(:class:`~arenaloc.estimator.filter.Estimator` or the reference filter), slow but exactly the
-filter's numbers. A compiled batch loop can fill the same :class:`ChunkRecord` arrays in one
-go (per node: the prediction before its first reading, the state after its last, whether a
-health event broke the chain; per row between nodes: the prediction to it), which is all the
-backward pass needs.
+Both passes are compiled. The forward recording (:func:`record_nodes`) is the filter's own
+per-reading step (:func:`~arenaloc.estimator.kernels.step`) in one loop that writes, per node,
+the prediction before its first reading and the state after its last, and per row between
+nodes the prediction to it, into the chunk's preallocated arrays; it returns to Python only to
+serve a re-initialisation (which breaks the chain) or to grow the diagnostics buffer. Transitions
+are kept as their steps ``dt`` and formed when needed (:func:`transition_into`). The backward pass
+(:func:`rts_chunk`) factors each node's prediction once for the node and the rows before it,
+takes means through the information vector ``P_k+1|k^-1 (x_k+1|N - x_k+1|k)`` (no gain at all
+with ``covariance="none"``) and gives rows only their 8x8 block. :func:`record_chunk`, which
+drives the public streaming API (:class:`~arenaloc.estimator.filter.Estimator` or the reference
+filter), is the readable reference path (``reference=True``); tests hold the compiled recorder to
+it.
 
 Example
 -------
@@ -237,29 +242,33 @@ def covariance_step(P_from, CT, Ps_next, Pp_next, P_out, W, m):
 
 
 @njit(cache=True)
-def _smooth_nodes(xf, Pf, xp, Pp, F, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, mode):
-    """Backward over the nodes; keeps each linked node's factor ``Ms`` and information vector ``lam`` for the rows.
+def _smooth_from(x_from, P_from, F, j, dt, tau_v, tau_a, M, Pp_next, Ps_next, lam_next, x_out, P_out, mode, m, work):
+    """One RTS step back from the next node's factor ``M`` and information vector ``lam_next``: the
+    mean always, with ``mode`` > 0 the leading ``m x m`` covariance block. The transition is
+    ``F[j]`` or, when ``F`` is empty, :func:`transition_into` over ``dt[j]`` (decay times
+    ``tau_v``, ``tau_a``), formed in a work matrix rather than stored. ``work``: 3 x 10 x 10."""
+    if F.shape[0] > 0:
+        Fj = F[j]
+    else:
+        Fj = work[0]
+        transition_into(Fj, dt[j], tau_v, tau_a)
+    _mean_step(x_from, P_from, Fj, lam_next, x_out, work[1, 0])
+    if mode > 0:
+        gain_transposed(P_from, Fj, Pp_next, M, work[1], m)
+        covariance_step(P_from, work[1], Ps_next, Pp_next, P_out, work[2], m)
 
-    The transitions are ``F`` or, when ``F`` is empty, :func:`transition_into` over ``dt`` (decay
-    times ``tau_v``, ``tau_a``), formed in a small work matrix rather than stored per node.
-    """
-    Fw = np.empty((N_FILTER, N_FILTER))
-    CT = np.empty((N_FILTER, N_FILTER))
-    W = np.empty((N_FILTER, N_FILTER))
-    v = np.empty(N_FILTER)
+
+@njit(cache=True)
+def _smooth_nodes(xf, Pf, xp, Pp, F, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, mode):
+    """Backward over the nodes (transitions as :func:`_smooth_from` takes them); keeps each linked
+    node's factor ``Ms`` and information vector ``lam`` for the rows."""
+    work = np.empty((3, N_FILTER, N_FILTER))
     for i in range(xf.shape[0] - 2, -1, -1):
         if linked[i + 1]:
-            if F.shape[0] > 0:
-                Fi = F[i + 1]
-            else:
-                transition_into(Fw, dt[i + 1], tau_v, tau_a)
-                Fi = Fw
             masked_cholesky(Pp[i + 1], Ms[i + 1])
             _information_vector(Ms[i + 1], Pp[i + 1], xs[i + 1], xp[i + 1], lam[i + 1])
-            _mean_step(xf[i], Pf[i], Fi, lam[i + 1], xs[i], v)
-            if mode > 0:
-                gain_transposed(Pf[i], Fi, Pp[i + 1], Ms[i + 1], CT, N_FILTER)
-                covariance_step(Pf[i], CT, Ps[i + 1], Pp[i + 1], Ps[i], W, N_FILTER)
+            _smooth_from(xf[i], Pf[i], F, i + 1, dt, tau_v, tau_a, Ms[i + 1], Pp[i + 1], Ps[i + 1], lam[i + 1],
+                         xs[i], Ps[i], mode, N_FILTER, work)
         else:
             xs[i, :] = xf[i]
             if mode > 0:
@@ -269,23 +278,13 @@ def _smooth_nodes(xf, Pf, xp, Pp, F, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, 
 @njit(cache=True)
 def _smooth_rows(node, x_row, P_row, F_row, dt_row, tau_v, tau_a, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, m):
     """Rows between nodes, from the factors :func:`_smooth_nodes` kept (transitions as it takes them)."""
-    Fw = np.empty((N_FILTER, N_FILTER))
-    CT = np.empty((N_FILTER, N_FILTER))
-    W = np.empty((N_FILTER, N_FILTER))
-    v = np.empty(N_FILTER)
+    work = np.empty((3, N_FILTER, N_FILTER))
     n = linked.shape[0]
     for r in range(node.shape[0]):
         k = node[r]
         if k + 1 < n and linked[k + 1]:
-            if F_row.shape[0] > 0:
-                Fr = F_row[r]
-            else:
-                transition_into(Fw, dt_row[r], tau_v, tau_a)
-                Fr = Fw
-            _mean_step(x_row[r], P_row[r], Fr, lam[k + 1], x_out[r], v)
-            if mode > 0:
-                gain_transposed(P_row[r], Fr, Pp[k + 1], Ms[k + 1], CT, m)
-                covariance_step(P_row[r], CT, Ps[k + 1], Pp[k + 1], P_out[r], W, m)
+            _smooth_from(x_row[r], P_row[r], F_row, r, dt_row, tau_v, tau_a, Ms[k + 1], Pp[k + 1], Ps[k + 1],
+                         lam[k + 1], x_out[r], P_out[r], mode, m, work)
         else:
             x_out[r, :] = x_row[r]
             if mode > 0:
