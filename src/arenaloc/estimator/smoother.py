@@ -48,13 +48,18 @@ the filter every ``chunk_nodes`` nodes; then, from the last chunk back, each chu
 moments are recomputed from its checkpoint and smoothed, the first node of the chunk after it
 carrying the smoothed estimate across. A log that fits in one chunk is recorded once.
 
-The backward pass (:func:`rts_backward`, :func:`rts_rows`) is compiled and works on plain
-arrays; the forward recording (:func:`record_chunk`) drives the public streaming API
-(:class:`~arenaloc.estimator.filter.Estimator` or the reference filter), slow but exactly the
-filter's numbers. A compiled batch loop can fill the same :class:`ChunkRecord` arrays in one
-go (per node: the prediction before its first reading, the state after its last, whether a
-health event broke the chain; per row between nodes: the prediction to it), which is all the
-backward pass needs.
+Both passes are compiled. The forward recording (:func:`record_nodes`) is the filter's own
+per-reading step (:func:`~arenaloc.estimator.kernels.step`) in one loop that writes, per node,
+the prediction before its first reading and the state after its last, and per row between
+nodes the prediction to it, into the chunk's preallocated arrays; it returns to Python only to
+serve a re-initialisation (which breaks the chain) or to grow the diagnostics buffer. Transitions
+are kept as their steps ``dt`` and formed when needed (:func:`transition_into`). The backward pass
+(:func:`rts_chunk`) factors each node's prediction once for the node and the rows before it,
+takes means through the information vector ``P_k+1|k^-1 (x_k+1|N - x_k+1|k)`` (no gain at all
+with ``covariance="none"``) and gives rows only their 8x8 block. :func:`record_chunk`, which
+drives the public streaming API (:class:`~arenaloc.estimator.filter.Estimator` or the reference
+filter), is the readable reference path (``reference=True``); tests hold the compiled recorder to
+it.
 
 Example
 -------
@@ -78,15 +83,15 @@ from numba import njit
 
 from ..config import EstimatorConfig
 from ..log import SensorLog
-from . import models
-from .batch import (Estimate, Events, _check_covariance, apply_event, best_start, diagnostics_dict, events_from_log,
-                    start_covariance)
+from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, apply_event, best_start,
+                    diagnostics_dict, events_from_log, start_covariance)
 from .common import Diagnostic
 from .filter import Estimator
-from .kernels import MAX_PREDICT_S
+from .kernels import DIAG_HEADROOM, MAX_PREDICT_S, advance, state_at, step
 from .reference import ReferenceEstimator
 from .start import Start, as_start
-from .state import COVARIANCE_REPAIRED, FRAME_YAW, HEALTH, N_FILTER, N_STATES, REINITIALISED, YAW
+from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
+                    YAW_RATE)
 
 #: Nodes per checkpointed chunk: about 3.4 kB each while a chunk is smoothed (70 MB at the
 #: default); a log with fewer nodes is recorded in one pass (at 200 readings' times per second,
@@ -98,31 +103,23 @@ CHAIN_BREAKS = (REINITIALISED, COVARIANCE_REPAIRED)
 
 
 # ---------------------------------------------------------------------------- backward pass
+# The loops run along rows of fixed length N_FILTER (a compile-time constant), so that LLVM unrolls
+# and vectorises them: the gain is formed as its transpose ``C^T = P_pred^-1 F P_from``, solved for
+# all ten right-hand sides at once.
 @njit(cache=True)
 def _wrap(a):
     return math.pi - ((math.pi - a) % (2.0 * math.pi))
 
 
 @njit(cache=True)
-def smoother_gain(P_from, F, P_pred, C, M):
-    """``C = P_from F^T P_pred^-1`` into ``C`` (``M``: 10x10 work), over the states whose predicted variance is positive.
+def masked_cholesky(P_pred, M):
+    """Cholesky factor of ``P_pred`` into the lower triangle of ``M``, over the states whose predicted variance is positive.
 
-    ``C^T`` solves ``P_pred C^T = F P_from`` by Cholesky (``P_pred`` is symmetric
-    positive-definite on those states). A state with ``P_pred[j, j] == 0`` is known exactly
-    (a frame yaw started exactly known): its column of ``C`` is zero.
+    A state with ``P_pred[j, j] == 0`` is known exactly (a frame yaw started exactly known): it
+    gets a unit row, and carries no information back (its column of the gain is zero). A pivot
+    lost to rounding becomes infinite, which decouples that state the same way.
     """
-    n = P_from.shape[0]
-    # B = F P_from (= (P_from F^T)^T, P_from being symmetric) into C's transpose; F is sparse.
-    for i in range(n):
-        for j in range(n):
-            C[j, i] = 0.0
-        for k in range(n):
-            f = F[i, k]
-            if f != 0.0:
-                for j in range(n):
-                    C[j, i] += f * P_from[k, j]
-    # Cholesky factor L of P_pred (lower triangle of M), deterministic states as unit rows.
-    for i in range(n):
+    for i in range(N_FILTER):
         active_i = P_pred[i, i] > 0.0
         for j in range(i + 1):
             if not (active_i and P_pred[j, j] > 0.0):
@@ -132,60 +129,166 @@ def smoother_gain(P_from, F, P_pred, C, M):
             for k in range(j):
                 acc -= M[i, k] * M[j, k]
             if i == j:
-                # A pivot lost to rounding: an infinite one decouples that state (its column of C is 0).
                 M[i, i] = math.sqrt(acc) if acc > 0.0 else math.inf
             else:
                 M[i, j] = acc / M[j, j]
-        if not active_i:
-            for j in range(n):
-                C[j, i] = 0.0
-    # Solve L L^T Y = B column by column of B (= row by row of C).
-    for r in range(n):
-        for i in range(n):  # forward: L w = b
-            acc = C[r, i]
-            for k in range(i):
-                acc -= M[i, k] * C[r, k]
-            C[r, i] = acc / M[i, i]
-        for i in range(n - 1, -1, -1):  # back: L^T y = w
-            acc = C[r, i]
-            for k in range(i + 1, n):
-                acc -= M[k, i] * C[r, k]
-            C[r, i] = acc / M[i, i]
-    for i in range(n):
-        if not P_pred[i, i] > 0.0:
-            for r in range(n):
-                C[r, i] = 0.0
 
 
 @njit(cache=True)
-def smoothing_step(x_from, P_from, C, xs_next, Ps_next, xp_next, Pp_next, x_out, P_out, W):
-    """One RTS step back: ``x_from + C (xs_next - xp_next)`` (angles wrapped), ``P_from + C (Ps_next - Pp_next) C^T`` (``W``: 10x10 work)."""
-    n = x_from.shape[0]
-    for i in range(n):
+def _information_vector(M, P_pred, xs_next, xp_next, lam):
+    """``lam = P_pred^-1 (xs_next - xp_next)`` (angles wrapped) by the factor ``M``, zero at exactly known states.
+
+    The RTS mean step is then ``x_from + P_from F^T lam`` (= ``x_from + C (xs_next - xp_next)``),
+    without forming the gain.
+    """
+    for i in range(N_FILTER):
+        d = xs_next[i] - xp_next[i]
+        if i == YAW or i == FRAME_YAW:
+            d = _wrap(d)
+        lam[i] = d
+    for i in range(N_FILTER):
+        acc = lam[i]
+        for k in range(i):
+            acc -= M[i, k] * lam[k]
+        lam[i] = acc / M[i, i]
+    for i in range(N_FILTER - 1, -1, -1):
+        acc = lam[i]
+        for k in range(i + 1, N_FILTER):
+            acc -= M[k, i] * lam[k]
+        lam[i] = acc / M[i, i]
+    for i in range(N_FILTER):
+        if not P_pred[i, i] > 0.0:
+            lam[i] = 0.0
+
+
+@njit(cache=True)
+def _mean_step(x_from, P_from, F, lam, x_out, v):
+    """``x_out = x_from + P_from F^T lam`` (``v``: work vector)."""
+    v[:] = 0.0
+    for i in range(N_FILTER):
+        li = lam[i]
+        for k in range(N_FILTER):
+            v[k] += F[i, k] * li
+    for i in range(N_FILTER):
         acc = 0.0
-        for k in range(n):
-            d = xs_next[k] - xp_next[k]
-            if k == YAW or k == FRAME_YAW:
-                d = _wrap(d)
-            acc += C[i, k] * d
+        for k in range(N_FILTER):
+            acc += P_from[i, k] * v[k]
         x_out[i] = x_from[i] + acc
-    # W = (Ps_next - Pp_next) C^T, column j of it row j of W (so the loops run along rows).
-    for j in range(n):
-        for k in range(n):
-            W[j, k] = 0.0
-        for m in range(n):
-            c = C[j, m]
+
+
+@njit(cache=True)
+def gain_transposed(P_from, F, P_pred, M, CT, m):
+    """The first ``m`` columns of ``C^T = P_pred^-1 F P_from`` into ``CT``, with ``M`` the
+    :func:`masked_cholesky` factor of ``P_pred``.
+
+    ``C = P_from F^T P_pred^-1`` is the RTS gain; rows of ``C^T`` (columns of ``C``) of exactly
+    known states are zero. Its first ``m`` rows are all a leading ``m x m`` block of the smoothed
+    covariance needs (:func:`covariance_step`).
+    """
+    for i in range(N_FILTER):  # F P_from, a row at a time (F is sparse)
+        for j in range(m):
+            CT[i, j] = 0.0
+        for k in range(N_FILTER):
+            f = F[i, k]
+            if f != 0.0:
+                for j in range(m):
+                    CT[i, j] += f * P_from[k, j]
+    for i in range(N_FILTER):  # L W = B, all columns at once
+        for k in range(i):
+            a = M[i, k]
+            for j in range(m):
+                CT[i, j] -= a * CT[k, j]
+        d = M[i, i]
+        for j in range(m):
+            CT[i, j] /= d
+    for i in range(N_FILTER - 1, -1, -1):  # L^T Y = W
+        for k in range(i + 1, N_FILTER):
+            a = M[k, i]
+            for j in range(m):
+                CT[i, j] -= a * CT[k, j]
+        d = M[i, i]
+        for j in range(m):
+            CT[i, j] /= d
+    for i in range(N_FILTER):
+        if not P_pred[i, i] > 0.0:
+            for j in range(m):
+                CT[i, j] = 0.0
+
+
+@njit(cache=True)
+def covariance_step(P_from, CT, Ps_next, Pp_next, P_out, W, m):
+    """The leading ``m x m`` block of ``P_from + C (Ps_next - Pp_next) C^T`` into ``P_out`` (``W``: work), symmetric."""
+    for q in range(N_FILTER):  # W = (Ps_next - Pp_next) C^T (its first m columns), rows of D times rows of C^T
+        for j in range(m):
+            W[q, j] = 0.0
+        for k in range(N_FILTER):
+            dq = Ps_next[q, k] - Pp_next[q, k]
+            for j in range(m):
+                W[q, j] += dq * CT[k, j]
+    for i in range(m):
+        for j in range(m):
+            P_out[i, j] = 0.0
+    for q in range(N_FILTER):  # C W = sum over q of column q of C (row q of C^T) times row q of W
+        for i in range(m):
+            c = CT[q, i]
             if c != 0.0:
-                for k in range(n):
-                    W[j, k] += (Ps_next[m, k] - Pp_next[m, k]) * c
-    for i in range(n):  # P_out = P_from + C W^T, symmetric: the lower triangle mirrored
+                for j in range(m):
+                    P_out[i, j] += c * W[q, j]
+    for i in range(m):
         for j in range(i + 1):
-            acc = 0.0
-            for k in range(n):
-                acc += C[i, k] * W[j, k]
-            v = 0.5 * (P_from[i, j] + P_from[j, i]) + acc
+            v = 0.5 * (P_from[i, j] + P_from[j, i]) + 0.5 * (P_out[i, j] + P_out[j, i])
             P_out[i, j] = v
             P_out[j, i] = v
+
+
+@njit(cache=True)
+def _smooth_from(x_from, P_from, F, j, dt, tau_v, tau_a, M, Pp_next, Ps_next, lam_next, x_out, P_out, mode, m, work):
+    """One RTS step back from the next node's factor ``M`` and information vector ``lam_next``: the
+    mean always, with ``mode`` > 0 the leading ``m x m`` covariance block. The transition is
+    ``F[j]`` or, when ``F`` is empty, :func:`transition_into` over ``dt[j]`` (decay times
+    ``tau_v``, ``tau_a``), formed in a work matrix rather than stored. ``work``: 3 x 10 x 10."""
+    if F.shape[0] > 0:
+        Fj = F[j]
+    else:
+        Fj = work[0]
+        transition_into(Fj, dt[j], tau_v, tau_a)
+    _mean_step(x_from, P_from, Fj, lam_next, x_out, work[1, 0])
+    if mode > 0:
+        gain_transposed(P_from, Fj, Pp_next, M, work[1], m)
+        covariance_step(P_from, work[1], Ps_next, Pp_next, P_out, work[2], m)
+
+
+@njit(cache=True)
+def _smooth_nodes(xf, Pf, xp, Pp, F, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, mode):
+    """Backward over the nodes (transitions as :func:`_smooth_from` takes them); keeps each linked
+    node's factor ``Ms`` and information vector ``lam`` for the rows."""
+    work = np.empty((3, N_FILTER, N_FILTER))
+    for i in range(xf.shape[0] - 2, -1, -1):
+        if linked[i + 1]:
+            masked_cholesky(Pp[i + 1], Ms[i + 1])
+            _information_vector(Ms[i + 1], Pp[i + 1], xs[i + 1], xp[i + 1], lam[i + 1])
+            _smooth_from(xf[i], Pf[i], F, i + 1, dt, tau_v, tau_a, Ms[i + 1], Pp[i + 1], Ps[i + 1], lam[i + 1],
+                         xs[i], Ps[i], mode, N_FILTER, work)
+        else:
+            xs[i, :] = xf[i]
+            if mode > 0:
+                Ps[i, :, :] = Pf[i]
+
+
+@njit(cache=True)
+def _smooth_rows(node, x_row, P_row, F_row, dt_row, tau_v, tau_a, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, m):
+    """Rows between nodes, from the factors :func:`_smooth_nodes` kept (transitions as it takes them)."""
+    work = np.empty((3, N_FILTER, N_FILTER))
+    n = linked.shape[0]
+    for r in range(node.shape[0]):
+        k = node[r]
+        if k + 1 < n and linked[k + 1]:
+            _smooth_from(x_row[r], P_row[r], F_row, r, dt_row, tau_v, tau_a, Ms[k + 1], Pp[k + 1], Ps[k + 1],
+                         lam[k + 1], x_out[r], P_out[r], mode, m, work)
+        else:
+            x_out[r, :] = x_row[r]
+            if mode > 0:
+                P_out[r, :, :] = P_row[r]
 
 
 @njit(cache=True)
@@ -199,16 +302,21 @@ def rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps):
     or the carried node of the next chunk).
     """
     n = xf.shape[0]
-    C = np.empty((N_FILTER, N_FILTER))
-    M = np.empty((N_FILTER, N_FILTER))
-    W = np.empty((N_FILTER, N_FILTER))
-    for i in range(n - 2, -1, -1):
-        if linked[i + 1]:
-            smoother_gain(Pf[i], F[i + 1], Pp[i + 1], C, M)
-            smoothing_step(xf[i], Pf[i], C, xs[i + 1], Ps[i + 1], xp[i + 1], Pp[i + 1], xs[i], Ps[i], W)
-        else:
-            xs[i, :] = xf[i]
-            Ps[i, :, :] = Pf[i]
+    _smooth_nodes(xf, Pf, xp, Pp, F, np.empty(0), 1.0, 1.0, linked, xs, Ps, np.empty((n, N_FILTER, N_FILTER)),
+                  np.zeros((n, N_FILTER)), 2)
+
+
+@njit(cache=True)
+def _node_factors(xs, xp, Pp, linked):
+    """Each linked node's :func:`masked_cholesky` factor and information vector (for :func:`rts_rows` on its own)."""
+    n = xs.shape[0]
+    Ms = np.empty((n, N_FILTER, N_FILTER))
+    lam = np.zeros((n, N_FILTER))
+    for i in range(1, n):
+        if linked[i]:
+            masked_cholesky(Pp[i], Ms[i])
+            _information_vector(Ms[i], Pp[i], xs[i], xp[i], lam[i])
+    return Ms, lam
 
 
 @njit(cache=True)
@@ -217,18 +325,30 @@ def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
     with the filter's prediction ``x_row[r], P_row[r]``, ``F_row[r]`` taking it on to the next
     node; results into ``x_out[r], P_out[r]``. A row after a chain's last node keeps the
     filter's prediction (the smoothed and filtered estimates agree at that node)."""
-    n = xs.shape[0]
-    C = np.empty((N_FILTER, N_FILTER))
-    M = np.empty((N_FILTER, N_FILTER))
-    W = np.empty((N_FILTER, N_FILTER))
-    for r in range(node.shape[0]):
-        k = node[r]
-        if k + 1 < n and linked[k + 1]:
-            smoother_gain(P_row[r], F_row[r], Pp[k + 1], C, M)
-            smoothing_step(x_row[r], P_row[r], C, xs[k + 1], Ps[k + 1], xp[k + 1], Pp[k + 1], x_out[r], P_out[r], W)
-        else:
-            x_out[r, :] = x_row[r]
-            P_out[r, :, :] = P_row[r]
+    Ms, lam = _node_factors(xs, xp, Pp, linked)
+    _smooth_rows(node, x_row, P_row, F_row, np.empty(0), 1.0, 1.0, Ps, Pp, linked, Ms, lam, x_out, P_out, 2, N_FILTER)
+
+
+@njit(cache=True)
+def rts_chunk(xf, Pf, xp, Pp, dt, linked, xs, Ps, node, x_row, P_row, dt_row, x_out, P_out, mode, tau_v, tau_a):
+    """:func:`rts_backward` then :func:`rts_rows` in one pass, doing only what ``mode`` keeps.
+
+    The transitions are given by their steps (``dt``: from the node before; ``dt_row``: from
+    the row to the next node) and formed by :func:`transition_into` with the velocity and
+    acceleration decay times ``tau_v``, ``tau_a`` [s] as they are needed.
+
+    Each node's prediction is factored once (:func:`masked_cholesky`) and serves the node and
+    every row before it; means go through the information vector ``P_pred^-1 (x_s - x_p)``
+    (:func:`_information_vector`), so with ``mode`` 0 (no covariance kept) no gain is formed; with
+    1 or 2 the nodes' covariances are smoothed in full (the recursion needs them) and the rows'
+    only in their leading 8x8 block.
+    """
+    n = xf.shape[0]
+    Ms = np.empty((n, N_FILTER, N_FILTER))
+    lam = np.zeros((n, N_FILTER))
+    none = np.empty((0, N_FILTER, N_FILTER))
+    _smooth_nodes(xf, Pf, xp, Pp, none, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, mode)
+    _smooth_rows(node, x_row, P_row, none, dt_row, tau_v, tau_a, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, N_STATES)
 
 
 # ---------------------------------------------------------------------------- forward recording
@@ -273,11 +393,13 @@ def nodes_of(events: Events, rows_t: np.ndarray) -> Nodes:
 class ChunkRecord:
     """Forward moments of nodes ``start .. start + n - 1`` and of the rows after them (see :func:`record_chunk`).
 
-    ``xf, Pf, xp, Pp, F, linked`` as :func:`rts_backward` takes them, with one more slot at the
-    end for the next chunk's first node (filled by :func:`smooth`); ``rows`` are the log's
-    rows after these nodes, ``row_node`` each one's node (chunk index); ``on_node`` marks rows at
-    their node's time (their estimate is the node's), the others are ``off_rows`` with the
-    filter's prediction ``x_row, P_row`` and ``F_row`` on to the next node.
+    ``xf, Pf, xp, Pp, linked`` as :func:`rts_backward` takes them, and ``dt`` the steps whose
+    transitions it takes as ``F`` (from the node before; 0 at the log's first node), with one more
+    slot at the end for the next chunk's first node (filled by :func:`smooth`); ``rows`` are the
+    log's rows after these nodes, ``row_node`` each one's node (chunk index); ``on_node`` marks
+    rows at their node's time (their estimate is the node's), the others are ``off_rows`` with the
+    filter's prediction ``x_row, P_row`` and the step ``dt_row`` on to the next node (0 after
+    the log's last node). Steps, not ``F`` matrices: 8 bytes a node where ``F`` takes 800.
     """
 
     start: int
@@ -285,33 +407,14 @@ class ChunkRecord:
     Pf: np.ndarray
     xp: np.ndarray
     Pp: np.ndarray
-    F: np.ndarray
+    dt: np.ndarray
     linked: np.ndarray
     rows: np.ndarray
     row_node: np.ndarray
     on_node: np.ndarray
     x_row: np.ndarray
     P_row: np.ndarray
-    F_row: np.ndarray
-
-
-class _Transitions:
-    """``F`` over ``dt`` from :func:`models.process_model`, remembered per ``dt`` (a log's steps repeat a few values)."""
-
-    def __init__(self, config: EstimatorConfig) -> None:
-        self._p = config.process
-        self._cache: dict[float, np.ndarray] = {}
-
-    def __call__(self, dt_s: float) -> np.ndarray:
-        dt_s = min(max(dt_s, 0.0), MAX_PREDICT_S)  # as the filter's predict caps it
-        F = self._cache.get(dt_s)
-        if F is None:
-            p = self._p
-            F = models.process_model(dt_s, p.velocity_damping_tau_s, p.accel_damping_tau_s, p.jerk_psd_m2ps5,
-                                     p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps)[0]
-            if len(self._cache) < 4096:
-                self._cache[dt_s] = F
-        return F
+    dt_row: np.ndarray
 
 
 class _DiagnosticRows:
@@ -330,6 +433,13 @@ class _DiagnosticRows:
                 self._block, self._n = np.empty_like(self._block), 0
             self._block[self._n] = (d.t_s, d.kind, d.sensor, d.z, d.h, d.S, d.reason)
             self._n += 1
+
+    def add_block(self, rows: np.ndarray) -> None:
+        """Append rows (M, 7) already in that form (a compiled pass's diagnostics buffer)."""
+        if self._n:
+            self._blocks.append(self._block[:self._n])
+            self._block, self._n = np.empty_like(self._block), 0
+        self._blocks.append(rows)
 
     def as_dict(self) -> dict[str, np.ndarray]:
         """The rows as :attr:`Estimate.diagnostics` names them (the blocks are let go first)."""
@@ -353,7 +463,7 @@ def _after_reading(est: Estimator | ReferenceEstimator, rows: _DiagnosticRows | 
 
 
 def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, rows_t: np.ndarray,
-                 start: int, stop: int, transition: _Transitions,
+                 start: int, stop: int,
                  diag_out: _DiagnosticRows | None = None) -> ChunkRecord:
     """Run ``est`` (standing after node ``start - 1``) over nodes ``start .. stop - 1``, recording their moments.
 
@@ -365,13 +475,13 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
     n = stop - start + 1  # and the slot for the next chunk's first node
     xf, Pf = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
     xp, Pp = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
-    F, linked = np.zeros((n, N_FILTER, N_FILTER)), np.zeros(n, dtype=bool)
+    dt, linked = np.zeros(n), np.zeros(n, dtype=bool)
     r0, r1 = np.searchsorted(nodes.row_node, [start, stop])
     rows = np.arange(r0, r1)
     on_node = rows_t[rows] == nodes.t_s[nodes.row_node[rows]]
     n_off = int(np.count_nonzero(~on_node))
     x_row, P_row = np.empty((n_off, N_FILTER)), np.empty((n_off, N_FILTER, N_FILTER))
-    F_row = np.empty((n_off, N_FILTER, N_FILTER))
+    dt_row = np.empty(n_off)
     off = 0
     if isinstance(est, ReferenceEstimator) and est.diagnostics is None:
         est.diagnostics = []
@@ -380,10 +490,10 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
         c = i - start
         t = float(nodes.t_s[i])
         if i == 0:
-            xp[c], Pp[c], F[c] = est.x, est.P, np.eye(N_FILTER)
+            xp[c], Pp[c] = est.x, est.P
         else:
             xp[c], Pp[c] = est.state_at(t)
-            F[c] = transition(t - float(nodes.t_s[i - 1]))
+            dt[c] = t - float(nodes.t_s[i - 1])
             linked[c] = True
         for j in range(nodes.first_event[i], nodes.first_event[i + 1]):
             apply_event(est, events, j)
@@ -393,12 +503,11 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
         while r < r1 and nodes.row_node[r] == i:
             if not on_node[r - r0]:
                 x_row[off], P_row[off] = est.state_at(float(rows_t[r]))
-                F_row[off] = (transition(float(nodes.t_s[i + 1]) - float(rows_t[r])) if i + 1 < len(nodes)
-                              else np.eye(N_FILTER))
+                dt_row[off] = float(nodes.t_s[i + 1]) - float(rows_t[r]) if i + 1 < len(nodes) else 0.0
                 off += 1
             r += 1
-    return ChunkRecord(start, xf, Pf, xp, Pp, F, linked, rows, nodes.row_node[rows] - start, on_node,
-                       x_row, P_row, F_row)
+    return ChunkRecord(start, xf, Pf, xp, Pp, dt, linked, rows, nodes.row_node[rows] - start, on_node,
+                       x_row, P_row, dt_row)
 
 
 def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, start: int, stop: int,
@@ -407,6 +516,147 @@ def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Node
     for j in range(nodes.first_event[start], nodes.first_event[stop]):
         apply_event(est, events, j)
         _after_reading(est, diag_out)
+
+
+# ---------------------------------------------------------------------------- compiled forward recording
+#: A covariance repair's diagnostic row (kind, reason) as the float buffer holds it.
+_HEALTH_ROW, _REPAIRED_ROW = float(HEALTH), float(COVARIANCE_REPAIRED)
+
+@njit(cache=True)
+def transition_into(F, dt, tau_v, tau_a):
+    """``F`` of :func:`models.process_model` over ``dt`` into ``F``, ``dt`` capped to ``[0, MAX_PREDICT_S]``
+    as the filter's predict caps it; ``tau_v``, ``tau_a`` are the velocity and acceleration decay times [s]."""
+    dt = min(max(dt, 0.0), MAX_PREDICT_S)
+    ev, ea = math.exp(-dt / tau_v), math.exp(-dt / tau_a)
+    F[:, :] = 0.0
+    for b in (X, Y):
+        F[b, b] = 1.0
+        F[b, b + 1] = dt
+        F[b, b + 2] = 0.5 * dt * dt
+        F[b + 1, b + 1] = ev
+        F[b + 1, b + 2] = dt
+        F[b + 2, b + 2] = ea
+    F[YAW, YAW] = 1.0
+    F[YAW, YAW_RATE] = dt
+    F[YAW_RATE, YAW_RATE] = 1.0
+    F[FRAME_YAW, FRAME_YAW] = 1.0
+    F[GYRO_BIAS, GYRO_BIAS] = 1.0
+
+
+@njit(cache=True)
+def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, row_node, on_node, r0, r1,
+                 state, model, start, stop, record, xf, Pf, xp, Pp, dt, linked, x_row, P_row, dt_row, diag,
+                 i, j, r, off, n, started):
+    """:func:`record_chunk` as one compiled loop: the filter memory ``state`` over nodes ``i .. stop - 1``.
+
+    Per node ``i`` (chunk slot ``i - start``): the prediction to its time before its readings
+    (:func:`~arenaloc.estimator.kernels.advance`, the very prediction the first reading makes), each reading by
+    :func:`~arenaloc.estimator.kernels.step`, the filtered moments after them, the step from the
+    previous node, the chain broken by a ``COVARIANCE_REPAIRED`` row; per row of ``r0 .. r1 - 1``
+    after the node and off its time, the prediction to the row and the step on to the next node.
+    With ``record`` False only the readings are applied (a checkpointed run's first pass).
+
+    Resumable: returns ``(i, j, r, off, n, started)``, stopping early after a reading when the
+    filter asks for a re-initialisation or ``diag`` has fewer than ``DIAG_HEADROOM`` rows left
+    (``started``: node ``i``'s prediction is recorded, event ``j`` is the next to apply);
+    ``i == stop`` when done.
+    """
+    f = state[0]
+    p = model[0]
+    n_nodes = node_t.shape[0]
+    while i < stop:
+        c = i - start
+        if not started:
+            if record:
+                if i == 0:
+                    xp[c, :] = f.x
+                    Pp[c, :, :] = f.P
+                    dt[c] = 0.0
+                    linked[c] = False
+                else:
+                    # The filter moved to the node's time is the prediction the first reading
+                    # would make (it then predicts over dt = 0, that is not at all).
+                    advance(state, model, node_t[i])
+                    xp[c, :] = f.x
+                    Pp[c, :, :] = f.P
+                    dt[c] = node_t[i] - node_t[i - 1]
+                    linked[c] = True
+            j = first_event[i]
+            started = True
+        while j < first_event[i + 1]:
+            n0 = n
+            n = step(state, model, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2],
+                     ev_v[j, 3], diag, n)
+            j += 1
+            if record:
+                for k in range(n0, n):
+                    if diag[k, 1] == _HEALTH_ROW and diag[k, 6] == _REPAIRED_ROW:
+                        linked[c] = False
+            if f.reinit_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM:
+                return i, j, r, off, n, started
+        if record:
+            xf[c, :] = f.x
+            Pf[c, :, :] = f.P
+            while r < r1 and row_node[r] == i:
+                if not on_node[r - r0]:
+                    state_at(state, model, rows_t[r], x_row[off], P_row[off])
+                    dt_row[off] = node_t[i + 1] - rows_t[r] if i + 1 < n_nodes else 0.0
+                    off += 1
+                r += 1
+        i += 1
+        started = False
+    return i, j, r, off, n, started
+
+
+def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.ndarray, start: int, stop: int,
+                     diag_out: _DiagnosticRows | None, record: bool = True) -> ChunkRecord | None:
+    """:func:`record_chunk` for the compiled :class:`Estimator` by :func:`record_nodes`, returning to
+    Python only to serve a re-initialisation (which breaks the chain) or to make room for diagnostics.
+
+    With ``diag_out`` every diagnostic row the readings write is added to it (as
+    :func:`~arenaloc.estimator.batch.run_estimator` keeps them); without, they are written to a
+    scratch buffer only to spot covariance repairs. ``record`` False: advance only (returns None).
+    """
+    n = stop - start + 1  # and the slot for the next chunk's first node
+    r0, r1 = (int(v) for v in np.searchsorted(nodes.row_node, [start, stop]))
+    on_node = rows_t[r0:r1] == nodes.t_s[nodes.row_node[r0:r1]]
+    if record:
+        # Every slot but the spare last one is written; smooth fills or ignores that one.
+        xf, Pf = np.empty((n, N_FILTER)), np.empty((n, N_FILTER, N_FILTER))
+        xp, Pp = np.empty((n, N_FILTER)), np.empty((n, N_FILTER, N_FILTER))
+        dt, linked = np.zeros(n), np.zeros(n, dtype=bool)
+        n_off = int(np.count_nonzero(~on_node))
+        x_row, P_row = np.empty((n_off, N_FILTER)), np.empty((n_off, N_FILTER, N_FILTER))
+        dt_row = np.empty(n_off)
+    else:
+        xf, Pf, xp, Pp = (np.empty((1,) + (N_FILTER,) * d) for d in (1, 2, 1, 2))
+        dt, linked = np.zeros(1), np.zeros(1, dtype=bool)
+        x_row, P_row, dt_row = np.empty((0, N_FILTER)), np.empty((0, N_FILTER, N_FILTER)), np.empty(0)
+    j0, j1 = int(nodes.first_event[start]), int(nodes.first_event[stop])
+    diag = (_diagnostics_buffer(events.kind[j0:j1]) if diag_out is not None
+            else np.empty((4096 + DIAG_HEADROOM, 7)))
+    i, j, r, off, k, started = start, j0, r0, 0, 0, False
+    while True:
+        i, j, r, off, k, started = record_nodes(
+            events.t_s, events.kind, events.sensor, events.values, nodes.t_s, nodes.first_event, rows_t,
+            nodes.row_node, on_node, r0, r1, est._state, est._model, start, stop, record, xf, Pf, xp, Pp, dt,
+            linked, x_row, P_row, dt_row, diag, i, j, r, off, k, started)
+        if est.reinitialise_requested:
+            k_before = k
+            k = est.reinitialise_now(diag, k, float(events.t_s[j - 1]))
+            if record and k > k_before:
+                linked[i - start] = False
+        if k > diag.shape[0] - DIAG_HEADROOM or i >= stop:
+            if diag_out is not None:
+                diag_out.add_block(diag[:k].copy())
+            k = 0
+        if i >= stop:
+            break
+    if not record:
+        return None
+    rows = np.arange(r0, r1)
+    return ChunkRecord(start, xf, Pf, xp, Pp, dt, linked, rows, nodes.row_node[rows] - start, on_node,
+                       x_row, P_row, dt_row)
 
 
 # ---------------------------------------------------------------------------- the smoother
@@ -458,7 +708,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     if reference:
         est.diagnostics = []
     nodes = nodes_of(events, rows_t)
-    transition = _Transitions(config)
+    taus = (config.process.velocity_damping_tau_s, config.process.accel_damping_tau_s)
     bounds = list(range(0, len(nodes), chunk_nodes)) + [len(nodes)]
     diag_rows = _DiagnosticRows()
     forward = backward = 0.0
@@ -468,10 +718,14 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     records: dict[int, ChunkRecord] = {}
     for c in range(len(bounds) - 1):
         if len(bounds) == 2:  # one chunk: record it now, no second pass
-            records[0] = record_chunk(est, events, nodes, rows_t, 0, bounds[1], transition, diag_rows)
+            records[0] = (record_chunk(est, events, nodes, rows_t, 0, bounds[1], diag_rows) if reference
+                          else _record_compiled(est, events, nodes, rows_t, 0, bounds[1], diag_rows))
         else:
             checkpoints.append(copy.deepcopy(est))
-            _skip_chunk(est, events, nodes, bounds[c], bounds[c + 1], diag_rows)
+            if reference:
+                _skip_chunk(est, events, nodes, bounds[c], bounds[c + 1], diag_rows)
+            else:
+                _record_compiled(est, events, nodes, rows_t, bounds[c], bounds[c + 1], diag_rows, record=False)
     forward += time.perf_counter() - t_fwd
 
     n_rows = rows_t.size
@@ -479,14 +733,18 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     frame = np.empty(n_rows)
     mode = {"full": 2, "diag": 1, "none": 0}[covariance]
     P_out = np.empty((n_rows, N_STATES, N_STATES)) if mode == 2 else (np.empty((n_rows, N_STATES)) if mode == 1 else None)
-    carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, F, linked)
+    carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, dt, linked)
     for c in range(len(bounds) - 2, -1, -1):
         t_fwd = time.perf_counter()
-        rec = records.pop(c) if c in records else record_chunk(checkpoints[c], events, nodes, rows_t, bounds[c],
-                                                               bounds[c + 1], transition)
+        if c in records:
+            rec = records.pop(c)
+        elif reference:
+            rec = record_chunk(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1])
+        else:
+            rec = _record_compiled(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1], None)
         forward += time.perf_counter() - t_fwd
         t_bwd = time.perf_counter()
-        carry = _smooth_chunk(rec, carry, X, frame, P_out, mode)
+        carry = _smooth_chunk(rec, carry, X, frame, P_out, mode, taus)
         backward += time.perf_counter() - t_bwd
         if c < len(checkpoints):
             checkpoints[c] = None  # free it
@@ -500,22 +758,21 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
 
 
 def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: np.ndarray, P_out: np.ndarray | None,
-                  mode: int) -> tuple:
+                  mode: int, taus: tuple[float, float]) -> tuple:
     """Smooth one recorded chunk (with the next chunk's first node ``carry``), write its rows; return its own first node."""
-    xf, Pf, xp, Pp, F, linked = rec.xf, rec.Pf, rec.xp, rec.Pp, rec.F, rec.linked
+    xf, Pf, xp, Pp, dt, linked = rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked
     xs, Ps = np.empty_like(xf), np.empty_like(Pf)
     if carry is None:  # the log's last node: smoothed = filtered; the spare slot stays unlinked
         last = xf.shape[0] - 1
         xs[last - 1], Ps[last - 1] = xf[last - 1], Pf[last - 1]
         xs[last], Ps[last] = xs[last - 1], Ps[last - 1]
     else:
-        xs[-1], Ps[-1], xp[-1], Pp[-1], F[-1], linked[-1] = carry
-    rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps)
+        xs[-1], Ps[-1], xp[-1], Pp[-1], dt[-1], linked[-1] = carry
     rows, on, local = rec.rows, rec.on_node, rec.row_node
+    xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
+    rts_chunk(xf, Pf, xp, Pp, dt, linked, xs, Ps, local[~on], rec.x_row, rec.P_row, rec.dt_row, xo, Po, mode, *taus)
     X[rows[on]] = xs[local[on], :N_STATES]
     frame[rows[on]] = xs[local[on], FRAME_YAW]
-    xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
-    rts_rows(local[~on], rec.x_row, rec.P_row, rec.F_row, xs, Ps, xp, Pp, linked, xo, Po)
     X[rows[~on]] = xo[:, :N_STATES]
     frame[rows[~on]] = xo[:, FRAME_YAW]
     if mode == 2:
@@ -524,7 +781,7 @@ def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: n
     elif mode == 1:
         P_out[rows[on]] = np.einsum("nii->ni", Ps[local[on], :N_STATES, :N_STATES])
         P_out[rows[~on]] = np.einsum("nii->ni", Po[:, :N_STATES, :N_STATES])
-    return xs[0].copy(), Ps[0].copy(), xp[0].copy(), Pp[0].copy(), F[0].copy(), bool(linked[0])
+    return xs[0].copy(), Ps[0].copy(), xp[0].copy(), Pp[0].copy(), float(dt[0]), bool(linked[0])
 
 
 def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", covariance: str = "full",
