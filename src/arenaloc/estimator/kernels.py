@@ -197,8 +197,9 @@ def model_record(cfg: EstimatorConfig, walls: np.ndarray) -> np.ndarray:
     rec = np.zeros(1, dtype)
     for name, value in zip(Params._fields, params):
         rec[name] = value
-    rec["tofs"][0] = [[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m, s.latency_s]
-                      for s in sensors]
+    # reshape: a robot configured without ToF sensors has a (0, 6) table, not a (0,) list.
+    rec["tofs"][0] = np.array([[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m,
+                                s.latency_s] for s in sensors], dtype=np.float64).reshape(len(sensors), 6)
     rec["walls"][0] = walls
     rec["status_ok"][0] = cfg.tof.valid_status
     return rec
