@@ -124,3 +124,89 @@ def test_mat_output_refuses_rangefinders_it_cannot_hold(l_robot, tmp_path):
                            "--duration", "40", "-o", str(tmp_path / "x.mat")], capture_output=True, text=True)
     assert proc.returncode == 2 and "Sensor_ToF1..3" in proc.stderr and "write .csv" in proc.stderr
     assert not (tmp_path / "x.mat").exists()
+
+
+def _keep_inside(config, point, velocity=(0.0, 0.0)):
+    """The state after the filter's keep-inside rule, from a position and velocity."""
+    from arenaloc.estimator import rules
+    from arenaloc.estimator.kernels import model_record
+
+    p = model_record(config, Arena.from_config(config.arena).walls)[0]
+    x = np.zeros(8)
+    x[[0, 3]] = point
+    x[[1, 4]] = velocity
+    moved = rules.keep_inside_arena(x, p["x_min_m"], p["x_max_m"], p["y_min_m"], p["y_max_m"], p["walls"],
+                                    p["wall_inward"], int(p["arena_sides"]), p["arena_margin_m"])
+    return x, moved
+
+
+def test_keep_inside_moves_to_the_nearest_point_of_free_space(l_robot):
+    """Outside the L, in its missing quadrant, in the obstacle or within the margin of a wall: the
+    position goes to the nearest point of free space (checked against a brute-force grid), and
+    a position in free space stays where it is."""
+    config = load_config(l_robot)
+    arena, m = Arena.from_config(config.arena), config.arena.margin_m
+    step = 0.01
+    grid = np.mgrid[-1.2:1.2 + step:step, -1.2:1.2 + step:step].reshape(2, -1).T
+    free = grid[[arena.contains(x, y, m) for x, y in grid]]
+    rng = np.random.default_rng(5)
+    points = np.vstack([rng.uniform(-1.5, 1.5, (300, 2)),
+                        [[0.6, 0.6], [0.01, 0.01], [-0.6, -0.3], [-0.46, -0.3], [-1.3, -1.3], [1.3, 0.1],
+                         [0.02, 0.6], [-1.18, 0.0]]])
+    for point in points:
+        x, moved = _keep_inside(config, point)
+        inside = arena.contains(*point, m + 1e-9)
+        assert moved != inside or not arena.contains(*point, m - 1e-9), point  # exactly at the margin: either
+        if inside:
+            assert np.array_equal(x[[0, 3]], point)
+            continue
+        assert arena.contains(x[0], x[3], m - 1e-6), (point, x[[0, 3]])
+        shortest = np.hypot(*(free - point).T).min()
+        assert np.hypot(x[0] - point[0], x[3] - point[1]) <= shortest + 1e-6, (point, x[[0, 3]], shortest)
+
+
+def test_keep_inside_a_square_polygon_is_the_bounding_box_clamp(tmp_path):
+    """Given as an outline, the default square is kept inside exactly as the box clamp keeps it:
+    the same position, and the velocity into the wall stopped."""
+    box = load_config(None)
+    x0, x1, y0, y1 = Arena.from_config(box.arena).bounds
+    square = tmp_path / "square.toml"
+    square.write_text(f"[arena]\noutline = [[{x0!r}, {y0!r}], [{x1!r}, {y0!r}], [{x1!r}, {y1!r}], [{x0!r}, {y1!r}]]\n")
+    polygon = load_config(square)
+    rng = np.random.default_rng(1)
+    for point, velocity in zip(rng.uniform(-1.6, 1.6, (400, 2)), rng.normal(0, 1, (400, 2))):
+        xp, moved_p = _keep_inside(polygon, point, velocity)
+        xb, moved_b = _keep_inside(box, point, velocity)
+        assert moved_p == moved_b
+        np.testing.assert_allclose(xp, xb, atol=1e-12)
+
+
+def test_the_estimate_stays_in_the_l_after_every_update(l_robot):
+    """A wrong start in the L (its position guessed 1 m off, heading 90 deg off): every estimate
+    row stays in free space, and the compiled filter agrees with the reference, reading by
+    reading, to 1e-9 while they push the estimate back in."""
+    from arenaloc.estimator.filter import Estimator
+    from arenaloc.estimator.reference import ReferenceEstimator
+    from arenaloc.estimator.start import Start
+
+    config = load_config(l_robot)
+    arena, m = Arena.from_config(config.arena), config.arena.margin_m
+    log = simulate_config(config, "tour", seed=3)
+    est = localize(log, config, Start.parse("-0.9,0.9,1.57", config), covariance="diag")
+    assert all(arena.contains(x, y, m - 1e-6) for x, y in est.X[:, [0, 3]])
+    fast, slow = Estimator(config, 0.0, (0.9, -0.9, 0.0)), ReferenceEstimator(config, 0.0, (0.9, -0.9, 0.0))
+    rng = np.random.default_rng(2)
+    pushed = 0
+    for i in range(1, 600):
+        t = 0.01 * i
+        sensor, range_m = int(rng.integers(0, 5)), float(rng.uniform(0.1, 2.0))
+        for e in (fast, slow):
+            if i % 3:
+                e.update_accel(t, (3.0, 2.0, 9.81))  # driving hard towards the missing quadrant
+            else:
+                e.update_tof(t, sensor, range_m)
+        np.testing.assert_allclose(fast.x, slow.x, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(fast.P, slow.P, rtol=1e-9, atol=1e-9 * float(np.abs(slow.P).max()))
+        assert arena.contains(fast.x[0], fast.x[3], m - 1e-6), (t, fast.x[[0, 3]])
+        pushed += not arena.contains(fast.x[0], fast.x[3], m + 1e-6)
+    assert pushed > 10  # the rule was exercised: the estimate sat on the margin

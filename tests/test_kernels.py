@@ -251,3 +251,38 @@ def test_a_deep_copy_is_an_independent_filter():
     assert twin.t_s < est.t_s and not np.array_equal(twin.x, est.x)
     _drive(twin, 0.3, 30, np.random.default_rng(4))
     assert np.array_equal(twin.x, est.x) and np.array_equal(twin.P, est.P)
+
+
+def test_a_sensor_with_its_own_limits_rejects_what_the_others_accept(tmp_path):
+    """Per-sensor validity rules in ``[[tof.sensors]]``: a sensor with its own max range (and status
+    codes) rejects a reading the sensors on the global ``[tof]`` limits accept, in the compiled
+    filter and the reference alike."""
+    from arenaloc.config import load_config
+
+    path = tmp_path / "own_limits.toml"
+    path.write_text('[tof]\nmax_range_m = 3.5\n'
+                    '[[tof.sensors]]\nstream = "near"\nangle_deg = 90\nmax_range_m = 1.0\nvalid_status = [0, 7]\n'
+                    '[[tof.sensors]]\nstream = "far"\nangle_deg = 180\n')
+    config = load_config(path)
+    assert config.tof.limits(config.tof.sensors[0]).max_range_m == 1.0
+    assert config.tof.limits(config.tof.sensors[1]).max_range_m == 3.5
+    for cls in (Estimator, ReferenceEstimator):
+        est = cls(config, 0.0, (0.0, 0.0, 0.0))
+        est.update_tof(0.01, 0, 1.2)  # beyond the near sensor's 1 m
+        assert est.last.reason == Reason.RANGE, cls
+        est.update_tof(0.02, 1, 1.2)  # the far sensor: the global 3.5 m
+        assert est.last.reason != Reason.RANGE, cls
+        est.update_tof(0.03, 0, 0.8, 10.0, 7.0)  # status 7 is valid for the near sensor only
+        assert est.last.reason not in (Reason.RANGE, Reason.STATUS), cls
+        est.update_tof(0.04, 1, 0.8, 10.0, 7.0)
+        assert est.last.reason == Reason.STATUS, cls
+
+
+def test_per_sensor_limits_must_be_consistent(tmp_path):
+    from arenaloc.config import load_config
+    from arenaloc.errors import InputError
+
+    path = tmp_path / "bad.toml"
+    path.write_text('[[tof.sensors]]\nstream = "near"\nangle_deg = 90\nmin_range_m = 4.0\n')
+    with pytest.raises(InputError, match="sensor near: min_range_m must be below max_range_m"):
+        load_config(path)

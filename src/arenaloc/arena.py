@@ -104,6 +104,38 @@ class Arena:
         return inside > 4
 
 
+def free_space_sides(cfg: ArenaConfig) -> int:
+    """How many walls of :meth:`Arena.from_config` are sides of the outline and obstacle polygons
+    (they come first); 0 for an arena of segments or bounds, which is kept inside its bounding box."""
+    return len(cfg.outline) + sum(len(o) for o in cfg.obstacles) if cfg.outline else 0
+
+
+def inward_normals(walls: np.ndarray, n_sides: int) -> np.ndarray:
+    """Unit normal of each wall pointing into free space, (W, 2); zero where free space is on both
+    sides or neither (a partition, a wall in an obstacle): the keep-inside rule then pushes a point
+    back to its own side.
+
+    Decided by testing a point a micrometre either side of each wall's midpoint with the filter's
+    own inside test (:func:`arenaloc.estimator.rules.in_free_space`), so the two always agree.
+    """
+    from .estimator.rules import in_free_space  # compiled; only polygon arenas need it
+
+    out = np.zeros((len(walls), 2))
+    if n_sides == 0:
+        return out
+    w = np.ascontiguousarray(walls, dtype=float)
+    for k, (x0, y0, x1, y1) in enumerate(w):
+        length = float(np.hypot(x1 - x0, y1 - y0))
+        if length <= 0:
+            continue
+        n = np.array([-(y1 - y0), x1 - x0]) / length
+        mid = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+        left, right = (in_free_space(*(mid + s * 1e-6 * n), w, n_sides, 0.0) for s in (1.0, -1.0))
+        if left != right:
+            out[k] = n if left else -n
+    return out
+
+
 def _distance_to_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distance from point ``p`` to each segment ``a[i]``-``b[i]``."""
     e = b - a

@@ -14,7 +14,7 @@ import json
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -116,6 +116,11 @@ class TofSensor(_Model):
     range_bias_m: Length = Field(0.0, description="subtracted from each reading [m]")
     noise_m: Annotated[float, Field(gt=0, le=100.0)] = 0.02
     latency_s: Annotated[float, Field(ge=0, le=60.0)] = 0.0
+    # This sensor's own validity rules; unset, the [tof] ones apply (TofConfig.limits).
+    min_range_m: Annotated[float, Field(ge=0, le=100.0)] | None = None
+    max_range_m: Annotated[float, Field(gt=0, le=100.0)] | None = None
+    min_signal_kcps: NonNegative | None = None
+    valid_status: tuple[int, ...] | None = None
 
     @field_validator("stream")
     @classmethod
@@ -128,11 +133,22 @@ class TofSensor(_Model):
         return v
 
 
+class TofLimits(NamedTuple):
+    """The validity rules of one ToF sensor's readings: working range [m], weakest usable return
+    signal [kcps] and the range-status codes that mean a valid reading."""
+
+    min_range_m: float
+    max_range_m: float
+    min_signal_kcps: float
+    valid_status: tuple[int, ...]
+
+
 class TofConfig(_Model):
     """Time-of-Flight rangefinders and the checks each reading must pass.
 
     ``sensors`` lists any number of single-beam rangefinders, each with its own name, pose, noise,
-    bias and latency; the range limits, signal threshold and status codes apply to all of them.
+    bias and latency. The range limits, signal threshold and status codes here apply to every
+    sensor that does not set its own (:meth:`limits`).
     """
 
     enabled: bool = True
@@ -149,12 +165,20 @@ class TofConfig(_Model):
     max_incidence_deg: Annotated[float, Field(gt=0, le=90)] = Field(
         60.0, description="no ToF update when the predicted beam meets the wall more obliquely")
 
+    def limits(self, sensor: TofSensor) -> TofLimits:
+        """The validity rules of ``sensor``: its own where set, else these."""
+        def own(name: str) -> object:
+            value = getattr(sensor, name)
+            return getattr(self, name) if value is None else value
+        return TofLimits(own("min_range_m"), own("max_range_m"), own("min_signal_kcps"), own("valid_status"))
+
     @model_validator(mode="after")
     def _consistent(self) -> TofConfig:
-        if self.min_range_m >= self.max_range_m:
-            raise ValueError("min_range_m must be below max_range_m")
-        if not self.valid_status:
-            raise ValueError("valid_status must list at least one range status code")
+        for where, lim in [("", self)] + [(f"sensor {s.stream}: ", self.limits(s)) for s in self.sensors]:
+            if lim.min_range_m >= lim.max_range_m:
+                raise ValueError(f"{where}min_range_m must be below max_range_m")
+            if not lim.valid_status:
+                raise ValueError(f"{where}valid_status must list at least one range status code")
         if len({s.stream for s in self.sensors}) != len(self.sensors):
             raise ValueError("each ToF stream may appear only once in sensors")
         return self

@@ -40,7 +40,8 @@ def reinitialise(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: n
     time (NaN when none); ``t_s`` the time of the reading that asked, ``still_since_s`` when the
     robot last moved (ranges from before that are not of this pose). With at least two sensors
     read since then and within :data:`MAX_RANGE_AGE_S`, the pose
-    is searched (:func:`arenaloc.estimator.init.fit_poses`) over the arena with headings within
+    is searched (:func:`arenaloc.estimator.init.fit_poses`) over the arena (poses in its free space,
+    :meth:`Arena.contains`) with headings within
     ``health.reinit_max_yaw_deg`` of the current one; among the poses that fit about equally well,
     the nearest to the current position wins. It is applied only when it fits the ranges clearly
     better than the current pose (:data:`MIN_COST_GAIN`): then position and heading take it,
@@ -60,11 +61,14 @@ def reinitialise(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: n
     ranges = last_ranges[sensors, 0]
     heading = float(x[YAW] + x[FRAME_YAW])
     m = config.arena.margin_m
-    x0, x1, y0, y1 = Arena(walls).bounds
+    arena = Arena(walls)
+    x0, x1, y0, y1 = arena.bounds
     half = math.radians(config.health.reinit_max_yaw_deg)
     starts = heading + np.arange(-half, half + 1e-9, math.radians(10.0))
     fits = fit_poses(config, walls, sensors, ranges, (x0 + m, x1 - m, y0 + m, y1 - m), starts, max_candidates=8,
                      yaw_window_rad=(heading - half, heading + half))
+    # The search covers the bounding box; a polygon arena's free space is less (an L, obstacles).
+    fits = [f for f in fits if arena.contains(f[1], f[2], m)]
     if not fits:
         return False
     current = pose_cost(config, walls, sensors, ranges, float(x[X]), float(x[Y]), heading)

@@ -76,10 +76,11 @@ def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
             continue
         t, v = stream.readings()
         # The checks the filter applies to every ToF reading (range, status, signal strength).
+        lim = config.tof.limits(spec)
         with np.errstate(invalid="ignore"):
             m = (t <= t0 + config.init.offset_window_s) & np.all(np.isfinite(v[:, [0, 3]]), axis=1)
-            m &= (v[:, 0] >= config.tof.min_range_m) & (v[:, 0] <= config.tof.max_range_m)
-            m &= np.isin(v[:, 3], config.tof.valid_status) & ~(v[:, 2] < config.tof.min_signal_kcps)
+            m &= (v[:, 0] >= lim.min_range_m) & (v[:, 0] <= lim.max_range_m)
+            m &= np.isin(v[:, 3], lim.valid_status) & ~(v[:, 2] < lim.min_signal_kcps)
         if m.sum() >= 2:
             z = v[m, 0] - spec.range_bias_m
             median = float(np.median(z))

@@ -39,6 +39,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from ..arena import free_space_sides, inward_normals
 from ..config import EstimatorConfig
 from .models import ACCEL_H_INDEX, GYRO_H_INDEX, MAG_H_INDEX, TOF_H_INDEX, accel_axis, tof_range
 from .rules import (
@@ -139,9 +140,6 @@ PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
     ("mag_heading_offset_rad", "mag.heading_offset_rad"),
     ("mag_noise_rad", "mag.noise_rad"),
     ("tof_enabled", "tof.enabled"),
-    ("tof_min_range_m", "tof.min_range_m"),
-    ("tof_max_range_m", "tof.max_range_m"),
-    ("tof_min_signal_kcps", "tof.min_signal_kcps"),
     ("tof_max_yaw_rate_radps", "tof.max_yaw_rate_radps"),
     ("tof_cos_max_incidence", _cos_deg("tof.max_incidence_deg")),
     ("chi2_gate", "gating.chi2_gate"),
@@ -164,9 +162,11 @@ PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
 )
 
 #: The kernels' configuration: one float per line of :data:`PARAMETERS`, plus the arena's bounds
-#: (margin included) that the position is kept within.
+#: (margin included) that the position is kept within, the margin, and how many leading walls are
+#: polygon sides (0: a box, kept inside its bounds; see :func:`rules.keep_inside_arena`).
 Params = NamedTuple("Params", [(name, float) for name, _ in PARAMETERS]
-                    + [(name, float) for name in ("x_min_m", "x_max_m", "y_min_m", "y_max_m")])
+                    + [(name, float) for name in ("x_min_m", "x_max_m", "y_min_m", "y_max_m", "arena_margin_m",
+                                                  "arena_sides")])
 Params.__module__ = __name__
 Params.__doc__ = "The kernels' configuration, generated from :data:`PARAMETERS` (plus the arena bounds)."
 
@@ -178,29 +178,39 @@ def params_from_config(cfg: EstimatorConfig, walls: np.ndarray) -> Params:
     """The :class:`Params` of a config, with the bounds of the arena ``walls`` (W, 4)."""
     values = [get(cfg) for get in _GETTERS]
     xs, ys, m = walls[:, [0, 2]], walls[:, [1, 3]], cfg.arena.margin_m
-    return Params(*values, xs.min() + m, xs.max() - m, ys.min() + m, ys.max() - m)
+    return Params(*values, xs.min() + m, xs.max() - m, ys.min() + m, ys.max() - m, m,
+                  free_space_sides(cfg.arena))
 
 
 #: Columns of the ``tofs`` field of the model record, one row per ToF sensor.
-TOF_ANGLE, TOF_LEVER_X, TOF_LEVER_Y, TOF_BIAS, TOF_NOISE, TOF_LATENCY = range(6)
+(TOF_ANGLE, TOF_LEVER_X, TOF_LEVER_Y, TOF_BIAS, TOF_NOISE, TOF_LATENCY,
+ TOF_MIN_RANGE, TOF_MAX_RANGE, TOF_MIN_SIGNAL) = range(9)
 
 
 def model_record(cfg: EstimatorConfig, walls: np.ndarray) -> np.ndarray:
     """The kernels' model, a record array of one element: the :class:`Params` fields, ``tofs``
-    (S, 6: angle [rad], lever x, lever y, range bias, noise [m], latency [s]), ``walls`` (W, 4)
-    and ``status_ok`` (the accepted range-status codes)."""
+    (S, 9: angle [rad], lever x, lever y, range bias, noise [m], latency [s], and the sensor's
+    validity limits: min and max range [m], min signal [kcps]), ``walls`` (W, 4), ``wall_inward``
+    (W, 2, :func:`arenaloc.arena.inward_normals`) and ``status_ok`` (S, K: each sensor's accepted
+    range-status codes, padded with NaN, which no status equals)."""
     params = params_from_config(cfg, walls)
     sensors = cfg.tof.sensors
+    limits = [cfg.tof.limits(s) for s in sensors]
+    n_codes = max([len(lim.valid_status) for lim in limits], default=1)
     dtype = np.dtype([(name, np.float64) for name in Params._fields]
-                     + [("tofs", np.float64, (len(sensors), 6)), ("walls", np.float64, walls.shape),
-                        ("status_ok", np.float64, (len(cfg.tof.valid_status),))])
+                     + [("tofs", np.float64, (len(sensors), 9)), ("walls", np.float64, walls.shape),
+                        ("wall_inward", np.float64, (len(walls), 2)),
+                        ("status_ok", np.float64, (len(sensors), n_codes))])
     rec = np.zeros(1, dtype)
     for name, value in zip(Params._fields, params):
         rec[name] = value
-    rec["tofs"][0] = [[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m, s.latency_s]
-                      for s in sensors]
+    rec["tofs"][0] = [[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m, s.latency_s,
+                       lim.min_range_m, lim.max_range_m, lim.min_signal_kcps] for s, lim in zip(sensors, limits)]
     rec["walls"][0] = walls
-    rec["status_ok"][0] = cfg.tof.valid_status
+    rec["wall_inward"][0] = inward_normals(walls, free_space_sides(cfg.arena))
+    rec["status_ok"][0] = math.nan
+    for i, lim in enumerate(limits):
+        rec["status_ok"][0][i, :len(lim.valid_status)] = lim.valid_status
     return rec
 
 
@@ -270,6 +280,13 @@ COVARIANCE_MODES = {"none": 0, "diag": 1, "full": 2}
 
 # ---------------------------------------------------------------------------------- prediction
 @njit(cache=True, inline="always")
+def keep_inside(x, p):
+    """:func:`rules.keep_inside_arena` with the model's arena."""
+    return keep_inside_arena(x, p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m, p.walls, p.wall_inward,
+                             int(p.arena_sides), p.arena_margin_m)
+
+
+@njit(cache=True, inline="always")
 def _decay(dt, p):
     """The velocity and acceleration decay factors over ``dt``."""
     return math.exp(-dt / p.velocity_tau_s), math.exp(-dt / p.accel_tau_s)
@@ -285,7 +302,7 @@ def _predict_state(x, dt, ev, ea, p):
         x[b + 1] = ev * v + dt * a
         x[b + 2] = ea * a
     x[YAW] = x[YAW] + dt * x[YAW_RATE]
-    keep_inside_arena(x, p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m)
+    keep_inside(x, p)
 
 
 @njit(cache=True, inline="always")
@@ -644,8 +661,9 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     if p.tof_enabled <= 0:
         reason = REJECT_DISABLED
     else:
-        reason = tof_reading_reason(range_m, z, signal_kcps, status, p.status_ok, p.tof_min_range_m,
-                                    p.tof_max_range_m, p.tof_min_signal_kcps, f.x[YAW_RATE], p.tof_max_yaw_rate_radps)
+        reason = tof_reading_reason(range_m, z, signal_kcps, status, p.status_ok[sensor], tofs[sensor, TOF_MIN_RANGE],
+                                    tofs[sensor, TOF_MAX_RANGE], tofs[sensor, TOF_MIN_SIGNAL], f.x[YAW_RATE],
+                                    p.tof_max_yaw_rate_radps)
     if reason != ACCEPTED:
         return _record(diag, n, t, TOF, sensor, z, nan, nan, reason)
     f.last_tof[sensor, 0] = z
@@ -856,7 +874,7 @@ def _step(f, p, kind, sensor, t, a, b, c, d, diag, n):
         else:
             n = update_tof(f, p, t, sensor, a, c, d, diag, n)
         # Every update can move the position (through its correlations); the robot stays inside.
-        keep_inside_arena(f.x, p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m)
+        keep_inside(f.x, p)
     if not covariance_is_sound(f.P):
         smallest = repair_covariance(f.P)
         n = _record(diag, n, f.t_s, HEALTH, 0, smallest, nan, nan, COVARIANCE_REPAIRED)

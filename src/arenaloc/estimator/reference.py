@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..arena import Arena
+from ..arena import Arena, free_space_sides, inward_normals
 from ..config import EstimatorConfig
 from . import health, models, rules
 from .kernels import GYRO_MEAN_WEIGHT, MAX_PREDICT_S, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE, ZUPT_RATE_SIGMAS
@@ -136,6 +136,8 @@ class ReferenceEstimator:
         self.config = config
         self.walls = Arena.from_config(config.arena).walls
         self._bounds = Arena(self.walls).bounds
+        self._sides = free_space_sides(config.arena)
+        self._inward = inward_normals(self.walls, self._sides)
         self.x, self.P = initial_state(config, x0, P0, frame_yaw_offset_rad)
         self.t_s = float(t0_s)
         self.accel_bias_mps2 = np.array([config.accel.bias_forward_mps2, config.accel.bias_left_mps2])
@@ -146,7 +148,7 @@ class ReferenceEstimator:
         self._t_acc = math.nan
         self._gyro_mean = math.nan  # moving mean of gyro readings: is the rate steady?
         self._sensors = config.tof.sensors
-        self._status_ok = np.array(config.tof.valid_status, dtype=float)
+        self._limits = [config.tof.limits(s) for s in self._sensors]
         self._tof_rejects = 0
         # Divergence detector (see HealthConfig) and the latest valid range of each ToF sensor.
         self.mean_nis = 1.0
@@ -318,8 +320,10 @@ class ReferenceEstimator:
         if not tof.enabled:
             reason = REJECT_DISABLED
         else:
-            reason = rules.tof_reading_reason(float(range_m), z, float(signal_kcps), float(status), self._status_ok,
-                                              tof.min_range_m, tof.max_range_m, tof.min_signal_kcps,
+            lim = self._limits[sensor]
+            reason = rules.tof_reading_reason(float(range_m), z, float(signal_kcps), float(status),
+                                              np.array(lim.valid_status, dtype=float), lim.min_range_m,
+                                              lim.max_range_m, lim.min_signal_kcps,
                                               float(self.x[YAW_RATE]), tof.max_yaw_rate_radps)
         if reason != ACCEPTED:
             self._record(t_s, TOF, sensor, z, math.nan, math.nan, reason)
@@ -403,5 +407,5 @@ class ReferenceEstimator:
         x_min, x_max, y_min, y_max = self._bounds
         m = self.config.arena.margin_m
         x = np.array(x, dtype=float)
-        rules.keep_inside_arena(x, x_min + m, x_max - m, y_min + m, y_max - m)
+        rules.keep_inside_arena(x, x_min + m, x_max - m, y_min + m, y_max - m, self.walls, self._inward, self._sides, m)
         return x

@@ -112,19 +112,130 @@ def is_still(enabled, window_s, t_s, t_motion_s):  # noqa: ANN001, ANN201 - comp
 
 
 @njit(cache=True)
-def keep_inside_arena(x, x_min_m, x_max_m, y_min_m, y_max_m):  # noqa: ANN001, ANN201 - compiled
-    """Clamp the position of state ``x`` inside the arena (in place); stop outward velocity and
-    acceleration. Returns whether it was outside."""
-    moved = False
-    for p, lo, hi in ((X, x_min_m, x_max_m), (Y, y_min_m, y_max_m)):
-        if x[p] < lo or x[p] > hi:
-            moved = True
-            outward = 1.0 if x[p] > hi else -1.0
-            x[p] = min(max(x[p], lo), hi)
+def nearest_on_wall(px, py, wall):  # noqa: ANN001, ANN201 - compiled
+    """The point of segment ``wall`` (``x0, y0, x1, y1``) nearest to ``(px, py)``."""
+    ex, ey = wall[2] - wall[0], wall[3] - wall[1]
+    length2 = ex * ex + ey * ey
+    t = 0.0 if length2 <= 0.0 else min(max(((px - wall[0]) * ex + (py - wall[1]) * ey) / length2, 0.0), 1.0)
+    return wall[0] + t * ex, wall[1] + t * ey
+
+
+@njit(cache=True)
+def in_free_space(px, py, walls, n_sides, margin_m):  # noqa: ANN001, ANN201 - compiled
+    """Whether ``(px, py)`` is inside the arena polygons and ``margin_m`` from every wall.
+
+    The first ``n_sides`` walls are the sides of the closed outline and obstacle polygons: a point
+    is inside when a horizontal ray from it crosses them an odd number of times (even-odd rule;
+    the half-open test ``(y0 > py) != (y1 > py)`` counts a ray through a vertex once). The
+    distance test covers every wall, extra segments included; a nanometre of slack lets a point
+    placed exactly ``margin_m`` from a wall count as inside.
+    """
+    inside = False
+    for k in range(n_sides):
+        x0, y0, x1, y1 = walls[k, 0], walls[k, 1], walls[k, 2], walls[k, 3]
+        if (y0 > py) != (y1 > py) and px < x0 + (py - y0) * (x1 - x0) / (y1 - y0):
+            inside = not inside
+    if not inside:
+        return False
+    for k in range(walls.shape[0]):
+        qx, qy = nearest_on_wall(px, py, walls[k])
+        if math.hypot(px - qx, py - qy) < margin_m - 1e-9:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _wall_inward(px, py, walls, inward, k):  # noqa: ANN001, ANN201 - compiled
+    """Unit normal of wall ``k`` into free space; for a wall with free space on both sides (zero
+    in ``inward``), the normal on the side of ``(px, py)``."""
+    ix, iy = inward[k, 0], inward[k, 1]
+    if ix != 0.0 or iy != 0.0:
+        return ix, iy
+    ex, ey = walls[k, 2] - walls[k, 0], walls[k, 3] - walls[k, 1]
+    length = math.hypot(ex, ey)
+    if length <= 0.0:
+        return 0.0, 0.0
+    ix, iy = -ey / length, ex / length
+    if (px - walls[k, 0]) * ix + (py - walls[k, 1]) * iy < 0.0:
+        return -ix, -iy
+    return ix, iy
+
+
+@njit(cache=True)
+def _project_to_free_space(px, py, walls, inward, n_sides, margin_m):  # noqa: ANN001, ANN201 - compiled
+    """The nearest point of free space to ``(px, py)``, which lies outside it.
+
+    Free space is bounded by each wall's offset, ``margin_m`` along its inward normal, and by arcs
+    of radius ``margin_m`` around wall ends that stick into it (an obstacle's corners, the L's
+    inner corner). So the nearest point of free space is one of: the point nearest on an offset
+    wall; the point of an arc towards ``(px, py)``; or a corner where two offset walls cross (a
+    convex corner of the arena). Every such candidate that is in free space is tried; the nearest
+    wins. (Should none be, the point is left where it is: no arena config reaches that.)
+    """
+    best_m, bx, by = math.inf, px, py
+    n = walls.shape[0]
+    for k in range(n):
+        ix, iy = _wall_inward(px, py, walls, inward, k)
+        qx, qy = nearest_on_wall(px, py, walls[k])
+        cands = [(qx + margin_m * ix, qy + margin_m * iy)]
+        for e in (0, 2):  # an arc around each end of the wall
+            vx, vy = walls[k, e], walls[k, e + 1]
+            d = math.hypot(px - vx, py - vy)
+            if d > 0.0:
+                cands.append((vx + margin_m * (px - vx) / d, vy + margin_m * (py - vy) / d))
+        ax, ay = walls[k, 0] + margin_m * ix, walls[k, 1] + margin_m * iy
+        ex, ey = walls[k, 2] - walls[k, 0], walls[k, 3] - walls[k, 1]
+        for j in range(k + 1, n):  # where this offset wall's line crosses another's
+            jx, jy = _wall_inward(px, py, walls, inward, j)
+            bx_, by_ = walls[j, 0] + margin_m * jx, walls[j, 1] + margin_m * jy
+            fx, fy = walls[j, 2] - walls[j, 0], walls[j, 3] - walls[j, 1]
+            den = ex * fy - ey * fx
+            if abs(den) > 1e-12 * (ex * ex + ey * ey + fx * fx + fy * fy):
+                t = ((bx_ - ax) * fy - (by_ - ay) * fx) / den
+                cands.append((ax + t * ex, ay + t * ey))
+        for cx, cy in cands:
+            d = math.hypot(cx - px, cy - py)
+            if d < best_m and in_free_space(cx, cy, walls, n_sides, margin_m):
+                best_m, bx, by = d, cx, cy
+    return bx, by
+
+
+@njit(cache=True)
+def keep_inside_arena(x, x_min_m, x_max_m, y_min_m, y_max_m, walls, inward, n_sides, margin_m):  # noqa: ANN001, ANN201 - compiled
+    """Keep the position of state ``x`` in the arena's free space (in place); stop outward velocity
+    and acceleration. Returns whether it was outside.
+
+    A polygon arena (``n_sides > 0`` outline and obstacle sides leading ``walls``) keeps the robot
+    inside the outline, outside each obstacle and ``margin_m`` from every wall
+    (:func:`in_free_space`), moving a point outside to the nearest point of free space. A
+    rectangle (``n_sides == 0``) clamps each axis to the bounds (margin included), which is the
+    same projection for a box.
+    """
+    x_was, y_was = x[X], x[Y]
+    if n_sides > 0:
+        # A non-finite position is the covariance checks' business; no projection makes it sound.
+        if not (math.isfinite(x_was) and math.isfinite(y_was)) or in_free_space(x_was, y_was, walls, n_sides,
+                                                                                 margin_m):
+            return False
+        px, py = _project_to_free_space(x_was, y_was, walls, inward, n_sides, margin_m)
+        # Along a wall the projection keeps the coordinate but for rounding: keep it exactly, so
+        # that only the velocity into the wall is stopped.
+        x[X] = x_was if abs(px - x_was) < 1e-12 else px
+        x[Y] = y_was if abs(py - y_was) < 1e-12 else py
+    else:
+        outside = False
+        for p, lo, hi in ((X, x_min_m, x_max_m), (Y, y_min_m, y_max_m)):
+            if x[p] < lo or x[p] > hi:
+                outside = True
+                x[p] = min(max(x[p], lo), hi)
+        if not outside:
+            return False
+    for p, moved_m in ((X, x[X] - x_was), (Y, x[Y] - y_was)):
+        if moved_m != 0.0:
             for d in (p + 1, p + 2):
-                if x[d] * outward > 0:
+                if x[d] * moved_m < 0:  # moving out, against the push
                     x[d] = 0.0
-    return moved
+    return True
 
 
 @njit(cache=True)
