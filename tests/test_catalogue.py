@@ -633,3 +633,97 @@ def test_csv_time_in_ms_is_an_error(tmp_path):
     path.write_text("\n".join(lines) + "\n")
     # The CSV reader names the unit itself (issue 15); check_log's check_clock catches other readers' logs.
     _fails(_run(path), path, "fit time unit 'ms'")
+
+
+# --- the streaming API (issue 19 item 7) -------------------------------------------------------
+
+def _estimator(cls=None, t0_s=0.0, x0=(0.0, -0.9, -1.57)):
+    from arenaloc.config import default_config
+    from arenaloc.estimator.filter import Estimator
+
+    return (cls or Estimator)(default_config(), t0_s, x0)
+
+
+def test_streaming_reading_before_the_filter_time_is_rejected_as_out_of_order():
+    from arenaloc.estimator.state import Reason
+
+    est = _estimator()
+    est.update_gyro(1.0, (0.0, 0.0, 0.2))
+    x, t = est.x.copy(), est.t_s
+    est.update_gyro(0.5, (0.0, 0.0, 3.0))
+    assert Reason(est.last.reason) is Reason.LATE and est.last.reason_name == "out of order"
+    assert np.array_equal(est.x, x) and est.t_s == t  # not applied now
+
+
+@pytest.mark.parametrize("call, error, match", [
+    (lambda: _estimator(t0_s=float("nan")), ValueError, "t0_s"),
+    (lambda: _estimator(x0=(50.0, 50.0, 0.0)), ValueError, "outside the arena"),
+    (lambda: _estimator().update_gyro(0.1, (0.1,)), ValueError, ""),
+    (lambda: _estimator().update_gyro(0.1, tuple(range(10))), ValueError, ""),
+    (lambda: _estimator().update_gyro(0.1, 0.1), TypeError, ""),
+    (lambda: _estimator().update_tof(0.1, 1.7, 0.5), TypeError, ""),
+], ids=["t0-nan", "x0-outside", "gyro-1-tuple", "gyro-10-tuple", "gyro-scalar", "sensor-1.7"])
+def test_streaming_malformed_input_raises_a_clear_exception(call, error, match):
+    with pytest.raises(error, match=match) as info:
+        call()
+    assert "Traceback" not in str(info.value) and str(info.value)  # a message, one line of it
+    assert "\n" not in str(info.value)
+
+
+def test_streaming_one_accelerometer_reading_after_a_long_gap_stays_inside():
+    """One accelerometer reading 1e7 s after the last (y went to -5.9 m before keep-inside ran after
+    every update): the estimate is still inside the arena, by its margin, and finite."""
+    from arenaloc.arena import Arena
+    from arenaloc.config import default_config
+
+    est = _estimator()
+    est.update_accel(1e7, (0.5, 0.3, 9.81))
+    config = default_config()
+    assert np.all(np.isfinite(est.x)) and np.all(np.isfinite(est.P))
+    assert Arena.from_config(config.arena).contains(est.x[0], est.x[3], config.arena.margin_m - 1e-9), est.x[[0, 3]]
+
+
+@needs_data
+def test_pause_shifting_the_second_half_of_task2_1_stays_inside(tmp_path):
+    """The second half of task2_1 shifted by a 30 s pause (X_Est went to 587 m): warned as a time
+    gap, and every estimate row stays inside the arena by its margin."""
+    from arenaloc.arena import Arena
+    from arenaloc.config import default_config
+    from arenaloc.estimator.batch import localize
+    from arenaloc.io import load_log
+
+    out = _signals("task2_1")
+    half = len(out["Sensor_Time"]["time"]) // 2
+    for sig in out.values():
+        sig["time"][len(sig["time"]) // 2:] += 30.0  # each stream's second half, all at once in time
+    _values(out, "Sensor_Time")[half:] += 30.0
+    path = _save(tmp_path, out)
+    r = _degrades(_run(path), path, "time gap")
+    assert np.isfinite(r["position_rmse_m"])
+    config = default_config()
+    est = localize(load_log(path), config)
+    arena = Arena.from_config(config.arena)
+    outside = [(x, y) for x, y in est.X[:, [0, 3]] if not arena.contains(x, y, config.arena.margin_m - 1e-9)]
+    assert not outside, outside[:3]
+
+
+def test_a_range_that_meets_no_wall_feeds_the_divergence_detector(tmp_path):
+    """A beam the estimate cannot explain (it meets no wall from there) counts as a gate's worth in
+    the moving mean NIS, as a gated-out reading does: the compiled and reference filters agree."""
+    from arenaloc.arena import Arena
+    from arenaloc.config import load_config
+    from arenaloc.estimator.reference import ReferenceEstimator
+    from arenaloc.estimator.filter import Estimator
+    from arenaloc.estimator.state import Reason
+
+    # An open arena: three walls, no wall behind the robot's left-pointing sensor.
+    cfg_path = tmp_path / "open.toml"
+    cfg_path.write_text("[arena]\nwalls = [[-1, -1, 1, -1], [1, -1, 1, 1], [-1, 1, -1, -1]]\n")
+    config = load_config(cfg_path)
+    assert len(Arena.from_config(config.arena).walls) == 3
+    for cls in (Estimator, ReferenceEstimator):
+        est = cls(config, 0.0, (0.0, 0.0, 0.0))  # sensor 0 points at +y: the open side
+        before = est.mean_nis
+        est.update_tof(0.1, 0, 1.0)
+        assert Reason(est.last.reason) is Reason.NO_WALL, cls
+        assert est.mean_nis == pytest.approx(before + (config.gating.chi2_gate - before) / config.health.nis_window)

@@ -45,6 +45,7 @@ from .models import ACCEL_H_INDEX, GYRO_H_INDEX, MAG_H_INDEX, TOF_H_INDEX, accel
 from .rules import (
     counts_as_lost,
     feeds_health,
+    health_nis,
     huber_variance,
     is_still,
     keep_inside_arena,
@@ -693,7 +694,7 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     n = _record(diag, n, t, TOF, sensor, z, h, S, reason)
     if feeds_health(reason):
         still = is_still(p.still_enabled, p.still_window_s, t, f.t_motion_s)
-        n = watch_health(f, p, t, innovation * innovation / S, still, diag, n)
+        n = watch_health(f, p, t, health_nis(reason, innovation, S, p.chi2_gate), still, diag, n)
     return n
 
 

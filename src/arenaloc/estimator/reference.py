@@ -347,7 +347,7 @@ class ReferenceEstimator:
                 self._reacquire()
         self._record(t_s, TOF, sensor, z, h, S, reason)
         if rules.feeds_health(reason):
-            self._watch_health(t_s, innovation**2 / S)
+            self._watch_health(t_s, rules.health_nis(reason, innovation, S, self.config.gating.chi2_gate))
 
     def _watch_health(self, t_s: float, nis: float) -> None:
         """The divergence detector (see :class:`arenaloc.config.HealthConfig`), and the re-initialisation."""

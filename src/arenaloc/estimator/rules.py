@@ -89,8 +89,21 @@ def counts_as_lost(reason):  # noqa: ANN001, ANN201 - compiled
 
 @njit(cache=True)
 def feeds_health(reason):  # noqa: ANN001, ANN201 - compiled
-    """Whether a ToF reason's NIS goes to the divergence detector (its innovation was formed)."""
-    return reason == ACCEPTED or reason == REJECT_GATE or reason == REJECT_CAP or reason == REJECT_INCIDENCE
+    """Whether a ToF reason feeds the divergence detector: its innovation was formed, or its beam
+    met no wall from the estimate (:func:`health_nis`)."""
+    return (reason == ACCEPTED or reason == REJECT_GATE or reason == REJECT_CAP or reason == REJECT_INCIDENCE
+            or reason == REJECT_NO_WALL)
+
+
+@njit(cache=True)
+def health_nis(reason, innovation_m, S, chi2_gate):  # noqa: ANN001, ANN201 - compiled
+    """The NIS a ToF reading gives the divergence detector: ``innovation^2 / S``, or for a beam
+    that meets no wall from the estimate a gate's worth (``chi2_gate``, what a gated-out reading
+    counts once clipped): a real reading the estimate cannot explain is as bad as one far off,
+    and a filter lost outside every beam's reach would otherwise look healthy."""
+    if reason == REJECT_NO_WALL:
+        return chi2_gate
+    return innovation_m * innovation_m / S
 
 
 @njit(cache=True)
