@@ -189,7 +189,9 @@ def test_a_reading_older_than_history_is_rejected_as_too_late_and_changes_nothin
     assert out.arrival is Arrival.TOO_LATE and out.arrival.value == "too late" and out.diagnostic is None
     assert np.array_equal(live.estimator.x, before.x) and np.array_equal(live.estimator.P, before.P)
     late = live.add(Reading(0.2, TOF, 0, (0.3, np.nan, 5.0, 0.0)))
-    assert late.arrival is Arrival.REWOUND and late.replayed == 9 and abs(late.lateness_s - 0.09) < 1e-12
+    # Re-applied: the 9 gyro readings after it and the one at its own time (0.01 * 20), which
+    # sorts before a range but is replayed too, so every reading at 0.2 s is applied again.
+    assert late.arrival is Arrival.REWOUND and late.replayed == 10 and abs(late.lateness_s - 0.09) < 1e-12
 
 
 # --- every source gives `arenaloc run`'s estimates ----------------------------------------------
@@ -418,12 +420,28 @@ def _first_pose_rmse_m(records: list[dict], log, rows_t: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e ** 2)))
 
 
+def _estimates_csv_rmse_m(path: Path, log, rows_t: np.ndarray) -> float:
+    """Position RMSE of a recording's estimates.csv: the last row at each time against the truth there."""
+    rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    last = {t: (x, y) for t, x, y in rows[:, [0, 1, 4]]}
+    t = np.array(sorted(last))
+    at = np.clip(np.searchsorted(rows_t, t), 1, rows_t.size - 1)
+    at -= (t - rows_t[at - 1]) < (rows_t[at] - t)  # the nearest row: the file has 9 digits
+    assert np.abs(rows_t[at] - t).max() < 1e-6, "an estimate at a time that is no row of the log"
+    gt = log.ground_truth.position_m[at]
+    e = np.hypot(*(np.array([last[x] for x in t]) - gt[:, :2]).T)
+    e = e[np.isfinite(e)]
+    return float(np.sqrt(np.mean(e ** 2)))
+
+
 @needs_data
 @pytest.mark.parametrize("name", TASK_LOGS)
 def test_tof_late_by_up_to_200_ms_gives_the_in_order_run_accuracy(config, name, tmp_path):
-    """With every ToF reading 0-200 ms late, no reading is lost and the run's trajectory (`run`
-    on the recording) has exactly the in-order accuracy; poses as first emitted are worse (they
-    cannot know a range that has not arrived) but far better than without a history."""
+    """With every ToF reading 0-200 ms late, no reading is lost; the run's trajectory (`run`
+    on the recording) has exactly the in-order accuracy, and so has the live estimate the user
+    keeps, the recording's estimates.csv (rewritten by every rewind: in fact the in-order rows);
+    poses as first emitted are worse (they cannot know a range that has not arrived) but far
+    better than without a history."""
     from arenaloc.io import load_log
 
     log = load_log(log_path(name))
@@ -431,21 +449,34 @@ def test_tof_late_by_up_to_200_ms_gives_the_in_order_run_accuracy(config, name, 
     tof = {s.stream for s in config.tof.sensors}
     msgs = rehearsal_from_log(log, config).messages
     lines = [(m.t_s, m.kind in tof, format_message(m).rstrip("\n").encode()) for m in msgs]
-    rmse, first = {}, {}
-    for delay_ms, history_s in ((0.0, 0.5), (200.0, 0.5), (200.0, 0.0)):
+    rmse, first, kept, rows = {}, {}, {}, {}
+    lagged = {}
+    for delay_ms, history_s, lag_s in ((0.0, 0.5, 0.0), (200.0, 0.5, 0.0), (200.0, 0.0, 0.0), (0.0, 0.5, 0.2),
+                                       (200.0, 0.5, 0.2)):
         plan, _, delayed = schedule(lines, delay_ms, 0.0, np.random.default_rng(7))
         sink = ListSink()
-        folder = tmp_path / f"d{delay_ms:g}h{history_s:g}"
-        loc = LiveLocalizer(config, LiveOptions(status_every_s=0, history_s=history_s), [sink], Recorder(folder))
+        folder = tmp_path / f"d{delay_ms:g}h{history_s:g}l{lag_s:g}"
+        loc = LiveLocalizer(config, LiveOptions(status_every_s=0, history_s=history_s, lag_s=lag_s), [sink],
+                            Recorder(folder))
         for _, line in plan:
             loc.handle(time.perf_counter(), line)
         s = loc.summary(name, "end", 0.0, loc.recorder.close())
         if history_s > 0:
             assert not s.not_applied and (delay_ms == 0 or s.rewinds > 0.9 * delayed)
+        if lag_s > 0:  # --lag: every emitted pose already holds the readings up to lag_s late
+            lagged[delay_ms] = _first_pose_rmse_m(sink.records, log, rows_t)
+            continue
         recorded = load_log(s.recording.log_path)
         rmse[delay_ms, history_s] = accuracy(localize(recorded, config).X, recorded.ground_truth).position_rmse_m
         first[delay_ms, history_s] = _first_pose_rmse_m(sink.records, log, rows_t)
+        kept[delay_ms, history_s] = _estimates_csv_rmse_m(s.recording.estimates_path, log, rows_t)
+        rows[delay_ms, history_s] = np.loadtxt(s.recording.estimates_path, delimiter=",", skiprows=1)
     assert rmse[200.0, 0.5] == rmse[0.0, 0.5]  # within 5%: in fact the same readings, the same run
+    assert abs(kept[200.0, 0.5] / kept[0.0, 0.5] - 1) <= 0.05
+    assert rows[200.0, 0.5].shape == rows[0.0, 0.5].shape
+    assert np.allclose(rows[200.0, 0.5], rows[0.0, 0.5], rtol=0, atol=1e-9, equal_nan=True)
+    assert kept[200.0, 0.0] > 1.05 * kept[0.0, 0.5]  # without a history the recording cannot be corrected
+    assert abs(lagged[200.0] / lagged[0.0] - 1) <= 0.05
     assert first[200.0, 0.5] < 0.5 * first[200.0, 0.0]  # without a history the late ranges are lost
 
 
@@ -460,3 +491,48 @@ def test_send_schedule_delays_only_tof_drops_never_the_start_pose_and_sends_in_d
     tof_late = [due[f"r{k}"] - 0.01 * k for k in range(4, 2001, 4) if f"r{k}" in due]
     assert delayed == len(tof_late) and 0 <= min(tof_late) and max(tof_late) <= 0.2 and np.mean(tof_late) > 0.08
     assert sum(1 for x in late if x > 1e-12) == len(tof_late) - sum(1 for x in tof_late if x <= 1e-12)
+
+
+def test_pose_line_is_the_json_of_the_pose_record_and_non_finite_numbers_become_null():
+    import io
+
+    from arenaloc.live.loop import JsonLinesSink
+
+    config = default_config()
+    text, listed = io.StringIO(), ListSink()
+    loc = LiveLocalizer(config, LiveOptions(status_every_s=0, start=(0.5, -0.9, -1.57, 0.0)),
+                        [JsonLinesSink(text), listed])
+    for k in range(1, 40):
+        loc.handle(0.0, format_message(Message("gyro", 0.01 * k, (0.1, -0.02, 0.3))).encode())
+    poses = [r for r in listed.records if r["type"] == "pose"]
+    assert len(poses) == 39
+    assert text.getvalue().splitlines() == [json.dumps(r) for r in poses]  # the same bytes as json.dumps
+    loc.filter.estimator.x[0] = np.nan  # a non-finite state is written as null, never as NaN
+    loc.handle(0.0, format_message(Message("gyro", 0.5, (0.1, 0.0, 0.0))).encode())
+    last = json.loads(text.getvalue().splitlines()[-1])
+    assert last["x_m"] is None and last["state"][0] is None
+
+
+def test_lag_beyond_the_history_or_with_a_rate_is_a_clear_error():
+    from arenaloc.errors import ArenalocError
+
+    with pytest.raises(ArenalocError, match="--lag 0.8: must be between 0 and --history"):
+        LiveOptions(history_s=0.5, lag_s=0.8)
+    with pytest.raises(ArenalocError, match="--lag and --rate"):
+        LiveOptions(lag_s=0.1, rate_hz=10.0)
+    run = subprocess.run([sys.executable, "-m", "arenaloc", "live", "--source", "-", "--lag", "2"], env=ENV,
+                         capture_output=True, text=True, input="", timeout=60)
+    assert run.returncode != 0 and "Traceback" not in run.stderr and "--lag 2: must be between" in run.stderr
+
+
+@needs_data
+def test_bench_live_udp_replay_receives_every_line_and_times_each_pose(config):
+    """The `bench --live` machinery (not its figures): a loopback UDP replay through `arenaloc send`."""
+    from arenaloc.io import load_log
+    from arenaloc.live.bench import udp_replay
+
+    path = log_path("task1_1")
+    r = udp_replay(path, 20.0, config, load_log(path).duration_s)
+    assert r.sent == 7007 and r.received <= r.sent and r.received > 0.9 * r.sent
+    assert 0 < r.latency_median_ms <= r.latency_p99_ms <= r.latency_max_ms and r.drain_ms >= 0
+    assert r.sent_per_s > 0 and abs(r.offered_per_s - 7007 / (load_log(path).duration_s / 20.0)) < 1e-6
