@@ -179,3 +179,19 @@ def test_mat_signals_mapped_by_config(tmp_path):
     a, b = log.streams["tof2"].readings(), back.streams["tof2"].readings()
     np.testing.assert_array_equal(a[0], b[0])
     np.testing.assert_allclose(b[1], a[1], rtol=1e-15, atol=0)
+
+
+def test_absent_status_column_reads_as_the_sensors_own_valid_code(tmp_path):
+    """A sensor with its own ``valid_status`` and no status column: its readings get its own first
+    code, so they pass its checks (the global first code would reject every one)."""
+    log = simulate("still", seed=1, duration_s=2.0)
+    path = write_csv_log(log, tmp_path / "full.csv")
+    df = pd.read_csv(path, comment="#")
+    df.drop(columns=[c for c in df.columns if c.startswith("tof") and not c.endswith("range_m")]).to_csv(
+        tmp_path / "ranges.csv", index=False, na_rep="")
+    cfg = tmp_path / "own.toml"
+    cfg.write_text("".join(f'[[tof.sensors]]\nstream = "tof{i}"\nangle_deg = {a}\n' + ("valid_status = [5]\n" if i == 2 else "")
+                           for i, a in ((1, 90), (2, 180), (3, -90))))
+    back = load_log(tmp_path / "ranges.csv", config=load_config(cfg))
+    assert np.all(back.streams["tof2"].readings()[1][:, 3] == 5)
+    assert np.all(back.streams["tof1"].readings()[1][:, 3] == 0)

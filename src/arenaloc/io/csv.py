@@ -289,8 +289,11 @@ def read_csv_log(path: str | Path, config: EstimatorConfig | None = None) -> Sen
                 v[:, k], cells[:, k] = data[:, col[c]], given[:, col[c]]
         if rangefinder:
             v[:, 0] *= spec.scale
-            # Absent optional columns: every signal passes, every status is the first valid one.
-            for k, fill in ((2, np.inf), (3, float(config.tof.valid_status[0]))):
+            # Absent optional columns: every signal passes, every status is the first valid one
+            # (of this sensor's own codes, where it has them).
+            sensor = next((s for s in config.tof.sensors if s.stream == spec.name), None)
+            codes = config.tof.limits(sensor).valid_status if sensor is not None else config.tof.valid_status
+            for k, fill in ((2, np.inf), (3, float(codes[0]))):
                 if not have[k]:
                     v[:, k], cells[:, k] = fill, cells[:, 0]
             if not have[1]:
