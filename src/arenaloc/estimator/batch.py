@@ -392,6 +392,10 @@ def start_candidates(log: SensorLog, config: EstimatorConfig,
     start = as_start(init, config)
     if start.kind is StartKind.BLIND:
         return [(pose, True, 0.0) for pose in blind_candidates(log, start.config_for_search(config))]
+    if start.kind is StartKind.GLOBAL:
+        from .globalloc import start_hypotheses
+
+        return [(h.pose, True, 0.0) for h in start_hypotheses(log, config)]
     pose = pose_from_truth(log) if start.kind is StartKind.TRUTH else start.pose_m_rad
     return [(pose, False, offset) for offset in frame_yaw_offset_candidates(log, config, pose)]
 
@@ -411,9 +415,21 @@ def best_start(log: SensorLog, config: EstimatorConfig, init: Start | str,
     (:func:`tof_consistency`) wins: a wrong start shows within the first turns, and a 1 h log
     is not run once per candidate.
     """
-    starts = start_candidates(log, config, init)
+    start = as_start(init, config)
+    if start.kind is StartKind.GLOBAL:
+        from .globalloc import global_start
+
+        return global_start(log, config).pose, True, 0.0
+    starts = start_candidates(log, config, start)
     if len(starts) == 1:
         return starts[0]
+    return starts[int(np.argmin(score_starts(log, config, starts, score_s)))]
+
+
+def score_starts(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tuple[float, float, float], bool, float]],
+                 score_s: float = START_SCORE_S) -> list[float]:
+    """:func:`tof_consistency` of the filter run from each ``(pose, blind, frame_yaw_offset_rad)`` over the
+    first ``score_s`` seconds of ``log`` (lower fits better; see :func:`best_start`)."""
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     rows_t = rows_t[rows_t <= rows_t[0] + score_s]
@@ -423,7 +439,7 @@ def best_start(log: SensorLog, config: EstimatorConfig, init: Start | str,
         _, _, _, diag = _run_compiled(events, rows_t, config, np.array(pose),
                                       start_covariance(log, config, np.array(pose), blind), offset, "none")
         scores.append(tof_consistency_of(diagnostics_dict(diag)))
-    return starts[int(np.argmin(scores))]
+    return scores
 
 
 def _events_until(events: Events, t_s: float) -> Events:

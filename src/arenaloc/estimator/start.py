@@ -1,7 +1,7 @@
 """Where a run starts, as a typed value: from ground truth, at a given pose, or blind in a region.
 
 The core takes a :class:`Start` instead of a string parsed inside it; the command line's
-``--init gt|blind|X,Y,YAW`` becomes one with :meth:`Start.parse`. A start is checked against the
+``--init gt|blind|global|X,Y,YAW`` becomes one with :meth:`Start.parse`. A start is checked against the
 arena before any log is read (:meth:`Start.check`): a pose must lie inside the walls, outside
 every obstacle and ``arena.margin_m`` from every wall (a point-in-polygon test on the wall
 segments, :meth:`arenaloc.arena.Arena.contains`, not the walls' bounding box, which would pass a
@@ -25,11 +25,12 @@ class StartKind(str, enum.Enum):
     TRUTH = "gt"
     POSE = "pose"
     BLIND = "blind"
+    GLOBAL = "global"
 
 
 @dataclass(frozen=True)
 class Start:
-    """A run's start. Build one with :meth:`from_truth`, :meth:`pose`, :meth:`blind` or :meth:`parse`.
+    """A run's start. Build one with :meth:`from_truth`, :meth:`pose`, :meth:`blind`, :meth:`global_` or :meth:`parse`.
 
     Attributes
     ----------
@@ -73,12 +74,20 @@ class Start:
         return cls(StartKind.BLIND, region_m=region_m, text="blind")
 
     @classmethod
+    def global_(cls) -> Start:
+        """Search the start anywhere in the arena's free space, any heading
+        (:mod:`arenaloc.estimator.globalloc`)."""
+        return cls(StartKind.GLOBAL, text="global")
+
+    @classmethod
     def parse(cls, text: str, config: EstimatorConfig | None = None) -> Start:
-        """``gt``, ``blind`` or ``X,Y,YAW`` (metres, metres, degrees) as a Start; checked when ``config`` is given."""
+        """``gt``, ``blind``, ``global`` or ``X,Y,YAW`` (metres, metres, degrees) as a Start; checked when ``config`` is given."""
         if text == "gt":
             start = cls.from_truth()
         elif text == "blind":
             start = cls.blind()
+        elif text == "global":
+            start = cls.global_()
         else:
             from .init import parse_pose
 
@@ -90,7 +99,7 @@ class Start:
 
     @property
     def label(self) -> str:
-        """``gt``, ``pose`` or ``blind``: what a result says about how it started."""
+        """``gt``, ``pose``, ``blind`` or ``global``: what a result says about how it started."""
         return self.kind.value
 
     def check(self, config: EstimatorConfig) -> None:

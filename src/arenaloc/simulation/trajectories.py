@@ -574,7 +574,8 @@ def random_smooth(rng: np.random.Generator, duration_s: float | None = None, mea
 
 
 def tour(rng: np.random.Generator, duration_s: float | None = None, arena: Arena | None = None,
-         margin_m: float = 0.25, limits: Limits | None = None) -> Trajectory:
+         margin_m: float = 0.25, limits: Limits | None = None,
+         start_pose: tuple[float, float, float] | None = None) -> Trajectory:
     """A stop-and-go tour of any arena: straight moves between random free-space waypoints, turning as it goes.
 
     It starts at the other scenarios' start pose where that is free space (else at a random free
@@ -596,6 +597,8 @@ def tour(rng: np.random.Generator, duration_s: float | None = None, arena: Arena
         Smallest distance of the robot centre from a wall [m].
     limits : Limits, optional
         Motion limits; default :class:`Limits` with the arena's bounding box.
+    start_pose : (x_m, y_m, yaw_rad), optional
+        Where to start instead (e.g. a random pose for global localization); must be free space.
     """
     arena = arena if arena is not None else Arena.rectangle(-1.2, 1.2, -1.2, 1.2)
     x0, x1, y0, y1 = arena.bounds
@@ -616,7 +619,9 @@ def tour(rng: np.random.Generator, duration_s: float | None = None, arena: Arena
                    for f in np.linspace(0.0, 1.0, n))
 
     # The other scenarios' start pose where it is free space, else a random free point.
-    x_s, y_s, yaw_s = _start_pose(rng, jitter=True)
+    x_s, y_s, yaw_s = _start_pose(rng, jitter=True) if start_pose is None else (float(v) for v in start_pose)
+    if start_pose is not None and not arena.contains(x_s, y_s, margin_m):
+        raise ArenalocError(f"tour: start pose ({x_s:g}, {y_s:g}) is not {margin_m:g} m inside the arena's free space")
     if not arena.contains(x_s, y_s, margin_m):
         (x_s, y_s), yaw_s = free_point(), rng.uniform(-math.pi, math.pi)
     plan = _Plan((x_s, y_s, yaw_s), limits).then_hold(2.0, scalable=False)
