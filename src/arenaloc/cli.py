@@ -153,7 +153,8 @@ METRICS_HEADER = (f"{'log':<16} {'samples':>7} {'dur_s':>8} {'run_s':>8} {'pos_r
 @click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
               help="TOML file merged over the shipped robot profile.")
 @click.option("--init", "init", default="gt", show_default=True,
-              help="Start pose: gt (first valid ground truth), blind (search from ToF readings) or X,Y,YAW (m, m, deg).")
+              help="Start pose: gt (first valid ground truth), blind (search from ToF readings in the start region), "
+                   "global (anywhere in the arena; reports ambiguous start poses) or X,Y,YAW (m, m, deg).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON array of per-log metrics to stdout.")
 @click.option("--covariance", type=click.Choice(["full", "diag", "none"]), default="full", show_default=True,
               help="Covariance kept per row: 8x8, its diagonal, or none (memory for long logs).")

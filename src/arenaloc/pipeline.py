@@ -40,12 +40,13 @@ import numpy as np
 
 from .config import EstimatorConfig
 from .errors import ArenalocError
-from .estimator.start import Start, as_start
+from .estimator.start import Start, StartKind, as_start
 
 if TYPE_CHECKING:
     from .bench import BenchResult, FaultResult, LogBench
     from .calibration.core import Calibration
     from .estimator.batch import Estimate
+    from .estimator.globalloc import GlobalStart
     from .evaluation.consistency import ConsistencyFlag
     from .evaluation.metrics import Accuracy, Evaluation, SmoothedFigures
     from .executor import Executor
@@ -207,6 +208,7 @@ class RunResult:
     error: str | None = None
     internal: bool = False
     smoothed: SmoothedFigures | None = None
+    global_start: GlobalStart | None = None
     sensor_log: SensorLog | None = field(default=None, repr=False, compare=False)
     estimate: Estimate | None = field(default=None, repr=False, compare=False)
     evaluation: Evaluation | None = field(default=None, repr=False, compare=False)
@@ -219,7 +221,9 @@ class RunResult:
 
     def to_dict(self) -> dict:
         """The JSON contract of ``run --json``: the keys ``run`` has always printed, in that order, then
-        ``consistency_flags``, then ``smoothed`` (``run --smooth`` only, :meth:`SmoothedFigures.to_dict`);
+        ``consistency_flags``, then ``smoothed`` (``run --smooth`` only, :meth:`SmoothedFigures.to_dict`),
+        then ``global_start`` (``--init global`` only: ``ambiguous``, ``reason`` and the ``hypotheses``,
+        :meth:`~arenaloc.estimator.globalloc.GlobalStart.to_dict`);
         a failed log is ``{"log", "path", "error", "internal"}``."""
         if self.error is not None:
             return {"log": self.log, "path": self.path, "error": self.error, "internal": self.internal}
@@ -234,6 +238,8 @@ class RunResult:
         out["consistency_flags"] = [f.to_dict() for f in self.flags]
         if self.smoothed is not None:
             out["smoothed"] = self.smoothed.to_dict()
+        if self.global_start is not None:
+            out["global_start"] = self.global_start.to_dict()
         return out
 
     def health_warnings(self) -> list[str]:
@@ -282,7 +288,18 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         return _run_streaming(path, log, options, init, warnings, start, notify)
     with _compile_notice(notify):
         # localize's two steps, so that the smoother starts where the filter did without a second search.
-        pose, blind, offset = first = batch.best_start(log, config, init)
+        found = None
+        if init.kind is StartKind.GLOBAL:
+            from .estimator.globalloc import global_start
+
+            found = global_start(log, config)
+            if found.ambiguous:
+                warnings.append(f"{log.name}: --init global is ambiguous ({found.reason.value}): "
+                                f"{len(found.hypotheses)} start poses fit; the estimate starts from the best-scoring one")
+            first = (found.pose, True, 0.0)
+        else:
+            first = batch.best_start(log, config, init)
+        pose, blind, offset = first
         est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
                                           covariance=options.covariance), init=init.label)
     outputs = (write_estimates(est, options.out_dir, log, compress=options.compress)
@@ -306,7 +323,7 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         divergence=tuple(asdict(e) for e in est.divergence_episodes()), covariance_repairs=est.covariance_repairs,
         accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth, est.P)
                                                      if log.ground_truth is not None else None),
-        flags=tuple(flags), outputs=tuple(str(p) for p in outputs), smoothed=smoothed,
+        flags=tuple(flags), outputs=tuple(str(p) for p in outputs), smoothed=smoothed, global_start=found,
         sensor_log=log if options.keep else None, estimate=est if options.keep else None,
         evaluation=ev if options.keep else None, smoothed_estimate=smoothed_est if options.keep else None)
     return _finish(result, warnings, start)
