@@ -1,9 +1,10 @@
 """Global start (``--init global``) from random start poses on the simulator.
 
     PYTHONPATH=src python benchmarks/global_start.py [--poses 100] [--arena square|box] [--seed 0]
+    PYTHONPATH=src python benchmarks/global_start.py --logs ../shared/data/task*.mat
 
 Each run draws a start pose uniformly in the arena's free space (0.25 m from every wall, any
-heading), simulates a 20 s ``tour`` from it with ``matched_config()``'s sensors (2 s still, then
+heading), simulates a ``tour`` (55-90 s) from it with ``matched_config()``'s sensors (2 s still, then
 stop-and-go moves), finds the start with :func:`arenaloc.estimator.globalloc.global_start` and runs
 the filter from the chosen hypothesis. It prints:
 
@@ -17,6 +18,9 @@ the filter from the chosen hypothesis. It prints:
 ``--arena square`` is the shipped 2.4 m square: every pose has three rotated images that read the
 same ranges for ever, so every start is ambiguous by construction. ``--arena box`` adds a
 0.3 m x 0.3 m obstacle off-centre, which breaks the symmetry.
+
+``--logs`` compares ``--init blind`` with ``--init global`` on real logs (position RMSE, frame-aligned
+yaw RMSE), and the global run's figures up to the arena's rotation symmetry.
 """
 
 from __future__ import annotations
@@ -50,13 +54,50 @@ def config_for(arena: str):  # noqa: ANN201 - an EstimatorConfig
     return config
 
 
+def rotated_estimate(X: np.ndarray, rotation: tuple[float, float, float]) -> np.ndarray:
+    """The estimate's x, y, yaw rotated by an arena symmetry (the filter is equivariant under it)."""
+    out = X.copy()
+    for i in range(X.shape[0]):
+        out[i, 0], out[i, 3], out[i, 6] = rotate_pose((X[i, 0], X[i, 3], X[i, 6]), rotation)
+    return out
+
+
+def real_logs(paths: list[str]) -> None:
+    """``--init blind`` against ``--init global`` on real logs: position RMSE and aligned yaw RMSE."""
+    from arenaloc.config import default_config
+    from arenaloc.estimator.batch import localize
+    from arenaloc.evaluation.metrics import accuracy
+    from arenaloc.io import load_log
+
+    config = default_config()
+    rotations = arena_rotations(Arena.from_config(config.arena))
+    print("log        blind pos mm  yaw_al deg | global pos mm  yaw_al deg  ambiguous (reason, n) "
+          "| up to symmetry pos mm  yaw_al deg")
+    for path in paths:
+        log = load_log(path, config)
+        blind = accuracy(localize(log, config, "blind", covariance="none").X, log.ground_truth)
+        found = global_start(log, config)
+        X = run_estimator(log, config, np.array(found.pose), blind=True, covariance="none").X
+        glob = accuracy(X, log.ground_truth)
+        best = min([glob] + [accuracy(rotated_estimate(X, r), log.ground_truth) for r in rotations],
+                   key=lambda a: a.position_rmse_m)
+        print(f"{log.name:10s} {blind.position_rmse_m * 1000:12.2f} {blind.yaw_aligned_rmse_deg:11.2f} | "
+              f"{glob.position_rmse_m * 1000:13.1f} {glob.yaw_aligned_rmse_deg:11.2f}  "
+              f"{str(found.ambiguous):5s} ({found.reason.value}, {len(found.hypotheses)}) | "
+              f"{best.position_rmse_m * 1000:21.2f} {best.yaw_aligned_rmse_deg:11.2f}")
+
+
 def main() -> None:
     """Parse the options, run the poses, print the summary."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--poses", type=int, default=100, help="number of random start poses (default 100)")
     ap.add_argument("--arena", choices=("square", "box"), default="square")
     ap.add_argument("--seed", type=int, default=0, help="seed of the start poses")
+    ap.add_argument("--logs", nargs="+", help="instead: compare --init blind and global on these real logs")
     args = ap.parse_args()
+    if args.logs:
+        real_logs(args.logs)
+        return
     config = config_for(args.arena)
     arena = Arena.from_config(config.arena)
     rotations = arena_rotations(arena)
@@ -70,7 +111,7 @@ def main() -> None:
             if arena.contains(x, y, 0.25):
                 break
         truth = (x, y, rng.uniform(-math.pi, math.pi))
-        log = simulate_config(config, "tour", seed=args.seed * 100_000 + k, duration_s=20.0, start_pose=truth)
+        log = simulate_config(config, "tour", seed=args.seed * 100_000 + k, duration_s=None, start_pose=truth)
         t = time.perf_counter()
         found = global_start(log, config)
         est = run_estimator(log, config, np.array(found.pose), blind=True, covariance="none")
@@ -90,6 +131,8 @@ def main() -> None:
         counts["wrong"] += (not ok) and not found.ambiguous
         if (not ok) and not found.ambiguous:
             print(f"  wrong: pose {k} truth {truth[0]:.3f} {truth[1]:.3f} {math.degrees(truth[2]):.1f} deg")
+        if (k + 1) % 10 == 0:
+            print(f"  {k + 1} poses: {counts}", flush=True)
     n = args.poses
     print(f"{n} random global starts, arena {args.arena} ({len(rotations)} rotation symmetries), matched_config")
     print(f"true start among the hypotheses: {counts['truth_in']}/{n} = {100 * counts['truth_in'] / n:.1f}%  "
@@ -98,7 +141,7 @@ def main() -> None:
           f"{counts['within']}/{n} = {100 * counts['within'] / n:.1f}%; reported ambiguous "
           f"{counts['ambiguous']}/{n}; wrong and not reported ambiguous {counts['wrong']}/{n}")
     print(f"within up to the arena's rotation symmetry: {counts['within_sym']}/{n} = {100 * counts['within_sym'] / n:.1f}%")
-    print(f"global start + 20 s filter run: median {np.median(times):.2f} s per start")
+    print(f"global start + filter run: median {np.median(times):.2f} s per start")
 
 
 if __name__ == "__main__":

@@ -7,9 +7,8 @@ the first ``init.offset_window_s`` seconds. The pose is found in three steps:
    (:func:`arenaloc.estimator.init.fit_poses`, headings every 10 degrees, a 3 x 3 grid of start
    positions over the arena's bounding box) gives every pose that explains the start window's
    median ranges; poses outside the free space (:meth:`arenaloc.arena.Arena.contains`) are
-   dropped, and each survivor is moved to its heading posterior's mean
-   (:func:`arenaloc.estimator.init.start_heading`, which also merges fits mirrored about a square
-   heading into one).
+   dropped. (The heading posterior of each, :func:`arenaloc.estimator.init.start_heading`, is
+   its start covariance, as for a blind start.)
 2. **A robust likelihood.** Each hypothesis is scored by the log-likelihood of the window's
    mean ranges under the ToF gate's outlier model: a reading is either the ray cast plus Gaussian
    noise (``noise_m / sqrt(n)`` for the mean of ``n`` readings) or, with the small probability
@@ -47,7 +46,7 @@ from ..config import EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from .common import wrap_angle
-from .init import _range_residuals, _start_window, fit_poses, start_heading
+from .init import _range_residuals, _start_window, fit_poses
 
 #: Probability that a start-window range is not of the start pose's nearest wall (a reflection,
 #: a person passing): the outlier part of the beam model.
@@ -63,8 +62,8 @@ GLOBAL_SCORE_S = 10.0
 #: A hypothesis wins only when its mean ToF NIS is below this fraction of the runner-up's.
 CLEAR_RATIO = 0.5
 
-#: Heading seeds of the multi-start fit [deg].
-YAW_SEED_STEP_DEG = 10.0
+#: Heading seeds of the multi-start fit [deg]; each fit may move +-20 degrees from its seed.
+YAW_SEED_STEP_DEG = 15.0
 
 #: Hypotheses closer than these are one [m], [rad].
 SAME_POSITION_M = 0.03
@@ -191,7 +190,7 @@ def _window_log_likelihood(config: EstimatorConfig, walls: np.ndarray, sensors: 
     return float(np.sum(np.log(inlier + OUTLIER_WEIGHT / span)))
 
 
-def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: int = 24) -> list[Hypothesis]:
+def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: int = 64) -> list[Hypothesis]:
     """Every start pose in the arena's free space that explains the start window, best first (steps 1 and 2
     of the module docstring)."""
     arena = Arena.from_config(config.arena)
@@ -208,11 +207,8 @@ def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: in
     std = np.array([config.tof.sensors[i].noise_m for i in sensors]) / np.sqrt(counts)
     found: list[Hypothesis] = []
     for _, px, py, pyaw in fits:
-        if not arena.contains(px, py, m):
-            continue
-        h = start_heading(log, config, (px, py, pyaw))
-        pose = (h.x_m, h.y_m, h.yaw_rad)
-        if not arena.contains(pose[0], pose[1], m) or any(same_pose(pose, q.pose) for q in found):
+        pose = (px, py, pyaw)
+        if not arena.contains(px, py, m) or any(same_pose(pose, q.pose) for q in found):
             continue
         found.append(Hypothesis(*pose, _window_log_likelihood(config, walls, sensors, means, std, pose)))
     if not found:
