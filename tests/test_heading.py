@@ -22,7 +22,10 @@ from arenaloc.evaluation.metrics import (
     accuracy,
     aligned_yaw_error_deg,
     frame_offset_rad,
+    yaw_glitch_rows,
+    yaw_jumps,
     yaw_nees_in_start_frame,
+    yaw_time_offset_s,
 )
 from arenaloc.log import GroundTruth
 
@@ -102,6 +105,50 @@ def _truth(yaw_deg, dt_s=0.005):
     half = np.radians(np.asarray(yaw_deg, dtype=float)) / 2
     quat = np.column_stack([np.cos(half), np.zeros(n), np.zeros(n), np.sin(half)])
     return GroundTruth(np.arange(n) * dt_s, np.zeros((n, 3)), quat)
+
+
+def _turns_deg(t_s):
+    """A circuit's heading: still, a turn at 100 deg/s switched on and off abruptly, a turn whose
+    rate ramps at 4000 deg/s^2 and back, a reversal (bump): none of it is a glitch."""
+    rate = np.where((t_s > 1.0) & (t_s < 1.9), 100.0, 0.0)
+    rate += np.clip(4000.0 * np.minimum(t_s - 2.5, 3.5 - t_s), 0.0, 110.0) * ((t_s > 2.5) & (t_s < 3.5))
+    rate += np.where((t_s > 4.0) & (t_s < 4.02), 100.0, 0.0) - np.where((t_s >= 4.02) & (t_s < 4.04), 100.0, 0.0)
+    return np.concatenate([[0.0], np.cumsum(rate[:-1] * 0.005)])
+
+
+def test_yaw_glitches_are_spikes_the_body_rate_does_not_explain():
+    """Synthetic glitches (a 2 deg jump relaxing back over 30 ms, a lone 0.8 deg spike) on a
+    heading with abrupt rate switches, fast ramps and a bump are found, and nothing else is."""
+    t = np.arange(1200) * 0.005
+    clean = _turns_deg(t)
+    assert yaw_jumps(_truth(clean)).size == 0
+    glitched = clean.copy()
+    glitched[300:306] += 2.0 * np.array([1.0, 0.85, 0.7, 0.55, 0.4, 0.25])  # inside the 100 deg/s turn
+    glitched[700] += 0.8
+    jumps = yaw_jumps(_truth(glitched))
+    assert set(jumps.tolist()) >= {300, 700} and np.all((np.abs(jumps - 300) <= 6) | (np.abs(jumps - 700) <= 1))
+    mask = yaw_glitch_rows(_truth(glitched))
+    assert mask[290:311].all() and mask[690:711].all() and mask.sum() < 60
+    # The estimate follows the body, so the raw deviation counts the glitch and the clean one does not.
+    X = np.zeros((t.size, 8))
+    X[:, YAW] = np.radians(clean + 5.0)
+    a = accuracy(X, _truth(glitched))
+    assert a.yaw_aligned_max_deviation_deg > 1.9
+    assert a.yaw_aligned_max_deviation_clean_deg < 0.05 and a.yaw_glitch_rows == mask.sum()
+
+
+def test_the_time_offset_recovers_a_late_estimate():
+    """An estimate 8 ms late through the turns: the raw deviation is 0.8 deg at 100 deg/s, the
+    timed one removes it and reports the shift."""
+    t = np.arange(1200) * 0.005
+    X = np.zeros((t.size, 8))
+    X[:, YAW] = np.radians(np.interp(t - 0.008, t, _turns_deg(t)) + 3.0)
+    a = accuracy(X, _truth(_turns_deg(t)))
+    assert a.yaw_aligned_max_deviation_deg > 0.7
+    assert abs(a.yaw_time_offset_s + 0.008) <= 0.0005
+    assert a.yaw_aligned_max_deviation_timed_deg < 0.05
+    shift, _ = yaw_time_offset_s(X, _truth(np.full(t.size, np.nan)))
+    assert math.isnan(shift)
 
 
 def test_frame_offset_is_the_circular_mean():

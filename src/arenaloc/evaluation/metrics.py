@@ -57,6 +57,10 @@ class Accuracy:
     rpe_yaw_rmse_deg: float = float("nan")
     yaw_std_after_start_deg: float = float("nan")
     yaw_nees_mean: float = float("nan")
+    yaw_glitch_rows: int = 0
+    yaw_aligned_max_deviation_clean_deg: float = float("nan")
+    yaw_time_offset_s: float = float("nan")
+    yaw_aligned_max_deviation_timed_deg: float = float("nan")
 
     def to_dict(self) -> dict:
         """Plain dict."""
@@ -129,6 +133,88 @@ def yaw_nees_in_start_frame(X_est: np.ndarray, P_est: np.ndarray, truth: GroundT
     return out
 
 
+#: A ground-truth yaw step this far from the median step around it is a motion-capture glitch [deg].
+YAW_JUMP_DEG = 0.5
+#: Steps (centred) over which the median yaw step, the body's rate, is taken: 5 steps, so only
+#: excursions of at most 2 samples (10 ms) are spikes; a real bump lasts longer (the gyro, at
+#: ~104 Hz, sees rate changes of up to 115 deg/s between readings on task2_2).
+YAW_JUMP_WINDOW_ROWS = 5
+
+
+def yaw_jumps(truth: GroundTruth, jump_deg: float = YAW_JUMP_DEG,
+              window_rows: int = YAW_JUMP_WINDOW_ROWS) -> np.ndarray:
+    """Row indices where the ground-truth yaw jumps: a one-sample step that the body's rate does not explain.
+
+    The body's rate over a sample is taken as the median of the unwrapped yaw steps over
+    ``window_rows`` rows centred on it. A median follows any monotone change of the steps (a rate
+    ramping up, or switching abruptly, moves it exactly), so a step departs from it only where
+    the steps are not monotone over ``window_rows`` steps: a spike of at most two samples. A
+    spike of ``jump_deg`` in one 5 ms sample is a rate change of 100 deg/s and back within
+    10 ms, which the wheeled body does not do and the gyro does not see (on the shared circuits
+    the gyro's step over those samples agrees with the median, e.g. task2_2 at 15.2 s: the truth
+    steps 2.1 deg, the gyro 0.48 deg); the motion capture's heading, which jitters and sometimes
+    jumps then relaxes back over tens of ms, does. Rows whose quaternion is
+    invalid are skipped (the steps are taken across them).
+    """
+    from scipy.ndimage import median_filter
+
+    yaw = truth.yaw_rad()
+    idx = np.flatnonzero(np.isfinite(yaw))
+    if idx.size < 3:
+        return np.zeros(0, dtype=int)
+    step = np.diff(np.degrees(np.unwrap(yaw[idx])))
+    rate = median_filter(step, size=min(window_rows, step.size), mode="nearest")
+    return idx[1:][np.abs(step - rate) > jump_deg]
+
+
+def yaw_glitch_rows(truth: GroundTruth, settle_rows: int = 10) -> np.ndarray:
+    """Rows around ground-truth yaw glitches (:func:`yaw_jumps`), the yaw counterpart of :func:`glitch_rows`.
+
+    The motion capture's heading jumps, then relaxes back over the next rows (or had lagged
+    before the jump and catches up): the rows within ``settle_rows`` of each jump, on either
+    side, are flagged, since the truth is wrong there, not the estimate.
+    """
+    mask = np.zeros(truth.t_s.size, dtype=bool)
+    for j in yaw_jumps(truth):
+        mask[max(0, j - settle_rows): j + settle_rows + 1] = True
+    return mask
+
+
+#: Time shifts of the ground truth searched for the timed deviation figure [s].
+YAW_TIME_SHIFTS_S = np.arange(-0.050, 0.0501, 0.001)
+
+
+def yaw_time_offset_s(X_est: np.ndarray, truth: GroundTruth, exclude: np.ndarray | None = None,
+                      shifts_s: np.ndarray = YAW_TIME_SHIFTS_S) -> tuple[float, np.ndarray]:
+    """The constant time shift of the ground truth's yaw that best fits the estimate, and the
+    frame-aligned error with it applied [deg].
+
+    The truth's unwrapped yaw is read ``shift`` later (linear interpolation over valid rows;
+    ``shift < 0``: the estimate at ``t`` matches the truth at ``t + shift``, i.e. the estimate,
+    or the IMU it integrates, is late by ``-shift``, or the motion capture's clock is early) and
+    the shift minimising the frame-aligned RMSE over rows not in ``exclude`` is kept. In a
+    turn at 105 deg/s a 10 ms shift is 1 deg. No sensor tells which clock is wrong, so the
+    figure is reported beside, not instead of, the untimed one. NaN and NaNs without truth.
+    """
+    yaw = truth.yaw_rad()
+    ok = np.isfinite(yaw)
+    n = X_est.shape[0]
+    if ok.sum() < 2:
+        return float("nan"), np.full(n, np.nan)
+    t = np.asarray(truth.t_s, dtype=float)
+    unwrapped = np.unwrap(yaw[ok])
+    keep = ok if exclude is None else ok & ~exclude
+    best = (np.inf, float("nan"), np.full(n, np.nan))
+    for shift in shifts_s:
+        e = wrap_rad(X_est[:, YAW] - np.interp(t + shift, t[ok], unwrapped))
+        e = np.where(keep, e, np.nan)
+        a = np.degrees(wrap_rad(e - frame_offset_rad(e)))
+        r = _rms(a)
+        if r < best[0]:
+            best = (r, float(shift), a)
+    return best[1], best[2]
+
+
 def _rms(a: np.ndarray) -> float:
     a = a[np.isfinite(a)]
     return float(np.sqrt(np.mean(a**2))) if a.size else float("nan")
@@ -144,6 +230,13 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth, P_est: np.ndarray | None = N
     ``P_est`` ((N, 8, 8) or its diagonal (N, 8)): ``yaw_std_after_start_deg``, the yaw standard
     deviation at the first row :data:`AFTER_START_S` after the start, and ``yaw_nees_mean``, the
     mean of :func:`yaw_nees_in_start_frame`; NaN without it.
+
+    The deviation bar counts the motion capture's heading glitches against the filter; beside
+    the raw figure, ``yaw_aligned_max_deviation_clean_deg`` leaves out the
+    ``yaw_glitch_rows`` rows of :func:`yaw_glitch_rows` (defined from the truth alone: a yaw
+    step its own neighbours' rate does not explain), and
+    ``yaw_aligned_max_deviation_timed_deg`` also reads the truth ``yaw_time_offset_s`` later
+    (:func:`yaw_time_offset_s`, the constant time shift that fits best over the clean rows).
     """
     pe = position_error_m(X_est, truth)
     ye = yaw_error_deg(X_est, truth)
@@ -154,6 +247,8 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth, P_est: np.ndarray | None = N
     t = np.asarray(truth.t_s, dtype=float)
     after = yok & (t >= t[np.argmax(yok)] + AFTER_START_S) if yok.any() else yok
     _, rpe_yaw, _ = rpe_se2(X_est, truth, t)
+    ygl = yaw_glitch_rows(truth)
+    shift_s, timed = yaw_time_offset_s(X_est, truth, exclude=ygl)
     yaw_std = nees_yaw = float("nan")
     if P_est is not None and after.any():
         var = P_est[:, YAW, YAW] if P_est.ndim == 3 else P_est[:, YAW]
@@ -175,7 +270,16 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth, P_est: np.ndarray | None = N
         rpe_yaw_rmse_deg=rpe_yaw,
         yaw_std_after_start_deg=yaw_std,
         yaw_nees_mean=nees_yaw,
+        yaw_glitch_rows=int(ygl.sum()),
+        yaw_aligned_max_deviation_clean_deg=_max_abs(aligned[after & ~ygl]),
+        yaw_time_offset_s=shift_s,
+        yaw_aligned_max_deviation_timed_deg=_max_abs(timed[after & ~ygl]),
     )
+
+
+def _max_abs(a: np.ndarray) -> float:
+    a = a[np.isfinite(a)]
+    return float(np.max(np.abs(a))) if a.size else float("nan")
 
 
 def path_length_m(X_est: np.ndarray) -> float:
