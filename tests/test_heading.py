@@ -245,3 +245,55 @@ def test_a_streamed_blind_run_starts_as_the_batch_one():
     chunks = list(stream_estimates(log, config, np.array(pose), True, offset, "diag", chunk_rows=3000))
     np.testing.assert_allclose(np.concatenate([c[1] for c in chunks]), whole.X, rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.concatenate([c[2] for c in chunks]), whole.P, rtol=0, atol=1e-15)
+
+
+def _lagged_gyro_log(lag_s, dt_s=0.005, rows=4000):
+    """A heading with turns of changing rate, its truth at 200 Hz, and a gyro at 104 Hz whose
+    reading ``k`` is the rate at ``k / 104 - lag_s`` and appears on the first row at or after ``k / 104``."""
+    from arenaloc.log import SensorLog, Stream
+
+    t = np.arange(rows) * dt_s
+
+    def rate(tt):
+        return 1.5 * np.sin(2 * np.pi * 0.4 * tt) * np.sin(2 * np.pi * 0.07 * tt)
+
+    fine = np.arange(0.0, t[-1], 1e-4)
+    yaw = np.interp(t, fine, np.cumsum(rate(fine)) * 1e-4)
+    half = yaw / 2
+    truth = GroundTruth(t, np.zeros((rows, 3)), np.column_stack([np.cos(half), 0 * t, 0 * t, np.sin(half)]))
+    tk = np.arange(0.0, t[-1], 1 / 104)
+    at = np.ceil(tk / dt_s - 1e-9).astype(int)
+    tk, at = tk[at < rows], at[at < rows]
+    values = np.zeros((rows, 3))
+    values[at, 0] = rate(tk - lag_s)
+    is_reading = np.zeros(rows, dtype=bool)
+    is_reading[at] = True
+    held = np.maximum.accumulate(np.where(is_reading, np.arange(rows), 0))
+    return SensorLog("lagged", t, {"gyro": Stream("gyro", t, values[held], is_reading)}, truth)
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 0.008])
+def test_the_gyro_lag_is_found_against_the_truth(lag_s):
+    """The gyro's lag against the truth is its own latency plus the wait of a 104 Hz packet for the
+    next 200 Hz row (0-4.8 ms, 2.4 ms on average), to a fraction of a millisecond."""
+    from arenaloc.calibration.timing import gyro_lag
+
+    gyro = default_config().gyro.model_copy(update={"scale": 1.0, "bias_radps": 0.0})
+    lag = gyro_lag(_lagged_gyro_log(lag_s), gyro)
+    assert abs(lag.value - (lag_s + 0.0024)) < 0.0005, lag
+    assert lag.std < 0.0005
+
+
+def test_gyro_readings_are_applied_when_measured():
+    """``gyro.latency_s`` moves the gyro's events that much earlier, and no other event."""
+    from arenaloc.estimator.batch import events_from_log
+    from arenaloc.estimator.state import GYRO
+    from arenaloc.simulation import simulate
+
+    log = simulate("circuit", seed=1)
+    base = default_config()
+    late = base.model_copy(update={"gyro": base.gyro.model_copy(update={"latency_s": 0.007})})
+    a, b = events_from_log(log, base), events_from_log(log, late)
+    for kind in np.unique(a.kind):
+        ta, tb = a.t_s[a.kind == kind], b.t_s[b.kind == kind]
+        np.testing.assert_allclose(tb, ta - (0.007 if kind == GYRO else 0.0), rtol=0, atol=1e-12)

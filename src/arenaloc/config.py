@@ -72,6 +72,9 @@ class GyroConfig(_Model):
                                                  "process.gyro_bias_psd_rad2ps3)")
     noise_radps: Std = Field(0.005, description="white noise of one reading [rad/s]")
     max_rate_radps: Annotated[float, Field(gt=0, le=100.0)] = Field(10.0, description="readings beyond this are rejected as faults [rad/s]")
+    latency_s: Annotated[float, Field(ge=0, le=1.0)] = Field(
+        0.0, description="a reading is the rate this long before it appears in the log [s]; batch runs "
+                         "apply it at that earlier time (see arenaloc.calibration.timing.gyro_lag)")
 
 
 class AccelConfig(_Model):

@@ -28,10 +28,11 @@ from ..errors import ArenalocError, InputError
 from ..jsonutil import json_ready
 from ..log import SensorLog
 from .accel import AccelCalibration, calibrate_accel
+from .common import Estimate
 from .gyro import GyroCalibration, calibrate_gyro, net_rotation, total_rotation
 from .mag import MagCalibration, calibrate_mag
 from .stillness import StillnessSettings, detect_stationary
-from .timing import LagScan, StreamRate, lag_scan, stream_rates
+from .timing import LagScan, StreamRate, gyro_lag, lag_scan, stream_rates
 from .tof import TofCalibration, TofFitSettings, calibrate_tof
 
 #: Net ground-truth rotation [rad] that makes a log a rotation log.
@@ -40,7 +41,7 @@ ROTATION_LOG_NET_RAD = 4.0 * math.pi
 CHECK_LOG_TOTAL_RAD = 2.0 * math.pi
 #: Stationary segments shorter than this [s] do not enter the bias repeatability.
 MIN_REPEAT_SEGMENT_S = 2.0
-#: A ToF lag is written to the profile only if it exceeds this [s] and two standard errors.
+#: A ToF lag (one exceeding two standard errors) or a gyro lag is written to the profile only above this [s].
 MIN_LATENCY_S = 0.005
 
 
@@ -62,6 +63,7 @@ class Calibration:
     rates: tuple[StreamRate, ...]
     roles: dict[str, list[str]]
     base: EstimatorConfig | None = field(default=None, repr=False)
+    gyro_lags: tuple[Estimate, ...] = ()
 
     # ----------------------------------------------------------------------------- profile
     def tof_latency_s(self) -> float:
@@ -73,11 +75,22 @@ class Calibration:
             return float(b.value)
         return 0.0
 
+    def gyro_latency_s(self) -> float:
+        """Gyro latency written to the profile: the median of the per-log gyro lags
+        (:func:`~arenaloc.calibration.timing.gyro_lag`; they differ between logs by more than
+        their formal errors, so the median, not a weighted mean) when above :data:`MIN_LATENCY_S`,
+        else 0."""
+        lags = [e.value for e in self.gyro_lags if math.isfinite(e.value)]
+        m = float(np.median(lags)) if lags else 0.0
+        return m if m > MIN_LATENCY_S else 0.0
+
     def config_updates(self, base: EstimatorConfig) -> dict:
         """The keys calibration sets, as a nested dict over ``base``'s (sensor and geometry only)."""
         up: dict = {}
         if self.gyro is not None:
             up["gyro"] = self.gyro.config_values(base.gyro.scale)
+        if self.gyro_lags:
+            up.setdefault("gyro", {})["latency_s"] = self.gyro_latency_s()
         if self.accel is not None:
             up["accel"] = self.accel.config_values()
         if self.mag is not None:
@@ -148,7 +161,9 @@ class Calibration:
             "tof": tof,
             "timing": {"rates": [r.to_dict() for r in self.rates],
                        "tof_lag": None if self.lag is None else self.lag.to_dict(),
-                       "tof_latency_in_profile_s": self.tof_latency_s()},
+                       "tof_latency_in_profile_s": self.tof_latency_s(),
+                       "gyro_lag_s": [e.to_dict() for e in self.gyro_lags],
+                       "gyro_latency_in_profile_s": self.gyro_latency_s()},
             "profile": self.config_updates(self.base or default_config()),
         })
 
@@ -242,5 +257,7 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
         roles["mag"] = [rot.name]
 
     rates = tuple(r for log in logs for r in stream_rates(log))
+    gyro_cfg = cfg.gyro.model_copy(update=gyro.config_values(cfg.gyro.scale)) if gyro is not None else cfg.gyro
+    gyro_lags = tuple(e for e in (gyro_lag(log, gyro_cfg) for log in gt_logs) if e is not None)
     return Calibration(tuple(names), stationary, None if still is None else (still[0].name, still[1]), gyro, accel,
-                       mag, tof, lag, rates, roles, base)
+                       mag, tof, lag, rates, roles, base, gyro_lags)

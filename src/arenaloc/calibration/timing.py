@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import GyroConfig
 from ..inspection import summarize_stream
 from ..log import SensorLog, Stream
 from .common import Estimate, join_sources
@@ -107,3 +108,50 @@ def lag_scan(tof: TofCalibration, lags_s: np.ndarray | None = None) -> LagScan:
         b, s = _refine(lags_s, per_log[:, li] / counts[li], int(counts[li]))
         by.append(Estimate(b, s, int(counts[li]), name, None, "s", "minimum of ToF residuals over shifts"))
     return LagScan(np.asarray(lags_s, float), total, est, tuple(by))
+
+
+#: Ground-truth yaw rate above which a sample belongs to a turn, for the gyro lag [rad/s].
+GYRO_LAG_MIN_RATE_RADPS = 0.2
+#: Rows over which the ground truth's yaw is averaged before it is differentiated (25 ms at 200 Hz).
+GYRO_LAG_SMOOTH_ROWS = 5
+
+
+def gyro_lag(log: SensorLog, gyro: GyroConfig, lags_s: np.ndarray | None = None) -> Estimate | None:
+    """How late the gyro's yaw rate is against the ground truth's [s] (positive: the reading describes
+    the rate that long before its time in the log, as ``gyro.latency_s``).
+
+    The corrected gyro rate ``sign * scale * column - bias`` at each reading time ``t`` is compared
+    with the ground truth's yaw rate (unwrapped, averaged over :data:`GYRO_LAG_SMOOTH_ROWS` rows,
+    differentiated) at ``t - lag``, over readings in turns (truth rate above
+    :data:`GYRO_LAG_MIN_RATE_RADPS`); the lag minimising the mean squared difference is kept,
+    refined by a parabola, with its Gauss-Newton uncertainty as :func:`lag_scan`'s. The ToF
+    readings' lag against the same truth (:func:`lag_scan`) is about 0 on the shared logs, so a
+    lag found here is the IMU's, not the motion capture's. None without ground truth, a gyro or
+    20 readings in turns.
+    """
+    from scipy.ndimage import uniform_filter1d
+
+    truth, stream = log.ground_truth, log.stream("gyro")
+    if truth is None or stream is None:
+        return None
+    if lags_s is None:
+        lags_s = np.arange(-0.030, 0.0301, 0.001)
+    yaw = truth.yaw_rad()
+    ok = np.isfinite(yaw)
+    if ok.sum() < 2 * GYRO_LAG_SMOOTH_ROWS:
+        return None
+    t = np.asarray(truth.t_s, dtype=float)[ok]
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    t, unwrapped = t[keep], np.unwrap(yaw[ok])[keep]
+    truth_rate = np.gradient(uniform_filter1d(unwrapped, GYRO_LAG_SMOOTH_ROWS), t)
+    tg, v = stream.readings()
+    rate = gyro.sign * gyro.scale * v[:, gyro.axis] - gyro.bias_radps
+    margin = float(np.max(np.abs(lags_s)))
+    use = (tg > t[0] + margin) & (tg < t[-1] - margin) & np.isfinite(rate)
+    use &= np.abs(np.interp(tg, t, truth_rate)) > GYRO_LAG_MIN_RATE_RADPS
+    if use.sum() < 20:
+        return None
+    cost = np.array([np.mean((rate[use] - np.interp(tg[use] - lag, t, truth_rate)) ** 2) for lag in lags_s])
+    best, sd = _refine(np.asarray(lags_s, float), cost, int(use.sum()))
+    return Estimate(best, sd, int(use.sum()), log.name, None, "s",
+                    "minimum of gyro minus ground-truth yaw rate over shifts, in turns")
