@@ -291,8 +291,9 @@ def test_gyro_readings_are_applied_when_measured():
     from arenaloc.simulation import simulate
 
     log = simulate("circuit", seed=1)
-    base = default_config()
-    late = base.model_copy(update={"gyro": base.gyro.model_copy(update={"latency_s": 0.007})})
+    config = default_config()
+    base, late = (config.model_copy(update={"gyro": config.gyro.model_copy(update={"latency_s": lat})})
+                  for lat in (0.0, 0.007))
     a, b = events_from_log(log, base), events_from_log(log, late)
     for kind in np.unique(a.kind):
         ta, tb = a.t_s[a.kind == kind], b.t_s[b.kind == kind]
