@@ -106,7 +106,8 @@ def matched_config(model: SensorModel | None = None, base: EstimatorConfig | Non
 
         * ``gyro.scale``, ``gyro.bias_radps``: ``gyro_scale``, ``gyro_bias_radps[0]``;
           ``gyro.noise_radps``: ``gyro_noise_radps`` with the quantisation ``gyro_lsb_radps``
-          added as ``lsb^2 / 12``;
+          added as ``lsb^2 / 12``; ``gyro.latency_s`` 0 (the model's readings are the rate at
+          their packet's time on the sample clock; the real robot's 7 ms is not simulated);
         * ``accel.bias_forward_mps2``, ``accel.bias_left_mps2``: the model's rest biases;
           ``accel.lever_x_m``, ``accel.lever_y_m``: ``imu_lever_m`` (the filter models the
           centripetal term of the lever, 0.13 m behind the centre);
@@ -152,7 +153,8 @@ def matched_config(model: SensorModel | None = None, base: EstimatorConfig | Non
             "yaw_accel_psd_rad2ps3": yaw_accel_psd(model, scenario), "position_psd_m2ps": 0.0,
             "gyro_bias_psd_rad2ps3": model.gyro_bias_walk_radps_per_sqrt_s**2}),
         "gyro": base.gyro.model_copy(update={
-            "scale": model.gyro_scale, "bias_radps": model.gyro_bias_radps[0], "noise_radps": gyro_noise}),
+            "scale": model.gyro_scale, "bias_radps": model.gyro_bias_radps[0], "noise_radps": gyro_noise,
+            "latency_s": 0.0}),
         "accel": base.accel.model_copy(update={
             "bias_forward_mps2": model.accel_bias_forward_mps2, "bias_left_mps2": model.accel_bias_left_mps2,
             "noise_mps2": ACCEL_NOISE_MPS2, "lever_x_m": rx, "lever_y_m": ry}),
