@@ -285,7 +285,8 @@ def test_the_gyro_lag_is_found_against_the_truth(lag_s):
 
 
 def test_gyro_readings_are_applied_when_measured():
-    """``gyro.latency_s`` moves the gyro's events that much earlier, and no other event."""
+    """``gyro.latency_s`` moves the gyro's events that much earlier (not before the log's first
+    reading), and no other event."""
     from arenaloc.estimator.batch import events_from_log
     from arenaloc.estimator.state import GYRO
     from arenaloc.simulation import simulate
@@ -297,4 +298,5 @@ def test_gyro_readings_are_applied_when_measured():
     a, b = events_from_log(log, base), events_from_log(log, late)
     for kind in np.unique(a.kind):
         ta, tb = a.t_s[a.kind == kind], b.t_s[b.kind == kind]
-        np.testing.assert_allclose(tb, ta - (0.007 if kind == GYRO else 0.0), rtol=0, atol=1e-12)
+        expected = np.maximum(ta - 0.007, a.t_s.min()) if kind == GYRO else ta  # none before the first reading
+        np.testing.assert_allclose(tb, expected, rtol=0, atol=1e-12)

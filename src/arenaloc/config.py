@@ -74,7 +74,8 @@ class GyroConfig(_Model):
     max_rate_radps: Annotated[float, Field(gt=0, le=100.0)] = Field(10.0, description="readings beyond this are rejected as faults [rad/s]")
     latency_s: Annotated[float, Field(ge=0, le=1.0)] = Field(
         0.0, description="a reading is the rate this long before it appears in the log [s]; batch runs "
-                         "apply it at that earlier time (see arenaloc.calibration.timing.gyro_lag)")
+                         "apply it at that earlier time (the shared robot: about 0.007, see "
+                         "arenaloc.calibration.timing.gyro_lag); live runs take reading times as given")
 
 
 class AccelConfig(_Model):

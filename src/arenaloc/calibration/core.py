@@ -76,7 +76,9 @@ class Calibration:
         return 0.0
 
     def gyro_latency_s(self) -> float:
-        """Gyro latency written to the profile: the median of the per-log gyro lags
+        """Gyro latency the logs suggest (reported, not written to the profile: live runs and their
+        recordings take the readings' times as given, so a profile latency would part batch and
+        live estimates): the median of the per-log gyro lags
         (:func:`~arenaloc.calibration.timing.gyro_lag`; they differ between logs by more than
         their formal errors, so the median, not a weighted mean) when above :data:`MIN_LATENCY_S`,
         else 0."""
@@ -89,8 +91,6 @@ class Calibration:
         up: dict = {}
         if self.gyro is not None:
             up["gyro"] = self.gyro.config_values(base.gyro.scale)
-        if self.gyro_lags:
-            up.setdefault("gyro", {})["latency_s"] = self.gyro_latency_s()
         if self.accel is not None:
             up["accel"] = self.accel.config_values()
         if self.mag is not None:
@@ -163,7 +163,7 @@ class Calibration:
                        "tof_lag": None if self.lag is None else self.lag.to_dict(),
                        "tof_latency_in_profile_s": self.tof_latency_s(),
                        "gyro_lag_s": [e.to_dict() for e in self.gyro_lags],
-                       "gyro_latency_in_profile_s": self.gyro_latency_s()},
+                       "gyro_latency_suggested_s": self.gyro_latency_s()},
             "profile": self.config_updates(self.base or default_config()),
         })
 

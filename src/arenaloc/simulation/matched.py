@@ -107,7 +107,7 @@ def matched_config(model: SensorModel | None = None, base: EstimatorConfig | Non
         * ``gyro.scale``, ``gyro.bias_radps``: ``gyro_scale``, ``gyro_bias_radps[0]``;
           ``gyro.noise_radps``: ``gyro_noise_radps`` with the quantisation ``gyro_lsb_radps``
           added as ``lsb^2 / 12``; ``gyro.latency_s`` 0 (the model's readings are the rate at
-          their packet's time on the sample clock; the real robot's 7 ms is not simulated);
+          their packet's time on the sample clock; the real robot's ~7 ms is not simulated);
         * ``accel.bias_forward_mps2``, ``accel.bias_left_mps2``: the model's rest biases;
           ``accel.lever_x_m``, ``accel.lever_y_m``: ``imu_lever_m`` (the filter models the
           centripetal term of the lever, 0.13 m behind the centre);
