@@ -50,6 +50,7 @@ if TYPE_CHECKING:
     from .evaluation.metrics import Accuracy, Evaluation, SmoothedFigures
     from .executor import Executor
     from .inspection import LogSummary
+    from .live.bench import LiveBenchResult
     from .log import SensorLog
     from .tuning.study import Fold, TuneResult
 
@@ -344,7 +345,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     from .evaluation.consistency import consistency_flags
     from .evaluation.metrics import accuracy, sensor_stats
     from .io.atomic import atomic_output, output_folder
-    from .io.estimates import estimate_csv_header, estimate_csv_rows, tum_rows
+    from .io.estimates import estimate_csv_header, estimate_csv_rows, save_rows, tum_rows
 
     config, covariance = options.config, options.covariance
     with _compile_notice(notify):
@@ -373,9 +374,8 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
                 pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
                 row += t.size
                 if csv_fh is not None:
-                    np.savetxt(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), delimiter=",",
-                               fmt="%.9g")
-                    np.savetxt(tum_fh, tum_rows(t, X), fmt="%.9f", delimiter=" ")
+                    save_rows(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), "%.9g", ",")
+                    save_rows(tum_fh, tum_rows(t, X), "%.9f", " ")
     diag = diagnostics_dict(np.concatenate(kept) if kept else np.zeros((0, 7)))
     clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     episodes = divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s), float(log.t_s[-1]))
@@ -692,6 +692,25 @@ def bench_faults(data_dir: Path | None = None, draws: int = 5,
             if on_row is not None:
                 on_row(r)
     return rows
+
+
+def bench_live(data_dir: Path | None = None, realtime_log: str = "task1_1", fast_log: str = "task2_1",
+               notify: Notify = _silent) -> LiveBenchResult:
+    """``bench --live``: the live loop on loopback UDP at 1x and as fast as possible, and the cost
+    of a rewind (:mod:`arenaloc.live.bench`), on two real logs of ``data_dir``."""
+    from .config import default_config
+    from .live.bench import live_bench
+    from .live.loop import warm_up
+
+    data_dir = data_dir if data_dir is not None else default_data_dir()
+    paths = [data_dir / f"{name}.mat" for name in (realtime_log, fast_log)]
+    for p in paths:
+        if not p.is_file():
+            raise ArenalocError(f"{p}: no such real log (bench --live replays it)")
+    config = default_config()
+    with _compile_notice(notify):
+        warm_up(config)
+    return live_bench(paths[0], paths[1], config, notify=notify)
 
 
 # -------------------------------------------------------------------------------------- calibrate
