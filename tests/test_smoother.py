@@ -8,7 +8,9 @@ import pytest
 from arenaloc.config import default_config
 from arenaloc.estimator.batch import best_start, events_from_log, run_estimator
 from arenaloc.estimator.filter import Estimator
-from arenaloc.estimator.smoother import _Transitions, nodes_of, record_chunk, rts_backward, rts_rows, smooth
+from arenaloc.estimator.models import process_model
+from arenaloc.estimator.smoother import (_record_compiled, nodes_of, record_chunk, rts_backward, rts_chunk,
+                                        rts_rows, smooth, transition_into)
 from arenaloc.estimator.state import N_FILTER
 from arenaloc.evaluation.metrics import accuracy
 
@@ -165,7 +167,7 @@ def test_forward_recording_is_the_filter(task2_1):
     rows_t = filtered.clock_s
     est = Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
     nodes = nodes_of(events, rows_t)
-    rec = record_chunk(est, events, nodes, rows_t, 0, len(nodes), _Transitions(cfg))
+    rec = record_chunk(est, events, nodes, rows_t, 0, len(nodes))
     X = np.empty((rows_t.size, N))
     X[rec.rows[rec.on_node]] = rec.xf[rec.row_node[rec.on_node]]
     X[rec.rows[~rec.on_node]] = rec.x_row
@@ -173,6 +175,82 @@ def test_forward_recording_is_the_filter(task2_1):
     not_yaw = [0, 1, 2, 3, 4, 5, 7]
     assert np.max(np.abs(X[:, not_yaw] - filtered.X[:, not_yaw])) < 1e-9
     assert np.max(np.abs(np.angle(np.exp(1j * (X[:, 6] - filtered.X[:, 6]))))) < 1e-9
+
+
+@needs_data
+def test_compiled_recorder_is_the_python_recorder(task2_1):
+    """The compiled forward loop records what the Python recorder (the reference path) does."""
+    log, cfg, start, filtered, _ = task2_1
+    events = events_from_log(log, cfg)
+    rows_t = filtered.clock_s
+    nodes = nodes_of(events, rows_t)
+
+    def fresh():
+        return Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
+
+    python = record_chunk(fresh(), events, nodes, rows_t, 0, len(nodes))
+    compiled = _record_compiled(fresh(), events, nodes, rows_t, 0, len(nodes), None)
+    for name in ("xf", "Pf", "xp", "Pp", "dt", "x_row", "P_row", "dt_row"):
+        a, b = getattr(python, name), getattr(compiled, name)
+        if name in ("xf", "Pf", "xp", "Pp", "dt"):  # the spare slot for the next chunk's node is smooth's
+            a, b = a[:-1], b[:-1]
+        assert a.shape == b.shape and a.size > 0
+        assert np.max(np.abs(a - b)) < 1e-9, name
+    for name in ("linked", "rows", "row_node", "on_node"):
+        assert np.array_equal(getattr(python, name), getattr(compiled, name)), name
+
+
+@pytest.mark.parametrize("mode", [0, 1, 2])
+@needs_data
+def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
+    """:func:`rts_chunk` (transitions formed from the steps, means through the information vector,
+    nothing of the covariance with mode 0, the rows' 8x8 block only) equals the two-step backward pass
+    over stored ``F`` matrices."""
+    log, cfg, start, filtered, _ = task2_1
+    events = events_from_log(log, cfg)
+    rows_t = filtered.clock_s
+    nodes = nodes_of(events, rows_t)
+    est = Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
+    rec = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
+    node = rec.row_node[~rec.on_node]
+
+    def ends():
+        xs, Ps = np.empty_like(rec.xf), np.empty_like(rec.Pf)
+        xs[-2:], Ps[-2:] = rec.xf[-2], rec.Pf[-2]
+        return xs, Ps
+
+    xs, Ps = ends()
+    p = cfg.process
+    taus = (p.velocity_damping_tau_s, p.accel_damping_tau_s)
+
+    def transitions(dt):
+        F = np.empty((dt.size, N, N))
+        for i, d in enumerate(dt):
+            transition_into(F[i], d, *taus)
+        return F
+
+    rts_backward(rec.xf, rec.Pf, rec.xp, rec.Pp, transitions(rec.dt), rec.linked, xs, Ps)
+    xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
+    rts_rows(node, rec.x_row, rec.P_row, transitions(rec.dt_row), xs, Ps, rec.xp, rec.Pp, rec.linked, xo, Po)
+    xs2, Ps2 = ends()
+    xo2, Po2 = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
+    rts_chunk(rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked, xs2, Ps2, node, rec.x_row, rec.P_row, rec.dt_row,
+              xo2, Po2, mode, *taus)
+    assert np.max(np.abs(xs2 - xs)) < 1e-9 and np.max(np.abs(xo2 - xo)) < 1e-9
+    if mode:
+        assert np.max(np.abs(Ps2 - Ps)) < 1e-9
+        assert np.max(np.abs(Po2[:, :8, :8] - Po[:, :8, :8])) < 1e-9
+
+
+def test_compiled_transition_is_the_process_model():
+    p = default_config().process
+    F = np.empty((N, N))
+    for dt in (0.0, 0.005, 0.1, 3.0, 1e9):
+        transition_into(F, dt, p.velocity_damping_tau_s, p.accel_damping_tau_s)
+        capped = min(dt, 60.0)
+        expected = process_model(capped, p.velocity_damping_tau_s, p.accel_damping_tau_s, p.jerk_psd_m2ps5,
+                                 p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps)[0]
+        assert np.max(np.abs(F - expected)) < 1e-15
 
 
 @needs_data
