@@ -531,8 +531,12 @@ def test_bench_live_udp_replay_receives_every_line_and_times_each_pose(config):
     from arenaloc.io import load_log
     from arenaloc.live.bench import udp_replay
 
+    from arenaloc.live.rehearsal import rehearsal_from_log
+
     path = log_path("task1_1")
-    r = udp_replay(path, 20.0, config, load_log(path).duration_s)
-    assert r.sent == 7007 and r.received <= r.sent and r.received > 0.9 * r.sent
+    log = load_log(path)
+    lines = len(rehearsal_from_log(log, config).messages)  # every line `send` writes (a disabled mag sends none)
+    r = udp_replay(path, 20.0, config, log.duration_s)
+    assert r.sent == lines and r.received <= r.sent and r.received > 0.9 * r.sent
     assert 0 < r.latency_median_ms <= r.latency_p99_ms <= r.latency_max_ms and r.drain_ms >= 0
-    assert r.sent_per_s > 0 and abs(r.offered_per_s - 7007 / (load_log(path).duration_s / 20.0)) < 1e-6
+    assert r.sent_per_s > 0 and abs(r.offered_per_s - lines / (log.duration_s / 20.0)) < 1e-6
