@@ -195,3 +195,19 @@ def test_absent_status_column_reads_as_the_sensors_own_valid_code(tmp_path):
     back = load_log(tmp_path / "ranges.csv", config=load_config(cfg))
     assert np.all(back.streams["tof2"].readings()[1][:, 3] == 5)
     assert np.all(back.streams["tof1"].readings()[1][:, 3] == 0)
+
+
+def test_a_config_with_unset_per_sensor_limits_writes_and_reads_back(tmp_path):
+    """`tune -o` and `calibrate -o` write complete configs; TOML has no null, so a sensor's unset
+    own limits (which follow `[tof]`) must be left out, and reading the file back gives the same config."""
+    from arenaloc.config import config_to_toml, default_config, load_config
+
+    config = default_config()
+    assert config.tof.sensors[0].max_range_m is None
+    path = tmp_path / "full.toml"
+    path.write_text(config_to_toml(config))
+    assert load_config(path) == config
+    own = config.model_copy(update={"tof": config.tof.model_copy(update={"sensors": (
+        config.tof.sensors[0].model_copy(update={"max_range_m": 2.5}),) + tuple(config.tof.sensors[1:])})})
+    path.write_text(config_to_toml(own))
+    assert load_config(path).tof.sensors[0].max_range_m == 2.5

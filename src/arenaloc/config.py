@@ -571,7 +571,11 @@ def load_config(path: str | Path | None = None) -> EstimatorConfig:
 
 
 def config_to_toml(config: EstimatorConfig) -> str:
-    """TOML text of a complete configuration (what ``load_config`` reads back unchanged)."""
+    """TOML text of a complete configuration (what ``load_config`` reads back unchanged).
+
+    Optional settings left unset (a sensor's own range limits, which then follow ``[tof]``) are
+    left out: TOML has no null, and leaving them out reads back as unset.
+    """
     import tomli_w
 
-    return tomli_w.dumps(config.model_dump(mode="json"))
+    return tomli_w.dumps(config.model_dump(mode="json", exclude_none=True))
