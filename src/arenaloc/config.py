@@ -282,7 +282,9 @@ class ArenaConfig(_Model):
                         "(any simple polygon, e.g. an L); replaces the rectangle of the bounds")
     obstacles: tuple[tuple[tuple[float, float], ...], ...] = Field(
         (), description="each a closed polygon of vertices [x, y] inside the arena [m]; its sides are walls")
-    margin_m: NonNegative = Field(0.05, description="the robot centre is kept this far inside the walls' bounding box [m]")
+    margin_m: NonNegative = Field(0.05, description="the robot centre is kept this far from every wall of a polygon arena "
+                                                    "(outline, obstacles), or inside the bounding box of bounds or "
+                                                    "segments [m]")
 
     @model_validator(mode="after")
     def _non_degenerate(self) -> ArenaConfig:

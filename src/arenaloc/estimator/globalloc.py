@@ -4,7 +4,7 @@
 the first ``init.offset_window_s`` seconds. The pose is found in three steps:
 
 1. **A hypothesis bank.** A multi-start robust least-squares fit of one range per ToF sensor
-   (:func:`arenaloc.estimator.init.fit_poses`, headings every 10 degrees, a 3 x 3 grid of start
+   (:func:`arenaloc.estimator.init.fit_poses`, headings every 15 degrees (`YAW_SEED_STEP_DEG`), a 3 x 3 grid of start
    positions over the arena's bounding box) gives every pose that explains the start window's
    median ranges; poses outside the free space (:meth:`arenaloc.arena.Arena.contains`) are
    dropped. (The heading posterior of each, :func:`arenaloc.estimator.init.start_heading`, is
