@@ -215,8 +215,8 @@ class Estimator:
 
     def _own_row(self) -> int:
         """Index of the last call's own diagnostic row (its health events come after it)."""
-        d, k = self._diag, self._n - 1
-        while k > 0 and d[k, 1] == HEALTH:
+        d, k, health = self._diag, self._n - 1, float(HEALTH)  # a float against an IntEnum costs microseconds
+        while k > 0 and d[k, 1] == health:
             k -= 1
         return k
 
@@ -225,9 +225,8 @@ class Estimator:
         """What the last call did (the last of its updates when it made several); None before any."""
         if self._n == 0:
             return None
-        row = self._diag[self._own_row()]
-        return Diagnostic(float(row[0]), int(row[1]), int(row[2]), float(row[3]), float(row[4]), float(row[5]),
-                          int(row[6]))
+        t, kind, sensor, z, h, S, reason = self._diag[self._own_row()].tolist()
+        return Diagnostic(t, int(kind), int(sensor), z, h, S, int(reason))
 
     @property
     def health_events(self) -> tuple[Diagnostic, ...]:
@@ -253,7 +252,8 @@ class Estimator:
         :meth:`restore` puts it back; re-applying the same readings then reproduces the same
         numbers exactly.
         """
-        memory = self._state.copy()
+        # Copied as raw bytes: numpy copies a record with sub-array fields field by field, 5x slower.
+        memory = self._state.view(np.uint8).copy().view(self._state.dtype)
         diagnostics = self._diag[: self._n].copy()
         memory.flags.writeable = False
         diagnostics.flags.writeable = False
@@ -263,7 +263,7 @@ class Estimator:
         """Return the filter to a :meth:`snapshot` (of this estimator or one with the same config)."""
         if snapshot.memory.dtype != self._state.dtype:
             raise ValueError("snapshot is of an estimator with another number of ToF sensors")
-        self._state[...] = snapshot.memory
+        np.copyto(self._state.view(np.uint8), snapshot.memory.view(np.uint8))
         n = snapshot.diagnostics.shape[0]
         self._diag[:n] = snapshot.diagnostics
         self._n = n
