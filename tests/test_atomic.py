@@ -180,7 +180,7 @@ def test_kill_9_mid_write_leaves_the_previous_files(tmp_path):
         proc.wait(timeout=60)
     # The target is whole: the old content (or, had the rename been reached, the complete new file).
     for p in old.values():
-        assert p.read_text() == "previous run" or p.stat().st_size > 100_000
+        assert p.read_bytes() == b"previous run" or p.stat().st_size > 100_000  # (a new .mat is binary)
 
 
 @needs_data
