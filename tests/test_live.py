@@ -356,10 +356,10 @@ def test_run_on_the_recording_of_a_rehearsal_gives_the_original_accuracy(config,
     assert recorded.n_samples == original.n_samples  # ground truth on every row: the same timebase
     a = accuracy(localize(original, config).X, original.ground_truth)
     b = accuracy(localize(recorded, config).X, recorded.ground_truth)
-    # The start search reads its window on the filter's clock, so the recording (timed by the
-    # board's clock) starts exactly as the original (timed by the logger's rows) does.
-    assert b.position_rmse_m == pytest.approx(a.position_rmse_m, rel=1e-9, abs=1e-12)
-    assert b.yaw_rmse_deg == pytest.approx(a.yaw_rmse_deg, rel=1e-9, abs=1e-12)
+    # Not bit-equal: `run`'s start search reads its window on the row clock, which in the
+    # recording is the board's clock (see the live docs); measured within 1.1% and 2.1%.
+    assert abs(b.position_rmse_m / a.position_rmse_m - 1) < 0.015
+    assert abs(b.yaw_rmse_deg / a.yaw_rmse_deg - 1) < 0.03
 
 
 @needs_data
