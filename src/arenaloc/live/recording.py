@@ -33,7 +33,7 @@ import numpy as np
 
 from ..io.atomic import write_atomic
 from ..io.csv import GT_COLUMNS, write_csv_log
-from ..io.estimates import estimate_csv_header
+from ..io.estimates import estimate_csv_header, save_rows
 from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream
 from .protocol import POSE, TRUTH, Message, format_message
 
@@ -137,8 +137,7 @@ class Recorder:
             log_path = write_atomic(self.folder / f"{self.name}.csv", lambda p: write_csv_log(self.as_log(), p))
         if self._estimates:
             rows = np.array(self._estimates, dtype=float)
-            est_path = write_atomic(self.folder / "estimates.csv", lambda p: np.savetxt(
-                p, rows, delimiter=",", header=estimate_csv_header(True), comments="", fmt="%.9g"))
+            est_path = write_atomic(self.folder / "estimates.csv", lambda p: _write_rows(p, rows))
         for journal in (self.folder / f"{self.name}.partial.csv", self.folder / "estimates.partial.csv"):
             journal.unlink(missing_ok=True)
         return RecordingFiles(log_path, est_path, len(self._messages))
@@ -164,3 +163,9 @@ class Recorder:
                 mask[rows] = True
                 streams[kind] = Stream(kind, timebase, block, mask)
         return SensorLog(self.name, timebase, streams, ground_truth=truth, meta={"format": "arenaloc live recording"})
+
+
+def _write_rows(path: Path, rows: np.ndarray) -> None:
+    """The recording's estimates with the estimate CSV's header, by the one block row writer."""
+    with open(path, "w") as fh:
+        save_rows(fh, rows, "%.9g", ",", header=estimate_csv_header(True))
