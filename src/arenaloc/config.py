@@ -242,11 +242,16 @@ class HealthConfig(_Model):
     stayed above ``diverging_mean_nis`` for ``sustain_s`` seconds, and has *converged* again when
     it falls below half of that. Each change is a diagnostic row of kind ``health``.
 
-    With ``reinit_when_still``, a diverging filter whose robot stands still re-initialises its
-    position and heading from the latest reading of every ToF sensor taken since it stopped (the
-    best-fitting pose within ``reinit_max_yaw_deg`` of its current heading: a square arena looks
-    the same every 90 degrees); velocity, acceleration and yaw rate restart at zero, and the
-    covariance as at a blind start (see :func:`arenaloc.estimator.health.reinitialise`).
+    With ``relocalize`` (on by default), a diverging filter, moving or still, relocalizes: at most
+    once per ``sustain_s`` it searches the whole arena for the pose that explains the ToF readings
+    of the last ``relocalize_window_s`` seconds, each placed by the filter's own relative motion
+    since it (gyro heading and velocity, accurate over half a second), and restarts from the best
+    hypothesis when that one is clear; otherwise it reports the hypotheses as ambiguous and keeps
+    its state (see :func:`arenaloc.estimator.health.relocalize`). The hypotheses are weighed by a
+    kidnap prior around the filter's own pose (its covariance widened by
+    ``relocalize_position_std_m`` and ``relocalize_yaw_std_deg``): it is all that can tell a pose
+    from its images under the arena's symmetries (a square looks the same every 90 degrees), and
+    one is taken only when it is ``relocalize_min_odds`` times as probable as the next.
     """
 
     nis_window: int = Field(20, ge=2, description="ToF readings in the moving mean of NIS")
@@ -257,10 +262,18 @@ class HealthConfig(_Model):
     # shortest that means anything; 0.01 s leaves room below it.
     sustain_s: Annotated[float, Field(ge=0.01, le=3600.0)] = Field(
         1.0, description="how long the mean must stay above the threshold [s]")
-    reinit_when_still: bool = Field(False, description="re-initialise the pose from the ToF readings when "
-                                                        "diverging while still")
-    reinit_max_yaw_deg: float = Field(45.0, gt=0, le=180, description="heading search half-width around the "
-                                                                      "current heading [deg]")
+    relocalize: bool = Field(True, description="when diverging (moving or still), search the arena for the pose "
+                                               "that explains the recent ToF readings and restart from it if clear")
+    relocalize_window_s: Annotated[float, Field(gt=0.0, le=2.0)] = Field(
+        0.5, description="ToF readings of this many seconds before the search, placed by the filter's relative "
+                         "motion [s]")
+    relocalize_position_std_m: Positive = Field(
+        0.5, description="kidnap prior: how far the robot may have been carried from the filter's position [m]")
+    relocalize_yaw_std_deg: Annotated[float, Field(gt=0.0, le=1000.0)] = Field(
+        30.0, description="kidnap prior: how far it may have been turned from the filter's heading [deg]")
+    relocalize_min_odds: Annotated[float, Field(ge=1.0)] = Field(
+        100.0, description="a hypothesis is taken only when this many times as probable as the next (100: "
+                           "decisive evidence)")
 
 
 class ArenaConfig(_Model):

@@ -1,17 +1,25 @@
-"""Sensor faults injected into a log, for robustness tests and `arenaloc bench --faults`.
+"""Faults injected into a run, for robustness tests and `arenaloc bench --faults`.
 
-Each fault is a pure function ``SensorLog -> SensorLog`` (a new log; the input is untouched),
-deterministic for a given seed.
+Each sensor fault is a pure function ``SensorLog -> SensorLog`` (a new log; the input is
+untouched), deterministic for a given seed (:data:`FAULTS`). One fault is of the filter's own
+belief, not of a sensor: the kidnap (:func:`kidnapped_run`), which moves the filter's pose
+mid-run as if the robot had been carried away unseen.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .config import EstimatorConfig
 from .log import SensorLog, Stream
+
+if TYPE_CHECKING:
+    from .estimator.health import Relocalization
 
 #: Length of the ToF blackout [s] and where it starts (fraction of the log).
 BLACKOUT_S = 3.0
@@ -111,3 +119,92 @@ FAULTS: dict[str, Callable[[SensorLog], SensorLog]] = {
     "accel_spikes": accel_spikes,
     "timestamp_jitter_2ms": timestamp_jitter,
 }
+
+
+#: The kidnap: when (fraction of the log), how far the filter's pose is moved [m], and turned [deg].
+KIDNAP_AT = 0.5
+KIDNAP_SHIFT_M = 0.5
+KIDNAP_TURN_DEG = 60.0
+
+
+def kidnap_state(x: np.ndarray, P: np.ndarray, centre_m: tuple[float, float], shift_m: float = KIDNAP_SHIFT_M,
+                 turn_rad: float = math.radians(KIDNAP_TURN_DEG)) -> None:
+    """Move a filter's belief (``x`` (10,), ``P`` (10, 10), in place) as if its robot had been carried away.
+
+    The belief is turned by ``turn_rad`` about the robot's position, as a rigid body (heading,
+    and the velocity and acceleration vectors with it, so the filter's motion in its own frame is
+    unchanged, and their covariance), then moved ``shift_m`` towards the point ``centre_m`` (past
+    it if nearer), which keeps it inside a convex arena.
+    """
+    from .estimator.state import AX, AY, N_FILTER, VX, VY, X, Y, YAW
+
+    c, s = math.cos(turn_rad), math.sin(turn_rad)
+    T = np.eye(N_FILTER)
+    for a, b in ((X, Y), (VX, VY), (AX, AY)):
+        T[np.ix_([a, b], [a, b])] = [[c, -s], [s, c]]
+    pos = x[[X, Y]].copy()
+    x[:] = T @ x
+    to_centre = np.asarray(centre_m, dtype=float) - pos
+    d = float(np.hypot(*to_centre))
+    direction = to_centre / d if d > 1e-9 else np.array([1.0, 0.0])
+    x[[X, Y]] = pos + shift_m * direction
+    x[YAW] += turn_rad
+    P[:, :] = T @ P @ T.T
+
+
+@dataclass(frozen=True)
+class KidnappedRun:
+    """A run whose filter was kidnapped (:func:`kidnapped_run`).
+
+    Attributes
+    ----------
+    X : ndarray (N, 8)
+        The estimate at every row of the log.
+    kidnap_s : float
+        Row time of the kidnap.
+    relocalizations : tuple of Relocalization
+        What the filter's relocalizations found and did after it.
+    diagnostics : dict of ndarray
+        As :attr:`arenaloc.estimator.batch.Estimate.diagnostics`.
+    """
+
+    X: np.ndarray
+    kidnap_s: float
+    relocalizations: tuple[Relocalization, ...]
+    diagnostics: dict[str, np.ndarray]
+
+
+def kidnapped_run(log: SensorLog, config: EstimatorConfig, at: float = KIDNAP_AT, shift_m: float = KIDNAP_SHIFT_M,
+                  turn_deg: float = KIDNAP_TURN_DEG, init: str = "gt") -> KidnappedRun:
+    """Run the compiled filter over ``log`` (the start ``localize`` chooses for ``init``) and, at the
+    first row ``at`` of the way through the log, kidnap it (:func:`kidnap_state`, towards the
+    arena's centre)."""
+    from .arena import Arena
+    from .estimator import kernels
+    from .estimator.batch import (_diagnostics_buffer, _drive, _output_buffers, best_start, diagnostics_dict,
+                                  events_from_log, start_covariance)
+    from .estimator.filter import Estimator
+
+    pose, blind, offset = best_start(log, config, init)
+    events = events_from_log(log, config)
+    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    est = Estimator(config, float(rows_t[0]), np.array(pose), start_covariance(log, config, np.array(pose), blind),
+                    frame_yaw_offset_rad=offset)
+    x0, x1, y0, y1 = Arena.from_config(config.arena).bounds
+    kidnap_row = int(np.searchsorted(log.t_s, log.t_s[0] + at * log.duration_s))
+    X_parts, diag_parts, j = [], [], 0
+    for i0, i1 in ((0, kidnap_row), (kidnap_row, rows_t.size)):
+        if i0 == kidnap_row:
+            kidnap_state(est.x, est.P, (0.5 * (x0 + x1), 0.5 * (y0 + y1)), shift_m, math.radians(turn_deg))
+        j1 = int(np.searchsorted(events.t_s, rows_t[i1 - 1], side="right"))
+        X, P, frame = _output_buffers(i1 - i0, kernels.COVARIANCE_MODES["none"])
+        count, diag = _drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1],
+                             rows_t[i0:i1], X, P, frame, _diagnostics_buffer(events.kind[j:j1]),
+                             kernels.COVARIANCE_MODES["none"])
+        X_parts.append(X)
+        diag_parts.append(diag[:count])
+        j = j1
+    X = np.concatenate(X_parts)[:, :8]
+    X[:, 6] = np.mod(X[:, 6] + np.pi, 2 * np.pi) - np.pi
+    return KidnappedRun(X, float(log.t_s[kidnap_row]), tuple(est.relocalizations),
+                        diagnostics_dict(np.concatenate(diag_parts)))

@@ -17,7 +17,7 @@ from .reference import ReferenceEstimator
 from .start import Start, StartKind, as_start
 
 if TYPE_CHECKING:
-    from .health import DivergenceEpisode
+    from .health import DivergenceEpisode, Relocalization
 from .state import ACCEL, FRAME_YAW, GYRO, HEALTH, MAG, N_STATES, TOF, YAW
 
 #: Order of kinds at equal timestamps (the coursework's: gyro, magnetometer, accelerometer, ToF).
@@ -146,6 +146,9 @@ class Estimate:
         diagnostics' ``t_s`` are on this clock.
     init : str
         How the start pose was found (``gt``, ``blind`` or ``pose``).
+    relocalizations : tuple of Relocalization
+        Every relocalization the diverging filter attempted (see
+        :func:`arenaloc.estimator.health.relocalize`), none on a healthy run.
     """
 
     log: str
@@ -159,6 +162,7 @@ class Estimate:
     frame_yaw_rad: np.ndarray | None = None
     init: str = "pose"
     clock_s: np.ndarray | None = None
+    relocalizations: tuple[Relocalization, ...] = ()
 
     def divergence_episodes(self) -> list[DivergenceEpisode]:
         """The run's divergence episodes on the log's row time (see :mod:`arenaloc.estimator.health`)."""
@@ -203,19 +207,20 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     P0 = start_covariance(log, config, x0, blind)
     start = time.perf_counter()
     if reference:
-        X, P, frame, diag = _run_reference(events, rows_t, config, x0, P0, frame_yaw_offset_rad)
+        X, P, frame, diag, relocalizations = _run_reference(events, rows_t, config, x0, P0, frame_yaw_offset_rad)
         if covariance == "diag":
             P = np.einsum("nii->ni", P).copy()
         elif covariance == "none":
             P = None
     else:
-        X, P, frame, diag = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad, covariance)
+        X, P, frame, diag, relocalizations = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad,
+                                                           covariance)
     runtime = time.perf_counter() - start
     diagnostics = diagnostics_dict(diag)
     X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
     return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
                     float(frame[-1]) if frame.size else float(frame_yaw_offset_rad), frame,
-                    clock_s=np.array(rows_t, dtype=float))
+                    clock_s=np.array(rows_t, dtype=float), relocalizations=tuple(relocalizations))
 
 
 def start_covariance(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool) -> np.ndarray:
@@ -251,7 +256,7 @@ def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x
     count, diag = _drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
                          _diagnostics_buffer(events.kind), mode)
     P_out = P if mode == 2 else (P[:, 0, :] if mode == 1 else None)
-    return X, P_out, frame, diag[:count]
+    return X, P_out, frame, diag[:count], est.relocalizations
 
 
 def _output_buffers(n: int, mode: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -289,13 +294,14 @@ def _drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, 
 
 def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
                      frame_yaw_offset_rad: float = 0.0, covariance: str = "diag", chunk_rows: int = 50_000,
-                     keep_diagnostics: list | None = None):
+                     keep_diagnostics: list | None = None, keep_relocalizations: list | None = None):
     """Run the compiled filter over ``log`` in chunks of rows, yielding ``(t_s, X, P, frame_yaw_rad)`` per chunk.
 
     The same numbers as :func:`run_estimator` with the same start, in bounded memory: for a long
     log, write each chunk out and drop it. ``P`` is (n, 8, 8), (n, 8) or None per ``covariance``.
     With ``keep_diagnostics`` (a list), each chunk's ToF and health diagnostic rows (M, 7) are
     appended to it (what :func:`arenaloc.estimator.health.divergence_episodes` needs; 30 rows/s).
+    With ``keep_relocalizations`` (a list), the filter's relocalizations are appended to it as they happen.
     """
     _check_covariance(covariance)
     events = events_from_log(log, config)
@@ -310,6 +316,9 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
         X, P, frame = _output_buffers(i1 - i0, mode)
         count, diag = _drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1],
                              rows_t[i0:i1], X, P, frame, _diagnostics_buffer(events.kind[j:j1]), mode)
+        if keep_relocalizations is not None:
+            keep_relocalizations.extend(est.relocalizations)
+            est.relocalizations.clear()
         if keep_diagnostics is not None:
             rows = diag[:count]
             keep_diagnostics.append(rows[np.isin(rows[:, 1], (TOF, HEALTH))].copy())
@@ -335,7 +344,7 @@ def _run_reference(events: Events, rows_t: np.ndarray, config: EstimatorConfig, 
         X[i], P[i], frame[i] = x[:N_STATES], cov[:N_STATES, :N_STATES], x[FRAME_YAW]
     diag = np.array([(r.t_s, r.kind, r.sensor, r.z, r.h, r.S, r.reason) for r in est.diagnostics],
                     dtype=float).reshape(-1, 7)
-    return X, P, frame, diag
+    return X, P, frame, diag, est.relocalizations
 
 
 def tof_consistency(est: Estimate) -> float:
@@ -442,7 +451,7 @@ def score_starts(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tup
     events = _events_until(events, float(rows_t[-1]))
     scores = []
     for pose, blind, offset in starts:
-        _, _, _, diag = _run_compiled(events, rows_t, config, np.array(pose),
+        _, _, _, diag, _ = _run_compiled(events, rows_t, config, np.array(pose),
                                       start_covariance(log, config, np.array(pose), blind), offset, "none")
         scores.append(tof_consistency_of(diagnostics_dict(diag)))
     return scores

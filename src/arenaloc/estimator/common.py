@@ -60,8 +60,7 @@ def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:
     """Diagonal initial covariance (10x10) from the config's initial standard deviations.
 
     With ``blind``, the frame offset is exactly 0 and the heading uncertain by
-    ``init.blind_yaw_std_deg``: what a re-initialisation restarts from
-    (:func:`arenaloc.estimator.health.reinitialise`). A blind run's start covariance is
+    ``init.blind_yaw_std_deg``. A blind run's start covariance is
     :func:`arenaloc.estimator.init.blind_start_covariance`, which builds on this one.
     """
     init = cfg.init

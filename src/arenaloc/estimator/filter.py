@@ -38,7 +38,7 @@ from ..arena import Arena
 from ..config import EstimatorConfig
 from . import health, kernels
 from .common import Diagnostic, initial_state
-from .state import ACCEL, GYRO, HEALTH, MAG, REINITIALISED, TOF, X, Y
+from .state import ACCEL, GYRO, HEALTH, MAG, REINITIALISED, RELOCALIZATION_AMBIGUOUS, TOF, X, Y
 
 # The kinds as plain ints for the kernel call: numba types an IntEnum member by a slow path
 # (tens of microseconds per call) and would compile a second specialisation for it.
@@ -168,6 +168,8 @@ class Estimator:
         self._n = 0
         self._n_tof = len(config.tof.sensors)
         self._step = None  # the compiled step, looked up at the first reading (batch runs never need it)
+        #: Every relocalization this filter ran, in order (:class:`arenaloc.estimator.health.Relocalization`).
+        self.relocalizations: list[health.Relocalization] = []
 
     @property
     def x(self) -> np.ndarray:
@@ -243,6 +245,7 @@ class Estimator:
         new._state = self._state.copy()
         new._reinit_flag = new._state["reinit_requested"]
         new._diag = self._diag.copy()
+        new.relocalizations = list(self.relocalizations)
         return new
 
     def snapshot(self) -> EstimatorSnapshot:
@@ -277,14 +280,21 @@ class Estimator:
         self._n = n
 
     def reinitialise_now(self, diag: np.ndarray, n: int, t_s: float) -> int:
-        """Serve the filter's request, made by the reading at ``t_s``, to re-initialise from the ToF readings.
+        """Serve the filter's request, made by the reading at ``t_s``, to relocalize from its recent ToF readings.
 
-        See :func:`arenaloc.estimator.health.reinitialise`. Writes a ``re-initialised`` health row
-        into ``diag`` at ``n`` when the pose was reset; returns the new row count.
+        See :func:`arenaloc.estimator.health.relocalize`; the outcome is appended to
+        :attr:`relocalizations`. Writes a ``re-initialised`` health row into ``diag`` at ``n`` when
+        the state was reset, a ``relocalization ambiguous`` row (``z``: how many hypotheses) when
+        several poses fit and none clearly; returns the new row count.
         """
         m = self._state[0]
         m["reinit_requested"] = 0.0
-        if not health.reinitialise(self.config, self._walls, self.x, self.P, m["last_tof"], t_s, m["t_motion_s"]):
+        found = health.relocalize(self.config, self._walls, self.x, self.P, m["recent_tof"], t_s)
+        self.relocalizations.append(found)
+        if found.ambiguous:
+            diag[n] = (t_s, HEALTH, 0, len(found.hypotheses), np.nan, np.nan, RELOCALIZATION_AMBIGUOUS)
+            return n + 1
+        if not found.applied:
             return n
         diag[n] = (t_s, HEALTH, 0, m["mean_nis"], np.nan, np.nan, REINITIALISED)
         m["mean_nis"], m["t_nis_high_s"], m["diverging"] = 1.0, np.nan, 0.0

@@ -159,7 +159,7 @@ PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
     ("health_nis_window", "health.nis_window"),
     ("health_diverging_nis", "health.diverging_mean_nis"),
     ("health_sustain_s", "health.sustain_s"),
-    ("health_reinit_when_still", "health.reinit_when_still"),
+    ("health_relocalize", "health.relocalize"),
 )
 
 #: The kernels' configuration: one float per line of :data:`PARAMETERS`, plus the arena's bounds
@@ -230,6 +230,9 @@ def memory_dtype(n_tof: int) -> np.dtype:
         ("mean_nis", np.float64), ("t_nis_high_s", np.float64), ("diverging", np.float64),
         ("reinit_requested", np.float64), ("reinit_next_s", np.float64),
         ("last_tof", np.float64, (n_tof, 2)),  # latest valid range of each ToF sensor and its time
+        # The latest valid ToF readings, a ring: t, sensor, range, and the filter's x, y and sensor
+        # heading when it came (what a relocalization fits; see RECENT_TOF_ROWS).
+        ("recent_tof", np.float64, (RECENT_TOF_ROWS, 6)), ("recent_tof_next", np.float64),
         # Scratch: P H^T, the gain, B H^T; a predicted state and covariance block for outputs.
         ("u", np.float64, (N_FILTER,)), ("k", np.float64, (N_FILTER,)), ("bh", np.float64, (N_FILTER,)),
         ("xw", np.float64, (N_FILTER,)), ("Pw", np.float64, (N_FILTER, N_FILTER)),
@@ -249,8 +252,14 @@ def initial_memory(cfg: EstimatorConfig, t0_s: float, x: np.ndarray, P: np.ndarr
     m["t_nis_high_s"] = math.nan
     m["reinit_next_s"] = -math.inf
     m["last_tof"] = math.nan
+    m["recent_tof"] = math.nan
     return mem
 
+
+#: Rows of the ring of recent ToF readings a relocalization fits
+#: (:func:`arenaloc.estimator.health.relocalize`): 2 s of three sensors at 13.5 Hz, more than
+#: ``health.relocalize_window_s`` allows.
+RECENT_TOF_ROWS = 96
 
 #: While still, the zero-yaw-rate update is made only with a *steady* gyro reading: within this
 #: many gyro sigmas of the moving mean of the last readings (weight :data:`GYRO_MEAN_WEIGHT`, about
@@ -671,6 +680,7 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
         return _record(diag, n, t, TOF, sensor, z, nan, nan, reason)
     f.last_tof[sensor, 0] = z
     f.last_tof[sensor, 1] = t
+    remember_tof(f, t, sensor, z)
     h, cos_inc, H = tof_range(f.x, p.walls, tofs[sensor, TOF_ANGLE], tofs[sensor, TOF_LEVER_X],
                               tofs[sensor, TOF_LEVER_Y], tofs[sensor, TOF_LATENCY])
     R = tofs[sensor, TOF_NOISE] ** 2
@@ -695,19 +705,28 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
             f.tof_rejects = 0.0
     n = _record(diag, n, t, TOF, sensor, z, h, S, reason)
     if feeds_health(reason):
-        still = is_still(p.still_enabled, p.still_window_s, t, f.t_motion_s)
-        n = watch_health(f, p, t, health_nis(reason, innovation, S, p.chi2_gate), still, diag, n)
+        n = watch_health(f, p, t, health_nis(reason, innovation, S, p.chi2_gate), diag, n)
     return n
 
 
+@njit(cache=True, inline="always")
+def remember_tof(f, t, sensor, z):
+    """Write a valid ToF reading and the filter's pose (before its update) into the ring ``recent_tof``."""
+    k = int(f.recent_tof_next)
+    r = f.recent_tof[k]
+    r[0], r[1], r[2] = t, sensor, z
+    r[3], r[4], r[5] = f.x[X], f.x[Y], f.x[YAW] + f.x[FRAME_YAW]
+    f.recent_tof_next = (k + 1) % RECENT_TOF_ROWS
+
+
 @njit(cache=True)
-def watch_health(f, p, t, nis, still, diag, n):
+def watch_health(f, p, t, nis, diag, n):
     """Feed one ToF NIS to the divergence detector; returns the new diagnostics count.
 
     Keeps the moving mean (about ``nis_window`` readings) of NIS, clipped at the gate; flags
     divergence once the mean has stayed above ``diverging_mean_nis`` for ``sustain_s``, and
-    convergence once it is below half of that. Asks for a re-initialisation
-    (``reinit_requested``) when diverging while still, if enabled, at most once per ``sustain_s``.
+    convergence once it is below half of that. Asks for a relocalization (``reinit_requested``)
+    when diverging, moving or still, if enabled, at most once per ``sustain_s``.
     """
     if not math.isfinite(nis):  # one NaN would stick in the moving mean for good
         return n
@@ -724,7 +743,7 @@ def watch_health(f, p, t, nis, still, diag, n):
         if f.diverging > 0 and mean < 0.5 * p.health_diverging_nis:
             f.diverging = 0.0
             n = _record(diag, n, t, HEALTH, 0, mean, math.nan, math.nan, CONVERGED)
-    if f.diverging > 0 and p.health_reinit_when_still > 0 and still and t >= f.reinit_next_s:
+    if f.diverging > 0 and p.health_relocalize > 0 and t >= f.reinit_next_s:
         f.reinit_requested = 1.0
         f.reinit_next_s = t + p.health_sustain_s
     return n

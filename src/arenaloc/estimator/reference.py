@@ -19,7 +19,8 @@ import numpy as np
 from ..arena import Arena, free_space_sides, inward_normals
 from ..config import EstimatorConfig
 from . import health, models, rules
-from .kernels import GYRO_MEAN_WEIGHT, MAX_PREDICT_S, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE, ZUPT_RATE_SIGMAS
+from .kernels import (GYRO_MEAN_WEIGHT, MAX_PREDICT_S, RECENT_TOF_ROWS, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE,
+                      ZUPT_RATE_SIGMAS)
 from .common import Diagnostic, initial_state
 from .state import (
     ACCEL,
@@ -33,6 +34,7 @@ from .state import (
     HEALTH,
     MAG,
     REINITIALISED,
+    RELOCALIZATION_AMBIGUOUS,
     FRAME_YAW,
     GYRO_BIAS,
     N_FILTER,
@@ -156,6 +158,11 @@ class ReferenceEstimator:
         self._t_nis_high = math.nan
         self._reinit_next = -math.inf
         self._last_ranges = np.full((len(self._sensors), 2), math.nan)
+        # The latest valid ToF readings and the pose each came at, a ring (RECENT_TOF_ROWS).
+        self._recent_tof = np.full((RECENT_TOF_ROWS, 6), math.nan)
+        self._recent_next = 0
+        #: Every relocalization this filter ran (:class:`arenaloc.estimator.health.Relocalization`).
+        self.relocalizations: list[health.Relocalization] = []
 
     # ------------------------------------------------------------------ prediction
     def transition(self, dt: float, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -329,6 +336,8 @@ class ReferenceEstimator:
             self._record(t_s, TOF, sensor, z, math.nan, math.nan, reason)
             return
         self._last_ranges[sensor] = z, t_s
+        self._recent_tof[self._recent_next] = (t_s, sensor, z, self.x[X], self.x[Y], self.x[YAW] + self.x[FRAME_YAW])
+        self._recent_next = (self._recent_next + 1) % RECENT_TOF_ROWS
         h, H, cos_inc = models.tof_model(self.x, self.walls, math.radians(spec.angle_deg),
                                          spec.lever_x_m, spec.lever_y_m, spec.latency_s)
         R = spec.noise_m**2
@@ -366,12 +375,16 @@ class ReferenceEstimator:
             if self.diverging and self.mean_nis < 0.5 * hc.diverging_mean_nis:
                 self.diverging = False
                 self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, CONVERGED)
-        if self.diverging and hc.reinit_when_still and self.is_still(t_s) and t_s >= self._reinit_next:
+        if self.diverging and hc.relocalize and t_s >= self._reinit_next:
             self._reinit_next = t_s + hc.sustain_s
-            self._check_covariance()  # as the compiled filter: its step checks before the re-initialisation
-            if health.reinitialise(self.config, self.walls, self.x, self.P, self._last_ranges, t_s, self._t_motion):
+            self._check_covariance()  # as the compiled filter: its step checks before the relocalization
+            found = health.relocalize(self.config, self.walls, self.x, self.P, self._recent_tof, t_s)
+            self.relocalizations.append(found)
+            if found.applied:
                 self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, REINITIALISED)
                 self.mean_nis, self._t_nis_high, self.diverging, self._tof_rejects = 1.0, math.nan, False, 0
+            elif found.ambiguous:
+                self._record(t_s, HEALTH, 0, len(found.hypotheses), math.nan, math.nan, RELOCALIZATION_AMBIGUOUS)
 
     def _reacquire(self) -> None:
         """Lost: every ToF reading for a while disagreed. Widen position and velocity uncertainty."""

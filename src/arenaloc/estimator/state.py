@@ -63,6 +63,9 @@ class Reason(IntEnum):
     COVARIANCE_REPAIRED = 14
     #: The reading's time is before the filter's current time (out of order): not applied.
     LATE = 15
+    #: A relocalization found several poses that explain the recent ToF readings and no clear
+    #: winner (``z`` holds how many): the state is kept, the hypotheses are reported.
+    RELOCALIZATION_AMBIGUOUS = 16
 
 
 # The members under their historical module-level names (what callers and the kernels import).
@@ -85,8 +88,10 @@ DIVERGING = Reason.DIVERGING
 CONVERGED = Reason.CONVERGED
 REINITIALISED = Reason.REINITIALISED
 COVARIANCE_REPAIRED = Reason.COVARIANCE_REPAIRED
+RELOCALIZATION_AMBIGUOUS = Reason.RELOCALIZATION_AMBIGUOUS
 REASON_NAMES = (
     "accepted", "non-finite", "status", "range limits", "low signal", "turning",
     "oblique wall", "no wall hit", "chi2 gate", "innovation cap", "disabled",
     "diverging", "converged", "re-initialised", "covariance repaired", "out of order",
+    "relocalization ambiguous",
 )
