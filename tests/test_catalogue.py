@@ -319,7 +319,7 @@ def test_csv_with_repeated_times_warns(tmp_path):
     ("[[tof.sensors]]\nstream = 'tof1'\nangle_deg = nan\n", "tof.sensors.0.angle_deg: Input should be a finite number"),
     # No coercion of quoted values: a typo'd quote is an error, not a silent conversion.
     ("[gyro]\nnoise_radps = '0.001'\n", "gyro.noise_radps: Input should be a valid number"),
-    ("[health]\nreinit_when_still = 'yes'\n", "health.reinit_when_still: Input should be a valid boolean"),
+    ("[health]\nrelocalize = 'yes'\n", "health.relocalize: Input should be a valid boolean"),
     ("[gyro]\naxis = 1.0\n", "gyro.axis: Input should be a valid integer"),
     # Physical bounds (issue 19): 1e307 rad/s of bias gave NaN everywhere, 1e-320 a ZeroDivisionError,
     # 1e-300 s a 296 s hang; TOML nested 400 deep a RecursionError naming no file.

@@ -1,6 +1,8 @@
-"""Filter health: the divergence detector reports, and re-initialisation while still recovers."""
+"""Filter health: the divergence detector reports, and relocalization recovers, moving or still."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -9,29 +11,38 @@ from arenaloc.config import EstimatorConfig, default_config
 from arenaloc.estimator.batch import apply_event, events_from_log, localize
 from arenaloc.estimator.common import initial_covariance
 from arenaloc.estimator.filter import Estimator
-from arenaloc.estimator.health import DivergenceEpisode, divergence_episodes
+from arenaloc.estimator.globalloc import AmbiguityReason
+from arenaloc.estimator.health import DivergenceEpisode, _relative_poses, divergence_episodes
 from arenaloc.estimator.init import pose_from_truth
 from arenaloc.estimator.reference import ReferenceEstimator
-from arenaloc.estimator.state import (COVARIANCE_REPAIRED, CONVERGED, DIVERGING, FRAME_YAW, HEALTH, REINITIALISED,
-                                      TOF, VX, X)
-from arenaloc.faults import gyro_bias_step, spurious_tof
-from arenaloc.simulation import simulate
+from arenaloc.estimator.state import (AX, AY, COVARIANCE_REPAIRED, CONVERGED, DIVERGING, FRAME_YAW, HEALTH,
+                                      REINITIALISED, RELOCALIZATION_AMBIGUOUS, TOF, VX, VY, X, Y, YAW)
+from arenaloc.faults import gyro_bias_step, kidnap_state, spurious_tof
+from arenaloc.simulation import simulate, simulate_config
 
 from .conftest import TASK_LOGS, needs_data
 
 
-def _with_reinit(config: EstimatorConfig, on: bool = True) -> EstimatorConfig:
-    return config.model_copy(update={"health": config.health.model_copy(update={"reinit_when_still": on})})
+def _with_relocalize(config: EstimatorConfig, on: bool = True) -> EstimatorConfig:
+    return config.model_copy(update={"health": config.health.model_copy(update={"relocalize": on})})
+
+
+def _asymmetric(config: EstimatorConfig) -> EstimatorConfig:
+    """An L-shaped arena (the shipped square less a quadrant): no rotation maps it onto itself."""
+    arena = config.arena.model_copy(update={"outline": ((-1.2, -1.2), (1.2, -1.2), (1.2, 0.0), (0.0, 0.0), (0.0, 1.2),
+                                                        (-1.2, 1.2))})
+    return config.model_copy(update={"arena": arena})
 
 
 def _kidnapped_run(config: EstimatorConfig, kick_yaw_deg: float, kick_m: float = 0.0, kick_at_s: float = 5.0,
-                   estimator: type = Estimator):
-    """A simulated robot standing still; at ``kick_at_s`` the filter's heading (and position) is knocked off.
+                   estimator: type = Estimator, log=None):  # noqa: ANN001 - SensorLog
+    """A simulated robot (standing still by default); at ``kick_at_s`` the filter is kidnapped
+    (:func:`arenaloc.faults.kidnap_state`: turned ``kick_yaw_deg``, moved ``kick_m`` towards the centre).
 
-    Returns the health events ``(t_s, reason)``, the final position and heading errors, and the
-    final state.
+    Returns the health events ``(t_s, reason)``, the final position and heading errors, the final
+    state, and the estimator.
     """
-    log = simulate("still", seed=0, duration_s=20.0)
+    log = simulate("still", seed=0, duration_s=20.0) if log is None else log
     events = events_from_log(log, config)
     clock = log.physical_time(log.t_s)
     # A blind start: the sensors' frame is the frame, so the heading has no second state to hide in.
@@ -41,8 +52,9 @@ def _kidnapped_run(config: EstimatorConfig, kick_yaw_deg: float, kick_m: float =
     for j in range(len(events)):
         apply_event(est, events, j)
         if not kicked and events.t_s[j] > kick_at_s:
-            est.x[6] += np.radians(kick_yaw_deg)
-            est.x[0] += kick_m
+            x, P = np.array(est.x), np.array(est.P)
+            kidnap_state(x, P, (0.0, 0.0), kick_m, math.radians(kick_yaw_deg))
+            est.x, est.P = x, P
             kicked = True
         health += [(float(events.t_s[j]), e.reason) for e in getattr(est, "health_events", ())]
     if isinstance(est, ReferenceEstimator):
@@ -51,28 +63,135 @@ def _kidnapped_run(config: EstimatorConfig, kick_yaw_deg: float, kick_m: float =
     gt = log.ground_truth
     pos_err = float(np.hypot(x[0] - gt.position_m[-1, 0], x[3] - gt.position_m[-1, 1]))
     yaw_err = float(np.degrees(abs(np.angle(np.exp(1j * (x[6] - gt.yaw_rad()[-1]))))))
-    return health, pos_err, yaw_err, x
+    return health, pos_err, yaw_err, x, est
 
 
 def test_a_knocked_off_heading_is_reported_and_stays_lost_without_recovery():
-    health, pos_err, yaw_err, _ = _kidnapped_run(_with_reinit(default_config(), False), 30.0)
+    health, pos_err, yaw_err, _, _ = _kidnapped_run(_with_relocalize(default_config(), False), 30.0)
     assert [r for _, r in health] == [DIVERGING]
     assert 5.0 < health[0][0] < 5.0 + 3.0  # within sustain_s (1 s) and the mean's rise
     assert pos_err > 0.1 or yaw_err > 10.0, (pos_err, yaw_err)  # what recovery is for
 
 
-def test_recovery_reinitialises_from_the_tof_readings_while_still():
-    health, pos_err, yaw_err, _ = _kidnapped_run(_with_reinit(default_config()), 30.0, kick_m=0.25)
-    assert REINITIALISED in [r for _, r in health], health
-    # Heading back within the blind-start uncertainty (5 deg): beams meeting the walls square fix it
-    # only to second order while the robot stands still.
-    assert pos_err <= 0.02 and yaw_err <= 5.0, (pos_err, yaw_err)
+def test_in_the_square_arena_a_kidnap_is_reported_ambiguous_not_guessed():
+    """Standing still in the shipped square, kidnapped 0.25 m and 30 degrees: the pose and its images
+    under the square's rotations read the same ranges, so every search says so and resets nothing."""
+    health, pos_err, yaw_err, _, est = _kidnapped_run(default_config(), 30.0, kick_m=0.25)
+    reasons = [r for _, r in health]
+    assert REINITIALISED not in reasons, health
+    assert RELOCALIZATION_AMBIGUOUS in reasons, health
+    searches = [r for r in est.relocalizations if r.ambiguous]
+    assert searches and all(r.reason is AmbiguityReason.ARENA_SYMMETRY or len(r.hypotheses) > 1 for r in searches)
+    symmetric = [r for r in searches if r.reason is AmbiguityReason.ARENA_SYMMETRY]
+    assert symmetric, [r.reason for r in searches]
+    gt = simulate("still", seed=0, duration_s=20.0).ground_truth
+    truth = gt.position_m[-1, :2]
+    for r in symmetric:  # the true pose is one of those reported
+        assert min(math.hypot(h.x_m - truth[0], h.y_m - truth[1]) for h in r.hypotheses) < 0.03, r.hypotheses
 
 
-def test_no_alarm_and_no_reinitialisation_on_a_healthy_run():
-    log = simulate("circuit", seed=0)
-    est = localize(log, _with_reinit(default_config()), "gt")
-    assert not np.any(est.diagnostics["kind"] == HEALTH)
+@pytest.fixture(scope="module")
+def asymmetric_tour():
+    config = _asymmetric(default_config())
+    return config, simulate_config(config, "tour", seed=1, duration_s=30.0)
+
+
+def test_a_moving_robot_kidnapped_in_an_asymmetric_arena_relocalizes(asymmetric_tour):
+    """0.5 m and 60 degrees mid-drive, in an L-shaped arena: back within 5 cm (2.6 s on this drive)."""
+    from arenaloc.bench import recovery_time_s
+    from arenaloc.evaluation.metrics import position_error_m
+    from arenaloc.faults import kidnapped_run
+
+    config, log = asymmetric_tour
+    run = kidnapped_run(log, config)
+    err = position_error_m(run.X, log.ground_truth)
+    assert np.nanmax(err[log.t_s > run.kidnap_s]) > 0.3  # it was lost
+    assert any(r.applied for r in run.relocalizations), run.relocalizations
+    recovery = recovery_time_s(log.t_s, err, run.kidnap_s)
+    assert recovery < 5.0, (recovery, [(r.t_s, r.outcome) for r in run.relocalizations])
+
+
+def test_compiled_and_reference_agree_through_a_relocalization(asymmetric_tour):
+    config, log = asymmetric_tour
+    fast = _kidnapped_run(config, 60.0, kick_m=0.5, kick_at_s=15.0, log=log)
+    slow = _kidnapped_run(config, 60.0, kick_m=0.5, kick_at_s=15.0, log=log, estimator=ReferenceEstimator)
+    assert REINITIALISED in [r for _, r in fast[0]], fast[0]
+    assert [r for _, r in fast[0]] == [r for _, r in slow[0]]
+    np.testing.assert_allclose([t for t, _ in fast[0]], [t for t, _ in slow[0]], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast[3], slow[3], rtol=0, atol=1e-9)
+    assert [r.outcome for r in fast[4].relocalizations] == [r.outcome for r in slow[4].relocalizations]
+
+
+def test_the_restarted_covariance_covers_the_error(asymmetric_tour):
+    """Right after each reset, the pose error is inside the restarted covariance's 99.9% ellipsoid."""
+    from arenaloc.estimator import health as health_module
+
+    config, log = asymmetric_tour
+    checks = []
+    original = health_module.relocalize
+
+    def spy(config, walls, x, P, recent, t_s):  # noqa: ANN001, ANN202
+        found = original(config, walls, x, P, recent, t_s)
+        if found.applied:
+            checks.append((t_s, x.copy(), P.copy()))
+        return found
+
+    health_module.relocalize = spy
+    try:
+        _kidnapped_run(config, 60.0, kick_m=0.5, kick_at_s=15.0, log=log)
+    finally:
+        health_module.relocalize = original
+    assert checks
+    clock = log.physical_time(log.t_s)
+    gt = log.ground_truth
+    for t_s, x, P in checks:
+        i = int(np.searchsorted(clock, t_s))
+        e = np.array([x[X] - gt.position_m[i, 0], x[Y] - gt.position_m[i, 1],
+                      math.remainder(x[YAW] + x[FRAME_YAW] - gt.yaw_rad()[i], 2 * math.pi)])
+        J = np.zeros((3, 10))
+        J[0, X] = J[1, Y] = J[2, YAW] = J[2, FRAME_YAW] = 1.0
+        nees = float(e @ np.linalg.solve(J @ P @ J.T, e))
+        assert nees < 16.27, (t_s, e, nees)  # chi2(3) at 99.9%
+
+
+def test_kidnap_state_moves_the_belief_as_a_rigid_body():
+    x = np.zeros(10)
+    x[X], x[Y], x[YAW], x[VX], x[VY], x[AX], x[AY] = 0.8, 0.0, 0.3, 0.2, -0.1, 0.05, 0.02
+    P = np.diag(np.arange(1.0, 11.0))
+    before = x.copy()
+    kidnap_state(x, P, (0.0, 0.0))
+    assert math.hypot(x[X] - 0.3, x[Y]) < 1e-12  # 0.5 m towards the centre
+    assert x[YAW] == pytest.approx(0.3 + math.radians(60.0))
+
+    def body(state, a, b):  # noqa: ANN001, ANN202
+        c, s = math.cos(state[YAW]), math.sin(state[YAW])
+        return c * state[a] + s * state[b], -s * state[a] + c * state[b]
+
+    for a, b in ((VX, VY), (AX, AY)):
+        np.testing.assert_allclose(body(x, a, b), body(before, a, b), atol=1e-12)
+    assert np.allclose(P, P.T) and np.linalg.eigvalsh(P).min() > 0
+
+
+def test_relative_poses_integrate_an_arc():
+    """Constant forward speed and yaw rate: the earlier poses lie on the circle behind the latest one."""
+    v, w = 0.3, 0.8
+    t = np.linspace(0.0, 0.5, 21)
+    rows = np.column_stack([t, np.zeros_like(t), np.ones_like(t), np.full_like(t, v), np.zeros_like(t),
+                            np.full_like(t, w)])
+    body, dpsi = _relative_poses(rows)
+    age = t[-1] - t
+    np.testing.assert_allclose(dpsi, -w * age, atol=1e-12)
+    radius = v / w  # the circle's centre is at (0, radius) in the latest pose's frame
+    expected = np.column_stack([-radius * np.sin(w * age), radius * (1.0 - np.cos(w * age))])
+    np.testing.assert_allclose(body, expected, atol=1e-4)
+
+
+@pytest.mark.parametrize("scenario", ["circuit", "straight", "spin", "random", "still"])
+def test_no_alarm_and_no_relocalization_on_healthy_simulated_runs(scenario):
+    for seed in range(3):
+        est = localize(simulate(scenario, seed=seed), default_config(), "gt")
+        assert not np.any(est.diagnostics["kind"] == HEALTH), (scenario, seed)
+        assert est.relocalizations == (), (scenario, seed)
 
 
 def test_divergence_episodes_pair_events():
@@ -98,6 +217,7 @@ def test_no_false_alarm_on_real_logs_clean_or_with_spurious_ranges(real_logs, na
     for log in (real_logs[name], spurious_tof(real_logs[name])):
         est = localize(log, config)
         assert est.divergence_episodes() == [], log.name
+        assert est.relocalizations == (), log.name
         assert est.covariance_repairs == 0, log.name
 
 
@@ -109,16 +229,6 @@ def test_a_gyro_step_too_big_to_track_is_reported(real_logs):
     episodes = est.divergence_episodes()
     step_s = float(log.t_s[0] + 0.5 * log.duration_s)
     assert episodes and all(e.start_s > step_s for e in episodes), (episodes, step_s)
-
-
-def test_compiled_and_reference_agree_through_a_reinitialisation():
-    config = _with_reinit(default_config())
-    fast = _kidnapped_run(config, 30.0, kick_m=0.25)
-    slow = _kidnapped_run(config, 30.0, kick_m=0.25, estimator=ReferenceEstimator)
-    assert [r for _, r in fast[0]] == [DIVERGING, REINITIALISED], fast[0]
-    np.testing.assert_allclose([t for t, _ in fast[0]], [t for t, _ in slow[0]], rtol=0, atol=1e-12)
-    assert [r for _, r in slow[0]] == [DIVERGING, REINITIALISED]
-    np.testing.assert_allclose(fast[3], slow[3], rtol=0, atol=1e-7)
 
 
 @needs_data

@@ -15,10 +15,10 @@ from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.state import ACCEL, COVARIANCE_REPAIRED, GYRO, MAG, N_FILTER, N_STATES, TOF
 
 CONFIG = default_config()
-# The paths the default leaves off: magnetometer updates and re-initialisation while diverging.
+# The paths the default leaves off: magnetometer updates; and relocalization tried often.
 ALL_ON = CONFIG.model_copy(update={
     "mag": CONFIG.mag.model_copy(update={"enabled": True}),
-    "health": CONFIG.health.model_copy(update={"reinit_when_still": True, "sustain_s": 0.05}),
+    "health": CONFIG.health.model_copy(update={"relocalize": True, "sustain_s": 0.05}),
 })
 configs = st.sampled_from([CONFIG, ALL_ON])
 wild = st.one_of(st.floats(-1e3, 1e3), st.just(math.nan), st.just(math.inf), st.just(-math.inf), st.floats(-1, 1))

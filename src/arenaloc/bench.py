@@ -13,6 +13,7 @@ benchmark-only dependency (``pip install arenaloc[bench]``).
 
 from __future__ import annotations
 
+import math
 import statistics
 import time
 import tracemalloc
@@ -197,6 +198,12 @@ class FaultResult:
     A random fault (one with a seed) is drawn ``draws`` times: ``position_rmse_m`` and ``ratio``
     are then the medians over the draws, ``draw_ratios`` each draw's ratio (a single draw of 50%
     dropout can drop the one along-track sensor for 0.6 s at the worst moment, or not).
+
+    The ``kidnap`` fault (:func:`arenaloc.faults.kidnapped_run`) reports ``recovery_s`` (seconds
+    after the kidnap until the position error is back within 5 cm for good; inf if never), how
+    many relocalizations reset the filter (``relocalizations``) and how many found several poses
+    and none clearly (``ambiguous_relocalizations``), and whether the true position was within
+    5 cm of a hypothesis of the first search (``true_pose_among_hypotheses``; None if no search ran).
     """
 
     log: str
@@ -208,6 +215,9 @@ class FaultResult:
     max_error_during_blackout_m: float | None = None
     recovery_s: float | None = None
     draw_ratios: tuple[float, ...] = ()
+    relocalizations: int | None = None
+    ambiguous_relocalizations: int | None = None
+    true_pose_among_hypotheses: bool | None = None
 
 
 def recovery_time_s(t_s: np.ndarray, error_m: np.ndarray, end_s: float, within_m: float = 0.05) -> float:
@@ -260,4 +270,28 @@ def fault_bench(log: SensorLog, config: EstimatorConfig, draws: int = 1) -> list
         out.append(FaultResult(log.name, name, clean, rmse, rmse / clean,
                                _finite(est),
                                **extra))
+    out.append(kidnap_result(log, config, clean))
     return out
+
+
+def kidnap_result(log: SensorLog, config: EstimatorConfig, clean_position_rmse_m: float) -> FaultResult:
+    """The ``kidnap`` row of :func:`fault_bench` (see :class:`FaultResult`)."""
+    from .estimator.health import Outcome
+    from .evaluation.metrics import accuracy, position_error_m
+    from .faults import kidnapped_run
+
+    run = kidnapped_run(log, config)
+    err = position_error_m(run.X, log.ground_truth)
+    rmse = accuracy(run.X, log.ground_truth).position_rmse_m
+    found = None
+    if run.relocalizations and run.relocalizations[0].hypotheses:
+        first = run.relocalizations[0]
+        clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+        i = min(int(np.searchsorted(clock, first.t_s)), log.n_samples - 1)
+        truth = log.ground_truth.position_m[i, :2]
+        found = any(math.hypot(h.x_m - truth[0], h.y_m - truth[1]) <= 0.05 for h in first.hypotheses)
+    return FaultResult(log.name, "kidnap", clean_position_rmse_m, rmse, rmse / clean_position_rmse_m,
+                       bool(np.all(np.isfinite(run.X))), recovery_s=recovery_time_s(log.t_s, err, run.kidnap_s),
+                       relocalizations=sum(r.outcome is Outcome.RELOCALIZED for r in run.relocalizations),
+                       ambiguous_relocalizations=sum(r.ambiguous for r in run.relocalizations),
+                       true_pose_among_hypotheses=found)

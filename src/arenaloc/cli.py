@@ -528,8 +528,10 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
 
     With --faults: each real task log is run clean and with each fault injected (50% of ToF
     readings dropped; all ToF silent for 3 s mid-run; 5% of ToF readings replaced by uniform
-    0.05-4 m; gyro bias step +0.02 rad/s halfway; accelerometer spikes; timestamp jitter +-2 ms),
-    reporting RMSE clean vs faulted and the time to get back within 5 cm after the blackout.
+    0.05-4 m; gyro bias step +0.02 rad/s halfway; accelerometer spikes; timestamp jitter +-2 ms;
+    and a kidnap: halfway, the filter's pose moved 0.5 m and turned 60 degrees), reporting RMSE
+    clean vs faulted and the time to get back within 5 cm after the blackout and after the kidnap
+    (with how many relocalizations reset the filter or were ambiguous).
     Random faults are drawn --draws times: median ratio, and the worst draw.
     """
     from .jsonutil import dumps
@@ -611,8 +613,13 @@ def _print_bench_row(r, human) -> None:  # noqa: ANN001 - LogBench, text stream
 
 
 def _print_fault_row(r, human) -> None:  # noqa: ANN001 - FaultResult, text stream
-    extra = (f" {r.max_error_during_blackout_m:>14.3f} {r.recovery_s:>13.2f}"
-             if r.recovery_s is not None else (f"  (worst {max(r.draw_ratios):.2f})" if r.draw_ratios else ""))
+    if r.relocalizations is not None:  # the kidnap
+        extra = (f" {'-':>14} {r.recovery_s:>13.2f}  (relocalized {r.relocalizations}, ambiguous "
+                 f"{r.ambiguous_relocalizations}, true pose among hypotheses: {r.true_pose_among_hypotheses})")
+    elif r.recovery_s is not None:
+        extra = f" {r.max_error_during_blackout_m:>14.3f} {r.recovery_s:>13.2f}"
+    else:
+        extra = f"  (worst {max(r.draw_ratios):.2f})" if r.draw_ratios else ""
     human.write(f"{r.log:<10} {r.fault:<22} {r.clean_position_rmse_m:>8.4f} {r.position_rmse_m:>9.4f}"
                 f" {r.ratio:>6.2f} {str(r.finite):>6}{extra}\n")
     human.flush()

@@ -247,11 +247,10 @@ class HealthConfig(_Model):
     of the last ``relocalize_window_s`` seconds, each placed by the filter's own relative motion
     since it (gyro heading and velocity, accurate over half a second), and restarts from the best
     hypothesis when that one is clear; otherwise it reports the hypotheses as ambiguous and keeps
-    its state (see :func:`arenaloc.estimator.health.relocalize`). The hypotheses are weighed by a
-    kidnap prior around the filter's own pose (its covariance widened by
-    ``relocalize_position_std_m`` and ``relocalize_yaw_std_deg``): it is all that can tell a pose
-    from its images under the arena's symmetries (a square looks the same every 90 degrees), and
-    one is taken only when it is ``relocalize_min_odds`` times as probable as the next.
+    its state (see :func:`arenaloc.estimator.health.relocalize`). A hypothesis is clear when the
+    window is ``relocalize_min_odds`` times as probable under it as under the next. Under an arena
+    symmetry (a square looks the same every 90 degrees) a pose and its images are never clear:
+    the relocalization then reports them all as ambiguous.
     """
 
     nis_window: int = Field(20, ge=2, description="ToF readings in the moving mean of NIS")
@@ -267,13 +266,9 @@ class HealthConfig(_Model):
     relocalize_window_s: Annotated[float, Field(gt=0.0, le=2.0)] = Field(
         0.5, description="ToF readings of this many seconds before the search, placed by the filter's relative "
                          "motion [s]")
-    relocalize_position_std_m: Positive = Field(
-        0.5, description="kidnap prior: how far the robot may have been carried from the filter's position [m]")
-    relocalize_yaw_std_deg: Annotated[float, Field(gt=0.0, le=1000.0)] = Field(
-        30.0, description="kidnap prior: how far it may have been turned from the filter's heading [deg]")
     relocalize_min_odds: Annotated[float, Field(ge=1.0)] = Field(
-        100.0, description="a hypothesis is taken only when this many times as probable as the next (100: "
-                           "decisive evidence)")
+        100.0, description="a hypothesis is taken only when the window is this many times as probable under it "
+                           "as under the next (100: decisive evidence)")
 
 
 class ArenaConfig(_Model):

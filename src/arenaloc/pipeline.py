@@ -201,6 +201,7 @@ class RunResult:
     frame_yaw_offset_deg: float = float("nan")
     divergence: tuple[dict, ...] = ()
     covariance_repairs: int = 0
+    relocalizations: tuple[dict, ...] = ()
     accuracy: Accuracy | None = None
     wall_time_s: float = float("nan")
     flags: tuple[ConsistencyFlag, ...] = ()
@@ -232,7 +233,8 @@ class RunResult:
                                "runtime_s": self.runtime_s, "init": self.init,
                                "frame_yaw_offset_deg": self.frame_yaw_offset_deg,
                                "divergence": [dict(e) for e in self.divergence],
-                               "covariance_repairs": self.covariance_repairs}
+                               "covariance_repairs": self.covariance_repairs,
+                               "relocalizations": [dict(r) for r in self.relocalizations]}
         if self.accuracy is not None:
             out.update(self.accuracy.to_dict())
         out["wall_time_s"] = self.wall_time_s
@@ -250,7 +252,20 @@ class RunResult:
         if self.covariance_repairs:
             out.append(f"covariance repaired {self.covariance_repairs} times (numerical trouble: the "
                        "reported uncertainty is not to be trusted there)")
+        for r in self.relocalizations:
+            if r["outcome"] in ("relocalized", "ambiguous"):
+                out.append(f"relocalization at {r['t_s']:.1f} s: {r['outcome']}"
+                           + (f" (moved {r['moved_m']:.2f} m, turned {r['turned_deg']:.0f} deg)" if r["outcome"] == "relocalized"
+                              else f" ({len(r['hypotheses'])} poses fit; {r['reason'].replace('_', ' ')})"))
         return out
+
+
+def _relocalization_dicts(relocalizations, row_time: Callable[[np.ndarray], np.ndarray]) -> tuple[dict, ...]:  # noqa: ANN001
+    """The JSON form of a run's relocalizations, their times on the log's row time."""
+    if not relocalizations:
+        return ()
+    times = row_time(np.array([r.t_s for r in relocalizations]))
+    return tuple(r.to_dict(float(t)) for r, t in zip(relocalizations, times))
 
 
 def _compile_notice(notify: Notify) -> AbstractContextManager[None]:
@@ -322,6 +337,7 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s, runtime_s=est.runtime_s,
         init=est.init, frame_yaw_offset_deg=float(np.degrees(est.frame_yaw_offset_rad)),
         divergence=tuple(asdict(e) for e in est.divergence_episodes()), covariance_repairs=est.covariance_repairs,
+        relocalizations=_relocalization_dicts(est.relocalizations, est.row_time),
         accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth, est.P)
                                                      if log.ground_truth is not None else None),
         flags=tuple(flags), outputs=tuple(str(p) for p in outputs), smoothed=smoothed, global_start=found,
@@ -384,9 +400,10 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
         row = 0
         final_offset = offset
         kept: list = []
+        relocalizations: list = []
         with _compile_notice(notify):
             for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
-                                                   keep_diagnostics=kept):
+                                                   keep_diagnostics=kept, keep_relocalizations=relocalizations):
                 final_offset = float(frame[-1])
                 pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
                 row += t.size
@@ -400,6 +417,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
         path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s,
         runtime_s=time.perf_counter() - t0, init=init.label, frame_yaw_offset_deg=float(np.degrees(final_offset)),
         divergence=tuple(asdict(e) for e in episodes), covariance_repairs=covariance_repairs(diag),
+        relocalizations=_relocalization_dicts(relocalizations, lambda t: np.interp(t, clock, log.t_s)),
         accuracy=accuracy(pose_rows, log.ground_truth) if log.ground_truth is not None else None,
         # Only ToF and health rows are kept in a stream: the ToF sensors' NIS flags, no NEES.
         flags=tuple(consistency_flags(sensor_stats(diag))), outputs=outputs)

@@ -22,28 +22,30 @@ each taken at a pose the filter knows relative to the latest one, constrain the 
 the latest pose, predicts ``h_k(X + R(psi) b_k, psi + dpsi_k)``. Moving, a window holds a dozen
 readings from different poses and separates poses that one instant's three ranges cannot.
 
-1. **Hypotheses.** Seeds from :func:`arenaloc.estimator.init.fit_poses` over the whole arena
-   (the latest range of each sensor, headings every
-   :data:`arenaloc.estimator.globalloc.YAW_SEED_STEP_DEG`), plus the filter's own pose; each is
-   refined by a robust least-squares fit of the whole window.
+1. **Hypotheses.** The window's likelihood on a grid over the arena's free space and every
+   heading (:data:`GRID_STEP_M`, :data:`GRID_YAW_STEP_DEG`; compiled, about 0.2 s), whose best
+   distinct poses and the filter's own pose seed a robust least-squares fit of the whole window.
 2. **Likelihood.** Each refined pose scores the window's log-likelihood under the ToF gate's
    outlier model, as the global start does (:data:`arenaloc.estimator.globalloc.OUTLIER_WEIGHT`);
    a reading's standard deviation is its sensor's ``noise_m`` and the relative motion's error
    (:data:`MOTION_ERROR_MPS` times its age). Poses more than
    :data:`arenaloc.estimator.globalloc.KEEP_LOG_LIKELIHOOD` below the best are dropped.
-3. **Kidnap prior.** Each is weighed by a Gaussian prior around the filter's pose, whose
-   covariance is the filter's own widened by ``health.relocalize_position_std_m`` and
-   ``relocalize_yaw_std_deg``: under an arena symmetry (:func:`arenaloc.estimator.globalloc.arena_rotations`)
-   a pose and its images read the same ranges for ever, and only the prior tells them apart.
-4. **Decision.** The most probable hypothesis is taken when it is ``relocalize_min_odds`` times
-   as probable as the runner-up (or is the only one), fits most of the window
-   (:data:`MIN_INLIER_FRACTION`) and fits it clearly better than the filter's own pose;
-   otherwise nothing changes and the result says why (ambiguous, with every hypothesis, and
-   whether the runner-up is a symmetry image).
+3. **Decision.** The best-fitting hypothesis is taken when the window is
+   ``health.relocalize_min_odds`` times as probable under it as under the runner-up (or it is the
+   only one), it explains most of the window (:data:`MIN_INLIER_FRACTION`) and the filter's own
+   pose does not explain the window nearly as well; otherwise nothing changes and the result
+   says why: ambiguous, with every hypothesis, and whether the runner-up is an image of the best
+   under an arena symmetry (:func:`arenaloc.estimator.globalloc.arena_rotations`: a square looks
+   the same every 90 degrees, so a pose and its images read the same ranges for ever; nothing the
+   robot senses tells them apart). The diverging filter's own pose is no evidence: a filter that
+   lost its heading by more than 45 degrees in a square arena slides towards the nearest image,
+   and a prior around it would pick that image with confidence.
 
 Taking a hypothesis moves the filter's belief as a rigid body onto it (position, heading, and
 velocity and acceleration rotated with the heading). The covariance restarts honestly: position
-and heading from the window fit's information (inlier readings, Gauss-Newton) plus the prior's,
+and heading from the window fit's information (inlier readings, Gauss-Newton) plus a uniform
+pose in the arena's bounding box with any heading (which bounds what the window leaves open),
+widened by the relative motion's error over the window, which all its readings share,
 velocity and acceleration rotated with their covariance widened by the start's
 ``init.velocity_std_mps`` and ``init.accel_std_mps2``, the other states as they were, all
 uncorrelated with the pose.
@@ -59,19 +61,22 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from ..arena import Arena
 from ..config import EstimatorConfig
 from . import kernels
-from .globalloc import (KEEP_LOG_LIKELIHOOD, OUTLIER_WEIGHT, YAW_SEED_STEP_DEG, AmbiguityReason, Hypothesis,
+from .globalloc import (KEEP_LOG_LIKELIHOOD, OUTLIER_WEIGHT, AmbiguityReason, Hypothesis,
                         arena_rotations, rotate_pose, same_pose)
 from .common import wrap_angle
-from .init import fit_poses
+from .models import ray_cast_walls
 from .state import (AX, AY, CONVERGED, COVARIANCE_REPAIRED, DIVERGING, FRAME_YAW, HEALTH, N_FILTER, REINITIALISED, TOF,
                     VX, VY, X, Y, YAW)
 
 #: Error of the filter's relative motion [m per second of age]: a velocity good to 5 cm/s.
 MOTION_ERROR_MPS = 0.05
+#: A position error shared by the window's readings turns into this much heading error over a beam this long [m].
+SHARED_ERROR_RANGE_M = 1.0
 #: The chosen pose must explain at least this fraction of the window within 3 sigma.
 MIN_INLIER_FRACTION = 0.6
 #: Readings in the window for a search (and from at least two sensors).
@@ -107,8 +112,6 @@ class Relocalization:
         The poses that explain the window (the sensors' heading, at ``t_s``), most probable
         first; ``log_likelihood`` relative to the best fit, ``symmetric_to_chosen`` when an
         arena symmetry maps the first onto it.
-    log_prior : tuple of float
-        Each hypothesis's log kidnap prior (nats, relative to the filter's own pose).
     reason : AmbiguityReason
         Why it is ambiguous (``NONE`` when not).
     readings : int
@@ -122,7 +125,6 @@ class Relocalization:
     t_s: float
     outcome: Outcome
     hypotheses: tuple[Hypothesis, ...] = ()
-    log_prior: tuple[float, ...] = ()
     reason: AmbiguityReason = AmbiguityReason.NONE
     readings: int = 0
     moved_m: float = math.nan
@@ -145,7 +147,7 @@ class Relocalization:
         return {"t_s": self.t_s if row_time_s is None else row_time_s, "outcome": self.outcome.value,
                 "reason": self.reason.value, "readings": self.readings, "moved_m": self.moved_m,
                 "turned_deg": self.turned_deg, "position_std_m": self.position_std_m, "yaw_std_deg": self.yaw_std_deg,
-                "hypotheses": [dict(h.to_dict(), log_prior=lp) for h, lp in zip(self.hypotheses, self.log_prior)]}
+                "hypotheses": [h.to_dict() for h in self.hypotheses]}
 
 
 @dataclass
@@ -157,7 +159,7 @@ class _Window:
     body: np.ndarray  # (K, 2) each reading's position in the anchor's frame [m]
     dpsi: np.ndarray  # (K,) its heading relative to the anchor's [rad]
     std_m: np.ndarray  # (K,)
-    anchor: np.ndarray  # (3,) the filter's x, y, sensor heading at the latest reading
+    anchor: np.ndarray  # (3,) the filter's x, y and sensor heading now (at the latest reading)
     specs: list = field(default_factory=list)  # (angle [rad], lever x, lever y) per config sensor
 
     def residuals(self, walls: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -181,31 +183,107 @@ class _Window:
         return float(np.sum(np.log(inlier + OUTLIER_WEIGHT / span_m)))
 
 
-def _window(config: EstimatorConfig, recent: np.ndarray, t_s: float) -> _Window | None:
-    """The ring's readings of the last ``health.relocalize_window_s`` before ``t_s``, or None if too few."""
+def _relative_poses(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of each ring row relative to the last one: body-frame position (K, 2) and heading (K,).
+
+    Integrates the rows' velocity in the sensors' frame and yaw rate by the trapezoid rule
+    (midpoint heading), forward from the first row, then expresses every pose in the last row's frame.
+    """
+    k = rows.shape[0]
+    p, phi = np.zeros((k, 2)), np.zeros(k)
+    for i in range(k - 1):
+        dt = rows[i + 1, 0] - rows[i, 0]
+        rate = 0.5 * (rows[i, 5] + rows[i + 1, 5])
+        mid = phi[i] + 0.5 * rate * dt
+        v = 0.5 * (rows[i, 3:5] + rows[i + 1, 3:5])
+        p[i + 1] = p[i] + dt * np.array([math.cos(mid) * v[0] - math.sin(mid) * v[1],
+                                         math.sin(mid) * v[0] + math.cos(mid) * v[1]])
+        phi[i + 1] = phi[i] + rate * dt
+    c, s = math.cos(phi[-1]), math.sin(phi[-1])
+    d = p - p[-1]
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]]), phi - phi[-1]
+
+
+def _window(config: EstimatorConfig, x: np.ndarray, recent: np.ndarray, t_s: float) -> _Window | None:
+    """The ring's readings of the last ``health.relocalize_window_s`` before ``t_s``, relative to the
+    filter's pose ``x`` now, or None if too few."""
     ok = np.isfinite(recent[:, 0]) & (recent[:, 0] <= t_s) & (t_s - recent[:, 0] <= config.health.relocalize_window_s)
     rows = recent[ok]
     rows = rows[np.argsort(rows[:, 0], kind="stable")]
     sensor = rows[:, 1].astype(np.int64)
     if rows.shape[0] < MIN_READINGS or np.unique(sensor).size < 2:
         return None
-    anchor = rows[-1, 3:6].copy()
-    c, s = math.cos(anchor[2]), math.sin(anchor[2])
-    d = rows[:, 3:5] - anchor[:2]
-    body = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+    body, dpsi = _relative_poses(rows)
     noise = np.array([spec.noise_m for spec in config.tof.sensors])[sensor]
     specs = [(math.radians(spec.angle_deg), spec.lever_x_m, spec.lever_y_m) for spec in config.tof.sensors]
-    return _Window(sensor, rows[:, 2].copy(), body, rows[:, 5] - anchor[2],
-                   np.hypot(noise, MOTION_ERROR_MPS * (t_s - rows[:, 0])), anchor, specs)
+    anchor = np.array([x[X], x[Y], x[YAW] + x[FRAME_YAW]])
+    return _Window(sensor, rows[:, 2].copy(), body, dpsi, np.hypot(noise, MOTION_ERROR_MPS * (t_s - rows[:, 0])),
+                   anchor, specs)
 
 
-def _seeds(config: EstimatorConfig, walls: np.ndarray, w: _Window, region: tuple[float, float, float, float]) -> list[np.ndarray]:
-    """Start poses for the window fit: every pose explaining each sensor's latest range, and the filter's own."""
-    sensors = sorted(set(int(i) for i in w.sensor))
-    latest = np.array([w.z[np.flatnonzero(w.sensor == i)[-1]] for i in sensors])
-    fits = fit_poses(config, walls, sensors, latest, region, np.radians(np.arange(-180.0, 180.0, YAW_SEED_STEP_DEG)),
-                     max_candidates=64)
-    return [w.anchor.copy()] + [np.array([px, py, pyaw]) for _, px, py, pyaw in fits]
+@njit(cache=True)
+def _grid_costs(walls, specs, sensor, z, body, dpsi, std, xs, ys, yaws, free, out):  # noqa: ANN001 - compiled
+    """Negative log-likelihood (outlier mixture, as :meth:`_Window.log_likelihood`) of the window with
+    the latest pose at every grid pose ``(xs[i], ys[j], yaws[k])`` into ``out`` (inf where not ``free``)."""
+    span_density = OUTLIER_DENSITY
+    for i in range(xs.size):
+        for j in range(ys.size):
+            if not free[i, j]:
+                for k in range(yaws.size):
+                    out[i, j, k] = np.inf
+                continue
+            for k in range(yaws.size):
+                c, s = math.cos(yaws[k]), math.sin(yaws[k])
+                total = 0.0
+                for m in range(z.size):
+                    heading = yaws[k] + dpsi[m]
+                    ch, sh = math.cos(heading), math.sin(heading)
+                    angle, lx, ly = specs[sensor[m], 0], specs[sensor[m], 1], specs[sensor[m], 2]
+                    px = xs[i] + c * body[m, 0] - s * body[m, 1] + ch * lx - sh * ly
+                    py = ys[j] + s * body[m, 0] + c * body[m, 1] + sh * lx + ch * ly
+                    h = ray_cast_walls(walls, px, py, heading + angle)[0]
+                    r = (z[m] - h) / std[m] if math.isfinite(h) else 1e3
+                    inlier = (1.0 - OUTLIER_WEIGHT) * math.exp(-0.5 * r * r) / (math.sqrt(2 * math.pi) * std[m])
+                    total -= math.log(inlier + span_density)
+                out[i, j, k] = total
+
+
+#: Outlier density of the grid score [1/m]: OUTLIER_WEIGHT over the default profile's ToF span.
+OUTLIER_DENSITY = OUTLIER_WEIGHT / 3.46
+#: Grid of the global search: position step [m], heading step [deg], and the grid's own range
+#: error (half a cell through a beam 1.5 m long), added to each reading's standard deviation [m].
+GRID_STEP_M = 0.05
+GRID_YAW_STEP_DEG = 5.0
+GRID_STD_M = 0.05
+#: Grid poses refined by the window fit: the best ones, at least a cell apart.
+GRID_SEEDS = 24
+
+
+def _seeds(config: EstimatorConfig, walls: np.ndarray, arena: Arena, w: _Window,
+           region: tuple[float, float, float, float]) -> list[np.ndarray]:
+    """Start poses for the window fit: the :data:`GRID_SEEDS` best distinct poses of a grid over the
+    arena's free space and every heading (compiled), and the filter's own."""
+    x0, x1, y0, y1 = region
+    xs = np.arange(x0, x1 + 1e-9, GRID_STEP_M)
+    ys = np.arange(y0, y1 + 1e-9, GRID_STEP_M)
+    yaws = np.radians(np.arange(-180.0, 180.0, GRID_YAW_STEP_DEG))
+    m = config.arena.margin_m
+    # Every cell is scored (cheap); free space is checked for the candidates only (not cheap).
+    free = np.ones((xs.size, ys.size), dtype=np.bool_)
+    specs = np.array(w.specs, dtype=float).reshape(-1, 3)
+    costs = np.empty((xs.size, ys.size, yaws.size))
+    _grid_costs(np.ascontiguousarray(walls, dtype=float), specs, w.sensor, w.z, w.body, w.dpsi,
+                np.hypot(w.std_m, GRID_STD_M), xs, ys, yaws, free, costs)
+    seeds = [w.anchor.copy()]
+    for flat in np.argsort(costs, axis=None):
+        if not np.isfinite(costs.flat[flat]) or len(seeds) > GRID_SEEDS:
+            break
+        i, j, k = np.unravel_index(flat, costs.shape)
+        pose = np.array([xs[i], ys[j], yaws[k]])
+        if all(not same_pose(tuple(pose), tuple(q), 1.5 * GRID_STEP_M, math.radians(1.5 * GRID_YAW_STEP_DEG))
+               for q in seeds[1:]) and arena.contains(float(pose[0]), float(pose[1]), m):
+            seeds.append(pose)
+    return seeds
 
 
 def _fit(walls: np.ndarray, w: _Window, seed: np.ndarray, region: tuple[float, float, float, float]) -> np.ndarray:
@@ -232,22 +310,6 @@ def _information(walls: np.ndarray, w: _Window, pose: np.ndarray) -> np.ndarray:
     return J.T @ J
 
 
-def _pose_jacobian() -> np.ndarray:
-    """Rows picking position and the sensors' heading (``yaw + frame_yaw``) out of the filter state."""
-    J = np.zeros((3, N_FILTER))
-    J[0, X] = J[1, Y] = J[2, YAW] = J[2, FRAME_YAW] = 1.0
-    return J
-
-
-def _prior(config: EstimatorConfig, P: np.ndarray) -> np.ndarray:
-    """Covariance (3x3) of the kidnap prior on ``(x, y, heading)``: the filter's, widened."""
-    hc = config.health
-    J = _pose_jacobian()
-    spread = np.array([hc.relocalize_position_std_m, hc.relocalize_position_std_m,
-                       math.radians(hc.relocalize_yaw_std_deg)])
-    return J @ P @ J.T + np.diag(spread**2)
-
-
 def relocalize(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: np.ndarray, recent: np.ndarray,
                t_s: float) -> Relocalization:
     """Search the arena for the pose that explains the recent ToF readings; reset ``x``, ``P`` (in place) if clear.
@@ -257,7 +319,7 @@ def relocalize(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: np.
     filter's x, y and sensor heading at it; unused rows NaN); ``t_s`` the time of the reading that
     asked. See the module docstring for the search and the decision.
     """
-    w = _window(config, recent, t_s)
+    w = _window(config, x, recent, t_s)
     if w is None:
         return Relocalization(t_s, Outcome.TOO_FEW_READINGS)
     arena = Arena(walls)
@@ -266,7 +328,7 @@ def relocalize(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: np.
     region = (bx0 + m, bx1 - m, by0 + m, by1 - m)
     span = config.tof.max_range_m - config.tof.min_range_m
     found: list[tuple[np.ndarray, float]] = []
-    for seed in _seeds(config, walls, w, region):
+    for seed in _seeds(config, walls, arena, w, region):
         pose = _fit(walls, w, seed, region)
         if arena.contains(pose[0], pose[1], m) and not any(same_pose(tuple(pose), tuple(q)) for q, _ in found):
             found.append((pose, w.log_likelihood(walls, pose, span)))
@@ -275,52 +337,48 @@ def relocalize(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: np.
         return Relocalization(t_s, Outcome.NO_FIT, readings=w.z.size)
     best_ll = max(ll for _, ll in found)
     kept = [(pose, ll) for pose, ll in found if ll >= best_ll - KEEP_LOG_LIKELIHOOD]
-    prior_inv = np.linalg.inv(_prior(config, P))
-
-    def log_prior(pose: np.ndarray) -> float:
-        d = np.array([pose[0] - w.anchor[0], pose[1] - w.anchor[1], wrap_angle(float(pose[2] - w.anchor[2]))])
-        return float(-0.5 * d @ prior_inv @ d)
-
-    priors = [log_prior(pose) for pose, _ in kept]
-    order = np.argsort([-(ll + lp) for (_, ll), lp in zip(kept, priors)], kind="stable")
-    kept, priors = [kept[i] for i in order], [priors[i] for i in order]
+    kept.sort(key=lambda h: -h[1])
     chosen = kept[0][0]
     images = [rotate_pose(tuple(chosen), r) for r in arena_rotations(arena)]
     hypotheses = tuple(Hypothesis(float(p[0]), float(p[1]), float(p[2]), ll - best_ll,
                                   symmetric_to_chosen=k > 0 and any(same_pose(tuple(p), q, 0.05, math.radians(5.0))
                                                                     for q in images))
                        for k, (p, ll) in enumerate(kept))
-    result = dict(hypotheses=hypotheses, log_prior=tuple(priors), readings=int(w.z.size))
+    result = dict(hypotheses=hypotheses, readings=int(w.z.size))
     inliers = np.mean(np.abs(w.residuals(walls, chosen) / w.std_m) <= 3.0)
     if inliers < MIN_INLIER_FRACTION:
         return Relocalization(t_s, Outcome.NO_FIT, **result)
-    if current >= best_ll - KEEP_LOG_LIKELIHOOD:
+    if current >= best_ll - math.log(config.health.relocalize_min_odds):
         return Relocalization(t_s, Outcome.CURRENT_FITS, **result)
-    if len(kept) > 1:
-        odds = (kept[0][1] + priors[0]) - (kept[1][1] + priors[1])
-        if odds < math.log(config.health.relocalize_min_odds):
-            reason = AmbiguityReason.ARENA_SYMMETRY if hypotheses[1].symmetric_to_chosen else AmbiguityReason.SCORES_CLOSE
-            return Relocalization(t_s, Outcome.AMBIGUOUS, reason=reason, **result)
-    moved, turned, pos_std, yaw_std = _restart(config, walls, w, chosen, prior_inv, x, P)
+    if len(kept) > 1 and kept[0][1] - kept[1][1] < math.log(config.health.relocalize_min_odds):
+        reason = AmbiguityReason.ARENA_SYMMETRY if hypotheses[1].symmetric_to_chosen else AmbiguityReason.SCORES_CLOSE
+        return Relocalization(t_s, Outcome.AMBIGUOUS, reason=reason, **result)
+    moved, turned, pos_std, yaw_std = _restart(config, walls, arena, w, chosen, x, P)
     return Relocalization(t_s, Outcome.RELOCALIZED, moved_m=moved, turned_deg=turned, position_std_m=pos_std,
                           yaw_std_deg=yaw_std, **result)
 
 
-def _restart(config: EstimatorConfig, walls: np.ndarray, w: _Window, pose: np.ndarray, prior_inv: np.ndarray,
-             x: np.ndarray, P: np.ndarray) -> tuple[float, float, float, float]:
+def _restart(config: EstimatorConfig, walls: np.ndarray, arena: Arena, w: _Window, pose: np.ndarray, x: np.ndarray,
+             P: np.ndarray) -> tuple[float, float, float, float]:
     """Move the filter's belief rigidly so that its latest pose becomes ``pose``; restart the covariance
     (see the module docstring). Returns the position and heading moves and the new standard deviations."""
     turn = wrap_angle(float(pose[2] - w.anchor[2]))
     c, s = math.cos(turn), math.sin(turn)
     R = np.array([[c, -s], [s, c]])
-    old = np.array([x[X], x[Y]])
-    new = pose[:2] + R @ (old - w.anchor[:2])
-    x[X], x[Y] = new
+    moved = float(np.hypot(pose[0] - x[X], pose[1] - x[Y]))
+    x[X], x[Y] = pose[0], pose[1]
     x[YAW] += turn
     for a, b in ((VX, VY), (AX, AY)):
         x[[a, b]] = R @ x[[a, b]]
-    # The pose block: the window fit's information plus the prior's (Laplace).
-    pose_cov = np.linalg.inv(_information(walls, w, pose) + prior_inv)
+    # The pose block: the window fit's information, plus what is known without it (somewhere in the
+    # arena, any heading), which bounds the directions the window leaves unconstrained.
+    x0, x1, y0, y1 = arena.bounds
+    known = np.diag([12.0 / (x1 - x0) ** 2, 12.0 / (y1 - y0) ** 2, 3.0 / math.pi**2])  # uniform variances
+    pose_cov = np.linalg.inv(_information(walls, w, pose) + known)
+    # The readings share the relative motion's error, which no number of them averages away: its
+    # size over the window in position, and over a beam of SHARED_ERROR_RANGE_M in heading.
+    shared_m = MOTION_ERROR_MPS * config.health.relocalize_window_s
+    pose_cov += np.diag([shared_m**2, shared_m**2, (shared_m / SHARED_ERROR_RANGE_M) ** 2])
     kept = P.copy()
     P[:, :] = 0.0
     init = config.init
@@ -336,7 +394,7 @@ def _restart(config: EstimatorConfig, walls: np.ndarray, w: _Window, pose: np.nd
     P[YAW, YAW] = max(pose_cov[2, 2] - frame_var, pose_cov[2, 2] * 1e-3)
     P[np.ix_(rest, [YAW])] = 0.0
     P[np.ix_([YAW], rest)] = 0.0
-    return (float(np.hypot(*(new - old))), math.degrees(turn), float(math.sqrt(np.linalg.eigvalsh(pose_cov[:2, :2]).max())),
+    return (moved, math.degrees(turn), float(math.sqrt(np.linalg.eigvalsh(pose_cov[:2, :2]).max())),
             math.degrees(math.sqrt(pose_cov[2, 2])))
 
 

@@ -230,8 +230,9 @@ def memory_dtype(n_tof: int) -> np.dtype:
         ("mean_nis", np.float64), ("t_nis_high_s", np.float64), ("diverging", np.float64),
         ("reinit_requested", np.float64), ("reinit_next_s", np.float64),
         ("last_tof", np.float64, (n_tof, 2)),  # latest valid range of each ToF sensor and its time
-        # The latest valid ToF readings, a ring: t, sensor, range, and the filter's x, y and sensor
-        # heading when it came (what a relocalization fits; see RECENT_TOF_ROWS).
+        # The latest valid ToF readings, a ring: t, sensor, range, and the filter's velocity in the
+        # sensors' frame (forward, left) and yaw rate when it came (a relocalization fits them by
+        # the relative motion these integrate to; see RECENT_TOF_ROWS).
         ("recent_tof", np.float64, (RECENT_TOF_ROWS, 6)), ("recent_tof_next", np.float64),
         # Scratch: P H^T, the gain, B H^T; a predicted state and covariance block for outputs.
         ("u", np.float64, (N_FILTER,)), ("k", np.float64, (N_FILTER,)), ("bh", np.float64, (N_FILTER,)),
@@ -711,11 +712,14 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
 
 @njit(cache=True, inline="always")
 def remember_tof(f, t, sensor, z):
-    """Write a valid ToF reading and the filter's pose (before its update) into the ring ``recent_tof``."""
+    """Write a valid ToF reading and the filter's motion (before its update: velocity in the sensors'
+    frame, yaw rate) into the ring ``recent_tof``."""
     k = int(f.recent_tof_next)
     r = f.recent_tof[k]
+    x = f.x
+    c, s = math.cos(x[YAW] + x[FRAME_YAW]), math.sin(x[YAW] + x[FRAME_YAW])
     r[0], r[1], r[2] = t, sensor, z
-    r[3], r[4], r[5] = f.x[X], f.x[Y], f.x[YAW] + f.x[FRAME_YAW]
+    r[3], r[4], r[5] = c * x[VX] + s * x[VY], -s * x[VX] + c * x[VY], x[YAW_RATE]
     f.recent_tof_next = (k + 1) % RECENT_TOF_ROWS
 
 

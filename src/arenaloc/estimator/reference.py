@@ -49,6 +49,7 @@ from .state import (
     VY,
     X,
     Y,
+    YAW,
     YAW_RATE,
 )
 
@@ -158,7 +159,7 @@ class ReferenceEstimator:
         self._t_nis_high = math.nan
         self._reinit_next = -math.inf
         self._last_ranges = np.full((len(self._sensors), 2), math.nan)
-        # The latest valid ToF readings and the pose each came at, a ring (RECENT_TOF_ROWS).
+        # The latest valid ToF readings and the motion at each, a ring (RECENT_TOF_ROWS).
         self._recent_tof = np.full((RECENT_TOF_ROWS, 6), math.nan)
         self._recent_next = 0
         #: Every relocalization this filter ran (:class:`arenaloc.estimator.health.Relocalization`).
@@ -336,7 +337,10 @@ class ReferenceEstimator:
             self._record(t_s, TOF, sensor, z, math.nan, math.nan, reason)
             return
         self._last_ranges[sensor] = z, t_s
-        self._recent_tof[self._recent_next] = (t_s, sensor, z, self.x[X], self.x[Y], self.x[YAW] + self.x[FRAME_YAW])
+        # The velocity in the sensors' frame: R(heading)^T v.
+        c, s = math.cos(self.x[YAW] + self.x[FRAME_YAW]), math.sin(self.x[YAW] + self.x[FRAME_YAW])
+        forward, left = c * self.x[VX] + s * self.x[VY], -s * self.x[VX] + c * self.x[VY]
+        self._recent_tof[self._recent_next] = (t_s, sensor, z, forward, left, self.x[YAW_RATE])
         self._recent_next = (self._recent_next + 1) % RECENT_TOF_ROWS
         h, H, cos_inc = models.tof_model(self.x, self.walls, math.radians(spec.angle_deg),
                                          spec.lever_x_m, spec.lever_y_m, spec.latency_s)

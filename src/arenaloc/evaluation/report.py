@@ -188,6 +188,15 @@ def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls
     parts.append(_table(["diverging from [s]", "to [s]", "median ToF NIS", "ended by"],
                         [[f"{e.start_s - log.t_s[0]:.2f}", f"{e.end_s - log.t_s[0]:.2f}", f"{e.median_tof_nis:.1f}",
                           e.ended_by] for e in episodes]) if episodes else "<p>No divergence detected.</p>")
+    searches = est.relocalizations
+    if searches:
+        times = est.row_time(np.array([r.t_s for r in searches]))
+        parts.append(f"<p>Relocalizations: {sum(r.applied for r in searches)} reset the filter, "
+                     f"{sum(r.ambiguous for r in searches)} found several poses and none clearly.</p>")
+        parts.append(_table(["at [s]", "outcome", "poses that fit", "why ambiguous", "moved [m]", "turned [deg]"],
+                            [[f"{t - log.t_s[0]:.2f}", r.outcome.value, str(len(r.hypotheses)),
+                              r.reason.value.replace("_", " ") if r.ambiguous else "-", _f(r.moved_m, 3),
+                              _f(r.turned_deg, 1)] for r, t in zip(searches, times)]))
     repairs = est.covariance_repairs
     parts.append(f"<p>Covariance repaired {repairs} times: the uncertainty reported around them is not to be "
                  "trusted.</p>" if repairs else "<p>Covariance sound after every reading (no repair).</p>")
