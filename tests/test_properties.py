@@ -77,7 +77,7 @@ def test_streaming_and_batch_agree(seq, config):
     values[kind != TOF, 3] = np.nan  # IMU readings have three columns
     events = Events(t, kind, sensor, values)
     rows_t = np.array([0.0, t[-1]])  # the batch filter starts at its first row time
-    X, P, _, _ = _run_compiled(events, rows_t, config, x0, initial_covariance(config), 0.0, "full")
+    X, P, _, _, _ = _run_compiled(events, rows_t, config, x0, initial_covariance(config), 0.0, "full")
     x_s, P_s = stream.state_at(t[-1])
     np.testing.assert_allclose(X[-1], x_s[:N_STATES], rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(P[-1], P_s[:N_STATES, :N_STATES], rtol=1e-12, atol=1e-15)
