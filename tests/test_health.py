@@ -323,3 +323,27 @@ def test_a_wrong_start_that_fits_the_readings_half_the_time_is_reported(real_log
     config = default_config()
     est = localize(real_logs["task1_1"], config, Start.parse("0,0,0", config))
     assert est.divergence_episodes(), "a start 92 deg off went unflagged"
+
+
+def test_the_smoother_smooths_each_side_of_a_relocalization(asymmetric_tour):
+    """A start 0.5 m and 60 degrees off in the L arena: the filter relocalizes; the smoother breaks its
+    chain there and smooths the rest as well as the filter estimates it, or better."""
+    from arenaloc.estimator.batch import run_estimator
+    from arenaloc.estimator.smoother import smooth
+    from arenaloc.evaluation.metrics import position_error_m
+
+    config, log = asymmetric_tour
+    x = np.zeros(10)
+    x[X], x[Y], x[YAW] = pose_from_truth(log)
+    kidnap_state(x, np.eye(10), (0.0, 0.0))
+    start = np.array([x[X], x[Y], x[YAW]])
+    est = run_estimator(log, config, start, blind=True)
+    resets = est.diagnostics["t_s"][(est.diagnostics["kind"] == HEALTH) & (est.diagnostics["reason"] == REINITIALISED)]
+    assert resets.size, [r.outcome for r in est.relocalizations]
+    smoothed, _ = smooth(log, config, start, blind=True)
+    assert np.all(np.isfinite(smoothed.X)) and np.all(np.isfinite(smoothed.P))
+    after = log.t_s > est.row_time(resets[-1:])[0] + 2.0
+    filtered_err = position_error_m(est.X, log.ground_truth)[after]
+    smoothed_err = position_error_m(smoothed.X, log.ground_truth)[after]
+    assert np.sqrt(np.mean(filtered_err**2)) < 0.03, np.sqrt(np.mean(filtered_err**2))
+    assert np.sqrt(np.mean(smoothed_err**2)) <= np.sqrt(np.mean(filtered_err**2))

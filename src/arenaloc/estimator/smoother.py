@@ -644,7 +644,7 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
         if est.reinitialise_requested:
             k_before = k
             k = est.reinitialise_now(diag, k, float(events.t_s[j - 1]))
-            if record and k > k_before:
+            if record and k > k_before and diag[k - 1, 6] == REINITIALISED:  # not an ambiguous search: no reset
                 linked[i - start] = False
         if k > diag.shape[0] - DIAG_HEADROOM or i >= stop:
             if diag_out is not None:
