@@ -60,6 +60,11 @@ def test_filter_survives_every_fault(real_logs, name):
     assert results["tof_blackout_3s"].recovery_s <= 2.0
     assert results["accel_spikes"].ratio <= 1.5
     assert results["timestamp_jitter_2ms"].ratio <= 1.5
+    # The kidnap, in the square arena: a pose and its images under its rotations read the same
+    # ranges, so the relocalization reports them and resets nothing, or recovers: never a wrong reset.
+    kidnap = results["kidnap"]
+    assert kidnap.ambiguous_relocalizations + kidnap.relocalizations > 0
+    assert kidnap.relocalizations == 0 or kidnap.recovery_s < float("inf"), kidnap
 
 
 def test_random_faults_are_drawn_several_times():
