@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 from typing import Any
 
@@ -36,17 +36,27 @@ class Scenario:
         One line for help texts.
     trajectory : callable
         ``trajectory(rng, duration_s, **options) -> Trajectory``.
+    sensor_options : mapping
+        :class:`~arenaloc.simulation.sensors.SensorModel` fields this scenario sets (before the
+        caller's options, which override them): what the scenario is about, when it is a sensor
+        effect (e.g. ``vibrating_stop``'s vibration and wall hole).
     """
 
     name: str
     description: str
     trajectory: Callable[..., Trajectory]
+    sensor_options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
     def trajectory_options(self) -> tuple[str, ...]:
         """Keyword options of this scenario's trajectory generator (beyond ``rng`` and ``duration_s``)."""
         params = inspect.signature(self.trajectory).parameters
         return tuple(p for p in params if p not in ("rng", "duration_s"))
 
+
+#: Vibration of ``vibrating_stop`` while its motors are powered: the figures of the stop seen
+#: on a real log (accelerometer std 0.5-0.6 m/s^2, gyro std 0.03-0.05 rad/s; see issue 16).
+VIBRATING_STOP_ACCEL_MPS2 = 0.55
+VIBRATING_STOP_GYRO_RADPS = 0.04
 
 #: The scenarios by name (read-only).
 SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
@@ -61,6 +71,11 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
         Scenario("still", "standing still at the start pose (20 s)", trajectories.stationary),
         Scenario("tour", "stop-and-go moves between random free points of any arena, turning on the way (60 s)",
                  trajectories.tour),
+        Scenario("vibrating_stop", "a stop with the motors powered (IMU vibrating) where no beam sees motion "
+                 "along y (~12 s)", trajectories.vibrating_stop,
+                 MappingProxyType({"rest_vibration_accel_mps2": VIBRATING_STOP_ACCEL_MPS2,
+                                   "rest_vibration_gyro_radps": VIBRATING_STOP_GYRO_RADPS,
+                                   "wall_holes": (("south", trajectories.VIBRATING_STOP_XY[0], 0.3),)})),
     )
 })
 
@@ -117,7 +132,8 @@ def simulate(scenario: str, seed: int = 0, duration_s: float | None = None, **op
     Parameters
     ----------
     scenario : str
-        One of :data:`SCENARIOS` (``circuit``, ``straight``, ``spin``, ``random``, ``still``, ``tour``).
+        One of :data:`SCENARIOS` (``circuit``, ``straight``, ``spin``, ``random``, ``still``, ``tour``,
+        ``vibrating_stop``).
     seed : int
         Seed of everything random (trajectory details, packet losses, noise); the same seed and
         options give an identical log.
@@ -146,6 +162,7 @@ def simulate(scenario: str, seed: int = 0, duration_s: float | None = None, **op
     model = options.pop("model", None) or SensorModel()
     if not isinstance(model, SensorModel):
         raise ArenalocError(f"model must be a SensorModel, got {type(model).__name__}")
+    options = {**spec.sensor_options, **options}
     model_keys = set(SensorModel.option_names())
     trajectory_keys = set(spec.trajectory_options())
     unknown = [k for k in options if k not in model_keys and k not in trajectory_keys]

@@ -107,6 +107,13 @@ class SensorModel:
     vibration_yaw_rate_radps, vibration_turn_level : float
         Turning on the spot vibrates less: ``vibration_turn_level`` of full vibration from this
         turn rate on (growing linearly up to it).
+    rest_vibration_accel_mps2, rest_vibration_gyro_radps : float
+        Standard deviation of the vibration of the horizontal accelerometer columns [m/s^2] and
+        of the yaw-rate column [rad/s] while the motors are powered: from the start of the first
+        move to the end of the last, stops between moves included (the same band as the motion's
+        vibration; the larger of the two applies). A real log shows 0.5-0.6 m/s^2 and
+        0.03-0.05 rad/s at such a stop, above the stillness detector's per-reading thresholds.
+        0 (default): the robot is quiet whenever it stands.
     accel_lsb_mps2 : float
         Quantisation step [m/s^2] (0: none).
     imu_lever_m : (float, float)
@@ -199,6 +206,8 @@ class SensorModel:
     vibration_speed_mps: float = 0.1
     vibration_yaw_rate_radps: float = 0.3
     vibration_turn_level: float = 0.5
+    rest_vibration_accel_mps2: float = 0.0
+    rest_vibration_gyro_radps: float = 0.0
     accel_lsb_mps2: float = 0.00980665
     imu_lever_m: tuple[float, float] = (-0.13, 0.0)
 
@@ -255,7 +264,8 @@ class SensorModel:
         for name in ("gyro_bias_walk_radps_per_sqrt_s", "gyro_noise_radps", "gyro_lsb_radps", "accel_noise_mps2",
                      "accel_vibration_mps2", "accel_vibration_vertical_mps2", "vibration_turn_level",
                      "accel_lsb_mps2", "mag_noise_T", "mag_lsb_T", "tof_noise_m", "tof_latency_s",
-                     "tof_min_range_m", "gt_height_m", "vibration_speed_mps", "vibration_yaw_rate_radps"):
+                     "tof_min_range_m", "gt_height_m", "vibration_speed_mps", "vibration_yaw_rate_radps",
+                     "rest_vibration_accel_mps2", "rest_vibration_gyro_radps"):
             if not getattr(self, name) >= 0:
                 raise bad(name, "must not be negative")
         lo, hi = self.vibration_band_hz
@@ -449,7 +459,29 @@ def gyro_readings(truth: Trajectory, model: SensorModel, rng: np.random.Generato
         bias[:, 0] += np.cumsum(rng.normal(0.0, 1.0, n) * model.gyro_bias_walk_radps_per_sqrt_s * np.sqrt(dt))
     out = bias + rng.normal(0.0, model.gyro_noise_radps, (n, 3))
     out[:, 0] = (truth.yaw_rate + bias[:, 0]) / model.gyro_scale + (out[:, 0] - bias[:, 0])
+    if model.rest_vibration_gyro_radps > 0:  # drawn only then: other runs keep their noise
+        out[:, 0] += vibration(truth.t_s, model, rng)[:, 0] * motors_powered(truth) * model.rest_vibration_gyro_radps
     return _quantise(out, model.gyro_lsb_radps)
+
+
+def motors_powered(truth: Trajectory) -> np.ndarray:
+    """Whether the motors are powered at each sample: from the first sample that moves (or turns)
+    to the last, stops between moves included.
+
+    Parameters
+    ----------
+    truth : Trajectory
+        The run (its whole length: the first and last moves are found in it).
+
+    Returns
+    -------
+    ndarray of bool, shape (M,)
+    """
+    moving = np.flatnonzero((truth.speed_mps > 0) | (np.abs(truth.yaw_rate) > 0))
+    powered = np.zeros(truth.t_s.size, dtype=bool)
+    if moving.size:
+        powered[moving[0]:moving[-1] + 1] = True
+    return powered
 
 
 def vibration_level(truth: Trajectory, model: SensorModel) -> np.ndarray:
@@ -516,7 +548,8 @@ def accel_readings(truth: Trajectory, model: SensorModel, rng: np.random.Generat
 
     The specific force at the mounting point ``r`` of a rigid body turning at ``w`` with angular
     acceleration ``alpha`` is ``a_centre + alpha x r - w^2 r`` (body frame, 2D). On top: white
-    sensor noise and band-limited vibration growing with speed and turn rate.
+    sensor noise and band-limited vibration growing with speed and turn rate, at least
+    ``rest_vibration_accel_mps2`` on the horizontal columns while the motors are powered.
 
     Parameters
     ----------
@@ -540,8 +573,10 @@ def accel_readings(truth: Trajectory, model: SensorModel, rng: np.random.Generat
     n = truth.t_s.size
     level = vibration_level(truth, model)[:, None]
     amplitude = np.array([model.accel_vibration_vertical_mps2, model.accel_vibration_mps2, model.accel_vibration_mps2])
+    # Powered motors vibrate the base at least this much, standing or not (a floor, not a sum).
+    floor = motors_powered(truth)[:, None] * np.array([0.0, 1.0, 1.0]) * model.rest_vibration_accel_mps2
     noise = (rng.normal(0.0, model.accel_noise_mps2, (n, 3))
-             + vibration(truth.t_s, model, rng) * level * amplitude)
+             + vibration(truth.t_s, model, rng) * np.maximum(level * amplitude, floor))
     out = np.column_stack([
         np.full(n, model.gravity_mps2),
         a_left + model.accel_bias_left_mps2,

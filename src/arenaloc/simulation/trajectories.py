@@ -455,6 +455,51 @@ def circuit(rng: np.random.Generator, duration_s: float | None = None, half_size
     return _checked(p.knots(duration_s, "circuit"), limits, "circuit")
 
 
+#: Where :func:`vibrating_stop` stops (x, y [m]), facing north: its side beams meet the east and
+#: west walls, and its back beam, pointing south, passes through the hole the scenario puts in the
+#: south wall there (:data:`arenaloc.simulation.scenarios.SCENARIOS`).
+VIBRATING_STOP_XY = (0.3, 0.3)
+
+
+def vibrating_stop(rng: np.random.Generator, duration_s: float | None = None, stop_s: float = 2.0,
+                   speed_mps: float = 0.5, limits: Limits = Limits()) -> Trajectory:
+    """A diagonal drive to a stop where the position along y is seen by no beam, and on.
+
+    Facing north all the way (the side beams on the east and west walls, the back beam on the
+    south wall), the robot drives from the start ``(-0.5, -0.6)`` diagonally to
+    :data:`VIBRATING_STOP_XY`, stands there ``stop_s`` seconds, strafes 0.5 m west and stands
+    again. With the scenario's hole in the south wall behind the stop, the back beam sees the
+    outer wall there (a reading the filter's map cannot explain): during the stop only the side
+    beams, which say nothing of motion along y, are explained, so whatever y velocity the filter
+    kept from the drive integrates unless the stillness detector fires. With the scenario's
+    powered-motor vibration it must fire without the quiet IMU of a robot at rest.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of the small offsets of the start pose (+-2 cm, +-1 deg) and of the moves' speeds (+-10 %).
+    duration_s : float, optional
+        Total length [s]; the moves and the stops between them are time-scaled to fill it (about
+        12 s when not given); the first and last 2 s of standing are not.
+    stop_s : float
+        How long the robot stands at the stop [s].
+    speed_mps : float
+        Peak speed of the moves [m/s].
+    limits : Limits
+        Motion limits.
+    """
+    if not stop_s > 0:
+        raise ArenalocError(f"vibrating_stop: stop_s must be positive, got {stop_s:g} s")
+    x0, y0 = -0.5 + rng.uniform(-0.02, 0.02), -0.6 + rng.uniform(-0.02, 0.02)
+    yaw0 = math.pi / 2 + math.radians(rng.uniform(-1.0, 1.0))
+    xs, ys = VIBRATING_STOP_XY
+    plan = _Plan((x0, y0, yaw0), limits).then_hold(2.0, scalable=False)
+    plan = plan.then_move(x=xs, y=ys, speed_mps=speed_mps * rng.uniform(0.9, 1.1)).then_hold(stop_s)
+    plan = plan.then_move(x=xs - 0.5, speed_mps=speed_mps * rng.uniform(0.9, 1.1))
+    plan = plan.then_hold(2.0, scalable=False)
+    return _checked(plan.knots(duration_s, "vibrating_stop"), limits, "vibrating_stop")
+
+
 def spin(rng: np.random.Generator, duration_s: float | None = None, turns: float = 5.0,
          yaw_rate_radps: float = 0.8, center: tuple[float, float] = (0.0, 0.0), clockwise: bool = True,
          limits: Limits = Limits()) -> Trajectory:
