@@ -218,6 +218,19 @@ class StillnessConfig(_Model):
     updates, and a zero-yaw-rate update if the reading is steady (within 3.5 gyro sigmas of the
     mean of the last ~10: the first readings of a turn, before one crosses the threshold, would
     otherwise teach the gyro-bias state the turn).
+
+    Standing with the motors powered, the base vibrates above both thresholds (0.5-0.6 m/s^2 and
+    0.03-0.05 rad/s of standard deviation on a real log): the ``vibration_*`` test then decides
+    (:func:`arenaloc.estimator.rules.is_still_vibrating`). Vibration is zero-mean and fast, so the
+    IMU's moving means (accelerometer over ``vibration_accel_tau_s``, gyro over ~0.1 s) must stay
+    below ``vibration_max_accel_mps2`` and ``vibration_max_gyro_radps`` for ``vibration_window_s``;
+    and the ToF ranges must say the robot does not move: every beam accepted in that window steady
+    within ``tof_steady_sigmas`` of its noise, the steady beams spread at least
+    ``vibration_min_beam_angle_deg`` apart (a steady range says nothing of motion along the wall
+    its beam meets), or, where one direction is seen by no beam, the filter's own velocity along
+    it below ``vibration_max_unseen_speed_mps``. That stillness brings the zero-velocity and
+    zero-acceleration updates; the accelerometer-bias re-estimate and the re-initialisation wait
+    for a quiet IMU.
     """
 
     enabled: bool = True
@@ -229,6 +242,21 @@ class StillnessConfig(_Model):
     zupt_yaw_rate_noise_radps: Positive = 0.002
     accel_bias_adapt_tau_s: Duration = Field(
         2.0, description="time constant of the accelerometer-bias re-estimate while still [s]")
+    vibration_enabled: bool = Field(True, description="also detect stillness while the motors vibrate the IMU")
+    vibration_window_s: Annotated[float, Field(ge=0.1, le=10.0)] = Field(
+        0.5, description="how long the IMU means and the ToF ranges must stay steady [s] (several ToF periods)")
+    vibration_accel_tau_s: Annotated[float, Field(ge=0.01, le=10.0)] = Field(
+        0.25, description="time constant of the accelerometer's moving mean [s]")
+    vibration_max_accel_mps2: Annotated[float, Field(gt=0, le=5.0)] = Field(
+        0.2, description="largest moving mean of the bias-corrected acceleration, forward or left [m/s^2]")
+    vibration_max_gyro_radps: Annotated[float, Field(gt=0, le=1.0)] = Field(
+        0.03, description="largest moving mean of the bias-corrected yaw rate [rad/s]")
+    tof_steady_sigmas: Annotated[float, Field(ge=1.0, le=20.0)] = Field(
+        3.5, description="a range is steady within this many noise sigmas of its mean since it last moved")
+    vibration_min_beam_angle_deg: Annotated[float, Field(gt=0, le=90.0)] = Field(
+        45.0, description="steady beams this far apart in direction see motion every way [deg]")
+    vibration_max_unseen_speed_mps: Annotated[float, Field(ge=0, le=1.0)] = Field(
+        0.1, description="largest filter speed along a direction no steady beam sees [m/s]")
 
 
 class HealthConfig(_Model):

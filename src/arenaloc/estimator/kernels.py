@@ -43,14 +43,20 @@ from ..arena import free_space_sides, inward_normals
 from ..config import EstimatorConfig
 from .models import ACCEL_H_INDEX, GYRO_H_INDEX, MAG_H_INDEX, TOF_H_INDEX, accel_axis, tof_range
 from .rules import (
+    BEAM_FIELDS,
+    BEAM_T_MOVED,
+    BEAM_T_SEEN,
     counts_as_lost,
     feeds_health,
     health_nis,
     huber_variance,
     is_still,
+    is_still_vibrating,
     keep_inside_arena,
     tof_fit_reason,
     tof_reading_reason,
+    track_beam_steadiness,
+    vibration_clock_after_motion,
     variance_ok,
     wrap_angle,
 )
@@ -97,6 +103,12 @@ def _at(path: str) -> Callable[[EstimatorConfig], float]:
         return float(value)
 
     return get
+
+
+def min_beam_spread(angle_deg: float) -> float:
+    """The smallest eigenvalue :func:`rules.is_still_vibrating` asks of its beams' directions: that
+    of two unit directions ``angle_deg`` apart, ``1 - cos(angle)``."""
+    return 1.0 - math.cos(math.radians(angle_deg))
 
 
 def _cos_deg(path: str) -> Callable[[EstimatorConfig], float]:
@@ -156,6 +168,14 @@ PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
     ("zupt_accel_noise_mps2", "stillness.zupt_accel_noise_mps2"),
     ("zupt_yaw_rate_noise_radps", "stillness.zupt_yaw_rate_noise_radps"),
     ("accel_bias_tau_s", "stillness.accel_bias_adapt_tau_s"),
+    ("still_vib_enabled", lambda cfg: float(cfg.stillness.enabled and cfg.stillness.vibration_enabled)),
+    ("still_vib_window_s", "stillness.vibration_window_s"),
+    ("still_vib_accel_tau_s", "stillness.vibration_accel_tau_s"),
+    ("still_vib_max_accel_mps2", "stillness.vibration_max_accel_mps2"),
+    ("still_vib_max_gyro_radps", "stillness.vibration_max_gyro_radps"),
+    ("tof_steady_sigmas", "stillness.tof_steady_sigmas"),
+    ("still_vib_min_spread", lambda cfg: min_beam_spread(cfg.stillness.vibration_min_beam_angle_deg)),
+    ("still_vib_max_unseen_mps", "stillness.vibration_max_unseen_speed_mps"),
     ("health_nis_window", "health.nis_window"),
     ("health_diverging_nis", "health.diverging_mean_nis"),
     ("health_sustain_s", "health.sustain_s"),
@@ -230,6 +250,10 @@ def memory_dtype(n_tof: int) -> np.dtype:
         ("mean_nis", np.float64), ("t_nis_high_s", np.float64), ("diverging", np.float64),
         ("reinit_requested", np.float64), ("reinit_next_s", np.float64),
         ("last_tof", np.float64, (n_tof, 2)),  # latest valid range of each ToF sensor and its time
+        # Stillness under vibration: the IMU's moving means, the last time they showed motion, and
+        # each ToF beam's steadiness record (rules.track_beam_steadiness).
+        ("accel_mean_forward_mps2", np.float64), ("accel_mean_left_mps2", np.float64),
+        ("t_imu_motion_s", np.float64), ("beams", np.float64, (n_tof, BEAM_FIELDS)),
         # Scratch: P H^T, the gain, B H^T; a predicted state and covariance block for outputs.
         ("u", np.float64, (N_FILTER,)), ("k", np.float64, (N_FILTER,)), ("bh", np.float64, (N_FILTER,)),
         ("xw", np.float64, (N_FILTER,)), ("Pw", np.float64, (N_FILTER, N_FILTER)),
@@ -249,6 +273,8 @@ def initial_memory(cfg: EstimatorConfig, t0_s: float, x: np.ndarray, P: np.ndarr
     m["t_nis_high_s"] = math.nan
     m["reinit_next_s"] = -math.inf
     m["last_tof"] = math.nan
+    m["t_imu_motion_s"] = t0_s
+    m["beams"][:, BEAM_T_MOVED] = m["beams"][:, BEAM_T_SEEN] = -math.inf
     return mem
 
 
@@ -571,6 +597,8 @@ def update_gyro(f, p, t, a, b, c, diag, n):
     # Recorded bias-corrected (z = raw - bias, h = yaw rate); the update is raw vs rate + bias.
     z = raw - x[GYRO_BIAS]
     if abs(z) > p.still_max_gyro_radps:
+        f.t_imu_motion_s = vibration_clock_after_motion(p.still_enabled, p.still_window_s, t, f.t_motion_s,
+                                                        f.t_imu_motion_s)
         f.t_motion_s = max(f.t_motion_s, t)
     h = x[YAW_RATE]
     R = p.gyro_noise_radps ** 2
@@ -581,10 +609,16 @@ def update_gyro(f, p, t, a, b, c, diag, n):
     mean = f.gyro_mean_radps if math.isfinite(f.gyro_mean_radps) else raw
     at_rest = abs(raw - mean) <= ZUPT_RATE_SIGMAS * p.gyro_noise_radps
     f.gyro_mean_radps = mean + GYRO_MEAN_WEIGHT * (raw - mean)
+    if abs(f.gyro_mean_radps - x[GYRO_BIAS]) > p.still_vib_max_gyro_radps:
+        f.t_imu_motion_s = max(f.t_imu_motion_s, t)
     joseph_update(x, f.P, f.u, f.k, f.bh, GYRO_H_INDEX, (1.0, 1.0), hu, z - h, R)
     n = _record(diag, n, t, GYRO, 0, z, h, S, ACCEPTED)
-    if is_still(p.still_enabled, p.still_window_s, t, f.t_motion_s):
-        n = zero_motion_update(f, p, at_rest, t, diag, n)
+    # The beams cannot see a slow turn (a range at normal incidence changes with the square of the
+    # angle): vibrating stillness leaves the yaw rate to the gyro.
+    quiet = is_still(p.still_enabled, p.still_window_s, t, f.t_motion_s)
+    if quiet or is_still_vibrating(p.still_vib_enabled, p.still_vib_window_s, t, f.t_imu_motion_s, f.beams, x[VX],
+                                   x[VY], p.still_vib_min_spread, p.still_vib_max_unseen_mps):
+        n = zero_motion_update(f, p, at_rest and quiet, t, diag, n)
     return n
 
 
@@ -601,7 +635,14 @@ def update_accel(f, p, t, a, b, c, diag, n):
     f.t_accel_s = max(f.t_accel_s, t) if math.isfinite(f.t_accel_s) else t
     zf, zl = raw_f - f.accel_bias_forward_mps2, raw_l - f.accel_bias_left_mps2
     if max(abs(zf), abs(zl)) > p.still_max_accel_mps2:
+        f.t_imu_motion_s = vibration_clock_after_motion(p.still_enabled, p.still_window_s, t, f.t_motion_s,
+                                                        f.t_imu_motion_s)
         f.t_motion_s = max(f.t_motion_s, t)
+    alpha = min(1.0, dta / p.still_vib_accel_tau_s)
+    f.accel_mean_forward_mps2 += alpha * (zf - f.accel_mean_forward_mps2)
+    f.accel_mean_left_mps2 += alpha * (zl - f.accel_mean_left_mps2)
+    if max(abs(f.accel_mean_forward_mps2), abs(f.accel_mean_left_mps2)) > p.still_vib_max_accel_mps2:
+        f.t_imu_motion_s = max(f.t_imu_motion_s, t)
     if is_still(p.still_enabled, p.still_window_s, t, f.t_motion_s):
         alpha = min(1.0, dta / p.accel_bias_tau_s)
         f.accel_bias_forward_mps2 += alpha * (raw_f - f.accel_bias_forward_mps2)
@@ -683,6 +724,7 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     if reason == ACCEPTED:
         joseph_update(f.x, f.P, f.u, f.k, f.bh, TOF_H_INDEX, H, hu, innovation, R)
         f.tof_rejects = 0.0
+        track_beam_steadiness(f.beams[sensor], t, z, tofs[sensor, TOF_NOISE], p.tof_steady_sigmas, H[0], H[1])
     elif counts_as_lost(reason):
         f.tof_rejects += 1.0
         if f.tof_rejects >= p.reacquire_after:

@@ -19,7 +19,7 @@ import numpy as np
 from ..arena import Arena, free_space_sides, inward_normals
 from ..config import EstimatorConfig
 from . import health, models, rules
-from .kernels import GYRO_MEAN_WEIGHT, MAX_PREDICT_S, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE, ZUPT_RATE_SIGMAS
+from .kernels import GYRO_MEAN_WEIGHT, MAX_PREDICT_S, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE, ZUPT_RATE_SIGMAS, min_beam_spread
 from .common import Diagnostic, initial_state
 from .state import (
     ACCEL,
@@ -156,6 +156,12 @@ class ReferenceEstimator:
         self._t_nis_high = math.nan
         self._reinit_next = -math.inf
         self._last_ranges = np.full((len(self._sensors), 2), math.nan)
+        # Stillness under vibration: the IMU's moving means, the last time they showed motion, and
+        # each ToF beam's steadiness record (rules.track_beam_steadiness).
+        self._accel_mean = np.zeros(2)
+        self._t_imu_motion = float(t0_s)
+        self._beams = np.zeros((len(self._sensors), rules.BEAM_FIELDS))
+        self._beams[:, rules.BEAM_T_MOVED] = self._beams[:, rules.BEAM_T_SEEN] = -math.inf
 
     # ------------------------------------------------------------------ prediction
     def transition(self, dt: float, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -233,6 +239,7 @@ class ReferenceEstimator:
         # Recorded bias-corrected (z = raw - bias, h = yaw rate); the update is raw vs rate + bias.
         bias = float(self.x[GYRO_BIAS])
         if abs(raw - bias) > self.config.stillness.max_gyro_radps:
+            self._restart_vibration_clock(t_s)
             self._t_motion = max(self._t_motion, t_s)
         h, H = models.gyro_model(self.x)
         R = g.noise_radps**2
@@ -243,10 +250,13 @@ class ReferenceEstimator:
         mean = self._gyro_mean if math.isfinite(self._gyro_mean) else raw
         at_rest = abs(raw - mean) <= ZUPT_RATE_SIGMAS * g.noise_radps
         self._gyro_mean = mean + GYRO_MEAN_WEIGHT * (raw - mean)
+        if abs(self._gyro_mean - bias) > self.config.stillness.vibration_max_gyro_radps:
+            self._t_imu_motion = max(self._t_imu_motion, t_s)
         self._scalar_update(raw - h, H, R)
         self._record(t_s, GYRO, 0, raw - bias, h - bias, S, ACCEPTED)
-        if self.is_still(t_s):
-            self._apply_zupt(t_s, at_rest)
+        quiet = self.is_still(t_s)  # vibrating stillness leaves the yaw rate to the gyro (see kernels)
+        if quiet or self.is_still_vibrating(t_s):
+            self._apply_zupt(t_s, at_rest and quiet)
 
     @_checks_covariance
     def update_accel(self, t_s: float, accel_mps2: Sequence[float]) -> None:
@@ -260,8 +270,13 @@ class ReferenceEstimator:
         dt = max(t_s - self._t_acc, 0.0) if math.isfinite(self._t_acc) else 0.0
         self._t_acc = max(self._t_acc, t_s) if math.isfinite(self._t_acc) else t_s
         z = raw - self.accel_bias_mps2
-        if float(np.max(np.abs(z))) > self.config.stillness.max_accel_mps2:
+        st = self.config.stillness
+        if float(np.max(np.abs(z))) > st.max_accel_mps2:
+            self._restart_vibration_clock(t_s)
             self._t_motion = max(self._t_motion, t_s)
+        self._accel_mean = self._accel_mean + min(1.0, dt / st.vibration_accel_tau_s) * (z - self._accel_mean)
+        if float(np.max(np.abs(self._accel_mean))) > st.vibration_max_accel_mps2:
+            self._t_imu_motion = max(self._t_imu_motion, t_s)
         if self.is_still(t_s):
             alpha = min(1.0, dt / self.config.stillness.accel_bias_adapt_tau_s)
             self.accel_bias_mps2 = self.accel_bias_mps2 + alpha * (raw - self.accel_bias_mps2)
@@ -341,6 +356,8 @@ class ReferenceEstimator:
         if reason == ACCEPTED:
             self._scalar_update(innovation, H, R)
             self._tof_rejects = 0
+            rules.track_beam_steadiness(self._beams[sensor], t_s, z, spec.noise_m,
+                                        self.config.stillness.tof_steady_sigmas, float(H[X]), float(H[Y]))
         elif rules.counts_as_lost(reason):
             self._tof_rejects += 1
             if self._tof_rejects >= self.config.gating.reacquire_after:
@@ -387,6 +404,21 @@ class ReferenceEstimator:
         """Whether no gyro or accelerometer reading showed motion for ``stillness.window_s``."""
         st = self.config.stillness
         return bool(rules.is_still(float(st.enabled), st.window_s, t_s, self._t_motion))
+
+    def _restart_vibration_clock(self, t_s: float) -> None:
+        """A reading above the per-reading thresholds: :func:`arenaloc.estimator.rules.vibration_clock_after_motion`."""
+        st = self.config.stillness
+        self._t_imu_motion = float(rules.vibration_clock_after_motion(float(st.enabled), st.window_s, t_s,
+                                                                      self._t_motion, self._t_imu_motion))
+
+    def is_still_vibrating(self, t_s: float) -> bool:
+        """Whether the robot stands still with the motors vibrating the IMU
+        (:func:`arenaloc.estimator.rules.is_still_vibrating`)."""
+        st = self.config.stillness
+        return bool(rules.is_still_vibrating(float(st.enabled and st.vibration_enabled), st.vibration_window_s, t_s,
+                                             self._t_imu_motion, self._beams, float(self.x[VX]), float(self.x[VY]),
+                                             min_beam_spread(st.vibration_min_beam_angle_deg),
+                                             st.vibration_max_unseen_speed_mps))
 
     def _apply_zupt(self, t_s: float, at_rest: bool) -> None:
         """Zero velocity and acceleration; zero yaw rate too if the gyro reading is ``at_rest``

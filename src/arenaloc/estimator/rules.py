@@ -124,6 +124,92 @@ def is_still(enabled, window_s, t_s, t_motion_s):  # noqa: ANN001, ANN201 - comp
     return enabled > 0 and t_s - t_motion_s >= window_s
 
 
+#: Columns of a beam's steadiness record (:func:`track_beam_steadiness`): the mean of its
+#: readings since it last moved [m], how many, when it last moved and when it was last seen [s],
+#: and the unit direction in which its range grows with the position (``-`` the wall's normal).
+BEAM_MEAN, BEAM_COUNT, BEAM_T_MOVED, BEAM_T_SEEN, BEAM_GX, BEAM_GY = range(6)
+BEAM_FIELDS = 6
+
+
+@njit(cache=True)
+def track_beam_steadiness(beam, t_s, z_m, noise_m, sigmas, dr_dx, dr_dy):  # noqa: ANN001, ANN201 - compiled
+    """Fold one accepted ToF range into its beam's steadiness record ``beam`` (in place).
+
+    The range has *moved* when it leaves the mean of the readings since the beam last moved by
+    more than ``sigmas`` standard deviations of their difference (``noise_m sqrt(1 + 1/n)``); the
+    mean then restarts at this reading. ``dr_dx, dr_dy`` (the range's gradient in position, from
+    the ray cast) give the one direction of motion this beam can see: a robot moving along the
+    wall it meets leaves the range unchanged, so a steady range says nothing of that motion.
+    """
+    n = beam[BEAM_COUNT]
+    if n <= 0 or abs(z_m - beam[BEAM_MEAN]) > sigmas * noise_m * math.sqrt(1.0 + 1.0 / n):
+        beam[BEAM_MEAN] = z_m
+        beam[BEAM_COUNT] = 1.0
+        beam[BEAM_T_MOVED] = t_s
+    else:
+        beam[BEAM_COUNT] = n + 1.0
+        beam[BEAM_MEAN] += (z_m - beam[BEAM_MEAN]) / (n + 1.0)
+    beam[BEAM_T_SEEN] = t_s
+    g = math.hypot(dr_dx, dr_dy)
+    beam[BEAM_GX] = dr_dx / g if g > 0.0 else 0.0
+    beam[BEAM_GY] = dr_dy / g if g > 0.0 else 0.0
+
+
+@njit(cache=True)
+def vibration_clock_after_motion(enabled, window_s, t_s, t_motion_s, t_imu_motion_s):  # noqa: ANN001, ANN201 - compiled
+    """The clock of :func:`is_still_vibrating` (``t_imu_motion_s``) after an IMU reading above the
+    per-reading thresholds at ``t_s``: restarted there if the robot stood quiet until then
+    (:func:`is_still` with ``t_motion_s`` before this reading).
+
+    A quiet IMU that starts to vibrate is the motors starting, and motion follows within a
+    fraction of a second on the real logs: the vibrating test must then see a whole window of
+    its own evidence, rather than carry the quiet stop's on into the first centimetres of motion.
+    """
+    return max(t_imu_motion_s, t_s) if is_still(enabled, window_s, t_s, t_motion_s) else t_imu_motion_s
+
+
+@njit(cache=True)
+def is_still_vibrating(enabled, window_s, t_s, t_imu_motion_s, beams, vx_mps, vy_mps, min_spread, max_unseen_mps):  # noqa: ANN001, ANN201 - compiled
+    """Whether the robot stands still with its motors vibrating the IMU (readings above the
+    per-reading thresholds of :func:`is_still`).
+
+    Vibration is zero-mean and fast; motion is not, or it shows in the ranges. Still when, for
+    ``window_s`` before ``t_s``:
+
+    * the IMU's moving means showed no acceleration or turn (``t_imu_motion_s``, the last time
+      they did, is at least ``window_s`` old): the robot is not speeding up, braking or turning;
+    * no ToF beam accepted in the window moved (:func:`track_beam_steadiness`); and those beams
+      see motion in every direction: the smallest eigenvalue of the sum of their directions'
+      outer products is at least ``min_spread`` (``1 - cos`` of the angle between two beams);
+    * failing that, a direction no beam sees is left (beams on walls of one axis): there the
+      filter's own velocity (``vx_mps, vy_mps``) must be within ``max_unseen_mps`` of zero,
+      with at least one beam seeing the other direction. A robot cruising along that direction
+      would show its speed there; a stop leaves only the small velocity error that would
+      otherwise integrate.
+    """
+    if enabled <= 0 or t_s - t_imu_motion_s < window_s:
+        return False
+    sxx = sxy = syy = 0.0
+    for k in range(beams.shape[0]):
+        if t_s - beams[k, BEAM_T_SEEN] <= window_s:
+            if t_s - beams[k, BEAM_T_MOVED] < window_s:
+                return False
+            gx, gy = beams[k, BEAM_GX], beams[k, BEAM_GY]
+            sxx += gx * gx
+            sxy += gx * gy
+            syy += gy * gy
+    # Eigenvalues of [[sxx, sxy], [sxy, syy]] and the eigenvector (ex, ey) of the smaller one.
+    half_trace, half_gap = 0.5 * (sxx + syy), math.hypot(0.5 * (sxx - syy), sxy)
+    smallest, largest = half_trace - half_gap, half_trace + half_gap
+    if smallest >= min_spread:
+        return True
+    if largest < min_spread:
+        return False
+    ex, ey = (sxy, smallest - sxx) if abs(sxy) > 0.0 else ((1.0, 0.0) if sxx <= syy else (0.0, 1.0))
+    norm = math.hypot(ex, ey)
+    return abs(vx_mps * ex + vy_mps * ey) <= max_unseen_mps * norm
+
+
 @njit(cache=True)
 def nearest_on_wall(px, py, wall):  # noqa: ANN001, ANN201 - compiled
     """The point of segment ``wall`` (``x0, y0, x1, y1``) nearest to ``(px, py)``."""
