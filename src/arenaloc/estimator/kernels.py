@@ -724,7 +724,8 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     if reason == ACCEPTED:
         joseph_update(f.x, f.P, f.u, f.k, f.bh, TOF_H_INDEX, H, hu, innovation, R)
         f.tof_rejects = 0.0
-        track_beam_steadiness(f.beams[sensor], t, z, tofs[sensor, TOF_NOISE], p.tof_steady_sigmas, H[0], H[1])
+        track_beam_steadiness(f.beams[sensor], t, z, tofs[sensor, TOF_NOISE], p.tof_steady_sigmas, H[0], H[1],
+                              f.t_imu_motion_s)
     elif counts_as_lost(reason):
         f.tof_rejects += 1.0
         if f.tof_rejects >= p.reacquire_after:

@@ -357,7 +357,8 @@ class ReferenceEstimator:
             self._scalar_update(innovation, H, R)
             self._tof_rejects = 0
             rules.track_beam_steadiness(self._beams[sensor], t_s, z, spec.noise_m,
-                                        self.config.stillness.tof_steady_sigmas, float(H[X]), float(H[Y]))
+                                        self.config.stillness.tof_steady_sigmas, float(H[X]), float(H[Y]),
+                                        self._t_imu_motion)
         elif rules.counts_as_lost(reason):
             self._tof_rejects += 1
             if self._tof_rejects >= self.config.gating.reacquire_after:

@@ -132,17 +132,21 @@ BEAM_FIELDS = 6
 
 
 @njit(cache=True)
-def track_beam_steadiness(beam, t_s, z_m, noise_m, sigmas, dr_dx, dr_dy):  # noqa: ANN001, ANN201 - compiled
+def track_beam_steadiness(beam, t_s, z_m, noise_m, sigmas, dr_dx, dr_dy, t_imu_motion_s):  # noqa: ANN001, ANN201 - compiled
     """Fold one accepted ToF range into its beam's steadiness record ``beam`` (in place).
 
     The range has *moved* when it leaves the mean of the readings since the beam last moved by
     more than ``sigmas`` standard deviations of their difference (``noise_m sqrt(1 + 1/n)``); the
-    mean then restarts at this reading. ``dr_dx, dr_dy`` (the range's gradient in position, from
-    the ray cast) give the one direction of motion this beam can see: a robot moving along the
-    wall it meets leaves the range unchanged, so a steady range says nothing of that motion.
+    mean then restarts at this reading. It restarts too when the IMU's moving means showed motion
+    since (``t_imu_motion_s``, see :func:`is_still_vibrating`): the readings of a robot still
+    braking would bias the mean, and the last centimetres of the stop would read as motion.
+    ``dr_dx, dr_dy`` (the range's gradient in position, from the ray cast) give the one direction
+    of motion this beam can see: a robot moving along the wall it meets leaves the range
+    unchanged, so a steady range says nothing of that motion.
     """
     n = beam[BEAM_COUNT]
-    if n <= 0 or abs(z_m - beam[BEAM_MEAN]) > sigmas * noise_m * math.sqrt(1.0 + 1.0 / n):
+    if (n <= 0 or beam[BEAM_T_MOVED] < t_imu_motion_s
+            or abs(z_m - beam[BEAM_MEAN]) > sigmas * noise_m * math.sqrt(1.0 + 1.0 / n)):
         beam[BEAM_MEAN] = z_m
         beam[BEAM_COUNT] = 1.0
         beam[BEAM_T_MOVED] = t_s
