@@ -82,8 +82,8 @@ def test_unknown_scenario_and_options_are_one_line_errors():
         simulate("loop")
     msg = str(err.value)
     assert "\n" not in msg and "'loop'" in msg
-    assert all(name in msg for name in ("circuit", "straight", "spin", "random", "still", "tour"))
-    assert set(SCENARIOS) == {"circuit", "straight", "spin", "random", "still", "tour"}
+    assert all(name in msg for name in ("circuit", "straight", "spin", "random", "still", "tour", "vibrating_stop"))
+    assert set(SCENARIOS) == {"circuit", "straight", "spin", "random", "still", "tour", "vibrating_stop"}
     with pytest.raises(ArenalocError, match="unknown option"):
         simulate("still", wobble=1)
     with pytest.raises(ArenalocError, match="imu_packet_loss"):

@@ -630,7 +630,7 @@ def _print_fault_row(r, human) -> None:  # noqa: ANN001 - FaultResult, text stre
                    "from the config; scenario 'tour' drives anywhere in a polygon arena.")
 def simulate(scenario: str, out_path: Path | None, seed: int, duration_s: float | None, holes: bool,
              config_path: Path | None) -> None:
-    """Simulate a run of SCENARIO (circuit, straight, spin, random, still, tour) and write it as a log."""
+    """Simulate a run of SCENARIO (circuit, straight, spin, random, still, tour, vibrating_stop) and write it as a log."""
     from .config import load_config
     from .pipeline import simulate_log
 

@@ -225,7 +225,9 @@ class StillnessConfig(_Model):
     IMU's moving means (accelerometer over ``vibration_accel_tau_s``, gyro over ~0.1 s) must stay
     below ``vibration_max_accel_mps2`` and ``vibration_max_gyro_radps`` for ``vibration_window_s``;
     and the ToF ranges must say the robot does not move: every beam accepted in that window steady
-    within ``tof_steady_sigmas`` of its noise, the steady beams spread at least
+    within ``tof_steady_sigmas`` of its noise, the filter's velocity within
+    ``vibration_velocity_chi2_gate`` of zero (a robot starting off slowly shows there before in
+    its ranges), the steady beams spread at least
     ``vibration_min_beam_angle_deg`` apart (a steady range says nothing of motion along the wall
     its beam meets), or, where one direction is seen by no beam, the filter's own velocity along
     it below ``vibration_max_unseen_speed_mps``. That stillness brings the zero-velocity and
@@ -257,6 +259,8 @@ class StillnessConfig(_Model):
         45.0, description="steady beams this far apart in direction see motion every way [deg]")
     vibration_max_unseen_speed_mps: Annotated[float, Field(ge=0, le=1.0)] = Field(
         0.1, description="largest filter speed along a direction no steady beam sees [m/s]")
+    vibration_velocity_chi2_gate: Annotated[float, Field(gt=0, le=1e6)] = Field(
+        13.8, description="gate on the zero-velocity update's NIS (2 dof; 13.8: 99.9 %) before vibrating stillness")
 
 
 class HealthConfig(_Model):

@@ -176,6 +176,7 @@ PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
     ("tof_steady_sigmas", "stillness.tof_steady_sigmas"),
     ("still_vib_min_spread", lambda cfg: min_beam_spread(cfg.stillness.vibration_min_beam_angle_deg)),
     ("still_vib_max_unseen_mps", "stillness.vibration_max_unseen_speed_mps"),
+    ("still_vib_chi2_gate", "stillness.vibration_velocity_chi2_gate"),
     ("health_nis_window", "health.nis_window"),
     ("health_diverging_nis", "health.diverging_mean_nis"),
     ("health_sustain_s", "health.sustain_s"),
@@ -610,14 +611,15 @@ def update_gyro(f, p, t, a, b, c, diag, n):
     at_rest = abs(raw - mean) <= ZUPT_RATE_SIGMAS * p.gyro_noise_radps
     f.gyro_mean_radps = mean + GYRO_MEAN_WEIGHT * (raw - mean)
     if abs(f.gyro_mean_radps - x[GYRO_BIAS]) > p.still_vib_max_gyro_radps:
-        f.t_imu_motion_s = max(f.t_imu_motion_s, t)
+        f.t_imu_motion_s = t  # (re-)arms the vibrating test: see rules.vibration_clock_after_motion
     joseph_update(x, f.P, f.u, f.k, f.bh, GYRO_H_INDEX, (1.0, 1.0), hu, z - h, R)
     n = _record(diag, n, t, GYRO, 0, z, h, S, ACCEPTED)
     # The beams cannot see a slow turn (a range at normal incidence changes with the square of the
     # angle): vibrating stillness leaves the yaw rate to the gyro.
     quiet = is_still(p.still_enabled, p.still_window_s, t, f.t_motion_s)
     if quiet or is_still_vibrating(p.still_vib_enabled, p.still_vib_window_s, t, f.t_imu_motion_s, f.beams, x[VX],
-                                   x[VY], p.still_vib_min_spread, p.still_vib_max_unseen_mps):
+                                   x[VY], f.P[VX, VX], f.P[VX, VY], f.P[VY, VY], p.zupt_velocity_noise_mps ** 2,
+                                   p.still_vib_chi2_gate, p.still_vib_min_spread, p.still_vib_max_unseen_mps):
         n = zero_motion_update(f, p, at_rest and quiet, t, diag, n)
     return n
 
@@ -642,7 +644,7 @@ def update_accel(f, p, t, a, b, c, diag, n):
     f.accel_mean_forward_mps2 += alpha * (zf - f.accel_mean_forward_mps2)
     f.accel_mean_left_mps2 += alpha * (zl - f.accel_mean_left_mps2)
     if max(abs(f.accel_mean_forward_mps2), abs(f.accel_mean_left_mps2)) > p.still_vib_max_accel_mps2:
-        f.t_imu_motion_s = max(f.t_imu_motion_s, t)
+        f.t_imu_motion_s = t
     if is_still(p.still_enabled, p.still_window_s, t, f.t_motion_s):
         alpha = min(1.0, dta / p.accel_bias_tau_s)
         f.accel_bias_forward_mps2 += alpha * (raw_f - f.accel_bias_forward_mps2)

@@ -251,7 +251,7 @@ class ReferenceEstimator:
         at_rest = abs(raw - mean) <= ZUPT_RATE_SIGMAS * g.noise_radps
         self._gyro_mean = mean + GYRO_MEAN_WEIGHT * (raw - mean)
         if abs(self._gyro_mean - bias) > self.config.stillness.vibration_max_gyro_radps:
-            self._t_imu_motion = max(self._t_imu_motion, t_s)
+            self._t_imu_motion = t_s  # (re-)arms the vibrating test: see rules.vibration_clock_after_motion
         self._scalar_update(raw - h, H, R)
         self._record(t_s, GYRO, 0, raw - bias, h - bias, S, ACCEPTED)
         quiet = self.is_still(t_s)  # vibrating stillness leaves the yaw rate to the gyro (see kernels)
@@ -276,7 +276,7 @@ class ReferenceEstimator:
             self._t_motion = max(self._t_motion, t_s)
         self._accel_mean = self._accel_mean + min(1.0, dt / st.vibration_accel_tau_s) * (z - self._accel_mean)
         if float(np.max(np.abs(self._accel_mean))) > st.vibration_max_accel_mps2:
-            self._t_imu_motion = max(self._t_imu_motion, t_s)
+            self._t_imu_motion = t_s
         if self.is_still(t_s):
             alpha = min(1.0, dt / self.config.stillness.accel_bias_adapt_tau_s)
             self.accel_bias_mps2 = self.accel_bias_mps2 + alpha * (raw - self.accel_bias_mps2)
@@ -418,6 +418,8 @@ class ReferenceEstimator:
         st = self.config.stillness
         return bool(rules.is_still_vibrating(float(st.enabled and st.vibration_enabled), st.vibration_window_s, t_s,
                                              self._t_imu_motion, self._beams, float(self.x[VX]), float(self.x[VY]),
+                                             float(self.P[VX, VX]), float(self.P[VX, VY]), float(self.P[VY, VY]),
+                                             st.zupt_velocity_noise_mps**2, st.vibration_velocity_chi2_gate,
                                              min_beam_spread(st.vibration_min_beam_angle_deg),
                                              st.vibration_max_unseen_speed_mps))
 

@@ -162,18 +162,21 @@ def track_beam_steadiness(beam, t_s, z_m, noise_m, sigmas, dr_dx, dr_dy, t_imu_m
 @njit(cache=True)
 def vibration_clock_after_motion(enabled, window_s, t_s, t_motion_s, t_imu_motion_s):  # noqa: ANN001, ANN201 - compiled
     """The clock of :func:`is_still_vibrating` (``t_imu_motion_s``) after an IMU reading above the
-    per-reading thresholds at ``t_s``: restarted there if the robot stood quiet until then
-    (:func:`is_still` with ``t_motion_s`` before this reading).
+    per-reading thresholds at ``t_s``: ``inf`` (the test disarmed) if the robot stood quiet until
+    then (:func:`is_still` with ``t_motion_s`` before this reading), else unchanged.
 
-    A quiet IMU that starts to vibrate is the motors starting, and motion follows within a
-    fraction of a second on the real logs: the vibrating test must then see a whole window of
-    its own evidence, rather than carry the quiet stop's on into the first centimetres of motion.
+    A quiet IMU that starts to vibrate is the motors starting, and motion follows: within a
+    fraction of a second on the real logs, and so slowly at first (3 cm/s after 0.5 s on the
+    simulated circuit) that neither the ranges nor the IMU means tell it from standing. So a
+    vibrating stop counts only once the IMU means have shown a move (braking into the stop, a
+    turn) since: they re-arm the test by setting the clock to their time.
     """
-    return max(t_imu_motion_s, t_s) if is_still(enabled, window_s, t_s, t_motion_s) else t_imu_motion_s
+    return math.inf if is_still(enabled, window_s, t_s, t_motion_s) else t_imu_motion_s
 
 
 @njit(cache=True)
-def is_still_vibrating(enabled, window_s, t_s, t_imu_motion_s, beams, vx_mps, vy_mps, min_spread, max_unseen_mps):  # noqa: ANN001, ANN201 - compiled
+def is_still_vibrating(enabled, window_s, t_s, t_imu_motion_s, beams, vx_mps, vy_mps, pvv_xx, pvv_xy, pvv_yy,  # noqa: ANN001, ANN201 - compiled
+                       zupt_variance, chi2_gate, min_spread, max_unseen_mps):
     """Whether the robot stands still with its motors vibrating the IMU (readings above the
     per-reading thresholds of :func:`is_still`).
 
@@ -181,7 +184,12 @@ def is_still_vibrating(enabled, window_s, t_s, t_imu_motion_s, beams, vx_mps, vy
     ``window_s`` before ``t_s``:
 
     * the IMU's moving means showed no acceleration or turn (``t_imu_motion_s``, the last time
-      they did, is at least ``window_s`` old): the robot is not speeding up, braking or turning;
+      they did, is at least ``window_s`` old; ``inf`` while the test is disarmed, see
+      :func:`vibration_clock_after_motion`): the robot is not speeding up, braking or turning;
+    * the filter's velocity (``vx_mps, vy_mps``, covariance ``pvv_*``), integrated from the
+      accelerometer, agrees with zero: the zero-velocity update's normalised innovation squared,
+      with ``zupt_variance`` per axis, is within ``chi2_gate`` (two degrees of freedom). A robot
+      starting off slowly shows it here before its ranges change by more than their noise;
     * no ToF beam accepted in the window moved (:func:`track_beam_steadiness`); and those beams
       see motion in every direction: the smallest eigenvalue of the sum of their directions'
       outer products is at least ``min_spread`` (``1 - cos`` of the angle between two beams);
@@ -192,6 +200,10 @@ def is_still_vibrating(enabled, window_s, t_s, t_imu_motion_s, beams, vx_mps, vy
       otherwise integrate.
     """
     if enabled <= 0 or t_s - t_imu_motion_s < window_s:
+        return False
+    a, b, d = pvv_xx + zupt_variance, pvv_xy, pvv_yy + zupt_variance
+    det = a * d - b * b
+    if not (det > 0.0 and (d * vx_mps * vx_mps - 2.0 * b * vx_mps * vy_mps + a * vy_mps * vy_mps) <= chi2_gate * det):
         return False
     sxx = sxy = syy = 0.0
     for k in range(beams.shape[0]):

@@ -75,7 +75,7 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
                  "along y (~12 s)", trajectories.vibrating_stop,
                  MappingProxyType({"rest_vibration_accel_mps2": VIBRATING_STOP_ACCEL_MPS2,
                                    "rest_vibration_gyro_radps": VIBRATING_STOP_GYRO_RADPS,
-                                   "wall_holes": (("south", trajectories.VIBRATING_STOP_XY[0], 0.3),)})),
+                                   "wall_holes": (("north", trajectories.VIBRATING_STOP_XY[0], 0.3),)})),
     )
 })
 

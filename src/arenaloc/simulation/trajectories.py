@@ -455,20 +455,21 @@ def circuit(rng: np.random.Generator, duration_s: float | None = None, half_size
     return _checked(p.knots(duration_s, "circuit"), limits, "circuit")
 
 
-#: Where :func:`vibrating_stop` stops (x, y [m]), facing north: its side beams meet the east and
-#: west walls, and its back beam, pointing south, passes through the hole the scenario puts in the
-#: south wall there (:data:`arenaloc.simulation.scenarios.SCENARIOS`).
-VIBRATING_STOP_XY = (0.3, 0.3)
+#: Where :func:`vibrating_stop` stops (x, y [m]), facing south: its side beams meet the east and
+#: west walls, and its back beam, pointing north, passes through the hole the scenario puts in the
+#: north wall there (:data:`arenaloc.simulation.scenarios.SCENARIOS`).
+VIBRATING_STOP_XY = (0.4, 0.2)
 
 
 def vibrating_stop(rng: np.random.Generator, duration_s: float | None = None, stop_s: float = 2.0,
                    speed_mps: float = 0.5, limits: Limits = Limits()) -> Trajectory:
     """A diagonal drive to a stop where the position along y is seen by no beam, and on.
 
-    Facing north all the way (the side beams on the east and west walls, the back beam on the
-    south wall), the robot drives from the start ``(-0.5, -0.6)`` diagonally to
-    :data:`VIBRATING_STOP_XY`, stands there ``stop_s`` seconds, strafes 0.5 m west and stands
-    again. With the scenario's hole in the south wall behind the stop, the back beam sees the
+    Facing the south wall all the way (the side beams on the east and west walls, the back beam
+    on the north wall), the robot drives from the start near the south wall diagonally
+    (backwards and sideways) to :data:`VIBRATING_STOP_XY`, stands there ``stop_s`` seconds,
+    strafes 0.5 m west and stands again. With the scenario's hole in the north wall behind the
+    stop, the back beam sees the
     outer wall there (a reading the filter's map cannot explain): during the stop only the side
     beams, which say nothing of motion along y, are explained, so whatever y velocity the filter
     kept from the drive integrates unless the stillness detector fires. With the scenario's
@@ -477,7 +478,7 @@ def vibrating_stop(rng: np.random.Generator, duration_s: float | None = None, st
     Parameters
     ----------
     rng : numpy.random.Generator
-        Source of the small offsets of the start pose (+-2 cm, +-1 deg) and of the moves' speeds (+-10 %).
+        Source of the small offsets of the start pose (as the real runs') and of the moves' speeds (+-10 %).
     duration_s : float, optional
         Total length [s]; the moves and the stops between them are time-scaled to fill it (about
         12 s when not given); the first and last 2 s of standing are not.
@@ -490,8 +491,7 @@ def vibrating_stop(rng: np.random.Generator, duration_s: float | None = None, st
     """
     if not stop_s > 0:
         raise ArenalocError(f"vibrating_stop: stop_s must be positive, got {stop_s:g} s")
-    x0, y0 = -0.5 + rng.uniform(-0.02, 0.02), -0.6 + rng.uniform(-0.02, 0.02)
-    yaw0 = math.pi / 2 + math.radians(rng.uniform(-1.0, 1.0))
+    x0, y0, yaw0 = _start_pose(rng, jitter=True)
     xs, ys = VIBRATING_STOP_XY
     plan = _Plan((x0, y0, yaw0), limits).then_hold(2.0, scalable=False)
     plan = plan.then_move(x=xs, y=ys, speed_mps=speed_mps * rng.uniform(0.9, 1.1)).then_hold(stop_s)
