@@ -74,19 +74,24 @@ def test_streaming_api_gives_the_batch_numbers(real_logs):
     config = default_config()
     batch = localize(log, config, "gt")
     pose = pose_from_truth(log)
+    X = streamed_states(log, config, pose, frame_yaw_offset(log, config, pose))
+    np.testing.assert_allclose(X, batch.X, rtol=0, atol=1e-12)
+
+
+def streamed_states(log, config, pose, frame_yaw_offset_rad: float) -> np.ndarray:
+    """The estimate at every row of ``log``, from readings fed one at a time to the Estimator."""
     est = Estimator(config, float(log.physical_time(log.t_s[:1])[0]), pose, initial_covariance(config),
-                    frame_yaw_offset_rad=frame_yaw_offset(log, config, pose))
+                    frame_yaw_offset_rad=frame_yaw_offset_rad)
     events = events_from_log(log, config)
-    rows_t = log.physical_time(log.t_s)
     j = 0
     X = np.empty((log.n_samples, N_STATES))
-    for i, t_row in enumerate(rows_t):
+    for i, t_row in enumerate(log.physical_time(log.t_s)):
         while j < len(events) and events.t_s[j] <= t_row:
             apply_event(est, events, j)
             j += 1
         X[i] = est.state_at(t_row)[0][:N_STATES]
     X[:, 6] = np.angle(np.exp(1j * X[:, 6]))
-    np.testing.assert_allclose(X, batch.X, rtol=0, atol=1e-12)
+    return X
 
 
 @needs_data

@@ -8,9 +8,7 @@ import numpy as np
 import pytest
 
 from arenaloc.config import default_config
-from arenaloc.estimator.batch import apply_event, best_start, events_from_log, localize, run_estimator
-from arenaloc.estimator.common import initial_covariance
-from arenaloc.estimator.filter import Estimator
+from arenaloc.estimator.batch import best_start, localize, run_estimator
 from arenaloc.estimator.kernels import min_beam_spread
 from arenaloc.estimator.rules import (
     BEAM_COUNT,
@@ -20,12 +18,13 @@ from arenaloc.estimator.rules import (
     is_still_vibrating,
     track_beam_steadiness,
 )
-from arenaloc.estimator.state import N_STATES, STILL
+from arenaloc.estimator.state import STILL
 from arenaloc.evaluation.stops import stop_holds, true_stops
 from arenaloc.simulation import simulate, trajectory
 from arenaloc.simulation.scenarios import VIBRATING_STOP_ACCEL_MPS2, VIBRATING_STOP_GYRO_RADPS
 
 from .conftest import TASK_LOGS, needs_data
+from .test_estimator import streamed_states
 
 CONFIG = default_config()
 QUIET_ONLY = CONFIG.model_copy(update={"stillness": CONFIG.stillness.model_copy(update={"vibration_enabled": False})})
@@ -140,17 +139,7 @@ def test_compiled_reference_and_streaming_agree_on_a_vibrating_stop(vibrating_st
     for key in ("kind", "sensor", "reason"):
         np.testing.assert_array_equal(fast.diagnostics[key], slow.diagnostics[key])
 
-    est = Estimator(CONFIG, float(log.physical_time(log.t_s[:1])[0]), pose, initial_covariance(CONFIG),
-                    frame_yaw_offset_rad=offset)
-    events = events_from_log(log, CONFIG)
-    j = 0
-    X = np.empty((log.n_samples, N_STATES))
-    for i, t_row in enumerate(log.physical_time(log.t_s)):
-        while j < len(events) and events.t_s[j] <= t_row:
-            apply_event(est, events, j)
-            j += 1
-        X[i] = est.state_at(t_row)[0][:N_STATES]
-    X[:, 6] = np.angle(np.exp(1j * X[:, 6]))
+    X = streamed_states(log, CONFIG, pose, offset)
     np.testing.assert_allclose(X, fast.X, rtol=0, atol=1e-12)
 
 
