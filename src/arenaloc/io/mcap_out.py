@@ -137,15 +137,16 @@ def estimate_messages(log: SensorLog, est: Estimate, config: EstimatorConfig, ts
             transform=m.Transform(translation=m.V3(x=x, y=y, z=0.0), rotation=m.yaw_quat(yaw)))])))
     d = est.diagnostics
     tof = np.flatnonzero(d["kind"] == TOF)
-    names = [s.stream for s in config.tof.sensors]
+    sensors = config.tof.sensors
     for j in tof:
-        sensor = names[int(d["sensor"][j])]
+        spec = sensors[int(d["sensor"][j])]
+        sensor, limits = spec.stream, config.tof.limits(spec)
         ns = int(round(float(d["t_s"][j]) * 1e9))
         accepted = int(d["reason"][j]) == ACCEPTED
         z = float(d["z"][j])
         out.append((tof_topic(sensor, accepted), "sensor_msgs/msg/Range", ns, m.Range(
             header=m.header(ns, sensor), radiation_type=m.Range.INFRARED, field_of_view=0.47,
-            min_range=float(config.tof.min_range_m), max_range=float(config.tof.max_range_m), range=z)))
+            min_range=float(limits.min_range_m), max_range=float(limits.max_range_m), range=z)))
     gt = log.ground_truth
     if gt is not None:
         ok = gt.valid_position() & gt.valid_quaternion()

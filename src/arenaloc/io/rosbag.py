@@ -138,7 +138,8 @@ def read_bag(path: str | Path, config: EstimatorConfig | None = None) -> SensorL
         raise InputError(path, "no such file")
     config = config if config is not None else default_config()
     topics = default_topics(config)
-    status_ok = float(config.tof.valid_status[0])
+    # Each rangefinder's readings carry the first status code its own rules count as valid.
+    status_ok = {spec.stream: float(config.tof.limits(spec).valid_status[0]) for spec in config.tof.sensors}
     warnings: list[str] = []
     try:
         series, seen = _collect(path, topics, status_ok, warnings)
@@ -157,7 +158,7 @@ def read_bag(path: str | Path, config: EstimatorConfig | None = None) -> SensorL
     return _assemble(path, series, warnings)
 
 
-def _collect(path: Path, topics: dict[str, str], status_ok: float,
+def _collect(path: Path, topics: dict[str, str], status_ok: dict[str, float],
              warnings: list[str]) -> tuple[dict[str, _Series], dict[str, str]]:
     """Every usable reading by stream, and each topic's type, off the bag."""
     from rosbags.highlevel import AnyReader
@@ -223,7 +224,7 @@ def _collect(path: Path, topics: dict[str, str], status_ok: float,
 
 
 def _reading(stream: str, beam: int | None, msgtype: str, msg: Any,
-             status_ok: float) -> Iterator[tuple[str, tuple[float, ...]]]:
+             status_ok: dict[str, float]) -> Iterator[tuple[str, tuple[float, ...]]]:
     """The (stream, values) readings one message gives the stream it is mapped to."""
     if stream == "imu" and msgtype == IMU:
         if msg.angular_velocity_covariance[0] != -1:
@@ -240,11 +241,11 @@ def _reading(stream: str, beam: int | None, msgtype: str, msg: Any,
         p = pose.position
         yield "ground_truth", (float(p.x), float(p.y), float(p.z)) + _quat_wxyz(pose.orientation)
     elif msgtype == RANGE and beam is None:
-        yield stream, (float(msg.range), np.nan, np.inf, status_ok)
+        yield stream, (float(msg.range), np.nan, np.inf, status_ok.get(stream, 0.0))
     elif msgtype == SCAN:
         k = 0 if beam is None else beam
         r = float(msg.ranges[k]) if k < len(msg.ranges) else np.nan
-        yield stream, (r, np.nan, np.inf, status_ok)
+        yield stream, (r, np.nan, np.inf, status_ok.get(stream, 0.0))
 
 
 def _assemble(path: Path, series: dict[str, _Series], warnings: list[str]) -> SensorLog:
@@ -343,14 +344,17 @@ def ros_representable(log: SensorLog, config: EstimatorConfig) -> SensorLog:
     header stamps are. Other streams are unchanged.
     """
     streams = dict(log.streams)
-    ok = float(config.tof.valid_status[0])
-    for name in log.rangefinders:
-        s = log.streams[name]
+    for spec in config.tof.sensors:
+        s = log.streams.get(spec.stream)
+        if s is None:
+            continue
+        codes = config.tof.limits(spec).valid_status
+        ok = float(codes[0])
         v = s.values.copy()
-        valid = np.isin(v[:, 3], config.tof.valid_status)
+        valid = np.isin(v[:, 3], codes)
         v[:, 0] = np.where(valid, v[:, 0].astype(np.float32).astype(float), np.nan)
         v[:, 1], v[:, 2], v[:, 3] = np.nan, np.inf, ok
-        streams[name] = Stream(name, s.t_s, v, s.is_reading)
+        streams[spec.stream] = Stream(spec.stream, s.t_s, v, s.is_reading)
     if log.clock_s is not None and config.timing.use_sample_clock:
         # Header stamps are whole nanoseconds.
         return replace(log, streams=streams, clock_s=np.round(log.clock_s * 1e9).astype(np.int64) * 1e-9)
@@ -402,11 +406,12 @@ def _messages(log: SensorLog, config: EstimatorConfig, ts: Any) -> Iterator[tupl
         s = log.stream(spec.stream)
         if s is None:
             continue
-        valid = np.isin(s.values[:, 3], config.tof.valid_status)
+        limits = config.tof.limits(spec)
+        valid = np.isin(s.values[:, 3], limits.valid_status)
         for v, ok, ns in zip(s.values[s.is_reading], valid[s.is_reading], stamps(s.is_reading)):
             yield topics[spec.stream], RANGE, int(ns), Range(
                 header=header(ns, spec.stream), radiation_type=Range.INFRARED, field_of_view=0.47,
-                min_range=float(config.tof.min_range_m), max_range=float(config.tof.max_range_m),
+                min_range=float(limits.min_range_m), max_range=float(limits.max_range_m),
                 range=float(v[0]) if ok else float("nan"))
     gt = log.ground_truth
     if gt is not None:
