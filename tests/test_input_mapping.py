@@ -211,3 +211,23 @@ def test_a_config_with_unset_per_sensor_limits_writes_and_reads_back(tmp_path):
         config.tof.sensors[0].model_copy(update={"max_range_m": 2.5}),) + tuple(config.tof.sensors[1:])})})
     path.write_text(config_to_toml(own))
     assert load_config(path).tof.sensors[0].max_range_m == 2.5
+
+
+def test_tuning_worker_reads_a_mapped_csv_with_the_trials_mapping(tmp_path):
+    """`tune` on another robot's CSV: the worker reads it with the trial config's [input] mapping
+    (an unmapped read of these columns is an error), and scores it as localize() does."""
+    from arenaloc.evaluation.metrics import accuracy
+    from arenaloc.tuning.work import LogJob, evaluate_log
+
+    log = simulate("circuit", seed=3)
+    mapped = _robot_csv(write_csv_log(log, tmp_path / "original.csv"), tmp_path / "robot.csv")
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(MAPPED_TOML)
+    config = load_config(cfg)
+    with pytest.raises(InputError):
+        load_log(mapped)
+    score = evaluate_log(LogJob(str(mapped), config))
+    assert score.error is None
+    back = load_log(mapped, config)
+    a = accuracy(localize(back, config, "gt").X, back.ground_truth)
+    assert (score.position_rmse_m, score.yaw_rmse_deg) == (a.position_rmse_m, a.yaw_rmse_deg)

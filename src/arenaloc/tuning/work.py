@@ -1,7 +1,7 @@
 """What a worker does for a tune: run one log under one configuration and score it.
 
 Workers get a path, not the log: each reads the file itself and keeps the last few logs it read
-(keyed by path, size and modification time), so a worker that scores many trials reads each log
+(keyed by path, size, modification time and the config's input mapping), so a worker that scores many trials reads each log
 once. It also keeps the start candidates of each log (the start pose and the sensor frame's yaw
 offset, found by a grid search over the first ToF readings that costs ten times the filter run),
 keyed on what the search read: the first search runs on a config that records every value the
@@ -22,7 +22,7 @@ from .objective import LogScore
 
 #: How many logs a worker keeps in memory.
 CACHE_SIZE = 16
-_CACHE: OrderedDict[tuple[str, int, int], object] = OrderedDict()
+_CACHE: OrderedDict[tuple, object] = OrderedDict()
 #: (log key, fault, start) -> list of (values the search read, its candidates).
 _STARTS: OrderedDict[tuple, list] = OrderedDict()
 
@@ -66,19 +66,26 @@ def read_path(config: object, path: str) -> object:
     return value
 
 
-def _log_key(path: str) -> tuple[str, int, int]:
+def _log_key(path: str, config: EstimatorConfig | None) -> tuple:
+    """The file (path, size, modification time) and what reading it takes from ``config``: the
+    input mapping and the rangefinders (names and validity codes), as :func:`load_log` reads them."""
     st = os.stat(path)
-    return (os.path.abspath(path), st.st_size, st.st_mtime_ns)
+    # Only what the readers take, so trials that tune noise or gates share one read.
+    reading = None if config is None else (
+        config.input.model_dump_json(), config.timing.use_sample_clock,
+        tuple((s.stream, config.tof.limits(s).valid_status) for s in config.tof.sensors))
+    return (os.path.abspath(path), st.st_size, st.st_mtime_ns, reading)
 
 
-def cached_log(path: str):  # noqa: ANN201 - SensorLog
-    """The log at ``path``, read once per worker process (a changed file is read again)."""
+def cached_log(path: str, config: EstimatorConfig | None = None):  # noqa: ANN201 - SensorLog
+    """The log at ``path`` read with ``config``'s input mapping, once per worker process (a changed
+    file or mapping is read again)."""
     from ..io import load_log
 
-    key = _log_key(path)
+    key = _log_key(path, config)
     log = _CACHE.get(key)
     if log is None:
-        log = load_log(path)
+        log = load_log(path, config)
         _CACHE[key] = log
         while len(_CACHE) > CACHE_SIZE:
             _CACHE.popitem(last=False)
@@ -97,7 +104,7 @@ def start_candidates(path: str, log, config: EstimatorConfig, init: str,  # noqa
     start = as_start(init, config)
     if start.kind is StartKind.BLIND:
         return search(log, config, start)  # a blind search per trial, as before: its config is rebuilt inside
-    key = (_log_key(path), fault, start)
+    key = (_log_key(path, config), fault, start)
     entries = _STARTS.setdefault(key, [])
     _STARTS.move_to_end(key)
     for reads, starts in entries:
@@ -125,14 +132,15 @@ def _same(a: object, b: object) -> bool:
 FAULTS = ("drop_tof",)
 
 
-def faulted_log(path: str, fault: str | None):  # noqa: ANN201 - SensorLog
-    """The log at ``path`` with ``fault`` applied (deterministic), cached like :func:`cached_log`."""
-    log = cached_log(path)
+def faulted_log(path: str, fault: str | None, config: EstimatorConfig | None = None):  # noqa: ANN201 - SensorLog
+    """The log at ``path`` (read with ``config``'s mapping) with ``fault`` applied (deterministic),
+    cached like :func:`cached_log`."""
+    log = cached_log(path, config)
     if fault is None:
         return log
     if fault not in FAULTS:
         raise ValueError(f"unknown fault {fault!r}")
-    key = (*_log_key(path), fault)
+    key = (*_log_key(path, config), fault)
     out = _CACHE.get(key)
     if out is None:
         from ..faults import drop_tof
@@ -172,7 +180,7 @@ def evaluate_log(job: LogJob) -> LogScore:
     from ..estimator.batch import run_estimator, tof_consistency
     from ..evaluation.metrics import accuracy
 
-    log = faulted_log(job.path, job.fault)
+    log = faulted_log(job.path, job.fault, job.config)
     if log.ground_truth is None:
         return LogScore(log.name, float("nan"), float("nan"), error="no ground truth")
     start = time.perf_counter()
