@@ -249,7 +249,7 @@ def live_bench(realtime_log: Path, fast_log: Path, config: EstimatorConfig,
     from ..io import load_log
 
     say = notify or (lambda _line: None)
-    rt_log, fast = load_log(realtime_log), load_log(fast_log)
+    rt_log, fast = load_log(realtime_log, config), load_log(fast_log, config)
     say(f"replaying {realtime_log.name} at 1x through UDP ({rt_log.duration_s:.0f} s) ...")
     realtime = udp_replay(realtime_log, 1.0, config, rt_log.duration_s)
     lines, wall, cpu = inprocess_replay(fast_log, config)

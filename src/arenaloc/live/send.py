@@ -79,7 +79,7 @@ def send_log(path: str | Path, to: str, config: EstimatorConfig, speed: float = 
         raise ArenalocError(f"--drop must be in [0, 1), got {drop}")
     if delay_tof_ms < 0:
         raise ArenalocError(f"--delay-tof must be >= 0 ms, got {delay_tof_ms}")
-    log = load_log(path)
+    log = load_log(path, config)
     tof = {s.stream for s in config.tof.sensors}
     messages = rehearsal_from_log(log, config, init, truth).messages
     lines = [(m.t_s, m.kind in tof, format_message(m)) for m in messages]

@@ -215,7 +215,7 @@ class ReplaySource:
         if not speed > 0:
             raise ArenalocError(f"replay:{path}: speed must be > 0, got {speed}")
         self.name = f"replay:{path}?speed={speed:g}"
-        log = load_log(path)
+        log = load_log(path, config)
         self._lines = [format_message(m).rstrip("\n").encode("ascii") for m in rehearsal_from_log(log, config, init).messages]
         self._times = [float(m.split(b",")[2]) for m in self._lines]
         self._speed = speed
