@@ -210,3 +210,32 @@ def test_the_estimate_stays_in_the_l_after_every_update(l_robot):
         assert arena.contains(fast.x[0], fast.x[3], m - 1e-6), (t, fast.x[[0, 3]])
         pushed += not arena.contains(fast.x[0], fast.x[3], m + 1e-6)
     assert pushed > 10  # the rule was exercised: the estimate sat on the margin
+
+
+def test_run_and_report_name_each_rangefinder_as_configured(l_robot, tmp_path):
+    """Per-sensor figures and plots carry the config's names (front, back_left...), not tof1..tof5."""
+    from arenaloc.estimator.state import TOF
+    from arenaloc.evaluation.metrics import evaluate, sensor_name
+
+    config = load_config(l_robot)
+    log = simulate_config(config, "tour", seed=0)
+    est = localize(log, config, "gt", covariance="full")
+    names = tuple(s.stream for s in config.tof.sensors)
+    assert est.tof_names == names and sensor_name(TOF, 4, names) == "front_right"
+    ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics, tof_names=est.tof_names)
+    tof_stats = [s for s in ev.sensors if s.kind == "tof"]
+    assert {s.sensor for s in tof_stats} == set(names)
+    assert all(s.readings > 100 for s in tof_stats)
+    out = tmp_path / "rep"
+    csv = tmp_path / "l.csv"
+    from arenaloc.io.csv import write_csv_log
+
+    write_csv_log(log, csv)
+    proc = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(csv), "--config", str(l_robot),
+                           "-o", str(tmp_path / "est"), "--report", str(out), "--json"],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode in (0, 1), proc.stderr
+    page = next(out.glob("*.html"), None)
+    assert page is not None
+    text = "".join(p.read_text() for p in out.glob("*.html"))
+    assert "front_left" in text and "tof1" not in text

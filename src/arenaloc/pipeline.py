@@ -316,8 +316,8 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         outputs += (write_estimate_bag(log, est, config, ros_path, storage=storage),)
     ev = None
     if log.ground_truth is not None and est.P is not None and est.P.ndim == 3:
-        ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
-    flags = consistency_flags(ev.sensors if ev is not None else sensor_stats(est.diagnostics), ev)
+        ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics, tof_names=est.tof_names)
+    flags = consistency_flags(ev.sensors if ev is not None else sensor_stats(est.diagnostics, est.tof_names), ev)
     result = RunResult(
         path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s, runtime_s=est.runtime_s,
         init=est.init, frame_yaw_offset_deg=float(np.degrees(est.frame_yaw_offset_rad)),
@@ -402,7 +402,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
         divergence=tuple(asdict(e) for e in episodes), covariance_repairs=covariance_repairs(diag),
         accuracy=accuracy(pose_rows, log.ground_truth) if log.ground_truth is not None else None,
         # Only ToF and health rows are kept in a stream: the ToF sensors' NIS flags, no NEES.
-        flags=tuple(consistency_flags(sensor_stats(diag))), outputs=outputs)
+        flags=tuple(consistency_flags(sensor_stats(diag, [s.stream for s in config.tof.sensors]))), outputs=outputs)
     return _finish(result, warnings, start)
 
 
@@ -472,7 +472,7 @@ def write_run_report(results: Sequence[RunResult], report_dir: Path, config: Est
         ev = r.evaluation
         if ev is None and r.sensor_log.ground_truth is not None:
             ev = evaluate(r.estimate.X, r.estimate.P, r.sensor_log.ground_truth, r.sensor_log.t_s,
-                          r.estimate.diagnostics)
+                          r.estimate.diagnostics, tof_names=r.estimate.tof_names)
         items.append((r.sensor_log, r.estimate, ev))
         smoothed.append(r.smoothed_estimate)
     return write_report(items, report_dir, Arena.from_config(config.arena).walls, len(config.tof.sensors),

@@ -146,6 +146,9 @@ class Estimate:
         diagnostics' ``t_s`` are on this clock.
     init : str
         How the start pose was found (``gt``, ``blind`` or ``pose``).
+    tof_names : tuple of str
+        The name of each ToF sensor index in ``diagnostics["sensor"]`` (the config's
+        ``tof.sensors`` streams); empty when unknown (then ``tof1``, ``tof2``, ...).
     """
 
     log: str
@@ -159,6 +162,7 @@ class Estimate:
     frame_yaw_rad: np.ndarray | None = None
     init: str = "pose"
     clock_s: np.ndarray | None = None
+    tof_names: tuple[str, ...] = ()
 
     def divergence_episodes(self) -> list[DivergenceEpisode]:
         """The run's divergence episodes on the log's row time (see :mod:`arenaloc.estimator.health`)."""
@@ -215,7 +219,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
     return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
                     float(frame[-1]) if frame.size else float(frame_yaw_offset_rad), frame,
-                    clock_s=np.array(rows_t, dtype=float))
+                    clock_s=np.array(rows_t, dtype=float), tof_names=tuple(s.stream for s in config.tof.sensors))
 
 
 def start_covariance(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool) -> np.ndarray:

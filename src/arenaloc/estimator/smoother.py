@@ -753,7 +753,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     diagnostics = diag_rows.as_dict()
     total = time.perf_counter() - started
     result = Estimate(log.name, log.t_s.copy(), X, P_out, diagnostics, total, np.asarray(x0, dtype=float),
-                      float(frame[-1]), frame, clock_s=np.array(rows_t, dtype=float))
+                      float(frame[-1]), frame, clock_s=np.array(rows_t, dtype=float),
+                      tof_names=tuple(s.stream for s in config.tof.sensors))
     return result, SmootherTiming(forward, backward, total, len(bounds) - 1)
 
 

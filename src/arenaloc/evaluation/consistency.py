@@ -97,7 +97,8 @@ def position_flag(evaluation: Evaluation) -> ConsistencyFlag | None:
     nees = evaluation.nees_mean
     if not (math.isfinite(nees) and nees > CHI2_999_3DOF):
         return None
-    tof_off = [f.subject for f in sensor_flags(evaluation.sensors) if f.subject.startswith("tof")]
+    tofs = {s.sensor for s in evaluation.sensors if s.kind == "tof"}
+    tof_off = [f.subject for f in sensor_flags(evaluation.sensors) if f.subject in tofs]
     rmse = evaluation.accuracy.position_rmse_m
     mean = math.hypot(*evaluation.position_error_mean_m)
     spread = math.hypot(*evaluation.position_error_std_m)

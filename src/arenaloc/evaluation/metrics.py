@@ -12,6 +12,7 @@ filter's own 3x3 covariance, whose mean is 3 and which stays below the chi-squar
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -425,7 +426,10 @@ def rpe_se2(X_est: np.ndarray, truth: GroundTruth, t_s: np.ndarray, delta_s: flo
 
 @dataclass(frozen=True)
 class SensorStats:
-    """Acceptance of one sensor's readings and consistency of its accepted innovations."""
+    """Acceptance of one sensor's readings and consistency of its accepted innovations.
+
+    ``sensor`` is its name (a rangefinder's configured stream name), ``kind`` the kind of sensor
+    (``tof``, ``gyro``, ``accel``, ...)."""
 
     sensor: str
     readings: int
@@ -433,6 +437,7 @@ class SensorStats:
     rejected: dict[str, int]
     nis_mean: float
     nis_within_95: float
+    kind: str = ""
 
 
 @dataclass(frozen=True)
@@ -464,13 +469,17 @@ class Evaluation:
         return asdict(self)
 
 
-def sensor_name(kind: int, sensor: int) -> str:
-    """``tof1``.. for ToF sensors, the kind name otherwise (``accel`` for both axes)."""
-    return f"tof{sensor + 1}" if kind == TOF else KIND_NAMES[kind]
+def sensor_name(kind: int, sensor: int, tof_names: Sequence[str] = ()) -> str:
+    """A ToF sensor's name (``tof_names[sensor]``, or ``tof1``.. when not given), the kind name
+    otherwise (``accel`` for both axes)."""
+    if kind != TOF:
+        return KIND_NAMES[kind]
+    return tof_names[sensor] if 0 <= sensor < len(tof_names) else f"tof{sensor + 1}"
 
 
-def sensor_stats(diagnostics: dict[str, np.ndarray]) -> list[SensorStats]:
-    """Per-sensor counts by reason and NIS of the accepted updates."""
+def sensor_stats(diagnostics: dict[str, np.ndarray], tof_names: Sequence[str] = ()) -> list[SensorStats]:
+    """Per-sensor counts by reason and NIS of the accepted updates (ToF sensors named by
+    ``tof_names``, see :func:`sensor_name`)."""
     keep = diagnostics["kind"] != HEALTH  # health events are not readings (see divergence_episodes)
     diagnostics = {k: v[keep] for k, v in diagnostics.items()}
     kind, sensor, reason = diagnostics["kind"], diagnostics["sensor"], diagnostics["reason"]
@@ -478,7 +487,8 @@ def sensor_stats(diagnostics: dict[str, np.ndarray]) -> list[SensorStats]:
     sensor_of_kind = np.where(kind == TOF, sensor, 0).astype(np.int64)
     _, first, which = np.unique(kind.astype(np.int64) * (int(sensor_of_kind.max(initial=0)) + 1) + sensor_of_kind,
                                     return_index=True, return_inverse=True)
-    pair_names = [sensor_name(int(kind[i]), int(sensor[i])) for i in first]
+    pair_names = [sensor_name(int(kind[i]), int(sensor[i]), tof_names) for i in first]
+    kind_of = {name: KIND_NAMES[int(kind[i])] for name, i in zip(pair_names, first)}
     by_name: dict[str, list[int]] = {}
     for j in np.argsort(first, kind="stable"):  # in order of each name's first reading
         by_name.setdefault(pair_names[j], []).append(int(j))
@@ -493,13 +503,15 @@ def sensor_stats(diagnostics: dict[str, np.ndarray]) -> list[SensorStats]:
         rejected = {REASON_NAMES[r]: int(counts[r]) for r in np.flatnonzero(counts) if r != 0}
         out.append(SensorStats(name, int(m.sum()), int(acc.sum()), rejected,
                                float(nis.mean()) if nis.size else float("nan"),
-                               float(np.mean(nis <= CHI2_95_1DOF)) if nis.size else float("nan")))
+                               float(np.mean(nis <= CHI2_95_1DOF)) if nis.size else float("nan"),
+                               kind_of[name]))
     return out
 
 
 def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_s: np.ndarray,
-             diagnostics: dict[str, np.ndarray] | None = None, rpe_delta_s: float = 1.0) -> Evaluation:
-    """All metrics of one run against ground truth."""
+             diagnostics: dict[str, np.ndarray] | None = None, rpe_delta_s: float = 1.0,
+             tof_names: Sequence[str] = ()) -> Evaluation:
+    """All metrics of one run against ground truth (ToF sensors named by ``tof_names``)."""
     acc = accuracy(X_est, truth, P_est)
     d = X_est[:, [X, Y]] - truth.position_m[:, :2]
     ye = yaw_error_deg(X_est, truth)
@@ -530,5 +542,5 @@ def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_
         nees_mean=float(n[nok].mean()) if nok.any() else float("nan"),
         nees_within_95=float(np.mean(n[nok] <= CHI2_95_3DOF)) if nok.any() else float("nan"),
         nees_rows=int(nok.sum()),
-        sensors=sensor_stats(diagnostics) if diagnostics is not None else [],
+        sensors=sensor_stats(diagnostics, tof_names) if diagnostics is not None else [],
     )

@@ -17,7 +17,7 @@ from matplotlib.patches import Ellipse  # noqa: E402
 from ..estimator.batch import Estimate  # noqa: E402
 from ..estimator.state import ACCEL, GYRO, REASON_NAMES, STILL, TOF, X, Y, YAW  # noqa: E402
 from ..log import SensorLog  # noqa: E402
-from .metrics import glitch_rows, position_error_m, wrap_deg  # noqa: E402
+from .metrics import glitch_rows, position_error_m, sensor_name, wrap_deg  # noqa: E402
 
 REASON_COLOURS = {
     "chi2 gate": "tab:red", "innovation cap": "tab:purple", "turning": "tab:orange",
@@ -183,7 +183,7 @@ def tof_ranges(log: SensorLog, est: Estimate, n_sensors: int) -> plt.Figure:
             name = REASON_NAMES[code]
             k = r == code
             ax.plot(t[k], z[k], "x", color=REASON_COLOURS.get(name, "k"), ms=5, label=f"rejected: {name}")
-        ax.set_ylabel(f"tof{s + 1} range [m]")
+        ax.set_ylabel(f"{sensor_name(TOF, s, est.tof_names)} range [m]")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=7, ncol=2)
     axes[-1, 0].set_xlabel("time [s] ")
@@ -214,7 +214,7 @@ def innovations(log: SensorLog, est: Estimate, n_sensors: int) -> plt.Figure:
     t0 = est.t_s[0]
     fig, axes = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
     ok = d["reason"] == 0
-    for ax, series in ((axes[0], [(f"tof{s + 1}", ok & (d["kind"] == TOF) & (d["sensor"] == s), 2.5, None)
+    for ax, series in ((axes[0], [(sensor_name(TOF, s, est.tof_names), ok & (d["kind"] == TOF) & (d["sensor"] == s), 2.5, None)
                                   for s in range(n_sensors)]),
                        (axes[1], [("accelerometer", ok & (d["kind"] == ACCEL), 1, "tab:gray")])):
         low = []
@@ -249,7 +249,7 @@ def sensor_usage(log: SensorLog, est: Estimate, n_sensors: int) -> plt.Figure:
     t0 = est.t_s[0]
     rows = [("gyro", (d["kind"] == GYRO)), ("accel", (d["kind"] == ACCEL) & (d["sensor"] == 0)),
             ("still (ZUPT)", d["kind"] == STILL)]
-    rows += [(f"tof{s + 1}", (d["kind"] == TOF) & (d["sensor"] == s)) for s in range(n_sensors)]
+    rows += [(sensor_name(TOF, s, est.tof_names), (d["kind"] == TOF) & (d["sensor"] == s)) for s in range(n_sensors)]
     fig, ax = plt.subplots(figsize=(10, 0.45 * len(rows) + 1.2))
     for k, (name, m) in enumerate(rows):
         acc = m & (d["reason"] == 0)

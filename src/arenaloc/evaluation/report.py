@@ -48,7 +48,7 @@ class ReportEntry:
 
 def run_flags(est: Estimate, evaluation: Evaluation | None) -> list[ConsistencyFlag]:
     """The consistency flags of a run (see :mod:`arenaloc.evaluation.consistency`)."""
-    return consistency_flags(evaluation.sensors if evaluation is not None else sensor_stats(est.diagnostics),
+    return consistency_flags(evaluation.sensors if evaluation is not None else sensor_stats(est.diagnostics, est.tof_names),
                              evaluation)
 
 
