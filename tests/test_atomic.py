@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from arenaloc.io.atomic import OutputError, atomic_output, output_file, output_folder, write_text_atomic
+from arenaloc.io.atomic import OutputError, atomic_folder, atomic_output, output_file, output_folder, write_text_atomic
 
 from .conftest import log_path, needs_data
 from .test_cli import arenaloc
@@ -57,6 +57,47 @@ def test_failed_write_keeps_the_previous_file(tmp_path, error):
         assert str(target) in str(info.value) and "No space left on device" in str(info.value)
     assert target.read_text() == "previous, complete"
     assert not _leftovers(tmp_path)
+
+
+@pytest.mark.parametrize("error", [OSError(errno.ENOSPC, "No space left on device"), KeyboardInterrupt()])
+def test_failed_folder_write_keeps_the_previous_folder(tmp_path, error):
+    """A bag directory is replaced only by a complete one; a failed write leaves the old one and no temp."""
+    target = tmp_path / "run.bag"
+    target.mkdir()
+    (target / "metadata.yaml").write_text("old")
+    expected = OutputError if isinstance(error, OSError) else KeyboardInterrupt
+    with pytest.raises(expected):
+        with atomic_folder(target) as new:
+            new.mkdir()
+            (new / "metadata.yaml").write_text("half")
+            raise error
+    assert [p.name for p in target.iterdir()] == ["metadata.yaml"] and (target / "metadata.yaml").read_text() == "old"
+    assert not _leftovers(tmp_path)
+    with atomic_folder(target) as new:
+        new.mkdir()
+        (new / "metadata.yaml").write_text("new")
+        (new / "run_0.db3").write_text("data")
+    assert sorted(p.name for p in target.iterdir()) == ["metadata.yaml", "run_0.db3"]
+    assert (target / "metadata.yaml").read_text() == "new"
+    assert not _leftovers(tmp_path)
+
+
+def test_bag_outputs_replace_the_previous_one_whole(tmp_path):
+    """Writing a bag or an MCAP file where one exists replaces it, and leaves no temporary beside it."""
+    pytest.importorskip("rosbags")
+    from arenaloc.config import default_config
+    from arenaloc.io import load_log
+    from arenaloc.io.rosbag import write_bag
+    from arenaloc.simulation import simulate
+
+    config = default_config()
+    short, long = simulate("still", seed=0, duration_s=2.0), simulate("still", seed=1, duration_s=4.0)
+    for name, storage in (("a", "sqlite3"), ("b.mcap", "mcap-file")):
+        write_bag(short, tmp_path / name, config, storage=storage)
+        write_bag(long, tmp_path / name, config, storage=storage)
+        back = load_log(tmp_path / name, config)
+        assert back.streams["gyro"].n_readings == long.streams["gyro"].n_readings
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b.mcap"]
 
 
 def test_unwritable_targets_name_the_output(tmp_path):

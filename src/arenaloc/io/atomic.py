@@ -9,11 +9,17 @@ previous file is untouched, and the error is an :class:`OutputError` naming the 
 processes writing one path each rename a complete file: the last rename wins, the content never
 interleaves. After ``kill -9`` mid-write a hidden ``.<name>.*.tmp<suffix>`` file may remain;
 the target itself is never torn.
+
+A folder output (a ROS 2 bag directory) is written the same way by :func:`atomic_folder`: into a
+hidden folder beside it, then renamed into place; an existing folder there is first renamed
+aside and removed only after the new one is in place, so a reader sees the whole old bag, for an
+instant no bag, or the whole new one, never a half-written one.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -21,7 +27,8 @@ from pathlib import Path
 
 from ..errors import OutputError
 
-__all__ = ["OutputError", "atomic_output", "output_file", "output_folder", "write_atomic", "write_text_atomic"]
+__all__ = ["OutputError", "atomic_folder", "atomic_output", "output_file", "output_folder", "write_atomic",
+           "write_text_atomic"]
 
 
 def _problem(exc: OSError) -> str:
@@ -85,6 +92,43 @@ def atomic_output(path: str | Path) -> Iterator[Path]:
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+@contextmanager
+def atomic_folder(path: str | Path) -> Iterator[Path]:
+    """Yield a path (not yet existing) in a hidden folder beside ``path``; when the block ends without
+    error, the folder made there (every file fsync'ed) replaces ``path`` (see the module docstring).
+
+    Any exception removes what the block wrote and leaves ``path`` as it was; an ``OSError`` is an
+    :class:`OutputError` naming ``path``.
+    """
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(path, f"its folder {folder} is a file")
+    try:
+        work = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder))
+    except OSError as exc:
+        raise OutputError(path, _problem(exc)) from None
+    new, old = work / path.name, work / ".previous"
+    try:
+        try:
+            yield new
+            for file in (f for f in new.rglob("*") if f.is_file()):
+                with file.open("rb+") as fh:
+                    os.fsync(fh.fileno())
+            if path.exists() or path.is_symlink():
+                os.replace(path, old)
+            try:
+                os.replace(new, path)
+            except OSError:
+                if old.exists() and not path.exists():
+                    os.replace(old, path)  # put the previous output back
+                raise
+        except OSError as exc:
+            raise OutputError(path, _problem(exc)) from None
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 def write_atomic(path: str | Path, write: Callable[[Path], object]) -> Path:

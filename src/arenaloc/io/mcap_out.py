@@ -20,8 +20,6 @@ and ToF range plots).
 from __future__ import annotations
 
 import math
-import shutil
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -29,7 +27,7 @@ import numpy as np
 
 from ..arena import Arena
 from ..estimator.state import ACCEPTED, TOF, VX, VY, X, Y, YAW, YAW_RATE
-from .rosbag import BODY_FRAME, WORLD_FRAME, typestore
+from .rosbag import BODY_FRAME, WORLD_FRAME, typestore, write_messages
 
 if TYPE_CHECKING:
     from ..config import EstimatorConfig
@@ -164,29 +162,5 @@ def write_estimate_bag(log: SensorLog, est: Estimate, config: EstimatorConfig, p
                        storage: str = "mcap-file") -> Path:
     """Write the estimate's messages (module docstring) as one MCAP file (``mcap-file``) or a ROS 2 bag directory
     (``sqlite3`` or ``mcap`` storage). An existing file or bag at ``path`` is replaced."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
-    path = Path(path)
     ts = typestore()
-    if storage not in ("sqlite3", "mcap", "mcap-file"):
-        raise ValueError(f"storage must be sqlite3, mcap or mcap-file, got {storage!r}")
-    work = Path(tempfile.mkdtemp(prefix="arenaloc_out_", dir=path.parent if path.parent.exists() else None))
-    try:
-        target = work / "bag"
-        plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
-        with Writer(target, version=9, storage_plugin=plugin) as writer:
-            cons: dict[str, Any] = {}
-            for topic, msgtype, ns, msg in estimate_messages(log, est, config, ts):
-                if topic not in cons:
-                    cons[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-                writer.write(cons[topic], ns, ts.serialize_cdr(msg, msgtype))
-        # Moved into place only when complete: a failed write leaves no half file.
-        produced = next(target.glob("*.mcap")) if storage == "mcap-file" else target
-        if path.is_dir():
-            shutil.rmtree(path)
-        elif path.exists():
-            path.unlink()
-        shutil.move(str(produced), path)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    return path
+    return write_messages(path, estimate_messages(log, est, config, ts), ts, storage)

@@ -34,9 +34,9 @@ float32 range and no signal or status: :func:`ros_representable` is the log as i
 
 from __future__ import annotations
 
-import shutil
+import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -435,27 +435,47 @@ def write_bag(log: SensorLog, path: str | Path, config: EstimatorConfig | None =
     storage : {"sqlite3", "mcap", "mcap-file"}
         A ROS 2 bag directory with SQLite 3 or MCAP storage, or one ``.mcap`` file at ``path``.
     """
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
     from ..config import default_config
 
     _require_rosbags("writing a bag")
     config = config if config is not None else default_config()
-    path = Path(path)
     ts = typestore()
-    messages = sorted(_messages(log, config, ts), key=lambda m: m[2])
-    target = path if storage != "mcap-file" else Path(tempfile.mkdtemp(prefix="arenaloc_bag_")) / "bag"
+    return write_messages(path, sorted(_messages(log, config, ts), key=lambda m: m[2]), ts, storage)
+
+
+#: Where :func:`write_messages` can put messages.
+STORAGES = ("sqlite3", "mcap", "mcap-file")
+
+
+def write_messages(path: str | Path, messages: Iterable[tuple[str, str, int, Any]], ts: Any,
+                   storage: str = "sqlite3") -> Path:
+    """Write ``(topic, msgtype, stamp_ns, message)`` tuples (in time order) as a ROS 2 bag directory
+    (``sqlite3`` or ``mcap`` storage) or one ``.mcap`` file (``mcap-file``) at ``path``, atomically
+    (:mod:`arenaloc.io.atomic`: an existing output is replaced only by a complete one)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from .atomic import atomic_folder, atomic_output
+
+    if storage not in STORAGES:
+        raise ValueError(f"storage must be one of {', '.join(STORAGES)}, got {storage!r}")
+    path = Path(path)
     plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
-    if storage not in ("sqlite3", "mcap", "mcap-file"):
-        raise ValueError(f"storage must be sqlite3, mcap or mcap-file, got {storage!r}")
-    with Writer(target, version=9, storage_plugin=plugin) as writer:
-        connections = {}
-        for topic, msgtype, ns, msg in messages:
-            if topic not in connections:
-                connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-            writer.write(connections[topic], ns, ts.serialize_cdr(msg, msgtype))
-    if storage == "mcap-file":
-        produced = next(target.glob("*.mcap"))
-        shutil.move(str(produced), path)
-        shutil.rmtree(target.parent, ignore_errors=True)
+
+    def write(target: Path) -> None:
+        with Writer(target, version=9, storage_plugin=plugin) as writer:
+            connections: dict[str, Any] = {}
+            for topic, msgtype, ns, msg in messages:
+                if topic not in connections:
+                    connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+                writer.write(connections[topic], ns, ts.serialize_cdr(msg, msgtype))
+
+    if storage != "mcap-file":
+        with atomic_folder(path) as target:
+            write(target)
+        return path
+    # One file: the bag writer makes a folder holding one .mcap; that file becomes the output.
+    with atomic_output(path) as tmp, tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=tmp.parent) as work:
+        bag = Path(work) / "bag"
+        write(bag)
+        os.replace(next(bag.glob("*.mcap")), tmp)
     return path
