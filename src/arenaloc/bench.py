@@ -122,6 +122,16 @@ class BenchResult:
         return asdict(self)
 
 
+def warm_up(log: SensorLog, config: EstimatorConfig) -> None:
+    """Run the compiled filter on ``log`` once per covariance mode the benchmarks time, so its
+    kernels are compiled or loaded from the cache before any timing."""
+    from .estimator.init import pose_from_truth
+
+    x0 = np.array(pose_from_truth(log)) if log.ground_truth is not None else np.zeros(3)
+    for covariance in ("full", "none"):
+        run_estimator(log, config, x0, covariance=covariance)
+
+
 def bench_log(log: SensorLog, config: EstimatorConfig, repeats: int = 5, baselines: bool = True,
               filterpy: bool = True) -> LogBench:
     """Time the compiled batch runner (full covariance and none), the streaming API, and (optionally) the
@@ -129,8 +139,7 @@ def bench_log(log: SensorLog, config: EstimatorConfig, repeats: int = 5, baselin
     from .estimator.init import pose_from_truth
 
     x0 = np.array(pose_from_truth(log)) if log.ground_truth is not None else np.zeros(3)
-    for covariance in ("full", "none"):  # interleaved repeats: both see the same machine load
-        run_estimator(log, config, x0, covariance=covariance)  # warm up (compilation or cache load)
+    warm_up(log, config)  # this log's arrays in cache too; interleaved repeats: both see the same load
     times: dict[str, list[float]] = {"full": [], "none": []}
     for _ in range(repeats):
         for covariance in ("full", "none"):

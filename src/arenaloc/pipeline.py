@@ -662,9 +662,10 @@ def bench_throughput(data_dir: Path | None = None, repeats: int = 5, long_hours:
     if not filterpy:
         notes.append("FilterPy not installed (pip install 'arenaloc[bench]'): no baseline")
     rows = []
+    with _compile_notice(notify):  # around the first runs only: the timed repeats take long anyway
+        b.warm_up(logs[-1], config)
     for log in logs:
-        with _compile_notice(notify):
-            r = b.bench_log(log, config, repeats=repeats, filterpy=filterpy)
+        r = b.bench_log(log, config, repeats=repeats, filterpy=filterpy)
         rows.append(r)
         if on_log is not None:
             on_log(r)
