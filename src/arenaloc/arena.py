@@ -168,26 +168,56 @@ class RayHit:
     cos_incidence: float
 
 
-def ray_cast(walls: np.ndarray, px: float, py: float, theta: float) -> RayHit:
-    """Cast a ray from ``(px, py)`` at angle ``theta`` (rad) against ``walls`` (W, 4)."""
-    u = np.array([np.cos(theta), np.sin(theta)])
+@dataclass(frozen=True)
+class RayHits:
+    """Results of :func:`ray_casts`: the fields of :class:`RayHit`, one row per ray.
+
+    ``range_m`` (N,), ``wall`` (N,) int, ``d_range_d_xy`` (N, 2), ``d_range_d_theta`` (N,),
+    ``cos_incidence`` (N,); a ray that meets no wall has range inf, wall -1 and zeros.
+    """
+
+    range_m: np.ndarray
+    wall: np.ndarray
+    d_range_d_xy: np.ndarray
+    d_range_d_theta: np.ndarray
+    cos_incidence: np.ndarray
+
+
+def ray_casts(walls: np.ndarray, px: np.ndarray, py: np.ndarray, theta: np.ndarray) -> RayHits:
+    """Cast rays from ``(px[i], py[i])`` at angles ``theta[i]`` (rad) against ``walls`` (W, 4),
+    all at once (the model in the module docstring)."""
+    px, py, theta = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (px, py, theta))
+    if walls.shape[0] == 0:
+        zero = np.zeros(px.size)
+        return RayHits(np.full(px.size, np.inf), np.full(px.size, -1), np.zeros((px.size, 2)), zero, zero.copy())
+    ux, uy = np.cos(theta)[:, None], np.sin(theta)[:, None]
     a = walls[:, 0:2]
     e = walls[:, 2:4] - a
-    n = np.column_stack([-e[:, 1], e[:, 0]])
-    nu = n @ u
-    rel = a - np.array([px, py])
+    nx, ny = -e[:, 1], e[:, 0]
+    nu = nx * ux + ny * uy                                    # (N, W)
+    rx, ry = a[:, 0] - px[:, None], a[:, 1] - py[:, None]     # A - p
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.einsum("ij,ij->i", n, rel) / nu
-        # Position of the hit along the segment, 0..1: cross(rel, u) / cross(u, e).
-        along = (rel[:, 0] * u[1] - rel[:, 1] * u[0]) / (u[0] * e[:, 1] - u[1] * e[:, 0])
+        s = (nx * rx + ny * ry) / nu
+        # Position of the hit along the segment, 0..1: cross(A - p, u) / cross(u, e).
+        along = (rx * uy - ry * ux) / (ux * e[:, 1] - uy * e[:, 0])
     ok = (np.abs(nu) > 1e-12) & (s > 0) & (along >= 0) & (along <= 1)
-    if not ok.any():
-        return RayHit(np.inf, -1, np.zeros(2), 0.0, 0.0)
     s_ok = np.where(ok, s, np.inf)
-    k = int(np.argmin(s_ok))
-    r = float(s_ok[k])
-    dp = -n[k] / nu[k]
-    du = np.array([-np.sin(theta), np.cos(theta)])
-    dtheta = -r * float(n[k] @ du) / float(nu[k])
-    cos_inc = abs(float(nu[k])) / float(np.hypot(*n[k]))
-    return RayHit(r, k, dp, dtheta, cos_inc)
+    k = np.argmin(s_ok, axis=1)
+    rows = np.arange(px.size)
+    hit = ok[rows, k]
+    r = np.where(hit, s_ok[rows, k], np.inf)
+    nuk = np.where(hit, nu[rows, k], 1.0)
+    nkx, nky = (np.where(hit, v[k], 0.0) for v in (nx, ny))
+    d_xy = np.column_stack([-nkx / nuk, -nky / nuk])
+    # u' = (-sin theta, cos theta)
+    d_theta = np.where(hit, -r * (nkx * -uy[:, 0] + nky * ux[:, 0]) / nuk, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cos_inc = np.where(hit, np.abs(nuk) / np.hypot(nkx, nky), 0.0)
+    return RayHits(r, np.where(hit, k, -1), d_xy, d_theta, cos_inc)
+
+
+def ray_cast(walls: np.ndarray, px: float, py: float, theta: float) -> RayHit:
+    """Cast one ray from ``(px, py)`` at angle ``theta`` (rad) against ``walls`` (W, 4) (:func:`ray_casts`)."""
+    h = ray_casts(walls, px, py, theta)
+    return RayHit(float(h.range_m[0]), int(h.wall[0]), h.d_range_d_xy[0], float(h.d_range_d_theta[0]),
+                  float(h.cos_incidence[0]))

@@ -37,7 +37,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from ..arena import ray_cast
+from ..arena import ray_casts
 from ..errors import ArenalocError
 from ..log import GroundTruth, SensorLog, Stream
 from .trajectories import Trajectory
@@ -602,10 +602,8 @@ def tof_ranges(truth: Trajectory, model: SensorModel, walls: np.ndarray) -> tupl
     for j, (angle, (lx, ly)) in enumerate(zip(model.tof_angles_deg, model.tof_levers_m)):
         px = truth.x + c * lx - s * ly
         py = truth.y + s * lx + c * ly
-        theta = truth.yaw + math.radians(angle)
-        for i in range(n):
-            hit = ray_cast(walls, float(px[i]), float(py[i]), float(theta[i]))
-            rng_m[i, j], cos_inc[i, j] = hit.range_m, hit.cos_incidence
+        hits = ray_casts(walls, px, py, truth.yaw + math.radians(angle))
+        rng_m[:, j], cos_inc[:, j] = hits.range_m, hits.cos_incidence
     return rng_m, cos_inc
 
 
