@@ -239,3 +239,29 @@ def test_run_and_report_name_each_rangefinder_as_configured(l_robot, tmp_path):
     assert page is not None
     text = "".join(p.read_text() for p in out.glob("*.html"))
     assert "front_left" in text and "tof1" not in text
+
+
+def test_calibration_fits_the_mounting_against_the_mapped_polygon(l_robot, tmp_path):
+    """Calibrating in the L arena casts the beams against its walls and obstacle (not a fitted
+    rectangle): from levers at zero, the five sensors' levers come back within 1 cm and their
+    angles relative to the reference within 0.5 deg; the profile keeps the polygon."""
+    import re
+
+    from arenaloc.calibration.core import calibrate
+
+    true = load_config(l_robot)
+    zeroed = re.sub(r"lever_x_m = [-0-9.]+\nlever_y_m = [-0-9.]+", "lever_x_m = 0.0\nlever_y_m = 0.0", L_ROBOT_TOML)
+    assert zeroed != L_ROBOT_TOML
+    (tmp_path / "nominal.toml").write_text(zeroed)
+    base = load_config(tmp_path / "nominal.toml")
+    logs = [simulate_config(true, "tour", seed=s, duration_s=60.0) for s in (0, 1)]
+    cal = calibrate(logs, base=base, leave_one_out=False)
+    t = cal.tof
+    assert t.geometry.segments is not None and t.well_conditioned, t.conditioning
+    ref = t.angles_deg[0].value - true.tof.sensors[0].angle_deg
+    for i, s in enumerate(true.tof.sensors):
+        assert abs(t.lever_x_m[i].value - s.lever_x_m) < 0.01 and abs(t.lever_y_m[i].value - s.lever_y_m) < 0.01, s.stream
+        assert abs(t.angles_deg[i].value - s.angle_deg - ref) < 0.5, s.stream
+    assert all(a.median_abs_m < 0.01 for a in t.after)
+    out = cal.to_config(base)
+    assert out.arena.outline == true.arena.outline and out.arena.obstacles == true.arena.obstacles

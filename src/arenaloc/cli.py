@@ -310,8 +310,9 @@ def calibrate(logs: tuple[Path, ...], out_path: Path, config_path: Path | None, 
 
     Gyro axis, sign, bias, noise, scale and Allan deviation; accelerometer axes, biases and noise;
     magnetometer iron fit and whether it is usable; ToF mounting angles and lever arms, arena
-    walls and per-log heading offsets; stream rates and ToF lag. Writes a profile that keeps the
-    base config's filter settings and replaces only sensor and geometry values.
+    walls (a rectangle's; a mapped polygon of the base config is fitted against, not moved) and
+    per-log heading offsets; stream rates and ToF lag. Writes a profile that keeps the base
+    config's filter settings and replaces only sensor and geometry values.
     """
     from .jsonutil import dumps
     from .pipeline import calibrate_logs

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..arena import Arena
 from ..config import EstimatorConfig, TofSensor, config_to_toml, default_config
 from ..errors import ArenalocError, InputError
 from ..jsonutil import json_ready
@@ -114,7 +115,7 @@ class Calibration:
             up["tof"] = {"sensors": sensors}
             if t.signal_threshold_kcps is not None:
                 up["tof"]["min_signal_kcps"] = float(t.signal_threshold_kcps)
-            if t.well_conditioned:
+            if t.well_conditioned and t.geometry.segments is None:
                 x0, x1, y0, y1 = (float(w.value) for w in t.walls_m)
                 up["arena"] = {"x_min_m": x0, "x_max_m": x1, "y_min_m": y0, "y_max_m": y1}
         return up
@@ -124,14 +125,14 @@ class Calibration:
         shipped profile) with the calibrated sensor and geometry values.
 
         Filter settings (process noise, gating, stillness, init, timing, accelerometer noise,
-        ToF gates) are the base's. Explicit wall segments in the base are kept (only the
-        bounds of a rectangular arena are calibrated). An ill-conditioned ToF fit (see
+        ToF gates) are the base's. A mapped arena in the base (outline, obstacles or explicit
+        wall segments) is kept (only the bounds of a rectangular arena are calibrated). An ill-conditioned ToF fit (see
         ``tof.conditioning``) leaves the base's mounting geometry and arena in place.
         """
         base = base or self.base or default_config()
         data = base.model_dump()
         for section, values in self.config_updates(base).items():
-            if section == "arena" and base.arena.walls:
+            if section == "arena" and (base.arena.walls or base.arena.outline):
                 continue
             data[section] = {**data[section], **values}
         data["tof"]["sensors"] = tuple(TofSensor.model_validate(s) for s in data["tof"]["sensors"])
@@ -204,7 +205,10 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
                                      <= TofFitSettings.angle_tolerance_deg else s.angle_deg for s in cfg.tof.sensors),
             streams=tuple(s.stream for s in cfg.tof.sensors),
             min_range_m=cfg.tof.min_range_m, max_range_m=cfg.tof.max_range_m,
-            valid_status=tuple(cfg.tof.valid_status))
+            valid_status=tuple(cfg.tof.valid_status),
+            # A polygon, obstacles or explicit walls are a map to fit against; only a plain rectangle's walls are fitted.
+            walls=tuple(tuple(float(v) for v in w) for w in Arena.from_config(cfg.arena).walls)
+            if (cfg.arena.outline or cfg.arena.walls) else ())
     stationary = _segments(logs, stillness)
     records = [(log, seg) for log in logs for seg in stationary[log.name]]
     still = max(records, key=lambda r: r[1][1] - r[1][0]) if records else None

@@ -15,15 +15,21 @@ held at its nominal value as the reference.
 
 The fit is :func:`scipy.optimize.least_squares` with a soft-L1 loss (scale 2 cm: beams through
 wall holes and ground-truth glitches do not pull it) inside physical bounds.
+
+Any other arena (a polygon outline, obstacles, explicit wall segments: ``TofFitSettings.walls``)
+is taken as mapped: the ranges are ray cast against its segments (:func:`arenaloc.arena.ray_casts`,
+whose derivatives in the beam's origin and direction give the Jacobian), and only the mounting
+and the heading offsets are fitted, not the walls.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..arena import ray_casts
 from ..log import TOF_STREAMS, SensorLog
 from .common import Estimate, Truth, join_sources, truth
 
@@ -50,6 +56,9 @@ class TofFitSettings:
     max_range_m: float = 3.5
     valid_status: tuple[int, ...] = (0,)
     streams: tuple[str, ...] = TOF_STREAMS
+    #: Wall segments ``x0, y0, x1, y1`` of a mapped arena that is not a plain rectangle (kept
+    #: fixed); empty: a rectangle whose four walls are fitted around ``nominal_half_size_m``.
+    walls: tuple[tuple[float, float, float, float], ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,24 +155,35 @@ def collect(logs: list[SensorLog], settings: TofFitSettings = TofFitSettings()) 
 
 @dataclass(frozen=True, eq=False)
 class Geometry:
-    """Sensor mounting, rectangular arena and per-log heading offsets (radians, metres)."""
+    """Sensor mounting, arena and per-log heading offsets (radians, metres).
+
+    ``walls`` are the rectangle's ``x_min, x_max, y_min, y_max`` (fitted); with ``segments`` (a
+    mapped arena's fixed walls, (W, 4)) the beams are cast against those and ``walls`` is their
+    bounding box, for reference only.
+    """
 
     angles_rad: np.ndarray
     lever_x_m: np.ndarray
     lever_y_m: np.ndarray
     walls: tuple[float, float, float, float]  # x_min, x_max, y_min, y_max
     offsets_rad: np.ndarray
+    segments: np.ndarray | None = None
 
 
-def _beams(g: Geometry, d: TofData):  # noqa: ANN202 - a tuple of arrays, named where used
-    """Beam origins and directions of every reading, and the range to each wall family."""
+def _origins(g: Geometry, d: TofData):  # noqa: ANN202 - a tuple of arrays, named where used
+    """Sensor index, heading cos/sin, lever arm, beam origin and beam direction of every reading."""
     s = d.sensor
     psi = d.yaw + g.offsets_rad[d.log]
     c, sn = np.cos(psi), np.sin(psi)
     lx, ly = g.lever_x_m[s], g.lever_y_m[s]
     ox = d.x + c * lx - sn * ly
     oy = d.y + sn * lx + c * ly
-    a = psi + g.angles_rad[s]
+    return s, c, sn, lx, ly, ox, oy, psi + g.angles_rad[s]
+
+
+def _beams(g: Geometry, d: TofData):  # noqa: ANN202 - a tuple of arrays, named where used
+    """Beam origins and directions of every reading, and the range to each wall family of the rectangle."""
+    s, c, sn, lx, ly, ox, oy, a = _origins(g, d)
     ux, uy = np.cos(a), np.sin(a)
     x0, x1, y0, y1 = g.walls
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -172,8 +192,16 @@ def _beams(g: Geometry, d: TofData):  # noqa: ANN202 - a tuple of arrays, named 
     return s, c, sn, lx, ly, ux, uy, tx, ty
 
 
+def _cast(g: Geometry, d: TofData):  # noqa: ANN202 - origins and RayHits
+    """The beams of every reading cast against the mapped arena's segments."""
+    s, c, sn, lx, ly, ox, oy, a = _origins(g, d)
+    return (s, c, sn, lx, ly), ray_casts(g.segments, ox, oy, a)
+
+
 def predict(g: Geometry, d: TofData) -> np.ndarray:
     """Predicted range of every reading (inf when the beam origin is outside the arena)."""
+    if g.segments is not None:
+        return _cast(g, d)[1].range_m
     *_, tx, ty = _beams(g, d)
     r = np.minimum(tx, ty)
     return np.where(r > 0, r, np.inf)
@@ -181,15 +209,20 @@ def predict(g: Geometry, d: TofData) -> np.ndarray:
 
 def predict_with_jacobian(g: Geometry, d: TofData, lay: _Layout) -> tuple[np.ndarray, np.ndarray]:
     """Predicted ranges and their derivatives with respect to the packed fit parameters."""
-    s, c, sn, lx, ly, ux, uy, tx, ty = _beams(g, d)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        on_x = tx <= ty
-        r = np.where(on_x, tx, ty)
-        # Hit on a wall x = X: r = (X - ox) / ux; on a wall y = Y: r = (Y - oy) / uy.
-        inv = np.where(on_x, 1.0 / ux, 1.0 / uy)
-        d_a = np.where(on_x, r * uy / ux, -r * ux / uy)
-        d_ox = np.where(on_x, -inv, 0.0)
-        d_oy = np.where(on_x, 0.0, -inv)
+    if g.segments is not None:
+        (s, c, sn, lx, ly), hits = _cast(g, d)
+        r, d_a = hits.range_m, hits.d_range_d_theta
+        d_ox, d_oy = hits.d_range_d_xy[:, 0], hits.d_range_d_xy[:, 1]
+    else:
+        s, c, sn, lx, ly, ux, uy, tx, ty = _beams(g, d)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            on_x = tx <= ty
+            r = np.where(on_x, tx, ty)
+            # Hit on a wall x = X: r = (X - ox) / ux; on a wall y = Y: r = (Y - oy) / uy.
+            inv = np.where(on_x, 1.0 / ux, 1.0 / uy)
+            d_a = np.where(on_x, r * uy / ux, -r * ux / uy)
+            d_ox = np.where(on_x, -inv, 0.0)
+            d_oy = np.where(on_x, 0.0, -inv)
     d_lx = d_ox * c + d_oy * sn
     d_ly = -d_ox * sn + d_oy * c
     d_psi = d_ox * (-sn * lx - c * ly) + d_oy * (c * lx - sn * ly) + d_a
@@ -201,8 +234,9 @@ def predict_with_jacobian(g: Geometry, d: TofData, lay: _Layout) -> tuple[np.nda
         J[m, lay.ia + k] = d_a[m]
     J[rows, lay.ilx + s] = d_lx
     J[rows, lay.ily + s] = d_ly
-    wall = np.where(on_x, np.where(ux > 0, 1, 0), np.where(uy > 0, 3, 2))
-    J[rows, lay.iw + wall] = inv
+    if lay.n_walls:
+        wall = np.where(on_x, np.where(ux > 0, 1, 0), np.where(uy > 0, 3, 2))
+        J[rows, lay.iw + wall] = inv
     J[rows, lay.io + d.log] = d_psi
     bad = ~np.isfinite(r) | (r <= 0)
     J[bad] = 0.0
@@ -212,12 +246,9 @@ def predict_with_jacobian(g: Geometry, d: TofData, lay: _Layout) -> tuple[np.nda
 
 def incidence_deg(g: Geometry, d: TofData) -> np.ndarray:
     """Angle between each beam and the normal of the wall it meets [deg]."""
-    s = d.sensor
-    psi = d.yaw + g.offsets_rad[d.log]
-    c, sn = np.cos(psi), np.sin(psi)
-    ox = d.x + c * g.lever_x_m[s] - sn * g.lever_y_m[s]
-    oy = d.y + sn * g.lever_x_m[s] + c * g.lever_y_m[s]
-    a = psi + g.angles_rad[s]
+    if g.segments is not None:
+        return np.degrees(np.arccos(np.clip(_cast(g, d)[1].cos_incidence, 0.0, 1.0)))
+    *_, ox, oy, a = _origins(g, d)
     ux, uy = np.cos(a), np.sin(a)
     x0, x1, y0, y1 = g.walls
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -233,11 +264,17 @@ def _robust_cost(r: np.ndarray, scale: float = LOSS_SCALE_M) -> float:
 
 
 def nominal_geometry(n_logs: int, settings: TofFitSettings, half_size: float | None = None) -> Geometry:
-    """Nominal angles, sensors at the centre, square arena, no heading offsets."""
+    """Nominal angles, sensors at the centre, no heading offsets; the mapped arena's walls, else a
+    square of half side ``half_size`` (default ``settings.nominal_half_size_m``)."""
     h = settings.nominal_half_size_m if half_size is None else half_size
     n = len(settings.streams)
-    return Geometry(np.radians(np.array(settings.nominal_angles_deg[:n], float)), np.zeros(n), np.zeros(n),
-                    (-h, h, -h, h), np.zeros(n_logs))
+    angles = np.radians(np.array(settings.nominal_angles_deg[:n], float))
+    if settings.walls:
+        seg = np.array(settings.walls, dtype=float).reshape(-1, 4)
+        xs, ys = seg[:, [0, 2]], seg[:, [1, 3]]
+        box = (float(xs.min()), float(xs.max()), float(ys.min()), float(ys.max()))
+        return Geometry(angles, np.zeros(n), np.zeros(n), box, np.zeros(n_logs), seg)
+    return Geometry(angles, np.zeros(n), np.zeros(n), (-h, h, -h, h), np.zeros(n_logs))
 
 
 def search_offsets(d: TofData, g: Geometry, settings: TofFitSettings, step_deg: float = 1.0) -> np.ndarray:
@@ -251,43 +288,49 @@ def search_offsets(d: TofData, g: Geometry, settings: TofFitSettings, step_deg: 
                        sub.t_row, sub.t_phys, sub.x, sub.y, sub.yaw)
         costs = []
         for off in grid:
-            gg = Geometry(g.angles_rad, g.lever_x_m, g.lever_y_m, g.walls, np.array([off]))
+            gg = replace(g, offsets_rad=np.array([off]))
             costs.append(_robust_cost(predict(gg, sub0) - sub0.range_m))
         k = int(np.argmin(costs))
         # Refine around the best grid point.
         fine = grid[k] + np.radians(np.arange(-step_deg, step_deg + 1e-9, 0.1))
-        fc = [_robust_cost(predict(Geometry(g.angles_rad, g.lever_x_m, g.lever_y_m, g.walls, np.array([o])), sub0)
-                           - sub0.range_m) for o in fine]
+        fc = [_robust_cost(predict(replace(g, offsets_rad=np.array([o])), sub0) - sub0.range_m) for o in fine]
         out[li] = fine[int(np.argmin(fc))]
     return out
 
 
 class _Layout:
-    """Packing of the fit's parameters into one vector."""
+    """Packing of the fit's parameters into one vector (the four rectangle walls only when they
+    are fitted: ``fixed`` holds a mapped arena's walls otherwise)."""
 
-    def __init__(self, n_sensors: int, n_logs: int, reference: int):
+    def __init__(self, n_sensors: int, n_logs: int, reference: int, fixed: Geometry | None = None):
         self.ns, self.nl, self.ref = n_sensors, n_logs, reference
+        self.fixed = fixed if fixed is not None and fixed.segments is not None else None
+        self.n_walls = 0 if self.fixed is not None else 4
         self.free_angles = [i for i in range(n_sensors) if i != reference]
         self.ia = 0
         self.ilx = len(self.free_angles)
         self.ily = self.ilx + n_sensors
         self.iw = self.ily + n_sensors
-        self.io = self.iw + 4
+        self.io = self.iw + self.n_walls
         self.n = self.io + n_logs
 
     def unpack(self, p: np.ndarray, nominal: np.ndarray) -> Geometry:
         ang = nominal.copy()
         ang[self.free_angles] = nominal[self.free_angles] + p[self.ia:self.ilx]
+        if self.fixed is not None:
+            return Geometry(ang, p[self.ilx:self.ily], p[self.ily:self.iw], self.fixed.walls, p[self.io:self.n],
+                            self.fixed.segments)
         return Geometry(ang, p[self.ilx:self.ily], p[self.ily:self.iw], tuple(float(v) for v in p[self.iw:self.io]),
                         p[self.io:self.n])
 
     def pack(self, g: Geometry, nominal: np.ndarray) -> np.ndarray:
+        walls = np.array(g.walls) if self.n_walls else np.zeros(0)
         return np.r_[g.angles_rad[self.free_angles] - nominal[self.free_angles], g.lever_x_m, g.lever_y_m,
-                     np.array(g.walls), g.offsets_rad]
+                     walls, g.offsets_rad]
 
     def names(self, streams: tuple[str, ...], logs: tuple[str, ...]) -> list[str]:
         return ([f"angle_{streams[i]}" for i in self.free_angles] + [f"lever_x_{s}" for s in streams]
-                + [f"lever_y_{s}" for s in streams] + ["x_min", "x_max", "y_min", "y_max"]
+                + [f"lever_y_{s}" for s in streams] + ["x_min", "x_max", "y_min", "y_max"][:self.n_walls]
                 + [f"offset_{n}" for n in logs])
 
 
@@ -301,21 +344,20 @@ def fit_geometry(d: TofData, settings: TofFitSettings = TofFitSettings(), start:
 
     ns, nl = len(settings.streams), len(d.log_names)
     nominal = np.radians(np.array(settings.nominal_angles_deg[:ns], float))
-    lay = _Layout(ns, nl, settings.reference_sensor)
     if start is None:
         g0 = nominal_geometry(nl, settings)
-        g0 = Geometry(g0.angles_rad, g0.lever_x_m, g0.lever_y_m, g0.walls, search_offsets(d, g0, settings))
+        g0 = replace(g0, offsets_rad=search_offsets(d, g0, settings))
     else:
         g0 = start
+    lay = _Layout(ns, nl, settings.reference_sensor, g0)
     p0 = lay.pack(g0, nominal)
     h, tol = settings.nominal_half_size_m, settings.wall_tolerance_m
     dang, lev = math.radians(settings.angle_tolerance_deg), settings.lever_bound_m
     dof = math.radians(settings.offset_bound_deg)
     off0 = g0.offsets_rad
-    lo = np.r_[np.full(len(lay.free_angles), -dang), np.full(2 * ns, -lev), [-h - tol, h - tol, -h - tol, h - tol],
-               off0 - dof]
-    hi = np.r_[np.full(len(lay.free_angles), dang), np.full(2 * ns, lev), [-h + tol, h + tol, -h + tol, h + tol],
-               off0 + dof]
+    walls_lo, walls_hi = [-h - tol, h - tol, -h - tol, h - tol], [-h + tol, h + tol, -h + tol, h + tol]
+    lo = np.r_[np.full(len(lay.free_angles), -dang), np.full(2 * ns, -lev), walls_lo[:lay.n_walls], off0 - dof]
+    hi = np.r_[np.full(len(lay.free_angles), dang), np.full(2 * ns, lev), walls_hi[:lay.n_walls], off0 + dof]
     p0 = np.clip(p0, lo + 1e-9, hi - 1e-9)
 
     cache: dict = {}
@@ -469,7 +511,8 @@ class TofCalibration:
                 "signal_table": list(self.signal_table),
                 "residuals_before": [s.to_dict() for s in self.before],
                 "residuals_after": [s.to_dict() for s in self.after],
-                "before_model": "walls at +-1.22 m, sensors at the centre at nominal angles, no heading offset",
+                "before_model": ("the mapped walls" if self.geometry.segments is not None else "walls at +-1.22 m")
+                + ", sensors at the centre at nominal angles, no heading offset",
                 "leave_one_log_out": self.loo, "conditioning": self.conditioning}
 
 
@@ -484,12 +527,12 @@ def _loo(d: TofData, g: Geometry, settings: TofFitSettings) -> dict:
     for li, name in enumerate(d.log_names):
         train = d.subset(d.log != li, reindex=True)
         keep = [k for k in range(len(d.log_names)) if k != li]
-        start = Geometry(g.angles_rad, g.lever_x_m, g.lever_y_m, g.walls, g.offsets_rad[keep])
+        start = replace(g, offsets_rad=g.offsets_rad[keep])
         gl, _, _, _ = fit_geometry(train, settings, start)
         test = d.subset(d.log == li, reindex=True)
 
         def fun(o: np.ndarray) -> np.ndarray:
-            r = predict(Geometry(gl.angles_rad, gl.lever_x_m, gl.lever_y_m, gl.walls, o), test) - test.range_m
+            r = predict(replace(gl, offsets_rad=o), test) - test.range_m
             return np.where(np.isfinite(r), r, 1.0)
 
         lim = math.radians(settings.offset_bound_deg)
@@ -534,7 +577,11 @@ def calibrate_tof(logs: list[SensorLog], settings: TofFitSettings = TofFitSettin
                               180.0 / math.pi))
     lx = tuple(est(lay.ilx + s, g.lever_x_m[s], "m") for s in range(ns))
     ly = tuple(est(lay.ily + s, g.lever_y_m[s], "m") for s in range(ns))
-    walls = tuple(est(lay.iw + k, g.walls[k], "m") for k in range(4))
+    if lay.n_walls:
+        walls = tuple(est(lay.iw + k, g.walls[k], "m") for k in range(4))
+    else:
+        walls = tuple(est(None, g.walls[k], "m", method="the mapped arena's bounding box (walls not fitted)")
+                      for k in range(4))
     offsets = tuple(est(lay.io + li, math.degrees(g.offsets_rad[li]), "deg", 180.0 / math.pi,
                         n=int(np.sum(d.log == li)), source=name) for li, name in enumerate(d.log_names))
     noise, bias, orate = [], [], []
@@ -565,7 +612,7 @@ def calibrate_tof(logs: list[SensorLog], settings: TofFitSettings = TofFitSettin
     return TofCalibration(tuple(settings.streams), tuple(angles), lx, ly, walls, offsets, tuple(noise), tuple(bias),
                           tuple(orate), noise_all, float(np.mean(np.abs(fin) > OUTLIER_M)), thr, tuple(table),
                           residual_stats(d, r_before), residual_stats(d, r_after), loo,
-                          _conditioning(angles, lx + ly, walls), g, d, r_before, r_after)
+                          _conditioning(angles, lx + ly, walls if lay.n_walls else ()), g, d, r_before, r_after)
 
 
 #: Largest standard errors of a geometry worth writing to a profile.
