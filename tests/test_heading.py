@@ -17,6 +17,7 @@ from arenaloc.arena import Arena
 from arenaloc.config import default_config
 from arenaloc.estimator import init
 from arenaloc.estimator.batch import localize, start_covariance
+from arenaloc.estimator.common import initial_covariance
 from arenaloc.estimator.state import FRAME_YAW, YAW
 from arenaloc.evaluation.metrics import (
     accuracy,
@@ -98,6 +99,37 @@ def test_a_blind_start_defines_its_frame_and_moves_its_uncertainty_to_the_frame_
     assert P[FRAME_YAW, FRAME_YAW] == pytest.approx(math.radians(2.0) ** 2)
     assert P[YAW, YAW] == pytest.approx(init.START_FRAME_YAW_STD_RAD**2)
     assert np.all(np.linalg.eigvalsh(P) > 0)
+
+
+def test_a_reinitialisation_knows_its_heading_as_a_start_does():
+    """A re-found pose gets the start's heading posterior from the ranges it was found from (one
+    latest reading per sensor: std noise_m each; n averaged still readings: noise_m / sqrt(n)),
+    not the fixed init.blind_yaw_std_deg; the covariance puts that std on the sensors' heading
+    yaw + frame_yaw and keeps the frame offset's own variance."""
+    config = default_config()
+    walls = Arena.from_config(config.arena).walls
+    pose = (0.3, -0.4, math.radians(25.0))
+    ranges = _exact_ranges(config, walls, *pose)
+    one = init.ranges_heading(config, walls, SENSORS, ranges, pose)
+    noise = np.array([s.noise_m for s in config.tof.sensors])
+    direct = init.heading_posterior(config, walls, SENSORS, ranges, noise, pose, math.radians(config.init.blind_yaw_std_deg))
+    assert one == direct
+    bound = _cramer_rao_yaw_std(config, walls, pose, noise)
+    assert one.std_rad == pytest.approx(bound, rel=0.3)
+    assert one.std_rad < 0.2 * math.radians(config.init.blind_yaw_std_deg)
+    many = init.ranges_heading(config, walls, SENSORS, ranges, pose, np.full(3, 16))
+    assert many.std_rad == pytest.approx(one.std_rad / 4, rel=0.15)
+
+    frame_var = math.radians(0.5) ** 2
+    P = init.reinitialised_covariance(config, one, frame_var)
+    sensors_heading = np.zeros(P.shape[0])
+    sensors_heading[[YAW, FRAME_YAW]] = 1.0
+    assert sensors_heading @ P @ sensors_heading == pytest.approx(one.std_rad**2)
+    assert P[FRAME_YAW, FRAME_YAW] == pytest.approx(frame_var)
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+    blind = initial_covariance(config, blind=True)
+    others = [k for k in range(P.shape[0]) if k not in (YAW, FRAME_YAW)]
+    assert np.array_equal(P[np.ix_(others, others)], blind[np.ix_(others, others)])
 
 
 def _truth(yaw_deg, dt_s=0.005):

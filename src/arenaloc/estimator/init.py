@@ -328,8 +328,26 @@ def start_heading(log: SensorLog, config: EstimatorConfig, pose: tuple[float, fl
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
                             f"in the first {config.init.offset_window_s:g} s")
+    return ranges_heading(config, walls, sensors, ranges, pose, counts)
+
+
+def ranges_heading(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
+                   pose: tuple[float, float, float], counts: np.ndarray | None = None) -> HeadingPosterior:
+    """:func:`heading_posterior` of ToF ranges taken at one pose, within ``+-init.blind_yaw_std_deg`` of
+    ``pose``'s heading (the sensors' heading, ``x[YAW] + x[FRAME_YAW]``).
+
+    ``ranges[k]`` is sensor ``sensors[k]``'s bias-corrected range, the mean of ``counts[k]``
+    readings (default one each), so its standard deviation is ``noise_m / sqrt(counts[k])``. The
+    start (:func:`start_heading`) and a re-initialisation after divergence
+    (:func:`reinitialised_covariance`) use the same posterior: a re-found heading is as well known
+    as a start's from the same readings. The window is local: it says how well the ranges fix the
+    heading near ``pose``, not which of several distant poses that fit them is right (that is the
+    pose search's choice).
+    """
     noise = np.array([config.tof.sensors[i].noise_m for i in sensors])
-    return heading_posterior(config, walls, sensors, ranges, noise / np.sqrt(counts), pose,
+    if counts is not None:
+        noise = noise / np.sqrt(np.asarray(counts, dtype=float))
+    return heading_posterior(config, walls, sensors, np.asarray(ranges, dtype=float), noise, pose,
                              math.radians(config.init.blind_yaw_std_deg))
 
 
@@ -352,6 +370,24 @@ def blind_start_covariance(config: EstimatorConfig, heading: HeadingPosterior) -
     P = initial_covariance(config, blind=True)
     P[YAW, YAW] = START_FRAME_YAW_STD_RAD**2
     P[FRAME_YAW, FRAME_YAW] = heading.std_rad**2
+    return P
+
+
+def reinitialised_covariance(config: EstimatorConfig, heading: HeadingPosterior, frame_yaw_var_rad2: float) -> np.ndarray:
+    """Covariance (10x10) of a filter re-initialised at a re-found pose whose sensors' heading is ``heading``.
+
+    The ranges fix the sensors' heading ``psi = yaw + frame_yaw`` to ``heading.std_rad``
+    (:func:`ranges_heading`); the frame offset keeps its variance ``frame_yaw_var_rad2`` (the
+    estimate's frame stays the one the start defined) and the filter's heading is
+    ``yaw = psi - frame_yaw``, so ``var(yaw) = std^2 + var(frame)`` and ``cov(yaw, frame) =
+    -var(frame)``: their sum keeps the ranges' uncertainty. The other states restart as at a
+    blind start (:func:`~arenaloc.estimator.common.initial_covariance`), replacing the fixed
+    ``init.blind_yaw_std_deg`` heading of a re-initialisation without a posterior.
+    """
+    P = initial_covariance(config, blind=True)
+    P[YAW, YAW] = heading.std_rad**2 + frame_yaw_var_rad2
+    P[FRAME_YAW, FRAME_YAW] = frame_yaw_var_rad2
+    P[YAW, FRAME_YAW] = P[FRAME_YAW, YAW] = -frame_yaw_var_rad2
     return P
 
 
