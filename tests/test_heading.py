@@ -23,6 +23,7 @@ from arenaloc.evaluation.metrics import (
     accuracy,
     aligned_yaw_error_deg,
     frame_offset_rad,
+    yaw_deviation_episodes,
     yaw_glitch_rows,
     yaw_jumps,
     yaw_nees_in_start_frame,
@@ -183,6 +184,25 @@ def test_the_time_offset_recovers_a_late_estimate():
     assert math.isnan(shift)
 
 
+def test_deviation_episodes_say_where_the_error_is_over_the_limit():
+    """Stretches over the limit after the start, apart by more than the gap, each with its signed
+    peak; rows in the first second and excluded rows do not count; none when the bar is met."""
+    t = np.arange(0, 10, 0.005)
+    a = np.zeros(t.size)
+    a[t < 0.5] = 3.0  # the start: not counted
+    a[(t >= 2.0) & (t < 2.2)] = -1.5
+    a[(t >= 2.25) & (t < 2.3)] = -1.2  # 50 ms later: the same stretch
+    a[np.argmin(np.abs(t - 2.1))] = -1.8
+    a[(t >= 6.0) & (t < 6.1)] = 1.3
+    glitch = (t >= 8.0) & (t < 8.05)
+    a[glitch] = 5.0
+    eps = yaw_deviation_episodes(a, t, 1.0, exclude=glitch)
+    assert [(round(e.start_s, 3), round(e.end_s, 3), round(e.peak_s, 3), e.peak_deg) for e in eps] == [
+        (2.0, 2.295, 2.1, -1.8), (6.0, 6.095, 6.0, 1.3)]
+    assert yaw_deviation_episodes(a, t, 2.0, exclude=glitch) == []
+    assert len(yaw_deviation_episodes(a, t, 2.0)) == 1  # the glitch, when not excluded
+
+
 def test_frame_offset_is_the_circular_mean():
     e = np.radians([179.0, -179.0, 178.0, -178.0, np.nan])
     assert abs(math.remainder(frame_offset_rad(e) - math.pi, 2 * math.pi)) < 1e-12
@@ -206,6 +226,7 @@ def test_aligned_yaw_figures_remove_a_constant_offset_only():
     a = accuracy(X, truth, P)
     assert a.yaw_aligned_rmse_deg == pytest.approx(np.sqrt(np.mean((bump - bump.mean()) ** 2)), abs=1e-3)
     assert a.yaw_aligned_max_deviation_deg == pytest.approx(1.0 - bump.mean(), abs=1e-3)
+    assert 3.0 < a.yaw_aligned_max_deviation_clean_at_s < 3.5  # where: inside the bump
     assert a.yaw_std_after_start_deg == pytest.approx(0.5)
     # In the start's frame the offset is the first second's, 7 deg: the NEES is the bump's alone.
     n = yaw_nees_in_start_frame(X, P, truth)

@@ -62,6 +62,7 @@ class Accuracy:
     yaw_aligned_max_deviation_clean_deg: float = float("nan")
     yaw_time_offset_s: float = float("nan")
     yaw_aligned_max_deviation_timed_deg: float = float("nan")
+    yaw_aligned_max_deviation_clean_at_s: float = float("nan")
 
     def to_dict(self) -> dict:
         """Plain dict."""
@@ -216,6 +217,52 @@ def yaw_time_offset_s(X_est: np.ndarray, truth: GroundTruth, exclude: np.ndarray
     return best[1], best[2]
 
 
+@dataclass(frozen=True)
+class DeviationEpisode:
+    """A stretch of rows whose frame-aligned yaw error exceeds a limit (see :func:`yaw_deviation_episodes`).
+
+    Attributes
+    ----------
+    start_s, end_s : float
+        Row times of its first and last row over the limit.
+    peak_s, peak_deg : float
+        Row time and value (signed) of its largest error.
+    """
+
+    start_s: float
+    end_s: float
+    peak_s: float
+    peak_deg: float
+
+
+def yaw_deviation_episodes(aligned_deg: np.ndarray, t_s: np.ndarray, limit_deg: float = 1.0,
+                           exclude: np.ndarray | None = None, start_s: float = AFTER_START_S,
+                           gap_s: float = 0.1) -> list[DeviationEpisode]:
+    """Where the frame-aligned yaw error (:func:`aligned_yaw_error_deg`) is over ``limit_deg``.
+
+    Rows from ``start_s`` after the first finite one on and not in ``exclude`` (e.g.
+    :func:`yaw_glitch_rows`) count; rows over the limit less than ``gap_s`` apart form one episode.
+    The bar "within 1 degree of the run's own offset at every moment after the first second" is
+    met exactly when this is empty; each episode's time says where to look.
+    """
+    a = np.asarray(aligned_deg, dtype=float)
+    t = np.asarray(t_s, dtype=float)
+    ok = np.isfinite(a)
+    if not ok.any():
+        return []
+    keep = ok & (t >= t[np.argmax(ok)] + start_s)
+    if exclude is not None:
+        keep &= ~exclude
+    idx = np.flatnonzero(keep & (np.abs(np.where(ok, a, 0.0)) > limit_deg))
+    if idx.size == 0:
+        return []
+    out = []
+    for run in np.split(idx, np.flatnonzero(np.diff(t[idx]) > gap_s) + 1):
+        k = run[np.argmax(np.abs(a[run]))]
+        out.append(DeviationEpisode(float(t[run[0]]), float(t[run[-1]]), float(t[k]), float(a[k])))
+    return out
+
+
 def _rms(a: np.ndarray) -> float:
     a = a[np.isfinite(a)]
     return float(np.sqrt(np.mean(a**2))) if a.size else float("nan")
@@ -238,6 +285,8 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth, P_est: np.ndarray | None = N
     step its own neighbours' rate does not explain), and
     ``yaw_aligned_max_deviation_timed_deg`` also reads the truth ``yaw_time_offset_s`` later
     (:func:`yaw_time_offset_s`, the constant time shift that fits best over the clean rows).
+    ``yaw_aligned_max_deviation_clean_at_s`` is the row time of the clean figure's maximum (where
+    to look; :func:`yaw_deviation_episodes` lists every stretch over a limit).
     """
     pe = position_error_m(X_est, truth)
     ye = yaw_error_deg(X_est, truth)
@@ -275,7 +324,17 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth, P_est: np.ndarray | None = N
         yaw_aligned_max_deviation_clean_deg=_max_abs(aligned[after & ~ygl]),
         yaw_time_offset_s=shift_s,
         yaw_aligned_max_deviation_timed_deg=_max_abs(timed[after & ~ygl]),
+        yaw_aligned_max_deviation_clean_at_s=_time_of_max_abs(aligned, after & ~ygl, t),
     )
+
+
+def _time_of_max_abs(a: np.ndarray, rows: np.ndarray, t_s: np.ndarray) -> float:
+    """Time of the largest finite ``|a|`` among ``rows`` (NaN if none)."""
+    keep = rows & np.isfinite(a)
+    if not keep.any():
+        return float("nan")
+    idx = np.flatnonzero(keep)
+    return float(t_s[idx[np.argmax(np.abs(a[idx]))]])
 
 
 def _max_abs(a: np.ndarray) -> float:
