@@ -1,6 +1,6 @@
 """Where the frame-aligned yaw deviates from the run's own offset by more than a limit, and whose it is.
 
-    PYTHONPATH=src python benchmarks/heading_deviation.py [--init blind] [--limit 1.0] [--window 1.0] [LOG ...]
+    PYTHONPATH=src python benchmarks/heading_deviation.py [--init blind] [--limit 1.0] [--window 1.0] [--config FILE] [LOG ...]
 
 For each real task log (default: the five in ../shared/data), runs ``localize`` and lists every
 stretch after the first second where the frame-aligned yaw error is over ``--limit`` degrees on
@@ -8,7 +8,7 @@ rows the motion capture's own heading does not glitch (:func:`arenaloc.evaluatio
 over :func:`~arenaloc.evaluation.metrics.yaw_glitch_rows`). Per stretch: its peak, the truth's yaw
 rate there, and a split of the error at the peak into
 
-* ``gyro``: the gyro alone, dead-reckoned (profile scale and bias) from the filter's heading
+* ``gyro``: the gyro alone, dead-reckoned (profile scale, bias and latency) from the filter's heading
   ``--window`` seconds before the peak, against the truth (what a filter that trusted its gyro
   completely over that window would show), and
 * ``updates``: the rest, what the filter's other updates (ToF, stillness, bias) did to its
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from arenaloc.calibration.gyro import integrated_rate
-from arenaloc.config import default_config
+from arenaloc.config import load_config
 from arenaloc.estimator.batch import localize
 from arenaloc.estimator.state import YAW
 from arenaloc.evaluation.metrics import aligned_yaw_error_deg, wrap_deg, yaw_deviation_episodes, yaw_glitch_rows
@@ -42,8 +42,9 @@ def main() -> None:
     ap.add_argument("--init", default="blind", help="start (default blind)")
     ap.add_argument("--limit", type=float, default=1.0, help="deviation limit [deg] (default 1)")
     ap.add_argument("--window", type=float, default=1.0, help="gyro dead-reckoning window [s] (default 1)")
+    ap.add_argument("--config", default=None, help="TOML file merged over the shipped robot profile")
     args = ap.parse_args()
-    config = default_config()
+    config = load_config(args.config)
     paths = [Path(p) for p in args.logs] or [default_data_dir() / f"{n}.mat" for n in TASK_LOGS]
     g = config.gyro
     print(f"init {args.init}, limit {args.limit:g} deg, gyro window {args.window:g} s")
@@ -58,7 +59,8 @@ def main() -> None:
         if not episodes:
             print(f"{log.name:8s} none over {args.limit:g} deg")
         tp, angle = integrated_rate(log, g.axis, g.sign, g.bias_radps / g.scale)
-        gyro_deg = np.degrees(g.scale * np.interp(log.physical_time(t), tp, angle))
+        # The gyro angle a reading later than its rate by gyro.latency_s gives at each row.
+        gyro_deg = np.degrees(g.scale * np.interp(log.physical_time(t) + g.latency_s, tp, angle))
         yaw_true = np.degrees(truth.yaw_rad())
         for e in episodes:
             k = int(np.searchsorted(t, e.peak_s))

@@ -24,6 +24,7 @@ from arenaloc.evaluation.metrics import (
     aligned_yaw_error_deg,
     frame_offset_rad,
     yaw_deviation_episodes,
+    yaw_error_deg,
     yaw_glitch_rows,
     yaw_jumps,
     yaw_nees_in_start_frame,
@@ -337,19 +338,37 @@ def test_the_gyro_lag_is_found_against_the_truth(lag_s):
     assert lag.std < 0.0005
 
 
-def test_gyro_readings_are_applied_when_measured():
-    """``gyro.latency_s`` moves the gyro's events that much earlier (not before the log's first
-    reading), and no other event."""
-    from arenaloc.estimator.batch import events_from_log
-    from arenaloc.estimator.state import GYRO
+def _with_gyro_latency(config, latency_s):
+    return config.model_copy(update={"gyro": config.gyro.model_copy(update={"latency_s": latency_s})})
+
+
+def test_a_late_gyro_is_modelled_in_its_update_and_every_reading_keeps_its_time():
+    """``gyro.latency_s = L``: a reading is the rate L before its time, so its update turns the
+    heading L times its change of the rate further (rules.late_rate_yaw_gain); the readings keep
+    their times (a live run, its recording and a batch run apply the same events). On a gyro late
+    by L the heading then tracks the truth as an on-time gyro's does."""
+    from arenaloc.estimator.batch import events_from_log, run_estimator
+    from arenaloc.estimator.filter import Estimator
+    from arenaloc.estimator.state import YAW_RATE
     from arenaloc.simulation import simulate
 
-    log = simulate("circuit", seed=1)
     config = default_config()
-    base, late = (config.model_copy(update={"gyro": config.gyro.model_copy(update={"latency_s": lat})})
-                  for lat in (0.0, 0.007))
-    a, b = events_from_log(log, base), events_from_log(log, late)
-    for kind in np.unique(a.kind):
-        ta, tb = a.t_s[a.kind == kind], b.t_s[b.kind == kind]
-        expected = np.maximum(ta - 0.007, a.t_s.min()) if kind == GYRO else ta  # none before the first reading
-        np.testing.assert_allclose(tb, expected, rtol=0, atol=1e-12)
+    late = _with_gyro_latency(config, 0.007)
+    on_time, lagged = Estimator(config, 0.0, (0.0, -0.9, 0.0)), Estimator(late, 0.0, (0.0, -0.9, 0.0))
+    for est in (on_time, lagged):
+        est.update_gyro(0.01, (0.5, 0.0, 0.0))
+    assert on_time.x[YAW_RATE] > 0.4 and lagged.x[YAW_RATE] == pytest.approx(on_time.x[YAW_RATE], abs=1e-15)
+    assert lagged.x[YAW] - on_time.x[YAW] == pytest.approx(0.007 * on_time.x[YAW_RATE], rel=1e-12)
+
+    log = simulate("circuit", seed=1)
+    a, b = events_from_log(log, config), events_from_log(log, late)
+    assert np.array_equal(a.t_s, b.t_s) and np.array_equal(a.kind, b.kind)
+
+    # A gyro 8 ms late, on rows of a 200 Hz log (another 2.4 ms on average): heading error RMSE.
+    lagged_log = _lagged_gyro_log(0.008)
+    exact = config.model_copy(update={"gyro": config.gyro.model_copy(update={"scale": 1.0, "bias_radps": 0.0})})
+    rmse = {}
+    for latency_s in (0.0, 0.0104):
+        est = run_estimator(lagged_log, _with_gyro_latency(exact, latency_s), np.zeros(3), covariance="none")
+        rmse[latency_s] = float(np.sqrt(np.mean(np.radians(yaw_error_deg(est.X, lagged_log.ground_truth)) ** 2)))
+    assert rmse[0.0104] < 0.05 * rmse[0.0], rmse  # measured: 0.010 deg against 0.46 deg

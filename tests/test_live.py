@@ -235,6 +235,24 @@ def test_every_source_gives_the_estimates_of_arenaloc_run(config, task1, kind):
     assert max_pose_difference(sink.records, est, rows_t, _distinct_reading_times(config, log)) <= 1e-9
 
 
+@needs_data
+def test_a_late_gyro_gives_the_estimates_of_arenaloc_run_live_too():
+    """gyro.latency_s is modelled in the gyro update, not by moving readings in time: a live run
+    of a log (every reading at its own time) gives `arenaloc run`'s estimates with it on too."""
+    from arenaloc.io import load_log
+
+    base = default_config()
+    late = base.model_copy(update={"gyro": base.gyro.model_copy(update={"latency_s": 0.0072})})
+    log = load_log(log_path("task1_1"))
+    est = localize(log, late, "gt")
+    sink = ListSink()
+    summary = run_live(ReplaySource(log_path("task1_1"), float("inf"), late), late, QUIET, [sink])
+    assert not summary.invalid and not summary.not_applied
+    assert max_pose_difference(sink.records, est, log.physical_time(log.t_s), _distinct_reading_times(late, log)) <= 1e-9
+    # ... and the latency is in use: the estimate differs from an on-time gyro's.
+    assert np.abs(est.X[:, 6] - localize(log, base, "gt").X[:, 6]).max() > 1e-4
+
+
 def _write_all(fd: int, data: bytes) -> None:
     view = memoryview(data)
     while view:

@@ -73,9 +73,10 @@ class GyroConfig(_Model):
     noise_radps: Std = Field(0.005, description="white noise of one reading [rad/s]")
     max_rate_radps: Annotated[float, Field(gt=0, le=100.0)] = Field(10.0, description="readings beyond this are rejected as faults [rad/s]")
     latency_s: Annotated[float, Field(ge=0, le=1.0)] = Field(
-        0.0, description="a reading is the rate this long before it appears in the log [s]; batch runs "
-                         "apply it at that earlier time (the shared robot: about 0.007, see "
-                         "arenaloc.calibration.timing.gyro_lag); live runs take reading times as given")
+        0.0, description="a reading is the rate this long before it appears in the log [s] (the shared "
+                         "robot: about 0.007, see arenaloc.calibration.timing.gyro_lag); modelled in the "
+                         "gyro update, readings keep their times, so batch, live and replays agree "
+                         "(arenaloc.estimator.rules.late_rate_yaw_gain)")
 
 
 class AccelConfig(_Model):

@@ -77,9 +77,9 @@ class Calibration:
         return 0.0
 
     def gyro_latency_s(self) -> float:
-        """Gyro latency the logs suggest (reported, not written to the profile: live runs and their
-        recordings take the readings' times as given, so a profile latency would part batch and
-        live estimates): the median of the per-log gyro lags
+        """Gyro latency the logs suggest (reported, not written to the profile: batch, live and
+        replays model it alike, but it moves the shared logs' --init gt positions by up to 0.2 mm
+        and is left to the user): the median of the per-log gyro lags
         (:func:`~arenaloc.calibration.timing.gyro_lag`; they differ between logs by more than
         their formal errors, so the median, not a weighted mean) when above :data:`MIN_LATENCY_S`,
         else 0."""

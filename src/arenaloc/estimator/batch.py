@@ -52,8 +52,8 @@ class Events:
 def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
     """Collect the reading events of every stream the estimator uses, in time order.
 
-    Gyro readings are placed ``config.gyro.latency_s`` before their time in the log, when they
-    were measured (but not before the log's first reading). A disabled magnetometer or ToF contributes no events: the filter would only record each of
+    Every reading keeps its time (a late gyro is modelled in its update, see
+    :func:`arenaloc.estimator.rules.late_rate_yaw_gain`). A disabled magnetometer or ToF contributes no events: the filter would only record each of
     its readings as ``disabled`` (the accelerometer's always count: they drive the stillness
     detector even when its updates are off).
     """
@@ -79,11 +79,6 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
         row += p[0].size
     if config.timing.use_sample_clock:
         t = log.physical_time(t)
-    # A late gyro (its digital filter and the poll into the log) is applied when it was measured:
-    # in a batch run the readings are all there, so this costs nothing but the look-ahead. None is
-    # moved before the log's first reading, where the run (and a live one) starts.
-    if t.size:
-        t = np.where(kind == GYRO, np.maximum(t - config.gyro.latency_s, t.min()), t)
     order_key = np.array([KIND_ORDER[k] for k in range(4)])[kind] * 8 + sensor
     order = np.lexsort((order_key, t))
     return Events(t[order], kind[order].astype(np.int64), sensor[order].astype(np.int64), values[order])

@@ -43,6 +43,7 @@ from ..arena import free_space_sides, inward_normals
 from ..config import EstimatorConfig
 from .models import ACCEL_H_INDEX, GYRO_H_INDEX, MAG_H_INDEX, TOF_H_INDEX, accel_axis, tof_range
 from .rules import (
+    late_rate_yaw_gain,
     counts_as_lost,
     feeds_health,
     health_nis,
@@ -119,6 +120,7 @@ PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
     ("gyro_scale", "gyro.scale"),
     ("gyro_noise_radps", "gyro.noise_radps"),
     ("gyro_max_radps", "gyro.max_rate_radps"),
+    ("gyro_latency_s", "gyro.latency_s"),
     ("accel_enabled", "accel.enabled"),
     ("accel_forward_axis", "accel.forward_axis"),
     ("accel_forward_sign", "accel.forward_sign"),
@@ -499,6 +501,18 @@ def joseph_update(x, P, u, kg, bh, index, h, hu, innovation, R):
         return False
     for i in range(N_FILTER):
         kg[i] = u[i] / S
+    gain_update(x, P, u, kg, bh, index, h, innovation, R)
+    return True
+
+
+@njit(cache=True, inline="always")
+def gain_update(x, P, u, kg, bh, index, h, innovation, R):
+    """The update of :func:`joseph_update` with the gain ``K = kg`` given (any gain, in place).
+
+    ``B = (I - K H) P = P - K u^T`` holds for any ``K``, so the Joseph form stays the covariance
+    of the error after the update ``x += K innovation`` even when ``K`` is not ``u / S``.
+    """
+    for i in range(N_FILTER):
         x[i] += kg[i] * innovation
     for i in range(N_FILTER):
         acc = 0.0
@@ -513,7 +527,6 @@ def joseph_update(x, P, u, kg, bh, index, h, hu, innovation, R):
             v = P[i, j] + (rki * kg[j] - 0.5 * (ki * bh[j] + kg[j] * wi))
             P[i, j] = v
             P[j, i] = v
-    return True
 
 
 @njit(cache=True)
@@ -581,7 +594,11 @@ def update_gyro(f, p, t, a, b, c, diag, n):
     mean = f.gyro_mean_radps if math.isfinite(f.gyro_mean_radps) else raw
     at_rest = abs(raw - mean) <= ZUPT_RATE_SIGMAS * p.gyro_noise_radps
     f.gyro_mean_radps = mean + GYRO_MEAN_WEIGHT * (raw - mean)
-    joseph_update(x, f.P, f.u, f.k, f.bh, GYRO_H_INDEX, (1.0, 1.0), hu, z - h, R)
+    kg = f.k
+    for i in range(N_FILTER):
+        kg[i] = f.u[i] / S
+    kg[YAW] += late_rate_yaw_gain(p.gyro_latency_s, kg[YAW_RATE])
+    gain_update(x, f.P, f.u, kg, f.bh, GYRO_H_INDEX, (1.0, 1.0), z - h, R)
     n = _record(diag, n, t, GYRO, 0, z, h, S, ACCEPTED)
     if is_still(p.still_enabled, p.still_window_s, t, f.t_motion_s):
         n = zero_motion_update(f, p, at_rest, t, diag, n)

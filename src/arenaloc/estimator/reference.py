@@ -47,6 +47,7 @@ from .state import (
     VY,
     X,
     Y,
+    YAW,
     YAW_RATE,
 )
 
@@ -198,12 +199,15 @@ class ReferenceEstimator:
         """Current estimate of the gyro bias [rad/s] (the ``gyro_bias`` state)."""
         return float(self.x[GYRO_BIAS])
 
-    def _scalar_update(self, innovation: float, H: np.ndarray, R: float) -> None:
+    def _scalar_update(self, innovation: float, H: np.ndarray, R: float, late_rate_s: float = 0.0) -> None:
+        """Joseph-form update; ``late_rate_s``: the reading is the yaw rate that long before its
+        time, so the heading's gain gains :func:`rules.late_rate_yaw_gain`."""
         PHt = self.P @ H
         S = float(H @ PHt) + R
         if not (math.isfinite(S) and S > 0.0 and math.isfinite(innovation)):
             return
         K = PHt / S
+        K[YAW] += rules.late_rate_yaw_gain(late_rate_s, float(K[YAW_RATE]))
         self.x = self.x + K * innovation
         IKH = np.eye(N_FILTER) - np.outer(K, H)
         P = IKH @ self.P @ IKH.T + R * np.outer(K, K)
@@ -243,7 +247,7 @@ class ReferenceEstimator:
         mean = self._gyro_mean if math.isfinite(self._gyro_mean) else raw
         at_rest = abs(raw - mean) <= ZUPT_RATE_SIGMAS * g.noise_radps
         self._gyro_mean = mean + GYRO_MEAN_WEIGHT * (raw - mean)
-        self._scalar_update(raw - h, H, R)
+        self._scalar_update(raw - h, H, R, g.latency_s)
         self._record(t_s, GYRO, 0, raw - bias, h - bias, S, ACCEPTED)
         if self.is_still(t_s):
             self._apply_zupt(t_s, at_rest)

@@ -35,6 +35,23 @@ def variance_ok(S):  # noqa: ANN001, ANN201 - compiled
 
 
 @njit(cache=True)
+def late_rate_yaw_gain(latency_s, rate_gain):  # noqa: ANN001, ANN201 - compiled
+    """Extra gain of the heading on a gyro reading that is the yaw rate ``latency_s`` before its time.
+
+    Between readings the filter turns its heading at its rate estimate, so by a reading's time
+    ``t`` it has turned at the old rate ``w_old`` over ``[t - L, t]``, where the body already
+    turned at the rate the reading reports. After the update has moved the rate to ``w_new``
+    (by ``K_rate * innovation``) the heading at ``t`` is ``L (w_new - w_old)`` further:
+    ``yaw(t) = yaw(t - L) + L w_new``, as if the reading had been applied at ``t - L``. So the
+    heading's gain gains ``L K_rate`` (:func:`arenaloc.estimator.kernels.gain_update` keeps the
+    Joseph covariance right for that gain). Every reading keeps its own time: batch, live and a
+    recording's replay apply it identically. The rest of the lag (ToF and accelerometer readings
+    within ``L`` before ``t`` saw the old rate) is second order: ``L`` times the rate change.
+    """
+    return latency_s * rate_gain
+
+
+@njit(cache=True)
 def tof_reading_reason(range_m, z_m, signal_kcps, status, status_ok, min_range_m, max_range_m,  # noqa: ANN001, ANN201
                        min_signal_kcps, yaw_rate_radps, max_yaw_rate_radps):
     """Why a ToF reading is not used before any model is evaluated (``ACCEPTED`` if it may be).
