@@ -144,7 +144,9 @@ def simulate(scenario: str, seed: int = 0, duration_s: float | None = None, **op
         Fields of :class:`~arenaloc.simulation.sensors.SensorModel` (e.g.
         ``wall_holes=EXAMPLE_HOLES``, ``gt_glitches=True``, ``imu_packet_loss=0``), options of the
         scenario's trajectory generator (e.g. ``laps=2`` for ``straight``), or ``model=`` a whole
-        SensorModel to start from.
+        SensorModel to start from. A scenario's own sensor settings
+        (:attr:`Scenario.sensor_options`, e.g. ``vibrating_stop``'s vibration and wall hole) apply
+        first; options override them.
 
     Returns
     -------
