@@ -137,8 +137,11 @@ class Estimator:
     last : Diagnostic or None
         What the last call did (the last of its updates when it made several).
     health_events : tuple of Diagnostic
-        The health events (``diverging``, ``converged``, ``re-initialised``) the last call
-        caused, usually none; see also :attr:`diverging` and :attr:`mean_nis`.
+        The health events (``diverging``, ``converged``, ``re-initialised``, ``relocalization
+        ambiguous``) the last call caused, usually none; see also :attr:`diverging` and :attr:`mean_nis`.
+    relocalizations : list of Relocalization
+        Every relocalization a diverging filter ran, in order (:func:`arenaloc.estimator.health.relocalize`:
+        what it found and did). A search takes 0.3-2 s of Python; the reading that asked is that late.
 
     Readings are applied in the order given; one whose time is before :attr:`t_s` is not applied
     and its diagnostic says ``out of order`` (apply it by :meth:`restore`-ing a snapshot taken
@@ -232,8 +235,8 @@ class Estimator:
 
     @property
     def health_events(self) -> tuple[Diagnostic, ...]:
-        """The health events (``diverging``, ``converged``, ``re-initialised``, ``covariance
-        repaired``) the last call caused, usually none."""
+        """The health events (``diverging``, ``converged``, ``re-initialised``, ``relocalization
+        ambiguous``, ``covariance repaired``) the last call caused, usually none."""
         d = self._diag
         return tuple(Diagnostic(float(d[i, 0]), HEALTH, 0, float(d[i, 3]), np.nan, np.nan, int(d[i, 6]))
                      for i in range(self._own_row() + 1, self._n))
