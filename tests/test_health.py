@@ -347,3 +347,22 @@ def test_the_smoother_smooths_each_side_of_a_relocalization(asymmetric_tour):
     smoothed_err = position_error_m(smoothed.X, log.ground_truth)[after]
     assert np.sqrt(np.mean(filtered_err**2)) < 0.03, np.sqrt(np.mean(filtered_err**2))
     assert np.sqrt(np.mean(smoothed_err**2)) <= np.sqrt(np.mean(filtered_err**2))
+
+
+def test_run_json_lists_the_relocalizations(asymmetric_tour, tmp_path):
+    """A diverging run's searches are in its --json (time on the row clock, outcome, hypotheses) and warned about."""
+    from arenaloc.io.simulink import write_plain_mat
+    from arenaloc.pipeline import RunOptions, run_log
+
+    config, log = asymmetric_tour
+    x = np.zeros(10)
+    x[X], x[Y], x[YAW] = pose_from_truth(log)
+    kidnap_state(x, np.eye(10), (0.0, 0.0))
+    from arenaloc.estimator.start import Start
+
+    path = write_plain_mat(log, tmp_path / "l_tour.mat")
+    result = run_log(path, RunOptions(config, start=Start.pose(float(x[X]), float(x[Y]), float(x[YAW]))))
+    searches = result.to_dict()["relocalizations"]
+    assert searches and searches[-1]["outcome"] == "relocalized", searches
+    assert all(log.t_s[0] <= r["t_s"] <= log.t_s[-1] and r["hypotheses"] for r in searches)
+    assert any(w.startswith("relocalization at") for w in result.warnings), result.warnings

@@ -225,7 +225,9 @@ class RunResult:
         """The JSON contract of ``run --json``: the keys ``run`` has always printed, in that order, then
         ``consistency_flags``, then ``smoothed`` (``run --smooth`` only, :meth:`SmoothedFigures.to_dict`),
         then ``global_start`` (``--init global`` only: ``ambiguous``, ``reason`` and the ``hypotheses``,
-        :meth:`~arenaloc.estimator.globalloc.GlobalStart.to_dict`);
+        :meth:`~arenaloc.estimator.globalloc.GlobalStart.to_dict`), then ``relocalizations`` (only
+        when the filter diverged and searched: each search's time, outcome, hypotheses,
+        :meth:`~arenaloc.estimator.health.Relocalization.to_dict`);
         a failed log is ``{"log", "path", "error", "internal"}``."""
         if self.error is not None:
             return {"log": self.log, "path": self.path, "error": self.error, "internal": self.internal}
@@ -233,8 +235,7 @@ class RunResult:
                                "runtime_s": self.runtime_s, "init": self.init,
                                "frame_yaw_offset_deg": self.frame_yaw_offset_deg,
                                "divergence": [dict(e) for e in self.divergence],
-                               "covariance_repairs": self.covariance_repairs,
-                               "relocalizations": [dict(r) for r in self.relocalizations]}
+                               "covariance_repairs": self.covariance_repairs}
         if self.accuracy is not None:
             out.update(self.accuracy.to_dict())
         out["wall_time_s"] = self.wall_time_s
@@ -243,6 +244,8 @@ class RunResult:
             out["smoothed"] = self.smoothed.to_dict()
         if self.global_start is not None:
             out["global_start"] = self.global_start.to_dict()
+        if self.relocalizations:
+            out["relocalizations"] = [dict(r) for r in self.relocalizations]
         return out
 
     def health_warnings(self) -> list[str]:
