@@ -149,7 +149,8 @@ class Stream:
 
     def readings(self) -> tuple[np.ndarray, np.ndarray]:
         """Times and values of the true readings only."""
-        return self.t_s[self.is_reading], self.values[self.is_reading]
+        # compress, not a boolean index: several times faster on the (N, k) values.
+        return self.t_s.compress(self.is_reading), self.values.compress(self.is_reading, axis=0)
 
     @classmethod
     def from_hold(cls, name: str, t_s: np.ndarray, values: np.ndarray) -> Stream:

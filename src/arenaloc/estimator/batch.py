@@ -69,9 +69,13 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
         if stream is not None:
             t, v = stream.readings()
             parts.append((t, TOF, index, v))
+    # Parts in their order at equal times: a stable sort on time alone then orders ties as
+    # order_key does, and merges the already sorted streams in a fraction of a two-key lexsort.
+    parts.sort(key=lambda part: order_key(part[1], part[2]))
     t = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0)
-    kind = np.concatenate([np.full(p[0].size, p[1]) for p in parts]) if parts else np.zeros(0, int)
-    sensor = np.concatenate([np.full(p[0].size, p[2]) for p in parts]) if parts else np.zeros(0, int)
+    sizes = [p[0].size for p in parts]
+    kind = np.repeat(np.array([p[1] for p in parts], dtype=np.int64), sizes)
+    sensor = np.repeat(np.array([p[2] for p in parts], dtype=np.int64), sizes)
     values = np.full((t.size, 4), np.nan)
     row = 0
     for p in parts:
@@ -84,9 +88,9 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
     # moved before the log's first reading, where the run (and a live one) starts.
     if t.size:
         t = np.where(kind == GYRO, np.maximum(t - config.gyro.latency_s, t.min()), t)
-    order_key = np.array([KIND_ORDER[k] for k in range(4)])[kind] * 8 + sensor
-    order = np.lexsort((order_key, t))
-    return Events(t[order], kind[order].astype(np.int64), sensor[order].astype(np.int64), values[order])
+    order = np.argsort(t, kind="stable")
+    # take, not fancy indexing: a quarter of the time for the (M, 4) values.
+    return Events(t.take(order), kind.take(order), sensor.take(order), values.take(order, axis=0))
 
 
 def apply_event(est: Estimator | ReferenceEstimator, events: Events, j: int) -> None:

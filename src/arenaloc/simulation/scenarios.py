@@ -51,7 +51,7 @@ class Scenario:
 #: The scenarios by name (read-only).
 SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
     s.name: s for s in (
-        Scenario("circuit", "task 2: a loop around the arena, 90-degree turns, varying speed (~45 s)",
+        Scenario("circuit", "task 2: loops around the arena, 90-degree turns, varying speed (~45 s a loop)",
                  trajectories.circuit),
         Scenario("straight", "task 1: straight backwards along y from the south wall and back, with stops (~15 s)",
                  trajectories.straight),

@@ -403,8 +403,13 @@ def straight(rng: np.random.Generator, duration_s: float | None = None, laps: in
     return _checked(plan.knots(duration_s, "straight"), limits, "straight")
 
 
+#: Length of one circuit lap at its natural pace [s]: a longer circuit drives more laps (see
+#: :func:`circuit`) rather than one lap slowed down.
+CIRCUIT_LAP_S = 45.0
+
+
 def circuit(rng: np.random.Generator, duration_s: float | None = None, half_size_m: float = 0.75,
-            limits: Limits = Limits()) -> Trajectory:
+            limits: Limits = Limits(), laps: int | None = None) -> Trajectory:
     """Task 2: a loop around the arena with 90-degree turns on the spot and varying speed.
 
     From the start near the south wall (facing it) the robot turns to face east, drives to the
@@ -418,13 +423,21 @@ def circuit(rng: np.random.Generator, duration_s: float | None = None, half_size
     rng : numpy.random.Generator
         Source of speeds, pauses and small corner offsets.
     duration_s : float, optional
-        Total length [s]; moves and pauses are time-scaled to fill it (about 45 s when not given;
-        shorter than the limits allow raises :class:`~arenaloc.errors.ArenalocError`).
+        Total length [s]; moves and pauses are time-scaled to fill it (about 45 s per lap when
+        not given; shorter than the limits allow raises :class:`~arenaloc.errors.ArenalocError`).
     half_size_m : float
         Half the side of the loop [m] (the south leg runs along the start's y).
     limits : Limits
         Motion limits.
+    laps : int, optional
+        Loops around the arena, one after the other. By default one per :data:`CIRCUIT_LAP_S` of
+        ``duration_s`` (at least one): a 1 h circuit is 80 laps at the real runs' pace, not one
+        lap stretched to turns of 0.02 rad/s that no gyro tells from standing still.
     """
+    if laps is None:
+        laps = 1 if duration_s is None else max(1, round(duration_s / CIRCUIT_LAP_S))
+    if laps < 1:
+        raise ArenalocError(f"circuit: laps must be at least 1, got {laps}")
     x0, y0, yaw0 = _start_pose(rng, jitter=True)
     h = min(half_size_m, limits.reach_m - 0.05)
 
@@ -442,15 +455,19 @@ def circuit(rng: np.random.Generator, duration_s: float | None = None, half_size
 
     q = math.pi / 2
     p = _Plan((x0, y0, yaw0), limits).then_hold(2.0, scalable=False)
-    p = pause(p.then_move(yaw=yaw0 + q, yaw_rate_radps=turn()))            # face east
-    p = pause(p.then_move(x=corner(), speed_mps=leg()))                      # forward, east
-    p = pause(p.then_move(yaw=yaw0 + 2 * q, yaw_rate_radps=turn()))         # face north
-    p = pause(p.then_move(y=corner(), speed_mps=leg()))                      # forward, north
-    p = pause(p.then_move(x=-corner(), speed_mps=leg()))                     # strafe left, west
-    p = pause(p.then_move(yaw=yaw0 + 3 * q, yaw_rate_radps=turn()))         # face west
-    p = pause(p.then_move(y=y0 + rng.uniform(-0.02, 0.05), speed_mps=leg()))  # strafe left, south
-    p = pause(p.then_move(x=x0 + rng.uniform(-0.05, 0.05), speed_mps=leg()))  # backwards, east
-    p = p.then_move(yaw=yaw0 + 4 * q, yaw_rate_radps=turn())                 # face the south wall
+    for lap in range(laps):
+        yaw = yaw0 + 4 * q * lap  # the heading at the lap's start: each lap turns once around
+        if lap > 0:
+            p = pause(p)
+        p = pause(p.then_move(yaw=yaw + q, yaw_rate_radps=turn()))            # face east
+        p = pause(p.then_move(x=corner(), speed_mps=leg()))                     # forward, east
+        p = pause(p.then_move(yaw=yaw + 2 * q, yaw_rate_radps=turn()))        # face north
+        p = pause(p.then_move(y=corner(), speed_mps=leg()))                     # forward, north
+        p = pause(p.then_move(x=-corner(), speed_mps=leg()))                    # strafe left, west
+        p = pause(p.then_move(yaw=yaw + 3 * q, yaw_rate_radps=turn()))        # face west
+        p = pause(p.then_move(y=y0 + rng.uniform(-0.02, 0.05), speed_mps=leg()))  # strafe left, south
+        p = pause(p.then_move(x=x0 + rng.uniform(-0.05, 0.05), speed_mps=leg()))  # backwards, east
+        p = p.then_move(yaw=yaw + 4 * q, yaw_rate_radps=turn())                # face the south wall
     p = p.then_hold(2.0, scalable=False)
     return _checked(p.knots(duration_s, "circuit"), limits, "circuit")
 
