@@ -423,3 +423,21 @@ def test_filter_recovers_a_motion_capture_frame_offset(offset_deg):
     assert a.position_rmse_m <= 0.02 and a.yaw_rmse_deg <= 1.0
     # The estimate's frame is the truth's; the sensors' frame is offset by minus the truth's offset.
     assert abs(math.remainder(math.degrees(est.frame_yaw_offset_rad) + offset_deg, 360.0)) < 1.0
+
+
+def test_long_circuit_drives_more_laps_at_the_real_pace():
+    """A circuit much longer than one lap repeats the lap (each turning once around) instead of
+    stretching one lap: its turns keep the real runs' rates, which the stillness detector and
+    gyro tell from standing still."""
+    from arenaloc.simulation.scenarios import trajectory
+    from arenaloc.simulation.trajectories import CIRCUIT_LAP_S
+
+    one = trajectory("circuit", seed=0)
+    three = trajectory("circuit", seed=0, duration_s=3 * CIRCUIT_LAP_S)
+    for traj, laps in ((one, 1), (three, 3)):
+        assert traj.yaw[-1] - traj.yaw[0] == pytest.approx(laps * 2 * math.pi, abs=0.01)
+    # A single lap stretched to 3x its length would turn 3x slower.
+    assert np.max(np.abs(three.yaw_rate)) > 0.5 * np.max(np.abs(one.yaw_rate))
+    assert three.duration_s == pytest.approx(3 * CIRCUIT_LAP_S, abs=0.01)
+    with pytest.raises(ArenalocError, match="laps"):
+        trajectory("circuit", seed=0, laps=0)
