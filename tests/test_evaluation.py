@@ -135,6 +135,33 @@ def test_estimate_mat_round_trip(tmp_path):
         np.testing.assert_array_equal(back.diagnostics[k], v)
 
 
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_estimate_mat_is_the_file_scipy_writes(tmp_path, symmetric):
+    """P_Est appended from the estimate's own buffer (no copy) is byte for byte the variable
+    scipy.io.savemat writes; a covariance that is not exactly symmetric goes through scipy."""
+    import dataclasses
+
+    import scipy.io
+
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(50, 8, 8))
+    P = A @ A.transpose(0, 2, 1)
+    if not symmetric:
+        P[7, 0, 1] += 1e-12
+    est = dataclasses.replace(_estimate(), P=P)
+    path = write_estimate_mat(est, tmp_path / "demo_estimated.mat")
+    ours = path.read_bytes()
+    # The same variables, all through scipy (P_Est last, as write_estimate_mat orders them).
+    m = scipy.io.loadmat(path)
+    np.testing.assert_array_equal(m["P_Est"], np.transpose(P, (1, 2, 0)))
+    assert list(k for k in m if not k.startswith("__"))[-1] == "P_Est"
+    data = {k: v for k, v in m.items() if not k.startswith("__")}
+    scipy.io.savemat(tmp_path / "scipy.mat", data)
+    theirs = (tmp_path / "scipy.mat").read_bytes()
+    assert len(ours) == len(theirs)
+    assert ours[116:] == theirs[116:]  # all but the header text, which holds the time of writing
+
+
 @needs_data
 def test_evaluation_of_a_real_run(real_logs):
     from arenaloc.config import default_config

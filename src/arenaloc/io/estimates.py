@@ -57,11 +57,62 @@ def write_estimate_mat(est: Estimate, path: str | Path, compress: bool = False) 
         data["frame_yaw_rad"] = est.frame_yaw_rad[:, None]
     # Per-reading diagnostics, so that `arenaloc report` can rebuild every figure from the file.
     data["diagnostics"] = {k: np.asarray(v, dtype=float)[:, None] for k, v in est.diagnostics.items()}
+    P_rows = None
     if est.P is not None and est.P.ndim == 3:
-        data["P_Est"] = np.transpose(est.P, (1, 2, 0))
+        P_rows = _symmetric_rows(est.P) if not compress else None
+        if P_rows is None:
+            data["P_Est"] = np.transpose(est.P, (1, 2, 0))
     elif est.P is not None:
         data["P_diag"] = est.P
-    return write_atomic(path, lambda tmp: scipy.io.savemat(tmp, data, do_compression=compress))
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:
+            scipy.io.savemat(fh, data, do_compression=compress)
+            if P_rows is not None:
+                _append_mat_double(fh, "P_Est", P_rows, (len(STATE_NAMES), len(STATE_NAMES), P_rows.shape[0]))
+
+    return write_atomic(path, write)
+
+
+#: MAT-file level 5 codes (MathWorks, "MAT-File Format", R2024a, ch. 1: data types and array classes).
+_MI_INT8, _MI_INT32, _MI_UINT32, _MI_DOUBLE, _MI_MATRIX, _MX_DOUBLE_CLASS = 1, 5, 6, 9, 14, 6
+
+
+def _symmetric_rows(P: np.ndarray) -> np.ndarray | None:
+    """``P`` (N, 8, 8) when its bytes already are ``P_Est`` (8 x 8 x N) in MATLAB's column-major
+    order: C-contiguous, native doubles, every block symmetric (the filter mirrors each one, so
+    ``P[n, j, i]`` is ``P[n, i, j]`` bit for bit). None otherwise."""
+    if not (P.flags.c_contiguous and P.dtype == np.float64 and P.dtype.isnative):
+        return None
+    step = 8192  # blocks at a time: the check needs no copy of a 1 h log's 360 MB
+    for i in range(0, P.shape[0], step):
+        block = P[i:i + step]
+        if not np.array_equal(block, block.transpose(0, 2, 1)):
+            return None
+    return P
+
+
+def _append_mat_double(fh, name: str, values: np.ndarray, shape: tuple[int, ...]) -> None:  # noqa: ANN001
+    """Append a real double matrix variable ``name`` of ``shape`` to an uncompressed MAT v5 file
+    open at its end, its data the C-contiguous buffer ``values`` (``shape``'s column-major order).
+
+    ``scipy.io.savemat`` copies every array it writes (``tobytes``): for a 1 h log's ``P_Est``
+    that is 360 MB more at the peak and a second pass over it. Element layout as MathWorks'
+    "MAT-File Format" (ch. 1, miMATRIX): array flags, dimensions, name, real part, each a tagged
+    sub-element padded to 8 bytes; ``scipy.io.loadmat`` and MATLAB read it as any other variable.
+    """
+    def element(mtype: int, payload: bytes) -> bytes:
+        return np.array([mtype, len(payload)], "<u4").tobytes() + payload + b"\0" * (-len(payload) % 8)
+
+    nbytes = values.nbytes
+    head = (element(_MI_UINT32, np.array([_MX_DOUBLE_CLASS, 0], "<u4").tobytes())
+            + element(_MI_INT32, np.array(shape, "<i4").tobytes())
+            + element(_MI_INT8, name.encode("ascii"))
+            + np.array([_MI_DOUBLE, nbytes], "<u4").tobytes())
+    if len(head) + nbytes >= 2 ** 32:
+        raise ValueError(f"{name} is {nbytes / 1e9:.3g} GB: too large for a MAT v5 file (4 GB per variable)")
+    fh.write(np.array([_MI_MATRIX, len(head) + nbytes], "<u4").tobytes() + head)
+    fh.write(memoryview(values).cast("B"))
 
 
 def read_estimate_mat(path: str | Path) -> Estimate:
