@@ -266,10 +266,12 @@ def _output_buffers(n: int, mode: int) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 def _diagnostics_buffer(kind: np.ndarray) -> np.ndarray:
-    """Room for the diagnostic rows a run of these readings usually writes: one per reading and one
-    more per accelerometer reading (two axes); :func:`_drive` grows it when still rows, health
-    events or repairs need more."""
-    return np.empty((int(kind.size + np.count_nonzero(kind == ACCEL)) + 4 * kernels.DIAG_HEADROOM, 7))
+    """Room for the diagnostic rows a run of these readings writes but for rare health events and
+    repairs: one per reading, one more per accelerometer reading (two axes) and per gyro reading
+    (a still row); :func:`_drive` grows it when those need more. Rows never written cost no
+    memory (the pages are not touched), where growing would copy the table."""
+    return np.empty((int(kind.size + np.count_nonzero(kind == ACCEL) + np.count_nonzero(kind == GYRO))
+                     + 4 * kernels.DIAG_HEADROOM, 7))
 
 
 def _drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, values: np.ndarray,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TextIO
 
@@ -218,19 +218,25 @@ def save_rows(fh: TextIO, rows: np.ndarray, fmt: str, delimiter: str, header: st
         fh.write((line * len(block)) % tuple(block.ravel().tolist()))
 
 
-def _write_rows_atomic(path: str | Path, rows: np.ndarray, fmt: str, delimiter: str,
+def _write_rows_atomic(path: str | Path, n: int, rows_of: Callable[[slice], np.ndarray], fmt: str, delimiter: str,
                        header: str | None = None) -> Path:
+    """Write ``n`` rows as text (:func:`save_rows`), built a block at a time by ``rows_of(rows slice)``:
+    a 1 h estimate's 17 columns are never all in memory at once as a second table."""
     def write(tmp: Path) -> None:
         with open(tmp, "w") as fh:
-            save_rows(fh, rows, fmt, delimiter, header)
+            if header is not None:
+                fh.write(header + "\n")
+            for i in range(0, n, _ROWS_PER_BLOCK):
+                save_rows(fh, rows_of(slice(i, i + _ROWS_PER_BLOCK)), fmt, delimiter)
 
     return write_atomic(path, write)
 
 
 def write_estimate_csv(est: Estimate, path: str | Path) -> Path:
     """One row per timebase row: time, the 8 states, and the standard deviation of each."""
-    return _write_rows_atomic(path, estimate_csv_rows(est.t_s, est.X, est.P), "%.9g", ",",
-                              header=estimate_csv_header(est.P is not None))
+    return _write_rows_atomic(path, est.t_s.size,
+                              lambda s: estimate_csv_rows(est.t_s[s], est.X[s], None if est.P is None else est.P[s]),
+                              "%.9g", ",", header=estimate_csv_header(est.P is not None))
 
 
 def tum_rows(t_s: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -260,7 +266,8 @@ def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
     """Write :func:`groundtruth_tum_rows` as a TUM file (``<log>_groundtruth.tum``); None when the log has no ground truth."""
     if log.ground_truth is None:
         return None
-    return _write_rows_atomic(path, groundtruth_tum_rows(log), "%.9f", " ")
+    rows = groundtruth_tum_rows(log)
+    return _write_rows_atomic(path, len(rows), rows.__getitem__, "%.9f", " ")
 
 
 def estimate_csv_header(with_std: bool) -> str:
@@ -279,4 +286,4 @@ def estimate_csv_rows(t_s: np.ndarray, states: np.ndarray, P: np.ndarray | None)
 
 def write_tum(est: Estimate, path: str | Path) -> Path:
     """TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` per row (z = 0, rotation about z)."""
-    return _write_rows_atomic(path, tum_rows(est.t_s, est.X), "%.9f", " ")
+    return _write_rows_atomic(path, est.t_s.size, lambda s: tum_rows(est.t_s[s], est.X[s]), "%.9f", " ")
