@@ -386,8 +386,12 @@ def nees(X_est: np.ndarray, P_est: np.ndarray, truth: GroundTruth) -> np.ndarray
                          wrap_rad(X_est[:, YAW] - truth.yaw_rad())])
     ok = np.all(np.isfinite(e), axis=1)
     idx = np.ix_([X, Y, YAW], [X, Y, YAW])
-    P3 = P_est[:, idx[0], idx[1]][ok]
-    out[ok] = np.einsum("ni,ni->n", e[ok], np.linalg.solve(P3, e[ok][:, :, None])[:, :, 0])
+    step = 65536  # rows at a time: a 1 h log's 3 x 3 blocks and solve's copies stay a few MB
+    for i in range(0, X_est.shape[0], step):
+        rows = np.flatnonzero(ok[i:i + step]) + i
+        ei = e[rows]
+        out[rows] = np.einsum("ni,ni->n", ei, np.linalg.solve(P_est[rows[:, None, None], idx[0], idx[1]],
+                                                               ei[:, :, None])[:, :, 0])
     return out
 
 
@@ -472,7 +476,8 @@ def sensor_name(kind: int, sensor: int) -> str:
 def sensor_stats(diagnostics: dict[str, np.ndarray]) -> list[SensorStats]:
     """Per-sensor counts by reason and NIS of the accepted updates."""
     keep = diagnostics["kind"] != HEALTH  # health events are not readings (see divergence_episodes)
-    diagnostics = {k: v[keep] for k, v in diagnostics.items()}
+    if not keep.all():  # copied only when there are some: a 1 h log's diagnostics are 70 MB
+        diagnostics = {k: v[keep] for k, v in diagnostics.items()}
     kind, sensor, reason = diagnostics["kind"], diagnostics["sensor"], diagnostics["reason"]
     # Name each distinct (kind, sensor) once, not each of a 1 h log's million readings.
     sensor_of_kind = np.where(kind == TOF, sensor, 0).astype(np.int64)

@@ -253,21 +253,26 @@ def groundtruth_tum_rows(log: SensorLog) -> np.ndarray:
     Projected as the estimate is (z = 0, rotation about z by the ground-truth yaw), on the log's
     row time, so ``evo_ape tum <log>_groundtruth.tum <log>_estimated.tum`` compares like with like.
     """
-    gt = log.ground_truth
-    if gt is None:
+    if log.ground_truth is None:
         return np.zeros((0, 8))
+    return tum_rows(*_groundtruth_plane(log))
+
+
+def _groundtruth_plane(log: SensorLog) -> tuple[np.ndarray, np.ndarray]:
+    """Row times and states (x, y, yaw set; the rest 0) of the ground truth's valid rows."""
+    gt = log.ground_truth
     ok = gt.valid_position() & gt.valid_quaternion()
     states = np.zeros((int(ok.sum()), YAW + 1))
     states[:, X], states[:, Y], states[:, YAW] = gt.position_m[ok, 0], gt.position_m[ok, 1], gt.yaw_rad()[ok]
-    return tum_rows(log.t_s[ok], states)
+    return log.t_s[ok], states
 
 
 def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
     """Write :func:`groundtruth_tum_rows` as a TUM file (``<log>_groundtruth.tum``); None when the log has no ground truth."""
     if log.ground_truth is None:
         return None
-    rows = groundtruth_tum_rows(log)
-    return _write_rows_atomic(path, len(rows), rows.__getitem__, "%.9f", " ")
+    t_s, states = _groundtruth_plane(log)
+    return _write_rows_atomic(path, t_s.size, lambda s: tum_rows(t_s[s], states[s]), "%.9f", " ")
 
 
 def estimate_csv_header(with_std: bool) -> str:
