@@ -230,9 +230,9 @@ def memory_dtype(n_tof: int) -> np.dtype:
         ("mean_nis", np.float64), ("t_nis_high_s", np.float64), ("diverging", np.float64),
         ("reinit_requested", np.float64), ("reinit_next_s", np.float64),
         ("last_tof", np.float64, (n_tof, 2)),  # latest valid range of each ToF sensor and its time
-        # Scratch: P H^T, the gain, B H^T; a predicted state and covariance block for outputs.
+        # Scratch: P H^T, the gain, B H^T; a predicted state for outputs.
         ("u", np.float64, (N_FILTER,)), ("k", np.float64, (N_FILTER,)), ("bh", np.float64, (N_FILTER,)),
-        ("xw", np.float64, (N_FILTER,)), ("Pw", np.float64, (N_FILTER, N_FILTER)),
+        ("xw", np.float64, (N_FILTER,)),
     ])
 
 
@@ -426,16 +426,14 @@ def write_row(f, p, t, X_out, P_out, frame_out, i, mode):
         X_out[i, k] = xw[k]
     frame_out[i] = xw[FRAME_YAW]
     if mode == 2:
-        Pw = f.Pw
+        # Predicted in the output row itself: no scratch block to copy through.
+        Pi = P_out[i]
         for a in range(N_STATES):
             for b in range(N_STATES):
-                Pw[a, b] = P[a, b]
+                Pi[a, b] = P[a, b]
         if dt > 0:
-            _transform(Pw, N_STATES, dt, ev, ea)
-            _add_motion_noise(Pw, dt, p)
-        for a in range(N_STATES):
-            for b in range(N_STATES):
-                P_out[i, a, b] = Pw[a, b]
+            _transform(Pi, N_STATES, dt, ev, ea)
+            _add_motion_noise(Pi, dt, p)
     elif mode == 1:
         if dt > 0:
             _predicted_variances(P, P_out, i, dt, ev, ea, p)
