@@ -52,8 +52,8 @@ class Events:
 def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
     """Collect the reading events of every stream the estimator uses, in time order.
 
-    Gyro readings are placed ``config.gyro.latency_s`` before their time in the log, when they
-    were measured (but not before the log's first reading). A disabled magnetometer or ToF contributes no events: the filter would only record each of
+    Every reading keeps its time (a late gyro is modelled in its update, see
+    :func:`arenaloc.estimator.rules.late_rate_yaw_gain`). A disabled magnetometer or ToF contributes no events: the filter would only record each of
     its readings as ``disabled`` (the accelerometer's always count: they drive the stillness
     detector even when its updates are off).
     """
@@ -83,11 +83,6 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
         row += p[0].size
     if config.timing.use_sample_clock:
         t = log.physical_time(t)
-    # A late gyro (its digital filter and the poll into the log) is applied when it was measured:
-    # in a batch run the readings are all there, so this costs nothing but the look-ahead. None is
-    # moved before the log's first reading, where the run (and a live one) starts.
-    if t.size:
-        t = np.where(kind == GYRO, np.maximum(t - config.gyro.latency_s, t.min()), t)
     order = np.argsort(t, kind="stable")
     # take, not fancy indexing: a quarter of the time for the (M, 4) values.
     return Events(t.take(order), kind.take(order), sensor.take(order), values.take(order, axis=0))
@@ -150,6 +145,9 @@ class Estimate:
         diagnostics' ``t_s`` are on this clock.
     init : str
         How the start pose was found (``gt``, ``blind`` or ``pose``).
+    tof_names : tuple of str
+        The name of each ToF sensor index in ``diagnostics["sensor"]`` (the config's
+        ``tof.sensors`` streams); empty when unknown (then ``tof1``, ``tof2``, ...).
     """
 
     log: str
@@ -163,6 +161,7 @@ class Estimate:
     frame_yaw_rad: np.ndarray | None = None
     init: str = "pose"
     clock_s: np.ndarray | None = None
+    tof_names: tuple[str, ...] = ()
 
     def divergence_episodes(self) -> list[DivergenceEpisode]:
         """The run's divergence episodes on the log's row time (see :mod:`arenaloc.estimator.health`)."""
@@ -219,7 +218,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
     return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
                     float(frame[-1]) if frame.size else float(frame_yaw_offset_rad), frame,
-                    clock_s=np.array(rows_t, dtype=float))
+                    clock_s=np.array(rows_t, dtype=float), tof_names=tuple(s.stream for s in config.tof.sensors))
 
 
 def start_covariance(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool) -> np.ndarray:
