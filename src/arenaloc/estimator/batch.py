@@ -214,6 +214,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     else:
         X, P, frame, diag = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad, covariance)
     runtime = time.perf_counter() - start
+    del events  # a 1 h log's events are 50 MB: gone before the diagnostics are copied out
     diagnostics = diagnostics_dict(diag)
     X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
     return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
