@@ -204,17 +204,31 @@ def yaw_time_offset_s(X_est: np.ndarray, truth: GroundTruth, exclude: np.ndarray
     if ok.sum() < 2:
         return float("nan"), np.full(n, np.nan)
     t = np.asarray(truth.t_s, dtype=float)
-    unwrapped = np.unwrap(yaw[ok])
-    keep = ok if exclude is None else ok & ~exclude
+    t_ok, unwrapped = t[ok], np.unwrap(yaw[ok])
+    drop = ~ok if exclude is None else ~(ok & ~exclude)
+    yaw_est = np.ascontiguousarray(X_est[:, YAW], dtype=float)
+    # The same operations as wrap_rad(yaw_est - truth) etc., into buffers reused across the shifts
+    # (a 1 h log is 101 shifts of 700k rows: fresh temporaries cost more than the arithmetic).
+    query, e, a = np.empty(n), np.empty(n), np.empty(n)
     best = (np.inf, float("nan"), np.full(n, np.nan))
     for shift in shifts_s:
-        e = wrap_rad(X_est[:, YAW] - np.interp(t + shift, t[ok], unwrapped))
-        e = np.where(keep, e, np.nan)
-        a = np.degrees(wrap_rad(e - frame_offset_rad(e)))
+        np.add(t, shift, out=query)
+        np.subtract(yaw_est, np.interp(query, t_ok, unwrapped), out=e)
+        _wrap_rad_in_place(e)
+        e[drop] = np.nan
+        np.subtract(e, frame_offset_rad(e), out=a)
+        np.degrees(_wrap_rad_in_place(a), out=a)
         r = _rms(a)
         if r < best[0]:
-            best = (r, float(shift), a)
+            best = (r, float(shift), a.copy())
     return best[1], best[2]
+
+
+def _wrap_rad_in_place(a: np.ndarray) -> np.ndarray:
+    """:func:`wrap_rad` of the float array ``a``, into ``a`` (the same operations, no temporaries)."""
+    np.subtract(np.pi, a, out=a)
+    np.mod(a, 2.0 * np.pi, out=a)
+    return np.subtract(np.pi, a, out=a)
 
 
 @dataclass(frozen=True)
