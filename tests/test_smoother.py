@@ -9,7 +9,8 @@ from arenaloc.config import default_config
 from arenaloc.estimator.batch import best_start, events_from_log, run_estimator
 from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.models import process_model
-from arenaloc.estimator.smoother import (_record_compiled, nodes_of, record_chunk, rts_backward, rts_chunk,
+from arenaloc.estimator.smoother import (_record_compiled, _transition_terms, _transition_times,
+                                        _transition_transposed_times, nodes_of, record_chunk, rts_backward, rts_chunk,
                                         rts_rows, smooth, transition_into)
 from arenaloc.estimator.state import N_FILTER
 from arenaloc.evaluation.metrics import accuracy
@@ -203,23 +204,17 @@ def test_compiled_recorder_is_the_python_recorder(task2_1):
 @pytest.mark.parametrize("mode", [0, 1, 2])
 @needs_data
 def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
-    """:func:`rts_chunk` (transitions formed from the steps, means through the information vector,
-    nothing of the covariance with mode 0, the rows' 8x8 block only) equals the two-step backward pass
-    over stored ``F`` matrices."""
+    """:func:`rts_chunk` (transitions applied in closed form from the steps, means through the information
+    vector, nothing of the covariance with mode 0, the rows' 8x8 block only, rows written into the output
+    as it goes) equals the two-step backward pass over stored ``F`` matrices, row by row."""
     log, cfg, start, filtered, _ = task2_1
     events = events_from_log(log, cfg)
     rows_t = filtered.clock_s
     nodes = nodes_of(events, rows_t)
     est = Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
     rec = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
-    node = rec.row_node[~rec.on_node]
-
-    def ends():
-        xs, Ps = np.empty_like(rec.xf), np.empty_like(rec.Pf)
-        xs[-2:], Ps[-2:] = rec.xf[-2], rec.Pf[-2]
-        return xs, Ps
-
-    xs, Ps = ends()
+    on = rec.on_node
+    node = rec.row_node[~on]
     p = cfg.process
     taus = (p.velocity_damping_tau_s, p.accel_damping_tau_s)
 
@@ -229,17 +224,28 @@ def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
             transition_into(F[i], d, *taus)
         return F
 
+    xs, Ps = np.empty_like(rec.xf), np.empty_like(rec.Pf)
+    xs[-2:], Ps[-2:] = rec.xf[-2], rec.Pf[-2]
     rts_backward(rec.xf, rec.Pf, rec.xp, rec.Pp, transitions(rec.dt), rec.linked, xs, Ps)
     xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
     rts_rows(node, rec.x_row, rec.P_row, transitions(rec.dt_row), xs, Ps, rec.xp, rec.Pp, rec.linked, xo, Po)
-    xs2, Ps2 = ends()
-    xo2, Po2 = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
-    rts_chunk(rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked, xs2, Ps2, node, rec.x_row, rec.P_row, rec.dt_row,
-              xo2, Po2, mode, *taus)
-    assert np.max(np.abs(xs2 - xs)) < 1e-9 and np.max(np.abs(xo2 - xo)) < 1e-9
-    if mode:
-        assert np.max(np.abs(Ps2 - Ps)) < 1e-9
-        assert np.max(np.abs(Po2[:, :8, :8] - Po[:, :8, :8])) < 1e-9
+    n_rows = rows_t.size
+    X_ref, P_ref = np.empty((n_rows, N)), np.empty((n_rows, N, N))
+    X_ref[rec.rows[on]], P_ref[rec.rows[on]] = xs[rec.row_node[on]], Ps[rec.row_node[on]]
+    X_ref[rec.rows[~on]], P_ref[rec.rows[~on]] = xo, Po
+
+    X, frame = np.full((n_rows, 8), np.nan), np.full(n_rows, np.nan)
+    P_flat = np.full((n_rows, 64), np.nan) if mode == 2 else (np.full((n_rows, 8), np.nan) if mode == 1 else np.empty((0, 1)))
+    xs0, Ps0 = np.empty(N), np.empty((N, N))
+    rts_chunk(rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked, rec.xf[-2], rec.Pf[-2], rec.rows, rec.row_node, on,
+              rec.x_row, rec.P_row, rec.dt_row, X, frame, P_flat, mode, *taus, xs0, Ps0)
+    assert np.max(np.abs(X - X_ref[:, :8])) < 1e-9 and np.max(np.abs(frame - X_ref[:, 8])) < 1e-9
+    assert np.max(np.abs(xs0 - xs[0])) < 1e-12
+    if mode == 2:
+        assert np.max(np.abs(P_flat.reshape(-1, 8, 8) - P_ref[:, :8, :8])) < 1e-9
+        assert np.max(np.abs(Ps0 - Ps[0])) < 1e-12
+    elif mode == 1:
+        assert np.max(np.abs(P_flat - np.einsum("nii->ni", P_ref[:, :8, :8]))) < 1e-9
 
 
 def test_compiled_transition_is_the_process_model():
@@ -251,6 +257,21 @@ def test_compiled_transition_is_the_process_model():
         expected = process_model(capped, p.velocity_damping_tau_s, p.accel_damping_tau_s, p.jerk_psd_m2ps5,
                                  p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps)[0]
         assert np.max(np.abs(F - expected)) < 1e-15
+
+
+def test_closed_form_transition_products_are_the_dense_ones():
+    """The fused pass applies ``F`` from its step: ``F A`` and ``F^T lam`` as the dense :func:`transition_into` gives them."""
+    p = default_config().process
+    taus = (p.velocity_damping_tau_s, p.accel_damping_tau_s)
+    rng = np.random.default_rng(3)
+    A, lam = rng.standard_normal((N, N)), rng.standard_normal(N)
+    F, B, v = np.empty((N, N)), np.empty((N, N)), np.empty(N)
+    for dt in (0.0, 0.005, 0.1, 3.0, 1e9, -1.0):
+        transition_into(F, dt, *taus)
+        step = _transition_terms(dt, *taus)
+        _transition_times(A, B, N, *step)
+        _transition_transposed_times(lam, v, *step)
+        assert np.max(np.abs(B - F @ A)) < 1e-12 and np.max(np.abs(v - F.T @ lam)) < 1e-12
 
 
 @needs_data

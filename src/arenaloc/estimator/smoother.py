@@ -329,26 +329,223 @@ def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
     _smooth_rows(node, x_row, P_row, F_row, np.empty(0), 1.0, 1.0, Ps, Pp, linked, Ms, lam, x_out, P_out, 2, N_FILTER)
 
 
+# ---------------------------------------------------------------------------- the fused backward pass
+# What :func:`smooth` runs: :func:`rts_backward` and :func:`rts_rows` in one loop back over a chunk,
+# with the same algebra arranged for speed: the transition applied in closed form from its step
+# (never a 10x10 product with a mostly-zero F), divisions by the factor's pivots as products with
+# their reciprocals, only the lower triangle of symmetric products formed, one node's smoothed
+# moments kept at a time and every row's result written straight into the output arrays.
+# Reassociating sums (``_FAST``) changes results by rounding only (tests hold it to 1e-9).
+_FAST = False
+
+
 @njit(cache=True)
-def rts_chunk(xf, Pf, xp, Pp, dt, linked, xs, Ps, node, x_row, P_row, dt_row, x_out, P_out, mode, tau_v, tau_a):
-    """:func:`rts_backward` then :func:`rts_rows` in one pass, doing only what ``mode`` keeps.
+def _transition_terms(dt, tau_v, tau_a):
+    """``(dt, dt^2 / 2, exp(-dt / tau_v), exp(-dt / tau_a))`` of :func:`transition_into` (``dt`` capped as it caps it)."""
+    dt = min(max(dt, 0.0), MAX_PREDICT_S)
+    return dt, 0.5 * dt * dt, math.exp(-dt / tau_v), math.exp(-dt / tau_a)
 
-    The transitions are given by their steps (``dt``: from the node before; ``dt_row``: from
-    the row to the next node) and formed by :func:`transition_into` with the velocity and
-    acceleration decay times ``tau_v``, ``tau_a`` [s] as they are needed.
 
-    Each node's prediction is factored once (:func:`masked_cholesky`) and serves the node and
-    every row before it; means go through the information vector ``P_pred^-1 (x_s - x_p)``
-    (:func:`_information_vector`), so with ``mode`` 0 (no covariance kept) no gain is formed; with
-    1 or 2 the nodes' covariances are smoothed in full (the recursion needs them) and the rows'
-    only in their leading 8x8 block.
+@njit(cache=True, fastmath=_FAST)
+def _transition_times(A, B, m, dt, h, ev, ea):
+    """``B[:, :m] = F A[:, :m]`` for :func:`transition_into`'s ``F`` over the step ``(dt, h, ev, ea)``:
+    per axis ``[p, v, a] -> [p + dt v + h a, ev v + dt a, ea a]``, yaw gains ``dt`` yaw rate, the rest is kept."""
+    for b in (X, Y):
+        for j in range(m):
+            p, v, a = A[b, j], A[b + 1, j], A[b + 2, j]
+            B[b, j] = p + dt * v + h * a
+            B[b + 1, j] = ev * v + dt * a
+            B[b + 2, j] = ea * a
+    for j in range(m):
+        B[YAW, j] = A[YAW, j] + dt * A[YAW_RATE, j]
+        B[YAW_RATE, j] = A[YAW_RATE, j]
+        B[FRAME_YAW, j] = A[FRAME_YAW, j]
+        B[GYRO_BIAS, j] = A[GYRO_BIAS, j]
+
+
+@njit(cache=True, fastmath=_FAST)
+def _transition_transposed_times(lam, v, dt, h, ev, ea):
+    """``v = F^T lam`` for the step ``(dt, h, ev, ea)`` (see :func:`_transition_times`)."""
+    for b in (X, Y):
+        v[b] = lam[b]
+        v[b + 1] = dt * lam[b] + ev * lam[b + 1]
+        v[b + 2] = h * lam[b] + dt * lam[b + 1] + ea * lam[b + 2]
+    v[YAW] = lam[YAW]
+    v[YAW_RATE] = dt * lam[YAW] + lam[YAW_RATE]
+    v[FRAME_YAW] = lam[FRAME_YAW]
+    v[GYRO_BIAS] = lam[GYRO_BIAS]
+
+
+@njit(cache=True, fastmath=_FAST)
+def _factor(P_pred, M, rd, act):
+    """:func:`masked_cholesky` with the pivots' reciprocals in ``rd`` (0 for a pivot lost to rounding,
+    as the infinite pivot decouples it there) and ``act[i]`` 1.0 where ``P_pred[i, i] > 0`` (else 0.0)."""
+    for i in range(N_FILTER):
+        act[i] = 1.0 if P_pred[i, i] > 0.0 else 0.0
+    for i in range(N_FILTER):
+        for j in range(i + 1):
+            if act[i] == 0.0 or act[j] == 0.0:
+                M[i, j] = 0.0
+                if i == j:
+                    rd[i] = 1.0
+                continue
+            acc = P_pred[i, j]
+            for k in range(j):
+                acc -= M[i, k] * M[j, k]
+            if i == j:
+                rd[i] = 1.0 / math.sqrt(acc) if acc > 0.0 else 0.0
+            else:
+                M[i, j] = acc * rd[j]
+
+
+@njit(cache=True, fastmath=_FAST)
+def _solve_factored(M, rd, act, B, m):
+    """``B[:, :m] = P_pred^-1 B[:, :m]`` by the factor of :func:`_factor`, rows of exactly known states zeroed."""
+    for i in range(N_FILTER):
+        for k in range(i):
+            a = M[i, k]
+            for j in range(N_FILTER):
+                B[i, j] -= a * B[k, j]
+        d = rd[i]
+        for j in range(N_FILTER):
+            B[i, j] *= d
+    for i in range(N_FILTER - 1, -1, -1):
+        for k in range(i + 1, N_FILTER):
+            a = M[k, i]
+            for j in range(N_FILTER):
+                B[i, j] -= a * B[k, j]
+        d = rd[i] * act[i]
+        for j in range(N_FILTER):
+            B[i, j] *= d
+
+
+@njit(cache=True, fastmath=_FAST)
+def _information(M, rd, act, xs_next, xp_next, lam):
+    """:func:`_information_vector` by the factor of :func:`_factor`."""
+    for i in range(N_FILTER):
+        d = xs_next[i] - xp_next[i]
+        if i == YAW or i == FRAME_YAW:
+            d = _wrap(d)
+        lam[i] = d
+    for i in range(N_FILTER):
+        acc = lam[i]
+        for k in range(i):
+            acc -= M[i, k] * lam[k]
+        lam[i] = acc * rd[i]
+    for i in range(N_FILTER - 1, -1, -1):
+        acc = lam[i]
+        for k in range(i + 1, N_FILTER):
+            acc -= M[k, i] * lam[k]
+        lam[i] = acc * rd[i] * act[i]
+
+
+@njit(cache=True, fastmath=_FAST)
+def _rts_step(x_from, P_from, step, M, rd, act, lam, D, x_out, P_out, mode, m, v, B, W):
+    """One RTS step back to ``x_from, P_from`` from the next node (its factor ``M, rd, act``, information
+    vector ``lam`` and ``D = P_s - P_pred``), ``F`` over ``step`` (:func:`_transition_terms`): the mean into
+    ``x_out``; with ``mode`` > 0 the leading ``m x m`` block of the covariance into ``P_out``, symmetric.
+    ``v, B, W``: work."""
+    dt, h, ev, ea = step
+    _transition_transposed_times(lam, v, dt, h, ev, ea)
+    for i in range(N_FILTER):
+        acc = 0.0
+        for k in range(N_FILTER):
+            acc += P_from[i, k] * v[k]
+        x_out[i] = x_from[i] + acc
+    if mode == 0:
+        return
+    _transition_times(P_from, B, N_FILTER, dt, h, ev, ea)  # B = F P_from, then C^T = P_pred^-1 F P_from
+    _solve_factored(M, rd, act, B, m)
+    for q in range(N_FILTER):  # W = D C^T
+        for j in range(N_FILTER):
+            W[q, j] = 0.0
+        for k in range(N_FILTER):
+            d = D[q, k]
+            for j in range(N_FILTER):
+                W[q, j] += d * B[k, j]
+    for i in range(m):  # P_out = P_from + C W, its lower triangle mirrored
+        for j in range(i + 1):
+            acc = 0.0
+            for q in range(N_FILTER):
+                acc += B[q, i] * W[q, j]
+            val = 0.5 * (P_from[i, j] + P_from[j, i]) + acc
+            P_out[i, j] = val
+            P_out[j, i] = val
+
+
+@njit(cache=True)
+def _write_row(g, x, P, X_out, frame_out, P_out, mode):
+    """Row ``g`` of the output: the 8 states and the frame yaw; with ``mode`` 2 the 8x8 block flattened, with 1 its diagonal."""
+    for k in range(N_STATES):
+        X_out[g, k] = x[k]
+    frame_out[g] = x[FRAME_YAW]
+    if mode == 2:
+        for a in range(N_STATES):
+            for b in range(N_STATES):
+                P_out[g, a * N_STATES + b] = P[a, b]
+    elif mode == 1:
+        for a in range(N_STATES):
+            P_out[g, a] = P[a, a]
+
+
+@njit(cache=True, fastmath=_FAST)
+def rts_chunk(xf, Pf, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_node, on_node, x_row, P_row, dt_row,
+              X_out, frame_out, P_out, mode, tau_v, tau_a, xs0, Ps0):
+    """The RTS backward pass over one recorded chunk (:class:`ChunkRecord`), rows written as it goes.
+
+    Nodes as :func:`rts_backward` takes them but with steps ``dt`` for ``F``; ``xs_end, Ps_end``
+    are the smoothed moments of the chunk's last slot (the next chunk's first node, or the log's
+    last node). Walking back, each node's prediction is factored once and serves the node before
+    it and every row between them; rows (``rows``: indices into the outputs, ``row_node``: their
+    chunk node, ``on_node``: at its time, else the next of ``x_row, P_row, dt_row`` in order) get
+    the node's estimate or are smoothed as an intermediate time, and are written by
+    :func:`_write_row` into ``X_out``, ``frame_out`` and ``P_out`` (``mode`` 2: N x 64, 1: N x 8,
+    0: unused). The nodes' covariances are smoothed in full when ``mode`` > 0 (the recursion needs
+    them), the rows' in their 8x8 block only. The chunk's first node's smoothed moments go into
+    ``xs0, Ps0`` (what the chunk before it carries on from).
     """
     n = xf.shape[0]
-    Ms = np.empty((n, N_FILTER, N_FILTER))
-    lam = np.zeros((n, N_FILTER))
-    none = np.empty((0, N_FILTER, N_FILTER))
-    _smooth_nodes(xf, Pf, xp, Pp, none, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, mode)
-    _smooth_rows(node, x_row, P_row, none, dt_row, tau_v, tau_a, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, N_STATES)
+    xs_n, Ps_n = xs_end.copy(), Ps_end.copy()
+    xs_i, Ps_i = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
+    M, D, B, W = (np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)),
+                  np.zeros((N_FILTER, N_FILTER)))
+    rd, act, lam, v = np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER)
+    x_r, P_r = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
+    r = rows.shape[0] - 1
+    off = x_row.shape[0] - 1
+    for i in range(n - 2, -1, -1):
+        k = i + 1
+        lk = linked[k]
+        if lk:
+            _factor(Pp[k], M, rd, act)
+            _information(M, rd, act, xs_n, xp[k], lam)
+            if mode > 0:
+                for a in range(N_FILTER):
+                    for b in range(N_FILTER):
+                        D[a, b] = Ps_n[a, b] - Pp[k, a, b]
+            _rts_step(xf[i], Pf[i], _transition_terms(dt[k], tau_v, tau_a), M, rd, act, lam, D, xs_i, Ps_i,
+                      mode, N_FILTER, v, B, W)
+        else:
+            xs_i[:] = xf[i]
+            if mode > 0:
+                Ps_i[:, :] = Pf[i]
+        while r >= 0 and row_node[r] == i:
+            if on_node[r]:
+                _write_row(rows[r], xs_i, Ps_i, X_out, frame_out, P_out, mode)
+            else:
+                if lk:
+                    _rts_step(x_row[off], P_row[off], _transition_terms(dt_row[off], tau_v, tau_a), M, rd, act, lam,
+                              D, x_r, P_r, mode, N_STATES, v, B, W)
+                    _write_row(rows[r], x_r, P_r, X_out, frame_out, P_out, mode)
+                else:
+                    _write_row(rows[r], x_row[off], P_row[off], X_out, frame_out, P_out, mode)
+                off -= 1
+            r -= 1
+        xs_n[:] = xs_i
+        if mode > 0:
+            Ps_n[:, :] = Ps_i
+    xs0[:] = xs_n
+    Ps0[:, :] = Ps_n
 
 
 # ---------------------------------------------------------------------------- forward recording
@@ -733,6 +930,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     frame = np.empty(n_rows)
     mode = {"full": 2, "diag": 1, "none": 0}[covariance]
     P_out = np.empty((n_rows, N_STATES, N_STATES)) if mode == 2 else (np.empty((n_rows, N_STATES)) if mode == 1 else None)
+    P_flat = P_out.reshape(n_rows, -1) if P_out is not None else np.empty((0, 1))  # a view: one compiled signature
     carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, dt, linked)
     for c in range(len(bounds) - 2, -1, -1):
         t_fwd = time.perf_counter()
@@ -744,7 +942,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
             rec = _record_compiled(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1], None)
         forward += time.perf_counter() - t_fwd
         t_bwd = time.perf_counter()
-        carry = _smooth_chunk(rec, carry, X, frame, P_out, mode, taus)
+        carry = _smooth_chunk(rec, carry, X, frame, P_flat, mode, taus)
         backward += time.perf_counter() - t_bwd
         if c < len(checkpoints):
             checkpoints[c] = None  # free it
@@ -757,31 +955,19 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     return result, SmootherTiming(forward, backward, total, len(bounds) - 1)
 
 
-def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: np.ndarray, P_out: np.ndarray | None,
+def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: np.ndarray, P_flat: np.ndarray,
                   mode: int, taus: tuple[float, float]) -> tuple:
-    """Smooth one recorded chunk (with the next chunk's first node ``carry``), write its rows; return its own first node."""
+    """Smooth one recorded chunk (with the next chunk's first node ``carry``) by :func:`rts_chunk`, its rows
+    written into ``X``, ``frame`` and ``P_flat`` (the covariance output as N x 64 or N x 8); return its own first node."""
     xf, Pf, xp, Pp, dt, linked = rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked
-    xs, Ps = np.empty_like(xf), np.empty_like(Pf)
     if carry is None:  # the log's last node: smoothed = filtered; the spare slot stays unlinked
-        last = xf.shape[0] - 1
-        xs[last - 1], Ps[last - 1] = xf[last - 1], Pf[last - 1]
-        xs[last], Ps[last] = xs[last - 1], Ps[last - 1]
+        xs_end, Ps_end = xf[-2], Pf[-2]
     else:
-        xs[-1], Ps[-1], xp[-1], Pp[-1], dt[-1], linked[-1] = carry
-    rows, on, local = rec.rows, rec.on_node, rec.row_node
-    xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
-    rts_chunk(xf, Pf, xp, Pp, dt, linked, xs, Ps, local[~on], rec.x_row, rec.P_row, rec.dt_row, xo, Po, mode, *taus)
-    X[rows[on]] = xs[local[on], :N_STATES]
-    frame[rows[on]] = xs[local[on], FRAME_YAW]
-    X[rows[~on]] = xo[:, :N_STATES]
-    frame[rows[~on]] = xo[:, FRAME_YAW]
-    if mode == 2:
-        P_out[rows[on]] = Ps[local[on], :N_STATES, :N_STATES]
-        P_out[rows[~on]] = Po[:, :N_STATES, :N_STATES]
-    elif mode == 1:
-        P_out[rows[on]] = np.einsum("nii->ni", Ps[local[on], :N_STATES, :N_STATES])
-        P_out[rows[~on]] = np.einsum("nii->ni", Po[:, :N_STATES, :N_STATES])
-    return xs[0].copy(), Ps[0].copy(), xp[0].copy(), Pp[0].copy(), float(dt[0]), bool(linked[0])
+        xs_end, Ps_end, xp[-1], Pp[-1], dt[-1], linked[-1] = carry
+    xs0, Ps0 = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
+    rts_chunk(xf, Pf, xp, Pp, dt, linked, xs_end, Ps_end, rec.rows, rec.row_node, rec.on_node, rec.x_row, rec.P_row,
+              rec.dt_row, X, frame, P_flat, mode, *taus, xs0, Ps0)
+    return xs0, Ps0, xp[0].copy(), Pp[0].copy(), float(dt[0]), bool(linked[0])
 
 
 def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", covariance: str = "full",
