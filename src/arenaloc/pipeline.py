@@ -263,6 +263,23 @@ def _compile_notice(notify: Notify) -> AbstractContextManager[None]:
                              "cache) ...", notify)
 
 
+def _return_freed_memory() -> None:
+    """Give the C heap's free pages back to the system (glibc's ``malloc_trim``; a no-op elsewhere).
+
+    Arrays below glibc's mmap threshold (which rises to 32 MB once a large block is freed) come
+    from the heap, whose freed pages stay in the process's resident memory: reading a 1 h log
+    leaves about 250 MB of them, the filter run 100 MB more. ``run`` returns them before the
+    next large step, so that its peak is what it holds, not what it once held.
+    """
+    import ctypes
+
+    try:
+        trim = ctypes.CDLL(None).malloc_trim
+    except (AttributeError, OSError, TypeError):  # not glibc
+        return
+    trim(0)
+
+
 def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> RunResult:
     """Read the log at ``path``, estimate it, write its estimates, measure it against ground truth.
 
@@ -301,32 +318,40 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         else:
             first = batch.best_start(log, config, init)
         pose, blind, offset = first
+        _return_freed_memory()  # what reading and checking the log left
         est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
                                           covariance=options.covariance), init=init.label)
     outputs = (write_estimates(est, options.out_dir, log, compress=options.compress)
                if options.out_dir is not None else ())
-    smoothed = smoothed_est = None
-    if options.smooth:
-        smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify)
-        if options.out_dir is not None:
-            outputs += write_estimates(smoothed_est, options.out_dir, kind=SMOOTHED, compress=options.compress)
+    ros_outputs = ()
     for ros_path, storage in options.ros_outputs(log.name):
         from .io.mcap_out import write_estimate_bag
 
-        outputs += (write_estimate_bag(log, est, config, ros_path, storage=storage),)
+        ros_outputs += (write_estimate_bag(log, est, config, ros_path, storage=storage),)
     ev = None
     if log.ground_truth is not None and est.P is not None and est.P.ndim == 3:
         ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
     flags = consistency_flags(ev.sensors if ev is not None else sensor_stats(est.diagnostics), ev)
+    filtered = dict(runtime_s=est.runtime_s, init=est.init, frame_yaw_offset_deg=float(np.degrees(est.frame_yaw_offset_rad)),
+                    divergence=tuple(asdict(e) for e in est.divergence_episodes()),
+                    covariance_repairs=est.covariance_repairs,
+                    accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth, est.P)
+                                                                 if log.ground_truth is not None else None))
+    kept = (est, ev) if options.keep else (None, None)
+    smoothed = smoothed_est = None
+    if options.smooth:
+        diagnostics = est.diagnostics
+        del est, ev  # written and measured (or kept): let them go before the smoother makes its own arrays
+        _return_freed_memory()
+        smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify, diagnostics)
+        if options.out_dir is not None:
+            outputs += write_estimates(smoothed_est, options.out_dir, kind=SMOOTHED, compress=options.compress)
+    outputs += ros_outputs
     result = RunResult(
-        path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s, runtime_s=est.runtime_s,
-        init=est.init, frame_yaw_offset_deg=float(np.degrees(est.frame_yaw_offset_rad)),
-        divergence=tuple(asdict(e) for e in est.divergence_episodes()), covariance_repairs=est.covariance_repairs,
-        accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth, est.P)
-                                                     if log.ground_truth is not None else None),
+        path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s, **filtered,
         flags=tuple(flags), outputs=tuple(str(p) for p in outputs), smoothed=smoothed, global_start=found,
-        sensor_log=log if options.keep else None, estimate=est if options.keep else None,
-        evaluation=ev if options.keep else None, smoothed_estimate=smoothed_est if options.keep else None)
+        sensor_log=log if options.keep else None, estimate=kept[0], evaluation=kept[1],
+        smoothed_estimate=smoothed_est if options.keep else None)
     return _finish(result, warnings, start)
 
 
@@ -336,14 +361,16 @@ STREAM_SMOOTH_ERROR = ("--smooth needs the whole log (its backward pass starts f
 
 
 def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covariance: str, label: str,
-                notify: Notify) -> tuple[SmoothedFigures, Estimate]:
-    """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset)."""
+                notify: Notify, diagnostics: dict[str, np.ndarray]) -> tuple[SmoothedFigures, Estimate]:
+    """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset),
+    with the filter run's ``diagnostics`` (its forward pass is that run, reading for reading)."""
     from .estimator.smoother import smooth
     from .evaluation.metrics import SmoothedFigures
 
     pose, blind, offset = first
     with notice_after(2.0, f"{log.name}: smoothing (forward recording, then the backward pass) ...", notify):
-        est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
+        est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
+                        diagnostics=diagnostics)
     est = replace(est, init=label)
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
 

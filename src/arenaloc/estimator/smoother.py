@@ -869,7 +869,8 @@ class SmootherTiming:
 
 def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
            frame_yaw_offset_rad: float = 0.0, covariance: str = "full", reference: bool = False,
-           chunk_nodes: int = DEFAULT_CHUNK_NODES) -> tuple[Estimate, SmootherTiming]:
+           chunk_nodes: int = DEFAULT_CHUNK_NODES,
+           diagnostics: dict[str, np.ndarray] | None = None) -> tuple[Estimate, SmootherTiming]:
     """The RTS-smoothed trajectory of ``log`` from the same start as :func:`~arenaloc.estimator.batch.run_estimator`.
 
     Parameters
@@ -883,6 +884,11 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     chunk_nodes : int
         Nodes per checkpointed chunk (see the module docstring): memory is about
         ``3.4 kB x chunk_nodes`` plus the output; a log with more nodes runs the filter twice.
+    diagnostics : dict, optional
+        The forward filter's diagnostic rows when the caller has them already: those of
+        ``run_estimator`` from the same start with the same config (its forward pass is this one,
+        reading for reading), as ``arenaloc run --smooth`` has them. They are then used as they
+        are instead of collected again (on a 1 h log, 70 MB not held twice).
 
     Returns
     -------
@@ -907,7 +913,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     nodes = nodes_of(events, rows_t)
     taus = (config.process.velocity_damping_tau_s, config.process.accel_damping_tau_s)
     bounds = list(range(0, len(nodes), chunk_nodes)) + [len(nodes)]
-    diag_rows = _DiagnosticRows()
+    diag_rows = _DiagnosticRows() if diagnostics is None else None
     forward = backward = 0.0
 
     t_fwd = time.perf_counter()
@@ -948,7 +954,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
             checkpoints[c] = None  # free it
 
     X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
-    diagnostics = diag_rows.as_dict()
+    if diag_rows is not None:
+        diagnostics = diag_rows.as_dict()
     total = time.perf_counter() - started
     result = Estimate(log.name, log.t_s.copy(), X, P_out, diagnostics, total, np.asarray(x0, dtype=float),
                       float(frame[-1]), frame, clock_s=np.array(rows_t, dtype=float))

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import itertools
+import struct
+import zlib
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import BinaryIO, TextIO
 
 import numpy as np
 
@@ -57,11 +60,66 @@ def write_estimate_mat(est: Estimate, path: str | Path, compress: bool = False) 
         data["frame_yaw_rad"] = est.frame_yaw_rad[:, None]
     # Per-reading diagnostics, so that `arenaloc report` can rebuild every figure from the file.
     data["diagnostics"] = {k: np.asarray(v, dtype=float)[:, None] for k, v in est.diagnostics.items()}
-    if est.P is not None and est.P.ndim == 3:
-        data["P_Est"] = np.transpose(est.P, (1, 2, 0))
-    elif est.P is not None:
+    if est.P is not None and est.P.ndim == 2:
         data["P_diag"] = est.P
-    return write_atomic(path, lambda tmp: scipy.io.savemat(tmp, data, do_compression=compress))
+    full = est.P is not None and est.P.ndim == 3
+
+    def write(tmp: Path) -> None:
+        scipy.io.savemat(tmp, data, do_compression=compress)
+        if full:  # last, as savemat would place it, but written in blocks
+            with open(tmp, "r+b") as fh:
+                fh.seek(0, 2)
+                _append_mat_double(fh, "P_Est", np.transpose(est.P, (1, 2, 0)), compress)
+
+    return write_atomic(path, write)
+
+
+#: MAT-file v5 data types and the double array class (MathWorks, "MAT-File Format", tables 1-1 and 1-3).
+_MI_INT8, _MI_INT32, _MI_UINT32, _MI_DOUBLE, _MI_MATRIX, _MI_COMPRESSED, _MX_DOUBLE_CLASS = 1, 5, 6, 9, 14, 15, 6
+
+#: Bytes of an array formatted at once by :func:`_append_mat_double`.
+_MAT_BLOCK_BYTES = 16 * 2**20
+
+
+def _mat_element(mdtype: int, data: bytes) -> bytes:
+    """A MAT v5 data element: tag (type, byte count), the data, zeros to the next 8 bytes."""
+    return struct.pack("=II", mdtype, len(data)) + data + b"\0" * (-len(data) % 8)
+
+
+def _append_mat_double(fh: BinaryIO, name: str, arr: np.ndarray, compress: bool) -> None:
+    """Append the real double array ``arr`` to the open MAT v5 file ``fh`` as variable ``name``,
+    the bytes ``scipy.io.savemat`` writes for it (zlib-compressed with ``compress``).
+
+    savemat formats a whole array into one bytes object first: for a 1 h log's 8 x 8 x N
+    covariance that is 343 MB more memory while the file is written. Here the column-major data
+    goes out in blocks along the last axis (the slowest in column-major order), 16 MB at a time.
+    """
+    head = (struct.pack("=IIII", _MI_UINT32, 8, _MX_DOUBLE_CLASS, 0)
+            + _mat_element(_MI_INT32, np.asarray(arr.shape, dtype="=i4").tobytes())
+            + _mat_element(_MI_INT8, name.encode("latin1")))
+    n_bytes = arr.size * 8
+    if len(head) + 8 + n_bytes >= 2**32:
+        raise ValueError(f"{name} is too large for a MAT v5 file ({n_bytes} bytes)")
+    per_block = max(1, _MAT_BLOCK_BYTES // max(1, 8 * arr.size // max(1, arr.shape[-1])))
+    pieces = itertools.chain(
+        [struct.pack("=II", _MI_MATRIX, len(head) + 8 + n_bytes) + head + struct.pack("=II", _MI_DOUBLE, n_bytes)],
+        (np.asarray(arr[..., a:a + per_block], dtype=np.float64).tobytes(order="F")
+         for a in range(0, arr.shape[-1], per_block)))
+    if not compress:
+        for piece in pieces:
+            fh.write(piece)
+        return
+    tag_at = fh.tell()
+    fh.write(b"\0" * 8)  # the miCOMPRESSED tag, its byte count known at the end
+    z, n = zlib.compressobj(), 0
+    for piece in itertools.chain(pieces, [None]):
+        out = z.compress(piece) if piece is not None else z.flush()
+        fh.write(out)
+        n += len(out)
+    end = fh.tell()
+    fh.seek(tag_at)
+    fh.write(struct.pack("=II", _MI_COMPRESSED, n))
+    fh.seek(end)
 
 
 def read_estimate_mat(path: str | Path) -> Estimate:
@@ -167,19 +225,27 @@ def save_rows(fh: TextIO, rows: np.ndarray, fmt: str, delimiter: str, header: st
         fh.write((line * len(block)) % tuple(block.ravel().tolist()))
 
 
-def _write_rows_atomic(path: str | Path, rows: np.ndarray, fmt: str, delimiter: str,
-                       header: str | None = None) -> Path:
+def _write_rows_atomic(path: str | Path, n_rows: int, rows_of: Callable[[int, int], np.ndarray], fmt: str,
+                       delimiter: str, header: str | None = None) -> Path:
+    """Write rows ``0 .. n_rows - 1`` as :func:`save_rows` does, forming them ``rows_of(a, b)`` a block at a
+    time (the same text: a column constant in a block is formatted once there), so that a 1 h log's
+    row table is never in memory at once."""
     def write(tmp: Path) -> None:
         with open(tmp, "w") as fh:
-            save_rows(fh, rows, fmt, delimiter, header)
+            if header is not None:
+                fh.write(header + "\n")
+            for a in range(0, n_rows, _ROWS_PER_BLOCK):
+                save_rows(fh, rows_of(a, min(a + _ROWS_PER_BLOCK, n_rows)), fmt, delimiter)
 
     return write_atomic(path, write)
 
 
 def write_estimate_csv(est: Estimate, path: str | Path) -> Path:
     """One row per timebase row: time, the 8 states, and the standard deviation of each."""
-    return _write_rows_atomic(path, estimate_csv_rows(est.t_s, est.X, est.P), "%.9g", ",",
-                              header=estimate_csv_header(est.P is not None))
+    P = est.P
+    return _write_rows_atomic(path, est.t_s.size,
+                              lambda a, b: estimate_csv_rows(est.t_s[a:b], est.X[a:b], P[a:b] if P is not None else None),
+                              "%.9g", ",", header=estimate_csv_header(P is not None))
 
 
 def tum_rows(t_s: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -209,7 +275,8 @@ def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
     """Write :func:`groundtruth_tum_rows` as a TUM file (``<log>_groundtruth.tum``); None when the log has no ground truth."""
     if log.ground_truth is None:
         return None
-    return _write_rows_atomic(path, groundtruth_tum_rows(log), "%.9f", " ")
+    rows = groundtruth_tum_rows(log)
+    return _write_rows_atomic(path, len(rows), lambda a, b: rows[a:b], "%.9f", " ")
 
 
 def estimate_csv_header(with_std: bool) -> str:
@@ -228,4 +295,4 @@ def estimate_csv_rows(t_s: np.ndarray, states: np.ndarray, P: np.ndarray | None)
 
 def write_tum(est: Estimate, path: str | Path) -> Path:
     """TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` per row (z = 0, rotation about z)."""
-    return _write_rows_atomic(path, tum_rows(est.t_s, est.X), "%.9f", " ")
+    return _write_rows_atomic(path, est.t_s.size, lambda a, b: tum_rows(est.t_s[a:b], est.X[a:b]), "%.9f", " ")

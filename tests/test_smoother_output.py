@@ -1,0 +1,93 @@
+"""The smoother's outputs on long logs: written in blocks (the same bytes as in one go), diagnostics shared with the filter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.io
+
+from arenaloc.estimator.batch import best_start, run_estimator
+from arenaloc.estimator.smoother import smooth
+from arenaloc.io import estimates
+from arenaloc.pipeline import SMOOTHED, RunOptions, estimate_stem, run_log
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory):
+    from arenaloc.io.simulink import write_plain_mat
+    from arenaloc.simulation import matched_config, simulate
+
+    log, cfg = simulate("random", seed=1, duration_s=6.0), matched_config()
+    pose, blind, offset = best_start(log, cfg, "gt")
+    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    path = write_plain_mat(log, tmp_path_factory.mktemp("log") / "sim.mat")
+    return log, cfg, start, path
+
+
+@pytest.mark.parametrize("covariance", ["full", "diag", "none"])
+def test_mat_written_in_blocks_is_what_savemat_writes(sim_run, tmp_path, monkeypatch, covariance):
+    """``P_Est`` appended block by block: the very bytes ``scipy.io.savemat`` writes uncompressed, the same
+    arrays compressed."""
+    log, cfg, start, _ = sim_run
+    est = smooth(log, cfg, **start, covariance=covariance)[0]
+    monkeypatch.setattr(estimates, "_MAT_BLOCK_BYTES", 64 * 100)  # 100 rows a block, many blocks
+    for compress in (False, True):
+        ours = estimates.write_estimate_mat(est, tmp_path / f"ours{compress}.mat", compress=compress)
+        data = scipy.io.loadmat(ours)
+        del data["__header__"], data["__version__"], data["__globals__"]
+        theirs = tmp_path / f"theirs{compress}.mat"
+        scipy.io.savemat(theirs, data, do_compression=compress)
+        back = scipy.io.loadmat(theirs)
+        assert set(back) == set(scipy.io.loadmat(ours))
+        if covariance == "full":
+            assert np.array_equal(data["P_Est"], np.transpose(est.P, (1, 2, 0)))
+        if not compress:  # the header's date differs; everything after it must not
+            assert ours.read_bytes()[128:] == theirs.read_bytes()[128:]
+    again = estimates.read_estimate_mat(ours)
+    assert np.array_equal(again.X, est.X) and (est.P is None or np.array_equal(again.P, est.P))
+
+
+def test_text_written_in_blocks_is_savetxts_text(sim_run, tmp_path, monkeypatch):
+    """CSV and TUM rows formed a block at a time: the text ``np.savetxt`` writes for all rows at once."""
+    log, cfg, start, _ = sim_run
+    est = smooth(log, cfg, **start)[0]
+    monkeypatch.setattr(estimates, "_ROWS_PER_BLOCK", 97)
+    csv = estimates.write_estimate_csv(est, tmp_path / "e.csv")
+    ref = tmp_path / "ref.csv"
+    np.savetxt(ref, estimates.estimate_csv_rows(est.t_s, est.X, est.P), fmt="%.9g", delimiter=",",
+               header=estimates.estimate_csv_header(True), comments="")
+    assert csv.read_text() == ref.read_text()
+    tum = estimates.write_tum(est, tmp_path / "e.tum")
+    np.savetxt(ref, estimates.tum_rows(est.t_s, est.X), fmt="%.9f", delimiter=" ")
+    assert tum.read_text() == ref.read_text()
+
+
+def test_given_diagnostics_are_the_ones_it_would_collect(sim_run):
+    """``run --smooth`` hands the filter's diagnostics to the smoother: they are the rows its own forward
+    pass reports, and the smoothed estimate is the same either way."""
+    log, cfg, start, _ = sim_run
+    filtered = run_estimator(log, cfg, **start)
+    own = smooth(log, cfg, **start, chunk_nodes=300)[0]
+    shared = smooth(log, cfg, **start, chunk_nodes=300, diagnostics=filtered.diagnostics)[0]
+    for k, v in filtered.diagnostics.items():
+        assert np.array_equal(own.diagnostics[k], v, equal_nan=True), k
+    assert shared.diagnostics is filtered.diagnostics
+    assert np.array_equal(shared.X, own.X) and np.array_equal(shared.P, own.P)
+
+
+def test_run_smooth_writes_the_smoothers_estimate(sim_run, tmp_path):
+    """Through ``run_log`` (the filter measured and let go first): the smoothed file holds ``smooth``'s estimate
+    and the filter's diagnostics."""
+    from arenaloc.io import load_log
+
+    _, cfg, _, path = sim_run
+    log = load_log(path, cfg)  # as run_log reads it
+    pose, blind, offset = best_start(log, cfg, "gt")
+    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    result = run_log(path, RunOptions(config=cfg, start="gt", smooth=True, out_dir=tmp_path))
+    written = estimates.read_estimate_mat(estimate_stem(tmp_path, result.log, SMOOTHED).with_suffix(".mat"))
+    direct = smooth(log, cfg, **start)[0]
+    assert np.max(np.abs(written.X - direct.X)) < 1e-12 and np.max(np.abs(written.P - direct.P)) < 1e-12
+    assert result.smoothed is not None and result.accuracy is not None
+    filtered = run_estimator(log, cfg, **start)
+    assert np.array_equal(written.diagnostics["t_s"], filtered.diagnostics["t_s"], equal_nan=True)
