@@ -5,15 +5,20 @@
 ``--logs`` (default when nothing is asked): every task log from its ``--init gt`` start, the
 filter (``run_estimator``) and the smoother (``smooth``) from the same start and with the same
 ``--covariance``: position RMSE of both and their ratio, path length of both and of the ground
-truth, and times (median of ``--repeat`` runs each, alternating in this process): the whole
-filter call, the whole smoother call, its forward recording and backward pass, and the
-smoother / filter ratio (the issue's bar: at most 2).
+truth, and the cost of smoothing as a user sees it: the whole ``smooth`` call (its forward
+recording, the backward pass and the output) against the whole filter-only run of the same log
+(``run_estimator``), median of ``--repeat`` runs each, alternating in this process, both as wall
+time and as this thread's CPU time (the machine is shared: CPU time is what the work costs, wall
+time what the user waits). The issue's bar is smoother / filter <= 2.
 
 ``--monte-carlo N``: seeds 0..N-1 of ``simulate("circuit")`` with ``matched_config()``:
 mean (x, y, yaw) NEES of the filter and of the smoother against the 95% band for N runs.
 
-``--long S``: a simulated ``random`` run of S seconds smoothed in checkpointed chunks; prints
-its nodes, chunks, times and the process's peak resident memory before and after smoothing.
+``--long S``: a simulated ``tour`` (seed 1; its stop-and-go moves fill S seconds, where the
+``random`` drive loses the default config's filter on an hour's run) written as a log, then
+``arenaloc run LOG -o DIR`` and ``arenaloc run LOG --smooth -o DIR`` each in a fresh process:
+wall time and peak resident memory of each (``wait4``'s ``ru_maxrss``, as ``/usr/bin/time -v``
+reports it). The issue's bar: the smoothing run <= 1 GB.
 """
 
 from __future__ import annotations
@@ -34,13 +39,11 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 TASK_LOGS = ("task1_1", "task1_2", "task2_1", "task2_2", "task2_3")
 
 
-def _median_time(fn, repeat: int):  # noqa: ANN001, ANN202
-    times, out = [], None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), out
+def _timed(fn):  # noqa: ANN001, ANN202
+    """``fn()``'s result, wall time and this thread's CPU time [s]."""
+    w, c = time.perf_counter(), time.thread_time()
+    out = fn()
+    return out, time.perf_counter() - w, time.thread_time() - c
 
 
 def bench_logs(repeat: int, covariance: str) -> None:
@@ -48,35 +51,40 @@ def bench_logs(repeat: int, covariance: str) -> None:
     from arenaloc.io import load_log
 
     cfg = default_config()
-    print(f"covariance {covariance}; times: median of {repeat} runs each, filter and smoother alternating")
+    print(f"covariance {covariance}; times: median of {repeat} runs each, filter and smoother alternating;"
+          " wall [ms] and CPU [ms] of the whole call")
     print(f"{'log':9s} {'rmse f mm':>9s} {'rmse s mm':>9s} {'s/f':>5s} {'path f':>7s} {'path s':>7s} {'path gt':>7s}"
-          f" {'filter ms':>9s} {'smooth ms':>9s} {'fwd ms':>7s} {'bwd ms':>7s} {'smooth/filter':>13s}")
-    ratios = []
+          f" {'filter':>7s} {'smooth':>7s} {'fwd':>6s} {'bwd':>6s} {'ratio':>6s} {'filt cpu':>8s} {'smo cpu':>8s}"
+          f" {'ratio cpu':>9s}")
+    ratios, cpu_ratios = [], []
     for name in TASK_LOGS:
         log = load_log(DATA / f"{name}.mat")
         pose, blind, offset = best_start(log, cfg, "gt")
         start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
         filtered, (smoothed, _) = run_estimator(log, cfg, **start), smooth(log, cfg, **start)  # compile, warm
-        t_f, t_s, fwd, bwd = [], [], [], []
+        t_f, t_s, c_f, c_s, fwd, bwd = [], [], [], [], [], []
         for _ in range(repeat):  # alternating, so that both see the same machine load
-            t = time.perf_counter()
-            run_estimator(log, cfg, **start)
-            t_f.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            _, timing = smooth(log, cfg, **start)
-            t_s.append(time.perf_counter() - t)
+            _, w, c = _timed(lambda: run_estimator(log, cfg, **start))  # noqa: B023
+            t_f.append(w)
+            c_f.append(c)
+            (_, timing), w, c = _timed(lambda: smooth(log, cfg, **start))  # noqa: B023
+            t_s.append(w)
+            c_s.append(c)
             fwd.append(timing.forward_s)
             bwd.append(timing.backward_s)
-        tf, ts = statistics.median(t_f), statistics.median(t_s)
+        med = statistics.median
+        tf, ts, cf, cs = med(t_f), med(t_s), med(c_f), med(c_s)
         ratios.append(ts / tf)
+        cpu_ratios.append(cs / cf)
         gt = log.ground_truth
         rf, rs = accuracy(filtered.X, gt).position_rmse_m, accuracy(smoothed.X, gt).position_rmse_m
         pf, ps = path_length_m(filtered.X), path_length_m(smoothed.X)
         pg = path_length_m(gt.position_m)  # x, y are its first two columns, as an estimate's
         print(f"{name:9s} {rf * 1e3:9.2f} {rs * 1e3:9.2f} {rs / rf:5.2f} {pf:7.2f} {ps:7.2f} {pg:7.2f}"
-              f" {tf * 1e3:9.1f} {ts * 1e3:9.1f} {statistics.median(fwd) * 1e3:7.1f} {statistics.median(bwd) * 1e3:7.1f}"
-              f" {ts / tf:13.2f}")
-    print(f"smooth/filter: median {statistics.median(ratios):.2f}, worst {max(ratios):.2f} (bar: <= 2)")
+              f" {tf * 1e3:7.1f} {ts * 1e3:7.1f} {med(fwd) * 1e3:6.1f} {med(bwd) * 1e3:6.1f} {ts / tf:6.2f}"
+              f" {cf * 1e3:8.1f} {cs * 1e3:8.1f} {cs / cf:9.2f}")
+    print(f"smooth/filter wall: median {statistics.median(ratios):.2f}, worst {max(ratios):.2f};"
+          f" CPU: median {statistics.median(cpu_ratios):.2f}, worst {max(cpu_ratios):.2f} (bar: <= 2)")
 
 
 def bench_monte_carlo(n: int) -> None:
@@ -106,7 +114,8 @@ def bench_monte_carlo(n: int) -> None:
 
 
 def bench_long(duration_s: float) -> None:
-    """Simulate a long run, then smooth it in a fresh process (so its peak memory is the log's and the smoother's)."""
+    """Simulate a long tour, then ``arenaloc run`` it with and without ``--smooth``, each in a fresh process."""
+    import os
     import subprocess
     import sys
     import tempfile
@@ -115,51 +124,25 @@ def bench_long(duration_s: float) -> None:
     from arenaloc.simulation import simulate
 
     t = time.perf_counter()
-    log = simulate("random", seed=0, duration_s=duration_s)
-    print(f"simulated {duration_s:.0f} s ({log.t_s.size} rows) in {time.perf_counter() - t:.1f} s")
+    log = simulate("tour", seed=1, duration_s=duration_s)
+    print(f"simulated tour seed 1, {duration_s:.0f} s asked: {log.t_s.size} rows, {log.duration_s:.0f} s,"
+          f" in {time.perf_counter() - t:.0f} s")
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
     with tempfile.TemporaryDirectory() as tmp:
         path = write_plain_mat(log, Path(tmp) / "long.mat")
         del log
-        subprocess.run([sys.executable, __file__, "--smooth-file", str(path)], check=True)
-
-
-def _rss_mib(field: str) -> float:
-    """``VmRSS`` (now) or ``VmHWM`` (peak since the last reset) of this process [MiB] (Linux)."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith(field + ":"):
-            return float(line.split()[1]) / 1024
-    return float("nan")
-
-
-def _reset_peak_rss() -> None:
-    """Start a new peak-RSS window (Linux: writing 5 to ``/proc/self/clear_refs`` resets ``VmHWM``)."""
-    import gc
-
-    gc.collect()
-    Path("/proc/self/clear_refs").write_text("5")
-
-
-def smooth_file(path: str) -> None:
-    """Smooth a log file; print times, and peak resident memory of the filter's and the smoother's run (Linux)."""
-    from arenaloc.io import load_log
-    from arenaloc.simulation import matched_config
-
-    log = load_log(path)
-    cfg = matched_config()
-    pose, blind, offset = best_start(log, cfg, "gt")
-    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
-    _reset_peak_rss()
-    loaded = _rss_mib("VmRSS")
-    t_f, filtered = _median_time(lambda: run_estimator(log, cfg, **start, covariance="full"), 1)
-    peak_f = _rss_mib("VmHWM")
-    del filtered
-    _reset_peak_rss()
-    est, timing = smooth(log, cfg, **start)
-    peak_s = _rss_mib("VmHWM")
-    print(f"filter {t_f:.1f} s; smoother {timing.total_s:.1f} s (forward {timing.forward_s:.1f} s, backward"
-          f" {timing.backward_s:.1f} s, {timing.chunks} chunks); X and P out {(est.X.nbytes + est.P.nbytes) / 2**20:.0f} MiB")
-    print(f"RSS {loaded:.0f} MiB with the log loaded; peak {peak_f:.0f} MiB filtering (full P), {peak_s:.0f} MiB smoothing:"
-          f" +{peak_f - loaded:.0f} and +{peak_s - loaded:.0f} MiB")
+        for extra in ([], ["--smooth"]):
+            cmd = [sys.executable, "-m", "arenaloc", "run", str(path), "-o", str(Path(tmp) / "out"), *extra]
+            t = time.perf_counter()
+            proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            out = proc.stdout.read()
+            _, status, usage = os.wait4(proc.pid, 0)
+            proc.returncode = os.waitstatus_to_exitcode(status)
+            if proc.returncode:
+                raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode})")
+            print(f"arenaloc run {' '.join(extra) or '(filter only)':10s}: {time.perf_counter() - t:6.1f} s wall,"
+                  f" peak RSS {usage.ru_maxrss / 1024:6.0f} MiB (bar for --smooth: 1024)")
+            print("   " + "\n   ".join(line for line in out.splitlines() if line.strip()))
 
 
 def main() -> None:
@@ -170,12 +153,8 @@ def main() -> None:
     ap.add_argument("--covariance", choices=("full", "diag", "none"), default="full",
                     help="what both keep of the covariance per row (default full)")
     ap.add_argument("--monte-carlo", type=int, default=0, metavar="N", help="N simulated circuits' NEES")
-    ap.add_argument("--long", type=float, default=0.0, metavar="S", help="smooth a simulated run of S seconds")
-    ap.add_argument("--smooth-file", metavar="FILE", help=argparse.SUPPRESS)  # --long's second process
+    ap.add_argument("--long", type=float, default=0.0, metavar="S", help="run a simulated tour of S seconds with and without --smooth")
     args = ap.parse_args()
-    if args.smooth_file:
-        smooth_file(args.smooth_file)
-        return
     if args.logs or not (args.monte_carlo or args.long):
         bench_logs(args.repeat, args.covariance)
     if args.monte_carlo:

@@ -53,10 +53,17 @@ per-reading step (:func:`~arenaloc.estimator.kernels.step`) in one loop that wri
 the prediction before its first reading and the state after its last, and per row between
 nodes the prediction to it, into the chunk's preallocated arrays; it returns to Python only to
 serve a re-initialisation (which breaks the chain) or to grow the diagnostics buffer. Transitions
-are kept as their steps ``dt`` and formed when needed (:func:`transition_into`). The backward pass
-(:func:`rts_chunk`) factors each node's prediction once for the node and the rows before it,
-takes means through the information vector ``P_k+1|k^-1 (x_k+1|N - x_k+1|k)`` (no gain at all
-with ``covariance="none"``) and gives rows only their 8x8 block. :func:`record_chunk`, which
+are kept as their steps ``dt`` and applied in closed form (:func:`_transition_times`; the dense
+:func:`transition_into` is the tests' reference). The backward pass (:func:`rts_chunk`) walks a
+chunk back in one loop: it factors each node's prediction once for the node and the rows before
+it, takes means through the information vector ``P_k+1|k^-1 (x_k+1|N - x_k+1|k)`` (no gain at
+all with ``covariance="none"``), gives rows only their 8x8 block, keeps one node's smoothed
+moments at a time and writes every row straight into the output. :func:`rts_backward` and
+:func:`rts_rows` are the same recursion over stored ``F`` matrices, the readable form the tests
+hold it to (and :func:`rts_backward` to the dense posterior of a linear chain). It costs about
+1.4 us a node (10x10 factor, gain and covariance products) and 0.9 us a row between nodes, where
+the filter spends 0.5 us a reading: smoothing a log takes about 3x the filter's run (CPU time,
+``benchmarks/smoother_bench.py``). :func:`record_chunk`, which
 drives the public streaming API (:class:`~arenaloc.estimator.filter.Estimator` or the reference
 filter), is the readable reference path (``reference=True``); tests hold the compiled recorder to
 it.
@@ -93,7 +100,7 @@ from .start import Start, as_start
 from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
                     YAW_RATE)
 
-#: Nodes per checkpointed chunk: about 3.4 kB each while a chunk is smoothed (70 MB at the
+#: Nodes per checkpointed chunk: about 2.5 kB each while a chunk is smoothed (50 MB at the
 #: default); a log with fewer nodes is recorded in one pass (at 200 readings' times per second,
 #: 100 s).
 DEFAULT_CHUNK_NODES = 20_000
@@ -883,7 +890,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         Record the forward pass with the dense reference filter instead of the compiled one.
     chunk_nodes : int
         Nodes per checkpointed chunk (see the module docstring): memory is about
-        ``3.4 kB x chunk_nodes`` plus the output; a log with more nodes runs the filter twice.
+        ``2.5 kB x chunk_nodes`` plus the output; a log with more nodes runs the filter twice.
     diagnostics : dict, optional
         The forward filter's diagnostic rows when the caller has them already: those of
         ``run_estimator`` from the same start with the same config (its forward pass is this one,
