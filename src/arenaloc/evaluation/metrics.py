@@ -12,6 +12,7 @@ filter's own 3x3 covariance, whose mean is 3 and which stays below the chi-squar
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -61,6 +62,7 @@ class Accuracy:
     yaw_aligned_max_deviation_clean_deg: float = float("nan")
     yaw_time_offset_s: float = float("nan")
     yaw_aligned_max_deviation_timed_deg: float = float("nan")
+    yaw_aligned_max_deviation_clean_at_s: float = float("nan")
 
     def to_dict(self) -> dict:
         """Plain dict."""
@@ -215,6 +217,52 @@ def yaw_time_offset_s(X_est: np.ndarray, truth: GroundTruth, exclude: np.ndarray
     return best[1], best[2]
 
 
+@dataclass(frozen=True)
+class DeviationEpisode:
+    """A stretch of rows whose frame-aligned yaw error exceeds a limit (see :func:`yaw_deviation_episodes`).
+
+    Attributes
+    ----------
+    start_s, end_s : float
+        Row times of its first and last row over the limit.
+    peak_s, peak_deg : float
+        Row time and value (signed) of its largest error.
+    """
+
+    start_s: float
+    end_s: float
+    peak_s: float
+    peak_deg: float
+
+
+def yaw_deviation_episodes(aligned_deg: np.ndarray, t_s: np.ndarray, limit_deg: float = 1.0,
+                           exclude: np.ndarray | None = None, start_s: float = AFTER_START_S,
+                           gap_s: float = 0.1) -> list[DeviationEpisode]:
+    """Where the frame-aligned yaw error (:func:`aligned_yaw_error_deg`) is over ``limit_deg``.
+
+    Rows from ``start_s`` after the first finite one on and not in ``exclude`` (e.g.
+    :func:`yaw_glitch_rows`) count; rows over the limit less than ``gap_s`` apart form one episode.
+    The bar "within 1 degree of the run's own offset at every moment after the first second" is
+    met exactly when this is empty; each episode's time says where to look.
+    """
+    a = np.asarray(aligned_deg, dtype=float)
+    t = np.asarray(t_s, dtype=float)
+    ok = np.isfinite(a)
+    if not ok.any():
+        return []
+    keep = ok & (t >= t[np.argmax(ok)] + start_s)
+    if exclude is not None:
+        keep &= ~exclude
+    idx = np.flatnonzero(keep & (np.abs(np.where(ok, a, 0.0)) > limit_deg))
+    if idx.size == 0:
+        return []
+    out = []
+    for run in np.split(idx, np.flatnonzero(np.diff(t[idx]) > gap_s) + 1):
+        k = run[np.argmax(np.abs(a[run]))]
+        out.append(DeviationEpisode(float(t[run[0]]), float(t[run[-1]]), float(t[k]), float(a[k])))
+    return out
+
+
 def _rms(a: np.ndarray) -> float:
     a = a[np.isfinite(a)]
     return float(np.sqrt(np.mean(a**2))) if a.size else float("nan")
@@ -237,6 +285,8 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth, P_est: np.ndarray | None = N
     step its own neighbours' rate does not explain), and
     ``yaw_aligned_max_deviation_timed_deg`` also reads the truth ``yaw_time_offset_s`` later
     (:func:`yaw_time_offset_s`, the constant time shift that fits best over the clean rows).
+    ``yaw_aligned_max_deviation_clean_at_s`` is the row time of the clean figure's maximum (where
+    to look; :func:`yaw_deviation_episodes` lists every stretch over a limit).
     """
     pe = position_error_m(X_est, truth)
     ye = yaw_error_deg(X_est, truth)
@@ -274,7 +324,17 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth, P_est: np.ndarray | None = N
         yaw_aligned_max_deviation_clean_deg=_max_abs(aligned[after & ~ygl]),
         yaw_time_offset_s=shift_s,
         yaw_aligned_max_deviation_timed_deg=_max_abs(timed[after & ~ygl]),
+        yaw_aligned_max_deviation_clean_at_s=_time_of_max_abs(aligned, after & ~ygl, t),
     )
+
+
+def _time_of_max_abs(a: np.ndarray, rows: np.ndarray, t_s: np.ndarray) -> float:
+    """Time of the largest finite ``|a|`` among ``rows`` (NaN if none)."""
+    keep = rows & np.isfinite(a)
+    if not keep.any():
+        return float("nan")
+    idx = np.flatnonzero(keep)
+    return float(t_s[idx[np.argmax(np.abs(a[idx]))]])
 
 
 def _max_abs(a: np.ndarray) -> float:
@@ -425,7 +485,10 @@ def rpe_se2(X_est: np.ndarray, truth: GroundTruth, t_s: np.ndarray, delta_s: flo
 
 @dataclass(frozen=True)
 class SensorStats:
-    """Acceptance of one sensor's readings and consistency of its accepted innovations."""
+    """Acceptance of one sensor's readings and consistency of its accepted innovations.
+
+    ``sensor`` is its name (a rangefinder's configured stream name), ``kind`` the kind of sensor
+    (``tof``, ``gyro``, ``accel``, ...)."""
 
     sensor: str
     readings: int
@@ -433,6 +496,7 @@ class SensorStats:
     rejected: dict[str, int]
     nis_mean: float
     nis_within_95: float
+    kind: str = ""
 
 
 @dataclass(frozen=True)
@@ -464,13 +528,17 @@ class Evaluation:
         return asdict(self)
 
 
-def sensor_name(kind: int, sensor: int) -> str:
-    """``tof1``.. for ToF sensors, the kind name otherwise (``accel`` for both axes)."""
-    return f"tof{sensor + 1}" if kind == TOF else KIND_NAMES[kind]
+def sensor_name(kind: int, sensor: int, tof_names: Sequence[str] = ()) -> str:
+    """A ToF sensor's name (``tof_names[sensor]``, or ``tof1``.. when not given), the kind name
+    otherwise (``accel`` for both axes)."""
+    if kind != TOF:
+        return KIND_NAMES[kind]
+    return tof_names[sensor] if 0 <= sensor < len(tof_names) else f"tof{sensor + 1}"
 
 
-def sensor_stats(diagnostics: dict[str, np.ndarray]) -> list[SensorStats]:
-    """Per-sensor counts by reason and NIS of the accepted updates."""
+def sensor_stats(diagnostics: dict[str, np.ndarray], tof_names: Sequence[str] = ()) -> list[SensorStats]:
+    """Per-sensor counts by reason and NIS of the accepted updates (ToF sensors named by
+    ``tof_names``, see :func:`sensor_name`)."""
     keep = diagnostics["kind"] != HEALTH  # health events are not readings (see divergence_episodes)
     diagnostics = {k: v[keep] for k, v in diagnostics.items()}
     kind, sensor, reason = diagnostics["kind"], diagnostics["sensor"], diagnostics["reason"]
@@ -478,7 +546,8 @@ def sensor_stats(diagnostics: dict[str, np.ndarray]) -> list[SensorStats]:
     sensor_of_kind = np.where(kind == TOF, sensor, 0).astype(np.int64)
     _, first, which = np.unique(kind.astype(np.int64) * (int(sensor_of_kind.max(initial=0)) + 1) + sensor_of_kind,
                                     return_index=True, return_inverse=True)
-    pair_names = [sensor_name(int(kind[i]), int(sensor[i])) for i in first]
+    pair_names = [sensor_name(int(kind[i]), int(sensor[i]), tof_names) for i in first]
+    kind_of = {name: KIND_NAMES[int(kind[i])] for name, i in zip(pair_names, first)}
     by_name: dict[str, list[int]] = {}
     for j in np.argsort(first, kind="stable"):  # in order of each name's first reading
         by_name.setdefault(pair_names[j], []).append(int(j))
@@ -493,13 +562,15 @@ def sensor_stats(diagnostics: dict[str, np.ndarray]) -> list[SensorStats]:
         rejected = {REASON_NAMES[r]: int(counts[r]) for r in np.flatnonzero(counts) if r != 0}
         out.append(SensorStats(name, int(m.sum()), int(acc.sum()), rejected,
                                float(nis.mean()) if nis.size else float("nan"),
-                               float(np.mean(nis <= CHI2_95_1DOF)) if nis.size else float("nan")))
+                               float(np.mean(nis <= CHI2_95_1DOF)) if nis.size else float("nan"),
+                               kind_of[name]))
     return out
 
 
 def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_s: np.ndarray,
-             diagnostics: dict[str, np.ndarray] | None = None, rpe_delta_s: float = 1.0) -> Evaluation:
-    """All metrics of one run against ground truth."""
+             diagnostics: dict[str, np.ndarray] | None = None, rpe_delta_s: float = 1.0,
+             tof_names: Sequence[str] = ()) -> Evaluation:
+    """All metrics of one run against ground truth (ToF sensors named by ``tof_names``)."""
     acc = accuracy(X_est, truth, P_est)
     d = X_est[:, [X, Y]] - truth.position_m[:, :2]
     ye = yaw_error_deg(X_est, truth)
@@ -530,5 +601,5 @@ def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_
         nees_mean=float(n[nok].mean()) if nok.any() else float("nan"),
         nees_within_95=float(np.mean(n[nok] <= CHI2_95_3DOF)) if nok.any() else float("nan"),
         nees_rows=int(nok.sum()),
-        sensors=sensor_stats(diagnostics) if diagnostics is not None else [],
+        sensors=sensor_stats(diagnostics, tof_names) if diagnostics is not None else [],
     )
