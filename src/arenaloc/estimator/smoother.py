@@ -112,238 +112,13 @@ CHAIN_BREAKS = (REINITIALISED, COVARIANCE_REPAIRED)
 # ---------------------------------------------------------------------------- backward pass
 # The loops run along rows of fixed length N_FILTER (a compile-time constant), so that LLVM unrolls
 # and vectorises them: the gain is formed as its transpose ``C^T = P_pred^-1 F P_from``, solved for
-# all ten right-hand sides at once.
+# all ten right-hand sides at once; divisions by the factor's pivots are products with their
+# reciprocals and of symmetric products only the lower triangle is formed.
+_FAST = {"contract"}  # fused multiply-adds: rounding-level differences only (tests hold it to 1e-9)
+
 @njit(cache=True)
 def _wrap(a):
     return math.pi - ((math.pi - a) % (2.0 * math.pi))
-
-
-@njit(cache=True)
-def masked_cholesky(P_pred, M):
-    """Cholesky factor of ``P_pred`` into the lower triangle of ``M``, over the states whose predicted variance is positive.
-
-    A state with ``P_pred[j, j] == 0`` is known exactly (a frame yaw started exactly known): it
-    gets a unit row, and carries no information back (its column of the gain is zero). A pivot
-    lost to rounding becomes infinite, which decouples that state the same way.
-    """
-    for i in range(N_FILTER):
-        active_i = P_pred[i, i] > 0.0
-        for j in range(i + 1):
-            if not (active_i and P_pred[j, j] > 0.0):
-                M[i, j] = 1.0 if i == j else 0.0
-                continue
-            acc = P_pred[i, j]
-            for k in range(j):
-                acc -= M[i, k] * M[j, k]
-            if i == j:
-                M[i, i] = math.sqrt(acc) if acc > 0.0 else math.inf
-            else:
-                M[i, j] = acc / M[j, j]
-
-
-@njit(cache=True)
-def _information_vector(M, P_pred, xs_next, xp_next, lam):
-    """``lam = P_pred^-1 (xs_next - xp_next)`` (angles wrapped) by the factor ``M``, zero at exactly known states.
-
-    The RTS mean step is then ``x_from + P_from F^T lam`` (= ``x_from + C (xs_next - xp_next)``),
-    without forming the gain.
-    """
-    for i in range(N_FILTER):
-        d = xs_next[i] - xp_next[i]
-        if i == YAW or i == FRAME_YAW:
-            d = _wrap(d)
-        lam[i] = d
-    for i in range(N_FILTER):
-        acc = lam[i]
-        for k in range(i):
-            acc -= M[i, k] * lam[k]
-        lam[i] = acc / M[i, i]
-    for i in range(N_FILTER - 1, -1, -1):
-        acc = lam[i]
-        for k in range(i + 1, N_FILTER):
-            acc -= M[k, i] * lam[k]
-        lam[i] = acc / M[i, i]
-    for i in range(N_FILTER):
-        if not P_pred[i, i] > 0.0:
-            lam[i] = 0.0
-
-
-@njit(cache=True)
-def _mean_step(x_from, P_from, F, lam, x_out, v):
-    """``x_out = x_from + P_from F^T lam`` (``v``: work vector)."""
-    v[:] = 0.0
-    for i in range(N_FILTER):
-        li = lam[i]
-        for k in range(N_FILTER):
-            v[k] += F[i, k] * li
-    for i in range(N_FILTER):
-        acc = 0.0
-        for k in range(N_FILTER):
-            acc += P_from[i, k] * v[k]
-        x_out[i] = x_from[i] + acc
-
-
-@njit(cache=True)
-def gain_transposed(P_from, F, P_pred, M, CT, m):
-    """The first ``m`` columns of ``C^T = P_pred^-1 F P_from`` into ``CT``, with ``M`` the
-    :func:`masked_cholesky` factor of ``P_pred``.
-
-    ``C = P_from F^T P_pred^-1`` is the RTS gain; rows of ``C^T`` (columns of ``C``) of exactly
-    known states are zero. Its first ``m`` rows are all a leading ``m x m`` block of the smoothed
-    covariance needs (:func:`covariance_step`).
-    """
-    for i in range(N_FILTER):  # F P_from, a row at a time (F is sparse)
-        for j in range(m):
-            CT[i, j] = 0.0
-        for k in range(N_FILTER):
-            f = F[i, k]
-            if f != 0.0:
-                for j in range(m):
-                    CT[i, j] += f * P_from[k, j]
-    for i in range(N_FILTER):  # L W = B, all columns at once
-        for k in range(i):
-            a = M[i, k]
-            for j in range(m):
-                CT[i, j] -= a * CT[k, j]
-        d = M[i, i]
-        for j in range(m):
-            CT[i, j] /= d
-    for i in range(N_FILTER - 1, -1, -1):  # L^T Y = W
-        for k in range(i + 1, N_FILTER):
-            a = M[k, i]
-            for j in range(m):
-                CT[i, j] -= a * CT[k, j]
-        d = M[i, i]
-        for j in range(m):
-            CT[i, j] /= d
-    for i in range(N_FILTER):
-        if not P_pred[i, i] > 0.0:
-            for j in range(m):
-                CT[i, j] = 0.0
-
-
-@njit(cache=True)
-def covariance_step(P_from, CT, Ps_next, Pp_next, P_out, W, m):
-    """The leading ``m x m`` block of ``P_from + C (Ps_next - Pp_next) C^T`` into ``P_out`` (``W``: work), symmetric."""
-    for q in range(N_FILTER):  # W = (Ps_next - Pp_next) C^T (its first m columns), rows of D times rows of C^T
-        for j in range(m):
-            W[q, j] = 0.0
-        for k in range(N_FILTER):
-            dq = Ps_next[q, k] - Pp_next[q, k]
-            for j in range(m):
-                W[q, j] += dq * CT[k, j]
-    for i in range(m):
-        for j in range(m):
-            P_out[i, j] = 0.0
-    for q in range(N_FILTER):  # C W = sum over q of column q of C (row q of C^T) times row q of W
-        for i in range(m):
-            c = CT[q, i]
-            if c != 0.0:
-                for j in range(m):
-                    P_out[i, j] += c * W[q, j]
-    for i in range(m):
-        for j in range(i + 1):
-            v = 0.5 * (P_from[i, j] + P_from[j, i]) + 0.5 * (P_out[i, j] + P_out[j, i])
-            P_out[i, j] = v
-            P_out[j, i] = v
-
-
-@njit(cache=True)
-def _smooth_from(x_from, P_from, F, j, dt, tau_v, tau_a, M, Pp_next, Ps_next, lam_next, x_out, P_out, mode, m, work):
-    """One RTS step back from the next node's factor ``M`` and information vector ``lam_next``: the
-    mean always, with ``mode`` > 0 the leading ``m x m`` covariance block. The transition is
-    ``F[j]`` or, when ``F`` is empty, :func:`transition_into` over ``dt[j]`` (decay times
-    ``tau_v``, ``tau_a``), formed in a work matrix rather than stored. ``work``: 3 x 10 x 10."""
-    if F.shape[0] > 0:
-        Fj = F[j]
-    else:
-        Fj = work[0]
-        transition_into(Fj, dt[j], tau_v, tau_a)
-    _mean_step(x_from, P_from, Fj, lam_next, x_out, work[1, 0])
-    if mode > 0:
-        gain_transposed(P_from, Fj, Pp_next, M, work[1], m)
-        covariance_step(P_from, work[1], Ps_next, Pp_next, P_out, work[2], m)
-
-
-@njit(cache=True)
-def _smooth_nodes(xf, Pf, xp, Pp, F, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, mode):
-    """Backward over the nodes (transitions as :func:`_smooth_from` takes them); keeps each linked
-    node's factor ``Ms`` and information vector ``lam`` for the rows."""
-    work = np.empty((3, N_FILTER, N_FILTER))
-    for i in range(xf.shape[0] - 2, -1, -1):
-        if linked[i + 1]:
-            masked_cholesky(Pp[i + 1], Ms[i + 1])
-            _information_vector(Ms[i + 1], Pp[i + 1], xs[i + 1], xp[i + 1], lam[i + 1])
-            _smooth_from(xf[i], Pf[i], F, i + 1, dt, tau_v, tau_a, Ms[i + 1], Pp[i + 1], Ps[i + 1], lam[i + 1],
-                         xs[i], Ps[i], mode, N_FILTER, work)
-        else:
-            xs[i, :] = xf[i]
-            if mode > 0:
-                Ps[i, :, :] = Pf[i]
-
-
-@njit(cache=True)
-def _smooth_rows(node, x_row, P_row, F_row, dt_row, tau_v, tau_a, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, m):
-    """Rows between nodes, from the factors :func:`_smooth_nodes` kept (transitions as it takes them)."""
-    work = np.empty((3, N_FILTER, N_FILTER))
-    n = linked.shape[0]
-    for r in range(node.shape[0]):
-        k = node[r]
-        if k + 1 < n and linked[k + 1]:
-            _smooth_from(x_row[r], P_row[r], F_row, r, dt_row, tau_v, tau_a, Ms[k + 1], Pp[k + 1], Ps[k + 1],
-                         lam[k + 1], x_out[r], P_out[r], mode, m, work)
-        else:
-            x_out[r, :] = x_row[r]
-            if mode > 0:
-                P_out[r, :, :] = P_row[r]
-
-
-@njit(cache=True)
-def rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps):
-    """The RTS backward recursion over one chunk of ``n`` nodes, in place into ``xs``, ``Ps``.
-
-    Node ``i`` has filtered moments ``xf[i], Pf[i]``; ``xp[i], Pp[i]`` are the prediction to
-    node ``i`` from node ``i - 1`` by ``F[i]``, and ``linked[i]`` says whether node ``i``
-    continues node ``i - 1``'s chain (False after a re-initialisation). ``xs[n-1], Ps[n-1]``
-    must hold the smoothed moments of the last node (its filtered ones at the end of the log,
-    or the carried node of the next chunk).
-    """
-    n = xf.shape[0]
-    _smooth_nodes(xf, Pf, xp, Pp, F, np.empty(0), 1.0, 1.0, linked, xs, Ps, np.empty((n, N_FILTER, N_FILTER)),
-                  np.zeros((n, N_FILTER)), 2)
-
-
-@njit(cache=True)
-def _node_factors(xs, xp, Pp, linked):
-    """Each linked node's :func:`masked_cholesky` factor and information vector (for :func:`rts_rows` on its own)."""
-    n = xs.shape[0]
-    Ms = np.empty((n, N_FILTER, N_FILTER))
-    lam = np.zeros((n, N_FILTER))
-    for i in range(1, n):
-        if linked[i]:
-            masked_cholesky(Pp[i], Ms[i])
-            _information_vector(Ms[i], Pp[i], xs[i], xp[i], lam[i])
-    return Ms, lam
-
-
-@njit(cache=True)
-def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
-    """Smooth rows that fall between nodes: row ``r`` lies after node ``node[r]`` (a chunk index)
-    with the filter's prediction ``x_row[r], P_row[r]``, ``F_row[r]`` taking it on to the next
-    node; results into ``x_out[r], P_out[r]``. A row after a chain's last node keeps the
-    filter's prediction (the smoothed and filtered estimates agree at that node)."""
-    Ms, lam = _node_factors(xs, xp, Pp, linked)
-    _smooth_rows(node, x_row, P_row, F_row, np.empty(0), 1.0, 1.0, Ps, Pp, linked, Ms, lam, x_out, P_out, 2, N_FILTER)
-
-
-# ---------------------------------------------------------------------------- the fused backward pass
-# What :func:`smooth` runs: :func:`rts_backward` and :func:`rts_rows` in one loop back over a chunk,
-# with the same algebra arranged for speed: the transition applied in closed form from its step
-# (never a 10x10 product with a mostly-zero F), divisions by the factor's pivots as products with
-# their reciprocals, only the lower triangle of symmetric products formed, one node's smoothed
-# moments kept at a time and every row's result written straight into the output arrays.
-# Reassociating sums (``_FAST``) changes results by rounding only (tests hold it to 1e-9).
-_FAST = False
 
 
 @njit(cache=True)
@@ -385,8 +160,14 @@ def _transition_transposed_times(lam, v, dt, h, ev, ea):
 
 @njit(cache=True, fastmath=_FAST)
 def _factor(P_pred, M, rd, act):
-    """:func:`masked_cholesky` with the pivots' reciprocals in ``rd`` (0 for a pivot lost to rounding,
-    as the infinite pivot decouples it there) and ``act[i]`` 1.0 where ``P_pred[i, i] > 0`` (else 0.0)."""
+    """Cholesky factor of ``P_pred`` into the lower triangle of ``M`` over the states whose predicted variance
+    is positive (``act[i]`` 1.0, else 0.0), the pivots' reciprocals into ``rd``.
+
+    A state with ``P_pred[j, j] == 0`` is known exactly (a frame yaw started exactly known): its row
+    and column of the factor are zero, and it carries no information back (its rows of the gain's
+    transpose and of the information vector are zeroed). A pivot lost to rounding gets the
+    reciprocal 0, which decouples that state the same way.
+    """
     for i in range(N_FILTER):
         act[i] = 1.0 if P_pred[i, i] > 0.0 else 0.0
     for i in range(N_FILTER):
@@ -406,8 +187,8 @@ def _factor(P_pred, M, rd, act):
 
 
 @njit(cache=True, fastmath=_FAST)
-def _solve_factored(M, rd, act, B, m):
-    """``B[:, :m] = P_pred^-1 B[:, :m]`` by the factor of :func:`_factor`, rows of exactly known states zeroed."""
+def _solve_factored(M, rd, act, B):
+    """``B = P_pred^-1 B`` (all ten columns) by the factor of :func:`_factor`, rows of exactly known states zeroed."""
     for i in range(N_FILTER):
         for k in range(i):
             a = M[i, k]
@@ -428,7 +209,12 @@ def _solve_factored(M, rd, act, B, m):
 
 @njit(cache=True, fastmath=_FAST)
 def _information(M, rd, act, xs_next, xp_next, lam):
-    """:func:`_information_vector` by the factor of :func:`_factor`."""
+    """``lam = P_pred^-1 (xs_next - xp_next)`` (angles wrapped) by the factor of :func:`_factor`, zero at
+    exactly known states.
+
+    The RTS mean step is then ``x_from + P_from F^T lam`` (= ``x_from + C (xs_next - xp_next)``),
+    without forming the gain.
+    """
     for i in range(N_FILTER):
         d = xs_next[i] - xp_next[i]
         if i == YAW or i == FRAME_YAW:
@@ -447,6 +233,37 @@ def _information(M, rd, act, xs_next, xp_next, lam):
 
 
 @njit(cache=True, fastmath=_FAST)
+def _covariance_block(P_from, CT, D, P_out, m, W):
+    """The leading ``m x m`` block of ``P_from + C D C^T`` into ``P_out``, symmetric, with ``CT`` the gain's
+    transpose and ``D = P_s - P_pred`` of the next node (``W``: work)."""
+    for q in range(N_FILTER):  # W = D C^T
+        for j in range(N_FILTER):
+            W[q, j] = 0.0
+        for k in range(N_FILTER):
+            d = D[q, k]
+            for j in range(N_FILTER):
+                W[q, j] += d * CT[k, j]
+    for i in range(m):  # C W, its lower triangle mirrored
+        for j in range(i + 1):
+            acc = 0.0
+            for q in range(N_FILTER):
+                acc += CT[q, i] * W[q, j]
+            val = 0.5 * (P_from[i, j] + P_from[j, i]) + acc
+            P_out[i, j] = val
+            P_out[j, i] = val
+
+
+@njit(cache=True, fastmath=_FAST)
+def _mean_from(x_from, P_from, v, x_out):
+    """``x_out = x_from + P_from v`` (``v = F^T lam``)."""
+    for i in range(N_FILTER):
+        acc = 0.0
+        for k in range(N_FILTER):
+            acc += P_from[i, k] * v[k]
+        x_out[i] = x_from[i] + acc
+
+
+@njit(cache=True, fastmath=_FAST)
 def _rts_step(x_from, P_from, step, M, rd, act, lam, D, x_out, P_out, mode, m, v, B, W):
     """One RTS step back to ``x_from, P_from`` from the next node (its factor ``M, rd, act``, information
     vector ``lam`` and ``D = P_s - P_pred``), ``F`` over ``step`` (:func:`_transition_terms`): the mean into
@@ -454,30 +271,83 @@ def _rts_step(x_from, P_from, step, M, rd, act, lam, D, x_out, P_out, mode, m, v
     ``v, B, W``: work."""
     dt, h, ev, ea = step
     _transition_transposed_times(lam, v, dt, h, ev, ea)
-    for i in range(N_FILTER):
-        acc = 0.0
-        for k in range(N_FILTER):
-            acc += P_from[i, k] * v[k]
-        x_out[i] = x_from[i] + acc
+    _mean_from(x_from, P_from, v, x_out)
     if mode == 0:
         return
     _transition_times(P_from, B, N_FILTER, dt, h, ev, ea)  # B = F P_from, then C^T = P_pred^-1 F P_from
-    _solve_factored(M, rd, act, B, m)
-    for q in range(N_FILTER):  # W = D C^T
+    _solve_factored(M, rd, act, B)
+    _covariance_block(P_from, B, D, P_out, m, W)
+
+
+@njit(cache=True, fastmath=_FAST)
+def _rts_step_dense(x_from, P_from, F, M, rd, act, lam, D, x_out, P_out, v, B, W):
+    """:func:`_rts_step` with a stored ``F`` (the mean and the whole covariance): the readable reference form."""
+    for k in range(N_FILTER):
+        acc = 0.0
+        for i in range(N_FILTER):
+            acc += F[i, k] * lam[i]
+        v[k] = acc
+    _mean_from(x_from, P_from, v, x_out)
+    for i in range(N_FILTER):
         for j in range(N_FILTER):
-            W[q, j] = 0.0
-        for k in range(N_FILTER):
-            d = D[q, k]
-            for j in range(N_FILTER):
-                W[q, j] += d * B[k, j]
-    for i in range(m):  # P_out = P_from + C W, its lower triangle mirrored
-        for j in range(i + 1):
             acc = 0.0
-            for q in range(N_FILTER):
-                acc += B[q, i] * W[q, j]
-            val = 0.5 * (P_from[i, j] + P_from[j, i]) + acc
-            P_out[i, j] = val
-            P_out[j, i] = val
+            for k in range(N_FILTER):
+                acc += F[i, k] * P_from[k, j]
+            B[i, j] = acc
+    _solve_factored(M, rd, act, B)
+    _covariance_block(P_from, B, D, P_out, N_FILTER, W)
+
+
+@njit(cache=True)
+def _next_node_terms(Pp, xp, xs, Ps, M, rd, act, lam, D):
+    """A node's factor (:func:`_factor`), information vector (:func:`_information`) and ``D = P_s - P_pred``."""
+    _factor(Pp, M, rd, act)
+    _information(M, rd, act, xs, xp, lam)
+    for a in range(N_FILTER):
+        for b in range(N_FILTER):
+            D[a, b] = Ps[a, b] - Pp[a, b]
+
+
+@njit(cache=True)
+def rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps):
+    """The RTS backward recursion over one chunk of ``n`` nodes with stored transitions, in place into ``xs``, ``Ps``.
+
+    Node ``i`` has filtered moments ``xf[i], Pf[i]``; ``xp[i], Pp[i]`` are the prediction to
+    node ``i`` from node ``i - 1`` by ``F[i]``, and ``linked[i]`` says whether node ``i``
+    continues node ``i - 1``'s chain (False after a re-initialisation). ``xs[n-1], Ps[n-1]``
+    must hold the smoothed moments of the last node (its filtered ones at the end of the log,
+    or the carried node of the next chunk). :func:`rts_chunk` is this with ``F`` from its steps.
+    """
+    M, D, B, W = (np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)),
+                  np.zeros((N_FILTER, N_FILTER)))
+    rd, act, lam, v = np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER)
+    for i in range(xf.shape[0] - 2, -1, -1):
+        if linked[i + 1]:
+            _next_node_terms(Pp[i + 1], xp[i + 1], xs[i + 1], Ps[i + 1], M, rd, act, lam, D)
+            _rts_step_dense(xf[i], Pf[i], F[i + 1], M, rd, act, lam, D, xs[i], Ps[i], v, B, W)
+        else:
+            xs[i, :] = xf[i]
+            Ps[i, :, :] = Pf[i]
+
+
+@njit(cache=True)
+def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
+    """Smooth rows that fall between nodes: row ``r`` lies after node ``node[r]`` (a chunk index)
+    with the filter's prediction ``x_row[r], P_row[r]``, ``F_row[r]`` taking it on to the next
+    node; results into ``x_out[r], P_out[r]``. A row after a chain's last node keeps the
+    filter's prediction (the smoothed and filtered estimates agree at that node)."""
+    M, D, B, W = (np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)),
+                  np.zeros((N_FILTER, N_FILTER)))
+    rd, act, lam, v = np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER)
+    n = linked.shape[0]
+    for r in range(node.shape[0]):
+        k = node[r]
+        if k + 1 < n and linked[k + 1]:
+            _next_node_terms(Pp[k + 1], xp[k + 1], xs[k + 1], Ps[k + 1], M, rd, act, lam, D)
+            _rts_step_dense(x_row[r], P_row[r], F_row[r], M, rd, act, lam, D, x_out[r], P_out[r], v, B, W)
+        else:
+            x_out[r, :] = x_row[r]
+            P_out[r, :, :] = P_row[r]
 
 
 @njit(cache=True)
@@ -500,7 +370,7 @@ def rts_chunk(xf, Pf, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_node, on_nod
               X_out, frame_out, P_out, mode, tau_v, tau_a, xs0, Ps0):
     """The RTS backward pass over one recorded chunk (:class:`ChunkRecord`), rows written as it goes.
 
-    Nodes as :func:`rts_backward` takes them but with steps ``dt`` for ``F``; ``xs_end, Ps_end``
+    :func:`rts_backward` then :func:`rts_rows` in one pass, with steps ``dt`` for ``F``; ``xs_end, Ps_end``
     are the smoothed moments of the chunk's last slot (the next chunk's first node, or the log's
     last node). Walking back, each node's prediction is factored once and serves the node before
     it and every row between them; rows (``rows``: indices into the outputs, ``row_node``: their
@@ -524,12 +394,7 @@ def rts_chunk(xf, Pf, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_node, on_nod
         k = i + 1
         lk = linked[k]
         if lk:
-            _factor(Pp[k], M, rd, act)
-            _information(M, rd, act, xs_n, xp[k], lam)
-            if mode > 0:
-                for a in range(N_FILTER):
-                    for b in range(N_FILTER):
-                        D[a, b] = Ps_n[a, b] - Pp[k, a, b]
+            _next_node_terms(Pp[k], xp[k], xs_n, Ps_n, M, rd, act, lam, D)  # D unused with mode 0
             _rts_step(xf[i], Pf[i], _transition_terms(dt[k], tau_v, tau_a), M, rd, act, lam, D, xs_i, Ps_i,
                       mode, N_FILTER, v, B, W)
         else:
