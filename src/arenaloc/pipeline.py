@@ -268,8 +268,8 @@ def _return_freed_memory() -> None:
 
     Arrays below glibc's mmap threshold (which rises to 32 MB once a large block is freed) come
     from the heap, whose freed pages stay in the process's resident memory: reading a 1 h log
-    leaves about 250 MB of them, the filter run 100 MB more. ``run`` returns them before the
-    next large step, so that its peak is what it holds, not what it once held.
+    leaves about 250 MB of them, the filter run 100 MB more. ``run`` returns them between its
+    large steps, so that its peak is what it holds, not what it once held.
     """
     import ctypes
 
@@ -329,6 +329,7 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
 
         ros_outputs += (write_estimate_bag(log, est, config, ros_path, storage=storage),)
     ev = None
+    _return_freed_memory()  # what formatting the outputs left
     if log.ground_truth is not None and est.P is not None and est.P.ndim == 3:
         ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics, tof_names=est.tof_names)
     flags = consistency_flags(ev.sensors if ev is not None else sensor_stats(est.diagnostics, est.tof_names), ev)
@@ -371,6 +372,7 @@ def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covarianc
     with notice_after(2.0, f"{log.name}: smoothing (forward recording, then the backward pass) ...", notify):
         est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
                         diagnostics=diagnostics)
+    _return_freed_memory()  # the forward pass's events and chunk records
     est = replace(est, init=label)
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
 
