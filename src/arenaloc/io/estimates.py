@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import itertools
+import struct
+import zlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import BinaryIO, TextIO
 
 import numpy as np
 
@@ -57,62 +60,66 @@ def write_estimate_mat(est: Estimate, path: str | Path, compress: bool = False) 
         data["frame_yaw_rad"] = est.frame_yaw_rad[:, None]
     # Per-reading diagnostics, so that `arenaloc report` can rebuild every figure from the file.
     data["diagnostics"] = {k: np.asarray(v, dtype=float)[:, None] for k, v in est.diagnostics.items()}
-    P_rows = None
-    if est.P is not None and est.P.ndim == 3:
-        P_rows = _symmetric_rows(est.P) if not compress else None
-        if P_rows is None:
-            data["P_Est"] = np.transpose(est.P, (1, 2, 0))
-    elif est.P is not None:
+    if est.P is not None and est.P.ndim == 2:
         data["P_diag"] = est.P
+    full = est.P is not None and est.P.ndim == 3
 
     def write(tmp: Path) -> None:
-        with open(tmp, "wb") as fh:
-            scipy.io.savemat(fh, data, do_compression=compress)
-            if P_rows is not None:
-                _append_mat_double(fh, "P_Est", P_rows, (len(STATE_NAMES), len(STATE_NAMES), P_rows.shape[0]))
+        scipy.io.savemat(tmp, data, do_compression=compress)
+        if full:  # last, as savemat would place it, but written in blocks
+            with open(tmp, "r+b") as fh:
+                fh.seek(0, 2)
+                _append_mat_double(fh, "P_Est", np.transpose(est.P, (1, 2, 0)), compress)
 
     return write_atomic(path, write)
 
 
-#: MAT-file level 5 codes (MathWorks, "MAT-File Format", R2024a, ch. 1: data types and array classes).
-_MI_INT8, _MI_INT32, _MI_UINT32, _MI_DOUBLE, _MI_MATRIX, _MX_DOUBLE_CLASS = 1, 5, 6, 9, 14, 6
+#: MAT-file v5 data types and the double array class (MathWorks, "MAT-File Format", tables 1-1 and 1-3).
+_MI_INT8, _MI_INT32, _MI_UINT32, _MI_DOUBLE, _MI_MATRIX, _MI_COMPRESSED, _MX_DOUBLE_CLASS = 1, 5, 6, 9, 14, 15, 6
+
+#: Bytes of an array formatted at once by :func:`_append_mat_double`.
+_MAT_BLOCK_BYTES = 16 * 2**20
 
 
-def _symmetric_rows(P: np.ndarray) -> np.ndarray | None:
-    """``P`` (N, 8, 8) when its bytes already are ``P_Est`` (8 x 8 x N) in MATLAB's column-major
-    order: C-contiguous, native doubles, every block symmetric (the filter mirrors each one, so
-    ``P[n, j, i]`` is ``P[n, i, j]`` bit for bit). None otherwise."""
-    if not (P.flags.c_contiguous and P.dtype == np.float64 and P.dtype.isnative):
-        return None
-    step = 8192  # blocks at a time: the check needs no copy of a 1 h log's 360 MB
-    for i in range(0, P.shape[0], step):
-        block = P[i:i + step]
-        if not np.array_equal(block, block.transpose(0, 2, 1)):
-            return None
-    return P
+def _mat_element(mdtype: int, data: bytes) -> bytes:
+    """A MAT v5 data element: tag (type, byte count), the data, zeros to the next 8 bytes."""
+    return struct.pack("=II", mdtype, len(data)) + data + b"\0" * (-len(data) % 8)
 
 
-def _append_mat_double(fh, name: str, values: np.ndarray, shape: tuple[int, ...]) -> None:  # noqa: ANN001
-    """Append a real double matrix variable ``name`` of ``shape`` to an uncompressed MAT v5 file
-    open at its end, its data the C-contiguous buffer ``values`` (``shape``'s column-major order).
+def _append_mat_double(fh: BinaryIO, name: str, arr: np.ndarray, compress: bool) -> None:
+    """Append the real double array ``arr`` to the open MAT v5 file ``fh`` as variable ``name``,
+    the bytes ``scipy.io.savemat`` writes for it (zlib-compressed with ``compress``).
 
-    ``scipy.io.savemat`` copies every array it writes (``tobytes``): for a 1 h log's ``P_Est``
-    that is 360 MB more at the peak and a second pass over it. Element layout as MathWorks'
-    "MAT-File Format" (ch. 1, miMATRIX): array flags, dimensions, name, real part, each a tagged
-    sub-element padded to 8 bytes; ``scipy.io.loadmat`` and MATLAB read it as any other variable.
+    savemat formats a whole array into one bytes object first: for a 1 h log's 8 x 8 x N
+    covariance that is 343 MB more memory while the file is written. Here the column-major data
+    goes out in blocks along the last axis (the slowest in column-major order), 16 MB at a time.
     """
-    def element(mtype: int, payload: bytes) -> bytes:
-        return np.array([mtype, len(payload)], "<u4").tobytes() + payload + b"\0" * (-len(payload) % 8)
-
-    nbytes = values.nbytes
-    head = (element(_MI_UINT32, np.array([_MX_DOUBLE_CLASS, 0], "<u4").tobytes())
-            + element(_MI_INT32, np.array(shape, "<i4").tobytes())
-            + element(_MI_INT8, name.encode("ascii"))
-            + np.array([_MI_DOUBLE, nbytes], "<u4").tobytes())
-    if len(head) + nbytes >= 2 ** 32:
-        raise ValueError(f"{name} is {nbytes / 1e9:.3g} GB: too large for a MAT v5 file (4 GB per variable)")
-    fh.write(np.array([_MI_MATRIX, len(head) + nbytes], "<u4").tobytes() + head)
-    fh.write(memoryview(values).cast("B"))
+    head = (struct.pack("=IIII", _MI_UINT32, 8, _MX_DOUBLE_CLASS, 0)
+            + _mat_element(_MI_INT32, np.asarray(arr.shape, dtype="=i4").tobytes())
+            + _mat_element(_MI_INT8, name.encode("latin1")))
+    n_bytes = arr.size * 8
+    if len(head) + 8 + n_bytes >= 2**32:
+        raise ValueError(f"{name} is too large for a MAT v5 file ({n_bytes} bytes)")
+    per_block = max(1, _MAT_BLOCK_BYTES // max(1, 8 * arr.size // max(1, arr.shape[-1])))
+    pieces = itertools.chain(
+        [struct.pack("=II", _MI_MATRIX, len(head) + 8 + n_bytes) + head + struct.pack("=II", _MI_DOUBLE, n_bytes)],
+        (np.asarray(arr[..., a:a + per_block], dtype=np.float64).tobytes(order="F")
+         for a in range(0, arr.shape[-1], per_block)))
+    if not compress:
+        for piece in pieces:
+            fh.write(piece)
+        return
+    tag_at = fh.tell()
+    fh.write(b"\0" * 8)  # the miCOMPRESSED tag, its byte count known at the end
+    z, n = zlib.compressobj(), 0
+    for piece in itertools.chain(pieces, [None]):
+        out = z.compress(piece) if piece is not None else z.flush()
+        fh.write(out)
+        n += len(out)
+    end = fh.tell()
+    fh.seek(tag_at)
+    fh.write(struct.pack("=II", _MI_COMPRESSED, n))
+    fh.seek(end)
 
 
 def read_estimate_mat(path: str | Path) -> Estimate:
@@ -218,25 +225,27 @@ def save_rows(fh: TextIO, rows: np.ndarray, fmt: str, delimiter: str, header: st
         fh.write((line * len(block)) % tuple(block.ravel().tolist()))
 
 
-def _write_rows_atomic(path: str | Path, n: int, rows_of: Callable[[slice], np.ndarray], fmt: str, delimiter: str,
-                       header: str | None = None) -> Path:
-    """Write ``n`` rows as text (:func:`save_rows`), built a block at a time by ``rows_of(rows slice)``:
-    a 1 h estimate's 17 columns are never all in memory at once as a second table."""
+def _write_rows_atomic(path: str | Path, n_rows: int, rows_of: Callable[[int, int], np.ndarray], fmt: str,
+                       delimiter: str, header: str | None = None) -> Path:
+    """Write rows ``0 .. n_rows - 1`` as :func:`save_rows` does, forming them ``rows_of(a, b)`` a block at a
+    time (the same text: a column constant in a block is formatted once there), so that a 1 h log's
+    row table is never in memory at once."""
     def write(tmp: Path) -> None:
         with open(tmp, "w") as fh:
             if header is not None:
                 fh.write(header + "\n")
-            for i in range(0, n, _ROWS_PER_BLOCK):
-                save_rows(fh, rows_of(slice(i, i + _ROWS_PER_BLOCK)), fmt, delimiter)
+            for a in range(0, n_rows, _ROWS_PER_BLOCK):
+                save_rows(fh, rows_of(a, min(a + _ROWS_PER_BLOCK, n_rows)), fmt, delimiter)
 
     return write_atomic(path, write)
 
 
 def write_estimate_csv(est: Estimate, path: str | Path) -> Path:
     """One row per timebase row: time, the 8 states, and the standard deviation of each."""
+    P = est.P
     return _write_rows_atomic(path, est.t_s.size,
-                              lambda s: estimate_csv_rows(est.t_s[s], est.X[s], None if est.P is None else est.P[s]),
-                              "%.9g", ",", header=estimate_csv_header(est.P is not None))
+                              lambda a, b: estimate_csv_rows(est.t_s[a:b], est.X[a:b], P[a:b] if P is not None else None),
+                              "%.9g", ",", header=estimate_csv_header(P is not None))
 
 
 def tum_rows(t_s: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -253,26 +262,21 @@ def groundtruth_tum_rows(log: SensorLog) -> np.ndarray:
     Projected as the estimate is (z = 0, rotation about z by the ground-truth yaw), on the log's
     row time, so ``evo_ape tum <log>_groundtruth.tum <log>_estimated.tum`` compares like with like.
     """
-    if log.ground_truth is None:
-        return np.zeros((0, 8))
-    return tum_rows(*_groundtruth_plane(log))
-
-
-def _groundtruth_plane(log: SensorLog) -> tuple[np.ndarray, np.ndarray]:
-    """Row times and states (x, y, yaw set; the rest 0) of the ground truth's valid rows."""
     gt = log.ground_truth
+    if gt is None:
+        return np.zeros((0, 8))
     ok = gt.valid_position() & gt.valid_quaternion()
     states = np.zeros((int(ok.sum()), YAW + 1))
     states[:, X], states[:, Y], states[:, YAW] = gt.position_m[ok, 0], gt.position_m[ok, 1], gt.yaw_rad()[ok]
-    return log.t_s[ok], states
+    return tum_rows(log.t_s[ok], states)
 
 
 def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
     """Write :func:`groundtruth_tum_rows` as a TUM file (``<log>_groundtruth.tum``); None when the log has no ground truth."""
     if log.ground_truth is None:
         return None
-    t_s, states = _groundtruth_plane(log)
-    return _write_rows_atomic(path, t_s.size, lambda s: tum_rows(t_s[s], states[s]), "%.9f", " ")
+    rows = groundtruth_tum_rows(log)
+    return _write_rows_atomic(path, len(rows), lambda a, b: rows[a:b], "%.9f", " ")
 
 
 def estimate_csv_header(with_std: bool) -> str:
@@ -291,4 +295,4 @@ def estimate_csv_rows(t_s: np.ndarray, states: np.ndarray, P: np.ndarray | None)
 
 def write_tum(est: Estimate, path: str | Path) -> Path:
     """TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` per row (z = 0, rotation about z)."""
-    return _write_rows_atomic(path, est.t_s.size, lambda s: tum_rows(est.t_s[s], est.X[s]), "%.9f", " ")
+    return _write_rows_atomic(path, est.t_s.size, lambda a, b: tum_rows(est.t_s[a:b], est.X[a:b]), "%.9f", " ")
