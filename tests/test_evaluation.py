@@ -137,8 +137,8 @@ def test_estimate_mat_round_trip(tmp_path):
 
 @pytest.mark.parametrize("symmetric", [True, False])
 def test_estimate_mat_is_the_file_scipy_writes(tmp_path, symmetric):
-    """P_Est appended from the estimate's own buffer (no copy) is byte for byte the variable
-    scipy.io.savemat writes; a covariance that is not exactly symmetric goes through scipy."""
+    """P_Est written in blocks (no whole-array copy) is byte for byte the variable
+    scipy.io.savemat writes, for a symmetric covariance and for one that is not exactly so."""
     import dataclasses
 
     import scipy.io
