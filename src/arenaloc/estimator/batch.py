@@ -69,9 +69,13 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
         if stream is not None:
             t, v = stream.readings()
             parts.append((t, TOF, index, v))
+    # Parts in their order at equal times: a stable sort on time alone then orders ties as
+    # order_key does, and merges the already sorted streams in a fraction of a two-key lexsort.
+    parts.sort(key=lambda part: order_key(part[1], part[2]))
     t = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0)
-    kind = np.concatenate([np.full(p[0].size, p[1]) for p in parts]) if parts else np.zeros(0, int)
-    sensor = np.concatenate([np.full(p[0].size, p[2]) for p in parts]) if parts else np.zeros(0, int)
+    sizes = [p[0].size for p in parts]
+    kind = np.repeat(np.array([p[1] for p in parts], dtype=np.int64), sizes)
+    sensor = np.repeat(np.array([p[2] for p in parts], dtype=np.int64), sizes)
     values = np.full((t.size, 4), np.nan)
     row = 0
     for p in parts:
@@ -79,9 +83,9 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
         row += p[0].size
     if config.timing.use_sample_clock:
         t = log.physical_time(t)
-    order_key = np.array([KIND_ORDER[k] for k in range(4)])[kind] * 8 + sensor
-    order = np.lexsort((order_key, t))
-    return Events(t[order], kind[order].astype(np.int64), sensor[order].astype(np.int64), values[order])
+    order = np.argsort(t, kind="stable")
+    # take, not fancy indexing: a quarter of the time for the (M, 4) values.
+    return Events(t.take(order), kind.take(order), sensor.take(order), values.take(order, axis=0))
 
 
 def apply_event(est: Estimator | ReferenceEstimator, events: Events, j: int) -> None:
@@ -215,6 +219,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
         X, P, frame, diag, relocalizations = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad,
                                                            covariance)
     runtime = time.perf_counter() - start
+    del events  # a 1 h log's events are 50 MB: gone before the diagnostics are copied out
     diagnostics = diagnostics_dict(diag)
     X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
     return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
@@ -267,10 +272,12 @@ def _output_buffers(n: int, mode: int) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 def _diagnostics_buffer(kind: np.ndarray) -> np.ndarray:
-    """Room for the diagnostic rows a run of these readings usually writes: one per reading and one
-    more per accelerometer reading (two axes); :func:`_drive` grows it when still rows, health
-    events or repairs need more."""
-    return np.empty((int(kind.size + np.count_nonzero(kind == ACCEL)) + 4 * kernels.DIAG_HEADROOM, 7))
+    """Room for the diagnostic rows a run of these readings writes but for rare health events and
+    repairs: one per reading, one more per accelerometer reading (two axes) and per gyro reading
+    (a still row); :func:`_drive` grows it when those need more. Rows never written cost no
+    memory (the pages are not touched), where growing would copy the table."""
+    return np.empty((int(kind.size + np.count_nonzero(kind == ACCEL) + np.count_nonzero(kind == GYRO))
+                     + 4 * kernels.DIAG_HEADROOM, 7))
 
 
 def _drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, values: np.ndarray,
