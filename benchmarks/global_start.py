@@ -11,7 +11,10 @@ the filter from the chosen hypothesis. It prints:
 * how often the true start is among the reported hypotheses (within 5 cm and 5 degrees);
 * after 5 s of motion (t = 7 s), how often the estimate is within 5 cm and 5 degrees of the truth,
   how often the start was reported ambiguous, and how often it was *wrong*: not ambiguous and
-  not within (the failure that must not happen);
+  not within (the failure that must not happen). The estimate's heading in the arena is the
+  sensors' heading, ``X[YAW] + frame_yaw_rad``: a global start, like a blind one, defines its own
+  frame by its start heading, and the ToF beams correct the arena heading through the frame
+  offset (the count on ``X[YAW]`` alone, the start frame's heading, is printed too);
 * the same accuracy up to the arena's rotation symmetry (the estimate rotated by the symmetry
   that brings it nearest the truth): what a symmetry-breaking cue (which wall is north) would give.
 
@@ -103,7 +106,7 @@ def main() -> None:
     rotations = arena_rotations(arena)
     rng = np.random.default_rng(args.seed)
     x0, x1, y0, y1 = arena.bounds
-    counts = {"truth_in": 0, "within": 0, "ambiguous": 0, "wrong": 0, "within_sym": 0}
+    counts = {"truth_in": 0, "within": 0, "ambiguous": 0, "wrong": 0, "within_sym": 0, "within_start_frame": 0}
     hyps, times = [], []
     for k in range(args.poses):
         while True:
@@ -117,20 +120,27 @@ def main() -> None:
         est = run_estimator(log, config, np.array(found.pose), blind=True, covariance="none")
         times.append(time.perf_counter() - t)
         hyps.append(len(found.hypotheses))
-        counts["truth_in"] += any(same_pose(h.pose, truth, WITHIN_M, math.radians(WITHIN_DEG)) for h in found.hypotheses)
+        truth_in = any(same_pose(h.pose, truth, WITHIN_M, math.radians(WITHIN_DEG)) for h in found.hypotheses)
+        counts["truth_in"] += truth_in
+        if not truth_in:
+            print(f"  truth not among the hypotheses: pose {k} truth {truth[0]:.3f} {truth[1]:.3f} "
+                  f"{math.degrees(truth[2]):.1f} deg")
         i = int(np.searchsorted(log.t_s, STILL_S + MOTION_S))
         gt = log.ground_truth
         true_now = (float(gt.position_m[i, 0]), float(gt.position_m[i, 1]), float(gt.yaw_rad()[i]))
-        est_now = (float(est.X[i, 0]), float(est.X[i, 3]), float(est.X[i, 6]))
+        start_frame_now = (float(est.X[i, 0]), float(est.X[i, 3]), float(est.X[i, 6]))
+        est_now = (start_frame_now[0], start_frame_now[1], start_frame_now[2] + float(est.frame_yaw_rad[i]))
         ok = same_pose(est_now, true_now, WITHIN_M, math.radians(WITHIN_DEG))
+        counts["within_start_frame"] += same_pose(start_frame_now, true_now, WITHIN_M, math.radians(WITHIN_DEG))
         ok_sym = ok or any(same_pose(rotate_pose(est_now, r), true_now, WITHIN_M, math.radians(WITHIN_DEG))
                            for r in rotations)
         counts["within"] += ok
         counts["within_sym"] += ok_sym
         counts["ambiguous"] += found.ambiguous
         counts["wrong"] += (not ok) and not found.ambiguous
-        if (not ok) and not found.ambiguous:
-            print(f"  wrong: pose {k} truth {truth[0]:.3f} {truth[1]:.3f} {math.degrees(truth[2]):.1f} deg")
+        if not ok:
+            what = f"ambiguous ({found.reason.value})" if found.ambiguous else "wrong"
+            print(f"  {what}: pose {k} truth {truth[0]:.3f} {truth[1]:.3f} {math.degrees(truth[2]):.1f} deg")
         if (k + 1) % 10 == 0:
             print(f"  {k + 1} poses: {counts}", flush=True)
     n = args.poses
@@ -140,6 +150,8 @@ def main() -> None:
     print(f"after {MOTION_S:g} s of motion within {WITHIN_M * 100:g} cm and {WITHIN_DEG:g} deg: "
           f"{counts['within']}/{n} = {100 * counts['within'] / n:.1f}%; reported ambiguous "
           f"{counts['ambiguous']}/{n}; wrong and not reported ambiguous {counts['wrong']}/{n}")
+    print(f"within, judging the start frame's heading X[YAW] instead of the sensors': "
+          f"{counts['within_start_frame']}/{n} = {100 * counts['within_start_frame'] / n:.1f}%")
     print(f"within up to the arena's rotation symmetry: {counts['within_sym']}/{n} = {100 * counts['within_sym'] / n:.1f}%")
     print(f"global start + filter run: median {np.median(times):.2f} s per start")
 

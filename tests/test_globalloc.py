@@ -12,8 +12,10 @@ from .conftest import needs_data
 
 from arenaloc.arena import Arena
 from arenaloc.estimator.batch import run_estimator
-from arenaloc.estimator.globalloc import (AmbiguityReason, Hypothesis, arena_rotations, choose, global_start,
-                                          rotate_pose, same_pose)
+from arenaloc.estimator.globalloc import (RIDGE_STEP_M, AmbiguityReason, Hypothesis, arena_rotations, choose,
+                                          global_start, ridge_direction, rotate_pose, same_pose, start_hypotheses,
+                                          wall_assignment_seeds)
+from arenaloc.estimator.init import _start_window
 from arenaloc.estimator.start import Start, StartKind
 from arenaloc.simulation import matched_config
 from arenaloc.simulation.scenarios import simulate_config
@@ -58,6 +60,61 @@ def test_choose_reports_close_scores_as_ambiguous_and_clear_winner_not():
     assert close.ambiguous and close.reason is AmbiguityReason.SCORES_CLOSE and close.pose == b.pose
     clear = choose([a, b], [1.0, 9.0], arena)
     assert not clear.ambiguous and clear.pose == a.pose and clear.hypotheses[1].tof_nis == 9.0
+
+
+def test_choose_reports_eliminated_hypotheses_after_the_finalists():
+    arena = Arena.from_config(_box_config().arena)
+    a, b, c = Hypothesis(0.0, 0.0, 0.0, 0.0), Hypothesis(0.5, -0.3, 1.0, -0.1), Hypothesis(-0.5, 0.3, 2.0, -0.2)
+    # c scored 1.5 on the short run (out), a and b 3.0 and 1.0 on the long one.
+    found = choose([a, b], [3.0, 1.0], arena, eliminated=[(c, 1.5)])
+    assert [h.pose for h in found.hypotheses] == [b.pose, a.pose, c.pose] and not found.ambiguous
+    alone = choose([a], [3.0], arena, eliminated=[(c, 1.5)])
+    assert not alone.ambiguous and alone.pose == a.pose and alone.hypotheses[1].tof_nis == 1.5
+
+
+def _window(config, log):
+    sensors, medians, means, counts = _start_window(log, config)
+    std = np.array([config.tof.sensors[i].noise_m for i in sensors]) / np.sqrt(counts)
+    return sensors, medians, std
+
+
+def test_a_start_with_every_beam_on_walls_of_one_axis_is_a_ridge_sampled_densely():
+    """At 33 degrees in the square arena at (0.31, -0.42) all three beams meet the y walls: the
+    ranges say nothing about x between about 0 and 0.69 m (where a beam reaches a corner), so the
+    bank must hold a family of poses every RIDGE_STEP_M along that stretch, not one guessed point."""
+    config = matched_config()
+    truth = (0.31, -0.42, math.radians(33.0))
+    log = simulate_config(config, "tour", seed=3, duration_s=12.0, start_pose=truth)
+    arena = Arena.from_config(config.arena)
+    sensors, _, std = _window(config, log)
+    direction = ridge_direction(config, arena.walls, sensors, std, truth)
+    assert direction is not None and abs(direction[0]) == pytest.approx(1.0, abs=1e-9)
+    # Off the ridge, a start the beams pin down along both axes (one beam on an x wall).
+    assert ridge_direction(config, arena.walls, sensors, std, (0.9, -0.42, math.radians(33.0))) is None
+    hypotheses = start_hypotheses(log, config)
+    on_line = [h for h in hypotheses if same_pose(h.pose, truth, 0.7, math.radians(1)) and abs(h.y_m - truth[1]) < 0.01]
+    family = [h for h in on_line if h.ridge is not None]
+    assert len({h.ridge for h in family}) == 1 and len(family) >= 12
+    xs = np.sort([h.x_m for h in family])
+    assert np.allclose(np.diff(xs), RIDGE_STEP_M, atol=1e-9)
+    # The ridge ends near x = 0 and x = 0.69 (fits there put a beam on a corner): each end is within
+    # half a step of a sample, and no gap is wider than a step.
+    everywhere = np.sort([h.x_m for h in on_line])
+    assert everywhere[0] < 0.02 and everywhere[-1] > 0.67 and np.max(np.diff(everywhere)) <= RIDGE_STEP_M + 1e-9
+    assert min(abs(xs - truth[0])) <= RIDGE_STEP_M / 2 + 1e-9
+    assert json.loads(json.dumps(family[0].to_dict()))["ridge"] == family[0].ridge
+
+
+def test_wall_assignment_seeds_find_a_start_the_fit_grid_misses():
+    """A start in the box arena whose basin none of the 3 x 3 x 24 multi-start fits reaches (found
+    by benchmarks/global_start.py --arena box, pose 1): the wall-assignment seeds put it in the bank."""
+    config = _box_config()
+    truth = (0.5508, 0.1047, math.radians(156.63))
+    log = simulate_config(config, "tour", seed=1, duration_s=12.0, start_pose=truth)
+    sensors, medians, _ = _window(config, log)
+    seeds = wall_assignment_seeds(config, Arena.from_config(config.arena).walls, sensors, medians)
+    assert any(same_pose(q, truth, 0.05, math.radians(3)) for q in seeds)
+    assert any(same_pose(h.pose, truth, 0.01, math.radians(0.5)) for h in start_hypotheses(log, config))
 
 
 def test_square_arena_start_is_ambiguous_by_symmetry_with_truth_among_hypotheses():

@@ -37,7 +37,8 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -46,7 +47,7 @@ from ..config import EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from .common import wrap_angle
-from .init import _range_residuals, _start_window, fit_poses
+from .init import _range_residuals, _residuals_and_position_jacobian, _start_window, fit_poses, pose_cost
 
 #: Probability that a start-window range is not of the start pose's nearest wall (a reflection,
 #: a person passing): the outlier part of the beam model.
@@ -56,8 +57,15 @@ OUTLIER_WEIGHT = 1e-3
 #: 3-sigma discrepancy on one sensor's mean range).
 KEEP_LOG_LIKELIHOOD = 4.5
 
-#: Seconds of the log over which several hypotheses are run to choose between them.
-GLOBAL_SCORE_S = 10.0
+#: Seconds of the log over which several hypotheses are run to choose between them: as long as the
+#: blind start's (:data:`arenaloc.estimator.batch.START_SCORE_S`). A hypothesis and its image under
+#: a rotation that maps the outer walls (not the obstacles) onto themselves read the same ranges
+#: until a beam meets an obstacle; 10 s left a fifth of the starts in an arena with one obstacle
+#: ambiguous that the whole of a 60 s tour tells apart.
+GLOBAL_SCORE_S = 120.0
+
+#: Seconds of the log over which every hypothesis is run first, to put the clearly wrong ones out.
+PRESCORE_S = 10.0
 
 #: A hypothesis wins only when its mean ToF NIS is below this fraction of the runner-up's.
 CLEAR_RATIO = 0.5
@@ -68,6 +76,15 @@ YAW_SEED_STEP_DEG = 15.0
 #: Hypotheses closer than these are one [m], [rad].
 SAME_POSITION_M = 0.03
 SAME_YAW_RAD = math.radians(2.0)
+
+#: A fit lies on a ridge when the start window places it worse than this [m] along some direction
+#: (one standard deviation, from the Fisher information of the window's mean ranges).
+RIDGE_STD_M = 0.02
+
+#: Step between the hypotheses sampled along a ridge [m]: every pose of the ridge is within half a
+#: step of one (below the 5 cm at which a hypothesis counts as the truth, above
+#: :data:`SAME_POSITION_M`, so that the samples stay apart).
+RIDGE_STEP_M = 0.04
 
 
 class AmbiguityReason(str, enum.Enum):
@@ -95,6 +112,10 @@ class Hypothesis:
         NaN when it was the only hypothesis and not run.
     symmetric_to_chosen : bool
         Whether it is an image of the chosen hypothesis under an arena rotation symmetry.
+    ridge : int or None
+        Index of the ridge it samples (see :func:`ridge_direction`): hypotheses with one index are
+        one family, poses every :data:`RIDGE_STEP_M` along a line on which the start window cannot
+        place the robot. None for a pose the window fixes.
     """
 
     x_m: float
@@ -103,6 +124,7 @@ class Hypothesis:
     log_likelihood: float
     tof_nis: float = float("nan")
     symmetric_to_chosen: bool = False
+    ridge: int | None = None
 
     @property
     def pose(self) -> tuple[float, float, float]:
@@ -113,7 +135,7 @@ class Hypothesis:
         """JSON form: position in metres, heading in degrees."""
         return {"x_m": self.x_m, "y_m": self.y_m, "yaw_deg": math.degrees(self.yaw_rad),
                 "log_likelihood": self.log_likelihood, "tof_nis": self.tof_nis,
-                "symmetric_to_chosen": self.symmetric_to_chosen}
+                "symmetric_to_chosen": self.symmetric_to_chosen, "ridge": self.ridge}
 
 
 @dataclass(frozen=True)
@@ -190,9 +212,132 @@ def _window_log_likelihood(config: EstimatorConfig, walls: np.ndarray, sensors: 
     return float(np.sum(np.log(inlier + OUTLIER_WEIGHT / span)))
 
 
+def ridge_direction(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], std_m: np.ndarray,
+                    pose: tuple[float, float, float]) -> np.ndarray | None:
+    """Unit direction ``(dx, dy)`` along which the start window's ranges do not place the robot at
+    ``pose``, or None when they place it to within :data:`RIDGE_STD_M` along every direction.
+
+    A range is linear in the position while its beam stays on one wall: ``h = h0 + H p`` with
+    ``H`` the position Jacobian (S, 2). The window's mean ranges, of standard deviations
+    ``std_m``, carry the Fisher information ``F = H^T W H`` (``W = diag(std_m^-2)``) about the
+    position; along the eigenvector of its smallest eigenvalue ``lambda`` the position is known to
+    ``1 / sqrt(lambda)``. When every beam meets a wall of one axis, ``H`` has no component along
+    the other axis, ``lambda`` is zero and the cost has a flat valley, a ridge, along that axis:
+    a least-squares fit stops anywhere on it, so the ridge must be sampled, not fitted.
+    """
+    _, H = _residuals_and_position_jacobian(config, walls, sensors, np.zeros(len(sensors)), *pose)
+    Hw = H / std_m[:, None]
+    eigenvalues, eigenvectors = np.linalg.eigh(Hw.T @ Hw)
+    if eigenvalues[0] * RIDGE_STD_M**2 >= 1.0:
+        return None
+    return eigenvectors[:, 0]
+
+
+def ridge_poses(config: EstimatorConfig, arena: Arena, sensors: list[int], means: np.ndarray, std_m: np.ndarray,
+                pose: tuple[float, float, float], direction: np.ndarray,
+                min_log_likelihood: float) -> list[tuple[tuple[float, float, float], float]]:
+    """Poses every :data:`RIDGE_STEP_M` along the line through ``pose`` in ``direction`` (heading
+    kept) that lie in the arena's free space and whose window log-likelihood is at least
+    ``min_log_likelihood``, with that log-likelihood. The line is walked across the whole
+    bounding box (less the margin), since a beam crossing an obstacle may interrupt a ridge."""
+    x0, x1, y0, y1 = arena.bounds
+    m = config.arena.margin_m
+    # The stretch t_lo..t_hi of the line pose + t * direction inside the box.
+    t_lo, t_hi = -math.inf, math.inf
+    for p0, d, lo, hi in ((pose[0], direction[0], x0 + m, x1 - m), (pose[1], direction[1], y0 + m, y1 - m)):
+        if abs(d) < 1e-12:
+            if not lo <= p0 <= hi:
+                return []
+            continue
+        ta, tb = sorted(((lo - p0) / d, (hi - p0) / d))
+        t_lo, t_hi = max(t_lo, ta), min(t_hi, tb)
+    out = []
+    for k in range(math.ceil(t_lo / RIDGE_STEP_M - 1e-9), math.floor(t_hi / RIDGE_STEP_M + 1e-9) + 1):
+        p = (pose[0] + k * RIDGE_STEP_M * float(direction[0]), pose[1] + k * RIDGE_STEP_M * float(direction[1]), pose[2])
+        ll = _window_log_likelihood(config, arena.walls, sensors, means, std_m, p)
+        if ll >= min_log_likelihood and arena.contains(p[0], p[1], m):
+            out.append((p, ll))
+    return out
+
+
+#: Heading step of the wall-assignment seeds [rad]; each seed is then refined by least squares.
+ASSIGNMENT_YAW_STEP_RAD = math.radians(1.0)
+
+#: A wall assignment seeds a fit when its ranges' hit points miss their walls by at most this [m]
+#: (RMS), which a heading ``ASSIGNMENT_YAW_STEP_RAD / 2`` off causes at 2 m.
+ASSIGNMENT_TOLERANCE_M = 0.03
+
+
+def wall_assignment_seeds(config: EstimatorConfig, walls: np.ndarray, sensors: list[int],
+                          ranges: np.ndarray) -> list[tuple[float, float, float]]:
+    """Start poses for the fit found by trying every assignment of walls to beams at every heading.
+
+    A beam of range ``r`` from the sensor at ``p + R(psi) l`` in direction ``u(psi + alpha)``
+    meets wall ``j`` (unit normal ``n_j``, offset ``d_j = n_j . a_j``) when
+    ``n_j . p = d_j - n_j . (R(psi) l + r u)``: for a given heading, linear in the position. Each
+    heading on a :data:`ASSIGNMENT_YAW_STEP_RAD` grid and each assignment of a wall to every beam
+    is solved by least squares; the solutions whose hit points lie on their wall segments, within
+    :data:`ASSIGNMENT_TOLERANCE_M`, are the seeds (one per 5 cm / 3 degree cell). Every pose that
+    explains the ranges has such a seed next to it, so the multi-start fit's luck with its start
+    grid no longer decides what is found; an assignment whose walls are all parallel (a ridge)
+    gives the point of least norm of its line, and :func:`ridge_poses` walks the line.
+    Occlusion is not checked here: the fit's ray casts decide.
+    """
+    e = walls[:, 2:4] - walls[:, 0:2]
+    length = np.hypot(e[:, 0], e[:, 1])
+    n = np.stack([-e[:, 1], e[:, 0]], axis=1) / length[:, None]  # (W, 2)
+    d = np.sum(n * walls[:, 0:2], axis=1)
+    psi = np.arange(-math.pi, math.pi, ASSIGNMENT_YAW_STEP_RAD)  # (H,)
+    c, s_ = np.cos(psi), np.sin(psi)
+    offsets = []  # per beam, (H, 2): the hit point minus the position
+    for k, i in enumerate(sensors):
+        spec = config.tof.sensors[i]
+        a = psi + math.radians(spec.angle_deg)
+        offsets.append(np.stack([c * spec.lever_x_m - s_ * spec.lever_y_m + ranges[k] * np.cos(a),
+                                 s_ * spec.lever_x_m + c * spec.lever_y_m + ranges[k] * np.sin(a)], axis=1))
+    W, S = walls.shape[0], len(sensors)
+    assignment = np.array(np.meshgrid(*[np.arange(W)] * S, indexing="ij")).reshape(S, -1).T  # (C, S)
+    A = n[assignment]  # (C, S, 2)
+    off = np.stack(offsets, axis=1)  # (H, S, 2)
+    b = d[assignment][None, :, :] - np.einsum("csk,hsk->hcs", A, off)  # (H, C, S)
+    pinv = np.linalg.pinv(A)  # (C, 2, S): least squares, least norm when the walls are parallel
+    p = np.einsum("cks,hcs->hck", pinv, b)  # (H, C, 2)
+    hit = p[:, :, None, :] + off[:, None, :, :]  # (H, C, S, 2)
+    miss = np.einsum("csk,hcsk->hcs", A, hit) - d[assignment][None]  # off the wall's line
+    along = np.einsum("hcsk,csk->hcs", hit - walls[assignment][None, :, :, 0:2], e[assignment]) / length[assignment] ** 2
+    on_segment = np.all((along >= -0.01) & (along <= 1.01), axis=2)
+    ok = on_segment & (np.sqrt(np.mean(miss**2, axis=2)) <= ASSIGNMENT_TOLERANCE_M)
+    hi, ci = np.nonzero(ok)
+    seeds: dict[tuple[int, int, int], tuple[float, float, float]] = {}
+    for h, k in zip(hi, ci):
+        x, y, yaw = float(p[h, k, 0]), float(p[h, k, 1]), float(psi[h])
+        seeds.setdefault((round(x / 0.05), round(y / 0.05), round(math.degrees(yaw) / 3.0)), (x, y, yaw))
+    return list(seeds.values())
+
+
+def _refine(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
+            region_m: tuple[float, float, float, float], seed: tuple[float, float, float]) -> tuple[float, float, float, float]:
+    """``(cost, x_m, y_m, yaw_rad)`` of the robust least-squares fit from ``seed``, as :func:`fit_poses` fits."""
+    from scipy.optimize import least_squares
+
+    x0, x1, y0, y1 = region_m
+    start = [min(max(seed[0], x0), x1), min(max(seed[1], y0), y1), seed[2]]
+    fit = least_squares(lambda q: _range_residuals(config, walls, sensors, ranges, *q), start, loss="soft_l1",
+                        f_scale=0.03, bounds=([x0, y0, seed[2] - 0.35], [x1, y1, seed[2] + 0.35]))
+    px, py, pyaw = fit.x
+    return pose_cost(config, walls, sensors, ranges, px, py, pyaw), float(px), float(py), wrap_angle(float(pyaw))
+
+
 def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: int = 64) -> list[Hypothesis]:
     """Every start pose in the arena's free space that explains the start window, best first (steps 1 and 2
-    of the module docstring)."""
+    of the module docstring).
+
+    A fit on a ridge (:func:`ridge_direction`: all beams on walls of one axis, the position along
+    the other unknown) stands for the whole ridge: it is replaced by poses every
+    :data:`RIDGE_STEP_M` along it (:func:`ridge_poses`), one family sharing a
+    :attr:`Hypothesis.ridge` index, so that the true start is among them wherever on the ridge it
+    stands. ``max_hypotheses`` bounds the distinct fits; a ridge adds its samples beyond it.
+    """
     arena = Arena.from_config(config.arena)
     walls = arena.walls
     sensors, medians, means, counts = _start_window(log, config)
@@ -204,37 +349,59 @@ def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: in
     region = (x0 + m, x1 - m, y0 + m, y1 - m)
     fits = fit_poses(config, walls, sensors, medians, region,
                      np.radians(np.arange(-180.0, 180.0, YAW_SEED_STEP_DEG)), max_hypotheses)
+    if len(sensors) >= 3:
+        fits = sorted(fits + [_refine(config, walls, sensors, medians, region, seed)
+                              for seed in wall_assignment_seeds(config, walls, sensors, medians)])
     std = np.array([config.tof.sensors[i].noise_m for i in sensors]) / np.sqrt(counts)
-    found: list[Hypothesis] = []
+    points: list[Hypothesis] = []  # poses the window fixes
+    ridge: list[Hypothesis] = []  # the samples of every ridge
+    ridges = 0
     for _, px, py, pyaw in fits:
         pose = (px, py, pyaw)
-        if not arena.contains(px, py, m) or any(same_pose(pose, q.pose) for q in found):
+        # A fit on a ridge already sampled is within half a step of one of its samples.
+        if not arena.contains(px, py, m) or any(same_pose(pose, q.pose) for q in points + ridge):
             continue
-        found.append(Hypothesis(*pose, _window_log_likelihood(config, walls, sensors, means, std, pose)))
+        ll = _window_log_likelihood(config, walls, sensors, means, std, pose)
+        direction = ridge_direction(config, walls, sensors, std, pose)
+        if direction is None:
+            points.append(Hypothesis(*pose, ll))
+            continue
+        samples = ridge_poses(config, arena, sensors, means, std, pose, direction, ll - KEEP_LOG_LIKELIHOOD)
+        ridge.extend(Hypothesis(*p, q, ridge=ridges) for p, q in samples if not any(same_pose(p, h.pose) for h in ridge))
+        ridges += 1
+    # A ridge's samples stay a step apart: a fit found earlier next to one of them (at a ridge's
+    # end, where a beam reaches a corner) gives way to it rather than leave a wider gap.
+    found = ridge + [h for h in points if not any(same_pose(h.pose, q.pose) for q in ridge)]
     if not found:
         raise ArenalocError(f"{log.source or log.name}: --init global: no pose in the arena's free space "
                             "explains the first ToF readings")
     best = max(h.log_likelihood for h in found)
-    kept = [Hypothesis(h.x_m, h.y_m, h.yaw_rad, h.log_likelihood - best) for h in found
+    kept = [replace(h, log_likelihood=h.log_likelihood - best) for h in found
             if h.log_likelihood >= best - KEEP_LOG_LIKELIHOOD]
     return sorted(kept, key=lambda h: -h.log_likelihood)
 
 
-def choose(hypotheses: list[Hypothesis], scores: list[float], arena: Arena) -> GlobalStart:
+def choose(hypotheses: list[Hypothesis], scores: list[float], arena: Arena,
+           eliminated: Sequence[tuple[Hypothesis, float]] = ()) -> GlobalStart:
     """Step 3: order ``hypotheses`` by their filter runs' ``scores`` (mean ToF NIS, lower is better)
-    and decide whether the best is clear (see :data:`CLEAR_RATIO`)."""
+    and decide whether the best is clear (see :data:`CLEAR_RATIO`). ``eliminated`` are hypotheses
+    with the scores of a shorter run that already put them out of the running; they are reported
+    after the others, ordered by those scores."""
     order = np.argsort(scores, kind="stable")
-    ranked = [Hypothesis(hypotheses[i].x_m, hypotheses[i].y_m, hypotheses[i].yaw_rad,
-                         hypotheses[i].log_likelihood, float(scores[i])) for i in order]
+    ranked = [replace(hypotheses[i], tof_nis=float(scores[i]), symmetric_to_chosen=False) for i in order]
+    ranked += [replace(h, tof_nis=float(c), symmetric_to_chosen=False)
+               for h, c in sorted(eliminated, key=lambda e: e[1])]
     if len(ranked) == 1:
         return GlobalStart(tuple(ranked), False)
     rotations = arena_rotations(arena)
     chosen = ranked[0]
     # A rotation's image of a pose is a hypothesis within the fit's resolution (a few cm, degrees).
     images = [rotate_pose(chosen.pose, r) for r in rotations]
-    ranked = [chosen] + [Hypothesis(h.x_m, h.y_m, h.yaw_rad, h.log_likelihood, h.tof_nis,
-                                    any(same_pose(h.pose, p, 0.05, math.radians(5.0)) for p in images))
+    ranked = [chosen] + [replace(h, symmetric_to_chosen=any(same_pose(h.pose, p, 0.05, math.radians(5.0))
+                                                            for p in images))
                          for h in ranked[1:]]
+    if len(hypotheses) == 1:
+        return GlobalStart(tuple(ranked), False)
     runner_up = ranked[1]
     if runner_up.symmetric_to_chosen:
         return GlobalStart(tuple(ranked), True, AmbiguityReason.ARENA_SYMMETRY)
@@ -244,11 +411,23 @@ def choose(hypotheses: list[Hypothesis], scores: list[float], arena: Arena) -> G
 
 
 def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBAL_SCORE_S) -> GlobalStart:
-    """Find the start pose of ``log`` anywhere in the arena (see the module docstring)."""
+    """Find the start pose of ``log`` anywhere in the arena (see the module docstring).
+
+    Every hypothesis is run over the first :data:`PRESCORE_S` seconds; those whose mean ToF NIS
+    is then more than ``1 / CLEAR_RATIO`` times the best's cannot be the runner-up of a close call
+    and are out, the rest (a ridge's neighbours, symmetry images) are run over ``score_s``.
+    """
     from .batch import score_starts
 
     hypotheses = start_hypotheses(log, config)
     if len(hypotheses) == 1:
         return GlobalStart((hypotheses[0],), False)
-    scores = score_starts(log, config, [(h.pose, True, 0.0) for h in hypotheses], score_s)
-    return choose(hypotheses, scores, Arena.from_config(config.arena))
+    starts = [(h.pose, True, 0.0) for h in hypotheses]
+    scores = score_starts(log, config, starts, min(PRESCORE_S, score_s))
+    if score_s <= PRESCORE_S:
+        return choose(hypotheses, scores, Arena.from_config(config.arena))
+    best = min(scores)
+    finalists = [i for i, c in enumerate(scores) if c <= best / CLEAR_RATIO]
+    eliminated = [(hypotheses[i], scores[i]) for i in range(len(hypotheses)) if i not in set(finalists)]
+    final_scores = score_starts(log, config, [starts[i] for i in finalists], score_s)
+    return choose([hypotheses[i] for i in finalists], final_scores, Arena.from_config(config.arena), eliminated)
