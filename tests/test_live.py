@@ -354,12 +354,15 @@ def test_run_on_the_recording_of_a_rehearsal_gives_the_original_accuracy(config,
     original = load_log(log_path(name))
     recorded = load_log(summary.recording.log_path)
     assert recorded.n_samples == original.n_samples  # ground truth on every row: the same timebase
-    a = accuracy(localize(original, config).X, original.ground_truth)
-    b = accuracy(localize(recorded, config).X, recorded.ground_truth)
-    # Not bit-equal: `run`'s start search reads its window on the row clock, which in the
-    # recording is the board's clock (see the live docs); measured within 1.1% and 2.1%.
-    assert abs(b.position_rmse_m / a.position_rmse_m - 1) < 0.015
-    assert abs(b.yaw_rmse_deg / a.yaw_rmse_deg - 1) < 0.03
+    ran, reran = localize(original, config), localize(recorded, config)
+    # The start search reads its window on the filter's clock, so the recording (timed by the
+    # board's clock) starts exactly as the original (timed by the logger's rows) does, and the
+    # whole run is the original's.
+    np.testing.assert_allclose(reran.X, ran.X, rtol=0, atol=1e-9)
+    a, b = accuracy(ran.X, original.ground_truth), accuracy(reran.X, recorded.ground_truth)
+    assert b.position_rmse_m == pytest.approx(a.position_rmse_m, rel=1e-9, abs=1e-12)
+    assert b.yaw_rmse_deg == pytest.approx(a.yaw_rmse_deg, rel=1e-9, abs=1e-12)
+    assert b.yaw_aligned_rmse_deg == pytest.approx(a.yaw_aligned_rmse_deg, rel=1e-9, abs=1e-12)
 
 
 @needs_data

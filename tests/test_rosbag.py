@@ -19,14 +19,15 @@ from .conftest import ALL_LOGS, log_path, needs_data  # noqa: E402
 
 
 def _same_estimates(original, back, config):
-    """Both runs from the original's start: the reader hands the filter the same readings at the same times.
-
-    (``localize`` may pick a start offset differing by ~3e-4 rad on real logs: the offset search
-    reads the first second of *row* time, and a bag has only the header stamps' physical time.)
-    """
+    """The reader hands the filter the same readings at the same times, and the start search the
+    same window (it reads it on the filter's clock: a bag has only the stamps' physical time), so
+    the whole run, the bag's own start search included, is the original's."""
     ref = ros_representable(original, config)
-    pose, blind, offset = best_start(ref, config, "gt")
+    start = best_start(ref, config, "gt")
+    assert best_start(back, config, "gt") == start
+    pose, blind, offset = start
     a = run_estimator(ref, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance="diag")
+    pose, blind, offset = best_start(back, config, "gt")
     b = run_estimator(back, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance="diag")
     assert a.X.shape == b.X.shape
     np.testing.assert_allclose(b.X, a.X, rtol=0, atol=1e-9)

@@ -69,12 +69,18 @@ def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
     :data:`INLIER_SIGMAS` ``noise_m`` of that median, and how many readings that mean is of.
     """
     sensors, medians, means, counts = [], [], [], []
-    t0 = float(log.t_s[0])
+    # The window is on the filter's clock, so that the same readings start the same search
+    # whatever clock a log carries its rows on (a MAT log's row clock, a bag's or a live
+    # recording's physical stamps).
+    physical = config.timing.use_sample_clock
+    t0 = float(log.physical_time(log.t_s[:1])[0]) if physical else float(log.t_s[0])
     for i, spec in enumerate(config.tof.sensors):
         stream = log.stream(spec.stream)
         if stream is None:
             continue
         t, v = stream.readings()
+        if physical:
+            t = log.physical_time(t)
         # The checks the filter applies to every ToF reading (range, status, signal strength).
         lim = config.tof.limits(spec)
         with np.errstate(invalid="ignore"):
