@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from .conftest import needs_data
+from .conftest import TASK_LOGS, needs_data
 
 from arenaloc.arena import Arena
 from arenaloc.estimator.batch import run_estimator
@@ -151,8 +151,11 @@ def test_random_global_starts_in_an_asymmetric_arena():
 
 
 @needs_data
-@pytest.mark.parametrize("name", ["task1_1"])
+@pytest.mark.parametrize("name", TASK_LOGS)
 def test_real_log_global_start_matches_blind_up_to_symmetry(real_logs, name):
+    """In the square arena every real start is ambiguous by symmetry; the blind start is one of the
+    reported hypotheses (finalists sit at their heading posterior's mean, as blind candidates do),
+    and the run from it is the blind run."""
     from arenaloc.config import default_config
     from arenaloc.estimator.batch import localize
     from arenaloc.evaluation.metrics import accuracy
@@ -162,7 +165,15 @@ def test_real_log_global_start_matches_blind_up_to_symmetry(real_logs, name):
     found = global_start(log, config)
     assert found.ambiguous and found.reason is AmbiguityReason.ARENA_SYMMETRY
     blind = localize(log, config, "blind", covariance="none")
-    truth_like = [h for h in found.hypotheses if same_pose(h.pose, tuple(blind.x0), 0.05, math.radians(5))]
+    # Not bit-equal: the two heading posteriors start from different fits, so their heading grids
+    # differ by a fraction of a 0.05 degree step, and the positions by up to half a step's worth.
+    truth_like = [h for h in found.hypotheses if same_pose(h.pose, tuple(blind.x0), 0.001, math.radians(0.05))]
     assert truth_like, "the blind start is among the global hypotheses"
     X = run_estimator(log, config, np.array(truth_like[0].pose), blind=True, covariance="none").X
-    assert accuracy(X, log.ground_truth).position_rmse_m <= accuracy(blind.X, log.ground_truth).position_rmse_m + 0.001
+    a, b = accuracy(X, log.ground_truth), accuracy(blind.X, log.ground_truth)
+    assert a.position_rmse_m == pytest.approx(b.position_rmse_m, abs=5e-5)
+    assert a.yaw_aligned_rmse_deg == pytest.approx(b.yaw_aligned_rmse_deg, abs=0.01)
+    # The chosen pose is an image of the blind start under the arena's rotation symmetry (the
+    # measured arena is square to 0.4 mm).
+    rotations = [(0.0, 0.0, 0.0)] + arena_rotations(Arena.from_config(config.arena))
+    assert any(same_pose(rotate_pose(found.pose, r), tuple(blind.x0), 0.002, math.radians(0.1)) for r in rotations)

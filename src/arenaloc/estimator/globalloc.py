@@ -415,9 +415,13 @@ def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBA
 
     Every hypothesis is run over the first :data:`PRESCORE_S` seconds; those whose mean ToF NIS
     is then more than ``1 / CLEAR_RATIO`` times the best's cannot be the runner-up of a close call
-    and are out, the rest (a ridge's neighbours, symmetry images) are run over ``score_s``.
+    and are out. The rest (a ridge's neighbours, symmetry images) are moved to the mean of their
+    heading posterior (:func:`arenaloc.estimator.init.start_heading`), as the blind start's
+    candidates are, and run over ``score_s``: the pose chosen is the blind start's, or an image of
+    it, whenever the blind region holds the start.
     """
     from .batch import score_starts
+    from .init import start_heading
 
     hypotheses = start_hypotheses(log, config)
     if len(hypotheses) == 1:
@@ -429,5 +433,9 @@ def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBA
     best = min(scores)
     finalists = [i for i, c in enumerate(scores) if c <= best / CLEAR_RATIO]
     eliminated = [(hypotheses[i], scores[i]) for i in range(len(hypotheses)) if i not in set(finalists)]
-    final_scores = score_starts(log, config, [starts[i] for i in finalists], score_s)
-    return choose([hypotheses[i] for i in finalists], final_scores, Arena.from_config(config.arena), eliminated)
+    refined = []
+    for i in finalists:
+        heading = start_heading(log, config, hypotheses[i].pose)
+        refined.append(replace(hypotheses[i], x_m=heading.x_m, y_m=heading.y_m, yaw_rad=heading.yaw_rad))
+    final_scores = score_starts(log, config, [(h.pose, True, 0.0) for h in refined], score_s)
+    return choose(refined, final_scores, Arena.from_config(config.arena), eliminated)
