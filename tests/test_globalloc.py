@@ -140,14 +140,16 @@ def test_random_global_starts_in_an_asymmetric_arena():
         log = simulate_config(config, "tour", seed=500 + k, duration_s=12.0, start_pose=truth)
         found = global_start(log, config)
         assert any(same_pose(h.pose, truth, 0.05, math.radians(5)) for h in found.hypotheses), (k, truth)
-        X = run_estimator(log, config, np.array(found.pose), blind=True, covariance="none").X
+        est = run_estimator(log, config, np.array(found.pose), blind=True, covariance="none")
         i = int(np.searchsorted(log.t_s, 7.0))
         gt = log.ground_truth
-        ok = same_pose((X[i, 0], X[i, 3], X[i, 6]), (gt.position_m[i, 0], gt.position_m[i, 1], gt.yaw_rad()[i]),
+        # The arena heading is the sensors' (the start defines its frame, as a blind start does).
+        heading = est.X[i, 6] + est.frame_yaw_rad[i]
+        ok = same_pose((est.X[i, 0], est.X[i, 3], heading), (gt.position_m[i, 0], gt.position_m[i, 1], gt.yaw_rad()[i]),
                        0.05, math.radians(5))
         assert ok or found.ambiguous, (k, truth)
         within += ok
-    assert within >= 6
+    assert within >= 7  # measured 8
 
 
 @needs_data

@@ -3,12 +3,18 @@
 ``--init global`` knows nothing of the start but that the robot stands still in the arena for
 the first ``init.offset_window_s`` seconds. The pose is found in three steps:
 
-1. **A hypothesis bank.** A multi-start robust least-squares fit of one range per ToF sensor
-   (:func:`arenaloc.estimator.init.fit_poses`, headings every 15 degrees (`YAW_SEED_STEP_DEG`), a 3 x 3 grid of start
-   positions over the arena's bounding box) gives every pose that explains the start window's
-   median ranges; poses outside the free space (:meth:`arenaloc.arena.Arena.contains`) are
-   dropped. (The heading posterior of each, :func:`arenaloc.estimator.init.start_heading`, is
-   its start covariance, as for a blind start.)
+1. **A hypothesis bank.** Robust least-squares fits of one range per ToF sensor give every pose
+   that explains the start window's median ranges: a multi-start fit
+   (:func:`arenaloc.estimator.init.fit_poses`, headings every 15 degrees (`YAW_SEED_STEP_DEG`), a
+   3 x 3 grid of start positions over the arena's bounding box) and, with three or more sensors,
+   a fit from every seed of :func:`wall_assignment_seeds` (each heading on a 1 degree grid, each
+   assignment of a wall to every beam, solved for the position in closed form), so that no exact
+   solution is missed for want of a grid start in its basin. Poses outside the free space
+   (:meth:`arenaloc.arena.Arena.contains`) are dropped. A fit on a **ridge** -- every beam on
+   walls of one axis, so that the ranges say nothing about the position along the other
+   (:func:`ridge_direction`) -- stands for the whole line: it becomes a family of hypotheses every
+   :data:`RIDGE_STEP_M` along it (:func:`ridge_poses`, one :attr:`Hypothesis.ridge` index), kept
+   apart rather than one point guessed on a flat valley.
 2. **A robust likelihood.** Each hypothesis is scored by the log-likelihood of the window's
    mean ranges under the ToF gate's outlier model: a reading is either the ray cast plus Gaussian
    noise (``noise_m / sqrt(n)`` for the mean of ``n`` readings) or, with the small probability
@@ -16,10 +22,12 @@ the first ``init.offset_window_s`` seconds. The pose is found in three steps:
    (a reflection cannot rule out the true pose). Hypotheses whose log-likelihood is more than
    :data:`KEEP_LOG_LIKELIHOOD` below the best are dropped.
 3. **Motion decides.** When several hypotheses remain, the filter is run from each over the first
-   seconds of the log (:func:`arenaloc.estimator.batch.score_starts`, the scoring the blind start
-   uses) and the one whose ToF innovations fit best is kept if it fits *clearly* best: its mean
-   normalised innovation squared below :data:`CLEAR_RATIO` times the runner-up's. Otherwise the
-   start is reported **ambiguous**, with every hypothesis, instead of a silent pick.
+   :data:`PRESCORE_S` seconds of the log (:func:`arenaloc.estimator.batch.score_starts`, the
+   scoring the blind start uses); those that fit clearly worse than the best are out, and the
+   finalists, moved to their heading posterior's mean as blind candidates are, are run over
+   :data:`GLOBAL_SCORE_S`. The one whose ToF innovations fit best is kept if it fits *clearly*
+   best: its mean normalised innovation squared below :data:`CLEAR_RATIO` times the runner-up's.
+   Otherwise the start is reported **ambiguous**, with every hypothesis, instead of a silent pick.
 
 A square arena is symmetric under rotations by 90 degrees about its centre: a pose and its
 rotated image read the same ranges now and for ever after (the ToF beams and the IMU cannot tell
