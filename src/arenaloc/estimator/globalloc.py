@@ -377,15 +377,15 @@ def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: in
         samples = ridge_poses(config, arena, sensors, means, std, pose, direction, ll - KEEP_LOG_LIKELIHOOD)
         ridge.extend(Hypothesis(*p, q, ridge=ridges) for p, q in samples if not any(same_pose(p, h.pose) for h in ridge))
         ridges += 1
-    # A ridge's samples stay a step apart: a fit found earlier next to one of them (at a ridge's
-    # end, where a beam reaches a corner) gives way to it rather than leave a wider gap.
-    found = ridge + [h for h in points if not any(same_pose(h.pose, q.pose) for q in ridge)]
-    if not found:
+    if not points + ridge:
         raise ArenalocError(f"{log.source or log.name}: --init global: no pose in the arena's free space "
                             "explains the first ToF readings")
-    best = max(h.log_likelihood for h in found)
-    kept = [replace(h, log_likelihood=h.log_likelihood - best) for h in found
-            if h.log_likelihood >= best - KEEP_LOG_LIKELIHOOD]
+    best = max(h.log_likelihood for h in points + ridge)
+    points, ridge = ([replace(h, log_likelihood=h.log_likelihood - best) for h in group
+                      if h.log_likelihood >= best - KEEP_LOG_LIKELIHOOD] for group in (points, ridge))
+    # A ridge's samples stay a step apart: a fit found earlier next to one of them (at a ridge's
+    # end, where a beam reaches a corner) gives way to it rather than leave a wider gap.
+    kept = ridge + [h for h in points if not any(same_pose(h.pose, q.pose) for q in ridge)]
     return sorted(kept, key=lambda h: -h.log_likelihood)
 
 
