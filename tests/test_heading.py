@@ -17,11 +17,14 @@ from arenaloc.arena import Arena
 from arenaloc.config import default_config
 from arenaloc.estimator import init
 from arenaloc.estimator.batch import localize, start_covariance
+from arenaloc.estimator.common import initial_covariance
 from arenaloc.estimator.state import FRAME_YAW, YAW
 from arenaloc.evaluation.metrics import (
     accuracy,
     aligned_yaw_error_deg,
     frame_offset_rad,
+    yaw_deviation_episodes,
+    yaw_error_deg,
     yaw_glitch_rows,
     yaw_jumps,
     yaw_nees_in_start_frame,
@@ -100,6 +103,37 @@ def test_a_blind_start_defines_its_frame_and_moves_its_uncertainty_to_the_frame_
     assert np.all(np.linalg.eigvalsh(P) > 0)
 
 
+def test_a_reinitialisation_knows_its_heading_as_a_start_does():
+    """A re-found pose gets the start's heading posterior from the ranges it was found from (one
+    latest reading per sensor: std noise_m each; n averaged still readings: noise_m / sqrt(n)),
+    not the fixed init.blind_yaw_std_deg; the covariance puts that std on the sensors' heading
+    yaw + frame_yaw and keeps the frame offset's own variance."""
+    config = default_config()
+    walls = Arena.from_config(config.arena).walls
+    pose = (0.3, -0.4, math.radians(25.0))
+    ranges = _exact_ranges(config, walls, *pose)
+    one = init.ranges_heading(config, walls, SENSORS, ranges, pose)
+    noise = np.array([s.noise_m for s in config.tof.sensors])
+    direct = init.heading_posterior(config, walls, SENSORS, ranges, noise, pose, math.radians(config.init.blind_yaw_std_deg))
+    assert one == direct
+    bound = _cramer_rao_yaw_std(config, walls, pose, noise)
+    assert one.std_rad == pytest.approx(bound, rel=0.3)
+    assert one.std_rad < 0.2 * math.radians(config.init.blind_yaw_std_deg)
+    many = init.ranges_heading(config, walls, SENSORS, ranges, pose, np.full(3, 16))
+    assert many.std_rad == pytest.approx(one.std_rad / 4, rel=0.15)
+
+    frame_var = math.radians(0.5) ** 2
+    P = init.reinitialised_covariance(config, one, frame_var)
+    sensors_heading = np.zeros(P.shape[0])
+    sensors_heading[[YAW, FRAME_YAW]] = 1.0
+    assert sensors_heading @ P @ sensors_heading == pytest.approx(one.std_rad**2)
+    assert P[FRAME_YAW, FRAME_YAW] == pytest.approx(frame_var)
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+    blind = initial_covariance(config, blind=True)
+    others = [k for k in range(P.shape[0]) if k not in (YAW, FRAME_YAW)]
+    assert np.array_equal(P[np.ix_(others, others)], blind[np.ix_(others, others)])
+
+
 def _truth(yaw_deg, dt_s=0.005):
     n = len(yaw_deg)
     half = np.radians(np.asarray(yaw_deg, dtype=float)) / 2
@@ -151,6 +185,25 @@ def test_the_time_offset_recovers_a_late_estimate():
     assert math.isnan(shift)
 
 
+def test_deviation_episodes_say_where_the_error_is_over_the_limit():
+    """Stretches over the limit after the start, apart by more than the gap, each with its signed
+    peak; rows in the first second and excluded rows do not count; none when the bar is met."""
+    t = np.arange(0, 10, 0.005)
+    a = np.zeros(t.size)
+    a[t < 0.5] = 3.0  # the start: not counted
+    a[(t >= 2.0) & (t < 2.2)] = -1.5
+    a[(t >= 2.25) & (t < 2.3)] = -1.2  # 50 ms later: the same stretch
+    a[np.argmin(np.abs(t - 2.1))] = -1.8
+    a[(t >= 6.0) & (t < 6.1)] = 1.3
+    glitch = (t >= 8.0) & (t < 8.05)
+    a[glitch] = 5.0
+    eps = yaw_deviation_episodes(a, t, 1.0, exclude=glitch)
+    assert [(round(e.start_s, 3), round(e.end_s, 3), round(e.peak_s, 3), e.peak_deg) for e in eps] == [
+        (2.0, 2.295, 2.1, -1.8), (6.0, 6.095, 6.0, 1.3)]
+    assert yaw_deviation_episodes(a, t, 2.0, exclude=glitch) == []
+    assert len(yaw_deviation_episodes(a, t, 2.0)) == 1  # the glitch, when not excluded
+
+
 def test_frame_offset_is_the_circular_mean():
     e = np.radians([179.0, -179.0, 178.0, -178.0, np.nan])
     assert abs(math.remainder(frame_offset_rad(e) - math.pi, 2 * math.pi)) < 1e-12
@@ -174,6 +227,7 @@ def test_aligned_yaw_figures_remove_a_constant_offset_only():
     a = accuracy(X, truth, P)
     assert a.yaw_aligned_rmse_deg == pytest.approx(np.sqrt(np.mean((bump - bump.mean()) ** 2)), abs=1e-3)
     assert a.yaw_aligned_max_deviation_deg == pytest.approx(1.0 - bump.mean(), abs=1e-3)
+    assert 3.0 < a.yaw_aligned_max_deviation_clean_at_s < 3.5  # where: inside the bump
     assert a.yaw_std_after_start_deg == pytest.approx(0.5)
     # In the start's frame the offset is the first second's, 7 deg: the NEES is the bump's alone.
     n = yaw_nees_in_start_frame(X, P, truth)
@@ -284,19 +338,37 @@ def test_the_gyro_lag_is_found_against_the_truth(lag_s):
     assert lag.std < 0.0005
 
 
-def test_gyro_readings_are_applied_when_measured():
-    """``gyro.latency_s`` moves the gyro's events that much earlier (not before the log's first
-    reading), and no other event."""
-    from arenaloc.estimator.batch import events_from_log
-    from arenaloc.estimator.state import GYRO
+def _with_gyro_latency(config, latency_s):
+    return config.model_copy(update={"gyro": config.gyro.model_copy(update={"latency_s": latency_s})})
+
+
+def test_a_late_gyro_is_modelled_in_its_update_and_every_reading_keeps_its_time():
+    """``gyro.latency_s = L``: a reading is the rate L before its time, so its update turns the
+    heading L times its change of the rate further (rules.late_rate_yaw_gain); the readings keep
+    their times (a live run, its recording and a batch run apply the same events). On a gyro late
+    by L the heading then tracks the truth as an on-time gyro's does."""
+    from arenaloc.estimator.batch import events_from_log, run_estimator
+    from arenaloc.estimator.filter import Estimator
+    from arenaloc.estimator.state import YAW_RATE
     from arenaloc.simulation import simulate
 
-    log = simulate("circuit", seed=1)
     config = default_config()
-    base, late = (config.model_copy(update={"gyro": config.gyro.model_copy(update={"latency_s": lat})})
-                  for lat in (0.0, 0.007))
-    a, b = events_from_log(log, base), events_from_log(log, late)
-    for kind in np.unique(a.kind):
-        ta, tb = a.t_s[a.kind == kind], b.t_s[b.kind == kind]
-        expected = np.maximum(ta - 0.007, a.t_s.min()) if kind == GYRO else ta  # none before the first reading
-        np.testing.assert_allclose(tb, expected, rtol=0, atol=1e-12)
+    late = _with_gyro_latency(config, 0.007)
+    on_time, lagged = Estimator(config, 0.0, (0.0, -0.9, 0.0)), Estimator(late, 0.0, (0.0, -0.9, 0.0))
+    for est in (on_time, lagged):
+        est.update_gyro(0.01, (0.5, 0.0, 0.0))
+    assert on_time.x[YAW_RATE] > 0.4 and lagged.x[YAW_RATE] == pytest.approx(on_time.x[YAW_RATE], abs=1e-15)
+    assert lagged.x[YAW] - on_time.x[YAW] == pytest.approx(0.007 * on_time.x[YAW_RATE], rel=1e-12)
+
+    log = simulate("circuit", seed=1)
+    a, b = events_from_log(log, config), events_from_log(log, late)
+    assert np.array_equal(a.t_s, b.t_s) and np.array_equal(a.kind, b.kind)
+
+    # A gyro 8 ms late, on rows of a 200 Hz log (another 2.4 ms on average): heading error RMSE.
+    lagged_log = _lagged_gyro_log(0.008)
+    exact = config.model_copy(update={"gyro": config.gyro.model_copy(update={"scale": 1.0, "bias_radps": 0.0})})
+    rmse = {}
+    for latency_s in (0.0, 0.0104):
+        est = run_estimator(lagged_log, _with_gyro_latency(exact, latency_s), np.zeros(3), covariance="none")
+        rmse[latency_s] = float(np.sqrt(np.mean(np.radians(yaw_error_deg(est.X, lagged_log.ground_truth)) ** 2)))
+    assert rmse[0.0104] < 0.05 * rmse[0.0], rmse  # measured: 0.010 deg against 0.46 deg

@@ -20,8 +20,6 @@ and ToF range plots).
 from __future__ import annotations
 
 import math
-import shutil
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -29,7 +27,7 @@ import numpy as np
 
 from ..arena import Arena
 from ..estimator.state import ACCEPTED, TOF, VX, VY, X, Y, YAW, YAW_RATE
-from .rosbag import BODY_FRAME, WORLD_FRAME, typestore
+from .rosbag import BODY_FRAME, WORLD_FRAME, typestore, write_messages
 
 if TYPE_CHECKING:
     from ..config import EstimatorConfig
@@ -137,15 +135,16 @@ def estimate_messages(log: SensorLog, est: Estimate, config: EstimatorConfig, ts
             transform=m.Transform(translation=m.V3(x=x, y=y, z=0.0), rotation=m.yaw_quat(yaw)))])))
     d = est.diagnostics
     tof = np.flatnonzero(d["kind"] == TOF)
-    names = [s.stream for s in config.tof.sensors]
+    sensors = config.tof.sensors
     for j in tof:
-        sensor = names[int(d["sensor"][j])]
+        spec = sensors[int(d["sensor"][j])]
+        sensor, limits = spec.stream, config.tof.limits(spec)
         ns = int(round(float(d["t_s"][j]) * 1e9))
         accepted = int(d["reason"][j]) == ACCEPTED
         z = float(d["z"][j])
         out.append((tof_topic(sensor, accepted), "sensor_msgs/msg/Range", ns, m.Range(
             header=m.header(ns, sensor), radiation_type=m.Range.INFRARED, field_of_view=0.47,
-            min_range=float(config.tof.min_range_m), max_range=float(config.tof.max_range_m), range=z)))
+            min_range=float(limits.min_range_m), max_range=float(limits.max_range_m), range=z)))
     gt = log.ground_truth
     if gt is not None:
         ok = gt.valid_position() & gt.valid_quaternion()
@@ -163,29 +162,5 @@ def write_estimate_bag(log: SensorLog, est: Estimate, config: EstimatorConfig, p
                        storage: str = "mcap-file") -> Path:
     """Write the estimate's messages (module docstring) as one MCAP file (``mcap-file``) or a ROS 2 bag directory
     (``sqlite3`` or ``mcap`` storage). An existing file or bag at ``path`` is replaced."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
-    path = Path(path)
     ts = typestore()
-    if storage not in ("sqlite3", "mcap", "mcap-file"):
-        raise ValueError(f"storage must be sqlite3, mcap or mcap-file, got {storage!r}")
-    work = Path(tempfile.mkdtemp(prefix="arenaloc_out_", dir=path.parent if path.parent.exists() else None))
-    try:
-        target = work / "bag"
-        plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
-        with Writer(target, version=9, storage_plugin=plugin) as writer:
-            cons: dict[str, Any] = {}
-            for topic, msgtype, ns, msg in estimate_messages(log, est, config, ts):
-                if topic not in cons:
-                    cons[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-                writer.write(cons[topic], ns, ts.serialize_cdr(msg, msgtype))
-        # Moved into place only when complete: a failed write leaves no half file.
-        produced = next(target.glob("*.mcap")) if storage == "mcap-file" else target
-        if path.is_dir():
-            shutil.rmtree(path)
-        elif path.exists():
-            path.unlink()
-        shutil.move(str(produced), path)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    return path
+    return write_messages(path, estimate_messages(log, est, config, ts), ts, storage)
