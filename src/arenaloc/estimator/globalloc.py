@@ -425,7 +425,8 @@ def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBA
     is then more than ``1 / CLEAR_RATIO`` times the best's cannot be the runner-up of a close call
     and are out. The rest (a ridge's neighbours, symmetry images) are moved to the mean of their
     heading posterior (:func:`arenaloc.estimator.init.start_heading`), as the blind start's
-    candidates are, and run over ``score_s``: the pose chosen is the blind start's, or an image of
+    candidates are, unless that moves the position by more than :data:`SAME_POSITION_M`, and run
+    over ``score_s``: the pose chosen is the blind start's, or an image of
     it, whenever the blind region holds the start.
     """
     from .batch import score_starts
@@ -443,7 +444,12 @@ def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBA
     eliminated = [(hypotheses[i], scores[i]) for i in range(len(hypotheses)) if i not in set(finalists)]
     refined = []
     for i in finalists:
-        heading = start_heading(log, config, hypotheses[i].pose)
-        refined.append(replace(hypotheses[i], x_m=heading.x_m, y_m=heading.y_m, yaw_rad=heading.yaw_rad))
+        h = hypotheses[i]
+        heading = start_heading(log, config, h.pose)
+        # Near a beam grazing an obstacle's edge the position fitted along the heading grid can
+        # jump to another solution (the beam passing the edge); the fit then stays where it was.
+        if math.hypot(heading.x_m - h.x_m, heading.y_m - h.y_m) <= SAME_POSITION_M:
+            h = replace(h, x_m=heading.x_m, y_m=heading.y_m, yaw_rad=heading.yaw_rad)
+        refined.append(h)
     final_scores = score_starts(log, config, [(h.pose, True, 0.0) for h in refined], score_s)
     return choose(refined, final_scores, Arena.from_config(config.arena), eliminated)
