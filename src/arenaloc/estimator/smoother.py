@@ -53,10 +53,17 @@ per-reading step (:func:`~arenaloc.estimator.kernels.step`) in one loop that wri
 the prediction before its first reading and the state after its last, and per row between
 nodes the prediction to it, into the chunk's preallocated arrays; it returns to Python only to
 serve a re-initialisation (which breaks the chain) or to grow the diagnostics buffer. Transitions
-are kept as their steps ``dt`` and formed when needed (:func:`transition_into`). The backward pass
-(:func:`rts_chunk`) factors each node's prediction once for the node and the rows before it,
-takes means through the information vector ``P_k+1|k^-1 (x_k+1|N - x_k+1|k)`` (no gain at all
-with ``covariance="none"``) and gives rows only their 8x8 block. :func:`record_chunk`, which
+are kept as their steps ``dt`` and applied in closed form (:func:`_transition_times`; the dense
+:func:`transition_into` is the tests' reference). The backward pass (:func:`rts_chunk`) walks a
+chunk back in one loop: it factors each node's prediction once for the node and the rows before
+it, takes means through the information vector ``P_k+1|k^-1 (x_k+1|N - x_k+1|k)`` (no gain at
+all with ``covariance="none"``), gives rows only their 8x8 block, keeps one node's smoothed
+moments at a time and writes every row straight into the output. :func:`rts_backward` and
+:func:`rts_rows` are the same recursion over stored ``F`` matrices, the readable form the tests
+hold it to (and :func:`rts_backward` to the dense posterior of a linear chain). It costs about
+1.4 us a node (10x10 factor, gain and covariance products) and 0.9 us a row between nodes, where
+the filter spends 0.5 us a reading: smoothing a log takes about 3x the filter's run (CPU time,
+``benchmarks/smoother_bench.py``). :func:`record_chunk`, which
 drives the public streaming API (:class:`~arenaloc.estimator.filter.Estimator` or the reference
 filter), is the readable reference path (``reference=True``); tests hold the compiled recorder to
 it.
@@ -93,7 +100,7 @@ from .start import Start, as_start
 from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
                     YAW_RATE)
 
-#: Nodes per checkpointed chunk: about 3.4 kB each while a chunk is smoothed (70 MB at the
+#: Nodes per checkpointed chunk: about 2.5 kB each while a chunk is smoothed (50 MB at the
 #: default); a log with fewer nodes is recorded in one pass (at 200 readings' times per second,
 #: 100 s).
 DEFAULT_CHUNK_NODES = 20_000
@@ -105,38 +112,105 @@ CHAIN_BREAKS = (REINITIALISED, COVARIANCE_REPAIRED)
 # ---------------------------------------------------------------------------- backward pass
 # The loops run along rows of fixed length N_FILTER (a compile-time constant), so that LLVM unrolls
 # and vectorises them: the gain is formed as its transpose ``C^T = P_pred^-1 F P_from``, solved for
-# all ten right-hand sides at once.
+# all ten right-hand sides at once; divisions by the factor's pivots are products with their
+# reciprocals and of symmetric products only the lower triangle is formed.
+_FAST = {"contract"}  # fused multiply-adds: rounding-level differences only (tests hold it to 1e-9)
+
 @njit(cache=True)
 def _wrap(a):
     return math.pi - ((math.pi - a) % (2.0 * math.pi))
 
 
 @njit(cache=True)
-def masked_cholesky(P_pred, M):
-    """Cholesky factor of ``P_pred`` into the lower triangle of ``M``, over the states whose predicted variance is positive.
+def _transition_terms(dt, tau_v, tau_a):
+    """``(dt, dt^2 / 2, exp(-dt / tau_v), exp(-dt / tau_a))`` of :func:`transition_into` (``dt`` capped as it caps it)."""
+    dt = min(max(dt, 0.0), MAX_PREDICT_S)
+    return dt, 0.5 * dt * dt, math.exp(-dt / tau_v), math.exp(-dt / tau_a)
 
-    A state with ``P_pred[j, j] == 0`` is known exactly (a frame yaw started exactly known): it
-    gets a unit row, and carries no information back (its column of the gain is zero). A pivot
-    lost to rounding becomes infinite, which decouples that state the same way.
+
+@njit(cache=True, fastmath=_FAST)
+def _transition_times(A, B, m, dt, h, ev, ea):
+    """``B[:, :m] = F A[:, :m]`` for :func:`transition_into`'s ``F`` over the step ``(dt, h, ev, ea)``:
+    per axis ``[p, v, a] -> [p + dt v + h a, ev v + dt a, ea a]``, yaw gains ``dt`` yaw rate, the rest is kept."""
+    for b in (X, Y):
+        for j in range(m):
+            p, v, a = A[b, j], A[b + 1, j], A[b + 2, j]
+            B[b, j] = p + dt * v + h * a
+            B[b + 1, j] = ev * v + dt * a
+            B[b + 2, j] = ea * a
+    for j in range(m):
+        B[YAW, j] = A[YAW, j] + dt * A[YAW_RATE, j]
+        B[YAW_RATE, j] = A[YAW_RATE, j]
+        B[FRAME_YAW, j] = A[FRAME_YAW, j]
+        B[GYRO_BIAS, j] = A[GYRO_BIAS, j]
+
+
+@njit(cache=True, fastmath=_FAST)
+def _transition_transposed_times(lam, v, dt, h, ev, ea):
+    """``v = F^T lam`` for the step ``(dt, h, ev, ea)`` (see :func:`_transition_times`)."""
+    for b in (X, Y):
+        v[b] = lam[b]
+        v[b + 1] = dt * lam[b] + ev * lam[b + 1]
+        v[b + 2] = h * lam[b] + dt * lam[b + 1] + ea * lam[b + 2]
+    v[YAW] = lam[YAW]
+    v[YAW_RATE] = dt * lam[YAW] + lam[YAW_RATE]
+    v[FRAME_YAW] = lam[FRAME_YAW]
+    v[GYRO_BIAS] = lam[GYRO_BIAS]
+
+
+@njit(cache=True, fastmath=_FAST)
+def _factor(P_pred, M, rd, act):
+    """Cholesky factor of ``P_pred`` into the lower triangle of ``M`` over the states whose predicted variance
+    is positive (``act[i]`` 1.0, else 0.0), the pivots' reciprocals into ``rd``.
+
+    A state with ``P_pred[j, j] == 0`` is known exactly (a frame yaw started exactly known): its row
+    and column of the factor are zero, and it carries no information back (its rows of the gain's
+    transpose and of the information vector are zeroed). A pivot lost to rounding gets the
+    reciprocal 0, which decouples that state the same way.
     """
     for i in range(N_FILTER):
-        active_i = P_pred[i, i] > 0.0
+        act[i] = 1.0 if P_pred[i, i] > 0.0 else 0.0
+    for i in range(N_FILTER):
         for j in range(i + 1):
-            if not (active_i and P_pred[j, j] > 0.0):
-                M[i, j] = 1.0 if i == j else 0.0
+            if act[i] == 0.0 or act[j] == 0.0:
+                M[i, j] = 0.0
+                if i == j:
+                    rd[i] = 1.0
                 continue
             acc = P_pred[i, j]
             for k in range(j):
                 acc -= M[i, k] * M[j, k]
             if i == j:
-                M[i, i] = math.sqrt(acc) if acc > 0.0 else math.inf
+                rd[i] = 1.0 / math.sqrt(acc) if acc > 0.0 else 0.0
             else:
-                M[i, j] = acc / M[j, j]
+                M[i, j] = acc * rd[j]
 
 
-@njit(cache=True)
-def _information_vector(M, P_pred, xs_next, xp_next, lam):
-    """``lam = P_pred^-1 (xs_next - xp_next)`` (angles wrapped) by the factor ``M``, zero at exactly known states.
+@njit(cache=True, fastmath=_FAST)
+def _solve_factored(M, rd, act, B):
+    """``B = P_pred^-1 B`` (all ten columns) by the factor of :func:`_factor`, rows of exactly known states zeroed."""
+    for i in range(N_FILTER):
+        for k in range(i):
+            a = M[i, k]
+            for j in range(N_FILTER):
+                B[i, j] -= a * B[k, j]
+        d = rd[i]
+        for j in range(N_FILTER):
+            B[i, j] *= d
+    for i in range(N_FILTER - 1, -1, -1):
+        for k in range(i + 1, N_FILTER):
+            a = M[k, i]
+            for j in range(N_FILTER):
+                B[i, j] -= a * B[k, j]
+        d = rd[i] * act[i]
+        for j in range(N_FILTER):
+            B[i, j] *= d
+
+
+@njit(cache=True, fastmath=_FAST)
+def _information(M, rd, act, xs_next, xp_next, lam):
+    """``lam = P_pred^-1 (xs_next - xp_next)`` (angles wrapped) by the factor of :func:`_factor`, zero at
+    exactly known states.
 
     The RTS mean step is then ``x_from + P_from F^T lam`` (= ``x_from + C (xs_next - xp_next)``),
     without forming the gain.
@@ -150,25 +224,38 @@ def _information_vector(M, P_pred, xs_next, xp_next, lam):
         acc = lam[i]
         for k in range(i):
             acc -= M[i, k] * lam[k]
-        lam[i] = acc / M[i, i]
+        lam[i] = acc * rd[i]
     for i in range(N_FILTER - 1, -1, -1):
         acc = lam[i]
         for k in range(i + 1, N_FILTER):
             acc -= M[k, i] * lam[k]
-        lam[i] = acc / M[i, i]
-    for i in range(N_FILTER):
-        if not P_pred[i, i] > 0.0:
-            lam[i] = 0.0
+        lam[i] = acc * rd[i] * act[i]
 
 
-@njit(cache=True)
-def _mean_step(x_from, P_from, F, lam, x_out, v):
-    """``x_out = x_from + P_from F^T lam`` (``v``: work vector)."""
-    v[:] = 0.0
-    for i in range(N_FILTER):
-        li = lam[i]
+@njit(cache=True, fastmath=_FAST)
+def _covariance_block(P_from, CT, D, P_out, m, W):
+    """The leading ``m x m`` block of ``P_from + C D C^T`` into ``P_out``, symmetric, with ``CT`` the gain's
+    transpose and ``D = P_s - P_pred`` of the next node (``W``: work)."""
+    for q in range(N_FILTER):  # W = D C^T
+        for j in range(N_FILTER):
+            W[q, j] = 0.0
         for k in range(N_FILTER):
-            v[k] += F[i, k] * li
+            d = D[q, k]
+            for j in range(N_FILTER):
+                W[q, j] += d * CT[k, j]
+    for i in range(m):  # C W, its lower triangle mirrored
+        for j in range(i + 1):
+            acc = 0.0
+            for q in range(N_FILTER):
+                acc += CT[q, i] * W[q, j]
+            val = 0.5 * (P_from[i, j] + P_from[j, i]) + acc
+            P_out[i, j] = val
+            P_out[j, i] = val
+
+
+@njit(cache=True, fastmath=_FAST)
+def _mean_from(x_from, P_from, v, x_out):
+    """``x_out = x_from + P_from v`` (``v = F^T lam``)."""
     for i in range(N_FILTER):
         acc = 0.0
         for k in range(N_FILTER):
@@ -176,147 +263,71 @@ def _mean_step(x_from, P_from, F, lam, x_out, v):
         x_out[i] = x_from[i] + acc
 
 
-@njit(cache=True)
-def gain_transposed(P_from, F, P_pred, M, CT, m):
-    """The first ``m`` columns of ``C^T = P_pred^-1 F P_from`` into ``CT``, with ``M`` the
-    :func:`masked_cholesky` factor of ``P_pred``.
+@njit(cache=True, fastmath=_FAST)
+def _rts_step(x_from, P_from, step, M, rd, act, lam, D, x_out, P_out, mode, m, v, B, W):
+    """One RTS step back to ``x_from, P_from`` from the next node (its factor ``M, rd, act``, information
+    vector ``lam`` and ``D = P_s - P_pred``), ``F`` over ``step`` (:func:`_transition_terms`): the mean into
+    ``x_out``; with ``mode`` > 0 the leading ``m x m`` block of the covariance into ``P_out``, symmetric.
+    ``v, B, W``: work."""
+    dt, h, ev, ea = step
+    _transition_transposed_times(lam, v, dt, h, ev, ea)
+    _mean_from(x_from, P_from, v, x_out)
+    if mode == 0:
+        return
+    _transition_times(P_from, B, N_FILTER, dt, h, ev, ea)  # B = F P_from, then C^T = P_pred^-1 F P_from
+    _solve_factored(M, rd, act, B)
+    _covariance_block(P_from, B, D, P_out, m, W)
 
-    ``C = P_from F^T P_pred^-1`` is the RTS gain; rows of ``C^T`` (columns of ``C``) of exactly
-    known states are zero. Its first ``m`` rows are all a leading ``m x m`` block of the smoothed
-    covariance needs (:func:`covariance_step`).
-    """
-    for i in range(N_FILTER):  # F P_from, a row at a time (F is sparse)
-        for j in range(m):
-            CT[i, j] = 0.0
-        for k in range(N_FILTER):
-            f = F[i, k]
-            if f != 0.0:
-                for j in range(m):
-                    CT[i, j] += f * P_from[k, j]
-    for i in range(N_FILTER):  # L W = B, all columns at once
-        for k in range(i):
-            a = M[i, k]
-            for j in range(m):
-                CT[i, j] -= a * CT[k, j]
-        d = M[i, i]
-        for j in range(m):
-            CT[i, j] /= d
-    for i in range(N_FILTER - 1, -1, -1):  # L^T Y = W
-        for k in range(i + 1, N_FILTER):
-            a = M[k, i]
-            for j in range(m):
-                CT[i, j] -= a * CT[k, j]
-        d = M[i, i]
-        for j in range(m):
-            CT[i, j] /= d
+
+@njit(cache=True, fastmath=_FAST)
+def _rts_step_dense(x_from, P_from, F, M, rd, act, lam, D, x_out, P_out, v, B, W):
+    """:func:`_rts_step` with a stored ``F`` (the mean and the whole covariance): the readable reference form."""
+    for k in range(N_FILTER):
+        acc = 0.0
+        for i in range(N_FILTER):
+            acc += F[i, k] * lam[i]
+        v[k] = acc
+    _mean_from(x_from, P_from, v, x_out)
     for i in range(N_FILTER):
-        if not P_pred[i, i] > 0.0:
-            for j in range(m):
-                CT[i, j] = 0.0
+        for j in range(N_FILTER):
+            acc = 0.0
+            for k in range(N_FILTER):
+                acc += F[i, k] * P_from[k, j]
+            B[i, j] = acc
+    _solve_factored(M, rd, act, B)
+    _covariance_block(P_from, B, D, P_out, N_FILTER, W)
 
 
 @njit(cache=True)
-def covariance_step(P_from, CT, Ps_next, Pp_next, P_out, W, m):
-    """The leading ``m x m`` block of ``P_from + C (Ps_next - Pp_next) C^T`` into ``P_out`` (``W``: work), symmetric."""
-    for q in range(N_FILTER):  # W = (Ps_next - Pp_next) C^T (its first m columns), rows of D times rows of C^T
-        for j in range(m):
-            W[q, j] = 0.0
-        for k in range(N_FILTER):
-            dq = Ps_next[q, k] - Pp_next[q, k]
-            for j in range(m):
-                W[q, j] += dq * CT[k, j]
-    for i in range(m):
-        for j in range(m):
-            P_out[i, j] = 0.0
-    for q in range(N_FILTER):  # C W = sum over q of column q of C (row q of C^T) times row q of W
-        for i in range(m):
-            c = CT[q, i]
-            if c != 0.0:
-                for j in range(m):
-                    P_out[i, j] += c * W[q, j]
-    for i in range(m):
-        for j in range(i + 1):
-            v = 0.5 * (P_from[i, j] + P_from[j, i]) + 0.5 * (P_out[i, j] + P_out[j, i])
-            P_out[i, j] = v
-            P_out[j, i] = v
-
-
-@njit(cache=True)
-def _smooth_from(x_from, P_from, F, j, dt, tau_v, tau_a, M, Pp_next, Ps_next, lam_next, x_out, P_out, mode, m, work):
-    """One RTS step back from the next node's factor ``M`` and information vector ``lam_next``: the
-    mean always, with ``mode`` > 0 the leading ``m x m`` covariance block. The transition is
-    ``F[j]`` or, when ``F`` is empty, :func:`transition_into` over ``dt[j]`` (decay times
-    ``tau_v``, ``tau_a``), formed in a work matrix rather than stored. ``work``: 3 x 10 x 10."""
-    if F.shape[0] > 0:
-        Fj = F[j]
-    else:
-        Fj = work[0]
-        transition_into(Fj, dt[j], tau_v, tau_a)
-    _mean_step(x_from, P_from, Fj, lam_next, x_out, work[1, 0])
-    if mode > 0:
-        gain_transposed(P_from, Fj, Pp_next, M, work[1], m)
-        covariance_step(P_from, work[1], Ps_next, Pp_next, P_out, work[2], m)
-
-
-@njit(cache=True)
-def _smooth_nodes(xf, Pf, xp, Pp, F, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, mode):
-    """Backward over the nodes (transitions as :func:`_smooth_from` takes them); keeps each linked
-    node's factor ``Ms`` and information vector ``lam`` for the rows."""
-    work = np.empty((3, N_FILTER, N_FILTER))
-    for i in range(xf.shape[0] - 2, -1, -1):
-        if linked[i + 1]:
-            masked_cholesky(Pp[i + 1], Ms[i + 1])
-            _information_vector(Ms[i + 1], Pp[i + 1], xs[i + 1], xp[i + 1], lam[i + 1])
-            _smooth_from(xf[i], Pf[i], F, i + 1, dt, tau_v, tau_a, Ms[i + 1], Pp[i + 1], Ps[i + 1], lam[i + 1],
-                         xs[i], Ps[i], mode, N_FILTER, work)
-        else:
-            xs[i, :] = xf[i]
-            if mode > 0:
-                Ps[i, :, :] = Pf[i]
-
-
-@njit(cache=True)
-def _smooth_rows(node, x_row, P_row, F_row, dt_row, tau_v, tau_a, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, m):
-    """Rows between nodes, from the factors :func:`_smooth_nodes` kept (transitions as it takes them)."""
-    work = np.empty((3, N_FILTER, N_FILTER))
-    n = linked.shape[0]
-    for r in range(node.shape[0]):
-        k = node[r]
-        if k + 1 < n and linked[k + 1]:
-            _smooth_from(x_row[r], P_row[r], F_row, r, dt_row, tau_v, tau_a, Ms[k + 1], Pp[k + 1], Ps[k + 1],
-                         lam[k + 1], x_out[r], P_out[r], mode, m, work)
-        else:
-            x_out[r, :] = x_row[r]
-            if mode > 0:
-                P_out[r, :, :] = P_row[r]
+def _next_node_terms(Pp, xp, xs, Ps, M, rd, act, lam, D):
+    """A node's factor (:func:`_factor`), information vector (:func:`_information`) and ``D = P_s - P_pred``."""
+    _factor(Pp, M, rd, act)
+    _information(M, rd, act, xs, xp, lam)
+    for a in range(N_FILTER):
+        for b in range(N_FILTER):
+            D[a, b] = Ps[a, b] - Pp[a, b]
 
 
 @njit(cache=True)
 def rts_backward(xf, Pf, xp, Pp, F, linked, xs, Ps):
-    """The RTS backward recursion over one chunk of ``n`` nodes, in place into ``xs``, ``Ps``.
+    """The RTS backward recursion over one chunk of ``n`` nodes with stored transitions, in place into ``xs``, ``Ps``.
 
     Node ``i`` has filtered moments ``xf[i], Pf[i]``; ``xp[i], Pp[i]`` are the prediction to
     node ``i`` from node ``i - 1`` by ``F[i]``, and ``linked[i]`` says whether node ``i``
     continues node ``i - 1``'s chain (False after a re-initialisation). ``xs[n-1], Ps[n-1]``
     must hold the smoothed moments of the last node (its filtered ones at the end of the log,
-    or the carried node of the next chunk).
+    or the carried node of the next chunk). :func:`rts_chunk` is this with ``F`` from its steps.
     """
-    n = xf.shape[0]
-    _smooth_nodes(xf, Pf, xp, Pp, F, np.empty(0), 1.0, 1.0, linked, xs, Ps, np.empty((n, N_FILTER, N_FILTER)),
-                  np.zeros((n, N_FILTER)), 2)
-
-
-@njit(cache=True)
-def _node_factors(xs, xp, Pp, linked):
-    """Each linked node's :func:`masked_cholesky` factor and information vector (for :func:`rts_rows` on its own)."""
-    n = xs.shape[0]
-    Ms = np.empty((n, N_FILTER, N_FILTER))
-    lam = np.zeros((n, N_FILTER))
-    for i in range(1, n):
-        if linked[i]:
-            masked_cholesky(Pp[i], Ms[i])
-            _information_vector(Ms[i], Pp[i], xs[i], xp[i], lam[i])
-    return Ms, lam
+    M, D, B, W = (np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)),
+                  np.zeros((N_FILTER, N_FILTER)))
+    rd, act, lam, v = np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER)
+    for i in range(xf.shape[0] - 2, -1, -1):
+        if linked[i + 1]:
+            _next_node_terms(Pp[i + 1], xp[i + 1], xs[i + 1], Ps[i + 1], M, rd, act, lam, D)
+            _rts_step_dense(xf[i], Pf[i], F[i + 1], M, rd, act, lam, D, xs[i], Ps[i], v, B, W)
+        else:
+            xs[i, :] = xf[i]
+            Ps[i, :, :] = Pf[i]
 
 
 @njit(cache=True)
@@ -325,30 +336,88 @@ def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
     with the filter's prediction ``x_row[r], P_row[r]``, ``F_row[r]`` taking it on to the next
     node; results into ``x_out[r], P_out[r]``. A row after a chain's last node keeps the
     filter's prediction (the smoothed and filtered estimates agree at that node)."""
-    Ms, lam = _node_factors(xs, xp, Pp, linked)
-    _smooth_rows(node, x_row, P_row, F_row, np.empty(0), 1.0, 1.0, Ps, Pp, linked, Ms, lam, x_out, P_out, 2, N_FILTER)
+    M, D, B, W = (np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)),
+                  np.zeros((N_FILTER, N_FILTER)))
+    rd, act, lam, v = np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER)
+    n = linked.shape[0]
+    for r in range(node.shape[0]):
+        k = node[r]
+        if k + 1 < n and linked[k + 1]:
+            _next_node_terms(Pp[k + 1], xp[k + 1], xs[k + 1], Ps[k + 1], M, rd, act, lam, D)
+            _rts_step_dense(x_row[r], P_row[r], F_row[r], M, rd, act, lam, D, x_out[r], P_out[r], v, B, W)
+        else:
+            x_out[r, :] = x_row[r]
+            P_out[r, :, :] = P_row[r]
 
 
 @njit(cache=True)
-def rts_chunk(xf, Pf, xp, Pp, dt, linked, xs, Ps, node, x_row, P_row, dt_row, x_out, P_out, mode, tau_v, tau_a):
-    """:func:`rts_backward` then :func:`rts_rows` in one pass, doing only what ``mode`` keeps.
+def _write_row(g, x, P, X_out, frame_out, P_out, mode):
+    """Row ``g`` of the output: the 8 states and the frame yaw; with ``mode`` 2 the 8x8 block flattened, with 1 its diagonal."""
+    for k in range(N_STATES):
+        X_out[g, k] = x[k]
+    frame_out[g] = x[FRAME_YAW]
+    if mode == 2:
+        for a in range(N_STATES):
+            for b in range(N_STATES):
+                P_out[g, a * N_STATES + b] = P[a, b]
+    elif mode == 1:
+        for a in range(N_STATES):
+            P_out[g, a] = P[a, a]
 
-    The transitions are given by their steps (``dt``: from the node before; ``dt_row``: from
-    the row to the next node) and formed by :func:`transition_into` with the velocity and
-    acceleration decay times ``tau_v``, ``tau_a`` [s] as they are needed.
 
-    Each node's prediction is factored once (:func:`masked_cholesky`) and serves the node and
-    every row before it; means go through the information vector ``P_pred^-1 (x_s - x_p)``
-    (:func:`_information_vector`), so with ``mode`` 0 (no covariance kept) no gain is formed; with
-    1 or 2 the nodes' covariances are smoothed in full (the recursion needs them) and the rows'
-    only in their leading 8x8 block.
+@njit(cache=True, fastmath=_FAST)
+def rts_chunk(xf, Pf, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_node, on_node, x_row, P_row, dt_row,
+              X_out, frame_out, P_out, mode, tau_v, tau_a, xs0, Ps0):
+    """The RTS backward pass over one recorded chunk (:class:`ChunkRecord`), rows written as it goes.
+
+    :func:`rts_backward` then :func:`rts_rows` in one pass, with steps ``dt`` for ``F``; ``xs_end, Ps_end``
+    are the smoothed moments of the chunk's last slot (the next chunk's first node, or the log's
+    last node). Walking back, each node's prediction is factored once and serves the node before
+    it and every row between them; rows (``rows``: indices into the outputs, ``row_node``: their
+    chunk node, ``on_node``: at its time, else the next of ``x_row, P_row, dt_row`` in order) get
+    the node's estimate or are smoothed as an intermediate time, and are written by
+    :func:`_write_row` into ``X_out``, ``frame_out`` and ``P_out`` (``mode`` 2: N x 64, 1: N x 8,
+    0: unused). The nodes' covariances are smoothed in full when ``mode`` > 0 (the recursion needs
+    them), the rows' in their 8x8 block only. The chunk's first node's smoothed moments go into
+    ``xs0, Ps0`` (what the chunk before it carries on from).
     """
     n = xf.shape[0]
-    Ms = np.empty((n, N_FILTER, N_FILTER))
-    lam = np.zeros((n, N_FILTER))
-    none = np.empty((0, N_FILTER, N_FILTER))
-    _smooth_nodes(xf, Pf, xp, Pp, none, dt, tau_v, tau_a, linked, xs, Ps, Ms, lam, mode)
-    _smooth_rows(node, x_row, P_row, none, dt_row, tau_v, tau_a, Ps, Pp, linked, Ms, lam, x_out, P_out, mode, N_STATES)
+    xs_n, Ps_n = xs_end.copy(), Ps_end.copy()
+    xs_i, Ps_i = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
+    M, D, B, W = (np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)),
+                  np.zeros((N_FILTER, N_FILTER)))
+    rd, act, lam, v = np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER)
+    x_r, P_r = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
+    r = rows.shape[0] - 1
+    off = x_row.shape[0] - 1
+    for i in range(n - 2, -1, -1):
+        k = i + 1
+        lk = linked[k]
+        if lk:
+            _next_node_terms(Pp[k], xp[k], xs_n, Ps_n, M, rd, act, lam, D)  # D unused with mode 0
+            _rts_step(xf[i], Pf[i], _transition_terms(dt[k], tau_v, tau_a), M, rd, act, lam, D, xs_i, Ps_i,
+                      mode, N_FILTER, v, B, W)
+        else:
+            xs_i[:] = xf[i]
+            if mode > 0:
+                Ps_i[:, :] = Pf[i]
+        while r >= 0 and row_node[r] == i:
+            if on_node[r]:
+                _write_row(rows[r], xs_i, Ps_i, X_out, frame_out, P_out, mode)
+            else:
+                if lk:
+                    _rts_step(x_row[off], P_row[off], _transition_terms(dt_row[off], tau_v, tau_a), M, rd, act, lam,
+                              D, x_r, P_r, mode, N_STATES, v, B, W)
+                    _write_row(rows[r], x_r, P_r, X_out, frame_out, P_out, mode)
+                else:
+                    _write_row(rows[r], x_row[off], P_row[off], X_out, frame_out, P_out, mode)
+                off -= 1
+            r -= 1
+        xs_n[:] = xs_i
+        if mode > 0:
+            Ps_n[:, :] = Ps_i
+    xs0[:] = xs_n
+    Ps0[:, :] = Ps_n
 
 
 # ---------------------------------------------------------------------------- forward recording
@@ -672,7 +741,8 @@ class SmootherTiming:
 
 def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
            frame_yaw_offset_rad: float = 0.0, covariance: str = "full", reference: bool = False,
-           chunk_nodes: int = DEFAULT_CHUNK_NODES) -> tuple[Estimate, SmootherTiming]:
+           chunk_nodes: int = DEFAULT_CHUNK_NODES,
+           diagnostics: dict[str, np.ndarray] | None = None) -> tuple[Estimate, SmootherTiming]:
     """The RTS-smoothed trajectory of ``log`` from the same start as :func:`~arenaloc.estimator.batch.run_estimator`.
 
     Parameters
@@ -685,7 +755,12 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         Record the forward pass with the dense reference filter instead of the compiled one.
     chunk_nodes : int
         Nodes per checkpointed chunk (see the module docstring): memory is about
-        ``3.4 kB x chunk_nodes`` plus the output; a log with more nodes runs the filter twice.
+        ``2.5 kB x chunk_nodes`` plus the output; a log with more nodes runs the filter twice.
+    diagnostics : dict, optional
+        The forward filter's diagnostic rows when the caller has them already: those of
+        ``run_estimator`` from the same start with the same config (its forward pass is this one,
+        reading for reading), as ``arenaloc run --smooth`` has them. They are then used as they
+        are instead of collected again (on a 1 h log, 70 MB not held twice).
 
     Returns
     -------
@@ -710,7 +785,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     nodes = nodes_of(events, rows_t)
     taus = (config.process.velocity_damping_tau_s, config.process.accel_damping_tau_s)
     bounds = list(range(0, len(nodes), chunk_nodes)) + [len(nodes)]
-    diag_rows = _DiagnosticRows()
+    diag_rows = _DiagnosticRows() if diagnostics is None else None
     forward = backward = 0.0
 
     t_fwd = time.perf_counter()
@@ -733,6 +808,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     frame = np.empty(n_rows)
     mode = {"full": 2, "diag": 1, "none": 0}[covariance]
     P_out = np.empty((n_rows, N_STATES, N_STATES)) if mode == 2 else (np.empty((n_rows, N_STATES)) if mode == 1 else None)
+    P_flat = P_out.reshape(n_rows, -1) if P_out is not None else np.empty((0, 1))  # a view: one compiled signature
     carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, dt, linked)
     for c in range(len(bounds) - 2, -1, -1):
         t_fwd = time.perf_counter()
@@ -744,13 +820,14 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
             rec = _record_compiled(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1], None)
         forward += time.perf_counter() - t_fwd
         t_bwd = time.perf_counter()
-        carry = _smooth_chunk(rec, carry, X, frame, P_out, mode, taus)
+        carry = _smooth_chunk(rec, carry, X, frame, P_flat, mode, taus)
         backward += time.perf_counter() - t_bwd
         if c < len(checkpoints):
             checkpoints[c] = None  # free it
 
     X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
-    diagnostics = diag_rows.as_dict()
+    if diag_rows is not None:
+        diagnostics = diag_rows.as_dict()
     total = time.perf_counter() - started
     result = Estimate(log.name, log.t_s.copy(), X, P_out, diagnostics, total, np.asarray(x0, dtype=float),
                       float(frame[-1]), frame, clock_s=np.array(rows_t, dtype=float),
@@ -758,31 +835,19 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     return result, SmootherTiming(forward, backward, total, len(bounds) - 1)
 
 
-def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: np.ndarray, P_out: np.ndarray | None,
+def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: np.ndarray, P_flat: np.ndarray,
                   mode: int, taus: tuple[float, float]) -> tuple:
-    """Smooth one recorded chunk (with the next chunk's first node ``carry``), write its rows; return its own first node."""
+    """Smooth one recorded chunk (with the next chunk's first node ``carry``) by :func:`rts_chunk`, its rows
+    written into ``X``, ``frame`` and ``P_flat`` (the covariance output as N x 64 or N x 8); return its own first node."""
     xf, Pf, xp, Pp, dt, linked = rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked
-    xs, Ps = np.empty_like(xf), np.empty_like(Pf)
     if carry is None:  # the log's last node: smoothed = filtered; the spare slot stays unlinked
-        last = xf.shape[0] - 1
-        xs[last - 1], Ps[last - 1] = xf[last - 1], Pf[last - 1]
-        xs[last], Ps[last] = xs[last - 1], Ps[last - 1]
+        xs_end, Ps_end = xf[-2], Pf[-2]
     else:
-        xs[-1], Ps[-1], xp[-1], Pp[-1], dt[-1], linked[-1] = carry
-    rows, on, local = rec.rows, rec.on_node, rec.row_node
-    xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
-    rts_chunk(xf, Pf, xp, Pp, dt, linked, xs, Ps, local[~on], rec.x_row, rec.P_row, rec.dt_row, xo, Po, mode, *taus)
-    X[rows[on]] = xs[local[on], :N_STATES]
-    frame[rows[on]] = xs[local[on], FRAME_YAW]
-    X[rows[~on]] = xo[:, :N_STATES]
-    frame[rows[~on]] = xo[:, FRAME_YAW]
-    if mode == 2:
-        P_out[rows[on]] = Ps[local[on], :N_STATES, :N_STATES]
-        P_out[rows[~on]] = Po[:, :N_STATES, :N_STATES]
-    elif mode == 1:
-        P_out[rows[on]] = np.einsum("nii->ni", Ps[local[on], :N_STATES, :N_STATES])
-        P_out[rows[~on]] = np.einsum("nii->ni", Po[:, :N_STATES, :N_STATES])
-    return xs[0].copy(), Ps[0].copy(), xp[0].copy(), Pp[0].copy(), float(dt[0]), bool(linked[0])
+        xs_end, Ps_end, xp[-1], Pp[-1], dt[-1], linked[-1] = carry
+    xs0, Ps0 = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
+    rts_chunk(xf, Pf, xp, Pp, dt, linked, xs_end, Ps_end, rec.rows, rec.row_node, rec.on_node, rec.x_row, rec.P_row,
+              rec.dt_row, X, frame, P_flat, mode, *taus, xs0, Ps0)
+    return xs0, Ps0, xp[0].copy(), Pp[0].copy(), float(dt[0]), bool(linked[0])
 
 
 def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", covariance: str = "full",
