@@ -61,10 +61,10 @@ def test_filter_survives_every_fault(real_logs, name):
     assert results["accel_spikes"].ratio <= 1.5
     assert results["timestamp_jitter_2ms"].ratio <= 1.5
     # The kidnap, in the square arena: a pose and its images under its rotations read the same
-    # ranges, so the relocalization reports them and resets nothing, or recovers: never a wrong reset.
+    # ranges; the filter's last trusted pose and its gyro since tell them apart (issue 16's bar).
     kidnap = results["kidnap"]
-    assert kidnap.ambiguous_relocalizations + kidnap.relocalizations > 0
-    assert kidnap.relocalizations == 0 or kidnap.recovery_s < float("inf"), kidnap
+    assert kidnap.relocalizations > 0, kidnap
+    assert kidnap.recovery_s <= 3.0, kidnap
 
 
 def test_random_faults_are_drawn_several_times():

@@ -75,7 +75,9 @@ def test_a_knocked_off_heading_is_reported_and_stays_lost_without_recovery():
 
 def test_in_the_square_arena_a_kidnap_is_reported_ambiguous_not_guessed():
     """Standing still in the shipped square, kidnapped 0.25 m and 30 degrees: the pose and its images
-    under the square's rotations read the same ranges, so every search says so and resets nothing."""
+    under the square's rotations read the same ranges, and one pose's three beams fit other poses
+    too (not images of it), which the memory of the heading does not decide among: every search
+    says so and resets nothing."""
     health, pos_err, yaw_err, _, est = _kidnapped_run(default_config(), 30.0, kick_m=0.25)
     reasons = [r for _, r in health]
     assert REINITIALISED not in reasons, health
@@ -88,6 +90,64 @@ def test_in_the_square_arena_a_kidnap_is_reported_ambiguous_not_guessed():
     truth = gt.position_m[-1, :2]
     for r in symmetric:  # the true pose is one of those reported
         assert min(math.hypot(h.x_m - truth[0], h.y_m - truth[1]) for h in r.hypotheses) < 0.03, r.hypotheses
+
+
+@pytest.fixture(scope="module")
+def square_tour_kidnap():
+    """A drive in the shipped square, kidnapped 0.5 m and 60 degrees halfway; every search's arguments."""
+    from arenaloc.estimator import health as health_module
+    from arenaloc.faults import kidnapped_run
+
+    config = default_config()
+    log = simulate_config(config, "tour", seed=1, duration_s=30.0)
+    calls, original = [], health_module.relocalize
+
+    def spy(config, walls, x, P, recent, t_s, trusted=None):  # noqa: ANN001, ANN202
+        calls.append((config, walls, x.copy(), P.copy(), recent.copy(), t_s, np.array(trusted)))
+        return original(config, walls, x, P, recent, t_s, trusted)
+
+    health_module.relocalize = spy
+    try:
+        run = kidnapped_run(log, config)
+    finally:
+        health_module.relocalize = original
+    return log, run, calls
+
+
+def test_moving_in_the_square_arena_the_filter_memory_tells_the_images_apart(square_tour_kidnap):
+    """The search finds the pose and its 90-degree images equally likely; the last trusted pose and
+    the gyro since pick the one it came from: back within 5 cm within 3 s (issue 16's bar)."""
+    from arenaloc.bench import recovery_time_s
+    from arenaloc.evaluation.metrics import position_error_m
+
+    log, run, _ = square_tour_kidnap
+    err = position_error_m(run.X, log.ground_truth)
+    assert np.nanmax(err[log.t_s > run.kidnap_s]) > 0.3  # it was lost
+    applied = [r for r in run.relocalizations if r.applied]
+    assert applied and applied[0].by_memory, run.relocalizations
+    assert any(h.symmetric_to_chosen for h in applied[0].hypotheses), applied[0].hypotheses
+    assert recovery_time_s(log.t_s, err, run.kidnap_s) <= 3.0
+
+
+def test_a_memory_older_than_the_trusted_span_stays_ambiguous(square_tour_kidnap):
+    """The same search with the last trusted pose made older than TRUSTED_SPAN_S: the gyro's
+    integral over so long vouches for nothing, so the images stay ambiguous and nothing is reset."""
+    from arenaloc.estimator import health as health_module
+    from arenaloc.estimator.kernels import TRUSTED_T
+
+    _, run, calls = square_tour_kidnap
+    k = next(i for i, r in enumerate(run.relocalizations) if r.by_memory)
+    config, walls, x, P, recent, t_s, trusted = calls[k]
+    fresh = health_module.relocalize(config, walls, x.copy(), P.copy(), recent, t_s, trusted)
+    assert fresh.applied and fresh.by_memory
+    stale = trusted.copy()
+    stale[TRUSTED_T] = t_s - health_module.TRUSTED_SPAN_S - 0.1
+    x_stale, P_stale = x.copy(), P.copy()
+    found = health_module.relocalize(config, walls, x_stale, P_stale, recent, t_s, stale)
+    assert found.ambiguous and found.reason is AmbiguityReason.ARENA_SYMMETRY, found
+    np.testing.assert_array_equal(x_stale, x)
+    np.testing.assert_array_equal(P_stale, P)
+    assert health_module.relocalize(config, walls, x.copy(), P.copy(), recent, t_s).ambiguous  # no memory
 
 
 @pytest.fixture(scope="module")
@@ -122,6 +182,19 @@ def test_compiled_and_reference_agree_through_a_relocalization(asymmetric_tour):
     assert [r.outcome for r in fast[4].relocalizations] == [r.outcome for r in slow[4].relocalizations]
 
 
+def test_compiled_and_reference_agree_through_a_relocalization_by_memory(square_tour_kidnap):
+    """In the square the reset needs the last trusted pose: both filters keep and integrate it alike."""
+    log = square_tour_kidnap[0]
+    config = default_config()
+    fast = _kidnapped_run(config, 60.0, kick_m=0.5, kick_at_s=15.0, log=log)
+    slow = _kidnapped_run(config, 60.0, kick_m=0.5, kick_at_s=15.0, log=log, estimator=ReferenceEstimator)
+    assert any(r.by_memory for r in fast[4].relocalizations), fast[4].relocalizations
+    assert [r for _, r in fast[0]] == [r for _, r in slow[0]]
+    np.testing.assert_allclose(fast[3], slow[3], rtol=0, atol=1e-9)
+    assert [(r.outcome, r.by_memory) for r in fast[4].relocalizations] == \
+        [(r.outcome, r.by_memory) for r in slow[4].relocalizations]
+
+
 def test_the_restarted_covariance_covers_the_error(asymmetric_tour):
     """Right after each reset, the pose error is inside the restarted covariance's 99.9% ellipsoid."""
     from arenaloc.estimator import health as health_module
@@ -130,8 +203,8 @@ def test_the_restarted_covariance_covers_the_error(asymmetric_tour):
     checks = []
     original = health_module.relocalize
 
-    def spy(config, walls, x, P, recent, t_s):  # noqa: ANN001, ANN202
-        found = original(config, walls, x, P, recent, t_s)
+    def spy(config, walls, x, P, recent, t_s, trusted=None):  # noqa: ANN001, ANN202
+        found = original(config, walls, x, P, recent, t_s, trusted)
         if found.applied:
             checks.append((t_s, x.copy(), P.copy()))
         return found
@@ -241,10 +314,19 @@ def test_run_reports_divergence_in_json_and_as_a_warning(real_logs, tmp_path, st
 
     from .test_cli import arenaloc
 
-    path = write_plain_mat(gyro_bias_step(real_logs["task2_1"], step_radps=0.1), tmp_path / "stepped.mat")
+    from arenaloc.evaluation.metrics import position_error_m
+
+    stepped = gyro_bias_step(real_logs["task2_1"], step_radps=0.1)
+    path = write_plain_mat(stepped, tmp_path / "stepped.mat")
     proc = arenaloc("run", str(path), "--no-write", "--json", *(["--stream"] if stream else []))
     episodes = json.loads(proc.stdout)[0]["divergence"]
-    assert episodes and all(e["median_tof_nis"] > 2.0 for e in episodes), episodes  # chi2(1) median: 0.45
+    assert episodes, proc.stdout
+    # Each episode is a real one: its ToF readings disagree (chi2(1) median: 0.45), or, after a
+    # relocalization from a memory the biased gyro corrupted, the filter is far off ground truth.
+    err = position_error_m(localize(stepped, default_config()).X, stepped.ground_truth)
+    for e in episodes:
+        inside = (stepped.t_s >= e["start_s"]) & (stepped.t_s <= e["end_s"])
+        assert e["median_tof_nis"] > 2.0 or np.nanmedian(err[inside]) > 0.1, (e, np.nanmedian(err[inside]))
     assert proc.stderr.count("filter diverging from") == len(episodes), proc.stderr
 
 

@@ -292,7 +292,8 @@ class Estimator:
         """
         m = self._state[0]
         m["reinit_requested"] = 0.0
-        found = health.relocalize(self.config, self._walls, self.x, self.P, m["recent_tof"], t_s)
+        found = health.relocalize(self.config, self._walls, self.x, self.P, m["recent_tof"], t_s,
+                                  m["trusted"][kernels.TRUSTED_CONFIRMED])
         self.relocalizations.append(found)
         if found.ambiguous:
             diag[n] = (t_s, HEALTH, 0, len(found.hypotheses), np.nan, np.nan, RELOCALIZATION_AMBIGUOUS)

@@ -37,9 +37,25 @@ readings from different poses and separates poses that one instant's three range
    says why: ambiguous, with every hypothesis, and whether the runner-up is an image of the best
    under an arena symmetry (:func:`arenaloc.estimator.globalloc.arena_rotations`: a square looks
    the same every 90 degrees, so a pose and its images read the same ranges for ever; nothing the
-   robot senses tells them apart). The diverging filter's own pose is no evidence: a filter that
+   robot senses now tells them apart). The diverging filter's own pose is no evidence: a filter that
    lost its heading by more than 45 degrees in a square arena slides towards the nearest image,
    and a prior around it would pick that image with confidence.
+4. **Memory breaks a symmetry.** What the filter knew *before* it diverged is evidence, though:
+   the filter keeps its last trusted pose (x, y, heading: a pose taken at an accepted ToF reading
+   while the detector was calm, trusted once ``gating.reacquire_after`` readings in a row after it
+   were accepted too, so a pose taken just after a kidnap, before the readings disagree, never is;
+   :data:`arenaloc.estimator.kernels.TRUSTED_FIELDS`) and integrates the relative motion since over
+   its ToF readings (as the window does). A filter state corrupted by bad updates, or a kidnap of
+   the belief, leaves that memory and the IMU intact; a robot physically carried away still has its
+   rotation seen by the gyro. So the heading change since is the gyro's (well under a degree over a
+   few seconds), and the heading it predicts now is good to the filter's heading error then plus
+   that, while the images differ by 90 degrees. When the hypotheses within ``relocalize_min_odds``
+   of the best are all images of each other, the one within :data:`TRUSTED_HEADING_DEG` of that
+   prediction is taken (``by_memory``) if exactly one is, and the trusted pose is at most
+   :data:`TRUSTED_SPAN_S` old; otherwise it stays ambiguous (the gyro's bias and a corrupted
+   yaw-rate state grow without bound; after a longer span nothing vouches for the memory). The
+   position the memory predicts is not used: it integrates the velocity state, which the bad
+   updates after a kidnap do corrupt (tens of centimetres over 2 s on the task logs).
 
 Taking a hypothesis moves the filter's belief as a rigid body onto it (position, heading, and
 velocity and acceleration rotated with the heading). The covariance restarts honestly: position
@@ -50,8 +66,11 @@ velocity and acceleration rotated with their covariance widened by the start's
 ``init.velocity_std_mps`` and ``init.accel_std_mps2``, the other states as they were, all
 uncorrelated with the pose.
 
-A search takes 0.3-1 s in Python: the reading that triggers it is that much late, at most once
-per ``health.sustain_s`` while diverging.
+A search is asked for while diverging, and also at once when ``gating.reacquire_after`` ToF
+readings in a row were gated out (the re-acquisition burst: the quickest sign of being lost; on
+none of the clean real logs or simulated runs does it fire), at most once per
+``health.sustain_s`` either way. It takes 0.3-1 s in Python: the reading that triggers it is
+that much late.
 """
 
 from __future__ import annotations
@@ -79,6 +98,10 @@ MOTION_ERROR_MPS = 0.05
 SHARED_ERROR_RANGE_M = 1.0
 #: The chosen pose must explain at least this fraction of the window within 3 sigma.
 MIN_INLIER_FRACTION = 0.6
+#: The last trusted pose breaks an arena symmetry only when it is at most this old [s] ...
+TRUSTED_SPAN_S = 5.0
+#: ... and only the image within this heading [deg] of what it and the gyro since predict.
+TRUSTED_HEADING_DEG = 10.0
 #: Readings in the window for a search (and from at least two sensors).
 MIN_READINGS = 3
 #: Range residual [m] of a beam that meets no wall (as the start search scores it).
@@ -120,6 +143,9 @@ class Relocalization:
         The correction applied to the filter's position and heading (NaN when none).
     position_std_m, yaw_std_deg : float
         Standard deviations the restarted covariance gives the position (largest axis) and heading.
+    by_memory : bool
+        Whether the chosen pose was one of several arena symmetry images, told apart by the last
+        trusted pose and the relative motion since (see the module docstring).
     """
 
     t_s: float
@@ -131,6 +157,7 @@ class Relocalization:
     turned_deg: float = math.nan
     position_std_m: float = math.nan
     yaw_std_deg: float = math.nan
+    by_memory: bool = False
 
     @property
     def applied(self) -> bool:
@@ -147,7 +174,7 @@ class Relocalization:
         return {"t_s": self.t_s if row_time_s is None else row_time_s, "outcome": self.outcome.value,
                 "reason": self.reason.value, "readings": self.readings, "moved_m": self.moved_m,
                 "turned_deg": self.turned_deg, "position_std_m": self.position_std_m, "yaw_std_deg": self.yaw_std_deg,
-                "hypotheses": [h.to_dict() for h in self.hypotheses]}
+                "hypotheses": [h.to_dict() for h in self.hypotheses], "by_memory": self.by_memory}
 
 
 @dataclass
@@ -310,8 +337,37 @@ def _information(walls: np.ndarray, w: _Window, pose: np.ndarray) -> np.ndarray:
     return J.T @ J
 
 
+def remembered_pose(trusted: np.ndarray | None, t_s: float) -> tuple[float, float, float] | None:
+    """The pose (x, y, sensor heading) at ``t_s`` that the last trusted pose and the relative motion
+    since predict (``trusted`` as :data:`arenaloc.estimator.kernels.TRUSTED_FIELDS`), or None when
+    there is none or it is older than :data:`TRUSTED_SPAN_S`."""
+    if trusted is None or not math.isfinite(trusted[kernels.TRUSTED_T]):
+        return None
+    if t_s - trusted[kernels.TRUSTED_T] > TRUSTED_SPAN_S:
+        return None
+    heading = trusted[kernels.TRUSTED_HEADING]
+    c, s = math.cos(heading), math.sin(heading)
+    dx, dy = trusted[kernels.TRUSTED_DX], trusted[kernels.TRUSTED_DY]
+    return (float(trusted[kernels.TRUSTED_X] + c * dx - s * dy), float(trusted[kernels.TRUSTED_Y] + s * dx + c * dy),
+            float(wrap_angle(heading + trusted[kernels.TRUSTED_DPSI])))
+
+
+def _remembered_image(contenders: list[np.ndarray], arena: Arena,
+                      remembered: tuple[float, float, float] | None) -> int | None:
+    """Index of the one contender the remembered pose agrees with, when all contenders are arena
+    symmetry images of the first; None otherwise (see the module docstring)."""
+    if remembered is None:
+        return None
+    images = [rotate_pose(tuple(contenders[0]), r) for r in arena_rotations(arena)]
+    if not all(any(same_pose(tuple(p), q, 0.05, math.radians(5.0)) for q in images) for p in contenders[1:]):
+        return None
+    agree = [k for k, p in enumerate(contenders)
+             if abs(wrap_angle(float(p[2]) - remembered[2])) <= math.radians(TRUSTED_HEADING_DEG)]
+    return agree[0] if len(agree) == 1 else None
+
+
 def relocalize(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: np.ndarray, recent: np.ndarray,
-               t_s: float) -> Relocalization:
+               t_s: float, trusted: np.ndarray | None = None) -> Relocalization:
     """Search the arena for the pose that explains the recent ToF readings; reset ``x``, ``P`` (in place) if clear.
 
     ``recent`` is the filter's ring of valid ToF readings (``recent_tof`` of
@@ -338,6 +394,13 @@ def relocalize(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: np.
     best_ll = max(ll for _, ll in found)
     kept = [(pose, ll) for pose, ll in found if ll >= best_ll - KEEP_LOG_LIKELIHOOD]
     kept.sort(key=lambda h: -h[1])
+    close = [pose for pose, ll in kept if ll >= best_ll - math.log(config.health.relocalize_min_odds)]
+    remembered = remembered_pose(trusted, t_s)
+    pick = None
+    if len(close) > 1 and remembered is not None:
+        pick = _remembered_image(close, arena, remembered)
+        if pick is not None:  # the remembered image first: it is the chosen one
+            kept.insert(0, kept.pop(pick))
     chosen = kept[0][0]
     images = [rotate_pose(tuple(chosen), r) for r in arena_rotations(arena)]
     hypotheses = tuple(Hypothesis(float(p[0]), float(p[1]), float(p[2]), ll - best_ll,
@@ -350,12 +413,12 @@ def relocalize(config: EstimatorConfig, walls: np.ndarray, x: np.ndarray, P: np.
         return Relocalization(t_s, Outcome.NO_FIT, **result)
     if current >= best_ll - math.log(config.health.relocalize_min_odds):
         return Relocalization(t_s, Outcome.CURRENT_FITS, **result)
-    if len(kept) > 1 and kept[0][1] - kept[1][1] < math.log(config.health.relocalize_min_odds):
+    if pick is None and len(kept) > 1 and kept[0][1] - kept[1][1] < math.log(config.health.relocalize_min_odds):
         reason = AmbiguityReason.ARENA_SYMMETRY if hypotheses[1].symmetric_to_chosen else AmbiguityReason.SCORES_CLOSE
         return Relocalization(t_s, Outcome.AMBIGUOUS, reason=reason, **result)
     moved, turned, pos_std, yaw_std = _restart(config, walls, arena, w, chosen, x, P)
     return Relocalization(t_s, Outcome.RELOCALIZED, moved_m=moved, turned_deg=turned, position_std_m=pos_std,
-                          yaw_std_deg=yaw_std, **result)
+                          yaw_std_deg=yaw_std, by_memory=pick is not None, **result)
 
 
 def _restart(config: EstimatorConfig, walls: np.ndarray, arena: Arena, w: _Window, pose: np.ndarray, x: np.ndarray,

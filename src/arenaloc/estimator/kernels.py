@@ -257,6 +257,9 @@ def memory_dtype(n_tof: int) -> np.dtype:
         # sensors' frame (forward, left) and yaw rate when it came (a relocalization fits them by
         # the relative motion these integrate to; see RECENT_TOF_ROWS).
         ("recent_tof", np.float64, (RECENT_TOF_ROWS, 6)), ("recent_tof_next", np.float64),
+        # The last trusted pose and the relative motion since (see TRUSTED_FIELDS), and the ToF
+        # readings accepted in a row (a run of reacquire_after of them, calm, makes a pose trusted).
+        ("trusted", np.float64, (2, TRUSTED_FIELDS)), ("tof_accepts", np.float64),
         # Stillness under vibration: the IMU's moving means, the last time they showed motion, and
         # each ToF beam's steadiness record (rules.track_beam_steadiness).
         ("accel_mean_forward_mps2", np.float64), ("accel_mean_left_mps2", np.float64),
@@ -281,6 +284,7 @@ def initial_memory(cfg: EstimatorConfig, t0_s: float, x: np.ndarray, P: np.ndarr
     m["reinit_next_s"] = -math.inf
     m["last_tof"] = math.nan
     m["recent_tof"] = math.nan
+    m["trusted"] = math.nan
     m["t_imu_motion_s"] = t0_s
     m["beams"][:, BEAM_T_MOVED] = m["beams"][:, BEAM_T_SEEN] = -math.inf
     return mem
@@ -290,6 +294,17 @@ def initial_memory(cfg: EstimatorConfig, t0_s: float, x: np.ndarray, P: np.ndarr
 #: (:func:`arenaloc.estimator.health.relocalize`): 2 s of three sensors at 13.5 Hz, more than
 #: ``health.relocalize_window_s`` allows.
 RECENT_TOF_ROWS = 96
+
+#: The last trusted pose (:func:`arenaloc.estimator.health.relocalize` breaks an arena symmetry
+#: with it): its time, x, y and sensor heading (yaw + frame offset), then the relative motion since,
+#: integrated over the ring's rows as :func:`arenaloc.estimator.health._relative_poses` does:
+#: heading change and displacement in the trusted pose's frame.
+TRUSTED_FIELDS = 7
+TRUSTED_T, TRUSTED_X, TRUSTED_Y, TRUSTED_HEADING, TRUSTED_DPSI, TRUSTED_DX, TRUSTED_DY = range(TRUSTED_FIELDS)
+#: Rows of the ``trusted`` memory field: the trusted pose, and the candidate that becomes it once
+#: ``gating.reacquire_after`` ToF readings in a row since were accepted with the detector calm (so
+#: a pose taken just after a kidnap, before the readings disagree, is never trusted).
+TRUSTED_CONFIRMED, TRUSTED_CANDIDATE = 0, 1
 
 #: While still, the zero-yaw-rate update is made only with a *steady* gyro reading: within this
 #: many gyro sigmas of the moving mean of the last readings (weight :data:`GYRO_MEAN_WEIGHT`, about
@@ -752,11 +767,17 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     if reason == ACCEPTED:
         joseph_update(f.x, f.P, f.u, f.k, f.bh, TOF_H_INDEX, H, hu, innovation, R)
         f.tof_rejects = 0.0
+        confirm_trust(f, p, t)
         track_beam_steadiness(f.beams[sensor], t, z, tofs[sensor, TOF_NOISE], p.tof_steady_sigmas, H[0], H[1],
                               f.t_imu_motion_s)
     elif counts_as_lost(reason):
         f.tof_rejects += 1.0
+        f.trusted[TRUSTED_CANDIDATE, TRUSTED_T] = math.nan
         if f.tof_rejects >= p.reacquire_after:
+            # A burst of disagreeing readings is the quickest sign of being lost: search too.
+            if p.health_relocalize > 0 and t >= f.reinit_next_s:
+                f.reinit_requested = 1.0
+                f.reinit_next_s = t + p.health_sustain_s
             # Lost: every ToF reading for a while disagreed. Widen position and velocity uncertainty.
             P = f.P
             P[X, X] += p.reacquire_position_std_m ** 2
@@ -781,6 +802,50 @@ def remember_tof(f, t, sensor, z):
     r[0], r[1], r[2] = t, sensor, z
     r[3], r[4], r[5] = c * x[VX] + s * x[VY], -s * x[VX] + c * x[VY], x[YAW_RATE]
     f.recent_tof_next = (k + 1) % RECENT_TOF_ROWS
+    prev = f.recent_tof[(k - 1) % RECENT_TOF_ROWS]
+    integrate_trusted(f.trusted[TRUSTED_CONFIRMED], prev, r)
+    integrate_trusted(f.trusted[TRUSTED_CANDIDATE], prev, r)
+
+
+@njit(cache=True, inline="always")
+def confirm_trust(f, p, t):
+    """After an accepted ToF reading: the candidate trusted pose becomes the trusted one once
+    ``reacquire_after`` readings in a row since it were accepted with the detector calm (a
+    disagreeing reading drops it), and the pose now becomes the next candidate."""
+    cand = f.trusted[TRUSTED_CANDIDATE]
+    if f.diverging > 0 or f.mean_nis > p.health_diverging_nis:
+        cand[TRUSTED_T] = math.nan
+        return
+    f.tof_accepts += 1.0
+    if math.isfinite(cand[TRUSTED_T]) and f.tof_accepts < p.reacquire_after:
+        return
+    if math.isfinite(cand[TRUSTED_T]):
+        f.trusted[TRUSTED_CONFIRMED, :] = cand
+    trust_pose(cand, t, f.x)
+    f.tof_accepts = 0.0
+
+
+@njit(cache=True, inline="always")
+def trust_pose(trusted, t, x):
+    """Make the filter's pose now (x, y, sensor heading) the last trusted one; no motion since."""
+    trusted[TRUSTED_T], trusted[TRUSTED_X], trusted[TRUSTED_Y] = t, x[X], x[Y]
+    trusted[TRUSTED_HEADING] = x[YAW] + x[FRAME_YAW]
+    trusted[TRUSTED_DPSI] = trusted[TRUSTED_DX] = trusted[TRUSTED_DY] = 0.0
+
+
+@njit(cache=True, inline="always")
+def integrate_trusted(trusted, prev, r):
+    """Add the relative motion from ring row ``prev`` to row ``r`` to the motion since the trusted
+    pose (trapezoid rule, midpoint heading, as :func:`arenaloc.estimator.health._relative_poses`)."""
+    if not (math.isfinite(trusted[TRUSTED_T]) and math.isfinite(prev[0])) or prev[0] < trusted[TRUSTED_T]:
+        return
+    dt = r[0] - prev[0]
+    rate = 0.5 * (prev[5] + r[5])
+    mid = trusted[TRUSTED_DPSI] + 0.5 * rate * dt
+    vf, vl = 0.5 * (prev[3] + r[3]), 0.5 * (prev[4] + r[4])
+    trusted[TRUSTED_DX] += dt * (math.cos(mid) * vf - math.sin(mid) * vl)
+    trusted[TRUSTED_DY] += dt * (math.sin(mid) * vf + math.cos(mid) * vl)
+    trusted[TRUSTED_DPSI] += rate * dt
 
 
 @njit(cache=True)

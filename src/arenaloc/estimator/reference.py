@@ -20,7 +20,7 @@ from ..arena import Arena, free_space_sides, inward_normals
 from ..config import EstimatorConfig
 from . import health, models, rules
 from .kernels import (GYRO_MEAN_WEIGHT, MAX_PREDICT_S, RECENT_TOF_ROWS, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE,
-                      ZUPT_RATE_SIGMAS, min_beam_spread)
+                      TRUSTED_FIELDS, ZUPT_RATE_SIGMAS, min_beam_spread)
 from .common import Diagnostic, initial_state
 from .state import (
     ACCEL,
@@ -162,6 +162,10 @@ class ReferenceEstimator:
         # The latest valid ToF readings and the motion at each, a ring (RECENT_TOF_ROWS).
         self._recent_tof = np.full((RECENT_TOF_ROWS, 6), math.nan)
         self._recent_next = 0
+        # The last trusted pose and the motion since (kernels.TRUSTED_FIELDS), accepted ToF readings in a row.
+        self._trusted = np.full((2, TRUSTED_FIELDS), math.nan)
+        self._tof_accepts = 0
+        self._relocalize_requested = False
         #: Every relocalization this filter ran (:class:`arenaloc.estimator.health.Relocalization`).
         self.relocalizations: list[health.Relocalization] = []
         # Stillness under vibration: the IMU's moving means, the last time they showed motion, and
@@ -359,6 +363,8 @@ class ReferenceEstimator:
         c, s = math.cos(self.x[YAW] + self.x[FRAME_YAW]), math.sin(self.x[YAW] + self.x[FRAME_YAW])
         forward, left = c * self.x[VX] + s * self.x[VY], -s * self.x[VX] + c * self.x[VY]
         self._recent_tof[self._recent_next] = (t_s, sensor, z, forward, left, self.x[YAW_RATE])
+        for row in self._trusted:
+            self._integrate_trusted(row, self._recent_tof[self._recent_next - 1], self._recent_tof[self._recent_next])
         self._recent_next = (self._recent_next + 1) % RECENT_TOF_ROWS
         h, H, cos_inc = models.tof_model(self.x, self.walls, math.radians(spec.angle_deg),
                                          spec.lever_x_m, spec.lever_y_m, spec.latency_s)
@@ -372,16 +378,68 @@ class ReferenceEstimator:
         if reason == ACCEPTED:
             self._scalar_update(innovation, H, R)
             self._tof_rejects = 0
+            self._confirm_trust(t_s)
             rules.track_beam_steadiness(self._beams[sensor], t_s, z, spec.noise_m,
                                         self.config.stillness.tof_steady_sigmas, float(H[X]), float(H[Y]),
                                         self._t_imu_motion)
         elif rules.counts_as_lost(reason):
             self._tof_rejects += 1
+            self._trusted[1, 0] = math.nan
             if self._tof_rejects >= self.config.gating.reacquire_after:
+                # A burst of disagreeing readings is the quickest sign of being lost: search too.
+                self._request_relocalization(t_s)
                 self._reacquire()
         self._record(t_s, TOF, sensor, z, h, S, reason)
         if rules.feeds_health(reason):
             self._watch_health(t_s, rules.health_nis(reason, innovation, S, self.config.gating.chi2_gate))
+        if self._relocalize_requested:
+            self._relocalize(t_s)
+
+    def _confirm_trust(self, t_s: float) -> None:
+        """The candidate trusted pose confirmed, the next taken (:func:`arenaloc.estimator.kernels.confirm_trust`)."""
+        cand = self._trusted[1]
+        if self.diverging or self.mean_nis > self.config.health.diverging_mean_nis:
+            cand[0] = math.nan
+            return
+        self._tof_accepts += 1
+        if math.isfinite(cand[0]) and self._tof_accepts < self.config.gating.reacquire_after:
+            return
+        if math.isfinite(cand[0]):
+            self._trusted[0] = cand
+        cand[:] = (t_s, self.x[X], self.x[Y], self.x[YAW] + self.x[FRAME_YAW], 0.0, 0.0, 0.0)
+        self._tof_accepts = 0
+
+    @staticmethod
+    def _integrate_trusted(tr: np.ndarray, prev: np.ndarray, r: np.ndarray) -> None:
+        """Add the motion from ring row ``prev`` to ``r`` to the motion since the pose ``tr``
+        (as :func:`arenaloc.estimator.kernels.integrate_trusted`)."""
+        if not (math.isfinite(tr[0]) and math.isfinite(prev[0])) or prev[0] < tr[0]:
+            return
+        dt = r[0] - prev[0]
+        rate = 0.5 * (prev[5] + r[5])
+        mid = tr[4] + 0.5 * rate * dt
+        vf, vl = 0.5 * (prev[3] + r[3]), 0.5 * (prev[4] + r[4])
+        tr[5] += dt * (math.cos(mid) * vf - math.sin(mid) * vl)
+        tr[6] += dt * (math.sin(mid) * vf + math.cos(mid) * vl)
+        tr[4] += rate * dt
+
+    def _request_relocalization(self, t_s: float) -> None:
+        """Ask for a relocalization (served after the reading), at most once per ``health.sustain_s``."""
+        if self.config.health.relocalize and t_s >= self._reinit_next:
+            self._reinit_next = t_s + self.config.health.sustain_s
+            self._relocalize_requested = True
+
+    def _relocalize(self, t_s: float) -> None:
+        """Serve a relocalization request (see :func:`arenaloc.estimator.health.relocalize`)."""
+        self._relocalize_requested = False
+        self._check_covariance()  # as the compiled filter: its step checks before the relocalization
+        found = health.relocalize(self.config, self.walls, self.x, self.P, self._recent_tof, t_s, self._trusted[0])
+        self.relocalizations.append(found)
+        if found.applied:
+            self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, REINITIALISED)
+            self.mean_nis, self._t_nis_high, self.diverging, self._tof_rejects = 1.0, math.nan, False, 0
+        elif found.ambiguous:
+            self._record(t_s, HEALTH, 0, len(found.hypotheses), math.nan, math.nan, RELOCALIZATION_AMBIGUOUS)
 
     def _watch_health(self, t_s: float, nis: float) -> None:
         """The divergence detector (see :class:`arenaloc.config.HealthConfig`), and the re-initialisation."""
@@ -400,16 +458,8 @@ class ReferenceEstimator:
             if self.diverging and self.mean_nis < 0.5 * hc.diverging_mean_nis:
                 self.diverging = False
                 self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, CONVERGED)
-        if self.diverging and hc.relocalize and t_s >= self._reinit_next:
-            self._reinit_next = t_s + hc.sustain_s
-            self._check_covariance()  # as the compiled filter: its step checks before the relocalization
-            found = health.relocalize(self.config, self.walls, self.x, self.P, self._recent_tof, t_s)
-            self.relocalizations.append(found)
-            if found.applied:
-                self._record(t_s, HEALTH, 0, self.mean_nis, math.nan, math.nan, REINITIALISED)
-                self.mean_nis, self._t_nis_high, self.diverging, self._tof_rejects = 1.0, math.nan, False, 0
-            elif found.ambiguous:
-                self._record(t_s, HEALTH, 0, len(found.hypotheses), math.nan, math.nan, RELOCALIZATION_AMBIGUOUS)
+        if self.diverging:
+            self._request_relocalization(t_s)
 
     def _reacquire(self) -> None:
         """Lost: every ToF reading for a while disagreed. Widen position and velocity uncertainty."""
