@@ -375,7 +375,7 @@ def test_filter_recovers_a_different_gyro_bias():
     2 s at rest. Compared with the same filter on the unbiased log, position RMSE is no worse and
     yaw RMSE at most 1.5 deg worse (yaw lost before the bias converges goes into the frame-offset
     state, not back into the start frame's yaw); told the bias is exact, position RMSE is several
-    centimetres.
+    centimetres without relocalization (which then has to rescue the run: it searches).
     """
     from arenaloc.simulation import matched_config
 
@@ -388,7 +388,9 @@ def test_filter_recovers_a_different_gyro_bias():
 
     reference = accuracy(localize(unbiased, unsure, "gt").X, unbiased.ground_truth)
     recovered = accuracy(localize(biased, unsure, "gt").X, biased.ground_truth)
-    ignored = accuracy(localize(biased, nominal, "gt").X, biased.ground_truth)
+    no_rescue = nominal.model_copy(update={"health": nominal.health.model_copy(update={"relocalize": False})})
+    ignored = accuracy(localize(biased, no_rescue, "gt").X, biased.ground_truth)
+    assert localize(biased, nominal, "gt").relocalizations, "a filter this far off should search"
     assert recovered.position_rmse_m <= reference.position_rmse_m + 0.002 and recovered.position_rmse_m <= 0.015
     assert recovered.yaw_rmse_deg <= reference.yaw_rmse_deg + 1.5, (recovered, reference)
     assert ignored.position_rmse_m > 0.05, ignored
