@@ -395,7 +395,8 @@ def test_compiled_and_reference_repairs_agree():
 @needs_data
 @pytest.mark.xfail(strict=True, reason="known miss (issue 19 item 9): the moving mean NIS hovers at 4-6 for 7 s, "
                    "above 6 for 0.1 s at most; a threshold of 5 flags it with no clean-log alarm (clean max 2.0) "
-                   "but re-initialises the kidnapped still robot too early (16 deg off)")
+                   "but re-initialised the kidnapped still robot too early (16 deg off) under the earlier "
+                   "still-only recovery; not re-measured with relocalization")
 def test_a_wrong_start_that_fits_the_readings_half_the_time_is_reported(real_logs):
     """task1_1 started at 0,0,0 (1.24 m RMSE, 92 deg off): the wrong pose explains most ranges
     (median NIS 0.7), but the moving mean stays at 4-6 for about 7 s, against at most 2.1 on any
