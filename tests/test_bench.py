@@ -12,7 +12,7 @@ from arenaloc.estimator.batch import run_estimator
 from arenaloc.estimator.init import pose_from_truth
 from arenaloc.estimator.reference import ReferenceEstimator
 
-from .conftest import needs_data
+from .conftest import log_path, needs_data
 from .test_cli import arenaloc
 
 
@@ -30,11 +30,14 @@ def test_filterpy_baseline_is_the_same_filter(real_logs):
 
 @needs_data
 def test_bench_json_fields(tmp_path):
-    proc = arenaloc("bench", "--repeats", "1", "--json", "--long-hours", "0.02")
+    # One real task log beside the simulated circuit: the fields are the same for any number of
+    # logs, and each log costs a pass of the pure-Python reference and FilterPy filters.
+    (tmp_path / "task1_1.mat").symlink_to(log_path("task1_1"))
+    proc = arenaloc("bench", "--repeats", "1", "--json", "--long-hours", "0.02", "--data", str(tmp_path))
     result = json.loads(proc.stdout)
     for key in ("compiled_samples_per_s", "reference_samples_per_s", "filterpy_samples_per_s",
                 "speedup_vs_filterpy", "streaming_latency_median_us", "streaming_latency_p99_us", "peak_memory_mb"):
         assert isinstance(result[key], float) and result[key] > 0, key
     assert "overall:" in proc.stderr
     assert result["long_log_peak_memory_mb"] > 0 and result["long_log_hours"] == 0.02
-    assert any(r["log"] == "sim_circuit_s0" for r in result["logs"])
+    assert [r["log"] for r in result["logs"]] == ["task1_1", "sim_circuit_s0"]
