@@ -18,8 +18,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/arenaloc demo --out demo_out
 
+# One worker per core (pytest-xdist); a file's tests stay on one worker, so each module-scoped
+# fixture (a simulated drive, a filter run shared by several tests) is still computed once.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # Regenerate the shipped robot profile from the real logs (filter settings are kept).
 profile: $(STAMP)
