@@ -19,6 +19,16 @@ def arenaloc(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     return proc
 
 
+def simulated_log(path, scenario: str = "straight", seed: int = 1):  # noqa: ANN001, ANN201 - Path
+    """Write a simulated log to ``path`` as ``arenaloc simulate SCENARIO --seed SEED -o PATH`` does,
+    in this process: the input of a command under test, not the command tested (that is
+    ``test_simulate_then_run_round_trip``), so it skips a Python start-up per test."""
+    from arenaloc.pipeline import simulate_log
+
+    simulate_log(scenario, path, seed=seed)
+    return path
+
+
 @needs_data
 def test_inspect_all_logs_json_agrees_with_data_readme():
     proc = arenaloc("inspect", "--json", *[str(log_path(n)) for n in ALL_LOGS])
@@ -104,7 +114,7 @@ def test_one_bad_log_does_not_lose_the_others(tmp_path):
     """`run good bad good --json`: the two results and an entry with `error` for the bad one (in
     order, so a script can tell which log failed and why), one error line, exit code 2."""
     good = tmp_path / "straight.csv"
-    arenaloc("simulate", "straight", "--seed", "1", "-o", str(good))
+    simulated_log(good, seed=1)
     bad = tmp_path / "empty.mat"
     bad.write_bytes(b"")
     proc = arenaloc("run", str(good), str(bad), str(good), "--json", "--no-write", check=False)
@@ -161,7 +171,7 @@ def test_a_bug_on_one_log_does_not_lose_the_others(tmp_path, monkeypatch):
 def test_calibrate_a_log_without_turns_prints_what_it_cannot_tell(tmp_path):
     """No turns: the gyro axis score and scale are unknown (NaN in the summary); the text says so."""
     log = tmp_path / "straight.csv"
-    arenaloc("simulate", "straight", "--seed", "3", "-o", str(log))
+    simulated_log(log, seed=3)
     proc = arenaloc("calibrate", str(log), "-o", str(tmp_path / "p.toml"))
     assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr
     assert "(corr n/a)" in proc.stdout and "scale - (not calibrated" in proc.stdout
@@ -171,7 +181,7 @@ def test_calibrate_a_log_without_turns_prints_what_it_cannot_tell(tmp_path):
 def test_option_values_that_look_like_options_are_refused(tmp_path):
     """`run LOG --report -o DIR` must not take `-o` as the report folder and DIR as a second log."""
     log = tmp_path / "straight.csv"
-    arenaloc("simulate", "straight", "--seed", "1", "-o", str(log))
+    simulated_log(log, seed=1)
     proc = arenaloc("run", str(log), "--report", "-o", str(tmp_path / "out"), check=False)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines() == [
