@@ -171,9 +171,33 @@ def test_a_moving_robot_kidnapped_in_an_asymmetric_arena_relocalizes(asymmetric_
     assert recovery < 5.0, (recovery, [(r.t_s, r.outcome) for r in run.relocalizations])
 
 
-def test_compiled_and_reference_agree_through_a_relocalization(asymmetric_tour):
+@pytest.fixture(scope="module")
+def asymmetric_kidnap(asymmetric_tour):
+    """The compiled filter kidnapped 0.5 m and 60 degrees at 15 s of the L-arena drive, and each
+    applied reset's time, state and covariance (recorded by a spy on the search, which changes nothing)."""
+    from arenaloc.estimator import health as health_module
+
     config, log = asymmetric_tour
-    fast = _kidnapped_run(config, 60.0, kick_m=0.5, kick_at_s=15.0, log=log)
+    checks = []
+    original = health_module.relocalize
+
+    def spy(config, walls, x, P, recent, t_s, trusted=None):  # noqa: ANN001, ANN202
+        found = original(config, walls, x, P, recent, t_s, trusted)
+        if found.applied:
+            checks.append((t_s, x.copy(), P.copy()))
+        return found
+
+    health_module.relocalize = spy
+    try:
+        run = _kidnapped_run(config, 60.0, kick_m=0.5, kick_at_s=15.0, log=log)
+    finally:
+        health_module.relocalize = original
+    return run, checks
+
+
+def test_compiled_and_reference_agree_through_a_relocalization(asymmetric_tour, asymmetric_kidnap):
+    config, log = asymmetric_tour
+    fast = asymmetric_kidnap[0]
     slow = _kidnapped_run(config, 60.0, kick_m=0.5, kick_at_s=15.0, log=log, estimator=ReferenceEstimator)
     assert REINITIALISED in [r for _, r in fast[0]], fast[0]
     assert [r for _, r in fast[0]] == [r for _, r in slow[0]]
@@ -195,25 +219,10 @@ def test_compiled_and_reference_agree_through_a_relocalization_by_memory(square_
         [(r.outcome, r.by_memory) for r in slow[4].relocalizations]
 
 
-def test_the_restarted_covariance_covers_the_error(asymmetric_tour):
+def test_the_restarted_covariance_covers_the_error(asymmetric_tour, asymmetric_kidnap):
     """Right after each reset, the pose error is inside the restarted covariance's 99.9% ellipsoid."""
-    from arenaloc.estimator import health as health_module
-
-    config, log = asymmetric_tour
-    checks = []
-    original = health_module.relocalize
-
-    def spy(config, walls, x, P, recent, t_s, trusted=None):  # noqa: ANN001, ANN202
-        found = original(config, walls, x, P, recent, t_s, trusted)
-        if found.applied:
-            checks.append((t_s, x.copy(), P.copy()))
-        return found
-
-    health_module.relocalize = spy
-    try:
-        _kidnapped_run(config, 60.0, kick_m=0.5, kick_at_s=15.0, log=log)
-    finally:
-        health_module.relocalize = original
+    _, log = asymmetric_tour
+    checks = asymmetric_kidnap[1]
     assert checks
     clock = log.physical_time(log.t_s)
     gt = log.ground_truth
@@ -259,10 +268,26 @@ def test_relative_poses_integrate_an_arc():
     np.testing.assert_allclose(body, expected, atol=1e-4)
 
 
+@pytest.fixture(scope="module")
+def healthy_runs():
+    """``run(scenario, seed, init)``: the shipped profile's estimate of a simulated run, each run once
+    per module (the healthy-run and the covariance-repair checks read the same ``gt`` runs)."""
+    sims, runs = {}, {}
+
+    def run(scenario: str, seed: int, init: str):  # noqa: ANN202 - Estimate
+        if (scenario, seed) not in sims:
+            sims[scenario, seed] = simulate(scenario, seed=seed)
+        if (scenario, seed, init) not in runs:
+            runs[scenario, seed, init] = localize(sims[scenario, seed], default_config(), init)
+        return runs[scenario, seed, init]
+
+    return run
+
+
 @pytest.mark.parametrize("scenario", ["circuit", "straight", "spin", "random", "still"])
-def test_no_alarm_and_no_relocalization_on_healthy_simulated_runs(scenario):
+def test_no_alarm_and_no_relocalization_on_healthy_simulated_runs(scenario, healthy_runs):
     for seed in range(3):
-        est = localize(simulate(scenario, seed=seed), default_config(), "gt")
+        est = healthy_runs(scenario, seed, "gt")
         assert not np.any(est.diagnostics["kind"] == HEALTH), (scenario, seed)
         assert est.relocalizations == (), (scenario, seed)
 
@@ -294,11 +319,18 @@ def test_no_false_alarm_on_real_logs_clean_or_with_spurious_ranges(real_logs, na
         assert est.covariance_repairs == 0, log.name
 
 
+@pytest.fixture(scope="module")
+def stepped_task2_1(real_logs):
+    """task2_1 with +0.1 rad/s of gyro bias from halfway, and the shipped profile's estimate of it."""
+    stepped = gyro_bias_step(real_logs["task2_1"], step_radps=0.1)
+    return stepped, localize(stepped, default_config())
+
+
 @needs_data
-def test_a_gyro_step_too_big_to_track_is_reported(real_logs):
+def test_a_gyro_step_too_big_to_track_is_reported(real_logs, stepped_task2_1):
     """+0.1 rad/s halfway through task2_1 (5.7 deg/s: far beyond the bias random walk) loses the filter: flagged."""
     log = real_logs["task2_1"]
-    est = localize(gyro_bias_step(log, step_radps=0.1), default_config())
+    est = stepped_task2_1[1]
     episodes = est.divergence_episodes()
     step_s = float(log.t_s[0] + 0.5 * log.duration_s)
     assert episodes and all(e.start_s > step_s for e in episodes), (episodes, step_s)
@@ -306,7 +338,7 @@ def test_a_gyro_step_too_big_to_track_is_reported(real_logs):
 
 @needs_data
 @pytest.mark.parametrize("stream", [False, True])
-def test_run_reports_divergence_in_json_and_as_a_warning(real_logs, tmp_path, stream):
+def test_run_reports_divergence_in_json_and_as_a_warning(stepped_task2_1, tmp_path, stream):
     """`run` (batch and --stream) lists the episodes in its JSON and warns once per episode."""
     import json
 
@@ -316,14 +348,14 @@ def test_run_reports_divergence_in_json_and_as_a_warning(real_logs, tmp_path, st
 
     from arenaloc.evaluation.metrics import position_error_m
 
-    stepped = gyro_bias_step(real_logs["task2_1"], step_radps=0.1)
+    stepped, estimate = stepped_task2_1
     path = write_plain_mat(stepped, tmp_path / "stepped.mat")
     proc = arenaloc("run", str(path), "--no-write", "--json", *(["--stream"] if stream else []))
     episodes = json.loads(proc.stdout)[0]["divergence"]
     assert episodes, proc.stdout
     # Each episode is a real one: its ToF readings disagree (chi2(1) median: 0.45), or, after a
     # relocalization from a memory the biased gyro corrupted, the filter is far off ground truth.
-    err = position_error_m(localize(stepped, default_config()).X, stepped.ground_truth)
+    err = position_error_m(estimate.X, stepped.ground_truth)
     for e in episodes:
         inside = (stepped.t_s >= e["start_s"]) & (stepped.t_s <= e["end_s"])
         assert e["median_tof_nis"] > 2.0 or np.nanmedian(err[inside]) > 0.1, (e, np.nanmedian(err[inside]))
@@ -331,11 +363,10 @@ def test_run_reports_divergence_in_json_and_as_a_warning(real_logs, tmp_path, st
 
 
 @pytest.mark.parametrize("scenario", ["circuit", "spin", "random"])
-def test_no_covariance_repair_on_simulated_runs(scenario):
+def test_no_covariance_repair_on_simulated_runs(scenario, healthy_runs):
     for seed in range(3):
-        sim = simulate(scenario, seed=seed)
         for init in ("gt", "blind"):
-            assert localize(sim, default_config(), init).covariance_repairs == 0, (scenario, seed, init)
+            assert healthy_runs(scenario, seed, init).covariance_repairs == 0, (scenario, seed, init)
 
 
 @pytest.mark.parametrize("estimator", [Estimator, ReferenceEstimator])
