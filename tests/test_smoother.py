@@ -11,7 +11,7 @@ from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.models import process_model
 from arenaloc.estimator.smoother import (_record_compiled, _transition_terms, _transition_times,
                                         _transition_transposed_times, nodes_of, record_chunk, rts_backward, rts_chunk,
-                                        rts_rows, smooth, transition_into)
+                                        rts_rows, smooth, transition_into, with_predictions)
 from arenaloc.estimator.state import N_FILTER
 from arenaloc.evaluation.metrics import accuracy
 
@@ -190,11 +190,18 @@ def test_compiled_recorder_is_the_python_recorder(task2_1):
         return Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
 
     python = record_chunk(fresh(), events, nodes, rows_t, 0, len(nodes))
-    compiled = _record_compiled(fresh(), events, nodes, rows_t, 0, len(nodes), None)
-    for name in ("xf", "Pf", "xp", "Pp", "dt", "x_row", "P_row", "dt_row"):
+    est = fresh()
+    compact = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
+    assert compact.Pp.size == 0 and compact.P_row.size == 0  # the backward pass computes them again
+    compiled = with_predictions(compact, est._model)
+    linked = python.linked[:-1]
+    assert linked[1:].all()  # no chain break on this log: every prediction is compared
+    for name in ("xf", "Pf", "tf", "t_node", "xp", "Pp", "dt", "t_row", "x_row", "P_row", "dt_row"):
         a, b = getattr(python, name), getattr(compiled, name)
-        if name in ("xf", "Pf", "xp", "Pp", "dt"):  # the spare slot for the next chunk's node is smooth's
+        if name in ("xf", "Pf", "tf", "t_node", "dt"):  # the spare slot for the next chunk's node is smooth's
             a, b = a[:-1], b[:-1]
+        elif name in ("xp", "Pp"):  # the predictions the backward pass uses: those to linked nodes
+            a, b = a[:-1][linked], b[:-1][linked]
         assert a.shape == b.shape and a.size > 0
         assert np.max(np.abs(a - b)) < 1e-9, name
     for name in ("linked", "rows", "row_node", "on_node"):
@@ -212,7 +219,8 @@ def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
     rows_t = filtered.clock_s
     nodes = nodes_of(events, rows_t)
     est = Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
-    rec = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
+    compact = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
+    rec = with_predictions(compact, est._model)
     on = rec.on_node
     node = rec.row_node[~on]
     p = cfg.process
@@ -234,18 +242,22 @@ def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
     X_ref[rec.rows[on]], P_ref[rec.rows[on]] = xs[rec.row_node[on]], Ps[rec.row_node[on]]
     X_ref[rec.rows[~on]], P_ref[rec.rows[~on]] = xo, Po
 
-    X, frame = np.full((n_rows, 8), np.nan), np.full(n_rows, np.nan)
-    P_flat = np.full((n_rows, 64), np.nan) if mode == 2 else (np.full((n_rows, 8), np.nan) if mode == 1 else np.empty((0, 1)))
-    xs0, Ps0 = np.empty(N), np.empty((N, N))
-    rts_chunk(rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked, rec.xf[-2], rec.Pf[-2], rec.rows, rec.row_node, on,
-              rec.x_row, rec.P_row, rec.dt_row, X, frame, P_flat, mode, *taus, xs0, Ps0)
-    assert np.max(np.abs(X - X_ref[:, :8])) < 1e-9 and np.max(np.abs(frame - X_ref[:, 8])) < 1e-9
-    assert np.max(np.abs(xs0 - xs[0])) < 1e-12
-    if mode == 2:
-        assert np.max(np.abs(P_flat.reshape(-1, 8, 8) - P_ref[:, :8, :8])) < 1e-9
-        assert np.max(np.abs(Ps0 - Ps[0])) < 1e-12
-    elif mode == 1:
-        assert np.max(np.abs(P_flat - np.einsum("nii->ni", P_ref[:, :8, :8]))) < 1e-9
+    # Both ways of getting the predictions: computed again in the pass (the compiled recorder's chunks)
+    # and recorded (the reference recorder's).
+    for r in (compact, rec):
+        X, frame = np.full((n_rows, 8), np.nan), np.full(n_rows, np.nan)
+        P_flat = (np.full((n_rows, 64), np.nan) if mode == 2 else (np.full((n_rows, 8), np.nan) if mode == 1
+                                                                   else np.empty((0, 1))))
+        xs0, Ps0 = np.empty(N), np.empty((N, N))
+        rts_chunk(r.xf, r.Pf, r.tf, r.t_node, r.xp, r.Pp, r.dt, r.linked, r.xf[-2], r.Pf[-2], r.rows, r.row_node, on,
+                  r.t_row, r.x_row, r.P_row, r.dt_row, X, frame, P_flat, mode, *taus, est._model, xs0, Ps0)
+        assert np.max(np.abs(X - X_ref[:, :8])) < 1e-9 and np.max(np.abs(frame - X_ref[:, 8])) < 1e-9
+        assert np.max(np.abs(xs0 - xs[0])) < 1e-12
+        if mode == 2:
+            assert np.max(np.abs(P_flat.reshape(-1, 8, 8) - P_ref[:, :8, :8])) < 1e-9
+            assert np.max(np.abs(Ps0 - Ps[0])) < 1e-12
+        elif mode == 1:
+            assert np.max(np.abs(P_flat - np.einsum("nii->ni", P_ref[:, :8, :8]))) < 1e-9
 
 
 def test_compiled_transition_is_the_process_model():

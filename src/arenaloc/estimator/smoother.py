@@ -94,7 +94,7 @@ from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, ap
                     diagnostics_dict, events_from_log, start_covariance)
 from .common import Diagnostic
 from .filter import Estimator
-from .kernels import DIAG_HEADROOM, MAX_PREDICT_S, advance, state_at, step
+from .kernels import DIAG_HEADROOM, MAX_PREDICT_S, advance, predict, step
 from .reference import ReferenceEstimator
 from .start import Start, as_start
 from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
@@ -186,24 +186,27 @@ def _factor(P_pred, M, rd, act):
                 M[i, j] = acc * rd[j]
 
 
-@njit(cache=True, fastmath=_FAST)
-def _solve_factored(M, rd, act, B):
-    """``B = P_pred^-1 B`` (all ten columns) by the factor of :func:`_factor`, rows of exactly known states zeroed."""
+@njit(cache=True, fastmath=_FAST, inline="always")
+def _solve_factored(M, rd, act, B, w):
+    """``B[:, :w] = P_pred^-1 B[:, :w]`` by the factor of :func:`_factor`, rows of exactly known states zeroed.
+
+    Inlined with ``w`` a constant at each call (all ten columns for a node, the 8 kept states' for a
+    row between nodes), so that the column loops have a fixed length."""
     for i in range(N_FILTER):
         for k in range(i):
             a = M[i, k]
-            for j in range(N_FILTER):
+            for j in range(w):
                 B[i, j] -= a * B[k, j]
         d = rd[i]
-        for j in range(N_FILTER):
+        for j in range(w):
             B[i, j] *= d
     for i in range(N_FILTER - 1, -1, -1):
         for k in range(i + 1, N_FILTER):
             a = M[k, i]
-            for j in range(N_FILTER):
+            for j in range(w):
                 B[i, j] -= a * B[k, j]
         d = rd[i] * act[i]
-        for j in range(N_FILTER):
+        for j in range(w):
             B[i, j] *= d
 
 
@@ -232,16 +235,17 @@ def _information(M, rd, act, xs_next, xp_next, lam):
         lam[i] = acc * rd[i] * act[i]
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=_FAST, inline="always")
 def _covariance_block(P_from, CT, D, P_out, m, W):
     """The leading ``m x m`` block of ``P_from + C D C^T`` into ``P_out``, symmetric, with ``CT`` the gain's
-    transpose and ``D = P_s - P_pred`` of the next node (``W``: work)."""
-    for q in range(N_FILTER):  # W = D C^T
-        for j in range(N_FILTER):
+    transpose (its first ``m`` columns used) and ``D = P_s - P_pred`` of the next node (``W``: work).
+    Inlined with ``m`` a constant at each call, as :func:`_solve_factored`."""
+    for q in range(N_FILTER):  # W = D C^T, its first m columns
+        for j in range(m):
             W[q, j] = 0.0
         for k in range(N_FILTER):
             d = D[q, k]
-            for j in range(N_FILTER):
+            for j in range(m):
                 W[q, j] += d * CT[k, j]
     for i in range(m):  # C W, its lower triangle mirrored
         for j in range(i + 1):
@@ -263,7 +267,7 @@ def _mean_from(x_from, P_from, v, x_out):
         x_out[i] = x_from[i] + acc
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=_FAST, inline="always")
 def _rts_step(x_from, P_from, step, M, rd, act, lam, D, x_out, P_out, mode, m, v, B, W):
     """One RTS step back to ``x_from, P_from`` from the next node (its factor ``M, rd, act``, information
     vector ``lam`` and ``D = P_s - P_pred``), ``F`` over ``step`` (:func:`_transition_terms`): the mean into
@@ -274,8 +278,9 @@ def _rts_step(x_from, P_from, step, M, rd, act, lam, D, x_out, P_out, mode, m, v
     _mean_from(x_from, P_from, v, x_out)
     if mode == 0:
         return
-    _transition_times(P_from, B, N_FILTER, dt, h, ev, ea)  # B = F P_from, then C^T = P_pred^-1 F P_from
-    _solve_factored(M, rd, act, B)
+    # B = F P_from, then C^T = P_pred^-1 F P_from: only its first m columns are needed
+    _transition_times(P_from, B, m, dt, h, ev, ea)
+    _solve_factored(M, rd, act, B, m)
     _covariance_block(P_from, B, D, P_out, m, W)
 
 
@@ -294,7 +299,7 @@ def _rts_step_dense(x_from, P_from, F, M, rd, act, lam, D, x_out, P_out, v, B, W
             for k in range(N_FILTER):
                 acc += F[i, k] * P_from[k, j]
             B[i, j] = acc
-    _solve_factored(M, rd, act, B)
+    _solve_factored(M, rd, act, B, N_FILTER)
     _covariance_block(P_from, B, D, P_out, N_FILTER, W)
 
 
@@ -365,36 +370,61 @@ def _write_row(g, x, P, X_out, frame_out, P_out, mode):
             P_out[g, a] = P[a, a]
 
 
+@njit(cache=True)
+def _prediction(x_from, P_from, dt, p, x_out, P_out):
+    """The filter's prediction over ``dt`` from ``x_from, P_from`` into ``x_out, P_out`` (no change when
+    ``dt <= 0``): the very operations of :func:`~arenaloc.estimator.kernels.advance` and
+    :func:`~arenaloc.estimator.kernels.state_at`, so that it equals what the filter predicted, bit for bit."""
+    x_out[:] = x_from
+    P_out[:, :] = P_from
+    if dt > 0:
+        predict(x_out, P_out, p, dt)
+
+
 @njit(cache=True, fastmath=_FAST)
-def rts_chunk(xf, Pf, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_node, on_node, x_row, P_row, dt_row,
-              X_out, frame_out, P_out, mode, tau_v, tau_a, xs0, Ps0):
+def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_node, on_node, t_row, x_row, P_row,
+              dt_row, X_out, frame_out, P_out, mode, tau_v, tau_a, model, xs0, Ps0):
     """The RTS backward pass over one recorded chunk (:class:`ChunkRecord`), rows written as it goes.
 
     :func:`rts_backward` then :func:`rts_rows` in one pass, with steps ``dt`` for ``F``; ``xs_end, Ps_end``
     are the smoothed moments of the chunk's last slot (the next chunk's first node, or the log's
     last node). Walking back, each node's prediction is factored once and serves the node before
     it and every row between them; rows (``rows``: indices into the outputs, ``row_node``: their
-    chunk node, ``on_node``: at its time, else the next of ``x_row, P_row, dt_row`` in order) get
+    chunk node, ``on_node``: at its time, else the next of the off-node rows in order) get
     the node's estimate or are smoothed as an intermediate time, and are written by
     :func:`_write_row` into ``X_out``, ``frame_out`` and ``P_out`` (``mode`` 2: N x 64, 1: N x 8,
     0: unused). The nodes' covariances are smoothed in full when ``mode`` > 0 (the recursion needs
     them), the rows' in their 8x8 block only. The chunk's first node's smoothed moments go into
     ``xs0, Ps0`` (what the chunk before it carries on from).
+
+    Predictions: with ``Pp`` empty (the compiled recorder's chunks) each node's prediction and each
+    off-node row's are computed here again from the node before (``xf, Pf`` at the filter's time
+    ``tf``, to ``t_node`` of the node or ``t_row`` of the row, by the filter's own ``predict`` with
+    ``model``): the same numbers the forward pass had, for a tenth of the memory it would take to keep
+    them. Otherwise they are the recorded ``xp, Pp`` and ``x_row, P_row`` (the reference filter's).
     """
     n = xf.shape[0]
+    p = model[0]
+    recorded = Pp.shape[0] > 0
     xs_n, Ps_n = xs_end.copy(), Ps_end.copy()
     xs_i, Ps_i = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
     M, D, B, W = (np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)),
                   np.zeros((N_FILTER, N_FILTER)))
     rd, act, lam, v = np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER)
     x_r, P_r = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
+    xq, Pq = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
     r = rows.shape[0] - 1
-    off = x_row.shape[0] - 1
+    off = t_row.shape[0] - 1
     for i in range(n - 2, -1, -1):
         k = i + 1
         lk = linked[k]
         if lk:
-            _next_node_terms(Pp[k], xp[k], xs_n, Ps_n, M, rd, act, lam, D)  # D unused with mode 0
+            if recorded:
+                xq[:] = xp[k]
+                Pq[:, :] = Pp[k]
+            else:
+                _prediction(xf[i], Pf[i], t_node[k] - tf[i], p, xq, Pq)
+            _next_node_terms(Pq, xq, xs_n, Ps_n, M, rd, act, lam, D)  # D unused with mode 0
             _rts_step(xf[i], Pf[i], _transition_terms(dt[k], tau_v, tau_a), M, rd, act, lam, D, xs_i, Ps_i,
                       mode, N_FILTER, v, B, W)
         else:
@@ -405,12 +435,17 @@ def rts_chunk(xf, Pf, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_node, on_nod
             if on_node[r]:
                 _write_row(rows[r], xs_i, Ps_i, X_out, frame_out, P_out, mode)
             else:
+                if recorded:
+                    xq[:] = x_row[off]
+                    Pq[:, :] = P_row[off]
+                else:
+                    _prediction(xf[i], Pf[i], t_row[off] - tf[i], p, xq, Pq)
                 if lk:
-                    _rts_step(x_row[off], P_row[off], _transition_terms(dt_row[off], tau_v, tau_a), M, rd, act, lam,
+                    _rts_step(xq, Pq, _transition_terms(dt_row[off], tau_v, tau_a), M, rd, act, lam,
                               D, x_r, P_r, mode, N_STATES, v, B, W)
                     _write_row(rows[r], x_r, P_r, X_out, frame_out, P_out, mode)
                 else:
-                    _write_row(rows[r], x_row[off], P_row[off], X_out, frame_out, P_out, mode)
+                    _write_row(rows[r], xq, Pq, X_out, frame_out, P_out, mode)
                 off -= 1
             r -= 1
         xs_n[:] = xs_i
@@ -462,18 +497,25 @@ def nodes_of(events: Events, rows_t: np.ndarray) -> Nodes:
 class ChunkRecord:
     """Forward moments of nodes ``start .. start + n - 1`` and of the rows after them (see :func:`record_chunk`).
 
-    ``xf, Pf, xp, Pp, linked`` as :func:`rts_backward` takes them, and ``dt`` the steps whose
-    transitions it takes as ``F`` (from the node before; 0 at the log's first node), with one more
-    slot at the end for the next chunk's first node (filled by :func:`smooth`); ``rows`` are the
-    log's rows after these nodes, ``row_node`` each one's node (chunk index); ``on_node`` marks
-    rows at their node's time (their estimate is the node's), the others are ``off_rows`` with the
-    filter's prediction ``x_row, P_row`` and the step ``dt_row`` on to the next node (0 after
-    the log's last node). Steps, not ``F`` matrices: 8 bytes a node where ``F`` takes 800.
+    ``xf, Pf, linked`` as :func:`rts_backward` takes them, ``tf`` the filter's time after each node's
+    readings, ``t_node`` the node times, and ``dt`` the steps whose transitions it takes as ``F``
+    (from the node before; 0 at the log's first node), each with one more slot at the end for the
+    next chunk's first node (filled by :func:`smooth`); ``rows`` are the log's rows after these
+    nodes, ``row_node`` each one's node (chunk index); ``on_node`` marks rows at their node's time
+    (their estimate is the node's), the others are the off-node rows at times ``t_row``, with the
+    step ``dt_row`` on to the next node (0 after the log's last node). Steps, not ``F`` matrices:
+    8 bytes a node where ``F`` takes 800.
+
+    The predictions ``xp, Pp`` (to each node, from the one before) and ``x_row, P_row`` (to each
+    off-node row) are kept by the reference recorder only; the compiled one leaves them empty and
+    :func:`rts_chunk` computes them again (:func:`with_predictions` fills them in for a test).
     """
 
     start: int
     xf: np.ndarray
     Pf: np.ndarray
+    tf: np.ndarray
+    t_node: np.ndarray
     xp: np.ndarray
     Pp: np.ndarray
     dt: np.ndarray
@@ -481,9 +523,39 @@ class ChunkRecord:
     rows: np.ndarray
     row_node: np.ndarray
     on_node: np.ndarray
+    t_row: np.ndarray
     x_row: np.ndarray
     P_row: np.ndarray
     dt_row: np.ndarray
+
+
+@njit(cache=True)
+def _fill_predictions(xf, Pf, tf, t_node, linked, row_node, on_node, t_row, model, xp, Pp, x_row, P_row):
+    """:func:`with_predictions`' loop: node ``k``'s prediction from node ``k - 1``, an off-node row's from its node."""
+    p = model[0]
+    for k in range(1, xp.shape[0]):
+        if linked[k]:
+            _prediction(xf[k - 1], Pf[k - 1], t_node[k] - tf[k - 1], p, xp[k], Pp[k])
+    off = 0
+    for r in range(row_node.shape[0]):
+        if not on_node[r]:
+            c = row_node[r]
+            _prediction(xf[c], Pf[c], t_row[off] - tf[c], p, x_row[off], P_row[off])
+            off += 1
+
+
+def with_predictions(rec: ChunkRecord, model: np.ndarray) -> ChunkRecord:
+    """``rec`` with the predictions :func:`rts_chunk` computes again (for the compiled recorder's chunks) filled in:
+    each linked node's from the node before (the others' and the spare slot's stay zero) and every off-node
+    row's, by the filter's ``predict`` with ``model`` (an :class:`Estimator`'s)."""
+    n, n_off = rec.xf.shape[0], rec.t_row.shape[0]
+    xp, Pp = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
+    x_row, P_row = np.empty((n_off, N_FILTER)), np.empty((n_off, N_FILTER, N_FILTER))
+    linked = rec.linked.copy()
+    linked[-1] = False  # the spare slot is the next chunk's
+    _fill_predictions(rec.xf, rec.Pf, rec.tf, rec.t_node, linked, rec.row_node, rec.on_node, rec.t_row, model,
+                      xp, Pp, x_row, P_row)
+    return replace(rec, xp=xp, Pp=Pp, x_row=x_row, P_row=P_row)
 
 
 class _DiagnosticRows:
@@ -544,13 +616,13 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
     n = stop - start + 1  # and the slot for the next chunk's first node
     xf, Pf = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
     xp, Pp = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
-    dt, linked = np.zeros(n), np.zeros(n, dtype=bool)
+    dt, linked, tf = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n)
     r0, r1 = np.searchsorted(nodes.row_node, [start, stop])
     rows = np.arange(r0, r1)
     on_node = rows_t[rows] == nodes.t_s[nodes.row_node[rows]]
     n_off = int(np.count_nonzero(~on_node))
     x_row, P_row = np.empty((n_off, N_FILTER)), np.empty((n_off, N_FILTER, N_FILTER))
-    dt_row = np.empty(n_off)
+    dt_row, t_row = np.empty(n_off), rows_t[rows[~on_node]].astype(float)
     off = 0
     if isinstance(est, ReferenceEstimator) and est.diagnostics is None:
         est.diagnostics = []
@@ -568,15 +640,22 @@ def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nod
             apply_event(est, events, j)
             if _after_reading(est, diag_out):
                 linked[c] = False
-        xf[c], Pf[c] = est.x, est.P
+        xf[c], Pf[c], tf[c] = est.x, est.P, est.t_s
         while r < r1 and nodes.row_node[r] == i:
             if not on_node[r - r0]:
                 x_row[off], P_row[off] = est.state_at(float(rows_t[r]))
                 dt_row[off] = float(nodes.t_s[i + 1]) - float(rows_t[r]) if i + 1 < len(nodes) else 0.0
                 off += 1
             r += 1
-    return ChunkRecord(start, xf, Pf, xp, Pp, dt, linked, rows, nodes.row_node[rows] - start, on_node,
-                       x_row, P_row, dt_row)
+    return ChunkRecord(start, xf, Pf, tf, _node_times(nodes, start, stop), xp, Pp, dt, linked, rows,
+                       nodes.row_node[rows] - start, on_node, t_row, x_row, P_row, dt_row)
+
+
+def _node_times(nodes: Nodes, start: int, stop: int) -> np.ndarray:
+    """Times of nodes ``start .. stop`` (the last the next chunk's first node; NaN after the log's last)."""
+    t = np.full(stop - start + 1, np.nan)
+    t[:min(stop + 1, len(nodes)) - start] = nodes.t_s[start:stop + 1]
+    return t
 
 
 def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, start: int, stop: int,
@@ -614,15 +693,18 @@ def transition_into(F, dt, tau_v, tau_a):
 
 @njit(cache=True)
 def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, row_node, on_node, r0, r1,
-                 state, model, start, stop, record, xf, Pf, xp, Pp, dt, linked, x_row, P_row, dt_row, diag,
+                 state, model, start, stop, record, xf, Pf, tf, dt, linked, t_row, dt_row, diag,
                  i, j, r, off, n, started):
     """:func:`record_chunk` as one compiled loop: the filter memory ``state`` over nodes ``i .. stop - 1``.
 
-    Per node ``i`` (chunk slot ``i - start``): the prediction to its time before its readings
+    Per node ``i`` (chunk slot ``i - start``): the filter moved to its time before its readings
     (:func:`~arenaloc.estimator.kernels.advance`, the very prediction the first reading makes), each reading by
-    :func:`~arenaloc.estimator.kernels.step`, the filtered moments after them, the step from the
-    previous node, the chain broken by a ``COVARIANCE_REPAIRED`` row; per row of ``r0 .. r1 - 1``
-    after the node and off its time, the prediction to the row and the step on to the next node.
+    :func:`~arenaloc.estimator.kernels.step`, the filtered moments and the filter's time after them, the step
+    from the previous node, the chain broken by a ``COVARIANCE_REPAIRED`` row; per row of ``r0 .. r1 - 1``
+    after the node and off its time, the row's time and the step on to the next node. The predictions
+    are not kept: :func:`rts_chunk` computes them again from the filtered moments (as ``advance`` and
+    :func:`~arenaloc.estimator.kernels.state_at` compute them from the filter's), which costs less than
+    writing and reading 800 bytes per node and row.
     With ``record`` False only the readings are applied (a checkpointed run's first pass).
 
     Resumable: returns ``(i, j, r, off, n, started)``, stopping early after a reading when the
@@ -638,16 +720,12 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
         if not started:
             if record:
                 if i == 0:
-                    xp[c, :] = f.x
-                    Pp[c, :, :] = f.P
                     dt[c] = 0.0
                     linked[c] = False
                 else:
                     # The filter moved to the node's time is the prediction the first reading
                     # would make (it then predicts over dt = 0, that is not at all).
                     advance(state, model, node_t[i])
-                    xp[c, :] = f.x
-                    Pp[c, :, :] = f.P
                     dt[c] = node_t[i] - node_t[i - 1]
                     linked[c] = True
             j = first_event[i]
@@ -666,9 +744,10 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
         if record:
             xf[c, :] = f.x
             Pf[c, :, :] = f.P
+            tf[c] = f.t_s
             while r < r1 and row_node[r] == i:
                 if not on_node[r - r0]:
-                    state_at(state, model, rows_t[r], x_row[off], P_row[off])
+                    t_row[off] = rows_t[r]
                     dt_row[off] = node_t[i + 1] - rows_t[r] if i + 1 < n_nodes else 0.0
                     off += 1
                 r += 1
@@ -692,15 +771,13 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
     if record:
         # Every slot but the spare last one is written; smooth fills or ignores that one.
         xf, Pf = np.empty((n, N_FILTER)), np.empty((n, N_FILTER, N_FILTER))
-        xp, Pp = np.empty((n, N_FILTER)), np.empty((n, N_FILTER, N_FILTER))
-        dt, linked = np.zeros(n), np.zeros(n, dtype=bool)
+        tf, dt, linked = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
         n_off = int(np.count_nonzero(~on_node))
-        x_row, P_row = np.empty((n_off, N_FILTER)), np.empty((n_off, N_FILTER, N_FILTER))
-        dt_row = np.empty(n_off)
+        t_row, dt_row = np.empty(n_off), np.empty(n_off)
     else:
-        xf, Pf, xp, Pp = (np.empty((1,) + (N_FILTER,) * d) for d in (1, 2, 1, 2))
-        dt, linked = np.zeros(1), np.zeros(1, dtype=bool)
-        x_row, P_row, dt_row = np.empty((0, N_FILTER)), np.empty((0, N_FILTER, N_FILTER)), np.empty(0)
+        xf, Pf = np.empty((1, N_FILTER)), np.empty((1, N_FILTER, N_FILTER))
+        tf, dt, linked = np.zeros(1), np.zeros(1), np.zeros(1, dtype=bool)
+        t_row, dt_row = np.empty(0), np.empty(0)
     j0, j1 = int(nodes.first_event[start]), int(nodes.first_event[stop])
     diag = (_diagnostics_buffer(events.kind[j0:j1]) if diag_out is not None
             else np.empty((4096 + DIAG_HEADROOM, 7)))
@@ -708,8 +785,8 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
     while True:
         i, j, r, off, k, started = record_nodes(
             events.t_s, events.kind, events.sensor, events.values, nodes.t_s, nodes.first_event, rows_t,
-            nodes.row_node, on_node, r0, r1, est._state, est._model, start, stop, record, xf, Pf, xp, Pp, dt,
-            linked, x_row, P_row, dt_row, diag, i, j, r, off, k, started)
+            nodes.row_node, on_node, r0, r1, est._state, est._model, start, stop, record, xf, Pf, tf, dt,
+            linked, t_row, dt_row, diag, i, j, r, off, k, started)
         if est.reinitialise_requested:
             k_before = k
             k = est.reinitialise_now(diag, k, float(events.t_s[j - 1]))
@@ -724,8 +801,9 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
     if not record:
         return None
     rows = np.arange(r0, r1)
-    return ChunkRecord(start, xf, Pf, xp, Pp, dt, linked, rows, nodes.row_node[rows] - start, on_node,
-                       x_row, P_row, dt_row)
+    none_x, none_P = np.empty((0, N_FILTER)), np.empty((0, N_FILTER, N_FILTER))  # computed again by rts_chunk
+    return ChunkRecord(start, xf, Pf, tf, _node_times(nodes, start, stop), none_x, none_P, dt, linked, rows,
+                       nodes.row_node[rows] - start, on_node, t_row, none_x, none_P, dt_row)
 
 
 # ---------------------------------------------------------------------------- the smoother
@@ -809,6 +887,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     mode = {"full": 2, "diag": 1, "none": 0}[covariance]
     P_out = np.empty((n_rows, N_STATES, N_STATES)) if mode == 2 else (np.empty((n_rows, N_STATES)) if mode == 1 else None)
     P_flat = P_out.reshape(n_rows, -1) if P_out is not None else np.empty((0, 1))  # a view: one compiled signature
+    # The filter's model for the predictions rts_chunk computes again (the reference records its own).
+    model = (est if isinstance(est, Estimator) else Estimator(config, float(rows_t[0]), x0, P0))._model
     carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, dt, linked)
     for c in range(len(bounds) - 2, -1, -1):
         t_fwd = time.perf_counter()
@@ -820,7 +900,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
             rec = _record_compiled(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1], None)
         forward += time.perf_counter() - t_fwd
         t_bwd = time.perf_counter()
-        carry = _smooth_chunk(rec, carry, X, frame, P_flat, mode, taus)
+        carry = _smooth_chunk(rec, carry, X, frame, P_flat, mode, taus, model)
         backward += time.perf_counter() - t_bwd
         if c < len(checkpoints):
             checkpoints[c] = None  # free it
@@ -836,18 +916,22 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
 
 
 def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: np.ndarray, P_flat: np.ndarray,
-                  mode: int, taus: tuple[float, float]) -> tuple:
+                  mode: int, taus: tuple[float, float], model: np.ndarray) -> tuple:
     """Smooth one recorded chunk (with the next chunk's first node ``carry``) by :func:`rts_chunk`, its rows
     written into ``X``, ``frame`` and ``P_flat`` (the covariance output as N x 64 or N x 8); return its own first node."""
     xf, Pf, xp, Pp, dt, linked = rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked
+    recorded = Pp.shape[0] > 0
     if carry is None:  # the log's last node: smoothed = filtered; the spare slot stays unlinked
         xs_end, Ps_end = xf[-2], Pf[-2]
     else:
-        xs_end, Ps_end, xp[-1], Pp[-1], dt[-1], linked[-1] = carry
+        xs_end, Ps_end, xp_next, Pp_next, dt[-1], linked[-1] = carry
+        if recorded:
+            xp[-1], Pp[-1] = xp_next, Pp_next
     xs0, Ps0 = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
-    rts_chunk(xf, Pf, xp, Pp, dt, linked, xs_end, Ps_end, rec.rows, rec.row_node, rec.on_node, rec.x_row, rec.P_row,
-              rec.dt_row, X, frame, P_flat, mode, *taus, xs0, Ps0)
-    return xs0, Ps0, xp[0].copy(), Pp[0].copy(), float(dt[0]), bool(linked[0])
+    rts_chunk(xf, Pf, rec.tf, rec.t_node, xp, Pp, dt, linked, xs_end, Ps_end, rec.rows, rec.row_node, rec.on_node,
+              rec.t_row, rec.x_row, rec.P_row, rec.dt_row, X, frame, P_flat, mode, *taus, model, xs0, Ps0)
+    first = (xp[0].copy(), Pp[0].copy()) if recorded else (None, None)
+    return xs0, Ps0, *first, float(dt[0]), bool(linked[0])
 
 
 def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", covariance: str = "full",
