@@ -210,6 +210,16 @@ def _solve_factored(M, rd, act, B, w):
             B[i, j] *= d
 
 
+@njit(cache=True, inline="always")
+def _difference(xs_next, xp_next, d):
+    """``d = xs_next - xp_next``, the angles (yaw, frame yaw) wrapped to (-pi, pi]."""
+    for i in range(N_FILTER):
+        e = xs_next[i] - xp_next[i]
+        if i == YAW or i == FRAME_YAW:
+            e = _wrap(e)
+        d[i] = e
+
+
 @njit(cache=True, fastmath=_FAST)
 def _information(M, rd, act, xs_next, xp_next, lam):
     """``lam = P_pred^-1 (xs_next - xp_next)`` (angles wrapped) by the factor of :func:`_factor`, zero at
@@ -218,11 +228,7 @@ def _information(M, rd, act, xs_next, xp_next, lam):
     The RTS mean step is then ``x_from + P_from F^T lam`` (= ``x_from + C (xs_next - xp_next)``),
     without forming the gain.
     """
-    for i in range(N_FILTER):
-        d = xs_next[i] - xp_next[i]
-        if i == YAW or i == FRAME_YAW:
-            d = _wrap(d)
-        lam[i] = d
+    _difference(xs_next, xp_next, lam)
     for i in range(N_FILTER):
         acc = lam[i]
         for k in range(i):
@@ -311,6 +317,32 @@ def _next_node_terms(Pp, xp, xs, Ps, M, rd, act, lam, D):
     for a in range(N_FILTER):
         for b in range(N_FILTER):
             D[a, b] = Ps[a, b] - Pp[a, b]
+
+
+@njit(cache=True, fastmath=_FAST, inline="always")
+def _node_step(x_from, P_from, step, Pp, xp, xs_next, Ps_next, M, rd, act, lam, D, x_out, P_out, mode, v, B, d, W):
+    """:func:`_next_node_terms` then :func:`_rts_step` back to a node (``m`` = all ten states), with one solve
+    fewer: with ``mode`` > 0 the information vector is solved for in the gain's solve, as its 11th column
+    (``B``: 10 x 11 work; ``d``: work)."""
+    if mode == 0:
+        _next_node_terms(Pp, xp, xs_next, Ps_next, M, rd, act, lam, D)
+        _rts_step(x_from, P_from, step, M, rd, act, lam, D, x_out, P_out, mode, N_FILTER, v, B, W)
+        return
+    _factor(Pp, M, rd, act)
+    for a in range(N_FILTER):
+        for b in range(N_FILTER):
+            D[a, b] = Ps_next[a, b] - Pp[a, b]
+    dt, h, ev, ea = step
+    _transition_times(P_from, B, N_FILTER, dt, h, ev, ea)  # B = [F P_from, xs_next - xp_next]
+    _difference(xs_next, xp, d)
+    for i in range(N_FILTER):
+        B[i, N_FILTER] = d[i]
+    _solve_factored(M, rd, act, B, N_FILTER + 1)  # [C^T, lam]
+    for i in range(N_FILTER):
+        lam[i] = B[i, N_FILTER]
+    _transition_transposed_times(lam, v, dt, h, ev, ea)
+    _mean_from(x_from, P_from, v, x_out)
+    _covariance_block(P_from, B, D, P_out, N_FILTER, W)
 
 
 @njit(cache=True)
@@ -408,9 +440,10 @@ def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_
     recorded = Pp.shape[0] > 0
     xs_n, Ps_n = xs_end.copy(), Ps_end.copy()
     xs_i, Ps_i = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
-    M, D, B, W = (np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)),
+    M, D, B, W = (np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER + 1)),
                   np.zeros((N_FILTER, N_FILTER)))
-    rd, act, lam, v = np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER)
+    rd, act, lam, v, d = (np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER),
+                          np.zeros(N_FILTER))
     x_r, P_r = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
     xq, Pq = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
     r = rows.shape[0] - 1
@@ -424,9 +457,8 @@ def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_
                 Pq[:, :] = Pp[k]
             else:
                 _prediction(xf[i], Pf[i], t_node[k] - tf[i], p, xq, Pq)
-            _next_node_terms(Pq, xq, xs_n, Ps_n, M, rd, act, lam, D)  # D unused with mode 0
-            _rts_step(xf[i], Pf[i], _transition_terms(dt[k], tau_v, tau_a), M, rd, act, lam, D, xs_i, Ps_i,
-                      mode, N_FILTER, v, B, W)
+            _node_step(xf[i], Pf[i], _transition_terms(dt[k], tau_v, tau_a), Pq, xq, xs_n, Ps_n, M, rd, act, lam, D,
+                       xs_i, Ps_i, mode, v, B, d, W)  # D unused with mode 0
         else:
             xs_i[:] = xf[i]
             if mode > 0:
