@@ -351,3 +351,70 @@ def test_rejects_a_chunk_too_small(short_sim):
     log, cfg = short_sim
     with pytest.raises(ValueError, match="chunk_nodes"):
         smooth(log, cfg, np.zeros(3), chunk_nodes=1)
+
+
+def _numpy_rts(rec, taus):
+    """The RTS recursion written plainly in NumPy over a recorded chunk with its predictions (one chain):
+    ``C = P_f F^T P_pred^-1``, ``x_s = x_f + C (x_s' - x_pred')``, ``P_s = P_f + C (P_s' - P_pred') C^T``, the
+    angles' differences wrapped; rows between nodes from their own prediction with ``F`` on to the next node.
+    Returns the smoothed (mean, covariance) of every row of the chunk, in row order."""
+    def wrap(d):
+        d = d.copy()
+        d[[6, 8]] = np.angle(np.exp(1j * d[[6, 8]]))
+        return d
+
+    def gain(P_from, dt, Pp):
+        F = np.empty((N, N))
+        transition_into(F, dt, *taus)
+        return np.linalg.solve(Pp, F @ P_from).T  # P_from F^T Pp^-1 (P_from and Pp symmetric)
+
+    n = rec.xf.shape[0] - 1  # the spare slot is the next chunk's
+    xs, Ps = rec.xf[:n].copy(), rec.Pf[:n].copy()
+    for i in range(n - 2, -1, -1):
+        assert rec.linked[i + 1]
+        C = gain(rec.Pf[i], rec.dt[i + 1], rec.Pp[i + 1])
+        xs[i] = rec.xf[i] + C @ wrap(xs[i + 1] - rec.xp[i + 1])
+        Ps[i] = rec.Pf[i] + C @ (Ps[i + 1] - rec.Pp[i + 1]) @ C.T
+    x_out, P_out, off = [], [], 0
+    for node, on in zip(rec.row_node, rec.on_node):
+        if on:
+            x_out.append(xs[node])
+            P_out.append(Ps[node])
+            continue
+        x, P = rec.x_row[off], rec.P_row[off]
+        if node + 1 < n:
+            C = gain(P, rec.dt_row[off], rec.Pp[node + 1])
+            x, P = x + C @ wrap(xs[node + 1] - rec.xp[node + 1]), P + C @ (Ps[node + 1] - rec.Pp[node + 1]) @ C.T
+        x_out.append(x)
+        P_out.append(P)
+        off += 1
+    return np.array(x_out), np.array(P_out)
+
+
+def test_smoothing_is_the_plain_numpy_rts_of_the_reference_filter(short_sim):
+    """The whole compiled ``smooth`` (the filter recorded without its predictions, which the backward pass
+    computes again; closed-form transitions; the information vector solved with the gain; the rows' 8
+    columns only) equals a plainly written NumPy RTS over the dense reference filter's recorded
+    predictions, to 1e-9, on every row."""
+    from arenaloc.estimator.batch import start_covariance
+    from arenaloc.estimator.reference import ReferenceEstimator
+
+    log, cfg = short_sim
+    pose, blind, offset = best_start(log, cfg, "gt")
+    smoothed, _ = smooth(log, cfg, np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    events = events_from_log(log, cfg)
+    rows_t = smoothed.clock_s
+    nodes = nodes_of(events, rows_t)
+    est = ReferenceEstimator(cfg, float(rows_t[0]), np.array(pose), start_covariance(log, cfg, np.array(pose), blind),
+                             frame_yaw_offset_rad=offset)
+    rec = record_chunk(est, events, nodes, rows_t, 0, len(nodes))
+    assert (~rec.on_node).sum() > 100 and rec.on_node.sum() > 100  # rows on and between nodes
+    assert np.all(np.einsum("nii->ni", rec.Pp[1:-1]) > 0)  # every state uncertain: no gain restricted
+    p = cfg.process
+    x_ref, P_ref = _numpy_rts(rec, (p.velocity_damping_tau_s, p.accel_damping_tau_s))
+    assert x_ref.shape[0] == rows_t.size
+    d = smoothed.X - x_ref[:, :8]
+    d[:, 6] = np.angle(np.exp(1j * d[:, 6]))
+    assert np.max(np.abs(d)) < 1e-9
+    assert np.max(np.abs(smoothed.frame_yaw_rad - x_ref[:, 8])) < 1e-9
+    assert np.max(np.abs(smoothed.P - P_ref[:, :8, :8])) < 1e-9
