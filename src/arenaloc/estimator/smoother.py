@@ -50,19 +50,24 @@ carrying the smoothed estimate across. A log that fits in one chunk is recorded 
 
 Both passes are compiled. The forward recording (:func:`record_nodes`) is the filter's own
 per-reading step (:func:`~arenaloc.estimator.kernels.step`) in one loop that writes, per node,
-the prediction before its first reading and the state after its last, and per row between
-nodes the prediction to it, into the chunk's preallocated arrays; it returns to Python only to
-serve a re-initialisation (which breaks the chain) or to grow the diagnostics buffer. Transitions
-are kept as their steps ``dt`` and applied in closed form (:func:`_transition_times`; the dense
-:func:`transition_into` is the tests' reference). The backward pass (:func:`rts_chunk`) walks a
-chunk back in one loop: it factors each node's prediction once for the node and the rows before
-it, takes means through the information vector ``P_k+1|k^-1 (x_k+1|N - x_k+1|k)`` (no gain at
-all with ``covariance="none"``), gives rows only their 8x8 block, keeps one node's smoothed
-moments at a time and writes every row straight into the output. :func:`rts_backward` and
-:func:`rts_rows` are the same recursion over stored ``F`` matrices, the readable form the tests
-hold it to (and :func:`rts_backward` to the dense posterior of a linear chain). It costs about
-1.4 us a node (10x10 factor, gain and covariance products) and 0.9 us a row between nodes, where
-the filter spends 0.5 us a reading: smoothing a log takes about 3x the filter's run (CPU time,
+the state after its last reading and the filter's time, and per row between nodes its time, into
+the chunk's preallocated arrays (about 0.9 kB a node); it returns to Python only to serve a
+re-initialisation (which breaks the chain) or to grow the diagnostics buffer. The predictions are
+not kept: the backward pass computes each again from the node before by the filter's own
+``predict`` (the very operations, so the very numbers), which costs less than writing and reading
+them (800 bytes a node and a row, fresh memory on every run). Transitions are kept as their steps
+``dt`` and applied in closed form (:func:`_transition_times`; the dense :func:`transition_into` is
+the tests' reference). The backward pass (:func:`rts_chunk`) walks a chunk back in one loop: it
+factors each node's prediction once for the node and the rows before it, solves for the gain's
+transpose and the information vector ``P_k+1|k^-1 (x_k+1|N - x_k+1|k)`` in one triangular pair
+(no gain at all with ``covariance="none"``), takes means through the information vector, gives
+rows only their 8x8 block (8 columns of their gain), keeps one node's smoothed moments at a time
+and writes every row straight into the output. :func:`rts_backward` and :func:`rts_rows` are the
+same recursion over stored ``F`` matrices, the readable form the tests hold it to (and
+:func:`rts_backward` to the dense posterior of a linear chain; the whole :func:`smooth` is held to
+a plain NumPy RTS over the reference filter). It costs about 1.2 us a node (prediction, 10x10
+factor, gain and covariance products) and 0.8 us a row between nodes, where the filter spends
+about 0.5 us a reading: smoothing a task log takes about 2.7x the filter's run (CPU time,
 ``benchmarks/smoother_bench.py``). :func:`record_chunk`, which
 drives the public streaming API (:class:`~arenaloc.estimator.filter.Estimator` or the reference
 filter), is the readable reference path (``reference=True``); tests hold the compiled recorder to
@@ -100,10 +105,10 @@ from .start import Start, as_start
 from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
                     YAW_RATE)
 
-#: Nodes per checkpointed chunk: about 2.5 kB each while a chunk is smoothed (50 MB at the
+#: Nodes per checkpointed chunk: about 0.9 kB each while a chunk is smoothed (45 MB at the
 #: default); a log with fewer nodes is recorded in one pass (at 200 readings' times per second,
-#: 100 s).
-DEFAULT_CHUNK_NODES = 20_000
+#: 250 s).
+DEFAULT_CHUNK_NODES = 50_000
 
 #: Health events after which the filter's state is no Bayesian update of the one before.
 CHAIN_BREAKS = (REINITIALISED, COVARIANCE_REPAIRED)
@@ -865,7 +870,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         Record the forward pass with the dense reference filter instead of the compiled one.
     chunk_nodes : int
         Nodes per checkpointed chunk (see the module docstring): memory is about
-        ``2.5 kB x chunk_nodes`` plus the output; a log with more nodes runs the filter twice.
+        ``0.9 kB x chunk_nodes`` plus the output; a log with more nodes runs the filter twice.
     diagnostics : dict, optional
         The forward filter's diagnostic rows when the caller has them already: those of
         ``run_estimator`` from the same start with the same config (its forward pass is this one,
