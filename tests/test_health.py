@@ -449,3 +449,30 @@ def test_run_json_lists_the_relocalizations(asymmetric_tour, tmp_path):
     assert searches and searches[-1]["outcome"] == "relocalized", searches
     assert all(log.t_s[0] <= r["t_s"] <= log.t_s[-1] and r["hypotheses"] for r in searches)
     assert any(w.startswith("relocalization at") for w in result.warnings), result.warnings
+
+
+def test_a_rewind_past_a_relocalization_forgets_it(asymmetric_tour):
+    """A live rewind (late reading) restores a snapshot taken before a search: replaying the
+    reading that asked for it lists the search once, as the in-order run does."""
+    config, log = asymmetric_tour
+    events = events_from_log(log, config)
+    clock = log.physical_time(log.t_s)
+    est = Estimator(config, float(clock[0]), pose_from_truth(log), initial_covariance(config, blind=True))
+    kicked, rewound = False, 0
+    for j in range(len(events)):
+        if not kicked and events.t_s[j] > 15.0:
+            x, P = np.array(est.x), np.array(est.P)
+            kidnap_state(x, P, (0.0, 0.0), 0.5, math.radians(60.0))
+            est.x, est.P = x, P
+            kicked = True
+        before, snap = len(est.relocalizations), est.snapshot()
+        apply_event(est, events, j)
+        if len(est.relocalizations) > before:
+            found = est.relocalizations[-1]
+            est.restore(snap)
+            assert len(est.relocalizations) == before
+            apply_event(est, events, j)
+            assert len(est.relocalizations) == before + 1
+            assert est.relocalizations[-1].outcome == found.outcome
+            rewound += 1
+    assert rewound >= 1

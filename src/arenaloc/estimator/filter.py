@@ -56,10 +56,14 @@ class EstimatorSnapshot:
     diagnostics : ndarray (k, 7)
         The diagnostic rows of the last call, read-only (what :attr:`Estimator.last` and
         :attr:`Estimator.health_events` report).
+    relocalizations : tuple of Relocalization
+        :attr:`Estimator.relocalizations` when the snapshot was taken: a rewind past a search
+        forgets it, so replaying the readings that asked for it lists it once, not twice.
     """
 
     memory: np.ndarray
     diagnostics: np.ndarray
+    relocalizations: tuple[health.Relocalization, ...] = ()
 
     @property
     def t_s(self) -> float:
@@ -263,7 +267,7 @@ class Estimator:
         diagnostics = self._diag[: self._n].copy()
         memory.flags.writeable = False
         diagnostics.flags.writeable = False
-        return EstimatorSnapshot(memory, diagnostics)
+        return EstimatorSnapshot(memory, diagnostics, tuple(self.relocalizations))
 
     def restore(self, snapshot: EstimatorSnapshot) -> None:
         """Return the filter to a :meth:`snapshot` (of this estimator or one with the same config)."""
@@ -273,6 +277,7 @@ class Estimator:
         n = snapshot.diagnostics.shape[0]
         self._diag[:n] = snapshot.diagnostics
         self._n = n
+        self.relocalizations[:] = snapshot.relocalizations
 
     def _apply(self, kind: int, sensor: int, t_s: float, a: float, b: float, c: float, d: float) -> None:
         if self._step is None:
