@@ -67,7 +67,7 @@ same recursion over stored ``F`` matrices, the readable form the tests hold it t
 :func:`rts_backward` to the dense posterior of a linear chain; the whole :func:`smooth` is held to
 a plain NumPy RTS over the reference filter). It costs about 1.2 us a node (prediction, 10x10
 factor, gain and covariance products) and 0.8 us a row between nodes, where the filter spends
-about 0.5 us a reading: smoothing a task log takes about 2.7x the filter's run (CPU time,
+about 0.5 us a reading: smoothing a task log takes 2.4-2.7x the filter's run (CPU time,
 ``benchmarks/smoother_bench.py``). :func:`record_chunk`, which
 drives the public streaming API (:class:`~arenaloc.estimator.filter.Estimator` or the reference
 filter), is the readable reference path (``reference=True``); tests hold the compiled recorder to
