@@ -30,11 +30,11 @@ def test_filterpy_baseline_is_the_same_filter(real_logs):
 
 @needs_data
 def test_bench_json_fields(tmp_path):
-    proc = arenaloc("bench", "--repeats", "1", "--json", "--long-hours", "0.02")
+    proc = arenaloc("bench", "--repeats", "1", "--json", "--long-hours", "0.03")
     result = json.loads(proc.stdout)
     for key in ("compiled_samples_per_s", "reference_samples_per_s", "filterpy_samples_per_s",
                 "speedup_vs_filterpy", "streaming_latency_median_us", "streaming_latency_p99_us", "peak_memory_mb"):
         assert isinstance(result[key], float) and result[key] > 0, key
     assert "overall:" in proc.stderr
-    assert result["long_log_peak_memory_mb"] > 0 and result["long_log_hours"] == 0.02
+    assert result["long_log_peak_memory_mb"] > 0 and result["long_log_hours"] == 0.03
     assert any(r["log"] == "sim_circuit_s0" for r in result["logs"])

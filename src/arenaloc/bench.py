@@ -180,15 +180,18 @@ def bench_log(log: SensorLog, config: EstimatorConfig, repeats: int = 5, baselin
 
 
 def peak_memory_of_run(log: SensorLog, config: EstimatorConfig, covariance: str = "full") -> tuple[float, float]:
-    """Peak traced memory [MB] and throughput [rows/s] of one batch run (estimate included)."""
+    """Peak traced memory [MB] and throughput [rows/s] of one batch run (estimate included).
+
+    The throughput is timed on an untraced run: tracing slows every Python allocation, which
+    would charge the filter for the tracer."""
     from .estimator.init import pose_from_truth
 
     x0 = np.array(pose_from_truth(log))
-    run_estimator(log, config, x0, covariance=covariance)
-    tracemalloc.start()
     start = time.perf_counter()
     run_estimator(log, config, x0, covariance=covariance)
     elapsed = time.perf_counter() - start
+    tracemalloc.start()
+    run_estimator(log, config, x0, covariance=covariance)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     return peak / 1e6, log.n_samples / elapsed

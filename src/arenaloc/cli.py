@@ -513,7 +513,7 @@ def _print_folds(folds: list, out) -> None:  # noqa: ANN001 - text stream
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object to stdout (text goes to stderr).")
 @click.option("--faults", is_flag=True, help="Instead: position RMSE of each real task log clean and with faults injected.")
 @click.option("--long-hours", default=1.0, show_default=True,
-              help="Also simulate a log this long and measure the peak memory of a full-covariance run (0: skip).")
+              help="Also simulate a circuit log this long (at least 0.03 h: its laps) and measure the peak memory of a full-covariance run (0: skip).")
 @click.option("--draws", default=5, show_default=True, type=click.IntRange(min=1),
               help="With --faults: random draws of each random fault (figures are medians over them).")
 @click.option("--live", "live_loop", is_flag=True,

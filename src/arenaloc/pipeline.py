@@ -739,7 +739,10 @@ def bench_throughput(data_dir: Path | None = None, repeats: int = 5, long_hours:
         none_vs_full=compiled_none / compiled if compiled_none else None)
     if long_hours > 0:
         notify(f"simulating a {long_hours:g} h log for the memory test ...")
-        long_log = run_simulation("random", seed=0, duration_s=3600.0 * long_hours)
+        # The circuit, as README's 1 h figures: over an hour the random drive's long stretches
+        # with every beam on walls of one axis lose the filter for good (849 searches, 815 of them
+        # ambiguous in the square), and the figure would time those searches, not the filter.
+        long_log = run_simulation("circuit", seed=0, duration_s=3600.0 * long_hours)
         long_peak, long_rate = b.peak_memory_of_run(long_log, config, covariance="full")
         result = replace(result, long_log_hours=long_hours, long_log_peak_memory_mb=long_peak,
                          long_log_samples_per_s=long_rate, long_log_samples=long_log.n_samples)
