@@ -143,6 +143,41 @@ YAW_JUMP_DEG = 0.5
 YAW_JUMP_WINDOW_ROWS = 5
 
 
+def _window_offsets(size: int) -> tuple[int, int]:
+    """Samples before and after the centre of a ``size``-sample window (the extra one before, for even sizes)."""
+    return size // 2, size - size // 2 - 1
+
+
+def running_median(a: np.ndarray, size: int) -> np.ndarray:
+    """The median of each ``size``-sample window of the 1-D ``a`` centred on each sample, edges
+    extended by their end values; for an even ``size`` the upper of the two middle values.
+
+    What ``scipy.ndimage.median_filter(a, size, mode="nearest")`` returns (checked in the tests;
+    a median picks one sample, so it is the same to the bit), without importing ``scipy.ndimage``.
+    """
+    before, after = _window_offsets(size)
+    windows = np.lib.stride_tricks.sliding_window_view(np.pad(np.asarray(a, dtype=float), (before, after), mode="edge"), size)
+    return np.partition(windows, size // 2, axis=1)[:, size // 2]
+
+
+def running_mean(a: np.ndarray, size: int) -> np.ndarray:
+    """The mean of each ``size``-sample window along the first axis of ``a``, centred on each
+    sample, edges mirrored (``d c b a | a b c d | d c b a``).
+
+    The running sum scipy keeps (the first window's sum, then plus the sample entering, minus the
+    one leaving, divided by ``size`` at each step): ``scipy.ndimage.uniform_filter1d(a, size,
+    axis=0)`` to the bit (checked in the tests), without importing ``scipy.ndimage``.
+    """
+    a = np.asarray(a, dtype=float)
+    before, after = _window_offsets(size)
+    padded = np.pad(a, [(before, after)] + [(0, 0)] * (a.ndim - 1), mode="symmetric")
+    first = np.zeros(a.shape[1:])
+    for row in padded[:size]:  # in order, as scipy adds them
+        first = first + row
+    steps = np.concatenate([first[None], padded[size:] - padded[:-size]])
+    return np.cumsum(steps, axis=0) / size
+
+
 def yaw_jumps(truth: GroundTruth, jump_deg: float = YAW_JUMP_DEG,
               window_rows: int = YAW_JUMP_WINDOW_ROWS) -> np.ndarray:
     """Row indices where the ground-truth yaw jumps: a one-sample step that the body's rate does not explain.
@@ -158,14 +193,12 @@ def yaw_jumps(truth: GroundTruth, jump_deg: float = YAW_JUMP_DEG,
     jumps then relaxes back over tens of ms, does. Rows whose quaternion is
     invalid are skipped (the steps are taken across them).
     """
-    from scipy.ndimage import median_filter
-
     yaw = truth.yaw_rad()
     idx = np.flatnonzero(np.isfinite(yaw))
     if idx.size < 3:
         return np.zeros(0, dtype=int)
     step = np.diff(np.degrees(np.unwrap(yaw[idx])))
-    rate = median_filter(step, size=min(window_rows, step.size), mode="nearest")
+    rate = running_median(step, min(window_rows, step.size))
     return idx[1:][np.abs(step - rate) > jump_deg]
 
 
@@ -185,9 +218,15 @@ def yaw_glitch_rows(truth: GroundTruth, settle_rows: int = 10) -> np.ndarray:
 #: Time shifts of the ground truth searched for the timed deviation figure [s].
 YAW_TIME_SHIFTS_S = np.arange(-0.050, 0.0501, 0.001)
 
+#: Above this many rows, :func:`yaw_time_offset_s` ranks the shifts on every k-th row first (this
+#: many rows) and scores only the best one and its neighbours on all rows (every real log is
+#: shorter, at most 15k rows, and is searched exhaustively).
+YAW_TIME_SCORE_ROWS = 50_000
+
 
 def yaw_time_offset_s(X_est: np.ndarray, truth: GroundTruth, exclude: np.ndarray | None = None,
-                      shifts_s: np.ndarray = YAW_TIME_SHIFTS_S) -> tuple[float, np.ndarray]:
+                      shifts_s: np.ndarray = YAW_TIME_SHIFTS_S,
+                      score_rows: int | None = YAW_TIME_SCORE_ROWS) -> tuple[float, np.ndarray]:
     """The constant time shift of the ground truth's yaw that best fits the estimate, and the
     frame-aligned error with it applied [deg].
 
@@ -197,6 +236,13 @@ def yaw_time_offset_s(X_est: np.ndarray, truth: GroundTruth, exclude: np.ndarray
     the shift minimising the frame-aligned RMSE over rows not in ``exclude`` is kept. In a
     turn at 105 deg/s a 10 ms shift is 1 deg. No sensor tells which clock is wrong, so the
     figure is reported beside, not instead of, the untimed one. NaN and NaNs without truth.
+
+    A log of more than ``score_rows`` scored rows (``None``: no limit) is searched coarse to
+    fine: every shift is ranked on every k-th row (``score_rows`` of them), then from the best
+    one the search steps along ``shifts_s`` on all rows while the RMSE falls. The RMSE is a
+    smooth function of the shift (the truth is interpolated linearly), so this finds the
+    exhaustive search's shift (on a 1 h log in 6 full scorings instead of 101); the figures of
+    the shift found are computed as the exhaustive search computes them, to the bit.
     """
     yaw = truth.yaw_rad()
     ok = np.isfinite(yaw)
@@ -205,23 +251,52 @@ def yaw_time_offset_s(X_est: np.ndarray, truth: GroundTruth, exclude: np.ndarray
         return float("nan"), np.full(n, np.nan)
     t = np.asarray(truth.t_s, dtype=float)
     t_ok, unwrapped = t[ok], np.unwrap(yaw[ok])
-    drop = ~ok if exclude is None else ~(ok & ~exclude)
-    yaw_est = np.ascontiguousarray(X_est[:, YAW], dtype=float)
-    # The same operations as wrap_rad(yaw_est - truth) etc., into buffers reused across the shifts
-    # (a 1 h log is 101 shifts of 700k rows: fresh temporaries cost more than the arithmetic).
-    query, e, a = np.empty(n), np.empty(n), np.empty(n)
-    best = (np.inf, float("nan"), np.full(n, np.nan))
-    for shift in shifts_s:
-        np.add(t, shift, out=query)
-        np.subtract(yaw_est, np.interp(query, t_ok, unwrapped), out=e)
+    # Only the scored rows are computed on: the same values in the same order as the whole
+    # column with the others set to NaN (the mean and RMS skip those), so the same sums.
+    rows = np.flatnonzero(ok if exclude is None else ok & ~exclude)
+    t_rows = t[rows]
+    yaw_est = np.asarray(X_est[rows, YAW], dtype=float)
+
+    def aligned_error_deg(shift: float, at: np.ndarray | None = None) -> np.ndarray:
+        tq, ye = (t_rows, yaw_est) if at is None else (t_rows[at], yaw_est[at])
+        # In place: a 1 h log's temporaries cost more than the arithmetic.
+        e = np.add(tq, shift)
+        np.subtract(ye, np.interp(e, t_ok, unwrapped), out=e)
         _wrap_rad_in_place(e)
-        e[drop] = np.nan
-        np.subtract(e, frame_offset_rad(e), out=a)
-        np.degrees(_wrap_rad_in_place(a), out=a)
-        r = _rms(a)
-        if r < best[0]:
-            best = (r, float(shift), a.copy())
-    return best[1], best[2]
+        e = np.subtract(e, frame_offset_rad(e), out=e)
+        return np.degrees(_wrap_rad_in_place(e), out=e)
+
+    shifts = [float(s) for s in shifts_s]
+    if score_rows is None or rows.size <= score_rows:
+        scored = {i: _rms(aligned_error_deg(s)) for i, s in enumerate(shifts)}
+    else:
+        every = np.arange(0, rows.size, -(-rows.size // score_rows))
+        start = _first_minimum({i: _rms(aligned_error_deg(s, every)) for i, s in enumerate(shifts)})
+        start = 0 if start is None else start
+        scored = {start: _rms(aligned_error_deg(shifts[start]))}
+        for step in (-1, 1):  # downhill on all rows, each way
+            i = start
+            while 0 <= i + step < len(shifts):
+                scored[i + step] = _rms(aligned_error_deg(shifts[i + step]))
+                if not scored[i + step] < scored[i]:
+                    break
+                i += step
+    best = _first_minimum(scored)
+    if best is None:
+        return float("nan"), np.full(n, np.nan)
+    out = np.full(n, np.nan)
+    out[rows] = aligned_error_deg(shifts[best])
+    return shifts[best], out
+
+
+def _first_minimum(scores: dict[int, float]) -> int | None:
+    """The lowest key of the smallest finite score (None if none is finite): what a scan in key
+    order keeping only a strictly better score picks."""
+    best, best_score = None, np.inf
+    for i in sorted(scores):
+        if scores[i] < best_score:
+            best, best_score = i, scores[i]
+    return best
 
 
 def _wrap_rad_in_place(a: np.ndarray) -> np.ndarray:
@@ -429,8 +504,6 @@ def glitch_rows(truth: GroundTruth, settle_rows: int = 10) -> np.ndarray:
 
 def segment_labels(truth: GroundTruth, t_s: np.ndarray, smooth_rows: int = 21) -> np.ndarray:
     """Per row: 0 still, 1 straight, 2 turn (from ground-truth speed and yaw rate); -1 unknown."""
-    from scipy.ndimage import uniform_filter1d
-
     ok = truth.valid_position() & truth.valid_quaternion()
     labels = np.full(t_s.size, -1)
     if ok.sum() < smooth_rows:
@@ -442,8 +515,8 @@ def segment_labels(truth: GroundTruth, t_s: np.ndarray, smooth_rows: int = 21) -
     if idx.size < smooth_rows:
         return labels
     tt = t_s[idx]
-    pos = uniform_filter1d(truth.position_m[idx, :2], smooth_rows, axis=0)
-    yaw = uniform_filter1d(np.unwrap(truth.yaw_rad()[idx]), smooth_rows)
+    pos = running_mean(truth.position_m[idx, :2], smooth_rows)
+    yaw = running_mean(np.unwrap(truth.yaw_rad()[idx]), smooth_rows)
     speed = np.hypot(*np.gradient(pos, tt, axis=0).T)
     rate = np.abs(np.gradient(yaw, tt))
     lab = np.where(rate > TURN_RATE_RADPS, 2, np.where(speed < STILL_SPEED_MPS, 0, 1))
