@@ -1,4 +1,4 @@
-"""End-to-end cost: what a command imports, and the pieces that replace heavy imports stay exact."""
+"""End to end cost: what a command imports, and the cheaper ways of the slow steps give the same results."""
 
 from __future__ import annotations
 
@@ -8,6 +8,10 @@ import numpy as np
 import pytest
 
 from arenaloc.estimator.common import bounded_scalar_minimum
+from arenaloc.estimator.state import YAW
+from arenaloc.evaluation.metrics import YAW_TIME_SHIFTS_S, frame_offset_rad, wrap_rad
+
+from .conftest import log_path, needs_data
 
 
 def test_bounded_scalar_minimum_is_scipys_bounded_search_to_the_bit():
@@ -38,3 +42,94 @@ def test_bounded_scalar_minimum_refuses_bad_bounds():
         bounded_scalar_minimum(math.sin, 1.0, 0.0)
     with pytest.raises(ValueError):
         bounded_scalar_minimum(math.sin, 0.0, math.inf)
+
+
+@needs_data
+@pytest.mark.parametrize("name", ["task2_1", "task1_2"])
+def test_coarse_to_fine_time_shift_search_finds_the_exhaustive_searchs_shift(name):
+    """Forced onto the coarse-to-fine path (ranked on 500 rows), the search returns the shift
+    and the per-row errors of the exhaustive search, bit for bit."""
+    from arenaloc.config import default_config
+    from arenaloc.estimator.batch import localize
+    from arenaloc.evaluation.metrics import yaw_glitch_rows, yaw_time_offset_s
+    from arenaloc.io import load_log
+
+    log = load_log(log_path(name))
+    est = localize(log, default_config(), "gt", covariance="none")
+    exclude = yaw_glitch_rows(log.ground_truth)
+    shift, err = yaw_time_offset_s(est.X, log.ground_truth, exclude=exclude, score_rows=None)
+    coarse_shift, coarse_err = yaw_time_offset_s(est.X, log.ground_truth, exclude=exclude, score_rows=500)
+    assert coarse_shift == shift and math.isfinite(shift)
+    np.testing.assert_array_equal(coarse_err, err)
+    # And both are the scan of every shift on every row, written out.
+    t, yaw = log.ground_truth.t_s, log.ground_truth.yaw_rad()
+    ok = np.isfinite(yaw)
+    rms = []
+    for s in YAW_TIME_SHIFTS_S:
+        e = wrap_rad(est.X[:, YAW] - np.interp(t + s, t[ok], np.unwrap(yaw[ok])))
+        e[~ok | exclude] = np.nan
+        a = np.degrees(wrap_rad(e - frame_offset_rad(e)))
+        rms.append(np.sqrt(np.mean(a[np.isfinite(a)] ** 2)))
+    assert shift == float(YAW_TIME_SHIFTS_S[int(np.argmin(rms))])
+
+
+def test_running_median_and_mean_are_scipy_ndimages_to_the_bit():
+    """The windows the metrics smooth with, without scipy.ndimage: the same numbers."""
+    from scipy.ndimage import median_filter, uniform_filter1d
+
+    from arenaloc.evaluation.metrics import running_mean, running_median
+
+    rng = np.random.default_rng(2)
+    for _ in range(100):
+        n = int(rng.integers(25, 2000))
+        a = np.cumsum(rng.normal(size=(n, 2)), axis=0) * rng.uniform(0.01, 100)
+        for size in (1, 2, 3, 4, 5, 9):
+            np.testing.assert_array_equal(running_median(a[:, 0], size), median_filter(a[:, 0], size=size, mode="nearest"))
+        for size in (21, 4, 1):
+            np.testing.assert_array_equal(running_mean(a, size), uniform_filter1d(a, size, axis=0))
+            np.testing.assert_array_equal(running_mean(a[:, 1], size), uniform_filter1d(a[:, 1], size))
+
+
+def _modules_after(code: str) -> set[str]:
+    """The modules a fresh interpreter has imported after running ``code``."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    out = subprocess.run([sys.executable, "-c", code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))"],
+                         capture_output=True, text=True, check=True, env={**os.environ, "PYTHONPATH": src})
+    return set(out.stdout.splitlines()[-1].split())
+
+
+#: Imported by no part of ``run`` on a MAT log (pandas only for CSV logs; scipy.optimize only for
+#: blind and global starts and relocalization; scipy.ndimage never).
+NOT_FOR_A_MAT_RUN = ("pandas", "scipy.optimize", "scipy.ndimage", "matplotlib", "optuna", "rosbags", "mcap")
+
+
+def test_the_command_line_imports_nothing_heavy_until_a_command_runs():
+    loaded = _modules_after("import arenaloc.cli")
+    assert not {m for m in loaded if m.split(".")[0] in ("numpy", "numba", "scipy", "pandas", "pydantic", "matio")}
+
+
+@needs_data
+def test_run_on_a_mat_log_imports_only_what_it_uses(tmp_path):
+    code = (f"import sys\nfrom arenaloc.cli import cli\n"
+            f"cli.main(['run', {str(log_path('task2_1'))!r}, '-o', {str(tmp_path)!r}], standalone_mode=False)")
+    loaded = _modules_after(code)
+    assert (tmp_path / "task2_1_estimated.csv").is_file()
+    assert "matio" in loaded and "numba" in loaded
+    assert not {m for m in loaded if any(m == n or m.startswith(n + ".") for n in NOT_FOR_A_MAT_RUN)}
+
+
+def test_mat_io_reads_tables_through_real_pandas_after_the_deferred_import(tmp_path):
+    """The stand-ins arenaloc uses while importing mat-io leave no trace: pandas is the real
+    module, and a MATLAB table still round-trips through mat-io's pandas converters."""
+    code = (f"from arenaloc.io.simulink import _import_matio\nimport sys\nmatio = _import_matio()\n"
+            f"assert 'pandas' not in sys.modules\n"
+            f"import pandas as pd\nassert type(pd).__name__ == 'module' and hasattr(pd, 'DataFrame')\n"
+            f"df = pd.DataFrame({{'a': [1.0, 2.0], 'b': ['x', 'y']}})\n"
+            f"matio.save_to_mat({str(tmp_path / 't.mat')!r}, {{'T': df}})\n"
+            f"assert matio.load_from_mat({str(tmp_path / 't.mat')!r})['T'].equals(df)")
+    assert "pandas" in _modules_after(code)
