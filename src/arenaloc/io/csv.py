@@ -101,7 +101,7 @@ def _parse(path: Path) -> _Table:
     if raw.startswith(b"\xef\xbb\xbf"):
         raw = b"   " + raw[3:]  # the UTF-8 byte-order mark, as spaces: offsets stay put
     try:
-        raw.decode("utf-8")
+        raw.isascii() or raw.decode("utf-8")  # ASCII (every number) is UTF-8: checked 20x faster
     except UnicodeDecodeError:
         raise InputError(path, "not a text CSV file") from None
     starts, ends, is_data = _line_layout(raw)
@@ -145,8 +145,9 @@ def _parse(path: Path) -> _Table:
         raise InputError(path, f"not a readable CSV file: {_short(first, 160)}") from None
     if len(frame) != rows.size:
         raise InputError(path, f"{len(frame)} rows parsed but {rows.size} data lines (unbalanced quotes?)")
-    data = np.empty((rows.size, len(header)))
-    given = np.empty(data.shape, dtype=bool)
+    # Column-major: filled, and read by the streams, a column at a time.
+    data = np.empty((rows.size, len(header)), order="F")
+    given = np.empty(data.shape, dtype=bool, order="F")
     for j in range(len(header)):
         col = frame[j]
         if col.dtype.kind in "fiu":
