@@ -90,17 +90,23 @@ def test_running_median_and_mean_are_scipy_ndimages_to_the_bit():
             np.testing.assert_array_equal(running_mean(a[:, 1], size), uniform_filter1d(a[:, 1], size))
 
 
-def _modules_after(code: str) -> set[str]:
-    """The modules a fresh interpreter has imported after running ``code``."""
+def _last_line(code: str, **env: str) -> str:
+    """The last line a fresh interpreter prints running ``code`` (this worktree's arenaloc; ``env`` set,
+    NUMPY_MADVISE_HUGEPAGE unset unless given)."""
     import os
     import subprocess
     import sys
     from pathlib import Path
 
-    src = str(Path(__file__).resolve().parents[1] / "src")
-    out = subprocess.run([sys.executable, "-c", code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))"],
-                         capture_output=True, text=True, check=True, env={**os.environ, "PYTHONPATH": src})
-    return set(out.stdout.splitlines()[-1].split())
+    base = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    base["PYTHONPATH"] = str(Path(__file__).resolve().parents[1] / "src")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env={**base, **env})
+    return out.stdout.splitlines()[-1]
+
+
+def _modules_after(code: str) -> set[str]:
+    """The modules a fresh interpreter has imported after running ``code``."""
+    return set(_last_line(code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))").split())
 
 
 #: Imported by no part of ``run`` on a MAT log (pandas only for CSV logs; scipy.optimize only for
@@ -133,3 +139,11 @@ def test_mat_io_reads_tables_through_real_pandas_after_the_deferred_import(tmp_p
             f"matio.save_to_mat({str(tmp_path / 't.mat')!r}, {{'T': df}})\n"
             f"assert matio.load_from_mat({str(tmp_path / 't.mat')!r})['T'].equals(df)")
     assert "pandas" in _modules_after(code)
+
+
+def test_the_command_line_turns_numpys_huge_page_requests_off_unless_the_user_set_them():
+    code = ("import sys\nfrom arenaloc.cli import main\nsys.argv = ['arenaloc', 'run', '--help']\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "import numpy\nprint('was', numpy._core.multiarray._set_madvise_hugepage(True))")
+    assert _last_line(code) == "was False"
+    assert _last_line(code, NUMPY_MADVISE_HUGEPAGE="1") == "was True"
