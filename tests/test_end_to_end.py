@@ -147,3 +147,52 @@ def test_the_command_line_turns_numpys_huge_page_requests_off_unless_the_user_se
             "import numpy\nprint('was', numpy._core.multiarray._set_madvise_hugepage(True))")
     assert _last_line(code) == "was False"
     assert _last_line(code, NUMPY_MADVISE_HUGEPAGE="1") == "was True"
+
+
+def _percent(rows: np.ndarray, fmt: str, delimiter: str) -> str:
+    line = delimiter.join([fmt] * rows.shape[1]) + "\n"
+    return (line * rows.shape[0]) % tuple(rows.ravel().tolist())
+
+
+#: Values where the rounding is hard: ties in binary and decimal, powers of ten and their
+#: neighbours, the ends of the exact range, signed zeros, non-finite values.
+_HARD_VALUES = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 1.0, 0.5, 1e-5, 9.9999999999e-5, 1e-4, 99999999.95,
+                         999999999.5, 1e9, 1e8, 123456789.5, 1e-300, 5e-324, 1e300, 1.7976931348623157e308, 0.1, 0.3,
+                         2.5, 0.95, 1.0000000005, 9007199.254740992, 9007199.3, 1e15, 1e16, 1e22, 1e23, 1e-22, 1e-23,
+                         5e-10, 1.5e-9, 2.5e-9, 1234.5678912345, 1e-4 * (1 - 1e-16), 999999.9995, 0.00099999999995])
+
+
+@pytest.mark.parametrize("fmt", ["%.9g", "%.9f", "%.6f", "%.2g", "%.15g", "%.0f", "%.12f"])
+def test_compiled_row_formatting_writes_the_bytes_of_percent_formatting(fmt):
+    from arenaloc.io.textrows import format_rows
+
+    rng = np.random.default_rng(3)
+    columns = [np.concatenate([_HARD_VALUES, -_HARD_VALUES, _HARD_VALUES[::-1]])]
+    for scale in (1e-12, 1e-6, 1e-3, 1, 1e3, 1e7, 1e9, 1e20):
+        columns.append(rng.normal(size=3000) * scale)
+        columns.append(np.round(rng.normal(size=3000) * scale * 1e4) / 1e4)  # short decimals
+        columns.append(rng.integers(-10**9, 10**9, 3000) / 2.0 ** rng.integers(0, 40, 3000) * scale)  # binary ties
+    columns.append(rng.integers(0, 10**12, 6000) / 1e9 + 0.5e-9)  # near decimal ties
+    columns.append(np.arange(0, 30, 0.005))  # a timebase
+    for c in columns:
+        rows = c[: c.size // 3 * 3].reshape(-1, 3)
+        for delimiter in (",", " "):
+            assert format_rows(rows, fmt, delimiter) == _percent(rows, fmt, delimiter)
+
+
+def test_save_rows_writes_np_savetxt_bytes_for_long_tables_too(tmp_path):
+    import io
+
+    from arenaloc.io.estimates import _COMPILED_FORMAT_NUMBERS, save_rows
+    from arenaloc.io.textrows import format_rows
+
+    assert format_rows(np.zeros((2, 2)), "%.9e", ",") is None and format_rows(np.zeros((2, 2)), "%.1g", ",") is None
+    rng = np.random.default_rng(4)
+    rows = rng.normal(size=(_COMPILED_FORMAT_NUMBERS // 5 + 7, 5)) * 10.0 ** rng.integers(-6, 6, (1, 5))
+    rows[::97, 2] = np.nan
+    rows[:, 3] = 0.0
+    for fmt, delimiter in (("%.9g", ","), ("%.9f", " "), ("%.4e", ",")):
+        ours, ref = io.StringIO(), io.StringIO()
+        save_rows(ours, rows, fmt, delimiter, header="a,b")
+        np.savetxt(ref, rows, fmt=fmt, delimiter=delimiter, header="a,b", comments="")
+        assert ours.getvalue() == ref.getvalue()

@@ -208,15 +208,33 @@ def _real(path: Path, m: dict, key: str) -> np.ndarray:
 _ROWS_PER_BLOCK = 32768
 
 
+#: Tables of at least this many numbers are formatted compiled (:mod:`arenaloc.io.textrows`);
+#: below it Python's ``%`` is as quick as loading the compiled formatter from numba's cache.
+_COMPILED_FORMAT_NUMBERS = 200_000
+
+
 def save_rows(fh: TextIO, rows: np.ndarray, fmt: str, delimiter: str, header: str | None = None) -> None:
     """Write ``rows`` as text to ``fh`` exactly as ``np.savetxt(fh, rows, fmt, delimiter, header=header,
     comments="")`` would, a few times faster.
 
-    A column that is all ``+0.0`` (TUM's z, qx, qy) is formatted once, not once per row.
+    A long table is formatted compiled (:func:`arenaloc.io.textrows.format_rows`, the same bytes);
+    otherwise a block of rows at a time by one ``%``, a column that is all ``+0.0`` (TUM's z, qx,
+    qy) formatted once, not once per row.
     """
     if header is not None:
         fh.write(header + "\n")
     rows = np.atleast_2d(np.asarray(rows, dtype=float))
+    if rows.size >= _COMPILED_FORMAT_NUMBERS:
+        from .textrows import format_rows
+
+        for i in range(0, len(rows), _ROWS_PER_BLOCK):
+            text = format_rows(rows[i:i + _ROWS_PER_BLOCK], fmt, delimiter)
+            if text is None:
+                break
+            fh.write(text)
+        else:
+            return
+        rows = rows[i:]
     constant = np.all(rows == 0.0, axis=0) & ~np.any(np.signbit(rows), axis=0)
     line = delimiter.join((fmt % 0.0).replace("%", "%%") if c else fmt for c in constant) + "\n"
     varying = rows[:, ~constant]
