@@ -68,12 +68,22 @@ def _doubtful(scaled: float) -> bool:
     return abs(scaled - math.floor(scaled) - 0.5) <= ulp
 
 
+#: "00" .. "99" as ASCII pairs: two digits per division.
+_PAIRS = np.array([list(f"{i:02d}".encode()) for i in range(100)], dtype=np.uint8).reshape(-1)
+
+
 @njit(cache=True)
 def _put_digits(out: np.ndarray, at: int, n: int, count: int) -> int:
     """The ``count`` lowest decimal digits of ``n`` at ``out[at:]``; returns the next position."""
-    for i in range(count - 1, -1, -1):
-        out[at + i] = 48 + n % 10
-        n //= 10
+    i = at + count
+    while i - at >= 2:
+        q = n // 100
+        r = 2 * (n - 100 * q)
+        out[i - 2], out[i - 1] = _PAIRS[r], _PAIRS[r + 1]
+        n = q
+        i -= 2
+    if i > at:
+        out[at] = 48 + n % 10
     return at + count
 
 
