@@ -177,7 +177,7 @@ def test_compiled_row_formatting_writes_the_bytes_of_percent_formatting(fmt):
     for c in columns:
         rows = c[: c.size // 3 * 3].reshape(-1, 3)
         for delimiter in (",", " "):
-            assert format_rows(rows, fmt, delimiter) == _percent(rows, fmt, delimiter)
+            assert format_rows(rows, fmt, delimiter) == _percent(rows, fmt, delimiter).encode()
 
 
 def test_save_rows_writes_np_savetxt_bytes_for_long_tables_too(tmp_path):
@@ -196,3 +196,8 @@ def test_save_rows_writes_np_savetxt_bytes_for_long_tables_too(tmp_path):
         save_rows(ours, rows, fmt, delimiter, header="a,b")
         np.savetxt(ref, rows, fmt=fmt, delimiter=delimiter, header="a,b", comments="")
         assert ours.getvalue() == ref.getvalue()
+        with open(tmp_path / "rows.txt", "w") as fh:  # a file: its bytes go straight to the buffer
+            fh.write("x\n")
+            save_rows(fh, rows, fmt, delimiter, header="a,b")
+            fh.write("y\n")
+        assert (tmp_path / "rows.txt").read_text() == "x\n" + ref.getvalue() + "y\n"

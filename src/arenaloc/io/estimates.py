@@ -227,11 +227,17 @@ def save_rows(fh: TextIO, rows: np.ndarray, fmt: str, delimiter: str, header: st
     if rows.size >= _COMPILED_FORMAT_NUMBERS:
         from .textrows import format_rows
 
+        # ASCII bytes, straight to a file's buffer (no text encoding step) where it has one.
+        binary = getattr(fh, "buffer", None)
         for i in range(0, len(rows), _ROWS_PER_BLOCK):
             text = format_rows(rows[i:i + _ROWS_PER_BLOCK], fmt, delimiter)
             if text is None:
                 break
-            fh.write(text)
+            if binary is not None:
+                fh.flush()
+                binary.write(text)
+            else:
+                fh.write(text.decode("ascii"))
         else:
             return
         rows = rows[i:]

@@ -46,17 +46,17 @@ def format_rows(rows: np.ndarray, fmt: str, delimiter: str) -> str | None:
     row_end = np.empty(n, dtype=np.int64)
     slow = np.zeros(n, dtype=np.bool_)
     used = _format_table(rows, precision, general, ord(delimiter), out, row_end, slow)
-    text = out[:used].tobytes().decode("ascii")
+    text = out[:used].tobytes()
     if not slow.any():
         return text
     # Rows with a number the compiled rounding cannot vouch for: Python's own formatting.
     line = delimiter.join([fmt] * k) + "\n"
     pieces, at = [], 0
     for i in np.flatnonzero(slow):
-        pieces += [text[at:row_end[i]], line % tuple(rows[i].tolist())]
+        pieces += [text[at:row_end[i]], (line % tuple(rows[i].tolist())).encode("ascii")]
         at = int(row_end[i])
     pieces.append(text[at:])
-    return "".join(pieces)
+    return b"".join(pieces)
 
 
 @njit(cache=True)
