@@ -21,8 +21,8 @@ Which of the two headings is wrong, the filter's or the motion capture's, the To
 referee (``tof_fix``): with the truth's position held, the heading correction ``d`` that the ToF
 ranges read within ``--tof-window`` seconds around the peak ask of the truth's heading (put into
 the sensors' frame by the run's own offset and frame state), a least-squares fit of
-``z - r(truth pose) = H_yaw d`` (:func:`arenaloc.estimator.models.tof_range`, lever arms and
-incidence as the filter models them), ``+-`` its standard error from the fit's own residuals.
+``z - r(truth pose) = H_yaw d`` (:func:`arenaloc.evaluation.referee.tof_heading_fix`), ``+-`` its
+standard error from the fit's own residuals.
 ``d`` near 0 says the ranges side with the truth; ``d`` near ``peak`` with the filter (its heading
 is truth + peak). One process; prints a table.
 """
@@ -34,52 +34,15 @@ from pathlib import Path
 
 import numpy as np
 
-from arenaloc.arena import Arena
 from arenaloc.calibration.gyro import integrated_rate
 from arenaloc.config import load_config
 from arenaloc.estimator.batch import localize
-from arenaloc.estimator.models import tof_range
-from arenaloc.estimator.state import FRAME_YAW, N_FILTER, TOF, X, Y, YAW
+from arenaloc.estimator.state import YAW
 from arenaloc.evaluation.metrics import aligned_yaw_error_deg, wrap_deg, yaw_deviation_episodes, yaw_glitch_rows
+from arenaloc.evaluation.referee import tof_heading_fix
 from arenaloc.pipeline import default_data_dir, load_checked
 
 TASK_LOGS = ("task1_1", "task1_2", "task2_1", "task2_2", "task2_3")
-
-
-def tof_heading_fix(log, config, est, offset_deg: float, peak_s: float, window_s: float) -> tuple[float, float, int]:  # noqa: ANN001
-    """The heading correction [deg] the ToF ranges within ``window_s`` around the row time ``peak_s``
-    ask of the truth's heading (truth position held), its standard error and the readings used.
-
-    Every ToF reading the filter formed a prediction for (``h`` finite) counts; the truth's pose
-    is read at the reading's own time, its heading put into the sensors' frame by the run's
-    offset and the filter's frame state, as the aligned error is defined.
-    """
-    d = est.diagnostics
-    truth = log.ground_truth
-    t_row = log.physical_time(np.asarray(truth.t_s, dtype=float))
-    t_peak = float(log.physical_time(np.array([peak_s]))[0])
-    yaw = truth.yaw_rad()
-    ok = np.isfinite(yaw) & np.all(np.isfinite(truth.position_m[:, :2]), axis=1)
-    pick = ((d["kind"] == TOF) & np.isfinite(d["h"]) & (np.abs(d["t_s"] - t_peak) <= 0.5 * window_s))
-    walls = np.ascontiguousarray(Arena.from_config(config.arena).walls, dtype=float)
-    e, hy = [], []
-    for j in np.flatnonzero(pick):
-        t, sp = d["t_s"][j], config.tof.sensors[int(d["sensor"][j])]
-        x = np.zeros(N_FILTER)
-        x[X] = np.interp(t, t_row[ok], truth.position_m[ok, 0])
-        x[Y] = np.interp(t, t_row[ok], truth.position_m[ok, 1])
-        x[YAW] = np.interp(t, t_row[ok], np.unwrap(yaw[ok])) + np.radians(offset_deg)
-        x[FRAME_YAW] = np.interp(t, t_row, est.frame_yaw_rad)
-        r, _, H = tof_range(x, walls, np.radians(sp.angle_deg), sp.lever_x_m, sp.lever_y_m, sp.latency_s)
-        if np.isfinite(r):
-            e.append(d["z"][j] - r)
-            hy.append(H[2])
-    e, hy = np.array(e), np.array(hy)
-    if e.size < 3 or not np.sum(hy**2) > 0:
-        return float("nan"), float("nan"), int(e.size)
-    fix = np.sum(hy * e) / np.sum(hy**2)
-    spread = np.sqrt(np.sum((e - hy * fix) ** 2) / (e.size - 1))
-    return float(np.degrees(fix)), float(np.degrees(spread / np.sqrt(np.sum(hy**2)))), int(e.size)
 
 
 def main() -> None:
@@ -120,9 +83,9 @@ def main() -> None:
             gyro_err = float(wrap_deg(np.array([gyro_only - yaw_true[k] - offset]))[0])
             lo, hi = max(k - 5, 0), min(k + 5, t.size - 1)
             rate = float(wrap_deg(np.array([yaw_true[hi] - yaw_true[lo]]))[0] / (t[hi] - t[lo]))
-            fix, fix_std, n_tof = tof_heading_fix(log, config, est, offset, e.peak_s, args.tof_window)
+            fix = tof_heading_fix(log, config, est, offset, e.peak_s, args.tof_window)
             print(f"{log.name:8s} {e.start_s:7.2f} {e.end_s:7.2f} {e.peak_s:7.2f} {e.peak_deg:+6.2f} {gyro_err:+6.2f} "
-                  f"{e.peak_deg - gyro_err:+7.2f} {rate:+8.1f} {fix:+6.2f} +-{fix_std:4.2f} {n_tof:3d}")
+                  f"{e.peak_deg - gyro_err:+7.2f} {rate:+8.1f} {fix.fix_deg:+6.2f} +-{fix.std_deg:4.2f} {fix.readings:3d}")
 
 
 if __name__ == "__main__":
