@@ -11,7 +11,7 @@ from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.models import process_model
 from arenaloc.estimator.smoother import (_record_compiled, _transition_terms, _transition_times,
                                         _transition_transposed_times, nodes_of, record_chunk, rts_backward, rts_chunk,
-                                        rts_rows, smooth, transition_into)
+                                        rts_rows, smooth, transition_into, with_predictions)
 from arenaloc.estimator.state import N_FILTER
 from arenaloc.evaluation.metrics import accuracy
 
@@ -190,11 +190,18 @@ def test_compiled_recorder_is_the_python_recorder(task2_1):
         return Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
 
     python = record_chunk(fresh(), events, nodes, rows_t, 0, len(nodes))
-    compiled = _record_compiled(fresh(), events, nodes, rows_t, 0, len(nodes), None)
-    for name in ("xf", "Pf", "xp", "Pp", "dt", "x_row", "P_row", "dt_row"):
+    est = fresh()
+    compact = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
+    assert compact.Pp.size == 0 and compact.P_row.size == 0  # the backward pass computes them again
+    compiled = with_predictions(compact, est._model)
+    linked = python.linked[:-1]
+    assert linked[1:].all()  # no chain break on this log: every prediction is compared
+    for name in ("xf", "Pf", "tf", "t_node", "xp", "Pp", "dt", "t_row", "x_row", "P_row", "dt_row"):
         a, b = getattr(python, name), getattr(compiled, name)
-        if name in ("xf", "Pf", "xp", "Pp", "dt"):  # the spare slot for the next chunk's node is smooth's
+        if name in ("xf", "Pf", "tf", "t_node", "dt"):  # the spare slot for the next chunk's node is smooth's
             a, b = a[:-1], b[:-1]
+        elif name in ("xp", "Pp"):  # the predictions the backward pass uses: those to linked nodes
+            a, b = a[:-1][linked], b[:-1][linked]
         assert a.shape == b.shape and a.size > 0
         assert np.max(np.abs(a - b)) < 1e-9, name
     for name in ("linked", "rows", "row_node", "on_node"):
@@ -212,7 +219,8 @@ def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
     rows_t = filtered.clock_s
     nodes = nodes_of(events, rows_t)
     est = Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
-    rec = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
+    compact = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
+    rec = with_predictions(compact, est._model)
     on = rec.on_node
     node = rec.row_node[~on]
     p = cfg.process
@@ -234,18 +242,22 @@ def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
     X_ref[rec.rows[on]], P_ref[rec.rows[on]] = xs[rec.row_node[on]], Ps[rec.row_node[on]]
     X_ref[rec.rows[~on]], P_ref[rec.rows[~on]] = xo, Po
 
-    X, frame = np.full((n_rows, 8), np.nan), np.full(n_rows, np.nan)
-    P_flat = np.full((n_rows, 64), np.nan) if mode == 2 else (np.full((n_rows, 8), np.nan) if mode == 1 else np.empty((0, 1)))
-    xs0, Ps0 = np.empty(N), np.empty((N, N))
-    rts_chunk(rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked, rec.xf[-2], rec.Pf[-2], rec.rows, rec.row_node, on,
-              rec.x_row, rec.P_row, rec.dt_row, X, frame, P_flat, mode, *taus, xs0, Ps0)
-    assert np.max(np.abs(X - X_ref[:, :8])) < 1e-9 and np.max(np.abs(frame - X_ref[:, 8])) < 1e-9
-    assert np.max(np.abs(xs0 - xs[0])) < 1e-12
-    if mode == 2:
-        assert np.max(np.abs(P_flat.reshape(-1, 8, 8) - P_ref[:, :8, :8])) < 1e-9
-        assert np.max(np.abs(Ps0 - Ps[0])) < 1e-12
-    elif mode == 1:
-        assert np.max(np.abs(P_flat - np.einsum("nii->ni", P_ref[:, :8, :8]))) < 1e-9
+    # Both ways of getting the predictions: computed again in the pass (the compiled recorder's chunks)
+    # and recorded (the reference recorder's).
+    for r in (compact, rec):
+        X, frame = np.full((n_rows, 8), np.nan), np.full(n_rows, np.nan)
+        P_flat = (np.full((n_rows, 64), np.nan) if mode == 2 else (np.full((n_rows, 8), np.nan) if mode == 1
+                                                                   else np.empty((0, 1))))
+        xs0, Ps0 = np.empty(N), np.empty((N, N))
+        rts_chunk(r.xf, r.Pf, r.tf, r.t_node, r.xp, r.Pp, r.dt, r.linked, r.xf[-2], r.Pf[-2], r.rows, r.row_node, on,
+                  r.t_row, r.x_row, r.P_row, r.dt_row, X, frame, P_flat, mode, *taus, est._model, xs0, Ps0)
+        assert np.max(np.abs(X - X_ref[:, :8])) < 1e-9 and np.max(np.abs(frame - X_ref[:, 8])) < 1e-9
+        assert np.max(np.abs(xs0 - xs[0])) < 1e-12
+        if mode == 2:
+            assert np.max(np.abs(P_flat.reshape(-1, 8, 8) - P_ref[:, :8, :8])) < 1e-9
+            assert np.max(np.abs(Ps0 - Ps[0])) < 1e-12
+        elif mode == 1:
+            assert np.max(np.abs(P_flat - np.einsum("nii->ni", P_ref[:, :8, :8]))) < 1e-9
 
 
 def test_compiled_transition_is_the_process_model():
@@ -339,3 +351,70 @@ def test_rejects_a_chunk_too_small(short_sim):
     log, cfg = short_sim
     with pytest.raises(ValueError, match="chunk_nodes"):
         smooth(log, cfg, np.zeros(3), chunk_nodes=1)
+
+
+def _numpy_rts(rec, taus):
+    """The RTS recursion written plainly in NumPy over a recorded chunk with its predictions (one chain):
+    ``C = P_f F^T P_pred^-1``, ``x_s = x_f + C (x_s' - x_pred')``, ``P_s = P_f + C (P_s' - P_pred') C^T``, the
+    angles' differences wrapped; rows between nodes from their own prediction with ``F`` on to the next node.
+    Returns the smoothed (mean, covariance) of every row of the chunk, in row order."""
+    def wrap(d):
+        d = d.copy()
+        d[[6, 8]] = np.angle(np.exp(1j * d[[6, 8]]))
+        return d
+
+    def gain(P_from, dt, Pp):
+        F = np.empty((N, N))
+        transition_into(F, dt, *taus)
+        return np.linalg.solve(Pp, F @ P_from).T  # P_from F^T Pp^-1 (P_from and Pp symmetric)
+
+    n = rec.xf.shape[0] - 1  # the spare slot is the next chunk's
+    xs, Ps = rec.xf[:n].copy(), rec.Pf[:n].copy()
+    for i in range(n - 2, -1, -1):
+        assert rec.linked[i + 1]
+        C = gain(rec.Pf[i], rec.dt[i + 1], rec.Pp[i + 1])
+        xs[i] = rec.xf[i] + C @ wrap(xs[i + 1] - rec.xp[i + 1])
+        Ps[i] = rec.Pf[i] + C @ (Ps[i + 1] - rec.Pp[i + 1]) @ C.T
+    x_out, P_out, off = [], [], 0
+    for node, on in zip(rec.row_node, rec.on_node):
+        if on:
+            x_out.append(xs[node])
+            P_out.append(Ps[node])
+            continue
+        x, P = rec.x_row[off], rec.P_row[off]
+        if node + 1 < n:
+            C = gain(P, rec.dt_row[off], rec.Pp[node + 1])
+            x, P = x + C @ wrap(xs[node + 1] - rec.xp[node + 1]), P + C @ (Ps[node + 1] - rec.Pp[node + 1]) @ C.T
+        x_out.append(x)
+        P_out.append(P)
+        off += 1
+    return np.array(x_out), np.array(P_out)
+
+
+def test_smoothing_is_the_plain_numpy_rts_of_the_reference_filter(short_sim):
+    """The whole compiled ``smooth`` (the filter recorded without its predictions, which the backward pass
+    computes again; closed-form transitions; the information vector solved with the gain; the rows' 8
+    columns only) equals a plainly written NumPy RTS over the dense reference filter's recorded
+    predictions, to 1e-9, on every row."""
+    from arenaloc.estimator.batch import start_covariance
+    from arenaloc.estimator.reference import ReferenceEstimator
+
+    log, cfg = short_sim
+    pose, blind, offset = best_start(log, cfg, "gt")
+    smoothed, _ = smooth(log, cfg, np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    events = events_from_log(log, cfg)
+    rows_t = smoothed.clock_s
+    nodes = nodes_of(events, rows_t)
+    est = ReferenceEstimator(cfg, float(rows_t[0]), np.array(pose), start_covariance(log, cfg, np.array(pose), blind),
+                             frame_yaw_offset_rad=offset)
+    rec = record_chunk(est, events, nodes, rows_t, 0, len(nodes))
+    assert (~rec.on_node).sum() > 100 and rec.on_node.sum() > 100  # rows on and between nodes
+    assert np.all(np.einsum("nii->ni", rec.Pp[1:-1]) > 0)  # every state uncertain: no gain restricted
+    p = cfg.process
+    x_ref, P_ref = _numpy_rts(rec, (p.velocity_damping_tau_s, p.accel_damping_tau_s))
+    assert x_ref.shape[0] == rows_t.size
+    d = smoothed.X - x_ref[:, :8]
+    d[:, 6] = np.angle(np.exp(1j * d[:, 6]))
+    assert np.max(np.abs(d)) < 1e-9
+    assert np.max(np.abs(smoothed.frame_yaw_rad - x_ref[:, 8])) < 1e-9
+    assert np.max(np.abs(smoothed.P - P_ref[:, :8, :8])) < 1e-9
