@@ -423,7 +423,7 @@ def _add_motion_noise(P, dt, p):
     P[YAW_RATE, YAW_RATE] += y11
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def predict(x, P, p, dt):
     """Propagate state and covariance over ``dt`` seconds, at most :data:`MAX_PREDICT_S` (in place).
 
@@ -461,7 +461,7 @@ def advance(state, model, t):
         f.t_s = t
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def write_row(f, p, t, X_out, P_out, frame_out, i, mode):
     """Row ``i`` of a batch output: the estimate predicted to ``t``, only what is kept.
 
@@ -579,7 +579,7 @@ def gain_update(x, P, u, kg, bh, index, h, innovation, R):
             P[j, i] = v
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def scalar_update(f, index, h, innovation, R):
     """One scalar update of filter ``f`` with ``H`` given by ``index``/``h``; returns whether applied."""
     hu = innovation_variance(f.P, index, h, f.u)
@@ -608,7 +608,7 @@ def _pick(a, b, c, axis):
     return a if axis == 0 else (b if axis == 1 else c)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def zero_motion_update(f, p, at_rest, t, diag, n):
     """Standing still: zero velocity and acceleration, zero yaw rate too if the gyro is ``at_rest``
     (see :data:`ZUPT_RATE_SIGMAS`); one ``still`` row."""
@@ -621,7 +621,7 @@ def zero_motion_update(f, p, at_rest, t, diag, n):
     return _record(diag, n, t, STILL, 0, 0.0, math.nan, math.nan, ACCEPTED)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def update_gyro(f, p, t, a, b, c, diag, n):
     """One gyro reading (raw board axes ``a, b, c``), the filter already predicted to ``t``."""
     nan = math.nan
@@ -664,7 +664,7 @@ def update_gyro(f, p, t, a, b, c, diag, n):
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def update_accel(f, p, t, a, b, c, diag, n):
     """One accelerometer reading (raw board axes), the filter already predicted to ``t``: the
     stillness detector and bias adaptation, then a Huber-weighted update per axis."""
@@ -710,7 +710,7 @@ def update_accel(f, p, t, a, b, c, diag, n):
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def update_mag(f, p, t, a, b, c, diag, n):
     """One magnetometer reading (raw board axes [T]) as a heading, the filter already predicted to ``t``."""
     nan = math.nan
@@ -737,7 +737,7 @@ def update_mag(f, p, t, a, b, c, diag, n):
     return _record(diag, n, t, MAG, 0, z, h, S, ACCEPTED)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     """One reading of ToF sensor ``sensor``, the filter already predicted to ``t``: validity,
     the ray-cast model, incidence, gate and cap, re-acquisition, and the divergence detector."""
