@@ -59,16 +59,17 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
     """
     parts: list[tuple[np.ndarray, int, int, np.ndarray]] = []
     imu = (("gyro", GYRO), ("accel", ACCEL)) + ((("mag", MAG),) if config.mag.enabled else ())
+    row_clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else None
     for name, kind in imu:
         stream = log.stream(name)
         if stream is not None:
             t, v = stream.readings()
-            parts.append((t, kind, 0, v))
+            parts.append((_reading_clock(log, stream, t, row_clock), kind, 0, v))
     for index, spec in enumerate(config.tof.sensors if config.tof.enabled else ()):
         stream = log.stream(spec.stream)
         if stream is not None:
             t, v = stream.readings()
-            parts.append((t, TOF, index, v))
+            parts.append((_reading_clock(log, stream, t, row_clock), TOF, index, v))
     # Parts in their order at equal times: a stable sort on time alone then orders ties as
     # order_key does, and merges the already sorted streams in a fraction of a two-key lexsort.
     parts.sort(key=lambda part: order_key(part[1], part[2]))
@@ -76,16 +77,28 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
     sizes = [p[0].size for p in parts]
     kind = np.repeat(np.array([p[1] for p in parts], dtype=np.int64), sizes)
     sensor = np.repeat(np.array([p[2] for p in parts], dtype=np.int64), sizes)
-    values = np.full((t.size, 4), np.nan)
+    values = np.empty((t.size, 4))
     row = 0
     for p in parts:
-        values[row:row + p[0].size, : p[3].shape[1]] = p[3]
+        block = values[row:row + p[0].size]
+        block[:, : p[3].shape[1]] = p[3]
+        block[:, p[3].shape[1]:] = np.nan
         row += p[0].size
-    if config.timing.use_sample_clock:
-        t = log.physical_time(t)
     order = np.argsort(t, kind="stable")
     # take, not fancy indexing: a quarter of the time for the (M, 4) values.
     return Events(t.take(order), kind.take(order), sensor.take(order), values.take(order, axis=0))
+
+
+def _reading_clock(log: SensorLog, stream, t_s: np.ndarray, row_clock: np.ndarray | None) -> np.ndarray:  # noqa: ANN001
+    """The filter times of a stream's readings at row times ``t_s``: ``t_s`` itself without a sample
+    clock (``row_clock`` None), else their :meth:`SensorLog.physical_time`. A stream on the log's own
+    timebase (every Simulink log's) takes them from ``row_clock``, the rows' physical times: the
+    map is per element, and its lookups cost a third of the whole event list."""
+    if row_clock is None:
+        return t_s
+    if stream.t_s.shape == log.t_s.shape and np.array_equal(stream.t_s, log.t_s):
+        return row_clock.compress(stream.is_reading)
+    return log.physical_time(t_s)
 
 
 def apply_event(est: Estimator | ReferenceEstimator, events: Events, j: int) -> None:
@@ -221,7 +234,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     runtime = time.perf_counter() - start
     del events  # a 1 h log's events are 50 MB: gone before the diagnostics are copied out
     diagnostics = diagnostics_dict(diag)
-    X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
+    wrap_yaw(X)
     return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
                     float(frame[-1]) if frame.size else float(frame_yaw_offset_rad), frame,
                     clock_s=np.array(rows_t, dtype=float), tof_names=tuple(s.stream for s in config.tof.sensors),
@@ -243,9 +256,17 @@ def start_covariance(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
 
 def diagnostics_dict(diag: np.ndarray) -> dict[str, np.ndarray]:
     """Diagnostic rows ``(t, kind, sensor, z, h, S, reason)`` (M, 7) as the named arrays of :attr:`Estimate.diagnostics`."""
-    return {"t_s": diag[:, 0].copy(), "kind": diag[:, 1].astype(np.int64), "sensor": diag[:, 2].astype(np.int64),
-            "z": diag[:, 3].copy(), "h": diag[:, 4].copy(), "S": diag[:, 5].copy(),
-            "reason": diag[:, 6].astype(np.int64)}
+    columns = kernels.diagnostic_columns(np.ascontiguousarray(diag, dtype=np.float64).reshape(-1, 7))
+    return dict(zip(("t_s", "kind", "sensor", "z", "h", "S", "reason"), columns))
+
+
+def wrap_yaw(X: np.ndarray) -> None:
+    """Wrap the yaw column of estimate rows ``X`` to [-pi, pi) in place (no temporaries: a 1 h
+    log's column is 720,000 rows)."""
+    yaw = X[:, YAW]
+    np.add(yaw, np.pi, out=yaw)
+    np.mod(yaw, 2 * np.pi, out=yaw)
+    np.subtract(yaw, np.pi, out=yaw)
 
 
 def _check_covariance(covariance: str) -> None:
@@ -330,7 +351,7 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
             rows = diag[:count]
             keep_diagnostics.append(rows[np.isin(rows[:, 1], (TOF, HEALTH))].copy())
         j = j1
-        X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
+        wrap_yaw(X)
         yield log.t_s[i0:i1], X, (P if mode == 2 else (P[:, 0, :] if mode == 1 else None)), frame
 
 

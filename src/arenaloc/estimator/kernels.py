@@ -1074,6 +1074,19 @@ def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, state, model, X_out, P_out, fram
 
 
 @njit(cache=True)
+def diagnostic_columns(diag):
+    """Diagnostic rows (M, 7) as their columns, in one pass over the table: ``t_s``, then
+    ``kind`` and ``sensor`` as integers, ``z``, ``h``, ``S``, and ``reason`` as integers."""
+    m = diag.shape[0]
+    t, z, h, S = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    kind, sensor, reason = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
+    for r in range(m):
+        t[r], kind[r], sensor[r] = diag[r, 0], int(diag[r, 1]), int(diag[r, 2])
+        z[r], h[r], S[r], reason[r] = diag[r, 3], diag[r, 4], diag[r, 5], int(diag[r, 6])
+    return t, kind, sensor, z, h, S, reason
+
+
+@njit(cache=True)
 def tof_model(x, H, walls, angle, lever_x, lever_y, latency):
     """Predicted range of a ToF sensor and its dense Jacobian (into ``H``); returns ``(range, cos_inc)``.
 
