@@ -49,17 +49,20 @@ class Events:
         return int(self.t_s.shape[0])
 
 
-def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
+def events_from_log(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray | None = None) -> Events:
     """Collect the reading events of every stream the estimator uses, in time order.
 
     Every reading keeps its time (a late gyro is modelled in its update, see
     :func:`arenaloc.estimator.rules.late_rate_yaw_gain`). A disabled magnetometer or ToF contributes no events: the filter would only record each of
     its readings as ``disabled`` (the accelerometer's always count: they drive the stillness
-    detector even when its updates are off).
+    detector even when its updates are off). ``rows_t``, when given, is the filter time of every
+    row (``log.physical_time(log.t_s)`` with a sample clock), so that it is not looked up twice.
     """
     parts: list[tuple[np.ndarray, int, int, np.ndarray]] = []
     imu = (("gyro", GYRO), ("accel", ACCEL)) + ((("mag", MAG),) if config.mag.enabled else ())
-    row_clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else None
+    row_clock = None
+    if config.timing.use_sample_clock:
+        row_clock = log.physical_time(log.t_s) if rows_t is None else rows_t
     for name, kind in imu:
         stream = log.stream(name)
         if stream is not None:
@@ -74,9 +77,6 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
     # order_key does, and merges the already sorted streams in a fraction of a two-key lexsort.
     parts.sort(key=lambda part: order_key(part[1], part[2]))
     t = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0)
-    sizes = [p[0].size for p in parts]
-    kind = np.repeat(np.array([p[1] for p in parts], dtype=np.int64), sizes)
-    sensor = np.repeat(np.array([p[2] for p in parts], dtype=np.int64), sizes)
     values = np.empty((t.size, 4))
     row = 0
     for p in parts:
@@ -85,8 +85,9 @@ def events_from_log(log: SensorLog, config: EstimatorConfig) -> Events:
         block[:, p[3].shape[1]:] = np.nan
         row += p[0].size
     order = np.argsort(t, kind="stable")
-    # take, not fancy indexing: a quarter of the time for the (M, 4) values.
-    return Events(t.take(order), kind.take(order), sensor.take(order), values.take(order, axis=0))
+    part_end = np.cumsum([p[0].size for p in parts], dtype=np.int64)
+    return Events(*kernels.gather_events(order, t, values, part_end, np.array([p[1] for p in parts], dtype=np.int64),
+                                         np.array([p[2] for p in parts], dtype=np.int64)))
 
 
 def _reading_clock(log: SensorLog, stream, t_s: np.ndarray, row_clock: np.ndarray | None) -> np.ndarray:  # noqa: ANN001
@@ -218,8 +219,8 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
         Run the readable dense reference filter instead of the compiled one (slow; for tests).
     """
     _check_covariance(covariance)
-    events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    events = events_from_log(log, config, rows_t)
     P0 = start_covariance(log, config, x0, blind)
     start = time.perf_counter()
     if reference:
@@ -261,12 +262,9 @@ def diagnostics_dict(diag: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def wrap_yaw(X: np.ndarray) -> None:
-    """Wrap the yaw column of estimate rows ``X`` to [-pi, pi) in place (no temporaries: a 1 h
-    log's column is 720,000 rows)."""
-    yaw = X[:, YAW]
-    np.add(yaw, np.pi, out=yaw)
-    np.mod(yaw, 2 * np.pi, out=yaw)
-    np.subtract(yaw, np.pi, out=yaw)
+    """Wrap the yaw column of estimate rows ``X`` (n, 8) to [-pi, pi) in place: ``mod(yaw + pi, 2 pi) - pi``
+    (:func:`arenaloc.estimator.kernels.wrap_column`)."""
+    kernels.wrap_column(X, YAW)
 
 
 def _check_covariance(covariance: str) -> None:

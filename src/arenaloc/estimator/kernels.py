@@ -264,9 +264,11 @@ def memory_dtype(n_tof: int) -> np.dtype:
         # each ToF beam's steadiness record (rules.track_beam_steadiness).
         ("accel_mean_forward_mps2", np.float64), ("accel_mean_left_mps2", np.float64),
         ("t_imu_motion_s", np.float64), ("beams", np.float64, (n_tof, BEAM_FIELDS)),
-        # Scratch: P H^T, the gain, B H^T; a predicted state for outputs.
+        # Scratch: P H^T, the gain, B H^T; a predicted state for outputs; the diagnostic rows of
+        # one step (:func:`step` copies them out: numba counts references to an array argument at
+        # every use in the inlined updates, atomically, where a record's field has no count).
         ("u", np.float64, (N_FILTER,)), ("k", np.float64, (N_FILTER,)), ("bh", np.float64, (N_FILTER,)),
-        ("xw", np.float64, (N_FILTER,)),
+        ("xw", np.float64, (N_FILTER,)), ("rows", np.float64, (DIAG_HEADROOM, 7)),
     ])
 
 
@@ -592,14 +594,31 @@ def _unit_update(f, index, value, std):
     scalar_update(f, (index,), (1.0,), value - f.x[index], std * std)
 
 
-# The explicit signature converts the Kind and Reason members to plain integers on the way in.
-@njit("int64(float64[:, ::1], int64, float64, int64, int64, float64, float64, float64, int64)", cache=True)
+# The explicit signature converts a Kind or Reason member to a plain integer on the way in.
+@njit("int64(int64)", cache=True)
+def _code(member):
+    """A kind or reason as the integer a diagnostic row holds."""
+    return member
+
+
+@njit(cache=True, inline="always")
 def _record(diag, n, t, kind, sensor, z, h, S, reason):
     """Diagnostic row ``n`` (``t, kind, sensor, z, h, S, reason``) if ``diag`` has room; returns ``n + 1``."""
     if n < diag.shape[0]:
-        diag[n, 0], diag[n, 1], diag[n, 2] = t, kind, sensor
-        diag[n, 3], diag[n, 4], diag[n, 5], diag[n, 6] = z, h, S, reason
+        diag[n, 0], diag[n, 1], diag[n, 2] = t, _code(kind), sensor
+        diag[n, 3], diag[n, 4], diag[n, 5], diag[n, 6] = z, h, S, _code(reason)
     return n + 1
+
+
+@njit(cache=True, inline="always")
+def _copy_rows(rows, k, diag, n):
+    """The ``k`` diagnostic rows a step wrote into the scratch ``rows`` into ``diag`` from row ``n``
+    (those that fit, as :func:`_record` would); returns ``n + k``."""
+    for r in range(min(k, rows.shape[0])):
+        if n + r < diag.shape[0]:
+            for col in range(7):
+                diag[n + r, col] = rows[r, col]
+    return n + k
 
 
 @njit(cache=True, inline="always")
@@ -1043,7 +1062,8 @@ def step(state, model, kind, sensor, t, a, b, c, d, diag, n):
     covariance is checked after every reading (:func:`covariance_is_sound`) and, should it ever
     fail, repaired and a ``COVARIANCE_REPAIRED`` health row recorded.
     """
-    return _step(state[0], model[0], kind, sensor, t, a, b, c, d, diag, n)
+    f = state[0]
+    return _copy_rows(f.rows, _step(f, model[0], kind, sensor, t, a, b, c, d, f.rows, 0), diag, n)
 
 
 @njit(cache=True)
@@ -1065,12 +1085,45 @@ def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, state, model, X_out, P_out, fram
     for i in range(i0, rows_t.shape[0]):
         t_row = rows_t[i]
         while j < m and ev_t[j] <= t_row:
-            n = _step(f, p, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2], ev_v[j, 3], diag, n)
+            k = _step(f, p, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2], ev_v[j, 3], f.rows, 0)
+            n = _copy_rows(f.rows, k, diag, n)
             j += 1
             if f.reinit_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM:
                 return n, i, j
         write_row(f, p, t_row, X_out, P_out, frame_out, i, covariance_mode)
     return n, rows_t.shape[0], j
+
+
+@njit(cache=True)
+def gather_events(order, t, values, part_end, part_kind, part_sensor):
+    """The event list in time order, in one pass: the times, kinds, sensors and values (M, 4) of
+    the concatenated readings ``t``, ``values`` at ``order``, where reading ``i`` belongs to the first
+    part (stream) whose ``part_end`` exceeds ``i`` and has its ``part_kind`` and ``part_sensor``."""
+    m = order.shape[0]
+    t_out, v_out = np.empty(m), np.empty((m, 4))
+    kind, sensor = np.empty(m, np.int64), np.empty(m, np.int64)
+    for j in range(m):
+        src = order[j]
+        part = 0
+        while src >= part_end[part]:
+            part += 1
+        t_out[j], kind[j], sensor[j] = t[src], part_kind[part], part_sensor[part]
+        for col in range(4):
+            v_out[j, col] = values[src, col]
+    return t_out, kind, sensor, v_out
+
+
+@njit(cache=True)
+def wrap_column(X, col):
+    """``X[:, col] = mod(X[:, col] + pi, 2 pi) - pi`` in place, the same bits as ``np.mod``: an
+    angle already in range skips the ``fmod`` (exact there: ``mod(a, 2 pi) = a`` for
+    ``0 <= a < 2 pi``), which costs 15 ns a row."""
+    two_pi = 2.0 * math.pi
+    for i in range(X.shape[0]):
+        a = X[i, col] + math.pi
+        if not (0.0 <= a < two_pi):
+            a = a % two_pi  # numba's float % is Python's, numpy's mod: sign of the divisor
+        X[i, col] = a - math.pi
 
 
 @njit(cache=True)
