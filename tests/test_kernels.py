@@ -287,3 +287,18 @@ def test_per_sensor_limits_must_be_consistent(tmp_path):
     path.write_text('[[tof.sensors]]\nstream = "near"\nangle_deg = 90\nmin_range_m = 4.0\n')
     with pytest.raises(InputError, match="sensor near: min_range_m must be below max_range_m"):
         load_config(path)
+
+
+@given(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-10.0, 10.0),
+                          st.sampled_from([math.pi, -math.pi, -0.0, 0.0, math.nextafter(math.pi, 0.0),
+                                           -math.pi - 1e-16, 3 * math.pi])), min_size=1, max_size=60))
+def test_wrap_column_is_numpys_mod_bit_for_bit(yaws):
+    """The compiled yaw wrap (its in-range shortcut skips the fmod) gives numpy's exact bits, signed zeros included."""
+    X = np.zeros((len(yaws), 8))
+    X[:, 6] = yaws
+    with np.errstate(invalid="ignore"):
+        expected = np.mod(X[:, 6] + np.pi, 2 * np.pi) - np.pi
+    kernels.wrap_column(X, 6)
+    assert np.array_equal(X[:, 6], expected, equal_nan=True)
+    assert np.array_equal(np.signbit(X[:, 6]), np.signbit(expected))
+    assert not X[:, :6].any() and not X[:, 7].any()

@@ -226,8 +226,8 @@ def model_record(cfg: EstimatorConfig, walls: np.ndarray) -> np.ndarray:
                         ("wall_inward", np.float64, (len(walls), 2)),
                         ("status_ok", np.float64, (len(sensors), n_codes))])
     rec = np.zeros(1, dtype)
-    for name, value in zip(Params._fields, params):
-        rec[name] = value
+    # The Params fields lead the record, packed: one assignment, not one per field (a field costs a microsecond).
+    rec.view(np.float64)[:len(params)] = params
     # reshape: a robot configured without ToF sensors has a (0, 9) table, not a (0,) list.
     rec["tofs"][0] = np.array([[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m,
                                 s.latency_s, lim.min_range_m, lim.max_range_m, lim.min_signal_kcps]
