@@ -200,3 +200,27 @@ def test_diagnostics_buffer_grows_without_changing_the_run():
     assert n_small == n_big > 40 * 1.5 ** 10  # the small buffer grew many times
     np.testing.assert_array_equal(d_small, d_big)
     np.testing.assert_array_equal(X_small, X_big)
+
+
+@needs_data
+def test_start_candidates_are_scored_without_relocalization(monkeypatch):
+    """A wrong blind candidate of task2_2 diverges within its scoring run: its score must be that
+    start's, not a search's rescue of it (before: 22 searches per wrong candidate, 5 s of CPU each),
+    and the start chosen is the one the scores of the candidates' own runs pick."""
+    from arenaloc.estimator import batch, health
+    from arenaloc.io import load_log
+
+    config = default_config()
+    log = load_log(DATA_DIR / "task2_2.mat", config)
+    starts = batch.start_candidates(log, config, "blind")
+    assert len(starts) > 1
+    searches = []
+    real = health.relocalize
+    monkeypatch.setattr(health, "relocalize", lambda *a, **k: searches.append(a[5]) or real(*a, **k))
+    scores = batch.score_starts(log, config, starts)
+    assert searches == []
+    assert max(scores) > 2.0 * min(scores)  # the wrong candidates still score far worse
+    # The chosen start's full run is a healthy one: it needs no search either.
+    pose, blind, offset = starts[int(np.argmin(scores))]
+    est = run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    assert est.relocalizations == () and searches == []

@@ -470,7 +470,13 @@ def best_start(log: SensorLog, config: EstimatorConfig, init: Start | str,
 def score_starts(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tuple[float, float, float], bool, float]],
                  score_s: float = START_SCORE_S) -> list[float]:
     """:func:`tof_consistency` of the filter run from each ``(pose, blind, frame_yaw_offset_rad)`` over the
-    first ``score_s`` seconds of ``log`` (lower fits better; see :func:`best_start`)."""
+    first ``score_s`` seconds of ``log`` (lower fits better; see :func:`best_start`).
+
+    The runs do not relocalize: a score says how well that start explains the readings, and a
+    wrong start rescued by a search would score the search instead (and cost it: a wrong blind
+    candidate of task2_2 searched 22 times in its 120 s, 5 s of CPU, where the run alone takes 10 ms).
+    """
+    config = config.model_copy(update={"health": config.health.model_copy(update={"relocalize": False})})
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     rows_t = rows_t[rows_t <= rows_t[0] + score_s]
