@@ -7,41 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from arenaloc.estimator.common import bounded_scalar_minimum
 from arenaloc.estimator.state import YAW
 from arenaloc.evaluation.metrics import YAW_TIME_SHIFTS_S, frame_offset_rad, wrap_rad
 
 from .conftest import log_path, needs_data
-
-
-def test_bounded_scalar_minimum_is_scipys_bounded_search_to_the_bit():
-    """Brent's bounded search gives scipy's ``minimize_scalar(method="bounded")`` result exactly,
-    on rough functions (kinks, several minima, flat parts) and tolerances from 1e-9 to 1e-5."""
-    from scipy.optimize import minimize_scalar
-
-    rng = np.random.default_rng(0)
-    for k in range(600):
-        c = rng.normal(size=6)
-
-        def f(x: float, c: np.ndarray = c) -> float:
-            return float(c[0] * np.sin(3 * c[1] * x) + c[2] * x * x + c[3] * abs(x - c[4]) + c[5] * x**3)
-
-        lo = float(rng.uniform(-2, 0))
-        hi = lo + float(rng.uniform(1e-4, 3))
-        tol = (1e-6, 1e-5, 1e-9)[k % 3]
-        ref = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": tol})
-        assert bounded_scalar_minimum(f, lo, hi, xatol=tol) == (float(ref.x), float(ref.fun)), k
-    # A flat function and a degenerate interval, where the steps fall back to tol1.
-    assert bounded_scalar_minimum(lambda x: 1.0, 0.0, 1.0) == (float(minimize_scalar(
-        lambda x: 1.0, bounds=(0.0, 1.0), method="bounded").x), 1.0)
-    assert bounded_scalar_minimum(lambda x: (x - 2.0) ** 2, 2.0, 2.0)[0] == 2.0
-
-
-def test_bounded_scalar_minimum_refuses_bad_bounds():
-    with pytest.raises(ValueError):
-        bounded_scalar_minimum(math.sin, 1.0, 0.0)
-    with pytest.raises(ValueError):
-        bounded_scalar_minimum(math.sin, 0.0, math.inf)
 
 
 @needs_data
@@ -73,23 +42,6 @@ def test_coarse_to_fine_time_shift_search_finds_the_exhaustive_searchs_shift(nam
     assert shift == float(YAW_TIME_SHIFTS_S[int(np.argmin(rms))])
 
 
-def test_running_median_and_mean_are_scipy_ndimages_to_the_bit():
-    """The windows the metrics smooth with, without scipy.ndimage: the same numbers."""
-    from scipy.ndimage import median_filter, uniform_filter1d
-
-    from arenaloc.evaluation.metrics import running_mean, running_median
-
-    rng = np.random.default_rng(2)
-    for _ in range(100):
-        n = int(rng.integers(25, 2000))
-        a = np.cumsum(rng.normal(size=(n, 2)), axis=0) * rng.uniform(0.01, 100)
-        for size in (1, 2, 3, 4, 5, 9):
-            np.testing.assert_array_equal(running_median(a[:, 0], size), median_filter(a[:, 0], size=size, mode="nearest"))
-        for size in (21, 4, 1):
-            np.testing.assert_array_equal(running_mean(a, size), uniform_filter1d(a, size, axis=0))
-            np.testing.assert_array_equal(running_mean(a[:, 1], size), uniform_filter1d(a[:, 1], size))
-
-
 def _last_line(code: str, **env: str) -> str:
     """The last line a fresh interpreter prints running ``code`` (this worktree's arenaloc; ``env`` set,
     NUMPY_MADVISE_HUGEPAGE unset unless given)."""
@@ -109,9 +61,8 @@ def _modules_after(code: str) -> set[str]:
     return set(_last_line(code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))").split())
 
 
-#: Imported by no part of ``run`` on a MAT log (pandas only for CSV logs; scipy.optimize only for
-#: blind and global starts and relocalization; scipy.ndimage never).
-NOT_FOR_A_MAT_RUN = ("pandas", "scipy.optimize", "scipy.ndimage", "matplotlib", "optuna", "rosbags", "mcap")
+#: Imported by no part of ``run`` on a MAT log (pandas only for CSV logs and MATLAB tables).
+NOT_FOR_A_MAT_RUN = ("pandas", "matplotlib", "optuna", "rosbags", "mcap")
 
 
 def test_the_command_line_imports_nothing_heavy_until_a_command_runs():

@@ -21,7 +21,7 @@ from ..config import ArenaConfig, EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from . import kernels
-from .common import bounded_scalar_minimum, initial_covariance, wrap_angle
+from .common import initial_covariance, wrap_angle
 from .state import FRAME_YAW, N_FILTER, YAW
 
 
@@ -145,7 +145,7 @@ def frame_yaw_offset_candidates(log: SensorLog, config: EstimatorConfig, pose: t
     real logs). With the start position taken as given, the ranges the ToF sensors read while
     the robot stands at its start constrain that constant: a grid search over
     ``+-config.init.max_frame_offset_deg`` in 0.1 degree steps, each local minimum refined by a
-    bounded scalar minimisation (:func:`~arenaloc.estimator.common.bounded_scalar_minimum`).
+    bounded scalar minimisation.
 
     Beams 90 degrees apart meet a square arena's walls at one angle, and a range depends on that
     angle through ``1 / cos``: an offset ``d`` fits exactly as well as its mirror image about the
@@ -153,6 +153,8 @@ def frame_yaw_offset_candidates(log: SensorLog, config: EstimatorConfig, pose: t
     the caller decides between them once the robot turns. Returns ``[0.0]`` when fewer than two
     sensors have readings in the window.
     """
+    from scipy.optimize import minimize_scalar
+
     walls = Arena.from_config(config.arena).walls
     sensors, ranges = _start_ranges(log, config)
     if len(sensors) < 2:
@@ -170,8 +172,9 @@ def frame_yaw_offset_candidates(log: SensorLog, config: EstimatorConfig, pose: t
               if costs[i] <= costs[max(i - 1, 0)] and costs[i] <= costs[min(i + 1, grid.size - 1)]]
     refined = []
     for i in minima:
-        d, c = bounded_scalar_minimum(cost, max(-limit, grid[i] - step), min(limit, grid[i] + step), xatol=1e-6)
-        refined.append((float(c), float(d)))
+        res = minimize_scalar(cost, bounds=(max(-limit, grid[i] - step), min(limit, grid[i] + step)),
+                              method="bounded", options={"xatol": 1e-6})
+        refined.append((float(res.fun), float(res.x)))
     refined.sort()
     best = refined[0][0]
     out: list[float] = []

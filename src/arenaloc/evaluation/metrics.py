@@ -143,41 +143,6 @@ YAW_JUMP_DEG = 0.5
 YAW_JUMP_WINDOW_ROWS = 5
 
 
-def _window_offsets(size: int) -> tuple[int, int]:
-    """Samples before and after the centre of a ``size``-sample window (the extra one before, for even sizes)."""
-    return size // 2, size - size // 2 - 1
-
-
-def running_median(a: np.ndarray, size: int) -> np.ndarray:
-    """The median of each ``size``-sample window of the 1-D ``a`` centred on each sample, edges
-    extended by their end values; for an even ``size`` the upper of the two middle values.
-
-    What ``scipy.ndimage.median_filter(a, size, mode="nearest")`` returns (checked in the tests;
-    a median picks one sample, so it is the same to the bit), without importing ``scipy.ndimage``.
-    """
-    before, after = _window_offsets(size)
-    windows = np.lib.stride_tricks.sliding_window_view(np.pad(np.asarray(a, dtype=float), (before, after), mode="edge"), size)
-    return np.partition(windows, size // 2, axis=1)[:, size // 2]
-
-
-def running_mean(a: np.ndarray, size: int) -> np.ndarray:
-    """The mean of each ``size``-sample window along the first axis of ``a``, centred on each
-    sample, edges mirrored (``d c b a | a b c d | d c b a``).
-
-    The running sum scipy keeps (the first window's sum, then plus the sample entering, minus the
-    one leaving, divided by ``size`` at each step): ``scipy.ndimage.uniform_filter1d(a, size,
-    axis=0)`` to the bit (checked in the tests), without importing ``scipy.ndimage``.
-    """
-    a = np.asarray(a, dtype=float)
-    before, after = _window_offsets(size)
-    padded = np.pad(a, [(before, after)] + [(0, 0)] * (a.ndim - 1), mode="symmetric")
-    first = np.zeros(a.shape[1:])
-    for row in padded[:size]:  # in order, as scipy adds them
-        first = first + row
-    steps = np.concatenate([first[None], padded[size:] - padded[:-size]])
-    return np.cumsum(steps, axis=0) / size
-
-
 def yaw_jumps(truth: GroundTruth, jump_deg: float = YAW_JUMP_DEG,
               window_rows: int = YAW_JUMP_WINDOW_ROWS) -> np.ndarray:
     """Row indices where the ground-truth yaw jumps: a one-sample step that the body's rate does not explain.
@@ -193,12 +158,14 @@ def yaw_jumps(truth: GroundTruth, jump_deg: float = YAW_JUMP_DEG,
     jumps then relaxes back over tens of ms, does. Rows whose quaternion is
     invalid are skipped (the steps are taken across them).
     """
+    from scipy.ndimage import median_filter
+
     yaw = truth.yaw_rad()
     idx = np.flatnonzero(np.isfinite(yaw))
     if idx.size < 3:
         return np.zeros(0, dtype=int)
     step = np.diff(np.degrees(np.unwrap(yaw[idx])))
-    rate = running_median(step, min(window_rows, step.size))
+    rate = median_filter(step, size=min(window_rows, step.size), mode="nearest")
     return idx[1:][np.abs(step - rate) > jump_deg]
 
 
@@ -504,6 +471,8 @@ def glitch_rows(truth: GroundTruth, settle_rows: int = 10) -> np.ndarray:
 
 def segment_labels(truth: GroundTruth, t_s: np.ndarray, smooth_rows: int = 21) -> np.ndarray:
     """Per row: 0 still, 1 straight, 2 turn (from ground-truth speed and yaw rate); -1 unknown."""
+    from scipy.ndimage import uniform_filter1d
+
     ok = truth.valid_position() & truth.valid_quaternion()
     labels = np.full(t_s.size, -1)
     if ok.sum() < smooth_rows:
@@ -515,8 +484,8 @@ def segment_labels(truth: GroundTruth, t_s: np.ndarray, smooth_rows: int = 21) -
     if idx.size < smooth_rows:
         return labels
     tt = t_s[idx]
-    pos = running_mean(truth.position_m[idx, :2], smooth_rows)
-    yaw = running_mean(np.unwrap(truth.yaw_rad()[idx]), smooth_rows)
+    pos = uniform_filter1d(truth.position_m[idx, :2], smooth_rows, axis=0)
+    yaw = uniform_filter1d(np.unwrap(truth.yaw_rad()[idx]), smooth_rows)
     speed = np.hypot(*np.gradient(pos, tt, axis=0).T)
     rate = np.abs(np.gradient(yaw, tt))
     lab = np.where(rate > TURN_RATE_RADPS, 2, np.where(speed < STILL_SPEED_MPS, 0, 1))
