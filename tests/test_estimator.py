@@ -224,3 +224,58 @@ def test_start_candidates_are_scored_without_relocalization(monkeypatch):
     pose, blind, offset = starts[int(np.argmin(scores))]
     est = run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
     assert est.relocalizations == () and searches == []
+
+
+def _events_by_sorting(log, config):
+    """The event list as its definition reads: every reading the filter uses, sorted stably by (time,
+    order_key) (``np.lexsort``), values padded with NaN to four columns."""
+    from arenaloc.estimator.batch import order_key
+    from arenaloc.estimator.state import MAG, TOF
+
+    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    names = [("gyro", GYRO, 0), ("accel", ACCEL, 0)] + ([("mag", MAG, 0)] if config.mag.enabled else [])
+    names += [(s.stream, TOF, i) for i, s in enumerate(config.tof.sensors)]
+    t, kind, sensor, values = [], [], [], []
+    for name, k, i in names:
+        s = log.stream(name)
+        if s is None:
+            continue
+        t.append(np.interp(s.t_s, log.t_s, rows_t)[s.is_reading] if config.timing.use_sample_clock
+                 else s.t_s[s.is_reading])
+        v = np.full((t[-1].size, 4), np.nan)
+        v[:, :s.values.shape[1]] = s.values[s.is_reading]
+        values.append(v)
+        kind.append(np.full(t[-1].size, k))
+        sensor.append(np.full(t[-1].size, i))
+    t, kind, sensor, values = (np.concatenate(a) for a in (t, kind, sensor, values))
+    order = np.lexsort((np.array([order_key(a, b) for a, b in zip(kind, sensor)]), t))
+    return t[order], kind[order], sensor[order], values[order]
+
+
+@pytest.mark.parametrize("repeat_a_time", [False, True])
+def test_event_list_is_the_stable_time_sort_of_the_readings(repeat_a_time):
+    """The one-pass event list of streams on the log's rows is the sorted readings; with two rows at one
+    time (where a row-by-row pass would interleave them wrongly) the sorting path gives the same list."""
+    from dataclasses import replace
+
+    from arenaloc.estimator import kernels
+    from arenaloc.log import Stream
+    from arenaloc.simulation import simulate
+
+    log = simulate("random", seed=0, duration_s=6.0)
+    config = default_config()
+    if repeat_a_time:
+        t = log.t_s.copy()
+        t[101] = t[100]
+        log = replace(log, t_s=t, clock_s=None,
+                      streams={k: Stream(s.name, t, s.values, s.is_reading) for k, s in log.streams.items()})
+        config = config.model_copy(update={"timing": config.timing.model_copy(update={"use_sample_clock": False})})
+    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    masks = tuple(log.stream(n).is_reading for n in ("gyro", "accel"))
+    ok = kernels.events_on_rows(np.asarray(rows_t, dtype=float), masks,
+                                tuple(log.stream(n).values for n in ("gyro", "accel")),
+                                np.array([GYRO, ACCEL]), np.zeros(2, dtype=np.int64))[0]
+    assert ok is (not repeat_a_time)  # the repeated time takes the sorting path
+    events = events_from_log(log, config)
+    for got, want in zip((events.t_s, events.kind, events.sensor, events.values), _events_by_sorting(log, config)):
+        np.testing.assert_array_equal(got, want)

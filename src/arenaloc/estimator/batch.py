@@ -58,24 +58,29 @@ def events_from_log(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray 
     detector even when its updates are off). ``rows_t``, when given, is the filter time of every
     row (``log.physical_time(log.t_s)`` with a sample clock), so that it is not looked up twice.
     """
-    parts: list[tuple[np.ndarray, int, int, np.ndarray]] = []
     imu = (("gyro", GYRO), ("accel", ACCEL)) + ((("mag", MAG),) if config.mag.enabled else ())
     row_clock = None
     if config.timing.use_sample_clock:
         row_clock = log.physical_time(log.t_s) if rows_t is None else rows_t
-    for name, kind in imu:
-        stream = log.stream(name)
-        if stream is not None:
-            t, v = stream.readings()
-            parts.append((_reading_clock(log, stream, t, row_clock), kind, 0, v))
-    for index, spec in enumerate(config.tof.sensors if config.tof.enabled else ()):
-        stream = log.stream(spec.stream)
-        if stream is not None:
-            t, v = stream.readings()
-            parts.append((_reading_clock(log, stream, t, row_clock), TOF, index, v))
-    # Parts in their order at equal times: a stable sort on time alone then orders ties as
-    # order_key does, and merges the already sorted streams in a fraction of a two-key lexsort.
-    parts.sort(key=lambda part: order_key(part[1], part[2]))
+    streams = [(log.stream(name), kind, 0) for name, kind in imu]
+    streams += [(log.stream(spec.stream), TOF, index)
+                for index, spec in enumerate(config.tof.sensors if config.tof.enabled else ())]
+    streams = sorted((s for s in streams if s[0] is not None), key=lambda s: order_key(s[1], s[2]))
+    if streams and all(_on_rows(log, s[0]) for s in streams):
+        # Every stream on the log's own timebase (every Simulink log's): one pass along the rows.
+        ok, *events = kernels.events_on_rows(log.t_s if row_clock is None else np.asarray(row_clock, dtype=float),
+                                             tuple(s[0].is_reading for s in streams),
+                                             tuple(s[0].values for s in streams),
+                                             np.array([s[1] for s in streams], dtype=np.int64),
+                                             np.array([s[2] for s in streams], dtype=np.int64))
+        if ok:
+            return Events(*events)
+    parts: list[tuple[np.ndarray, int, int, np.ndarray]] = []
+    for stream, kind, sensor in streams:
+        t, v = stream.readings()
+        parts.append((_reading_clock(log, stream, t, row_clock), kind, sensor, v))
+    # Parts in their order at equal times (sorted above): a stable sort on time alone then orders
+    # ties as order_key does, and merges the already sorted streams in a fraction of a two-key lexsort.
     t = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0)
     values = np.empty((t.size, 4))
     row = 0
@@ -90,6 +95,11 @@ def events_from_log(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray 
                                          np.array([p[2] for p in parts], dtype=np.int64)))
 
 
+def _on_rows(log: SensorLog, stream) -> bool:  # noqa: ANN001
+    """Whether ``stream`` is on the log's own timebase (its rows are the log's rows)."""
+    return stream.t_s is log.t_s or (stream.t_s.shape == log.t_s.shape and np.array_equal(stream.t_s, log.t_s))
+
+
 def _reading_clock(log: SensorLog, stream, t_s: np.ndarray, row_clock: np.ndarray | None) -> np.ndarray:  # noqa: ANN001
     """The filter times of a stream's readings at row times ``t_s``: ``t_s`` itself without a sample
     clock (``row_clock`` None), else their :meth:`SensorLog.physical_time`. A stream on the log's own
@@ -97,7 +107,7 @@ def _reading_clock(log: SensorLog, stream, t_s: np.ndarray, row_clock: np.ndarra
     map is per element, and its lookups cost a third of the whole event list."""
     if row_clock is None:
         return t_s
-    if stream.t_s.shape == log.t_s.shape and np.array_equal(stream.t_s, log.t_s):
+    if _on_rows(log, stream):
         return row_clock.compress(stream.is_reading)
     return log.physical_time(t_s)
 

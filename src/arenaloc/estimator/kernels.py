@@ -1114,6 +1114,43 @@ def gather_events(order, t, values, part_end, part_kind, part_sensor):
 
 
 @njit(cache=True)
+def events_on_rows(clock, masks, values, part_kind, part_sensor):
+    """The event list of streams that share one timebase, row by row: at row ``i`` (time
+    ``clock[i]``), each part (stream) ``s`` whose ``masks[s][i]`` is set, in the parts' order, gives
+    an event with its ``part_kind``, ``part_sensor`` and ``values[s][i]`` (padded with NaN to 4
+    columns). Returns ``(ok, t, kind, sensor, values)``.
+
+    With ``clock`` strictly increasing this is the stable time sort :func:`gather_events` makes of
+    the same readings, in one pass and without sorting; otherwise (equal or NaN times, where that sort
+    puts each part's readings first) ``ok`` is False and nothing else is returned.
+    """
+    n, n_parts = clock.shape[0], len(masks)
+    for i in range(1, n):
+        if not clock[i] > clock[i - 1]:
+            return False, clock[:0], part_kind[:0], part_kind[:0], np.empty((0, 4))
+    if n > 0 and not math.isfinite(clock[0]):
+        return False, clock[:0], part_kind[:0], part_kind[:0], np.empty((0, 4))
+    m = 0
+    for s in range(n_parts):
+        mask = masks[s]
+        for i in range(n):
+            m += mask[i]
+    t_out, v_out = np.empty(m), np.empty((m, 4))
+    kind, sensor = np.empty(m, np.int64), np.empty(m, np.int64)
+    j = 0
+    for i in range(n):
+        for s in range(n_parts):
+            if masks[s][i]:
+                v = values[s]
+                t_out[j], kind[j], sensor[j] = clock[i], part_kind[s], part_sensor[s]
+                w = v.shape[1]
+                for col in range(4):
+                    v_out[j, col] = v[i, col] if col < w else math.nan
+                j += 1
+    return True, t_out, kind, sensor, v_out
+
+
+@njit(cache=True)
 def wrap_column(X, col):
     """``X[:, col] = mod(X[:, col] + pi, 2 pi) - pi`` in place, the same bits as ``np.mod``: an
     angle already in range skips the ``fmod`` (exact there: ``mod(a, 2 pi) = a`` for
