@@ -182,7 +182,7 @@ def kidnapped_run(log: SensorLog, config: EstimatorConfig, at: float = KIDNAP_AT
     from .arena import Arena
     from .estimator import kernels
     from .estimator.batch import (_diagnostics_buffer, _drive, _output_buffers, best_start, diagnostics_dict,
-                                  events_from_log, start_covariance)
+                                  events_from_log, start_covariance, wrap_yaw)
     from .estimator.filter import Estimator
 
     pose, blind, offset = best_start(log, config, init)
@@ -204,7 +204,7 @@ def kidnapped_run(log: SensorLog, config: EstimatorConfig, at: float = KIDNAP_AT
         X_parts.append(X)
         diag_parts.append(diag[:count])
         j = j1
-    X = np.concatenate(X_parts)[:, :8]
-    X[:, 6] = np.mod(X[:, 6] + np.pi, 2 * np.pi) - np.pi
+    X = np.concatenate(X_parts)
+    wrap_yaw(X)
     return KidnappedRun(X, float(log.t_s[kidnap_row]), tuple(est.relocalizations),
                         diagnostics_dict(np.concatenate(diag_parts)))
