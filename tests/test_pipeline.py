@@ -258,3 +258,19 @@ def test_localize_smoothed_takes_a_typed_start():
     assert localize_smoothed(log, default_config(), Start.from_truth(), covariance="none")[0].init == "gt"
     with pytest.raises(ArenalocError, match="not inside the arena walls"):
         localize_smoothed(log, _l_shaped(), Start.pose(0.6, 0.6, 0.0))
+
+
+def test_blind_start_outside_its_region_is_warned(tmp_path):
+    """A robot that starts outside ``init.blind_region_m`` (the simulated spin starts at the centre) gets a
+    warning naming the region; a start inside it (the straight drive's) gets none."""
+    spin = write_csv_log(simulate("spin", seed=0, duration_s=26.0), tmp_path / "spin.csv")
+    straight = write_csv_log(simulate("straight", seed=0, duration_s=14.0), tmp_path / "straight.csv")
+    config = default_config()
+    # Relocalization off: the wrongly started spin would search again and again (slow), and the
+    # warning is the start's.
+    config = config.model_copy(update={"health": config.health.model_copy(update={"relocalize": False})})
+    for path, outside, stream in ((spin, True, False), (spin, True, True), (straight, False, False)):
+        result = run_log(path, RunOptions(config, start=Start.blind(), stream=stream))
+        lines = [w for w in result.warnings if "blind_region_m" in w]
+        assert len(lines) == int(outside), (path, stream, result.warnings)
+        assert all("probably started outside the region" in w for w in lines)

@@ -336,6 +336,8 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         else:
             first = batch.best_start(log, config, init)
         pose, blind, offset = first
+        if (line := init.region_warning(config, pose)) is not None:
+            warnings.append(f"{log.name}: {line}")
         _return_freed_memory()  # what reading and checking the log left
         est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
                                           covariance=options.covariance), init=init.label)
@@ -415,6 +417,8 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     config, covariance = options.config, options.covariance
     with _compile_notice(notify):
         pose, blind, offset = best_start(log, config, init)
+    if (line := init.region_warning(config, pose)) is not None:
+        warnings.append(f"{log.name}: {line}")
     pose_rows = np.empty((log.n_samples, 8))
     csv_fh = tum_fh = None
     outputs: tuple[str, ...] = ()

@@ -125,6 +125,27 @@ class Start:
         """The blind search's region: this start's own, or ``config.init.blind_region_m``."""
         return self.region_m if self.region_m is not None else tuple(config.init.blind_region_m)
 
+    def region_warning(self, config: EstimatorConfig, pose: tuple[float, float, float],
+                       edge_m: float = 0.01) -> str | None:
+        """For a blind start, a warning when the pose its search found (``pose`` = x, y, yaw) lies on
+        the edge of the search region or beyond it (within ``edge_m`` of an edge, or outside), else None.
+
+        The search fits poses inside the region; a robot that started outside it is fitted to the
+        nearest pose the region allows, which explains the first readings badly and starts the
+        filter wrong (it then reports divergence, and relocalization searches that may stay
+        ambiguous). Such a fit ends on the region's edge, or past it once its heading is refined.
+        """
+        if self.kind is not StartKind.BLIND:
+            return None
+        x0, x1, y0, y1 = self.region(config)
+        x, y = pose[0], pose[1]
+        if x0 + edge_m < x < x1 - edge_m and y0 + edge_m < y < y1 - edge_m:
+            return None
+        where = "the blind start region" if self.region_m is not None else "[init] blind_region_m"
+        return (f"--init blind: the start found, ({x:.3f}, {y:.3f}) m, is on the edge of {where} ({x0:g}, {x1:g}, "
+                f"{y0:g}, {y1:g}) m or outside it: the robot probably started outside the region, and the "
+                "estimate may start wrong (widen the region, or use --init global)")
+
     def config_for_search(self, config: EstimatorConfig) -> EstimatorConfig:
         """``config`` with this start's blind region in ``init.blind_region_m`` (the search reads it there)."""
         if self.kind is not StartKind.BLIND or self.region_m is None:
