@@ -115,10 +115,11 @@ CHAIN_BREAKS = (REINITIALISED, COVARIANCE_REPAIRED)
 
 
 # ---------------------------------------------------------------------------- backward pass
-# The loops run along rows of fixed length N_FILTER (a compile-time constant), so that LLVM unrolls
-# and vectorises them: the gain is formed as its transpose ``C^T = P_pred^-1 F P_from``, solved for
-# all ten right-hand sides at once; divisions by the factor's pivots are products with their
-# reciprocals and of symmetric products only the lower triangle is formed.
+# Every product is rows of sums of rows (:func:`_row_sum`), each sum in ten scalar accumulators that
+# stay in registers (numba leaves LLVM's SLP vectoriser off, so the code is scalar: what it can
+# save is loads and stores): the gain is formed as its transpose ``C^T = P_pred^-1 F P_from``,
+# solved for all ten right-hand sides at once; divisions by the factor's pivots are products with
+# their reciprocals and of symmetric products only the lower triangle is written (and mirrored).
 _FAST = {"contract"}  # fused multiply-adds: rounding-level differences only (tests hold it to 1e-9)
 
 @njit(cache=True)
@@ -163,10 +164,52 @@ def _transition_transposed_times(lam, v, dt, h, ev, ea):
     v[GYRO_BIAS] = lam[GYRO_BIAS]
 
 
+#: The zero start of a :func:`_row_sum`.
+_ZERO_ROW = (0.0,) * N_FILTER
+
+
+@njit(cache=True, inline="always")
+def _row(A, i):
+    """Row ``i`` of ``A`` (10 columns) as a tuple, the start of a :func:`_row_sum`."""
+    return A[i, 0], A[i, 1], A[i, 2], A[i, 3], A[i, 4], A[i, 5], A[i, 6], A[i, 7], A[i, 8], A[i, 9]
+
+
+@njit(cache=True, fastmath=_FAST, inline="always")
+def _row_sum(w, A, q, by_column, B, k0, k1, sign, n):
+    """``w + sign * sum_k a_k B[k, :n]`` over ``k0 <= k < k1`` as a tuple, ``a_k = A[k, q]`` if ``by_column``
+    else ``A[q, k]``; ``sign`` is +1 or -1 (``w - a b`` as one fused operation, as ``w -= a * b`` rounds it),
+    ``n`` the columns (10, or the 8 kept states': entries 8, 9 are then ``w``'s).
+
+    Every product of the backward pass is rows of such sums. Ten scalar accumulators keep the sum in
+    registers: accumulated into an array row instead, every term is a store and a load (LLVM cannot
+    rule out that the row aliases ``B``), which made the products 2-3x slower. The terms are added in
+    the order of ``k``, as the loops it replaces added them, so the results are the same bits.
+    Inlined with ``n`` a constant at each call (the test on it is then compiled away)."""
+    w0, w1, w2, w3, w4, w5, w6, w7, w8, w9 = w
+    for k in range(k0, k1):
+        a = sign * (A[k, q] if by_column else A[q, k])
+        w0 += a * B[k, 0]
+        w1 += a * B[k, 1]
+        w2 += a * B[k, 2]
+        w3 += a * B[k, 3]
+        w4 += a * B[k, 4]
+        w5 += a * B[k, 5]
+        w6 += a * B[k, 6]
+        w7 += a * B[k, 7]
+        if n > N_STATES:
+            w8 += a * B[k, 8]
+            w9 += a * B[k, 9]
+    return w0, w1, w2, w3, w4, w5, w6, w7, w8, w9
+
+
 @njit(cache=True, fastmath=_FAST)
-def _factor(P_pred, M, rd, act):
-    """Cholesky factor of ``P_pred`` into the lower triangle of ``M`` over the states whose predicted variance
-    is positive (``act[i]`` 1.0, else 0.0), the pivots' reciprocals into ``rd``.
+def _factor(P_pred, U, rd, act):
+    """Cholesky factor ``L`` of ``P_pred`` over the states whose predicted variance is positive (``act[i]`` 1.0,
+    else 0.0), stored transposed: ``U = L^T`` (upper triangle, zeros below), the pivots' reciprocals into ``rd``.
+
+    Column ``j`` of ``L`` (row ``j`` of ``U``) is ``(P_pred[:, j] - L[:, :j] L[j, :j]^T) / L[j, j]``, one
+    :func:`_row_sum` over the rows of ``U`` before it (the Cholesky-Crout order: its ten sums are
+    independent, where the row-by-row order chains them).
 
     A state with ``P_pred[j, j] == 0`` is known exactly (a frame yaw started exactly known): its row
     and column of the factor are zero, and it carries no information back (its rows of the gain's
@@ -175,44 +218,46 @@ def _factor(P_pred, M, rd, act):
     """
     for i in range(N_FILTER):
         act[i] = 1.0 if P_pred[i, i] > 0.0 else 0.0
-    for i in range(N_FILTER):
-        for j in range(i + 1):
-            if act[i] == 0.0 or act[j] == 0.0:
-                M[i, j] = 0.0
-                if i == j:
-                    rd[i] = 1.0
-                continue
-            acc = P_pred[i, j]
-            for k in range(j):
-                acc -= M[i, k] * M[j, k]
-            if i == j:
-                rd[i] = 1.0 / math.sqrt(acc) if acc > 0.0 else 0.0
-            else:
-                M[i, j] = acc * rd[j]
+    for j in range(N_FILTER):
+        if act[j] == 0.0:
+            for i in range(N_FILTER):
+                U[j, i] = 0.0
+            rd[j] = 1.0
+            continue
+        r = _row_sum(_row(P_pred, j), U, j, True, U, 0, j, -1.0, N_FILTER)  # P_pred is symmetric: its row j is its column j
+        d = r[j]
+        rd[j] = 1.0 / math.sqrt(d) if d > 0.0 else 0.0
+        for i in range(N_FILTER):
+            U[j, i] = r[i] * rd[j] if i > j and act[i] != 0.0 else 0.0
 
 
 @njit(cache=True, fastmath=_FAST, inline="always")
-def _solve_factored(M, rd, act, B, w):
+def _solve_factored(U, rd, act, B, w):
     """``B[:, :w] = P_pred^-1 B[:, :w]`` by the factor of :func:`_factor`, rows of exactly known states zeroed.
 
-    Inlined with ``w`` a constant at each call (all ten columns for a node, the 8 kept states' for a
-    row between nodes), so that the column loops have a fixed length."""
+    The first 8 or 10 columns by :func:`_row_sum`, an eleventh (``w`` 11: the information vector beside
+    the gain) on its own. Inlined with ``w`` a constant at each call (8, 10 or 11)."""
+    n = min(w, N_FILTER)
     for i in range(N_FILTER):
-        for k in range(i):
-            a = M[i, k]
-            for j in range(w):
-                B[i, j] -= a * B[k, j]
         d = rd[i]
-        for j in range(w):
-            B[i, j] *= d
+        r = _row_sum(_row(B, i), U, i, True, B, 0, i, -1.0, n)  # L[i, k] = U[k, i]
+        for j in range(n):
+            B[i, j] = r[j] * d
+        if w > N_FILTER:
+            acc = B[i, N_FILTER]
+            for k in range(i):
+                acc -= U[k, i] * B[k, N_FILTER]
+            B[i, N_FILTER] = acc * d
     for i in range(N_FILTER - 1, -1, -1):
-        for k in range(i + 1, N_FILTER):
-            a = M[k, i]
-            for j in range(w):
-                B[i, j] -= a * B[k, j]
         d = rd[i] * act[i]
-        for j in range(w):
-            B[i, j] *= d
+        r = _row_sum(_row(B, i), U, i, False, B, i + 1, N_FILTER, -1.0, n)  # L[k, i] = U[i, k]
+        for j in range(n):
+            B[i, j] = r[j] * d
+        if w > N_FILTER:
+            acc = B[i, N_FILTER]
+            for k in range(i + 1, N_FILTER):
+                acc -= U[i, k] * B[k, N_FILTER]
+            B[i, N_FILTER] = acc * d
 
 
 @njit(cache=True, inline="always")
@@ -226,7 +271,7 @@ def _difference(xs_next, xp_next, d):
 
 
 @njit(cache=True, fastmath=_FAST)
-def _information(M, rd, act, xs_next, xp_next, lam):
+def _information(U, rd, act, xs_next, xp_next, lam):
     """``lam = P_pred^-1 (xs_next - xp_next)`` (angles wrapped) by the factor of :func:`_factor`, zero at
     exactly known states.
 
@@ -237,33 +282,28 @@ def _information(M, rd, act, xs_next, xp_next, lam):
     for i in range(N_FILTER):
         acc = lam[i]
         for k in range(i):
-            acc -= M[i, k] * lam[k]
+            acc -= U[k, i] * lam[k]
         lam[i] = acc * rd[i]
     for i in range(N_FILTER - 1, -1, -1):
         acc = lam[i]
         for k in range(i + 1, N_FILTER):
-            acc -= M[k, i] * lam[k]
+            acc -= U[i, k] * lam[k]
         lam[i] = acc * rd[i] * act[i]
 
 
 @njit(cache=True, fastmath=_FAST, inline="always")
 def _covariance_block(P_from, CT, D, P_out, m, W):
     """The leading ``m x m`` block of ``P_from + C D C^T`` into ``P_out``, symmetric, with ``CT`` the gain's
-    transpose (its first ``m`` columns used) and ``D = P_s - P_pred`` of the next node (``W``: work).
-    Inlined with ``m`` a constant at each call, as :func:`_solve_factored`."""
+    transpose (its first ``m`` columns used) and ``D = P_s - P_pred`` of the next node (``W``: work), by
+    :func:`_row_sum`. Inlined with ``m`` a constant at each call (8 or 10)."""
     for q in range(N_FILTER):  # W = D C^T, its first m columns
+        r = _row_sum(_ZERO_ROW, D, q, False, CT, 0, N_FILTER, 1.0, m)
         for j in range(m):
-            W[q, j] = 0.0
-        for k in range(N_FILTER):
-            d = D[q, k]
-            for j in range(m):
-                W[q, j] += d * CT[k, j]
+            W[q, j] = r[j]
     for i in range(m):  # C W, its lower triangle mirrored
+        r = _row_sum(_ZERO_ROW, CT, i, True, W, 0, N_FILTER, 1.0, m)
         for j in range(i + 1):
-            acc = 0.0
-            for q in range(N_FILTER):
-                acc += CT[q, i] * W[q, j]
-            val = 0.5 * (P_from[i, j] + P_from[j, i]) + acc
+            val = 0.5 * (P_from[i, j] + P_from[j, i]) + r[j]
             P_out[i, j] = val
             P_out[j, i] = val
 
@@ -329,8 +369,9 @@ def _node_step(x_from, P_from, step, Pp, xp, xs_next, Ps_next, M, rd, act, lam, 
     """:func:`_next_node_terms` then :func:`_rts_step` back to a node (``m`` = all ten states), with one solve
     fewer: with ``mode`` > 0 the information vector is solved for in the gain's solve, as its 11th column
     (``B``: 10 x 11 work; ``d``: work)."""
-    if mode == 0:
-        _next_node_terms(Pp, xp, xs_next, Ps_next, M, rd, act, lam, D)
+    if mode == 0:  # no covariances: no D
+        _factor(Pp, M, rd, act)
+        _information(M, rd, act, xs_next, xp, lam)
         _rts_step(x_from, P_from, step, M, rd, act, lam, D, x_out, P_out, mode, N_FILTER, v, B, W)
         return
     _factor(Pp, M, rd, act)
@@ -444,7 +485,7 @@ def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_
     p = model[0]
     recorded = Pp.shape[0] > 0
     xs_n, Ps_n = xs_end.copy(), Ps_end.copy()
-    xs_i, Ps_i = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
+    xs_i, Ps_i = np.empty(N_FILTER), Ps_end.copy()  # with mode 0 both stay Ps_end
     M, D, B, W = (np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER + 1)),
                   np.zeros((N_FILTER, N_FILTER)))
     rd, act, lam, v, d = (np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER),
@@ -485,9 +526,8 @@ def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_
                     _write_row(rows[r], xq, Pq, X_out, frame_out, P_out, mode)
                 off -= 1
             r -= 1
-        xs_n[:] = xs_i
-        if mode > 0:
-            Ps_n[:, :] = Ps_i
+        xs_n, xs_i = xs_i, xs_n  # node i is the next node of node i - 1: swap the buffers, no copy
+        Ps_n, Ps_i = Ps_i, Ps_n
     xs0[:] = xs_n
     Ps0[:, :] = Ps_n
 
