@@ -96,7 +96,7 @@ from numba import njit
 from ..config import EstimatorConfig
 from ..log import SensorLog
 from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, apply_event, best_start,
-                    diagnostics_dict, events_from_log, start_covariance)
+                    diagnostics_dict, events_from_log, start_covariance, wrap_yaw)
 from .common import Diagnostic
 from .filter import Estimator
 from .kernels import DIAG_HEADROOM, MAX_PREDICT_S, advance, predict, step
@@ -661,9 +661,9 @@ class _DiagnosticRows:
 
     def as_dict(self) -> dict[str, np.ndarray]:
         """The rows as :attr:`Estimate.diagnostics` names them (the blocks are let go first)."""
-        blocks = self._blocks + [self._block[:self._n]]
+        blocks = self._blocks + ([self._block[:self._n]] if self._n or not self._blocks else [])
         self._blocks, self._block, self._n = [], self._block[:0], 0
-        rows = np.concatenate(blocks)
+        rows = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)  # one block (one chunk): no copy
         del blocks
         return diagnostics_dict(rows)
 
@@ -871,7 +871,8 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
                 linked[i - start] = False
         if k > diag.shape[0] - DIAG_HEADROOM or i >= stop:
             if diag_out is not None:
-                diag_out.add_block(diag[:k].copy())
+                # The last block is the buffer itself (it is not written again); a full one is copied out
+                diag_out.add_block(diag[:k] if i >= stop else diag[:k].copy())
             k = 0
         if i >= stop:
             break
@@ -930,8 +931,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     if chunk_nodes < 2:
         raise ValueError(f"chunk_nodes must be at least 2, got {chunk_nodes}")
     started = time.perf_counter()
-    events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    events = events_from_log(log, config, rows_t)
     P0 = start_covariance(log, config, x0, blind)
     cls = ReferenceEstimator if reference else Estimator
     est = cls(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
@@ -982,7 +983,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         if c < len(checkpoints):
             checkpoints[c] = None  # free it
 
-    X[:, YAW] = np.mod(X[:, YAW] + np.pi, 2 * np.pi) - np.pi
+    wrap_yaw(X)
     if diag_rows is not None:
         diagnostics = diag_rows.as_dict()
     total = time.perf_counter() - started
