@@ -94,6 +94,9 @@ from .state import (
 
 def _at(path: str) -> Callable[[EstimatorConfig], float]:
     """The config value at a dotted path (``"mag.hard_iron_T.0"`` indexes a tuple)."""
+    if not any(part.isdigit() for part in path.split(".")):
+        attribute = operator.attrgetter(path)  # follows the dots itself, in C: every Estimator reads ~70
+        return lambda cfg: float(attribute(cfg))
     getters = [operator.itemgetter(int(part)) if part.isdigit() else operator.attrgetter(part)
                for part in path.split(".")]
 
