@@ -11,7 +11,7 @@ those rows, each exactly once, at its own time.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -190,11 +190,23 @@ class GroundTruth:
         object.__setattr__(self, "position_m", _frozen(p))
         object.__setattr__(self, "quaternion_wxyz", _frozen(q))
 
+    def _derived(self, name: str, compute: Callable[[], np.ndarray]) -> np.ndarray:
+        """``compute()``, read-only, computed once per ground truth: the evaluation of a 1 h log asks
+        for the yaw a dozen times (65 ms each), and the arrays it derives from never change."""
+        cached = self.__dict__.get(name)
+        if cached is None:
+            cached = _frozen(compute())
+            object.__setattr__(self, name, cached)
+        return cached
+
     def valid_quaternion(self) -> np.ndarray:
-        """Rows whose quaternion is finite and within tolerance of unit norm."""
-        norm = np.linalg.norm(self.quaternion_wxyz, axis=1)
-        with np.errstate(invalid="ignore"):
-            return np.isfinite(norm) & (np.abs(norm - 1.0) < QUATERNION_NORM_TOLERANCE)
+        """Rows whose quaternion is finite and within tolerance of unit norm (read-only)."""
+        def compute() -> np.ndarray:
+            norm = np.linalg.norm(self.quaternion_wxyz, axis=1)
+            with np.errstate(invalid="ignore"):
+                return np.isfinite(norm) & (np.abs(norm - 1.0) < QUATERNION_NORM_TOLERANCE)
+
+        return self._derived("_valid_quaternion", compute)
 
     def valid_position(self) -> np.ndarray:
         """Rows whose x and y position is finite."""
@@ -220,11 +232,14 @@ class GroundTruth:
         return int(rows[-1])
 
     def yaw_rad(self) -> np.ndarray:
-        """Yaw (rotation about world Z) from the quaternion; NaN where the quaternion is invalid."""
-        q = self.quaternion_wxyz
-        w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-        yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        return np.where(self.valid_quaternion(), yaw, np.nan)
+        """Yaw (rotation about world Z) from the quaternion; NaN where the quaternion is invalid (read-only)."""
+        def compute() -> np.ndarray:
+            q = self.quaternion_wxyz
+            w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+            yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+            return np.where(self.valid_quaternion(), yaw, np.nan)
+
+        return self._derived("_yaw_rad", compute)
 
 
 @dataclass(frozen=True)

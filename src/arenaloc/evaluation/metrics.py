@@ -224,8 +224,7 @@ def yaw_time_offset_s(X_est: np.ndarray, truth: GroundTruth, exclude: np.ndarray
     t_rows = t[rows]
     yaw_est = np.asarray(X_est[rows, YAW], dtype=float)
 
-    def aligned_error_deg(shift: float, at: np.ndarray | None = None) -> np.ndarray:
-        tq, ye = (t_rows, yaw_est) if at is None else (t_rows[at], yaw_est[at])
+    def aligned_error_deg(shift: float, tq: np.ndarray = t_rows, ye: np.ndarray = yaw_est) -> np.ndarray:
         # In place: a 1 h log's temporaries cost more than the arithmetic.
         e = np.add(tq, shift)
         np.subtract(ye, np.interp(e, t_ok, unwrapped), out=e)
@@ -234,17 +233,31 @@ def yaw_time_offset_s(X_est: np.ndarray, truth: GroundTruth, exclude: np.ndarray
         return np.degrees(_wrap_rad_in_place(e), out=e)
 
     shifts = [float(s) for s in shifts_s]
+    # The error of the best shift scored so far on all rows (as _first_minimum ranks them), kept for
+    # the output instead of computed again.
+    kept: dict = {"i": None, "rms": np.inf, "error": None}
+
+    def score(i: int) -> float:
+        e = aligned_error_deg(shifts[i])
+        rms = _rms(e)
+        if rms < kept["rms"] or (rms == kept["rms"] and kept["i"] is not None and i < kept["i"]):
+            kept.update(i=i, rms=rms, error=e)
+        return rms
+
+    scored: dict[int, float] = {}
     if score_rows is None or rows.size <= score_rows:
-        scored = {i: _rms(aligned_error_deg(s)) for i, s in enumerate(shifts)}
+        for i in range(len(shifts)):
+            scored[i] = score(i)
     else:
         every = np.arange(0, rows.size, -(-rows.size // score_rows))
-        start = _first_minimum({i: _rms(aligned_error_deg(s, every)) for i, s in enumerate(shifts)})
+        t_rows_every, yaw_est_every = t_rows[every], yaw_est[every]
+        start = _first_minimum({i: _rms(aligned_error_deg(s, t_rows_every, yaw_est_every)) for i, s in enumerate(shifts)})
         start = 0 if start is None else start
-        scored = {start: _rms(aligned_error_deg(shifts[start]))}
+        scored[start] = score(start)
         for step in (-1, 1):  # downhill on all rows, each way
             i = start
             while 0 <= i + step < len(shifts):
-                scored[i + step] = _rms(aligned_error_deg(shifts[i + step]))
+                scored[i + step] = score(i + step)
                 if not scored[i + step] < scored[i]:
                     break
                 i += step
@@ -252,7 +265,7 @@ def yaw_time_offset_s(X_est: np.ndarray, truth: GroundTruth, exclude: np.ndarray
     if best is None:
         return float("nan"), np.full(n, np.nan)
     out = np.full(n, np.nan)
-    out[rows] = aligned_error_deg(shifts[best])
+    out[rows] = kept["error"] if kept["i"] == best else aligned_error_deg(shifts[best])
     return shifts[best], out
 
 
@@ -344,6 +357,11 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth, P_est: np.ndarray | None = N
     ``yaw_aligned_max_deviation_clean_at_s`` is the row time of the clean figure's maximum (where
     to look; :func:`yaw_deviation_episodes` lists every stretch over a limit).
     """
+    return _accuracy(X_est, truth, P_est, rpe_se2(X_est, truth, np.asarray(truth.t_s, dtype=float))[1])
+
+
+def _accuracy(X_est: np.ndarray, truth: GroundTruth, P_est: np.ndarray | None, rpe_yaw: float) -> Accuracy:
+    """:func:`accuracy` with its ``rpe_yaw_rmse_deg`` given (:func:`evaluate` has it from its own RPE)."""
     pe = position_error_m(X_est, truth)
     ye = yaw_error_deg(X_est, truth)
     pok = np.isfinite(pe)
@@ -352,7 +370,6 @@ def accuracy(X_est: np.ndarray, truth: GroundTruth, P_est: np.ndarray | None = N
     aligned, offset = aligned_yaw_error_deg(X_est, truth)
     t = np.asarray(truth.t_s, dtype=float)
     after = yok & (t >= t[np.argmax(yok)] + AFTER_START_S) if yok.any() else yok
-    _, rpe_yaw, _ = rpe_se2(X_est, truth, t)
     ygl = yaw_glitch_rows(truth)
     shift_s, timed = yaw_time_offset_s(X_est, truth, exclude=ygl)
     yaw_std = nees_yaw = float("nan")
@@ -501,13 +518,14 @@ def nees(X_est: np.ndarray, P_est: np.ndarray, truth: GroundTruth) -> np.ndarray
     e = np.column_stack([X_est[:, X] - truth.position_m[:, 0], X_est[:, Y] - truth.position_m[:, 1],
                          wrap_rad(X_est[:, YAW] - truth.yaw_rad())])
     ok = np.all(np.isfinite(e), axis=1)
-    idx = np.ix_([X, Y, YAW], [X, Y, YAW])
+    # x, y and yaw are every third state: their 3 x 3 block is a strided view, gathered by one
+    # index on the rows (an index per element took half the time of the solves on a 1 h log).
+    xy_yaw = slice(X, YAW + 1, Y - X)
     step = 65536  # rows at a time: a 1 h log's 3 x 3 blocks and solve's copies stay a few MB
     for i in range(0, X_est.shape[0], step):
         rows = np.flatnonzero(ok[i:i + step]) + i
         ei = e[rows]
-        out[rows] = np.einsum("ni,ni->n", ei, np.linalg.solve(P_est[rows[:, None, None], idx[0], idx[1]],
-                                                               ei[:, :, None])[:, :, 0])
+        out[rows] = np.einsum("ni,ni->n", ei, np.linalg.solve(P_est[rows, xy_yaw, xy_yaw], ei[:, :, None])[:, :, 0])
     return out
 
 
@@ -632,7 +650,11 @@ def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_
              diagnostics: dict[str, np.ndarray] | None = None, rpe_delta_s: float = 1.0,
              tof_names: Sequence[str] = ()) -> Evaluation:
     """All metrics of one run against ground truth (ToF sensors named by ``tof_names``)."""
-    acc = accuracy(X_est, truth, P_est)
+    rpe_t, rpe_r, pairs = rpe_se2(X_est, truth, t_s, rpe_delta_s)
+    # accuracy's 1 s RPE is this one when the rows are the truth's (as every reader makes them):
+    # not computed twice (0.3 s on a 1 h log).
+    same_rpe = rpe_delta_s == 1.0 and (t_s is truth.t_s or np.array_equal(t_s, truth.t_s))
+    acc = _accuracy(X_est, truth, P_est, rpe_r if same_rpe else rpe_se2(X_est, truth, np.asarray(truth.t_s, dtype=float))[1])
     d = X_est[:, [X, Y]] - truth.position_m[:, :2]
     ye = yaw_error_deg(X_est, truth)
     pe = position_error_m(X_est, truth)
@@ -641,7 +663,6 @@ def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_
     names = {0: "still", 1: "straight", 2: "turn"}
     n = nees(X_est, P_est, truth)
     nok = np.isfinite(n)
-    rpe_t, rpe_r, pairs = rpe_se2(X_est, truth, t_s, rpe_delta_s)
     finite = np.all(np.isfinite(d), axis=1)
     return Evaluation(
         accuracy=acc,
