@@ -41,6 +41,7 @@ import numpy as np
 from .config import EstimatorConfig
 from .errors import ArenalocError
 from .estimator.start import Start, StartKind, as_start
+from .heap import return_freed_memory
 
 if TYPE_CHECKING:
     from .bench import BenchResult, FaultResult, LogBench
@@ -281,23 +282,6 @@ def _compile_notice(notify: Notify) -> AbstractContextManager[None]:
                              "cache) ...", notify)
 
 
-def _return_freed_memory() -> None:
-    """Give the C heap's free pages back to the system (glibc's ``malloc_trim``; a no-op elsewhere).
-
-    Arrays below glibc's mmap threshold (which rises to 32 MB once a large block is freed) come
-    from the heap, whose freed pages stay in the process's resident memory: reading a 1 h log
-    leaves about 250 MB of them, the filter run 100 MB more. ``run`` returns them between its
-    large steps, so that its peak is what it holds, not what it once held.
-    """
-    import ctypes
-
-    try:
-        trim = ctypes.CDLL(None).malloc_trim
-    except (AttributeError, OSError, TypeError):  # not glibc
-        return
-    trim(0)
-
-
 def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> RunResult:
     """Read the log at ``path``, estimate it, write its estimates, measure it against ground truth.
 
@@ -336,9 +320,26 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         else:
             first = batch.best_start(log, config, init)
         pose, blind, offset = first
-        _return_freed_memory()  # what reading and checking the log left
+        # Unless a report or a ROS output shows the log itself, only the filter (and the smoother,
+        # which reads what it reads) needs its streams from here on: a 1 h run's peak is the
+        # filter's estimate being filled, and what is held beside it is then not the streams it
+        # never reads, nor (without a smoother or a blind start's covariance to read them
+        # again) any stream at all: the filter gets its readings as events.
+        shows_log = options.keep or bool(options.ros_outputs(log.name))
+        events = None
+        if not (shows_log or options.smooth or blind):
+            events = batch.events_from_log(log, config)
+            log = replace(log, streams={})
+        elif not shows_log:
+            read = batch.filter_streams(config)
+            log = replace(log, streams={name: s for name, s in log.streams.items() if name in read})
+        return_freed_memory()  # what reading and checking the log left
         est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
-                                          covariance=options.covariance), init=init.label)
+                                          covariance=options.covariance, events=events), init=init.label)
+        del events
+    if not (shows_log or options.smooth) and log.streams:
+        log = replace(log, streams={})
+    return_freed_memory()  # the events or the streams, before the outputs are formatted
     outputs = (write_estimates(est, options.out_dir, log, compress=options.compress)
                if options.out_dir is not None else ())
     ros_outputs = ()
@@ -347,7 +348,7 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
 
         ros_outputs += (write_estimate_bag(log, est, config, ros_path, storage=storage),)
     ev = None
-    _return_freed_memory()  # what formatting the outputs left
+    return_freed_memory()  # what formatting the outputs left
     if log.ground_truth is not None and est.P is not None and est.P.ndim == 3:
         ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics, tof_names=est.tof_names)
     flags = consistency_flags(ev.sensors if ev is not None else sensor_stats(est.diagnostics, est.tof_names), ev)
@@ -362,7 +363,7 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
     if options.smooth:
         diagnostics = est.diagnostics
         del est, ev  # written and measured (or kept): let them go before the smoother makes its own arrays
-        _return_freed_memory()
+        return_freed_memory()
         smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify, diagnostics)
         if options.out_dir is not None:
             outputs += write_estimates(smoothed_est, options.out_dir, kind=SMOOTHED, compress=options.compress)
@@ -391,7 +392,7 @@ def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covarianc
     with notice_after(2.0, f"{log.name}: smoothing (forward recording, then the backward pass) ...", notify):
         est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
                         diagnostics=diagnostics)
-    _return_freed_memory()  # the forward pass's events and chunk records
+    return_freed_memory()  # the forward pass's events and chunk records
     est = replace(est, init=label)
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
 

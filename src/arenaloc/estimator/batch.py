@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..config import EstimatorConfig
+from ..heap import return_freed_memory
 from ..log import SensorLog
 from . import kernels
 from .common import initial_covariance
@@ -88,6 +89,14 @@ def events_from_log(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray 
     part_end = np.cumsum([p[0].size for p in parts], dtype=np.int64)
     return Events(*kernels.gather_events(order, t, values, part_end, np.array([p[1] for p in parts], dtype=np.int64),
                                          np.array([p[2] for p in parts], dtype=np.int64)))
+
+
+def filter_streams(config: EstimatorConfig) -> frozenset[str]:
+    """The streams :func:`events_from_log` reads with ``config``: the gyro, the accelerometer, the
+    magnetometer when enabled and the configured ToF sensors when enabled (a log's other streams,
+    a disabled magnetometer's 17 MB an hour, are nothing to the filter)."""
+    names = {"gyro", "accel"} | ({"mag"} if config.mag.enabled else set())
+    return frozenset(names | ({spec.stream for spec in config.tof.sensors} if config.tof.enabled else set()))
 
 
 def _reading_clock(log: SensorLog, stream, t_s: np.ndarray, row_clock: np.ndarray | None) -> np.ndarray:  # noqa: ANN001
@@ -203,7 +212,7 @@ class Estimate:
 
 def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
                   frame_yaw_offset_rad: float = 0.0, covariance: str = "full",
-                  reference: bool = False) -> Estimate:
+                  reference: bool = False, events: Events | None = None) -> Estimate:
     """Run the filter over every reading of ``log`` starting from state ``x0`` at the first row.
 
     Readings are applied in time order, each once; the estimate at each row of the log's
@@ -217,10 +226,17 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
         (N x 8) or nothing (``P`` is None). A 1-hour log at 200 Hz needs 0.37 GB for ``full``.
     reference : bool
         Run the readable dense reference filter instead of the compiled one (slow; for tests).
+    events : Events, optional
+        The log's readings, ``events_from_log(log, config)``, when the caller has them: it may
+        then pass the log without its streams (only its timebase, clock and name are read, and
+        for a blind start its first ToF readings), so that a 1 h log's 140 MB of streams are not
+        held beside the estimate being filled (``arenaloc run``).
     """
     _check_covariance(covariance)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
-    events = events_from_log(log, config, rows_t)
+    if events is None:
+        events = events_from_log(log, config, rows_t)
+    return_freed_memory()  # the events' temporaries, before the estimate's buffers (the run's peak)
     P0 = start_covariance(log, config, x0, blind)
     start = time.perf_counter()
     if reference:
@@ -233,8 +249,8 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
         X, P, frame, diag, relocalizations = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad,
                                                            covariance)
     runtime = time.perf_counter() - start
-    del events  # a 1 h log's events are 50 MB: gone before the diagnostics are copied out
-    diagnostics = diagnostics_dict(diag)
+    del events  # a 1 h log's events are 50 MB: gone before the diagnostics are turned into columns
+    diagnostics = diagnostics_dict(diag, consume=True)
     wrap_yaw(X)
     return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
                     float(frame[-1]) if frame.size else float(frame_yaw_offset_rad), frame,
@@ -255,10 +271,22 @@ def start_covariance(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
     return blind_start_covariance(config, start_heading(log, config, pose))
 
 
-def diagnostics_dict(diag: np.ndarray) -> dict[str, np.ndarray]:
-    """Diagnostic rows ``(t, kind, sensor, z, h, S, reason)`` (M, 7) as the named arrays of :attr:`Estimate.diagnostics`."""
+def diagnostics_dict(diag: np.ndarray, consume: bool = False) -> dict[str, np.ndarray]:
+    """Diagnostic rows ``(t, kind, sensor, z, h, S, reason)`` (M, 7) as the named arrays of :attr:`Estimate.diagnostics`.
+
+    With ``consume``, a C-contiguous float64 ``diag`` is rearranged into its columns in its own
+    memory (:func:`arenaloc.estimator.kernels.diagnostic_columns_in_place`; the same arrays,
+    views of it) and must not be used afterwards: a 1 h log's table is not held twice.
+    """
+    names = ("t_s", "kind", "sensor", "z", "h", "S", "reason")
+    if consume and diag.dtype == np.float64 and diag.ndim == 2 and diag.shape[1] == 7 and diag.flags.c_contiguous:
+        flat = diag.reshape(-1)
+        kernels.diagnostic_columns_in_place(flat, flat.view(np.int64))
+        columns = flat.reshape(7, -1)
+        return {name: columns[k].view(np.int64) if name in ("kind", "sensor", "reason") else columns[k]
+                for k, name in enumerate(names)}
     columns = kernels.diagnostic_columns(np.ascontiguousarray(diag, dtype=np.float64).reshape(-1, 7))
-    return dict(zip(("t_s", "kind", "sensor", "z", "h", "S", "reason"), columns))
+    return dict(zip(names, columns))
 
 
 def wrap_yaw(X: np.ndarray) -> None:

@@ -1139,6 +1139,64 @@ def diagnostic_columns(diag):
     return t, kind, sensor, z, h, S, reason
 
 
+#: Rows per block of :func:`diagnostic_columns_in_place` (a block's 7 x 512 words fit in the L1 cache).
+_TRANSPOSE_BLOCK_ROWS = 512
+
+
+@njit(cache=True)
+def diagnostic_columns_in_place(values, bits):
+    """:func:`diagnostic_columns` in the table's own memory: the (M, 7) rows, given as the flat
+    float view ``values`` and int64 view ``bits`` of one C-contiguous block, become its 7 columns
+    of M (column ``c`` at ``[c M, (c + 1) M)``), ``kind``, ``sensor`` and ``reason`` as int64 bits.
+
+    A 1 h log's table is 70 MB: a copy into new columns held it twice at the batch run's peak.
+    The int columns are converted where they are (``int()``, as :func:`diagnostic_columns`); then
+    the table is transposed in place, blocked so that it streams through the cache: each block of
+    B rows is transposed into its own place (7 runs of B), which makes the table a (M / B) x 7
+    matrix of B-word runs, transposed by following the cycles of the permutation ``r 7 + c -> c Q
+    + r`` run by run; the last M mod B rows wait in a scratch and each column is moved to its
+    place. Every word is moved as int64: bits unchanged.
+    """
+    n = bits.size
+    m = n // 7
+    for r in range(m):
+        for c in (1, 2, 6):
+            bits[r * 7 + c] = int(values[r * 7 + c])
+    b = _TRANSPOSE_BLOCK_ROWS
+    q = m // b
+    rest = m - q * b
+    tail = bits[q * b * 7:].copy()  # the last rows, (rest, 7)
+    scratch = np.empty(7 * b, np.int64)
+    for k in range(q):  # each block (b, 7) -> (7, b) where it is
+        at = k * b * 7
+        scratch[:] = bits[at:at + 7 * b]
+        for r in range(b):
+            for c in range(7):
+                bits[at + c * b + r] = scratch[r * 7 + c]
+    moved = np.zeros(7 * q, np.bool_)
+    carry, swap = np.empty(b, np.int64), np.empty(b, np.int64)
+    for first in range(7 * q):  # runs: (q, 7) -> (7, q)
+        if moved[first]:
+            continue
+        p = first
+        carry[:] = bits[p * b:(p + 1) * b]
+        while True:
+            dest = (p % 7) * q + p // 7
+            swap[:] = bits[dest * b:(dest + 1) * b]
+            bits[dest * b:(dest + 1) * b] = carry
+            carry[:] = swap
+            moved[dest] = True
+            p = dest
+            if p == first:
+                break
+    for c in range(6, -1, -1):  # column c from [c q b, (c + 1) q b) to [c m, c m + q b), then its last rows
+        if rest:
+            for i in range(q * b - 1, -1, -1):  # backwards: the move is to the right, over itself
+                bits[c * m + i] = bits[c * q * b + i]
+            for r in range(rest):
+                bits[c * m + q * b + r] = tail[r * 7 + c]
+
+
 @njit(cache=True)
 def tof_model(x, H, walls, angle, lever_x, lever_y, latency):
     """Predicted range of a ToF sensor and its dense Jacobian (into ``H``); returns ``(range, cos_inc)``.
