@@ -21,6 +21,9 @@ from ..estimator.state import HEALTH, KIND_NAMES, REASON_NAMES, TOF, X, Y, YAW
 from ..inspection import position_jumps
 from ..log import GroundTruth
 
+#: Rows (or row pairs) a long computation takes at a time, so that its temporaries stay a few MB.
+_BLOCK_ROWS = 65536
+
 #: Chi-square 95% bounds for 1 and 3 degrees of freedom.
 CHI2_95_1DOF = 3.841458820694124
 CHI2_95_3DOF = 7.814727903251178
@@ -502,11 +505,12 @@ def segment_labels(truth: GroundTruth, t_s: np.ndarray, smooth_rows: int = 21) -
         return labels
     tt = t_s[idx]
     pos = uniform_filter1d(truth.position_m[idx, :2], smooth_rows, axis=0)
-    yaw = uniform_filter1d(np.unwrap(truth.yaw_rad()[idx]), smooth_rows)
-    speed = np.hypot(*np.gradient(pos, tt, axis=0).T)
-    rate = np.abs(np.gradient(yaw, tt))
-    lab = np.where(rate > TURN_RATE_RADPS, 2, np.where(speed < STILL_SPEED_MPS, 0, 1))
-    labels[idx] = lab
+    # Each axis's derivative alone (np.gradient's formula per element, as along axis 0 of both):
+    # a 1 h log's whole-length temporaries are what this costs.
+    speed = np.hypot(np.gradient(pos[:, 0], tt), np.gradient(pos[:, 1], tt))
+    del pos
+    rate = np.abs(np.gradient(uniform_filter1d(np.unwrap(truth.yaw_rad()[idx]), smooth_rows), tt))
+    labels[idx] = np.where(rate > TURN_RATE_RADPS, 2, np.where(speed < STILL_SPEED_MPS, 0, 1))
     return labels
 
 
@@ -521,9 +525,8 @@ def nees(X_est: np.ndarray, P_est: np.ndarray, truth: GroundTruth) -> np.ndarray
     # x, y and yaw are every third state: their 3 x 3 block is a strided view, gathered by one
     # index on the rows (an index per element took half the time of the solves on a 1 h log).
     xy_yaw = slice(X, YAW + 1, Y - X)
-    step = 65536  # rows at a time: a 1 h log's 3 x 3 blocks and solve's copies stay a few MB
-    for i in range(0, X_est.shape[0], step):
-        rows = np.flatnonzero(ok[i:i + step]) + i
+    for i in range(0, X_est.shape[0], _BLOCK_ROWS):  # a 1 h log's 3 x 3 blocks and solve's copies stay a few MB
+        rows = np.flatnonzero(ok[i:i + _BLOCK_ROWS]) + i
         ei = e[rows]
         out[rows] = np.einsum("ni,ni->n", ei, np.linalg.solve(P_est[rows, xy_yaw, xy_yaw], ei[:, :, None])[:, :, 0])
     return out
@@ -546,19 +549,25 @@ def rpe_se2(X_est: np.ndarray, truth: GroundTruth, t_s: np.ndarray, delta_s: flo
     if i.size == 0:
         return float("nan"), float("nan"), 0
 
-    def rel(x, y, yaw):
+    def rel(x, y, yaw, i, j):
         dx, dy = x[j] - x[i], y[j] - y[i]
         c, s = np.cos(yaw[i]), np.sin(yaw[i])
         return c * dx + s * dy, -s * dx + c * dy, yaw[j] - yaw[i]
 
-    ex, ey, eyaw = rel(X_est[:, X], X_est[:, Y], X_est[:, YAW])
-    gx, gy, gyaw = rel(truth.position_m[:, 0], truth.position_m[:, 1], yaw_t)
-    # E = G^-1 P for the relative motions G (truth) and P (estimate).
-    c, s = np.cos(gyaw), np.sin(gyaw)
-    tx = c * (ex - gx) + s * (ey - gy)
-    ty = -s * (ex - gx) + c * (ey - gy)
-    rot = np.degrees(wrap_rad(eyaw - gyaw))
-    return float(np.sqrt(np.mean(tx**2 + ty**2))), float(np.sqrt(np.mean(rot**2))), int(i.size)
+    # Each pair's squared errors, formed a block of pairs at a time (a 1 h log's dozen whole-length
+    # temporaries were 86 MB), then averaged over all pairs at once: the same sums.
+    translation2, rotation2 = np.empty(i.size), np.empty(i.size)
+    for a in range(0, i.size, _BLOCK_ROWS):
+        ib, jb = i[a:a + _BLOCK_ROWS], j[a:a + _BLOCK_ROWS]
+        ex, ey, eyaw = rel(X_est[:, X], X_est[:, Y], X_est[:, YAW], ib, jb)
+        gx, gy, gyaw = rel(truth.position_m[:, 0], truth.position_m[:, 1], yaw_t, ib, jb)
+        # E = G^-1 P for the relative motions G (truth) and P (estimate).
+        c, s = np.cos(gyaw), np.sin(gyaw)
+        tx = c * (ex - gx) + s * (ey - gy)
+        ty = -s * (ex - gx) + c * (ey - gy)
+        translation2[a:a + ib.size] = tx**2 + ty**2
+        rotation2[a:a + ib.size] = np.degrees(wrap_rad(eyaw - gyaw)) ** 2
+    return float(np.sqrt(np.mean(translation2))), float(np.sqrt(np.mean(rotation2))), int(i.size)
 
 
 @dataclass(frozen=True)
@@ -621,10 +630,12 @@ def sensor_stats(diagnostics: dict[str, np.ndarray], tof_names: Sequence[str] = 
     if not keep.all():  # copied only when there are some: a 1 h log's diagnostics are 70 MB
         diagnostics = {k: v[keep] for k, v in diagnostics.items()}
     kind, sensor, reason = diagnostics["kind"], diagnostics["sensor"], diagnostics["reason"]
-    # Name each distinct (kind, sensor) once, not each of a 1 h log's million readings.
-    sensor_of_kind = np.where(kind == TOF, sensor, 0).astype(np.int64)
-    _, first, which = np.unique(kind.astype(np.int64) * (int(sensor_of_kind.max(initial=0)) + 1) + sensor_of_kind,
-                                    return_index=True, return_inverse=True)
+    # Name each distinct (kind, sensor) once, not each of a 1 h log's million readings: one key
+    # per pair, its few values found by counting (not by sorting a million keys).
+    key = np.where(kind == TOF, sensor, 0).astype(np.int64)
+    key += kind.astype(np.int64) * (int(key.max(initial=0)) + 1)
+    keys = np.flatnonzero(np.bincount(key)) if key.size and key.min() >= 0 else np.unique(key)
+    first = np.array([np.argmax(key == k) for k in keys], dtype=np.int64)
     pair_names = [sensor_name(int(kind[i]), int(sensor[i]), tof_names) for i in first]
     kind_of = {name: KIND_NAMES[int(kind[i])] for name, i in zip(pair_names, first)}
     by_name: dict[str, list[int]] = {}
@@ -632,7 +643,7 @@ def sensor_stats(diagnostics: dict[str, np.ndarray], tof_names: Sequence[str] = 
         by_name.setdefault(pair_names[j], []).append(int(j))
     out = []
     for name, group in by_name.items():
-        m = np.isin(which.reshape(-1), group)
+        m = np.isin(key, keys[group])
         acc = m & (reason == 0)
         z, h, S = diagnostics["z"][acc], diagnostics["h"][acc], diagnostics["S"][acc]
         ok = np.isfinite(S) & (S > 0) & np.isfinite(h)
@@ -655,11 +666,11 @@ def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_
     # not computed twice (0.3 s on a 1 h log).
     same_rpe = rpe_delta_s == 1.0 and (t_s is truth.t_s or np.array_equal(t_s, truth.t_s))
     acc = _accuracy(X_est, truth, P_est, rpe_r if same_rpe else rpe_se2(X_est, truth, np.asarray(truth.t_s, dtype=float))[1])
+    labels = segment_labels(truth, t_s)  # first: its temporaries are the largest
     d = X_est[:, [X, Y]] - truth.position_m[:, :2]
     ye = yaw_error_deg(X_est, truth)
     pe = position_error_m(X_est, truth)
     glitch = glitch_rows(truth)
-    labels = segment_labels(truth, t_s)
     names = {0: "still", 1: "straight", 2: "turn"}
     n = nees(X_est, P_est, truth)
     nok = np.isfinite(n)

@@ -286,21 +286,32 @@ def groundtruth_tum_rows(log: SensorLog) -> np.ndarray:
     Projected as the estimate is (z = 0, rotation about z by the ground-truth yaw), on the log's
     row time, so ``evo_ape tum <log>_groundtruth.tum <log>_estimated.tum`` compares like with like.
     """
-    gt = log.ground_truth
-    if gt is None:
+    if log.ground_truth is None:
         return np.zeros((0, 8))
-    ok = gt.valid_position() & gt.valid_quaternion()
-    states = np.zeros((int(ok.sum()), YAW + 1))
-    states[:, X], states[:, Y], states[:, YAW] = gt.position_m[ok, 0], gt.position_m[ok, 1], gt.yaw_rad()[ok]
-    return tum_rows(log.t_s[ok], states)
+    return _groundtruth_tum_block(log, _groundtruth_tum_row_index(log))
+
+
+def _groundtruth_tum_row_index(log: SensorLog) -> np.ndarray:
+    """The log rows :func:`groundtruth_tum_rows` has a row for."""
+    gt = log.ground_truth
+    return np.flatnonzero(gt.valid_position() & gt.valid_quaternion())
+
+
+def _groundtruth_tum_block(log: SensorLog, rows: np.ndarray) -> np.ndarray:
+    """:func:`groundtruth_tum_rows` of the log rows ``rows`` (each row its own: any block of them gives its rows)."""
+    gt = log.ground_truth
+    states = np.zeros((rows.size, YAW + 1))
+    states[:, X], states[:, Y], states[:, YAW] = gt.position_m[rows, 0], gt.position_m[rows, 1], gt.yaw_rad()[rows]
+    return tum_rows(log.t_s[rows], states)
 
 
 def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
     """Write :func:`groundtruth_tum_rows` as a TUM file (``<log>_groundtruth.tum``); None when the log has no ground truth."""
     if log.ground_truth is None:
         return None
-    rows = groundtruth_tum_rows(log)
-    return _write_rows_atomic(path, len(rows), lambda a, b: rows[a:b], "%.9f", " ")
+    # A block of rows at a time, not a 1 h log's 45 MB table (and its temporaries) at once.
+    rows = _groundtruth_tum_row_index(log)
+    return _write_rows_atomic(path, rows.size, lambda a, b: _groundtruth_tum_block(log, rows[a:b]), "%.9f", " ")
 
 
 def estimate_csv_header(with_std: bool) -> str:
