@@ -302,3 +302,45 @@ def test_wrap_column_is_numpys_mod_bit_for_bit(yaws):
     assert np.array_equal(X[:, 6], expected, equal_nan=True)
     assert np.array_equal(np.signbit(X[:, 6]), np.signbit(expected))
     assert not X[:, :6].any() and not X[:, 7].any()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 3000), st.integers(0, 2**31 - 1))
+def test_diagnostic_columns_in_place_are_the_copied_columns_bit_for_bit(rows, seed):
+    from arenaloc.estimator.batch import diagnostics_dict
+
+    rng = np.random.default_rng(seed)
+    table = rng.normal(size=(rows, 7)) * 10.0 ** rng.integers(-30, 30, size=(rows, 7))
+    table[:, [1, 2, 6]] = rng.integers(-2, 9, size=(rows, 3)) + rng.uniform(0.0, 0.9, size=(rows, 3))
+    table[rng.uniform(size=(rows, 7)) < 0.05] = np.nan
+    buffer = np.full((rows + 17, 7), -1.0)  # as the batch run's: rows, then room never written
+    buffer[:rows] = table
+    copied = diagnostics_dict(table)
+    in_place = diagnostics_dict(buffer[:rows], consume=True)
+    assert list(in_place) == list(copied)
+    for name, column in copied.items():
+        assert in_place[name].dtype == column.dtype and in_place[name].shape == column.shape
+        assert in_place[name].tobytes() == column.tobytes(), name
+
+
+def test_the_filter_from_events_without_the_streams_is_the_filter_from_the_log():
+    from dataclasses import replace
+
+    from arenaloc.estimator.batch import events_from_log, filter_streams, run_estimator
+    from arenaloc.estimator.init import pose_from_truth
+    from arenaloc.simulation import simulate
+
+    config = default_config()
+    log = simulate("circuit", seed=3)
+    assert "mag" in log.streams and "mag" not in filter_streams(config)  # a stream the filter does not read
+    x0 = np.array(pose_from_truth(log))
+    whole = run_estimator(log, config, x0)
+    kept = replace(log, streams={n: s for n, s in log.streams.items() if n in filter_streams(config)})
+    events = events_from_log(log, config)
+    for a, b in zip((events.t_s, events.kind, events.sensor, events.values),
+                    (getattr(events_from_log(kept, config), f) for f in ("t_s", "kind", "sensor", "values"))):
+        assert a.tobytes() == b.tobytes()
+    bare = run_estimator(replace(log, streams={}), config, x0, events=events)
+    for field in ("t_s", "X", "P", "frame_yaw_rad", "clock_s"):
+        assert getattr(bare, field).tobytes() == getattr(whole, field).tobytes(), field
+    assert all(bare.diagnostics[k].tobytes() == whole.diagnostics[k].tobytes() for k in whole.diagnostics)

@@ -189,7 +189,7 @@ def _put_general(out: np.ndarray, at: int, v: float, P: int) -> int:
     return _put_digits(out, at + 2, e, 3 if e >= 100 else 2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # arrays only: another thread (the .mat being written) runs meanwhile
 def _format_table(rows: np.ndarray, precision: int, general: bool, delimiter: int, out: np.ndarray,
                   row_end: np.ndarray, slow: np.ndarray) -> int:
     """Each row's numbers, ``delimiter`` between them and a newline after, into ``out``; a row
