@@ -116,12 +116,17 @@ def write_estimates(est: Estimate, out_dir: Path, log: SensorLog | None = None, 
     stem = estimate_stem(out_dir, est.log, kind)
     # The .mat is mostly bytes copied to the file and the wait for the disk (its fsync), the text
     # files compiled formatting that lets other threads run: the .mat is written beside them (a
-    # 1 h log's 491 MB .mat took 2 s alone). Each file is still whole or absent; an error in
-    # either is raised once both are done.
+    # 1 h log's 491 MB .mat took 2 s alone). Each file is still whole or absent; an error is
+    # raised once the .mat is done, the .mat's first (it comes first, as when written in turn).
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="arenaloc-mat") as pool:
         mat = pool.submit(write_estimate_mat, est, stem.with_suffix(".mat"), compress=compress)
-        text = (write_estimate_csv(est, stem.with_suffix(".csv")), write_tum(est, stem.with_suffix(".tum")))
-        gt = write_groundtruth_tum(log, out_dir) if log is not None else None
+        try:
+            text = (write_estimate_csv(est, stem.with_suffix(".csv")), write_tum(est, stem.with_suffix(".tum")))
+            gt = write_groundtruth_tum(log, out_dir) if log is not None else None
+        except BaseException:
+            if mat.exception() is not None:
+                raise mat.exception() from None
+            raise
         written = (mat.result(), *text)
     return written + ((gt,) if gt is not None else ())
 
