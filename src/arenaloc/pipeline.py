@@ -378,6 +378,9 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         del est, ev  # written and measured (or kept): let them go before the smoother makes its own arrays
         return_freed_memory()
         smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify, diagnostics)
+        if not shows_log:  # smoothed and measured: the streams' last reader is done
+            log = replace(log, streams={})
+            return_freed_memory()
         if options.out_dir is not None:
             outputs += write_estimates(smoothed_est, options.out_dir, kind=SMOOTHED, compress=options.compress)
     outputs += ros_outputs
