@@ -333,6 +333,8 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         else:
             first = batch.best_start(log, config, init)
         pose, blind, offset = first
+        if (line := init.region_warning(config, pose)) is not None:
+            warnings.append(f"{log.name}: {line}")
         # Unless a report or a ROS output shows the log itself, only the filter (and the smoother,
         # which reads what it reads) needs its streams from here on: a 1 h run's peak is the
         # filter's estimate being filled, and what is held beside it is then not the streams it
@@ -432,6 +434,8 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     config, covariance = options.config, options.covariance
     with _compile_notice(notify):
         pose, blind, offset = best_start(log, config, init)
+    if (line := init.region_warning(config, pose)) is not None:
+        warnings.append(f"{log.name}: {line}")
     pose_rows = np.empty((log.n_samples, 8))
     csv_fh = tum_fh = None
     outputs: tuple[str, ...] = ()
