@@ -46,7 +46,7 @@ from .heap import return_freed_memory
 if TYPE_CHECKING:
     from .bench import BenchResult, FaultResult, LogBench
     from .calibration.core import Calibration
-    from .estimator.batch import Estimate
+    from .estimator.batch import Estimate, Events
     from .estimator.globalloc import GlobalStart
     from .evaluation.consistency import ConsistencyFlag
     from .evaluation.metrics import Accuracy, Evaluation, SmoothedFigures
@@ -335,24 +335,21 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         pose, blind, offset = first
         if (line := init.region_warning(config, pose)) is not None:
             warnings.append(f"{log.name}: {line}")
-        # Unless a report or a ROS output shows the log itself, only the filter (and the smoother,
-        # which reads what it reads) needs its streams from here on: a 1 h run's peak is the
-        # filter's estimate being filled, and what is held beside it is then not the streams it
-        # never reads, nor (without a smoother or a blind start's covariance to read them
-        # again) any stream at all: the filter gets its readings as events.
+        # Unless a report or a ROS output shows the log itself, only the filter and the smoother
+        # read it from here on, and both get its readings as events: a 1 h run's peaks (the
+        # estimate being filled, the smoother's outputs) then hold no stream beside them (a blind
+        # start's covariance reads the first ToF readings again: the filter's streams stay).
         shows_log = options.keep or bool(options.ros_outputs(log.name))
-        events = None
-        if not (shows_log or options.smooth or blind):
-            events = batch.events_from_log(log, config)
-            log = replace(log, streams={})
-        elif not shows_log:
-            read = batch.filter_streams(config)
+        events = batch.events_from_log(log, config)
+        if not shows_log:
+            read = batch.filter_streams(config) if blind else frozenset()
             log = replace(log, streams={name: s for name, s in log.streams.items() if name in read})
         return_freed_memory()  # what reading and checking the log left
         est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
                                           covariance=options.covariance, events=events), init=init.label)
-        del events
-    if not (shows_log or options.smooth) and log.streams:
+    if not options.smooth:
+        events = None  # the smoother's forward pass reads them again
+    if not shows_log and log.streams and not (options.smooth and blind):
         log = replace(log, streams={})
     return_freed_memory()  # the events or the streams, before the outputs are formatted
     outputs = (write_estimates(est, options.out_dir, log, compress=options.compress)
@@ -379,8 +376,10 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         diagnostics = est.diagnostics
         del est, ev  # written and measured (or kept): let them go before the smoother makes its own arrays
         return_freed_memory()
-        smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify, diagnostics)
-        if not shows_log:  # smoothed and measured: the streams' last reader is done
+        smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify, diagnostics,
+                                             events)
+        events = None
+        if not shows_log and log.streams:  # smoothed and measured: the streams' last reader is done
             log = replace(log, streams={})
             return_freed_memory()
         if options.out_dir is not None:
@@ -400,17 +399,19 @@ STREAM_SMOOTH_ERROR = ("--smooth needs the whole log (its backward pass starts f
 
 
 def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covariance: str, label: str,
-                notify: Notify, diagnostics: dict[str, np.ndarray]) -> tuple[SmoothedFigures, Estimate]:
+                notify: Notify, diagnostics: dict[str, np.ndarray],
+                events: Events) -> tuple[SmoothedFigures, Estimate]:
     """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset),
-    with the filter run's ``diagnostics`` (its forward pass is that run, reading for reading)."""
+    with the filter run's ``diagnostics`` and ``events`` (its forward pass is that run, reading for reading)."""
     from .estimator.smoother import smooth
     from .evaluation.metrics import SmoothedFigures
 
     pose, blind, offset = first
     with notice_after(2.0, f"{log.name}: smoothing (forward recording, then the backward pass) ...", notify):
         est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
-                        diagnostics=diagnostics)
-    return_freed_memory()  # the forward pass's events and chunk records
+                        diagnostics=diagnostics, events=events)
+    del events
+    return_freed_memory()  # the forward pass's chunk records
     est = replace(est, init=label)
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
 

@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..config import EstimatorConfig
-from ..heap import return_freed_memory
 from ..log import SensorLog
 from . import kernels
 from .common import initial_covariance
@@ -246,7 +245,6 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     if events is None:
         events = events_from_log(log, config, rows_t)
-    return_freed_memory()  # the events' temporaries, before the estimate's buffers (the run's peak)
     P0 = start_covariance(log, config, x0, blind)
     start = time.perf_counter()
     if reference:

@@ -898,7 +898,8 @@ class SmootherTiming:
 def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
            frame_yaw_offset_rad: float = 0.0, covariance: str = "full", reference: bool = False,
            chunk_nodes: int = DEFAULT_CHUNK_NODES,
-           diagnostics: dict[str, np.ndarray] | None = None) -> tuple[Estimate, SmootherTiming]:
+           diagnostics: dict[str, np.ndarray] | None = None,
+           events: Events | None = None) -> tuple[Estimate, SmootherTiming]:
     """The RTS-smoothed trajectory of ``log`` from the same start as :func:`~arenaloc.estimator.batch.run_estimator`.
 
     Parameters
@@ -917,6 +918,10 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         ``run_estimator`` from the same start with the same config (its forward pass is this one,
         reading for reading), as ``arenaloc run --smooth`` has them. They are then used as they
         are instead of collected again (on a 1 h log, 70 MB not held twice).
+    events : Events, optional
+        The log's readings, ``events_from_log(log, config)``, when the caller has them (as
+        :func:`~arenaloc.estimator.batch.run_estimator` takes them): ``log`` may then come without
+        the streams the events were built from (a blind start still reads its first ToF readings).
 
     Returns
     -------
@@ -932,7 +937,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         raise ValueError(f"chunk_nodes must be at least 2, got {chunk_nodes}")
     started = time.perf_counter()
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
-    events = events_from_log(log, config, rows_t)
+    if events is None:
+        events = events_from_log(log, config, rows_t)
     P0 = start_covariance(log, config, x0, blind)
     cls = ReferenceEstimator if reference else Estimator
     est = cls(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
