@@ -410,7 +410,6 @@ def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covarianc
     with notice_after(2.0, f"{log.name}: smoothing (forward recording, then the backward pass) ...", notify):
         est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
                         diagnostics=diagnostics, events=events)
-    del events
     return_freed_memory()  # the forward pass's chunk records
     est = replace(est, init=label)
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est

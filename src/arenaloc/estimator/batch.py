@@ -58,13 +58,10 @@ def events_from_log(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray 
     detector even when its updates are off). ``rows_t``, when given, is the filter time of every
     row (``log.physical_time(log.t_s)`` with a sample clock), so that it is not looked up twice.
     """
-    imu = (("gyro", GYRO), ("accel", ACCEL)) + ((("mag", MAG),) if config.mag.enabled else ())
     row_clock = None
     if config.timing.use_sample_clock:
         row_clock = log.physical_time(log.t_s) if rows_t is None else rows_t
-    streams = [(log.stream(name), kind, 0) for name, kind in imu]
-    streams += [(log.stream(spec.stream), TOF, index)
-                for index, spec in enumerate(config.tof.sensors if config.tof.enabled else ())]
+    streams = [(log.stream(name), kind, sensor) for name, kind, sensor in _filter_stream_specs(config)]
     streams = sorted((s for s in streams if s[0] is not None), key=lambda s: order_key(s[1], s[2]))
     if streams and all(_on_rows(log, s[0]) for s in streams):
         # Every stream on the log's own timebase (every Simulink log's): one pass along the rows.
@@ -95,12 +92,18 @@ def events_from_log(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray 
                                          np.array([p[2] for p in parts], dtype=np.int64)))
 
 
+def _filter_stream_specs(config: EstimatorConfig) -> list[tuple[str, int, int]]:
+    """``(stream name, kind, sensor index)`` of every stream the filter reads with ``config``: the gyro,
+    the accelerometer, the magnetometer when enabled and the configured ToF sensors when enabled."""
+    specs = [("gyro", GYRO, 0), ("accel", ACCEL, 0)] + ([("mag", MAG, 0)] if config.mag.enabled else [])
+    return specs + [(spec.stream, TOF, index) for index, spec in enumerate(config.tof.sensors if config.tof.enabled
+                                                                               else ())]
+
+
 def filter_streams(config: EstimatorConfig) -> frozenset[str]:
-    """The streams :func:`events_from_log` reads with ``config``: the gyro, the accelerometer, the
-    magnetometer when enabled and the configured ToF sensors when enabled (a log's other streams,
-    a disabled magnetometer's 17 MB an hour, are nothing to the filter)."""
-    names = {"gyro", "accel"} | ({"mag"} if config.mag.enabled else set())
-    return frozenset(names | ({spec.stream for spec in config.tof.sensors} if config.tof.enabled else set()))
+    """The streams :func:`events_from_log` reads with ``config`` (a log's other streams, a disabled
+    magnetometer's 17 MB an hour, are nothing to the filter)."""
+    return frozenset(name for name, _, _ in _filter_stream_specs(config))
 
 
 def _on_rows(log: SensorLog, stream) -> bool:  # noqa: ANN001

@@ -68,7 +68,7 @@ same recursion over stored ``F`` matrices, the readable form the tests hold it t
 a plain NumPy RTS over the reference filter). It costs about 1.9 us a node (prediction, 10x10
 factor, gain and covariance products) and 1.0 us a row between nodes, where the filter spends
 about 0.8 us a reading (task2_1, CPU time on a shared 2-core machine): smoothing a task log takes
-2.4-2.8x the filter's run (CPU time, ``benchmarks/smoother_bench.py``). :func:`record_chunk`, which
+2.4-3.2x the filter's run (CPU time, ``benchmarks/smoother_bench.py``). :func:`record_chunk`, which
 drives the public streaming API (:class:`~arenaloc.estimator.filter.Estimator` or the reference
 filter), is the readable reference path (``reference=True``); tests hold the compiled recorder to
 it.
