@@ -62,22 +62,23 @@ def test_text_written_in_blocks_is_savetxts_text(sim_run, tmp_path, monkeypatch)
     assert tum.read_text() == ref.read_text()
 
 
-def test_given_diagnostics_are_the_ones_it_would_collect(sim_run):
-    """``run --smooth`` hands the filter's diagnostics to the smoother: they are the rows its own forward
-    pass reports, and the smoothed estimate is the same either way."""
+def test_diagnostics_are_the_filters_or_none(sim_run):
+    """The smoothed estimate's diagnostics are the rows the filter reports from the same start; without
+    ``keep_diagnostics`` (as ``run --smooth``, which has them from its filter run) there are none, and the
+    smoothed estimate is the same either way."""
     log, cfg, start, _ = sim_run
     filtered = run_estimator(log, cfg, **start)
     own = smooth(log, cfg, **start, chunk_nodes=300)[0]
-    shared = smooth(log, cfg, **start, chunk_nodes=300, diagnostics=filtered.diagnostics)[0]
+    bare = smooth(log, cfg, **start, chunk_nodes=300, keep_diagnostics=False)[0]
     for k, v in filtered.diagnostics.items():
         assert np.array_equal(own.diagnostics[k], v, equal_nan=True), k
-    assert shared.diagnostics is filtered.diagnostics
-    assert np.array_equal(shared.X, own.X) and np.array_equal(shared.P, own.P)
+    assert bare.diagnostics == {}
+    assert np.array_equal(bare.X, own.X) and np.array_equal(bare.P, own.P)
 
 
 def test_run_smooth_writes_the_smoothers_estimate(sim_run, tmp_path):
-    """Through ``run_log`` (the filter measured and let go first): the smoothed file holds ``smooth``'s estimate
-    and the filter's diagnostics."""
+    """Through ``run_log`` (the filter measured and let go first): the smoothed file holds ``smooth``'s estimate;
+    the diagnostics are in the filter's file only."""
     from arenaloc.io import load_log
 
     _, cfg, _, path = sim_run
@@ -90,4 +91,6 @@ def test_run_smooth_writes_the_smoothers_estimate(sim_run, tmp_path):
     assert np.max(np.abs(written.X - direct.X)) < 1e-12 and np.max(np.abs(written.P - direct.P)) < 1e-12
     assert result.smoothed is not None and result.accuracy is not None
     filtered = run_estimator(log, cfg, **start)
-    assert np.array_equal(written.diagnostics["t_s"], filtered.diagnostics["t_s"], equal_nan=True)
+    assert written.diagnostics == {}
+    in_filter_file = estimates.read_estimate_mat(estimate_stem(tmp_path, result.log).with_suffix(".mat"))
+    assert np.array_equal(in_filter_file.diagnostics["t_s"], filtered.diagnostics["t_s"], equal_nan=True)

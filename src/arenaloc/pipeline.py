@@ -373,11 +373,9 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
     kept = (est, ev) if options.keep else (None, None)
     smoothed = smoothed_est = None
     if options.smooth:
-        diagnostics = est.diagnostics
         del est, ev  # written and measured (or kept): let them go before the smoother makes its own arrays
         return_freed_memory()
-        smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify, diagnostics,
-                                             events)
+        smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify, events)
         events = None
         if not shows_log and log.streams:  # smoothed and measured: the streams' last reader is done
             log = replace(log, streams={})
@@ -399,17 +397,17 @@ STREAM_SMOOTH_ERROR = ("--smooth needs the whole log (its backward pass starts f
 
 
 def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covariance: str, label: str,
-                notify: Notify, diagnostics: dict[str, np.ndarray],
-                events: Events) -> tuple[SmoothedFigures, Estimate]:
+                notify: Notify, events: Events) -> tuple[SmoothedFigures, Estimate]:
     """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset),
-    with the filter run's ``diagnostics`` and ``events`` (its forward pass is that run, reading for reading)."""
+    with the filter run's ``events`` (its forward pass is that run, reading for reading). The smoothed
+    estimate keeps no diagnostics: they are the filter's, written with its estimate."""
     from .estimator.smoother import smooth
     from .evaluation.metrics import SmoothedFigures
 
     pose, blind, offset = first
     with notice_after(2.0, f"{log.name}: smoothing (forward recording, then the backward pass) ...", notify):
         est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
-                        diagnostics=diagnostics, events=events)
+                        keep_diagnostics=False, events=events)
     return_freed_memory()  # the forward pass's chunk records
     est = replace(est, init=label)
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est

@@ -898,8 +898,7 @@ class SmootherTiming:
 def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
            frame_yaw_offset_rad: float = 0.0, covariance: str = "full", reference: bool = False,
            chunk_nodes: int = DEFAULT_CHUNK_NODES,
-           diagnostics: dict[str, np.ndarray] | None = None,
-           events: Events | None = None) -> tuple[Estimate, SmootherTiming]:
+           keep_diagnostics: bool = True, events: Events | None = None) -> tuple[Estimate, SmootherTiming]:
     """The RTS-smoothed trajectory of ``log`` from the same start as :func:`~arenaloc.estimator.batch.run_estimator`.
 
     Parameters
@@ -913,11 +912,11 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     chunk_nodes : int
         Nodes per checkpointed chunk (see the module docstring): memory is about
         ``0.9 kB x chunk_nodes`` plus the output; a log with more nodes runs the filter twice.
-    diagnostics : dict, optional
-        The forward filter's diagnostic rows when the caller has them already: those of
-        ``run_estimator`` from the same start with the same config (its forward pass is this one,
-        reading for reading), as ``arenaloc run --smooth`` has them. They are then used as they
-        are instead of collected again (on a 1 h log, 70 MB not held twice).
+    keep_diagnostics : bool
+        Keep the forward filter's diagnostic rows in the result (they are
+        :func:`~arenaloc.estimator.batch.run_estimator`'s from the same start, reading for reading).
+        ``arenaloc run --smooth`` has them from its filter run already and passes False: on a 1 h
+        log that is 70 MB not held while the smoothed outputs are written.
     events : Events, optional
         The log's readings, ``events_from_log(log, config)``, when the caller has them (as
         :func:`~arenaloc.estimator.batch.run_estimator` takes them): ``log`` may then come without
@@ -927,8 +926,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     -------
     Estimate
         ``X`` (N x 8) and ``P`` smoothed on the log's timebase, ``frame_yaw_rad`` the smoothed
-        frame yaw offset; ``diagnostics`` are the forward filter's (see :func:`record_chunk`),
-        ``runtime_s`` the whole smoothing time.
+        frame yaw offset; ``diagnostics`` are the forward filter's (see :func:`record_chunk`; empty
+        without ``keep_diagnostics``), ``runtime_s`` the whole smoothing time.
     SmootherTiming
         Its split into forward recording and the compiled backward pass.
     """
@@ -947,7 +946,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     nodes = nodes_of(events, rows_t)
     taus = (config.process.velocity_damping_tau_s, config.process.accel_damping_tau_s)
     bounds = list(range(0, len(nodes), chunk_nodes)) + [len(nodes)]
-    diag_rows = _DiagnosticRows() if diagnostics is None else None
+    diag_rows = _DiagnosticRows() if keep_diagnostics else None
     forward = backward = 0.0
 
     t_fwd = time.perf_counter()
@@ -990,8 +989,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
             checkpoints[c] = None  # free it
 
     wrap_yaw(X)
-    if diag_rows is not None:
-        diagnostics = diag_rows.as_dict()
+    diagnostics = diag_rows.as_dict() if diag_rows is not None else {}
     total = time.perf_counter() - started
     result = Estimate(log.name, log.t_s.copy(), X, P_out, diagnostics, total, np.asarray(x0, dtype=float),
                       float(frame[-1]), frame, clock_s=np.array(rows_t, dtype=float),

@@ -51,24 +51,28 @@ def write_estimate_mat(est: Estimate, path: str | Path, compress: bool = False) 
     """
     import scipy.io
 
-    data = {"X_Est": est.X, "t": est.t_s[:, None], "state_names": np.array(STATE_NAMES, dtype=object),
+    data = {"t": est.t_s[:, None], "state_names": np.array(STATE_NAMES, dtype=object),
             "frame_yaw_offset_rad": est.frame_yaw_offset_rad, "runtime_s": est.runtime_s, "init": est.init,
             "x0": est.x0, "log": est.log}
     if est.clock_s is not None:
         data["clock_s"] = est.clock_s[:, None]
     if est.frame_yaw_rad is not None:
         data["frame_yaw_rad"] = est.frame_yaw_rad[:, None]
-    # Per-reading diagnostics, so that `arenaloc report` can rebuild every figure from the file.
-    data["diagnostics"] = {k: np.asarray(v, dtype=float)[:, None] for k, v in est.diagnostics.items()}
+    # Per-reading diagnostics, so that `arenaloc report` can rebuild every figure from the file (a
+    # smoothed estimate has none of its own: they are its forward filter's, in the filter's file).
+    if est.diagnostics:
+        data["diagnostics"] = {k: np.asarray(v, dtype=float)[:, None] for k, v in est.diagnostics.items()}
     if est.P is not None and est.P.ndim == 2:
         data["P_diag"] = est.P
     full = est.P is not None and est.P.ndim == 3
 
     def write(tmp: Path) -> None:
         scipy.io.savemat(tmp, data, do_compression=compress)
-        if full:  # last, as savemat would place it, but written in blocks
-            with open(tmp, "r+b") as fh:
-                fh.seek(0, 2)
+        # The long arrays last, as savemat would place them, but written in blocks.
+        with open(tmp, "r+b") as fh:
+            fh.seek(0, 2)
+            _append_mat_double(fh, "X_Est", est.X, compress)
+            if full:
                 _append_mat_double(fh, "P_Est", np.transpose(est.P, (1, 2, 0)), compress)
 
     return write_atomic(path, write)
@@ -91,7 +95,7 @@ def _append_mat_double(fh: BinaryIO, name: str, arr: np.ndarray, compress: bool)
     the bytes ``scipy.io.savemat`` writes for it (zlib-compressed with ``compress``).
 
     savemat formats a whole array into one bytes object first: for a 1 h log's 8 x 8 x N
-    covariance that is 343 MB more memory while the file is written. Here the column-major data
+    covariance that is 343 MB more memory while the file is written, for its N x 8 states 45 MB. Here the column-major data
     goes out in blocks along the last axis (the slowest in column-major order), 16 MB at a time.
     """
     head = (struct.pack("=IIII", _MI_UINT32, 8, _MX_DOUBLE_CLASS, 0)
