@@ -5,11 +5,12 @@
 ``--logs`` (default when nothing is asked): every task log from its ``--init gt`` start, the
 filter (``run_estimator``) and the smoother (``smooth``) from the same start and with the same
 ``--covariance``: position RMSE of both and their ratio, path length of both and of the ground
-truth, and the cost of smoothing as a user sees it: the whole ``smooth`` call (its forward
-recording, the backward pass and the output) against the whole filter-only run of the same log
-(``run_estimator``), median of ``--repeat`` runs each, alternating in this process, both as wall
-time and as this thread's CPU time (the machine is shared: CPU time is what the work costs, wall
-time what the user waits). The issue's bar is smoother / filter <= 2.
+truth, and the cost of smoothing: the whole ``smooth`` call alone (its own forward recording, the
+backward pass and the output) and with ``on_filtered`` (its forward pass also the filter's run,
+as ``arenaloc run --smooth`` runs it), each against the whole filter-only run of the same log
+(``run_estimator``), median of ``--repeat`` runs each, alternating in this process, as this
+thread's CPU time (the machine is shared: CPU time is what the work costs) and as wall time. The
+issue's bar: smoothing <= 2x the filter's time.
 
 ``--monte-carlo N``: seeds 0..N-1 of ``simulate("circuit")`` with ``matched_config()``:
 mean (x, y, yaw) NEES of the filter and of the smoother against the 95% band for N runs.
@@ -47,44 +48,50 @@ def _timed(fn):  # noqa: ANN001, ANN202
 
 
 def bench_logs(repeat: int, covariance: str) -> None:
-    """Per task log: RMSE, path length, and the filter's and the smoother's whole run times (medians, interleaved)."""
+    """Per task log: RMSE, path length, and the filter's, the smoother's and the shared run's times (medians, interleaved)."""
     from arenaloc.io import load_log
 
     cfg = default_config()
-    print(f"covariance {covariance}; times: median of {repeat} runs each, filter and smoother alternating;"
-          " wall [ms] and CPU [ms] of the whole call")
+    print(f"covariance {covariance}; times: median of {repeat} runs each, the three alternating; CPU [ms] of the"
+          " whole call: filter = run_estimator, smooth = smooth() alone (its own forward pass), both = smooth() with"
+          " on_filtered (one forward pass gives the filter's estimate too, as run --smooth)")
     print(f"{'log':9s} {'rmse f mm':>9s} {'rmse s mm':>9s} {'s/f':>5s} {'path f':>7s} {'path s':>7s} {'path gt':>7s}"
-          f" {'filter':>7s} {'smooth':>7s} {'fwd':>6s} {'bwd':>6s} {'ratio':>6s} {'filt cpu':>8s} {'smo cpu':>8s}"
-          f" {'ratio cpu':>9s}")
-    ratios, cpu_ratios = [], []
+          f" {'filter':>7s} {'smooth':>7s} {'fwd':>6s} {'bwd':>6s} {'both':>7s} {'alone/f':>7s} {'added/f':>7s}"
+          f" {'wall a/f':>8s} {'wall +/f':>8s}")
+    alone_ratios, added_ratios = [], []
     for name in TASK_LOGS:
         log = load_log(DATA / f"{name}.mat")
         pose, blind, offset = best_start(log, cfg, "gt")
         start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
         filtered, (smoothed, _) = run_estimator(log, cfg, **start), smooth(log, cfg, **start)  # compile, warm
-        t_f, t_s, c_f, c_s, fwd, bwd = [], [], [], [], [], []
-        for _ in range(repeat):  # alternating, so that both see the same machine load
+        smooth(log, cfg, **start, on_filtered=lambda est: None)
+        w_f, w_s, w_b, c_f, c_s, c_b, fwd, bwd = ([] for _ in range(8))
+        for _ in range(repeat):  # alternating, so that all see the same machine load
             _, w, c = _timed(lambda: run_estimator(log, cfg, **start))  # noqa: B023
-            t_f.append(w)
+            w_f.append(w)
             c_f.append(c)
             (_, timing), w, c = _timed(lambda: smooth(log, cfg, **start))  # noqa: B023
-            t_s.append(w)
+            w_s.append(w)
             c_s.append(c)
             fwd.append(timing.forward_s)
             bwd.append(timing.backward_s)
+            _, w, c = _timed(lambda: smooth(log, cfg, **start, on_filtered=lambda est: None))  # noqa: B023
+            w_b.append(w)
+            c_b.append(c)
         med = statistics.median
-        tf, ts, cf, cs = med(t_f), med(t_s), med(c_f), med(c_s)
-        ratios.append(ts / tf)
-        cpu_ratios.append(cs / cf)
+        cf, cs, cb = med(c_f), med(c_s), med(c_b)
+        alone_ratios.append(cs / cf)
+        added_ratios.append((cb - cf) / cf)
         gt = log.ground_truth
         rf, rs = accuracy(filtered.X, gt).position_rmse_m, accuracy(smoothed.X, gt).position_rmse_m
         pf, ps = path_length_m(filtered.X), path_length_m(smoothed.X)
         pg = path_length_m(gt.position_m)  # x, y are its first two columns, as an estimate's
         print(f"{name:9s} {rf * 1e3:9.2f} {rs * 1e3:9.2f} {rs / rf:5.2f} {pf:7.2f} {ps:7.2f} {pg:7.2f}"
-              f" {tf * 1e3:7.1f} {ts * 1e3:7.1f} {med(fwd) * 1e3:6.1f} {med(bwd) * 1e3:6.1f} {ts / tf:6.2f}"
-              f" {cf * 1e3:8.1f} {cs * 1e3:8.1f} {cs / cf:9.2f}")
-    print(f"smooth/filter wall: median {statistics.median(ratios):.2f}, worst {max(ratios):.2f};"
-          f" CPU: median {statistics.median(cpu_ratios):.2f}, worst {max(cpu_ratios):.2f} (bar: <= 2)")
+              f" {cf * 1e3:7.1f} {cs * 1e3:7.1f} {med(fwd) * 1e3:6.1f} {med(bwd) * 1e3:6.1f} {cb * 1e3:7.1f}"
+              f" {cs / cf:7.2f} {(cb - cf) / cf:7.2f} {med(w_s) / med(w_f):8.2f} {(med(w_b) - med(w_f)) / med(w_f):8.2f}")
+    print(f"CPU, smooth() alone / filter: median {statistics.median(alone_ratios):.2f}, worst {max(alone_ratios):.2f};"
+          f" what smoothing adds to the filter's run (both - filter) / filter: median"
+          f" {statistics.median(added_ratios):.2f}, worst {max(added_ratios):.2f} (bar: smoothing <= 2x the filter)")
 
 
 def bench_monte_carlo(n: int) -> None:

@@ -20,7 +20,7 @@ from arenaloc.estimator.state import (AX, AY, COVARIANCE_REPAIRED, CONVERGED, DI
 from arenaloc.faults import gyro_bias_step, kidnap_state, spurious_tof
 from arenaloc.simulation import simulate, simulate_config
 
-from .conftest import TASK_LOGS, needs_data
+from .conftest import TASK_LOGS, assert_same_estimate, needs_data
 
 
 def _with_relocalize(config: EstimatorConfig, on: bool = True) -> EstimatorConfig:
@@ -454,7 +454,9 @@ def test_the_smoother_smooths_each_side_of_a_relocalization(asymmetric_tour):
     est = run_estimator(log, config, start, blind=True)
     resets = est.diagnostics["t_s"][(est.diagnostics["kind"] == HEALTH) & (est.diagnostics["reason"] == REINITIALISED)]
     assert resets.size, [r.outcome for r in est.relocalizations]
-    smoothed, _ = smooth(log, config, start, blind=True)
+    got = []
+    smoothed, _ = smooth(log, config, start, blind=True, on_filtered=got.append)
+    assert_same_estimate(got[0], est)  # its forward pass is the filter's run, relocalization and all
     assert np.all(np.isfinite(smoothed.X)) and np.all(np.isfinite(smoothed.P))
     after = log.t_s > est.row_time(resets[-1:])[0] + 2.0
     filtered_err = position_error_m(est.X, log.ground_truth)[after]

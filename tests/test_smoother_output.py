@@ -1,4 +1,4 @@
-"""The smoother's outputs on long logs: written in blocks (the same bytes as in one go), diagnostics shared with the filter."""
+"""The smoother's outputs: written in blocks (the same bytes as in one go), the filter's estimate from its forward pass."""
 
 from __future__ import annotations
 
@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 import scipy.io
 
-from arenaloc.estimator.batch import best_start, run_estimator
+from arenaloc.estimator.batch import Estimate, Events, best_start, events_from_log, run_estimator
 from arenaloc.estimator.smoother import smooth
 from arenaloc.io import estimates
 from arenaloc.pipeline import SMOOTHED, RunOptions, estimate_stem, run_log
+
+from .conftest import assert_same_estimate
 
 
 @pytest.fixture(scope="module")
@@ -74,6 +76,30 @@ def test_diagnostics_are_the_filters_or_none(sim_run):
         assert np.array_equal(own.diagnostics[k], v, equal_nan=True), k
     assert bare.diagnostics == {}
     assert np.array_equal(bare.X, own.X) and np.array_equal(bare.P, own.P)
+
+
+@pytest.mark.parametrize("covariance", ["full", "diag", "none"])
+@pytest.mark.parametrize("chunk_nodes", [50_000, 300])
+def test_forward_pass_gives_the_filters_estimate(sim_run, covariance, chunk_nodes):
+    """``on_filtered``: the forward pass is the filter's run, number for number, also where readings
+    come after the log's last row or without a time (the filter never applies them; the smoother
+    does), and the smoothed estimate is the one without it."""
+    log, cfg, start, _ = sim_run
+    ev = events_from_log(log, cfg)
+    late, t_end = np.flatnonzero(ev.kind == ev.kind[-1])[-3:], float(log.t_s[-1])
+    order = np.argsort(np.r_[ev.t_s, [t_end + 0.004, t_end + 0.011, np.nan]], kind="stable")
+    t = np.r_[ev.t_s, [t_end + 0.004, t_end + 0.011, np.nan]]
+    ev = Events(t[order], np.r_[ev.kind, ev.kind[late]][order], np.r_[ev.sensor, ev.sensor[late]][order],
+                np.r_[ev.values, ev.values[late]][order])
+    filtered = run_estimator(log, cfg, **start, covariance=covariance, events=ev)
+    got: list[Estimate] = []
+    smoothed = smooth(log, cfg, **start, covariance=covariance, chunk_nodes=chunk_nodes, events=ev,
+                      on_filtered=got.append)[0]
+    assert len(got) == 1
+    assert_same_estimate(got[0], filtered)
+    assert got[0].diagnostics["t_s"].size < smoothed.diagnostics["t_s"].size  # the smoother's pass saw them
+    alone = smooth(log, cfg, **start, covariance=covariance, chunk_nodes=chunk_nodes, events=ev)[0]
+    assert_same_estimate(smoothed, alone)
 
 
 def test_run_smooth_writes_the_smoothers_estimate(sim_run, tmp_path):

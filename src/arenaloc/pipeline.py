@@ -303,8 +303,6 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
     the result's ``warnings``; ``notify`` gets only the slow-step notice.
     """
     from .estimator import batch
-    from .evaluation.consistency import consistency_flags
-    from .evaluation.metrics import accuracy, evaluate, sensor_stats
     from .io import load_log
     from .validation import check_log
 
@@ -345,43 +343,34 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
             read = batch.filter_streams(config) if blind else frozenset()
             log = replace(log, streams={name: s for name, s in log.streams.items() if name in read})
         return_freed_memory()  # what reading and checking the log left
-        est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
-                                          covariance=options.covariance, events=events), init=init.label)
-    if not options.smooth:
-        events = None  # the smoother's forward pass reads them again
-    if not shows_log and log.streams and not (options.smooth and blind):
-        log = replace(log, streams={})
-    return_freed_memory()  # the events or the streams, before the outputs are formatted
-    outputs = (write_estimates(est, options.out_dir, log, compress=options.compress)
-               if options.out_dir is not None else ())
-    ros_outputs = ()
-    for ros_path, storage in options.ros_outputs(log.name):
-        from .io.mcap_out import write_estimate_bag
+        if not options.smooth:
+            est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
+                                              covariance=options.covariance, events=events), init=init.label)
+            del events
+    measured: list[_FilterMeasured] = []
 
-        ros_outputs += (write_estimate_bag(log, est, config, ros_path, storage=storage),)
-    ev = None
-    return_freed_memory()  # what formatting the outputs left
-    if log.ground_truth is not None and est.P is not None and est.P.ndim == 3:
-        ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics, tof_names=est.tof_names)
-    flags = consistency_flags(ev.sensors if ev is not None else sensor_stats(est.diagnostics, est.tof_names), ev)
-    filtered = dict(runtime_s=est.runtime_s, init=est.init, frame_yaw_offset_deg=float(np.degrees(est.frame_yaw_offset_rad)),
-                    divergence=tuple(asdict(e) for e in est.divergence_episodes()),
-                    covariance_repairs=est.covariance_repairs,
-                    relocalizations=_relocalization_dicts(est.relocalizations, est.row_time),
-                    accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth, est.P)
-                                                                 if log.ground_truth is not None else None))
-    kept = (est, ev) if options.keep else (None, None)
+    def measure(est: Estimate) -> None:
+        measured.append(_write_and_measure(replace(est, init=init.label), log, options))
+        return_freed_memory()  # the filter's estimate, before the smoother goes on
+
     smoothed = smoothed_est = None
     if options.smooth:
-        del est, ev  # written and measured (or kept): let them go before the smoother makes its own arrays
-        return_freed_memory()
-        smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify, events)
-        events = None
+        # One forward pass is the filter's run and the smoother's record: the filter's estimate is
+        # written, measured and let go (in ``measure``) before the smoothed arrays are made.
+        smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify, events,
+                                             measure)
+        del events
         if not shows_log and log.streams:  # smoothed and measured: the streams' last reader is done
             log = replace(log, streams={})
             return_freed_memory()
-        if options.out_dir is not None:
-            outputs += write_estimates(smoothed_est, options.out_dir, kind=SMOOTHED, compress=options.compress)
+    else:
+        if not shows_log and log.streams:
+            log = replace(log, streams={})
+        measure(est)
+        del est
+    outputs, ros_outputs, filtered, flags, kept = measured[0]
+    if smoothed_est is not None and options.out_dir is not None:
+        outputs += write_estimates(smoothed_est, options.out_dir, kind=SMOOTHED, compress=options.compress)
     outputs += ros_outputs
     result = RunResult(
         path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s, **filtered,
@@ -397,20 +386,54 @@ STREAM_SMOOTH_ERROR = ("--smooth needs the whole log (its backward pass starts f
 
 
 def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covariance: str, label: str,
-                notify: Notify, events: Events) -> tuple[SmoothedFigures, Estimate]:
-    """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset),
-    with the filter run's ``events`` (its forward pass is that run, reading for reading). The smoothed
-    estimate keeps no diagnostics: they are the filter's, written with its estimate."""
+                notify: Notify, events: Events,
+                on_filtered: Callable[[Estimate], None]) -> tuple[SmoothedFigures, Estimate]:
+    """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset)
+    over ``events``, its forward pass the filter's run, whose estimate goes to ``on_filtered`` first. The
+    smoothed estimate keeps no diagnostics: they are the filter's, written with its estimate."""
     from .estimator.smoother import smooth
     from .evaluation.metrics import SmoothedFigures
 
     pose, blind, offset = first
-    with notice_after(2.0, f"{log.name}: smoothing (forward recording, then the backward pass) ...", notify):
+    with notice_after(2.0, f"{log.name}: filtering and smoothing (forward pass, then the backward pass) ...", notify):
         est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
-                        keep_diagnostics=False, events=events)
+                        keep_diagnostics=False, events=events, on_filtered=on_filtered)
     return_freed_memory()  # the forward pass's chunk records
     est = replace(est, init=label)
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
+
+
+#: What :func:`_write_and_measure` gives back: written files, ROS outputs, the filter's figures for
+#: :class:`RunResult`, consistency flags, and (with ``keep``) the estimate and its evaluation.
+_FilterMeasured = tuple[tuple, tuple, dict, list, tuple]
+
+
+def _write_and_measure(est: Estimate, log: SensorLog, options: RunOptions) -> _FilterMeasured:
+    """The filter's estimate of ``log`` written (``-o``, ROS outputs) and measured, holding nothing of it after
+    unless ``options.keep``."""
+    from .evaluation.consistency import consistency_flags
+    from .evaluation.metrics import accuracy, evaluate, sensor_stats
+
+    return_freed_memory()  # the events or the streams, before the outputs are formatted
+    outputs = (write_estimates(est, options.out_dir, log, compress=options.compress)
+               if options.out_dir is not None else ())
+    ros_outputs = ()
+    for ros_path, storage in options.ros_outputs(log.name):
+        from .io.mcap_out import write_estimate_bag
+
+        ros_outputs += (write_estimate_bag(log, est, options.config, ros_path, storage=storage),)
+    ev = None
+    return_freed_memory()  # what formatting the outputs left
+    if log.ground_truth is not None and est.P is not None and est.P.ndim == 3:
+        ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics, tof_names=est.tof_names)
+    flags = consistency_flags(ev.sensors if ev is not None else sensor_stats(est.diagnostics, est.tof_names), ev)
+    filtered = dict(runtime_s=est.runtime_s, init=est.init, frame_yaw_offset_deg=float(np.degrees(est.frame_yaw_offset_rad)),
+                    divergence=tuple(asdict(e) for e in est.divergence_episodes()),
+                    covariance_repairs=est.covariance_repairs,
+                    relocalizations=_relocalization_dicts(est.relocalizations, est.row_time),
+                    accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth, est.P)
+                                                                 if log.ground_truth is not None else None))
+    return outputs, ros_outputs, filtered, flags, ((est, ev) if options.keep else (None, None))
 
 
 def _finish(result: RunResult, warnings: list[str], start: float) -> RunResult:

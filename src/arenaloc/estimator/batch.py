@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -261,9 +262,17 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
                                                            covariance)
     runtime = time.perf_counter() - start
     del events  # a 1 h log's events are 50 MB: gone before the diagnostics are turned into columns
-    diagnostics = diagnostics_dict(diag, consume=True)
+    return estimate_of(log, config, rows_t, X, P, frame, diagnostics_dict(diag, consume=True), runtime, x0,
+                       frame_yaw_offset_rad, relocalizations)
+
+
+def estimate_of(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray, X: np.ndarray, P: np.ndarray | None,
+                frame: np.ndarray, diagnostics: dict[str, np.ndarray], runtime_s: float, x0: np.ndarray,
+                frame_yaw_offset_rad: float, relocalizations: Sequence = ()) -> Estimate:
+    """The :class:`Estimate` of a run's rows on ``rows_t`` (the filter's clock of the log's rows): yaw
+    wrapped in place, the final frame offset the last row's (the start's on a log without rows)."""
     wrap_yaw(X)
-    return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime, np.asarray(x0, dtype=float),
+    return Estimate(log.name, log.t_s.copy(), X, P, diagnostics, runtime_s, np.asarray(x0, dtype=float),
                     float(frame[-1]) if frame.size else float(frame_yaw_offset_rad), frame,
                     clock_s=np.array(rows_t, dtype=float), tof_names=tuple(s.stream for s in config.tof.sensors),
                     relocalizations=tuple(relocalizations))
@@ -318,8 +327,12 @@ def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x
     X, P, frame = _output_buffers(rows_t.size, mode)
     count, diag = _drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
                          _diagnostics_buffer(events.kind), mode)
-    P_out = P if mode == 2 else (P[:, 0, :] if mode == 1 else None)
-    return X, P_out, frame, diag[:count], est.relocalizations
+    return X, kept_covariance(P, mode), frame, diag[:count], est.relocalizations
+
+
+def kept_covariance(P: np.ndarray, mode: int) -> np.ndarray | None:
+    """What an :class:`Estimate` keeps of the :func:`_output_buffers` covariance ``P`` for ``mode``."""
+    return P if mode == 2 else (P[:, 0, :] if mode == 1 else None)
 
 
 def _output_buffers(n: int, mode: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

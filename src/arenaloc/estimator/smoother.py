@@ -48,6 +48,13 @@ the filter every ``chunk_nodes`` nodes; then, from the last chunk back, each chu
 moments are recomputed from its checkpoint and smoothed, the first node of the chunk after it
 carrying the smoothed estimate across. A log that fits in one chunk is recorded once.
 
+The forward pass can be the filter's run as well (``on_filtered``): it then also writes every row
+of the filter's estimate, by the filter's own :func:`~arenaloc.estimator.kernels.write_row` after
+the readings up to the row (in one chunk's recording, or in the checkpointing first pass), and
+stops its diagnostics where the filter's run stops (at the last row), so that the estimate it
+hands over is ``run_estimator``'s, number for number; ``arenaloc run --smooth`` filters and
+smooths that way, in one forward pass.
+
 Both passes are compiled. The forward recording (:func:`record_nodes`) is the filter's own
 per-reading step (:func:`~arenaloc.estimator.kernels.step`) in one loop that writes, per node,
 the state after its last reading and the filter's time, and per row between nodes its time, into
@@ -65,10 +72,11 @@ rows only their 8x8 block (8 columns of their gain), keeps one node's smoothed m
 and writes every row straight into the output. :func:`rts_backward` and :func:`rts_rows` are the
 same recursion over stored ``F`` matrices, the readable form the tests hold it to (and
 :func:`rts_backward` to the dense posterior of a linear chain; the whole :func:`smooth` is held to
-a plain NumPy RTS over the reference filter). It costs about 1.9 us a node (prediction, 10x10
+a plain NumPy RTS over the reference filter). It costs about 1.8 us a node (prediction, 10x10
 factor, gain and covariance products) and 1.0 us a row between nodes, where the filter spends
-about 0.8 us a reading (task2_1, CPU time on a shared 2-core machine): smoothing a task log takes
-2.4-3.2x the filter's run (CPU time, ``benchmarks/smoother_bench.py``). :func:`record_chunk`, which
+about 0.8 us a reading (task2_1, CPU time on a shared 2-core machine): smoothing a task log on its
+own takes 2.4-2.9x the filter's run, and beside the filter (``on_filtered``) it adds 1.5-1.8x the
+filter's run to it (CPU time, ``benchmarks/smoother_bench.py``). :func:`record_chunk`, which
 drives the public streaming API (:class:`~arenaloc.estimator.filter.Estimator` or the reference
 filter), is the readable reference path (``reference=True``); tests hold the compiled recorder to
 it.
@@ -88,6 +96,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -96,10 +105,11 @@ from numba import njit
 from ..config import EstimatorConfig
 from ..log import SensorLog
 from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, apply_event, best_start,
-                    diagnostics_dict, events_from_log, start_covariance, wrap_yaw)
+                    diagnostics_dict, estimate_of, events_from_log, kept_covariance, run_estimator,
+                    start_covariance)
 from .common import Diagnostic
 from .filter import Estimator
-from .kernels import DIAG_HEADROOM, MAX_PREDICT_S, advance, predict, step
+from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, MAX_PREDICT_S, advance, predict, step, write_row
 from .reference import ReferenceEstimator
 from .start import Start, as_start
 from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
@@ -659,13 +669,24 @@ class _DiagnosticRows:
             self._block, self._n = np.empty_like(self._block), 0
         self._blocks.append(rows)
 
+    def __len__(self) -> int:
+        return sum(len(b) for b in self._blocks) + self._n
+
     def as_dict(self) -> dict[str, np.ndarray]:
-        """The rows as :attr:`Estimate.diagnostics` names them (the blocks are let go first)."""
+        """The rows as :attr:`Estimate.diagnostics` names them, made in the rows' own memory; the
+        blocks are let go one by one as they are copied together (a 1 h log's 70 MB are not held twice)."""
         blocks = self._blocks + ([self._block[:self._n]] if self._n or not self._blocks else [])
         self._blocks, self._block, self._n = [], self._block[:0], 0
-        rows = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)  # one block (one chunk): no copy
-        del blocks
-        return diagnostics_dict(rows)
+        if len(blocks) == 1:  # one block (one chunk): no copy (nothing else holds its buffer)
+            return diagnostics_dict(blocks.pop(), consume=True)
+        rows, at = np.empty((sum(len(b) for b in blocks), 7)), 0
+        blocks.reverse()
+        while blocks:
+            block = blocks.pop()
+            rows[at:at + len(block)] = block
+            at += len(block)
+            del block
+        return diagnostics_dict(rows, consume=True)
 
 
 def _after_reading(est: Estimator | ReferenceEstimator, rows: _DiagnosticRows | None) -> bool:
@@ -771,6 +792,7 @@ def transition_into(F, dt, tau_v, tau_a):
 @njit(cache=True)
 def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, row_node, on_node, r0, r1,
                  state, model, start, stop, record, xf, Pf, tf, dt, linked, t_row, dt_row, diag,
+                 write_rows, X_out, P_out, frame_out, mode, pause_j,
                  i, j, r, off, n, started):
     """:func:`record_chunk` as one compiled loop: the filter memory ``state`` over nodes ``i .. stop - 1``.
 
@@ -783,11 +805,15 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
     :func:`~arenaloc.estimator.kernels.state_at` compute them from the filter's), which costs less than
     writing and reading 800 bytes per node and row.
     With ``record`` False only the readings are applied (a checkpointed run's first pass).
+    With ``write_rows``, each row is also written into the filter's outputs ``X_out, P_out,
+    frame_out`` after the node before it, by :func:`~arenaloc.estimator.kernels.write_row` with
+    covariance ``mode``, as :func:`~arenaloc.estimator.kernels.run` writes it: this pass is then the
+    filter's run.
 
     Resumable: returns ``(i, j, r, off, n, started)``, stopping early after a reading when the
-    filter asks for a re-initialisation or ``diag`` has fewer than ``DIAG_HEADROOM`` rows left
-    (``started``: node ``i``'s prediction is recorded, event ``j`` is the next to apply);
-    ``i == stop`` when done.
+    filter asks for a re-initialisation, ``diag`` has fewer than ``DIAG_HEADROOM`` rows left or
+    event ``pause_j`` is the next (``started``: node ``i``'s prediction is recorded, event ``j`` is
+    the next to apply); ``i == stop`` when done.
     """
     f = state[0]
     p = model[0]
@@ -816,14 +842,17 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
                 for k in range(n0, n):
                     if diag[k, 1] == _HEALTH_ROW and diag[k, 6] == _REPAIRED_ROW:
                         linked[c] = False
-            if f.reinit_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM:
+            if f.reinit_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM or j == pause_j:
                 return i, j, r, off, n, started
         if record:
             xf[c, :] = f.x
             Pf[c, :, :] = f.P
             tf[c] = f.t_s
+        if record or write_rows:
             while r < r1 and row_node[r] == i:
-                if not on_node[r - r0]:
+                if write_rows:
+                    write_row(f, p, rows_t[r], X_out, P_out, frame_out, r, mode)
+                if record and not on_node[r - r0]:
                     t_row[off] = rows_t[r]
                     dt_row[off] = node_t[i + 1] - rows_t[r] if i + 1 < n_nodes else 0.0
                     off += 1
@@ -833,14 +862,41 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
     return i, j, r, off, n, started
 
 
+class _FilterRun:
+    """The filter's own outputs, written by the forward pass that the smoother records (see
+    :func:`record_nodes`' ``write_rows``), and where the filter's run ends in it.
+
+    :func:`~arenaloc.estimator.kernels.run` applies the readings up to the log's last row and no
+    further, so the filter's diagnostics and relocalizations are what the pass reports before event
+    ``end_event`` (the first not at or before the last row's time, in order): their counts there
+    are ``n_diag`` and ``n_relocalizations``, set when the pass gets there.
+    """
+
+    def __init__(self, events: Events, rows_t: np.ndarray, mode: int) -> None:
+        from .batch import _output_buffers
+
+        self.mode = mode
+        self.X, self.P, self.frame = _output_buffers(rows_t.size, mode)
+        applied = events.t_s <= rows_t[-1]
+        self.end_event = int(applied.size if applied.all() else np.argmin(applied))
+        self.n_diag = self.n_relocalizations = 0 if self.end_event == 0 else -1
+
+    def reached(self, diag_out: _DiagnosticRows, k: int, est: Estimator) -> None:
+        """The pass stands before event ``end_event`` with ``k`` rows in its buffer: note the counts."""
+        self.n_diag, self.n_relocalizations = len(diag_out) + k, len(est.relocalizations)
+
+
 def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.ndarray, start: int, stop: int,
-                     diag_out: _DiagnosticRows | None, record: bool = True) -> ChunkRecord | None:
+                     diag_out: _DiagnosticRows | None, record: bool = True,
+                     filter_run: _FilterRun | None = None) -> ChunkRecord | None:
     """:func:`record_chunk` for the compiled :class:`Estimator` by :func:`record_nodes`, returning to
-    Python only to serve a re-initialisation (which breaks the chain) or to make room for diagnostics.
+    Python only to serve a re-initialisation (which breaks the chain), to make room for diagnostics
+    or to note where the filter's run ends.
 
     With ``diag_out`` every diagnostic row the readings write is added to it (as
     :func:`~arenaloc.estimator.batch.run_estimator` keeps them); without, they are written to a
     scratch buffer only to spot covariance repairs. ``record`` False: advance only (returns None).
+    With ``filter_run`` (and ``diag_out``) the pass also writes the filter's rows into it.
     """
     n = stop - start + 1  # and the slot for the next chunk's first node
     r0, r1 = (int(v) for v in np.searchsorted(nodes.row_node, [start, stop]))
@@ -858,17 +914,23 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
     j0, j1 = int(nodes.first_event[start]), int(nodes.first_event[stop])
     diag = (_diagnostics_buffer(events.kind[j0:j1]) if diag_out is not None
             else np.empty((4096 + DIAG_HEADROOM, 7)))
+    if filter_run is not None:
+        outputs = (True, filter_run.X, filter_run.P, filter_run.frame, filter_run.mode, filter_run.end_event)
+    else:  # no rows written: small stand-ins of the same types (one compiled signature)
+        outputs = (False, np.empty((1, N_STATES)), np.empty((1, 1, 1)), np.empty(1), 0, -1)
     i, j, r, off, k, started = start, j0, r0, 0, 0, False
     while True:
         i, j, r, off, k, started = record_nodes(
             events.t_s, events.kind, events.sensor, events.values, nodes.t_s, nodes.first_event, rows_t,
             nodes.row_node, on_node, r0, r1, est._state, est._model, start, stop, record, xf, Pf, tf, dt,
-            linked, t_row, dt_row, diag, i, j, r, off, k, started)
+            linked, t_row, dt_row, diag, *outputs, i, j, r, off, k, started)
         if est.reinitialise_requested:
             k_before = k
             k = est.reinitialise_now(diag, k, float(events.t_s[j - 1]))
             if record and k > k_before and diag[k - 1, 6] == REINITIALISED:  # not an ambiguous search: no reset
                 linked[i - start] = False
+        if filter_run is not None and j == filter_run.end_event and filter_run.n_diag < 0:
+            filter_run.reached(diag_out, k, est)
         if k > diag.shape[0] - DIAG_HEADROOM or i >= stop:
             if diag_out is not None:
                 # The last block is the buffer itself (it is not written again); a full one is copied out
@@ -898,7 +960,8 @@ class SmootherTiming:
 def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
            frame_yaw_offset_rad: float = 0.0, covariance: str = "full", reference: bool = False,
            chunk_nodes: int = DEFAULT_CHUNK_NODES,
-           keep_diagnostics: bool = True, events: Events | None = None) -> tuple[Estimate, SmootherTiming]:
+           keep_diagnostics: bool = True, events: Events | None = None,
+           on_filtered: Callable[[Estimate], None] | None = None) -> tuple[Estimate, SmootherTiming]:
     """The RTS-smoothed trajectory of ``log`` from the same start as :func:`~arenaloc.estimator.batch.run_estimator`.
 
     Parameters
@@ -921,6 +984,14 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         The log's readings, ``events_from_log(log, config)``, when the caller has them (as
         :func:`~arenaloc.estimator.batch.run_estimator` takes them): ``log`` may then come without
         the streams the events were built from (a blind start still reads its first ToF readings).
+    on_filtered : callable, optional
+        Called with the filter's own :class:`~arenaloc.estimator.batch.Estimate` from this start
+        (what ``run_estimator`` returns, number for number) once the forward pass is done and
+        before the backward pass: the forward pass is then the filter's run too, writing its rows
+        as :func:`~arenaloc.estimator.kernels.run` does, and smoothing costs only the backward pass
+        beyond it. ``arenaloc run --smooth`` writes and measures the filter's estimate there and
+        lets it go before the smoothed arrays are made. (With ``reference``, the reference filter
+        is run for it.)
 
     Returns
     -------
@@ -946,7 +1017,9 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     nodes = nodes_of(events, rows_t)
     taus = (config.process.velocity_damping_tau_s, config.process.accel_damping_tau_s)
     bounds = list(range(0, len(nodes), chunk_nodes)) + [len(nodes)]
-    diag_rows = _DiagnosticRows() if keep_diagnostics else None
+    mode = COVARIANCE_MODES[covariance]
+    filter_run = _FilterRun(events, rows_t, mode) if on_filtered is not None and not reference else None
+    diag_rows = _DiagnosticRows() if keep_diagnostics or filter_run is not None else None
     forward = backward = 0.0
 
     t_fwd = time.perf_counter()
@@ -955,19 +1028,30 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     for c in range(len(bounds) - 1):
         if len(bounds) == 2:  # one chunk: record it now, no second pass
             records[0] = (record_chunk(est, events, nodes, rows_t, 0, bounds[1], diag_rows) if reference
-                          else _record_compiled(est, events, nodes, rows_t, 0, bounds[1], diag_rows))
+                          else _record_compiled(est, events, nodes, rows_t, 0, bounds[1], diag_rows,
+                                                filter_run=filter_run))
         else:
             checkpoints.append(copy.deepcopy(est))
             if reference:
                 _skip_chunk(est, events, nodes, bounds[c], bounds[c + 1], diag_rows)
             else:
-                _record_compiled(est, events, nodes, rows_t, bounds[c], bounds[c + 1], diag_rows, record=False)
+                _record_compiled(est, events, nodes, rows_t, bounds[c], bounds[c + 1], diag_rows, record=False,
+                                 filter_run=filter_run)
     forward += time.perf_counter() - t_fwd
+    diagnostics = diag_rows.as_dict() if diag_rows is not None else {}
+    del diag_rows
+    handed = time.perf_counter()
+    if on_filtered is not None:
+        on_filtered(_filter_estimate(filter_run, log, config, rows_t, x0, blind, frame_yaw_offset_rad, covariance,
+                                     events, est, diagnostics, forward))
+        del filter_run  # the filter's rows: let go before the smoothed ones are made
+    started += time.perf_counter() - handed  # what the caller did with them is not smoothing time
+    if not keep_diagnostics:
+        diagnostics = {}
 
     n_rows = rows_t.size
     X = np.empty((n_rows, N_STATES))
     frame = np.empty(n_rows)
-    mode = {"full": 2, "diag": 1, "none": 0}[covariance]
     P_out = np.empty((n_rows, N_STATES, N_STATES)) if mode == 2 else (np.empty((n_rows, N_STATES)) if mode == 1 else None)
     P_flat = P_out.reshape(n_rows, -1) if P_out is not None else np.empty((0, 1))  # a view: one compiled signature
     # The filter's model for the predictions rts_chunk computes again (the reference records its own).
@@ -985,16 +1069,31 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         t_bwd = time.perf_counter()
         carry = _smooth_chunk(rec, carry, X, frame, P_flat, mode, taus, model)
         backward += time.perf_counter() - t_bwd
+        del rec  # before the next chunk's is made (and the last before the outputs are written)
         if c < len(checkpoints):
             checkpoints[c] = None  # free it
 
-    wrap_yaw(X)
-    diagnostics = diag_rows.as_dict() if diag_rows is not None else {}
     total = time.perf_counter() - started
-    result = Estimate(log.name, log.t_s.copy(), X, P_out, diagnostics, total, np.asarray(x0, dtype=float),
-                      float(frame[-1]), frame, clock_s=np.array(rows_t, dtype=float),
-                      tof_names=tuple(s.stream for s in config.tof.sensors))
+    result = estimate_of(log, config, rows_t, X, P_out, frame, diagnostics, total, x0, frame_yaw_offset_rad)
     return result, SmootherTiming(forward, backward, total, len(bounds) - 1)
+
+
+def _filter_estimate(filter_run: _FilterRun | None, log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray,
+                     x0: np.ndarray, blind: bool, frame_yaw_offset_rad: float, covariance: str, events: Events,
+                     est: Estimator | ReferenceEstimator, diagnostics: dict[str, np.ndarray],
+                     runtime_s: float) -> Estimate:
+    """The filter's estimate for :func:`smooth`'s ``on_filtered``: the rows its forward pass wrote, with the
+    diagnostics and relocalizations reported up to the end of the filter's run (see :class:`_FilterRun`);
+    with the reference filter (no ``filter_run``), its own run."""
+    if filter_run is None:
+        return run_estimator(log, config, x0, blind=blind, frame_yaw_offset_rad=frame_yaw_offset_rad,
+                             covariance=covariance, reference=True, events=events)
+    n = filter_run.n_diag
+    if n < 0:
+        raise AssertionError("the forward pass did not reach the end of the filter's run")
+    return estimate_of(log, config, rows_t, filter_run.X, kept_covariance(filter_run.P, filter_run.mode),
+                       filter_run.frame, {k: v[:n] for k, v in diagnostics.items()}, runtime_s, x0,
+                       frame_yaw_offset_rad, est.relocalizations[:filter_run.n_relocalizations])
 
 
 def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: np.ndarray, P_flat: np.ndarray,
