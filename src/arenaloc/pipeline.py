@@ -114,20 +114,27 @@ def write_estimates(est: Estimate, out_dir: Path, log: SensorLog | None = None, 
 
     output_folder(out_dir)
     stem = estimate_stem(out_dir, est.log, kind)
+
+    def tum_files() -> tuple[Path, Path | None]:
+        return (write_tum(est, stem.with_suffix(".tum")),
+                write_groundtruth_tum(log, out_dir) if log is not None else None)
+
     # The .mat is mostly bytes copied to the file and the wait for the disk (its fsync), the text
-    # files compiled formatting that lets other threads run: the .mat is written beside them (a
-    # 1 h log's 491 MB .mat took 2 s alone). Each file is still whole or absent; an error is
-    # raised once the .mat is done, the .mat's first (it comes first, as when written in turn).
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="arenaloc-mat") as pool:
+    # files compiled formatting that releases the GIL: the estimate CSV is formatted here while the
+    # TUM files are in a second thread and the .mat in a third (a 1 h log's three text files took
+    # 3.0 s one after another). Each file is still whole or absent; an error is raised once the
+    # files before it are done, the first in file order (.mat, .csv, .tum, ground truth's .tum).
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="arenaloc-out") as pool:
         mat = pool.submit(write_estimate_mat, est, stem.with_suffix(".mat"), compress=compress)
+        tum = pool.submit(tum_files)
         try:
-            text = (write_estimate_csv(est, stem.with_suffix(".csv")), write_tum(est, stem.with_suffix(".tum")))
-            gt = write_groundtruth_tum(log, out_dir) if log is not None else None
+            csv = write_estimate_csv(est, stem.with_suffix(".csv"))
         except BaseException:
             if mat.exception() is not None:
                 raise mat.exception() from None
             raise
-        written = (mat.result(), *text)
+        tum_path, gt = tum.result() if mat.exception() is None else (None, None)
+        written = (mat.result(), csv, tum_path)
     return written + ((gt,) if gt is not None else ())
 
 
