@@ -76,6 +76,8 @@ def test_diagnostics_are_the_filters_or_none(sim_run):
         assert np.array_equal(own.diagnostics[k], v, equal_nan=True), k
     assert bare.diagnostics == {}
     assert np.array_equal(bare.X, own.X) and np.array_equal(bare.P, own.P)
+    with pytest.raises(ValueError, match="keeps no diagnostics"):
+        bare.divergence_episodes()  # not an empty list: the filter's episodes are not known here
 
 
 @pytest.mark.parametrize("covariance", ["full", "diag", "none"])

@@ -358,7 +358,6 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
 
     def measure(est: Estimate) -> None:
         measured.append(_write_and_measure(replace(est, init=init.label), log, options))
-        return_freed_memory()  # the filter's estimate, before the smoother goes on
 
     smoothed = smoothed_est = None
     if options.smooth:
@@ -402,7 +401,7 @@ def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covarianc
     from .evaluation.metrics import SmoothedFigures
 
     pose, blind, offset = first
-    with notice_after(2.0, f"{log.name}: filtering and smoothing (forward pass, then the backward pass) ...", notify):
+    with notice_after(2.0, f"{log.name}: filtering, writing the filter's estimate, then smoothing ...", notify):
         est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
                         keep_diagnostics=False, events=events, on_filtered=on_filtered)
     return_freed_memory()  # the forward pass's chunk records

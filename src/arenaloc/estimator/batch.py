@@ -166,9 +166,11 @@ class Estimate:
         Its covariance: full, the diagonal only, or none (see ``covariance`` of
         :func:`run_estimator`).
     diagnostics : dict of ndarray
-        One entry per reading: ``t_s``, ``kind``, ``sensor``, ``z``, ``h``, ``S``, ``reason``.
+        One entry per reading: ``t_s``, ``kind``, ``sensor``, ``z``, ``h``, ``S``, ``reason``;
+        empty (no keys) for a smoothed estimate that keeps none (see
+        :func:`arenaloc.estimator.smoother.smooth`'s ``keep_diagnostics``).
     runtime_s : float
-        Wall time of the filter loop.
+        Wall time of the filter loop (of a smoothed estimate: see :func:`~arenaloc.estimator.smoother.smooth`).
     x0 : ndarray (3,) or (8,)
         Initial pose ``(x, y, yaw)`` or state.
     frame_yaw_offset_rad : float
@@ -207,6 +209,7 @@ class Estimate:
         """The run's divergence episodes on the log's row time (see :mod:`arenaloc.estimator.health`)."""
         from .health import divergence_episodes
 
+        self._need_diagnostics("divergence episodes")
         return divergence_episodes(self.diagnostics, self.row_time(self.diagnostics["t_s"]), float(self.t_s[-1]))
 
     @property
@@ -214,7 +217,13 @@ class Estimate:
         """How many times the filter repaired its covariance (see :func:`arenaloc.estimator.health.covariance_repairs`)."""
         from .health import covariance_repairs
 
+        self._need_diagnostics("covariance repairs")
         return covariance_repairs(self.diagnostics)
+
+    def _need_diagnostics(self, what: str) -> None:
+        if not self.diagnostics:
+            raise ValueError(f"{self.log}: this estimate keeps no diagnostics to count {what} in (a smoothed "
+                             "estimate's are its forward filter's: see the filter's estimate)")
 
     def row_time(self, t_filter_s: np.ndarray) -> np.ndarray:
         """Map filter-clock times (e.g. diagnostics' ``t_s``) to the log's row time."""
@@ -402,7 +411,7 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
             keep_diagnostics.append(rows[np.isin(rows[:, 1], (TOF, HEALTH))].copy())
         j = j1
         wrap_yaw(X)
-        yield log.t_s[i0:i1], X, (P if mode == 2 else (P[:, 0, :] if mode == 1 else None)), frame
+        yield log.t_s[i0:i1], X, kept_covariance(P, mode), frame
 
 
 def _run_reference(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x0: np.ndarray, P0: np.ndarray,

@@ -51,9 +51,10 @@ carrying the smoothed estimate across. A log that fits in one chunk is recorded 
 The forward pass can be the filter's run as well (``on_filtered``): it then also writes every row
 of the filter's estimate, by the filter's own :func:`~arenaloc.estimator.kernels.write_row` after
 the readings up to the row (in one chunk's recording, or in the checkpointing first pass), and
-stops its diagnostics where the filter's run stops (at the last row), so that the estimate it
-hands over is ``run_estimator``'s, number for number; ``arenaloc run --smooth`` filters and
-smooths that way, in one forward pass.
+notes how many diagnostic rows and relocalizations it had when the filter's run would have
+stopped (at the log's last row), so that the estimate it hands over is ``run_estimator``'s,
+number for number; ``arenaloc run --smooth`` filters and smooths that way. A log that fits in one
+chunk is then run forward once; a longer one records each chunk again from its checkpoint.
 
 Both passes are compiled. The forward recording (:func:`record_nodes`) is the filter's own
 per-reading step (:func:`~arenaloc.estimator.kernels.step`) in one loop that writes, per node,
@@ -103,6 +104,7 @@ import numpy as np
 from numba import njit
 
 from ..config import EstimatorConfig
+from ..heap import return_freed_memory
 from ..log import SensorLog
 from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, apply_event, best_start,
                     diagnostics_dict, estimate_of, events_from_log, kept_covariance, run_estimator,
@@ -676,7 +678,7 @@ class _DiagnosticRows:
         """The rows as :attr:`Estimate.diagnostics` names them, made in the rows' own memory; the
         blocks are let go one by one as they are copied together (a 1 h log's 70 MB are not held twice)."""
         blocks = self._blocks + ([self._block[:self._n]] if self._n or not self._blocks else [])
-        self._blocks, self._block, self._n = [], self._block[:0], 0
+        self._blocks, self._block, self._n = [], np.empty_like(self._block), 0  # (pages untouched until used)
         if len(blocks) == 1:  # one block (one chunk): no copy (nothing else holds its buffer)
             return diagnostics_dict(blocks.pop(), consume=True)
         rows, at = np.empty((sum(len(b) for b in blocks), 7)), 0
@@ -949,7 +951,8 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
 # ---------------------------------------------------------------------------- the smoother
 @dataclass(frozen=True)
 class SmootherTiming:
-    """Where a smoothing run spent its time [s]: forward recording (both passes), backward pass (compiled), total."""
+    """Where a smoothing run spent its time [s]: forward recording (both passes; with ``on_filtered``, only
+    the chunks recorded again after the filter's pass), backward pass (compiled), total."""
 
     forward_s: float
     backward_s: float
@@ -976,9 +979,10 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         Nodes per checkpointed chunk (see the module docstring): memory is about
         ``0.9 kB x chunk_nodes`` plus the output; a log with more nodes runs the filter twice.
     keep_diagnostics : bool
-        Keep the forward filter's diagnostic rows in the result (they are
-        :func:`~arenaloc.estimator.batch.run_estimator`'s from the same start, reading for reading).
-        ``arenaloc run --smooth`` has them from its filter run already and passes False: on a 1 h
+        Keep the forward pass's diagnostic rows in the result: those of
+        :func:`~arenaloc.estimator.batch.run_estimator` from the same start, and of any readings
+        after the log's last row (which the smoother uses and the filter's run never reaches).
+        ``arenaloc run --smooth`` has the filter's from ``on_filtered`` and passes False: on a 1 h
         log that is 70 MB not held while the smoothed outputs are written.
     events : Events, optional
         The log's readings, ``events_from_log(log, config)``, when the caller has them (as
@@ -986,19 +990,22 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         the streams the events were built from (a blind start still reads its first ToF readings).
     on_filtered : callable, optional
         Called with the filter's own :class:`~arenaloc.estimator.batch.Estimate` from this start
-        (what ``run_estimator`` returns, number for number) once the forward pass is done and
-        before the backward pass: the forward pass is then the filter's run too, writing its rows
-        as :func:`~arenaloc.estimator.kernels.run` does, and smoothing costs only the backward pass
-        beyond it. ``arenaloc run --smooth`` writes and measures the filter's estimate there and
-        lets it go before the smoothed arrays are made. (With ``reference``, the reference filter
-        is run for it.)
+        (what ``run_estimator`` returns, number for number; its ``runtime_s`` the forward pass's,
+        recording included) once the forward pass is done and before the backward pass: the
+        forward pass is then the filter's run too, writing its rows as
+        :func:`~arenaloc.estimator.kernels.run` does, and smoothing costs only the backward pass
+        beyond it (and, on a log of several chunks, their recording again). The smoothed
+        estimate's ``runtime_s`` is then that cost, after the handover. ``arenaloc run --smooth``
+        writes and measures the filter's estimate there and lets it go before the smoothed arrays
+        are made. (With ``reference``, the reference filter is run for it.)
 
     Returns
     -------
     Estimate
         ``X`` (N x 8) and ``P`` smoothed on the log's timebase, ``frame_yaw_rad`` the smoothed
-        frame yaw offset; ``diagnostics`` are the forward filter's (see :func:`record_chunk`; empty
-        without ``keep_diagnostics``), ``runtime_s`` the whole smoothing time.
+        frame yaw offset; ``diagnostics`` are the forward pass's (see :func:`record_chunk`; empty
+        without ``keep_diagnostics``), ``runtime_s`` the whole smoothing time (with ``on_filtered``,
+        from the handover on).
     SmootherTiming
         Its split into forward recording and the compiled backward pass.
     """
@@ -1040,12 +1047,13 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     forward += time.perf_counter() - t_fwd
     diagnostics = diag_rows.as_dict() if diag_rows is not None else {}
     del diag_rows
-    handed = time.perf_counter()
     if on_filtered is not None:
         on_filtered(_filter_estimate(filter_run, log, config, rows_t, x0, blind, frame_yaw_offset_rad, covariance,
                                      events, est, diagnostics, forward))
         del filter_run  # the filter's rows: let go before the smoothed ones are made
-    started += time.perf_counter() - handed  # what the caller did with them is not smoothing time
+        return_freed_memory()
+        started = time.perf_counter()  # smoothing's own time from here: the forward pass was the filter's
+        forward = 0.0
     if not keep_diagnostics:
         diagnostics = {}
 
