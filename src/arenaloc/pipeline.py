@@ -358,6 +358,9 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
 
     def measure(est: Estimate) -> None:
         measured.append(_write_and_measure(replace(est, init=init.label), log, options))
+        # What writing and measuring it left on the heap (formatting blocks, the evaluation's
+        # temporaries), before the smoother's arrays are made: 20 MB of a 1 h run --smooth's peak.
+        return_freed_memory()
 
     smoothed = smoothed_est = None
     if options.smooth:

@@ -104,7 +104,6 @@ import numpy as np
 from numba import njit
 
 from ..config import EstimatorConfig
-from ..heap import return_freed_memory
 from ..log import SensorLog
 from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, apply_event, best_start,
                     diagnostics_dict, estimate_of, events_from_log, kept_covariance, run_estimator,
@@ -1051,7 +1050,6 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         on_filtered(_filter_estimate(filter_run, log, config, rows_t, x0, blind, frame_yaw_offset_rad, covariance,
                                      events, est, diagnostics, forward))
         del filter_run  # the filter's rows: let go before the smoothed ones are made
-        return_freed_memory()
         started = time.perf_counter()  # smoothing's own time from here: the forward pass was the filter's
         forward = 0.0
     if not keep_diagnostics:
