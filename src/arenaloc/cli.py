@@ -191,7 +191,8 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     <log>_groundtruth.tum <log>_estimated.tum). With --smooth, also <log>_smoothed.mat / .csv / .tum:
     the Rauch-Tung-Striebel smoothed trajectory from the same start (each row's estimate given the
     whole log; its table row follows the filter's, and --json gets a `smoothed` object with its
-    accuracy, path_length_m and runtime_s). LOG may be .mat, .csv, a ROS 1 .bag, an .mcap file
+    accuracy, path_length_m and runtime_s, the time smoothing adds to the filter's run; the
+    smoothed .mat has no diagnostics: they are the filter's). LOG may be .mat, .csv, a ROS 1 .bag, an .mcap file
     or a ROS 2 bag directory (CSV columns, MAT signals and bag topics mapped in the config's [input]).
     Warns once per stretch where the filter was diverging (its ToF innovations far above their
     variance for over a second; see the [health] config section), and if its covariance ever
