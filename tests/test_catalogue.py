@@ -658,10 +658,10 @@ def test_streaming_reading_before_the_filter_time_is_rejected_as_out_of_order():
 @pytest.mark.parametrize("call, error, match", [
     (lambda: _estimator(t0_s=float("nan")), ValueError, "t0_s"),
     (lambda: _estimator(x0=(50.0, 50.0, 0.0)), ValueError, "outside the arena"),
-    (lambda: _estimator().update_gyro(0.1, (0.1,)), ValueError, ""),
-    (lambda: _estimator().update_gyro(0.1, tuple(range(10))), ValueError, ""),
-    (lambda: _estimator().update_gyro(0.1, 0.1), TypeError, ""),
-    (lambda: _estimator().update_tof(0.1, 1.7, 0.5), TypeError, ""),
+    (lambda: _estimator().update_gyro(0.1, (0.1,)), ValueError, r"rate_radps must be 3 numbers .*got \(0\.1,\)"),
+    (lambda: _estimator().update_gyro(0.1, tuple(range(10))), ValueError, "rate_radps must be 3 numbers"),
+    (lambda: _estimator().update_gyro(0.1, 0.1), TypeError, "rate_radps must be 3 numbers .*got 0.1"),
+    (lambda: _estimator().update_tof(0.1, 1.7, 0.5), TypeError, "ToF sensor must be an integer index, got 1.7"),
 ], ids=["t0-nan", "x0-outside", "gyro-1-tuple", "gyro-10-tuple", "gyro-scalar", "sensor-1.7"])
 def test_streaming_malformed_input_raises_a_clear_exception(call, error, match):
     with pytest.raises(error, match=match) as info:
