@@ -110,7 +110,7 @@ from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, ap
                     start_covariance)
 from .common import Diagnostic
 from .filter import Estimator
-from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, MAX_PREDICT_S, advance, predict, step, write_row
+from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, MAX_PREDICT_S, _copy_rows, _step, advance, predict, write_row
 from .reference import ReferenceEstimator
 from .start import Start, as_start
 from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
@@ -444,7 +444,7 @@ def rts_rows(node, x_row, P_row, F_row, xs, Ps, xp, Pp, linked, x_out, P_out):
             P_out[r, :, :] = P_row[r]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _write_row(g, x, P, X_out, frame_out, P_out, mode):
     """Row ``g`` of the output: the 8 states and the frame yaw; with ``mode`` 2 the 8x8 block flattened, with 1 its diagonal."""
     for k in range(N_STATES):
@@ -459,7 +459,7 @@ def _write_row(g, x, P, X_out, frame_out, P_out, mode):
             P_out[g, a] = P[a, a]
 
 
-@njit(cache=True)
+@njit(cache=True)  # not inlined: rts_chunk's fused multiply-adds would change its rounding
 def _prediction(x_from, P_from, dt, p, x_out, P_out):
     """The filter's prediction over ``dt`` from ``x_from, P_from`` into ``x_out, P_out`` (no change when
     ``dt <= 0``): the very operations of :func:`~arenaloc.estimator.kernels.advance` and
@@ -836,8 +836,10 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
             started = True
         while j < first_event[i + 1]:
             n0 = n
-            n = step(state, model, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2],
-                     ev_v[j, 3], diag, n)
+            # kernels.step's body, as kernels.run has it in its loop (no call and look-ups per reading)
+            k1 = _step(f, p, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2], ev_v[j, 3],
+                       f.rows, 0)
+            n = _copy_rows(f.rows, k1, diag, n)
             j += 1
             if record:
                 for k in range(n0, n):
@@ -846,8 +848,11 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
             if f.reinit_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM or j == pause_j:
                 return i, j, r, off, n, started
         if record:
-            xf[c, :] = f.x
-            Pf[c, :, :] = f.P
+            x, P = f.x, f.P
+            for a in range(N_FILTER):
+                xf[c, a] = x[a]
+                for b in range(N_FILTER):
+                    Pf[c, a, b] = P[a, b]
             tf[c] = f.t_s
         if record or write_rows:
             while r < r1 and row_node[r] == i:
