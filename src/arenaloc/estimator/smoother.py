@@ -460,12 +460,15 @@ def _write_row(g, x, P, X_out, frame_out, P_out, mode):
 
 
 @njit(cache=True)  # not inlined: rts_chunk's fused multiply-adds would change its rounding
-def _prediction(x_from, P_from, dt, p, x_out, P_out):
-    """The filter's prediction over ``dt`` from ``x_from, P_from`` into ``x_out, P_out`` (no change when
-    ``dt <= 0``): the very operations of :func:`~arenaloc.estimator.kernels.advance` and
-    :func:`~arenaloc.estimator.kernels.state_at`, so that it equals what the filter predicted, bit for bit."""
-    x_out[:] = x_from
-    P_out[:, :] = P_from
+def _prediction(xf, Pf, i, dt, p, x_out, P_out):
+    """The filter's prediction over ``dt`` from node ``i``'s ``xf[i], Pf[i]`` into ``x_out, P_out`` (no change
+    when ``dt <= 0``): the very operations of :func:`~arenaloc.estimator.kernels.advance` and
+    :func:`~arenaloc.estimator.kernels.state_at`, so that it equals what the filter predicted, bit for bit.
+    (The node by index, copied by loops: no array view made per call.)"""
+    for a in range(N_FILTER):
+        x_out[a] = xf[i, a]
+        for b in range(N_FILTER):
+            P_out[a, b] = Pf[i, a, b]
     if dt > 0:
         predict(x_out, P_out, p, dt)
 
@@ -513,7 +516,7 @@ def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_
                 xq[:] = xp[k]
                 Pq[:, :] = Pp[k]
             else:
-                _prediction(xf[i], Pf[i], t_node[k] - tf[i], p, xq, Pq)
+                _prediction(xf, Pf, i, t_node[k] - tf[i], p, xq, Pq)
             _node_step(xf[i], Pf[i], _transition_terms(dt[k], tau_v, tau_a), Pq, xq, xs_n, Ps_n, M, rd, act, lam, D,
                        xs_i, Ps_i, mode, v, B, d, W)  # D unused with mode 0
         else:
@@ -528,7 +531,7 @@ def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_
                     xq[:] = x_row[off]
                     Pq[:, :] = P_row[off]
                 else:
-                    _prediction(xf[i], Pf[i], t_row[off] - tf[i], p, xq, Pq)
+                    _prediction(xf, Pf, i, t_row[off] - tf[i], p, xq, Pq)
                 if lk:
                     _rts_step(xq, Pq, _transition_terms(dt_row[off], tau_v, tau_a), M, rd, act, lam,
                               D, x_r, P_r, mode, N_STATES, v, B, W)
@@ -623,12 +626,12 @@ def _fill_predictions(xf, Pf, tf, t_node, linked, row_node, on_node, t_row, mode
     p = model[0]
     for k in range(1, xp.shape[0]):
         if linked[k]:
-            _prediction(xf[k - 1], Pf[k - 1], t_node[k] - tf[k - 1], p, xp[k], Pp[k])
+            _prediction(xf, Pf, k - 1, t_node[k] - tf[k - 1], p, xp[k], Pp[k])
     off = 0
     for r in range(row_node.shape[0]):
         if not on_node[r]:
             c = row_node[r]
-            _prediction(xf[c], Pf[c], t_row[off] - tf[c], p, x_row[off], P_row[off])
+            _prediction(xf, Pf, c, t_row[off] - tf[c], p, x_row[off], P_row[off])
             off += 1
 
 
