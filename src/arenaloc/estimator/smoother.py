@@ -311,8 +311,11 @@ def _covariance_block(P_from, CT, D, P_out, m, W):
         r = _row_sum(_ZERO_ROW, D, q, False, CT, 0, N_FILTER, 1.0, m)
         for j in range(m):
             W[q, j] = r[j]
-    for i in range(m):  # C W, its lower triangle mirrored
-        r = _row_sum(_ZERO_ROW, CT, i, True, W, 0, N_FILTER, 1.0, m)
+    for i in range(m):  # C W, its lower triangle mirrored (a row before the 9th needs only 8 columns)
+        if m > N_STATES and i >= N_STATES:
+            r = _row_sum(_ZERO_ROW, CT, i, True, W, 0, N_FILTER, 1.0, N_FILTER)
+        else:
+            r = _row_sum(_ZERO_ROW, CT, i, True, W, 0, N_FILTER, 1.0, N_STATES)
         for j in range(i + 1):
             val = 0.5 * (P_from[i, j] + P_from[j, i]) + r[j]
             P_out[i, j] = val
