@@ -73,11 +73,11 @@ rows only their 8x8 block (8 columns of their gain), keeps one node's smoothed m
 and writes every row straight into the output. :func:`rts_backward` and :func:`rts_rows` are the
 same recursion over stored ``F`` matrices, the readable form the tests hold it to (and
 :func:`rts_backward` to the dense posterior of a linear chain; the whole :func:`smooth` is held to
-a plain NumPy RTS over the reference filter). It costs about 1.8 us a node (prediction, 10x10
-factor, gain and covariance products) and 1.0 us a row between nodes, where the filter spends
-about 0.8 us a reading (task2_1, CPU time on a shared 2-core machine): smoothing a task log on its
-own takes 2.4-2.9x the filter's run, and beside the filter (``on_filtered``) it adds 1.5-1.8x the
-filter's run to it (CPU time, ``benchmarks/smoother_bench.py``). :func:`record_chunk`, which
+a plain NumPy RTS over the reference filter). On task2_1 it takes 14.0 ms for 5,593 nodes
+(prediction, 10x10 factor, gain and covariance products) and the 4,764 rows between them, where
+the filter's whole run takes 8.8 ms (CPU time on a shared 2-core machine): smoothing a task log on
+its own takes 2.3-2.9x the filter's run, and beside the filter (``on_filtered``) it adds 1.3-1.8x
+the filter's run to it (CPU time, ``benchmarks/smoother_bench.py``). :func:`record_chunk`, which
 drives the public streaming API (:class:`~arenaloc.estimator.filter.Estimator` or the reference
 filter), is the readable reference path (``reference=True``); tests hold the compiled recorder to
 it.
