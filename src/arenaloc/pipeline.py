@@ -133,9 +133,9 @@ def write_estimates(est: Estimate, out_dir: Path, log: SensorLog | None = None, 
             if mat.exception() is not None:
                 raise mat.exception() from None
             raise
-        tum_path, gt = tum.result() if mat.exception() is None else (None, None)
-        written = (mat.result(), csv, tum_path)
-    return written + ((gt,) if gt is not None else ())
+        mat_path = mat.result()  # the .mat's error before the TUM files'
+        tum_path, gt = tum.result()
+    return (mat_path, csv, tum_path) + ((gt,) if gt is not None else ())
 
 
 def write_groundtruth_tum(log: SensorLog, out_dir: Path) -> Path | None:
@@ -377,14 +377,15 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
             log = replace(log, streams={})
         measure(est)
         del est
-    outputs, ros_outputs, filtered, flags, kept = measured[0]
+    filtered = measured[0]
+    outputs = filtered.outputs
     if smoothed_est is not None and options.out_dir is not None:
         outputs += write_estimates(smoothed_est, options.out_dir, kind=SMOOTHED, compress=options.compress)
-    outputs += ros_outputs
+    outputs += filtered.ros_outputs
     result = RunResult(
-        path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s, **filtered,
-        flags=tuple(flags), outputs=tuple(str(p) for p in outputs), smoothed=smoothed, global_start=found,
-        sensor_log=log if options.keep else None, estimate=kept[0], evaluation=kept[1],
+        path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s, **filtered.figures,
+        flags=tuple(filtered.flags), outputs=tuple(str(p) for p in outputs), smoothed=smoothed, global_start=found,
+        sensor_log=log if options.keep else None, estimate=filtered.estimate, evaluation=filtered.evaluation,
         smoothed_estimate=smoothed_est if options.keep else None)
     return _finish(result, warnings, start)
 
@@ -412,9 +413,16 @@ def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covarianc
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
 
 
-#: What :func:`_write_and_measure` gives back: written files, ROS outputs, the filter's figures for
-#: :class:`RunResult`, consistency flags, and (with ``keep``) the estimate and its evaluation.
-_FilterMeasured = tuple[tuple, tuple, dict, list, tuple]
+@dataclass(frozen=True)
+class _FilterMeasured:
+    """What :func:`_write_and_measure` gives back of the filter's estimate."""
+
+    outputs: tuple[Path, ...]  # files written with -o
+    ros_outputs: tuple[Path, ...]  # --mcap / --rosbag files
+    figures: dict[str, Any]  # the filter's fields of RunResult
+    flags: list[ConsistencyFlag]
+    estimate: Estimate | None = None  # with options.keep
+    evaluation: Evaluation | None = None  # with options.keep
 
 
 def _write_and_measure(est: Estimate, log: SensorLog, options: RunOptions) -> _FilterMeasured:
@@ -442,7 +450,8 @@ def _write_and_measure(est: Estimate, log: SensorLog, options: RunOptions) -> _F
                     relocalizations=_relocalization_dicts(est.relocalizations, est.row_time),
                     accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth, est.P)
                                                                  if log.ground_truth is not None else None))
-    return outputs, ros_outputs, filtered, flags, ((est, ev) if options.keep else (None, None))
+    kept = dict(estimate=est, evaluation=ev) if options.keep else {}
+    return _FilterMeasured(outputs, ros_outputs, filtered, flags, **kept)
 
 
 def _finish(result: RunResult, warnings: list[str], start: float) -> RunResult:

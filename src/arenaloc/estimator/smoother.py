@@ -105,7 +105,7 @@ from numba import njit
 
 from ..config import EstimatorConfig
 from ..log import SensorLog
-from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, apply_event, best_start,
+from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, _output_buffers, apply_event, best_start,
                     diagnostics_dict, estimate_of, events_from_log, kept_covariance, run_estimator,
                     start_covariance)
 from .common import Diagnostic
@@ -885,8 +885,6 @@ class _FilterRun:
     """
 
     def __init__(self, events: Events, rows_t: np.ndarray, mode: int) -> None:
-        from .batch import _output_buffers
-
         self.mode = mode
         self.X, self.P, self.frame = _output_buffers(rows_t.size, mode)
         applied = events.t_s <= rows_t[-1]
@@ -1067,10 +1065,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         diagnostics = {}
 
     n_rows = rows_t.size
-    X = np.empty((n_rows, N_STATES))
-    frame = np.empty(n_rows)
-    P_out = np.empty((n_rows, N_STATES, N_STATES)) if mode == 2 else (np.empty((n_rows, N_STATES)) if mode == 1 else None)
-    P_flat = P_out.reshape(n_rows, -1) if P_out is not None else np.empty((0, 1))  # a view: one compiled signature
+    X, P_out, frame = _output_buffers(n_rows, mode)  # the filter's own output buffers
+    P_flat = P_out.reshape(n_rows, -1) if mode > 0 else np.empty((0, 1))  # a view: one compiled signature
     # The filter's model for the predictions rts_chunk computes again (the reference records its own).
     model = (est if isinstance(est, Estimator) else Estimator(config, float(rows_t[0]), x0, P0))._model
     carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, dt, linked)
@@ -1091,7 +1087,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
             checkpoints[c] = None  # free it
 
     total = time.perf_counter() - started
-    result = estimate_of(log, config, rows_t, X, P_out, frame, diagnostics, total, x0, frame_yaw_offset_rad)
+    result = estimate_of(log, config, rows_t, X, kept_covariance(P_out, mode), frame, diagnostics, total, x0,
+                         frame_yaw_offset_rad)
     return result, SmootherTiming(forward, backward, total, len(bounds) - 1)
 
 
