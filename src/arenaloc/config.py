@@ -106,12 +106,28 @@ class MagConfig(_Model):
     noise_rad: Std = 0.5
 
 
+class TofStatus(_Model):
+    """One range-status code of a rangefinder that carries usable ranges, and how well it ranges.
+
+    Status codes are the sensor's own words (the VL53L1X reports 0, 2 and 4 for ranges it thinks
+    are valid); how good the ranges of each code are is a property of the sensor and its
+    mounting, found by ``arenaloc calibrate`` from the residuals, not from the datasheet.
+    """
+
+    code: int = Field(description="range-status code as the sensor reports it")
+    noise_m: Annotated[float, Field(gt=0, le=100.0)] = Field(
+        description="standard deviation of a reading with this code, square on to a wall [m]")
+
+
 class TofSensor(_Model):
     """One single-beam Time-of-Flight rangefinder mounted on the robot.
 
     The beam starts at ``(lever_x_m, lever_y_m)`` in the body frame (x forward, y left) and points
     at ``angle_deg`` from body forward, counter-clockwise. A reading is the range from that point
-    along the beam to the nearest wall, ``latency_s`` before the time it appears in the log.
+    along the beam to the nearest wall, ``latency_s`` before the time it appears in the log, seen
+    through the sensor's linear response: ``reading = range_scale * range + range_bias_m``, with
+    noise ``noise_m`` (or its status code's, ``status``) square on, growing with the beam's
+    incidence on the wall as ``incidence_noise_m * tan(incidence)``.
     """
 
     stream: str
@@ -119,8 +135,16 @@ class TofSensor(_Model):
     lever_x_m: Length = 0.0
     lever_y_m: Length = 0.0
     range_bias_m: Length = Field(0.0, description="subtracted from each reading [m]")
-    noise_m: Annotated[float, Field(gt=0, le=100.0)] = 0.02
+    range_scale: Annotated[float, Field(ge=0.5, le=2.0)] = Field(
+        1.0, description="readings are range_scale times the true range (after the bias) [1]")
+    noise_m: Annotated[float, Field(gt=0, le=100.0)] = Field(
+        0.02, description="standard deviation of a reading square on to a wall [m] (codes without their own, see status)")
+    incidence_noise_m: Annotated[float, Field(ge=0, le=10.0)] = Field(
+        0.0, description="noise added (in quadrature) at 45 degrees of incidence, scaled by tan(incidence) [m]")
     latency_s: Annotated[float, Field(ge=0, le=60.0)] = 0.0
+    status: tuple[TofStatus, ...] = Field(
+        (), description="the range-status codes whose readings are used, each with its own noise; "
+                        "empty: the codes of valid_status, all with noise_m")
     # This sensor's own validity rules; unset, the [tof] ones apply (TofConfig.limits).
     min_range_m: Annotated[float, Field(ge=0, le=100.0)] | None = None
     max_range_m: Annotated[float, Field(gt=0, le=100.0)] | None = None
@@ -175,7 +199,14 @@ class TofConfig(_Model):
         def own(name: str) -> object:
             value = getattr(sensor, name)
             return getattr(self, name) if value is None else value
-        return TofLimits(own("min_range_m"), own("max_range_m"), own("min_signal_kcps"), own("valid_status"))
+        codes = tuple(s.code for s in sensor.status) if sensor.status else own("valid_status")
+        return TofLimits(own("min_range_m"), own("max_range_m"), own("min_signal_kcps"), codes)
+
+    def status_noise_m(self, sensor: TofSensor) -> tuple[float, ...]:
+        """The noise of each of ``sensor``'s valid codes (in the order of :meth:`limits`) [m]."""
+        if sensor.status:
+            return tuple(s.noise_m for s in sensor.status)
+        return (sensor.noise_m,) * len(self.limits(sensor).valid_status)
 
     @model_validator(mode="after")
     def _consistent(self) -> TofConfig:
@@ -186,6 +217,11 @@ class TofConfig(_Model):
                 raise ValueError(f"{where}valid_status must list at least one range status code")
         if len({s.stream for s in self.sensors}) != len(self.sensors):
             raise ValueError("each ToF stream may appear only once in sensors")
+        for s in self.sensors:
+            if s.status and s.valid_status is not None:
+                raise ValueError(f"sensor {s.stream}: give its codes either in status or in valid_status, not both")
+            if len({c.code for c in s.status}) != len(s.status):
+                raise ValueError(f"sensor {s.stream}: each status code may appear only once")
         return self
 
 
@@ -200,6 +236,10 @@ class GatingConfig(_Model):
     accel_chi2_gate: Annotated[float, Field(gt=0, le=1e12)] = Field(
         1e6, description="gate on innovation^2 / S of each accelerometer axis; effectively off by default: "
                          "real bumps in task2_2 reach 20 m/s^2 and must be applied")
+    tof_huber_k: Annotated[float, Field(ge=0.5, le=1e6)] = Field(
+        1e6, description="ToF updates whose normalised innovation exceeds k are down-weighted (Huber) up to the gate: "
+                         "a heavy-tailed range model, so that one biased or multipath range moves the state no more "
+                         "than a k-sigma reading; 1e6: off")
     tof_abs_cap_m: Annotated[float, Field(gt=0, le=100.0)] = Field(1.0, description="reject a ToF innovation larger than this [m] (a tight cap keeps a lost filter lost)")
     reacquire_after: int = Field(
         9, ge=1, description="consecutive gated-out ToF readings (all sensors, none accepted in between) after which "

@@ -22,6 +22,7 @@ from ..errors import ArenalocError
 from ..log import SensorLog
 from . import kernels
 from .common import initial_covariance, wrap_angle
+from .rules import corrected_range
 from .state import FRAME_YAW, N_FILTER, YAW
 
 
@@ -88,7 +89,7 @@ def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
             m &= (v[:, 0] >= lim.min_range_m) & (v[:, 0] <= lim.max_range_m)
             m &= np.isin(v[:, 3], lim.valid_status) & ~(v[:, 2] < lim.min_signal_kcps)
         if m.sum() >= 2:
-            z = v[m, 0] - spec.range_bias_m
+            z = corrected_range(v[m, 0], spec.range_bias_m, spec.range_scale)
             median = float(np.median(z))
             inliers = z[np.abs(z - median) <= INLIER_SIGMAS * spec.noise_m]
             sensors.append(i)

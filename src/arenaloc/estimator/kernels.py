@@ -46,6 +46,7 @@ from .rules import (
     BEAM_FIELDS,
     BEAM_T_MOVED,
     BEAM_T_SEEN,
+    corrected_range,
     late_rate_yaw_gain,
     counts_as_lost,
     feeds_health,
@@ -56,6 +57,8 @@ from .rules import (
     keep_inside_arena,
     tof_fit_reason,
     tof_reading_reason,
+    tof_status_noise,
+    tof_variance,
     track_beam_steadiness,
     vibration_clock_after_motion,
     variance_ok,
@@ -161,6 +164,7 @@ PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
     ("tof_max_yaw_rate_radps", "tof.max_yaw_rate_radps"),
     ("tof_cos_max_incidence", _cos_deg("tof.max_incidence_deg")),
     ("chi2_gate", "gating.chi2_gate"),
+    ("tof_huber_k", "gating.tof_huber_k"),
     ("tof_cap_m", "gating.tof_abs_cap_m"),
     ("reacquire_after", "gating.reacquire_after"),
     ("reacquire_position_std_m", "gating.reacquire_position_std_m"),
@@ -211,35 +215,41 @@ def params_from_config(cfg: EstimatorConfig, walls: np.ndarray) -> Params:
 
 #: Columns of the ``tofs`` field of the model record, one row per ToF sensor.
 (TOF_ANGLE, TOF_LEVER_X, TOF_LEVER_Y, TOF_BIAS, TOF_NOISE, TOF_LATENCY,
- TOF_MIN_RANGE, TOF_MAX_RANGE, TOF_MIN_SIGNAL) = range(9)
+ TOF_MIN_RANGE, TOF_MAX_RANGE, TOF_MIN_SIGNAL, TOF_SCALE, TOF_INCIDENCE_NOISE) = range(11)
+TOF_COLUMNS = 11
 
 
 def model_record(cfg: EstimatorConfig, walls: np.ndarray) -> np.ndarray:
     """The kernels' model, a record array of one element: the :class:`Params` fields, ``tofs``
-    (S, 9: angle [rad], lever x, lever y, range bias, noise [m], latency [s], and the sensor's
-    validity limits: min and max range [m], min signal [kcps]), ``walls`` (W, 4), ``wall_inward``
-    (W, 2, :func:`arenaloc.arena.inward_normals`) and ``status_ok`` (S, K: each sensor's accepted
-    range-status codes, padded with NaN, which no status equals)."""
+    (S, 11: angle [rad], lever x, lever y, range bias, noise [m], latency [s], the sensor's
+    validity limits: min and max range [m], min signal [kcps], and its range scale and incidence
+    noise [m]), ``walls`` (W, 4), ``wall_inward`` (W, 2, :func:`arenaloc.arena.inward_normals`),
+    ``status_ok`` (S, K: each sensor's accepted range-status codes, padded with NaN, which no
+    status equals) and ``status_noise`` (S, K: the noise of each code's readings [m])."""
     params = params_from_config(cfg, walls)
     sensors = cfg.tof.sensors
     limits = [cfg.tof.limits(s) for s in sensors]
     n_codes = max([len(lim.valid_status) for lim in limits], default=1)
     dtype = np.dtype([(name, np.float64) for name in Params._fields]
-                     + [("tofs", np.float64, (len(sensors), 9)), ("walls", np.float64, walls.shape),
+                     + [("tofs", np.float64, (len(sensors), TOF_COLUMNS)), ("walls", np.float64, walls.shape),
                         ("wall_inward", np.float64, (len(walls), 2)),
-                        ("status_ok", np.float64, (len(sensors), n_codes))])
+                        ("status_ok", np.float64, (len(sensors), n_codes)),
+                        ("status_noise", np.float64, (len(sensors), n_codes))])
     rec = np.zeros(1, dtype)
     # The Params fields lead the record, packed: one assignment, not one per field (a field costs a microsecond).
     rec.view(np.float64)[:len(params)] = params
     # reshape: a robot configured without ToF sensors has a (0, 9) table, not a (0,) list.
     rec["tofs"][0] = np.array([[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m,
-                                s.latency_s, lim.min_range_m, lim.max_range_m, lim.min_signal_kcps]
-                               for s, lim in zip(sensors, limits)], dtype=np.float64).reshape(len(sensors), 9)
+                                s.latency_s, lim.min_range_m, lim.max_range_m, lim.min_signal_kcps, s.range_scale,
+                                s.incidence_noise_m]
+                               for s, lim in zip(sensors, limits)], dtype=np.float64).reshape(len(sensors), TOF_COLUMNS)
     rec["walls"][0] = walls
     rec["wall_inward"][0] = inward_normals(walls, free_space_sides(cfg.arena))
     rec["status_ok"][0] = math.nan
-    for i, lim in enumerate(limits):
+    rec["status_noise"][0] = math.nan
+    for i, (sensor, lim) in enumerate(zip(sensors, limits)):
         rec["status_ok"][0][i, :len(lim.valid_status)] = lim.valid_status
+        rec["status_noise"][0][i, :len(lim.valid_status)] = cfg.tof.status_noise_m(sensor)
     return rec
 
 
@@ -762,10 +772,11 @@ def update_mag(f, p, t, a, b, c, diag, n):
 @njit(cache=True, inline="always")
 def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     """One reading of ToF sensor ``sensor``, the filter already predicted to ``t``: validity,
-    the ray-cast model, incidence, gate and cap, re-acquisition, and the divergence detector."""
+    the ray-cast model, incidence, gate and cap, a Huber weight, re-acquisition, and the divergence
+    detector."""
     nan = math.nan
     tofs = p.tofs
-    z = range_m - tofs[sensor, TOF_BIAS]
+    z = corrected_range(range_m, tofs[sensor, TOF_BIAS], tofs[sensor, TOF_SCALE])
     if p.tof_enabled <= 0:
         reason = REJECT_DISABLED
     else:
@@ -779,7 +790,8 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     remember_tof(f, t, sensor, z)
     h, cos_inc, H = tof_range(f.x, p.walls, tofs[sensor, TOF_ANGLE], tofs[sensor, TOF_LEVER_X],
                               tofs[sensor, TOF_LEVER_Y], tofs[sensor, TOF_LATENCY])
-    R = tofs[sensor, TOF_NOISE] ** 2
+    noise_m = tof_status_noise(status, p.status_ok[sensor], p.status_noise[sensor])
+    R = tof_variance(noise_m, tofs[sensor, TOF_SCALE], tofs[sensor, TOF_INCIDENCE_NOISE], cos_inc)
     hu = S = innovation = nan
     if math.isfinite(h):
         hu = innovation_variance(f.P, TOF_H_INDEX, H, f.u)
@@ -787,10 +799,11 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
         innovation = z - h
     reason = tof_fit_reason(h, S, cos_inc, innovation, p.tof_cos_max_incidence, p.chi2_gate, p.tof_cap_m)
     if reason == ACCEPTED:
-        joseph_update(f.x, f.P, f.u, f.k, f.bh, TOF_H_INDEX, H, hu, innovation, R)
+        joseph_update(f.x, f.P, f.u, f.k, f.bh, TOF_H_INDEX, H, hu, innovation,
+                      huber_variance(R, S, innovation * innovation / S, p.tof_huber_k))
         f.tof_rejects = 0.0
         confirm_trust(f, p, t)
-        track_beam_steadiness(f.beams[sensor], t, z, tofs[sensor, TOF_NOISE], p.tof_steady_sigmas, H[0], H[1],
+        track_beam_steadiness(f.beams[sensor], t, z, noise_m, p.tof_steady_sigmas, H[0], H[1],
                               f.t_imu_motion_s)
     elif counts_as_lost(reason):
         f.tof_rejects += 1.0

@@ -346,7 +346,7 @@ class ReferenceEstimator:
         """Apply one reading of ToF sensor ``sensor`` (index into ``config.tof.sensors``)."""
         tof = self.config.tof
         spec = self._sensors[sensor]
-        z = float(range_m) - spec.range_bias_m
+        z = rules.corrected_range(float(range_m), spec.range_bias_m, spec.range_scale)
         if not tof.enabled:
             reason = REJECT_DISABLED
         else:
@@ -368,7 +368,10 @@ class ReferenceEstimator:
         self._recent_next = (self._recent_next + 1) % RECENT_TOF_ROWS
         h, H, cos_inc = models.tof_model(self.x, self.walls, math.radians(spec.angle_deg),
                                          spec.lever_x_m, spec.lever_y_m, spec.latency_s)
-        R = spec.noise_m**2
+        lim = self._limits[sensor]
+        noise_m = rules.tof_status_noise(float(status), np.array(lim.valid_status, dtype=float),
+                                         np.array(tof.status_noise_m(spec), dtype=float))
+        R = rules.tof_variance(noise_m, spec.range_scale, spec.incidence_noise_m, cos_inc)
         S = innovation = math.nan
         if math.isfinite(h):
             S = self._innovation_variance(H, R)
@@ -376,10 +379,11 @@ class ReferenceEstimator:
         reason = rules.tof_fit_reason(h, S, cos_inc, innovation, math.cos(math.radians(tof.max_incidence_deg)),
                                       self.config.gating.chi2_gate, self.config.gating.tof_abs_cap_m)
         if reason == ACCEPTED:
-            self._scalar_update(innovation, H, R)
+            self._scalar_update(innovation, H, rules.huber_variance(R, S, innovation * innovation / S,
+                                                                    self.config.gating.tof_huber_k))
             self._tof_rejects = 0
             self._confirm_trust(t_s)
-            rules.track_beam_steadiness(self._beams[sensor], t_s, z, spec.noise_m,
+            rules.track_beam_steadiness(self._beams[sensor], t_s, z, noise_m,
                                         self.config.stillness.tof_steady_sigmas, float(H[X]), float(H[Y]),
                                         self._t_imu_motion)
         elif rules.counts_as_lost(reason):

@@ -78,6 +78,42 @@ def tof_reading_reason(range_m, z_m, signal_kcps, status, status_ok, min_range_m
 
 
 @njit(cache=True)
+def corrected_range(reading_m, bias_m, range_scale):  # noqa: ANN001, ANN201 - compiled
+    """The range a ToF reading stands for, from the sensor's linear response
+    ``reading = range_scale * range + bias_m`` (scalars or arrays)."""
+    return (reading_m - bias_m) / range_scale
+
+
+@njit(cache=True)
+def tof_status_noise(status, status_ok, status_noise_m):  # noqa: ANN001, ANN201 - compiled
+    """The noise of a reading with range-status ``status``: that of its code in ``status_ok``
+    (``status_noise_m``, one per code), NaN for a code not listed."""
+    for k in range(status_ok.shape[0]):
+        if status == status_ok[k]:
+            return status_noise_m[k]
+    return math.nan
+
+
+@njit(cache=True)
+def tof_variance(noise_m, range_scale, incidence_noise_m, cos_incidence):  # noqa: ANN001, ANN201 - compiled
+    """Variance of a ToF range corrected to the true range, ``(reading - bias) / range_scale``.
+
+    A reading's noise ``noise_m`` is in the sensor's units, so the corrected range's is
+    ``noise_m / range_scale``. A beam meeting a wall at incidence ``a`` spreads its footprint over
+    ``1 / cos a`` of the wall, and the range it reports wanders over that footprint: the error
+    grows about as ``tan a`` (VL53L1X datasheet, section on target reflectance and angle; the
+    measured logs show about 7 mm square on and 90 mm at 20-30 degrees for one sensor), added
+    in quadrature as ``incidence_noise_m tan a``.
+    """
+    sd = noise_m / range_scale
+    R = sd * sd
+    if incidence_noise_m > 0.0:
+        c2 = cos_incidence * cos_incidence
+        R += incidence_noise_m * incidence_noise_m * (1.0 - c2) / c2 if c2 > 0.0 else math.inf
+    return R
+
+
+@njit(cache=True)
 def tof_fit_reason(h_m, S, cos_incidence, innovation_m, cos_max_incidence, chi2_gate, cap_m):  # noqa: ANN001, ANN201
     """Why a ToF range is not applied given its prediction (``ACCEPTED`` if it is).
 
