@@ -198,25 +198,32 @@ def config_reference() -> str:
     return "\n".join(sections)
 
 
+def _number(value: float | int) -> str:
+    if isinstance(value, int) or abs(value) >= 1000:
+        return f"{value:,.0f}"
+    return f"{value:.3g}"
+
+
 def bench_results() -> str:
     """Markdown: the stored ``bench --json`` output with how and where it was measured."""
     stored = json.loads(BENCH_JSON.read_text())
     meta, result = stored["measured"], stored["result"]
     lines = [
         f"Measured on {meta['date']} on {meta['machine']} with `{meta['command']}` "
-        f"(stored in `docs/data/bench.json`; rates are wall-clock medians of the run's repeats).", "",
+        f"(stored in `docs/data/bench.json`; rates are log rows per second of wall-clock time, "
+        f"medians over the run's repeats; `realtime_factor` is the rate over the logs' 200 Hz rows).", "",
         "| figure | value |", "| --- | --- |",
     ]
     for key, value in result.items():
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            lines.append(f"| `{key}` | {value:,.4g} |" if isinstance(value, float) else f"| `{key}` | {value:,} |")
+            lines.append(f"| `{key}` | {_number(value)} |")
     per_log = result.get("logs") or result.get("per_log") or []
     if per_log:
         keys = [k for k in per_log[0] if k != "log"]
         lines += ["", "Per log:", "", "| log | " + " | ".join(f"`{k}`" for k in keys) + " |",
                   "| --- |" + " --- |" * len(keys)]
         for entry in per_log:
-            cells = [f"{entry[k]:,.4g}" if isinstance(entry[k], float) else str(entry[k]) for k in keys]
+            cells = [_number(entry[k]) if isinstance(entry[k], (int, float)) else str(entry[k]) for k in keys]
             lines.append(f"| {entry.get('log', '')} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
