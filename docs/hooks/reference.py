@@ -245,6 +245,26 @@ _MARKERS = {
 }
 
 
+# Tags the Markdown renderer emits without attributes. Anything else written as ``<word>`` in
+# generated text (click's help says ``<log>_estimated.mat``) is a placeholder, not HTML, and a
+# browser would swallow it.
+_HTML_TAGS = frozenset("p code strong em table thead tbody tr th td pre div span ul ol li h1 h2 h3 h4 h5 h6 "
+                       "br hr blockquote dl dt dd sup sub kbd".split())
+
+
+def _escape_placeholders(html: str) -> str:
+    def fix(m: re.Match[str]) -> str:
+        return m.group(0) if m.group(2) in _HTML_TAGS else f"&lt;{m.group(1)}{m.group(2)}&gt;"
+    return re.sub(r"<(/?)([A-Za-z_][A-Za-z0-9_.-]*)>", fix, html)
+
+
+def on_page_content(html: str, page: Any, **kwargs: Any) -> str:
+    """On the CLI reference, show click's ``<placeholder>`` words instead of losing them as tags."""
+    if page.file.src_uri == "reference/cli.md":
+        return _escape_placeholders(html)
+    return html
+
+
 def on_page_markdown(markdown: str, **kwargs: Any) -> str:
     """Replace each marker line with its generated block."""
     for marker, make in _MARKERS.items():
