@@ -290,8 +290,8 @@ class HealthConfig(_Model):
     diverging_mean_nis: Positive = Field(
         6.0, description="moving mean NIS above which the filter is suspect (a consistent filter keeps the "
                          "moving mean of chi2(1) values near 1; 0.9-2.1 on every real log)")
-    # 1e-300 s took 296 s to run: a re-check every sustain_s. One ToF period (0.1 s) is the
-    # shortest that means anything; 0.01 s leaves room below it.
+    # The detector re-checks every sustain_s, so a vanishing one (1e-300 s) made a run take minutes.
+    # One ToF period (0.1 s) is the shortest that means anything; 0.01 s leaves room below it.
     sustain_s: Annotated[float, Field(ge=0.01, le=3600.0)] = Field(
         1.0, description="how long the mean must stay above the threshold [s]")
     relocalize: bool = Field(True, description="when diverging (moving or still), search the arena for the pose "

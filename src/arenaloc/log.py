@@ -149,7 +149,7 @@ class Stream:
 
     def readings(self) -> tuple[np.ndarray, np.ndarray]:
         """Times and values of the true readings only."""
-        # compress, not a boolean index: several times faster on the (N, k) values.
+        # compress, not a boolean index: it copies the (N, k) values without building an index array.
         return self.t_s.compress(self.is_reading), self.values.compress(self.is_reading, axis=0)
 
     @classmethod
@@ -191,8 +191,8 @@ class GroundTruth:
         object.__setattr__(self, "quaternion_wxyz", _frozen(q))
 
     def _derived(self, name: str, compute: Callable[[], np.ndarray]) -> np.ndarray:
-        """``compute()``, read-only, computed once per ground truth: the evaluation of a 1 h log asks
-        for the yaw a dozen times (65 ms each), and the arrays it derives from never change."""
+        """``compute()``, read-only, computed once per ground truth: the evaluation asks for the yaw a
+        dozen times, each a pass over the whole log, and the arrays it derives from never change."""
         cached = self.__dict__.get(name)
         if cached is None:
             cached = _frozen(compute())

@@ -103,7 +103,7 @@ def _filter_stream_specs(config: EstimatorConfig) -> list[tuple[str, int, int]]:
 
 def filter_streams(config: EstimatorConfig) -> frozenset[str]:
     """The streams :func:`events_from_log` reads with ``config`` (a log's other streams, a disabled
-    magnetometer's 17 MB an hour, are nothing to the filter)."""
+    magnetometer's among them, are nothing to the filter and need not be kept)."""
     return frozenset(name for name, _, _ in _filter_stream_specs(config))
 
 
@@ -116,7 +116,7 @@ def _reading_clock(log: SensorLog, stream, t_s: np.ndarray, row_clock: np.ndarra
     """The filter times of a stream's readings at row times ``t_s``: ``t_s`` itself without a sample
     clock (``row_clock`` None), else their :meth:`SensorLog.physical_time`. A stream on the log's own
     timebase (every Simulink log's) takes them from ``row_clock``, the rows' physical times: the
-    map is per element, and its lookups cost a third of the whole event list."""
+    per-element map would otherwise be a large part of building the event list."""
     if row_clock is None:
         return t_s
     if _on_rows(log, stream):
@@ -131,8 +131,8 @@ def apply_event(est: Estimator | ReferenceEstimator, events: Events, j: int) -> 
 
 def apply_reading(est: Estimator | ReferenceEstimator, kind: int, sensor: int, t_s: float, values) -> None:  # noqa: ANN001
     """Hand one reading (an :class:`Events` row: ``values`` has 4 columns) to ``est``'s ``update_*`` method."""
-    # Python scalars: a NumPy integer compared with an IntEnum member costs microseconds, and a
-    # list of floats unpacks faster than an array row.
+    # Python scalars: comparing a NumPy integer with an IntEnum member is slow, and a list of
+    # floats unpacks more cheaply than an array row.
     kind = int(kind)
     v = values.tolist() if isinstance(values, np.ndarray) else values
     if kind == GYRO:
@@ -251,7 +251,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     events : Events, optional
         The log's readings, ``events_from_log(log, config)``, when the caller has them: it may
         then pass the log without its streams (only its timebase, clock and name are read, and
-        for a blind start its first ToF readings), so that a 1 h log's 140 MB of streams are not
+        for a blind start its first ToF readings), so that a long log's streams are not
         held beside the estimate being filled (``arenaloc run``).
     """
     _check_covariance(covariance)
@@ -270,7 +270,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
         X, P, frame, diag, relocalizations = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad,
                                                            covariance)
     runtime = time.perf_counter() - start
-    del events  # a 1 h log's events are 50 MB: gone before the diagnostics are turned into columns
+    del events  # a long log's events are large: gone before the diagnostics are turned into columns
     return estimate_of(log, config, rows_t, X, P, frame, diagnostics_dict(diag, consume=True), runtime, x0,
                        frame_yaw_offset_rad, relocalizations)
 
@@ -534,8 +534,8 @@ def score_starts(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tup
     first ``score_s`` seconds of ``log`` (lower fits better; see :func:`best_start`).
 
     The runs do not relocalize: a score says how well that start explains the readings, and a
-    wrong start rescued by a search would score the search instead (and cost it: a wrong blind
-    candidate of task2_2 searched 22 times in its 120 s, 5 s of CPU, where the run alone takes 10 ms).
+    wrong start rescued by a search would score the search instead (and pay for it: a wrong blind
+    candidate may search many times in its window, each search far dearer than the run itself).
     """
     config = config.model_copy(update={"health": config.health.model_copy(update={"relocalize": False})})
     events = events_from_log(log, config)

@@ -23,7 +23,7 @@ the latest pose, predicts ``h_k(X + R(psi) b_k, psi + dpsi_k)``. Moving, a windo
 readings from different poses and separates poses that one instant's three ranges cannot.
 
 1. **Hypotheses.** The window's likelihood on a grid over the arena's free space and every
-   heading (:data:`GRID_STEP_M`, :data:`GRID_YAW_STEP_DEG`; compiled, about 0.2 s), whose best
+   heading (:data:`GRID_STEP_M`, :data:`GRID_YAW_STEP_DEG`; compiled), whose best
    distinct poses and the filter's own pose seed a robust least-squares fit of the whole window.
 2. **Likelihood.** Each refined pose scores the window's log-likelihood under the ToF gate's
    outlier model, as the global start does (:data:`arenaloc.estimator.globalloc.OUTLIER_WEIGHT`);
@@ -69,8 +69,8 @@ uncorrelated with the pose.
 A search is asked for while diverging, and also at once when ``gating.reacquire_after`` ToF
 readings in a row were gated out (the re-acquisition burst: the quickest sign of being lost; on
 none of the clean real logs or simulated runs does it fire), at most once per
-``health.sustain_s`` either way. It takes 0.3-1 s in Python: the reading that triggers it is
-that much late.
+``health.sustain_s`` either way. The search runs in Python: the reading that triggers it is
+late by the search's time.
 """
 
 from __future__ import annotations

@@ -17,8 +17,8 @@ runs the same floating-point operations on the same numbers. A reading older tha
 ``history_s`` before the newest one is rejected with :attr:`Arrival.TOO_LATE`, never applied.
 
 Cost: one snapshot per reading (x, P and the filter memory, ~1 kB), and a rewind re-applies
-every reading from the late one's time on: about ``rate_hz * lateness_s`` updates (task2_1,
-``arenaloc bench --live``: 16 for 50 ms late, 57 for 200 ms, ~140 and ~480 us).
+every reading from the late one's time on: about ``rate_hz * lateness_s`` updates (what that
+costs: ``arenaloc bench --live``).
 
 :meth:`LateTolerantEstimator.state_after` reads the state at an earlier time out of the history
 without touching the filter: the pose ``lag_s`` behind the newest reading, which late readings up

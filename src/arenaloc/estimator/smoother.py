@@ -73,11 +73,9 @@ rows only their 8x8 block (8 columns of their gain), keeps one node's smoothed m
 and writes every row straight into the output. :func:`rts_backward` and :func:`rts_rows` are the
 same recursion over stored ``F`` matrices, the readable form the tests hold it to (and
 :func:`rts_backward` to the dense posterior of a linear chain; the whole :func:`smooth` is held to
-a plain NumPy RTS over the reference filter). On task2_1 it takes 14.0 ms for 5,593 nodes
-(prediction, 10x10 factor, gain and covariance products) and the 4,764 rows between them, where
-the filter's whole run takes 8.8 ms (CPU time on a shared 2-core machine): smoothing a task log on
-its own takes 2.3-2.9x the filter's run, and beside the filter (``on_filtered``) it adds 1.3-1.8x
-the filter's run to it (CPU time, ``benchmarks/smoother_bench.py``). :func:`record_chunk`, which
+a plain NumPy RTS over the reference filter). What smoothing costs against the filter's run,
+on its own and beside the filter (``on_filtered``), is measured by ``benchmarks/smoother_bench.py``
+(figures on the documentation's benchmarks page). :func:`record_chunk`, which
 drives the public streaming API (:class:`~arenaloc.estimator.filter.Estimator` or the reference
 filter), is the readable reference path (``reference=True``); tests hold the compiled recorder to
 it.
@@ -193,7 +191,7 @@ def _row_sum(w, A, q, by_column, B, k0, k1, sign, n):
 
     Every product of the backward pass is rows of such sums. Ten scalar accumulators keep the sum in
     registers: accumulated into an array row instead, every term is a store and a load (LLVM cannot
-    rule out that the row aliases ``B``), which made the products 2-3x slower. The terms are added in
+    rule out that the row aliases ``B``), which made the products several times slower. The terms are added in
     the order of ``k``, as the loops it replaces added them, so the results are the same bits.
     Inlined with ``n`` a constant at each call (the test on it is then compiled away)."""
     w0, w1, w2, w3, w4, w5, w6, w7, w8, w9 = w
@@ -681,7 +679,7 @@ class _DiagnosticRows:
 
     def as_dict(self) -> dict[str, np.ndarray]:
         """The rows as :attr:`Estimate.diagnostics` names them, made in the rows' own memory; the
-        blocks are let go one by one as they are copied together (a 1 h log's 70 MB are not held twice)."""
+        blocks are let go one by one as they are copied together (a long log's rows are not held twice)."""
         blocks = self._blocks + ([self._block[:self._n]] if self._n or not self._blocks else [])
         self._blocks, self._block, self._n = [], np.empty_like(self._block), 0  # (pages untouched until used)
         if len(blocks) == 1:  # one block (one chunk): no copy (nothing else holds its buffer)
@@ -990,8 +988,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         Keep the forward pass's diagnostic rows in the result: those of
         :func:`~arenaloc.estimator.batch.run_estimator` from the same start, and of any readings
         after the log's last row (which the smoother uses and the filter's run never reaches).
-        ``arenaloc run --smooth`` has the filter's from ``on_filtered`` and passes False: on a 1 h
-        log that is 70 MB not held while the smoothed outputs are written.
+        ``arenaloc run --smooth`` has the filter's from ``on_filtered`` and passes False: on a long
+        log that memory is not held while the smoothed outputs are written.
     events : Events, optional
         The log's readings, ``events_from_log(log, config)``, when the caller has them (as
         :func:`~arenaloc.estimator.batch.run_estimator` takes them): ``log`` may then come without

@@ -523,7 +523,7 @@ def nees(X_est: np.ndarray, P_est: np.ndarray, truth: GroundTruth) -> np.ndarray
                          wrap_rad(X_est[:, YAW] - truth.yaw_rad())])
     ok = np.all(np.isfinite(e), axis=1)
     # x, y and yaw are every third state: their 3 x 3 block is a strided view, gathered by one
-    # index on the rows (an index per element took half the time of the solves on a 1 h log).
+    # index on the rows (an index per element is far slower on a long log).
     xy_yaw = slice(X, YAW + 1, Y - X)
     for i in range(0, X_est.shape[0], _BLOCK_ROWS):  # a 1 h log's 3 x 3 blocks and solve's copies stay a few MB
         rows = np.flatnonzero(ok[i:i + _BLOCK_ROWS]) + i
@@ -554,8 +554,8 @@ def rpe_se2(X_est: np.ndarray, truth: GroundTruth, t_s: np.ndarray, delta_s: flo
         c, s = np.cos(yaw[i]), np.sin(yaw[i])
         return c * dx + s * dy, -s * dx + c * dy, yaw[j] - yaw[i]
 
-    # Each pair's squared errors, formed a block of pairs at a time (a 1 h log's dozen whole-length
-    # temporaries were 86 MB), then averaged over all pairs at once: the same sums.
+    # Each pair's squared errors, formed a block of pairs at a time (a long log's dozen whole-length
+    # temporaries would otherwise be held at once), then averaged over all pairs at once: the same sums.
     translation2, rotation2 = np.empty(i.size), np.empty(i.size)
     for a in range(0, i.size, _BLOCK_ROWS):
         ib, jb = i[a:a + _BLOCK_ROWS], j[a:a + _BLOCK_ROWS]
@@ -627,7 +627,7 @@ def sensor_stats(diagnostics: dict[str, np.ndarray], tof_names: Sequence[str] = 
     """Per-sensor counts by reason and NIS of the accepted updates (ToF sensors named by
     ``tof_names``, see :func:`sensor_name`)."""
     keep = diagnostics["kind"] != HEALTH  # health events are not readings (see divergence_episodes)
-    if not keep.all():  # copied only when there are some: a 1 h log's diagnostics are 70 MB
+    if not keep.all():  # copied only when there are some: a long log's diagnostics are large
         diagnostics = {k: v[keep] for k, v in diagnostics.items()}
     kind, sensor, reason = diagnostics["kind"], diagnostics["sensor"], diagnostics["reason"]
     # Name each distinct (kind, sensor) once, not each of a 1 h log's million readings: one key
@@ -663,7 +663,7 @@ def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_
     """All metrics of one run against ground truth (ToF sensors named by ``tof_names``)."""
     rpe_t, rpe_r, pairs = rpe_se2(X_est, truth, t_s, rpe_delta_s)
     # accuracy's 1 s RPE is this one when the rows are the truth's (as every reader makes them):
-    # not computed twice (0.3 s on a 1 h log).
+    # not computed twice (it is one of the dearer metrics on a long log).
     same_rpe = rpe_delta_s == 1.0 and (t_s is truth.t_s or np.array_equal(t_s, truth.t_s))
     acc = _accuracy(X_est, truth, P_est, rpe_r if same_rpe else rpe_se2(X_est, truth, np.asarray(truth.t_s, dtype=float))[1])
     labels = segment_labels(truth, t_s)  # first: its temporaries are the largest

@@ -101,7 +101,7 @@ def _parse(path: Path) -> _Table:
     if raw.startswith(b"\xef\xbb\xbf"):
         raw = b"   " + raw[3:]  # the UTF-8 byte-order mark, as spaces: offsets stay put
     try:
-        raw.isascii() or raw.decode("utf-8")  # ASCII (every number) is UTF-8: checked 20x faster
+        raw.isascii() or raw.decode("utf-8")  # ASCII (every number) is UTF-8, and far cheaper to check
     except UnicodeDecodeError:
         raise InputError(path, "not a text CSV file") from None
     starts, ends, is_data = _line_layout(raw)

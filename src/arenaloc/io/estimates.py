@@ -94,8 +94,8 @@ def _append_mat_double(fh: BinaryIO, name: str, arr: np.ndarray, compress: bool)
     """Append the real double array ``arr`` to the open MAT v5 file ``fh`` as variable ``name``,
     the bytes ``scipy.io.savemat`` writes for it (zlib-compressed with ``compress``).
 
-    savemat formats a whole array into one bytes object first: for a 1 h log's 8 x 8 x N
-    covariance that is 343 MB more memory while the file is written, for its N x 8 states 45 MB. Here the column-major data
+    savemat formats a whole array into one bytes object first: for a long log's 8 x 8 x N
+    covariance that is as much memory again while the file is written. Here the column-major data
     goes out in blocks along the last axis (the slowest in column-major order), 16 MB at a time.
     """
     head = (struct.pack("=IIII", _MI_UINT32, 8, _MX_DOUBLE_CLASS, 0)
@@ -219,7 +219,7 @@ _COMPILED_FORMAT_NUMBERS = 200_000
 
 def save_rows(fh: TextIO, rows: np.ndarray, fmt: str, delimiter: str, header: str | None = None) -> None:
     """Write ``rows`` as text to ``fh`` exactly as ``np.savetxt(fh, rows, fmt, delimiter, header=header,
-    comments="")`` would, a few times faster.
+    comments="")`` would, without formatting each number in Python (:mod:`arenaloc.io.textrows`).
 
     A long table is formatted compiled (:func:`arenaloc.io.textrows.format_rows`, the same bytes);
     otherwise a block of rows at a time by one ``%``, a column that is all ``+0.0`` (TUM's z, qx,
@@ -313,7 +313,7 @@ def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
     """Write :func:`groundtruth_tum_rows` as a TUM file (``<log>_groundtruth.tum``); None when the log has no ground truth."""
     if log.ground_truth is None:
         return None
-    # A block of rows at a time, not a 1 h log's 45 MB table (and its temporaries) at once.
+    # A block of rows at a time, not a long log's whole table (and its temporaries) at once.
     rows = _groundtruth_tum_row_index(log)
     return _write_rows_atomic(path, rows.size, lambda a, b: _groundtruth_tum_block(log, rows[a:b]), "%.9f", " ")
 

@@ -52,8 +52,8 @@ def declared_mat_bytes(path: Path) -> int | None:
     """Bytes the variables of a MAT v5/v7 file decompress to, as their headers declare (None: not v5).
 
     Each compressed variable starts with its own (type, size) header: inflating those first 8
-    bytes tells its size without inflating the rest. A 1.7 MB file holding a compressed 1.6 GB
-    field took 3.4 GB of RAM to load; this reads a few KB.
+    bytes tells its size without inflating the rest, so a small file declaring a huge field is
+    refused before it is loaded (loading it would take gigabytes of RAM); this reads a few KB.
     """
     import struct
     import zlib
@@ -115,7 +115,7 @@ def _deferred_functions(name: str, functions: tuple[str, ...]) -> types.ModuleTy
 
 
 def _import_matio() -> types.ModuleType:
-    """mat-io, without the pandas import (0.2 s, a sixth of a short run) that no log needs.
+    """mat-io, without the pandas import (a noticeable part of a short run's start-up) that no log needs.
 
     mat-io imports pandas at its own import only for MATLAB tables, timetables and categoricals
     (its ``mattables`` converters, and a type check when writing), which a Simulink log holds

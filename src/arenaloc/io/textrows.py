@@ -1,8 +1,8 @@
 """Rows of floats as text, compiled: the bytes ``"%.Nf"`` / ``"%.Ng"`` formatting writes, without
 formatting each number in Python.
 
-A 1 h log's estimate CSV and TUM files are 19 million numbers; Python's ``%`` takes about 0.25 us
-for each (5 s). Here each number is rounded to its decimal digits with float arithmetic where that
+A 1 h log's estimate CSV and TUM files are 19 million numbers, too many to format one by one
+in Python. Here each number is rounded to its decimal digits with float arithmetic where that
 is provably the correctly rounded result Python's ``%`` (and C's ``printf``) gives: the value
 scaled by an exact power of ten, one rounding, is farther than one unit in its last place from a
 rounding tie. A row holding a number where it is not (about one in a million), or a NaN, an
