@@ -63,8 +63,8 @@ class ProcessNoise(_Model):
 class GyroConfig(_Model):
     """Gyroscope: sign * column[axis] * scale = yaw rate + bias, the bias being a filter state."""
 
-    axis: Axis = 0
-    sign: Sign = 1
+    axis: Axis = Field(0, description="board column (0, 1 or 2) that measures the yaw rate")
+    sign: Sign = Field(1, description="+1 or -1: makes that column counter-clockwise positive")
     scale: Annotated[float, Field(gt=0, le=100.0)] = Field(
         1.0, description="multiplies the reading (scale-factor correction)")
     bias_radps: Annotated[float, Field(ge=-40.0, le=40.0)] = Field(0.0, description="bias after scaling at the start [rad/s] (the gyro_bias state's "
@@ -82,13 +82,16 @@ class GyroConfig(_Model):
 class AccelConfig(_Model):
     """Accelerometer: body forward and left specific force from two columns of the board."""
 
-    enabled: bool = True
-    forward_axis: Axis = 2
-    forward_sign: Sign = 1
-    left_axis: Axis = 1
-    left_sign: Sign = 1
-    bias_forward_mps2: Annotated[float, Field(ge=-160.0, le=160.0)] = 0.0
-    bias_left_mps2: Annotated[float, Field(ge=-160.0, le=160.0)] = 0.0
+    enabled: bool = Field(True, description="apply accelerometer updates (disabled, readings are only recorded)")
+    forward_axis: Axis = Field(2, description="board column (0, 1 or 2) that reads the body-forward specific force")
+    forward_sign: Sign = Field(1, description="+1 or -1: makes that column positive forward")
+    left_axis: Axis = Field(1, description="board column (0, 1 or 2) that reads the body-left specific force")
+    left_sign: Sign = Field(1, description="+1 or -1: makes that column positive to the left")
+    bias_forward_mps2: Annotated[float, Field(ge=-160.0, le=160.0)] = Field(
+        0.0, description="forward reading at rest, subtracted from each reading; the start value of the "
+                         "re-estimate while still (stillness.accel_bias_adapt_tau_s) [m/s^2]")
+    bias_left_mps2: Annotated[float, Field(ge=-160.0, le=160.0)] = Field(
+        0.0, description="left reading at rest, subtracted like bias_forward_mps2 [m/s^2]")
     noise_mps2: Std = Field(0.5, description="effective noise of one reading incl. vibration [m/s^2]")
     lever_x_m: Length = Field(0.0, description="accelerometer position ahead of the robot centre [m] (centripetal term)")
     lever_y_m: Length = Field(0.0, description="accelerometer position left of the robot centre [m]")
@@ -97,13 +100,14 @@ class AccelConfig(_Model):
 class MagConfig(_Model):
     """Magnetometer heading after hard/soft-iron correction; off unless calibration shows it helps."""
 
-    enabled: bool = False
-    x_axis: Axis = 1
-    y_axis: Axis = 2
-    hard_iron_T: tuple[float, float] = (0.0, 0.0)
-    soft_iron: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 1.0)
-    heading_offset_rad: float = 0.0
-    noise_rad: Std = 0.5
+    enabled: bool = Field(False, description="apply magnetometer heading updates (off: readings are only recorded)")
+    x_axis: Axis = Field(1, description="board column (0, 1 or 2) taken as the field's x in the plane")
+    y_axis: Axis = Field(2, description="board column (0, 1 or 2) taken as the field's y in the plane")
+    hard_iron_T: tuple[float, float] = Field((0.0, 0.0), description="hard-iron offset subtracted from (x, y) [T]")
+    soft_iron: tuple[float, float, float, float] = Field(
+        (1.0, 0.0, 0.0, 1.0), description="2x2 soft-iron matrix, row by row, applied after the hard-iron offset")
+    heading_offset_rad: float = Field(0.0, description="corrected field heading minus the sensors' heading [rad]")
+    noise_rad: Std = Field(0.5, description="noise of one heading reading [rad]")
 
 
 class TofSensor(_Model):
@@ -114,18 +118,23 @@ class TofSensor(_Model):
     along the beam to the nearest wall, ``latency_s`` before the time it appears in the log.
     """
 
-    stream: str
-    angle_deg: float
-    lever_x_m: Length = 0.0
-    lever_y_m: Length = 0.0
+    stream: str = Field(description="the sensor's name: its stream in logs (CSV columns <stream>.range_m ..., bag topic)")
+    angle_deg: float = Field(description="beam direction from body forward, counter-clockwise [deg]")
+    lever_x_m: Length = Field(0.0, description="beam origin ahead of the robot centre [m]")
+    lever_y_m: Length = Field(0.0, description="beam origin left of the robot centre [m]")
     range_bias_m: Length = Field(0.0, description="subtracted from each reading [m]")
-    noise_m: Annotated[float, Field(gt=0, le=100.0)] = 0.02
-    latency_s: Annotated[float, Field(ge=0, le=60.0)] = 0.0
+    noise_m: Annotated[float, Field(gt=0, le=100.0)] = Field(0.02, description="noise of one range reading [m]")
+    latency_s: Annotated[float, Field(ge=0, le=60.0)] = Field(
+        0.0, description="a reading is the range this long before it appears in the log [s]")
     # This sensor's own validity rules; unset, the [tof] ones apply (TofConfig.limits).
-    min_range_m: Annotated[float, Field(ge=0, le=100.0)] | None = None
-    max_range_m: Annotated[float, Field(gt=0, le=100.0)] | None = None
-    min_signal_kcps: NonNegative | None = None
-    valid_status: tuple[int, ...] | None = None
+    min_range_m: Annotated[float, Field(ge=0, le=100.0)] | None = Field(
+        None, description="this sensor's shortest valid range; unset: tof.min_range_m [m]")
+    max_range_m: Annotated[float, Field(gt=0, le=100.0)] | None = Field(
+        None, description="this sensor's longest valid range; unset: tof.max_range_m [m]")
+    min_signal_kcps: NonNegative | None = Field(
+        None, description="this sensor's weakest usable return signal; unset: tof.min_signal_kcps [kcps]")
+    valid_status: tuple[int, ...] | None = Field(
+        None, description="this sensor's range-status codes of a valid reading; unset: tof.valid_status")
 
     @field_validator("stream")
     @classmethod
@@ -156,16 +165,20 @@ class TofConfig(_Model):
     sensor that does not set its own (:meth:`limits`).
     """
 
-    enabled: bool = True
+    enabled: bool = Field(True, description="apply ToF range updates")
     sensors: tuple[TofSensor, ...] = (
         TofSensor(stream="tof1", angle_deg=90.0),
         TofSensor(stream="tof2", angle_deg=180.0),
         TofSensor(stream="tof3", angle_deg=-90.0),
     )
-    min_range_m: Annotated[float, Field(ge=0, le=100.0)] = 0.04
-    max_range_m: Annotated[float, Field(gt=0, le=100.0)] = 3.5
-    min_signal_kcps: NonNegative = 0.0
-    valid_status: tuple[int, ...] = (0,)
+    min_range_m: Annotated[float, Field(ge=0, le=100.0)] = Field(
+        0.04, description="shortest valid range of a sensor that sets none [m]")
+    max_range_m: Annotated[float, Field(gt=0, le=100.0)] = Field(
+        3.5, description="longest valid range of a sensor that sets none [m]")
+    min_signal_kcps: NonNegative = Field(
+        0.0, description="weakest usable return signal of a sensor that sets none [kcps]")
+    valid_status: tuple[int, ...] = Field(
+        (0,), description="range-status codes that mean a valid reading, for a sensor that sets none")
     max_yaw_rate_radps: Positive = Field(0.3, description="no ToF update while turning faster (wall holes)")
     max_incidence_deg: Annotated[float, Field(gt=0, le=90)] = Field(
         60.0, description="no ToF update when the predicted beam meets the wall more obliquely")
@@ -236,13 +249,15 @@ class StillnessConfig(_Model):
     for a quiet IMU.
     """
 
-    enabled: bool = True
-    window_s: Duration = 0.3
-    max_gyro_radps: Positive = 0.03
-    max_accel_mps2: Positive = 0.3
-    zupt_velocity_noise_mps: Positive = 0.005
-    zupt_accel_noise_mps2: Positive = 0.05
-    zupt_yaw_rate_noise_radps: Positive = 0.002
+    enabled: bool = Field(True, description="detect standing still and apply the zero-motion updates")
+    window_s: Duration = Field(0.3, description="how long no reading may show motion before the robot counts as still [s]")
+    max_gyro_radps: Positive = Field(0.03, description="a bias-corrected gyro reading above this is motion [rad/s]")
+    max_accel_mps2: Positive = Field(
+        0.3, description="a bias-corrected accelerometer reading (forward or left) above this is motion [m/s^2]")
+    zupt_velocity_noise_mps: Positive = Field(0.005, description="noise of the zero-velocity pseudo-measurement [m/s]")
+    zupt_accel_noise_mps2: Positive = Field(0.05, description="noise of the zero-acceleration pseudo-measurement [m/s^2]")
+    zupt_yaw_rate_noise_radps: Positive = Field(
+        0.002, description="noise of the zero-yaw-rate pseudo-measurement, applied while still with a steady gyro [rad/s]")
     accel_bias_adapt_tau_s: Duration = Field(
         2.0, description="time constant of the accelerometer-bias re-estimate while still [s]")
     vibration_enabled: bool = Field(True, description="also detect stillness while the motors vibrate the IMU")
@@ -313,11 +328,12 @@ class ArenaConfig(_Model):
     (:meth:`arenaloc.arena.Arena.contains`).
     """
 
-    x_min_m: Length = -1.22
-    x_max_m: Length = 1.22
-    y_min_m: Length = -1.22
-    y_max_m: Length = 1.22
-    walls: tuple[tuple[float, float, float, float], ...] = ()
+    x_min_m: Length = Field(-1.22, description="smallest x of a rectangular arena (the walls when there is neither outline nor walls) [m]")
+    x_max_m: Length = Field(1.22, description="largest x of a rectangular arena [m]")
+    y_min_m: Length = Field(-1.22, description="smallest y of a rectangular arena [m]")
+    y_max_m: Length = Field(1.22, description="largest y of a rectangular arena [m]")
+    walls: tuple[tuple[float, float, float, float], ...] = Field(
+        (), description="extra wall segments [x0, y0, x1, y1] [m]; with no outline, they alone are the walls")
     outline: tuple[tuple[float, float], ...] = Field(
         (), description="vertices [x, y] of the arena's outer wall as a closed polygon, in order [m] "
                         "(any simple polygon, e.g. an L); replaces the rectangle of the bounds")
@@ -353,15 +369,16 @@ class ArenaConfig(_Model):
 class InitConfig(_Model):
     """Initial uncertainty, and the blind-start search."""
 
-    position_std_m: Std = 0.02
-    velocity_std_mps: Std = 0.02
-    accel_std_mps2: Std = 0.2
-    yaw_std_deg: Std = 2.0
-    yaw_rate_std_radps: Std = 0.02
+    position_std_m: Std = Field(0.02, description="start position uncertainty per axis, given start [m]")
+    velocity_std_mps: Std = Field(0.02, description="start velocity uncertainty per axis [m/s]")
+    accel_std_mps2: Std = Field(0.2, description="start acceleration uncertainty per axis [m/s^2]")
+    yaw_std_deg: Std = Field(2.0, description="start heading uncertainty, given start [deg]")
+    yaw_rate_std_radps: Std = Field(0.02, description="start yaw-rate uncertainty [rad/s]")
     gyro_bias_std_radps: Std = Field(
         0.0005, description="uncertainty of the gyro bias at the start, around gyro.bias_radps [rad/s]")
-    blind_position_std_m: Std = 0.1
-    blind_yaw_std_deg: Std = 5.0
+    blind_position_std_m: Std = Field(0.1, description="start position uncertainty per axis of a blind start [m]")
+    blind_yaw_std_deg: Std = Field(
+        5.0, description="heading uncertainty of a blind start, and the half-width of its heading search [deg]")
     blind_region_m: tuple[float, float, float, float] = Field(
         (-0.4, 0.4, -1.15, -0.6), description="x_min, x_max, y_min, y_max of the known start region [m]")
     frame_yaw_std_deg: Std = Field(
@@ -417,8 +434,9 @@ class StreamMapping(_Model):
     the log's own (m, rad/s, m/s^2, T).
     """
 
-    columns: tuple[str, ...]
-    unit: ColumnUnit | Literal[""] = ""
+    columns: tuple[str, ...] = Field(description="the file's column for each of the stream's columns, in the log's order "
+                                                 "(empty: a column the file lacks)")
+    unit: ColumnUnit | Literal[""] = Field("", description="unit of the range (rangefinders) or of all three axes; empty: the log's own")
 
 
 class InputConfig(_Model):
@@ -428,14 +446,14 @@ class InputConfig(_Model):
     see :mod:`arenaloc.io.csv`) and the topics that :mod:`arenaloc.io.rosbag` writes.
     """
 
-    time_column: str = "time_s"
+    time_column: str = Field("time_s", description="CSV column of the row time")
     time_unit: TimeUnit = Field("s", description="unit of the time and clock columns; a time column whose "
                                                   "steps do not fit it is an error that names the unit that fits")
-    clock_column: str = "clock_s"
+    clock_column: str = Field("clock_s", description="CSV column of the physical time of each row, if the file has one")
     ground_truth_columns: tuple[str, ...] = Field(
         ("gt.x_m", "gt.y_m", "gt.z_m", "gt.qw", "gt.qx", "gt.qy", "gt.qz"),
         description="x, y, z [m], then the quaternion w, x, y, z")
-    ground_truth_unit: Literal["m", "cm", "mm"] = "m"
+    ground_truth_unit: Literal["m", "cm", "mm"] = Field("m", description="unit of the ground-truth position columns")
     streams: dict[str, StreamMapping] = Field(
         default_factory=dict, description="per stream (gyro, accel, mag, or a tof.sensors name): its columns "
                                           "and unit, where they differ from the default names")
@@ -483,7 +501,7 @@ class EstimatorConfig(_Model):
     init: InitConfig = InitConfig()
     timing: TimingConfig = TimingConfig()
     input: InputConfig = InputConfig()
-    notes: str = ""
+    notes: str = Field("", description="free text kept with the profile (calibrate writes where it came from)")
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
