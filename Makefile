@@ -33,9 +33,12 @@ bench: $(STAMP)
 
 # The documentation site from docs/ (mkdocs.yml); warnings are errors, so a broken link or a
 # reference page that no longer generates fails the build.
-docs: $(STAMP)
+$(VENV)/.docs-installed: $(STAMP) pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev,docs]'
-	$(BIN)/mkdocs build --strict
+	@touch $@
+
+docs: $(VENV)/.docs-installed
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 clean:
 	rm -rf $(VENV) demo_out .pytest_cache site
