@@ -107,7 +107,7 @@ class SearchSpace:
         return out
 
 
-#: The default search space: ranges around the shipped profile's values (documented in README).
+#: The default search space: ranges around the shipped profile's values (documented in docs/tuning.md).
 DEFAULT_SEARCH_SPACE = SearchSpace((
     Param("process.jerk_psd_m2ps5", 5.0, 80.0),                 # shipped 20
     Param("process.yaw_accel_psd_rad2ps3", 0.005, 0.08),        # shipped 0.02
