@@ -86,6 +86,8 @@ def _type_name(tp: Any) -> str:
         return _type_name(typing.get_args(tp)[0])
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if all(typing.get_origin(a) is typing.Literal for a in args):
+            return "one of " + ", ".join(repr(v) for a in args for v in typing.get_args(a))
         return " or ".join(_type_name(a) for a in args) + (" (optional)" if len(args) < len(typing.get_args(tp)) else "")
     if origin is typing.Literal:
         return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
@@ -142,6 +144,13 @@ def _prose(doc: str) -> str:
 
 
 def _escape(text: str) -> str:
+    """Text for a table cell: no line breaks, no column separators, and ``<word>`` shown, not
+    taken for an HTML tag (descriptions say ``input.streams.<stream>.unit``)."""
+    return text.replace("|", "\\|").replace("\n", " ").replace("<", "&lt;").replace(">", "&gt;")
+
+
+def _code(text: str) -> str:
+    """Text for a code span in a table cell (Markdown escapes its ``<`` itself)."""
     return text.replace("|", "\\|").replace("\n", " ")
 
 
@@ -181,8 +190,8 @@ def config_reference() -> str:
             else:
                 default = "{}" if info.default_factory is not None else "(required)"
             shipped = _profile_value(profile, key)
-            rows.append(f"| `{key}` | {_escape(_type_name(info.annotation))} | {_escape(_unit(name, description))} | "
-                        f"`{_escape(default)}` | {'`' + _escape(shipped) + '`' if shipped else ''} | "
+            rows.append(f"| `{_code(key)}` | {_escape(_type_name(info.annotation))} | {_escape(_unit(name, description))} | "
+                        f"`{_code(default)}` | {'`' + _code(shipped) + '`' if shipped else ''} | "
                         f"{_escape(_bounds(info))} | {_escape(description)} |")
         doc = _prose(model.__doc__ or "")
         heading = f"### `{title}`" if title else "### Top level"
