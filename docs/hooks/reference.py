@@ -247,11 +247,11 @@ def benchmark_scripts() -> str:
     return "\n".join(out)
 
 
-_MARKERS = {
-    "<!-- arenaloc:config-reference -->": config_reference,
-    "<!-- arenaloc:bench-results -->": bench_results,
-    "<!-- arenaloc:benchmark-scripts -->": benchmark_scripts,
-}
+_MARKERS = (
+    ("<!-- arenaloc:config-reference -->", config_reference),
+    ("<!-- arenaloc:bench-results -->", bench_results),
+    ("<!-- arenaloc:benchmark-scripts -->", benchmark_scripts),
+)
 
 
 # Tags the Markdown renderer emits without attributes. Anything else written as ``<word>`` in
@@ -276,7 +276,7 @@ def on_page_content(html: str, page: Any, **kwargs: Any) -> str:
 
 def on_page_markdown(markdown: str, **kwargs: Any) -> str:
     """Replace each marker line with its generated block."""
-    for marker, make in _MARKERS.items():
+    for marker, make in _MARKERS:
         if marker in markdown:
             markdown = markdown.replace(marker, make())
     return markdown
