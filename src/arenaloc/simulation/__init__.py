@@ -7,8 +7,8 @@ filter configuration that matches a sensor model (for Monte Carlo consistency ch
 
 from .matched import matched_config
 from .scenarios import SCENARIOS, Scenario, sensor_model_from_config, simulate, simulate_config, trajectory
-from .sensors import EXAMPLE_HOLES, SensorModel, sense
+from .sensors import EXAMPLE_HOLES, MEASURED_RANGEFINDERS, SensorModel, rotated_square, sense
 from .trajectories import Limits, Trajectory
 
-__all__ = ["EXAMPLE_HOLES", "SCENARIOS", "Limits", "Scenario", "SensorModel", "Trajectory", "matched_config", "sense", "sensor_model_from_config", "simulate",
-           "simulate_config", "trajectory"]
+__all__ = ["EXAMPLE_HOLES", "MEASURED_RANGEFINDERS", "SCENARIOS", "Limits", "Scenario", "SensorModel", "Trajectory", "matched_config", "sense", "sensor_model_from_config", "simulate",
+           "simulate_config", "rotated_square", "trajectory"]

@@ -45,6 +45,35 @@ from .trajectories import Trajectory
 #: Sides of the square arena, for :attr:`SensorModel.wall_holes`.
 WALL_SIDES: tuple[str, ...] = ("south", "east", "north", "west")
 
+def rotated_square(half_m: float, rotation_deg: float, centre_m: tuple[float, float] = (0.0, 0.0)
+                   ) -> tuple[tuple[float, float, float, float], ...]:
+    """The four walls ``(x0, y0, x1, y1)`` of a square of half size ``half_m``, rotated by
+    ``rotation_deg`` about its centre ``centre_m``: an arena not square to the ground truth's
+    frame (pass as ``walls=``)."""
+    c, s = math.cos(math.radians(rotation_deg)), math.sin(math.radians(rotation_deg))
+    corners = [(half_m, half_m), (-half_m, half_m), (-half_m, -half_m), (half_m, -half_m)]
+    pts = [(centre_m[0] + c * u - s * v, centre_m[1] + s * u + c * v) for u, v in corners]
+    return tuple((*pts[k], *pts[(k + 1) % 4]) for k in range(4))
+
+
+#: Rangefinders as the real robot's VL53L1X boards read (the logs in ``data/measured``): about
+#: 4 Hz, irregular; whole millimetres; per-sensor offset and scale; status 0, 2 and 4, each with
+#: its own noise; errors correlated from reading to reading and growing with incidence; readings
+#: 0.2 s late; a few zeros; one sensor reading one wall 0.28 m short; walls rotated against the
+#: ground truth's frame. Figures are of the size the measured logs show, not fitted to them. Pass
+#: as ``simulate(..., **MEASURED_RANGEFINDERS)``.
+MEASURED_RANGEFINDERS: dict = {
+    "tof_period_rows": 50, "tof_period_jitter": 0.3, "tof_quantum_m": 0.001, "tof_latency_s": 0.2,
+    "tof_scales": (0.98, 0.98, 0.97), "tof_biases_m": (0.02, -0.06, -0.02),
+    "tof_status_mix": (((0, 0.85, 0.007), (2, 0.06, 0.06), (4, 0.09, 0.02)),
+                       ((0, 0.35, 0.02), (2, 0.05, 0.09), (4, 0.60, 0.01)),
+                       ((0, 0.06, 0.012), (2, 0.80, 0.008), (4, 0.14, 0.025))),
+    "tof_incidence_noise_m": 0.02, "tof_error_correlation": 0.7, "tof_zero_fraction": 0.0015,
+    "tof_wall_bias_m": ((), ((1, -0.28),), ()),
+    "walls": rotated_square(1.18, -3.9, (0.01, -0.077)), "gt_yaw_offset_deg": -8.0,
+}
+
+
 #: A set of wall holes that the default circuit's beams pass through (side, centre, width [m]):
 #: the beams then see the outer wall instead. Pass as ``wall_holes=EXAMPLE_HOLES``.
 EXAMPLE_HOLES: tuple[tuple[str, float, float], ...] = (
@@ -156,6 +185,24 @@ class SensorModel:
         ``tof_invalid_status``.
     tof_invalid_status : tuple of int
         Status codes of invalid readings.
+    tof_period_jitter : float
+        Each reading's gap is ``tof_period_rows`` times a factor drawn from ``1 +- jitter``
+        (uniform): the VL53L1X's irregular ~4 Hz. 0: a fixed period.
+    tof_scales, tof_biases_m : tuple of float
+        Per-sensor linear response, ``reading = scale * range + bias`` (empty: 1 and 0).
+    tof_status_mix : tuple of tuple of (code, probability, noise_m)
+        Per sensor, the range-status codes it reports for in-range readings, how often, and the
+        noise of each (overrides ``tof_noise_m`` and ``tof_noises_m``; empty: status 0).
+    tof_incidence_noise_m : float
+        Noise added in quadrature, scaled by ``tan(incidence)`` [m].
+    tof_error_correlation : float
+        Lag-one correlation of successive errors of one sensor (AR(1), same marginal spread).
+    tof_zero_fraction : float
+        Fraction of readings reported as a range of 0 (with status 0).
+    tof_quantum_m : float
+        Ranges reported in steps of this [m] (0.001: whole millimetres; 0: not rounded).
+    tof_wall_bias_m : tuple of tuple of (wall_index, bias_m)
+        Per sensor, walls (rows of :func:`arena_walls`) it reads displaced by ``bias_m``.
     tof_signal_at_1m_kcps : float
         Return signal at 1 m head on [kcps]; it falls as 1/range^2 and with incidence.
     tof_ambient_kcps : (float, float)
@@ -231,6 +278,15 @@ class SensorModel:
     tof_max_range_m: float = 4.0
     tof_invalid_fraction: float = 0.0
     tof_invalid_status: tuple[int, ...] = (2, 4, 7)
+    tof_period_jitter: float = 0.0
+    tof_scales: tuple[float, ...] = ()
+    tof_biases_m: tuple[float, ...] = ()
+    tof_status_mix: tuple[tuple[tuple[int, float, float], ...], ...] = ()
+    tof_incidence_noise_m: float = 0.0
+    tof_error_correlation: float = 0.0
+    tof_zero_fraction: float = 0.0
+    tof_quantum_m: float = 0.0
+    tof_wall_bias_m: tuple[tuple[tuple[int, float], ...], ...] = ()
     tof_signal_at_1m_kcps: float = 1500.0
     tof_ambient_kcps: tuple[float, float] = (50.0, 150.0)
 
@@ -282,6 +338,23 @@ class SensorModel:
             raise bad("tof_names", f"must be {n_tof} different names, one per sensor")
         if self.tof_noises_m and (len(self.tof_noises_m) != n_tof or min(self.tof_noises_m) < 0):
             raise bad("tof_noises_m", f"must be {n_tof} non-negative noises, one per sensor")
+        for name in ("tof_scales", "tof_biases_m", "tof_status_mix", "tof_wall_bias_m"):
+            if getattr(self, name) and len(getattr(self, name)) != n_tof:
+                raise bad(name, f"must have one entry per sensor ({n_tof})")
+        if self.tof_scales and not all(0.5 <= v <= 2.0 for v in self.tof_scales):
+            raise bad("tof_scales", "must be in [0.5, 2]")
+        for mix in self.tof_status_mix:
+            if not mix or any(len(m) != 3 or not m[1] > 0 or not m[2] >= 0 for m in mix):
+                raise bad("tof_status_mix", "needs, per sensor, (code, probability > 0, noise_m >= 0) entries")
+        if not 0 <= self.tof_period_jitter < 1:
+            raise bad("tof_period_jitter", "must be in [0, 1)")
+        if not 0 <= self.tof_error_correlation < 1:
+            raise bad("tof_error_correlation", "must be in [0, 1)")
+        if not 0 <= self.tof_zero_fraction <= 1:
+            raise bad("tof_zero_fraction", "must be in [0, 1]")
+        for name in ("tof_incidence_noise_m", "tof_quantum_m"):
+            if not getattr(self, name) >= 0:
+                raise bad(name, "must not be negative")
         if self.wall_holes and not self.outer_wall_half_m > self.arena_half_m:
             raise bad("outer_wall_half_m", "must be beyond the arena walls")
         for hole in self.wall_holes:
@@ -613,8 +686,9 @@ def mag_readings(truth: Trajectory, model: SensorModel, rng: np.random.Generator
     return _quantise(out, model.mag_lsb_T)
 
 
-def tof_ranges(truth: Trajectory, model: SensorModel, walls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Noise-free ranges and incidence cosines of every beam at the samples of ``truth``.
+def tof_ranges(truth: Trajectory, model: SensorModel,
+               walls: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Noise-free ranges, incidence cosines and walls hit of every beam at the samples of ``truth``.
 
     Parameters
     ----------
@@ -627,19 +701,20 @@ def tof_ranges(truth: Trajectory, model: SensorModel, walls: np.ndarray) -> tupl
 
     Returns
     -------
-    range_m, cos_incidence : ndarray, shape (M, S)
-        Per sensor; a beam that meets no wall gets an infinite range and incidence 0.
+    range_m, cos_incidence, wall : ndarray, shape (M, S)
+        Per sensor; a beam that meets no wall gets an infinite range, incidence 0 and wall -1.
     """
     n = truth.t_s.size
     rng_m = np.full((n, len(model.tof_angles_deg)), np.inf)
     cos_inc = np.zeros((n, len(model.tof_angles_deg)))
+    wall = np.full((n, len(model.tof_angles_deg)), -1)
     c, s = np.cos(truth.yaw), np.sin(truth.yaw)
     for j, (angle, (lx, ly)) in enumerate(zip(model.tof_angles_deg, model.tof_levers_m)):
         px = truth.x + c * lx - s * ly
         py = truth.y + s * lx + c * ly
         hits = ray_casts(walls, px, py, truth.yaw + math.radians(angle))
-        rng_m[:, j], cos_inc[:, j] = hits.range_m, hits.cos_incidence
-    return rng_m, cos_inc
+        rng_m[:, j], cos_inc[:, j], wall[:, j] = hits.range_m, hits.cos_incidence, hits.wall
+    return rng_m, cos_inc, wall
 
 
 def tof_readings(truth: Trajectory, model: SensorModel, walls: np.ndarray,
@@ -662,14 +737,22 @@ def tof_readings(truth: Trajectory, model: SensorModel, walls: np.ndarray,
     list of ndarray, shape (M, 4)
         One per sensor (in ``model.tof_angles_deg`` order): range [m], ambient [kcps], signal [kcps], status.
     """
-    true_range, cos_inc = tof_ranges(truth, model, walls)
+    true_range, cos_inc, wall = tof_ranges(truth, model, walls)
     n = truth.t_s.size
     lo, hi = model.tof_min_range_m, model.tof_max_range_m
     out = []
     noises = model.tof_noises_m or (model.tof_noise_m,) * len(model.tof_angles_deg)
     for j in range(len(model.tof_angles_deg)):
-        r = true_range[:, j] + rng.normal(0.0, noises[j], n)
-        status = np.zeros(n)
+        status, noise = _status_and_noise(model, j, noises[j], n, rng)
+        with np.errstate(invalid="ignore"):
+            tan_inc = np.sqrt(np.clip(1.0 - cos_inc[:, j] ** 2, 0.0, None)) / np.maximum(cos_inc[:, j], 1e-3)
+        noise = np.hypot(noise, model.tof_incidence_noise_m * np.minimum(tan_inc, 10.0))
+        error = _correlated(rng.normal(0.0, 1.0, n), model.tof_error_correlation) * noise
+        for w, bias in (model.tof_wall_bias_m[j] if model.tof_wall_bias_m else ()):
+            error = error + np.where(wall[:, j] == w, bias, 0.0)
+        scale = model.tof_scales[j] if model.tof_scales else 1.0
+        bias = model.tof_biases_m[j] if model.tof_biases_m else 0.0
+        r = scale * true_range[:, j] + bias + error
         outside = ~np.isfinite(r) | (r < lo) | (r > hi)
         status[outside] = 2.0
         r = np.clip(np.where(np.isfinite(r), r, hi), lo, hi)
@@ -678,6 +761,11 @@ def tof_readings(truth: Trajectory, model: SensorModel, walls: np.ndarray,
             codes = np.asarray(model.tof_invalid_status, dtype=float)
             status[invalid] = codes[rng.integers(0, codes.size, int(invalid.sum()))]
             r[invalid] = rng.uniform(lo, min(hi, 4.0), int(invalid.sum()))
+        if model.tof_quantum_m > 0:
+            r = np.round(r / model.tof_quantum_m) * model.tof_quantum_m
+        if model.tof_zero_fraction > 0:
+            zero = rng.random(n) < model.tof_zero_fraction
+            r[zero], status[zero] = 0.0, 0.0
         base = rng.uniform(*model.tof_ambient_kcps)
         ambient = np.clip(base + rng.normal(0.0, 8.0, n), 0.0, None)
         incidence = np.clip(np.nan_to_num(cos_inc[:, j]), 0.05, 1.0)
@@ -686,6 +774,39 @@ def tof_readings(truth: Trajectory, model: SensorModel, walls: np.ndarray,
         signal = np.clip(signal, 8.0, 40000.0)
         out.append(np.column_stack([r, np.round(ambient / 8) * 8, np.round(signal / 8) * 8, status]))
     return out
+
+
+def _status_and_noise(model: SensorModel, sensor: int, noise_m: float, n: int,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Each reading's status code and noise [m], drawn from ``model.tof_status_mix``."""
+    if not model.tof_status_mix:
+        return np.zeros(n), np.full(n, noise_m)
+    mix = model.tof_status_mix[sensor]
+    p = np.array([m[1] for m in mix], float)
+    pick = rng.choice(len(mix), size=n, p=p / p.sum())
+    return (np.array([m[0] for m in mix], float)[pick], np.array([m[2] for m in mix], float)[pick])
+
+
+def _correlated(white: np.ndarray, rho: float) -> np.ndarray:
+    """An AR(1) series with lag-one correlation ``rho`` and the unit spread of ``white``."""
+    if rho <= 0:
+        return white
+    from scipy.signal import lfilter
+
+    out = lfilter([math.sqrt(1.0 - rho * rho)], [1.0, -rho], white)
+    out[0] = white[0]  # the stationary start
+    return out
+
+
+def tof_rows(n_rows: int, model: SensorModel, rng: np.random.Generator) -> np.ndarray:
+    """Rows at which the rangefinders report: every ``tof_period_rows``, each gap scaled by a
+    factor in ``1 +- tof_period_jitter``."""
+    if model.tof_period_jitter <= 0:
+        return np.arange(0, n_rows, model.tof_period_rows)
+    gaps = model.tof_period_rows * rng.uniform(1.0 - model.tof_period_jitter, 1.0 + model.tof_period_jitter,
+                                               n_rows // max(1, int(model.tof_period_rows * (1 - model.tof_period_jitter))) + 2)
+    rows = np.unique(np.round(np.r_[0.0, np.cumsum(gaps)]).astype(np.int64))
+    return rows[rows < n_rows]
 
 
 def ground_truth(truth: Trajectory, model: SensorModel, rng: np.random.Generator) -> GroundTruth:
@@ -766,10 +887,10 @@ def sense(trajectory: Trajectory, model: SensorModel, rng: np.random.Generator, 
     held, mask = _hold(n, timing.packet_rows[carries], mag)
     streams["mag"] = Stream("mag", timing.t_s, held, mask)
 
-    tof_rows = np.arange(0, n, model.tof_period_rows)
-    at_tof = trajectory.at(timing.clock_s[tof_rows] - model.tof_latency_s)
+    rows = tof_rows(n, model, seeds[4])
+    at_tof = trajectory.at(timing.clock_s[rows] - model.tof_latency_s)
     for stream_name, values in zip(model.rangefinder_names, tof_readings(at_tof, model, arena_walls(model), seeds[4])):
-        held, mask = _hold(n, tof_rows, values)
+        held, mask = _hold(n, rows, values)
         streams[stream_name] = Stream(stream_name, timing.t_s, held, mask)
 
     truth_rows = trajectory.at(timing.clock_s)
