@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import ArenaConfig
+from .config import ArenaConfig, TofSensor
 
 
 def _polygon_sides(vertices: np.ndarray) -> np.ndarray:
@@ -108,6 +108,41 @@ def free_space_sides(cfg: ArenaConfig) -> int:
     """How many walls of :meth:`Arena.from_config` are sides of the outline and obstacle polygons
     (they come first); 0 for an arena of segments or bounds, which is kept inside its bounding box."""
     return len(cfg.outline) + sum(len(o) for o in cfg.obstacles) if cfg.outline else 0
+
+
+def sensor_walls(walls: np.ndarray, cfg: ArenaConfig, sensors: tuple[TofSensor, ...]) -> np.ndarray:
+    """The walls as each rangefinder sees them, (S, W, 4): ``walls`` with each of a sensor's
+    ``wall_offsets`` moved into free space by its ``offset_m`` (a sensor that reads a wall 0.28 m
+    short sees it 0.28 m closer; at incidence ``i`` the beam is then ``0.28 / cos i`` shorter).
+
+    A moved wall is lengthened by its offset at both ends, so that a wall moved outwards still
+    meets its neighbours (a wall moved inwards pokes out beyond them, where no beam comes from).
+    Raises ValueError for a wall index beyond ``walls`` or a wall with free space on both sides.
+    """
+    walls = np.asarray(walls, dtype=float)
+    out = np.repeat(walls[None], len(sensors), axis=0)
+    if not any(s.wall_offsets for s in sensors):
+        return out
+    n_sides = free_space_sides(cfg)
+    inward = inward_normals(walls, n_sides)
+    if n_sides == 0:  # bounds or free segments: into the bounding box
+        centre = np.array([(walls[:, 0].min() + walls[:, 2].max()) / 2, (walls[:, 1].min() + walls[:, 3].max()) / 2])
+        for k, (x0, y0, x1, y1) in enumerate(walls):
+            n = np.array([-(y1 - y0), x1 - x0]) / max(float(np.hypot(x1 - x0, y1 - y0)), 1e-12)
+            inward[k] = n if n @ (centre - np.array([(x0 + x1) / 2, (y0 + y1) / 2])) > 0 else -n
+    for i, sensor in enumerate(sensors):
+        for w in sensor.wall_offsets:
+            if w.wall >= len(walls):
+                raise ValueError(f"tof.sensors[{i}] ({sensor.stream}): wall_offsets names wall {w.wall}, "
+                                 f"but the arena has {len(walls)} walls (0 to {len(walls) - 1})")
+            if not inward[w.wall].any():
+                raise ValueError(f"tof.sensors[{i}] ({sensor.stream}): wall {w.wall} has free space on both sides, "
+                                 "so 'closer' has no direction")
+            x0, y0, x1, y1 = walls[w.wall]
+            along = np.array([x1 - x0, y1 - y0]) / max(float(np.hypot(x1 - x0, y1 - y0)), 1e-12)
+            shift, grow = w.offset_m * inward[w.wall], abs(w.offset_m) * along
+            out[i, w.wall] = np.r_[np.array([x0, y0]) + shift - grow, np.array([x1, y1]) + shift + grow]
+    return out
 
 
 def inward_normals(walls: np.ndarray, n_sides: int) -> np.ndarray:

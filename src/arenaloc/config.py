@@ -123,6 +123,17 @@ class TofStatus(_Model):
         description="standard deviation of a reading with this code, square on to a wall [m]")
 
 
+class TofWallOffset(_Model):
+    """A wall that one rangefinder sees displaced: it reads that wall as if it stood ``offset_m``
+    closer to the robot (a reflective or slanted wall, a skirting board at the beam's height),
+    which the other sensors do not. ``arenaloc calibrate`` finds these from the residuals."""
+
+    wall: int = Field(ge=0, description="index of the wall in the arena: side k of the outline runs from vertex k "
+                                        "to k + 1 (a rectangle's walls: 0 south, 1 east, 2 north, 3 west)")
+    offset_m: Annotated[float, Field(ge=-1.0, le=1.0)] = Field(
+        description="how much closer than the map this sensor sees the wall [m] (negative: farther)")
+
+
 class TofSensor(_Model):
     """One single-beam Time-of-Flight rangefinder mounted on the robot.
 
@@ -150,6 +161,8 @@ class TofSensor(_Model):
     status: tuple[TofStatus, ...] = Field(
         (), description="the range-status codes whose readings are used, each with its own noise; "
                         "empty: the codes of valid_status, all with noise_m")
+    wall_offsets: tuple[TofWallOffset, ...] = Field(
+        (), description="walls this sensor sees displaced, each moved towards the robot by its offset_m")
     # This sensor's own validity rules; unset, the [tof] ones apply (TofConfig.limits).
     min_range_m: Annotated[float, Field(ge=0, le=100.0)] | None = Field(
         None, description="this sensor's shortest valid range; unset: tof.min_range_m [m]")
@@ -215,6 +228,10 @@ class TofConfig(_Model):
         codes = tuple(s.code for s in sensor.status) if sensor.status else own("valid_status")
         return TofLimits(own("min_range_m"), own("max_range_m"), own("min_signal_kcps"), codes)
 
+    def status_codes(self) -> dict[str, tuple[int, ...]]:
+        """Each sensor's accepted range-status codes, by stream name."""
+        return {s.stream: self.limits(s).valid_status for s in self.sensors}
+
     def status_noise_m(self, sensor: TofSensor) -> tuple[float, ...]:
         """The noise of each of ``sensor``'s valid codes (in the order of :meth:`limits`) [m]."""
         if sensor.status:
@@ -257,6 +274,10 @@ class GatingConfig(_Model):
     reacquire_after: int = Field(
         9, ge=1, description="consecutive gated-out ToF readings (all sensors, none accepted in between) after which "
                              "the filter assumes it is lost and inflates its position uncertainty")
+    reacquire_sensor_after: int = Field(
+        4, ge=0, description="consecutive gated-out readings of one ToF sensor, the others' accepted, after which the "
+                             "position variance along what that sensor measures is widened to cover its latest "
+                             "disagreement (a direction the accepted beams did not see; 0: off)")
     reacquire_position_std_m: Std = Field(0.5, description="position std added when re-acquiring [m]")
     reacquire_velocity_std_mps: Std = Field(0.5, description="velocity std added when re-acquiring [m/s]")
 
@@ -542,6 +563,18 @@ class EstimatorConfig(_Model):
     timing: TimingConfig = TimingConfig()
     input: InputConfig = InputConfig()
     notes: str = Field("", description="free text kept with the profile (calibrate writes where it came from)")
+
+    @model_validator(mode="after")
+    def _wall_offsets_name_walls(self) -> EstimatorConfig:
+        a = self.arena
+        n_walls = (len(a.outline) + sum(len(o) for o in a.obstacles) + len(a.walls) if a.outline
+                   else len(a.walls) or 4)
+        for i, sensor in enumerate(self.tof.sensors):
+            for w in sensor.wall_offsets:
+                if w.wall >= n_walls:
+                    raise ValueError(f"tof.sensors[{i}] ({sensor.stream}): wall_offsets names wall {w.wall}, "
+                                     f"but the arena has {n_walls} walls (0 to {n_walls - 1})")
+        return self
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..arena import Arena
+from ..arena import Arena, sensor_walls
 from ..config import ArenaConfig, EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
@@ -114,7 +114,8 @@ def _residuals_and_position_jacobian(config: EstimatorConfig, walls: np.ndarray,
                                      ranges: np.ndarray, x: float, y: float,
                                      yaw: float) -> tuple[np.ndarray, np.ndarray]:
     """Range residuals ``z - h`` at a pose and ``dh/d(x, y)`` (S, 2); a beam that hits no wall
-    scores a 10 m residual and does not pull on the position."""
+    scores a 10 m residual and does not pull on the position. ``walls`` is (W, 4), or (S, W, 4)
+    as each sensor sees them (:func:`arenaloc.arena.sensor_walls`)."""
     # The compiled ray cast: the start searches evaluate thousands of poses.
     r = np.empty(len(sensors))
     J = np.zeros((len(sensors), 2))
@@ -124,7 +125,8 @@ def _residuals_and_position_jacobian(config: EstimatorConfig, walls: np.ndarray,
     walls = np.ascontiguousarray(walls, dtype=float)
     for k, i in enumerate(sensors):
         spec = config.tof.sensors[i]
-        h, _ = kernels.tof_model(state, H, walls, math.radians(spec.angle_deg), spec.lever_x_m, spec.lever_y_m, 0.0)
+        seen = walls[i] if walls.ndim == 3 else walls
+        h, _ = kernels.tof_model(state, H, seen, math.radians(spec.angle_deg), spec.lever_x_m, spec.lever_y_m, 0.0)
         if math.isfinite(h):
             r[k], J[k] = ranges[k] - h, (H[0], H[3])
         else:
@@ -156,7 +158,7 @@ def frame_yaw_offset_candidates(log: SensorLog, config: EstimatorConfig, pose: t
     """
     from scipy.optimize import minimize_scalar
 
-    walls = Arena.from_config(config.arena).walls
+    walls = sensor_walls(Arena.from_config(config.arena).walls, config.arena, config.tof.sensors)
     sensors, ranges = _start_ranges(log, config)
     if len(sensors) < 2:
         return [0.0]
@@ -330,7 +332,7 @@ def start_heading(log: SensorLog, config: EstimatorConfig, pose: tuple[float, fl
     from the median left out, see :data:`INLIER_SIGMAS`). The window is
     ``+-init.blind_yaw_std_deg`` around ``pose``'s heading.
     """
-    walls = Arena.from_config(config.arena).walls
+    walls = sensor_walls(Arena.from_config(config.arena).walls, config.arena, config.tof.sensors)
     sensors, _, ranges, counts = _start_window(log, config)
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
@@ -409,7 +411,7 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
     (:func:`arenaloc.estimator.batch.localize`). Each is then moved to the mean of its
     :func:`start_heading` posterior (fits mirrored about a square heading become one start).
     """
-    walls = Arena.from_config(config.arena).walls
+    walls = sensor_walls(Arena.from_config(config.arena).walls, config.arena, config.tof.sensors)
     sensors, ranges = _start_ranges(log, config)
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "

@@ -39,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from ..arena import free_space_sides, inward_normals
+from ..arena import free_space_sides, inward_normals, sensor_walls
 from ..config import EstimatorConfig
 from .models import ACCEL_H_INDEX, GYRO_H_INDEX, MAG_H_INDEX, TOF_H_INDEX, accel_axis, tof_range
 from .rules import (
@@ -63,6 +63,7 @@ from .rules import (
     vibration_clock_after_motion,
     variance_ok,
     wrap_angle,
+    widen_along_beam,
 )
 from .state import (
     ACCEL,
@@ -167,6 +168,7 @@ PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
     ("tof_huber_k", "gating.tof_huber_k"),
     ("tof_cap_m", "gating.tof_abs_cap_m"),
     ("reacquire_after", "gating.reacquire_after"),
+    ("reacquire_sensor_after", "gating.reacquire_sensor_after"),
     ("reacquire_position_std_m", "gating.reacquire_position_std_m"),
     ("reacquire_velocity_std_mps", "gating.reacquire_velocity_std_mps"),
     ("still_enabled", "stillness.enabled"),
@@ -223,7 +225,8 @@ def model_record(cfg: EstimatorConfig, walls: np.ndarray) -> np.ndarray:
     """The kernels' model, a record array of one element: the :class:`Params` fields, ``tofs``
     (S, 11: angle [rad], lever x, lever y, range bias, noise [m], latency [s], the sensor's
     validity limits: min and max range [m], min signal [kcps], and its range scale and incidence
-    noise [m]), ``walls`` (W, 4), ``wall_inward`` (W, 2, :func:`arenaloc.arena.inward_normals`),
+    noise [m]), ``walls`` (W, 4), ``tof_walls`` (S, W, 4: the walls as each sensor sees them,
+    :func:`arenaloc.arena.sensor_walls`), ``wall_inward`` (W, 2, :func:`arenaloc.arena.inward_normals`),
     ``status_ok`` (S, K: each sensor's accepted range-status codes, padded with NaN, which no
     status equals) and ``status_noise`` (S, K: the noise of each code's readings [m])."""
     params = params_from_config(cfg, walls)
@@ -232,6 +235,7 @@ def model_record(cfg: EstimatorConfig, walls: np.ndarray) -> np.ndarray:
     n_codes = max([len(lim.valid_status) for lim in limits], default=1)
     dtype = np.dtype([(name, np.float64) for name in Params._fields]
                      + [("tofs", np.float64, (len(sensors), TOF_COLUMNS)), ("walls", np.float64, walls.shape),
+                        ("tof_walls", np.float64, (len(sensors),) + walls.shape),
                         ("wall_inward", np.float64, (len(walls), 2)),
                         ("status_ok", np.float64, (len(sensors), n_codes)),
                         ("status_noise", np.float64, (len(sensors), n_codes))])
@@ -244,6 +248,7 @@ def model_record(cfg: EstimatorConfig, walls: np.ndarray) -> np.ndarray:
                                 s.incidence_noise_m]
                                for s, lim in zip(sensors, limits)], dtype=np.float64).reshape(len(sensors), TOF_COLUMNS)
     rec["walls"][0] = walls
+    rec["tof_walls"][0] = sensor_walls(walls, cfg.arena, sensors)
     rec["wall_inward"][0] = inward_normals(walls, free_space_sides(cfg.arena))
     rec["status_ok"][0] = math.nan
     rec["status_noise"][0] = math.nan
@@ -263,6 +268,7 @@ def memory_dtype(n_tof: int) -> np.dtype:
         ("t_accel_s", np.float64),  # the last accelerometer reading (bias adaptation step)
         ("gyro_mean_radps", np.float64),  # moving mean of gyro readings: is the rate steady?
         ("tof_rejects", np.float64),  # ToF readings in a row that disagreed (re-acquisition)
+        ("sensor_rejects", np.float64, (n_tof,)),  # each ToF sensor's gated-out readings in a row
         ("mean_nis", np.float64), ("t_nis_high_s", np.float64), ("diverging", np.float64),
         ("reinit_requested", np.float64), ("reinit_next_s", np.float64),
         ("last_tof", np.float64, (n_tof, 2)),  # latest valid range of each ToF sensor and its time
@@ -788,7 +794,7 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     f.last_tof[sensor, 0] = z
     f.last_tof[sensor, 1] = t
     remember_tof(f, t, sensor, z)
-    h, cos_inc, H = tof_range(f.x, p.walls, tofs[sensor, TOF_ANGLE], tofs[sensor, TOF_LEVER_X],
+    h, cos_inc, H = tof_range(f.x, p.tof_walls[sensor], tofs[sensor, TOF_ANGLE], tofs[sensor, TOF_LEVER_X],
                               tofs[sensor, TOF_LEVER_Y], tofs[sensor, TOF_LATENCY])
     noise_m = tof_status_noise(status, p.status_ok[sensor], p.status_noise[sensor])
     R = tof_variance(noise_m, tofs[sensor, TOF_SCALE], tofs[sensor, TOF_INCIDENCE_NOISE], cos_inc)
@@ -802,12 +808,18 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
         joseph_update(f.x, f.P, f.u, f.k, f.bh, TOF_H_INDEX, H, hu, innovation,
                       huber_variance(R, S, innovation * innovation / S, p.tof_huber_k))
         f.tof_rejects = 0.0
+        f.sensor_rejects[sensor] = 0.0
         confirm_trust(f, p, t)
         track_beam_steadiness(f.beams[sensor], t, z, noise_m, p.tof_steady_sigmas, H[0], H[1],
                               f.t_imu_motion_s)
     elif counts_as_lost(reason):
         f.tof_rejects += 1.0
         f.trusted[TRUSTED_CANDIDATE, TRUSTED_T] = math.nan
+        if reason == REJECT_GATE and p.reacquire_sensor_after > 0:
+            f.sensor_rejects[sensor] += 1.0
+            if f.sensor_rejects[sensor] >= p.reacquire_sensor_after and f.tof_rejects < f.sensor_rejects[sensor]:
+                widen_along_beam(f.P, H[0], H[1], innovation)
+                f.sensor_rejects[sensor] = 0.0
         if f.tof_rejects >= p.reacquire_after:
             # A burst of disagreeing readings is the quickest sign of being lost: search too.
             if p.health_relocalize > 0 and t >= f.reinit_next_s:

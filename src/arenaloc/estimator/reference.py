@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..arena import Arena, free_space_sides, inward_normals
+from ..arena import Arena, free_space_sides, inward_normals, sensor_walls
 from ..config import EstimatorConfig
 from . import health, models, rules
 from .kernels import (GYRO_MEAN_WEIGHT, MAX_PREDICT_S, RECENT_TOF_ROWS, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE,
@@ -141,6 +141,7 @@ class ReferenceEstimator:
         self._bounds = Arena(self.walls).bounds
         self._sides = free_space_sides(config.arena)
         self._inward = inward_normals(self.walls, self._sides)
+        self._tof_walls = sensor_walls(self.walls, config.arena, config.tof.sensors)
         self.x, self.P = initial_state(config, x0, P0, frame_yaw_offset_rad)
         self.t_s = float(t0_s)
         self.accel_bias_mps2 = np.array([config.accel.bias_forward_mps2, config.accel.bias_left_mps2])
@@ -153,6 +154,7 @@ class ReferenceEstimator:
         self._sensors = config.tof.sensors
         self._limits = [config.tof.limits(s) for s in self._sensors]
         self._tof_rejects = 0
+        self._sensor_rejects = [0] * len(self._sensors)  # each sensor's gated-out readings in a row
         # Divergence detector (see HealthConfig) and the latest valid range of each ToF sensor.
         self.mean_nis = 1.0
         self.diverging = False
@@ -366,7 +368,7 @@ class ReferenceEstimator:
         for row in self._trusted:
             self._integrate_trusted(row, self._recent_tof[self._recent_next - 1], self._recent_tof[self._recent_next])
         self._recent_next = (self._recent_next + 1) % RECENT_TOF_ROWS
-        h, H, cos_inc = models.tof_model(self.x, self.walls, math.radians(spec.angle_deg),
+        h, H, cos_inc = models.tof_model(self.x, self._tof_walls[sensor], math.radians(spec.angle_deg),
                                          spec.lever_x_m, spec.lever_y_m, spec.latency_s)
         lim = self._limits[sensor]
         noise_m = rules.tof_status_noise(float(status), np.array(lim.valid_status, dtype=float),
@@ -382,6 +384,7 @@ class ReferenceEstimator:
             self._scalar_update(innovation, H, rules.huber_variance(R, S, innovation * innovation / S,
                                                                     self.config.gating.tof_huber_k))
             self._tof_rejects = 0
+            self._sensor_rejects[sensor] = 0
             self._confirm_trust(t_s)
             rules.track_beam_steadiness(self._beams[sensor], t_s, z, noise_m,
                                         self.config.stillness.tof_steady_sigmas, float(H[X]), float(H[Y]),
@@ -389,6 +392,12 @@ class ReferenceEstimator:
         elif rules.counts_as_lost(reason):
             self._tof_rejects += 1
             self._trusted[1, 0] = math.nan
+            after = self.config.gating.reacquire_sensor_after
+            if reason == REJECT_GATE and after > 0:
+                self._sensor_rejects[sensor] += 1
+                if self._sensor_rejects[sensor] >= after and self._tof_rejects < self._sensor_rejects[sensor]:
+                    rules.widen_along_beam(self.P, float(H[X]), float(H[Y]), innovation)
+                    self._sensor_rejects[sensor] = 0
             if self._tof_rejects >= self.config.gating.reacquire_after:
                 # A burst of disagreeing readings is the quickest sign of being lost: search too.
                 self._request_relocalization(t_s)

@@ -172,6 +172,34 @@ def huber_variance(R, S, nis, k):  # noqa: ANN001, ANN201 - compiled
 
 
 @njit(cache=True)
+def widen_along_beam(P, hx, hy, innovation):  # noqa: ANN001, ANN201 - compiled
+    """Position variance added along what one ToF sensor measures, after its readings disagreed
+    with the state several times in a row while the other sensors' were accepted.
+
+    A range constrains the position only along ``h = (dr/dx, dr/dy)``. When one sensor keeps
+    disagreeing while the others agree, either it sees something other than the map or the
+    position is off along ``h``, in a direction the accepted readings do not measure (the robot
+    drove or shook while every accepted beam was on walls of the other axis): the filter's
+    variance there is then too small, and every further reading of that direction is gated out
+    for good. A switching model that takes the second explanation after the run of rejections
+    adds ``innovation^2 / |h|^2`` of variance along ``h / |h|``: the latest disagreement becomes
+    a one-sigma position error, so the next reading is weighed (Huber-weighted: a sensor that
+    does see something else moves the state no more than a k-sigma reading each time) instead
+    of refused. The re-acquisition of :data:`~arenaloc.config.GatingConfig` ``reacquire_after``
+    is the same rule for all sensors disagreeing at once.
+    """
+    n2 = hx * hx + hy * hy
+    if not n2 > 0.0 or not math.isfinite(innovation):
+        return
+    var = innovation * innovation / n2
+    ux, uy = hx / math.sqrt(n2), hy / math.sqrt(n2)
+    P[X, X] += var * ux * ux
+    P[X, Y] += var * ux * uy
+    P[Y, X] += var * ux * uy
+    P[Y, Y] += var * uy * uy
+
+
+@njit(cache=True)
 def is_still(enabled, window_s, t_s, t_motion_s):  # noqa: ANN001, ANN201 - compiled
     """Whether no gyro or accelerometer reading showed motion for ``window_s`` before ``t_s``."""
     return enabled > 0 and t_s - t_motion_s >= window_s
