@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from .errors import InputError
@@ -128,8 +130,13 @@ def check_clock(t: np.ndarray, expected_rate_hz: float, source: str, reference_s
     return ClockCheck(unit, scale, fitted, jumps, "; ".join(problems) if problems else None)
 
 
-def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,)) -> list[str]:
-    """Warnings about ``log`` (empty when clean); raises :class:`InputError` for fatal problems."""
+def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple[int, ...]] | None = (0,)) -> list[str]:
+    """Warnings about ``log`` (empty when clean); raises :class:`InputError` for fatal problems.
+
+    ``valid_status`` is the range-status codes the filter accepts: one tuple for every ToF
+    stream, a mapping per stream (:meth:`arenaloc.config.TofConfig.status_codes`; a stream not
+    in it is not checked), or None for no status check (calibration judges the codes itself).
+    """
     where = log.source if log.source is not None else log.name
     warnings: list[str] = []
     t = log.t_s
@@ -184,7 +191,8 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,)) -> list[str]
             if out.any():
                 warnings.append(f"{int(out.sum())} {name} range(s) outside 0-{MAX_TOF_RANGE_M:g} m (rejected)")
             status = finite[:, 3]
-            odd = ~np.isin(status, valid_status)
+            codes_ok = valid_status.get(name) if isinstance(valid_status, Mapping) else valid_status
+            odd = ~np.isin(status, codes_ok) if codes_ok is not None else np.zeros(status.size, bool)
             if odd.any():
                 codes = ", ".join(f"{c:g}" for c in np.unique(status[odd])[:5])  # 2.5 is not status 2
                 warnings.append(f"{int(odd.sum())} {name} reading(s) with range status {codes} (rejected)")

@@ -11,7 +11,11 @@ Which log serves which step is decided from the data, not from file names:
   scale cross-checks;
 * every log with ground truth and driving gives the accelerometer's forward and left axes;
 * every log with ground truth and ToF readings enters the ToF geometry fit (one heading offset
-  per log), whose result also gives the ToF-to-ground-truth lag.
+  per log), whose result also gives the ToF-to-ground-truth lag;
+* in a rectangular arena, the same logs enter the rangefinder fit
+  (:mod:`~arenaloc.calibration.rangefinders`): the walls as the beams see them, each sensor's
+  offset, scale and latency, which status codes range well and how noisy each is. Its figures
+  supersede the geometry fit's in the profile, which then maps the arena by its fitted outline.
 
 A step whose data is missing is skipped (its part of the profile stays as in the base config).
 """
@@ -34,6 +38,7 @@ from .gyro import GyroCalibration, calibrate_gyro, net_rotation, total_rotation
 from .mag import MagCalibration, calibrate_mag
 from .stillness import StillnessSettings, detect_stationary
 from .timing import LagScan, StreamRate, gyro_lag, lag_scan, stream_rates
+from .rangefinders import RangefinderCalibration, calibrate_rangefinders
 from .tof import TofCalibration, TofFitSettings, calibrate_tof
 
 #: Net ground-truth rotation [rad] that makes a log a rotation log.
@@ -65,6 +70,7 @@ class Calibration:
     roles: dict[str, list[str]]
     base: EstimatorConfig | None = field(default=None, repr=False)
     gyro_lags: tuple[Estimate, ...] = ()
+    ranges: RangefinderCalibration | None = None
 
     # ----------------------------------------------------------------------------- profile
     def tof_latency_s(self) -> float:
@@ -118,6 +124,18 @@ class Calibration:
             if t.well_conditioned and t.geometry.segments is None:
                 x0, x1, y0, y1 = (float(w.value) for w in t.walls_m)
                 up["arena"] = {"x_min_m": x0, "x_max_m": x1, "y_min_m": y0, "y_max_m": y1}
+        if self.ranges is not None:
+            ranges = self.ranges.config_updates()
+            fitted = {s["stream"]: s for s in ranges["tof"]["sensors"]}
+            sensors = up.get("tof", {}).get("sensors") or [spec.model_dump() for spec in base.tof.sensors]
+            # A sensor's own status list replaces the shared valid_status codes for it.
+            up.setdefault("tof", {})["sensors"] = [{**d, **fitted.get(d["stream"], {}),
+                                                    **({"valid_status": None} if d["stream"] in fitted else {})}
+                                                   for d in sensors]
+            up["arena"] = ranges["arena"]
+            up["gating"] = ranges["gating"]
+            # The codes kept per sensor replace a signal threshold fitted to status-0 ranges alone.
+            up["tof"].pop("min_signal_kcps", None)
         return up
 
     def to_config(self, base: EstimatorConfig | None = None) -> EstimatorConfig:
@@ -125,14 +143,15 @@ class Calibration:
         shipped profile) with the calibrated sensor and geometry values.
 
         Filter settings (process noise, gating, stillness, init, timing, accelerometer noise,
-        ToF gates) are the base's. A mapped arena in the base (outline, obstacles or explicit
+        ToF gates) are the base's, except the ToF updates' Huber threshold when the rangefinder
+        fit finds heavy-tailed residuals (a property of the sensors). A mapped arena in the base (outline, obstacles or explicit
         wall segments) is kept (only the bounds of a rectangular arena are calibrated). An ill-conditioned ToF fit (see
         ``tof.conditioning``) leaves the base's mounting geometry and arena in place.
         """
         base = base or self.base or default_config()
         data = base.model_dump()
         for section, values in self.config_updates(base).items():
-            if section == "arena" and (base.arena.walls or base.arena.outline):
+            if section == "arena" and (base.arena.walls or base.arena.outline) and self.ranges is None:
                 continue
             data[section] = {**data[section], **values}
         data["tof"]["sensors"] = tuple(TofSensor.model_validate(s) for s in data["tof"]["sensors"])
@@ -165,6 +184,7 @@ class Calibration:
                        "tof_latency_in_profile_s": self.tof_latency_s(),
                        "gyro_lag_s": [e.to_dict() for e in self.gyro_lags],
                        "gyro_latency_suggested_s": self.gyro_latency_s()},
+            "ranges": None if self.ranges is None else self.ranges.to_dict(),
             "profile": self.config_updates(self.base or default_config()),
         })
 
@@ -240,7 +260,7 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
                                 [r for r in records if r[1][1] - r[1][0] >= MIN_REPEAT_SEGMENT_S])
         roles["accel_axes"] = accel.forward.source.split("+") if accel.forward.source else []
 
-    tof = lag = None
+    tof = lag = ranges = None
     tof_logs = [log for log in gt_logs if any(log.stream(s) is not None for s in tof_settings.streams)]
     if tof_logs:
         try:
@@ -250,6 +270,17 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
         if tof is not None:
             lag = lag_scan(tof)
             roles["tof"] = list(tof.data.log_names)
+        if not (cfg.arena.outline or cfg.arena.walls or cfg.arena.obstacles):
+            a = cfg.arena
+            try:
+                ranges = calibrate_rangefinders(
+                    tof_logs, tof_settings.streams, tof_settings.nominal_angles_deg,
+                    centre_m=((a.x_min_m + a.x_max_m) / 2.0, (a.y_min_m + a.y_max_m) / 2.0),
+                    half_m=((a.x_max_m - a.x_min_m) / 2.0, (a.y_max_m - a.y_min_m) / 2.0))
+            except ValueError:
+                ranges = None
+            if ranges is not None:
+                roles["ranges"] = list(ranges.logs)
 
     mag = None
     mag_logs = [log for log in rotation if log.stream("mag") is not None]
@@ -264,4 +295,4 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
     gyro_cfg = cfg.gyro.model_copy(update=gyro.config_values(cfg.gyro.scale)) if gyro is not None else cfg.gyro
     gyro_lags = tuple(e for e in (gyro_lag(log, gyro_cfg) for log in gt_logs) if e is not None)
     return Calibration(tuple(names), stationary, None if still is None else (still[0].name, still[1]), gyro, accel,
-                       mag, tof, lag, rates, roles, base, gyro_lags)
+                       mag, tof, lag, rates, roles, base, gyro_lags, ranges)
