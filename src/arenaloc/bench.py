@@ -22,12 +22,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import EstimatorConfig
-from .estimator.batch import apply_event, events_from_log, run_estimator
+from .estimator.batch import Estimate, apply_event, events_from_log, run_estimator
 from .estimator.common import initial_covariance
 from .estimator.filter import Estimator
 from .estimator.reference import ReferenceEstimator
 from .estimator.state import N_FILTER
-from .log import SensorLog
+from .log import GroundTruth, SensorLog
 
 
 def _filterpy_estimator_class() -> type:
@@ -233,6 +233,38 @@ class FaultResult:
     relocalizations: int | None = None
     ambiguous_relocalizations: int | None = None
     true_pose_among_hypotheses: bool | None = None
+    #: Seconds where the position was more than :data:`LOST_M` off while the filter's 3-sigma
+    #: did not cover the error and no divergence was reported (the worst draw): lost while confident.
+    overconfident_s: float = 0.0
+
+
+#: A position error beyond this is being lost [m].
+LOST_M = 0.3
+
+
+def overconfident_s(est: Estimate, truth: GroundTruth, lost_m: float = LOST_M) -> float:
+    """Seconds of ``est`` where the position error exceeds ``lost_m``, the filter's standard
+    deviation along the error times 3 is smaller than the error, and no divergence episode was
+    reported: the filter was lost while it claimed to know where it was."""
+    from .evaluation.metrics import position_error_m
+
+    err = position_error_m(est.X, truth)
+    lost = np.flatnonzero(np.isfinite(err) & (err > lost_m))
+    if lost.size == 0:
+        return 0.0
+    e = est.X[lost][:, [0, 3]] - truth.position_m[lost, :2]
+    u = e / np.linalg.norm(e, axis=1, keepdims=True)
+    if est.P is not None and est.P.ndim == 3:
+        Pxy = est.P[lost][:, [0, 3]][:, :, [0, 3]]
+        std = np.sqrt(np.einsum("ni,nij,nj->n", u, Pxy, u))
+    else:
+        std = np.zeros(lost.size)
+    uncovered = err[lost] > 3.0 * std
+    if est.diagnostics:
+        for ep in est.divergence_episodes():
+            uncovered &= ~((est.t_s[lost] >= ep.start_s) & (est.t_s[lost] <= ep.end_s))
+    dt = float(np.median(np.diff(est.t_s))) if est.t_s.size > 1 else 0.0
+    return float(uncovered.sum() * dt)
 
 
 def recovery_time_s(t_s: np.ndarray, error_m: np.ndarray, end_s: float, within_m: float = 0.05) -> float:
@@ -262,8 +294,10 @@ def fault_bench(log: SensorLog, config: EstimatorConfig, draws: int = 1) -> list
     from .evaluation.metrics import accuracy, position_error_m
     from .faults import FAULTS, blackout_window
 
-    clean = accuracy(localize(log, config).X, log.ground_truth).position_rmse_m
-    out = []
+    clean_run = localize(log, config)
+    clean = accuracy(clean_run.X, log.ground_truth).position_rmse_m
+    out = [FaultResult(log.name, "none", clean, clean, 1.0, _finite(clean_run),
+                       overconfident_s=overconfident_s(clean_run, log.ground_truth))]
     for name, inject in FAULTS.items():
         seed = inspect.signature(inject).parameters.get("seed")
         if seed is not None and draws > 1:
@@ -271,7 +305,8 @@ def fault_bench(log: SensorLog, config: EstimatorConfig, draws: int = 1) -> list
             rmses = [accuracy(e.X, log.ground_truth).position_rmse_m for e in runs]
             rmse = float(np.median(rmses))
             out.append(FaultResult(log.name, name, clean, rmse, rmse / clean, all(_finite(e) for e in runs),
-                                   draw_ratios=tuple(r / clean for r in rmses)))
+                                   draw_ratios=tuple(r / clean for r in rmses),
+                                   overconfident_s=max(overconfident_s(e, log.ground_truth) for e in runs)))
             continue
         est = localize(inject(log), config)
         rmse = accuracy(est.X, log.ground_truth).position_rmse_m
@@ -283,7 +318,7 @@ def fault_bench(log: SensorLog, config: EstimatorConfig, draws: int = 1) -> list
             extra = {"max_error_during_blackout_m": float(np.nanmax(err[during])),
                      "recovery_s": recovery_time_s(log.t_s, err, end)}
         out.append(FaultResult(log.name, name, clean, rmse, rmse / clean,
-                               _finite(est),
+                               _finite(est), overconfident_s=overconfident_s(est, log.ground_truth),
                                **extra))
     out.append(kidnap_result(log, config, clean))
     return out

@@ -398,6 +398,11 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
               f" -> {r['median_abs_m'] * 100:5.2f} cm fitted\n")
         if t.get("signal_threshold_verdict"):
             w(f"       signal threshold: {t['signal_threshold_verdict']}\n")
+    ranges = summary.get("ranges") or {}
+    if ranges:
+        w("ranges: the rangefinders as they read (these values go in the profile):\n")
+        for line in ranges.get("findings") or []:
+            w(f"       {line}\n")
 
 
 @cli.command()
@@ -517,11 +522,14 @@ def _print_folds(folds: list, out) -> None:  # noqa: ANN001 - text stream
               help="Also simulate a circuit log this long (at least 0.03 h: its laps) and measure the peak memory of a full-covariance run (0: skip).")
 @click.option("--draws", default=5, show_default=True, type=click.IntRange(min=1),
               help="With --faults: random draws of each random fault (figures are medians over them).")
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="With --faults: the profile to run the logs with (TOML merged over the shipped one), "
+                   "e.g. one calibrated from measured ranges.")
 @click.option("--live", "live_loop", is_flag=True,
               help="Instead: `arenaloc live` on loopback UDP (task1_1 at 1x, task2_1 as fast as possible): "
                    "arrival-to-pose latency, real-time factor, readings/s without backlog, cost of a rewind.")
 def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long_hours: float, draws: int,
-          live_loop: bool) -> None:
+          config_path: Path | None, live_loop: bool) -> None:
     """Throughput and latency of the compiled filter vs the reference and a FilterPy baseline.
 
     Times, in this one process: the compiled batch runner (median of --repeats), the streaming
@@ -533,7 +541,9 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
     0.05-4 m; gyro bias step +0.02 rad/s halfway; accelerometer spikes; timestamp jitter +-2 ms;
     and a kidnap: halfway, the filter's pose moved 0.5 m and turned 60 degrees), reporting RMSE
     clean vs faulted and the time to get back within 5 cm after the blackout and after the kidnap
-    (with how many relocalizations reset the filter or were ambiguous).
+    (with how many relocalizations reset the filter or were ambiguous), and for how many seconds
+    the filter was lost while confident: more than 0.3 m off, its 3-sigma short of the error and
+    no divergence reported (the worst draw; the kidnap is not counted, since no filter can know).
     Random faults are drawn --draws times: median ratio, and the worst draw.
     """
     from .jsonutil import dumps
@@ -551,8 +561,9 @@ def bench(data_dir: Path | None, repeats: int, as_json: bool, faults: bool, long
     if faults:
         human.write(f"random faults: median over {draws} draws (worst draw in brackets)\n")
         human.write(f"{'log':<10} {'fault':<22} {'clean_m':>8} {'faulted_m':>9} {'ratio':>6} {'finite':>6}"
-                    f" {'blackout_max_m':>14} {'back_in_5cm_s':>13}\n")
-        rows = bench_faults(data_dir, draws, on_row=lambda r: _print_fault_row(r, human))
+                    f" {'lost_sure_s':>11} {'blackout_max_m':>14} {'back_in_5cm_s':>13}\n")
+        config = _load_config_checked(config_path) if config_path is not None else None
+        rows = bench_faults(data_dir, draws, on_row=lambda r: _print_fault_row(r, human), config=config)
         if as_json:
             from dataclasses import asdict
 
@@ -622,8 +633,9 @@ def _print_fault_row(r, human) -> None:  # noqa: ANN001 - FaultResult, text stre
         extra = f" {r.max_error_during_blackout_m:>14.3f} {r.recovery_s:>13.2f}"
     else:
         extra = f"  (worst {max(r.draw_ratios):.2f})" if r.draw_ratios else ""
+    sure = "-" if r.fault == "kidnap" else f"{r.overconfident_s:.2f}"
     human.write(f"{r.log:<10} {r.fault:<22} {r.clean_position_rmse_m:>8.4f} {r.position_rmse_m:>9.4f}"
-                f" {r.ratio:>6.2f} {str(r.finite):>6}{extra}\n")
+                f" {r.ratio:>6.2f} {str(r.finite):>6} {sure:>11}{extra}\n")
     human.flush()
 
 

@@ -30,7 +30,7 @@ import contextlib
 import os
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -80,7 +80,7 @@ def notice_after(delay_s: float, line: str, notify: Notify) -> Iterator[None]:
         timer.cancel()
 
 
-def load_checked(path: Path, valid_status: tuple[int, ...] = (0,), notify: Notify = _silent,
+def load_checked(path: Path, valid_status: tuple[int, ...] | Mapping[str, tuple[int, ...]] | None = (0,), notify: Notify = _silent,
                  config: EstimatorConfig | None = None) -> SensorLog:
     """Read a log (mapped by ``config.input``) and pass each of its warnings to ``notify`` as ``"<path>: <warning>"``."""
     from .io import load_log
@@ -226,6 +226,7 @@ class RunResult:
     accuracy: Accuracy | None = None
     wall_time_s: float = float("nan")
     flags: tuple[ConsistencyFlag, ...] = ()
+    unconstrained: tuple[dict, ...] = ()
     warnings: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()
     error: str | None = None
@@ -244,7 +245,9 @@ class RunResult:
 
     def to_dict(self) -> dict:
         """The JSON contract of ``run --json``: the keys ``run`` has always printed, in that order, then
-        ``consistency_flags``, then ``smoothed`` (``run --smooth`` only, :meth:`SmoothedFigures.to_dict`),
+        ``consistency_flags``, then ``unconstrained`` (stretches where the ranges left a direction
+        of the position undetermined, :class:`~arenaloc.evaluation.observability.Unconstrained`),
+        then ``smoothed`` (``run --smooth`` only, :meth:`SmoothedFigures.to_dict`),
         then ``global_start`` (``--init global`` only: ``ambiguous``, ``reason`` and the ``hypotheses``,
         :meth:`~arenaloc.estimator.globalloc.GlobalStart.to_dict`), then ``relocalizations`` (only
         when the filter diverged and searched: each search's time, outcome, hypotheses,
@@ -261,6 +264,7 @@ class RunResult:
             out.update(self.accuracy.to_dict())
         out["wall_time_s"] = self.wall_time_s
         out["consistency_flags"] = [f.to_dict() for f in self.flags]
+        out["unconstrained"] = [dict(u) for u in self.unconstrained]
         if self.smoothed is not None:
             out["smoothed"] = self.smoothed.to_dict()
         if self.global_start is not None:
@@ -317,7 +321,7 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
     config = options.config
     init = as_start(options.start, config)
     log = load_log(path, config)
-    warnings = list(check_log(log, config.tof.valid_status))
+    warnings = list(check_log(log, config.tof.status_codes()))
     if options.stream:
         if options.mcap is not None or options.rosbag is not None:
             raise ArenalocError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
@@ -430,6 +434,7 @@ def _write_and_measure(est: Estimate, log: SensorLog, options: RunOptions) -> _F
     unless ``options.keep``."""
     from .evaluation.consistency import consistency_flags
     from .evaluation.metrics import accuracy, evaluate, sensor_stats
+    from .evaluation.observability import unconstrained_stretches
 
     return_freed_memory()  # the events or the streams, before the outputs are formatted
     outputs = (write_estimates(est, options.out_dir, log, compress=options.compress)
@@ -448,6 +453,8 @@ def _write_and_measure(est: Estimate, log: SensorLog, options: RunOptions) -> _F
                     divergence=tuple(asdict(e) for e in est.divergence_episodes()),
                     covariance_repairs=est.covariance_repairs,
                     relocalizations=_relocalization_dicts(est.relocalizations, est.row_time),
+                    unconstrained=tuple(u.to_dict() for u in unconstrained_stretches(est, options.config,
+                                                                                       log.ground_truth)),
                     accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth, est.P)
                                                                  if log.ground_truth is not None else None))
     kept = dict(estimate=est, evaluation=ev) if options.keep else {}
@@ -607,7 +614,7 @@ def report_from_estimates(paths: Sequence[Path], est_dir: Path, out_dir: Path, c
 
     results = []
     for path in paths:
-        log = load_checked(path, config.tof.valid_status, notify, config)
+        log = load_checked(path, config.tof.status_codes(), notify, config)
         smoothed = (read(path, log, SMOOTHED) if estimate_stem(est_dir, log.name, SMOOTHED).with_suffix(".mat").is_file()
                     else None)
         results.append(RunResult(path=str(path), log=log.name, sensor_log=log, estimate=read(path, log, FILTERED),
@@ -720,7 +727,7 @@ def inspect_logs(paths: Sequence[Path], notify: Notify = _silent,
     each is its ``--json`` object."""
     from .inspection import summarize_log
 
-    return [summarize_log(load_checked(p, config.tof.valid_status if config is not None else (0,), notify, config))
+    return [summarize_log(load_checked(p, config.tof.status_codes() if config is not None else (0,), notify, config))
             for p in paths]
 
 
@@ -810,12 +817,14 @@ def bench_throughput(data_dir: Path | None = None, repeats: int = 5, long_hours:
 
 
 def bench_faults(data_dir: Path | None = None, draws: int = 5,
-                 on_row: Callable[[FaultResult], None] | None = None) -> list[FaultResult]:
-    """Each real task log clean and with each fault injected (``bench --faults``); needs the real logs."""
+                 on_row: Callable[[FaultResult], None] | None = None,
+                 config: EstimatorConfig | None = None) -> list[FaultResult]:
+    """Each real task log clean and with each fault injected (``bench --faults``), with ``config``
+    (default: the shipped profile); needs the real logs."""
     from . import bench as b
     from .config import default_config
 
-    config = default_config()
+    config = config or default_config()
     rows = []
     for log in _task_logs(data_dir if data_dir is not None else default_data_dir(), "--faults"):
         for r in b.fault_bench(log, config, draws=draws):
@@ -871,7 +880,8 @@ def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig,
     from .io.atomic import output_file, write_text_atomic
 
     output_file(out_path)  # before the work, not after
-    loaded = [load_checked(p, base.tof.valid_status, notify, base) for p in paths]
+    # No status check: calibration decides per sensor which codes carry good ranges.
+    loaded = [load_checked(p, None, notify, base) for p in paths]
     cal = run_calibration(loaded, base=base)
     names = " ".join(str(p) for p in paths)
     header = (f"# arenaloc robot profile, written by `arenaloc calibrate` on {datetime.date.today().isoformat()}\n"
@@ -944,7 +954,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
     from .tuning.study import default_storage, leave_one_out as run_loo, redact, tune as run_tune, tuned_toml
 
     space = load_search_space(params_path, base) if params_path is not None else DEFAULT_SEARCH_SPACE
-    loaded = [load_checked(p, base.tof.valid_status, notify, base) for p in paths]
+    loaded = [load_checked(p, base.tof.status_codes(), notify, base) for p in paths]
     names = [log.name for log in loaded]
     for p, log in zip(paths, loaded):
         if log.ground_truth is None:
