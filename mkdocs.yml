@@ -38,6 +38,7 @@ nav:
   - Guides:
       - Results on the shared logs: results.md
       - The shared robot and its profile: profile.md
+      - Measured rangefinders: rangefinders.md
       - Data formats and outputs: formats.md
       - ROS, MCAP, Foxglove and evo: robotics.md
       - Live localization: live.md
