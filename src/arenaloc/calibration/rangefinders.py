@@ -30,7 +30,7 @@ ones), the factor capped at :data:`MAX_CORRELATION_INFLATION`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -335,6 +335,10 @@ class SensorResponse:
     codes: tuple[CodeNoise, ...]
     #: Per wall of :data:`WALLS`: how far this sensor sees it moved towards the robot, when it does.
     wall_offsets_m: tuple[Estimate | None, Estimate | None, Estimate | None, Estimate | None]
+    #: Share of the sensor's readings that are zero (no range; the filter refuses them by range).
+    zero_fraction: float = 0.0
+    #: Share of its kept readings beyond :data:`TAIL_SIGMAS` of their noise (outliers).
+    outlier_fraction: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -396,7 +400,8 @@ class RangefinderCalibration:
                 "stream": s.stream, "angle_deg": s.angle_deg.to_dict(), "lever_x_m": s.lever_x_m.to_dict(),
                 "lever_y_m": s.lever_y_m.to_dict(), "bias_m": s.bias_m.to_dict(), "scale": s.scale.to_dict(),
                 "incidence_noise_m": s.incidence_noise_m.to_dict(), "lag_one_correlation": s.correlation,
-                "noise_inflation": s.inflation,
+                "noise_inflation": s.inflation, "zero_fraction": s.zero_fraction,
+                "outlier_fraction": s.outlier_fraction,
                 "wall_offsets_m": {w: e.to_dict() for w, e in zip(WALLS, s.wall_offsets_m) if e is not None},
                 "status": [{"code": c.code, "readings": c.n, "noise_m": c.noise_m.to_dict(), "used": c.used,
                             "why": c.why} for c in s.codes],
@@ -424,7 +429,8 @@ class RangefinderCalibration:
             out.append(f"{s.stream}: angle {s.angle_deg.value:.2f} deg, lever ({s.lever_x_m.value:+.3f}, "
                        f"{s.lever_y_m.value:+.3f}) m, reading = {s.scale.value:.4f} range {s.bias_m.value:+.4f} m, "
                        f"+{s.incidence_noise_m.value * 1000:.0f} mm x tan(incidence); successive errors correlate "
-                       f"{s.correlation:.2f}: noise x{s.inflation:.2f}")
+                       f"{s.correlation:.2f}: noise x{s.inflation:.2f}; {100 * s.zero_fraction:.2f}% zero readings, "
+                       f"{100 * s.outlier_fraction:.1f}% outliers (beyond {TAIL_SIGMAS:g} sigma)")
             for c in s.codes:
                 out.append(f"  status {c.code}: {c.n} readings, {c.noise_m.value * 1000:.1f} mm square on: "
                            f"{'kept' if c.used else 'not used'} ({c.why})")
@@ -435,6 +441,19 @@ class RangefinderCalibration:
                                "as its wall_offsets)")
         out += [f"warning: {w}" for w in self.warnings]
         return out
+
+
+def _zero_fraction(logs: list[SensorLog], stream: str) -> float:
+    """Share of ``stream``'s readings in ``logs`` that report a range of zero."""
+    zeros = total = 0
+    for log in logs:
+        s = log.stream(stream)
+        if s is None or s.values.shape[1] < 1:
+            continue
+        v = s.values[s.is_reading, 0]
+        zeros += int(np.sum(v == 0.0))
+        total += int(v.size)
+    return zeros / total if total else 0.0
 
 
 def calibrate_rangefinders(logs: list[SensorLog], streams: tuple[str, ...], nominal_deg: tuple[float, ...],
@@ -547,7 +566,8 @@ def calibrate_rangefinders(logs: list[SensorLog], streams: tuple[str, ...], nomi
             stream, est(base, math.degrees(1.0), nominal_deg[si], f"{stream} angle", "deg"),
             est(base + 1, name=f"{stream} lever x"), est(base + 2, name=f"{stream} lever y"),
             est(base + 3, name=f"{stream} bias"), est(base + 4, name=f"{stream} scale", unit=""),
-            Estimate(k if math.isfinite(k) else 0.0, math.nan, int(oblique.sum()), src, unit="m"), rho, inflation, tuple(codes), wall_offsets))
+            Estimate(k if math.isfinite(k) else 0.0, math.nan, int(oblique.sum()), src, unit="m"), rho, inflation,
+            tuple(codes), wall_offsets, zero_fraction=_zero_fraction(logs, stream)))
         if not any(c.used for c in codes):
             warnings.append(f"{stream}: no status code reads within {MAX_CODE_NOISE_M * 1000:.0f} mm; "
                             "its readings are weighted at 5 cm")
@@ -559,7 +579,10 @@ def calibrate_rangefinders(logs: list[SensorLog], streams: tuple[str, ...], nomi
                 m = (d.sensor == si) & (d.status == c.code)
                 noise[m] = np.hypot(c.noise_m.value, s.incidence_noise_m.value * np.minimum(tan_inc[m], 2.0))
     used = np.isfinite(noise) & np.isfinite(r)
-    tail = float(np.mean(np.abs(r[used]) > TAIL_SIGMAS * noise[used])) if used.any() else 0.0
+    beyond = np.abs(r) > TAIL_SIGMAS * np.where(used, noise, np.inf)
+    tail = float(np.mean(beyond[used])) if used.any() else 0.0
+    sensors = [replace(s, outlier_fraction=float(np.mean(beyond[used & (d.sensor == si)]))
+                       if (used & (d.sensor == si)).any() else 0.0) for si, s in enumerate(sensors)]
     return RangefinderCalibration(
         d.log_names, latency, est(0, math.degrees(1.0), 0.0, "arena rotation", "deg"),
         (est(1, name="arena centre x"), est(2, name="arena centre y")),

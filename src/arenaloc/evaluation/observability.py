@@ -143,7 +143,8 @@ def unconstrained_stretches(est: Estimate, config: EstimatorConfig, truth: Groun
             along = np.abs(err @ v)
             if np.isfinite(along).any():
                 max_error = float(np.nanmax(along))
-        ranges_std = 1.0 / math.sqrt(lam[worst]) if lam[worst] > 0 else math.inf
+        # Below 1 m^-2 the direction is not measured at all (a numerical zero, not a figure).
+        ranges_std = 1.0 / math.sqrt(lam[worst]) if lam[worst] > 1.0 else math.inf
         row_t = est.row_time(np.array([t0, t1]))
         out.append(Unconstrained(float(row_t[0]), float(row_t[1]), math.degrees(direction), ranges_std, reported,
                                  max_error))
