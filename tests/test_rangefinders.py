@@ -168,3 +168,4 @@ def test_unconstrained_direction_is_found_and_reported():
     full = simulate("circuit", seed=4)
     est = localize(full, default_config(), "gt")
     assert all(u.end_s - u.start_s < 5.0 for u in unconstrained_stretches(est, default_config(), full.ground_truth))
+

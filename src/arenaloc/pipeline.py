@@ -582,10 +582,11 @@ def write_run_report(results: Sequence[RunResult], report_dir: Path, config: Est
     from .evaluation.metrics import evaluate
     from .evaluation.report import write_report
 
-    items, smoothed = [], []
+    items, smoothed, unconstrained = [], [], []
     for r in results:
         if r.estimate is None or r.sensor_log is None:
             continue
+        unconstrained.append(r.unconstrained)
         ev = r.evaluation
         if ev is None and r.sensor_log.ground_truth is not None:
             ev = evaluate(r.estimate.X, r.estimate.P, r.sensor_log.ground_truth, r.sensor_log.t_s,
@@ -593,7 +594,7 @@ def write_run_report(results: Sequence[RunResult], report_dir: Path, config: Est
         items.append((r.sensor_log, r.estimate, ev))
         smoothed.append(r.smoothed_estimate)
     return write_report(items, report_dir, Arena.from_config(config.arena).walls, len(config.tof.sensors),
-                        progress=notify, smoothed=smoothed)
+                        progress=notify, smoothed=smoothed, unconstrained=unconstrained)
 
 
 def report_from_estimates(paths: Sequence[Path], est_dir: Path, out_dir: Path, config: EstimatorConfig,

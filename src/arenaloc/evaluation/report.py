@@ -133,9 +133,12 @@ def heading_table(a: Accuracy) -> str:
 
 
 def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls: np.ndarray, n_tof: int,
-             flags: list[ConsistencyFlag] | None = None, smoothed: Estimate | None = None) -> str:
+             flags: list[ConsistencyFlag] | None = None, smoothed: Estimate | None = None,
+             unconstrained: Sequence[dict] = ()) -> str:
     """HTML of one log's report (``flags``: its consistency flags, computed when not given; ``smoothed``:
-    the RTS-smoothed estimate, measured beside the filter's and drawn on the trajectory plot)."""
+    the RTS-smoothed estimate, measured beside the filter's and drawn on the trajectory plot;
+    ``unconstrained``: the stretches where the ranges left a direction undetermined, as
+    :meth:`arenaloc.evaluation.observability.Unconstrained.to_dict` gives them)."""
     from . import plots
 
     flags = run_flags(est, evaluation) if flags is None else flags
@@ -197,6 +200,16 @@ def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls
                             [[f"{t - log.t_s[0]:.2f}", r.outcome.value, str(len(r.hypotheses)),
                               r.reason.value.replace("_", " ") if r.ambiguous else "-", _f(r.moved_m, 3),
                               _f(r.turned_deg, 1)] for r, t in zip(searches, times)]))
+    parts.append("<p class='note'>Directions the ranges did not constrain: stretches of at least 1 s in which the "
+                 "accepted ToF readings of the last second fixed some direction of the position to worse than 5 cm "
+                 "(the filter carries it by dead reckoning there; its covariance should grow).</p>")
+    parts.append(_table(["from [s]", "to [s]", "direction [deg]", "the ranges fixed it to [m]",
+                         "filter's std at the end [m]", "largest error along it [m]"],
+                        [[f"{u['start_s'] - log.t_s[0]:.2f}", f"{u['end_s'] - log.t_s[0]:.2f}",
+                          f"{u['direction_deg']:.0f}", "not at all" if u["ranges_std_m"] is None
+                          else _f(u["ranges_std_m"], 3), _f(u["reported_std_m"], 3),
+                          "-" if u["max_error_m"] is None else _f(u["max_error_m"], 3)] for u in unconstrained])
+                 if unconstrained else "<p>The ranges constrained every direction throughout.</p>")
     repairs = est.covariance_repairs
     parts.append(f"<p>Covariance repaired {repairs} times: the uncertainty reported around them is not to be "
                  "trusted.</p>" if repairs else "<p>Covariance sound after every reading (no repair).</p>")
@@ -243,12 +256,13 @@ def index_page(entries: list[ReportEntry]) -> str:
 
 def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out_dir: str | Path,
                  walls: np.ndarray, n_tof: int, progress: Callable[[str], None] | None = None,
-                 smoothed: Sequence[Estimate | None] = ()) -> Path:
+                 smoothed: Sequence[Estimate | None] = (), unconstrained: Sequence[Sequence[dict]] = ()) -> Path:
     """Write one page per log and ``index.html`` into ``out_dir``; returns the index path.
 
     ``progress`` gets one line per page as it starts (a page takes a second or two: its plots).
     ``smoothed``, in the order of ``items`` (None or missing: that log was not smoothed), the
-    smoothed estimates shown beside the filter's.
+    smoothed estimates shown beside the filter's; ``unconstrained``, likewise, each run's stretches
+    where a direction was unconstrained (:func:`log_page`).
     Each page is written atomically (:mod:`arenaloc.io.atomic`).
     """
     from ..io.atomic import output_folder, write_text_atomic
@@ -261,7 +275,8 @@ def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out
         page = f"{log.name}.html"
         flags = run_flags(est, ev)
         sm = smoothed[k] if k < len(smoothed) else None
-        write_text_atomic(out / page, log_page(log, est, ev, walls, n_tof, flags, sm))
+        gaps = unconstrained[k] if k < len(unconstrained) else ()
+        write_text_atomic(out / page, log_page(log, est, ev, walls, n_tof, flags, sm, gaps))
         entries.append(ReportEntry(log.name, page, ev, log.n_samples, log.duration_s, est.runtime_s, tuple(flags),
                                    SmoothedFigures.of(sm.X, sm.P, sm.runtime_s, log.ground_truth) if sm is not None else None))
     return write_text_atomic(out / "index.html", index_page(entries))
