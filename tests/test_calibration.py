@@ -433,7 +433,10 @@ def test_synthetic_robot_is_recovered():
     assert m.usable and m.heading_std.value < 3.0
     cfg = cal.to_config()
     assert cfg.mag.enabled and cfg.gyro.axis == T["gyro_axis"] and cfg.accel.forward_axis == T["fwd_axis"]
-    assert cfg.arena.x_min_m == pytest.approx(T["walls"][0], abs=0.003)
+    # The profile maps the arena by the rangefinder fit's outline: the same walls, as corners.
+    xs, ys = [v[0] for v in cfg.arena.outline], [v[1] for v in cfg.arena.outline]
+    for got, want in zip((min(xs), max(xs), min(ys), max(ys)), T["walls"]):
+        assert got == pytest.approx(want, abs=0.003)
 
 
 @needs_data
