@@ -479,7 +479,8 @@ def test_profile_round_trips_keeps_filter_settings_and_meets_the_bars(cal_all, r
     assert loaded.accel.noise_mps2 == base.accel.noise_mps2
     assert loaded.tof.max_yaw_rate_radps == base.tof.max_yaw_rate_radps
     assert loaded.gyro.scale == pytest.approx(cal_all.gyro.scale.value)
-    assert loaded.tof.sensors[1].angle_deg == pytest.approx(cal_all.tof.angles_deg[1].value)
+    # In a rectangular arena the rangefinder fit's geometry is the profile's.
+    assert loaded.tof.sensors[1].angle_deg == pytest.approx(cal_all.ranges.sensors[1].angle_deg.value)
     assert loaded.mag.enabled is False
     for name in TASK_LOGS:
         log = real_logs[name]

@@ -39,7 +39,8 @@ def test_run_log_result_keeps_the_json_contract(straight, tmp_path):
     d = result.to_dict()
     keys = list(d)
     assert keys[:len(RUN_KEYS_BEFORE)] == RUN_KEYS_BEFORE
-    assert keys[-2:] == ["wall_time_s", "consistency_flags"]  # the addition comes last
+    # Additions come last, in the order they came.
+    assert keys[-3:] == ["wall_time_s", "consistency_flags", "unconstrained"]
     assert d["samples"] == result.samples > 0 and 0 < d["position_rmse_m"] < 0.05
     # The estimate's three files, and the ground truth as TUM beside it (issue 15).
     assert sorted(Path(p).name for p in result.outputs) == ["straight_estimated.csv", "straight_estimated.mat",

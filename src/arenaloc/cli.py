@@ -400,7 +400,9 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
             w(f"       signal threshold: {t['signal_threshold_verdict']}\n")
     ranges = summary.get("ranges") or {}
     if ranges:
-        w("ranges: the rangefinders as they read (these values go in the profile):\n")
+        w("ranges: the rangefinders as they read ("
+          + ("these values go in the profile" if ranges.get("applied") else
+             "not in the profile: the geometry fit is ill-conditioned, the base profile's geometry is kept") + "):\n")
         for line in ranges.get("findings") or []:
             w(f"       {line}\n")
 

@@ -93,6 +93,12 @@ class Calibration:
         m = float(np.median(lags)) if lags else 0.0
         return m if m > MIN_LATENCY_S else 0.0
 
+    @property
+    def ranges_applied(self) -> bool:
+        """Whether the rangefinder fit's figures go in the profile: it ran, and the geometry fit,
+        whose blind spots it shares (one straight drive does not fix a lever arm), is well conditioned."""
+        return self.ranges is not None and self.tof is not None and self.tof.well_conditioned
+
     def config_updates(self, base: EstimatorConfig) -> dict:
         """The keys calibration sets, as a nested dict over ``base``'s (sensor and geometry only)."""
         up: dict = {}
@@ -124,7 +130,7 @@ class Calibration:
             if t.well_conditioned and t.geometry.segments is None:
                 x0, x1, y0, y1 = (float(w.value) for w in t.walls_m)
                 up["arena"] = {"x_min_m": x0, "x_max_m": x1, "y_min_m": y0, "y_max_m": y1}
-        if self.ranges is not None:
+        if self.ranges_applied:
             ranges = self.ranges.config_updates()
             fitted = {s["stream"]: s for s in ranges["tof"]["sensors"]}
             sensors = up.get("tof", {}).get("sensors") or [spec.model_dump() for spec in base.tof.sensors]
@@ -151,7 +157,7 @@ class Calibration:
         base = base or self.base or default_config()
         data = base.model_dump()
         for section, values in self.config_updates(base).items():
-            if section == "arena" and (base.arena.walls or base.arena.outline) and self.ranges is None:
+            if section == "arena" and (base.arena.walls or base.arena.outline) and "outline" not in values:
                 continue
             data[section] = {**data[section], **values}
         data["tof"]["sensors"] = tuple(TofSensor.model_validate(s) for s in data["tof"]["sensors"])
@@ -184,7 +190,7 @@ class Calibration:
                        "tof_latency_in_profile_s": self.tof_latency_s(),
                        "gyro_lag_s": [e.to_dict() for e in self.gyro_lags],
                        "gyro_latency_suggested_s": self.gyro_latency_s()},
-            "ranges": None if self.ranges is None else self.ranges.to_dict(),
+            "ranges": None if self.ranges is None else {**self.ranges.to_dict(), "applied": self.ranges_applied},
             "profile": self.config_updates(self.base or default_config()),
         })
 
