@@ -15,7 +15,7 @@ from arenaloc.estimator.batch import run_estimator
 from arenaloc.estimator.globalloc import (RIDGE_STEP_M, AmbiguityReason, Hypothesis, arena_rotations, choose,
                                           global_start, ridge_direction, rotate_pose, same_pose, start_hypotheses,
                                           wall_assignment_seeds)
-from arenaloc.estimator.init import _start_window
+from arenaloc.estimator.init import start_window
 from arenaloc.estimator.start import Start, StartKind
 from arenaloc.simulation import matched_config
 from arenaloc.simulation.scenarios import simulate_config
@@ -73,7 +73,7 @@ def test_choose_reports_eliminated_hypotheses_after_the_finalists():
 
 
 def _window(config, log):
-    sensors, medians, means, counts = _start_window(log, config)
+    sensors, medians, means, counts = start_window(log, config)
     std = np.array([config.tof.sensors[i].noise_m for i in sensors]) / np.sqrt(counts)
     return sensors, medians, std
 

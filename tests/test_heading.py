@@ -39,7 +39,7 @@ SENSORS = [0, 1, 2]
 
 def _exact_ranges(config, walls, x, y, yaw):
     """The three ToF ranges the model predicts at a pose (residuals against zero ranges, negated)."""
-    return -init._range_residuals(config, walls, SENSORS, np.zeros(3), x, y, yaw)
+    return -init.range_residuals(config, walls, SENSORS, np.zeros(3), x, y, yaw)
 
 
 def _cramer_rao_yaw_std(config, walls, pose, std_m):

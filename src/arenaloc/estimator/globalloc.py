@@ -55,7 +55,7 @@ from ..config import EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from .common import wrap_angle
-from .init import _range_residuals, _residuals_and_position_jacobian, _start_window, fit_poses, pose_cost
+from .init import fit_poses, pose_cost, range_residuals, residuals_and_position_jacobian, start_window
 
 #: Probability that a start-window range is not of the start pose's nearest wall (a reflection,
 #: a person passing): the outlier part of the beam model.
@@ -214,7 +214,7 @@ def _window_log_likelihood(config: EstimatorConfig, walls: np.ndarray, sensors: 
                            std_m: np.ndarray, pose: tuple[float, float, float]) -> float:
     """Log-likelihood of the window's mean ranges at ``pose``: Gaussian with probability
     ``1 - OUTLIER_WEIGHT``, else uniform over the sensor's range (the gate's outlier model)."""
-    r = _range_residuals(config, walls, sensors, means, *pose)
+    r = range_residuals(config, walls, sensors, means, *pose)
     span = config.tof.max_range_m - config.tof.min_range_m
     inlier = (1.0 - OUTLIER_WEIGHT) * np.exp(-0.5 * (r / std_m) ** 2) / (math.sqrt(2 * math.pi) * std_m)
     return float(np.sum(np.log(inlier + OUTLIER_WEIGHT / span)))
@@ -233,7 +233,7 @@ def ridge_direction(config: EstimatorConfig, walls: np.ndarray, sensors: list[in
     the other axis, ``lambda`` is zero and the cost has a flat valley, a ridge, along that axis:
     a least-squares fit stops anywhere on it, so the ridge must be sampled, not fitted.
     """
-    _, H = _residuals_and_position_jacobian(config, walls, sensors, np.zeros(len(sensors)), *pose)
+    _, H = residuals_and_position_jacobian(config, walls, sensors, np.zeros(len(sensors)), *pose)
     Hw = H / std_m[:, None]
     eigenvalues, eigenvectors = np.linalg.eigh(Hw.T @ Hw)
     if eigenvalues[0] * RIDGE_STD_M**2 >= 1.0:
@@ -330,7 +330,7 @@ def _refine(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], rang
 
     x0, x1, y0, y1 = region_m
     start = [min(max(seed[0], x0), x1), min(max(seed[1], y0), y1), seed[2]]
-    fit = least_squares(lambda q: _range_residuals(config, walls, sensors, ranges, *q), start, loss="soft_l1",
+    fit = least_squares(lambda q: range_residuals(config, walls, sensors, ranges, *q), start, loss="soft_l1",
                         f_scale=0.03, bounds=([x0, y0, seed[2] - 0.35], [x1, y1, seed[2] + 0.35]))
     px, py, pyaw = fit.x
     return pose_cost(config, walls, sensors, ranges, px, py, pyaw), float(px), float(py), wrap_angle(float(pyaw))
@@ -348,7 +348,7 @@ def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: in
     """
     arena = Arena.from_config(config.arena)
     walls = arena.walls
-    sensors, medians, means, counts = _start_window(log, config)
+    sensors, medians, means, counts = start_window(log, config)
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init global needs readings from at least two ToF sensors "
                             f"in the first {config.init.offset_window_s:g} s")

@@ -62,7 +62,7 @@ def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, floa
 INLIER_SIGMAS = 3.0
 
 
-def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray]:
+def start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray]:
     """ToF readings of the first ``offset_window_s`` seconds, per sensor with at least two.
 
     Returns the sensors, the median corrected range of each, the mean of its readings within
@@ -100,18 +100,20 @@ def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
 
 def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray]:
     """Median corrected range of each ToF sensor over the first ``offset_window_s`` seconds."""
-    sensors, ranges, _, _ = _start_window(log, config)
+    sensors, ranges, _, _ = start_window(log, config)
     return sensors, ranges
 
 
-def _range_residuals(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
-                     x: float, y: float, yaw: float) -> np.ndarray:
-    return _residuals_and_position_jacobian(config, walls, sensors, ranges, x, y, yaw)[0]
+def range_residuals(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
+                    x: float, y: float, yaw: float) -> np.ndarray:
+    """Range residuals ``z - h`` of ``sensors``' ``ranges`` at pose ``(x, y, yaw)`` (see
+    :func:`residuals_and_position_jacobian`)."""
+    return residuals_and_position_jacobian(config, walls, sensors, ranges, x, y, yaw)[0]
 
 
-def _residuals_and_position_jacobian(config: EstimatorConfig, walls: np.ndarray, sensors: list[int],
-                                     ranges: np.ndarray, x: float, y: float,
-                                     yaw: float) -> tuple[np.ndarray, np.ndarray]:
+def residuals_and_position_jacobian(config: EstimatorConfig, walls: np.ndarray, sensors: list[int],
+                                    ranges: np.ndarray, x: float, y: float,
+                                    yaw: float) -> tuple[np.ndarray, np.ndarray]:
     """Range residuals ``z - h`` at a pose and ``dh/d(x, y)`` (S, 2); a beam that hits no wall
     scores a 10 m residual and does not pull on the position."""
     # The compiled ray cast: the start searches evaluate thousands of poses.
@@ -165,7 +167,7 @@ def frame_yaw_offset_candidates(log: SensorLog, config: EstimatorConfig, pose: t
     grid = np.arange(-limit, limit + 1e-12, step)
 
     def cost(d: float) -> float:
-        return _robust_cost(_range_residuals(config, walls, sensors, ranges, x, y, yaw + d))
+        return _robust_cost(range_residuals(config, walls, sensors, ranges, x, y, yaw + d))
 
     costs = np.array([cost(d) for d in grid])
     minima = [i for i in range(grid.size)
@@ -216,9 +218,9 @@ def fit_poses(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ra
                 if yaw_window_rad is not None:
                     lo, hi = max(lo, yaw_window_rad[0]), min(hi, yaw_window_rad[1])
                     yaw = min(max(yaw, lo + 1e-9), hi - 1e-9)
-                fit = least_squares(lambda p: _range_residuals(config, walls, sensors, ranges, *p), [x, y, yaw],
+                fit = least_squares(lambda p: range_residuals(config, walls, sensors, ranges, *p), [x, y, yaw],
                                     loss="soft_l1", f_scale=0.03, bounds=([x0, y0, lo], [x1, y1, hi]))
-                c = _robust_cost(_range_residuals(config, walls, sensors, ranges, *fit.x))
+                c = _robust_cost(range_residuals(config, walls, sensors, ranges, *fit.x))
                 px, py, pyaw = fit.x
                 found.append((c, float(px), float(py), math.atan2(math.sin(pyaw), math.cos(pyaw))))
     found.sort()
@@ -238,7 +240,7 @@ def fit_poses(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ra
 def pose_cost(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
               x_m: float, y_m: float, yaw_rad: float) -> float:
     """Robust (soft-L1) cost of a pose against one range per ToF sensor, as :func:`fit_poses` scores it."""
-    return _robust_cost(_range_residuals(config, walls, sensors, ranges, x_m, y_m, yaw_rad))
+    return _robust_cost(range_residuals(config, walls, sensors, ranges, x_m, y_m, yaw_rad))
 
 
 @dataclass(frozen=True)
@@ -272,13 +274,13 @@ def _fit_position(config: EstimatorConfig, walls: np.ndarray, sensors: list[int]
     wall, so one or two steps converge."""
     p = np.array(p0, dtype=float)
     for _ in range(max_steps):
-        r, J = _residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
+        r, J = residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
         rw, Jw = r / range_std_m, J / range_std_m[:, None]
         step, *_ = np.linalg.lstsq(Jw, rw, rcond=None)  # h = H p: the residual falls by H step
         if np.hypot(*step) < 1e-7:
             return p, float(np.sum(rw**2))
         p = p + step
-    r, _ = _residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
+    r, _ = residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
     return p, float(np.sum((r / range_std_m) ** 2))
 
 
@@ -330,7 +332,7 @@ def start_heading(log: SensorLog, config: EstimatorConfig, pose: tuple[float, fl
     ``+-init.blind_yaw_std_deg`` around ``pose``'s heading.
     """
     walls = Arena.from_config(config.arena).walls
-    sensors, _, ranges, counts = _start_window(log, config)
+    sensors, _, ranges, counts = start_window(log, config)
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
                             f"in the first {config.init.offset_window_s:g} s")
