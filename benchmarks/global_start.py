@@ -5,7 +5,7 @@
 
 Each run draws a start pose uniformly in the arena's free space (0.25 m from every wall, any
 heading), simulates a ``tour`` (55-90 s) from it with ``matched_config()``'s sensors (2 s still, then
-stop-and-go moves), finds the start with :func:`arenaloc.estimator.globalloc.global_start` and runs
+stop-and-go moves), finds the start with :func:`arenaloc.estimator.batch.global_start` and runs
 the filter from the chosen hypothesis. It prints:
 
 * how often the true start is among the reported hypotheses (within 5 cm and 5 degrees);
@@ -35,8 +35,8 @@ import time
 import numpy as np
 
 from arenaloc.arena import Arena
-from arenaloc.estimator.batch import run_estimator
-from arenaloc.estimator.globalloc import arena_rotations, global_start, rotate_pose, same_pose
+from arenaloc.estimator.batch import global_start, run_estimator
+from arenaloc.estimator.globalloc import arena_rotations, rotate_pose, same_pose
 from arenaloc.simulation import matched_config
 from arenaloc.simulation.scenarios import simulate_config
 

@@ -11,9 +11,9 @@ import pytest
 from .conftest import TASK_LOGS, needs_data
 
 from arenaloc.arena import Arena
-from arenaloc.estimator.batch import run_estimator
+from arenaloc.estimator.batch import global_start, run_estimator
 from arenaloc.estimator.globalloc import (RIDGE_STEP_M, AmbiguityReason, Hypothesis, arena_rotations, choose,
-                                          global_start, ridge_direction, rotate_pose, same_pose, start_hypotheses,
+                                          ridge_direction, rotate_pose, same_pose, start_hypotheses,
                                           wall_assignment_seeds)
 from arenaloc.estimator.init import start_window
 from arenaloc.estimator.start import Start, StartKind

@@ -328,9 +328,7 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         # localize's two steps, so that the smoother starts where the filter did without a second search.
         found = None
         if init.kind is StartKind.GLOBAL:
-            from .estimator.globalloc import global_start
-
-            found = global_start(log, config)
+            found = batch.global_start(log, config)
             if found.ambiguous:
                 warnings.append(f"{log.name}: --init global is ambiguous ({found.reason.value}): "
                                 f"{len(found.hypotheses)} start poses fit; the estimate starts from the best-scoring one")

@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..arena import Arena
 from ..config import EstimatorConfig
 from ..log import SensorLog
 from . import kernels
 from .common import initial_covariance
 from .filter import Estimator
+from .globalloc import (CLEAR_RATIO, GLOBAL_SCORE_S, PRESCORE_S, SAME_POSITION_M, GlobalStart, choose,
+                        start_hypotheses)
 from .reference import ReferenceEstimator
 from .start import Start, StartKind, as_start
 
@@ -478,8 +482,6 @@ def localize(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", 
     (:func:`arenaloc.estimator.init.blind_start_covariance`), so the reported heading is carried
     by the gyro and differs from the arena's by a constant, the start heading's error.
     """
-    from dataclasses import replace
-
     start = as_start(init, config)
     pose, blind, offset = best_start(log, config, start)
     est = run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
@@ -495,8 +497,6 @@ def start_candidates(log: SensorLog, config: EstimatorConfig,
     if start.kind is StartKind.BLIND:
         return [(pose, True, 0.0) for pose in blind_candidates(log, start.config_for_search(config))]
     if start.kind is StartKind.GLOBAL:
-        from .globalloc import start_hypotheses
-
         return [(h.pose, True, 0.0) for h in start_hypotheses(log, config)]
     pose = pose_from_truth(log) if start.kind is StartKind.TRUTH else start.pose_m_rad
     return [(pose, False, offset) for offset in frame_yaw_offset_candidates(log, config, pose)]
@@ -519,8 +519,6 @@ def best_start(log: SensorLog, config: EstimatorConfig, init: Start | str,
     """
     start = as_start(init, config)
     if start.kind is StartKind.GLOBAL:
-        from .globalloc import global_start
-
         return global_start(log, config).pose, True, 0.0
     starts = start_candidates(log, config, start)
     if len(starts) == 1:
@@ -548,6 +546,42 @@ def score_starts(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tup
                                       start_covariance(log, config, np.array(pose), blind), offset, "none")
         scores.append(tof_consistency_of(diagnostics_dict(diag)))
     return scores
+
+
+def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBAL_SCORE_S) -> GlobalStart:
+    """Find the start pose of ``log`` anywhere in the arena (see :mod:`arenaloc.estimator.globalloc`).
+
+    Every hypothesis is run over the first :data:`PRESCORE_S` seconds; those whose mean ToF NIS
+    is then more than ``1 / CLEAR_RATIO`` times the best's cannot be the runner-up of a close call
+    and are out. The rest (a ridge's neighbours, symmetry images) are moved to the mean of their
+    heading posterior (:func:`arenaloc.estimator.init.start_heading`), as the blind start's
+    candidates are, unless that moves the position by more than :data:`SAME_POSITION_M`, and run
+    over ``score_s``: the pose chosen is the blind start's, or an image of
+    it, whenever the blind region holds the start.
+    """
+    from .init import start_heading
+
+    hypotheses = start_hypotheses(log, config)
+    if len(hypotheses) == 1:
+        return GlobalStart((hypotheses[0],), False)
+    starts = [(h.pose, True, 0.0) for h in hypotheses]
+    scores = score_starts(log, config, starts, min(PRESCORE_S, score_s))
+    if score_s <= PRESCORE_S:
+        return choose(hypotheses, scores, Arena.from_config(config.arena))
+    best = min(scores)
+    finalists = [i for i, c in enumerate(scores) if c <= best / CLEAR_RATIO]
+    eliminated = [(hypotheses[i], scores[i]) for i in range(len(hypotheses)) if i not in set(finalists)]
+    refined = []
+    for i in finalists:
+        h = hypotheses[i]
+        heading = start_heading(log, config, h.pose)
+        # Near a beam grazing an obstacle's edge the position fitted along the heading grid can
+        # jump to another solution (the beam passing the edge); the fit then stays where it was.
+        if math.hypot(heading.x_m - h.x_m, heading.y_m - h.y_m) <= SAME_POSITION_M:
+            h = replace(h, x_m=heading.x_m, y_m=heading.y_m, yaw_rad=heading.yaw_rad)
+        refined.append(h)
+    final_scores = score_starts(log, config, [(h.pose, True, 0.0) for h in refined], score_s)
+    return choose(refined, final_scores, Arena.from_config(config.arena), eliminated)
 
 
 def _events_until(events: Events, t_s: float) -> Events:

@@ -22,8 +22,8 @@ the first ``init.offset_window_s`` seconds. The pose is found in three steps:
    (a reflection cannot rule out the true pose). Hypotheses whose log-likelihood is more than
    :data:`KEEP_LOG_LIKELIHOOD` below the best are dropped.
 3. **Motion decides.** When several hypotheses remain, the filter is run from each over the first
-   :data:`PRESCORE_S` seconds of the log (:func:`arenaloc.estimator.batch.score_starts`, the
-   scoring the blind start uses); those that fit clearly worse than the best are out, and the
+   :data:`PRESCORE_S` seconds of the log (:func:`arenaloc.estimator.batch.global_start`, with
+   :func:`~arenaloc.estimator.batch.score_starts`, the scoring the blind start uses); those that fit clearly worse than the best are out, and the
    finalists, moved to their heading posterior's mean as blind candidates are, are run over
    :data:`GLOBAL_SCORE_S`. The one whose ToF innovations fit best is kept if it fits *clearly*
    best: its mean normalised innovation squared below :data:`CLEAR_RATIO` times the runner-up's.
@@ -416,40 +416,3 @@ def choose(hypotheses: list[Hypothesis], scores: list[float], arena: Arena,
     if not chosen.tof_nis < CLEAR_RATIO * runner_up.tof_nis:
         return GlobalStart(tuple(ranked), True, AmbiguityReason.SCORES_CLOSE)
     return GlobalStart(tuple(ranked), False)
-
-
-def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBAL_SCORE_S) -> GlobalStart:
-    """Find the start pose of ``log`` anywhere in the arena (see the module docstring).
-
-    Every hypothesis is run over the first :data:`PRESCORE_S` seconds; those whose mean ToF NIS
-    is then more than ``1 / CLEAR_RATIO`` times the best's cannot be the runner-up of a close call
-    and are out. The rest (a ridge's neighbours, symmetry images) are moved to the mean of their
-    heading posterior (:func:`arenaloc.estimator.init.start_heading`), as the blind start's
-    candidates are, unless that moves the position by more than :data:`SAME_POSITION_M`, and run
-    over ``score_s``: the pose chosen is the blind start's, or an image of
-    it, whenever the blind region holds the start.
-    """
-    from .batch import score_starts
-    from .init import start_heading
-
-    hypotheses = start_hypotheses(log, config)
-    if len(hypotheses) == 1:
-        return GlobalStart((hypotheses[0],), False)
-    starts = [(h.pose, True, 0.0) for h in hypotheses]
-    scores = score_starts(log, config, starts, min(PRESCORE_S, score_s))
-    if score_s <= PRESCORE_S:
-        return choose(hypotheses, scores, Arena.from_config(config.arena))
-    best = min(scores)
-    finalists = [i for i, c in enumerate(scores) if c <= best / CLEAR_RATIO]
-    eliminated = [(hypotheses[i], scores[i]) for i in range(len(hypotheses)) if i not in set(finalists)]
-    refined = []
-    for i in finalists:
-        h = hypotheses[i]
-        heading = start_heading(log, config, h.pose)
-        # Near a beam grazing an obstacle's edge the position fitted along the heading grid can
-        # jump to another solution (the beam passing the edge); the fit then stays where it was.
-        if math.hypot(heading.x_m - h.x_m, heading.y_m - h.y_m) <= SAME_POSITION_M:
-            h = replace(h, x_m=heading.x_m, y_m=heading.y_m, yaw_rad=heading.yaw_rad)
-        refined.append(h)
-    final_scores = score_starts(log, config, [(h.pose, True, 0.0) for h in refined], score_s)
-    return choose(refined, final_scores, Arena.from_config(config.arena), eliminated)
