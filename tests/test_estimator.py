@@ -189,11 +189,11 @@ def test_diagnostics_buffer_grows_without_changing_the_run():
     rows_t = log.physical_time(log.t_s)
     x0 = np.array(pose_from_truth(log))
     runs = []
-    for rows in (40, batch._diagnostics_buffer(events.kind).shape[0]):
+    for rows in (40, batch.diagnostics_buffer(events.kind).shape[0]):
         est = Estimator(config, float(rows_t[0]), x0, initial_covariance(config))
         X = np.empty((rows_t.size, N_STATES))
         P, frame = np.empty((1, 1, 1)), np.empty(rows_t.size)
-        n, diag = batch._drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
+        n, diag = batch.drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
                                np.empty((rows, 7)), 0)
         runs.append((n, diag[:n], X))
     (n_small, d_small, X_small), (n_big, d_big, X_big) = runs

@@ -181,8 +181,8 @@ def kidnapped_run(log: SensorLog, config: EstimatorConfig, at: float = KIDNAP_AT
     arena's centre)."""
     from .arena import Arena
     from .estimator import kernels
-    from .estimator.batch import (_diagnostics_buffer, _drive, _output_buffers, best_start, diagnostics_dict,
-                                  events_from_log, start_covariance, wrap_yaw)
+    from .estimator.batch import (best_start, diagnostics_buffer, diagnostics_dict, drive, events_from_log,
+                                  output_buffers, start_covariance, wrap_yaw)
     from .estimator.filter import Estimator
 
     pose, blind, offset = best_start(log, config, init)
@@ -197,9 +197,9 @@ def kidnapped_run(log: SensorLog, config: EstimatorConfig, at: float = KIDNAP_AT
         if i0 == kidnap_row:
             kidnap_state(est.x, est.P, (0.5 * (x0 + x1), 0.5 * (y0 + y1)), shift_m, math.radians(turn_deg))
         j1 = int(np.searchsorted(events.t_s, rows_t[i1 - 1], side="right"))
-        X, P, frame = _output_buffers(i1 - i0, kernels.COVARIANCE_MODES["none"])
-        count, diag = _drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1],
-                             rows_t[i0:i1], X, P, frame, _diagnostics_buffer(events.kind[j:j1]),
+        X, P, frame = output_buffers(i1 - i0, kernels.COVARIANCE_MODES["none"])
+        count, diag = drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1],
+                             rows_t[i0:i1], X, P, frame, diagnostics_buffer(events.kind[j:j1]),
                              kernels.COVARIANCE_MODES["none"])
         X_parts.append(X)
         diag_parts.append(diag[:count])

@@ -258,7 +258,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
         for a blind start its first ToF readings), so that a 1 h log's 140 MB of streams are not
         held beside the estimate being filled (``arenaloc run``).
     """
-    _check_covariance(covariance)
+    check_covariance(covariance)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     if events is None:
         events = events_from_log(log, config, rows_t)
@@ -328,7 +328,8 @@ def wrap_yaw(X: np.ndarray) -> None:
     kernels.wrap_column(X, YAW)
 
 
-def _check_covariance(covariance: str) -> None:
+def check_covariance(covariance: str) -> None:
+    """Raise ``ValueError`` unless ``covariance`` is a mode :func:`run_estimator` keeps (full, diag or none)."""
     if covariance not in ("full", "diag", "none"):
         raise ValueError(f"covariance must be full, diag or none, got {covariance!r}")
 
@@ -337,36 +338,36 @@ def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x
                   frame_yaw_offset_rad: float, covariance: str):
     est = Estimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
     mode = kernels.COVARIANCE_MODES[covariance]
-    X, P, frame = _output_buffers(rows_t.size, mode)
-    count, diag = _drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
-                         _diagnostics_buffer(events.kind), mode)
+    X, P, frame = output_buffers(rows_t.size, mode)
+    count, diag = drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
+                         diagnostics_buffer(events.kind), mode)
     return X, kept_covariance(P, mode), frame, diag[:count], est.relocalizations
 
 
 def kept_covariance(P: np.ndarray, mode: int) -> np.ndarray | None:
-    """What an :class:`Estimate` keeps of the :func:`_output_buffers` covariance ``P`` for ``mode``."""
+    """What an :class:`Estimate` keeps of the :func:`output_buffers` covariance ``P`` for ``mode``."""
     return P if mode == 2 else (P[:, 0, :] if mode == 1 else None)
 
 
-def _output_buffers(n: int, mode: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def output_buffers(n: int, mode: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``X`` (n, 8), ``P`` for the covariance mode (n x 8 x 8, n x 1 x 8, or a dummy) and the frame offset (n,)."""
     P = np.empty((n, N_STATES, N_STATES)) if mode == 2 else (np.empty((n, 1, N_STATES)) if mode == 1
                                                              else np.empty((1, 1, 1)))
     return np.empty((n, N_STATES)), P, np.empty(n)
 
 
-def _diagnostics_buffer(kind: np.ndarray) -> np.ndarray:
+def diagnostics_buffer(kind: np.ndarray) -> np.ndarray:
     """Room for the diagnostic rows a run of these readings writes but for rare health events and
     repairs: one per reading, one more per accelerometer reading (two axes) and per gyro reading
-    (a still row); :func:`_drive` grows it when those need more. Rows never written cost no
+    (a still row); :func:`drive` grows it when those need more. Rows never written cost no
     memory (the pages are not touched), where growing would copy the table."""
     return np.empty((int(kind.size + np.count_nonzero(kind == ACCEL) + np.count_nonzero(kind == GYRO))
                      + 4 * kernels.DIAG_HEADROOM, 7))
 
 
-def _drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, values: np.ndarray,
-           rows_t: np.ndarray, X: np.ndarray, P: np.ndarray, frame: np.ndarray,
-           diag: np.ndarray, mode: int) -> tuple[int, np.ndarray]:
+def drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, values: np.ndarray,
+          rows_t: np.ndarray, X: np.ndarray, P: np.ndarray, frame: np.ndarray,
+          diag: np.ndarray, mode: int) -> tuple[int, np.ndarray]:
     """The compiled batch loop, stepping out to Python whenever the filter asks to re-initialise
     or its diagnostics buffer runs low (grown by half then). Returns the rows written and the
     buffer holding them."""
@@ -394,7 +395,7 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
     appended to it (what :func:`arenaloc.estimator.health.divergence_episodes` needs; 30 rows/s).
     With ``keep_relocalizations`` (a list), the filter's relocalizations are appended to it as they happen.
     """
-    _check_covariance(covariance)
+    check_covariance(covariance)
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     est = Estimator(config, float(rows_t[0]), x0, start_covariance(log, config, x0, blind),
@@ -404,9 +405,9 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
     for i0 in range(0, rows_t.size, chunk_rows):
         i1 = min(i0 + chunk_rows, rows_t.size)
         j1 = int(np.searchsorted(events.t_s, rows_t[i1 - 1], side="right"))
-        X, P, frame = _output_buffers(i1 - i0, mode)
-        count, diag = _drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1],
-                             rows_t[i0:i1], X, P, frame, _diagnostics_buffer(events.kind[j:j1]), mode)
+        X, P, frame = output_buffers(i1 - i0, mode)
+        count, diag = drive(est, events.t_s[j:j1], events.kind[j:j1], events.sensor[j:j1], events.values[j:j1],
+                             rows_t[i0:i1], X, P, frame, diagnostics_buffer(events.kind[j:j1]), mode)
         if keep_relocalizations is not None:
             keep_relocalizations.extend(est.relocalizations)
             est.relocalizations.clear()

@@ -105,9 +105,8 @@ from numba import njit
 
 from ..config import EstimatorConfig
 from ..log import SensorLog
-from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, _output_buffers, apply_event, best_start,
-                    diagnostics_dict, estimate_of, events_from_log, kept_covariance, run_estimator,
-                    start_covariance)
+from .batch import (Estimate, Events, apply_event, best_start, check_covariance, diagnostics_buffer, diagnostics_dict,
+                    estimate_of, events_from_log, kept_covariance, output_buffers, run_estimator, start_covariance)
 from .common import Diagnostic
 from .filter import Estimator
 from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, MAX_PREDICT_S, _copy_rows, _step, advance, predict, write_row
@@ -886,7 +885,7 @@ class _FilterRun:
 
     def __init__(self, events: Events, rows_t: np.ndarray, mode: int) -> None:
         self.mode = mode
-        self.X, self.P, self.frame = _output_buffers(rows_t.size, mode)
+        self.X, self.P, self.frame = output_buffers(rows_t.size, mode)
         applied = events.t_s <= rows_t[-1]
         self.end_event = int(applied.size if applied.all() else np.argmin(applied))
         self.n_diag = self.n_relocalizations = 0 if self.end_event == 0 else -1
@@ -922,7 +921,7 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
         tf, dt, linked = np.zeros(1), np.zeros(1), np.zeros(1, dtype=bool)
         t_row, dt_row = np.empty(0), np.empty(0)
     j0, j1 = int(nodes.first_event[start]), int(nodes.first_event[stop])
-    diag = (_diagnostics_buffer(events.kind[j0:j1]) if diag_out is not None
+    diag = (diagnostics_buffer(events.kind[j0:j1]) if diag_out is not None
             else np.empty((4096 + DIAG_HEADROOM, 7)))
     if filter_run is not None:
         outputs = (True, filter_run.X, filter_run.P, filter_run.frame, filter_run.mode, filter_run.end_event)
@@ -1017,7 +1016,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     SmootherTiming
         Its split into forward recording and the compiled backward pass.
     """
-    _check_covariance(covariance)
+    check_covariance(covariance)
     if chunk_nodes < 2:
         raise ValueError(f"chunk_nodes must be at least 2, got {chunk_nodes}")
     started = time.perf_counter()
@@ -1065,7 +1064,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         diagnostics = {}
 
     n_rows = rows_t.size
-    X, P_out, frame = _output_buffers(n_rows, mode)  # the filter's own output buffers
+    X, P_out, frame = output_buffers(n_rows, mode)  # the filter's own output buffers
     P_flat = P_out.reshape(n_rows, -1) if mode > 0 else np.empty((0, 1))  # a view: one compiled signature
     # The filter's model for the predictions rts_chunk computes again (the reference records its own).
     model = (est if isinstance(est, Estimator) else Estimator(config, float(rows_t[0]), x0, P0))._model
