@@ -61,8 +61,8 @@ def _modules_after(code: str) -> set[str]:
     return set(_last_line(code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))").split())
 
 
-#: Imported by no part of ``run`` on a MAT log (pandas only for CSV logs and MATLAB tables).
-NOT_FOR_A_MAT_RUN = ("pandas", "matplotlib", "optuna", "rosbags", "mcap")
+#: Imported by no part of ``run`` on a MAT log (pandas comes with mat-io, which imports it).
+NOT_FOR_A_MAT_RUN = ("matplotlib", "optuna", "rosbags", "mcap")
 
 
 def test_the_command_line_imports_nothing_heavy_until_a_command_runs():
@@ -78,18 +78,6 @@ def test_run_on_a_mat_log_imports_only_what_it_uses(tmp_path):
     assert (tmp_path / "task2_1_estimated.csv").is_file()
     assert "matio" in loaded and "numba" in loaded
     assert not {m for m in loaded if any(m == n or m.startswith(n + ".") for n in NOT_FOR_A_MAT_RUN)}
-
-
-def test_mat_io_reads_tables_through_real_pandas_after_the_deferred_import(tmp_path):
-    """The stand-ins arenaloc uses while importing mat-io leave no trace: pandas is the real
-    module, and a MATLAB table still round-trips through mat-io's pandas converters."""
-    code = (f"from arenaloc.io.simulink import _import_matio\nimport sys\nmatio = _import_matio()\n"
-            f"assert 'pandas' not in sys.modules\n"
-            f"import pandas as pd\nassert type(pd).__name__ == 'module' and hasattr(pd, 'DataFrame')\n"
-            f"df = pd.DataFrame({{'a': [1.0, 2.0], 'b': ['x', 'y']}})\n"
-            f"matio.save_to_mat({str(tmp_path / 't.mat')!r}, {{'T': df}})\n"
-            f"assert matio.load_from_mat({str(tmp_path / 't.mat')!r})['T'].equals(df)")
-    assert "pandas" in _modules_after(code)
 
 
 def test_the_command_line_turns_numpys_huge_page_requests_off_unless_the_user_set_them():

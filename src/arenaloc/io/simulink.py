@@ -15,9 +15,6 @@ by change detection (:func:`arenaloc.log.reading_mask`; ToF: a change of the dis
 
 from __future__ import annotations
 
-import importlib
-import sys
-import types
 from pathlib import Path
 from typing import Any
 
@@ -83,74 +80,8 @@ def declared_mat_bytes(path: Path) -> int | None:
         return None  # damaged: the reader says so
 
 
-#: mat-io's converters that need pandas (MATLAB tables, timetables, categoricals; see :func:`_import_matio`).
-_MATIO_TABLES = "matio.utils.converters.mattables"
-_MATIO_TABLE_FUNCTIONS = ("categorical_to_mat", "mat_to_categorical", "mat_to_table", "mat_to_timetable",
-                          "table_to_mat", "timetable_to_mat")
-
-
-class _DeferredModule(types.ModuleType):
-    """Stands in for a module while mat-io is imported: the real one is imported at the first use."""
-
-    def __getattr__(self, attr: str) -> Any:
-        if attr.startswith("__"):  # the import system's probes (__path__, ...) are not a use
-            raise AttributeError(attr)
-        return getattr(_real_module(self), attr)
-
-
-def _real_module(stand_in: types.ModuleType) -> types.ModuleType:
-    if sys.modules.get(stand_in.__name__) is stand_in:
-        del sys.modules[stand_in.__name__]
-    return importlib.import_module(stand_in.__name__)
-
-
-def _deferred_functions(name: str, functions: tuple[str, ...]) -> types.ModuleType:
-    """A stand-in for module ``name`` whose ``functions`` import it at their first call."""
-    module = types.ModuleType(name)
-    for f in functions:
-        def call(*args: Any, _f: str = f, **kwargs: Any) -> Any:
-            return getattr(_real_module(module), _f)(*args, **kwargs)
-        setattr(module, f, call)
-    return module
-
-
-def _import_matio() -> types.ModuleType:
-    """mat-io, without the pandas import (0.2 s, a sixth of a short run) that no log needs.
-
-    mat-io imports pandas at its own import only for MATLAB tables, timetables and categoricals
-    (its ``mattables`` converters, and a type check when writing), which a Simulink log holds
-    none of. While it is imported, pandas and those converters are stand-ins that import the
-    real module when first used (a table in a MAT file still reads, through real pandas); they
-    are then taken out of ``sys.modules``, so any later ``import pandas`` is the real one. If a
-    mat-io version imports other names, the stand-ins are dropped and mat-io imported as is.
-    """
-    if "matio" in sys.modules:
-        return sys.modules["matio"]
-    stand_ins = {}
-    if "pandas" not in sys.modules:
-        stand_ins["pandas"] = _DeferredModule("pandas")
-    if _MATIO_TABLES not in sys.modules:
-        stand_ins[_MATIO_TABLES] = _deferred_functions(_MATIO_TABLES, _MATIO_TABLE_FUNCTIONS)
-    sys.modules.update(stand_ins)
-    try:
-        import matio
-    except ImportError:
-        for name in [n for n in sys.modules if n == "matio" or n.startswith("matio.")]:
-            del sys.modules[name]
-        for name, module in stand_ins.items():
-            if sys.modules.get(name) is module:
-                del sys.modules[name]
-        stand_ins = {}
-        import matio
-    finally:
-        for name, module in stand_ins.items():
-            if sys.modules.get(name) is module:
-                del sys.modules[name]
-    return matio
-
-
 def _load_mat(path: Path) -> dict[str, Any]:
-    matio = _import_matio()  # heavy (h5py, scipy.sparse): imported only when a MAT file is read
+    import matio  # heavy (h5py, scipy.sparse, pandas): imported only when a MAT file is read
 
     declared = declared_mat_bytes(path)
     size = path.stat().st_size
