@@ -484,7 +484,7 @@ def localize(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", 
     by the gyro and differs from the arena's by a constant, the start heading's error.
     """
     start = as_start(init, config)
-    pose, blind, offset = best_start(log, config, start)
+    pose, blind, offset = _best_checked_start(log, config, start, START_SCORE_S)
     est = run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
     return replace(est, init=start.label)
 
@@ -492,9 +492,14 @@ def localize(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", 
 def start_candidates(log: SensorLog, config: EstimatorConfig,
                      init: Start | str) -> list[tuple[tuple[float, float, float], bool, float]]:
     """``(pose, blind, frame_yaw_offset_rad)`` of every start that fits the first readings (see :func:`localize`)."""
+    return _checked_start_candidates(log, config, as_start(init, config))
+
+
+def _checked_start_candidates(log: SensorLog, config: EstimatorConfig,
+                              start: Start) -> list[tuple[tuple[float, float, float], bool, float]]:
+    """:func:`start_candidates` of a start already checked against ``config`` (each check builds the arena)."""
     from .init import blind_candidates, frame_yaw_offset_candidates, pose_from_truth
 
-    start = as_start(init, config)
     if start.kind is StartKind.BLIND:
         return [(pose, True, 0.0) for pose in blind_candidates(log, start.config_for_search(config))]
     if start.kind is StartKind.GLOBAL:
@@ -518,10 +523,15 @@ def best_start(log: SensorLog, config: EstimatorConfig, init: Start | str,
     (:func:`tof_consistency`) wins: a wrong start shows within the first turns, and a 1 h log
     is not run once per candidate.
     """
-    start = as_start(init, config)
+    return _best_checked_start(log, config, as_start(init, config), score_s)
+
+
+def _best_checked_start(log: SensorLog, config: EstimatorConfig, start: Start,
+                        score_s: float) -> tuple[tuple[float, float, float], bool, float]:
+    """:func:`best_start` of a start already checked against ``config``."""
     if start.kind is StartKind.GLOBAL:
         return global_start(log, config).pose, True, 0.0
-    starts = start_candidates(log, config, start)
+    starts = _checked_start_candidates(log, config, start)
     if len(starts) == 1:
         return starts[0]
     return starts[int(np.argmin(score_starts(log, config, starts, score_s)))]

@@ -410,15 +410,14 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
     (:func:`arenaloc.estimator.batch.localize`). Each is then moved to the mean of its
     :func:`start_heading` posterior (fits mirrored about a square heading become one start).
     """
-    walls = Arena.from_config(config.arena).walls
+    arena = Arena.from_config(config.arena)
     sensors, ranges = _start_ranges(log, config)
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
                             f"in the first {config.init.offset_window_s:g} s")
-    fits = fit_poses(config, walls, sensors, ranges, tuple(config.init.blind_region_m),
+    fits = fit_poses(config, arena.walls, sensors, ranges, tuple(config.init.blind_region_m),
                      np.radians(np.arange(-180.0, 180.0, 10.0)), max_candidates)
     # The search region is a box: in a polygon arena part of it may be wall, obstacle or outside.
-    arena = Arena.from_config(config.arena)
     free = [(px, py, pyaw) for _, px, py, pyaw in fits if arena.contains(px, py, config.arena.margin_m)]
     if not free:
         raise ArenalocError(f"{log.source or log.name}: --init blind: every pose that fits the first ToF readings "
