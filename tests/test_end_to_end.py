@@ -43,14 +43,13 @@ def test_coarse_to_fine_time_shift_search_finds_the_exhaustive_searchs_shift(nam
 
 
 def _last_line(code: str, **env: str) -> str:
-    """The last line a fresh interpreter prints running ``code`` (this worktree's arenaloc; ``env`` set,
-    NUMPY_MADVISE_HUGEPAGE unset unless given)."""
+    """The last line a fresh interpreter prints running ``code`` (this worktree's arenaloc; ``env`` set)."""
     import os
     import subprocess
     import sys
     from pathlib import Path
 
-    base = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    base = dict(os.environ)
     base["PYTHONPATH"] = str(Path(__file__).resolve().parents[1] / "src")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env={**base, **env})
     return out.stdout.splitlines()[-1]
@@ -78,14 +77,6 @@ def test_run_on_a_mat_log_imports_only_what_it_uses(tmp_path):
     assert (tmp_path / "task2_1_estimated.csv").is_file()
     assert "matio" in loaded and "numba" in loaded
     assert not {m for m in loaded if any(m == n or m.startswith(n + ".") for n in NOT_FOR_A_MAT_RUN)}
-
-
-def test_the_command_line_turns_numpys_huge_page_requests_off_unless_the_user_set_them():
-    code = ("import sys\nfrom arenaloc.cli import main\nsys.argv = ['arenaloc', 'run', '--help']\n"
-            "try:\n    main()\nexcept SystemExit:\n    pass\n"
-            "import numpy\nprint('was', numpy._core.multiarray._set_madvise_hugepage(True))")
-    assert _last_line(code) == "was False"
-    assert _last_line(code, NUMPY_MADVISE_HUGEPAGE="1") == "was True"
 
 
 def _percent(rows: np.ndarray, fmt: str, delimiter: str) -> str:

@@ -708,11 +708,6 @@ def main() -> None:
     import signal
     import warnings
 
-    # numpy asks the kernel for transparent huge pages for every array over 4 MB; where THP
-    # defrag is "madvise" (the common default) each such allocation then waits for the kernel
-    # to compact memory: 3-4 s of system time on a 1 h log, for arrays that are streamed once.
-    # Set before numpy is imported (it reads this once); a user's own setting wins.
-    os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
     signal.signal(signal.SIGTERM, _terminated)
     if not os.environ.get("ARENALOC_DEBUG"):
         # numpy's "invalid value encountered in ..." lines say nothing a user can act on: every

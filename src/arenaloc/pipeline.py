@@ -41,7 +41,6 @@ import numpy as np
 from .config import EstimatorConfig
 from .errors import ArenalocError
 from .estimator.start import Start, StartKind, as_start
-from .heap import return_freed_memory
 
 if TYPE_CHECKING:
     from .bench import BenchResult, FaultResult, LogBench
@@ -347,7 +346,6 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         if not shows_log:
             read = batch.filter_streams(config) if blind else frozenset()
             log = replace(log, streams={name: s for name, s in log.streams.items() if name in read})
-        return_freed_memory()  # what reading and checking the log left
         if not options.smooth:
             est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
                                               covariance=options.covariance, events=events), init=init.label)
@@ -356,9 +354,6 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
 
     def measure(est: Estimate) -> None:
         measured.append(_write_and_measure(replace(est, init=init.label), log, options))
-        # What writing and measuring it left on the heap (formatting blocks, the evaluation's
-        # temporaries), before the smoother's arrays are made: 20 MB of a 1 h run --smooth's peak.
-        return_freed_memory()
 
     smoothed = smoothed_est = None
     if options.smooth:
@@ -369,7 +364,6 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         del events
         if not shows_log and log.streams:  # smoothed and measured: the streams' last reader is done
             log = replace(log, streams={})
-            return_freed_memory()
     else:
         if not shows_log and log.streams:
             log = replace(log, streams={})
@@ -406,7 +400,6 @@ def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covarianc
     with notice_after(2.0, f"{log.name}: filtering, writing the filter's estimate, then smoothing ...", notify):
         est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
                         keep_diagnostics=False, events=events, on_filtered=on_filtered)
-    return_freed_memory()  # the forward pass's chunk records
     est = replace(est, init=label)
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
 
@@ -429,7 +422,6 @@ def _write_and_measure(est: Estimate, log: SensorLog, options: RunOptions) -> _F
     from .evaluation.consistency import consistency_flags
     from .evaluation.metrics import accuracy, evaluate, sensor_stats
 
-    return_freed_memory()  # the events or the streams, before the outputs are formatted
     outputs = (write_estimates(est, options.out_dir, log, compress=options.compress)
                if options.out_dir is not None else ())
     ros_outputs = ()
@@ -438,7 +430,6 @@ def _write_and_measure(est: Estimate, log: SensorLog, options: RunOptions) -> _F
 
         ros_outputs += (write_estimate_bag(log, est, options.config, ros_path, storage=storage),)
     ev = None
-    return_freed_memory()  # what formatting the outputs left
     if log.ground_truth is not None and est.P is not None and est.P.ndim == 3:
         ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics, tof_names=est.tof_names)
     flags = consistency_flags(ev.sensors if ev is not None else sensor_stats(est.diagnostics, est.tof_names), ev)
