@@ -1,4 +1,4 @@
-"""The smoother's outputs: written in blocks (the same bytes as in one go), the filter's estimate from its forward pass."""
+"""The smoother's outputs: the MAT file savemat's, text written in blocks (the same bytes as in one go), the filter's estimate from its forward pass."""
 
 from __future__ import annotations
 
@@ -27,12 +27,11 @@ def sim_run(tmp_path_factory):
 
 
 @pytest.mark.parametrize("covariance", ["full", "diag", "none"])
-def test_mat_written_in_blocks_is_what_savemat_writes(sim_run, tmp_path, monkeypatch, covariance):
-    """``P_Est`` appended block by block: the very bytes ``scipy.io.savemat`` writes uncompressed, the same
-    arrays compressed."""
+def test_mat_file_is_what_savemat_writes_and_reads_back(sim_run, tmp_path, covariance):
+    """The estimate file holds what it was given: read and written again by ``scipy.io.savemat``, the very
+    bytes uncompressed, the same arrays compressed; ``P_Est`` the covariance as MATLAB indexes it."""
     log, cfg, start, _ = sim_run
     est = smooth(log, cfg, **start, covariance=covariance)[0]
-    monkeypatch.setattr(estimates, "_MAT_BLOCK_BYTES", 64 * 100)  # 100 rows a block, many blocks
     for compress in (False, True):
         ours = estimates.write_estimate_mat(est, tmp_path / f"ours{compress}.mat", compress=compress)
         data = scipy.io.loadmat(ours)

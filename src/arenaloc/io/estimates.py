@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import itertools
-import struct
-import zlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import BinaryIO, TextIO
+from typing import TextIO
 
 import numpy as np
 
@@ -64,66 +61,10 @@ def write_estimate_mat(est: Estimate, path: str | Path, compress: bool = False) 
         data["diagnostics"] = {k: np.asarray(v, dtype=float)[:, None] for k, v in est.diagnostics.items()}
     if est.P is not None and est.P.ndim == 2:
         data["P_diag"] = est.P
-    full = est.P is not None and est.P.ndim == 3
-
-    def write(tmp: Path) -> None:
-        scipy.io.savemat(tmp, data, do_compression=compress)
-        # The long arrays last, as savemat would place them, but written in blocks.
-        with open(tmp, "r+b") as fh:
-            fh.seek(0, 2)
-            _append_mat_double(fh, "X_Est", est.X, compress)
-            if full:
-                _append_mat_double(fh, "P_Est", np.transpose(est.P, (1, 2, 0)), compress)
-
-    return write_atomic(path, write)
-
-
-#: MAT-file v5 data types and the double array class (MathWorks, "MAT-File Format", tables 1-1 and 1-3).
-_MI_INT8, _MI_INT32, _MI_UINT32, _MI_DOUBLE, _MI_MATRIX, _MI_COMPRESSED, _MX_DOUBLE_CLASS = 1, 5, 6, 9, 14, 15, 6
-
-#: Bytes of an array formatted at once by :func:`_append_mat_double`.
-_MAT_BLOCK_BYTES = 16 * 2**20
-
-
-def _mat_element(mdtype: int, data: bytes) -> bytes:
-    """A MAT v5 data element: tag (type, byte count), the data, zeros to the next 8 bytes."""
-    return struct.pack("=II", mdtype, len(data)) + data + b"\0" * (-len(data) % 8)
-
-
-def _append_mat_double(fh: BinaryIO, name: str, arr: np.ndarray, compress: bool) -> None:
-    """Append the real double array ``arr`` to the open MAT v5 file ``fh`` as variable ``name``,
-    the bytes ``scipy.io.savemat`` writes for it (zlib-compressed with ``compress``).
-
-    savemat formats a whole array into one bytes object first: for a 1 h log's 8 x 8 x N
-    covariance that is 343 MB more memory while the file is written, for its N x 8 states 45 MB. Here the column-major data
-    goes out in blocks along the last axis (the slowest in column-major order), 16 MB at a time.
-    """
-    head = (struct.pack("=IIII", _MI_UINT32, 8, _MX_DOUBLE_CLASS, 0)
-            + _mat_element(_MI_INT32, np.asarray(arr.shape, dtype="=i4").tobytes())
-            + _mat_element(_MI_INT8, name.encode("latin1")))
-    n_bytes = arr.size * 8
-    if len(head) + 8 + n_bytes >= 2**32:
-        raise ValueError(f"{name} is too large for a MAT v5 file ({n_bytes} bytes)")
-    per_block = max(1, _MAT_BLOCK_BYTES // max(1, 8 * arr.size // max(1, arr.shape[-1])))
-    pieces = itertools.chain(
-        [struct.pack("=II", _MI_MATRIX, len(head) + 8 + n_bytes) + head + struct.pack("=II", _MI_DOUBLE, n_bytes)],
-        (np.asarray(arr[..., a:a + per_block], dtype=np.float64).tobytes(order="F")
-         for a in range(0, arr.shape[-1], per_block)))
-    if not compress:
-        for piece in pieces:
-            fh.write(piece)
-        return
-    tag_at = fh.tell()
-    fh.write(b"\0" * 8)  # the miCOMPRESSED tag, its byte count known at the end
-    z, n = zlib.compressobj(), 0
-    for piece in itertools.chain(pieces, [None]):
-        out = z.compress(piece) if piece is not None else z.flush()
-        fh.write(out)
-        n += len(out)
-    end = fh.tell()
-    fh.seek(tag_at)
-    fh.write(struct.pack("=II", _MI_COMPRESSED, n))
-    fh.seek(end)
+    data["X_Est"] = est.X
+    if est.P is not None and est.P.ndim == 3:
+        data["P_Est"] = np.transpose(est.P, (1, 2, 0))
+    return write_atomic(path, lambda tmp: scipy.io.savemat(tmp, data, do_compression=compress))
 
 
 def read_estimate_mat(path: str | Path) -> Estimate:
