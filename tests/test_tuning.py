@@ -16,7 +16,7 @@ import pytest
 from arenaloc.config import load_config
 from arenaloc.errors import InputError
 from arenaloc.tuning import objective as obj
-from arenaloc.executor import LocalExecutor, ProcessExecutor, make_executor
+from arenaloc.executor import LOCAL, make_executor
 from arenaloc.tuning.space import (
     DEFAULT_SEARCH_SPACE,
     Param,
@@ -157,20 +157,44 @@ def test_cli_bad_params_is_one_line(tmp_path, case):
 # --- executors ---------------------------------------------------------------------------------
 
 def test_executors_keep_order_and_raise_at_the_item():
-    with LocalExecutor() as ex:
+    from concurrent.futures import ProcessPoolExecutor
+
+    from arenaloc.errors import ArenalocError
+
+    with make_executor(1) as ex:
+        assert ex is LOCAL and ex.executor is None and ex.description == "local"
         assert list(ex.map(math.sqrt, [4.0, 9.0, 16.0])) == [2.0, 3.0, 4.0]
-    with ProcessExecutor(2) as ex:
+        out = ex.map(math.sqrt, [1.0, -1.0, 4.0])
+        assert next(out) == 1.0
+        with pytest.raises(ValueError):
+            next(out)
+    with make_executor(2) as ex:
+        assert isinstance(ex.executor, ProcessPoolExecutor) and ex.description == "2 local processes"
         assert list(ex.map(math.sqrt, [float(i * i) for i in range(8)])) == list(map(float, range(8)))
         out = ex.map(math.sqrt, [1.0, -1.0, 4.0])
         assert next(out) == 1.0
         with pytest.raises(ValueError):
             next(out)
-    assert isinstance(make_executor(1), LocalExecutor)
-    assert isinstance(make_executor(3), ProcessExecutor)
-    from arenaloc.errors import ArenalocError
+    for jobs, address, message in ((2, "tcp://127.0.0.1:1", "alternatives"), (0, None, "at least 1")):
+        with pytest.raises(ArenalocError, match=message), make_executor(jobs, address):
+            pass
 
-    with pytest.raises(ArenalocError, match="alternatives"):
-        make_executor(2, "tcp://127.0.0.1:1")
+
+def test_process_workers_are_terminated_when_the_caller_gives_up():
+    """An exception in the ``with`` block stops the workers mid-task: it does not wait for them."""
+    import multiprocessing
+    import time
+
+    before = set(multiprocessing.active_children())
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt), make_executor(2) as ex:
+        out = ex.map(time.sleep, [30.0, 30.0])
+        while len(set(multiprocessing.active_children()) - before) < 2 and time.monotonic() - t0 < 20:
+            time.sleep(0.05)
+        raise KeyboardInterrupt
+    assert time.monotonic() - t0 < 25
+    assert not set(multiprocessing.active_children()) - before
+    del out
 
 
 # --- on the real logs ---------------------------------------------------------------------------
@@ -204,7 +228,6 @@ def test_dask_cluster_gives_the_same_tune_and_run_as_local(tmp_path):
     from click.testing import CliRunner
 
     from arenaloc.cli import cli
-    from arenaloc.executor import DaskExecutor
     from arenaloc.tuning.study import tune
 
     paths = [str(log_path(n)) for n in SHORT]
@@ -214,8 +237,8 @@ def test_dask_cluster_gives_the_same_tune_and_run_as_local(tmp_path):
                                   dashboard_address=None) as cluster:
         address = cluster.scheduler_address
         assert address.startswith("tcp://127.0.0.1:")
-        with DaskExecutor(address) as ex:
-            assert ex.workers == 2
+        with make_executor(dask_address=address) as ex:
+            assert ex.description == f"dask {address} (2 workers)"
             remote = tune(paths, base, trials=6, storage="memory", study_name="dask", seed=3, executor=ex)
         runner = CliRunner()
         args = ["run", *paths, "--no-write", "--json", "--covariance", "none"]

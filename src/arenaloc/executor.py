@@ -1,11 +1,12 @@
 """Where per-log work runs: in this process, in local worker processes, or on a Dask cluster.
 
 One interface for every batch job of the package (``arenaloc run --jobs/--dask`` and the trials
-of ``arenaloc tune``): :func:`make_executor` returns an :class:`Executor` whose ``map(fn, items)``
-yields ``fn(item)`` for each item, in the items' order, whatever order the workers finish in.
-``fn`` must be a module-level function (workers import it by name) and items small (paths and
-configs, not arrays): workers read the logs themselves. An exception raised by ``fn`` on a worker
-is raised again in the caller, at its item's place in the order.
+of ``arenaloc tune``): :func:`make_executor` opens :class:`Workers`, a :class:`concurrent.futures.Executor`
+(a ``ProcessPoolExecutor``, or ``distributed``'s ``Client.get_executor()``; none for this process)
+and a line saying where work runs. Its ``map(fn, items)`` yields ``fn(item)`` for each item, in the
+items' order, whatever order the workers finish in. ``fn`` must be a module-level function (workers
+import it by name) and items small (paths and configs, not arrays): workers read the logs themselves.
+An exception raised by ``fn`` on a worker is raised again in the caller, at its item's place in the order.
 
 Dask workers must see the same files at the same paths (a shared filesystem), and have arenaloc
 installed in the same version.
@@ -13,43 +14,34 @@ installed in the same version.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
+from concurrent.futures import Executor
+from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 from .errors import ArenalocError
 
 
-class Executor:
-    """Runs ``fn`` over items; subclasses decide where. Use as a context manager or call close()."""
+@dataclass(frozen=True)
+class Workers:
+    """Where batch work runs: ``executor`` (None: this process, one item after the other, the default
+    and the reference for the others) and ``description``, one line saying where (``local``,
+    ``2 local processes``, ``dask tcp://... (2 workers)``)."""
 
-    #: How many items run at once.
-    workers: int = 1
-    #: One line saying where work runs (``local``, ``2 processes``, ``dask tcp://...``).
+    executor: Executor | None = None
     description: str = "local"
 
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
-        """``fn(item)`` for each item, in order (lazily: a local executor stops where the caller stops)."""
-        raise NotImplementedError
-
-    def close(self) -> None:
-        """Release the workers (a Dask cluster is left running; only the connection closes)."""
-
-    def __enter__(self) -> Executor:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Generator[Any, None, None]:
+        """``fn(item)`` for each item, in order (in this process lazily: it stops where the caller stops);
+        ``close()`` it to cancel what has not started."""
+        if self.executor is None:
+            return (fn(item) for item in items)
+        return self.executor.map(fn, items)
 
 
-class LocalExecutor(Executor):
-    """In this process, one item after the other (the default, and the reference for the others)."""
-
-    workers = 1
-    description = "local"
-
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
-        for item in items:
-            yield fn(item)
+#: Work in this process.
+LOCAL = Workers()
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -87,60 +79,6 @@ def _die_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, daemon=True, name="arenaloc-parent-watch").start()
 
 
-class ProcessExecutor(Executor):
-    """``jobs`` local worker processes (started with ``spawn`` on first use and kept).
-
-    Workers end with their parent (see :func:`_die_with_parent`), and are terminated, not
-    waited for, when the parent stops early (an error, Ctrl-C, SIGTERM).
-    """
-
-    def __init__(self, jobs: int) -> None:
-        if jobs < 1:
-            raise ArenalocError(f"--jobs must be at least 1, got {jobs}")
-        self.workers = jobs
-        self.description = f"{jobs} local processes"
-        self._pool = None
-
-    def _get_pool(self):  # noqa: ANN202 - ProcessPoolExecutor
-        if self._pool is None:
-            import multiprocessing
-            import os
-            from concurrent.futures import ProcessPoolExecutor
-
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_die_with_parent, initargs=(os.getpid(),))
-        return self._pool
-
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
-        pool = self._get_pool()
-        futures = [pool.submit(fn, item) for item in items]
-        try:
-            for f in futures:
-                yield f.result()
-        finally:
-            for f in futures:
-                f.cancel()
-
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
-
-    def terminate(self) -> None:
-        """Stop the workers now, mid-task (the caller is giving up: their results would be lost)."""
-        if self._pool is not None:
-            for process in list(getattr(self._pool, "_processes", {}).values()):
-                process.terminate()
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
-
-    def __exit__(self, exc_type: object, *exc: object) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.terminate()
-
-
 #: Protocols of a dask.distributed scheduler address that arenaloc accepts.
 DASK_PROTOCOLS = ("tcp", "tls", "ucx", "ws", "wss")
 
@@ -168,45 +106,72 @@ def check_dask_address(address: str) -> str:
     return text
 
 
-class DaskExecutor(Executor):
-    """Tasks submitted to a running ``dask.distributed`` scheduler at ``address``."""
+def _terminate_new_children(before: set) -> None:
+    """Terminate the child processes started since ``before`` was taken (a pool's workers), mid-task."""
+    import multiprocessing
 
-    def __init__(self, address: str, timeout_s: float = 10.0) -> None:
-        address = check_dask_address(address)
-        self._client = None
-        try:
-            from distributed import Client
-        except ImportError:
-            raise ArenalocError("--dask needs dask.distributed: pip install 'arenaloc[tune]'") from None
-        try:
-            self._client = Client(address, timeout=f"{timeout_s}s", set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise ArenalocError(f"cannot reach the dask scheduler at {address}: {exc}") from None
-        self.address = address
-        self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
-        self.description = f"dask {address} ({self.workers} workers)"
-
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
-        items = list(items)
-        futures = self._client.map(fn, items, pure=False)
-        try:
-            for f in futures:
-                yield f.result()
-        finally:
-            self._client.cancel([f for f in futures if not f.done()])
-
-    def close(self) -> None:
-        if self._client is not None:
-            self._client.close()
-            self._client = None
+    for process in multiprocessing.active_children():
+        if process not in before:
+            process.terminate()
 
 
-def make_executor(jobs: int = 1, dask_address: str | None = None) -> Executor:
-    """An executor for ``--jobs N`` (1: this process) or ``--dask ADDRESS`` (not both)."""
+@contextmanager
+def _processes(jobs: int) -> Iterator[Workers]:
+    """``jobs`` local worker processes (``spawn``ed as work arrives, kept to the end).
+
+    Workers end with their parent (see :func:`_die_with_parent`), and are terminated, not
+    waited for, when the parent stops early (an error, Ctrl-C, SIGTERM).
+    """
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    before = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_die_with_parent, initargs=(os.getpid(),))
+    try:
+        yield Workers(pool, f"{jobs} local processes")
+    except BaseException:
+        _terminate_new_children(before)  # their task ends as an exception (see _die_with_parent)
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+@contextmanager
+def _dask(address: str, timeout_s: float = 10.0) -> Iterator[Workers]:
+    """Tasks submitted to a running ``dask.distributed`` scheduler at ``address`` (left running after;
+    only the connection closes)."""
+    address = check_dask_address(address)
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ArenalocError("--dask needs dask.distributed: pip install 'arenaloc[tune]'") from None
+    try:
+        client = Client(address, timeout=f"{timeout_s}s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ArenalocError(f"cannot reach the dask scheduler at {address}: {exc}") from None
+    try:
+        workers = max(1, len(client.scheduler_info().get("workers", {})))
+        yield Workers(client.get_executor(pure=False), f"dask {address} ({workers} workers)")
+    finally:
+        client.close()
+
+
+@contextmanager
+def make_executor(jobs: int = 1, dask_address: str | None = None) -> Iterator[Workers]:
+    """The :class:`Workers` of ``--jobs N`` (1: this process) or ``--dask ADDRESS`` (not both), open
+    while the ``with`` block runs."""
     if dask_address:
         if jobs != 1:
             raise ArenalocError("--jobs and --dask are alternatives: give one of them")
-        return DaskExecutor(dask_address)
+        with _dask(dask_address) as workers:
+            yield workers
+        return
     if jobs < 1:
         raise ArenalocError(f"--jobs must be at least 1, got {jobs}")
-    return LocalExecutor() if jobs == 1 else ProcessExecutor(jobs)
+    if jobs == 1:
+        yield LOCAL
+        return
+    with _processes(jobs) as workers:
+        yield workers

@@ -49,7 +49,7 @@ if TYPE_CHECKING:
     from .estimator.globalloc import GlobalStart
     from .evaluation.consistency import ConsistencyFlag
     from .evaluation.metrics import Accuracy, Evaluation, SmoothedFigures
-    from .executor import Executor
+    from .executor import Workers
     from .inspection import LogSummary
     from .live.bench import LiveBenchResult
     from .log import SensorLog
@@ -530,17 +530,15 @@ def run_log_job(job: RunJob, notify: Notify = _silent) -> RunResult:
         return RunResult(path=job.path, log=Path(job.path).stem, error=f"{type(exc).__name__}: {exc}", internal=True)
 
 
-def run_logs(paths: Sequence[str | Path], options: RunOptions, executor: Executor | None = None,
+def run_logs(paths: Sequence[str | Path], options: RunOptions, executor: Workers | None = None,
              notify: Notify = _silent) -> Iterator[RunResult]:
     """:func:`run_log_job` of each path, in the paths' order, on ``executor`` (default: this process).
 
     With a remote executor, give absolute paths (workers must see the same files). ``notify``
     gets slow-step notices of runs in this process (workers' own are not forwarded).
     """
-    from .executor import LocalExecutor
-
     jobs = [RunJob(str(p), options) for p in paths]
-    if executor is None or isinstance(executor, LocalExecutor):
+    if executor is None or executor.executor is None:
         for job in jobs:
             yield run_log_job(job, notify)
         return
@@ -912,7 +910,7 @@ class TuneRun:
 
 def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, trials: int, storage: str | None,
               study_name: str, params_path: Path | None = None, resume: bool = False, report_dir: Path | None = None,
-              leave_one_out: bool = False, executor: Executor | None = None, seed: int = 0, tolerance: float = 0.0,
+              leave_one_out: bool = False, executor: Workers | None = None, seed: int = 0, tolerance: float = 0.0,
               robust_weight: float = 0.0, progress: bool = False, notify: Notify = _silent,
               on_result: Callable[[TuneResult], None] | None = None,
               on_folds: Callable[[list[Fold]], None] | None = None) -> TuneRun:
@@ -927,7 +925,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
         import optuna  # noqa: F401
     except ImportError:
         raise ArenalocError("tune needs Optuna, Dask and tqdm: pip install 'arenaloc[tune]'") from None
-    from .executor import LocalExecutor
+    from .executor import LOCAL
     from .io.atomic import output_file, write_text_atomic
     from .tuning.space import DEFAULT_SEARCH_SPACE, load_search_space
     from .tuning.study import default_storage, leave_one_out as run_loo, redact, tune as run_tune, tuned_toml
@@ -946,7 +944,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
     abs_paths = [os.path.abspath(p) for p in paths]
     output_file(out_path)  # before hours of trials, not after
     storage = storage or default_storage(out_path)
-    executor = executor if executor is not None else LocalExecutor()
+    executor = executor if executor is not None else LOCAL
     notify(f"tuning {len(space)} settings on {', '.join(names)}: {trials} trials, study {study_name!r} in "
            f"{redact(storage)}, {executor.description}")
     common = {"trials": trials, "storage": storage, "study_name": study_name, "space": space, "resume": resume,

@@ -11,9 +11,9 @@ Optuna, Dask and tqdm (``pip install 'arenaloc[tune]'``) are imported only where
 so importing this package costs nothing.
 """
 
-from ..executor import Executor, make_executor
+from ..executor import Workers, make_executor
 from .objective import DESCRIPTION as OBJECTIVE, LogScore, objective_value
 from .space import DEFAULT_SEARCH_SPACE, Param, SearchSpace, apply_params, load_search_space
 
-__all__ = ["DEFAULT_SEARCH_SPACE", "OBJECTIVE", "Executor", "LogScore", "Param", "SearchSpace", "apply_params",
-           "load_search_space", "make_executor", "objective_value"]
+__all__ = ["DEFAULT_SEARCH_SPACE", "OBJECTIVE", "LogScore", "Param", "SearchSpace", "apply_params",
+           "load_search_space", "make_executor", "objective_value", "Workers"]

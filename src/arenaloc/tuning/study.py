@@ -13,7 +13,7 @@ trial is never worse than the base on the logs tuned on, and is the base when no
 Sampling is Optuna's multivariate TPE with a fixed seed; each trial scores the logs in the given
 order, reporting the objective over the logs so far after each (pruned when it is worse than 75%
 of the complete trials at that step, after 10 complete trials). Logs run on an
-:class:`~.executor.Executor`; the decisions and numbers do not depend on where they run.
+:class:`~.executor.Workers`; the decisions and numbers do not depend on where they run.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from typing import Any
 from ..config import EstimatorConfig, config_to_toml
 from ..errors import ArenalocError
 from . import objective as obj
-from ..executor import Executor, LocalExecutor
+from ..executor import LOCAL, Workers
 from .objective import LogScore
 from .space import DEFAULT_SEARCH_SPACE, SearchSpace, apply_params
 from .work import LogJob, evaluate_log
@@ -253,10 +253,10 @@ def _config_digest(config: EstimatorConfig) -> str:
     return hashlib.sha1(config_to_toml(config).encode()).hexdigest()[:16]
 
 
-def evaluate(config: EstimatorConfig, paths: Sequence[str | Path], executor: Executor | None = None,
+def evaluate(config: EstimatorConfig, paths: Sequence[str | Path], executor: Workers | None = None,
              init: str = "gt", fault: str | None = None) -> list[LogScore]:
     """Score every log under one configuration (all logs, no pruning)."""
-    executor = executor or LocalExecutor()
+    executor = executor or LOCAL
     return list(executor.map(evaluate_log, [LogJob(str(p), config, init, fault) for p in paths]))
 
 
@@ -314,7 +314,7 @@ def open_study(name: str, storage: str, names: Sequence[str], space: SearchSpace
 
 
 def _run_trial(study, space: SearchSpace, base: EstimatorConfig, paths: Sequence[str],  # noqa: ANN001
-               executor: Executor, init: str, robust_weight: float = 0.0) -> None:
+               executor: Workers, init: str, robust_weight: float = 0.0) -> None:
     from optuna.trial import TrialState
 
     trial = study.ask()
@@ -384,7 +384,7 @@ def _finished(study) -> int:  # noqa: ANN001 - optuna.Study
 
 def tune(paths: Sequence[str | Path], base: EstimatorConfig, *, trials: int, storage: str, study_name: str,
          space: SearchSpace = DEFAULT_SEARCH_SPACE, resume: bool = False, seed: int | None = 0,
-         executor: Executor | None = None, init: str = "gt", progress: bool = False,
+         executor: Workers | None = None, init: str = "gt", progress: bool = False,
          names: Sequence[str] | None = None, tolerance: float = DEFAULT_TOLERANCE,
          robust_weight: float = 0.0) -> TuneResult:
     """Tune ``space`` over the logs at ``paths`` at once until the study has ``trials`` finished trials.
@@ -396,7 +396,7 @@ def tune(paths: Sequence[str | Path], base: EstimatorConfig, *, trials: int, sto
         raise ArenalocError(f"--trials must be at least 1, got {trials}")
     if not (0.0 <= tolerance < 1.0):
         raise ArenalocError(f"--tolerance must be in [0, 1), got {tolerance}")
-    executor = executor or LocalExecutor()
+    executor = executor or LOCAL
     paths = [str(p) for p in paths]
     names = list(names) if names is not None else [Path(p).stem for p in paths]
     if robust_weight < 0 or not math.isfinite(robust_weight):
@@ -407,7 +407,7 @@ def tune(paths: Sequence[str | Path], base: EstimatorConfig, *, trials: int, sto
 
 
 def _tune_locked(paths: list[str], base: EstimatorConfig, trials: int, storage: str, study_name: str,  # noqa: PLR0913
-                 space: SearchSpace, resume: bool, seed: int | None, executor: Executor, init: str, progress: bool,
+                 space: SearchSpace, resume: bool, seed: int | None, executor: Workers, init: str, progress: bool,
                  names: list[str], tolerance: float, robust_weight: float) -> TuneResult:
     """:func:`tune` once its study is held by this process."""
     study = open_study(study_name, storage, names, space, base, seed, resume, robust_weight)
@@ -563,13 +563,13 @@ def fold_study_name(study_name: str, held_out: str) -> str:
 
 def leave_one_out(paths: Sequence[str | Path], base: EstimatorConfig, *, trials: int, storage: str,
                   study_name: str, space: SearchSpace = DEFAULT_SEARCH_SPACE, resume: bool = False,
-                  seed: int | None = 0, executor: Executor | None = None, init: str = "gt",
+                  seed: int | None = 0, executor: Workers | None = None, init: str = "gt",
                   progress: bool = False, names: Sequence[str] | None = None,
                   tolerance: float = DEFAULT_TOLERANCE, robust_weight: float = 0.0) -> list[Fold]:
     """For each log: tune on the others (``trials`` each, study ``<study>.loo.<log>``), score it."""
     if len(paths) < 2:
         raise ArenalocError("leave-one-out needs at least two logs")
-    executor = executor or LocalExecutor()
+    executor = executor or LOCAL
     paths = [str(p) for p in paths]
     names = list(names) if names is not None else [Path(p).stem for p in paths]
     folds = []
