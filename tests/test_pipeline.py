@@ -274,3 +274,21 @@ def test_blind_start_outside_its_region_is_warned(tmp_path):
         lines = [w for w in result.warnings if "blind_region_m" in w]
         assert len(lines) == int(outside), (path, stream, result.warnings)
         assert all("probably started outside the region" in w for w in lines)
+
+
+@pytest.mark.parametrize("init,smooth", [("gt", False), ("blind", False), ("gt", True)])
+def test_a_run_builds_its_arena_once(straight, monkeypatch, init, smooth):
+    """The config's arena is built once per run and passed down: the start check, the start search,
+    the filter and the smoother share it (a blind start's search and covariance built it again each time)."""
+    built = []
+    from_config = Arena.from_config.__func__
+
+    def counted(cls, cfg):  # noqa: ANN001, ANN202
+        built.append(cfg)
+        return from_config(cls, cfg)
+
+    monkeypatch.setattr(Arena, "from_config", classmethod(counted))
+    start = Start.parse(init)  # unchecked: the run checks it against the config
+    result = run_log(straight, RunOptions(default_config(), start=start, out_dir=None, smooth=smooth))
+    assert result.ok, result.error
+    assert len(built) == 1

@@ -43,6 +43,7 @@ from .errors import ArenalocError
 from .estimator.start import Start, StartKind, as_start
 
 if TYPE_CHECKING:
+    from .arena import Arena
     from .bench import BenchResult, FaultResult, LogBench
     from .calibration.core import Calibration
     from .estimator.batch import Estimate, Events
@@ -308,13 +309,15 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
     for the form that never raises). Warnings (log checks, divergence, covariance repairs) are in
     the result's ``warnings``; ``notify`` gets only the slow-step notice.
     """
+    from .arena import Arena
     from .estimator import batch
     from .io import load_log
     from .validation import check_log
 
     start = time.perf_counter()
     config = options.config
-    init = as_start(options.start, config)
+    arena = Arena.from_config(config.arena)  # once: the start, the filter and the smoother share it
+    init = as_start(options.start, config, arena=arena)
     log = load_log(path, config)
     warnings = list(check_log(log, config.tof.valid_status))
     if options.stream:
@@ -322,18 +325,18 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
             raise ArenalocError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
         if options.smooth:
             raise ArenalocError(STREAM_SMOOTH_ERROR)
-        return _run_streaming(path, log, options, init, warnings, start, notify)
+        return _run_streaming(path, log, options, init, warnings, start, notify, arena)
     with _compile_notice(notify):
         # localize's two steps, so that the smoother starts where the filter did without a second search.
         found = None
         if init.kind is StartKind.GLOBAL:
-            found = batch.global_start(log, config)
+            found = batch.global_start(log, config, arena=arena)
             if found.ambiguous:
                 warnings.append(f"{log.name}: --init global is ambiguous ({found.reason.value}): "
                                 f"{len(found.hypotheses)} start poses fit; the estimate starts from the best-scoring one")
             first = (found.pose, True, 0.0)
         else:
-            first = batch.best_start(log, config, init)
+            first = batch.best_start(log, config, init, arena=arena)
         pose, blind, offset = first
         if (line := init.region_warning(config, pose)) is not None:
             warnings.append(f"{log.name}: {line}")
@@ -348,7 +351,8 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
             log = replace(log, streams={name: s for name, s in log.streams.items() if name in read})
         if not options.smooth:
             est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
-                                              covariance=options.covariance, events=events), init=init.label)
+                                              covariance=options.covariance, events=events, arena=arena),
+                          init=init.label)
             del events
     measured: list[_FilterMeasured] = []
 
@@ -360,7 +364,7 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         # One forward pass is the filter's run and the smoother's record: the filter's estimate is
         # written, measured and let go (in ``measure``) before the smoothed arrays are made.
         smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify, events,
-                                             measure)
+                                             measure, arena)
         del events
         if not shows_log and log.streams:  # smoothed and measured: the streams' last reader is done
             log = replace(log, streams={})
@@ -389,7 +393,7 @@ STREAM_SMOOTH_ERROR = ("--smooth needs the whole log (its backward pass starts f
 
 def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covariance: str, label: str,
                 notify: Notify, events: Events,
-                on_filtered: Callable[[Estimate], None]) -> tuple[SmoothedFigures, Estimate]:
+                on_filtered: Callable[[Estimate], None], arena: Arena) -> tuple[SmoothedFigures, Estimate]:
     """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset)
     over ``events``, its forward pass the filter's run, whose estimate goes to ``on_filtered`` first. The
     smoothed estimate keeps no diagnostics: they are the filter's, written with its estimate."""
@@ -399,7 +403,7 @@ def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covarianc
     pose, blind, offset = first
     with notice_after(2.0, f"{log.name}: filtering, writing the filter's estimate, then smoothing ...", notify):
         est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
-                        keep_diagnostics=False, events=events, on_filtered=on_filtered)
+                        keep_diagnostics=False, events=events, on_filtered=on_filtered, arena=arena)
     est = replace(est, init=label)
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
 
@@ -449,7 +453,7 @@ def _finish(result: RunResult, warnings: list[str], start: float) -> RunResult:
 
 
 def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: Start, warnings: list[str],
-                   start: float, notify: Notify) -> RunResult:
+                   start: float, notify: Notify, arena: Arena) -> RunResult:
     """``run --stream``: estimates written chunk by chunk; only x, y, yaw kept for the metrics."""
     from .estimator.batch import best_start, diagnostics_dict, stream_estimates
     from .estimator.health import covariance_repairs, divergence_episodes
@@ -461,7 +465,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
 
     config, covariance = options.config, options.covariance
     with _compile_notice(notify):
-        pose, blind, offset = best_start(log, config, init)
+        pose, blind, offset = best_start(log, config, init, arena=arena)
     if (line := init.region_warning(config, pose)) is not None:
         warnings.append(f"{log.name}: {line}")
     pose_rows = np.empty((log.n_samples, 8))
@@ -484,7 +488,8 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
         relocalizations: list = []
         with _compile_notice(notify):
             for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
-                                                   keep_diagnostics=kept, keep_relocalizations=relocalizations):
+                                                   keep_diagnostics=kept, keep_relocalizations=relocalizations,
+                                                   arena=arena):
                 final_offset = float(frame[-1])
                 pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
                 row += t.size

@@ -238,7 +238,7 @@ class Estimate:
 
 def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
                   frame_yaw_offset_rad: float = 0.0, covariance: str = "full",
-                  reference: bool = False, events: Events | None = None) -> Estimate:
+                  reference: bool = False, events: Events | None = None, *, arena: Arena | None = None) -> Estimate:
     """Run the filter over every reading of ``log`` starting from state ``x0`` at the first row.
 
     Readings are applied in time order, each once; the estimate at each row of the log's
@@ -257,12 +257,14 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
         then pass the log without its streams (only its timebase, clock and name are read, and
         for a blind start its first ToF readings), so that a 1 h log's 140 MB of streams are not
         held beside the estimate being filled (``arenaloc run``).
+    arena : Arena, optional
+        ``config.arena``'s walls when the caller has built them (a run builds them once).
     """
     check_covariance(covariance)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     if events is None:
         events = events_from_log(log, config, rows_t)
-    P0 = start_covariance(log, config, x0, blind)
+    P0 = start_covariance(log, config, x0, blind, arena=arena)
     start = time.perf_counter()
     if reference:
         X, P, frame, diag, relocalizations = _run_reference(events, rows_t, config, x0, P0, frame_yaw_offset_rad)
@@ -272,7 +274,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
             P = None
     else:
         X, P, frame, diag, relocalizations = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad,
-                                                           covariance)
+                                                           covariance, arena)
     runtime = time.perf_counter() - start
     del events  # a 1 h log's events are 50 MB: gone before the diagnostics are turned into columns
     return estimate_of(log, config, rows_t, X, P, frame, diagnostics_dict(diag, consume=True), runtime, x0,
@@ -291,17 +293,18 @@ def estimate_of(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray, X: 
                     relocalizations=tuple(relocalizations))
 
 
-def start_covariance(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool) -> np.ndarray:
+def start_covariance(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool, *,
+                     arena: Arena | None = None) -> np.ndarray:
     """The filter's start covariance: :func:`arenaloc.estimator.init.blind_start_covariance` with the
-    heading uncertainty of the log's start window at ``x0`` for a blind start, the config's
-    :func:`~arenaloc.estimator.common.initial_covariance` otherwise."""
+    heading uncertainty of the log's start window at ``x0`` (in ``arena``, built from ``config`` if not
+    given) for a blind start, the config's :func:`~arenaloc.estimator.common.initial_covariance` otherwise."""
     if not blind:
         return initial_covariance(config)
     from .init import blind_start_covariance, start_heading
 
     x0 = np.asarray(x0, dtype=float)
     pose = (float(x0[0]), float(x0[1]), float(x0[2])) if x0.size == 3 else (float(x0[0]), float(x0[3]), float(x0[YAW]))
-    return blind_start_covariance(config, start_heading(log, config, pose))
+    return blind_start_covariance(config, start_heading(log, config, pose, arena=arena))
 
 
 def diagnostics_dict(diag: np.ndarray, consume: bool = False) -> dict[str, np.ndarray]:
@@ -335,8 +338,8 @@ def check_covariance(covariance: str) -> None:
 
 
 def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x0: np.ndarray, P0: np.ndarray,
-                  frame_yaw_offset_rad: float, covariance: str):
-    est = Estimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
+                  frame_yaw_offset_rad: float, covariance: str, arena: Arena | None = None):
+    est = Estimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad, arena=arena)
     mode = kernels.COVARIANCE_MODES[covariance]
     X, P, frame = output_buffers(rows_t.size, mode)
     count, diag = drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
@@ -386,7 +389,8 @@ def drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, v
 
 def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
                      frame_yaw_offset_rad: float = 0.0, covariance: str = "diag", chunk_rows: int = 50_000,
-                     keep_diagnostics: list | None = None, keep_relocalizations: list | None = None):
+                     keep_diagnostics: list | None = None, keep_relocalizations: list | None = None, *,
+                     arena: Arena | None = None):
     """Run the compiled filter over ``log`` in chunks of rows, yielding ``(t_s, X, P, frame_yaw_rad)`` per chunk.
 
     The same numbers as :func:`run_estimator` with the same start, in bounded memory: for a long
@@ -394,12 +398,13 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
     With ``keep_diagnostics`` (a list), each chunk's ToF and health diagnostic rows (M, 7) are
     appended to it (what :func:`arenaloc.estimator.health.divergence_episodes` needs; 30 rows/s).
     With ``keep_relocalizations`` (a list), the filter's relocalizations are appended to it as they happen.
+    ``arena``: ``config.arena``'s, when the caller has built it.
     """
     check_covariance(covariance)
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
-    est = Estimator(config, float(rows_t[0]), x0, start_covariance(log, config, x0, blind),
-                    frame_yaw_offset_rad=frame_yaw_offset_rad)
+    est = Estimator(config, float(rows_t[0]), x0, start_covariance(log, config, x0, blind, arena=arena),
+                    frame_yaw_offset_rad=frame_yaw_offset_rad, arena=arena)
     mode = kernels.COVARIANCE_MODES[covariance]
     j = 0
     for i0 in range(0, rows_t.size, chunk_rows):
@@ -483,29 +488,33 @@ def localize(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", 
     (:func:`arenaloc.estimator.init.blind_start_covariance`), so the reported heading is carried
     by the gyro and differs from the arena's by a constant, the start heading's error.
     """
-    start = as_start(init, config)
-    pose, blind, offset = _best_checked_start(log, config, start, START_SCORE_S)
-    est = run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
+    arena = Arena.from_config(config.arena)
+    start = as_start(init, config, arena=arena)
+    pose, blind, offset = _best_checked_start(log, config, start, START_SCORE_S, arena)
+    est = run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
+                        arena=arena)
     return replace(est, init=start.label)
 
 
-def start_candidates(log: SensorLog, config: EstimatorConfig,
-                     init: Start | str) -> list[tuple[tuple[float, float, float], bool, float]]:
-    """``(pose, blind, frame_yaw_offset_rad)`` of every start that fits the first readings (see :func:`localize`)."""
-    return _checked_start_candidates(log, config, as_start(init, config))
+def start_candidates(log: SensorLog, config: EstimatorConfig, init: Start | str, *,
+                     arena: Arena | None = None) -> list[tuple[tuple[float, float, float], bool, float]]:
+    """``(pose, blind, frame_yaw_offset_rad)`` of every start that fits the first readings (see :func:`localize`;
+    ``arena``: ``config.arena``'s, when the caller has built it)."""
+    arena = arena if arena is not None else Arena.from_config(config.arena)
+    return _checked_start_candidates(log, config, as_start(init, config, arena=arena), arena)
 
 
-def _checked_start_candidates(log: SensorLog, config: EstimatorConfig,
-                              start: Start) -> list[tuple[tuple[float, float, float], bool, float]]:
-    """:func:`start_candidates` of a start already checked against ``config`` (each check builds the arena)."""
+def _checked_start_candidates(log: SensorLog, config: EstimatorConfig, start: Start,
+                              arena: Arena) -> list[tuple[tuple[float, float, float], bool, float]]:
+    """:func:`start_candidates` of a start already checked against ``config``."""
     from .init import blind_candidates, frame_yaw_offset_candidates, pose_from_truth
 
     if start.kind is StartKind.BLIND:
-        return [(pose, True, 0.0) for pose in blind_candidates(log, start.config_for_search(config))]
+        return [(pose, True, 0.0) for pose in blind_candidates(log, start.config_for_search(config), arena=arena)]
     if start.kind is StartKind.GLOBAL:
-        return [(h.pose, True, 0.0) for h in start_hypotheses(log, config)]
+        return [(h.pose, True, 0.0) for h in start_hypotheses(log, config, arena=arena)]
     pose = pose_from_truth(log) if start.kind is StartKind.TRUTH else start.pose_m_rad
-    return [(pose, False, offset) for offset in frame_yaw_offset_candidates(log, config, pose)]
+    return [(pose, False, offset) for offset in frame_yaw_offset_candidates(log, config, pose, arena=arena)]
 
 
 #: Start candidates are scored on this much of the log [s] (see :func:`best_start`). Every real
@@ -514,38 +523,41 @@ def _checked_start_candidates(log: SensorLog, config: EstimatorConfig,
 START_SCORE_S = 120.0
 
 
-def best_start(log: SensorLog, config: EstimatorConfig, init: Start | str,
-               score_s: float = START_SCORE_S) -> tuple[tuple[float, float, float], bool, float]:
+def best_start(log: SensorLog, config: EstimatorConfig, init: Start | str, score_s: float = START_SCORE_S, *,
+               arena: Arena | None = None) -> tuple[tuple[float, float, float], bool, float]:
     """The start :func:`localize` would choose, without keeping any estimate (for streaming runs).
 
     When several starts fit the first readings, each is run over the first ``score_s`` seconds
     of the log (all of it if shorter) and the one whose ToF innovations fit best
     (:func:`tof_consistency`) wins: a wrong start shows within the first turns, and a 1 h log
-    is not run once per candidate.
+    is not run once per candidate. ``arena``: ``config.arena``'s, when the caller has built it.
     """
-    return _best_checked_start(log, config, as_start(init, config), score_s)
+    arena = arena if arena is not None else Arena.from_config(config.arena)
+    return _best_checked_start(log, config, as_start(init, config, arena=arena), score_s, arena)
 
 
-def _best_checked_start(log: SensorLog, config: EstimatorConfig, start: Start,
-                        score_s: float) -> tuple[tuple[float, float, float], bool, float]:
+def _best_checked_start(log: SensorLog, config: EstimatorConfig, start: Start, score_s: float,
+                        arena: Arena) -> tuple[tuple[float, float, float], bool, float]:
     """:func:`best_start` of a start already checked against ``config``."""
     if start.kind is StartKind.GLOBAL:
-        return global_start(log, config).pose, True, 0.0
-    starts = _checked_start_candidates(log, config, start)
+        return global_start(log, config, arena=arena).pose, True, 0.0
+    starts = _checked_start_candidates(log, config, start, arena)
     if len(starts) == 1:
         return starts[0]
-    return starts[int(np.argmin(score_starts(log, config, starts, score_s)))]
+    return starts[int(np.argmin(score_starts(log, config, starts, score_s, arena=arena)))]
 
 
 def score_starts(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tuple[float, float, float], bool, float]],
-                 score_s: float = START_SCORE_S) -> list[float]:
+                 score_s: float = START_SCORE_S, *, arena: Arena | None = None) -> list[float]:
     """:func:`tof_consistency` of the filter run from each ``(pose, blind, frame_yaw_offset_rad)`` over the
     first ``score_s`` seconds of ``log`` (lower fits better; see :func:`best_start`).
 
     The runs do not relocalize: a score says how well that start explains the readings, and a
     wrong start rescued by a search would score the search instead (and cost it: a wrong blind
     candidate of task2_2 searched 22 times in its 120 s, 5 s of CPU, where the run alone takes 10 ms).
+    ``arena``: ``config.arena``'s, when the caller has built it.
     """
+    arena = arena if arena is not None else Arena.from_config(config.arena)
     config = config.model_copy(update={"health": config.health.model_copy(update={"relocalize": False})})
     events = events_from_log(log, config)
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
@@ -554,12 +566,14 @@ def score_starts(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tup
     scores = []
     for pose, blind, offset in starts:
         _, _, _, diag, _ = _run_compiled(events, rows_t, config, np.array(pose),
-                                      start_covariance(log, config, np.array(pose), blind), offset, "none")
+                                      start_covariance(log, config, np.array(pose), blind, arena=arena), offset, "none",
+                                      arena)
         scores.append(tof_consistency_of(diagnostics_dict(diag)))
     return scores
 
 
-def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBAL_SCORE_S) -> GlobalStart:
+def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBAL_SCORE_S, *,
+                 arena: Arena | None = None) -> GlobalStart:
     """Find the start pose of ``log`` anywhere in the arena (see :mod:`arenaloc.estimator.globalloc`).
 
     Every hypothesis is run over the first :data:`PRESCORE_S` seconds; those whose mean ToF NIS
@@ -568,31 +582,32 @@ def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBA
     heading posterior (:func:`arenaloc.estimator.init.start_heading`), as the blind start's
     candidates are, unless that moves the position by more than :data:`SAME_POSITION_M`, and run
     over ``score_s``: the pose chosen is the blind start's, or an image of
-    it, whenever the blind region holds the start.
+    it, whenever the blind region holds the start. ``arena``: ``config.arena``'s, when the caller has built it.
     """
     from .init import start_heading
 
-    hypotheses = start_hypotheses(log, config)
+    arena = arena if arena is not None else Arena.from_config(config.arena)
+    hypotheses = start_hypotheses(log, config, arena=arena)
     if len(hypotheses) == 1:
         return GlobalStart((hypotheses[0],), False)
     starts = [(h.pose, True, 0.0) for h in hypotheses]
-    scores = score_starts(log, config, starts, min(PRESCORE_S, score_s))
+    scores = score_starts(log, config, starts, min(PRESCORE_S, score_s), arena=arena)
     if score_s <= PRESCORE_S:
-        return choose(hypotheses, scores, Arena.from_config(config.arena))
+        return choose(hypotheses, scores, arena)
     best = min(scores)
     finalists = [i for i, c in enumerate(scores) if c <= best / CLEAR_RATIO]
     eliminated = [(hypotheses[i], scores[i]) for i in range(len(hypotheses)) if i not in set(finalists)]
     refined = []
     for i in finalists:
         h = hypotheses[i]
-        heading = start_heading(log, config, h.pose)
+        heading = start_heading(log, config, h.pose, arena=arena)
         # Near a beam grazing an obstacle's edge the position fitted along the heading grid can
         # jump to another solution (the beam passing the edge); the fit then stays where it was.
         if math.hypot(heading.x_m - h.x_m, heading.y_m - h.y_m) <= SAME_POSITION_M:
             h = replace(h, x_m=heading.x_m, y_m=heading.y_m, yaw_rad=heading.yaw_rad)
         refined.append(h)
-    final_scores = score_starts(log, config, [(h.pose, True, 0.0) for h in refined], score_s)
-    return choose(refined, final_scores, Arena.from_config(config.arena), eliminated)
+    final_scores = score_starts(log, config, [(h.pose, True, 0.0) for h in refined], score_s, arena=arena)
+    return choose(refined, final_scores, arena, eliminated)
 
 
 def _events_until(events: Events, t_s: float) -> Events:

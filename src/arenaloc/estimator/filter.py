@@ -153,12 +153,12 @@ class Estimator:
     """
 
     def __init__(self, config: EstimatorConfig, t0_s: float, x0: Sequence[float],
-                 P0: np.ndarray | None = None, frame_yaw_offset_rad: float = 0.0) -> None:
+                 P0: np.ndarray | None = None, frame_yaw_offset_rad: float = 0.0, *, arena: Arena | None = None) -> None:
         t0_s = _time(t0_s)
         if not math.isfinite(t0_s):
             raise ValueError(f"t0_s must be finite, got {t0_s}")
         self.config = config
-        arena = Arena.from_config(config.arena)
+        arena = arena if arena is not None else Arena.from_config(config.arena)
         walls = np.ascontiguousarray(arena.walls, dtype=float)
         self._walls = walls
         self._model = kernels.model_record(config, walls)

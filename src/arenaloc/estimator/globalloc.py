@@ -336,7 +336,8 @@ def _refine(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], rang
     return pose_cost(config, walls, sensors, ranges, px, py, pyaw), float(px), float(py), wrap_angle(float(pyaw))
 
 
-def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: int = 64) -> list[Hypothesis]:
+def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: int = 64, *,
+                     arena: Arena | None = None) -> list[Hypothesis]:
     """Every start pose in the arena's free space that explains the start window, best first (steps 1 and 2
     of the module docstring).
 
@@ -344,9 +345,10 @@ def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: in
     the other unknown) stands for the whole ridge: it is replaced by poses every
     :data:`RIDGE_STEP_M` along it (:func:`ridge_poses`), one family sharing a
     :attr:`Hypothesis.ridge` index, so that the true start is among them wherever on the ridge it
-    stands. ``max_hypotheses`` bounds the distinct fits; a ridge adds its samples beyond it.
+    stands. ``max_hypotheses`` bounds the distinct fits; a ridge adds its samples beyond it. ``arena``:
+    ``config.arena``'s, when the caller has built it.
     """
-    arena = Arena.from_config(config.arena)
+    arena = arena if arena is not None else Arena.from_config(config.arena)
     walls = arena.walls
     sensors, medians, means, counts = start_window(log, config)
     if len(sensors) < 2:

@@ -139,7 +139,7 @@ def _robust_cost(r: np.ndarray, scale_m: float = 0.03) -> float:
 
 
 def frame_yaw_offset_candidates(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float],
-                                max_candidates: int = 3) -> list[float]:
+                                max_candidates: int = 3, *, arena: Arena | None = None) -> list[float]:
     """Yaw offsets of the ToF sensors' frame relative to a given start pose's frame [rad], best first.
 
     A motion-capture rigid body is defined by whoever set it up, so its heading differs from the
@@ -157,7 +157,7 @@ def frame_yaw_offset_candidates(log: SensorLog, config: EstimatorConfig, pose: t
     """
     from scipy.optimize import minimize_scalar
 
-    walls = Arena.from_config(config.arena).walls
+    walls = (arena if arena is not None else Arena.from_config(config.arena)).walls
     sensors, ranges = _start_ranges(log, config)
     if len(sensors) < 2:
         return [0.0]
@@ -323,15 +323,16 @@ def heading_posterior(config: EstimatorConfig, walls: np.ndarray, sensors: list[
     return HeadingPosterior(wrap_angle(yaw + mean), std, float(positions[k, 0]), float(positions[k, 1]))
 
 
-def start_heading(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float]) -> HeadingPosterior:
+def start_heading(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float], *,
+                  arena: Arena | None = None) -> HeadingPosterior:
     """:func:`heading_posterior` of the start window's median ranges around a blind start pose.
 
     Every reading of the window counts: the robot is still, so the likelihood of a sensor's ``n``
     readings is that of their mean with standard deviation ``noise_m / sqrt(n)`` (readings far
     from the median left out, see :data:`INLIER_SIGMAS`). The window is
-    ``+-init.blind_yaw_std_deg`` around ``pose``'s heading.
+    ``+-init.blind_yaw_std_deg`` around ``pose``'s heading. ``arena``: ``config.arena``'s, when the caller has it.
     """
-    walls = Arena.from_config(config.arena).walls
+    walls = (arena if arena is not None else Arena.from_config(config.arena)).walls
     sensors, _, ranges, counts = start_window(log, config)
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
@@ -399,7 +400,8 @@ def reinitialised_covariance(config: EstimatorConfig, heading: HeadingPosterior,
     return P
 
 
-def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4) -> list[tuple[float, float, float]]:
+def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4, *,
+                     arena: Arena | None = None) -> list[tuple[float, float, float]]:
     """Start poses that explain the first ToF readings, best first, within ``blind_region_m`` and the
     arena's free space (:meth:`arenaloc.arena.Arena.contains`, margin included).
 
@@ -410,7 +412,7 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
     (:func:`arenaloc.estimator.batch.localize`). Each is then moved to the mean of its
     :func:`start_heading` posterior (fits mirrored about a square heading become one start).
     """
-    arena = Arena.from_config(config.arena)
+    arena = arena if arena is not None else Arena.from_config(config.arena)
     sensors, ranges = _start_ranges(log, config)
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
@@ -424,7 +426,7 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
                             "lies outside the arena's free space (check init.blind_region_m)")
     out: list[tuple[float, float, float]] = []
     for px, py, pyaw in free:
-        h = start_heading(log, config, (px, py, pyaw))
+        h = start_heading(log, config, (px, py, pyaw), arena=arena)
         if all(math.hypot(h.x_m - q[0], h.y_m - q[1]) > 0.03 or abs(math.remainder(h.yaw_rad - q[2], 2 * math.pi))
                > math.radians(2) for q in out):
             out.append((h.x_m, h.y_m, h.yaw_rad))

@@ -103,6 +103,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
+from ..arena import Arena
 from ..config import EstimatorConfig
 from ..log import SensorLog
 from .batch import (Estimate, Events, apply_event, best_start, check_covariance, diagnostics_buffer, diagnostics_dict,
@@ -971,7 +972,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
            frame_yaw_offset_rad: float = 0.0, covariance: str = "full", reference: bool = False,
            chunk_nodes: int = DEFAULT_CHUNK_NODES,
            keep_diagnostics: bool = True, events: Events | None = None,
-           on_filtered: Callable[[Estimate], None] | None = None) -> tuple[Estimate, SmootherTiming]:
+           on_filtered: Callable[[Estimate], None] | None = None, *,
+           arena: Arena | None = None) -> tuple[Estimate, SmootherTiming]:
     """The RTS-smoothed trajectory of ``log`` from the same start as :func:`~arenaloc.estimator.batch.run_estimator`.
 
     Parameters
@@ -1005,6 +1007,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         estimate's ``runtime_s`` is then that cost, after the handover. ``arenaloc run --smooth``
         writes and measures the filter's estimate there and lets it go before the smoothed arrays
         are made. (With ``reference``, the reference filter is run for it.)
+    arena : Arena, optional
+        ``config.arena``'s walls when the caller has built them (a run builds them once).
 
     Returns
     -------
@@ -1023,9 +1027,9 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     if events is None:
         events = events_from_log(log, config, rows_t)
-    P0 = start_covariance(log, config, x0, blind)
-    cls = ReferenceEstimator if reference else Estimator
-    est = cls(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
+    P0 = start_covariance(log, config, x0, blind, arena=arena)
+    est = (ReferenceEstimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad) if reference
+           else Estimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad, arena=arena))
     if reference:
         est.diagnostics = []
     nodes = nodes_of(events, rows_t)
@@ -1067,7 +1071,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     X, P_out, frame = output_buffers(n_rows, mode)  # the filter's own output buffers
     P_flat = P_out.reshape(n_rows, -1) if mode > 0 else np.empty((0, 1))  # a view: one compiled signature
     # The filter's model for the predictions rts_chunk computes again (the reference records its own).
-    model = (est if isinstance(est, Estimator) else Estimator(config, float(rows_t[0]), x0, P0))._model
+    model = (est if isinstance(est, Estimator) else Estimator(config, float(rows_t[0]), x0, P0, arena=arena))._model
     carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, dt, linked)
     for c in range(len(bounds) - 2, -1, -1):
         t_fwd = time.perf_counter()

@@ -14,9 +14,13 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from ..config import EstimatorConfig
 from ..errors import ArenalocError
+
+if TYPE_CHECKING:
+    from ..arena import Arena
 
 
 class StartKind(str, enum.Enum):
@@ -102,11 +106,12 @@ class Start:
         """``gt``, ``pose``, ``blind`` or ``global``: what a result says about how it started."""
         return self.kind.value
 
-    def check(self, config: EstimatorConfig) -> None:
-        """Raise :class:`ArenalocError` if this start contradicts ``config.arena`` (see the module docstring)."""
+    def check(self, config: EstimatorConfig, *, arena: Arena | None = None) -> None:
+        """Raise :class:`ArenalocError` if this start contradicts ``config.arena`` (see the module docstring;
+        ``arena``: that arena when the caller has built it)."""
         from ..arena import Arena
 
-        arena = Arena.from_config(config.arena)
+        arena = arena if arena is not None else Arena.from_config(config.arena)
         if self.kind is StartKind.POSE:
             x, y, _ = self.pose_m_rad
             m = config.arena.margin_m
@@ -153,12 +158,12 @@ class Start:
         return config.model_copy(update={"init": config.init.model_copy(update={"blind_region_m": self.region_m})})
 
 
-def as_start(init: Start | str, config: EstimatorConfig | None = None) -> Start:
+def as_start(init: Start | str, config: EstimatorConfig | None = None, *, arena: Arena | None = None) -> Start:
     """A :class:`Start` from a Start or the old string form (``gt``, ``blind``, ``X,Y,YAW``),
-    checked against ``config`` when given."""
+    checked against ``config`` (its arena ``arena`` when the caller has built it) when given."""
     if isinstance(init, Start):
         if config is not None:
-            init.check(config)
+            init.check(config, arena=arena)
         return init
     if isinstance(init, str):
         return Start.parse(init, config)
