@@ -23,7 +23,7 @@ import numpy as np
 
 from .config import EstimatorConfig
 from .estimator.batch import apply_event, events_from_log, run_estimator
-from .estimator.common import initial_covariance
+from .estimator.common import filter_times, initial_covariance
 from .estimator.filter import Estimator
 from .estimator.reference import ReferenceEstimator
 from .estimator.state import N_FILTER
@@ -66,7 +66,7 @@ def _filterpy_estimator_class() -> type:
 def _run_python_estimator(cls: type, log: SensorLog, config: EstimatorConfig, x0: np.ndarray) -> tuple[np.ndarray, float]:
     """Batch loop over a Python-level estimator class; returns (X rows, seconds)."""
     events = events_from_log(log, config)
-    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    rows_t = filter_times(log, config)
     start = time.perf_counter()
     est = cls(config, float(rows_t[0]), x0, initial_covariance(config))
     X = np.empty((rows_t.size, 8))
@@ -154,7 +154,7 @@ def bench_log(log: SensorLog, config: EstimatorConfig, repeats: int = 5, baselin
     compiled = rates["full"]
 
     events = events_from_log(log, config)
-    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    rows_t = filter_times(log, config)
     est = Estimator(config, float(rows_t[0]), x0)
     lat = np.empty(len(events))
     perf = time.perf_counter
@@ -301,7 +301,7 @@ def kidnap_result(log: SensorLog, config: EstimatorConfig, clean_position_rmse_m
     found = None
     if run.relocalizations and run.relocalizations[0].hypotheses:
         first = run.relocalizations[0]
-        clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+        clock = filter_times(log, config)
         i = min(int(np.searchsorted(clock, first.t_s)), log.n_samples - 1)
         truth = log.ground_truth.position_m[i, :2]
         found = any(math.hypot(h.x_m - truth[0], h.y_m - truth[1]) <= 0.05 for h in first.hypotheses)

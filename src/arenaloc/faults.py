@@ -183,11 +183,12 @@ def kidnapped_run(log: SensorLog, config: EstimatorConfig, at: float = KIDNAP_AT
     from .estimator import kernels
     from .estimator.batch import (best_start, diagnostics_buffer, diagnostics_dict, drive, events_from_log,
                                   output_buffers, start_covariance, wrap_yaw)
+    from .estimator.common import filter_times
     from .estimator.filter import Estimator
 
     pose, blind, offset = best_start(log, config, init)
     events = events_from_log(log, config)
-    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    rows_t = filter_times(log, config)
     est = Estimator(config, float(rows_t[0]), np.array(pose), start_covariance(log, config, np.array(pose), blind),
                     frame_yaw_offset_rad=offset)
     x0, x1, y0, y1 = Arena.from_config(config.arena).bounds

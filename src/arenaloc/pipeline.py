@@ -456,6 +456,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
                    start: float, notify: Notify, arena: Arena) -> RunResult:
     """``run --stream``: estimates written chunk by chunk; only x, y, yaw kept for the metrics."""
     from .estimator.batch import best_start, diagnostics_dict, stream_estimates
+    from .estimator.common import filter_times
     from .estimator.health import covariance_repairs, divergence_episodes
     from .estimator.state import X as IX, Y as IY, YAW as IYAW
     from .evaluation.consistency import consistency_flags
@@ -497,7 +498,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
                     save_rows(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), "%.9g", ",")
                     save_rows(tum_fh, tum_rows(t, X), "%.9f", " ")
     diag = diagnostics_dict(np.concatenate(kept) if kept else np.zeros((0, 7)))
-    clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    clock = filter_times(log, config)
     episodes = divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s), float(log.t_s[-1]))
     result = RunResult(
         path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s,

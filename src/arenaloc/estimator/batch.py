@@ -14,7 +14,7 @@ from ..arena import Arena
 from ..config import EstimatorConfig
 from ..log import SensorLog
 from . import kernels
-from .common import initial_covariance
+from .common import filter_times, initial_covariance
 from .filter import Estimator
 from .globalloc import (CLEAR_RATIO, GLOBAL_SCORE_S, PRESCORE_S, SAME_POSITION_M, GlobalStart, choose,
                         start_hypotheses)
@@ -261,7 +261,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
         ``config.arena``'s walls when the caller has built them (a run builds them once).
     """
     check_covariance(covariance)
-    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    rows_t = filter_times(log, config)
     if events is None:
         events = events_from_log(log, config, rows_t)
     P0 = start_covariance(log, config, x0, blind, arena=arena)
@@ -402,7 +402,7 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
     """
     check_covariance(covariance)
     events = events_from_log(log, config)
-    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    rows_t = filter_times(log, config)
     est = Estimator(config, float(rows_t[0]), x0, start_covariance(log, config, x0, blind, arena=arena),
                     frame_yaw_offset_rad=frame_yaw_offset_rad, arena=arena)
     mode = kernels.COVARIANCE_MODES[covariance]
@@ -560,7 +560,7 @@ def score_starts(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tup
     arena = arena if arena is not None else Arena.from_config(config.arena)
     config = config.model_copy(update={"health": config.health.model_copy(update={"relocalize": False})})
     events = events_from_log(log, config)
-    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    rows_t = filter_times(log, config)
     rows_t = rows_t[rows_t <= rows_t[0] + score_s]
     events = _events_until(events, float(rows_t[-1]))
     scores = []

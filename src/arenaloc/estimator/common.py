@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import EstimatorConfig
+from ..log import SensorLog
 from .rules import wrap_angle  # noqa: F401 - here for the callers that import it from this module
 
 
@@ -54,6 +55,14 @@ class Diagnostic:
         from .state import REASON_NAMES
 
         return REASON_NAMES[self.reason]
+
+
+def filter_times(log: SensorLog, config: EstimatorConfig, t_s: np.ndarray | None = None) -> np.ndarray:
+    """The filter's clock at ``log`` times ``t_s`` (the log's rows when None): their
+    :meth:`~arenaloc.log.SensorLog.physical_time` when ``config.timing.use_sample_clock``, else ``t_s``
+    itself. The one place this rule is written."""
+    t_s = log.t_s if t_s is None else t_s
+    return log.physical_time(t_s) if config.timing.use_sample_clock else t_s
 
 
 def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:

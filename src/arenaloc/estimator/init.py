@@ -21,7 +21,7 @@ from ..config import ArenaConfig, EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from . import kernels
-from .common import initial_covariance, wrap_angle
+from .common import filter_times, initial_covariance, wrap_angle
 from .state import FRAME_YAW, N_FILTER, YAW
 
 
@@ -72,15 +72,13 @@ def start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np
     # The window is on the filter's clock, so that the same readings start the same search
     # whatever clock a log carries its rows on (a MAT log's row clock, a bag's or a live
     # recording's physical stamps).
-    physical = config.timing.use_sample_clock
-    t0 = float(log.physical_time(log.t_s[:1])[0]) if physical else float(log.t_s[0])
+    t0 = float(filter_times(log, config, log.t_s[:1])[0])
     for i, spec in enumerate(config.tof.sensors):
         stream = log.stream(spec.stream)
         if stream is None:
             continue
         t, v = stream.readings()
-        if physical:
-            t = log.physical_time(t)
+        t = filter_times(log, config, t)
         # The checks the filter applies to every ToF reading (range, status, signal strength).
         lim = config.tof.limits(spec)
         with np.errstate(invalid="ignore"):

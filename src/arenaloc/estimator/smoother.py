@@ -108,7 +108,7 @@ from ..config import EstimatorConfig
 from ..log import SensorLog
 from .batch import (Estimate, Events, apply_event, best_start, check_covariance, diagnostics_buffer, diagnostics_dict,
                     estimate_of, events_from_log, kept_covariance, output_buffers, run_estimator, start_covariance)
-from .common import Diagnostic
+from .common import Diagnostic, filter_times
 from .filter import Estimator
 from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, MAX_PREDICT_S, _copy_rows, _step, advance, predict, write_row
 from .reference import ReferenceEstimator
@@ -1024,7 +1024,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     if chunk_nodes < 2:
         raise ValueError(f"chunk_nodes must be at least 2, got {chunk_nodes}")
     started = time.perf_counter()
-    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    rows_t = filter_times(log, config)
     if events is None:
         events = events_from_log(log, config, rows_t)
     P0 = start_covariance(log, config, x0, blind, arena=arena)

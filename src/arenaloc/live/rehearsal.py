@@ -15,6 +15,7 @@ import numpy as np
 
 from ..config import EstimatorConfig
 from ..estimator.batch import best_start, events_from_log
+from ..estimator.common import filter_times
 from ..estimator.state import ACCEL, GYRO, MAG
 from ..log import SensorLog
 from .protocol import POSE, TRUTH, Message
@@ -45,7 +46,7 @@ def rehearsal_from_log(log: SensorLog, config: EstimatorConfig, init: str = "gt"
         # The blind start's wide covariance is not on the wire; the pose alone starts a live filter.
         offset = 0.0
     events = events_from_log(log, config)
-    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    rows_t = filter_times(log, config)
     names = [s.stream for s in config.tof.sensors]
     timed: list[tuple[float, int, Message]] = []
     for j in range(len(events)):
