@@ -160,7 +160,7 @@ _COMPILED_FORMAT_NUMBERS = 200_000
 
 def save_rows(fh: TextIO, rows: np.ndarray, fmt: str, delimiter: str, header: str | None = None) -> None:
     """Write ``rows`` as text to ``fh`` exactly as ``np.savetxt(fh, rows, fmt, delimiter, header=header,
-    comments="")`` would, a few times faster.
+    comments="")`` would, without formatting each number in Python (:mod:`arenaloc.io.textrows`).
 
     A long table is formatted compiled (:func:`arenaloc.io.textrows.format_rows`, the same bytes);
     otherwise a block of rows at a time by one ``%``, a column that is all ``+0.0`` (TUM's z, qx,
@@ -254,7 +254,7 @@ def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
     """Write :func:`groundtruth_tum_rows` as a TUM file (``<log>_groundtruth.tum``); None when the log has no ground truth."""
     if log.ground_truth is None:
         return None
-    # A block of rows at a time, not a 1 h log's 45 MB table (and its temporaries) at once.
+    # A block of rows at a time, not a long log's whole table (and its temporaries) at once.
     rows = _groundtruth_tum_row_index(log)
     return _write_rows_atomic(path, rows.size, lambda a, b: _groundtruth_tum_block(log, rows[a:b]), "%.9f", " ")
 

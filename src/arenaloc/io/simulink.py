@@ -49,8 +49,8 @@ def declared_mat_bytes(path: Path) -> int | None:
     """Bytes the variables of a MAT v5/v7 file decompress to, as their headers declare (None: not v5).
 
     Each compressed variable starts with its own (type, size) header: inflating those first 8
-    bytes tells its size without inflating the rest. A 1.7 MB file holding a compressed 1.6 GB
-    field took 3.4 GB of RAM to load; this reads a few KB.
+    bytes tells its size without inflating the rest, so a small file declaring a huge field is
+    refused before it is loaded (loading it would take gigabytes of RAM); this reads a few KB.
     """
     import struct
     import zlib
