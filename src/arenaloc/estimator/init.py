@@ -228,7 +228,7 @@ def fit_poses(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ra
     for c, px, py, pyaw in found:
         if c > best + 1.0:  # soft-L1 units: about one extra 3 cm residual
             break
-        if all(math.hypot(px - q[1], py - q[2]) > 0.03 or abs(math.remainder(pyaw - q[3], 2 * math.pi)) > math.radians(2)
+        if all(math.hypot(px - q[1], py - q[2]) > 0.03 or abs(wrap_angle(pyaw - q[3])) > math.radians(2)
                for q in distinct):
             distinct.append((c, px, py, pyaw))
         if len(distinct) == max_candidates:
@@ -426,7 +426,7 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
     out: list[tuple[float, float, float]] = []
     for px, py, pyaw in free:
         h = start_heading(log, config, (px, py, pyaw), arena=arena)
-        if all(math.hypot(h.x_m - q[0], h.y_m - q[1]) > 0.03 or abs(math.remainder(h.yaw_rad - q[2], 2 * math.pi))
+        if all(math.hypot(h.x_m - q[0], h.y_m - q[1]) > 0.03 or abs(wrap_angle(h.yaw_rad - q[2]))
                > math.radians(2) for q in out):
             out.append((h.x_m, h.y_m, h.yaw_rad))
     return out

@@ -110,6 +110,7 @@ from .common import Diagnostic, filter_times
 from .filter import Estimator
 from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, MAX_PREDICT_S, _copy_rows, _step, advance, predict, write_row
 from .reference import ReferenceEstimator
+from .rules import wrap_angle
 from .start import Start, as_start
 from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
                     YAW_RATE)
@@ -130,11 +131,6 @@ CHAIN_BREAKS = (REINITIALISED, COVARIANCE_REPAIRED)
 # solved for all ten right-hand sides at once; divisions by the factor's pivots are products with
 # their reciprocals and of symmetric products only the lower triangle is written (and mirrored).
 _FAST = {"contract"}  # fused multiply-adds: rounding-level differences only (tests hold it to 1e-9)
-
-@njit(cache=True)
-def _wrap(a):
-    return math.pi - ((math.pi - a) % (2.0 * math.pi))
-
 
 @njit(cache=True)
 def _transition_terms(dt, tau_v, tau_a):
@@ -275,7 +271,7 @@ def _difference(xs_next, xp_next, d):
     for i in range(N_FILTER):
         e = xs_next[i] - xp_next[i]
         if i == YAW or i == FRAME_YAW:
-            e = _wrap(e)
+            e = wrap_angle(e)
         d[i] = e
 
 

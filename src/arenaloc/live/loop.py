@@ -106,7 +106,7 @@ class Pose:
     t_s : float
         Filter time of the estimate [s] (the reading's time, or the prediction time at a fixed rate).
     state : tuple of 8 floats
-        ``[x, vx, ax, y, vy, ay, yaw, yaw_rate]`` (yaw wrapped to (-pi, pi]).
+        ``[x, vx, ax, y, vy, ay, yaw, yaw_rate]`` (yaw wrapped to [-pi, pi), as a batch run reports it).
     covariance : ndarray (8, 8)
         Its covariance.
     diverging : bool
@@ -234,7 +234,8 @@ class ListSink:
 
 
 def _wrapped_state(x: np.ndarray) -> list[float]:
-    """The 8 reported states as floats, yaw wrapped to (-pi, pi]."""
+    """The 8 reported states as floats, yaw wrapped to [-pi, pi) as a batch run reports it
+    (:func:`arenaloc.estimator.batch.wrap_yaw`: the same bits, so live and batch rows agree)."""
     state = x[:N_STATES].tolist()
     state[YAW] = (state[YAW] + math.pi) % (2 * math.pi) - math.pi
     return state
