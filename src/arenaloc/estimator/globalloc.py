@@ -22,8 +22,8 @@ the first ``init.offset_window_s`` seconds. The pose is found in three steps:
    (a reflection cannot rule out the true pose). Hypotheses whose log-likelihood is more than
    :data:`KEEP_LOG_LIKELIHOOD` below the best are dropped.
 3. **Motion decides.** When several hypotheses remain, the filter is run from each over the first
-   :data:`PRESCORE_S` seconds of the log (:func:`arenaloc.estimator.batch.score_starts`, the
-   scoring the blind start uses); those that fit clearly worse than the best are out, and the
+   :data:`PRESCORE_S` seconds of the log (:func:`arenaloc.estimator.batch.global_start`, with
+   :func:`~arenaloc.estimator.batch.score_starts`, the scoring the blind start uses); those that fit clearly worse than the best are out, and the
    finalists, moved to their heading posterior's mean as blind candidates are, are run over
    :data:`GLOBAL_SCORE_S`. The one whose ToF innovations fit best is kept if it fits *clearly*
    best: its mean normalised innovation squared below :data:`CLEAR_RATIO` times the runner-up's.
@@ -55,7 +55,7 @@ from ..config import EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from .common import wrap_angle
-from .init import _range_residuals, _residuals_and_position_jacobian, _start_window, fit_poses, pose_cost
+from .init import fit_poses, pose_cost, range_residuals, residuals_and_position_jacobian, start_window
 
 #: Probability that a start-window range is not of the start pose's nearest wall (a reflection,
 #: a person passing): the outlier part of the beam model.
@@ -214,7 +214,7 @@ def _window_log_likelihood(config: EstimatorConfig, walls: np.ndarray, sensors: 
                            std_m: np.ndarray, pose: tuple[float, float, float]) -> float:
     """Log-likelihood of the window's mean ranges at ``pose``: Gaussian with probability
     ``1 - OUTLIER_WEIGHT``, else uniform over the sensor's range (the gate's outlier model)."""
-    r = _range_residuals(config, walls, sensors, means, *pose)
+    r = range_residuals(config, walls, sensors, means, *pose)
     span = config.tof.max_range_m - config.tof.min_range_m
     inlier = (1.0 - OUTLIER_WEIGHT) * np.exp(-0.5 * (r / std_m) ** 2) / (math.sqrt(2 * math.pi) * std_m)
     return float(np.sum(np.log(inlier + OUTLIER_WEIGHT / span)))
@@ -233,7 +233,7 @@ def ridge_direction(config: EstimatorConfig, walls: np.ndarray, sensors: list[in
     the other axis, ``lambda`` is zero and the cost has a flat valley, a ridge, along that axis:
     a least-squares fit stops anywhere on it, so the ridge must be sampled, not fitted.
     """
-    _, H = _residuals_and_position_jacobian(config, walls, sensors, np.zeros(len(sensors)), *pose)
+    _, H = residuals_and_position_jacobian(config, walls, sensors, np.zeros(len(sensors)), *pose)
     Hw = H / std_m[:, None]
     eigenvalues, eigenvectors = np.linalg.eigh(Hw.T @ Hw)
     if eigenvalues[0] * RIDGE_STD_M**2 >= 1.0:
@@ -330,13 +330,14 @@ def _refine(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], rang
 
     x0, x1, y0, y1 = region_m
     start = [min(max(seed[0], x0), x1), min(max(seed[1], y0), y1), seed[2]]
-    fit = least_squares(lambda q: _range_residuals(config, walls, sensors, ranges, *q), start, loss="soft_l1",
+    fit = least_squares(lambda q: range_residuals(config, walls, sensors, ranges, *q), start, loss="soft_l1",
                         f_scale=0.03, bounds=([x0, y0, seed[2] - 0.35], [x1, y1, seed[2] + 0.35]))
     px, py, pyaw = fit.x
     return pose_cost(config, walls, sensors, ranges, px, py, pyaw), float(px), float(py), wrap_angle(float(pyaw))
 
 
-def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: int = 64) -> list[Hypothesis]:
+def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: int = 64, *,
+                     arena: Arena | None = None) -> list[Hypothesis]:
     """Every start pose in the arena's free space that explains the start window, best first (steps 1 and 2
     of the module docstring).
 
@@ -344,11 +345,12 @@ def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: in
     the other unknown) stands for the whole ridge: it is replaced by poses every
     :data:`RIDGE_STEP_M` along it (:func:`ridge_poses`), one family sharing a
     :attr:`Hypothesis.ridge` index, so that the true start is among them wherever on the ridge it
-    stands. ``max_hypotheses`` bounds the distinct fits; a ridge adds its samples beyond it.
+    stands. ``max_hypotheses`` bounds the distinct fits; a ridge adds its samples beyond it. ``arena``:
+    ``config.arena``'s, when the caller has built it.
     """
-    arena = Arena.from_config(config.arena)
+    arena = arena if arena is not None else Arena.from_config(config.arena)
     walls = arena.walls
-    sensors, medians, means, counts = _start_window(log, config)
+    sensors, medians, means, counts = start_window(log, config)
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init global needs readings from at least two ToF sensors "
                             f"in the first {config.init.offset_window_s:g} s")
@@ -416,40 +418,3 @@ def choose(hypotheses: list[Hypothesis], scores: list[float], arena: Arena,
     if not chosen.tof_nis < CLEAR_RATIO * runner_up.tof_nis:
         return GlobalStart(tuple(ranked), True, AmbiguityReason.SCORES_CLOSE)
     return GlobalStart(tuple(ranked), False)
-
-
-def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBAL_SCORE_S) -> GlobalStart:
-    """Find the start pose of ``log`` anywhere in the arena (see the module docstring).
-
-    Every hypothesis is run over the first :data:`PRESCORE_S` seconds; those whose mean ToF NIS
-    is then more than ``1 / CLEAR_RATIO`` times the best's cannot be the runner-up of a close call
-    and are out. The rest (a ridge's neighbours, symmetry images) are moved to the mean of their
-    heading posterior (:func:`arenaloc.estimator.init.start_heading`), as the blind start's
-    candidates are, unless that moves the position by more than :data:`SAME_POSITION_M`, and run
-    over ``score_s``: the pose chosen is the blind start's, or an image of
-    it, whenever the blind region holds the start.
-    """
-    from .batch import score_starts
-    from .init import start_heading
-
-    hypotheses = start_hypotheses(log, config)
-    if len(hypotheses) == 1:
-        return GlobalStart((hypotheses[0],), False)
-    starts = [(h.pose, True, 0.0) for h in hypotheses]
-    scores = score_starts(log, config, starts, min(PRESCORE_S, score_s))
-    if score_s <= PRESCORE_S:
-        return choose(hypotheses, scores, Arena.from_config(config.arena))
-    best = min(scores)
-    finalists = [i for i, c in enumerate(scores) if c <= best / CLEAR_RATIO]
-    eliminated = [(hypotheses[i], scores[i]) for i in range(len(hypotheses)) if i not in set(finalists)]
-    refined = []
-    for i in finalists:
-        h = hypotheses[i]
-        heading = start_heading(log, config, h.pose)
-        # Near a beam grazing an obstacle's edge the position fitted along the heading grid can
-        # jump to another solution (the beam passing the edge); the fit then stays where it was.
-        if math.hypot(heading.x_m - h.x_m, heading.y_m - h.y_m) <= SAME_POSITION_M:
-            h = replace(h, x_m=heading.x_m, y_m=heading.y_m, yaw_rad=heading.yaw_rad)
-        refined.append(h)
-    final_scores = score_starts(log, config, [(h.pose, True, 0.0) for h in refined], score_s)
-    return choose(refined, final_scores, Arena.from_config(config.arena), eliminated)

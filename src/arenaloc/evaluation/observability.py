@@ -66,15 +66,17 @@ class Unconstrained:
                 "max_error_m": self.max_error_m if math.isfinite(self.max_error_m) else None}
 
 
-def position_information(est: Estimate, config: EstimatorConfig) -> tuple[np.ndarray, np.ndarray]:
+def position_information(est: Estimate, config: EstimatorConfig, *,
+                         arena: Arena | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Times (filter clock) and ``(h_x^2, h_x h_y, h_y^2) / sigma^2`` (N, 3) of every accepted ToF update,
-    from the estimated pose at each reading (see the module docstring)."""
+    from the estimated pose at each reading (see the module docstring; ``arena``: ``config.arena``'s,
+    when the caller has built it)."""
     d = est.diagnostics
     if not d or "kind" not in d:
         return np.zeros(0), np.zeros((0, 3))
     acc = (d["kind"] == TOF) & (d["reason"] == 0)
     t, sensor = d["t_s"][acc], d["sensor"][acc].astype(int)
-    walls = Arena.from_config(config.arena).walls
+    walls = (arena if arena is not None else Arena.from_config(config.arena)).walls
     seen = sensor_walls(walls, config.arena, config.tof.sensors)
     x = np.interp(t, est.clock_s, est.X[:, X])
     y = np.interp(t, est.clock_s, est.X[:, Y])
@@ -105,13 +107,14 @@ def _weakest(info: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def unconstrained_stretches(est: Estimate, config: EstimatorConfig, truth: GroundTruth | None = None,
                             window_s: float = WINDOW_S, min_std_m: float = MIN_STD_M,
-                            min_duration_s: float = MIN_DURATION_S) -> list[Unconstrained]:
+                            min_duration_s: float = MIN_DURATION_S, *,
+                            arena: Arena | None = None) -> list[Unconstrained]:
     """The stretches of ``est`` where the ranges of the last ``window_s`` left a direction of
     the position known to worse than ``min_std_m`` for at least ``min_duration_s`` (times on
-    the log's row time)."""
+    the log's row time; ``arena``: ``config.arena``'s, when the caller has built it)."""
     if est.clock_s.size < 2:
         return []
-    t, rows = position_information(est, config)
+    t, rows = position_information(est, config, arena=arena)
     cum = np.vstack([np.zeros((1, 3)), np.cumsum(rows, axis=0)])
     grid = np.arange(est.clock_s[0] + window_s, est.clock_s[-1], STEP_S)
     if grid.size == 0:
