@@ -275,9 +275,10 @@ class GatingConfig(_Model):
         9, ge=1, description="consecutive gated-out ToF readings (all sensors, none accepted in between) after which "
                              "the filter assumes it is lost and inflates its position uncertainty")
     reacquire_sensor_after: int = Field(
-        4, ge=0, description="consecutive gated-out readings of one ToF sensor, the others' accepted, after which the "
+        0, ge=0, description="consecutive gated-out readings of one ToF sensor, the others' accepted, after which the "
                              "position variance along what that sensor measures is widened to cover its latest "
-                             "disagreement (a direction the accepted beams did not see; 0: off)")
+                             "disagreement (a direction the accepted beams did not see); 0: off, the default, since "
+                             "it also lets a kidnapped filter settle on a wrong pose instead of relocalizing")
     reacquire_position_std_m: Std = Field(0.5, description="position std added when re-acquiring [m]")
     reacquire_velocity_std_mps: Std = Field(0.5, description="velocity std added when re-acquiring [m/s]")
 
