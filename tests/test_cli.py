@@ -246,3 +246,34 @@ def test_run_smooth_on_a_real_log_writes_reads_back_and_reports(tmp_path):
     index = (rep / "index.html").read_text()
     assert "task1_1 (smoothed)" in index and f"{s['position_rmse_m']:.4f}" in index
     assert "<td class='l'>smoothed</td>" in (rep / "task1_1.html").read_text()
+
+
+def _main_in_child(argv: list[str], prelude: str = "", cwd=None) -> subprocess.CompletedProcess:  # noqa: ANN001
+    """``arenaloc ARGV`` through ``main()`` in a child Python that runs ``prelude`` first and, after
+    ``main`` exits, says on stdout's last line whether numba was ever imported."""
+    code = (f"import sys\n{prelude}\nfrom arenaloc.cli import main\nsys.argv = ['arenaloc'] + {argv!r}\n"
+            "try:\n    main()\nfinally:\n    print('numba imported:', 'numba' in sys.modules)\n")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=cwd)
+
+
+def test_run_on_missing_logs_answers_without_importing_the_filter(tmp_path):
+    proc = _main_in_child(["run", "missing.mat", "other.csv", "--json"], cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == ["arenaloc: error: missing.mat: no such file",
+                                        "arenaloc: error: other.csv: no such file"]
+    lines = proc.stdout.splitlines()
+    assert [e["error"] for e in json.loads(lines[0])] == ["missing.mat: no such file", "other.csv: no such file"]
+    assert lines[-1] == "numba imported: False"
+
+
+@pytest.mark.parametrize("option", ["--mcap", "--rosbag"])
+def test_ros_outputs_without_the_ros_extra_are_refused_before_any_work(tmp_path, option):
+    log = simulated_log(tmp_path / "sim.csv")
+    out = tmp_path / "out"
+    # `import rosbags` raises ImportError, as without the extra installed.
+    proc = _main_in_child(["run", str(log), option, str(tmp_path / "ros.mcap"), "-o", str(out)],
+                          prelude="sys.modules['rosbags'] = None", cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == f"arenaloc: error: {option} needs the 'rosbags' package: pip install 'arenaloc[ros]'"
+    assert proc.stdout.splitlines() == ["numba imported: False"]  # no table, no work
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["sim.csv"]

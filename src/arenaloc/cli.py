@@ -208,6 +208,13 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     two LOGs with the same name (a/task.mat, b/task.mat; x.csv, x.mat) are refused before
     either runs. With --report, the metrics (and --json) are printed even if the report fails.
     """
+    # What can be refused without the filter is refused before it is imported (numba alone takes
+    # seconds to import): no log to run at all, or an optional extra that is not installed.
+    _refuse_if_no_log_exists(logs, as_json)
+    if mcap_path is not None or rosbag_dir is not None:
+        from .io.rosbag import require_rosbags
+
+        require_rosbags("--mcap" if mcap_path is not None else "--rosbag")
     from .estimator.start import Start
     from .executor import make_executor
     from .jsonutil import dumps
@@ -252,6 +259,26 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     code = max(exit_code(results), 2 if report_failed else 0)
     if code:
         sys.exit(code)
+
+
+def _refuse_if_no_log_exists(logs: tuple[Path, ...], as_json: bool) -> None:
+    """Exit 2 at once, with one error line per LOG (and ``--json``'s entries), when no LOG exists:
+    the answer to a typo must not wait for the filter to be imported. With one LOG that exists,
+    the others' errors come in order from the run, as any unreadable log's do."""
+    import json
+
+    from .errors import InputError
+
+    if any(p.exists() or p.is_symlink() for p in logs):
+        return
+    entries = []
+    for p in logs:
+        error = str(InputError(p, "no such file"))
+        _echo_err(f"arenaloc: error: {error}")
+        entries.append({"log": p.stem, "path": str(p), "error": error, "internal": False})
+    if as_json:
+        click.echo(json.dumps(entries))
+    sys.exit(2)
 
 
 def _print_run_result(result, human, first: bool) -> None:  # noqa: ANN001 - RunResult, text stream

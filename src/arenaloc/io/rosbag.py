@@ -57,10 +57,12 @@ GROUND_TRUTH_TYPES = (POSE, ODOM)
 WORLD_FRAME, BODY_FRAME = "world", "base_link"
 
 
-def _require_rosbags(what: str) -> None:
+def require_rosbags(what: str) -> None:
+    """An :class:`~arenaloc.errors.ArenalocError` naming ``what`` and the extra to install, unless
+    the ``rosbags`` package imports: called before any work by whatever needs it."""
     try:
         import rosbags  # noqa: F401
-    except ImportError:  # pragma: no cover - the [ros] extra is in dev
+    except ImportError:
         from ..errors import ArenalocError
 
         raise ArenalocError(f"{what} needs the 'rosbags' package: pip install 'arenaloc[ros]'") from None
@@ -132,7 +134,7 @@ def read_bag(path: str | Path, config: EstimatorConfig | None = None) -> SensorL
     """
     from ..config import default_config
 
-    _require_rosbags("reading a bag")
+    require_rosbags("reading a bag")
     path = Path(path)
     if not path.exists():
         raise InputError(path, "no such file")
@@ -308,7 +310,7 @@ def bag_topics(path: str | Path, config: EstimatorConfig) -> list[TopicInfo]:
     """Every topic of a bag: type, message count, mean rate over the bag, and what arenaloc reads from it."""
     from rosbags.highlevel import AnyReader
 
-    _require_rosbags("inspecting a bag")
+    require_rosbags("inspecting a bag")
     path = Path(path)
     if not path.exists():
         raise InputError(path, "no such file")
@@ -437,7 +439,7 @@ def write_bag(log: SensorLog, path: str | Path, config: EstimatorConfig | None =
     """
     from ..config import default_config
 
-    _require_rosbags("writing a bag")
+    require_rosbags("writing a bag")
     config = config if config is not None else default_config()
     ts = typestore()
     return write_messages(path, sorted(_messages(log, config, ts), key=lambda m: m[2]), ts, storage)
