@@ -208,6 +208,19 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     two LOGs with the same name (a/task.mat, b/task.mat; x.csv, x.mat) are refused before
     either runs. With --report, the metrics (and --json) are printed even if the report fails.
     """
+    from .pipeline import STREAM_SMOOTH_ERROR
+
+    # Options that cannot go together are refused first, whatever the logs are.
+    if stream and smooth:
+        raise click.UsageError(STREAM_SMOOTH_ERROR)
+    if stream and report_dir is not None:
+        raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
+    if stream and (mcap_path is not None or rosbag_dir is not None):
+        raise click.UsageError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
+    from .estimator.start import Start
+
+    config = _load_config_checked(config_path)
+    start = Start.parse(init, config)  # fail before reading any log
     # What can be refused without the filter is refused before it is imported (numba alone takes
     # seconds to import): no log to run at all, or an optional extra that is not installed.
     _refuse_if_no_log_exists(logs, as_json)
@@ -215,21 +228,12 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
         from .io.rosbag import require_rosbags
 
         require_rosbags("--mcap" if mcap_path is not None else "--rosbag")
-    from .estimator.start import Start
     from .executor import make_executor
     from .jsonutil import dumps
     from .io.atomic import output_folder
     from .io.estimates import check_distinct_outputs
-    from .pipeline import STREAM_SMOOTH_ERROR, RunOptions, exit_code, run_logs, write_run_report
+    from .pipeline import RunOptions, exit_code, run_logs, write_run_report
 
-    if stream and smooth:
-        raise click.UsageError(STREAM_SMOOTH_ERROR)
-    if stream and report_dir is not None:
-        raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
-    if stream and (mcap_path is not None or rosbag_dir is not None):
-        raise click.UsageError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
-    config = _load_config_checked(config_path)
-    start = Start.parse(init, config)  # fail before reading any log
     remote = bool(dask_address)
     options = RunOptions(config=config, start=start, covariance=covariance,
                          out_dir=None if no_write else (Path(os.path.abspath(out_dir)) if remote else out_dir),
