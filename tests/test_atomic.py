@@ -67,13 +67,13 @@ def test_failed_folder_write_keeps_the_previous_folder(tmp_path, error):
     (target / "metadata.yaml").write_text("old")
     expected = OutputError if isinstance(error, OSError) else KeyboardInterrupt
     with pytest.raises(expected):
-        with atomic_folder(target) as new:
+        with atomic_folder(target, ours=lambda _: True) as new:
             new.mkdir()
             (new / "metadata.yaml").write_text("half")
             raise error
     assert [p.name for p in target.iterdir()] == ["metadata.yaml"] and (target / "metadata.yaml").read_text() == "old"
     assert not _leftovers(tmp_path)
-    with atomic_folder(target) as new:
+    with atomic_folder(target, ours=lambda _: True) as new:
         new.mkdir()
         (new / "metadata.yaml").write_text("new")
         (new / "run_0.db3").write_text("data")
@@ -322,3 +322,18 @@ def test_two_tune_processes_on_one_new_storage(tmp_path):
     for p in procs:
         assert p.wait(timeout=900) == 0, p.stderr.read()
     assert (tmp_path / "a.toml").exists() and (tmp_path / "b.toml").exists()
+
+
+def test_a_folder_output_never_replaces_a_file_or_a_foreign_folder(tmp_path):
+    from arenaloc.io.atomic import replaceable_folder
+
+    (tmp_path / "file").write_text("mine")
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "folder" / "thesis.tex").write_text("mine")
+    for path in (tmp_path / "file", tmp_path / "folder"):
+        with pytest.raises(OutputError, match="not replaced"):
+            with atomic_folder(path, ours=lambda _: False) as new:
+                new.mkdir()
+    assert (tmp_path / "file").read_text() == "mine" and (tmp_path / "folder" / "thesis.tex").read_text() == "mine"
+    (tmp_path / "empty").mkdir()
+    assert replaceable_folder(tmp_path / "empty", ours=lambda _: False) == tmp_path / "empty"

@@ -277,3 +277,56 @@ def test_ros_outputs_without_the_ros_extra_are_refused_before_any_work(tmp_path,
     assert proc.stderr.strip() == f"arenaloc: error: {option} needs the 'rosbags' package: pip install 'arenaloc[ros]'"
     assert proc.stdout.splitlines() == ["numba imported: False"]  # no table, no work
     assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["sim.csv"]
+
+
+def _tree(folder) -> dict:  # noqa: ANN001 - Path
+    """Every file under ``folder`` and its bytes."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("case", ["second input", "smoothed input", "rosbag over a folder", "rosbag over a file",
+                                  "rosbag over the input bag", "mcap over the input", "mcap over a device"])
+def test_no_output_replaces_what_arenaloc_did_not_write(tmp_path, case):
+    log = simulated_log(tmp_path / "t.csv")
+    args = ["run", str(log), "-o", str(tmp_path)]
+    if case == "second input":
+        (tmp_path / "t_estimated.csv").write_bytes(log.read_bytes())
+        args = ["run", str(log), str(tmp_path / "t_estimated.csv"), "-o", str(tmp_path)]
+    elif case == "smoothed input":
+        (tmp_path / "t_smoothed.csv").write_bytes(log.read_bytes())
+        args = ["run", str(tmp_path / "t_smoothed.csv"), str(log), "--smooth", "-o", str(tmp_path)]
+    elif case == "rosbag over a folder":
+        (tmp_path / "mine").mkdir()
+        (tmp_path / "mine" / "thesis.tex").write_text("years of work")
+        args += ["--rosbag", str(tmp_path / "mine")]
+    elif case == "rosbag over a file":
+        (tmp_path / "notes.txt").write_text("keep me")
+        args += ["--rosbag", str(tmp_path / "notes.txt")]
+    elif case == "rosbag over the input bag":
+        from arenaloc.io import load_log
+        from arenaloc.io.rosbag import write_bag
+
+        bag = write_bag(load_log(log), tmp_path / "inbag", None)
+        (bag / "metadata.yaml").write_text((bag / "metadata.yaml").read_text().replace("written_by: arenaloc", ""))
+        args = ["run", str(bag), "--no-write", "--rosbag", str(bag)]
+    elif case == "mcap over the input":
+        from arenaloc.io import load_log
+        from arenaloc.io.rosbag import write_bag
+
+        mcap = write_bag(load_log(log), tmp_path / "in.mcap", None, storage="mcap-file")
+        args = ["run", str(mcap), "--no-write", "--mcap", str(mcap)]
+    else:
+        args = ["run", str(log), "--no-write", "--mcap", "/dev/null"]
+    before = _tree(tmp_path)
+    proc = arenaloc(*args, check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("arenaloc: error: ") and "not replaced" in proc.stderr
+    assert proc.stdout == ""
+    assert _tree(tmp_path) == before  # nothing written, nothing replaced
+
+
+def test_a_second_run_replaces_its_own_earlier_bag_and_mcap(tmp_path):
+    log = simulated_log(tmp_path / "t.csv")
+    for _ in range(2):
+        arenaloc("run", str(log), "--no-write", "--rosbag", str(tmp_path / "bag"), "--mcap", str(tmp_path / "t.mcap"))
+    assert (tmp_path / "bag" / "metadata.yaml").exists() and (tmp_path / "t.mcap").stat().st_size > 1000

@@ -232,7 +232,7 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     from .jsonutil import dumps
     from .io.atomic import output_folder
     from .io.estimates import check_distinct_outputs
-    from .pipeline import RunOptions, exit_code, run_logs, write_run_report
+    from .pipeline import RunOptions, check_run_outputs, exit_code, run_logs, write_run_report
 
     remote = bool(dask_address)
     options = RunOptions(config=config, start=start, covariance=covariance,
@@ -243,6 +243,7 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     if options.out_dir is not None:
         output_folder(options.out_dir)
     check_distinct_outputs(logs, write_estimates=options.out_dir is not None, write_report=report_dir is not None)
+    check_run_outputs(logs, options)
     human = sys.stderr if as_json else sys.stdout
     results = []
     with make_executor(jobs, dask_address) as executor:

@@ -205,6 +205,29 @@ class RunOptions:
         return out
 
 
+def check_run_outputs(logs: Sequence[str | Path], options: RunOptions) -> None:
+    """Refuse, before any log runs, a run whose outputs would replace what is not arenaloc's own
+    earlier output: one of its inputs (``run t.mat t_estimated.csv``), a device, a pipe or a folder
+    where a file goes, a folder of someone's files or a foreign file where a bag goes
+    (:mod:`arenaloc.io.atomic`); an :class:`~arenaloc.errors.OutputError` naming it."""
+    from .io.atomic import refuse_inputs, replaceable_file
+    from .io.rosbag import check_replaceable
+
+    planned: list[Path] = []
+    for p in logs:
+        name = Path(p).stem
+        if options.out_dir is not None:
+            suffixes = (".csv", ".tum") if options.stream else (".mat", ".csv", ".tum")
+            for kind in (FILTERED, SMOOTHED) if options.smooth else (FILTERED,):
+                stem = estimate_stem(options.out_dir, name, kind)
+                planned += [replaceable_file(stem.with_suffix(x)) for x in suffixes]
+            planned.append(replaceable_file(Path(options.out_dir) / f"{name}_groundtruth.tum"))
+        for path, storage in options.ros_outputs(name):
+            check_replaceable(path, storage)
+            planned.append(path)
+    refuse_inputs(planned, logs)
+
+
 @dataclass(frozen=True)
 class RunResult:
     """One log's run. :meth:`to_dict` is its object in ``run --json``.

@@ -14,6 +14,11 @@ A folder output (a ROS 2 bag directory) is written the same way by :func:`atomic
 hidden folder beside it, then renamed into place; an existing folder there is first renamed
 aside and removed only after the new one is in place, so a reader sees the whole old bag, for an
 instant no bag, or the whole new one, never a half-written one.
+
+Only arenaloc's own earlier output is ever replaced: a file output never replaces what is not a
+regular file (a device, a pipe, a folder), a folder output never replaces a file or a folder that
+its writer does not recognise as its own, and :func:`refuse_inputs` keeps a run's outputs off
+its inputs. Each is an :class:`OutputError` before anything is written.
 """
 
 from __future__ import annotations
@@ -21,14 +26,14 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import OutputError
 
-__all__ = ["OutputError", "atomic_folder", "atomic_output", "output_file", "output_folder", "write_atomic",
-           "write_text_atomic"]
+__all__ = ["OutputError", "atomic_folder", "atomic_output", "output_file", "output_folder", "refuse_inputs",
+           "replaceable_file", "replaceable_folder", "write_atomic", "write_text_atomic"]
 
 
 def _problem(exc: OSError) -> str:
@@ -47,11 +52,32 @@ def output_folder(path: str | Path, what: str = "output folder") -> Path:
     return path
 
 
-def output_file(path: str | Path) -> Path:
-    """``path`` checked as a file arenaloc may write (its folder created): fail before the work, not after."""
+def replaceable_file(path: str | Path) -> Path:
+    """``path`` if nothing is there or a regular file is (what a file output may replace); an
+    :class:`OutputError` for a folder, a device, a pipe or a socket."""
     path = Path(path)
     if path.is_dir():
         raise OutputError(path, "is a folder, not a file")
+    if path.exists() and not path.is_file():
+        raise OutputError(path, "is not a regular file (a device or a pipe?): not replaced; arenaloc replaces only files it wrote")
+    return path
+
+
+def refuse_inputs(outputs: Iterable[str | Path], inputs: Iterable[str | Path]) -> None:
+    """An :class:`OutputError` if any of ``outputs`` is one of ``inputs`` (the same file or folder,
+    by any name or link): a run never writes over what it reads."""
+    existing = [Path(p) for p in inputs if Path(p).exists()]
+    for out in map(Path, outputs):
+        if not out.exists():
+            continue
+        for given in existing:
+            if os.path.samefile(out, given):
+                raise OutputError(out, f"is an input of this run ({given}): not replaced; choose another output")
+
+
+def output_file(path: str | Path) -> Path:
+    """``path`` checked as a file arenaloc may write (its folder created): fail before the work, not after."""
+    path = replaceable_file(path)
     output_folder(path.parent if str(path.parent) else Path("."), f"folder of {path.name}")
     return path
 
@@ -65,9 +91,7 @@ def atomic_output(path: str | Path) -> Iterator[Path]:
     An ``OSError`` from the block, the fsync or the rename is an :class:`OutputError` naming
     ``path``; any exception removes the temporary file and leaves ``path`` as it was.
     """
-    path = Path(path)
-    if path.is_dir():
-        raise OutputError(path, "is a folder, not a file")
+    path = replaceable_file(path)
     folder = path.parent if str(path.parent) else Path(".")
     if folder.exists() and not folder.is_dir():
         raise OutputError(path, f"its folder {folder} is a file")
@@ -94,15 +118,29 @@ def atomic_output(path: str | Path) -> Iterator[Path]:
             tmp.unlink()
 
 
+def replaceable_folder(path: str | Path, ours: Callable[[Path], bool], what: str = "output") -> Path:
+    """``path`` if nothing is there, an empty folder is, or a folder ``ours`` recognises as
+    arenaloc's earlier ``what``; an :class:`OutputError` for anything else (a file, a device, a
+    folder of someone's files)."""
+    path = Path(path)
+    if path.is_symlink() or (path.exists() and not path.is_dir()):
+        raise OutputError(path, f"is not a folder: the {what} goes in a folder of its own; not replaced")
+    if path.is_dir() and any(path.iterdir()) and not ours(path):
+        raise OutputError(path, f"is a folder that is not an earlier arenaloc {what}: not replaced "
+                                "(remove it, or choose a new folder)")
+    return path
+
+
 @contextmanager
-def atomic_folder(path: str | Path) -> Iterator[Path]:
+def atomic_folder(path: str | Path, ours: Callable[[Path], bool]) -> Iterator[Path]:
     """Yield a path (not yet existing) in a hidden folder beside ``path``; when the block ends without
     error, the folder made there (every file fsync'ed) replaces ``path`` (see the module docstring).
 
-    Any exception removes what the block wrote and leaves ``path`` as it was; an ``OSError`` is an
+    ``path`` is first checked by :func:`replaceable_folder` with ``ours``. Any exception removes
+    what the block wrote and leaves ``path`` as it was; an ``OSError`` is an
     :class:`OutputError` naming ``path``.
     """
-    path = Path(path)
+    path = replaceable_folder(path, ours)
     folder = path.parent if str(path.parent) else Path(".")
     if folder.exists() and not folder.is_dir():
         raise OutputError(path, f"its folder {folder} is a file")

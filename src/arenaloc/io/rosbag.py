@@ -447,13 +447,59 @@ def write_bag(log: SensorLog, path: str | Path, config: EstimatorConfig | None =
 
 #: Where :func:`write_messages` can put messages.
 STORAGES = ("sqlite3", "mcap", "mcap-file")
+#: The bag's custom data entry that marks it as arenaloc's (in metadata.yaml and in the MCAP file).
+OWN_MARK = ("written_by", "arenaloc")
+#: The end of an MCAP file searched for :data:`OWN_MARK` (its metadata record comes before the summary).
+_MARK_TAIL_BYTES = 4 << 20
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def is_own_output(path: str | Path) -> bool:
+    """Whether ``path`` is a bag folder or an MCAP file that :func:`write_messages` wrote (and so
+    may replace): marked with :data:`OWN_MARK`, a folder holding nothing but the bag's files."""
+    path = Path(path)
+    key, value = OWN_MARK
+    if path.is_dir():
+        meta = path / "metadata.yaml"
+        if not meta.is_file():
+            return False
+        if any(f.name != "metadata.yaml" and f.suffix not in (".db3", ".mcap", ".db3-shm", ".db3-wal")
+               for f in path.iterdir()):
+            return False
+        text = meta.read_text(errors="replace")
+        return f"{key}: {value}" in text
+    if not path.is_file():
+        return False
+    with path.open("rb") as fh:
+        if fh.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            return False
+        fh.seek(max(0, path.stat().st_size - _MARK_TAIL_BYTES))
+        tail = fh.read()
+    return key.encode() in tail and value.encode() in tail
+
+
+def check_replaceable(path: str | Path, storage: str) -> None:
+    """An :class:`~arenaloc.errors.OutputError` unless a bag (``storage``, as :func:`write_messages`
+    takes it) may be written at ``path``: nothing there, or an earlier arenaloc output
+    (:func:`is_own_output`) of the same form; called before any work."""
+    from ..errors import OutputError
+    from .atomic import replaceable_file, replaceable_folder
+
+    path = Path(path)
+    if storage != "mcap-file":
+        replaceable_folder(path, is_own_output, "ROS 2 bag")
+        return
+    replaceable_file(path)
+    if path.exists() and not is_own_output(path):
+        raise OutputError(path, "is a file arenaloc did not write: not replaced (remove it, or choose a new name)")
 
 
 def write_messages(path: str | Path, messages: Iterable[tuple[str, str, int, Any]], ts: Any,
                    storage: str = "sqlite3") -> Path:
     """Write ``(topic, msgtype, stamp_ns, message)`` tuples (in time order) as a ROS 2 bag directory
     (``sqlite3`` or ``mcap`` storage) or one ``.mcap`` file (``mcap-file``) at ``path``, atomically
-    (:mod:`arenaloc.io.atomic`: an existing output is replaced only by a complete one)."""
+    (:mod:`arenaloc.io.atomic`: an existing output is replaced only by a complete one, and only if
+    it is arenaloc's own, :func:`check_replaceable`)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     from .atomic import atomic_folder, atomic_output
@@ -465,6 +511,7 @@ def write_messages(path: str | Path, messages: Iterable[tuple[str, str, int, Any
 
     def write(target: Path) -> None:
         with Writer(target, version=9, storage_plugin=plugin) as writer:
+            writer.set_custom_data(*OWN_MARK)  # what lets a later run replace it (is_own_output)
             connections: dict[str, Any] = {}
             for topic, msgtype, ns, msg in messages:
                 if topic not in connections:
@@ -472,9 +519,10 @@ def write_messages(path: str | Path, messages: Iterable[tuple[str, str, int, Any
                 writer.write(connections[topic], ns, ts.serialize_cdr(msg, msgtype))
 
     if storage != "mcap-file":
-        with atomic_folder(path) as target:
+        with atomic_folder(path, is_own_output) as target:
             write(target)
         return path
+    check_replaceable(path, storage)
     # One file: the bag writer makes a folder holding one .mcap; that file becomes the output.
     with atomic_output(path) as tmp, tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=tmp.parent) as work:
         bag = Path(work) / "bag"
