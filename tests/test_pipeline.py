@@ -274,3 +274,28 @@ def test_blind_start_outside_its_region_is_warned(tmp_path):
         lines = [w for w in result.warnings if "blind_region_m" in w]
         assert len(lines) == int(outside), (path, stream, result.warnings)
         assert all("probably started outside the region" in w for w in lines)
+
+
+def test_the_compile_notice_is_said_for_a_compile_and_never_for_compiled_code():
+    """The notice follows numba's own compile events, not a timer: a first call of a new
+    function says it once (however quick), a call of compiled code says nothing (however slow)."""
+    import time
+
+    import numba
+
+    from arenaloc.pipeline import compile_notice
+
+    @numba.njit(cache=False)
+    def bump(x):  # noqa: ANN001, ANN202 - a throwaway kernel
+        return x + 1
+
+    said: list[str] = []
+    with compile_notice(said.append, "compiling"):
+        bump(1)
+        bump(1.5)  # a second signature: a second compile, not a second notice
+    assert said == ["compiling"]
+    said.clear()
+    with compile_notice(said.append, "compiling"):
+        bump(2)
+        time.sleep(2.5)  # longer than the old timer's 2 s
+    assert said == []

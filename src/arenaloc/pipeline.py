@@ -315,14 +315,33 @@ def _relocalization_dicts(relocalizations, row_time: Callable[[np.ndarray], np.n
     return tuple(r.to_dict(float(t)) for r, t in zip(relocalizations, times))
 
 
-def _compile_notice(notify: Notify) -> AbstractContextManager[None]:
-    """A one-line notice if the filter is not compiled in this process yet and that takes long."""
-    from .estimator import kernels
+#: The notice of a compile of the filter (:func:`compile_notice`).
+COMPILING = "compiling the filter (first run on this machine; later runs load it from the cache) ..."
 
-    if getattr(kernels.run, "signatures", None):
-        return nullcontext()
-    return notice_after(2.0, "compiling the filter (first run on this machine; later runs load it from the "
-                             "cache) ...", notify)
+
+@contextmanager
+def compile_notice(notify: Notify, line: str = COMPILING) -> Iterator[None]:
+    """Send ``line`` to ``notify`` when numba starts compiling anything within the block (once).
+
+    Driven by numba's own ``numba:compile`` event, which fires for a compile and not for a load
+    from the on-disk cache: a warm run says nothing however slow it is, a cold one says so as
+    its first compile starts however quick it is.
+    """
+    from numba.core import event
+
+    class _FirstCompile(event.Listener):
+        said = False
+
+        def on_start(self, ev: event.Event) -> None:
+            if not self.said:
+                self.said = True
+                notify(line)
+
+        def on_end(self, ev: event.Event) -> None:
+            pass
+
+    with event.install_listener("numba:compile", _FirstCompile()):
+        yield
 
 
 def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> RunResult:
@@ -330,8 +349,13 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
 
     Raises :class:`ArenalocError` for a log that cannot be read or run (see :func:`run_log_job`
     for the form that never raises). Warnings (log checks, divergence, covariance repairs) are in
-    the result's ``warnings``; ``notify`` gets only the slow-step notice.
+    the result's ``warnings``; ``notify`` gets only the compile notice (:func:`compile_notice`).
     """
+    with compile_notice(notify):  # whatever compiles: the start search, the filter, the smoother
+        return _run_log(path, options, notify)
+
+
+def _run_log(path: str | Path, options: RunOptions, notify: Notify) -> RunResult:
     from .estimator import batch
     from .io import load_log
     from .validation import check_log
@@ -347,36 +371,35 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
         if options.smooth:
             raise ArenalocError(STREAM_SMOOTH_ERROR)
         return _run_streaming(path, log, options, init, warnings, start, notify)
-    with _compile_notice(notify):
-        # localize's two steps, so that the smoother starts where the filter did without a second search.
-        found = None
-        if init.kind is StartKind.GLOBAL:
-            from .estimator.globalloc import global_start
+    # localize's two steps, so that the smoother starts where the filter did without a second search.
+    found = None
+    if init.kind is StartKind.GLOBAL:
+        from .estimator.globalloc import global_start
 
-            found = global_start(log, config)
-            if found.ambiguous:
-                warnings.append(f"{log.name}: --init global is ambiguous ({found.reason.value}): "
-                                f"{len(found.hypotheses)} start poses fit; the estimate starts from the best-scoring one")
-            first = (found.pose, True, 0.0)
-        else:
-            first = batch.best_start(log, config, init)
-        pose, blind, offset = first
-        if (line := init.region_warning(config, pose)) is not None:
-            warnings.append(f"{log.name}: {line}")
-        # Unless a report or a ROS output shows the log itself, only the filter and the smoother
-        # read it from here on, and both get its readings as events: a 1 h run's peaks (the
-        # estimate being filled, the smoother's outputs) then hold no stream beside them (a blind
-        # start's covariance reads the first ToF readings again: the filter's streams stay).
-        shows_log = options.keep or bool(options.ros_outputs(log.name))
-        events = batch.events_from_log(log, config)
-        if not shows_log:
-            read = batch.filter_streams(config) if blind else frozenset()
-            log = replace(log, streams={name: s for name, s in log.streams.items() if name in read})
-        return_freed_memory()  # what reading and checking the log left
-        if not options.smooth:
-            est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
-                                              covariance=options.covariance, events=events), init=init.label)
-            del events
+        found = global_start(log, config)
+        if found.ambiguous:
+            warnings.append(f"{log.name}: --init global is ambiguous ({found.reason.value}): "
+                            f"{len(found.hypotheses)} start poses fit; the estimate starts from the best-scoring one")
+        first = (found.pose, True, 0.0)
+    else:
+        first = batch.best_start(log, config, init)
+    pose, blind, offset = first
+    if (line := init.region_warning(config, pose)) is not None:
+        warnings.append(f"{log.name}: {line}")
+    # Unless a report or a ROS output shows the log itself, only the filter and the smoother
+    # read it from here on, and both get its readings as events: a 1 h run's peaks (the
+    # estimate being filled, the smoother's outputs) then hold no stream beside them (a blind
+    # start's covariance reads the first ToF readings again: the filter's streams stay).
+    shows_log = options.keep or bool(options.ros_outputs(log.name))
+    events = batch.events_from_log(log, config)
+    if not shows_log:
+        read = batch.filter_streams(config) if blind else frozenset()
+        log = replace(log, streams={name: s for name, s in log.streams.items() if name in read})
+    return_freed_memory()  # what reading and checking the log left
+    if not options.smooth:
+        est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
+                                          covariance=options.covariance, events=events), init=init.label)
+        del events
     measured: list[_FilterMeasured] = []
 
     def measure(est: Estimate) -> None:
@@ -494,8 +517,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     from .io.estimates import estimate_csv_header, estimate_csv_rows, save_rows, tum_rows
 
     config, covariance = options.config, options.covariance
-    with _compile_notice(notify):
-        pose, blind, offset = best_start(log, config, init)
+    pose, blind, offset = best_start(log, config, init)
     if (line := init.region_warning(config, pose)) is not None:
         warnings.append(f"{log.name}: {line}")
     pose_rows = np.empty((log.n_samples, 8))
@@ -516,15 +538,14 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
         final_offset = offset
         kept: list = []
         relocalizations: list = []
-        with _compile_notice(notify):
-            for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
-                                                   keep_diagnostics=kept, keep_relocalizations=relocalizations):
-                final_offset = float(frame[-1])
-                pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
-                row += t.size
-                if csv_fh is not None:
-                    save_rows(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), "%.9g", ",")
-                    save_rows(tum_fh, tum_rows(t, X), "%.9f", " ")
+        for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
+                                               keep_diagnostics=kept, keep_relocalizations=relocalizations):
+            final_offset = float(frame[-1])
+            pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
+            row += t.size
+            if csv_fh is not None:
+                save_rows(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), "%.9g", ",")
+                save_rows(tum_fh, tum_rows(t, X), "%.9f", " ")
     diag = diagnostics_dict(np.concatenate(kept) if kept else np.zeros((0, 7)))
     clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
     episodes = divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s), float(log.t_s[-1]))
@@ -795,7 +816,7 @@ def bench_throughput(data_dir: Path | None = None, repeats: int = 5, long_hours:
     if not filterpy:
         notes.append("FilterPy not installed (pip install 'arenaloc[bench]'): no baseline")
     rows = []
-    with _compile_notice(notify):  # around the first runs only: the timed repeats take long anyway
+    with compile_notice(notify):  # around the first runs only: the timed repeats take long anyway
         b.warm_up(logs[-1], config)
     for log in logs:
         r = b.bench_log(log, config, repeats=repeats, filterpy=filterpy)
@@ -862,7 +883,7 @@ def bench_live(data_dir: Path | None = None, realtime_log: str = "task1_1", fast
         if not p.is_file():
             raise ArenalocError(f"{p}: no such real log (bench --live replays it)")
     config = default_config()
-    with _compile_notice(notify):
+    with compile_notice(notify):
         warm_up(config)
     return live_bench(paths[0], paths[1], config, notify=notify)
 
