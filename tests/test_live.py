@@ -100,6 +100,9 @@ def test_protocol_round_trip_is_bit_exact():
     (b"AL1,tof1,1.0,0.5,1", Invalid.FIELD_COUNT),
     (b"AL1", Invalid.FIELD_COUNT),
     (b"AL1,gyro,1.0,0,x,0", Invalid.NOT_A_NUMBER),
+    (b"AL1,gyro,1_0,0,0,0", Invalid.NOT_A_NUMBER),  # Python's float() reads 10.0
+    (b"AL1,gyro,1.0, 0,0,0", Invalid.NOT_A_NUMBER),
+    (b"AL1,gyro,1.0,0,0,", Invalid.NOT_A_NUMBER),
     (b"AL1,gyro,nan,0,0,0", Invalid.BAD_TIME),
     (b"AL1,gyro,1.0,0,0,0*00", Invalid.BAD_CHECKSUM),
     (b"A" * 600, Invalid.TOO_LONG),
@@ -561,3 +564,14 @@ def test_bench_live_udp_replay_receives_every_line_and_times_each_pose(config):
     assert r.sent == lines and r.received <= r.sent and r.received > 0.9 * r.sent
     assert 0 < r.latency_median_ms <= r.latency_p99_ms <= r.latency_max_ms and r.drain_ms >= 0
     assert r.sent_per_s > 0 and abs(r.offered_per_s - lines / (log.duration_s / 20.0)) < 1e-6
+
+
+@pytest.mark.parametrize("args, what", [
+    (["--rate", "nan"], "--rate"), (["--status", "nan"], "--status"), (["--silent-after", "nan"], "--silent-after"),
+    (["--history", "inf"], "--history"), (["--out", "udp://999.1.1.1:9"], "999.1.1.1"),
+])
+def test_live_refuses_options_that_are_not_numbers_or_addresses(args, what):
+    run = subprocess.run([sys.executable, "-m", "arenaloc", "live", "--source", "-", *args], env=ENV,
+                         capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert run.returncode == 2, run.stderr
+    assert what in run.stderr and "Traceback" not in run.stderr and len(run.stderr.strip().splitlines()) <= 2

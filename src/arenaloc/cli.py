@@ -71,6 +71,23 @@ def _print_summary(summary, out) -> None:  # noqa: ANN001 - LogSummary, text str
           + f"; largest step {gt.max_step_m * 100:.1f} cm; non-finite rows {gt.nonfinite_position_rows}\n")
 
 
+class Number(click.FloatRange):
+    """click's ``FloatRange`` that also refuses NaN (which passes every comparison) and, unless
+    ``inf_ok``, infinity: ``--rate nan`` is a typo, not a rate."""
+
+    def __init__(self, *args, inf_ok: bool = False, **kwargs) -> None:  # noqa: ANN002, ANN003 - FloatRange's
+        super().__init__(*args, **kwargs)
+        self.inf_ok = inf_ok
+
+    def convert(self, value, param, ctx):  # noqa: ANN001, ANN201 - click's signature
+        import math
+
+        rv = super().convert(value, param, ctx)
+        if math.isnan(rv) or (math.isinf(rv) and not self.inf_ok):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return rv
+
+
 #: More worker processes than this is a typo, not a machine (each one is a Python process).
 MAX_JOBS = 1024
 
@@ -458,10 +475,10 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
               help="Score each trial's logs as tasks on the dask.distributed scheduler at ADDRESS (same results).")
 @click.option("--seed", default=0, show_default=True, help="Seed of the TPE sampler (same seed, same trials).")
-@click.option("--tolerance", default=0.0, show_default=True, type=click.FloatRange(0.0, 1.0, max_open=True),
+@click.option("--tolerance", default=0.0, show_default=True, type=Number(0.0, 1.0, max_open=True),
               help="Write the trial closest to the base config among those within this fraction of the lowest "
                    "objective (0: the lowest).")
-@click.option("--robust", "robust_weight", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--robust", "robust_weight", default=0.0, show_default=True, type=Number(min=0.0),
               help="Add this weight times the mean position RMSE of each log run with half its ToF readings dropped "
                    "(twice the work per trial; see README).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object to stdout (text goes to stderr, no progress bar).")
@@ -664,7 +681,8 @@ def _print_fault_row(r, human) -> None:  # noqa: ANN001 - FaultResult, text stre
 @click.option("-o", "--out", "out_path", type=click.Path(path_type=Path), default=None,
               help="Output file, .csv or .mat (plain struct of Simulink signals) [default: sim_<scenario>_s<seed>.csv].")
 @click.option("--seed", default=0, show_default=True, help="Random seed (the same seed gives the same log).")
-@click.option("--duration", "duration_s", type=float, default=None, help="Length in seconds (default: the scenario's own).")
+@click.option("--duration", "duration_s", type=Number(min=0.0, min_open=True, max=7 * 24 * 3600.0), default=None,
+              help="Length in seconds, at most a week (default: the scenario's own).")
 @click.option("--holes", is_flag=True, help="Put holes in the walls, through which a beam sees an outer wall.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
               help="Rehearse this robot: its rangefinders (names, poses, noise) and arena (outline, obstacles) "
@@ -791,12 +809,12 @@ if __name__ == "__main__":
 @click.option("--record", "record_dir", type=click.Path(path_type=Path), default=None,
               help="Folder for the recording: recording.csv (a log `arenaloc run` reads) and estimates.csv, "
                    "flushed as they grow, written atomically at the end (also on Ctrl-C / SIGTERM).")
-@click.option("--history", "history_s", default=0.5, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--history", "history_s", default=0.5, show_default=True, type=Number(min=0.0),
               help="Seconds a reading may arrive late and still be applied at its own time (the filter "
                    "rewinds); older ones are counted as 'too late'.")
-@click.option("--rate", "rate_hz", default=None, type=click.FloatRange(min=0.0, min_open=True),
+@click.option("--rate", "rate_hz", default=None, type=Number(min=0.0, min_open=True),
               help="Emit the pose at this rate [Hz], predicted to now, instead of after every reading.")
-@click.option("--lag", "lag_s", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--lag", "lag_s", default=0.0, show_default=True, type=Number(min=0.0),
               help="Emit the pose this many seconds behind the newest reading, so that readings up to that "
                    "late are already in it (at most --history; not with --rate).")
 @click.option("--out", "out", default="-", show_default=True, metavar="-|udp://H:P",
@@ -806,9 +824,9 @@ if __name__ == "__main__":
                    "would choose) or X,Y,YAW (metres, metres, degrees).")
 @click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
               help="TOML config merged over the shipped profile.")
-@click.option("--silent-after", "silent_after_s", default=0.5, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--silent-after", "silent_after_s", default=0.5, show_default=True, type=Number(min=0.0),
               help="Report a sensor silent after this many seconds without a reading.")
-@click.option("--status", "status_s", default=5.0, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--status", "status_s", default=5.0, show_default=True, type=Number(min=0.0),
               help="Seconds between status lines on stderr (0: none).")
 @click.option("--foxglove", "foxglove", is_flag=False, flag_value="127.0.0.1:8765", default=None, metavar="[HOST:PORT]",
               help="Also serve the poses to Foxglove over WebSocket (channel /arenaloc/pose) on HOST:PORT "
@@ -844,11 +862,11 @@ def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float 
 @cli.command()
 @click.argument("log", type=click.Path(path_type=Path))
 @click.option("--to", "to", required=True, metavar="udp://H:P|tcp://H:P|-", help="Where to send the lines.")
-@click.option("--speed", default=1.0, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
+@click.option("--speed", default=1.0, show_default=True, type=Number(min=0.0, min_open=True, inf_ok=True),
               help="Times real time (inf: as fast as possible).")
-@click.option("--delay-tof", "delay_tof_ms", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--delay-tof", "delay_tof_ms", default=0.0, show_default=True, type=Number(min=0.0),
               help="Hold each ToF reading back by a uniform random 0..MS milliseconds (timestamps unchanged).")
-@click.option("--drop", default=0.0, show_default=True, type=click.FloatRange(0.0, 1.0, max_open=True),
+@click.option("--drop", default=0.0, show_default=True, type=Number(0.0, 1.0, max_open=True),
               help="Probability of losing each reading or ground-truth row (never the start pose).")
 @click.option("--seed", default=0, show_default=True, help="Seed of the delays and losses.")
 @click.option("--no-truth", is_flag=True, help="Do not send the log's ground truth (gt messages).")

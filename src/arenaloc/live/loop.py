@@ -91,6 +91,14 @@ class LiveOptions:
     lag_s: float = 0.0
 
     def __post_init__(self) -> None:
+        for name in ("history_s", "silent_after_s", "status_every_s", "poll_s", "max_jump_s", "lag_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ArenalocError(f"--{name[:-2].replace('_', '-')} {value!r}: must be a finite number >= 0")
+        if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ArenalocError(f"--rate {self.rate_hz!r}: must be a finite number > 0 (Hz)")
+        if self.start is not None and not all(math.isfinite(v) for v in self.start):
+            raise ArenalocError(f"--init {self.start}: the start pose must be finite numbers")
         if not 0.0 <= self.lag_s <= self.history_s:
             raise ArenalocError(f"--lag {self.lag_s:g}: must be between 0 and --history ({self.history_s:g} s)")
         if self.lag_s > 0 and self.rate_hz is not None:

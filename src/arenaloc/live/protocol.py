@@ -20,6 +20,7 @@ Blank lines and lines starting with ``#`` are ignored. Anything else that does n
 from __future__ import annotations
 
 import math
+import re
 from enum import Enum
 from typing import NamedTuple
 
@@ -35,6 +36,11 @@ POSE = "pose"
 #: Values per message kind (``pose`` takes 3 or 4).
 FIELD_COUNTS: dict[str, tuple[int, ...]] = {**{k: (len(c),) for k, c in STREAM_COLUMNS.items()},
                                             TRUTH: (7,), POSE: (3, 4)}
+
+
+#: A number as the protocol writes one: a decimal float, or nan / inf. Python's ``float`` also takes
+#: ``1_0`` (as 10.0) and surrounding blanks, which no robot means.
+_NUMBERS = re.compile(r"(?:,[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|infinity))+", re.IGNORECASE)
 
 
 class Invalid(Enum):
@@ -110,10 +116,9 @@ def parse_line(raw: bytes) -> Message | Invalid | None:
         return Invalid.UNKNOWN_KIND
     if len(fields) - 3 not in counts:
         return Invalid.FIELD_COUNT
-    try:
-        numbers = list(map(float, fields[2:]))
-    except ValueError:
+    if _NUMBERS.fullmatch(line, len(fields[0]) + len(fields[1]) + 1) is None:
         return Invalid.NOT_A_NUMBER
+    numbers = list(map(float, fields[2:]))
     if not math.isfinite(numbers[0]):
         return Invalid.BAD_TIME
     return Message(fields[1], numbers[0], tuple(numbers[1:]))

@@ -10,13 +10,15 @@ so a truncated datagram is one malformed line, not a corruption of the next.
 
 from __future__ import annotations
 
+import ipaddress
 import os
 import select
 import socket
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import IO, Protocol
 from urllib.parse import parse_qs, urlsplit
 
 from ..errors import ArenalocError
@@ -270,7 +272,19 @@ def parse_address(url: str, schemes: tuple[str, ...] = ("udp", "tcp")) -> Addres
         port = None
     if parts.scheme not in schemes or not parts.hostname or port is None:
         raise ArenalocError(f"{url!r}: expected {' or '.join(s + '://HOST:PORT' for s in schemes)}")
-    return Address(parts.scheme, parts.hostname, port)
+    host = parts.hostname
+    # An address no socket can reach would take every record and deliver none: refuse it here.
+    if all(c.isdigit() or c == "." for c in host):
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            raise ArenalocError(f"{url!r}: {host} is not an IPv4 address") from None
+    else:
+        try:
+            socket.getaddrinfo(host, port, socket.AF_INET)
+        except (OSError, UnicodeError):
+            raise ArenalocError(f"{url!r}: unknown host {host}") from None
+    return Address(parts.scheme, host, port)
 
 
 def open_source(spec: str, config, init: str = "gt") -> Source:  # noqa: ANN001 - EstimatorConfig
