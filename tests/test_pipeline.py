@@ -283,7 +283,7 @@ def test_the_compile_notice_is_said_for_a_compile_and_never_for_compiled_code():
 
     import numba
 
-    from arenaloc.pipeline import compile_notice
+    from arenaloc.compiling import compile_notice
 
     @numba.njit(cache=False)
     def bump(x):  # noqa: ANN001, ANN202 - a throwaway kernel

@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .compiling import compile_notice
 from .config import EstimatorConfig
 from .errors import ArenalocError
 from .estimator.start import Start, StartKind, as_start
@@ -313,35 +314,6 @@ def _relocalization_dicts(relocalizations, row_time: Callable[[np.ndarray], np.n
         return ()
     times = row_time(np.array([r.t_s for r in relocalizations]))
     return tuple(r.to_dict(float(t)) for r, t in zip(relocalizations, times))
-
-
-#: The notice of a compile of the filter (:func:`compile_notice`).
-COMPILING = "compiling the filter (first run on this machine; later runs load it from the cache) ..."
-
-
-@contextmanager
-def compile_notice(notify: Notify, line: str = COMPILING) -> Iterator[None]:
-    """Send ``line`` to ``notify`` when numba starts compiling anything within the block (once).
-
-    Driven by numba's own ``numba:compile`` event, which fires for a compile and not for a load
-    from the on-disk cache: a warm run says nothing however slow it is, a cold one says so as
-    its first compile starts however quick it is.
-    """
-    from numba.core import event
-
-    class _FirstCompile(event.Listener):
-        said = False
-
-        def on_start(self, ev: event.Event) -> None:
-            if not self.said:
-                self.said = True
-                notify(line)
-
-        def on_end(self, ev: event.Event) -> None:
-            pass
-
-    with event.install_listener("numba:compile", _FirstCompile()):
-        yield
 
 
 def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> RunResult:
