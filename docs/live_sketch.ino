@@ -4,6 +4,7 @@
 // On the computer:  arenaloc live --source "serial:///dev/ttyACM0?baud=115200" --record rec/
 
 #include <Arduino.h>
+#include <string.h>
 
 static void send_line(const char *kind, double t_s, const float *v, int n) {
   char line[160];
@@ -23,10 +24,30 @@ static bool read_gyro(float v[3]) { v[0] = v[1] = v[2] = 0.0f; return true; }   
 static bool read_accel(float v[3]) { v[0] = 9.81f; v[1] = v[2] = 0.0f; return true; } // m/s^2
 static bool read_tof(int k, float v[4]) { v[0] = 0.5f; v[1] = 0.1f; v[2] = 5.0f; v[3] = 0.0f; return true; }
 
+// The start pose, in the arena frame (docs/live_protocol.md, "The arena frame"): where the robot
+// is put down before each run. x, y in metres, yaw in radians counter-clockwise from the arena's
+// +x axis. Edit it to your start spot (or run `arenaloc live --init X,Y,YAW_DEG` and ignore it).
+static const float START_POSE[3] = {0.0f, -0.9f, -1.5708f};
+static bool started = false;                   // set once `arenaloc live` answers AL1,started,...
+
+// Reads what `arenaloc live` sends back; the answer to our pose line is "AL1,started,<t_s>".
+static void read_answers() {
+  static char buf[64];
+  static int n = 0;
+  while (Serial.available() > 0) {
+    char c = (char)Serial.read();
+    if (c == '\n' || n == (int)sizeof buf - 1) {
+      buf[n] = '\0';
+      if (strncmp(buf, "AL1,started", 11) == 0) started = true;
+      n = 0;
+    } else if (c != '\r') {
+      buf[n++] = c;
+    }
+  }
+}
+
 void setup() {
   Serial.begin(115200);
-  // Optional start pose (x m, y m, yaw rad) if the robot always starts at a known spot:
-  // float pose[3] = {0.0f, -0.9f, -1.5708f}; send_line("pose", micros() * 1e-6, pose, 3);
 }
 
 void loop() {
@@ -38,6 +59,13 @@ void loop() {
   last_us = now;
   double t_s = clock_us * 1e-6;               // the board's clock: time of the sample, not of sending
   float v[4];
+  // The start pose, every 0.5 s until answered: one sent before `arenaloc live` was ready is not lost.
+  static uint32_t next_pose_us = 0;
+  read_answers();
+  if (!started && (int32_t)(now - next_pose_us) >= 0) {
+    next_pose_us = now + 500000;
+    send_line("pose", t_s, START_POSE, 3);
+  }
   if ((int32_t)(now - next_imu_us) >= 0) {    // ~104 Hz IMU
     next_imu_us = now + 9615;
     if (read_gyro(v)) send_line("gyro", t_s, v, 3);

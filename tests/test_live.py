@@ -402,6 +402,10 @@ def test_sigterm_mid_run_leaves_a_recording_with_every_reading_that_arrived(conf
                             stderr=subprocess.PIPE)
     try:
         assert proc.stderr.readline().startswith(b"live: reading udp://127.0.0.1:")
+        line = proc.stderr.readline()
+        while line.startswith(b"live: compiling"):  # a cold numba cache
+            line = proc.stderr.readline()
+        assert line.startswith(b"live: ready: "), line  # the recording is open from here
         feeder = threading.Thread(target=send_log, args=(log_path("task1_1"), f"udp://127.0.0.1:{port}", config, 2.0))
         feeder.start()
         journal = rec / "recording.partial.csv"
@@ -566,6 +570,194 @@ def test_bench_live_udp_replay_receives_every_line_and_times_each_pose(config):
     assert r.sent_per_s > 0 and abs(r.offered_per_s - lines / (log.duration_s / 20.0)) < 1e-6
 
 
+# --- a start that loses nothing, pauses and bad times -----------------------------------------------
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+class _Status:
+    """A status stream a test can watch from another thread."""
+
+    def __init__(self) -> None:
+        self.text = ""
+
+    def write(self, s: str) -> None:
+        self.text += s
+
+    def flush(self) -> None:
+        pass
+
+    def wait_for(self, what: str, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while what not in self.text and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return what in self.text
+
+
+@needs_data
+def test_readings_sent_while_the_filter_gets_ready_are_all_applied(config, task1, monkeypatch):
+    """The source is open and read while the filter compiles (here: until the test lets it go),
+    so a robot that sends everything at once loses nothing, start pose included."""
+    import socket
+
+    import arenaloc.live.loop as loop
+    from arenaloc.live.session import live_session
+
+    log, est, rows_t, lines = task1
+    compiled = threading.Event()
+    real_warm_up = loop.warm_up
+    monkeypatch.setattr(loop, "warm_up", lambda *a, **k: (compiled.wait(30), real_warm_up(*a, **k)))
+    port = _free_udp_port()
+    status, result = _Status(), {}
+    stop = threading.Event()
+    runner = threading.Thread(target=lambda: result.update(s=live_session(
+        f"udp://127.0.0.1:{port}", config, LiveOptions(status_every_s=0.1), out="udp://127.0.0.1:9", status=status,
+        stop=stop)))
+    runner.start()
+    try:
+        assert status.wait_for("live: reading udp://", 10), status.text
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for line in lines:  # all at once, as fast as the socket takes them
+                tx.sendto(line + b"\n", ("127.0.0.1", port))
+        time.sleep(0.3)
+        assert "live: ready" not in status.text  # still "compiling"
+        compiled.set()
+        assert status.wait_for("live: ready", 30), status.text
+        assert status.wait_for(f"live: {len(lines)} lines,", 60), status.text  # the status line: all handled
+    finally:
+        compiled.set()
+        stop.set()
+        runner.join(30)
+    s = result["s"]
+    assert f"{len(lines)} lines kept meanwhile" in status.text
+    assert s.lines == len(lines) and not s.not_applied and not s.invalid
+    assert s.poses >= 1000
+
+
+def _shifted(lines: list[bytes], after_s: float, by_s: float, only: int | None = None) -> list[bytes]:
+    """The rehearsal lines with readings after ``after_s`` moved by ``by_s`` (all, or only the
+    ``only``-th such reading), the start pose and ground truth unchanged."""
+    out, k = [], 0
+    for line in lines:
+        m = parse_line(line)
+        if m.kind not in ("pose", "gt") and m.t_s > after_s:
+            if only is None or k == only:
+                m = Message(m.kind, m.t_s + by_s, m.values)
+            k += 1
+        out.append(format_message(m).rstrip("\n").encode())
+    return out
+
+
+def _poses_error(records: list[dict], log, rows_t, after_s: float, by_s: float) -> float:
+    """Largest position error against ground truth of the poses after ``after_s`` (their times
+    taken back by ``by_s``, onto the log's clock)."""
+    t = np.array([r["t_s"] for r in records if r["type"] == "pose"])
+    xy = np.array([[r["x_m"], r["y_m"]] for r in records if r["type"] == "pose"])
+    # The poses after the jump are those emitted after the first pose past it (in emission order:
+    # a jump back puts them at times before the earlier poses), from 1 s after it on.
+    jumped = np.flatnonzero(t > after_s)[:1] if by_s >= 0 else np.flatnonzero(t < after_s + by_s + 1.0)[:1]
+    keep = np.arange(t.size) >= (jumped[0] if jumped.size else t.size)
+    keep &= t > after_s + by_s + 1.0
+    rows = np.clip(np.searchsorted(rows_t, t[keep] - by_s), 0, rows_t.size - 1)
+    return float(np.nanmax(np.hypot(*(xy[keep] - log.ground_truth.position_m[rows, :2]).T)))
+
+
+@needs_data
+@pytest.mark.parametrize("by_s", [15.0, 600.0, -100.0])
+def test_a_pause_or_a_clock_moved_loses_no_reading_and_localizing_goes_on(config, task1, by_s):
+    log, est, rows_t, lines = task1
+    sink = ListSink()
+    loc = LiveLocalizer(config, QUIET, [sink])
+    for raw in _shifted(lines, 7.0, by_s):
+        loc.handle(0.0, raw)
+    s = loc.summary("test", "end of source", 0.0, None)
+    assert not s.not_applied
+    assert sum(s.verdicts[k].get("accepted", 0) for k in ("tof1", "tof2", "tof3")) > 400
+    assert any("time jumped" in n for n in loc.notices)
+    assert _poses_error(sink.records, log, rows_t, 7.0, by_s) < 0.05  # the run without a pause: 0.037 m
+
+
+@needs_data
+def test_one_reading_stamped_5_s_ahead_costs_that_reading_only(config, task1):
+    log, est, rows_t, lines = task1
+    sink = ListSink()
+    loc = LiveLocalizer(config, QUIET, [sink])
+    for raw in _shifted(lines, 5.0, 5.0, only=0):
+        loc.handle(0.0, raw)
+    s = loc.summary("test", "end of source", 0.0, None)
+    assert s.not_applied == {"time jump": 1}
+    applied = sum(sum(v.values()) for v in s.verdicts.values())
+    assert applied == len(lines) - 1 - s.messages.get("gt", 0) - 1  # all but the pose and the bad one
+    assert _poses_error(sink.records, log, rows_t, 0.0, 0.0) < 0.05
+
+
+@needs_data
+def test_a_start_pose_stamped_100_s_early_still_starts_the_filter(config, task1):
+    log, est, rows_t, lines = task1
+    first = parse_line(lines[0])
+    assert first.kind == "pose"
+    early = format_message(Message("pose", first.t_s - 100.0, first.values)).rstrip("\n").encode()
+    sink = ListSink()
+    loc = LiveLocalizer(config, QUIET, [sink])
+    for raw in [early, *lines[1:]]:
+        loc.handle(0.0, raw)
+    s = loc.summary("test", "end of source", 0.0, None)
+    assert not s.not_applied and s.poses >= 1000
+    assert _poses_error(sink.records, log, rows_t, 0.0, 0.0) < 0.05
+
+
+def test_readings_before_any_start_pose_are_said_to_wait_for_one(config):
+    loc = LiveLocalizer(config, QUIET, [])
+    for k in range(5):
+        loc.handle(0.0, f"AL1,gyro,{k * 0.01},0,0,0".encode())
+    assert loc.summary("t", "end", 0.0, None).not_applied == {"before start pose": 5}
+    assert len(loc.notices) == 1 and "no start pose" in loc.notices[0] and "--init X,Y,YAW" in loc.notices[0]
+
+
+@needs_data
+def test_an_idle_tcp_client_that_connects_first_does_not_starve_the_robot(config, task1):
+    import socket
+
+    log, est, rows_t, lines = task1
+    source = TcpSource("127.0.0.1", 0)
+    idle = socket.create_connection(("127.0.0.1", source.port))
+    try:
+        feeder = threading.Thread(target=send_log, args=(log_path("task1_1"), f"tcp://127.0.0.1:{source.port}",
+                                                          config, float("inf")))
+        feeder.start()
+        sink = ListSink()
+        summary = run_live(UntilIdle(source, feeder), config, QUIET, [sink])
+        feeder.join(10)
+    finally:
+        idle.close()
+    assert summary.lines == len(lines) and not summary.not_applied
+    assert max_pose_difference(sink.records, est, rows_t, _distinct_reading_times(config, log)) <= 1e-9
+
+
+def test_a_pose_line_is_answered_on_the_link_it_came_on(config):
+    import socket
+
+    source = UdpSource("127.0.0.1", 0)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as robot:
+        robot.settimeout(5)
+        robot.sendto(b"AL1,pose,1.5,0.0,-0.9,-1.5708\n", ("127.0.0.1", source.port))
+        loc = LiveLocalizer(config, QUIET, [], reply=source.reply)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            batch = source.read(0.1)
+            for arrival, raw in batch:
+                loc.handle(arrival, raw)
+            if batch:
+                break
+        assert robot.recv(100) == b"AL1,started,1.5\n"
+    source.close()
+
+
 @pytest.mark.parametrize("args, what", [
     (["--rate", "nan"], "--rate"), (["--status", "nan"], "--status"), (["--silent-after", "nan"], "--silent-after"),
     (["--history", "inf"], "--history"), (["--out", "udp://999.1.1.1:9"], "999.1.1.1"),
@@ -575,3 +767,4 @@ def test_live_refuses_options_that_are_not_numbers_or_addresses(args, what):
                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert run.returncode == 2, run.stderr
     assert what in run.stderr and "Traceback" not in run.stderr and len(run.stderr.strip().splitlines()) <= 2
+

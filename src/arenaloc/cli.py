@@ -839,17 +839,35 @@ def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float 
     Ctrl-C / SIGTERM, and the last output record is the summary.
     """
     from .config import load_config
-    from .estimator.init import parse_pose
     from .io.foxglove_live import parse_host_port
-    from .live.loop import LiveOptions
-    from .live.session import live_session
+    from .live.sources import start_reading
 
     config = load_config(config_path)
-    start = None if init == "wire" else (*parse_pose(init, config.arena), 0.0)
-    options = LiveOptions(history_s=history_s, rate_hz=rate_hz, lag_s=lag_s, silent_after_s=silent_after_s,
-                          status_every_s=status_s, start=start)
     fox = parse_host_port(foxglove) if foxglove is not None else None
-    s = live_session(source, config, options, out, record_dir, status=sys.stderr, foxglove=fox)
+    # The source first, before the filter is even imported: a robot that starts sending with us
+    # loses nothing (what arrives is kept until the filter is ready).
+    src = start_reading(source, config, status=sys.stderr)
+    try:
+        from .estimator.start import Start, StartKind
+        from .live.loop import LiveOptions
+        from .live.session import live_session
+
+        start = None
+        if init != "wire":
+            given = Start.parse(init, config)  # checked against the arena's walls and obstacles
+            if given.kind is not StartKind.POSE:
+                raise click.UsageError(f"--init {init!r}: live starts at the robot's `pose` line (wire) or at X,Y,YAW "
+                                       "(metres, metres, degrees)")
+            start = (*given.pose_m_rad, 0.0)
+        options = LiveOptions(history_s=history_s, rate_hz=rate_hz, lag_s=lag_s, silent_after_s=silent_after_s,
+                              status_every_s=status_s, start=start)
+    except BaseException:
+        src.close()
+        raise
+    s = live_session(src, config, options, out, record_dir, status=sys.stderr, foxglove=fox)
+    if not s.poses and s.not_applied.get("before start pose"):
+        _warn("no start pose came, so no reading was applied: the robot must send a `pose` line first "
+              "(docs/live_protocol.md), or give --init X,Y,YAW")
     bad = ", ".join(f"{n} {r}" for r, n in s.invalid.items()) or "none"
     lat = f"; latency median {s.latency_ms['median']:.3f} ms, p99 {s.latency_ms['p99']:.3f} ms" if s.latency_ms else ""
     _echo_err(f"live: {s.ended} after {s.wall_s:.1f} s: {s.lines} lines, {s.poses} poses, {s.rewinds} rewinds, "

@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from json.encoder import encode_basestring_ascii as _quote
@@ -31,6 +31,7 @@ from typing import IO, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..arena import Arena
 from ..config import EstimatorConfig
 from ..errors import ArenalocError
 from ..estimator.common import initial_covariance
@@ -48,6 +49,14 @@ _POSE_COV = np.array([i * N_FILTER + j for i in (0, 3, YAW) for j in (0, 3, YAW)
 #: Reason a valid message was not applied (besides the filter's own verdicts).
 NOT_STARTED = "before start pose"
 TIME_JUMP = "time jump"
+#: Readings that agree on a new time (each within ``max_jump_s`` of the one before) before the
+#: filter moves to it: one corrupted timestamp is never followed by others near it; a robot that
+#: paused, or a clock that was set, goes on sending from the new time.
+JUMP_CONFIRMATIONS = 3
+#: How far after the newest reading the first reading after a time jump is put on the filter's clock [s].
+JUMP_STEP_S = 1e-3
+#: The answer to a ``pose`` line (docs/live_protocol.md): the robot stops repeating its pose.
+STARTED = "started"
 
 
 @dataclass(frozen=True)
@@ -87,7 +96,7 @@ class LiveOptions:
     status_every_s: float = 5.0
     poll_s: float = 0.05
     start: tuple[float, float, float, float] | None = None
-    max_jump_s: float = 10.0
+    max_jump_s: float = 1.0
     lag_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -343,6 +352,7 @@ class _Counts:
     rewinds: int = 0
     replayed: int = 0
     poses: int = 0
+    jumps: int = 0
 
 
 class LiveLocalizer:
@@ -359,11 +369,25 @@ class LiveLocalizer:
     recorder : Recorder or None
         Records every valid message, and the estimate after every applied reading (rewritten
         from a late reading's time on when it rewinds the filter).
+    reply : callable or None
+        Sends a line back to the robot (:meth:`arenaloc.live.sources.Source.reply`): every
+        ``pose`` line is answered ``AL1,started,<t_s>`` once the filter runs.
     """
 
     def __init__(self, config: EstimatorConfig, options: LiveOptions = LiveOptions(),
-                 sinks: Sequence[Sink] = (), recorder: Recorder | None = None) -> None:
+                 sinks: Sequence[Sink] = (), recorder: Recorder | None = None,
+                 reply: Callable[[bytes], None] | None = None) -> None:
         self.config, self.options, self.sinks, self.recorder = config, options, list(sinks), recorder
+        self._reply = reply
+        #: Lines for a person watching (the status stream): waiting for a start pose, a time jump taken.
+        self.notices: list[str] = []
+        self._held: list[tuple[Message, Reading]] = []  # readings ahead of a time jump, not yet confirmed
+        self._since_held = 0  # readings at the filter's time since the first held one
+        self._pose_t: float | None = None  # the start pose message's time
+        # The robot's clock minus the filter's: 0 until a time jump is taken. The filter's clock
+        # runs on without the gap, so a pause is not predicted over (the robot is taken to have
+        # waited where it was); what goes out is on the robot's clock again.
+        self._offset = 0.0
         # Sinks that send JSON text take the pose line built without a dict (see _pose_line).
         self._line_sinks = [s for s in self.sinks if isinstance(s, LineSink)]
         self._record_sinks = [s for s in self.sinks if not isinstance(s, LineSink)]
@@ -388,9 +412,17 @@ class LiveLocalizer:
         self._pending_pose = tuple(float(v) for v in pose) + (0.0,) * (4 - len(pose))
         if t0_s is not None:
             x, y, yaw, frame = self._pending_pose
-            est = Estimator(self.config, t0_s, (x, y, yaw), initial_covariance(self.config, blind=False),
-                            frame_yaw_offset_rad=frame)
+            try:
+                est = Estimator(self.config, t0_s, (x, y, yaw), initial_covariance(self.config, blind=False),
+                                frame_yaw_offset_rad=frame)
+            except ValueError as exc:  # outside the arena, not finite
+                raise ArenalocError(f"start pose ({x:g} m, {y:g} m, {math.degrees(yaw):g} deg): {exc}") from None
             self.filter = LateTolerantEstimator(est, self.options.history_s)
+
+    def _answer(self, t_s: float) -> None:
+        """Tell the robot its start pose arrived (it stops repeating it)."""
+        if self._reply is not None:
+            self._reply(f"AL1,{STARTED},{t_s!r}\n".encode("ascii"))
 
     def handle(self, arrival_s: float, raw: bytes) -> None:
         """Take one received line (``arrival_s`` on ``time.perf_counter``)."""
@@ -407,25 +439,103 @@ class LiveLocalizer:
             self.recorder.add(parsed)
         self._last_arrival[parsed.kind] = arrival_s
         if parsed.kind == POSE:
-            if self.filter is None:  # an explicit start pose wins; the message still gives the start time
-                self._start(parsed.t_s, self._pending_pose or parsed.values)
+            if self.filter is None and self._pose_t is None:
+                # An explicit start pose wins; the message gives the start time. The filter starts
+                # at the first reading, so that a pose stamped long before it is not predicted over.
+                if self._pending_pose is None:
+                    if not self._pose_usable(parsed.values):
+                        return
+                    self._pending_pose = tuple(parsed.values) + (0.0,) * (4 - len(parsed.values))
+                self._pose_t = parsed.t_s
+            self._answer(parsed.t_s)
             return
         reading = self._reading(parsed)
         if reading is None:
             return
+        if self._offset:
+            reading = reading._replace(t_s=reading.t_s - self._offset)
         if self.filter is None:
             if self._pending_pose is None:
                 c.not_applied[NOT_STARTED] += 1
+                if c.not_applied[NOT_STARTED] == 1:
+                    self.notices.append("live: readings are arriving but no start pose has: they are recorded, not "
+                                        "applied, until a `pose` line comes (docs/live_protocol.md), or start with "
+                                        "--init X,Y,YAW")
                 return
-            self._start(reading.t_s, self._pending_pose)
-        if reading.t_s > max(self.filter.newest_s, self.filter.estimator.t_s) + self.options.max_jump_s:
-            c.not_applied[TIME_JUMP] += 1
+            t0 = reading.t_s
+            if self._pose_t is not None:
+                if abs(reading.t_s - self._pose_t) <= self.options.max_jump_s:
+                    t0 = min(self._pose_t, reading.t_s)
+                else:
+                    self.notices.append(f"live: the start pose is stamped {self._pose_t:.3f} s, "
+                                        f"{reading.t_s - self._pose_t:+.3f} s from the first reading: the filter "
+                                        f"starts at the reading's time")
+            self._start(t0, self._pending_pose)
+            self.notices.append(f"live: started at t = {t0:.3f} s from x {self._pending_pose[0]:+.3f} m, "
+                                f"y {self._pending_pose[1]:+.3f} m, yaw {math.degrees(self._pending_pose[2]):+.1f} deg")
+        newest = max(self.filter.newest_s, self.filter.estimator.t_s)
+        if not newest - self.options.history_s - self.options.max_jump_s <= reading.t_s <= newest + self.options.max_jump_s:
+            self._hold(parsed, reading, arrival_s)
             return
+        if self._held:
+            self._since_held += 1
+            if self._since_held >= JUMP_CONFIRMATIONS:  # the filter's time goes on: the jump was corrupt
+                c.not_applied[TIME_JUMP] += len(self._held)
+                self._held.clear()
+        self._apply(parsed, reading, arrival_s)
+
+    def _pose_usable(self, values: Sequence[float]) -> bool:
+        """Whether a ``pose`` message can start the filter; a notice (once per reason) if not."""
+        x, y, yaw = values[:3]
+        frame = values[3] if len(values) > 3 else 0.0
+        arena = Arena.from_config(self.config.arena)
+        bounds = arena.bounds
+        problem = None
+        if not all(math.isfinite(v) for v in (x, y, yaw, frame)):
+            problem = "is not finite"
+        elif not (bounds[0] <= x <= bounds[1] and bounds[2] <= y <= bounds[3]):
+            problem = f"is outside the arena [{bounds[0]:g}, {bounds[1]:g}] x [{bounds[2]:g}, {bounds[3]:g}] m"
+        elif not arena.contains(x, y):
+            problem = "is not in the arena's free space (on a wall, inside an obstacle)"
+        if problem is None:
+            return True
+        self._counts.not_applied["unusable start pose"] += 1
+        line = f"live: a start pose ({x:g}, {y:g}, {yaw:g}) {problem}: not used"
+        if line not in self.notices:
+            self.notices.append(line)
+        return False
+
+    def _hold(self, parsed: Message, reading: Reading, arrival_s: float) -> None:
+        """Keep a reading far ahead of the filter's time; move the filter there once others agree."""
+        held = self._held
+        if held and not abs(reading.t_s - max(r.t_s for _, r in held)) <= self.options.max_jump_s:
+            self._counts.not_applied[TIME_JUMP] += len(held)  # another jump: the first had no followers
+            held.clear()
+        if not held:
+            self._since_held = 0
+        held.append((parsed, reading))
+        if len(held) < JUMP_CONFIRMATIONS:
+            return
+        first = min(r.t_s for _, r in held)
+        # The first held reading comes one short step after the newest applied one.
+        jump = first - max(self.filter.newest_s, self.filter.estimator.t_s) - JUMP_STEP_S
+        self._offset += jump
+        self.notices.append(f"live: the readings' time jumped {jump:+.3f} s (a pause, or the robot's clock was "
+                            f"moved): going on from t = {first + self._offset - jump:.3f} s on the robot's clock, "
+                            "from where the robot was")
+        self._counts.jumps += 1
+        for m, r in sorted(held, key=lambda item: item[1].key):
+            self._apply(m, r._replace(t_s=r.t_s - jump), arrival_s)
+        held.clear()
+
+    def _apply(self, parsed: Message, reading: Reading, arrival_s: float) -> None:
+        """Add a reading to the filter and emit what follows from it."""
+        c = self._counts
         rec = self.recorder
         if rec is None:
             outcome = self.filter.add(reading)
         else:
-            self._rewinding_from = reading.t_s
+            self._rewinding_from = reading.t_s + self._offset
             outcome = self.filter.add(reading, self._record_replayed)
             if outcome.arrival is Arrival.IN_ORDER and self.options.rate_hz is not None:
                 self._record(reading.t_s)
@@ -442,7 +552,8 @@ class LiveLocalizer:
         per[verdict] += 1
         est = self.filter.estimator
         for event in est.health_events:
-            self._emit({"type": "health", "event": event.reason_name, "t_s": event.t_s, "mean_nis": event.z})
+            self._emit({"type": "health", "event": event.reason_name, "t_s": event.t_s + self._offset,
+                        "mean_nis": event.z})
         self._newest_wall = arrival_s
         if self.options.lag_s > 0:
             self._publish_lagged(parsed.kind, verdict, outcome.arrival.value, rec is not None and outcome.arrival is Arrival.IN_ORDER)
@@ -473,9 +584,9 @@ class LiveLocalizer:
         self._record(r.t_s)
 
     def _record(self, t_s: float) -> None:
-        """Record the filter's estimate at ``t_s`` (the time of the reading just applied)."""
+        """Record the filter's estimate at ``t_s`` (the time of the reading just applied, on the filter's clock)."""
         x, P = self.filter.estimator.state_at(t_s)
-        self.recorder.add_estimate(t_s, _wrapped_state(x), P.diagonal()[:N_STATES])
+        self.recorder.add_estimate(t_s + self._offset, _wrapped_state(x), P.diagonal()[:N_STATES])
 
     def _reading(self, m: Message) -> Reading | None:
         """The filter's event for a message; None for kinds the filter does not use."""
@@ -495,6 +606,7 @@ class LiveLocalizer:
         x, P = est.state_at(t_s) if at is None else at
         state = _wrapped_state(x)
         diverging = est.diverging
+        t_s += self._offset  # out on the robot's clock
         # One reference assignment: a reader of `latest` on another thread sees this pose or the last.
         self._latest = (t_s, state, P, diverging, reading, verdict, arrival)
         self._counts.poses += 1
@@ -584,18 +696,27 @@ class LiveLocalizer:
     def summary(self, source: str, ended: str, wall_s: float, recording: RecordingFiles | None) -> LiveSummary:
         """The run's :class:`LiveSummary`."""
         c = self._counts
+        not_applied = Counter(c.not_applied)
+        if self._held:  # a jump no later reading confirmed
+            not_applied[TIME_JUMP] += len(self._held)
         lat = np.array(self._latency_s) * 1e3
         latency = ({"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
                    if lat.size else {})
-        return LiveSummary(source, ended, c.lines, dict(c.messages), dict(c.invalid), dict(c.not_applied),
+        return LiveSummary(source, ended, c.lines, dict(c.messages), dict(c.invalid), dict(not_applied),
                            {k: dict(v) for k, v in c.verdicts.items()}, c.rewinds, c.replayed, c.poses, latency,
                            wall_s, recording)
 
 
-def warm_up(config: EstimatorConfig) -> None:
-    """Compile the filter's kernels now, on a throwaway filter: compiled on the first reading
-    instead, they would hold the loop for seconds while a UDP source's buffer overflows."""
-    est = LateTolerantEstimator(Estimator(config, 0.0, (0.0, 0.0, 0.0)), history_s=1.0)
+def warm_up(config: EstimatorConfig, start: Sequence[float] | None = None) -> None:
+    """Compile (or load from numba's cache) the filter's kernels now, on a throwaway filter at
+    ``start`` (x, y, yaw[, frame yaw]; default the arena's origin), which is checked on the way:
+    compiled on the first reading instead, they would hold the loop for a minute."""
+    x, y, yaw, frame = (tuple(start) + (0.0,) * 4)[:4] if start is not None else (0.0, 0.0, 0.0, 0.0)
+    try:
+        first = Estimator(config, 0.0, (x, y, yaw), frame_yaw_offset_rad=frame)
+    except ValueError as exc:
+        raise ArenalocError(f"--init {x:g},{y:g},{math.degrees(yaw):g}: {exc}") from None
+    est = LateTolerantEstimator(first, history_s=1.0)
     est.update_gyro(0.02, (0.0, 0.0, 0.0))
     est.update_accel(0.02, (0.0, 0.0, 9.8))
     est.update_mag(0.02, (0.0, 0.0, 0.0))
@@ -613,7 +734,8 @@ def run_live(source: Source, config: EstimatorConfig, options: LiveOptions = Liv
     counted, a silent source reported as such. The recording is finished (atomically) however
     the loop ends. ``localizer`` lets a caller keep a handle for :attr:`LiveLocalizer.latest`.
     """
-    loc = localizer if localizer is not None else LiveLocalizer(config, options, sinks, recorder)
+    loc = localizer if localizer is not None else LiveLocalizer(config, options, sinks, recorder,
+                                                                      getattr(source, "reply", None))
     stop = stop if stop is not None else threading.Event()
     started = time.perf_counter()
     next_status = started + options.status_every_s
@@ -627,6 +749,10 @@ def run_live(source: Source, config: EstimatorConfig, options: LiveOptions = Liv
                 break
             for arrival_s, raw in batch:
                 loc.handle(arrival_s, raw)
+            if loc.notices and status is not None:
+                status.write("".join(line + "\n" for line in loc.notices))
+                status.flush()
+            loc.notices.clear()
             now = time.perf_counter()
             loc.tick(now)
             loc.flush()
@@ -646,7 +772,9 @@ def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
     """Within the block, SIGINT (Ctrl-C) and SIGTERM set ``stop`` instead of killing the process,
     so the live loop finishes its recording; the previous handlers come back afterwards."""
     previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    # Only the main thread may set handlers; a session run on another thread stops by ``stop``.
+    main = threading.current_thread() is threading.main_thread()
+    for sig in (signal.SIGINT, signal.SIGTERM) if main else ():
         previous[sig] = signal.signal(sig, lambda *_: stop.set())
     try:
         yield stop

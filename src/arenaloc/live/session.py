@@ -1,57 +1,100 @@
-"""One ``arenaloc live`` session: open the source, sinks and recording, run until the end or a signal."""
+"""One ``arenaloc live`` session: open the source first, get the filter ready, run until the end or a signal."""
 
 from __future__ import annotations
 
 import sys
 import threading
+import time
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 from ..config import EstimatorConfig
 from ..errors import ArenalocError
-from .loop import FoxgloveSink, JsonLinesSink, LiveOptions, LiveSummary, Sink, UdpSink, run_live, stop_on_signals, warm_up
-from .recording import Recorder
-from .sources import open_source, parse_address
+from .sources import ReadAhead, Source, parse_address, start_reading
+
+if TYPE_CHECKING:
+    from .loop import LiveOptions, LiveSummary, Sink
 
 
 def open_sink(spec: str) -> Sink:
     """``-`` (JSON lines on stdout) or ``udp://HOST:PORT`` (one JSON object per datagram)."""
+    from .loop import JsonLinesSink, UdpSink
+
     if spec == "-":
         return JsonLinesSink(sys.stdout)
     a = parse_address(spec, ("udp",))
     return UdpSink(a.host, a.port)
 
 
-def live_session(source: str, config: EstimatorConfig, options: LiveOptions, out: str = "-",
+def live_session(source: str | Source, config: EstimatorConfig, options: LiveOptions, out: str = "-",
                  record_dir: Path | None = None, init: str = "gt", status: IO[str] | None = None,
                  stop: threading.Event | None = None, foxglove: tuple[str, int] | None = None) -> LiveSummary:
-    """Run ``arenaloc live``: ``source`` and ``out`` as :func:`~arenaloc.live.sources.open_source`
-    and :func:`open_sink` take them, recording into ``record_dir`` when given, and serving the
-    poses to Foxglove on ``foxglove`` (host, port) when given; SIGINT and SIGTERM end it cleanly
-    (the recording is finished). The summary is also the output's last record.
+    """Run ``arenaloc live``: ``source`` as :func:`~arenaloc.live.sources.open_source` takes it (or
+    a source already reading, :func:`~arenaloc.live.sources.start_reading`'s), ``out`` as
+    :func:`open_sink` takes it, recording into ``record_dir`` when given, and serving the poses to
+    Foxglove on ``foxglove`` (host, port) when given; SIGINT and SIGTERM end it cleanly (the
+    recording is finished). The summary is also the output's last record.
 
+    The source is read from the moment it is open; what arrives while the filter compiles (or
+    loads from numba's cache) is kept and applied once it is ready, as ``status`` is told.
     ``init`` chooses a ``replay:`` source's start pose as ``arenaloc run --init`` does.
     """
     if record_dir is not None and record_dir.exists() and not record_dir.is_dir():
         raise ArenalocError(f"{record_dir}: --record must be a folder")
-    sink = open_sink(out)
-    sinks: list[Sink] = [sink]
-    fox = FoxgloveSink(*foxglove) if foxglove is not None else None
-    if fox is not None:
-        sinks.append(fox)
+    src = start_reading(source, config, init, status) if isinstance(source, str) else source
+    fox = None
     try:
-        warm_up(config)
-        src = open_source(source, config, init)
+        from ..compiling import compile_notice
+        from .loop import FoxgloveSink, run_live, stop_on_signals, warm_up
+        from .recording import Recorder
+
+        sink = open_sink(out)
+        sinks: list[Sink] = [sink]
+        # The recording folder is opened before the filter is compiled: a read-only or full file
+        # system is said at once, not after a minute.
         recorder = Recorder(record_dir) if record_dir is not None else None
-        if status is not None:  # tells a person, or a test, that the source is open
-            status.write(f"live: reading {src.name}" + (f"; Foxglove on ws://{foxglove[0]}:{fox.server.port}" if fox else "")
+        try:
+            fox = FoxgloveSink(*foxglove) if foxglove is not None else None
+            if fox is not None:
+                sinks.append(fox)
+            said = _Said(status)
+            began = time.perf_counter()
+            with compile_notice(said, "live: compiling the filter (first run on this machine; later runs load it "
+                                      "from the cache) ..."):
+                warm_up(config, options.start)
+        except BaseException:
+            if recorder is not None:
+                recorder.close()  # nothing recorded yet: the journals go
+            raise
+        kept = src.ready() if isinstance(src, ReadAhead) else 0
+        if status is not None:  # tells a person, or a test, that readings are applied from now on
+            how = "compiled" if said.lines else "loaded"
+            status.write(f"live: ready: filter {how} in {time.perf_counter() - began:.1f} s; {kept} lines kept "
+                         "meanwhile, applied now" + (f"; Foxglove on ws://{foxglove[0]}:{fox.server.port}" if fox else "")
+                         + ("" if options.start is not None else "; the filter starts at the robot's `pose` line")
                          + "\n")
             status.flush()
         with stop_on_signals(stop if stop is not None else threading.Event()) as event:
             summary = run_live(src, config, options, sinks, recorder, event, status)
+    except BaseException:
+        src.close()
+        raise
     finally:
         if fox is not None:
             fox.close()
     sink.write(summary.to_dict())
     sink.flush()
     return summary
+
+
+class _Said:
+    """A ``notify`` that writes each line to a status stream and counts them."""
+
+    def __init__(self, status: IO[str] | None) -> None:
+        self.status, self.lines = status, 0
+
+    def __call__(self, line: str) -> None:
+        self.lines += 1
+        if self.status is not None:
+            self.status.write(line + "\n")
+            self.status.flush()

@@ -38,6 +38,10 @@ class Source(Protocol):
     def read(self, timeout_s: float) -> list[Arrival] | None:
         """Lines that arrived within ``timeout_s``; [] if none; None once the source has ended."""
 
+    def reply(self, line: bytes) -> None:
+        """Send ``line`` back to whoever sent the last lines, where the link goes both ways (the
+        start pose's answer, docs/live_protocol.md); a one-way source drops it."""
+
     def close(self) -> None:
         """Release the socket, port or file."""
 
@@ -85,6 +89,9 @@ class FdSource:
             return tail or None
         return self._framer.feed(data, t)
 
+    def reply(self, line: bytes) -> None:
+        """A pipe goes one way: nothing is sent back."""
+
     def close(self) -> None:
         """Nothing to release: the descriptor belongs to whoever opened it."""
 
@@ -103,6 +110,7 @@ class UdpSource:
             raise ArenalocError(f"{self.name}: cannot bind ({exc.strerror})") from None
         self.port = self._sock.getsockname()[1]
         self._sock.setblocking(False)
+        self._peer: tuple | None = None
 
     def read(self, timeout_s: float) -> list[Arrival] | None:
         """See :meth:`Source.read`; drains every datagram already queued."""
@@ -110,7 +118,7 @@ class UdpSource:
         out: list[Arrival] = []
         while ready:
             try:
-                data = self._sock.recv(CHUNK_BYTES)
+                data, self._peer = self._sock.recvfrom(CHUNK_BYTES)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # e.g. an ICMP error queued on the socket: not fatal, read on next time
@@ -119,14 +127,23 @@ class UdpSource:
             out.extend((t, line) for line in data.split(b"\n") if line)
         return out
 
+    def reply(self, line: bytes) -> None:
+        """One datagram to the address the last datagram came from (lost, as UDP may lose it)."""
+        if self._peer is not None:
+            try:
+                self._sock.sendto(line, self._peer)
+            except OSError:
+                pass
+
     def close(self) -> None:
         """Close the socket."""
         self._sock.close()
 
 
 class TcpSource:
-    """A listening TCP socket: the robot connects and streams lines; after it disconnects, the
-    next connection is accepted (one at a time)."""
+    """A listening TCP socket: robots (or anything else) connect and stream lines. Every
+    connection is read as it has data, so a client that connects and stays silent (or a robot's
+    stale connection) never holds up another; each has its own line framing."""
 
     def __init__(self, host: str, port: int) -> None:
         self.name = f"tcp://{host}:{port}"
@@ -137,39 +154,56 @@ class TcpSource:
         except OSError as exc:
             self._server.close()
             raise ArenalocError(f"{self.name}: cannot bind ({exc.strerror})") from None
-        self._server.listen(1)
+        self._server.listen(8)
         self.port = self._server.getsockname()[1]
-        self._conn: socket.socket | None = None
-        self._framer = LineFramer()
+        self._conns: dict[socket.socket, LineFramer] = {}
+        self._last: socket.socket | None = None
 
     def read(self, timeout_s: float) -> list[Arrival] | None:
-        """See :meth:`Source.read`."""
-        if self._conn is None:
-            ready, _, _ = select.select([self._server], [], [], timeout_s)
-            if not ready:
-                return []
-            self._conn, _ = self._server.accept()
-            self._conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self._framer = LineFramer()
-            timeout_s = 0.0
-        ready, _, _ = select.select([self._conn], [], [], timeout_s)
-        if not ready:
-            return []
-        try:
-            data = self._conn.recv(CHUNK_BYTES)
-        except OSError:
-            data = b""
-        t = time.perf_counter()
-        if not data:
-            self._conn.close()
-            self._conn = None
-            return []
-        return self._framer.feed(data, t)
+        """See :meth:`Source.read`: the lines completed on any connection."""
+        ready, _, _ = select.select([self._server, *self._conns], [], [], timeout_s)
+        out: list[Arrival] = []
+        for sock in ready:
+            if sock is self._server:
+                try:
+                    conn, _ = self._server.accept()
+                except OSError:
+                    continue
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                self._conns[conn] = LineFramer()
+                continue
+            try:
+                data = sock.recv(CHUNK_BYTES)
+            except OSError:
+                data = b""
+            t = time.perf_counter()
+            framer = self._conns[sock]
+            if not data:  # the client went away: its unfinished line ends with it
+                out.extend(framer.feed(b"\n", t) if framer._buf else [])
+                del self._conns[sock]
+                sock.close()
+                if self._last is sock:
+                    self._last = None
+                continue
+            lines = framer.feed(data, t)
+            if lines:
+                self._last = sock
+            out.extend(lines)
+        return out
+
+    def reply(self, line: bytes) -> None:
+        """Send ``line`` on the connection the last lines came from."""
+        if self._last is not None:
+            try:
+                self._last.sendall(line)
+            except OSError:
+                pass
 
     def close(self) -> None:
-        """Close the connection and the listening socket."""
-        if self._conn is not None:
-            self._conn.close()
+        """Close the connections and the listening socket."""
+        for conn in self._conns:
+            conn.close()
+        self._conns.clear()
         self._server.close()
 
 
@@ -200,6 +234,13 @@ class SerialSource:
         except (serial.SerialException, OSError):
             return None
         return self._framer.feed(data, time.perf_counter())
+
+    def reply(self, line: bytes) -> None:
+        """Write ``line`` to the port."""
+        try:
+            self._port.write(line)
+        except Exception:  # noqa: BLE001 - an unplugged port is noticed by read, not here
+            pass
 
     def close(self) -> None:
         """Close the port."""
@@ -249,6 +290,9 @@ class ReplaySource:
             out.append((t, self._lines[self._next]))
             self._next += 1
         return out
+
+    def reply(self, line: bytes) -> None:
+        """A replay does not listen: nothing is sent back."""
 
     def close(self) -> None:
         """Nothing to release."""
@@ -315,3 +359,79 @@ def open_source(spec: str, config, init: str = "gt") -> Source:  # noqa: ANN001 
             raise ArenalocError(f"{spec!r}: speed must be a number or inf") from None
         return ReplaySource(Path(path), speed, config, init)
     raise ArenalocError(f"--source {spec!r}: expected -, udp://H:P, tcp://H:P, serial:///dev/X?baud=B or replay:LOG?speed=F")
+
+
+#: Lines a :class:`ReadAhead` hands on per read once the filter is ready (the loop ticks between).
+READY_BATCH = 256
+
+
+class ReadAhead:
+    """A source read on a thread of its own from the moment it is opened until :meth:`ready`, so
+    that nothing sent while the filter gets ready (numba compiling it: a minute on a first run) is
+    lost to a full socket buffer or a robot's unanswered first lines; afterwards the lines kept
+    come first, in arrival order and with their arrival times, then the source's own.
+
+    It is a :class:`Source` itself.
+    """
+
+    def __init__(self, source: Source) -> None:
+        self.name, self._source = source.name, source
+        self._kept: list[Arrival] = []
+        self._ended = False
+        self._error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._drain, name="arenaloc-read-ahead", daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        try:
+            while not self._stop.is_set():
+                batch = self._source.read(0.02)
+                if batch is None:
+                    self._ended = True
+                    return
+                self._kept.extend(batch)
+        except BaseException as exc:  # noqa: BLE001 - raised again by read, on the loop's thread
+            self._error = exc
+
+    def ready(self) -> int:
+        """Stop reading ahead (the loop reads from now on); the number of lines kept meanwhile."""
+        self._stop.set()
+        self._thread.join()
+        return len(self._kept)
+
+    def read(self, timeout_s: float) -> list[Arrival] | None:
+        """See :meth:`Source.read`: the kept lines first, then the source's."""
+        if self._thread.is_alive():
+            self.ready()
+        if self._kept:
+            out = self._kept[:READY_BATCH]
+            del self._kept[:READY_BATCH]
+            return out
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+        if self._ended:
+            return None
+        return self._source.read(timeout_s)
+
+    def reply(self, line: bytes) -> None:
+        """See :meth:`Source.reply`."""
+        self._source.reply(line)
+
+    def close(self) -> None:
+        """Stop reading ahead and close the source."""
+        self._stop.set()
+        self._thread.join()
+        self._source.close()
+
+
+def start_reading(spec: str, config, init: str = "gt", status: IO[str] | None = None) -> ReadAhead:  # noqa: ANN001
+    """Open the source ``spec`` (as :func:`open_source`) and start keeping what it sends: the
+    first step of ``arenaloc live``, before the filter is imported or compiled; says so on ``status``."""
+    source = ReadAhead(open_source(spec, config, init))
+    if status is not None:
+        status.write(f"live: reading {source.name}; getting the filter ready (readings that arrive meanwhile "
+                     "are kept and applied once it is)\n")
+        status.flush()
+    return source
