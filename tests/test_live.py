@@ -768,3 +768,72 @@ def test_live_refuses_options_that_are_not_numbers_or_addresses(args, what):
     assert run.returncode == 2, run.stderr
     assert what in run.stderr and "Traceback" not in run.stderr and len(run.stderr.strip().splitlines()) <= 2
 
+
+# --- start poses and recordings that used to end a live run as an internal error ------------------
+
+@pytest.fixture
+def l_config(tmp_path):
+    from arenaloc.config import load_config
+
+    from .test_arena_layout import L_ROBOT_TOML
+
+    path = tmp_path / "l_robot.toml"
+    path.write_text(L_ROBOT_TOML)
+    return load_config(path), path
+
+
+def test_a_wire_start_pose_off_the_free_space_is_not_used_and_the_next_one_is(l_config):
+    config, _ = l_config
+    loc = LiveLocalizer(config, QUIET, [])
+    for raw in (b"AL1,pose,0.0,-0.6,-0.3,0",  # inside the obstacle
+                b"AL1,pose,0.0,0.6,0.6,0",  # the L's missing quadrant: inside the bounding box
+                b"AL1,pose,0.0,nan,0,0", b"AL1,pose,0.0,1e308,0,0",
+                b"AL1,gyro,0.01,0,0,0"):
+        loc.handle(0.0, raw)
+    assert loc.filter is None
+    assert loc.summary("t", "end", 0.0, None).not_applied == {"unusable start pose": 4, "before start pose": 1}
+    assert sum("not used" in n for n in loc.notices) == 4
+    loc.handle(0.0, b"AL1,pose,0.02,-0.6,0.6,0.1")
+    loc.handle(0.0, b"AL1,gyro,0.03,0,0,0")
+    assert loc.filter is not None and loc.summary("t", "end", 0.0, None).poses == 1
+
+
+@pytest.mark.parametrize("pose, what", [("-0.6,-0.3,0", "not inside the arena walls"), ("0.6,0.6,0", "not inside"),
+                                        ("nan,0,0", "finite"), ("1e308,0,0", "outside the arena"),
+                                        ("gt", "live starts at the robot's `pose` line")])
+def test_live_refuses_a_start_pose_off_the_arena_in_one_line(l_config, pose, what):
+    _, path = l_config
+    run = subprocess.run([sys.executable, "-m", "arenaloc", "live", "--source", "-", "--config", str(path),
+                          f"--init={pose}"], env=ENV, capture_output=True, text=True, timeout=300,
+                         stdin=subprocess.DEVNULL)
+    assert run.returncode == 2, run.stderr
+    last = run.stderr.strip().splitlines()[-1]
+    assert last.startswith("arenaloc: error: ") and what in last and "Traceback" not in run.stderr, run.stderr
+
+
+def test_a_recording_folder_that_cannot_be_written_is_a_clean_error_before_anything_runs(config, tmp_path, monkeypatch):
+    import errno
+
+    from arenaloc.errors import OutputError
+
+    real_open = Path.open
+
+    def read_only(self, mode="r", *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202 - Path.open's
+        if "w" in mode:
+            raise OSError(errno.EROFS, "Read-only file system", str(self))
+        return real_open(self, mode, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "open", read_only)
+    with pytest.raises(OutputError, match="cannot write the recording: Read-only file system"):
+        Recorder(tmp_path / "rec")
+    monkeypatch.undo()
+    assert list((tmp_path / "rec").iterdir()) == []  # no journal left behind
+
+
+def test_live_record_into_a_folder_that_cannot_be_made_is_exit_2():
+    run = subprocess.run([sys.executable, "-m", "arenaloc", "live", "--source", "-", "--record", "/proc/arenaloc-rec"],
+                         env=ENV, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    assert run.returncode == 2, run.stderr
+    last = run.stderr.strip().splitlines()[-1]
+    assert last.startswith("arenaloc: error: /proc/arenaloc-rec") and "--record folder" in last, run.stderr
+

@@ -25,13 +25,15 @@ everything up to the last flush; ``recording.partial.csv`` reads as a log once s
 from __future__ import annotations
 
 from bisect import bisect_left
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..io.atomic import write_atomic
+from ..errors import OutputError
+from ..io.atomic import output_folder, write_atomic
 from ..io.csv import GT_COLUMNS, write_csv_log
 from ..io.estimates import estimate_csv_header, save_rows
 from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream
@@ -64,8 +66,9 @@ class Recorder:
     """Records messages and estimates into ``folder`` (see the module docstring)."""
 
     def __init__(self, folder: str | Path, name: str = "recording") -> None:
-        self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
+        """Create ``folder`` if needed and open the journals there: an :class:`OutputError` (a
+        read-only or full file system, no permission) before anything is recorded."""
+        self.folder = output_folder(folder, "--record folder")
         self.name = name
         self._messages: list[Message] = []
         self._estimates: list[list[float]] = []
@@ -78,26 +81,59 @@ class Recorder:
             self._offset[kind] = len(header)
             header += cols
         self._width = len(header)
-        self._journal = (self.folder / f"{name}.partial.csv").open("w", newline="")
-        self._journal.write(f"# arenaloc live recording {name} (arrival order; see arenaloc.live.recording)\n")
-        self._journal.write(",".join(header) + "\n")
-        # Binary, so that a rewind can truncate it at a row's byte offset.
-        self._est_journal = (self.folder / "estimates.partial.csv").open("wb")
-        self._est_journal.write((estimate_csv_header(True) + "\n").encode())
-        self._est_end = self._est_journal.tell()
+        self._journal = self._est_journal = None
         self._closed = False
+        try:
+            self._journal = (self.folder / f"{name}.partial.csv").open("w", newline="")
+            self._journal.write(f"# arenaloc live recording {name} (arrival order; see arenaloc.live.recording)\n")
+            self._journal.write(",".join(header) + "\n")
+            # Binary, so that a rewind can truncate it at a row's byte offset.
+            self._est_journal = (self.folder / "estimates.partial.csv").open("wb")
+            self._est_journal.write((estimate_csv_header(True) + "\n").encode())
+            self._est_end = self._est_journal.tell()
+            self.flush()
+        except (OSError, OutputError) as exc:
+            self._closed = True
+            for fh in (self._journal, self._est_journal):
+                if fh is not None:
+                    try:
+                        fh.close()
+                    except OSError:
+                        pass
+            for journal in (self.folder / f"{name}.partial.csv", self.folder / "estimates.partial.csv"):
+                try:
+                    journal.unlink(missing_ok=True)
+                except OSError:
+                    pass
+            if isinstance(exc, OutputError):
+                raise
+            raise self._error(exc) from None
+
+    def _error(self, exc: OSError) -> OutputError:
+        """The recording's folder named with what went wrong writing it."""
+        return OutputError(self.folder, f"cannot write the recording: {exc.strerror or type(exc).__name__}")
+
+    @contextmanager
+    def _writing(self) -> Iterator[None]:
+        """An ``OSError`` within (a full disk) as an :class:`OutputError` naming the folder."""
+        try:
+            yield
+        except OSError as exc:
+            raise self._error(exc) from None
 
     def add(self, message: Message) -> None:
         """Record one received message (the start pose as a comment line)."""
         if message.kind == POSE:
-            self._journal.write("# " + format_message(message))
+            with self._writing():
+                self._journal.write("# " + format_message(message))
             return
         self._messages.append(message)
         cells = [""] * self._width
         cells[0] = repr(message.t_s)
         o = self._offset[message.kind]
         cells[o:o + len(message.values)] = [repr(v) for v in message.values]
-        self._journal.write(",".join(cells) + "\n")
+        with self._writing():
+            self._journal.write(",".join(cells) + "\n")
 
     def add_estimate(self, t_s: float, state: Sequence[float], variance: np.ndarray) -> None:
         """Record the filter's estimate at ``t_s`` (not before the last row's time): the 8 states and their variances."""
@@ -106,7 +142,8 @@ class Recorder:
         self._estimate_t.append(t_s)
         self._estimate_at.append(self._est_end)
         line = (",".join(map(repr, row)) + "\n").encode()
-        self._est_journal.write(line)
+        with self._writing():
+            self._est_journal.write(line)
         self._est_end += len(line)
 
     def drop_estimates_from(self, t_s: float) -> None:
@@ -117,21 +154,29 @@ class Recorder:
             return
         self._est_end = self._estimate_at[k]
         del self._estimates[k:], self._estimate_t[k:], self._estimate_at[k:]
-        self._est_journal.seek(self._est_end)
-        self._est_journal.truncate()
+        with self._writing():
+            self._est_journal.seek(self._est_end)
+            self._est_journal.truncate()
 
     def flush(self) -> None:
         """Push the journals to the operating system (called after every batch of lines)."""
-        self._journal.flush()
-        self._est_journal.flush()
+        with self._writing():
+            self._journal.flush()
+            self._est_journal.flush()
 
     def close(self) -> RecordingFiles:
         """Write the final files atomically and remove the journals."""
         if self._closed:
             raise RuntimeError("recording already closed")
         self._closed = True
-        self._journal.close()
-        self._est_journal.close()
+        try:
+            self._journal.close()
+        except OSError:
+            pass  # what it could not hold is in self._messages: the final file is written from those
+        try:
+            self._est_journal.close()
+        except OSError:
+            pass
         log_path = est_path = None
         if self._messages:
             log_path = write_atomic(self.folder / f"{self.name}.csv", lambda p: write_csv_log(self.as_log(), p))
