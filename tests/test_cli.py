@@ -330,3 +330,23 @@ def test_a_second_run_replaces_its_own_earlier_bag_and_mcap(tmp_path):
     for _ in range(2):
         arenaloc("run", str(log), "--no-write", "--rosbag", str(tmp_path / "bag"), "--mcap", str(tmp_path / "t.mcap"))
     assert (tmp_path / "bag" / "metadata.yaml").exists() and (tmp_path / "t.mcap").stat().st_size > 1000
+
+
+def test_a_log_pickles_for_a_process_pool_and_comes_back_frozen(tmp_path):
+    import pickle
+
+    from arenaloc.io import load_log
+
+    log = load_log(simulated_log(tmp_path / "t.csv"))
+    back = pickle.loads(pickle.dumps(log))  # was: cannot pickle 'mappingproxy' object
+    assert back.name == log.name and list(back.streams) == list(log.streams) and dict(back.meta) == dict(log.meta)
+    assert (back.t_s == log.t_s).all() and not back.t_s.flags.writeable
+    with pytest.raises(TypeError):
+        back.streams["x"] = None  # still read-only
+
+
+def test_two_logs_with_jobs_and_a_report(tmp_path):
+    a, b = simulated_log(tmp_path / "a.csv", seed=1), simulated_log(tmp_path / "b.csv", seed=2)
+    proc = arenaloc("run", str(a), str(b), "--jobs", "2", "--no-write", "--report", str(tmp_path / "rep"), check=False)
+    assert proc.returncode == 0, proc.stderr  # was exit 70: cannot pickle 'mappingproxy'
+    assert "internal error" not in proc.stderr and any((tmp_path / "rep").rglob("*.html"))

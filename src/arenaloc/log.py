@@ -288,6 +288,12 @@ class SensorLog:
         object.__setattr__(self, "streams", MappingProxyType(dict(self.streams)))
         object.__setattr__(self, "meta", MappingProxyType(dict(self.meta)))
 
+    def __reduce__(self) -> tuple:
+        """Pickled with plain dicts, which a read-only mapping cannot be: a log crosses a process
+        pool (``run --jobs N --report``) and comes back frozen as it went."""
+        return (type(self), (self.name, self.t_s, dict(self.streams), self.ground_truth, self.source,
+                             dict(self.meta), self.clock_s))
+
     @property
     def n_samples(self) -> int:
         """Rows of the output timebase."""
