@@ -74,6 +74,33 @@ def test_config_polygon_errors(tmp_path):
         load_config(bad)
 
 
+def _circle(n: int) -> str:
+    return ", ".join(f"[{np.cos(t):.9f}, {np.sin(t):.9f}]" for t in np.linspace(0, 2 * np.pi, n + 1)[:-1])
+
+
+@pytest.mark.parametrize("arena, message", [
+    ("outline = [[-1, 0], [0, 0], [1, 0]]", "encloses no area"),  # collinear: the start search hung
+    ("outline = [[0, 0], [2, 2], [2, 0], [0, 1]]", "crosses itself"),
+    ("outline = [[-1, -1], [1, -1], [1, 1], [0, -2], [-1, 1]]", "crosses itself"),
+    ("outline = [[0, 0], [1e308, 0], [0, 1]]", "vertices must be finite, within [+]-100 m"),  # was exit 70
+    ("outline = [[-1, -1], [1, -1], [1, 1], [-1, 1]]\nobstacles = [[[0, 0], [0.4, 0.4], [0.4, 0], [0, 0.2]]]",
+     "obstacles\\[0\\] crosses itself"),
+    ("walls = [[0, 0, 1e308, 0], [0, 0, 0, 1]]", "coordinates must be finite"),
+    (f"outline = [{_circle(20000)}]", "has 20000 vertices: at most 1000"),  # relocalization's grid search hung
+])
+def test_config_arena_geometry_is_validated(tmp_path, arena, message):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f"[arena]\n{arena}\n")
+    with pytest.raises(InputError, match=message):
+        load_config(bad)
+
+
+def test_config_arena_of_many_vertices_within_the_limit_is_taken(tmp_path):
+    good = tmp_path / "good.toml"
+    good.write_text(f"[arena]\noutline = [{_circle(1000)}]\n")
+    assert len(load_config(good).arena.outline) == 1000
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_five_rangefinders_in_an_l_with_an_obstacle_localize(l_robot, seed):
     config = load_config(l_robot)

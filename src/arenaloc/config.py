@@ -359,6 +359,57 @@ class HealthConfig(_Model):
                            "as under the next (100: decisive evidence)")
 
 
+#: Largest coordinate of an arena vertex or wall end [m] (as :data:`Length`).
+MAX_COORDINATE_M = 100.0
+#: Most vertices of one arena polygon: every start search and relocalization tests each grid cell
+#: against every wall, so an outline traced at a vertex per millimetre would take hours.
+MAX_POLYGON_VERTICES = 1000
+#: Smallest area of an arena polygon [m^2] (a square centimetre): collinear vertices enclose none.
+MIN_POLYGON_AREA_M2 = 1e-4
+
+
+def _check_polygon(name: str, poly: tuple[tuple[float, float], ...]) -> None:
+    """A ``ValueError`` unless ``poly`` is a simple polygon of finite, bounded vertices with an area."""
+    import numpy as np
+
+    if len(poly) > MAX_POLYGON_VERTICES:
+        raise ValueError(f"{name} has {len(poly)} vertices: at most {MAX_POLYGON_VERTICES} (simplify the outline)")
+    a = np.array(poly, dtype=float)
+    if not np.all(np.abs(a) <= MAX_COORDINATE_M):
+        raise ValueError(f"{name}: vertices must be finite, within +-{MAX_COORDINATE_M:g} m")
+    b = np.roll(a, -1, axis=0)
+    area = 0.5 * abs(float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1])))
+    if area < MIN_POLYGON_AREA_M2:
+        raise ValueError(f"{name} encloses no area ({area:.3g} m^2: collinear or repeated vertices)")
+    if np.any(np.all(a == b, axis=1)):
+        raise ValueError(f"{name} repeats a vertex in a row (a side of zero length)")
+    # Two sides that are not neighbours must not meet: a crossing outline has no inside.
+    n = len(a)
+    e = b - a
+
+    def cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+    ai, ei = a[:, None, :], e[:, None, :]
+    aj, ej = a[None, :, :], e[None, :, :]
+    d1, d2 = cross(ej, ai - aj), cross(ej, ai + ei - aj)
+    d3, d4 = cross(ei, aj - ai), cross(ei, aj + ej - ai)
+    meet = (d1 * d2 <= 0) & (d3 * d4 <= 0)
+    collinear = (d1 == 0) & (d2 == 0)
+    if np.any(collinear):  # on one line: they meet only if their extents overlap
+        lo_i, hi_i = np.minimum(a, b)[:, None, :], np.maximum(a, b)[:, None, :]
+        lo_j, hi_j = np.minimum(a, b)[None, :, :], np.maximum(a, b)[None, :, :]
+        overlap = np.all((lo_i <= hi_j) & (lo_j <= hi_i), axis=2)
+        meet &= ~collinear | overlap
+    i, j = np.triu_indices(n, k=2)
+    keep = ~((i == 0) & (j == n - 1))  # the last side and the first share a vertex
+    hits = meet[i[keep], j[keep]]
+    if np.any(hits):
+        k = int(np.argmax(hits))
+        raise ValueError(f"{name} crosses itself: its sides {int(i[keep][k])} and {int(j[keep][k])} meet "
+                         "(vertices in order around the polygon, each side meeting only its neighbours)")
+
+
 class ArenaConfig(_Model):
     """The arena: wall segments ``[x0, y0, x1, y1]`` in metres (holes are gaps between segments).
 
@@ -376,9 +427,10 @@ class ArenaConfig(_Model):
         (), description="extra wall segments [x0, y0, x1, y1] [m]; with no outline, they alone are the walls")
     outline: tuple[tuple[float, float], ...] = Field(
         (), description="vertices [x, y] of the arena's outer wall as a closed polygon, in order [m] "
-                        "(any simple polygon, e.g. an L); replaces the rectangle of the bounds")
+                        "(any simple polygon, e.g. an L: sides meet only their neighbours; at most 1000 vertices, "
+                        "within +-100 m); replaces the rectangle of the bounds")
     obstacles: tuple[tuple[tuple[float, float], ...], ...] = Field(
-        (), description="each a closed polygon of vertices [x, y] inside the arena [m]; its sides are walls")
+        (), description="each a closed simple polygon of vertices [x, y] inside the arena [m]; its sides are walls")
     margin_m: NonNegative = Field(0.05, description="the robot centre is kept this far from every wall of a polygon arena "
                                                     "(outline, obstacles), or inside the bounding box of bounds or "
                                                     "segments [m]")
@@ -388,6 +440,11 @@ class ArenaConfig(_Model):
         for name, poly in [("outline", self.outline)] + [(f"obstacles[{i}]", o) for i, o in enumerate(self.obstacles)]:
             if poly and len(poly) < 3:
                 raise ValueError(f"{name} needs at least 3 vertices, got {len(poly)}")
+            if poly:
+                _check_polygon(name, poly)
+        for w in self.walls:
+            if not all(abs(v) <= MAX_COORDINATE_M for v in w):  # also NaN
+                raise ValueError(f"wall {list(w)}: coordinates must be finite, within +-{MAX_COORDINATE_M:g} m")
         if self.obstacles and not self.outline:
             raise ValueError("obstacles need an outline (the arena polygon they stand in)")
         if not self.walls and not self.outline and (self.x_max_m <= self.x_min_m or self.y_max_m <= self.y_min_m):
