@@ -350,3 +350,26 @@ def test_two_logs_with_jobs_and_a_report(tmp_path):
     proc = arenaloc("run", str(a), str(b), "--jobs", "2", "--no-write", "--report", str(tmp_path / "rep"), check=False)
     assert proc.returncode == 0, proc.stderr  # was exit 70: cannot pickle 'mappingproxy'
     assert "internal error" not in proc.stderr and any((tmp_path / "rep").rglob("*.html"))
+
+
+@pytest.mark.parametrize("scale", [1e3, 1e300])
+def test_ground_truth_in_another_unit_is_named_not_an_internal_error(tmp_path, scale):
+    log = simulated_log(tmp_path / "t.csv")
+    lines = log.read_text().splitlines(keepends=True)
+    k = next(i for i, line in enumerate(lines) if line.startswith("time_s"))
+    header = lines[k].strip().split(",")
+    cols = [header.index(c) for c in ("gt.x_m", "gt.y_m", "gt.z_m")]
+    out = lines[:k + 1]
+    for line in lines[k + 1:]:
+        cells = line.rstrip("\n").split(",")
+        for c in cols:
+            if cells[c]:
+                cells[c] = repr(float(cells[c]) * scale)
+        out.append(",".join(cells) + "\n")
+    bad = tmp_path / "mm.csv"
+    bad.write_text("".join(out))
+    proc = arenaloc("run", str(bad), "--no-write", check=False)  # --init gt: was exit 70
+    assert proc.returncode == 2 and "internal error" not in proc.stderr, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1].startswith("arenaloc: error: ") and "millimetres?" in proc.stderr
+    proc = arenaloc("run", str(bad), "--no-write", "--init", "blind", check=False)  # ran, silently 696 m off
+    assert "ground-truth rows lie outside the arena" in proc.stderr and "millimetres?" in proc.stderr, proc.stderr

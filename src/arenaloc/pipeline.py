@@ -88,7 +88,7 @@ def load_checked(path: Path, valid_status: tuple[int, ...] = (0,), notify: Notif
     from .validation import check_log
 
     log = load_log(path, config)
-    for warning in check_log(log, valid_status):
+    for warning in check_log(log, valid_status, config.arena if config is not None else None):
         notify(f"{path}: {warning}")
     return log
 
@@ -336,7 +336,7 @@ def _run_log(path: str | Path, options: RunOptions, notify: Notify) -> RunResult
     config = options.config
     init = as_start(options.start, config)
     log = load_log(path, config)
-    warnings = list(check_log(log, config.tof.valid_status))
+    warnings = list(check_log(log, config.tof.valid_status, config.arena))
     if options.stream:
         if options.mcap is not None or options.rosbag is not None:
             raise ArenalocError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")

@@ -15,11 +15,15 @@ IMU's 104 Hz). Everything else degrades with a warning that says what the estima
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import InputError
 from .log import TOF_STREAMS, SensorLog
+
+if TYPE_CHECKING:
+    from .config import ArenaConfig
 
 #: A reading whose magnitude exceeds these is physically impossible for this kind of sensor.
 MAX_ABS = {"gyro": 40.0, "accel": 160.0, "lp_accel": 160.0, "mag": 0.01}
@@ -128,8 +132,14 @@ def check_clock(t: np.ndarray, expected_rate_hz: float, source: str, reference_s
     return ClockCheck(unit, scale, fitted, jumps, "; ".join(problems) if problems else None)
 
 
-def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,)) -> list[str]:
-    """Warnings about ``log`` (empty when clean); raises :class:`InputError` for fatal problems."""
+#: Ground truth this far beyond the arena's walls [m] is not of this arena (markers above the
+#: robot's centre stay well within it).
+GT_OUTSIDE_SLACK_M = 0.25
+
+
+def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,), arena: ArenaConfig | None = None) -> list[str]:
+    """Warnings about ``log`` (empty when clean); raises :class:`InputError` for fatal problems.
+    With ``arena``, ground truth far outside its walls (another unit or frame) is one of them."""
     where = log.source if log.source is not None else log.name
     warnings: list[str] = []
     t = log.t_s
@@ -197,4 +207,16 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,)) -> list[str]
         if start != first:
             warnings.append(f"ground-truth row {first} ({gt.position_m[first, 0]:.3g}, {gt.position_m[first, 1]:.3g}) m "
                             f"disagrees with the rows after it (a motion-capture glitch?): --init gt starts at row {start}")
+        if arena is not None:
+            from .arena import Arena
+
+            x0, x1, y0, y1 = Arena.from_config(arena).bounds
+            xy = gt.position_m[gt.valid_position(), :2]
+            s = GT_OUTSIDE_SLACK_M
+            out = (xy[:, 0] < x0 - s) | (xy[:, 0] > x1 + s) | (xy[:, 1] < y0 - s) | (xy[:, 1] > y1 + s)
+            if out.mean() > 0.5:
+                far = xy[np.argmax(np.abs(xy).max(axis=1))]
+                warnings.append(f"{100 * out.mean():.0f}% of the ground-truth rows lie outside the arena (x {x0:.2f} to "
+                                f"{x1:.2f} m, y {y0:.2f} to {y1:.2f} m; farthest ({far[0]:.4g}, {far[1]:.4g}) m): "
+                                "another unit (millimetres?) or frame, so the accuracy figures are not this run's")
     return warnings

@@ -498,7 +498,7 @@ def start_candidates(log: SensorLog, config: EstimatorConfig,
         from .globalloc import start_hypotheses
 
         return [(h.pose, True, 0.0) for h in start_hypotheses(log, config)]
-    pose = pose_from_truth(log) if start.kind is StartKind.TRUTH else start.pose_m_rad
+    pose = pose_from_truth(log, config.arena) if start.kind is StartKind.TRUTH else start.pose_m_rad
     return [(pose, False, offset) for offset in frame_yaw_offset_candidates(log, config, pose)]
 
 

@@ -26,16 +26,25 @@ from .rules import corrected_range
 from .state import FRAME_YAW, N_FILTER, YAW
 
 
-def pose_from_truth(log: SensorLog) -> tuple[float, float, float]:
+def pose_from_truth(log: SensorLog, arena: ArenaConfig | None = None) -> tuple[float, float, float]:
     """``(x_m, y_m, yaw_rad)`` of the first ground-truth row with valid position and quaternion that
-    agrees with the rows after it (:meth:`~arenaloc.log.GroundTruth.start_row`)."""
+    agrees with the rows after it (:meth:`~arenaloc.log.GroundTruth.start_row`); with ``arena``,
+    an :class:`ArenalocError` if that position is outside the arena's walls (ground truth in
+    millimetres, or in another frame, cannot start the filter)."""
     gt = log.ground_truth
     if gt is None:
         raise ArenalocError(f"{log.source or log.name}: --init gt needs ground truth, and the log has none")
     i = gt.start_row()
     if i is None:
         raise ArenalocError(f"{log.source or log.name}: ground truth has no valid row to start from")
-    return float(gt.position_m[i, 0]), float(gt.position_m[i, 1]), float(gt.yaw_rad()[i])
+    x, y, yaw = float(gt.position_m[i, 0]), float(gt.position_m[i, 1]), float(gt.yaw_rad()[i])
+    if arena is not None:
+        x0, x1, y0, y1 = Arena.from_config(arena).bounds
+        if not (x0 <= x <= x1 and y0 <= y <= y1):
+            raise ArenalocError(f"{log.source or log.name}: ground truth starts at ({x:.6g}, {y:.6g}) m, outside the "
+                                f"arena (x {x0:.3f} to {x1:.3f} m, y {y0:.3f} to {y1:.3f} m): is it in another unit "
+                                "(millimetres?) or frame? --init blind or X,Y,YAW starts without it")
+    return x, y, yaw
 
 
 def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, float, float]:
