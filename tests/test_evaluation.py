@@ -237,7 +237,7 @@ def _pixels_of(img: np.ndarray, hex_colour: str) -> int:
 
 @needs_data
 def test_inconsistent_run_is_flagged_visibly_in_chromium(real_logs, tmp_path):
-    """calib1_rotate from ground truth's start (0.109 m, NEES 337) is flagged on the index and its
+    """calib1_rotate from ground truth's start (0.109 m, NEES 329 in the start frame) is flagged on the index and its
     page, which a headless browser shows (the flag's colours are on screen); task1_1's row and page
     are not flagged."""
     import re
@@ -320,3 +320,40 @@ def test_segment_labels_with_repeated_times():
         labels = segment_labels(gt, t)
     assert labels[1001] == -1
     assert np.array_equal(labels[:1000] >= 0, np.ones(1000, bool)) and (labels >= 0).mean() > 0.99
+
+
+def test_nees_in_the_start_frame_leaves_out_a_constant_heading_offset():
+    """A heading off by 5 deg from the start on (a blind start's error): the raw NEES blames it
+    on the estimate, the start frame's NEES is the consistent 3 the covariance claims."""
+    from arenaloc.evaluation.metrics import start_frame_offset_rad
+
+    rng = np.random.default_rng(2)
+    n = 4000
+    cov = np.diag([1e-4, 1e-4, 1e-4])
+    e = rng.multivariate_normal(np.zeros(3), cov, size=n)
+    truth = _truth(np.zeros((n, 2)), np.zeros(n))
+    X = _state(e[:, :2], np.degrees(e[:, 2]) + 5.0)
+    P = np.tile(np.eye(8), (n, 1, 1))
+    P[:, 0, 0] = P[:, 3, 3] = P[:, 6, 6] = 1e-4
+    assert nees(X, P, truth).mean() > 50
+    offset = start_frame_offset_rad(X, truth)
+    assert math.degrees(offset) == pytest.approx(5.0, abs=0.2)
+    assert nees(X, P, truth, offset).mean() == pytest.approx(3.0, rel=0.1)
+    ev = evaluate(X, P, truth, truth.t_s)
+    assert ev.nees_mean > 50 and ev.nees_start_frame_mean == pytest.approx(3.0, rel=0.1)
+
+
+@needs_data
+def test_no_blind_run_on_the_task_logs_is_flagged_for_position(real_logs):
+    """Blind starts were all flagged (NEES 237-3,590, blamed on ground truth): their heading
+    error at the start is outside their covariance by design, and is now left out."""
+    from arenaloc.config import default_config
+    from arenaloc.estimator.batch import localize
+    from arenaloc.evaluation.consistency import position_flag
+
+    config = default_config()
+    for name in ("task1_1", "task1_2", "task2_1", "task2_2", "task2_3"):
+        log = real_logs[name]
+        est = localize(log, config, "blind")
+        ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
+        assert ev.nees_mean > 16.27 and position_flag(ev) is None, (name, ev.nees_mean, ev.nees_start_frame_mean)

@@ -7,8 +7,11 @@ rule, from those bounds:
 
 * **position** is flagged when the NEES mean exceeds the 99.9% point of chi-square(3),
   :data:`CHI2_999_3DOF` = 16.27: the average row is beyond what a consistent filter reaches
-  once in a thousand rows. The clean real task logs show NEES means of 1.9 to 3.7 (not
-  flagged); ``calib1_rotate`` with ``--init gt`` shows 337 (flagged).
+  once in a thousand rows. The yaw error is taken about the start's frame (the heading offset
+  at the start, which the covariance leaves out by design: a blind or global start's heading
+  error, a fixed offset of the motion-capture body), so that a blind start is judged on what its
+  covariance claims. The clean real task logs show NEES means of 1.9 to 3.7 (not
+  flagged); ``calib1_rotate`` with ``--init gt`` shows 329 (flagged).
 * a **sensor** is flagged when the NIS mean of its accepted updates exceeds the 99.9% point of
   chi-square(1), :data:`CHI2_999_1DOF` = 10.83: its readings disagree with the filter's
   prediction far more than its noise model says (the gyro on ``task2_1``: 12.1).
@@ -93,8 +96,15 @@ def sensor_flags(sensors: list[SensorStats]) -> list[ConsistencyFlag]:
 
 
 def position_flag(evaluation: Evaluation) -> ConsistencyFlag | None:
-    """The position flag of a run against ground truth, if its NEES mean exceeds :data:`CHI2_999_3DOF`."""
-    nees = evaluation.nees_mean
+    """The position flag of a run against ground truth, if its NEES mean exceeds :data:`CHI2_999_3DOF`.
+
+    The NEES judged is the one in the start's frame (``nees_start_frame_mean``: the yaw error
+    about the offset between the estimate's heading frame and the truth's, which no sensor sees
+    and the covariance leaves out by design); a run without it is judged on ``nees_mean``.
+    """
+    nees = evaluation.nees_start_frame_mean
+    if not math.isfinite(nees):
+        nees = evaluation.nees_mean
     if not (math.isfinite(nees) and nees > CHI2_999_3DOF):
         return None
     tofs = {s.sensor for s in evaluation.sensors if s.kind == "tof"}

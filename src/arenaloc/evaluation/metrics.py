@@ -11,6 +11,7 @@ filter's own 3x3 covariance, whose mean is 3 and which stays below the chi-squar
 """
 
 from __future__ import annotations
+import math
 
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -114,6 +115,22 @@ def aligned_yaw_error_deg(X_est: np.ndarray, truth: GroundTruth) -> tuple[np.nda
     return np.degrees(wrap_rad(e - offset)), float(np.degrees(offset))
 
 
+def start_frame_offset_rad(X_est: np.ndarray, truth: GroundTruth, start_s: float = AFTER_START_S) -> float:
+    """The offset between the estimate's heading frame and the truth's: the circular mean of the
+    yaw error over the first ``start_s`` seconds of valid ground truth [rad] (0 without any).
+
+    No sensor sees it: about zero for a start from ground truth; for a blind or global start,
+    whose frame its start heading defines, that heading's error.
+    """
+    e = wrap_rad(X_est[:, YAW] - truth.yaw_rad())
+    ok = np.isfinite(e)
+    if not ok.any():
+        return 0.0
+    t = np.asarray(truth.t_s, dtype=float)
+    offset = frame_offset_rad(np.where(t <= t[np.argmax(ok)] + start_s, e, np.nan))
+    return offset if math.isfinite(offset) else 0.0
+
+
 def yaw_nees_in_start_frame(X_est: np.ndarray, P_est: np.ndarray, truth: GroundTruth,
                             start_s: float = AFTER_START_S) -> np.ndarray:
     """Yaw NEES per row in the start's frame: ``(e - e_0)^2 / P_yaw`` (NaN where truth is invalid).
@@ -130,9 +147,8 @@ def yaw_nees_in_start_frame(X_est: np.ndarray, P_est: np.ndarray, truth: GroundT
     ok = np.isfinite(e)
     if not ok.any():
         return out
-    t = np.asarray(truth.t_s, dtype=float)
     var = P_est[:, YAW, YAW] if P_est.ndim == 3 else P_est[:, YAW]
-    d = wrap_rad(e - frame_offset_rad(np.where(t <= t[np.argmax(ok)] + start_s, e, np.nan)))
+    d = wrap_rad(e - start_frame_offset_rad(X_est, truth, start_s))
     with np.errstate(divide="ignore", invalid="ignore"):
         out[ok] = d[ok] ** 2 / var[ok]
     return out
@@ -514,13 +530,15 @@ def segment_labels(truth: GroundTruth, t_s: np.ndarray, smooth_rows: int = 21) -
     return labels
 
 
-def nees(X_est: np.ndarray, P_est: np.ndarray, truth: GroundTruth) -> np.ndarray:
-    """NEES of (x, y, yaw) per row (NaN where ground truth is invalid or P is not full)."""
+def nees(X_est: np.ndarray, P_est: np.ndarray, truth: GroundTruth, yaw_offset_rad: float = 0.0) -> np.ndarray:
+    """NEES of (x, y, yaw) per row (NaN where ground truth is invalid or P is not full), the yaw
+    error taken about ``yaw_offset_rad`` (:func:`start_frame_offset_rad`: what the covariance
+    leaves out by design)."""
     out = np.full(X_est.shape[0], np.nan)
     if P_est is None or P_est.ndim != 3:
         return out
     e = np.column_stack([X_est[:, X] - truth.position_m[:, 0], X_est[:, Y] - truth.position_m[:, 1],
-                         wrap_rad(X_est[:, YAW] - truth.yaw_rad())])
+                         wrap_rad(X_est[:, YAW] - truth.yaw_rad() - yaw_offset_rad)])
     ok = np.all(np.isfinite(e), axis=1)
     # x, y and yaw are every third state: their 3 x 3 block is a strided view, gathered by one
     # index on the rows (an index per element is far slower on a long log).
@@ -609,6 +627,11 @@ class Evaluation:
     nees_within_95: float
     nees_rows: int
     sensors: list[SensorStats] = field(default_factory=list)
+    #: The NEES mean with the yaw error about the start frame (:func:`start_frame_offset_rad`):
+    #: what the consistency flag judges (a blind start's heading error is outside its covariance).
+    nees_start_frame_mean: float = float("nan")
+    #: That start frame's offset [deg].
+    start_frame_offset_deg: float = float("nan")
 
     def to_dict(self) -> dict:
         """Plain JSON-ready dict."""
@@ -674,6 +697,9 @@ def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_
     names = {0: "still", 1: "straight", 2: "turn"}
     n = nees(X_est, P_est, truth)
     nok = np.isfinite(n)
+    frame = start_frame_offset_rad(X_est, truth)
+    n_frame = nees(X_est, P_est, truth, frame) if frame != 0.0 else n
+    fok = np.isfinite(n_frame)
     finite = np.all(np.isfinite(d), axis=1)
     return Evaluation(
         accuracy=acc,
@@ -695,4 +721,6 @@ def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_
         nees_within_95=float(np.mean(n[nok] <= CHI2_95_3DOF)) if nok.any() else float("nan"),
         nees_rows=int(nok.sum()),
         sensors=sensor_stats(diagnostics, tof_names) if diagnostics is not None else [],
+        nees_start_frame_mean=float(n_frame[fok].mean()) if fok.any() else float("nan"),
+        start_frame_offset_deg=math.degrees(frame),
     )
