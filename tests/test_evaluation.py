@@ -357,3 +357,27 @@ def test_no_blind_run_on_the_task_logs_is_flagged_for_position(real_logs):
         est = localize(log, config, "blind")
         ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics)
         assert ev.nees_mean > 16.27 and position_flag(ev) is None, (name, ev.nees_mean, ev.nees_start_frame_mean)
+
+
+@pytest.mark.parametrize("turn_deg, spin_in_place", [(180.0, False), (90.0, False), (180.0, True)])
+def test_a_path_that_is_the_truth_turned_is_named_arena_symmetry(turn_deg, spin_in_place):
+    """A global start in a square arena can lock onto the path's image turned by 90 or 180 deg:
+    the flag names the symmetry, not ground truth or a frame offset; a robot spinning in place
+    (a path of a few cm) shows no turn and is not called symmetric."""
+    from arenaloc.evaluation.consistency import Cause, position_flag
+
+    n = 3000
+    t = np.linspace(0, 2 * np.pi, n)
+    radius = 0.02 if spin_in_place else 0.8
+    xy = np.column_stack([radius * np.cos(t) + 0.1 * np.sin(3 * t), radius * np.sin(t) - 0.3])
+    truth = _truth(xy, np.degrees(t))
+    a = math.radians(turn_deg)
+    turned = xy @ np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
+    X = _state(turned + 0.003 * np.random.default_rng(0).standard_normal((n, 2)), np.degrees(t) + turn_deg)
+    P = np.tile(np.eye(8) * 1e-4, (n, 1, 1))
+    flag = position_flag(evaluate(X, P, truth, truth.t_s))
+    assert flag is not None
+    if spin_in_place:
+        assert flag.cause is not Cause.SYMMETRY
+    else:
+        assert flag.cause is Cause.SYMMETRY and f"turned by {turn_deg:+.0f} deg" in flag.evidence.replace("-180", "+180")

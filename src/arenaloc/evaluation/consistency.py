@@ -18,7 +18,9 @@ rule, from those bounds:
 
 What the evidence points at (:class:`Cause`) for a position flag: if the ToF sensors are
 flagged too, the filter disagrees with its own sensors: *model mismatch*. If they are not, the
-estimate agrees with its sensors and only ground truth disagrees: when removing ground-truth
+estimate agrees with its sensors and only ground truth disagrees: when the estimate is the true
+path turned by more than 45 deg (within a quarter of the error), *arena symmetry* (a global
+start in a square arena found a rotated image); when removing ground-truth
 glitch rows halves the RMSE, *ground truth*; when the error is mostly a constant shift (its mean
 longer than its spread), *frame offset* between the ground truth's frame and the arena map;
 otherwise *ground truth* again (the truth varies from the estimate where the sensors do not).
@@ -38,10 +40,19 @@ CHI2_999_3DOF = 16.266236196238129
 CHI2_999_1DOF = 10.827566170662733
 
 
+#: A path that matches ground truth once turned by more than this [deg] is an image under the
+#: arena's symmetry, not a frame offset (motion-capture frames are set up within a few degrees).
+SYMMETRY_MIN_TURN_DEG = 45.0
+#: ... when the true path spreads this far from its centroid (RMS) [m]: a turn of a robot that
+#: spins in place (calib1_rotate: a few cm) shows nothing.
+SYMMETRY_MIN_PATH_M = 0.25
+
+
 class Cause(str, enum.Enum):
     """What an inconsistency points at (the value is how reports name it)."""
 
     FRAME_OFFSET = "frame offset"
+    SYMMETRY = "arena symmetry"
     MODEL_MISMATCH = "model mismatch"
     GROUND_TRUTH = "ground truth"
 
@@ -115,6 +126,13 @@ def position_flag(evaluation: Evaluation) -> ConsistencyFlag | None:
     if tof_off:
         cause, why = Cause.MODEL_MISMATCH, (f"the estimate disagrees with its range sensors too ({', '.join(tof_off)} "
                                             "NIS out of bounds): the filter's models do not fit this log")
+    elif (math.isfinite(evaluation.rigid_residual_m) and abs(evaluation.rigid_turn_deg) > SYMMETRY_MIN_TURN_DEG
+          and evaluation.rigid_residual_m < 0.25 * rmse and evaluation.rigid_path_radius_m > SYMMETRY_MIN_PATH_M):
+        turn, left = evaluation.rigid_turn_deg, evaluation.rigid_residual_m
+        cause, why = Cause.SYMMETRY, (f"the estimate is the true path turned by {turn:+.0f} deg ({left:.3f} m apart "
+                                      f"after the turn, {rmse:.3f} m before): an image of it under the arena's "
+                                      "symmetry, which its readings cannot tell from it (a symmetric arena needs a "
+                                      "start from a known pose: --init gt or X,Y,YAW)")
     elif evaluation.position_rmse_without_glitches_m < 0.5 * rmse:
         cause, why = Cause.GROUND_TRUTH, (f"without the ground-truth glitch rows the RMSE is "
                                           f"{evaluation.position_rmse_without_glitches_m:.3f} m instead of {rmse:.3f} m")

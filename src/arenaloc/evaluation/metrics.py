@@ -530,6 +530,24 @@ def segment_labels(truth: GroundTruth, t_s: np.ndarray, smooth_rows: int = 21) -
     return labels
 
 
+def rigid_fit(X_est: np.ndarray, truth: GroundTruth) -> tuple[float, float, float]:
+    """The rotation (and shift) of the plane that best maps the true positions onto the estimated
+    ones, least squares (Kabsch): its angle [deg], the position RMSE left after it [m], and the
+    true path's RMS distance from its centroid [m] (a path much smaller than that says nothing
+    about a turn); NaN with fewer than 3 rows of both."""
+    d = np.column_stack([X_est[:, X], X_est[:, Y], truth.position_m[:, 0], truth.position_m[:, 1]])
+    d = d[np.all(np.isfinite(d), axis=1)]
+    if d.shape[0] < 3:
+        return float("nan"), float("nan"), float("nan")
+    est, tru = d[:, :2] - d[:, :2].mean(axis=0), d[:, 2:] - d[:, 2:].mean(axis=0)
+    h = tru.T @ est
+    angle = math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
+    c, s = math.cos(angle), math.sin(angle)
+    turned = tru @ np.array([[c, s], [-s, c]])
+    return (math.degrees(angle), float(np.sqrt(np.mean(np.sum((est - turned) ** 2, axis=1)))),
+            float(np.sqrt(np.mean(np.sum(tru ** 2, axis=1)))))
+
+
 def nees(X_est: np.ndarray, P_est: np.ndarray, truth: GroundTruth, yaw_offset_rad: float = 0.0) -> np.ndarray:
     """NEES of (x, y, yaw) per row (NaN where ground truth is invalid or P is not full), the yaw
     error taken about ``yaw_offset_rad`` (:func:`start_frame_offset_rad`: what the covariance
@@ -632,6 +650,13 @@ class Evaluation:
     nees_start_frame_mean: float = float("nan")
     #: That start frame's offset [deg].
     start_frame_offset_deg: float = float("nan")
+    #: The rigid motion of the plane that best maps the true path onto the estimate
+    #: (:func:`rigid_fit`): its turn [deg], and the position RMSE left after it [m]. A path that is
+    #: ground truth turned by 90 or 180 deg is an image under the arena's symmetry.
+    rigid_turn_deg: float = float("nan")
+    rigid_residual_m: float = float("nan")
+    #: The true path's RMS distance from its centroid [m] (a turn of a path in place shows nothing).
+    rigid_path_radius_m: float = float("nan")
 
     def to_dict(self) -> dict:
         """Plain JSON-ready dict."""
@@ -700,6 +725,7 @@ def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_
     frame = start_frame_offset_rad(X_est, truth)
     n_frame = nees(X_est, P_est, truth, frame) if frame != 0.0 else n
     fok = np.isfinite(n_frame)
+    turn_deg, turn_residual_m, path_radius_m = rigid_fit(X_est, truth)
     finite = np.all(np.isfinite(d), axis=1)
     return Evaluation(
         accuracy=acc,
@@ -723,4 +749,7 @@ def evaluate(X_est: np.ndarray, P_est: np.ndarray | None, truth: GroundTruth, t_
         sensors=sensor_stats(diagnostics, tof_names) if diagnostics is not None else [],
         nees_start_frame_mean=float(n_frame[fok].mean()) if fok.any() else float("nan"),
         start_frame_offset_deg=math.degrees(frame),
+        rigid_turn_deg=turn_deg,
+        rigid_residual_m=turn_residual_m,
+        rigid_path_radius_m=path_radius_m,
     )
