@@ -98,3 +98,33 @@ def test_foxglove_layout_names_the_topics_written():
     layout = json.loads(resources.files("arenaloc").joinpath("foxglove_layout.json").read_text())
     topics = layout["configById"]["3D!arenaloc"]["topics"]
     assert {"/arenaloc/walls", "/arenaloc/pose", "/ground_truth", "/arenaloc/tof/tof1/accepted"} <= set(topics)
+
+
+def test_one_clock_and_one_plane_in_every_output(tmp_path):
+    """task2_1 runs on its rebuilt sample clock, 1.19 s from the row clock by its end: the MCAP's
+    stamps are the TUM/CSV row times all the same, and its ground truth is the TUM file's (z = 0,
+    yaw only), the measured pose kept beside it."""
+    from .conftest import log_path, needs_data  # noqa: F401 - the data may be missing
+
+    path = log_path("task2_1")
+    if not path.exists():
+        pytest.skip("real logs not available")
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(path), "-o", str(out), "--mcap",
+                           str(tmp_path / "t.mcap")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    rows = _decoded(tmp_path / "t.mcap")
+    tum = np.loadtxt(out / "task2_1_estimated.tum")
+    stamps = np.array([r[4].header.stamp.sec + r[4].header.stamp.nanosec * 1e-9 for r in rows if r[2] == "/arenaloc/pose"])
+    assert abs(stamps[0] - tum[0, 0]) < 1e-3 and abs(stamps[-1] - tum[-1, 0]) < 1e-3  # were 1.19 s apart at the end
+    gt_tum = np.loadtxt(out / "task2_1_groundtruth.tum")
+    gt = [r[4] for r in rows if r[2] == "/ground_truth"]
+    assert len(gt) == len(gt_tum)
+    np.testing.assert_allclose([[g.pose.position.x, g.pose.position.y, g.pose.position.z, g.pose.orientation.x,
+                                 g.pose.orientation.y] for g in gt], np.column_stack([gt_tum[:, 1:3], np.zeros((len(gt), 3))]),
+                               atol=1e-9)
+    raw = [r[4] for r in rows if r[2] == "/ground_truth/raw"]
+    assert len(raw) == len(gt) and max(abs(g.pose.position.z) for g in raw) > 0.01  # the marker height, kept
+    tof_t = np.array([r[4].header.stamp.sec + r[4].header.stamp.nanosec * 1e-9 for r in rows
+                      if r[2].startswith("/arenaloc/tof/")])
+    assert tof_t.min() >= tum[0, 0] - 1e-3 and tof_t.max() <= tum[-1, 0] + 1e-3

@@ -1,6 +1,8 @@
 """Estimates out as ROS 2 messages, in an MCAP file or a ROS 2 bag: what Foxglove, RViz and ``ros2 bag play`` open.
 
-Topics (all standard ROS 2 messages, stamped with the filter's clock, physical time on a sample clock):
+Topics (all standard ROS 2 messages), stamped with the run's one clock: the log's row time, as the
+estimate's CSV, TUM and MAT files are (the filter may run on a log's rebuilt sample clock, whose
+times drift from the rows' by a second over a minute; its readings are put on the row clock here):
 
 * ``/arenaloc/pose`` -- ``geometry_msgs/PoseWithCovarianceStamped`` in frame ``world``: x, y and
   yaw with their covariance (x, y, yaw block of ``P``; zero where the run kept none);
@@ -11,7 +13,10 @@ Topics (all standard ROS 2 messages, stamped with the filter's clock, physical t
 * ``/arenaloc/tof/<sensor>/accepted`` and ``.../rejected`` -- ``sensor_msgs/Range``: each reading
   the filter applied, and each it did not (gated, too oblique, turning, invalid ...);
 * ``/arenaloc/walls`` -- ``visualization_msgs/MarkerArray``: the arena's walls as one line list;
-* ``/ground_truth`` -- ``geometry_msgs/PoseStamped`` where the log has ground truth.
+* ``/ground_truth`` -- ``geometry_msgs/PoseStamped`` where the log has ground truth, on the
+  estimate's plane (z = 0, rotation about z by the truth's yaw), as ``<log>_groundtruth.tum``:
+  ``evo_ape`` on either compares like with like; ``/ground_truth/raw`` keeps the motion-capture
+  pose as measured (marker height, roll and pitch).
 
 ``arenaloc/foxglove_layout.json`` (package data) is a Foxglove layout for these topics (3D view, x/y
 and ToF range plots).
@@ -35,6 +40,7 @@ if TYPE_CHECKING:
     from ..log import SensorLog
 
 POSE_TOPIC, ODOM_TOPIC, WALLS_TOPIC, GT_TOPIC = "/arenaloc/pose", "/arenaloc/odom", "/arenaloc/walls", "/ground_truth"
+GT_RAW_TOPIC = "/ground_truth/raw"
 
 
 def tof_topic(sensor: str, accepted: bool) -> str:
@@ -92,8 +98,7 @@ def _pose_covariance(P: np.ndarray | None, i: int) -> np.ndarray:
 def estimate_messages(log: SensorLog, est: Estimate, config: EstimatorConfig, ts: Any) -> list[tuple[str, str, int, Any]]:
     """``(topic, msgtype, stamp_ns, message)`` of the estimate, its ToF readings, the walls and ground truth."""
     m = _Msgs(ts)
-    clock = est.clock_s if est.clock_s is not None else est.t_s
-    stamps = np.round(clock * 1e9).astype(np.int64)
+    stamps = np.round(np.asarray(est.t_s, dtype=float) * 1e9).astype(np.int64)
     out: list[tuple[str, str, int, Any]] = []
     t0 = int(stamps[0])
     # The walls, once at the start (a marker with no lifetime stays).
@@ -136,10 +141,14 @@ def estimate_messages(log: SensorLog, est: Estimate, config: EstimatorConfig, ts
     d = est.diagnostics
     tof = np.flatnonzero(d["kind"] == TOF)
     sensors = config.tof.sensors
-    for j in tof:
+    # A reading's time is on the filter's clock; on the row clock it is where the rows put it.
+    tof_t = np.asarray(d["t_s"], dtype=float)[tof]
+    if est.clock_s is not None:
+        tof_t = np.interp(tof_t, est.clock_s, est.t_s)
+    for j, t_row in zip(tof, tof_t):
         spec = sensors[int(d["sensor"][j])]
         sensor, limits = spec.stream, config.tof.limits(spec)
-        ns = int(round(float(d["t_s"][j]) * 1e9))
+        ns = int(round(float(t_row) * 1e9))
         accepted = int(d["reason"][j]) == ACCEPTED
         z = float(d["z"][j])
         out.append((tof_topic(sensor, accepted), "sensor_msgs/msg/Range", ns, m.Range(
@@ -148,9 +157,12 @@ def estimate_messages(log: SensorLog, est: Estimate, config: EstimatorConfig, ts
     gt = log.ground_truth
     if gt is not None:
         ok = gt.valid_position() & gt.valid_quaternion()
+        yaw = gt.yaw_rad()
         for i in np.flatnonzero(ok):
             p, q = gt.position_m[i], gt.quaternion_wxyz[i]
             out.append((GT_TOPIC, "geometry_msgs/msg/PoseStamped", int(stamps[i]), m.PoseStamped(
+                header=m.header(stamps[i], WORLD_FRAME), pose=m.pose(float(p[0]), float(p[1]), float(yaw[i])))))
+            out.append((GT_RAW_TOPIC, "geometry_msgs/msg/PoseStamped", int(stamps[i]), m.PoseStamped(
                 header=m.header(stamps[i], WORLD_FRAME),
                 pose=m.Pose(position=m.Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
                             orientation=m.Quat(w=float(q[0]), x=float(q[1]), y=float(q[2]), z=float(q[3]))))))
