@@ -373,3 +373,55 @@ def test_ground_truth_in_another_unit_is_named_not_an_internal_error(tmp_path, s
     assert proc.stderr.strip().splitlines()[-1].startswith("arenaloc: error: ") and "millimetres?" in proc.stderr
     proc = arenaloc("run", str(bad), "--no-write", "--init", "blind", check=False)  # ran, silently 696 m off
     assert "ground-truth rows lie outside the arena" in proc.stderr and "millimetres?" in proc.stderr, proc.stderr
+
+
+def _scaled_columns(src, dst, columns, factor):  # noqa: ANN001, ANN202 - Paths, column names, number
+    lines = src.read_text().splitlines(keepends=True)
+    k = next(i for i, line in enumerate(lines) if line.startswith("time_s"))
+    header = lines[k].strip().split(",")
+    idx = [header.index(c) for c in columns]
+    out = lines[:k + 1]
+    for line in lines[k + 1:]:
+        cells = line.rstrip("\n").split(",")
+        for c in idx:
+            if cells[c]:
+                cells[c] = repr(float(cells[c]) * factor)
+        out.append(",".join(cells) + "\n")
+    dst.write_text("".join(out))
+    return dst
+
+
+def test_an_accelerometer_in_g_is_named_and_its_unit_mapping_runs(tmp_path):
+    log = simulated_log(tmp_path / "t.csv")
+    cols = ["accel.x_mps2", "accel.y_mps2", "accel.z_mps2"]
+    in_g = _scaled_columns(log, tmp_path / "g.csv", cols, 1 / 9.80665)
+    proc = arenaloc("run", str(in_g), "--no-write", check=False)  # was: exit 0, 1.3 m off
+    assert proc.returncode == 2 and "it is in g, not m/s^2" in proc.stderr, proc.stderr
+    cfg = tmp_path / "g.toml"
+    cfg.write_text(f'[input.streams.accel]\ncolumns = {json.dumps(cols)}\nunit = "g"\n')
+    proc = arenaloc("run", str(in_g), "--no-write", "--config", str(cfg), "--json", check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)[0]["position_rmse_m"] < 0.05
+
+
+def test_an_accelerometer_forward_axis_equal_to_its_left_axis_is_refused(tmp_path):
+    cfg = tmp_path / "ax.toml"
+    cfg.write_text("[accel]\nforward_axis = 1\nleft_axis = 1\n")
+    proc = arenaloc("run", "whatever.mat", "--config", str(cfg), check=False)
+    assert proc.returncode == 2 and "forward_axis and left_axis are both column 1" in proc.stderr, proc.stderr
+
+
+def test_a_stuck_rangefinder_and_a_missing_accelerometer_are_warned(tmp_path):
+    log = simulated_log(tmp_path / "t.csv")
+    stuck = _scaled_columns(log, tmp_path / "stuck.csv", ["tof2.range_m"], 0.0)
+    proc = arenaloc("run", str(stuck), "--no-write", check=False)
+    assert "tof2 reads 0 m in all of its" in proc.stderr, proc.stderr
+    no_accel = _scaled_columns(log, tmp_path / "noacc.csv", [], 1.0)
+    text = no_accel.read_text().splitlines(keepends=True)
+    k = next(i for i, line in enumerate(text) if line.startswith("time_s"))
+    header = text[k].strip().split(",")
+    drop = [header.index(c) for c in ("accel.x_mps2", "accel.y_mps2", "accel.z_mps2")]
+    no_accel.write_text("".join(text[:k]) + "".join(
+        ",".join(c for j, c in enumerate(line.rstrip("\n").split(",")) if j not in drop) + "\n" for line in text[k:]))
+    proc = arenaloc("run", str(no_accel), "--no-write", check=False)
+    assert "no accelerometer readings" in proc.stderr, proc.stderr

@@ -96,6 +96,13 @@ class AccelConfig(_Model):
     lever_x_m: Length = Field(0.0, description="accelerometer position ahead of the robot centre [m] (centripetal term)")
     lever_y_m: Length = Field(0.0, description="accelerometer position left of the robot centre [m]")
 
+    @model_validator(mode="after")
+    def _two_axes(self) -> AccelConfig:
+        if self.forward_axis == self.left_axis:
+            raise ValueError(f"forward_axis and left_axis are both column {self.forward_axis}: forward and left "
+                             "are two columns of the board")
+        return self
+
 
 class MagConfig(_Model):
     """Magnetometer heading after hard/soft-iron correction; off unless calibration shows it helps."""
@@ -108,6 +115,12 @@ class MagConfig(_Model):
         (1.0, 0.0, 0.0, 1.0), description="2x2 soft-iron matrix, row by row, applied after the hard-iron offset")
     heading_offset_rad: float = Field(0.0, description="corrected field heading minus the sensors' heading [rad]")
     noise_rad: Std = Field(0.5, description="noise of one heading reading [rad]")
+
+    @model_validator(mode="after")
+    def _two_axes(self) -> MagConfig:
+        if self.x_axis == self.y_axis:
+            raise ValueError(f"x_axis and y_axis are both column {self.x_axis}: the field's x and y are two columns")
+        return self
 
 
 class TofStatus(_Model):

@@ -132,6 +132,8 @@ def check_clock(t: np.ndarray, expected_rate_hz: float, source: str, reference_s
     return ClockCheck(unit, scale, fitted, jumps, "; ".join(problems) if problems else None)
 
 
+#: The median accelerometer magnitude of a log whose accelerometer is in g (gravity alone is 1 g).
+G_UNIT_NORM = (0.5, 2.0)
 #: Ground truth this far beyond the arena's walls [m] is not of this arena (markers above the
 #: robot's centre stay well within it).
 GT_OUTSIDE_SLACK_M = 0.25
@@ -170,11 +172,29 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,), arena: Arena
     clock = check_clock(gyro.readings()[0], IMU_RATE_HZ, "the log's time")
     if clock.unit not in ("s", None):
         raise InputError(where, f"{clock.message}: give times in seconds")
+    accel = log.stream("accel")
+    if accel is None or accel.n_readings == 0:
+        warnings.append("no accelerometer readings: the filter runs on the gyro and rangefinders alone")
+    else:
+        # Gravity alone is 9.81 m/s^2 on a level board, whatever the axes: an accelerometer in g
+        # reads about 1 (1.3 m RMSE silently, as its accelerations were 9.8 times too small).
+        a = accel.readings()[1]
+        norm = np.linalg.norm(a[np.all(np.isfinite(a), axis=1)], axis=1)
+        g = float(np.median(norm)) if norm.size else float("nan")
+        if G_UNIT_NORM[0] <= g <= G_UNIT_NORM[1]:
+            raise InputError(where, f"the accelerometer reads {g:.3f} at the median where gravity alone is 9.81 m/s^2: "
+                                    "it is in g, not m/s^2; map it with input.streams.accel.unit = \"g\"")
     # The shipped robot's three, unless the log names its own rangefinders.
     expected = TOF_STREAMS if set(log.rangefinders) <= set(TOF_STREAMS) else log.rangefinders
     for name in expected:
         if log.stream(name) is None or log.streams[name].n_readings == 0:
             warnings.append(f"no {name} readings: the filter runs without that sensor")
+        else:
+            ranges = log.streams[name].readings()[1][:, 0]
+            ranges = ranges[np.isfinite(ranges)]
+            if ranges.size > 1 and np.all(ranges == ranges[0]):
+                warnings.append(f"{name} reads {ranges[0]:g} m in all of its {ranges.size} readings: unplugged or "
+                                "stuck? (the filter gates what does not fit the walls)")
     for name, stream in log.streams.items():
         _, v = stream.readings()
         if name in log.rangefinders:
