@@ -301,7 +301,9 @@ def test_csv_with_repeated_times_warns(tmp_path):
 # --- configs -----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("toml, message", [
-    ("[gyro]\nbias = 0.1\n", "gyro.bias: Extra inputs are not permitted"),
+    ("[gyro]\nbias = 0.1\n", "gyro.bias: no such setting; the settings of [gyro] are: axis, sign"),
+    ("[gyro]\nbias_rad = 0.1\n", "gyro.bias_rad: no such setting; did you mean gyro.bias_radps?"),
+    ("[gyroo]\naxis = 0\n", "gyroo: no such setting; did you mean gyro?"),
     ("[gyro]\nnoise_radps = 'loud'\n", "gyro.noise_radps"),
     ("[gyro]\nnoise_radps = -0.1\n", "greater than 0"),
     ("[arena]\nx_min_m = 1.0\nx_max_m = 1.0\n", "arena bounds"),

@@ -425,3 +425,8 @@ def test_a_stuck_rangefinder_and_a_missing_accelerometer_are_warned(tmp_path):
         ",".join(c for j, c in enumerate(line.rstrip("\n").split(",")) if j not in drop) + "\n" for line in text[k:]))
     proc = arenaloc("run", str(no_accel), "--no-write", check=False)
     assert "no accelerometer readings" in proc.stderr, proc.stderr
+
+
+def test_an_init_typo_lists_every_choice():
+    proc = arenaloc("run", "x.mat", "--init", "gtt", check=False)
+    assert proc.returncode == 2 and "expected gt, blind, global or X,Y,YAW" in proc.stderr, proc.stderr

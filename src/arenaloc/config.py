@@ -663,7 +663,29 @@ def _validate(data: dict[str, Any], source: str | Path) -> EstimatorConfig:
         got = first.get("input")
         if first["type"] in ("int_type", "float_type", "bool_type", "string_type") and not isinstance(got, (dict, list)):
             message += f", got {got!r}"
+        if first["type"] == "extra_forbidden":
+            message = f"no such setting{_did_you_mean(first['loc'])}"
         raise InputError(source, f"{where}: {message}{more}") from None
+
+
+def _did_you_mean(loc: tuple) -> str:
+    """``"; did you mean <key>?"`` for the setting at ``loc`` nearest a real one in its table ("" if none is)."""
+    import difflib
+
+    model: Any = EstimatorConfig
+    for part in loc[:-1]:
+        field_info = model.model_fields.get(str(part)) if isinstance(model, type) and issubclass(model, BaseModel) else None
+        if field_info is None:
+            return ""
+        annotation = field_info.annotation
+        if not (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
+            return ""
+        model = annotation
+    names = list(model.model_fields)
+    close = difflib.get_close_matches(str(loc[-1]), names, n=1, cutoff=0.6)
+    table = ".".join(str(p) for p in loc[:-1])
+    return f"; did you mean {table + '.' if table else ''}{close[0]}?" if close else (
+        f"; the settings{' of [' + table + ']' if table else ''} are: {', '.join(names)}")
 
 
 def implausible_settings(config: EstimatorConfig) -> list[str]:

@@ -54,7 +54,7 @@ def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, floa
     try:
         x, y, yaw = (float(v) for v in text.split(","))
     except ValueError:
-        raise ArenalocError(f"--init {text!r}: expected gt, blind or X,Y,YAW (metres, metres, degrees)") from None
+        raise ArenalocError(f"--init {text!r}: expected gt, blind, global or X,Y,YAW (metres, metres, degrees)") from None
     if not all(math.isfinite(v) for v in (x, y, yaw)):
         raise ArenalocError(f"--init {text!r}: values must be finite")
     if arena is not None:
