@@ -430,3 +430,15 @@ def test_a_stuck_rangefinder_and_a_missing_accelerometer_are_warned(tmp_path):
 def test_an_init_typo_lists_every_choice():
     proc = arenaloc("run", "x.mat", "--init", "gtt", check=False)
     assert proc.returncode == 2 and "expected gt, blind, global or X,Y,YAW" in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("factor, said", [(1000.0, "clock_s is in ms, not seconds"),
+                                          (2.0, "which no unit (s, ms, us, ns, min, ticks) explains: unusable")])
+def test_a_csv_clock_in_another_unit_or_at_another_rate_is_named(tmp_path, factor, said):
+    """clock_s in ms gave 1.46 m RMSE and 95 deg without a word; it is rescaled (or, at a rate no
+    unit explains, left for the row clock) with one warning."""
+    log = simulated_log(tmp_path / "t.csv")
+    bad = _scaled_columns(log, tmp_path / "clock.csv", ["clock_s"], factor)
+    proc = arenaloc("run", str(bad), "--no-write", "--json", check=False)
+    assert proc.returncode == 0 and said in proc.stderr, proc.stderr
+    assert json.loads(proc.stdout)[0]["position_rmse_m"] < 0.05

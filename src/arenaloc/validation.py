@@ -36,6 +36,10 @@ GAP_FACTOR = 20.0
 IMU_RATE_HZ = 104.0
 #: A clock whose fitted rate is within this factor of the expected one is taken to be in seconds.
 RATE_TOLERANCE = 2.0
+#: With a reference clock (the logger's rows at the same readings) the two run at one rate, give
+#: or take the rows' few per cent of lost packets: a clock twice as fast or slow is no second
+#: (Sensor_Time at twice the rate gave 1.49 m RMSE silently within RATE_TOLERANCE).
+REFERENCE_RATE_TOLERANCE = 1.25
 #: Units a time column or counter may be in by mistake, as seconds per unit (ticks: one per reading).
 CLOCK_UNITS: dict[str, float] = {"ms": 1e-3, "us": 1e-6, "ns": 1e-9, "min": 60.0}
 
@@ -105,9 +109,10 @@ def check_clock(t: np.ndarray, expected_rate_hz: float, source: str, reference_s
         fitted = float(1.0 / np.median(steps))
     candidates = {"s": 1.0, **CLOCK_UNITS, f"ticks of 1/{expected_rate_hz:g} s": 1.0 / expected_rate_hz}
     unit, scale = None, float("nan")
+    tol = REFERENCE_RATE_TOLERANCE if reference_s is not None else RATE_TOLERANCE
     for name, sec in candidates.items():
         # In unit `name` a reading every 1/expected s is expected / sec ... per unit: fitted * sec ~ expected.
-        if np.isfinite(fitted) and 1 / RATE_TOLERANCE < fitted / sec / expected_rate_hz < RATE_TOLERANCE:
+        if np.isfinite(fitted) and 1 / tol < fitted / sec / expected_rate_hz < tol:
             unit, scale = name, sec
             break
     problems = []
@@ -137,6 +142,28 @@ G_UNIT_NORM = (0.5, 2.0)
 #: Ground truth this far beyond the arena's walls [m] is not of this arena (markers above the
 #: robot's centre stay well within it).
 GT_OUTSIDE_SLACK_M = 0.25
+
+
+def counter_in_seconds(t_s: np.ndarray, counter: np.ndarray, source: str) -> tuple[np.ndarray | None, str | None]:
+    """A board's sample counter or a log's physical clock column (``source``: ``Sensor_Time``,
+    ``clock_s``) in seconds, checked against the IMU's 104 Hz and the row times ``t_s``.
+
+    A counter in ms or raw ticks is rescaled with a warning naming the fitted unit (it gave 78 m
+    and 1.4 m RMSE silently); one that jumps ahead of the logger's rows (a +1e6 s step gave
+    2,147 m), or whose rate no unit explains (twice the rows'), is refused: ``(None, warning)``,
+    and the filter runs on the row clock. Returns ``(counter_s, warning or None)``.
+    """
+    counter = np.asarray(counter, dtype=float)
+    finite = np.flatnonzero(np.isfinite(counter))
+    if finite.size < 2:
+        return counter, None
+    moves = finite[np.concatenate([[True], counter[finite[1:]] != counter[finite[:-1]]])]
+    check = check_clock(counter[moves], IMU_RATE_HZ, source, reference_s=np.asarray(t_s, dtype=float)[moves])
+    if check.message is None:
+        return counter, None
+    if not check.usable:
+        return None, f"{check.message}: unusable, running on the logger's row clock, which falls behind physical time"
+    return counter * check.scale_to_s, f"{check.message}: scaled to seconds"
 
 
 def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,), arena: ArenaConfig | None = None) -> list[str]:

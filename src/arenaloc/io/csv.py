@@ -334,8 +334,16 @@ def read_csv_log(path: str | Path, config: EstimatorConfig | None = None) -> Sen
         clock = data[:, col[inp.clock_column]] * UNIT_SCALE[inp.time_unit]
         if not np.all(np.isfinite(clock)) or np.any(np.diff(clock) < 0):
             raise InputError(path, f"{_short(inp.clock_column)} must be present in every row and non-decreasing")
+    meta = {"format": "csv"}
+    if clock is not None:
+        from ..validation import counter_in_seconds
+
+        # In another unit (ms: 1.59 m and 98 deg off silently) or at another rate than the rows'.
+        clock, warning = counter_in_seconds(t, clock, _short(inp.clock_column))
+        if warning is not None:
+            meta["clock"] = warning
     return SensorLog(name=path.stem, t_s=t, streams=streams, ground_truth=ground_truth, source=path,
-                     meta={"format": "csv"}, clock_s=clock)
+                     meta=meta, clock_s=clock)
 
 
 def write_csv_log(log: SensorLog, path: str | Path) -> Path:

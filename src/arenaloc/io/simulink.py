@@ -330,7 +330,9 @@ def read_simulink_mat(path: str | Path, config: EstimatorConfig | None = None) -
         if t_clock.size == 0:
             meta_clock = "Sensor_Time is empty: running on the logger's row clock, which falls behind physical time"
         elif counter.shape[1] == 1 and t_clock.shape == streams_time(streams, t_clock).shape:
-            counter_s, meta_clock = _counter_in_seconds(t_clock, counter[:, 0])
+            from ..validation import counter_in_seconds
+
+            counter_s, meta_clock = counter_in_seconds(t_clock, counter[:, 0], "Sensor_Time")
             if counter_s is not None:  # None: refused, meta_clock says why
                 packets, clock = sample_clock(t_clock, counter_s)
             if counter_s is not None and clock is None:
@@ -391,28 +393,6 @@ def read_simulink_mat(path: str | Path, config: EstimatorConfig | None = None) -
         clock = None
     return SensorLog(name=path.stem, t_s=base, streams=streams, ground_truth=ground_truth, source=path,
                      meta=meta, clock_s=clock)
-
-
-def _counter_in_seconds(t_s: np.ndarray, counter: np.ndarray) -> tuple[np.ndarray | None, str | None]:
-    """The board's ``Sensor_Time`` counter in seconds, checked against the IMU's 104 Hz and the rows.
-
-    A counter in ms or raw ticks is rescaled with a warning naming the fitted unit (it gave 78 m
-    and 1.4 m RMSE silently); one that jumps ahead of the logger's rows (a +1e6 s step gave
-    2,147 m), or whose rate no unit explains, is refused: ``(None, warning)``, and the filter
-    runs on the row clock. Returns ``(counter_s, warning or None)``.
-    """
-    from ..validation import IMU_RATE_HZ, check_clock
-
-    finite = np.flatnonzero(np.isfinite(counter))
-    if finite.size < 2:
-        return counter, None
-    moves = finite[np.concatenate([[True], counter[finite[1:]] != counter[finite[:-1]]])]
-    check = check_clock(counter[moves], IMU_RATE_HZ, "Sensor_Time", reference_s=t_s[moves])
-    if check.message is None:
-        return counter, None
-    if not check.usable:
-        return None, f"{check.message}: unusable, running on the logger's row clock, which falls behind physical time"
-    return counter * check.scale_to_s, f"{check.message}: scaled to seconds"
 
 
 def streams_time(streams: dict[str, Stream], default: np.ndarray) -> np.ndarray:
