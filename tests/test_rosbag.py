@@ -178,3 +178,17 @@ def test_ground_truth_from_tf(tmp_path):
     back = load_log(_write(tmp_path / "tf", out, ts), load_config(cfg_path))
     np.testing.assert_array_equal(back.ground_truth.position_m, log.ground_truth.position_m)
     np.testing.assert_array_equal(back.ground_truth.quaternion_wxyz, log.ground_truth.quaternion_wxyz)
+
+
+def test_repeated_stamps_are_said_not_collapsed_silently(tmp_path):
+    """Two messages on one stamp are one reading (the last): a bag whose IMU stamps repeat lost
+    1,483 readings without a word; now it is a warning with the count."""
+    config = default_config()
+    ts = typestore()
+    log = simulate("still", seed=0, duration_s=6.0)
+    messages = list(_messages(log, config, ts))
+    tof1 = [m for m in messages if m[0] == "/tof1"][:10]
+    back = load_log(_write(tmp_path / "twice", sorted(messages + tof1, key=lambda m: m[2]), ts), config)
+    warnings = " | ".join(check_log(back))
+    assert "10 tof1 message(s) repeat the stamp of the one before" in warnings, warnings
+    assert back.streams["tof1"].n_readings == log.streams["tof1"].n_readings

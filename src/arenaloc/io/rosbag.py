@@ -259,6 +259,11 @@ def _assemble(path: Path, series: dict[str, _Series], warnings: list[str]) -> Se
             warnings.append(f"{int(np.sum(np.diff(stamps) < 0))} {name} message(s) out of stamp order (sorted)")
         order = np.argsort(stamps, kind="stable")
         arrays[name] = (stamps[order], values[order])
+        repeated = int(np.sum(np.diff(stamps[order]) == 0)) if stamps.size > 1 else 0
+        if repeated:  # one reading per stamp: a bag stamped at a coarse clock loses the rest
+            warnings.append(f"{repeated} {name} message(s) repeat the stamp of the one before (of {stamps.size}): "
+                            "only the last at each stamp is read (the header stamps are too coarse, or the "
+                            "messages were recorded twice)")
     rows_ns = np.unique(np.concatenate([a[0] for a in arrays.values()]))
     t = rows_ns * 1e-9
     streams: dict[str, Stream] = {}
