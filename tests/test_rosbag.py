@@ -192,3 +192,27 @@ def test_repeated_stamps_are_said_not_collapsed_silently(tmp_path):
     warnings = " | ".join(check_log(back))
     assert "10 tof1 message(s) repeat the stamp of the one before" in warnings, warnings
     assert back.streams["tof1"].n_readings == log.streams["tof1"].n_readings
+
+
+def test_inspect_lists_the_topics_of_a_bag_it_cannot_read_as_a_log(tmp_path):
+    """A bag of topics the mapping does not name was exit 2 with a decoding error and no list:
+    the list is what a user needs to write the mapping."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    ts = typestore()
+    String = ts.types["std_msgs/msg/String"]
+    bag = _write(tmp_path / "chatter", [("/chatter", "std_msgs/msg/String", k * 100_000_000, String(data="hi"))
+                                        for k in range(5)], ts)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    proc = subprocess.run([sys.executable, "-m", "arenaloc", "inspect", str(bag)], capture_output=True, text=True,
+                          env=env)
+    assert proc.returncode == 2 and "/chatter" in proc.stdout and "std_msgs/msg/String" in proc.stdout, proc
+    assert proc.stderr.count("\n") == 1 and "input.topics.imu" in proc.stderr and "header" not in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "arenaloc", "inspect", str(bag), "--json"], capture_output=True,
+                          text=True, env=env)
+    (entry,) = json.loads(proc.stdout)
+    assert entry["topics"][0]["topic"] == "/chatter" and "input.topics.imu" in entry["error"]

@@ -98,6 +98,15 @@ def cli() -> None:
     """arenaloc: 2D localization of a ground robot in a walled arena (IMU + ToF EKF)."""
 
 
+def _print_topics(log: str, topics: list) -> None:
+    """A bag's topics, one line each, on stdout."""
+    sys.stdout.write(f"{log}: bag topics\n")
+    for row in topics:
+        sys.stdout.write(f"  {row.topic:<32} {row.msgtype:<40} {row.messages:>7} msgs {row.rate_hz:>8.2f} Hz"
+                         f"  -> {row.use}\n")
+    sys.stdout.flush()
+
+
 @cli.command()
 @click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON array (one object per log) to stdout.")
@@ -118,10 +127,18 @@ def inspect(logs: tuple[Path, ...], as_json: bool, config_path: Path | None) -> 
     failed = 0
     for p in logs:
         # One unreadable log does not hide the others: its error line, then the next log.
+        topics = None
         try:
             topics = bag_topics(p, config)
             summary = inspect_logs([p], notify=_warn, config=config)[0]
         except ArenalocError as exc:
+            # A bag whose topics arenaloc does not read as mapped still shows them: what a mapping needs.
+            if topics is not None:
+                if as_json:
+                    out.append({"log": p.stem, "path": str(p), "error": str(exc),
+                                "topics": [row.to_dict() for row in topics]})
+                else:
+                    _print_topics(p.stem, topics)
             _echo_err(f"arenaloc: error: {exc}")
             failed = max(failed, 2)
             continue
@@ -138,10 +155,7 @@ def inspect(logs: tuple[Path, ...], as_json: bool, config_path: Path | None) -> 
             out.append(d)
             continue
         if topics is not None:
-            sys.stdout.write(f"{summary.log}: bag topics\n")
-            for row in topics:
-                sys.stdout.write(f"  {row.topic:<32} {row.msgtype:<40} {row.messages:>7} msgs {row.rate_hz:>8.2f} Hz"
-                                 f"  -> {row.use}\n")
+            _print_topics(summary.log, topics)
         _print_summary(summary, sys.stdout)
         sys.stdout.flush()
     if as_json:

@@ -205,7 +205,8 @@ def _collect(path: Path, topics: dict[str, str], status_ok: dict[str, float],
             wanted += [c for c in reader.connections if c.topic in ("/tf", "/tf_static") and c.msgtype == TF]
             if not any(c.topic in ("/tf", "/tf_static") for c in reader.connections):
                 warnings.append("no /tf topic: ground truth absent")
-        for con, receive_ns, raw in reader.messages(connections=wanted):
+        # An empty list would be every connection (rosbags' default): a bag of unmapped topics gives nothing.
+        for con, receive_ns, raw in (reader.messages(connections=wanted) if wanted else ()):
             msg = reader.deserialize(raw, con.msgtype)
             if con.msgtype == TF:
                 for tr in msg.transforms:
