@@ -216,3 +216,24 @@ def test_inspect_lists_the_topics_of_a_bag_it_cannot_read_as_a_log(tmp_path):
                           text=True, env=env)
     (entry,) = json.loads(proc.stdout)
     assert entry["topics"][0]["topic"] == "/chatter" and "input.topics.imu" in entry["error"]
+
+
+def test_a_bag_that_cannot_be_written_is_an_output_error_and_nothing_is_left(tmp_path, monkeypatch):
+    """sqlite's 'database or disk is full' (a full disk under --rosbag) was exit 70; it is an
+    OutputError naming the bag, and neither the bag nor a half-written one is left."""
+    import sqlite3
+
+    from rosbags.rosbag2 import Writer
+
+    from arenaloc.errors import OutputError
+    from arenaloc.io.rosbag import write_messages
+
+    def full(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202 - Writer.write's
+        raise sqlite3.OperationalError("database or disk is full")
+
+    monkeypatch.setattr(Writer, "write", full)
+    ts = typestore()
+    String = ts.types["std_msgs/msg/String"]
+    with pytest.raises(OutputError, match="database or disk is full"):
+        write_messages(tmp_path / "bag", [("/chatter", "std_msgs/msg/String", 1, String(data="hi"))], ts)
+    assert list(tmp_path.iterdir()) == []

@@ -516,13 +516,23 @@ def write_messages(path: str | Path, messages: Iterable[tuple[str, str, int, Any
     plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
 
     def write(target: Path) -> None:
-        with Writer(target, version=9, storage_plugin=plugin) as writer:
-            writer.set_custom_data(*OWN_MARK)  # what lets a later run replace it (is_own_output)
-            connections: dict[str, Any] = {}
-            for topic, msgtype, ns, msg in messages:
-                if topic not in connections:
-                    connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-                writer.write(connections[topic], ns, ts.serialize_cdr(msg, msgtype))
+        import sqlite3
+
+        from rosbags.rosbag2 import WriterError
+
+        from ..errors import OutputError
+
+        try:
+            with Writer(target, version=9, storage_plugin=plugin) as writer:
+                writer.set_custom_data(*OWN_MARK)  # what lets a later run replace it (is_own_output)
+                connections: dict[str, Any] = {}
+                for topic, msgtype, ns, msg in messages:
+                    if topic not in connections:
+                        connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+                    writer.write(connections[topic], ns, ts.serialize_cdr(msg, msgtype))
+        except (sqlite3.Error, WriterError) as exc:  # a full disk in the bag's database: not an internal error
+            cause = exc.__cause__ if isinstance(exc.__cause__, (OSError, sqlite3.Error)) else exc
+            raise OutputError(path, f"cannot write it: {cause}") from None
 
     if storage != "mcap-file":
         with atomic_folder(path, is_own_output) as target:
