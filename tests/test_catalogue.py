@@ -408,6 +408,26 @@ def test_compression_bomb_is_refused_before_loading(tmp_path):
     _fails(_run(path), path, "refused as damaged or a compression bomb")
 
 
+def test_compression_bomb_whose_header_understates_its_size_is_refused(tmp_path):
+    """A compressed variable whose own header declares 16 bytes but inflates to 300 MB passed the
+    declared-size check (4.56 GB peak and 54 s before an error): what it inflates to is counted."""
+    import struct
+    import time
+    import zlib
+
+    co = zlib.compressobj(9)
+    parts = [co.compress(struct.pack("<II", 14, 16))]
+    parts += [co.compress(bytes(1 << 20)) for _ in range(300)]
+    data = b"".join(parts) + co.flush()
+    head = b"MATLAB 5.0 MAT-file".ljust(116, b" ") + bytes(8) + struct.pack("<H", 0x0100) + b"IM"
+    path = tmp_path / "bomb.mat"
+    path.write_bytes(head + struct.pack("<II", 15, len(data)) + data)
+    assert path.stat().st_size < 1_000_000
+    began = time.monotonic()
+    _fails(_run(path), path, "though its headers declare 2.4e-05 MB: refused as damaged or a compression bomb")
+    assert time.monotonic() - began < 60
+
+
 # --- clocks that contradict the sensors' own rates (issue 19: 78 m, 1.4 m, 2,147 m silently) ------
 
 @needs_data

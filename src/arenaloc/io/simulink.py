@@ -83,6 +83,50 @@ def declared_mat_bytes(path: Path) -> int | None:
         return None  # damaged: the reader says so
 
 
+def inflated_mat_bytes(path: Path, limit: int) -> int | None:
+    """Bytes the compressed variables of a MAT v5/v7 file really inflate to, counted by inflating
+    them a megabyte at a time without keeping any, and given up as soon as they pass ``limit``
+    (then a number above it); None for a file that is not v5 or is damaged (the reader says so).
+
+    The declared sizes (:func:`declared_mat_bytes`) can understate: a variable whose own header
+    says a few bytes may inflate to gigabytes (4.56 GB peak and 54 s before an error, loaded).
+    """
+    import struct
+    import zlib
+
+    step = 1 << 20
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(128)
+            if len(head) < 128 or head[126:128] not in (b"IM", b"MI"):
+                return None
+            endian = "<" if head[126:128] == b"IM" else ">"
+            total = 0
+            while len(tag := fh.read(8)) == 8:
+                kind, size = struct.unpack(endian + "II", tag)
+                if kind & 0xFFFF0000:
+                    continue
+                if kind != 15:
+                    fh.seek(size + (-size) % 8, 1)
+                    total += size
+                    continue
+                inflate, left = zlib.decompressobj(), size
+                while left > 0 and not inflate.eof:
+                    chunk = fh.read(min(left, step))
+                    if not chunk:
+                        break
+                    left -= len(chunk)
+                    while chunk and not inflate.eof:
+                        total += len(inflate.decompress(chunk, step))
+                        if total > limit:
+                            return total
+                        chunk = inflate.unconsumed_tail
+                fh.seek(left, 1)
+            return total
+    except (OSError, struct.error, zlib.error):
+        return None
+
+
 #: mat-io's converters that need pandas (MATLAB tables, timetables, categoricals; see :func:`_import_matio`).
 _MATIO_TABLES = "matio.utils.converters.mattables"
 _MATIO_TABLE_FUNCTIONS = ("categorical_to_mat", "mat_to_categorical", "mat_to_table", "mat_to_timetable",
@@ -154,10 +198,18 @@ def _load_mat(path: Path) -> dict[str, Any]:
 
     declared = declared_mat_bytes(path)
     size = path.stat().st_size
-    if declared is not None and declared > max(MAX_DECOMPRESSED_FLOOR_BYTES, MAX_DECOMPRESSION_RATIO * size):
+    limit = int(max(MAX_DECOMPRESSED_FLOOR_BYTES, MAX_DECOMPRESSION_RATIO * size))
+    if declared is not None and declared > limit:
         raise InputError(path, f"would decompress to {declared / 1e9:.3g} GB from {size / 1e6:.3g} MB "
                                f"({declared / max(size, 1):.0f}x; logs compress about 7x): refused as damaged or "
                                "a compression bomb")
+    # What the headers declare is checked against what the data inflate to (as much work as the
+    # load's own decompression: 10-54 ms on the real logs, measured on a busy machine).
+    inflated = inflated_mat_bytes(path, limit)
+    if inflated is not None and inflated > limit:
+        raise InputError(path, f"decompresses to more than {limit / 1e9:.3g} GB from {size / 1e6:.3g} MB, though "
+                               f"its headers declare {(declared or 0) / 1e6:.3g} MB: refused as damaged or a "
+                               "compression bomb")
 
     try:
         return matio.load_from_mat(str(path))
