@@ -279,3 +279,20 @@ def test_event_list_is_the_stable_time_sort_of_the_readings(repeat_a_time):
     events = events_from_log(log, config)
     for got, want in zip((events.t_s, events.kind, events.sensor, events.values), _events_by_sorting(log, config)):
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("bad, message", [(-1.0, "positive semi-definite"), ("asym", "symmetric")])
+def test_a_start_covariance_that_is_no_covariance_is_refused(bad, message):
+    """A negative start variance was taken (the filter then trusted its start beyond any reading)."""
+    from arenaloc.config import default_config
+    from arenaloc.estimator.filter import Estimator
+
+    config = default_config()
+    P0 = np.eye(10) * 1e-4
+    if bad == "asym":
+        P0[0, 3] = 1e-5
+    else:
+        P0[6, 6] = bad
+    with pytest.raises(ValueError, match=message):
+        Estimator(config, 0.0, (0.0, -0.9, 0.0), P0)
+    Estimator(config, 0.0, (0.0, -0.9, 0.0), np.eye(10) * 1e-4)  # a covariance is taken

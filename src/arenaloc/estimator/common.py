@@ -96,4 +96,12 @@ def initial_state(cfg: EstimatorConfig, x0, P0: np.ndarray | None, frame_yaw_off
     P = initial_covariance(cfg) if P0 is None else np.array(P0, dtype=float)
     if P.shape != (N_FILTER, N_FILTER):
         raise ValueError(f"P0 must be {N_FILTER}x{N_FILTER}, got {P.shape}")
+    if P0 is not None and np.all(np.isfinite(P)):
+        # A covariance is symmetric and positive semi-definite: a negative variance was run as if
+        # it were a confidence (no error, a filter that rejects what it should accept).
+        if not np.allclose(P, P.T, rtol=1e-9, atol=1e-12):
+            raise ValueError("P0 must be symmetric")
+        lowest = float(np.linalg.eigvalsh(P).min())
+        if lowest < -1e-12 * max(1.0, float(np.abs(P).max())):
+            raise ValueError(f"P0 must be positive semi-definite (its smallest eigenvalue is {lowest:.3g})")
     return x, P
