@@ -296,3 +296,23 @@ def test_a_start_covariance_that_is_no_covariance_is_refused(bad, message):
     with pytest.raises(ValueError, match=message):
         Estimator(config, 0.0, (0.0, -0.9, 0.0), P0)
     Estimator(config, 0.0, (0.0, -0.9, 0.0), np.eye(10) * 1e-4)  # a covariance is taken
+
+
+@pytest.mark.parametrize("late", [False, True])
+def test_the_streaming_api_refuses_times_and_readings_that_are_not_numbers(late):
+    """A string time was converted and a two-axis gyro reading taken (with the late-tolerant
+    wrapper); a missing config was an AttributeError."""
+    from arenaloc.config import default_config
+    from arenaloc.estimator.filter import Estimator
+    from arenaloc.estimator.history import LateTolerantEstimator
+
+    config = default_config()
+    est = Estimator(config, 0.0, (0.0, -0.9, 0.0))
+    api = LateTolerantEstimator(est, 0.5) if late else est
+    with pytest.raises(TypeError, match="t_s must be a number"):
+        api.update_gyro("1.0", (0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="must be 3 numbers"):
+        api.update_gyro(0.1, (0.0, 0.0))
+    api.update_gyro(0.1, (0.0, 0.0, 0.0))
+    with pytest.raises(TypeError, match="config must be an EstimatorConfig"):
+        Estimator(None, 0.0, (0.0, 0.0, 0.0))

@@ -73,6 +73,17 @@ def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:
     return np.diag(std**2)
 
 
+def reading_time(t_s: float) -> float:
+    """A reading's time as a float, or a ``TypeError`` for what is no number (a string "1.0" was
+    converted). A non-finite time passes: the filter records it as a ``non-finite`` reading."""
+    if isinstance(t_s, (str, bytes, bool)):
+        raise TypeError(f"t_s must be a number [s], got {t_s!r}")
+    try:
+        return float(t_s)
+    except (TypeError, ValueError):
+        raise TypeError(f"t_s must be a number [s], got {t_s!r}") from None
+
+
 def initial_state(cfg: EstimatorConfig, x0, P0: np.ndarray | None, frame_yaw_offset_rad: float):  # noqa: ANN001
     """Filter state (10,) and covariance (10, 10) from a pose ``(x, y, yaw)``, an 8-state or a full state.
 

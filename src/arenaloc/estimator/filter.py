@@ -38,6 +38,7 @@ from ..arena import Arena
 from ..config import EstimatorConfig
 from . import health, kernels
 from .common import Diagnostic, initial_state
+from .common import reading_time as _time
 from .state import ACCEL, GYRO, HEALTH, MAG, REINITIALISED, RELOCALIZATION_AMBIGUOUS, TOF, X, Y
 
 # The kinds as plain ints for the kernel call: numba types an IntEnum member by a slow path
@@ -102,13 +103,6 @@ def _compiled_step(state: np.ndarray, model: np.ndarray, diag: np.ndarray):  # n
     return step.overloads[signature].entry_point
 
 
-def _time(t_s: float) -> float:
-    try:
-        return float(t_s)
-    except (TypeError, ValueError):
-        raise TypeError(f"t_s must be a number [s], got {t_s!r}") from None
-
-
 class Estimator:
     """Streaming EKF (8-state estimate, 10 filter states) over gyro, accelerometer, magnetometer and ToF readings.
 
@@ -154,6 +148,8 @@ class Estimator:
 
     def __init__(self, config: EstimatorConfig, t0_s: float, x0: Sequence[float],
                  P0: np.ndarray | None = None, frame_yaw_offset_rad: float = 0.0) -> None:
+        if not isinstance(config, EstimatorConfig):
+            raise TypeError(f"config must be an EstimatorConfig (arenaloc.config.load_config), got {type(config).__name__}")
         t0_s = _time(t0_s)
         if not math.isfinite(t0_s):
             raise ValueError(f"t0_s must be finite, got {t0_s}")

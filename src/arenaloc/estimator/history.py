@@ -35,7 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .batch import apply_reading, order_key
-from .common import Diagnostic
+from .common import Diagnostic, reading_time
 from .filter import Estimator, EstimatorSnapshot
 from .state import ACCEL, GYRO, MAG, TOF
 
@@ -192,20 +192,21 @@ class LateTolerantEstimator:
 
     def update_gyro(self, t_s: float, rate_radps) -> Outcome:  # noqa: ANN001 - sequence of 3
         """:meth:`Estimator.update_gyro`, tolerating lateness."""
-        return self.add(Reading(float(t_s), GYRO, 0, _four(rate_radps)))
+        return self.add(Reading(reading_time(t_s), GYRO, 0, _axes(rate_radps, "rate_radps")))
 
     def update_accel(self, t_s: float, accel_mps2) -> Outcome:  # noqa: ANN001 - sequence of 3
         """:meth:`Estimator.update_accel`, tolerating lateness."""
-        return self.add(Reading(float(t_s), ACCEL, 0, _four(accel_mps2)))
+        return self.add(Reading(reading_time(t_s), ACCEL, 0, _axes(accel_mps2, "accel_mps2")))
 
     def update_mag(self, t_s: float, field_T) -> Outcome:  # noqa: ANN001 - sequence of 3
         """:meth:`Estimator.update_mag`, tolerating lateness."""
-        return self.add(Reading(float(t_s), MAG, 0, _four(field_T)))
+        return self.add(Reading(reading_time(t_s), MAG, 0, _axes(field_T, "field_T")))
 
     def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = np.inf,
                    status: float = 0.0) -> Outcome:
         """:meth:`Estimator.update_tof`, tolerating lateness."""
-        return self.add(Reading(float(t_s), TOF, int(sensor), (float(range_m), np.nan, float(signal_kcps), float(status))))
+        return self.add(Reading(reading_time(t_s), TOF, int(sensor), (float(range_m), np.nan, float(signal_kcps),
+                                                                     float(status))))
 
     def _append(self, reading: Reading, key: tuple[float, int]) -> None:
         est = self.estimator
@@ -229,3 +230,14 @@ class LateTolerantEstimator:
 def _four(values) -> tuple[float, float, float, float]:  # noqa: ANN001 - sequence of up to 4
     v = [float(x) for x in values][:4]
     return tuple(v + [np.nan] * (4 - len(v)))  # type: ignore[return-value]
+
+
+def _axes(values, what: str) -> tuple[float, float, float, float]:  # noqa: ANN001 - sequence of 3
+    """A three-axis reading (then NaN), refused as :meth:`Estimator.update_gyro` refuses it."""
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__len__") or len(values) != 3:
+        raise (TypeError if not hasattr(values, "__len__") else ValueError)(
+            f"{what} must be 3 numbers (board axes x, y, z), got {values!r}")
+    try:
+        return _four(values)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be 3 numbers (board axes x, y, z), got {values!r}") from None
