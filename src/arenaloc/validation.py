@@ -14,6 +14,7 @@ IMU's 104 Hz). Everything else degrades with a warning that says what the estima
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -166,9 +167,15 @@ def counter_in_seconds(t_s: np.ndarray, counter: np.ndarray, source: str) -> tup
     return counter * check.scale_to_s, f"{check.message}: scaled to seconds"
 
 
-def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,), arena: ArenaConfig | None = None) -> list[str]:
+def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple[int, ...]] | None = (0,),
+              arena: ArenaConfig | None = None) -> list[str]:
     """Warnings about ``log`` (empty when clean); raises :class:`InputError` for fatal problems.
-    With ``arena``, ground truth far outside its walls (another unit or frame) is one of them."""
+
+    ``valid_status`` is the range-status codes the filter accepts: one tuple for every ToF
+    stream, a mapping per stream (:meth:`arenaloc.config.TofConfig.status_codes`; a stream not
+    in it is not checked), or None for no status check (calibration judges the codes itself).
+    With ``arena``, ground truth far outside its walls (another unit or frame) is one of them.
+    """
     where = log.source if log.source is not None else log.name
     warnings: list[str] = []
     t = log.t_s
@@ -241,7 +248,8 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] = (0,), arena: Arena
             if out.any():
                 warnings.append(f"{int(out.sum())} {name} range(s) outside 0-{MAX_TOF_RANGE_M:g} m (rejected)")
             status = finite[:, 3]
-            odd = ~np.isin(status, valid_status)
+            codes_ok = valid_status.get(name) if isinstance(valid_status, Mapping) else valid_status
+            odd = ~np.isin(status, codes_ok) if codes_ok is not None else np.zeros(status.size, bool)
             if odd.any():
                 codes = ", ".join(f"{c:g}" for c in np.unique(status[odd])[:5])  # 2.5 is not status 2
                 warnings.append(f"{int(odd.sum())} {name} reading(s) with range status {codes} (rejected)")
