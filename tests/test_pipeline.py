@@ -39,7 +39,8 @@ def test_run_log_result_keeps_the_json_contract(straight, tmp_path):
     d = result.to_dict()
     keys = list(d)
     assert keys[:len(RUN_KEYS_BEFORE)] == RUN_KEYS_BEFORE
-    assert keys[-2:] == ["wall_time_s", "consistency_flags"]  # the addition comes last
+    # Additions come last, in the order they came.
+    assert keys[-3:] == ["wall_time_s", "consistency_flags", "unconstrained"]
     assert d["samples"] == result.samples > 0 and 0 < d["position_rmse_m"] < 0.05
     # The estimate's three files, and the ground truth as TUM beside it (issue 15).
     assert sorted(Path(p).name for p in result.outputs) == ["straight_estimated.csv", "straight_estimated.mat",
@@ -299,3 +300,21 @@ def test_the_compile_notice_is_said_for_a_compile_and_never_for_compiled_code():
         bump(2)
         time.sleep(2.5)  # longer than the old timer's 2 s
     assert said == []
+
+
+@pytest.mark.parametrize("init,smooth", [("gt", False), ("blind", False), ("gt", True)])
+def test_a_run_builds_its_arena_once(straight, monkeypatch, init, smooth):
+    """The config's arena is built once per run and passed down: the start check, the start search,
+    the filter and the smoother share it (a blind start's search and covariance built it again each time)."""
+    built = []
+    from_config = Arena.from_config.__func__
+
+    def counted(cls, cfg):  # noqa: ANN001, ANN202
+        built.append(cfg)
+        return from_config(cls, cfg)
+
+    monkeypatch.setattr(Arena, "from_config", classmethod(counted))
+    start = Start.parse(init)  # unchecked: the run checks it against the config
+    result = run_log(straight, RunOptions(default_config(), start=start, out_dir=None, smooth=smooth))
+    assert result.ok, result.error
+    assert len(built) == 1

@@ -463,7 +463,9 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
             w(f"       signal threshold: {t['signal_threshold_verdict']}\n")
     ranges = summary.get("ranges") or {}
     if ranges:
-        w("ranges: the rangefinders as they read (these values go in the profile):\n")
+        w("ranges: the rangefinders as they read ("
+          + ("these values go in the profile" if ranges.get("applied") else
+             "not in the profile: the geometry fit is ill-conditioned, the base profile's geometry is kept") + "):\n")
         for line in ranges.get("findings") or []:
             w(f"       {line}\n")
 
@@ -784,11 +786,6 @@ def main() -> None:
     import signal
     import warnings
 
-    # numpy asks the kernel for transparent huge pages for every array over 4 MB; where THP
-    # defrag is "madvise" (the common default) each such allocation then waits for the kernel
-    # to compact memory: 3-4 s of system time on a 1 h log, for arrays that are streamed once.
-    # Set before numpy is imported (it reads this once); a user's own setting wins.
-    os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
     signal.signal(signal.SIGTERM, _terminated)
     if not os.environ.get("ARENALOC_DEBUG"):
         # numpy's "invalid value encountered in ..." lines say nothing a user can act on: every

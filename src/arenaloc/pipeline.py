@@ -42,16 +42,16 @@ from .compiling import compile_notice
 from .config import EstimatorConfig
 from .errors import ArenalocError
 from .estimator.start import Start, StartKind, as_start
-from .heap import return_freed_memory
 
 if TYPE_CHECKING:
+    from .arena import Arena
     from .bench import BenchResult, FaultResult, LogBench
     from .calibration.core import Calibration
     from .estimator.batch import Estimate, Events
     from .estimator.globalloc import GlobalStart
     from .evaluation.consistency import ConsistencyFlag
     from .evaluation.metrics import Accuracy, Evaluation, SmoothedFigures
-    from .executor import Executor
+    from .executor import Workers
     from .inspection import LogSummary
     from .live.bench import LiveBenchResult
     from .log import SensorLog
@@ -332,33 +332,33 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
 
 
 def _run_log(path: str | Path, options: RunOptions, notify: Notify) -> RunResult:
+    from .arena import Arena
     from .estimator import batch
     from .io import load_log
     from .validation import check_log
 
     start = time.perf_counter()
     config = options.config
-    init = as_start(options.start, config)
+    arena = Arena.from_config(config.arena)  # once: the start, the filter and the smoother share it
+    init = as_start(options.start, config, arena=arena)
     log = load_log(path, config)
-    warnings = list(check_log(log, config.tof.status_codes(), config.arena))
+    warnings = list(check_log(log, config.tof.status_codes(), arena))
     if options.stream:
         if options.mcap is not None or options.rosbag is not None:
             raise ArenalocError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
         if options.smooth:
             raise ArenalocError(STREAM_SMOOTH_ERROR)
-        return _run_streaming(path, log, options, init, warnings, start, notify)
+        return _run_streaming(path, log, options, init, warnings, start, notify, arena)
     # localize's two steps, so that the smoother starts where the filter did without a second search.
     found = None
     if init.kind is StartKind.GLOBAL:
-        from .estimator.globalloc import global_start
-
-        found = global_start(log, config)
+        found = batch.global_start(log, config, arena=arena)
         if found.ambiguous:
             warnings.append(f"{log.name}: --init global is ambiguous ({found.reason.value}): "
                             f"{len(found.hypotheses)} start poses fit; the estimate starts from the best-scoring one")
         first = (found.pose, True, 0.0)
     else:
-        first = batch.best_start(log, config, init)
+        first = batch.best_start(log, config, init, arena=arena)
     pose, blind, offset = first
     if (line := init.region_warning(config, pose)) is not None:
         warnings.append(f"{log.name}: {line}")
@@ -371,29 +371,25 @@ def _run_log(path: str | Path, options: RunOptions, notify: Notify) -> RunResult
     if not shows_log:
         read = batch.filter_streams(config) if blind else frozenset()
         log = replace(log, streams={name: s for name, s in log.streams.items() if name in read})
-    return_freed_memory()  # what reading and checking the log left
     if not options.smooth:
         est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
-                                          covariance=options.covariance, events=events), init=init.label)
+                                          covariance=options.covariance, events=events, arena=arena),
+                      init=init.label)
         del events
     measured: list[_FilterMeasured] = []
 
     def measure(est: Estimate) -> None:
-        measured.append(_write_and_measure(replace(est, init=init.label), log, options))
-        # What writing and measuring it left on the heap (formatting blocks, the evaluation's
-        # temporaries), before the smoother's arrays are made: 20 MB of a 1 h run --smooth's peak.
-        return_freed_memory()
+        measured.append(_write_and_measure(replace(est, init=init.label), log, options, arena))
 
     smoothed = smoothed_est = None
     if options.smooth:
         # One forward pass is the filter's run and the smoother's record: the filter's estimate is
         # written, measured and let go (in ``measure``) before the smoothed arrays are made.
         smoothed, smoothed_est = _smooth_run(log, config, first, options.covariance, init.label, notify, events,
-                                             measure)
+                                             measure, arena)
         del events
         if not shows_log and log.streams:  # smoothed and measured: the streams' last reader is done
             log = replace(log, streams={})
-            return_freed_memory()
     else:
         if not shows_log and log.streams:
             log = replace(log, streams={})
@@ -419,7 +415,7 @@ STREAM_SMOOTH_ERROR = ("--smooth needs the whole log (its backward pass starts f
 
 def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covariance: str, label: str,
                 notify: Notify, events: Events,
-                on_filtered: Callable[[Estimate], None]) -> tuple[SmoothedFigures, Estimate]:
+                on_filtered: Callable[[Estimate], None], arena: Arena) -> tuple[SmoothedFigures, Estimate]:
     """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset)
     over ``events``, its forward pass the filter's run, whose estimate goes to ``on_filtered`` first. The
     smoothed estimate keeps no diagnostics: they are the filter's, written with its estimate."""
@@ -429,8 +425,7 @@ def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covarianc
     pose, blind, offset = first
     with notice_after(2.0, f"{log.name}: filtering, writing the filter's estimate, then smoothing ...", notify):
         est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
-                        keep_diagnostics=False, events=events, on_filtered=on_filtered)
-    return_freed_memory()  # the forward pass's chunk records
+                        keep_diagnostics=False, events=events, on_filtered=on_filtered, arena=arena)
     est = replace(est, init=label)
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
 
@@ -447,14 +442,13 @@ class _FilterMeasured:
     evaluation: Evaluation | None = None  # with options.keep
 
 
-def _write_and_measure(est: Estimate, log: SensorLog, options: RunOptions) -> _FilterMeasured:
+def _write_and_measure(est: Estimate, log: SensorLog, options: RunOptions, arena: Arena) -> _FilterMeasured:
     """The filter's estimate of ``log`` written (``-o``, ROS outputs) and measured, holding nothing of it after
     unless ``options.keep``."""
     from .evaluation.consistency import consistency_flags
     from .evaluation.metrics import accuracy, evaluate, sensor_stats
     from .evaluation.observability import unconstrained_stretches
 
-    return_freed_memory()  # the events or the streams, before the outputs are formatted
     outputs = (write_estimates(est, options.out_dir, log, compress=options.compress)
                if options.out_dir is not None else ())
     ros_outputs = ()
@@ -463,7 +457,6 @@ def _write_and_measure(est: Estimate, log: SensorLog, options: RunOptions) -> _F
 
         ros_outputs += (write_estimate_bag(log, est, options.config, ros_path, storage=storage),)
     ev = None
-    return_freed_memory()  # what formatting the outputs left
     if log.ground_truth is not None and est.P is not None and est.P.ndim == 3:
         ev = evaluate(est.X, est.P, log.ground_truth, log.t_s, est.diagnostics, tof_names=est.tof_names)
     flags = consistency_flags(ev.sensors if ev is not None else sensor_stats(est.diagnostics, est.tof_names), ev)
@@ -472,7 +465,8 @@ def _write_and_measure(est: Estimate, log: SensorLog, options: RunOptions) -> _F
                     covariance_repairs=est.covariance_repairs,
                     relocalizations=_relocalization_dicts(est.relocalizations, est.row_time),
                     unconstrained=tuple(u.to_dict() for u in unconstrained_stretches(est, options.config,
-                                                                                       log.ground_truth)),
+                                                                                       log.ground_truth,
+                                                                                       arena=arena)),
                     accuracy=ev.accuracy if ev is not None else (accuracy(est.X, log.ground_truth, est.P)
                                                                  if log.ground_truth is not None else None))
     kept = dict(estimate=est, evaluation=ev) if options.keep else {}
@@ -485,9 +479,10 @@ def _finish(result: RunResult, warnings: list[str], start: float) -> RunResult:
 
 
 def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: Start, warnings: list[str],
-                   start: float, notify: Notify) -> RunResult:
+                   start: float, notify: Notify, arena: Arena) -> RunResult:
     """``run --stream``: estimates written chunk by chunk; only x, y, yaw kept for the metrics."""
     from .estimator.batch import best_start, diagnostics_dict, stream_estimates
+    from .estimator.common import filter_times
     from .estimator.health import covariance_repairs, divergence_episodes
     from .estimator.state import X as IX, Y as IY, YAW as IYAW
     from .evaluation.consistency import consistency_flags
@@ -496,7 +491,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     from .io.estimates import estimate_csv_header, estimate_csv_rows, save_rows, tum_rows
 
     config, covariance = options.config, options.covariance
-    pose, blind, offset = best_start(log, config, init)
+    pose, blind, offset = best_start(log, config, init, arena=arena)
     if (line := init.region_warning(config, pose)) is not None:
         warnings.append(f"{log.name}: {line}")
     pose_rows = np.empty((log.n_samples, 8))
@@ -518,7 +513,8 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
         kept: list = []
         relocalizations: list = []
         for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
-                                               keep_diagnostics=kept, keep_relocalizations=relocalizations):
+                                               keep_diagnostics=kept, keep_relocalizations=relocalizations,
+                                               arena=arena):
             final_offset = float(frame[-1])
             pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
             row += t.size
@@ -526,7 +522,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
                 save_rows(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), "%.9g", ",")
                 save_rows(tum_fh, tum_rows(t, X), "%.9f", " ")
     diag = diagnostics_dict(np.concatenate(kept) if kept else np.zeros((0, 7)))
-    clock = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    clock = filter_times(log, config)
     episodes = divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s), float(log.t_s[-1]))
     result = RunResult(
         path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s,
@@ -564,17 +560,15 @@ def run_log_job(job: RunJob, notify: Notify = _silent) -> RunResult:
         return RunResult(path=job.path, log=Path(job.path).stem, error=f"{type(exc).__name__}: {exc}", internal=True)
 
 
-def run_logs(paths: Sequence[str | Path], options: RunOptions, executor: Executor | None = None,
+def run_logs(paths: Sequence[str | Path], options: RunOptions, executor: Workers | None = None,
              notify: Notify = _silent) -> Iterator[RunResult]:
     """:func:`run_log_job` of each path, in the paths' order, on ``executor`` (default: this process).
 
     With a remote executor, give absolute paths (workers must see the same files). ``notify``
     gets slow-step notices of runs in this process (workers' own are not forwarded).
     """
-    from .executor import LocalExecutor
-
     jobs = [RunJob(str(p), options) for p in paths]
-    if executor is None or isinstance(executor, LocalExecutor):
+    if executor is None or executor.executor is None:
         for job in jobs:
             yield run_log_job(job, notify)
         return
@@ -950,7 +944,7 @@ class TuneRun:
 
 def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, trials: int, storage: str | None,
               study_name: str, params_path: Path | None = None, resume: bool = False, report_dir: Path | None = None,
-              leave_one_out: bool = False, executor: Executor | None = None, seed: int = 0, tolerance: float = 0.0,
+              leave_one_out: bool = False, executor: Workers | None = None, seed: int = 0, tolerance: float = 0.0,
               robust_weight: float = 0.0, progress: bool = False, notify: Notify = _silent,
               on_result: Callable[[TuneResult], None] | None = None,
               on_folds: Callable[[list[Fold]], None] | None = None) -> TuneRun:
@@ -965,7 +959,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
         import optuna  # noqa: F401
     except ImportError:
         raise ArenalocError("tune needs Optuna, Dask and tqdm: pip install 'arenaloc[tune]'") from None
-    from .executor import LocalExecutor
+    from .executor import LOCAL
     from .io.atomic import output_file, write_text_atomic
     from .tuning.space import DEFAULT_SEARCH_SPACE, load_search_space
     from .tuning.study import default_storage, leave_one_out as run_loo, redact, tune as run_tune, tuned_toml
@@ -984,7 +978,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
     abs_paths = [os.path.abspath(p) for p in paths]
     output_file(out_path)  # before hours of trials, not after
     storage = storage or default_storage(out_path)
-    executor = executor if executor is not None else LocalExecutor()
+    executor = executor if executor is not None else LOCAL
     notify(f"tuning {len(space)} settings on {', '.join(names)}: {trials} trials, study {study_name!r} in "
            f"{redact(storage)}, {executor.description}")
     common = {"trials": trials, "storage": storage, "study_name": study_name, "space": space, "resume": resume,

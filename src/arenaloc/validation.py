@@ -24,6 +24,7 @@ from .errors import InputError
 from .log import TOF_STREAMS, SensorLog
 
 if TYPE_CHECKING:
+    from .arena import Arena
     from .config import ArenaConfig
 
 #: A reading whose magnitude exceeds these is physically impossible for this kind of sensor.
@@ -168,13 +169,13 @@ def counter_in_seconds(t_s: np.ndarray, counter: np.ndarray, source: str) -> tup
 
 
 def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple[int, ...]] | None = (0,),
-              arena: ArenaConfig | None = None) -> list[str]:
+              arena: Arena | ArenaConfig | None = None) -> list[str]:
     """Warnings about ``log`` (empty when clean); raises :class:`InputError` for fatal problems.
 
     ``valid_status`` is the range-status codes the filter accepts: one tuple for every ToF
     stream, a mapping per stream (:meth:`arenaloc.config.TofConfig.status_codes`; a stream not
     in it is not checked), or None for no status check (calibration judges the codes itself).
-    With ``arena``, ground truth far outside its walls (another unit or frame) is one of them.
+    With ``arena`` (built, or its config), ground truth far outside its walls (another unit or frame) is one of them.
     """
     where = log.source if log.source is not None else log.name
     warnings: list[str] = []
@@ -265,7 +266,7 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple
         if arena is not None:
             from .arena import Arena
 
-            x0, x1, y0, y1 = Arena.from_config(arena).bounds
+            x0, x1, y0, y1 = (arena if isinstance(arena, Arena) else Arena.from_config(arena)).bounds
             xy = gt.position_m[gt.valid_position(), :2]
             s = GT_OUTSIDE_SLACK_M
             out = (xy[:, 0] < x0 - s) | (xy[:, 0] > x1 + s) | (xy[:, 1] < y0 - s) | (xy[:, 1] > y1 + s)

@@ -21,12 +21,12 @@ from ..config import ArenaConfig, EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from . import kernels
-from .common import initial_covariance, wrap_angle
+from .common import filter_times, initial_covariance, wrap_angle
 from .rules import corrected_range
 from .state import FRAME_YAW, N_FILTER, YAW
 
 
-def pose_from_truth(log: SensorLog, arena: ArenaConfig | None = None) -> tuple[float, float, float]:
+def pose_from_truth(log: SensorLog, arena: Arena | ArenaConfig | None = None) -> tuple[float, float, float]:
     """``(x_m, y_m, yaw_rad)`` of the first ground-truth row with valid position and quaternion that
     agrees with the rows after it (:meth:`~arenaloc.log.GroundTruth.start_row`); with ``arena``,
     an :class:`ArenalocError` if that position is outside the arena's walls (ground truth in
@@ -39,7 +39,7 @@ def pose_from_truth(log: SensorLog, arena: ArenaConfig | None = None) -> tuple[f
         raise ArenalocError(f"{log.source or log.name}: ground truth has no valid row to start from")
     x, y, yaw = float(gt.position_m[i, 0]), float(gt.position_m[i, 1]), float(gt.yaw_rad()[i])
     if arena is not None:
-        x0, x1, y0, y1 = Arena.from_config(arena).bounds
+        x0, x1, y0, y1 = (arena if isinstance(arena, Arena) else Arena.from_config(arena)).bounds
         if not (x0 <= x <= x1 and y0 <= y <= y1):
             raise ArenalocError(f"{log.source or log.name}: ground truth starts at ({x:.6g}, {y:.6g}) m, outside the "
                                 f"arena (x {x0:.3f} to {x1:.3f} m, y {y0:.3f} to {y1:.3f} m): is it in another unit "
@@ -72,7 +72,7 @@ def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, floa
 INLIER_SIGMAS = 3.0
 
 
-def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray]:
+def start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray]:
     """ToF readings of the first ``offset_window_s`` seconds, per sensor with at least two.
 
     Returns the sensors, the median corrected range of each, the mean of its readings within
@@ -82,15 +82,13 @@ def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
     # The window is on the filter's clock, so that the same readings start the same search
     # whatever clock a log carries its rows on (a MAT log's row clock, a bag's or a live
     # recording's physical stamps).
-    physical = config.timing.use_sample_clock
-    t0 = float(log.physical_time(log.t_s[:1])[0]) if physical else float(log.t_s[0])
+    t0 = float(filter_times(log, config, log.t_s[:1])[0])
     for i, spec in enumerate(config.tof.sensors):
         stream = log.stream(spec.stream)
         if stream is None:
             continue
         t, v = stream.readings()
-        if physical:
-            t = log.physical_time(t)
+        t = filter_times(log, config, t)
         # The checks the filter applies to every ToF reading (range, status, signal strength).
         lim = config.tof.limits(spec)
         with np.errstate(invalid="ignore"):
@@ -110,18 +108,20 @@ def _start_window(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], n
 
 def _start_ranges(log: SensorLog, config: EstimatorConfig) -> tuple[list[int], np.ndarray]:
     """Median corrected range of each ToF sensor over the first ``offset_window_s`` seconds."""
-    sensors, ranges, _, _ = _start_window(log, config)
+    sensors, ranges, _, _ = start_window(log, config)
     return sensors, ranges
 
 
-def _range_residuals(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
-                     x: float, y: float, yaw: float) -> np.ndarray:
-    return _residuals_and_position_jacobian(config, walls, sensors, ranges, x, y, yaw)[0]
+def range_residuals(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
+                    x: float, y: float, yaw: float) -> np.ndarray:
+    """Range residuals ``z - h`` of ``sensors``' ``ranges`` at pose ``(x, y, yaw)`` (see
+    :func:`residuals_and_position_jacobian`)."""
+    return residuals_and_position_jacobian(config, walls, sensors, ranges, x, y, yaw)[0]
 
 
-def _residuals_and_position_jacobian(config: EstimatorConfig, walls: np.ndarray, sensors: list[int],
-                                     ranges: np.ndarray, x: float, y: float,
-                                     yaw: float) -> tuple[np.ndarray, np.ndarray]:
+def residuals_and_position_jacobian(config: EstimatorConfig, walls: np.ndarray, sensors: list[int],
+                                    ranges: np.ndarray, x: float, y: float,
+                                    yaw: float) -> tuple[np.ndarray, np.ndarray]:
     """Range residuals ``z - h`` at a pose and ``dh/d(x, y)`` (S, 2); a beam that hits no wall
     scores a 10 m residual and does not pull on the position. ``walls`` is (W, 4), or (S, W, 4)
     as each sensor sees them (:func:`arenaloc.arena.sensor_walls`)."""
@@ -149,7 +149,7 @@ def _robust_cost(r: np.ndarray, scale_m: float = 0.03) -> float:
 
 
 def frame_yaw_offset_candidates(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float],
-                                max_candidates: int = 3) -> list[float]:
+                                max_candidates: int = 3, *, arena: Arena | None = None) -> list[float]:
     """Yaw offsets of the ToF sensors' frame relative to a given start pose's frame [rad], best first.
 
     A motion-capture rigid body is defined by whoever set it up, so its heading differs from the
@@ -167,7 +167,8 @@ def frame_yaw_offset_candidates(log: SensorLog, config: EstimatorConfig, pose: t
     """
     from scipy.optimize import minimize_scalar
 
-    walls = sensor_walls(Arena.from_config(config.arena).walls, config.arena, config.tof.sensors)
+    arena = arena if arena is not None else Arena.from_config(config.arena)
+    walls = sensor_walls(arena.walls, config.arena, config.tof.sensors)
     sensors, ranges = _start_ranges(log, config)
     if len(sensors) < 2:
         return [0.0]
@@ -177,7 +178,7 @@ def frame_yaw_offset_candidates(log: SensorLog, config: EstimatorConfig, pose: t
     grid = np.arange(-limit, limit + 1e-12, step)
 
     def cost(d: float) -> float:
-        return _robust_cost(_range_residuals(config, walls, sensors, ranges, x, y, yaw + d))
+        return _robust_cost(range_residuals(config, walls, sensors, ranges, x, y, yaw + d))
 
     costs = np.array([cost(d) for d in grid])
     minima = [i for i in range(grid.size)
@@ -228,9 +229,9 @@ def fit_poses(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ra
                 if yaw_window_rad is not None:
                     lo, hi = max(lo, yaw_window_rad[0]), min(hi, yaw_window_rad[1])
                     yaw = min(max(yaw, lo + 1e-9), hi - 1e-9)
-                fit = least_squares(lambda p: _range_residuals(config, walls, sensors, ranges, *p), [x, y, yaw],
+                fit = least_squares(lambda p: range_residuals(config, walls, sensors, ranges, *p), [x, y, yaw],
                                     loss="soft_l1", f_scale=0.03, bounds=([x0, y0, lo], [x1, y1, hi]))
-                c = _robust_cost(_range_residuals(config, walls, sensors, ranges, *fit.x))
+                c = _robust_cost(range_residuals(config, walls, sensors, ranges, *fit.x))
                 px, py, pyaw = fit.x
                 found.append((c, float(px), float(py), math.atan2(math.sin(pyaw), math.cos(pyaw))))
     found.sort()
@@ -239,7 +240,7 @@ def fit_poses(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ra
     for c, px, py, pyaw in found:
         if c > best + 1.0:  # soft-L1 units: about one extra 3 cm residual
             break
-        if all(math.hypot(px - q[1], py - q[2]) > 0.03 or abs(math.remainder(pyaw - q[3], 2 * math.pi)) > math.radians(2)
+        if all(math.hypot(px - q[1], py - q[2]) > 0.03 or abs(wrap_angle(pyaw - q[3])) > math.radians(2)
                for q in distinct):
             distinct.append((c, px, py, pyaw))
         if len(distinct) == max_candidates:
@@ -250,7 +251,7 @@ def fit_poses(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ra
 def pose_cost(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
               x_m: float, y_m: float, yaw_rad: float) -> float:
     """Robust (soft-L1) cost of a pose against one range per ToF sensor, as :func:`fit_poses` scores it."""
-    return _robust_cost(_range_residuals(config, walls, sensors, ranges, x_m, y_m, yaw_rad))
+    return _robust_cost(range_residuals(config, walls, sensors, ranges, x_m, y_m, yaw_rad))
 
 
 @dataclass(frozen=True)
@@ -284,13 +285,13 @@ def _fit_position(config: EstimatorConfig, walls: np.ndarray, sensors: list[int]
     wall, so one or two steps converge."""
     p = np.array(p0, dtype=float)
     for _ in range(max_steps):
-        r, J = _residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
+        r, J = residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
         rw, Jw = r / range_std_m, J / range_std_m[:, None]
         step, *_ = np.linalg.lstsq(Jw, rw, rcond=None)  # h = H p: the residual falls by H step
         if np.hypot(*step) < 1e-7:
             return p, float(np.sum(rw**2))
         p = p + step
-    r, _ = _residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
+    r, _ = residuals_and_position_jacobian(config, walls, sensors, ranges, p[0], p[1], yaw)
     return p, float(np.sum((r / range_std_m) ** 2))
 
 
@@ -333,16 +334,18 @@ def heading_posterior(config: EstimatorConfig, walls: np.ndarray, sensors: list[
     return HeadingPosterior(wrap_angle(yaw + mean), std, float(positions[k, 0]), float(positions[k, 1]))
 
 
-def start_heading(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float]) -> HeadingPosterior:
+def start_heading(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float], *,
+                  arena: Arena | None = None) -> HeadingPosterior:
     """:func:`heading_posterior` of the start window's median ranges around a blind start pose.
 
     Every reading of the window counts: the robot is still, so the likelihood of a sensor's ``n``
     readings is that of their mean with standard deviation ``noise_m / sqrt(n)`` (readings far
     from the median left out, see :data:`INLIER_SIGMAS`). The window is
-    ``+-init.blind_yaw_std_deg`` around ``pose``'s heading.
+    ``+-init.blind_yaw_std_deg`` around ``pose``'s heading. ``arena``: ``config.arena``'s, when the caller has it.
     """
-    walls = sensor_walls(Arena.from_config(config.arena).walls, config.arena, config.tof.sensors)
-    sensors, _, ranges, counts = _start_window(log, config)
+    arena = arena if arena is not None else Arena.from_config(config.arena)
+    walls = sensor_walls(arena.walls, config.arena, config.tof.sensors)
+    sensors, _, ranges, counts = start_window(log, config)
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
                             f"in the first {config.init.offset_window_s:g} s")
@@ -409,7 +412,8 @@ def reinitialised_covariance(config: EstimatorConfig, heading: HeadingPosterior,
     return P
 
 
-def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4) -> list[tuple[float, float, float]]:
+def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: int = 4, *,
+                     arena: Arena | None = None) -> list[tuple[float, float, float]]:
     """Start poses that explain the first ToF readings, best first, within ``blind_region_m`` and the
     arena's free space (:meth:`arenaloc.arena.Arena.contains`, margin included).
 
@@ -420,7 +424,8 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
     (:func:`arenaloc.estimator.batch.localize`). Each is then moved to the mean of its
     :func:`start_heading` posterior (fits mirrored about a square heading become one start).
     """
-    walls = sensor_walls(Arena.from_config(config.arena).walls, config.arena, config.tof.sensors)
+    arena = arena if arena is not None else Arena.from_config(config.arena)
+    walls = sensor_walls(arena.walls, config.arena, config.tof.sensors)
     sensors, ranges = _start_ranges(log, config)
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init blind needs readings from at least two ToF sensors "
@@ -428,15 +433,14 @@ def blind_candidates(log: SensorLog, config: EstimatorConfig, max_candidates: in
     fits = fit_poses(config, walls, sensors, ranges, tuple(config.init.blind_region_m),
                      np.radians(np.arange(-180.0, 180.0, 10.0)), max_candidates)
     # The search region is a box: in a polygon arena part of it may be wall, obstacle or outside.
-    arena = Arena.from_config(config.arena)
     free = [(px, py, pyaw) for _, px, py, pyaw in fits if arena.contains(px, py, config.arena.margin_m)]
     if not free:
         raise ArenalocError(f"{log.source or log.name}: --init blind: every pose that fits the first ToF readings "
                             "lies outside the arena's free space (check init.blind_region_m)")
     out: list[tuple[float, float, float]] = []
     for px, py, pyaw in free:
-        h = start_heading(log, config, (px, py, pyaw))
-        if all(math.hypot(h.x_m - q[0], h.y_m - q[1]) > 0.03 or abs(math.remainder(h.yaw_rad - q[2], 2 * math.pi))
+        h = start_heading(log, config, (px, py, pyaw), arena=arena)
+        if all(math.hypot(h.x_m - q[0], h.y_m - q[1]) > 0.03 or abs(wrap_angle(h.yaw_rad - q[2]))
                > math.radians(2) for q in out):
             out.append((h.x_m, h.y_m, h.yaw_rad))
     return out

@@ -101,15 +101,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
+from ..arena import Arena
 from ..config import EstimatorConfig
 from ..log import SensorLog
-from .batch import (Estimate, Events, _check_covariance, _diagnostics_buffer, _output_buffers, apply_event, best_start,
-                    diagnostics_dict, estimate_of, events_from_log, kept_covariance, run_estimator,
-                    start_covariance)
-from .common import Diagnostic
+from .batch import (Estimate, Events, apply_event, best_start, check_covariance, diagnostics_buffer, diagnostics_dict,
+                    estimate_of, events_from_log, kept_covariance, output_buffers, run_estimator, start_covariance)
+from .common import Diagnostic, filter_times
 from .filter import Estimator
 from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, MAX_PREDICT_S, _copy_rows, _step, advance, predict, write_row
 from .reference import ReferenceEstimator
+from .rules import wrap_angle
 from .start import Start, as_start
 from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
                     YAW_RATE)
@@ -130,11 +131,6 @@ CHAIN_BREAKS = (REINITIALISED, COVARIANCE_REPAIRED)
 # solved for all ten right-hand sides at once; divisions by the factor's pivots are products with
 # their reciprocals and of symmetric products only the lower triangle is written (and mirrored).
 _FAST = {"contract"}  # fused multiply-adds: rounding-level differences only (tests hold it to 1e-9)
-
-@njit(cache=True)
-def _wrap(a):
-    return math.pi - ((math.pi - a) % (2.0 * math.pi))
-
 
 @njit(cache=True)
 def _transition_terms(dt, tau_v, tau_a):
@@ -275,7 +271,7 @@ def _difference(xs_next, xp_next, d):
     for i in range(N_FILTER):
         e = xs_next[i] - xp_next[i]
         if i == YAW or i == FRAME_YAW:
-            e = _wrap(e)
+            e = wrap_angle(e)
         d[i] = e
 
 
@@ -884,7 +880,7 @@ class _FilterRun:
 
     def __init__(self, events: Events, rows_t: np.ndarray, mode: int) -> None:
         self.mode = mode
-        self.X, self.P, self.frame = _output_buffers(rows_t.size, mode)
+        self.X, self.P, self.frame = output_buffers(rows_t.size, mode)
         applied = events.t_s <= rows_t[-1]
         self.end_event = int(applied.size if applied.all() else np.argmin(applied))
         self.n_diag = self.n_relocalizations = 0 if self.end_event == 0 else -1
@@ -920,7 +916,7 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
         tf, dt, linked = np.zeros(1), np.zeros(1), np.zeros(1, dtype=bool)
         t_row, dt_row = np.empty(0), np.empty(0)
     j0, j1 = int(nodes.first_event[start]), int(nodes.first_event[stop])
-    diag = (_diagnostics_buffer(events.kind[j0:j1]) if diag_out is not None
+    diag = (diagnostics_buffer(events.kind[j0:j1]) if diag_out is not None
             else np.empty((4096 + DIAG_HEADROOM, 7)))
     if filter_run is not None:
         outputs = (True, filter_run.X, filter_run.P, filter_run.frame, filter_run.mode, filter_run.end_event)
@@ -970,7 +966,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
            frame_yaw_offset_rad: float = 0.0, covariance: str = "full", reference: bool = False,
            chunk_nodes: int = DEFAULT_CHUNK_NODES,
            keep_diagnostics: bool = True, events: Events | None = None,
-           on_filtered: Callable[[Estimate], None] | None = None) -> tuple[Estimate, SmootherTiming]:
+           on_filtered: Callable[[Estimate], None] | None = None, *,
+           arena: Arena | None = None) -> tuple[Estimate, SmootherTiming]:
     """The RTS-smoothed trajectory of ``log`` from the same start as :func:`~arenaloc.estimator.batch.run_estimator`.
 
     Parameters
@@ -1004,6 +1001,8 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         estimate's ``runtime_s`` is then that cost, after the handover. ``arenaloc run --smooth``
         writes and measures the filter's estimate there and lets it go before the smoothed arrays
         are made. (With ``reference``, the reference filter is run for it.)
+    arena : Arena, optional
+        ``config.arena``'s walls when the caller has built them (a run builds them once).
 
     Returns
     -------
@@ -1015,16 +1014,16 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     SmootherTiming
         Its split into forward recording and the compiled backward pass.
     """
-    _check_covariance(covariance)
+    check_covariance(covariance)
     if chunk_nodes < 2:
         raise ValueError(f"chunk_nodes must be at least 2, got {chunk_nodes}")
     started = time.perf_counter()
-    rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
+    rows_t = filter_times(log, config)
     if events is None:
         events = events_from_log(log, config, rows_t)
-    P0 = start_covariance(log, config, x0, blind)
-    cls = ReferenceEstimator if reference else Estimator
-    est = cls(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
+    P0 = start_covariance(log, config, x0, blind, arena=arena)
+    est = (ReferenceEstimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad) if reference
+           else Estimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad, arena=arena))
     if reference:
         est.diagnostics = []
     nodes = nodes_of(events, rows_t)
@@ -1063,10 +1062,10 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         diagnostics = {}
 
     n_rows = rows_t.size
-    X, P_out, frame = _output_buffers(n_rows, mode)  # the filter's own output buffers
+    X, P_out, frame = output_buffers(n_rows, mode)  # the filter's own output buffers
     P_flat = P_out.reshape(n_rows, -1) if mode > 0 else np.empty((0, 1))  # a view: one compiled signature
     # The filter's model for the predictions rts_chunk computes again (the reference records its own).
-    model = (est if isinstance(est, Estimator) else Estimator(config, float(rows_t[0]), x0, P0))._model
+    model = (est if isinstance(est, Estimator) else Estimator(config, float(rows_t[0]), x0, P0, arena=arena))._model
     carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, dt, linked)
     for c in range(len(bounds) - 2, -1, -1):
         t_fwd = time.perf_counter()
