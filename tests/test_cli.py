@@ -246,3 +246,199 @@ def test_run_smooth_on_a_real_log_writes_reads_back_and_reports(tmp_path):
     index = (rep / "index.html").read_text()
     assert "task1_1 (smoothed)" in index and f"{s['position_rmse_m']:.4f}" in index
     assert "<td class='l'>smoothed</td>" in (rep / "task1_1.html").read_text()
+
+
+def _main_in_child(argv: list[str], prelude: str = "", cwd=None) -> subprocess.CompletedProcess:  # noqa: ANN001
+    """``arenaloc ARGV`` through ``main()`` in a child Python that runs ``prelude`` first and, after
+    ``main`` exits, says on stdout's last line whether numba was ever imported."""
+    code = (f"import sys\n{prelude}\nfrom arenaloc.cli import main\nsys.argv = ['arenaloc'] + {argv!r}\n"
+            "try:\n    main()\nfinally:\n    print('numba imported:', 'numba' in sys.modules)\n")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=cwd)
+
+
+def test_run_on_missing_logs_answers_without_importing_the_filter(tmp_path):
+    proc = _main_in_child(["run", "missing.mat", "other.csv", "--json"], cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == ["arenaloc: error: missing.mat: no such file",
+                                        "arenaloc: error: other.csv: no such file"]
+    lines = proc.stdout.splitlines()
+    assert [e["error"] for e in json.loads(lines[0])] == ["missing.mat: no such file", "other.csv: no such file"]
+    assert lines[-1] == "numba imported: False"
+
+
+@pytest.mark.parametrize("option", ["--mcap", "--rosbag"])
+def test_ros_outputs_without_the_ros_extra_are_refused_before_any_work(tmp_path, option):
+    log = simulated_log(tmp_path / "sim.csv")
+    out = tmp_path / "out"
+    # `import rosbags` raises ImportError, as without the extra installed.
+    proc = _main_in_child(["run", str(log), option, str(tmp_path / "ros.mcap"), "-o", str(out)],
+                          prelude="sys.modules['rosbags'] = None", cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == f"arenaloc: error: {option} needs the 'rosbags' package: pip install 'arenaloc[ros]'"
+    assert proc.stdout.splitlines() == ["numba imported: False"]  # no table, no work
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["sim.csv"]
+
+
+def _tree(folder) -> dict:  # noqa: ANN001 - Path
+    """Every file under ``folder`` and its bytes."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("case", ["second input", "smoothed input", "rosbag over a folder", "rosbag over a file",
+                                  "rosbag over the input bag", "mcap over the input", "mcap over a device"])
+def test_no_output_replaces_what_arenaloc_did_not_write(tmp_path, case):
+    log = simulated_log(tmp_path / "t.csv")
+    args = ["run", str(log), "-o", str(tmp_path)]
+    if case == "second input":
+        (tmp_path / "t_estimated.csv").write_bytes(log.read_bytes())
+        args = ["run", str(log), str(tmp_path / "t_estimated.csv"), "-o", str(tmp_path)]
+    elif case == "smoothed input":
+        (tmp_path / "t_smoothed.csv").write_bytes(log.read_bytes())
+        args = ["run", str(tmp_path / "t_smoothed.csv"), str(log), "--smooth", "-o", str(tmp_path)]
+    elif case == "rosbag over a folder":
+        (tmp_path / "mine").mkdir()
+        (tmp_path / "mine" / "thesis.tex").write_text("years of work")
+        args += ["--rosbag", str(tmp_path / "mine")]
+    elif case == "rosbag over a file":
+        (tmp_path / "notes.txt").write_text("keep me")
+        args += ["--rosbag", str(tmp_path / "notes.txt")]
+    elif case == "rosbag over the input bag":
+        from arenaloc.io import load_log
+        from arenaloc.io.rosbag import write_bag
+
+        bag = write_bag(load_log(log), tmp_path / "inbag", None)
+        (bag / "metadata.yaml").write_text((bag / "metadata.yaml").read_text().replace("written_by: arenaloc", ""))
+        args = ["run", str(bag), "--no-write", "--rosbag", str(bag)]
+    elif case == "mcap over the input":
+        from arenaloc.io import load_log
+        from arenaloc.io.rosbag import write_bag
+
+        mcap = write_bag(load_log(log), tmp_path / "in.mcap", None, storage="mcap-file")
+        args = ["run", str(mcap), "--no-write", "--mcap", str(mcap)]
+    else:
+        args = ["run", str(log), "--no-write", "--mcap", "/dev/null"]
+    before = _tree(tmp_path)
+    proc = arenaloc(*args, check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("arenaloc: error: ") and "not replaced" in proc.stderr
+    assert proc.stdout == ""
+    assert _tree(tmp_path) == before  # nothing written, nothing replaced
+
+
+def test_a_second_run_replaces_its_own_earlier_bag_and_mcap(tmp_path):
+    log = simulated_log(tmp_path / "t.csv")
+    for _ in range(2):
+        arenaloc("run", str(log), "--no-write", "--rosbag", str(tmp_path / "bag"), "--mcap", str(tmp_path / "t.mcap"))
+    assert (tmp_path / "bag" / "metadata.yaml").exists() and (tmp_path / "t.mcap").stat().st_size > 1000
+
+
+def test_a_log_pickles_for_a_process_pool_and_comes_back_frozen(tmp_path):
+    import pickle
+
+    from arenaloc.io import load_log
+
+    log = load_log(simulated_log(tmp_path / "t.csv"))
+    back = pickle.loads(pickle.dumps(log))  # was: cannot pickle 'mappingproxy' object
+    assert back.name == log.name and list(back.streams) == list(log.streams) and dict(back.meta) == dict(log.meta)
+    assert (back.t_s == log.t_s).all() and not back.t_s.flags.writeable
+    with pytest.raises(TypeError):
+        back.streams["x"] = None  # still read-only
+
+
+def test_two_logs_with_jobs_and_a_report(tmp_path):
+    a, b = simulated_log(tmp_path / "a.csv", seed=1), simulated_log(tmp_path / "b.csv", seed=2)
+    proc = arenaloc("run", str(a), str(b), "--jobs", "2", "--no-write", "--report", str(tmp_path / "rep"), check=False)
+    assert proc.returncode == 0, proc.stderr  # was exit 70: cannot pickle 'mappingproxy'
+    assert "internal error" not in proc.stderr and any((tmp_path / "rep").rglob("*.html"))
+
+
+@pytest.mark.parametrize("scale", [1e3, 1e300])
+def test_ground_truth_in_another_unit_is_named_not_an_internal_error(tmp_path, scale):
+    log = simulated_log(tmp_path / "t.csv")
+    lines = log.read_text().splitlines(keepends=True)
+    k = next(i for i, line in enumerate(lines) if line.startswith("time_s"))
+    header = lines[k].strip().split(",")
+    cols = [header.index(c) for c in ("gt.x_m", "gt.y_m", "gt.z_m")]
+    out = lines[:k + 1]
+    for line in lines[k + 1:]:
+        cells = line.rstrip("\n").split(",")
+        for c in cols:
+            if cells[c]:
+                cells[c] = repr(float(cells[c]) * scale)
+        out.append(",".join(cells) + "\n")
+    bad = tmp_path / "mm.csv"
+    bad.write_text("".join(out))
+    proc = arenaloc("run", str(bad), "--no-write", check=False)  # --init gt: was exit 70
+    assert proc.returncode == 2 and "internal error" not in proc.stderr, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1].startswith("arenaloc: error: ") and "millimetres?" in proc.stderr
+    proc = arenaloc("run", str(bad), "--no-write", "--init", "blind", check=False)  # ran, silently 696 m off
+    assert "ground-truth rows lie outside the arena" in proc.stderr and "millimetres?" in proc.stderr, proc.stderr
+
+
+def _scaled_columns(src, dst, columns, factor):  # noqa: ANN001, ANN202 - Paths, column names, number
+    lines = src.read_text().splitlines(keepends=True)
+    k = next(i for i, line in enumerate(lines) if line.startswith("time_s"))
+    header = lines[k].strip().split(",")
+    idx = [header.index(c) for c in columns]
+    out = lines[:k + 1]
+    for line in lines[k + 1:]:
+        cells = line.rstrip("\n").split(",")
+        for c in idx:
+            if cells[c]:
+                cells[c] = repr(float(cells[c]) * factor)
+        out.append(",".join(cells) + "\n")
+    dst.write_text("".join(out))
+    return dst
+
+
+def test_an_accelerometer_in_g_is_named_and_its_unit_mapping_runs(tmp_path):
+    log = simulated_log(tmp_path / "t.csv")
+    cols = ["accel.x_mps2", "accel.y_mps2", "accel.z_mps2"]
+    in_g = _scaled_columns(log, tmp_path / "g.csv", cols, 1 / 9.80665)
+    proc = arenaloc("run", str(in_g), "--no-write", check=False)  # was: exit 0, 1.3 m off
+    assert proc.returncode == 2 and "it is in g, not m/s^2" in proc.stderr, proc.stderr
+    cfg = tmp_path / "g.toml"
+    cfg.write_text(f'[input.streams.accel]\ncolumns = {json.dumps(cols)}\nunit = "g"\n')
+    proc = arenaloc("run", str(in_g), "--no-write", "--config", str(cfg), "--json", check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)[0]["position_rmse_m"] < 0.05
+
+
+def test_an_accelerometer_forward_axis_equal_to_its_left_axis_is_refused(tmp_path):
+    cfg = tmp_path / "ax.toml"
+    cfg.write_text("[accel]\nforward_axis = 1\nleft_axis = 1\n")
+    proc = arenaloc("run", "whatever.mat", "--config", str(cfg), check=False)
+    assert proc.returncode == 2 and "forward_axis and left_axis are both column 1" in proc.stderr, proc.stderr
+
+
+def test_a_stuck_rangefinder_and_a_missing_accelerometer_are_warned(tmp_path):
+    log = simulated_log(tmp_path / "t.csv")
+    stuck = _scaled_columns(log, tmp_path / "stuck.csv", ["tof2.range_m"], 0.0)
+    proc = arenaloc("run", str(stuck), "--no-write", check=False)
+    assert "tof2 reads 0 m in all of its" in proc.stderr, proc.stderr
+    no_accel = _scaled_columns(log, tmp_path / "noacc.csv", [], 1.0)
+    text = no_accel.read_text().splitlines(keepends=True)
+    k = next(i for i, line in enumerate(text) if line.startswith("time_s"))
+    header = text[k].strip().split(",")
+    drop = [header.index(c) for c in ("accel.x_mps2", "accel.y_mps2", "accel.z_mps2")]
+    no_accel.write_text("".join(text[:k]) + "".join(
+        ",".join(c for j, c in enumerate(line.rstrip("\n").split(",")) if j not in drop) + "\n" for line in text[k:]))
+    proc = arenaloc("run", str(no_accel), "--no-write", check=False)
+    assert "no accelerometer readings" in proc.stderr, proc.stderr
+
+
+def test_an_init_typo_lists_every_choice():
+    proc = arenaloc("run", "x.mat", "--init", "gtt", check=False)
+    assert proc.returncode == 2 and "expected gt, blind, global or X,Y,YAW" in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("factor, said", [(1000.0, "clock_s is in ms, not seconds"),
+                                          (2.0, "which no unit (s, ms, us, ns, min, ticks) explains: unusable")])
+def test_a_csv_clock_in_another_unit_or_at_another_rate_is_named(tmp_path, factor, said):
+    """clock_s in ms gave 1.46 m RMSE and 95 deg without a word; it is rescaled (or, at a rate no
+    unit explains, left for the row clock) with one warning."""
+    log = simulated_log(tmp_path / "t.csv")
+    bad = _scaled_columns(log, tmp_path / "clock.csv", ["clock_s"], factor)
+    proc = arenaloc("run", str(bad), "--no-write", "--json", check=False)
+    assert proc.returncode == 0 and said in proc.stderr, proc.stderr
+    assert json.loads(proc.stdout)[0]["position_rmse_m"] < 0.05

@@ -279,3 +279,40 @@ def test_event_list_is_the_stable_time_sort_of_the_readings(repeat_a_time):
     events = events_from_log(log, config)
     for got, want in zip((events.t_s, events.kind, events.sensor, events.values), _events_by_sorting(log, config)):
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("bad, message", [(-1.0, "positive semi-definite"), ("asym", "symmetric")])
+def test_a_start_covariance_that_is_no_covariance_is_refused(bad, message):
+    """A negative start variance was taken (the filter then trusted its start beyond any reading)."""
+    from arenaloc.config import default_config
+    from arenaloc.estimator.filter import Estimator
+
+    config = default_config()
+    P0 = np.eye(10) * 1e-4
+    if bad == "asym":
+        P0[0, 3] = 1e-5
+    else:
+        P0[6, 6] = bad
+    with pytest.raises(ValueError, match=message):
+        Estimator(config, 0.0, (0.0, -0.9, 0.0), P0)
+    Estimator(config, 0.0, (0.0, -0.9, 0.0), np.eye(10) * 1e-4)  # a covariance is taken
+
+
+@pytest.mark.parametrize("late", [False, True])
+def test_the_streaming_api_refuses_times_and_readings_that_are_not_numbers(late):
+    """A string time was converted and a two-axis gyro reading taken (with the late-tolerant
+    wrapper); a missing config was an AttributeError."""
+    from arenaloc.config import default_config
+    from arenaloc.estimator.filter import Estimator
+    from arenaloc.estimator.history import LateTolerantEstimator
+
+    config = default_config()
+    est = Estimator(config, 0.0, (0.0, -0.9, 0.0))
+    api = LateTolerantEstimator(est, 0.5) if late else est
+    with pytest.raises(TypeError, match="t_s must be a number"):
+        api.update_gyro("1.0", (0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="must be 3 numbers"):
+        api.update_gyro(0.1, (0.0, 0.0))
+    api.update_gyro(0.1, (0.0, 0.0, 0.0))
+    with pytest.raises(TypeError, match="config must be an EstimatorConfig"):
+        Estimator(None, 0.0, (0.0, 0.0, 0.0))

@@ -178,3 +178,62 @@ def test_ground_truth_from_tf(tmp_path):
     back = load_log(_write(tmp_path / "tf", out, ts), load_config(cfg_path))
     np.testing.assert_array_equal(back.ground_truth.position_m, log.ground_truth.position_m)
     np.testing.assert_array_equal(back.ground_truth.quaternion_wxyz, log.ground_truth.quaternion_wxyz)
+
+
+def test_repeated_stamps_are_said_not_collapsed_silently(tmp_path):
+    """Two messages on one stamp are one reading (the last): a bag whose IMU stamps repeat lost
+    1,483 readings without a word; now it is a warning with the count."""
+    config = default_config()
+    ts = typestore()
+    log = simulate("still", seed=0, duration_s=6.0)
+    messages = list(_messages(log, config, ts))
+    tof1 = [m for m in messages if m[0] == "/tof1"][:10]
+    back = load_log(_write(tmp_path / "twice", sorted(messages + tof1, key=lambda m: m[2]), ts), config)
+    warnings = " | ".join(check_log(back))
+    assert "10 tof1 message(s) repeat the stamp of the one before" in warnings, warnings
+    assert back.streams["tof1"].n_readings == log.streams["tof1"].n_readings
+
+
+def test_inspect_lists_the_topics_of_a_bag_it_cannot_read_as_a_log(tmp_path):
+    """A bag of topics the mapping does not name was exit 2 with a decoding error and no list:
+    the list is what a user needs to write the mapping."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    ts = typestore()
+    String = ts.types["std_msgs/msg/String"]
+    bag = _write(tmp_path / "chatter", [("/chatter", "std_msgs/msg/String", k * 100_000_000, String(data="hi"))
+                                        for k in range(5)], ts)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    proc = subprocess.run([sys.executable, "-m", "arenaloc", "inspect", str(bag)], capture_output=True, text=True,
+                          env=env)
+    assert proc.returncode == 2 and "/chatter" in proc.stdout and "std_msgs/msg/String" in proc.stdout, proc
+    assert proc.stderr.count("\n") == 1 and "input.topics.imu" in proc.stderr and "header" not in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "arenaloc", "inspect", str(bag), "--json"], capture_output=True,
+                          text=True, env=env)
+    (entry,) = json.loads(proc.stdout)
+    assert entry["topics"][0]["topic"] == "/chatter" and "input.topics.imu" in entry["error"]
+
+
+def test_a_bag_that_cannot_be_written_is_an_output_error_and_nothing_is_left(tmp_path, monkeypatch):
+    """sqlite's 'database or disk is full' (a full disk under --rosbag) was exit 70; it is an
+    OutputError naming the bag, and neither the bag nor a half-written one is left."""
+    import sqlite3
+
+    from rosbags.rosbag2 import Writer
+
+    from arenaloc.errors import OutputError
+    from arenaloc.io.rosbag import write_messages
+
+    def full(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202 - Writer.write's
+        raise sqlite3.OperationalError("database or disk is full")
+
+    monkeypatch.setattr(Writer, "write", full)
+    ts = typestore()
+    String = ts.types["std_msgs/msg/String"]
+    with pytest.raises(OutputError, match="database or disk is full"):
+        write_messages(tmp_path / "bag", [("/chatter", "std_msgs/msg/String", 1, String(data="hi"))], ts)
+    assert list(tmp_path.iterdir()) == []

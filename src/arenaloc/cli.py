@@ -71,6 +71,23 @@ def _print_summary(summary, out) -> None:  # noqa: ANN001 - LogSummary, text str
           + f"; largest step {gt.max_step_m * 100:.1f} cm; non-finite rows {gt.nonfinite_position_rows}\n")
 
 
+class Number(click.FloatRange):
+    """click's ``FloatRange`` that also refuses NaN (which passes every comparison) and, unless
+    ``inf_ok``, infinity: ``--rate nan`` is a typo, not a rate."""
+
+    def __init__(self, *args, inf_ok: bool = False, **kwargs) -> None:  # noqa: ANN002, ANN003 - FloatRange's
+        super().__init__(*args, **kwargs)
+        self.inf_ok = inf_ok
+
+    def convert(self, value, param, ctx):  # noqa: ANN001, ANN201 - click's signature
+        import math
+
+        rv = super().convert(value, param, ctx)
+        if math.isnan(rv) or (math.isinf(rv) and not self.inf_ok):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return rv
+
+
 #: More worker processes than this is a typo, not a machine (each one is a Python process).
 MAX_JOBS = 1024
 
@@ -79,6 +96,15 @@ MAX_JOBS = 1024
 @click.version_option(package_name="arenaloc")
 def cli() -> None:
     """arenaloc: 2D localization of a ground robot in a walled arena (IMU + ToF EKF)."""
+
+
+def _print_topics(log: str, topics: list) -> None:
+    """A bag's topics, one line each, on stdout."""
+    sys.stdout.write(f"{log}: bag topics\n")
+    for row in topics:
+        sys.stdout.write(f"  {row.topic:<32} {row.msgtype:<40} {row.messages:>7} msgs {row.rate_hz:>8.2f} Hz"
+                         f"  -> {row.use}\n")
+    sys.stdout.flush()
 
 
 @cli.command()
@@ -101,10 +127,18 @@ def inspect(logs: tuple[Path, ...], as_json: bool, config_path: Path | None) -> 
     failed = 0
     for p in logs:
         # One unreadable log does not hide the others: its error line, then the next log.
+        topics = None
         try:
             topics = bag_topics(p, config)
             summary = inspect_logs([p], notify=_warn, config=config)[0]
         except ArenalocError as exc:
+            # A bag whose topics arenaloc does not read as mapped still shows them: what a mapping needs.
+            if topics is not None:
+                if as_json:
+                    out.append({"log": p.stem, "path": str(p), "error": str(exc),
+                                "topics": [row.to_dict() for row in topics]})
+                else:
+                    _print_topics(p.stem, topics)
             _echo_err(f"arenaloc: error: {exc}")
             failed = max(failed, 2)
             continue
@@ -121,10 +155,7 @@ def inspect(logs: tuple[Path, ...], as_json: bool, config_path: Path | None) -> 
             out.append(d)
             continue
         if topics is not None:
-            sys.stdout.write(f"{summary.log}: bag topics\n")
-            for row in topics:
-                sys.stdout.write(f"  {row.topic:<32} {row.msgtype:<40} {row.messages:>7} msgs {row.rate_hz:>8.2f} Hz"
-                                 f"  -> {row.use}\n")
+            _print_topics(summary.log, topics)
         _print_summary(summary, sys.stdout)
         sys.stdout.flush()
     if as_json:
@@ -208,21 +239,32 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     two LOGs with the same name (a/task.mat, b/task.mat; x.csv, x.mat) are refused before
     either runs. With --report, the metrics (and --json) are printed even if the report fails.
     """
-    from .estimator.start import Start
-    from .executor import make_executor
-    from .jsonutil import dumps
-    from .io.atomic import output_folder
-    from .io.estimates import check_distinct_outputs
-    from .pipeline import STREAM_SMOOTH_ERROR, RunOptions, exit_code, run_logs, write_run_report
+    from .pipeline import STREAM_SMOOTH_ERROR
 
+    # Options that cannot go together are refused first, whatever the logs are.
     if stream and smooth:
         raise click.UsageError(STREAM_SMOOTH_ERROR)
     if stream and report_dir is not None:
         raise click.UsageError("--stream keeps no estimate in memory, so it cannot write a --report")
     if stream and (mcap_path is not None or rosbag_dir is not None):
         raise click.UsageError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
+    from .estimator.start import Start
+
     config = _load_config_checked(config_path)
     start = Start.parse(init, config)  # fail before reading any log
+    # What can be refused without the filter is refused before it is imported (numba alone takes
+    # seconds to import): no log to run at all, or an optional extra that is not installed.
+    _refuse_if_no_log_exists(logs, as_json)
+    if mcap_path is not None or rosbag_dir is not None:
+        from .io.rosbag import require_rosbags
+
+        require_rosbags("--mcap" if mcap_path is not None else "--rosbag")
+    from .executor import make_executor
+    from .jsonutil import dumps
+    from .io.atomic import output_folder
+    from .io.estimates import check_distinct_outputs
+    from .pipeline import RunOptions, check_run_outputs, exit_code, run_logs, write_run_report
+
     remote = bool(dask_address)
     options = RunOptions(config=config, start=start, covariance=covariance,
                          out_dir=None if no_write else (Path(os.path.abspath(out_dir)) if remote else out_dir),
@@ -232,6 +274,7 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     if options.out_dir is not None:
         output_folder(options.out_dir)
     check_distinct_outputs(logs, write_estimates=options.out_dir is not None, write_report=report_dir is not None)
+    check_run_outputs(logs, options)
     human = sys.stderr if as_json else sys.stdout
     results = []
     with make_executor(jobs, dask_address) as executor:
@@ -252,6 +295,26 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     code = max(exit_code(results), 2 if report_failed else 0)
     if code:
         sys.exit(code)
+
+
+def _refuse_if_no_log_exists(logs: tuple[Path, ...], as_json: bool) -> None:
+    """Exit 2 at once, with one error line per LOG (and ``--json``'s entries), when no LOG exists:
+    the answer to a typo must not wait for the filter to be imported. With one LOG that exists,
+    the others' errors come in order from the run, as any unreadable log's do."""
+    import json
+
+    from .errors import InputError
+
+    if any(p.exists() or p.is_symlink() for p in logs):
+        return
+    entries = []
+    for p in logs:
+        error = str(InputError(p, "no such file"))
+        _echo_err(f"arenaloc: error: {error}")
+        entries.append({"log": p.stem, "path": str(p), "error": error, "internal": False})
+    if as_json:
+        click.echo(json.dumps(entries))
+    sys.exit(2)
 
 
 def _print_run_result(result, human, first: bool) -> None:  # noqa: ANN001 - RunResult, text stream
@@ -433,10 +496,10 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
               help="Score each trial's logs as tasks on the dask.distributed scheduler at ADDRESS (same results).")
 @click.option("--seed", default=0, show_default=True, help="Seed of the TPE sampler (same seed, same trials).")
-@click.option("--tolerance", default=0.0, show_default=True, type=click.FloatRange(0.0, 1.0, max_open=True),
+@click.option("--tolerance", default=0.0, show_default=True, type=Number(0.0, 1.0, max_open=True),
               help="Write the trial closest to the base config among those within this fraction of the lowest "
                    "objective (0: the lowest).")
-@click.option("--robust", "robust_weight", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--robust", "robust_weight", default=0.0, show_default=True, type=Number(min=0.0),
               help="Add this weight times the mean position RMSE of each log run with half its ToF readings dropped "
                    "(twice the work per trial; see README).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object to stdout (text goes to stderr, no progress bar).")
@@ -646,7 +709,8 @@ def _print_fault_row(r, human) -> None:  # noqa: ANN001 - FaultResult, text stre
 @click.option("-o", "--out", "out_path", type=click.Path(path_type=Path), default=None,
               help="Output file, .csv or .mat (plain struct of Simulink signals) [default: sim_<scenario>_s<seed>.csv].")
 @click.option("--seed", default=0, show_default=True, help="Random seed (the same seed gives the same log).")
-@click.option("--duration", "duration_s", type=float, default=None, help="Length in seconds (default: the scenario's own).")
+@click.option("--duration", "duration_s", type=Number(min=0.0, min_open=True, max=7 * 24 * 3600.0), default=None,
+              help="Length in seconds, at most a week (default: the scenario's own).")
 @click.option("--holes", is_flag=True, help="Put holes in the walls, through which a beam sees an outer wall.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
               help="Rehearse this robot: its rangefinders (names, poses, noise) and arena (outline, obstacles) "
@@ -768,12 +832,12 @@ if __name__ == "__main__":
 @click.option("--record", "record_dir", type=click.Path(path_type=Path), default=None,
               help="Folder for the recording: recording.csv (a log `arenaloc run` reads) and estimates.csv, "
                    "flushed as they grow, written atomically at the end (also on Ctrl-C / SIGTERM).")
-@click.option("--history", "history_s", default=0.5, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--history", "history_s", default=0.5, show_default=True, type=Number(min=0.0),
               help="Seconds a reading may arrive late and still be applied at its own time (the filter "
                    "rewinds); older ones are counted as 'too late'.")
-@click.option("--rate", "rate_hz", default=None, type=click.FloatRange(min=0.0, min_open=True),
+@click.option("--rate", "rate_hz", default=None, type=Number(min=0.0, min_open=True),
               help="Emit the pose at this rate [Hz], predicted to now, instead of after every reading.")
-@click.option("--lag", "lag_s", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--lag", "lag_s", default=0.0, show_default=True, type=Number(min=0.0),
               help="Emit the pose this many seconds behind the newest reading, so that readings up to that "
                    "late are already in it (at most --history; not with --rate).")
 @click.option("--out", "out", default="-", show_default=True, metavar="-|udp://H:P",
@@ -783,9 +847,9 @@ if __name__ == "__main__":
                    "would choose) or X,Y,YAW (metres, metres, degrees).")
 @click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
               help="TOML config merged over the shipped profile.")
-@click.option("--silent-after", "silent_after_s", default=0.5, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--silent-after", "silent_after_s", default=0.5, show_default=True, type=Number(min=0.0),
               help="Report a sensor silent after this many seconds without a reading.")
-@click.option("--status", "status_s", default=5.0, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--status", "status_s", default=5.0, show_default=True, type=Number(min=0.0),
               help="Seconds between status lines on stderr (0: none).")
 @click.option("--foxglove", "foxglove", is_flag=False, flag_value="127.0.0.1:8765", default=None, metavar="[HOST:PORT]",
               help="Also serve the poses to Foxglove over WebSocket (channel /arenaloc/pose) on HOST:PORT "
@@ -798,17 +862,35 @@ def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float 
     Ctrl-C / SIGTERM, and the last output record is the summary.
     """
     from .config import load_config
-    from .estimator.init import parse_pose
     from .io.foxglove_live import parse_host_port
-    from .live.loop import LiveOptions
-    from .live.session import live_session
+    from .live.sources import start_reading
 
     config = load_config(config_path)
-    start = None if init == "wire" else (*parse_pose(init, config.arena), 0.0)
-    options = LiveOptions(history_s=history_s, rate_hz=rate_hz, lag_s=lag_s, silent_after_s=silent_after_s,
-                          status_every_s=status_s, start=start)
     fox = parse_host_port(foxglove) if foxglove is not None else None
-    s = live_session(source, config, options, out, record_dir, status=sys.stderr, foxglove=fox)
+    # The source first, before the filter is even imported: a robot that starts sending with us
+    # loses nothing (what arrives is kept until the filter is ready).
+    src = start_reading(source, config, status=sys.stderr)
+    try:
+        from .estimator.start import Start, StartKind
+        from .live.loop import LiveOptions
+        from .live.session import live_session
+
+        start = None
+        if init != "wire":
+            given = Start.parse(init, config)  # checked against the arena's walls and obstacles
+            if given.kind is not StartKind.POSE:
+                raise click.UsageError(f"--init {init!r}: live starts at the robot's `pose` line (wire) or at X,Y,YAW "
+                                       "(metres, metres, degrees)")
+            start = (*given.pose_m_rad, 0.0)
+        options = LiveOptions(history_s=history_s, rate_hz=rate_hz, lag_s=lag_s, silent_after_s=silent_after_s,
+                              status_every_s=status_s, start=start)
+    except BaseException:
+        src.close()
+        raise
+    s = live_session(src, config, options, out, record_dir, status=sys.stderr, foxglove=fox)
+    if not s.poses and s.not_applied.get("before start pose"):
+        _warn("no start pose came, so no reading was applied: the robot must send a `pose` line first "
+              "(docs/live_protocol.md), or give --init X,Y,YAW")
     bad = ", ".join(f"{n} {r}" for r, n in s.invalid.items()) or "none"
     lat = f"; latency median {s.latency_ms['median']:.3f} ms, p99 {s.latency_ms['p99']:.3f} ms" if s.latency_ms else ""
     _echo_err(f"live: {s.ended} after {s.wall_s:.1f} s: {s.lines} lines, {s.poses} poses, {s.rewinds} rewinds, "
@@ -821,11 +903,11 @@ def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float 
 @cli.command()
 @click.argument("log", type=click.Path(path_type=Path))
 @click.option("--to", "to", required=True, metavar="udp://H:P|tcp://H:P|-", help="Where to send the lines.")
-@click.option("--speed", default=1.0, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
+@click.option("--speed", default=1.0, show_default=True, type=Number(min=0.0, min_open=True, inf_ok=True),
               help="Times real time (inf: as fast as possible).")
-@click.option("--delay-tof", "delay_tof_ms", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--delay-tof", "delay_tof_ms", default=0.0, show_default=True, type=Number(min=0.0),
               help="Hold each ToF reading back by a uniform random 0..MS milliseconds (timestamps unchanged).")
-@click.option("--drop", default=0.0, show_default=True, type=click.FloatRange(0.0, 1.0, max_open=True),
+@click.option("--drop", default=0.0, show_default=True, type=Number(0.0, 1.0, max_open=True),
               help="Probability of losing each reading or ground-truth row (never the start pose).")
 @click.option("--seed", default=0, show_default=True, help="Seed of the delays and losses.")
 @click.option("--no-truth", is_flag=True, help="Do not send the log's ground truth (gt messages).")

@@ -96,6 +96,13 @@ class AccelConfig(_Model):
     lever_x_m: Length = Field(0.0, description="accelerometer position ahead of the robot centre [m] (centripetal term)")
     lever_y_m: Length = Field(0.0, description="accelerometer position left of the robot centre [m]")
 
+    @model_validator(mode="after")
+    def _two_axes(self) -> AccelConfig:
+        if self.forward_axis == self.left_axis:
+            raise ValueError(f"forward_axis and left_axis are both column {self.forward_axis}: forward and left "
+                             "are two columns of the board")
+        return self
+
 
 class MagConfig(_Model):
     """Magnetometer heading after hard/soft-iron correction; off unless calibration shows it helps."""
@@ -108,6 +115,12 @@ class MagConfig(_Model):
         (1.0, 0.0, 0.0, 1.0), description="2x2 soft-iron matrix, row by row, applied after the hard-iron offset")
     heading_offset_rad: float = Field(0.0, description="corrected field heading minus the sensors' heading [rad]")
     noise_rad: Std = Field(0.5, description="noise of one heading reading [rad]")
+
+    @model_validator(mode="after")
+    def _two_axes(self) -> MagConfig:
+        if self.x_axis == self.y_axis:
+            raise ValueError(f"x_axis and y_axis are both column {self.x_axis}: the field's x and y are two columns")
+        return self
 
 
 class TofStatus(_Model):
@@ -381,6 +394,57 @@ class HealthConfig(_Model):
                            "as under the next (100: decisive evidence)")
 
 
+#: Largest coordinate of an arena vertex or wall end [m] (as :data:`Length`).
+MAX_COORDINATE_M = 100.0
+#: Most vertices of one arena polygon: every start search and relocalization tests each grid cell
+#: against every wall, so an outline traced at a vertex per millimetre would take hours.
+MAX_POLYGON_VERTICES = 1000
+#: Smallest area of an arena polygon [m^2] (a square centimetre): collinear vertices enclose none.
+MIN_POLYGON_AREA_M2 = 1e-4
+
+
+def _check_polygon(name: str, poly: tuple[tuple[float, float], ...]) -> None:
+    """A ``ValueError`` unless ``poly`` is a simple polygon of finite, bounded vertices with an area."""
+    import numpy as np
+
+    if len(poly) > MAX_POLYGON_VERTICES:
+        raise ValueError(f"{name} has {len(poly)} vertices: at most {MAX_POLYGON_VERTICES} (simplify the outline)")
+    a = np.array(poly, dtype=float)
+    if not np.all(np.abs(a) <= MAX_COORDINATE_M):
+        raise ValueError(f"{name}: vertices must be finite, within +-{MAX_COORDINATE_M:g} m")
+    b = np.roll(a, -1, axis=0)
+    area = 0.5 * abs(float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1])))
+    if area < MIN_POLYGON_AREA_M2:
+        raise ValueError(f"{name} encloses no area ({area:.3g} m^2: collinear or repeated vertices)")
+    if np.any(np.all(a == b, axis=1)):
+        raise ValueError(f"{name} repeats a vertex in a row (a side of zero length)")
+    # Two sides that are not neighbours must not meet: a crossing outline has no inside.
+    n = len(a)
+    e = b - a
+
+    def cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+    ai, ei = a[:, None, :], e[:, None, :]
+    aj, ej = a[None, :, :], e[None, :, :]
+    d1, d2 = cross(ej, ai - aj), cross(ej, ai + ei - aj)
+    d3, d4 = cross(ei, aj - ai), cross(ei, aj + ej - ai)
+    meet = (d1 * d2 <= 0) & (d3 * d4 <= 0)
+    collinear = (d1 == 0) & (d2 == 0)
+    if np.any(collinear):  # on one line: they meet only if their extents overlap
+        lo_i, hi_i = np.minimum(a, b)[:, None, :], np.maximum(a, b)[:, None, :]
+        lo_j, hi_j = np.minimum(a, b)[None, :, :], np.maximum(a, b)[None, :, :]
+        overlap = np.all((lo_i <= hi_j) & (lo_j <= hi_i), axis=2)
+        meet &= ~collinear | overlap
+    i, j = np.triu_indices(n, k=2)
+    keep = ~((i == 0) & (j == n - 1))  # the last side and the first share a vertex
+    hits = meet[i[keep], j[keep]]
+    if np.any(hits):
+        k = int(np.argmax(hits))
+        raise ValueError(f"{name} crosses itself: its sides {int(i[keep][k])} and {int(j[keep][k])} meet "
+                         "(vertices in order around the polygon, each side meeting only its neighbours)")
+
+
 class ArenaConfig(_Model):
     """The arena: wall segments ``[x0, y0, x1, y1]`` in metres (holes are gaps between segments).
 
@@ -398,9 +462,10 @@ class ArenaConfig(_Model):
         (), description="extra wall segments [x0, y0, x1, y1] [m]; with no outline, they alone are the walls")
     outline: tuple[tuple[float, float], ...] = Field(
         (), description="vertices [x, y] of the arena's outer wall as a closed polygon, in order [m] "
-                        "(any simple polygon, e.g. an L); replaces the rectangle of the bounds")
+                        "(any simple polygon, e.g. an L: sides meet only their neighbours; at most 1000 vertices, "
+                        "within +-100 m); replaces the rectangle of the bounds")
     obstacles: tuple[tuple[tuple[float, float], ...], ...] = Field(
-        (), description="each a closed polygon of vertices [x, y] inside the arena [m]; its sides are walls")
+        (), description="each a closed simple polygon of vertices [x, y] inside the arena [m]; its sides are walls")
     margin_m: NonNegative = Field(0.05, description="the robot centre is kept this far from every wall of a polygon arena "
                                                     "(outline, obstacles), or inside the bounding box of bounds or "
                                                     "segments [m]")
@@ -410,6 +475,11 @@ class ArenaConfig(_Model):
         for name, poly in [("outline", self.outline)] + [(f"obstacles[{i}]", o) for i, o in enumerate(self.obstacles)]:
             if poly and len(poly) < 3:
                 raise ValueError(f"{name} needs at least 3 vertices, got {len(poly)}")
+            if poly:
+                _check_polygon(name, poly)
+        for w in self.walls:
+            if not all(abs(v) <= MAX_COORDINATE_M for v in w):  # also NaN
+                raise ValueError(f"wall {list(w)}: coordinates must be finite, within +-{MAX_COORDINATE_M:g} m")
         if self.obstacles and not self.outline:
             raise ValueError("obstacles need an outline (the arena polygon they stand in)")
         if not self.walls and not self.outline and (self.x_max_m <= self.x_min_m or self.y_max_m <= self.y_min_m):
@@ -627,7 +697,29 @@ def _validate(data: dict[str, Any], source: str | Path) -> EstimatorConfig:
         got = first.get("input")
         if first["type"] in ("int_type", "float_type", "bool_type", "string_type") and not isinstance(got, (dict, list)):
             message += f", got {got!r}"
+        if first["type"] == "extra_forbidden":
+            message = f"no such setting{_did_you_mean(first['loc'])}"
         raise InputError(source, f"{where}: {message}{more}") from None
+
+
+def _did_you_mean(loc: tuple) -> str:
+    """``"; did you mean <key>?"`` for the setting at ``loc`` nearest a real one in its table ("" if none is)."""
+    import difflib
+
+    model: Any = EstimatorConfig
+    for part in loc[:-1]:
+        field_info = model.model_fields.get(str(part)) if isinstance(model, type) and issubclass(model, BaseModel) else None
+        if field_info is None:
+            return ""
+        annotation = field_info.annotation
+        if not (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
+            return ""
+        model = annotation
+    names = list(model.model_fields)
+    close = difflib.get_close_matches(str(loc[-1]), names, n=1, cutoff=0.6)
+    table = ".".join(str(p) for p in loc[:-1])
+    return f"; did you mean {table + '.' if table else ''}{close[0]}?" if close else (
+        f"; the settings{' of [' + table + ']' if table else ''} are: {', '.join(names)}")
 
 
 def implausible_settings(config: EstimatorConfig) -> list[str]:

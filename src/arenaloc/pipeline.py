@@ -31,13 +31,14 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from contextlib import AbstractContextManager, contextmanager, nullcontext
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .compiling import compile_notice
 from .config import EstimatorConfig
 from .errors import ArenalocError
 from .estimator.start import Start, StartKind, as_start
@@ -87,7 +88,7 @@ def load_checked(path: Path, valid_status: tuple[int, ...] | Mapping[str, tuple[
     from .validation import check_log
 
     log = load_log(path, config)
-    for warning in check_log(log, valid_status):
+    for warning in check_log(log, valid_status, config.arena if config is not None else None):
         notify(f"{path}: {warning}")
     return log
 
@@ -205,6 +206,29 @@ class RunOptions:
         return out
 
 
+def check_run_outputs(logs: Sequence[str | Path], options: RunOptions) -> None:
+    """Refuse, before any log runs, a run whose outputs would replace what is not arenaloc's own
+    earlier output: one of its inputs (``run t.mat t_estimated.csv``), a device, a pipe or a folder
+    where a file goes, a folder of someone's files or a foreign file where a bag goes
+    (:mod:`arenaloc.io.atomic`); an :class:`~arenaloc.errors.OutputError` naming it."""
+    from .io.atomic import refuse_inputs, replaceable_file
+    from .io.rosbag import check_replaceable
+
+    planned: list[Path] = []
+    for p in logs:
+        name = Path(p).stem
+        if options.out_dir is not None:
+            suffixes = (".csv", ".tum") if options.stream else (".mat", ".csv", ".tum")
+            for kind in (FILTERED, SMOOTHED) if options.smooth else (FILTERED,):
+                stem = estimate_stem(options.out_dir, name, kind)
+                planned += [replaceable_file(stem.with_suffix(x)) for x in suffixes]
+            planned.append(replaceable_file(Path(options.out_dir) / f"{name}_groundtruth.tum"))
+        for path, storage in options.ros_outputs(name):
+            check_replaceable(path, storage)
+            planned.append(path)
+    refuse_inputs(planned, logs)
+
+
 @dataclass(frozen=True)
 class RunResult:
     """One log's run. :meth:`to_dict` is its object in ``run --json``.
@@ -296,23 +320,18 @@ def _relocalization_dicts(relocalizations, row_time: Callable[[np.ndarray], np.n
     return tuple(r.to_dict(float(t)) for r, t in zip(relocalizations, times))
 
 
-def _compile_notice(notify: Notify) -> AbstractContextManager[None]:
-    """A one-line notice if the filter is not compiled in this process yet and that takes long."""
-    from .estimator import kernels
-
-    if getattr(kernels.run, "signatures", None):
-        return nullcontext()
-    return notice_after(2.0, "compiling the filter (first run on this machine; later runs load it from the "
-                             "cache) ...", notify)
-
-
 def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> RunResult:
     """Read the log at ``path``, estimate it, write its estimates, measure it against ground truth.
 
     Raises :class:`ArenalocError` for a log that cannot be read or run (see :func:`run_log_job`
     for the form that never raises). Warnings (log checks, divergence, covariance repairs) are in
-    the result's ``warnings``; ``notify`` gets only the slow-step notice.
+    the result's ``warnings``; ``notify`` gets only the compile notice (:func:`compile_notice`).
     """
+    with compile_notice(notify):  # whatever compiles: the start search, the filter, the smoother
+        return _run_log(path, options, notify)
+
+
+def _run_log(path: str | Path, options: RunOptions, notify: Notify) -> RunResult:
     from .arena import Arena
     from .estimator import batch
     from .io import load_log
@@ -323,41 +342,40 @@ def run_log(path: str | Path, options: RunOptions, notify: Notify = _silent) -> 
     arena = Arena.from_config(config.arena)  # once: the start, the filter and the smoother share it
     init = as_start(options.start, config, arena=arena)
     log = load_log(path, config)
-    warnings = list(check_log(log, config.tof.status_codes()))
+    warnings = list(check_log(log, config.tof.status_codes(), arena))
     if options.stream:
         if options.mcap is not None or options.rosbag is not None:
             raise ArenalocError("--stream keeps no estimate in memory, so it cannot write --mcap or --rosbag")
         if options.smooth:
             raise ArenalocError(STREAM_SMOOTH_ERROR)
         return _run_streaming(path, log, options, init, warnings, start, notify, arena)
-    with _compile_notice(notify):
-        # localize's two steps, so that the smoother starts where the filter did without a second search.
-        found = None
-        if init.kind is StartKind.GLOBAL:
-            found = batch.global_start(log, config, arena=arena)
-            if found.ambiguous:
-                warnings.append(f"{log.name}: --init global is ambiguous ({found.reason.value}): "
-                                f"{len(found.hypotheses)} start poses fit; the estimate starts from the best-scoring one")
-            first = (found.pose, True, 0.0)
-        else:
-            first = batch.best_start(log, config, init, arena=arena)
-        pose, blind, offset = first
-        if (line := init.region_warning(config, pose)) is not None:
-            warnings.append(f"{log.name}: {line}")
-        # Unless a report or a ROS output shows the log itself, only the filter and the smoother
-        # read it from here on, and both get its readings as events: a 1 h run's peaks (the
-        # estimate being filled, the smoother's outputs) then hold no stream beside them (a blind
-        # start's covariance reads the first ToF readings again: the filter's streams stay).
-        shows_log = options.keep or bool(options.ros_outputs(log.name))
-        events = batch.events_from_log(log, config)
-        if not shows_log:
-            read = batch.filter_streams(config) if blind else frozenset()
-            log = replace(log, streams={name: s for name, s in log.streams.items() if name in read})
-        if not options.smooth:
-            est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
-                                              covariance=options.covariance, events=events, arena=arena),
-                          init=init.label)
-            del events
+    # localize's two steps, so that the smoother starts where the filter did without a second search.
+    found = None
+    if init.kind is StartKind.GLOBAL:
+        found = batch.global_start(log, config, arena=arena)
+        if found.ambiguous:
+            warnings.append(f"{log.name}: --init global is ambiguous ({found.reason.value}): "
+                            f"{len(found.hypotheses)} start poses fit; the estimate starts from the best-scoring one")
+        first = (found.pose, True, 0.0)
+    else:
+        first = batch.best_start(log, config, init, arena=arena)
+    pose, blind, offset = first
+    if (line := init.region_warning(config, pose)) is not None:
+        warnings.append(f"{log.name}: {line}")
+    # Unless a report or a ROS output shows the log itself, only the filter and the smoother
+    # read it from here on, and both get its readings as events: a 1 h run's peaks (the
+    # estimate being filled, the smoother's outputs) then hold no stream beside them (a blind
+    # start's covariance reads the first ToF readings again: the filter's streams stay).
+    shows_log = options.keep or bool(options.ros_outputs(log.name))
+    events = batch.events_from_log(log, config)
+    if not shows_log:
+        read = batch.filter_streams(config) if blind else frozenset()
+        log = replace(log, streams={name: s for name, s in log.streams.items() if name in read})
+    if not options.smooth:
+        est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
+                                          covariance=options.covariance, events=events, arena=arena),
+                      init=init.label)
+        del events
     measured: list[_FilterMeasured] = []
 
     def measure(est: Estimate) -> None:
@@ -473,8 +491,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     from .io.estimates import estimate_csv_header, estimate_csv_rows, save_rows, tum_rows
 
     config, covariance = options.config, options.covariance
-    with _compile_notice(notify):
-        pose, blind, offset = best_start(log, config, init, arena=arena)
+    pose, blind, offset = best_start(log, config, init, arena=arena)
     if (line := init.region_warning(config, pose)) is not None:
         warnings.append(f"{log.name}: {line}")
     pose_rows = np.empty((log.n_samples, 8))
@@ -495,16 +512,15 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
         final_offset = offset
         kept: list = []
         relocalizations: list = []
-        with _compile_notice(notify):
-            for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
-                                                   keep_diagnostics=kept, keep_relocalizations=relocalizations,
-                                                   arena=arena):
-                final_offset = float(frame[-1])
-                pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
-                row += t.size
-                if csv_fh is not None:
-                    save_rows(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), "%.9g", ",")
-                    save_rows(tum_fh, tum_rows(t, X), "%.9f", " ")
+        for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
+                                               keep_diagnostics=kept, keep_relocalizations=relocalizations,
+                                               arena=arena):
+            final_offset = float(frame[-1])
+            pose_rows[row:row + t.size, [IX, IY, IYAW]] = X[:, [IX, IY, IYAW]]
+            row += t.size
+            if csv_fh is not None:
+                save_rows(csv_fh, estimate_csv_rows(t, X, P if covariance != "none" else None), "%.9g", ",")
+                save_rows(tum_fh, tum_rows(t, X), "%.9f", " ")
     diag = diagnostics_dict(np.concatenate(kept) if kept else np.zeros((0, 7)))
     clock = filter_times(log, config)
     episodes = divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s), float(log.t_s[-1]))
@@ -774,7 +790,7 @@ def bench_throughput(data_dir: Path | None = None, repeats: int = 5, long_hours:
     if not filterpy:
         notes.append("FilterPy not installed (pip install 'arenaloc[bench]'): no baseline")
     rows = []
-    with _compile_notice(notify):  # around the first runs only: the timed repeats take long anyway
+    with compile_notice(notify):  # around the first runs only: the timed repeats take long anyway
         b.warm_up(logs[-1], config)
     for log in logs:
         r = b.bench_log(log, config, repeats=repeats, filterpy=filterpy)
@@ -843,7 +859,7 @@ def bench_live(data_dir: Path | None = None, realtime_log: str = "task1_1", fast
         if not p.is_file():
             raise ArenalocError(f"{p}: no such real log (bench --live replays it)")
     config = default_config()
-    with _compile_notice(notify):
+    with compile_notice(notify):
         warm_up(config)
     return live_bench(paths[0], paths[1], config, notify=notify)
 

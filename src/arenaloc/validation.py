@@ -14,14 +14,18 @@ IMU's 104 Hz). Everything else degrades with a warning that says what the estima
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import InputError
 from .log import TOF_STREAMS, SensorLog
+
+if TYPE_CHECKING:
+    from .arena import Arena
+    from .config import ArenaConfig
 
 #: A reading whose magnitude exceeds these is physically impossible for this kind of sensor.
 MAX_ABS = {"gyro": 40.0, "accel": 160.0, "lp_accel": 160.0, "mag": 0.01}
@@ -34,6 +38,10 @@ GAP_FACTOR = 20.0
 IMU_RATE_HZ = 104.0
 #: A clock whose fitted rate is within this factor of the expected one is taken to be in seconds.
 RATE_TOLERANCE = 2.0
+#: With a reference clock (the logger's rows at the same readings) the two run at one rate, give
+#: or take the rows' few per cent of lost packets: a clock twice as fast or slow is no second
+#: (Sensor_Time at twice the rate gave 1.49 m RMSE silently within RATE_TOLERANCE).
+REFERENCE_RATE_TOLERANCE = 1.25
 #: Units a time column or counter may be in by mistake, as seconds per unit (ticks: one per reading).
 CLOCK_UNITS: dict[str, float] = {"ms": 1e-3, "us": 1e-6, "ns": 1e-9, "min": 60.0}
 
@@ -103,9 +111,10 @@ def check_clock(t: np.ndarray, expected_rate_hz: float, source: str, reference_s
         fitted = float(1.0 / np.median(steps))
     candidates = {"s": 1.0, **CLOCK_UNITS, f"ticks of 1/{expected_rate_hz:g} s": 1.0 / expected_rate_hz}
     unit, scale = None, float("nan")
+    tol = REFERENCE_RATE_TOLERANCE if reference_s is not None else RATE_TOLERANCE
     for name, sec in candidates.items():
         # In unit `name` a reading every 1/expected s is expected / sec ... per unit: fitted * sec ~ expected.
-        if np.isfinite(fitted) and 1 / RATE_TOLERANCE < fitted / sec / expected_rate_hz < RATE_TOLERANCE:
+        if np.isfinite(fitted) and 1 / tol < fitted / sec / expected_rate_hz < tol:
             unit, scale = name, sec
             break
     problems = []
@@ -130,12 +139,43 @@ def check_clock(t: np.ndarray, expected_rate_hz: float, source: str, reference_s
     return ClockCheck(unit, scale, fitted, jumps, "; ".join(problems) if problems else None)
 
 
-def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple[int, ...]] | None = (0,)) -> list[str]:
+#: The median accelerometer magnitude of a log whose accelerometer is in g (gravity alone is 1 g).
+G_UNIT_NORM = (0.5, 2.0)
+#: Ground truth this far beyond the arena's walls [m] is not of this arena (markers above the
+#: robot's centre stay well within it).
+GT_OUTSIDE_SLACK_M = 0.25
+
+
+def counter_in_seconds(t_s: np.ndarray, counter: np.ndarray, source: str) -> tuple[np.ndarray | None, str | None]:
+    """A board's sample counter or a log's physical clock column (``source``: ``Sensor_Time``,
+    ``clock_s``) in seconds, checked against the IMU's 104 Hz and the row times ``t_s``.
+
+    A counter in ms or raw ticks is rescaled with a warning naming the fitted unit (it gave 78 m
+    and 1.4 m RMSE silently); one that jumps ahead of the logger's rows (a +1e6 s step gave
+    2,147 m), or whose rate no unit explains (twice the rows'), is refused: ``(None, warning)``,
+    and the filter runs on the row clock. Returns ``(counter_s, warning or None)``.
+    """
+    counter = np.asarray(counter, dtype=float)
+    finite = np.flatnonzero(np.isfinite(counter))
+    if finite.size < 2:
+        return counter, None
+    moves = finite[np.concatenate([[True], counter[finite[1:]] != counter[finite[:-1]]])]
+    check = check_clock(counter[moves], IMU_RATE_HZ, source, reference_s=np.asarray(t_s, dtype=float)[moves])
+    if check.message is None:
+        return counter, None
+    if not check.usable:
+        return None, f"{check.message}: unusable, running on the logger's row clock, which falls behind physical time"
+    return counter * check.scale_to_s, f"{check.message}: scaled to seconds"
+
+
+def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple[int, ...]] | None = (0,),
+              arena: Arena | ArenaConfig | None = None) -> list[str]:
     """Warnings about ``log`` (empty when clean); raises :class:`InputError` for fatal problems.
 
     ``valid_status`` is the range-status codes the filter accepts: one tuple for every ToF
     stream, a mapping per stream (:meth:`arenaloc.config.TofConfig.status_codes`; a stream not
     in it is not checked), or None for no status check (calibration judges the codes itself).
+    With ``arena`` (built, or its config), ground truth far outside its walls (another unit or frame) is one of them.
     """
     where = log.source if log.source is not None else log.name
     warnings: list[str] = []
@@ -167,11 +207,29 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple
     clock = check_clock(gyro.readings()[0], IMU_RATE_HZ, "the log's time")
     if clock.unit not in ("s", None):
         raise InputError(where, f"{clock.message}: give times in seconds")
+    accel = log.stream("accel")
+    if accel is None or accel.n_readings == 0:
+        warnings.append("no accelerometer readings: the filter runs on the gyro and rangefinders alone")
+    else:
+        # Gravity alone is 9.81 m/s^2 on a level board, whatever the axes: an accelerometer in g
+        # reads about 1 (1.3 m RMSE silently, as its accelerations were 9.8 times too small).
+        a = accel.readings()[1]
+        norm = np.linalg.norm(a[np.all(np.isfinite(a), axis=1)], axis=1)
+        g = float(np.median(norm)) if norm.size else float("nan")
+        if G_UNIT_NORM[0] <= g <= G_UNIT_NORM[1]:
+            raise InputError(where, f"the accelerometer reads {g:.3f} at the median where gravity alone is 9.81 m/s^2: "
+                                    "it is in g, not m/s^2; map it with input.streams.accel.unit = \"g\"")
     # The shipped robot's three, unless the log names its own rangefinders.
     expected = TOF_STREAMS if set(log.rangefinders) <= set(TOF_STREAMS) else log.rangefinders
     for name in expected:
         if log.stream(name) is None or log.streams[name].n_readings == 0:
             warnings.append(f"no {name} readings: the filter runs without that sensor")
+        else:
+            ranges = log.streams[name].readings()[1][:, 0]
+            ranges = ranges[np.isfinite(ranges)]
+            if ranges.size > 1 and np.all(ranges == ranges[0]):
+                warnings.append(f"{name} reads {ranges[0]:g} m in all of its {ranges.size} readings: unplugged or "
+                                "stuck? (the filter gates what does not fit the walls)")
     for name, stream in log.streams.items():
         _, v = stream.readings()
         if name in log.rangefinders:
@@ -205,4 +263,16 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple
         if start != first:
             warnings.append(f"ground-truth row {first} ({gt.position_m[first, 0]:.3g}, {gt.position_m[first, 1]:.3g}) m "
                             f"disagrees with the rows after it (a motion-capture glitch?): --init gt starts at row {start}")
+        if arena is not None:
+            from .arena import Arena
+
+            x0, x1, y0, y1 = (arena if isinstance(arena, Arena) else Arena.from_config(arena)).bounds
+            xy = gt.position_m[gt.valid_position(), :2]
+            s = GT_OUTSIDE_SLACK_M
+            out = (xy[:, 0] < x0 - s) | (xy[:, 0] > x1 + s) | (xy[:, 1] < y0 - s) | (xy[:, 1] > y1 + s)
+            if out.mean() > 0.5:
+                far = xy[np.argmax(np.abs(xy).max(axis=1))]
+                warnings.append(f"{100 * out.mean():.0f}% of the ground-truth rows lie outside the arena (x {x0:.2f} to "
+                                f"{x1:.2f} m, y {y0:.2f} to {y1:.2f} m; farthest ({far[0]:.4g}, {far[1]:.4g}) m): "
+                                "another unit (millimetres?) or frame, so the accuracy figures are not this run's")
     return warnings

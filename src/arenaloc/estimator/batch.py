@@ -513,7 +513,7 @@ def _checked_start_candidates(log: SensorLog, config: EstimatorConfig, start: St
         return [(pose, True, 0.0) for pose in blind_candidates(log, start.config_for_search(config), arena=arena)]
     if start.kind is StartKind.GLOBAL:
         return [(h.pose, True, 0.0) for h in start_hypotheses(log, config, arena=arena)]
-    pose = pose_from_truth(log) if start.kind is StartKind.TRUTH else start.pose_m_rad
+    pose = pose_from_truth(log, arena) if start.kind is StartKind.TRUTH else start.pose_m_rad
     return [(pose, False, offset) for offset in frame_yaw_offset_candidates(log, config, pose, arena=arena)]
 
 

@@ -82,6 +82,17 @@ def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:
     return np.diag(std**2)
 
 
+def reading_time(t_s: float) -> float:
+    """A reading's time as a float, or a ``TypeError`` for what is no number (a string "1.0" was
+    converted). A non-finite time passes: the filter records it as a ``non-finite`` reading."""
+    if isinstance(t_s, (str, bytes, bool)):
+        raise TypeError(f"t_s must be a number [s], got {t_s!r}")
+    try:
+        return float(t_s)
+    except (TypeError, ValueError):
+        raise TypeError(f"t_s must be a number [s], got {t_s!r}") from None
+
+
 def initial_state(cfg: EstimatorConfig, x0, P0: np.ndarray | None, frame_yaw_offset_rad: float):  # noqa: ANN001
     """Filter state (10,) and covariance (10, 10) from a pose ``(x, y, yaw)``, an 8-state or a full state.
 
@@ -105,4 +116,12 @@ def initial_state(cfg: EstimatorConfig, x0, P0: np.ndarray | None, frame_yaw_off
     P = initial_covariance(cfg) if P0 is None else np.array(P0, dtype=float)
     if P.shape != (N_FILTER, N_FILTER):
         raise ValueError(f"P0 must be {N_FILTER}x{N_FILTER}, got {P.shape}")
+    if P0 is not None and np.all(np.isfinite(P)):
+        # A covariance is symmetric and positive semi-definite: a negative variance was run as if
+        # it were a confidence (no error, a filter that rejects what it should accept).
+        if not np.allclose(P, P.T, rtol=1e-9, atol=1e-12):
+            raise ValueError("P0 must be symmetric")
+        lowest = float(np.linalg.eigvalsh(P).min())
+        if lowest < -1e-12 * max(1.0, float(np.abs(P).max())):
+            raise ValueError(f"P0 must be positive semi-definite (its smallest eigenvalue is {lowest:.3g})")
     return x, P

@@ -57,10 +57,12 @@ GROUND_TRUTH_TYPES = (POSE, ODOM)
 WORLD_FRAME, BODY_FRAME = "world", "base_link"
 
 
-def _require_rosbags(what: str) -> None:
+def require_rosbags(what: str) -> None:
+    """An :class:`~arenaloc.errors.ArenalocError` naming ``what`` and the extra to install, unless
+    the ``rosbags`` package imports: called before any work by whatever needs it."""
     try:
         import rosbags  # noqa: F401
-    except ImportError:  # pragma: no cover - the [ros] extra is in dev
+    except ImportError:
         from ..errors import ArenalocError
 
         raise ArenalocError(f"{what} needs the 'rosbags' package: pip install 'arenaloc[ros]'") from None
@@ -132,7 +134,7 @@ def read_bag(path: str | Path, config: EstimatorConfig | None = None) -> SensorL
     """
     from ..config import default_config
 
-    _require_rosbags("reading a bag")
+    require_rosbags("reading a bag")
     path = Path(path)
     if not path.exists():
         raise InputError(path, "no such file")
@@ -203,7 +205,8 @@ def _collect(path: Path, topics: dict[str, str], status_ok: dict[str, float],
             wanted += [c for c in reader.connections if c.topic in ("/tf", "/tf_static") and c.msgtype == TF]
             if not any(c.topic in ("/tf", "/tf_static") for c in reader.connections):
                 warnings.append("no /tf topic: ground truth absent")
-        for con, receive_ns, raw in reader.messages(connections=wanted):
+        # An empty list would be every connection (rosbags' default): a bag of unmapped topics gives nothing.
+        for con, receive_ns, raw in (reader.messages(connections=wanted) if wanted else ()):
             msg = reader.deserialize(raw, con.msgtype)
             if con.msgtype == TF:
                 for tr in msg.transforms:
@@ -257,6 +260,11 @@ def _assemble(path: Path, series: dict[str, _Series], warnings: list[str]) -> Se
             warnings.append(f"{int(np.sum(np.diff(stamps) < 0))} {name} message(s) out of stamp order (sorted)")
         order = np.argsort(stamps, kind="stable")
         arrays[name] = (stamps[order], values[order])
+        repeated = int(np.sum(np.diff(stamps[order]) == 0)) if stamps.size > 1 else 0
+        if repeated:  # one reading per stamp: a bag stamped at a coarse clock loses the rest
+            warnings.append(f"{repeated} {name} message(s) repeat the stamp of the one before (of {stamps.size}): "
+                            "only the last at each stamp is read (the header stamps are too coarse, or the "
+                            "messages were recorded twice)")
     rows_ns = np.unique(np.concatenate([a[0] for a in arrays.values()]))
     t = rows_ns * 1e-9
     streams: dict[str, Stream] = {}
@@ -308,7 +316,7 @@ def bag_topics(path: str | Path, config: EstimatorConfig) -> list[TopicInfo]:
     """Every topic of a bag: type, message count, mean rate over the bag, and what arenaloc reads from it."""
     from rosbags.highlevel import AnyReader
 
-    _require_rosbags("inspecting a bag")
+    require_rosbags("inspecting a bag")
     path = Path(path)
     if not path.exists():
         raise InputError(path, "no such file")
@@ -437,7 +445,7 @@ def write_bag(log: SensorLog, path: str | Path, config: EstimatorConfig | None =
     """
     from ..config import default_config
 
-    _require_rosbags("writing a bag")
+    require_rosbags("writing a bag")
     config = config if config is not None else default_config()
     ts = typestore()
     return write_messages(path, sorted(_messages(log, config, ts), key=lambda m: m[2]), ts, storage)
@@ -445,13 +453,59 @@ def write_bag(log: SensorLog, path: str | Path, config: EstimatorConfig | None =
 
 #: Where :func:`write_messages` can put messages.
 STORAGES = ("sqlite3", "mcap", "mcap-file")
+#: The bag's custom data entry that marks it as arenaloc's (in metadata.yaml and in the MCAP file).
+OWN_MARK = ("written_by", "arenaloc")
+#: The end of an MCAP file searched for :data:`OWN_MARK` (its metadata record comes before the summary).
+_MARK_TAIL_BYTES = 4 << 20
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def is_own_output(path: str | Path) -> bool:
+    """Whether ``path`` is a bag folder or an MCAP file that :func:`write_messages` wrote (and so
+    may replace): marked with :data:`OWN_MARK`, a folder holding nothing but the bag's files."""
+    path = Path(path)
+    key, value = OWN_MARK
+    if path.is_dir():
+        meta = path / "metadata.yaml"
+        if not meta.is_file():
+            return False
+        if any(f.name != "metadata.yaml" and f.suffix not in (".db3", ".mcap", ".db3-shm", ".db3-wal")
+               for f in path.iterdir()):
+            return False
+        text = meta.read_text(errors="replace")
+        return f"{key}: {value}" in text
+    if not path.is_file():
+        return False
+    with path.open("rb") as fh:
+        if fh.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            return False
+        fh.seek(max(0, path.stat().st_size - _MARK_TAIL_BYTES))
+        tail = fh.read()
+    return key.encode() in tail and value.encode() in tail
+
+
+def check_replaceable(path: str | Path, storage: str) -> None:
+    """An :class:`~arenaloc.errors.OutputError` unless a bag (``storage``, as :func:`write_messages`
+    takes it) may be written at ``path``: nothing there, or an earlier arenaloc output
+    (:func:`is_own_output`) of the same form; called before any work."""
+    from ..errors import OutputError
+    from .atomic import replaceable_file, replaceable_folder
+
+    path = Path(path)
+    if storage != "mcap-file":
+        replaceable_folder(path, is_own_output, "ROS 2 bag")
+        return
+    replaceable_file(path)
+    if path.exists() and not is_own_output(path):
+        raise OutputError(path, "is a file arenaloc did not write: not replaced (remove it, or choose a new name)")
 
 
 def write_messages(path: str | Path, messages: Iterable[tuple[str, str, int, Any]], ts: Any,
                    storage: str = "sqlite3") -> Path:
     """Write ``(topic, msgtype, stamp_ns, message)`` tuples (in time order) as a ROS 2 bag directory
     (``sqlite3`` or ``mcap`` storage) or one ``.mcap`` file (``mcap-file``) at ``path``, atomically
-    (:mod:`arenaloc.io.atomic`: an existing output is replaced only by a complete one)."""
+    (:mod:`arenaloc.io.atomic`: an existing output is replaced only by a complete one, and only if
+    it is arenaloc's own, :func:`check_replaceable`)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     from .atomic import atomic_folder, atomic_output
@@ -462,17 +516,29 @@ def write_messages(path: str | Path, messages: Iterable[tuple[str, str, int, Any
     plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
 
     def write(target: Path) -> None:
-        with Writer(target, version=9, storage_plugin=plugin) as writer:
-            connections: dict[str, Any] = {}
-            for topic, msgtype, ns, msg in messages:
-                if topic not in connections:
-                    connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-                writer.write(connections[topic], ns, ts.serialize_cdr(msg, msgtype))
+        import sqlite3
+
+        from rosbags.rosbag2 import WriterError
+
+        from ..errors import OutputError
+
+        try:
+            with Writer(target, version=9, storage_plugin=plugin) as writer:
+                writer.set_custom_data(*OWN_MARK)  # what lets a later run replace it (is_own_output)
+                connections: dict[str, Any] = {}
+                for topic, msgtype, ns, msg in messages:
+                    if topic not in connections:
+                        connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+                    writer.write(connections[topic], ns, ts.serialize_cdr(msg, msgtype))
+        except (sqlite3.Error, WriterError) as exc:  # a full disk in the bag's database: not an internal error
+            cause = exc.__cause__ if isinstance(exc.__cause__, (OSError, sqlite3.Error)) else exc
+            raise OutputError(path, f"cannot write it: {cause}") from None
 
     if storage != "mcap-file":
-        with atomic_folder(path) as target:
+        with atomic_folder(path, is_own_output) as target:
             write(target)
         return path
+    check_replaceable(path, storage)
     # One file: the bag writer makes a folder holding one .mcap; that file becomes the output.
     with atomic_output(path) as tmp, tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=tmp.parent) as work:
         bag = Path(work) / "bag"

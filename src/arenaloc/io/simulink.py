@@ -80,15 +80,67 @@ def declared_mat_bytes(path: Path) -> int | None:
         return None  # damaged: the reader says so
 
 
+def inflated_mat_bytes(path: Path, limit: int) -> int | None:
+    """Bytes the compressed variables of a MAT v5/v7 file really inflate to, counted by inflating
+    them a megabyte at a time without keeping any, and given up as soon as they pass ``limit``
+    (then a number above it); None for a file that is not v5 or is damaged (the reader says so).
+
+    The declared sizes (:func:`declared_mat_bytes`) can understate: a variable whose own header
+    says a few bytes may inflate to gigabytes (4.56 GB peak and 54 s before an error, loaded).
+    """
+    import struct
+    import zlib
+
+    step = 1 << 20
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(128)
+            if len(head) < 128 or head[126:128] not in (b"IM", b"MI"):
+                return None
+            endian = "<" if head[126:128] == b"IM" else ">"
+            total = 0
+            while len(tag := fh.read(8)) == 8:
+                kind, size = struct.unpack(endian + "II", tag)
+                if kind & 0xFFFF0000:
+                    continue
+                if kind != 15:
+                    fh.seek(size + (-size) % 8, 1)
+                    total += size
+                    continue
+                inflate, left = zlib.decompressobj(), size
+                while left > 0 and not inflate.eof:
+                    chunk = fh.read(min(left, step))
+                    if not chunk:
+                        break
+                    left -= len(chunk)
+                    while chunk and not inflate.eof:
+                        total += len(inflate.decompress(chunk, step))
+                        if total > limit:
+                            return total
+                        chunk = inflate.unconsumed_tail
+                fh.seek(left, 1)
+            return total
+    except (OSError, struct.error, zlib.error):
+        return None
+
+
 def _load_mat(path: Path) -> dict[str, Any]:
     import matio  # heavy (h5py, scipy.sparse, pandas): imported only when a MAT file is read
 
     declared = declared_mat_bytes(path)
     size = path.stat().st_size
-    if declared is not None and declared > max(MAX_DECOMPRESSED_FLOOR_BYTES, MAX_DECOMPRESSION_RATIO * size):
+    limit = int(max(MAX_DECOMPRESSED_FLOOR_BYTES, MAX_DECOMPRESSION_RATIO * size))
+    if declared is not None and declared > limit:
         raise InputError(path, f"would decompress to {declared / 1e9:.3g} GB from {size / 1e6:.3g} MB "
                                f"({declared / max(size, 1):.0f}x; logs compress about 7x): refused as damaged or "
                                "a compression bomb")
+    # What the headers declare is checked against what the data inflate to (as much work as the
+    # load's own decompression: 10-54 ms on the real logs, measured on a busy machine).
+    inflated = inflated_mat_bytes(path, limit)
+    if inflated is not None and inflated > limit:
+        raise InputError(path, f"decompresses to more than {limit / 1e9:.3g} GB from {size / 1e6:.3g} MB, though "
+                               f"its headers declare {(declared or 0) / 1e6:.3g} MB: refused as damaged or a "
+                               "compression bomb")
 
     try:
         return matio.load_from_mat(str(path))
@@ -261,7 +313,9 @@ def read_simulink_mat(path: str | Path, config: EstimatorConfig | None = None) -
         if t_clock.size == 0:
             meta_clock = "Sensor_Time is empty: running on the logger's row clock, which falls behind physical time"
         elif counter.shape[1] == 1 and t_clock.shape == streams_time(streams, t_clock).shape:
-            counter_s, meta_clock = _counter_in_seconds(t_clock, counter[:, 0])
+            from ..validation import counter_in_seconds
+
+            counter_s, meta_clock = counter_in_seconds(t_clock, counter[:, 0], "Sensor_Time")
             if counter_s is not None:  # None: refused, meta_clock says why
                 packets, clock = sample_clock(t_clock, counter_s)
             if counter_s is not None and clock is None:
@@ -322,28 +376,6 @@ def read_simulink_mat(path: str | Path, config: EstimatorConfig | None = None) -
         clock = None
     return SensorLog(name=path.stem, t_s=base, streams=streams, ground_truth=ground_truth, source=path,
                      meta=meta, clock_s=clock)
-
-
-def _counter_in_seconds(t_s: np.ndarray, counter: np.ndarray) -> tuple[np.ndarray | None, str | None]:
-    """The board's ``Sensor_Time`` counter in seconds, checked against the IMU's 104 Hz and the rows.
-
-    A counter in ms or raw ticks is rescaled with a warning naming the fitted unit (it gave 78 m
-    and 1.4 m RMSE silently); one that jumps ahead of the logger's rows (a +1e6 s step gave
-    2,147 m), or whose rate no unit explains, is refused: ``(None, warning)``, and the filter
-    runs on the row clock. Returns ``(counter_s, warning or None)``.
-    """
-    from ..validation import IMU_RATE_HZ, check_clock
-
-    finite = np.flatnonzero(np.isfinite(counter))
-    if finite.size < 2:
-        return counter, None
-    moves = finite[np.concatenate([[True], counter[finite[1:]] != counter[finite[:-1]]])]
-    check = check_clock(counter[moves], IMU_RATE_HZ, "Sensor_Time", reference_s=t_s[moves])
-    if check.message is None:
-        return counter, None
-    if not check.usable:
-        return None, f"{check.message}: unusable, running on the logger's row clock, which falls behind physical time"
-    return counter * check.scale_to_s, f"{check.message}: scaled to seconds"
 
 
 def streams_time(streams: dict[str, Stream], default: np.ndarray) -> np.ndarray:
