@@ -1,8 +1,13 @@
-"""Shared fixtures: the real logs in ../shared/data (tests that need them skip when absent)."""
+"""Shared fixtures: the real logs in ../shared/data (tests that need them skip when absent), and the
+command line run in this process (``arenaloc``) or, for the few smoke tests, as a real subprocess."""
 
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -43,3 +48,55 @@ def assert_same_estimate(ours, theirs) -> None:  # noqa: ANN001 - two Estimates
     for k, v in theirs.diagnostics.items():
         assert np.array_equal(ours.diagnostics[k], v, equal_nan=True), k
     assert [(r.t_s, r.outcome) for r in ours.relocalizations] == [(r.t_s, r.outcome) for r in theirs.relocalizations]
+
+
+@dataclass(frozen=True)
+class CliResult:
+    """What one command gave, with the names of :class:`subprocess.CompletedProcess`."""
+
+    args: tuple[str, ...]
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def arenaloc(*args: str, check: bool = True, cwd: Path | None = None, input: str | None = None) -> CliResult:
+    """Run ``arenaloc ARGS`` in this process through :func:`arenaloc.cli.main`, as ``python -m arenaloc``
+    does: the same one-line errors and exit codes, stdout and stderr captured apart. A Python start-up
+    and a load of the compiled filter per call (2-4 s) is what a subprocess would add; the few tests
+    of the real entry point use :func:`arenaloc_subprocess`."""
+    from click.testing import CliRunner
+
+    from arenaloc.cli import main
+
+    # main() installs a SIGTERM handler and reads sys.argv for its internal-error line: both are
+    # the process's, so they are put back for the next test.
+    old_argv, old_term, old_cwd = sys.argv, signal.getsignal(signal.SIGTERM), os.getcwd()
+    with CliRunner().isolation(input=input) as (out, err, _):
+        sys.argv = ["arenaloc", *args]
+        try:
+            if cwd is not None:
+                os.chdir(cwd)
+            main()
+            code = 0
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        finally:
+            sys.argv = old_argv
+            signal.signal(signal.SIGTERM, old_term)
+            os.chdir(old_cwd)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        result = CliResult(args, code, out.getvalue().decode(), err.getvalue().decode())
+    if check and result.returncode != 0:
+        raise AssertionError(f"arenaloc {' '.join(args)} failed ({result.returncode}): {result.stderr}")
+    return result
+
+
+def arenaloc_subprocess(*args: str, check: bool = True, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """Run ``python -m arenaloc ARGS`` in a subprocess, as a user would (the entry point's smoke tests)."""
+    proc = subprocess.run([sys.executable, "-m", "arenaloc", *args], capture_output=True, text=True, timeout=600,
+                          cwd=cwd)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"arenaloc {' '.join(args)} failed ({proc.returncode}): {proc.stderr}")
+    return proc

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
@@ -15,6 +12,8 @@ from arenaloc.estimator.batch import localize
 from arenaloc.evaluation.metrics import accuracy
 from arenaloc.io import load_log
 from arenaloc.simulation import simulate_config
+
+from .conftest import arenaloc
 
 L_ROBOT_TOML = """
 [arena]
@@ -95,13 +94,10 @@ def test_five_rangefinders_in_an_l_with_an_obstacle_localize(l_robot, seed):
 
 def test_simulate_config_cli_writes_the_rehearsal(l_robot, tmp_path):
     out = tmp_path / "rehearsal.csv"
-    proc = subprocess.run([sys.executable, "-m", "arenaloc", "simulate", "tour", "--config", str(l_robot),
-                           "--duration", "30", "-o", str(out)], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
+    arenaloc("simulate", "tour", "--config", str(l_robot), "--duration", "30", "-o", str(out))
     log = load_log(out, load_config(l_robot))
     assert {"front", "front_left", "back_left", "back_right", "front_right"} <= set(log.streams)
-    proc = subprocess.run([sys.executable, "-m", "arenaloc", "simulate", "circuit", "--config", str(l_robot),
-                           "-o", str(tmp_path / "never.csv")], capture_output=True, text=True)
+    proc = arenaloc("simulate", "circuit", "--config", str(l_robot), "-o", str(tmp_path / "never.csv"), check=False)
     assert proc.returncode == 2 and "use 'tour'" in proc.stderr and "Traceback" not in proc.stderr
 
 
@@ -120,8 +116,8 @@ def test_blind_start_in_the_l_arena(l_robot, tmp_path):
 
 
 def test_mat_output_refuses_rangefinders_it_cannot_hold(l_robot, tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "arenaloc", "simulate", "tour", "--config", str(l_robot),
-                           "--duration", "40", "-o", str(tmp_path / "x.mat")], capture_output=True, text=True)
+    proc = arenaloc("simulate", "tour", "--config", str(l_robot), "--duration", "40", "-o", str(tmp_path / "x.mat"),
+                    check=False)
     assert proc.returncode == 2 and "Sensor_ToF1..3" in proc.stderr and "write .csv" in proc.stderr
     assert not (tmp_path / "x.mat").exists()
 
@@ -231,9 +227,8 @@ def test_run_and_report_name_each_rangefinder_as_configured(l_robot, tmp_path):
     from arenaloc.io.csv import write_csv_log
 
     write_csv_log(log, csv)
-    proc = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(csv), "--config", str(l_robot),
-                           "-o", str(tmp_path / "est"), "--report", str(out), "--json"],
-                          capture_output=True, text=True, cwd=tmp_path)
+    proc = arenaloc("run", str(csv), "--config", str(l_robot), "-o", str(tmp_path / "est"), "--report", str(out),
+                    "--json", check=False, cwd=tmp_path)
     assert proc.returncode in (0, 1), proc.stderr
     page = next(out.glob("*.html"), None)
     assert page is not None

@@ -19,8 +19,7 @@ import pytest
 
 from arenaloc.io.atomic import OutputError, atomic_folder, atomic_output, output_file, output_folder, write_text_atomic
 
-from .conftest import log_path, needs_data
-from .test_cli import arenaloc
+from .conftest import arenaloc, log_path, needs_data
 
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc for child processes")
 
@@ -132,9 +131,7 @@ def test_file_size_limit_keeps_the_previous_estimate_and_names_it(tmp_path):
 
     # Compile (and cache) the filter first: numba's cache files are outputs too, and on a fresh
     # clone their first write would meet the limit before the estimate's does.
-    warm = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(log_path("task1_1")), "--no-write", "--json"],
-                          capture_output=True, text=True, timeout=600)
-    assert warm.returncode == 0, warm.stderr
+    arenaloc("run", str(log_path("task1_1")), "--no-write", "--json")
     proc = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(log_path("task1_1")), "-o", str(out), "--json"],
                           capture_output=True, text=True, timeout=600, preexec_fn=small_files)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr

@@ -12,8 +12,7 @@ from arenaloc.estimator.batch import run_estimator
 from arenaloc.estimator.init import pose_from_truth
 from arenaloc.estimator.reference import ReferenceEstimator
 
-from .conftest import log_path, needs_data
-from .test_cli import arenaloc
+from .conftest import arenaloc, log_path, needs_data
 
 
 @needs_data

@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from .conftest import log_path, needs_data
-from .test_cli import arenaloc
+from .conftest import arenaloc, log_path, needs_data
 
 
 def _signals(name: str = "task1_1", clock: bool = True) -> dict:

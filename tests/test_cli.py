@@ -3,20 +3,10 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
-from .conftest import ALL_LOGS, log_path, needs_data
-
-
-def arenaloc(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    """Run the command line in a subprocess, as a user would."""
-    proc = subprocess.run([sys.executable, "-m", "arenaloc", *args], capture_output=True, text=True, timeout=600)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"arenaloc {' '.join(args)} failed ({proc.returncode}): {proc.stderr}")
-    return proc
+from .conftest import ALL_LOGS, arenaloc, arenaloc_subprocess, log_path, needs_data
 
 
 def simulated_log(path, scenario: str = "straight", seed: int = 1):  # noqa: ANN001, ANN201 - Path
@@ -72,6 +62,26 @@ def test_inspect_bad_file_one_line(tmp_path, content):
 def test_help_lists_commands():
     proc = arenaloc("--help")
     assert "inspect" in proc.stdout
+
+
+# --- the real entry point (`python -m arenaloc` in a subprocess): the rest run in this process ---
+
+def test_entry_point_help_and_one_line_error(tmp_path):
+    """`python -m arenaloc` starts, lists its commands, and a bad file is one line on stderr, exit 2."""
+    assert "inspect" in arenaloc_subprocess("--help").stdout
+    path = tmp_path / "bad.mat"
+    path.write_bytes(b"")
+    proc = arenaloc_subprocess("run", str(path), "--no-write", check=False)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.strip().splitlines() == [f"arenaloc: error: {path}: file is empty"]
+
+
+def test_entry_point_simulate_then_run(tmp_path):
+    """A real process simulates a log and runs the compiled filter on it (loaded from its cache)."""
+    path = tmp_path / "straight.csv"
+    assert "rows" in arenaloc_subprocess("simulate", "straight", "--seed", "3", "-o", str(path)).stdout
+    a = json.loads(arenaloc_subprocess("run", str(path), "--json", "--no-write").stdout)[0]
+    assert a["position_rmse_m"] < 0.02 and a["yaw_rmse_deg"] < 1.0
 
 
 def test_simulate_then_run_round_trip(tmp_path):

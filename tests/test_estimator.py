@@ -15,8 +15,7 @@ from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.init import frame_yaw_offset, pose_from_truth
 from arenaloc.estimator.state import ACCEL, GYRO, N_STATES
 
-from .conftest import DATA_DIR, TASK_LOGS, needs_data
-from .test_cli import arenaloc
+from .conftest import DATA_DIR, TASK_LOGS, arenaloc, needs_data
 
 # The estimator issue's bars, per log: position RMSE [m], yaw RMSE [deg].
 BARS = {"task1": (0.020, 2.0), "task2": (0.035, 3.0)}

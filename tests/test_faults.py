@@ -80,7 +80,7 @@ def test_random_faults_are_drawn_several_times():
 
 
 def test_bench_faults_on_a_folder_without_task_logs_is_an_error(tmp_path):
-    from .test_cli import arenaloc
+    from .conftest import arenaloc
 
     proc = arenaloc("bench", "--faults", "--data", str(tmp_path), check=False)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr

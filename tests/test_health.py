@@ -344,7 +344,7 @@ def test_run_reports_divergence_in_json_and_as_a_warning(stepped_task2_1, tmp_pa
 
     from arenaloc.io.simulink import write_plain_mat
 
-    from .test_cli import arenaloc
+    from .conftest import arenaloc
 
     from arenaloc.evaluation.metrics import position_error_m
 

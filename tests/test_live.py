@@ -29,7 +29,7 @@ from arenaloc.live.rehearsal import rehearsal_from_log
 from arenaloc.live.send import schedule, send_log
 from arenaloc.live.sources import FdSource, LineFramer, ReplaySource, SerialSource, TcpSource, UdpSource
 
-from .conftest import TASK_LOGS, log_path, needs_data
+from .conftest import TASK_LOGS, arenaloc, log_path, needs_data
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 ENV = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", "")}
@@ -421,9 +421,7 @@ def test_sigterm_mid_run_leaves_a_recording_with_every_reading_that_arrived(conf
     sent = {k: v for k, v in summary["messages"].items() if k not in ("pose", "gt")}
     assert got == sent and sum(sent.values()) > 800
     assert int(log.ground_truth.valid_position().sum()) == summary["messages"]["gt"]
-    run = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(rec / "recording.csv"), "--no-write", "--json"],
-                         env=ENV, capture_output=True, timeout=120)
-    assert run.returncode == 0, run.stderr
+    run = arenaloc("run", str(rec / "recording.csv"), "--no-write", "--json")
     assert json.loads(run.stdout)[0]["position_rmse_m"] < 0.05
 
 
@@ -541,8 +539,7 @@ def test_lag_beyond_the_history_or_with_a_rate_is_a_clear_error():
         LiveOptions(history_s=0.5, lag_s=0.8)
     with pytest.raises(ArenalocError, match="--lag and --rate"):
         LiveOptions(lag_s=0.1, rate_hz=10.0)
-    run = subprocess.run([sys.executable, "-m", "arenaloc", "live", "--source", "-", "--lag", "2"], env=ENV,
-                         capture_output=True, text=True, input="", timeout=60)
+    run = arenaloc("live", "--source", "-", "--lag", "2", check=False, input="")
     assert run.returncode != 0 and "Traceback" not in run.stderr and "--lag 2: must be between" in run.stderr
 
 

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from collections import Counter
 from importlib import resources
 
@@ -17,6 +15,8 @@ from arenaloc.io import load_log  # noqa: E402
 from arenaloc.io.csv import write_csv_log  # noqa: E402
 from arenaloc.simulation import simulate  # noqa: E402
 
+from .conftest import arenaloc  # noqa: E402
+
 
 @pytest.fixture(scope="module")
 def run_outputs(tmp_path_factory):
@@ -24,9 +24,7 @@ def run_outputs(tmp_path_factory):
     log = simulate("circuit", seed=4)
     path = write_csv_log(log, tmp / "circ.csv")
     out = tmp / "out"
-    proc = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(path), "-o", str(out), "--mcap",
-                           str(tmp / "circ.mcap"), "--rosbag", str(tmp / "circ_bag")], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
+    arenaloc("run", str(path), "-o", str(out), "--mcap", str(tmp / "circ.mcap"), "--rosbag", str(tmp / "circ_bag"))
     return tmp, out, log
 
 

@@ -26,17 +26,9 @@ from arenaloc.tuning.space import (
     parse_search_space,
 )
 
-from .conftest import TASK_LOGS, log_path, needs_data
+from .conftest import TASK_LOGS, arenaloc, log_path, needs_data
 
 SHORT = ("task1_1", "task1_2")
-
-
-def arenaloc(*args: str, check: bool = True, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, "-m", "arenaloc", *args], capture_output=True, text=True, timeout=600,
-                          cwd=cwd)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"arenaloc {' '.join(args)} failed ({proc.returncode}): {proc.stderr}")
-    return proc
 
 
 # --- objective ---------------------------------------------------------------------------------
@@ -364,6 +356,7 @@ def test_report_without_enough_trials_says_why(tmp_path):
 LOO_TRIALS = 80
 
 
+@pytest.mark.slow
 @needs_data
 def test_leave_one_out_on_the_task_logs_never_worse_than_default_by_10_percent():
     from arenaloc.tuning.study import leave_one_out
