@@ -23,6 +23,37 @@ needs_data = pytest.mark.skipif(
 )
 
 
+def warm_compile_cache() -> None:
+    """Compile the filter, the smoother, the start search and the row writer once, into numba's cache
+    beside the sources, by a short run of the user's path (``arenaloc run LOG --smooth``)."""
+    import tempfile
+
+    from arenaloc.config import default_config
+    from arenaloc.estimator.filter import Estimator
+    from arenaloc.estimator.start import Start
+    from arenaloc.pipeline import RunOptions, run_log, simulate_log
+
+    config = default_config()
+    with tempfile.TemporaryDirectory(prefix="arenaloc-warm-") as tmp:
+        log = simulate_log("straight", Path(tmp) / "warm.csv", seed=1).path
+        run_log(log, RunOptions(config, out_dir=Path(tmp) / "out", smooth=True))
+        run_log(log, RunOptions(config, start=Start.blind(), covariance="none"))
+    # The streaming API (live, the reference comparisons): its step and prediction, one reading each.
+    est = Estimator(config, 0.0, (0.0, -0.9, -1.57))
+    est.update_gyro(0.01, (0.0, 0.0, 0.1))
+    est.update_accel(0.02, (0.0, 0.0, 9.81))
+    est.update_tof(0.03, 0, 1.0)
+    est.state_at(0.05)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """On the xdist controller, before its workers start: fill the compile cache, so that the workers
+    load the compiled filter instead of each compiling it (1-2 min of CPU each on a fresh clone)."""
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+        return  # a worker, or a run in one process: it compiles what it needs itself
+    warm_compile_cache()
+
+
 def log_path(name: str) -> Path:
     """Path of a real log by stem."""
     return DATA_DIR / f"{name}.mat"
