@@ -321,6 +321,7 @@ def _monte_carlo(config, runs: int = MC_RUNS) -> tuple[np.ndarray, np.ndarray]:
     return mc.nees, mc.position_rmse_m
 
 
+@pytest.mark.slow
 def test_monte_carlo_matched_filter_is_consistent_and_accurate():
     """50 seeds of the circuit, filter matched to the simulator: NEES inside the two-sided 95% band.
 
@@ -338,6 +339,7 @@ def test_monte_carlo_matched_filter_is_consistent_and_accurate():
     assert np.mean(rmse) < 0.010 and np.max(rmse) < 0.015, (np.mean(rmse), np.max(rmse))
 
 
+@pytest.mark.slow
 def test_monte_carlo_real_profile_is_accurate_and_never_overconfident():
     """The same 50 circuits with the shipped profile: accuracy, and NEES below the band's top.
 
