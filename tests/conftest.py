@@ -12,6 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# Property tests check what the code gives, not how fast: the first example of a test also loads (or
+# compiles) the kernels it calls, and the workers share two cores, so a per-example deadline only fails
+# tests by chance.
+settings.register_profile("arenaloc", deadline=None)
+settings.load_profile("arenaloc")
 
 DATA_DIR = Path(os.environ.get("ARENALOC_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 TASK_LOGS = ("task1_1", "task1_2", "task2_1", "task2_2", "task2_3")
