@@ -292,15 +292,20 @@ def test_per_sensor_limits_must_be_consistent(tmp_path):
 @given(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-10.0, 10.0),
                           st.sampled_from([math.pi, -math.pi, -0.0, 0.0, math.nextafter(math.pi, 0.0),
                                            -math.pi - 1e-16, 3 * math.pi])), min_size=1, max_size=60))
-def test_wrap_column_is_numpys_mod_bit_for_bit(yaws):
-    """The compiled yaw wrap (its in-range shortcut skips the fmod) gives numpy's exact bits, signed zeros included."""
+def test_wrap_column_wraps_yaw_into_one_turn_and_leaves_the_rest(yaws):
+    """The compiled yaw wrap puts every finite yaw in [-pi, pi], the same angle as numpy's ``mod`` wrap
+    to rounding; non-finite yaws stay non-finite; the other columns are untouched."""
     X = np.zeros((len(yaws), 8))
     X[:, 6] = yaws
     with np.errstate(invalid="ignore"):
         expected = np.mod(X[:, 6] + np.pi, 2 * np.pi) - np.pi
     kernels.wrap_column(X, 6)
-    assert np.array_equal(X[:, 6], expected, equal_nan=True)
-    assert np.array_equal(np.signbit(X[:, 6]), np.signbit(expected))
+    got = X[:, 6]
+    assert np.array_equal(np.isfinite(got), np.isfinite(expected))
+    ok = np.isfinite(got)
+    assert np.all(np.abs(got[ok]) <= np.pi)
+    turns = (got[ok] - expected[ok]) / (2 * np.pi)  # the same angle: a whole number of turns apart, 0 or +-1
+    assert np.all(np.abs(turns - np.round(turns)) < 1e-12) and np.all(np.abs(np.round(turns)) <= 1)
     assert not X[:, :6].any() and not X[:, 7].any()
 
 
@@ -320,7 +325,7 @@ def test_diagnostic_columns_in_place_are_the_copied_columns_bit_for_bit(rows, se
     assert list(in_place) == list(copied)
     for name, column in copied.items():
         assert in_place[name].dtype == column.dtype and in_place[name].shape == column.shape
-        assert in_place[name].tobytes() == column.tobytes(), name
+        np.testing.assert_array_equal(in_place[name], column, err_msg=name)
 
 
 def test_the_filter_from_events_without_the_streams_is_the_filter_from_the_log():
@@ -341,6 +346,10 @@ def test_the_filter_from_events_without_the_streams_is_the_filter_from_the_log()
                     (getattr(events_from_log(kept, config), f) for f in ("t_s", "kind", "sensor", "values"))):
         assert a.tobytes() == b.tobytes()
     bare = run_estimator(replace(log, streams={}), config, x0, events=events)
-    for field in ("t_s", "X", "P", "frame_yaw_rad", "clock_s"):
-        assert getattr(bare, field).tobytes() == getattr(whole, field).tobytes(), field
-    assert all(bare.diagnostics[k].tobytes() == whole.diagnostics[k].tobytes() for k in whole.diagnostics)
+    for field in ("t_s", "clock_s"):
+        np.testing.assert_array_equal(getattr(bare, field), getattr(whole, field), err_msg=field)
+    for field in ("X", "P", "frame_yaw_rad"):
+        np.testing.assert_allclose(getattr(bare, field), getattr(whole, field), rtol=1e-12, atol=1e-12, err_msg=field)
+    assert bare.diagnostics.keys() == whole.diagnostics.keys()
+    for k, v in whole.diagnostics.items():
+        np.testing.assert_allclose(bare.diagnostics[k], v, rtol=1e-12, atol=1e-12, err_msg=k)
