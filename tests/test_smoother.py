@@ -10,8 +10,8 @@ from arenaloc.estimator.batch import best_start, events_from_log, run_estimator
 from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.models import process_model
 from arenaloc.estimator.smoother import (_record_compiled, _transition_terms, _transition_times,
-                                        _transition_transposed_times, nodes_of, record_chunk, rts_backward, rts_chunk,
-                                        rts_rows, smooth, transition_into, with_predictions)
+                                        _transition_transposed_times, nodes_of, record_chunk, rts_backward, rts_rows,
+                                        smooth, transition_into, with_predictions)
 from arenaloc.estimator.state import N_FILTER
 from arenaloc.evaluation.metrics import accuracy
 
@@ -208,58 +208,6 @@ def test_compiled_recorder_is_the_python_recorder(task2_1):
         assert np.array_equal(getattr(python, name), getattr(compiled, name)), name
 
 
-@pytest.mark.parametrize("mode", [0, 1, 2])
-@needs_data
-def test_one_pass_backward_is_rts_backward_then_rows(task2_1, mode):
-    """:func:`rts_chunk` (transitions applied in closed form from the steps, means through the information
-    vector, nothing of the covariance with mode 0, the rows' 8x8 block only, rows written into the output
-    as it goes) equals the two-step backward pass over stored ``F`` matrices, row by row."""
-    log, cfg, start, filtered, _ = task2_1
-    events = events_from_log(log, cfg)
-    rows_t = filtered.clock_s
-    nodes = nodes_of(events, rows_t)
-    est = Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
-    compact = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
-    rec = with_predictions(compact, est._model)
-    on = rec.on_node
-    node = rec.row_node[~on]
-    p = cfg.process
-    taus = (p.velocity_damping_tau_s, p.accel_damping_tau_s)
-
-    def transitions(dt):
-        F = np.empty((dt.size, N, N))
-        for i, d in enumerate(dt):
-            transition_into(F[i], d, *taus)
-        return F
-
-    xs, Ps = np.empty_like(rec.xf), np.empty_like(rec.Pf)
-    xs[-2:], Ps[-2:] = rec.xf[-2], rec.Pf[-2]
-    rts_backward(rec.xf, rec.Pf, rec.xp, rec.Pp, transitions(rec.dt), rec.linked, xs, Ps)
-    xo, Po = np.empty_like(rec.x_row), np.empty_like(rec.P_row)
-    rts_rows(node, rec.x_row, rec.P_row, transitions(rec.dt_row), xs, Ps, rec.xp, rec.Pp, rec.linked, xo, Po)
-    n_rows = rows_t.size
-    X_ref, P_ref = np.empty((n_rows, N)), np.empty((n_rows, N, N))
-    X_ref[rec.rows[on]], P_ref[rec.rows[on]] = xs[rec.row_node[on]], Ps[rec.row_node[on]]
-    X_ref[rec.rows[~on]], P_ref[rec.rows[~on]] = xo, Po
-
-    # Both ways of getting the predictions: computed again in the pass (the compiled recorder's chunks)
-    # and recorded (the reference recorder's).
-    for r in (compact, rec):
-        X, frame = np.full((n_rows, 8), np.nan), np.full(n_rows, np.nan)
-        P_flat = (np.full((n_rows, 64), np.nan) if mode == 2 else (np.full((n_rows, 8), np.nan) if mode == 1
-                                                                   else np.empty((0, 1))))
-        xs0, Ps0 = np.empty(N), np.empty((N, N))
-        rts_chunk(r.xf, r.Pf, r.tf, r.t_node, r.xp, r.Pp, r.dt, r.linked, r.xf[-2], r.Pf[-2], r.rows, r.row_node, on,
-                  r.t_row, r.x_row, r.P_row, r.dt_row, X, frame, P_flat, mode, *taus, est._model, xs0, Ps0)
-        assert np.max(np.abs(X - X_ref[:, :8])) < 1e-9 and np.max(np.abs(frame - X_ref[:, 8])) < 1e-9
-        assert np.max(np.abs(xs0 - xs[0])) < 1e-12
-        if mode == 2:
-            assert np.max(np.abs(P_flat.reshape(-1, 8, 8) - P_ref[:, :8, :8])) < 1e-9
-            assert np.max(np.abs(Ps0 - Ps[0])) < 1e-12
-        elif mode == 1:
-            assert np.max(np.abs(P_flat - np.einsum("nii->ni", P_ref[:, :8, :8]))) < 1e-9
-
-
 def test_compiled_transition_is_the_process_model():
     p = default_config().process
     F = np.empty((N, N))
@@ -322,14 +270,22 @@ def short_sim():
     return simulate("random", seed=0, duration_s=8.0), matched_config()
 
 
-def test_reference_recorder_gives_the_compiled_recorders_smoothing(short_sim):
+@pytest.mark.parametrize("covariance", ["full", "diag", "none"])
+def test_reference_recorder_gives_the_compiled_recorders_smoothing(short_sim, covariance):
+    """Predictions recorded by the Python recorder or computed again in the backward pass (the compiled
+    recorder's): the same smoothed rows and covariance, whichever part of it is kept."""
     log, cfg = short_sim
     pose, blind, offset = best_start(log, cfg, "gt")
-    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
     compiled, _ = smooth(log, cfg, **start)
     reference, _ = smooth(log, cfg, **start, reference=True)
     assert np.max(np.abs(compiled.X - reference.X)) < 1e-9
-    assert np.max(np.abs(compiled.P - reference.P)) < 1e-9
+    assert np.max(np.abs(compiled.frame_yaw_rad - reference.frame_yaw_rad)) < 1e-9
+    if covariance == "none":
+        assert compiled.P is None and reference.P is None
+    else:
+        assert compiled.P.shape == reference.P.shape
+        assert np.max(np.abs(compiled.P - reference.P)) < 1e-9
 
 
 def test_blind_start_smooths_from_the_filters_start(short_sim):
@@ -391,17 +347,18 @@ def _numpy_rts(rec, taus):
     return np.array(x_out), np.array(P_out)
 
 
-def test_smoothing_is_the_plain_numpy_rts_of_the_reference_filter(short_sim):
+@pytest.mark.parametrize("covariance", ["full", "diag", "none"])
+def test_smoothing_is_the_plain_numpy_rts_of_the_reference_filter(short_sim, covariance):
     """The whole compiled ``smooth`` (the filter recorded without its predictions, which the backward pass
     computes again; closed-form transitions; the information vector solved with the gain; the rows' 8
-    columns only) equals a plainly written NumPy RTS over the dense reference filter's recorded
-    predictions, to 1e-9, on every row."""
+    columns only), keeping the full covariance, its diagonal or none, equals a plainly written NumPy RTS
+    over the dense reference filter's recorded predictions, to 1e-9, on every row."""
     from arenaloc.estimator.batch import start_covariance
     from arenaloc.estimator.reference import ReferenceEstimator
 
     log, cfg = short_sim
     pose, blind, offset = best_start(log, cfg, "gt")
-    smoothed, _ = smooth(log, cfg, np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    smoothed, _ = smooth(log, cfg, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
     events = events_from_log(log, cfg)
     rows_t = smoothed.clock_s
     nodes = nodes_of(events, rows_t)
@@ -417,4 +374,9 @@ def test_smoothing_is_the_plain_numpy_rts_of_the_reference_filter(short_sim):
     d[:, 6] = np.angle(np.exp(1j * d[:, 6]))
     assert np.max(np.abs(d)) < 1e-9
     assert np.max(np.abs(smoothed.frame_yaw_rad - x_ref[:, 8])) < 1e-9
-    assert np.max(np.abs(smoothed.P - P_ref[:, :8, :8])) < 1e-9
+    if covariance == "full":
+        assert np.max(np.abs(smoothed.P - P_ref[:, :8, :8])) < 1e-9
+    elif covariance == "diag":
+        assert np.max(np.abs(smoothed.P - np.einsum("nii->ni", P_ref[:, :8, :8]))) < 1e-9
+    else:
+        assert smoothed.P is None
