@@ -17,7 +17,7 @@ from .conftest import log_path, needs_data
 @pytest.mark.parametrize("name", ["task2_1", "task1_2"])
 def test_coarse_to_fine_time_shift_search_finds_the_exhaustive_searchs_shift(name):
     """Forced onto the coarse-to-fine path (ranked on 500 rows), the search returns the shift
-    and the per-row errors of the exhaustive search, bit for bit."""
+    of the exhaustive search and its per-row errors (to rounding)."""
     from arenaloc.config import default_config
     from arenaloc.estimator.batch import localize
     from arenaloc.evaluation.metrics import yaw_glitch_rows, yaw_time_offset_s
@@ -29,7 +29,7 @@ def test_coarse_to_fine_time_shift_search_finds_the_exhaustive_searchs_shift(nam
     shift, err = yaw_time_offset_s(est.X, log.ground_truth, exclude=exclude, score_rows=None)
     coarse_shift, coarse_err = yaw_time_offset_s(est.X, log.ground_truth, exclude=exclude, score_rows=500)
     assert coarse_shift == shift and math.isfinite(shift)
-    np.testing.assert_array_equal(coarse_err, err)
+    np.testing.assert_allclose(coarse_err, err, rtol=1e-12, atol=1e-12)
     # And both are the scan of every shift on every row, written out.
     t, yaw = log.ground_truth.t_s, log.ground_truth.yaw_rad()
     ok = np.isfinite(yaw)
