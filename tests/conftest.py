@@ -61,6 +61,16 @@ def pytest_configure(config: pytest.Config) -> None:
     warm_compile_cache()
 
 
+def slow_except(values: tuple | list, keep: object) -> list:
+    """``values`` as parameters of a test, each but ``keep`` marked slow: ``make test`` checks the
+    behaviour on one of them, ``make test-all`` on them all. A tuple value is one set of several
+    parameters (``parametrize(("a", "b"), ...)``)."""
+    def slow(v: object) -> object:
+        return pytest.param(*(v if isinstance(v, tuple) else (v,)), marks=pytest.mark.slow)
+
+    return [v if v == keep else slow(v) for v in values]
+
+
 def log_path(name: str) -> Path:
     """Path of a real log by stem."""
     return DATA_DIR / f"{name}.mat"

@@ -73,6 +73,7 @@ def test_config_polygon_errors(tmp_path):
         load_config(bad)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_five_rangefinders_in_an_l_with_an_obstacle_localize(l_robot, seed):
     config = load_config(l_robot)
@@ -177,6 +178,7 @@ def test_keep_inside_a_square_polygon_is_the_bounding_box_clamp(tmp_path):
         np.testing.assert_allclose(xp, xb, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_the_estimate_stays_in_the_l_after_every_update(l_robot):
     """A wrong start in the L (its position guessed 1 m off, heading 90 deg off): every estimate
     row stays in free space, and the compiled filter agrees with the reference, reading by

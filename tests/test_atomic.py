@@ -308,6 +308,7 @@ def test_second_tune_of_a_study_is_refused(tmp_path):
         pass
 
 
+@pytest.mark.slow
 @needs_data
 def test_two_tune_processes_on_one_new_storage(tmp_path):
     """Two new studies created at once in one new SQLite file raced (IntegrityError on alembic_version)."""

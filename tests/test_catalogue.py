@@ -682,6 +682,7 @@ def test_streaming_one_accelerometer_reading_after_a_long_gap_stays_inside():
     assert Arena.from_config(config.arena).contains(est.x[0], est.x[3], config.arena.margin_m - 1e-9), est.x[[0, 3]]
 
 
+@pytest.mark.slow
 @needs_data
 def test_pause_shifting_the_second_half_of_task2_1_stays_inside(tmp_path):
     """The second half of task2_1 shifted by a 30 s pause (X_Est went to 587 m): warned as a time
@@ -706,6 +707,7 @@ def test_pause_shifting_the_second_half_of_task2_1_stays_inside(tmp_path):
     assert not outside, outside[:3]
 
 
+@pytest.mark.slow
 def test_a_range_that_meets_no_wall_feeds_the_divergence_detector(tmp_path):
     """A beam the estimate cannot explain (it meets no wall from there) counts as a gate's worth in
     the moving mean NIS, as a gated-out reading does: the compiled and reference filters agree."""

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from .conftest import TASK_LOGS, needs_data
+from .conftest import TASK_LOGS, needs_data, slow_except
 
 from arenaloc.arena import Arena
 from arenaloc.estimator.batch import run_estimator
@@ -130,6 +130,7 @@ def test_square_arena_start_is_ambiguous_by_symmetry_with_truth_among_hypotheses
     assert d["ambiguous"] is True and d["reason"] == "arena_symmetry" and len(d["hypotheses"]) >= 4
 
 
+@pytest.mark.slow
 def test_random_global_starts_in_an_asymmetric_arena():
     """The benchmark's bars (benchmarks/global_start.py) on 8 poses: truth always among the hypotheses,
     never wrong without saying ambiguous, and within 5 cm / 5 deg after 5 s of motion in most."""
@@ -153,7 +154,7 @@ def test_random_global_starts_in_an_asymmetric_arena():
 
 
 @needs_data
-@pytest.mark.parametrize("name", TASK_LOGS)
+@pytest.mark.parametrize("name", slow_except(TASK_LOGS, "task2_2"))
 def test_real_log_global_start_matches_blind_up_to_symmetry(real_logs, name):
     """In the square arena every real start is ambiguous by symmetry; the blind start is one of the
     reported hypotheses (finalists sit at their heading posterior's mean, as blind candidates do),

@@ -32,7 +32,7 @@ from arenaloc.evaluation.metrics import (
 )
 from arenaloc.log import GroundTruth
 
-from .conftest import TASK_LOGS, needs_data
+from .conftest import TASK_LOGS, needs_data, slow_except
 
 SENSORS = [0, 1, 2]
 
@@ -236,6 +236,7 @@ def test_aligned_yaw_figures_remove_a_constant_offset_only():
     assert math.isnan(accuracy(X, truth).yaw_nees_mean)  # without P, no NEES
 
 
+@pytest.mark.slow
 def test_blind_start_heading_std_is_consistent_on_the_simulator():
     """Blind starts on simulated circuits (the truth is the sensors' heading): the start heading's
     errors against the std it reports are chi-square, and the run's yaw in the start frame is
@@ -257,7 +258,7 @@ BLIND_POSITION_RMSE_BEFORE_M = {"task1_1": 0.008157, "task1_2": 0.007585, "task2
 
 
 @needs_data
-@pytest.mark.parametrize("name", TASK_LOGS)
+@pytest.mark.parametrize("name", slow_except(TASK_LOGS, "task1_1"))
 def test_blind_heading_on_the_real_logs(real_logs, name):
     """The issue's bars: frame-aligned yaw RMSE <= 0.3 deg on straight-line logs and <= 0.6 deg on
     circuits, within 1 deg of the run's own offset after the first second on the straight-line

@@ -20,7 +20,7 @@ from arenaloc.estimator.state import (AX, AY, COVARIANCE_REPAIRED, CONVERGED, DI
 from arenaloc.faults import gyro_bias_step, kidnap_state, spurious_tof
 from arenaloc.simulation import simulate, simulate_config
 
-from .conftest import TASK_LOGS, assert_same_estimate, needs_data
+from .conftest import TASK_LOGS, assert_same_estimate, needs_data, slow_except
 
 
 def _with_relocalize(config: EstimatorConfig, on: bool = True) -> EstimatorConfig:
@@ -156,6 +156,7 @@ def asymmetric_tour():
     return config, simulate_config(config, "tour", seed=1, duration_s=30.0)
 
 
+@pytest.mark.slow
 def test_a_moving_robot_kidnapped_in_an_asymmetric_arena_relocalizes(asymmetric_tour):
     """0.5 m and 60 degrees mid-drive, in an L-shaped arena: back within 5 cm (2.6 s on this drive)."""
     from arenaloc.bench import recovery_time_s
@@ -362,7 +363,7 @@ def test_run_reports_divergence_in_json_and_as_a_warning(stepped_task2_1, tmp_pa
     assert proc.stderr.count("filter diverging from") == len(episodes), proc.stderr
 
 
-@pytest.mark.parametrize("scenario", ["circuit", "spin", "random"])
+@pytest.mark.parametrize("scenario", slow_except(["circuit", "spin", "random"], "circuit"))
 def test_no_covariance_repair_on_simulated_runs(scenario, healthy_runs):
     for seed in range(3):
         for init in ("gt", "blind"):
@@ -439,6 +440,7 @@ def test_a_wrong_start_that_fits_the_readings_half_the_time_is_reported(real_log
     assert est.divergence_episodes(), "a start 92 deg off went unflagged"
 
 
+@pytest.mark.slow
 def test_the_smoother_smooths_each_side_of_a_relocalization(asymmetric_tour):
     """A start 0.5 m and 60 degrees off in the L arena: the filter relocalizes; the smoother breaks its
     chain there and smooths the rest as well as the filter estimates it, or better."""

@@ -18,7 +18,7 @@ from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.reference import ReferenceEstimator
 from arenaloc.estimator.state import ACCEL, GYRO, MAG, N_FILTER, REJECT_LATE, TOF, Reason
 
-from .conftest import DATA_DIR, needs_data
+from .conftest import DATA_DIR, needs_data, slow_except
 
 CONFIG = default_config()
 MAG_ON = CONFIG.model_copy(update={"mag": CONFIG.mag.model_copy(update={"enabled": True})})
@@ -231,8 +231,9 @@ def test_params_come_from_one_table():
 
 
 @needs_data
-@pytest.mark.parametrize("name", ["task2_1", "task2_2", "task2_3", "calib1_rotate"])
-@pytest.mark.parametrize("init", ["gt", "blind"])
+@pytest.mark.parametrize(("init", "name"), [("gt", n) for n in ("task2_1", "task2_2", "task2_3", "calib1_rotate")]
+                         + slow_except([("blind", n) for n in ("task2_1", "task2_2", "task2_3", "calib1_rotate")],
+                                       ("blind", "task2_1")))
 def test_start_scored_on_a_prefix_picks_what_the_whole_log_picks(name, init):
     from arenaloc.estimator.batch import best_start
     from arenaloc.io import load_log

@@ -29,7 +29,7 @@ from arenaloc.live.rehearsal import rehearsal_from_log
 from arenaloc.live.send import schedule, send_log
 from arenaloc.live.sources import FdSource, LineFramer, ReplaySource, SerialSource, TcpSource, UdpSource
 
-from .conftest import TASK_LOGS, arenaloc, log_path, needs_data
+from .conftest import TASK_LOGS, arenaloc, log_path, needs_data, slow_except
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 ENV = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", "")}
@@ -153,6 +153,7 @@ def _reading(events, j: int) -> Reading:
                    tuple(float(v) for v in events.values[j]))
 
 
+@pytest.mark.slow
 @needs_data
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(start=st.integers(0, 14000), seed=st.integers(0, 2**32 - 1), max_delay_s=st.floats(0.0, 0.3),
@@ -454,7 +455,7 @@ def _estimates_csv_rmse_m(path: Path, log, rows_t: np.ndarray) -> float:
 
 
 @needs_data
-@pytest.mark.parametrize("name", TASK_LOGS)
+@pytest.mark.parametrize("name", slow_except(TASK_LOGS, "task1_1"))
 def test_tof_late_by_up_to_200_ms_gives_the_in_order_run_accuracy(config, name, tmp_path):
     """With every ToF reading 0-200 ms late, no reading is lost; the run's trajectory (`run`
     on the recording) has exactly the in-order accuracy, and so has the live estimate the user

@@ -190,6 +190,7 @@ def _trial_table(study) -> list[tuple]:
              tuple(sorted(t.intermediate_values.items()))) for t in study.get_trials()]
 
 
+@pytest.mark.slow
 @needs_data
 def test_dask_cluster_gives_the_same_tune_and_run_as_local(tmp_path):
     distributed = pytest.importorskip("distributed")
@@ -261,6 +262,7 @@ def _finished_trials(db: Path) -> dict[int, float | None]:
     return {n: v for n, _, v in rows}
 
 
+@pytest.mark.slow
 @needs_data
 def test_killed_tune_resumes_without_losing_a_finished_trial(tmp_path):
     import optuna
