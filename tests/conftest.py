@@ -62,9 +62,9 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def slow_except(values: tuple | list, keep: object) -> list:
-    """``values`` as parameters of a test, each but ``keep`` marked slow: ``make test`` checks the
-    behaviour on one of them, ``make test-all`` on them all. A tuple value is one set of several
-    parameters (``parametrize(("a", "b"), ...)``)."""
+    """``values`` as parameters of a test, each but ``keep`` marked slow (all of them with ``keep=None``):
+    ``make test`` checks the behaviour on ``keep``, ``make test-all`` on them all. A tuple value is one
+    set of several parameters (``parametrize(("a", "b"), ...)``)."""
     def slow(v: object) -> object:
         return pytest.param(*(v if isinstance(v, tuple) else (v,)), marks=pytest.mark.slow)
 

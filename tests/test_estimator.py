@@ -15,7 +15,7 @@ from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.init import frame_yaw_offset, pose_from_truth
 from arenaloc.estimator.state import ACCEL, GYRO, N_STATES
 
-from .conftest import DATA_DIR, TASK_LOGS, arenaloc, needs_data
+from .conftest import DATA_DIR, TASK_LOGS, arenaloc, needs_data, slow_except
 
 # The estimator issue's bars, per log: position RMSE [m], yaw RMSE [deg].
 BARS = {"task1": (0.020, 2.0), "task2": (0.035, 3.0)}
@@ -110,7 +110,7 @@ def test_bad_init_is_one_line(tmp_path):
 
 
 @needs_data
-@pytest.mark.parametrize("name", [*TASK_LOGS, "calib1_rotate", "calib2_straight"])
+@pytest.mark.parametrize("name", [*TASK_LOGS, *slow_except(["calib1_rotate", "calib2_straight"], None)])
 def test_compiled_filter_matches_reference(real_logs, name):
     """The compiled kernels and the dense textbook filter agree to 1e-9 on every real log."""
     log = real_logs[name]
