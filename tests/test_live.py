@@ -29,7 +29,7 @@ from arenaloc.live.rehearsal import rehearsal_from_log
 from arenaloc.live.send import schedule, send_log
 from arenaloc.live.sources import FdSource, LineFramer, ReplaySource, SerialSource, TcpSource, UdpSource
 
-from .conftest import TASK_LOGS, log_path, needs_data
+from .conftest import TASK_LOGS, arenaloc, log_path, needs_data, slow_except
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 ENV = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", "")}
@@ -156,6 +156,7 @@ def _reading(events, j: int) -> Reading:
                    tuple(float(v) for v in events.values[j]))
 
 
+@pytest.mark.slow
 @needs_data
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(start=st.integers(0, 14000), seed=st.integers(0, 2**32 - 1), max_delay_s=st.floats(0.0, 0.3),
@@ -428,9 +429,7 @@ def test_sigterm_mid_run_leaves_a_recording_with_every_reading_that_arrived(conf
     sent = {k: v for k, v in summary["messages"].items() if k not in ("pose", "gt")}
     assert got == sent and sum(sent.values()) > 800
     assert int(log.ground_truth.valid_position().sum()) == summary["messages"]["gt"]
-    run = subprocess.run([sys.executable, "-m", "arenaloc", "run", str(rec / "recording.csv"), "--no-write", "--json"],
-                         env=ENV, capture_output=True, timeout=120)
-    assert run.returncode == 0, run.stderr
+    run = arenaloc("run", str(rec / "recording.csv"), "--no-write", "--json")
     assert json.loads(run.stdout)[0]["position_rmse_m"] < 0.05
 
 
@@ -463,7 +462,7 @@ def _estimates_csv_rmse_m(path: Path, log, rows_t: np.ndarray) -> float:
 
 
 @needs_data
-@pytest.mark.parametrize("name", TASK_LOGS)
+@pytest.mark.parametrize("name", slow_except(TASK_LOGS, "task1_1"))
 def test_tof_late_by_up_to_200_ms_gives_the_in_order_run_accuracy(config, name, tmp_path):
     """With every ToF reading 0-200 ms late, no reading is lost; the run's trajectory (`run`
     on the recording) has exactly the in-order accuracy, and so has the live estimate the user
@@ -548,8 +547,7 @@ def test_lag_beyond_the_history_or_with_a_rate_is_a_clear_error():
         LiveOptions(history_s=0.5, lag_s=0.8)
     with pytest.raises(ArenalocError, match="--lag and --rate"):
         LiveOptions(lag_s=0.1, rate_hz=10.0)
-    run = subprocess.run([sys.executable, "-m", "arenaloc", "live", "--source", "-", "--lag", "2"], env=ENV,
-                         capture_output=True, text=True, input="", timeout=60)
+    run = arenaloc("live", "--source", "-", "--lag", "2", check=False, input="")
     assert run.returncode != 0 and "Traceback" not in run.stderr and "--lag 2: must be between" in run.stderr
 
 

@@ -26,17 +26,9 @@ from arenaloc.tuning.space import (
     parse_search_space,
 )
 
-from .conftest import TASK_LOGS, log_path, needs_data
+from .conftest import TASK_LOGS, arenaloc, log_path, needs_data
 
 SHORT = ("task1_1", "task1_2")
-
-
-def arenaloc(*args: str, check: bool = True, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, "-m", "arenaloc", *args], capture_output=True, text=True, timeout=600,
-                          cwd=cwd)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"arenaloc {' '.join(args)} failed ({proc.returncode}): {proc.stderr}")
-    return proc
 
 
 # --- objective ---------------------------------------------------------------------------------
@@ -222,6 +214,7 @@ def _trial_table(study) -> list[tuple]:
              tuple(sorted(t.intermediate_values.items()))) for t in study.get_trials()]
 
 
+@pytest.mark.slow
 @needs_data
 def test_dask_cluster_gives_the_same_tune_and_run_as_local(tmp_path):
     distributed = pytest.importorskip("distributed")
@@ -292,6 +285,7 @@ def _finished_trials(db: Path) -> dict[int, float | None]:
     return {n: v for n, _, v in rows}
 
 
+@pytest.mark.slow
 @needs_data
 def test_killed_tune_resumes_without_losing_a_finished_trial(tmp_path):
     import optuna
@@ -387,6 +381,7 @@ def test_report_without_enough_trials_says_why(tmp_path):
 LOO_TRIALS = 80
 
 
+@pytest.mark.slow
 @needs_data
 def test_leave_one_out_on_the_task_logs_never_worse_than_default_by_10_percent():
     from arenaloc.tuning.study import leave_one_out
