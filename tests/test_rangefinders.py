@@ -28,6 +28,7 @@ def rehearsal():
     return logs, calibrate_rangefinders(logs, STREAMS, NOMINAL_DEG)
 
 
+@pytest.mark.slow  # the rehearsal calibrates three simulated logs (30-100 s)
 def test_simulator_rehearses_measured_sensors(rehearsal):
     logs, _ = rehearsal
     tof = logs[0].stream("tof2")
@@ -39,6 +40,7 @@ def test_simulator_rehearses_measured_sensors(rehearsal):
     assert set(np.unique(v[:, 3]).astype(int)) == {0, 2, 4, 7}  # the three codes, and the garbage's
 
 
+@pytest.mark.slow  # the rehearsal calibrates three simulated logs (30-100 s)
 def test_calibration_recovers_the_arena_and_latency(rehearsal):
     _, cal = rehearsal
     assert cal.latency_s.value == pytest.approx(MEASURED_RANGEFINDERS["tof_latency_s"], abs=0.051)
@@ -52,6 +54,7 @@ def test_calibration_recovers_the_arena_and_latency(rehearsal):
     assert hx - hy == pytest.approx(0.0, abs=0.01)
 
 
+@pytest.mark.slow  # the rehearsal calibrates three simulated logs (30-100 s)
 def test_calibration_recovers_each_sensors_response(rehearsal):
     _, cal = rehearsal
     for i, sensor in enumerate(cal.sensors):
@@ -66,6 +69,7 @@ def test_calibration_recovers_each_sensors_response(rehearsal):
         assert sensor.angle_deg.value == pytest.approx(NOMINAL_DEG[i], abs=1.5)
 
 
+@pytest.mark.slow  # the rehearsal calibrates three simulated logs (30-100 s)
 def test_calibration_judges_each_status_code_by_its_residuals(rehearsal):
     _, cal = rehearsal
     for i, sensor in enumerate(cal.sensors):
@@ -87,6 +91,7 @@ def test_calibration_judges_each_status_code_by_its_residuals(rehearsal):
     assert tof3[2].used and tof3[2].noise_m.value < tof3[4].noise_m.value
 
 
+@pytest.mark.slow  # the rehearsal calibrates three simulated logs (30-100 s)
 def test_calibration_finds_the_wall_one_sensor_sees_displaced(rehearsal):
     _, cal = rehearsal
     (wall, offset), = MEASURED_RANGEFINDERS["tof_wall_bias_m"][1]  # tof2 reads wall 1 (-x) short
@@ -100,6 +105,7 @@ def test_calibration_finds_the_wall_one_sensor_sees_displaced(rehearsal):
     assert tof2["wall_offsets"] == [{"wall": OUTLINE_SIDE[wall], "offset_m": pytest.approx(found["-x"].value)}]
 
 
+@pytest.mark.slow  # the rehearsal calibrates three simulated logs (30-100 s)
 def test_calibrated_profile_validates_and_rehearses(rehearsal):
     _, cal = rehearsal
     up = cal.config_updates()
@@ -135,6 +141,7 @@ def test_wall_offset_beyond_the_arena_is_a_config_error():
         EstimatorConfig.model_validate(data)
 
 
+@pytest.mark.slow  # the rehearsal calibrates three simulated logs (30-100 s)
 def test_status_check_follows_each_sensors_codes(rehearsal):
     logs, _ = rehearsal
     assert any("range status" in w for w in check_log(logs[0], (0,)))
