@@ -69,7 +69,16 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
     # SIGTERM (the parent's death, or the parent stopping its workers) ends the task as an
     # exception, so that a file being written is abandoned cleanly (its temporary file removed).
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    # During an import (a worker still loading numpy for its first task) it ends the worker at
+    # once: an exception there comes out as an ImportError traceback, and nothing is written yet.
+    def on_sigterm(signum: int, frame) -> None:  # noqa: ANN001 - the interrupted frame
+        while frame is not None:
+            if frame.f_code.co_filename.startswith("<frozen importlib"):
+                os._exit(128 + signum)
+            frame = frame.f_back
+        sys.exit(128 + signum)
+
+    signal.signal(signal.SIGTERM, on_sigterm)
 
     def watch() -> None:
         while os.getppid() == parent_pid:
