@@ -252,6 +252,10 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
 
     config = _load_config_checked(config_path)
     start = Start.parse(init, config)  # fail before reading any log
+    if dask_address:
+        from .executor import check_dask_address
+
+        check_dask_address(dask_address)
     # What can be refused without the filter is refused before it is imported (numba alone takes
     # seconds to import): no log to run at all, or an optional extra that is not installed.
     _refuse_if_no_log_exists(logs, as_json)
