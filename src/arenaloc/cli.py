@@ -7,10 +7,10 @@ that ``arenaloc --help`` and small commands start quickly.
 from __future__ import annotations
 
 import os
-import sys
-from pathlib import Path
-
 import re
+import sys
+from dataclasses import replace
+from pathlib import Path
 
 import click
 
@@ -869,25 +869,25 @@ def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float 
     from .io.foxglove_live import parse_host_port
     from .live.sources import start_reading
 
+    from .live.options import LiveOptions
+
     config = load_config(config_path)
     fox = parse_host_port(foxglove) if foxglove is not None else None
-    # The source first, before the filter is even imported: a robot that starts sending with us
+    options = LiveOptions(history_s=history_s, rate_hz=rate_hz, lag_s=lag_s, silent_after_s=silent_after_s,
+                          status_every_s=status_s)
+    # The source next, before the filter is even imported: a robot that starts sending with us
     # loses nothing (what arrives is kept until the filter is ready).
     src = start_reading(source, config, status=sys.stderr)
     try:
         from .estimator.start import Start, StartKind
-        from .live.loop import LiveOptions
         from .live.session import live_session
 
-        start = None
         if init != "wire":
             given = Start.parse(init, config)  # checked against the arena's walls and obstacles
             if given.kind is not StartKind.POSE:
                 raise click.UsageError(f"--init {init!r}: live starts at the robot's `pose` line (wire) or at X,Y,YAW "
                                        "(metres, metres, degrees)")
-            start = (*given.pose_m_rad, 0.0)
-        options = LiveOptions(history_s=history_s, rate_hz=rate_hz, lag_s=lag_s, silent_after_s=silent_after_s,
-                              status_every_s=status_s, start=start)
+            options = replace(options, start=(*given.pose_m_rad, 0.0))
     except BaseException:
         src.close()
         raise
