@@ -258,6 +258,7 @@ def test_event_list_is_the_stable_time_sort_of_the_readings(repeat_a_time):
     from dataclasses import replace
 
     from arenaloc.estimator import kernels
+    from arenaloc.estimator.batch import stream_table
     from arenaloc.log import Stream
     from arenaloc.simulation import simulate
 
@@ -270,9 +271,8 @@ def test_event_list_is_the_stable_time_sort_of_the_readings(repeat_a_time):
                       streams={k: Stream(s.name, t, s.values, s.is_reading) for k, s in log.streams.items()})
         config = config.model_copy(update={"timing": config.timing.model_copy(update={"use_sample_clock": False})})
     rows_t = log.physical_time(log.t_s) if config.timing.use_sample_clock else log.t_s
-    masks = tuple(log.stream(n).is_reading for n in ("gyro", "accel"))
-    ok = kernels.events_on_rows(np.asarray(rows_t, dtype=float), masks,
-                                tuple(log.stream(n).values for n in ("gyro", "accel")),
+    ok = kernels.events_on_rows(np.asarray(rows_t, dtype=float),
+                                *stream_table([log.stream(n) for n in ("gyro", "accel")]),
                                 np.array([GYRO, ACCEL]), np.zeros(2, dtype=np.int64))[0]
     assert ok is (not repeat_a_time)  # the repeated time takes the sorting path
     events = events_from_log(log, config)

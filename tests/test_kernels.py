@@ -354,3 +354,55 @@ def test_the_filter_from_events_without_the_streams_is_the_filter_from_the_log()
     assert bare.diagnostics.keys() == whole.diagnostics.keys()
     for k, v in whole.diagnostics.items():
         np.testing.assert_allclose(bare.diagnostics[k], v, rtol=1e-12, atol=1e-12, err_msg=k)
+
+
+def _variant_configs() -> dict[str, object]:
+    """Robots unlike the shipped one: other status codes, a fourth rangefinder, an L-shaped arena."""
+    base = default_config()
+    tof = base.tof
+    fourth = tof.sensors[0].model_copy(update={"stream": "tof4", "angle_deg": 0.0})
+    outline = ((-1.2, -1.2), (1.2, -1.2), (1.2, 0.2), (0.2, 0.2), (0.2, 1.2), (-1.2, 1.2))
+    return {
+        "codes": base.model_copy(update={"tof": tof.model_copy(update={"valid_status": (0, 2, 4, 7)})}),
+        "four": base.model_copy(update={"tof": tof.model_copy(update={"sensors": tof.sensors + (fourth,)})}),
+        "polygon": base.model_copy(update={"arena": base.arena.model_copy(update={"outline": outline})}),
+    }
+
+
+def test_one_compiled_filter_serves_every_robot_and_arena():
+    """The records have one layout, so a robot with other status codes, another rangefinder or a
+    polygon arena runs the filter and the smoother compiled for the shipped one: no numba compile
+    (each used to recompile the filter, about a minute)."""
+    from numba.core import event
+
+    from arenaloc.estimator.batch import best_start, run_estimator
+    from arenaloc.estimator.smoother import smooth
+    from arenaloc.evaluation.metrics import accuracy
+    from arenaloc.simulation import simulate_config
+
+    def run(config, scenario):  # noqa: ANN001, ANN202
+        log = simulate_config(config, scenario, seed=1, duration_s=45.0)
+        pose, blind, offset = best_start(log, config, "gt")
+        start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+        return log, run_estimator(log, config, **start), smooth(log, config, **start)[0]
+
+    run(default_config(), "circuit")  # whatever this path compiles, compiled (or loaded) now
+    compiled: list[str] = []
+
+    class Compiles(event.Listener):
+        def on_start(self, ev: event.Event) -> None:
+            compiled.append(str(ev.data.get("dispatcher", ev.data)))
+
+        def on_end(self, ev: event.Event) -> None:
+            pass
+
+    for name, config in _variant_configs().items():
+        with event.install_listener("numba:compile", Compiles()):
+            log, est, smoothed = run(config, "tour" if name == "polygon" else "circuit")
+        assert compiled == [], f"{name}: compiled {compiled}"
+        # and it ran that robot: every rangefinder's readings applied, the pose where the truth is
+        d = est.diagnostics
+        used = set(d["sensor"][(d["kind"] == TOF) & (d["reason"] == Reason.ACCEPTED)].astype(int).tolist())
+        assert used == set(range(len(config.tof.sensors))), name
+        for X in (est.X, smoothed.X):
+            assert accuracy(X, log.ground_truth).position_rmse_m < 0.05, name

@@ -158,7 +158,8 @@ def inward_normals(walls: np.ndarray, n_sides: int) -> np.ndarray:
     out = np.zeros((len(walls), 2))
     if n_sides == 0:
         return out
-    w = np.ascontiguousarray(walls, dtype=float)
+    # A writable copy: numba types a read-only array apart, and would compile the test again for it.
+    w = np.array(walls, dtype=float)
     for k, (x0, y0, x1, y1) in enumerate(w):
         length = float(np.hypot(x1 - x0, y1 - y0))
         if length <= 0:

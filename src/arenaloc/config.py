@@ -258,6 +258,10 @@ class TofConfig(_Model):
                 raise ValueError(f"{where}min_range_m must be below max_range_m")
             if not lim.valid_status:
                 raise ValueError(f"{where}valid_status must list at least one range status code")
+            if len(lim.valid_status) > MAX_STATUS_CODES:
+                raise ValueError(f"{where}{len(lim.valid_status)} range status codes: at most {MAX_STATUS_CODES}")
+        if len(self.sensors) > MAX_TOF_SENSORS:
+            raise ValueError(f"{len(self.sensors)} ToF sensors: at most {MAX_TOF_SENSORS}")
         if len({s.stream for s in self.sensors}) != len(self.sensors):
             raise ValueError("each ToF stream may appear only once in sensors")
         for s in self.sensors:
@@ -394,6 +398,16 @@ class HealthConfig(_Model):
                            "as under the next (100: decisive evidence)")
 
 
+#: Capacities of the compiled filter. Its records have one fixed layout (tables of these sizes,
+#: with counts of the rows in use), so that one compiled filter, compiled once and cached, serves
+#: every robot and every arena within them.
+MAX_TOF_SENSORS = 16
+#: Most accepted range-status codes of one ToF sensor (see :data:`MAX_TOF_SENSORS`).
+MAX_STATUS_CODES = 16
+#: Most walls of an arena: outline sides, obstacle sides and extra segments together (see
+#: :data:`MAX_TOF_SENSORS`).
+MAX_WALLS = 1024
+
 #: Largest coordinate of an arena vertex or wall end [m] (as :data:`Length`).
 MAX_COORDINATE_M = 100.0
 #: Most vertices of one arena polygon: every start search and relocalization tests each grid cell
@@ -482,6 +496,9 @@ class ArenaConfig(_Model):
                 raise ValueError(f"wall {list(w)}: coordinates must be finite, within +-{MAX_COORDINATE_M:g} m")
         if self.obstacles and not self.outline:
             raise ValueError("obstacles need an outline (the arena polygon they stand in)")
+        n_walls = len(self.outline) + sum(len(o) for o in self.obstacles) + len(self.walls)
+        if n_walls > MAX_WALLS:
+            raise ValueError(f"the arena has {n_walls} walls (outline and obstacle sides, segments): at most {MAX_WALLS}")
         if not self.walls and not self.outline and (self.x_max_m <= self.x_min_m or self.y_max_m <= self.y_min_m):
             raise ValueError("arena bounds must satisfy x_min_m < x_max_m and y_min_m < y_max_m")
         if self.walls or self.outline:

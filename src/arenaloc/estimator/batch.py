@@ -12,7 +12,7 @@ import numpy as np
 
 from ..arena import Arena
 from ..config import EstimatorConfig
-from ..log import SensorLog
+from ..log import SensorLog, Stream
 from . import kernels
 from .common import filter_times, initial_covariance
 from .filter import Estimator
@@ -71,8 +71,7 @@ def events_from_log(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray 
     if streams and all(_on_rows(log, s[0]) for s in streams):
         # Every stream on the log's own timebase (every Simulink log's): one pass along the rows.
         ok, *events = kernels.events_on_rows(log.t_s if row_clock is None else np.asarray(row_clock, dtype=float),
-                                             tuple(s[0].is_reading for s in streams),
-                                             tuple(s[0].values for s in streams),
+                                             *stream_table([s[0] for s in streams]),
                                              np.array([s[1] for s in streams], dtype=np.int64),
                                              np.array([s[2] for s in streams], dtype=np.int64))
         if ok:
@@ -95,6 +94,16 @@ def events_from_log(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray 
     part_end = np.cumsum([p[0].size for p in parts], dtype=np.int64)
     return Events(*kernels.gather_events(order, t, values, part_end, np.array([p[1] for p in parts], dtype=np.int64),
                                          np.array([p[2] for p in parts], dtype=np.int64)))
+
+
+def stream_table(streams: list[Stream]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Streams on one timebase as the table :func:`kernels.events_on_rows` takes: their reading
+    masks (P, N), their values side by side (N, columns) and where each stream's columns start
+    (P + 1)."""
+    widths = [s.values.shape[1] for s in streams]
+    return (np.stack([s.is_reading for s in streams]),
+            np.ascontiguousarray(np.hstack([s.values for s in streams]), dtype=np.float64),
+            np.cumsum([0] + widths, dtype=np.int64))
 
 
 def _filter_stream_specs(config: EstimatorConfig) -> list[tuple[str, int, int]]:

@@ -40,7 +40,7 @@ import numpy as np
 from numba import njit
 
 from ..arena import free_space_sides, inward_normals, sensor_walls
-from ..config import EstimatorConfig
+from ..config import MAX_STATUS_CODES, MAX_TOF_SENSORS, MAX_WALLS, EstimatorConfig
 from .models import ACCEL_H_INDEX, GYRO_H_INDEX, MAG_H_INDEX, TOF_H_INDEX, accel_axis, tof_range
 from .rules import (
     BEAM_FIELDS,
@@ -223,43 +223,62 @@ TOF_COLUMNS = 11
 
 def model_record(cfg: EstimatorConfig, walls: np.ndarray) -> np.ndarray:
     """The kernels' model, a record array of one element: the :class:`Params` fields, ``tofs``
-    (S, 11: angle [rad], lever x, lever y, range bias, noise [m], latency [s], the sensor's
-    validity limits: min and max range [m], min signal [kcps], and its range scale and incidence
-    noise [m]), ``walls`` (W, 4), ``tof_walls`` (S, W, 4: the walls as each sensor sees them,
-    :func:`arenaloc.arena.sensor_walls`), ``wall_inward`` (W, 2, :func:`arenaloc.arena.inward_normals`),
-    ``status_ok`` (S, K: each sensor's accepted range-status codes, padded with NaN, which no
-    status equals) and ``status_noise`` (S, K: the noise of each code's readings [m])."""
+    (one row per ToF sensor: angle [rad], lever x, lever y, range bias, noise [m], latency [s],
+    the sensor's validity limits: min and max range [m], min signal [kcps], and its range scale
+    and incidence noise [m]), ``walls`` (one row per wall, ``x0, y0, x1, y1``), ``n_walls``,
+    ``tof_walls`` (per sensor, the walls as it sees them, :func:`arenaloc.arena.sensor_walls`),
+    ``wall_inward`` (:func:`arenaloc.arena.inward_normals`), ``status_ok`` (each sensor's accepted
+    range-status codes, padded with NaN, which no status equals) and ``status_noise`` (the noise
+    of each code's readings [m]).
+
+    The layout is the same for every config (:func:`model_dtype`): tables of the capacities in
+    :mod:`arenaloc.config` (``MAX_TOF_SENSORS``, ``MAX_WALLS``, ``MAX_STATUS_CODES``), of which
+    the leading rows are used. Numba types a record by its layout, so a robot with another
+    sensor count, arena or set of status codes runs the filter already compiled and cached.
+    """
     params = params_from_config(cfg, walls)
     sensors = cfg.tof.sensors
     limits = [cfg.tof.limits(s) for s in sensors]
-    n_codes = max([len(lim.valid_status) for lim in limits], default=1)
-    dtype = np.dtype([(name, np.float64) for name in Params._fields]
-                     + [("tofs", np.float64, (len(sensors), TOF_COLUMNS)), ("walls", np.float64, walls.shape),
-                        ("tof_walls", np.float64, (len(sensors),) + walls.shape),
-                        ("wall_inward", np.float64, (len(walls), 2)),
-                        ("status_ok", np.float64, (len(sensors), n_codes)),
-                        ("status_noise", np.float64, (len(sensors), n_codes))])
-    rec = np.zeros(1, dtype)
+    n_tof, n_walls = len(sensors), len(walls)
+    if n_tof > MAX_TOF_SENSORS or n_walls > MAX_WALLS:  # the config refuses these; the walls may come from elsewhere
+        raise ValueError(f"{n_tof} ToF sensors and {n_walls} walls: at most {MAX_TOF_SENSORS} and {MAX_WALLS}")
+    rec = np.zeros(1, model_dtype())
     # The Params fields lead the record, packed: one assignment, not one per field (a field costs a microsecond).
     rec.view(np.float64)[:len(params)] = params
-    # reshape: a robot configured without ToF sensors has a (0, 9) table, not a (0,) list.
-    rec["tofs"][0] = np.array([[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m,
-                                s.latency_s, lim.min_range_m, lim.max_range_m, lim.min_signal_kcps, s.range_scale,
-                                s.incidence_noise_m]
-                               for s, lim in zip(sensors, limits)], dtype=np.float64).reshape(len(sensors), TOF_COLUMNS)
-    rec["walls"][0] = walls
-    rec["tof_walls"][0] = sensor_walls(walls, cfg.arena, sensors)
-    rec["wall_inward"][0] = inward_normals(walls, free_space_sides(cfg.arena))
-    rec["status_ok"][0] = math.nan
-    rec["status_noise"][0] = math.nan
+    m = rec[0]
+    m["n_walls"] = n_walls
+    # reshape: a robot configured without ToF sensors has a (0, 11) table, not a (0,) list.
+    m["tofs"][:n_tof] = np.array([[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m,
+                                   s.latency_s, lim.min_range_m, lim.max_range_m, lim.min_signal_kcps, s.range_scale,
+                                   s.incidence_noise_m]
+                                  for s, lim in zip(sensors, limits)], dtype=np.float64).reshape(n_tof, TOF_COLUMNS)
+    m["walls"][:n_walls] = walls
+    m["tof_walls"][:n_tof, :n_walls] = sensor_walls(walls, cfg.arena, sensors)
+    m["wall_inward"][:n_walls] = inward_normals(walls, free_space_sides(cfg.arena))
+    m["status_ok"] = math.nan
+    m["status_noise"] = math.nan
     for i, (sensor, lim) in enumerate(zip(sensors, limits)):
-        rec["status_ok"][0][i, :len(lim.valid_status)] = lim.valid_status
-        rec["status_noise"][0][i, :len(lim.valid_status)] = cfg.tof.status_noise_m(sensor)
+        m["status_ok"][i, :len(lim.valid_status)] = lim.valid_status
+        m["status_noise"][i, :len(lim.valid_status)] = cfg.tof.status_noise_m(sensor)
     return rec
 
 
-def memory_dtype(n_tof: int) -> np.dtype:
-    """The filter memory record: state, covariance, clocks and detectors, scratch."""
+def model_dtype() -> np.dtype:
+    """The model record's layout (:func:`model_record`), one for every config."""
+    return np.dtype([(name, np.float64) for name in Params._fields]
+                    + [("n_walls", np.float64),
+                       ("tofs", np.float64, (MAX_TOF_SENSORS, TOF_COLUMNS)),
+                       ("walls", np.float64, (MAX_WALLS, 4)),
+                       ("tof_walls", np.float64, (MAX_TOF_SENSORS, MAX_WALLS, 4)),
+                       ("wall_inward", np.float64, (MAX_WALLS, 2)),
+                       ("status_ok", np.float64, (MAX_TOF_SENSORS, MAX_STATUS_CODES)),
+                       ("status_noise", np.float64, (MAX_TOF_SENSORS, MAX_STATUS_CODES))])
+
+
+def memory_dtype() -> np.dtype:
+    """The filter memory record: state, covariance, clocks and detectors, scratch; per-sensor
+    tables have :data:`arenaloc.config.MAX_TOF_SENSORS` rows (one layout for every robot)."""
+    n_tof = MAX_TOF_SENSORS
     return np.dtype([
         ("x", np.float64, (N_FILTER,)), ("P", np.float64, (N_FILTER, N_FILTER)),
         ("t_s", np.float64),  # time of x and P
@@ -294,7 +313,7 @@ def memory_dtype(n_tof: int) -> np.dtype:
 def initial_memory(cfg: EstimatorConfig, t0_s: float, x: np.ndarray, P: np.ndarray) -> np.ndarray:
     """Filter memory at the start, a record array of one element (matches the reference
     Estimator's initial attributes)."""
-    mem = np.zeros(1, memory_dtype(len(cfg.tof.sensors)))
+    mem = np.zeros(1, memory_dtype())
     m = mem[0]
     m["x"], m["P"], m["t_s"] = x, P, t0_s
     m["accel_bias_forward_mps2"], m["accel_bias_left_mps2"] = cfg.accel.bias_forward_mps2, cfg.accel.bias_left_mps2
@@ -360,7 +379,8 @@ COVARIANCE_MODES = {"none": 0, "diag": 1, "full": 2}
 @njit(cache=True, inline="always")
 def keep_inside(x, p):
     """:func:`rules.keep_inside_arena` with the model's arena."""
-    return keep_inside_arena(x, p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m, p.walls, p.wall_inward,
+    n = int(p.n_walls)
+    return keep_inside_arena(x, p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m, p.walls[:n], p.wall_inward[:n],
                              int(p.arena_sides), p.arena_margin_m)
 
 
@@ -794,7 +814,7 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     f.last_tof[sensor, 0] = z
     f.last_tof[sensor, 1] = t
     remember_tof(f, t, sensor, z)
-    h, cos_inc, H = tof_range(f.x, p.tof_walls[sensor], tofs[sensor, TOF_ANGLE], tofs[sensor, TOF_LEVER_X],
+    h, cos_inc, H = tof_range(f.x, p.tof_walls[sensor, :int(p.n_walls)], tofs[sensor, TOF_ANGLE], tofs[sensor, TOF_LEVER_X],
                               tofs[sensor, TOF_LEVER_Y], tofs[sensor, TOF_LATENCY])
     noise_m = tof_status_noise(status, p.status_ok[sensor], p.status_noise[sensor])
     R = tof_variance(noise_m, tofs[sensor, TOF_SCALE], tofs[sensor, TOF_INCIDENCE_NOISE], cos_inc)
@@ -1142,17 +1162,22 @@ def gather_events(order, t, values, part_end, part_kind, part_sensor):
 
 
 @njit(cache=True)
-def events_on_rows(clock, masks, values, part_kind, part_sensor):
+def events_on_rows(clock, masks, values, col_start, part_kind, part_sensor):
     """The event list of streams that share one timebase, row by row: at row ``i`` (time
-    ``clock[i]``), each part (stream) ``s`` whose ``masks[s][i]`` is set, in the parts' order, gives
-    an event with its ``part_kind``, ``part_sensor`` and ``values[s][i]`` (padded with NaN to 4
-    columns). Returns ``(ok, t, kind, sensor, values)``.
+    ``clock[i]``), each part (stream) ``s`` whose ``masks[s, i]`` is set, in the parts' order, gives
+    an event with its ``part_kind``, ``part_sensor`` and its columns of ``values[i]``
+    (``col_start[s]`` to ``col_start[s + 1]``, padded with NaN to 4). Returns
+    ``(ok, t, kind, sensor, values)``.
+
+    The streams come as one table (``masks`` (P, N), ``values`` (N, columns)), not a tuple of
+    arrays, whose numba type would change with the number of streams and recompile this for every
+    robot with another sensor count.
 
     With ``clock`` strictly increasing this is the stable time sort :func:`gather_events` makes of
     the same readings, in one pass and without sorting; otherwise (equal or NaN times, where that sort
     puts each part's readings first) ``ok`` is False and nothing else is returned.
     """
-    n, n_parts = clock.shape[0], len(masks)
+    n, n_parts = clock.shape[0], masks.shape[0]
     for i in range(1, n):
         if not clock[i] > clock[i - 1]:
             return False, clock[:0], part_kind[:0], part_kind[:0], np.empty((0, 4))
@@ -1160,20 +1185,18 @@ def events_on_rows(clock, masks, values, part_kind, part_sensor):
         return False, clock[:0], part_kind[:0], part_kind[:0], np.empty((0, 4))
     m = 0
     for s in range(n_parts):
-        mask = masks[s]
         for i in range(n):
-            m += mask[i]
+            m += masks[s, i]
     t_out, v_out = np.empty(m), np.empty((m, 4))
     kind, sensor = np.empty(m, np.int64), np.empty(m, np.int64)
     j = 0
     for i in range(n):
         for s in range(n_parts):
-            if masks[s][i]:
-                v = values[s]
+            if masks[s, i]:
                 t_out[j], kind[j], sensor[j] = clock[i], part_kind[s], part_sensor[s]
-                w = v.shape[1]
+                c0, w = col_start[s], col_start[s + 1] - col_start[s]
                 for col in range(4):
-                    v_out[j, col] = v[i, col] if col < w else math.nan
+                    v_out[j, col] = values[i, c0 + col] if col < w else math.nan
                 j += 1
     return True, t_out, kind, sensor, v_out
 
