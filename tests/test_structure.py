@@ -19,13 +19,6 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "arenaloc"
 
-#: Private names of ``kernels`` that the smoother still calls: kernels.py is being rewritten
-#: (issue 27) and must make them public (or the smoother call a public step) before this is
-#: emptied. The test below fails if one of them is no longer taken, so the list cannot go stale.
-PENDING_KERNEL_PRIVATES = frozenset({
-    ("arenaloc.estimator.smoother", "arenaloc.estimator.kernels", "_copy_rows"),
-    ("arenaloc.estimator.smoother", "arenaloc.estimator.kernels", "_step"),
-})
 
 
 @dataclass(frozen=True)
@@ -169,5 +162,4 @@ def test_the_package_has_no_import_cycle(structure):
 
 def test_no_module_takes_another_modules_private_names(structure):
     _, privates = structure
-    assert sorted(privates - PENDING_KERNEL_PRIVATES) == []
-    assert PENDING_KERNEL_PRIVATES <= privates, "a pending kernels private is public now: drop it from the list"
+    assert sorted(privates) == []

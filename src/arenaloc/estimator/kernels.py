@@ -650,7 +650,7 @@ def _record(diag, n, t, kind, sensor, z, h, S, reason):
 
 
 @njit(cache=True, inline="always")
-def _copy_rows(rows, k, diag, n):
+def copy_rows(rows, k, diag, n):
     """The ``k`` diagnostic rows a step wrote into the scratch ``rows`` into ``diag`` from row ``n``
     (those that fit, as :func:`_record` would); returns ``n + k``."""
     for r in range(min(k, rows.shape[0])):
@@ -1072,7 +1072,9 @@ def repair_covariance(P):
 
 # ---------------------------------------------------------------------------------- one reading, a whole log
 @njit(cache=True)
-def _step(f, p, kind, sensor, t, a, b, c, d, diag, n):
+def predict_update(f, p, kind, sensor, t, a, b, c, d, diag, n):
+    """:func:`step` on the unboxed memory ``f`` and model ``p``: the step every path runs (the
+    batch loop, the smoother's forward pass, the live filter), writing diagnostics from ``n``."""
     nan = math.nan
     if not math.isfinite(t):
         n = _record(diag, n, t, kind, sensor, nan, nan, nan, REJECT_NONFINITE)
@@ -1111,7 +1113,7 @@ def step(state, model, kind, sensor, t, a, b, c, d, diag, n):
     fail, repaired and a ``COVARIANCE_REPAIRED`` health row recorded.
     """
     f = state[0]
-    return _copy_rows(f.rows, _step(f, model[0], kind, sensor, t, a, b, c, d, f.rows, 0), diag, n)
+    return copy_rows(f.rows, predict_update(f, model[0], kind, sensor, t, a, b, c, d, f.rows, 0), diag, n)
 
 
 @njit(cache=True)
@@ -1133,8 +1135,8 @@ def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, state, model, X_out, P_out, fram
     for i in range(i0, rows_t.shape[0]):
         t_row = rows_t[i]
         while j < m and ev_t[j] <= t_row:
-            k = _step(f, p, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2], ev_v[j, 3], f.rows, 0)
-            n = _copy_rows(f.rows, k, diag, n)
+            k = predict_update(f, p, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2], ev_v[j, 3], f.rows, 0)
+            n = copy_rows(f.rows, k, diag, n)
             j += 1
             if f.reinit_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM:
                 return n, i, j

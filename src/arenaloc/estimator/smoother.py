@@ -108,7 +108,7 @@ from .batch import (Estimate, Events, apply_event, best_start, check_covariance,
                     estimate_of, events_from_log, kept_covariance, output_buffers, run_estimator, start_covariance)
 from .common import Diagnostic, filter_times
 from .filter import Estimator
-from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, MAX_PREDICT_S, _copy_rows, _step, advance, predict, write_row
+from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, MAX_PREDICT_S, advance, copy_rows, predict, predict_update, write_row
 from .reference import ReferenceEstimator
 from .rules import wrap_angle
 from .start import Start, as_start
@@ -837,9 +837,9 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
         while j < first_event[i + 1]:
             n0 = n
             # kernels.step's body, as kernels.run has it in its loop (no call and look-ups per reading)
-            k1 = _step(f, p, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2], ev_v[j, 3],
+            k1 = predict_update(f, p, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2], ev_v[j, 3],
                        f.rows, 0)
-            n = _copy_rows(f.rows, k1, diag, n)
+            n = copy_rows(f.rows, k1, diag, n)
             j += 1
             if record:
                 for k in range(n0, n):
