@@ -16,7 +16,7 @@ from arenaloc.calibration import calibrate, detect_stationary, stationary_segmen
 from arenaloc.config import config_to_toml, default_config, load_config
 from arenaloc.log import GroundTruth, SensorLog, Stream
 
-from .conftest import TASK_LOGS, needs_data
+from .conftest import DATA_DIR, TASK_LOGS, needs_data
 
 BARS = {"task1": (0.020, 2.0), "task2": (0.035, 3.0)}
 
@@ -455,6 +455,7 @@ def test_what_the_logs_cannot_tell_is_left_to_the_base_profile(calib_logs, real_
     # One straight drive cannot fix the lever arms: the fit says so and the profile keeps the base's.
     cal = calibrate([real_logs["task1_1"]])
     assert not cal.tof.well_conditioned and "ill-conditioned" in cal.tof.conditioning
+    assert not cal.ranges_applied and all("one axis only" in why for why in cal.ranges.undetermined)
     assert cal.gyro.scale.n == 0
     cfg = cal.to_config(base)
     assert [(s.angle_deg, s.lever_x_m, s.lever_y_m, s.latency_s) for s in cfg.tof.sensors] == \
@@ -516,3 +517,25 @@ def test_report_writes_plots_and_self_contained_html(cal_calib, calib_logs, tmp_
 def test_calibration_core_does_not_import_matplotlib():
     code = "import sys, arenaloc.calibration; assert 'matplotlib' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@needs_data
+@pytest.mark.slow  # calibrates six real logs (about a minute)
+def test_measured_ranges_calibrated_on_six_logs_localize_the_seventh():
+    """Issue 26's bring-up, held out: calibrate on the measured logs but task1_1, run task1_1 with
+    that profile. The rangefinder fit goes in the profile (every sensor saw both axes) and the
+    straight run is within the issue's 35 mm RMSE and 0.15 m max (the shipped profile: 0.27 m)."""
+    from arenaloc.estimator.batch import localize
+    from arenaloc.evaluation.metrics import accuracy
+    from arenaloc.io import load_log
+
+    measured = DATA_DIR / "measured"
+    if not measured.is_dir():
+        pytest.skip(f"measured logs not found at {measured}")
+    logs = {p.stem: load_log(p) for p in sorted(measured.glob("*.mat"))}
+    cal = calibrate([log for name, log in logs.items() if name != "task1_1"])
+    assert cal.ranges_applied and cal.ranges.undetermined == ()
+    cfg = cal.to_config(default_config())
+    assert all(s.status for s in cfg.tof.sensors)  # each sensor's own codes, from the fit
+    acc = accuracy(localize(logs["task1_1"], cfg, "gt").X, logs["task1_1"].ground_truth)
+    assert acc.position_rmse_m <= 0.035 and acc.max_position_error_m <= 0.15, acc

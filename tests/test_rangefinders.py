@@ -117,6 +117,17 @@ def test_calibrated_profile_validates_and_rehearses(rehearsal):
     assert all(cfg.tof.limits(s).valid_status for s in cfg.tof.sensors)
 
 
+@pytest.mark.slow  # the rehearsal calibrates three simulated logs (30-100 s)
+def test_a_fit_is_determined_only_where_each_sensor_saw_both_axes(rehearsal):
+    """Circuits show every sensor walls of both axes: the fit goes in the profile. One straight
+    drive shows each sensor one axis only: the fit says which and why, and stays out of it."""
+    logs, cal = rehearsal
+    assert cal.determined and cal.undetermined == ()
+    alone = calibrate_rangefinders([logs[2]], STREAMS, NOMINAL_DEG)
+    assert not alone.determined
+    assert len(alone.undetermined) == len(STREAMS) and all("one axis only" in w for w in alone.undetermined)
+
+
 def test_sensor_walls_moves_one_wall_for_one_sensor():
     cfg = default_config()
     data = cfg.model_dump()

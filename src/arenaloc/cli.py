@@ -469,9 +469,11 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
     if ranges:
         w("ranges: the rangefinders as they read ("
           + ("these values go in the profile" if ranges.get("applied") else
-             "not in the profile: the geometry fit is ill-conditioned, the base profile's geometry is kept") + "):\n")
+             "not in the profile: the logs do not determine them, the base profile's are kept") + "):\n")
         for line in ranges.get("findings") or []:
             w(f"       {line}\n")
+        for why in ranges.get("undetermined") or []:
+            w(f"       not determined: {why}\n")
 
 
 @cli.command()

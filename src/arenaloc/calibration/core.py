@@ -95,9 +95,10 @@ class Calibration:
 
     @property
     def ranges_applied(self) -> bool:
-        """Whether the rangefinder fit's figures go in the profile: it ran, and the geometry fit,
-        whose blind spots it shares (one straight drive does not fix a lever arm), is well conditioned."""
-        return self.ranges is not None and self.tof is not None and self.tof.well_conditioned
+        """Whether the rangefinder fit's figures go in the profile: it ran, and the logs determine
+        it (:attr:`RangefinderCalibration.determined`: every sensor saw walls of both axes; one
+        straight drive fixes no lever arm)."""
+        return self.ranges is not None and self.ranges.determined
 
     def config_updates(self, base: EstimatorConfig) -> dict:
         """The keys calibration sets, as a nested dict over ``base``'s (sensor and geometry only)."""

@@ -85,6 +85,12 @@ WALLS = ("+x", "-x", "+y", "-y")
 OUTLINE_SIDE = (3, 1, 0, 2)
 
 
+#: Readings (within :data:`INLIER_M` of the fit) a sensor needs on walls of each axis for its
+#: mounting to be determined: a sensor that saw walls of one axis only (one straight drive) gives
+#: its lever arm along the other no constraint, whatever the fit's formal errors say.
+MIN_AXIS_READINGS = 50
+
+
 @dataclass(frozen=True, eq=False)
 class Readings:
     """Every new ToF reading with a positive range at a valid ground-truth row, with the ground
@@ -354,6 +360,15 @@ class RangefinderCalibration:
     warnings: tuple[str, ...]
     median_abs_residual_m: float
     tail_fraction: float
+    #: Why the fitted mounting is not determined (a sensor that saw walls of one axis only), or
+    #: empty: then the fit's figures go in the profile.
+    undetermined: tuple[str, ...] = ()
+
+    @property
+    def determined(self) -> bool:
+        """Whether every sensor saw walls of both axes (:data:`MIN_AXIS_READINGS` readings each),
+        so that its angle, lever arm, offset and scale are fixed by the logs."""
+        return not self.undetermined
 
     @property
     def heavy_tailed(self) -> bool:
@@ -406,7 +421,7 @@ class RangefinderCalibration:
                 "status": [{"code": c.code, "readings": c.n, "noise_m": c.noise_m.to_dict(), "used": c.used,
                             "why": c.why} for c in s.codes],
             } for s in self.sensors],
-            "warnings": list(self.warnings),
+            "warnings": list(self.warnings), "undetermined": list(self.undetermined),
             "findings": self.lines(),
         }
 
@@ -583,8 +598,16 @@ def calibrate_rangefinders(logs: list[SensorLog], streams: tuple[str, ...], nomi
     tail = float(np.mean(beyond[used])) if used.any() else 0.0
     sensors = [replace(s, outlier_fraction=float(np.mean(beyond[used & (d.sensor == si)]))
                        if (used & (d.sensor == si)).any() else 0.0) for si, s in enumerate(sensors)]
+    close = np.abs(r) < INLIER_M
+    undetermined = tuple(
+        f"{stream} saw walls of one axis only ({n_x} readings on the x walls, {n_y} on the y walls; "
+        f"{MIN_AXIS_READINGS} of each needed): log a turn or a rotation"
+        for si, stream in enumerate(streams)
+        for n_x, n_y in [(int((close & (d.sensor == si) & (wall <= 1)).sum()),
+                          int((close & (d.sensor == si) & (wall >= 2)).sum()))]
+        if min(n_x, n_y) < MIN_AXIS_READINGS)
     return RangefinderCalibration(
         d.log_names, latency, est(0, math.degrees(1.0), 0.0, "arena rotation", "deg"),
         (est(1, name="arena centre x"), est(2, name="arena centre y")),
         (est(3, name="arena half size x"), est(4, name="arena half size y")), tuple(sensors), tuple(warnings),
-        float(np.median(np.abs(r[np.isfinite(r)]))), tail)
+        float(np.median(np.abs(r[np.isfinite(r)]))), tail, undetermined)
