@@ -477,7 +477,11 @@ def test_profile_round_trips_keeps_filter_settings_and_meets_the_bars(cal_all, r
     assert loaded == cfg
     for key in ("process", "gating", "stillness", "init", "timing"):
         assert getattr(loaded, key) == getattr(base, key), key
-    assert loaded.accel.noise_mps2 == base.accel.noise_mps2
+    # The accelerometer's noise is its noise while driving, vibration far above its noise at rest.
+    driving = cal_all.accel.noise_driving
+    assert loaded.accel.noise_mps2 == pytest.approx(driving.value)
+    assert driving.value > 5 * max(cal_all.accel.noise_forward.value, cal_all.accel.noise_left.value)
+    assert driving.std < 0.1 * driving.value and driving.n > 1000
     assert loaded.tof.max_yaw_rate_radps == base.tof.max_yaw_rate_radps
     assert loaded.gyro.scale == pytest.approx(cal_all.gyro.scale.value)
     # In a rectangular arena the rangefinder fit's geometry is the profile's.

@@ -448,6 +448,8 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
                 w(f"accel: {key.replace('_axis', '')} = {'+' if e['sign'] > 0 else '-'}column {e['axis'] + 1}\n")
         w(f"       rest bias forward {fig(a.get('bias_forward_mps2'))}\n"
           f"       rest bias left {fig(a.get('bias_left_mps2'))}\n")
+        if a.get("noise_driving_mps2"):
+            w(f"       noise while driving {fig(a['noise_driving_mps2'])} (the profile's noise_mps2)\n")
     if m:
         w(f"mag:   {m.get('verdict', '-')}\n")
     if t:

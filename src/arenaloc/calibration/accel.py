@@ -8,6 +8,13 @@ too little sideways acceleration to tell, that rule decides.
 
 Biases are in the config's convention: ``bias_forward = mean(forward_sign * column[forward_axis])``
 over a stationary segment (it holds the tilt's share of gravity as well as the sensor offset).
+
+The noise the filter needs is the reading's spread about the acceleration its state can follow,
+while driving: motor and wheel vibration, far above the sensor's noise at rest. It is the RMS of
+each reading minus the ground-truth body acceleration at the reading's time (low-passed at 2 Hz,
+the bandwidth of the filter's acceleration state, whose correlation time is
+``process.accel_damping_tau_s``), over the driving rows of every log with ground truth, after
+each log's mean (the bias) is removed.
 """
 
 from __future__ import annotations
@@ -20,6 +27,11 @@ import numpy as np
 from ..log import SensorLog
 from .common import (AxisEstimate, Estimate, GRID_DT_S, block_standard_error, in_segment, join_sources,
                      lowpass, motion, truth)
+
+#: Ground-truth speed above which a row counts as driving, for the noise while driving [m/s].
+DRIVING_SPEED_MPS = 0.05
+#: Fewest driving readings for a noise while driving.
+MIN_DRIVING_READINGS = 500
 
 #: Below this correlation the driving data does not tell the left axis's sign.
 MIN_LEFT_CORRELATION = 0.5
@@ -41,10 +53,16 @@ class AccelCalibration:
     noise_left: Estimate
     handedness_consistent: bool
     bias_repeatability: tuple[Estimate, ...] = ()
+    #: The noise of one reading while driving (see the module docstring), or None without driving
+    #: logs with ground truth (then the profile keeps the base's ``noise_mps2``).
+    noise_driving: Estimate | None = None
 
     def config_values(self) -> dict:
-        """The ``[accel]`` keys calibration sets (noise_mps2 is a filter setting and left alone)."""
+        """The ``[accel]`` keys calibration sets: axes, signs, rest biases, and ``noise_mps2`` when
+        the noise while driving was measured."""
         out: dict = {}
+        if self.noise_driving is not None:
+            out["noise_mps2"] = float(self.noise_driving.value)
         if self.forward.n > 0:
             out.update(forward_axis=int(self.forward.axis), forward_sign=int(self.forward.sign),
                        left_axis=int(self.left.axis), left_sign=int(self.left.sign))
@@ -57,6 +75,7 @@ class AccelCalibration:
                 "forward": self.forward.to_dict(), "left": self.left.to_dict(),
                 "bias_forward_mps2": self.bias_forward.to_dict(), "bias_left_mps2": self.bias_left.to_dict(),
                 "noise_forward_mps2": self.noise_forward.to_dict(), "noise_left_mps2": self.noise_left.to_dict(),
+                "noise_driving_mps2": None if self.noise_driving is None else self.noise_driving.to_dict(),
                 "handedness_consistent": self.handedness_consistent,
                 "bias_repeatability": [e.to_dict() for e in self.bias_repeatability]}
 
@@ -195,6 +214,33 @@ def repeatability(records: list[tuple[SensorLog, tuple[float, float]]], axis: in
                     f"{name}: duration-weighted mean and std over {len(means)} stationary segments")
 
 
+def driving_noise(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate) -> Estimate | None:
+    """RMS of the forward and left readings about the ground-truth body acceleration while driving
+    (module docstring), pooled over ``logs``; None with fewer than :data:`MIN_DRIVING_READINGS`."""
+    residuals, names = [], []
+    for log in logs:
+        tr = truth(log)
+        if tr is None or log.stream("accel") is None:
+            continue
+        mo = motion(tr)
+        _, tp, v = _readings(log)
+        ok = tr.valid_at(tp) & np.all(np.isfinite(v), axis=1) & (tp >= mo.t[0]) & (tp <= mo.t[-1])
+        ok &= np.interp(tp, mo.t, mo.speed) > DRIVING_SPEED_MPS
+        if ok.sum() < 2:
+            continue
+        for axis, ref in ((forward, mo.a_fwd), (left, mo.a_left)):
+            r = axis.sign * v[ok, axis.axis] - np.interp(tp[ok], mo.t, ref)
+            residuals.append(r - r.mean())
+        names.append(log.name)
+    r = np.concatenate(residuals) if residuals else np.zeros(0)
+    if r.size < 2 * MIN_DRIVING_READINGS:
+        return None
+    rms = float(np.sqrt(np.mean(r**2)))
+    # The spread of an RMS from n readings that vibration correlates over about GRID_DT_S x 20.
+    return Estimate(rms, rms / math.sqrt(2.0 * max(r.size / 20, 1)), int(r.size), join_sources(names), None, "m/s^2",
+                    "RMS of forward and left readings minus the ground-truth body acceleration (2 Hz), driving")
+
+
 def calibrate_accel(still_log: SensorLog, still_segment: tuple[float, float], driving_logs: list[SensorLog],
                     fallback: tuple[int, int, int, int] | None = None,
                     all_still: list[tuple[SensorLog, tuple[float, float]]] = ()) -> AccelCalibration:
@@ -208,4 +254,4 @@ def calibrate_accel(still_log: SensorLog, still_segment: tuple[float, float], dr
     bl, nl = rest_bias_noise(still_log, still_segment, left.axis, left.sign)
     rep = tuple(r for r in (repeatability(list(all_still), fwd.axis, fwd.sign, "forward"),
                             repeatability(list(all_still), left.axis, left.sign, "left")) if r is not None)
-    return AccelCalibration(up, g, fwd, left, bf, bl, nf, nl, consistent, rep)
+    return AccelCalibration(up, g, fwd, left, bf, bl, nf, nl, consistent, rep, driving_noise(driving_logs, fwd, left))

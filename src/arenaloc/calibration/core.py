@@ -149,9 +149,10 @@ class Calibration:
         """A complete profile: ``base`` (default: the one given to :func:`calibrate`, else the
         shipped profile) with the calibrated sensor and geometry values.
 
-        Filter settings (process noise, gating, stillness, init, timing, accelerometer noise,
-        ToF gates) are the base's, except the ToF updates' Huber threshold when the rangefinder
-        fit finds heavy-tailed residuals (a property of the sensors). A mapped arena in the base (outline, obstacles or explicit
+        Filter settings (process noise, gating, stillness, init, timing, ToF gates) are the
+        base's, except the ToF updates' Huber threshold when the rangefinder fit finds
+        heavy-tailed residuals (a property of the sensors). The accelerometer's noise is its
+        noise while driving, where logs with ground truth drive (:func:`~arenaloc.calibration.accel.driving_noise`). A mapped arena in the base (outline, obstacles or explicit
         wall segments) is kept (only the bounds of a rectangular arena are calibrated). An ill-conditioned ToF fit (see
         ``tof.conditioning``) leaves the base's mounting geometry and arena in place.
         """
