@@ -231,3 +231,25 @@ def test_tuning_worker_reads_a_mapped_csv_with_the_trials_mapping(tmp_path):
     back = load_log(mapped, config)
     a = accuracy(localize(back, config, "gt").X, back.ground_truth)
     assert (score.position_rmse_m, score.yaw_rmse_deg) == (a.position_rmse_m, a.yaw_rmse_deg)
+
+
+def test_one_sensors_setting_is_overridden_without_its_whole_block(tmp_path):
+    """A config naming one rangefinder by its stream with one setting changes that setting only;
+    the other sensors and that sensor's other settings stay the profile's. A list of complete
+    sensors is the robot's sensors, as before."""
+    base = load_config()
+    amend = tmp_path / "amend.toml"
+    amend.write_text('[[tof.sensors]]\nstream = "tof2"\nnoise_m = 0.05\n')
+    cfg = load_config(amend)
+    assert [s.stream for s in cfg.tof.sensors] == [s.stream for s in base.tof.sensors]
+    for got, was in zip(cfg.tof.sensors, base.tof.sensors):
+        want = was.model_copy(update={"noise_m": 0.05}) if was.stream == "tof2" else was
+        assert got == want
+    two = tmp_path / "two.toml"
+    two.write_text('[[tof.sensors]]\nstream = "front"\nangle_deg = 0.0\n\n[[tof.sensors]]\nstream = "back"\n'
+                   'angle_deg = 180.0\n')
+    assert [s.stream for s in load_config(two).tof.sensors] == ["front", "back"]
+    new = tmp_path / "new.toml"
+    new.write_text('[[tof.sensors]]\nstream = "tof9"\nnoise_m = 0.05\n')
+    with pytest.raises(InputError, match=r"tof\.sensors\.3\.angle_deg"):
+        load_config(new)

@@ -665,13 +665,36 @@ class EstimatorConfig(_Model):
         return self
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+def _merge(base: dict[str, Any], over: dict[str, Any], where: str = "") -> dict[str, Any]:
+    """``over``'s keys merged over ``base``'s, table by table; ``[[tof.sensors]]`` by
+    :func:`_merge_sensors`."""
     out = dict(base)
     for key, value in over.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = _merge(out[key], value, f"{where}{key}.")
+        elif f"{where}{key}" == "tof.sensors" and isinstance(value, list) and isinstance(out.get(key), list):
+            out[key] = _merge_sensors(out[key], value)
         else:
             out[key] = value
+    return out
+
+
+def _merge_sensors(base: list[Any], over: list[Any]) -> list[Any]:
+    """``[[tof.sensors]]`` of a config file over the base's. A list of complete sensors (each
+    with its ``angle_deg``) is the robot's sensors, replacing the base's. A list with entries
+    that leave ``angle_deg`` out amends the base's sensors: each entry updates the sensor of its
+    ``stream`` (the fields it gives; the rest stay the base's), the other sensors are kept, and
+    an entry for a new stream is added (it must then be complete)."""
+    if all(isinstance(e, dict) and "angle_deg" in e for e in over):
+        return over
+    out = [dict(s) if isinstance(s, dict) else s for s in base]
+    index = {s.get("stream"): i for i, s in enumerate(out) if isinstance(s, dict)}
+    for entry in over:
+        i = index.get(entry.get("stream")) if isinstance(entry, dict) else None
+        if i is None:
+            out.append(entry)
+        else:
+            out[i] = {**out[i], **entry}
     return out
 
 
