@@ -431,7 +431,8 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
         if not summary.get(key):
             w(f"{label} not calibrated (needs {needs}): kept from the base profile\n")
     if g:
-        w(f"gyro:  yaw = {'+' if g['axis']['sign'] > 0 else '-'}column {g['axis']['axis'] + 1} ({_axis_evidence(g['axis'])})\n")
+        # Axes as the profile numbers them (gyro.axis = 0 is the board's first column).
+        w(f"gyro:  yaw = {'+' if g['axis']['sign'] > 0 else '-'}axis {g['axis']['axis']} ({_axis_evidence(g['axis'])})\n")
         if (g["axis"].get("method") or "").startswith("not calibrated"):
             w(f"       axis {g['axis']['method']}\n")
         w(f"       bias {fig(g.get('bias_radps'))}\n       noise {fig(g.get('noise_radps'))}\n"
@@ -445,7 +446,7 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
         for key in ("gravity_axis", "forward", "left"):
             e = a.get(key)
             if e:
-                w(f"accel: {key.replace('_axis', '')} = {'+' if e['sign'] > 0 else '-'}column {e['axis'] + 1}\n")
+                w(f"accel: {key.replace('_axis', '')} = {'+' if e['sign'] > 0 else '-'}axis {e['axis']}\n")
         w(f"       rest bias forward {fig(a.get('bias_forward_mps2'))}\n"
           f"       rest bias left {fig(a.get('bias_left_mps2'))}\n")
         if a.get("noise_driving_mps2"):
