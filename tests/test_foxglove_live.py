@@ -1,4 +1,4 @@
-"""The Foxglove WebSocket server: a loopback client subscribes to the pose channel and receives the pose."""
+"""The Foxglove WebSocket server: a loopback client subscribes to the scene's channels and receives them."""
 
 from __future__ import annotations
 
@@ -6,54 +6,111 @@ import asyncio
 import json
 import struct
 
+import numpy as np
 import pytest
 
 pytest.importorskip("foxglove")
 websockets = pytest.importorskip("websockets")
 
 from arenaloc.errors import ArenalocError  # noqa: E402
-from arenaloc.io.foxglove_live import POSE_CHANNEL, FoxgloveServer, parse_host_port, pose_message  # noqa: E402
+from arenaloc.io.foxglove_live import (  # noqa: E402
+    POSE_CHANNEL,
+    WALLS_CHANNEL,
+    FoxgloveServer,
+    Scene,
+    ellipse_points,
+    parse_host_port,
+    pose_message,
+    tof_topic,
+)
 
 from .conftest import log_path, needs_data  # noqa: E402
 
 MESSAGE_DATA = 0x01  # binary opcode of a message on a subscribed channel (Foxglove WebSocket protocol)
 
 
-async def _subscribe_to_pose(ws, subscription_id: int) -> dict:  # noqa: ANN001 - websocket
-    """Wait for the server's advertisement of the pose channel and subscribe to it; the channel."""
-    channel = None
-    while channel is None:
+async def _subscribe_to_pose(ws, subscription_id: int, topic: str = POSE_CHANNEL) -> dict:  # noqa: ANN001
+    """Wait for the server's advertisement of ``topic`` and subscribe to it; the channel (every
+    channel advertised so far in ``channel["all"]``)."""
+    advertised: dict[str, dict] = {}
+    while topic not in advertised:
         msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
         if msg.get("op") == "advertise":
-            channel = next(c for c in msg["channels"] if c["topic"] == POSE_CHANNEL)
+            advertised.update({c["topic"]: c for c in msg["channels"]})
+    channel = advertised[topic]
     await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": subscription_id, "channelId": channel["id"]}]}))
-    return channel
+    return {**channel, "all": advertised}
 
 
-async def _receive_pose(server: FoxgloveServer, pose: tuple[float, float, float, float]) -> tuple[dict, bytes]:
+async def _receive(server: FoxgloveServer, publish, topic: str = POSE_CHANNEL) -> tuple[dict, bytes]:  # noqa: ANN001
     uri = f"ws://127.0.0.1:{server.port}"
     async with websockets.connect(uri, subprotocols=["foxglove.sdk.v1"]) as ws:
-        channel = await _subscribe_to_pose(ws, 7)
+        channel = await _subscribe_to_pose(ws, 7, topic)
         for _ in range(100):  # publish until the subscription has reached the server
-            server.publish_pose(*pose)
+            publish()
             try:
                 frame = await asyncio.wait_for(ws.recv(), 0.1)
             except asyncio.TimeoutError:
                 continue
             if isinstance(frame, bytes) and frame[0] == MESSAGE_DATA:
                 return channel, frame
-        raise AssertionError("no pose message received")
+        raise AssertionError(f"no {topic} message received")
 
 
-def test_loopback_client_receives_the_pose():
+def test_loopback_client_receives_the_pose_on_the_wall_clock():
+    """A robot's clock from its start (12.5 s) is put on the wall clock, so Foxglove does not show
+    1970; the message is the pose at that stamp."""
+    import time
+
     pose = (12.5, 0.31, -0.72, 1.2)
     with FoxgloveServer("127.0.0.1", 0) as server:
         assert server.port > 0
-        channel, frame = asyncio.run(_receive_pose(server, pose))
+        channel, frame = asyncio.run(_receive(server, lambda: server.publish_pose(*pose)))
+        stamp = server.stamp_s(pose[0])
     assert channel["schemaName"] == "foxglove.PoseInFrame" and channel["encoding"] == "protobuf"
     subscription, log_time = struct.unpack_from("<IQ", frame, 1)
-    assert subscription == 7 and log_time == 12_500_000_000
-    assert frame[13:] == pose_message(*pose).encode()
+    assert subscription == 7 and log_time == round(stamp * 1e9) and abs(stamp - time.time()) < 60
+    assert frame[13:] == pose_message(stamp, *pose[1:]).encode()
+    with FoxgloveServer("127.0.0.1", 0) as unix:
+        assert unix.stamp_s(1.7e9) == 1.7e9  # a clock already in Unix time is kept
+
+
+def test_the_scene_has_walls_beams_covariance_path_and_transform():
+    """With a scene, the server advertises the walls, each rangefinder's accepted and rejected
+    beams, the covariance ellipse, the path and /tf, as ``run --mcap`` names them; a client
+    subscribed to the walls receives a SceneUpdate."""
+    from arenaloc.arena import Arena
+    from arenaloc.config import default_config
+
+    config = default_config()
+    scene = Scene.of(config, Arena.from_config(config.arena))
+    cov = [1e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-3]
+    with FoxgloveServer("127.0.0.1", 0, scene) as server:
+        t = iter(range(10_000))
+        channel, frame = asyncio.run(_receive(
+            server, lambda: server.publish_pose(float(next(t)), 0.1, -0.2, 0.3, cov, "tof2", "accepted"), WALLS_CHANNEL))
+    want = {POSE_CHANNEL, WALLS_CHANNEL, "/tf", "/arenaloc/covariance", "/arenaloc/path"}
+    want |= {tof_topic(s.stream, ok) for s in config.tof.sensors for ok in (True, False)}
+    assert want <= set(channel["all"])
+    assert channel["schemaName"] == "foxglove.SceneUpdate" and channel["all"]["/tf"]["schemaName"] == "foxglove.FrameTransforms"
+    # Every wall end's coordinates are in the message (protobuf doubles, little-endian).
+    assert all(struct.pack("<d", float(v)) in frame[13:] for v in np.unique(scene.walls))
+
+
+def test_ellipse_points_lie_at_two_sigma():
+    cov = np.array([[4e-4, 1e-4], [1e-4, 1e-4]])
+    pts = ellipse_points(1.0, -1.0, cov)
+    d = pts - np.array([1.0, -1.0])
+    mahalanobis = np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d)
+    np.testing.assert_allclose(mahalanobis, 4.0, rtol=1e-9)
+
+
+def test_the_live_layout_names_the_live_topics():
+    from importlib import resources
+
+    layout = json.loads(resources.files("arenaloc").joinpath("foxglove_live_layout.json").read_text())
+    topics = layout["configById"]["3D!arenaloc"]["topics"]
+    assert {POSE_CHANNEL, WALLS_CHANNEL, "/arenaloc/covariance", "/arenaloc/path", tof_topic("tof1", True)} <= set(topics)
 
 
 def test_host_port_parsing():
@@ -115,6 +172,8 @@ def test_live_replay_serves_its_poses_to_a_loopback_foxglove_client(tmp_path):
     assert proc.returncode == 0, err
     _, log_time = struct.unpack_from("<IQ", frame, 1)
     poses = [r for r in map(json.loads, out.read_text().splitlines()) if r["type"] == "pose"]
-    same_time = [r for r in poses if round(r["t_s"] * 1e9) == log_time]
-    assert same_time, "the pose sent to Foxglove is not one `live` emitted"
-    assert frame[13:] in {pose_message(r["t_s"], r["x_m"], r["y_m"], r["yaw_rad"]).encode() for r in same_time}
+    # Stamped on the wall clock (the log's clock starts at zero): the message is one emitted pose
+    # at that stamp.
+    stamp = log_time / 1e9
+    assert frame[13:] in {pose_message(stamp, r["x_m"], r["y_m"], r["yaw_rad"]).encode() for r in poses}, \
+        "the pose sent to Foxglove is not one `live` emitted"

@@ -1,21 +1,83 @@
-"""A Foxglove WebSocket server streaming the live estimate (``foxglove-sdk``; the ``[ros]`` extra).
+"""A Foxglove WebSocket server streaming the live estimate as a scene (``foxglove-sdk``; the ``[ros]`` extra).
 
-Foxglove connects to ``ws://HOST:PORT`` (127.0.0.1:8765 by default: only this machine) and sees
-the channel ``/arenaloc/pose`` (``foxglove.PoseInFrame``, frame ``world``: x, y and the heading as
-a rotation about z). :meth:`FoxgloveServer.publish_pose` sends one estimate to every subscribed
-client; with none subscribed it costs little, so a live loop may call it at every row.
+Foxglove connects to ``ws://HOST:PORT`` (127.0.0.1:8765 by default: only this machine) and sees,
+in frame ``world`` (the arena's), the topics a ``run --mcap`` file has where they mean the same,
+in Foxglove's own message types:
+
+* ``/arenaloc/pose`` -- ``foxglove.PoseInFrame``: x, y and the heading as a rotation about z, at
+  every emitted pose;
+* ``/tf`` -- ``foxglove.FrameTransforms``: ``world -> base_link`` with the pose;
+* ``/arenaloc/covariance`` -- ``foxglove.SceneUpdate``: the 2-sigma ellipse of the position;
+* ``/arenaloc/path`` -- ``foxglove.SceneUpdate``: the trajectory so far (at most
+  :data:`PATH_POINTS` points, one per :data:`SCENE_PERIOD_S`);
+* ``/arenaloc/walls`` -- ``foxglove.SceneUpdate``: the arena's walls (sent again every second,
+  so that a client that connects later sees them);
+* ``/arenaloc/tof/<sensor>/accepted`` and ``.../rejected`` -- ``foxglove.SceneUpdate``: the beam
+  of each ToF reading, from the sensor along its direction to the wall the map puts there (the
+  range the filter predicted), on the topic of the filter's verdict.
+
+The scene (all but the pose and the transform) is sent at most every :data:`SCENE_PERIOD_S` of
+the robot's time. Stamps: a robot's clock that counts from its start (below 1e9 s, which
+Foxglove would show as 1970) is put on the wall clock, offset once at the first pose; a clock
+in Unix time is kept. ``arenaloc/foxglove_live_layout.json`` (package data) is a layout for these
+topics.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
+from ..arena import Arena, ray_cast
 from ..errors import ArenalocError
 
+if TYPE_CHECKING:
+    from ..config import EstimatorConfig
+
 POSE_CHANNEL = "/arenaloc/pose"
+TF_CHANNEL = "/tf"
+COVARIANCE_CHANNEL = "/arenaloc/covariance"
+PATH_CHANNEL = "/arenaloc/path"
+WALLS_CHANNEL = "/arenaloc/walls"
 WORLD_FRAME = "world"
+BODY_FRAME = "base_link"
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
+#: Longest gap of the robot's time between two scene updates [s].
+SCENE_PERIOD_S = 0.05
+#: Robot's time between two sends of the walls [s].
+WALLS_PERIOD_S = 1.0
+#: Most points of the trajectory drawn.
+PATH_POINTS = 3000
+#: A robot's clock below this many seconds counts from its start, not from 1970 (2001-09-09).
+UNIX_TIME_FROM_S = 1e9
+#: Sigmas of the position ellipse.
+ELLIPSE_SIGMAS = 2.0
+_ELLIPSE_POINTS = 48
+
+
+def tof_topic(stream: str, accepted: bool) -> str:
+    """The topic of one rangefinder's beams, by the filter's verdict (as in ``run --mcap``)."""
+    return f"/arenaloc/tof/{stream}/{'accepted' if accepted else 'rejected'}"
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What the scene draws besides the pose: the arena's walls (W, 4) and each rangefinder's
+    stream name, beam angle [rad] and lever arm [m]."""
+
+    walls: np.ndarray
+    sensors: tuple[tuple[str, float, float, float], ...]
+
+    @classmethod
+    def of(cls, config: EstimatorConfig, arena: Arena) -> Scene:
+        """The scene of ``config``'s rangefinders in ``arena``."""
+        return cls(np.asarray(arena.walls, dtype=float),
+                   tuple((s.stream, math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m) for s in config.tof.sensors))
 
 
 def parse_host_port(text: str | None) -> tuple[str, int]:
@@ -30,30 +92,63 @@ def parse_host_port(text: str | None) -> tuple[str, int]:
     return host or DEFAULT_HOST, int(port)
 
 
-def pose_message(t_s: float, x_m: float, y_m: float, yaw_rad: float) -> Any:
-    """The ``foxglove.PoseInFrame`` of one planar pose at ``t_s`` seconds."""
-    from foxglove.messages import Pose, PoseInFrame, Quaternion, Timestamp, Vector3
+def _stamp(t_s: float) -> Any:
+    from foxglove.messages import Timestamp
 
-    sec = math.floor(t_s)
-    return PoseInFrame(timestamp=Timestamp(sec=int(sec), nsec=int(round((t_s - sec) * 1e9)) % 1_000_000_000),
-                       frame_id=WORLD_FRAME,
-                       pose=Pose(position=Vector3(x=float(x_m), y=float(y_m), z=0.0),
-                                 orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw_rad / 2), w=math.cos(yaw_rad / 2))))
+    ns = int(round(t_s * 1e9))
+    return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+def _planar_pose(x_m: float, y_m: float, yaw_rad: float) -> Any:
+    from foxglove.messages import Pose, Quaternion, Vector3
+
+    return Pose(position=Vector3(x=float(x_m), y=float(y_m), z=0.0),
+                orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw_rad / 2), w=math.cos(yaw_rad / 2)))
+
+
+def pose_message(t_s: float, x_m: float, y_m: float, yaw_rad: float) -> Any:
+    """The ``foxglove.PoseInFrame`` of one planar pose stamped ``t_s`` seconds."""
+    from foxglove.messages import PoseInFrame
+
+    return PoseInFrame(timestamp=_stamp(t_s), frame_id=WORLD_FRAME, pose=_planar_pose(x_m, y_m, yaw_rad))
+
+
+def ellipse_points(x_m: float, y_m: float, cov_xy: np.ndarray, sigmas: float = ELLIPSE_SIGMAS,
+                   n: int = _ELLIPSE_POINTS) -> np.ndarray:
+    """(n, 2) points of the ``sigmas`` ellipse of a position with covariance ``cov_xy`` (2, 2)."""
+    w, v = np.linalg.eigh(0.5 * (cov_xy + cov_xy.T))
+    a = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    unit = np.column_stack([np.cos(a), np.sin(a)]) * (sigmas * np.sqrt(np.clip(w, 0.0, None)))
+    return np.array([x_m, y_m]) + unit @ v.T
+
+
+def _lines(t_s: float, entity: str, kind: Any, points: np.ndarray, rgba: tuple[float, float, float, float],
+           thickness: float = 2.0) -> Any:
+    """A ``foxglove.SceneUpdate`` of one entity: one line primitive through ``points`` (N, 2), in pixels."""
+    from foxglove.messages import Color, LinePrimitive, Point3, SceneEntity, SceneUpdate
+
+    line = LinePrimitive(type=kind, thickness=thickness, scale_invariant=True,
+                         points=[Point3(x=float(px), y=float(py), z=0.0) for px, py in points],
+                         color=Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]))
+    return SceneUpdate(entities=[SceneEntity(timestamp=_stamp(t_s), frame_id=WORLD_FRAME, id=entity, lines=[line])])
 
 
 class FoxgloveServer:
-    """A running Foxglove WebSocket server with the pose channel; stop it with :meth:`close` (or ``with``).
+    """A running Foxglove WebSocket server with the live scene's channels (module docstring); stop
+    it with :meth:`close` (or ``with``).
 
     Parameters
     ----------
     host, port : str, int
         Where to listen (port 0: any free port, see :attr:`port`).
+    scene : Scene, optional
+        The walls and rangefinders to draw; without it, only the pose and the transform are sent.
     """
 
-    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> None:
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, scene: Scene | None = None) -> None:
         try:
             import foxglove
-            from foxglove.channels import PoseInFrameChannel
+            from foxglove.channels import FrameTransformsChannel, PoseInFrameChannel, SceneUpdateChannel
         except ImportError:  # pragma: no cover - the [ros] extra is in dev
             raise ArenalocError("--foxglove needs the 'foxglove-sdk' package: pip install 'arenaloc[ros]'") from None
         # A context of its own: two servers in one process do not share channels.
@@ -62,16 +157,78 @@ class FoxgloveServer:
             self._server = foxglove.start_server(name="arenaloc", host=host, port=port, context=self._context)
         except Exception as exc:  # noqa: BLE001 - an address in use, a bad host: one line
             raise ArenalocError(f"--foxglove {host}:{port}: cannot listen ({exc})") from None
-        self._pose = PoseInFrameChannel(POSE_CHANNEL, context=self._context)
+        ctx = self._context
+        self._pose = PoseInFrameChannel(POSE_CHANNEL, context=ctx)
+        self._tf = FrameTransformsChannel(TF_CHANNEL, context=ctx)
+        self._scene = scene
+        self._offset_s: float | None = None
+        self._next_scene_s = self._next_walls_s = -math.inf
+        self._path: deque[tuple[float, float]] = deque(maxlen=PATH_POINTS)
+        if scene is not None:
+            self._covariance = SceneUpdateChannel(COVARIANCE_CHANNEL, context=ctx)
+            self._path_channel = SceneUpdateChannel(PATH_CHANNEL, context=ctx)
+            self._walls = SceneUpdateChannel(WALLS_CHANNEL, context=ctx)
+            self._beams = {(name, ok): SceneUpdateChannel(tof_topic(name, ok), context=ctx)
+                           for name, *_ in scene.sensors for ok in (True, False)}
 
     @property
     def port(self) -> int:
         """The port the server listens on."""
         return int(self._server.port)
 
-    def publish_pose(self, t_s: float, x_m: float, y_m: float, yaw_rad: float) -> None:
-        """Send one pose estimate (log time ``t_s``) to every client subscribed to ``/arenaloc/pose``."""
-        self._pose.log(pose_message(t_s, x_m, y_m, yaw_rad), log_time=int(round(t_s * 1e9)))
+    def stamp_s(self, t_s: float) -> float:
+        """The stamp of robot time ``t_s`` (module docstring); the offset is fixed at the first call."""
+        if self._offset_s is None:
+            self._offset_s = time.time() - t_s if t_s < UNIX_TIME_FROM_S else 0.0
+        return t_s + self._offset_s
+
+    def publish_pose(self, t_s: float, x_m: float, y_m: float, yaw_rad: float, pose_cov: list[float] | None = None,
+                     reading: str = "", verdict: str = "") -> None:
+        """Send one estimate (robot time ``t_s``) to the subscribed clients: the pose and the
+        transform, and the scene when it is due; ``pose_cov`` is its (x, y, yaw) covariance
+        (3x3, row-major), ``reading`` and ``verdict`` what was just applied and the filter's verdict."""
+        from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Vector3
+
+        stamp = self.stamp_s(t_s)
+        log_time = int(round(stamp * 1e9))
+        self._pose.log(pose_message(stamp, x_m, y_m, yaw_rad), log_time=log_time)
+        self._tf.log(FrameTransforms(transforms=[FrameTransform(
+            timestamp=_stamp(stamp), parent_frame_id=WORLD_FRAME, child_frame_id=BODY_FRAME,
+            translation=Vector3(x=float(x_m), y=float(y_m), z=0.0),
+            rotation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw_rad / 2), w=math.cos(yaw_rad / 2)))]), log_time=log_time)
+        if self._scene is not None:
+            self._publish_scene(t_s, stamp, log_time, x_m, y_m, yaw_rad, pose_cov, reading, verdict)
+
+    def _publish_scene(self, t_s: float, stamp: float, log_time: int, x_m: float, y_m: float, yaw_rad: float,
+                       pose_cov: list[float] | None, reading: str, verdict: str) -> None:
+        from foxglove.messages import LinePrimitiveLineType as Line
+
+        scene = self._scene
+        for name, angle, lever_x, lever_y in scene.sensors:
+            if name == reading:
+                c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+                ox, oy = x_m + c * lever_x - s * lever_y, y_m + s * lever_x + c * lever_y
+                hit = ray_cast(scene.walls, ox, oy, yaw_rad + angle).range_m
+                end = (ox + hit * math.cos(yaw_rad + angle), oy + hit * math.sin(yaw_rad + angle))
+                ok = verdict == "accepted"
+                if math.isfinite(hit):
+                    self._beams[(name, ok)].log(_lines(stamp, name, Line.LineList, np.array([(ox, oy), end]),
+                                                       (0.95, 0.79, 0.30, 0.8) if ok else (0.92, 0.34, 0.34, 0.8)),
+                                                log_time=log_time)
+        if t_s < self._next_scene_s:
+            return
+        self._next_scene_s = t_s + SCENE_PERIOD_S
+        self._path.append((x_m, y_m))
+        self._path_channel.log(_lines(stamp, "path", Line.LineStrip, np.array(self._path), (0.18, 0.5, 0.93, 1.0)),
+                               log_time=log_time)
+        if pose_cov is not None and all(math.isfinite(v) for v in pose_cov):
+            cov = np.array(pose_cov, dtype=float).reshape(3, 3)[:2, :2]
+            self._covariance.log(_lines(stamp, "covariance", Line.LineLoop, ellipse_points(x_m, y_m, cov),
+                                        (0.18, 0.5, 0.93, 0.6)), log_time=log_time)
+        if t_s >= self._next_walls_s:
+            self._next_walls_s = t_s + WALLS_PERIOD_S
+            ends = scene.walls.reshape(-1, 2)
+            self._walls.log(_lines(stamp, "walls", Line.LineList, ends, (0.8, 0.8, 0.8, 1.0), 3.0), log_time=log_time)
 
     def close(self) -> None:
         """Stop the server (clients are disconnected)."""

@@ -161,18 +161,23 @@ class UdpSink:
 
 
 class FoxgloveSink:
-    """Poses to a Foxglove WebSocket server on ``ws://HOST:PORT`` (channel ``/arenaloc/pose``;
-    see :mod:`arenaloc.io.foxglove_live`); other records are not sent. :meth:`close` stops it."""
+    """Poses to a Foxglove WebSocket server on ``ws://HOST:PORT``, with the scene of ``config``'s
+    arena and rangefinders (see :mod:`arenaloc.io.foxglove_live`); other records are not sent.
+    :meth:`close` stops it."""
 
-    def __init__(self, host: str, port: int) -> None:
-        from ..io.foxglove_live import FoxgloveServer
+    def __init__(self, host: str, port: int, config: EstimatorConfig | None = None, arena: Arena | None = None) -> None:
+        from ..io.foxglove_live import FoxgloveServer, Scene
 
-        self.server = FoxgloveServer(host, port)
+        scene = None
+        if config is not None:
+            scene = Scene.of(config, arena if arena is not None else Arena.from_config(config.arena))
+        self.server = FoxgloveServer(host, port, scene)
 
     def write(self, record: dict) -> None:
         """Publish a pose record to the subscribed clients."""
         if record.get("type") == "pose":
-            self.server.publish_pose(record["t_s"], record["x_m"], record["y_m"], record["yaw_rad"])
+            self.server.publish_pose(record["t_s"], record["x_m"], record["y_m"], record["yaw_rad"],
+                                     record.get("pose_cov"), record.get("reading", ""), record.get("verdict", ""))
 
     def flush(self) -> None:
         """Nothing buffered: the server sends each pose as it is published."""

@@ -54,7 +54,7 @@ def live_session(source: str | Source, config: EstimatorConfig, options: LiveOpt
         # system is said at once, not after a minute.
         recorder = Recorder(record_dir) if record_dir is not None else None
         try:
-            fox = FoxgloveSink(*foxglove) if foxglove is not None else None
+            fox = FoxgloveSink(*foxglove, config) if foxglove is not None else None
             if fox is not None:
                 sinks.append(fox)
             said = _Said(status)
