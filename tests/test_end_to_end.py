@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from arenaloc.estimator.state import YAW
-from arenaloc.evaluation.metrics import YAW_TIME_SHIFTS_S, frame_offset_rad, wrap_rad
+from arenaloc.angles import wrap_rad
+from arenaloc.evaluation.metrics import YAW_TIME_SHIFTS_S, frame_offset_rad
 
 from .conftest import log_path, needs_data
 

@@ -294,19 +294,24 @@ def test_per_sensor_limits_must_be_consistent(tmp_path):
                           st.sampled_from([math.pi, -math.pi, -0.0, 0.0, math.nextafter(math.pi, 0.0),
                                            -math.pi - 1e-16, 3 * math.pi])), min_size=1, max_size=60))
 def test_wrap_column_wraps_yaw_into_one_turn_and_leaves_the_rest(yaws):
-    """The compiled yaw wrap puts every finite yaw in [-pi, pi], the same angle as numpy's ``mod`` wrap
-    to rounding; non-finite yaws stay non-finite; the other columns are untouched."""
+    """The compiled yaw wrap is the package's one convention, :func:`arenaloc.angles.wrap_rad`, bit
+    for bit: every finite yaw in (-pi, pi], a yaw in range untouched, the same angle to rounding;
+    non-finite yaws stay non-finite; the other columns are untouched."""
+    from arenaloc.angles import wrap_rad
+
     X = np.zeros((len(yaws), 8))
     X[:, 6] = yaws
-    with np.errstate(invalid="ignore"):
-        expected = np.mod(X[:, 6] + np.pi, 2 * np.pi) - np.pi
     kernels.wrap_column(X, 6)
-    got = X[:, 6]
-    assert np.array_equal(np.isfinite(got), np.isfinite(expected))
+    got, was = X[:, 6], np.array(yaws, dtype=float)
+    np.testing.assert_array_equal(got, wrap_rad(was))
     ok = np.isfinite(got)
-    assert np.all(np.abs(got[ok]) <= np.pi)
-    turns = (got[ok] - expected[ok]) / (2 * np.pi)  # the same angle: a whole number of turns apart, 0 or +-1
-    assert np.all(np.abs(turns - np.round(turns)) < 1e-12) and np.all(np.abs(np.round(turns)) <= 1)
+    assert np.array_equal(ok, np.isfinite(was))
+    assert np.all((got[ok] > -np.pi) & (got[ok] <= np.pi))
+    inside = (was > -np.pi) & (was <= np.pi)
+    np.testing.assert_array_equal(got[inside], was[inside])
+    moderate = ok & (np.abs(was) < 1e3)  # beyond, 2 pi's rounding leaves no angle to compare
+    turns = (got[moderate] - was[moderate]) / (2 * np.pi)  # the same angle: a whole number of turns apart
+    assert np.all(np.abs(turns - np.round(turns)) < 1e-9)
     assert not X[:, :6].any() and not X[:, 7].any()
 
 

@@ -227,11 +227,6 @@ def motion(tr: Truth, cutoff_hz: float = 2.0, rate_cutoff_hz: float = 5.0) -> Mo
     return Motion(t, yaw, rate, c * ax + s * ay, -s * ax + c * ay, np.hypot(vx, vy))
 
 
-def wrap(a: np.ndarray) -> np.ndarray:
-    """Angles wrapped to [-pi, pi)."""
-    return (np.asarray(a, float) + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def circular_mean(a: np.ndarray) -> float:
     """Mean direction of angles [rad]."""
     return float(np.angle(np.mean(np.exp(1j * np.asarray(a, float)))))

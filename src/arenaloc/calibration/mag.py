@@ -21,8 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..angles import wrap_rad
 from ..log import SensorLog
-from .common import Estimate, circular_mean, truth, wrap
+from .common import Estimate, circular_mean, truth
 
 #: Heading error std [deg] above which the magnetometer is not worth fusing.
 USABLE_STD_DEG = 10.0
@@ -138,8 +139,8 @@ def heading_error_std(log: SensorLog, x_axis: int, y_axis: int, c: np.ndarray, W
     if d is None:
         return None
     m, yaw = d
-    e = wrap(heading(m, x_axis, y_axis, c, W) - yaw)
-    e = wrap(e - circular_mean(e))
+    e = wrap_rad(heading(m, x_axis, y_axis, c, W) - yaw)
+    e = wrap_rad(e - circular_mean(e))
     sd = float(np.degrees(np.std(e, ddof=1)))
     return Estimate(sd, sd / math.sqrt(2.0 * (e.size - 1)), int(e.size), log.name, None, "deg",
                     "std of wrapped heading error after removing its mean")
@@ -187,9 +188,9 @@ def calibrate_mag(rotation_log: SensorLog, other_logs: list[SensorLog] = (), fra
     if np.corrcoef(np.unwrap(h), yaw)[0, 1] < 0:
         W = np.diag([1.0, -1.0]) @ W
         h = heading(mm, x_axis, y_axis, c, W)
-    e = wrap(h - yaw)
+    e = wrap_rad(h - yaw)
     off = circular_mean(e)
-    e = wrap(e - off)
+    e = wrap_rad(e - off)
     n = int(e.size)
     circ_se = math.degrees(float(np.std(e, ddof=1)) / math.sqrt(n))
     offset = Estimate(math.degrees(off), circ_se, n, rotation_log.name, None, "deg",

@@ -335,7 +335,7 @@ def diagnostics_dict(diag: np.ndarray, consume: bool = False) -> dict[str, np.nd
 
 
 def wrap_yaw(X: np.ndarray) -> None:
-    """Wrap the yaw column of estimate rows ``X`` (n, 8) to [-pi, pi) in place: ``mod(yaw + pi, 2 pi) - pi``
+    """Wrap the yaw column of estimate rows ``X`` (n, 8) to (-pi, pi] in place
     (:func:`arenaloc.estimator.kernels.wrap_column`)."""
     kernels.wrap_column(X, YAW)
 

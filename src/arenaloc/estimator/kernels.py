@@ -1205,15 +1205,9 @@ def events_on_rows(clock, masks, values, col_start, part_kind, part_sensor):
 
 @njit(cache=True)
 def wrap_column(X, col):
-    """``X[:, col] = mod(X[:, col] + pi, 2 pi) - pi`` in place, the same bits as ``np.mod``: an
-    angle already in range skips the ``fmod`` (exact there: ``mod(a, 2 pi) = a`` for
-    ``0 <= a < 2 pi``), which costs 15 ns a row."""
-    two_pi = 2.0 * math.pi
+    """``X[:, col]`` wrapped to (-pi, pi] in place (:func:`rules.wrap_angle`)."""
     for i in range(X.shape[0]):
-        a = X[i, col] + math.pi
-        if not (0.0 <= a < two_pi):
-            a = a % two_pi  # numba's float % is Python's, numpy's mod: sign of the divisor
-        X[i, col] = a - math.pi
+        X[i, col] = wrap_angle(X[i, col])
 
 
 @njit(cache=True)

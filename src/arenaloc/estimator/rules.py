@@ -436,5 +436,8 @@ def keep_inside_arena(x, x_min_m, x_max_m, y_min_m, y_max_m, walls, inward, n_si
 
 @njit(cache=True)
 def wrap_angle(a):  # noqa: ANN001, ANN201 - compiled
-    """Angle wrapped to (-pi, pi]."""
-    return math.pi - ((math.pi - a) % (2.0 * math.pi))
+    """Angle wrapped to (-pi, pi], an angle in range as it is: :func:`arenaloc.angles.wrap_rad`'s rule,
+    for one angle in compiled code."""
+    if -math.pi < a <= math.pi:
+        return a
+    return math.pi - ((math.pi - a) % (2.0 * math.pi))  # numba's float % takes the divisor's sign

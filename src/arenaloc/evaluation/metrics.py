@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..angles import wrap_deg, wrap_rad
 from ..estimator.state import HEALTH, KIND_NAMES, REASON_NAMES, TOF, X, Y, YAW
 from ..inspection import position_jumps
 from ..log import GroundTruth
@@ -32,16 +33,6 @@ CHI2_95_3DOF = 7.814727903251178
 TURN_RATE_RADPS = 0.2
 #: Ground-truth speed below which a row (not in a turn) counts as standing still [m/s].
 STILL_SPEED_MPS = 0.02
-
-
-def wrap_deg(a: np.ndarray) -> np.ndarray:
-    """Angles in degrees wrapped to (-180, 180]."""
-    return 180.0 - np.mod(180.0 - np.asarray(a, dtype=float), 360.0)
-
-
-def wrap_rad(a: np.ndarray) -> np.ndarray:
-    """Angles in radians wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
 
 
 @dataclass(frozen=True)
@@ -244,12 +235,8 @@ def yaw_time_offset_s(X_est: np.ndarray, truth: GroundTruth, exclude: np.ndarray
     yaw_est = np.asarray(X_est[rows, YAW], dtype=float)
 
     def aligned_error_deg(shift: float, tq: np.ndarray = t_rows, ye: np.ndarray = yaw_est) -> np.ndarray:
-        # In place: a 1 h log's temporaries cost more than the arithmetic.
-        e = np.add(tq, shift)
-        np.subtract(ye, np.interp(e, t_ok, unwrapped), out=e)
-        _wrap_rad_in_place(e)
-        e = np.subtract(e, frame_offset_rad(e), out=e)
-        return np.degrees(_wrap_rad_in_place(e), out=e)
+        e = wrap_rad(ye - np.interp(tq + shift, t_ok, unwrapped))
+        return np.degrees(wrap_rad(e - frame_offset_rad(e)))
 
     shifts = [float(s) for s in shifts_s]
     # The error of the best shift scored so far on all rows (as _first_minimum ranks them), kept for
@@ -296,13 +283,6 @@ def _first_minimum(scores: dict[int, float]) -> int | None:
         if scores[i] < best_score:
             best, best_score = i, scores[i]
     return best
-
-
-def _wrap_rad_in_place(a: np.ndarray) -> np.ndarray:
-    """:func:`wrap_rad` of the float array ``a``, into ``a`` (the same operations, no temporaries)."""
-    np.subtract(np.pi, a, out=a)
-    np.mod(a, 2.0 * np.pi, out=a)
-    return np.subtract(np.pi, a, out=a)
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,8 @@ import numpy as np
 
 from ..config import EstimatorConfig
 from ..log import GroundTruth
-from .metrics import accuracy, nees, wrap_rad
+from ..angles import wrap_rad
+from .metrics import accuracy, nees
 
 
 def nees_parts(X: np.ndarray, P: np.ndarray, truth: GroundTruth) -> tuple[float, float]:

@@ -17,7 +17,8 @@ from matplotlib.patches import Ellipse  # noqa: E402
 from ..estimator.batch import Estimate  # noqa: E402
 from ..estimator.state import ACCEL, GYRO, REASON_NAMES, STILL, TOF, X, Y, YAW  # noqa: E402
 from ..log import SensorLog  # noqa: E402
-from .metrics import glitch_rows, position_error_m, sensor_name, wrap_deg  # noqa: E402
+from ..angles import wrap_deg  # noqa: E402
+from .metrics import glitch_rows, position_error_m, sensor_name  # noqa: E402
 
 REASON_COLOURS = {
     "chi2 gate": "tab:red", "innovation cap": "tab:purple", "turning": "tab:orange",

@@ -37,6 +37,7 @@ from ..errors import ArenalocError
 from ..estimator.common import initial_covariance
 from ..estimator.filter import Estimator
 from ..estimator.history import Arrival, LateTolerantEstimator, Reading
+from ..estimator.rules import wrap_angle
 from ..estimator.state import ACCEL, GYRO, MAG, N_FILTER, N_STATES, REASON_NAMES, TOF, YAW
 from ..jsonutil import json_ready
 from .options import LiveOptions
@@ -69,7 +70,7 @@ class Pose:
     t_s : float
         Filter time of the estimate [s] (the reading's time, or the prediction time at a fixed rate).
     state : tuple of 8 floats
-        ``[x, vx, ax, y, vy, ay, yaw, yaw_rate]`` (yaw wrapped to [-pi, pi), as a batch run reports it).
+        ``[x, vx, ax, y, vy, ay, yaw, yaw_rate]`` (yaw wrapped to (-pi, pi], as a batch run reports it).
     covariance : ndarray (8, 8)
         Its covariance.
     diverging : bool
@@ -202,10 +203,11 @@ class ListSink:
 
 
 def _wrapped_state(x: np.ndarray) -> list[float]:
-    """The 8 reported states as floats, yaw wrapped to [-pi, pi) as a batch run reports it
-    (:func:`arenaloc.estimator.batch.wrap_yaw`: the same bits, so live and batch rows agree)."""
+    """The 8 reported states as floats, yaw wrapped to (-pi, pi] as a batch run reports it
+    (:func:`arenaloc.estimator.rules.wrap_angle`, the rule of :func:`arenaloc.estimator.batch.wrap_yaw`:
+    the same bits, so live and batch rows agree)."""
     state = x[:N_STATES].tolist()
-    state[YAW] = (state[YAW] + math.pi) % (2 * math.pi) - math.pi
+    state[YAW] = float(wrap_angle(state[YAW]))
     return state
 
 
