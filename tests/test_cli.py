@@ -387,6 +387,24 @@ def test_ground_truth_in_another_unit_is_named_not_an_internal_error(tmp_path, s
     assert "ground-truth rows lie outside the arena" in proc.stderr and "millimetres?" in proc.stderr, proc.stderr
 
 
+def test_a_ground_truth_start_inside_an_obstacle_is_named(tmp_path):
+    """A map whose obstacle covers where ground truth starts: --init gt is one error naming the map
+    (it ran 0.9 m off, kept out of the obstacle, and blamed ground truth); --init blind still runs."""
+    log = simulated_log(tmp_path / "t.csv")
+    from arenaloc.io import load_log
+
+    gt = load_log(log).ground_truth
+    i = gt.start_row()
+    x, y = gt.position_m[i, 0], gt.position_m[i, 1]
+    config = tmp_path / "obstacle.toml"
+    config.write_text("[arena]\noutline = [[-1.2, -1.2], [1.2, -1.2], [1.2, 1.2], [-1.2, 1.2]]\n"
+                      f"obstacles = [[[{x - 0.1}, {y - 0.1}], [{x + 0.1}, {y - 0.1}], [{x + 0.1}, {y + 0.1}], "
+                      f"[{x - 0.1}, {y + 0.1}]]]\n")
+    proc = arenaloc("run", str(log), "--config", str(config), "--no-write", check=False)
+    assert proc.returncode == 2 and "inside an obstacle" in proc.stderr and "internal error" not in proc.stderr, \
+        proc.stderr
+
+
 def _scaled_columns(src, dst, columns, factor):  # noqa: ANN001, ANN202 - Paths, column names, number
     lines = src.read_text().splitlines(keepends=True)
     k = next(i for i, line in enumerate(lines) if line.startswith("time_s"))

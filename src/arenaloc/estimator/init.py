@@ -39,11 +39,18 @@ def pose_from_truth(log: SensorLog, arena: Arena | ArenaConfig | None = None) ->
         raise ArenalocError(f"{log.source or log.name}: ground truth has no valid row to start from")
     x, y, yaw = float(gt.position_m[i, 0]), float(gt.position_m[i, 1]), float(gt.yaw_rad()[i])
     if arena is not None:
-        x0, x1, y0, y1 = (arena if isinstance(arena, Arena) else Arena.from_config(arena)).bounds
+        arena = arena if isinstance(arena, Arena) else Arena.from_config(arena)
+        x0, x1, y0, y1 = arena.bounds
         if not (x0 <= x <= x1 and y0 <= y <= y1):
             raise ArenalocError(f"{log.source or log.name}: ground truth starts at ({x:.6g}, {y:.6g}) m, outside the "
                                 f"arena (x {x0:.3f} to {x1:.3f} m, y {y0:.3f} to {y1:.3f} m): is it in another unit "
                                 "(millimetres?) or frame? --init blind or X,Y,YAW starts without it")
+        if not arena.contains(x, y):
+            # Inside the bounds yet not in free space: in an obstacle or a polygon arena's missing part.
+            # The filter would be kept out of there, a confident start in the wrong place.
+            raise ArenalocError(f"{log.source or log.name}: ground truth starts at ({x:.6g}, {y:.6g}) m, inside an "
+                                "obstacle or outside the arena's outline: does the map (arena.outline, "
+                                "arena.obstacles) match this log? --init blind or X,Y,YAW starts without it")
     return x, y, yaw
 
 
