@@ -411,3 +411,15 @@ def test_one_compiled_filter_serves_every_robot_and_arena():
         assert used == set(range(len(config.tof.sensors))), name
         for X in (est.X, smoothed.X):
             assert accuracy(X, log.ground_truth).position_rmse_m < 0.05, name
+
+
+def test_a_snapshot_restores_only_into_a_filter_of_as_many_rangefinders():
+    """The memory records of every robot share one layout, so the count of rangefinders, not the
+    record type, tells a snapshot of another robot's filter."""
+    three = default_config()
+    four = _variant_configs()["four"]
+    P0 = np.eye(10) * 1e-4
+    a, b = Estimator(three, 0.0, (0.0, -0.9, 0.0), P0), Estimator(four, 0.0, (0.0, -0.9, 0.0), P0)
+    with pytest.raises(ValueError, match="another number of ToF sensors"):
+        b.restore(a.snapshot())
+    Estimator(three, 0.0, (0.1, -0.8, 0.0), P0).restore(a.snapshot())

@@ -267,7 +267,7 @@ class Estimator:
 
     def restore(self, snapshot: EstimatorSnapshot) -> None:
         """Return the filter to a :meth:`snapshot` (of this estimator or one with the same config)."""
-        if snapshot.memory.dtype != self._state.dtype:
+        if snapshot.memory.dtype != self._state.dtype or snapshot.memory["n_tof"] != self._state["n_tof"]:
             raise ValueError("snapshot is of an estimator with another number of ToF sensors")
         np.copyto(self._state.view(np.uint8), snapshot.memory.view(np.uint8))
         n = snapshot.diagnostics.shape[0]

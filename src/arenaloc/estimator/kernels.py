@@ -286,6 +286,7 @@ def memory_dtype() -> np.dtype:
         ("t_motion_s", np.float64),  # the last reading that showed motion (stillness detector)
         ("t_accel_s", np.float64),  # the last accelerometer reading (bias adaptation step)
         ("gyro_mean_radps", np.float64),  # moving mean of gyro readings: is the rate steady?
+        ("n_tof", np.float64),  # the robot's rangefinders (the tables below have MAX_TOF_SENSORS rows)
         ("tof_rejects", np.float64),  # ToF readings in a row that disagreed (re-acquisition)
         ("sensor_rejects", np.float64, (n_tof,)),  # each ToF sensor's gated-out readings in a row
         ("mean_nis", np.float64), ("t_nis_high_s", np.float64), ("diverging", np.float64),
@@ -318,6 +319,7 @@ def initial_memory(cfg: EstimatorConfig, t0_s: float, x: np.ndarray, P: np.ndarr
     m["x"], m["P"], m["t_s"] = x, P, t0_s
     m["accel_bias_forward_mps2"], m["accel_bias_left_mps2"] = cfg.accel.bias_forward_mps2, cfg.accel.bias_left_mps2
     m["t_motion_s"] = t0_s
+    m["n_tof"] = len(cfg.tof.sensors)
     m["t_accel_s"] = m["gyro_mean_radps"] = math.nan
     m["mean_nis"] = 1.0
     m["t_nis_high_s"] = math.nan
