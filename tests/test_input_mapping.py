@@ -253,3 +253,12 @@ def test_one_sensors_setting_is_overridden_without_its_whole_block(tmp_path):
     new.write_text('[[tof.sensors]]\nstream = "tof9"\nnoise_m = 0.05\n')
     with pytest.raises(InputError, match=r"tof\.sensors\.3\.angle_deg"):
         load_config(new)
+    twice = tmp_path / "twice.toml"
+    twice.write_text('[[tof.sensors]]\nstream = "tof2"\nnoise_m = 0.05\n\n[[tof.sensors]]\nstream = "tof2"\n'
+                     'noise_m = 0.06\n')
+    with pytest.raises(InputError, match="tof2 named twice"):
+        load_config(twice)
+    odd = tmp_path / "odd.toml"
+    odd.write_text('[[tof.sensors]]\nstream = ["tof2"]\nnoise_m = 0.05\n')
+    with pytest.raises(InputError, match="stream"):
+        load_config(odd)

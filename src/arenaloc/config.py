@@ -687,12 +687,17 @@ def _merge_sensors(base: list[Any], over: list[Any]) -> list[Any]:
     an entry for a new stream is added (it must then be complete)."""
     if all(isinstance(e, dict) and "angle_deg" in e for e in over):
         return over
+    names = [e.get("stream") for e in over if isinstance(e, dict) and isinstance(e.get("stream"), str)]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"tof.sensors: {', '.join(twice)} named twice (each stream may appear only once)")
     out = [dict(s) if isinstance(s, dict) else s for s in base]
-    index = {s.get("stream"): i for i, s in enumerate(out) if isinstance(s, dict)}
+    index = {s.get("stream"): i for i, s in enumerate(out) if isinstance(s, dict) and isinstance(s.get("stream"), str)}
     for entry in over:
-        i = index.get(entry.get("stream")) if isinstance(entry, dict) else None
+        name = entry.get("stream") if isinstance(entry, dict) else None
+        i = index.get(name) if isinstance(name, str) else None
         if i is None:
-            out.append(entry)
+            out.append(entry)  # a new sensor (validation says what it lacks)
         else:
             out[i] = {**out[i], **entry}
     return out
@@ -834,7 +839,11 @@ def load_config(path: str | Path | None = None) -> EstimatorConfig:
     if path is None:
         return _validate(base, "arenaloc/profiles/default.toml")
     path = Path(path)
-    return _validate(_merge(base, read_toml(path)), path)
+    try:
+        merged = _merge(base, read_toml(path))
+    except ValueError as exc:
+        raise InputError(path, str(exc)) from None
+    return _validate(merged, path)
 
 
 def config_to_toml(config: EstimatorConfig) -> str:
