@@ -17,11 +17,14 @@ def wrap_rad(a: np.ndarray | float) -> np.ndarray:
     """Angles in radians wrapped to (-pi, pi]."""
     a = np.asarray(a, dtype=float)
     with np.errstate(invalid="ignore"):  # inf and NaN stay NaN
-        return np.where((a > -np.pi) & (a <= np.pi), a, np.pi - np.mod(np.pi - a, 2.0 * np.pi))
+        w = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+        # Just above pi, mod rounds up to 2 pi and gives -pi: that is pi.
+        return np.where((a > -np.pi) & (a <= np.pi), a, np.where(w == -np.pi, np.pi, w))
 
 
 def wrap_deg(a: np.ndarray | float) -> np.ndarray:
     """Angles in degrees wrapped to (-180, 180]."""
     a = np.asarray(a, dtype=float)
     with np.errstate(invalid="ignore"):
-        return np.where((a > -180.0) & (a <= 180.0), a, 180.0 - np.mod(180.0 - a, 360.0))
+        w = 180.0 - np.mod(180.0 - a, 360.0)
+        return np.where((a > -180.0) & (a <= 180.0), a, np.where(w == -180.0, 180.0, w))

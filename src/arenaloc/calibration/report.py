@@ -15,6 +15,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ..angles import wrap_rad
 from ..log import SensorLog
 from .common import Estimate
 from .core import Calibration
@@ -130,7 +131,7 @@ def plot_tof(cal: Calibration, path: Path) -> Path | None:
     d = t.data
     fig = _figure(11, 7)
     axes = fig.subplots(2, 2, sharey=True)
-    heading_deg = np.degrees((d.yaw + np.pi) % (2 * np.pi) - np.pi)
+    heading_deg = np.degrees(wrap_rad(d.yaw))
     for row, (r, label) in enumerate(((t.residual_before, "before (nominal)"), (t.residual_after, "after (fitted)"))):
         for s, name in enumerate(t.streams):
             m = (d.sensor == s) & np.isfinite(r)

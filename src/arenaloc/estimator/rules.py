@@ -440,4 +440,5 @@ def wrap_angle(a):  # noqa: ANN001, ANN201 - compiled
     for one angle in compiled code."""
     if -math.pi < a <= math.pi:
         return a
-    return math.pi - ((math.pi - a) % (2.0 * math.pi))  # numba's float % takes the divisor's sign
+    w = math.pi - ((math.pi - a) % (2.0 * math.pi))  # numba's float % takes the divisor's sign
+    return math.pi if w == -math.pi else w  # just above pi, the % rounds up to 2 pi
