@@ -13,8 +13,12 @@ in Foxglove's own message types:
 * ``/arenaloc/walls`` -- ``foxglove.SceneUpdate``: the arena's walls (sent again every second,
   so that a client that connects later sees them);
 * ``/arenaloc/tof/<sensor>/accepted`` and ``.../rejected`` -- ``foxglove.SceneUpdate``: the beam
-  of each ToF reading, from the sensor along its direction to the wall the map puts there (the
-  range the filter predicted), on the topic of the filter's verdict.
+  of each ToF reading, on the topic of the filter's verdict, drawn from the sensor on the pose
+  just emitted along the beam's direction to the first wall of the map (where the estimate says
+  the beam ends; not the reading's range, and without the sensor-frame heading offset or the
+  reading's latency that the filter's model adds), shown for :data:`BEAM_LIFETIME_S`. A fixed-rate
+  run (``--rate``) emits no pose per reading and draws no beams; with ``--lag`` the pose is the
+  lagged one.
 
 The scene (all but the pose and the transform) is sent at most every :data:`SCENE_PERIOD_S` of
 the robot's time. Stamps: a robot's clock that counts from its start (below 1e9 s, which
@@ -55,6 +59,8 @@ WALLS_PERIOD_S = 1.0
 PATH_POINTS = 3000
 #: A robot's clock below this many seconds counts from its start, not from 1970 (2001-09-09).
 UNIX_TIME_FROM_S = 1e9
+#: How long a beam stays drawn [s] (a sensor's next reading, on either topic, replaces it).
+BEAM_LIFETIME_S = 0.3
 #: Sigmas of the position ellipse.
 ELLIPSE_SIGMAS = 2.0
 _ELLIPSE_POINTS = 48
@@ -123,14 +129,17 @@ def ellipse_points(x_m: float, y_m: float, cov_xy: np.ndarray, sigmas: float = E
 
 
 def _lines(t_s: float, entity: str, kind: Any, points: np.ndarray, rgba: tuple[float, float, float, float],
-           thickness: float = 2.0) -> Any:
-    """A ``foxglove.SceneUpdate`` of one entity: one line primitive through ``points`` (N, 2), in pixels."""
-    from foxglove.messages import Color, LinePrimitive, Point3, SceneEntity, SceneUpdate
+           thickness: float = 2.0, lifetime_s: float = 0.0) -> Any:
+    """A ``foxglove.SceneUpdate`` of one entity: one line primitive through ``points`` (N, 2), in
+    pixels, shown until replaced (``lifetime_s`` 0) or for ``lifetime_s``."""
+    from foxglove.messages import Color, Duration, LinePrimitive, Point3, SceneEntity, SceneUpdate
 
     line = LinePrimitive(type=kind, thickness=thickness, scale_invariant=True,
                          points=[Point3(x=float(px), y=float(py), z=0.0) for px, py in points],
                          color=Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]))
-    return SceneUpdate(entities=[SceneEntity(timestamp=_stamp(t_s), frame_id=WORLD_FRAME, id=entity, lines=[line])])
+    life = int(round(lifetime_s * 1e9))
+    return SceneUpdate(entities=[SceneEntity(timestamp=_stamp(t_s), frame_id=WORLD_FRAME, id=entity, lines=[line],
+                                             lifetime=Duration(sec=life // 1_000_000_000, nsec=life % 1_000_000_000))])
 
 
 class FoxgloveServer:
@@ -213,8 +222,10 @@ class FoxgloveServer:
                 ok = verdict == "accepted"
                 if math.isfinite(hit):
                     self._beams[(name, ok)].log(_lines(stamp, name, Line.LineList, np.array([(ox, oy), end]),
-                                                       (0.95, 0.79, 0.30, 0.8) if ok else (0.92, 0.34, 0.34, 0.8)),
-                                                log_time=log_time)
+                                                       (0.95, 0.79, 0.30, 0.8) if ok else (0.92, 0.34, 0.34, 0.8),
+                                                       lifetime_s=BEAM_LIFETIME_S), log_time=log_time)
+        if t_s < self._next_scene_s - SCENE_PERIOD_S:  # the robot's clock went back: start the periods again
+            self._next_scene_s = self._next_walls_s = -math.inf
         if t_s < self._next_scene_s:
             return
         self._next_scene_s = t_s + SCENE_PERIOD_S
