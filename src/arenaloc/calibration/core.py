@@ -153,8 +153,10 @@ class Calibration:
         base's, except the ToF updates' Huber threshold when the rangefinder fit finds
         heavy-tailed residuals (a property of the sensors). The accelerometer's noise is its
         noise while driving, where logs with ground truth drive (:func:`~arenaloc.calibration.accel.driving_noise`). A mapped arena in the base (outline, obstacles or explicit
-        wall segments) is kept (only the bounds of a rectangular arena are calibrated). An ill-conditioned ToF fit (see
-        ``tof.conditioning``) leaves the base's mounting geometry and arena in place.
+        wall segments) is kept (only the bounds of a rectangular arena are calibrated). The rangefinder
+        fit's mounting, response and arena outline go in where every sensor saw walls of both axes
+        (:attr:`ranges_applied`); otherwise the older geometry fit's, and only where it is well
+        conditioned (``tof.conditioning``); else the base's mounting geometry and arena stay.
         """
         base = base or self.base or default_config()
         data = base.model_dump()
