@@ -291,7 +291,7 @@ def test_per_sensor_limits_must_be_consistent(tmp_path):
 
 
 @given(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-10.0, 10.0),
-                          st.sampled_from([math.pi, -math.pi, -0.0, 0.0, math.nextafter(math.pi, 0.0),
+                          st.sampled_from([math.pi, -math.pi, -0.0, 0.0, math.nextafter(math.pi, 0.0), math.nextafter(math.pi, 4.0),
                                            -math.pi - 1e-16, 3 * math.pi])), min_size=1, max_size=60))
 def test_wrap_column_wraps_yaw_into_one_turn_and_leaves_the_rest(yaws):
     """The compiled yaw wrap is the package's one convention, :func:`arenaloc.angles.wrap_rad`, bit
