@@ -396,3 +396,19 @@ def test_leave_one_out_on_the_task_logs_never_worse_than_default_by_10_percent()
         # Tuned on four logs, it is at least as good as the base on them (trial 0 is the base).
         assert f.result.best_value <= f.result.base_value, table
         assert f.test_ratio <= 1.10, table
+
+
+@needs_data
+@pytest.mark.parametrize("damage", ["NULL", "'NaN'"])
+def test_a_damaged_study_is_one_error_naming_it(tmp_path, damage):
+    """A study whose stored objective was edited to NULL (what sqlite makes of NaN) or a string:
+    --resume is one error naming the study (optuna failed inside: exit 70)."""
+    db = tmp_path / "study.db"
+    args = ["tune", str(log_path("task1_1")), "--trials", "2", "--storage", f"sqlite:///{db}",
+            "-o", str(tmp_path / "tuned.toml")]
+    arenaloc(*args)
+    with sqlite3.connect(db) as con:
+        con.execute(f"update trial_values set value = {damage}")
+    again = arenaloc(*args[:3], "4", *args[4:], "--resume", check=False)
+    assert again.returncode == 2 and "internal error" not in again.stderr, again.stderr
+    assert "use another --storage or --study" in again.stderr and len(again.stderr.strip().splitlines()) <= 2

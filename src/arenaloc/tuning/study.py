@@ -278,6 +278,27 @@ def _check_resume(study, meta: dict[str, Any], name: str) -> None:  # noqa: ANN0
                                 "use another --study")
 
 
+def _check_stored_trials(study, name: str, storage: str) -> None:  # noqa: ANN001 - optuna.Study
+    """An :class:`ArenalocError` unless every stored trial can be read and every finished one has a
+    finite objective and numeric parameters (a table edited by hand, or damaged, made optuna fail
+    deep inside with an AssertionError or a TypeError)."""
+    from optuna.trial import TrialState
+
+    where = f"study {name!r} in {redact(storage)}"
+    try:
+        trials = study.get_trials(deepcopy=False)
+    except Exception as exc:  # noqa: BLE001 - whatever optuna raises on rows it cannot rebuild
+        raise ArenalocError(f"{where}: its stored trials cannot be read ({type(exc).__name__}"
+                            f"{': ' + str(exc) if str(exc) else ''}); use another --storage or --study") from None
+    for t in trials:
+        if t.state is not TrialState.COMPLETE:
+            continue
+        numbers = [t.value, *t.params.values()]
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in numbers):
+            raise ArenalocError(f"{where}: trial {t.number} holds a value that is not a finite number "
+                                f"(objective {t.value!r}); use another --storage or --study")
+
+
 def open_study(name: str, storage: str, names: Sequence[str], space: SearchSpace, base: EstimatorConfig,
                seed: int | None, resume: bool, robust_weight: float = 0.0):  # noqa: ANN201 - optuna.Study
     """Create the study (trial 0 queued: the base config), or load it for a resume."""
@@ -297,6 +318,7 @@ def open_study(name: str, storage: str, names: Sequence[str], space: SearchSpace
         _check_resume(study, meta, name)
         from optuna.trial import TrialState
 
+        _check_stored_trials(study, name, storage)
         for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
             # Left running by a process that died: not finished, so run its parameters again.
             study.tell(t.number, state=TrialState.FAIL)
