@@ -15,8 +15,9 @@ by change detection (:func:`arenaloc.log.reading_mask`; ToF: a change of the dis
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -45,6 +46,34 @@ MAX_DECOMPRESSION_RATIO = 100.0
 MAX_DECOMPRESSED_FLOOR_BYTES = 256 * 2**20
 
 
+#: MAT v5 data type of a zlib-compressed element (miCOMPRESSED).
+_MI_COMPRESSED = 15
+
+
+def _mat_endian(fh: BinaryIO) -> str | None:
+    """The byte order of an open MAT v5/v7 file from its 128-byte header (``<`` or ``>``), the file
+    then at its first element; None when it is not one."""
+    head = fh.read(128)
+    if len(head) < 128 or head[126:128] not in (b"IM", b"MI"):
+        return None
+    return "<" if head[126:128] == b"IM" else ">"
+
+
+def _mat_elements(fh: BinaryIO, endian: str) -> Iterator[tuple[int, int]]:
+    """The top-level data elements after the header: ``(type, size)`` of each, the file at the
+    element's data; the next is read from where the element ends, wherever its reader left the file."""
+    import struct
+
+    while len(tag := fh.read(8)) == 8:
+        kind, size = struct.unpack(endian + "II", tag)
+        if kind & 0xFFFF0000:  # a small element packs its data into the tag
+            continue
+        start = fh.tell()
+        yield kind, size
+        # A compressed element is not padded to 8 bytes; the others are.
+        fh.seek(start + size + (0 if kind == _MI_COMPRESSED else (-size) % 8))
+
+
 def declared_mat_bytes(path: Path) -> int | None:
     """Bytes the variables of a MAT v5/v7 file decompress to, as their headers declare (None: not v5).
 
@@ -57,23 +86,16 @@ def declared_mat_bytes(path: Path) -> int | None:
 
     try:
         with path.open("rb") as fh:
-            head = fh.read(128)
-            if len(head) < 128 or head[126:128] not in (b"IM", b"MI"):
+            endian = _mat_endian(fh)
+            if endian is None:
                 return None
-            endian = "<" if head[126:128] == b"IM" else ">"
             total = 0
-            while len(tag := fh.read(8)) == 8:
-                kind, size = struct.unpack(endian + "II", tag)
-                if kind & 0xFFFF0000:  # a small element packs its data into the tag
-                    continue
-                if kind == 15:  # miCOMPRESSED
-                    data = fh.read(min(size, 4096))
-                    fh.seek(size - len(data), 1)
-                    inner = zlib.decompressobj().decompress(data, 8)
+            for kind, size in _mat_elements(fh, endian):
+                if kind == _MI_COMPRESSED:
+                    inner = zlib.decompressobj().decompress(fh.read(min(size, 4096)), 8)
                     if len(inner) == 8:
                         total += struct.unpack(endian + "II", inner)[1] + 8
                 else:
-                    fh.seek(size + (-size) % 8, 1)
                     total += size
             return total
     except (OSError, struct.error, zlib.error):
@@ -94,17 +116,12 @@ def inflated_mat_bytes(path: Path, limit: int) -> int | None:
     step = 1 << 20
     try:
         with path.open("rb") as fh:
-            head = fh.read(128)
-            if len(head) < 128 or head[126:128] not in (b"IM", b"MI"):
+            endian = _mat_endian(fh)
+            if endian is None:
                 return None
-            endian = "<" if head[126:128] == b"IM" else ">"
             total = 0
-            while len(tag := fh.read(8)) == 8:
-                kind, size = struct.unpack(endian + "II", tag)
-                if kind & 0xFFFF0000:
-                    continue
-                if kind != 15:
-                    fh.seek(size + (-size) % 8, 1)
+            for kind, size in _mat_elements(fh, endian):
+                if kind != _MI_COMPRESSED:
                     total += size
                     continue
                 inflate, left = zlib.decompressobj(), size
@@ -118,7 +135,6 @@ def inflated_mat_bytes(path: Path, limit: int) -> int | None:
                         if total > limit:
                             return total
                         chunk = inflate.unconsumed_tail
-                fh.seek(left, 1)
             return total
     except (OSError, struct.error, zlib.error):
         return None
