@@ -367,19 +367,8 @@ def test_two_logs_with_jobs_and_a_report(tmp_path):
 @pytest.mark.parametrize("scale", [1e3, 1e300])
 def test_ground_truth_in_another_unit_is_named_not_an_internal_error(tmp_path, scale):
     log = simulated_log(tmp_path / "t.csv")
-    lines = log.read_text().splitlines(keepends=True)
-    k = next(i for i, line in enumerate(lines) if line.startswith("time_s"))
-    header = lines[k].strip().split(",")
-    cols = [header.index(c) for c in ("gt.x_m", "gt.y_m", "gt.z_m")]
-    out = lines[:k + 1]
-    for line in lines[k + 1:]:
-        cells = line.rstrip("\n").split(",")
-        for c in cols:
-            if cells[c]:
-                cells[c] = repr(float(cells[c]) * scale)
-        out.append(",".join(cells) + "\n")
     bad = tmp_path / "mm.csv"
-    bad.write_text("".join(out))
+    _scaled_columns(log, bad, ("gt.x_m", "gt.y_m", "gt.z_m"), scale)
     proc = arenaloc("run", str(bad), "--no-write", check=False)  # --init gt: was exit 70
     assert proc.returncode == 2 and "internal error" not in proc.stderr, proc.stderr
     assert proc.stderr.strip().splitlines()[-1].startswith("arenaloc: error: ") and "millimetres?" in proc.stderr
