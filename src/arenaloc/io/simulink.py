@@ -15,7 +15,8 @@ by change detection (:func:`arenaloc.log.reading_mask`; ToF: a change of the dis
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -59,28 +60,12 @@ def _mat_endian(fh: BinaryIO) -> str | None:
     return "<" if head[126:128] == b"IM" else ">"
 
 
-def _mat_elements(fh: BinaryIO, endian: str) -> Iterator[tuple[int, int]]:
-    """The top-level data elements after the header: ``(type, size)`` of each, the file at the
-    element's data; the next is read from where the element ends, wherever its reader left the file."""
-    import struct
-
-    while len(tag := fh.read(8)) == 8:
-        kind, size = struct.unpack(endian + "II", tag)
-        if kind & 0xFFFF0000:  # a small element packs its data into the tag
-            continue
-        start = fh.tell()
-        yield kind, size
-        # A compressed element is not padded to 8 bytes; the others are.
-        fh.seek(start + size + (0 if kind == _MI_COMPRESSED else (-size) % 8))
-
-
-def declared_mat_bytes(path: Path) -> int | None:
-    """Bytes the variables of a MAT v5/v7 file decompress to, as their headers declare (None: not v5).
-
-    Each compressed variable starts with its own (type, size) header: inflating those first 8
-    bytes tells its size without inflating the rest, so a small file declaring a huge field is
-    refused before it is loaded (loading it would take gigabytes of RAM); this reads a few KB.
-    """
+def _count_mat_bytes(path: Path, count: Callable[[BinaryIO, str, int, int, float], int],
+                     limit: float = math.inf) -> int | None:
+    """The sum of ``count(file, endian, type, size, budget)`` over the top-level data elements of a
+    MAT v5/v7 file, the file at each element's data (the next is read from where the element ends,
+    wherever ``count`` left the file); ``budget`` is what is left of ``limit``, and the walk stops
+    once the sum passes it. None for a file that is not v5 or is damaged (the reader says so)."""
     import struct
     import zlib
 
@@ -90,16 +75,61 @@ def declared_mat_bytes(path: Path) -> int | None:
             if endian is None:
                 return None
             total = 0
-            for kind, size in _mat_elements(fh, endian):
-                if kind == _MI_COMPRESSED:
-                    inner = zlib.decompressobj().decompress(fh.read(min(size, 4096)), 8)
-                    if len(inner) == 8:
-                        total += struct.unpack(endian + "II", inner)[1] + 8
-                else:
-                    total += size
+            while len(tag := fh.read(8)) == 8:
+                kind, size = struct.unpack(endian + "II", tag)
+                if kind & 0xFFFF0000:  # a small element packs its data into the tag
+                    continue
+                start = fh.tell()
+                total += count(fh, endian, kind, size, limit - total)
+                if total > limit:
+                    return total
+                # A compressed element is not padded to 8 bytes; the others are.
+                fh.seek(start + size + (0 if kind == _MI_COMPRESSED else (-size) % 8))
             return total
     except (OSError, struct.error, zlib.error):
-        return None  # damaged: the reader says so
+        return None
+
+
+def _declared_size(fh: BinaryIO, endian: str, kind: int, size: int, budget: float) -> int:
+    """An element's size as declared: a compressed one's from the header its first 8 inflated bytes are."""
+    import struct
+    import zlib
+
+    if kind != _MI_COMPRESSED:
+        return size
+    inner = zlib.decompressobj().decompress(fh.read(min(size, 4096)), 8)
+    return struct.unpack(endian + "II", inner)[1] + 8 if len(inner) == 8 else 0
+
+
+def _inflated_size(fh: BinaryIO, endian: str, kind: int, size: int, budget: float) -> int:
+    """An element's size once inflated, a megabyte at a time, nothing kept, given up past ``budget``."""
+    import zlib
+
+    if kind != _MI_COMPRESSED:
+        return size
+    step, total = 1 << 20, 0
+    inflate, left = zlib.decompressobj(), size
+    while left > 0 and not inflate.eof:
+        chunk = fh.read(min(left, step))
+        if not chunk:
+            break
+        left -= len(chunk)
+        while chunk and not inflate.eof:
+            total += len(inflate.decompress(chunk, step))
+            if total > budget:
+                return total
+            chunk = inflate.unconsumed_tail
+    return total
+
+
+def declared_mat_bytes(path: Path) -> int | None:
+    """Bytes the variables of a MAT v5/v7 file decompress to, as their headers declare (None: not v5).
+
+    Each compressed variable starts with its own (type, size) header: inflating those first 8
+    bytes tells its size without inflating the rest, so a small file declaring a huge field is
+    refused before it is loaded (loading it would take gigabytes of RAM); this reads a few KB.
+    """
+    return _count_mat_bytes(path, _declared_size)
 
 
 def inflated_mat_bytes(path: Path, limit: int) -> int | None:
@@ -110,34 +140,7 @@ def inflated_mat_bytes(path: Path, limit: int) -> int | None:
     The declared sizes (:func:`declared_mat_bytes`) can understate: a variable whose own header
     says a few bytes may inflate to gigabytes (4.56 GB peak and 54 s before an error, loaded).
     """
-    import struct
-    import zlib
-
-    step = 1 << 20
-    try:
-        with path.open("rb") as fh:
-            endian = _mat_endian(fh)
-            if endian is None:
-                return None
-            total = 0
-            for kind, size in _mat_elements(fh, endian):
-                if kind != _MI_COMPRESSED:
-                    total += size
-                    continue
-                inflate, left = zlib.decompressobj(), size
-                while left > 0 and not inflate.eof:
-                    chunk = fh.read(min(left, step))
-                    if not chunk:
-                        break
-                    left -= len(chunk)
-                    while chunk and not inflate.eof:
-                        total += len(inflate.decompress(chunk, step))
-                        if total > limit:
-                            return total
-                        chunk = inflate.unconsumed_tail
-            return total
-    except (OSError, struct.error, zlib.error):
-        return None
+    return _count_mat_bytes(path, _inflated_size, limit)
 
 
 def _load_mat(path: Path) -> dict[str, Any]:
