@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import struct
 
 import numpy as np
@@ -14,10 +15,12 @@ websockets = pytest.importorskip("websockets")
 
 from arenaloc.errors import ArenalocError  # noqa: E402
 from arenaloc.io.foxglove_live import (  # noqa: E402
+    MAP_END_CROSS_M,
     POSE_CHANNEL,
     WALLS_CHANNEL,
     FoxgloveServer,
     Scene,
+    beam,
     ellipse_points,
     parse_host_port,
     pose_message,
@@ -95,6 +98,67 @@ def test_the_scene_has_walls_beams_covariance_path_and_transform():
     assert channel["schemaName"] == "foxglove.SceneUpdate" and channel["all"]["/tf"]["schemaName"] == "foxglove.FrameTransforms"
     # Every wall end's coordinates are in the message (protobuf doubles, little-endian).
     assert all(struct.pack("<d", float(v)) in frame[13:] for v in np.unique(scene.walls))
+
+
+def _default_scene(config=None) -> Scene:  # noqa: ANN001
+    from arenaloc.arena import Arena
+    from arenaloc.config import default_config
+
+    config = config if config is not None else default_config()
+    return Scene.of(config, Arena.from_config(config.arena))
+
+
+def test_a_beam_ends_at_the_readings_range_and_the_map_end_is_on_the_wall():
+    """The beam is as long as the reading from the sensor on the pose, along its direction; the
+    map's end is where that direction meets the first wall (here 1.2 m north of the origin)."""
+    walls = np.array([[-1.2, -1.2, 1.2, -1.2], [1.2, -1.2, 1.2, 1.2], [1.2, 1.2, -1.2, 1.2], [-1.2, 1.2, -1.2, -1.2]])
+    x, y, yaw, angle, lever_x, lever_y = 0.1, -0.2, 0.3, math.pi / 2, 0.05, 0.02
+    b = beam(walls, x, y, yaw, angle, lever_x, lever_y, 0.7)
+    origin = np.array([x + math.cos(yaw) * lever_x - math.sin(yaw) * lever_y,
+                       y + math.sin(yaw) * lever_x + math.cos(yaw) * lever_y])
+    u = np.array([math.cos(yaw + angle), math.sin(yaw + angle)])
+    np.testing.assert_allclose(b.origin, origin, atol=1e-12)
+    np.testing.assert_allclose(b.end, origin + 0.7 * u, atol=1e-12)
+    to_wall = np.subtract(b.map_end, origin)
+    assert b.map_end[1] == pytest.approx(1.2) and u[0] * to_wall[1] - u[1] * to_wall[0] == pytest.approx(0.0, abs=1e-12)
+    assert np.hypot(*np.subtract(b.map_end, b.end)) > 0.5  # the reading is short of the wall: drawn short
+    # A reading without a range has no line, the map's end all the same.
+    blank = beam(walls, x, y, yaw, angle, lever_x, lever_y, math.nan)
+    assert blank.end is None and blank.map_end == b.map_end
+
+
+def test_the_map_end_is_on_the_walls_as_the_sensor_sees_them():
+    """A sensor that reads the north wall 0.28 m short has its map end there, as the filter's model does."""
+    from arenaloc.config import EstimatorConfig, default_config
+
+    data = default_config().model_dump()
+    data["tof"]["sensors"][0]["wall_offsets"] = [{"wall": 2, "offset_m": 0.28}]  # tof1 (90 deg) sees north closer
+    scene = _default_scene(EstimatorConfig.model_validate(data))
+    name, angle, lever_x, lever_y = scene.sensors[0]
+    north = float(scene.walls[:, [1, 3]].max())
+    assert beam(scene.walls_of(0), 0.0, 0.0, 0.0, angle, lever_x, lever_y, 0.5).map_end[1] == pytest.approx(north - 0.28)
+    assert beam(scene.walls_of(1), 0.0, 0.0, 0.0, angle, lever_x, lever_y, 0.5).map_end[1] == pytest.approx(north)
+
+
+def test_a_rejected_beam_is_drawn_to_the_readings_range_on_the_rejected_topic():
+    """A client subscribed to tof2's rejected beams receives the line from the sensor to the
+    reading's range (its end's coordinates are in the message) and the cross at the wall, not a
+    line to the wall."""
+    scene = _default_scene()
+    k = [name for name, *_ in scene.sensors].index("tof2")
+    pose, range_m = (0.1, -0.2, 0.3), 0.5
+    b = beam(scene.walls_of(k), *pose, *scene.sensors[k][1:], range_m)
+    with FoxgloveServer("127.0.0.1", 0, scene) as server:
+        t = iter(range(10_000))
+        channel, frame = asyncio.run(_receive(
+            server, lambda: server.publish_pose(float(next(t)), *pose, None, "tof2", "gated", range_m),
+            tof_topic("tof2", False)))
+    assert channel["schemaName"] == "foxglove.SceneUpdate"
+    body = frame[13:]
+    assert all(struct.pack("<d", v) in body for v in (*b.origin, *b.end))
+    assert not any(struct.pack("<d", v) in body for v in b.map_end)  # no line ends at the wall
+    d = MAP_END_CROSS_M * math.cos(b.direction_rad + math.pi / 4)
+    assert struct.pack("<d", b.map_end[0] - d) in body and struct.pack("<d", b.map_end[0] + d) in body
 
 
 def test_ellipse_points_lie_at_two_sigma():

@@ -12,13 +12,17 @@ in Foxglove's own message types:
   :data:`PATH_POINTS` points, one per :data:`SCENE_PERIOD_S`);
 * ``/arenaloc/walls`` -- ``foxglove.SceneUpdate``: the arena's walls (sent again every second,
   so that a client that connects later sees them);
-* ``/arenaloc/tof/<sensor>/accepted`` and ``.../rejected`` -- ``foxglove.SceneUpdate``: the beam
-  of each ToF reading, on the topic of the filter's verdict, drawn from the sensor on the pose
-  just emitted along the beam's direction to the first wall of the map (where the estimate says
-  the beam ends; not the reading's range, and without the sensor-frame heading offset or the
-  reading's latency that the filter's model adds), shown for :data:`BEAM_LIFETIME_S`. A fixed-rate
-  run (``--rate``) emits no pose per reading and draws no beams; with ``--lag`` the pose is the
-  lagged one.
+* ``/arenaloc/tof/<sensor>/accepted`` and ``.../rejected`` -- ``foxglove.SceneUpdate``: each ToF
+  reading, on the topic of the filter's verdict, shown for :data:`BEAM_LIFETIME_S`, as drawn
+  by :func:`beam`: a line from the sensor on the pose just emitted along the beam's direction,
+  as long as the reading's range corrected by the sensor's calibrated bias and scale (what the
+  filter compared with the map, and the ``range`` of ``run --mcap``'s ``sensor_msgs/Range``: a
+  sensor whose calibration is right ends on the wall), and a small cross where the first wall of
+  the map along it is (as the sensor sees the walls, its ``wall_offsets`` applied; without the
+  sensor-frame heading offset or the reading's latency that the filter's model adds). The gap
+  between the line's end and the cross is what the verdict was on; a reading without a finite
+  range (an invalid one) draws the cross only. A fixed-rate run (``--rate``) emits no pose per
+  reading and draws no beams; with ``--lag`` the pose is the lagged one.
 
 The scene (all but the pose and the transform) is sent at most every :data:`SCENE_PERIOD_S` of
 the robot's time. Stamps: a robot's clock that counts from its start (below 1e9 s, which
@@ -37,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..arena import Arena, ray_cast
+from ..arena import Arena, ray_cast, sensor_walls
 from ..errors import ArenalocError
 
 if TYPE_CHECKING:
@@ -61,6 +65,12 @@ PATH_POINTS = 3000
 UNIX_TIME_FROM_S = 1e9
 #: How long a beam stays drawn [s] (a sensor's next reading, on either topic, replaces it).
 BEAM_LIFETIME_S = 0.3
+#: Half the width of the cross drawn where the map says a beam ends [m].
+MAP_END_CROSS_M = 0.03
+#: Colours of a beam: accepted, rejected, and the cross at the map's end (RGBA).
+ACCEPTED_RGBA = (0.95, 0.79, 0.30, 0.8)
+REJECTED_RGBA = (0.92, 0.34, 0.34, 0.8)
+MAP_END_RGBA = (1.0, 1.0, 1.0, 0.9)
 #: Sigmas of the position ellipse.
 ELLIPSE_SIGMAS = 2.0
 _ELLIPSE_POINTS = 48
@@ -73,17 +83,77 @@ def tof_topic(stream: str, accepted: bool) -> str:
 
 @dataclass(frozen=True)
 class Scene:
-    """What the scene draws besides the pose: the arena's walls (W, 4) and each rangefinder's
-    stream name, beam angle [rad] and lever arm [m]."""
+    """What the scene draws besides the pose: the arena's walls (W, 4), each rangefinder's
+    stream name, beam angle [rad] and lever arm [m], and the walls as each rangefinder sees them
+    (S, W, 4; :func:`arenaloc.arena.sensor_walls`), where its beam's map end is found (None:
+    ``walls`` for every one)."""
 
     walls: np.ndarray
     sensors: tuple[tuple[str, float, float, float], ...]
+    beam_walls: np.ndarray | None = None
 
     @classmethod
     def of(cls, config: EstimatorConfig, arena: Arena) -> Scene:
         """The scene of ``config``'s rangefinders in ``arena``."""
-        return cls(np.asarray(arena.walls, dtype=float),
-                   tuple((s.stream, math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m) for s in config.tof.sensors))
+        walls = np.asarray(arena.walls, dtype=float)
+        sensors = config.tof.sensors
+        return cls(walls, tuple((s.stream, math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m) for s in sensors),
+                   sensor_walls(walls, config.arena, sensors))
+
+    def walls_of(self, sensor: int) -> np.ndarray:
+        """The walls (W, 4) as rangefinder ``sensor`` (its index in :attr:`sensors`) sees them."""
+        return self.walls if self.beam_walls is None else self.beam_walls[sensor]
+
+
+@dataclass(frozen=True)
+class Beam:
+    """One ToF reading in the world frame (:func:`beam`).
+
+    Attributes
+    ----------
+    origin : tuple of 2 floats
+        The sensor, on the pose [m].
+    direction_rad : float
+        The beam's direction in the world frame.
+    end : tuple of 2 floats, or None
+        ``origin`` plus the reading's range along the beam; None for a range that is not finite,
+        or negative.
+    map_end : tuple of 2 floats, or None
+        The first wall of the map along the beam; None when the beam meets none.
+    """
+
+    origin: tuple[float, float]
+    direction_rad: float
+    end: tuple[float, float] | None
+    map_end: tuple[float, float] | None
+
+
+def beam(walls: np.ndarray, x_m: float, y_m: float, yaw_rad: float, angle_rad: float, lever_x_m: float,
+         lever_y_m: float, range_m: float) -> Beam:
+    """The beam of a rangefinder at ``angle_rad`` and lever arm (``lever_x_m``, ``lever_y_m``) on
+    the robot at (``x_m``, ``y_m``, ``yaw_rad``) that read ``range_m``, and where it meets ``walls`` (W, 4).
+
+    The beam is drawn as long as the reading, wherever the map ends it: the two ends differ by
+    what the filter's verdict was on (module docstring).
+    """
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    ox, oy = x_m + c * lever_x_m - s * lever_y_m, y_m + s * lever_x_m + c * lever_y_m
+    theta = yaw_rad + angle_rad
+    ux, uy = math.cos(theta), math.sin(theta)
+    hit = ray_cast(walls, ox, oy, theta).range_m
+    end = (ox + range_m * ux, oy + range_m * uy) if math.isfinite(range_m) and range_m >= 0 else None
+    map_end = (ox + hit * ux, oy + hit * uy) if math.isfinite(hit) else None
+    return Beam((ox, oy), theta, end, map_end)
+
+
+def _cross(centre: tuple[float, float], direction_rad: float, half_m: float = MAP_END_CROSS_M) -> np.ndarray:
+    """(4, 2) ends of the two strokes of a cross at ``centre``, at 45 degrees to the beam: never
+    along a wall the beam meets, where a stroke would hide in the wall's line."""
+    strokes = []
+    for a in (direction_rad + math.pi / 4, direction_rad - math.pi / 4):
+        d = np.array([math.cos(a), math.sin(a)]) * half_m
+        strokes += [np.asarray(centre) - d, np.asarray(centre) + d]
+    return np.array(strokes)
 
 
 def parse_host_port(text: str | None) -> tuple[str, int]:
@@ -128,18 +198,29 @@ def ellipse_points(x_m: float, y_m: float, cov_xy: np.ndarray, sigmas: float = E
     return np.array([x_m, y_m]) + unit @ v.T
 
 
-def _lines(t_s: float, entity: str, kind: Any, points: np.ndarray, rgba: tuple[float, float, float, float],
-           thickness: float = 2.0, lifetime_s: float = 0.0) -> Any:
-    """A ``foxglove.SceneUpdate`` of one entity: one line primitive through ``points`` (N, 2), in
-    pixels, shown until replaced (``lifetime_s`` 0) or for ``lifetime_s``."""
-    from foxglove.messages import Color, Duration, LinePrimitive, Point3, SceneEntity, SceneUpdate
+def _line(kind: Any, points: np.ndarray, rgba: tuple[float, float, float, float], thickness: float = 2.0) -> Any:
+    """One line primitive through ``points`` (N, 2), ``thickness`` in pixels."""
+    from foxglove.messages import Color, LinePrimitive, Point3
 
-    line = LinePrimitive(type=kind, thickness=thickness, scale_invariant=True,
+    return LinePrimitive(type=kind, thickness=thickness, scale_invariant=True,
                          points=[Point3(x=float(px), y=float(py), z=0.0) for px, py in points],
                          color=Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]))
+
+
+def _entity(t_s: float, entity: str, lines: list[Any], lifetime_s: float = 0.0) -> Any:
+    """A ``foxglove.SceneUpdate`` of one entity of line primitives, shown until replaced
+    (``lifetime_s`` 0) or for ``lifetime_s``."""
+    from foxglove.messages import Duration, SceneEntity, SceneUpdate
+
     life = int(round(lifetime_s * 1e9))
-    return SceneUpdate(entities=[SceneEntity(timestamp=_stamp(t_s), frame_id=WORLD_FRAME, id=entity, lines=[line],
+    return SceneUpdate(entities=[SceneEntity(timestamp=_stamp(t_s), frame_id=WORLD_FRAME, id=entity, lines=lines,
                                              lifetime=Duration(sec=life // 1_000_000_000, nsec=life % 1_000_000_000))])
+
+
+def _lines(t_s: float, entity: str, kind: Any, points: np.ndarray, rgba: tuple[float, float, float, float],
+           thickness: float = 2.0, lifetime_s: float = 0.0) -> Any:
+    """A ``foxglove.SceneUpdate`` of one entity: one line primitive through ``points`` (N, 2)."""
+    return _entity(t_s, entity, [_line(kind, points, rgba, thickness)], lifetime_s)
 
 
 class FoxgloveServer:
@@ -192,10 +273,12 @@ class FoxgloveServer:
         return t_s + self._offset_s
 
     def publish_pose(self, t_s: float, x_m: float, y_m: float, yaw_rad: float, pose_cov: list[float] | None = None,
-                     reading: str = "", verdict: str = "") -> None:
+                     reading: str = "", verdict: str = "", range_m: float = math.nan) -> None:
         """Send one estimate (robot time ``t_s``) to the subscribed clients: the pose and the
         transform, and the scene when it is due; ``pose_cov`` is its (x, y, yaw) covariance
-        (3x3, row-major), ``reading`` and ``verdict`` what was just applied and the filter's verdict."""
+        (3x3, row-major), ``reading`` and ``verdict`` what was just applied and the filter's
+        verdict, ``range_m`` that reading's range corrected by its sensor's bias and scale (the
+        filter's ``z``; NaN: none, the beam is drawn without its line)."""
         from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Vector3
 
         stamp = self.stamp_s(t_s)
@@ -206,24 +289,26 @@ class FoxgloveServer:
             translation=Vector3(x=float(x_m), y=float(y_m), z=0.0),
             rotation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw_rad / 2), w=math.cos(yaw_rad / 2)))]), log_time=log_time)
         if self._scene is not None:
-            self._publish_scene(t_s, stamp, log_time, x_m, y_m, yaw_rad, pose_cov, reading, verdict)
+            self._publish_scene(t_s, stamp, log_time, x_m, y_m, yaw_rad, pose_cov, reading, verdict, range_m)
 
     def _publish_scene(self, t_s: float, stamp: float, log_time: int, x_m: float, y_m: float, yaw_rad: float,
-                       pose_cov: list[float] | None, reading: str, verdict: str) -> None:
+                       pose_cov: list[float] | None, reading: str, verdict: str, range_m: float) -> None:
         from foxglove.messages import LinePrimitiveLineType as Line
 
         scene = self._scene
-        for name, angle, lever_x, lever_y in scene.sensors:
-            if name == reading:
-                c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-                ox, oy = x_m + c * lever_x - s * lever_y, y_m + s * lever_x + c * lever_y
-                hit = ray_cast(scene.walls, ox, oy, yaw_rad + angle).range_m
-                end = (ox + hit * math.cos(yaw_rad + angle), oy + hit * math.sin(yaw_rad + angle))
-                ok = verdict == "accepted"
-                if math.isfinite(hit):
-                    self._beams[(name, ok)].log(_lines(stamp, name, Line.LineList, np.array([(ox, oy), end]),
-                                                       (0.95, 0.79, 0.30, 0.8) if ok else (0.92, 0.34, 0.34, 0.8),
-                                                       lifetime_s=BEAM_LIFETIME_S), log_time=log_time)
+        for k, (name, angle, lever_x, lever_y) in enumerate(scene.sensors):
+            if name != reading:
+                continue
+            b = beam(scene.walls_of(k), x_m, y_m, yaw_rad, angle, lever_x, lever_y, range_m)
+            ok = verdict == "accepted"
+            lines = []
+            if b.end is not None:
+                lines.append(_line(Line.LineList, np.array([b.origin, b.end]), ACCEPTED_RGBA if ok else REJECTED_RGBA))
+            if b.map_end is not None:
+                lines.append(_line(Line.LineList, _cross(b.map_end, b.direction_rad), MAP_END_RGBA))
+            if lines:
+                self._beams[(name, ok)].log(_entity(stamp, name, lines, BEAM_LIFETIME_S), log_time=log_time)
+            break
         if t_s < self._next_scene_s - SCENE_PERIOD_S:  # the robot's clock went back: start the periods again
             self._next_scene_s = self._next_walls_s = -math.inf
         if t_s < self._next_scene_s:
