@@ -161,6 +161,38 @@ def test_a_rejected_beam_is_drawn_to_the_readings_range_on_the_rejected_topic():
     assert struct.pack("<d", b.map_end[0] - d) in body and struct.pack("<d", b.map_end[0] + d) in body
 
 
+def test_the_live_loop_draws_a_beam_to_the_readings_corrected_range():
+    """`live --foxglove`'s sink: a tof2 reading of 5 m (beyond the 3.5 m max range: rejected),
+    bias 0.02 m and scale 1.05, is drawn on the rejected topic from the sensor on the emitted pose
+    to (5 - 0.02) / 1.05 m along the beam, past the wall, not to the wall."""
+    from arenaloc.config import EstimatorConfig, default_config
+    from arenaloc.live.loop import FoxgloveSink, LiveLocalizer, LiveOptions
+    from arenaloc.live.protocol import Message, format_message
+
+    data = default_config().model_dump()
+    data["tof"]["sensors"][1].update(range_bias_m=0.02, range_scale=1.05)
+    config = EstimatorConfig.model_validate(data)
+    fox = FoxgloveSink("127.0.0.1", 0, config)
+    try:
+        loc = LiveLocalizer(config, LiveOptions(status_every_s=0, start=(0.3, -0.4, 0.2, 0.0)), [fox])
+        t = iter(range(1, 100_000))
+
+        def reading() -> None:
+            loc.handle(0.0, format_message(Message("tof2", 0.01 * next(t), (5.0, 0.0, 5.0, 0.0))).encode())
+            loc.flush()
+
+        _, frame = asyncio.run(_receive(fox.server, reading, tof_topic("tof2", False)))
+    finally:
+        fox.close()
+    scene = _default_scene(config)  # the one the sink built from the config
+    pose = loc.latest  # no IMU, no accepted reading: the pose stays where it started
+    assert loc.latest.verdict != "accepted" and pose.state[0] == 0.3 and pose.state[3] == -0.4
+    b = beam(scene.walls_of(1), pose.state[0], pose.state[3], pose.state[6], *scene.sensors[1][1:],
+             (5.0 - 0.02) / 1.05)
+    assert all(struct.pack("<d", v) in frame[13:] for v in (*b.origin, *b.end))
+    assert b.end[0] < scene.walls[:, 0].min()  # past the west wall, where the old beam stopped
+
+
 def test_ellipse_points_lie_at_two_sigma():
     cov = np.array([[4e-4, 1e-4], [1e-4, 1e-4]])
     pts = ellipse_points(1.0, -1.0, cov)

@@ -540,6 +540,43 @@ def test_pose_line_is_the_json_of_the_pose_record_and_non_finite_numbers_become_
     assert last["x_m"] is None and last["state"][0] is None
 
 
+def test_a_beam_sink_gets_each_tof_readings_corrected_range_beside_the_pose_record(config):
+    """A BeamSink (Foxglove's) is given the ToF reading's range with its sensor's bias and scale
+    applied (the filter's z, the range `run --mcap` writes), NaN after an IMU reading; the record
+    it gets is the JSON line's, without the range (the stdout contract: docs/live_protocol.md)."""
+    import math
+
+    from arenaloc.config import EstimatorConfig
+    from arenaloc.live.loop import BeamSink
+
+    data = config.model_dump()
+    data["tof"]["sensors"][1].update(range_bias_m=0.02, range_scale=1.05)
+    biased = EstimatorConfig.model_validate(data)
+
+    class Beams(ListSink):
+        def __init__(self) -> None:
+            super().__init__()
+            self.ranges: list[tuple[str, float]] = []
+
+        def write_pose(self, record: dict, range_m: float) -> None:
+            self.records.append(record)
+            self.ranges.append((record["reading"], range_m))
+
+    beams, listed = Beams(), ListSink()
+    assert isinstance(beams, BeamSink) and not isinstance(listed, BeamSink)
+    loc = LiveLocalizer(biased, LiveOptions(status_every_s=0, start=(0.5, -0.9, -1.57, 0.0)), [beams, listed])
+    loc.handle(0.0, format_message(Message("gyro", 0.01, (0.0, 0.0, 0.0))).encode())
+    loc.handle(0.0, format_message(Message("tof2", 0.02, (0.73, 0.0, 5.0, 0.0))).encode())
+    loc.handle(0.0, format_message(Message("tof2", 0.03, (9.0, 0.0, 5.0, 0.0))).encode())  # beyond max range
+    assert [name for name, _ in beams.ranges] == ["gyro", "tof2", "tof2"]
+    assert math.isnan(beams.ranges[0][1])
+    assert beams.ranges[1][1] == pytest.approx((0.73 - 0.02) / 1.05, abs=1e-12)
+    assert beams.ranges[2][1] == pytest.approx((9.0 - 0.02) / 1.05, abs=1e-12)
+    assert listed.records[2]["verdict"] != "accepted"  # a rejected reading's range is given all the same
+    assert beams.records == listed.records
+    assert all(set(r) == set(loc.latest.to_dict()) for r in listed.records)  # no field beyond the JSON line's
+
+
 def test_lag_beyond_the_history_or_with_a_rate_is_a_clear_error():
     from arenaloc.errors import ArenalocError
 

@@ -118,6 +118,16 @@ class LineSink(Sink, Protocol):
         """Send (or buffer) one serialized record."""
 
 
+@runtime_checkable
+class BeamSink(Sink, Protocol):
+    """A sink that draws the rangefinders' beams: it takes each pose record with the range of the
+    ToF reading just applied, which the record (the JSON line's fields) does not carry."""
+
+    def write_pose(self, record: dict, range_m: float) -> None:
+        """Send one pose record; ``range_m`` is the ToF reading's range corrected by its sensor's
+        bias and scale (the filter's ``z``), NaN after any other reading."""
+
+
 class JsonLinesSink:
     """One JSON object per line on a text stream (standard output by default)."""
 
@@ -164,6 +174,7 @@ class UdpSink:
 class FoxgloveSink:
     """Poses to a Foxglove WebSocket server on ``ws://HOST:PORT``, with the scene of ``config``'s
     arena and rangefinders (see :mod:`arenaloc.io.foxglove_live`); other records are not sent.
+    A :class:`BeamSink`: the live loop gives it each ToF reading's range for the beam.
     :meth:`close` stops it."""
 
     def __init__(self, host: str, port: int, config: EstimatorConfig | None = None, arena: Arena | None = None) -> None:
@@ -175,10 +186,16 @@ class FoxgloveSink:
         self.server = FoxgloveServer(host, port, scene)
 
     def write(self, record: dict) -> None:
-        """Publish a pose record to the subscribed clients."""
+        """Publish a pose record to the subscribed clients (without a range: a ToF reading's beam
+        is drawn without its line, :meth:`write_pose` gives it)."""
         if record.get("type") == "pose":
-            self.server.publish_pose(record["t_s"], record["x_m"], record["y_m"], record["yaw_rad"],
-                                     record.get("pose_cov"), record.get("reading", ""), record.get("verdict", ""))
+            self.write_pose(record, math.nan)
+
+    def write_pose(self, record: dict, range_m: float) -> None:
+        """Publish a pose record, and the beam of its ToF reading to ``range_m`` (:class:`BeamSink`)."""
+        self.server.publish_pose(record["t_s"], record["x_m"], record["y_m"], record["yaw_rad"],
+                                 record.get("pose_cov"), record.get("reading", ""), record.get("verdict", ""),
+                                 range_m)
 
     def flush(self) -> None:
         """Nothing buffered: the server sends each pose as it is published."""
@@ -344,7 +361,9 @@ class LiveLocalizer:
         self._offset = 0.0
         # Sinks that send JSON text take the pose line built without a dict (see _pose_line).
         self._line_sinks = [s for s in self.sinks if isinstance(s, LineSink)]
-        self._record_sinks = [s for s in self.sinks if not isinstance(s, LineSink)]
+        # Beam sinks take the reading's range beside the record: in the record it would be in the JSON line.
+        self._beam_sinks = [s for s in self.sinks if not isinstance(s, LineSink) and isinstance(s, BeamSink)]
+        self._record_sinks = [s for s in self.sinks if not isinstance(s, (LineSink, BeamSink))]
         self._tof_index = {s.stream: i for i, s in enumerate(config.tof.sensors)}
         self.filter: LateTolerantEstimator | None = None
         self._latest: tuple | None = None
@@ -499,7 +518,10 @@ class LiveLocalizer:
         if outcome.arrival is Arrival.REWOUND:
             c.rewinds += 1
             c.replayed += outcome.replayed
-        verdict = REASON_NAMES[outcome.diagnostic.reason] if outcome.diagnostic is not None else "accepted"
+        diag = outcome.diagnostic
+        verdict = REASON_NAMES[diag.reason] if diag is not None else "accepted"
+        # The range the filter compared with the map (bias and scale applied), as `run --mcap` writes it.
+        range_m = diag.z if diag is not None and diag.kind == TOF else math.nan
         per = c.verdicts.get(parsed.kind)
         if per is None:
             per = c.verdicts[parsed.kind] = Counter()
@@ -510,16 +532,17 @@ class LiveLocalizer:
                         "mean_nis": event.z})
         self._newest_wall = arrival_s
         if self.options.lag_s > 0:
-            self._publish_lagged(parsed.kind, verdict, outcome.arrival.value, rec is not None and outcome.arrival is Arrival.IN_ORDER)
+            self._publish_lagged(parsed.kind, verdict, outcome.arrival.value,
+                                 rec is not None and outcome.arrival is Arrival.IN_ORDER, range_m)
             self._unflushed.append(arrival_s)
         elif self.options.rate_hz is None:
             t = self.filter.newest_s
             # A rewind recorded its rows while replaying; an in-order reading's row is this pose.
             record = rec is not None and outcome.arrival is Arrival.IN_ORDER
-            self._publish(t, parsed.kind, verdict, outcome.arrival.value, record)
+            self._publish(t, parsed.kind, verdict, outcome.arrival.value, record, range_m=range_m)
             self._unflushed.append(arrival_s)
 
-    def _publish_lagged(self, reading: str, verdict: str, arrival: str, record: bool) -> None:
+    def _publish_lagged(self, reading: str, verdict: str, arrival: str, record: bool, range_m: float) -> None:
         """Emit the pose ``lag_s`` behind the newest reading, once per new time (``--lag``)."""
         if record:
             self._record(self.filter.newest_s)
@@ -527,7 +550,7 @@ class LiveLocalizer:
         if found is None or found[0] <= self._lagged_t:
             return
         self._lagged_t, snap = found
-        self._publish(self._lagged_t, reading, verdict, arrival, at=(snap.x, snap.P))
+        self._publish(self._lagged_t, reading, verdict, arrival, at=(snap.x, snap.P), range_m=range_m)
 
     def _record_replayed(self, r: Reading) -> None:
         """During a rewind, after each re-applied reading: replace the recorded trajectory from
@@ -553,9 +576,10 @@ class LiveLocalizer:
         return None
 
     def _publish(self, t_s: float, reading: str, verdict: str, arrival: str, record: bool = False,
-                 at: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                 at: tuple[np.ndarray, np.ndarray] | None = None, range_m: float = math.nan) -> None:
         """Emit the pose at ``t_s`` (the filter's, or the state ``at``) to the sinks and
-        :attr:`latest` (and the recording, if ``record``)."""
+        :attr:`latest` (and the recording, if ``record``); ``range_m`` (the ToF reading's, for
+        :class:`BeamSink` sinks) is not in the record."""
         est = self.filter.estimator
         x, P = est.state_at(t_s) if at is None else at
         state = _wrapped_state(x)
@@ -571,7 +595,7 @@ class LiveLocalizer:
         pose_cov = P.ravel()[_POSE_COV].tolist()
         line = _pose_line(t_s, state, pose_cov, diverging, reading, verdict, arrival) if self._line_sinks else None
         record = None
-        if line is None or self._record_sinks:
+        if line is None or self._record_sinks or self._beam_sinks:
             record = {"type": "pose", "t_s": t_s, "x_m": state[0], "y_m": state[3], "yaw_rad": state[YAW],
                       "state": state, "pose_cov": pose_cov, "diverging": diverging,
                       "reading": reading, "verdict": verdict, "arrival": arrival}
@@ -582,6 +606,8 @@ class LiveLocalizer:
                 sink.write(record)
         for sink in self._record_sinks:
             sink.write(record)
+        for sink in self._beam_sinks:
+            sink.write_pose(record, range_m)
 
     @property
     def latest(self) -> Pose | None:
