@@ -94,6 +94,25 @@ def test_ground_truth_tum_beside_the_estimate(run_outputs):
     assert abs(rmse - accuracy(est_x, back.ground_truth).position_rmse_m) < 1e-6
 
 
+def test_a_range_message_is_the_reading_corrected_by_its_sensors_bias_and_scale(run_outputs):
+    """Each ``/arenaloc/tof/<sensor>/...`` ``Range`` carries the reading with its sensor's bias and
+    scale applied (the filter's z): the length `live --foxglove` draws the same sensor's beam."""
+    from arenaloc.config import EstimatorConfig, default_config
+    from arenaloc.estimator.batch import localize
+    from arenaloc.io.mcap_out import estimate_messages, tof_topic
+    from arenaloc.io.rosbag import typestore
+
+    _, _, log = run_outputs
+    data = default_config().model_dump()
+    data["tof"]["sensors"][1].update(range_bias_m=0.02, range_scale=1.05)
+    config = EstimatorConfig.model_validate(data)
+    messages = estimate_messages(log, localize(log, config, "gt"), config, typestore())
+    ranges = [m.range for topic, _, _, m in messages if topic in {tof_topic("tof2", True), tof_topic("tof2", False)}]
+    _, raw = log.streams["tof2"].readings()
+    assert len(ranges) == len(raw) > 300
+    np.testing.assert_allclose(np.sort(ranges), np.sort((raw[:, 0] - 0.02) / 1.05), rtol=0, atol=1e-12)
+
+
 def test_foxglove_layout_names_the_topics_written():
     layout = json.loads(resources.files("arenaloc").joinpath("foxglove_layout.json").read_text())
     topics = layout["configById"]["3D!arenaloc"]["topics"]

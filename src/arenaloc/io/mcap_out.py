@@ -11,7 +11,9 @@ times drift from the rows' by a second over a minute; its readings are put on th
 * ``/tf`` -- ``world -> base_link`` per row, and ``/tf_static`` ``base_link -> <sensor>`` per
   rangefinder (its lever arm and angle), so ranges are drawn where their beams are;
 * ``/arenaloc/tof/<sensor>/accepted`` and ``.../rejected`` -- ``sensor_msgs/Range``: each reading
-  the filter applied, and each it did not (gated, too oblique, turning, invalid ...);
+  the filter applied, and each it did not (gated, too oblique, turning, invalid ...), in the
+  sensor's frame; ``range`` is the reading corrected by the sensor's calibrated bias and scale
+  (the filter's z), the length ``live --foxglove`` draws the same topic's beam;
 * ``/arenaloc/walls`` -- ``visualization_msgs/MarkerArray``: the arena's walls as one line list;
 * ``/ground_truth`` -- ``geometry_msgs/PoseStamped`` where the log has ground truth, on the
   estimate's plane (z = 0, rotation about z by the truth's yaw), as ``<log>_groundtruth.tum``:
