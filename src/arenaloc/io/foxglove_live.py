@@ -63,7 +63,8 @@ WALLS_PERIOD_S = 1.0
 PATH_POINTS = 3000
 #: A robot's clock below this many seconds counts from its start, not from 1970 (2001-09-09).
 UNIX_TIME_FROM_S = 1e9
-#: How long a beam stays drawn [s] (a sensor's next reading, on either topic, replaces it).
+#: How long a beam stays drawn [s] (the sensor's next beam on the same topic replaces it: Foxglove
+#: keys an entity by topic and id, so its last accepted and last rejected beam may show together).
 BEAM_LIFETIME_S = 0.3
 #: Half the width of the cross drawn where the map says a beam ends [m].
 MAP_END_CROSS_M = 0.03
