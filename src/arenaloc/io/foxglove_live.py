@@ -20,8 +20,9 @@ in Foxglove's own message types:
   sensor whose calibration is right ends on the wall), and a small cross where the first wall of
   the map along it is (as the sensor sees the walls, its ``wall_offsets`` applied; without the
   sensor-frame heading offset or the reading's latency that the filter's model adds). The gap
-  between the line's end and the cross is what the verdict was on; a reading without a finite
-  range (an invalid one) draws the cross only. A fixed-rate run (``--rate``) emits no pose per
+  between the line's end and the cross is about the innovation the verdict was on (the filter's
+  is from the pose before the reading's update, this from the pose after it); a reading
+  without a finite range (an invalid one) draws the cross only. A fixed-rate run (``--rate``) emits no pose per
   reading and draws no beams; with ``--lag`` the pose is the lagged one.
 
 The scene (all but the pose and the transform) is sent at most every :data:`SCENE_PERIOD_S` of
