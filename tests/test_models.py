@@ -86,6 +86,10 @@ def test_accel_model_rotates_world_into_sensor_frame():
     x[FRAME_YAW] = -math.pi / 2  # sensors' frame turned back to face +x
     h, _ = models.accel_model(x)
     np.testing.assert_allclose(h, [1.0, 0.0], atol=1e-12)
+    # a board mounted turned 30 degrees left of the sensors' forward sees the same +x
+    # acceleration 30 degrees to its right
+    h, _ = models.accel_model(x, mount_yaw_rad=math.radians(30.0))
+    np.testing.assert_allclose(h, [math.cos(math.radians(30.0)), -math.sin(math.radians(30.0))], atol=1e-12)
 
 
 def test_process_model_constant_acceleration_and_noise_psd():

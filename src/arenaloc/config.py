@@ -95,6 +95,9 @@ class AccelConfig(_Model):
     noise_mps2: Std = Field(0.5, description="effective noise of one reading incl. vibration [m/s^2]")
     lever_x_m: Length = Field(0.0, description="accelerometer position ahead of the robot centre [m] (centripetal term)")
     lever_y_m: Length = Field(0.0, description="accelerometer position left of the robot centre [m]")
+    mount_yaw_deg: Annotated[float, Field(ge=-180.0, le=180.0)] = Field(
+        0.0, description="heading of the accelerometer's forward axis in the rangefinders' frame, counter-clockwise "
+                         "[deg] (the frame the tof.sensors angles are in; calibrate measures it)")
 
     @model_validator(mode="after")
     def _two_axes(self) -> AccelConfig:

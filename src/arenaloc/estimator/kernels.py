@@ -148,6 +148,7 @@ PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
     ("accel_noise_mps2", "accel.noise_mps2"),
     ("accel_lever_x_m", "accel.lever_x_m"),
     ("accel_lever_y_m", "accel.lever_y_m"),
+    ("accel_mount_yaw_rad", lambda cfg: math.radians(cfg.accel.mount_yaw_deg)),
     ("accel_chi2_gate", "gating.accel_chi2_gate"),
     ("accel_huber_k", "gating.accel_huber_k"),
     ("mag_enabled", "mag.enabled"),
@@ -755,7 +756,7 @@ def update_accel(f, p, t, a, b, c, diag, n):
     R = p.accel_noise_mps2 ** 2
     for axis in range(2):
         z = zf if axis == 0 else zl
-        h, H = accel_axis(f.x, axis, p.accel_lever_x_m if axis == 0 else p.accel_lever_y_m)
+        h, H = accel_axis(f.x, axis, p.accel_lever_x_m if axis == 0 else p.accel_lever_y_m, p.accel_mount_yaw_rad)
         hu = innovation_variance(f.P, ACCEL_H_INDEX, H, f.u)
         S = hu + R
         if not variance_ok(S):

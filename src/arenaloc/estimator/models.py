@@ -140,13 +140,14 @@ def tof_range(x, walls, angle_rad, lever_x_m, lever_y_m, latency_s):  # noqa: AN
 
 
 @njit(cache=True)
-def accel_axis(x, axis, lever_m):  # noqa: ANN001, ANN201 - compiled
+def accel_axis(x, axis, lever_m, mount_yaw_rad):  # noqa: ANN001, ANN201 - compiled
     """One sensor-frame acceleration (``axis`` 0 forward, 1 left; see :func:`accel_model`).
 
     Returns ``(h, H)`` with ``H`` the derivatives with respect to the states of
-    :data:`ACCEL_H_INDEX` (a tuple); ``lever_m`` is the lever arm along that axis.
+    :data:`ACCEL_H_INDEX` (a tuple); ``lever_m`` is the lever arm along that axis and
+    ``mount_yaw_rad`` the accelerometer's heading in the sensors' frame.
     """
-    psi = x[YAW] + x[FRAME_YAW]
+    psi = x[YAW] + x[FRAME_YAW] + mount_yaw_rad
     c, s = math.cos(psi), math.sin(psi)
     ax, ay, w = x[AX], x[AY], x[YAW_RATE]
     if axis == 0:
@@ -168,17 +169,19 @@ def gyro_model(x: np.ndarray) -> tuple[float, np.ndarray]:
     return float(x[YAW_RATE] + x[GYRO_BIAS]), dense_row(GYRO_H_INDEX, (1.0, 1.0))
 
 
-def accel_model(x: np.ndarray, lever_x_m: float = 0.0, lever_y_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def accel_model(x: np.ndarray, lever_x_m: float = 0.0, lever_y_m: float = 0.0,
+                mount_yaw_rad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Sensor-frame acceleration (forward, left) from the world-frame acceleration.
 
-    With the sensors' heading ``psi = yaw + frame_yaw``, an accelerometer at the robot centre
-    reads ``a_fwd = cos(psi) ax + sin(psi) ay``, ``a_left = -sin(psi) ax + cos(psi) ay``. One
-    mounted at ``lever`` from the centre also feels the centripetal ``-yaw_rate^2 lever``
+    With the accelerometer's heading ``psi = yaw + frame_yaw + mount_yaw`` (the sensors' heading,
+    turned by the board's mounting yaw in the rangefinders' frame), an accelerometer at the robot
+    centre reads ``a_fwd = cos(psi) ax + sin(psi) ay``, ``a_left = -sin(psi) ax + cos(psi) ay``.
+    One mounted at ``lever`` from the centre also feels the centripetal ``-yaw_rate^2 lever``
     (the tangential term needs the angular acceleration, which is not a state).
     """
     x = np.asarray(x, dtype=float)
-    forward, H_forward = accel_axis(x, 0, lever_x_m)
-    left, H_left = accel_axis(x, 1, lever_y_m)
+    forward, H_forward = accel_axis(x, 0, lever_x_m, mount_yaw_rad)
+    left, H_left = accel_axis(x, 1, lever_y_m, mount_yaw_rad)
     return np.array([forward, left]), np.vstack([dense_row(ACCEL_H_INDEX, H_forward), dense_row(ACCEL_H_INDEX, H_left)])
 
 

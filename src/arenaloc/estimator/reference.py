@@ -303,7 +303,7 @@ class ReferenceEstimator:
             return
         R = a.noise_mps2**2
         for i in range(2):
-            h, H = models.accel_model(self.x, a.lever_x_m, a.lever_y_m)
+            h, H = models.accel_model(self.x, a.lever_x_m, a.lever_y_m, math.radians(a.mount_yaw_deg))
             S = self._innovation_variance(H[i], R)
             if not (math.isfinite(S) and S > 0.0):
                 self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, REJECT_NONFINITE)
