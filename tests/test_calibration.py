@@ -541,5 +541,30 @@ def test_measured_ranges_calibrated_on_six_logs_localize_the_seventh():
     assert cal.ranges_applied and cal.ranges.undetermined == ()
     cfg = cal.to_config(default_config())
     assert all(s.status for s in cfg.tof.sensors)  # each sensor's own codes, from the fit
+    # The board is turned against the rangefinders' frame (which holds tof1 at 90 degrees): the
+    # driving logs agree on it within a couple of degrees, and the profile carries it.
+    assert cal.accel.mount_yaw is not None and cal.accel.mount_yaw.std < 2.0
+    assert cfg.accel.mount_yaw_deg == cal.accel.mount_yaw.value
     acc = accuracy(localize(logs["task1_1"], cfg, "gt").X, logs["task1_1"].ground_truth)
     assert acc.position_rmse_m <= 0.035 and acc.max_position_error_m <= 0.15, acc
+
+
+@pytest.mark.parametrize("mount_deg", [0.0, 12.0, -25.0])
+def test_board_mounting_yaw_is_recovered_from_simulated_drives(mount_deg):
+    """A board turned against the rangefinders' frame reads part of each forward acceleration on
+    its left axis: the Procrustes fit against ground truth, in that frame, gives its yaw back."""
+    from arenaloc.calibration.accel import mount_yaw
+    from arenaloc.calibration.common import AxisEstimate
+    from arenaloc.simulation import simulate
+
+    gt_offset_deg = -8.0  # the motion-capture body's heading against the robot's
+    logs = [simulate(s, seed=k, imu_mount_yaw_deg=mount_deg, gt_yaw_offset_deg=gt_offset_deg)
+            for k, s in enumerate(("circuit", "straight"))]
+    forward = AxisEstimate(2, -1, 1.0, (), 1, "", "")  # the simulator's board columns
+    left = AxisEstimate(1, 1, 1.0, (), 1, "", "")
+    got = mount_yaw(logs, forward, left, lambda name: -math.radians(gt_offset_deg))
+    assert got is not None and got.n == 2
+    assert got.value == pytest.approx(mount_deg, abs=1.5)
+    # Without the heading offset the fit is off by it: the frame matters.
+    wrong = mount_yaw(logs, forward, left, lambda name: 0.0)
+    assert wrong.value == pytest.approx(mount_deg - gt_offset_deg, abs=1.5)

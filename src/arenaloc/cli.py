@@ -451,6 +451,8 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
           f"       rest bias left {fig(a.get('bias_left_mps2'))}\n")
         if a.get("noise_driving_mps2"):
             w(f"       noise while driving {fig(a['noise_driving_mps2'])} (the profile's noise_mps2)\n")
+        if a.get("mount_yaw_deg"):
+            w(f"       mounted at {fig(a['mount_yaw_deg'])} in the rangefinders' frame (the profile's mount_yaw_deg)\n")
     if m:
         w(f"mag:   {m.get('verdict', '-')}\n")
     if t:

@@ -6,6 +6,15 @@ rotated into the body frame (both low-passed at 2 Hz, on physical time). The sig
 axis is also implied by a right-handed board frame (left = up x forward); when the driving has
 too little sideways acceleration to tell, that rule decides.
 
+The board's mounting yaw is the heading of its forward axis in the rangefinders' frame (the
+frame their angles are in, which holds one sensor at its nominal angle, so it need not be the
+board's): the rotation that best maps the ground-truth acceleration, turned into that frame by
+each log's fitted heading offset, onto the forward and left readings (both low-passed at 2 Hz,
+while driving, each log's mean removed), a two-dimensional Procrustes fit ``atan2`` of the summed
+cross and dot products (Umeyama 1991, IEEE TPAMI 13(4)). A board turned against that frame reads
+part of every forward acceleration on its left axis; a filter that assumes it aligned drifts in
+velocity at every start and stop.
+
 Biases are in the config's convention: ``bias_forward = mean(forward_sign * column[forward_axis])``
 over a stationary segment (it holds the tilt's share of gravity as well as the sensor offset).
 
@@ -23,6 +32,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from collections.abc import Callable
 
 from ..log import SensorLog
 from .common import (AxisEstimate, Estimate, GRID_DT_S, block_standard_error, in_segment, join_sources,
@@ -56,13 +67,18 @@ class AccelCalibration:
     #: The noise of one reading while driving (see the module docstring), or None without driving
     #: logs with ground truth (then the profile keeps the base's ``noise_mps2``).
     noise_driving: Estimate | None = None
+    #: The board's mounting yaw in the rangefinders' frame [deg] (:func:`mount_yaw`), or None when
+    #: the logs do not give it (then the profile keeps the base's ``mount_yaw_deg``).
+    mount_yaw: Estimate | None = None
 
     def config_values(self) -> dict:
-        """The ``[accel]`` keys calibration sets: axes, signs, rest biases, and ``noise_mps2`` when
-        the noise while driving was measured."""
+        """The ``[accel]`` keys calibration sets: axes, signs, rest biases, ``noise_mps2`` when
+        the noise while driving was measured and ``mount_yaw_deg`` when the mounting yaw was."""
         out: dict = {}
         if self.noise_driving is not None:
             out["noise_mps2"] = float(self.noise_driving.value)
+        if self.mount_yaw is not None:
+            out["mount_yaw_deg"] = float(self.mount_yaw.value)
         if self.forward.n > 0:
             out.update(forward_axis=int(self.forward.axis), forward_sign=int(self.forward.sign),
                        left_axis=int(self.left.axis), left_sign=int(self.left.sign))
@@ -76,6 +92,7 @@ class AccelCalibration:
                 "bias_forward_mps2": self.bias_forward.to_dict(), "bias_left_mps2": self.bias_left.to_dict(),
                 "noise_forward_mps2": self.noise_forward.to_dict(), "noise_left_mps2": self.noise_left.to_dict(),
                 "noise_driving_mps2": None if self.noise_driving is None else self.noise_driving.to_dict(),
+                "mount_yaw_deg": None if self.mount_yaw is None else self.mount_yaw.to_dict(),
                 "handedness_consistent": self.handedness_consistent,
                 "bias_repeatability": [e.to_dict() for e in self.bias_repeatability]}
 
@@ -239,6 +256,51 @@ def driving_noise(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstima
     # The spread of an RMS from n readings that vibration correlates over about GRID_DT_S x 20.
     return Estimate(rms, rms / math.sqrt(2.0 * max(r.size / 20, 1)), int(r.size), join_sources(names), None, "m/s^2",
                     "RMS of forward and left readings minus the ground-truth body acceleration (2 Hz), driving")
+
+
+def mount_yaw(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate,
+              frame_offset_rad: Callable[[str], float | None]) -> Estimate | None:
+    """The board's mounting yaw in the rangefinders' frame [deg] (module docstring), pooled over
+    the driving ``logs`` with ground truth whose heading offset ``frame_offset_rad(name)`` (the
+    sensors' frame against the ground truth's heading) is known; its uncertainty is the spread
+    of the per-log angles over the square root of their number. None without two such logs that
+    drive (ground-truth body acceleration varying more than :data:`MIN_ACCEL_STD_MPS2`)."""
+    dot = cross = 0.0
+    angles, names = [], []
+    for log in logs:
+        tr = truth(log)
+        offset = frame_offset_rad(log.name)
+        if tr is None or offset is None or log.stream("accel") is None:
+            continue
+        mo = motion(tr)
+        _, tp, v = _readings(log)
+        ok = np.all(np.isfinite(v), axis=1)
+        if ok.sum() < 2:
+            continue
+        tp, v = tp[ok], v[ok]
+        measured = [lowpass(np.interp(mo.t, tp, axis.sign * v[:, axis.axis]), GRID_DT_S, 2.0) for axis in (forward, left)]
+        rows = (mo.t >= tp[0]) & (mo.t <= tp[-1]) & (mo.speed > DRIVING_SPEED_MPS)
+        if rows.sum() < MIN_DRIVING_READINGS:
+            continue
+        c, s = math.cos(offset), math.sin(offset)
+        a_f = c * mo.a_fwd[rows] + s * mo.a_left[rows]  # the ground truth's acceleration in the sensors' frame
+        a_l = -s * mo.a_fwd[rows] + c * mo.a_left[rows]
+        if math.hypot(float(np.std(a_f)), float(np.std(a_l))) < MIN_ACCEL_STD_MPS2:
+            continue
+        a_f, a_l = a_f - a_f.mean(), a_l - a_l.mean()
+        m_f, m_l = (x[rows] - x[rows].mean() for x in measured)
+        d, x = float(np.sum(a_f * m_f + a_l * m_l)), float(np.sum(a_f * m_l - a_l * m_f))
+        dot, cross = dot + d, cross + x
+        angles.append(-math.atan2(x, d))
+        names.append(log.name)
+    if len(angles) < 2:
+        return None
+    value = -math.atan2(cross, dot)
+    spread = np.angle(np.exp(1j * (np.array(angles) - value)))
+    return Estimate(math.degrees(value), math.degrees(float(np.std(spread, ddof=1)) / math.sqrt(len(angles))),
+                    len(angles), join_sources(names), None, "deg",
+                    "rotation of the ground-truth acceleration (in the rangefinders' frame) onto the readings, "
+                    "2 Hz, driving (Procrustes)")
 
 
 def calibrate_accel(still_log: SensorLog, still_segment: tuple[float, float], driving_logs: list[SensorLog],

@@ -23,7 +23,7 @@ A step whose data is missing is skipped (its part of the profile stays as in the
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -32,7 +32,7 @@ from ..config import EstimatorConfig, TofSensor, config_to_toml, default_config
 from ..errors import ArenalocError, InputError
 from ..jsonutil import json_ready
 from ..log import SensorLog
-from .accel import AccelCalibration, calibrate_accel
+from .accel import AccelCalibration, calibrate_accel, mount_yaw
 from .common import Estimate
 from .gyro import GyroCalibration, calibrate_gyro, net_rotation, total_rotation
 from .mag import MagCalibration, calibrate_mag
@@ -291,6 +291,13 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
                 ranges = None
             if ranges is not None:
                 roles["ranges"] = list(ranges.logs)
+
+    # The board's yaw in the frame the profile's rangefinder angles are in: that of the fit whose
+    # angles go in the profile (see Calibration.config_updates).
+    frame = (ranges.offset_rad if ranges is not None and ranges.determined
+             else tof.offset_rad if tof is not None and tof.well_conditioned else None)
+    if accel is not None and frame is not None and accel.forward.n > 0:
+        accel = replace(accel, mount_yaw=mount_yaw(gt_logs, accel.forward, accel.left, frame))
 
     mag = None
     mag_logs = [log for log in rotation if log.stream("mag") is not None]

@@ -363,6 +363,14 @@ class RangefinderCalibration:
     #: Why the fitted mounting is not determined (a sensor that saw walls of one axis only), or
     #: empty: then the fit's figures go in the profile.
     undetermined: tuple[str, ...] = ()
+    #: Per log of ``logs``: the heading of the sensors' frame against the ground truth's [rad].
+    heading_offsets_rad: tuple[float, ...] = ()
+
+    def offset_rad(self, log_name: str) -> float | None:
+        """The fitted heading offset of a log (sensors' frame relative to ground truth) [rad]."""
+        if log_name in self.logs and len(self.heading_offsets_rad) == len(self.logs):
+            return self.heading_offsets_rad[self.logs.index(log_name)]
+        return None
 
     @property
     def determined(self) -> bool:
@@ -610,4 +618,4 @@ def calibrate_rangefinders(logs: list[SensorLog], streams: tuple[str, ...], nomi
         d.log_names, latency, est(0, math.degrees(1.0), 0.0, "arena rotation", "deg"),
         (est(1, name="arena centre x"), est(2, name="arena centre y")),
         (est(3, name="arena half size x"), est(4, name="arena half size y")), tuple(sensors), tuple(warnings),
-        float(np.median(np.abs(r[np.isfinite(r)]))), tail, undetermined)
+        float(np.median(np.abs(r[np.isfinite(r)]))), tail, undetermined, tuple(float(v) for v in lay.offsets(p)))

@@ -110,7 +110,8 @@ def matched_config(model: SensorModel | None = None, base: EstimatorConfig | Non
           their packet's time on the sample clock; the real robot's ~7 ms is not simulated);
         * ``accel.bias_forward_mps2``, ``accel.bias_left_mps2``: the model's rest biases;
           ``accel.lever_x_m``, ``accel.lever_y_m``: ``imu_lever_m`` (the filter models the
-          centripetal term of the lever, 0.13 m behind the centre);
+          centripetal term of the lever, 0.13 m behind the centre); ``accel.mount_yaw_deg``:
+          ``imu_mount_yaw_deg``;
         * ``mag.*`` calibration: the inverse of ``mag_hard_iron_T``, ``mag_soft_iron`` and
           ``mag_field_direction_rad``, noise ``mag_noise_T / mag_field_T`` (``mag.enabled`` stays
           the base's: the profile does not use the magnetometer);
@@ -157,7 +158,7 @@ def matched_config(model: SensorModel | None = None, base: EstimatorConfig | Non
             "latency_s": 0.0}),
         "accel": base.accel.model_copy(update={
             "bias_forward_mps2": model.accel_bias_forward_mps2, "bias_left_mps2": model.accel_bias_left_mps2,
-            "noise_mps2": ACCEL_NOISE_MPS2, "lever_x_m": rx, "lever_y_m": ry}),
+            "noise_mps2": ACCEL_NOISE_MPS2, "lever_x_m": rx, "lever_y_m": ry, "mount_yaw_deg": model.imu_mount_yaw_deg}),
         "mag": base.mag.model_copy(update=_mag_calibration(model)),
         "tof": base.tof.model_copy(update={"sensors": _tof_sensors(model, base)}),
         "arena": base.arena.model_copy(update={"x_min_m": -h, "x_max_m": h, "y_min_m": -h, "y_max_m": h,

@@ -147,6 +147,9 @@ class SensorModel:
         Quantisation step [m/s^2] (0: none).
     imu_lever_m : (float, float)
         Position of the IMU from the robot centre, forward and left [m].
+    imu_mount_yaw_deg : float
+        Heading of the board's forward axis in the robot's frame (the rangefinders' angles'),
+        counter-clockwise [deg]: the accelerometer reads the body acceleration turned by minus it.
 
     mag_rate_hz : float
         Sample rate [Hz].
@@ -257,6 +260,7 @@ class SensorModel:
     rest_vibration_gyro_radps: float = 0.0
     accel_lsb_mps2: float = 0.00980665
     imu_lever_m: tuple[float, float] = (-0.13, 0.0)
+    imu_mount_yaw_deg: float = 0.0
 
     mag_rate_hz: float = 50.0
     mag_field_T: float = 2.2e-5
@@ -643,6 +647,8 @@ def accel_readings(truth: Trajectory, model: SensorModel, rng: np.random.Generat
     w2, alpha = truth.yaw_rate**2, truth.yaw_accel
     a_fwd = a_fwd - alpha * ry - w2 * rx
     a_left = a_left + alpha * rx - w2 * ry
+    c, s = math.cos(math.radians(model.imu_mount_yaw_deg)), math.sin(math.radians(model.imu_mount_yaw_deg))
+    a_fwd, a_left = c * a_fwd + s * a_left, -s * a_fwd + c * a_left  # the same vector in the board's axes
     n = truth.t_s.size
     level = vibration_level(truth, model)[:, None]
     amplitude = np.array([model.accel_vibration_vertical_mps2, model.accel_vibration_mps2, model.accel_vibration_mps2])
