@@ -897,7 +897,8 @@ def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig,
     names = " ".join(str(p) for p in paths)
     header = (f"# arenaloc robot profile, written by `arenaloc calibrate` on {datetime.date.today().isoformat()}\n"
               f"# from: {names}\n"
-              "# Sensor and geometry values are calibrated (accel.noise_mps2: the noise while driving); filter\n"
+              "# Sensor and geometry values are calibrated (accel.noise_mps2: the noise while driving;\n"
+              "# accel.mount_yaw_deg: the board's yaw in the rangefinders' frame); filter\n"
               "# settings (process, gating, stillness, init, timing, ToF gates) are the base config's.\n")
     write_text_atomic(out_path, header + cal.to_toml(base))
     index = report_error = None
