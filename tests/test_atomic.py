@@ -17,11 +17,32 @@ from pathlib import Path
 
 import pytest
 
-from arenaloc.io.atomic import OutputError, atomic_folder, atomic_output, output_file, output_folder, write_text_atomic
+from arenaloc.io.atomic import (OutputError, OutputKind, atomic_folder, atomic_output, output_file, output_folder,
+                                write_text_atomic)
 
 from .conftest import arenaloc, log_path, needs_data
 
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc for child processes")
+
+#: Kinds whose earlier output is anything, and nothing (what a test of the writing itself needs).
+ANYTHING = OutputKind("test output", lambda _: True)
+NOTHING = OutputKind("test output", lambda _: False)
+
+
+def _own_estimates(out: Path, stem: str, text: str) -> dict[str, Path]:
+    """``<stem>_estimated.mat/.csv/.tum`` that arenaloc recognises as its own earlier estimates,
+    each holding ``text`` (the MAT file in a variable): what a second run may replace."""
+    import scipy.io
+
+    from arenaloc.estimator.state import STATE_NAMES
+    from arenaloc.io.estimates import TUM_HEADER, estimate_csv_header
+
+    files = {ext: out / f"{stem}_estimated.{ext}" for ext in ("mat", "csv", "tum")}
+    scipy.io.savemat(files["mat"], {"t": [[0.0]], "state_names": list(STATE_NAMES), "frame_yaw_offset_rad": 0.0,
+                                    "X_Est": [[0.0] * 8], "note": text})
+    files["csv"].write_text(f"{estimate_csv_header(True)}\n{text}\n")
+    files["tum"].write_text(f"{TUM_HEADER}\n{text}\n")
+    return files
 
 
 def _leftovers(folder: Path) -> list[Path]:
@@ -31,7 +52,7 @@ def _leftovers(folder: Path) -> list[Path]:
 def test_write_replaces_whole_and_keeps_permissions(tmp_path):
     target = tmp_path / "out.txt"
     target.write_text("old")
-    write_text_atomic(target, "new")
+    write_text_atomic(target, "new", ANYTHING)
     assert target.read_text() == "new"
     umask = os.umask(0)
     os.umask(umask)
@@ -50,7 +71,7 @@ def test_failed_write_keeps_the_previous_file(tmp_path, error):
 
     expected = OutputError if isinstance(error, OSError) else KeyboardInterrupt
     with pytest.raises(expected) as info:
-        with atomic_output(target) as tmp:
+        with atomic_output(target, ANYTHING) as tmp:
             torn_writer(tmp)
     if expected is OutputError:
         assert str(target) in str(info.value) and "No space left on device" in str(info.value)
@@ -66,13 +87,13 @@ def test_failed_folder_write_keeps_the_previous_folder(tmp_path, error):
     (target / "metadata.yaml").write_text("old")
     expected = OutputError if isinstance(error, OSError) else KeyboardInterrupt
     with pytest.raises(expected):
-        with atomic_folder(target, ours=lambda _: True) as new:
+        with atomic_folder(target, ANYTHING) as new:
             new.mkdir()
             (new / "metadata.yaml").write_text("half")
             raise error
     assert [p.name for p in target.iterdir()] == ["metadata.yaml"] and (target / "metadata.yaml").read_text() == "old"
     assert not _leftovers(tmp_path)
-    with atomic_folder(target, ours=lambda _: True) as new:
+    with atomic_folder(target, ANYTHING) as new:
         new.mkdir()
         (new / "metadata.yaml").write_text("new")
         (new / "run_0.db3").write_text("data")
@@ -104,15 +125,15 @@ def test_unwritable_targets_name_the_output(tmp_path):
     with pytest.raises(OutputError, match="is a file, not a folder"):
         output_folder(tmp_path / "a_file")
     with pytest.raises(OutputError, match="is a folder, not a file"):
-        output_file(tmp_path)
+        output_file(tmp_path, ANYTHING)
     with pytest.raises(OutputError, match=f"{tmp_path / 'a_file' / 'x.toml'}"):
-        write_text_atomic(tmp_path / "a_file" / "x.toml", "x")
+        write_text_atomic(tmp_path / "a_file" / "x.toml", "x", ANYTHING)
     if os.geteuid() != 0:  # root writes anywhere
         ro = tmp_path / "ro"
         ro.mkdir()
         ro.chmod(0o500)
         with pytest.raises(OutputError, match="Permission denied"):
-            write_text_atomic(ro / "x.txt", "x")
+            write_text_atomic(ro / "x.txt", "x", ANYTHING)
 
 
 @needs_data
@@ -122,8 +143,8 @@ def test_file_size_limit_keeps_the_previous_estimate_and_names_it(tmp_path):
 
     out = tmp_path / "o"
     out.mkdir()
-    mat = out / "task1_1_estimated.mat"
-    mat.write_bytes(b"previous complete file")
+    mat = _own_estimates(out, "task1_1", "previous complete file")["mat"]
+    previous = mat.read_bytes()
     limit = 200_000  # the .mat needs 1.2 MB
 
     def small_files() -> None:
@@ -137,7 +158,7 @@ def test_file_size_limit_keeps_the_previous_estimate_and_names_it(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("arenaloc: error")]
     assert len(errors) == 1 and str(mat) in errors[0] and "File too large" in errors[0], proc.stderr
-    assert mat.read_bytes() == b"previous complete file"
+    assert mat.read_bytes() == previous
     assert not _leftovers(out)
 
 
@@ -206,9 +227,8 @@ def _wait_for(predicate, timeout_s: float) -> bool:
 def test_kill_9_mid_write_leaves_the_previous_files(tmp_path):
     out = tmp_path / "o"
     out.mkdir()
-    old = {ext: out / f"task2_1_estimated.{ext}" for ext in ("mat", "csv", "tum")}
-    for p in old.values():
-        p.write_text("previous run")
+    old = _own_estimates(out, "task2_1", "previous run")
+    previous = {ext: p.read_bytes() for ext, p in old.items()}
     proc = subprocess.Popen([sys.executable, "-m", "arenaloc", "run", str(log_path("task2_1")), "-o", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -217,8 +237,8 @@ def test_kill_9_mid_write_leaves_the_previous_files(tmp_path):
     finally:
         proc.wait(timeout=60)
     # The target is whole: the old content (or, had the rename been reached, the complete new file).
-    for p in old.values():
-        assert p.read_bytes() == b"previous run" or p.stat().st_size > 100_000  # (a new .mat is binary)
+    for ext, p in old.items():
+        assert p.read_bytes() == previous[ext] or p.stat().st_size > 100_000  # (a new .mat is binary)
 
 
 @needs_data
@@ -330,8 +350,9 @@ def test_a_folder_output_never_replaces_a_file_or_a_foreign_folder(tmp_path):
     (tmp_path / "folder" / "thesis.tex").write_text("mine")
     for path in (tmp_path / "file", tmp_path / "folder"):
         with pytest.raises(OutputError, match="not replaced"):
-            with atomic_folder(path, ours=lambda _: False) as new:
+            with atomic_folder(path, NOTHING) as new:
                 new.mkdir()
     assert (tmp_path / "file").read_text() == "mine" and (tmp_path / "folder" / "thesis.tex").read_text() == "mine"
     (tmp_path / "empty").mkdir()
-    assert replaceable_folder(tmp_path / "empty", ours=lambda _: False) == tmp_path / "empty"
+    assert replaceable_folder(tmp_path / "empty", NOTHING) == tmp_path / "empty"
+

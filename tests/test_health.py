@@ -343,6 +343,7 @@ def test_run_reports_divergence_in_json_and_as_a_warning(stepped_task2_1, tmp_pa
     """`run` (batch and --stream) lists the episodes in its JSON and warns once per episode."""
     import json
 
+    from arenaloc.io.own import SIMULATED_LOG
     from arenaloc.io.simulink import write_plain_mat
 
     from .conftest import arenaloc
@@ -350,7 +351,7 @@ def test_run_reports_divergence_in_json_and_as_a_warning(stepped_task2_1, tmp_pa
     from arenaloc.evaluation.metrics import position_error_m
 
     stepped, estimate = stepped_task2_1
-    path = write_plain_mat(stepped, tmp_path / "stepped.mat")
+    path = write_plain_mat(stepped, tmp_path / "stepped.mat", SIMULATED_LOG)
     proc = arenaloc("run", str(path), "--no-write", "--json", *(["--stream"] if stream else []))
     episodes = json.loads(proc.stdout)[0]["divergence"]
     assert episodes, proc.stdout
@@ -469,6 +470,7 @@ def test_the_smoother_smooths_each_side_of_a_relocalization(asymmetric_tour):
 
 def test_run_json_lists_the_relocalizations(asymmetric_tour, tmp_path):
     """A diverging run's searches are in its --json (time on the row clock, outcome, hypotheses) and warned about."""
+    from arenaloc.io.own import SIMULATED_LOG
     from arenaloc.io.simulink import write_plain_mat
     from arenaloc.pipeline import RunOptions, run_log
 
@@ -478,7 +480,7 @@ def test_run_json_lists_the_relocalizations(asymmetric_tour, tmp_path):
     kidnap_state(x, np.eye(10), (0.0, 0.0))
     from arenaloc.estimator.start import Start
 
-    path = write_plain_mat(log, tmp_path / "l_tour.mat")
+    path = write_plain_mat(log, tmp_path / "l_tour.mat", SIMULATED_LOG)
     result = run_log(path, RunOptions(config, start=Start.pose(float(x[X]), float(x[Y]), float(x[YAW]))))
     searches = result.to_dict()["relocalizations"]
     assert searches and searches[-1]["outcome"] == "relocalized", searches

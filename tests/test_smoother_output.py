@@ -16,13 +16,14 @@ from .conftest import assert_same_estimate
 
 @pytest.fixture(scope="module")
 def sim_run(tmp_path_factory):
+    from arenaloc.io.own import SIMULATED_LOG
     from arenaloc.io.simulink import write_plain_mat
     from arenaloc.simulation import matched_config, simulate
 
     log, cfg = simulate("random", seed=1, duration_s=6.0), matched_config()
     pose, blind, offset = best_start(log, cfg, "gt")
     start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
-    path = write_plain_mat(log, tmp_path_factory.mktemp("log") / "sim.mat")
+    path = write_plain_mat(log, tmp_path_factory.mktemp("log") / "sim.mat", SIMULATED_LOG)
     return log, cfg, start, path
 
 
@@ -59,7 +60,8 @@ def test_text_written_in_blocks_is_savetxts_text(sim_run, tmp_path, monkeypatch)
                header=estimates.estimate_csv_header(True), comments="")
     assert csv.read_text() == ref.read_text()
     tum = estimates.write_tum(est, tmp_path / "e.tum")
-    np.savetxt(ref, estimates.tum_rows(est.t_s, est.X), fmt="%.9f", delimiter=" ")
+    np.savetxt(ref, estimates.tum_rows(est.t_s, est.X), fmt="%.9f", delimiter=" ", header=estimates.TUM_HEADER,
+               comments="")
     assert tum.read_text() == ref.read_text()
 
 

@@ -42,6 +42,7 @@ from .compiling import compile_notice
 from .config import EstimatorConfig
 from .errors import ArenalocError
 from .estimator.start import Start, StartKind, as_start
+from .io.own import OutputKind, first_line_starts
 
 if TYPE_CHECKING:
     from .arena import Arena
@@ -208,25 +209,31 @@ class RunOptions:
 
 def check_run_outputs(logs: Sequence[str | Path], options: RunOptions) -> None:
     """Refuse, before any log runs, a run whose outputs would replace what is not arenaloc's own
-    earlier output: one of its inputs (``run t.mat t_estimated.csv``), a device, a pipe or a folder
-    where a file goes, a folder of someone's files or a foreign file where a bag goes
-    (:mod:`arenaloc.io.atomic`); an :class:`~arenaloc.errors.OutputError` naming it."""
-    from .io.atomic import refuse_inputs, replaceable_file
+    earlier output of their kind (:mod:`arenaloc.io.atomic`): one of its inputs (``run t.mat
+    t_estimated.csv``), a device, a pipe or a folder where a file goes, someone's file under an
+    estimate's name, a folder of someone's files or a foreign file where a bag goes; an
+    :class:`~arenaloc.errors.OutputError` naming it."""
+    from .io.atomic import check_outputs, refuse_inputs
+    from .io.estimates import ESTIMATE_CSV, ESTIMATE_MAT, TUM_TRAJECTORY
     from .io.rosbag import check_replaceable
 
-    planned: list[Path] = []
-    for p in logs:
-        name = Path(p).stem
-        if options.out_dir is not None:
-            suffixes = (".csv", ".tum") if options.stream else (".mat", ".csv", ".tum")
+    names = [Path(p).stem for p in logs]
+    planned: list[tuple[Path, OutputKind]] = []
+    if options.out_dir is not None:
+        kinds = {".mat": ESTIMATE_MAT, ".csv": ESTIMATE_CSV, ".tum": TUM_TRAJECTORY}
+        if options.stream:
+            del kinds[".mat"]
+        for name in names:
             for kind in (FILTERED, SMOOTHED) if options.smooth else (FILTERED,):
                 stem = estimate_stem(options.out_dir, name, kind)
-                planned += [replaceable_file(stem.with_suffix(x)) for x in suffixes]
-            planned.append(replaceable_file(Path(options.out_dir) / f"{name}_groundtruth.tum"))
-        for path, storage in options.ros_outputs(name):
-            check_replaceable(path, storage)
-            planned.append(path)
-    refuse_inputs(planned, logs)
+                planned += [(stem.with_suffix(suffix), k) for suffix, k in kinds.items()]
+            planned.append((Path(options.out_dir) / f"{name}_groundtruth.tum", TUM_TRAJECTORY))
+    ros = [(path, storage) for name in names for path, storage in options.ros_outputs(name)]
+    # An input first: "is an input of this run" says more than "is not an estimate CSV".
+    refuse_inputs([p for p, _ in planned] + [p for p, _ in ros], logs)
+    check_outputs(planned)
+    for path, storage in ros:
+        check_replaceable(path, storage)
 
 
 @dataclass(frozen=True)
@@ -488,7 +495,8 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     from .evaluation.consistency import consistency_flags
     from .evaluation.metrics import accuracy, sensor_stats
     from .io.atomic import atomic_output, output_folder
-    from .io.estimates import estimate_csv_header, estimate_csv_rows, save_rows, tum_rows
+    from .io.estimates import (ESTIMATE_CSV, TUM_HEADER, TUM_TRAJECTORY, estimate_csv_header, estimate_csv_rows,
+                               save_rows, tum_rows)
 
     config, covariance = options.config, options.covariance
     pose, blind, offset = best_start(log, config, init, arena=arena)
@@ -501,10 +509,12 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
         if options.out_dir is not None:
             # Each file is complete or absent: renamed into place only after its last chunk.
             stem = estimate_stem(output_folder(options.out_dir), log.name)
-            csv_fh = files.enter_context(files.enter_context(atomic_output(stem.with_suffix(".csv"))).open("w"))
-            tum_fh = files.enter_context(files.enter_context(atomic_output(stem.with_suffix(".tum"))).open("w"))
+            csv_tmp = files.enter_context(atomic_output(stem.with_suffix(".csv"), ESTIMATE_CSV))
+            tum_tmp = files.enter_context(atomic_output(stem.with_suffix(".tum"), TUM_TRAJECTORY))
+            csv_fh, tum_fh = files.enter_context(csv_tmp.open("w")), files.enter_context(tum_tmp.open("w"))
             outputs = (str(stem.with_suffix(".csv")), str(stem.with_suffix(".tum")))
             csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
+            tum_fh.write(TUM_HEADER + "\n")
             gt = write_groundtruth_tum(log, options.out_dir)
             outputs += (str(gt),) if gt is not None else ()
         t0 = time.perf_counter()
@@ -664,13 +674,14 @@ def demo(out_dir: Path, seed: int = 0, notify: Notify = _silent) -> DemoResult:
     from .config import default_config
     from .io.atomic import output_folder, write_atomic
     from .io.csv import write_csv_log
+    from .io.own import SIMULATED_LOG
     from .simulation import simulate as run_simulation
 
     out_dir = output_folder(out_dir)
     config = default_config()
     notify("simulating a task2-like circuit (IMU 104 Hz with dropped packets, 3 ToF at 10 Hz, mocap truth) ...")
     log = run_simulation("circuit", seed=seed)
-    log_path = write_atomic(out_dir / f"{log.name}.csv", lambda tmp: write_csv_log(log, tmp))
+    log_path = write_atomic(out_dir / f"{log.name}.csv", lambda tmp: write_csv_log(log, tmp), SIMULATED_LOG)
     notify("estimating (the first run compiles the filter; later runs load it from the cache) ...")
     result = run_log(log_path, RunOptions(config, out_dir=out_dir, keep=True))
     index = write_run_report([result], out_dir / "report", config, notify)
@@ -705,6 +716,7 @@ def simulate_log(scenario: str, out_path: Path | None = None, seed: int = 0, dur
     """
     from .io.atomic import write_atomic
     from .io.csv import write_csv_log
+    from .io.own import SIMULATED_LOG
     from .io.simulink import write_plain_mat
     from .simulation import simulate as run_simulation
     from .simulation import simulate_config
@@ -726,9 +738,9 @@ def simulate_log(scenario: str, out_path: Path | None = None, seed: int = 0, dur
         if others:
             raise ArenalocError(f"{path}: a MAT log holds only the Simulink signals Sensor_ToF1..3, not rangefinder(s) "
                                 f"{', '.join(others)}; write .csv")
-        write_plain_mat(log, path)
+        write_plain_mat(log, path, SIMULATED_LOG)
     else:
-        write_atomic(path, lambda tmp: write_csv_log(log, tmp))
+        write_atomic(path, lambda tmp: write_csv_log(log, tmp), SIMULATED_LOG)
     return SimulateResult(str(path), scenario, seed, log.n_samples, log.duration_s)
 
 
@@ -882,6 +894,12 @@ class CalibrateResult:
         return self.calibration.summary()
 
 
+#: How a profile ``calibrate`` writes begins (what lets a later ``calibrate`` replace it, :data:`PROFILE`).
+PROFILE_MARK = "# arenaloc robot profile, written by `arenaloc calibrate`"
+#: A robot profile ``calibrate`` wrote.
+PROFILE = OutputKind("robot profile (from `arenaloc calibrate`)", first_line_starts(PROFILE_MARK))
+
+
 def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig, report_dir: Path | None = None,
                    notify: Notify = _silent) -> CalibrateResult:
     """Calibrate the sensors from the logs, write the profile (TOML) and, with ``report_dir``, its report."""
@@ -890,17 +908,17 @@ def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig,
     from .calibration import calibrate as run_calibration
     from .io.atomic import output_file, write_text_atomic
 
-    output_file(out_path)  # before the work, not after
+    output_file(out_path, PROFILE)  # before the work, not after
     # No status check: calibration decides per sensor which codes carry good ranges.
     loaded = [load_checked(p, None, notify, base) for p in paths]
     cal = run_calibration(loaded, base=base)
     names = " ".join(str(p) for p in paths)
-    header = (f"# arenaloc robot profile, written by `arenaloc calibrate` on {datetime.date.today().isoformat()}\n"
+    header = (f"{PROFILE_MARK} on {datetime.date.today().isoformat()}\n"
               f"# from: {names}\n"
               "# Sensor and geometry values are calibrated (accel.noise_mps2: the noise while driving;\n"
               "# accel.mount_yaw_deg: the board's yaw in the rangefinders' frame); filter\n"
               "# settings (process, gating, stillness, init, timing, ToF gates) are the base config's.\n")
-    write_text_atomic(out_path, header + cal.to_toml(base))
+    write_text_atomic(out_path, header + cal.to_toml(base), PROFILE)
     index = report_error = None
     if report_dir is not None:
         from .calibration.report import write_report
@@ -963,7 +981,8 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
     from .executor import LOCAL
     from .io.atomic import output_file, write_text_atomic
     from .tuning.space import DEFAULT_SEARCH_SPACE, load_search_space
-    from .tuning.study import default_storage, leave_one_out as run_loo, redact, tune as run_tune, tuned_toml
+    from .tuning.study import (TUNED_CONFIG, default_storage, leave_one_out as run_loo, redact, tune as run_tune,
+                               tuned_toml)
 
     space = load_search_space(params_path, base) if params_path is not None else DEFAULT_SEARCH_SPACE
     loaded = [load_checked(p, base.tof.status_codes(), notify, base) for p in paths]
@@ -977,7 +996,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
         raise ArenalocError("--cv leave-one-out needs at least two logs")
     del loaded
     abs_paths = [os.path.abspath(p) for p in paths]
-    output_file(out_path)  # before hours of trials, not after
+    output_file(out_path, TUNED_CONFIG)  # before hours of trials, not after
     storage = storage or default_storage(out_path)
     executor = executor if executor is not None else LOCAL
     notify(f"tuning {len(space)} settings on {', '.join(names)}: {trials} trials, study {study_name!r} in "
@@ -995,7 +1014,7 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
             on_folds(folds)
     output, index, error = str(out_path), None, None
     try:
-        write_text_atomic(out_path, tuned_toml(result, datetime.date.today().isoformat()))
+        write_text_atomic(out_path, tuned_toml(result, datetime.date.today().isoformat()), TUNED_CONFIG)
     except ArenalocError as exc:  # the trials are in the storage; the result is still returned
         output, error = None, str(exc)
     if report_dir is not None:

@@ -1,7 +1,8 @@
 """Calibration report: PNG plots and a self-contained ``index.html`` (plots embedded as base64).
 
 Uses matplotlib's object-oriented API with the Agg canvas (no pyplot, no global backend), and
-is imported only by whoever asks for a report.
+is imported only by whoever asks for a report. The page and the figures carry arenaloc's marks
+(:mod:`arenaloc.io.own`): a later report replaces them, never someone's files of those names.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..angles import wrap_rad
+from ..io.own import GENERATOR_META, PNG_SOFTWARE, REPORT_FIGURE, REPORT_PAGE
 from ..log import SensorLog
 from .common import Estimate
 from .core import Calibration
@@ -33,7 +35,7 @@ def _figure(w: float = 8.0, h: float = 4.5) -> Figure:
 def _save(fig: Figure, path: Path) -> Path:
     from ..io.atomic import write_atomic
 
-    return write_atomic(path, fig.savefig)
+    return write_atomic(path, lambda tmp: fig.savefig(tmp, metadata={"Software": PNG_SOFTWARE}), REPORT_FIGURE)
 
 
 def plot_allan(cal: Calibration, path: Path) -> Path | None:
@@ -184,7 +186,7 @@ def _table(rows: list[str]) -> str:
 
 
 def _html(cal: Calibration, images: dict[str, Path]) -> str:
-    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>arenaloc calibration</title><style>",
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'>{GENERATOR_META}<title>arenaloc calibration</title><style>",
              "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
              "table{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:13px}"
              "td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}th{background:#f3f3f3}"
@@ -291,4 +293,4 @@ def write_report(cal: Calibration, logs: list[SensorLog], out_dir: str | Path) -
         p = fn(out / f"{key}.png")
         if p is not None:
             images[key] = p
-    return write_text_atomic(out / "index.html", _html(cal, images))
+    return write_text_atomic(out / "index.html", _html(cal, images), REPORT_PAGE)

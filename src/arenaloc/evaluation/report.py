@@ -1,4 +1,8 @@
-"""Self-contained HTML reports: one page per log (figures embedded as PNG) and an index page."""
+"""Self-contained HTML reports: one page per log (figures embedded as PNG) and an index page.
+
+Each page carries :data:`~arenaloc.io.own.GENERATOR_META`: a later report replaces its own pages,
+never someone's ``index.html``.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..estimator.batch import Estimate
+from ..io.own import GENERATOR_META, REPORT_PAGE
 from ..log import SensorLog
 from .consistency import CHI2_999_1DOF, CHI2_999_3DOF, ConsistencyFlag, consistency_flags
 from .metrics import (CHI2_95_1DOF, CHI2_95_3DOF, Accuracy, Evaluation, SmoothedFigures, path_length_m,
@@ -143,7 +148,7 @@ def log_page(log: SensorLog, est: Estimate, evaluation: Evaluation | None, walls
 
     flags = run_flags(est, evaluation) if flags is None else flags
 
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>arenaloc: {html.escape(log.name)}</title>"
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'>{GENERATOR_META}<title>arenaloc: {html.escape(log.name)}</title>"
              f"<style>{STYLE}</style></head><body>",
              f"<p><a href='index.html'>all logs</a></p><h1>{html.escape(log.name)}</h1>",
              f"<p class='note'>{log.n_samples} rows, {log.duration_s:.2f} s; start: {html.escape(est.init)}; "
@@ -250,7 +255,8 @@ def index_page(entries: list[ReportEntry]) -> str:
             f"exceeds {CHI2_999_1DOF:.2f} (99.9% chi-square points), with what the evidence points at; "
             "details on each log's page. A <i>(smoothed)</i> row is the RTS smoother's estimate of that log "
             "(<code>run --smooth</code>; its time in the filter column).</p>")
-    return (f"<!doctype html><html><head><meta charset='utf-8'><title>arenaloc report</title><style>{STYLE}</style>"
+    return (f"<!doctype html><html><head><meta charset='utf-8'>{GENERATOR_META}<title>arenaloc report</title>"
+            f"<style>{STYLE}</style>"
             f"</head><body><h1>arenaloc report</h1><table>{head}{''.join(rows)}</table>{note}</body></html>")
 
 
@@ -276,7 +282,7 @@ def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out
         flags = run_flags(est, ev)
         sm = smoothed[k] if k < len(smoothed) else None
         gaps = unconstrained[k] if k < len(unconstrained) else ()
-        write_text_atomic(out / page, log_page(log, est, ev, walls, n_tof, flags, sm, gaps))
+        write_text_atomic(out / page, log_page(log, est, ev, walls, n_tof, flags, sm, gaps), REPORT_PAGE)
         entries.append(ReportEntry(log.name, page, ev, log.n_samples, log.duration_s, est.runtime_s, tuple(flags),
                                    SmoothedFigures.of(sm.X, sm.P, sm.runtime_s, log.ground_truth) if sm is not None else None))
-    return write_text_atomic(out / "index.html", index_page(entries))
+    return write_text_atomic(out / "index.html", index_page(entries), REPORT_PAGE)

@@ -44,6 +44,7 @@ import numpy as np
 from ..config import UNIT_SCALE, EstimatorConfig, InputConfig
 from ..errors import InputError
 from ..log import STREAM_COLUMNS, TOF_COLUMNS, GroundTruth, SensorLog, Stream, is_rangefinder, reading_mask
+from .own import log_mark
 
 GT_COLUMNS: tuple[str, ...] = InputConfig().ground_truth_columns
 #: A stream with cells in at least this fraction of rows (after its first) is zero-order-hold data.
@@ -352,7 +353,9 @@ def write_csv_log(log: SensorLog, path: str | Path) -> Path:
     A non-finite reading is written as ``nan`` or ``inf``, so that it reads back as a (rejected)
     reading; non-finite ground truth is left empty. Streams whose times differ from the log's
     timebase are placed on the nearest row at or after each reading. Floats are written in their
-    shortest exact form, so the file reads back bit for bit.
+    shortest exact form, so the file reads back bit for bit. The first line is a comment,
+    ``# arenaloc log <name>``, saying when the log is a simulation or a live recording
+    (:func:`arenaloc.io.own.log_mark`: what a later ``simulate`` or ``live --record`` may replace).
     """
     path = Path(path)
     t = log.t_s
@@ -388,7 +391,7 @@ def write_csv_log(log: SensorLog, path: str | Path) -> Path:
         column[rows] = list(map(repr, table[rows, j].tolist()))
         cells.append(column)
     with path.open("w", newline="") as fh:
-        fh.write(f"# arenaloc log {log.name}\n")
+        fh.write(f"# {log_mark(log.name, log.meta)}\n")
         fh.write(",".join(header) + "\n")
         chunk = 50_000
         for i0 in range(0, t.size, chunk):

@@ -1,7 +1,12 @@
-"""Estimate writers: MATLAB ``.mat`` (``X_Est``, ``P_Est``), CSV, and TUM trajectory files."""
+"""Estimate writers: MATLAB ``.mat`` (``X_Est``, ``P_Est``), CSV, and TUM trajectory files.
+
+Each is an :class:`~arenaloc.io.own.OutputKind` (:data:`ESTIMATE_CSV`, :data:`TUM_TRAJECTORY`,
+:data:`ESTIMATE_MAT`): an earlier one is replaced, someone else's file under its name is not.
+"""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TextIO
@@ -12,6 +17,7 @@ from ..estimator.batch import Estimate
 from ..estimator.state import STATE_NAMES, X, Y, YAW
 from ..log import SensorLog
 from .atomic import write_atomic
+from .own import OutputKind, first_line, mat_variables
 
 
 def check_distinct_outputs(logs: Sequence[str | Path], write_estimates: bool = True,
@@ -39,6 +45,37 @@ def check_distinct_outputs(logs: Sequence[str | Path], write_estimates: bool = T
                             " (outputs are named by the log's file name) or run them into different -o folders")
 
 
+def estimate_csv_header(with_std: bool) -> str:
+    """Header line of the estimate CSV (also the mark :data:`ESTIMATE_CSV` recognises it by)."""
+    return ",".join(["time_s", *STATE_NAMES] + ([f"std_{n}" for n in STATE_NAMES] if with_std else []))
+
+
+#: An estimate CSV (``run``'s ``<log>_estimated.csv`` / ``_smoothed.csv``, ``live --record``'s
+#: ``estimates.csv``), recognised by its header line.
+ESTIMATE_CSV = OutputKind("estimate CSV", lambda path: first_line(path) in (estimate_csv_header(True),
+                                                                            estimate_csv_header(False)))
+
+#: The comment line a TUM file arenaloc writes begins with (TUM readers, evo's among them, skip ``#`` lines).
+TUM_HEADER = "# arenaloc TUM trajectory: timestamp tx ty tz qx qy qz qw"
+#: A row as arenaloc wrote TUM files before they had :data:`TUM_HEADER`: ``%.9f`` numbers, z, qx, qy zero.
+_OLD_TUM_ROW = re.compile(r"(-?\d+\.\d{9} ){3}(0\.000000000 ){3}-?\d+\.\d{9} -?\d+\.\d{9}")
+
+
+def _is_own_tum(path: Path) -> bool:
+    line = first_line(path)
+    return line == TUM_HEADER or _OLD_TUM_ROW.fullmatch(line) is not None
+
+
+#: A TUM trajectory (``<log>_estimated.tum``, ``_smoothed.tum``, ``_groundtruth.tum``).
+TUM_TRAJECTORY = OutputKind("TUM trajectory", _is_own_tum)
+
+#: Variables only an arenaloc estimate MAT file has all of (every version of it has had them).
+_ESTIMATE_MAT_VARIABLES = frozenset({"X_Est", "t", "state_names", "frame_yaw_offset_rad"})
+#: An estimate MAT file (``<log>_estimated.mat``, ``_smoothed.mat``), recognised by its variables.
+ESTIMATE_MAT = OutputKind("estimate MAT file",
+                          lambda path: _ESTIMATE_MAT_VARIABLES <= set(mat_variables(path) or ()))
+
+
 def write_estimate_mat(est: Estimate, path: str | Path, compress: bool = False) -> Path:
     """``X_Est`` (N x 8), ``P_Est`` (8 x 8 x N, as MATLAB users index it) and ``t`` (N x 1).
 
@@ -64,7 +101,7 @@ def write_estimate_mat(est: Estimate, path: str | Path, compress: bool = False) 
     data["X_Est"] = est.X
     if est.P is not None and est.P.ndim == 3:
         data["P_Est"] = np.transpose(est.P, (1, 2, 0))
-    return write_atomic(path, lambda tmp: scipy.io.savemat(tmp, data, do_compression=compress))
+    return write_atomic(path, lambda tmp: scipy.io.savemat(tmp, data, do_compression=compress), ESTIMATE_MAT)
 
 
 def read_estimate_mat(path: str | Path) -> Estimate:
@@ -195,18 +232,17 @@ def save_rows(fh: TextIO, rows: np.ndarray, fmt: str, delimiter: str, header: st
 
 
 def _write_rows_atomic(path: str | Path, n_rows: int, rows_of: Callable[[int, int], np.ndarray], fmt: str,
-                       delimiter: str, header: str | None = None) -> Path:
-    """Write rows ``0 .. n_rows - 1`` as :func:`save_rows` does, forming them ``rows_of(a, b)`` a block at a
-    time (the same text: a column constant in a block is formatted once there), so that a 1 h log's
-    row table is never in memory at once."""
+                       delimiter: str, header: str, kind: OutputKind) -> Path:
+    """Write ``header`` and rows ``0 .. n_rows - 1`` as :func:`save_rows` does, forming them ``rows_of(a, b)``
+    a block at a time (the same text: a column constant in a block is formatted once there), so that a
+    1 h log's row table is never in memory at once; the file is one of ``kind``."""
     def write(tmp: Path) -> None:
         with open(tmp, "w") as fh:
-            if header is not None:
-                fh.write(header + "\n")
+            fh.write(header + "\n")
             for a in range(0, n_rows, _ROWS_PER_BLOCK):
                 save_rows(fh, rows_of(a, min(a + _ROWS_PER_BLOCK, n_rows)), fmt, delimiter)
 
-    return write_atomic(path, write)
+    return write_atomic(path, write, kind)
 
 
 def write_estimate_csv(est: Estimate, path: str | Path) -> Path:
@@ -214,7 +250,7 @@ def write_estimate_csv(est: Estimate, path: str | Path) -> Path:
     P = est.P
     return _write_rows_atomic(path, est.t_s.size,
                               lambda a, b: estimate_csv_rows(est.t_s[a:b], est.X[a:b], P[a:b] if P is not None else None),
-                              "%.9g", ",", header=estimate_csv_header(P is not None))
+                              "%.9g", ",", estimate_csv_header(P is not None), ESTIMATE_CSV)
 
 
 def tum_rows(t_s: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -256,12 +292,8 @@ def write_groundtruth_tum(log: SensorLog, path: str | Path) -> Path | None:
         return None
     # A block of rows at a time, not a long log's whole table (and its temporaries) at once.
     rows = _groundtruth_tum_row_index(log)
-    return _write_rows_atomic(path, rows.size, lambda a, b: _groundtruth_tum_block(log, rows[a:b]), "%.9f", " ")
-
-
-def estimate_csv_header(with_std: bool) -> str:
-    """Header line of the estimate CSV."""
-    return ",".join(["time_s", *STATE_NAMES] + ([f"std_{n}" for n in STATE_NAMES] if with_std else []))
+    return _write_rows_atomic(path, rows.size, lambda a, b: _groundtruth_tum_block(log, rows[a:b]), "%.9f", " ",
+                              TUM_HEADER, TUM_TRAJECTORY)
 
 
 def estimate_csv_rows(t_s: np.ndarray, states: np.ndarray, P: np.ndarray | None) -> np.ndarray:
@@ -274,5 +306,6 @@ def estimate_csv_rows(t_s: np.ndarray, states: np.ndarray, P: np.ndarray | None)
 
 
 def write_tum(est: Estimate, path: str | Path) -> Path:
-    """TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` per row (z = 0, rotation about z)."""
-    return _write_rows_atomic(path, est.t_s.size, lambda a, b: tum_rows(est.t_s[a:b], est.X[a:b]), "%.9f", " ")
+    """TUM trajectory: :data:`TUM_HEADER`, then ``timestamp tx ty tz qx qy qz qw`` per row (z = 0, rotation about z)."""
+    return _write_rows_atomic(path, est.t_s.size, lambda a, b: tum_rows(est.t_s[a:b], est.X[a:b]), "%.9f", " ",
+                              TUM_HEADER, TUM_TRAJECTORY)

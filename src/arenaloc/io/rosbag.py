@@ -45,6 +45,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..log import GroundTruth, SensorLog, Stream
+from .own import OutputKind
 
 if TYPE_CHECKING:
     from ..config import EstimatorConfig
@@ -484,20 +485,22 @@ def is_own_output(path: str | Path) -> bool:
     return key.encode() in tail and value.encode() in tail
 
 
+#: A ROS 2 bag directory :func:`write_messages` wrote.
+BAG = OutputKind("ROS 2 bag", is_own_output)
+#: An MCAP file :func:`write_messages` wrote (storage ``mcap-file``).
+MCAP_FILE = OutputKind("MCAP file", is_own_output)
+
+
 def check_replaceable(path: str | Path, storage: str) -> None:
     """An :class:`~arenaloc.errors.OutputError` unless a bag (``storage``, as :func:`write_messages`
     takes it) may be written at ``path``: nothing there, or an earlier arenaloc output
     (:func:`is_own_output`) of the same form; called before any work."""
-    from ..errors import OutputError
     from .atomic import replaceable_file, replaceable_folder
 
-    path = Path(path)
     if storage != "mcap-file":
-        replaceable_folder(path, is_own_output, "ROS 2 bag")
-        return
-    replaceable_file(path)
-    if path.exists() and not is_own_output(path):
-        raise OutputError(path, "is a file arenaloc did not write: not replaced (remove it, or choose a new name)")
+        replaceable_folder(path, BAG)
+    else:
+        replaceable_file(path, MCAP_FILE)
 
 
 def write_messages(path: str | Path, messages: Iterable[tuple[str, str, int, Any]], ts: Any,
@@ -535,12 +538,12 @@ def write_messages(path: str | Path, messages: Iterable[tuple[str, str, int, Any
             raise OutputError(path, f"cannot write it: {cause}") from None
 
     if storage != "mcap-file":
-        with atomic_folder(path, is_own_output) as target:
+        with atomic_folder(path, BAG) as target:
             write(target)
         return path
     check_replaceable(path, storage)
     # One file: the bag writer makes a folder holding one .mcap; that file becomes the output.
-    with atomic_output(path) as tmp, tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=tmp.parent) as work:
+    with atomic_output(path, MCAP_FILE) as tmp, tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=tmp.parent) as work:
         bag = Path(work) / "bag"
         write(bag)
         os.replace(next(bag.glob("*.mcap")), tmp)

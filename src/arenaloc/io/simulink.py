@@ -25,6 +25,7 @@ import numpy as np
 from ..config import UNIT_SCALE, EstimatorConfig
 from ..errors import InputError
 from ..log import STREAM_COLUMNS, TOF_COLUMNS, GroundTruth, SensorLog, Stream, is_rangefinder
+from .own import OutputKind, log_mark
 
 #: Simulink signal name -> canonical stream name.
 SIMULINK_SIGNALS: dict[str, str] = {
@@ -517,13 +518,17 @@ def plain_signals(log: SensorLog) -> dict[str, dict]:
     return out
 
 
-def write_plain_mat(log: SensorLog, path: str | Path) -> Path:
-    """Write ``log`` as a MAT file whose ``out`` is :func:`plain_signals` of it.
+def write_plain_mat(log: SensorLog, path: str | Path, kind: OutputKind) -> Path:
+    """Write ``log`` as a MAT file whose ``out`` is :func:`plain_signals` of it, atomically, as a file of
+    ``kind`` (:mod:`arenaloc.io.atomic`).
 
-    :func:`read_simulink_mat` reads it back.
+    :func:`read_simulink_mat` reads it back. Its ``written_by`` is :func:`arenaloc.io.own.log_mark`
+    of the log: a Simulink log has no mark of its own, and without one a simulation could not be
+    told from a real log.
     """
     import scipy.io
 
     from .atomic import write_atomic
 
-    return write_atomic(path, lambda tmp: scipy.io.savemat(tmp, {"out": plain_signals(log)}, do_compression=True))
+    content = {"out": plain_signals(log), "written_by": log_mark(log.name, log.meta)}
+    return write_atomic(path, lambda tmp: scipy.io.savemat(tmp, content, do_compression=True), kind)

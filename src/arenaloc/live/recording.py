@@ -35,7 +35,8 @@ import numpy as np
 from ..errors import OutputError
 from ..io.atomic import output_folder, write_atomic
 from ..io.csv import GT_COLUMNS, write_csv_log
-from ..io.estimates import estimate_csv_header, save_rows
+from ..io.estimates import ESTIMATE_CSV, estimate_csv_header, save_rows
+from ..io.own import LIVE_RECORDING
 from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream
 from .protocol import POSE, TRUTH, Message, format_message
 
@@ -179,10 +180,11 @@ class Recorder:
             pass
         log_path = est_path = None
         if self._messages:
-            log_path = write_atomic(self.folder / f"{self.name}.csv", lambda p: write_csv_log(self.as_log(), p))
+            log_path = write_atomic(self.folder / f"{self.name}.csv", lambda p: write_csv_log(self.as_log(), p),
+                                    LIVE_RECORDING)
         if self._estimates:
             rows = np.array(self._estimates, dtype=float)
-            est_path = write_atomic(self.folder / "estimates.csv", lambda p: _write_rows(p, rows))
+            est_path = write_atomic(self.folder / "estimates.csv", lambda p: _write_rows(p, rows), ESTIMATE_CSV)
         for journal in (self.folder / f"{self.name}.partial.csv", self.folder / "estimates.partial.csv"):
             journal.unlink(missing_ok=True)
         return RecordingFiles(log_path, est_path, len(self._messages))

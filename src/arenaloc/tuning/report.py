@@ -13,12 +13,17 @@ from __future__ import annotations
 import html
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from . import objective as obj
 from .study import Fold, TuneResult, redact
 
 from ..evaluation.report import STYLE
 from ..io.atomic import output_folder, write_atomic, write_text_atomic
+from ..io.own import GENERATOR_META, PNG_SOFTWARE, REPORT_FIGURE, REPORT_PAGE
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 #: Fewer complete trials than this: no importances.
 MIN_TRIALS_FOR_IMPORTANCE = 5
@@ -82,7 +87,7 @@ def _history_png(result: TuneResult, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    _save(fig, path)
     plt.close(fig)
 
 
@@ -96,7 +101,7 @@ def _importance_png(importances: dict[str, float], path: Path) -> None:
     ax.set_title("parameter importances")
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
-    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    _save(fig, path)
     plt.close(fig)
 
 
@@ -118,7 +123,7 @@ def _per_log_png(result: TuneResult, path: Path) -> None:
     a1.legend(fontsize=8, loc="lower left")
     fig.suptitle("best trial vs base config, per log")
     fig.tight_layout()
-    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    _save(fig, path)
     plt.close(fig)
 
 
@@ -140,8 +145,13 @@ def _cv_png(folds: Sequence[Fold], path: Path) -> None:
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    _save(fig, path)
     plt.close(fig)
+
+
+def _save(fig: Figure, path: Path) -> None:
+    """``fig`` as a PNG marked as arenaloc's (:data:`~arenaloc.io.own.PNG_SOFTWARE`), atomically."""
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, metadata={"Software": PNG_SOFTWARE}), REPORT_FIGURE)
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]], left: int = 1) -> str:
@@ -163,10 +173,11 @@ def write_report(result: TuneResult, out_dir: str | Path, folds: Sequence[Fold] 
     importances, how = param_importances(result)
     if importances is not None:
         _importance_png(importances, out / "importance.png")
-    elif (out / "importance.png").exists():
+    elif REPORT_FIGURE.is_own(out / "importance.png"):  # an earlier report's, never someone's
         (out / "importance.png").unlink()
     c = result.counts
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>arenaloc tune: {html.escape(result.study_name)}"
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'>{GENERATOR_META}<title>arenaloc tune: "
+             f"{html.escape(result.study_name)}"
              f"</title><style>{STYLE}</style></head><body>",
              f"<h1>arenaloc tune: study {html.escape(result.study_name)}</h1>",
              f"<p>Storage {html.escape(redact(result.storage))}; logs {html.escape(', '.join(result.logs))}; "
@@ -203,4 +214,4 @@ def write_report(result: TuneResult, out_dir: str | Path, folds: Sequence[Fold] 
                               f"{f.test.position_rmse_m:.5f}", f"{f.default_test.position_rmse_m:.5f}",
                               f"{f.test_ratio:.3f}"] for f in folds]))
     parts.append("</body></html>\n")
-    return write_text_atomic(out / "index.html", "\n".join(parts))
+    return write_text_atomic(out / "index.html", "\n".join(parts), REPORT_PAGE)

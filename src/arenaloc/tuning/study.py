@@ -33,6 +33,7 @@ from typing import Any
 
 from ..config import EstimatorConfig, config_to_toml
 from ..errors import ArenalocError
+from ..io.own import OutputKind, first_line_starts
 from . import objective as obj
 from ..executor import LOCAL, Workers
 from .objective import LogScore
@@ -607,11 +608,17 @@ def leave_one_out(paths: Sequence[str | Path], base: EstimatorConfig, *, trials:
     return folds
 
 
+#: How a tuned file begins (what lets a later ``tune`` replace it, :data:`TUNED_CONFIG`).
+TUNED_MARK = "# arenaloc configuration tuned by `arenaloc tune`"
+#: A tuned configuration ``tune`` wrote.
+TUNED_CONFIG = OutputKind("tuned configuration (from `arenaloc tune`)", first_line_starts(TUNED_MARK))
+
+
 def tuned_header(result: TuneResult, when: str) -> str:
     """Comment lines for the tuned TOML file: study, objective, date, what changed."""
     c = result.counts
     lines = [
-        f"# arenaloc configuration tuned by `arenaloc tune` on {when}",
+        f"{TUNED_MARK} on {when}",
         f"# study: {result.study_name} in {redact(result.storage)}; best trial #{result.best_number} of "
         f"{c['finished']} finished ({c['complete']} complete, {c['pruned']} pruned); seed {result.seed}",
         f"# logs: {' '.join(result.logs)}",
