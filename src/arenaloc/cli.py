@@ -278,7 +278,7 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     if options.out_dir is not None:
         output_folder(options.out_dir)
     check_distinct_outputs(logs, write_estimates=options.out_dir is not None, write_report=report_dir is not None)
-    check_run_outputs(logs, options)
+    check_run_outputs(logs, options, report_dir)
     human = sys.stderr if as_json else sys.stdout
     results = []
     with make_executor(jobs, dask_address) as executor:

@@ -207,12 +207,12 @@ class RunOptions:
         return out
 
 
-def check_run_outputs(logs: Sequence[str | Path], options: RunOptions) -> None:
+def check_run_outputs(logs: Sequence[str | Path], options: RunOptions, report_dir: Path | None = None) -> None:
     """Refuse, before any log runs, a run whose outputs would replace what is not arenaloc's own
     earlier output of their kind (:mod:`arenaloc.io.atomic`): one of its inputs (``run t.mat
     t_estimated.csv``), a device, a pipe or a folder where a file goes, someone's file under an
-    estimate's name, a folder of someone's files or a foreign file where a bag goes; an
-    :class:`~arenaloc.errors.OutputError` naming it."""
+    estimate's or a report page's name, a folder of someone's files or a foreign file where a bag
+    goes; an :class:`~arenaloc.errors.OutputError` naming it. ``report_dir``: the ``--report`` folder."""
     from .io.atomic import check_outputs, refuse_inputs
     from .io.estimates import ESTIMATE_CSV, ESTIMATE_MAT, TUM_TRAJECTORY
     from .io.rosbag import check_replaceable
@@ -228,6 +228,10 @@ def check_run_outputs(logs: Sequence[str | Path], options: RunOptions) -> None:
                 stem = estimate_stem(options.out_dir, name, kind)
                 planned += [(stem.with_suffix(suffix), k) for suffix, k in kinds.items()]
             planned.append((Path(options.out_dir) / f"{name}_groundtruth.tum", TUM_TRAJECTORY))
+    if report_dir is not None:
+        from .evaluation.report import report_files
+
+        planned += report_files(report_dir, names)
     ros = [(path, storage) for name in names for path, storage in options.ros_outputs(name)]
     # An input first: "is an input of this run" says more than "is not an estimate CSV".
     refuse_inputs([p for p, _ in planned] + [p for p, _ in ros], logs)
@@ -621,7 +625,11 @@ def report_from_estimates(paths: Sequence[Path], est_dir: Path, out_dir: Path, c
                           notify: Notify = _silent) -> Path:
     """The report of ``run --report`` again, from each log and its saved ``<log>_estimated.mat`` (and
     ``<log>_smoothed.mat`` beside it, where ``run --smooth`` wrote one)."""
+    from .evaluation.report import report_files
+    from .io.atomic import check_outputs
     from .io.estimates import read_estimate_mat
+
+    check_outputs(report_files(out_dir, [Path(p).stem for p in paths]))  # before reading the logs
 
     def read(path: Path, log: SensorLog, kind: str) -> Estimate:
         mat = estimate_stem(est_dir, log.name, kind).with_suffix(".mat")
@@ -672,18 +680,23 @@ class DemoResult:
 def demo(out_dir: Path, seed: int = 0, notify: Notify = _silent) -> DemoResult:
     """Simulate a task2-like circuit, estimate it from ground truth's start, evaluate, write the report."""
     from .config import default_config
-    from .io.atomic import output_folder, write_atomic
+    from .io.atomic import output_folder, replaceable_file, write_atomic
     from .io.csv import write_csv_log
     from .io.own import SIMULATED_LOG
     from .simulation import simulate as run_simulation
+    from .simulation.scenarios import log_name
 
     out_dir = output_folder(out_dir)
     config = default_config()
+    options = RunOptions(config, out_dir=out_dir, keep=True)
+    # Every file the demo writes, checked before the simulation: the log, its estimates, the report.
+    log_path = replaceable_file(out_dir / f"{log_name('circuit', seed)}.csv", SIMULATED_LOG)
+    check_run_outputs([log_path], options, out_dir / "report")
     notify("simulating a task2-like circuit (IMU 104 Hz with dropped packets, 3 ToF at 10 Hz, mocap truth) ...")
     log = run_simulation("circuit", seed=seed)
-    log_path = write_atomic(out_dir / f"{log.name}.csv", lambda tmp: write_csv_log(log, tmp), SIMULATED_LOG)
+    write_atomic(log_path, lambda tmp: write_csv_log(log, tmp), SIMULATED_LOG)
     notify("estimating (the first run compiles the filter; later runs load it from the cache) ...")
-    result = run_log(log_path, RunOptions(config, out_dir=out_dir, keep=True))
+    result = run_log(log_path, options)
     index = write_run_report([result], out_dir / "report", config, notify)
     ev = result.evaluation
     return DemoResult(log.name, result.samples, result.duration_s, result.runtime_s, ev.accuracy, ev.nees_mean,
@@ -714,17 +727,20 @@ def simulate_log(scenario: str, out_path: Path | None = None, seed: int = 0, dur
     its rangefinders and arena (:func:`arenaloc.simulation.simulate_config`; scenario ``tour`` drives
     anywhere in a polygon arena).
     """
-    from .io.atomic import write_atomic
+    from .io.atomic import replaceable_file, write_atomic
     from .io.csv import write_csv_log
     from .io.own import SIMULATED_LOG
     from .io.simulink import write_plain_mat
     from .simulation import simulate as run_simulation
     from .simulation import simulate_config
+    from .simulation.scenarios import log_name
     from .simulation.sensors import EXAMPLE_HOLES
 
     if out_path is not None and Path(out_path).suffix.lower() not in (".csv", ".mat"):
         raise ArenalocError(f"{out_path}: unknown output format {Path(out_path).suffix or '(no suffix)'}; "
                             "use .csv or .mat")
+    path = Path(out_path) if out_path is not None else Path(f"{log_name(scenario, seed)}.csv")
+    replaceable_file(path, SIMULATED_LOG)  # before a week of simulation, not after
     if config is not None:
         if holes:
             raise ArenalocError("--holes and --config: give the config's arena its holes as gaps between walls")
@@ -732,7 +748,6 @@ def simulate_log(scenario: str, out_path: Path | None = None, seed: int = 0, dur
     else:
         options = {"wall_holes": EXAMPLE_HOLES} if holes else {}
         log = run_simulation(scenario, seed=seed, duration_s=duration_s, **options)
-    path = Path(out_path) if out_path is not None else Path(f"{log.name}.csv")
     if path.suffix.lower() == ".mat":
         others = [n for n in log.rangefinders if n not in ("tof1", "tof2", "tof3")]
         if others:
@@ -906,9 +921,12 @@ def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig,
     import datetime
 
     from .calibration import calibrate as run_calibration
-    from .io.atomic import output_file, write_text_atomic
+    from .calibration.report import report_files
+    from .io.atomic import check_outputs, output_file, write_text_atomic
 
     output_file(out_path, PROFILE)  # before the work, not after
+    if report_dir is not None:
+        check_outputs(report_files(report_dir))
     # No status check: calibration decides per sensor which codes carry good ranges.
     loaded = [load_checked(p, None, notify, base) for p in paths]
     cal = run_calibration(loaded, base=base)
@@ -979,7 +997,8 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
     except ImportError:
         raise ArenalocError("tune needs Optuna, Dask and tqdm: pip install 'arenaloc[tune]'") from None
     from .executor import LOCAL
-    from .io.atomic import output_file, write_text_atomic
+    from .io.atomic import check_outputs, output_file, write_text_atomic
+    from .tuning.report import report_files
     from .tuning.space import DEFAULT_SEARCH_SPACE, load_search_space
     from .tuning.study import (TUNED_CONFIG, default_storage, leave_one_out as run_loo, redact, tune as run_tune,
                                tuned_toml)
@@ -997,6 +1016,8 @@ def tune_logs(paths: Sequence[Path], base: EstimatorConfig, out_path: Path, *, t
     del loaded
     abs_paths = [os.path.abspath(p) for p in paths]
     output_file(out_path, TUNED_CONFIG)  # before hours of trials, not after
+    if report_dir is not None:
+        check_outputs(report_files(report_dir, leave_one_out))
     storage = storage or default_storage(out_path)
     executor = executor if executor is not None else LOCAL
     notify(f"tuning {len(space)} settings on {', '.join(names)}: {trials} trials, study {study_name!r} in "

@@ -2,7 +2,8 @@
 
 Uses matplotlib's object-oriented API with the Agg canvas (no pyplot, no global backend), and
 is imported only by whoever asks for a report. The page and the figures carry arenaloc's marks
-(:mod:`arenaloc.io.own`): a later report replaces them, never someone's files of those names.
+(:mod:`arenaloc.io.own`): a later report replaces them, never someone's files of those names
+(:func:`report_files`).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..angles import wrap_rad
-from ..io.own import GENERATOR_META, PNG_SOFTWARE, REPORT_FIGURE, REPORT_PAGE
+from ..io.own import GENERATOR_META, PNG_SOFTWARE, REPORT_FIGURE, REPORT_PAGE, OutputKind
 from ..log import SensorLog
 from .common import Estimate
 from .core import Calibration
@@ -281,16 +282,28 @@ def _img(path: Path) -> str:
     return f"<img alt='{html.escape(path.stem)}' src='data:image/png;base64,{data}'>"
 
 
+#: The figures a calibration report may hold (a figure without data is not drawn).
+FIGURES = ("allan", "stillness", "mag", "tof", "lag")
+
+
+def report_files(out_dir: str | Path) -> list[tuple[Path, OutputKind]]:
+    """The files :func:`write_report` may write into ``out_dir``, each with its kind (for
+    :func:`arenaloc.io.atomic.check_outputs`, before any work)."""
+    out = Path(out_dir)
+    return [(out / f"{key}.png", REPORT_FIGURE) for key in FIGURES] + [(out / "index.html", REPORT_PAGE)]
+
+
 def write_report(cal: Calibration, logs: list[SensorLog], out_dir: str | Path) -> Path:
     """Write the plots and ``index.html`` into ``out_dir``; returns the HTML file's path."""
-    from ..io.atomic import output_folder, write_text_atomic
+    from ..io.atomic import check_outputs, output_folder, write_text_atomic
 
     out = output_folder(out_dir, "report folder")
+    check_outputs(report_files(out))
     images: dict[str, Path] = {}
-    for key, fn in (("allan", lambda p: plot_allan(cal, p)), ("stillness", lambda p: plot_stillness(cal, logs, p)),
-                    ("mag", lambda p: plot_mag(cal, logs, p)), ("tof", lambda p: plot_tof(cal, p)),
-                    ("lag", lambda p: plot_lag(cal, p))):
-        p = fn(out / f"{key}.png")
+    plots = {"allan": lambda p: plot_allan(cal, p), "stillness": lambda p: plot_stillness(cal, logs, p),
+             "mag": lambda p: plot_mag(cal, logs, p), "tof": lambda p: plot_tof(cal, p), "lag": lambda p: plot_lag(cal, p)}
+    for key in FIGURES:  # the names report_files checked
+        p = plots[key](out / f"{key}.png")
         if p is not None:
             images[key] = p
     return write_text_atomic(out / "index.html", _html(cal, images), REPORT_PAGE)

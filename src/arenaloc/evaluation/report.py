@@ -1,7 +1,7 @@
 """Self-contained HTML reports: one page per log (figures embedded as PNG) and an index page.
 
 Each page carries :data:`~arenaloc.io.own.GENERATOR_META`: a later report replaces its own pages,
-never someone's ``index.html``.
+never someone's ``index.html`` (:func:`report_files`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..estimator.batch import Estimate
-from ..io.own import GENERATOR_META, REPORT_PAGE
+from ..io.own import GENERATOR_META, REPORT_PAGE, OutputKind
 from ..log import SensorLog
 from .consistency import CHI2_999_1DOF, CHI2_999_3DOF, ConsistencyFlag, consistency_flags
 from .metrics import (CHI2_95_1DOF, CHI2_95_3DOF, Accuracy, Evaluation, SmoothedFigures, path_length_m,
@@ -260,6 +260,13 @@ def index_page(entries: list[ReportEntry]) -> str:
             f"</head><body><h1>arenaloc report</h1><table>{head}{''.join(rows)}</table>{note}</body></html>")
 
 
+def report_files(out_dir: str | Path, log_names: Sequence[str]) -> list[tuple[Path, OutputKind]]:
+    """The files :func:`write_report` writes into ``out_dir`` for logs named ``log_names``, each with its
+    kind (for :func:`arenaloc.io.atomic.check_outputs`, before any work)."""
+    out = Path(out_dir)
+    return [(out / f"{name}.html", REPORT_PAGE) for name in log_names] + [(out / "index.html", REPORT_PAGE)]
+
+
 def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out_dir: str | Path,
                  walls: np.ndarray, n_tof: int, progress: Callable[[str], None] | None = None,
                  smoothed: Sequence[Estimate | None] = (), unconstrained: Sequence[Sequence[dict]] = ()) -> Path:
@@ -271,9 +278,10 @@ def write_report(items: list[tuple[SensorLog, Estimate, Evaluation | None]], out
     where a direction was unconstrained (:func:`log_page`).
     Each page is written atomically (:mod:`arenaloc.io.atomic`).
     """
-    from ..io.atomic import output_folder, write_text_atomic
+    from ..io.atomic import check_outputs, output_folder, write_text_atomic
 
     out = output_folder(out_dir, "report folder")
+    check_outputs(report_files(out, [log.name for log, _, _ in items]))  # before the first page, not at the index
     entries = []
     for k, (log, est, ev) in enumerate(items):
         if progress is not None:

@@ -20,6 +20,9 @@ the final files are written to a temporary file in the same folder and moved int
 
 If the process dies without a chance to finish (SIGKILL, power loss), the journals hold
 everything up to the last flush; ``recording.partial.csv`` reads as a log once sorted by time.
+
+Each of the four files replaces only an earlier recording's (:mod:`arenaloc.io.own`): someone's
+file of one of these names in the folder is refused before anything is recorded.
 """
 
 from __future__ import annotations
@@ -33,15 +36,19 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import OutputError
-from ..io.atomic import output_folder, write_atomic
+from ..io.atomic import check_outputs, output_folder, write_atomic
 from ..io.csv import GT_COLUMNS, write_csv_log
 from ..io.estimates import ESTIMATE_CSV, estimate_csv_header, save_rows
-from ..io.own import LIVE_RECORDING
+from ..io.own import LIVE_RECORDING, OutputKind, first_line_starts
 from ..log import STREAM_COLUMNS, GroundTruth, SensorLog, Stream
 from .protocol import POSE, TRUTH, Message, format_message
 
 #: Columns of the journal and of the final recording, in the CSV log's naming.
 _KINDS = tuple(STREAM_COLUMNS) + (TRUTH,)
+#: How the messages' journal begins.
+_JOURNAL_MARK = "# arenaloc live recording"
+#: The messages' journal (``recording.partial.csv``) of an earlier recording, finished or killed.
+LIVE_JOURNAL = OutputKind("live recording journal", first_line_starts(_JOURNAL_MARK))
 
 
 @dataclass(frozen=True)
@@ -71,6 +78,8 @@ class Recorder:
         read-only or full file system, no permission) before anything is recorded."""
         self.folder = output_folder(folder, "--record folder")
         self.name = name
+        # Every file this recording writes, checked before any is opened (a journal is opened "w").
+        check_outputs(self.files())
         self._messages: list[Message] = []
         self._estimates: list[list[float]] = []
         self._estimate_t: list[float] = []  # row times, non-decreasing: where a rewind cuts
@@ -86,7 +95,7 @@ class Recorder:
         self._closed = False
         try:
             self._journal = (self.folder / f"{name}.partial.csv").open("w", newline="")
-            self._journal.write(f"# arenaloc live recording {name} (arrival order; see arenaloc.live.recording)\n")
+            self._journal.write(f"{_JOURNAL_MARK} {name} (arrival order; see arenaloc.live.recording)\n")
             self._journal.write(",".join(header) + "\n")
             # Binary, so that a rewind can truncate it at a row's byte offset.
             self._est_journal = (self.folder / "estimates.partial.csv").open("wb")
@@ -109,6 +118,12 @@ class Recorder:
             if isinstance(exc, OutputError):
                 raise
             raise self._error(exc) from None
+
+    def files(self) -> list[tuple[Path, OutputKind]]:
+        """The files the recording writes into its folder (journals, then final files), each with its kind."""
+        return [(self.folder / f"{self.name}.partial.csv", LIVE_JOURNAL),
+                (self.folder / "estimates.partial.csv", ESTIMATE_CSV),
+                (self.folder / f"{self.name}.csv", LIVE_RECORDING), (self.folder / "estimates.csv", ESTIMATE_CSV)]
 
     def _error(self, exc: OSError) -> OutputError:
         """The recording's folder named with what went wrong writing it."""

@@ -177,8 +177,14 @@ def simulate(scenario: str, seed: int = 0, duration_s: float | None = None, **op
         raise ArenalocError(f"sensor model: {exc}") from None
     traj_rng, sensor_rng = _generators(seed)
     traj = spec.trajectory(traj_rng, duration_s, **{k: v for k, v in options.items() if k in trajectory_keys})
-    return sense(traj, model, sensor_rng, name=f"sim_{scenario}_s{int(seed)}",
+    return sense(traj, model, sensor_rng, name=log_name(scenario, seed),
                  meta={"scenario": scenario, "seed": str(int(seed))})
+
+
+def log_name(scenario: str, seed: int) -> str:
+    """``sim_<scenario>_s<seed>``: the name of :func:`simulate`'s log (known before it is simulated,
+    so that its output is checked first)."""
+    return f"sim_{scenario}_s{int(seed)}"
 
 
 def sensor_model_from_config(config: EstimatorConfig, base: SensorModel | None = None) -> SensorModel:

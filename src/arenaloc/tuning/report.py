@@ -19,8 +19,8 @@ from . import objective as obj
 from .study import Fold, TuneResult, redact
 
 from ..evaluation.report import STYLE
-from ..io.atomic import output_folder, write_atomic, write_text_atomic
-from ..io.own import GENERATOR_META, PNG_SOFTWARE, REPORT_FIGURE, REPORT_PAGE
+from ..io.atomic import check_outputs, output_folder, write_atomic, write_text_atomic
+from ..io.own import GENERATOR_META, PNG_SOFTWARE, REPORT_FIGURE, REPORT_PAGE, OutputKind
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -154,6 +154,14 @@ def _save(fig: Figure, path: Path) -> None:
     write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, metadata={"Software": PNG_SOFTWARE}), REPORT_FIGURE)
 
 
+def report_files(out_dir: str | Path, leave_one_out: bool = False) -> list[tuple[Path, OutputKind]]:
+    """The files :func:`write_report` may write (or remove: an earlier ``importance.png``) into ``out_dir``,
+    ``cv.png`` with ``leave_one_out``, each with its kind (for :func:`arenaloc.io.atomic.check_outputs`)."""
+    out = Path(out_dir)
+    figures = ("history", "per_log", "importance") + (("cv",) if leave_one_out else ())
+    return [(out / f"{name}.png", REPORT_FIGURE) for name in figures] + [(out / "index.html", REPORT_PAGE)]
+
+
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]], left: int = 1) -> str:
     th = "".join(f'<th class="l">{html.escape(h)}</th>' if i < left else f"<th>{html.escape(h)}</th>"
                  for i, h in enumerate(header))
@@ -168,6 +176,7 @@ def write_report(result: TuneResult, out_dir: str | Path, folds: Sequence[Fold] 
 
     matplotlib.use("Agg")
     out = output_folder(out_dir, "report folder")
+    check_outputs(report_files(out, bool(folds)))
     _history_png(result, out / "history.png")
     _per_log_png(result, out / "per_log.png")
     importances, how = param_importances(result)
