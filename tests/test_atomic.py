@@ -356,3 +356,162 @@ def test_a_folder_output_never_replaces_a_file_or_a_foreign_folder(tmp_path):
     (tmp_path / "empty").mkdir()
     assert replaceable_folder(tmp_path / "empty", NOTHING) == tmp_path / "empty"
 
+
+# --- only arenaloc's own earlier output is replaced (issue 29) -------------------------------------
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` and its bytes."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _sim_csv(path: Path, scenario: str = "straight", duration_s: float | None = None) -> Path:
+    """A simulated log, written in this process (an input, not the command under test)."""
+    from arenaloc.pipeline import simulate_log
+
+    simulate_log(scenario, path, seed=1, duration_s=duration_s)
+    return path
+
+
+def _plain_mat_log(path: Path) -> bytes:
+    """A MAT log with no arenaloc mark (as a real log converted with scipy, or an older simulation)."""
+    import scipy.io
+
+    from arenaloc.io.simulink import plain_signals
+    from arenaloc.simulation import simulate
+
+    scipy.io.savemat(path, {"out": plain_signals(simulate("still", seed=0, duration_s=2.0))})
+    return path.read_bytes()
+
+
+#: A command and the file of someone's it must not replace: (arguments, the file, its content).
+#: ``{t}`` is the test's folder, ``{log}`` a simulated log in it.
+FOREIGN = {
+    "run: notes under the estimate CSV's name": (["run", "{log}", "-o", "{t}/E"], "E/t_estimated.csv", b"my notes\n"),
+    "run: the TUM file": (["run", "{log}", "-o", "{t}/E"], "E/t_estimated.tum", b"x\n"),
+    "run: the MAT file": (["run", "{log}", "-o", "{t}/E"], "E/t_estimated.mat", b"MATLAB 5.0 of mine\n"),
+    "run: the ground truth's TUM file": (["run", "{log}", "-o", "{t}/E"], "E/t_groundtruth.tum", b"mine\n"),
+    "run --stream: the CSV": (["run", "{log}", "--stream", "-o", "{t}/E"], "E/t_estimated.csv", b"mine\n"),
+    "run --smooth: the smoothed TUM": (["run", "{log}", "--smooth", "-o", "{t}/E"], "E/t_smoothed.tum", b"mine\n"),
+    "run --report: someone's site": (["run", "{log}", "--no-write", "--report", "{t}/rep"], "rep/index.html",
+                                     b"<p>my site</p>\n"),
+    "run --report: a page's name": (["run", "{log}", "--no-write", "--report", "{t}/rep"], "rep/t.html", b"<p>mine</p>"),
+    "report: someone's site": (["report", "{log}", "--estimates", "{t}/E", "-o", "{t}/rep"], "rep/index.html", b"<p></p>"),
+    "simulate: a real log": (["simulate", "still", "--duration", "2", "-o", "{t}/s.mat"], "s.mat", None),
+    "simulate: a recording": (["simulate", "still", "--duration", "2", "-o", "{t}/s.csv"], "s.csv",
+                              b"# arenaloc log recording (live recording)\ntime_s\n0\n"),
+    "simulate: a log arenaloc converted": (["simulate", "still", "--duration", "2", "-o", "{t}/s.csv"], "s.csv",
+                                           b"# arenaloc log task1_1\ntime_s\n0\n"),
+    "simulate: its default name": (["simulate", "still", "--duration", "2"], "sim_still_s0.csv", b"mine\n"),
+    "demo: someone's site": (["demo", "--out", "{t}/d"], "d/report/index.html", b"<p>mine</p>"),
+    "calibrate: a tuned config": (["calibrate", "{log}", "-o", "{t}/p.toml"], "p.toml",
+                                  b"# arenaloc configuration tuned by `arenaloc tune` on 2026-01-01\n"),
+    "calibrate: my profile": (["calibrate", "{log}", "-o", "{t}/p.toml"], "p.toml", b"mine\n"),
+    "calibrate --report: a figure": (["calibrate", "{log}", "-o", "{t}/p.toml", "--report", "{t}/cr"], "cr/tof.png",
+                                     b"\x89PNG\r\n\x1a\nmine"),
+    "calibrate --report: the page": (["calibrate", "{log}", "-o", "{t}/p.toml", "--report", "{t}/cr"], "cr/index.html",
+                                     b"<p>mine</p>"),
+    "tune: a profile": (["tune", "{log}", "--trials", "1", "--storage", "memory", "-o", "{t}/tuned.toml"], "tuned.toml",
+                        b"# arenaloc robot profile, written by `arenaloc calibrate` on 2026-01-01\n"),
+    "tune --report: a figure": (["tune", "{log}", "--trials", "1", "--storage", "memory", "-o", "{t}/tuned.toml",
+                                 "--report", "{t}/tr"], "tr/importance.png", b"mine"),
+    "live --record: the recording": (["live", "--source", "-", "--status", "0", "--record", "{t}/rec"],
+                                     "rec/recording.csv", b"mine\n"),
+    "live --record: a journal": (["live", "--source", "-", "--status", "0", "--record", "{t}/rec"],
+                                 "rec/estimates.partial.csv", b"mine\n"),
+}
+
+
+def _cli(*args: str, cwd: Path, input: str = "", check: bool = False):  # noqa: ANN202 - a CliResult or CompletedProcess
+    """``arenaloc ARGS``: in this process, but ``live`` in a subprocess (it reads stdin's file descriptor)."""
+    if args[0] != "live":
+        return arenaloc(*args, check=check, cwd=cwd, input=input)
+    return subprocess.run([sys.executable, "-m", "arenaloc", *args], input=input, capture_output=True, text=True,
+                          timeout=600, cwd=cwd, check=check)
+
+
+@pytest.mark.parametrize("case", list(FOREIGN))
+def test_no_writer_replaces_a_file_arenaloc_did_not_write(tmp_path, case):
+    """Each writer refuses, before any work, a path holding what is not its own earlier output:
+    exit 2, one error line naming the path, every file as it was (nothing written either)."""
+    if case.startswith("tune"):
+        pytest.importorskip("optuna")
+    args, name, content = FOREIGN[case]
+    log = _sim_csv(tmp_path / "t.csv")
+    if case.startswith("report"):  # the estimates it reads, so that only the refusal can stop it
+        arenaloc("run", str(log), "-o", str(tmp_path / "E"))
+    # A live run records what arrives: the log's lines, as a robot sends them.
+    lines = arenaloc("send", str(log), "--to", "-", "--speed", "inf").stdout if case.startswith("live") else ""
+    foreign = tmp_path / name
+    foreign.parent.mkdir(parents=True, exist_ok=True)
+    if content is None:
+        content = _plain_mat_log(foreign)
+    foreign.write_bytes(content)
+    before = _tree(tmp_path)
+    proc = _cli(*(a.format(t=tmp_path, log=log) for a in args), cwd=tmp_path, input=lines)
+    assert proc.returncode == 2, proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("arenaloc: error: ")]
+    assert errors == [proc.stderr.splitlines()[-1]], proc.stderr
+    assert str(foreign if name != "sim_still_s0.csv" else name) in errors[0], errors[0]
+    assert "not replaced (remove it or choose another path)" in errors[0], errors[0]
+    assert _tree(tmp_path) == before  # the foreign file untouched, nothing else written
+
+
+def test_every_writer_replaces_its_own_earlier_output(tmp_path):
+    """The same commands twice into the same paths: the second replaces what the first wrote."""
+    log = _sim_csv(tmp_path / "t.csv")
+    run = ["run", str(log), "-o", str(tmp_path / "E"), "--smooth", "--report", str(tmp_path / "rep")]
+    for args in (run, run, ["run", str(log), "-o", str(tmp_path / "E"), "--stream"],
+                 ["report", str(log), "--estimates", str(tmp_path / "E"), "-o", str(tmp_path / "rep")]):
+        arenaloc(*args)
+    assert sorted(p.name for p in (tmp_path / "rep").iterdir()) == ["index.html", "t.html"]
+    for out in ("s.mat", "s.csv", None):
+        for _ in range(2):
+            arenaloc("simulate", "still", "--duration", "2", *(["-o", str(tmp_path / out)] if out else []), cwd=tmp_path)
+    assert (tmp_path / "sim_still_s0.csv").is_file()
+    still = _sim_csv(tmp_path / "still.csv", "still", 5.0)
+    for _ in range(2):
+        arenaloc("calibrate", str(still), "-o", str(tmp_path / "p.toml"), "--report", str(tmp_path / "cr"))
+    assert (tmp_path / "cr" / "allan.png").is_file()
+    lines = arenaloc("send", str(log), "--to", "-", "--speed", "inf").stdout
+    for _ in range(2):
+        _cli("live", "--source", "-", "--status", "0", "--record", str(tmp_path / "rec"), cwd=tmp_path, input=lines,
+             check=True)
+    assert sorted(p.name for p in (tmp_path / "rec").iterdir()) == ["estimates.csv", "recording.csv"]
+
+
+def test_tune_replaces_its_own_tuned_config_and_report(tmp_path):
+    pytest.importorskip("optuna")
+    log = _sim_csv(tmp_path / "t.csv")
+    for _ in range(2):
+        arenaloc("tune", str(log), "--trials", "1", "--storage", "memory", "-o", str(tmp_path / "tuned.toml"),
+                 "--report", str(tmp_path / "tr"))
+    assert (tmp_path / "tr" / "history.png").is_file()
+
+
+def test_outputs_of_older_versions_are_still_recognised(tmp_path):
+    """Files written before the marks: the TUM rows, the pages' first bytes, the CSV log's first line by
+    its writer's names, matplotlib's figures beside a report page."""
+    from arenaloc.io.estimates import TUM_TRAJECTORY
+    from arenaloc.io.own import LIVE_RECORDING, REPORT_FIGURE, REPORT_PAGE, SIMULATED_LOG, log_origin
+
+    old = {"t.tum": b"0.010000000 0.023148591 -0.933231950 0.000000000 0.000000000 0.000000000 -0.7 0.698478394\n",
+           "index.html": b"<!doctype html><html><head><meta charset='utf-8'><title>arenaloc report</title><style>",
+           "sim.csv": b"# arenaloc log sim_circuit_s0\ntime_s\n",
+           "recording.csv": b"# arenaloc log recording\ntime_s\n"}
+    for name, content in old.items():
+        (tmp_path / name).write_bytes(content)
+    assert not TUM_TRAJECTORY.is_own(tmp_path / "t.tum")  # "-0.7": not the 9 decimals arenaloc wrote
+    (tmp_path / "t.tum").write_bytes(old["t.tum"].replace(b" -0.7 ", b" -0.700000000 "))
+    assert TUM_TRAJECTORY.is_own(tmp_path / "t.tum") and REPORT_PAGE.is_own(tmp_path / "index.html")
+    assert SIMULATED_LOG.is_own(tmp_path / "sim.csv") and not SIMULATED_LOG.is_own(tmp_path / "recording.csv")
+    assert LIVE_RECORDING.is_own(tmp_path / "recording.csv") and not LIVE_RECORDING.is_own(tmp_path / "sim.csv")
+    assert log_origin("arenaloc log task1_1") == "" and log_origin("my log") is None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    Figure().savefig(tmp_path / "allan.png")  # matplotlib's own Software text, as older reports had
+    assert REPORT_FIGURE.is_own(tmp_path / "allan.png")
+    (tmp_path / "index.html").write_text("<p>my site</p>")
+    assert not REPORT_FIGURE.is_own(tmp_path / "allan.png")  # beside someone's page it is someone's figure
