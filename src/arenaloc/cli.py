@@ -235,7 +235,9 @@ def run(logs: tuple[Path, ...], out_dir: Path, config_path: Path | None, init: s
     with `error`); the exit code is then 2 (70 for an internal error).
 
     Every file is written to a temporary file beside it and renamed into place: an interrupted
-    or failed run leaves the previous file whole. Outputs are named by the LOG's file name, so
+    or failed run leaves the previous file whole. A file is replaced only if it is arenaloc's own
+    earlier output of its kind (an estimate, a report page): someone's file under an output's name
+    is refused before any LOG runs. Outputs are named by the LOG's file name, so
     two LOGs with the same name (a/task.mat, b/task.mat; x.csv, x.mat) are refused before
     either runs. With --report, the metrics (and --json) are printed even if the report fails.
     """
