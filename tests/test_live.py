@@ -774,6 +774,47 @@ def test_an_idle_tcp_client_that_connects_first_does_not_starve_the_robot(config
     assert max_pose_difference(sink.records, est, rows_t, _distinct_reading_times(config, log)) <= 1e-9
 
 
+@needs_data
+def test_send_over_tcp_delivers_every_line_though_the_answer_to_its_pose_is_never_read(config, task1):
+    """`arenaloc send` reads no answer, but `live` answers its `pose` line: a socket closed with
+    unread bytes is reset, and the kernel then throws away what it had not sent yet (1088 of 6252
+    lines arrived). The receiver here answers the pose and reads nothing more for 0.5 s through a
+    small window, so most of the log is still in the sender's buffer when it is done writing."""
+    import socket
+
+    lines = task1[3]
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # inherited by the connection: a small window
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    server.settimeout(10)
+    feeder = threading.Thread(target=send_log, args=(log_path("task1_1"), f"tcp://127.0.0.1:{server.getsockname()[1]}",
+                                                      config, float("inf")))
+    feeder.start()
+    conn, _ = server.accept()
+    conn.settimeout(10)
+    received = b""
+    while b"\n" not in received:
+        received += conn.recv(4096)
+    conn.sendall(b"AL1,started,0.0\n")  # what live answers
+    time.sleep(0.5)  # the sender finishes writing meanwhile
+    reset = False
+    while True:
+        try:
+            data = conn.recv(65536)
+        except ConnectionResetError:
+            reset = True
+            break
+        if not data:
+            break
+        received += data
+    conn.close()
+    server.close()
+    feeder.join(10)
+    assert not feeder.is_alive()
+    assert not reset and received.count(b"\n") == len(lines)
+
+
 def test_a_pose_line_is_answered_on_the_link_it_came_on(config):
     import socket
 

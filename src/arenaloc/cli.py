@@ -930,7 +930,10 @@ def send(log: Path, to: str, speed: float, delay_tof_ms: float, drop: float, see
          init: str, config_path: Path | None) -> None:
     """Play LOG as a robot would, in the live protocol (for `arenaloc live`, tests and rehearsal)."""
     from .config import load_config
-    from .live.send import send_log
+    from .live.send import DRAIN_TIMEOUT_S, send_log
 
     s = send_log(log, to, load_config(config_path), speed, delay_tof_ms, drop, seed, init, truth=not no_truth)
     _echo_err(f"send: {s.sent} lines to {s.to} in {s.wall_s:.3f} s ({s.dropped} dropped, {s.delayed} ToF delayed)")
+    if s.delivered is False:
+        _warn(f"{s.to} did not close the connection within {DRAIN_TIMEOUT_S:g} s of the last line: it may not have "
+              "read them all")
