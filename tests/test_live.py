@@ -815,6 +815,27 @@ def test_send_over_tcp_delivers_every_line_though_the_answer_to_its_pose_is_neve
     assert not reset and received.count(b"\n") == len(lines)
 
 
+def test_a_reset_tcp_connection_gives_every_line_received_before_the_reset():
+    """A robot's connection that ends in a reset (it closed with unread answers, or aborted): on
+    Linux the bytes already received stay readable, ahead of the reset's error; none is thrown away."""
+    import socket
+    import struct
+
+    source = TcpSource("127.0.0.1", 0)
+    lines = [b"AL1,gyro,%d.0,0.01,-0.02,0.003" % k for k in range(2000)]  # 70 kB: within the receive buffer
+    robot = socket.create_connection(("127.0.0.1", source.port))
+    got = [raw for _, raw in source.read(1.0)]  # accepts the connection
+    robot.sendall(b"".join(line + b"\n" for line in lines) + b"AL1,gyro,2000.0,0.0")  # the last one cut off
+    robot.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    robot.close()  # linger 0: the close is a reset, sent after the data
+    time.sleep(0.2)  # the reset has arrived before anything is read
+    deadline = time.monotonic() + 5
+    while len(got) <= len(lines) and time.monotonic() < deadline:
+        got += [raw for _, raw in source.read(0.05)]
+    source.close()
+    assert got[:-1] == lines and got[-1] == b"AL1,gyro,2000.0,0.0"  # the cut line too, for the parser to judge
+
+
 def test_a_pose_line_is_answered_on_the_link_it_came_on(config):
     import socket
 

@@ -174,6 +174,12 @@ class TcpSource:
                 continue
             try:
                 data = sock.recv(CHUNK_BYTES)
+            except ConnectionResetError:
+                # A reset (a robot that closed with our answer unread, or aborted) loses nothing
+                # received: Linux keeps the bytes that came before it, and recv returns them
+                # first and raises only once they are read. What the robot had not sent yet
+                # is lost on its side (docs/live_protocol.md: half-close, read, then close).
+                data = b""
             except OSError:
                 data = b""
             t = time.perf_counter()
