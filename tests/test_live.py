@@ -836,6 +836,36 @@ def test_a_reset_tcp_connection_gives_every_line_received_before_the_reset():
     assert got[:-1] == lines and got[-1] == b"AL1,gyro,2000.0,0.0"  # the cut line too, for the parser to judge
 
 
+def test_a_tcp_robot_that_never_reads_its_answers_does_not_stop_the_loop():
+    """300000 answers (5 MB) to a robot that reads none: they used to be written waiting, and the
+    loop stopped for good once the buffers were full (after 139301 here). Answers that do not fit
+    now wait for the next one, and beyond a few kB are dropped; the stream stays whole lines."""
+    import socket
+
+    source = TcpSource("127.0.0.1", 0)
+    robot = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    robot.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    robot.connect(("127.0.0.1", source.port))
+    robot.sendall(b"AL1,pose,0.0,0.0,-0.9,0\n")
+    deadline = time.monotonic() + 5
+    while not source.read(0.05) and time.monotonic() < deadline:  # accepted, and the answer goes to it
+        pass
+    answering = threading.Thread(target=lambda: [source.reply(b"AL1,started,%d.0\n" % k) for k in range(300000)],
+                                 daemon=True)
+    answering.start()
+    answering.join(30)
+    stuck = answering.is_alive()
+    robot.settimeout(5)
+    received = b""
+    while received.count(b"\n") < 100:
+        received += robot.recv(4096)
+    robot.close()  # unblocks a writer that waits
+    source.close()
+    assert not stuck
+    first = received.split(b"\n")[:100]
+    assert first == [b"AL1,started,%d.0" % k for k in range(100)]
+
+
 def test_a_pose_line_is_answered_on_the_link_it_came_on(config):
     import socket
 

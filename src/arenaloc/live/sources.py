@@ -28,6 +28,9 @@ from .protocol import MAX_LINE_BYTES, format_message
 Arrival = tuple[float, bytes]
 #: Bytes read from a socket, pipe or port at once.
 CHUNK_BYTES = 65536
+#: Answers kept for a TCP connection whose robot does not read them [bytes]: sent before the next
+#: answer; beyond this, answers to it are dropped (its robot is not reading them).
+MAX_UNSENT_BYTES = 4096
 
 
 class Source(Protocol):
@@ -157,6 +160,7 @@ class TcpSource:
         self._server.listen(8)
         self.port = self._server.getsockname()[1]
         self._conns: dict[socket.socket, LineFramer] = {}
+        self._unsent: dict[socket.socket, bytes] = {}  # answers that did not fit, per connection
         self._last: socket.socket | None = None
 
     def read(self, timeout_s: float) -> list[Arrival] | None:
@@ -170,10 +174,15 @@ class TcpSource:
                 except OSError:
                     continue
                 conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                # Never waits: it is read when select says so, and answered as far as it takes
+                # (a robot that does not read its answers must not stop the loop, see reply).
+                conn.setblocking(False)
                 self._conns[conn] = LineFramer()
                 continue
             try:
                 data = sock.recv(CHUNK_BYTES)
+            except (BlockingIOError, InterruptedError):
+                continue
             except ConnectionResetError:
                 # A reset (a robot that closed with our answer unread, or aborted) loses nothing
                 # received: Linux keeps the bytes that came before it, and recv returns them
@@ -187,6 +196,7 @@ class TcpSource:
             if not data:  # the client went away: its unfinished line ends with it
                 out.extend(framer.feed(b"\n", t) if framer._buf else [])
                 del self._conns[sock]
+                self._unsent.pop(sock, None)
                 sock.close()
                 if self._last is sock:
                     self._last = None
@@ -198,18 +208,30 @@ class TcpSource:
         return out
 
     def reply(self, line: bytes) -> None:
-        """Send ``line`` on the connection the last lines came from."""
-        if self._last is not None:
-            try:
-                self._last.sendall(line)
-            except OSError:
-                pass
+        """Send ``line`` on the connection the last lines came from, without waiting: a robot that
+        never reads its answers would otherwise stop the loop for good once the socket buffers
+        are full (about 140000 answers). What does not fit goes before the next answer, so the
+        robot reads whole lines; past :data:`MAX_UNSENT_BYTES` waiting, answers are dropped."""
+        sock = self._last
+        if sock is None:
+            return
+        unsent = self._unsent.get(sock, b"")
+        if len(unsent) + len(line) <= MAX_UNSENT_BYTES:
+            unsent += line
+        try:
+            sent = sock.send(unsent)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError:  # the connection is gone: read notices and closes it
+            return
+        self._unsent[sock] = unsent[sent:]
 
     def close(self) -> None:
         """Close the connections and the listening socket."""
         for conn in self._conns:
             conn.close()
         self._conns.clear()
+        self._unsent.clear()
         self._server.close()
 
 
