@@ -894,6 +894,7 @@ def test_live_refuses_options_that_are_not_numbers_or_addresses(args, what):
                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert run.returncode == 2, run.stderr
     assert what in run.stderr and "Traceback" not in run.stderr and len(run.stderr.strip().splitlines()) <= 2
+    assert "live: reading" not in run.stderr  # refused before the source is opened
 
 
 # --- start poses and recordings that used to end a live run as an internal error ------------------
@@ -934,6 +935,7 @@ def test_live_refuses_a_start_pose_off_the_arena_in_one_line(l_config, pose, wha
                           f"--init={pose}"], env=ENV, capture_output=True, text=True, timeout=300,
                          stdin=subprocess.DEVNULL)
     assert run.returncode == 2, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1, run.stderr  # refused before the source is opened
     last = run.stderr.strip().splitlines()[-1]
     assert last.startswith("arenaloc: error: ") and what in last and "Traceback" not in run.stderr, run.stderr
 
@@ -961,6 +963,7 @@ def test_live_record_into_a_folder_that_cannot_be_made_is_exit_2():
     run = subprocess.run([sys.executable, "-m", "arenaloc", "live", "--source", "-", "--record", "/proc/arenaloc-rec"],
                          env=ENV, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
     assert run.returncode == 2, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1, run.stderr  # refused before the source is opened
     last = run.stderr.strip().splitlines()[-1]
     assert last.startswith("arenaloc: error: /proc/arenaloc-rec") and "--record folder" in last, run.stderr
 

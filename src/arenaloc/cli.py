@@ -873,28 +873,32 @@ def live(source: str, record_dir: Path | None, history_s: float, rate_hz: float 
     Ctrl-C / SIGTERM, and the last output record is the summary.
     """
     from .config import load_config
-    from .io.foxglove_live import parse_host_port
+    from .estimator.start import Start, StartKind
+    from .io.foxglove_live import parse_host_port, require_foxglove
+    from .live.options import LiveOptions
+    from .live.session import check_outputs
     from .live.sources import start_reading
 
-    from .live.options import LiveOptions
-
+    # Every option is checked first (none of these checks imports the filter): a mistake is the
+    # one line said, before the source is opened.
     config = load_config(config_path)
     fox = parse_host_port(foxglove) if foxglove is not None else None
+    if fox is not None:
+        require_foxglove()
     options = LiveOptions(history_s=history_s, rate_hz=rate_hz, lag_s=lag_s, silent_after_s=silent_after_s,
                           status_every_s=status_s)
+    if init != "wire":
+        given = Start.parse(init, config)  # checked against the arena's walls and obstacles
+        if given.kind is not StartKind.POSE:
+            raise click.UsageError(f"--init {init!r}: live starts at the robot's `pose` line (wire) or at X,Y,YAW "
+                                   "(metres, metres, degrees)")
+        options = replace(options, start=(*given.pose_m_rad, 0.0))
+    check_outputs(out, record_dir)
     # The source next, before the filter is even imported: a robot that starts sending with us
     # loses nothing (what arrives is kept until the filter is ready).
     src = start_reading(source, config, status=sys.stderr)
     try:
-        from .estimator.start import Start, StartKind
         from .live.session import live_session
-
-        if init != "wire":
-            given = Start.parse(init, config)  # checked against the arena's walls and obstacles
-            if given.kind is not StartKind.POSE:
-                raise click.UsageError(f"--init {init!r}: live starts at the robot's `pose` line (wire) or at X,Y,YAW "
-                                       "(metres, metres, degrees)")
-            options = replace(options, start=(*given.pose_m_rad, 0.0))
     except BaseException:
         src.close()
         raise

@@ -54,26 +54,6 @@ def pose_from_truth(log: SensorLog, arena: Arena | ArenaConfig | None = None) ->
     return x, y, yaw
 
 
-def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, float, float]:
-    """``"X,Y,YAW"`` (metres, metres, degrees) as ``(x_m, y_m, yaw_rad)``; with ``arena``, the
-    position must lie where the filter keeps the robot centre, ``margin_m`` inside the walls'
-    bounding box (a start outside it would be clamped silently)."""
-    try:
-        x, y, yaw = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ArenalocError(f"--init {text!r}: expected gt, blind, global or X,Y,YAW (metres, metres, degrees)") from None
-    if not all(math.isfinite(v) for v in (x, y, yaw)):
-        raise ArenalocError(f"--init {text!r}: values must be finite")
-    if arena is not None:
-        x0, x1, y0, y1 = Arena.from_config(arena).bounds
-        m = arena.margin_m
-        x0, x1, y0, y1 = x0 + m, x1 - m, y0 + m, y1 - m
-        if not (x0 <= x <= x1 and y0 <= y <= y1):
-            raise ArenalocError(f"--init {text!r}: position outside the arena less its {m:g} m margin "
-                                f"(x {x0:.3f} to {x1:.3f} m, y {y0:.3f} to {y1:.3f} m)")
-    return x, y, math.radians(yaw)
-
-
 #: Readings of the start window farther than this many ``noise_m`` from their sensor's median
 #: are not of the start pose (a reflection, a person walking by) and are left out of its mean.
 INLIER_SIGMAS = 3.0

@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from ..config import EstimatorConfig
+from ..config import ArenaConfig, EstimatorConfig
 from ..errors import ArenalocError
 
 if TYPE_CHECKING:
@@ -93,8 +93,6 @@ class Start:
         elif text == "global":
             start = cls.global_()
         else:
-            from .init import parse_pose
-
             x, y, yaw = parse_pose(text, config.arena if config is not None else None)
             start = cls(StartKind.POSE, pose_m_rad=(x, y, yaw), text=text)
         if config is not None:
@@ -156,6 +154,32 @@ class Start:
         if self.kind is not StartKind.BLIND or self.region_m is None:
             return config
         return config.model_copy(update={"init": config.init.model_copy(update={"blind_region_m": self.region_m})})
+
+
+def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, float, float]:
+    """``"X,Y,YAW"`` (metres, metres, degrees) as ``(x_m, y_m, yaw_rad)``; with ``arena``, the
+    position must lie where the filter keeps the robot centre, ``margin_m`` inside the walls'
+    bounding box (a start outside it would be clamped silently).
+
+    Here, not beside the start search in :mod:`arenaloc.estimator.init`, so that checking
+    ``--init`` imports no compiled code: ``arenaloc live`` checks it before it opens its source.
+    """
+    from ..arena import Arena
+
+    try:
+        x, y, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ArenalocError(f"--init {text!r}: expected gt, blind, global or X,Y,YAW (metres, metres, degrees)") from None
+    if not all(math.isfinite(v) for v in (x, y, yaw)):
+        raise ArenalocError(f"--init {text!r}: values must be finite")
+    if arena is not None:
+        x0, x1, y0, y1 = Arena.from_config(arena).bounds
+        m = arena.margin_m
+        x0, x1, y0, y1 = x0 + m, x1 - m, y0 + m, y1 - m
+        if not (x0 <= x <= x1 and y0 <= y <= y1):
+            raise ArenalocError(f"--init {text!r}: position outside the arena less its {m:g} m margin "
+                                f"(x {x0:.3f} to {x1:.3f} m, y {y0:.3f} to {y1:.3f} m)")
+    return x, y, math.radians(yaw)
 
 
 def as_start(init: Start | str, config: EstimatorConfig | None = None, *, arena: Arena | None = None) -> Start:

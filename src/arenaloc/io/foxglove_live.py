@@ -56,6 +56,8 @@ WALLS_CHANNEL = "/arenaloc/walls"
 WORLD_FRAME = "world"
 BODY_FRAME = "base_link"
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
+#: The error when ``--foxglove`` is asked for without the Foxglove SDK.
+FOXGLOVE_MISSING = "--foxglove needs the 'foxglove-sdk' package: pip install 'arenaloc[ros]'"
 #: Longest gap of the robot's time between two scene updates [s].
 SCENE_PERIOD_S = 0.05
 #: Robot's time between two sends of the walls [s].
@@ -158,6 +160,15 @@ def _cross(centre: tuple[float, float], direction_rad: float, half_m: float = MA
     return np.array(strokes)
 
 
+def require_foxglove() -> None:
+    """An :class:`ArenalocError` unless the Foxglove SDK (the ``[ros]`` extra) is installed; found
+    without importing it, so that ``live --foxglove`` says so before it opens its source."""
+    from importlib.util import find_spec
+
+    if find_spec("foxglove") is None:
+        raise ArenalocError(FOXGLOVE_MISSING)
+
+
 def parse_host_port(text: str | None) -> tuple[str, int]:
     """``"HOST:PORT"``, ``":PORT"``, ``"HOST"`` or None -> ``(host, port)``, defaulting to 127.0.0.1:8765."""
     if not text:
@@ -242,7 +253,7 @@ class FoxgloveServer:
             import foxglove
             from foxglove.channels import FrameTransformsChannel, PoseInFrameChannel, SceneUpdateChannel
         except ImportError:  # pragma: no cover - the [ros] extra is in dev
-            raise ArenalocError("--foxglove needs the 'foxglove-sdk' package: pip install 'arenaloc[ros]'") from None
+            raise ArenalocError(FOXGLOVE_MISSING) from None
         # A context of its own: two servers in one process do not share channels.
         self._context = foxglove.Context()
         try:

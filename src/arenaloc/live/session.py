@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
 from ..config import EstimatorConfig
-from ..errors import ArenalocError
 from .sources import ReadAhead, Source, parse_address, start_reading
 
 if TYPE_CHECKING:
@@ -26,6 +25,18 @@ def open_sink(spec: str) -> Sink:
     return UdpSink(a.host, a.port)
 
 
+def check_outputs(out: str, record_dir: Path | None = None) -> None:
+    """Refuse an ``out`` that :func:`open_sink` would not take, and make the recording folder
+    ``record_dir`` (an :class:`~arenaloc.errors.OutputError` if it is a file or cannot be made):
+    cheap checks, no filter imported, so that ``arenaloc live`` makes them before it opens its source."""
+    from ..io.atomic import output_folder
+
+    if out != "-":
+        parse_address(out, ("udp",))
+    if record_dir is not None:
+        output_folder(record_dir, "--record folder")
+
+
 def live_session(source: str | Source, config: EstimatorConfig, options: LiveOptions, out: str = "-",
                  record_dir: Path | None = None, init: str = "gt", status: IO[str] | None = None,
                  stop: threading.Event | None = None, foxglove: tuple[str, int] | None = None) -> LiveSummary:
@@ -39,8 +50,7 @@ def live_session(source: str | Source, config: EstimatorConfig, options: LiveOpt
     loads from numba's cache) is kept and applied once it is ready, as ``status`` is told.
     ``init`` chooses a ``replay:`` source's start pose as ``arenaloc run --init`` does.
     """
-    if record_dir is not None and record_dir.exists() and not record_dir.is_dir():
-        raise ArenalocError(f"{record_dir}: --record must be a folder")
+    check_outputs(out, record_dir)
     src = start_reading(source, config, init, status) if isinstance(source, str) else source
     fox = None
     try:
