@@ -926,6 +926,28 @@ def test_a_wire_start_pose_off_the_free_space_is_not_used_and_the_next_one_is(l_
     assert loc.filter is not None and loc.summary("t", "end", 0.0, None).poses == 1
 
 
+def test_a_wire_start_pose_on_a_wall_is_refused_as_init_refuses_it(config):
+    """One rule for a start pose: --init 0,-1.2,0 is refused (0.05 m from the wall at -1.22 m),
+    and the same pose on the wire is not used, for the reason --init gives, in its words."""
+    from arenaloc.errors import ArenalocError
+    from arenaloc.estimator.start import Start
+
+    with pytest.raises(ArenalocError) as refused:
+        Start.parse("0,-1.2,0", config)
+    reason = str(refused.value).removeprefix("--init '0,-1.2,0': ")
+    loc = LiveLocalizer(config, QUIET, [])
+    loc.handle(0.0, b"AL1,pose,0.0,0,-1.2,0")
+    loc.handle(0.0, b"AL1,gyro,0.01,0,0,0")
+    assert loc.filter is None
+    assert loc.summary("t", "end", 0.0, None).not_applied == {"unusable start pose": 1, "before start pose": 1}
+    said = [n for n in loc.notices if "not used" in n]
+    assert len(said) == 1 and f": {reason}: not used" in said[0], said
+    loc.handle(0.0, b"AL1,pose,0.02,0,-1.1,0")  # 0.1 m from the wall: --init takes it too
+    loc.handle(0.0, b"AL1,gyro,0.03,0,0,0")
+    assert loc.filter is not None
+    Start.parse("0,-1.1,0", config)
+
+
 @pytest.mark.parametrize("pose, what", [("-0.6,-0.3,0", "not inside the arena walls"), ("0.6,0.6,0", "not inside"),
                                         ("nan,0,0", "finite"), ("1e308,0,0", "outside the arena"),
                                         ("gt", "live starts at the robot's `pose` line")])

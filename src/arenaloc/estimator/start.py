@@ -5,18 +5,20 @@ The core takes a :class:`Start` instead of a string parsed inside it; the comman
 arena before any log is read (:meth:`Start.check`): a pose must lie inside the walls, outside
 every obstacle and ``arena.margin_m`` from every wall (a point-in-polygon test on the wall
 segments, :meth:`arenaloc.arena.Arena.contains`, not the walls' bounding box, which would pass a
-pose in the missing corner of an L-shaped arena); a blind start's region must lie inside the
-walls.
+pose in the missing corner of an L-shaped arena), the rule :func:`start_pose_problem` states for
+every start pose (``arenaloc live`` applies it to a robot's ``pose`` line); a blind start's
+region must lie inside the walls.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from ..config import ArenaConfig, EstimatorConfig
+from ..config import EstimatorConfig
 from ..errors import ArenalocError
 
 if TYPE_CHECKING:
@@ -93,8 +95,7 @@ class Start:
         elif text == "global":
             start = cls.global_()
         else:
-            x, y, yaw = parse_pose(text, config.arena if config is not None else None)
-            start = cls(StartKind.POSE, pose_m_rad=(x, y, yaw), text=text)
+            start = cls(StartKind.POSE, pose_m_rad=parse_pose(text), text=text)
         if config is not None:
             start.check(config)
         return start
@@ -111,11 +112,9 @@ class Start:
 
         arena = arena if arena is not None else Arena.from_config(config.arena)
         if self.kind is StartKind.POSE:
-            x, y, _ = self.pose_m_rad
-            m = config.arena.margin_m
-            if not arena.contains(x, y, m):
-                raise ArenalocError(f"--init {self.text!r}: position ({x:g}, {y:g}) m is not inside the arena walls "
-                                    f"less their {m:g} m margin (outside the walls, inside an obstacle or too near a wall)")
+            problem = start_pose_problem(self.pose_m_rad, config, arena)
+            if problem is not None:
+                raise ArenalocError(f"--init {self.text!r}: {problem}")
         elif self.kind is StartKind.BLIND:
             x0, x1, y0, y1 = self.region(config)
             outside = [(x, y) for x in (x0, x1) for y in (y0, y1) if not arena.contains(x, y)]
@@ -156,30 +155,55 @@ class Start:
         return config.model_copy(update={"init": config.init.model_copy(update={"blind_region_m": self.region_m})})
 
 
-def parse_pose(text: str, arena: ArenaConfig | None = None) -> tuple[float, float, float]:
-    """``"X,Y,YAW"`` (metres, metres, degrees) as ``(x_m, y_m, yaw_rad)``; with ``arena``, the
-    position must lie where the filter keeps the robot centre, ``margin_m`` inside the walls'
-    bounding box (a start outside it would be clamped silently).
+def parse_pose(text: str) -> tuple[float, float, float]:
+    """``"X,Y,YAW"`` (metres, metres, degrees) as ``(x_m, y_m, yaw_rad)``, finite; where it may
+    lie is :func:`start_pose_problem`'s to say (:meth:`Start.check`).
 
     Here, not beside the start search in :mod:`arenaloc.estimator.init`, so that checking
     ``--init`` imports no compiled code: ``arenaloc live`` checks it before it opens its source.
     """
-    from ..arena import Arena
-
     try:
         x, y, yaw = (float(v) for v in text.split(","))
     except ValueError:
         raise ArenalocError(f"--init {text!r}: expected gt, blind, global or X,Y,YAW (metres, metres, degrees)") from None
     if not all(math.isfinite(v) for v in (x, y, yaw)):
-        raise ArenalocError(f"--init {text!r}: values must be finite")
-    if arena is not None:
-        x0, x1, y0, y1 = Arena.from_config(arena).bounds
-        m = arena.margin_m
-        x0, x1, y0, y1 = x0 + m, x1 - m, y0 + m, y1 - m
-        if not (x0 <= x <= x1 and y0 <= y <= y1):
-            raise ArenalocError(f"--init {text!r}: position outside the arena less its {m:g} m margin "
-                                f"(x {x0:.3f} to {x1:.3f} m, y {y0:.3f} to {y1:.3f} m)")
+        raise ArenalocError(f"--init {text!r}: {NOT_FINITE}")
     return x, y, math.radians(yaw)
+
+
+#: :func:`start_pose_problem`'s answer for a pose with a value that is not finite.
+NOT_FINITE = "values must be finite"
+
+
+def start_pose_problem(pose: Sequence[float], config: EstimatorConfig, arena: Arena | None = None) -> str | None:
+    """Why ``pose`` (x_m, y_m, yaw_rad[, frame_yaw_rad]) cannot start the filter in ``config``'s
+    arena (``arena``: its walls, when the caller has built them), or None if it can.
+
+    The one rule for a start pose, whoever gives it: ``--init X,Y,YAW`` (:meth:`Start.check`
+    puts ``--init 'TEXT': `` before the answer) and a robot's ``pose`` line (``arenaloc live``
+    does not use it, and says why in these words). Every value must be finite, and the position
+    inside the walls ``arena.margin_m`` from every one of them: first within the walls' bounding
+    box less the margin (the answer gives the ranges, which a typo or a pose in millimetres
+    misses by far), then inside the outline, outside every obstacle and the margin from every
+    wall (:meth:`arenaloc.arena.Arena.contains`: the bounding box passes the missing corner of
+    an L-shaped arena).
+    """
+    from ..arena import Arena
+
+    if not all(math.isfinite(v) for v in pose):
+        return NOT_FINITE
+    x, y = float(pose[0]), float(pose[1])
+    arena = arena if arena is not None else Arena.from_config(config.arena)
+    m = config.arena.margin_m
+    x0, x1, y0, y1 = arena.bounds
+    x0, x1, y0, y1 = x0 + m, x1 - m, y0 + m, y1 - m
+    if not (x0 <= x <= x1 and y0 <= y <= y1):
+        return (f"position outside the arena less its {m:g} m margin "
+                f"(x {x0:.3f} to {x1:.3f} m, y {y0:.3f} to {y1:.3f} m)")
+    if not arena.contains(x, y, m):
+        return (f"position ({x:g}, {y:g}) m is not inside the arena walls less their {m:g} m margin "
+                "(outside the walls, inside an obstacle or too near a wall)")
+    return None
 
 
 def as_start(init: Start | str, config: EstimatorConfig | None = None, *, arena: Arena | None = None) -> Start:

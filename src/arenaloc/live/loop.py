@@ -38,6 +38,7 @@ from ..estimator.common import initial_covariance
 from ..estimator.filter import Estimator
 from ..estimator.history import Arrival, LateTolerantEstimator, Reading
 from ..estimator.rules import wrap_angle
+from ..estimator.start import start_pose_problem
 from ..estimator.state import ACCEL, GYRO, MAG, N_FILTER, N_STATES, REASON_NAMES, TOF, YAW
 from ..jsonutil import json_ready
 from .options import LiveOptions
@@ -458,22 +459,15 @@ class LiveLocalizer:
         self._apply(parsed, reading, arrival_s)
 
     def _pose_usable(self, values: Sequence[float]) -> bool:
-        """Whether a ``pose`` message can start the filter; a notice (once per reason) if not."""
-        x, y, yaw = values[:3]
-        frame = values[3] if len(values) > 3 else 0.0
-        arena = Arena.from_config(self.config.arena)
-        bounds = arena.bounds
-        problem = None
-        if not all(math.isfinite(v) for v in (x, y, yaw, frame)):
-            problem = "is not finite"
-        elif not (bounds[0] <= x <= bounds[1] and bounds[2] <= y <= bounds[3]):
-            problem = f"is outside the arena [{bounds[0]:g}, {bounds[1]:g}] x [{bounds[2]:g}, {bounds[3]:g}] m"
-        elif not arena.contains(x, y):
-            problem = "is not in the arena's free space (on a wall, inside an obstacle)"
+        """Whether a ``pose`` message can start the filter: the rule ``--init X,Y,YAW`` follows
+        (:func:`arenaloc.estimator.start.start_pose_problem`), so that a pose ``live`` refuses on
+        the command line it does not take from the wire either; a notice (once per reason) if not."""
+        problem = start_pose_problem(values, self.config)
         if problem is None:
             return True
         self._counts.not_applied["unusable start pose"] += 1
-        line = f"live: a start pose ({x:g}, {y:g}, {yaw:g}) {problem}: not used"
+        x, y, yaw = values[:3]
+        line = f"live: the start pose of a `pose` line, {x:g},{y:g},{yaw:g} (m, m, rad): {problem}: not used"
         if line not in self.notices:
             self.notices.append(line)
         return False
