@@ -926,6 +926,26 @@ def test_a_wire_start_pose_off_the_free_space_is_not_used_and_the_next_one_is(l_
     assert loc.filter is not None and loc.summary("t", "end", 0.0, None).poses == 1
 
 
+@pytest.mark.parametrize("yaw_rad, shown", [(1e308, "+147.8"), (1000.0, "+55.8"), (-3 * np.pi, "+180.0"),
+                                             (np.pi, "+180.0")])
+def test_live_shows_a_start_yaw_out_of_range_wrapped_to_plus_minus_180_degrees(config, yaw_rad, shown):
+    """A pose line may give any finite yaw: 1e308 rad was said `yaw +inf deg`, 1000 rad +57295.8."""
+    loc = LiveLocalizer(config, QUIET, [])
+    loc.handle(0.0, b"AL1,pose,0.0,0,-0.9,%r" % yaw_rad)
+    loc.handle(0.0, b"AL1,gyro,0.01,0,0,0")
+    started = [n for n in loc.notices if n.startswith("live: started")]
+    assert len(started) == 1 and started[0].endswith(f"yaw {shown} deg"), started
+    assert f"yaw {shown} deg" in loc.status_line()
+
+
+def test_a_wire_yaw_must_be_finite_including_one_that_overflows_to_inf(config):
+    loc = LiveLocalizer(config, QUIET, [])
+    for yaw in (b"inf", b"-inf", b"nan", b"1e309"):  # float("1e309") is inf
+        loc.handle(0.0, b"AL1,pose,0.0,0,-0.9," + yaw)
+    assert loc.summary("t", "end", 0.0, None).not_applied == {"unusable start pose": 4}
+    assert all("values must be finite: not used" in n for n in loc.notices) and loc.filter is None
+
+
 def test_a_wire_start_pose_on_a_wall_is_refused_as_init_refuses_it(config):
     """One rule for a start pose: --init 0,-1.2,0 is refused (0.05 m from the wall at -1.22 m),
     and the same pose on the wire is not used, for the reason --init gives, in its words."""

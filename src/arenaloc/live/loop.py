@@ -31,6 +31,7 @@ from typing import IO, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..angles import wrap_deg, wrap_rad
 from ..arena import Arena
 from ..config import EstimatorConfig
 from ..errors import ArenalocError
@@ -227,6 +228,13 @@ def _wrapped_state(x: np.ndarray) -> list[float]:
     state = x[:N_STATES].tolist()
     state[YAW] = float(wrap_angle(state[YAW]))
     return state
+
+
+def _yaw_deg(yaw_rad: float) -> float:
+    """A yaw as a person reads it: degrees in (-180, 180] (:func:`arenaloc.angles.wrap_deg`).
+    Wrapped in radians first, because a pose line may give any finite yaw and the degrees of
+    1e308 rad overflow to inf (then there is no angle left to wrap)."""
+    return float(wrap_deg(np.degrees(wrap_rad(yaw_rad))))
 
 
 def _pose_line(t_s: float, state: list[float], pose_cov: list[float], diverging: bool, reading: str,
@@ -446,7 +454,7 @@ class LiveLocalizer:
                                         f"starts at the reading's time")
             self._start(t0, self._pending_pose)
             self.notices.append(f"live: started at t = {t0:.3f} s from x {self._pending_pose[0]:+.3f} m, "
-                                f"y {self._pending_pose[1]:+.3f} m, yaw {math.degrees(self._pending_pose[2]):+.1f} deg")
+                                f"y {self._pending_pose[1]:+.3f} m, yaw {_yaw_deg(self._pending_pose[2]):+.1f} deg")
         newest = max(self.filter.newest_s, self.filter.estimator.t_s)
         if not newest - self.options.history_s - self.options.max_jump_s <= reading.t_s <= newest + self.options.max_jump_s:
             self._hold(parsed, reading, arrival_s)
@@ -658,7 +666,7 @@ class LiveLocalizer:
         """One line for a person watching: counts, rewinds, invalid lines, silent sensors."""
         c = self._counts
         pose = self.latest
-        where = (f"x {pose.state[0]:+.3f} m y {pose.state[3]:+.3f} m yaw {np.degrees(pose.state[YAW]):+.1f} deg"
+        where = (f"x {pose.state[0]:+.3f} m y {pose.state[3]:+.3f} m yaw {_yaw_deg(pose.state[YAW]):+.1f} deg"
                  if pose else "no pose yet")
         bad = sum(c.invalid.values())
         late = sum(c.not_applied.values())
