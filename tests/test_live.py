@@ -938,6 +938,22 @@ def test_live_shows_a_start_yaw_out_of_range_wrapped_to_plus_minus_180_degrees(c
     assert f"yaw {shown} deg" in loc.status_line()
 
 
+def test_a_huge_start_yaw_turns_as_the_same_heading_in_range_does(config):
+    """1e308 rad is a heading, but a filter that kept it unwrapped could never turn (1e308 plus a
+    turn is 1e308): the filter starts at the heading wrapped, bit for bit the in-range start's."""
+    from arenaloc.angles import wrap_rad
+
+    runs = []
+    for yaw in (1e308, float(wrap_rad(1e308))):
+        loc = LiveLocalizer(config, QUIET, [])
+        loc.handle(0.0, b"AL1,pose,0.0,0,-0.9,%r" % yaw)
+        for k in range(1, 101):
+            loc.handle(0.0, b"AL1,gyro,%r,1.0,0,0" % (k * 0.01))  # the profile's yaw axis is the board's x
+        runs.append(loc.latest.state)
+    assert runs[0] == runs[1]
+    assert abs(runs[0][6] - float(wrap_rad(1e308))) > 0.1  # it turned
+
+
 def test_a_wire_yaw_must_be_finite_including_one_that_overflows_to_inf(config):
     loc = LiveLocalizer(config, QUIET, [])
     for yaw in (b"inf", b"-inf", b"nan", b"1e309"):  # float("1e309") is inf

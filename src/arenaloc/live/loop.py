@@ -394,6 +394,10 @@ class LiveLocalizer:
         self._pending_pose = tuple(float(v) for v in pose) + (0.0,) * (4 - len(pose))
         if t0_s is not None:
             x, y, yaw, frame = self._pending_pose
+            # The filter keeps its angles as they start: one of 1e308 rad (a finite yaw a pose
+            # line may give) would never turn, a turn being far below its resolution. Wrapped,
+            # it is the same heading; a yaw in range is kept bit for bit.
+            yaw, frame = float(wrap_rad(yaw)), float(wrap_rad(frame))
             try:
                 est = Estimator(self.config, t0_s, (x, y, yaw), initial_covariance(self.config, blind=False),
                                 frame_yaw_offset_rad=frame)
