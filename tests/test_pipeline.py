@@ -318,3 +318,56 @@ def test_a_run_builds_its_arena_once(straight, monkeypatch, init, smooth):
     result = run_log(straight, RunOptions(default_config(), start=start, out_dir=None, smooth=smooth))
     assert result.ok, result.error
     assert len(built) == 1
+
+
+# --- run times without a first run's compile --------------------------------------------------------
+
+def _compiling(fn, seconds: float):  # noqa: ANN001, ANN202 - wraps any function
+    """``fn``, each call of which first spends ``seconds`` inside a numba compile event, as a cold
+    run's first compiled call does (numba fires ``numba:compile`` around each compile, on its
+    thread). Every call: the start search calls the filter too, before the timed run."""
+    from numba.core import event
+
+    def wrapped(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        with event.trigger_event("numba:compile", data={"dispatcher": None, "args": (), "return_type": None}):
+            time.sleep(seconds)
+        return fn(*args, **kwargs)
+
+    return wrapped
+
+
+def test_the_compiled_clock_leaves_a_real_compile_out():
+    from numba import njit
+
+    from arenaloc.compiling import compiled_clock
+
+    @njit(cache=False)
+    def fresh(n):  # noqa: ANN001, ANN202 - compiled here, at its first call
+        s = 0.0
+        for i in range(n):
+            s += i ** 0.5
+        return s
+
+    wall, clock = time.perf_counter(), compiled_clock()
+    fresh(10)
+    wall, clock = time.perf_counter() - wall, compiled_clock() - clock
+    assert wall > 0.02 and clock < 0.2 * wall  # the compile took the time
+
+
+@needs_data
+@pytest.mark.parametrize("smooth", [False, True])
+def test_run_and_smoothed_times_leave_a_first_runs_compile_out(monkeypatch, smooth):
+    """A cold `run task1_1.mat --smooth` reported the compile as run time (run_s 6.2 s, smoothed
+    23.4 s; warm 0.04 and 0.03): the compile is announced and belongs to the wall time only."""
+    from arenaloc.estimator import batch, smoother
+
+    targets = ([(smoother, "_record_compiled"), (smoother, "_smooth_chunk")] if smooth
+               else [(batch, "_run_compiled")])
+    for module, name in targets:
+        monkeypatch.setattr(module, name, _compiling(getattr(module, name), 1.0))
+    said = []
+    result = run_log(log_path("task1_1"), RunOptions(default_config(), smooth=smooth), notify=said.append)
+    assert result.ok and said  # the compile was announced
+    assert result.runtime_s < 0.5  # warm: 0.04 s
+    assert result.smoothed is None or result.smoothed.runtime_s < 0.5
+    assert result.wall_time_s > 1.0 * len(targets)  # the wall time keeps it

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .compiling import compile_notice
+from .compiling import compile_notice, compiled_clock
 from .config import EstimatorConfig
 from .errors import ArenalocError
 from .estimator.start import Start, StartKind, as_start
@@ -507,7 +507,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
             csv_fh.write(estimate_csv_header(covariance != "none") + "\n")
             gt = write_groundtruth_tum(log, options.out_dir)
             outputs += (str(gt),) if gt is not None else ()
-        t0 = time.perf_counter()
+        t0 = compiled_clock()  # as run_estimator times the filter: without a first run's compile
         row = 0
         final_offset = offset
         kept: list = []
@@ -526,7 +526,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     episodes = divergence_episodes(diag, np.interp(diag["t_s"], clock, log.t_s), float(log.t_s[-1]))
     result = RunResult(
         path=str(path), log=log.name, samples=log.n_samples, duration_s=log.duration_s,
-        runtime_s=time.perf_counter() - t0, init=init.label, frame_yaw_offset_deg=float(np.degrees(final_offset)),
+        runtime_s=compiled_clock() - t0, init=init.label, frame_yaw_offset_deg=float(np.degrees(final_offset)),
         divergence=tuple(asdict(e) for e in episodes), covariance_repairs=covariance_repairs(diag),
         relocalizations=_relocalization_dicts(relocalizations, lambda t: np.interp(t, clock, log.t_s)),
         accuracy=accuracy(pose_rows, log.ground_truth) if log.ground_truth is not None else None,

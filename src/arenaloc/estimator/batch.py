@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -11,6 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..arena import Arena
+from ..compiling import compiled_clock
 from ..config import EstimatorConfig
 from ..log import SensorLog, Stream
 from . import kernels
@@ -183,7 +183,9 @@ class Estimate:
         empty (no keys) for a smoothed estimate that keeps none (see
         :func:`arenaloc.estimator.smoother.smooth`'s ``keep_diagnostics``).
     runtime_s : float
-        Wall time of the filter loop (of a smoothed estimate: see :func:`~arenaloc.estimator.smoother.smooth`).
+        Wall time of the filter loop, numba's compiles in it left out (a first run's: announced
+        apart, :func:`arenaloc.compiling.compiled_clock`); of a smoothed estimate: see
+        :func:`~arenaloc.estimator.smoother.smooth`.
     x0 : ndarray (3,) or (8,)
         Initial pose ``(x, y, yaw)`` or state.
     frame_yaw_offset_rad : float
@@ -274,7 +276,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     if events is None:
         events = events_from_log(log, config, rows_t)
     P0 = start_covariance(log, config, x0, blind, arena=arena)
-    start = time.perf_counter()
+    start = compiled_clock()  # a first run's compile is left out: it is announced, not the filter's time
     if reference:
         X, P, frame, diag, relocalizations = _run_reference(events, rows_t, config, x0, P0, frame_yaw_offset_rad)
         if covariance == "diag":
@@ -284,7 +286,7 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     else:
         X, P, frame, diag, relocalizations = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad,
                                                            covariance, arena)
-    runtime = time.perf_counter() - start
+    runtime = compiled_clock() - start
     del events  # a long log's events are large: gone before the diagnostics are turned into columns
     return estimate_of(log, config, rows_t, X, P, frame, diagnostics_dict(diag, consume=True), runtime, x0,
                        frame_yaw_offset_rad, relocalizations)

@@ -94,7 +94,6 @@ from __future__ import annotations
 
 import copy
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -102,6 +101,7 @@ import numpy as np
 from numba import njit
 
 from ..arena import Arena
+from ..compiling import compiled_clock
 from ..config import EstimatorConfig
 from ..log import SensorLog
 from .batch import (Estimate, Events, apply_event, best_start, check_covariance, diagnostics_buffer, diagnostics_dict,
@@ -954,7 +954,8 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
 @dataclass(frozen=True)
 class SmootherTiming:
     """Where a smoothing run spent its time [s]: forward recording (both passes; with ``on_filtered``, only
-    the chunks recorded again after the filter's pass), backward pass (compiled), total."""
+    the chunks recorded again after the filter's pass), backward pass (compiled), total; numba's
+    compiles left out (:func:`arenaloc.compiling.compiled_clock`)."""
 
     forward_s: float
     backward_s: float
@@ -1010,14 +1011,15 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         ``X`` (N x 8) and ``P`` smoothed on the log's timebase, ``frame_yaw_rad`` the smoothed
         frame yaw offset; ``diagnostics`` are the forward pass's (see :func:`record_chunk`; empty
         without ``keep_diagnostics``), ``runtime_s`` the whole smoothing time (with ``on_filtered``,
-        from the handover on).
+        from the handover on), without numba's compiles (as the filter's run time).
     SmootherTiming
         Its split into forward recording and the compiled backward pass.
     """
     check_covariance(covariance)
     if chunk_nodes < 2:
         raise ValueError(f"chunk_nodes must be at least 2, got {chunk_nodes}")
-    started = time.perf_counter()
+    # Timed without numba's compiles (announced by the caller): a first run reports what later ones do.
+    started = compiled_clock()
     rows_t = filter_times(log, config)
     if events is None:
         events = events_from_log(log, config, rows_t)
@@ -1034,7 +1036,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     diag_rows = _DiagnosticRows() if keep_diagnostics or filter_run is not None else None
     forward = backward = 0.0
 
-    t_fwd = time.perf_counter()
+    t_fwd = compiled_clock()
     checkpoints = []
     records: dict[int, ChunkRecord] = {}
     for c in range(len(bounds) - 1):
@@ -1049,14 +1051,14 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
             else:
                 _record_compiled(est, events, nodes, rows_t, bounds[c], bounds[c + 1], diag_rows, record=False,
                                  filter_run=filter_run)
-    forward += time.perf_counter() - t_fwd
+    forward += compiled_clock() - t_fwd
     diagnostics = diag_rows.as_dict() if diag_rows is not None else {}
     del diag_rows
     if on_filtered is not None:
         on_filtered(_filter_estimate(filter_run, log, config, rows_t, x0, blind, frame_yaw_offset_rad, covariance,
                                      events, est, diagnostics, forward))
         del filter_run  # the filter's rows: let go before the smoothed ones are made
-        started = time.perf_counter()  # smoothing's own time from here: the forward pass was the filter's
+        started = compiled_clock()  # smoothing's own time from here: the forward pass was the filter's
         forward = 0.0
     if not keep_diagnostics:
         diagnostics = {}
@@ -1068,22 +1070,22 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     model = (est if isinstance(est, Estimator) else Estimator(config, float(rows_t[0]), x0, P0, arena=arena))._model
     carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, dt, linked)
     for c in range(len(bounds) - 2, -1, -1):
-        t_fwd = time.perf_counter()
+        t_fwd = compiled_clock()
         if c in records:
             rec = records.pop(c)
         elif reference:
             rec = record_chunk(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1])
         else:
             rec = _record_compiled(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1], None)
-        forward += time.perf_counter() - t_fwd
-        t_bwd = time.perf_counter()
+        forward += compiled_clock() - t_fwd
+        t_bwd = compiled_clock()
         carry = _smooth_chunk(rec, carry, X, frame, P_flat, mode, taus, model)
-        backward += time.perf_counter() - t_bwd
+        backward += compiled_clock() - t_bwd
         del rec  # before the next chunk's is made (and the last before the outputs are written)
         if c < len(checkpoints):
             checkpoints[c] = None  # free it
 
-    total = time.perf_counter() - started
+    total = compiled_clock() - started
     result = estimate_of(log, config, rows_t, X, kept_covariance(P_out, mode), frame, diagnostics, total, x0,
                          frame_yaw_offset_rad)
     return result, SmootherTiming(forward, backward, total, len(bounds) - 1)

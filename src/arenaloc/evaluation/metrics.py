@@ -437,7 +437,8 @@ class SmoothedFigures:
     Attributes
     ----------
     runtime_s : float
-        Wall time of the smoother (forward recording and backward pass).
+        Wall time of the smoother (forward recording and backward pass), numba's compiles left
+        out (:func:`arenaloc.compiling.compiled_clock`).
     path_length_m : float
         Length of the smoothed path (:func:`path_length_m`).
     accuracy : Accuracy or None
