@@ -774,6 +774,98 @@ def test_an_idle_tcp_client_that_connects_first_does_not_starve_the_robot(config
     assert max_pose_difference(sink.records, est, rows_t, _distinct_reading_times(config, log)) <= 1e-9
 
 
+@needs_data
+def test_send_over_tcp_delivers_every_line_though_the_answer_to_its_pose_is_never_read(config, task1):
+    """`arenaloc send` reads no answer, but `live` answers its `pose` line: a socket closed with
+    unread bytes is reset, and the kernel then throws away what it had not sent yet (1088 of 6252
+    lines arrived). The receiver here answers the pose and reads nothing more for 0.5 s through a
+    small window, so most of the log is still in the sender's buffer when it is done writing."""
+    import socket
+
+    lines = task1[3]
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # inherited by the connection: a small window
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    server.settimeout(10)
+    feeder = threading.Thread(target=send_log, args=(log_path("task1_1"), f"tcp://127.0.0.1:{server.getsockname()[1]}",
+                                                      config, float("inf")))
+    feeder.start()
+    conn, _ = server.accept()
+    conn.settimeout(10)
+    received = b""
+    while b"\n" not in received:
+        received += conn.recv(4096)
+    conn.sendall(b"AL1,started,0.0\n")  # what live answers
+    time.sleep(0.5)  # the sender finishes writing meanwhile
+    reset = False
+    while True:
+        try:
+            data = conn.recv(65536)
+        except ConnectionResetError:
+            reset = True
+            break
+        if not data:
+            break
+        received += data
+    conn.close()
+    server.close()
+    feeder.join(10)
+    assert not feeder.is_alive()
+    assert not reset and received.count(b"\n") == len(lines)
+
+
+def test_a_reset_tcp_connection_gives_every_line_received_before_the_reset():
+    """A robot's connection that ends in a reset (it closed with unread answers, or aborted): on
+    Linux the bytes already received stay readable, ahead of the reset's error; none is thrown away."""
+    import socket
+    import struct
+
+    source = TcpSource("127.0.0.1", 0)
+    lines = [b"AL1,gyro,%d.0,0.01,-0.02,0.003" % k for k in range(2000)]  # 70 kB: within the receive buffer
+    robot = socket.create_connection(("127.0.0.1", source.port))
+    got = [raw for _, raw in source.read(1.0)]  # accepts the connection
+    robot.sendall(b"".join(line + b"\n" for line in lines) + b"AL1,gyro,2000.0,0.0")  # the last one cut off
+    robot.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    robot.close()  # linger 0: the close is a reset, sent after the data
+    time.sleep(0.2)  # the reset has arrived before anything is read
+    deadline = time.monotonic() + 5
+    while len(got) <= len(lines) and time.monotonic() < deadline:
+        got += [raw for _, raw in source.read(0.05)]
+    source.close()
+    assert got[:-1] == lines and got[-1] == b"AL1,gyro,2000.0,0.0"  # the cut line too, for the parser to judge
+
+
+def test_a_tcp_robot_that_never_reads_its_answers_does_not_stop_the_loop():
+    """300000 answers (5 MB) to a robot that reads none: they used to be written waiting, and the
+    loop stopped for good once the buffers were full (after 139301 here). Answers that do not fit
+    now wait for the next one, and beyond a few kB are dropped; the stream stays whole lines."""
+    import socket
+
+    source = TcpSource("127.0.0.1", 0)
+    robot = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    robot.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    robot.connect(("127.0.0.1", source.port))
+    robot.sendall(b"AL1,pose,0.0,0.0,-0.9,0\n")
+    deadline = time.monotonic() + 5
+    while not source.read(0.05) and time.monotonic() < deadline:  # accepted, and the answer goes to it
+        pass
+    answering = threading.Thread(target=lambda: [source.reply(b"AL1,started,%d.0\n" % k) for k in range(300000)],
+                                 daemon=True)
+    answering.start()
+    answering.join(30)
+    stuck = answering.is_alive()
+    robot.settimeout(5)
+    received = b""
+    while received.count(b"\n") < 100:
+        received += robot.recv(4096)
+    robot.close()  # unblocks a writer that waits
+    source.close()
+    assert not stuck
+    first = received.split(b"\n")[:100]
+    assert first == [b"AL1,started,%d.0" % k for k in range(100)]
+
+
 def test_a_pose_line_is_answered_on_the_link_it_came_on(config):
     import socket
 
@@ -802,6 +894,7 @@ def test_live_refuses_options_that_are_not_numbers_or_addresses(args, what):
                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert run.returncode == 2, run.stderr
     assert what in run.stderr and "Traceback" not in run.stderr and len(run.stderr.strip().splitlines()) <= 2
+    assert "live: reading" not in run.stderr  # refused before the source is opened
 
 
 # --- start poses and recordings that used to end a live run as an internal error ------------------
@@ -833,6 +926,64 @@ def test_a_wire_start_pose_off_the_free_space_is_not_used_and_the_next_one_is(l_
     assert loc.filter is not None and loc.summary("t", "end", 0.0, None).poses == 1
 
 
+@pytest.mark.parametrize("yaw_rad, shown", [(1e308, "+147.8"), (1000.0, "+55.8"), (-3 * np.pi, "+180.0"),
+                                             (np.pi, "+180.0")])
+def test_live_shows_a_start_yaw_out_of_range_wrapped_to_plus_minus_180_degrees(config, yaw_rad, shown):
+    """A pose line may give any finite yaw: 1e308 rad was said `yaw +inf deg`, 1000 rad +57295.8."""
+    loc = LiveLocalizer(config, QUIET, [])
+    loc.handle(0.0, b"AL1,pose,0.0,0,-0.9,%r" % yaw_rad)
+    loc.handle(0.0, b"AL1,gyro,0.01,0,0,0")
+    started = [n for n in loc.notices if n.startswith("live: started")]
+    assert len(started) == 1 and started[0].endswith(f"yaw {shown} deg"), started
+    assert f"yaw {shown} deg" in loc.status_line()
+
+
+def test_a_huge_start_yaw_turns_as_the_same_heading_in_range_does(config):
+    """1e308 rad is a heading, but a filter that kept it unwrapped could never turn (1e308 plus a
+    turn is 1e308): the filter starts at the heading wrapped, bit for bit the in-range start's."""
+    from arenaloc.angles import wrap_rad
+
+    runs = []
+    for yaw in (1e308, float(wrap_rad(1e308))):
+        loc = LiveLocalizer(config, QUIET, [])
+        loc.handle(0.0, b"AL1,pose,0.0,0,-0.9,%r" % yaw)
+        for k in range(1, 101):
+            loc.handle(0.0, b"AL1,gyro,%r,1.0,0,0" % (k * 0.01))  # the profile's yaw axis is the board's x
+        runs.append(loc.latest.state)
+    assert runs[0] == runs[1]
+    assert abs(runs[0][6] - float(wrap_rad(1e308))) > 0.1  # it turned
+
+
+def test_a_wire_yaw_must_be_finite_including_one_that_overflows_to_inf(config):
+    loc = LiveLocalizer(config, QUIET, [])
+    for yaw in (b"inf", b"-inf", b"nan", b"1e309"):  # float("1e309") is inf
+        loc.handle(0.0, b"AL1,pose,0.0,0,-0.9," + yaw)
+    assert loc.summary("t", "end", 0.0, None).not_applied == {"unusable start pose": 4}
+    assert all("values must be finite: not used" in n for n in loc.notices) and loc.filter is None
+
+
+def test_a_wire_start_pose_on_a_wall_is_refused_as_init_refuses_it(config):
+    """One rule for a start pose: --init 0,-1.2,0 is refused (0.05 m from the wall at -1.22 m),
+    and the same pose on the wire is not used, for the reason --init gives, in its words."""
+    from arenaloc.errors import ArenalocError
+    from arenaloc.estimator.start import Start
+
+    with pytest.raises(ArenalocError) as refused:
+        Start.parse("0,-1.2,0", config)
+    reason = str(refused.value).removeprefix("--init '0,-1.2,0': ")
+    loc = LiveLocalizer(config, QUIET, [])
+    loc.handle(0.0, b"AL1,pose,0.0,0,-1.2,0")
+    loc.handle(0.0, b"AL1,gyro,0.01,0,0,0")
+    assert loc.filter is None
+    assert loc.summary("t", "end", 0.0, None).not_applied == {"unusable start pose": 1, "before start pose": 1}
+    said = [n for n in loc.notices if "not used" in n]
+    assert len(said) == 1 and f": {reason}: not used" in said[0], said
+    loc.handle(0.0, b"AL1,pose,0.02,0,-1.1,0")  # 0.1 m from the wall: --init takes it too
+    loc.handle(0.0, b"AL1,gyro,0.03,0,0,0")
+    assert loc.filter is not None
+    Start.parse("0,-1.1,0", config)
+
+
 @pytest.mark.parametrize("pose, what", [("-0.6,-0.3,0", "not inside the arena walls"), ("0.6,0.6,0", "not inside"),
                                         ("nan,0,0", "finite"), ("1e308,0,0", "outside the arena"),
                                         ("gt", "live starts at the robot's `pose` line")])
@@ -842,6 +993,7 @@ def test_live_refuses_a_start_pose_off_the_arena_in_one_line(l_config, pose, wha
                           f"--init={pose}"], env=ENV, capture_output=True, text=True, timeout=300,
                          stdin=subprocess.DEVNULL)
     assert run.returncode == 2, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1, run.stderr  # refused before the source is opened
     last = run.stderr.strip().splitlines()[-1]
     assert last.startswith("arenaloc: error: ") and what in last and "Traceback" not in run.stderr, run.stderr
 
@@ -869,6 +1021,7 @@ def test_live_record_into_a_folder_that_cannot_be_made_is_exit_2():
     run = subprocess.run([sys.executable, "-m", "arenaloc", "live", "--source", "-", "--record", "/proc/arenaloc-rec"],
                          env=ENV, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
     assert run.returncode == 2, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1, run.stderr  # refused before the source is opened
     last = run.stderr.strip().splitlines()[-1]
     assert last.startswith("arenaloc: error: /proc/arenaloc-rec") and "--record folder" in last, run.stderr
 

@@ -31,6 +31,7 @@ from typing import IO, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..angles import wrap_deg, wrap_rad
 from ..arena import Arena
 from ..config import EstimatorConfig
 from ..errors import ArenalocError
@@ -38,6 +39,7 @@ from ..estimator.common import initial_covariance
 from ..estimator.filter import Estimator
 from ..estimator.history import Arrival, LateTolerantEstimator, Reading
 from ..estimator.rules import wrap_angle
+from ..estimator.start import start_pose_problem
 from ..estimator.state import ACCEL, GYRO, MAG, N_FILTER, N_STATES, REASON_NAMES, TOF, YAW
 from ..jsonutil import json_ready
 from .options import LiveOptions
@@ -228,6 +230,13 @@ def _wrapped_state(x: np.ndarray) -> list[float]:
     return state
 
 
+def _yaw_deg(yaw_rad: float) -> float:
+    """A yaw as a person reads it: degrees in (-180, 180] (:func:`arenaloc.angles.wrap_deg`).
+    Wrapped in radians first, because a pose line may give any finite yaw and the degrees of
+    1e308 rad overflow to inf (then there is no angle left to wrap)."""
+    return float(wrap_deg(np.degrees(wrap_rad(yaw_rad))))
+
+
 def _pose_line(t_s: float, state: list[float], pose_cov: list[float], diverging: bool, reading: str,
                verdict: str, arrival: str) -> str | None:
     """The pose record's JSON line, exactly as ``json.dumps`` writes the record's dict, built by
@@ -385,6 +394,10 @@ class LiveLocalizer:
         self._pending_pose = tuple(float(v) for v in pose) + (0.0,) * (4 - len(pose))
         if t0_s is not None:
             x, y, yaw, frame = self._pending_pose
+            # The filter keeps its angles as they start: one of 1e308 rad (a finite yaw a pose
+            # line may give) would never turn, a turn being far below its resolution. Wrapped,
+            # it is the same heading; a yaw in range is kept bit for bit.
+            yaw, frame = float(wrap_rad(yaw)), float(wrap_rad(frame))
             try:
                 est = Estimator(self.config, t0_s, (x, y, yaw), initial_covariance(self.config, blind=False),
                                 frame_yaw_offset_rad=frame)
@@ -445,7 +458,7 @@ class LiveLocalizer:
                                         f"starts at the reading's time")
             self._start(t0, self._pending_pose)
             self.notices.append(f"live: started at t = {t0:.3f} s from x {self._pending_pose[0]:+.3f} m, "
-                                f"y {self._pending_pose[1]:+.3f} m, yaw {math.degrees(self._pending_pose[2]):+.1f} deg")
+                                f"y {self._pending_pose[1]:+.3f} m, yaw {_yaw_deg(self._pending_pose[2]):+.1f} deg")
         newest = max(self.filter.newest_s, self.filter.estimator.t_s)
         if not newest - self.options.history_s - self.options.max_jump_s <= reading.t_s <= newest + self.options.max_jump_s:
             self._hold(parsed, reading, arrival_s)
@@ -458,22 +471,15 @@ class LiveLocalizer:
         self._apply(parsed, reading, arrival_s)
 
     def _pose_usable(self, values: Sequence[float]) -> bool:
-        """Whether a ``pose`` message can start the filter; a notice (once per reason) if not."""
-        x, y, yaw = values[:3]
-        frame = values[3] if len(values) > 3 else 0.0
-        arena = Arena.from_config(self.config.arena)
-        bounds = arena.bounds
-        problem = None
-        if not all(math.isfinite(v) for v in (x, y, yaw, frame)):
-            problem = "is not finite"
-        elif not (bounds[0] <= x <= bounds[1] and bounds[2] <= y <= bounds[3]):
-            problem = f"is outside the arena [{bounds[0]:g}, {bounds[1]:g}] x [{bounds[2]:g}, {bounds[3]:g}] m"
-        elif not arena.contains(x, y):
-            problem = "is not in the arena's free space (on a wall, inside an obstacle)"
+        """Whether a ``pose`` message can start the filter: the rule ``--init X,Y,YAW`` follows
+        (:func:`arenaloc.estimator.start.start_pose_problem`), so that a pose ``live`` refuses on
+        the command line it does not take from the wire either; a notice (once per reason) if not."""
+        problem = start_pose_problem(values, self.config)
         if problem is None:
             return True
         self._counts.not_applied["unusable start pose"] += 1
-        line = f"live: a start pose ({x:g}, {y:g}, {yaw:g}) {problem}: not used"
+        x, y, yaw = values[:3]
+        line = f"live: the start pose of a `pose` line, {x:g},{y:g},{yaw:g} (m, m, rad): {problem}: not used"
         if line not in self.notices:
             self.notices.append(line)
         return False
@@ -664,7 +670,7 @@ class LiveLocalizer:
         """One line for a person watching: counts, rewinds, invalid lines, silent sensors."""
         c = self._counts
         pose = self.latest
-        where = (f"x {pose.state[0]:+.3f} m y {pose.state[3]:+.3f} m yaw {np.degrees(pose.state[YAW]):+.1f} deg"
+        where = (f"x {pose.state[0]:+.3f} m y {pose.state[3]:+.3f} m yaw {_yaw_deg(pose.state[YAW]):+.1f} deg"
                  if pose else "no pose yet")
         bad = sum(c.invalid.values())
         late = sum(c.not_applied.values())
