@@ -70,6 +70,13 @@ class RecordingFiles:
     messages: int
 
 
+def recording_files(folder: Path, name: str = "recording") -> list[tuple[Path, OutputKind]]:
+    """The files a recording called ``name`` writes into ``folder`` (journals, then final files),
+    each with its kind: what ``live --record`` checks before it opens its source."""
+    return [(folder / f"{name}.partial.csv", LIVE_JOURNAL), (folder / "estimates.partial.csv", ESTIMATE_CSV),
+            (folder / f"{name}.csv", LIVE_RECORDING), (folder / "estimates.csv", ESTIMATE_CSV)]
+
+
 class Recorder:
     """Records messages and estimates into ``folder`` (see the module docstring)."""
 
@@ -121,9 +128,7 @@ class Recorder:
 
     def files(self) -> list[tuple[Path, OutputKind]]:
         """The files the recording writes into its folder (journals, then final files), each with its kind."""
-        return [(self.folder / f"{self.name}.partial.csv", LIVE_JOURNAL),
-                (self.folder / "estimates.partial.csv", ESTIMATE_CSV),
-                (self.folder / f"{self.name}.csv", LIVE_RECORDING), (self.folder / "estimates.csv", ESTIMATE_CSV)]
+        return recording_files(self.folder, self.name)
 
     def _error(self, exc: OSError) -> OutputError:
         """The recording's folder named with what went wrong writing it."""

@@ -29,12 +29,13 @@ def check_outputs(out: str, record_dir: Path | None = None) -> None:
     """Refuse an ``out`` that :func:`open_sink` would not take, and make the recording folder
     ``record_dir`` (an :class:`~arenaloc.errors.OutputError` if it is a file or cannot be made):
     cheap checks, no filter imported, so that ``arenaloc live`` makes them before it opens its source."""
-    from ..io.atomic import output_folder
+    from ..io import atomic
+    from .recording import recording_files
 
     if out != "-":
         parse_address(out, ("udp",))
     if record_dir is not None:
-        output_folder(record_dir, "--record folder")
+        atomic.check_outputs(recording_files(atomic.output_folder(record_dir, "--record folder")))
 
 
 def live_session(source: str | Source, config: EstimatorConfig, options: LiveOptions, out: str = "-",
