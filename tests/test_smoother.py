@@ -8,10 +8,10 @@ import pytest
 from arenaloc.config import default_config
 from arenaloc.estimator.batch import best_start, events_from_log, run_estimator
 from arenaloc.estimator.filter import Estimator
-from arenaloc.estimator.models import process_model
-from arenaloc.estimator.smoother import (_record_compiled, _transition_terms, _transition_times,
-                                        _transition_transposed_times, nodes_of, record_chunk, rts_backward, rts_rows,
-                                        smooth, transition_into, with_predictions)
+from arenaloc.estimator.models import (process_model, transition_into, transition_step, transition_times,
+                                      transition_transposed_times)
+from arenaloc.estimator.smoother import (_record_compiled, nodes_of, record_chunk, rts_backward, rts_rows, smooth,
+                                        with_predictions)
 from arenaloc.estimator.state import N_FILTER
 from arenaloc.evaluation.metrics import accuracy
 
@@ -208,15 +208,22 @@ def test_compiled_recorder_is_the_python_recorder(task2_1):
         assert np.array_equal(getattr(python, name), getattr(compiled, name)), name
 
 
-def test_compiled_transition_is_the_process_model():
+def test_dense_transition_is_the_model_written_out():
+    """:func:`transition_into` (and so :func:`process_model`'s ``F``) is the model's matrix, ``dt`` capped at 60 s."""
     p = default_config().process
+    tau_v, tau_a = p.velocity_damping_tau_s, p.accel_damping_tau_s
     F = np.empty((N, N))
     for dt in (0.0, 0.005, 0.1, 3.0, 1e9):
-        transition_into(F, dt, p.velocity_damping_tau_s, p.accel_damping_tau_s)
-        capped = min(dt, 60.0)
-        expected = process_model(capped, p.velocity_damping_tau_s, p.accel_damping_tau_s, p.jerk_psd_m2ps5,
-                                 p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps)[0]
+        transition_into(F, dt, tau_v, tau_a)
+        d = min(dt, 60.0)
+        expected = np.eye(N)
+        for b in (0, 3):
+            expected[b:b + 3, b:b + 3] = [[1.0, d, 0.5 * d * d], [0.0, np.exp(-d / tau_v), d],
+                                          [0.0, 0.0, np.exp(-d / tau_a)]]
+        expected[6, 7] = d
         assert np.max(np.abs(F - expected)) < 1e-15
+        dense = process_model(dt, tau_v, tau_a, p.jerk_psd_m2ps5, p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps)[0]
+        assert np.array_equal(dense, F)
 
 
 def test_closed_form_transition_products_are_the_dense_ones():
@@ -228,9 +235,9 @@ def test_closed_form_transition_products_are_the_dense_ones():
     F, B, v = np.empty((N, N)), np.empty((N, N)), np.empty(N)
     for dt in (0.0, 0.005, 0.1, 3.0, 1e9, -1.0):
         transition_into(F, dt, *taus)
-        step = _transition_terms(dt, *taus)
-        _transition_times(A, B, N, *step)
-        _transition_transposed_times(lam, v, *step)
+        step = transition_step(dt, *taus)
+        transition_times(A, B, N, step)
+        transition_transposed_times(lam, v, step)
         assert np.max(np.abs(B - F @ A)) < 1e-12 and np.max(np.abs(v - F.T @ lam)) < 1e-12
 
 

@@ -21,12 +21,13 @@ Typed interface
 Lean algebra
 ------------
 The transition is block-diagonal with at most three non-zeros per row, so ``F P F^T`` is two
-passes of row operations on the motion states, in place, the second on the upper triangle only,
-then mirrored. Every update is scalar with a sparse ``H`` (index lists of 1-7 states), so
-``P H^T`` costs 10 k multiplies, the innovation variance is formed once, and the Joseph form is
-a rank-one correction of the upper triangle. A row of the batch output predicts only what it
-writes: the state, and the 8x8 block or its diagonal of the covariance (nothing with ``none``).
-Tests hold this path to the reference to 1e-9 on every real log.
+passes of the model's own step (:func:`~arenaloc.estimator.models.transition_times`, then
+:func:`~arenaloc.estimator.models.axis_step` on each row) on the motion states, in place, the
+second on the upper triangle only, then mirrored. Every update is scalar with a sparse ``H``
+(index lists of 1-7 states), so ``P H^T`` costs 10 k multiplies, the innovation variance is
+formed once, and the Joseph form is a rank-one correction of the upper triangle. A row of the
+batch output predicts only what it writes: the state, and the 8x8 block or its diagonal of the
+covariance (nothing with ``none``). Tests hold this path to the reference to 1e-9 on every real log.
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ from numba import njit
 
 from ..arena import free_space_sides, inward_normals, sensor_walls
 from ..config import MAX_STATUS_CODES, MAX_TOF_SENSORS, MAX_WALLS, EstimatorConfig
-from .models import ACCEL_H_INDEX, GYRO_H_INDEX, MAG_H_INDEX, TOF_H_INDEX, accel_axis, tof_range
+from .models import (ACCEL_H_INDEX, GYRO_H_INDEX, MAG_H_INDEX, TOF_H_INDEX, accel_axis, axis_step, tof_range,
+                     transition_step, transition_times, yaw_step)
 from .rules import (
     BEAM_FIELDS,
     BEAM_T_MOVED,
@@ -357,11 +359,6 @@ TRUSTED_CONFIRMED, TRUSTED_CANDIDATE = 0, 1
 ZUPT_RATE_SIGMAS = 3.5
 GYRO_MEAN_WEIGHT = 0.1
 
-#: Longest step one prediction makes [s]. A longer gap between readings is predicted as this
-#: long: after a minute without readings the filter knows nothing of the motion anyway, and a
-#: gap of 1e62 s would otherwise overflow the covariance (``dt^5``) to inf.
-MAX_PREDICT_S = 60.0
-
 #: Diagnostic rows one reading can write at most (its own, a still or health row, a covariance
 #: repair, and a re-initialisation written by the caller), with a margin: ``run`` stops for a
 #: bigger ``diag`` when fewer rows than this are left.
@@ -387,50 +384,37 @@ def keep_inside(x, p):
 
 
 @njit(cache=True, inline="always")
-def _decay(dt, p):
-    """The velocity and acceleration decay factors over ``dt``."""
-    return math.exp(-dt / p.velocity_tau_s), math.exp(-dt / p.accel_tau_s)
+def _step(dt, p):
+    """:func:`models.transition_step` over ``dt`` with the model's decay times."""
+    return transition_step(dt, p.velocity_tau_s, p.accel_tau_s)
 
 
 @njit(cache=True, inline="always")
-def _predict_state(x, dt, ev, ea, p):
-    """``x = F x`` over ``dt``, kept inside the arena."""
-    h = 0.5 * dt * dt
+def _predict_state(x, step, p):
+    """``x = F x`` over ``step`` (:func:`models.axis_step`, :func:`models.yaw_step`), kept inside the arena."""
     for b in (X, Y):
-        pos, v, a = x[b], x[b + 1], x[b + 2]
-        x[b] = pos + dt * v + h * a
-        x[b + 1] = ev * v + dt * a
-        x[b + 2] = ea * a
-    x[YAW] = x[YAW] + dt * x[YAW_RATE]
+        x[b], x[b + 1], x[b + 2] = axis_step(x[b], x[b + 1], x[b + 2], step)
+    x[YAW] = yaw_step(x[YAW], x[YAW_RATE], step)
     keep_inside(x, p)
 
 
 @njit(cache=True, inline="always")
-def _transform(P, n, dt, ev, ea):
+def _transform(P, n, step):
     """``P = F P F^T`` on the leading ``n x n`` block (``n`` 8 or 10), in place.
 
     ``F`` maps the motion states among themselves and is the identity on the rest, so the block
-    transforms on its own. ``F P`` changes the motion rows; ``(F P) F^T`` applies the same
-    operation to the columns of each row, on and above the diagonal only; the lower triangle is
-    then mirrored, so ``P`` is exactly symmetric.
+    transforms on its own. ``F P`` is :func:`models.transition_times` in place; ``(F P) F^T``
+    applies the same step to each row (row ``i`` of ``A F^T`` is ``F`` times row ``i`` of ``A``),
+    on and above the diagonal only; the lower triangle is then mirrored, so ``P`` is exactly
+    symmetric.
     """
-    h = 0.5 * dt * dt
-    for j in range(n):
-        for b in (X, Y):
-            p0, p1, p2 = P[b, j], P[b + 1, j], P[b + 2, j]
-            P[b, j] = p0 + dt * p1 + h * p2
-            P[b + 1, j] = ev * p1 + dt * p2
-            P[b + 2, j] = ea * p2
-        P[YAW, j] = P[YAW, j] + dt * P[YAW_RATE, j]
+    transition_times(P, P, n, step)
     for i in range(n):
         for b in (X, Y):
             if b + 2 >= i:
-                p0, p1, p2 = P[i, b], P[i, b + 1], P[i, b + 2]
-                P[i, b] = p0 + dt * p1 + h * p2
-                P[i, b + 1] = ev * p1 + dt * p2
-                P[i, b + 2] = ea * p2
+                P[i, b], P[i, b + 1], P[i, b + 2] = axis_step(P[i, b], P[i, b + 1], P[i, b + 2], step)
         if i <= YAW:
-            P[i, YAW] = P[i, YAW] + dt * P[i, YAW_RATE]
+            P[i, YAW] = yaw_step(P[i, YAW], P[i, YAW_RATE], step)
     for i in range(n):
         for j in range(i + 1, n):
             P[j, i] = P[i, j]
@@ -468,15 +452,15 @@ def _add_motion_noise(P, dt, p):
 
 @njit(cache=True, inline="always")
 def predict(x, P, p, dt):
-    """Propagate state and covariance over ``dt`` seconds, at most :data:`MAX_PREDICT_S` (in place).
+    """Propagate state and covariance over ``dt`` seconds, at most :data:`models.MAX_PREDICT_S` (in place).
 
     ``x = F x``, ``P = F P F^T + Q`` (see :func:`arenaloc.estimator.models.process_model`); a frame
     offset held fixed (zero variance) stays fixed.
     """
-    dt = min(dt, MAX_PREDICT_S)
-    ev, ea = _decay(dt, p)
-    _predict_state(x, dt, ev, ea, p)
-    _transform(P, N_FILTER, dt, ev, ea)
+    step = _step(dt, p)
+    dt = step[0]
+    _predict_state(x, step, p)
+    _transform(P, N_FILTER, step)
     _add_motion_noise(P, dt, p)
     if P[FRAME_YAW, FRAME_YAW] > 0:
         P[FRAME_YAW, FRAME_YAW] += p.frame_yaw_psd * dt
@@ -512,13 +496,12 @@ def write_row(f, p, t, X_out, P_out, frame_out, i, mode):
     ``P_out[i, 0]``), with 0 nothing of it.
     """
     x, P, xw = f.x, f.P, f.xw
-    dt = min(t - f.t_s, MAX_PREDICT_S)
+    step = _step(t - f.t_s, p)  # dt 0 when t is not after the filter's time: F = I, nothing predicted
+    dt = step[0]
     for k in range(N_FILTER):
         xw[k] = x[k]
-    ev = ea = 1.0
     if dt > 0:
-        ev, ea = _decay(dt, p)
-        _predict_state(xw, dt, ev, ea, p)
+        _predict_state(xw, step, p)
     for k in range(N_STATES):
         X_out[i, k] = xw[k]
     frame_out[i] = xw[FRAME_YAW]
@@ -529,36 +512,35 @@ def write_row(f, p, t, X_out, P_out, frame_out, i, mode):
             for b in range(N_STATES):
                 Pi[a, b] = P[a, b]
         if dt > 0:
-            _transform(Pi, N_STATES, dt, ev, ea)
+            _transform(Pi, N_STATES, step)
             _add_motion_noise(Pi, dt, p)
     elif mode == 1:
         if dt > 0:
-            _predicted_variances(P, P_out, i, dt, ev, ea, p)
+            _predicted_variances(P, P_out, i, step, p)
         else:
             for a in range(N_STATES):
                 P_out[i, 0, a] = P[a, a]
 
 
 @njit(cache=True, inline="always")
-def _predicted_variances(P, P_out, i, dt, ev, ea, p):
+def _predicted_variances(P, P_out, i, step, p):
     """The diagonal of ``F P F^T + Q`` into ``P_out[i, 0]``, by the very operations (in the same
-    order) of :func:`_transform` and :func:`_add_motion_noise`, so that it equals the full block's."""
-    h = 0.5 * dt * dt
+    order) of :func:`_transform` and :func:`_add_motion_noise`, so that it equals the full block's:
+    per axis, the block's three columns of ``F P``, then ``F`` on each of its rows for the diagonal
+    entry (what is not needed of a step is never computed: the compiler drops it)."""
+    dt = step[0]
     q00, _, _, q11, _, q22, y00, _, y11 = _motion_noise(dt, p)
     for b in (X, Y):
-        # Rows b, b+1, b+2 of F P, at the block's three columns.
-        a00 = P[b, b] + dt * P[b + 1, b] + h * P[b + 2, b]
-        a01 = P[b, b + 1] + dt * P[b + 1, b + 1] + h * P[b + 2, b + 1]
-        a02 = P[b, b + 2] + dt * P[b + 1, b + 2] + h * P[b + 2, b + 2]
-        a11 = ev * P[b + 1, b + 1] + dt * P[b + 2, b + 1]
-        a12 = ev * P[b + 1, b + 2] + dt * P[b + 2, b + 2]
-        a22 = ea * P[b + 2, b + 2]
-        P_out[i, 0, b] = (a00 + dt * a01 + h * a02) + q00
-        P_out[i, 0, b + 1] = (ev * a11 + dt * a12) + q11
-        P_out[i, 0, b + 2] = ea * a22 + q22
-    a_yy = P[YAW, YAW] + dt * P[YAW_RATE, YAW]
-    a_yr = P[YAW, YAW_RATE] + dt * P[YAW_RATE, YAW_RATE]
-    P_out[i, 0, YAW] = (a_yy + dt * a_yr) + y00
+        # Columns b, b+1, b+2 of F P at the axis's rows: (F P)[b + r, b + c] is c<c>[r].
+        c0 = axis_step(P[b, b], P[b + 1, b], P[b + 2, b], step)
+        c1 = axis_step(P[b, b + 1], P[b + 1, b + 1], P[b + 2, b + 1], step)
+        c2 = axis_step(P[b, b + 2], P[b + 1, b + 2], P[b + 2, b + 2], step)
+        P_out[i, 0, b] = axis_step(c0[0], c1[0], c2[0], step)[0] + q00
+        P_out[i, 0, b + 1] = axis_step(c0[1], c1[1], c2[1], step)[1] + q11
+        P_out[i, 0, b + 2] = axis_step(c0[2], c1[2], c2[2], step)[2] + q22
+    a_yy = yaw_step(P[YAW, YAW], P[YAW_RATE, YAW], step)
+    a_yr = yaw_step(P[YAW, YAW_RATE], P[YAW_RATE, YAW_RATE], step)
+    P_out[i, 0, YAW] = yaw_step(a_yy, a_yr, step) + y00
     P_out[i, 0, YAW_RATE] = P[YAW_RATE, YAW_RATE] + y11
 
 

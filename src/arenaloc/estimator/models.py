@@ -8,6 +8,14 @@ The non-linear ones are written once, as compiled scalar functions returning ``h
 non-zero entries of ``H`` (:func:`ray_cast_walls`, :func:`tof_range`, :func:`accel_axis`): the
 compiled filter calls them with its sparse index lists (:data:`TOF_H_INDEX`,
 :data:`ACCEL_H_INDEX`), the reference filter through the dense wrappers below.
+
+The transition is written once too, as compiled primitives: the step's terms
+(:func:`transition_step`), ``F`` on one axis and on the heading (:func:`axis_step`,
+:func:`yaw_step`), and ``F`` on a block of columns or ``F^T`` on a vector
+(:func:`transition_times`, :func:`transition_transposed_times`). The compiled filter's predict
+(:mod:`arenaloc.estimator.kernels`), the smoother's backward pass
+(:mod:`arenaloc.estimator.smoother`) and the dense ``F`` (:func:`transition_into`, hence
+:func:`process_model` of the reference filter) all apply them.
 """
 
 from __future__ import annotations
@@ -21,17 +29,110 @@ from numba import njit
 from .state import AX, AY, FRAME_YAW, GYRO_BIAS, N_FILTER, VX, VY, X, Y, YAW, YAW_RATE
 
 
-def axis_transition(dt_s: float, tau_v_s: float, tau_a_s: float) -> np.ndarray:
-    """3x3 transition of one world axis ``[p, v, a]`` over ``dt_s``.
+# ---------------------------------------------------------------------------------- process model
+# The transition is written once, here: the step's terms (:func:`transition_step`), what ``F``
+# does to one axis and to the heading (:func:`axis_step`, :func:`yaw_step` and their transposes),
+# and the block forms built on them (:func:`transition_times`, :func:`transition_transposed_times`,
+# the dense :func:`transition_into`). The compiled filter's predict, the smoother and the dense
+# :func:`process_model` of the reference filter all call these. They are inlined into their
+# callers (``inline="always"``), so each compiles with its caller's floating-point flags (the
+# smoother's fused multiply-adds, the filter's plain arithmetic), as the forms they replace did.
 
-    Constant acceleration with first-order decay of velocity and acceleration:
-    ``p += v dt + a dt^2/2``, ``v = v exp(-dt/tau_v) + a dt``, ``a = a exp(-dt/tau_a)``.
+#: Longest step one prediction makes [s]. A longer gap between readings is predicted as this
+#: long: after a minute without readings the filter knows nothing of the motion anyway, and a
+#: gap of 1e62 s would otherwise overflow the covariance (``dt^5``) to inf.
+MAX_PREDICT_S = 60.0
+
+
+@njit(cache=True, inline="always")
+def transition_step(dt, tau_v, tau_a):  # noqa: ANN001, ANN201 - compiled
+    """The terms of the transition over a step: ``(dt, dt^2 / 2, exp(-dt / tau_v), exp(-dt / tau_a))``.
+
+    ``dt`` is capped to ``[0, MAX_PREDICT_S]`` as the filter's predict caps it (it predicts only
+    forward, at most :data:`MAX_PREDICT_S`); ``tau_v``, ``tau_a`` are the velocity and acceleration
+    decay times [s]. Every other function of the transition takes this tuple (a *step*).
     """
-    return np.array([
-        [1.0, dt_s, 0.5 * dt_s * dt_s],
-        [0.0, math.exp(-dt_s / tau_v_s), dt_s],
-        [0.0, 0.0, math.exp(-dt_s / tau_a_s)],
-    ])
+    dt = min(max(dt, 0.0), MAX_PREDICT_S)
+    return dt, 0.5 * dt * dt, math.exp(-dt / tau_v), math.exp(-dt / tau_a)
+
+
+@njit(cache=True, inline="always")
+def axis_step(p, v, a, step):  # noqa: ANN001, ANN201 - compiled
+    """One world axis ``[p, v, a]`` moved over ``step`` (:func:`transition_step`): ``F_axis [p, v, a]``.
+
+    Each axis is a constant-acceleration model whose velocity and acceleration decay to zero with
+    time constants ``tau_v`` and ``tau_a`` (a robot that is not driven stops). Between readings
+
+        p(t + dt) = p + v dt + a dt^2 / 2
+        v(t + dt) = exp(-dt / tau_v) v + a dt
+        a(t + dt) = exp(-dt / tau_a) a
+
+    that is ``F_axis = [[1, dt, dt^2/2], [0, e_v, dt], [0, 0, e_a]]``: the constant-acceleration
+    block ``exp(A dt)`` of ``A = [[0, 1, 0], [0, 0, 1], [0, 0, 0]]`` with the decays on its
+    diagonal (the decays' effect on the off-diagonal terms is ``O(dt^2 / tau)``, a 5 ms step
+    against 0.5 s taus, and left out). Applied to a column (``F x``, ``F P``) or to a row
+    (``P F^T``, whose row ``i`` is ``F`` times row ``i`` of ``P``) alike.
+    """
+    dt, h, ev, ea = step
+    return p + dt * v + h * a, ev * v + dt * a, ea * a
+
+
+@njit(cache=True, inline="always")
+def axis_step_transposed(p, v, a, step):  # noqa: ANN001, ANN201 - compiled
+    """``F_axis^T [p, v, a]`` (see :func:`axis_step`): what the smoother's backward pass carries back."""
+    dt, h, ev, ea = step
+    return p, dt * p + ev * v, h * p + dt * v + ea * a
+
+
+@njit(cache=True, inline="always")
+def yaw_step(yaw, yaw_rate, step):  # noqa: ANN001, ANN201 - compiled
+    """The heading over ``step``: it integrates a constant yaw rate, ``yaw + dt yaw_rate`` (the rate is kept)."""
+    return yaw + step[0] * yaw_rate
+
+
+@njit(cache=True, inline="always")
+def yaw_step_transposed(yaw, yaw_rate, step):  # noqa: ANN001, ANN201 - compiled
+    """The yaw-rate row of ``F^T [yaw, yaw_rate]`` (see :func:`yaw_step`): ``dt yaw + yaw_rate`` (the yaw is kept)."""
+    return step[0] * yaw + yaw_rate
+
+
+@njit(cache=True, inline="always")
+def transition_times(A, B, m, step):  # noqa: ANN001, ANN201 - compiled
+    """``B[:, :m] = F A[:, :m]`` for the transition ``F`` over ``step`` (:func:`transition_step`).
+
+    ``F`` is block diagonal: :func:`axis_step` on each world axis, :func:`yaw_step` on the heading,
+    the identity on the yaw rate and on whatever rows ``A`` has past it (the frame yaw offset and
+    the gyro bias, random walks). ``A`` may be ``B`` (in place), and may have 8 rows (the estimate's
+    states) or 10 (the filter's).
+    """
+    for b in (X, Y):
+        for j in range(m):
+            B[b, j], B[b + 1, j], B[b + 2, j] = axis_step(A[b, j], A[b + 1, j], A[b + 2, j], step)
+    for j in range(m):
+        B[YAW, j] = yaw_step(A[YAW, j], A[YAW_RATE, j], step)
+        for k in range(YAW_RATE, A.shape[0]):
+            B[k, j] = A[k, j]
+
+
+@njit(cache=True, inline="always")
+def transition_transposed_times(lam, v, step):  # noqa: ANN001, ANN201 - compiled
+    """``v = F^T lam`` (10 states) for the transition over ``step`` (see :func:`transition_times`)."""
+    for b in (X, Y):
+        v[b], v[b + 1], v[b + 2] = axis_step_transposed(lam[b], lam[b + 1], lam[b + 2], step)
+    v[YAW] = lam[YAW]
+    v[YAW_RATE] = yaw_step_transposed(lam[YAW], lam[YAW_RATE], step)
+    v[FRAME_YAW] = lam[FRAME_YAW]
+    v[GYRO_BIAS] = lam[GYRO_BIAS]
+
+
+@njit(cache=True)
+def transition_into(F, dt, tau_v, tau_a):  # noqa: ANN001, ANN201 - compiled
+    """The dense transition ``F`` (10x10) over ``dt`` into ``F``: :func:`transition_times` applied to the
+    identity, ``dt`` capped as :func:`transition_step` caps it; ``tau_v``, ``tau_a`` the decay times [s]."""
+    F[:, :] = 0.0
+    for k in range(N_FILTER):
+        F[k, k] = 1.0
+    transition_times(F, F, N_FILTER, transition_step(dt, tau_v, tau_a))
 
 
 def axis_noise(dt_s: float, jerk_psd: float, position_psd: float) -> np.ndarray:
@@ -51,27 +152,23 @@ def process_model(dt_s: float, tau_v_s: float, tau_a_s: float, jerk_psd: float,
                   frame_yaw_psd: float = 0.0, gyro_bias_psd: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Transition ``F`` and process noise ``Q`` (10x10) over a step of ``dt_s`` seconds.
 
-    The two world axes follow :func:`axis_transition`; yaw integrates a constant yaw rate driven
-    by white angular acceleration of PSD ``yaw_accel_psd`` [rad^2/s^3]; the frame yaw offset is a
-    random walk of PSD ``frame_yaw_psd`` [rad^2/s], the gyro bias one of PSD ``gyro_bias_psd``
-    [rad^2/s^3].
+    ``F`` is :func:`transition_into`'s (``dt_s`` capped to ``[0, MAX_PREDICT_S]``, as the filter
+    caps it, for ``Q`` too): the two world axes follow :func:`axis_step`, yaw integrates a constant
+    yaw rate (:func:`yaw_step`). Yaw is driven by white angular acceleration of PSD
+    ``yaw_accel_psd`` [rad^2/s^3]; the frame yaw offset is a random walk of PSD ``frame_yaw_psd``
+    [rad^2/s], the gyro bias one of PSD ``gyro_bias_psd`` [rad^2/s^3].
     """
-    F = np.zeros((N_FILTER, N_FILTER))
+    dt_s = min(max(dt_s, 0.0), MAX_PREDICT_S)
+    F = np.empty((N_FILTER, N_FILTER))
+    transition_into(F, dt_s, tau_v_s, tau_a_s)
     Q = np.zeros((N_FILTER, N_FILTER))
-    fa = axis_transition(dt_s, tau_v_s, tau_a_s)
     qa = axis_noise(dt_s, jerk_psd, position_psd)
     for base in (X, Y):
-        F[base:base + 3, base:base + 3] = fa
         Q[base:base + 3, base:base + 3] = qa
-    F[YAW, YAW] = 1.0
-    F[YAW, YAW_RATE] = dt_s
-    F[YAW_RATE, YAW_RATE] = 1.0
     Q[YAW, YAW] = yaw_accel_psd * dt_s**3 / 3.0
     Q[YAW, YAW_RATE] = Q[YAW_RATE, YAW] = yaw_accel_psd * dt_s**2 / 2.0
     Q[YAW_RATE, YAW_RATE] = yaw_accel_psd * dt_s
-    F[FRAME_YAW, FRAME_YAW] = 1.0
     Q[FRAME_YAW, FRAME_YAW] = frame_yaw_psd * dt_s
-    F[GYRO_BIAS, GYRO_BIAS] = 1.0
     Q[GYRO_BIAS, GYRO_BIAS] = gyro_bias_psd * dt_s
     return F, Q
 

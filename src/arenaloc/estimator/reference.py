@@ -19,7 +19,7 @@ import numpy as np
 from ..arena import Arena, free_space_sides, inward_normals, sensor_walls
 from ..config import EstimatorConfig
 from . import health, models, rules
-from .kernels import (GYRO_MEAN_WEIGHT, MAX_PREDICT_S, RECENT_TOF_ROWS, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE,
+from .kernels import (GYRO_MEAN_WEIGHT, RECENT_TOF_ROWS, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE,
                       TRUSTED_FIELDS, ZUPT_RATE_SIGMAS, min_beam_spread)
 from .common import Diagnostic, initial_state
 from .state import (
@@ -187,7 +187,7 @@ class ReferenceEstimator:
                                     p.gyro_bias_psd_rad2ps3)
 
     def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        F, Q = self.transition(min(dt, MAX_PREDICT_S), P)
+        F, Q = self.transition(min(dt, models.MAX_PREDICT_S), P)
         P = F @ P @ F.T + Q
         return self._inside_arena(F @ x), 0.5 * (P + P.T)
 

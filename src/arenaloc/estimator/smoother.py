@@ -64,12 +64,15 @@ re-initialisation (which breaks the chain) or to grow the diagnostics buffer. Th
 not kept: the backward pass computes each again from the node before by the filter's own
 ``predict`` (the very operations, so the very numbers), which costs less than writing and reading
 them (800 bytes a node and a row, fresh memory on every run). Transitions are kept as their steps
-``dt`` and applied in closed form (:func:`_transition_times`; the dense :func:`transition_into` is
-the tests' reference). The backward pass (:func:`rts_chunk`) walks a chunk back in one loop: it
-factors each node's prediction once for the node and the rows before it, solves for the gain's
-transpose and the information vector ``P_k+1|k^-1 (x_k+1|N - x_k+1|k)`` in one triangular pair
-(no gain at all with ``covariance="none"``), takes means through the information vector, gives
-rows only their 8x8 block (8 columns of their gain), keeps one node's smoothed moments at a time
+``dt`` and applied in closed form by the filter's own transition
+(:func:`~arenaloc.estimator.models.transition_times` and
+:func:`~arenaloc.estimator.models.transition_transposed_times`; the dense
+:func:`~arenaloc.estimator.models.transition_into` is the tests' reference). The backward pass
+(:func:`rts_chunk`) walks a chunk back in one loop: it factors each node's prediction once for
+the node and the rows before it, solves for the gain's transpose and the information vector
+``P_k+1|k^-1 (x_k+1|N - x_k+1|k)`` in one triangular pair (no gain at all with
+``covariance="none"``), takes means through the information vector, gives rows only their 8x8
+block (8 columns of their gain), keeps one node's smoothed moments at a time
 and writes every row straight into the output. :func:`rts_backward` and :func:`rts_rows` are the
 same recursion over stored ``F`` matrices, the readable form the tests hold it to (and
 :func:`rts_backward` to the dense posterior of a linear chain; the whole :func:`smooth` is held to
@@ -108,12 +111,12 @@ from .batch import (Estimate, Events, apply_event, best_start, check_covariance,
                     estimate_of, events_from_log, kept_covariance, output_buffers, run_estimator, start_covariance)
 from .common import Diagnostic, filter_times
 from .filter import Estimator
-from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, MAX_PREDICT_S, advance, copy_rows, predict, predict_update, write_row
+from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, advance, copy_rows, predict, predict_update, write_row
+from .models import transition_step, transition_times, transition_transposed_times
 from .reference import ReferenceEstimator
 from .rules import wrap_angle
 from .start import Start, as_start
-from .state import (COVARIANCE_REPAIRED, FRAME_YAW, GYRO_BIAS, HEALTH, N_FILTER, N_STATES, REINITIALISED, X, Y, YAW,
-                    YAW_RATE)
+from .state import COVARIANCE_REPAIRED, FRAME_YAW, HEALTH, N_FILTER, N_STATES, REINITIALISED, YAW
 
 #: Nodes per checkpointed chunk: about 0.9 kB each while a chunk is smoothed (45 MB at the
 #: default); a log with fewer nodes is recorded in one pass (at 200 readings' times per second,
@@ -131,43 +134,6 @@ CHAIN_BREAKS = (REINITIALISED, COVARIANCE_REPAIRED)
 # solved for all ten right-hand sides at once; divisions by the factor's pivots are products with
 # their reciprocals and of symmetric products only the lower triangle is written (and mirrored).
 _FAST = {"contract"}  # fused multiply-adds: rounding-level differences only (tests hold it to 1e-9)
-
-@njit(cache=True)
-def _transition_terms(dt, tau_v, tau_a):
-    """``(dt, dt^2 / 2, exp(-dt / tau_v), exp(-dt / tau_a))`` of :func:`transition_into` (``dt`` capped as it caps it)."""
-    dt = min(max(dt, 0.0), MAX_PREDICT_S)
-    return dt, 0.5 * dt * dt, math.exp(-dt / tau_v), math.exp(-dt / tau_a)
-
-
-@njit(cache=True, fastmath=_FAST)
-def _transition_times(A, B, m, dt, h, ev, ea):
-    """``B[:, :m] = F A[:, :m]`` for :func:`transition_into`'s ``F`` over the step ``(dt, h, ev, ea)``:
-    per axis ``[p, v, a] -> [p + dt v + h a, ev v + dt a, ea a]``, yaw gains ``dt`` yaw rate, the rest is kept."""
-    for b in (X, Y):
-        for j in range(m):
-            p, v, a = A[b, j], A[b + 1, j], A[b + 2, j]
-            B[b, j] = p + dt * v + h * a
-            B[b + 1, j] = ev * v + dt * a
-            B[b + 2, j] = ea * a
-    for j in range(m):
-        B[YAW, j] = A[YAW, j] + dt * A[YAW_RATE, j]
-        B[YAW_RATE, j] = A[YAW_RATE, j]
-        B[FRAME_YAW, j] = A[FRAME_YAW, j]
-        B[GYRO_BIAS, j] = A[GYRO_BIAS, j]
-
-
-@njit(cache=True, fastmath=_FAST)
-def _transition_transposed_times(lam, v, dt, h, ev, ea):
-    """``v = F^T lam`` for the step ``(dt, h, ev, ea)`` (see :func:`_transition_times`)."""
-    for b in (X, Y):
-        v[b] = lam[b]
-        v[b + 1] = dt * lam[b] + ev * lam[b + 1]
-        v[b + 2] = h * lam[b] + dt * lam[b + 1] + ea * lam[b + 2]
-    v[YAW] = lam[YAW]
-    v[YAW_RATE] = dt * lam[YAW] + lam[YAW_RATE]
-    v[FRAME_YAW] = lam[FRAME_YAW]
-    v[GYRO_BIAS] = lam[GYRO_BIAS]
-
 
 #: The zero start of a :func:`_row_sum`.
 _ZERO_ROW = (0.0,) * N_FILTER
@@ -329,16 +295,16 @@ def _mean_from(x_from, P_from, v, x_out):
 @njit(cache=True, fastmath=_FAST, inline="always")
 def _rts_step(x_from, P_from, step, M, rd, act, lam, D, x_out, P_out, mode, m, v, B, W):
     """One RTS step back to ``x_from, P_from`` from the next node (its factor ``M, rd, act``, information
-    vector ``lam`` and ``D = P_s - P_pred``), ``F`` over ``step`` (:func:`_transition_terms`): the mean into
-    ``x_out``; with ``mode`` > 0 the leading ``m x m`` block of the covariance into ``P_out``, symmetric.
+    vector ``lam`` and ``D = P_s - P_pred``), ``F`` over ``step`` (:func:`~arenaloc.estimator.models.transition_step`):
+    the mean into ``x_out``; with ``mode`` > 0 the leading ``m x m`` block of the covariance into ``P_out``,
+    symmetric.
     ``v, B, W``: work."""
-    dt, h, ev, ea = step
-    _transition_transposed_times(lam, v, dt, h, ev, ea)
+    transition_transposed_times(lam, v, step)
     _mean_from(x_from, P_from, v, x_out)
     if mode == 0:
         return
     # B = F P_from, then C^T = P_pred^-1 F P_from: only its first m columns are needed
-    _transition_times(P_from, B, m, dt, h, ev, ea)
+    transition_times(P_from, B, m, step)
     _solve_factored(M, rd, act, B, m)
     _covariance_block(P_from, B, D, P_out, m, W)
 
@@ -386,15 +352,14 @@ def _node_step(x_from, P_from, step, Pp, xp, xs_next, Ps_next, M, rd, act, lam, 
     for a in range(N_FILTER):
         for b in range(N_FILTER):
             D[a, b] = Ps_next[a, b] - Pp[a, b]
-    dt, h, ev, ea = step
-    _transition_times(P_from, B, N_FILTER, dt, h, ev, ea)  # B = [F P_from, xs_next - xp_next]
+    transition_times(P_from, B, N_FILTER, step)  # B = [F P_from, xs_next - xp_next]
     _difference(xs_next, xp, d)
     for i in range(N_FILTER):
         B[i, N_FILTER] = d[i]
     _solve_factored(M, rd, act, B, N_FILTER + 1)  # [C^T, lam]
     for i in range(N_FILTER):
         lam[i] = B[i, N_FILTER]
-    _transition_transposed_times(lam, v, dt, h, ev, ea)
+    transition_transposed_times(lam, v, step)
     _mean_from(x_from, P_from, v, x_out)
     _covariance_block(P_from, B, D, P_out, N_FILTER, W)
 
@@ -514,7 +479,7 @@ def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_
                 Pq[:, :] = Pp[k]
             else:
                 _prediction(xf, Pf, i, t_node[k] - tf[i], p, xq, Pq)
-            _node_step(xf[i], Pf[i], _transition_terms(dt[k], tau_v, tau_a), Pq, xq, xs_n, Ps_n, M, rd, act, lam, D,
+            _node_step(xf[i], Pf[i], transition_step(dt[k], tau_v, tau_a), Pq, xq, xs_n, Ps_n, M, rd, act, lam, D,
                        xs_i, Ps_i, mode, v, B, d, W)  # D unused with mode 0
         else:
             xs_i[:] = xf[i]
@@ -530,7 +495,7 @@ def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_
                 else:
                     _prediction(xf, Pf, i, t_row[off] - tf[i], p, xq, Pq)
                 if lk:
-                    _rts_step(xq, Pq, _transition_terms(dt_row[off], tau_v, tau_a), M, rd, act, lam,
+                    _rts_step(xq, Pq, transition_step(dt_row[off], tau_v, tau_a), M, rd, act, lam,
                               D, x_r, P_r, mode, N_STATES, v, B, W)
                     _write_row(rows[r], x_r, P_r, X_out, frame_out, P_out, mode)
                 else:
@@ -768,27 +733,6 @@ def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Node
 # ---------------------------------------------------------------------------- compiled forward recording
 #: A covariance repair's diagnostic row (kind, reason) as the float buffer holds it.
 _HEALTH_ROW, _REPAIRED_ROW = float(HEALTH), float(COVARIANCE_REPAIRED)
-
-@njit(cache=True)
-def transition_into(F, dt, tau_v, tau_a):
-    """``F`` of :func:`models.process_model` over ``dt`` into ``F``, ``dt`` capped to ``[0, MAX_PREDICT_S]``
-    as the filter's predict caps it; ``tau_v``, ``tau_a`` are the velocity and acceleration decay times [s]."""
-    dt = min(max(dt, 0.0), MAX_PREDICT_S)
-    ev, ea = math.exp(-dt / tau_v), math.exp(-dt / tau_a)
-    F[:, :] = 0.0
-    for b in (X, Y):
-        F[b, b] = 1.0
-        F[b, b + 1] = dt
-        F[b, b + 2] = 0.5 * dt * dt
-        F[b + 1, b + 1] = ev
-        F[b + 1, b + 2] = dt
-        F[b + 2, b + 2] = ea
-    F[YAW, YAW] = 1.0
-    F[YAW, YAW_RATE] = dt
-    F[YAW_RATE, YAW_RATE] = 1.0
-    F[FRAME_YAW, FRAME_YAW] = 1.0
-    F[GYRO_BIAS, GYRO_BIAS] = 1.0
-
 
 @njit(cache=True)
 def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, row_node, on_node, r0, r1,
