@@ -42,8 +42,8 @@ from numba import njit
 
 from ..arena import free_space_sides, inward_normals, sensor_walls
 from ..config import MAX_STATUS_CODES, MAX_TOF_SENSORS, MAX_WALLS, EstimatorConfig
-from .models import (ACCEL_H_INDEX, GYRO_H_INDEX, MAG_H_INDEX, TOF_H_INDEX, accel_axis, axis_step, tof_range,
-                     transition_step, transition_times, yaw_step)
+from .models import (ACCEL_H_INDEX, GYRO_H_INDEX, MAG_H_INDEX, TOF_H_INDEX, accel_axis, axis_step, motion_noise,
+                     tof_range, transition_step, transition_times, yaw_step)
 from .rules import (
     BEAM_FIELDS,
     BEAM_T_MOVED,
@@ -422,12 +422,9 @@ def _transform(P, n, step):
 
 @njit(cache=True, inline="always")
 def _motion_noise(dt, p):
-    """Entries of ``Q`` of one world axis (white jerk: ``q00 q01 q02 q11 q12 q22``) and of the heading
-    (white angular acceleration: ``y00 y01 y11``) over ``dt``; see :func:`arenaloc.estimator.models.process_model`."""
-    q, r = p.jerk_psd, p.yaw_accel_psd
-    d2, d3, d4, d5 = dt * dt, dt ** 3, dt ** 4, dt ** 5
-    return (q * d5 / 20.0 + p.position_psd * dt, q * d4 / 8.0, q * d3 / 6.0, q * d3 / 3.0, q * d2 / 2.0, q * dt,
-            r * d3 / 3.0, r * d2 / 2.0, r * dt)
+    """:func:`models.motion_noise` over ``dt`` with the model's PSDs: ``q00 q01 q02 q11 q12 q22`` of one
+    world axis, ``y00 y01 y11`` of the heading."""
+    return motion_noise(dt, p.jerk_psd, p.yaw_accel_psd, p.position_psd)
 
 
 @njit(cache=True, inline="always")

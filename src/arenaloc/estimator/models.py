@@ -15,7 +15,8 @@ The transition is written once too, as compiled primitives: the step's terms
 (:func:`transition_times`, :func:`transition_transposed_times`). The compiled filter's predict
 (:mod:`arenaloc.estimator.kernels`), the smoother's backward pass
 (:mod:`arenaloc.estimator.smoother`) and the dense ``F`` (:func:`transition_into`, hence
-:func:`process_model` of the reference filter) all apply them.
+:func:`process_model` of the reference filter) all apply them; the process noise of the motion
+states is :func:`motion_noise`, for both filters.
 """
 
 from __future__ import annotations
@@ -135,16 +136,30 @@ def transition_into(F, dt, tau_v, tau_a):  # noqa: ANN001, ANN201 - compiled
     transition_times(F, F, N_FILTER, transition_step(dt, tau_v, tau_a))
 
 
-def axis_noise(dt_s: float, jerk_psd: float, position_psd: float) -> np.ndarray:
-    """3x3 process noise of one axis: white jerk of PSD ``jerk_psd`` integrated over ``dt_s``."""
-    d2, d3, d4, d5 = dt_s**2, dt_s**3, dt_s**4, dt_s**5
-    q = jerk_psd * np.array([
-        [d5 / 20.0, d4 / 8.0, d3 / 6.0],
-        [d4 / 8.0, d3 / 3.0, d2 / 2.0],
-        [d3 / 6.0, d2 / 2.0, dt_s],
-    ])
-    q[0, 0] += position_psd * dt_s
-    return q
+@njit(cache=True, inline="always")
+def motion_noise(dt, jerk_psd, yaw_accel_psd, position_psd):  # noqa: ANN001, ANN201 - compiled
+    """The process noise of the motion states over ``dt``: the entries of one world axis's ``Q``
+    (``q00 q01 q02 q11 q12 q22``, the same for both) and of the heading's (``y00 y01 y11``).
+
+    Each axis is driven by white jerk of PSD ``jerk_psd`` [m^2/s^5]. For the continuous model
+    ``ds/dt = A s + G w``, ``s = [p, v, a]``, ``G = [0, 0, 1]^T``, the discrete covariance is
+    ``Q = integral_0^dt exp(A t) G q G^T exp(A^T t) dt``; with the undamped ``A`` of
+    :func:`axis_step` (the damping is slow against a step) ``exp(A t) G = [t^2/2, t, 1]``, and the
+    integral is the classic white-jerk matrix (Bar-Shalom, Li and Kirubarajan, *Estimation with
+    Applications to Tracking and Navigation*, 2001, ch. 6)::
+
+        Q_axis = jerk_psd [[dt^5/20, dt^4/8, dt^3/6],
+                           [dt^4/8,  dt^3/3, dt^2/2],
+                           [dt^3/6,  dt^2/2, dt    ]]  +  position_psd dt  (on p only: slip)
+
+    The heading ``[yaw, yaw_rate]`` is driven by white angular acceleration of PSD
+    ``yaw_accel_psd`` [rad^2/s^3], the same integral one order lower:
+    ``Q_yaw = yaw_accel_psd [[dt^3/3, dt^2/2], [dt^2/2, dt]]``.
+    """
+    q, r = jerk_psd, yaw_accel_psd
+    d2, d3, d4, d5 = dt * dt, dt ** 3, dt ** 4, dt ** 5
+    return (q * d5 / 20.0 + position_psd * dt, q * d4 / 8.0, q * d3 / 6.0, q * d3 / 3.0, q * d2 / 2.0, q * dt,
+            r * d3 / 3.0, r * d2 / 2.0, r * dt)
 
 
 def process_model(dt_s: float, tau_v_s: float, tau_a_s: float, jerk_psd: float,
@@ -154,20 +169,18 @@ def process_model(dt_s: float, tau_v_s: float, tau_a_s: float, jerk_psd: float,
 
     ``F`` is :func:`transition_into`'s (``dt_s`` capped to ``[0, MAX_PREDICT_S]``, as the filter
     caps it, for ``Q`` too): the two world axes follow :func:`axis_step`, yaw integrates a constant
-    yaw rate (:func:`yaw_step`). Yaw is driven by white angular acceleration of PSD
-    ``yaw_accel_psd`` [rad^2/s^3]; the frame yaw offset is a random walk of PSD ``frame_yaw_psd``
-    [rad^2/s], the gyro bias one of PSD ``gyro_bias_psd`` [rad^2/s^3].
+    yaw rate (:func:`yaw_step`). ``Q`` of the motion states is :func:`motion_noise`'s (white jerk
+    per axis, white angular acceleration of the heading); the frame yaw offset is a random walk of
+    PSD ``frame_yaw_psd`` [rad^2/s], the gyro bias one of PSD ``gyro_bias_psd`` [rad^2/s^3].
     """
     dt_s = min(max(dt_s, 0.0), MAX_PREDICT_S)
     F = np.empty((N_FILTER, N_FILTER))
     transition_into(F, dt_s, tau_v_s, tau_a_s)
+    q00, q01, q02, q11, q12, q22, y00, y01, y11 = motion_noise(dt_s, jerk_psd, yaw_accel_psd, position_psd)
     Q = np.zeros((N_FILTER, N_FILTER))
-    qa = axis_noise(dt_s, jerk_psd, position_psd)
     for base in (X, Y):
-        Q[base:base + 3, base:base + 3] = qa
-    Q[YAW, YAW] = yaw_accel_psd * dt_s**3 / 3.0
-    Q[YAW, YAW_RATE] = Q[YAW_RATE, YAW] = yaw_accel_psd * dt_s**2 / 2.0
-    Q[YAW_RATE, YAW_RATE] = yaw_accel_psd * dt_s
+        Q[base:base + 3, base:base + 3] = [[q00, q01, q02], [q01, q11, q12], [q02, q12, q22]]
+    Q[YAW, YAW], Q[YAW, YAW_RATE], Q[YAW_RATE, YAW], Q[YAW_RATE, YAW_RATE] = y00, y01, y01, y11
     Q[FRAME_YAW, FRAME_YAW] = frame_yaw_psd * dt_s
     Q[GYRO_BIAS, GYRO_BIAS] = gyro_bias_psd * dt_s
     return F, Q
