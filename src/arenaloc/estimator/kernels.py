@@ -493,11 +493,12 @@ def write_row(f, p, t, X_out, P_out, frame_out, i, mode):
     ``P_out[i, 0]``), with 0 nothing of it.
     """
     x, P, xw = f.x, f.P, f.xw
-    step = _step(t - f.t_s, p)  # dt 0 when t is not after the filter's time: F = I, nothing predicted
-    dt = step[0]
+    dt = t - f.t_s
     for k in range(N_FILTER):
         xw[k] = x[k]
-    if dt > 0:
+    if dt > 0:  # a row at the filter's time (half of them on the real logs: a reading's) needs no step
+        step = _step(dt, p)
+        dt = step[0]
         _predict_state(xw, step, p)
     for k in range(N_STATES):
         X_out[i, k] = xw[k]
