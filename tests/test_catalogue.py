@@ -210,6 +210,36 @@ def test_out_of_range_values_warn(tmp_path):
 
 
 @needs_data
+@pytest.mark.parametrize("signal, name, rows, message", [
+    # Held from 7 s of 14 s: 0.0975 m RMSE (max 0.386) and no word, against 0.0081 m clean.
+    ("Sensor_ToF2", "tof2", slice(1400, None), "tof2: no reading from 6.9 s to the end (14.3 s)"),
+    # The board's packets go on with one value: still readings, so a held value is the silence.
+    ("Sensor_ACCEL", "accel", slice(1400, None), "accel: no reading from 7.0 s to the end (14.3 s)"),
+    ("Sensor_ToF1", "tof1", slice(600, 1600), "tof1: no reading from 2.9 s to 8.0 s"),
+], ids=["tof2-stops", "accel-stops", "tof1-pauses"])
+def test_a_stream_that_stops_or_pauses_mid_log_warns(tmp_path, signal, name, rows, message):
+    out = _signals()
+    v = _values(out, signal)
+    v[rows] = v[rows.start - 1]
+    path = _save(tmp_path, out)
+    r = _degrades(_run(path), path, message)
+    assert r["position_rmse_m"] is not None and np.isfinite(r["position_rmse_m"])
+
+
+@needs_data
+def test_no_real_log_has_a_silent_stream():
+    """The stream-silence check against every real log, simulated and measured (ToF at 4 Hz, with
+    silences up to 0.97 s): none is flagged."""
+    from arenaloc.io import load_log
+    from arenaloc.validation import check_log
+
+    paths = sorted(log_path("task1_1").parent.glob("*.mat")) + sorted((log_path("task1_1").parent / "measured").glob("*.mat"))
+    for path in paths:
+        flagged = [w for w in check_log(load_log(path), None) if "no reading from" in w]
+        assert not flagged, (path, flagged)
+
+
+@needs_data
 def test_invalid_status_codes_warn(tmp_path):
     out = _signals()
     _values(out, "Sensor_ToF2")[500:700, 3] = 4.0

@@ -7,6 +7,9 @@ IMU's 104 Hz). Everything else degrades with a warning that says what the estima
 * non-finite or out-of-range readings, ToF status codes the config does not accept: those
   readings are rejected by the filter, each recorded with its reason;
 * a missing ToF sensor: the filter runs on the others;
+* a gyro, accelerometer or ToF stream silent for much longer than its own rate explains (over
+  :data:`STREAM_GAP_MIN_S` and :data:`GAP_FACTOR` median intervals; :func:`stream_silence`):
+  stopped mid-log, paused or holding one value; the estimate there rests on the other sensors;
 * repeated timestamps, time gaps: readings are applied at their times; the covariance grows
   over a gap;
 * ground truth missing or without one valid row: no accuracy figures (and ``--init gt`` fails).
@@ -21,7 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import InputError
-from .log import TOF_STREAMS, SensorLog
+from .log import TOF_STREAMS, SensorLog, Stream, reading_mask
 
 if TYPE_CHECKING:
     from .arena import Arena
@@ -32,6 +35,12 @@ MAX_ABS = {"gyro": 40.0, "accel": 160.0, "lp_accel": 160.0, "mag": 0.01}
 MAX_TOF_RANGE_M = 10.0
 #: An interval between rows longer than this multiple of the median interval is a gap worth a warning.
 GAP_FACTOR = 20.0
+#: A sensor stream silent for longer than this, and than GAP_FACTOR of its own median interval,
+#: has stopped or paused [s]: the real logs' longest is 0.97 s (a measured ToF at 4 Hz), and a
+#: ToF held from mid-log on (no reading for 7 s) gave 0.0975 m RMSE silently against 0.0081 m.
+STREAM_GAP_MIN_S = 2.0
+#: The streams whose silence the estimate feels (the magnetometer is off by default).
+GAP_CHECKED_STREAMS: tuple[str, ...] = ("gyro", "accel")
 
 
 #: The board's IMU output data rate (LSM6DS: 104 Hz; every real log's Sensor_Time steps by 1/104 s).
@@ -168,6 +177,46 @@ def counter_in_seconds(t_s: np.ndarray, counter: np.ndarray, source: str) -> tup
     return counter * check.scale_to_s, f"{check.message}: scaled to seconds"
 
 
+def stream_silence(stream: Stream, rows_t_s: np.ndarray) -> str | None:
+    """One warning line when ``stream`` goes silent for much longer than its own rate explains, else None.
+
+    Silence is time without a *new* reading (:func:`arenaloc.log.reading_mask` on the stream's
+    readings: a board resending its last packet, or a logger holding a stopped sensor's last
+    value, is no reading) longer than :data:`STREAM_GAP_MIN_S` and :data:`GAP_FACTOR` times the
+    stream's median interval, between the log's first row, the readings and its last row
+    (``rows_t_s``: the log's timebase). Time the log itself has no rows for (a logging pause,
+    warned as a time gap) does not count. The line names the stream and the longest silence,
+    ``"tof2: no reading from 6.9 s to the end (14.3 s): ..."``, and says whether the sensor's rows
+    went on with one held value (applied as read) or stopped (the estimate rests on the others).
+    """
+    t_read, v = stream.readings()
+    t = t_read[reading_mask(stream.name, v)]
+    rows = np.asarray(rows_t_s, dtype=float)
+    if t.size == 0 or rows.size < 2:
+        return None
+    steps = np.diff(t)
+    limit = max(STREAM_GAP_MIN_S, GAP_FACTOR * float(np.median(steps))) if steps.size else STREAM_GAP_MIN_S
+    edges = np.concatenate([[rows[0]], t, [rows[-1]]])  # before the first and after the last reading count
+    # Minus the log's own pauses (rows further apart than GAP_FACTOR median row intervals) inside each silence.
+    dt = np.diff(rows)
+    paused = np.where(dt > GAP_FACTOR * np.median(dt), dt, 0.0)
+    before = np.concatenate([[0.0], np.cumsum(paused)])  # pause time up to each row
+    at = np.interp(edges, rows, before)
+    gaps = np.diff(edges) - np.diff(at)
+    long = np.flatnonzero(gaps > limit)
+    if long.size == 0:
+        return None
+    k = int(long[np.argmax(gaps[long])])
+    a, b = edges[k], edges[k + 1]
+    frm = f"the start ({a:.1f} s)" if k == 0 else f"{a:.1f} s"
+    to = f"the end ({b:.1f} s)" if k + 1 == edges.size - 1 else f"{b:.1f} s"
+    more = f" ({long.size - 1} more silence(s) over {limit:.3g} s)" if long.size > 1 else ""
+    held = bool(np.any((t_read > a) & (t_read < b)))
+    what = ("one value held on every row: stopped or stuck? it is applied as read" if held
+            else "stopped or unplugged? the estimate there rests on the other sensors")
+    return f"{stream.name}: no reading from {frm} to {to}{more}: {what}"
+
+
 def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple[int, ...]] | None = (0,),
               arena: Arena | ArenaConfig | None = None) -> list[str]:
     """Warnings about ``log`` (empty when clean); raises :class:`InputError` for fatal problems.
@@ -221,15 +270,24 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple
                                     "it is in g, not m/s^2; map it with input.streams.accel.unit = \"g\"")
     # The shipped robot's three, unless the log names its own rangefinders.
     expected = TOF_STREAMS if set(log.rangefinders) <= set(TOF_STREAMS) else log.rangefinders
+    quiet = set()  # streams already warned as absent or stuck: their silence is no news
     for name in expected:
         if log.stream(name) is None or log.streams[name].n_readings == 0:
             warnings.append(f"no {name} readings: the filter runs without that sensor")
+            quiet.add(name)
         else:
             ranges = log.streams[name].readings()[1][:, 0]
             ranges = ranges[np.isfinite(ranges)]
             if ranges.size > 1 and np.all(ranges == ranges[0]):
+                quiet.add(name)
                 warnings.append(f"{name} reads {ranges[0]:g} m in all of its {ranges.size} readings: unplugged or "
                                 "stuck? (the filter gates what does not fit the walls)")
+    for name in (*GAP_CHECKED_STREAMS, *expected):
+        stream = log.stream(name)
+        if stream is not None and name not in quiet:
+            silence = stream_silence(stream, t)
+            if silence is not None:
+                warnings.append(silence)
     for name, stream in log.streams.items():
         _, v = stream.readings()
         if name in log.rangefinders:
