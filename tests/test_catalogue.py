@@ -240,6 +240,23 @@ def test_no_real_log_has_a_silent_stream():
 
 
 @needs_data
+def test_a_rangefinder_whose_range_is_always_zero_warns(tmp_path):
+    """Range 0 on every row while ambient and signal change (0.0129 m RMSE, no word): the sensor reports no range."""
+    out = _signals()
+    _values(out, "Sensor_ToF3")[:, 0] = 0.0
+    path = _save(tmp_path, out)
+    proc = _run(path)
+    r = _degrades(proc, path, "tof3 reads 0 m in all of its 2854 rows while its ambient and signal columns change: "
+                              "the sensor reports no range at all")
+    assert "tof3: no reading from" not in proc.stderr  # one warning for one problem
+    assert r["position_rmse_m"] < 0.05
+    # Stuck at a range: one reading in a MAT log (readings are where the range changes), warned all the same.
+    _values(out, "Sensor_ToF3")[:, 0] = 1.5
+    path = _save(tmp_path, out, "stuck.mat")
+    _degrades(_run(path), path, "tof3 reads 1.5 m in all of its 2854 rows: unplugged or stuck?")
+
+
+@needs_data
 def test_invalid_status_codes_warn(tmp_path):
     out = _signals()
     _values(out, "Sensor_ToF2")[500:700, 3] = 4.0

@@ -6,7 +6,8 @@ IMU's 104 Hz). Everything else degrades with a warning that says what the estima
 
 * non-finite or out-of-range readings, ToF status codes the config does not accept: those
   readings are rejected by the filter, each recorded with its reason;
-* a missing ToF sensor: the filter runs on the others;
+* a missing ToF sensor, or one whose range is the same on every row (0 m while its ambient and
+  signal change: it reports no range at all): the filter runs on the others;
 * a gyro, accelerometer or ToF stream silent for much longer than its own rate explains (over
   :data:`STREAM_GAP_MIN_S` and :data:`GAP_FACTOR` median intervals; :func:`stream_silence`):
   stopped mid-log, paused or holding one value; the estimate there rests on the other sensors;
@@ -275,12 +276,21 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple
         if log.stream(name) is None or log.streams[name].n_readings == 0:
             warnings.append(f"no {name} readings: the filter runs without that sensor")
             quiet.add(name)
-        else:
-            ranges = log.streams[name].readings()[1][:, 0]
-            ranges = ranges[np.isfinite(ranges)]
-            if ranges.size > 1 and np.all(ranges == ranges[0]):
-                quiet.add(name)
-                warnings.append(f"{name} reads {ranges[0]:g} m in all of its {ranges.size} readings: unplugged or "
+            continue
+        # Every row, not only the readings: a MAT log's readings are where the range changes, so
+        # a range that never changes is one reading however many rows hold it.
+        v = log.streams[name].values
+        rows = v[np.all(np.isfinite(v[:, :1]), axis=1)]
+        if rows.shape[0] > 1 and np.all(rows[:, 0] == rows[0, 0]):
+            quiet.add(name)
+            alive = bool(np.any(rows[:, 1:3] != rows[0, 1:3]))
+            if rows[0, 0] == 0 and alive:
+                # A range column of zeros while ambient and signal change gave 0.0129 m RMSE silently.
+                warnings.append(f"{name} reads 0 m in all of its {rows.shape[0]} rows while its ambient and signal "
+                                "columns change: the sensor reports no range at all (its readings are rejected by "
+                                "range limits; the filter runs without that sensor)")
+            else:
+                warnings.append(f"{name} reads {rows[0, 0]:g} m in all of its {rows.shape[0]} rows: unplugged or "
                                 "stuck? (the filter gates what does not fit the walls)")
     for name in (*GAP_CHECKED_STREAMS, *expected):
         stream = log.stream(name)
