@@ -150,6 +150,25 @@ def test_a_memory_older_than_the_trusted_span_stays_ambiguous(square_tour_kidnap
     assert health_module.relocalize(config, walls, x.copy(), P.copy(), recent, t_s).ambiguous  # no memory
 
 
+def test_a_search_against_the_largest_outline_allowed_takes_about_a_second(square_tour_kidnap):
+    """A relocalization's grid against a 1000-sided outline (the most an outline may have) cast every
+    ray against every wall: 11 s a search, 107 s for task1_1 diverging in a circle traced so. The
+    boxed ray cast finds the same seeds in a tenth of it."""
+    import time
+
+    from arenaloc.arena import Arena
+    from arenaloc.estimator import health as health_module
+
+    _, _, calls = square_tour_kidnap
+    config, square, x, P, recent, t_s, trusted = calls[0]
+    a = 2 * np.pi * np.arange(1000) / 1000
+    walls = np.ascontiguousarray(Arena.polygon(np.column_stack([1.2 * np.cos(a), 1.2 * np.sin(a)])).walls)
+    health_module.relocalize(config, square, x.copy(), P.copy(), recent, t_s, trusted)  # compiled
+    start = time.perf_counter()
+    health_module.relocalize(config, walls, x.copy(), P.copy(), recent, t_s, trusted)
+    assert time.perf_counter() - start < 4.0
+
+
 @pytest.fixture(scope="module")
 def asymmetric_tour():
     config = _asymmetric(default_config())

@@ -35,6 +35,36 @@ def test_ray_cast_through_a_hole_sees_the_wall_behind():
     assert ray_cast(walls, 0.0, 0.0, math.pi).wall == -1
 
 
+def _circle(n: int, radius_m: float = 1.2) -> np.ndarray:
+    a = 2 * np.pi * np.arange(n) / n
+    return np.column_stack([radius_m * np.cos(a), radius_m * np.sin(a)])
+
+
+@pytest.mark.parametrize("walls", [
+    SQUARE,
+    Arena.polygon(_circle(1000)).walls,  # the most vertices an outline may have
+    Arena.polygon(np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], float),
+                  (np.array([[0.2, 0.2], [0.5, 0.2], [0.5, 0.5], [0.2, 0.5]]),),
+                  np.array([[1.5, 0.1, 1.5, 0.9]])).walls,  # an L, an obstacle, a free segment
+], ids=["square", "circle-1000", "L-obstacle-segment"])
+def test_the_boxed_range_is_the_ray_cast_bit_for_bit(walls):
+    """nearest_wall_range skips the walls of boxes a ray misses: the same range as testing every wall,
+    exactly, for rays from anywhere (outside too), along the axes, and from the walls' own ends."""
+    walls = np.ascontiguousarray(walls, dtype=float)
+    boxes, size = models.wall_boxes(walls)
+    rng = np.random.default_rng(0)
+    n = 3000
+    lo, hi = walls.reshape(-1, 2).min(axis=0) - 0.5, walls.reshape(-1, 2).max(axis=0) + 0.5
+    p = rng.uniform(lo, hi, (n, 2))
+    theta = rng.uniform(-np.pi, np.pi, n)
+    theta[:500] = rng.choice([0.0, np.pi / 2, np.pi, -np.pi / 2], 500)
+    p[500:1000] = walls[rng.integers(0, len(walls), 500), :2]
+    for (px, py), th in zip(p, theta):
+        expected = models.ray_cast_walls(walls, px, py, th)[0]
+        assert models.nearest_wall_range(walls, boxes, size, px, py, th) == expected or (
+            math.isinf(expected) and math.isinf(models.nearest_wall_range(walls, boxes, size, px, py, th)))
+
+
 def _numeric_jacobian(f, x, eps=1e-6):
     cols = []
     for i in range(x.size):

@@ -88,7 +88,7 @@ from . import kernels
 from .globalloc import (KEEP_LOG_LIKELIHOOD, OUTLIER_WEIGHT, AmbiguityReason, Hypothesis,
                         arena_rotations, rotate_pose, same_pose)
 from .common import wrap_angle
-from .models import ray_cast_walls
+from .models import nearest_wall_range, wall_boxes
 from .state import (AX, AY, CONVERGED, COVARIANCE_REPAIRED, DIVERGING, FRAME_YAW, HEALTH, N_FILTER, REINITIALISED, TOF,
                     VX, VY, X, Y, YAW)
 
@@ -249,9 +249,10 @@ def _window(config: EstimatorConfig, x: np.ndarray, recent: np.ndarray, t_s: flo
 
 
 @njit(cache=True)
-def _grid_costs(walls, specs, sensor, z, body, dpsi, std, xs, ys, yaws, free, out):  # noqa: ANN001 - compiled
+def _grid_costs(walls, boxes, size, specs, sensor, z, body, dpsi, std, xs, ys, yaws, free, out):  # noqa: ANN001 - compiled
     """Negative log-likelihood (outlier mixture, as :meth:`_Window.log_likelihood`) of the window with
-    the latest pose at every grid pose ``(xs[i], ys[j], yaws[k])`` into ``out`` (inf where not ``free``)."""
+    the latest pose at every grid pose ``(xs[i], ys[j], yaws[k])`` into ``out`` (inf where not ``free``);
+    ``boxes, size`` are the walls' :func:`~arenaloc.estimator.models.wall_boxes`."""
     span_density = OUTLIER_DENSITY
     for i in range(xs.size):
         for j in range(ys.size):
@@ -268,7 +269,7 @@ def _grid_costs(walls, specs, sensor, z, body, dpsi, std, xs, ys, yaws, free, ou
                     angle, lx, ly = specs[sensor[m], 0], specs[sensor[m], 1], specs[sensor[m], 2]
                     px = xs[i] + c * body[m, 0] - s * body[m, 1] + ch * lx - sh * ly
                     py = ys[j] + s * body[m, 0] + c * body[m, 1] + sh * lx + ch * ly
-                    h = ray_cast_walls(walls, px, py, heading + angle)[0]
+                    h = nearest_wall_range(walls, boxes, size, px, py, heading + angle)
                     r = (z[m] - h) / std[m] if math.isfinite(h) else 1e3
                     inlier = (1.0 - OUTLIER_WEIGHT) * math.exp(-0.5 * r * r) / (math.sqrt(2 * math.pi) * std[m])
                     total -= math.log(inlier + span_density)
@@ -299,7 +300,9 @@ def _seeds(config: EstimatorConfig, walls: np.ndarray, arena: Arena, w: _Window,
     free = np.ones((xs.size, ys.size), dtype=np.bool_)
     specs = np.array(w.specs, dtype=float).reshape(-1, 3)
     costs = np.empty((xs.size, ys.size, yaws.size))
-    _grid_costs(np.ascontiguousarray(walls, dtype=float), specs, w.sensor, w.z, w.body, w.dpsi,
+    walls = np.ascontiguousarray(walls, dtype=float)
+    boxes, size = wall_boxes(walls)
+    _grid_costs(walls, boxes, size, specs, w.sensor, w.z, w.body, w.dpsi,
                 np.hypot(w.std_m, GRID_STD_M), xs, ys, yaws, free, costs)
     seeds = [w.anchor.copy()]
     for flat in np.argsort(costs, axis=None):

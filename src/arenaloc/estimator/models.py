@@ -120,6 +120,72 @@ def ray_cast_walls(walls, px, py, theta):  # noqa: ANN001, ANN201 - compiled
     return best, -nx / nu, -ny / nu, dtheta, abs(nu) / math.hypot(nx, ny)
 
 
+#: Slack added to every side of a box of :func:`wall_boxes` [m], so that a hit that rounding puts on
+#: a box's edge (a wall along an axis makes a box of zero width) is never culled.
+BOX_SLACK_M = 1e-6
+
+
+def wall_boxes(walls: np.ndarray) -> tuple[np.ndarray, int]:
+    """Bounding boxes of runs of consecutive walls, for :func:`nearest_wall_range`: ``(boxes, size)``.
+
+    Walls ``c * size`` to ``(c + 1) * size - 1`` lie in box ``c`` (``x_min, x_max, y_min, y_max``,
+    widened by :data:`BOX_SLACK_M`); ``size`` is about the square root of the wall count, so a ray
+    tests as many boxes as walls in the few boxes it meets. An outline's sides come in order around
+    it, so a run of them is a short stretch of wall with a small box.
+    """
+    walls = np.asarray(walls, dtype=float).reshape(-1, 4)
+    size = max(8, math.ceil(math.sqrt(walls.shape[0])))
+    boxes = np.empty((-(-walls.shape[0] // size), 4))
+    for c in range(boxes.shape[0]):
+        run = walls[c * size:(c + 1) * size]
+        xs, ys = run[:, [0, 2]], run[:, [1, 3]]
+        boxes[c] = (xs.min() - BOX_SLACK_M, xs.max() + BOX_SLACK_M, ys.min() - BOX_SLACK_M, ys.max() + BOX_SLACK_M)
+    return boxes, size
+
+
+@njit(cache=True)
+def nearest_wall_range(walls, boxes, size, px, py, theta):  # noqa: ANN001, ANN201 - compiled
+    """The range of :func:`ray_cast_walls` (the same number, bit for bit), testing only the walls of
+    the boxes of :func:`wall_boxes` that the ray meets nearer than the nearest hit so far.
+
+    The start search and relocalization cast millions of rays: against a 1000-sided outline every
+    ray tested every wall (107 s for one 14 s log); a box the ray misses holds no hit, and one it
+    enters beyond the nearest hit none nearer, so the minimum over the walls tested is the minimum
+    over all of them.
+    """
+    ux, uy = math.cos(theta), math.sin(theta)
+    best = math.inf
+    n = walls.shape[0]
+    for c in range(boxes.shape[0]):
+        lo, hi = 0.0, best  # the ray's stretch inside the box, within (0, best)
+        if ux != 0.0:
+            t1, t2 = (boxes[c, 0] - px) / ux, (boxes[c, 1] - px) / ux
+            lo, hi = max(lo, min(t1, t2)), min(hi, max(t1, t2))
+        elif px < boxes[c, 0] or px > boxes[c, 1]:
+            continue
+        if uy != 0.0:
+            t1, t2 = (boxes[c, 2] - py) / uy, (boxes[c, 3] - py) / uy
+            lo, hi = max(lo, min(t1, t2)), min(hi, max(t1, t2))
+        elif py < boxes[c, 2] or py > boxes[c, 3]:
+            continue
+        if lo > hi:
+            continue
+        for w in range(c * size, min((c + 1) * size, n)):
+            # ray_cast_walls' test, term for term: the same arithmetic gives the same range.
+            ax, ay = walls[w, 0], walls[w, 1]
+            ex, ey = walls[w, 2] - ax, walls[w, 3] - ay
+            nx, ny = -ey, ex
+            nu = nx * ux + ny * uy
+            if abs(nu) <= 1e-12:
+                continue
+            rx, ry = ax - px, ay - py
+            s = (nx * rx + ny * ry) / nu
+            along = (rx * uy - ry * ux) / (ux * ey - uy * ex)
+            if s > 0 and 0.0 <= along <= 1.0 and s < best:
+                best = s
+    return best
+
+
 @njit(cache=True)
 def tof_range(x, walls, angle_rad, lever_x_m, lever_y_m, latency_s):  # noqa: ANN001, ANN201 - compiled
     """Range seen by a ToF sensor and the non-zero entries of its Jacobian (see :func:`tof_model`).
