@@ -179,9 +179,14 @@ class GlobalStart:
 def arena_rotations(arena: Arena, tol_m: float = 1e-3) -> list[tuple[float, float, float]]:
     """Rotations ``(cx_m, cy_m, angle_rad)`` by 90, 180 or 270 degrees about the bounding box's centre
     that map every wall segment onto one of the arena's (either direction), within ``tol_m``."""
+    from scipy.spatial import cKDTree
+
     x0, x1, y0, y1 = arena.bounds
     cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
     walls = arena.walls
+    # Each rotated wall's nearest wall in the largest coordinate difference (p = inf), as a tree:
+    # wall against wall took 0.4 s per call on a 1000-sided outline, and relocalization asks each time.
+    tree = cKDTree(walls)
     out = []
     for k in (1, 2, 3):
         a = k * math.pi / 2
@@ -190,8 +195,8 @@ def arena_rotations(arena: Arena, tol_m: float = 1e-3) -> list[tuple[float, floa
         rot = np.stack([c * ends[..., 0] - s * ends[..., 1], s * ends[..., 0] + c * ends[..., 1]], axis=-1) + (cx, cy)
         rot = rot.reshape(-1, 4)
         flipped = rot[:, [2, 3, 0, 1]]
-        if all(np.min(np.minimum(np.max(np.abs(walls - r), axis=1), np.max(np.abs(walls - f), axis=1))) <= tol_m
-               for r, f in zip(rot, flipped)):
+        near = np.minimum(tree.query(rot, p=np.inf)[0], tree.query(flipped, p=np.inf)[0])
+        if np.all(near <= tol_m):
             out.append((cx, cy, a))
     return out
 
