@@ -117,6 +117,35 @@ def test_wall_assignment_seeds_find_a_start_the_fit_grid_misses():
     assert any(same_pose(h.pose, truth, 0.01, math.radians(0.5)) for h in start_hypotheses(log, config))
 
 
+def test_wall_assignment_seeds_batched_are_the_seeds_at_once(monkeypatch):
+    """A few headings at a time (memory bounded whatever the arena) gives the seeds of all at once, in order."""
+    from arenaloc.estimator import globalloc
+
+    config = _box_config()
+    log = simulate_config(config, "tour", seed=1, duration_s=12.0, start_pose=(0.5508, 0.1047, math.radians(156.63)))
+    sensors, medians, _ = _window(config, log)
+    walls = Arena.from_config(config.arena).walls
+    monkeypatch.setattr(globalloc, "ASSIGNMENT_BATCH", 10**12)
+    at_once = wall_assignment_seeds(config, walls, sensors, medians)
+    monkeypatch.setattr(globalloc, "ASSIGNMENT_BATCH", 7)
+    assert at_once and wall_assignment_seeds(config, walls, sensors, medians) == at_once
+
+
+def test_global_start_in_an_arena_of_too_many_walls_is_refused_not_run_out_of_memory():
+    """Every assignment of 100 walls to 3 beams at 360 headings (3.6e8) had asked for 8 GB at once, and
+    1000 walls were killed for memory: a one-line error naming the count and the way out, at once."""
+    from arenaloc.errors import ArenalocError
+
+    config = matched_config()
+    a = 2 * np.pi * np.arange(100) / 100
+    circle = tuple((1.2 * math.cos(t), 1.2 * math.sin(t)) for t in a)
+    log = simulate_config(config, "still", seed=0, duration_s=3.0)
+    config = config.model_copy(update={"arena": config.arena.model_copy(update={"outline": circle})})
+    with pytest.raises(ArenalocError, match=r"100 walls to its 3 beams .*3\.6e\+08 tries; at most 5e\+07, 51 walls "
+                                            r"for 3 beams\): simplify the arena or give the start"):
+        start_hypotheses(log, config)
+
+
 def test_square_arena_start_is_ambiguous_by_symmetry_with_truth_among_hypotheses():
     config = matched_config()
     truth = (0.31, -0.42, math.radians(33.0))

@@ -279,6 +279,18 @@ ASSIGNMENT_YAW_STEP_RAD = math.radians(1.0)
 #: A wall assignment seeds a fit when its ranges' hit points miss their walls by at most this [m]
 #: (RMS), which a heading ``ASSIGNMENT_YAW_STEP_RAD / 2`` off causes at 2 m.
 ASSIGNMENT_TOLERANCE_M = 0.03
+#: Most (heading, assignment) pairs :func:`wall_assignment_seeds` tries, about 0.3 us each: 15 s. There
+#: are walls ** beams assignments at each of 360 headings: 3 beams on a 51-sided arena, 8 on the
+#: square. A 100-sided outline (1e6 assignments) had asked for 8 GB at once and a 1000-sided one
+#: was killed for memory after taking the machine's 23 GB.
+MAX_ASSIGNMENT_TRIES = 5e7
+#: Pairs tried at once (about 200 bytes each, with three beams).
+ASSIGNMENT_BATCH = 1_000_000
+
+
+def assignment_tries(n_walls: int, n_beams: int) -> float:
+    """How many (heading, assignment) pairs :func:`wall_assignment_seeds` tries for ``n_walls`` walls and ``n_beams`` beams."""
+    return float(len(np.arange(-math.pi, math.pi, ASSIGNMENT_YAW_STEP_RAD))) * float(n_walls) ** n_beams
 
 
 def wall_assignment_seeds(config: EstimatorConfig, walls: np.ndarray, sensors: list[int],
@@ -309,22 +321,30 @@ def wall_assignment_seeds(config: EstimatorConfig, walls: np.ndarray, sensors: l
         offsets.append(np.stack([c * spec.lever_x_m - s_ * spec.lever_y_m + ranges[k] * np.cos(a),
                                  s_ * spec.lever_x_m + c * spec.lever_y_m + ranges[k] * np.sin(a)], axis=1))
     W, S = walls.shape[0], len(sensors)
+    if assignment_tries(W, S) > MAX_ASSIGNMENT_TRIES:
+        raise ValueError(f"{W} walls and {S} beams are {float(W) ** S:.3g} wall assignments at each of {psi.size} "
+                         f"headings, more than the {MAX_ASSIGNMENT_TRIES:.3g} tries allowed")
     assignment = np.array(np.meshgrid(*[np.arange(W)] * S, indexing="ij")).reshape(S, -1).T  # (C, S)
     A = n[assignment]  # (C, S, 2)
-    off = np.stack(offsets, axis=1)  # (H, S, 2)
-    b = d[assignment][None, :, :] - np.einsum("csk,hsk->hcs", A, off)  # (H, C, S)
     pinv = np.linalg.pinv(A)  # (C, 2, S): least squares, least norm when the walls are parallel
-    p = np.einsum("cks,hcs->hck", pinv, b)  # (H, C, 2)
-    hit = p[:, :, None, :] + off[:, None, :, :]  # (H, C, S, 2)
-    miss = np.einsum("csk,hcsk->hcs", A, hit) - d[assignment][None]  # off the wall's line
-    along = np.einsum("hcsk,csk->hcs", hit - walls[assignment][None, :, :, 0:2], e[assignment]) / length[assignment] ** 2
-    on_segment = np.all((along >= -0.01) & (along <= 1.01), axis=2)
-    ok = on_segment & (np.sqrt(np.mean(miss**2, axis=2)) <= ASSIGNMENT_TOLERANCE_M)
-    hi, ci = np.nonzero(ok)
+    off_all = np.stack(offsets, axis=1)  # (H, S, 2)
     seeds: dict[tuple[int, int, int], tuple[float, float, float]] = {}
-    for h, k in zip(hi, ci):
-        x, y, yaw = float(p[h, k, 0]), float(p[h, k, 1]), float(psi[h])
-        seeds.setdefault((round(x / 0.05), round(y / 0.05), round(math.degrees(yaw) / 3.0)), (x, y, yaw))
+    # A few headings at a time: memory stays at ASSIGNMENT_BATCH pairs whatever the arena; the
+    # seeds come in the order of all headings at once (heading, then assignment).
+    step = max(1, ASSIGNMENT_BATCH // assignment.shape[0])
+    for h0 in range(0, psi.size, step):
+        off = off_all[h0:h0 + step]  # (h, S, 2)
+        b = d[assignment][None, :, :] - np.einsum("csk,hsk->hcs", A, off)  # (h, C, S)
+        p = np.einsum("cks,hcs->hck", pinv, b)  # (h, C, 2)
+        hit = p[:, :, None, :] + off[:, None, :, :]  # (h, C, S, 2)
+        miss = np.einsum("csk,hcsk->hcs", A, hit) - d[assignment][None]  # off the wall's line
+        along = (np.einsum("hcsk,csk->hcs", hit - walls[assignment][None, :, :, 0:2], e[assignment])
+                 / length[assignment] ** 2)
+        on_segment = np.all((along >= -0.01) & (along <= 1.01), axis=2)
+        ok = on_segment & (np.sqrt(np.mean(miss**2, axis=2)) <= ASSIGNMENT_TOLERANCE_M)
+        for h, k in zip(*np.nonzero(ok)):
+            x, y, yaw = float(p[h, k, 0]), float(p[h, k, 1]), float(psi[h0 + h])
+            seeds.setdefault((round(x / 0.05), round(y / 0.05), round(math.degrees(yaw) / 3.0)), (x, y, yaw))
     return list(seeds.values())
 
 
@@ -359,6 +379,13 @@ def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: in
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init global needs readings from at least two ToF sensors "
                             f"in the first {config.init.offset_window_s:g} s")
+    tries = assignment_tries(len(walls), len(sensors)) if len(sensors) >= 3 else 0.0
+    if tries > MAX_ASSIGNMENT_TRIES:  # before any work: say so at once
+        most = int((MAX_ASSIGNMENT_TRIES / assignment_tries(1, 0)) ** (1 / len(sensors)) + 1e-9)
+        raise ArenalocError(f"{log.source or log.name}: --init global tries every assignment of the arena's "
+                            f"{len(walls)} walls to its {len(sensors)} beams at every heading ({tries:.3g} tries; "
+                            f"at most {MAX_ASSIGNMENT_TRIES:.3g}, {most} walls for {len(sensors)} beams): "
+                            "simplify the arena or give the start (--init X,Y,YAW)")
     m = config.arena.margin_m
     x0, x1, y0, y1 = arena.bounds
     region = (x0 + m, x1 - m, y0 + m, y1 - m)
