@@ -298,6 +298,83 @@ def test_a_start_covariance_that_is_no_covariance_is_refused(bad, message):
 
 
 @pytest.mark.parametrize("late", [False, True])
+@pytest.mark.parametrize("call, error, match", [
+    # Recorded as a 'non-finite' reading, where docs/python.md promises an error.
+    (lambda api: api.update_gyro(float("nan"), (0.0, 0.0, 0.0)), ValueError, "t_s must be finite, got nan"),
+    (lambda api: api.update_tof(float("inf"), 0, 1.0), ValueError, "t_s must be finite, got inf"),
+    # Converted and applied.
+    (lambda api: api.update_gyro(0.1, ("0", "0", "0")), TypeError, r"rate_radps must be 3 numbers .*\('0', '0', '0'\)"),
+    (lambda api: api.update_accel(0.1, (0.0, True, 9.8)), TypeError, "accel_mps2 must be 3 numbers"),
+    (lambda api: api.update_tof(0.1, 0, "1.0"), TypeError, "range_m must be a number, got '1.0'"),
+    (lambda api: api.update_tof(0.1, 0, 1.0, 900.0, False), TypeError, "status must be a number, got False"),
+    (lambda api: api.update_tof(0.1, True, 1.0), TypeError, "ToF sensor must be an integer index, got True"),
+    # The late-tolerant wrapper took 1.5 as sensor 1, and 9 left a snapshot with no reading behind.
+    (lambda api: api.update_tof(0.1, 1.5, 1.0), TypeError, "ToF sensor must be an integer index, got 1.5"),
+    (lambda api: api.update_tof(0.1, 9, 1.0), ValueError, r"ToF sensor 9 not in the config \(it has 3\)"),
+], ids=["gyro-t-nan", "tof-t-inf", "gyro-strings", "accel-bool", "tof-range-string", "tof-status-bool",
+        "tof-sensor-bool", "tof-sensor-1.5", "tof-sensor-9"])
+def test_the_streaming_api_refuses_non_finite_times_and_non_numbers(late, call, error, match):
+    from arenaloc.config import default_config
+    from arenaloc.estimator.filter import Estimator
+    from arenaloc.estimator.history import LateTolerantEstimator
+
+    est = Estimator(default_config(), 0.0, (0.0, -0.9, 0.0))
+    api = LateTolerantEstimator(est, 0.5) if late else est
+    api.update_gyro(0.05, (0.0, 0.0, 0.0))
+    before = est.snapshot()
+    with pytest.raises(error, match=match):
+        call(api)
+    np.testing.assert_array_equal(est.snapshot().memory.view(np.uint8), before.memory.view(np.uint8))  # untouched
+    if late:  # a later reading, then one older than it: the rewind restores the right state
+        api.update_gyro(0.2, (0.0, 0.0, 0.1))
+        api.update_gyro(0.1, (0.0, 0.0, 0.1))
+        again = Estimator(default_config(), 0.0, (0.0, -0.9, 0.0))
+        for t, w in ((0.05, 0.0), (0.1, 0.1), (0.2, 0.1)):
+            again.update_gyro(t, (0.0, 0.0, w))
+        np.testing.assert_array_equal(est.x, again.x)
+
+
+def test_state_at_and_the_start_refuse_non_finite_times_and_non_numbers():
+    from arenaloc.config import default_config
+    from arenaloc.estimator.filter import Estimator
+    from arenaloc.estimator.start import Start
+
+    config = default_config()
+    est = Estimator(config, 0.0, (0.0, -0.9, 0.0))
+    with pytest.raises(ValueError, match="t_s must be finite, got nan"):
+        est.state_at(float("nan"))  # returned the state at t0
+    with pytest.raises(ValueError, match="t_s must be finite"):
+        est.predict(float("inf"))
+    with pytest.raises(TypeError, match="x0 must be numbers"):
+        Estimator(config, 0.0, ("0", "-0.9", "0"))
+    with pytest.raises(TypeError, match="t0_s must be a number, got '0'"):
+        Estimator(config, "0", (0.0, -0.9, 0.0))
+    with pytest.raises(TypeError, match="x_m must be a number, got '0'"):
+        Start.pose("0", "-0.9", "0")
+    with pytest.raises(TypeError, match="yaw_rad must be a number, got True"):
+        Start.pose(0.0, -0.9, True)
+    with pytest.raises(TypeError, match="region_m must be a number"):
+        Start.blind(("-0.4", "0.4", "-1.0", "-0.6"))
+    assert Start.pose(np.float64(0.0), np.int64(0), np.array(0.5)).pose_m_rad == (0.0, 0.0, 0.5)
+
+
+def test_localize_and_run_log_without_a_config_say_one_is_needed(tmp_path):
+    """Both were AttributeError: 'NoneType' object has no attribute 'arena'."""
+    from arenaloc.estimator.batch import localize
+    from arenaloc.estimator.start import Start
+    from arenaloc.pipeline import RunOptions
+    from arenaloc.simulation import simulate
+
+    log = simulate("still", seed=0, duration_s=3.0)
+    with pytest.raises(TypeError, match="config must be an EstimatorConfig .*got NoneType"):
+        localize(log, None, Start.from_truth())
+    with pytest.raises(TypeError, match="config must be an EstimatorConfig .*got NoneType"):
+        RunOptions(config=None)
+    with pytest.raises(TypeError, match="log must be a SensorLog .*got NoneType"):
+        localize(None, default_config(), Start.from_truth())
+
+
+@pytest.mark.parametrize("late", [False, True])
 def test_the_streaming_api_refuses_times_and_readings_that_are_not_numbers(late):
     """A string time was converted and a two-axis gyro reading taken (with the late-tolerant
     wrapper); a missing config was an AttributeError."""

@@ -112,7 +112,7 @@ def test_late_reading_does_not_make_a_turning_robot_still():
     est.update_gyro(0.5, (0.0, 0.0, 0.0))  # a late, quiet reading
     est.update_gyro(1.05, (1.0, 0.0, 0.0))
     assert est.last.kind_name == "gyro"  # no zero-velocity update followed
-    est.update_tof(float("nan"), 0, 1.0)
+    est.update_tof(1.06, 0, float("nan"))
     assert est.last.reason_name == "non-finite"
 
 

@@ -825,6 +825,14 @@ def implausible_settings(config: EstimatorConfig) -> list[str]:
     return out
 
 
+def require_config(config: object) -> EstimatorConfig:
+    """``config`` itself when it is an :class:`EstimatorConfig`, else a ``TypeError`` saying one is
+    needed (None went in and failed far inside: ``'NoneType' object has no attribute 'arena'``)."""
+    if not isinstance(config, EstimatorConfig):
+        raise TypeError(f"config must be an EstimatorConfig (arenaloc.config.load_config), got {type(config).__name__}")
+    return config
+
+
 def default_profile_dict() -> dict[str, Any]:
     """The shipped robot profile as a plain dict."""
     text = resources.files("arenaloc").joinpath("profiles/default.toml").read_text()

@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .compiling import compile_notice
-from .config import EstimatorConfig
+from .config import EstimatorConfig, require_config
 from .errors import ArenalocError
 from .estimator.start import Start, StartKind, as_start
 
@@ -191,6 +191,9 @@ class RunOptions:
     rosbag: Path | None = None
     per_log_outputs: bool = False
     smooth: bool = False
+
+    def __post_init__(self) -> None:
+        require_config(self.config)  # None failed later, deep inside: 'NoneType' object has no attribute 'arena'
 
     def ros_outputs(self, log_name: str) -> list[tuple[Path, str]]:
         """``(path, storage)`` of each ROS output asked for, named for ``log_name`` when several logs run."""

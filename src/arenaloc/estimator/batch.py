@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..arena import Arena
-from ..config import EstimatorConfig
+from ..config import EstimatorConfig, require_config
 from ..log import SensorLog, Stream
 from . import kernels
 from .common import filter_times, initial_covariance
@@ -497,7 +497,9 @@ def localize(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", 
     (:func:`arenaloc.estimator.init.blind_start_covariance`), so the reported heading is carried
     by the gyro and differs from the arena's by a constant, the start heading's error.
     """
-    arena = Arena.from_config(config.arena)
+    if not isinstance(log, SensorLog):
+        raise TypeError(f"log must be a SensorLog (arenaloc.io.load_log), got {type(log).__name__}")
+    arena = Arena.from_config(require_config(config).arena)
     start = as_start(init, config, arena=arena)
     pose, blind, offset = _best_checked_start(log, config, start, START_SCORE_S, arena)
     est = run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,

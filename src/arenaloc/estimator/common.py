@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import as_number, as_numeric_array
 from ..config import EstimatorConfig
 from ..log import SensorLog
 from .rules import wrap_angle  # noqa: F401 - here for the callers that import it from this module
@@ -82,17 +83,6 @@ def initial_covariance(cfg: EstimatorConfig, blind: bool = False) -> np.ndarray:
     return np.diag(std**2)
 
 
-def reading_time(t_s: float) -> float:
-    """A reading's time as a float, or a ``TypeError`` for what is no number (a string "1.0" was
-    converted). A non-finite time passes: the filter records it as a ``non-finite`` reading."""
-    if isinstance(t_s, (str, bytes, bool)):
-        raise TypeError(f"t_s must be a number [s], got {t_s!r}")
-    try:
-        return float(t_s)
-    except (TypeError, ValueError):
-        raise TypeError(f"t_s must be a number [s], got {t_s!r}") from None
-
-
 def initial_state(cfg: EstimatorConfig, x0, P0: np.ndarray | None, frame_yaw_offset_rad: float):  # noqa: ANN001
     """Filter state (10,) and covariance (10, 10) from a pose ``(x, y, yaw)``, an 8-state or a full state.
 
@@ -103,17 +93,17 @@ def initial_state(cfg: EstimatorConfig, x0, P0: np.ndarray | None, frame_yaw_off
 
     x = np.zeros(N_FILTER)
     x[GYRO_BIAS] = cfg.gyro.bias_radps
-    x0 = np.asarray(x0, dtype=float)
+    x0 = as_numeric_array(x0, "x0")
     if x0.shape == (3,):
         x[X], x[Y], x[YAW] = x0
     elif x0.shape in ((N_STATES,), (N_FILTER,)):
         x[: x0.size] = x0
     else:
         raise ValueError(f"x0 must have 3 (x, y, yaw), {N_STATES} or {N_FILTER} values, got {x0.shape}")
-    x[FRAME_YAW] = float(frame_yaw_offset_rad)
+    x[FRAME_YAW] = as_number(frame_yaw_offset_rad, "frame_yaw_offset_rad")
     if not np.all(np.isfinite(x)):
         raise ValueError("initial state is not finite")
-    P = initial_covariance(cfg) if P0 is None else np.array(P0, dtype=float)
+    P = initial_covariance(cfg) if P0 is None else as_numeric_array(P0, "P0")
     if P.shape != (N_FILTER, N_FILTER):
         raise ValueError(f"P0 must be {N_FILTER}x{N_FILTER}, got {P.shape}")
     if P0 is not None and np.all(np.isfinite(P)):

@@ -35,10 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..arena import Arena
-from ..config import EstimatorConfig
+from ..checks import as_axes, as_number, as_sensor, as_time
+from ..config import EstimatorConfig, require_config
 from . import health, kernels
 from .common import Diagnostic, initial_state
-from .common import reading_time as _time
 from .state import ACCEL, GYRO, HEALTH, MAG, REINITIALISED, RELOCALIZATION_AMBIGUOUS, TOF, X, Y
 
 # The kinds as plain ints for the kernel call: numba types an IntEnum member by a slow path
@@ -82,16 +82,6 @@ class EstimatorSnapshot:
         return self.memory["P"][0]
 
 
-def _floats(values: Sequence[float], what: str) -> tuple[float, float, float]:
-    """A three-axis reading as three floats, or a clear error."""
-    try:
-        a, b, c = values
-        return float(a), float(b), float(c)
-    except (TypeError, ValueError):
-        raise (TypeError if not hasattr(values, "__len__") else ValueError)(
-            f"{what} must be 3 numbers (board axes x, y, z), got {values!r}") from None
-
-
 def _compiled_step(state: np.ndarray, model: np.ndarray, diag: np.ndarray):  # noqa: ANN202 - a compiled function
     """:func:`arenaloc.estimator.kernels.step` compiled for these record types, called without the
     dispatcher: typing two record arrays on every call costs about 1 us, a third of a reading."""
@@ -123,8 +113,13 @@ class Estimator:
 
     Raises
     ------
+    TypeError
+        A ``config`` that is no :class:`~arenaloc.config.EstimatorConfig`; a time, start or reading
+        that is no number (a string, a bool), here or in ``update_*``, ``state_at``, ``predict``.
     ValueError
-        A non-finite ``t0_s``, ``x0`` or ``P0``, one of the wrong size, or a start outside the arena.
+        A non-finite ``t0_s``, ``x0`` or ``P0``, one of the wrong size, or a start outside the arena;
+        a non-finite time given to ``update_*``, ``state_at`` or ``predict`` (non-finite values of a
+        reading are no error: they are recorded as a ``non-finite`` reading, as a log's are).
 
     Attributes
     ----------
@@ -148,12 +143,8 @@ class Estimator:
 
     def __init__(self, config: EstimatorConfig, t0_s: float, x0: Sequence[float],
                  P0: np.ndarray | None = None, frame_yaw_offset_rad: float = 0.0, *, arena: Arena | None = None) -> None:
-        if not isinstance(config, EstimatorConfig):
-            raise TypeError(f"config must be an EstimatorConfig (arenaloc.config.load_config), got {type(config).__name__}")
-        t0_s = _time(t0_s)
-        if not math.isfinite(t0_s):
-            raise ValueError(f"t0_s must be finite, got {t0_s}")
-        self.config = config
+        self.config = require_config(config)
+        t0_s = as_time(t0_s, "t0_s")
         arena = arena if arena is not None else Arena.from_config(config.arena)
         walls = np.ascontiguousarray(arena.walls, dtype=float)
         self._walls = walls
@@ -308,42 +299,37 @@ class Estimator:
 
     def predict(self, t_s: float) -> None:
         """Move the state forward to ``t_s`` (no-op if ``t_s`` is not after the current time)."""
-        kernels.advance(self._state, self._model, _time(t_s))
+        kernels.advance(self._state, self._model, as_time(t_s))
 
     def state_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """State (10,) and covariance (10, 10) predicted to ``t_s`` without changing the filter."""
         x, P = np.empty(kernels.N_FILTER), np.empty((kernels.N_FILTER, kernels.N_FILTER))
-        kernels.state_at(self._state, self._model, _time(t_s), x, P)
+        kernels.state_at(self._state, self._model, as_time(t_s), x, P)
         return x, P
 
     def update_gyro(self, t_s: float, rate_radps: Sequence[float]) -> None:
         """Apply one gyroscope reading (raw board axes x, y, z [rad/s])."""
-        a, b, c = _floats(rate_radps, "rate_radps")
-        self._apply(_GYRO, 0, _time(t_s), a, b, c, math.nan)
+        a, b, c = as_axes(rate_radps, "rate_radps")
+        self._apply(_GYRO, 0, as_time(t_s), a, b, c, math.nan)
 
     def update_accel(self, t_s: float, accel_mps2: Sequence[float]) -> None:
         """Apply one accelerometer reading (raw board axes x, y, z [m/s^2])."""
-        a, b, c = _floats(accel_mps2, "accel_mps2")
-        self._apply(_ACCEL, 0, _time(t_s), a, b, c, math.nan)
+        a, b, c = as_axes(accel_mps2, "accel_mps2")
+        self._apply(_ACCEL, 0, as_time(t_s), a, b, c, math.nan)
 
     def update_mag(self, t_s: float, field_T: Sequence[float]) -> None:
         """Apply one magnetometer reading (raw board axes [T]) as a heading, if enabled."""
-        a, b, c = _floats(field_T, "field_T")
-        self._apply(_MAG, 0, _time(t_s), a, b, c, math.nan)
+        a, b, c = as_axes(field_T, "field_T")
+        self._apply(_MAG, 0, as_time(t_s), a, b, c, math.nan)
 
     def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = np.inf,
                    status: float = 0.0) -> None:
         """Apply one reading of ToF sensor ``sensor`` (index into ``config.tof.sensors``)."""
-        if isinstance(sensor, bool) or not isinstance(sensor, (int, np.integer)):
-            raise TypeError(f"ToF sensor must be an integer index, got {sensor!r}")
+        sensor = as_sensor(sensor)
         if not 0 <= sensor < self._n_tof:
             raise ValueError(f"ToF sensor {sensor} not in the config (it has {self._n_tof})")
-        try:
-            r, s, st = float(range_m), float(signal_kcps), float(status)
-        except (TypeError, ValueError):
-            raise TypeError(f"ToF range, signal and status must be numbers, got {range_m!r}, {signal_kcps!r}, "
-                            f"{status!r}") from None
-        self._apply(_TOF, int(sensor), _time(t_s), r, math.nan, s, st)
+        r, s, st = as_number(range_m, "range_m"), as_number(signal_kcps, "signal_kcps"), as_number(status, "status")
+        self._apply(_TOF, sensor, as_time(t_s), r, math.nan, s, st)
 
     @property
     def reinitialise_requested(self) -> bool:

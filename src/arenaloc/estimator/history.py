@@ -35,7 +35,8 @@ from typing import NamedTuple
 import numpy as np
 
 from .batch import apply_reading, order_key
-from .common import Diagnostic, reading_time
+from ..checks import as_axes, as_number, as_sensor, as_time
+from .common import Diagnostic
 from .filter import Estimator, EstimatorSnapshot
 from .state import ACCEL, GYRO, MAG, TOF
 
@@ -192,26 +193,33 @@ class LateTolerantEstimator:
 
     def update_gyro(self, t_s: float, rate_radps) -> Outcome:  # noqa: ANN001 - sequence of 3
         """:meth:`Estimator.update_gyro`, tolerating lateness."""
-        return self.add(Reading(reading_time(t_s), GYRO, 0, _axes(rate_radps, "rate_radps")))
+        return self.add(Reading(as_time(t_s), GYRO, 0, _axes(rate_radps, "rate_radps")))
 
     def update_accel(self, t_s: float, accel_mps2) -> Outcome:  # noqa: ANN001 - sequence of 3
         """:meth:`Estimator.update_accel`, tolerating lateness."""
-        return self.add(Reading(reading_time(t_s), ACCEL, 0, _axes(accel_mps2, "accel_mps2")))
+        return self.add(Reading(as_time(t_s), ACCEL, 0, _axes(accel_mps2, "accel_mps2")))
 
     def update_mag(self, t_s: float, field_T) -> Outcome:  # noqa: ANN001 - sequence of 3
         """:meth:`Estimator.update_mag`, tolerating lateness."""
-        return self.add(Reading(reading_time(t_s), MAG, 0, _axes(field_T, "field_T")))
+        return self.add(Reading(as_time(t_s), MAG, 0, _axes(field_T, "field_T")))
 
     def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = np.inf,
                    status: float = 0.0) -> Outcome:
         """:meth:`Estimator.update_tof`, tolerating lateness."""
-        return self.add(Reading(reading_time(t_s), TOF, int(sensor), (float(range_m), np.nan, float(signal_kcps),
-                                                                     float(status))))
+        sensor = as_sensor(sensor)
+        if not 0 <= sensor < len(self.estimator.config.tof.sensors):  # refused before a rewind replays it
+            raise ValueError(f"ToF sensor {sensor} not in the config (it has {len(self.estimator.config.tof.sensors)})")
+        return self.add(Reading(as_time(t_s), TOF, sensor,
+                                (as_number(range_m, "range_m"), np.nan, as_number(signal_kcps, "signal_kcps"),
+                                 as_number(status, "status"))))
 
     def _append(self, reading: Reading, key: tuple[float, int]) -> None:
         est = self.estimator
-        self._before.append(est.snapshot())
+        before = est.snapshot()
         apply_reading(est, reading.kind, reading.sensor, reading.t_s, reading.values)
+        # Kept only once applied: a reading the filter refused (an unknown sensor) left a snapshot
+        # with no reading, and every later rewind restored the state one reading too early.
+        self._before.append(before)
         self._keys.append(key)
         self._readings.append(reading)
         self._newest_s = max(self._newest_s, reading.t_s)
@@ -227,17 +235,6 @@ class LateTolerantEstimator:
             del self._keys[:n], self._readings[:n], self._before[:n]
 
 
-def _four(values) -> tuple[float, float, float, float]:  # noqa: ANN001 - sequence of up to 4
-    v = [float(x) for x in values][:4]
-    return tuple(v + [np.nan] * (4 - len(v)))  # type: ignore[return-value]
-
-
 def _axes(values, what: str) -> tuple[float, float, float, float]:  # noqa: ANN001 - sequence of 3
     """A three-axis reading (then NaN), refused as :meth:`Estimator.update_gyro` refuses it."""
-    if isinstance(values, (str, bytes)) or not hasattr(values, "__len__") or len(values) != 3:
-        raise (TypeError if not hasattr(values, "__len__") else ValueError)(
-            f"{what} must be 3 numbers (board axes x, y, z), got {values!r}")
-    try:
-        return _four(values)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} must be 3 numbers (board axes x, y, z), got {values!r}") from None
+    return (*as_axes(values, what), np.nan)

@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from ..checks import as_number
 from ..config import EstimatorConfig
 from ..errors import ArenalocError
 
@@ -60,8 +61,9 @@ class Start:
 
     @classmethod
     def pose(cls, x_m: float, y_m: float, yaw_rad: float) -> Start:
-        """Start at ``(x_m, y_m)`` with heading ``yaw_rad`` (radians; ``--init`` takes degrees)."""
-        values = (float(x_m), float(y_m), float(yaw_rad))
+        """Start at ``(x_m, y_m)`` with heading ``yaw_rad`` (radians; ``--init`` takes degrees); numbers
+        only (a ``TypeError`` for a string or a bool), finite (an :class:`ArenalocError`)."""
+        values = (as_number(x_m, "x_m"), as_number(y_m, "y_m"), as_number(yaw_rad, "yaw_rad"))
         if not all(math.isfinite(v) for v in values):
             raise ArenalocError(f"start pose {values}: values must be finite")
         return cls(StartKind.POSE, pose_m_rad=values,
@@ -71,7 +73,7 @@ class Start:
     def blind(cls, region_m: tuple[float, float, float, float] | None = None) -> Start:
         """Search the start from the first ToF readings within ``region_m`` (default: the config's)."""
         if region_m is not None:
-            x0, x1, y0, y1 = (float(v) for v in region_m)
+            x0, x1, y0, y1 = (as_number(v, "region_m") for v in region_m)
             if not (x0 < x1 and y0 < y1):
                 raise ArenalocError(f"blind start region {tuple(region_m)}: needs x_min < x_max and y_min < y_max")
             region_m = (x0, x1, y0, y1)
