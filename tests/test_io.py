@@ -112,6 +112,40 @@ def _plain_struct(path, n=50, with_gt=True):
     return t
 
 
+@pytest.mark.parametrize("name, values, error, match", [
+    ("tof1", np.zeros((4, 1)), ValueError, r"stream 'tof1': values must be \(N, columns\) with 4 \(range_m, ambient_kcps, "
+                                           r"signal_kcps, status\) columns, got shape \(4, 1\)"),  # IndexError in localize
+    ("gyro", np.zeros((4, 0)), ValueError, r"'gyro': .*with 3 \(x_radps, y_radps, z_radps\) columns"),  # ran silently
+    ("gyro", np.zeros((4, 3, 1)), ValueError, r"'gyro': .*got shape \(4, 3, 1\)"),  # 3-D was taken
+    ("wheel", np.zeros((4, 0)), ValueError, "'wheel': .*with at least one columns"),
+    ("gyro", np.full((4, 3), "0.1"), TypeError, "stream 'gyro': values must be numbers"),
+    ("gyro", np.zeros((4, 3), dtype=bool), TypeError, "stream 'gyro': values must be numbers, got an array of bool"),
+], ids=["tof-1-column", "gyro-0-columns", "gyro-3-d", "other-0-columns", "strings", "bools"])
+def test_a_stream_of_the_wrong_shape_or_kind_is_refused_where_it_is_built(name, values, error, match):
+    from arenaloc.log import Stream
+
+    with pytest.raises(error, match=match):
+        Stream(name, np.arange(4) * 0.01, values, np.ones(4, dtype=bool))
+
+
+def test_a_log_or_stream_with_non_finite_times_is_refused_where_it_is_built():
+    """A SensorLog with NaN or inf in t_s, or a stream with a NaN time, localized silently."""
+    from arenaloc.log import SensorLog, Stream
+
+    t = np.arange(4) * 0.01
+    gyro = Stream("gyro", t, np.zeros((4, 3)), np.ones(4, dtype=bool))
+    for bad in (np.nan, np.inf):
+        with pytest.raises(ValueError, match=r"t_s: 1 non-finite time\(s\); times must be finite"):
+            SensorLog("x", np.where(np.arange(4) == 2, bad, t), {"gyro": gyro})
+        with pytest.raises(ValueError, match=r"stream 'gyro': 1 non-finite time\(s\)"):
+            Stream("gyro", np.where(np.arange(4) == 2, bad, t), np.zeros((4, 3)), np.ones(4, dtype=bool))
+    with pytest.raises(TypeError, match="t_s must be numbers"):
+        SensorLog("x", [str(v) for v in t], {"gyro": gyro})
+    with pytest.raises(TypeError, match=r"streams\['gyro'\] must be a Stream, got dict"):
+        SensorLog("x", t, {"gyro": {"t_s": t}})
+    assert SensorLog("x", t.astype(np.float32), {"gyro": gyro}).t_s.dtype == float  # numbers of any width pass
+
+
 def test_plain_struct_mat(tmp_path):
     path = tmp_path / "plain.mat"
     t = _plain_struct(path)

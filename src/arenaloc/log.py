@@ -18,6 +18,8 @@ from types import MappingProxyType
 
 import numpy as np
 
+from .checks import as_numeric_array
+
 #: Columns of a rangefinder stream, whatever its name (``tof1``, ``front_left`` ...).
 TOF_COLUMNS: tuple[str, ...] = ("range_m", "ambient_kcps", "signal_kcps", "status")
 
@@ -118,8 +120,8 @@ class Stream:
     is_reading: np.ndarray
 
     def __post_init__(self) -> None:
-        t = np.asarray(self.t_s, dtype=float).reshape(-1)
-        v = np.asarray(self.values, dtype=float)
+        t = as_numeric_array(self.t_s, f"stream {self.name!r}: t_s").reshape(-1)
+        v = as_numeric_array(self.values, f"stream {self.name!r}: values")
         if v.ndim == 1:
             v = v[:, None]
         m = np.asarray(self.is_reading, dtype=bool).reshape(-1)
@@ -128,6 +130,15 @@ class Stream:
                 f"stream {self.name!r}: {t.shape[0]} times, {v.shape[0]} value rows and "
                 f"{m.shape[0]} reading flags differ in length"
             )
+        # A 1-column tof1 failed in the filter (IndexError), a gyro of none ran silently, 3-D values passed.
+        known = STREAM_COLUMNS.get(self.name)
+        if v.ndim != 2 or (known is not None and v.shape[1] != len(known)) or v.shape[1] == 0:
+            expected = f"{len(known)} ({', '.join(known)})" if known is not None else "at least one"
+            raise ValueError(f"stream {self.name!r}: values must be (N, columns) with {expected} columns, "
+                             f"got shape {np.shape(self.values)}")
+        if not np.all(np.isfinite(t)):
+            raise ValueError(f"stream {self.name!r}: {int(np.sum(~np.isfinite(t)))} non-finite time(s); "
+                             "times must be finite [s]")
         object.__setattr__(self, "t_s", _frozen(t))
         object.__setattr__(self, "values", _frozen(v))
         object.__setattr__(self, "is_reading", _frozen(m))
@@ -277,7 +288,13 @@ class SensorLog:
     clock_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "t_s", _frozen(np.asarray(self.t_s, dtype=float).reshape(-1)))
+        t = as_numeric_array(self.t_s, "t_s").reshape(-1)
+        if not np.all(np.isfinite(t)):  # localized silently, a NaN row time and all
+            raise ValueError(f"t_s: {int(np.sum(~np.isfinite(t)))} non-finite time(s); times must be finite [s]")
+        object.__setattr__(self, "t_s", _frozen(t))
+        for key, stream in dict(self.streams).items():
+            if not isinstance(stream, Stream):
+                raise TypeError(f"streams[{key!r}] must be a Stream, got {type(stream).__name__}")
         if self.clock_s is not None:
             clock = np.asarray(self.clock_s, dtype=float).reshape(-1)
             if clock.shape != self.t_s.shape:
