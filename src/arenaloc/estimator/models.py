@@ -195,6 +195,24 @@ GYRO_H_INDEX = (YAW_RATE, GYRO_BIAS)
 MAG_H_INDEX = (YAW, FRAME_YAW)
 
 
+@njit(cache=True, inline="always")
+def wall_hit(walls, w, px, py, ux, uy):  # noqa: ANN001, ANN201 - compiled
+    """Distance along the ray ``p + s u`` (``u`` a unit vector) to wall ``w`` of ``walls`` (segments
+    ``x0, y0, x1, y1``), or ``inf`` when the ray misses it: with the wall through ``a`` with direction
+    ``e`` and normal ``n = (-e_y, e_x)``, ``s = n.(a - p) / n.u``, a hit when ``s > 0`` and the point
+    lies between the wall's ends. A ray along the wall (``|n.u| <= 1e-12``) misses it."""
+    ax, ay = walls[w, 0], walls[w, 1]
+    ex, ey = walls[w, 2] - ax, walls[w, 3] - ay
+    nx, ny = -ey, ex
+    nu = nx * ux + ny * uy
+    if abs(nu) <= 1e-12:
+        return math.inf
+    rx, ry = ax - px, ay - py
+    s = (nx * rx + ny * ry) / nu
+    along = (rx * uy - ry * ux) / (ux * ey - uy * ex)
+    return s if s > 0 and 0.0 <= along <= 1.0 else math.inf
+
+
 @njit(cache=True)
 def ray_cast_walls(walls, px, py, theta):  # noqa: ANN001, ANN201 - compiled
     """Range to the nearest wall along a ray; ``(range, dr/dx, dr/dy, dr/dtheta, cos_incidence)``.
@@ -209,16 +227,8 @@ def ray_cast_walls(walls, px, py, theta):  # noqa: ANN001, ANN201 - compiled
     best = math.inf
     k = -1
     for w in range(walls.shape[0]):
-        ax, ay = walls[w, 0], walls[w, 1]
-        ex, ey = walls[w, 2] - ax, walls[w, 3] - ay
-        nx, ny = -ey, ex
-        nu = nx * ux + ny * uy
-        if abs(nu) <= 1e-12:
-            continue
-        rx, ry = ax - px, ay - py
-        s = (nx * rx + ny * ry) / nu
-        along = (rx * uy - ry * ux) / (ux * ey - uy * ex)
-        if s > 0 and 0.0 <= along <= 1.0 and s < best:
+        s = wall_hit(walls, w, px, py, ux, uy)
+        if s < best:
             best = s
             k = w
     if k < 0:
@@ -281,18 +291,7 @@ def nearest_wall_range(walls, boxes, size, px, py, theta):  # noqa: ANN001, ANN2
         if lo > hi:
             continue
         for w in range(c * size, min((c + 1) * size, n)):
-            # ray_cast_walls' test, term for term: the same arithmetic gives the same range.
-            ax, ay = walls[w, 0], walls[w, 1]
-            ex, ey = walls[w, 2] - ax, walls[w, 3] - ay
-            nx, ny = -ey, ex
-            nu = nx * ux + ny * uy
-            if abs(nu) <= 1e-12:
-                continue
-            rx, ry = ax - px, ay - py
-            s = (nx * rx + ny * ry) / nu
-            along = (rx * uy - ry * ux) / (ux * ey - uy * ex)
-            if s > 0 and 0.0 <= along <= 1.0 and s < best:
-                best = s
+            best = min(best, wall_hit(walls, w, px, py, ux, uy))  # ray_cast_walls' test: the same range
     return best
 
 
