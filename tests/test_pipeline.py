@@ -371,3 +371,19 @@ def test_run_and_smoothed_times_leave_a_first_runs_compile_out(monkeypatch, smoo
     assert result.runtime_s < 0.5  # warm: 0.04 s
     assert result.smoothed is None or result.smoothed.runtime_s < 0.5
     assert result.wall_time_s > 1.0 * len(targets)  # the wall time keeps it
+
+
+def test_a_start_heading_out_of_range_is_wrapped_not_frozen():
+    """``--init X,Y,YAW`` and ``Start.pose`` keep the heading in (-pi, pi]: a yaw of 1e308 degrees
+    (finite) had started the filter at 1.7e306 rad, where no update could turn it (0.61 m RMSE on
+    task1_1, blamed on ground truth)."""
+    import math
+
+    from arenaloc.estimator.start import Start, parse_pose
+
+    assert -math.pi < parse_pose("0,0,1e308")[2] <= math.pi
+    assert parse_pose("0,0,-93")[2] == math.radians(-93)  # in range: as given, bit for bit
+    assert parse_pose("0,0,270")[2] == pytest.approx(math.radians(-90))
+    pose = Start.pose(0.0, 0.0, 1e306).pose_m_rad
+    assert -math.pi < pose[2] <= math.pi
+    assert Start.pose(0.0, 0.0, 3 * math.pi).pose_m_rad[2] == pytest.approx(math.pi)

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from ..angles import wrap_rad
 from ..checks import as_number
 from ..config import EstimatorConfig
 from ..errors import ArenalocError
@@ -64,10 +65,13 @@ class Start:
     @classmethod
     def pose(cls, x_m: float, y_m: float, yaw_rad: float) -> Start:
         """Start at ``(x_m, y_m)`` with heading ``yaw_rad`` (radians; ``--init`` takes degrees); numbers
-        only (a ``TypeError`` for a string or a bool), finite (an :class:`ArenalocError`)."""
+        only (a ``TypeError`` for a string or a bool), finite (an :class:`ArenalocError`); the heading
+        is kept wrapped to (-pi, pi]."""
         values = (as_number(x_m, "x_m"), as_number(y_m, "y_m"), as_number(yaw_rad, "yaw_rad"))
         if not all(math.isfinite(v) for v in values):
             raise ArenalocError(f"start pose {values}: values must be finite")
+        # In (-pi, pi], as the filter keeps it: from a heading of 1e306 rad it could never turn.
+        values = (values[0], values[1], float(wrap_rad(values[2])))
         return cls(StartKind.POSE, pose_m_rad=values,
                    text=f"{values[0]:g},{values[1]:g},{math.degrees(values[2]):g}")
 
@@ -158,7 +162,7 @@ class Start:
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
-    """``"X,Y,YAW"`` (metres, metres, degrees) as ``(x_m, y_m, yaw_rad)``, finite; where it may
+    """``"X,Y,YAW"`` (metres, metres, degrees) as ``(x_m, y_m, yaw_rad)``, finite, the yaw in (-pi, pi]; where it may
     lie is :func:`start_pose_problem`'s to say (:meth:`Start.check`).
 
     Here, not beside the start search in :mod:`arenaloc.estimator.init`, so that checking
@@ -170,7 +174,7 @@ def parse_pose(text: str) -> tuple[float, float, float]:
         raise ArenalocError(f"--init {text!r}: expected gt, blind, global or X,Y,YAW (metres, metres, degrees)") from None
     if not all(math.isfinite(v) for v in (x, y, yaw)):
         raise ArenalocError(f"--init {text!r}: {NOT_FINITE}")
-    return x, y, math.radians(yaw)
+    return x, y, float(wrap_rad(math.radians(yaw)))  # in (-pi, pi], as Start.pose keeps it
 
 
 #: :func:`start_pose_problem`'s answer for a pose with a value that is not finite.
