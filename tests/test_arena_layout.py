@@ -80,6 +80,7 @@ def _circle(n: int) -> str:
 @pytest.mark.parametrize("arena, message", [
     ("outline = [[-1, 0], [0, 0], [1, 0]]", "encloses no area"),  # collinear: the start search hung
     ("outline = [[0, 0], [2, 2], [2, 0], [0, 1]]", "crosses itself"),
+    ("outline = [[-1, -1], [1, 1], [1, -1], [-1, 1]]", "sides that cross"),  # a symmetric bowtie: the lobes cancel
     ("outline = [[-1, -1], [1, -1], [1, 1], [0, -2], [-1, 1]]", "crosses itself"),
     ("outline = [[0, 0], [1e308, 0], [0, 1]]", "vertices must be finite, within [+]-100 m"),  # was exit 70
     ("outline = [[-1, -1], [1, -1], [1, 1], [-1, 1]]\nobstacles = [[[0, 0], [0.4, 0.4], [0.4, 0], [0, 0.2]]]",

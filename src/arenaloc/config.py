@@ -432,7 +432,8 @@ def _check_polygon(name: str, poly: tuple[tuple[float, float], ...]) -> None:
     b = np.roll(a, -1, axis=0)
     area = 0.5 * abs(float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1])))
     if area < MIN_POLYGON_AREA_M2:
-        raise ValueError(f"{name} encloses no area ({area:.3g} m^2: collinear or repeated vertices)")
+        raise ValueError(f"{name} encloses no area ({area:.3g} m^2: collinear or repeated vertices, "
+                         "or sides that cross so that its parts cancel)")
     if np.any(np.all(a == b, axis=1)):
         raise ValueError(f"{name} repeats a vertex in a row (a side of zero length)")
     # Two sides that are not neighbours must not meet: a crossing outline has no inside.
