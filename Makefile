@@ -7,7 +7,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all bench docs clean profile
+.PHONY: demo test test-all bench docs clean clean-cache profile
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "arenaloc needs Python 3.11+, found " + sys.version.split()[0])'
@@ -46,5 +46,9 @@ $(VENV)/.docs-installed: $(STAMP) pyproject.toml
 docs: $(VENV)/.docs-installed
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
-clean:
+clean: clean-cache
 	rm -rf $(VENV) demo_out .pytest_cache site
+
+# numba checks only a function's own file: after editing models.py or rules.py, drop the cache.
+clean-cache:
+	find src -name '*.nbi' -delete -o -name '*.nbc' -delete
