@@ -59,7 +59,9 @@ def _assert_close(fast: np.ndarray, slow: np.ndarray, scale: float = 1.0) -> Non
                                                                                           (0.3, 0.2, 0.4)]))
 def test_streaming_estimator_matches_the_reference_on_any_readings(seq, config, start):
     """Reading by reading, the compiled streaming filter and the dense reference agree to 1e-9:
-    state, covariance and what each reading did (including late and non-finite ones)."""
+    state, covariance and what each reading did (including late readings and non-finite values).
+    A reading at a non-finite time is refused by the streaming API (a ValueError, the state kept)
+    and not given to either."""
     fast = Estimator(config, 0.0, start)
     slow = ReferenceEstimator(config, 0.0, start)
     t = 0.0
@@ -67,6 +69,12 @@ def test_streaming_estimator_matches_the_reference_on_any_readings(seq, config, 
         t_read = t + dt if math.isfinite(dt) else math.nan
         if math.isfinite(dt) and dt > 0:
             t = t_read
+        if not math.isfinite(t_read):
+            x_before = fast.x.copy()
+            with pytest.raises(ValueError, match="must be finite"):
+                _apply(fast, kind, sensor, t_read, v, rng, status, signal)
+            np.testing.assert_array_equal(fast.x, x_before)
+            continue
         _apply(fast, kind, sensor, t_read, v, rng, status, signal)
         _apply(slow, kind, sensor, t_read, v, rng, status, signal)
         assert (fast.last.kind, fast.last.sensor, fast.last.reason) == (slow.last.kind, slow.last.sensor,
@@ -193,7 +201,7 @@ def test_a_late_reading_is_recorded_and_not_applied():
     (lambda e: e.update_gyro(0.1, (0.0, 0.0)), ValueError),
     (lambda e: e.update_gyro(0.1, 0.5), TypeError),
     (lambda e: e.update_accel(0.1, (1.0, 2.0, 3.0, 4.0)), ValueError),
-    (lambda e: e.update_mag(0.1, ("a", 0.0, 0.0)), ValueError),
+    (lambda e: e.update_mag(0.1, ("a", 0.0, 0.0)), TypeError),  # a string is no number
     (lambda e: e.update_tof(0.1, 3, 0.5), ValueError),
     (lambda e: e.update_tof(0.1, 1.0, 0.5), TypeError),
     (lambda e: e.update_tof(0.1, -1, 0.5), ValueError),
