@@ -278,6 +278,19 @@ def test_run_on_missing_logs_answers_without_importing_the_filter(tmp_path):
     assert lines[-1] == "numba imported: False"
 
 
+def test_live_record_over_a_foreign_file_answers_without_importing_the_filter(tmp_path):
+    """live's checks, --record's files among them, come before the source is opened and import no
+    compiled code (the recording's estimate writer had pulled in the filter and numba, a second
+    in which a UDP robot's lines are lost)."""
+    (tmp_path / "rec").mkdir()
+    (tmp_path / "rec" / "recording.csv").write_text("mine\n")
+    proc = _main_in_child(["live", "--source", "-", "--record", str(tmp_path / "rec")], cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "recording.csv: is not arenaloc's own earlier live recording" in proc.stderr
+    assert proc.stdout.splitlines()[-1] == "numba imported: False"
+    assert (tmp_path / "rec" / "recording.csv").read_text() == "mine\n"
+
+
 @pytest.mark.parametrize("option", ["--mcap", "--rosbag"])
 def test_ros_outputs_without_the_ros_extra_are_refused_before_any_work(tmp_path, option):
     log = simulated_log(tmp_path / "sim.csv")

@@ -9,15 +9,17 @@ from __future__ import annotations
 import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
-from ..estimator.batch import Estimate
 from ..estimator.state import STATE_NAMES, X, Y, YAW
 from ..log import SensorLog
 from .atomic import write_atomic
 from .own import OutputKind, first_line, mat_variables
+
+if TYPE_CHECKING:  # the writers and checks run without the compiled filter (live --record checks them first)
+    from ..estimator.batch import Estimate
 
 
 def check_distinct_outputs(logs: Sequence[str | Path], write_estimates: bool = True,
@@ -159,6 +161,8 @@ def read_estimate_mat(path: str | Path) -> Estimate:
 
     def text(key: str, default: str) -> str:
         return str(np.asarray(m[key]).reshape(-1)[0]) if key in m and np.asarray(m[key]).size else default
+
+    from ..estimator.batch import Estimate
 
     return Estimate(
         log=text("log", path.stem.removesuffix("_estimated")), t_s=t_s,
