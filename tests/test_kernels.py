@@ -126,13 +126,13 @@ def test_compiled_tof_range_sparse_jacobian_matches_finite_differences(x, angle,
 @settings(max_examples=200, deadline=None)
 @given(x=states, axis=st.sampled_from([0, 1]), lever=st.floats(-0.1, 0.1), mount=st.floats(-math.pi, math.pi))
 def test_compiled_accel_axis_sparse_jacobian_matches_finite_differences(x, axis, lever, mount):
-    h, values = models.accel_axis(x, axis, lever, mount)
-    numeric = _numeric_gradient(lambda s: models.accel_axis(s, axis, lever, mount)[0], x)
+    h, values = models.accel_axis(x, axis, lever, -lever / 2, mount)
+    numeric = _numeric_gradient(lambda s: models.accel_axis(s, axis, lever, -lever / 2, mount)[0], x)
     analytic = np.zeros(N_FILTER)
     for index, value in zip(models.ACCEL_H_INDEX, values):
         analytic[index] += value
     np.testing.assert_allclose(analytic, numeric, atol=1e-6)
-    assert h == pytest.approx(models.accel_model(x, lever, lever, mount)[0][axis])
+    assert h == pytest.approx(models.accel_model(x, lever, -lever / 2, mount)[0][axis])
 
 
 @settings(max_examples=200, deadline=None)

@@ -122,6 +122,17 @@ def test_accel_model_rotates_world_into_sensor_frame():
     np.testing.assert_allclose(h, [math.cos(math.radians(30.0)), -math.sin(math.radians(30.0))], atol=1e-12)
 
 
+def test_accel_centripetal_term_is_read_on_the_board_axes():
+    """The lever is in the robot's frame: turning at 2 rad/s, a board 0.1 m ahead of the centre
+    feels -0.4 m/s^2 along the robot's x; mounted turned 90 degrees, that is +0.4 on its left axis."""
+    x = np.zeros(N_FILTER)
+    x[YAW_RATE] = 2.0
+    h, _ = models.accel_model(x, 0.1, 0.0)
+    np.testing.assert_allclose(h, [-0.4, 0.0], atol=1e-12)
+    h, _ = models.accel_model(x, 0.1, 0.0, mount_yaw_rad=math.pi / 2)
+    np.testing.assert_allclose(h, [0.0, 0.4], atol=1e-12)
+
+
 def test_process_model_constant_acceleration_and_noise_psd():
     F, Q = models.process_model(0.1, 1e9, 1e9, 2.0, 0.5, 0.0)
     x = np.zeros(N_FILTER)

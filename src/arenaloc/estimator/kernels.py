@@ -736,7 +736,7 @@ def update_accel(f, p, t, a, b, c, diag, n):
     R = p.accel_noise_mps2 ** 2
     for axis in range(2):
         z = zf if axis == 0 else zl
-        h, H = accel_axis(f.x, axis, p.accel_lever_x_m if axis == 0 else p.accel_lever_y_m, p.accel_mount_yaw_rad)
+        h, H = accel_axis(f.x, axis, p.accel_lever_x_m, p.accel_lever_y_m, p.accel_mount_yaw_rad)
         hu = innovation_variance(f.P, ACCEL_H_INDEX, H, f.u)
         S = hu + R
         if not variance_ok(S):

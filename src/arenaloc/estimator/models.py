@@ -315,21 +315,25 @@ def tof_range(x, walls, angle_rad, lever_x_m, lever_y_m, latency_s):  # noqa: AN
 
 
 @njit(cache=True)
-def accel_axis(x, axis, lever_m, mount_yaw_rad):  # noqa: ANN001, ANN201 - compiled
-    """One sensor-frame acceleration (``axis`` 0 forward, 1 left; see :func:`accel_model`).
+def accel_axis(x, axis, lever_x_m, lever_y_m, mount_yaw_rad):  # noqa: ANN001, ANN201 - compiled
+    """One board-axis acceleration (``axis`` 0 forward, 1 left; see :func:`accel_model`).
 
     Returns ``(h, H)`` with ``H`` the derivatives with respect to the states of
-    :data:`ACCEL_H_INDEX` (a tuple); ``lever_m`` is the lever arm along that axis and
-    ``mount_yaw_rad`` the accelerometer's heading in the sensors' frame.
+    :data:`ACCEL_H_INDEX` (a tuple); ``(lever_x_m, lever_y_m)`` is the board's position in the
+    robot's frame and ``mount_yaw_rad`` its heading in the sensors' frame: the centripetal
+    ``-yaw_rate^2 lever``, a vector in the robot's frame, is read on the board's axes too.
     """
     psi = x[YAW] + x[FRAME_YAW] + mount_yaw_rad
     c, s = math.cos(psi), math.sin(psi)
+    cm, sm = math.cos(mount_yaw_rad), math.sin(mount_yaw_rad)
     ax, ay, w = x[AX], x[AY], x[YAW_RATE]
     if axis == 0:
+        lever = cm * lever_x_m + sm * lever_y_m
         d_psi = -s * ax + c * ay
-        return c * ax + s * ay - w * w * lever_m, (c, s, d_psi, d_psi, -2.0 * w * lever_m)
+        return c * ax + s * ay - w * w * lever, (c, s, d_psi, d_psi, -2.0 * w * lever)
+    lever = -sm * lever_x_m + cm * lever_y_m
     d_psi = -c * ax - s * ay
-    return -s * ax + c * ay - w * w * lever_m, (-s, c, d_psi, d_psi, -2.0 * w * lever_m)
+    return -s * ax + c * ay - w * w * lever, (-s, c, d_psi, d_psi, -2.0 * w * lever)
 
 
 def dense_row(index: tuple[int, ...], values: tuple[float, ...]) -> np.ndarray:
@@ -351,12 +355,13 @@ def accel_model(x: np.ndarray, lever_x_m: float = 0.0, lever_y_m: float = 0.0,
     With the accelerometer's heading ``psi = yaw + frame_yaw + mount_yaw`` (the sensors' heading,
     turned by the board's mounting yaw in the rangefinders' frame), an accelerometer at the robot
     centre reads ``a_fwd = cos(psi) ax + sin(psi) ay``, ``a_left = -sin(psi) ax + cos(psi) ay``.
-    One mounted at ``lever`` from the centre also feels the centripetal ``-yaw_rate^2 lever``
-    (the tangential term needs the angular acceleration, which is not a state).
+    One mounted at ``lever`` (robot frame) from the centre also feels the centripetal
+    ``-yaw_rate^2 lever``, read on the board's axes (the tangential term needs the angular
+    acceleration, which is not a state).
     """
     x = np.asarray(x, dtype=float)
-    forward, H_forward = accel_axis(x, 0, lever_x_m, mount_yaw_rad)
-    left, H_left = accel_axis(x, 1, lever_y_m, mount_yaw_rad)
+    forward, H_forward = accel_axis(x, 0, lever_x_m, lever_y_m, mount_yaw_rad)
+    left, H_left = accel_axis(x, 1, lever_x_m, lever_y_m, mount_yaw_rad)
     return np.array([forward, left]), np.vstack([dense_row(ACCEL_H_INDEX, H_forward), dense_row(ACCEL_H_INDEX, H_left)])
 
 
