@@ -157,3 +157,20 @@ def test_gyro_measures_rate_plus_bias_and_the_bias_is_a_random_walk():
     F, Q = models.process_model(0.5, 1e9, 1e9, 2.0, 0.5, 0.0, gyro_bias_psd=1e-6)
     assert F[GYRO_BIAS, GYRO_BIAS] == 1.0 and np.count_nonzero(F[GYRO_BIAS]) == 1  # constant between readings
     assert Q[GYRO_BIAS, GYRO_BIAS] == pytest.approx(0.5e-6)
+
+
+def test_process_noise_is_the_integral_of_white_jerk_and_angular_acceleration():
+    """Q written out (Bar-Shalom, Li & Kirubarajan 2001, sec. 6.2.3, the continuous Wiener-process
+    acceleration model): per world axis q [[dt^5/20, dt^4/8, dt^3/6], [dt^4/8, dt^3/3, dt^2/2], [dt^3/6, dt^2/2, dt]]
+    plus the position PSD times dt; the heading q_psi [[dt^3/3, dt^2/2], [dt^2/2, dt]]; the frame
+    yaw and the gyro bias their PSD times dt; nothing between the blocks."""
+    dt, q, q_yaw, q_pos, q_frame, q_bias = 0.13, 3.0, 0.7, 2e-4, 5e-6, 7e-7
+    _, Q = models.process_model(dt, 100.0, 0.5, q, q_yaw, q_pos, q_frame, q_bias)
+    axis = q * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6], [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                         [dt**3 / 6, dt**2 / 2, dt]])
+    axis[0, 0] += q_pos * dt
+    want = np.zeros((N_FILTER, N_FILTER))
+    want[0:3, 0:3] = want[3:6, 3:6] = axis
+    want[6:8, 6:8] = q_yaw * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    want[FRAME_YAW, FRAME_YAW], want[GYRO_BIAS, GYRO_BIAS] = q_frame * dt, q_bias * dt
+    np.testing.assert_allclose(Q, want, rtol=1e-12, atol=1e-18)
