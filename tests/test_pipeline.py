@@ -354,6 +354,21 @@ def test_the_compiled_clock_leaves_a_real_compile_out():
     assert wall > 0.02 and clock < 0.2 * wall  # the compile took the time
 
 
+def test_the_compile_timer_ignores_a_compile_that_began_before_it_listened():
+    """The listener is registered once, at the first reading of the clock; a compile already under
+    way on that thread then ends without having begun for it. That end is ignored (it had raised
+    AttributeError inside numba's compile), and later compiles are timed as before."""
+    from arenaloc.compiling import _CompileTime
+
+    timer = _CompileTime()
+    timer.on_end(None)  # the end of a compile it never saw begin
+    assert timer.spent() == 0.0
+    timer.on_start(None)
+    time.sleep(0.01)
+    timer.on_end(None)
+    assert timer.spent() >= 0.01
+
+
 @needs_data
 @pytest.mark.parametrize("smooth", [False, True])
 def test_run_and_smoothed_times_leave_a_first_runs_compile_out(monkeypatch, smooth):

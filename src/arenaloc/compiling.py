@@ -59,7 +59,10 @@ class _CompileTime:
 
     def on_end(self, ev: object) -> None:
         t = self._threads
-        t.depth -= 1
+        depth = getattr(t, "depth", 0)
+        if depth == 0:  # a compile that began before the listener was registered: not timed
+            return
+        t.depth = depth - 1
         if t.depth == 0:
             t.spent = getattr(t, "spent", 0.0) + time.perf_counter() - t.began
 
