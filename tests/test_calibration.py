@@ -568,3 +568,61 @@ def test_board_mounting_yaw_is_recovered_from_simulated_drives(mount_deg):
     # Without the heading offset the fit is off by it: the frame matters.
     wrong = mount_yaw(logs, forward, left, lambda name: 0.0)
     assert wrong.value == pytest.approx(mount_deg - gt_offset_deg, abs=1.5)
+
+
+def _quiet_drives(mount_deg: float, gt_offset_deg: float, noise_mps2: float) -> list[SensorLog]:
+    """A circuit and a straight run whose accelerometer has white noise only (no vibration, lever
+    arm or quantisation): the noise while driving is ``noise_mps2``, whatever the board's yaw."""
+    from arenaloc.simulation import simulate
+
+    return [simulate(s, seed=k, imu_mount_yaw_deg=mount_deg, gt_yaw_offset_deg=gt_offset_deg, accel_noise_mps2=noise_mps2,
+                     accel_vibration_mps2=0.0, imu_lever_m=(0.0, 0.0), accel_lsb_mps2=0.0)
+            for k, s in enumerate(("circuit", "straight"))]
+
+
+def _simulator_axes():
+    from arenaloc.calibration.common import AxisEstimate
+
+    return AxisEstimate(2, -1, 1.0, (), 1, "", ""), AxisEstimate(1, 1, 1.0, (), 1, "", "")
+
+
+def test_ground_truth_dropouts_move_neither_the_mounting_yaw_nor_the_noise():
+    """Readings where the ground truth has no valid row (``Truth.valid_at``), or near such a
+    stretch (its 2 Hz acceleration there is built from the interpolation across it), are left out
+    of the mounting yaw and the noise while driving alike: motion-capture dropouts of 0.5 s
+    while driving change neither."""
+    import dataclasses
+
+    from arenaloc.calibration.accel import driving_noise, mount_yaw
+
+    gt_offset_deg = -8.0
+    forward, left = _simulator_axes()
+    frame = lambda name: -math.radians(gt_offset_deg)  # noqa: E731
+    logs = _quiet_drives(12.0, gt_offset_deg, 0.1)
+    dropouts = {logs[0].name: (8.0, 15.0, 22.0, 30.0), logs[1].name: (5.0, 9.0)}  # physical time [s]
+    duration = 0.5
+
+    def glitched(log: SensorLog) -> SensorLog:
+        gt = log.ground_truth
+        pos, q = gt.position_m.copy(), gt.quaternion_wxyz.copy()
+        for t0 in dropouts[log.name]:
+            rows = (log.clock_s >= t0) & (log.clock_s < t0 + duration)
+            pos[rows], q[rows] = np.nan, 0.0  # the marker lost: no position, an all-zero quaternion
+        return dataclasses.replace(log, ground_truth=GroundTruth(gt.t_s, pos, q))
+
+    bad = [glitched(log) for log in logs]
+    for b in bad:  # about 100 invalid rows (200 Hz) per dropout
+        invalid = ~(b.ground_truth.valid_position() & b.ground_truth.valid_quaternion())
+        assert invalid.sum() >= 95 * len(dropouts[b.name])
+    clean_yaw, bad_yaw = mount_yaw(logs, forward, left, frame), mount_yaw(bad, forward, left, frame)
+    assert bad_yaw.value == pytest.approx(clean_yaw.value, abs=0.15)
+    assert bad_yaw.value == pytest.approx(12.0, abs=1.0)
+    clean_noise, bad_noise = driving_noise(logs, forward, left), driving_noise(bad, forward, left)
+    assert bad_noise.value == pytest.approx(clean_noise.value, rel=0.01)
+    # Both take the same samples, and none of them in a dropout or within the margin of one.
+    from arenaloc.calibration.accel import TRUTH_GAP_MARGIN_S, driving_samples
+
+    for smp in driving_samples(bad, forward, left, frame):
+        for t0 in dropouts[smp.log_name]:
+            near = (smp.t_phys > t0 - TRUTH_GAP_MARGIN_S + 0.05) & (smp.t_phys < t0 + duration + TRUTH_GAP_MARGIN_S - 0.05)
+            assert not near.any(), (smp.log_name, t0)

@@ -6,14 +6,22 @@ rotated into the body frame (both low-passed at 2 Hz, on physical time). The sig
 axis is also implied by a right-handed board frame (left = up x forward); when the driving has
 too little sideways acceleration to tell, that rule decides.
 
+The mounting yaw and the noise while driving are measured from the same samples
+(:func:`driving_samples`): per log, the forward and left readings while driving (ground-truth
+speed above :data:`DRIVING_SPEED_MPS`), beside the ground truth's body acceleration at their
+times (low-passed at 2 Hz), turned into the rangefinders' frame by the log's fitted heading
+offset, each log's mean removed (the bias). Only readings where the ground truth is valid
+count, and clear of its gaps by :data:`TRUTH_GAP_MARGIN_S`: across a gap the truth is
+interpolated, and the 2 Hz acceleration near one is built from that interpolation.
+
 The board's mounting yaw is the heading of its forward axis in the rangefinders' frame (the
 frame their angles are in, which holds one sensor at its nominal angle, so it need not be the
-board's): the rotation that best maps the ground-truth acceleration, turned into that frame by
-each log's fitted heading offset, onto the forward and left readings (both low-passed at 2 Hz,
-while driving, each log's mean removed), a two-dimensional Procrustes fit ``atan2`` of the summed
-cross and dot products (Umeyama 1991, IEEE TPAMI 13(4)). A board turned against that frame reads
-part of every forward acceleration on its left axis; a filter that assumes it aligned drifts in
-velocity at every start and stop.
+board's): the rotation that best maps that acceleration onto the readings, a two-dimensional
+Procrustes fit ``atan2`` of the summed cross and dot products (Umeyama 1991, IEEE TPAMI 13(4)),
+with the readings low-passed at 2 Hz as well: the vibration above it, uncorrelated with the
+acceleration, would only scatter the sums. A board turned against that frame reads part of every
+forward acceleration on its left axis; a filter that assumes it aligned drifts in velocity at
+every start and stop.
 
 Biases are in the config's convention: ``bias_forward = mean(forward_sign * column[forward_axis])``
 over a stationary segment (it holds the tilt's share of gravity as well as the sensor offset).
@@ -22,8 +30,7 @@ The noise the filter needs is the reading's spread about the acceleration its st
 while driving: motor and wheel vibration, far above the sensor's noise at rest. It is the RMS of
 each reading minus the ground-truth body acceleration at the reading's time (low-passed at 2 Hz,
 the bandwidth of the filter's acceleration state, whose correlation time is
-``process.accel_damping_tau_s``), over the driving rows of every log with ground truth, after
-each log's mean (the bias) is removed.
+``process.accel_damping_tau_s``), over the samples above.
 """
 
 from __future__ import annotations
@@ -33,16 +40,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 from ..log import SensorLog
-from .common import (AxisEstimate, Estimate, GRID_DT_S, block_standard_error, in_segment, join_sources,
+from .common import (AxisEstimate, Estimate, GRID_DT_S, Truth, block_standard_error, in_segment, join_sources,
                      lowpass, motion, truth)
 
 #: Ground-truth speed above which a row counts as driving, for the noise while driving [m/s].
 DRIVING_SPEED_MPS = 0.05
 #: Fewest driving readings for a noise while driving.
 MIN_DRIVING_READINGS = 500
+#: Readings this close to a stretch the ground truth has no valid row in (beyond
+#: :meth:`~arenaloc.calibration.common.Truth.valid_at`'s tolerance) are not compared with it [s]:
+#: its 2 Hz acceleration is built from the interpolation across the gap there (a 1 s gap while
+#: driving: 0.4-0.8 m/s^2 off at its edges, below 0.02 m/s^2 from 0.5 s on).
+TRUTH_GAP_MARGIN_S = 0.5
 
 #: Below this correlation the driving data does not tell the left axis's sign.
 MIN_LEFT_CORRELATION = 0.5
@@ -231,68 +243,110 @@ def repeatability(records: list[tuple[SensorLog, tuple[float, float]]], axis: in
                     f"{name}: duration-weighted mean and std over {len(means)} stationary segments")
 
 
-def driving_noise(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate) -> Estimate | None:
-    """RMS of the forward and left readings about the ground-truth body acceleration while driving
-    (module docstring), pooled over ``logs``; None with fewer than :data:`MIN_DRIVING_READINGS`."""
-    residuals, names = [], []
-    for log in logs:
-        tr = truth(log)
-        if tr is None or log.stream("accel") is None:
-            continue
-        mo = motion(tr)
-        _, tp, v = _readings(log)
-        ok = tr.valid_at(tp) & np.all(np.isfinite(v), axis=1) & (tp >= mo.t[0]) & (tp <= mo.t[-1])
-        ok &= np.interp(tp, mo.t, mo.speed) > DRIVING_SPEED_MPS
-        if ok.sum() < 2:
-            continue
-        for axis, ref in ((forward, mo.a_fwd), (left, mo.a_left)):
-            r = axis.sign * v[ok, axis.axis] - np.interp(tp[ok], mo.t, ref)
-            residuals.append(r - r.mean())
-        names.append(log.name)
-    r = np.concatenate(residuals) if residuals else np.zeros(0)
-    if r.size < 2 * MIN_DRIVING_READINGS:
-        return None
-    rms = float(np.sqrt(np.mean(r**2)))
-    # The spread of an RMS from n readings that vibration correlates over about GRID_DT_S x 20.
-    return Estimate(rms, rms / math.sqrt(2.0 * max(r.size / 20, 1)), int(r.size), join_sources(names), None, "m/s^2",
-                    "RMS of forward and left readings minus the ground-truth body acceleration (2 Hz), driving")
+@dataclass(frozen=True, eq=False)
+class DrivingSamples:
+    """One log's accelerometer readings while driving, beside the ground truth's acceleration at
+    their times (:func:`driving_samples`).
+
+    Attributes
+    ----------
+    log_name : str
+        The log they come from.
+    t_phys : ndarray (n,)
+        Physical times of the readings [s].
+    readings : ndarray (n, 2)
+        ``forward.sign * column[forward.axis]`` and ``left.sign * column[left.axis]``, as read,
+        the log's mean removed [m/s^2].
+    readings_2hz : ndarray (n, 2)
+        The same readings low-passed at 2 Hz (on the ground truth's grid, over every finite
+        reading, then taken at these times), the log's mean removed [m/s^2].
+    truth : ndarray (n, 2)
+        The ground truth's acceleration at those times, low-passed at 2 Hz, forward and left in
+        the frame the heading offset names (the ground truth's heading turned by it), the log's
+        mean removed [m/s^2].
+    """
+
+    log_name: str
+    t_phys: np.ndarray
+    readings: np.ndarray
+    readings_2hz: np.ndarray
+    truth: np.ndarray
 
 
-def mount_yaw(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate,
-              frame_offset_rad: Callable[[str], float | None]) -> Estimate | None:
-    """The board's mounting yaw in the rangefinders' frame [deg] (module docstring), pooled over
-    the driving ``logs`` with ground truth whose heading offset ``frame_offset_rad(name)`` (the
-    sensors' frame against the ground truth's heading) is known; its uncertainty is the spread
-    of the per-log angles over the square root of their number. None without two such logs that
-    drive (ground-truth body acceleration varying more than :data:`MIN_ACCEL_STD_MPS2`)."""
-    dot = cross = 0.0
-    angles, names = [], []
+def _clear_of_gaps(tr: Truth, grid: np.ndarray, t_phys: np.ndarray) -> np.ndarray:
+    """Times near a valid ground-truth row (:meth:`~arenaloc.calibration.common.Truth.valid_at`)
+    and at least :data:`TRUTH_GAP_MARGIN_S` from every ``grid`` time that is not."""
+    gap = (~tr.valid_at(grid)).astype(float)
+    if gap.any():
+        width = int(round(TRUTH_GAP_MARGIN_S / GRID_DT_S))
+        gap = np.convolve(gap, np.ones(2 * width + 1), "same")
+    return tr.valid_at(t_phys) & (np.interp(t_phys, grid, gap) == 0.0)
+
+
+def driving_samples(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate,
+                    frame_offset_rad: Callable[[str], float | None] | None = None) -> Iterator[DrivingSamples]:
+    """Per log, the readings the mounting yaw and the noise while driving are measured from
+    (module docstring): the forward and left readings and the ground truth's body acceleration
+    at their times (2 Hz), turned into the sensors' frame by the log's heading offset
+    ``frame_offset_rad(name)`` (the sensors' frame against the ground truth's heading; None: the
+    ground truth's own heading frame), at readings near a valid ground-truth row
+    (:meth:`~arenaloc.calibration.common.Truth.valid_at`: across a glitch the truth is only
+    interpolated) and :data:`TRUTH_GAP_MARGIN_S` clear of any stretch without one (where the
+    2 Hz acceleration is still built from that interpolation), while the ground truth moves
+    faster than :data:`DRIVING_SPEED_MPS`, each log's mean removed (the bias, and the tilt's
+    share of gravity).
+
+    Logs without ground truth or accelerometer, whose offset is None, or with fewer than two such
+    readings are skipped.
+    """
     for log in logs:
         tr = truth(log)
-        offset = frame_offset_rad(log.name)
+        offset = 0.0 if frame_offset_rad is None else frame_offset_rad(log.name)
         if tr is None or offset is None or log.stream("accel") is None:
             continue
         mo = motion(tr)
         _, tp, v = _readings(log)
-        ok = np.all(np.isfinite(v), axis=1)
+        finite = np.all(np.isfinite(v), axis=1)
+        ok = finite & _clear_of_gaps(tr, mo.t, tp) & (tp >= mo.t[0]) & (tp <= mo.t[-1])
+        ok &= np.interp(tp, mo.t, mo.speed) > DRIVING_SPEED_MPS
         if ok.sum() < 2:
             continue
-        tp, v = tp[ok], v[ok]
-        measured = [lowpass(np.interp(mo.t, tp, axis.sign * v[:, axis.axis]), GRID_DT_S, 2.0) for axis in (forward, left)]
-        rows = (mo.t >= tp[0]) & (mo.t <= tp[-1]) & (mo.speed > DRIVING_SPEED_MPS)
-        if rows.sum() < MIN_DRIVING_READINGS:
-            continue
+        read = np.column_stack([axis.sign * v[:, axis.axis] for axis in (forward, left)])
+        smooth = lowpass(np.column_stack([np.interp(mo.t, tp[finite], x[finite]) for x in read.T]), GRID_DT_S, 2.0)
+        tp, read = tp[ok], read[ok]
+        smooth = np.column_stack([np.interp(tp, mo.t, x) for x in smooth.T])
+        a_f, a_l = np.interp(tp, mo.t, mo.a_fwd), np.interp(tp, mo.t, mo.a_left)
         c, s = math.cos(offset), math.sin(offset)
-        a_f = c * mo.a_fwd[rows] + s * mo.a_left[rows]  # the ground truth's acceleration in the sensors' frame
-        a_l = -s * mo.a_fwd[rows] + c * mo.a_left[rows]
-        if math.hypot(float(np.std(a_f)), float(np.std(a_l))) < MIN_ACCEL_STD_MPS2:
+        ref = np.column_stack([c * a_f + s * a_l, -s * a_f + c * a_l])
+        yield DrivingSamples(log.name, tp, read - read.mean(axis=0), smooth - smooth.mean(axis=0),
+                             ref - ref.mean(axis=0))
+
+
+def _procrustes(samples: DrivingSamples) -> tuple[float, float]:
+    """Summed dot and cross products of the ground truth's acceleration and the low-passed
+    readings: the rotation taking one onto the other is ``-atan2(cross, dot)``."""
+    a, m = samples.truth, samples.readings_2hz
+    return (float(np.sum(a[:, 0] * m[:, 0] + a[:, 1] * m[:, 1])),
+            float(np.sum(a[:, 0] * m[:, 1] - a[:, 1] * m[:, 0])))
+
+
+def _drives(samples: DrivingSamples) -> bool:
+    """Enough driving, with an acceleration that varies, to tell a rotation from one log."""
+    return (samples.t_phys.size >= MIN_DRIVING_READINGS
+            and math.hypot(*np.std(samples.truth, axis=0)) >= MIN_ACCEL_STD_MPS2)
+
+
+def _mount_yaw(samples: list[DrivingSamples]) -> Estimate | None:
+    """:func:`mount_yaw` of samples already taken in the rangefinders' frame."""
+    dot = cross = 0.0
+    angles, names = [], []
+    for smp in samples:
+        if not _drives(smp):
             continue
-        a_f, a_l = a_f - a_f.mean(), a_l - a_l.mean()
-        m_f, m_l = (x[rows] - x[rows].mean() for x in measured)
-        d, x = float(np.sum(a_f * m_f + a_l * m_l)), float(np.sum(a_f * m_l - a_l * m_f))
+        d, x = _procrustes(smp)
         dot, cross = dot + d, cross + x
         angles.append(-math.atan2(x, d))
-        names.append(log.name)
+        names.append(smp.log_name)
     if len(angles) < 2:
         return None
     value = -math.atan2(cross, dot)
@@ -301,6 +355,39 @@ def mount_yaw(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate,
                     len(angles), join_sources(names), None, "deg",
                     "rotation of the ground-truth acceleration (in the rangefinders' frame) onto the readings, "
                     "2 Hz, driving (Procrustes)")
+
+
+def _driving_noise(samples: list[DrivingSamples]) -> Estimate | None:
+    """:func:`driving_noise` of samples."""
+    residuals = []
+    for smp in samples:
+        residuals += list((smp.readings - smp.truth).T)
+    r = np.concatenate(residuals) if residuals else np.zeros(0)
+    if r.size < 2 * MIN_DRIVING_READINGS:
+        return None
+    rms = float(np.sqrt(np.mean(r**2)))
+    # The spread of an RMS from n readings that vibration correlates over about GRID_DT_S x 20.
+    return Estimate(rms, rms / math.sqrt(2.0 * max(r.size / 20, 1)), int(r.size),
+                    join_sources([smp.log_name for smp in samples]), None, "m/s^2",
+                    "RMS of forward and left readings minus the ground-truth body acceleration (2 Hz), driving")
+
+
+def mount_yaw(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate,
+              frame_offset_rad: Callable[[str], float | None]) -> Estimate | None:
+    """The board's mounting yaw in the rangefinders' frame [deg] (module docstring), pooled over
+    the :func:`driving_samples` of the logs whose heading offset ``frame_offset_rad(name)`` (the
+    sensors' frame against the ground truth's heading) is known; its uncertainty is the spread
+    of the per-log angles over the square root of their number. None without two such logs that
+    drive (at least :data:`MIN_DRIVING_READINGS` readings, ground-truth body acceleration varying
+    more than :data:`MIN_ACCEL_STD_MPS2`)."""
+    return _mount_yaw(list(driving_samples(logs, forward, left, frame_offset_rad)))
+
+
+def driving_noise(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate) -> Estimate | None:
+    """RMS of the forward and left readings about the ground-truth body acceleration while driving
+    (module docstring), pooled over the :func:`driving_samples` of ``logs`` in the ground truth's
+    heading frame; None with fewer than :data:`MIN_DRIVING_READINGS` readings."""
+    return _driving_noise(list(driving_samples(logs, forward, left)))
 
 
 def calibrate_accel(still_log: SensorLog, still_segment: tuple[float, float], driving_logs: list[SensorLog],
