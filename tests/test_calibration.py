@@ -586,6 +586,34 @@ def _simulator_axes():
     return AxisEstimate(2, -1, 1.0, (), 1, "", ""), AxisEstimate(1, 1, 1.0, (), 1, "", "")
 
 
+def test_noise_while_driving_is_that_of_an_aligned_board_when_the_board_is_turned():
+    """The noise while driving is the readings' spread about the ground truth's acceleration turned
+    as the filter turns it (each log's heading offset, then the fitted mounting yaw): a board
+    turned 12 degrees gives the noise of an aligned one, the simulator's. Measured in the ground
+    truth's heading frame with no rotation, the 20 degrees between that frame and the board read
+    a third of the driving acceleration as noise."""
+    from arenaloc.calibration.accel import calibrate_accel, driving_noise
+
+    noise, gt_offset_deg = 0.1, -8.0
+    forward, left = _simulator_axes()
+    aligned, turned = _quiet_drives(0.0, gt_offset_deg, noise), _quiet_drives(12.0, gt_offset_deg, noise)
+    # In the ground truth's own frame the fitted rotation takes the heading offset and the yaw together.
+    a, t = driving_noise(aligned, forward, left), driving_noise(turned, forward, left)
+    assert t.value == pytest.approx(a.value, rel=0.02)
+    assert t.value == pytest.approx(noise, rel=0.05) and a.value == pytest.approx(noise, rel=0.05)
+    # calibrate_accel with each log's heading offset: the mounting yaw first, then the noise about it.
+    frame = lambda name: -math.radians(gt_offset_deg)  # noqa: E731
+    cal = {m: calibrate_accel(logs[1], (0.2, 1.5), logs, frame_offset_rad=frame)
+           for m, logs in ((0.0, aligned), (12.0, turned))}
+    assert cal[0.0].mount_yaw.value == pytest.approx(0.0, abs=1.0)
+    assert cal[12.0].mount_yaw.value == pytest.approx(12.0, abs=1.0)
+    assert cal[12.0].noise_driving.value == pytest.approx(cal[0.0].noise_driving.value, rel=0.02)
+    assert cal[12.0].noise_driving.value == pytest.approx(noise, rel=0.05)
+    assert cal[12.0].config_values()["noise_mps2"] == cal[12.0].noise_driving.value
+    # Without the rotation the misalignment counts as noise, so the comparison above can fail.
+    assert driving_noise(turned, forward, left, mount_yaw_deg=0.0).value > 1.15 * noise
+
+
 def test_ground_truth_dropouts_move_neither_the_mounting_yaw_nor_the_noise():
     """Readings where the ground truth has no valid row (``Truth.valid_at``), or near such a
     stretch (its 2 Hz acceleration there is built from the interpolation across it), are left out

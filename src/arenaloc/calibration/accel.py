@@ -30,7 +30,10 @@ The noise the filter needs is the reading's spread about the acceleration its st
 while driving: motor and wheel vibration, far above the sensor's noise at rest. It is the RMS of
 each reading minus the ground-truth body acceleration at the reading's time (low-passed at 2 Hz,
 the bandwidth of the filter's acceleration state, whose correlation time is
-``process.accel_damping_tau_s``), over the samples above.
+``process.accel_damping_tau_s``) turned onto the board's axes as the filter's model turns it
+(each log's heading offset, then the fitted mounting yaw), over the samples above. Measured
+without that rotation, a board turned 12 degrees would add about a fifth of the driving
+acceleration to the noise (``2 sin(6 deg)``).
 """
 
 from __future__ import annotations
@@ -357,11 +360,21 @@ def _mount_yaw(samples: list[DrivingSamples]) -> Estimate | None:
                     "2 Hz, driving (Procrustes)")
 
 
-def _driving_noise(samples: list[DrivingSamples]) -> Estimate | None:
-    """:func:`driving_noise` of samples."""
+def _pooled_rotation_rad(samples: list[DrivingSamples]) -> float:
+    """The pooled Procrustes rotation over the logs that drive (0 when none does)."""
+    sums = [_procrustes(smp) for smp in samples if _drives(smp)]
+    if not sums:
+        return 0.0
+    return -math.atan2(sum(x for _, x in sums), sum(d for d, _ in sums))
+
+
+def _driving_noise(samples: list[DrivingSamples], mount_yaw_rad: float) -> Estimate | None:
+    """:func:`driving_noise` of samples, the ground truth turned by ``mount_yaw_rad`` onto the board."""
+    c, s = math.cos(mount_yaw_rad), math.sin(mount_yaw_rad)
     residuals = []
     for smp in samples:
-        residuals += list((smp.readings - smp.truth).T)
+        a, m = smp.truth, smp.readings
+        residuals += [m[:, 0] - (c * a[:, 0] + s * a[:, 1]), m[:, 1] - (-s * a[:, 0] + c * a[:, 1])]
     r = np.concatenate(residuals) if residuals else np.zeros(0)
     if r.size < 2 * MIN_DRIVING_READINGS:
         return None
@@ -369,7 +382,8 @@ def _driving_noise(samples: list[DrivingSamples]) -> Estimate | None:
     # The spread of an RMS from n readings that vibration correlates over about GRID_DT_S x 20.
     return Estimate(rms, rms / math.sqrt(2.0 * max(r.size / 20, 1)), int(r.size),
                     join_sources([smp.log_name for smp in samples]), None, "m/s^2",
-                    "RMS of forward and left readings minus the ground-truth body acceleration (2 Hz), driving")
+                    "RMS of forward and left readings minus the ground-truth body acceleration (2 Hz) turned "
+                    "onto the board's axes, driving")
 
 
 def mount_yaw(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate,
@@ -383,19 +397,36 @@ def mount_yaw(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate,
     return _mount_yaw(list(driving_samples(logs, forward, left, frame_offset_rad)))
 
 
-def driving_noise(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate) -> Estimate | None:
+def driving_noise(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate,
+                  frame_offset_rad: Callable[[str], float | None] | None = None,
+                  mount_yaw_deg: float | None = None) -> Estimate | None:
     """RMS of the forward and left readings about the ground-truth body acceleration while driving
-    (module docstring), pooled over the :func:`driving_samples` of ``logs`` in the ground truth's
-    heading frame; None with fewer than :data:`MIN_DRIVING_READINGS` readings."""
-    return _driving_noise(list(driving_samples(logs, forward, left)))
+    (module docstring), pooled over the :func:`driving_samples` of ``logs``; None with fewer
+    than :data:`MIN_DRIVING_READINGS` readings.
+
+    The ground truth's acceleration is turned into the sensors' frame by each log's heading
+    offset ``frame_offset_rad(name)`` (None: the ground truth's own heading frame), then onto
+    the board's axes by ``mount_yaw_deg`` (None: the rotation fitted to the same samples, as
+    :func:`mount_yaw` fits it), so that a board turned against that frame does not read its
+    misalignment as noise: the filter's model turns the acceleration by the same angles.
+    """
+    samples = list(driving_samples(logs, forward, left, frame_offset_rad))
+    rotation = _pooled_rotation_rad(samples) if mount_yaw_deg is None else math.radians(mount_yaw_deg)
+    return _driving_noise(samples, rotation)
 
 
 def calibrate_accel(still_log: SensorLog, still_segment: tuple[float, float], driving_logs: list[SensorLog],
                     fallback: tuple[int, int, int, int] | None = None,
-                    all_still: list[tuple[SensorLog, tuple[float, float]]] = ()) -> AccelCalibration:
+                    all_still: list[tuple[SensorLog, tuple[float, float]]] = (),
+                    frame_offset_rad: Callable[[str], float | None] | None = None) -> AccelCalibration:
     """Run every accelerometer step.
 
     ``all_still`` (every stationary segment of every log) gives the bias repeatability.
+    ``frame_offset_rad(name)`` is each log's heading offset (the rangefinders' frame against the
+    ground truth's heading), None when no rangefinder fit gives it: with it the mounting yaw is
+    fitted (:func:`mount_yaw`), and the noise while driving is measured after the offsets and
+    that rotation; without it the noise is measured in the ground truth's heading frame after
+    the rotation fitted there, and the mounting yaw is left unset.
     """
     up, g = gravity_axis(still_log, still_segment)
     fwd, left, consistent = horizontal_axes(driving_logs, up, fallback)
@@ -403,4 +434,9 @@ def calibrate_accel(still_log: SensorLog, still_segment: tuple[float, float], dr
     bl, nl = rest_bias_noise(still_log, still_segment, left.axis, left.sign)
     rep = tuple(r for r in (repeatability(list(all_still), fwd.axis, fwd.sign, "forward"),
                             repeatability(list(all_still), left.axis, left.sign, "left")) if r is not None)
-    return AccelCalibration(up, g, fwd, left, bf, bl, nf, nl, consistent, rep, driving_noise(driving_logs, fwd, left))
+    # The axes first, then the mount from the driving samples, then the noise about the
+    # acceleration turned by it.
+    samples = list(driving_samples(driving_logs, fwd, left, frame_offset_rad))
+    mount = _mount_yaw(samples) if frame_offset_rad is not None and fwd.n > 0 else None
+    rotation = math.radians(mount.value) if mount is not None else _pooled_rotation_rad(samples)
+    return AccelCalibration(up, g, fwd, left, bf, bl, nf, nl, consistent, rep, _driving_noise(samples, rotation), mount)

@@ -23,7 +23,7 @@ A step whose data is missing is skipped (its part of the profile stays as in the
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -32,7 +32,7 @@ from ..config import EstimatorConfig, TofSensor, config_to_toml, default_config
 from ..errors import ArenalocError, InputError
 from ..jsonutil import json_ready
 from ..log import SensorLog
-from .accel import AccelCalibration, calibrate_accel, mount_yaw
+from .accel import AccelCalibration, calibrate_accel
 from .common import Estimate
 from .gyro import GyroCalibration, calibrate_gyro, net_rotation, total_rotation
 from .mag import MagCalibration, calibrate_mag
@@ -262,14 +262,6 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
         gyro = calibrate_gyro(still[0] if still else None, still[1] if still else None, gyro_logs, rotation, checks,
                               others, fallback=(cfg.gyro.axis, cfg.gyro.sign))
 
-    accel = None
-    if still is not None and still[0].stream("accel") is not None:
-        a = cfg.accel
-        accel = calibrate_accel(still[0], still[1], gt_logs,
-                                (a.forward_axis, a.forward_sign, a.left_axis, a.left_sign),
-                                [r for r in records if r[1][1] - r[1][0] >= MIN_REPEAT_SEGMENT_S])
-        roles["accel_axes"] = accel.forward.source.split("+") if accel.forward.source else []
-
     tof = lag = ranges = None
     tof_logs = [log for log in gt_logs if any(log.stream(s) is not None for s in tof_settings.streams)]
     if tof_logs:
@@ -293,11 +285,17 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
                 roles["ranges"] = list(ranges.logs)
 
     # The board's yaw in the frame the profile's rangefinder angles are in: that of the fit whose
-    # angles go in the profile (see Calibration.config_updates).
+    # angles go in the profile (see Calibration.config_updates). The accelerometer comes after the
+    # rangefinders: its noise while driving is measured with the heading offsets and that yaw.
     frame = (ranges.offset_rad if ranges is not None and ranges.determined
              else tof.offset_rad if tof is not None and tof.well_conditioned else None)
-    if accel is not None and frame is not None and accel.forward.n > 0:
-        accel = replace(accel, mount_yaw=mount_yaw(gt_logs, accel.forward, accel.left, frame))
+    accel = None
+    if still is not None and still[0].stream("accel") is not None:
+        a = cfg.accel
+        accel = calibrate_accel(still[0], still[1], gt_logs,
+                                (a.forward_axis, a.forward_sign, a.left_axis, a.left_sign),
+                                [r for r in records if r[1][1] - r[1][0] >= MIN_REPEAT_SEGMENT_S], frame)
+        roles["accel_axes"] = accel.forward.source.split("+") if accel.forward.source else []
 
     mag = None
     mag_logs = [log for log in rotation if log.stream("mag") is not None]
