@@ -187,6 +187,19 @@ def test_snapshot_and_restore_replay_exactly():
         snap.x[0] = 1.0
 
 
+def test_the_memory_and_model_a_compiled_pass_runs_are_the_filters_own():
+    """Estimator.memory and .model are what the smoother hands the kernels: a kernel run on them is
+    the filter's own step, not a copy's."""
+    est, twin = (Estimator(CONFIG, 0.0, (0.0, -0.9, -1.57)) for _ in range(2))
+    _drive(est, 0.0, 20, np.random.default_rng(3))
+    _drive(twin, 0.0, 20, np.random.default_rng(3))
+    assert est.memory is est.memory and est.model is est.model
+    kernels.advance(est.memory, est.model, 0.7)
+    twin.predict(0.7)
+    assert est.t_s == twin.t_s == 0.7
+    assert np.array_equal(est.x, twin.x) and np.array_equal(est.P, twin.P)
+
+
 def test_a_late_reading_is_recorded_and_not_applied():
     est = Estimator(CONFIG, 0.0, (0.0, -0.9, -1.57))
     est.update_gyro(0.10, (0.0, 0.0, 0.1))

@@ -189,6 +189,20 @@ class Estimator:
         return float(self._state["t_s"][0])
 
     @property
+    def memory(self) -> np.ndarray:
+        """The kernels' filter-memory record (:func:`arenaloc.estimator.kernels.memory_dtype`, shape (1,)),
+        itself, not a copy: a compiled pass over many readings (the smoother's forward pass) runs the
+        filter by handing it to the kernels with :attr:`model`, which write it in place as a reading
+        here does. To keep or put back a state, use :meth:`snapshot` and :meth:`restore`."""
+        return self._state
+
+    @property
+    def model(self) -> np.ndarray:
+        """The kernels' model record of this filter's config and walls (:func:`arenaloc.estimator.kernels.model_record`),
+        the other argument of every kernel that runs the filter (see :attr:`memory`); the kernels only read it."""
+        return self._model
+
+    @property
     def gyro_bias_radps(self) -> float:
         """Current estimate of the gyro bias [rad/s] (the ``gyro_bias`` state)."""
         return float(self._state["x"][0, kernels.GYRO_BIAS])

@@ -870,7 +870,7 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
     while True:
         i, j, r, off, k, started = record_nodes(
             events.t_s, events.kind, events.sensor, events.values, nodes.t_s, nodes.first_event, rows_t,
-            nodes.row_node, on_node, r0, r1, est._state, est._model, start, stop, record, xf, Pf, tf, dt,
+            nodes.row_node, on_node, r0, r1, est.memory, est.model, start, stop, record, xf, Pf, tf, dt,
             linked, t_row, dt_row, diag, *outputs, i, j, r, off, k, started)
         if est.reinitialise_requested:
             k_before = k
@@ -1011,7 +1011,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     X, P_out, frame = output_buffers(n_rows, mode)  # the filter's own output buffers
     P_flat = P_out.reshape(n_rows, -1) if mode > 0 else np.empty((0, 1))  # a view: one compiled signature
     # The filter's model for the predictions rts_chunk computes again (the reference records its own).
-    model = (est if isinstance(est, Estimator) else Estimator(config, float(rows_t[0]), x0, P0, arena=arena))._model
+    model = (est if isinstance(est, Estimator) else Estimator(config, float(rows_t[0]), x0, P0, arena=arena)).model
     carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, dt, linked)
     for c in range(len(bounds) - 2, -1, -1):
         t_fwd = compiled_clock()
