@@ -198,6 +198,31 @@ def test_a_reading_older_than_history_is_rejected_as_too_late_and_changes_nothin
     assert late.arrival is Arrival.REWOUND and late.replayed == 10 and abs(late.lateness_s - 0.09) < 1e-12
 
 
+def test_a_history_snapshot_restores_the_filter_and_the_readings_behind_it(config):
+    """LateTolerantEstimator.snapshot/restore: after a restore, late and in-order readings added
+    again give the very numbers and outcomes they gave the first time (a rewind replays the kept
+    readings, so they must be back too, not only the filter's state)."""
+    live = LateTolerantEstimator(Estimator(config, 0.0, (0.0, -0.9, -1.57)), history_s=0.2)
+    for k in range(1, 100):
+        live.add(Reading(0.01 * k, GYRO, 0, (0.1 * np.sin(k), 0.0, 0.0, np.nan)))
+    snap = live.snapshot()
+    later = [Reading(1.0, GYRO, 0, (0.2, 0.0, 0.0, np.nan)), Reading(0.93, TOF, 0, (0.3, np.nan, 5.0, 0.0)),
+             Reading(0.955, TOF, 1, (0.7, np.nan, 5.0, 0.0))]
+
+    def add_all():
+        outcomes = [live.add(r) for r in later]
+        return outcomes, live.estimator.x.copy(), live.estimator.P.copy(), len(live), live.newest_s
+
+    first = add_all()
+    assert [o.arrival for o in first[0]] == [Arrival.IN_ORDER, Arrival.REWOUND, Arrival.REWOUND]
+    live.restore(snap)
+    assert len(live) == len(snap.readings) > 0 and live.newest_s == snap.newest_s == 0.01 * 99
+    assert np.array_equal(live.estimator.x, snap.estimator.x)
+    again = add_all()
+    assert again[0] == first[0] and again[3:] == first[3:]
+    assert np.array_equal(again[1], first[1]) and np.array_equal(again[2], first[2])
+
+
 # --- every source gives `arenaloc run`'s estimates ----------------------------------------------
 
 def _distinct_reading_times(config, log) -> int:

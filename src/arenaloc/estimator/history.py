@@ -22,7 +22,9 @@ costs: ``arenaloc bench --live``).
 
 :meth:`LateTolerantEstimator.state_after` reads the state at an earlier time out of the history
 without touching the filter: the pose ``lag_s`` behind the newest reading, which late readings up
-to ``lag_s`` have already corrected (``arenaloc live --lag``).
+to ``lag_s`` have already corrected (``arenaloc live --lag``). :meth:`LateTolerantEstimator.snapshot`
+and :meth:`~LateTolerantEstimator.restore` copy the filter and its history out and back (a bench
+times one late reading many times from the same state).
 """
 
 from __future__ import annotations
@@ -101,6 +103,32 @@ class Outcome(NamedTuple):
     diagnostic: Diagnostic | None
 
 
+class HistorySnapshot(NamedTuple):
+    """A :class:`LateTolerantEstimator`'s whole memory at one moment (see :meth:`LateTolerantEstimator.snapshot`).
+
+    Immutable: its readings and filter snapshots are immutable, and it holds them in tuples.
+
+    Attributes
+    ----------
+    estimator : EstimatorSnapshot
+        The filter's state (:meth:`arenaloc.estimator.filter.Estimator.snapshot`).
+    readings : tuple of Reading
+        The kept readings, in filter order.
+    before : tuple of EstimatorSnapshot
+        The filter's state just before each of them was applied.
+    newest_s : float
+        :attr:`LateTolerantEstimator.newest_s` then.
+    since_forget : int
+        Readings added in order since old ones were last forgotten (they are every 64).
+    """
+
+    estimator: EstimatorSnapshot
+    readings: tuple[Reading, ...]
+    before: tuple[EstimatorSnapshot, ...]
+    newest_s: float
+    since_forget: int
+
+
 class LateTolerantEstimator:
     """An :class:`~arenaloc.estimator.filter.Estimator` that accepts readings up to ``history_s`` late.
 
@@ -142,6 +170,20 @@ class LateTolerantEstimator:
     def __len__(self) -> int:
         """Readings held in the history."""
         return len(self._readings)
+
+    def snapshot(self) -> HistorySnapshot:
+        """The filter's state and the whole history behind it, frozen: :meth:`restore` puts both
+        back, so that the same readings added again give the same numbers and outcomes."""
+        return HistorySnapshot(self.estimator.snapshot(), tuple(self._readings), tuple(self._before),
+                               self._newest_s, self._since_forget)
+
+    def restore(self, snapshot: HistorySnapshot) -> None:
+        """Return the filter and its history to a :meth:`snapshot` of this object."""
+        self.estimator.restore(snapshot.estimator)
+        self._readings = list(snapshot.readings)
+        self._keys = [r.key for r in self._readings]  # the readings' own sort keys, as _append keeps them
+        self._before = list(snapshot.before)
+        self._newest_s, self._since_forget = snapshot.newest_s, snapshot.since_forget
 
     def add(self, reading: Reading, replaying: Callable[[Reading], None] | None = None) -> Outcome:
         """Apply ``reading`` at its own time, rewinding if it is older than readings already applied.

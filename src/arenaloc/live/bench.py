@@ -218,16 +218,13 @@ def rewind_costs(log, config: EstimatorConfig, repeats: int = 200, n_readings: i
     base = LateTolerantEstimator(Estimator(config, float(ev.t_s[0]), (0.0, -0.9, -1.57)), history_s=0.5)
     for j in range(n):
         base.add(Reading(float(ev.t_s[j]), int(ev.kind[j]), int(ev.sensor[j]), tuple(ev.values[j])))
-    snap = base.estimator.snapshot()
-    # The history's lists, put back before each timed add (the add changes them).
-    kept = (list(base._keys), list(base._readings), list(base._before))
+    snap = base.snapshot()  # the filter and its history, put back before each timed add (the add changes both)
     out: dict[str, float] = {}
     t_new = float(ev.t_s[n - 1])
     for label, late_s in (("in order", 0.0), ("50 ms late", 0.05), ("200 ms late", 0.2)):
         times, replayed = [], []
         for _ in range(repeats):
-            base.estimator.restore(snap)
-            base._keys, base._readings, base._before = (list(x) for x in kept)
+            base.restore(snap)
             r = Reading(t_new - late_s, TOF, 0, (float(rng.uniform(0.3, 1.5)), np.nan, 5.0, 0.0))
             t0 = time.perf_counter()
             o = base.add(r)
