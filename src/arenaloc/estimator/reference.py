@@ -179,7 +179,9 @@ class ReferenceEstimator:
 
     # ------------------------------------------------------------------ prediction
     def transition(self, dt: float, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``F`` and ``Q`` over ``dt`` seconds (a frame offset held fixed, ``P[FRAME_YAW, FRAME_YAW] == 0``, stays fixed)."""
+        """``F`` and ``Q`` over ``dt`` seconds, at most :data:`models.MAX_PREDICT_S` (:func:`models.process_model`
+        caps it, for ``F`` and ``Q`` alike: not capped again here); a frame offset held fixed
+        (``P[FRAME_YAW, FRAME_YAW] == 0``) stays fixed."""
         p = self.config.process
         return models.process_model(dt, p.velocity_damping_tau_s, p.accel_damping_tau_s,
                                     p.jerk_psd_m2ps5, p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps,
@@ -187,7 +189,7 @@ class ReferenceEstimator:
                                     p.gyro_bias_psd_rad2ps3)
 
     def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        F, Q = self.transition(min(dt, models.MAX_PREDICT_S), P)
+        F, Q = self.transition(dt, P)
         P = F @ P @ F.T + Q
         return self._inside_arena(F @ x), 0.5 * (P + P.T)
 
