@@ -68,10 +68,7 @@ class Start:
         only (a ``TypeError`` for a string or a bool), finite (an :class:`ArenalocError`); the heading
         is kept wrapped to (-pi, pi]."""
         values = (as_number(x_m, "x_m"), as_number(y_m, "y_m"), as_number(yaw_rad, "yaw_rad"))
-        if not all(math.isfinite(v) for v in values):
-            raise ArenalocError(f"start pose {values}: values must be finite")
-        # In (-pi, pi], as the filter keeps it: from a heading of 1e306 rad it could never turn.
-        values = (values[0], values[1], float(wrap_rad(values[2])))
+        values = finite_pose(*values, where=f"start pose {values}")
         return cls(StartKind.POSE, pose_m_rad=values,
                    text=f"{values[0]:g},{values[1]:g},{math.degrees(values[2]):g}")
 
@@ -172,13 +169,23 @@ def parse_pose(text: str) -> tuple[float, float, float]:
         x, y, yaw = (float(v) for v in text.split(","))
     except ValueError:
         raise ArenalocError(f"--init {text!r}: expected gt, blind, global or X,Y,YAW (metres, metres, degrees)") from None
-    if not all(math.isfinite(v) for v in (x, y, yaw)):
-        raise ArenalocError(f"--init {text!r}: {NOT_FINITE}")
-    return x, y, float(wrap_rad(math.radians(yaw)))  # in (-pi, pi], as Start.pose keeps it
+    return finite_pose(x, y, math.radians(yaw), where=f"--init {text!r}")  # a finite yaw is finite in radians
 
 
 #: :func:`start_pose_problem`'s answer for a pose with a value that is not finite.
 NOT_FINITE = "values must be finite"
+
+
+def finite_pose(x_m: float, y_m: float, yaw_rad: float, *, where: str) -> tuple[float, float, float]:
+    """``(x_m, y_m, yaw_rad)`` with the yaw wrapped to (-pi, pi], or an :class:`ArenalocError`
+    ``"WHERE: values must be finite"``: the rule of :meth:`Start.pose` and :func:`parse_pose`, the
+    two ways a start pose is given.
+
+    Wrapped as the filter keeps its heading: from a heading of 1e306 rad it could never turn.
+    """
+    if not (math.isfinite(x_m) and math.isfinite(y_m) and math.isfinite(yaw_rad)):
+        raise ArenalocError(f"{where}: {NOT_FINITE}")
+    return x_m, y_m, float(wrap_rad(yaw_rad))
 
 
 def start_pose_problem(pose: Sequence[float], config: EstimatorConfig, arena: Arena | None = None) -> str | None:
