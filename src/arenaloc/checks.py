@@ -39,13 +39,18 @@ def as_time(value: object, what: str = "t_s") -> float:
     return t
 
 
-def as_sensor(value: object) -> int:
-    """A sensor index as an int; a ``TypeError`` for anything but an integer (1.5 was sensor 1, True sensor 1)."""
-    if type(value) is int:
-        return value
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"ToF sensor must be an integer index, got {value!r}")
-    return int(value)
+def as_sensor(value: object, n_sensors: int) -> int:
+    """A ToF sensor index into a config's ``n_sensors`` rangefinders, as an int: a ``TypeError`` for
+    anything but an integer (1.5 was sensor 1, True sensor 1), a ``ValueError`` for one outside
+    ``0 .. n_sensors - 1`` (the filter and its late-tolerant wrapper refuse it alike, the wrapper
+    before a rewind would replay it)."""
+    if type(value) is not int:  # the common case skips the isinstance checks: a live reading passes here
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+            raise TypeError(f"ToF sensor must be an integer index, got {value!r}")
+        value = int(value)
+    if not 0 <= value < n_sensors:
+        raise ValueError(f"ToF sensor {value} not in the config (it has {n_sensors})")
+    return value
 
 
 def as_axes(values: object, what: str) -> tuple[float, float, float]:

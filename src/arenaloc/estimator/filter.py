@@ -339,9 +339,7 @@ class Estimator:
     def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = np.inf,
                    status: float = 0.0) -> None:
         """Apply one reading of ToF sensor ``sensor`` (index into ``config.tof.sensors``)."""
-        sensor = as_sensor(sensor)
-        if not 0 <= sensor < self._n_tof:
-            raise ValueError(f"ToF sensor {sensor} not in the config (it has {self._n_tof})")
+        sensor = as_sensor(sensor, self._n_tof)
         r, s, st = as_number(range_m, "range_m"), as_number(signal_kcps, "signal_kcps"), as_number(status, "status")
         self._apply(_TOF, sensor, as_time(t_s), r, math.nan, s, st)
 

@@ -248,9 +248,7 @@ class LateTolerantEstimator:
     def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = np.inf,
                    status: float = 0.0) -> Outcome:
         """:meth:`Estimator.update_tof`, tolerating lateness."""
-        sensor = as_sensor(sensor)
-        if not 0 <= sensor < len(self.estimator.config.tof.sensors):  # refused before a rewind replays it
-            raise ValueError(f"ToF sensor {sensor} not in the config (it has {len(self.estimator.config.tof.sensors)})")
+        sensor = as_sensor(sensor, len(self.estimator.config.tof.sensors))  # refused before a rewind replays it
         return self.add(Reading(as_time(t_s), TOF, sensor,
                                 (as_number(range_m, "range_m"), np.nan, as_number(signal_kcps, "signal_kcps"),
                                  as_number(status, "status"))))
