@@ -14,7 +14,7 @@ from arenaloc.arena import Arena
 from arenaloc.estimator.batch import global_start, run_estimator
 from arenaloc.estimator.globalloc import (RIDGE_STEP_M, AmbiguityReason, Hypothesis, arena_rotations, choose,
                                           ridge_direction, rotate_pose, same_pose, start_hypotheses,
-                                          wall_assignment_seeds)
+                                          too_many_assignments, wall_assignment_seeds)
 from arenaloc.estimator.init import start_window
 from arenaloc.estimator.start import Start, StartKind
 from arenaloc.simulation import matched_config
@@ -144,6 +144,11 @@ def test_global_start_in_an_arena_of_too_many_walls_is_refused_not_run_out_of_me
     with pytest.raises(ArenalocError, match=r"100 walls to its 3 beams .*3\.6e\+08 tries; at most 5e\+07, 51 walls "
                                             r"for 3 beams\): simplify the arena or give the start"):
         start_hypotheses(log, config)
+    # The seeds refuse by the same rule for a caller that did not ask first, before allocating anything.
+    walls = Arena.from_config(config.arena).walls
+    with pytest.raises(ValueError, match=r"would try every assignment of the arena's 100 walls .*51 walls for 3 beams"):
+        wall_assignment_seeds(config, walls, [0, 1, 2], np.ones(3))
+    assert too_many_assignments(51, 3) is None and too_many_assignments(52, 3) is not None
 
 
 def test_square_arena_start_is_ambiguous_by_symmetry_with_truth_among_hypotheses():

@@ -293,6 +293,19 @@ def assignment_tries(n_walls: int, n_beams: int) -> float:
     return float(len(np.arange(-math.pi, math.pi, ASSIGNMENT_YAW_STEP_RAD))) * float(n_walls) ** n_beams
 
 
+def too_many_assignments(n_walls: int, n_beams: int) -> str | None:
+    """Why :func:`wall_assignment_seeds` must not run for ``n_walls`` walls and ``n_beams`` beams (more than
+    :data:`MAX_ASSIGNMENT_TRIES` tries: the count, the limit and the most walls it allows that many
+    beams), or None when it may. The one test of the limit: :func:`start_hypotheses` asks before
+    any work, to say so at once; the seeds themselves ask again for a caller that did not."""
+    tries = assignment_tries(n_walls, n_beams)
+    if tries <= MAX_ASSIGNMENT_TRIES:
+        return None
+    most = int((MAX_ASSIGNMENT_TRIES / assignment_tries(1, 0)) ** (1 / n_beams) + 1e-9)
+    return (f"every assignment of the arena's {n_walls} walls to its {n_beams} beams at every heading "
+            f"({tries:.3g} tries; at most {MAX_ASSIGNMENT_TRIES:.3g}, {most} walls for {n_beams} beams)")
+
+
 def wall_assignment_seeds(config: EstimatorConfig, walls: np.ndarray, sensors: list[int],
                           ranges: np.ndarray) -> list[tuple[float, float, float]]:
     """Start poses for the fit found by trying every assignment of walls to beams at every heading.
@@ -321,9 +334,9 @@ def wall_assignment_seeds(config: EstimatorConfig, walls: np.ndarray, sensors: l
         offsets.append(np.stack([c * spec.lever_x_m - s_ * spec.lever_y_m + ranges[k] * np.cos(a),
                                  s_ * spec.lever_x_m + c * spec.lever_y_m + ranges[k] * np.sin(a)], axis=1))
     W, S = walls.shape[0], len(sensors)
-    if assignment_tries(W, S) > MAX_ASSIGNMENT_TRIES:
-        raise ValueError(f"{W} walls and {S} beams are {float(W) ** S:.3g} wall assignments at each of {psi.size} "
-                         f"headings, more than the {MAX_ASSIGNMENT_TRIES:.3g} tries allowed")
+    problem = too_many_assignments(W, S)
+    if problem is not None:
+        raise ValueError(f"wall_assignment_seeds would try {problem}")
     assignment = np.array(np.meshgrid(*[np.arange(W)] * S, indexing="ij")).reshape(S, -1).T  # (C, S)
     A = n[assignment]  # (C, S, 2)
     pinv = np.linalg.pinv(A)  # (C, 2, S): least squares, least norm when the walls are parallel
@@ -379,12 +392,10 @@ def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: in
     if len(sensors) < 2:
         raise ArenalocError(f"{log.source or log.name}: --init global needs readings from at least two ToF sensors "
                             f"in the first {config.init.offset_window_s:g} s")
-    tries = assignment_tries(len(walls), len(sensors)) if len(sensors) >= 3 else 0.0
-    if tries > MAX_ASSIGNMENT_TRIES:  # before any work: say so at once
-        most = int((MAX_ASSIGNMENT_TRIES / assignment_tries(1, 0)) ** (1 / len(sensors)) + 1e-9)
-        raise ArenalocError(f"{log.source or log.name}: --init global tries every assignment of the arena's "
-                            f"{len(walls)} walls to its {len(sensors)} beams at every heading ({tries:.3g} tries; "
-                            f"at most {MAX_ASSIGNMENT_TRIES:.3g}, {most} walls for {len(sensors)} beams): "
+    # Two beams try no assignments (the seeds need three); with more, refuse before any work: say so at once.
+    problem = too_many_assignments(len(walls), len(sensors)) if len(sensors) >= 3 else None
+    if problem is not None:
+        raise ArenalocError(f"{log.source or log.name}: --init global tries {problem}: "
                             "simplify the arena or give the start (--init X,Y,YAW)")
     m = config.arena.margin_m
     x0, x1, y0, y1 = arena.bounds
