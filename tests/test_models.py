@@ -65,6 +65,44 @@ def test_the_boxed_range_is_the_ray_cast_bit_for_bit(walls):
             math.isinf(expected) and math.isinf(models.nearest_wall_range(walls, boxes, size, px, py, th)))
 
 
+@pytest.mark.parametrize("walls", [
+    SQUARE,
+    Arena.polygon(np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], float),
+                  (np.array([[0.2, 0.2], [0.5, 0.2], [0.5, 0.5], [0.2, 0.5]]),),
+                  np.array([[1.5, 0.1, 1.5, 0.9]])).walls,
+    np.array([[1.2, -1.2, 1.2, -0.1], [1.2, 0.1, 1.2, 1.2], [3.0, -2.0, 3.0, 2.0]]),  # a hole, a wall behind
+    np.zeros((0, 4)),
+], ids=["square", "L-obstacle-segment", "hole", "no-walls"])
+def test_the_arenas_ray_casts_are_the_filters_ray_cast_bit_for_bit(walls):
+    """arena.ray_casts (the simulator's, the calibration's, the live view's) is the filter's
+    ray_cast_walls on every ray, exactly, and names the first wall at the range found."""
+    from arenaloc.arena import ray_casts
+
+    rng = np.random.default_rng(1)
+    n = 2000
+    lo, hi = (walls.reshape(-1, 2).min(axis=0) - 0.5, walls.reshape(-1, 2).max(axis=0) + 0.5) if len(walls) else (-1, 1)
+    p = rng.uniform(lo, hi, (n, 2))
+    theta = rng.uniform(-np.pi, np.pi, n)
+    theta[:300] = rng.choice([0.0, np.pi / 2, np.pi, -np.pi / 2], 300)
+    if len(walls):
+        p[300:600] = walls[rng.integers(0, len(walls), 300), :2]  # from the walls' own ends
+    theta[-1] = np.nan
+    hits = ray_casts(walls, p[:, 0], p[:, 1], theta)
+    assert hits.wall.dtype.kind == "i" and hits.d_range_d_xy.shape == (n, 2)
+    w = np.ascontiguousarray(walls, dtype=float)
+    for i in range(n):
+        r, dx, dy, dth, cos_inc = models.ray_cast_walls(w, p[i, 0], p[i, 1], theta[i])
+        got = (hits.range_m[i], *hits.d_range_d_xy[i], hits.d_range_d_theta[i], hits.cos_incidence[i])
+        assert np.array_equal(got, (r, dx, dy, dth, cos_inc))
+        if math.isinf(r):
+            assert hits.wall[i] == -1
+        else:
+            u = (math.cos(theta[i]), math.sin(theta[i]))
+            k = int(hits.wall[i])
+            assert models.wall_hit(w, k, p[i, 0], p[i, 1], *u) == r
+            assert all(models.wall_hit(w, j, p[i, 0], p[i, 1], *u) > r for j in range(k))
+
+
 def _numeric_jacobian(f, x, eps=1e-6):
     cols = []
     for i in range(x.size):

@@ -11,7 +11,9 @@ which is differentiable in ``p`` and ``theta``:
     ds/dtheta = -s (n . u') / (n . u),    u' = (-sin theta, cos theta).
 
 The measured range is the smallest positive ``s`` whose hit point lies on a segment. Holes in a
-wall are gaps between segments: a beam through a hole sees the next wall behind it.
+wall are gaps between segments: a beam through a hole sees the next wall behind it. The cast is
+the filter's own (:func:`arenaloc.estimator.models.ray_cast_walls`), which :func:`ray_casts` runs
+over many rays.
 """
 
 from __future__ import annotations
@@ -221,35 +223,15 @@ class RayHits:
 
 def ray_casts(walls: np.ndarray, px: np.ndarray, py: np.ndarray, theta: np.ndarray) -> RayHits:
     """Cast rays from ``(px[i], py[i])`` at angles ``theta[i]`` (rad) against ``walls`` (W, 4),
-    all at once (the model in the module docstring)."""
-    px, py, theta = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (px, py, theta))
-    if walls.shape[0] == 0:
-        zero = np.zeros(px.size)
-        return RayHits(np.full(px.size, np.inf), np.full(px.size, -1), np.zeros((px.size, 2)), zero, zero.copy())
-    ux, uy = np.cos(theta)[:, None], np.sin(theta)[:, None]
-    a = walls[:, 0:2]
-    e = walls[:, 2:4] - a
-    nx, ny = -e[:, 1], e[:, 0]
-    nu = nx * ux + ny * uy                                    # (N, W)
-    rx, ry = a[:, 0] - px[:, None], a[:, 1] - py[:, None]     # A - p
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = (nx * rx + ny * ry) / nu
-        # Position of the hit along the segment, 0..1: cross(A - p, u) / cross(u, e).
-        along = (rx * uy - ry * ux) / (ux * e[:, 1] - uy * e[:, 0])
-    ok = (np.abs(nu) > 1e-12) & (s > 0) & (along >= 0) & (along <= 1)
-    s_ok = np.where(ok, s, np.inf)
-    k = np.argmin(s_ok, axis=1)
-    rows = np.arange(px.size)
-    hit = ok[rows, k]
-    r = np.where(hit, s_ok[rows, k], np.inf)
-    nuk = np.where(hit, nu[rows, k], 1.0)
-    nkx, nky = (np.where(hit, v[k], 0.0) for v in (nx, ny))
-    d_xy = np.column_stack([-nkx / nuk, -nky / nuk])
-    # u' = (-sin theta, cos theta)
-    d_theta = np.where(hit, -r * (nkx * -uy[:, 0] + nky * ux[:, 0]) / nuk, 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cos_inc = np.where(hit, np.abs(nuk) / np.hypot(nkx, nky), 0.0)
-    return RayHits(r, np.where(hit, k, -1), d_xy, d_theta, cos_inc)
+    all at once (the model in the module docstring).
+
+    The filter's own ray cast, :func:`arenaloc.estimator.models.ray_cast_walls`, over every ray
+    (:func:`arenaloc.estimator.raycast.cast_rays`): what is simulated, calibrated, drawn and
+    predicted meets the walls by one test.
+    """
+    from .estimator.raycast import cast_rays  # compiled: imported when a ray is cast, not with the map
+
+    return RayHits(*cast_rays(walls, px, py, theta))
 
 
 def ray_cast(walls: np.ndarray, px: float, py: float, theta: float) -> RayHit:
