@@ -49,9 +49,9 @@ def _filterpy_estimator_class() -> type:
                 kf.predict()
                 self.x, self.P, self.t_s = kf.x[:, 0], 0.5 * (kf.P + kf.P.T), t_s
 
-        def _scalar_update(self, innovation: float, H: np.ndarray, R: float, late_rate_s: float = 0.0) -> None:
+        def scalar_update(self, innovation: float, H: np.ndarray, R: float, late_rate_s: float = 0.0) -> None:
             if late_rate_s != 0.0:  # a late gyro's extra heading gain, which FilterPy's K cannot take
-                super()._scalar_update(innovation, H, R, late_rate_s)
+                super().scalar_update(innovation, H, R, late_rate_s)
                 return
             kf = self.kf
             kf.x, kf.P = self.x[:, None], self.P

@@ -220,9 +220,12 @@ class ReferenceEstimator:
         """Current estimate of the gyro bias [rad/s] (the ``gyro_bias`` state)."""
         return float(self.x[GYRO_BIAS])
 
-    def _scalar_update(self, innovation: float, H: np.ndarray, R: float, late_rate_s: float = 0.0) -> None:
+    def scalar_update(self, innovation: float, H: np.ndarray, R: float, late_rate_s: float = 0.0) -> None:
         """Joseph-form update; ``late_rate_s``: the reading is the yaw rate that long before its
-        time, so the heading's gain gains :func:`rules.late_rate_yaw_gain`."""
+        time, so the heading's gain gains :func:`rules.late_rate_yaw_gain`.
+
+        Every reading's and pseudo-measurement's update goes through here, so a subclass can do
+        the Kalman algebra its own way by overriding it (``arenaloc bench``'s FilterPy baseline does)."""
         PHt = self.P @ H
         S = float(H @ PHt) + R
         if not (math.isfinite(S) and S > 0.0 and math.isfinite(innovation)):
@@ -271,7 +274,7 @@ class ReferenceEstimator:
         self._gyro_mean = mean + GYRO_MEAN_WEIGHT * (raw - mean)
         if abs(self._gyro_mean - bias) > self.config.stillness.vibration_max_gyro_radps:
             self._t_imu_motion = t_s  # (re-)arms the vibrating test: see rules.vibration_clock_after_motion
-        self._scalar_update(raw - h, H, R, g.latency_s)
+        self.scalar_update(raw - h, H, R, g.latency_s)
         self._record(t_s, GYRO, 0, raw - bias, h - bias, S, ACCEPTED)
         quiet = self.is_still(t_s)  # vibrating stillness leaves the yaw rate to the gyro (see kernels)
         if quiet or self.is_still_vibrating(t_s):
@@ -315,7 +318,7 @@ class ReferenceEstimator:
                 self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, REJECT_GATE)
                 continue
             R_eff = rules.huber_variance(R, S, nis, self.config.gating.accel_huber_k)
-            self._scalar_update(z[i] - h[i], H[i], R_eff)
+            self.scalar_update(z[i] - h[i], H[i], R_eff)
             self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, ACCEPTED)
 
     @_checks_covariance
@@ -341,7 +344,7 @@ class ReferenceEstimator:
         if innovation**2 / S > self.config.gating.chi2_gate:
             self._record(t_s, MAG, 0, z, h, S, REJECT_GATE)
             return
-        self._scalar_update(innovation, H, R)
+        self.scalar_update(innovation, H, R)
         self._record(t_s, MAG, 0, z, h, S, ACCEPTED)
 
     @_checks_covariance
@@ -383,7 +386,7 @@ class ReferenceEstimator:
         reason = rules.tof_fit_reason(h, S, cos_inc, innovation, math.cos(math.radians(tof.max_incidence_deg)),
                                       self.config.gating.chi2_gate, self.config.gating.tof_abs_cap_m)
         if reason == ACCEPTED:
-            self._scalar_update(innovation, H, rules.huber_variance(R, S, innovation * innovation / S,
+            self.scalar_update(innovation, H, rules.huber_variance(R, S, innovation * innovation / S,
                                                                     self.config.gating.tof_huber_k))
             self._tof_rejects = 0
             self._sensor_rejects[sensor] = 0
@@ -519,7 +522,7 @@ class ReferenceEstimator:
         for index, std in updates:
             H = np.zeros(N_FILTER)
             H[index] = 1.0
-            self._scalar_update(-float(self.x[index]), H, std * std)
+            self.scalar_update(-float(self.x[index]), H, std * std)
         self._record(t_s, STILL, 0, 0.0, math.nan, math.nan, ACCEPTED)
 
     def _inside_arena(self, x: np.ndarray) -> np.ndarray:
