@@ -189,6 +189,20 @@ class Estimator:
         return float(self._state["t_s"][0])
 
     @property
+    def memory(self) -> np.ndarray:
+        """The kernels' filter-memory record (:func:`arenaloc.estimator.kernels.memory_dtype`, shape (1,)),
+        itself, not a copy: a compiled pass over many readings (the smoother's forward pass) runs the
+        filter by handing it to the kernels with :attr:`model`, which write it in place as a reading
+        here does. To keep or put back a state, use :meth:`snapshot` and :meth:`restore`."""
+        return self._state
+
+    @property
+    def model(self) -> np.ndarray:
+        """The kernels' model record of this filter's config and walls (:func:`arenaloc.estimator.kernels.model_record`),
+        the other argument of every kernel that runs the filter (see :attr:`memory`); the kernels only read it."""
+        return self._model
+
+    @property
     def gyro_bias_radps(self) -> float:
         """Current estimate of the gyro bias [rad/s] (the ``gyro_bias`` state)."""
         return float(self._state["x"][0, kernels.GYRO_BIAS])
@@ -325,9 +339,7 @@ class Estimator:
     def update_tof(self, t_s: float, sensor: int, range_m: float, signal_kcps: float = np.inf,
                    status: float = 0.0) -> None:
         """Apply one reading of ToF sensor ``sensor`` (index into ``config.tof.sensors``)."""
-        sensor = as_sensor(sensor)
-        if not 0 <= sensor < self._n_tof:
-            raise ValueError(f"ToF sensor {sensor} not in the config (it has {self._n_tof})")
+        sensor = as_sensor(sensor, self._n_tof)
         r, s, st = as_number(range_m, "range_m"), as_number(signal_kcps, "signal_kcps"), as_number(status, "status")
         self._apply(_TOF, sensor, as_time(t_s), r, math.nan, s, st)
 

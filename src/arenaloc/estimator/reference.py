@@ -179,7 +179,9 @@ class ReferenceEstimator:
 
     # ------------------------------------------------------------------ prediction
     def transition(self, dt: float, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``F`` and ``Q`` over ``dt`` seconds (a frame offset held fixed, ``P[FRAME_YAW, FRAME_YAW] == 0``, stays fixed)."""
+        """``F`` and ``Q`` over ``dt`` seconds, at most :data:`models.MAX_PREDICT_S` (:func:`models.process_model`
+        caps it, for ``F`` and ``Q`` alike: not capped again here); a frame offset held fixed
+        (``P[FRAME_YAW, FRAME_YAW] == 0``) stays fixed."""
         p = self.config.process
         return models.process_model(dt, p.velocity_damping_tau_s, p.accel_damping_tau_s,
                                     p.jerk_psd_m2ps5, p.yaw_accel_psd_rad2ps3, p.position_psd_m2ps,
@@ -187,7 +189,7 @@ class ReferenceEstimator:
                                     p.gyro_bias_psd_rad2ps3)
 
     def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        F, Q = self.transition(min(dt, models.MAX_PREDICT_S), P)
+        F, Q = self.transition(dt, P)
         P = F @ P @ F.T + Q
         return self._inside_arena(F @ x), 0.5 * (P + P.T)
 
@@ -218,9 +220,12 @@ class ReferenceEstimator:
         """Current estimate of the gyro bias [rad/s] (the ``gyro_bias`` state)."""
         return float(self.x[GYRO_BIAS])
 
-    def _scalar_update(self, innovation: float, H: np.ndarray, R: float, late_rate_s: float = 0.0) -> None:
+    def scalar_update(self, innovation: float, H: np.ndarray, R: float, late_rate_s: float = 0.0) -> None:
         """Joseph-form update; ``late_rate_s``: the reading is the yaw rate that long before its
-        time, so the heading's gain gains :func:`rules.late_rate_yaw_gain`."""
+        time, so the heading's gain gains :func:`rules.late_rate_yaw_gain`.
+
+        Every reading's and pseudo-measurement's update goes through here, so a subclass can do
+        the Kalman algebra its own way by overriding it (``arenaloc bench``'s FilterPy baseline does)."""
         PHt = self.P @ H
         S = float(H @ PHt) + R
         if not (math.isfinite(S) and S > 0.0 and math.isfinite(innovation)):
@@ -269,7 +274,7 @@ class ReferenceEstimator:
         self._gyro_mean = mean + GYRO_MEAN_WEIGHT * (raw - mean)
         if abs(self._gyro_mean - bias) > self.config.stillness.vibration_max_gyro_radps:
             self._t_imu_motion = t_s  # (re-)arms the vibrating test: see rules.vibration_clock_after_motion
-        self._scalar_update(raw - h, H, R, g.latency_s)
+        self.scalar_update(raw - h, H, R, g.latency_s)
         self._record(t_s, GYRO, 0, raw - bias, h - bias, S, ACCEPTED)
         quiet = self.is_still(t_s)  # vibrating stillness leaves the yaw rate to the gyro (see kernels)
         if quiet or self.is_still_vibrating(t_s):
@@ -313,7 +318,7 @@ class ReferenceEstimator:
                 self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, REJECT_GATE)
                 continue
             R_eff = rules.huber_variance(R, S, nis, self.config.gating.accel_huber_k)
-            self._scalar_update(z[i] - h[i], H[i], R_eff)
+            self.scalar_update(z[i] - h[i], H[i], R_eff)
             self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, ACCEPTED)
 
     @_checks_covariance
@@ -339,7 +344,7 @@ class ReferenceEstimator:
         if innovation**2 / S > self.config.gating.chi2_gate:
             self._record(t_s, MAG, 0, z, h, S, REJECT_GATE)
             return
-        self._scalar_update(innovation, H, R)
+        self.scalar_update(innovation, H, R)
         self._record(t_s, MAG, 0, z, h, S, ACCEPTED)
 
     @_checks_covariance
@@ -381,7 +386,7 @@ class ReferenceEstimator:
         reason = rules.tof_fit_reason(h, S, cos_inc, innovation, math.cos(math.radians(tof.max_incidence_deg)),
                                       self.config.gating.chi2_gate, self.config.gating.tof_abs_cap_m)
         if reason == ACCEPTED:
-            self._scalar_update(innovation, H, rules.huber_variance(R, S, innovation * innovation / S,
+            self.scalar_update(innovation, H, rules.huber_variance(R, S, innovation * innovation / S,
                                                                     self.config.gating.tof_huber_k))
             self._tof_rejects = 0
             self._sensor_rejects[sensor] = 0
@@ -517,7 +522,7 @@ class ReferenceEstimator:
         for index, std in updates:
             H = np.zeros(N_FILTER)
             H[index] = 1.0
-            self._scalar_update(-float(self.x[index]), H, std * std)
+            self.scalar_update(-float(self.x[index]), H, std * std)
         self._record(t_s, STILL, 0, 0.0, math.nan, math.nan, ACCEPTED)
 
     def _inside_arena(self, x: np.ndarray) -> np.ndarray:
