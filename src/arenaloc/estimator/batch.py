@@ -332,8 +332,9 @@ def diagnostics_dict(diag: np.ndarray, consume: bool = False) -> dict[str, np.nd
         columns = flat.reshape(7, -1)
         return {name: columns[k].view(np.int64) if name in ("kind", "sensor", "reason") else columns[k]
                 for k, name in enumerate(names)}
-    columns = kernels.diagnostic_columns(np.ascontiguousarray(diag, dtype=np.float64).reshape(-1, 7))
-    return dict(zip(names, columns))
+    rows = np.asarray(diag, dtype=np.float64).reshape(-1, 7)
+    return {name: rows[:, k].astype(np.int64) if name in ("kind", "sensor", "reason") else rows[:, k].copy()
+            for k, name in enumerate(names)}
 
 
 def wrap_yaw(X: np.ndarray) -> None:

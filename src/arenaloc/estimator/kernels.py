@@ -632,7 +632,7 @@ def _record(diag, n, t, kind, sensor, z, h, S, reason):
     return n + 1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def copy_rows(rows, k, diag, n):
     """The ``k`` diagnostic rows a step wrote into the scratch ``rows`` into ``diag`` from row ``n``
     (those that fit, as :func:`_record` would); returns ``n + k``."""
@@ -649,16 +649,20 @@ def _pick(a, b, c, axis):
     return a if axis == 0 else (b if axis == 1 else c)
 
 
-@njit(cache=True, inline="always")
+#: The states a zero-motion update holds at zero, in the order it updates them. NumPy integers,
+#: not Python ints: numba types a global ``int`` as a literal and compiles a function once per
+#: literal argument, so five plain indices would compile the whole scalar update five times.
+ZUPT_STATES = (np.int64(VX), np.int64(VY), np.int64(AX), np.int64(AY), np.int64(YAW_RATE))
+
+
+@njit(cache=True)
 def zero_motion_update(f, p, at_rest, t, diag, n):
     """Standing still: zero velocity and acceleration, zero yaw rate too if the gyro is ``at_rest``
     (see :data:`ZUPT_RATE_SIGMAS`); one ``still`` row."""
-    _unit_update(f, VX, 0.0, p.zupt_velocity_noise_mps)
-    _unit_update(f, VY, 0.0, p.zupt_velocity_noise_mps)
-    _unit_update(f, AX, 0.0, p.zupt_accel_noise_mps2)
-    _unit_update(f, AY, 0.0, p.zupt_accel_noise_mps2)
-    if at_rest:
-        _unit_update(f, YAW_RATE, 0.0, p.zupt_yaw_rate_noise_radps)
+    for k in range(5 if at_rest else 4):
+        std = (p.zupt_velocity_noise_mps if k < 2 else p.zupt_accel_noise_mps2 if k < 4
+               else p.zupt_yaw_rate_noise_radps)
+        _unit_update(f, ZUPT_STATES[k], 0.0, std)
     return _record(diag, n, t, STILL, 0, 0.0, math.nan, math.nan, ACCEPTED)
 
 
@@ -751,7 +755,7 @@ def update_accel(f, p, t, a, b, c, diag, n):
     return n
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def update_mag(f, p, t, a, b, c, diag, n):
     """One magnetometer reading (raw board axes [T]) as a heading, the filter already predicted to ``t``."""
     nan = math.nan
@@ -778,7 +782,7 @@ def update_mag(f, p, t, a, b, c, diag, n):
     return _record(diag, n, t, MAG, 0, z, h, S, ACCEPTED)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     """One reading of ToF sensor ``sensor``, the filter already predicted to ``t``: validity,
     the ray-cast model, incidence, gate and cap, a Huber weight, re-acquisition, and the divergence
@@ -841,7 +845,7 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     return n
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def remember_tof(f, t, sensor, z):
     """Write a valid ToF reading and the filter's motion (before its update: velocity in the sensors'
     frame, yaw rate) into the ring ``recent_tof``."""
@@ -857,7 +861,7 @@ def remember_tof(f, t, sensor, z):
     integrate_trusted(f.trusted[TRUSTED_CANDIDATE], prev, r)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def confirm_trust(f, p, t):
     """After an accepted ToF reading: the candidate trusted pose becomes the trusted one once
     ``reacquire_after`` readings in a row since it were accepted with the detector calm (a
@@ -883,7 +887,7 @@ def trust_pose(trusted, t, x):
     trusted[TRUSTED_DPSI] = trusted[TRUSTED_DX] = trusted[TRUSTED_DY] = 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def integrate_trusted(trusted, prev, r):
     """Add the relative motion from ring row ``prev`` to row ``r`` to the motion since the trusted
     pose (trapezoid rule, midpoint heading, as :func:`arenaloc.estimator.health._relative_poses`)."""
@@ -1193,31 +1197,18 @@ def wrap_column(X, col):
         X[i, col] = wrap_angle(X[i, col])
 
 
-@njit(cache=True)
-def diagnostic_columns(diag):
-    """Diagnostic rows (M, 7) as their columns, in one pass over the table: ``t_s``, then
-    ``kind`` and ``sensor`` as integers, ``z``, ``h``, ``S``, and ``reason`` as integers."""
-    m = diag.shape[0]
-    t, z, h, S = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
-    kind, sensor, reason = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
-    for r in range(m):
-        t[r], kind[r], sensor[r] = diag[r, 0], int(diag[r, 1]), int(diag[r, 2])
-        z[r], h[r], S[r], reason[r] = diag[r, 3], diag[r, 4], diag[r, 5], int(diag[r, 6])
-    return t, kind, sensor, z, h, S, reason
-
-
 #: Rows per block of :func:`diagnostic_columns_in_place` (a block's 7 x 512 words fit in the L1 cache).
 _TRANSPOSE_BLOCK_ROWS = 512
 
 
 @njit(cache=True)
 def diagnostic_columns_in_place(values, bits):
-    """:func:`diagnostic_columns` in the table's own memory: the (M, 7) rows, given as the flat
+    """Diagnostic rows (M, 7) as their columns, in the table's own memory: the (M, 7) rows, given as the flat
     float view ``values`` and int64 view ``bits`` of one C-contiguous block, become its 7 columns
     of M (column ``c`` at ``[c M, (c + 1) M)``), ``kind``, ``sensor`` and ``reason`` as int64 bits.
 
     A 1 h log's table is 70 MB: a copy into new columns held it twice at the batch run's peak.
-    The int columns are converted where they are (``int()``, as :func:`diagnostic_columns`); then
+    The int columns are converted where they are (``int()``, truncating as NumPy's ``astype`` does); then
     the table is transposed in place, blocked so that it streams through the cache: each block of
     B rows is transposed into its own place (7 runs of B), which makes the table a (M / B) x 7
     matrix of B-word runs, transposed by following the cycles of the permutation ``r 7 + c -> c Q
