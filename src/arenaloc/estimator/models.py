@@ -173,9 +173,9 @@ def process_model(dt_s: float, tau_v_s: float, tau_a_s: float, jerk_psd: float,
     per axis, white angular acceleration of the heading); the frame yaw offset is a random walk of
     PSD ``frame_yaw_psd`` [rad^2/s], the gyro bias one of PSD ``gyro_bias_psd`` [rad^2/s^3].
     """
-    dt_s = min(max(dt_s, 0.0), MAX_PREDICT_S)
     F = np.empty((N_FILTER, N_FILTER))
     transition_into(F, dt_s, tau_v_s, tau_a_s)
+    dt_s = transition_step(dt_s, tau_v_s, tau_a_s)[0]  # the step F was built over: capped once, by its rule
     q00, q01, q02, q11, q12, q22, y00, y01, y11 = motion_noise(dt_s, jerk_psd, yaw_accel_psd, position_psd)
     Q = np.zeros((N_FILTER, N_FILTER))
     for base in (X, Y):
