@@ -1,7 +1,10 @@
 """The reference filter: the EKF written as the textbook writes it, for reading and for testing.
 
-Dense matrices, ``F P F^T + Q``, ``K = P H^T / S``, the Joseph form
-``(I - K H) P (I - K H)^T + K R K^T``. It is slow (tens of microseconds per reading) and exists so
+Dense matrices: the prediction ``F P F^T + Q`` and the Joseph-form update
+``(I - K H) P (I - K H)^T + K R K^T`` with ``K = P H^T / S`` are the primitives of
+:mod:`arenaloc.estimator.textbook`, with ``F``, ``Q`` and every ``H`` from
+:mod:`arenaloc.estimator.models`; the heuristics around them (gates, stillness, health) are
+restated here as the compiled filter applies them. It is slow (tens of microseconds per reading) and exists so
 that the compiled filter (:mod:`arenaloc.estimator.kernels`, used by
 :class:`arenaloc.estimator.filter.Estimator` and the batch runner) can be checked against
 something obviously right: tests hold the two to 1e-9 on every real log. Same API as
@@ -18,7 +21,7 @@ import numpy as np
 
 from ..arena import Arena, free_space_sides, inward_normals, sensor_walls
 from ..config import EstimatorConfig
-from . import health, models, rules
+from . import health, models, rules, textbook
 from .kernels import (GYRO_MEAN_WEIGHT, RECENT_TOF_ROWS, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE,
                       TRUSTED_FIELDS, ZUPT_RATE_SIGMAS, min_beam_spread)
 from .common import Diagnostic, initial_state
@@ -189,9 +192,9 @@ class ReferenceEstimator:
                                     p.gyro_bias_psd_rad2ps3)
 
     def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        F, Q = self.transition(dt, P)
-        P = F @ P @ F.T + Q
-        return self._inside_arena(F @ x), 0.5 * (P + P.T)
+        """:func:`textbook.predict` with this step's ``F`` and ``Q``; the position kept inside the arena."""
+        x, P = textbook.predict(x, P, *self.transition(dt, P))
+        return self._inside_arena(x), 0.5 * (P + P.T)
 
     def predict(self, t_s: float) -> None:
         """Move the state forward to ``t_s`` (no-op if ``t_s`` is not after the current time)."""
@@ -226,15 +229,12 @@ class ReferenceEstimator:
 
         Every reading's and pseudo-measurement's update goes through here, so a subclass can do
         the Kalman algebra its own way by overriding it (``arenaloc bench``'s FilterPy baseline does)."""
-        PHt = self.P @ H
-        S = float(H @ PHt) + R
+        S = textbook.innovation_variance(self.P, H, R)
         if not (math.isfinite(S) and S > 0.0 and math.isfinite(innovation)):
             return
-        K = PHt / S
+        K = textbook.kalman_gain(self.P, H, S)
         K[YAW] += rules.late_rate_yaw_gain(late_rate_s, float(K[YAW_RATE]))
-        self.x = self.x + K * innovation
-        IKH = np.eye(N_FILTER) - np.outer(K, H)
-        P = IKH @ self.P @ IKH.T + R * np.outer(K, K)
+        self.x, P = textbook.joseph_form(self.x, self.P, K, H, R, innovation)
         self.P = 0.5 * (P + P.T)
 
     def _check_covariance(self) -> None:
@@ -245,7 +245,7 @@ class ReferenceEstimator:
         self._record(self.t_s, HEALTH, 0, smallest, math.nan, math.nan, COVARIANCE_REPAIRED)
 
     def _innovation_variance(self, H: np.ndarray, R: float) -> float:
-        return float(H @ self.P @ H) + R
+        return textbook.innovation_variance(self.P, H, R)
 
     @_checks_covariance
     def update_gyro(self, t_s: float, rate_radps: Sequence[float]) -> None:
