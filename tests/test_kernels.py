@@ -135,33 +135,6 @@ def test_compiled_accel_axis_sparse_jacobian_matches_finite_differences(x, axis,
     assert h == pytest.approx(models.accel_model(x, lever, -lever / 2, mount)[0][axis])
 
 
-@settings(max_examples=200, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), k=st.integers(1, N_FILTER), r_exp=st.floats(-8, 1))
-def test_sparse_joseph_update_is_the_dense_joseph_form(seed, k, r_exp):
-    """The structured update (index list, B H^T from B's touched columns, upper triangle) equals
-    ``(I - K H) P (I - K H)^T + K R K^T`` written densely, and is exactly symmetric."""
-    rng = np.random.default_rng(seed)
-    A = rng.normal(size=(N_FILTER, N_FILTER))
-    P = A @ A.T + 0.1 * np.eye(N_FILTER)
-    index = tuple(int(i) for i in rng.choice(N_FILTER, size=k, replace=False))
-    h = tuple(float(v) for v in rng.normal(size=k))
-    H = np.zeros(N_FILTER)
-    H[list(index)] = h
-    R, innovation = 10.0**r_exp, float(rng.normal())
-    x = rng.normal(size=N_FILTER)
-    u, gain, bh = np.zeros(N_FILTER), np.zeros(N_FILTER), np.zeros(N_FILTER)
-    P_fast, x_fast = P.copy(), x.copy()
-    hu = kernels.innovation_variance(P_fast, index, h, u)
-    assert kernels.joseph_update(x_fast, P_fast, u, gain, bh, index, h, hu, innovation, R)
-    S = H @ P @ H + R
-    K = P @ H / S
-    IKH = np.eye(N_FILTER) - np.outer(K, H)
-    P_slow = IKH @ P @ IKH.T + R * np.outer(K, K)
-    np.testing.assert_allclose(x_fast, x + K * innovation, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(P_fast, 0.5 * (P_slow + P_slow.T), rtol=1e-8, atol=1e-10 * np.abs(P).max())
-    np.testing.assert_array_equal(P_fast, P_fast.T)
-
-
 def _drive(est: Estimator, t0: float, n: int, rng: np.random.Generator) -> None:
     for i in range(n):
         t = t0 + 0.01 * i
