@@ -1,8 +1,9 @@
-"""The estimator on the real logs: accuracy bars, streaming == batch, covariance health."""
+"""The estimator on the real logs: accuracy bars, the stored figures, streaming == batch, covariance health."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,10 +16,20 @@ from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.init import frame_yaw_offset, pose_from_truth
 from arenaloc.estimator.state import ACCEL, GYRO, N_STATES
 
-from .conftest import DATA_DIR, TASK_LOGS, arenaloc, needs_data, slow_except
+from .conftest import ALL_LOGS, DATA_DIR, TASK_LOGS, arenaloc, needs_data, slow_except
 
 # The estimator issue's bars, per log: position RMSE [m], yaw RMSE [deg].
 BARS = {"task1": (0.020, 2.0), "task2": (0.035, 3.0)}
+
+#: What `arenaloc run --init gt --json` reported on each real log, stored (tests/expected/regenerate.py).
+EXPECTED = Path(__file__).parent / "expected" / "real_logs.json"
+STORED_LOGS = (*ALL_LOGS, *(f"measured/{n}" for n in TASK_LOGS))
+#: The filter is deterministic: on one machine a run gives the stored figures bit for bit. The
+#: tolerance leaves room only for rounding that differs between machines and library versions (the
+#: order NumPy or the compiler sums in): such differences are 1e-15 of the state, which a 50 s log
+#: does not amplify to 1e-9, while a change of the filter moves the figures by far more (the jerk
+#: PSD changed by one part in a million moves task1_1's and task2_1's by 4e-9 to 4e-8).
+STORED_RTOL = 1e-9
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +51,41 @@ def test_accuracy_bars_default_settings(run_json, name):
     assert r["yaw_rmse_deg"] <= yaw_bar, r
     for key in ("log", "samples", "duration_s", "runtime_s", "max_position_error_m", "final_position_error_m"):
         assert key in r
+
+
+@pytest.fixture(scope="module")
+def stored_runs(run_json, tmp_path_factory):
+    """``arenaloc run --init gt --json`` on every log of :data:`STORED_LOGS`: the task logs' from
+    :func:`run_json` (the same command), the others run here, one folder per call."""
+    results = dict(run_json[0])
+    for folder, names in (("", [n for n in ALL_LOGS if n not in TASK_LOGS]),
+                          ("measured", [n.split("/")[1] for n in STORED_LOGS if n.startswith("measured/")])):
+        paths = [DATA_DIR / folder / f"{n}.mat" for n in names]
+        if not all(p.is_file() for p in paths):
+            continue  # the test of such a log skips, naming it
+        proc = arenaloc("run", *map(str, paths), "--init", "gt", "--json", "--no-write",
+                        "-o", str(tmp_path_factory.mktemp("stored")))
+        results.update({f"{folder}/{r['log']}".lstrip("/"): r for r in json.loads(proc.stdout)})
+    return results
+
+
+@needs_data
+@pytest.mark.parametrize("name", STORED_LOGS)
+def test_real_log_figures_are_the_stored_ones(stored_runs, name):
+    """Position RMSE, largest and final position error and yaw RMSE of every real log (the
+    regenerated and the measured task logs, shipped profile, started from ground truth) are the
+    stored ones to :data:`STORED_RTOL`. After a change meant to move them, regenerate the file
+    (``python tests/expected/regenerate.py``) and commit the diff with the change."""
+    if name not in stored_runs:
+        pytest.skip(f"{name}.mat not found in {DATA_DIR}")
+    stored = json.loads(EXPECTED.read_text(encoding="utf-8"))["logs"]
+    assert name in stored, f"{name} is not in {EXPECTED.name}: regenerate it (tests/expected/regenerate.py)"
+    got, want = stored_runs[name], stored[name]
+    assert got["samples"] == want["samples"]
+    moved = {k: (got[k], v) for k, v in want.items()
+             if k != "samples" and got[k] != pytest.approx(v, rel=STORED_RTOL, abs=1e-15)}
+    assert not moved, f"{name}: figures moved from the stored ones (got, stored): {moved}; if the change is " \
+                      "meant to move them, regenerate tests/expected/real_logs.json"
 
 
 @needs_data
