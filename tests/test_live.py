@@ -1050,3 +1050,15 @@ def test_live_record_into_a_folder_that_cannot_be_made_is_exit_2():
     last = run.stderr.strip().splitlines()[-1]
     assert last.startswith("arenaloc: error: /proc/arenaloc-rec") and "--record folder" in last, run.stderr
 
+
+
+def test_warm_up_readies_the_live_views_ray_cast():
+    """live --foxglove draws each beam to the map's wall with the compiled ray cast: warm_up
+    readies it with the filter, so a cold machine does not compile it inside the running loop."""
+    code = ("from arenaloc.config import default_config\n"
+            "from arenaloc.live.loop import warm_up\n"
+            "from arenaloc.estimator import raycast\n"
+            "warm_up(default_config())\n"
+            "print(len(raycast._cast_into.signatures))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True)
+    assert out.stdout.strip() == "1"

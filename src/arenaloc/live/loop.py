@@ -32,7 +32,7 @@ from typing import IO, Protocol, runtime_checkable
 import numpy as np
 
 from ..angles import wrap_deg, wrap_rad
-from ..arena import Arena
+from ..arena import Arena, ray_cast
 from ..config import EstimatorConfig
 from ..errors import ArenalocError
 from ..estimator.common import initial_covariance
@@ -695,8 +695,9 @@ class LiveLocalizer:
 
 def warm_up(config: EstimatorConfig, start: Sequence[float] | None = None) -> None:
     """Compile (or load from numba's cache) the filter's kernels now, on a throwaway filter at
-    ``start`` (x, y, yaw[, frame yaw]; default the arena's origin), which is checked on the way:
-    compiled on the first reading instead, they would hold the loop for a minute."""
+    ``start`` (x, y, yaw[, frame yaw]; default the arena's origin), which is checked on the way,
+    and the ray cast of the live view's beams: compiled on the first reading instead, they would
+    hold the loop for half a minute."""
     x, y, yaw, frame = (tuple(start) + (0.0,) * 4)[:4] if start is not None else (0.0, 0.0, 0.0, 0.0)
     try:
         first = Estimator(config, 0.0, (x, y, yaw), frame_yaw_offset_rad=frame)
@@ -709,6 +710,8 @@ def warm_up(config: EstimatorConfig, start: Sequence[float] | None = None) -> No
     for sensor in range(len(config.tof.sensors)):
         est.update_tof(0.01, sensor, 0.5, 5.0, 0.0)
     est.estimator.state_at(0.03)
+    # The Foxglove view draws each beam to the map's wall with the filter's compiled ray cast.
+    ray_cast(np.array([[-1.0, 1.0, 1.0, 1.0]]), 0.0, 0.0, 0.0)
 
 
 def run_live(source: Source, config: EstimatorConfig, options: LiveOptions = LiveOptions(),
