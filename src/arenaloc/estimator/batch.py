@@ -333,8 +333,9 @@ def diagnostics_dict(diag: np.ndarray, consume: bool = False) -> dict[str, np.nd
         return {name: columns[k].view(np.int64) if name in ("kind", "sensor", "reason") else columns[k]
                 for k, name in enumerate(names)}
     rows = np.asarray(diag, dtype=np.float64).reshape(-1, 7)
-    return {name: rows[:, k].astype(np.int64) if name in ("kind", "sensor", "reason") else rows[:, k].copy()
-            for k, name in enumerate(names)}
+    with np.errstate(invalid="ignore"):  # a NaN code (never written by the filter) casts as int() did: silently
+        return {name: rows[:, k].astype(np.int64) if name in ("kind", "sensor", "reason") else rows[:, k].copy()
+                for k, name in enumerate(names)}
 
 
 def wrap_yaw(X: np.ndarray) -> None:
