@@ -308,7 +308,7 @@ def memory_dtype() -> np.dtype:
         ("t_imu_motion_s", np.float64), ("beams", np.float64, (n_tof, BEAM_FIELDS)),
         # Scratch: P H^T, the gain, B H^T; a predicted state for outputs; the diagnostic rows of
         # one step (:func:`step` copies them out: numba counts references to an array argument at
-        # every use in the inlined updates, atomically, where a record's field has no count).
+        # every use in the updates, atomically, where a record's field has no count).
         ("u", np.float64, (N_FILTER,)), ("k", np.float64, (N_FILTER,)), ("bh", np.float64, (N_FILTER,)),
         ("xw", np.float64, (N_FILTER,)), ("rows", np.float64, (DIAG_HEADROOM, 7)),
     ])
@@ -649,7 +649,8 @@ def _pick(a, b, c, axis):
     return a if axis == 0 else (b if axis == 1 else c)
 
 
-#: The states a zero-motion update holds at zero, in the order it updates them. NumPy integers,
+#: The states a zero-motion update holds at zero, in the order it updates them (the yaw rate last:
+#: only when the gyro is at rest). NumPy integers,
 #: not Python ints: numba types a global ``int`` as a literal and compiles a function once per
 #: literal argument, so five plain indices would compile the whole scalar update five times.
 ZUPT_STATES = (np.int64(VX), np.int64(VY), np.int64(AX), np.int64(AY), np.int64(YAW_RATE))
@@ -659,10 +660,10 @@ ZUPT_STATES = (np.int64(VX), np.int64(VY), np.int64(AX), np.int64(AY), np.int64(
 def zero_motion_update(f, p, at_rest, t, diag, n):
     """Standing still: zero velocity and acceleration, zero yaw rate too if the gyro is ``at_rest``
     (see :data:`ZUPT_RATE_SIGMAS`); one ``still`` row."""
-    for k in range(5 if at_rest else 4):
-        std = (p.zupt_velocity_noise_mps if k < 2 else p.zupt_accel_noise_mps2 if k < 4
-               else p.zupt_yaw_rate_noise_radps)
-        _unit_update(f, ZUPT_STATES[k], 0.0, std)
+    noise = (p.zupt_velocity_noise_mps, p.zupt_velocity_noise_mps, p.zupt_accel_noise_mps2, p.zupt_accel_noise_mps2,
+             p.zupt_yaw_rate_noise_radps)  # paired with ZUPT_STATES
+    for k in range(len(ZUPT_STATES) if at_rest else len(ZUPT_STATES) - 1):  # the yaw rate, last, only at rest
+        _unit_update(f, ZUPT_STATES[k], 0.0, noise[k])
     return _record(diag, n, t, STILL, 0, 0.0, math.nan, math.nan, ACCEPTED)
 
 
