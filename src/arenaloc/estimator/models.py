@@ -35,9 +35,10 @@ from .state import AX, AY, FRAME_YAW, GYRO_BIAS, N_FILTER, VX, VY, X, Y, YAW, YA
 # does to one axis and to the heading (:func:`axis_step`, :func:`yaw_step` and their transposes),
 # and the block forms built on them (:func:`transition_times`, :func:`transition_transposed_times`,
 # the dense :func:`transition_into`). The compiled filter's predict, the smoother and the dense
-# :func:`process_model` of the reference filter all call these. They are inlined into their
-# callers (``inline="always"``), so each compiles with its caller's floating-point flags (the
-# smoother's fused multiply-adds, the filter's plain arithmetic), as the forms they replace did.
+# :func:`process_model` of the reference filter all call these. All but the dense
+# :func:`transition_into` are inlined into their callers (``inline="always"``), so each compiles
+# with its caller's floating-point flags (the smoother's fused multiply-adds, the filter's plain
+# arithmetic), as the forms they replace did.
 
 #: Longest step one prediction makes [s]. A longer gap between readings is predicted as this
 #: long: after a minute without readings the filter knows nothing of the motion anyway, and a
