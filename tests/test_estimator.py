@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -438,3 +439,36 @@ def test_the_streaming_api_refuses_times_and_readings_that_are_not_numbers(late)
     api.update_gyro(0.1, (0.0, 0.0, 0.0))
     with pytest.raises(TypeError, match="config must be an EstimatorConfig"):
         Estimator(None, 0.0, (0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("value, n, expected", [
+    (1, 3, 1), (np.int64(2), 3, 2), (0, 1, 0),
+    (True, 3, TypeError), (np.bool_(False), 3, TypeError), (1.0, 3, TypeError), ("1", 3, TypeError),
+    (-1, 3, ValueError), (3, 3, ValueError), (np.int32(7), 3, ValueError),
+])
+def test_a_tof_sensor_index_is_an_integer_within_the_config(value, n, expected):
+    """checks.as_sensor, the one check of a ToF sensor index (the filter's and the late-tolerant
+    wrapper's): integers of any NumPy width pass as int; bools, floats and text are a TypeError;
+    an index outside the config's sensors a ValueError naming it."""
+    from arenaloc.checks import as_sensor
+
+    if isinstance(expected, type):
+        with pytest.raises(expected, match="ToF sensor"):
+            as_sensor(value, n)
+    else:
+        got = as_sensor(value, n)
+        assert got == expected and type(got) is int
+
+
+def test_a_start_pose_must_be_finite_and_its_yaw_is_wrapped():
+    """start.finite_pose, the rule of Start.pose and parse_pose: a non-finite value is an error
+    naming where the pose came from; a yaw of any size is wrapped to (-pi, pi]."""
+    from arenaloc.errors import ArenalocError
+    from arenaloc.estimator.start import finite_pose
+
+    for bad in ((math.nan, 0.0, 0.0), (0.0, math.inf, 0.0), (0.0, 0.0, -math.inf)):
+        with pytest.raises(ArenalocError, match=r"^--init 'x': values must be finite$"):
+            finite_pose(*bad, where="--init 'x'")
+    x, y, yaw = finite_pose(0.5, -0.25, 7 * math.pi, where="start pose")
+    assert (x, y) == (0.5, -0.25) and yaw == pytest.approx(math.pi) and -math.pi < yaw <= math.pi
+    assert -math.pi < finite_pose(0.0, 0.0, 1e306, where="w")[2] <= math.pi  # a heading it can turn from

@@ -208,13 +208,16 @@ def test_a_history_snapshot_restores_the_filter_and_the_readings_behind_it(confi
     snap = live.snapshot()
     later = [Reading(1.0, GYRO, 0, (0.2, 0.0, 0.0, np.nan)), Reading(0.93, TOF, 0, (0.3, np.nan, 5.0, 0.0)),
              Reading(0.955, TOF, 1, (0.7, np.nan, 5.0, 0.0))]
+    # And enough in order to pass the history's periodic forget (every 64 appends): where it falls
+    # is part of the state, so the number of readings kept after them must come out the same.
+    later += [Reading(1.0 + 0.01 * k, GYRO, 0, (0.1, 0.0, 0.0, np.nan)) for k in range(1, 70)]
 
     def add_all():
         outcomes = [live.add(r) for r in later]
         return outcomes, live.estimator.x.copy(), live.estimator.P.copy(), len(live), live.newest_s
 
     first = add_all()
-    assert [o.arrival for o in first[0]] == [Arrival.IN_ORDER, Arrival.REWOUND, Arrival.REWOUND]
+    assert [o.arrival for o in first[0][:3]] == [Arrival.IN_ORDER, Arrival.REWOUND, Arrival.REWOUND]
     live.restore(snap)
     assert len(live) == len(snap.readings) > 0 and live.newest_s == snap.newest_s == 0.01 * 99
     assert np.array_equal(live.estimator.x, snap.estimator.x)

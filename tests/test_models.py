@@ -93,7 +93,8 @@ def test_the_arenas_ray_casts_are_the_filters_ray_cast_bit_for_bit(walls):
     for i in range(n):
         r, dx, dy, dth, cos_inc = models.ray_cast_walls(w, p[i, 0], p[i, 1], theta[i])
         got = (hits.range_m[i], *hits.d_range_d_xy[i], hits.d_range_d_theta[i], hits.cos_incidence[i])
-        assert np.array_equal(got, (r, dx, dy, dth, cos_inc))
+        # As bits: array_equal holds -0 equal to +0 and would not see a sign copied wrong.
+        assert np.array_equal(np.array(got).view(np.int64), np.array((r, dx, dy, dth, cos_inc)).view(np.int64))
         if math.isinf(r):
             assert hits.wall[i] == -1
         else:

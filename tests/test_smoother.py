@@ -193,7 +193,7 @@ def test_compiled_recorder_is_the_python_recorder(task2_1):
     est = fresh()
     compact = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
     assert compact.Pp.size == 0 and compact.P_row.size == 0  # the backward pass computes them again
-    compiled = with_predictions(compact, est._model)
+    compiled = with_predictions(compact, est.model)
     linked = python.linked[:-1]
     assert linked[1:].all()  # no chain break on this log: every prediction is compared
     for name in ("xf", "Pf", "tf", "t_node", "xp", "Pp", "dt", "t_row", "x_row", "P_row", "dt_row"):
