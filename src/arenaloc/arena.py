@@ -92,6 +92,8 @@ class Arena:
         p = np.array([x_m, y_m], dtype=float)
         if margin_m > 0 and _distance_to_segments(p, a, b).min() < margin_m:
             return False
+        # Crossings counted in NumPy, not by the compiled ray cast: `--init`'s up-front check
+        # runs this, and must answer without loading numba (a mistyped pose is told in well under 1 s).
         inside = 0
         for theta in 0.3 + np.arange(8) * (2 * np.pi / 8 + 0.0137):
             u = np.array([np.cos(theta), np.sin(theta)])

@@ -5,6 +5,8 @@ derivatives the filter predicts a ToF reading with) over arrays of rays in one c
 adds which wall each ray hit. :func:`arenaloc.arena.ray_casts` is its public face, for the
 simulator, the rangefinder calibration, the observability figures and the live view's beam end at
 the map's wall: one wall-intersection test for all of them and the filter, not a NumPy copy of it.
+(:meth:`arenaloc.arena.Arena.contains` counts a point's wall crossings in NumPy: it answers
+`--init`'s check before any compiled code is loaded.)
 """
 
 from __future__ import annotations
