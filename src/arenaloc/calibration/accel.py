@@ -276,6 +276,13 @@ class DrivingSamples:
     truth: np.ndarray
 
 
+def _turned(xy: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Forward and left components (n, 2) of planar vectors in a frame turned by ``angle_rad``
+    against the one they are given in: ``R(-angle) xy``."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.column_stack([c * xy[:, 0] + s * xy[:, 1], -s * xy[:, 0] + c * xy[:, 1]])
+
+
 def _clear_of_gaps(tr: Truth, grid: np.ndarray, t_phys: np.ndarray) -> np.ndarray:
     """Times near a valid ground-truth row (:meth:`~arenaloc.calibration.common.Truth.valid_at`)
     and at least :data:`TRUTH_GAP_MARGIN_S` from every ``grid`` time that is not."""
@@ -318,9 +325,7 @@ def driving_samples(logs: list[SensorLog], forward: AxisEstimate, left: AxisEsti
         smooth = lowpass(np.column_stack([np.interp(mo.t, tp[finite], x[finite]) for x in read.T]), GRID_DT_S, 2.0)
         tp, read = tp[ok], read[ok]
         smooth = np.column_stack([np.interp(tp, mo.t, x) for x in smooth.T])
-        a_f, a_l = np.interp(tp, mo.t, mo.a_fwd), np.interp(tp, mo.t, mo.a_left)
-        c, s = math.cos(offset), math.sin(offset)
-        ref = np.column_stack([c * a_f + s * a_l, -s * a_f + c * a_l])
+        ref = _turned(np.column_stack([np.interp(tp, mo.t, mo.a_fwd), np.interp(tp, mo.t, mo.a_left)]), offset)
         yield DrivingSamples(log.name, tp, read - read.mean(axis=0), smooth - smooth.mean(axis=0),
                              ref - ref.mean(axis=0))
 
@@ -370,12 +375,8 @@ def _pooled_rotation_rad(samples: list[DrivingSamples]) -> float:
 
 def _driving_noise(samples: list[DrivingSamples], mount_yaw_rad: float) -> Estimate | None:
     """:func:`driving_noise` of samples, the ground truth turned by ``mount_yaw_rad`` onto the board."""
-    c, s = math.cos(mount_yaw_rad), math.sin(mount_yaw_rad)
-    residuals = []
-    for smp in samples:
-        a, m = smp.truth, smp.readings
-        residuals += [m[:, 0] - (c * a[:, 0] + s * a[:, 1]), m[:, 1] - (-s * a[:, 0] + c * a[:, 1])]
-    r = np.concatenate(residuals) if residuals else np.zeros(0)
+    r = np.concatenate([(smp.readings - _turned(smp.truth, mount_yaw_rad)).T.ravel() for smp in samples]
+                       if samples else [np.zeros(0)])
     if r.size < 2 * MIN_DRIVING_READINGS:
         return None
     rms = float(np.sqrt(np.mean(r**2)))
