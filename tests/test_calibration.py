@@ -654,3 +654,20 @@ def test_ground_truth_dropouts_move_neither_the_mounting_yaw_nor_the_noise():
         for t0 in dropouts[smp.log_name]:
             near = (smp.t_phys > t0 - TRUTH_GAP_MARGIN_S + 0.05) & (smp.t_phys < t0 + duration + TRUTH_GAP_MARGIN_S - 0.05)
             assert not near.any(), (smp.log_name, t0)
+
+
+def test_noise_while_driving_is_measured_about_the_mounting_yaw_the_profile_keeps():
+    """With heading offsets but no fitted mounting yaw (one driving log), the profile keeps the
+    base's ``mount_yaw_deg``, so the noise is measured about that: a base that says the board is
+    turned -12 degrees, on a board turned +12, counts the misalignment as noise, as the filter will."""
+    from arenaloc.calibration.accel import calibrate_accel
+
+    noise, gt_offset_deg = 0.1, -8.0
+    logs = _quiet_drives(12.0, gt_offset_deg, noise)
+    frame = lambda name: -math.radians(gt_offset_deg)  # noqa: E731
+    cal = {m: calibrate_accel(logs[1], (0.2, 1.5), logs[:1], frame_offset_rad=frame, mount_yaw_deg=m)
+           for m in (-12.0, 12.0)}
+    for c in cal.values():
+        assert c.mount_yaw is None and "mount_yaw_deg" not in c.config_values()
+    assert cal[12.0].noise_driving.value == pytest.approx(noise, rel=0.05)
+    assert cal[-12.0].noise_driving.value > 1.15 * noise

@@ -31,7 +31,8 @@ while driving: motor and wheel vibration, far above the sensor's noise at rest. 
 each reading minus the ground-truth body acceleration at the reading's time (low-passed at 2 Hz,
 the bandwidth of the filter's acceleration state, whose correlation time is
 ``process.accel_damping_tau_s``) turned onto the board's axes as the filter's model turns it
-(each log's heading offset, then the fitted mounting yaw), over the samples above. Measured
+(each log's heading offset, then the mounting yaw the profile carries: the fitted one, else the
+base profile's), over the samples above. Measured
 without that rotation, a board turned 12 degrees would add about a fifth of the driving
 acceleration to the noise (``2 sin(6 deg)``).
 """
@@ -419,15 +420,18 @@ def driving_noise(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstima
 def calibrate_accel(still_log: SensorLog, still_segment: tuple[float, float], driving_logs: list[SensorLog],
                     fallback: tuple[int, int, int, int] | None = None,
                     all_still: list[tuple[SensorLog, tuple[float, float]]] = (),
-                    frame_offset_rad: Callable[[str], float | None] | None = None) -> AccelCalibration:
+                    frame_offset_rad: Callable[[str], float | None] | None = None,
+                    mount_yaw_deg: float = 0.0) -> AccelCalibration:
     """Run every accelerometer step.
 
     ``all_still`` (every stationary segment of every log) gives the bias repeatability.
     ``frame_offset_rad(name)`` is each log's heading offset (the rangefinders' frame against the
     ground truth's heading), None when no rangefinder fit gives it: with it the mounting yaw is
     fitted (:func:`mount_yaw`), and the noise while driving is measured after the offsets and
-    that rotation; without it the noise is measured in the ground truth's heading frame after
-    the rotation fitted there, and the mounting yaw is left unset.
+    the rotation the profile will carry: the fitted mounting yaw, or ``mount_yaw_deg`` (the base
+    profile's, which the profile keeps) when the logs do not give one; without it the noise is
+    measured in the ground truth's heading frame after the rotation fitted there, and the
+    mounting yaw is left unset.
     """
     up, g = gravity_axis(still_log, still_segment)
     fwd, left, consistent = horizontal_axes(driving_logs, up, fallback)
@@ -439,5 +443,8 @@ def calibrate_accel(still_log: SensorLog, still_segment: tuple[float, float], dr
     # acceleration turned by it.
     samples = list(driving_samples(driving_logs, fwd, left, frame_offset_rad))
     mount = _mount_yaw(samples) if frame_offset_rad is not None and fwd.n > 0 else None
-    rotation = math.radians(mount.value) if mount is not None else _pooled_rotation_rad(samples)
+    if frame_offset_rad is None:
+        rotation = _pooled_rotation_rad(samples)
+    else:
+        rotation = math.radians(mount.value if mount is not None else mount_yaw_deg)
     return AccelCalibration(up, g, fwd, left, bf, bl, nf, nl, consistent, rep, _driving_noise(samples, rotation), mount)

@@ -294,7 +294,8 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
         a = cfg.accel
         accel = calibrate_accel(still[0], still[1], gt_logs,
                                 (a.forward_axis, a.forward_sign, a.left_axis, a.left_sign),
-                                [r for r in records if r[1][1] - r[1][0] >= MIN_REPEAT_SEGMENT_S], frame)
+                                [r for r in records if r[1][1] - r[1][0] >= MIN_REPEAT_SEGMENT_S], frame,
+                                a.mount_yaw_deg)
         roles["accel_axes"] = accel.forward.source.split("+") if accel.forward.source else []
 
     mag = None
