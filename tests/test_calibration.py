@@ -656,6 +656,32 @@ def test_ground_truth_dropouts_move_neither_the_mounting_yaw_nor_the_noise():
             assert not near.any(), (smp.log_name, t0)
 
 
+def test_noise_while_driving_keeps_the_logs_without_a_heading_offset():
+    """A log with ground truth that the rangefinder fit gives no heading offset (no ToF, say)
+    still counts towards the noise while driving, turned from the ground truth's heading frame by
+    the rotation fitted to it: with no offset for any log the noise is still measured (the
+    profile does not silently keep the base's), and is that of an aligned board."""
+    from arenaloc.calibration.accel import calibrate_accel
+
+    noise, gt_offset_deg = 0.1, -8.0
+    logs = _quiet_drives(12.0, gt_offset_deg, noise)
+    offset = -math.radians(gt_offset_deg)
+    every = calibrate_accel(logs[1], (0.2, 1.5), logs, frame_offset_rad=lambda name: offset)
+    none = calibrate_accel(logs[1], (0.2, 1.5), logs, frame_offset_rad=lambda name: None)
+    # One log in the fit: no mounting yaw from it alone; the profile's (here the true 12 deg) is used.
+    one = calibrate_accel(logs[1], (0.2, 1.5), logs, mount_yaw_deg=12.0,
+                          frame_offset_rad=lambda name: offset if name == logs[0].name else None)
+    assert every.mount_yaw is not None and none.mount_yaw is None and one.mount_yaw is None
+    for cal in (none, one):
+        got = cal.noise_driving
+        assert got is not None and got.n == every.noise_driving.n
+        assert set(got.source.split("+")) == {log.name for log in logs}
+        assert got.value == pytest.approx(noise, rel=0.05)
+        assert cal.config_values()["noise_mps2"] == got.value
+    assert "no heading offset" in none.noise_driving.method and logs[1].name in one.noise_driving.method
+    assert "no heading offset" not in every.noise_driving.method
+
+
 def test_noise_while_driving_is_measured_about_the_mounting_yaw_the_profile_keeps():
     """With heading offsets but no fitted mounting yaw (one driving log), the profile keeps the
     base's ``mount_yaw_deg``, so the noise is measured about that: a base that says the board is

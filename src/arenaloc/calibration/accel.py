@@ -10,7 +10,8 @@ The mounting yaw and the noise while driving are measured from the same samples
 (:func:`driving_samples`): per log, the forward and left readings while driving (ground-truth
 speed above :data:`DRIVING_SPEED_MPS`), beside the ground truth's body acceleration at their
 times (low-passed at 2 Hz), turned into the rangefinders' frame by the log's fitted heading
-offset, each log's mean removed (the bias). Only readings where the ground truth is valid
+offset (left in the ground truth's heading frame for a log the rangefinder fit gives none),
+each log's mean removed (the bias). Only readings where the ground truth is valid
 count, and clear of its gaps by :data:`TRUTH_GAP_MARGIN_S`: across a gap the truth is
 interpolated, and the 2 Hz acceleration near one is built from that interpolation.
 
@@ -32,9 +33,10 @@ each reading minus the ground-truth body acceleration at the reading's time (low
 the bandwidth of the filter's acceleration state, whose correlation time is
 ``process.accel_damping_tau_s``) turned onto the board's axes as the filter's model turns it
 (each log's heading offset, then the mounting yaw the profile carries: the fitted one, else the
-base profile's), over the samples above. Measured
-without that rotation, a board turned 12 degrees would add about a fifth of the driving
-acceleration to the noise (``2 sin(6 deg)``).
+base profile's), over the samples of every log with ground truth. A log without a heading
+offset is turned by the rotation fitted to it alone (its offset and the mounting yaw together:
+nothing else tells them apart for it). Measured without that rotation, a board turned 12
+degrees would add about a fifth of the driving acceleration to the noise (``2 sin(6 deg)``).
 """
 
 from __future__ import annotations
@@ -268,6 +270,10 @@ class DrivingSamples:
         The ground truth's acceleration at those times, low-passed at 2 Hz, forward and left in
         the frame the heading offset names (the ground truth's heading turned by it), the log's
         mean removed [m/s^2].
+    in_frame : bool
+        Whether ``truth`` is in the sensors' frame; False for a log without a heading offset
+        (then it is in the ground truth's own heading frame, and the rotation from there onto
+        the board is only known as fitted to the log: :func:`_own_rotation_rad`).
     """
 
     log_name: str
@@ -275,6 +281,7 @@ class DrivingSamples:
     readings: np.ndarray
     readings_2hz: np.ndarray
     truth: np.ndarray
+    in_frame: bool = True
 
 
 def _turned(xy: np.ndarray, angle_rad: float) -> np.ndarray:
@@ -307,13 +314,14 @@ def driving_samples(logs: list[SensorLog], forward: AxisEstimate, left: AxisEsti
     faster than :data:`DRIVING_SPEED_MPS`, each log's mean removed (the bias, and the tilt's
     share of gravity).
 
-    Logs without ground truth or accelerometer, whose offset is None, or with fewer than two such
-    readings are skipped.
+    A log whose offset is None (outside the rangefinder fit, e.g. without ToF readings) comes in
+    the ground truth's own heading frame, marked ``in_frame=False``. Logs without ground truth or
+    accelerometer, or with fewer than two such readings, are skipped.
     """
     for log in logs:
         tr = truth(log)
         offset = 0.0 if frame_offset_rad is None else frame_offset_rad(log.name)
-        if tr is None or offset is None or log.stream("accel") is None:
+        if tr is None or log.stream("accel") is None:
             continue
         mo = motion(tr)
         _, tp, v = _readings(log)
@@ -326,9 +334,10 @@ def driving_samples(logs: list[SensorLog], forward: AxisEstimate, left: AxisEsti
         smooth = lowpass(np.column_stack([np.interp(mo.t, tp[finite], x[finite]) for x in read.T]), GRID_DT_S, 2.0)
         tp, read = tp[ok], read[ok]
         smooth = np.column_stack([np.interp(tp, mo.t, x) for x in smooth.T])
-        ref = _turned(np.column_stack([np.interp(tp, mo.t, mo.a_fwd), np.interp(tp, mo.t, mo.a_left)]), offset)
+        ref = _turned(np.column_stack([np.interp(tp, mo.t, mo.a_fwd), np.interp(tp, mo.t, mo.a_left)]),
+                      0.0 if offset is None else offset)
         yield DrivingSamples(log.name, tp, read - read.mean(axis=0), smooth - smooth.mean(axis=0),
-                             ref - ref.mean(axis=0))
+                             ref - ref.mean(axis=0), offset is not None)
 
 
 def _procrustes(samples: DrivingSamples) -> tuple[float, float]:
@@ -337,6 +346,12 @@ def _procrustes(samples: DrivingSamples) -> tuple[float, float]:
     a, m = samples.truth, samples.readings_2hz
     return (float(np.sum(a[:, 0] * m[:, 0] + a[:, 1] * m[:, 1])),
             float(np.sum(a[:, 0] * m[:, 1] - a[:, 1] * m[:, 0])))
+
+
+def _own_rotation_rad(samples: DrivingSamples) -> float:
+    """The Procrustes rotation of one log's ground-truth acceleration onto its readings."""
+    dot, cross = _procrustes(samples)
+    return -math.atan2(cross, dot)
 
 
 def _drives(samples: DrivingSamples) -> bool:
@@ -350,7 +365,7 @@ def _mount_yaw(samples: list[DrivingSamples]) -> Estimate | None:
     dot = cross = 0.0
     angles, names = [], []
     for smp in samples:
-        if not _drives(smp):
+        if not (smp.in_frame and _drives(smp)):
             continue
         d, x = _procrustes(smp)
         dot, cross = dot + d, cross + x
@@ -367,25 +382,31 @@ def _mount_yaw(samples: list[DrivingSamples]) -> Estimate | None:
 
 
 def _pooled_rotation_rad(samples: list[DrivingSamples]) -> float:
-    """The pooled Procrustes rotation over the logs that drive (0 when none does)."""
-    sums = [_procrustes(smp) for smp in samples if _drives(smp)]
+    """The pooled Procrustes rotation over the logs in the sensors' frame that drive (0 when none
+    does)."""
+    sums = [_procrustes(smp) for smp in samples if smp.in_frame and _drives(smp)]
     if not sums:
         return 0.0
     return -math.atan2(sum(x for _, x in sums), sum(d for d, _ in sums))
 
 
 def _driving_noise(samples: list[DrivingSamples], mount_yaw_rad: float) -> Estimate | None:
-    """:func:`driving_noise` of samples, the ground truth turned by ``mount_yaw_rad`` onto the board."""
-    r = np.concatenate([(smp.readings - _turned(smp.truth, mount_yaw_rad)).T.ravel() for smp in samples]
+    """:func:`driving_noise` of samples, the ground truth turned onto the board by ``mount_yaw_rad``
+    (samples in the sensors' frame) or by the rotation fitted to the log (samples without a
+    heading offset)."""
+    turns = [mount_yaw_rad if smp.in_frame else _own_rotation_rad(smp) for smp in samples]
+    r = np.concatenate([(smp.readings - _turned(smp.truth, turn)).T.ravel() for smp, turn in zip(samples, turns)]
                        if samples else [np.zeros(0)])
     if r.size < 2 * MIN_DRIVING_READINGS:
         return None
     rms = float(np.sqrt(np.mean(r**2)))
     # The spread of an RMS from n readings that vibration correlates over about GRID_DT_S x 20.
+    own = [smp.log_name for smp in samples if not smp.in_frame]
     return Estimate(rms, rms / math.sqrt(2.0 * max(r.size / 20, 1)), int(r.size),
                     join_sources([smp.log_name for smp in samples]), None, "m/s^2",
                     "RMS of forward and left readings minus the ground-truth body acceleration (2 Hz) turned "
-                    "onto the board's axes, driving")
+                    "onto the board's axes, driving"
+                    + (f"; {', '.join(own)}: no heading offset, turned by the rotation fitted to the log" if own else ""))
 
 
 def mount_yaw(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstimate,
@@ -407,10 +428,13 @@ def driving_noise(logs: list[SensorLog], forward: AxisEstimate, left: AxisEstima
     than :data:`MIN_DRIVING_READINGS` readings.
 
     The ground truth's acceleration is turned into the sensors' frame by each log's heading
-    offset ``frame_offset_rad(name)`` (None: the ground truth's own heading frame), then onto
-    the board's axes by ``mount_yaw_deg`` (None: the rotation fitted to the same samples, as
-    :func:`mount_yaw` fits it), so that a board turned against that frame does not read its
-    misalignment as noise: the filter's model turns the acceleration by the same angles.
+    offset ``frame_offset_rad(name)`` (``frame_offset_rad`` None: the ground truth's own heading
+    frame stands for it), then onto the board's axes by ``mount_yaw_deg`` (None: the rotation
+    fitted to the same samples, as :func:`mount_yaw` fits it), so that a board turned against
+    that frame does not read its misalignment as noise: the filter's model turns the
+    acceleration by the same angles. A log whose offset is None is turned from the ground
+    truth's heading frame by the rotation fitted to it alone (its offset and the mounting yaw
+    together, which nothing else separates).
     """
     samples = list(driving_samples(logs, forward, left, frame_offset_rad))
     rotation = _pooled_rotation_rad(samples) if mount_yaw_deg is None else math.radians(mount_yaw_deg)
@@ -426,12 +450,13 @@ def calibrate_accel(still_log: SensorLog, still_segment: tuple[float, float], dr
 
     ``all_still`` (every stationary segment of every log) gives the bias repeatability.
     ``frame_offset_rad(name)`` is each log's heading offset (the rangefinders' frame against the
-    ground truth's heading), None when no rangefinder fit gives it: with it the mounting yaw is
-    fitted (:func:`mount_yaw`), and the noise while driving is measured after the offsets and
-    the rotation the profile will carry: the fitted mounting yaw, or ``mount_yaw_deg`` (the base
-    profile's, which the profile keeps) when the logs do not give one; without it the noise is
-    measured in the ground truth's heading frame after the rotation fitted there, and the
-    mounting yaw is left unset.
+    ground truth's heading; ``frame_offset_rad`` None when no rangefinder fit gives any). With
+    offsets the mounting yaw is fitted (:func:`mount_yaw`) over the logs that have one. The
+    noise while driving is measured about the rotation the profile will carry: a log with an
+    offset is turned by it and then by the fitted mounting yaw, or by ``mount_yaw_deg`` (the
+    base profile's, which the profile keeps) when none is fitted; a log without an offset
+    (every log, without a rangefinder fit) by the rotation fitted to that log alone, since its
+    offset is not known (the filter's frame-yaw state takes it up).
     """
     up, g = gravity_axis(still_log, still_segment)
     fwd, left, consistent = horizontal_axes(driving_logs, up, fallback)
@@ -441,10 +466,7 @@ def calibrate_accel(still_log: SensorLog, still_segment: tuple[float, float], dr
                             repeatability(list(all_still), left.axis, left.sign, "left")) if r is not None)
     # The axes first, then the mount from the driving samples, then the noise about the
     # acceleration turned by it.
-    samples = list(driving_samples(driving_logs, fwd, left, frame_offset_rad))
-    mount = _mount_yaw(samples) if frame_offset_rad is not None and fwd.n > 0 else None
-    if frame_offset_rad is None:
-        rotation = _pooled_rotation_rad(samples)
-    else:
-        rotation = math.radians(mount.value if mount is not None else mount_yaw_deg)
+    samples = list(driving_samples(driving_logs, fwd, left, frame_offset_rad or (lambda name: None)))
+    mount = _mount_yaw(samples) if fwd.n > 0 else None
+    rotation = math.radians(mount.value if mount is not None else mount_yaw_deg)
     return AccelCalibration(up, g, fwd, left, bf, bl, nf, nl, consistent, rep, _driving_noise(samples, rotation), mount)
