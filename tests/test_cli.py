@@ -190,6 +190,16 @@ def test_calibrate_a_log_without_turns_prints_what_it_cannot_tell(tmp_path):
     assert (tmp_path / "p.toml").is_file()
 
 
+def test_calibrate_json_prints_the_figures_as_text_on_stderr(tmp_path):
+    """`calibrate --json`: the JSON alone on stdout, the human-readable figures on stderr, as every
+    command's --json (it had printed nothing but the profile's path there)."""
+    log = tmp_path / "straight.csv"
+    simulated_log(log, seed=3)
+    proc = arenaloc("calibrate", str(log), "-o", str(tmp_path / "p.toml"), "--json")
+    assert "gyro" in json.loads(proc.stdout)
+    assert "gyro:  yaw = " in proc.stderr and "accel: gravity = " in proc.stderr
+
+
 def test_option_values_that_look_like_options_are_refused(tmp_path):
     """`run LOG --report -o DIR` must not take `-o` as the report folder and DIR as a second log."""
     log = tmp_path / "straight.csv"

@@ -394,10 +394,10 @@ def calibrate(logs: tuple[Path, ...], out_path: Path, config_path: Path | None, 
         human.write(f"report: {result.report}\n")
     if result.report_error is not None:
         _echo_err(f"arenaloc: error: {result.report_error}")
+    summary = result.to_dict()
     if as_json:
-        click.echo(dumps(result.to_dict()))
-    else:
-        _print_calibration(result.to_dict(), human)
+        click.echo(dumps(summary))
+    _print_calibration(summary, human)  # with --json on stderr, as every command's table
     if result.report_error is not None:
         sys.exit(2)  # the figures are printed, the report is not written
 
@@ -422,6 +422,8 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
             return f"- ({e.get('method') or 'not estimated'})"
         std = e.get("std")
         text = format(e["value"], fmt) + (f" +- {std:.2g}" if isinstance(std, (int, float)) and std else "")
+        if "at its bound" in (e.get("method") or ""):
+            text += " (at its fit's bound: the logs do not determine it)"
         return f"{text} {e.get('unit') or ''}" + (f"  [{e.get('source', '')}]" if source else "")
 
     g, a, m, t = (summary.get(k) or {} for k in ("gyro", "accel", "mag", "tof"))
@@ -457,6 +459,10 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
             w(f"       mounted at {fig(a['mount_yaw_deg'])} in the rangefinders' frame (the profile's mount_yaw_deg)\n")
     if m:
         w(f"mag:   {m.get('verdict', '-')}\n")
+    ranges = summary.get("ranges") or {}
+    if t and ranges.get("applied"):
+        w("ToF:   the geometry fit (angles, levers, walls; superseded below by the rangefinder fit, "
+          "whose values go in the profile):\n")
     if t:
         for name, e in (t.get("angles_deg") or {}).items():
             lx, ly = (t.get("lever_x_m") or {}).get(name), (t.get("lever_y_m") or {}).get(name)
@@ -471,8 +477,9 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
             w(f"       {r['log']:<16} median |residual| {before.get(r['log'], float('nan')) * 100:5.2f} cm nominal"
               f" -> {r['median_abs_m'] * 100:5.2f} cm fitted\n")
         if t.get("signal_threshold_verdict"):
-            w(f"       signal threshold: {t['signal_threshold_verdict']}\n")
-    ranges = summary.get("ranges") or {}
+            w(f"       signal threshold: {t['signal_threshold_verdict']}"
+              + (" (not written: the rangefinder fit below models the readings)" if ranges.get("applied") else "")
+              + "\n")
     if ranges:
         w("ranges: the rangefinders as they read ("
           + ("these values go in the profile" if ranges.get("applied") else
