@@ -321,7 +321,8 @@ def check_log(log: SensorLog, valid_status: tuple[int, ...] | Mapping[str, tuple
             odd = ~np.isin(status, codes_ok) if codes_ok is not None else np.zeros(status.size, bool)
             if odd.any():
                 codes = ", ".join(f"{c:g}" for c in np.unique(status[odd])[:5])  # 2.5 is not status 2
-                warnings.append(f"{int(odd.sum())} {name} reading(s) with range status {codes} (rejected)")
+                warnings.append(f"{int(odd.sum())} {name} reading(s) with range status {codes} (rejected): "
+                                "tof.valid_status lists the codes kept, `arenaloc calibrate` decides them per code")
     gt = log.ground_truth
     if gt is not None and not np.any(gt.valid_position() & gt.valid_quaternion()):
         warnings.append("ground truth has no valid row: no accuracy figures")
