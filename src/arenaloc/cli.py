@@ -422,9 +422,10 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
             return f"- ({e.get('method') or 'not estimated'})"
         std = e.get("std")
         text = format(e["value"], fmt) + (f" +- {std:.2g}" if isinstance(std, (int, float)) and std else "")
+        text = f"{text} {e.get('unit') or ''}"
         if "at its bound" in (e.get("method") or ""):
             text += " (at its fit's bound: the logs do not determine it)"
-        return f"{text} {e.get('unit') or ''}" + (f"  [{e.get('source', '')}]" if source else "")
+        return text + (f"  [{e.get('source', '')}]" if source else "")
 
     g, a, m, t = (summary.get(k) or {} for k in ("gyro", "accel", "mag", "tof"))
     w = out.write
