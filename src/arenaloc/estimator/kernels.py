@@ -466,11 +466,20 @@ def predict(x, P, p, dt):
 
 
 @njit(cache=True)
+def copy_into(dst, src):
+    """``dst[:] = src`` for 1-D arrays of one length, element by element: numba compiles a slice
+    assignment with the formatting of its shape-mismatch message, 2.5 s of a cold start."""
+    for k in range(src.shape[0]):
+        dst[k] = src[k]
+
+
+@njit(cache=True)
 def state_at(state, model, t, x_out, P_out):
     """State and covariance predicted to ``t`` into ``x_out``/``P_out``, leaving the filter as is."""
     f = state[0]
-    x_out[:] = f.x
-    P_out[:, :] = f.P
+    copy_into(x_out, f.x)
+    for i in range(N_FILTER):
+        copy_into(P_out[i], f.P[i])
     dt = t - f.t_s
     if dt > 0:
         predict(x_out, P_out, model[0], dt)
@@ -875,7 +884,7 @@ def confirm_trust(f, p, t):
     if math.isfinite(cand[TRUSTED_T]) and f.tof_accepts < p.reacquire_after:
         return
     if math.isfinite(cand[TRUSTED_T]):
-        f.trusted[TRUSTED_CONFIRMED, :] = cand
+        copy_into(f.trusted[TRUSTED_CONFIRMED], cand)
     trust_pose(cand, t, f.x)
     f.tof_accepts = 0.0
 
@@ -1040,11 +1049,13 @@ def repair_covariance(P):
     V = np.empty((N_FILTER, N_FILTER))
     symmetric_eigen(A, V)
     w = np.empty(N_FILTER)
+    lowest, highest = math.inf, 0.0
     for k in range(N_FILTER):
         w[k] = A[k, k]
+        lowest, highest = min(lowest, w[k]), max(highest, w[k])
     if finite:
-        smallest = w.min()
-    floor = REPAIR_EIGEN_FLOOR * max(w.max(), 0.0)
+        smallest = lowest
+    floor = REPAIR_EIGEN_FLOOR * highest
     for k in range(N_FILTER):
         w[k] = max(w[k], floor)
     for i in range(N_FILTER):
@@ -1228,7 +1239,7 @@ def diagnostic_columns_in_place(values, bits):
     scratch = np.empty(7 * b, np.int64)
     for k in range(q):  # each block (b, 7) -> (7, b) where it is
         at = k * b * 7
-        scratch[:] = bits[at:at + 7 * b]
+        copy_into(scratch, bits[at:at + 7 * b])
         for r in range(b):
             for c in range(7):
                 bits[at + c * b + r] = scratch[r * 7 + c]
@@ -1238,12 +1249,12 @@ def diagnostic_columns_in_place(values, bits):
         if moved[first]:
             continue
         p = first
-        carry[:] = bits[p * b:(p + 1) * b]
+        copy_into(carry, bits[p * b:(p + 1) * b])
         while True:
             dest = (p % 7) * q + p // 7
-            swap[:] = bits[dest * b:(dest + 1) * b]
-            bits[dest * b:(dest + 1) * b] = carry
-            carry[:] = swap
+            copy_into(swap, bits[dest * b:(dest + 1) * b])
+            copy_into(bits[dest * b:(dest + 1) * b], carry)
+            copy_into(carry, swap)
             moved[dest] = True
             p = dest
             if p == first:
