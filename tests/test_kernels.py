@@ -23,6 +23,7 @@ from .conftest import DATA_DIR, needs_data, slow_except
 CONFIG = default_config()
 MAG_ON = CONFIG.model_copy(update={"mag": CONFIG.mag.model_copy(update={"enabled": True})})
 LATE_GYRO = CONFIG.model_copy(update={"gyro": CONFIG.gyro.model_copy(update={"latency_s": 0.0072})})
+TURNING = CONFIG.model_copy(update={"process": CONFIG.process.model_copy(update={"turning_speed_std_mps": 0.18})})
 SQUARE = Arena.rectangle(-1.2, 1.2, -1.2, 1.2).walls
 
 reading = st.one_of(st.floats(-3.0, 3.0), st.floats(-12.0, 12.0), st.just(math.nan), st.just(math.inf))
@@ -55,7 +56,7 @@ def _assert_close(fast: np.ndarray, slow: np.ndarray, scale: float = 1.0) -> Non
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seq=event_lists, config=st.sampled_from([CONFIG, MAG_ON, LATE_GYRO]), start=st.sampled_from([(0.0, -0.9, -1.57),
+@given(seq=event_lists, config=st.sampled_from([CONFIG, MAG_ON, LATE_GYRO, TURNING]), start=st.sampled_from([(0.0, -0.9, -1.57),
                                                                                           (0.3, 0.2, 0.4)]))
 def test_streaming_estimator_matches_the_reference_on_any_readings(seq, config, start):
     """Reading by reading, the compiled streaming filter and the dense reference agree to 1e-9:

@@ -48,6 +48,13 @@ class ProcessNoise(_Model):
     Between readings the state moves as ``x += vx dt + ax dt^2/2``, ``vx = vx exp(-dt/tau) + ax dt``,
     ``ax = ax exp(-dt/tau_a)``; ``yaw += yaw_rate dt``. Process noise is white jerk (per axis)
     and white angular acceleration, integrated exactly over each step.
+
+    A robot that turns mostly in place (a mecanum or differential base) translates slowly while it
+    turns, and in a turn its rangefinders see walls at steep incidence: with
+    ``turning_speed_std_mps`` set, each accelerometer reading taken while the yaw rate exceeds
+    ``turning_min_rate_radps`` brings a pseudo-measurement of zero velocity per world axis
+    (:func:`arenaloc.estimator.rules.turning_speed_variance`), which keeps a velocity error from
+    the stop before the turn from integrating through it.
     """
 
     jerk_psd_m2ps5: Psd = Field(9.0, description="white jerk power spectral density per axis [m^2/s^5]")
@@ -58,6 +65,15 @@ class ProcessNoise(_Model):
     frame_yaw_psd_rad2ps: Annotated[float, Field(ge=0, le=1.0)] = Field(1e-7, description="random walk of the sensor frame's yaw offset [rad^2/s]")
     gyro_bias_psd_rad2ps3: Annotated[float, Field(ge=0, le=1.0)] = Field(
         1e-7, description="random walk of the gyro bias [rad^2/s^3] (the bias is a filter state)")
+    turning_speed_std_mps: Annotated[float, Field(ge=0, le=10.0)] = Field(
+        0.0, description="while the yaw rate exceeds turning_min_rate_radps, the robot's speed is taken as zero-mean "
+                         "with this spread (a base that turns in place); `arenaloc calibrate` measures it from the "
+                         "ground truth's turns; 0: off [m/s]")
+    turning_speed_tau_s: Annotated[float, Field(gt=0, le=60.0)] = Field(
+        1.5, description="correlation time of the speed while turning: the prior's information per second is "
+                         "1 / (turning_speed_std_mps^2 turning_speed_tau_s) [s]")
+    turning_min_rate_radps: Annotated[float, Field(gt=0, le=100.0)] = Field(
+        0.3, description="a yaw rate above this counts as turning, for turning_speed_std_mps [rad/s]")
 
 
 class GyroConfig(_Model):

@@ -62,6 +62,7 @@ from .rules import (
     tof_status_noise,
     tof_variance,
     track_beam_steadiness,
+    turning_speed_variance,
     vibration_clock_after_motion,
     variance_ok,
     wrap_angle,
@@ -142,6 +143,9 @@ PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
     ("gyro_noise_radps", "gyro.noise_radps"),
     ("gyro_max_radps", "gyro.max_rate_radps"),
     ("gyro_latency_s", "gyro.latency_s"),
+    ("turning_speed_std_mps", "process.turning_speed_std_mps"),
+    ("turning_speed_tau_s", "process.turning_speed_tau_s"),
+    ("turning_min_rate_radps", "process.turning_min_rate_radps"),
     ("accel_enabled", "accel.enabled"),
     ("accel_forward_axis", "accel.forward_axis"),
     ("accel_forward_sign", "accel.forward_sign"),
@@ -676,6 +680,23 @@ def zero_motion_update(f, p, at_rest, t, diag, n):
     return _record(diag, n, t, STILL, 0, 0.0, math.nan, math.nan, ACCEPTED)
 
 
+#: The states the turning-speed prior holds towards zero (NumPy integers: see :data:`ZUPT_STATES`).
+TURNING_STATES = (np.int64(VX), np.int64(VY))
+
+
+@njit(cache=True)
+def turning_speed_update(f, p, dt):
+    """While turning, the prior of a robot that turns in place: zero velocity per world axis, of
+    variance :func:`~arenaloc.estimator.rules.turning_speed_variance` (no diagnostic row: it
+    comes with every IMU reading of a turn)."""
+    R = turning_speed_variance(p.turning_speed_std_mps, p.turning_speed_tau_s, dt, f.x[YAW_RATE],
+                               p.turning_min_rate_radps)
+    if math.isinf(R):
+        return
+    for k in range(len(TURNING_STATES)):
+        _unit_update(f, TURNING_STATES[k], 0.0, math.sqrt(R))
+
+
 @njit(cache=True, inline="always")
 def update_gyro(f, p, t, a, b, c, diag, n):
     """One gyro reading (raw board axes ``a, b, c``), the filter already predicted to ``t``."""
@@ -745,6 +766,7 @@ def update_accel(f, p, t, a, b, c, diag, n):
         f.accel_bias_forward_mps2 += alpha * (raw_f - f.accel_bias_forward_mps2)
         f.accel_bias_left_mps2 += alpha * (raw_l - f.accel_bias_left_mps2)
         zf, zl = raw_f - f.accel_bias_forward_mps2, raw_l - f.accel_bias_left_mps2
+    turning_speed_update(f, p, dta)
     if p.accel_enabled <= 0:
         return _record(diag, n, t, ACCEL, 0, zf, nan, nan, REJECT_DISABLED)
     R = p.accel_noise_mps2 ** 2

@@ -303,6 +303,7 @@ class ReferenceEstimator:
             alpha = min(1.0, dt / self.config.stillness.accel_bias_adapt_tau_s)
             self.accel_bias_mps2 = self.accel_bias_mps2 + alpha * (raw - self.accel_bias_mps2)
             z = raw - self.accel_bias_mps2
+        self.update_turning_speed(dt)
         if not a.enabled:
             self._record(t_s, ACCEL, 0, float(z[0]), math.nan, math.nan, REJECT_DISABLED)
             return
@@ -320,6 +321,17 @@ class ReferenceEstimator:
             R_eff = rules.huber_variance(R, S, nis, self.config.gating.accel_huber_k)
             self.scalar_update(z[i] - h[i], H[i], R_eff)
             self._record(t_s, ACCEL, i, float(z[i]), float(h[i]), S, ACCEPTED)
+
+    def update_turning_speed(self, dt_s: float) -> None:
+        """While turning, zero velocity per world axis (``process.turning_speed_std_mps``; see
+        :func:`arenaloc.estimator.rules.turning_speed_variance`)."""
+        pr = self.config.process
+        R = rules.turning_speed_variance(pr.turning_speed_std_mps, pr.turning_speed_tau_s, dt_s,
+                                         float(self.x[YAW_RATE]), pr.turning_min_rate_radps)
+        if math.isinf(R):
+            return
+        for i in (VX, VY):
+            self.scalar_update(-float(self.x[i]), models.dense_row((i,), (1.0,)), math.sqrt(R) ** 2)
 
     @_checks_covariance
     def update_mag(self, t_s: float, field_T: Sequence[float]) -> None:

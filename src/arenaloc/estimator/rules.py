@@ -172,6 +172,24 @@ def huber_variance(R, S, nis, k):  # noqa: ANN001, ANN201 - compiled
 
 
 @njit(cache=True)
+def turning_speed_variance(std_mps, tau_s, dt_s, yaw_rate_radps, min_rate_radps):  # noqa: ANN001, ANN201 - compiled
+    """Variance of the zero-velocity pseudo-measurement (per world axis) of one IMU reading
+    ``dt_s`` after the last, or ``inf`` (no update) when the robot does not turn faster than
+    ``min_rate_radps`` or the prior is off (``std_mps`` 0).
+
+    The prior says the velocity while turning is a zero-mean process of spread ``std_mps`` and
+    correlation time ``tau_s``: over ``tau_s`` it is worth one measurement of variance
+    ``std_mps^2``. Readings ``dt_s`` apart that share it out (their information adds up) each
+    carry the variance ``std_mps^2 tau_s / dt_s``, so the prior's weight per second does not
+    depend on the IMU's rate. This is the discretisation of a continuous-time measurement of
+    spectral density ``std_mps^2 tau_s`` (Gelb, *Applied Optimal Estimation*, 1974, sec. 4.3).
+    """
+    if std_mps <= 0.0 or not dt_s > 0.0 or not abs(yaw_rate_radps) > min_rate_radps:
+        return math.inf
+    return std_mps * std_mps * tau_s / dt_s
+
+
+@njit(cache=True)
 def widen_along_beam(P, hx, hy, innovation):  # noqa: ANN001, ANN201 - compiled
     """Position variance added along what one ToF sensor measures, after its readings disagreed
     with the state several times in a row while the other sensors' were accepted.

@@ -1,0 +1,93 @@
+"""The turning-speed prior (``process.turning_speed_std_mps``): its discretisation, what it does
+to the filter, and its calibration from the ground truth."""
+
+import math
+
+import numpy as np
+import pytest
+
+from arenaloc.calibration.turning import MIN_TURNING_S, turning_speed
+from arenaloc.config import default_config
+from arenaloc.estimator.filter import Estimator
+from arenaloc.estimator.rules import turning_speed_variance
+from arenaloc.estimator.state import VX, VY
+
+CONFIG = default_config()
+
+
+def test_the_prior_is_worth_the_same_per_second_at_any_imu_rate():
+    """Readings dt apart each carry std^2 tau / dt: their information over one correlation time
+    adds up to one measurement of variance std^2, whatever the rate; off below the turning rate,
+    with no spread, or with no time since the last reading."""
+    std, tau = 0.2, 1.5
+    for rate_hz in (50.0, 104.0, 800.0):
+        dt = 1.0 / rate_hz
+        information = sum(1.0 / turning_speed_variance(std, tau, dt, 1.0, 0.3) for _ in range(int(round(tau * rate_hz))))
+        assert information == pytest.approx(1.0 / std**2, rel=1e-9)
+    assert math.isinf(turning_speed_variance(std, tau, 0.01, 0.29, 0.3))
+    assert math.isinf(turning_speed_variance(std, tau, 0.01, -0.31, 0.3)) is False
+    assert math.isinf(turning_speed_variance(0.0, tau, 0.01, 1.0, 0.3))
+    assert math.isinf(turning_speed_variance(std, tau, 0.0, 1.0, 0.3))
+
+
+#: A process model whose velocity does not decay on its own (as the measured robot's profiles have
+#: it), started unsure of the velocity (as after a stop the rangefinders saw poorly).
+UNDAMPED = CONFIG.model_copy(update={"process": CONFIG.process.model_copy(update={"velocity_damping_tau_s": 100.0}),
+                                     "init": CONFIG.init.model_copy(update={"velocity_std_mps": 0.2})})
+
+
+def _with_prior(std_mps: float, tau_s: float = 1.5):
+    return UNDAMPED.model_copy(update={"process": UNDAMPED.process.model_copy(
+        update={"turning_speed_std_mps": std_mps, "turning_speed_tau_s": tau_s})})
+
+
+def _turn(config, rate_radps: float, seconds: float = 3.0, hz: float = 100.0) -> Estimator:
+    """A robot turning on the spot at ``rate_radps``, IMU only (no ToF reading), that the filter
+    starts with a velocity error of (0.1, 0.05) m/s."""
+    est = Estimator(config, 0.0, (0.0, 0.1, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0))
+    g, a = config.gyro, config.accel
+    for k in range(1, int(seconds * hz) + 1):
+        t = k / hz
+        gyro = [0.0, 0.0, 0.0]
+        gyro[g.axis] = g.sign * (rate_radps / g.scale + g.bias_radps)
+        est.update_gyro(t, gyro)
+        accel = [9.81, 0.0, 0.0]
+        accel[a.forward_axis] = a.forward_sign * a.bias_forward_mps2
+        accel[a.left_axis] = a.left_sign * a.bias_left_mps2
+        est.update_accel(t, accel)
+    return est
+
+
+def test_while_turning_the_prior_takes_out_a_velocity_error_and_not_below_the_rate():
+    """Three seconds of turning at 1 rad/s on the spot, no rangefinder: without the prior the
+    filter keeps the velocity it started with (nothing observes it); with it, the velocity
+    decays towards zero and its variance shrinks. At 0.2 rad/s (below turning_min_rate_radps) the
+    prior does nothing: bit for bit the filter without it."""
+    on, off = _turn(_with_prior(0.15), 1.0), _turn(UNDAMPED, 1.0)
+    assert math.hypot(off.x[VX], off.x[VY]) > 0.08
+    assert math.hypot(on.x[VX], on.x[VY]) < 0.04
+    for i in (VX, VY):
+        assert on.P[i, i] < off.P[i, i]
+    slow_on, slow_off = _turn(_with_prior(0.15), 0.2), _turn(UNDAMPED, 0.2)
+    np.testing.assert_array_equal(slow_on.x, slow_off.x)
+    np.testing.assert_array_equal(slow_on.P, slow_off.P)
+
+
+def test_the_spread_is_the_rms_speed_of_the_simulated_turns():
+    """Simulated ground truth gives back the RMS speed of the trajectory itself over its rows
+    turning faster than the threshold (within the 2 Hz low-pass's smoothing): a random drive that
+    turns as it goes, and a circuit whose turns are on the spot (nearly zero); a straight run
+    turns for less than MIN_TURNING_S and gives no figure."""
+    from arenaloc.simulation import simulate, trajectory
+
+    rate = CONFIG.process.turning_min_rate_radps
+    for scenario in ("random", "circuit"):
+        truth = trajectory(scenario, seed=0)
+        turning = np.abs(truth.yaw_rate) > rate
+        assert turning.sum() * np.median(np.diff(truth.t_s)) > MIN_TURNING_S
+        expected = math.sqrt(float(np.mean(truth.vx[turning] ** 2 + truth.vy[turning] ** 2)))
+        got = turning_speed([simulate(scenario, seed=0)], rate)
+        assert got is not None and got.unit == "m/s" and got.source and got.std >= 0
+        assert got.value == pytest.approx(expected, rel=0.2, abs=0.01), scenario
+    assert expected < 0.01 < turning_speed([simulate("random", seed=0)], rate).value  # the circuit turns on the spot
+    assert turning_speed([simulate("straight", seed=0)], rate) is None
