@@ -182,7 +182,7 @@ def turning_speed_variance(std_mps, tau_s, dt_s, yaw_rate_radps, min_rate_radps)
     ``std_mps^2``. Readings ``dt_s`` apart that share it out (their information adds up) each
     carry the variance ``std_mps^2 tau_s / dt_s``, so the prior's weight per second does not
     depend on the IMU's rate. This is the discretisation of a continuous-time measurement of
-    spectral density ``std_mps^2 tau_s`` (Gelb, *Applied Optimal Estimation*, 1974, sec. 4.3).
+    spectral density ``std_mps^2 tau_s`` (Gelb, *Applied Optimal Estimation*, 1974, ch. 4: R_k = R / dt).
     """
     if std_mps <= 0.0 or not dt_s > 0.0 or not abs(yaw_rate_radps) > min_rate_radps:
         return math.inf
