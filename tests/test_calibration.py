@@ -475,8 +475,12 @@ def test_profile_round_trips_keeps_filter_settings_and_meets_the_bars(cal_all, r
     path.write_text(config_to_toml(cfg))
     loaded = load_config(path)
     assert loaded == cfg
-    for key in ("process", "gating", "stillness", "init", "timing"):
+    for key in ("gating", "stillness", "init", "timing"):
         assert getattr(loaded, key) == getattr(base, key), key
+    # Of the process model only the speed while turning is the robot's, measured on the circuits.
+    turning = cal_all.turning
+    assert turning is not None and "task2_1" in turning.source and "calib1_rotate" not in turning.source
+    assert loaded.process == base.process.model_copy(update={"turning_speed_std_mps": turning.value})
     # The accelerometer's noise is its noise while driving, vibration far above its noise at rest.
     driving = cal_all.accel.noise_driving
     assert loaded.accel.noise_mps2 == pytest.approx(driving.value)
