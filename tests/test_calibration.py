@@ -477,10 +477,12 @@ def test_profile_round_trips_keeps_filter_settings_and_meets_the_bars(cal_all, r
     assert loaded == cfg
     for key in ("gating", "stillness", "init", "timing"):
         assert getattr(loaded, key) == getattr(base, key), key
-    # Of the process model only the speed while turning is the robot's, measured on the circuits.
+    # Of the process model only the speed while turning and its correlation time are the robot's,
+    # measured on the circuits.
     turning = cal_all.turning
-    assert turning is not None and "task2_1" in turning.source and "calib1_rotate" not in turning.source
-    assert loaded.process == base.process.model_copy(update={"turning_speed_std_mps": turning.value})
+    assert turning is not None and "task2_1" in turning.speed.source and "calib1_rotate" not in turning.speed.source
+    assert loaded.process == base.process.model_copy(update={"turning_speed_std_mps": turning.speed.value,
+                                                             "turning_speed_tau_s": turning.tau.value})
     # The accelerometer's noise is its noise while driving, vibration far above its noise at rest.
     driving = cal_all.accel.noise_driving
     assert loaded.accel.noise_mps2 == pytest.approx(driving.value)

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from arenaloc.calibration.turning import MIN_TURNING_S, turning_speed
+from arenaloc.calibration.turning import MIN_TURNING_S, turning_prior
 from arenaloc.config import default_config
 from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.rules import turning_speed_variance
@@ -15,19 +15,29 @@ from arenaloc.estimator.state import VX, VY
 CONFIG = default_config()
 
 
-def test_the_prior_is_worth_the_same_per_second_at_any_imu_rate():
-    """Readings dt apart each carry std^2 tau / dt: their information over one correlation time
-    adds up to one measurement of variance std^2, whatever the rate; off below the turning rate,
-    with no spread, or with no time since the last reading."""
-    std, tau = 0.2, 1.5
+def test_the_prior_is_worth_the_same_per_second_at_any_imu_rate_and_yields_to_a_driving_robot():
+    """Readings dt apart each carry 2 std^2 tau / dt: their information over one correlation time
+    adds up to one measurement of variance 2 std^2 (the process's spectral density at zero over
+    tau), whatever the rate; off below the turning rate, with no spread, or with no time since the
+    last reading. Where the filter's velocity is far from zero (a robot driving through a turn),
+    the one-tau measurement is Huber-weighted: its innovation counts k sigma, no more."""
+    std, tau, var_v, k = 0.2, 1.5, 0.01, 1.5
+
+    def variance(dt, rate=1.0, v=0.0):
+        return turning_speed_variance(std, tau, dt, rate, 0.3, v, var_v, k)
+
     for rate_hz in (50.0, 104.0, 800.0):
         dt = 1.0 / rate_hz
-        information = sum(1.0 / turning_speed_variance(std, tau, dt, 1.0, 0.3) for _ in range(int(round(tau * rate_hz))))
-        assert information == pytest.approx(1.0 / std**2, rel=1e-9)
-    assert math.isinf(turning_speed_variance(std, tau, 0.01, 0.29, 0.3))
-    assert math.isinf(turning_speed_variance(std, tau, 0.01, -0.31, 0.3)) is False
-    assert math.isinf(turning_speed_variance(0.0, tau, 0.01, 1.0, 0.3))
-    assert math.isinf(turning_speed_variance(std, tau, 0.0, 1.0, 0.3))
+        information = sum(1.0 / variance(dt) for _ in range(int(round(tau * rate_hz))))
+        assert information == pytest.approx(1.0 / (2.0 * std**2), rel=1e-9)
+    assert math.isinf(variance(0.01, rate=0.29))
+    assert not math.isinf(variance(0.01, rate=-0.31))
+    assert math.isinf(turning_speed_variance(0.0, tau, 0.01, 1.0, 0.3, 0.0, var_v, k))
+    assert math.isinf(variance(0.0))
+    assert variance(0.01, v=0.1) == variance(0.01)  # within k sigma of zero: the prior as it is
+    v, dt = 0.6, 0.01
+    r_tau = variance(dt, v=v) * dt / tau
+    assert v * v / (var_v + r_tau) == pytest.approx(k * k, rel=1e-9)
 
 
 #: A process model whose velocity does not decay on its own (as the measured robot's profiles have
@@ -86,8 +96,9 @@ def test_the_spread_is_the_rms_speed_of_the_simulated_turns():
         turning = np.abs(truth.yaw_rate) > rate
         assert turning.sum() * np.median(np.diff(truth.t_s)) > MIN_TURNING_S
         expected = math.sqrt(float(np.mean(truth.vx[turning] ** 2 + truth.vy[turning] ** 2)))
-        got = turning_speed([simulate(scenario, seed=0)], rate)
-        assert got is not None and got.unit == "m/s" and got.source and got.std >= 0
-        assert got.value == pytest.approx(expected, rel=0.2, abs=0.01), scenario
-    assert expected < 0.01 < turning_speed([simulate("random", seed=0)], rate).value  # the circuit turns on the spot
-    assert turning_speed([simulate("straight", seed=0)], rate) is None
+        got = turning_prior([simulate(scenario, seed=0)], rate)
+        assert got is not None and got.speed.unit == "m/s" and got.speed.source and got.speed.std >= 0
+        assert got.speed.value == pytest.approx(expected, rel=0.2, abs=0.01), scenario
+        assert 0.0 < got.tau.value <= 3.0 and got.tau.unit == "s"
+    assert expected < 0.01 < turning_prior([simulate("random", seed=0)], rate).speed.value  # the circuit turns on the spot
+    assert turning_prior([simulate("straight", seed=0)], rate) is None

@@ -458,9 +458,12 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
             w(f"       noise while driving {fig(a['noise_driving_mps2'])} (the profile's noise_mps2)\n")
         if a.get("mount_yaw_deg"):
             w(f"       mounted at {fig(a['mount_yaw_deg'])} in the rangefinders' frame (the profile's mount_yaw_deg)\n")
-    if summary.get("turning_speed_mps"):
-        w(f"motion: speed while turning {fig(summary['turning_speed_mps'])} (the profile's "
-          "process.turning_speed_std_mps)\n")
+    turning = summary.get("turning") or {}
+    if turning:
+        w(f"motion: speed while turning {fig(turning.get('speed_mps'))} (the profile's "
+          "process.turning_speed_std_mps)\n"
+          f"        its correlation time {fig(turning.get('tau_s'), '.3g')} (the profile's "
+          "process.turning_speed_tau_s)\n")
     if m:
         w(f"mag:   {m.get('verdict', '-')}\n")
     ranges = summary.get("ranges") or {}

@@ -66,14 +66,18 @@ class ProcessNoise(_Model):
     gyro_bias_psd_rad2ps3: Annotated[float, Field(ge=0, le=1.0)] = Field(
         1e-7, description="random walk of the gyro bias [rad^2/s^3] (the bias is a filter state)")
     turning_speed_std_mps: Annotated[float, Field(ge=0, le=10.0)] = Field(
-        0.0, description="while the yaw rate exceeds turning_min_rate_radps, the robot's speed is taken as zero-mean "
+        0.0, description="while the yaw rate exceeds turning_min_rate_radps, the robot's velocity is taken as zero-mean "
                          "with this spread (a base that turns in place); `arenaloc calibrate` measures it from the "
                          "ground truth's turns; 0: off [m/s]")
     turning_speed_tau_s: Annotated[float, Field(gt=0, le=60.0)] = Field(
-        1.5, description="correlation time of the speed while turning: the prior's information per second is "
-                         "1 / (turning_speed_std_mps^2 turning_speed_tau_s) [s]")
+        1.0, description="correlation time of the velocity while turning (integral time scale): the prior's information "
+                         "per second is 1 / (2 turning_speed_std_mps^2 turning_speed_tau_s); `arenaloc calibrate` "
+                         "measures it [s]")
     turning_min_rate_radps: Annotated[float, Field(gt=0, le=100.0)] = Field(
         0.3, description="a yaw rate above this counts as turning, for turning_speed_std_mps [rad/s]")
+    turning_speed_huber_k: Annotated[float, Field(ge=0.5, le=1e6)] = Field(
+        1.5, description="the turning-speed prior yields (Huber) where the filter's velocity is more than k sigma from "
+                         "zero: a robot that drives through a turn [1]")
 
 
 class GyroConfig(_Model):

@@ -938,7 +938,7 @@ def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig,
               f"# from: {names}\n"
               "# Sensor and geometry values are calibrated (accel.noise_mps2: the noise while driving;\n"
               "# accel.mount_yaw_deg: the board's yaw in the rangefinders' frame;\n"
-              "# process.turning_speed_std_mps: the speed while turning); other filter settings\n"
+              "# process.turning_speed_*: the speed while turning); other filter settings\n"
               "# (process, gating, stillness, init, timing, ToF gates) are the base config's.\n")
     write_text_atomic(out_path, header + cal.to_toml(base), PROFILE)
     index = report_error = None

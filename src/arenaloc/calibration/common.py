@@ -202,7 +202,8 @@ def truth(log: SensorLog) -> Truth | None:
 class Motion:
     """Smoothed ground-truth motion on a uniform physical-time grid.
 
-    ``a_fwd`` / ``a_left`` are the acceleration in the body frame of the ground-truth heading.
+    ``a_fwd`` / ``a_left`` are the acceleration in the body frame of the ground-truth heading;
+    ``vx`` / ``vy`` the velocity in the world frame, ``speed`` its magnitude.
     """
 
     t: np.ndarray
@@ -211,6 +212,8 @@ class Motion:
     a_fwd: np.ndarray
     a_left: np.ndarray
     speed: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
 
 
 def motion(tr: Truth, cutoff_hz: float = 2.0, rate_cutoff_hz: float = 5.0) -> Motion:
@@ -224,7 +227,7 @@ def motion(tr: Truth, cutoff_hz: float = 2.0, rate_cutoff_hz: float = 5.0) -> Mo
     yaw_s = lowpass(yaw, GRID_DT_S, cutoff_hz)
     c, s = np.cos(yaw_s), np.sin(yaw_s)
     rate = np.gradient(lowpass(yaw, GRID_DT_S, rate_cutoff_hz), GRID_DT_S)
-    return Motion(t, yaw, rate, c * ax + s * ay, -s * ax + c * ay, np.hypot(vx, vy))
+    return Motion(t, yaw, rate, c * ax + s * ay, -s * ax + c * ay, np.hypot(vx, vy), vx, vy)
 
 
 def circular_mean(a: np.ndarray) -> float:

@@ -40,7 +40,7 @@ from .stillness import StillnessSettings, detect_stationary
 from .timing import LagScan, StreamRate, gyro_lag, lag_scan, stream_rates
 from .rangefinders import RangefinderCalibration, calibrate_rangefinders
 from .tof import TofCalibration, TofFitSettings, calibrate_tof
-from .turning import turning_speed
+from .turning import TurningCalibration, turning_prior
 
 #: Net ground-truth rotation [rad] that makes a log a rotation log.
 ROTATION_LOG_NET_RAD = 4.0 * math.pi
@@ -72,9 +72,9 @@ class Calibration:
     base: EstimatorConfig | None = field(default=None, repr=False)
     gyro_lags: tuple[Estimate, ...] = ()
     ranges: RangefinderCalibration | None = None
-    #: RMS speed while turning (:func:`~arenaloc.calibration.turning.turning_speed`): the profile's
-    #: ``process.turning_speed_std_mps``.
-    turning: Estimate | None = None
+    #: The speed while turning and its correlation time (:func:`~arenaloc.calibration.turning.turning_prior`):
+    #: the profile's ``process.turning_speed_std_mps`` and ``turning_speed_tau_s``.
+    turning: TurningCalibration | None = None
 
     # ----------------------------------------------------------------------------- profile
     def tof_latency_s(self) -> float:
@@ -114,7 +114,7 @@ class Calibration:
         if self.mag is not None:
             up["mag"] = self.mag.config_values()
         if self.turning is not None:
-            up["process"] = {"turning_speed_std_mps": float(self.turning.value)}
+            up["process"] = self.turning.config_values()
         if self.tof is not None:
             t = self.tof
             sensors = []
@@ -157,8 +157,9 @@ class Calibration:
 
         Filter settings (process noise, gating, stillness, init, timing, ToF gates) are the
         base's, except the ToF updates' Huber threshold when the rangefinder fit finds
-        heavy-tailed residuals (a property of the sensors) and the speed while turning
-        (``process.turning_speed_std_mps``, a property of the robot's base) where the logs turn. The accelerometer's noise is its
+        heavy-tailed residuals (a property of the sensors) and the speed while turning and its
+        correlation time (``process.turning_speed_*``, properties of the robot's base) where the
+        logs turn. The accelerometer's noise is its
         noise while driving, where logs with ground truth drive (:func:`~arenaloc.calibration.accel.driving_noise`). A mapped arena in the base (outline, obstacles or explicit
         wall segments) is kept (only the bounds of a rectangular arena are calibrated). The rangefinder
         fit's mounting, response and arena outline go in where every sensor saw walls of both axes
@@ -202,7 +203,7 @@ class Calibration:
                        "gyro_lag_s": [e.to_dict() for e in self.gyro_lags],
                        "gyro_latency_suggested_s": self.gyro_latency_s()},
             "ranges": None if self.ranges is None else {**self.ranges.to_dict(), "applied": self.ranges_applied},
-            "turning_speed_mps": None if self.turning is None else self.turning.to_dict(),
+            "turning": None if self.turning is None else self.turning.to_dict(),
             "profile": self.config_updates(self.base or default_config()),
         })
 
@@ -318,8 +319,8 @@ def calibrate(logs: list[SensorLog], base: EstimatorConfig | None = None,
     rates = tuple(r for log in logs for r in stream_rates(log))
     gyro_cfg = cfg.gyro.model_copy(update=gyro.config_values(cfg.gyro.scale)) if gyro is not None else cfg.gyro
     gyro_lags = tuple(e for e in (gyro_lag(log, gyro_cfg) for log in gt_logs) if e is not None)
-    turning = turning_speed([log for log in gt_logs if log not in rotation], cfg.process.turning_min_rate_radps)
+    turning = turning_prior([log for log in gt_logs if log not in rotation], cfg.process.turning_min_rate_radps)
     if turning is not None:
-        roles["turning_speed"] = turning.source.split("+")
+        roles["turning_speed"] = turning.speed.source.split("+")
     return Calibration(tuple(names), stationary, None if still is None else (still[0].name, still[1]), gyro, accel,
                        mag, tof, lag, rates, roles, base, gyro_lags, ranges, turning)

@@ -146,6 +146,7 @@ PARAMETERS: tuple[tuple[str, str | Callable[[EstimatorConfig], float]], ...] = (
     ("turning_speed_std_mps", "process.turning_speed_std_mps"),
     ("turning_speed_tau_s", "process.turning_speed_tau_s"),
     ("turning_min_rate_radps", "process.turning_min_rate_radps"),
+    ("turning_speed_huber_k", "process.turning_speed_huber_k"),
     ("accel_enabled", "accel.enabled"),
     ("accel_forward_axis", "accel.forward_axis"),
     ("accel_forward_sign", "accel.forward_sign"),
@@ -689,12 +690,13 @@ def turning_speed_update(f, p, dt):
     """While turning, the prior of a robot that turns in place: zero velocity per world axis, of
     variance :func:`~arenaloc.estimator.rules.turning_speed_variance` (no diagnostic row: it
     comes with every IMU reading of a turn)."""
-    R = turning_speed_variance(p.turning_speed_std_mps, p.turning_speed_tau_s, dt, f.x[YAW_RATE],
-                               p.turning_min_rate_radps)
-    if math.isinf(R):
-        return
     for k in range(len(TURNING_STATES)):
-        _unit_update(f, TURNING_STATES[k], 0.0, math.sqrt(R))
+        i = TURNING_STATES[k]
+        R = turning_speed_variance(p.turning_speed_std_mps, p.turning_speed_tau_s, dt, f.x[YAW_RATE],
+                                   p.turning_min_rate_radps, f.x[i], f.P[i, i], p.turning_speed_huber_k)
+        if math.isinf(R):
+            return
+        _unit_update(f, i, 0.0, math.sqrt(R))
 
 
 @njit(cache=True, inline="always")

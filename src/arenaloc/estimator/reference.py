@@ -326,12 +326,13 @@ class ReferenceEstimator:
         """While turning, zero velocity per world axis (``process.turning_speed_std_mps``; see
         :func:`arenaloc.estimator.rules.turning_speed_variance`)."""
         pr = self.config.process
-        R = rules.turning_speed_variance(pr.turning_speed_std_mps, pr.turning_speed_tau_s, dt_s,
-                                         float(self.x[YAW_RATE]), pr.turning_min_rate_radps)
-        if math.isinf(R):
-            return
         for i in (VX, VY):
-            self.scalar_update(-float(self.x[i]), models.dense_row((i,), (1.0,)), math.sqrt(R) ** 2)
+            R = rules.turning_speed_variance(pr.turning_speed_std_mps, pr.turning_speed_tau_s, dt_s,
+                                             float(self.x[YAW_RATE]), pr.turning_min_rate_radps, float(self.x[i]),
+                                             float(self.P[i, i]), pr.turning_speed_huber_k)
+            if math.isinf(R):
+                return
+            self.scalar_update(-float(self.x[i]), models.dense_row((i,), (1.0,)), R)
 
     @_checks_covariance
     def update_mag(self, t_s: float, field_T: Sequence[float]) -> None:

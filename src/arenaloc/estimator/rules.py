@@ -172,21 +172,30 @@ def huber_variance(R, S, nis, k):  # noqa: ANN001, ANN201 - compiled
 
 
 @njit(cache=True)
-def turning_speed_variance(std_mps, tau_s, dt_s, yaw_rate_radps, min_rate_radps):  # noqa: ANN001, ANN201 - compiled
-    """Variance of the zero-velocity pseudo-measurement (per world axis) of one IMU reading
-    ``dt_s`` after the last, or ``inf`` (no update) when the robot does not turn faster than
-    ``min_rate_radps`` or the prior is off (``std_mps`` 0).
+def turning_speed_variance(std_mps, tau_s, dt_s, yaw_rate_radps, min_rate_radps, v_mps, var_v, k):  # noqa: ANN001, ANN201 - compiled
+    """Variance of the zero-velocity pseudo-measurement of one world-axis velocity ``v_mps``
+    (filter variance ``var_v``) by one IMU reading ``dt_s`` after the last, or ``inf`` (no
+    update) when the robot does not turn faster than ``min_rate_radps`` or the prior is off
+    (``std_mps`` 0).
 
     The prior says the velocity while turning is a zero-mean process of spread ``std_mps`` and
-    correlation time ``tau_s``: over ``tau_s`` it is worth one measurement of variance
-    ``std_mps^2``. Readings ``dt_s`` apart that share it out (their information adds up) each
-    carry the variance ``std_mps^2 tau_s / dt_s``, so the prior's weight per second does not
-    depend on the IMU's rate. This is the discretisation of a continuous-time measurement of
-    spectral density ``std_mps^2 tau_s`` (Gelb, *Applied Optimal Estimation*, 1974, ch. 4: R_k = R / dt).
+    correlation time (integral time scale) ``tau_s``: its spectral density at zero frequency is
+    ``2 std_mps^2 tau_s``, so over ``tau_s`` it is worth one measurement of variance
+    ``R_tau = 2 std_mps^2``. Readings ``dt_s`` apart that share it out each carry
+    ``R_tau tau_s / dt_s``, and the prior's weight per second does not depend on the IMU's rate:
+    the discrete form ``R_k = R / dt`` of a continuous measurement's noise (Gelb, *Applied Optimal
+    Estimation*, 1974, ch. 4).
+
+    Robots also turn while they drive: the prior is heavy-tailed. Its one-``tau_s`` measurement
+    is Huber-weighted (:func:`huber_variance`, threshold ``k`` sigma) by how far the filter's
+    velocity is from zero, ``v^2 / (var_v + R_tau)``: a filter that sees the robot drive through
+    a turn is held back no more than by a ``k``-sigma prior.
     """
     if std_mps <= 0.0 or not dt_s > 0.0 or not abs(yaw_rate_radps) > min_rate_radps:
         return math.inf
-    return std_mps * std_mps * tau_s / dt_s
+    r_tau = 2.0 * std_mps * std_mps
+    s_tau = var_v + r_tau
+    return huber_variance(r_tau, s_tau, v_mps * v_mps / s_tau, k) * tau_s / dt_s
 
 
 @njit(cache=True)
