@@ -703,3 +703,23 @@ def test_noise_while_driving_is_measured_about_the_mounting_yaw_the_profile_keep
         assert c.mount_yaw is None and "mount_yaw_deg" not in c.config_values()
     assert cal[12.0].noise_driving.value == pytest.approx(noise, rel=0.05)
     assert cal[-12.0].noise_driving.value > 1.15 * noise
+
+
+@needs_data
+def test_a_figure_at_its_fits_bound_is_flagged_on_the_estimate():
+    """One straight drive cannot place the beams: the geometry fit stops at a lever's and a wall's
+    bound. The estimate carries that as a flag (in its JSON too, which `calibrate`'s text reads),
+    and the conditioning verdict reads the same flag; the method text no longer has to say it."""
+    from arenaloc.calibration.tof import TofFitSettings, calibrate_tof
+    from arenaloc.io import load_log
+
+    path = DATA_DIR / "measured" / "calib2_straight.mat"
+    if not path.exists():
+        pytest.skip(f"measured logs not found at {path.parent}")
+    cfg = default_config()
+    settings = TofFitSettings(nominal_angles_deg=tuple(s.angle_deg for s in cfg.tof.sensors),
+                              streams=tuple(s.stream for s in cfg.tof.sensors), valid_status=(0, 2, 4))
+    tof = calibrate_tof([load_log(path)], settings, leave_one_out=False)
+    bound = [e for e in (*tof.lever_x_m, *tof.lever_y_m, *tof.walls_m) if e.at_bound]
+    assert bound and all(e.to_dict()["at_bound"] is True for e in bound)
+    assert "at its bound" in tof.conditioning and not any("bound" in e.method for e in bound)

@@ -423,7 +423,7 @@ def _print_calibration(summary: dict, out) -> None:  # noqa: ANN001 - text strea
         std = e.get("std")
         text = format(e["value"], fmt) + (f" +- {std:.2g}" if isinstance(std, (int, float)) and std else "")
         text = f"{text} {e.get('unit') or ''}"
-        if "at its bound" in (e.get("method") or ""):
+        if e.get("at_bound"):
             text += " (at its fit's bound: the logs do not determine it)"
         return text + (f"  [{e.get('source', '')}]" if source else "")
 

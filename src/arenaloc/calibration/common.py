@@ -41,6 +41,8 @@ class Estimate:
         Unit of ``value`` and ``std``.
     method : str
         How it was computed, in a few words.
+    at_bound : bool
+        Whether its fit stopped at a bound of this figure: the logs do not determine it.
     """
 
     value: float
@@ -50,6 +52,7 @@ class Estimate:
     segment: tuple[float, float] | None = None
     unit: str = ""
     method: str = ""
+    at_bound: bool = False
 
     def to_dict(self) -> dict:
         """Plain JSON-ready dict."""
@@ -61,6 +64,7 @@ class Estimate:
             "segment": None if self.segment is None else [_num(self.segment[0]), _num(self.segment[1])],
             "unit": self.unit,
             "method": self.method,
+            "at_bound": bool(self.at_bound),
         }
 
 

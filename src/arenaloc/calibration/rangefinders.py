@@ -522,7 +522,8 @@ def calibrate_rangefinders(logs: list[SensorLog], streams: tuple[str, ...], nomi
         if best.at_bound[i] and name:
             warnings.append(f"{name} is at the bound of its fit ({offset + scale * p[i]:.4g}): "
                             "the logs do not determine it")
-        return Estimate(offset + scale * float(p[i]), abs(scale) * float(sd[i]), n_all, src, unit=unit)
+        return Estimate(offset + scale * float(p[i]), abs(scale) * float(sd[i]), n_all, src, unit=unit,
+                        at_bound=bool(best.at_bound[i]))
 
     # The latency's uncertainty: the half width of the grid points within one loss unit of the best.
     near = np.array(LATENCY_GRID_S)[costs <= costs.min() + 1.0]

@@ -564,9 +564,8 @@ def calibrate_tof(logs: list[SensorLog], settings: TofFitSettings = TofFitSettin
     def est(i: int | None, value: float, unit: str, scale: float = 1.0, method: str = "joint least-squares fit",
             n: int = len(d), source: str = src) -> Estimate:
         std = 0.0 if i is None else float(sd[i] * scale)
-        if i is not None and res.active_mask[i] != 0:
-            method += " (at its bound)"
-        return Estimate(float(value), std, n, source, None, unit, method)
+        return Estimate(float(value), std, n, source, None, unit, method,
+                        at_bound=i is not None and bool(res.active_mask[i] != 0))
 
     angles = []
     for s in range(ns):
@@ -627,7 +626,7 @@ def _conditioning(angles, levers, walls) -> str:
     for kind, es, limit in (("angle", angles, MAX_ANGLE_STD_DEG), ("lever", levers, MAX_LEVER_STD_M),
                             ("wall", walls, MAX_WALL_STD_M)):
         for e in es:
-            if "at its bound" in e.method:
+            if e.at_bound:
                 problems.append(f"a {kind} at its bound ({e.value:.4g} {e.unit})")
             elif not (math.isfinite(e.std) and e.std <= limit):
                 problems.append(f"a {kind} undetermined (std {e.std:.3g} {e.unit})")
