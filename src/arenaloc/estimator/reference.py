@@ -342,7 +342,8 @@ class ReferenceEstimator:
             self._record(t_s, MAG, 0, math.nan, math.nan, math.nan, REJECT_DISABLED)
             return
         v = np.array([float(field_T[m.x_axis]), float(field_T[m.y_axis])]) - np.array(m.hard_iron_T)
-        v = np.array(m.soft_iron).reshape(2, 2) @ v
+        with np.errstate(invalid="ignore"):  # an infinite reading: rejected just below as non-finite
+            v = np.array(m.soft_iron).reshape(2, 2) @ v
         if not np.all(np.isfinite(v)) or not np.any(v):
             self._record(t_s, MAG, 0, math.nan, math.nan, math.nan, REJECT_NONFINITE)
             return
