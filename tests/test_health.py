@@ -421,9 +421,11 @@ def test_a_non_finite_covariance_is_repaired():
     assert np.all(np.isfinite(est.P)) and np.all(np.isfinite(est.x))
 
 
-def test_compiled_and_reference_repairs_agree():
-    """The compiled repair and the reference's dense restatement give the same matrix."""
-    from arenaloc.estimator import kernels, reference
+def test_the_repair_restores_a_covariance_and_keeps_fixed_states_fixed():
+    """The one repair (both filters run it): sound, the fixed state still fixed, not singular, and
+    as close to the original as raising its eigenvalues allows (the sound part unchanged)."""
+    from arenaloc.estimator import kernels
+    from arenaloc.estimator.common import REPAIR_EIGEN_FLOOR, repair_covariance
 
     rng = np.random.default_rng(4)
     for _ in range(20):
@@ -431,19 +433,19 @@ def test_compiled_and_reference_repairs_agree():
         P = A @ A.T
         P[3, 5] = P[5, 3] = 3 * np.sqrt(P[3, 3] * P[5, 5])  # a correlation of 3
         P[FRAME_YAW, :] = P[:, FRAME_YAW] = 0.0
-        if rng.random() < 0.3:
+        infinite = rng.random() < 0.3
+        if infinite:
             P[1, 1] = np.inf
-        fast = P.copy()
-        smallest = kernels.repair_covariance(fast)
-        slow, smallest_ref = reference.repair_covariance(P.copy())
-        np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=1e-9 * np.abs(slow).max())
-        assert (np.isnan(smallest) and np.isnan(smallest_ref)) or smallest == pytest.approx(smallest_ref, rel=1e-9)
-        assert kernels.covariance_is_sound(fast) and reference.covariance_is_sound(slow)
-        assert np.all(fast[FRAME_YAW] == 0) and np.all(fast[:, FRAME_YAW] == 0)  # the fixed state stays fixed
+        repaired, smallest = repair_covariance(P.copy())
+        assert np.isnan(smallest) if infinite else smallest == pytest.approx(np.linalg.eigvalsh(P).min(), rel=1e-9)
+        assert kernels.covariance_is_sound(repaired)
+        assert np.all(repaired[FRAME_YAW] == 0) and np.all(repaired[:, FRAME_YAW] == 0)  # the fixed state stays fixed
         keep = np.arange(10) != FRAME_YAW
-        assert np.linalg.eigvalsh(fast[np.ix_(keep, keep)]).min() > 0  # not left singular
-
-
+        w = np.linalg.eigvalsh(repaired[np.ix_(keep, keep)])
+        assert w.min() >= 0.99 * REPAIR_EIGEN_FLOOR * w.max() > 0  # not left singular
+        if not infinite:
+            # Only the negative eigen-directions moved: P minus the repair is negative semi-definite.
+            assert np.linalg.eigvalsh(P - repaired).max() < 1e-9 * np.abs(P).max()
 @needs_data
 @pytest.mark.xfail(strict=True, reason="known miss (issue 19 item 9): the moving mean NIS hovers at 4-6 for 7 s, "
                    "above 6 for 0.1 s at most; a threshold of 5 flags it with no clean-log alarm (clean max 2.0) "

@@ -161,7 +161,7 @@ def test_covariance_check_accepts_any_covariance_and_flags_a_broken_one(seed, rh
     C[i, i] = C[j, j] = 1.0
     C[i, j] = C[j, i] = -rho
     P = C * np.outer(sd, sd)
-    kernels.symmetrize(P)
+    P = 0.5 * (P + P.T)
     assert kernels.covariance_is_sound(P)
     bad = P.copy()
     bad[i, j] = bad[j, i] = -1.001 * sd[i] * sd[j]

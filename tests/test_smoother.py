@@ -387,3 +387,63 @@ def test_smoothing_is_the_plain_numpy_rts_of_the_reference_filter(short_sim, cov
         assert np.max(np.abs(smoothed.P - np.einsum("nii->ni", P_ref[:, :8, :8]))) < 1e-9
     else:
         assert smoothed.P is None
+
+
+def _broken(est: Estimator) -> Estimator:
+    """``est`` with a correlation of 10 between x and its velocity: the first reading's check fails."""
+    from arenaloc.estimator.state import VX, X
+
+    P = np.array(est.P)
+    P[X, VX] = P[VX, X] = 10.0 * np.sqrt(P[X, X] * P[VX, VX])
+    est.P = P
+    return est
+
+
+def test_both_recorders_break_the_chain_at_a_covariance_repair(short_sim):
+    """A repair made by the caller of the compiled loop breaks the chain where the Python recorder,
+    reading by reading, breaks it, and the two record the same moments after it."""
+    from arenaloc.estimator.state import COVARIANCE_REPAIRED, HEALTH
+
+    log, cfg = short_sim
+    pose, _, offset = best_start(log, cfg, "gt")
+    events = events_from_log(log, cfg)
+    rows_t = log.t_s
+    nodes = nodes_of(events, rows_t)
+
+    def fresh():
+        return _broken(Estimator(cfg, float(rows_t[0]), np.array(pose), frame_yaw_offset_rad=offset))
+
+    python = record_chunk(fresh(), events, nodes, rows_t, 0, len(nodes))
+    est = fresh()
+    compiled = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
+    broken = np.flatnonzero(~python.linked[1:-1]) + 1
+    assert broken.size == 1  # the repair at the first reading after node 0 breaks one link
+    assert np.array_equal(python.linked, compiled.linked)
+    assert np.max(np.abs(python.xf[:-1] - compiled.xf[:-1])) < 1e-9
+    assert np.max(np.abs(python.Pf[:-1] - compiled.Pf[:-1])) < 1e-9
+
+
+def test_the_batch_loop_serves_a_repair_as_the_streaming_filter_does(short_sim):
+    """The compiled batch loop stops for the repair its check asks for; its caller makes it, with
+    one health row, and the run goes on to the streaming filter's numbers, reading for reading."""
+    from arenaloc.estimator.batch import apply_event, diagnostics_buffer, drive, output_buffers
+    from arenaloc.estimator.state import COVARIANCE_REPAIRED, HEALTH
+
+    log, cfg = short_sim
+    pose, _, offset = best_start(log, cfg, "gt")
+    events = events_from_log(log, cfg)
+    rows_t = log.t_s
+
+    def fresh():
+        return _broken(Estimator(cfg, float(rows_t[0]), np.array(pose), frame_yaw_offset_rad=offset))
+
+    est = fresh()
+    X, P, frame = output_buffers(rows_t.size, 2)
+    n, diag = drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
+                    diagnostics_buffer(events.kind), 2)
+    repairs = (diag[:n, 1] == HEALTH) & (diag[:n, 6] == COVARIANCE_REPAIRED)
+    assert repairs.sum() == 1 and diag[:n][repairs][0, 3] < 0  # the smallest eigenvalue it had
+    stream = fresh()
+    for j in np.flatnonzero(events.t_s <= rows_t[-1]):
+        apply_event(stream, events, int(j))
+    assert np.max(np.abs(stream.x - est.x)) < 1e-9 and np.max(np.abs(stream.P - est.P)) < 1e-9

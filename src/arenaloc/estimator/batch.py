@@ -384,14 +384,14 @@ def diagnostics_buffer(kind: np.ndarray) -> np.ndarray:
 def drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, values: np.ndarray,
           rows_t: np.ndarray, X: np.ndarray, P: np.ndarray, frame: np.ndarray,
           diag: np.ndarray, mode: int) -> tuple[int, np.ndarray]:
-    """The compiled batch loop, stepping out to Python whenever the filter asks to re-initialise
-    or its diagnostics buffer runs low (grown by half then). Returns the rows written and the
+    """The compiled batch loop, stepping out to Python whenever the filter asks for a covariance
+    repair or a re-initialisation or its diagnostics buffer runs low (grown by half then). Returns the rows written and the
     buffer holding them."""
     i = j = n = 0
     while True:
         n, i, j = est.run_batch(t, kind, sensor, values, rows_t, X, P, frame, diag, mode, i, j, n)
-        if est.reinitialise_requested:
-            n = est.reinitialise_now(diag, n, float(t[j - 1]))
+        if est.requests_pending:
+            n = est.serve_requests(diag, n, float(t[j - 1]))
         if n > diag.shape[0] - kernels.DIAG_HEADROOM:
             grown = np.empty((diag.shape[0] + diag.shape[0] // 2 + kernels.DIAG_HEADROOM, 7))
             grown[:n] = diag[:n]

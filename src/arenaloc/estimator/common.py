@@ -115,3 +115,31 @@ def initial_state(cfg: EstimatorConfig, x0, P0: np.ndarray | None, frame_yaw_off
         if lowest < -1e-12 * max(1.0, float(np.abs(P).max())):
             raise ValueError(f"P0 must be positive semi-definite (its smallest eigenvalue is {lowest:.3g})")
     return x, P
+
+
+#: Variance given to a diagonal entry that was not finite when the covariance is repaired.
+REPAIR_VARIANCE = 1e6
+#: A repaired covariance's eigenvalues are at least this fraction of its largest one (not zero,
+#: so that it is not left singular).
+REPAIR_EIGEN_FLOOR = 1e-12
+
+
+def repair_covariance(P: np.ndarray) -> tuple[np.ndarray, float]:
+    """A covariance near ``P``, and ``P``'s smallest eigenvalue (NaN if some entry was not finite).
+
+    Non-finite entries are replaced (off-diagonal by 0, diagonal by :data:`REPAIR_VARIANCE`), the
+    matrix symmetrised and its eigenvalues raised to at least :data:`REPAIR_EIGEN_FLOOR` of the
+    largest (``np.linalg.eigh``). Rows that were exactly zero (a state held fixed, such as a known
+    frame offset) are kept exactly zero. The one repair of both filters: the compiled one asks for
+    it (``repair_requested``) and its caller runs it here, as a re-initialisation is served.
+    """
+    bad = ~np.isfinite(P)
+    finite = not bad.any()
+    P = np.where(bad, 0.0, P)
+    P[np.diag_indices_from(P)] = np.where(np.diag(bad), REPAIR_VARIANCE, np.diag(P))
+    fixed = np.all(P == 0.0, axis=0) & np.all(P == 0.0, axis=1)
+    w, V = np.linalg.eigh(0.5 * (P + P.T))
+    out = (V * np.maximum(w, REPAIR_EIGEN_FLOOR * max(w[-1], 0.0))) @ V.T
+    out[fixed, :] = 0.0
+    out[:, fixed] = 0.0
+    return 0.5 * (out + out.T), (float(w[0]) if finite else math.nan)

@@ -38,8 +38,8 @@ from ..arena import Arena
 from ..checks import as_axes, as_number, as_sensor, as_time
 from ..config import EstimatorConfig, require_config
 from . import health, kernels
-from .common import Diagnostic, initial_state
-from .state import ACCEL, GYRO, HEALTH, MAG, REINITIALISED, RELOCALIZATION_AMBIGUOUS, TOF, X, Y
+from .common import Diagnostic, initial_state, repair_covariance
+from .state import ACCEL, COVARIANCE_REPAIRED, GYRO, HEALTH, MAG, REINITIALISED, RELOCALIZATION_AMBIGUOUS, TOF, X, Y
 
 # The kinds as plain ints for the kernel call: numba types an IntEnum member by a slow path
 # (tens of microseconds per call) and would compile a second specialisation for it.
@@ -157,7 +157,8 @@ class Estimator:
             raise ValueError(f"x0 position ({x[X]:g}, {x[Y]:g}) m is outside the arena "
                              f"[{x_min:g}, {x_max:g}] x [{y_min:g}, {y_max:g}] m")
         self._state = kernels.initial_memory(config, t0_s, x, P)
-        self._reinit_flag = self._state["reinit_requested"]  # a view, read after every reading
+        # Views, read after every reading: what the compiled filter asks of its caller.
+        self._reinit_flag, self._repair_flag = self._state["reinit_requested"], self._state["repair_requested"]
         self._diag = np.zeros((8, 7))
         self._n = 0
         self._n_tof = len(config.tof.sensors)
@@ -251,7 +252,7 @@ class Estimator:
         neither changes)."""
         new = copy.copy(self)
         new._state = self._state.copy()
-        new._reinit_flag = new._state["reinit_requested"]
+        new._reinit_flag, new._repair_flag = new._state["reinit_requested"], new._state["repair_requested"]
         new._diag = self._diag.copy()
         new.relocalizations = list(self.relocalizations)
         return new
@@ -284,9 +285,26 @@ class Estimator:
         if self._step is None:
             self._step = _compiled_step(self._state, self._model, self._diag)
         n = self._step(self._state, self._model, kind, sensor, t_s, a, b, c, d, self._diag, 0)
-        if self._reinit_flag[0] > 0:
-            n = self.reinitialise_now(self._diag, n, t_s)
+        if self._reinit_flag[0] > 0 or self._repair_flag[0] > 0:
+            n = self.serve_requests(self._diag, n, t_s)
         self._n = n
+
+    def serve_requests(self, diag: np.ndarray, n: int, t_s: float) -> int:
+        """Serve what the compiled filter asked of its caller after the reading at ``t_s``: first a
+        covariance repair (:func:`~arenaloc.estimator.common.repair_covariance`, with a
+        ``covariance repaired`` health row, ``z`` the smallest eigenvalue it had), then a
+        re-initialisation (:meth:`reinitialise_now`). Rows go into ``diag`` from ``n``; returns the
+        new row count. Every path that runs the compiled filter calls this when it stops for them.
+        """
+        m = self._state[0]
+        if m["repair_requested"] > 0:
+            m["repair_requested"] = 0.0
+            m["P"], smallest = repair_covariance(np.array(m["P"]))
+            diag[n] = (m["t_s"], HEALTH, 0, smallest, np.nan, np.nan, COVARIANCE_REPAIRED)
+            n += 1
+        if m["reinit_requested"] > 0:
+            n = self.reinitialise_now(diag, n, t_s)
+        return n
 
     def reinitialise_now(self, diag: np.ndarray, n: int, t_s: float) -> int:
         """Serve the filter's request, made by the reading at ``t_s``, to relocalize from its recent ToF readings.
@@ -348,6 +366,12 @@ class Estimator:
         """Whether the filter asked to be re-initialised (served by :meth:`reinitialise_now`)."""
         return bool(self._state["reinit_requested"][0] > 0)
 
+    @property
+    def requests_pending(self) -> bool:
+        """Whether the compiled filter stopped to ask for a covariance repair or a re-initialisation
+        (served by :meth:`serve_requests`)."""
+        return bool(self._reinit_flag[0] > 0 or self._repair_flag[0] > 0)
+
     def run_batch(self, t_s: np.ndarray, kind: np.ndarray, sensor: np.ndarray, values: np.ndarray,
                   rows_t: np.ndarray, X: np.ndarray, P: np.ndarray, frame: np.ndarray, diag: np.ndarray,
                   mode: int, i: int, j: int, n: int) -> tuple[int, int, int]:
@@ -355,8 +379,8 @@ class Estimator:
         every row time of ``rows_t`` into ``X``, ``P``, ``frame``: :func:`arenaloc.estimator.kernels.run`
         on this filter, resuming at row ``i``, event ``j`` with ``n`` diagnostic rows in ``diag``.
 
-        Returns ``(n, i, j)`` where it stopped (see ``run``): the caller serves a re-initialisation
-        request (:attr:`reinitialise_requested`) or grows ``diag``, and calls again.
+        Returns ``(n, i, j)`` where it stopped (see ``run``): the caller serves the filter's requests
+        (:attr:`requests_pending`, :meth:`serve_requests`) or grows ``diag``, and calls again.
         """
         return kernels.run(t_s, kind, sensor, values, rows_t, self._state, self._model, X, P, frame, diag, mode,
                            i, j, n)

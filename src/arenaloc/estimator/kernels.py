@@ -74,7 +74,6 @@ from .state import (
     AX,
     AY,
     CONVERGED,
-    COVARIANCE_REPAIRED,
     DIVERGING,
     FRAME_YAW,
     GYRO,
@@ -299,6 +298,7 @@ def memory_dtype() -> np.dtype:
         ("sensor_rejects", np.float64, (n_tof,)),  # each ToF sensor's gated-out readings in a row
         ("mean_nis", np.float64), ("t_nis_high_s", np.float64), ("diverging", np.float64),
         ("reinit_requested", np.float64), ("reinit_next_s", np.float64),
+        ("repair_requested", np.float64),  # the covariance failed covariance_is_sound: the caller repairs it
         ("last_tof", np.float64, (n_tof, 2)),  # latest valid range of each ToF sensor and its time
         # The latest valid ToF readings, a ring: t, sensor, range, and the filter's velocity in the
         # sensors' frame (forward, left) and yaw rate when it came (a relocalization fits them by
@@ -365,16 +365,10 @@ TRUSTED_CONFIRMED, TRUSTED_CANDIDATE = 0, 1
 ZUPT_RATE_SIGMAS = 3.5
 GYRO_MEAN_WEIGHT = 0.1
 
-#: Diagnostic rows one reading can write at most (its own, a still or health row, a covariance
-#: repair, and a re-initialisation written by the caller), with a margin: ``run`` stops for a
+#: Diagnostic rows one reading can write at most (its own, a still or health row, and the
+#: covariance repair and re-initialisation its caller writes), with a margin: ``run`` stops for a
 #: bigger ``diag`` when fewer rows than this are left.
 DIAG_HEADROOM = 8
-
-#: Variance given to a diagonal entry that was not finite when the covariance is repaired.
-REPAIR_VARIANCE = 1e6
-#: A repaired covariance's eigenvalues are at least this fraction of its largest one (not zero,
-#: so that it is not left singular).
-REPAIR_EIGEN_FLOOR = 1e-12
 
 #: ``covariance`` of a batch run: what each output row keeps of the 8x8 covariance.
 COVARIANCE_MODES = {"none": 0, "diag": 1, "full": 2}
@@ -967,16 +961,6 @@ def watch_health(f, p, t, nis, diag, n):
 
 
 # ---------------------------------------------------------------------------------- covariance health
-@njit(cache=True)
-def symmetrize(P):
-    """``P = (P + P^T) / 2`` in place."""
-    for i in range(N_FILTER):
-        for j in range(i + 1, N_FILTER):
-            m = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = m
-            P[j, i] = m
-
-
 @njit(cache=True, inline="always")
 def covariance_is_sound(P):
     """Cheap necessary conditions for a covariance: finite non-negative diagonal and every 2x2
@@ -994,103 +978,6 @@ def covariance_is_sound(P):
         for j in range(i + 1, N_FILTER):
             ok = ok & (P[i, j] * P[i, j] <= P[i, i] * P[j, j] * (1.0 + 1e-9) + 1e-300)
     return ok
-
-
-@njit(cache=True)
-def symmetric_eigen(A, V):
-    """Eigen-decomposition of a symmetric matrix by cyclic Jacobi rotations (in place).
-
-    ``A`` becomes diagonal (its eigenvalues, unsorted), ``V`` the eigenvectors (columns), so that
-    the original ``A = V diag V^T``. Each rotation ``J`` (``c`` on the diagonal at ``p, q``,
-    ``s`` at ``(p, q)``, ``-s`` at ``(q, p)``) zeroes ``A[p, q]`` by ``A = J^T A J`` with
-    ``tan`` of its angle the smaller root of ``t^2 + 2 theta t - 1 = 0``,
-    ``theta = (A_qq - A_pp) / (2 A_pq)`` (Numerical Recipes, 3rd ed., section 11.1). Written out
-    rather than ``np.linalg.eigh`` so that the compiled filter needs no LAPACK: loading it would
-    import SciPy's BLAS at every start-up (0.3 s), for a repair never seen on the real logs.
-    """
-    n = A.shape[0]
-    for i in range(n):
-        for j in range(n):
-            V[i, j] = 1.0 if i == j else 0.0
-    for _ in range(100):
-        off = 0.0
-        scale = 0.0
-        for i in range(n):
-            scale += A[i, i] * A[i, i]
-            for j in range(i + 1, n):
-                off += A[i, j] * A[i, j]
-        if off <= 1e-34 * scale or off == 0.0:
-            return
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                apq = A[p, q]
-                if apq == 0.0:
-                    continue
-                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
-                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                c = 1.0 / math.sqrt(t * t + 1.0)
-                sn = t * c
-                for k in range(n):
-                    akp, akq = A[k, p], A[k, q]
-                    A[k, p] = c * akp - sn * akq
-                    A[k, q] = sn * akp + c * akq
-                for k in range(n):
-                    apk, aqk = A[p, k], A[q, k]
-                    A[p, k] = c * apk - sn * aqk
-                    A[q, k] = sn * apk + c * aqk
-                for k in range(n):
-                    vkp, vkq = V[k, p], V[k, q]
-                    V[k, p] = c * vkp - sn * vkq
-                    V[k, q] = sn * vkp + c * vkq
-
-
-@njit(cache=True)
-def repair_covariance(P):
-    """Make ``P`` a covariance again (in place); returns its smallest eigenvalue before (NaN if
-    some entry was not finite).
-
-    Non-finite entries are replaced (off-diagonal by 0, diagonal by :data:`REPAIR_VARIANCE`), the
-    matrix symmetrised and its eigenvalues raised to at least :data:`REPAIR_EIGEN_FLOOR` of the
-    largest. Rows that were exactly zero (a state held fixed, such as a known frame offset) are
-    kept exactly zero.
-    """
-    smallest = math.nan
-    finite = True
-    fixed = np.zeros(N_FILTER, dtype=np.bool_)
-    for i in range(N_FILTER):
-        for j in range(N_FILTER):
-            if not math.isfinite(P[i, j]):
-                finite = False
-                P[i, j] = REPAIR_VARIANCE if i == j else 0.0
-    for i in range(N_FILTER):
-        zero = True
-        for j in range(N_FILTER):
-            if P[i, j] != 0.0 or P[j, i] != 0.0:
-                zero = False
-        fixed[i] = zero
-    symmetrize(P)
-    A = P.copy()
-    V = np.empty((N_FILTER, N_FILTER))
-    symmetric_eigen(A, V)
-    w = np.empty(N_FILTER)
-    lowest, highest = math.inf, 0.0
-    for k in range(N_FILTER):
-        w[k] = A[k, k]
-        lowest, highest = min(lowest, w[k]), max(highest, w[k])
-    if finite:
-        smallest = lowest
-    floor = REPAIR_EIGEN_FLOOR * highest
-    for k in range(N_FILTER):
-        w[k] = max(w[k], floor)
-    for i in range(N_FILTER):
-        for j in range(N_FILTER):
-            acc = 0.0
-            if not (fixed[i] or fixed[j]):
-                for k in range(N_FILTER):
-                    acc += V[i, k] * w[k] * V[j, k]
-            P[i, j] = acc
-    symmetrize(P)
-    return smallest
 
 
 # ---------------------------------------------------------------------------------- one reading, a whole log
@@ -1119,8 +1006,7 @@ def predict_update(f, p, kind, sensor, t, a, b, c, d, diag, n):
         # Every update can move the position (through its correlations); the robot stays inside.
         keep_inside(f.x, p)
     if not covariance_is_sound(f.P):
-        smallest = repair_covariance(f.P)
-        n = _record(diag, n, f.t_s, HEALTH, 0, smallest, nan, nan, COVARIANCE_REPAIRED)
+        f.repair_requested = 1.0
     return n
 
 
@@ -1131,9 +1017,11 @@ def step(state, model, kind, sensor, t, a, b, c, d, diag, n):
     ``state`` is the filter memory (:func:`initial_memory`), ``model`` the :func:`model_record`;
     ``a, b, c`` are a three-axis reading's board axes, or for ToF ``a`` the range, ``c`` the
     signal and ``d`` the status. A reading before the filter's time is not applied
-    (``REJECT_LATE``). After the update the position is kept inside the arena. Each diagnostic row is ``t, kind, sensor, z, h, S, reason``. The
-    covariance is checked after every reading (:func:`covariance_is_sound`) and, should it ever
-    fail, repaired and a ``COVARIANCE_REPAIRED`` health row recorded.
+    (``REJECT_LATE``). After the update the position is kept inside the arena. Each diagnostic
+    row is ``t, kind, sensor, z, h, S, reason``. The covariance is checked after every reading
+    (:func:`covariance_is_sound`); should it ever fail, ``repair_requested`` is set, and the
+    caller repairs it (:func:`arenaloc.estimator.common.repair_covariance`, by
+    :meth:`arenaloc.estimator.filter.Estimator.serve_requests`) before the next reading.
     """
     f = state[0]
     return copy_rows(f.rows, predict_update(f, model[0], kind, sensor, t, a, b, c, d, f.rows, 0), diag, n)
@@ -1147,8 +1035,8 @@ def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, state, model, X_out, P_out, fram
     Starts at row ``i0`` and event ``j0`` with ``n0`` diagnostic rows written. ``covariance_mode``:
     2 stores full 8x8 covariances, 1 only their diagonal (in ``P_out[:, 0]``), 0 none. Returns
     ``(n, i, j)``: diagnostic rows written, and the row and event to resume from when the loop
-    stopped early, because the filter asked for a re-initialisation or ``diag`` has fewer than
-    :data:`DIAG_HEADROOM` free rows left (``i == len(rows_t)`` when done).
+    stopped early, because the filter asked for a re-initialisation or a covariance repair or
+    ``diag`` has fewer than :data:`DIAG_HEADROOM` free rows left (``i == len(rows_t)`` when done).
     """
     f = state[0]
     p = model[0]
@@ -1161,7 +1049,7 @@ def run(ev_t, ev_kind, ev_sensor, ev_v, rows_t, state, model, X_out, P_out, fram
             k = predict_update(f, p, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2], ev_v[j, 3], f.rows, 0)
             n = copy_rows(f.rows, k, diag, n)
             j += 1
-            if f.reinit_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM:
+            if f.reinit_requested > 0 or f.repair_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM:
                 return n, i, j
         write_row(f, p, t_row, X_out, P_out, frame_out, i, covariance_mode)
     return n, rows_t.shape[0], j

@@ -22,9 +22,8 @@ import numpy as np
 from ..arena import Arena, free_space_sides, inward_normals, sensor_walls
 from ..config import EstimatorConfig
 from . import health, models, rules, textbook
-from .kernels import (GYRO_MEAN_WEIGHT, RECENT_TOF_ROWS, REPAIR_EIGEN_FLOOR, REPAIR_VARIANCE,
-                      TRUSTED_FIELDS, ZUPT_RATE_SIGMAS, min_beam_spread)
-from .common import Diagnostic, initial_state
+from .kernels import GYRO_MEAN_WEIGHT, RECENT_TOF_ROWS, TRUSTED_FIELDS, ZUPT_RATE_SIGMAS, min_beam_spread
+from .common import Diagnostic, initial_state, repair_covariance
 from .state import (
     ACCEL,
     ACCEPTED,
@@ -64,21 +63,6 @@ def covariance_is_sound(P: np.ndarray) -> bool:
     if not (np.all(np.isfinite(P)) and np.all(d >= 0.0)):
         return False
     return bool(np.all(P * P <= np.outer(d, d) * (1.0 + 1e-9) + 1e-300))
-
-
-def repair_covariance(P: np.ndarray) -> tuple[np.ndarray, float]:
-    """A covariance near ``P``, and ``P``'s smallest eigenvalue (NaN if some entry was not finite);
-    restates :func:`arenaloc.estimator.kernels.repair_covariance` with dense NumPy algebra."""
-    bad = ~np.isfinite(P)
-    finite = not bad.any()
-    P = np.where(bad, 0.0, P)
-    P[np.diag_indices_from(P)] = np.where(np.diag(bad), REPAIR_VARIANCE, np.diag(P))
-    fixed = np.all(P == 0.0, axis=0) & np.all(P == 0.0, axis=1)
-    w, V = np.linalg.eigh(0.5 * (P + P.T))
-    out = (V * np.maximum(w, REPAIR_EIGEN_FLOOR * max(w[-1], 0.0))) @ V.T
-    out[fixed, :] = 0.0
-    out[:, fixed] = 0.0
-    return 0.5 * (out + out.T), (float(w[0]) if finite else math.nan)
 
 
 def _checks_covariance(update: Callable) -> Callable:

@@ -731,9 +731,6 @@ def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Node
 
 
 # ---------------------------------------------------------------------------- compiled forward recording
-#: A covariance repair's diagnostic row (kind, reason) as the float buffer holds it.
-_HEALTH_ROW, _REPAIRED_ROW = float(HEALTH), float(COVARIANCE_REPAIRED)
-
 @njit(cache=True)
 def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, row_node, on_node, r0, r1,
                  state, model, start, stop, record, xf, Pf, tf, dt, linked, t_row, dt_row, diag,
@@ -744,7 +741,7 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
     Per node ``i`` (chunk slot ``i - start``): the filter moved to its time before its readings
     (:func:`~arenaloc.estimator.kernels.advance`, the very prediction the first reading makes), each reading by
     :func:`~arenaloc.estimator.kernels.step`, the filtered moments and the filter's time after them, the step
-    from the previous node, the chain broken by a ``COVARIANCE_REPAIRED`` row; per row of ``r0 .. r1 - 1``
+    from the previous node (the chain broken where the caller repairs or resets the filter); per row of ``r0 .. r1 - 1``
     after the node and off its time, the row's time and the step on to the next node. The predictions
     are not kept: :func:`rts_chunk` computes them again from the filtered moments (as ``advance`` and
     :func:`~arenaloc.estimator.kernels.state_at` compute them from the filter's), which costs less than
@@ -756,7 +753,7 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
     filter's run.
 
     Resumable: returns ``(i, j, r, off, n, started)``, stopping early after a reading when the
-    filter asks for a re-initialisation, ``diag`` has fewer than ``DIAG_HEADROOM`` rows left or
+    filter asks for a covariance repair or a re-initialisation, ``diag`` has fewer than ``DIAG_HEADROOM`` rows left or
     event ``pause_j`` is the next (``started``: node ``i``'s prediction is recorded, event ``j`` is
     the next to apply); ``i == stop`` when done.
     """
@@ -779,17 +776,13 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
             j = first_event[i]
             started = True
         while j < first_event[i + 1]:
-            n0 = n
             # kernels.step's body, as kernels.run has it in its loop (no call and look-ups per reading)
             k1 = predict_update(f, p, ev_kind[j], ev_sensor[j], ev_t[j], ev_v[j, 0], ev_v[j, 1], ev_v[j, 2], ev_v[j, 3],
                        f.rows, 0)
             n = copy_rows(f.rows, k1, diag, n)
             j += 1
-            if record:
-                for k in range(n0, n):
-                    if diag[k, 1] == _HEALTH_ROW and diag[k, 6] == _REPAIRED_ROW:
-                        linked[c] = False
-            if f.reinit_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM or j == pause_j:
+            if (f.reinit_requested > 0 or f.repair_requested > 0 or n > diag.shape[0] - DIAG_HEADROOM
+                    or j == pause_j):
                 return i, j, r, off, n, started
         if record:
             x, P = f.x, f.P
@@ -838,12 +831,12 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
                      diag_out: _DiagnosticRows | None, record: bool = True,
                      filter_run: _FilterRun | None = None) -> ChunkRecord | None:
     """:func:`record_chunk` for the compiled :class:`Estimator` by :func:`record_nodes`, returning to
-    Python only to serve a re-initialisation (which breaks the chain), to make room for diagnostics
-    or to note where the filter's run ends.
+    Python only to serve the filter's requests (a covariance repair or a re-initialisation, which
+    break the chain), to make room for diagnostics or to note where the filter's run ends.
 
     With ``diag_out`` every diagnostic row the readings write is added to it (as
     :func:`~arenaloc.estimator.batch.run_estimator` keeps them); without, they are written to a
-    scratch buffer only to spot covariance repairs. ``record`` False: advance only (returns None).
+    scratch buffer only to spot chain breaks. ``record`` False: advance only (returns None).
     With ``filter_run`` (and ``diag_out``) the pass also writes the filter's rows into it.
     """
     n = stop - start + 1  # and the slot for the next chunk's first node
@@ -872,10 +865,11 @@ def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.nd
             events.t_s, events.kind, events.sensor, events.values, nodes.t_s, nodes.first_event, rows_t,
             nodes.row_node, on_node, r0, r1, est.memory, est.model, start, stop, record, xf, Pf, tf, dt,
             linked, t_row, dt_row, diag, *outputs, i, j, r, off, k, started)
-        if est.reinitialise_requested:
+        if est.requests_pending:
             k_before = k
-            k = est.reinitialise_now(diag, k, float(events.t_s[j - 1]))
-            if record and k > k_before and diag[k - 1, 6] == REINITIALISED:  # not an ambiguous search: no reset
+            k = est.serve_requests(diag, k, float(events.t_s[j - 1]))
+            # A repair or a reset breaks the chain (an ambiguous search changes nothing: it does not).
+            if record and any(diag[q, 1] == HEALTH and diag[q, 6] in CHAIN_BREAKS for q in range(k_before, k)):
                 linked[i - start] = False
         if filter_run is not None and j == filter_run.end_event and filter_run.n_diag < 0:
             filter_run.reached(diag_out, k, est)
