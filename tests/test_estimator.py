@@ -402,6 +402,10 @@ def test_state_at_and_the_start_refuse_non_finite_times_and_non_numbers():
         Start.pose(0.0, -0.9, True)
     with pytest.raises(TypeError, match="region_m must be a number"):
         Start.blind(("-0.4", "0.4", "-1.0", "-0.6"))
+    for not_four in (0.3, "-0.4,0.4,-1,-0.6", (-0.4, 0.4, -1.0)):  # was a traceback from unpacking
+        with pytest.raises(TypeError, match=r"region_m must be four numbers \(x_min, x_max, y_min, y_max\)"):
+            Start.blind(not_four)
+    assert Start.blind(np.array([-0.4, 0.4, -1.0, -0.6])).region_m == (-0.4, 0.4, -1.0, -0.6)
     assert Start.pose(np.float64(0.0), np.int64(0), np.array(0.5)).pose_m_rad == (0.0, 0.0, 0.5)
 
 

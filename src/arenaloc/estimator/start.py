@@ -74,11 +74,19 @@ class Start:
 
     @classmethod
     def blind(cls, region_m: tuple[float, float, float, float] | None = None) -> Start:
-        """Search the start from the first ToF readings within ``region_m`` (default: the config's)."""
+        """Search the start from the first ToF readings within ``region_m``, ``(x_min, x_max, y_min, y_max)``
+        in metres (default: the config's ``init.blind_region_m``); a ``TypeError`` for anything but
+        four numbers, an :class:`ArenalocError` for an empty box."""
         if region_m is not None:
-            x0, x1, y0, y1 = (as_number(v, "region_m") for v in region_m)
+            try:
+                items = () if isinstance(region_m, (str, bytes)) else tuple(region_m)
+            except TypeError:  # a number, or anything else that is not a sequence
+                items = ()
+            if len(items) != 4:
+                raise TypeError(f"region_m must be four numbers (x_min, x_max, y_min, y_max) in metres, got {region_m!r}")
+            x0, x1, y0, y1 = (as_number(v, "region_m") for v in items)
             if not (x0 < x1 and y0 < y1):
-                raise ArenalocError(f"blind start region {tuple(region_m)}: needs x_min < x_max and y_min < y_max")
+                raise ArenalocError(f"blind start region {items}: needs x_min < x_max and y_min < y_max")
             region_m = (x0, x1, y0, y1)
         return cls(StartKind.BLIND, region_m=region_m, text="blind")
 
