@@ -387,7 +387,8 @@ def calibrate(logs: tuple[Path, ...], out_path: Path, config_path: Path | None, 
     from .jsonutil import dumps
     from .pipeline import calibrate_logs
 
-    result = calibrate_logs(logs, out_path, _load_config_checked(config_path), report_dir, notify=_warn)
+    result = calibrate_logs(logs, out_path, _load_config_checked(config_path), report_dir, notify=_warn,
+                            progress=_notice)
     human = sys.stderr if as_json else sys.stdout
     human.write(f"profile: {result.profile}\n")
     if result.report is not None:

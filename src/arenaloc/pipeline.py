@@ -919,8 +919,10 @@ PROFILE = OutputKind("robot profile (from `arenaloc calibrate`)", first_line_sta
 
 
 def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig, report_dir: Path | None = None,
-                   notify: Notify = _silent) -> CalibrateResult:
-    """Calibrate the sensors from the logs, write the profile (TOML) and, with ``report_dir``, its report."""
+                   notify: Notify = _silent, progress: Notify = _silent) -> CalibrateResult:
+    """Calibrate the sensors from the logs, write the profile (TOML) and, with ``report_dir``, its report.
+
+    ``notify`` gets the warnings about the logs, ``progress`` a line when writing the report takes a while."""
     import datetime
 
     from .calibration import calibrate as run_calibration
@@ -946,7 +948,7 @@ def calibrate_logs(paths: Sequence[Path], out_path: Path, base: EstimatorConfig,
         from .calibration.report import write_report
 
         try:
-            with notice_after(1.5, f"writing the calibration report into {report_dir} ...", notify):
+            with notice_after(1.5, f"writing the calibration report into {report_dir} ...", progress):
                 index = str(write_report(cal, loaded, report_dir))
         except ArenalocError as exc:  # the calibrated figures are not lost with the report
             report_error = str(exc)
