@@ -44,6 +44,24 @@ def test_inspect_all_logs_json_agrees_with_data_readme():
 
 
 @needs_data
+def test_inspect_reports_the_status_codes_of_rangefinders_with_any_name():
+    """A robot whose rangefinders are called ``left`` and ``right`` gets their status histogram too
+    (it came only for streams named ``tof*``); other streams get none."""
+    from dataclasses import replace
+
+    from arenaloc.inspection import summarize_log
+    from arenaloc.simulation import simulate
+
+    log = simulate("random", seed=0, duration_s=8.0)
+    renamed = {("left" if k == "tof1" else k): (replace(v, name="left") if k == "tof1" else v)
+               for k, v in log.streams.items()}
+    log = replace(log, streams=renamed)
+    streams = {s.name: s for s in summarize_log(log, {"left", "tof2", "tof3"}).streams}
+    assert streams["left"].status_histogram == {"0": streams["left"].readings}
+    assert streams["gyro"].status_histogram is None
+    assert summarize_log(log).streams[0].status_histogram is None  # no rangefinders named: none
+
+
 def test_inspect_text():
     proc = arenaloc("inspect", str(log_path("task1_1")))
     assert "tof1" in proc.stdout and "invalid quaternion rows: 2" in proc.stdout

@@ -5,6 +5,7 @@ Pure computation on a :class:`~arenaloc.log.SensorLog`; the command line formats
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -64,11 +65,13 @@ class LogSummary:
         return asdict(self)
 
 
-def summarize_stream(stream: Stream, clock: SensorLog | None = None) -> StreamSummary:
+def summarize_stream(stream: Stream, clock: SensorLog | None = None, *, rangefinder: bool = False) -> StreamSummary:
     """Rates and ranges of one stream, measured from its reading events.
 
     ``rate_hz`` is on the logger's row clock; with ``clock`` (the log, when it has a sample
-    clock) ``physical_rate_hz`` is on the sensor board's, which counts the dropped packets.
+    clock) ``physical_rate_hz`` is on the sensor board's, which counts the dropped packets. A
+    ``rangefinder`` stream (a ToF sensor of the config, whatever its name) also gets its range
+    status histogram and the rate of rows with any change.
     """
     t, v = stream.readings()
     physical = None
@@ -92,7 +95,7 @@ def summarize_stream(stream: Stream, clock: SensorLog | None = None) -> StreamSu
         hi.append(float(ok.max()) if ok.size else float("nan"))
     status = None
     any_rate = None
-    if stream.name.startswith("tof") and stream.values.shape[1] >= 4:
+    if rangefinder and stream.values.shape[1] >= 4:
         codes, counts = np.unique(v[:, 3][np.isfinite(v[:, 3])], return_counts=True)
         status = {str(int(c)): int(n) for c, n in zip(codes, counts)}
         # Rows where any column changed (ambient and signal update between distance readings).
@@ -124,8 +127,9 @@ def position_jumps(position_m: np.ndarray, jump_m: float = GT_JUMP_M) -> np.ndar
         return np.flatnonzero(step > jump_m) + 1
 
 
-def summarize_log(log: SensorLog) -> LogSummary:
-    """Summary of every stream and of the ground truth."""
+def summarize_log(log: SensorLog, tof_streams: Collection[str] = ()) -> LogSummary:
+    """Summary of every stream and of the ground truth; ``tof_streams`` are the rangefinders' stream
+    names (the config's ``tof.sensors``)."""
     dt = float(np.median(np.diff(log.t_s))) if log.n_samples > 1 else 0.0
     truth = None
     gt = log.ground_truth
@@ -144,6 +148,6 @@ def summarize_log(log: SensorLog) -> LogSummary:
         samples=log.n_samples,
         duration_s=log.duration_s,
         timebase_dt_s=dt,
-        streams=[summarize_stream(s, log) for s in log.streams.values()],
+        streams=[summarize_stream(s, log, rangefinder=s.name in tof_streams) for s in log.streams.values()],
         ground_truth=truth,
     )

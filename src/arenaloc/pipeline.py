@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .compiling import compile_notice, compiled_clock
-from .config import EstimatorConfig, require_config
+from .config import EstimatorConfig, default_config, require_config
 from .errors import ArenalocError
 from .estimator.start import Start, StartKind, as_start
 from .io.own import OutputKind, first_line_starts
@@ -682,7 +682,6 @@ class DemoResult:
 
 def demo(out_dir: Path, seed: int = 0, notify: Notify = _silent) -> DemoResult:
     """Simulate a task2-like circuit, estimate it from ground truth's start, evaluate, write the report."""
-    from .config import default_config
     from .io.atomic import output_folder, replaceable_file, write_atomic
     from .io.csv import write_csv_log
     from .io.own import SIMULATED_LOG
@@ -768,7 +767,9 @@ def inspect_logs(paths: Sequence[Path], notify: Notify = _silent,
     each is its ``--json`` object."""
     from .inspection import summarize_log
 
-    return [summarize_log(load_checked(p, config.tof.status_codes() if config is not None else (0,), notify, config))
+    tof_streams = {sensor.stream for sensor in (config if config is not None else default_config()).tof.sensors}
+    return [summarize_log(load_checked(p, config.tof.status_codes() if config is not None else (0,), notify, config),
+                          tof_streams)
             for p in paths]
 
 
@@ -809,7 +810,6 @@ def bench_throughput(data_dir: Path | None = None, repeats: int = 5, long_hours:
     from dataclasses import replace
 
     from . import bench as b
-    from .config import default_config
     from .simulation import simulate as run_simulation
 
     config = default_config()
@@ -863,7 +863,6 @@ def bench_faults(data_dir: Path | None = None, draws: int = 5,
     """Each real task log clean and with each fault injected (``bench --faults``), with ``config``
     (default: the shipped profile); needs the real logs."""
     from . import bench as b
-    from .config import default_config
 
     config = config or default_config()
     rows = []
@@ -879,7 +878,6 @@ def bench_live(data_dir: Path | None = None, realtime_log: str = "task1_1", fast
                notify: Notify = _silent) -> LiveBenchResult:
     """``bench --live``: the live loop on loopback UDP at 1x and as fast as possible, and the cost
     of a rewind (:mod:`arenaloc.live.bench`), on two real logs of ``data_dir``."""
-    from .config import default_config
     from .live.bench import live_bench
     from .live.loop import warm_up
 
