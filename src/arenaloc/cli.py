@@ -55,8 +55,10 @@ def _print_summary(summary, out) -> None:  # noqa: ANN001 - LogSummary, text str
           f"  min {_fmt_list(s.minimum)} max {_fmt_list(s.maximum)}\n")
         if s.status_histogram is not None:
             hist = ", ".join(f"{k}: {v}" for k, v in s.status_histogram.items())
-            w(f"  {'':<9} range status histogram {{{hist}}}; rows with any change"
-              f" {s.any_change_rate_hz or 0:.2f} Hz (ambient/signal update between distances)\n")
+            changes = s.any_change_rate_hz or 0.0
+            # Said only where it holds: more changed rows than distances (10% over the reading rate).
+            why = " (ambient/signal update between distances)" if changes > 1.1 * s.rate_hz else ""
+            w(f"  {'':<9} range status histogram {{{hist}}}; rows with any change {changes:.2f} Hz{why}\n")
     gt = summary.ground_truth
     if gt is None:
         w("  ground truth: none\n")
