@@ -275,6 +275,8 @@ def test_blind_start_outside_its_region_is_warned(tmp_path):
         lines = [w for w in result.warnings if "blind_region_m" in w]
         assert len(lines) == int(outside), (path, stream, result.warnings)
         assert all("probably started outside the region" in w for w in lines)
+        # The CLI puts the log's path before a warning: the warning itself does not name the log again.
+        assert not any(w.startswith(f"{path.stem}:") for w in result.warnings)
 
 
 def test_the_compile_notice_is_said_for_a_compile_and_never_for_compiled_code():

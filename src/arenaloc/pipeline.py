@@ -368,14 +368,14 @@ def _run_log(path: str | Path, options: RunOptions, notify: Notify) -> RunResult
     if init.kind is StartKind.GLOBAL:
         found = batch.global_start(log, config, arena=arena)
         if found.ambiguous:
-            warnings.append(f"{log.name}: --init global is ambiguous ({found.reason.value}): "
+            warnings.append(f"--init global is ambiguous ({found.reason.value}): "
                             f"{len(found.hypotheses)} start poses fit; the estimate starts from the best-scoring one")
         first = (found.pose, True, 0.0)
     else:
         first = batch.best_start(log, config, init, arena=arena)
     pose, blind, offset = first
     if (line := init.region_warning(config, pose)) is not None:
-        warnings.append(f"{log.name}: {line}")
+        warnings.append(line)
     # Unless a report or a ROS output shows the log itself, only the filter and the smoother
     # read it from here on, and both get its readings as events: a 1 h run's peaks (the
     # estimate being filled, the smoother's outputs) then hold no stream beside them (a blind
@@ -508,7 +508,7 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
     config, covariance = options.config, options.covariance
     pose, blind, offset = best_start(log, config, init, arena=arena)
     if (line := init.region_warning(config, pose)) is not None:
-        warnings.append(f"{log.name}: {line}")
+        warnings.append(line)
     pose_rows = np.empty((log.n_samples, 8))
     csv_fh = tum_fh = None
     outputs: tuple[str, ...] = ()
