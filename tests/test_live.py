@@ -915,9 +915,11 @@ def test_a_pose_line_is_answered_on_the_link_it_came_on(config):
 
 @pytest.mark.parametrize("args, what", [
     (["--rate", "nan"], "--rate"), (["--status", "nan"], "--status"), (["--silent-after", "nan"], "--silent-after"),
-    (["--history", "inf"], "--history"), (["--out", "udp://999.1.1.1:9"], "999.1.1.1"),
+    (["--history", "inf"], "--history"), (["--out", "udp://999.1.1.1:9"], "--out 'udp://999.1.1.1:9': 999.1.1.1"),
+    (["--source", "udp://127.0.0.1"], "--source 'udp://127.0.0.1': expected udp://HOST:PORT"),
 ])
 def test_live_refuses_options_that_are_not_numbers_or_addresses(args, what):
+    """Each refusal names the option and its value (an address without a port did not say --source)."""
     run = subprocess.run([sys.executable, "-m", "arenaloc", "live", "--source", "-", *args], env=ENV,
                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert run.returncode == 2, run.stderr

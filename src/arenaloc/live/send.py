@@ -129,7 +129,7 @@ def open_destination(to: str) -> tuple[Callable[[bytes], object], Callable[[], b
     if to == "-":
         out = sys.stdout.buffer
         return (lambda b: (out.write(b), out.flush())), (lambda: None)
-    a = parse_address(to)
+    a = parse_address(to, option="--to")
     if a.scheme == "udp":
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         return (lambda b: _send_datagram(sock, b, (a.host, a.port))), (lambda: sock.close())

@@ -21,7 +21,7 @@ def open_sink(spec: str) -> Sink:
 
     if spec == "-":
         return JsonLinesSink(sys.stdout)
-    a = parse_address(spec, ("udp",))
+    a = parse_address(spec, ("udp",), option="--out")
     return UdpSink(a.host, a.port)
 
 
@@ -33,7 +33,7 @@ def check_outputs(out: str, record_dir: Path | None = None) -> None:
     from .recording import recording_files
 
     if out != "-":
-        parse_address(out, ("udp",))
+        parse_address(out, ("udp",), option="--out")
     if record_dir is not None:
         atomic.check_outputs(recording_files(atomic.output_folder(record_dir, "--record folder")))
 

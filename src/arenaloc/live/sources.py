@@ -335,27 +335,29 @@ class Address:
     port: int
 
 
-def parse_address(url: str, schemes: tuple[str, ...] = ("udp", "tcp")) -> Address:
-    """``udp://HOST:PORT`` (or another of ``schemes``) as an :class:`Address`; one clear error otherwise."""
+def parse_address(url: str, schemes: tuple[str, ...] = ("udp", "tcp"), option: str = "") -> Address:
+    """``udp://HOST:PORT`` (or another of ``schemes``) as an :class:`Address`; one clear error otherwise,
+    naming the command-line ``option`` that gave it when there is one."""
+    where = f"{option} {url!r}" if option else repr(url)
     parts = urlsplit(url)
     try:
         port = parts.port
     except ValueError:
         port = None
     if parts.scheme not in schemes or not parts.hostname or port is None:
-        raise ArenalocError(f"{url!r}: expected {' or '.join(s + '://HOST:PORT' for s in schemes)}")
+        raise ArenalocError(f"{where}: expected {' or '.join(s + '://HOST:PORT' for s in schemes)}")
     host = parts.hostname
     # An address no socket can reach would take every record and deliver none: refuse it here.
     if all(c.isdigit() or c == "." for c in host):
         try:
             ipaddress.IPv4Address(host)
         except ValueError:
-            raise ArenalocError(f"{url!r}: {host} is not an IPv4 address") from None
+            raise ArenalocError(f"{where}: {host} is not an IPv4 address") from None
     else:
         try:
             socket.getaddrinfo(host, port, socket.AF_INET)
         except (OSError, UnicodeError):
-            raise ArenalocError(f"{url!r}: unknown host {host}") from None
+            raise ArenalocError(f"{where}: unknown host {host}") from None
     return Address(parts.scheme, host, port)
 
 
@@ -367,7 +369,7 @@ def open_source(spec: str, config, init: str = "gt") -> Source:  # noqa: ANN001 
     if spec == "-":
         return FdSource(sys.stdin.fileno(), "stdin")
     if spec.startswith(("udp://", "tcp://")):
-        a = parse_address(spec)
+        a = parse_address(spec, option="--source")
         return UdpSource(a.host, a.port) if a.scheme == "udp" else TcpSource(a.host, a.port)
     if spec.startswith("serial://"):
         parts = urlsplit(spec)
