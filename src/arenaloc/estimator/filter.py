@@ -362,11 +362,6 @@ class Estimator:
         self._apply(_TOF, sensor, as_time(t_s), r, math.nan, s, st)
 
     @property
-    def reinitialise_requested(self) -> bool:
-        """Whether the filter asked to be re-initialised (served by :meth:`reinitialise_now`)."""
-        return bool(self._state["reinit_requested"][0] > 0)
-
-    @property
     def requests_pending(self) -> bool:
         """Whether the compiled filter stopped to ask for a covariance repair or a re-initialisation
         (served by :meth:`serve_requests`)."""
