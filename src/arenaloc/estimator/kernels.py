@@ -690,7 +690,7 @@ def turning_speed_update(f, p, dt):
                                    p.turning_min_rate_radps, f.x[i], f.P[i, i], p.turning_speed_huber_k)
         if math.isinf(R):
             return
-        _unit_update(f, i, 0.0, math.sqrt(R))
+        scalar_update(f, (i,), (1.0,), -f.x[i], R)  # the variance itself: no square root to square again
 
 
 @njit(cache=True, inline="always")
