@@ -48,6 +48,7 @@ import numpy as np
 
 from collections.abc import Callable, Iterator
 
+from ..angles import wrap_rad
 from ..log import SensorLog
 from .common import (AxisEstimate, Estimate, GRID_DT_S, Truth, block_standard_error, in_segment, join_sources,
                      lowpass, motion, truth)
@@ -374,7 +375,7 @@ def _mount_yaw(samples: list[DrivingSamples]) -> Estimate | None:
     if len(angles) < 2:
         return None
     value = -math.atan2(cross, dot)
-    spread = np.angle(np.exp(1j * (np.array(angles) - value)))
+    spread = wrap_rad(np.array(angles) - value)
     return Estimate(math.degrees(value), math.degrees(float(np.std(spread, ddof=1)) / math.sqrt(len(angles))),
                     len(angles), join_sources(names), None, "deg",
                     "rotation of the ground-truth acceleration (in the rangefinders' frame) onto the readings, "

@@ -37,6 +37,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from ..angles import wrap_rad
 from ..arena import ray_casts
 from ..errors import ArenalocError
 from ..log import GroundTruth, SensorLog, Stream
@@ -837,7 +838,7 @@ def ground_truth(truth: Trajectory, model: SensorModel, rng: np.random.Generator
     """
     n = truth.t_s.size
     pos = np.column_stack([truth.x, truth.y, np.full(n, model.gt_height_m)])
-    yaw = np.mod(truth.yaw + math.radians(model.gt_yaw_offset_deg) + math.pi, 2 * math.pi) - math.pi
+    yaw = wrap_rad(truth.yaw + math.radians(model.gt_yaw_offset_deg))
     quat = np.column_stack([np.cos(yaw / 2), np.zeros(n), np.zeros(n), np.sin(yaw / 2)])
     if model.gt_glitches and n > 20:
         bad = rng.choice(np.arange(1, n), size=min(model.gt_invalid_quaternions, n - 1), replace=False)
