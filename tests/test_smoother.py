@@ -10,12 +10,12 @@ from arenaloc.estimator.batch import best_start, events_from_log, run_estimator
 from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.models import (process_model, transition_into, transition_step, transition_times,
                                       transition_transposed_times)
-from arenaloc.estimator.smoother import (_record_compiled, nodes_of, record_chunk, rts_backward, rts_rows, smooth,
-                                        with_predictions)
+from arenaloc.estimator.smoother import _record_compiled, nodes_of, rts_backward, rts_rows, smooth, with_predictions
 from arenaloc.estimator.state import N_FILTER
 from arenaloc.evaluation.metrics import accuracy
 
 from .conftest import needs_data
+from .forward_oracle import record_chunk
 
 N = N_FILTER
 
@@ -180,7 +180,7 @@ def test_forward_recording_is_the_filter(task2_1):
 
 @needs_data
 def test_compiled_recorder_is_the_python_recorder(task2_1):
-    """The compiled forward loop records what the Python recorder (the reference path) does."""
+    """The compiled forward loop records what the streaming API reports reading by reading."""
     log, cfg, start, filtered, _ = task2_1
     events = events_from_log(log, cfg)
     rows_t = filtered.clock_s
@@ -189,15 +189,15 @@ def test_compiled_recorder_is_the_python_recorder(task2_1):
     def fresh():
         return Estimator(cfg, float(rows_t[0]), start["x0"], frame_yaw_offset_rad=start["frame_yaw_offset_rad"])
 
-    python = record_chunk(fresh(), events, nodes, rows_t, 0, len(nodes))
+    plain = record_chunk(fresh(), events, nodes, rows_t, 0, len(nodes))
     est = fresh()
     compact = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
     assert compact.Pp.size == 0 and compact.P_row.size == 0  # the backward pass computes them again
     compiled = with_predictions(compact, est.model)
-    linked = python.linked[:-1]
+    linked = plain.linked[:-1]
     assert linked[1:].all()  # no chain break on this log: every prediction is compared
     for name in ("xf", "Pf", "tf", "t_node", "xp", "Pp", "dt", "t_row", "x_row", "P_row", "dt_row"):
-        a, b = getattr(python, name), getattr(compiled, name)
+        a, b = getattr(plain, name), getattr(compiled, name)
         if name in ("xf", "Pf", "tf", "t_node", "dt"):  # the spare slot for the next chunk's node is smooth's
             a, b = a[:-1], b[:-1]
         elif name in ("xp", "Pp"):  # the predictions the backward pass uses: those to linked nodes
@@ -205,7 +205,7 @@ def test_compiled_recorder_is_the_python_recorder(task2_1):
         assert a.shape == b.shape and a.size > 0
         assert np.max(np.abs(a - b)) < 1e-9, name
     for name in ("linked", "rows", "row_node", "on_node"):
-        assert np.array_equal(getattr(python, name), getattr(compiled, name)), name
+        assert np.array_equal(getattr(plain, name), getattr(compiled, name)), name
 
 
 def test_dense_transition_is_the_model_written_out():
@@ -275,24 +275,6 @@ def short_sim():
     from arenaloc.simulation import matched_config, simulate
 
     return simulate("random", seed=0, duration_s=8.0), matched_config()
-
-
-@pytest.mark.parametrize("covariance", ["full", "diag", "none"])
-def test_reference_recorder_gives_the_compiled_recorders_smoothing(short_sim, covariance):
-    """Predictions recorded by the Python recorder or computed again in the backward pass (the compiled
-    recorder's): the same smoothed rows and covariance, whichever part of it is kept."""
-    log, cfg = short_sim
-    pose, blind, offset = best_start(log, cfg, "gt")
-    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
-    compiled, _ = smooth(log, cfg, **start)
-    reference, _ = smooth(log, cfg, **start, reference=True)
-    assert np.max(np.abs(compiled.X - reference.X)) < 1e-9
-    assert np.max(np.abs(compiled.frame_yaw_rad - reference.frame_yaw_rad)) < 1e-9
-    if covariance == "none":
-        assert compiled.P is None and reference.P is None
-    else:
-        assert compiled.P.shape == reference.P.shape
-        assert np.max(np.abs(compiled.P - reference.P)) < 1e-9
 
 
 def test_blind_start_smooths_from_the_filters_start(short_sim):
@@ -399,9 +381,9 @@ def _broken(est: Estimator) -> Estimator:
     return est
 
 
-def test_both_recorders_break_the_chain_at_a_covariance_repair(short_sim):
-    """A repair made by the caller of the compiled loop breaks the chain where the Python recorder,
-    reading by reading, breaks it, and the two record the same moments after it."""
+def test_the_recorder_breaks_the_chain_at_a_covariance_repair(short_sim):
+    """A repair made by the caller of the compiled loop breaks the chain where the streaming API,
+    reading by reading, reports it, and the two give the same moments after it."""
     from arenaloc.estimator.state import COVARIANCE_REPAIRED, HEALTH
 
     log, cfg = short_sim
@@ -413,14 +395,14 @@ def test_both_recorders_break_the_chain_at_a_covariance_repair(short_sim):
     def fresh():
         return _broken(Estimator(cfg, float(rows_t[0]), np.array(pose), frame_yaw_offset_rad=offset))
 
-    python = record_chunk(fresh(), events, nodes, rows_t, 0, len(nodes))
+    plain = record_chunk(fresh(), events, nodes, rows_t, 0, len(nodes))
     est = fresh()
     compiled = _record_compiled(est, events, nodes, rows_t, 0, len(nodes), None)
-    broken = np.flatnonzero(~python.linked[1:-1]) + 1
+    broken = np.flatnonzero(~plain.linked[1:-1]) + 1
     assert broken.size == 1  # the repair at the first reading after node 0 breaks one link
-    assert np.array_equal(python.linked, compiled.linked)
-    assert np.max(np.abs(python.xf[:-1] - compiled.xf[:-1])) < 1e-9
-    assert np.max(np.abs(python.Pf[:-1] - compiled.Pf[:-1])) < 1e-9
+    assert np.array_equal(plain.linked, compiled.linked)
+    assert np.max(np.abs(plain.xf[:-1] - compiled.xf[:-1])) < 1e-9
+    assert np.max(np.abs(plain.Pf[:-1] - compiled.Pf[:-1])) < 1e-9
 
 
 def test_the_batch_loop_serves_a_repair_as_the_streaming_filter_does(short_sim):

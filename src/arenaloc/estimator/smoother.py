@@ -78,10 +78,10 @@ same recursion over stored ``F`` matrices, the readable form the tests hold it t
 :func:`rts_backward` to the dense posterior of a linear chain; the whole :func:`smooth` is held to
 a plain NumPy RTS over the reference filter). What smoothing costs against the filter's run,
 on its own and beside the filter (``on_filtered``), is measured by ``benchmarks/smoother_bench.py``
-(figures on the documentation's benchmarks page). :func:`record_chunk`, which
-drives the public streaming API (:class:`~arenaloc.estimator.filter.Estimator` or the reference
-filter), is the readable reference path (``reference=True``); tests hold the compiled recorder to
-it.
+(figures on the documentation's benchmarks page). There is one forward recorder, the filter's
+own compiled loop: tests hold what it records to the moments the streaming API
+(:class:`~arenaloc.estimator.filter.Estimator` and the reference filter) reports reading by
+reading.
 
 Example
 -------
@@ -107,13 +107,12 @@ from ..arena import Arena
 from ..compiling import compiled_clock
 from ..config import EstimatorConfig
 from ..log import SensorLog
-from .batch import (Estimate, Events, apply_event, best_start, check_covariance, diagnostics_buffer, diagnostics_dict,
-                    estimate_of, events_from_log, kept_covariance, output_buffers, run_estimator, start_covariance)
-from .common import Diagnostic, filter_times
+from .batch import (Estimate, Events, best_start, check_covariance, diagnostics_buffer, diagnostics_dict,
+                    estimate_of, events_from_log, kept_covariance, output_buffers, start_covariance)
+from .common import filter_times
 from .filter import Estimator
 from .kernels import COVARIANCE_MODES, DIAG_HEADROOM, advance, copy_rows, predict, predict_update, write_row
 from .models import transition_step, transition_times, transition_transposed_times
-from .reference import ReferenceEstimator
 from .rules import wrap_angle
 from .start import Start, as_start
 from .state import COVARIANCE_REPAIRED, FRAME_YAW, HEALTH, N_FILTER, N_STATES, REINITIALISED, YAW
@@ -436,8 +435,8 @@ def _prediction(xf, Pf, i, dt, p, x_out, P_out):
 
 
 @njit(cache=True, fastmath=_FAST)
-def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_node, on_node, t_row, x_row, P_row,
-              dt_row, X_out, frame_out, P_out, mode, tau_v, tau_a, model, xs0, Ps0):
+def rts_chunk(xf, Pf, tf, t_node, dt, linked, xs_end, Ps_end, rows, row_node, on_node, t_row, dt_row, X_out, frame_out,
+              P_out, mode, tau_v, tau_a, model, xs0, Ps0):
     """The RTS backward pass over one recorded chunk (:class:`ChunkRecord`), rows written as it goes.
 
     :func:`rts_backward` then :func:`rts_rows` in one pass, with steps ``dt`` for ``F``; ``xs_end, Ps_end``
@@ -451,15 +450,13 @@ def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_
     them), the rows' in their 8x8 block only. The chunk's first node's smoothed moments go into
     ``xs0, Ps0`` (what the chunk before it carries on from).
 
-    Predictions: with ``Pp`` empty (the compiled recorder's chunks) each node's prediction and each
-    off-node row's are computed here again from the node before (``xf, Pf`` at the filter's time
-    ``tf``, to ``t_node`` of the node or ``t_row`` of the row, by the filter's own ``predict`` with
-    ``model``): the same numbers the forward pass had, for a tenth of the memory it would take to keep
-    them. Otherwise they are the recorded ``xp, Pp`` and ``x_row, P_row`` (the reference filter's).
+    Predictions: each node's prediction and each off-node row's are computed here again from the
+    node before (``xf, Pf`` at the filter's time ``tf``, to ``t_node`` of the node or ``t_row`` of
+    the row, by the filter's own ``predict`` with ``model``): the same numbers the forward pass had,
+    for a tenth of the memory it would take to keep them.
     """
     n = xf.shape[0]
     p = model[0]
-    recorded = Pp.shape[0] > 0
     xs_n, Ps_n = xs_end.copy(), Ps_end.copy()
     xs_i, Ps_i = np.empty(N_FILTER), Ps_end.copy()  # with mode 0 both stay Ps_end
     M, D, B, W = (np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER)), np.zeros((N_FILTER, N_FILTER + 1)),
@@ -474,11 +471,7 @@ def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_
         k = i + 1
         lk = linked[k]
         if lk:
-            if recorded:
-                xq[:] = xp[k]
-                Pq[:, :] = Pp[k]
-            else:
-                _prediction(xf, Pf, i, t_node[k] - tf[i], p, xq, Pq)
+            _prediction(xf, Pf, i, t_node[k] - tf[i], p, xq, Pq)
             _node_step(xf[i], Pf[i], transition_step(dt[k], tau_v, tau_a), Pq, xq, xs_n, Ps_n, M, rd, act, lam, D,
                        xs_i, Ps_i, mode, v, B, d, W)  # D unused with mode 0
         else:
@@ -489,11 +482,7 @@ def rts_chunk(xf, Pf, tf, t_node, xp, Pp, dt, linked, xs_end, Ps_end, rows, row_
             if on_node[r]:
                 _write_row(rows[r], xs_i, Ps_i, X_out, frame_out, P_out, mode)
             else:
-                if recorded:
-                    xq[:] = x_row[off]
-                    Pq[:, :] = P_row[off]
-                else:
-                    _prediction(xf, Pf, i, t_row[off] - tf[i], p, xq, Pq)
+                _prediction(xf, Pf, i, t_row[off] - tf[i], p, xq, Pq)
                 if lk:
                     _rts_step(xq, Pq, transition_step(dt_row[off], tau_v, tau_a), M, rd, act, lam,
                               D, x_r, P_r, mode, N_STATES, v, B, W)
@@ -548,7 +537,7 @@ def nodes_of(events: Events, rows_t: np.ndarray) -> Nodes:
 
 @dataclass(frozen=True)
 class ChunkRecord:
-    """Forward moments of nodes ``start .. start + n - 1`` and of the rows after them (see :func:`record_chunk`).
+    """Forward moments of nodes ``start .. start + n - 1`` and of the rows after them (see :func:`record_nodes`).
 
     ``xf, Pf, linked`` as :func:`rts_backward` takes them, ``tf`` the filter's time after each node's
     readings, ``t_node`` the node times, and ``dt`` the steps whose transitions it takes as ``F``
@@ -560,8 +549,8 @@ class ChunkRecord:
     8 bytes a node where ``F`` takes 800.
 
     The predictions ``xp, Pp`` (to each node, from the one before) and ``x_row, P_row`` (to each
-    off-node row) are kept by the reference recorder only; the compiled one leaves them empty and
-    :func:`rts_chunk` computes them again (:func:`with_predictions` fills them in for a test).
+    off-node row) are left empty: :func:`rts_chunk` computes them again (:func:`with_predictions`
+    fills them in for a test).
     """
 
     start: int
@@ -620,14 +609,6 @@ class _DiagnosticRows:
         self._block = np.empty((8192, 7))
         self._n = 0
 
-    def extend(self, rows: list[Diagnostic]) -> None:
-        for d in rows:
-            if self._n == self._block.shape[0]:
-                self._blocks.append(self._block)
-                self._block, self._n = np.empty_like(self._block), 0
-            self._block[self._n] = (d.t_s, d.kind, d.sensor, d.z, d.h, d.S, d.reason)
-            self._n += 1
-
     def add_block(self, rows: np.ndarray) -> None:
         """Append rows (M, 7) already in that form (a compiled pass's diagnostics buffer)."""
         if self._n:
@@ -655,79 +636,11 @@ class _DiagnosticRows:
         return diagnostics_dict(rows, consume=True)
 
 
-def _after_reading(est: Estimator | ReferenceEstimator, rows: _DiagnosticRows | None) -> bool:
-    """Collect what the last reading reported; whether it broke the chain (see :data:`CHAIN_BREAKS`)."""
-    if isinstance(est, Estimator):
-        new = [est.last, *est.health_events]
-    else:
-        new = list(est.diagnostics)
-        est.diagnostics.clear()
-    if rows is not None:
-        rows.extend(new)
-    return any(d.kind == HEALTH and d.reason in CHAIN_BREAKS for d in new)
-
-
-def record_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, rows_t: np.ndarray,
-                 start: int, stop: int,
-                 diag_out: _DiagnosticRows | None = None) -> ChunkRecord:
-    """Run ``est`` (standing after node ``start - 1``) over nodes ``start .. stop - 1``, recording their moments.
-
-    For each node: ``state_at(t)`` before its readings is the prediction, the state after them
-    the filtered estimate. ``est`` is left after node ``stop - 1``. With ``diag_out``, the
-    diagnostic rows ``(t, kind, sensor, z, h, S, reason)`` the estimator reports are added to it (every row from the reference filter; from :class:`Estimator` its
-    :attr:`~Estimator.last` row and health events per reading).
-    """
-    n = stop - start + 1  # and the slot for the next chunk's first node
-    xf, Pf = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
-    xp, Pp = np.zeros((n, N_FILTER)), np.zeros((n, N_FILTER, N_FILTER))
-    dt, linked, tf = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n)
-    r0, r1 = np.searchsorted(nodes.row_node, [start, stop])
-    rows = np.arange(r0, r1)
-    on_node = rows_t[rows] == nodes.t_s[nodes.row_node[rows]]
-    n_off = int(np.count_nonzero(~on_node))
-    x_row, P_row = np.empty((n_off, N_FILTER)), np.empty((n_off, N_FILTER, N_FILTER))
-    dt_row, t_row = np.empty(n_off), rows_t[rows[~on_node]].astype(float)
-    off = 0
-    if isinstance(est, ReferenceEstimator) and est.diagnostics is None:
-        est.diagnostics = []
-    r = r0
-    for i in range(start, stop):
-        c = i - start
-        t = float(nodes.t_s[i])
-        if i == 0:
-            xp[c], Pp[c] = est.x, est.P
-        else:
-            xp[c], Pp[c] = est.state_at(t)
-            dt[c] = t - float(nodes.t_s[i - 1])
-            linked[c] = True
-        for j in range(nodes.first_event[i], nodes.first_event[i + 1]):
-            apply_event(est, events, j)
-            if _after_reading(est, diag_out):
-                linked[c] = False
-        xf[c], Pf[c], tf[c] = est.x, est.P, est.t_s
-        while r < r1 and nodes.row_node[r] == i:
-            if not on_node[r - r0]:
-                x_row[off], P_row[off] = est.state_at(float(rows_t[r]))
-                dt_row[off] = float(nodes.t_s[i + 1]) - float(rows_t[r]) if i + 1 < len(nodes) else 0.0
-                off += 1
-            r += 1
-    return ChunkRecord(start, xf, Pf, tf, _node_times(nodes, start, stop), xp, Pp, dt, linked, rows,
-                       nodes.row_node[rows] - start, on_node, t_row, x_row, P_row, dt_row)
-
-
 def _node_times(nodes: Nodes, start: int, stop: int) -> np.ndarray:
     """Times of nodes ``start .. stop`` (the last the next chunk's first node; NaN after the log's last)."""
     t = np.full(stop - start + 1, np.nan)
     t[:min(stop + 1, len(nodes)) - start] = nodes.t_s[start:stop + 1]
     return t
-
-
-def _skip_chunk(est: Estimator | ReferenceEstimator, events: Events, nodes: Nodes, start: int, stop: int,
-                diag_out: _DiagnosticRows) -> None:
-    """Advance ``est`` over nodes ``start .. stop - 1`` without recording (the first pass of a checkpointed run)."""
-    for j in range(nodes.first_event[start], nodes.first_event[stop]):
-        apply_event(est, events, j)
-        _after_reading(est, diag_out)
 
 
 # ---------------------------------------------------------------------------- compiled forward recording
@@ -736,7 +649,7 @@ def record_nodes(ev_t, ev_kind, ev_sensor, ev_v, node_t, first_event, rows_t, ro
                  state, model, start, stop, record, xf, Pf, tf, dt, linked, t_row, dt_row, diag,
                  write_rows, X_out, P_out, frame_out, mode, pause_j,
                  i, j, r, off, n, started):
-    """:func:`record_chunk` as one compiled loop: the filter memory ``state`` over nodes ``i .. stop - 1``.
+    """The forward recording of a chunk in one compiled loop: the filter memory ``state`` over nodes ``i .. stop - 1``.
 
     Per node ``i`` (chunk slot ``i - start``): the filter moved to its time before its readings
     (:func:`~arenaloc.estimator.kernels.advance`, the very prediction the first reading makes), each reading by
@@ -830,7 +743,7 @@ class _FilterRun:
 def _record_compiled(est: Estimator, events: Events, nodes: Nodes, rows_t: np.ndarray, start: int, stop: int,
                      diag_out: _DiagnosticRows | None, record: bool = True,
                      filter_run: _FilterRun | None = None) -> ChunkRecord | None:
-    """:func:`record_chunk` for the compiled :class:`Estimator` by :func:`record_nodes`, returning to
+    """Record nodes ``start .. stop - 1`` of the compiled :class:`Estimator` by :func:`record_nodes`, returning to
     Python only to serve the filter's requests (a covariance repair or a re-initialisation, which
     break the chain), to make room for diagnostics or to note where the filter's run ends.
 
@@ -902,7 +815,7 @@ class SmootherTiming:
 
 
 def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
-           frame_yaw_offset_rad: float = 0.0, covariance: str = "full", reference: bool = False,
+           frame_yaw_offset_rad: float = 0.0, covariance: str = "full",
            chunk_nodes: int = DEFAULT_CHUNK_NODES,
            keep_diagnostics: bool = True, events: Events | None = None,
            on_filtered: Callable[[Estimate], None] | None = None, *,
@@ -915,8 +828,6 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         The start, as :func:`~arenaloc.estimator.batch.run_estimator` takes it.
     covariance : {"full", "diag", "none"}
         What to keep of the smoothed 8x8 covariance per row (as ``run_estimator``).
-    reference : bool
-        Record the forward pass with the dense reference filter instead of the compiled one.
     chunk_nodes : int
         Nodes per checkpointed chunk (see the module docstring): memory is about
         ``0.9 kB x chunk_nodes`` plus the output; a log with more nodes runs the filter twice.
@@ -939,7 +850,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
         beyond it (and, on a log of several chunks, their recording again). The smoothed
         estimate's ``runtime_s`` is then that cost, after the handover. ``arenaloc run --smooth``
         writes and measures the filter's estimate there and lets it go before the smoothed arrays
-        are made. (With ``reference``, the reference filter is run for it.)
+        are made.
     arena : Arena, optional
         ``config.arena``'s walls when the caller has built them (a run builds them once).
 
@@ -947,7 +858,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     -------
     Estimate
         ``X`` (N x 8) and ``P`` smoothed on the log's timebase, ``frame_yaw_rad`` the smoothed
-        frame yaw offset; ``diagnostics`` are the forward pass's (see :func:`record_chunk`; empty
+        frame yaw offset; ``diagnostics`` are the forward pass's (see :func:`record_nodes`; empty
         without ``keep_diagnostics``), ``runtime_s`` the whole smoothing time (with ``on_filtered``,
         from the handover on), without numba's compiles (as the filter's run time).
     SmootherTiming
@@ -962,15 +873,12 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     if events is None:
         events = events_from_log(log, config, rows_t)
     P0 = start_covariance(log, config, x0, blind, arena=arena)
-    est = (ReferenceEstimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad) if reference
-           else Estimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad, arena=arena))
-    if reference:
-        est.diagnostics = []
+    est = Estimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad, arena=arena)
     nodes = nodes_of(events, rows_t)
     taus = (config.process.velocity_damping_tau_s, config.process.accel_damping_tau_s)
     bounds = list(range(0, len(nodes), chunk_nodes)) + [len(nodes)]
     mode = COVARIANCE_MODES[covariance]
-    filter_run = _FilterRun(events, rows_t, mode) if on_filtered is not None and not reference else None
+    filter_run = _FilterRun(events, rows_t, mode) if on_filtered is not None else None
     diag_rows = _DiagnosticRows() if keep_diagnostics or filter_run is not None else None
     forward = backward = 0.0
 
@@ -979,22 +887,17 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     records: dict[int, ChunkRecord] = {}
     for c in range(len(bounds) - 1):
         if len(bounds) == 2:  # one chunk: record it now, no second pass
-            records[0] = (record_chunk(est, events, nodes, rows_t, 0, bounds[1], diag_rows) if reference
-                          else _record_compiled(est, events, nodes, rows_t, 0, bounds[1], diag_rows,
-                                                filter_run=filter_run))
+            records[0] = _record_compiled(est, events, nodes, rows_t, 0, bounds[1], diag_rows, filter_run=filter_run)
         else:
             checkpoints.append(copy.deepcopy(est))
-            if reference:
-                _skip_chunk(est, events, nodes, bounds[c], bounds[c + 1], diag_rows)
-            else:
-                _record_compiled(est, events, nodes, rows_t, bounds[c], bounds[c + 1], diag_rows, record=False,
-                                 filter_run=filter_run)
+            _record_compiled(est, events, nodes, rows_t, bounds[c], bounds[c + 1], diag_rows, record=False,
+                             filter_run=filter_run)
     forward += compiled_clock() - t_fwd
     diagnostics = diag_rows.as_dict() if diag_rows is not None else {}
     del diag_rows
     if on_filtered is not None:
-        on_filtered(_filter_estimate(filter_run, log, config, rows_t, x0, blind, frame_yaw_offset_rad, covariance,
-                                     events, est, diagnostics, forward))
+        on_filtered(_filter_estimate(filter_run, log, config, rows_t, x0, frame_yaw_offset_rad, est, diagnostics,
+                                     forward))
         del filter_run  # the filter's rows: let go before the smoothed ones are made
         started = compiled_clock()  # smoothing's own time from here: the forward pass was the filter's
         forward = 0.0
@@ -1004,15 +907,12 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     n_rows = rows_t.size
     X, P_out, frame = output_buffers(n_rows, mode)  # the filter's own output buffers
     P_flat = P_out.reshape(n_rows, -1) if mode > 0 else np.empty((0, 1))  # a view: one compiled signature
-    # The filter's model for the predictions rts_chunk computes again (the reference records its own).
-    model = (est if isinstance(est, Estimator) else Estimator(config, float(rows_t[0]), x0, P0, arena=arena)).model
-    carry = None  # the next chunk's first node: (xs, Ps, xp, Pp, dt, linked)
+    model = est.model  # the filter's model, for the predictions rts_chunk computes again
+    carry = None  # the next chunk's first node: (xs, Ps, dt, linked)
     for c in range(len(bounds) - 2, -1, -1):
         t_fwd = compiled_clock()
         if c in records:
             rec = records.pop(c)
-        elif reference:
-            rec = record_chunk(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1])
         else:
             rec = _record_compiled(checkpoints[c], events, nodes, rows_t, bounds[c], bounds[c + 1], None)
         forward += compiled_clock() - t_fwd
@@ -1029,16 +929,11 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     return result, SmootherTiming(forward, backward, total, len(bounds) - 1)
 
 
-def _filter_estimate(filter_run: _FilterRun | None, log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray,
-                     x0: np.ndarray, blind: bool, frame_yaw_offset_rad: float, covariance: str, events: Events,
-                     est: Estimator | ReferenceEstimator, diagnostics: dict[str, np.ndarray],
+def _filter_estimate(filter_run: _FilterRun, log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray,
+                     x0: np.ndarray, frame_yaw_offset_rad: float, est: Estimator, diagnostics: dict[str, np.ndarray],
                      runtime_s: float) -> Estimate:
     """The filter's estimate for :func:`smooth`'s ``on_filtered``: the rows its forward pass wrote, with the
-    diagnostics and relocalizations reported up to the end of the filter's run (see :class:`_FilterRun`);
-    with the reference filter (no ``filter_run``), its own run."""
-    if filter_run is None:
-        return run_estimator(log, config, x0, blind=blind, frame_yaw_offset_rad=frame_yaw_offset_rad,
-                             covariance=covariance, reference=True, events=events)
+    diagnostics and relocalizations reported up to the end of the filter's run (see :class:`_FilterRun`)."""
     n = filter_run.n_diag
     if n < 0:
         raise AssertionError("the forward pass did not reach the end of the filter's run")
@@ -1051,23 +946,19 @@ def _smooth_chunk(rec: ChunkRecord, carry: tuple | None, X: np.ndarray, frame: n
                   mode: int, taus: tuple[float, float], model: np.ndarray) -> tuple:
     """Smooth one recorded chunk (with the next chunk's first node ``carry``) by :func:`rts_chunk`, its rows
     written into ``X``, ``frame`` and ``P_flat`` (the covariance output as N x 64 or N x 8); return its own first node."""
-    xf, Pf, xp, Pp, dt, linked = rec.xf, rec.Pf, rec.xp, rec.Pp, rec.dt, rec.linked
-    recorded = Pp.shape[0] > 0
+    xf, Pf, dt, linked = rec.xf, rec.Pf, rec.dt, rec.linked
     if carry is None:  # the log's last node: smoothed = filtered; the spare slot stays unlinked
         xs_end, Ps_end = xf[-2], Pf[-2]
     else:
-        xs_end, Ps_end, xp_next, Pp_next, dt[-1], linked[-1] = carry
-        if recorded:
-            xp[-1], Pp[-1] = xp_next, Pp_next
+        xs_end, Ps_end, dt[-1], linked[-1] = carry
     xs0, Ps0 = np.empty(N_FILTER), np.empty((N_FILTER, N_FILTER))
-    rts_chunk(xf, Pf, rec.tf, rec.t_node, xp, Pp, dt, linked, xs_end, Ps_end, rec.rows, rec.row_node, rec.on_node,
-              rec.t_row, rec.x_row, rec.P_row, rec.dt_row, X, frame, P_flat, mode, *taus, model, xs0, Ps0)
-    first = (xp[0].copy(), Pp[0].copy()) if recorded else (None, None)
-    return xs0, Ps0, *first, float(dt[0]), bool(linked[0])
+    rts_chunk(xf, Pf, rec.tf, rec.t_node, dt, linked, xs_end, Ps_end, rec.rows, rec.row_node, rec.on_node,
+              rec.t_row, rec.dt_row, X, frame, P_flat, mode, *taus, model, xs0, Ps0)
+    return xs0, Ps0, float(dt[0]), bool(linked[0])
 
 
-def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", covariance: str = "full",
-                      reference: bool = False) -> tuple[Estimate, SmootherTiming]:
+def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt",
+                      covariance: str = "full") -> tuple[Estimate, SmootherTiming]:
     """:func:`smooth` from the start :func:`~arenaloc.estimator.batch.localize` chooses.
 
     ``init`` is a :class:`~arenaloc.estimator.start.Start` (or its string form ``gt``, ``blind``,
@@ -1077,6 +968,5 @@ def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: Start | str
     """
     start = as_start(init, config)
     pose, blind, offset = best_start(log, config, start)
-    est, timing = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
-                         reference=reference)
+    est, timing = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
     return replace(est, init=start.label), timing
