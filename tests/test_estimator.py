@@ -11,13 +11,14 @@ import pytest
 import scipy.io
 
 from arenaloc.config import default_config
-from arenaloc.estimator.batch import apply_event, events_from_log, localize, run_estimator
+from arenaloc.estimator.batch import apply_event, events_from_log, localize, run_estimator, run_streaming
 from arenaloc.estimator.common import initial_covariance
 from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.init import frame_yaw_offset, pose_from_truth
 from arenaloc.estimator.state import ACCEL, GYRO, N_STATES
 
 from .conftest import ALL_LOGS, DATA_DIR, TASK_LOGS, arenaloc, needs_data, slow_except
+from .oracles import reference_run
 
 # The estimator issue's bars, per log: position RMSE [m], yaw RMSE [deg].
 BARS = {"task1": (0.020, 2.0), "task2": (0.035, 3.0)}
@@ -126,16 +127,9 @@ def test_streaming_api_gives_the_batch_numbers(real_logs):
 
 def streamed_states(log, config, pose, frame_yaw_offset_rad: float) -> np.ndarray:
     """The estimate at every row of ``log``, from readings fed one at a time to the Estimator."""
-    est = Estimator(config, float(log.physical_time(log.t_s[:1])[0]), pose, initial_covariance(config),
-                    frame_yaw_offset_rad=frame_yaw_offset_rad)
-    events = events_from_log(log, config)
-    j = 0
-    X = np.empty((log.n_samples, N_STATES))
-    for i, t_row in enumerate(log.physical_time(log.t_s)):
-        while j < len(events) and events.t_s[j] <= t_row:
-            apply_event(est, events, j)
-            j += 1
-        X[i] = est.state_at(t_row)[0][:N_STATES]
+    rows_t = log.physical_time(log.t_s)
+    est = Estimator(config, float(rows_t[0]), pose, initial_covariance(config), frame_yaw_offset_rad=frame_yaw_offset_rad)
+    X, _, _ = run_streaming(est, events_from_log(log, config), rows_t, covariance=False)
     X[:, 6] = np.angle(np.exp(1j * X[:, 6]))
     return X
 
@@ -165,7 +159,7 @@ def test_compiled_filter_matches_reference(real_logs, name):
     pose = pose_from_truth(log)
     offset = frame_yaw_offset(log, config, pose)
     fast = run_estimator(log, config, np.array(pose), frame_yaw_offset_rad=offset)
-    slow = run_estimator(log, config, np.array(pose), frame_yaw_offset_rad=offset, reference=True)
+    slow = reference_run(log, config, np.array(pose), frame_yaw_offset_rad=offset)
     np.testing.assert_allclose(fast.X, slow.X, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.P, slow.P, rtol=1e-9, atol=1e-12)
     for key in ("kind", "sensor", "reason"):

@@ -15,7 +15,7 @@ from arenaloc.estimator.state import N_FILTER
 from arenaloc.evaluation.metrics import accuracy
 
 from .conftest import needs_data
-from .forward_oracle import record_chunk
+from .oracles import record_chunk
 
 N = N_FILTER
 

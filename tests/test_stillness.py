@@ -24,6 +24,7 @@ from arenaloc.simulation import simulate, trajectory
 from arenaloc.simulation.scenarios import VIBRATING_STOP_ACCEL_MPS2, VIBRATING_STOP_GYRO_RADPS
 
 from .conftest import TASK_LOGS, needs_data
+from .oracles import reference_run
 from .test_estimator import streamed_states
 
 CONFIG = default_config()
@@ -130,7 +131,7 @@ def test_compiled_reference_and_streaming_agree_on_a_vibrating_stop(vibrating_st
     log = vibrating_stops[1]
     pose, blind, offset = best_start(log, CONFIG, "gt")
     fast = run_estimator(log, CONFIG, np.array(pose), frame_yaw_offset_rad=offset)
-    slow = run_estimator(log, CONFIG, np.array(pose), frame_yaw_offset_rad=offset, reference=True)
+    slow = reference_run(log, CONFIG, np.array(pose), frame_yaw_offset_rad=offset)
     assert np.sum(fast.diagnostics["kind"] == STILL) > np.sum(
         run_estimator(log, QUIET_ONLY, np.array(pose), frame_yaw_offset_rad=offset,
                       covariance="none").diagnostics["kind"] == STILL) + 100

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import EstimatorConfig
-from .estimator.batch import Estimate, apply_event, events_from_log, run_estimator
+from .estimator.batch import Estimate, apply_event, events_from_log, run_estimator, run_streaming
 from .estimator.common import filter_times, initial_covariance
 from .estimator.filter import Estimator
 from .estimator.reference import ReferenceEstimator
@@ -69,13 +69,7 @@ def _run_python_estimator(cls: type, log: SensorLog, config: EstimatorConfig, x0
     rows_t = filter_times(log, config)
     start = time.perf_counter()
     est = cls(config, float(rows_t[0]), x0, initial_covariance(config))
-    X = np.empty((rows_t.size, 8))
-    j, m = 0, len(events)
-    for i, t_row in enumerate(rows_t):
-        while j < m and events.t_s[j] <= t_row:
-            apply_event(est, events, j)
-            j += 1
-        X[i] = est.state_at(float(t_row))[0][:8]
+    X, _, _ = run_streaming(est, events, rows_t, covariance=False)
     return X, time.perf_counter() - start
 
 

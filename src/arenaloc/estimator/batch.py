@@ -18,11 +18,11 @@ from .common import filter_times, initial_covariance
 from .filter import Estimator
 from .globalloc import (CLEAR_RATIO, GLOBAL_SCORE_S, PRESCORE_S, SAME_POSITION_M, GlobalStart, choose,
                         start_hypotheses)
-from .reference import ReferenceEstimator
 from .start import Start, StartKind, as_start
 
 if TYPE_CHECKING:
     from .health import DivergenceEpisode, Relocalization
+    from .reference import ReferenceEstimator
 from .state import ACCEL, FRAME_YAW, GYRO, HEALTH, MAG, N_STATES, TOF, YAW
 
 #: Order of kinds at equal timestamps (the coursework's: gyro, magnetometer, accelerometer, ToF).
@@ -249,7 +249,7 @@ class Estimate:
 
 def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
                   frame_yaw_offset_rad: float = 0.0, covariance: str = "full",
-                  reference: bool = False, events: Events | None = None, *, arena: Arena | None = None) -> Estimate:
+                  events: Events | None = None, *, arena: Arena | None = None) -> Estimate:
     """Run the filter over every reading of ``log`` starting from state ``x0`` at the first row.
 
     Readings are applied in time order, each once; the estimate at each row of the log's
@@ -261,8 +261,6 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
     covariance : {"full", "diag", "none"}
         What to keep of the 8x8 covariance per row: all of it (``P`` is N x 8 x 8), its diagonal
         (N x 8) or nothing (``P`` is None). A 1-hour log at 200 Hz needs 0.37 GB for ``full``.
-    reference : bool
-        Run the readable dense reference filter instead of the compiled one (slow; for tests).
     events : Events, optional
         The log's readings, ``events_from_log(log, config)``, when the caller has them: it may
         then pass the log without its streams (only its timebase, clock and name are read, and
@@ -277,15 +275,8 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
         events = events_from_log(log, config, rows_t)
     P0 = start_covariance(log, config, x0, blind, arena=arena)
     start = compiled_clock()  # a first run's compile is left out: it is announced, not the filter's time
-    if reference:
-        X, P, frame, diag, relocalizations = _run_reference(events, rows_t, config, x0, P0, frame_yaw_offset_rad)
-        if covariance == "diag":
-            P = np.einsum("nii->ni", P).copy()
-        elif covariance == "none":
-            P = None
-    else:
-        X, P, frame, diag, relocalizations = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad,
-                                                           covariance, arena)
+    X, P, frame, diag, relocalizations = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad,
+                                                       covariance, arena)
     runtime = compiled_clock() - start
     del events  # a long log's events are large: gone before the diagnostics are turned into columns
     return estimate_of(log, config, rows_t, X, P, frame, diagnostics_dict(diag, consume=True), runtime, x0,
@@ -437,24 +428,29 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
         yield log.t_s[i0:i1], X, kept_covariance(P, mode), frame
 
 
-def _run_reference(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x0: np.ndarray, P0: np.ndarray,
-                   frame_yaw_offset_rad: float):
-    est = ReferenceEstimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad)
-    est.diagnostics = []
+def run_streaming(est: Estimator | ReferenceEstimator, events: Events, rows_t: np.ndarray,
+                  covariance: bool = True) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """The batch loop written plainly over the streaming API: feed ``est`` every reading of ``events``
+    in order, each once, and take its state at each row time of ``rows_t`` after the readings up to it.
+
+    What :func:`run_estimator` computes in one compiled loop (:func:`~arenaloc.estimator.kernels.run`),
+    as a caller of :class:`~arenaloc.estimator.filter.Estimator` (or of the reference filter) writes
+    it. Returns the rows (N x 8), their covariances (N x 8 x 8; None without ``covariance``) and the
+    frame yaw offset at each row.
+    """
     n = rows_t.size
-    X = np.empty((n, N_STATES))
-    P = np.empty((n, N_STATES, N_STATES))
-    frame = np.empty(n)
+    X, frame = np.empty((n, N_STATES)), np.empty(n)
+    P = np.empty((n, N_STATES, N_STATES)) if covariance else None
     j, m = 0, len(events)
     for i, t_row in enumerate(rows_t):
         while j < m and events.t_s[j] <= t_row:
             apply_event(est, events, j)
             j += 1
         x, cov = est.state_at(float(t_row))
-        X[i], P[i], frame[i] = x[:N_STATES], cov[:N_STATES, :N_STATES], x[FRAME_YAW]
-    diag = np.array([(r.t_s, r.kind, r.sensor, r.z, r.h, r.S, r.reason) for r in est.diagnostics],
-                    dtype=float).reshape(-1, 7)
-    return X, P, frame, diag, est.relocalizations
+        X[i], frame[i] = x[:N_STATES], x[FRAME_YAW]
+        if P is not None:
+            P[i] = cov[:N_STATES, :N_STATES]
+    return X, P, frame
 
 
 def tof_consistency(est: Estimate) -> float:

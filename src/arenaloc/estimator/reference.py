@@ -7,8 +7,10 @@ Dense matrices: the prediction ``F P F^T + Q`` and the Joseph-form update
 restated here as the compiled filter applies them. It is slow (tens of microseconds per reading) and exists so
 that the compiled filter (:mod:`arenaloc.estimator.kernels`, used by
 :class:`arenaloc.estimator.filter.Estimator` and the batch runner) can be checked against
-something obviously right: tests hold the two to 1e-9 on every real log. Same API as
-:class:`~arenaloc.estimator.filter.Estimator`.
+something obviously right: tests hold the two to 1e-9 on every real log, driving it through
+:func:`arenaloc.estimator.batch.run_streaming`. ``arenaloc bench`` times it as the plain-Python
+baseline, and with FilterPy's algebra in its primitives as the FilterPy one
+(:mod:`arenaloc.bench`). Same API as :class:`~arenaloc.estimator.filter.Estimator`.
 """
 
 from __future__ import annotations

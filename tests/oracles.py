@@ -1,15 +1,36 @@
-"""The smoother's forward record made the plain way, reading by reading over the streaming API: what
-the compiled recorder (``smoother.record_nodes``) is held to."""
+"""What the compiled paths are held to, made the plain way, reading by reading over the streaming API:
+the reference filter's run of a log (the compiled batch loop's oracle) and the smoother's forward
+record (the compiled recorder's, ``smoother.record_nodes``)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from arenaloc.estimator.batch import Events, apply_event
+from arenaloc.config import EstimatorConfig
+from arenaloc.estimator.batch import (Estimate, Events, apply_event, diagnostics_dict, estimate_of, events_from_log,
+                                      run_streaming, start_covariance)
+from arenaloc.estimator.common import filter_times
 from arenaloc.estimator.filter import Estimator
 from arenaloc.estimator.reference import ReferenceEstimator
 from arenaloc.estimator.smoother import CHAIN_BREAKS, ChunkRecord, Nodes, _node_times
 from arenaloc.estimator.state import HEALTH, N_FILTER
+from arenaloc.log import SensorLog
+
+
+def reference_run(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
+                  frame_yaw_offset_rad: float = 0.0) -> Estimate:
+    """``run_estimator(log, config, x0, ...)`` made by the dense reference filter over the streaming API
+    (full covariance, every diagnostic row)."""
+    rows_t = filter_times(log, config)
+    events = events_from_log(log, config, rows_t)
+    est = ReferenceEstimator(config, float(rows_t[0]), x0, start_covariance(log, config, x0, blind),
+                             frame_yaw_offset_rad=frame_yaw_offset_rad)
+    est.diagnostics = []
+    X, P, frame = run_streaming(est, events, rows_t)
+    diag = np.array([(r.t_s, r.kind, r.sensor, r.z, r.h, r.S, r.reason) for r in est.diagnostics],
+                    dtype=float).reshape(-1, 7)
+    return estimate_of(log, config, rows_t, X, P, frame, diagnostics_dict(diag, consume=True), float("nan"), x0,
+                       frame_yaw_offset_rad, est.relocalizations)
 
 
 def _broke_chain(est: Estimator | ReferenceEstimator) -> bool:
