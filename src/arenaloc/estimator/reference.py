@@ -24,7 +24,8 @@ import numpy as np
 from ..arena import Arena, free_space_sides, inward_normals, sensor_walls
 from ..config import EstimatorConfig
 from . import health, models, rules, textbook
-from .kernels import GYRO_MEAN_WEIGHT, RECENT_TOF_ROWS, TRUSTED_FIELDS, ZUPT_RATE_SIGMAS, min_beam_spread
+from .kernels import (GYRO_MEAN_WEIGHT, RECENT_TOF_ROWS, TRUSTED_FIELDS, ZUPT_RATE_SIGMAS, integrate_trusted,
+                      min_beam_spread, trust_pose)
 from .common import Diagnostic, initial_state, repair_covariance
 from .state import (
     ACCEL,
@@ -371,7 +372,7 @@ class ReferenceEstimator:
         forward, left = c * self.x[VX] + s * self.x[VY], -s * self.x[VX] + c * self.x[VY]
         self._recent_tof[self._recent_next] = (t_s, sensor, z, forward, left, self.x[YAW_RATE])
         for row in self._trusted:
-            self._integrate_trusted(row, self._recent_tof[self._recent_next - 1], self._recent_tof[self._recent_next])
+            integrate_trusted(row, self._recent_tof[self._recent_next - 1], self._recent_tof[self._recent_next])
         self._recent_next = (self._recent_next + 1) % RECENT_TOF_ROWS
         h, H, cos_inc = models.tof_model(self.x, self._tof_walls[sensor], math.radians(spec.angle_deg),
                                          spec.lever_x_m, spec.lever_y_m, spec.latency_s)
@@ -424,22 +425,8 @@ class ReferenceEstimator:
             return
         if math.isfinite(cand[0]):
             self._trusted[0] = cand
-        cand[:] = (t_s, self.x[X], self.x[Y], self.x[YAW] + self.x[FRAME_YAW], 0.0, 0.0, 0.0)
+        trust_pose(cand, t_s, self.x)
         self._tof_accepts = 0
-
-    @staticmethod
-    def _integrate_trusted(tr: np.ndarray, prev: np.ndarray, r: np.ndarray) -> None:
-        """Add the motion from ring row ``prev`` to ``r`` to the motion since the pose ``tr``
-        (as :func:`arenaloc.estimator.kernels.integrate_trusted`)."""
-        if not (math.isfinite(tr[0]) and math.isfinite(prev[0])) or prev[0] < tr[0]:
-            return
-        dt = r[0] - prev[0]
-        rate = 0.5 * (prev[5] + r[5])
-        mid = tr[4] + 0.5 * rate * dt
-        vf, vl = 0.5 * (prev[3] + r[3]), 0.5 * (prev[4] + r[4])
-        tr[5] += dt * (math.cos(mid) * vf - math.sin(mid) * vl)
-        tr[6] += dt * (math.sin(mid) * vf + math.cos(mid) * vl)
-        tr[4] += rate * dt
 
     def _request_relocalization(self, t_s: float) -> None:
         """Ask for a relocalization (served after the reading), at most once per ``health.sustain_s``."""
