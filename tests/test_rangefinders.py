@@ -187,3 +187,66 @@ def test_unconstrained_direction_is_found_and_reported():
     est = localize(full, default_config(), "gt")
     assert all(u.end_s - u.start_s < 5.0 for u in unconstrained_stretches(est, default_config(), full.ground_truth))
 
+
+
+@pytest.mark.slow  # calibrates three simulated logs (30-100 s)
+def test_calibration_measures_how_much_the_latency_differs_between_runs():
+    """Three runs whose readings are 0.1, 0.15 and 0.25 s late: each log's own latency, and their
+    spread, which goes in the profile as latency_std_s (one latency for all: no spread)."""
+    late_s = (0.10, 0.15, 0.25)
+    logs = [simulate("circuit", seed=s, **{**MEASURED_RANGEFINDERS, "tof_latency_s": lat})
+            for s, lat in zip((1, 2, 3), late_s)]
+    cal = calibrate_rangefinders(logs, STREAMS, NOMINAL_DEG)
+    assert np.allclose(cal.log_latencies_s, late_s, atol=0.03), cal.log_latencies_s
+    assert cal.latency_spread_s.value == pytest.approx(float(np.std(late_s, ddof=1)), abs=0.02)
+    assert all(s["latency_std_s"] == cal.latency_spread_s.value for s in cal.config_updates()["tof"]["sensors"])
+    assert any("differs between the logs by" in line for line in cal.lines())
+
+
+@pytest.mark.slow  # the rehearsal calibrates three simulated logs (30-100 s)
+def test_one_latency_for_every_run_shows_no_spread(rehearsal):
+    _, cal = rehearsal
+    assert cal.latency_spread_s.value < 0.02
+
+
+def _moving_at(config: EstimatorConfig, vx_mps: float):
+    """An Estimator at the arena's centre heading +x at ``vx_mps``, after one reading of tof2 (backwards, -x wall)."""
+    from arenaloc.estimator.filter import Estimator
+    from arenaloc.estimator.state import VX
+
+    est = Estimator(config, 0.0, (0.0, 0.0, 0.0))
+    x = np.array(est.x)
+    x[VX] = vx_mps
+    est.x = x
+    est.update_tof(0.0, 1, 1.2)
+    return est.last
+
+
+def test_an_uncertain_latency_widens_a_reading_by_its_range_rate():
+    """A reading whose range grows at 0.5 m/s, with the latency uncertain by 0.05 s: its
+    innovation variance grows by (0.5 x 0.05)^2, and a still robot's by nothing."""
+    base = default_config()
+    sensors = tuple(s.model_copy(update={"latency_std_s": 0.05}) for s in base.tof.sensors)
+    late = base.model_copy(update={"tof": base.tof.model_copy(update={"sensors": sensors})})
+    moving, moving_late = _moving_at(base, 0.5), _moving_at(late, 0.5)
+    assert moving.S > 0 and moving_late.S - moving.S == pytest.approx((0.5 * 0.05) ** 2, rel=1e-6)
+    assert _moving_at(late, 0.0).S == _moving_at(base, 0.0).S
+
+
+def test_both_filters_widen_readings_for_an_uncertain_latency_alike():
+    """The compiled and the reference filter agree to 1e-9 with latency_std_s set, on a simulated run."""
+    from arenaloc.estimator.batch import best_start, run_estimator
+
+    from .oracles import reference_run
+
+    log = simulate("random", seed=0, duration_s=12.0)
+    base = default_config()
+    sensors = tuple(s.model_copy(update={"latency_s": 0.05, "latency_std_s": 0.05}) for s in base.tof.sensors)
+    cfg = base.model_copy(update={"tof": base.tof.model_copy(update={"sensors": sensors})})
+    pose, blind, offset = best_start(log, cfg, "gt")
+    fast = run_estimator(log, cfg, np.array(pose), frame_yaw_offset_rad=offset)
+    slow = reference_run(log, cfg, np.array(pose), frame_yaw_offset_rad=offset)
+    np.testing.assert_allclose(fast.X, slow.X, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.diagnostics["S"], slow.diagnostics["S"], rtol=1e-9, equal_nan=True)
+    plain = run_estimator(log, base, np.array(pose), frame_yaw_offset_rad=offset)
+    assert not np.allclose(plain.diagnostics["S"], fast.diagnostics["S"], equal_nan=True)

@@ -194,6 +194,9 @@ class TofSensor(_Model):
         0.0, description="noise added (in quadrature) at 45 degrees of incidence, scaled by tan(incidence) [m]")
     latency_s: Annotated[float, Field(ge=0, le=60.0)] = Field(
         0.0, description="a reading is the range this long before it appears in the log [s]")
+    latency_std_s: Annotated[float, Field(ge=0, le=10.0)] = Field(
+        0.0, description="how much latency_s differs from run to run (standard deviation): a reading's variance "
+                         "grows by (its range's rate of change x this)^2 [s]")
     status: tuple[TofStatus, ...] = Field(
         (), description="the range-status codes whose readings are used, each with its own noise; "
                         "empty: the codes of valid_status, all with noise_m")

@@ -41,6 +41,8 @@ from .common import Estimate, join_sources, truth
 LOSS_SCALE_M = 0.03
 #: Latencies tried [s]: the VL53L1X integrates for tens of ms and its readings reach the log late.
 LATENCY_GRID_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3)
+#: Fewer readings of a log than this: its own latency is not judged (for the spread between logs).
+MIN_LOG_READINGS = 50
 #: A status code whose readings spread more than this square on is not used [m].
 MAX_CODE_NOISE_M = 0.25
 #: Residuals within this are inliers for the correlation and incidence estimates [m].
@@ -297,6 +299,45 @@ def fit(logs: list[SensorLog], streams: tuple[str, ...], nominal_deg: tuple[floa
     return Fit(latency_s, res.x, cov, at_bound, d, _soft_l1(r), lay)
 
 
+def log_latencies(fit_: Fit, logs: list[SensorLog], streams: tuple[str, ...], nominal_rad: np.ndarray) -> np.ndarray:
+    """Each log's own best latency [s] with the fit's other figures held: the latency of
+    :data:`LATENCY_GRID_S` at which that log's residuals spread least (1.4826 MAD, which garbage
+    codes do not move), refined by the parabola through it and its neighbours (at an end of the
+    grid, that end). NaN for a log of fewer than :data:`MIN_LOG_READINGS` readings."""
+    spread = []
+    for lat in LATENCY_GRID_S:
+        d = collect(logs, streams, lat)
+        pred, _, _ = cast(fit_.p, fit_.layout, d, nominal_rad)
+        r = d.range_m - pred
+        spread.append([robust_std(r[(d.log == li) & np.isfinite(r)]) if ((d.log == li) & np.isfinite(r)).sum()
+                       >= MIN_LOG_READINGS else math.nan for li in range(len(d.log_names))])
+    spread = np.array(spread)  # (latencies, logs)
+    step = LATENCY_GRID_S[1] - LATENCY_GRID_S[0]
+    out = np.full(spread.shape[1], math.nan)
+    for li in range(spread.shape[1]):
+        s = spread[:, li]
+        if not np.all(np.isfinite(s)):
+            continue
+        k = int(np.argmin(s))
+        out[li] = LATENCY_GRID_S[k]
+        if 0 < k < s.size - 1:
+            curvature = s[k - 1] - 2.0 * s[k] + s[k + 1]
+            out[li] += step * 0.5 * (s[k - 1] - s[k + 1]) / curvature if curvature > 0 else 0.0
+    return out
+
+
+def latency_spread(latencies_s: np.ndarray, source: str) -> Estimate | None:
+    """How much the ToF latency differs between runs: the standard deviation of the logs' own
+    latencies (:func:`log_latencies`), with its standard error ``s / sqrt(2 (n - 1))`` (normal
+    samples); None with fewer than two logs judged."""
+    v = latencies_s[np.isfinite(latencies_s)]
+    if v.size < 2:
+        return None
+    s = float(np.std(v, ddof=1))
+    return Estimate(s, s / math.sqrt(2.0 * (v.size - 1)), int(v.size), source, unit="s",
+                    method="spread between logs of each log's best ToF latency, the fit's other figures held")
+
+
 def robust_std(x: np.ndarray) -> float:
     """Standard deviation from the median absolute deviation (1.4826 MAD)."""
     return float(1.4826 * np.median(np.abs(x - np.median(x)))) if x.size else math.nan
@@ -365,6 +406,10 @@ class RangefinderCalibration:
     undetermined: tuple[str, ...] = ()
     #: Per log of ``logs``: the heading of the sensors' frame against the ground truth's [rad].
     heading_offsets_rad: tuple[float, ...] = ()
+    #: How much the latency differs between the logs (:func:`latency_spread`); None: one log.
+    latency_spread_s: Estimate | None = None
+    #: Per log of ``logs``: its own best latency with the fit's other figures held [s] (NaN: too few readings).
+    log_latencies_s: tuple[float, ...] = ()
 
     def offset_rad(self, log_name: str) -> float | None:
         """The fitted heading offset of a log (sensors' frame relative to ground truth) [rad]."""
@@ -403,6 +448,7 @@ class RangefinderCalibration:
                 "lever_y_m": s.lever_y_m.value, "range_bias_m": s.bias_m.value, "range_scale": s.scale.value,
                 "noise_m": min(c.noise_m.value for c in used) * s.inflation if used else 0.05,
                 "incidence_noise_m": s.incidence_noise_m.value * s.inflation, "latency_s": self.latency_s.value,
+                "latency_std_s": self.latency_spread_s.value if self.latency_spread_s is not None else 0.0,
                 "status": [{"code": c.code, "noise_m": c.noise_m.value * s.inflation} for c in used],
                 "wall_offsets": [{"wall": OUTLINE_SIDE[w], "offset_m": e.value}
                                  for w, e in enumerate(s.wall_offsets_m) if e is not None],
@@ -414,6 +460,8 @@ class RangefinderCalibration:
         """Every figure with its uncertainty and source (JSON-ready)."""
         return {
             "logs": list(self.logs), "latency_s": self.latency_s.to_dict(),
+            "latency_spread_s": self.latency_spread_s.to_dict() if self.latency_spread_s is not None else None,
+            "log_latencies_s": dict(zip(self.logs, self.log_latencies_s)),
             "arena_rotation_deg": self.arena_rotation_deg.to_dict(),
             "arena_centre_m": [e.to_dict() for e in self.arena_centre_m],
             "arena_half_size_m": [e.to_dict() for e in self.arena_half_size_m],
@@ -440,7 +488,14 @@ class RangefinderCalibration:
         out = [f"arena as the ranges see it: rotated {self.arena_rotation_deg.value:+.2f} +- "
                f"{self.arena_rotation_deg.std:.2f} deg, centre ({e[0].value:+.3f}, {e[1].value:+.3f}) m, "
                f"half sizes {h[0].value:.3f} x {h[1].value:.3f} m  [{self.arena_rotation_deg.source}]",
-               f"ToF latency {self.latency_s.value:.2f} s (best of {', '.join(f'{v:g}' for v in LATENCY_GRID_S)} s)",
+               f"ToF latency {self.latency_s.value:.2f} s (best of {', '.join(f'{v:g}' for v in LATENCY_GRID_S)} s)"
+               + (f"; it differs between the logs by {self.latency_spread_s.value:.3f} +- "
+                  f"{self.latency_spread_s.std:.3f} s (per log "
+                  + ", ".join(f"{n} {v:.2f}" for n, v in zip(self.logs, self.log_latencies_s) if math.isfinite(v))
+                  + " s): the profile's latency_std_s, which widens readings whose range changes fast"
+                  if self.latency_spread_s is not None else
+                  "; with fewer than two logs of enough readings, how much it differs between runs is not "
+                  "known (latency_std_s 0)"),
                f"median |residual| {100 * self.median_abs_residual_m:.2f} cm"]
         walls = WALLS
         if self.heavy_tailed:
@@ -615,8 +670,10 @@ def calibrate_rangefinders(logs: list[SensorLog], streams: tuple[str, ...], nomi
         for n_x, n_y in [(int((close & (d.sensor == si) & (wall <= 1)).sum()),
                           int((close & (d.sensor == si) & (wall >= 2)).sum()))]
         if min(n_x, n_y) < MIN_AXIS_READINGS)
+    per_log = log_latencies(best, logs, streams, nominal)
     return RangefinderCalibration(
         d.log_names, latency, est(0, math.degrees(1.0), 0.0, "arena rotation", "deg"),
         (est(1, name="arena centre x"), est(2, name="arena centre y")),
         (est(3, name="arena half size x"), est(4, name="arena half size y")), tuple(sensors), tuple(warnings),
-        float(np.median(np.abs(r[np.isfinite(r)]))), tail, undetermined, tuple(float(v) for v in lay.offsets(p)))
+        float(np.median(np.abs(r[np.isfinite(r)]))), tail, undetermined, tuple(float(v) for v in lay.offsets(p)),
+        latency_spread(per_log, src), tuple(float(v) for v in per_log))

@@ -58,6 +58,7 @@ from .rules import (
     is_still_vibrating,
     keep_inside_arena,
     tof_fit_reason,
+    tof_range_rate,
     tof_reading_reason,
     tof_status_noise,
     tof_variance,
@@ -224,8 +225,8 @@ def params_from_config(cfg: EstimatorConfig, walls: np.ndarray) -> Params:
 
 #: Columns of the ``tofs`` field of the model record, one row per ToF sensor.
 (TOF_ANGLE, TOF_LEVER_X, TOF_LEVER_Y, TOF_BIAS, TOF_NOISE, TOF_LATENCY,
- TOF_MIN_RANGE, TOF_MAX_RANGE, TOF_MIN_SIGNAL, TOF_SCALE, TOF_INCIDENCE_NOISE) = range(11)
-TOF_COLUMNS = 11
+ TOF_MIN_RANGE, TOF_MAX_RANGE, TOF_MIN_SIGNAL, TOF_SCALE, TOF_INCIDENCE_NOISE, TOF_LATENCY_STD) = range(12)
+TOF_COLUMNS = 12
 
 
 def model_record(cfg: EstimatorConfig, walls: np.ndarray) -> np.ndarray:
@@ -254,10 +255,10 @@ def model_record(cfg: EstimatorConfig, walls: np.ndarray) -> np.ndarray:
     rec.view(np.float64)[:len(params)] = params
     m = rec[0]
     m["n_walls"] = n_walls
-    # reshape: a robot configured without ToF sensors has a (0, 11) table, not a (0,) list.
+    # reshape: a robot configured without ToF sensors has a (0, TOF_COLUMNS) table, not a (0,) list.
     m["tofs"][:n_tof] = np.array([[math.radians(s.angle_deg), s.lever_x_m, s.lever_y_m, s.range_bias_m, s.noise_m,
                                    s.latency_s, lim.min_range_m, lim.max_range_m, lim.min_signal_kcps, s.range_scale,
-                                   s.incidence_noise_m]
+                                   s.incidence_noise_m, s.latency_std_s]
                                   for s, lim in zip(sensors, limits)], dtype=np.float64).reshape(n_tof, TOF_COLUMNS)
     m["walls"][:n_walls] = walls
     m["tof_walls"][:n_tof, :n_walls] = sensor_walls(walls, cfg.arena, sensors)
@@ -832,7 +833,8 @@ def update_tof(f, p, t, sensor, range_m, signal_kcps, status, diag, n):
     h, cos_inc, H = tof_range(f.x, p.tof_walls[sensor, :int(p.n_walls)], tofs[sensor, TOF_ANGLE], tofs[sensor, TOF_LEVER_X],
                               tofs[sensor, TOF_LEVER_Y], tofs[sensor, TOF_LATENCY])
     noise_m = tof_status_noise(status, p.status_ok[sensor], p.status_noise[sensor])
-    R = tof_variance(noise_m, tofs[sensor, TOF_SCALE], tofs[sensor, TOF_INCIDENCE_NOISE], cos_inc)
+    R = tof_variance(noise_m, tofs[sensor, TOF_SCALE], tofs[sensor, TOF_INCIDENCE_NOISE], cos_inc,
+                     tof_range_rate(H[0], H[1], H[2], f.x[VX], f.x[VY], f.x[YAW_RATE]), tofs[sensor, TOF_LATENCY_STD])
     hu = S = innovation = nan
     if math.isfinite(h):
         hu = innovation_variance(f.P, TOF_H_INDEX, H, f.u)

@@ -379,7 +379,10 @@ class ReferenceEstimator:
         lim = self._limits[sensor]
         noise_m = rules.tof_status_noise(float(status), np.array(lim.valid_status, dtype=float),
                                          np.array(tof.status_noise_m(spec), dtype=float))
-        R = rules.tof_variance(noise_m, spec.range_scale, spec.incidence_noise_m, cos_inc)
+        R = rules.tof_variance(noise_m, spec.range_scale, spec.incidence_noise_m, cos_inc,
+                               rules.tof_range_rate(float(H[X]), float(H[Y]), float(H[YAW]), float(self.x[VX]),
+                                                    float(self.x[VY]), float(self.x[YAW_RATE])),
+                               spec.latency_std_s)
         S = innovation = math.nan
         if math.isfinite(h):
             S = self._innovation_variance(H, R)

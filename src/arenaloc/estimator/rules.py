@@ -95,7 +95,7 @@ def tof_status_noise(status, status_ok, status_noise_m):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True)
-def tof_variance(noise_m, range_scale, incidence_noise_m, cos_incidence):  # noqa: ANN001, ANN201 - compiled
+def tof_variance(noise_m, range_scale, incidence_noise_m, cos_incidence, range_rate_mps, latency_std_s):  # noqa: ANN001, ANN201
     """Variance of a ToF range corrected to the true range, ``(reading - bias) / range_scale``.
 
     A reading's noise ``noise_m`` is in the sensor's units, so the corrected range's is
@@ -104,13 +104,29 @@ def tof_variance(noise_m, range_scale, incidence_noise_m, cos_incidence):  # noq
     grows about as ``tan a`` (VL53L1X datasheet, section on target reflectance and angle; the
     measured logs show about 7 mm square on and 90 mm at 20-30 degrees for one sensor), added
     in quadrature as ``incidence_noise_m tan a``.
+
+    A latency known only to ``latency_std_s`` (it differs from run to run) is a parameter the
+    filter does not estimate but considers (Simon, *Optimal State Estimation*, 2006, section 7.5):
+    a reading taken ``delta`` later than modelled is off by ``dr/dt delta``, to first order, so
+    its variance grows by ``(range_rate_mps latency_std_s)^2``, with ``dr/dt`` the predicted
+    range's rate of change (:func:`tof_range_rate`). Still or sliding along a wall, nothing is added.
     """
     sd = noise_m / range_scale
     R = sd * sd
     if incidence_noise_m > 0.0:
         c2 = cos_incidence * cos_incidence
         R += incidence_noise_m * incidence_noise_m * (1.0 - c2) / c2 if c2 > 0.0 else math.inf
+    if latency_std_s > 0.0:
+        late = range_rate_mps * latency_std_s
+        R += late * late
     return R
+
+
+@njit(cache=True)
+def tof_range_rate(d_range_dx, d_range_dy, d_range_dyaw, vx_mps, vy_mps, yaw_rate_radps):  # noqa: ANN001, ANN201
+    """How fast the predicted range changes [m/s]: the model's Jacobian (the range's derivatives
+    by position and by heading) times the velocity and the yaw rate."""
+    return d_range_dx * vx_mps + d_range_dy * vy_mps + d_range_dyaw * yaw_rate_radps
 
 
 @njit(cache=True)
