@@ -165,10 +165,12 @@ def test_the_compiled_predict_is_the_textbook_predict_with_the_models_f_and_q(se
         assert P_fast[FRAME_YAW, FRAME_YAW] == 0.0
     kernels.advance(est.memory, est.model, dt)  # the in-place path: the same numbers
     assert np.array_equal(est.x, x_fast) and np.array_equal(est.P, P_fast)
-    # The comparison resolves a wrong step: a millionth more of the jerk PSD or of the step's length.
-    assert excess(P_fast, textbook.predict(x, P, *transition(dt, frame_fixed, 1 + 1e-6))[1], scale) > 1e3 * TOL
+    # The comparison resolves a wrong step: a millionth more of the jerk PSD or of the step's length
+    # lies at least 100 tolerances out (at a 0.1 ms step, where the noise added is least, one random
+    # covariance in a few hundred puts it between 680 and 1000 tolerances out).
+    assert excess(P_fast, textbook.predict(x, P, *transition(dt, frame_fixed, 1 + 1e-6))[1], scale) > 1e2 * TOL
     if dt < models.MAX_PREDICT_S:
-        assert excess(P_fast, textbook.predict(x, P, *transition(dt * (1 + 1e-6), frame_fixed))[1], scale) > 1e3 * TOL
+        assert excess(P_fast, textbook.predict(x, P, *transition(dt * (1 + 1e-6), frame_fixed))[1], scale) > 1e2 * TOL
 
 
 # ------------------------------------------------------------- the compiled update to the textbook
