@@ -43,6 +43,9 @@ LOSS_SCALE_M = 0.03
 LATENCY_GRID_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3)
 #: Fewer readings of a log than this: its own latency is not judged (for the spread between logs).
 MIN_LOG_READINGS = 50
+#: A log whose residuals' spread changes by less than this fraction over the latency grid says
+#: nothing of its latency (a straight run whose beams point across its motion, a stand): not judged.
+MIN_LATENCY_CONTRAST = 0.02
 #: A status code whose readings spread more than this square on is not used [m].
 MAX_CODE_NOISE_M = 0.25
 #: Residuals within this are inliers for the correlation and incidence estimates [m].
@@ -303,7 +306,8 @@ def log_latencies(fit_: Fit, logs: list[SensorLog], streams: tuple[str, ...], no
     """Each log's own best latency [s] with the fit's other figures held: the latency of
     :data:`LATENCY_GRID_S` at which that log's residuals spread least (1.4826 MAD, which garbage
     codes do not move), refined by the parabola through it and its neighbours (at an end of the
-    grid, that end). NaN for a log of fewer than :data:`MIN_LOG_READINGS` readings."""
+    grid, that end). NaN for a log of fewer than :data:`MIN_LOG_READINGS` readings or whose spread
+    changes by less than :data:`MIN_LATENCY_CONTRAST` over the grid."""
     spread = []
     for lat in LATENCY_GRID_S:
         d = collect(logs, streams, lat)
@@ -316,7 +320,7 @@ def log_latencies(fit_: Fit, logs: list[SensorLog], streams: tuple[str, ...], no
     out = np.full(spread.shape[1], math.nan)
     for li in range(spread.shape[1]):
         s = spread[:, li]
-        if not np.all(np.isfinite(s)):
+        if not np.all(np.isfinite(s)) or s.max() < (1.0 + MIN_LATENCY_CONTRAST) * s.min():
             continue
         k = int(np.argmin(s))
         out[li] = LATENCY_GRID_S[k]
