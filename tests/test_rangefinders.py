@@ -13,6 +13,7 @@ from arenaloc.calibration.rangefinders import OUTLINE_SIDE, WALLS, calibrate_ran
 from arenaloc.config import EstimatorConfig, default_config
 from arenaloc.simulation import MEASURED_RANGEFINDERS, simulate
 from arenaloc.validation import check_log
+from arenaloc.estimator.state import TOF
 
 STREAMS = ("tof1", "tof2", "tof3")
 NOMINAL_DEG = (90.0, 180.0, -90.0)
@@ -192,13 +193,14 @@ def test_unconstrained_direction_is_found_and_reported():
 @pytest.mark.slow  # calibrates three simulated logs (30-100 s)
 def test_calibration_measures_how_much_the_latency_differs_between_runs():
     """Three runs whose readings are 0.1, 0.15 and 0.25 s late: each log's own latency, and their
-    spread, which goes in the profile as latency_std_s (one latency for all: no spread)."""
+    RMS about the profile's one latency, which goes in the profile as latency_std_s."""
     late_s = (0.10, 0.15, 0.25)
     logs = [simulate("circuit", seed=s, **{**MEASURED_RANGEFINDERS, "tof_latency_s": lat})
             for s, lat in zip((1, 2, 3), late_s)]
     cal = calibrate_rangefinders(logs, STREAMS, NOMINAL_DEG)
     assert np.allclose(cal.log_latencies_s, late_s, atol=0.03), cal.log_latencies_s
-    assert cal.latency_spread_s.value == pytest.approx(float(np.std(late_s, ddof=1)), abs=0.02)
+    rms_about_profile = float(np.sqrt(np.mean((np.array(late_s) - cal.latency_s.value) ** 2)))
+    assert cal.latency_spread_s.value == pytest.approx(rms_about_profile, abs=0.02)
     assert all(s["latency_std_s"] == cal.latency_spread_s.value for s in cal.config_updates()["tof"]["sensors"])
     assert any("differs between the logs by" in line for line in cal.lines())
 
@@ -248,5 +250,36 @@ def test_both_filters_widen_readings_for_an_uncertain_latency_alike():
     slow = reference_run(log, cfg, np.array(pose), frame_yaw_offset_rad=offset)
     np.testing.assert_allclose(fast.X, slow.X, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.diagnostics["S"], slow.diagnostics["S"], rtol=1e-9, equal_nan=True)
-    plain = run_estimator(log, base, np.array(pose), frame_yaw_offset_rad=offset)
-    assert not np.allclose(plain.diagnostics["S"], fast.diagnostics["S"], equal_nan=True)
+    sure = tuple(s.model_copy(update={"latency_std_s": 0.0}) for s in sensors)
+    plain = run_estimator(log, cfg.model_copy(update={"tof": cfg.tof.model_copy(update={"sensors": sure})}),
+                          np.array(pose), frame_yaw_offset_rad=offset)
+    tof = fast.diagnostics["kind"] == TOF
+    assert np.array_equal(tof, plain.diagnostics["kind"] == TOF)  # the same readings, wider by the latency's spread
+    assert np.nanmedian(fast.diagnostics["S"][tof] / plain.diagnostics["S"][tof]) > 1.01
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_range_rate_is_how_fast_the_predicted_range_changes(seed):
+    """``rules.tof_range_rate`` with ``models.tof_range``'s Jacobian is the range's derivative along
+    the motion (velocity and yaw rate, a lever arm and a latency of the sensor's), by central differences."""
+    from arenaloc.estimator import models, rules
+    from arenaloc.estimator.state import FRAME_YAW, N_FILTER, VX, VY, X, Y, YAW, YAW_RATE
+
+    rng = np.random.default_rng(seed)
+    walls = Arena.rectangle(-1.2, 1.2, -1.2, 1.2).walls
+    x = np.zeros(N_FILTER)
+    x[[X, Y]] = rng.uniform(-0.8, 0.8, 2)
+    x[[YAW, FRAME_YAW]] = rng.uniform(-np.pi, np.pi), rng.uniform(-0.1, 0.1)
+    x[[VX, VY, YAW_RATE]] = rng.uniform(-0.6, 0.6, 2).tolist() + [rng.uniform(-2.0, 2.0)]
+    angle, lever, latency = rng.uniform(-np.pi, np.pi), rng.uniform(-0.1, 0.1, 2), rng.uniform(0.0, 0.2)
+    r, _, H = models.tof_range(x, walls, angle, lever[0], lever[1], latency)
+    if not np.isfinite(r):
+        pytest.skip("the beam meets no wall")
+    rate = rules.tof_range_rate(H[0], H[1], H[2], x[VX], x[VY], x[YAW_RATE])
+
+    def moved(dt):
+        y = x.copy()
+        y[X], y[Y], y[YAW] = x[X] + dt * x[VX], x[Y] + dt * x[VY], x[YAW] + dt * x[YAW_RATE]
+        return models.tof_range(y, walls, angle, lever[0], lever[1], latency)[0]
+
+    assert rate == pytest.approx((moved(1e-6) - moved(-1e-6)) / 2e-6, rel=1e-4, abs=1e-6)

@@ -126,6 +126,7 @@ class Calibration:
                         d.update(angle_deg=float(t.angles_deg[i].value), lever_x_m=float(t.lever_x_m[i].value),
                                  lever_y_m=float(t.lever_y_m[i].value))
                     d["latency_s"] = self.tof_latency_s()
+                    d["latency_std_s"] = 0.0  # the lag scan gives no spread (the rangefinder fit, applied, does)
                     if math.isfinite(t.noise_m[i].value) and t.noise_m[i].value > 0:
                         d["noise_m"] = float(t.noise_m[i].value)
                     if math.isfinite(t.bias_m[i].value):

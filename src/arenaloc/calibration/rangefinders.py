@@ -112,8 +112,10 @@ class Readings:
     yaw: np.ndarray
 
 
-def collect(logs: list[SensorLog], streams: tuple[str, ...], latency_s: float = 0.0) -> Readings:
-    """The readings of ``streams`` in ``logs`` (ground truth taken ``latency_s`` before each)."""
+def collect(logs: list[SensorLog], streams: tuple[str, ...], latency_s: float = 0.0,
+            refused: frozenset[tuple[int, int]] = frozenset()) -> Readings:
+    """The readings of ``streams`` in ``logs`` (ground truth taken ``latency_s`` before each), without
+    those of each ``(sensor, status code)`` of ``refused``."""
     cols: dict[str, list[np.ndarray]] = {k: [] for k in ("log", "sensor", "range", "status", "t", "x", "y", "yaw")}
     names: list[str] = []
     for log in logs:
@@ -143,6 +145,9 @@ def collect(logs: list[SensorLog], streams: tuple[str, ...], latency_s: float = 
     if not names:
         raise ValueError("no log has ToF readings with valid ground truth")
     c = {k: np.concatenate(v) for k, v in cols.items()}
+    if refused:
+        keep = ~np.array([(int(si), int(code)) in refused for si, code in zip(c["sensor"], c["status"])], dtype=bool)
+        c = {k: v[keep] for k, v in c.items()}
     return Readings(tuple(names), c["log"].astype(int), c["sensor"].astype(int), c["range"], c["status"], c["t"],
                     c["x"], c["y"], c["yaw"])
 
@@ -266,11 +271,7 @@ def fit(logs: list[SensorLog], streams: tuple[str, ...], nominal_deg: tuple[floa
     ``(sensor, status code)`` of ``refused``."""
     from scipy.optimize import least_squares
 
-    d = collect(logs, streams, latency_s)
-    if refused:
-        keep = ~np.array([(int(si), int(c)) in refused for si, c in zip(d.sensor, d.status)], dtype=bool)
-        d = Readings(d.log_names, *(getattr(d, k)[keep] for k in ("log", "sensor", "range_m", "status", "t_s",
-                                                                   "x", "y", "yaw")))
+    d = collect(logs, streams, latency_s, refused)
     lay = Layout(len(d.log_names), len(streams), displaced)
     nominal = np.radians(np.asarray(nominal_deg, float))
     p0 = _start(d, lay, nominal, centre_m, half_m)
@@ -302,15 +303,17 @@ def fit(logs: list[SensorLog], streams: tuple[str, ...], nominal_deg: tuple[floa
     return Fit(latency_s, res.x, cov, at_bound, d, _soft_l1(r), lay)
 
 
-def log_latencies(fit_: Fit, logs: list[SensorLog], streams: tuple[str, ...], nominal_rad: np.ndarray) -> np.ndarray:
+def log_latencies(fit_: Fit, logs: list[SensorLog], streams: tuple[str, ...], nominal_rad: np.ndarray,
+                  refused: frozenset[tuple[int, int]] = frozenset()) -> np.ndarray:
     """Each log's own best latency [s] with the fit's other figures held: the latency of
-    :data:`LATENCY_GRID_S` at which that log's residuals spread least (1.4826 MAD, which garbage
-    codes do not move), refined by the parabola through it and its neighbours (at an end of the
-    grid, that end). NaN for a log of fewer than :data:`MIN_LOG_READINGS` readings or whose spread
-    changes by less than :data:`MIN_LATENCY_CONTRAST` over the grid."""
+    :data:`LATENCY_GRID_S` at which that log's residuals (without the codes the fit ``refused``)
+    spread least (1.4826 MAD), refined by the parabola through it and its neighbours (at an end of
+    the grid, that end: 0 is a bound of any latency). NaN for a log of fewer than
+    :data:`MIN_LOG_READINGS` readings or whose spread changes by less than
+    :data:`MIN_LATENCY_CONTRAST` over the grid."""
     spread = []
     for lat in LATENCY_GRID_S:
-        d = collect(logs, streams, lat)
+        d = collect(logs, streams, lat, refused)
         pred, _, _ = cast(fit_.p, fit_.layout, d, nominal_rad)
         r = d.range_m - pred
         spread.append([robust_std(r[(d.log == li) & np.isfinite(r)]) if ((d.log == li) & np.isfinite(r)).sum()
@@ -330,16 +333,17 @@ def log_latencies(fit_: Fit, logs: list[SensorLog], streams: tuple[str, ...], no
     return out
 
 
-def latency_spread(latencies_s: np.ndarray, source: str) -> Estimate | None:
-    """How much the ToF latency differs between runs: the standard deviation of the logs' own
-    latencies (:func:`log_latencies`), with its standard error ``s / sqrt(2 (n - 1))`` (normal
-    samples); None with fewer than two logs judged."""
+def latency_spread(latencies_s: np.ndarray, latency_s: float, source: str) -> Estimate | None:
+    """How much a run's ToF latency differs from the one the profile gives every run (``latency_s``):
+    the RMS of the logs' own latencies (:func:`log_latencies`) about it, with its standard error
+    ``s / sqrt(2 n)`` (normal samples); None with fewer than two logs judged. Each log's own
+    estimation error is in it too, so it errs large."""
     v = latencies_s[np.isfinite(latencies_s)]
     if v.size < 2:
         return None
-    s = float(np.std(v, ddof=1))
-    return Estimate(s, s / math.sqrt(2.0 * (v.size - 1)), int(v.size), source, unit="s",
-                    method="spread between logs of each log's best ToF latency, the fit's other figures held")
+    s = float(np.sqrt(np.mean((v - latency_s) ** 2)))
+    return Estimate(s, s / math.sqrt(2.0 * v.size), int(v.size), source, unit="s",
+                    method="RMS about the profile's latency of each log's best ToF latency, the fit's other figures held")
 
 
 def robust_std(x: np.ndarray) -> float:
@@ -410,9 +414,10 @@ class RangefinderCalibration:
     undetermined: tuple[str, ...] = ()
     #: Per log of ``logs``: the heading of the sensors' frame against the ground truth's [rad].
     heading_offsets_rad: tuple[float, ...] = ()
-    #: How much the latency differs between the logs (:func:`latency_spread`); None: one log.
+    #: How much the latency differs between the logs (:func:`latency_spread`); None: fewer than two logs judged.
     latency_spread_s: Estimate | None = None
-    #: Per log of ``logs``: its own best latency with the fit's other figures held [s] (NaN: too few readings).
+    #: Per log of ``logs``: its own best latency with the fit's other figures held [s] (NaN: not judged,
+    #: too few readings or a spread flat over the latency grid, see :func:`log_latencies`).
     log_latencies_s: tuple[float, ...] = ()
 
     def offset_rad(self, log_name: str) -> float | None:
@@ -496,10 +501,12 @@ class RangefinderCalibration:
                + (f"; it differs between the logs by {self.latency_spread_s.value:.3f} +- "
                   f"{self.latency_spread_s.std:.3f} s (per log "
                   + ", ".join(f"{n} {v:.2f}" for n, v in zip(self.logs, self.log_latencies_s) if math.isfinite(v))
-                  + " s): the profile's latency_std_s, which widens readings whose range changes fast"
+                  + " s" + "".join(f"; {n} not judged" for n, v in zip(self.logs, self.log_latencies_s)
+                                   if not math.isfinite(v))
+                  + "): the profile's latency_std_s, which widens readings whose range changes fast"
                   if self.latency_spread_s is not None else
-                  "; with fewer than two logs of enough readings, how much it differs between runs is not "
-                  "known (latency_std_s 0)"),
+                  "; with fewer than two logs whose residuals tell their latency (enough readings, a spread "
+                  "that changes with it), how much it differs between runs is not known (latency_std_s 0)"),
                f"median |residual| {100 * self.median_abs_residual_m:.2f} cm"]
         walls = WALLS
         if self.heavy_tailed:
@@ -674,10 +681,10 @@ def calibrate_rangefinders(logs: list[SensorLog], streams: tuple[str, ...], nomi
         for n_x, n_y in [(int((close & (d.sensor == si) & (wall <= 1)).sum()),
                           int((close & (d.sensor == si) & (wall >= 2)).sum()))]
         if min(n_x, n_y) < MIN_AXIS_READINGS)
-    per_log = log_latencies(best, logs, streams, nominal)
+    per_log = log_latencies(best, logs, streams, nominal, frozenset(garbage))
     return RangefinderCalibration(
         d.log_names, latency, est(0, math.degrees(1.0), 0.0, "arena rotation", "deg"),
         (est(1, name="arena centre x"), est(2, name="arena centre y")),
         (est(3, name="arena half size x"), est(4, name="arena half size y")), tuple(sensors), tuple(warnings),
         float(np.median(np.abs(r[np.isfinite(r)]))), tail, undetermined, tuple(float(v) for v in lay.offsets(p)),
-        latency_spread(per_log, src), tuple(float(v) for v in per_log))
+        latency_spread(per_log, best.latency_s, src), tuple(float(v) for v in per_log))

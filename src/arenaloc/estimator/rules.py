@@ -105,11 +105,13 @@ def tof_variance(noise_m, range_scale, incidence_noise_m, cos_incidence, range_r
     measured logs show about 7 mm square on and 90 mm at 20-30 degrees for one sensor), added
     in quadrature as ``incidence_noise_m tan a``.
 
-    A latency known only to ``latency_std_s`` (it differs from run to run) is a parameter the
-    filter does not estimate but considers (Simon, *Optimal State Estimation*, 2006, section 7.5):
-    a reading taken ``delta`` later than modelled is off by ``dr/dt delta``, to first order, so
-    its variance grows by ``(range_rate_mps latency_std_s)^2``, with ``dr/dt`` the predicted
-    range's rate of change (:func:`tof_range_rate`). Still or sliding along a wall, nothing is added.
+    A latency known only to ``latency_std_s`` (it differs from run to run) is not estimated: a
+    reading taken ``delta`` later than modelled is off by ``dr/dt delta``, to first order, so its
+    variance grows by ``(range_rate_mps latency_std_s)^2``, with ``dr/dt`` the predicted range's
+    rate of change (:func:`tof_range_rate`). Still or sliding along a wall, nothing is added. This
+    treats the latency's error as new at every reading (white); a consider (Schmidt) filter would
+    also carry its correlation with the state, since within a run the error is the same for every
+    reading (Simon, *Optimal State Estimation*, 2006, section 7.5).
     """
     sd = noise_m / range_scale
     R = sd * sd
