@@ -303,17 +303,15 @@ def fit(logs: list[SensorLog], streams: tuple[str, ...], nominal_deg: tuple[floa
     return Fit(latency_s, res.x, cov, at_bound, d, _soft_l1(r), lay)
 
 
-def log_latencies(fit_: Fit, logs: list[SensorLog], streams: tuple[str, ...], nominal_rad: np.ndarray,
-                  refused: frozenset[tuple[int, int]] = frozenset()) -> np.ndarray:
+def log_latencies(fit_: Fit, readings: list[Readings], nominal_rad: np.ndarray) -> np.ndarray:
     """Each log's own best latency [s] with the fit's other figures held: the latency of
-    :data:`LATENCY_GRID_S` at which that log's residuals (without the codes the fit ``refused``)
-    spread least (1.4826 MAD), refined by the parabola through it and its neighbours (at an end of
+    :data:`LATENCY_GRID_S` at which that log's residuals (of ``readings``, the fits' own at each
+    latency of the grid) spread least (1.4826 MAD), refined by the parabola through it and its neighbours (at an end of
     the grid, that end: 0 is a bound of any latency). NaN for a log of fewer than
     :data:`MIN_LOG_READINGS` readings or whose spread changes by less than
     :data:`MIN_LATENCY_CONTRAST` over the grid."""
     spread = []
-    for lat in LATENCY_GRID_S:
-        d = collect(logs, streams, lat, refused)
+    for d in readings:
         pred, _, _ = cast(fit_.p, fit_.layout, d, nominal_rad)
         r = d.range_m - pred
         spread.append([robust_std(r[(d.log == li) & np.isfinite(r)]) if ((d.log == li) & np.isfinite(r)).sum()
@@ -681,7 +679,7 @@ def calibrate_rangefinders(logs: list[SensorLog], streams: tuple[str, ...], nomi
         for n_x, n_y in [(int((close & (d.sensor == si) & (wall <= 1)).sum()),
                           int((close & (d.sensor == si) & (wall >= 2)).sum()))]
         if min(n_x, n_y) < MIN_AXIS_READINGS)
-    per_log = log_latencies(best, logs, streams, nominal, frozenset(garbage))
+    per_log = log_latencies(best, [f.readings for f in fits], nominal)
     return RangefinderCalibration(
         d.log_names, latency, est(0, math.degrees(1.0), 0.0, "arena rotation", "deg"),
         (est(1, name="arena centre x"), est(2, name="arena centre y")),
