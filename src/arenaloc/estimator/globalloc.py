@@ -55,7 +55,8 @@ from ..config import EstimatorConfig
 from ..errors import ArenalocError
 from ..log import SensorLog
 from .common import wrap_angle
-from .init import fit_poses, pose_cost, range_residuals, residuals_and_position_jacobian, start_window
+from .init import (fit_poses, mean_range_std_m, pose_cost, range_residuals, residuals_and_position_jacobian,
+                   start_window)
 
 #: Probability that a start-window range is not of the start pose's nearest wall (a reflection,
 #: a person passing): the outlier part of the beam model.
@@ -405,7 +406,7 @@ def start_hypotheses(log: SensorLog, config: EstimatorConfig, max_hypotheses: in
     if len(sensors) >= 3:
         fits = sorted(fits + [_refine(config, walls, sensors, medians, region, seed)
                               for seed in wall_assignment_seeds(config, walls, sensors, medians)])
-    std = np.array([config.tof.sensors[i].noise_m for i in sensors]) / np.sqrt(counts)
+    std = mean_range_std_m(config, sensors, counts)
     points: list[Hypothesis] = []  # poses the window fixes
     ridge: list[Hypothesis] = []  # the samples of every ridge
     ridges = 0

@@ -339,6 +339,13 @@ def start_heading(log: SensorLog, config: EstimatorConfig, pose: tuple[float, fl
     return ranges_heading(config, walls, sensors, ranges, pose, counts)
 
 
+def mean_range_std_m(config: EstimatorConfig, sensors: list[int], counts: np.ndarray | None = None) -> np.ndarray:
+    """Standard deviation of each of ``sensors``' mean range over ``counts[k]`` readings taken at one pose
+    (default one each): ``noise_m / sqrt(count)``."""
+    noise = np.array([config.tof.sensors[i].noise_m for i in sensors])
+    return noise if counts is None else noise / np.sqrt(np.asarray(counts, dtype=float))
+
+
 def ranges_heading(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
                    pose: tuple[float, float, float], counts: np.ndarray | None = None) -> HeadingPosterior:
     """:func:`heading_posterior` of ToF ranges taken at one pose, within ``+-init.blind_yaw_std_deg`` of
@@ -352,10 +359,8 @@ def ranges_heading(config: EstimatorConfig, walls: np.ndarray, sensors: list[int
     heading near ``pose``, not which of several distant poses that fit them is right (that is the
     pose search's choice).
     """
-    noise = np.array([config.tof.sensors[i].noise_m for i in sensors])
-    if counts is not None:
-        noise = noise / np.sqrt(np.asarray(counts, dtype=float))
-    return heading_posterior(config, walls, sensors, np.asarray(ranges, dtype=float), noise, pose,
+    return heading_posterior(config, walls, sensors, np.asarray(ranges, dtype=float),
+                             mean_range_std_m(config, sensors, counts), pose,
                              math.radians(config.init.blind_yaw_std_deg))
 
 
