@@ -80,7 +80,8 @@ def real_logs(paths: list[str]) -> None:
         log = load_log(path, config)
         blind = accuracy(localize(log, config, "blind", covariance="none").X, log.ground_truth)
         found = global_start(log, config)
-        X = run_estimator(log, config, np.array(found.pose), blind=True, covariance="none").X
+        X = run_estimator(log, config, np.array(found.pose), blind=True, covariance="none",
+                          heading_std_rad=found.heading_std_rad).X
         glob = accuracy(X, log.ground_truth)
         best = min([glob] + [accuracy(rotated_estimate(X, r), log.ground_truth) for r in rotations],
                    key=lambda a: a.position_rmse_m)
@@ -117,7 +118,8 @@ def main() -> None:
         log = simulate_config(config, "tour", seed=args.seed * 100_000 + k, duration_s=None, start_pose=truth)
         t = time.perf_counter()
         found = global_start(log, config)
-        est = run_estimator(log, config, np.array(found.pose), blind=True, covariance="none")
+        est = run_estimator(log, config, np.array(found.pose), blind=True, covariance="none",
+                            heading_std_rad=found.heading_std_rad)
         times.append(time.perf_counter() - t)
         hyps.append(len(found.hypotheses))
         truth_in = any(same_pose(h.pose, truth, WITHIN_M, math.radians(WITHIN_DEG)) for h in found.hypotheses)

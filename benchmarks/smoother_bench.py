@@ -61,8 +61,7 @@ def bench_logs(repeat: int, covariance: str) -> None:
     alone_ratios, added_ratios = [], []
     for name in TASK_LOGS:
         log = load_log(DATA / f"{name}.mat")
-        pose, blind, offset = best_start(log, cfg, "gt")
-        start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
+        start = dict(best_start(log, cfg, "gt").run_kwargs(), covariance=covariance)
         filtered, (smoothed, _) = run_estimator(log, cfg, **start), smooth(log, cfg, **start)  # compile, warm
         smooth(log, cfg, **start, on_filtered=lambda est: None)
         w_f, w_s, w_b, c_f, c_s, c_b, fwd, bwd = ([] for _ in range(8))
@@ -104,8 +103,7 @@ def bench_monte_carlo(n: int) -> None:
     rows = []
     for seed in range(n):
         log = simulate("circuit", seed=seed)
-        pose, blind, offset = best_start(log, cfg, "gt")
-        start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+        start = best_start(log, cfg, "gt").run_kwargs()
         f = run_estimator(log, cfg, **start)
         s = smooth(log, cfg, **start)[0]
         gt = log.ground_truth

@@ -187,8 +187,8 @@ def test_streamed_chunks_equal_the_batch_run(real_logs):
     log = real_logs["task2_2"]
     config = default_config()
     batch = localize(log, config, "gt", covariance="diag")
-    pose, blind, offset = best_start(log, config, "gt")
-    chunks = list(stream_estimates(log, config, np.array(pose), blind, offset, "diag", chunk_rows=777))
+    chunks = list(stream_estimates(log, config, **best_start(log, config, "gt").run_kwargs(), covariance="diag",
+                                   chunk_rows=777))
     assert len(chunks) == -(-log.n_samples // 777)
     np.testing.assert_array_equal(np.concatenate([c[1] for c in chunks]), batch.X)
     np.testing.assert_array_equal(np.concatenate([c[2] for c in chunks]), batch.P)
@@ -205,7 +205,8 @@ def test_gyro_bias_state_tracks_a_bias_step(real_logs, name):
 
     config = default_config()
     log = gyro_bias_step(real_logs[name])
-    pose, _, offset = best_start(log, config, "gt")
+    start = best_start(log, config, "gt")
+    pose, offset = start.pose, start.frame_yaw_offset_rad
     events = events_from_log(log, config)
     est = Estimator(config, float(log.physical_time(log.t_s[:1])[0]), pose, frame_yaw_offset_rad=offset)
     half = float(log.physical_time(np.array([log.t_s[0] + 0.5 * log.duration_s]))[0])

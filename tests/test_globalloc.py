@@ -175,7 +175,8 @@ def test_random_global_starts_in_an_asymmetric_arena():
         log = simulate_config(config, "tour", seed=500 + k, duration_s=12.0, start_pose=truth)
         found = global_start(log, config)
         assert any(same_pose(h.pose, truth, 0.05, math.radians(5)) for h in found.hypotheses), (k, truth)
-        est = run_estimator(log, config, np.array(found.pose), blind=True, covariance="none")
+        est = run_estimator(log, config, np.array(found.pose), blind=True, covariance="none",
+                            heading_std_rad=found.heading_std_rad)
         i = int(np.searchsorted(log.t_s, 7.0))
         gt = log.ground_truth
         # The arena heading is the sensors' (the start defines its frame, as a blind start does).
@@ -191,8 +192,8 @@ def test_random_global_starts_in_an_asymmetric_arena():
 @pytest.mark.parametrize("name", slow_except(TASK_LOGS, "task2_2"))
 def test_real_log_global_start_matches_blind_up_to_symmetry(real_logs, name):
     """In the square arena every real start is ambiguous by symmetry; the blind start is one of the
-    reported hypotheses (finalists sit at their heading posterior's mean, as blind candidates do),
-    and the run from it is the blind run."""
+    reported hypotheses (finalists sit at their heading posterior's mean and are moved by their own
+    scoring runs, as blind candidates are), and the run from it is the blind run."""
     from arenaloc.config import default_config
     from arenaloc.estimator.batch import localize
     from arenaloc.evaluation.metrics import accuracy
@@ -206,7 +207,8 @@ def test_real_log_global_start_matches_blind_up_to_symmetry(real_logs, name):
     # differ by a fraction of a 0.05 degree step, and the positions by up to half a step's worth.
     truth_like = [h for h in found.hypotheses if same_pose(h.pose, tuple(blind.x0), 0.001, math.radians(0.05))]
     assert truth_like, "the blind start is among the global hypotheses"
-    X = run_estimator(log, config, np.array(truth_like[0].pose), blind=True, covariance="none").X
+    X = run_estimator(log, config, np.array(truth_like[0].pose), blind=True, covariance="none",
+                      heading_std_rad=truth_like[0].heading_std_rad).X
     a, b = accuracy(X, log.ground_truth), accuracy(blind.X, log.ground_truth)
     assert a.position_rmse_m == pytest.approx(b.position_rmse_m, abs=5e-5)
     assert a.yaw_aligned_rmse_deg == pytest.approx(b.yaw_aligned_rmse_deg, abs=0.01)

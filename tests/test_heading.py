@@ -16,7 +16,7 @@ import pytest
 from arenaloc.arena import Arena
 from arenaloc.config import default_config
 from arenaloc.estimator import init
-from arenaloc.estimator.batch import localize, start_covariance
+from arenaloc.estimator.batch import best_start, localize, start_covariance
 from arenaloc.estimator.common import initial_covariance
 from arenaloc.estimator.state import FRAME_YAW, YAW
 from arenaloc.evaluation.metrics import (
@@ -96,8 +96,7 @@ def test_a_square_start_is_bounded_by_the_one_over_cos_geometry():
 
 def test_a_blind_start_defines_its_frame_and_moves_its_uncertainty_to_the_frame_offset():
     config = default_config()
-    heading = init.HeadingPosterior(-1.5, math.radians(2.0), 0.0, -0.9)
-    P = init.blind_start_covariance(config, heading)
+    P = init.blind_start_covariance(config, math.radians(2.0))
     assert P[FRAME_YAW, FRAME_YAW] == pytest.approx(math.radians(2.0) ** 2)
     assert P[YAW, YAW] == pytest.approx(init.START_FRAME_YAW_STD_RAD**2)
     assert np.all(np.linalg.eigvalsh(P) > 0)
@@ -271,9 +270,12 @@ def test_blind_heading_on_the_real_logs(real_logs, name):
     if straight:
         assert a.yaw_aligned_max_deviation_deg <= 1.0, a
     assert a.position_rmse_m <= BLIND_POSITION_RMSE_BEFORE_M[name] + 0.0002, a
-    # The start covariance run_estimator used is the start window's heading posterior.
+    # The run starts with its scoring run's heading uncertainty, tighter than the start window's alone.
+    start = best_start(log, default_config(), "blind")
     P0 = start_covariance(log, default_config(), est.x0, blind=True)
-    assert 0.1 < math.degrees(math.sqrt(P0[FRAME_YAW, FRAME_YAW])) < 5.0
+    assert np.allclose(est.x0, start.pose)
+    window_std_deg = math.degrees(math.sqrt(P0[FRAME_YAW, FRAME_YAW]))
+    assert 0.05 < math.degrees(start.heading_std_rad) < window_std_deg < 5.0
 
 
 def test_the_report_shows_the_heading_figures():
@@ -289,15 +291,15 @@ def test_the_report_shows_the_heading_figures():
 
 def test_a_streamed_blind_run_starts_as_the_batch_one():
     """``stream_estimates`` (``run --stream``) takes the same blind start covariance as ``run_estimator``."""
-    from arenaloc.estimator.batch import best_start, run_estimator, stream_estimates
+    from arenaloc.estimator.batch import run_estimator, stream_estimates
     from arenaloc.simulation import simulate
 
     log = simulate("circuit", seed=1)
     config = default_config()
-    pose, blind, offset = best_start(log, config, "blind")
-    assert blind
-    whole = run_estimator(log, config, np.array(pose), blind=True, frame_yaw_offset_rad=offset, covariance="diag")
-    chunks = list(stream_estimates(log, config, np.array(pose), True, offset, "diag", chunk_rows=3000))
+    start = best_start(log, config, "blind")
+    assert start.blind and start.heading_std_rad is not None
+    whole = run_estimator(log, config, **start.run_kwargs(), covariance="diag")
+    chunks = list(stream_estimates(log, config, **start.run_kwargs(), covariance="diag", chunk_rows=3000))
     np.testing.assert_allclose(np.concatenate([c[1] for c in chunks]), whole.X, rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.concatenate([c[2] for c in chunks]), whole.P, rtol=0, atol=1e-15)
 

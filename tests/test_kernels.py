@@ -382,8 +382,7 @@ def test_one_compiled_filter_serves_every_robot_and_arena():
 
     def run(config, scenario):  # noqa: ANN001, ANN202
         log = simulate_config(config, scenario, seed=1, duration_s=45.0)
-        pose, blind, offset = best_start(log, config, "gt")
-        start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+        start = best_start(log, config, "gt").run_kwargs()
         return log, run_estimator(log, config, **start), smooth(log, config, **start)[0]
 
     run(default_config(), "circuit")  # whatever this path compiles, compiled (or loaded) now

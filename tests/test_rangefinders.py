@@ -245,7 +245,8 @@ def test_both_filters_widen_readings_for_an_uncertain_latency_alike():
     base = default_config()
     sensors = tuple(s.model_copy(update={"latency_s": 0.05, "latency_std_s": 0.05}) for s in base.tof.sensors)
     cfg = base.model_copy(update={"tof": base.tof.model_copy(update={"sensors": sensors})})
-    pose, blind, offset = best_start(log, cfg, "gt")
+    start = best_start(log, cfg, "gt")
+    pose, offset = start.pose, start.frame_yaw_offset_rad
     fast = run_estimator(log, cfg, np.array(pose), frame_yaw_offset_rad=offset)
     slow = reference_run(log, cfg, np.array(pose), frame_yaw_offset_rad=offset)
     np.testing.assert_allclose(fast.X, slow.X, rtol=0, atol=1e-9)

@@ -25,10 +25,8 @@ def _same_estimates(original, back, config):
     ref = ros_representable(original, config)
     start = best_start(ref, config, "gt")
     assert best_start(back, config, "gt") == start
-    pose, blind, offset = start
-    a = run_estimator(ref, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance="diag")
-    pose, blind, offset = best_start(back, config, "gt")
-    b = run_estimator(back, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance="diag")
+    a = run_estimator(ref, config, **start.run_kwargs(), covariance="diag")
+    b = run_estimator(back, config, **best_start(back, config, "gt").run_kwargs(), covariance="diag")
     assert a.X.shape == b.X.shape
     np.testing.assert_allclose(b.X, a.X, rtol=0, atol=1e-9)
     np.testing.assert_allclose(b.P, a.P, rtol=0, atol=1e-9)

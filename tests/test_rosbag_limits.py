@@ -37,9 +37,9 @@ def test_a_sensors_own_valid_status_survives_a_bag(tmp_path):
     assert np.all(back.streams["tof2"].readings()[1][:, 3] == 5)
     ref = ros_representable(log, config)
     assert np.isfinite(ref.streams["tof2"].readings()[1][:, 0]).mean() > 0.9
-    pose, blind, offset = best_start(ref, config, "gt")
-    a = run_estimator(ref, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance="diag")
-    b = run_estimator(back, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance="diag")
+    start = best_start(ref, config, "gt").run_kwargs()
+    a = run_estimator(ref, config, **start, covariance="diag")
+    b = run_estimator(back, config, **start, covariance="diag")
     np.testing.assert_allclose(b.X, a.X, rtol=0, atol=1e-9)
     d = b.diagnostics
     used = (d["kind"] == Kind.TOF) & (d["sensor"] == 1) & (d["reason"] == Reason.ACCEPTED)

@@ -361,8 +361,9 @@ def _final_gyro_bias(log, config) -> float:
     from arenaloc.estimator.common import initial_covariance
     from arenaloc.estimator.filter import Estimator
 
-    pose, _, offset = best_start(log, config, "gt")
-    est = Estimator(config, float(log.physical_time(log.t_s[:1])[0]), pose, initial_covariance(config), offset)
+    start = best_start(log, config, "gt")
+    est = Estimator(config, float(log.physical_time(log.t_s[:1])[0]), start.pose, initial_covariance(config),
+                    start.frame_yaw_offset_rad)
     events = events_from_log(log, config)
     for j in range(len(events)):
         apply_event(est, events, j)
@@ -410,8 +411,9 @@ def test_filter_recovers_a_different_accelerometer_tilt():
     config = default_config()
     a = accuracy(localize(log, config, "gt").X, log.ground_truth)
     assert a.position_rmse_m <= 0.02 and a.yaw_rmse_deg <= 1.0
-    pose, _, offset = best_start(log, config, "gt")
-    est = Estimator(config, float(log.physical_time(log.t_s[:1])[0]), pose, initial_covariance(config), offset)
+    start = best_start(log, config, "gt")
+    est = Estimator(config, float(log.physical_time(log.t_s[:1])[0]), start.pose, initial_covariance(config),
+                    start.frame_yaw_offset_rad)
     events = events_from_log(log, config)
     for j in range(len(events)):
         apply_event(est, events, j)

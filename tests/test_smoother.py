@@ -155,8 +155,7 @@ def test_row_between_nodes_equals_dense_posterior_of_the_intermediate_state():
 def task2_1(real_logs):
     log = real_logs["task2_1"]
     cfg = default_config()
-    pose, blind, offset = best_start(log, cfg, "gt")
-    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    start = best_start(log, cfg, "gt").run_kwargs()
     return log, cfg, start, run_estimator(log, cfg, **start), smooth(log, cfg, **start)[0]
 
 
@@ -282,7 +281,7 @@ def test_blind_start_smooths_from_the_filters_start(short_sim):
     uncertain by the start window's heading posterior (as in ``run_estimator``); smoothed with
     the rest, never more uncertain than filtered."""
     log, cfg = short_sim
-    pose, _, _ = best_start(log, cfg, "gt")
+    pose = best_start(log, cfg, "gt").pose
     filtered = run_estimator(log, cfg, np.array(pose), blind=True)
     smoothed, _ = smooth(log, cfg, np.array(pose), blind=True)
     assert np.all(np.isfinite(smoothed.X)) and np.all(np.isfinite(smoothed.P))
@@ -346,13 +345,14 @@ def test_smoothing_is_the_plain_numpy_rts_of_the_reference_filter(short_sim, cov
     from arenaloc.estimator.reference import ReferenceEstimator
 
     log, cfg = short_sim
-    pose, blind, offset = best_start(log, cfg, "gt")
-    smoothed, _ = smooth(log, cfg, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
+    start = best_start(log, cfg, "gt")
+    smoothed, _ = smooth(log, cfg, **start.run_kwargs(), covariance=covariance)
     events = events_from_log(log, cfg)
     rows_t = smoothed.clock_s
     nodes = nodes_of(events, rows_t)
-    est = ReferenceEstimator(cfg, float(rows_t[0]), np.array(pose), start_covariance(log, cfg, np.array(pose), blind),
-                             frame_yaw_offset_rad=offset)
+    est = ReferenceEstimator(cfg, float(rows_t[0]), np.array(start.pose),
+                             start_covariance(log, cfg, np.array(start.pose), start.blind),
+                             frame_yaw_offset_rad=start.frame_yaw_offset_rad)
     rec = record_chunk(est, events, nodes, rows_t, 0, len(nodes))
     assert (~rec.on_node).sum() > 100 and rec.on_node.sum() > 100  # rows on and between nodes
     assert np.all(np.einsum("nii->ni", rec.Pp[1:-1]) > 0)  # every state uncertain: no gain restricted
@@ -387,7 +387,8 @@ def test_the_recorder_breaks_the_chain_at_a_covariance_repair(short_sim):
     from arenaloc.estimator.state import COVARIANCE_REPAIRED, HEALTH
 
     log, cfg = short_sim
-    pose, _, offset = best_start(log, cfg, "gt")
+    start = best_start(log, cfg, "gt")
+    pose, offset = start.pose, start.frame_yaw_offset_rad
     events = events_from_log(log, cfg)
     rows_t = log.t_s
     nodes = nodes_of(events, rows_t)
@@ -412,7 +413,8 @@ def test_the_batch_loop_serves_a_repair_as_the_streaming_filter_does(short_sim):
     from arenaloc.estimator.state import COVARIANCE_REPAIRED, HEALTH
 
     log, cfg = short_sim
-    pose, _, offset = best_start(log, cfg, "gt")
+    start = best_start(log, cfg, "gt")
+    pose, offset = start.pose, start.frame_yaw_offset_rad
     events = events_from_log(log, cfg)
     rows_t = log.t_s
 

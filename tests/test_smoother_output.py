@@ -21,8 +21,7 @@ def sim_run(tmp_path_factory):
     from arenaloc.simulation import matched_config, simulate
 
     log, cfg = simulate("random", seed=1, duration_s=6.0), matched_config()
-    pose, blind, offset = best_start(log, cfg, "gt")
-    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    start = best_start(log, cfg, "gt").run_kwargs()
     path = write_plain_mat(log, tmp_path_factory.mktemp("log") / "sim.mat", SIMULATED_LOG)
     return log, cfg, start, path
 
@@ -112,8 +111,7 @@ def test_run_smooth_writes_the_smoothers_estimate(sim_run, tmp_path):
 
     _, cfg, _, path = sim_run
     log = load_log(path, cfg)  # as run_log reads it
-    pose, blind, offset = best_start(log, cfg, "gt")
-    start = dict(x0=np.array(pose), blind=blind, frame_yaw_offset_rad=offset)
+    start = best_start(log, cfg, "gt").run_kwargs()
     result = run_log(path, RunOptions(config=cfg, start="gt", smooth=True, out_dir=tmp_path))
     written = estimates.read_estimate_mat(estimate_stem(tmp_path, result.log, SMOOTHED).with_suffix(".mat"))
     direct = smooth(log, cfg, **start)[0]

@@ -129,7 +129,8 @@ def test_a_vibrating_stop_holds_its_position_within_a_centimetre(vibrating_stops
 def test_compiled_reference_and_streaming_agree_on_a_vibrating_stop(vibrating_stops):
     """The new rule runs the same in the compiled filter, the reference and the streaming API."""
     log = vibrating_stops[1]
-    pose, blind, offset = best_start(log, CONFIG, "gt")
+    start = best_start(log, CONFIG, "gt")
+    pose, offset = start.pose, start.frame_yaw_offset_rad
     fast = run_estimator(log, CONFIG, np.array(pose), frame_yaw_offset_rad=offset)
     slow = reference_run(log, CONFIG, np.array(pose), frame_yaw_offset_rad=offset)
     assert np.sum(fast.diagnostics["kind"] == STILL) > np.sum(

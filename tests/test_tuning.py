@@ -207,6 +207,12 @@ def test_worker_scores_equal_localize(real_logs):
             a = accuracy(localize(log, cfg, "gt").X, log.ground_truth)
             assert (s.position_rmse_m, s.yaw_rmse_deg, s.max_position_error_m) == \
                 (a.position_rmse_m, a.yaw_rmse_deg, a.max_position_error_m)
+    # A blind start: the worker's cached candidates, chosen and moved as localize moves them.
+    log = real_logs["task1_1"]
+    s = evaluate_log(LogJob(str(log_path("task1_1")), base, init="blind"))
+    a = accuracy(localize(log, base, "blind").X, log.ground_truth)
+    assert (s.position_rmse_m, s.yaw_rmse_deg, s.max_position_error_m) == \
+        (a.position_rmse_m, a.yaw_rmse_deg, a.max_position_error_m)
 
 
 def _trial_table(study) -> list[tuple]:

@@ -182,15 +182,15 @@ def kidnapped_run(log: SensorLog, config: EstimatorConfig, at: float = KIDNAP_AT
     from .arena import Arena
     from .estimator import kernels
     from .estimator.batch import (best_start, diagnostics_buffer, diagnostics_dict, drive, events_from_log,
-                                  output_buffers, start_covariance, wrap_yaw)
+                                  output_buffers, wrap_yaw)
     from .estimator.common import filter_times
     from .estimator.filter import Estimator
 
-    pose, blind, offset = best_start(log, config, init)
+    start = best_start(log, config, init)
     events = events_from_log(log, config)
     rows_t = filter_times(log, config)
-    est = Estimator(config, float(rows_t[0]), np.array(pose), start_covariance(log, config, np.array(pose), blind),
-                    frame_yaw_offset_rad=offset)
+    est = Estimator(config, float(rows_t[0]), np.array(start.pose), start.covariance(log, config),
+                    frame_yaw_offset_rad=start.frame_yaw_offset_rad)
     x0, x1, y0, y1 = Arena.from_config(config.arena).bounds
     kidnap_row = int(np.searchsorted(log.t_s, log.t_s[0] + at * log.duration_s))
     X_parts, diag_parts, j = [], [], 0

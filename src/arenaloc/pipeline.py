@@ -48,7 +48,7 @@ if TYPE_CHECKING:
     from .arena import Arena
     from .bench import BenchResult, FaultResult, LogBench
     from .calibration.core import Calibration
-    from .estimator.batch import Estimate, Events
+    from .estimator.batch import ChosenStart, Estimate, Events
     from .estimator.globalloc import GlobalStart
     from .evaluation.consistency import ConsistencyFlag
     from .evaluation.metrics import Accuracy, Evaluation, SmoothedFigures
@@ -370,24 +370,24 @@ def _run_log(path: str | Path, options: RunOptions, notify: Notify) -> RunResult
         if found.ambiguous:
             warnings.append(f"--init global is ambiguous ({found.reason.value}): "
                             f"{len(found.hypotheses)} start poses fit; the estimate starts from the best-scoring one")
-        first = (found.pose, True, 0.0)
+        first = batch.ChosenStart.of_global(found)
     else:
         first = batch.best_start(log, config, init, arena=arena)
-    pose, blind, offset = first
-    if (line := init.region_warning(config, pose)) is not None:
+    if (line := init.region_warning(config, first.pose)) is not None:
         warnings.append(line)
     # Unless a report or a ROS output shows the log itself, only the filter and the smoother
     # read it from here on, and both get its readings as events: a 1 h run's peaks (the
     # estimate being filled, the smoother's outputs) then hold no stream beside them (a blind
-    # start's covariance reads the first ToF readings again: the filter's streams stay).
+    # start without its heading uncertainty reads the first ToF readings again for it: the
+    # filter's streams stay).
     shows_log = options.keep or bool(options.ros_outputs(log.name))
     events = batch.events_from_log(log, config)
     if not shows_log:
-        read = batch.filter_streams(config) if blind else frozenset()
+        read = batch.filter_streams(config) if first.blind and first.heading_std_rad is None else frozenset()
         log = replace(log, streams={name: s for name, s in log.streams.items() if name in read})
     if not options.smooth:
-        est = replace(batch.run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
-                                          covariance=options.covariance, events=events, arena=arena),
+        est = replace(batch.run_estimator(log, config, **first.run_kwargs(), covariance=options.covariance,
+                                          events=events, arena=arena),
                       init=init.label)
         del events
     measured: list[_FilterMeasured] = []
@@ -427,19 +427,18 @@ STREAM_SMOOTH_ERROR = ("--smooth needs the whole log (its backward pass starts f
                        "cannot run with --stream")
 
 
-def _smooth_run(log: SensorLog, config: EstimatorConfig, first: tuple, covariance: str, label: str,
+def _smooth_run(log: SensorLog, config: EstimatorConfig, first: ChosenStart, covariance: str, label: str,
                 notify: Notify, events: Events,
                 on_filtered: Callable[[Estimate], None], arena: Arena) -> tuple[SmoothedFigures, Estimate]:
-    """The RTS smoother from the filter's start ``first`` (``best_start``'s pose, blind flag and frame offset)
+    """The RTS smoother from the filter's start ``first`` (``best_start``'s)
     over ``events``, its forward pass the filter's run, whose estimate goes to ``on_filtered`` first. The
     smoothed estimate keeps no diagnostics: they are the filter's, written with its estimate."""
     from .estimator.smoother import smooth
     from .evaluation.metrics import SmoothedFigures
 
-    pose, blind, offset = first
     with notice_after(2.0, f"{log.name}: filtering, writing the filter's estimate, then smoothing ...", notify):
-        est, _ = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
-                        keep_diagnostics=False, events=events, on_filtered=on_filtered, arena=arena)
+        est, _ = smooth(log, config, **first.run_kwargs(), covariance=covariance, keep_diagnostics=False,
+                        events=events, on_filtered=on_filtered, arena=arena)
     est = replace(est, init=label)
     return SmoothedFigures.of(est.X, est.P, est.runtime_s, log.ground_truth), est
 
@@ -506,8 +505,8 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
                                save_rows, tum_rows)
 
     config, covariance = options.config, options.covariance
-    pose, blind, offset = best_start(log, config, init, arena=arena)
-    if (line := init.region_warning(config, pose)) is not None:
+    first = best_start(log, config, init, arena=arena)
+    if (line := init.region_warning(config, first.pose)) is not None:
         warnings.append(line)
     pose_rows = np.empty((log.n_samples, 8))
     csv_fh = tum_fh = None
@@ -526,10 +525,10 @@ def _run_streaming(path: str | Path, log: SensorLog, options: RunOptions, init: 
             outputs += (str(gt),) if gt is not None else ()
         t0 = compiled_clock()  # as run_estimator times the filter: without a first run's compile
         row = 0
-        final_offset = offset
+        final_offset = first.frame_yaw_offset_rad
         kept: list = []
         relocalizations: list = []
-        for t, X, P, frame in stream_estimates(log, config, np.array(pose), blind, offset, covariance,
+        for t, X, P, frame in stream_estimates(log, config, **first.run_kwargs(), covariance=covariance,
                                                keep_diagnostics=kept, keep_relocalizations=relocalizations,
                                                arena=arena):
             final_offset = float(frame[-1])

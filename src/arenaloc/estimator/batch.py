@@ -14,10 +14,10 @@ from ..compiling import compiled_clock
 from ..config import EstimatorConfig, require_config
 from ..log import SensorLog, Stream
 from . import kernels
-from .common import filter_times, initial_covariance
+from .common import filter_times, initial_covariance, wrap_angle
 from .filter import Estimator
-from .globalloc import (CLEAR_RATIO, GLOBAL_SCORE_S, PRESCORE_S, SAME_POSITION_M, GlobalStart, choose,
-                        start_hypotheses)
+from .globalloc import (CLEAR_RATIO, GLOBAL_SCORE_S, PRESCORE_S, SAME_POSITION_M, GlobalStart, Hypothesis,
+                        choose, start_hypotheses)
 from .start import Start, StartKind, as_start
 
 if TYPE_CHECKING:
@@ -249,7 +249,8 @@ class Estimate:
 
 def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
                   frame_yaw_offset_rad: float = 0.0, covariance: str = "full",
-                  events: Events | None = None, *, arena: Arena | None = None) -> Estimate:
+                  events: Events | None = None, *, arena: Arena | None = None,
+                  heading_std_rad: float | None = None) -> Estimate:
     """Run the filter over every reading of ``log`` starting from state ``x0`` at the first row.
 
     Readings are applied in time order, each once; the estimate at each row of the log's
@@ -268,19 +269,20 @@ def run_estimator(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind
         held beside the estimate being filled (``arenaloc run``).
     arena : Arena, optional
         ``config.arena``'s walls when the caller has built them (a run builds them once).
+    heading_std_rad : float, optional
+        A blind start's heading uncertainty (:attr:`ChosenStart.heading_std_rad`; see :func:`start_covariance`).
     """
     check_covariance(covariance)
     rows_t = filter_times(log, config)
     if events is None:
         events = events_from_log(log, config, rows_t)
-    P0 = start_covariance(log, config, x0, blind, arena=arena)
+    P0 = start_covariance(log, config, x0, blind, arena=arena, heading_std_rad=heading_std_rad)
     start = compiled_clock()  # a first run's compile is left out: it is announced, not the filter's time
-    X, P, frame, diag, relocalizations = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad,
-                                                       covariance, arena)
+    X, P, frame, diag, est = _run_compiled(events, rows_t, config, x0, P0, frame_yaw_offset_rad, covariance, arena)
     runtime = compiled_clock() - start
     del events  # a long log's events are large: gone before the diagnostics are turned into columns
     return estimate_of(log, config, rows_t, X, P, frame, diagnostics_dict(diag, consume=True), runtime, x0,
-                       frame_yaw_offset_rad, relocalizations)
+                       frame_yaw_offset_rad, est.relocalizations)
 
 
 def estimate_of(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray, X: np.ndarray, P: np.ndarray | None,
@@ -296,17 +298,21 @@ def estimate_of(log: SensorLog, config: EstimatorConfig, rows_t: np.ndarray, X: 
 
 
 def start_covariance(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool, *,
-                     arena: Arena | None = None) -> np.ndarray:
-    """The filter's start covariance: :func:`arenaloc.estimator.init.blind_start_covariance` with the
-    heading uncertainty of the log's start window at ``x0`` (in ``arena``, built from ``config`` if not
-    given) for a blind start, the config's :func:`~arenaloc.estimator.common.initial_covariance` otherwise."""
+                     arena: Arena | None = None, heading_std_rad: float | None = None) -> np.ndarray:
+    """The filter's start covariance: for a blind start :func:`arenaloc.estimator.init.blind_start_covariance`
+    with ``heading_std_rad``, or when that is None the heading uncertainty of the log's start window at
+    ``x0`` (in ``arena``, built from ``config`` if not given); the config's
+    :func:`~arenaloc.estimator.common.initial_covariance` otherwise."""
     if not blind:
         return initial_covariance(config)
     from .init import blind_start_covariance, start_heading
 
-    x0 = np.asarray(x0, dtype=float)
-    pose = (float(x0[0]), float(x0[1]), float(x0[2])) if x0.size == 3 else (float(x0[0]), float(x0[3]), float(x0[YAW]))
-    return blind_start_covariance(config, start_heading(log, config, pose, arena=arena))
+    if heading_std_rad is None:
+        x0 = np.asarray(x0, dtype=float)
+        pose = (float(x0[0]), float(x0[1]), float(x0[2])) if x0.size == 3 else (float(x0[0]), float(x0[3]),
+                                                                                   float(x0[YAW]))
+        heading_std_rad = start_heading(log, config, pose, arena=arena).std_rad
+    return blind_start_covariance(config, heading_std_rad)
 
 
 def diagnostics_dict(diag: np.ndarray, consume: bool = False) -> dict[str, np.ndarray]:
@@ -348,7 +354,7 @@ def _run_compiled(events: Events, rows_t: np.ndarray, config: EstimatorConfig, x
     X, P, frame = output_buffers(rows_t.size, mode)
     count, diag = drive(est, events.t_s, events.kind, events.sensor, events.values, rows_t, X, P, frame,
                          diagnostics_buffer(events.kind), mode)
-    return X, kept_covariance(P, mode), frame, diag[:count], est.relocalizations
+    return X, kept_covariance(P, mode), frame, diag[:count], est
 
 
 def kept_covariance(P: np.ndarray, mode: int) -> np.ndarray | None:
@@ -394,7 +400,7 @@ def drive(est: Estimator, t: np.ndarray, kind: np.ndarray, sensor: np.ndarray, v
 def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool = False,
                      frame_yaw_offset_rad: float = 0.0, covariance: str = "diag", chunk_rows: int = 50_000,
                      keep_diagnostics: list | None = None, keep_relocalizations: list | None = None, *,
-                     arena: Arena | None = None):
+                     arena: Arena | None = None, heading_std_rad: float | None = None):
     """Run the compiled filter over ``log`` in chunks of rows, yielding ``(t_s, X, P, frame_yaw_rad)`` per chunk.
 
     The same numbers as :func:`run_estimator` with the same start, in bounded memory: for a long
@@ -402,12 +408,13 @@ def stream_estimates(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, bl
     With ``keep_diagnostics`` (a list), each chunk's ToF and health diagnostic rows (M, 7) are
     appended to it (what :func:`arenaloc.estimator.health.divergence_episodes` needs; 30 rows/s).
     With ``keep_relocalizations`` (a list), the filter's relocalizations are appended to it as they happen.
-    ``arena``: ``config.arena``'s, when the caller has built it.
+    ``arena``: ``config.arena``'s, when the caller has built it; ``heading_std_rad`` as :func:`run_estimator` takes it.
     """
     check_covariance(covariance)
     events = events_from_log(log, config)
     rows_t = filter_times(log, config)
-    est = Estimator(config, float(rows_t[0]), x0, start_covariance(log, config, x0, blind, arena=arena),
+    est = Estimator(config, float(rows_t[0]), x0,
+                    start_covariance(log, config, x0, blind, arena=arena, heading_std_rad=heading_std_rad),
                     frame_yaw_offset_rad=frame_yaw_offset_rad, arena=arena)
     mode = kernels.COVARIANCE_MODES[covariance]
     j = 0
@@ -493,17 +500,17 @@ def localize(log: SensorLog, config: EstimatorConfig, init: Start | str = "gt", 
     well, both are run and the one whose ToF innovations fit best is kept) and is refined online;
     estimates are reported in the given frame. With a blind start the heading found from the
     first ToF readings defines the frame, as a motion-capture start does: the sensors' yaw
-    relative to it starts at 0 with the start window's heading uncertainty and is refined online
-    (:func:`arenaloc.estimator.init.blind_start_covariance`), so the reported heading is carried
-    by the gyro and differs from the arena's by a constant, the start heading's error.
+    relative to it starts at 0 with the start heading's uncertainty and is refined online
+    (:func:`arenaloc.estimator.init.blind_start_covariance`, :func:`refined_blind_start`), so the
+    reported heading is carried by the gyro and differs from the arena's by a constant, the start
+    heading's error.
     """
     if not isinstance(log, SensorLog):
         raise TypeError(f"log must be a SensorLog (arenaloc.io.load_log), got {type(log).__name__}")
     arena = Arena.from_config(require_config(config).arena)
     start = as_start(init, config, arena=arena)
-    pose, blind, offset = _best_checked_start(log, config, start, START_SCORE_S, arena)
-    est = run_estimator(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance,
-                        arena=arena)
+    chosen = _best_checked_start(log, config, start, START_SCORE_S, arena)
+    est = run_estimator(log, config, **chosen.run_kwargs(), covariance=covariance, arena=arena)
     return replace(est, init=start.label)
 
 
@@ -534,34 +541,154 @@ def _checked_start_candidates(log: SensorLog, config: EstimatorConfig, start: St
 START_SCORE_S = 120.0
 
 
+@dataclass(frozen=True)
+class ChosenStart:
+    """Where a run starts: what :func:`best_start` chose.
+
+    Attributes
+    ----------
+    pose : tuple of float
+        ``(x_m, y_m, yaw_rad)``; for a blind start the yaw is the sensors' heading.
+    blind : bool
+        Whether the start was found from the readings (its covariance is then
+        :func:`arenaloc.estimator.init.blind_start_covariance`).
+    frame_yaw_offset_rad : float
+        The start's frame offset (``FRAME_YAW``).
+    heading_std_rad : float or None
+        A blind start's heading uncertainty, when its scoring run fixed it (:func:`refined_blind_start`);
+        None: the start window's (:func:`arenaloc.estimator.init.start_heading`).
+    """
+
+    pose: tuple[float, float, float]
+    blind: bool = False
+    frame_yaw_offset_rad: float = 0.0
+    heading_std_rad: float | None = None
+
+    @classmethod
+    def of_global(cls, found: GlobalStart) -> ChosenStart:
+        """The start a global search chose (its first hypothesis)."""
+        return cls(found.pose, True, 0.0, found.heading_std_rad)
+
+    def run_kwargs(self) -> dict:
+        """The start as :func:`run_estimator`, :func:`stream_estimates` and
+        :func:`arenaloc.estimator.smoother.smooth` take it."""
+        return {"x0": np.array(self.pose, dtype=float), "blind": self.blind,
+                "frame_yaw_offset_rad": self.frame_yaw_offset_rad, "heading_std_rad": self.heading_std_rad}
+
+    def covariance(self, log: SensorLog, config: EstimatorConfig, *, arena: Arena | None = None) -> np.ndarray:
+        """The filter's start covariance from here (:func:`start_covariance`)."""
+        return start_covariance(log, config, np.array(self.pose, dtype=float), self.blind, arena=arena,
+                                heading_std_rad=self.heading_std_rad)
+
+
 def best_start(log: SensorLog, config: EstimatorConfig, init: Start | str, score_s: float = START_SCORE_S, *,
-               arena: Arena | None = None) -> tuple[tuple[float, float, float], bool, float]:
+               arena: Arena | None = None) -> ChosenStart:
     """The start :func:`localize` would choose, without keeping any estimate (for streaming runs).
 
     When several starts fit the first readings, each is run over the first ``score_s`` seconds
     of the log (all of it if shorter) and the one whose ToF innovations fit best
     (:func:`tof_consistency`) wins: a wrong start shows within the first turns, and a 1 h log
-    is not run once per candidate. ``arena``: ``config.arena``'s, when the caller has built it.
+    is not run once per candidate. A blind start's heading is then moved by that run
+    (:func:`refined_blind_start`). ``arena``: ``config.arena``'s, when the caller has built it.
     """
     arena = arena if arena is not None else Arena.from_config(config.arena)
     return _best_checked_start(log, config, as_start(init, config, arena=arena), score_s, arena)
 
 
 def _best_checked_start(log: SensorLog, config: EstimatorConfig, start: Start, score_s: float,
-                        arena: Arena) -> tuple[tuple[float, float, float], bool, float]:
+                        arena: Arena) -> ChosenStart:
     """:func:`best_start` of a start already checked against ``config``."""
     if start.kind is StartKind.GLOBAL:
-        return global_start(log, config, arena=arena).pose, True, 0.0
+        return ChosenStart.of_global(global_start(log, config, arena=arena))
     starts = _checked_start_candidates(log, config, start, arena)
+    if start.kind is StartKind.BLIND:
+        return chosen_blind_start(log, config, starts, score_s, arena=arena)
     if len(starts) == 1:
-        return starts[0]
-    return starts[int(np.argmin(score_starts(log, config, starts, score_s, arena=arena)))]
+        return ChosenStart(*starts[0])
+    return ChosenStart(*starts[int(np.argmin(score_starts(log, config, starts, score_s, arena=arena)))])
+
+
+def chosen_blind_start(log: SensorLog, config: EstimatorConfig,
+                       starts: list[tuple[tuple[float, float, float], bool, float]], score_s: float = START_SCORE_S, *,
+                       arena: Arena | None = None) -> ChosenStart:
+    """The blind start of ``starts`` (:func:`start_candidates`) whose scoring run fits best, moved by that
+    run (:func:`refined_blind_start`). ``arena``: ``config.arena``'s, when the caller has it."""
+    runs = scored_runs(log, config, starts, score_s, arena=arena)
+    k = int(np.argmin([run.score for run in runs]))
+    return refined_blind_start(log, config, starts[k][0], runs[k], arena=arena)
+
+
+def refined_blind_start(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float], run: ScoredRun, *,
+                        arena: Arena | None = None) -> ChosenStart:
+    """A blind start ``pose`` with its heading moved by its own scoring ``run``'s frame offset.
+
+    Three ranges fix three unknowns, and with beams near square to the walls the heading is the
+    one they fix worst: on measured ranges, biased by a few centimetres, two fits 10-20 degrees
+    apart can explain the start window equally well and the true heading lie between them. A
+    blind run carries that error in its frame offset (``FRAME_YAW``, the sensors' heading relative
+    to the start's), which the ToF beams and the accelerometer correct as the robot turns; its
+    value at the end of the scoring window is what the whole window says of the start heading.
+    The start takes it once, with the offset's standard deviation there as its heading's, its
+    position refitted at the new heading from the start window
+    (:func:`arenaloc.estimator.init.start_position`).
+
+    The run from there reads the same readings again, as every start found from a log's own
+    readings does (the blind search reads the first second's): this is a look-ahead start for a
+    logged run, not a filter's prior, and the offset's standard deviation at the window's end is
+    the random walk's tracking figure, not a smoothed one for the start. What keeps it is measured:
+    on the simulator the refined heading's errors against it fall inside the 95% band of the
+    chi-square, at its conservative edge (``benchmarks/blind_heading.py``).
+
+    The start stays as ``pose`` (with the start window's heading uncertainty) when the run's offset
+    or its standard deviation is not a finite positive figure, or when the refitted position leaves
+    the arena's free space or moves further than the heading change can explain (the beams' longest
+    reach times it, plus :data:`~arenaloc.estimator.globalloc.SAME_POSITION_M`): near an obstacle's
+    edge a beam can pass to another wall, and the fit then finds another solution, not this one
+    moved. ``arena``: ``config.arena``'s, when the caller has it.
+    """
+    from .init import start_position
+
+    arena = arena if arena is not None else Arena.from_config(config.arena)
+    unmoved = ChosenStart(pose, True, 0.0, None)
+    if not (math.isfinite(run.frame_yaw_rad) and math.isfinite(run.frame_yaw_std_rad) and run.frame_yaw_std_rad > 0):
+        return unmoved
+    heading = wrap_angle(pose[2] + run.frame_yaw_rad)
+    x, y, _ = start_position(log, config, (pose[0], pose[1], heading), arena=arena)
+    reach_m = config.tof.max_range_m * abs(run.frame_yaw_rad) + SAME_POSITION_M
+    if not (math.isfinite(x) and math.isfinite(y) and arena.contains(x, y, config.arena.margin_m)
+            and math.hypot(x - pose[0], y - pose[1]) <= reach_m):
+        return unmoved
+    return ChosenStart((x, y, heading), True, 0.0, run.frame_yaw_std_rad)
+
+
+@dataclass(frozen=True)
+class ScoredRun:
+    """What a start's scoring run (:func:`scored_runs`) found.
+
+    Attributes
+    ----------
+    score : float
+        :func:`tof_consistency` of the run (lower fits better).
+    frame_yaw_rad, frame_yaw_std_rad : float
+        The frame offset (``FRAME_YAW``) after its last reading, and its standard deviation.
+    """
+
+    score: float
+    frame_yaw_rad: float
+    frame_yaw_std_rad: float
 
 
 def score_starts(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tuple[float, float, float], bool, float]],
                  score_s: float = START_SCORE_S, *, arena: Arena | None = None) -> list[float]:
     """:func:`tof_consistency` of the filter run from each ``(pose, blind, frame_yaw_offset_rad)`` over the
-    first ``score_s`` seconds of ``log`` (lower fits better; see :func:`best_start`).
+    first ``score_s`` seconds of ``log`` (lower fits better; see :func:`best_start` and :func:`scored_runs`)."""
+    return [run.score for run in scored_runs(log, config, starts, score_s, arena=arena)]
+
+
+def scored_runs(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tuple[float, float, float], bool, float]],
+                score_s: float = START_SCORE_S, *, arena: Arena | None = None) -> list[ScoredRun]:
+    """The filter run from each ``(pose, blind, frame_yaw_offset_rad)`` over the first ``score_s`` seconds
+    of ``log``: its :func:`tof_consistency` and its final frame offset with its uncertainty.
 
     The runs do not relocalize: a score says how well that start explains the readings, and a
     wrong start rescued by a search would score the search instead (and pay for it: a wrong blind
@@ -574,13 +701,14 @@ def score_starts(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tup
     rows_t = filter_times(log, config)
     rows_t = rows_t[rows_t <= rows_t[0] + score_s]
     events = _events_until(events, float(rows_t[-1]))
-    scores = []
+    runs = []
     for pose, blind, offset in starts:
-        _, _, _, diag, _ = _run_compiled(events, rows_t, config, np.array(pose),
-                                      start_covariance(log, config, np.array(pose), blind, arena=arena), offset, "none",
-                                      arena)
-        scores.append(tof_consistency_of(diagnostics_dict(diag)))
-    return scores
+        _, _, _, diag, est = _run_compiled(events, rows_t, config, np.array(pose),
+                                           start_covariance(log, config, np.array(pose), blind, arena=arena), offset,
+                                           "none", arena)
+        runs.append(ScoredRun(tof_consistency_of(diagnostics_dict(diag)), float(est.x[FRAME_YAW]),
+                              math.sqrt(float(est.P[FRAME_YAW, FRAME_YAW]))))
+    return runs
 
 
 def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBAL_SCORE_S, *,
@@ -591,20 +719,19 @@ def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBA
     is then more than ``1 / CLEAR_RATIO`` times the best's cannot be the runner-up of a close call
     and are out. The rest (a ridge's neighbours, symmetry images) are moved to the mean of their
     heading posterior (:func:`arenaloc.estimator.init.start_heading`), as the blind start's
-    candidates are, unless that moves the position by more than :data:`SAME_POSITION_M`, and run
-    over ``score_s``: the pose chosen is the blind start's, or an image of
-    it, whenever the blind region holds the start. ``arena``: ``config.arena``'s, when the caller has built it.
+    candidates are, unless that moves the position by more than :data:`SAME_POSITION_M`, run
+    over ``score_s`` and moved by that run as the blind start is (:func:`refined_blind_start`): the
+    pose chosen is the blind start's, or an image of it, whenever the blind region holds the start.
+    A lone hypothesis goes the same way. ``arena``: ``config.arena``'s, when the caller has built it.
     """
     from .init import start_heading
 
     arena = arena if arena is not None else Arena.from_config(config.arena)
     hypotheses = start_hypotheses(log, config, arena=arena)
-    if len(hypotheses) == 1:
-        return GlobalStart((hypotheses[0],), False)
-    starts = [(h.pose, True, 0.0) for h in hypotheses]
-    scores = score_starts(log, config, starts, min(PRESCORE_S, score_s), arena=arena)
+    runs = scored_runs(log, config, [(h.pose, True, 0.0) for h in hypotheses], min(PRESCORE_S, score_s), arena=arena)
     if score_s <= PRESCORE_S:
-        return choose(hypotheses, scores, arena)
+        return _refined_choice(log, config, hypotheses, runs, arena)
+    scores = [r.score for r in runs]
     best = min(scores)
     finalists = [i for i, c in enumerate(scores) if c <= best / CLEAR_RATIO]
     eliminated = [(hypotheses[i], scores[i]) for i in range(len(hypotheses)) if i not in set(finalists)]
@@ -617,8 +744,19 @@ def global_start(log: SensorLog, config: EstimatorConfig, score_s: float = GLOBA
         if math.hypot(heading.x_m - h.x_m, heading.y_m - h.y_m) <= SAME_POSITION_M:
             h = replace(h, x_m=heading.x_m, y_m=heading.y_m, yaw_rad=heading.yaw_rad)
         refined.append(h)
-    final_scores = score_starts(log, config, [(h.pose, True, 0.0) for h in refined], score_s, arena=arena)
-    return choose(refined, final_scores, arena, eliminated)
+    final = scored_runs(log, config, [(h.pose, True, 0.0) for h in refined], score_s, arena=arena)
+    return _refined_choice(log, config, refined, final, arena, eliminated)
+
+
+def _refined_choice(log: SensorLog, config: EstimatorConfig, hypotheses: list[Hypothesis], runs: list[ScoredRun],
+                    arena: Arena, eliminated: Sequence[tuple[Hypothesis, float]] = ()) -> GlobalStart:
+    """:func:`~arenaloc.estimator.globalloc.choose` between ``hypotheses`` by their scoring ``runs``, each
+    moved by its own run as a blind start is (:func:`refined_blind_start`) and carrying the heading
+    uncertainty that gives it: a hypothesis that is the blind start stays the blind start."""
+    starts = [refined_blind_start(log, config, h.pose, run, arena=arena) for h, run in zip(hypotheses, runs)]
+    moved = [replace(h, x_m=s.pose[0], y_m=s.pose[1], yaw_rad=s.pose[2], heading_std_rad=s.heading_std_rad)
+             for h, s in zip(hypotheses, starts)]
+    return choose(moved, [r.score for r in runs], arena, eliminated)
 
 
 def _events_until(events: Events, t_s: float) -> Events:

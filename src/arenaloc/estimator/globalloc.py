@@ -21,12 +21,14 @@ the first ``init.offset_window_s`` seconds. The pose is found in three steps:
    :data:`OUTLIER_WEIGHT`, something else, which caps the cost of a reading at about the gate's
    (a reflection cannot rule out the true pose). Hypotheses whose log-likelihood is more than
    :data:`KEEP_LOG_LIKELIHOOD` below the best are dropped.
-3. **Motion decides.** When several hypotheses remain, the filter is run from each over the first
-   :data:`PRESCORE_S` seconds of the log (:func:`arenaloc.estimator.batch.global_start`, with
-   :func:`~arenaloc.estimator.batch.score_starts`, the scoring the blind start uses); those that fit clearly worse than the best are out, and the
-   finalists, moved to their heading posterior's mean as blind candidates are, are run over
-   :data:`GLOBAL_SCORE_S`. The one whose ToF innovations fit best is kept if it fits *clearly*
-   best: its mean normalised innovation squared below :data:`CLEAR_RATIO` times the runner-up's.
+3. **Motion decides.** The filter is run from each hypothesis over the first :data:`PRESCORE_S`
+   seconds of the log (:func:`arenaloc.estimator.batch.global_start`, with
+   :func:`~arenaloc.estimator.batch.scored_runs`, the scoring the blind start uses); those that fit
+   clearly worse than the best are out, and the finalists, moved to their heading posterior's mean
+   as blind candidates are, are run over :data:`GLOBAL_SCORE_S` and moved by that run as the blind
+   start is (:func:`~arenaloc.estimator.batch.refined_blind_start`). The one whose ToF innovations
+   fit best is kept if it fits *clearly* best: its mean normalised innovation squared below
+   :data:`CLEAR_RATIO` times the runner-up's.
    Otherwise the start is reported **ambiguous**, with every hypothesis, instead of a silent pick.
 
 A square arena is symmetric under rotations by 90 degrees about its centre: a pose and its
@@ -118,13 +120,16 @@ class Hypothesis:
         Of the window's mean ranges under the outlier-mixture beam model, best 0 (nats relative to it).
     tof_nis : float
         Mean clipped ToF NIS of the filter run from it (:func:`arenaloc.estimator.batch.tof_consistency_of`);
-        NaN when it was the only hypothesis and not run.
+        NaN when it was not run.
     symmetric_to_chosen : bool
         Whether it is an image of the chosen hypothesis under an arena rotation symmetry.
     ridge : int or None
         Index of the ridge it samples (see :func:`ridge_direction`): hypotheses with one index are
         one family, poses every :data:`RIDGE_STEP_M` along a line on which the start window cannot
         place the robot. None for a pose the window fixes.
+    heading_std_rad : float or None
+        The heading's uncertainty once that run has moved the pose
+        (:func:`arenaloc.estimator.batch.refined_blind_start`); None: its start window's.
     """
 
     x_m: float
@@ -134,6 +139,7 @@ class Hypothesis:
     tof_nis: float = float("nan")
     symmetric_to_chosen: bool = False
     ridge: int | None = None
+    heading_std_rad: float | None = None
 
     @property
     def pose(self) -> tuple[float, float, float]:
@@ -144,7 +150,8 @@ class Hypothesis:
         """JSON form: position in metres, heading in degrees."""
         return {"x_m": self.x_m, "y_m": self.y_m, "yaw_deg": math.degrees(self.yaw_rad),
                 "log_likelihood": self.log_likelihood, "tof_nis": self.tof_nis,
-                "symmetric_to_chosen": self.symmetric_to_chosen, "ridge": self.ridge}
+                "symmetric_to_chosen": self.symmetric_to_chosen, "ridge": self.ridge,
+                "heading_std_deg": None if self.heading_std_rad is None else math.degrees(self.heading_std_rad)}
 
 
 @dataclass(frozen=True)
@@ -170,6 +177,11 @@ class GlobalStart:
     def pose(self) -> tuple[float, float, float]:
         """The chosen (or, when ambiguous, best-scoring) start pose."""
         return self.hypotheses[0].pose
+
+    @property
+    def heading_std_rad(self) -> float | None:
+        """The chosen pose's heading uncertainty (:attr:`Hypothesis.heading_std_rad`)."""
+        return self.hypotheses[0].heading_std_rad
 
     def to_dict(self) -> dict:
         """JSON form (``global_start`` of ``run --json``)."""

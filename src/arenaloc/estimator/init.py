@@ -346,6 +346,19 @@ def mean_range_std_m(config: EstimatorConfig, sensors: list[int], counts: np.nda
     return noise if counts is None else noise / np.sqrt(np.asarray(counts, dtype=float))
 
 
+def start_position(log: SensorLog, config: EstimatorConfig, pose: tuple[float, float, float], *,
+                   arena: Arena | None = None) -> tuple[float, float, float]:
+    """``pose`` with its position refitted to the start window's ranges at ``pose``'s heading (the
+    sensors' heading), by the weighted least squares :func:`start_heading` profiles the heading with;
+    ``pose``'s position is where the fit starts. ``arena``: ``config.arena``'s, when the caller has it."""
+    arena = arena if arena is not None else Arena.from_config(config.arena)
+    walls = sensor_walls(arena.walls, config.arena, config.tof.sensors)
+    sensors, _, ranges, counts = start_window(log, config)
+    p, _ = _fit_position(config, walls, sensors, np.asarray(ranges, dtype=float),
+                         mean_range_std_m(config, sensors, counts), np.array(pose[:2]), pose[2])
+    return float(p[0]), float(p[1]), float(pose[2])
+
+
 def ranges_heading(config: EstimatorConfig, walls: np.ndarray, sensors: list[int], ranges: np.ndarray,
                    pose: tuple[float, float, float], counts: np.ndarray | None = None) -> HeadingPosterior:
     """:func:`heading_posterior` of ToF ranges taken at one pose, within ``+-init.blind_yaw_std_deg`` of
@@ -369,12 +382,12 @@ def ranges_heading(config: EstimatorConfig, walls: np.ndarray, sensors: list[int
 START_FRAME_YAW_STD_RAD = math.radians(0.01)
 
 
-def blind_start_covariance(config: EstimatorConfig, heading: HeadingPosterior) -> np.ndarray:
-    """Start covariance (10x10) of a blind start whose heading is ``heading``.
+def blind_start_covariance(config: EstimatorConfig, heading_std_rad: float) -> np.ndarray:
+    """Start covariance (10x10) of a blind start whose heading is known to ``heading_std_rad``.
 
     A blind start defines the estimate's frame by its start heading, as a motion-capture start
     defines it by the rigid body's: the heading then has (almost) no uncertainty in its own frame,
-    and how well the start window knew it, ``heading.std_rad``, is the uncertainty of the
+    and how well the start knew it, ``heading_std_rad``, is the uncertainty of the
     sensors' frame relative to it (``FRAME_YAW``). The filter then carries the heading by the
     gyro, and evidence from the ToF beams and the accelerometer about the sensors' heading moves
     the frame offset, not the heading, until the robot has turned enough for them to tell, just
@@ -382,7 +395,7 @@ def blind_start_covariance(config: EstimatorConfig, heading: HeadingPosterior) -
     """
     P = initial_covariance(config, blind=True)
     P[YAW, YAW] = START_FRAME_YAW_STD_RAD**2
-    P[FRAME_YAW, FRAME_YAW] = heading.std_rad**2
+    P[FRAME_YAW, FRAME_YAW] = heading_std_rad**2
     return P
 
 

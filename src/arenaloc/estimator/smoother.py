@@ -819,13 +819,14 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
            chunk_nodes: int = DEFAULT_CHUNK_NODES,
            keep_diagnostics: bool = True, events: Events | None = None,
            on_filtered: Callable[[Estimate], None] | None = None, *,
-           arena: Arena | None = None) -> tuple[Estimate, SmootherTiming]:
+           arena: Arena | None = None, heading_std_rad: float | None = None) -> tuple[Estimate, SmootherTiming]:
     """The RTS-smoothed trajectory of ``log`` from the same start as :func:`~arenaloc.estimator.batch.run_estimator`.
 
     Parameters
     ----------
-    x0, blind, frame_yaw_offset_rad
-        The start, as :func:`~arenaloc.estimator.batch.run_estimator` takes it.
+    x0, blind, frame_yaw_offset_rad, heading_std_rad
+        The start, as :func:`~arenaloc.estimator.batch.run_estimator` takes it
+        (:meth:`~arenaloc.estimator.batch.ChosenStart.run_kwargs`).
     covariance : {"full", "diag", "none"}
         What to keep of the smoothed 8x8 covariance per row (as ``run_estimator``).
     chunk_nodes : int
@@ -872,7 +873,7 @@ def smooth(log: SensorLog, config: EstimatorConfig, x0: np.ndarray, blind: bool 
     rows_t = filter_times(log, config)
     if events is None:
         events = events_from_log(log, config, rows_t)
-    P0 = start_covariance(log, config, x0, blind, arena=arena)
+    P0 = start_covariance(log, config, x0, blind, arena=arena, heading_std_rad=heading_std_rad)
     est = Estimator(config, float(rows_t[0]), x0, P0, frame_yaw_offset_rad=frame_yaw_offset_rad, arena=arena)
     nodes = nodes_of(events, rows_t)
     taus = (config.process.velocity_damping_tau_s, config.process.accel_damping_tau_s)
@@ -963,10 +964,9 @@ def localize_smoothed(log: SensorLog, config: EstimatorConfig, init: Start | str
 
     ``init`` is a :class:`~arenaloc.estimator.start.Start` (or its string form ``gt``, ``blind``,
     ``X,Y,YAW`` in degrees), checked against ``config.arena`` as ``localize`` checks it. To smooth
-    beside a filter run without searching the start again, give its ``best_start`` to :func:`smooth`
+    beside a filter run without searching the start again, give its ``best_start(...).run_kwargs()`` to :func:`smooth`
     (as ``arenaloc run --smooth`` does).
     """
     start = as_start(init, config)
-    pose, blind, offset = best_start(log, config, start)
-    est, timing = smooth(log, config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset, covariance=covariance)
+    est, timing = smooth(log, config, **best_start(log, config, start).run_kwargs(), covariance=covariance)
     return replace(est, init=start.label), timing

@@ -94,8 +94,8 @@ class BlindHeading:
         is the sensors' own heading, so this is the error no later reading can remove from the
         estimate's frame).
     start_std_deg : ndarray
-        The heading standard deviation the start reported
-        (:func:`arenaloc.estimator.init.start_heading`).
+        The heading standard deviation the run started with (the scoring run's, for a refined
+        start: :func:`arenaloc.estimator.batch.refined_blind_start`).
     yaw_nees : ndarray
         Mean yaw NEES of the run in the start's frame
         (:func:`arenaloc.evaluation.metrics.yaw_nees_in_start_frame`).
@@ -126,10 +126,11 @@ class BlindHeading:
 
 
 def blind_heading(config: EstimatorConfig, seeds: Iterable[int] = range(50), scenario: str = "circuit") -> BlindHeading:
-    """Simulate ``scenario`` for each seed, run ``localize(log, config, "blind")``, collect the
-    start heading's error and reported standard deviation and the run's yaw figures."""
-    from ..estimator.batch import localize
-    from ..estimator.init import start_heading
+    """Simulate ``scenario`` for each seed, run the filter from its blind start (``best_start``, as
+    ``localize(log, config, "blind")`` does), collect the start heading's error and standard deviation
+    and the run's yaw figures."""
+    from ..estimator.batch import best_start, run_estimator
+    from ..estimator.state import FRAME_YAW
 
     from ..simulation import simulate
 
@@ -137,13 +138,14 @@ def blind_heading(config: EstimatorConfig, seeds: Iterable[int] = range(50), sce
     rows = []
     for seed in seeds:
         log = simulate(scenario, seed=seed)
-        est = localize(log, config, "blind")
+        start = best_start(log, config, "blind")
+        est = run_estimator(log, config, **start.run_kwargs())
         truth = log.ground_truth
-        x, y, yaw = (float(v) for v in est.x0[:3])
         first = int(np.argmax(np.isfinite(truth.yaw_rad())))
         acc = accuracy(est.X, truth, est.P)
-        rows.append((np.degrees(wrap_rad(yaw - truth.yaw_rad()[first])),
-                     np.degrees(start_heading(log, config, (x, y, yaw)).std_rad),
+        P0 = start.covariance(log, config)
+        rows.append((np.degrees(wrap_rad(start.pose[2] - truth.yaw_rad()[first])),
+                     np.degrees(np.sqrt(P0[FRAME_YAW, FRAME_YAW])),
                      acc.yaw_nees_mean, acc.yaw_aligned_rmse_deg, acc.position_rmse_m))
     cols = np.array(rows, dtype=float).reshape(-1, 5).T
     return BlindHeading(seeds, *cols)

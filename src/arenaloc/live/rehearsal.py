@@ -41,9 +41,10 @@ class Rehearsal:
 
 def rehearsal_from_log(log: SensorLog, config: EstimatorConfig, init: str = "gt", truth: bool = True) -> Rehearsal:
     """The messages that replay ``log`` (see the module docstring); ``init`` as for ``arenaloc run``."""
-    pose, blind, offset = best_start(log, config, init)
-    if blind:
-        # The blind start's wide covariance is not on the wire; the pose alone starts a live filter.
+    chosen = best_start(log, config, init)
+    pose, offset = chosen.pose, chosen.frame_yaw_offset_rad
+    if chosen.blind:
+        # The blind start's covariance is not on the wire; the pose alone starts a live filter.
         offset = 0.0
     events = events_from_log(log, config)
     rows_t = filter_times(log, config)

@@ -7,8 +7,10 @@ offset, found by a grid search over the first ToF readings that costs ten times 
 keyed on what the search read: the first search runs on a config that records every value the
 search reads (:class:`ReadRecorder`), and a later config reuses the candidates when it has the
 same values there (a search that reads nothing the trials change is run once per log).
-:func:`evaluate_log` then runs the filter from each candidate and keeps the best fit, as
-:func:`arenaloc.estimator.batch.localize` does (tests hold the two to the same numbers).
+:func:`evaluate_log` then runs the filter from each candidate and keeps the best fit, or for a blind
+start the candidate its scoring runs choose, moved as :func:`arenaloc.estimator.batch.chosen_blind_start`
+moves it, as :func:`arenaloc.estimator.batch.localize` does (tests hold the two to the same
+numbers). A global start is searched again for every trial (:func:`arenaloc.estimator.batch.best_start`).
 """
 
 from __future__ import annotations
@@ -177,7 +179,8 @@ def evaluate_log(job: LogJob) -> LogScore:
 
     import numpy as np
 
-    from ..estimator.batch import run_estimator, tof_consistency
+    from ..estimator.batch import best_start, chosen_blind_start, run_estimator, tof_consistency
+    from ..estimator.start import StartKind, as_start
     from ..evaluation.metrics import accuracy
 
     log = faulted_log(job.path, job.fault, job.config)
@@ -186,10 +189,19 @@ def evaluate_log(job: LogJob) -> LogScore:
     start = time.perf_counter()
     try:
         with np.errstate(all="ignore"):
-            starts = start_candidates(job.path, log, job.config, job.init, job.fault)
-            runs = [run_estimator(log, job.config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
-                                  covariance="none") for pose, blind, offset in starts]
-            est = min(runs, key=tof_consistency)
+            kind = as_start(job.init, job.config).kind
+            if kind is StartKind.GLOBAL:
+                est = run_estimator(log, job.config, **best_start(log, job.config, job.init).run_kwargs(),
+                                    covariance="none")
+            elif kind is StartKind.BLIND:
+                starts = start_candidates(job.path, log, job.config, job.init, job.fault)
+                est = run_estimator(log, job.config, **chosen_blind_start(log, job.config, starts).run_kwargs(),
+                                    covariance="none")
+            else:
+                starts = start_candidates(job.path, log, job.config, job.init, job.fault)
+                runs = [run_estimator(log, job.config, np.array(pose), blind=blind, frame_yaw_offset_rad=offset,
+                                      covariance="none") for pose, blind, offset in starts]
+                est = min(runs, key=tof_consistency)
             acc = accuracy(est.X, log.ground_truth)
     except Exception as exc:  # noqa: BLE001 - a setting that breaks the filter fails its trial
         return LogScore(log.name, float("nan"), float("nan"), runtime_s=time.perf_counter() - start,
