@@ -375,3 +375,20 @@ def test_a_late_gyro_is_modelled_in_its_update_and_every_reading_keeps_its_time(
         est = run_estimator(lagged_log, _with_gyro_latency(exact, latency_s), np.zeros(3), covariance="none")
         rmse[latency_s] = float(np.sqrt(np.mean(np.radians(yaw_error_deg(est.X, lagged_log.ground_truth)) ** 2)))
     assert rmse[0.0104] < 0.05 * rmse[0.0], rmse  # measured: 0.010 deg against 0.46 deg
+
+def test_a_blind_start_stays_where_it_was_when_its_run_says_nothing_usable():
+    """A scoring run whose frame offset or its std is not a finite positive figure leaves the start
+    unmoved, with the start window's heading uncertainty; a usable one moves the heading and gives
+    its std."""
+    from arenaloc.estimator.batch import ChosenStart, ScoredRun, refined_blind_start
+    from arenaloc.simulation import simulate
+
+    log = simulate("circuit", seed=1)
+    config = default_config()
+    pose = init.blind_candidates(log, config)[0]
+    for run in (ScoredRun(0.1, math.nan, 0.01), ScoredRun(0.1, 0.01, math.nan), ScoredRun(0.1, 0.01, 0.0)):
+        assert refined_blind_start(log, config, pose, run) == ChosenStart(pose, True, 0.0, None), run
+    moved = refined_blind_start(log, config, pose, ScoredRun(0.1, 0.01, 0.002))
+    assert moved.heading_std_rad == 0.002 and moved.blind
+    assert moved.pose[2] == pytest.approx(pose[2] + 0.01, abs=1e-12)
+    assert math.hypot(moved.pose[0] - pose[0], moved.pose[1] - pose[1]) < 0.03

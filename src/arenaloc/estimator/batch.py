@@ -706,8 +706,9 @@ def scored_runs(log: SensorLog, config: EstimatorConfig, starts: list[tuple[tupl
         _, _, _, diag, est = _run_compiled(events, rows_t, config, np.array(pose),
                                            start_covariance(log, config, np.array(pose), blind, arena=arena), offset,
                                            "none", arena)
+        frame_var = float(est.P[FRAME_YAW, FRAME_YAW])
         runs.append(ScoredRun(tof_consistency_of(diagnostics_dict(diag)), float(est.x[FRAME_YAW]),
-                              math.sqrt(float(est.P[FRAME_YAW, FRAME_YAW]))))
+                              math.sqrt(frame_var) if frame_var >= 0 else math.nan))
     return runs
 
 
